@@ -1,0 +1,45 @@
+"""formflight: fully distributed robust formation flying of drone swarms.
+
+Implements the cooperative-output-regulation scheme of Gao, Li & Cai (Drones 2022).
+"""
+
+from __future__ import annotations
+
+import os
+
+# Small LAPACK calls get 10-25x slower with several BLAS threads on a loaded box.
+os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
+os.environ.setdefault("OMP_NUM_THREADS", "1")
+
+__version__ = "0.1.0"
+
+from .errors import (
+    FormflightError,
+    OutputExistsError,
+    RiccatiError,
+    ScenarioError,
+    SimulationError,
+)
+from .graph import Graph
+from .leader import Leader, minimal_polynomial
+from .plant import Plant
+from .scenario import Gains, Scenario, SimulationSettings, paper_scenario
+from .simulation import simulate
+
+__all__ = [
+    "FormflightError",
+    "Gains",
+    "Graph",
+    "Leader",
+    "OutputExistsError",
+    "Plant",
+    "RiccatiError",
+    "Scenario",
+    "ScenarioError",
+    "SimulationError",
+    "SimulationSettings",
+    "__version__",
+    "minimal_polynomial",
+    "paper_scenario",
+    "simulate",
+]

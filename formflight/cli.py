@@ -1,0 +1,174 @@
+"""The ``formflight`` command line."""
+
+from __future__ import annotations
+
+import os
+import sys
+from collections.abc import Callable, Sequence
+from functools import wraps
+from pathlib import Path
+from typing import Any, TypeVar
+
+os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
+os.environ.setdefault("OMP_NUM_THREADS", "1")
+
+import click
+
+from .errors import FormflightError, OutputExistsError, ScenarioError, SimulationError
+
+F = TypeVar("F", bound=Callable[..., Any])
+
+
+def _friendly(func: F) -> F:
+    """Turn formflight errors into one clear line and an exit status, never a traceback."""
+
+    @wraps(func)
+    def wrapper(*args: Any, **kwargs: Any) -> Any:
+        try:
+            return func(*args, **kwargs)
+        except (ScenarioError, OutputExistsError) as exc:
+            click.echo(f"error: {exc}", err=True)
+            sys.exit(2)
+        except SimulationError as exc:
+            click.echo(f"simulation failed: {exc}; nothing was written for this run", err=True)
+            sys.exit(1)
+        except FormflightError as exc:
+            click.echo(f"error: {exc}", err=True)
+            sys.exit(1)
+
+    return wrapper  # type: ignore[return-value]
+
+
+@click.group(context_settings={"help_option_names": ["-h", "--help"]})
+@click.version_option(package_name="formflight")
+def main() -> None:
+    """formflight: fully distributed robust formation flying of drone swarms.
+
+    Implements Gao, Li & Cai, "Fully Distributed Robust Formation Flying Control of Drones
+    Swarm Based on Minimal Virtual Leader Information" (Drones 2022): an output-based
+    adaptive distributed observer, an asymptotic internal model and a Riccati-based local
+    tracking controller per drone.
+    """
+
+
+def _settings_options(func: F) -> F:
+    options = [
+        click.option(
+            "--duration",
+            type=float,
+            default=None,
+            help="Simulated horizon in s [default: the scenario's; 100 s for the paper].",
+        ),
+        click.option(
+            "--rtol",
+            type=float,
+            default=None,
+            help="Relative tolerance of the integrator [default: 1e-8].",
+        ),
+        click.option(
+            "--atol",
+            type=float,
+            default=None,
+            help="Absolute tolerance of the integrator [default: 1e-10].",
+        ),
+        click.option(
+            "--sample-interval",
+            type=float,
+            default=None,
+            help="Interval between saved samples in seconds [default: 0.05].",
+        ),
+        click.option(
+            "--method",
+            type=click.Choice(["DOP853", "RK45", "Radau", "BDF", "LSODA"]),
+            default=None,
+            help="scipy solve_ivp integrator [default: DOP853].",
+        ),
+        click.option(
+            "--riccati",
+            type=click.Choice(["fast", "reference"]),
+            default=None,
+            help="Riccati path: batched and structure-exploiting ('fast', default) or "
+            "scipy per drone on the full equation ('reference').",
+        ),
+        click.option(
+            "--out",
+            "out",
+            type=click.Path(file_okay=False, path_type=Path),
+            default=None,
+            help="Output folder.",
+        ),
+        click.option("--force", is_flag=True, help="Overwrite existing files in the folder."),
+        click.option("--no-progress", is_flag=True, help="Hide the progress bar."),
+    ]
+    for opt in reversed(options):
+        func = opt(func)
+    return func
+
+
+def _overrides(**kw: Any) -> dict[str, Any]:
+    keys = ("duration", "rtol", "atol", "sample_interval", "method", "riccati")
+    return {k: kw[k] for k in keys if kw.get(k) is not None}
+
+
+def _run_and_save(
+    scenarios: Sequence[Any], stems: Sequence[str], out: Path, force: bool, progress: bool
+) -> None:
+    """Simulate each scenario, save ``{stem}.nc`` and the two figures, print the table."""
+    from .io import OutputDir
+    from .metrics import format_table, summarize
+    from .plotting import plot_errors, plot_paths
+    from .simulation import simulate
+
+    outdir = OutputDir(out, force=force)
+    figures = [f"{name}.{ext}" for name in ("errors", "paths") for ext in ("png", "pdf")]
+    outdir.check([f"{s}.nc" for s in stems] + figures + ["summary.txt"])
+    results = []
+    for sc, stem in zip(scenarios, stems):
+        if progress:
+            click.echo(f"simulating {sc.name} ...", err=True)
+        ds = simulate(sc, progress=progress)
+        path = outdir.write_dataset(f"{stem}.nc", ds)
+        click.echo(f"wrote {path}", err=True)
+        results.append(ds)
+    for stem, fig in (("errors", plot_errors(results)), ("paths", plot_paths(results))):
+        for ext in ("png", "pdf"):
+            click.echo(f"wrote {outdir.write_figure(f'{stem}.{ext}', fig)}", err=True)
+    table = format_table([summarize(ds) for ds in results])
+    outdir.write_text("summary.txt", table + "\n")
+    click.echo(table)
+
+
+@main.command()
+@click.option(
+    "--gain-set",
+    type=click.Choice(["1", "2", "3", "all"]),
+    default="all",
+    show_default=True,
+    help="Which of the paper's gain sets to run.",
+)
+@_settings_options
+@_friendly
+def paper(gain_set: str, out: Path | None, force: bool, no_progress: bool, **kw: Any) -> None:
+    """Reproduce the paper's Section 5: five drones flying a wedge along (0, t, sin 0.3t).
+
+    Writes DIR/gain-set-{g}.nc (netCDF, readable by xarray, pandas, MATLAB's ncread),
+    DIR/errors.{png,pdf} (the paper's Figure 5: tracking-error components against time, a
+    column per gain set), DIR/paths.{png,pdf} (Figure 6: 3-D paths with the wedge drawn at
+    several instants) and DIR/summary.txt, and prints the summary table. DIR defaults to
+    results/paper.
+    """
+    from .scenario import paper_scenario
+
+    sets = [1, 2, 3] if gain_set == "all" else [int(gain_set)]
+    scenarios = [paper_scenario(g).with_settings(**_overrides(**kw)) for g in sets]
+    _run_and_save(
+        scenarios,
+        [f"gain-set-{g}" for g in sets],
+        out or Path("results/paper"),
+        force,
+        not no_progress,
+    )
+
+
+if __name__ == "__main__":  # pragma: no cover
+    main()

@@ -1,0 +1,154 @@
+"""The virtual leader (exosystem) ``r0' = S0 r0, p0 = W0 r0`` and its minimal polynomial.
+
+Paper eq. (6); page section 2. Only ``alpha_0`` (the minimal-polynomial coefficients) and
+the output ``p0(t)`` ever leave the leader.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from functools import cached_property
+
+import numpy as np
+import scipy.linalg
+
+from .errors import ScenarioError
+
+#: Eigenvalues with real part below ``-DECAY_TOL * max(1, |S0|)`` count as decaying modes.
+DECAY_TOL = 1e-9
+#: Relative residual below which a power of S0 counts as dependent on the lower ones.
+MINPOLY_TOL = 1e-9
+
+
+def companion(coeffs: np.ndarray) -> np.ndarray:
+    """Companion matrix of ``s^m + c_1 s^(m-1) + ... + c_m``.
+
+    ``coeffs`` has shape ``(..., m)``; the result ``(..., m, m)`` has ones on the
+    superdiagonal and last row ``(-c_m, ..., -c_1)`` (page, notation).
+    """
+    c = np.asarray(coeffs, dtype=float)
+    m = c.shape[-1]
+    out = np.zeros((*c.shape[:-1], m, m))
+    idx = np.arange(m - 1)
+    out[..., idx, idx + 1] = 1.0
+    out[..., m - 1, :] = -c[..., ::-1]
+    return out
+
+
+def minimal_polynomial(S: np.ndarray, tol: float = MINPOLY_TOL) -> np.ndarray:
+    """Coefficients ``(a_1..a_phi)`` of the monic minimal polynomial of ``S``.
+
+    ``s^phi + a_1 s^(phi-1) + ... + a_phi``. Krylov construction on the powers of
+    ``S / sigma`` (``sigma`` its 2-norm): the degree is the first ``k`` for which ``S^k``
+    lies in the span of ``I, S, ..., S^(k-1)`` to relative accuracy ``tol``. This needs no
+    eigenvalues, so repeated eigenvalues and Jordan blocks need no special care.
+    """
+    S = np.asarray(S, dtype=float)
+    q = S.shape[0]
+    sigma = float(np.linalg.norm(S, 2))
+    if sigma == 0.0:
+        return np.zeros(1)  # S = 0: minimal polynomial s
+    Ss = S / sigma
+    powers = [np.eye(q).ravel()]
+    P = np.eye(q)
+    for k in range(1, q + 1):
+        P = P @ Ss
+        target = P.ravel()
+        basis = np.stack(powers, axis=1)
+        c, *_ = np.linalg.lstsq(basis, target, rcond=None)
+        resid = np.linalg.norm(basis @ c - target)
+        if resid <= tol * max(float(np.linalg.norm(target)), 1.0):
+            # S^k = sum_j c_j S^j  ->  s^k - c_{k-1} s^{k-1} - ... - c_0
+            scaled = -c[::-1]  # a'_1 .. a'_k of the scaled matrix
+            scale: np.ndarray = np.power(sigma, np.arange(1, k + 1, dtype=float))
+            a = scaled * scale
+            a[np.abs(a) < 1e-12 * scale] = 0.0
+            return a
+        powers.append(target)
+    raise AssertionError("Cayley-Hamilton guarantees a dependency by degree q")  # pragma: no cover
+
+
+def _as_matrix(name: str, value: object, shape: tuple[int | None, ...]) -> np.ndarray:
+    try:
+        arr = np.array(value, dtype=float)
+    except (TypeError, ValueError) as exc:
+        raise ScenarioError(name, f"must be a matrix of numbers ({exc})") from None
+    if arr.ndim != len(shape) or any(s is not None and s != d for s, d in zip(shape, arr.shape)):
+        want = " x ".join("n" if s is None else str(s) for s in shape)
+        raise ScenarioError(name, f"must have shape {want}, got {arr.shape}")
+    if not np.all(np.isfinite(arr)):
+        raise ScenarioError(name, "contains NaN or infinity; every entry must be finite")
+    arr.setflags(write=False)
+    return arr
+
+
+@dataclass(frozen=True, eq=False)
+class Leader:
+    """Exosystem ``r0' = S0 r0``, ``p0 = W0 r0``, ``r0(0) = r0``.
+
+    Shapes: ``S0`` (q, q), ``W0`` (3, q), ``r0`` (q,); positions in m, time in s.
+    """
+
+    S0: np.ndarray
+    W0: np.ndarray
+    r0: np.ndarray
+    name: str = field(default="leader")
+
+    def __post_init__(self) -> None:
+        S0 = _as_matrix("leader.S0", self.S0, (None, None))
+        q = S0.shape[0]
+        if S0.shape != (q, q) or q == 0:
+            raise ScenarioError("leader.S0", f"must be a non-empty square matrix, got {S0.shape}")
+        W0 = _as_matrix("leader.W0", self.W0, (3, q))
+        r0 = _as_matrix("leader.r0", self.r0, (q,))
+        eig = np.linalg.eigvals(S0)
+        scale = max(1.0, float(np.abs(eig).max(initial=0.0)))
+        if np.any(eig.real < -DECAY_TOL * scale):
+            bad = ", ".join(f"{z:.4g}" for z in eig[eig.real < -DECAY_TOL * scale])
+            raise ScenarioError(
+                "leader.S0",
+                f"has decaying modes (eigenvalues {bad} with Re < 0); a reference signal "
+                "must not decay: every eigenvalue of S0 needs Re >= 0 (paper eq. (6))",
+            )
+        object.__setattr__(self, "S0", S0)
+        object.__setattr__(self, "W0", W0)
+        object.__setattr__(self, "r0", r0)
+
+    @cached_property
+    def alpha0(self) -> np.ndarray:
+        """Minimal-polynomial coefficients ``(a_01..a_0phi)``, shape (phi,)."""
+        a = minimal_polynomial(self.S0)
+        a.setflags(write=False)
+        return a
+
+    @property
+    def phi(self) -> int:
+        """Degree of the minimal polynomial of ``S0``."""
+        return int(self.alpha0.shape[0])
+
+    @property
+    def q(self) -> int:
+        """Dimension of the exosystem state."""
+        return int(self.S0.shape[0])
+
+    def state(self, t: np.ndarray | float) -> np.ndarray:
+        """Closed-form leader state ``expm(S0 t) r0``; shape ``(*t.shape, q)``."""
+        t_arr = np.asarray(t, dtype=float)
+        flat = t_arr.ravel()
+        out = np.stack([scipy.linalg.expm(self.S0 * tk) @ self.r0 for tk in flat])
+        return out.reshape(*t_arr.shape, self.q)
+
+    def output(self, t: np.ndarray | float) -> np.ndarray:
+        """Closed-form leader path ``p0(t) = W0 expm(S0 t) r0``; shape ``(*t.shape, 3)``."""
+        return self.state(t) @ self.W0.T
+
+    def to_dict(self) -> dict[str, object]:
+        return {"S0": self.S0.tolist(), "W0": self.W0.tolist(), "r0": self.r0.tolist()}
+
+
+def paper_leader(omega: float = 0.3) -> Leader:
+    """The paper's leader ``p0(t) = (0, t, sin(omega t))`` (page, section 7)."""
+    S0 = scipy.linalg.block_diag([[0.0, 1.0], [0.0, 0.0]], [[0.0, 1.0], [-(omega**2), 0.0]])
+    W0 = np.array([[0.0, 0, 0, 0], [1, 0, 0, 0], [0, 0, 1, 0]])
+    r0 = np.array([0.0, 1.0, 0.0, omega])
+    return Leader(S0=S0, W0=W0, r0=r0, name=f"paper (omega = {omega} rad/s)")

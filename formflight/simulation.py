@@ -1,0 +1,281 @@
+"""Continuous-time swarm simulation: the closed loop of all drones as one ODE.
+
+The leader state is integrated inside the ODE (``r0' = S0 r0``); both Riccati equations of
+every drone are solved at every right-hand-side evaluation, as the paper states. The ODE
+state is ``(r0, p, v, alpha, zeta, z)``, each block stacked over drones.
+"""
+
+from __future__ import annotations
+
+import time as _time
+from collections.abc import Callable
+from dataclasses import dataclass, replace
+
+import numpy as np
+import scipy.integrate
+import xarray as xr
+from tqdm.auto import tqdm
+
+from . import __version__
+from .controller import control
+from .errors import RiccatiError, SimulationError
+from .law import GainSolver, drone_rates
+from .observer import estimate
+from .plant import plant_rates
+from .scenario import Scenario, SimulationSettings
+
+#: Positions beyond this many metres count as a blown-up simulation.
+BLOWUP_M = 1e9
+
+
+@dataclass(frozen=True)
+class StateLayout:
+    """Slices of the flat ODE state for ``N`` drones, a ``q``-state leader and degree ``phi``."""
+
+    n: int
+    q: int
+    phi: int
+
+    @property
+    def sizes(self) -> tuple[int, ...]:
+        n, phi = self.n, self.phi
+        return (self.q, 3 * n, 3 * n, n * phi, n * phi * 3, n * 3 * (phi + 1))
+
+    @property
+    def size(self) -> int:
+        return sum(self.sizes)
+
+    def split(self, y: np.ndarray) -> tuple[np.ndarray, ...]:
+        """Views ``r0 (..., q), p, v (..., N, 3), alpha (..., N, phi), zeta (..., N, phi, 3),
+        z (..., N, 3, phi+1)`` of ``y (..., size)``."""
+        n, phi = self.n, self.phi
+        edges = np.cumsum((0, *self.sizes))
+        parts = [y[..., a:b] for a, b in zip(edges[:-1], edges[1:])]
+        lead = y.shape[:-1]
+        return (
+            parts[0],
+            parts[1].reshape(*lead, n, 3),
+            parts[2].reshape(*lead, n, 3),
+            parts[3].reshape(*lead, n, phi),
+            parts[4].reshape(*lead, n, phi, 3),
+            parts[5].reshape(*lead, n, 3, phi + 1),
+        )
+
+    def join(self, *parts: np.ndarray) -> np.ndarray:
+        return np.concatenate([np.asarray(x).reshape(-1) for x in parts])
+
+
+def initial_state(scenario: Scenario) -> np.ndarray:
+    """Flat initial state: leader ``r0(0)``, drones at rest where given, observers at zero."""
+    lay = layout(scenario)
+    n, phi = lay.n, lay.phi
+    return lay.join(
+        scenario.leader.r0,
+        scenario.p_init,
+        scenario.v_init,
+        np.zeros((n, phi)),
+        np.zeros((n, phi, 3)),
+        np.zeros((n, 3, phi + 1)),
+    )
+
+
+def layout(scenario: Scenario) -> StateLayout:
+    return StateLayout(scenario.n_drones, scenario.leader.q, scenario.phi)
+
+
+def gain_solver(scenario: Scenario, method: str | None = None) -> GainSolver:
+    plant = scenario.plant
+    return GainSolver(
+        plant.E_nom,
+        plant.Gamma_nom,
+        scenario.gains.kappa,
+        method or scenario.simulation.riccati,  # type: ignore[arg-type]
+    )
+
+
+def closed_loop_rhs(
+    scenario: Scenario, gains: GainSolver, internal_model: bool = True
+) -> Callable[[float, np.ndarray], np.ndarray]:
+    """``f(t, y)`` of the whole swarm: the per-drone law applied to all drones at once.
+
+    ``internal_model=False`` freezes ``z`` (an ablation: the law without its internal model).
+    """
+    lay = layout(scenario)
+    S0, W0 = scenario.leader.S0, scenario.leader.W0
+    alpha0 = scenario.leader.alpha0
+    graph = scenario.graph
+    E, Gamma = scenario.plant.E, scenario.plant.Gamma
+    pf = scenario.formation
+    mu_a, mu_z = scenario.gains.mu_alpha, scenario.gains.mu_zeta
+
+    def rhs(t: float, y: np.ndarray) -> np.ndarray:
+        r0, p, v, alpha, zeta, z = lay.split(y)
+        p0 = W0 @ r0
+        phat = estimate(zeta)
+        try:
+            L, K = gains(alpha)
+        except RiccatiError as exc:
+            drone = exc.index[0] + 1 if exc.index else None
+            raise SimulationError(str(exc), time=t, drone=drone) from None
+        rates = drone_rates(
+            p,
+            v,
+            alpha,
+            zeta,
+            z,
+            graph.innovation(alpha, alpha0),
+            graph.innovation(phat, p0),
+            L,
+            K,
+            pf,
+            mu_a,
+            mu_z,
+        )
+        p_dot, v_dot = plant_rates(v, rates.u, E, Gamma)
+        z_dot = rates.z_dot if internal_model else np.zeros_like(z)
+        return lay.join(S0 @ r0, p_dot, v_dot, rates.alpha_dot, rates.zeta_dot, z_dot)
+
+    return rhs
+
+
+def _check_state(lay: StateLayout, t: float, y: np.ndarray) -> None:
+    parts = lay.split(y)
+    if np.isfinite(y).all() and np.abs(parts[1]).max() < BLOWUP_M:
+        return
+    per_drone = [
+        np.concatenate([part[i].ravel() for part in lay.split(y)[1:]]) for i in range(lay.n)
+    ]
+    for i, vals in enumerate(per_drone):
+        if not np.all(np.isfinite(vals)) or np.abs(vals[:3]).max() >= BLOWUP_M:
+            raise SimulationError("state is non-finite or blew up", time=t, drone=i + 1)
+    raise SimulationError("leader state is non-finite", time=t)
+
+
+def simulate(
+    scenario: Scenario,
+    settings: SimulationSettings | None = None,
+    progress: bool = False,
+    internal_model: bool = True,
+) -> xr.Dataset:
+    """Integrate the closed loop and return the sampled results as an ``xarray.Dataset``.
+
+    Coordinates ``time`` (s), ``drone`` (1..N), ``axis`` (x, y, z), ``coef`` (1..phi);
+    variables ``p, v, e, u, p_hat`` (time, drone, axis), ``alpha`` (time, drone, coef),
+    ``p0`` (time, axis). Raises :class:`SimulationError` on any numerical failure.
+    ``internal_model=False`` runs the ablation with ``z`` frozen at zero.
+    """
+    settings = settings or scenario.simulation
+    scenario = replace(scenario, simulation=settings)
+    lay = layout(scenario)
+    gains = gain_solver(scenario)
+    f = closed_loop_rhs(scenario, gains, internal_model)
+    t_eval = settings.times
+    nfev = 0
+    bar = tqdm(
+        total=settings.duration,
+        unit="sim-s",
+        disable=not progress,
+        leave=False,
+        bar_format="{l_bar}{bar}| {n:.1f}/{total:.0f} s [{elapsed}<{remaining}]",
+    )
+    reached = 0.0
+
+    def counted(t: float, y: np.ndarray) -> np.ndarray:
+        nonlocal nfev, reached
+        nfev += 1
+        _check_state(lay, t, y)
+        if progress and t > reached + 0.01 * settings.duration:
+            bar.update(t - reached)
+            reached = t
+        return f(t, y)
+
+    start = _time.perf_counter()
+    try:
+        sol = scipy.integrate.solve_ivp(
+            counted,
+            (0.0, settings.duration),
+            initial_state(scenario),
+            method=settings.method,
+            t_eval=t_eval,
+            rtol=settings.rtol,
+            atol=settings.atol,
+        )
+    finally:
+        bar.update(max(0.0, (settings.duration if progress else 0.0) - reached))
+        bar.close()
+    wall = _time.perf_counter() - start
+    if sol.status != 0:
+        raise SimulationError(f"integrator failed: {sol.message}", time=float(sol.t[-1]))
+    Y = sol.y.T  # (T, size)
+    for k in (0, Y.shape[0] - 1):
+        _check_state(lay, float(sol.t[k]), Y[k])
+    return _dataset(scenario, sol.t, Y, gains, nfev=nfev, wall=wall)
+
+
+def _dataset(
+    scenario: Scenario, t: np.ndarray, Y: np.ndarray, gains: GainSolver, nfev: int, wall: float
+) -> xr.Dataset:
+    lay = layout(scenario)
+    r0, p, v, alpha, zeta, z = lay.split(Y)
+    p0 = r0 @ scenario.leader.W0.T
+    _, K = gains(alpha)
+    u = control(K, p, v, z)
+    e = p - p0[:, None, :] - scenario.formation[None]
+    return make_dataset(scenario, t, p, v, e, u, estimate(zeta), alpha, p0, nfev=nfev, wall=wall)
+
+
+def make_dataset(
+    scenario: Scenario,
+    t: np.ndarray,
+    p: np.ndarray,
+    v: np.ndarray,
+    e: np.ndarray,
+    u: np.ndarray,
+    p_hat: np.ndarray,
+    alpha: np.ndarray,
+    p0: np.ndarray,
+    nfev: int,
+    wall: float,
+    mode: str = "continuous",
+) -> xr.Dataset:
+    """Assemble the result dataset (shapes as in :func:`simulate`)."""
+    s = scenario.simulation
+    dims3 = ("time", "drone", "axis")
+    ds = xr.Dataset(
+        {
+            "p": (dims3, p, {"long_name": "position", "units": "m"}),
+            "v": (dims3, v, {"long_name": "velocity", "units": "m/s"}),
+            "e": (dims3, e, {"long_name": "tracking error p_i - p_0 - p_fi", "units": "m"}),
+            "u": (dims3, u, {"long_name": "control input", "units": "m/s^2"}),
+            "p_hat": (dims3, p_hat, {"long_name": "estimate of the leader path", "units": "m"}),
+            "alpha": (
+                ("time", "drone", "coef"),
+                alpha,
+                {"long_name": "estimate of the leader's minimal-polynomial coefficients"},
+            ),
+            "p0": (("time", "axis"), p0, {"long_name": "leader path", "units": "m"}),
+        },
+        coords={
+            "time": ("time", t, {"units": "s"}),
+            "drone": ("drone", np.arange(1, scenario.n_drones + 1)),
+            "axis": ("axis", np.array(["x", "y", "z"])),
+            "coef": ("coef", np.arange(1, scenario.phi + 1)),
+        },
+        attrs={
+            "title": f"formflight: {scenario.name}",
+            "scenario_name": scenario.name,
+            "scenario": scenario.to_json(),
+            "alpha0": scenario.leader.alpha0.tolist(),
+            "mode": mode,
+            "integrator": s.method,
+            "rtol": s.rtol,
+            "atol": s.atol,
+            "riccati": s.riccati,
+            "sample_interval": s.sample_interval,
+            "duration": s.duration,
+            "nfev": int(nfev),
+            "wall_time_s": float(wall),
+            "formflight_version": __version__,
+        },
+    )
+    return ds
