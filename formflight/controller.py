@@ -97,8 +97,12 @@ def structured_gain(
     Q, R = np.eye(n_ax), np.eye(1)
     lam = solve_care_scipy(a, b, Q, R) if method == "scipy" else solve_care_hamiltonian(a, b, Q, R)
     check_solution(a, b, Q, R, lam, "controller")
-    k_ax = -np.asarray(kappa, dtype=float)[..., None] * (b[..., :, 0, None] * lam).sum(axis=-2)
-    return expand_axis_gain(k_ax)
+    return expand_axis_gain(axis_gain(lam, b, kappa))
+
+
+def axis_gain(lam: np.ndarray, b: np.ndarray, kappa: np.ndarray | float) -> np.ndarray:
+    """``k = -kappa b^T lam`` of one axis, (..., 2+m)."""
+    return -np.asarray(kappa, dtype=float)[..., None] * (b[..., :, 0, None] * lam).sum(axis=-2)
 
 
 def expand_axis_gain(k_ax: np.ndarray) -> np.ndarray:

@@ -7,14 +7,23 @@ drone, with innovations formed from its inbox instead of from the whole graph.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import Literal, NamedTuple
 
 import numpy as np
 
-from .controller import control, controller_riccati, feedback_gain, structured_gain
+from .controller import (
+    augmented_system,
+    axis_gain,
+    axis_system,
+    control,
+    controller_riccati,
+    expand_axis_gain,
+    feedback_gain,
+)
 from .internal_model import internal_model_rate
-from .observer import estimate, observer_gain, observer_rates, observer_riccati
+from .observer import estimate, observer_care, observer_gain, observer_rates, observer_riccati
+from .riccati import ChordCare
 
 #: ``"reference"``: scipy's solver per drone on the full 21x21 equation (the plain path);
 #: ``"fast"``: batched Hamiltonian solves, with the exact 3 x (7x7) split when it applies.
@@ -40,13 +49,18 @@ def _isotropic(M: np.ndarray) -> np.ndarray | None:
 class GainSolver:
     """Computes ``(L_i, K_i)`` from ``alpha_i`` for fixed nominal parameters.
 
-    ``E_nom, Gamma_nom`` (..., 3, 3), ``kappa`` (...): one drone or a stack.
+    ``E_nom, Gamma_nom`` (..., 3, 3), ``kappa`` (...): one drone or a stack. The fast path
+    keeps the last solutions to warm-start the next call (:class:`riccati.ChordCare`);
+    results do not depend on that history beyond rounding, since every solution is
+    iterated to a relative Riccati residual of 1e-13.
     """
 
     E_nom: np.ndarray
     Gamma_nom: np.ndarray
     kappa: np.ndarray
     method: RiccatiMethod = "fast"
+    _observer: ChordCare = field(default_factory=lambda: ChordCare("observer"), repr=False)
+    _controller: ChordCare = field(default_factory=lambda: ChordCare("controller"), repr=False)
 
     def __call__(self, alpha: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """``L`` (..., phi) and ``K`` (..., 3, 6 + 3(phi+1)) for ``alpha`` (..., phi)."""
@@ -54,11 +68,15 @@ class GainSolver:
             L = observer_gain(observer_riccati(alpha, "scipy"))
             Lam, Bbar = controller_riccati(alpha, self.E_nom, self.Gamma_nom, "scipy")
             return L, feedback_gain(Lam, Bbar, self.kappa)
-        L = observer_gain(observer_riccati(alpha, "hamiltonian"))
+        A_obs, B_obs, Q_obs, R_obs = observer_care(alpha)
+        L = observer_gain(self._observer(A_obs, B_obs, Q_obs, R_obs))
         e, g = _isotropic(self.E_nom), _isotropic(self.Gamma_nom)
         if e is not None and g is not None:
-            return L, structured_gain(alpha, e, g, self.kappa)
-        Lam, Bbar = controller_riccati(alpha, self.E_nom, self.Gamma_nom, "hamiltonian")
+            a, b = axis_system(alpha, e, g)
+            lam = self._controller(a, b, np.eye(a.shape[-1]), np.eye(1))
+            return L, expand_axis_gain(axis_gain(lam, b, self.kappa))
+        Abar, Bbar = augmented_system(alpha, self.E_nom, self.Gamma_nom)
+        Lam = self._controller(Abar, Bbar, np.eye(Abar.shape[-1]), np.eye(3))
         return L, feedback_gain(Lam, Bbar, self.kappa)
 
 

@@ -49,22 +49,26 @@ def minimal_polynomial(S: np.ndarray, tol: float = MINPOLY_TOL) -> np.ndarray:
     if sigma == 0.0:
         return np.zeros(1)  # S = 0: minimal polynomial s
     Ss = S / sigma
-    powers = [np.eye(q).ravel()]
+    powers = [np.eye(q).ravel() / np.sqrt(q)]  # unit-norm columns keep lstsq well scaled
+    norms = [np.sqrt(q)]
     P = np.eye(q)
     for k in range(1, q + 1):
         P = P @ Ss
         target = P.ravel()
+        t_norm = float(np.linalg.norm(target))
+        if t_norm <= 1e-14:  # nilpotent part exhausted: S^k = 0
+            return np.zeros(k)
         basis = np.stack(powers, axis=1)
-        c, *_ = np.linalg.lstsq(basis, target, rcond=None)
-        resid = np.linalg.norm(basis @ c - target)
-        if resid <= tol * max(float(np.linalg.norm(target)), 1.0):
-            # S^k = sum_j c_j S^j  ->  s^k - c_{k-1} s^{k-1} - ... - c_0
-            scaled = -c[::-1]  # a'_1 .. a'_k of the scaled matrix
+        c, *_ = np.linalg.lstsq(basis, target / t_norm, rcond=None)
+        if np.linalg.norm(basis @ c - target / t_norm) <= tol:
+            # S'^k = sum_j d_j S'^j  ->  minpoly s^k - d_{k-1} s^{k-1} - ... - d_0 (scaled S')
+            d = c * t_norm / np.array(norms)
             scale: np.ndarray = np.power(sigma, np.arange(1, k + 1, dtype=float))
-            a = scaled * scale
+            a = -d[::-1] * scale
             a[np.abs(a) < 1e-12 * scale] = 0.0
             return a
-        powers.append(target)
+        powers.append(target / t_norm)
+        norms.append(t_norm)
     raise AssertionError("Cayley-Hamilton guarantees a dependency by degree q")  # pragma: no cover
 
 

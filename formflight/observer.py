@@ -20,17 +20,21 @@ def observer_matrix(alpha: np.ndarray) -> np.ndarray:
     return companion(alpha)
 
 
+def observer_care(alpha: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """The observer equation as a standard CARE: ``A = S_i^T, B = W^T = e_1, Q = I, R = 1``."""
+    S = observer_matrix(alpha)
+    phi = S.shape[-1]
+    B = np.zeros((phi, 1))
+    B[0, 0] = 1.0
+    return np.swapaxes(S, -1, -2), B, np.eye(phi), np.eye(1)
+
+
 def observer_riccati(alpha: np.ndarray, method: str = "scipy") -> np.ndarray:
     """``Sigma_i > 0`` with ``Sigma S^T + S Sigma - Sigma W^T W Sigma + I = 0``, (..., phi, phi).
 
-    As a standard CARE: ``A = S^T``, ``B = W^T = e_1``, ``Q = I``, ``R = 1``.
+    ``method``: ``"scipy"`` (per matrix) or ``"hamiltonian"`` (batched).
     """
-    S = observer_matrix(alpha)
-    phi = S.shape[-1]
-    A = np.swapaxes(S, -1, -2)
-    B = np.zeros((phi, 1))
-    B[0, 0] = 1.0
-    Q, R = np.eye(phi), np.eye(1)
+    A, B, Q, R = observer_care(alpha)
     X = solve_care_scipy(A, B, Q, R) if method == "scipy" else solve_care_hamiltonian(A, B, Q, R)
     check_solution(A, B, Q, R, X, "observer")
     return X

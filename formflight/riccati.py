@@ -14,6 +14,8 @@ Every solver returns the stabilising solution ``X`` of
 
 from __future__ import annotations
 
+from functools import lru_cache
+
 import numpy as np
 import scipy.linalg
 
@@ -99,17 +101,162 @@ def solve_care_hamiltonian(
     return X
 
 
-def lyapunov_kron(Ac: np.ndarray, C: np.ndarray) -> np.ndarray:
-    """Solve ``Ac^T X + X Ac + C = 0`` for stacks, via the Kronecker form (small ``n`` only)."""
-    n = Ac.shape[-1]
-    eye = np.eye(n)
-    AT = _mT(Ac)
-    # vec_row(AT X + X Ac) = (AT kron I + I kron Ac^T) vec_row(X)
-    M = np.einsum("...ij,kl->...ikjl", AT, eye) + np.einsum("ij,...lk->...ikjl", eye, Ac)
-    M = M.reshape(*Ac.shape[:-2], n * n, n * n)
-    x = np.linalg.solve(M, -C.reshape(*C.shape[:-2], n * n, 1))
-    X = x.reshape(*C.shape[:-2], n, n)
+@lru_cache(maxsize=32)
+def _sym_maps(n: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The symmetric Lyapunov operator as a constant linear map of ``Ac``.
+
+    Returns ``(T, upper, lower)``: for the n(n+1)/2 upper-triangle unknowns ``x`` of a
+    symmetric ``X`` (at ``vec(X)[upper]``, mirrored at ``vec(X)[lower]``), the equations
+    ``(Ac^T X + X Ac)[i, j], i <= j`` read ``M x`` with ``M = (vec(Ac) @ T)`` reshaped.
+    """
+    iu, ju = np.triu_indices(n)
+    upper, lower = iu * n + ju, ju * n + iu
+    ns = iu.size
+    # Ac = E_pq (unit matrix): the operator maps X_c (symmetric unit pair c) to
+    # E_pq^T X_c + X_c E_pq; evaluate for all p, q, c at once.
+    E = np.eye(n * n).reshape(n * n, n, n)
+    Xc = np.zeros((ns, n, n))
+    Xc[np.arange(ns), iu, ju] = 1.0
+    Xc[np.arange(ns), ju, iu] = 1.0
+    out = np.swapaxes(E, -1, -2)[:, None] @ Xc[None] + Xc[None] @ E[:, None]  # (n^2, ns, n, n)
+    T = np.swapaxes(out[:, :, iu, ju], 1, 2)  # (n^2, ns rows, ns cols)
+    return T.reshape(n * n, ns * ns), upper, lower
+
+
+#: Largest n solved in Kronecker form; larger ones go to scipy's Bartels-Stewart solver.
+SMALL_N = 10
+
+
+def _lyapunov_per_matrix(Ac: np.ndarray, C: np.ndarray) -> np.ndarray:
+    X = np.empty(np.broadcast_shapes(Ac.shape, C.shape))
+    Ab, Cb = np.broadcast_to(Ac, X.shape), np.broadcast_to(C, X.shape)
+    for idx in np.ndindex(*X.shape[:-2]):
+        X[idx] = scipy.linalg.solve_continuous_lyapunov(Ab[idx].T, -Cb[idx])
     return 0.5 * (X + _mT(X))
+
+
+def lyapunov_kron(Ac: np.ndarray, C: np.ndarray) -> np.ndarray:
+    """Solve ``Ac^T X + X Ac + C = 0`` for symmetric ``C`` (stacks), via the Kronecker form.
+
+    Only the n(n+1)/2 unknowns of the symmetric solution are solved for (a dense system
+    about 5x cheaper than the full n^2 one); meant for small ``n``.
+    """
+    n = Ac.shape[-1]
+    batch = Ac.shape[:-2]
+    if n > SMALL_N:
+        return _lyapunov_per_matrix(Ac, C)
+    T, upper, lower = _sym_maps(n)
+    ns = upper.size
+    M = (Ac.reshape(-1, n * n) @ T).reshape(*batch, ns, ns)
+    rhs = -C.reshape(*C.shape[:-2], n * n)[..., upper]
+    x = np.linalg.solve(M, rhs[..., None])[..., 0]
+    X = np.empty((*x.shape[:-1], n * n))
+    X[..., upper] = x
+    X[..., lower] = x
+    return X.reshape(*x.shape[:-1], n, n)
+
+
+def lyapunov_operator(Ac: np.ndarray) -> np.ndarray:
+    """Matrix ``M`` (..., ns, ns) of ``X -> Ac^T X + X Ac`` on symmetric ``X`` (n <= SMALL_N).
+
+    Unknowns and equations are the upper triangle (``_sym_maps``), ``ns = n(n+1)/2``.
+    """
+    n = Ac.shape[-1]
+    T, upper, _ = _sym_maps(n)
+    return (Ac.reshape(-1, n * n) @ T).reshape(*Ac.shape[:-2], upper.size, upper.size)
+
+
+class ChordCare:
+    """Stabilising CARE solutions for a stack of systems that drift slowly between calls.
+
+    Each call iterates ``X <- X - J^-1 F(X)`` from the previous call's solution, with
+    ``F`` the Riccati residual and ``J^-1`` the inverse Fréchet derivative (the Lyapunov
+    operator of ``A - G X``) kept from an earlier call: a chord method, linearly
+    convergent at a rate proportional to how far the systems drifted since ``J`` was
+    formed. ``J`` is re-formed (a true Newton step) when a step gains less than 1000x, and the
+    batched Hamiltonian solver takes over when the iteration fails. Every returned
+    solution has relative residual below ``tol``: the stopping test is the residual.
+    Only for small ``n`` (``SMALL_N``).
+    """
+
+    def __init__(self, what: str, tol: float = 1e-13, max_iter: int = 12) -> None:
+        self.what = what
+        self.tol = tol
+        self.max_iter = max_iter
+        self._X: np.ndarray | None = None
+        self._Jinv: np.ndarray | None = None
+
+    def _restart(self, A: np.ndarray, B: np.ndarray, Q: np.ndarray, R: np.ndarray) -> np.ndarray:
+        X = solve_care_hamiltonian(A, B, Q, R)
+        check_solution(A, B, Q, R, X, self.what)
+        self._X = X
+        self._Jinv = np.linalg.inv(lyapunov_operator(A - _gram(B, R) @ X))
+        return X
+
+    def __call__(self, A: np.ndarray, B: np.ndarray, Q: np.ndarray, R: np.ndarray) -> np.ndarray:
+        X, Jinv = self._X, self._Jinv
+        if X is None or Jinv is None or X.shape != A.shape:
+            return self._restart(A, B, Q, R)
+        n = A.shape[-1]
+        _, upper, lower = _sym_maps(n)
+        G = _gram(B, R)
+        AT = _mT(A)
+        scale = (
+            np.abs(Q).max()
+            + 2 * np.abs(A).max() * np.abs(X).max()
+            + np.abs(G).max() * np.abs(X).max() ** 2
+        )
+        last = np.inf
+        refreshed = False
+        for _ in range(self.max_iter):
+            F = AT @ X + X @ A - X @ G @ X + Q
+            f = F.reshape(*F.shape[:-2], n * n)[..., upper]
+            size = float(np.abs(f).max())
+            if not np.isfinite(size):
+                break
+            if size <= self.tol * scale:
+                self._X = X
+                return X
+            # chord steps that gain less than 1000x cost more than re-forming J once
+            if size > 1e-3 * last and not refreshed:
+                Jinv = np.linalg.inv(lyapunov_operator(A - G @ X))
+                self._Jinv = Jinv
+                refreshed = True
+            last = size
+            dx = (Jinv @ f[..., None])[..., 0]
+            Xf = X.reshape(*X.shape[:-2], n * n) - 0.0
+            Xf[..., upper] -= dx
+            Xf[..., lower] = Xf[..., upper]
+            X = Xf.reshape(X.shape)
+        return self._restart(A, B, Q, R)
+
+
+def newton_until_converged(
+    A: np.ndarray,
+    G: np.ndarray,
+    Q: np.ndarray,
+    X0: np.ndarray,
+    tol: float = 1e-8,
+    max_iter: int = 4,
+) -> tuple[np.ndarray, bool]:
+    """Newton-Kleinman from a warm start ``X0`` until the step is below ``tol`` (relative).
+
+    Convergence is quadratic, so the iterate after a step of relative size ``tol`` is
+    accurate to about ``tol**2``.
+    ``G = B R^-1 B^T``. Returns ``(X, converged)``. A Newton step is ``X+ - X =
+    Lyap^-1(residual(X))``, so a tiny step certifies a tiny residual; the caller falls
+    back to :func:`solve_care_hamiltonian` when it does not converge.
+    """
+    X = X0
+    for _ in range(max_iter):
+        X_new = lyapunov_kron(A - G @ X, Q + X @ G @ X)
+        step = np.abs(X_new - X).max()
+        X = X_new
+        if not np.isfinite(step):
+            return X, False
+        if step <= tol * np.abs(X).max():
+            return X, True
+    return X, False
 
 
 def newton_care(

@@ -17,13 +17,13 @@ State orderings (so results compare with other implementations):
 """
 
 import numpy as np
-from scipy.linalg import solve_continuous_are
 from scipy.integrate import solve_ivp
-
+from scipy.linalg import solve_continuous_are
 
 # ---------------------------------------------------------------------------
 # Building blocks from the page
 # ---------------------------------------------------------------------------
+
 
 def companion(c):
     """companion(c) for c = (c_1..c_m): m x m, ones on the superdiagonal, last row
@@ -52,10 +52,10 @@ def minimal_polynomial(S0, rtol=1e-9):
     powers = [np.eye(q)]
     for k in range(1, q + 1):
         Sk = powers[-1] @ S0
-        M = np.column_stack([P.ravel() for P in powers])      # q^2 x k
+        M = np.column_stack([P.ravel() for P in powers])  # q^2 x k
         target = Sk.ravel()
         scale = max(1.0, np.linalg.norm(target), max(np.linalg.norm(P) for P in powers))
-        coef, *_ = np.linalg.lstsq(M, -target, rcond=None)    # S^k + sum_j coef_j S^j = 0
+        coef, *_ = np.linalg.lstsq(M, -target, rcond=None)  # S^k + sum_j coef_j S^j = 0
         resid = np.linalg.norm(M @ coef + target)
         if resid <= rtol * scale:
             # s^k + coef_{k-1} s^(k-1) + ... + coef_0  ->  a_0m = coef_{k-m}
@@ -126,7 +126,11 @@ def controller_gain(alpha_i, E_o, Gamma_o, kappa_i):
 
 def controller_riccati_residual(alpha_i, E_o, Gamma_o, kappa_i=1.0):
     _, _, Abar, Bbar, Lam, _, _, _ = controller_gain(
-        np.asarray(alpha_i, dtype=float), np.asarray(E_o, float), np.asarray(Gamma_o, float), kappa_i)
+        np.asarray(alpha_i, dtype=float),
+        np.asarray(E_o, float),
+        np.asarray(Gamma_o, float),
+        kappa_i,
+    )
     R = Lam @ Abar + Abar.T @ Lam - Lam @ Bbar @ Bbar.T @ Lam + np.eye(Abar.shape[0])
     return np.max(np.abs(R))
 
@@ -135,17 +139,23 @@ def controller_riccati_residual(alpha_i, E_o, Gamma_o, kappa_i=1.0):
 # Closed-loop simulation
 # ---------------------------------------------------------------------------
 
+
 def _layout(q, N, phi):
     """Global state: [r0 (q) | drone 1 | ... | drone N], each drone block
     [p (3), v (3), alpha (phi), zeta (3 phi), z (3 (phi+1))]."""
     nd = 6 + phi + 3 * phi + 3 * (phi + 1)
     offs = {}
     o = 0
-    offs["p"] = (o, o + 3); o += 3
-    offs["v"] = (o, o + 3); o += 3
-    offs["alpha"] = (o, o + phi); o += phi
-    offs["zeta"] = (o, o + 3 * phi); o += 3 * phi
-    offs["z"] = (o, o + 3 * (phi + 1)); o += 3 * (phi + 1)
+    offs["p"] = (o, o + 3)
+    o += 3
+    offs["v"] = (o, o + 3)
+    o += 3
+    offs["alpha"] = (o, o + phi)
+    o += phi
+    offs["zeta"] = (o, o + 3 * phi)
+    o += 3 * phi
+    offs["z"] = (o, o + 3 * (phi + 1))
+    o += 3 * (phi + 1)
     assert o == nd
     return nd, offs
 
@@ -156,7 +166,7 @@ def _unpack(y, q, N, phi):
     drones = []
     for i in range(N):
         base = q + i * nd
-        blk = y[base:base + nd]
+        blk = y[base : base + nd]
         drones.append({k: blk[a:b] for k, (a, b) in offs.items()})
     return r0, drones
 
@@ -189,20 +199,46 @@ def _drone_terms(i, drones, p0, alpha0, adjacency, E_nom, Gamma_nom, p_formation
         cons_phat = cons_phat + a_i0 * (p0 - phat_i)
 
     # Section 6 controller (with the section 5 internal model)
-    K1, K2, Abar, Bbar, Lam, K, G_i1, G_02 = controller_gain(alpha_i, E_nom[i], Gamma_nom[i], kappa[i])
+    K1, K2, Abar, Bbar, Lam, K, G_i1, G_02 = controller_gain(
+        alpha_i, E_nom[i], Gamma_nom[i], kappa[i]
+    )
     x_i = np.concatenate([d["p"], d["v"]])
     u_i = K1 @ x_i + K2 @ d["z"]
     ehat_i = d["p"] - phat_i - p_formation[i]
 
     return {
-        "S_i": S_i, "L_i": L_i, "phat": phat_i, "cons_alpha": cons_alpha,
-        "cons_phat": cons_phat, "u": u_i, "ehat": ehat_i, "G_i1": G_i1, "G_02": G_02,
+        "S_i": S_i,
+        "L_i": L_i,
+        "phat": phat_i,
+        "cons_alpha": cons_alpha,
+        "cons_phat": cons_phat,
+        "u": u_i,
+        "ehat": ehat_i,
+        "G_i1": G_i1,
+        "G_02": G_02,
     }
 
 
-def simulate_reference(S0, W0, r0, adjacency, E_nom, Gamma_nom, E_true, Gamma_true,
-                       p_formation, p_init, v_init, mu_alpha, mu_zeta, kappa, t_eval,
-                       rtol=1e-10, atol=1e-12, method="DOP853"):
+def simulate_reference(
+    S0,
+    W0,
+    r0,
+    adjacency,
+    E_nom,
+    Gamma_nom,
+    E_true,
+    Gamma_true,
+    p_formation,
+    p_init,
+    v_init,
+    mu_alpha,
+    mu_zeta,
+    kappa,
+    t_eval,
+    rtol=1e-10,
+    atol=1e-12,
+    method="DOP853",
+):
     """Simulate the closed loop of the page (sections 1-6) and return samples at t_eval.
 
     adjacency[i, j] = a_ij = weight of edge j -> i on nodes 0 (leader), 1..N; row 0 ignored.
@@ -244,8 +280,8 @@ def simulate_reference(S0, W0, r0, adjacency, E_nom, Gamma_nom, E_true, Gamma_tr
     y0[:q] = r0
     for i in range(N):
         base = q + i * nd
-        y0[base + offs["p"][0]: base + offs["p"][1]] = p_init[i]
-        y0[base + offs["v"][0]: base + offs["v"][1]] = v_init[i]
+        y0[base + offs["p"][0] : base + offs["p"][1]] = p_init[i]
+        y0[base + offs["v"][0] : base + offs["v"][1]] = v_init[i]
 
     I3 = np.eye(3)
 
@@ -253,34 +289,41 @@ def simulate_reference(S0, W0, r0, adjacency, E_nom, Gamma_nom, E_true, Gamma_tr
         r0_t, drones = _unpack(y, q, N, phi)
         p0 = W0 @ r0_t
         dy = np.zeros_like(y)
-        dy[:q] = S0 @ r0_t                                   # r0' = S0 r0
+        dy[:q] = S0 @ r0_t  # r0' = S0 r0
         for i in range(N):
             d = drones[i]
             T = _drone_terms(i, drones, p0, alpha0, adjacency, E_nom, Gamma_nom, p_formation, kappa)
-            dp = d["v"]                                      # p' = v
+            dp = d["v"]  # p' = v
             dv = E_true[i] @ d["v"] + Gamma_true[i] @ T["u"]  # v' = E v + Gamma u (true plant)
             dalpha = mu_alpha * T["cons_alpha"]
-            dzeta = np.kron(T["S_i"], I3) @ d["zeta"] + mu_zeta * (np.kron(T["L_i"], I3) @ T["cons_phat"])
+            dzeta = np.kron(T["S_i"], I3) @ d["zeta"] + mu_zeta * (
+                np.kron(T["L_i"], I3) @ T["cons_phat"]
+            )
             dz = T["G_i1"] @ d["z"] + T["G_02"] @ T["ehat"]
             base = q + i * nd
-            dy[base + offs["p"][0]: base + offs["p"][1]] = dp
-            dy[base + offs["v"][0]: base + offs["v"][1]] = dv
-            dy[base + offs["alpha"][0]: base + offs["alpha"][1]] = dalpha
-            dy[base + offs["zeta"][0]: base + offs["zeta"][1]] = dzeta
-            dy[base + offs["z"][0]: base + offs["z"][1]] = dz
+            dy[base + offs["p"][0] : base + offs["p"][1]] = dp
+            dy[base + offs["v"][0] : base + offs["v"][1]] = dv
+            dy[base + offs["alpha"][0] : base + offs["alpha"][1]] = dalpha
+            dy[base + offs["zeta"][0] : base + offs["zeta"][1]] = dzeta
+            dy[base + offs["z"][0] : base + offs["z"][1]] = dz
         return dy
 
-    sol = solve_ivp(rhs, (t_eval[0], t_eval[-1]), y0, method=method, t_eval=t_eval,
-                    rtol=rtol, atol=atol)
+    sol = solve_ivp(
+        rhs, (t_eval[0], t_eval[-1]), y0, method=method, t_eval=t_eval, rtol=rtol, atol=atol
+    )
     if not sol.success:
         raise RuntimeError("solve_ivp failed: " + str(sol.message))
 
     T_ = t_eval.size
     out = {
         "t": sol.t.copy(),
-        "p": np.zeros((T_, N, 3)), "v": np.zeros((T_, N, 3)), "e": np.zeros((T_, N, 3)),
-        "u": np.zeros((T_, N, 3)), "p_hat": np.zeros((T_, N, 3)),
-        "alpha": np.zeros((T_, N, phi)), "p0": np.zeros((T_, 3)),
+        "p": np.zeros((T_, N, 3)),
+        "v": np.zeros((T_, N, 3)),
+        "e": np.zeros((T_, N, 3)),
+        "u": np.zeros((T_, N, 3)),
+        "p_hat": np.zeros((T_, N, 3)),
+        "alpha": np.zeros((T_, N, phi)),
+        "p0": np.zeros((T_, 3)),
         "nfev": int(sol.nfev),
     }
     for k in range(T_):
@@ -302,6 +345,7 @@ def simulate_reference(S0, W0, r0, adjacency, E_nom, Gamma_nom, E_true, Gamma_tr
 # The paper scenario (section 7 of the page)
 # ---------------------------------------------------------------------------
 
+
 def paper_inputs(gain_set: int) -> dict:
     """Keyword arguments of simulate_reference for the paper scenario, gain set 1, 2 or 3."""
     gains = {1: (0.1, 5.0, 0.5), 2: (1.0, 10.0, 0.5), 3: (1.0, 10.0, 2.0)}
@@ -312,30 +356,49 @@ def paper_inputs(gain_set: int) -> dict:
     omega = 0.3
     S0 = np.zeros((4, 4))
     S0[0:2, 0:2] = [[0.0, 1.0], [0.0, 0.0]]
-    S0[2:4, 2:4] = [[0.0, 1.0], [-omega ** 2, 0.0]]
-    W0 = np.array([[0.0, 0.0, 0.0, 0.0],
-                   [1.0, 0.0, 0.0, 0.0],
-                   [0.0, 0.0, 1.0, 0.0]])
+    S0[2:4, 2:4] = [[0.0, 1.0], [-(omega**2), 0.0]]
+    W0 = np.array([[0.0, 0.0, 0.0, 0.0], [1.0, 0.0, 0.0, 0.0], [0.0, 0.0, 1.0, 0.0]])
     r0 = np.array([0.0, 1.0, 0.0, omega])
     adjacency = np.zeros((N + 1, N + 1))
-    for j, i in [(0, 1), (1, 2), (1, 3), (2, 3), (2, 4), (3, 5)]:   # edge j -> i
+    for j, i in [(0, 1), (1, 2), (1, 3), (2, 3), (2, 4), (3, 5)]:  # edge j -> i
         adjacency[i, j] = 1.0
     E_nom = np.array([-2.0 * np.eye(3) for _ in range(N)])
     Gamma_nom = np.array([np.eye(3) for _ in range(N)])
     E_true = np.array([-2.0 * np.eye(3) + (i + 1) * np.eye(3) for i in range(N)])
     Gamma_true = np.array([np.eye(3) + (i + 1) * np.eye(3) for i in range(N)])
-    p_formation = np.array([[0.0, 0.0, 0.0],
-                            [-5.0, -5.0, -1.0],
-                            [5.0, -5.0, -1.0],
-                            [-10.0, -10.0, -2.0],
-                            [10.0, -10.0, -2.0]])
-    p_init = np.array([[0.0, -10.0, 10.0],
-                       [0.0, -5.0, 10.0],
-                       [0.0, 0.0, 10.0],
-                       [0.0, 5.0, 10.0],
-                       [0.0, 10.0, 10.0]])
+    p_formation = np.array(
+        [
+            [0.0, 0.0, 0.0],
+            [-5.0, -5.0, -1.0],
+            [5.0, -5.0, -1.0],
+            [-10.0, -10.0, -2.0],
+            [10.0, -10.0, -2.0],
+        ]
+    )
+    p_init = np.array(
+        [
+            [0.0, -10.0, 10.0],
+            [0.0, -5.0, 10.0],
+            [0.0, 0.0, 10.0],
+            [0.0, 5.0, 10.0],
+            [0.0, 10.0, 10.0],
+        ]
+    )
     v_init = np.zeros((N, 3))
-    return dict(S0=S0, W0=W0, r0=r0, adjacency=adjacency, E_nom=E_nom, Gamma_nom=Gamma_nom,
-                E_true=E_true, Gamma_true=Gamma_true, p_formation=p_formation,
-                p_init=p_init, v_init=v_init, mu_alpha=mu_alpha, mu_zeta=mu_zeta,
-                kappa=np.full(N, kap), t_eval=np.arange(0.0, 100.0 + 1e-9, 0.05))
+    return dict(
+        S0=S0,
+        W0=W0,
+        r0=r0,
+        adjacency=adjacency,
+        E_nom=E_nom,
+        Gamma_nom=Gamma_nom,
+        E_true=E_true,
+        Gamma_true=Gamma_true,
+        p_formation=p_formation,
+        p_init=p_init,
+        v_init=v_init,
+        mu_alpha=mu_alpha,
+        mu_zeta=mu_zeta,
+        kappa=np.full(N, kap),
+        t_eval=np.arange(0.0, 100.0 + 1e-9, 0.05),
+    )
