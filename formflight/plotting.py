@@ -83,6 +83,8 @@ def plot_paths(datasets: Sequence[xr.Dataset], snapshots: int = 5) -> Figure:
             ax.scatter(p[k, :, 0], p[k, :, 1], p[k, :, 2], color=colors, s=12, depthshade=False)
             for a, b in links:
                 ax.plot(*(p[k, [a, b], :].T), color="tab:red", lw=0.9, alpha=0.8)
+        span = np.ptp(np.concatenate([p.reshape(-1, 3), p0]), axis=0)
+        ax.set_box_aspect(tuple(np.clip(span / span.max(), 0.25, 1.0)))
         ax.set_xlabel("x (m)")
         ax.set_ylabel("y (m)")
         ax.set_zlabel("z (m)")
