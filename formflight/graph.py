@@ -104,6 +104,13 @@ class Graph:
         return w
 
     @cached_property
+    def in_degree(self) -> np.ndarray:
+        """``d_i = sum_j a_ij + a_i0`` for drones 1..N, shape (N,)."""
+        d = self.adjacency[1:, :].sum(axis=1)
+        d.setflags(write=False)
+        return d
+
+    @cached_property
     def laplacian(self) -> np.ndarray:
         """``L_s`` among the drones, shape (N, N)."""
         Ad = self.adjacency[1:, 1:]

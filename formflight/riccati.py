@@ -173,10 +173,13 @@ class ChordCare:
     ``F`` the Riccati residual and ``J^-1`` the inverse Fréchet derivative (the Lyapunov
     operator of ``A - G X``) kept from an earlier call: a chord method, linearly
     convergent at a rate proportional to how far the systems drifted since ``J`` was
-    formed. ``J`` is re-formed (a true Newton step) when a step gains less than 1000x, and the
-    batched Hamiltonian solver takes over when the iteration fails. Every returned
-    solution has relative residual below ``tol``: the stopping test is the residual.
-    Only for small ``n`` (``SMALL_N``).
+    formed. A system's ``J`` is re-formed (a true Newton step) when a step gains less
+    than 1000x; systems whose iteration fails go to the batched Hamiltonian solver, with
+    the residual checked. Every returned solution has relative residual below ``tol``:
+    the stopping test is the residual itself. Only for small ``n`` (``SMALL_N``).
+
+    The stack is ``(M, n, n)``; ``index`` (M,) says which systems of a cache of ``size``
+    these are (default: all of them), so a caller can refresh a subset.
     """
 
     def __init__(self, what: str, tol: float = 1e-13, max_iter: int = 12) -> None:
@@ -185,50 +188,111 @@ class ChordCare:
         self.max_iter = max_iter
         self._X: np.ndarray | None = None
         self._Jinv: np.ndarray | None = None
+        self._valid: np.ndarray | None = None
 
-    def _restart(self, A: np.ndarray, B: np.ndarray, Q: np.ndarray, R: np.ndarray) -> np.ndarray:
+    def _restart(
+        self, A: np.ndarray, B: np.ndarray, Q: np.ndarray, R: np.ndarray, index: np.ndarray
+    ) -> np.ndarray:
         X = solve_care_hamiltonian(A, B, Q, R)
-        check_solution(A, B, Q, R, X, self.what)
-        self._X = X
-        self._Jinv = np.linalg.inv(lyapunov_operator(A - _gram(B, R) @ X))
+        try:
+            check_solution(A, B, Q, R, X, self.what)
+        except RiccatiError as exc:
+            raise RiccatiError(str(exc), (int(index[exc.index[0]]),)) from None
+        assert self._X is not None and self._Jinv is not None and self._valid is not None
+        self._X[index] = X
+        self._Jinv[index] = np.linalg.inv(lyapunov_operator(A - _gram(B, R) @ X))
+        self._valid[index] = True
         return X
 
-    def __call__(self, A: np.ndarray, B: np.ndarray, Q: np.ndarray, R: np.ndarray) -> np.ndarray:
-        X, Jinv = self._X, self._Jinv
-        if X is None or Jinv is None or X.shape != A.shape:
-            return self._restart(A, B, Q, R)
-        n = A.shape[-1]
+    def __call__(
+        self,
+        A: np.ndarray,
+        B: np.ndarray,
+        Q: np.ndarray,
+        R: np.ndarray,
+        index: np.ndarray | None = None,
+        size: int | None = None,
+    ) -> np.ndarray:
+        M, n = A.shape[0], A.shape[-1]
+        if n > SMALL_N:  # the Kronecker-form Lyapunov operator would be too large
+            X = solve_care_hamiltonian(A, B, Q, R)
+            try:
+                check_solution(A, B, Q, R, X, self.what)
+            except RiccatiError as exc:
+                at = exc.index[0] if index is None else int(index[exc.index[0]])
+                raise RiccatiError(str(exc), (at,)) from None
+            return X
+        B = np.broadcast_to(B, (M, *B.shape[-2:]))
+        Q = np.broadcast_to(Q, (M, n, n))
+        R = np.broadcast_to(R, (M, *R.shape[-2:]))
+        if index is None:
+            index, size = np.arange(M), M
+        total = int(size if size is not None else index.max() + 1)
         _, upper, lower = _sym_maps(n)
-        G = _gram(B, R)
-        AT = _mT(A)
-        scale = (
-            np.abs(Q).max()
-            + 2 * np.abs(A).max() * np.abs(X).max()
-            + np.abs(G).max() * np.abs(X).max() ** 2
-        )
-        last = np.inf
-        refreshed = False
+        if self._X is None or self._X.shape[0] != total:
+            self._X = np.zeros((total, n, n))
+            self._Jinv = np.zeros((total, upper.size, upper.size))
+            self._valid = np.zeros(total, dtype=bool)
+        assert self._Jinv is not None and self._valid is not None
+        out = np.empty((M, n, n))
+        cold = ~self._valid[index]
+        if cold.any():
+            out[cold] = self._restart(A[cold], B[cold], Q[cold], R[cold], index[cold])
+        act = np.flatnonzero(~cold)  # positions (in this call) still iterating
+        if act.size == 0:
+            return out
+        everything = act.size == M
+        G_all = _gram(B, R)
+        Aa, Ga, Qa = (A, G_all, Q) if everything else (A[act], G_all[act], Q[act])
+        X = self._X[index[act]]
+        Jinv = self._Jinv[index[act]]
+        AT = _mT(Aa)
+        a_max = np.abs(Aa).max(axis=(1, 2))
+        g_max = np.abs(Ga).max(axis=(1, 2))
+        q_max = np.abs(Qa).max(axis=(1, 2))
+        last = np.full(act.size, np.inf)
+        refreshed = np.zeros(act.size, dtype=bool)
         for _ in range(self.max_iter):
-            F = AT @ X + X @ A - X @ G @ X + Q
-            f = F.reshape(*F.shape[:-2], n * n)[..., upper]
-            size = float(np.abs(f).max())
-            if not np.isfinite(size):
-                break
-            if size <= self.tol * scale:
-                self._X = X
-                return X
+            GX = Ga @ X
+            F = AT @ X + X @ Aa - X @ GX + Qa
+            f = F.reshape(-1, n * n)[:, upper]
+            size_i = np.abs(f).max(axis=1)
+            xm = np.abs(X).max(axis=(1, 2))
+            done = size_i <= self.tol * (q_max + 2 * a_max * xm + g_max * xm**2)
+            if done.all():
+                out[act] = X
+                self._X[index[act]] = X
+                return out
+            keep = ~done & np.isfinite(size_i)
+            if not keep.all():  # some finished or failed: shrink the active set
+                if done.any():
+                    out[act[done]] = X[done]
+                    self._X[index[act[done]]] = X[done]
+                failed = ~done & ~keep
+                if failed.any():
+                    fi = act[failed]
+                    out[fi] = self._restart(A[fi], B[fi], Q[fi], R[fi], index[fi])
+                if not keep.any():
+                    return out
+                act, X, Jinv, f, GX = act[keep], X[keep], Jinv[keep], f[keep], GX[keep]
+                Aa, AT, Ga, Qa = Aa[keep], AT[keep], Ga[keep], Qa[keep]
+                a_max, g_max, q_max = a_max[keep], g_max[keep], q_max[keep]
+                size_i, last, refreshed = size_i[keep], last[keep], refreshed[keep]
             # chord steps that gain less than 1000x cost more than re-forming J once
-            if size > 1e-3 * last and not refreshed:
-                Jinv = np.linalg.inv(lyapunov_operator(A - G @ X))
-                self._Jinv = Jinv
-                refreshed = True
-            last = size
+            slow = (size_i > 1e-3 * last) & ~refreshed
+            if slow.any():
+                Jinv = Jinv.copy()
+                Jinv[slow] = np.linalg.inv(lyapunov_operator(Aa[slow] - GX[slow]))
+                self._Jinv[index[act[slow]]] = Jinv[slow]
+                refreshed |= slow
+            last = size_i
             dx = (Jinv @ f[..., None])[..., 0]
-            Xf = X.reshape(*X.shape[:-2], n * n) - 0.0
-            Xf[..., upper] -= dx
-            Xf[..., lower] = Xf[..., upper]
-            X = Xf.reshape(X.shape)
-        return self._restart(A, B, Q, R)
+            Xf = X.reshape(-1, n * n).copy()
+            Xf[:, upper] -= dx
+            Xf[:, lower] = Xf[:, upper]
+            X = Xf.reshape(-1, n, n)
+        out[act] = self._restart(A[act], B[act], Q[act], R[act], index[act])
+        return out
 
 
 def newton_until_converged(

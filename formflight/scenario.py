@@ -43,6 +43,9 @@ class SimulationSettings:
     atol: float = 1e-10
     method: IntegratorMethod = "DOP853"
     riccati: Literal["reference", "fast"] = "fast"
+    mode: Literal["continuous", "sampled"] = "continuous"
+    rate_hz: float = 100.0  # controller rate of the sampled-data mode
+    gain_tolerance: float = 1e-6  # sampled mode: refresh a drone's gains when alpha moved more
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "duration", _positive("simulation.duration", self.duration))
@@ -63,6 +66,24 @@ class SimulationSettings:
             raise ScenarioError(
                 "simulation.riccati", f"unknown {self.riccati!r}; use 'reference' or 'fast'"
             )
+        if self.mode not in ("continuous", "sampled"):
+            raise ScenarioError(
+                "simulation.mode", f"unknown {self.mode!r}; use 'continuous' or 'sampled'"
+            )
+        rate = _positive("simulation.rate_hz", self.rate_hz)
+        object.__setattr__(self, "rate_hz", rate)
+        ticks = self.sample_interval * rate
+        if self.mode == "sampled" and abs(ticks - round(ticks)) > 1e-9 * max(ticks, 1.0):
+            raise ScenarioError(
+                "simulation.sample_interval",
+                f"{self.sample_interval:g} s is not a whole number of controller periods "
+                f"(1/{rate:g} s); pick a multiple of {1 / rate:g} s",
+            )
+        object.__setattr__(
+            self,
+            "gain_tolerance",
+            _positive("simulation.gain_tolerance", self.gain_tolerance, allow_zero=True),
+        )
 
     @property
     def times(self) -> np.ndarray:
@@ -209,6 +230,9 @@ class Scenario:
                 "atol": self.simulation.atol,
                 "method": self.simulation.method,
                 "riccati": self.simulation.riccati,
+                "mode": self.simulation.mode,
+                "rate_hz": self.simulation.rate_hz,
+                "gain_tolerance": self.simulation.gain_tolerance,
             },
         }
 

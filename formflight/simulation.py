@@ -16,12 +16,12 @@ import scipy.integrate
 import xarray as xr
 from tqdm.auto import tqdm
 
-from . import __version__
 from .controller import control
 from .errors import RiccatiError, SimulationError
 from .law import GainSolver, drone_rates
 from .observer import estimate
 from .plant import plant_rates
+from .results import dataset_attrs, make_dataset
 from .scenario import Scenario, SimulationSettings
 
 #: Positions beyond this many metres count as a blown-up simulation.
@@ -162,10 +162,17 @@ def simulate(
     Coordinates ``time`` (s), ``drone`` (1..N), ``axis`` (x, y, z), ``coef`` (1..phi);
     variables ``p, v, e, u, p_hat`` (time, drone, axis), ``alpha`` (time, drone, coef),
     ``p0`` (time, axis). Raises :class:`SimulationError` on any numerical failure.
-    ``internal_model=False`` runs the ablation with ``z`` frozen at zero.
+    ``internal_model=False`` runs the ablation with ``z`` frozen at zero. With
+    ``settings.mode == "sampled"`` this runs :func:`sampled.simulate_sampled`.
     """
     settings = settings or scenario.simulation
     scenario = replace(scenario, simulation=settings)
+    if settings.mode == "sampled":
+        if not internal_model:
+            raise ValueError("internal_model=False is only available in continuous mode")
+        from .sampled import simulate_sampled
+
+        return simulate_sampled(scenario, progress=progress)
     lay = layout(scenario)
     gains = gain_solver(scenario)
     f = closed_loop_rhs(scenario, gains, internal_model)
@@ -219,63 +226,13 @@ def _dataset(
     r0, p, v, alpha, zeta, z = lay.split(Y)
     p0 = r0 @ scenario.leader.W0.T
     _, K = gains(alpha)
-    u = control(K, p, v, z)
-    e = p - p0[:, None, :] - scenario.formation[None]
-    return make_dataset(scenario, t, p, v, e, u, estimate(zeta), alpha, p0, nfev=nfev, wall=wall)
-
-
-def make_dataset(
-    scenario: Scenario,
-    t: np.ndarray,
-    p: np.ndarray,
-    v: np.ndarray,
-    e: np.ndarray,
-    u: np.ndarray,
-    p_hat: np.ndarray,
-    alpha: np.ndarray,
-    p0: np.ndarray,
-    nfev: int,
-    wall: float,
-    mode: str = "continuous",
-) -> xr.Dataset:
-    """Assemble the result dataset (shapes as in :func:`simulate`)."""
-    s = scenario.simulation
-    dims3 = ("time", "drone", "axis")
-    ds = xr.Dataset(
-        {
-            "p": (dims3, p, {"long_name": "position", "units": "m"}),
-            "v": (dims3, v, {"long_name": "velocity", "units": "m/s"}),
-            "e": (dims3, e, {"long_name": "tracking error p_i - p_0 - p_fi", "units": "m"}),
-            "u": (dims3, u, {"long_name": "control input", "units": "m/s^2"}),
-            "p_hat": (dims3, p_hat, {"long_name": "estimate of the leader path", "units": "m"}),
-            "alpha": (
-                ("time", "drone", "coef"),
-                alpha,
-                {"long_name": "estimate of the leader's minimal-polynomial coefficients"},
-            ),
-            "p0": (("time", "axis"), p0, {"long_name": "leader path", "units": "m"}),
-        },
-        coords={
-            "time": ("time", t, {"units": "s"}),
-            "drone": ("drone", np.arange(1, scenario.n_drones + 1)),
-            "axis": ("axis", np.array(["x", "y", "z"])),
-            "coef": ("coef", np.arange(1, scenario.phi + 1)),
-        },
-        attrs={
-            "title": f"formflight: {scenario.name}",
-            "scenario_name": scenario.name,
-            "scenario": scenario.to_json(),
-            "alpha0": scenario.leader.alpha0.tolist(),
-            "mode": mode,
-            "integrator": s.method,
-            "rtol": s.rtol,
-            "atol": s.atol,
-            "riccati": s.riccati,
-            "sample_interval": s.sample_interval,
-            "duration": s.duration,
-            "nfev": int(nfev),
-            "wall_time_s": float(wall),
-            "formflight_version": __version__,
-        },
-    )
-    return ds
+    arrays = {
+        "p": p,
+        "v": v,
+        "e": p - p0[:, None, :] - scenario.formation[None],
+        "u": control(K, p, v, z),
+        "p_hat": estimate(zeta),
+        "alpha": alpha,
+        "p0": p0,
+    }
+    return make_dataset(scenario, t, arrays, dataset_attrs(scenario, "continuous", nfev, wall))

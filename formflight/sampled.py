@@ -1,0 +1,224 @@
+"""Sampled-data (digital) swarm engine: how the controller really runs on a drone.
+
+Every drone's controller ticks at ``rate_hz``. At tick ``t_k`` it reads its own state and
+the latest messages of its in-neighbours (their ``alpha_j, phat_j`` for ``t_k``, sent at
+their previous tick) and, if it hears the leader, ``alpha_0, p0(t_k)``; it applies
+``u_i = K_i1 x_i + K_i2 z_i``, held until the next tick (zero-order hold), advances its
+observer and internal model exactly over one period with those inputs held
+(:func:`law.controller_tick`), and sends ``alpha_i, phat_i`` for ``t_{k+1}``. The plant
+between ticks is integrated exactly (its matrix exponential). A drone's gains are
+recomputed when its ``alpha_i`` has moved by more than ``gain_tolerance`` (relative) since
+they were last formed; 0 recomputes them on every tick that ``alpha_i`` changed.
+
+One loop over ticks; every tick handles all drones at once.
+"""
+
+from __future__ import annotations
+
+import time as _time
+from dataclasses import dataclass, replace
+from pathlib import Path
+
+import numpy as np
+import xarray as xr
+from tqdm.auto import tqdm
+
+from .controller import control
+from .discrete import zoh
+from .errors import RiccatiError, SimulationError
+from .law import ControllerModel, GainSolver, controller_model, controller_tick
+from .observer import estimate
+from .plant import state_matrices
+from .results import NetCDFStream, dataset_attrs, make_dataset
+from .scenario import Scenario, SimulationSettings
+from .simulation import BLOWUP_M, gain_solver
+
+
+@dataclass
+class SwarmState:
+    """Everything that changes from tick to tick, stacked over the N drones."""
+
+    t: float
+    p: np.ndarray  # (N, 3)
+    v: np.ndarray  # (N, 3)
+    alpha: np.ndarray  # (N, phi)
+    zeta: np.ndarray  # (N, phi, 3)
+    z: np.ndarray  # (N, 3, phi+1)
+    r0: np.ndarray  # (q,) leader state
+
+
+class SampledSwarm:
+    """The digital swarm: :meth:`step` advances all drones by one controller period."""
+
+    def __init__(self, scenario: Scenario, gains: GainSolver | None = None) -> None:
+        s = scenario.simulation
+        self.scenario = scenario
+        self.dt = 1.0 / s.rate_hz
+        self.tol = s.gain_tolerance
+        self.gains = gains or gain_solver(scenario)
+        n, phi = scenario.n_drones, scenario.phi
+        self.degree = scenario.graph.in_degree
+        A, B = state_matrices(scenario.plant.E, scenario.plant.Gamma)
+        self.plant_Phi, self.plant_Gam = zoh(A, B, self.dt)  # true plant, exact ZOH
+        self.leader_Phi, _ = zoh(scenario.leader.S0, np.zeros((scenario.leader.q, 1)), self.dt)
+        alpha = np.zeros((n, phi))
+        self.model = self._form(alpha, None)
+        self.state = SwarmState(
+            0.0,
+            np.array(scenario.p_init, dtype=float),
+            np.array(scenario.v_init, dtype=float),
+            alpha,
+            np.zeros((n, phi, 3)),
+            np.zeros((n, 3, phi + 1)),
+            np.array(scenario.leader.r0, dtype=float),
+        )
+        self.refreshes = 0  # drone-ticks on which gains were recomputed
+
+    def _form(self, alpha: np.ndarray, index: np.ndarray | None) -> ControllerModel:
+        sc = self.scenario
+        idx = slice(None) if index is None else index
+        try:
+            L, K = self.gains(alpha, index)
+        except RiccatiError as exc:
+            drone = int(exc.index[0]) + 1 if exc.index else None  # GainSolver: drone index
+            raise SimulationError(
+                str(exc), time=self.state.t if hasattr(self, "state") else 0.0, drone=drone
+            ) from None
+        return controller_model(alpha, L, K, self.degree[idx], sc.gains.mu_zeta[idx], self.dt)
+
+    def _refresh(self) -> None:
+        """Re-form the gains of every drone whose alpha moved more than the tolerance."""
+        a, ref = self.state.alpha, self.model.alpha
+        moved = np.abs(a - ref).max(axis=1) > self.tol * np.maximum(1.0, np.abs(ref).max(axis=1))
+        if self.tol == 0.0:
+            moved = np.any(a != ref, axis=1)
+        idx = np.flatnonzero(moved)
+        if idx.size == 0:
+            return
+        new = self._form(a[idx], idx)
+        for field, value in zip(ControllerModel._fields, new):
+            getattr(self.model, field)[idx] = value
+        self.refreshes += idx.size
+
+    def outputs(self) -> dict[str, np.ndarray]:
+        """The recorded quantities at the current tick (``u`` is what is applied now)."""
+        st, sc = self.state, self.scenario
+        p0 = sc.leader.W0 @ st.r0
+        return {
+            "p": st.p,
+            "v": st.v,
+            "e": st.p - p0 - sc.formation,
+            "u": control(self.model.K, st.p, st.v, st.z),
+            "p_hat": estimate(st.zeta),
+            "alpha": st.alpha,
+            "p0": p0,
+        }
+
+    def step(self) -> np.ndarray:
+        """One controller period for every drone; returns the applied ``u`` (N, 3)."""
+        sc, st = self.scenario, self.state
+        self._refresh()
+        p0 = sc.leader.W0 @ st.r0
+        phat = estimate(st.zeta)
+        ia = sc.graph.innovation(st.alpha, sc.leader.alpha0)
+        ip = sc.graph.innovation(phat, p0)
+        u = control(self.model.K, st.p, st.v, st.z)
+        alpha, zeta, z = controller_tick(
+            self.model,
+            st.alpha,
+            st.zeta,
+            st.z,
+            st.p,
+            sc.formation,
+            ia,
+            ip,
+            self.degree,
+            sc.gains.mu_alpha,
+            self.dt,
+        )
+        x = np.concatenate([st.p, st.v], axis=1)
+        x = np.einsum("nij,nj->ni", self.plant_Phi, x) + np.einsum("nij,nj->ni", self.plant_Gam, u)
+        self.state = SwarmState(
+            st.t + self.dt, x[:, :3], x[:, 3:], alpha, zeta, z, self.leader_Phi @ st.r0
+        )
+        return u
+
+    def check(self) -> None:
+        st = self.state
+        bad = ~np.isfinite(st.p).all(axis=1) | (np.abs(st.p).max(axis=1) >= BLOWUP_M)
+        bad |= ~np.isfinite(st.zeta).all(axis=(1, 2)) | ~np.isfinite(st.z).all(axis=(1, 2))
+        if bad.any():
+            raise SimulationError(
+                "state is non-finite or blew up", time=st.t, drone=int(np.flatnonzero(bad)[0]) + 1
+            )
+
+
+def simulate_sampled(
+    scenario: Scenario,
+    settings: SimulationSettings | None = None,
+    progress: bool = False,
+    stream_to: str | Path | None = None,
+) -> xr.Dataset:
+    """Run the sampled-data swarm; results as in :func:`simulation.simulate`.
+
+    ``stream_to``: write samples to that netCDF file as they are produced (the returned
+    dataset is then opened lazily from it) instead of holding them in memory.
+    """
+    settings = replace(settings or scenario.simulation, mode="sampled")
+    scenario = replace(scenario, simulation=settings)
+    swarm = SampledSwarm(scenario)
+    t = settings.times
+    ticks_per_sample = round(settings.sample_interval * settings.rate_hz)
+    n_ticks = round(settings.duration * settings.rate_hz)
+    sample_ticks = np.minimum(np.round(t * settings.rate_hz).astype(int), n_ticks)
+    stream = NetCDFStream(stream_to, scenario, t) if stream_to is not None else None
+    arrays: dict[str, np.ndarray] = {}
+
+    def record(k: int) -> None:
+        out = swarm.outputs()
+        if stream is not None:
+            stream.write(k, out)
+        else:
+            for name, value in out.items():
+                if name not in arrays:
+                    arrays[name] = np.empty((t.size, *np.shape(value)))
+                arrays[name][k] = value
+
+    bar = tqdm(
+        total=n_ticks,
+        disable=not progress,
+        leave=False,
+        unit="tick",
+        desc=f"{scenario.n_drones} drones",
+    )
+    start = _time.perf_counter()
+    try:
+        k_sample = 0
+        for tick in range(n_ticks + 1):
+            while k_sample < t.size and sample_ticks[k_sample] == tick:
+                record(k_sample)
+                k_sample += 1
+            if tick == n_ticks:
+                break
+            swarm.step()
+            if tick % ticks_per_sample == 0:
+                swarm.check()
+            if progress and tick % 100 == 99:
+                wall = _time.perf_counter() - start
+                bar.update(100)
+                bar.set_postfix_str(f"{swarm.state.t / max(wall, 1e-9):.2f} sim-s/s")
+        swarm.check()
+    except BaseException:
+        if stream is not None:
+            stream.abort()
+        raise
+    finally:
+        bar.close()
+    wall = _time.perf_counter() - start
+    attrs = dataset_attrs(scenario, "sampled", swarm.refreshes, wall)
+    attrs["gain_refreshes"] = attrs.pop("nfev")
+    attrs["nfev"] = 0
+    if stream is not None:
+        path = stream.close(attrs)
+        return xr.open_dataset(path, engine="h5netcdf")
+    return make_dataset(scenario, t, arrays, attrs)
