@@ -90,6 +90,7 @@ class SimulationSettings:
         """Sample times ``0, dt, 2 dt, ...`` up to and including the duration when it fits."""
         n = int(np.floor(self.duration / self.sample_interval + 1e-9))
         t = np.arange(n + 1) * self.sample_interval
+        t[-1] = min(t[-1], self.duration)  # 6 * 0.05 may round to just above 0.3
         if self.duration - t[-1] > 1e-9 * self.duration:
             t = np.append(t, self.duration)
         return t
