@@ -41,6 +41,7 @@ def test_gain_solver_fast_equals_reference(seed, n, phi, isotropic):
     # a subset refresh (sampled mode) agrees too
     idx = np.arange(n)[::2]
     L_sub, K_sub = fast(alpha[idx], idx)
+    np.testing.assert_allclose(L_sub, ref(alpha)[0][idx], rtol=1e-6, atol=1e-9)
     np.testing.assert_allclose(
         K_sub, ref(alpha)[1][idx], rtol=1e-6, atol=1e-8 * np.abs(K_ref).max()
     )
