@@ -91,6 +91,27 @@ def _settings_options(func: F) -> F:
             "scipy per drone on the full equation ('reference').",
         ),
         click.option(
+            "--mode",
+            type=click.Choice(["continuous", "sampled"]),
+            default=None,
+            help="Continuous-time closed loop (default) or the sampled-data (digital) "
+            "controller with zero-order hold.",
+        ),
+        click.option(
+            "--rate",
+            "rate_hz",
+            type=float,
+            default=None,
+            help="Controller rate in Hz of the sampled mode [default: 100].",
+        ),
+        click.option(
+            "--gain-tolerance",
+            type=float,
+            default=None,
+            help="Sampled mode: recompute a drone's gains when its alpha moved more than this "
+            "(relative) [default: 1e-6; 0 = on every tick].",
+        ),
+        click.option(
             "--out",
             "out",
             type=click.Path(file_okay=False, path_type=Path),
@@ -106,7 +127,17 @@ def _settings_options(func: F) -> F:
 
 
 def _overrides(**kw: Any) -> dict[str, Any]:
-    keys = ("duration", "rtol", "atol", "sample_interval", "method", "riccati")
+    keys = (
+        "duration",
+        "rtol",
+        "atol",
+        "sample_interval",
+        "method",
+        "riccati",
+        "mode",
+        "rate_hz",
+        "gain_tolerance",
+    )
     return {k: kw[k] for k in keys if kw.get(k) is not None}
 
 

@@ -18,7 +18,7 @@ class Summary:
     settling_time: float  # first t after which max_i |e_i| stays below the band (nan: never)
     swing_max: float  # largest swing of an error component past zero after its first crossing
     swing_mean: float  # that swing averaged over all drones and axes
-    nfev: int
+    work: int  # continuous: right-hand-side evaluations; sampled: drone gain refreshes
     wall_time: float
 
     def as_dict(self) -> dict[str, float | int | str]:
@@ -66,7 +66,7 @@ def summarize(ds: xr.Dataset, band: float = 0.1) -> Summary:
         settling_time=settling_time(ds, band),
         swing_max=float(sw.max(initial=0.0)),
         swing_mean=float(sw.mean()),
-        nfev=int(ds.attrs.get("nfev", 0)),
+        work=int(ds.attrs.get("gain_refreshes", ds.attrs.get("nfev", 0))),
         wall_time=float(ds.attrs.get("wall_time_s", float("nan"))),
     )
 
@@ -75,13 +75,17 @@ def format_table(summaries: list[Summary], band: float = 0.1) -> str:
     """A plain-text table, one row per run."""
     head = (
         f"{'run':<22} {'peak |e| m':>11} {'final |e| m':>12} {f'settle<{band:g}m s':>14} "
-        f"{'swing max m':>11} {'swing mean m':>12} {'RHS evals':>10} {'wall s':>8}"
+        f"{'swing max m':>11} {'swing mean m':>12} {'work':>10} {'wall s':>8}"
     )
     rows = [head, "-" * len(head)]
     for s in summaries:
         settle = "never" if np.isnan(s.settling_time) else f"{s.settling_time:.2f}"
         rows.append(
             f"{s.name:<22} {s.peak_error:>11.4g} {s.final_error:>12.3e} {settle:>14} "
-            f"{s.swing_max:>11.4g} {s.swing_mean:>12.4g} {s.nfev:>10d} {s.wall_time:>8.2f}"
+            f"{s.swing_max:>11.4g} {s.swing_mean:>12.4g} {s.work:>10d} {s.wall_time:>8.2f}"
         )
+    rows.append(
+        "work: right-hand-side evaluations (continuous mode) or drone gain refreshes (sampled); "
+        "swing: largest |e| of a component after it first crosses zero"
+    )
     return "\n".join(rows)

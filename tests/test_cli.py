@@ -1,0 +1,121 @@
+"""The command line, end to end, as a user runs it."""
+
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+from formflight.io import load_dataset
+
+
+def ff(*args: str, cwd: Path | None = None) -> subprocess.CompletedProcess:
+    return subprocess.run(
+        [sys.executable, "-m", "formflight", *args],
+        capture_output=True,
+        text=True,
+        cwd=cwd,
+        timeout=300,
+    )
+
+
+@pytest.mark.parametrize("cmd", [[], ["paper"]])
+def test_help_is_complete(cmd):
+    out = ff(*cmd, "--help")
+    assert out.returncode == 0
+    assert "Usage" in out.stdout
+    if cmd == ["paper"]:
+        for opt in ("--out", "--gain-set", "--rtol", "--atol", "--duration", "--mode", "--rate"):
+            assert opt in out.stdout
+
+
+def test_paper_end_to_end_and_overwrite_protection(tmp_path):
+    out_dir = tmp_path / "res"
+    run = ff("paper", "--gain-set", "2", "--duration", "2", "--out", str(out_dir), "--no-progress")
+    assert run.returncode == 0, run.stderr
+    names = {p.name for p in out_dir.iterdir()}
+    for name in (
+        "gain-set-2.nc",
+        "errors.png",
+        "errors.pdf",
+        "paths.png",
+        "paths.pdf",
+        "summary.txt",
+    ):
+        assert name in names
+    assert "paper, gain set 2" in run.stdout and "peak |e|" in run.stdout
+    ds = load_dataset(out_dir / "gain-set-2.nc")
+    assert ds.sizes["time"] == 41 and ds.attrs["mode"] == "continuous"
+
+    # rerunning over its own files is fine
+    assert (
+        ff(
+            "paper", "--gain-set", "2", "--duration", "2", "--out", str(out_dir), "--no-progress"
+        ).returncode
+        == 0
+    )
+    # a file the user changed is never overwritten silently
+    (out_dir / "summary.txt").write_text("my notes\n")
+    again = ff(
+        "paper", "--gain-set", "2", "--duration", "2", "--out", str(out_dir), "--no-progress"
+    )
+    assert again.returncode == 2
+    assert "summary.txt" in again.stderr and "--force" in again.stderr
+    assert "Traceback" not in again.stderr
+    assert (out_dir / "summary.txt").read_text() == "my notes\n"
+    forced = ff(
+        "paper",
+        "--gain-set",
+        "2",
+        "--duration",
+        "2",
+        "--out",
+        str(out_dir),
+        "--no-progress",
+        "--force",
+    )
+    assert forced.returncode == 0
+
+
+def test_file_not_made_by_formflight_is_protected(tmp_path):
+    (tmp_path / "errors.png").write_bytes(b"someone else's figure")
+    run = ff("paper", "--gain-set", "1", "--duration", "1", "--out", str(tmp_path), "--no-progress")
+    assert run.returncode == 2
+    assert (tmp_path / "errors.png").read_bytes() == b"someone else's figure"
+    assert not (tmp_path / "gain-set-1.nc").exists()  # refused before any work
+
+
+@pytest.mark.parametrize(
+    ("args", "field"),
+    [
+        (["--rtol", "-1"], "simulation.rtol"),
+        (["--duration", "0"], "simulation.duration"),
+        (["--sample-interval", "5", "--duration", "1"], "simulation.sample_interval"),
+        (["--mode", "sampled", "--rate", "30"], "simulation.sample_interval"),
+    ],
+)
+def test_bad_options_name_the_field(tmp_path, args, field):
+    run = ff("paper", "--gain-set", "1", *args, "--out", str(tmp_path), "--no-progress")
+    assert run.returncode == 2
+    assert field in run.stderr
+    assert "Traceback" not in run.stderr
+
+
+def test_sampled_mode_from_the_cli(tmp_path):
+    run = ff(
+        "paper",
+        "--gain-set",
+        "3",
+        "--mode",
+        "sampled",
+        "--rate",
+        "40",
+        "--duration",
+        "2",
+        "--out",
+        str(tmp_path),
+        "--no-progress",
+    )
+    assert run.returncode == 0, run.stderr
+    ds = load_dataset(tmp_path / "gain-set-3.nc")
+    assert ds.attrs["mode"] == "sampled" and ds.attrs["rate_hz"] == 40.0
