@@ -109,7 +109,7 @@ def _settings_options(func: F) -> F:
             type=float,
             default=None,
             help="Sampled mode: recompute a drone's gains when its alpha moved more than this "
-            "(relative) [default: 1e-6; 0 = on every tick].",
+            "(relative) [default: 1e-4; 0 = on every tick].",
         ),
         click.option(
             "--out",

@@ -8,13 +8,13 @@ cheaper for an adaptive integrator than Laplacian products (platform notes).
 
 from __future__ import annotations
 
-from collections import deque
 from collections.abc import Iterable
 from dataclasses import dataclass
 from functools import cached_property
 
 import numpy as np
 import scipy.sparse
+import scipy.sparse.csgraph
 
 from .errors import ScenarioError
 
@@ -123,6 +123,7 @@ class Graph:
 
     @property
     def min_re_eig_H(self) -> float:
+        """Smallest real part of an eigenvalue of ``H`` (> 0 under Assumption 1)."""
         return float(np.linalg.eigvals(self.H).real.min())
 
     def in_neighbours(self, drone: int) -> list[int]:
@@ -132,16 +133,13 @@ class Graph:
     @cached_property
     def unreachable(self) -> list[int]:
         """Drones (1-based) with no directed path from node 0."""
-        A = self.adjacency
-        seen = {0}
-        todo = deque([0])
-        while todo:
-            j = todo.popleft()
-            for i in np.flatnonzero(A[:, j]):
-                if int(i) not in seen:
-                    seen.add(int(i))
-                    todo.append(int(i))
-        return [i for i in range(1, A.shape[0]) if i not in seen]
+        sends = scipy.sparse.csr_array(self.adjacency.T)  # sends[j, i] > 0: j sends to i
+        reached = scipy.sparse.csgraph.breadth_first_order(
+            sends, 0, directed=True, return_predecessors=False
+        )
+        mask = np.ones(self.adjacency.shape[0], dtype=bool)
+        mask[reached] = False
+        return [int(i) for i in np.flatnonzero(mask)]
 
     @cached_property
     def _incidence(self) -> tuple[np.ndarray, np.ndarray, scipy.sparse.csr_array]:

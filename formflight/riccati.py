@@ -242,8 +242,10 @@ class ChordCare:
         if act.size == 0:
             return out
         everything = act.size == M
-        G_all = _gram(B, R)
+        Rinv = np.linalg.inv(R)
+        G_all = B @ Rinv @ _mT(B)
         Aa, Ga, Qa = (A, G_all, Q) if everything else (A[act], G_all[act], Q[act])
+        Ba, Ra = (B, Rinv) if everything else (B[act], Rinv[act])
         X = self._X[index[act]]
         Jinv = self._Jinv[index[act]]
         AT = _mT(Aa)
@@ -253,8 +255,9 @@ class ChordCare:
         last = np.full(act.size, np.inf)
         refreshed = np.zeros(act.size, dtype=bool)
         for _ in range(self.max_iter):
-            GX = Ga @ X
-            F = AT @ X + X @ Aa - X @ GX + Qa
+            P = AT @ X  # X symmetric: X A = P^T
+            XB = X @ Ba  # X G X = (X B) R^-1 (X B)^T, B has few columns
+            F = P + _mT(P) - XB @ Ra @ _mT(XB) + Qa
             f = F.reshape(-1, n * n)[:, upper]
             size_i = np.abs(f).max(axis=1)
             xm = np.abs(X).max(axis=(1, 2))
@@ -274,15 +277,16 @@ class ChordCare:
                     out[fi] = self._restart(A[fi], B[fi], Q[fi], R[fi], index[fi])
                 if not keep.any():
                     return out
-                act, X, Jinv, f, GX = act[keep], X[keep], Jinv[keep], f[keep], GX[keep]
+                act, X, Jinv, f = act[keep], X[keep], Jinv[keep], f[keep]
                 Aa, AT, Ga, Qa = Aa[keep], AT[keep], Ga[keep], Qa[keep]
+                Ba, Ra = Ba[keep], Ra[keep]
                 a_max, g_max, q_max = a_max[keep], g_max[keep], q_max[keep]
                 size_i, last, refreshed = size_i[keep], last[keep], refreshed[keep]
             # chord steps that gain less than 1000x cost more than re-forming J once
             slow = (size_i > 1e-3 * last) & ~refreshed
             if slow.any():
                 Jinv = Jinv.copy()
-                Jinv[slow] = np.linalg.inv(lyapunov_operator(Aa[slow] - GX[slow]))
+                Jinv[slow] = np.linalg.inv(lyapunov_operator(Aa[slow] - Ga[slow] @ X[slow]))
                 self._Jinv[index[act[slow]]] = Jinv[slow]
                 refreshed |= slow
             last = size_i

@@ -45,7 +45,7 @@ class SimulationSettings:
     riccati: Literal["reference", "fast"] = "fast"
     mode: Literal["continuous", "sampled"] = "continuous"
     rate_hz: float = 100.0  # controller rate of the sampled-data mode
-    gain_tolerance: float = 1e-6  # sampled mode: refresh a drone's gains when alpha moved more
+    gain_tolerance: float = 1e-4  # sampled mode: refresh a drone's gains when alpha moved more
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "duration", _positive("simulation.duration", self.duration))

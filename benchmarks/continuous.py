@@ -1,0 +1,63 @@
+"""Continuous mode: the fast path against the reference path on the paper scenario.
+
+    python benchmarks/continuous.py [--gain-set 1 2 3] [--duration 100] [--rtol 1e-8]
+
+Both paths integrate the same ODE (both Riccati equations of every drone at every
+right-hand-side evaluation), one after the other in this process; the table gives each
+path's wall time, evaluations and time per evaluation, the speed-up, and the largest
+position difference between the two runs.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import platform
+import sys
+import time
+from pathlib import Path
+
+os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
+os.environ.setdefault("OMP_NUM_THREADS", "1")
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+import numpy as np
+
+from formflight import paper_scenario, simulate
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=(__doc__ or "").splitlines()[0])
+    ap.add_argument("--gain-set", type=int, nargs="+", default=[1, 2, 3], choices=[1, 2, 3])
+    ap.add_argument("--duration", type=float, default=100.0)
+    ap.add_argument("--rtol", type=float, default=1e-8)
+    ap.add_argument("--atol", type=float, default=1e-10)
+    args = ap.parse_args()
+    print(
+        f"machine: {platform.processor() or platform.machine()}, {os.cpu_count()} cores; "
+        f"DOP853 rtol {args.rtol:g} atol {args.atol:g}, {args.duration:g} s"
+    )
+    head = (
+        f"{'gain set':>8} {'fast s':>8} {'fast evals':>10} {'us/eval':>8} {'ref s':>8} "
+        f"{'ref evals':>9} {'us/eval':>8} {'speed-up':>9} {'max|dp| m':>10}"
+    )
+    print(head)
+    print("-" * len(head))
+    for g in args.gain_set:
+        sc = paper_scenario(g).with_settings(duration=args.duration, rtol=args.rtol, atol=args.atol)
+        t0 = time.perf_counter()
+        fast = simulate(sc)
+        t1 = time.perf_counter()
+        ref = simulate(sc.with_settings(riccati="reference"))
+        t2 = time.perf_counter()
+        nf, nr = fast.attrs["nfev"], ref.attrs["nfev"]
+        dp = float(np.abs(fast["p"].values - ref["p"].values).max())
+        print(
+            f"{g:>8} {t1 - t0:>8.2f} {nf:>10} {1e6 * (t1 - t0) / nf:>8.0f} {t2 - t1:>8.1f} "
+            f"{nr:>9} {1e6 * (t2 - t1) / nr:>8.0f} {(t2 - t1) / (t1 - t0):>8.1f}x {dp:>10.2e}",
+            flush=True,
+        )
+
+
+if __name__ == "__main__":
+    main()
