@@ -186,6 +186,7 @@ def simulate_sampled(
 
     bar = tqdm(
         total=n_ticks,
+        bar_format="{l_bar}{bar}| {n}/{total} ticks [{elapsed}<{remaining}{postfix}]",
         disable=not progress,
         leave=False,
         unit="tick",
@@ -206,7 +207,9 @@ def simulate_sampled(
             if progress and tick % 100 == 99:
                 wall = _time.perf_counter() - start
                 bar.update(100)
-                bar.set_postfix_str(f"{swarm.state.t / max(wall, 1e-9):.2f} sim-s/s")
+                bar.set_postfix_str(
+                    f"t = {swarm.state.t:.1f} s, {swarm.state.t / max(wall, 1e-9):.2f} sim-s/s"
+                )
         swarm.check()
     except BaseException:
         if stream is not None:

@@ -183,7 +183,7 @@ def simulate(
         unit="sim-s",
         disable=not progress,
         leave=False,
-        bar_format="{l_bar}{bar}| {n:.1f}/{total:.0f} s [{elapsed}<{remaining}]",
+        bar_format="{l_bar}{bar}| {n:.1f}/{total:.0f} sim-s [{elapsed}<{remaining}, {rate_fmt}]",
     )
     reached = 0.0
 
@@ -208,7 +208,6 @@ def simulate(
             atol=settings.atol,
         )
     finally:
-        bar.update(max(0.0, (settings.duration if progress else 0.0) - reached))
         bar.close()
     wall = _time.perf_counter() - start
     if sol.status != 0:
