@@ -170,5 +170,106 @@ def paper(gain_set: str, out: Path | None, force: bool, no_progress: bool, **kw:
     )
 
 
+# -- scenario files ---------------------------------------------------------------------------
+
+_FILE = click.Path(dir_okay=False, path_type=Path)
+
+
+@main.command()
+@click.argument("file", type=_FILE)
+@_settings_options
+@_friendly
+def run(file: Path, out: Path | None, force: bool, no_progress: bool, **kw: Any) -> None:
+    """Simulate the scenario FILE (.toml, .yaml or .yml).
+
+    Checks the file first: an invalid one (bad input, or a standing assumption of the paper
+    violated; see `formflight check`) is refused with exit status 2; when only a sufficient
+    condition fails a warning is printed and the run goes ahead. Writes DIR/{stem}.nc
+    (netCDF), DIR/errors.{png,pdf} (tracking errors against time), DIR/paths.{png,pdf} (3-D
+    paths) and DIR/summary.txt, and prints the summary table. DIR defaults to
+    results/{stem}; the --duration etc. options override the file's [simulation] table.
+    """
+    from .checks import check
+    from .config import load_spec
+
+    spec = load_spec(file)
+    scenario = spec.scenario()
+    report = check(spec, margins=False)
+    if report.status == 1:
+        for c in report.failures("sufficient"):
+            click.echo(f"warning: {file}: {c.name}: {c.detail}", err=True)
+        click.echo(
+            "warning: the paper's sufficient conditions do not all hold, so convergence is "
+            "not guaranteed; running anyway (see `formflight check`)",
+            err=True,
+        )
+    scenario = scenario.with_settings(**_overrides(**kw))
+    _run_and_save(
+        [scenario], [file.stem], out or Path("results") / file.stem, force, not no_progress
+    )
+
+
+@main.command("check")
+@click.argument("file", type=_FILE)
+@click.option("--json", "as_json", is_flag=True, help="Print the report as JSON.")
+@click.option(
+    "--no-margins", is_flag=True, help="Skip the robustness margins (faster for large swarms)."
+)
+@_friendly
+def check_cmd(file: Path, as_json: bool, no_margins: bool) -> None:
+    """Report every condition of the paper for FILE, with the numbers, without simulating.
+
+    Assumption 1 (a spanning tree rooted at the leader), the leader's modes (Re >= 0),
+    rank(Gamma_i^o) = 3, Lemma 1's gain bounds, the closed loop at alpha_0 with the true
+    plant for every drone, each drone's robustness margin, and the numbers sent per message.
+    Exit status: 0 when everything holds; 1 when the file is valid but a sufficient
+    condition fails (a run is still possible); 2 when the file is invalid (including a
+    violated standing assumption).
+    """
+    from .checks import check, format_report
+    from .config import load_spec
+
+    spec = load_spec(file)
+    report = check(spec, margins=not no_margins)
+    click.echo(report.to_json() if as_json else format_report(report))
+    for err in spec.violations():
+        click.echo(f"error: {err}", err=True)
+    sys.exit(report.status)
+
+
+@main.command()
+@click.argument("file", type=_FILE, default=Path("scenario.toml"), required=False)
+@click.option("--force", is_flag=True, help="Overwrite FILE if it exists.")
+@_friendly
+def init(file: Path, force: bool) -> None:
+    """Write a commented starter scenario to FILE [default: scenario.toml].
+
+    The starter is the paper's Section 5 scenario (gain set 1) with every option explained;
+    a .yaml or .yml FILE gets the YAML version, '-' prints the TOML to standard output.
+    """
+    from .config import FORMATS
+    from .starter import starter
+
+    if str(file) == "-":
+        click.echo(starter("toml"), nl=False)
+        return
+    fmt = FORMATS.get(file.suffix.lower())
+    if fmt is None:
+        raise ScenarioError("FILE", f"unknown file type {file.suffix!r}; use .toml, .yaml or .yml")
+    if file.exists() and not force:
+        raise OutputExistsError(f"{file} exists; choose another FILE or pass --force")
+    file.parent.mkdir(parents=True, exist_ok=True)
+    file.write_text(starter(fmt), encoding="utf-8")
+    click.echo(f"wrote {file}; next: formflight check {file}", err=True)
+
+
+@main.command()
+def schema() -> None:
+    """Print the JSON Schema of scenario files (docs/scenario.schema.json)."""
+    from .config import json_schema_text
+
+    click.echo(json_schema_text(), nl=False)
+
+
 if __name__ == "__main__":  # pragma: no cover
     main()

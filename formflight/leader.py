@@ -68,6 +68,17 @@ def minimal_polynomial(S: np.ndarray, tol: float = MINPOLY_TOL) -> np.ndarray:
     raise AssertionError("Cayley-Hamilton guarantees a dependency by degree q")  # pragma: no cover
 
 
+def _annihilation_residual(S: np.ndarray, a: np.ndarray) -> float:
+    """``|p(S)| / (sum_k |a_k| |S|^(phi-k))`` for ``p(s) = s^phi + a_1 s^(phi-1) + ...``."""
+    sigma = max(float(np.linalg.norm(S, 2)), 1e-300)
+    P = np.eye(S.shape[0])
+    scale = 1.0
+    for c in a:  # Horner: P <- P S + c I
+        P = P @ S + c * np.eye(S.shape[0])
+        scale = scale * sigma + abs(float(c))
+    return float(np.linalg.norm(P, 2)) / max(scale, 1e-300)
+
+
 def _as_matrix(name: str, value: object, shape: tuple[int | None, ...]) -> np.ndarray:
     try:
         arr = np.array(value, dtype=float)
@@ -87,12 +98,17 @@ class Leader:
     """Exosystem ``r0' = S0 r0``, ``p0 = W0 r0``, ``r0(0) = r0``.
 
     Shapes: ``S0`` (q, q), ``W0`` (3, q), ``r0`` (q,); positions in m, time in s.
+    ``minpoly``: the minimal-polynomial coefficients ``alpha_0`` when they are known in
+    closed form (the Remark-1 builder, :mod:`formflight.leaders`); they are checked to
+    annihilate ``S0`` and then used instead of the numerical :func:`minimal_polynomial`,
+    which loses accuracy for many widely spread modes.
     """
 
     S0: np.ndarray
     W0: np.ndarray
     r0: np.ndarray
     name: str = field(default="leader")
+    minpoly: np.ndarray | None = field(default=None)
 
     def __post_init__(self) -> None:
         S0 = _as_matrix("leader.S0", self.S0, (None, None))
@@ -113,10 +129,19 @@ class Leader:
         object.__setattr__(self, "S0", S0)
         object.__setattr__(self, "W0", W0)
         object.__setattr__(self, "r0", r0)
+        if self.minpoly is not None:
+            a = _as_matrix("leader.minpoly", self.minpoly, (None,))
+            if a.shape[0] == 0 or a.shape[0] > q or _annihilation_residual(S0, a) > 1e-8:
+                raise ScenarioError(
+                    "leader.minpoly", "is not a polynomial of degree <= q that annihilates S0"
+                )
+            object.__setattr__(self, "minpoly", a)
 
     @cached_property
     def alpha0(self) -> np.ndarray:
         """Minimal-polynomial coefficients ``(a_01..a_0phi)``, shape (phi,)."""
+        if self.minpoly is not None:
+            return self.minpoly
         a = minimal_polynomial(self.S0)
         a.setflags(write=False)
         return a

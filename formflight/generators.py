@@ -1,0 +1,181 @@
+"""Named communication graphs and formation shapes.
+
+Graphs are returned as edge lists ``(from, to, weight)`` over nodes ``0..N`` (node 0 is the
+leader; drones are 1-based, as in :class:`formflight.graph.Graph`). Generators only connect
+drones; which drones hear the leader is a separate choice (:func:`leader_edges`).
+
+Formation shapes return ``(N, 3)`` offsets in metres. The swarm's forward direction is +y
+(as in the paper's wedge), "right" is +x and "up" is +z; ``heading_deg`` turns a shape
+about the z axis (counter-clockwise seen from above).
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+
+import numpy as np
+
+from .errors import ScenarioError
+
+Edge = tuple[int, int, float]
+
+GRAPH_KINDS: tuple[str, ...] = ("chain", "ring", "star", "knn", "random")
+SHAPES: tuple[str, ...] = ("wedge", "v", "line", "ring", "grid")
+
+
+def _nodes(nodes: Sequence[int] | None, n: int) -> list[int]:
+    return list(range(1, n + 1)) if nodes is None else [int(i) for i in nodes]
+
+
+def _both_ways(edges: list[Edge]) -> list[Edge]:
+    out = list(edges)
+    have = {(a, b) for a, b, _ in edges}
+    for a, b, w in edges:
+        if (b, a) not in have:
+            out.append((b, a, w))
+            have.add((b, a))
+    return out
+
+
+def chain(nodes: Sequence[int], weight: float = 1.0, bidirectional: bool = False) -> list[Edge]:
+    """``nodes[0] -> nodes[1] -> ... -> nodes[-1]``."""
+    edges = [(int(a), int(b), weight) for a, b in zip(nodes[:-1], nodes[1:])]
+    return _both_ways(edges) if bidirectional else edges
+
+
+def ring(nodes: Sequence[int], weight: float = 1.0, bidirectional: bool = False) -> list[Edge]:
+    """A chain closed back to its first node (needs at least 3 nodes to differ from a chain)."""
+    edges = chain(nodes, weight)
+    if len(nodes) >= 3:
+        edges.append((int(nodes[-1]), int(nodes[0]), weight))
+    return _both_ways(edges) if bidirectional else edges
+
+
+def star(
+    nodes: Sequence[int], hub: int, weight: float = 1.0, bidirectional: bool = False
+) -> list[Edge]:
+    """``hub -> every other node``."""
+    edges = [(int(hub), int(i), weight) for i in nodes if int(i) != int(hub)]
+    return _both_ways(edges) if bidirectional else edges
+
+
+def knn(
+    nodes: Sequence[int],
+    points: np.ndarray,
+    k: int,
+    weight: float = 1.0,
+    bidirectional: bool = False,
+) -> list[Edge]:
+    """Each node listens to its ``k`` nearest other nodes (``points[i-1]`` is drone ``i``).
+
+    Ties in distance are broken by the lower drone number, so the result is deterministic.
+    """
+    idx = [int(i) for i in nodes]
+    P = np.asarray(points, float)[[i - 1 for i in idx]]
+    edges: list[Edge] = []
+    for a, i in enumerate(idx):
+        d = np.linalg.norm(P - P[a], axis=1)
+        order = sorted((float(d[b]), idx[b]) for b in range(len(idx)) if b != a)
+        edges.extend((j, i, weight) for _, j in order[:k])
+    return _both_ways(edges) if bidirectional else edges
+
+
+def random_graph(
+    nodes: Sequence[int],
+    p: float,
+    seed: int,
+    weight: float = 1.0,
+    tree: bool = True,
+    roots: Sequence[int] = (),
+    bidirectional: bool = False,
+) -> list[Edge]:
+    """Each ordered pair ``j -> i`` is an edge with probability ``p`` (seeded).
+
+    With ``tree`` (the default) a random spanning tree is laid first: the ``roots`` (the
+    drones that hear the leader; the first node when there are none) come first and every
+    other node, in a random order, gets a random parent among the nodes placed before it,
+    so every drone is reachable from the leader whatever ``p`` is.
+    """
+    rng = np.random.default_rng(seed)
+    idx = [int(i) for i in nodes]
+    have: set[tuple[int, int]] = set()
+    edges: list[Edge] = []
+    if tree and idx:
+        first = [i for i in idx if i in set(roots)] or [idx[0]]
+        rest = [i for i in idx if i not in set(first)]
+        placed = list(first)
+        for i in (rest[k] for k in rng.permutation(len(rest))):
+            parent = placed[int(rng.integers(len(placed)))]
+            edges.append((parent, i, weight))
+            have.add((parent, i))
+            placed.append(i)
+    for j in idx:
+        for i in idx:
+            if i != j and (j, i) not in have and rng.random() < p:
+                edges.append((j, i, weight))
+                have.add((j, i))
+    return _both_ways(edges) if bidirectional else edges
+
+
+def leader_edges(drones: Sequence[int], weight: float = 1.0) -> list[Edge]:
+    """``0 -> i`` for each drone ``i`` that hears the leader."""
+    return [(0, int(i), weight) for i in drones]
+
+
+# -- formation shapes -----------------------------------------------------------------------
+
+
+def wedge(n: int, spacing: float, drop: float = 0.0) -> np.ndarray:
+    """A V: drone 1 at the apex, then pairs (left, right) at rank 1, 2, ...
+
+    Rank ``k`` sits ``k * spacing`` behind (-y), ``k * spacing`` to the side (-x left,
+    +x right) and ``k * drop`` lower (-z): the paper's wedge is ``spacing = 5, drop = 1``.
+    """
+    out = np.zeros((n, 3))
+    for i in range(1, n):
+        k = (i + 1) // 2
+        side = -1.0 if i % 2 == 1 else 1.0
+        out[i] = (side * k * spacing, -k * spacing, -k * drop)
+    return out
+
+
+def line(n: int, spacing: float, axis: str = "x") -> np.ndarray:
+    """``n`` drones ``spacing`` apart along ``axis``, centred on the origin."""
+    out = np.zeros((n, 3))
+    out[:, "xyz".index(axis)] = (np.arange(n) - (n - 1) / 2) * spacing
+    return out
+
+
+def ring_shape(n: int, spacing: float | None = None, radius: float | None = None) -> np.ndarray:
+    """``n`` drones evenly on a horizontal circle, drone 1 straight ahead (+y).
+
+    Give the ``radius``, or the ``spacing`` between neighbours (chord length).
+    """
+    if radius is None:
+        if spacing is None:
+            raise ScenarioError("formation", "a ring needs a radius or a spacing")
+        radius = spacing / (2 * math.sin(math.pi / n)) if n > 1 else 0.0
+    ang = np.pi / 2 - 2 * np.pi * np.arange(n) / n
+    return np.stack([radius * np.cos(ang), radius * np.sin(ang), np.zeros(n)], axis=1)
+
+
+def grid(n: int, spacing: float, columns: int | None = None) -> np.ndarray:
+    """Rows of ``columns`` drones (default ``ceil(sqrt(n))``) in the horizontal plane.
+
+    Row by row from the front (+y) to the back, left (-x) to right in each row; the full
+    grid is centred on the origin.
+    """
+    cols = columns or math.ceil(math.sqrt(n))
+    rows = math.ceil(n / cols)
+    k = np.arange(n)
+    x = (k % cols - (cols - 1) / 2) * spacing
+    y = -(k // cols - (rows - 1) / 2) * spacing
+    return np.stack([x, y, np.zeros(n)], axis=1)
+
+
+def rotate_z(points: np.ndarray, heading_deg: float) -> np.ndarray:
+    """Turn points about the z axis by ``heading_deg`` (counter-clockwise from above)."""
+    a = math.radians(heading_deg)
+    R = np.array([[math.cos(a), -math.sin(a), 0.0], [math.sin(a), math.cos(a), 0.0], [0, 0, 1]])
+    return np.asarray(points, float) @ R.T
