@@ -22,6 +22,7 @@ from __future__ import annotations
 import difflib
 import json
 import math
+import re
 import tomllib
 import types
 import typing
@@ -297,7 +298,22 @@ def json_schema_text() -> str:
 
 
 class _StrictYamlLoader(yaml.SafeLoader):
-    """A safe loader that rejects duplicate keys instead of keeping the last one."""
+    """A safe loader that rejects duplicate keys instead of keeping the last one, and reads
+    ``1e-8`` as a number (YAML 1.1 wants ``1.0e-8``)."""
+
+
+_StrictYamlLoader.add_implicit_resolver(
+    "tag:yaml.org,2002:float",
+    re.compile(
+        r"""^(?:[-+]?(?:[0-9][0-9_]*)\.[0-9_]*(?:[eE][-+]?[0-9]+)?
+        |[-+]?(?:[0-9][0-9_]*)(?:[eE][-+]?[0-9]+)
+        |\.[0-9_]+(?:[eE][-+][0-9]+)?
+        |[-+]?\.(?:inf|Inf|INF)
+        |\.(?:nan|NaN|NAN))$""",
+        re.X,
+    ),
+    list("-+0123456789."),
+)
 
 
 def _construct_mapping(loader: yaml.SafeLoader, node: yaml.MappingNode) -> dict[Any, Any]:
@@ -486,12 +502,19 @@ def _message(err: Any, model: type[BaseModel]) -> tuple[str, str]:
         valid = f" (valid keys here: {', '.join(keys)})" if keys else ""
         return path, f"unknown key {key!r}{hint}{valid}"
     _, info = _walk(model, loc)
-    desc = f" ({info.description})" if info is not None and info.description else ""
+    desc = f" -- {info.description}" if info is not None and info.description else ""
     value = err.get("input")
     if kind == "missing":
         return path, f"is required but missing{desc}"
     if kind in _WANTED:
-        return path, f"must be {_WANTED[kind]}, got {_shown(value)}{desc}"
+        hint = ""
+        if kind in ("float_type", "int_type") and isinstance(value, str):
+            try:
+                float(value)
+                hint = " (write the number without quotes)"
+            except ValueError:
+                pass
+        return path, f"must be {_WANTED[kind]}, got {_shown(value)}{hint}{desc}"
     if kind == "finite_number":
         return path, f"must be a finite number, got {value!r}"
     if kind in ("greater_than", "greater_than_equal", "less_than", "less_than_equal"):
@@ -614,7 +637,8 @@ def _per_drone_matrix(ctx: _Ctx, v: Any, path: str, n: int) -> tuple[np.ndarray,
         return np.broadcast_to(_mat3(ctx, v, path), (n, 3, 3)).copy(), False
     if len(v) != n:
         raise ctx.error(
-            path, f"has {len(v)} entries; a per-drone list needs one per drone ({n}). Valid: "
+            path, f"has {len(v)} entries; a per-drone list needs one per drone "
+            f"(drones.count = {n}). Valid: "
             f"{forms}",
         )
     out = np.empty((n, 3, 3))
@@ -673,7 +697,7 @@ def _per_drone_gain(ctx: _Ctx, v: Any, path: str, n: int) -> np.ndarray:
                         f"{_shown(v)}")
     if len(v) != n:
         raise ctx.error(path, f"has {len(v)} entries; give one number for all drones or one "
-                        f"per drone ({n})")
+                        f"per drone (drones.count = {n})")
     out = np.array([_num(ctx, x, _join(path, i)) for i, x in enumerate(v)])
     bad = np.flatnonzero(out <= 0)
     if bad.size:
@@ -690,7 +714,8 @@ def _vectors(ctx: _Ctx, v: Any, path: str, n: int, allow_one: bool = True) -> np
     if allow_one and len(v) == 3 and all(_is_number(x) for x in v):
         return np.broadcast_to(_vec3(ctx, v, path), (n, 3)).copy()
     if len(v) != n:
-        raise ctx.error(path, f"has {len(v)} entries; needs one [x, y, z] per drone ({n}){one}")
+        raise ctx.error(path, f"has {len(v)} entries; needs one [x, y, z] per drone "
+                        f"(drones.count = {n}){one}")
     return np.stack([_vec3(ctx, x, _join(path, i)) for i, x in enumerate(v)])
 
 
@@ -827,8 +852,8 @@ def _edge(ctx: _Ctx, e: Any, path: str, n: int) -> tuple[int, int, float]:
     nodes = []
     for j, x in enumerate(e[:2]):
         if not isinstance(x, int) or isinstance(x, bool):
-            raise ctx.error(path, f"{('from', 'to')[j]} must be a node number (an integer "
-                            f"0..{n}; 0 is the leader), got {_shown(x)}")
+            raise ctx.error(path, f"entry {j} ({('from', 'to')[j]}) must be a node number "
+                            f"(an integer 0..{n}; 0 is the leader), got {_shown(x)}")
         if not 0 <= x <= n:
             raise ctx.error(path, f"node {x} is out of range 0..{n} (0 is the leader, drones "
                             f"1..{n})")
@@ -912,6 +937,10 @@ def _graph(ctx: _Ctx, m: GraphModel, n: int, points: np.ndarray) -> tuple[np.nda
         g = m.generator
         specs: list[tuple[Any, str]]
         if isinstance(g, str):
+            kinds = list(typing.get_args(GeneratorKind))
+            if g not in kinds:
+                raise ctx.error("graph.generator", f"unknown generator {g!r}{suggest(g, kinds)} "
+                                f"(valid: {', '.join(kinds)})")
             specs = [({"kind": g}, "graph.generator")]
         elif isinstance(g, dict):
             specs = [(g, "graph.generator")]
