@@ -14,6 +14,8 @@ Every solver returns the stabilising solution ``X`` of
 
 from __future__ import annotations
 
+from functools import lru_cache
+
 import numpy as np
 import scipy.linalg
 
@@ -99,17 +101,226 @@ def solve_care_hamiltonian(
     return X
 
 
-def lyapunov_kron(Ac: np.ndarray, C: np.ndarray) -> np.ndarray:
-    """Solve ``Ac^T X + X Ac + C = 0`` for stacks, via the Kronecker form (small ``n`` only)."""
-    n = Ac.shape[-1]
-    eye = np.eye(n)
-    AT = _mT(Ac)
-    # vec_row(AT X + X Ac) = (AT kron I + I kron Ac^T) vec_row(X)
-    M = np.einsum("...ij,kl->...ikjl", AT, eye) + np.einsum("ij,...lk->...ikjl", eye, Ac)
-    M = M.reshape(*Ac.shape[:-2], n * n, n * n)
-    x = np.linalg.solve(M, -C.reshape(*C.shape[:-2], n * n, 1))
-    X = x.reshape(*C.shape[:-2], n, n)
+@lru_cache(maxsize=32)
+def _sym_maps(n: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The symmetric Lyapunov operator as a constant linear map of ``Ac``.
+
+    Returns ``(T, upper, lower)``: for the n(n+1)/2 upper-triangle unknowns ``x`` of a
+    symmetric ``X`` (at ``vec(X)[upper]``, mirrored at ``vec(X)[lower]``), the equations
+    ``(Ac^T X + X Ac)[i, j], i <= j`` read ``M x`` with ``M = (vec(Ac) @ T)`` reshaped.
+    """
+    iu, ju = np.triu_indices(n)
+    upper, lower = iu * n + ju, ju * n + iu
+    ns = iu.size
+    # Ac = E_pq (unit matrix): the operator maps X_c (symmetric unit pair c) to
+    # E_pq^T X_c + X_c E_pq; evaluate for all p, q, c at once.
+    E = np.eye(n * n).reshape(n * n, n, n)
+    Xc = np.zeros((ns, n, n))
+    Xc[np.arange(ns), iu, ju] = 1.0
+    Xc[np.arange(ns), ju, iu] = 1.0
+    out = np.swapaxes(E, -1, -2)[:, None] @ Xc[None] + Xc[None] @ E[:, None]  # (n^2, ns, n, n)
+    T = np.swapaxes(out[:, :, iu, ju], 1, 2)  # (n^2, ns rows, ns cols)
+    return T.reshape(n * n, ns * ns), upper, lower
+
+
+#: Largest n solved in Kronecker form; larger ones go to scipy's Bartels-Stewart solver.
+SMALL_N = 10
+
+
+def _lyapunov_per_matrix(Ac: np.ndarray, C: np.ndarray) -> np.ndarray:
+    X = np.empty(np.broadcast_shapes(Ac.shape, C.shape))
+    Ab, Cb = np.broadcast_to(Ac, X.shape), np.broadcast_to(C, X.shape)
+    for idx in np.ndindex(*X.shape[:-2]):
+        X[idx] = scipy.linalg.solve_continuous_lyapunov(Ab[idx].T, -Cb[idx])
     return 0.5 * (X + _mT(X))
+
+
+def lyapunov_kron(Ac: np.ndarray, C: np.ndarray) -> np.ndarray:
+    """Solve ``Ac^T X + X Ac + C = 0`` for symmetric ``C`` (stacks), via the Kronecker form.
+
+    Only the n(n+1)/2 unknowns of the symmetric solution are solved for (a dense system
+    about 5x cheaper than the full n^2 one); meant for small ``n``.
+    """
+    n = Ac.shape[-1]
+    batch = Ac.shape[:-2]
+    if n > SMALL_N:
+        return _lyapunov_per_matrix(Ac, C)
+    T, upper, lower = _sym_maps(n)
+    ns = upper.size
+    M = (Ac.reshape(-1, n * n) @ T).reshape(*batch, ns, ns)
+    rhs = -C.reshape(*C.shape[:-2], n * n)[..., upper]
+    x = np.linalg.solve(M, rhs[..., None])[..., 0]
+    X = np.empty((*x.shape[:-1], n * n))
+    X[..., upper] = x
+    X[..., lower] = x
+    return X.reshape(*x.shape[:-1], n, n)
+
+
+def lyapunov_operator(Ac: np.ndarray) -> np.ndarray:
+    """Matrix ``M`` (..., ns, ns) of ``X -> Ac^T X + X Ac`` on symmetric ``X`` (n <= SMALL_N).
+
+    Unknowns and equations are the upper triangle (``_sym_maps``), ``ns = n(n+1)/2``.
+    """
+    n = Ac.shape[-1]
+    T, upper, _ = _sym_maps(n)
+    return (Ac.reshape(-1, n * n) @ T).reshape(*Ac.shape[:-2], upper.size, upper.size)
+
+
+class ChordCare:
+    """Stabilising CARE solutions for a stack of systems that drift slowly between calls.
+
+    Each call iterates ``X <- X - J^-1 F(X)`` from the previous call's solution, with
+    ``F`` the Riccati residual and ``J^-1`` the inverse Fréchet derivative (the Lyapunov
+    operator of ``A - G X``) kept from an earlier call: a chord method, linearly
+    convergent at a rate proportional to how far the systems drifted since ``J`` was
+    formed. A system's ``J`` is re-formed (a true Newton step) when a step gains less
+    than 1000x; systems whose iteration fails go to the batched Hamiltonian solver, with
+    the residual checked. Every returned solution has relative residual below ``tol``:
+    the stopping test is the residual itself. Only for small ``n`` (``SMALL_N``).
+
+    The stack is ``(M, n, n)``; ``index`` (M,) says which systems of a cache of ``size``
+    these are (default: all of them), so a caller can refresh a subset.
+    """
+
+    def __init__(self, what: str, tol: float = 1e-13, max_iter: int = 12) -> None:
+        self.what = what
+        self.tol = tol
+        self.max_iter = max_iter
+        self._X: np.ndarray | None = None
+        self._Jinv: np.ndarray | None = None
+        self._valid: np.ndarray | None = None
+
+    def _restart(
+        self, A: np.ndarray, B: np.ndarray, Q: np.ndarray, R: np.ndarray, index: np.ndarray
+    ) -> np.ndarray:
+        X = solve_care_hamiltonian(A, B, Q, R)
+        try:
+            check_solution(A, B, Q, R, X, self.what)
+        except RiccatiError as exc:
+            raise RiccatiError(str(exc), (int(index[exc.index[0]]),)) from None
+        assert self._X is not None and self._Jinv is not None and self._valid is not None
+        self._X[index] = X
+        self._Jinv[index] = np.linalg.inv(lyapunov_operator(A - _gram(B, R) @ X))
+        self._valid[index] = True
+        return X
+
+    def __call__(
+        self,
+        A: np.ndarray,
+        B: np.ndarray,
+        Q: np.ndarray,
+        R: np.ndarray,
+        index: np.ndarray | None = None,
+        size: int | None = None,
+    ) -> np.ndarray:
+        M, n = A.shape[0], A.shape[-1]
+        if n > SMALL_N:  # the Kronecker-form Lyapunov operator would be too large
+            X = solve_care_hamiltonian(A, B, Q, R)
+            try:
+                check_solution(A, B, Q, R, X, self.what)
+            except RiccatiError as exc:
+                at = exc.index[0] if index is None else int(index[exc.index[0]])
+                raise RiccatiError(str(exc), (at,)) from None
+            return X
+        B = np.broadcast_to(B, (M, *B.shape[-2:]))
+        Q = np.broadcast_to(Q, (M, n, n))
+        R = np.broadcast_to(R, (M, *R.shape[-2:]))
+        if index is None:
+            index, size = np.arange(M), M
+        total = int(size if size is not None else index.max() + 1)
+        _, upper, lower = _sym_maps(n)
+        if self._X is None or self._X.shape[0] != total:
+            self._X = np.zeros((total, n, n))
+            self._Jinv = np.zeros((total, upper.size, upper.size))
+            self._valid = np.zeros(total, dtype=bool)
+        assert self._Jinv is not None and self._valid is not None
+        out = np.empty((M, n, n))
+        cold = ~self._valid[index]
+        if cold.any():
+            out[cold] = self._restart(A[cold], B[cold], Q[cold], R[cold], index[cold])
+        act = np.flatnonzero(~cold)  # positions (in this call) still iterating
+        if act.size == 0:
+            return out
+        everything = act.size == M
+        G_all = _gram(B, R)
+        Aa, Ga, Qa = (A, G_all, Q) if everything else (A[act], G_all[act], Q[act])
+        X = self._X[index[act]]
+        Jinv = self._Jinv[index[act]]
+        AT = _mT(Aa)
+        a_max = np.abs(Aa).max(axis=(1, 2))
+        g_max = np.abs(Ga).max(axis=(1, 2))
+        q_max = np.abs(Qa).max(axis=(1, 2))
+        last = np.full(act.size, np.inf)
+        refreshed = np.zeros(act.size, dtype=bool)
+        for _ in range(self.max_iter):
+            GX = Ga @ X
+            F = AT @ X + X @ Aa - X @ GX + Qa
+            f = F.reshape(-1, n * n)[:, upper]
+            size_i = np.abs(f).max(axis=1)
+            xm = np.abs(X).max(axis=(1, 2))
+            done = size_i <= self.tol * (q_max + 2 * a_max * xm + g_max * xm**2)
+            if done.all():
+                out[act] = X
+                self._X[index[act]] = X
+                return out
+            keep = ~done & np.isfinite(size_i)
+            if not keep.all():  # some finished or failed: shrink the active set
+                if done.any():
+                    out[act[done]] = X[done]
+                    self._X[index[act[done]]] = X[done]
+                failed = ~done & ~keep
+                if failed.any():
+                    fi = act[failed]
+                    out[fi] = self._restart(A[fi], B[fi], Q[fi], R[fi], index[fi])
+                if not keep.any():
+                    return out
+                act, X, Jinv, f, GX = act[keep], X[keep], Jinv[keep], f[keep], GX[keep]
+                Aa, AT, Ga, Qa = Aa[keep], AT[keep], Ga[keep], Qa[keep]
+                a_max, g_max, q_max = a_max[keep], g_max[keep], q_max[keep]
+                size_i, last, refreshed = size_i[keep], last[keep], refreshed[keep]
+            # chord steps that gain less than 1000x cost more than re-forming J once
+            slow = (size_i > 1e-3 * last) & ~refreshed
+            if slow.any():
+                Jinv = Jinv.copy()
+                Jinv[slow] = np.linalg.inv(lyapunov_operator(Aa[slow] - GX[slow]))
+                self._Jinv[index[act[slow]]] = Jinv[slow]
+                refreshed |= slow
+            last = size_i
+            dx = (Jinv @ f[..., None])[..., 0]
+            Xf = X.reshape(-1, n * n).copy()
+            Xf[:, upper] -= dx
+            Xf[:, lower] = Xf[:, upper]
+            X = Xf.reshape(-1, n, n)
+        out[act] = self._restart(A[act], B[act], Q[act], R[act], index[act])
+        return out
+
+
+def newton_until_converged(
+    A: np.ndarray,
+    G: np.ndarray,
+    Q: np.ndarray,
+    X0: np.ndarray,
+    tol: float = 1e-8,
+    max_iter: int = 4,
+) -> tuple[np.ndarray, bool]:
+    """Newton-Kleinman from a warm start ``X0`` until the step is below ``tol`` (relative).
+
+    Convergence is quadratic, so the iterate after a step of relative size ``tol`` is
+    accurate to about ``tol**2``.
+    ``G = B R^-1 B^T``. Returns ``(X, converged)``. A Newton step is ``X+ - X =
+    Lyap^-1(residual(X))``, so a tiny step certifies a tiny residual; the caller falls
+    back to :func:`solve_care_hamiltonian` when it does not converge.
+    """
+    X = X0
+    for _ in range(max_iter):
+        X_new = lyapunov_kron(A - G @ X, Q + X @ G @ X)
+        step = np.abs(X_new - X).max()
+        X = X_new
+        if not np.isfinite(step):
+            return X, False
+        if step <= tol * np.abs(X).max():
+            return X, True
+    return X, False
 
 
 def newton_care(
