@@ -75,6 +75,13 @@ class SimulationModel(_Model):
     riccati: Literal["fast", "reference"] = Field(
         "fast", description="Riccati path: 'fast' (batched, structured) or 'reference' (scipy)"
     )
+    mode: Literal["continuous", "sampled"] = Field(
+        "continuous", description="continuous closed loop, or sampled-data controllers"
+    )
+    rate_hz: float = Field(100.0, gt=0, description="sampled mode: controller rate in Hz (> 0)")
+    gain_tolerance: float = Field(
+        1e-6, ge=0, description="sampled mode: refresh a drone's gains when alpha moved more"
+    )
 
 
 class PolynomialModel(_Model):
@@ -1097,8 +1104,11 @@ def parse_document(doc: dict[str, Any], source: str | None = None,
     m = validate_model(ScenarioFile, doc, "", source)
     s = m.simulation
     try:
-        settings = SimulationSettings(s.duration, s.sample_interval, s.rtol, s.atol, s.method,
-                                      s.riccati)
+        settings = SimulationSettings(
+            duration=s.duration, sample_interval=s.sample_interval, rtol=s.rtol, atol=s.atol,
+            method=s.method, riccati=s.riccati, mode=s.mode, rate_hz=s.rate_hz,
+            gain_tolerance=s.gain_tolerance,
+        )
     except ScenarioError as exc:
         raise ctx.error(exc.field, exc.message) from None
     n = m.drones.count
