@@ -1101,6 +1101,9 @@ def parse_document(doc: dict[str, Any], source: str | None = None,
                    default_name: str = "scenario") -> ScenarioSpec:
     """Step 2: the schema and every check of form (module docstring)."""
     ctx = _Ctx(source)
+    if not isinstance(doc, dict):
+        raise ctx.error("file", "must hold a table of sections (simulation, leader, graph, ...)")
+    _reject_nulls_and_odd_keys(doc, "", source)
     m = validate_model(ScenarioFile, doc, "", source)
     s = m.simulation
     try:

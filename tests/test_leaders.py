@@ -116,7 +116,7 @@ def test_closed_form_minimal_polynomial_where_the_numerical_one_fails():
 
 def test_explicit_leader_rejects_a_wrong_minpoly():
     p = paper_leader()
-    with pytest.raises(ScenarioError, match="leader.minpoly"):
+    with pytest.raises(ScenarioError, match=r"leader\.minpoly"):
         Leader(p.S0, p.W0, p.r0, minpoly=np.array([0.0, 0.0, 0.0]))
 
 
