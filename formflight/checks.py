@@ -325,7 +325,7 @@ def check(spec: ScenarioSpec, margins: bool = True) -> CheckReport:
                 if margins:
                     margin = robustness_margin(K, alpha0, spec.E_nom[i], spec.Gamma_nom[i],
                                                spec.dE[i], spec.dGamma[i])
-            except FormflightError:
+            except (FormflightError, np.linalg.LinAlgError, ArithmeticError, ValueError):
                 unevaluated.append(i + 1)
         else:
             unevaluated.append(i + 1)

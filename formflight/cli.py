@@ -204,9 +204,14 @@ def run(file: Path, out: Path | None, force: bool, no_progress: bool, **kw: Any)
             err=True,
         )
     scenario = scenario.with_settings(**_overrides(**kw))
-    _run_and_save(
-        [scenario], [file.stem], out or Path("results") / file.stem, force, not no_progress
-    )
+    import numpy as np
+
+    try:
+        _run_and_save(
+            [scenario], [file.stem], out or Path("results") / file.stem, force, not no_progress
+        )
+    except (np.linalg.LinAlgError, ArithmeticError) as exc:  # extreme but valid numbers
+        raise SimulationError(f"numerical failure ({type(exc).__name__}: {exc})") from None
 
 
 @main.command("check")

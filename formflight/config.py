@@ -49,6 +49,12 @@ from .scenario import INTEGRATORS, Gains, Scenario, SimulationSettings
 # ---------------------------------------------------------------------------------------
 
 _CONFIG = ConfigDict(strict=True, extra="forbid", allow_inf_nan=False)
+#: Limits that keep a file from asking for more than the scheme can sensibly compute.
+MAX_DRONES = 2000
+MAX_DEGREE = 12
+MAX_SINUSOIDS = 16
+MAX_OMEGA = 1e4
+MAX_ABS = 1e12
 
 Number = float
 Vec3 = tuple[float, float, float]
@@ -88,16 +94,24 @@ class PolynomialModel(_Model):
     """``p0_a(t) = c_0 + c_1 t + ... + c_d t^d`` per axis; an axis left out is zero."""
 
     x: list[float] = Field(
-        default_factory=list, description="coefficients c_0, c_1, ... of the x path (m, m/s, ...)"
+        default_factory=list, max_length=MAX_DEGREE + 1,
+        description="coefficients c_0, c_1, ... of the x path (m, m/s, ...)",
     )
-    y: list[float] = Field(default_factory=list, description="coefficients of the y path")
-    z: list[float] = Field(default_factory=list, description="coefficients of the z path")
+    y: list[float] = Field(
+        default_factory=list, max_length=MAX_DEGREE + 1, description="coefficients of the y path"
+    )
+    z: list[float] = Field(
+        default_factory=list, max_length=MAX_DEGREE + 1, description="coefficients of the z path"
+    )
 
 
 class SinusoidModel(_Model):
     """``amplitude * sin(omega t + phase)``, on one ``axis`` or on all three."""
 
-    omega: float = Field(description="angular frequency in rad/s (a number; 0 is a constant)")
+    omega: float = Field(
+        ge=-MAX_OMEGA, le=MAX_OMEGA,
+        description=f"angular frequency in rad/s (|omega| <= {MAX_OMEGA:g}; 0 is a constant)",
+    )
     amplitude: SkipValidation[float | Vec3] = Field(
         description="in m: a number with 'axis', else 3 numbers (x, y, z)"
     )
@@ -113,7 +127,9 @@ class LeaderModel(_Model):
     """The virtual leader: a Remark-1 path (polynomial and/or sinusoids) or S0, W0, r0."""
 
     polynomial: PolynomialModel | None = Field(None, description="polynomial part of p0(t)")
-    sinusoids: list[SinusoidModel] | None = Field(None, description="sinusoids added to p0(t)")
+    sinusoids: list[SinusoidModel] | None = Field(
+        None, max_length=MAX_SINUSOIDS, description="sinusoids added to p0(t)"
+    )
     S0: SkipValidation[list[list[float]]] | None = Field(
         None, description="explicit exosystem matrix (q x q), with W0 and r0"
     )
@@ -219,7 +235,7 @@ class DronesModel(_Model):
     ``E = E_nom + dE`` and ``Gamma = Gamma_nom + dGamma``; the controller knows only the nominal.
     """
 
-    count: int = Field(ge=1, description="number of drones N (>= 1)")
+    count: int = Field(ge=1, le=MAX_DRONES, description=f"number of drones N (1..{MAX_DRONES})")
     E_nom: SkipValidation[PerDroneMatrix] = Field(description="nominal damping E_i^o (1/s)")
     Gamma_nom: SkipValidation[PerDroneMatrix] = Field(
         description="nominal input gain Gamma_i^o (rank 3)"
@@ -406,6 +422,12 @@ def _reject_nulls_and_odd_keys(obj: Any, path: str, source: str | None) -> None:
     elif isinstance(obj, list):
         for i, v in enumerate(obj):
             _reject_nulls_and_odd_keys(v, _join(path, i), source)
+    elif isinstance(obj, int | float) and not isinstance(obj, bool):
+        if math.isfinite(obj) and abs(obj) > MAX_ABS:
+            raise ScenarioError(
+                path or "file", f"{obj:g} is too large: every number must be within "
+                f"+/-{MAX_ABS:g}", source
+            )
 
 
 # ---------------------------------------------------------------------------------------
@@ -529,6 +551,9 @@ def _message(err: Any, model: type[BaseModel]) -> tuple[str, str]:
               "less_than_equal": "<="}[kind]
         bound = next(iter(err.get("ctx", {}).values()), "?")
         return path, f"must be {op} {bound}, got {_shown(value)}"
+    if kind == "too_long":
+        most = err.get("ctx", {}).get("max_length", "?")
+        return path, f"has too many entries (at most {most}){desc}"
     if kind == "literal_error":
         expected = str(err.get("ctx", {}).get("expected", ""))
         choices = [c.strip().strip("'") for c in expected.replace(" or ", ", ").split(",")]
@@ -829,7 +854,15 @@ def _leader(ctx: _Ctx, m: LeaderModel) -> tuple[LeaderSpec | None, np.ndarray, n
                                  (phase3[0], phase3[1], phase3[2])))
     spec = LeaderSpec((tuple(poly.x), tuple(poly.y), tuple(poly.z)), tuple(sins),
                       m.name or "leader")
-    S0, W0, r0, alpha = spec.realisation()
+    with np.errstate(all="ignore"):
+        try:
+            S0, W0, r0, alpha = spec.realisation()
+        except (OverflowError, ValueError, FloatingPointError) as exc:
+            raise ctx.error("leader", f"cannot be built: numbers too large ({exc})") from None
+    for name, arr in (("leader.sinusoids", S0), ("leader", W0)):
+        if not np.all(np.isfinite(arr)):
+            raise ctx.error(name, "gives non-finite exosystem matrices: a coefficient or "
+                            "amplitude is too large")
     return spec, S0, W0, r0, closed_form_if_needed(S0, alpha), spec.name
 
 
