@@ -409,11 +409,11 @@ def format_report(report: CheckReport, max_rows: int = 60) -> str:
                 lines.append(f"         {c.detail}")
     lines += [
         "",
-        "Per drone (closed loop at alpha_0; margin: largest scaling s of (dE_i, dGamma_i) "
-        f"keeping it Hurwitz for all 0 <= t <= s; the true plant is s = 1; capped at "
-        f"{MARGIN_CAP:g})",
+        "Per drone: max Re eig of the closed loop at alpha_0 with the nominal and the true",
+        "plant; margin = the largest s such that it stays Hurwitz with t*dE_i, t*dGamma_i for",
+        f"every 0 <= t <= s (the true plant is s = 1; capped at {MARGIN_CAP:g})",
     ]
-    head = (f"  {'drone':>5} {'hears':<14} {'a_i0':>5} {'rank':>4} {'mu_alpha':>9} "
+    head = (f"  {'drone':>5} {'hears (drones)':<14} {'a_i0':>5} {'rank':>4} {'mu_alpha':>9} "
             f"{'mu_zeta':>8} {'kappa':>6} {'maxRe nom':>10} {'maxRe true':>10} {'margin':>8}")
     lines += [head, "  " + "-" * (len(head) - 2)]
     shown = report.drones if len(report.drones) <= max_rows else (
@@ -435,8 +435,8 @@ def format_report(report: CheckReport, max_rows: int = 60) -> str:
     if report.numbers_per_message is not None:
         lines.append(
             f"  each drone sends phi + 3 = {report.numbers_per_message} numbers (alpha_i and "
-            f"phat_i); a full-information adaptive observer would send q^2 + 3q + q = "
-            f"{report.full_information_numbers} (estimates of S0, W0 and the leader state)"
+            f"phat_i);\n  a full-information adaptive observer would send q^2 + 3q + q = "
+            f"{report.full_information_numbers}\n  (estimates of S0, W0 and the leader state)"
         )
     else:
         lines.append("  not evaluated (the leader is invalid)")
