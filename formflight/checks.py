@@ -182,8 +182,7 @@ def _poly_text(alpha: np.ndarray) -> str:
 def _modes_text(eig: np.ndarray) -> str:
     groups: list[tuple[complex, int]] = []
     for z in sorted(eig, key=lambda z: (round(z.real, 9), round(z.imag, 9))):
-        zr = complex(0.0 if abs(z.real) < 1e-12 else z.real, 0.0 if abs(z.imag) < 1e-12
-                     else z.imag)
+        zr = complex(0.0 if abs(z.real) < 1e-12 else z.real, 0.0 if abs(z.imag) < 1e-12 else z.imag)
         if groups and abs(groups[-1][0] - zr) < 1e-9 * max(1.0, abs(zr)):
             groups[-1] = (groups[-1][0], groups[-1][1] + 1)
         else:
@@ -223,17 +222,28 @@ def check(spec: ScenarioSpec, margins: bool = True) -> CheckReport:
     H = np.diag(Ad.sum(axis=1)) - Ad + np.diag(A[1:, 0])
     min_re_H = float(np.linalg.eigvals(H).real.min())
     if unreachable:
-        conditions.append(Condition(
-            "standing", "Assumption 1: spanning tree rooted at the leader", False,
-            f"{_drones_text(unreachable, n)} "
-            f"cannot be reached from node 0 (min Re eig(H) = {min_re_H:.4g})", unreachable))
+        conditions.append(
+            Condition(
+                "standing",
+                "Assumption 1: spanning tree rooted at the leader",
+                False,
+                f"{_drones_text(unreachable, n)} "
+                f"cannot be reached from node 0 (min Re eig(H) = {min_re_H:.4g})",
+                unreachable,
+            )
+        )
     else:
         hearing = [int(i) + 1 for i in np.flatnonzero(A[1:, 0])]
-        conditions.append(Condition(
-            "standing", "Assumption 1: spanning tree rooted at the leader", True,
-            f"all {n} drones reachable from node 0 (leader heard by "
-            f"{_drones_text(hearing, n)}); "
-            f"min Re eig(H) = {min_re_H:.4g}"))
+        conditions.append(
+            Condition(
+                "standing",
+                "Assumption 1: spanning tree rooted at the leader",
+                True,
+                f"all {n} drones reachable from node 0 (leader heard by "
+                f"{_drones_text(hearing, n)}); "
+                f"min Re eig(H) = {min_re_H:.4g}",
+            )
+        )
 
     # -- the leader -------------------------------------------------------------------------
     eig_S0 = np.linalg.eigvals(spec.S0)
@@ -242,10 +252,15 @@ def check(spec: ScenarioSpec, margins: bool = True) -> CheckReport:
     if abs(max_re_S0) <= DECAY_TOL * scale:
         max_re_S0 = 0.0
     decaying = spec.decaying_modes()
-    conditions.append(Condition(
-        "standing", "leader modes: every eigenvalue of S0 has Re >= 0", not decaying.size,
-        (f"decaying modes {', '.join(f'{z:.4g}' for z in decaying)}; " if decaying.size else "")
-        + f"eig(S0) = {_modes_text(eig_S0)}"))
+    conditions.append(
+        Condition(
+            "standing",
+            "leader modes: every eigenvalue of S0 has Re >= 0",
+            not decaying.size,
+            (f"decaying modes {', '.join(f'{z:.4g}' for z in decaying)}; " if decaying.size else "")
+            + f"eig(S0) = {_modes_text(eig_S0)}",
+        )
+    )
     alpha0: np.ndarray | None
     try:
         alpha0 = spec.leader().alpha0 if not decaying.size else minimal_polynomial(spec.S0)
@@ -259,22 +274,34 @@ def check(spec: ScenarioSpec, margins: bool = True) -> CheckReport:
         note = ""
         sig = signal_degree(spec.leader()) if not decaying.size else phi
         if sig is not None and phi is not None and 0 < sig < phi:
-            note = (f"; the path itself needs only degree {sig}: a smaller S0 would send "
-                    f"{phi - sig} fewer numbers per message")
-        conditions.append(Condition(
-            "info", "leader minimal polynomial", True,
-            f"{_poly_text(alpha0)} (phi = {phi}, q = {q} states), alpha_0 = "
-            f"({', '.join(f'{a:.6g}' for a in alpha0)}){note}"))
+            note = (
+                f"; the path itself needs only degree {sig}: a smaller S0 would send "
+                f"{phi - sig} fewer numbers per message"
+            )
+        conditions.append(
+            Condition(
+                "info",
+                "leader minimal polynomial",
+                True,
+                f"{_poly_text(alpha0)} (phi = {phi}, q = {q} states), alpha_0 = "
+                f"({', '.join(f'{a:.6g}' for a in alpha0)}){note}",
+            )
+        )
 
     # -- rank(Gamma_i^o) --------------------------------------------------------------------
     sv = np.linalg.svd(spec.Gamma_nom, compute_uv=False)
     ranks = [int(np.sum(s > 1e-9 * max(s[0], 1e-300))) for s in sv]
     deficient = spec.rank_deficient()
-    conditions.append(Condition(
-        "standing", "rank(Gamma_i^o) = 3 for every drone", not deficient,
-        (f"rank < 3 for {_drones_text(deficient, n)}; " if deficient else "")
-        + f"smallest singular value {sv[:, -1].min():.4g} (drone {int(sv[:, -1].argmin()) + 1})",
-        deficient))
+    conditions.append(
+        Condition(
+            "standing",
+            "rank(Gamma_i^o) = 3 for every drone",
+            not deficient,
+            (f"rank < 3 for {_drones_text(deficient, n)}; " if deficient else "")
+            + f"smallest singular value {sv[:, -1].min():.4g} (drone {int(sv[:, -1].argmin()) + 1})",
+            deficient,
+        )
+    )
 
     # -- Lemma 1 ----------------------------------------------------------------------------
     if min_re_H > 1e-12:
@@ -282,30 +309,53 @@ def check(spec: ScenarioSpec, margins: bool = True) -> CheckReport:
         bound_z = 1.0 / min_re_H
         bad_a = [i + 1 for i in range(n) if not spec.mu_alpha[i] > bound_a]
         bad_z = [i + 1 for i in range(n) if not spec.mu_zeta[i] > bound_z]
-        conditions.append(Condition(
-            "sufficient", "Lemma 1: mu_alpha > max Re eig(S0) / min Re eig(H)", not bad_a,
-            f"min mu_alpha = {spec.mu_alpha.min():.4g} vs {max_re_S0:.4g} / {min_re_H:.4g} = "
-            f"{bound_a:.4g}" + (f"; fails for {_drones_text(bad_a, n)}"
-                                if bad_a else ""), bad_a))
-        conditions.append(Condition(
-            "sufficient", "Lemma 1: mu_zeta > 1 / min Re eig(H)", not bad_z,
-            f"min mu_zeta = {spec.mu_zeta.min():.4g} vs 1 / {min_re_H:.4g} = {bound_z:.4g}"
-            + (f"; fails for {_drones_text(bad_z, n)}" if bad_z else ""), bad_z))
+        conditions.append(
+            Condition(
+                "sufficient",
+                "Lemma 1: mu_alpha > max Re eig(S0) / min Re eig(H)",
+                not bad_a,
+                f"min mu_alpha = {spec.mu_alpha.min():.4g} vs {max_re_S0:.4g} / {min_re_H:.4g} = "
+                f"{bound_a:.4g}" + (f"; fails for {_drones_text(bad_a, n)}" if bad_a else ""),
+                bad_a,
+            )
+        )
+        conditions.append(
+            Condition(
+                "sufficient",
+                "Lemma 1: mu_zeta > 1 / min Re eig(H)",
+                not bad_z,
+                f"min mu_zeta = {spec.mu_zeta.min():.4g} vs 1 / {min_re_H:.4g} = {bound_z:.4g}"
+                + (f"; fails for {_drones_text(bad_z, n)}" if bad_z else ""),
+                bad_z,
+            )
+        )
     else:
-        for name in ("Lemma 1: mu_alpha > max Re eig(S0) / min Re eig(H)",
-                     "Lemma 1: mu_zeta > 1 / min Re eig(H)"):
-            conditions.append(Condition(
-                "sufficient", name, None,
-                f"not evaluated: min Re eig(H) = {min_re_H:.4g} (Assumption 1 fails)"))
+        for name in (
+            "Lemma 1: mu_alpha > max Re eig(S0) / min Re eig(H)",
+            "Lemma 1: mu_zeta > 1 / min Re eig(H)",
+        ):
+            conditions.append(
+                Condition(
+                    "sufficient",
+                    name,
+                    None,
+                    f"not evaluated: min Re eig(H) = {min_re_H:.4g} (Assumption 1 fails)",
+                )
+            )
 
     # -- closed loop per drone --------------------------------------------------------------
     kappa_low = [i + 1 for i in range(n) if spec.kappa[i] < 0.5]
-    conditions.append(Condition(
-        "info", "kappa_i >= 1/2 (nominal closed loop Hurwitz by the paper's Lemma 2.12)",
-        not kappa_low,
-        "holds for every drone" if not kappa_low else
-        f"kappa < 1/2 for {_drones_text(kappa_low, n)}; see the nominal column",
-        kappa_low))
+    conditions.append(
+        Condition(
+            "info",
+            "kappa_i >= 1/2 (nominal closed loop Hurwitz by the paper's Lemma 2.12)",
+            not kappa_low,
+            "holds for every drone"
+            if not kappa_low
+            else f"kappa < 1/2 for {_drones_text(kappa_low, n)}; see the nominal column",
+            kappa_low,
+        )
+    )
     E_true = spec.E_nom + spec.dE
     G_true = spec.Gamma_nom + spec.dGamma
     rows: list[DroneRow] = []
@@ -316,37 +366,63 @@ def check(spec: ScenarioSpec, margins: bool = True) -> CheckReport:
         if alpha0 is not None and (i + 1) not in deficient:
             try:
                 _, K = GainSolver(spec.E_nom[i], spec.Gamma_nom[i], spec.kappa[i], "fast")(alpha0)
-                _, max_nom = _is_hurwitz(closed_loop_matrix(K, alpha0, spec.E_nom[i],
-                                                            spec.Gamma_nom[i]))
-                ok_true, max_true = _is_hurwitz(closed_loop_matrix(K, alpha0, E_true[i],
-                                                                   G_true[i]))
+                _, max_nom = _is_hurwitz(
+                    closed_loop_matrix(K, alpha0, spec.E_nom[i], spec.Gamma_nom[i])
+                )
+                ok_true, max_true = _is_hurwitz(closed_loop_matrix(K, alpha0, E_true[i], G_true[i]))
                 if not ok_true:
                     not_hurwitz.append(i + 1)
                 if margins:
-                    margin = robustness_margin(K, alpha0, spec.E_nom[i], spec.Gamma_nom[i],
-                                               spec.dE[i], spec.dGamma[i])
+                    margin = robustness_margin(
+                        K, alpha0, spec.E_nom[i], spec.Gamma_nom[i], spec.dE[i], spec.dGamma[i]
+                    )
             except (FormflightError, np.linalg.LinAlgError, ArithmeticError, ValueError):
                 unevaluated.append(i + 1)
         else:
             unevaluated.append(i + 1)
         nbrs = [int(j) for j in np.flatnonzero(A[i + 1, 1:]) + 1]
-        rows.append(DroneRow(i + 1, nbrs, float(A[i + 1, 0]), ranks[i], float(spec.mu_alpha[i]),
-                             float(spec.mu_zeta[i]), float(spec.kappa[i]), max_nom, max_true,
-                             margin))
+        rows.append(
+            DroneRow(
+                i + 1,
+                nbrs,
+                float(A[i + 1, 0]),
+                ranks[i],
+                float(spec.mu_alpha[i]),
+                float(spec.mu_zeta[i]),
+                float(spec.kappa[i]),
+                max_nom,
+                max_true,
+                margin,
+            )
+        )
     name = "closed loop at alpha_0 Hurwitz with the true E_i, Gamma_i"
     if unevaluated:
-        conditions.append(Condition(
-            "sufficient", name, None if not not_hurwitz else False,
-            f"not evaluated for {_drones_text(unevaluated, n)}"
-            + (f"; not Hurwitz for {_drones_text(not_hurwitz, n)}"
-               if not_hurwitz else ""), not_hurwitz + unevaluated))
+        conditions.append(
+            Condition(
+                "sufficient",
+                name,
+                None if not not_hurwitz else False,
+                f"not evaluated for {_drones_text(unevaluated, n)}"
+                + (f"; not Hurwitz for {_drones_text(not_hurwitz, n)}" if not_hurwitz else ""),
+                not_hurwitz + unevaluated,
+            )
+        )
     else:
         worst = max(rows, key=lambda r: r.max_re_true or -math.inf)
-        conditions.append(Condition(
-            "sufficient", name, not not_hurwitz,
-            (f"NOT Hurwitz for {_drones_text(not_hurwitz, n)}; " if not_hurwitz
-             else f"Hurwitz for all {n} drones; ")
-            + f"largest Re eig {worst.max_re_true:.4g} (drone {worst.drone})", not_hurwitz))
+        conditions.append(
+            Condition(
+                "sufficient",
+                name,
+                not not_hurwitz,
+                (
+                    f"NOT Hurwitz for {_drones_text(not_hurwitz, n)}; "
+                    if not_hurwitz
+                    else f"Hurwitz for all {n} drones; "
+                )
+                + f"largest Re eig {worst.max_re_true:.4g} (drone {worst.drone})",
+                not_hurwitz,
+            )
+        )
 
     return CheckReport(
         name=spec.name,
@@ -389,15 +465,16 @@ def format_report(report: CheckReport, max_rows: int = 60) -> str:
     """The report as plain text."""
     where = f" ({report.source})" if report.source else ""
     lines = [
-        f"check {report.name}{where}: {report.n_drones} drones, phi = {report.phi}, "
-        f"q = {report.q}",
+        f"check {report.name}{where}: {report.n_drones} drones, phi = {report.phi}, q = {report.q}",
         "",
         "Standing assumptions (a violation makes the file invalid: exit 2)",
     ]
     for grade, title in (
         ("standing", None),
-        ("sufficient", "Sufficient conditions of the paper (a failure: exit 1; a run is "
-                       "still possible)"),
+        (
+            "sufficient",
+            "Sufficient conditions of the paper (a failure: exit 1; a run is still possible)",
+        ),
         ("info", "Notes"),
     ):
         if title:
@@ -413,11 +490,16 @@ def format_report(report: CheckReport, max_rows: int = 60) -> str:
         "plant; margin = the largest s such that it stays Hurwitz with t*dE_i, t*dGamma_i for",
         f"every 0 <= t <= s (the true plant is s = 1; capped at {MARGIN_CAP:g})",
     ]
-    head = (f"  {'drone':>5} {'hears (drones)':<14} {'a_i0':>5} {'rank':>4} {'mu_alpha':>9} "
-            f"{'mu_zeta':>8} {'kappa':>6} {'maxRe nom':>10} {'maxRe true':>10} {'margin':>8}")
+    head = (
+        f"  {'drone':>5} {'hears (drones)':<14} {'a_i0':>5} {'rank':>4} {'mu_alpha':>9} "
+        f"{'mu_zeta':>8} {'kappa':>6} {'maxRe nom':>10} {'maxRe true':>10} {'margin':>8}"
+    )
     lines += [head, "  " + "-" * (len(head) - 2)]
-    shown = report.drones if len(report.drones) <= max_rows else (
-        report.drones[: max_rows // 2] + report.drones[-max_rows // 2:])
+    shown = (
+        report.drones
+        if len(report.drones) <= max_rows
+        else (report.drones[: max_rows // 2] + report.drones[-max_rows // 2 :])
+    )
     for k, r in enumerate(shown):
         if len(report.drones) > max_rows and k == max_rows // 2:
             lines.append(f"  ... {len(report.drones) - max_rows} more drones ...")

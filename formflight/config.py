@@ -94,7 +94,8 @@ class PolynomialModel(_Model):
     """``p0_a(t) = c_0 + c_1 t + ... + c_d t^d`` per axis; an axis left out is zero."""
 
     x: list[float] = Field(
-        default_factory=list, max_length=MAX_DEGREE + 1,
+        default_factory=list,
+        max_length=MAX_DEGREE + 1,
         description="coefficients c_0, c_1, ... of the x path (m, m/s, ...)",
     )
     y: list[float] = Field(
@@ -109,7 +110,8 @@ class SinusoidModel(_Model):
     """``amplitude * sin(omega t + phase)``, on one ``axis`` or on all three."""
 
     omega: float = Field(
-        ge=-MAX_OMEGA, le=MAX_OMEGA,
+        ge=-MAX_OMEGA,
+        le=MAX_OMEGA,
         description=f"angular frequency in rad/s (|omega| <= {MAX_OMEGA:g}; 0 is a constant)",
     )
     amplitude: SkipValidation[float | Vec3] = Field(
@@ -167,11 +169,12 @@ class GraphModel(_Model):
     """Who talks to whom: explicit edges and/or named generators, and who hears the leader."""
 
     edges: SkipValidation[list[tuple[int, int] | tuple[int, int, float]]] | None = Field(
-        None, description="[from, to] or [from, to, weight] (weight > 0, default 1); node 0 is "
-        "the leader, drones are 1..N"
+        None,
+        description="[from, to] or [from, to, weight] (weight > 0, default 1); node 0 is "
+        "the leader, drones are 1..N",
     )
-    generator: SkipValidation[GeneratorKind | GeneratorModel | list[GeneratorModel]] | None = (
-        Field(None, description="a generator name, a generator table, or a list of tables")
+    generator: SkipValidation[GeneratorKind | GeneratorModel | list[GeneratorModel]] | None = Field(
+        None, description="a generator name, a generator table, or a list of tables"
     )
     leader_to: SkipValidation[list[int]] | None = Field(
         None, description="drones (1..N) that hear the leader"
@@ -291,9 +294,7 @@ class _NoNull(GenerateJsonSchema):
 def _drop_null_defaults(obj: Any) -> Any:
     if isinstance(obj, dict):
         return {
-            k: _drop_null_defaults(v)
-            for k, v in obj.items()
-            if not (k == "default" and v is None)
+            k: _drop_null_defaults(v) for k, v in obj.items() if not (k == "default" and v is None)
         }
     if isinstance(obj, list):
         return [_drop_null_defaults(v) for v in obj]
@@ -415,9 +416,7 @@ def _reject_nulls_and_odd_keys(obj: Any, path: str, source: str | None) -> None:
     if isinstance(obj, dict):
         for k, v in obj.items():
             if not isinstance(k, str):
-                raise ScenarioError(
-                    _join(path, str(k)), f"keys must be names, got {k!r}", source
-                )
+                raise ScenarioError(_join(path, str(k)), f"keys must be names, got {k!r}", source)
             _reject_nulls_and_odd_keys(v, _join(path, k), source)
     elif isinstance(obj, list):
         for i, v in enumerate(obj):
@@ -425,8 +424,9 @@ def _reject_nulls_and_odd_keys(obj: Any, path: str, source: str | None) -> None:
     elif isinstance(obj, int | float) and not isinstance(obj, bool):
         if math.isfinite(obj) and abs(obj) > MAX_ABS:
             raise ScenarioError(
-                path or "file", f"{obj:g} is too large: every number must be within "
-                f"+/-{MAX_ABS:g}", source
+                path or "file",
+                f"{obj:g} is too large: every number must be within +/-{MAX_ABS:g}",
+                source,
             )
 
 
@@ -523,9 +523,11 @@ def _message(err: Any, model: type[BaseModel]) -> tuple[str, str]:
     path = _path(loc)
     if kind == "extra_forbidden":
         parent, _ = _walk(model, loc[:-1])
-        keys = list(parent.model_fields) if isinstance(parent, type) and issubclass(
-            parent, BaseModel
-        ) else []
+        keys = (
+            list(parent.model_fields)
+            if isinstance(parent, type) and issubclass(parent, BaseModel)
+            else []
+        )
         key = str(loc[-1])
         hint = suggest(key, keys)
         valid = f" (valid keys here: {', '.join(keys)})" if keys else ""
@@ -547,8 +549,12 @@ def _message(err: Any, model: type[BaseModel]) -> tuple[str, str]:
     if kind == "finite_number":
         return path, f"must be a finite number, got {value!r}"
     if kind in ("greater_than", "greater_than_equal", "less_than", "less_than_equal"):
-        op = {"greater_than": ">", "greater_than_equal": ">=", "less_than": "<",
-              "less_than_equal": "<="}[kind]
+        op = {
+            "greater_than": ">",
+            "greater_than_equal": ">=",
+            "less_than": "<",
+            "less_than_equal": "<=",
+        }[kind]
         bound = next(iter(err.get("ctx", {}).values()), "?")
         return path, f"must be {op} {bound}, got {_shown(value)}"
     if kind == "too_long":
@@ -565,9 +571,7 @@ def _message(err: Any, model: type[BaseModel]) -> tuple[str, str]:
 _M = typing.TypeVar("_M", bound=BaseModel)
 
 
-def validate_model(
-    model: type[_M], data: Any, prefix: str = "", source: str | None = None
-) -> _M:
+def validate_model(model: type[_M], data: Any, prefix: str = "", source: str | None = None) -> _M:
     """``model.model_validate(data)`` with every error as one :class:`ScenarioError`."""
     try:
         return model.model_validate(data)
@@ -576,8 +580,17 @@ def validate_model(
         msgs = []
         for e in errors:
             path, msg = _message(e, model)
-            full = path if not prefix else (f"{prefix}{path}" if path.startswith("[")
-                                            else _join(prefix, path) if path else prefix)
+            full = (
+                path
+                if not prefix
+                else (
+                    f"{prefix}{path}"
+                    if path.startswith("[")
+                    else _join(prefix, path)
+                    if path
+                    else prefix
+                )
+            )
             msgs.append((full, msg))
         first_path, first_msg = msgs[0]
         more = [f"{p}: {m}" for p, m in msgs[1:6]]
@@ -625,8 +638,9 @@ def _mat3(ctx: _Ctx, v: Any, path: str) -> np.ndarray:
     if not isinstance(v, list) or len(v) != 3:
         got = f"has {len(v)} rows" if isinstance(v, list) else f"got {_shown(v)}"
         raise ctx.error(path, f"must be a 3x3 matrix (3 rows of 3 numbers); {got}")
-    return np.stack([_vec3(ctx, row, _join(path, i), "a row of 3 numbers") for i, row in
-                     enumerate(v)])
+    return np.stack(
+        [_vec3(ctx, row, _join(path, i), "a row of 3 numbers") for i, row in enumerate(v)]
+    )
 
 
 def _matrix(ctx: _Ctx, v: Any, path: str) -> np.ndarray:
@@ -638,9 +652,7 @@ def _matrix(ctx: _Ctx, v: Any, path: str) -> np.ndarray:
         if not isinstance(row, list):
             raise ctx.error(_join(path, i), f"must be a row (a list of numbers), got {_shown(row)}")
         if len(row) != len(v[0]):
-            raise ctx.error(
-                _join(path, i), f"has {len(row)} numbers but row 0 has {len(v[0])}"
-            )
+            raise ctx.error(_join(path, i), f"has {len(row)} numbers but row 0 has {len(v[0])}")
         rows.append([_num(ctx, x, _join(_join(path, i), j)) for j, x in enumerate(row)])
     return np.array(rows, dtype=float)
 
@@ -669,7 +681,8 @@ def _per_drone_matrix(ctx: _Ctx, v: Any, path: str, n: int) -> tuple[np.ndarray,
         return np.broadcast_to(_mat3(ctx, v, path), (n, 3, 3)).copy(), False
     if len(v) != n:
         raise ctx.error(
-            path, f"has {len(v)} entries; a per-drone list needs one per drone "
+            path,
+            f"has {len(v)} entries; a per-drone list needs one per drone "
             f"(drones.count = {n}). Valid: "
             f"{forms}",
         )
@@ -725,11 +738,15 @@ def _per_drone_gain(ctx: _Ctx, v: Any, path: str, n: int) -> np.ndarray:
             raise ctx.error(path, f"must be > 0, got {x:g}")
         return np.full(n, x)
     if not isinstance(v, list):
-        raise ctx.error(path, f"must be a number > 0 or a list of {n} (one per drone), got "
-                        f"{_shown(v)}")
+        raise ctx.error(
+            path, f"must be a number > 0 or a list of {n} (one per drone), got {_shown(v)}"
+        )
     if len(v) != n:
-        raise ctx.error(path, f"has {len(v)} entries; give one number for all drones or one "
-                        f"per drone (drones.count = {n})")
+        raise ctx.error(
+            path,
+            f"has {len(v)} entries; give one number for all drones or one "
+            f"per drone (drones.count = {n})",
+        )
     out = np.array([_num(ctx, x, _join(path, i)) for i, x in enumerate(v)])
     bad = np.flatnonzero(out <= 0)
     if bad.size:
@@ -741,26 +758,28 @@ def _vectors(ctx: _Ctx, v: Any, path: str, n: int, allow_one: bool = True) -> np
     """``(n, 3)`` from a list of n vectors or (``allow_one``) one vector for all."""
     one = " or one [x, y, z] for all" if allow_one else ""
     if not isinstance(v, list):
-        raise ctx.error(path, f"must be a list of {n} [x, y, z] (one per drone){one}, got "
-                        f"{_shown(v)}")
+        raise ctx.error(
+            path, f"must be a list of {n} [x, y, z] (one per drone){one}, got {_shown(v)}"
+        )
     if allow_one and len(v) == 3 and all(_is_number(x) for x in v):
         return np.broadcast_to(_vec3(ctx, v, path), (n, 3)).copy()
     if len(v) != n:
-        raise ctx.error(path, f"has {len(v)} entries; needs one [x, y, z] per drone "
-                        f"(drones.count = {n}){one}")
+        raise ctx.error(
+            path, f"has {len(v)} entries; needs one [x, y, z] per drone (drones.count = {n}){one}"
+        )
     return np.stack([_vec3(ctx, x, _join(path, i)) for i, x in enumerate(v)])
 
 
-_SHAPE_ONLY = {"drop": ("wedge", "v"), "radius": ("ring",), "columns": ("grid",),
-               "axis": ("line",)}
+_SHAPE_ONLY = {"drop": ("wedge", "v"), "radius": ("ring",), "columns": ("grid",), "axis": ("line",)}
 
 
 def _shape_points(ctx: _Ctx, m: _ShapeParams, shape: str, path: str, n: int) -> np.ndarray:
     given = m.model_fields_set
     for key, shapes in _SHAPE_ONLY.items():
         if key in given and shape not in shapes:
-            raise ctx.error(_join(path, key), f"applies to shape {' or '.join(shapes)} only, "
-                            f"not {shape!r}")
+            raise ctx.error(
+                _join(path, key), f"applies to shape {' or '.join(shapes)} only, not {shape!r}"
+            )
     if shape in ("wedge", "v"):
         pts = gen.wedge(n, m.spacing, m.drop or 0.0)
     elif shape == "line":
@@ -774,14 +793,15 @@ def _shape_points(ctx: _Ctx, m: _ShapeParams, shape: str, path: str, n: int) -> 
         if m.seed is None:
             raise ctx.error(_join(path, "seed"), "is required when jitter > 0")
         pts = pts + np.random.default_rng(m.seed).uniform(-m.jitter, m.jitter, size=pts.shape)
-    centre = _vec3(ctx, list(m.centre) if isinstance(m.centre, tuple) else m.centre,
-                   _join(path, "centre"))
+    centre = _vec3(
+        ctx, list(m.centre) if isinstance(m.centre, tuple) else m.centre, _join(path, "centre")
+    )
     return np.asarray(pts + centre)
 
 
 def _formation(ctx: _Ctx, m: FormationModel, n: int) -> np.ndarray:
     path = "formation"
-    shape_keys = (set(m.model_fields_set) - {"offsets", "shape"})
+    shape_keys = set(m.model_fields_set) - {"offsets", "shape"}
     if m.offsets is not None and m.shape is not None:
         raise ctx.error(path, "give either 'offsets' or 'shape', not both")
     if m.offsets is not None:
@@ -790,8 +810,10 @@ def _formation(ctx: _Ctx, m: FormationModel, n: int) -> np.ndarray:
             raise ctx.error(_join(path, key), "applies to a named 'shape' only, not 'offsets'")
         return _vectors(ctx, m.offsets, _join(path, "offsets"), n, allow_one=False)
     if m.shape is None:
-        raise ctx.error(path, "needs 'offsets' (one [x, y, z] per drone) or a 'shape' "
-                        "(wedge, v, line, ring, grid)")
+        raise ctx.error(
+            path,
+            "needs 'offsets' (one [x, y, z] per drone) or a 'shape' (wedge, v, line, ring, grid)",
+        )
     return _shape_points(ctx, m, m.shape, path, n)
 
 
@@ -806,36 +828,48 @@ def _initial_positions(ctx: _Ctx, v: Any, n: int) -> np.ndarray:
 # -- leader ---------------------------------------------------------------------------------
 
 
-def _leader(ctx: _Ctx, m: LeaderModel) -> tuple[LeaderSpec | None, np.ndarray, np.ndarray,
-                                                np.ndarray, np.ndarray | None, str]:
+def _leader(
+    ctx: _Ctx, m: LeaderModel
+) -> tuple[LeaderSpec | None, np.ndarray, np.ndarray, np.ndarray, np.ndarray | None, str]:
     """``(spec or None, S0, W0, r0, minpoly or None, name)``; not yet checked for decay."""
     explicit = [k for k in ("S0", "W0", "r0") if getattr(m, k) is not None]
     remark = [k for k in ("polynomial", "sinusoids") if getattr(m, k) is not None]
     if explicit and remark:
-        raise ctx.error("leader", f"give either a path ({' and '.join(remark)}) or the "
-                        f"matrices S0, W0, r0, not both (found {', '.join(explicit)})")
+        raise ctx.error(
+            "leader",
+            f"give either a path ({' and '.join(remark)}) or the "
+            f"matrices S0, W0, r0, not both (found {', '.join(explicit)})",
+        )
     if explicit:
         for k in ("S0", "W0", "r0"):
             if getattr(m, k) is None:
-                raise ctx.error(f"leader.{k}", "is required with an explicit leader "
-                                "(S0 q x q, W0 3 x q, r0 q numbers)")
+                raise ctx.error(
+                    f"leader.{k}",
+                    "is required with an explicit leader (S0 q x q, W0 3 x q, r0 q numbers)",
+                )
         S0 = _matrix(ctx, m.S0, "leader.S0")
         q = S0.shape[0]
         if S0.shape != (q, q):
-            raise ctx.error("leader.S0", f"must be square (q x q), got {S0.shape[0]} x "
-                            f"{S0.shape[1]}")
+            raise ctx.error(
+                "leader.S0", f"must be square (q x q), got {S0.shape[0]} x {S0.shape[1]}"
+            )
         W0 = _matrix(ctx, m.W0, "leader.W0")
         if W0.shape != (3, q):
-            raise ctx.error("leader.W0", f"must be 3 x {q} (3 rows, one column per state of "
-                            f"S0), got {W0.shape[0]} x {W0.shape[1]}")
+            raise ctx.error(
+                "leader.W0",
+                f"must be 3 x {q} (3 rows, one column per state of "
+                f"S0), got {W0.shape[0]} x {W0.shape[1]}",
+            )
         r0 = _vector(ctx, m.r0, "leader.r0")
         if r0.shape != (q,):
-            raise ctx.error("leader.r0", f"must have {q} numbers (one per state of S0), got "
-                            f"{r0.shape[0]}")
+            raise ctx.error(
+                "leader.r0", f"must have {q} numbers (one per state of S0), got {r0.shape[0]}"
+            )
         return None, S0, W0, r0, None, m.name or "explicit leader"
     if not remark:
-        raise ctx.error("leader", "needs a path ('polynomial' and/or 'sinusoids') or the "
-                        "matrices S0, W0 and r0")
+        raise ctx.error(
+            "leader", "needs a path ('polynomial' and/or 'sinusoids') or the matrices S0, W0 and r0"
+        )
     poly = m.polynomial or PolynomialModel()
     sins: list[Sinusoid] = []
     for j, s in enumerate(m.sinusoids or []):
@@ -845,15 +879,21 @@ def _leader(ctx: _Ctx, m: LeaderModel) -> tuple[LeaderSpec | None, np.ndarray, n
             ph = _num(ctx, s.phase, _join(path, "phase"), "a number (with 'axis')")
             sins.append(Sinusoid.on_axis(s.axis, amp, s.omega, ph))
         else:
-            a3 = _vec3(ctx, s.amplitude, _join(path, "amplitude"),
-                       "3 numbers [x, y, z] (or give 'axis' and one number)")
-            phase3 = (np.full(3, _num(ctx, s.phase, _join(path, "phase")))
-                      if _is_number(s.phase) else
-                      _vec3(ctx, s.phase, _join(path, "phase"), "a number or 3 numbers"))
-            sins.append(Sinusoid(s.omega, (a3[0], a3[1], a3[2]),
-                                 (phase3[0], phase3[1], phase3[2])))
-    spec = LeaderSpec((tuple(poly.x), tuple(poly.y), tuple(poly.z)), tuple(sins),
-                      m.name or "leader")
+            a3 = _vec3(
+                ctx,
+                s.amplitude,
+                _join(path, "amplitude"),
+                "3 numbers [x, y, z] (or give 'axis' and one number)",
+            )
+            phase3 = (
+                np.full(3, _num(ctx, s.phase, _join(path, "phase")))
+                if _is_number(s.phase)
+                else _vec3(ctx, s.phase, _join(path, "phase"), "a number or 3 numbers")
+            )
+            sins.append(Sinusoid(s.omega, (a3[0], a3[1], a3[2]), (phase3[0], phase3[1], phase3[2])))
+    spec = LeaderSpec(
+        (tuple(poly.x), tuple(poly.y), tuple(poly.z)), tuple(sins), m.name or "leader"
+    )
     with np.errstate(all="ignore"):
         try:
             S0, W0, r0, alpha = spec.realisation()
@@ -861,8 +901,9 @@ def _leader(ctx: _Ctx, m: LeaderModel) -> tuple[LeaderSpec | None, np.ndarray, n
             raise ctx.error("leader", f"cannot be built: numbers too large ({exc})") from None
     for name, arr in (("leader.sinusoids", S0), ("leader", W0)):
         if not np.all(np.isfinite(arr)):
-            raise ctx.error(name, "gives non-finite exosystem matrices: a coefficient or "
-                            "amplitude is too large")
+            raise ctx.error(
+                name, "gives non-finite exosystem matrices: a coefficient or amplitude is too large"
+            )
     return spec, S0, W0, r0, closed_form_if_needed(S0, alpha), spec.name
 
 
@@ -871,13 +912,15 @@ def _leader(ctx: _Ctx, m: LeaderModel) -> tuple[LeaderSpec | None, np.ndarray, n
 
 def _node_list(ctx: _Ctx, v: Any, path: str, n: int, lo: int = 1) -> list[int]:
     if not isinstance(v, list) or not v:
-        raise ctx.error(path, f"must be a non-empty list of drone numbers {lo}..{n}, got "
-                        f"{_shown(v)}")
+        raise ctx.error(
+            path, f"must be a non-empty list of drone numbers {lo}..{n}, got {_shown(v)}"
+        )
     out = []
     for i, x in enumerate(v):
         if not isinstance(x, int) or isinstance(x, bool):
-            raise ctx.error(_join(path, i), f"must be a drone number (an integer {lo}..{n}), "
-                            f"got {_shown(x)}")
+            raise ctx.error(
+                _join(path, i), f"must be a drone number (an integer {lo}..{n}), got {_shown(x)}"
+            )
         if not lo <= x <= n:
             raise ctx.error(_join(path, i), f"drone {x} is out of range {lo}..{n}")
         if x in out:
@@ -892,11 +935,15 @@ def _edge(ctx: _Ctx, e: Any, path: str, n: int) -> tuple[int, int, float]:
     nodes = []
     for j, x in enumerate(e[:2]):
         if not isinstance(x, int) or isinstance(x, bool):
-            raise ctx.error(path, f"entry {j} ({('from', 'to')[j]}) must be a node number "
-                            f"(an integer 0..{n}; 0 is the leader), got {_shown(x)}")
+            raise ctx.error(
+                path,
+                f"entry {j} ({('from', 'to')[j]}) must be a node number "
+                f"(an integer 0..{n}; 0 is the leader), got {_shown(x)}",
+            )
         if not 0 <= x <= n:
-            raise ctx.error(path, f"node {x} is out of range 0..{n} (0 is the leader, drones "
-                            f"1..{n})")
+            raise ctx.error(
+                path, f"node {x} is out of range 0..{n} (0 is the leader, drones 1..{n})"
+            )
         nodes.append(int(x))
     src, dst = nodes
     w = _num(ctx, e[2], path, "a weight (a number > 0)") if len(e) == 3 else 1.0
@@ -909,19 +956,29 @@ def _edge(ctx: _Ctx, e: Any, path: str, n: int) -> tuple[int, int, float]:
     return src, dst, w
 
 
-_GEN_ONLY = {"hub": ("star",), "k": ("knn",), "p": ("random",), "seed": ("random",),
-             "tree": ("random",)}
+_GEN_ONLY = {
+    "hub": ("star",),
+    "k": ("knn",),
+    "p": ("random",),
+    "seed": ("random",),
+    "tree": ("random",),
+}
 
 
-def _generated(ctx: _Ctx, m: GeneratorModel, path: str, n: int, points: np.ndarray,
-               roots: Sequence[int]) -> list[tuple[int, int, float]]:
+def _generated(
+    ctx: _Ctx, m: GeneratorModel, path: str, n: int, points: np.ndarray, roots: Sequence[int]
+) -> list[tuple[int, int, float]]:
     given = m.model_fields_set
     for key, kinds in _GEN_ONLY.items():
         if key in given and m.kind not in kinds:
-            raise ctx.error(_join(path, key), f"applies to kind {' or '.join(kinds)} only, not "
-                            f"{m.kind!r}")
-    nodes = (_node_list(ctx, m.nodes, _join(path, "nodes"), n) if m.nodes is not None
-             else list(range(1, n + 1)))
+            raise ctx.error(
+                _join(path, key), f"applies to kind {' or '.join(kinds)} only, not {m.kind!r}"
+            )
+    nodes = (
+        _node_list(ctx, m.nodes, _join(path, "nodes"), n)
+        if m.nodes is not None
+        else list(range(1, n + 1))
+    )
     w, both = m.weight, m.bidirectional
     if m.kind == "chain":
         return gen.chain(nodes, w, both)
@@ -930,22 +987,33 @@ def _generated(ctx: _Ctx, m: GeneratorModel, path: str, n: int, points: np.ndarr
     if m.kind == "star":
         hub = nodes[0] if m.hub is None else m.hub
         if hub not in nodes:
-            raise ctx.error(_join(path, "hub"), f"drone {hub} is not among the nodes "
-                            f"{nodes if m.nodes is not None else f'1..{n}'}")
+            raise ctx.error(
+                _join(path, "hub"),
+                f"drone {hub} is not among the nodes {nodes if m.nodes is not None else f'1..{n}'}",
+            )
         return gen.star(nodes, hub, w, both)
     if m.kind == "knn":
         if m.k is None:
             raise ctx.error(_join(path, "k"), "is required for kind 'knn' (neighbours per drone)")
         if m.k > len(nodes) - 1:
-            raise ctx.error(_join(path, "k"), f"must be <= {len(nodes) - 1} (the other drones "
-                            f"of the generator), got {m.k}")
+            raise ctx.error(
+                _join(path, "k"),
+                f"must be <= {len(nodes) - 1} (the other drones of the generator), got {m.k}",
+            )
         return gen.knn(nodes, points, m.k, w, both)
     for key in ("p", "seed"):
         if key not in given:
             raise ctx.error(_join(path, key), "is required for kind 'random'")
     assert m.p is not None and m.seed is not None
-    return gen.random_graph(nodes, m.p, m.seed, w, tree=True if m.tree is None else m.tree,
-                            roots=[r for r in roots if r in nodes], bidirectional=both)
+    return gen.random_graph(
+        nodes,
+        m.p,
+        m.seed,
+        w,
+        tree=True if m.tree is None else m.tree,
+        roots=[r for r in roots if r in nodes],
+        bidirectional=both,
+    )
 
 
 def _graph(ctx: _Ctx, m: GraphModel, n: int, points: np.ndarray) -> tuple[np.ndarray, str]:
@@ -962,14 +1030,20 @@ def _graph(ctx: _Ctx, m: GraphModel, n: int, points: np.ndarray) -> tuple[np.nda
         A[dst, src] = w
 
     if m.edges is None and m.generator is None:
-        raise ctx.error("graph", "needs 'edges' ([from, to] or [from, to, weight]; node 0 is "
-                        "the leader) and/or a 'generator' (chain, ring, star, knn, random)")
-    leader_to = (_node_list(ctx, m.leader_to, "graph.leader_to", n)
-                 if m.leader_to is not None else [])
+        raise ctx.error(
+            "graph",
+            "needs 'edges' ([from, to] or [from, to, weight]; node 0 is "
+            "the leader) and/or a 'generator' (chain, ring, star, knn, random)",
+        )
+    leader_to = (
+        _node_list(ctx, m.leader_to, "graph.leader_to", n) if m.leader_to is not None else []
+    )
     if m.edges is not None:
         if not isinstance(m.edges, list):
-            raise ctx.error("graph.edges", "must be a list of [from, to] or [from, to, weight] "
-                            f"edges, got {_shown(m.edges)}")
+            raise ctx.error(
+                "graph.edges",
+                f"must be a list of [from, to] or [from, to, weight] edges, got {_shown(m.edges)}",
+            )
         for k, e in enumerate(m.edges):
             path = f"graph.edges[{k}]"
             add(*_edge(ctx, e, path, n), path)
@@ -979,23 +1053,31 @@ def _graph(ctx: _Ctx, m: GraphModel, n: int, points: np.ndarray) -> tuple[np.nda
         if isinstance(g, str):
             kinds = list(typing.get_args(GeneratorKind))
             if g not in kinds:
-                raise ctx.error("graph.generator", f"unknown generator {g!r}{suggest(g, kinds)} "
-                                f"(valid: {', '.join(kinds)})")
+                raise ctx.error(
+                    "graph.generator",
+                    f"unknown generator {g!r}{suggest(g, kinds)} (valid: {', '.join(kinds)})",
+                )
             specs = [({"kind": g}, "graph.generator")]
         elif isinstance(g, dict):
             specs = [(g, "graph.generator")]
         elif isinstance(g, list):
             specs = [(x, f"graph.generator[{i}]") for i, x in enumerate(g)]
         else:
-            raise ctx.error("graph.generator", "must be a name (chain, ring, star, knn, "
-                            f"random), a table with 'kind', or a list of tables; got {_shown(g)}")
+            raise ctx.error(
+                "graph.generator",
+                "must be a name (chain, ring, star, knn, "
+                f"random), a table with 'kind', or a list of tables; got {_shown(g)}",
+            )
         for data, path in specs:
             gm = validate_model(GeneratorModel, data, path, ctx.source)
             for src, dst, w in _generated(ctx, gm, path, n, points, leader_to):
                 add(src, dst, w, path)
         if not leader_to and not any(s == 0 for s, _ in origin):
-            raise ctx.error("graph.leader_to", "is required with a generator: list the drones "
-                            "that hear the leader, e.g. leader_to = [1]")
+            raise ctx.error(
+                "graph.leader_to",
+                "is required with a generator: list the drones "
+                "that hear the leader, e.g. leader_to = [1]",
+            )
     for i, d in enumerate(leader_to):
         add(0, d, m.leader_weight, f"graph.leader_to[{i}]")
     blame = "graph.edges" if m.generator is None and m.leader_to is None else "graph"
@@ -1060,36 +1142,43 @@ class ScenarioSpec:
         out = []
         bad = self.unreachable()
         if bad:
-            out.append(ScenarioError(
-                self.graph_field,
-                "Assumption 1 fails: no spanning tree rooted at the leader (node 0); drone"
-                f"{'s' if len(bad) > 1 else ''} {', '.join(map(str, bad))} "
-                f"receive{'' if len(bad) > 1 else 's'} no leader information. Add an edge "
-                "from the leader or from a reachable drone to each",
-                self.source,
-            ))
+            out.append(
+                ScenarioError(
+                    self.graph_field,
+                    "Assumption 1 fails: no spanning tree rooted at the leader (node 0); drone"
+                    f"{'s' if len(bad) > 1 else ''} {', '.join(map(str, bad))} "
+                    f"receive{'' if len(bad) > 1 else 's'} no leader information. Add an edge "
+                    "from the leader or from a reachable drone to each",
+                    self.source,
+                )
+            )
         dec = self.decaying_modes()
         if dec.size:
-            out.append(ScenarioError(
-                "leader.S0",
-                f"has decaying modes (eigenvalues {', '.join(f'{z:.4g}' for z in dec)} with "
-                "Re < 0); a reference signal must not decay: every eigenvalue of S0 needs "
-                "Re >= 0 (paper eq. (6))",
-                self.source,
-            ))
+            out.append(
+                ScenarioError(
+                    "leader.S0",
+                    f"has decaying modes (eigenvalues {', '.join(f'{z:.4g}' for z in dec)} with "
+                    "Re < 0); a reference signal must not decay: every eigenvalue of S0 needs "
+                    "Re >= 0 (paper eq. (6))",
+                    self.source,
+                )
+            )
         rank = self.rank_deficient()
         if rank:
             sv = np.linalg.svd(self.Gamma_nom, compute_uv=False)
-            where = (f"drones.Gamma_nom[{rank[0] - 1}]" if self.gamma_per_drone
-                     else "drones.Gamma_nom")
-            out.append(ScenarioError(
-                where,
-                f"rank(Gamma_i^o) < 3 for drone{'s' if len(rank) > 1 else ''} "
-                f"{', '.join(map(str, rank))} (singular values "
-                f"{', '.join(f'{s:.3g}' for s in sv[rank[0] - 1])}); every drone must be fully "
-                "actuated: Gamma_i^o needs rank 3",
-                self.source,
-            ))
+            where = (
+                f"drones.Gamma_nom[{rank[0] - 1}]" if self.gamma_per_drone else "drones.Gamma_nom"
+            )
+            out.append(
+                ScenarioError(
+                    where,
+                    f"rank(Gamma_i^o) < 3 for drone{'s' if len(rank) > 1 else ''} "
+                    f"{', '.join(map(str, rank))} (singular values "
+                    f"{', '.join(f'{s:.3g}' for s in sv[rank[0] - 1])}); every drone must be fully "
+                    "actuated: Gamma_i^o needs rank 3",
+                    self.source,
+                )
+            )
         return out
 
     def leader(self) -> Leader:
@@ -1130,8 +1219,9 @@ def unreachable(adjacency: np.ndarray) -> list[int]:
     return [i for i in range(1, A.shape[0]) if i not in seen]
 
 
-def parse_document(doc: dict[str, Any], source: str | None = None,
-                   default_name: str = "scenario") -> ScenarioSpec:
+def parse_document(
+    doc: dict[str, Any], source: str | None = None, default_name: str = "scenario"
+) -> ScenarioSpec:
     """Step 2: the schema and every check of form (module docstring)."""
     ctx = _Ctx(source)
     if not isinstance(doc, dict):
@@ -1141,8 +1231,14 @@ def parse_document(doc: dict[str, Any], source: str | None = None,
     s = m.simulation
     try:
         settings = SimulationSettings(
-            duration=s.duration, sample_interval=s.sample_interval, rtol=s.rtol, atol=s.atol,
-            method=s.method, riccati=s.riccati, mode=s.mode, rate_hz=s.rate_hz,
+            duration=s.duration,
+            sample_interval=s.sample_interval,
+            rtol=s.rtol,
+            atol=s.atol,
+            method=s.method,
+            riccati=s.riccati,
+            mode=s.mode,
+            rate_hz=s.rate_hz,
             gain_tolerance=s.gain_tolerance,
         )
     except ScenarioError as exc:
@@ -1152,8 +1248,7 @@ def parse_document(doc: dict[str, Any], source: str | None = None,
     formation = _formation(ctx, m.formation, n)
     adjacency, graph_field = _graph(ctx, m.graph, n, formation)
     E_nom, _ = _per_drone_matrix(ctx, m.drones.E_nom, "drones.E_nom", n)
-    Gamma_nom, gamma_per_drone = _per_drone_matrix(ctx, m.drones.Gamma_nom,
-                                                   "drones.Gamma_nom", n)
+    Gamma_nom, gamma_per_drone = _per_drone_matrix(ctx, m.drones.Gamma_nom, "drones.Gamma_nom", n)
     dE, _ = _uncertainty(ctx, m.drones.dE, "drones.dE", n)
     dGamma, _ = _uncertainty(ctx, m.drones.dGamma, "drones.dGamma", n)
     p_init = _initial_positions(ctx, m.drones.p_init, n)

@@ -112,6 +112,8 @@ def _sym_maps(n: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     iu, ju = np.triu_indices(n)
     upper, lower = iu * n + ju, ju * n + iu
     ns = iu.size
+    if n > SMALL_N:  # the template would be too large; lyapunov_operator assembles instead
+        return np.zeros((0, 0)), upper, lower
     # Ac = E_pq (unit matrix): the operator maps X_c (symmetric unit pair c) to
     # E_pq^T X_c + X_c E_pq; evaluate for all p, q, c at once.
     E = np.eye(n * n).reshape(n * n, n, n)
@@ -157,13 +159,23 @@ def lyapunov_kron(Ac: np.ndarray, C: np.ndarray) -> np.ndarray:
 
 
 def lyapunov_operator(Ac: np.ndarray) -> np.ndarray:
-    """Matrix ``M`` (..., ns, ns) of ``X -> Ac^T X + X Ac`` on symmetric ``X`` (n <= SMALL_N).
+    """Matrix ``M`` (..., ns, ns) of ``X -> Ac^T X + X Ac`` on symmetric ``X``.
 
     Unknowns and equations are the upper triangle (``_sym_maps``), ``ns = n(n+1)/2``.
+    Small ``n`` use a precomputed linear map of ``Ac``; larger ones assemble the n^2 x n^2
+    Kronecker form and fold it onto the upper triangle.
     """
     n = Ac.shape[-1]
-    T, upper, _ = _sym_maps(n)
-    return (Ac.reshape(-1, n * n) @ T).reshape(*Ac.shape[:-2], upper.size, upper.size)
+    if n <= SMALL_N:
+        T, upper, _ = _sym_maps(n)
+        return (Ac.reshape(-1, n * n) @ T).reshape(*Ac.shape[:-2], upper.size, upper.size)
+    iu, ju = np.triu_indices(n)
+    upper, lower = iu * n + ju, ju * n + iu
+    eye = np.eye(n)
+    # vec_row(Ac^T X + X Ac) = (Ac^T kron I + I kron Ac^T) vec_row(X)
+    M = np.einsum("...ji,kl->...ikjl", Ac, eye) + np.einsum("ij,...lk->...ikjl", eye, Ac)
+    M = M.reshape(*Ac.shape[:-2], n * n, n * n)[..., upper, :]
+    return M[..., upper] + np.where(iu != ju, M[..., lower], 0.0)
 
 
 class ChordCare:
@@ -176,13 +188,14 @@ class ChordCare:
     formed. A system's ``J`` is re-formed (a true Newton step) when a step gains less
     than 1000x; systems whose iteration fails go to the batched Hamiltonian solver, with
     the residual checked. Every returned solution has relative residual below ``tol``:
-    the stopping test is the residual itself. Only for small ``n`` (``SMALL_N``).
+    the stopping test is the residual itself. ``J^-1`` has ``(n(n+1)/2)^2`` entries per
+    system (53,361 for the full 21x21 controller equation).
 
     The stack is ``(M, n, n)``; ``index`` (M,) says which systems of a cache of ``size``
     these are (default: all of them), so a caller can refresh a subset.
     """
 
-    def __init__(self, what: str, tol: float = 1e-13, max_iter: int = 12) -> None:
+    def __init__(self, what: str, tol: float = 1e-13, max_iter: int = 30) -> None:
         self.what = what
         self.tol = tol
         self.max_iter = max_iter
@@ -214,14 +227,6 @@ class ChordCare:
         size: int | None = None,
     ) -> np.ndarray:
         M, n = A.shape[0], A.shape[-1]
-        if n > SMALL_N:  # the Kronecker-form Lyapunov operator would be too large
-            X = solve_care_hamiltonian(A, B, Q, R)
-            try:
-                check_solution(A, B, Q, R, X, self.what)
-            except RiccatiError as exc:
-                at = exc.index[0] if index is None else int(index[exc.index[0]])
-                raise RiccatiError(str(exc), (at,)) from None
-            return X
         B = np.broadcast_to(B, (M, *B.shape[-2:]))
         Q = np.broadcast_to(Q, (M, n, n))
         R = np.broadcast_to(R, (M, *R.shape[-2:]))
@@ -282,8 +287,9 @@ class ChordCare:
                 Ba, Ra = Ba[keep], Ra[keep]
                 a_max, g_max, q_max = a_max[keep], g_max[keep], q_max[keep]
                 size_i, last, refreshed = size_i[keep], last[keep], refreshed[keep]
-            # chord steps that gain less than 1000x cost more than re-forming J once
-            slow = (size_i > 1e-3 * last) & ~refreshed
+            # re-form J when a chord step gains too little: for small n a fresh J is cheap
+            # (refresh below 1000x), for large n its inverse costs O(n^6) (refresh below 5x)
+            slow = (size_i > (1e-3 if n <= SMALL_N else 0.2) * last) & ~refreshed
             if slow.any():
                 Jinv = Jinv.copy()
                 Jinv[slow] = np.linalg.inv(lyapunov_operator(Aa[slow] - Ga[slow] @ X[slow]))
