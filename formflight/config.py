@@ -86,7 +86,7 @@ class SimulationModel(_Model):
     )
     rate_hz: float = Field(100.0, gt=0, description="sampled mode: controller rate in Hz (> 0)")
     gain_tolerance: float = Field(
-        1e-6, ge=0, description="sampled mode: refresh a drone's gains when alpha moved more"
+        1e-4, ge=0, description="sampled mode: refresh a drone's gains when alpha moved more"
     )
 
 
