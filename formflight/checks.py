@@ -298,7 +298,8 @@ def check(spec: ScenarioSpec, margins: bool = True) -> CheckReport:
             "rank(Gamma_i^o) = 3 for every drone",
             not deficient,
             (f"rank < 3 for {_drones_text(deficient, n)}; " if deficient else "")
-            + f"smallest singular value {sv[:, -1].min():.4g} (drone {int(sv[:, -1].argmin()) + 1})",
+            + f"smallest singular value {sv[:, -1].min():.4g} "
+            f"(drone {int(sv[:, -1].argmin()) + 1})",
             deficient,
         )
     )

@@ -148,6 +148,7 @@ def _run_and_save(
     from .io import OutputDir
     from .metrics import format_table, summarize
     from .plotting import plot_errors, plot_paths
+    from .sampled import simulate_sampled
     from .simulation import simulate
 
     outdir = OutputDir(out, force=force)
@@ -157,8 +158,13 @@ def _run_and_save(
     for sc, stem in zip(scenarios, stems):
         if progress:
             click.echo(f"simulating {sc.name} ...", err=True)
-        ds = simulate(sc, progress=progress)
-        path = outdir.write_dataset(f"{stem}.nc", ds)
+        if sc.simulation.mode == "sampled":  # stream samples to disk as they come
+            path = outdir.stream_target(f"{stem}.nc")
+            ds = simulate_sampled(sc, progress=progress, stream_to=path)
+            outdir.register(f"{stem}.nc")
+        else:
+            ds = simulate(sc, progress=progress)
+            path = outdir.write_dataset(f"{stem}.nc", ds)
         click.echo(f"wrote {path}", err=True)
         results.append(ds)
     for stem, fig in (("errors", plot_errors(results)), ("paths", plot_paths(results))):

@@ -85,6 +85,17 @@ class OutputDir:
             json.dump(self._manifest, fh, indent=1, sort_keys=True)
         os.replace(tmp, self._manifest_path)
 
+    def stream_target(self, name: str) -> Path:
+        """Path for a writer that creates ``name`` atomically itself; call :meth:`register`."""
+        self.check([name])
+        self.path.mkdir(parents=True, exist_ok=True)
+        return self.path / name
+
+    def register(self, name: str) -> None:
+        """Record a file written through :meth:`stream_target` as formflight's own."""
+        self._manifest[name] = _sha256(self.path / name)
+        self._save_manifest()
+
     def write_dataset(self, name: str, ds: xr.Dataset) -> Path:
         return self._write(name, lambda p: ds.to_netcdf(p, engine="h5netcdf"))
 

@@ -15,10 +15,18 @@ import xarray as xr
 from matplotlib.figure import Figure
 
 AXES = ("x", "y", "z")
+#: Figures of larger swarms draw this many drones, evenly spread over the numbering.
+MAX_DRAWN = 60
+
+
+def _drawn(n: int) -> np.ndarray:
+    return np.unique(np.linspace(0, n - 1, min(n, MAX_DRAWN)).round().astype(int))
 
 
 def _title(ds: xr.Dataset) -> str:
-    return str(ds.attrs.get("scenario_name", ""))
+    n = ds.sizes["drone"]
+    shown = "" if n <= MAX_DRAWN else f" ({MAX_DRAWN} of {n} drones drawn)"
+    return str(ds.attrs.get("scenario_name", "")) + shown
 
 
 def plot_errors(datasets: Sequence[xr.Dataset], max_legend: int = 12) -> Figure:
@@ -27,13 +35,14 @@ def plot_errors(datasets: Sequence[xr.Dataset], max_legend: int = 12) -> Figure:
     fig, axes = plt.subplots(3, ncol, figsize=(4.2 * ncol + 0.6, 7.5), sharex="col", squeeze=False)
     for c, ds in enumerate(datasets):
         t = ds["time"].values
-        e = ds["e"].values
+        keep = _drawn(ds.sizes["drone"])
+        e = ds["e"].isel(drone=keep).values
         n = e.shape[1]
         colors = plt.cm.viridis(np.linspace(0, 0.92, n))
         for a in range(3):
             ax = axes[a, c]
             for i in range(n):
-                label = f"drone {int(ds['drone'].values[i])}" if n <= max_legend else None
+                label = f"drone {int(ds['drone'].values[keep[i]])}" if n <= max_legend else None
                 ax.plot(t, e[:, i, a], color=colors[i], lw=1.0, label=label)
             ax.axhline(0.0, color="0.6", lw=0.6)
             ax.grid(alpha=0.3)
@@ -70,14 +79,15 @@ def plot_paths(datasets: Sequence[xr.Dataset], snapshots: int = 5) -> Figure:
     fig = plt.figure(figsize=(5.2 * ncol, 5.4))
     for c, ds in enumerate(datasets):
         ax = fig.add_subplot(1, ncol, c + 1, projection="3d")
-        p = ds["p"].values
+        keep = _drawn(ds.sizes["drone"])
+        p = ds["p"].isel(drone=keep).values
         p0 = ds["p0"].values
         n = p.shape[1]
         colors = plt.cm.viridis(np.linspace(0, 0.92, n))
         ax.plot(p0[:, 0], p0[:, 1], p0[:, 2], "k--", lw=1.2, label="leader $p_0$")
         for i in range(n):
             ax.plot(p[:, i, 0], p[:, i, 1], p[:, i, 2], color=colors[i], lw=0.8)
-        offsets = np.array(json.loads(ds.attrs["scenario"])["formation"])
+        offsets = np.array(json.loads(ds.attrs["scenario"])["formation"])[keep]
         links = formation_links(offsets)
         for k in np.linspace(0, p.shape[0] - 1, snapshots).astype(int):
             ax.scatter(p[k, :, 0], p[k, :, 1], p[k, :, 2], color=colors, s=12, depthshade=False)

@@ -11,8 +11,7 @@ import tomllib
 from pathlib import Path
 from typing import Any
 
-PAPER = tomllib.loads((Path(__file__).resolve().parents[1] / "examples" / "paper.toml")
-                      .read_text())
+PAPER = tomllib.loads((Path(__file__).resolve().parents[1] / "examples" / "paper.toml").read_text())
 
 
 def mutated(mutation: Any) -> dict[str, Any]:
@@ -69,8 +68,11 @@ NAN, INF = math.nan, math.inf
 #: (id, mutation of examples/paper.toml, the field path the error must name)
 BATTERY: list[tuple[str, Any, str]] = [
     # unknown and misspelt keys
-    ("misspelt-key", _rename("simulation.sample_interval", "sample_intervall"),
-     "simulation.sample_intervall"),
+    (
+        "misspelt-key",
+        _rename("simulation.sample_interval", "sample_intervall"),
+        "simulation.sample_intervall",
+    ),
     ("misspelt-section", _rename("gains", "gain"), "gain"),
     ("unknown-top-key", _set("extra", 1), "extra"),
     ("unknown-sinusoid-key", _set("leader.sinusoids[0].freq", 0.3), "leader.sinusoids[0].freq"),
@@ -108,21 +110,32 @@ BATTERY: list[tuple[str, Any, str]] = [
     ("E-short-row", _set("drones.E_nom", [[1.0, 0, 0], [0, 1.0, 0], [0, 0]]), "drones.E_nom[2]"),
     ("dE-matrix-bad", _set("drones.dE", [1.0, 2.0, [[1.0, 0.0]], 4.0, 5.0]), "drones.dE[2]"),
     ("v-init-4", _set("drones.v_init", [0.0, 0.0, 0.0, 0.0]), "drones.v_init"),
-    ("W0-wrong-shape", _set("leader", {"S0": [[0.0, 1.0], [0.0, 0.0]], "W0": [[1.0, 0.0]],
-                                       "r0": [0.0, 1.0]}), "leader.W0"),
-    ("S0-not-square", _set("leader", {"S0": [[0.0, 1.0]], "W0": [[1.0], [0.0], [0.0]],
-                                      "r0": [1.0]}), "leader.S0"),
-    ("amplitude-scalar-no-axis", _del("leader.sinusoids[0].axis"),
-     "leader.sinusoids[0].amplitude"),
+    (
+        "W0-wrong-shape",
+        _set("leader", {"S0": [[0.0, 1.0], [0.0, 0.0]], "W0": [[1.0, 0.0]], "r0": [0.0, 1.0]}),
+        "leader.W0",
+    ),
+    (
+        "S0-not-square",
+        _set("leader", {"S0": [[0.0, 1.0]], "W0": [[1.0], [0.0], [0.0]], "r0": [1.0]}),
+        "leader.S0",
+    ),
+    ("amplitude-scalar-no-axis", _del("leader.sinusoids[0].axis"), "leader.sinusoids[0].amplitude"),
     # per-drone lists of the wrong length
-    ("offsets-short", _set("formation.offsets", PAPER["formation"]["offsets"][:4]),
-     "formation.offsets"),
+    (
+        "offsets-short",
+        _set("formation.offsets", PAPER["formation"]["offsets"][:4]),
+        "formation.offsets",
+    ),
     ("p-init-short", _set("drones.p_init", PAPER["drones"]["p_init"][:3]), "drones.p_init"),
     ("dE-short", _set("drones.dE", [1.0, 2.0, 3.0, 4.0]), "drones.dE"),
     ("mu-zeta-short", _set("gains.mu_zeta", [5.0, 5.0]), "gains.mu_zeta"),
     ("count-mismatch", _set("drones.count", 4), "formation.offsets"),
-    ("leader-to-out-of-range", _set("graph", {"generator": "chain", "leader_to": [6]}),
-     "graph.leader_to[0]"),
+    (
+        "leader-to-out-of-range",
+        _set("graph", {"generator": "chain", "leader_to": [6]}),
+        "graph.leader_to[0]",
+    ),
     # NaN and infinity
     ("duration-nan", _set("simulation.duration", NAN), "simulation.duration"),
     ("duration-inf", _set("simulation.duration", INF), "simulation.duration"),
@@ -144,45 +157,83 @@ BATTERY: list[tuple[str, Any, str]] = [
     ("no-spanning-tree", _set("graph.edges", EDGES[:5]), "graph.edges"),
     ("no-leader-edge", _set("graph.edges", EDGES[1:]), "graph.edges"),
     ("generator-needs-leader-to", _set("graph", {"generator": "ring"}), "graph.leader_to"),
-    ("generator-unknown", _set("graph", {"generator": "rings", "leader_to": [1]}),
-     "graph.generator"),
-    ("knn-needs-k", _set("graph", {"generator": {"kind": "knn"}, "leader_to": [1]}),
-     "graph.generator.k"),
-    ("generator-wrong-param", _set("graph", {"generator": {"kind": "chain", "k": 2},
-                                             "leader_to": [1]}), "graph.generator.k"),
-    ("generator-partial", _set("graph", {"generator": [{"kind": "chain", "nodes": [1, 2, 3]}],
-                                         "leader_to": [1]}), "graph"),
+    (
+        "generator-unknown",
+        _set("graph", {"generator": "rings", "leader_to": [1]}),
+        "graph.generator",
+    ),
+    (
+        "knn-needs-k",
+        _set("graph", {"generator": {"kind": "knn"}, "leader_to": [1]}),
+        "graph.generator.k",
+    ),
+    (
+        "generator-wrong-param",
+        _set("graph", {"generator": {"kind": "chain", "k": 2}, "leader_to": [1]}),
+        "graph.generator.k",
+    ),
+    (
+        "generator-partial",
+        _set("graph", {"generator": [{"kind": "chain", "nodes": [1, 2, 3]}], "leader_to": [1]}),
+        "graph",
+    ),
     # the standing assumptions on the leader and the drones
-    ("decaying-leader", _set("leader", {"S0": [[-0.5, 0.0], [0.0, 0.0]],
-                                        "W0": [[1.0, 0.0], [0.0, 1.0], [0.0, 0.0]],
-                                        "r0": [1.0, 1.0]}), "leader.S0"),
-    ("rank-deficient-gamma", _set("drones.Gamma_nom", [[1.0, 0, 0], [0, 1.0, 0], [0, 0, 0]]),
-     "drones.Gamma_nom"),
-    ("rank-deficient-one-drone", _set("drones.Gamma_nom", [1.0, 1.0, 0.0, 1.0, 1.0]),
-     "drones.Gamma_nom[2]"),
+    (
+        "decaying-leader",
+        _set(
+            "leader",
+            {
+                "S0": [[-0.5, 0.0], [0.0, 0.0]],
+                "W0": [[1.0, 0.0], [0.0, 1.0], [0.0, 0.0]],
+                "r0": [1.0, 1.0],
+            },
+        ),
+        "leader.S0",
+    ),
+    (
+        "rank-deficient-gamma",
+        _set("drones.Gamma_nom", [[1.0, 0, 0], [0, 1.0, 0], [0, 0, 0]]),
+        "drones.Gamma_nom",
+    ),
+    (
+        "rank-deficient-one-drone",
+        _set("drones.Gamma_nom", [1.0, 1.0, 0.0, 1.0, 1.0]),
+        "drones.Gamma_nom[2]",
+    ),
     # non-positive gains and durations
     ("kappa-negative", _set("gains.kappa", -0.5), "gains.kappa"),
     ("mu-alpha-zero", _set("gains.mu_alpha", 0.0), "gains.mu_alpha"),
-    ("mu-zeta-one-negative", _set("gains.mu_zeta", [5.0, 5.0, -1.0, 5.0, 5.0]),
-     "gains.mu_zeta[2]"),
+    ("mu-zeta-one-negative", _set("gains.mu_zeta", [5.0, 5.0, -1.0, 5.0, 5.0]), "gains.mu_zeta[2]"),
     ("duration-zero", _set("simulation.duration", 0.0), "simulation.duration"),
     ("duration-negative", _set("simulation.duration", -5.0), "simulation.duration"),
-    ("sample-interval-negative", _set("simulation.sample_interval", -0.1),
-     "simulation.sample_interval"),
-    ("sample-longer-than-duration", _set("simulation.sample_interval", 200.0),
-     "simulation.sample_interval"),
+    (
+        "sample-interval-negative",
+        _set("simulation.sample_interval", -0.1),
+        "simulation.sample_interval",
+    ),
+    (
+        "sample-longer-than-duration",
+        _set("simulation.sample_interval", 200.0),
+        "simulation.sample_interval",
+    ),
     ("count-zero", _set("drones.count", 0), "drones.count"),
     # shapes and draws
     ("shape-unknown", _set("formation", {"shape": "hexagon"}), "formation.shape"),
-    ("shape-wrong-param", _set("formation", {"shape": "ring", "columns": 3}),
-     "formation.columns"),
+    ("shape-wrong-param", _set("formation", {"shape": "ring", "columns": 3}), "formation.columns"),
     ("shape-and-offsets", _set("formation.shape", "wedge"), "formation"),
-    ("draw-bad-bounds", _set("drones.dE", {"distribution": "uniform", "low": 1.0, "high": 0.0,
-                                          "seed": 1}), "drones.dE.high"),
-    ("draw-unknown", _set("drones.dE", {"distribution": "gauss", "std": 1.0, "seed": 1}),
-     "drones.dE.distribution"),
-    ("draw-needs-seed", _set("drones.dE", {"distribution": "normal", "std": 1.0}),
-     "drones.dE.seed"),
+    (
+        "draw-bad-bounds",
+        _set("drones.dE", {"distribution": "uniform", "low": 1.0, "high": 0.0, "seed": 1}),
+        "drones.dE.high",
+    ),
+    (
+        "draw-unknown",
+        _set("drones.dE", {"distribution": "gauss", "std": 1.0, "seed": 1}),
+        "drones.dE.distribution",
+    ),
+    (
+        "draw-needs-seed",
+        _set("drones.dE", {"distribution": "normal", "std": 1.0}),
+        "drones.dE.seed",
+    ),
 ]
-
-

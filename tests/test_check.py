@@ -89,8 +89,9 @@ def test_fragile_example_fails_the_true_closed_loop_for_drone_4():
     alpha0 = np.asarray(r.alpha0)
     _, K = GainSolver(spec.E_nom[3], spec.Gamma_nom[3], spec.kappa[3])(alpha0)
     for s, hurwitz in ((0.99 * row.margin, True), (1.01 * row.margin, False)):
-        M = closed_loop_matrix(K, alpha0, spec.E_nom[3] + s * spec.dE[3],
-                               spec.Gamma_nom[3] + s * spec.dGamma[3])
+        M = closed_loop_matrix(
+            K, alpha0, spec.E_nom[3] + s * spec.dE[3], spec.Gamma_nom[3] + s * spec.dGamma[3]
+        )
         assert (np.linalg.eigvals(M).real.max() < 0) == hurwitz
     assert math.isinf(r.drones[0].margin)  # no uncertainty on drone 1
     assert "valid, but a sufficient condition fails (exit 1)" in format_report(r)
@@ -110,8 +111,11 @@ def test_standing_assumptions_give_status_2_and_the_rest_is_still_reported():
     assert r.drones[1].rank_gamma == 0 and r.drones[1].max_re_true is None
     assert r.drones[0].max_re_true is not None  # the other drones are still checked
 
-    leader = {"S0": [[-0.2, 0.0], [0.0, 0.0]], "W0": [[1.0, 0.0], [0.0, 1.0], [0.0, 0.0]],
-              "r0": [1.0, 1.0]}
+    leader = {
+        "S0": [[-0.2, 0.0], [0.0, 0.0]],
+        "W0": [[1.0, 0.0], [0.0, 1.0], [0.0, 0.0]],
+        "r0": [1.0, 1.0],
+    }
     r = check(parse_document(_doc(leader=leader)))
     assert r.status == 2
     assert "-0.2" in _cond(r, "leader modes").detail
@@ -120,9 +124,11 @@ def test_standing_assumptions_give_status_2_and_the_rest_is_still_reported():
 
 def test_non_minimal_explicit_leader_is_noted():
     # a chain of three integrators of which r0 excites only two: x(t) = t needs degree 2
-    leader = {"S0": [[0.0, 1.0, 0.0], [0.0, 0.0, 1.0], [0.0, 0.0, 0.0]],
-              "W0": [[1.0, 0.0, 0.0], [0.0, 0.0, 0.0], [0.0, 0.0, 0.0]],
-              "r0": [0.0, 1.0, 0.0]}
+    leader = {
+        "S0": [[0.0, 1.0, 0.0], [0.0, 0.0, 1.0], [0.0, 0.0, 0.0]],
+        "W0": [[1.0, 0.0, 0.0], [0.0, 0.0, 0.0], [0.0, 0.0, 0.0]],
+        "r0": [0.0, 1.0, 0.0],
+    }
     r = check(parse_document(_doc(leader=leader)), margins=False)
     assert r.phi == 3 and r.status == 0
     assert "needs only degree 2" in _cond(r, "minimal polynomial").detail
@@ -143,8 +149,14 @@ def test_robustness_margin_edge_cases():
 
 @pytest.mark.parametrize(
     ("name", "status"),
-    [("paper.toml", 0), ("helix-ring.toml", 0), ("grid-50.toml", 0),
-     ("multitone-star-chain.yaml", 0), ("random-uncertainty.toml", 0), ("fragile.toml", 1)],
+    [
+        ("paper.toml", 0),
+        ("helix-ring.toml", 0),
+        ("grid-50.toml", 0),
+        ("multitone-star-chain.yaml", 0),
+        ("random-uncertainty.toml", 0),
+        ("fragile.toml", 1),
+    ],
 )
 def test_examples_status(name, status):
     r = check(load_spec(EXAMPLES / name), margins=name != "grid-50.toml")

@@ -28,7 +28,11 @@ def cli(*args: str, timeout: float = 120) -> subprocess.CompletedProcess[str]:
     """``python -m formflight ARGS`` in a fresh interpreter, from the repository root."""
     return subprocess.run(
         [sys.executable, "-m", "formflight", *args],
-        cwd=ROOT, env=ENV, capture_output=True, text=True, timeout=timeout,
+        cwd=ROOT,
+        env=ENV,
+        capture_output=True,
+        text=True,
+        timeout=timeout,
     )
 
 
@@ -46,12 +50,19 @@ def _write(tmp_path: Path, name: str, doc: dict) -> Path:
 
 def test_run_writes_dataset_figures_and_table(tmp_path):
     out = tmp_path / "out"
-    r = cli("run", str(EXAMPLES / "paper.toml"), "--out", str(out), "--duration", "2",
-            "--no-progress")
+    r = cli(
+        "run", str(EXAMPLES / "paper.toml"), "--out", str(out), "--duration", "2", "--no-progress"
+    )
     assert r.returncode == 0, r.stderr
     names = {p.name for p in out.iterdir()}
-    assert {"paper.nc", "errors.png", "errors.pdf", "paths.png", "paths.pdf",
-            "summary.txt"} <= names
+    assert {
+        "paper.nc",
+        "errors.png",
+        "errors.pdf",
+        "paths.png",
+        "paths.pdf",
+        "summary.txt",
+    } <= names
     assert "paper, gain set 1" in r.stdout and "peak |e|" in r.stdout
     assert "warning" not in r.stderr and "Traceback" not in r.stderr
     from formflight.io import load_dataset
@@ -61,8 +72,15 @@ def test_run_writes_dataset_figures_and_table(tmp_path):
 
 
 def test_run_warns_on_exit_1_files_and_runs(tmp_path):
-    r = cli("run", str(EXAMPLES / "fragile.toml"), "--out", str(tmp_path / "o"),
-            "--duration", "1", "--no-progress")
+    r = cli(
+        "run",
+        str(EXAMPLES / "fragile.toml"),
+        "--out",
+        str(tmp_path / "o"),
+        "--duration",
+        "1",
+        "--no-progress",
+    )
     assert r.returncode == 0, r.stderr
     assert "warning:" in r.stderr and "NOT Hurwitz for drone 4" in r.stderr
     assert (tmp_path / "o" / "fragile.nc").exists()
@@ -93,8 +111,16 @@ def test_every_example_runs_briefly(path, tmp_path):
 def test_check_exit_statuses(tmp_path):
     ok = cli("check", str(EXAMPLES / "paper.toml"))
     assert ok.returncode == 0 and "Result: all conditions hold (exit 0)" in ok.stdout
-    for words in ("Assumption 1", "rank(Gamma_i^o)", "Lemma 1: mu_alpha", "Lemma 1: mu_zeta",
-                  "Hurwitz with the true", "margin", "phi + 3 = 7", "q^2 + 3q + q = 32"):
+    for words in (
+        "Assumption 1",
+        "rank(Gamma_i^o)",
+        "Lemma 1: mu_alpha",
+        "Lemma 1: mu_zeta",
+        "Hurwitz with the true",
+        "margin",
+        "phi + 3 = 7",
+        "q^2 + 3q + q = 32",
+    ):
         assert words in ok.stdout, words
     weak = cli("check", str(EXAMPLES / "fragile.toml"))
     assert weak.returncode == 1 and "exit 1" in weak.stdout
@@ -107,8 +133,9 @@ def test_check_exit_statuses(tmp_path):
 
 
 def test_check_json():
-    res = CliRunner().invoke(main, ["check", str(EXAMPLES / "helix-ring.toml"), "--json",
-                                    "--no-margins"])
+    res = CliRunner().invoke(
+        main, ["check", str(EXAMPLES / "helix-ring.toml"), "--json", "--no-margins"]
+    )
     assert res.exit_code == 0
     d = json.loads(res.stdout)
     assert d["status"] == 0 and d["n_drones"] == 12 and d["numbers_per_message"] == 7
@@ -145,8 +172,9 @@ def test_schema_command():
 # -- the malformed battery, through the command line ---------------------------------------
 
 
-@pytest.mark.parametrize(("mutation", "field"), [c[1:] for c in BATTERY],
-                         ids=[c[0] for c in BATTERY])
+@pytest.mark.parametrize(
+    ("mutation", "field"), [c[1:] for c in BATTERY], ids=[c[0] for c in BATTERY]
+)
 def test_battery_through_the_cli(mutation, field, tmp_path):
     path = _write(tmp_path, "bad.toml", mutated(mutation))
     runner = CliRunner()
@@ -160,14 +188,21 @@ def test_battery_through_the_cli(mutation, field, tmp_path):
 
 
 #: a representative subset in real subprocesses: exit status, field path, no traceback
-SUBSET = [("misspelt-key", ".toml"), ("count-float", ".toml"), ("dE-nan", ".toml"),
-          ("duplicate-edge", ".toml"), ("no-spanning-tree", ".toml"),
-          ("decaying-leader", ".toml"), ("p-init-short", ".yaml"), ("kappa-negative", ".yaml")]
+SUBSET = [
+    ("misspelt-key", ".toml"),
+    ("count-float", ".toml"),
+    ("dE-nan", ".toml"),
+    ("duplicate-edge", ".toml"),
+    ("no-spanning-tree", ".toml"),
+    ("decaying-leader", ".toml"),
+    ("p-init-short", ".yaml"),
+    ("kappa-negative", ".yaml"),
+]
 
 
 @pytest.mark.parametrize(("case", "suffix"), SUBSET)
 def test_battery_subset_in_a_subprocess(case, suffix, tmp_path):
-    (_, mutation, field), = [c for c in BATTERY if c[0] == case]
+    ((_, mutation, field),) = [c for c in BATTERY if c[0] == case]
     path = _write(tmp_path, f"bad{suffix}", mutated(mutation))
     r = cli("check", str(path), timeout=60)
     assert r.returncode == 2, r.stdout + r.stderr

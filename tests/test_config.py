@@ -67,8 +67,9 @@ def test_paper_toml_is_exactly_the_preset():
 @pytest.mark.parametrize("gain_set", [2, 3])
 def test_other_gain_sets(gain_set):
     doc = copy.deepcopy(PAPER)
-    doc["gains"] = dict(zip(("mu_alpha", "mu_zeta", "kappa"),
-                            {2: (1.0, 10.0, 0.5), 3: (1.0, 10.0, 2.0)}[gain_set]))
+    doc["gains"] = dict(
+        zip(("mu_alpha", "mu_zeta", "kappa"), {2: (1.0, 10.0, 0.5), 3: (1.0, 10.0, 2.0)}[gain_set])
+    )
     doc["name"] = f"paper, gain set {gain_set}"
     assert_same_scenario(parse_document(doc).scenario(), paper_scenario(gain_set))
 
@@ -104,8 +105,14 @@ def test_published_schema_is_current():
     committed = (ROOT / "docs" / "scenario.schema.json").read_text()
     assert committed == json_schema_text(), "regenerate: python -m formflight schema"
     schema = json.loads(committed)
-    assert set(schema["required"]) == {"simulation", "leader", "graph", "formation", "drones",
-                                       "gains"}
+    assert set(schema["required"]) == {
+        "simulation",
+        "leader",
+        "graph",
+        "formation",
+        "drones",
+        "gains",
+    }
     assert schema["additionalProperties"] is False
 
 
@@ -135,8 +142,9 @@ def test_matrix_forms_expand():
 
 
 def test_per_drone_gains_and_vectors():
-    spec = parse_document(_with(gains__kappa=[0.5, 1.0, 1.5, 2.0, 2.5],
-                                drones__v_init=[[1.0, 0.0, 0.0]] * 5))
+    spec = parse_document(
+        _with(gains__kappa=[0.5, 1.0, 1.5, 2.0, 2.5], drones__v_init=[[1.0, 0.0, 0.0]] * 5)
+    )
     np.testing.assert_array_equal(spec.kappa, [0.5, 1.0, 1.5, 2.0, 2.5])
     assert spec.scenario().gains.kappa[4] == 2.5
     np.testing.assert_array_equal(spec.v_init[:, 0], 1.0)
@@ -148,18 +156,31 @@ def test_random_uncertainties_are_seeded():
     b = parse_document(_with(drones__dE=dict(draw)))
     np.testing.assert_array_equal(a.dE, b.dE)
     assert np.count_nonzero(a.dE[0] - np.diag(np.diag(a.dE[0]))) == 0
-    full = parse_document(_with(drones__dGamma={"distribution": "uniform", "low": -0.2,
-                                                "high": 0.1, "seed": 9}))
+    full = parse_document(
+        _with(drones__dGamma={"distribution": "uniform", "low": -0.2, "high": 0.1, "seed": 9})
+    )
     assert full.dGamma.shape == (5, 3, 3) and np.count_nonzero(full.dGamma[0]) == 9
     assert full.dGamma.min() >= -0.2 and full.dGamma.max() <= 0.1
-    scalar = parse_document(_with(drones__dE={"distribution": "uniform", "low": 0, "high": 1,
-                                              "seed": 1, "structure": "scalar"}))
+    scalar = parse_document(
+        _with(
+            drones__dE={
+                "distribution": "uniform",
+                "low": 0,
+                "high": 1,
+                "seed": 1,
+                "structure": "scalar",
+            }
+        )
+    )
     assert np.allclose(scalar.dE, scalar.dE[:, :1, :1] * np.eye(3))
 
 
 def test_explicit_leader_matrices():
-    leader = {"S0": [[0.0, 1.0], [0.0, 0.0]], "W0": [[1.0, 0.0], [0.0, 0.0], [0.0, 0.5]],
-              "r0": [0.0, 2.0]}
+    leader = {
+        "S0": [[0.0, 1.0], [0.0, 0.0]],
+        "W0": [[1.0, 0.0], [0.0, 0.0], [0.0, 0.5]],
+        "r0": [0.0, 2.0],
+    }
     sc = parse_document(_with(leader=leader)).scenario()
     np.testing.assert_allclose(sc.leader.output(np.array([3.0]))[0], [6.0, 0.0, 1.0])
     assert sc.phi == 2
@@ -189,8 +210,9 @@ def _mutated(mutation: Any) -> dict[str, Any]:
     return doc
 
 
-@pytest.mark.parametrize(("mutation", "field"), [c[1:] for c in BATTERY],
-                         ids=[c[0] for c in BATTERY])
+@pytest.mark.parametrize(
+    ("mutation", "field"), [c[1:] for c in BATTERY], ids=[c[0] for c in BATTERY]
+)
 def test_battery_is_rejected_naming_the_field(mutation, field):
     doc = _mutated(mutation)
     with pytest.raises(ScenarioError) as info:
@@ -254,11 +276,18 @@ def test_file_errors(tmp_path):
 # -- fuzz: whatever the document, a ScenarioError or a scenario, never anything else ---------
 
 _JUNK = st.one_of(
-    st.none(), st.booleans(), st.integers(-3, 7), st.floats(allow_nan=True),
-    st.text(max_size=5), st.lists(st.integers(-1, 6), max_size=4),
+    st.none(),
+    st.booleans(),
+    st.integers(-3, 7),
+    st.floats(allow_nan=True),
+    st.text(max_size=5),
+    st.lists(st.integers(-1, 6), max_size=4),
     st.lists(st.lists(st.floats(-5, 5), max_size=4), max_size=6),
-    st.dictionaries(st.sampled_from(["kind", "shape", "k", "x", "seed"]),
-                    st.sampled_from(["knn", "grid", 2, 1.5, "ring"]), max_size=3),
+    st.dictionaries(
+        st.sampled_from(["kind", "shape", "k", "x", "seed"]),
+        st.sampled_from(["knn", "grid", 2, 1.5, "ring"]),
+        max_size=3,
+    ),
 )
 
 
@@ -276,10 +305,16 @@ def _leaves(obj: Any, path: tuple[Any, ...] = ()) -> list[tuple[Any, ...]]:
 PATHS = _leaves(PAPER)
 
 
-@settings(max_examples=300, deadline=None, derandomize=True,
-          suppress_health_check=[HealthCheck.too_slow])
-@given(st.lists(st.tuples(st.sampled_from(PATHS), st.sampled_from(["set", "del"]), _JUNK),
-                min_size=1, max_size=3))
+@settings(
+    max_examples=300, deadline=None, derandomize=True, suppress_health_check=[HealthCheck.too_slow]
+)
+@given(
+    st.lists(
+        st.tuples(st.sampled_from(PATHS), st.sampled_from(["set", "del"]), _JUNK),
+        min_size=1,
+        max_size=3,
+    )
+)
 def test_fuzzed_documents_fail_only_with_scenario_errors(edits):
     doc = copy.deepcopy(PAPER)
     for path, op, value in edits:

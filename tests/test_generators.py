@@ -89,8 +89,9 @@ def test_line_ring_grid_shapes():
     np.testing.assert_allclose(grid.mean(axis=0), 0.0, atol=1e-12)
     assert len(np.unique(grid[:, 1])) == 5 and len(np.unique(grid[:, 0])) == 10
     assert grid[0, 1] > grid[-1, 1]  # the first row is in front (+y)
-    np.testing.assert_allclose(gen.rotate_z(np.array([[0.0, 1, 0]]), 90.0), [[-1, 0, 0]],
-                               atol=1e-12)
+    np.testing.assert_allclose(
+        gen.rotate_z(np.array([[0.0, 1, 0]]), 90.0), [[-1, 0, 0]], atol=1e-12
+    )
 
 
 # -- through scenario files -----------------------------------------------------------------
@@ -106,8 +107,11 @@ def _doc(**sections):
 def test_formation_shape_in_a_file_matches_explicit_offsets():
     spec = parse_document(_doc(formation={"shape": "wedge", "spacing": 5.0, "drop": 1.0}))
     np.testing.assert_array_equal(spec.formation, paper_scenario(1).formation)
-    turned = parse_document(_doc(formation={"shape": "v", "spacing": 5.0, "heading_deg": 90.0,
-                                            "centre": [1.0, 2.0, 3.0]}))
+    turned = parse_document(
+        _doc(
+            formation={"shape": "v", "spacing": 5.0, "heading_deg": 90.0, "centre": [1.0, 2.0, 3.0]}
+        )
+    )
     np.testing.assert_allclose(turned.formation[1], [5.0 + 1, -5.0 + 2, 3.0])
 
 
@@ -126,17 +130,29 @@ def test_jitter_is_seeded():
 @pytest.mark.parametrize(
     ("graph", "pairs"),
     [
-        ({"generator": "chain", "leader_to": [1]},
-         [(0, 1), (1, 2), (2, 3), (3, 4), (4, 5)]),
-        ({"generator": {"kind": "ring"}, "leader_to": [1, 3], "leader_weight": 2.0},
-         [(0, 1), (0, 3), (1, 2), (2, 3), (3, 4), (4, 5), (5, 1)]),
-        ({"generator": [{"kind": "star", "hub": 1, "nodes": [1, 2, 3]},
-                        {"kind": "chain", "nodes": [3, 4, 5]}], "leader_to": [1]},
-         [(0, 1), (1, 2), (1, 3), (3, 4), (4, 5)]),
-        ({"generator": {"kind": "knn", "k": 1}, "leader_to": [1]},
-         [(0, 1), (1, 2), (1, 3), (2, 1), (2, 4), (3, 5)]),
-        ({"edges": [[0, 1]], "generator": {"kind": "chain"}},
-         [(0, 1), (1, 2), (2, 3), (3, 4), (4, 5)]),
+        ({"generator": "chain", "leader_to": [1]}, [(0, 1), (1, 2), (2, 3), (3, 4), (4, 5)]),
+        (
+            {"generator": {"kind": "ring"}, "leader_to": [1, 3], "leader_weight": 2.0},
+            [(0, 1), (0, 3), (1, 2), (2, 3), (3, 4), (4, 5), (5, 1)],
+        ),
+        (
+            {
+                "generator": [
+                    {"kind": "star", "hub": 1, "nodes": [1, 2, 3]},
+                    {"kind": "chain", "nodes": [3, 4, 5]},
+                ],
+                "leader_to": [1],
+            },
+            [(0, 1), (1, 2), (1, 3), (3, 4), (4, 5)],
+        ),
+        (
+            {"generator": {"kind": "knn", "k": 1}, "leader_to": [1]},
+            [(0, 1), (1, 2), (1, 3), (2, 1), (2, 4), (3, 5)],
+        ),
+        (
+            {"edges": [[0, 1]], "generator": {"kind": "chain"}},
+            [(0, 1), (1, 2), (2, 3), (3, 4), (4, 5)],
+        ),
     ],
 )
 def test_graph_generators_in_a_file(graph, pairs):

@@ -202,10 +202,14 @@ def test_built_exosystem_integrates_to_the_signal(spec):
     leader = spec.build()
     t = np.linspace(0.0, 30.0, 31)
     sol = scipy.integrate.solve_ivp(
-        lambda _t, r: leader.S0 @ r, (0.0, 30.0), leader.r0, t_eval=t, rtol=1e-12, atol=1e-12,
+        lambda _t, r: leader.S0 @ r,
+        (0.0, 30.0),
+        leader.r0,
+        t_eval=t,
+        rtol=1e-12,
+        atol=1e-12,
         method="DOP853",
     )
     ref = spec.evaluate(t)
     scale = max(np.abs(ref).max(), 1.0)
     assert np.abs(sol.y.T @ leader.W0.T - ref).max() / scale < 1e-8
-
