@@ -187,9 +187,12 @@ class ChordCare:
     convergent at a rate proportional to how far the systems drifted since ``J`` was
     formed. A system's ``J`` is re-formed (a true Newton step) when a step gains less
     than 1000x; systems whose iteration fails go to the batched Hamiltonian solver, with
-    the residual checked. Every returned solution has relative residual below ``tol``:
-    the stopping test is the residual itself. ``J^-1`` has ``(n(n+1)/2)^2`` entries per
-    system (53,361 for the full 21x21 controller equation).
+    the residual checked. The iteration stops once the relative residual is below ``tol``
+    and then takes one more (free) chord step with the residual it just computed: the
+    solution must be accurate to rounding, not just to ``tol``, because the gains multiply
+    large states and a history-dependent error shows up as noise in the ODE's right-hand
+    side (it cost DOP853 2.8x more evaluations on the paper scenario). ``J^-1`` has
+    ``(n(n+1)/2)^2`` entries per system (53,361 for the full 21x21 controller equation).
 
     The stack is ``(M, n, n)``; ``index`` (M,) says which systems of a cache of ``size``
     these are (default: all of them), so a caller can refresh a subset.
@@ -216,6 +219,18 @@ class ChordCare:
         self._Jinv[index] = np.linalg.inv(lyapunov_operator(A - _gram(B, R) @ X))
         self._valid[index] = True
         return X
+
+    @staticmethod
+    def _polish(
+        X: np.ndarray, Jinv: np.ndarray, f: np.ndarray, upper: np.ndarray, lower: np.ndarray
+    ) -> np.ndarray:
+        """One chord step ``X - J^-1 F(X)`` on the upper-triangle unknowns."""
+        n = X.shape[-1]
+        dx = (Jinv @ f[..., None])[..., 0]
+        Xf = X.reshape(-1, n * n).copy()
+        Xf[:, upper] -= dx
+        Xf[:, lower] = Xf[:, upper]
+        return Xf.reshape(-1, n, n)
 
     def __call__(
         self,
@@ -268,14 +283,16 @@ class ChordCare:
             xm = np.abs(X).max(axis=(1, 2))
             done = size_i <= self.tol * (q_max + 2 * a_max * xm + g_max * xm**2)
             if done.all():
+                X = self._polish(X, Jinv, f, upper, lower)
                 out[act] = X
                 self._X[index[act]] = X
                 return out
             keep = ~done & np.isfinite(size_i)
             if not keep.all():  # some finished or failed: shrink the active set
                 if done.any():
-                    out[act[done]] = X[done]
-                    self._X[index[act[done]]] = X[done]
+                    Xd = self._polish(X[done], Jinv[done], f[done], upper, lower)
+                    out[act[done]] = Xd
+                    self._X[index[act[done]]] = Xd
                 failed = ~done & ~keep
                 if failed.any():
                     fi = act[failed]
@@ -296,11 +313,7 @@ class ChordCare:
                 self._Jinv[index[act[slow]]] = Jinv[slow]
                 refreshed |= slow
             last = size_i
-            dx = (Jinv @ f[..., None])[..., 0]
-            Xf = X.reshape(-1, n * n).copy()
-            Xf[:, upper] -= dx
-            Xf[:, lower] = Xf[:, upper]
-            X = Xf.reshape(-1, n, n)
+            X = self._polish(X, Jinv, f, upper, lower)
         out[act] = self._restart(A[act], B[act], Q[act], R[act], index[act])
         return out
 
