@@ -1,0 +1,334 @@
+"""The nodes of the distributed swarm as objects: one drone's controller, the leader, the plant.
+
+:class:`DroneAgent` holds only its own controller state ``(alpha_i, zeta_i, z_i)`` and its
+own parameters (nominal ``E_i^o, Gamma_i^o``, gains, formation offset, its row of the
+graph); it never sees the true plant. Each :meth:`DroneAgent.step` is one tick of the
+sampled-data law exactly as :class:`sampled.SampledSwarm` runs it, through the same
+functions of :mod:`law` (refresh of the gains when ``alpha_i`` moved more than the
+tolerance, ``u_i`` from the current state, :func:`law.controller_tick`), with the consensus
+terms formed from the inbox by :func:`graph.local_innovation`.
+
+Timing convention (that of the engine): the message a node sends at tick ``k`` carries its
+values for ``t_{k+1}`` and has sequence number ``k + 1``; at tick ``k`` a drone uses, from
+each in-neighbour, the newest message with sequence number ``<= k``. Before anything is
+heard from a neighbour its term of the consensus sum is zero (the drone uses its own value
+in place of the neighbour's); at ``t_0`` this is exactly the engine's convention that every
+drone starts from ``alpha = 0, phat = 0``.
+
+:class:`Inbox` stores what a node's :class:`messages.Gate` accepted (thread-safe: transport
+callbacks may run on other threads), a few sequence numbers deep per source, and tells
+which sources are stale (silent for more than ``stale_after`` ticks).
+"""
+
+from __future__ import annotations
+
+import threading
+import time
+from collections.abc import Callable
+from dataclasses import dataclass
+
+import numpy as np
+
+from .controller import control
+from .discrete import zoh
+from .errors import RiccatiError, SimulationError
+from .graph import local_innovation
+from .law import ControllerModel, GainSolver, controller_model, controller_tick
+from .messages import PLANT_ID, Gate, Kind, Message, Source, drone_message, leader_message
+from .observer import estimate
+from .plant import state_matrices
+from .scenario import Scenario
+
+
+@dataclass(frozen=True)
+class InboxView:
+    """What a drone reads at tick ``tick``: newest message per source with ``seq <= tick``.
+
+    ``neighbours`` follows :attr:`DroneAgent.neighbours`; ``None`` where nothing was heard.
+    """
+
+    tick: int
+    neighbours: tuple[Message | None, ...]
+    stale: tuple[bool, ...]
+    leader: Message | None = None
+    leader_stale: bool = False
+
+    @property
+    def used(self) -> tuple[int, ...]:
+        """Sequence number used per neighbour (-1: never heard)."""
+        return tuple(-1 if m is None else m.seq for m in self.neighbours)
+
+
+class Inbox:
+    """Accepted messages of one node, ``history`` sequence numbers deep per source.
+
+    ``deliver`` is the transport callback: it passes the bytes through ``gate`` and stores
+    what is accepted, with its arrival time (``clock``) for the link statistics.
+    """
+
+    def __init__(
+        self,
+        gate: Gate,
+        history: int | None = 16,
+        clock: Callable[[], float] = time.time,
+    ) -> None:
+        self.gate = gate
+        self.history = history
+        self.clock = clock
+        self._store: dict[Source, dict[int, Message]] = {}
+        self._cond = threading.Condition()
+        #: accepted messages ``(kind, sender, subject, seq, stamp, arrival)`` not yet drained
+        self.receipts: list[tuple[int, int, int, int, float, float]] = []
+
+    def deliver(self, key: str, data: bytes) -> None:
+        at = self.clock()
+        with self._cond:
+            msg = self.gate.admit(data, at)
+            if msg is None:
+                return
+            src = (msg.kind, msg.sender, msg.subject)
+            ring = self._store.setdefault(src, {})
+            ring[msg.seq] = msg
+            if self.history is not None and len(ring) > self.history:
+                del ring[min(ring)]
+            self.receipts.append((int(msg.kind), msg.sender, msg.subject, msg.seq, msg.stamp, at))
+            self._cond.notify_all()
+
+    def latest(self, src: Source, tick: int) -> Message | None:
+        """The newest accepted message from ``src`` with ``seq <= tick``."""
+        with self._cond:
+            ring = self._store.get(src)
+            if not ring:
+                return None
+            best = max((s for s in ring if s <= tick), default=None)
+            return None if best is None else ring[best]
+
+    def exact(self, src: Source, seq: int) -> Message | None:
+        with self._cond:
+            return self._store.get(src, {}).get(seq)
+
+    def wait_for(self, src: Source, seq: int, deadline: float) -> Message | None:
+        """Wait (until ``clock() >= deadline``) for ``src``'s message ``seq``; then the newest
+        with ``seq`` or lower."""
+        with self._cond:
+            while seq not in self._store.get(src, {}):
+                left = deadline - self.clock()
+                if left <= 0:
+                    break
+                self._cond.wait(left)
+        return self.latest(src, seq)
+
+    def drain_receipts(self) -> list[tuple[int, int, int, int, float, float]]:
+        with self._cond:
+            out, self.receipts = self.receipts, []
+            return out
+
+
+class DroneAgent:
+    """Drone ``index`` (1-based) of ``scenario``: its controller and only its own state.
+
+    ``stale_after``: ticks of silence after which a neighbour is flagged stale (its last
+    value is still used: a silent neighbour is held, never dropped from the sum).
+    """
+
+    def __init__(self, scenario: Scenario, index: int, stale_after: int = 20) -> None:
+        n = scenario.n_drones
+        if not 1 <= index <= n:
+            raise ValueError(f"drone index {index} out of range 1..{n}")
+        i = index - 1
+        sc, graph = scenario, scenario.graph
+        self.index = index
+        self.phi = sc.phi
+        self.neighbours: tuple[int, ...] = tuple(graph.in_neighbours(index))
+        self.weights = np.array([graph.adjacency[index, j] for j in self.neighbours])
+        self.leader_weight = float(graph.adjacency[index, 0])
+        self.degree = float(graph.in_degree[i])
+        self.formation = np.array(sc.formation[i])
+        self.mu_alpha = float(sc.gains.mu_alpha[i])
+        self.mu_zeta = float(sc.gains.mu_zeta[i])
+        self.tol = sc.simulation.gain_tolerance
+        self.stale_after = int(stale_after)
+        self.solver = GainSolver(
+            np.array(sc.plant.E_nom[i]),
+            np.array(sc.plant.Gamma_nom[i]),
+            np.asarray(float(sc.gains.kappa[i])),
+            sc.simulation.riccati,
+        )
+        self.alpha = np.zeros(self.phi)
+        self.zeta = np.zeros((self.phi, 3))
+        self.z = np.zeros((3, self.phi + 1))
+        self.model: ControllerModel | None = None
+        self._dt: float | None = None
+        self.refreshes = 0
+
+    @property
+    def hears_leader(self) -> bool:
+        return self.leader_weight > 0
+
+    @property
+    def phat(self) -> np.ndarray:
+        return estimate(self.zeta)
+
+    def sources(self) -> list[Source]:
+        """What this drone listens to: in-neighbours, the leader if it hears it, its state."""
+        src: list[Source] = [(Kind.DRONE, j, j) for j in self.neighbours]
+        if self.hears_leader:
+            src.append((Kind.LEADER, 0, 0))
+        src.append((Kind.STATE, PLANT_ID, self.index))
+        return src
+
+    def read(
+        self,
+        inbox: Inbox,
+        tick: int,
+        floor: int = 0,
+        force: dict[int, int] | None = None,
+    ) -> InboxView:
+        """The view of ``inbox`` at ``tick``. ``force`` (neighbour -> seq, 0 for the leader,
+        -1 for nothing) picks given messages instead of the newest (replays)."""
+        msgs: list[Message | None] = []
+        stale: list[bool] = []
+
+        def pick(src: Source, who: int) -> Message | None:
+            if force is not None and who in force:
+                return None if force[who] < 0 else inbox.exact(src, force[who])
+            return inbox.latest(src, tick)
+
+        for j in self.neighbours:
+            m = pick((Kind.DRONE, j, j), j)
+            msgs.append(m)
+            stale.append(tick - (floor if m is None else m.seq) > self.stale_after)
+        lead = pick((Kind.LEADER, 0, 0), 0) if self.hears_leader else None
+        lead_stale = self.hears_leader and tick - (floor if lead is None else lead.seq) > (
+            self.stale_after
+        )
+        return InboxView(tick, tuple(msgs), tuple(stale), lead, bool(lead_stale))
+
+    def _form(self, dt: float) -> ControllerModel:
+        try:
+            L, K = self.solver(self.alpha)
+        except RiccatiError as exc:
+            raise SimulationError(str(exc), drone=self.index) from None
+        return controller_model(self.alpha.copy(), L, K, self.degree, self.mu_zeta, dt)
+
+    def _refresh(self, dt: float) -> bool:
+        """Re-form the gains if ``alpha`` moved more than the tolerance (as the engine)."""
+        if self.model is None or self._dt != dt:
+            self.model, self._dt = self._form(dt), dt
+            return True
+        a, ref = self.alpha, self.model.alpha
+        if self.tol == 0.0:
+            moved = bool(np.any(a != ref))
+        else:
+            moved = bool(np.abs(a - ref).max() > self.tol * max(1.0, float(np.abs(ref).max())))
+        if moved:
+            self.model = self._form(dt)
+            self.refreshes += 1
+        return moved
+
+    def step(
+        self,
+        t: float,
+        dt: float,
+        own_state: tuple[np.ndarray, np.ndarray],
+        inbox: InboxView,
+    ) -> tuple[np.ndarray, Message]:
+        """One controller tick at ``t``: the control ``u_i`` to hold until ``t + dt`` and the
+        message (``alpha_i, phat_i`` for ``t + dt``) to send to the out-neighbours."""
+        p, v = (np.asarray(x, dtype=float) for x in own_state)
+        self._refresh(dt)
+        assert self.model is not None
+        phat = self.phat
+        if self.neighbours:
+            na = np.stack([self.alpha if m is None else m.alpha for m in inbox.neighbours])
+            npos = np.stack([phat if m is None else m.position for m in inbox.neighbours])
+        else:
+            na, npos = np.zeros((0, self.phi)), np.zeros((0, 3))
+        lw, la, lp = 0.0, None, None
+        if self.hears_leader and inbox.leader is not None:
+            lw, la, lp = self.leader_weight, inbox.leader.alpha, inbox.leader.position
+        ia = local_innovation(self.alpha, na, self.weights, lw, la)
+        ip = local_innovation(phat, npos, self.weights, lw, lp)
+        u = control(self.model.K, p, v, self.z)
+        self.alpha, self.zeta, self.z = controller_tick(
+            self.model,
+            self.alpha,
+            self.zeta,
+            self.z,
+            p,
+            self.formation,
+            ia,
+            ip,
+            self.degree,
+            self.mu_alpha,
+            dt,
+        )
+        seq = round(t / dt) + 1
+        return u, drone_message(self.index, seq, self.alpha, self.phat)
+
+
+class LeaderAgent:
+    """The virtual leader: sends ``alpha_0`` and ``p0(t_k)`` (only these leave it).
+
+    ``r0`` is advanced tick by tick with the exact one-period transition, as the engine
+    does, so ``p0(t_k)`` is bit-for-bit the engine's.
+    """
+
+    def __init__(self, scenario: Scenario) -> None:
+        lead = scenario.leader
+        self.alpha0 = np.array(lead.alpha0)
+        self.W0 = np.array(lead.W0)
+        self.S0 = np.array(lead.S0)
+        self.r0 = np.array(lead.r0, dtype=float)
+        self._dt: float | None = None
+        self._Phi = np.eye(lead.q)
+        self._k = 0
+        self._r = self.r0.copy()
+
+    def p0(self, tick: int, dt: float) -> np.ndarray:
+        """``p0(t_k)`` with ``t_k = tick * dt``."""
+        if self._dt != dt or tick < self._k:
+            self._dt, self._k, self._r = dt, 0, self.r0.copy()
+            self._Phi, _ = zoh(self.S0, np.zeros((self.S0.shape[0], 1)), dt)
+        while self._k < tick:
+            self._r = self._Phi @ self._r
+            self._k += 1
+        return self.W0 @ self._r
+
+    def message(self, tick: int, dt: float) -> Message:
+        """The leader's message for ``t_k`` (sequence number ``tick``)."""
+        return leader_message(tick, self.alpha0, self.p0(tick, dt))
+
+    def step(self, t: float, dt: float) -> Message:
+        """At tick ``t``: the message for ``t + dt`` (the same one-ahead convention as drones)."""
+        return self.message(round(t / dt) + 1, dt)
+
+
+class PlantModel:
+    """The TRUE dynamics of all drones, integrated exactly over one period with ``u`` held.
+
+    Lives in the plant process; the drones' controllers never see ``E, Gamma``.
+    """
+
+    def __init__(self, scenario: Scenario, dt: float) -> None:
+        A, B = state_matrices(scenario.plant.E, scenario.plant.Gamma)
+        self.Phi, self.Gam = zoh(A, B, dt)
+        self.dt = dt
+        self.x = np.concatenate(
+            [np.array(scenario.p_init, dtype=float), np.array(scenario.v_init, dtype=float)],
+            axis=1,
+        )
+
+    @property
+    def p(self) -> np.ndarray:
+        return self.x[:, :3]
+
+    @property
+    def v(self) -> np.ndarray:
+        return self.x[:, 3:]
+
+    def step(self, u: np.ndarray) -> np.ndarray:
+        """Advance every drone by one period under ``u`` (N, 3); returns the new state."""
+        x = self.x
+        self.x = np.einsum("nij,nj->ni", self.Phi, x) + np.einsum("nij,nj->ni", self.Gam, u)
+        return self.x

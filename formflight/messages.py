@@ -1,0 +1,336 @@
+"""The wire format of the distributed swarm: small, versioned, authenticated binary messages.
+
+Layout (little endian)::
+
+    offset  size  field
+         0     4  magic b"FFLY"
+         4     1  version (1)
+         5     1  kind: 1 drone (alpha_i, phat_i), 2 leader (alpha_0, p0),
+                        3 state (p_i, v_i; plant -> drone), 4 control (u_i; drone -> plant)
+         6     2  sender: 0 leader, 1..N drones, 65535 the plant
+         8     2  subject: the drone the values are about (0 for the leader)
+        10     2  count: number of float64 values that follow
+        12     8  session: id of this swarm run (a replay from another run is refused)
+        20     8  seq: the controller tick the values are for (u64, increasing per sender)
+        28     8  stamp: sender's wall clock at sending (s, f64), for latency statistics
+        36  8*count  values (float64)
+         ...   32  HMAC-SHA256 under the swarm key of every byte before it
+
+A drone message carries ``phi + 3`` numbers (``alpha_i`` then ``phat_i``), the leader's
+``alpha_0`` then ``p0(t)``. :meth:`Codec.decode` checks, in this order, the length, magic,
+version, declared length, tag, kind, session, sender/subject and finiteness, and raises
+:class:`MessageError` naming the first failure. Which senders a node accepts, and the
+no-replay rule (a sequence number strictly newer than the last one from that sender), are
+per receiver: :class:`Gate`.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import hmac
+import struct
+from collections import Counter, deque
+from collections.abc import Callable, Iterable
+from dataclasses import dataclass
+from enum import IntEnum
+
+import numpy as np
+
+MAGIC = b"FFLY"
+VERSION = 1
+HEADER = struct.Struct("<4sBBHHHQQd")
+TAG_SIZE = 32
+PLANT_ID = 0xFFFF
+LEADER_ID = 0
+MAX_SEQ = 2**64 - 1
+
+
+class Kind(IntEnum):
+    DRONE = 1
+    LEADER = 2
+    STATE = 3
+    CONTROL = 4
+
+
+class MessageError(ValueError):
+    """A message that must be refused; ``reason`` is a short machine-readable code."""
+
+    REASONS = (
+        "truncated",  # shorter than a header and a tag
+        "magic",
+        "version",
+        "length",  # does not match the declared number of values
+        "tag",  # HMAC missing, wrong key or altered bytes
+        "kind",
+        "count",  # wrong number of values for the kind
+        "session",  # from another swarm run
+        "sender",  # sender / subject impossible for the kind or out of range
+        "non-finite",
+        "not-neighbour",  # a valid message from a node this receiver does not listen to
+        "replay",  # sequence number not newer than the last accepted one
+        "too-old",  # older than the receiver's freshness window
+        "future",  # ahead of the receiver's clock by more than the allowed skew
+    )
+
+    def __init__(self, reason: str, detail: str) -> None:
+        assert reason in self.REASONS, reason
+        self.reason = reason
+        self.detail = detail
+        super().__init__(f"{reason}: {detail}")
+
+
+def payload_count(kind: Kind, phi: int) -> int:
+    """Number of float64 values a message of ``kind`` carries."""
+    return {Kind.DRONE: phi + 3, Kind.LEADER: phi + 3, Kind.STATE: 6, Kind.CONTROL: 3}[kind]
+
+
+def wire_size(count: int) -> int:
+    """Bytes on the wire of a message with ``count`` values (header + values + tag)."""
+    return HEADER.size + 8 * count + TAG_SIZE
+
+
+def full_information_count(q: int) -> int:
+    """Numbers per message of a full-information adaptive observer for a ``q``-state leader.
+
+    Such an observer shares estimates of ``S0`` (q x q), ``W0`` (3 x q) and the leader
+    state (q) instead of ``alpha`` (phi) and ``phat`` (3).
+    """
+    return q * q + 3 * q + q
+
+
+@dataclass(frozen=True, eq=False)
+class Message:
+    """A decoded (or to-be-encoded) message; ``values`` is read-only float64."""
+
+    kind: Kind
+    sender: int
+    subject: int
+    seq: int
+    values: np.ndarray
+    stamp: float = 0.0
+
+    @property
+    def alpha(self) -> np.ndarray:
+        """``alpha_i`` (drone) or ``alpha_0`` (leader)."""
+        return self.values[:-3]
+
+    @property
+    def position(self) -> np.ndarray:
+        """``phat_i`` (drone), ``p0`` (leader), ``p_i`` (state)."""
+        return self.values[-3:] if self.kind in (Kind.DRONE, Kind.LEADER) else self.values[:3]
+
+    @property
+    def velocity(self) -> np.ndarray:
+        """``v_i`` of a state message."""
+        return self.values[3:6]
+
+    @property
+    def u(self) -> np.ndarray:
+        """``u_i`` of a control message."""
+        return self.values
+
+
+def _values(*parts: Iterable[float] | np.ndarray) -> np.ndarray:
+    v = np.concatenate([np.asarray(p, dtype=float).ravel() for p in parts])
+    v.setflags(write=False)
+    return v
+
+
+def drone_message(
+    sender: int, seq: int, alpha: np.ndarray, phat: np.ndarray, stamp: float = 0.0
+) -> Message:
+    return Message(Kind.DRONE, sender, sender, seq, _values(alpha, phat), stamp)
+
+
+def leader_message(seq: int, alpha0: np.ndarray, p0: np.ndarray, stamp: float = 0.0) -> Message:
+    return Message(Kind.LEADER, LEADER_ID, LEADER_ID, seq, _values(alpha0, p0), stamp)
+
+
+def state_message(
+    drone: int, seq: int, p: np.ndarray, v: np.ndarray, stamp: float = 0.0
+) -> Message:
+    return Message(Kind.STATE, PLANT_ID, drone, seq, _values(p, v), stamp)
+
+
+def control_message(drone: int, seq: int, u: np.ndarray, stamp: float = 0.0) -> Message:
+    return Message(Kind.CONTROL, drone, drone, seq, _values(u), stamp)
+
+
+class Codec:
+    """Encodes and strictly decodes messages of one swarm run.
+
+    ``key``: the per-swarm HMAC key (at least 16 bytes); ``session``: the run's id;
+    ``n_drones`` and ``phi`` fix which senders and sizes are possible.
+    """
+
+    def __init__(self, key: bytes, session: int, n_drones: int, phi: int) -> None:
+        if len(key) < 16:
+            raise ValueError("the swarm key must have at least 16 bytes")
+        if not 0 <= session <= MAX_SEQ:
+            raise ValueError("session must fit in 64 bits")
+        self._key = bytes(key)
+        self.session = int(session)
+        self.n_drones = int(n_drones)
+        self.phi = int(phi)
+
+    def _tag(self, body: bytes | memoryview) -> bytes:
+        return hmac.new(self._key, body, hashlib.sha256).digest()
+
+    def encode(self, msg: Message) -> bytes:
+        values = np.ascontiguousarray(msg.values, dtype="<f8")
+        if values.ndim != 1 or values.size != payload_count(msg.kind, self.phi):
+            raise ValueError(
+                f"{msg.kind.name} message needs {payload_count(msg.kind, self.phi)} values, "
+                f"got {values.size}"
+            )
+        body = (
+            HEADER.pack(
+                MAGIC,
+                VERSION,
+                int(msg.kind),
+                msg.sender,
+                msg.subject,
+                values.size,
+                self.session,
+                msg.seq,
+                float(msg.stamp),
+            )
+            + values.tobytes()
+        )
+        return body + self._tag(body)
+
+    def decode(self, data: bytes) -> Message:
+        """The message in ``data``; :class:`MessageError` names the first check that fails."""
+        n = len(data)
+        if n < HEADER.size + TAG_SIZE:
+            raise MessageError("truncated", f"{n} bytes, a message has at least {wire_size(0)}")
+        magic, version, kind, sender, subject, count, session, seq, stamp = HEADER.unpack_from(data)
+        if magic != MAGIC:
+            raise MessageError("magic", f"starts with {magic!r}, not {MAGIC!r}")
+        if version != VERSION:
+            raise MessageError("version", f"version {version}, this build speaks {VERSION}")
+        if n != wire_size(count):
+            raise MessageError("length", f"{n} bytes, {count} values need {wire_size(count)}")
+        body = memoryview(data)[: n - TAG_SIZE]
+        if not hmac.compare_digest(self._tag(body), bytes(data[n - TAG_SIZE :])):
+            raise MessageError("tag", "HMAC-SHA256 tag does not verify under the swarm key")
+        try:
+            k = Kind(kind)
+        except ValueError:
+            raise MessageError("kind", f"unknown kind {kind}") from None
+        if count != payload_count(k, self.phi):
+            raise MessageError(
+                "count",
+                f"{k.name} message with {count} values; phi = {self.phi} needs "
+                f"{payload_count(k, self.phi)}",
+            )
+        if session != self.session:
+            raise MessageError("session", f"session {session:#x}, this run is {self.session:#x}")
+        drones = range(1, self.n_drones + 1)
+        if k == Kind.LEADER:
+            ok = sender == LEADER_ID and subject == LEADER_ID
+        elif k == Kind.STATE:
+            ok = sender == PLANT_ID and subject in drones
+        else:
+            ok = sender in drones and subject == sender
+        if not ok:
+            raise MessageError("sender", f"{k.name} message from {sender} about {subject}")
+        values = np.frombuffer(data, dtype="<f8", count=count, offset=HEADER.size).astype(float)
+        if not (np.isfinite(values).all() and np.isfinite(stamp)):
+            raise MessageError("non-finite", f"{k.name} message from {sender} has NaN or inf")
+        values.setflags(write=False)
+        return Message(k, sender, subject, seq, values, stamp)
+
+
+Source = tuple[Kind, int, int]  # (kind, sender, subject)
+
+
+@dataclass(frozen=True)
+class Rejection:
+    reason: str
+    detail: str
+    sender: int | None  # as claimed by the message, when it could be read
+    at: float  # receiver's wall clock
+
+
+class Gate:
+    """What one node accepts: decodable, from an expected source, fresh and not replayed.
+
+    ``sources``: the ``(kind, sender, subject)`` this node listens to (its in-neighbours'
+    drone messages, the leader's if it hears it, the plant's state messages about itself).
+    A message is accepted only if its sequence number is newer than the last one accepted
+    from that source and at least ``floor`` (a restarted node sets ``floor`` to its first
+    tick so that nothing it may have seen before its restart is taken again). With a
+    ``clock`` (the receiver's current tick, fractional), messages more than ``max_age`` ticks
+    old or more than ``max_ahead`` ticks ahead are refused too (a forged far-future number
+    would otherwise lock a sender out). Every refusal is counted by reason and passed to
+    ``log``; nothing else happens with it.
+    """
+
+    def __init__(
+        self,
+        codec: Codec,
+        sources: Iterable[Source],
+        floor: int = 0,
+        clock: Callable[[], float] | None = None,
+        max_age: float = 1e9,
+        max_ahead: float = 2.5,
+        log: Callable[[Rejection], None] | None = None,
+    ) -> None:
+        self.codec = codec
+        self.sources = frozenset(sources)
+        self.floor = int(floor)
+        self.clock = clock
+        self.max_age = float(max_age)
+        self.max_ahead = float(max_ahead)
+        self.last: dict[Source, int] = {}
+        self.rejected: Counter[str] = Counter()
+        self.rejected_from: Counter[tuple[int | None, str]] = Counter()
+        self.recent: deque[Rejection] = deque(maxlen=64)
+        self.log = log
+
+    def _refuse(self, exc: MessageError, sender: int | None, at: float) -> None:
+        self.rejected[exc.reason] += 1
+        self.rejected_from[(sender, exc.reason)] += 1
+        rej = Rejection(exc.reason, exc.detail, sender, at)
+        self.recent.append(rej)
+        if self.log is not None:
+            self.log(rej)
+
+    def admit(self, data: bytes, at: float = 0.0) -> Message | None:
+        """The message if accepted (and the replay window advanced), else ``None``."""
+        try:
+            msg = self.codec.decode(data)
+        except MessageError as exc:
+            claimed = None
+            if len(data) >= HEADER.size:
+                claimed = int(HEADER.unpack_from(data)[3])
+            self._refuse(exc, claimed, at)
+            return None
+        try:
+            self.check(msg)
+        except MessageError as exc:
+            self._refuse(exc, msg.sender, at)
+            return None
+        self.last[(msg.kind, msg.sender, msg.subject)] = msg.seq
+        return msg
+
+    def check(self, msg: Message) -> None:
+        src = (msg.kind, msg.sender, msg.subject)
+        if src not in self.sources:
+            raise MessageError(
+                "not-neighbour",
+                f"{msg.kind.name} message from {msg.sender} about {msg.subject} is not one "
+                "this node listens to",
+            )
+        last = self.last.get(src)
+        if last is not None and msg.seq <= last:
+            raise MessageError("replay", f"seq {msg.seq} from {msg.sender}, last was {last}")
+        if msg.seq < self.floor:
+            raise MessageError("too-old", f"seq {msg.seq} below this node's floor {self.floor}")
+        if self.clock is not None:
+            now = self.clock()
+            if msg.seq < now - self.max_age:
+                raise MessageError("too-old", f"seq {msg.seq} at tick {now:.1f}")
+            if msg.seq > now + self.max_ahead:
+                raise MessageError("future", f"seq {msg.seq} at tick {now:.1f}")

@@ -1,0 +1,216 @@
+"""Moving message bytes between the nodes of a swarm: a small interface, two implementations.
+
+* :class:`InProcessBus` -- synchronous delivery inside one process (tests, lockstep runs).
+* :class:`ZenohTransport` -- Eclipse Zenoh in peer mode on explicit loopback endpoints:
+  each process listens on its own ``tcp/127.0.0.1:PORT`` and connects to the endpoints of
+  the processes it must hear from; multicast scouting, gossip and shared memory are off, so
+  the links are exactly the ones configured (platform notes) and nothing is left in
+  ``/dev/shm``.
+
+Key expressions: ``formflight/<swarm-id>/drone/<i>`` (``alpha_i, phat_i``),
+``formflight/<swarm-id>/leader``, ``formflight/<swarm-id>/state/<i>`` (plant -> drone i) and
+``formflight/<swarm-id>/control/<i>`` (drone i -> plant). A node subscribes only to the keys
+of its in-neighbours. Callbacks may run on the transport's own threads.
+"""
+
+from __future__ import annotations
+
+import json
+import threading
+import time
+from collections import defaultdict
+from collections.abc import Callable, Iterable
+from typing import Any, Protocol
+
+Callback = Callable[[str, bytes], None]
+
+
+def drone_key(swarm: str, i: int) -> str:
+    return f"formflight/{swarm}/drone/{i}"
+
+
+def leader_key(swarm: str) -> str:
+    return f"formflight/{swarm}/leader"
+
+
+def state_key(swarm: str, i: int) -> str:
+    return f"formflight/{swarm}/state/{i}"
+
+
+def control_key(swarm: str, i: int) -> str:
+    return f"formflight/{swarm}/control/{i}"
+
+
+class Transport(Protocol):
+    """Publish bytes on a key; deliver what others publish on subscribed keys."""
+
+    def publish(self, key: str, payload: bytes) -> None: ...
+
+    def subscribe(self, key: str, callback: Callback) -> None: ...
+
+    def close(self) -> None: ...
+
+
+class InProcessBus:
+    """Synchronous in-process delivery: :meth:`endpoint` gives one node's transport.
+
+    ``publish`` calls every callback subscribed to exactly that key, in subscription order,
+    before it returns. ``tap`` sees every publication (for tests).
+    """
+
+    def __init__(self) -> None:
+        self._subs: dict[str, list[tuple[int, Callback]]] = defaultdict(list)
+        self._lock = threading.Lock()
+        self._next = 0
+        self.published = 0
+        self.tap: Callback | None = None
+
+    def endpoint(self) -> BusEndpoint:
+        with self._lock:
+            self._next += 1
+            return BusEndpoint(self, self._next)
+
+    def _publish(self, key: str, payload: bytes) -> None:
+        with self._lock:
+            subs = list(self._subs.get(key, ()))
+            self.published += 1
+        if self.tap is not None:
+            self.tap(key, payload)
+        for _, cb in subs:
+            cb(key, payload)
+
+    def _subscribe(self, owner: int, key: str, callback: Callback) -> None:
+        with self._lock:
+            self._subs[key].append((owner, callback))
+
+    def _drop(self, owner: int) -> None:
+        with self._lock:
+            for key in list(self._subs):
+                self._subs[key] = [s for s in self._subs[key] if s[0] != owner]
+
+
+class BusEndpoint:
+    """One node's view of an :class:`InProcessBus`."""
+
+    def __init__(self, bus: InProcessBus, owner: int) -> None:
+        self._bus = bus
+        self._owner = owner
+        self._closed = False
+
+    def publish(self, key: str, payload: bytes) -> None:
+        if not self._closed:
+            self._bus._publish(key, payload)
+
+    def subscribe(self, key: str, callback: Callback) -> None:
+        self._bus._subscribe(self._owner, key, callback)
+
+    def close(self) -> None:
+        self._closed = True
+        self._bus._drop(self._owner)
+
+
+def loopback(port: int) -> str:
+    return f"tcp/127.0.0.1:{int(port)}"
+
+
+def zenoh_config(listen_port: int | None, connect_ports: Iterable[int]) -> Any:
+    """A Zenoh peer configuration bound to loopback only, with scouting and shm off."""
+    import zenoh
+
+    cfg = zenoh.Config()
+    listen = [loopback(listen_port)] if listen_port is not None else []
+    cfg.insert_json5("mode", '"peer"')
+    cfg.insert_json5("listen/endpoints", json.dumps(listen))
+    cfg.insert_json5("connect/endpoints", json.dumps([loopback(p) for p in connect_ports]))
+    # keep retrying a neighbour that is not up yet or went away (a restarted drone rejoins)
+    cfg.insert_json5(
+        "connect/retry", "{period_init_ms: 100, period_max_ms: 400, period_increase_factor: 1.5}"
+    )
+    cfg.insert_json5("connect/exit_on_failure", "false")
+    cfg.insert_json5("scouting/multicast/enabled", "false")
+    cfg.insert_json5("scouting/gossip/enabled", "false")
+    cfg.insert_json5("transport/shared_memory/enabled", "false")
+    # room for 16 unbatched messages per priority: a node that loses the CPU for a while
+    # (several processes share two cores here) queues instead of dropping
+    for prio in ("real_time", "interactive_high", "interactive_low", "data_high", "data"):
+        cfg.insert_json5(f"transport/link/tx/queue/size/{prio}", "16")
+    return cfg
+
+
+class ZenohTransport:
+    """A Zenoh peer session: listens on ``listen_port``, connects to ``connect_ports``.
+
+    Publications use express (unbatched) puts. Received samples are handed to the
+    callback on a Zenoh thread as ``(key, bytes)``.
+    """
+
+    def __init__(self, listen_port: int | None, connect_ports: Iterable[int] = ()) -> None:
+        import zenoh
+
+        self._zenoh = zenoh
+        self.connect_ports = list(connect_ports)
+        self.session = zenoh.open(zenoh_config(listen_port, self.connect_ports))
+        self._pubs: dict[str, Any] = {}
+        self._subs: list[Any] = []
+        self._lock = threading.Lock()
+        self._closed = False
+
+    def publisher(self, key: str) -> Any:
+        with self._lock:
+            pub = self._pubs.get(key)
+            if pub is None:
+                pub = self.session.declare_publisher(key, express=True)
+                self._pubs[key] = pub
+            return pub
+
+    def publish(self, key: str, payload: bytes) -> None:
+        if not self._closed:
+            self.publisher(key).put(payload)
+
+    def subscribe(self, key: str, callback: Callback) -> None:
+        def handler(sample: Any) -> None:
+            callback(str(sample.key_expr), sample.payload.to_bytes())
+
+        self._subs.append(self.session.declare_subscriber(key, handler))
+
+    def peers(self) -> int:
+        """Number of peers this session has a link with now."""
+        return len(list(self.session.info.peers_zid()))
+
+    def matched(self, key: str) -> bool:
+        """Whether some remote subscriber matches our publisher on ``key``."""
+        return bool(self.publisher(key).matching_status.matching)
+
+    def wait_links(
+        self,
+        peers: int,
+        matched: Iterable[str] = (),
+        timeout: float = 10.0,
+        stop: Callable[[], bool] | None = None,
+    ) -> bool:
+        """Block until ``peers`` links are up and every key in ``matched`` has a subscriber."""
+        keys = list(matched)
+        deadline = time.monotonic() + timeout
+        while time.monotonic() < deadline:
+            if stop is not None and stop():
+                return False
+            if self.peers() >= peers and all(self.matched(k) for k in keys):
+                return True
+            time.sleep(0.02)
+        return False
+
+    def close(self) -> None:
+        if self._closed:
+            return
+        self._closed = True
+        for sub in self._subs:
+            try:
+                sub.undeclare()
+            except Exception:  # session already closing
+                pass
+        for pub in self._pubs.values():
+            try:
+                pub.undeclare()
+            except Exception:
+                pass
+        self.session.close()
