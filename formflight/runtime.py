@@ -33,6 +33,7 @@ anything, and one record per accepted message, so a killed process loses nothing
 from __future__ import annotations
 
 import argparse
+import contextlib
 import ctypes
 import dataclasses
 import json
@@ -83,6 +84,8 @@ def drone_phase(index: int, n: int) -> float:
     """Phase of drone ``index`` (1-based) of ``n`` within each period."""
     lo, hi = DRONE_PHASES
     return lo + (hi - lo) * (index - 1) / max(1, n - 1)
+
+
 #: Environment variable that carries the swarm key (hex) to the child processes.
 KEY_ENV = "FORMFLIGHT_SWARM_KEY"
 
@@ -598,7 +601,7 @@ def drone_loop(
     epoch: float,
     n_ticks: int,
     first: int,
-    stop: threading.Event,
+    stop: StopFlag,
     clock: Callable[[], float] = time.time,
 ) -> None:
     dt = node.dt
@@ -617,7 +620,7 @@ def leader_loop(
     node: LeaderNode,
     epoch: float,
     n_ticks: int,
-    stop: threading.Event,
+    stop: StopFlag,
     clock: Callable[[], float] = time.time,
 ) -> None:
     dt = node.dt
@@ -634,7 +637,7 @@ def plant_loop(
     node: PlantNode,
     epoch: float,
     n_ticks: int,
-    stop: threading.Event,
+    stop: StopFlag,
     clock: Callable[[], float] = time.time,
 ) -> None:
     dt = node.dt
@@ -651,14 +654,29 @@ def plant_loop(
             node.publish_states(k + 1)
 
 
-def _die_with_parent(parent: int) -> None:
+class StopFlag:
+    """A stop request that a signal handler may set: no lock is ever taken (a handler that
+    takes a lock the interrupted main thread holds would deadlock it)."""
+
+    def __init__(self) -> None:
+        self._flag = False
+
+    def set(self) -> None:
+        self._flag = True
+
+    def is_set(self) -> bool:
+        return self._flag
+
+
+def _die_with_parent(spec: RunSpec) -> None:
     """Ask the kernel for SIGTERM when the launcher dies (Linux); else rely on the pipe."""
     try:
         libc = ctypes.CDLL(None)
         libc.prctl(1, signal.SIGTERM)  # PR_SET_PDEATHSIG
     except (OSError, AttributeError):
         pass
-    if os.getppid() != parent:
+    if os.getppid() != spec.launcher_pid:  # it died before we got here
+        _orphan_cleanup(spec)
         os._exit(3)
 
 
@@ -700,8 +718,8 @@ def child_main(argv: Sequence[str] | None = None) -> int:
     ap.add_argument("--standby", action="store_true")
     args = ap.parse_args(argv)
     spec = RunSpec.load(args.spec)
-    _die_with_parent(spec.launcher_pid)
-    stop = threading.Event()
+    _die_with_parent(spec)
+    stop = StopFlag()
 
     def on_signal(signum: int, frame: Any) -> None:
         stop.set()
@@ -730,13 +748,14 @@ def child_main(argv: Sequence[str] | None = None) -> int:
         started.set()
         go.set()
         time.sleep(5.0)
+        _orphan_cleanup(spec)
         os._exit(4)  # the main loop did not stop by itself
 
     threading.Thread(target=lifeline, daemon=True).start()
     if args.standby:
         import zenoh  # noqa: F401  (imported now, so that a restart is quick)
 
-        print("STANDBY", flush=True)
+        _say("STANDBY")
         while not go.wait(0.5):
             if stop.is_set():
                 return 0
@@ -827,8 +846,9 @@ def child_main(argv: Sequence[str] | None = None) -> int:
         file=sys.stderr,
         flush=True,
     )
-    print("READY", flush=True)
-    started.wait()
+    _say("READY")
+    while not started.wait(0.1) and not stop.is_set():
+        pass
     try:
         if epoch_box and not stop.is_set():
             epoch = epoch_box[0]
@@ -860,8 +880,28 @@ def child_main(argv: Sequence[str] | None = None) -> int:
         for s in sinks:
             s.close()
         transport.close()
-    print("DONE", flush=True)
+    _say("DONE")
+    _orphan_cleanup(spec)
     return 0
+
+
+def _say(line: str) -> None:
+    """A line to the launcher; if it is gone, stdout goes to /dev/null (no error at exit)."""
+    try:
+        print(line, flush=True)
+    except (BrokenPipeError, OSError, ValueError):
+        with contextlib.suppress(OSError):
+            devnull = os.open(os.devnull, os.O_WRONLY)
+            os.dup2(devnull, sys.stdout.fileno())
+
+
+def _orphan_cleanup(spec: RunSpec) -> None:
+    """If the launcher died (this process was re-parented), remove the run folder: nobody
+    will gather it, and a crashed launcher must not leave files behind."""
+    if os.getppid() != spec.launcher_pid:
+        import shutil
+
+        shutil.rmtree(spec.run_dir, ignore_errors=True)
 
 
 if __name__ == "__main__":

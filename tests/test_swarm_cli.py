@@ -1,0 +1,191 @@
+"""``formflight swarm`` end to end: real processes over Zenoh on loopback.
+
+Short flights at 50 Hz (the box has two cores): a drone killed and restarted mid-flight,
+Ctrl-C, and a crash of the launcher. After each, no node process may remain and nothing
+may be left in /dev/shm.
+"""
+
+import csv
+import os
+import re
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from formflight.io import load_dataset
+
+ROOT = Path(__file__).resolve().parent.parent
+ENV = {**os.environ, "OPENBLAS_NUM_THREADS": "1", "OMP_NUM_THREADS": "1", "PYTHONPATH": str(ROOT)}
+
+
+def node_processes() -> dict[int, int]:
+    """pid -> parent pid of every formflight node process on the machine."""
+    out = {}
+    for d in Path("/proc").iterdir():
+        if not d.name.isdigit():
+            continue
+        try:
+            cmd = (d / "cmdline").read_bytes()
+            stat = (d / "stat").read_text()
+        except OSError:
+            continue
+        if b"formflight.runtime" in cmd:
+            out[int(d.name)] = int(stat.rsplit(")", 1)[1].split()[1])
+    return out
+
+
+def shm() -> set[str]:
+    return set(os.listdir("/dev/shm"))
+
+
+def wait_gone(pids, timeout=20.0) -> set[int]:
+    end = time.monotonic() + timeout
+    left = set(pids)
+    while left and time.monotonic() < end:
+        left = {p for p in left if Path(f"/proc/{p}").exists() and not _zombie(p)}
+        time.sleep(0.1)
+    return left
+
+
+def _zombie(pid: int) -> bool:
+    try:
+        return Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()[0] == "Z"
+    except OSError:
+        return True
+
+
+@pytest.fixture(scope="module")
+def killed_run(tmp_path_factory):
+    out = tmp_path_factory.mktemp("swarm")
+    before_shm, before_nodes = shm(), set(node_processes())
+    cmd = [
+        sys.executable,
+        "-m",
+        "formflight",
+        "swarm",
+        "paper",
+        "--duration",
+        "5",
+        "--rate",
+        "50",
+        "--kill",
+        "2@1.5",
+        "--restart-after",
+        "1",
+        "--replay",
+        "--no-progress",
+        "--out",
+        str(out),
+    ]
+    res = subprocess.run(cmd, cwd=ROOT, env=ENV, capture_output=True, text=True, timeout=240)
+    return res, out, before_shm, before_nodes
+
+
+def test_killed_drone_is_survived_reported_and_rejoins(killed_run):
+    res, out, _, _ = killed_run
+    assert res.returncode == 0, res.stderr[-3000:]
+    summary = (out / "summary.txt").read_text()
+    assert summary.strip() == res.stdout.strip()
+    assert re.search(r"drone-2 killed \(SIGKILL, injected\)", summary)
+    assert re.search(r"drone-2 restarted \(incarnation 1", summary)
+    assert re.search(r"drone-2 \(restart 1\) rejoined", summary)
+    assert "UNEXPECTED" not in summary
+    ds = load_dataset(out / "swarm.nc")
+    assert ds.attrs["mode"] == "distributed"
+    t = ds["time"].values
+    alpha = ds["alpha"].values
+    others = [0, 2, 3, 4]  # drones 1, 3, 4, 5 ran every tick
+    assert np.isfinite(alpha[:, others]).all()
+    assert np.isfinite(ds["p"].values).all() and np.isfinite(ds["e"].values).all()
+    dead = (t > 1.7) & (t < 2.5)
+    assert np.isnan(alpha[dead, 1]).all()  # drone 2 was down ...
+    assert np.isfinite(alpha[t > 4.0, 1]).all()  # ... and back
+    # drone 1 does not depend on drone 2: it kept converging
+    e1 = np.linalg.norm(ds["e"].values[:, 0], axis=-1)
+    assert e1[-1] < 0.5 * e1[0]
+    for f in ("errors.png", "errors.pdf", "paths.png", "paths.pdf", "links.csv"):
+        assert (out / f).stat().st_size > 0
+
+
+def test_link_statistics(killed_run):
+    res, out, _, _ = killed_run
+    rows = {r["link"]: r for r in csv.DictReader((out / "links.csv").open())}
+    graph = ["leader->1", "1->2", "1->3", "2->3", "2->4", "3->5"]
+    assert set(graph) <= set(rows)
+    for link in graph:  # every graph message carries phi + 3 = 7 numbers, 124 bytes
+        assert int(rows[link]["numbers"]) == 7
+        assert int(rows[link]["bytes"]) == 124
+        assert int(rows[link]["received"]) > 0
+    assert int(rows["plant->1"]["numbers"]) == 6 and int(rows["1->plant"]["numbers"]) == 3
+    # drone 2's out-neighbours held it and flagged it stale while it was down
+    assert int(rows["2->3"]["stale_ticks"]) > 0 and int(rows["2->4"]["stale_ticks"]) > 0
+    assert int(rows["1->3"]["stale_ticks"]) == 0
+    assert int(rows["2->3"]["sent"]) < int(rows["1->3"]["sent"])
+    for r in rows.values():
+        assert float(r["lat_p50_ms"]) < 50.0
+    summary = res.stdout
+    assert "communication per drone" in summary and "full-info" in summary
+
+
+def test_difference_from_the_engine_is_the_message_timing(killed_run):
+    """The one-process replay, fed exactly the messages each node used, is the run."""
+    res, _, _, _ = killed_run
+    line = next(s for s in res.stdout.splitlines() if "p_distributed - p_replay" in s)
+    diffs = [float(x) for x in re.findall(r"\d: ([0-9.e+-]+)", line)]
+    assert len(diffs) == 5 and max(diffs) <= 1e-9
+    assert "p_distributed - p_engine" in res.stdout
+
+
+def test_no_orphans_and_nothing_in_dev_shm(killed_run):
+    _, _, before_shm, before_nodes = killed_run
+    assert wait_gone(set(node_processes()) - before_nodes, timeout=5) == set()
+    assert shm() - before_shm == set()
+
+
+def _start(tmp_path):
+    before_shm, before_nodes = shm(), set(node_processes())
+    before_dirs = set(Path("/tmp").glob("formflight-swarm-*"))
+    cmd = [sys.executable, "-m", "formflight", "swarm", "paper", "--duration", "60"]
+    cmd += ["--rate", "50", "--no-progress", "--no-compare", "--out", str(tmp_path)]
+    proc = subprocess.Popen(
+        cmd, cwd=ROOT, env=ENV, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True
+    )
+    end = time.monotonic() + 90
+    kids: set[int] = set()
+    while time.monotonic() < end and proc.poll() is None:
+        kids = {p for p, pp in node_processes().items() if pp == proc.pid}
+        mine = set(Path("/tmp").glob("formflight-swarm-*")) - before_dirs
+        if len(kids) == 7 and any((d / "drone-5.0.ticks").exists() for d in mine):
+            break
+        time.sleep(0.2)
+    assert len(kids) == 7, "the swarm did not start"
+    time.sleep(1.0)
+    return proc, kids, before_shm, before_nodes, mine
+
+
+def test_ctrl_c_stops_every_child(tmp_path):
+    proc, kids, before_shm, before_nodes, run_dirs = _start(tmp_path)
+    proc.send_signal(signal.SIGINT)
+    proc.communicate(timeout=30)
+    assert proc.returncode != 0
+    assert wait_gone(kids) == set()
+    assert wait_gone(set(node_processes()) - before_nodes) == set()
+    assert shm() - before_shm == set()
+    assert not (tmp_path / "swarm.nc").exists()
+    assert not any(d.exists() for d in run_dirs)
+
+
+def test_launcher_crash_stops_every_child(tmp_path):
+    proc, kids, before_shm, before_nodes, run_dirs = _start(tmp_path)
+    proc.kill()  # no cleanup code runs in the launcher
+    proc.communicate(timeout=10)
+    assert wait_gone(kids, timeout=20) == set()  # each child noticed on its own
+    assert wait_gone(set(node_processes()) - before_nodes) == set()
+    assert shm() - before_shm == set()
+    time.sleep(0.5)
+    assert run_dirs and not any(d.exists() for d in run_dirs)  # the run folder went too
