@@ -212,8 +212,12 @@ class DroneAgent:
         return controller_model(self.alpha.copy(), L, K, self.degree, self.mu_zeta, dt)
 
     def _refresh(self, dt: float) -> bool:
-        """Re-form the gains if ``alpha`` moved more than the tolerance (as the engine)."""
-        if self.model is None or self._dt != dt:
+        """Re-form the gains if ``alpha`` moved more than the tolerance (as the engine).
+
+        A period ``dt`` other than the last one (a tick that had to be skipped) only
+        re-discretises the model, with the gains it has.
+        """
+        if self.model is None:
             self.model, self._dt = self._form(dt), dt
             return True
         a, ref = self.alpha, self.model.alpha
@@ -222,8 +226,12 @@ class DroneAgent:
         else:
             moved = bool(np.abs(a - ref).max() > self.tol * max(1.0, float(np.abs(ref).max())))
         if moved:
-            self.model = self._form(dt)
+            self.model, self._dt = self._form(dt), dt
             self.refreshes += 1
+        elif self._dt != dt:
+            m = self.model
+            self.model = controller_model(m.alpha, m.L, m.K, self.degree, self.mu_zeta, dt)
+            self._dt = dt
         return moved
 
     def step(
@@ -234,7 +242,13 @@ class DroneAgent:
         inbox: InboxView,
     ) -> tuple[np.ndarray, Message]:
         """One controller tick at ``t``: the control ``u_i`` to hold until ``t + dt`` and the
-        message (``alpha_i, phat_i`` for ``t + dt``) to send to the out-neighbours."""
+        message (``alpha_i, phat_i`` for the next tick, sequence number ``inbox.tick + 1``)
+        to send to the out-neighbours.
+
+        ``dt`` is the time since this drone's previous tick: one controller period, or a
+        multiple of it after ticks it had to skip (the controller state is then advanced
+        exactly over that longer interval, with the inputs held).
+        """
         p, v = (np.asarray(x, dtype=float) for x in own_state)
         self._refresh(dt)
         assert self.model is not None
@@ -263,8 +277,7 @@ class DroneAgent:
             self.mu_alpha,
             dt,
         )
-        seq = round(t / dt) + 1
-        return u, drone_message(self.index, seq, self.alpha, self.phat)
+        return u, drone_message(self.index, inbox.tick + 1, self.alpha, self.phat)
 
 
 class LeaderAgent:

@@ -282,6 +282,7 @@ class SwarmRun:
     wall: float
     rejected: dict[str, dict[str, int]]  # node -> reason -> count
     tick_lateness: dict[str, np.ndarray]  # node -> start lateness (s) of each tick
+    skipped: dict[str, int]  # drone -> ticks skipped to catch up after losing the CPU
     run_dir: Path | None = None
 
 
@@ -754,9 +755,11 @@ def run_swarm(sc: Scenario, key: bytes, key_source: str, opts: SwarmOptions) -> 
         k: dict(m.get("rejected", {})) for k, m in extra["meta"].items() if m.get("rejected")
     }
     late = {"plant": arrays["plant"]["late"], "leader": extra["leader"]["late"]}
+    skipped = {}
     for i, incs in timing.drones.items():
         if incs:
             late[f"drone-{i}"] = np.concatenate([inc.ticks["late"] for inc in incs])
+            skipped[f"drone-{i}"] = int(sum((inc.ticks["elapsed"] - 1).sum() for inc in incs))
     attrs = dataset_attrs(sc, "distributed", extra["refreshes"], wall)
     attrs["gain_refreshes"] = attrs.pop("nfev")
     attrs["nfev"] = 0
@@ -782,6 +785,7 @@ def run_swarm(sc: Scenario, key: bytes, key_source: str, opts: SwarmOptions) -> 
         wall,
         rejected,
         late,
+        skipped,
         launcher.run_dir if opts.keep_logs else None,
     )
 
@@ -808,19 +812,20 @@ def replay_dataset(sc: Scenario, run: SwarmRun) -> xr.Dataset:
     return swarm_dataset(sc, arrays, p0, attrs)
 
 
-def lateness_table(late: dict[str, np.ndarray], dt: float) -> str:
+def lateness_table(late: dict[str, np.ndarray], skipped: dict[str, int], dt: float) -> str:
     head = (
         f"{'node':<10} {'ticks':>6} {'late p50 ms':>11} {'p99 ms':>8} {'max ms':>8} "
-        f"{'> 1 period':>10}"
+        f"{'> 1 period':>10} {'skipped':>7}"
     )
     rows = [head, "-" * len(head)]
     for name in sorted(late, key=lambda s: (s != "leader", s != "plant", s)):
         x = np.asarray(late[name]) * 1e3
         if x.size == 0:
             continue
+        skip = str(skipped[name]) if name in skipped else "-"
         rows.append(
             f"{name:<10} {x.size:>6d} {np.percentile(x, 50):>11.3f} {np.percentile(x, 99):>8.3f} "
-            f"{x.max():>8.2f} {int(np.count_nonzero(x > dt * 1e3)):>10d}"
+            f"{x.max():>8.2f} {int(np.count_nonzero(x > dt * 1e3)):>10d} {skip:>7}"
         )
     return "\n".join(rows)
 
@@ -884,7 +889,11 @@ def swarm_report(
     parts.append(f"deadline misses over all links: {misses} (an older message was used)")
     parts += ["", "per-link message statistics:", format_links(run.links), ""]
     parts += ["communication per drone:", format_budgets(run.budgets), ""]
-    parts += ["tick start lateness:", lateness_table(run.tick_lateness, 1.0 / s.rate_hz), ""]
+    parts += [
+        "tick start lateness (skipped: ticks a drone jumped over after losing the CPU):",
+        lateness_table(run.tick_lateness, run.skipped, 1.0 / s.rate_hz),
+        "",
+    ]
     if run.rejected:
         parts.append("rejected messages (counted and logged, never used):")
         for node, reasons in sorted(run.rejected.items()):

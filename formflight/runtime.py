@@ -110,6 +110,7 @@ def drone_dtype(n_neighbours: int, phi: int) -> np.dtype:
             ("wall", "f8"),  # wall clock at the start of the tick
             ("late", "f8"),  # start minus scheduled start (s)
             ("busy", "f8"),  # time from start to the record (s)
+            ("elapsed", "i8"),  # periods since this drone's previous tick (>1: ticks skipped)
             ("state_seq", "i8"),
             ("nb_seq", "i8", (n_neighbours,)),  # -1: never heard
             ("leader_seq", "i8"),  # -1: never heard or does not hear the leader
@@ -219,6 +220,7 @@ class DroneNode:
         self.ticks = ticks if ticks is not None else MemorySink(self.dtype)
         self.receipts = receipts if receipts is not None else MemorySink(RECEIPT_DTYPE)
         self.state_src = (Kind.STATE, PLANT_ID, index)
+        self.last_tick: int | None = None
         for key in self.keys():
             transport.subscribe(key, self.inbox.deliver)
 
@@ -232,6 +234,7 @@ class DroneNode:
     def restart(self) -> None:
         """A fresh controller (a rebooted companion computer): state back to zero."""
         self.agent = DroneAgent(self.scenario, self.index, self.stale_after)
+        self.last_tick = None
 
     def prepare(self) -> None:
         """Form the gains now, so that the first tick is not slower than the others."""
@@ -258,11 +261,15 @@ class DroneNode:
         alpha, phat = ag.alpha.copy(), ag.phat.copy()
         before = ag.refreshes
         model = ag.model
-        u, msg = ag.step(k * self.dt, self.dt, (state.position, state.velocity), view)
+        elapsed = 1 if self.last_tick is None else k - self.last_tick
+        self.last_tick = k
+        step = elapsed * self.dt
+        u, msg = ag.step(k * self.dt, step, (state.position, state.velocity), view)
         rec = np.zeros(1, self.dtype)
         r = rec[0]
         r["tick"], r["wall"], r["late"] = k, wall, late
         r["busy"] = self.clock() - wall if wall else 0.0
+        r["elapsed"] = elapsed
         r["state_seq"] = state.seq
         r["nb_seq"] = view.used
         r["leader_seq"] = -1 if view.leader is None else view.leader.seq
@@ -604,16 +611,23 @@ def drone_loop(
     stop: StopFlag,
     clock: Callable[[], float] = time.time,
 ) -> None:
+    """Tick ``first, first + 1, ...`` on schedule. A drone that has fallen a whole period
+    behind (it lost the CPU) skips to the current tick rather than working through stale
+    ones: its controller then advances over the longer interval (``elapsed`` in the log)."""
     dt = node.dt
     phase = drone_phase(node.index, node.scenario.n_drones)
-    for k in range(first, n_ticks + 1):
+    k = first
+    while k <= n_ticks:
         if stop.is_set():
             return
+        now = math.floor((clock() - epoch) / dt - phase)
+        k = max(k, min(now, n_ticks))
         target = epoch + (k + phase) * dt
         _sleep_until(target, clock)
         start = clock()
         state = node.state(k, deadline=epoch + (k + STATE_WAIT) * dt)
         node.tick(k, state, wall=start, late=start - target)
+        k += 1
 
 
 def leader_loop(
