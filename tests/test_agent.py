@@ -139,6 +139,8 @@ def test_replay_with_recorded_timing_is_exact():
             if j == 2:  # the last message from drone 2 before it went down is seq 20
                 seq = recs["nb_seq"][:, col]
                 recs["nb_seq"][:, col] = np.where(recs["tick"] > down[0], np.minimum(seq, 20), seq)
+        if i == 5:  # drone 5 lost the CPU and skipped ticks 10..12
+            recs = recs[(recs["tick"] < 10) | (recs["tick"] > 12)]
         if i == 2:
             t = recs["tick"]
             drones[i] = [
@@ -149,6 +151,7 @@ def test_replay_with_recorded_timing_is_exact():
             drones[i] = [Incarnation(0, recs)]
     applied = np.tile(np.arange(n_ticks + 1)[:, None], (1, 5))
     applied[down[0] : down[1], 1] = down[0] - 1  # the plant holds drone 2's last control
+    applied[10:13, 4] = 9
     timing = Timing(drones, applied)
     a = run_lockstep(sc, n_ticks, timing=timing)
     b = run_lockstep(sc, n_ticks, timing=timing)
@@ -158,3 +161,26 @@ def test_replay_with_recorded_timing_is_exact():
     assert np.isnan(a.alpha[25, 1]).all() and np.isfinite(a.alpha[35, 1]).all()
     np.testing.assert_array_equal(a.alpha[down[1], 1], 0.0)  # the restarted controller
     assert a.drones[2].agent.refreshes < ideal.drones[2].agent.refreshes
+    np.testing.assert_array_equal(a.drones[5].ticks.array()["elapsed"][9:12], [1, 4, 1])
+    assert np.isnan(a.alpha[10:13, 4]).all()
+
+
+def test_skipped_tick_integrates_over_the_elapsed_time():
+    """With its inputs held, one tick of 3 dt (after two skipped ticks) is three ticks of dt:
+    the controller state is advanced exactly over the elapsed interval."""
+    sc = paper_scenario(1).with_settings(mode="sampled", gain_tolerance=10.0)  # no refresh
+    dt = 0.01
+    nb = (
+        drone_message(1, 0, np.array([0.1, 0.2, 0.0, 0.0]), np.array([1.0, 2.0, 3.0])),
+        drone_message(2, 0, np.array([0.0, 0.1, 0.0, 0.0]), np.array([-1.0, 0.5, 2.0])),
+    )
+    state = (np.array([0.5, -1.0, 9.0]), np.array([0.1, 0.0, 0.0]))
+    a, b = DroneAgent(sc, 3), DroneAgent(sc, 3)
+    for k in range(3):
+        a.step(k * dt, dt, state, InboxView(k, nb, (False, False)))
+    _, msg = b.step(0.0, 3 * dt, state, InboxView(0, nb, (False, False)))
+    np.testing.assert_allclose(b.alpha, a.alpha, rtol=1e-12, atol=1e-15)
+    np.testing.assert_allclose(b.zeta, a.zeta, rtol=1e-12, atol=1e-13)
+    np.testing.assert_allclose(b.z, a.z, rtol=1e-12, atol=1e-13)
+    assert msg.seq == 1  # the next message is numbered by the tick, whatever the interval
+    assert b.refreshes == 0 and b.model is not None

@@ -147,13 +147,22 @@ def test_no_orphans_and_nothing_in_dev_shm(killed_run):
     assert shm() - before_shm == set()
 
 
+KEY_HEX = "5e" * 32
+
+
 def _start(tmp_path):
     before_shm, before_nodes = shm(), set(node_processes())
     before_dirs = set(Path("/tmp").glob("formflight-swarm-*"))
     cmd = [sys.executable, "-m", "formflight", "swarm", "paper", "--duration", "60"]
     cmd += ["--rate", "50", "--no-progress", "--no-compare", "--out", str(tmp_path)]
+    cmd += ["--key-env", "MY_SWARM_KEY"]
     proc = subprocess.Popen(
-        cmd, cwd=ROOT, env=ENV, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True
+        cmd,
+        cwd=ROOT,
+        env={**ENV, "MY_SWARM_KEY": KEY_HEX},
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
     )
     end = time.monotonic() + 90
     kids: set[int] = set()
@@ -164,6 +173,8 @@ def _start(tmp_path):
             break
         time.sleep(0.2)
     assert len(kids) == 7, "the swarm did not start"
+    for pid in kids:  # the key travels by environment, never on a command line
+        assert KEY_HEX.encode() not in Path(f"/proc/{pid}/cmdline").read_bytes()
     time.sleep(1.0)
     return proc, kids, before_shm, before_nodes, mine
 
@@ -189,3 +200,53 @@ def test_launcher_crash_stops_every_child(tmp_path):
     assert shm() - before_shm == set()
     time.sleep(0.5)
     assert run_dirs and not any(d.exists() for d in run_dirs)  # the run folder went too
+
+
+def test_key_sources_and_precedence(tmp_path, monkeypatch):
+    from formflight.errors import ScenarioError
+    from formflight.launcher import resolve_key
+    from formflight.runtime import KEY_ENV
+
+    monkeypatch.delenv(KEY_ENV, raising=False)
+    key, where = resolve_key(None, None)
+    assert len(key) == 32 and "generated" in where
+    assert resolve_key(None, None)[0] != key  # a fresh key per run
+    monkeypatch.setenv(KEY_ENV, "ab" * 16)
+    assert resolve_key(None, None) == (bytes.fromhex("ab" * 16), f"environment ${KEY_ENV}")
+    toml = tmp_path / "s.toml"
+    toml.write_text('[swarm]\nkey = "' + "cd" * 20 + '"\n')
+    assert resolve_key(None, toml)[0] == bytes.fromhex("cd" * 20)
+    toml.write_text('[swarm]\nkey_env = "OTHER_KEY"\n')
+    monkeypatch.setenv("OTHER_KEY", "ef" * 16)
+    assert resolve_key(None, toml)[0] == bytes.fromhex("ef" * 16)
+    monkeypatch.setenv("MINE", "01" * 16)
+    assert resolve_key("MINE", toml)[0] == bytes.fromhex("01" * 16)  # the option wins
+    for bad in ("", "xyz", "ab" * 8 + "c", "ab" * 15):
+        monkeypatch.setenv("MINE", bad)
+        with pytest.raises(ScenarioError):
+            resolve_key("MINE", None)
+
+
+def test_scenario_argument(monkeypatch):
+    from click.testing import CliRunner
+
+    from formflight import launcher
+    from formflight.cli import main
+    from formflight.errors import ScenarioError
+
+    sc, path = launcher.resolve_scenario("paper:3")
+    assert path is None and sc.gains.kappa[0] == 2.0
+    res = CliRunner().invoke(main, ["swarm", "no/such/file.toml", "--no-progress"])
+    assert res.exit_code == 2 and "no such file" in res.output
+    res = CliRunner().invoke(main, ["swarm", "paper", "--kill", "9@1"])
+    assert res.exit_code == 2 and "out of range" in res.output
+
+    def no_loader(name):
+        raise ModuleNotFoundError(name)
+
+    monkeypatch.setattr(launcher.importlib, "import_module", no_loader)
+    with pytest.raises(ScenarioError, match="paper"):
+        launcher.resolve_scenario(__file__)
+    s = launcher.swarm_settings(sc, 3.0, 50.0).simulation
+    assert (s.mode, s.rate_hz, s.duration) == ("sampled", 50.0, 3.0)
+    assert round(s.sample_interval * 50, 9) == round(s.sample_interval * 50)
