@@ -16,8 +16,9 @@ Three kinds of node, each one OS process under :mod:`launcher`:
 Timing, with ``t_k = epoch + k dt`` on the common wall clock (``time.time``, shared by all
 processes of one machine; drones would use a synchronised clock): at phase 0 of period
 ``k`` the leader sends ``p0(t_{k+1})``; at phase :data:`PLANT_PHASE` the plant applies, for
-every drone, the control for tick ``k - 1`` (the newest with ``seq <= k - 1`` if it is
-late, see above), integrates to ``t_k`` exactly and sends ``x_i(t_k)``. Drone ``i`` runs
+every drone, the control for tick ``k - 1`` (if that one is late, the newest earlier one
+not older than ``hold`` ticks, else a zero command), integrates to ``t_k`` exactly and
+sends ``x_i(t_k)``. Drone ``i`` runs
 its tick ``k`` at phase :func:`drone_phase` (waiting up to phase :data:`STATE_WAIT` for
 ``x_i(t_k)``); the drones' phases are staggered over :data:`DRONE_PHASES` only so that,
 sharing the cores of one machine, they do not all wake at the same instant. Every input
@@ -27,7 +28,8 @@ node logs which one it used. :func:`run_lockstep` with those logs (``timing``) r
 run in one process, bit for bit, which separates the effect of timing from everything else.
 
 Every node appends one fixed-size binary record per tick to its log before it sends
-anything, and one record per accepted message, so a killed process loses nothing it did.
+anything (one ``write`` system call), and the messages it accepted tick by tick, so a
+killed process loses nothing it did.
 """
 
 from __future__ import annotations
@@ -256,6 +258,7 @@ class DroneNode:
         """Tick ``k`` from measured ``state``; ``False`` (nothing sent) if there is none."""
         if state is None:
             return False
+        self.flush_receipts()  # what arrived in time for this tick is on disk before the tick
         ag = self.agent
         view = ag.read(self.inbox, k, self.floor, force)
         alpha, phat = ag.alpha.copy(), ag.phat.copy()
@@ -447,7 +450,7 @@ class Timing:
 class LockstepResult:
     t: np.ndarray  # (T+1,)
     x: np.ndarray  # (T+1, N, 6) plant state at each tick
-    u: np.ndarray  # (T+1, N, 3) applied on [t_k, t_{k+1}) (last: the drones' last output)
+    u: np.ndarray  # (T+1, N, 3) applied by the plant on [t_k, t_{k+1})
     alpha: np.ndarray  # (T+1, N, phi) before each tick (nan: drone not running)
     phat: np.ndarray  # (T+1, N, 3)
     drones: dict[int, DroneNode] = field(default_factory=dict)
