@@ -271,6 +271,19 @@ class GainsModel(_Model):
     )
 
 
+class SwarmModel(_Model):
+    """``formflight swarm``: where the per-swarm HMAC key comes from (optional table)."""
+
+    key_env: str | None = Field(
+        None, min_length=1, description="name of the environment variable holding the hex key"
+    )
+    key: str | None = Field(
+        None,
+        pattern=r"^([0-9a-fA-F]{2}){16,}$",
+        description="the key itself, hexadecimal, at least 16 bytes (prefer key_env)",
+    )
+
+
 class ScenarioFile(_Model):
     """A formflight scenario (Gao, Li & Cai, Drones 2022)."""
 
@@ -282,6 +295,7 @@ class ScenarioFile(_Model):
     formation: FormationModel
     drones: DronesModel
     gains: GainsModel
+    swarm: SwarmModel | None = Field(None, description="settings of `formflight swarm`")
 
 
 class _NoNull(GenerateJsonSchema):

@@ -102,6 +102,7 @@ class SampledSwarm:
 
     def outputs(self) -> dict[str, np.ndarray]:
         """The recorded quantities at the current tick (``u`` is what is applied now)."""
+        self._refresh()  # the gains this tick applies (step() then finds nothing to do)
         st, sc = self.state, self.scenario
         p0 = sc.leader.W0 @ st.r0
         return {
