@@ -22,6 +22,13 @@ from .errors import OutputExistsError
 MANIFEST = ".formflight-manifest.json"
 
 
+def default_mode() -> int:
+    """Permissions of a new file under the current umask (mkstemp alone gives 0600)."""
+    umask = os.umask(0)
+    os.umask(umask)
+    return 0o666 & ~umask
+
+
 def _sha256(path: Path) -> str:
     h = hashlib.sha256()
     with path.open("rb") as fh:
@@ -71,6 +78,7 @@ class OutputDir:
         tmp_path = Path(tmp)
         try:
             writer(tmp_path)
+            os.chmod(tmp_path, default_mode())
             os.replace(tmp_path, target)
         except BaseException:
             tmp_path.unlink(missing_ok=True)
@@ -83,6 +91,7 @@ class OutputDir:
         fd, tmp = tempfile.mkstemp(prefix=".manifest.", suffix=".part", dir=self.path)
         with os.fdopen(fd, "w") as fh:
             json.dump(self._manifest, fh, indent=1, sort_keys=True)
+        os.chmod(tmp, default_mode())
         os.replace(tmp, self._manifest_path)
 
     def stream_target(self, name: str) -> Path:

@@ -111,6 +111,9 @@ class NetCDFStream:
         for key, value in attrs.items():
             self._file.attrs[key] = value
         self._file.close()
+        from .io import default_mode
+
+        os.chmod(self._tmp, default_mode())
         os.replace(self._tmp, self.path)
         return self.path
 

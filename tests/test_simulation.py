@@ -7,7 +7,7 @@ import pytest
 import xarray as xr
 
 from formflight.errors import SimulationError
-from formflight.io import OutputDir, load_dataset
+from formflight.io import OutputDir, default_mode, load_dataset
 from formflight.metrics import error_norm, summarize, swings
 from formflight.plant import Plant
 from formflight.scenario import paper_scenario
@@ -131,5 +131,6 @@ def test_dataset_layout_and_netcdf_round_trip(tmp_path):
     np.testing.assert_allclose(ds["e"].values, e)
     np.testing.assert_allclose(ds["p"].values[0], sc.p_init)
     path = OutputDir(tmp_path).write_dataset("run.nc", ds)
+    assert path.stat().st_mode & 0o777 == default_mode()  # not mkstemp's private 0600
     back = load_dataset(path)
     xr.testing.assert_identical(back, ds)
