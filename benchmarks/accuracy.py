@@ -74,7 +74,7 @@ def main() -> None:
             every,
             w,
         )
-    for rate in (50.0, 200.0, 400.0, 1000.0):
+    for rate in (40.0, 200.0, 400.0, 1000.0):  # whole ticks per 0.05 s sample
         ds, w = timed(base.with_settings(mode="sampled", rate_hz=rate))
         row(f"sampled {rate:g} Hz", "continuous, reference, rtol 1e-10", ds, ref_c, w)
 
