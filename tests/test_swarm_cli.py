@@ -229,7 +229,7 @@ def test_key_sources_and_precedence(tmp_path, monkeypatch):
             resolve_key("MINE", None)
 
 
-def test_scenario_argument(monkeypatch):
+def test_scenario_argument(tmp_path):
     from click.testing import CliRunner
 
     from formflight import launcher
@@ -243,12 +243,13 @@ def test_scenario_argument(monkeypatch):
     res = CliRunner().invoke(main, ["swarm", "paper", "--kill", "9@1"])
     assert res.exit_code == 2 and "out of range" in res.output
 
-    def no_loader(name):
-        raise ModuleNotFoundError(name)
-
-    monkeypatch.setattr(launcher.importlib, "import_module", no_loader)
-    with pytest.raises(ScenarioError, match="paper"):
-        launcher.resolve_scenario(__file__)
+    examples = Path(__file__).resolve().parents[1] / "examples"
+    from_file, where = launcher.resolve_scenario(str(examples / "paper.toml"))
+    assert where == examples / "paper.toml" and from_file.n_drones == 5
+    bad = tmp_path / "bad.toml"
+    bad.write_text("name = 1\n")
+    with pytest.raises(ScenarioError):  # a file goes through the scenario-file checks
+        launcher.resolve_scenario(str(bad))
     s = launcher.swarm_settings(sc, 3.0, 50.0).simulation
     assert (s.mode, s.rate_hz, s.duration) == ("sampled", 50.0, 3.0)
     assert round(s.sample_interval * 50, 9) == round(s.sample_interval * 50)
