@@ -318,34 +318,6 @@ class ChordCare:
         return out
 
 
-def newton_until_converged(
-    A: np.ndarray,
-    G: np.ndarray,
-    Q: np.ndarray,
-    X0: np.ndarray,
-    tol: float = 1e-8,
-    max_iter: int = 4,
-) -> tuple[np.ndarray, bool]:
-    """Newton-Kleinman from a warm start ``X0`` until the step is below ``tol`` (relative).
-
-    Convergence is quadratic, so the iterate after a step of relative size ``tol`` is
-    accurate to about ``tol**2``.
-    ``G = B R^-1 B^T``. Returns ``(X, converged)``. A Newton step is ``X+ - X =
-    Lyap^-1(residual(X))``, so a tiny step certifies a tiny residual; the caller falls
-    back to :func:`solve_care_hamiltonian` when it does not converge.
-    """
-    X = X0
-    for _ in range(max_iter):
-        X_new = lyapunov_kron(A - G @ X, Q + X @ G @ X)
-        step = np.abs(X_new - X).max()
-        X = X_new
-        if not np.isfinite(step):
-            return X, False
-        if step <= tol * np.abs(X).max():
-            return X, True
-    return X, False
-
-
 def newton_care(
     A: np.ndarray,
     B: np.ndarray,
