@@ -10,6 +10,8 @@ Every solver returns the stabilising solution ``X`` of
   polished by a Newton (Kleinman) step.
 * :func:`newton_care` -- Newton-Kleinman iterations from a stabilising guess, batched
   (Lyapunov equations solved in Kronecker form; meant for small ``n``).
+* :class:`ChordCare` -- the swarm's fast path: chord iterations warm-started from the
+  previous call's solutions, polished to rounding, falling back to the Hamiltonian solver.
 """
 
 from __future__ import annotations
