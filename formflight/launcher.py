@@ -753,9 +753,7 @@ def run_swarm(sc: Scenario, key: bytes, key_source: str, opts: SwarmOptions) -> 
         if incs:
             late[f"drone-{i}"] = np.concatenate([inc.ticks["late"] for inc in incs])
             skipped[f"drone-{i}"] = int(sum((inc.ticks["elapsed"] - 1).sum() for inc in incs))
-    attrs = dataset_attrs(sc, "distributed", extra["refreshes"], wall)
-    attrs["gain_refreshes"] = attrs.pop("nfev")
-    attrs["nfev"] = 0
+    attrs = dataset_attrs(sc, "distributed", wall, gain_refreshes=extra["refreshes"])
     attrs.update(
         transport="zenoh (peer, loopback tcp, scouting/gossip/shm off)",
         session=f"{spec.session:016x}",
@@ -801,7 +799,7 @@ def replay_dataset(sc: Scenario, run: SwarmRun) -> xr.Dataset:
     )
     arrays = {"x": res.x, "u": res.u, "alpha": res.alpha, "phat": res.phat}
     p0 = leader_path(sc, n_ticks)
-    attrs = dataset_attrs(sc, "replay", 0, 0.0)
+    attrs = dataset_attrs(sc, "replay", 0.0)
     return swarm_dataset(sc, arrays, p0, attrs)
 
 

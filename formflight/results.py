@@ -42,7 +42,11 @@ def coordinates(scenario: Scenario, t: np.ndarray) -> dict[str, tuple]:
     }
 
 
-def dataset_attrs(scenario: Scenario, mode: str, nfev: int, wall: float) -> dict[str, object]:
+def dataset_attrs(
+    scenario: Scenario, mode: str, wall: float, nfev: int = 0, gain_refreshes: int | None = None
+) -> dict[str, object]:
+    """Run metadata: ``nfev`` counts ODE right-hand sides (continuous mode),
+    ``gain_refreshes`` the drone ticks on which gains were recomputed (sampled modes)."""
     s = scenario.simulation
     attrs: dict[str, object] = {
         "title": f"formflight: {scenario.name}",
@@ -57,6 +61,8 @@ def dataset_attrs(scenario: Scenario, mode: str, nfev: int, wall: float) -> dict
         "wall_time_s": float(wall),
         "formflight_version": __version__,
     }
+    if gain_refreshes is not None:
+        attrs["gain_refreshes"] = int(gain_refreshes)
     if mode == "continuous":
         attrs.update(integrator=s.method, rtol=s.rtol, atol=s.atol)
     else:

@@ -61,17 +61,16 @@ class SampledSwarm:
         A, B = state_matrices(scenario.plant.E, scenario.plant.Gamma)
         self.plant_Phi, self.plant_Gam = zoh(A, B, self.dt)  # true plant, exact ZOH
         self.leader_Phi, _ = zoh(scenario.leader.S0, np.zeros((scenario.leader.q, 1)), self.dt)
-        alpha = np.zeros((n, phi))
-        self.model = self._form(alpha, None)
         self.state = SwarmState(
             0.0,
             np.array(scenario.p_init, dtype=float),
             np.array(scenario.v_init, dtype=float),
-            alpha,
+            np.zeros((n, phi)),
             np.zeros((n, phi, 3)),
             np.zeros((n, 3, phi + 1)),
             np.array(scenario.leader.r0, dtype=float),
         )
+        self.model = self._form(self.state.alpha, None)
         self.refreshes = 0  # drone-ticks on which gains were recomputed
 
     def _form(self, alpha: np.ndarray, index: np.ndarray | None) -> ControllerModel:
@@ -81,17 +80,17 @@ class SampledSwarm:
             L, K = self.gains(alpha, index)
         except RiccatiError as exc:
             drone = int(exc.index[0]) + 1 if exc.index else None  # GainSolver: drone index
-            raise SimulationError(
-                str(exc), time=self.state.t if hasattr(self, "state") else 0.0, drone=drone
-            ) from None
+            raise SimulationError(str(exc), time=self.state.t, drone=drone) from None
         return controller_model(alpha, L, K, self.degree[idx], sc.gains.mu_zeta[idx], self.dt)
 
     def _refresh(self) -> None:
         """Re-form the gains of every drone whose alpha moved more than the tolerance."""
         a, ref = self.state.alpha, self.model.alpha
-        moved = np.abs(a - ref).max(axis=1) > self.tol * np.maximum(1.0, np.abs(ref).max(axis=1))
         if self.tol == 0.0:
             moved = np.any(a != ref, axis=1)
+        else:
+            scale = np.maximum(1.0, np.abs(ref).max(axis=1))
+            moved = np.abs(a - ref).max(axis=1) > self.tol * scale
         idx = np.flatnonzero(moved)
         if idx.size == 0:
             return
@@ -219,9 +218,7 @@ def simulate_sampled(
     finally:
         bar.close()
     wall = _time.perf_counter() - start
-    attrs = dataset_attrs(scenario, "sampled", swarm.refreshes, wall)
-    attrs["gain_refreshes"] = attrs.pop("nfev")
-    attrs["nfev"] = 0
+    attrs = dataset_attrs(scenario, "sampled", wall, gain_refreshes=swarm.refreshes)
     if stream is not None:
         path = stream.close(attrs)
         return xr.open_dataset(path, engine="h5netcdf")

@@ -234,4 +234,4 @@ def _dataset(
         "alpha": alpha,
         "p0": p0,
     }
-    return make_dataset(scenario, t, arrays, dataset_attrs(scenario, "continuous", nfev, wall))
+    return make_dataset(scenario, t, arrays, dataset_attrs(scenario, "continuous", wall, nfev=nfev))
