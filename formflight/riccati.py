@@ -188,51 +188,58 @@ class ChordCare:
     operator of ``A - G X``) kept from an earlier call: a chord method, linearly
     convergent at a rate proportional to how far the systems drifted since ``J`` was
     formed. A system's ``J`` is re-formed (a true Newton step) when a step gains less
-    than 1000x; systems whose iteration fails go to the batched Hamiltonian solver, with
-    the residual checked. The iteration stops once the relative residual is below ``tol``
-    and then takes one more (free) chord step with the residual it just computed: the
-    solution must be accurate to rounding, not just to ``tol``, because the gains multiply
-    large states and a history-dependent error shows up as noise in the ODE's right-hand
-    side (it cost DOP853 2.8x more evaluations on the paper scenario). ``J^-1`` has
-    ``(n(n+1)/2)^2`` entries per system (53,361 for the full 21x21 controller equation).
+    than 1000x. A system seen for the first time, or whose iteration fails, restarts from
+    the batched Hamiltonian solver, with the residual checked. The iteration stops once
+    the relative residual is below ``tol`` and then takes one more (free) chord step with
+    the residual it just computed: the solution must be accurate to rounding, not just to
+    ``tol``, because the gains multiply large states and a history-dependent error shows
+    up as noise in the ODE's right-hand side (it cost DOP853 2.8x more evaluations on the
+    paper scenario). ``J^-1`` has ``(n(n+1)/2)^2`` entries per system (53,361 for the
+    full 21x21 controller equation). The iterations are compiled
+    (:func:`kernels.care_chord`).
 
     The stack is ``(M, n, n)``; ``index`` (M,) says which systems of a cache of ``size``
-    these are (default: all of them), so a caller can refresh a subset.
+    these are (default: all of them), so a caller can refresh a subset. The same cache
+    row may appear several times in ``index``: those systems are solved in order, each
+    warm-started from the one before.
     """
 
     def __init__(self, what: str, tol: float = 1e-13, max_iter: int = 30) -> None:
         self.what = what
         self.tol = tol
         self.max_iter = max_iter
-        self._X: np.ndarray | None = None
-        self._Jinv: np.ndarray | None = None
-        self._valid: np.ndarray | None = None
+        self.X = np.zeros((0, 0, 0))  # (size, n, n) last solutions
+        self.Jinv = np.zeros((0, 0, 0))  # (size, ns, ns) kept chord operators
+        self.fresh = np.zeros(0, dtype=bool)  # Jinv must be re-formed before use
+        self.valid = np.zeros(0, dtype=bool)  # X holds a solution to start from
 
-    def _restart(
+    def ensure(self, size: int, n: int) -> None:
+        """Size the cache for ``size`` systems of order ``n`` (emptying it if it changes)."""
+        if self.X.shape[:2] != (size, n):
+            ns = n * (n + 1) // 2
+            self.X = np.zeros((size, n, n))
+            self.Jinv = np.zeros((size, ns, ns))
+            self.fresh = np.zeros(size, dtype=bool)
+            self.valid = np.zeros(size, dtype=bool)
+
+    def restart(
         self, A: np.ndarray, B: np.ndarray, Q: np.ndarray, R: np.ndarray, index: np.ndarray
-    ) -> np.ndarray:
+    ) -> None:
+        """Cache rows ``index`` start again from the Hamiltonian solutions (checked)."""
         X = solve_care_hamiltonian(A, B, Q, R)
         try:
             check_solution(A, B, Q, R, X, self.what)
         except RiccatiError as exc:
             raise RiccatiError(str(exc), (int(index[exc.index[0]]),)) from None
-        assert self._X is not None and self._Jinv is not None and self._valid is not None
-        self._X[index] = X
-        self._Jinv[index] = np.linalg.inv(lyapunov_operator(A - _gram(B, R) @ X))
-        self._valid[index] = True
-        return X
+        self.X[index] = X
+        self.fresh[index] = True
+        self.valid[index] = True
 
-    @staticmethod
-    def _polish(
-        X: np.ndarray, Jinv: np.ndarray, f: np.ndarray, upper: np.ndarray, lower: np.ndarray
-    ) -> np.ndarray:
-        """One chord step ``X - J^-1 F(X)`` on the upper-triangle unknowns."""
-        n = X.shape[-1]
-        dx = (Jinv @ f[..., None])[..., 0]
-        Xf = X.reshape(-1, n * n).copy()
-        Xf[:, upper] -= dx
-        Xf[:, lower] = Xf[:, upper]
-        return Xf.reshape(-1, n, n)
+    @property
+    def slow_ratio(self) -> float:
+        # for small n a fresh J is cheap (refresh below 1000x); for large n its inverse
+        # costs O(n^6) (refresh below 5x)
+        return 1e-3 if self.X.shape[-1] <= SMALL_N else 0.2
 
     def __call__(
         self,
@@ -243,80 +250,39 @@ class ChordCare:
         index: np.ndarray | None = None,
         size: int | None = None,
     ) -> np.ndarray:
+        from .kernels import care_chord_batch, packing
+
         M, n = A.shape[0], A.shape[-1]
         B = np.broadcast_to(B, (M, *B.shape[-2:]))
-        Q = np.broadcast_to(Q, (M, n, n))
+        Q = np.ascontiguousarray(np.broadcast_to(Q, (M, n, n)), dtype=float)
         R = np.broadcast_to(R, (M, *R.shape[-2:]))
+        A = np.ascontiguousarray(A, dtype=float)
         if index is None:
             index, size = np.arange(M), M
-        total = int(size if size is not None else index.max() + 1)
-        _, upper, lower = _sym_maps(n)
-        if self._X is None or self._X.shape[0] != total:
-            self._X = np.zeros((total, n, n))
-            self._Jinv = np.zeros((total, upper.size, upper.size))
-            self._valid = np.zeros(total, dtype=bool)
-        assert self._Jinv is not None and self._valid is not None
-        out = np.empty((M, n, n))
-        cold = ~self._valid[index]
+        index = np.asarray(index, dtype=np.int64)
+        self.ensure(int(size if size is not None else index.max() + 1), n)
+        cold = ~self.valid[index]
         if cold.any():
-            out[cold] = self._restart(A[cold], B[cold], Q[cold], R[cold], index[cold])
-        act = np.flatnonzero(~cold)  # positions (in this call) still iterating
-        if act.size == 0:
-            return out
-        everything = act.size == M
-        Rinv = np.linalg.inv(R)
-        G_all = B @ Rinv @ _mT(B)
-        Aa, Ga, Qa = (A, G_all, Q) if everything else (A[act], G_all[act], Q[act])
-        Ba, Ra = (B, Rinv) if everything else (B[act], Rinv[act])
-        X = self._X[index[act]]
-        Jinv = self._Jinv[index[act]]
-        AT = _mT(Aa)
-        a_max = np.abs(Aa).max(axis=(1, 2))
-        g_max = np.abs(Ga).max(axis=(1, 2))
-        q_max = np.abs(Qa).max(axis=(1, 2))
-        last = np.full(act.size, np.inf)
-        refreshed = np.zeros(act.size, dtype=bool)
-        for _ in range(self.max_iter):
-            P = AT @ X  # X symmetric: X A = P^T
-            XB = X @ Ba  # X G X = (X B) R^-1 (X B)^T, B has few columns
-            F = P + _mT(P) - XB @ Ra @ _mT(XB) + Qa
-            f = F.reshape(-1, n * n)[:, upper]
-            size_i = np.abs(f).max(axis=1)
-            xm = np.abs(X).max(axis=(1, 2))
-            done = size_i <= self.tol * (q_max + 2 * a_max * xm + g_max * xm**2)
-            if done.all():
-                X = self._polish(X, Jinv, f, upper, lower)
-                out[act] = X
-                self._X[index[act]] = X
-                return out
-            keep = ~done & np.isfinite(size_i)
-            if not keep.all():  # some finished or failed: shrink the active set
-                if done.any():
-                    Xd = self._polish(X[done], Jinv[done], f[done], upper, lower)
-                    out[act[done]] = Xd
-                    self._X[index[act[done]]] = Xd
-                failed = ~done & ~keep
-                if failed.any():
-                    fi = act[failed]
-                    out[fi] = self._restart(A[fi], B[fi], Q[fi], R[fi], index[fi])
-                if not keep.any():
-                    return out
-                act, X, Jinv, f = act[keep], X[keep], Jinv[keep], f[keep]
-                Aa, AT, Ga, Qa = Aa[keep], AT[keep], Ga[keep], Qa[keep]
-                Ba, Ra = Ba[keep], Ra[keep]
-                a_max, g_max, q_max = a_max[keep], g_max[keep], q_max[keep]
-                size_i, last, refreshed = size_i[keep], last[keep], refreshed[keep]
-            # re-form J when a chord step gains too little: for small n a fresh J is cheap
-            # (refresh below 1000x), for large n its inverse costs O(n^6) (refresh below 5x)
-            slow = (size_i > (1e-3 if n <= SMALL_N else 0.2) * last) & ~refreshed
-            if slow.any():
-                Jinv = Jinv.copy()
-                Jinv[slow] = np.linalg.inv(lyapunov_operator(Aa[slow] - Ga[slow] @ X[slow]))
-                self._Jinv[index[act[slow]]] = Jinv[slow]
-                refreshed |= slow
-            last = size_i
-            X = self._polish(X, Jinv, f, upper, lower)
-        out[act] = self._restart(A[act], B[act], Q[act], R[act], index[act])
+            self.restart(A[cold], B[cold], Q[cold], R[cold], index[cold])
+        G = np.ascontiguousarray(np.broadcast_to(_gram(B, R), (M, n, n)))
+        iu, ju, pos = packing(n)
+        args = (pos, iu, ju, self.tol, self.max_iter, self.slow_ratio)
+        status, out = care_chord_batch(A, G, Q, self.X, self.Jinv, self.fresh, index, *args)
+        failed = np.flatnonzero(status)
+        if failed.size:
+            fi = index[failed]
+            self.restart(A[failed], B[failed], Q[failed], R[failed], fi)
+            again, out[failed] = care_chord_batch(
+                A[failed], G[failed], Q[failed], self.X, self.Jinv, self.fresh, fi, *args
+            )
+            if again.any():
+                self.valid[fi] = False
+                at = int(fi[np.flatnonzero(again)[0]])
+                raise RiccatiError(
+                    f"{self.what} Riccati iteration did not converge from the Hamiltonian "
+                    "solution (ill-conditioned equation)",
+                    (at,),
+                )
         return out
 
 

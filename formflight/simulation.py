@@ -18,6 +18,7 @@ from tqdm.auto import tqdm
 
 from .controller import control
 from .errors import RiccatiError, SimulationError
+from .kernels import BLEW_UP, OK, swarm_rhs
 from .law import GainSolver, drone_rates
 from .observer import estimate
 from .plant import plant_rates
@@ -98,8 +99,13 @@ def closed_loop_rhs(
 ) -> Callable[[float, np.ndarray], np.ndarray]:
     """``f(t, y)`` of the whole swarm: the per-drone law applied to all drones at once.
 
+    With ``gains.method == "fast"`` this is the compiled kernel :func:`kernels.swarm_rhs`,
+    else the plain numpy composition of :func:`law.drone_rates` (the reference). Both raise
+    :class:`SimulationError` for a state that blew up or a Riccati equation not solved.
     ``internal_model=False`` freezes ``z`` (an ablation: the law without its internal model).
     """
+    if gains.method == "fast":
+        return _compiled_rhs(scenario, gains, internal_model)
     lay = layout(scenario)
     S0, W0 = scenario.leader.S0, scenario.leader.W0
     alpha0 = scenario.leader.alpha0
@@ -109,6 +115,7 @@ def closed_loop_rhs(
     mu_a, mu_z = scenario.gains.mu_alpha, scenario.gains.mu_zeta
 
     def rhs(t: float, y: np.ndarray) -> np.ndarray:
+        _check_state(lay, t, y)
         r0, p, v, alpha, zeta, z = lay.split(y)
         p0 = W0 @ r0
         phat = estimate(zeta)
@@ -134,6 +141,71 @@ def closed_loop_rhs(
         p_dot, v_dot = plant_rates(v, rates.u, E, Gamma)
         z_dot = rates.z_dot if internal_model else np.zeros_like(z)
         return lay.join(S0 @ r0, p_dot, v_dot, rates.alpha_dot, rates.zeta_dot, z_dot)
+
+    return rhs
+
+
+def _compiled_rhs(
+    scenario: Scenario, gains: GainSolver, internal_model: bool
+) -> Callable[[float, np.ndarray], np.ndarray]:
+    lay = layout(scenario)
+    n, phi = lay.n, lay.phi
+    graph = scenario.graph
+    Ad = graph.adjacency[1:, 1:]
+    counts = (Ad != 0).sum(axis=1)
+    dst, src = np.nonzero(Ad)  # sorted by receiver, then sender
+    f64 = np.ascontiguousarray
+    fixed = (
+        n,
+        lay.q,
+        phi,
+        f64(scenario.leader.S0, dtype=float),
+        f64(scenario.leader.W0, dtype=float),
+        f64(scenario.leader.alpha0, dtype=float),
+        np.concatenate([[0], np.cumsum(counts)]).astype(np.int64),
+        src.astype(np.int64),
+        f64(Ad[dst, src], dtype=float),
+        f64(graph.leader_weights, dtype=float),
+        f64(scenario.plant.E, dtype=float),
+        f64(scenario.plant.Gamma, dtype=float),
+        f64(scenario.formation, dtype=float),
+        f64(scenario.gains.mu_alpha, dtype=float),
+        f64(scenario.gains.mu_zeta, dtype=float),
+        not internal_model,
+    )
+    rows = np.arange(n)
+    status = np.zeros(n, dtype=np.int64)
+    args: tuple[object, ...] = ()
+
+    def rhs(t: float, y: np.ndarray) -> np.ndarray:
+        nonlocal args
+        dy = np.empty_like(y)
+        for attempt in range(2):
+            if not args:  # (re)start the Riccati iterations of drones with no solution
+                try:
+                    gains.prepare(lay.split(y)[3], rows)
+                except RiccatiError as exc:
+                    drone = exc.index[0] + 1 if exc.index else None
+                    raise SimulationError(str(exc), time=t, drone=drone) from None
+                args = gains.kernel_args(phi)
+            code = swarm_rhs(y, dy, *fixed, args, status)
+            if code == OK:
+                return dy
+            if code == BLEW_UP:
+                bad = np.flatnonzero(status)
+                if bad.size == 0:
+                    raise SimulationError("leader state is non-finite", time=t)
+                raise SimulationError(
+                    "state is non-finite or blew up", time=t, drone=int(bad[0]) + 1
+                )
+            failed = np.flatnonzero(status)
+            if attempt == 0:  # iteration failed: restart those drones from scratch
+                gains.invalidate(failed)
+                args = ()
+        what = "observer" if status[failed[0]] == 1 else "controller"
+        raise SimulationError(
+            f"{what} Riccati iteration did not converge", time=t, drone=int(failed[0]) + 1
+        )
 
     return rhs
 
@@ -190,7 +262,6 @@ def simulate(
     def counted(t: float, y: np.ndarray) -> np.ndarray:
         nonlocal nfev, reached
         nfev += 1
-        _check_state(lay, t, y)
         if progress and t > reached + 0.01 * settings.duration:
             bar.update(t - reached)
             reached = t

@@ -1,0 +1,508 @@
+"""Compiled inner loops of the fast paths (numba, ``nopython``), one drone at a time.
+
+The plain numpy functions of :mod:`observer`, :mod:`internal_model`, :mod:`controller` and
+:mod:`riccati` are the reference; the kernels here compute the same quantities without a
+numpy call per small matrix, which is what limits the batched numpy code on swarms of a
+few drones (about 1.5 ms of call overhead per evaluation for the paper's five). The tests
+compare every kernel with its reference on random inputs.
+
+Symmetric ``n x n`` unknowns are packed as their upper triangle, in the order of
+``numpy.triu_indices(n)`` (``pos[i, j] = pos[j, i]`` is the packed index).
+
+Shapes: ``S0 (q, q)``, ``W0 (3, q)``; ``nbr_ptr (N+1,)``, ``nbr_idx, nbr_w (E,)`` are the
+in-neighbours of each drone in CSR form (0-based drones), ``lead_w (N,)`` the ``a_i0``.
+"""
+
+from __future__ import annotations
+
+from functools import lru_cache
+
+import numba as nb
+import numpy as np
+
+_jit = nb.njit(cache=True, nogil=True)
+
+#: Kernel status codes.
+OK, RICCATI_FAILED, BLEW_UP = 0, 1, 2
+#: Positions beyond this many metres count as a blown-up simulation.
+BLOWUP_M = 1e9
+
+
+@lru_cache(maxsize=16)
+def packing(n: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """``(iu, ju, pos)`` of the packed upper triangle of a symmetric ``n x n`` matrix."""
+    iu, ju = np.triu_indices(n)
+    pos = np.zeros((n, n), dtype=np.int64)
+    pos[iu, ju] = np.arange(iu.size)
+    pos[ju, iu] = np.arange(iu.size)
+    for a in (iu, ju, pos):
+        a.setflags(write=False)
+    return iu.astype(np.int64), ju.astype(np.int64), pos
+
+
+# --------------------------------------------------------------------------------------
+# Riccati: chord iterations  X <- X - J^-1 F(X)  (see riccati.ChordCare)
+
+
+@_jit
+def _lyapunov_inverse(Ac: np.ndarray, pos: np.ndarray, iu: np.ndarray, ju: np.ndarray):  # type: ignore[no-untyped-def]
+    """Inverse of ``X -> Ac^T X + X Ac`` on packed symmetric ``X`` (ns x ns)."""
+    n = Ac.shape[0]
+    ns = iu.size
+    M = np.zeros((ns, ns))
+    for e in range(ns):
+        i, j = iu[e], ju[e]
+        for k in range(n):
+            M[e, pos[k, j]] += Ac[k, i]
+            M[e, pos[i, k]] += Ac[k, j]
+    return np.linalg.inv(M)
+
+
+@_jit
+def _refresh(A, G, X, Jinv, pos, iu, ju) -> None:  # type: ignore[no-untyped-def]
+    """Re-form ``J^-1`` at ``X``: the Lyapunov operator of ``A - G X`` (a Newton step)."""
+    n = A.shape[0]
+    Ac = np.empty((n, n))
+    for i in range(n):
+        for j in range(n):
+            s = 0.0
+            for k in range(n):
+                s += G[i, k] * X[k, j]
+            Ac[i, j] = A[i, j] - s
+    Jinv[:, :] = _lyapunov_inverse(Ac, pos, iu, ju)
+
+
+@_jit
+def _packed_residual(A, G, Q, X, f, XG) -> float:  # type: ignore[no-untyped-def]
+    """``f`` = packed ``A^T X + X A - X G X + Q``; returns ``max |f|``."""
+    n = A.shape[0]
+    for i in range(n):
+        for j in range(n):
+            s = 0.0
+            for k in range(n):
+                s += X[i, k] * G[k, j]
+            XG[i, j] = s
+    big = 0.0
+    e = 0
+    for i in range(n):
+        for j in range(i, n):
+            s = Q[i, j]
+            for k in range(n):
+                s += A[k, i] * X[k, j] + X[i, k] * A[k, j] - XG[i, k] * X[k, j]
+            f[e] = s
+            a = abs(s)
+            if not a <= big:  # also catches NaN
+                big = a
+            e += 1
+    return big
+
+
+@_jit
+def _chord_step(X, Jinv, f, iu, ju) -> None:  # type: ignore[no-untyped-def]
+    ns = iu.size
+    for e in range(ns):
+        s = 0.0
+        for c in range(ns):
+            s += Jinv[e, c] * f[c]
+        i, j = iu[e], ju[e]
+        X[i, j] -= s
+        if i != j:
+            X[j, i] = X[i, j]
+
+
+@_jit
+def _max_abs(M) -> float:  # type: ignore[no-untyped-def]
+    big = 0.0
+    for v in M.ravel():
+        big = max(big, abs(v))
+    return big
+
+
+@_jit
+def care_chord(A, G, Q, X, Jinv, fresh, pos, iu, ju, tol, max_iter, slow_ratio) -> int:  # type: ignore[no-untyped-def]
+    """Iterate ``X`` (n, n, in place) to the stabilising solution of
+    ``A^T X + X A - X G X + Q = 0``; ``Jinv`` (ns, ns) is the kept chord operator, re-formed
+    first if ``fresh`` and once more when a step gains less than ``1/slow_ratio``.
+
+    Stops when ``max|F| <= tol (max|Q| + 2 max|A| max|X| + max|G| max|X|^2)`` and then takes
+    one more chord step with the residual just computed. Returns :data:`OK` or
+    :data:`RICCATI_FAILED` (non-finite residual or no convergence in ``max_iter``).
+    """
+    n = A.shape[0]
+    f = np.empty(iu.size)
+    XG = np.empty((n, n))
+    a_max, g_max, q_max = _max_abs(A), _max_abs(G), _max_abs(Q)
+    if fresh:
+        _refresh(A, G, X, Jinv, pos, iu, ju)
+    refreshed = fresh
+    last = np.inf
+    for _ in range(max_iter):
+        size = _packed_residual(A, G, Q, X, f, XG)
+        if not np.isfinite(size):
+            return RICCATI_FAILED
+        xm = _max_abs(X)
+        if size <= tol * (q_max + 2.0 * a_max * xm + g_max * xm * xm):
+            _chord_step(X, Jinv, f, iu, ju)
+            return OK
+        if size > slow_ratio * last and not refreshed:
+            _refresh(A, G, X, Jinv, pos, iu, ju)
+            refreshed = True
+        last = size
+        _chord_step(X, Jinv, f, iu, ju)
+    return RICCATI_FAILED
+
+
+@_jit
+def care_chord_batch(A, G, Q, X, Jinv, fresh, index, pos, iu, ju, tol, max_iter, slow_ratio):  # type: ignore[no-untyped-def]
+    """:func:`care_chord` for the stack ``A, G, Q`` (M, n, n) against the cache entries
+    ``index`` (M,) of ``X`` (total, n, n), ``Jinv`` (total, ns, ns), ``fresh`` (total,).
+    Returns the status of each system (M,) and the solutions (M, n, n)."""
+    M = A.shape[0]
+    status = np.zeros(M, dtype=np.int64)
+    out = np.empty(A.shape)
+    for s in range(M):
+        c = index[s]
+        status[s] = care_chord(
+            A[s], G[s], Q[s], X[c], Jinv[c], fresh[c], pos, iu, ju, tol, max_iter, slow_ratio
+        )
+        fresh[c] = False
+        out[s] = X[c]
+    return status, out
+
+
+# --------------------------------------------------------------------------------------
+# The per-drone gains  (L_i, K_i)  from  alpha_i
+
+
+@_jit
+def _companion_into(out, c) -> None:  # type: ignore[no-untyped-def]
+    """``out[:m, :m] = companion(c)``, ``c`` (m,) (see :func:`leader.companion`)."""
+    m = c.size
+    for i in range(m - 1):
+        out[i, i + 1] = 1.0
+    for k in range(m):
+        out[m - 1, k] = -c[m - 1 - k]
+
+
+@_jit
+def _observer_system(alpha, A, G, Q) -> None:  # type: ignore[no-untyped-def]
+    """Observer CARE (:func:`observer.observer_care`): ``A = S_i^T``, ``G = e_1 e_1^T``."""
+    phi = alpha.size
+    A[:, :] = 0.0
+    S = np.zeros((phi, phi))
+    _companion_into(S, alpha)
+    A[:, :] = S.T
+    G[:, :] = 0.0
+    G[0, 0] = 1.0
+    Q[:, :] = 0.0
+    for i in range(phi):
+        Q[i, i] = 1.0
+
+
+@_jit
+def _internal_model_coeffs(alpha):  # type: ignore[no-untyped-def]
+    m = alpha.size + 1
+    c = np.zeros(m)
+    c[: m - 1] = alpha
+    return c
+
+
+@_jit
+def _axis_system(alpha, e, gamma, A, G, Q) -> None:  # type: ignore[no-untyped-def]
+    """One axis of the controller CARE (:func:`controller.axis_system`), ``G = b b^T``."""
+    m = alpha.size + 1
+    n = 2 + m
+    A[:, :] = 0.0
+    A[0, 1] = 1.0
+    A[1, 1] = e
+    g = np.zeros((m, m))
+    _companion_into(g, _internal_model_coeffs(alpha))
+    A[2:, 2:] = g
+    A[1 + m, 0] = 1.0
+    G[:, :] = 0.0
+    G[1, 1] = gamma * gamma
+    Q[:, :] = 0.0
+    for i in range(n):
+        Q[i, i] = 1.0
+
+
+@_jit
+def _augmented_system(alpha, E, Gam, A, Bbar, G, Q) -> None:  # type: ignore[no-untyped-def]
+    """Full controller CARE (:func:`controller.augmented_system`), ``G = Bbar Bbar^T``."""
+    m = alpha.size + 1
+    n = 6 + 3 * m
+    A[:, :] = 0.0
+    for a in range(3):
+        A[a, 3 + a] = 1.0
+    A[3:6, 3:6] = E
+    g = np.zeros((m, m))
+    _companion_into(g, _internal_model_coeffs(alpha))
+    for a in range(3):
+        r = 6 + a * m
+        A[r : r + m, r : r + m] = g
+        A[r + m - 1, a] = 1.0
+    Bbar[:, :] = 0.0
+    Bbar[3:6, :] = Gam
+    for i in range(n):
+        for j in range(n):
+            s = 0.0
+            for k in range(3):
+                s += Bbar[i, k] * Bbar[j, k]
+            G[i, j] = s
+    Q[:, :] = 0.0
+    for i in range(n):
+        Q[i, i] = 1.0
+
+
+@_jit
+def drone_gains(  # type: ignore[no-untyped-def]
+    alpha,
+    i,
+    iso,
+    e_nom,
+    g_nom,
+    E_nom,
+    G_nom,
+    kappa,
+    oX,
+    oJ,
+    ofresh,
+    cX,
+    cJ,
+    cfresh,
+    opack,
+    cpack,
+    tol,
+    max_iter,
+    alpha_at,
+    Ls,
+    Ks,
+) -> int:
+    """Gains of drone ``i`` (cache row) at ``alpha`` (phi,) into ``Ls[i]`` (phi,) and
+    ``Ks[i]`` (3, 6+3m); ``alpha_at[i]`` is the ``alpha`` they were last formed at.
+
+    An ``alpha`` equal to ``alpha_at[i]`` reuses them: the same equations have the same
+    solutions, and in the tail of a run ``alpha_i`` stops changing in floating point.
+    ``iso``: the controller equation splits into three identical axis equations
+    (``E_i^o = e_i I3``, ``Gamma_i^o = g_i I3``). Returns 0, or 1 (observer) / 2
+    (controller) when that Riccati iteration failed.
+    """
+    phi = alpha.size
+    m = phi + 1
+    same = True
+    for k in range(phi):
+        if alpha[k] != alpha_at[i, k]:  # NaN (never formed) is never equal
+            same = False
+    if same:
+        return 0
+    L, K = Ls[i], Ks[i]
+    for k in range(phi):
+        alpha_at[i, k] = np.nan  # not valid until both equations are solved
+    A = np.empty((phi, phi))
+    G = np.empty((phi, phi))
+    Q = np.empty((phi, phi))
+    _observer_system(alpha, A, G, Q)
+    opos, oiu, oju = opack
+    st = care_chord(A, G, Q, oX[i], oJ[i], ofresh[i], opos, oiu, oju, tol, max_iter, 1e-3)
+    ofresh[i] = False
+    if st != OK:
+        return 1
+    for k in range(phi):
+        L[k] = oX[i, k, 0]
+    cpos, ciu, cju = cpack
+    K[:, :] = 0.0
+    if iso:
+        n = 2 + m
+        A = np.empty((n, n))
+        G = np.empty((n, n))
+        Q = np.empty((n, n))
+        _axis_system(alpha, e_nom[i], g_nom[i], A, G, Q)
+        st = care_chord(A, G, Q, cX[i], cJ[i], cfresh[i], cpos, ciu, cju, tol, max_iter, 1e-3)
+        cfresh[i] = False
+        if st != OK:
+            return 2
+        scale = -kappa[i] * g_nom[i]
+        for a in range(3):
+            K[a, a] = scale * cX[i, 1, 0]
+            K[a, 3 + a] = scale * cX[i, 1, 1]
+            for k in range(m):
+                K[a, 6 + a * m + k] = scale * cX[i, 1, 2 + k]
+    else:
+        n = 6 + 3 * m
+        A = np.empty((n, n))
+        B = np.empty((n, 3))
+        G = np.empty((n, n))
+        Q = np.empty((n, n))
+        _augmented_system(alpha, E_nom[i], G_nom[i], A, B, G, Q)
+        ratio = 1e-3 if n <= 10 else 0.2  # a fresh J costs O(n^6) for the large equation
+        st = care_chord(A, G, Q, cX[i], cJ[i], cfresh[i], cpos, ciu, cju, tol, max_iter, ratio)
+        cfresh[i] = False
+        if st != OK:
+            return 2
+        for a in range(3):
+            for j in range(n):
+                s = 0.0
+                for k in range(n):
+                    s += B[k, a] * cX[i, k, j]
+                K[a, j] = -kappa[i] * s
+    alpha_at[i, :] = alpha
+    return 0
+
+
+@_jit
+def gains_batch(alpha, index, gains, L, K, status) -> None:  # type: ignore[no-untyped-def]
+    """:func:`drone_gains` for ``alpha`` (M, phi) at cache rows ``index`` (M,), copied out
+    to ``L`` (M, phi), ``K`` (M, 3, 6+3m); ``gains`` is the argument tuple of
+    :func:`drone_gains` after ``alpha, i``."""
+    (iso, e_nom, g_nom, E_nom, G_nom, kappa, oX, oJ, ofresh, cX, cJ, cfresh, opack, cpack,
+     tol, max_iter, alpha_at, Ls, Ks) = gains
+    for s in range(alpha.shape[0]):
+        c = index[s]
+        status[s] = drone_gains(
+            alpha[s], c, iso, e_nom, g_nom, E_nom, G_nom, kappa, oX, oJ, ofresh,
+            cX, cJ, cfresh, opack, cpack, tol, max_iter, alpha_at, Ls, Ks,
+        )
+        L[s] = Ls[c]
+        K[s] = Ks[c]
+
+
+# --------------------------------------------------------------------------------------
+# The continuous closed loop  y' = f(y)
+
+
+@_jit
+def swarm_rhs(  # type: ignore[no-untyped-def]
+    y, dy, n_drones, q, phi, S0, W0, alpha0, nbr_ptr, nbr_idx, nbr_w, lead_w, E, Gam, pf,
+    mu_a, mu_z, freeze_z, gains, status,
+) -> int:
+    """Right-hand side of the whole swarm (:func:`simulation.closed_loop_rhs`) into ``dy``.
+
+    ``y`` is laid out as ``simulation.StateLayout``; ``gains`` is the argument tuple of
+    :func:`drone_gains` after ``alpha, i`` and before ``L, K``. Returns :data:`OK`,
+    :data:`RICCATI_FAILED` (``status[i]`` says which equation of drone ``i``) or
+    :data:`BLEW_UP` (``status[i] = 1`` for the drones concerned, or all zero for the leader).
+    """
+    N, m = n_drones, phi + 1
+    o_p, o_v = q, q + 3 * N
+    o_a = o_v + 3 * N
+    o_zeta = o_a + N * phi
+    o_z = o_zeta + N * phi * 3
+    status[:] = 0
+    bad = False
+    for idx in range(q):
+        if not np.isfinite(y[idx]):
+            bad = True
+    for i in range(N):
+        blown = False
+        for k in range(3):
+            v = y[o_p + 3 * i + k]
+            if not abs(v) < BLOWUP_M:
+                blown = True
+        for k in range(o_v + 3 * i, o_v + 3 * i + 3):
+            if not np.isfinite(y[k]):
+                blown = True
+        for k in range(o_a + i * phi, o_a + (i + 1) * phi):
+            if not np.isfinite(y[k]):
+                blown = True
+        for k in range(o_zeta + i * phi * 3, o_zeta + (i + 1) * phi * 3):
+            if not np.isfinite(y[k]):
+                blown = True
+        for k in range(o_z + i * 3 * m, o_z + (i + 1) * 3 * m):
+            if not np.isfinite(y[k]):
+                blown = True
+        if blown:
+            status[i] = 1
+            bad = True
+    if bad:
+        return BLEW_UP
+
+    r0 = y[:q]
+    p0 = np.zeros(3)
+    for a in range(3):
+        s = 0.0
+        for k in range(q):
+            s += W0[a, k] * r0[k]
+        p0[a] = s
+    for k in range(q):
+        s = 0.0
+        for c in range(q):
+            s += S0[k, c] * r0[c]
+        dy[k] = s
+
+    alpha = y[o_a : o_a + N * phi].reshape((N, phi))
+    zeta = y[o_zeta : o_zeta + N * phi * 3].reshape((N, phi, 3))
+    (iso, e_nom, g_nom, E_nom, G_nom, kappa, oX, oJ, ofresh, cX, cJ, cfresh, opack, cpack,
+     tol, max_iter, alpha_at, Ls, Ks) = gains
+    failed = False
+    ia = np.empty(phi)
+    ip = np.empty(3)
+    u = np.empty(3)
+    for i in range(N):
+        st = drone_gains(
+            alpha[i], i, iso, e_nom, g_nom, E_nom, G_nom, kappa, oX, oJ, ofresh, cX, cJ,
+            cfresh, opack, cpack, tol, max_iter, alpha_at, Ls, Ks,
+        )
+        if st != 0:
+            status[i] = st
+            failed = True
+            continue
+        L, K = Ls[i], Ks[i]
+        # innovations as pairwise differences (cheaper for the integrator: platform notes)
+        ia[:] = 0.0
+        ip[:] = 0.0
+        for e in range(nbr_ptr[i], nbr_ptr[i + 1]):
+            j, w = nbr_idx[e], nbr_w[e]
+            for k in range(phi):
+                ia[k] += w * (alpha[j, k] - alpha[i, k])
+            for a in range(3):
+                ip[a] += w * (zeta[j, 0, a] - zeta[i, 0, a])
+        if lead_w[i] != 0.0:
+            for k in range(phi):
+                ia[k] += lead_w[i] * (alpha0[k] - alpha[i, k])
+            for a in range(3):
+                ip[a] += lead_w[i] * (p0[a] - zeta[i, 0, a])
+        # control u = K1 x + K2 z
+        pi = y[o_p + 3 * i : o_p + 3 * i + 3]
+        vi = y[o_v + 3 * i : o_v + 3 * i + 3]
+        zi = y[o_z + i * 3 * m : o_z + (i + 1) * 3 * m]
+        for a in range(3):
+            s = 0.0
+            for k in range(3):
+                s += K[a, k] * pi[k] + K[a, 3 + k] * vi[k]
+            for k in range(3 * m):
+                s += K[a, 6 + k] * zi[k]
+            u[a] = s
+        # plant: p' = v, v' = E v + Gamma u (true matrices)
+        for a in range(3):
+            dy[o_p + 3 * i + a] = vi[a]
+            s = 0.0
+            for k in range(3):
+                s += E[i, a, k] * vi[k] + Gam[i, a, k] * u[k]
+            dy[o_v + 3 * i + a] = s
+        # observer: alpha' = mu_a innovation, zeta' = S_i zeta + mu_z L innovation^T
+        for k in range(phi):
+            dy[o_a + i * phi + k] = mu_a[i] * ia[k]
+        zo = o_zeta + i * phi * 3
+        for a in range(3):
+            for k in range(phi - 1):
+                dy[zo + 3 * k + a] = zeta[i, k + 1, a]
+            s = 0.0
+            for k in range(phi):
+                s -= alpha[i, phi - 1 - k] * zeta[i, k, a]
+            dy[zo + 3 * (phi - 1) + a] = s
+            for k in range(phi):
+                dy[zo + 3 * k + a] += mu_z[i] * L[k] * ip[a]
+        # internal model: z_a' = g_i1 z_a + e_m ehat_a, g_i1 = companion((alpha_i, 0))
+        zo = o_z + i * 3 * m
+        for a in range(3):
+            if freeze_z:
+                for k in range(m):
+                    dy[zo + a * m + k] = 0.0
+                continue
+            for k in range(m - 1):
+                dy[zo + a * m + k] = zi[a * m + k + 1]
+            s = 0.0
+            for k in range(1, m):  # companion((alpha, 0)): last row (0, -a_phi, ..., -a_1)
+                s -= alpha[i, phi - k] * zi[a * m + k]
+            dy[zo + a * m + m - 1] = s + pi[a] - zeta[i, 0, a] - pf[i, a]
+    return RICCATI_FAILED if failed else OK
