@@ -119,14 +119,37 @@ def _max_abs(M) -> float:  # type: ignore[no-untyped-def]
 
 
 @_jit
+def _positive_semidefinite(X) -> bool:  # type: ignore[no-untyped-def]
+    """Cholesky-like test ``X >= 0`` (pivots may dip to ``-1e-12 max|X|`` by rounding)."""
+    n = X.shape[0]
+    C = X.copy()
+    floor = -1e-12 * _max_abs(X)
+    for k in range(n):
+        d = C[k, k]
+        if d < floor:
+            return False
+        if d <= 0.0:
+            continue
+        r = np.sqrt(d)
+        for i in range(k + 1, n):
+            C[i, k] /= r
+        for j in range(k + 1, n):
+            for i in range(j, n):
+                C[i, j] -= C[i, k] * C[j, k]
+    return True
+
+
+@_jit
 def care_chord(A, G, Q, X, Jinv, fresh, pos, iu, ju, tol, max_iter, slow_ratio) -> int:  # type: ignore[no-untyped-def]
     """Iterate ``X`` (n, n, in place) to the stabilising solution of
     ``A^T X + X A - X G X + Q = 0``; ``Jinv`` (ns, ns) is the kept chord operator, re-formed
-    first if ``fresh`` and once more when a step gains less than ``1/slow_ratio``.
+    first if ``fresh`` and whenever a step gains less than ``1/slow_ratio`` (then the
+    step is a Newton step).
 
     Stops when ``max|F| <= tol (max|Q| + 2 max|A| max|X| + max|G| max|X|^2)`` and then takes
     one more chord step with the residual just computed. Returns :data:`OK` or
-    :data:`RICCATI_FAILED` (non-finite residual or no convergence in ``max_iter``).
+    :data:`RICCATI_FAILED` (non-finite residual, no convergence in ``max_iter``, or
+    convergence to a solution that is not positive semidefinite, hence not stabilising).
     """
     n = A.shape[0]
     f = np.empty(iu.size)
@@ -134,7 +157,6 @@ def care_chord(A, G, Q, X, Jinv, fresh, pos, iu, ju, tol, max_iter, slow_ratio) 
     a_max, g_max, q_max = _max_abs(A), _max_abs(G), _max_abs(Q)
     if fresh:
         _refresh(A, G, X, Jinv, pos, iu, ju)
-    refreshed = fresh
     last = np.inf
     for _ in range(max_iter):
         size = _packed_residual(A, G, Q, X, f, XG)
@@ -143,10 +165,11 @@ def care_chord(A, G, Q, X, Jinv, fresh, pos, iu, ju, tol, max_iter, slow_ratio) 
         xm = _max_abs(X)
         if size <= tol * (q_max + 2.0 * a_max * xm + g_max * xm * xm):
             _chord_step(X, Jinv, f, iu, ju)
-            return OK
-        if size > slow_ratio * last and not refreshed:
+            # with Q >= 0 (and detectability) the stabilising solution is the only X >= 0;
+            # a far warm start can converge to another one
+            return OK if _positive_semidefinite(X) else RICCATI_FAILED
+        if size > slow_ratio * last:  # the kept J is too far off: take a Newton step
             _refresh(A, G, X, Jinv, pos, iu, ju)
-            refreshed = True
         last = size
         _chord_step(X, Jinv, f, iu, ju)
     return RICCATI_FAILED
@@ -354,13 +377,51 @@ def gains_batch(alpha, index, gains, L, K, status) -> None:  # type: ignore[no-u
     """:func:`drone_gains` for ``alpha`` (M, phi) at cache rows ``index`` (M,), copied out
     to ``L`` (M, phi), ``K`` (M, 3, 6+3m); ``gains`` is the argument tuple of
     :func:`drone_gains` after ``alpha, i``."""
-    (iso, e_nom, g_nom, E_nom, G_nom, kappa, oX, oJ, ofresh, cX, cJ, cfresh, opack, cpack,
-     tol, max_iter, alpha_at, Ls, Ks) = gains
+    (
+        iso,
+        e_nom,
+        g_nom,
+        E_nom,
+        G_nom,
+        kappa,
+        oX,
+        oJ,
+        ofresh,
+        cX,
+        cJ,
+        cfresh,
+        opack,
+        cpack,
+        tol,
+        max_iter,
+        alpha_at,
+        Ls,
+        Ks,
+    ) = gains
     for s in range(alpha.shape[0]):
         c = index[s]
         status[s] = drone_gains(
-            alpha[s], c, iso, e_nom, g_nom, E_nom, G_nom, kappa, oX, oJ, ofresh,
-            cX, cJ, cfresh, opack, cpack, tol, max_iter, alpha_at, Ls, Ks,
+            alpha[s],
+            c,
+            iso,
+            e_nom,
+            g_nom,
+            E_nom,
+            G_nom,
+            kappa,
+            oX,
+            oJ,
+            ofresh,
+            cX,
+            cJ,
+            cfresh,
+            opack,
+            cpack,
+            tol,
+            max_iter,
+            alpha_at,
+            Ls,
+            Ks,
         )
         L[s] = Ls[c]
         K[s] = Ks[c]
@@ -372,8 +433,26 @@ def gains_batch(alpha, index, gains, L, K, status) -> None:  # type: ignore[no-u
 
 @_jit
 def swarm_rhs(  # type: ignore[no-untyped-def]
-    y, dy, n_drones, q, phi, S0, W0, alpha0, nbr_ptr, nbr_idx, nbr_w, lead_w, E, Gam, pf,
-    mu_a, mu_z, freeze_z, gains, status,
+    y,
+    dy,
+    n_drones,
+    q,
+    phi,
+    S0,
+    W0,
+    alpha0,
+    nbr_ptr,
+    nbr_idx,
+    nbr_w,
+    lead_w,
+    E,
+    Gam,
+    pf,
+    mu_a,
+    mu_z,
+    freeze_z,
+    gains,
+    status,
 ) -> int:
     """Right-hand side of the whole swarm (:func:`simulation.closed_loop_rhs`) into ``dy``.
 
@@ -431,16 +510,54 @@ def swarm_rhs(  # type: ignore[no-untyped-def]
 
     alpha = y[o_a : o_a + N * phi].reshape((N, phi))
     zeta = y[o_zeta : o_zeta + N * phi * 3].reshape((N, phi, 3))
-    (iso, e_nom, g_nom, E_nom, G_nom, kappa, oX, oJ, ofresh, cX, cJ, cfresh, opack, cpack,
-     tol, max_iter, alpha_at, Ls, Ks) = gains
+    (
+        iso,
+        e_nom,
+        g_nom,
+        E_nom,
+        G_nom,
+        kappa,
+        oX,
+        oJ,
+        ofresh,
+        cX,
+        cJ,
+        cfresh,
+        opack,
+        cpack,
+        tol,
+        max_iter,
+        alpha_at,
+        Ls,
+        Ks,
+    ) = gains
     failed = False
     ia = np.empty(phi)
     ip = np.empty(3)
     u = np.empty(3)
     for i in range(N):
         st = drone_gains(
-            alpha[i], i, iso, e_nom, g_nom, E_nom, G_nom, kappa, oX, oJ, ofresh, cX, cJ,
-            cfresh, opack, cpack, tol, max_iter, alpha_at, Ls, Ks,
+            alpha[i],
+            i,
+            iso,
+            e_nom,
+            g_nom,
+            E_nom,
+            G_nom,
+            kappa,
+            oX,
+            oJ,
+            ofresh,
+            cX,
+            cJ,
+            cfresh,
+            opack,
+            cpack,
+            tol,
+            max_iter,
+            alpha_at,
+            Ls,
+            Ks,
         )
         if st != 0:
             status[i] = st
@@ -506,3 +623,282 @@ def swarm_rhs(  # type: ignore[no-untyped-def]
                 s -= alpha[i, phi - k] * zi[a * m + k]
             dy[zo + a * m + m - 1] = s + pi[a] - zeta[i, 0, a] - pf[i, a]
     return RICCATI_FAILED if failed else OK
+
+
+# --------------------------------------------------------------------------------------
+# Sampled-data (digital) swarm: one controller period for every drone
+
+
+@_jit
+def _zoh_into(F, G, dt, Phi, Gam) -> None:  # type: ignore[no-untyped-def]
+    """``Phi = expm(F dt)``, ``Gam = int_0^dt expm(F s) ds G`` (:func:`discrete.zoh`).
+
+    Scaling and squaring with a Taylor series of the top block rows ``[Phi | Gam]`` of
+    ``expm([[F, G], [0, 0]] dt)``; the degree is the smallest whose remainder is below
+    ``2^-56`` relative for the scaled 1-norm (at most 14, as in :func:`discrete.expm_batched`).
+    """
+    n, m = G.shape
+    w = n + m
+    norm = 0.0
+    for j in range(w):  # 1-norm of the augmented matrix times dt
+        s = 0.0
+        for i in range(n):
+            s += abs(F[i, j]) if j < n else abs(G[i, j - n])
+        norm = max(norm, s * dt)
+    sq = 0
+    while norm > 0.5:
+        norm *= 0.5
+        sq += 1
+    h = dt / 2.0**sq
+    degree, term = 1, norm
+    while degree < 14 and term / (degree + 1) > 1.4e-17:
+        degree += 1
+        term *= norm / degree
+    T = np.zeros((n, w))  # Horner: T = [I | 0] + (A T_ext) / k, T_ext = [[T], [0, I]]
+    for i in range(n):
+        T[i, i] = 1.0
+    U = np.empty((n, w))
+    for k in range(degree, 0, -1):
+        for i in range(n):
+            for j in range(w):
+                s = 0.0
+                for c in range(n):
+                    s += F[i, c] * T[c, j]
+                if j >= n:
+                    s += G[i, j - n]
+                U[i, j] = s * h / k
+        for i in range(n):
+            for j in range(w):
+                T[i, j] = U[i, j] + (1.0 if i == j else 0.0)
+    for _ in range(sq):  # [[P, R], [0, I]]^2 = [[P P, P R + R], [0, I]]
+        for i in range(n):
+            for j in range(w):
+                s = T[i, j] if j >= n else 0.0
+                for c in range(n):
+                    s += T[i, c] * T[c, j]
+                U[i, j] = s
+        T[:, :] = U
+    Phi[:, :] = T[:, :n]
+    Gam[:, :] = T[:, n:]
+
+
+@_jit
+def drone_model(alpha, L, degree, mu_z, dt, Phi, Gam) -> None:  # type: ignore[no-untyped-def]
+    """Exact ZOH model of one drone's observer and internal model per axis
+    (:func:`law.controller_model`): ``Phi`` (m, m), ``Gam`` (m, 2), m = 2 phi + 1."""
+    phi = alpha.size
+    m = 2 * phi + 1
+    F = np.zeros((m, m))
+    S = np.zeros((phi, phi))
+    _companion_into(S, alpha)
+    F[:phi, :phi] = S
+    for k in range(phi):
+        F[k, 0] -= mu_z * degree * L[k]
+    g = np.zeros((phi + 1, phi + 1))
+    _companion_into(g, _internal_model_coeffs(alpha))
+    F[phi:, phi:] = g
+    F[m - 1, 0] -= 1.0
+    G = np.zeros((m, 2))
+    for k in range(phi):
+        G[k, 0] = mu_z * L[k]
+    G[m - 1, 1] = 1.0
+    _zoh_into(F, G, dt, Phi, Gam)
+
+
+@_jit
+def swarm_refresh(  # type: ignore[no-untyped-def]
+    alpha,
+    tol,
+    model_alpha,
+    L,
+    K,
+    Phi,
+    Gam,
+    degree,
+    mu_z,
+    dt,
+    gains,
+    status,
+) -> int:
+    """Re-form gains and ZOH models of the drones whose ``alpha`` (N, phi) moved more than
+    ``tol`` (relative, against ``model_alpha``; 0: any change; negative: all drones)
+    since they were formed (:meth:`sampled.SampledSwarm._refresh`).
+
+    ``L`` (N, phi), ``K`` (N, 3, 6+3(phi+1)), ``Phi`` (N, m, m), ``Gam`` (N, m, 2) are
+    updated in place. Returns how many drones were refreshed, or ``-1`` when a Riccati
+    iteration failed (``status[i]`` as :func:`drone_gains`).
+    """
+    N, phi = alpha.shape
+    (
+        iso,
+        e_nom,
+        g_nom,
+        E_nom,
+        G_nom,
+        kappa,
+        oX,
+        oJ,
+        ofresh,
+        cX,
+        cJ,
+        cfresh,
+        opack,
+        cpack,
+        rtol,
+        max_iter,
+        alpha_at,
+        Ls,
+        Ks,
+    ) = gains
+    count = 0
+    failed = False
+    for i in range(N):
+        if tol >= 0.0:
+            big, diff = 1.0, 0.0
+            for k in range(phi):
+                big = max(big, abs(model_alpha[i, k]))
+                diff = max(diff, abs(alpha[i, k] - model_alpha[i, k]))
+            if not (diff > tol * big if tol > 0.0 else diff > 0.0):
+                continue
+        st = drone_gains(
+            alpha[i],
+            i,
+            iso,
+            e_nom,
+            g_nom,
+            E_nom,
+            G_nom,
+            kappa,
+            oX,
+            oJ,
+            ofresh,
+            cX,
+            cJ,
+            cfresh,
+            opack,
+            cpack,
+            rtol,
+            max_iter,
+            alpha_at,
+            Ls,
+            Ks,
+        )
+        status[i] = st
+        if st != 0:
+            failed = True
+            continue
+        drone_model(alpha[i], Ls[i], degree[i], mu_z[i], dt, Phi[i], Gam[i])
+        L[i] = Ls[i]
+        K[i] = Ks[i]
+        model_alpha[i] = alpha[i]
+        count += 1
+    return -1 if failed else count
+
+
+@_jit
+def swarm_advance(  # type: ignore[no-untyped-def]
+    p,
+    v,
+    alpha,
+    zeta,
+    z,
+    r0,
+    Phi,
+    Gam,
+    K,
+    plant_Phi,
+    plant_Gam,
+    leader_Phi,
+    W0,
+    alpha0,
+    nbr_ptr,
+    nbr_idx,
+    nbr_w,
+    lead_w,
+    degree,
+    mu_a,
+    pf,
+    dt,
+    u,
+) -> None:
+    """One controller period of every drone, in place (:meth:`sampled.SampledSwarm.step`).
+
+    Each drone applies ``u_i = K_i1 x_i + K_i2 z_i`` (into ``u`` (N, 3)), advances its
+    observer and internal model over the period with the innovations of this tick held
+    (:func:`law.controller_tick`), and its true plant moves by the exact ZOH transition
+    ``plant_Phi`` (N, 6, 6), ``plant_Gam`` (N, 6, 3); the leader by ``leader_Phi``.
+    """
+    N, phi = alpha.shape
+    m1 = phi + 1
+    m = 2 * phi + 1
+    p0 = np.zeros(3)
+    for a in range(3):
+        for k in range(r0.size):
+            p0[a] += W0[a, k] * r0[k]
+    ia = np.zeros((N, phi))  # innovations from this tick's values, before anyone moves
+    ip = np.zeros((N, 3))
+    for i in range(N):
+        for e in range(nbr_ptr[i], nbr_ptr[i + 1]):
+            j, w = nbr_idx[e], nbr_w[e]
+            for k in range(phi):
+                ia[i, k] += w * (alpha[j, k] - alpha[i, k])
+            for a in range(3):
+                ip[i, a] += w * (zeta[j, 0, a] - zeta[i, 0, a])
+        if lead_w[i] != 0.0:
+            for k in range(phi):
+                ia[i, k] += lead_w[i] * (alpha0[k] - alpha[i, k])
+            for a in range(3):
+                ip[i, a] += lead_w[i] * (p0[a] - zeta[i, 0, a])
+    s = np.empty((m, 3))
+    cw = np.empty((2, 3))
+    x = np.empty(6)
+    for i in range(N):
+        for a in range(3):
+            acc = 0.0
+            for k in range(3):
+                acc += K[i, a, k] * p[i, k] + K[i, a, 3 + k] * v[i, k]
+            for b in range(3):
+                for k in range(m1):
+                    acc += K[i, a, 6 + b * m1 + k] * z[i, b, k]
+            u[i, a] = acc
+        d = degree[i]
+        if d > 0.0:
+            step = (1.0 - np.exp(-mu_a[i] * d * dt)) / d
+        else:
+            step = mu_a[i] * dt
+        for a in range(3):  # s_a = (zeta[:, a], z[a, :]), inputs (c_a, w_a)
+            for k in range(phi):
+                s[k, a] = zeta[i, k, a]
+            for k in range(m1):
+                s[phi + k, a] = z[i, a, k]
+            cw[0, a] = ip[i, a] + d * zeta[i, 0, a]
+            cw[1, a] = p[i, a] - pf[i, a]
+        for r in range(m):
+            for a in range(3):
+                acc = Gam[i, r, 0] * cw[0, a] + Gam[i, r, 1] * cw[1, a]
+                for c in range(m):
+                    acc += Phi[i, r, c] * s[c, a]
+                if r < phi:
+                    zeta[i, r, a] = acc
+                else:
+                    z[i, a, r - phi] = acc
+        for k in range(phi):
+            alpha[i, k] += step * ia[i, k]
+        for a in range(3):
+            x[a] = p[i, a]
+            x[3 + a] = v[i, a]
+        for r in range(6):
+            acc = 0.0
+            for c in range(6):
+                acc += plant_Phi[i, r, c] * x[c]
+            for c in range(3):
+                acc += plant_Gam[i, r, c] * u[i, c]
+            if r < 3:
+                p[i, r] = acc
+            else:
+                v[i, r - 3] = acc
+    r_next = np.zeros(r0.size)
+    for k in range(r0.size):
+        for c in range(r0.size):
+            r_next[k] += leader_Phi[k, c] * r0[c]
+    r0[:] = r_next

@@ -84,11 +84,20 @@ def make_dataset(
 class NetCDFStream:
     """Write the result dataset sample by sample, for swarms too large to hold in memory.
 
-    The file is written under a temporary name beside ``path`` and moved into place by
-    :meth:`close`; :meth:`abort` removes it.
+    Samples are gathered in memory in blocks of up to ``block_bytes`` (at least one
+    sample, at most 256) and written block by block: one HDF5 write per sample costs
+    about a millisecond, far more than a tick of a small swarm. The file is written under
+    a temporary name beside ``path`` and moved into place by :meth:`close`; :meth:`abort`
+    removes it.
     """
 
-    def __init__(self, path: str | os.PathLike[str], scenario: Scenario, t: np.ndarray) -> None:
+    def __init__(
+        self,
+        path: str | os.PathLike[str],
+        scenario: Scenario,
+        t: np.ndarray,
+        block_bytes: int = 32 * 2**20,
+    ) -> None:
         self.path = Path(path)
         self.path.parent.mkdir(parents=True, exist_ok=True)
         fd, tmp = tempfile.mkstemp(
@@ -100,20 +109,37 @@ class NetCDFStream:
         self._file = h5netcdf.File(self._tmp, "a")
         self._vars = {}
         n, phi = scenario.n_drones, scenario.phi
+        sizes = {"drone": n, "axis": 3, "coef": phi}
+        shapes = {k: tuple(sizes[d] for d in dims[1:]) for k, (dims, _, _) in VARIABLES.items()}
+        per_sample = 8 * sum(int(np.prod(shape)) for shape in shapes.values())
+        self._block = int(max(1, min(256, t.size, block_bytes // per_sample)))
+        self._buf = {k: np.empty((self._block, *shape)) for k, shape in shapes.items()}
+        self._start, self._count = 0, 0
         for name, (dims, _, _) in VARIABLES.items():
-            chunks = tuple(
-                1 if d == "time" else {"drone": n, "axis": 3, "coef": phi}[d] for d in dims
-            )
+            chunks = (self._block, *shapes[name])
             var = self._file.create_variable(name, dims, dtype="f8", chunks=chunks)
             var.attrs.update(_var_attrs(name))
             self._vars[name] = var
 
     def write(self, k: int, arrays: dict[str, np.ndarray]) -> None:
         """Store sample ``k`` of every variable (shapes without the time axis)."""
+        if self._count and (k != self._start + self._count or self._count == self._block):
+            self.flush()
+        if not self._count:
+            self._start = k
         for name, value in arrays.items():
-            self._vars[name][k] = value
+            self._buf[name][self._count] = value
+        self._count += 1
+
+    def flush(self) -> None:
+        """Write the gathered samples to the file."""
+        a, b = self._start, self._start + self._count
+        for name, var in self._vars.items():
+            var[a:b] = self._buf[name][: self._count]
+        self._count = 0
 
     def close(self, attrs: dict[str, object]) -> Path:
+        self.flush()
         for key, value in attrs.items():
             self._file.attrs[key] = value
         self._file.close()

@@ -26,6 +26,7 @@ from tqdm.auto import tqdm
 from .controller import control
 from .discrete import zoh
 from .errors import RiccatiError, SimulationError
+from .kernels import swarm_advance, swarm_refresh
 from .law import ControllerModel, GainSolver, controller_model, controller_tick
 from .observer import estimate
 from .plant import state_matrices
@@ -48,7 +49,13 @@ class SwarmState:
 
 
 class SampledSwarm:
-    """The digital swarm: :meth:`step` advances all drones by one controller period."""
+    """The digital swarm: :meth:`step` advances all drones by one controller period.
+
+    With the fast Riccati path the whole tick is compiled (:func:`kernels.swarm_refresh`,
+    :func:`kernels.swarm_advance`) and the state is updated in place; with
+    ``riccati = "reference"`` it is the plain numpy composition of :func:`law.controller_tick`
+    and friends, which the tests hold the compiled tick to.
+    """
 
     def __init__(self, scenario: Scenario, gains: GainSolver | None = None) -> None:
         s = scenario.simulation
@@ -70,8 +77,78 @@ class SampledSwarm:
             np.zeros((n, 3, phi + 1)),
             np.array(scenario.leader.r0, dtype=float),
         )
-        self.model = self._form(self.state.alpha, None)
         self.refreshes = 0  # drone-ticks on which gains were recomputed
+        self.compiled = self.gains.method == "fast"
+        if self.compiled:
+            self._setup_kernels()
+        else:
+            self.model = self._form(self.state.alpha, None)
+
+    # -- compiled path ------------------------------------------------------------------
+
+    def _setup_kernels(self) -> None:
+        sc, n, phi = self.scenario, self.scenario.n_drones, self.scenario.phi
+        m = 2 * phi + 1
+        nan = np.full((n, phi), np.nan)
+        self.model = ControllerModel(
+            nan, np.zeros((n, phi)), np.zeros((n, 3, 6 + 3 * (phi + 1))),
+            np.zeros((n, m, m)), np.zeros((n, m, 2)),
+        )  # fmt: skip
+        Ad = sc.graph.adjacency[1:, 1:]
+        dst, src = np.nonzero(Ad)  # sorted by receiver, then sender
+        f64 = np.ascontiguousarray
+        self._graph = (
+            np.concatenate([[0], np.cumsum((Ad != 0).sum(axis=1))]).astype(np.int64),
+            src.astype(np.int64),
+            f64(Ad[dst, src], dtype=float),
+            f64(sc.graph.leader_weights, dtype=float),
+        )
+        self._fixed = (
+            f64(self.plant_Phi),
+            f64(self.plant_Gam),
+            f64(self.leader_Phi),
+            f64(sc.leader.W0, dtype=float),
+            f64(sc.leader.alpha0, dtype=float),
+            *self._graph,
+            f64(self.degree, dtype=float),
+            f64(sc.gains.mu_alpha, dtype=float),
+            f64(sc.formation, dtype=float),
+            self.dt,
+        )
+        self._mu_z = f64(sc.gains.mu_zeta, dtype=float)
+        self._degree = f64(self.degree, dtype=float)
+        self._status = np.zeros(n, dtype=np.int64)
+        self._u = np.zeros((n, 3))
+        self._args: tuple[object, ...] = ()
+        self._refresh_compiled(force=True)
+
+    def _refresh_compiled(self, force: bool = False) -> None:
+        st, md = self.state, self.model
+        rows = np.arange(st.alpha.shape[0])
+        for attempt in range(2):
+            try:
+                if not self._args:
+                    self.gains.prepare(st.alpha, rows)
+                    self._args = self.gains.kernel_args(st.alpha.shape[1])
+                count = swarm_refresh(
+                    st.alpha, -1.0 if force else self.tol, md.alpha, md.L, md.K, md.Phi,
+                    md.Gam, self._degree, self._mu_z, self.dt, self._args, self._status,
+                )  # fmt: skip
+                if count >= 0:
+                    self.refreshes += 0 if force else count
+                    return
+                failed = np.flatnonzero(self._status)
+                if attempt == 0:  # restart those drones from the Hamiltonian solver
+                    self.gains.invalidate(failed)
+                    self._args = ()
+            except RiccatiError as exc:
+                drone = int(exc.index[0]) + 1 if exc.index else None
+                raise SimulationError(str(exc), time=st.t, drone=drone) from None
+        raise SimulationError(
+            "Riccati iteration did not converge", time=st.t, drone=int(failed[0]) + 1
+        )
+
+    # -- reference path -----------------------------------------------------------------
 
     def _form(self, alpha: np.ndarray, index: np.ndarray | None) -> ControllerModel:
         sc = self.scenario
@@ -85,6 +162,9 @@ class SampledSwarm:
 
     def _refresh(self) -> None:
         """Re-form the gains of every drone whose alpha moved more than the tolerance."""
+        if self.compiled:
+            self._refresh_compiled()
+            return
         a, ref = self.state.alpha, self.model.alpha
         if self.tol == 0.0:
             moved = np.any(a != ref, axis=1)
@@ -118,6 +198,14 @@ class SampledSwarm:
         """One controller period for every drone; returns the applied ``u`` (N, 3)."""
         sc, st = self.scenario, self.state
         self._refresh()
+        if self.compiled:
+            md = self.model
+            swarm_advance(
+                st.p, st.v, st.alpha, st.zeta, st.z, st.r0, md.Phi, md.Gam, md.K,
+                *self._fixed, self._u,
+            )  # fmt: skip
+            st.t += self.dt
+            return self._u.copy()
         p0 = sc.leader.W0 @ st.r0
         phat = estimate(st.zeta)
         ia = sc.graph.innovation(st.alpha, sc.leader.alpha0)
