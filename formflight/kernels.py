@@ -45,7 +45,7 @@ def packing(n: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
 
 
 @_jit
-def _lyapunov_inverse(Ac: np.ndarray, pos: np.ndarray, iu: np.ndarray, ju: np.ndarray):  # type: ignore[no-untyped-def]
+def _lyapunov_inverse(Ac: np.ndarray, pos: np.ndarray, iu: np.ndarray, ju: np.ndarray):
     """Inverse of ``X -> Ac^T X + X Ac`` on packed symmetric ``X`` (ns x ns)."""
     n = Ac.shape[0]
     ns = iu.size
@@ -59,7 +59,7 @@ def _lyapunov_inverse(Ac: np.ndarray, pos: np.ndarray, iu: np.ndarray, ju: np.nd
 
 
 @_jit
-def _refresh(A, G, X, Jinv, pos, iu, ju) -> None:  # type: ignore[no-untyped-def]
+def _refresh(A, G, X, Jinv, pos, iu, ju) -> None:
     """Re-form ``J^-1`` at ``X``: the Lyapunov operator of ``A - G X`` (a Newton step)."""
     n = A.shape[0]
     Ac = np.empty((n, n))
@@ -73,7 +73,7 @@ def _refresh(A, G, X, Jinv, pos, iu, ju) -> None:  # type: ignore[no-untyped-def
 
 
 @_jit
-def _packed_residual(A, G, Q, X, f, XG) -> float:  # type: ignore[no-untyped-def]
+def _packed_residual(A, G, Q, X, f, XG) -> float:
     """``f`` = packed ``A^T X + X A - X G X + Q``; returns ``max |f|``."""
     n = A.shape[0]
     for i in range(n):
@@ -98,7 +98,7 @@ def _packed_residual(A, G, Q, X, f, XG) -> float:  # type: ignore[no-untyped-def
 
 
 @_jit
-def _chord_step(X, Jinv, f, iu, ju) -> None:  # type: ignore[no-untyped-def]
+def _chord_step(X, Jinv, f, iu, ju) -> None:
     ns = iu.size
     for e in range(ns):
         s = 0.0
@@ -111,7 +111,7 @@ def _chord_step(X, Jinv, f, iu, ju) -> None:  # type: ignore[no-untyped-def]
 
 
 @_jit
-def _max_abs(M) -> float:  # type: ignore[no-untyped-def]
+def _max_abs(M) -> float:
     big = 0.0
     for v in M.ravel():
         big = max(big, abs(v))
@@ -119,7 +119,7 @@ def _max_abs(M) -> float:  # type: ignore[no-untyped-def]
 
 
 @_jit
-def _positive_semidefinite(X) -> bool:  # type: ignore[no-untyped-def]
+def _positive_semidefinite(X) -> bool:
     """Cholesky-like test ``X >= 0`` (pivots may dip to ``-1e-12 max|X|`` by rounding)."""
     n = X.shape[0]
     C = X.copy()
@@ -140,7 +140,7 @@ def _positive_semidefinite(X) -> bool:  # type: ignore[no-untyped-def]
 
 
 @_jit
-def care_chord(A, G, Q, X, Jinv, fresh, pos, iu, ju, tol, max_iter, slow_ratio) -> int:  # type: ignore[no-untyped-def]
+def care_chord(A, G, Q, X, Jinv, fresh, pos, iu, ju, tol, max_iter, slow_ratio) -> int:
     """Iterate ``X`` (n, n, in place) to the stabilising solution of
     ``A^T X + X A - X G X + Q = 0``; ``Jinv`` (ns, ns) is the kept chord operator, re-formed
     first if ``fresh`` and whenever a step gains less than ``1/slow_ratio`` (then the
@@ -176,7 +176,7 @@ def care_chord(A, G, Q, X, Jinv, fresh, pos, iu, ju, tol, max_iter, slow_ratio) 
 
 
 @_jit
-def care_chord_batch(A, G, Q, X, Jinv, fresh, index, pos, iu, ju, tol, max_iter, slow_ratio):  # type: ignore[no-untyped-def]
+def care_chord_batch(A, G, Q, X, Jinv, fresh, index, pos, iu, ju, tol, max_iter, slow_ratio):
     """:func:`care_chord` for the stack ``A, G, Q`` (M, n, n) against the cache entries
     ``index`` (M,) of ``X`` (total, n, n), ``Jinv`` (total, ns, ns), ``fresh`` (total,).
     Returns the status of each system (M,) and the solutions (M, n, n)."""
@@ -198,7 +198,7 @@ def care_chord_batch(A, G, Q, X, Jinv, fresh, index, pos, iu, ju, tol, max_iter,
 
 
 @_jit
-def _companion_into(out, c) -> None:  # type: ignore[no-untyped-def]
+def _companion_into(out, c) -> None:
     """``out[:m, :m] = companion(c)``, ``c`` (m,) (see :func:`leader.companion`)."""
     m = c.size
     for i in range(m - 1):
@@ -208,7 +208,7 @@ def _companion_into(out, c) -> None:  # type: ignore[no-untyped-def]
 
 
 @_jit
-def _observer_system(alpha, A, G, Q) -> None:  # type: ignore[no-untyped-def]
+def _observer_system(alpha, A, G, Q) -> None:
     """Observer CARE (:func:`observer.observer_care`): ``A = S_i^T``, ``G = e_1 e_1^T``."""
     phi = alpha.size
     A[:, :] = 0.0
@@ -223,7 +223,7 @@ def _observer_system(alpha, A, G, Q) -> None:  # type: ignore[no-untyped-def]
 
 
 @_jit
-def _internal_model_coeffs(alpha):  # type: ignore[no-untyped-def]
+def _internal_model_coeffs(alpha):
     m = alpha.size + 1
     c = np.zeros(m)
     c[: m - 1] = alpha
@@ -231,7 +231,7 @@ def _internal_model_coeffs(alpha):  # type: ignore[no-untyped-def]
 
 
 @_jit
-def _axis_system(alpha, e, gamma, A, G, Q) -> None:  # type: ignore[no-untyped-def]
+def _axis_system(alpha, e, gamma, A, G, Q) -> None:
     """One axis of the controller CARE (:func:`controller.axis_system`), ``G = b b^T``."""
     m = alpha.size + 1
     n = 2 + m
@@ -250,7 +250,7 @@ def _axis_system(alpha, e, gamma, A, G, Q) -> None:  # type: ignore[no-untyped-d
 
 
 @_jit
-def _augmented_system(alpha, E, Gam, A, Bbar, G, Q) -> None:  # type: ignore[no-untyped-def]
+def _augmented_system(alpha, E, Gam, A, Bbar, G, Q) -> None:
     """Full controller CARE (:func:`controller.augmented_system`), ``G = Bbar Bbar^T``."""
     m = alpha.size + 1
     n = 6 + 3 * m
@@ -278,7 +278,7 @@ def _augmented_system(alpha, E, Gam, A, Bbar, G, Q) -> None:  # type: ignore[no-
 
 
 @_jit
-def drone_gains(  # type: ignore[no-untyped-def]
+def drone_gains(
     alpha,
     i,
     iso,
@@ -373,7 +373,7 @@ def drone_gains(  # type: ignore[no-untyped-def]
 
 
 @_jit
-def gains_batch(alpha, index, gains, L, K, status) -> None:  # type: ignore[no-untyped-def]
+def gains_batch(alpha, index, gains, L, K, status) -> None:
     """:func:`drone_gains` for ``alpha`` (M, phi) at cache rows ``index`` (M,), copied out
     to ``L`` (M, phi), ``K`` (M, 3, 6+3m); ``gains`` is the argument tuple of
     :func:`drone_gains` after ``alpha, i``."""
@@ -432,7 +432,7 @@ def gains_batch(alpha, index, gains, L, K, status) -> None:  # type: ignore[no-u
 
 
 @_jit
-def swarm_rhs(  # type: ignore[no-untyped-def]
+def swarm_rhs(
     y,
     dy,
     n_drones,
@@ -630,7 +630,7 @@ def swarm_rhs(  # type: ignore[no-untyped-def]
 
 
 @_jit
-def _zoh_into(F, G, dt, Phi, Gam) -> None:  # type: ignore[no-untyped-def]
+def _zoh_into(F, G, dt, Phi, Gam) -> None:
     """``Phi = expm(F dt)``, ``Gam = int_0^dt expm(F s) ds G`` (:func:`discrete.zoh`).
 
     Scaling and squaring with a Taylor series of the top block rows ``[Phi | Gam]`` of
@@ -683,7 +683,7 @@ def _zoh_into(F, G, dt, Phi, Gam) -> None:  # type: ignore[no-untyped-def]
 
 
 @_jit
-def drone_model(alpha, L, degree, mu_z, dt, Phi, Gam) -> None:  # type: ignore[no-untyped-def]
+def drone_model(alpha, L, degree, mu_z, dt, Phi, Gam) -> None:
     """Exact ZOH model of one drone's observer and internal model per axis
     (:func:`law.controller_model`): ``Phi`` (m, m), ``Gam`` (m, 2), m = 2 phi + 1."""
     phi = alpha.size
@@ -706,7 +706,7 @@ def drone_model(alpha, L, degree, mu_z, dt, Phi, Gam) -> None:  # type: ignore[n
 
 
 @_jit
-def swarm_refresh(  # type: ignore[no-untyped-def]
+def swarm_refresh(
     alpha,
     tol,
     model_alpha,
@@ -796,7 +796,7 @@ def swarm_refresh(  # type: ignore[no-untyped-def]
 
 
 @_jit
-def swarm_advance(  # type: ignore[no-untyped-def]
+def swarm_advance(
     p,
     v,
     alpha,

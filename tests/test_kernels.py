@@ -65,7 +65,7 @@ def test_chord_kernel_rejects_a_non_stabilising_solution():
     # -X_stab of the mirrored equation (A -> -A) is the anti-stabilising solution here
     X_anti = -solve_care_scipy(-A, B, Q, R)
     iu, ju, pos = packing(3)
-    status, out = care_chord_batch(
+    status, _ = care_chord_batch(
         np.ascontiguousarray(A), G, np.ascontiguousarray(Q), np.ascontiguousarray(X_anti),
         np.zeros((1, iu.size, iu.size)), np.ones(1, dtype=bool), np.arange(1),
         pos, iu, ju, 1e-13, 30, 1e-3,
@@ -129,7 +129,7 @@ def test_compiled_rhs_equals_reference_rhs(seed):
     y = initial_state(sc)
     for k in range(4):
         yk = y + (0.0 if k == 0 else 0.3) * rng.normal(size=y.shape)
-        r0, p, v, alpha, zeta, z = lay.split(yk)
+        alpha = lay.split(yk)[3]
         alpha[:] = sc.leader.alpha0 + 0.1 * rng.normal(size=alpha.shape) * (k > 0)
         d_fast, d_ref = f_fast(float(k), yk), f_ref(float(k), yk)
         scale = np.abs(d_ref).max()
