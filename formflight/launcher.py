@@ -714,6 +714,9 @@ def compute_links(
 
 def run_swarm(sc: Scenario, key: bytes, key_source: str, opts: SwarmOptions) -> SwarmRun:
     """Fly ``sc`` with one process per node; gather everything into a :class:`SwarmRun`."""
+    from .kernels import warm_up
+
+    warm_up()  # the drone processes then load the compiled law from the cache
     launcher = Launcher(sc, key, opts)
 
     def on_term(signum: int, frame: Any) -> None:

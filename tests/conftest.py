@@ -13,3 +13,10 @@ settings.register_profile(
     derandomize=True,
 )
 settings.load_profile("formflight")
+
+
+def pytest_configure(config):
+    """Compile the numba kernels once, before any test starts drone processes."""
+    from formflight.kernels import warm_up
+
+    warm_up()

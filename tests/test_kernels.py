@@ -179,3 +179,65 @@ def test_hamiltonian_restart_matches_scipy_for_the_kernel_operator():
     np.testing.assert_allclose(
         np.linalg.inv(Jinv), lyapunov_operator(A - G @ X), rtol=1e-7, atol=1e-9
     )
+
+
+@given(seed=st.integers(0, 2**31), n=st.integers(1, 10), m=st.integers(1, 3))
+def test_zoh_kernel_matches_the_numpy_reference(seed, n, m):
+    from formflight.discrete import zoh
+    from formflight.kernels import _zoh_into
+
+    rng = np.random.default_rng(seed)
+    F = rng.normal(size=(n, n)) * rng.uniform(0.1, 30.0)
+    G = rng.normal(size=(n, m))
+    dt = float(rng.choice([0.001, 0.01, 0.1]))
+    Phi, Gam = np.empty((n, n)), np.empty((n, m))
+    _zoh_into(F, G, dt, Phi, Gam)
+    Phi_ref, Gam_ref = zoh(F, G, dt)
+    scale = max(1.0, np.abs(Phi_ref).max(), np.abs(Gam_ref).max())
+    assert np.abs(Phi - Phi_ref).max() < 1e-12 * scale
+    assert np.abs(Gam - Gam_ref).max() < 1e-12 * scale
+
+
+@pytest.mark.parametrize("seed", [0, 2, 5])
+@pytest.mark.parametrize("gain_tolerance", [0.0, 1e-4])
+def test_compiled_sampled_engine_equals_the_reference_engine(seed, gain_tolerance):
+    """Tick for tick, the compiled engine against the numpy composition of the per-drone
+    law (random graphs, leaders, uncertainties; isotropic and general nominal plants)."""
+    from formflight.sampled import SampledSwarm
+
+    sc = random_scenario(seed, n=5, duration=1.0, mode="sampled", rate_hz=40.0)
+    sc = sc.with_settings(gain_tolerance=gain_tolerance)
+    fast = SampledSwarm(sc)
+    ref = SampledSwarm(sc, gain_solver(sc, "reference"))
+    assert fast.compiled and not ref.compiled
+    for _ in range(50):
+        u_fast, u_ref = fast.step(), ref.step()
+        # random equations can be ill conditioned: the two Riccati solvers then agree to
+        # ~1e-8 relative (see test_gain_solver_fast_equals_reference)
+        np.testing.assert_allclose(u_fast, u_ref, rtol=1e-6, atol=1e-8)
+    assert fast.refreshes == ref.refreshes
+    for name in ("p", "v", "alpha", "zeta", "z", "r0"):
+        a, b = getattr(fast.state, name), getattr(ref.state, name)
+        np.testing.assert_allclose(a, b, rtol=1e-7, atol=1e-9, err_msg=name)
+    assert fast.state.t == pytest.approx(ref.state.t)
+    out_f, out_r = fast.outputs(), ref.outputs()
+    for name in out_f:
+        np.testing.assert_allclose(out_f[name], out_r[name], rtol=1e-6, atol=1e-8)
+
+
+def test_stream_in_small_blocks_equals_in_memory(tmp_path):
+    import xarray as xr
+
+    from formflight.results import NetCDFStream
+    from formflight.sampled import simulate_sampled
+
+    sc = random_scenario(4, n=3, duration=0.5, mode="sampled", rate_hz=40.0)
+    mem = simulate_sampled(sc)
+    t = sc.simulation.times
+    stream = NetCDFStream(tmp_path / "b.nc", sc, t, block_bytes=1)  # one sample per block
+    for k in range(t.size):
+        stream.write(k, {name: mem[name].values[k] for name in mem.data_vars})
+    path = stream.close({})
+    with xr.open_dataset(path, engine="h5netcdf") as ds:
+        for name in mem.data_vars:
+            np.testing.assert_array_equal(ds[name].values, mem[name].values)
