@@ -4,9 +4,12 @@
 own parameters (nominal ``E_i^o, Gamma_i^o``, gains, formation offset, its row of the
 graph); it never sees the true plant. Each :meth:`DroneAgent.step` is one tick of the
 sampled-data law exactly as :class:`sampled.SampledSwarm` runs it, through the same
-functions of :mod:`law` (refresh of the gains when ``alpha_i`` moved more than the
-tolerance, ``u_i`` from the current state, :func:`law.controller_tick`), with the consensus
-terms formed from the inbox by :func:`graph.local_innovation`.
+per-drone functions (refresh of the gains when ``alpha_i`` moved more than the tolerance,
+then ``u_i`` and one period of the observer and internal model: the compiled
+:func:`kernels.drone_gains`, :func:`kernels.drone_model` and :func:`kernels.drone_tick`
+with the fast Riccati path, their numpy references :func:`law.controller_model` and
+:func:`law.controller_tick` with ``riccati = "reference"``), with the consensus terms
+formed from the inbox by :func:`graph.local_innovation`.
 
 Timing convention (that of the engine): the message a node sends at tick ``k`` carries its
 values for ``t_{k+1}`` and has sequence number ``k + 1``; at tick ``k`` a drone uses, from
@@ -33,6 +36,7 @@ from .controller import control
 from .discrete import zoh
 from .errors import RiccatiError, SimulationError
 from .graph import local_innovation
+from .kernels import drone_model, drone_tick
 from .law import ControllerModel, GainSolver, controller_model, controller_tick
 from .messages import PLANT_ID, Gate, Kind, Message, Source, drone_message, leader_message
 from .observer import estimate
@@ -154,6 +158,7 @@ class DroneAgent:
             np.asarray(float(sc.gains.kappa[i])),
             sc.simulation.riccati,
         )
+        self.compiled = self.solver.method == "fast"
         self.alpha = np.zeros(self.phi)
         self.zeta = np.zeros((self.phi, 3))
         self.z = np.zeros((3, self.phi + 1))
@@ -204,12 +209,20 @@ class DroneAgent:
         )
         return InboxView(tick, tuple(msgs), tuple(stale), lead, bool(lead_stale))
 
+    def _model(self, alpha: np.ndarray, L: np.ndarray, K: np.ndarray, dt: float) -> ControllerModel:
+        if not self.compiled:
+            return controller_model(alpha, L, K, self.degree, self.mu_zeta, dt)
+        m = 2 * self.phi + 1
+        Phi, Gam = np.empty((m, m)), np.empty((m, 2))
+        drone_model(alpha, L, self.degree, self.mu_zeta, dt, Phi, Gam)
+        return ControllerModel(alpha, L, K, Phi, Gam)
+
     def _form(self, dt: float) -> ControllerModel:
         try:
             L, K = self.solver(self.alpha)
         except RiccatiError as exc:
             raise SimulationError(str(exc), drone=self.index) from None
-        return controller_model(self.alpha.copy(), L, K, self.degree, self.mu_zeta, dt)
+        return self._model(self.alpha.copy(), L, K, dt)
 
     def _refresh(self, dt: float) -> bool:
         """Re-form the gains if ``alpha`` moved more than the tolerance (as the engine).
@@ -230,7 +243,7 @@ class DroneAgent:
             self.refreshes += 1
         elif self._dt != dt:
             m = self.model
-            self.model = controller_model(m.alpha, m.L, m.K, self.degree, self.mu_zeta, dt)
+            self.model = self._model(m.alpha, m.L, m.K, dt)
             self._dt = dt
         return moved
 
@@ -263,6 +276,15 @@ class DroneAgent:
             lw, la, lp = self.leader_weight, inbox.leader.alpha, inbox.leader.position
         ia = local_innovation(self.alpha, na, self.weights, lw, la)
         ip = local_innovation(phat, npos, self.weights, lw, lp)
+        if self.compiled:
+            u = np.empty(3)
+            md = self.model
+            drone_tick(
+                md.Phi, md.Gam, md.K, np.ascontiguousarray(p), np.ascontiguousarray(v),
+                self.alpha, self.zeta, self.z, ia, ip, self.degree, self.mu_alpha,
+                self.formation, dt, u,
+            )  # fmt: skip
+            return u, drone_message(self.index, inbox.tick + 1, self.alpha, self.phat)
         u = control(self.model.K, p, v, self.z)
         self.alpha, self.zeta, self.z = controller_tick(
             self.model,

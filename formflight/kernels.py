@@ -796,6 +796,52 @@ def swarm_refresh(
 
 
 @_jit
+def drone_tick(Phi, Gam, K, p, v, alpha, zeta, z, ia, ip, degree, mu_a, pf, dt, u) -> None:
+    """One controller period of one drone, in place: the per-drone sampled-data law.
+
+    Applies ``u = K1 (p, v) + K2 z`` (into ``u`` (3,)), then advances ``alpha`` (phi,),
+    ``zeta`` (phi, 3), ``z`` (3, phi+1) over ``dt`` with the innovations ``ia`` (phi,),
+    ``ip`` (3,) held: ``alpha`` exactly, ``(zeta_a, z_a)`` by the drone's ZOH model
+    ``Phi`` (m, m), ``Gam`` (m, 2) of :func:`drone_model` (:func:`law.controller_tick`
+    is the numpy reference). Used by the sampled swarm engine for every drone and by
+    the per-drone agent for its own.
+    """
+    phi = alpha.size
+    m1 = phi + 1
+    m = 2 * phi + 1
+    for a in range(3):
+        acc = 0.0
+        for k in range(3):
+            acc += K[a, k] * p[k] + K[a, 3 + k] * v[k]
+        for b in range(3):
+            for k in range(m1):
+                acc += K[a, 6 + b * m1 + k] * z[b, k]
+        u[a] = acc
+    s = np.empty((m, 3))  # s_a = (zeta[:, a], z[a, :]); inputs (c_a, w_a)
+    cw = np.empty((2, 3))
+    for a in range(3):
+        for k in range(phi):
+            s[k, a] = zeta[k, a]
+        for k in range(m1):
+            s[phi + k, a] = z[a, k]
+        cw[0, a] = ip[a] + degree * zeta[0, a]  # sum_j a_ij phat_j + a_i0 p0
+        cw[1, a] = p[a] - pf[a]
+    for r in range(m):
+        for a in range(3):
+            acc = Gam[r, 0] * cw[0, a] + Gam[r, 1] * cw[1, a]
+            for c in range(m):
+                acc += Phi[r, c] * s[c, a]
+            if r < phi:
+                zeta[r, a] = acc
+            else:
+                z[a, r - phi] = acc
+    # alpha' = mu_a (b - d alpha) with b = ia + d alpha held: exact solution
+    step = (1.0 - np.exp(-mu_a * degree * dt)) / degree if degree > 0.0 else mu_a * dt
+    for k in range(phi):
+        alpha[k] += step * ia[k]
+
+
+@_jit
 def swarm_advance(
     p,
     v,
@@ -823,19 +869,17 @@ def swarm_advance(
 ) -> None:
     """One controller period of every drone, in place (:meth:`sampled.SampledSwarm.step`).
 
-    Each drone applies ``u_i = K_i1 x_i + K_i2 z_i`` (into ``u`` (N, 3)), advances its
-    observer and internal model over the period with the innovations of this tick held
-    (:func:`law.controller_tick`), and its true plant moves by the exact ZOH transition
-    ``plant_Phi`` (N, 6, 6), ``plant_Gam`` (N, 6, 3); the leader by ``leader_Phi``.
+    Innovations are formed from this tick's values before anyone moves; each drone then
+    runs :func:`drone_tick` (``u`` (N, 3) receives the applied controls) and its true
+    plant moves by the exact ZOH transition ``plant_Phi`` (N, 6, 6), ``plant_Gam``
+    (N, 6, 3); the leader by ``leader_Phi``.
     """
     N, phi = alpha.shape
-    m1 = phi + 1
-    m = 2 * phi + 1
     p0 = np.zeros(3)
     for a in range(3):
         for k in range(r0.size):
             p0[a] += W0[a, k] * r0[k]
-    ia = np.zeros((N, phi))  # innovations from this tick's values, before anyone moves
+    ia = np.zeros((N, phi))
     ip = np.zeros((N, 3))
     for i in range(N):
         for e in range(nbr_ptr[i], nbr_ptr[i + 1]):
@@ -849,44 +893,28 @@ def swarm_advance(
                 ia[i, k] += lead_w[i] * (alpha0[k] - alpha[i, k])
             for a in range(3):
                 ip[i, a] += lead_w[i] * (p0[a] - zeta[i, 0, a])
-    s = np.empty((m, 3))
-    cw = np.empty((2, 3))
     x = np.empty(6)
     for i in range(N):
         for a in range(3):
-            acc = 0.0
-            for k in range(3):
-                acc += K[i, a, k] * p[i, k] + K[i, a, 3 + k] * v[i, k]
-            for b in range(3):
-                for k in range(m1):
-                    acc += K[i, a, 6 + b * m1 + k] * z[i, b, k]
-            u[i, a] = acc
-        d = degree[i]
-        if d > 0.0:
-            step = (1.0 - np.exp(-mu_a[i] * d * dt)) / d
-        else:
-            step = mu_a[i] * dt
-        for a in range(3):  # s_a = (zeta[:, a], z[a, :]), inputs (c_a, w_a)
-            for k in range(phi):
-                s[k, a] = zeta[i, k, a]
-            for k in range(m1):
-                s[phi + k, a] = z[i, a, k]
-            cw[0, a] = ip[i, a] + d * zeta[i, 0, a]
-            cw[1, a] = p[i, a] - pf[i, a]
-        for r in range(m):
-            for a in range(3):
-                acc = Gam[i, r, 0] * cw[0, a] + Gam[i, r, 1] * cw[1, a]
-                for c in range(m):
-                    acc += Phi[i, r, c] * s[c, a]
-                if r < phi:
-                    zeta[i, r, a] = acc
-                else:
-                    z[i, a, r - phi] = acc
-        for k in range(phi):
-            alpha[i, k] += step * ia[i, k]
-        for a in range(3):
             x[a] = p[i, a]
             x[3 + a] = v[i, a]
+        drone_tick(
+            Phi[i],
+            Gam[i],
+            K[i],
+            p[i],
+            v[i],
+            alpha[i],
+            zeta[i],
+            z[i],
+            ia[i],
+            ip[i],
+            degree[i],
+            mu_a[i],
+            pf[i],
+            dt,
+            u[i],
+        )
         for r in range(6):
             acc = 0.0
             for c in range(6):
