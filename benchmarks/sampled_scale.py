@@ -5,7 +5,8 @@
 Each N runs in its own process (so its peak memory is its own) with results streamed to a
 temporary netCDF file. The table gives wall time, simulated seconds per wall second, cost
 per drone-second, that cost relative to N = 100 (or the smallest N), gain refreshes per
-drone-tick, peak resident memory, and the largest tracking error at the end.
+drone-tick, peak resident memory, the largest tracking error at the end, and the time to
+compile the kernels or load them from numba's cache (before the timed run, not in it).
 """
 
 from __future__ import annotations
@@ -31,8 +32,12 @@ def one(n: int, duration: float, rate: float, tol: float | None) -> None:
     import numpy as np
     from _swarms import random_sparse_swarm
 
+    from formflight.kernels import warm_up
     from formflight.sampled import simulate_sampled
 
+    t0 = time.perf_counter()
+    warm_up()  # compile the kernels or load them from numba's cache: reported apart
+    load = time.perf_counter() - t0
     extra = {} if tol is None else {"gain_tolerance": tol}
     sc = random_sparse_swarm(n, duration=duration, mode="sampled", rate_hz=rate, **extra)
     with tempfile.TemporaryDirectory() as tmp:
@@ -48,6 +53,7 @@ def one(n: int, duration: float, rate: float, tol: float | None) -> None:
             {
                 "n": n,
                 "wall": wall,
+                "load": load,
                 "final": final,
                 "refreshes": refreshes,
                 "peak_mb": peak_kb / 1024,
@@ -74,7 +80,7 @@ def main() -> None:
     )
     head = (
         f"{'N':>6} {'wall s':>8} {'sim-s/s':>8} {'us/drone-s':>11} {'rel. cost':>9} "
-        f"{'refresh/tick':>12} {'peak MB':>8} {'final |e| m':>11}"
+        f"{'refresh/tick':>12} {'peak MB':>8} {'final |e| m':>11} {'load s':>6}"
     )
     print(head)
     print("-" * len(head))
@@ -100,7 +106,7 @@ def main() -> None:
         print(
             f"{n:>6} {r['wall']:>8.1f} {args.duration / r['wall']:>8.2f} {cost:>11.1f} "
             f"{cost / base:>9.2f} {r['refreshes'] / (n * r['ticks']):>12.3f} "
-            f"{r['peak_mb']:>8.0f} {r['final']:>11.3e}",
+            f"{r['peak_mb']:>8.0f} {r['final']:>11.3e} {r['load']:>6.1f}",
             flush=True,
         )
 

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import os
 import sys
+import time
 from collections.abc import Callable, Sequence
 from functools import wraps
 from pathlib import Path
@@ -154,6 +155,17 @@ def _run_and_save(
     outdir = OutputDir(out, force=force)
     figures = [f"{name}.{ext}" for name in ("errors", "paths") for ext in ("png", "pdf")]
     outdir.check([f"{s}.nc" for s in stems] + figures + ["summary.txt"])
+    if any(sc.simulation.riccati == "fast" for sc in scenarios):
+        from .kernels import warm_up
+
+        t0 = time.perf_counter()
+        warm_up()  # so that the wall times below are the runs', not the compiler's
+        if time.perf_counter() - t0 > 2.0:
+            click.echo(
+                f"compiled the fast path in {time.perf_counter() - t0:.0f} s "
+                "(once: later runs load it from numba's cache)",
+                err=True,
+            )
     results = []
     for sc, stem in zip(scenarios, stems):
         if progress:
