@@ -26,6 +26,8 @@ _jit = nb.njit(cache=True, nogil=True)
 OK, RICCATI_FAILED, BLEW_UP = 0, 1, 2
 #: Positions beyond this many metres count as a blown-up simulation.
 BLOWUP_M = 1e9
+#: A chord step that gains less than 1/SLOW re-forms J (a Newton step), for small n.
+SLOW = 0.1
 
 
 @lru_cache(maxsize=16)
@@ -73,22 +75,50 @@ def _refresh(A, G, X, Jinv, pos, iu, ju) -> None:
 
 
 @_jit
-def _packed_residual(A, G, Q, X, f, XG) -> float:
-    """``f`` = packed ``A^T X + X A - X G X + Q``; returns ``max |f|``."""
+def _nonzeros(M):
+    """Rows of ``M`` holding a nonzero, per column: CSR-like ``(ptr (n+1,), idx)``."""
+    n, w = M.shape
+    ptr = np.zeros(w + 1, dtype=np.int64)
+    idx = np.empty(n * w, dtype=np.int64)
+    c = 0
+    for j in range(w):
+        for k in range(n):
+            if M[k, j] != 0.0:
+                idx[c] = k
+                c += 1
+        ptr[j + 1] = c
+    return ptr, idx
+
+
+@_jit
+def _packed_residual(A, G, Q, X, f, P, XG, a_ptr, a_idx, g_ptr, g_idx, g_cols) -> float:
+    """``f`` = packed ``A^T X + X A - X G X + Q``; returns ``max |f|``.
+
+    ``A`` and ``G`` are sparse here (companion blocks, ``G = B B^T`` of few inputs): the
+    products run over their nonzeros (``_nonzeros``); ``g_cols`` lists G's nonzero columns.
+    """
     n = A.shape[0]
-    for i in range(n):
+    for i in range(n):  # P = A^T X
         for j in range(n):
             s = 0.0
-            for k in range(n):
+            for e in range(a_ptr[i], a_ptr[i + 1]):
+                k = a_idx[e]
+                s += A[k, i] * X[k, j]
+            P[i, j] = s
+    for i in range(n):  # XG, only its nonzero columns
+        for j in g_cols:
+            s = 0.0
+            for e in range(g_ptr[j], g_ptr[j + 1]):
+                k = g_idx[e]
                 s += X[i, k] * G[k, j]
             XG[i, j] = s
     big = 0.0
     e = 0
     for i in range(n):
         for j in range(i, n):
-            s = Q[i, j]
-            for k in range(n):
-                s += A[k, i] * X[k, j] + X[i, k] * A[k, j] - XG[i, k] * X[k, j]
+            s = Q[i, j] + P[i, j] + P[j, i]
+            for k in g_cols:
+                s -= XG[i, k] * X[k, j]
             f[e] = s
             a = abs(s)
             if not a <= big:  # also catches NaN
@@ -99,13 +129,22 @@ def _packed_residual(A, G, Q, X, f, XG) -> float:
 
 @_jit
 def _chord_step(X, Jinv, f, iu, ju) -> None:
+    """``X -= J^-1 f`` on the packed unknowns (four partial sums keep the pipeline busy)."""
     ns = iu.size
     for e in range(ns):
-        s = 0.0
-        for c in range(ns):
-            s += Jinv[e, c] * f[c]
+        s0 = s1 = s2 = s3 = 0.0
+        c = 0
+        while c + 3 < ns:
+            s0 += Jinv[e, c] * f[c]
+            s1 += Jinv[e, c + 1] * f[c + 1]
+            s2 += Jinv[e, c + 2] * f[c + 2]
+            s3 += Jinv[e, c + 3] * f[c + 3]
+            c += 4
+        while c < ns:
+            s0 += Jinv[e, c] * f[c]
+            c += 1
         i, j = iu[e], ju[e]
-        X[i, j] -= s
+        X[i, j] -= (s0 + s1) + (s2 + s3)
         if i != j:
             X[j, i] = X[i, j]
 
@@ -153,13 +192,25 @@ def care_chord(A, G, Q, X, Jinv, fresh, pos, iu, ju, tol, max_iter, slow_ratio) 
     """
     n = A.shape[0]
     f = np.empty(iu.size)
-    XG = np.empty((n, n))
+    P = np.empty((n, n))
+    XG = np.zeros((n, n))
+    a_ptr, a_idx = _nonzeros(A)
+    g_ptr, g_idx = _nonzeros(G)
+    nc = 0
+    for j in range(n):
+        nc += g_ptr[j + 1] > g_ptr[j]
+    g_cols = np.empty(nc, dtype=np.int64)
+    nc = 0
+    for j in range(n):
+        if g_ptr[j + 1] > g_ptr[j]:
+            g_cols[nc] = j
+            nc += 1
     a_max, g_max, q_max = _max_abs(A), _max_abs(G), _max_abs(Q)
     if fresh:
         _refresh(A, G, X, Jinv, pos, iu, ju)
     last = np.inf
     for _ in range(max_iter):
-        size = _packed_residual(A, G, Q, X, f, XG)
+        size = _packed_residual(A, G, Q, X, f, P, XG, a_ptr, a_idx, g_ptr, g_idx, g_cols)
         if not np.isfinite(size):
             return RICCATI_FAILED
         xm = _max_abs(X)
@@ -326,7 +377,7 @@ def drone_gains(
     Q = np.empty((phi, phi))
     _observer_system(alpha, A, G, Q)
     opos, oiu, oju = opack
-    st = care_chord(A, G, Q, oX[i], oJ[i], ofresh[i], opos, oiu, oju, tol, max_iter, 1e-3)
+    st = care_chord(A, G, Q, oX[i], oJ[i], ofresh[i], opos, oiu, oju, tol, max_iter, SLOW)
     ofresh[i] = False
     if st != OK:
         return 1
@@ -340,7 +391,7 @@ def drone_gains(
         G = np.empty((n, n))
         Q = np.empty((n, n))
         _axis_system(alpha, e_nom[i], g_nom[i], A, G, Q)
-        st = care_chord(A, G, Q, cX[i], cJ[i], cfresh[i], cpos, ciu, cju, tol, max_iter, 1e-3)
+        st = care_chord(A, G, Q, cX[i], cJ[i], cfresh[i], cpos, ciu, cju, tol, max_iter, SLOW)
         cfresh[i] = False
         if st != OK:
             return 2
@@ -357,7 +408,7 @@ def drone_gains(
         G = np.empty((n, n))
         Q = np.empty((n, n))
         _augmented_system(alpha, E_nom[i], G_nom[i], A, B, G, Q)
-        ratio = 1e-3 if n <= 10 else 0.2  # a fresh J costs O(n^6) for the large equation
+        ratio = SLOW if n <= 10 else 0.2  # a fresh J costs O(n^6) for the large equation
         st = care_chord(A, G, Q, cX[i], cJ[i], cfresh[i], cpos, ciu, cju, tol, max_iter, ratio)
         cfresh[i] = False
         if st != OK:

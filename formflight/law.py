@@ -188,6 +188,22 @@ class GainSolver:
             )
         return L, K
 
+    def _fast_series(self, a: np.ndarray, rows: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Drones repeated along ``a`` (M, phi), e.g. a time series: each solve warm-starts
+        from the row before of the same drone. A failure restarts row block by row block."""
+        M, phi = a.shape
+        a = np.ascontiguousarray(a, dtype=float)
+        L = np.empty((M, phi))
+        K = np.empty((M, 3, 6 + 3 * (phi + 1)))
+        status = np.zeros(M, dtype=np.int64)
+        d = self.drones
+        self.prepare(a[:d], rows[:d])
+        gains_batch(a, rows, self.kernel_args(phi), L, K, status)
+        if status.any():
+            for k in range(0, M, d):
+                L[k : k + d], K[k : k + d] = self._fast(a[k : k + d], rows[k : k + d])
+        return L, K
+
     def __call__(
         self, alpha: np.ndarray, index: np.ndarray | None = None
     ) -> tuple[np.ndarray, np.ndarray]:
@@ -210,10 +226,8 @@ class GainSolver:
             except RiccatiError as exc:  # report the drone, not the position in the stack
                 raise RiccatiError(str(exc), (int(rows[exc.index[0]]),)) from None
             K = feedback_gain(Lam, Bbar, kappa[rows])
-        elif a.shape[0] > self.drones and index is None:  # e.g. (time, drone): row by row
-            d = self.drones
-            parts = [self._fast(a[k : k + d], rows[k : k + d]) for k in range(0, a.shape[0], d)]
-            L, K = np.concatenate([p[0] for p in parts]), np.concatenate([p[1] for p in parts])
+        elif a.shape[0] > self.drones and index is None:  # e.g. (time, drone)
+            L, K = self._fast_series(a, rows)
         else:
             L, K = self._fast(a, rows)
         return L.reshape(*lead, phi), K.reshape(*lead, *K.shape[-2:])

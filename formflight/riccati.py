@@ -188,7 +188,7 @@ class ChordCare:
     operator of ``A - G X``) kept from an earlier call: a chord method, linearly
     convergent at a rate proportional to how far the systems drifted since ``J`` was
     formed. A system's ``J`` is re-formed (a true Newton step) when a step gains less
-    than 1000x. A system seen for the first time, or whose iteration fails, restarts from
+    than 10x. A system seen for the first time, or whose iteration fails, restarts from
     the batched Hamiltonian solver, with the residual checked. The iteration stops once
     the relative residual is below ``tol`` and then takes one more (free) chord step with
     the residual it just computed: the solution must be accurate to rounding, not just to
@@ -237,9 +237,9 @@ class ChordCare:
 
     @property
     def slow_ratio(self) -> float:
-        # for small n a fresh J is cheap (refresh below 1000x); for large n its inverse
+        # for small n a fresh J is cheap (refresh below 10x); for large n its inverse
         # costs O(n^6) (refresh below 5x)
-        return 1e-3 if self.X.shape[-1] <= SMALL_N else 0.2
+        return 0.1 if self.X.shape[-1] <= SMALL_N else 0.2
 
     def __call__(
         self,

@@ -175,36 +175,39 @@ def _compiled_rhs(
     )
     rows = np.arange(n)
     status = np.zeros(n, dtype=np.int64)
-    args: tuple[object, ...] = ()
+    call: tuple[object, ...] = ()  # every kernel argument after (y, dy)
+
+    def restart(t: float, y: np.ndarray) -> None:
+        """(Re)start the Riccati iterations of the drones with no solution to start from."""
+        nonlocal call
+        try:
+            gains.prepare(lay.split(y)[3], rows)
+        except RiccatiError as exc:
+            drone = exc.index[0] + 1 if exc.index else None
+            raise SimulationError(str(exc), time=t, drone=drone) from None
+        call = (*fixed, gains.kernel_args(phi), status)
 
     def rhs(t: float, y: np.ndarray) -> np.ndarray:
-        nonlocal args
         dy = np.empty_like(y)
+        if call and swarm_rhs(y, dy, *call) == OK:  # the common case
+            return dy
         for attempt in range(2):
-            if not args:  # (re)start the Riccati iterations of drones with no solution
-                try:
-                    gains.prepare(lay.split(y)[3], rows)
-                except RiccatiError as exc:
-                    drone = exc.index[0] + 1 if exc.index else None
-                    raise SimulationError(str(exc), time=t, drone=drone) from None
-                args = gains.kernel_args(phi)
-            code = swarm_rhs(y, dy, *fixed, args, status)
+            if not call or attempt:
+                restart(t, y)
+            code = swarm_rhs(y, dy, *call)
             if code == OK:
                 return dy
+            bad = np.flatnonzero(status)
             if code == BLEW_UP:
-                bad = np.flatnonzero(status)
                 if bad.size == 0:
                     raise SimulationError("leader state is non-finite", time=t)
                 raise SimulationError(
                     "state is non-finite or blew up", time=t, drone=int(bad[0]) + 1
                 )
-            failed = np.flatnonzero(status)
-            if attempt == 0:  # iteration failed: restart those drones from scratch
-                gains.invalidate(failed)
-                args = ()
-        what = "observer" if status[failed[0]] == 1 else "controller"
+            gains.invalidate(bad)  # an iteration failed: restart those drones from scratch
+        what = "observer" if status[bad[0]] == 1 else "controller"
         raise SimulationError(
-            f"{what} Riccati iteration did not converge", time=t, drone=int(failed[0]) + 1
+            f"{what} Riccati iteration did not converge", time=t, drone=int(bad[0]) + 1
         )
 
     return rhs
