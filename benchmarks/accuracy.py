@@ -2,7 +2,9 @@
 
     python benchmarks/accuracy.py [--gain-set 2] [--duration 100]
 
-Rows: continuous fast vs continuous reference (same tolerances); the sampled mode with a
+Rows: continuous fast vs continuous reference (same tolerances), and the default run
+against a rtol-1e-12 run (the integrator's own error at the default tolerance); the
+sampled mode with a
 gain tolerance against the sampled mode refreshing gains on every tick; and the sampled
 mode at several rates against the continuous mode (the cost of going digital).
 """
@@ -56,6 +58,11 @@ def main() -> None:
         default_c,
         ref_c,
         w,
+    )
+    truth, w_truth = timed(base.with_settings(rtol=1e-12, atol=1e-14))
+    row("continuous, fast, rtol 1e-12", "continuous, reference, rtol 1e-10", truth, ref_c, w_truth)
+    row(
+        "continuous, fast, rtol 1e-8 (default)", "continuous, fast, rtol 1e-12", default_c, truth, w
     )
     every, w_every = timed(base.with_settings(mode="sampled", gain_tolerance=0.0))
     row(
