@@ -224,6 +224,19 @@ class DroneAgent:
             raise SimulationError(str(exc), drone=self.index) from None
         return self._model(self.alpha.copy(), L, K, dt)
 
+    def prepare(self, dt: float) -> None:
+        """Form the gains and load the compiled tick now (a tick on scratch copies), so that
+        the first real tick is not slower than the others: loading a kernel from numba's
+        cache takes a good part of a second, far more than a controller period."""
+        self._refresh(dt)
+        if self.compiled and self.model is not None:
+            md = self.model
+            drone_tick(
+                md.Phi, md.Gam, md.K, np.zeros(3), np.zeros(3), self.alpha.copy(),
+                self.zeta.copy(), self.z.copy(), np.zeros(self.phi), np.zeros(3),
+                self.degree, self.mu_alpha, self.formation, dt, np.empty(3),
+            )  # fmt: skip
+
     def _refresh(self, dt: float) -> bool:
         """Re-form the gains if ``alpha`` moved more than the tolerance (as the engine).
 
@@ -262,7 +275,8 @@ class DroneAgent:
         multiple of it after ticks it had to skip (the controller state is then advanced
         exactly over that longer interval, with the inputs held).
         """
-        p, v = (np.asarray(x, dtype=float) for x in own_state)
+        # copies: received arrays are read-only, which numba would compile the tick for anew
+        p, v = (np.array(x, dtype=float) for x in own_state)
         self._refresh(dt)
         assert self.model is not None
         phat = self.phat
@@ -280,9 +294,8 @@ class DroneAgent:
             u = np.empty(3)
             md = self.model
             drone_tick(
-                md.Phi, md.Gam, md.K, np.ascontiguousarray(p), np.ascontiguousarray(v),
-                self.alpha, self.zeta, self.z, ia, ip, self.degree, self.mu_alpha,
-                self.formation, dt, u,
+                md.Phi, md.Gam, md.K, p, v, self.alpha, self.zeta, self.z, ia, ip,
+                self.degree, self.mu_alpha, self.formation, dt, u,
             )  # fmt: skip
             return u, drone_message(self.index, inbox.tick + 1, self.alpha, self.phat)
         u = control(self.model.K, p, v, self.z)

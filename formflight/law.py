@@ -93,14 +93,15 @@ class GainSolver:
     @cached_property
     def _params(self) -> tuple[np.ndarray, ...]:
         """Per-drone ``(e, g, E_nom, Gamma_nom, kappa)`` as contiguous (D, ...) arrays."""
-        kappa = np.asarray(self.kappa, dtype=float).reshape(-1)
+        kappa = np.array(self.kappa, dtype=float).reshape(-1)
         d = kappa.size
-        E = np.ascontiguousarray(np.broadcast_to(self.E_nom, (d, 3, 3)), dtype=float)
-        G = np.ascontiguousarray(np.broadcast_to(self.Gamma_nom, (d, 3, 3)), dtype=float)
+        # own writable copies: numba compiles read-only arrays as another type
+        E = np.array(np.broadcast_to(self.E_nom, (d, 3, 3)), dtype=float)
+        G = np.array(np.broadcast_to(self.Gamma_nom, (d, 3, 3)), dtype=float)
         if self._scalars is None:
             e, g = np.zeros(d), np.zeros(d)
         else:
-            e, g = (np.asarray(x, dtype=float).reshape(-1) for x in self._scalars)
+            e, g = (np.array(x, dtype=float).reshape(-1) for x in self._scalars)
         return e, g, E, G, kappa
 
     @property

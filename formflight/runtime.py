@@ -240,7 +240,7 @@ class DroneNode:
 
     def prepare(self) -> None:
         """Form the gains now, so that the first tick is not slower than the others."""
-        self.agent._refresh(self.dt)
+        self.agent.prepare(self.dt)
 
     def state(self, k: int, deadline: float | None = None) -> Message | None:
         if deadline is None:

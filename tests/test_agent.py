@@ -184,3 +184,24 @@ def test_skipped_tick_integrates_over_the_elapsed_time():
     np.testing.assert_allclose(b.z, a.z, rtol=1e-12, atol=1e-13)
     assert msg.seq == 1  # the next message is numbered by the tick, whatever the interval
     assert b.refreshes == 0 and b.model is not None
+
+
+def test_first_tick_after_prepare_compiles_nothing():
+    """A drone process must not spend its first controller period loading or compiling a
+    kernel: after ``prepare`` a tick on read-only inputs (what a transport delivers) uses
+    the kernels already loaded (a 35 ms first tick once made every drone skip two ticks)."""
+    from formflight.kernels import drone_model, drone_tick, gains_batch
+
+    sc = paper_scenario(1).with_settings(mode="sampled")
+    dt = 1 / sc.simulation.rate_hz
+    agent = DroneAgent(sc, 3)
+    agent.prepare(dt)
+    before = [len(k.signatures) for k in (drone_tick, drone_model, gains_batch)]
+    lead = LeaderAgent(sc).message(0, dt)
+    p, v = np.array([0.0, 1.0, 2.0]), np.zeros(3)
+    for x in (p, v):
+        x.setflags(write=False)
+    view = InboxView(0, (None, None), (False, False), lead if agent.hears_leader else None)
+    agent.step(0.0, dt, (p, v), view)
+    agent.step(dt, 2 * dt, (p, v), view)  # a skipped tick re-discretises the model
+    assert [len(k.signatures) for k in (drone_tick, drone_model, gains_batch)] == before
