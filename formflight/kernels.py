@@ -16,9 +16,12 @@ in-neighbours of each drone in CSR form (0-based drones), ``lead_w (N,)`` the ``
 from __future__ import annotations
 
 from functools import lru_cache
+from typing import Any
 
 import numba as nb
 import numpy as np
+
+Arr = np.ndarray  # float64 arrays (int64 for indices, bool for flags), C-contiguous
 
 _jit = nb.njit(cache=True, nogil=True)
 
@@ -179,7 +182,20 @@ def _positive_semidefinite(X) -> bool:
 
 
 @_jit
-def care_chord(A, G, Q, X, Jinv, fresh, pos, iu, ju, tol, max_iter, slow_ratio) -> int:
+def care_chord(
+    A: Arr,
+    G: Arr,
+    Q: Arr,
+    X: Arr,
+    Jinv: Arr,
+    fresh: bool,
+    pos: Arr,
+    iu: Arr,
+    ju: Arr,
+    tol: float,
+    max_iter: int,
+    slow_ratio: float,
+) -> int:
     """Iterate ``X`` (n, n, in place) to the stabilising solution of
     ``A^T X + X A - X G X + Q = 0``; ``Jinv`` (ns, ns) is the kept chord operator, re-formed
     first if ``fresh`` and whenever a step gains less than ``1/slow_ratio`` (then the
@@ -227,7 +243,21 @@ def care_chord(A, G, Q, X, Jinv, fresh, pos, iu, ju, tol, max_iter, slow_ratio) 
 
 
 @_jit
-def care_chord_batch(A, G, Q, X, Jinv, fresh, index, pos, iu, ju, tol, max_iter, slow_ratio):
+def care_chord_batch(
+    A: Arr,
+    G: Arr,
+    Q: Arr,
+    X: Arr,
+    Jinv: Arr,
+    fresh: Arr,
+    index: Arr,
+    pos: Arr,
+    iu: Arr,
+    ju: Arr,
+    tol: float,
+    max_iter: int,
+    slow_ratio: float,
+) -> tuple[Arr, Arr]:
     """:func:`care_chord` for the stack ``A, G, Q`` (M, n, n) against the cache entries
     ``index`` (M,) of ``X`` (total, n, n), ``Jinv`` (total, ns, ns), ``fresh`` (total,).
     Returns the status of each system (M,) and the solutions (M, n, n)."""
@@ -330,27 +360,27 @@ def _augmented_system(alpha, E, Gam, A, Bbar, G, Q) -> None:
 
 @_jit
 def drone_gains(
-    alpha,
-    i,
-    iso,
-    e_nom,
-    g_nom,
-    E_nom,
-    G_nom,
-    kappa,
-    oX,
-    oJ,
-    ofresh,
-    cX,
-    cJ,
-    cfresh,
-    opack,
-    cpack,
-    tol,
-    max_iter,
-    alpha_at,
-    Ls,
-    Ks,
+    alpha: Arr,
+    i: int,
+    iso: bool,
+    e_nom: Arr,
+    g_nom: Arr,
+    E_nom: Arr,
+    G_nom: Arr,
+    kappa: Arr,
+    oX: Arr,
+    oJ: Arr,
+    ofresh: Arr,
+    cX: Arr,
+    cJ: Arr,
+    cfresh: Arr,
+    opack: tuple[Arr, Arr, Arr],
+    cpack: tuple[Arr, Arr, Arr],
+    tol: float,
+    max_iter: int,
+    alpha_at: Arr,
+    Ls: Arr,
+    Ks: Arr,
 ) -> int:
     """Gains of drone ``i`` (cache row) at ``alpha`` (phi,) into ``Ls[i]`` (phi,) and
     ``Ks[i]`` (3, 6+3m); ``alpha_at[i]`` is the ``alpha`` they were last formed at.
@@ -424,7 +454,9 @@ def drone_gains(
 
 
 @_jit
-def gains_batch(alpha, index, gains, L, K, status) -> None:
+def gains_batch(
+    alpha: Arr, index: Arr, gains: tuple[Any, ...], L: Arr, K: Arr, status: Arr
+) -> None:
     """:func:`drone_gains` for ``alpha`` (M, phi) at cache rows ``index`` (M,), copied out
     to ``L`` (M, phi), ``K`` (M, 3, 6+3m); ``gains`` is the argument tuple of
     :func:`drone_gains` after ``alpha, i``."""
@@ -484,26 +516,26 @@ def gains_batch(alpha, index, gains, L, K, status) -> None:
 
 @_jit
 def swarm_rhs(
-    y,
-    dy,
-    n_drones,
-    q,
-    phi,
-    S0,
-    W0,
-    alpha0,
-    nbr_ptr,
-    nbr_idx,
-    nbr_w,
-    lead_w,
-    E,
-    Gam,
-    pf,
-    mu_a,
-    mu_z,
-    freeze_z,
-    gains,
-    status,
+    y: Arr,
+    dy: Arr,
+    n_drones: int,
+    q: int,
+    phi: int,
+    S0: Arr,
+    W0: Arr,
+    alpha0: Arr,
+    nbr_ptr: Arr,
+    nbr_idx: Arr,
+    nbr_w: Arr,
+    lead_w: Arr,
+    E: Arr,
+    Gam: Arr,
+    pf: Arr,
+    mu_a: Arr,
+    mu_z: Arr,
+    freeze_z: bool,
+    gains: tuple[Any, ...],
+    status: Arr,
 ) -> int:
     """Right-hand side of the whole swarm (:func:`simulation.closed_loop_rhs`) into ``dy``.
 
@@ -734,7 +766,9 @@ def _zoh_into(F, G, dt, Phi, Gam) -> None:
 
 
 @_jit
-def drone_model(alpha, L, degree, mu_z, dt, Phi, Gam) -> None:
+def drone_model(
+    alpha: Arr, L: Arr, degree: float, mu_z: float, dt: float, Phi: Arr, Gam: Arr
+) -> None:
     """Exact ZOH model of one drone's observer and internal model per axis
     (:func:`law.controller_model`): ``Phi`` (m, m), ``Gam`` (m, 2), m = 2 phi + 1."""
     phi = alpha.size
@@ -758,18 +792,18 @@ def drone_model(alpha, L, degree, mu_z, dt, Phi, Gam) -> None:
 
 @_jit
 def swarm_refresh(
-    alpha,
-    tol,
-    model_alpha,
-    L,
-    K,
-    Phi,
-    Gam,
-    degree,
-    mu_z,
-    dt,
-    gains,
-    status,
+    alpha: Arr,
+    tol: float,
+    model_alpha: Arr,
+    L: Arr,
+    K: Arr,
+    Phi: Arr,
+    Gam: Arr,
+    degree: Arr,
+    mu_z: Arr,
+    dt: float,
+    gains: tuple[Any, ...],
+    status: Arr,
 ) -> int:
     """Re-form gains and ZOH models of the drones whose ``alpha`` (N, phi) moved more than
     ``tol`` (relative, against ``model_alpha``; 0: any change; negative: all drones)
@@ -847,7 +881,23 @@ def swarm_refresh(
 
 
 @_jit
-def drone_tick(Phi, Gam, K, p, v, alpha, zeta, z, ia, ip, degree, mu_a, pf, dt, u) -> None:
+def drone_tick(
+    Phi: Arr,
+    Gam: Arr,
+    K: Arr,
+    p: Arr,
+    v: Arr,
+    alpha: Arr,
+    zeta: Arr,
+    z: Arr,
+    ia: Arr,
+    ip: Arr,
+    degree: float,
+    mu_a: float,
+    pf: Arr,
+    dt: float,
+    u: Arr,
+) -> None:
     """One controller period of one drone, in place: the per-drone sampled-data law.
 
     Applies ``u = K1 (p, v) + K2 z`` (into ``u`` (3,)), then advances ``alpha`` (phi,),
@@ -894,29 +944,29 @@ def drone_tick(Phi, Gam, K, p, v, alpha, zeta, z, ia, ip, degree, mu_a, pf, dt, 
 
 @_jit
 def swarm_advance(
-    p,
-    v,
-    alpha,
-    zeta,
-    z,
-    r0,
-    Phi,
-    Gam,
-    K,
-    plant_Phi,
-    plant_Gam,
-    leader_Phi,
-    W0,
-    alpha0,
-    nbr_ptr,
-    nbr_idx,
-    nbr_w,
-    lead_w,
-    degree,
-    mu_a,
-    pf,
-    dt,
-    u,
+    p: Arr,
+    v: Arr,
+    alpha: Arr,
+    zeta: Arr,
+    z: Arr,
+    r0: Arr,
+    Phi: Arr,
+    Gam: Arr,
+    K: Arr,
+    plant_Phi: Arr,
+    plant_Gam: Arr,
+    leader_Phi: Arr,
+    W0: Arr,
+    alpha0: Arr,
+    nbr_ptr: Arr,
+    nbr_idx: Arr,
+    nbr_w: Arr,
+    lead_w: Arr,
+    degree: Arr,
+    mu_a: Arr,
+    pf: Arr,
+    dt: float,
+    u: Arr,
 ) -> None:
     """One controller period of every drone, in place (:meth:`sampled.SampledSwarm.step`).
 

@@ -1,15 +1,17 @@
-"""The per-drone control law, written once.
+"""The per-drone control law over stacked arrays: the plain reference, and GainSolver.
 
-Every function takes one drone or a stack of drones on leading axes. The swarm engines call
-them for all drones at once; the per-agent runtime calls the very same functions for one
-drone, with innovations formed from its inbox instead of from the whole graph.
+Every function takes one drone or a stack of drones on leading axes. With
+``riccati = "reference"`` the swarm engines and the per-agent runtime compose these numpy
+functions; the fast path runs the same law compiled, one drone at a time
+(:mod:`kernels`), and is tested against them. :class:`GainSolver` computes the gains for
+both paths (scipy per drone, or the compiled warm-started iterations).
 """
 
 from __future__ import annotations
 
 from dataclasses import dataclass, field
 from functools import cached_property
-from typing import Literal, NamedTuple
+from typing import Any, Literal, NamedTuple
 
 import numpy as np
 
@@ -134,7 +136,7 @@ class GainSolver:
         self._observer.restart(*observer_care(alpha), rows)
         self._controller.restart(*self._controller_care(alpha, rows), rows)
 
-    def kernel_args(self, phi: int) -> tuple[object, ...]:
+    def kernel_args(self, phi: int) -> tuple[Any, ...]:
         """The arguments of :func:`kernels.drone_gains` between ``alpha, i`` and ``L, K``."""
         e, g, E, G, kappa = self._params
         o, c = self._observer, self._controller

@@ -5,12 +5,14 @@ the latest messages of its in-neighbours (their ``alpha_j, phat_j`` for ``t_k``,
 their previous tick) and, if it hears the leader, ``alpha_0, p0(t_k)``; it applies
 ``u_i = K_i1 x_i + K_i2 z_i``, held until the next tick (zero-order hold), advances its
 observer and internal model exactly over one period with those inputs held
-(:func:`law.controller_tick`), and sends ``alpha_i, phat_i`` for ``t_{k+1}``. The plant
-between ticks is integrated exactly (its matrix exponential). A drone's gains are
-recomputed when its ``alpha_i`` has moved by more than ``gain_tolerance`` (relative) since
-they were last formed; 0 recomputes them on every tick that ``alpha_i`` changed.
+(:func:`kernels.drone_tick`, the function each drone process runs too; its numpy
+reference is :func:`law.controller_tick`), and sends ``alpha_i, phat_i`` for ``t_{k+1}``.
+The plant between ticks is integrated exactly (its matrix exponential). A drone's gains
+are recomputed when its ``alpha_i`` has moved by more than ``gain_tolerance`` (relative)
+since they were last formed; 0 recomputes them on every tick that ``alpha_i`` changed.
 
-One loop over ticks; every tick handles all drones at once.
+One Python loop over ticks; every tick is two compiled calls for all drones (or, with
+``riccati = "reference"``, the numpy composition over all drones at once).
 """
 
 from __future__ import annotations
@@ -18,6 +20,7 @@ from __future__ import annotations
 import time as _time
 from dataclasses import dataclass, replace
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import xarray as xr
@@ -119,7 +122,7 @@ class SampledSwarm:
         self._degree = f64(self.degree, dtype=float)
         self._status = np.zeros(n, dtype=np.int64)
         self._u = np.zeros((n, 3))
-        self._args: tuple[object, ...] = ()
+        self._args: tuple[Any, ...] = ()
         self._refresh_compiled(force=True)
 
     def _refresh_compiled(self, force: bool = False) -> None:

@@ -10,6 +10,7 @@ from __future__ import annotations
 import time as _time
 from collections.abc import Callable
 from dataclasses import dataclass, replace
+from typing import Any
 
 import numpy as np
 import scipy.integrate
@@ -175,7 +176,7 @@ def _compiled_rhs(
     )
     rows = np.arange(n)
     status = np.zeros(n, dtype=np.int64)
-    call: tuple[object, ...] = ()  # every kernel argument after (y, dy)
+    call: tuple[Any, ...] = ()  # every kernel argument after (y, dy)
 
     def restart(t: float, y: np.ndarray) -> None:
         """(Re)start the Riccati iterations of the drones with no solution to start from."""
