@@ -162,15 +162,24 @@ def _max_abs(M) -> float:
 
 @_jit
 def _positive_semidefinite(X) -> bool:
-    """Cholesky-like test ``X >= 0`` (pivots may dip to ``-1e-12 max|X|`` by rounding)."""
+    """Cholesky-like test ``X >= 0`` (pivots may dip to ``-1e-12 max|X|`` by rounding).
+
+    A (near) zero pivot passes only if the rest of its column is (near) zero too: for
+    ``X >= 0``, ``|X_ik|^2 <= X_ii X_kk``.
+    """
     n = X.shape[0]
     C = X.copy()
-    floor = -1e-12 * _max_abs(X)
+    big = _max_abs(X)
+    eps = 1e-12 * big
+    off = np.sqrt(eps * big)
     for k in range(n):
         d = C[k, k]
-        if d < floor:
+        if d < -eps:
             return False
-        if d <= 0.0:
+        if d <= eps:
+            for i in range(k + 1, n):
+                if abs(C[i, k]) > off:
+                    return False
             continue
         r = np.sqrt(d)
         for i in range(k + 1, n):
@@ -231,9 +240,13 @@ def care_chord(
             return RICCATI_FAILED
         xm = _max_abs(X)
         if size <= tol * (q_max + 2.0 * a_max * xm + g_max * xm * xm):
+            X0 = X.copy()
             _chord_step(X, Jinv, f, iu, ju)
             # with Q >= 0 (and detectability) the stabilising solution is the only X >= 0;
             # a far warm start can converge to another one
+            if _positive_semidefinite(X):
+                return OK
+            X[:, :] = X0  # an ill-conditioned J can spoil the polish step: keep X0 then
             return OK if _positive_semidefinite(X) else RICCATI_FAILED
         if size > slow_ratio * last:  # the kept J is too far off: take a Newton step
             _refresh(A, G, X, Jinv, pos, iu, ju)

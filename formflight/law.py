@@ -175,7 +175,10 @@ class GainSolver:
         status = np.zeros(M, dtype=np.int64)
         for attempt in range(2):
             self.prepare(a, rows)
-            gains_batch(a, rows, self.kernel_args(phi), L, K, status)
+            try:
+                gains_batch(a, rows, self.kernel_args(phi), L, K, status)
+            except np.linalg.LinAlgError:  # a singular Lyapunov operator
+                status[:] = 2
             failed = np.flatnonzero(status)
             if failed.size == 0:
                 break
@@ -201,7 +204,10 @@ class GainSolver:
         status = np.zeros(M, dtype=np.int64)
         d = self.drones
         self.prepare(a[:d], rows[:d])
-        gains_batch(a, rows, self.kernel_args(phi), L, K, status)
+        try:
+            gains_batch(a, rows, self.kernel_args(phi), L, K, status)
+        except np.linalg.LinAlgError:
+            status[:] = 2
         if status.any():
             for k in range(0, M, d):
                 L[k : k + d], K[k : k + d] = self._fast(a[k : k + d], rows[k : k + d])

@@ -226,7 +226,12 @@ class ChordCare:
         self, A: np.ndarray, B: np.ndarray, Q: np.ndarray, R: np.ndarray, index: np.ndarray
     ) -> None:
         """Cache rows ``index`` start again from the Hamiltonian solutions (checked)."""
-        X = solve_care_hamiltonian(A, B, Q, R)
+        try:
+            X = solve_care_hamiltonian(A, B, Q, R)
+        except np.linalg.LinAlgError as exc:  # no stable invariant subspace to speak of
+            raise RiccatiError(
+                f"{self.what} Riccati equation not solved ({exc})", (int(index[0]),)
+            ) from None
         try:
             check_solution(A, B, Q, R, X, self.what)
         except RiccatiError as exc:

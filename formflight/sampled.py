@@ -133,10 +133,15 @@ class SampledSwarm:
                 if not self._args:
                     self.gains.prepare(st.alpha, rows)
                     self._args = self.gains.kernel_args(st.alpha.shape[1])
-                count = swarm_refresh(
-                    st.alpha, -1.0 if force else self.tol, md.alpha, md.L, md.K, md.Phi,
-                    md.Gam, self._degree, self._mu_z, self.dt, self._args, self._status,
-                )  # fmt: skip
+                try:
+                    count = swarm_refresh(
+                        st.alpha, -1.0 if force else self.tol, md.alpha, md.L, md.K,
+                        md.Phi, md.Gam, self._degree, self._mu_z, self.dt, self._args,
+                        self._status,
+                    )  # fmt: skip
+                except np.linalg.LinAlgError:  # a singular Lyapunov operator
+                    self._status[:] = 2
+                    count = -1
                 if count >= 0:
                     self.refreshes += 0 if force else count
                     return

@@ -189,13 +189,22 @@ def _compiled_rhs(
         call = (*fixed, gains.kernel_args(phi), status)
 
     def rhs(t: float, y: np.ndarray) -> np.ndarray:
+        y = np.ascontiguousarray(y)  # implicit methods pass strided columns for Jacobians
         dy = np.empty_like(y)
-        if call and swarm_rhs(y, dy, *call) == OK:  # the common case
-            return dy
+        fresh = False
+        try:
+            if call and swarm_rhs(y, dy, *call) == OK:  # the common case
+                return dy
+        except np.linalg.LinAlgError:  # a singular Lyapunov operator: restart everyone
+            gains.invalidate(rows)
+            fresh = True
         for attempt in range(2):
-            if not call or attempt:
+            if not call or attempt or fresh:
                 restart(t, y)
-            code = swarm_rhs(y, dy, *call)
+            try:
+                code = swarm_rhs(y, dy, *call)
+            except np.linalg.LinAlgError as exc:
+                raise SimulationError(f"Riccati iteration failed: {exc}", time=t) from None
             if code == OK:
                 return dy
             bad = np.flatnonzero(status)

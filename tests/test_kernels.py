@@ -241,3 +241,53 @@ def test_stream_in_small_blocks_equals_in_memory(tmp_path):
     with xr.open_dataset(path, engine="h5netcdf") as ds:
         for name in mem.data_vars:
             np.testing.assert_array_equal(ds[name].values, mem[name].values)
+
+
+def test_semidefinite_test_rejects_indefinite_matrices_with_zero_pivots():
+    from formflight.kernels import _positive_semidefinite
+
+    assert not _positive_semidefinite(np.array([[0.0, 1.0], [1.0, 0.0]]))
+    assert not _positive_semidefinite(np.array([[-1e-13, 1.0], [1.0, 5.0]]))
+    assert not _positive_semidefinite(np.diag([1.0, -1e-3]))
+    assert _positive_semidefinite(np.array([[1.0, 1.0], [1.0, 1.0]]))  # singular, >= 0
+    assert _positive_semidefinite(np.array([[2.0, 0.5], [0.5, 1.0]]))
+    assert _positive_semidefinite(np.zeros((3, 3)))
+
+
+@pytest.mark.parametrize("method", ["Radau", "BDF"])
+def test_implicit_integrators_run_on_the_fast_path(method):
+    """Their finite-difference Jacobians hand the right-hand side strided columns."""
+    from formflight import paper_scenario, simulate
+
+    sc = paper_scenario(2).with_settings(duration=0.2, sample_interval=0.05, method=method)
+    fast = simulate(sc)
+    ref = simulate(sc.with_settings(riccati="reference"))
+    assert np.abs(fast["p"].values - ref["p"].values).max() < 1e-5
+
+
+def test_ill_conditioned_observer_equation_is_solved_not_rejected():
+    """Here the polishing chord step, with an ill-conditioned J, once spoiled a solution
+    the Hamiltonian start had already reached (review finding). cond(X) ~ 1e15: the fast
+    and scipy solutions differ by ~1e-4 relative, and the fast one has the smaller residual."""
+    from formflight.observer import observer_care
+
+    alpha = np.array([[-115.38474853, 88.48382451, 46.87722916, 33.88239976]])
+    fast = GainSolver(-2.0 * np.eye(3)[None], np.eye(3)[None], np.ones(1), "fast")
+    for step in (0.0, 3.5e-9):
+        a = alpha + step
+        fast(a)
+        A, B, Q, R = observer_care(a)
+        X, X_ref = fast._observer.X[:1], solve_care_scipy(A, B, Q, R)
+        assert care_residual(A, B, Q, R, X)[0] <= care_residual(A, B, Q, R, X_ref)[0]
+        assert np.linalg.eigvalsh(X[0]).min() > 0
+        np.testing.assert_allclose(X[0, :, 0], X_ref[0, :, 0], rtol=1e-3)
+
+
+def test_absurd_alpha_is_reported_not_raised_from_numpy():
+    sc = random_scenario(1, n=3)
+    lay = layout(sc)
+    y = initial_state(sc)
+    lay.split(y)[3][0] = [1e200 * (-1) ** k for k in range(sc.phi)]
+    f = closed_loop_rhs(sc, gain_solver(sc, "fast"))
+    with pytest.raises(SimulationError):
+        f(0.0, y)
