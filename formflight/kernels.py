@@ -372,31 +372,11 @@ def _augmented_system(alpha, E, Gam, A, Bbar, G, Q) -> None:
 
 
 @_jit
-def drone_gains(
-    alpha: Arr,
-    i: int,
-    iso: bool,
-    e_nom: Arr,
-    g_nom: Arr,
-    E_nom: Arr,
-    G_nom: Arr,
-    kappa: Arr,
-    oX: Arr,
-    oJ: Arr,
-    ofresh: Arr,
-    cX: Arr,
-    cJ: Arr,
-    cfresh: Arr,
-    opack: tuple[Arr, Arr, Arr],
-    cpack: tuple[Arr, Arr, Arr],
-    tol: float,
-    max_iter: int,
-    alpha_at: Arr,
-    Ls: Arr,
-    Ks: Arr,
-) -> int:
+def drone_gains(alpha: Arr, i: int, gains: tuple[Any, ...]) -> int:
     """Gains of drone ``i`` (cache row) at ``alpha`` (phi,) into ``Ls[i]`` (phi,) and
     ``Ks[i]`` (3, 6+3m); ``alpha_at[i]`` is the ``alpha`` they were last formed at.
+    ``gains`` is :meth:`law.GainSolver.kernel_args`: ``(iso, e_nom, g_nom, E_nom, G_nom,
+    kappa, oX, oJ, ofresh, cX, cJ, cfresh, opack, cpack, tol, max_iter, alpha_at, Ls, Ks)``.
 
     An ``alpha`` equal to ``alpha_at[i]`` reuses them: the same equations have the same
     solutions, and in the tail of a run ``alpha_i`` stops changing in floating point.
@@ -404,6 +384,8 @@ def drone_gains(
     (``E_i^o = e_i I3``, ``Gamma_i^o = g_i I3``). Returns 0, or 1 (observer) / 2
     (controller) when that Riccati iteration failed.
     """
+    (iso, e_nom, g_nom, E_nom, G_nom, kappa, oX, oJ, ofresh, cX, cJ, cfresh, opack, cpack,
+     tol, max_iter, alpha_at, Ls, Ks) = gains  # fmt: skip
     phi = alpha.size
     m = phi + 1
     same = True
@@ -471,60 +453,50 @@ def gains_batch(
     alpha: Arr, index: Arr, gains: tuple[Any, ...], L: Arr, K: Arr, status: Arr
 ) -> None:
     """:func:`drone_gains` for ``alpha`` (M, phi) at cache rows ``index`` (M,), copied out
-    to ``L`` (M, phi), ``K`` (M, 3, 6+3m); ``gains`` is the argument tuple of
-    :func:`drone_gains` after ``alpha, i``."""
-    (
-        iso,
-        e_nom,
-        g_nom,
-        E_nom,
-        G_nom,
-        kappa,
-        oX,
-        oJ,
-        ofresh,
-        cX,
-        cJ,
-        cfresh,
-        opack,
-        cpack,
-        tol,
-        max_iter,
-        alpha_at,
-        Ls,
-        Ks,
-    ) = gains
+    to ``L`` (M, phi), ``K`` (M, 3, 6+3m); ``gains`` as in :func:`drone_gains`."""
+    Ls, Ks = gains[-2], gains[-1]  # the drones' last gains (drone_gains writes them)
     for s in range(alpha.shape[0]):
         c = index[s]
-        status[s] = drone_gains(
-            alpha[s],
-            c,
-            iso,
-            e_nom,
-            g_nom,
-            E_nom,
-            G_nom,
-            kappa,
-            oX,
-            oJ,
-            ofresh,
-            cX,
-            cJ,
-            cfresh,
-            opack,
-            cpack,
-            tol,
-            max_iter,
-            alpha_at,
-            Ls,
-            Ks,
-        )
+        status[s] = drone_gains(alpha[s], c, gains)
         L[s] = Ls[c]
         K[s] = Ks[c]
 
 
 # --------------------------------------------------------------------------------------
 # The continuous closed loop  y' = f(y)
+
+
+@_jit
+def _innovations(
+    i: int,
+    alpha: Arr,
+    zeta: Arr,
+    alpha0: Arr,
+    p0: Arr,
+    nbr_ptr: Arr,
+    nbr_idx: Arr,
+    nbr_w: Arr,
+    lead_w: Arr,
+    ia: Arr,
+    ip: Arr,
+) -> None:
+    """Drone ``i``'s ``sum_j a_ij (y_j - y_i) + a_i0 (y_0 - y_i)`` for ``alpha`` into ``ia``
+    (phi,) and for ``phat = zeta[:, 0]`` into ``ip`` (3,) (:meth:`graph.Graph.innovation`),
+    as pairwise differences (cheaper for an adaptive integrator: platform notes)."""
+    phi = ia.size
+    ia[:] = 0.0
+    ip[:] = 0.0
+    for e in range(nbr_ptr[i], nbr_ptr[i + 1]):
+        j, w = nbr_idx[e], nbr_w[e]
+        for k in range(phi):
+            ia[k] += w * (alpha[j, k] - alpha[i, k])
+        for a in range(3):
+            ip[a] += w * (zeta[j, 0, a] - zeta[i, 0, a])
+    if lead_w[i] != 0.0:
+        for k in range(phi):
+            ia[k] += lead_w[i] * (alpha0[k] - alpha[i, k])
+        for a in range(3):
+            ip[a] += lead_w[i] * (p0[a] - zeta[i, 0, a])
 
 
 @_jit
@@ -552,9 +524,8 @@ def swarm_rhs(
 ) -> int:
     """Right-hand side of the whole swarm (:func:`simulation.closed_loop_rhs`) into ``dy``.
 
-    ``y`` is laid out as ``simulation.StateLayout``; ``gains`` is the argument tuple of
-    :func:`drone_gains` after ``alpha, i`` and before ``L, K``. Returns :data:`OK`,
-    :data:`RICCATI_FAILED` (``status[i]`` says which equation of drone ``i``) or
+    ``y`` is laid out as ``simulation.StateLayout``; ``gains`` as in :func:`drone_gains`.
+    Returns :data:`OK`, :data:`RICCATI_FAILED` (``status[i]`` says which equation of drone ``i``) or
     :data:`BLEW_UP` (``status[i] = 1`` for the drones concerned, or all zero for the leader).
     """
     N, m = n_drones, phi + 1
@@ -606,74 +577,19 @@ def swarm_rhs(
 
     alpha = y[o_a : o_a + N * phi].reshape((N, phi))
     zeta = y[o_zeta : o_zeta + N * phi * 3].reshape((N, phi, 3))
-    (
-        iso,
-        e_nom,
-        g_nom,
-        E_nom,
-        G_nom,
-        kappa,
-        oX,
-        oJ,
-        ofresh,
-        cX,
-        cJ,
-        cfresh,
-        opack,
-        cpack,
-        tol,
-        max_iter,
-        alpha_at,
-        Ls,
-        Ks,
-    ) = gains
+    Ls, Ks = gains[-2], gains[-1]  # the drones' last gains (drone_gains writes them)
     failed = False
     ia = np.empty(phi)
     ip = np.empty(3)
     u = np.empty(3)
     for i in range(N):
-        st = drone_gains(
-            alpha[i],
-            i,
-            iso,
-            e_nom,
-            g_nom,
-            E_nom,
-            G_nom,
-            kappa,
-            oX,
-            oJ,
-            ofresh,
-            cX,
-            cJ,
-            cfresh,
-            opack,
-            cpack,
-            tol,
-            max_iter,
-            alpha_at,
-            Ls,
-            Ks,
-        )
+        st = drone_gains(alpha[i], i, gains)
         if st != 0:
             status[i] = st
             failed = True
             continue
         L, K = Ls[i], Ks[i]
-        # innovations as pairwise differences (cheaper for the integrator: platform notes)
-        ia[:] = 0.0
-        ip[:] = 0.0
-        for e in range(nbr_ptr[i], nbr_ptr[i + 1]):
-            j, w = nbr_idx[e], nbr_w[e]
-            for k in range(phi):
-                ia[k] += w * (alpha[j, k] - alpha[i, k])
-            for a in range(3):
-                ip[a] += w * (zeta[j, 0, a] - zeta[i, 0, a])
-        if lead_w[i] != 0.0:
-            for k in range(phi):
-                ia[k] += lead_w[i] * (alpha0[k] - alpha[i, k])
-            for a in range(3):
-                ip[a] += lead_w[i] * (p0[a] - zeta[i, 0, a])
+        _innovations(i, alpha, zeta, alpha0, p0, nbr_ptr, nbr_idx, nbr_w, lead_w, ia, ip)
         # control u = K1 x + K2 z
         pi = y[o_p + 3 * i : o_p + 3 * i + 3]
         vi = y[o_v + 3 * i : o_v + 3 * i + 3]
@@ -827,27 +743,7 @@ def swarm_refresh(
     iteration failed (``status[i]`` as :func:`drone_gains`).
     """
     N, phi = alpha.shape
-    (
-        iso,
-        e_nom,
-        g_nom,
-        E_nom,
-        G_nom,
-        kappa,
-        oX,
-        oJ,
-        ofresh,
-        cX,
-        cJ,
-        cfresh,
-        opack,
-        cpack,
-        rtol,
-        max_iter,
-        alpha_at,
-        Ls,
-        Ks,
-    ) = gains
+    Ls, Ks = gains[-2], gains[-1]  # the drones' last gains (drone_gains writes them)
     count = 0
     failed = False
     for i in range(N):
@@ -858,29 +754,7 @@ def swarm_refresh(
                 diff = max(diff, abs(alpha[i, k] - model_alpha[i, k]))
             if not (diff > tol * big if tol > 0.0 else diff > 0.0):
                 continue
-        st = drone_gains(
-            alpha[i],
-            i,
-            iso,
-            e_nom,
-            g_nom,
-            E_nom,
-            G_nom,
-            kappa,
-            oX,
-            oJ,
-            ofresh,
-            cX,
-            cJ,
-            cfresh,
-            opack,
-            cpack,
-            rtol,
-            max_iter,
-            alpha_at,
-            Ls,
-            Ks,
-        )
+        st = drone_gains(alpha[i], i, gains)
         status[i] = st
         if st != 0:
             failed = True
@@ -993,20 +867,10 @@ def swarm_advance(
     for a in range(3):
         for k in range(r0.size):
             p0[a] += W0[a, k] * r0[k]
-    ia = np.zeros((N, phi))
-    ip = np.zeros((N, 3))
+    ia = np.empty((N, phi))
+    ip = np.empty((N, 3))
     for i in range(N):
-        for e in range(nbr_ptr[i], nbr_ptr[i + 1]):
-            j, w = nbr_idx[e], nbr_w[e]
-            for k in range(phi):
-                ia[i, k] += w * (alpha[j, k] - alpha[i, k])
-            for a in range(3):
-                ip[i, a] += w * (zeta[j, 0, a] - zeta[i, 0, a])
-        if lead_w[i] != 0.0:
-            for k in range(phi):
-                ia[i, k] += lead_w[i] * (alpha0[k] - alpha[i, k])
-            for a in range(3):
-                ip[i, a] += lead_w[i] * (p0[a] - zeta[i, 0, a])
+        _innovations(i, alpha, zeta, alpha0, p0, nbr_ptr, nbr_idx, nbr_w, lead_w, ia[i], ip[i])
     x = np.empty(6)
     for i in range(N):
         for a in range(3):

@@ -137,7 +137,7 @@ class GainSolver:
         self._controller.restart(*self._controller_care(alpha, rows), rows)
 
     def kernel_args(self, phi: int) -> tuple[Any, ...]:
-        """The arguments of :func:`kernels.drone_gains` between ``alpha, i`` and ``L, K``."""
+        """The ``gains`` tuple of :func:`kernels.drone_gains` (caches, parameters, memo)."""
         e, g, E, G, kappa = self._params
         o, c = self._observer, self._controller
         if o.X.shape[-1] != phi:
