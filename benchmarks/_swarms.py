@@ -5,10 +5,10 @@ from __future__ import annotations
 import numpy as np
 import scipy.sparse
 
-from formflight.graph import Graph
-from formflight.leader import paper_leader
-from formflight.plant import Plant
-from formflight.scenario import Gains, Scenario, SimulationSettings
+from formflight.core.graph import Graph
+from formflight.core.leader import paper_leader
+from formflight.core.plant import Plant
+from formflight.scenario.model import Gains, Scenario, SimulationSettings
 
 
 def random_sparse_swarm(n: int, seed: int = 0, **settings: object) -> Scenario:

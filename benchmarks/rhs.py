@@ -24,8 +24,8 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 import numpy as np
 
-from formflight.kernels import warm_up
-from formflight.simulation import closed_loop_rhs, gain_solver, initial_state, layout
+from formflight.engines import warm_up
+from formflight.engines.continuous import closed_loop_rhs, gain_solver, initial_state, layout
 from tests.random_scenarios import random_scenario
 
 

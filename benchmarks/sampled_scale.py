@@ -32,8 +32,8 @@ def one(n: int, duration: float, rate: float, tol: float | None) -> None:
     import numpy as np
     from _swarms import random_sparse_swarm
 
-    from formflight.kernels import warm_up
-    from formflight.sampled import simulate_sampled
+    from formflight.engines import warm_up
+    from formflight.engines.sampled import simulate_sampled
 
     t0 = time.perf_counter()
     warm_up()  # compile the kernels or load them from numba's cache: reported apart

@@ -11,8 +11,11 @@ import os
 os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
 os.environ.setdefault("OMP_NUM_THREADS", "1")
 
-__version__ = "0.1.0"
 
+from .core.graph import Graph
+from .core.leader import Leader, minimal_polynomial
+from .core.plant import Plant
+from .engines import simulate
 from .errors import (
     FormflightError,
     OutputExistsError,
@@ -20,11 +23,8 @@ from .errors import (
     ScenarioError,
     SimulationError,
 )
-from .graph import Graph
-from .leader import Leader, minimal_polynomial
-from .plant import Plant
-from .scenario import Gains, Scenario, SimulationSettings, paper_scenario
-from .simulation import simulate
+from .scenario.model import Gains, Scenario, SimulationSettings, paper_scenario
+from .version import __version__
 
 __all__ = [
     "FormflightError",

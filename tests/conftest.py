@@ -17,6 +17,6 @@ settings.load_profile("formflight")
 
 def pytest_configure(config):
     """Compile the numba kernels once, before any test starts drone processes."""
-    from formflight.kernels import warm_up
+    from formflight.engines import warm_up
 
     warm_up()

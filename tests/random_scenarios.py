@@ -5,10 +5,10 @@ from __future__ import annotations
 import numpy as np
 import scipy.linalg
 
-from formflight.graph import Graph
-from formflight.leader import Leader
-from formflight.plant import Plant
-from formflight.scenario import Gains, Scenario, SimulationSettings
+from formflight.core.graph import Graph
+from formflight.core.leader import Leader
+from formflight.core.plant import Plant
+from formflight.scenario.model import Gains, Scenario, SimulationSettings
 
 
 def random_graph(rng: np.random.Generator, n: int, extra: int | None = None) -> Graph:

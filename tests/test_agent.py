@@ -5,11 +5,11 @@ from dataclasses import replace
 import numpy as np
 import pytest
 
-from formflight.agent import DroneAgent, Inbox, InboxView, LeaderAgent, PlantModel
-from formflight.messages import Codec, Gate, drone_message
-from formflight.runtime import Incarnation, Timing, run_lockstep
-from formflight.sampled import SampledSwarm
-from formflight.scenario import paper_scenario
+from formflight.engines.sampled import SampledSwarm
+from formflight.runtime.agent import DroneAgent, Inbox, InboxView, LeaderAgent, PlantModel
+from formflight.runtime.messages import Codec, Gate, drone_message
+from formflight.runtime.nodes import Incarnation, Timing, run_lockstep
+from formflight.scenario.model import paper_scenario
 
 TOL = 1e-9
 

@@ -14,10 +14,10 @@ from typing import Any
 import numpy as np
 import pytest
 
-from formflight.checks import MARGIN_CAP, check, format_report, robustness_margin
-from formflight.config import load_spec, parse_document
-from formflight.controller import closed_loop_matrix
-from formflight.law import GainSolver
+from formflight.core.controller import closed_loop_matrix
+from formflight.gains import GainSolver
+from formflight.scenario.checks import MARGIN_CAP, check, format_report, robustness_margin
+from formflight.scenario.files import load_spec, parse_document
 
 ROOT = Path(__file__).resolve().parents[1]
 EXAMPLES = ROOT / "examples"

@@ -6,7 +6,7 @@ from pathlib import Path
 
 import pytest
 
-from formflight.io import load_dataset
+from formflight.results.output import load_dataset
 
 
 def ff(*args: str, cwd: Path | None = None) -> subprocess.CompletedProcess:

@@ -15,8 +15,8 @@ import tomli_w
 import yaml
 from click.testing import CliRunner
 
-from formflight.cli import main
-from formflight.starter import STARTER_TOML, STARTER_YAML
+from formflight.cli._all import main
+from formflight.scenario.starter import STARTER_TOML, STARTER_YAML
 from tests.malformed import BATTERY, PAPER, mutated
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -65,7 +65,7 @@ def test_run_writes_dataset_figures_and_table(tmp_path):
     } <= names
     assert "paper, gain set 1" in r.stdout and "peak |e|" in r.stdout
     assert "warning" not in r.stderr and "Traceback" not in r.stderr
-    from formflight.io import load_dataset
+    from formflight.results.output import load_dataset
 
     ds = load_dataset(out / "paper.nc")
     assert ds.sizes["drone"] == 5 and float(ds["time"][-1]) == pytest.approx(2.0)

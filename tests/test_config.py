@@ -17,7 +17,8 @@ import yaml
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from formflight.config import (
+from formflight.errors import ScenarioError
+from formflight.scenario.files import (
     json_schema_text,
     load_scenario,
     load_spec,
@@ -26,9 +27,8 @@ from formflight.config import (
     parse_text,
     read_document,
 )
-from formflight.errors import ScenarioError
-from formflight.scenario import Scenario, paper_scenario
-from formflight.starter import STARTER_TOML, STARTER_YAML
+from formflight.scenario.model import Scenario, paper_scenario
+from formflight.scenario.starter import STARTER_TOML, STARTER_YAML
 from tests.malformed import BATTERY, EDGES, _del, _rename, _set
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -86,7 +86,7 @@ def test_starter_is_the_paper_example():
 
 
 def test_paper_toml_simulates_like_the_preset():
-    from formflight.simulation import simulate
+    from formflight.engines import simulate
 
     a = simulate(load_scenario(EXAMPLES / "paper.toml").with_settings(duration=1.0))
     b = simulate(paper_scenario(1).with_settings(duration=1.0))

@@ -3,9 +3,9 @@
 import numpy as np
 import pytest
 
-from formflight.controller import closed_loop_matrix, control, expand_axis_gain
-from formflight.law import GainSolver
-from formflight.scenario import paper_scenario
+from formflight.core.controller import closed_loop_matrix, control, expand_axis_gain
+from formflight.gains import GainSolver
+from formflight.scenario.model import paper_scenario
 
 
 @pytest.mark.parametrize("gain_set", [1, 2, 3])

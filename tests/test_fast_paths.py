@@ -5,9 +5,9 @@ import pytest
 from hypothesis import given
 from hypothesis import strategies as st
 
-from formflight.discrete import expm_batched, zoh
-from formflight.law import GainSolver
-from formflight.simulation import simulate
+from formflight.core.zoh import expm_batched, zoh
+from formflight.engines import simulate
+from formflight.gains import GainSolver
 from tests.random_scenarios import random_scenario
 
 

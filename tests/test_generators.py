@@ -13,10 +13,10 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from formflight import generators as gen
-from formflight.config import parse_document, unreachable
 from formflight.errors import ScenarioError
-from formflight.scenario import paper_scenario
+from formflight.scenario import generators as gen
+from formflight.scenario.files import parse_document, unreachable
+from formflight.scenario.model import paper_scenario
 
 ROOT = Path(__file__).resolve().parents[1]
 PAPER = tomllib.loads((ROOT / "examples" / "paper.toml").read_text())

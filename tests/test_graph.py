@@ -5,8 +5,8 @@ import pytest
 from hypothesis import given
 from hypothesis import strategies as st
 
+from formflight.core.graph import Graph, local_innovation, paper_graph
 from formflight.errors import ScenarioError
-from formflight.graph import Graph, local_innovation, paper_graph
 
 
 def test_paper_graph():

@@ -5,17 +5,16 @@ import pytest
 from hypothesis import given
 from hypothesis import strategies as st
 
-from formflight.errors import SimulationError
-from formflight.kernels import care_chord_batch, packing
-from formflight.law import GainSolver
-from formflight.riccati import (
-    ChordCare,
+from formflight.core.care import (
     care_residual,
     lyapunov_operator,
     solve_care_hamiltonian,
     solve_care_scipy,
 )
-from formflight.simulation import closed_loop_rhs, gain_solver, initial_state, layout
+from formflight.engines.continuous import closed_loop_rhs, gain_solver, initial_state, layout
+from formflight.errors import SimulationError
+from formflight.gains import ChordCare, GainSolver
+from formflight.kernels import care_chord_batch, packing
 from tests.random_scenarios import random_scenario
 
 
@@ -183,8 +182,8 @@ def test_hamiltonian_restart_matches_scipy_for_the_kernel_operator():
 
 @given(seed=st.integers(0, 2**31), n=st.integers(1, 10), m=st.integers(1, 3))
 def test_zoh_kernel_matches_the_numpy_reference(seed, n, m):
-    from formflight.discrete import zoh
-    from formflight.kernels import _zoh_into
+    from formflight.core.zoh import zoh
+    from formflight.kernels._all import _zoh_into
 
     rng = np.random.default_rng(seed)
     F = rng.normal(size=(n, n)) * rng.uniform(0.1, 30.0)
@@ -203,7 +202,7 @@ def test_zoh_kernel_matches_the_numpy_reference(seed, n, m):
 def test_compiled_sampled_engine_equals_the_reference_engine(seed, gain_tolerance):
     """Tick for tick, the compiled engine against the numpy composition of the per-drone
     law (random graphs, leaders, uncertainties; isotropic and general nominal plants)."""
-    from formflight.sampled import SampledSwarm
+    from formflight.engines.sampled import SampledSwarm
 
     sc = random_scenario(seed, n=5, duration=1.0, mode="sampled", rate_hz=40.0)
     sc = sc.with_settings(gain_tolerance=gain_tolerance)
@@ -228,8 +227,8 @@ def test_compiled_sampled_engine_equals_the_reference_engine(seed, gain_toleranc
 def test_stream_in_small_blocks_equals_in_memory(tmp_path):
     import xarray as xr
 
-    from formflight.results import NetCDFStream
-    from formflight.sampled import simulate_sampled
+    from formflight.engines.sampled import simulate_sampled
+    from formflight.results.dataset import NetCDFStream
 
     sc = random_scenario(4, n=3, duration=0.5, mode="sampled", rate_hz=40.0)
     mem = simulate_sampled(sc)
@@ -244,7 +243,7 @@ def test_stream_in_small_blocks_equals_in_memory(tmp_path):
 
 
 def test_semidefinite_test_rejects_indefinite_matrices_with_zero_pivots():
-    from formflight.kernels import _positive_semidefinite
+    from formflight.kernels._all import _positive_semidefinite
 
     assert not _positive_semidefinite(np.array([[0.0, 1.0], [1.0, 0.0]]))
     assert not _positive_semidefinite(np.array([[-1e-13, 1.0], [1.0, 5.0]]))
@@ -269,7 +268,7 @@ def test_ill_conditioned_observer_equation_is_solved_not_rejected():
     """Here the polishing chord step, with an ill-conditioned J, once spoiled a solution
     the Hamiltonian start had already reached (review finding). cond(X) ~ 1e15: the fast
     and scipy solutions differ by ~1e-4 relative, and the fast one has the smaller residual."""
-    from formflight.observer import observer_care
+    from formflight.core.observer import observer_care
 
     alpha = np.array([[-115.38474853, 88.48382451, 46.87722916, 33.88239976]])
     fast = GainSolver(-2.0 * np.eye(3)[None], np.eye(3)[None], np.ones(1), "fast")

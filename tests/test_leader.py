@@ -6,8 +6,8 @@ import scipy.linalg
 from hypothesis import given
 from hypothesis import strategies as st
 
+from formflight.core.leader import Leader, companion, minimal_polynomial, paper_leader
 from formflight.errors import ScenarioError
-from formflight.leader import Leader, companion, minimal_polynomial, paper_leader
 
 
 def jordan(lam: float, k: int) -> np.ndarray:

@@ -11,15 +11,15 @@ import scipy.linalg
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from formflight.errors import ScenarioError
-from formflight.leader import Leader, paper_leader
-from formflight.leaders import (
+from formflight.core.leader import Leader, paper_leader
+from formflight.core.leader_spec import (
     LeaderSpec,
     Sinusoid,
     minimal_realisation,
     polynomial_leader,
     signal_degree,
 )
+from formflight.errors import ScenarioError
 
 HORIZON = np.linspace(0.0, 60.0, 241)
 

@@ -8,7 +8,7 @@ import pytest
 from hypothesis import given
 from hypothesis import strategies as st
 
-from formflight.messages import (
+from formflight.runtime.messages import (
     HEADER,
     MAGIC,
     PLANT_ID,

@@ -5,15 +5,7 @@ import pytest
 from hypothesis import given
 from hypothesis import strategies as st
 
-from formflight.controller import (
-    augmented_system,
-    controller_riccati,
-    feedback_gain,
-    structured_gain,
-)
-from formflight.errors import RiccatiError
-from formflight.observer import observer_riccati
-from formflight.riccati import (
+from formflight.core.care import (
     care_residual,
     check_solution,
     lyapunov_kron,
@@ -21,6 +13,14 @@ from formflight.riccati import (
     solve_care_hamiltonian,
     solve_care_scipy,
 )
+from formflight.core.controller import (
+    augmented_system,
+    controller_riccati,
+    feedback_gain,
+    structured_gain,
+)
+from formflight.core.observer import observer_riccati
+from formflight.errors import RiccatiError
 
 alphas = st.lists(st.floats(-3.0, 3.0), min_size=1, max_size=6).map(np.array)
 
@@ -88,7 +88,7 @@ def test_observer_riccati(alpha):
     phi = alpha.size
     ref = observer_riccati(alpha, "scipy")
     fast = observer_riccati(alpha, "hamiltonian")
-    from formflight.leader import companion
+    from formflight.core.leader import companion
 
     S = companion(alpha)
     W = np.eye(1, phi)

@@ -3,12 +3,12 @@
 import numpy as np
 import pytest
 
+from formflight.engines import simulate
+from formflight.engines.sampled import SampledSwarm, simulate_sampled
 from formflight.errors import ScenarioError
-from formflight.io import load_dataset
-from formflight.metrics import error_norm
-from formflight.sampled import SampledSwarm, simulate_sampled
-from formflight.scenario import SimulationSettings, paper_scenario
-from formflight.simulation import simulate
+from formflight.results.metrics import error_norm
+from formflight.results.output import load_dataset
+from formflight.scenario.model import SimulationSettings, paper_scenario
 
 
 @pytest.fixture(scope="module")

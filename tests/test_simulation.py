@@ -6,12 +6,12 @@ import numpy as np
 import pytest
 import xarray as xr
 
+from formflight.core.plant import Plant
+from formflight.engines import simulate
 from formflight.errors import SimulationError
-from formflight.io import OutputDir, default_mode, load_dataset
-from formflight.metrics import error_norm, summarize, swings
-from formflight.plant import Plant
-from formflight.scenario import paper_scenario
-from formflight.simulation import simulate
+from formflight.results.metrics import error_norm, summarize, swings
+from formflight.results.output import OutputDir, default_mode, load_dataset
+from formflight.scenario.model import paper_scenario
 from tests.independent.paper_reference import paper_inputs, simulate_reference
 
 

@@ -17,7 +17,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from formflight.io import load_dataset
+from formflight.results.output import load_dataset
 
 ROOT = Path(__file__).resolve().parent.parent
 ENV = {**os.environ, "OPENBLAS_NUM_THREADS": "1", "OMP_NUM_THREADS": "1", "PYTHONPATH": str(ROOT)}
@@ -34,7 +34,7 @@ def node_processes() -> dict[int, int]:
             stat = (d / "stat").read_text()
         except OSError:
             continue
-        if b"formflight.runtime" in cmd:
+        if b"formflight.runtime.nodes" in cmd:
             out[int(d.name)] = int(stat.rsplit(")", 1)[1].split()[1])
     return out
 
@@ -206,8 +206,8 @@ def test_launcher_crash_stops_every_child(tmp_path):
 
 def test_key_sources_and_precedence(tmp_path, monkeypatch):
     from formflight.errors import ScenarioError
-    from formflight.launcher import resolve_key
-    from formflight.runtime import KEY_ENV
+    from formflight.runtime.launcher import resolve_key
+    from formflight.runtime.nodes import KEY_ENV
 
     monkeypatch.delenv(KEY_ENV, raising=False)
     key, where = resolve_key(None, None)
@@ -232,9 +232,9 @@ def test_key_sources_and_precedence(tmp_path, monkeypatch):
 def test_scenario_argument(tmp_path):
     from click.testing import CliRunner
 
-    from formflight import launcher
-    from formflight.cli import main
+    from formflight.cli._all import main
     from formflight.errors import ScenarioError
+    from formflight.runtime import launcher
 
     sc, path = launcher.resolve_scenario("paper:3")
     assert path is None and sc.gains.kappa[0] == 2.0

@@ -8,12 +8,18 @@ from collections import Counter
 import numpy as np
 import pytest
 
-from formflight.agent import DroneAgent, Inbox
-from formflight.launcher import free_ports
-from formflight.messages import Codec, Gate, Kind, drone_message, leader_message, state_message
-from formflight.runtime import run_lockstep
-from formflight.scenario import paper_scenario
-from formflight.transport import (
+from formflight.runtime.agent import DroneAgent, Inbox
+from formflight.runtime.launcher import free_ports
+from formflight.runtime.messages import (
+    Codec,
+    Gate,
+    Kind,
+    drone_message,
+    leader_message,
+    state_message,
+)
+from formflight.runtime.nodes import run_lockstep
+from formflight.runtime.transport import (
     InProcessBus,
     ZenohTransport,
     control_key,
@@ -22,6 +28,7 @@ from formflight.transport import (
     state_key,
     zenoh_config,
 )
+from formflight.scenario.model import paper_scenario
 
 KEY = b"swarm key for the transport tests"
 SESSION = 0xC0FFEE

@@ -5,9 +5,9 @@ from dataclasses import replace
 import numpy as np
 import pytest
 
+from formflight.core.plant import Plant
 from formflight.errors import ScenarioError
-from formflight.plant import Plant
-from formflight.scenario import Gains, Scenario, SimulationSettings, paper_scenario
+from formflight.scenario.model import Gains, Scenario, SimulationSettings, paper_scenario
 
 
 def test_paper_scenario_is_immutable():

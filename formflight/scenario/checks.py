@@ -26,11 +26,11 @@ from typing import Any, Literal
 
 import numpy as np
 
-from .config import ScenarioSpec
-from .controller import closed_loop_matrix
-from .errors import FormflightError
-from .law import GainSolver
-from .leader import DECAY_TOL, minimal_polynomial
+from ..core.controller import closed_loop_matrix
+from ..core.leader import DECAY_TOL, minimal_polynomial
+from ..errors import FormflightError
+from ..gains import GainSolver
+from .files import ScenarioSpec
 
 #: Largest uncertainty scaling the margin search tries.
 MARGIN_CAP = 1e3
@@ -269,7 +269,7 @@ def check(spec: ScenarioSpec, margins: bool = True) -> CheckReport:
     phi = None if alpha0 is None else int(alpha0.shape[0])
     q = int(spec.S0.shape[0])
     if alpha0 is not None:
-        from .leaders import signal_degree
+        from ..core.leader_spec import signal_degree
 
         note = ""
         sig = signal_degree(spec.leader()) if not decaying.size else phi

@@ -16,7 +16,7 @@ from collections.abc import Sequence
 
 import numpy as np
 
-from .errors import ScenarioError
+from ..errors import ScenarioError
 
 Edge = tuple[int, int, float]
 

@@ -17,7 +17,7 @@ from pathlib import Path
 import xarray as xr
 from matplotlib.figure import Figure
 
-from .errors import OutputExistsError
+from ..errors import OutputExistsError
 
 MANIFEST = ".formflight-manifest.json"
 

@@ -26,16 +26,17 @@ import numpy as np
 import xarray as xr
 from tqdm.auto import tqdm
 
-from .controller import control
-from .discrete import zoh
-from .errors import RiccatiError, SimulationError
-from .kernels import swarm_advance, swarm_refresh
-from .law import ControllerModel, GainSolver, controller_model, controller_tick
-from .observer import estimate
-from .plant import state_matrices
-from .results import NetCDFStream, dataset_attrs, make_dataset
-from .scenario import Scenario, SimulationSettings
-from .simulation import BLOWUP_M, gain_solver
+from ..core.controller import control
+from ..core.law import ControllerModel, controller_model, controller_tick
+from ..core.observer import estimate
+from ..core.plant import state_matrices
+from ..core.zoh import zoh
+from ..errors import RiccatiError, SimulationError
+from ..gains import GainSolver
+from ..kernels import swarm_advance, swarm_refresh
+from ..results.dataset import NetCDFStream, dataset_attrs, make_dataset
+from ..scenario.model import Scenario, SimulationSettings
+from .continuous import BLOWUP_M, gain_solver
 
 
 @dataclass

@@ -10,9 +10,9 @@ from __future__ import annotations
 
 import numpy as np
 
+from .care import check_solution, solve_care_hamiltonian, solve_care_scipy
 from .internal_model import internal_model_matrix
 from .plant import state_matrices
-from .riccati import check_solution, solve_care_hamiltonian, solve_care_scipy
 
 
 def augmented_system(

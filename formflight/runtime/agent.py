@@ -32,16 +32,17 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .controller import control
-from .discrete import zoh
-from .errors import RiccatiError, SimulationError
-from .graph import local_innovation
-from .kernels import drone_model, drone_tick
-from .law import ControllerModel, GainSolver, controller_model, controller_tick
+from ..core.controller import control
+from ..core.graph import local_innovation
+from ..core.law import ControllerModel, controller_model, controller_tick
+from ..core.observer import estimate
+from ..core.plant import state_matrices
+from ..core.zoh import zoh
+from ..errors import RiccatiError, SimulationError
+from ..gains import GainSolver
+from ..kernels import drone_model, drone_tick
+from ..scenario.model import Scenario
 from .messages import PLANT_ID, Gate, Kind, Message, Source, drone_message, leader_message
-from .observer import estimate
-from .plant import state_matrices
-from .scenario import Scenario
 
 
 @dataclass(frozen=True)

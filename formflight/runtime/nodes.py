@@ -53,6 +53,7 @@ from typing import Any, Protocol
 
 import numpy as np
 
+from ..scenario.model import Scenario
 from .agent import DroneAgent, Inbox, LeaderAgent, PlantModel
 from .messages import (
     PLANT_ID,
@@ -64,7 +65,6 @@ from .messages import (
     control_message,
     state_message,
 )
-from .scenario import Scenario
 from .transport import (
     InProcessBus,
     Transport,
@@ -717,7 +717,7 @@ class _RejectionLog:
 
 
 def child_main(argv: Sequence[str] | None = None) -> int:
-    """Entry point of a node process: ``python -m formflight.runtime ROLE SPEC [...]``.
+    """Entry point of a node process: ``python -m formflight.runtime.nodes ROLE SPEC [...]``.
 
     Protocol with the launcher (stdin/stdout pipes): the child prints ``READY`` once its
     links are up, reads ``START <epoch>``, runs, prints ``DONE``. With ``--standby`` (a
@@ -726,7 +726,7 @@ def child_main(argv: Sequence[str] | None = None) -> int:
     SIGTERM/SIGINT stops it at the next tick.
     """
     born = time.time()
-    ap = argparse.ArgumentParser(prog="formflight.runtime")
+    ap = argparse.ArgumentParser(prog="formflight.runtime.nodes")
     ap.add_argument("role", choices=["drone", "leader", "plant"])
     ap.add_argument("spec", type=Path)
     ap.add_argument("--index", type=int, default=None)

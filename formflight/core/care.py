@@ -21,7 +21,7 @@ from functools import lru_cache
 import numpy as np
 import scipy.linalg
 
-from .errors import RiccatiError
+from ..errors import RiccatiError
 
 #: Largest accepted relative residual of a Riccati solution.
 RESIDUAL_TOL = 1e-8
@@ -178,117 +178,6 @@ def lyapunov_operator(Ac: np.ndarray) -> np.ndarray:
     M = np.einsum("...ji,kl->...ikjl", Ac, eye) + np.einsum("ij,...lk->...ikjl", eye, Ac)
     M = M.reshape(*Ac.shape[:-2], n * n, n * n)[..., upper, :]
     return M[..., upper] + np.where(iu != ju, M[..., lower], 0.0)
-
-
-class ChordCare:
-    """Stabilising CARE solutions for a stack of systems that drift slowly between calls.
-
-    Each call iterates ``X <- X - J^-1 F(X)`` from the previous call's solution, with
-    ``F`` the Riccati residual and ``J^-1`` the inverse Fréchet derivative (the Lyapunov
-    operator of ``A - G X``) kept from an earlier call: a chord method, linearly
-    convergent at a rate proportional to how far the systems drifted since ``J`` was
-    formed. A system's ``J`` is re-formed (a true Newton step) when a step gains less
-    than 10x. A system seen for the first time, or whose iteration fails, restarts from
-    the batched Hamiltonian solver, with the residual checked. The iteration stops once
-    the relative residual is below ``tol`` and then takes one more (free) chord step with
-    the residual it just computed: the solution must be accurate to rounding, not just to
-    ``tol``, because the gains multiply large states and a history-dependent error shows
-    up as noise in the ODE's right-hand side (it cost DOP853 2.8x more evaluations on the
-    paper scenario). ``J^-1`` has ``(n(n+1)/2)^2`` entries per system (53,361 for the
-    full 21x21 controller equation). The iterations are compiled
-    (:func:`kernels.care_chord`).
-
-    The stack is ``(M, n, n)``; ``index`` (M,) says which systems of a cache of ``size``
-    these are (default: all of them), so a caller can refresh a subset. The same cache
-    row may appear several times in ``index``: those systems are solved in order, each
-    warm-started from the one before.
-    """
-
-    def __init__(self, what: str, tol: float = 1e-13, max_iter: int = 30) -> None:
-        self.what = what
-        self.tol = tol
-        self.max_iter = max_iter
-        self.X = np.zeros((0, 0, 0))  # (size, n, n) last solutions
-        self.Jinv = np.zeros((0, 0, 0))  # (size, ns, ns) kept chord operators
-        self.fresh = np.zeros(0, dtype=bool)  # Jinv must be re-formed before use
-        self.valid = np.zeros(0, dtype=bool)  # X holds a solution to start from
-
-    def ensure(self, size: int, n: int) -> None:
-        """Size the cache for ``size`` systems of order ``n`` (emptying it if it changes)."""
-        if self.X.shape[:2] != (size, n):
-            ns = n * (n + 1) // 2
-            self.X = np.zeros((size, n, n))
-            self.Jinv = np.zeros((size, ns, ns))
-            self.fresh = np.zeros(size, dtype=bool)
-            self.valid = np.zeros(size, dtype=bool)
-
-    def restart(
-        self, A: np.ndarray, B: np.ndarray, Q: np.ndarray, R: np.ndarray, index: np.ndarray
-    ) -> None:
-        """Cache rows ``index`` start again from the Hamiltonian solutions (checked)."""
-        try:
-            X = solve_care_hamiltonian(A, B, Q, R)
-        except np.linalg.LinAlgError as exc:  # no stable invariant subspace to speak of
-            raise RiccatiError(
-                f"{self.what} Riccati equation not solved ({exc})", (int(index[0]),)
-            ) from None
-        try:
-            check_solution(A, B, Q, R, X, self.what)
-        except RiccatiError as exc:
-            raise RiccatiError(str(exc), (int(index[exc.index[0]]),)) from None
-        self.X[index] = X
-        self.fresh[index] = True
-        self.valid[index] = True
-
-    @property
-    def slow_ratio(self) -> float:
-        # for small n a fresh J is cheap (refresh below 10x); for large n its inverse
-        # costs O(n^6) (refresh below 5x)
-        return 0.1 if self.X.shape[-1] <= SMALL_N else 0.2
-
-    def __call__(
-        self,
-        A: np.ndarray,
-        B: np.ndarray,
-        Q: np.ndarray,
-        R: np.ndarray,
-        index: np.ndarray | None = None,
-        size: int | None = None,
-    ) -> np.ndarray:
-        from .kernels import care_chord_batch, packing
-
-        M, n = A.shape[0], A.shape[-1]
-        B = np.broadcast_to(B, (M, *B.shape[-2:]))
-        Q = np.ascontiguousarray(np.broadcast_to(Q, (M, n, n)), dtype=float)
-        R = np.broadcast_to(R, (M, *R.shape[-2:]))
-        A = np.ascontiguousarray(A, dtype=float)
-        if index is None:
-            index, size = np.arange(M), M
-        index = np.asarray(index, dtype=np.int64)
-        self.ensure(int(size if size is not None else index.max() + 1), n)
-        cold = ~self.valid[index]
-        if cold.any():
-            self.restart(A[cold], B[cold], Q[cold], R[cold], index[cold])
-        G = np.ascontiguousarray(np.broadcast_to(_gram(B, R), (M, n, n)))
-        iu, ju, pos = packing(n)
-        args = (pos, iu, ju, self.tol, self.max_iter, self.slow_ratio)
-        status, out = care_chord_batch(A, G, Q, self.X, self.Jinv, self.fresh, index, *args)
-        failed = np.flatnonzero(status)
-        if failed.size:
-            fi = index[failed]
-            self.restart(A[failed], B[failed], Q[failed], R[failed], fi)
-            again, out[failed] = care_chord_batch(
-                A[failed], G[failed], Q[failed], self.X, self.Jinv, self.fresh, fi, *args
-            )
-            if again.any():
-                self.valid[fi] = False
-                at = int(fi[np.flatnonzero(again)[0]])
-                raise RiccatiError(
-                    f"{self.what} Riccati iteration did not converge from the Hamiltonian "
-                    "solution (ill-conditioned equation)",
-                    (at,),
-                )
-        return out
 
 
 def newton_care(

@@ -16,7 +16,7 @@ import numpy as np
 import scipy.sparse
 import scipy.sparse.csgraph
 
-from .errors import ScenarioError
+from ..errors import ScenarioError
 
 
 @dataclass(frozen=True, eq=False)

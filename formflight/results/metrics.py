@@ -7,6 +7,8 @@ from dataclasses import asdict, dataclass
 import numpy as np
 import xarray as xr
 
+from .. import tables
+
 
 @dataclass(frozen=True)
 class Summary:
@@ -73,19 +75,31 @@ def summarize(ds: xr.Dataset, band: float = 0.1) -> Summary:
 
 def format_table(summaries: list[Summary], band: float = 0.1) -> str:
     """A plain-text table, one row per run."""
-    head = (
-        f"{'run':<22} {'peak |e| m':>11} {'final |e| m':>12} {f'settle<{band:g}m s':>14} "
-        f"{'swing max m':>11} {'swing mean m':>12} {'work':>10} {'wall s':>8}"
-    )
-    rows = [head, "-" * len(head)]
-    for s in summaries:
-        settle = "never" if np.isnan(s.settling_time) else f"{s.settling_time:.2f}"
-        rows.append(
-            f"{s.name:<22} {s.peak_error:>11.4g} {s.final_error:>12.3e} {settle:>14} "
-            f"{s.swing_max:>11.4g} {s.swing_mean:>12.4g} {s.work:>10d} {s.wall_time:>8.2f}"
+    columns = [
+        ("run", "<22"),
+        ("peak |e| m", ">11.4g"),
+        ("final |e| m", ">12.3e"),
+        (f"settle<{band:g}m s", ">14"),
+        ("swing max m", ">11.4g"),
+        ("swing mean m", ">12.4g"),
+        ("work", ">10d"),
+        ("wall s", ">8.2f"),
+    ]
+    rows = [
+        (
+            s.name,
+            s.peak_error,
+            s.final_error,
+            "never" if np.isnan(s.settling_time) else f"{s.settling_time:.2f}",
+            s.swing_max,
+            s.swing_mean,
+            s.work,
+            s.wall_time,
         )
-    rows.append(
-        "work: right-hand-side evaluations (continuous mode) or drone gain refreshes (sampled); "
-        "swing: largest |e| of a component after it first crosses zero"
+        for s in summaries
+    ]
+    return (
+        tables.format_table(columns, rows)
+        + "\nwork: right-hand-side evaluations (continuous mode) or drone gain refreshes "
+        "(sampled); swing: largest |e| of a component after it first crosses zero"
     )
-    return "\n".join(rows)

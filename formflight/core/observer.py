@@ -11,8 +11,8 @@ from __future__ import annotations
 
 import numpy as np
 
+from .care import check_solution, solve_care_hamiltonian, solve_care_scipy
 from .leader import companion
-from .riccati import check_solution, solve_care_hamiltonian, solve_care_scipy
 
 
 def observer_matrix(alpha: np.ndarray) -> np.ndarray:

@@ -908,17 +908,3 @@ def swarm_advance(
         for c in range(r0.size):
             r_next[k] += leader_Phi[k, c] * r0[c]
     r0[:] = r_next
-
-
-def warm_up() -> None:
-    """Compile every kernel (or load it from numba's cache) on a tiny problem, so that
-    processes started afterwards (one per drone) find them cached instead of each
-    compiling them at once."""
-    from .riccati import ChordCare
-    from .scenario import paper_scenario
-    from .simulation import simulate
-
-    sc = paper_scenario(1).with_settings(duration=0.05, sample_interval=0.05)
-    simulate(sc)
-    simulate(sc.with_settings(mode="sampled"))
-    ChordCare("warm-up")(-np.eye(2)[None], np.ones((1, 2, 1)), np.eye(2), np.eye(1))

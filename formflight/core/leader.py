@@ -12,7 +12,7 @@ from functools import cached_property
 import numpy as np
 import scipy.linalg
 
-from .errors import ScenarioError
+from ..errors import ScenarioError
 
 #: Eigenvalues with real part below ``-DECAY_TOL * max(1, |S0|)`` count as decaying modes.
 DECAY_TOL = 1e-9

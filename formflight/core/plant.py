@@ -10,7 +10,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .errors import ScenarioError
+from ..errors import ScenarioError
 
 #: Relative singular-value floor below which ``Gamma^o`` counts as rank deficient.
 RANK_TOL = 1e-9

@@ -15,7 +15,7 @@ os.environ.setdefault("OMP_NUM_THREADS", "1")
 
 import click
 
-from .errors import FormflightError, OutputExistsError, ScenarioError, SimulationError
+from ..errors import FormflightError, OutputExistsError, ScenarioError, SimulationError
 
 F = TypeVar("F", bound=Callable[..., Any])
 
@@ -146,17 +146,17 @@ def _run_and_save(
     scenarios: Sequence[Any], stems: Sequence[str], out: Path, force: bool, progress: bool
 ) -> None:
     """Simulate each scenario, save ``{stem}.nc`` and the two figures, print the table."""
-    from .io import OutputDir
-    from .metrics import format_table, summarize
-    from .plotting import plot_errors, plot_paths
-    from .sampled import simulate_sampled
-    from .simulation import simulate
+    from ..engines import simulate
+    from ..engines.sampled import simulate_sampled
+    from ..results.metrics import format_table, summarize
+    from ..results.output import OutputDir
+    from ..results.plotting import plot_errors, plot_paths
 
     outdir = OutputDir(out, force=force)
     figures = [f"{name}.{ext}" for name in ("errors", "paths") for ext in ("png", "pdf")]
     outdir.check([f"{s}.nc" for s in stems] + figures + ["summary.txt"])
     if any(sc.simulation.riccati == "fast" for sc in scenarios):
-        from .kernels import warm_up
+        from ..engines import warm_up
 
         t0 = time.perf_counter()
         warm_up()  # so that the wall times below are the runs', not the compiler's
@@ -206,7 +206,7 @@ def paper(gain_set: str, out: Path | None, force: bool, no_progress: bool, **kw:
     several instants) and DIR/summary.txt, and prints the summary table. DIR defaults to
     results/paper.
     """
-    from .scenario import paper_scenario
+    from ..scenario.model import paper_scenario
 
     sets = [1, 2, 3] if gain_set == "all" else [int(gain_set)]
     scenarios = [paper_scenario(g).with_settings(**_overrides(**kw)) for g in sets]
@@ -238,8 +238,8 @@ def run(file: Path, out: Path | None, force: bool, no_progress: bool, **kw: Any)
     paths) and DIR/summary.txt, and prints the summary table. DIR defaults to
     results/{stem}; the --duration etc. options override the file's [simulation] table.
     """
-    from .checks import check
-    from .config import load_spec
+    from ..scenario.checks import check
+    from ..scenario.files import load_spec
 
     spec = load_spec(file)
     scenario = spec.scenario()
@@ -280,8 +280,8 @@ def check_cmd(file: Path, as_json: bool, no_margins: bool) -> None:
     condition fails (a run is still possible); 2 when the file is invalid (including a
     violated standing assumption).
     """
-    from .checks import check, format_report
-    from .config import load_spec
+    from ..scenario.checks import check, format_report
+    from ..scenario.files import load_spec
 
     spec = load_spec(file)
     report = check(spec, margins=not no_margins)
@@ -301,8 +301,8 @@ def init(file: Path, force: bool) -> None:
     The starter is the paper's Section 5 scenario (gain set 1) with every option explained;
     a .yaml or .yml FILE gets the YAML version, '-' prints the TOML to standard output.
     """
-    from .config import FORMATS
-    from .starter import starter
+    from ..scenario.files import FORMATS
+    from ..scenario.starter import starter
 
     if str(file) == "-":
         click.echo(starter("toml"), nl=False)
@@ -320,7 +320,7 @@ def init(file: Path, force: bool) -> None:
 @main.command()
 def schema() -> None:
     """Print the JSON Schema of scenario files (docs/scenario.schema.json)."""
-    from .config import json_schema_text
+    from ..scenario.files import json_schema_text
 
     click.echo(json_schema_text(), nl=False)
 
@@ -419,7 +419,7 @@ def swarm(
     dataset as 'formflight run'), DIR/errors.{png,pdf}, DIR/paths.{png,pdf}, DIR/links.csv
     (per-link message statistics) and DIR/summary.txt, and prints the summary.
     """
-    from . import launcher as ln
+    from ..runtime import launcher as ln
 
     sc, path = ln.resolve_scenario(file)
     sc = ln.swarm_settings(sc, duration, rate)

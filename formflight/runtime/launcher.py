@@ -39,9 +39,11 @@ from typing import IO, Any
 import numpy as np
 import xarray as xr
 
-from . import runtime as rt
+from ..errors import FormflightError, ScenarioError, SimulationError
+from ..results.dataset import dataset_attrs, make_dataset
+from ..scenario.model import Scenario, paper_scenario
+from . import nodes as rt
 from .agent import LeaderAgent
-from .errors import FormflightError, ScenarioError, SimulationError
 from .linkstats import (
     Budget,
     LinkStats,
@@ -50,8 +52,6 @@ from .linkstats import (
     link_stats,
 )
 from .messages import PLANT_ID, Kind
-from .results import dataset_attrs, make_dataset
-from .scenario import Scenario, paper_scenario
 
 #: Seconds between "all ready" and the start epoch.
 START_MARGIN = 0.5
@@ -73,7 +73,7 @@ def resolve_scenario(spec: str) -> tuple[Scenario, Path | None]:
         raise ScenarioError(
             "FILE", f"{spec}: no such file; give a scenario file, 'paper' or 'paper:N'"
         )
-    from . import config
+    from ..scenario import files as config
 
     sc = config.load_scenario(path)
     if not isinstance(sc, Scenario):
@@ -321,7 +321,7 @@ class Launcher:
         floor: int = 0,
         standby: bool = False,
     ) -> Child:
-        argv = [sys.executable, "-m", "formflight.runtime", role, str(self.spec_path)]
+        argv = [sys.executable, "-m", "formflight.runtime.nodes", role, str(self.spec_path)]
         if index is not None:
             argv += ["--index", str(index)]
         argv += ["--incarnation", str(incarnation), "--floor", str(floor)]
@@ -714,7 +714,7 @@ def compute_links(
 
 def run_swarm(sc: Scenario, key: bytes, key_source: str, opts: SwarmOptions) -> SwarmRun:
     """Fly ``sc`` with one process per node; gather everything into a :class:`SwarmRun`."""
-    from .kernels import warm_up
+    from ..engines import warm_up
 
     warm_up()  # the drone processes then load the compiled law from the cache
     launcher = Launcher(sc, key, opts)
@@ -848,8 +848,8 @@ def swarm_report(
     replayed: xr.Dataset | None = None,
 ) -> str:
     """The text summary: tracking, comparison with the engine, links, budgets, faults."""
+    from ..results.metrics import format_table, summarize
     from .linkstats import format_budgets, format_links
-    from .metrics import format_table, summarize
 
     ds = run.dataset
     s = sc.simulation
@@ -917,9 +917,9 @@ def write_swarm_outputs(
     """The whole ``formflight swarm`` command after option parsing."""
     import click
 
-    from .io import OutputDir
+    from ..results.output import OutputDir
+    from ..results.plotting import plot_errors, plot_paths
     from .linkstats import links_csv
-    from .plotting import plot_errors, plot_paths
 
     outdir = OutputDir(out, force=force)
     outdir.check(SWARM_FILES)
@@ -934,7 +934,7 @@ def write_swarm_outputs(
     click.echo(f"wrote {outdir.write_dataset('swarm.nc', run.dataset)}", err=True)
     engine = replayed = None
     if compare:
-        from .sampled import simulate_sampled
+        from ..engines.sampled import simulate_sampled
 
         if opts.progress:
             click.echo("running the sampled-data engine on the same scenario ...", err=True)

@@ -12,10 +12,10 @@ from typing import Any, Literal
 
 import numpy as np
 
-from .errors import ScenarioError
-from .graph import Graph, paper_graph
-from .leader import Leader, paper_leader
-from .plant import Plant
+from ..core.graph import Graph, paper_graph
+from ..core.leader import Leader, paper_leader
+from ..core.plant import Plant
+from ..errors import ScenarioError
 
 IntegratorMethod = Literal["DOP853", "RK45", "Radau", "BDF", "LSODA"]
 INTEGRATORS: tuple[str, ...] = ("DOP853", "RK45", "Radau", "BDF", "LSODA")

@@ -17,14 +17,15 @@ import scipy.integrate
 import xarray as xr
 from tqdm.auto import tqdm
 
-from .controller import control
-from .errors import RiccatiError, SimulationError
-from .kernels import BLEW_UP, OK, swarm_rhs
-from .law import GainSolver, drone_rates
-from .observer import estimate
-from .plant import plant_rates
-from .results import dataset_attrs, make_dataset
-from .scenario import Scenario, SimulationSettings
+from ..core.controller import control
+from ..core.law import drone_rates
+from ..core.observer import estimate
+from ..core.plant import plant_rates
+from ..errors import RiccatiError, SimulationError
+from ..gains import GainSolver
+from ..kernels import BLEW_UP, OK, swarm_rhs
+from ..results.dataset import dataset_attrs, make_dataset
+from ..scenario.model import Scenario, SimulationSettings
 
 #: Positions beyond this many metres count as a blown-up simulation.
 BLOWUP_M = 1e9
@@ -236,7 +237,7 @@ def _check_state(lay: StateLayout, t: float, y: np.ndarray) -> None:
     raise SimulationError("leader state is non-finite", time=t)
 
 
-def simulate(
+def simulate_continuous(
     scenario: Scenario,
     settings: SimulationSettings | None = None,
     progress: bool = False,
@@ -253,11 +254,7 @@ def simulate(
     settings = settings or scenario.simulation
     scenario = replace(scenario, simulation=settings)
     if settings.mode == "sampled":
-        if not internal_model:
-            raise ValueError("internal_model=False is only available in continuous mode")
-        from .sampled import simulate_sampled
-
-        return simulate_sampled(scenario, progress=progress)
+        raise ValueError("simulate_continuous runs continuous mode; use engines.simulate")
     lay = layout(scenario)
     gains = gain_solver(scenario)
     f = closed_loop_rhs(scenario, gains, internal_model)

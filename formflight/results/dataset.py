@@ -11,10 +11,10 @@ import h5netcdf
 import numpy as np
 import xarray as xr
 
-from . import __version__
+from ..version import __version__
 
 if TYPE_CHECKING:
-    from .scenario import Scenario
+    from ..scenario.model import Scenario
 
 #: name -> (dims, long name, units) of every result variable
 VARIABLES: dict[str, tuple[tuple[str, ...], str, str | None]] = {
@@ -143,7 +143,7 @@ class NetCDFStream:
         for key, value in attrs.items():
             self._file.attrs[key] = value
         self._file.close()
-        from .io import default_mode
+        from .output import default_mode
 
         os.chmod(self._tmp, default_mode())
         os.replace(self._tmp, self.path)

@@ -36,13 +36,13 @@ import yaml
 from pydantic import BaseModel, ConfigDict, Field, SkipValidation, ValidationError
 from pydantic.json_schema import GenerateJsonSchema
 
+from ..core.graph import Graph
+from ..core.leader import DECAY_TOL, Leader
+from ..core.leader_spec import LeaderSpec, Sinusoid, closed_form_if_needed
+from ..core.plant import RANK_TOL, Plant
+from ..errors import ScenarioError
 from . import generators as gen
-from .errors import ScenarioError
-from .graph import Graph
-from .leader import DECAY_TOL, Leader
-from .leaders import LeaderSpec, Sinusoid, closed_form_if_needed
-from .plant import RANK_TOL, Plant
-from .scenario import INTEGRATORS, Gains, Scenario, SimulationSettings
+from .model import INTEGRATORS, Gains, Scenario, SimulationSettings
 
 # ---------------------------------------------------------------------------------------
 # The schema

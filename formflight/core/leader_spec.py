@@ -33,7 +33,7 @@ from dataclasses import dataclass, field
 import numpy as np
 import scipy.linalg
 
-from .errors import ScenarioError
+from ..errors import ScenarioError
 from .leader import Leader, minimal_polynomial
 
 #: Angular frequencies closer than this (relative) are one mode.

@@ -1,0 +1,49 @@
+"""The swarm engines: continuous-time (one ODE) and sampled-data (digital controllers)."""
+
+from __future__ import annotations
+
+from dataclasses import replace
+
+import numpy as np
+import xarray as xr
+
+from ..scenario.model import Scenario, SimulationSettings
+from .continuous import simulate_continuous
+from .sampled import simulate_sampled
+
+__all__ = ["simulate", "simulate_continuous", "simulate_sampled", "warm_up"]
+
+
+def simulate(
+    scenario: Scenario,
+    settings: SimulationSettings | None = None,
+    progress: bool = False,
+    internal_model: bool = True,
+) -> xr.Dataset:
+    """Run ``scenario`` in the mode its settings name and return the result dataset.
+
+    Coordinates ``time`` (s), ``drone`` (1..N), ``axis`` (x, y, z), ``coef`` (1..phi);
+    variables ``p, v, e, u, p_hat`` (time, drone, axis), ``alpha`` (time, drone, coef),
+    ``p0`` (time, axis). Raises :class:`SimulationError` on any numerical failure.
+    ``internal_model=False`` runs the ablation with ``z`` frozen at zero (continuous mode).
+    """
+    settings = settings or scenario.simulation
+    scenario = replace(scenario, simulation=settings)
+    if settings.mode == "sampled":
+        if not internal_model:
+            raise ValueError("internal_model=False is only available in continuous mode")
+        return simulate_sampled(scenario, progress=progress)
+    return simulate_continuous(scenario, progress=progress, internal_model=internal_model)
+
+
+def warm_up() -> None:
+    """Compile every kernel (or load it from numba's cache) on a tiny problem, so that
+    processes started afterwards (one per drone) find them cached instead of each
+    compiling them at once."""
+    from ..gains import ChordCare
+    from ..scenario.model import paper_scenario
+
+    sc = paper_scenario(1).with_settings(duration=0.05, sample_interval=0.05)
+    simulate(sc)
+    simulate(sc.with_settings(mode="sampled"))
+    ChordCare("warm-up")(-np.eye(2)[None], np.ones((1, 2, 1)), np.eye(2), np.eye(1))
