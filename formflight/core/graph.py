@@ -142,6 +142,22 @@ class Graph:
         return [int(i) for i in np.flatnonzero(mask)]
 
     @cached_property
+    def in_neighbour_csr(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """In-neighbours of every drone in CSR form, 0-based: ``(ptr (N+1,), idx (E,), w (E,))``.
+
+        Drone ``i``'s in-neighbours are ``idx[ptr[i]:ptr[i+1]]`` (ascending) with weights
+        ``a_ij`` in ``w``; contiguous int64/float64 arrays, as the kernels take them.
+        """
+        Ad = self.adjacency[1:, 1:]
+        dst, src = np.nonzero(Ad)  # sorted by receiver, then sender
+        ptr = np.concatenate([[0], np.cumsum(np.bincount(dst, minlength=self.n_drones))])
+        return (
+            ptr.astype(np.int64),
+            src.astype(np.int64),
+            np.ascontiguousarray(Ad[dst, src], dtype=float),
+        )
+
+    @cached_property
     def _incidence(self) -> tuple[np.ndarray, np.ndarray, scipy.sparse.csr_array]:
         """Drone-to-drone edges as (src, dst) 0-based indices and the (N, E) weighted scatter."""
         Ad = self.adjacency[1:, 1:]
