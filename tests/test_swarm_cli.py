@@ -34,7 +34,7 @@ def node_processes() -> dict[int, int]:
             stat = (d / "stat").read_text()
         except OSError:
             continue
-        if b"formflight.runtime.nodes" in cmd:
+        if b"formflight.runtime.child" in cmd:
             out[int(d.name)] = int(stat.rsplit(")", 1)[1].split()[1])
     return out
 
@@ -206,8 +206,7 @@ def test_launcher_crash_stops_every_child(tmp_path):
 
 def test_key_sources_and_precedence(tmp_path, monkeypatch):
     from formflight.errors import ScenarioError
-    from formflight.runtime.launcher import resolve_key
-    from formflight.runtime.nodes import KEY_ENV
+    from formflight.runtime import KEY_ENV, resolve_key
 
     monkeypatch.delenv(KEY_ENV, raising=False)
     key, where = resolve_key(None, None)

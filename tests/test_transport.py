@@ -8,8 +8,8 @@ from collections import Counter
 import numpy as np
 import pytest
 
+from formflight.runtime import free_ports, run_lockstep
 from formflight.runtime.agent import DroneAgent, Inbox
-from formflight.runtime.launcher import free_ports
 from formflight.runtime.messages import (
     Codec,
     Gate,
@@ -18,7 +18,6 @@ from formflight.runtime.messages import (
     leader_message,
     state_message,
 )
-from formflight.runtime.nodes import run_lockstep
 from formflight.runtime.transport import (
     InProcessBus,
     ZenohTransport,

@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import os
-import tempfile
 from pathlib import Path
 from typing import TYPE_CHECKING
 
@@ -12,6 +11,7 @@ import numpy as np
 import xarray as xr
 
 from ..version import __version__
+from .output import AtomicFile
 
 if TYPE_CHECKING:
     from ..scenario.model import Scenario
@@ -87,8 +87,8 @@ class NetCDFStream:
     Samples are gathered in memory in blocks of up to ``block_bytes`` (at least one
     sample, at most 256) and written block by block: one HDF5 write per sample costs
     about a millisecond, far more than a tick of a small swarm. The file is written under
-    a temporary name beside ``path`` and moved into place by :meth:`close`; :meth:`abort`
-    removes it.
+    a temporary name beside ``path`` and moved into place by :meth:`close`
+    (:class:`~formflight.results.output.AtomicFile`); :meth:`abort` removes it.
     """
 
     def __init__(
@@ -100,13 +100,10 @@ class NetCDFStream:
     ) -> None:
         self.path = Path(path)
         self.path.parent.mkdir(parents=True, exist_ok=True)
-        fd, tmp = tempfile.mkstemp(
-            prefix=f".{self.path.name}.", suffix=".part", dir=self.path.parent
-        )
-        os.close(fd)
-        self._tmp = Path(tmp)
-        xr.Dataset(coords=coordinates(scenario, t)).to_netcdf(self._tmp, engine="h5netcdf")
-        self._file = h5netcdf.File(self._tmp, "a")
+        self._atomic = AtomicFile(self.path)
+        tmp = self._atomic.tmp
+        xr.Dataset(coords=coordinates(scenario, t)).to_netcdf(tmp, engine="h5netcdf")
+        self._file = h5netcdf.File(tmp, "a")
         self._vars = {}
         n, phi = scenario.n_drones, scenario.phi
         sizes = {"drone": n, "axis": 3, "coef": phi}
@@ -143,14 +140,10 @@ class NetCDFStream:
         for key, value in attrs.items():
             self._file.attrs[key] = value
         self._file.close()
-        from .output import default_mode
-
-        os.chmod(self._tmp, default_mode())
-        os.replace(self._tmp, self.path)
-        return self.path
+        return self._atomic.commit()
 
     def abort(self) -> None:
         try:
             self._file.close()
         finally:
-            self._tmp.unlink(missing_ok=True)
+            self._atomic.discard()

@@ -1,5 +1,9 @@
 """Writing results: atomically, and never over a file formflight did not write.
 
+Every file formflight writes goes through :class:`AtomicFile`: written under a temporary
+name beside its target, flushed to disk, then renamed over the target, so a reader sees
+the old file or the whole new one, never a torn one, even after a crash.
+
 Each output folder keeps a manifest ``.formflight-manifest.json`` of the files formflight
 wrote there with their SHA-256. A file is replaced only if the manifest lists it with the
 hash it still has (so a file the user edited or made is never replaced), or if ``force``.
@@ -13,11 +17,15 @@ import os
 import tempfile
 from collections.abc import Callable
 from pathlib import Path
+from types import TracebackType
+from typing import TYPE_CHECKING
 
 import xarray as xr
-from matplotlib.figure import Figure
 
 from ..errors import OutputExistsError
+
+if TYPE_CHECKING:
+    from matplotlib.figure import Figure
 
 MANIFEST = ".formflight-manifest.json"
 
@@ -27,6 +35,63 @@ def default_mode() -> int:
     umask = os.umask(0)
     os.umask(umask)
     return 0o666 & ~umask
+
+
+def _fsync(path: Path) -> None:
+    fd = os.open(path, os.O_RDONLY)
+    try:
+        os.fsync(fd)
+    finally:
+        os.close(fd)
+
+
+class AtomicFile:
+    """A temporary path beside ``target`` that becomes ``target`` in one rename.
+
+    ``with AtomicFile(target) as tmp:`` write ``tmp``; on leaving the block without an
+    error the file is flushed to disk (``fsync``), given the permissions of a new file
+    (:func:`default_mode`) and renamed over ``target``, and the folder's entry is flushed
+    too; on an error the temporary file is removed. A writer that spans several calls
+    uses :attr:`tmp`, :meth:`commit` and :meth:`discard` directly.
+    """
+
+    def __init__(self, target: str | os.PathLike[str]) -> None:
+        self.target = Path(target)
+        fd, tmp = tempfile.mkstemp(
+            prefix=f".{self.target.name}.", suffix=".part", dir=self.target.parent
+        )
+        os.close(fd)
+        self.tmp = Path(tmp)
+
+    def commit(self) -> Path:
+        """Move the written temporary file into place; returns the target."""
+        try:
+            _fsync(self.tmp)
+            os.chmod(self.tmp, default_mode())
+            os.replace(self.tmp, self.target)
+        except BaseException:
+            self.discard()
+            raise
+        _fsync(self.target.parent)
+        return self.target
+
+    def discard(self) -> None:
+        """Remove the temporary file (the target is left as it was)."""
+        self.tmp.unlink(missing_ok=True)
+
+    def __enter__(self) -> Path:
+        return self.tmp
+
+    def __exit__(
+        self,
+        exc_type: type[BaseException] | None,
+        exc: BaseException | None,
+        tb: TracebackType | None,
+    ) -> None:
+        if exc_type is None:
+            self.commit()
+        else:
+            self.discard()
 
 
 def _sha256(path: Path) -> str:
@@ -73,26 +138,15 @@ class OutputDir:
         self.check([name])
         self.path.mkdir(parents=True, exist_ok=True)
         target = self.path / name
-        fd, tmp = tempfile.mkstemp(prefix=f".{name}.", suffix=".part", dir=self.path)
-        os.close(fd)
-        tmp_path = Path(tmp)
-        try:
-            writer(tmp_path)
-            os.chmod(tmp_path, default_mode())
-            os.replace(tmp_path, target)
-        except BaseException:
-            tmp_path.unlink(missing_ok=True)
-            raise
+        with AtomicFile(target) as tmp:
+            writer(tmp)
         self._manifest[name] = _sha256(target)
         self._save_manifest()
         return target
 
     def _save_manifest(self) -> None:
-        fd, tmp = tempfile.mkstemp(prefix=".manifest.", suffix=".part", dir=self.path)
-        with os.fdopen(fd, "w") as fh:
-            json.dump(self._manifest, fh, indent=1, sort_keys=True)
-        os.chmod(tmp, default_mode())
-        os.replace(tmp, self._manifest_path)
+        with AtomicFile(self._manifest_path) as tmp:
+            tmp.write_text(json.dumps(self._manifest, indent=1, sort_keys=True))
 
     def stream_target(self, name: str) -> Path:
         """Path for a writer that creates ``name`` atomically itself; call :meth:`register`."""

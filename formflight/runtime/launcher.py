@@ -4,23 +4,22 @@ The launcher picks the run's session id and loopback ports, writes the run spec 
 and the scenario to a private temporary folder, hands the swarm key to the children in
 the environment (never on the command line), waits until every child reports its links
 up, gives them a common start epoch, injects the requested faults (``--kill``,
-``--restart-after``) and, at the end, gathers the children's logs into the same result
-dataset and figures as ``formflight run``, plus per-link message statistics.
+``--restart-after``) and, at the end, has :mod:`~formflight.runtime.report` gather the
+children's logs into the same result dataset and figures as ``formflight run``, plus
+per-link message statistics.
 
-Children run in their own sessions (process groups): the launcher stops them with
-SIGTERM then SIGKILL on every way out (normal end, error, Ctrl-C, SIGTERM, interpreter
-exit). If the launcher itself is killed, each child sees its stdin pipe close (and gets
-SIGTERM from the kernel on Linux) and stops at its next tick.
+Children (:mod:`~formflight.runtime.child`) run in their own sessions (process groups):
+the launcher stops them with SIGTERM then SIGKILL on every way out (normal end, error,
+Ctrl-C, SIGTERM, interpreter exit). If the launcher itself is killed, each child sees its
+stdin pipe close (and gets SIGTERM from the kernel on Linux) and stops at its next tick.
 """
 
 from __future__ import annotations
 
 import atexit
 import contextlib
-import json
 import math
 import os
-import pickle
 import queue
 import re
 import secrets
@@ -36,31 +35,37 @@ from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import IO, Any
 
-import numpy as np
-import xarray as xr
-
-from ..errors import FormflightError, ScenarioError, SimulationError
-from ..results.dataset import dataset_attrs, make_dataset
+from ..errors import ScenarioError
+from ..results.output import OutputDir
 from ..scenario.model import Scenario, paper_scenario
-from . import nodes as rt
-from .agent import LeaderAgent
-from .linkstats import (
-    Budget,
-    LinkStats,
-    budgets,
-    deadline_misses,
-    link_stats,
+from . import spec as rt  # resolve_key reads rt.KEY_ENV
+from .linkstats import links_csv
+from .report import (
+    Event,
+    SwarmError,
+    SwarmRun,
+    ensure_finite,
+    gather,
+    replay_dataset,
+    swarm_report,
+    swarm_run,
 )
-from .messages import PLANT_ID, Kind
+from .spec import KEY_ENV, SPAWNED_ENV, RunSpec, node_name, node_names, save_scenario
 
 #: Seconds between "all ready" and the start epoch.
 START_MARGIN = 0.5
 #: Seconds the launcher waits past the last tick before it stops the children.
 END_GRACE = 10.0
-
-
-class SwarmError(FormflightError):
-    """The distributed run could not be carried out (a node failed to start, the plant died)."""
+#: The files ``formflight swarm`` writes into its output folder.
+SWARM_FILES = [
+    "swarm.nc",
+    "errors.png",
+    "errors.pdf",
+    "paths.png",
+    "paths.pdf",
+    "links.csv",
+    "summary.txt",
+]
 
 
 def resolve_scenario(spec: str) -> tuple[Scenario, Path | None]:
@@ -82,6 +87,7 @@ def resolve_scenario(spec: str) -> tuple[Scenario, Path | None]:
 
 
 def parse_key(text: str, where: str) -> bytes:
+    """The swarm key written in hex in ``text`` (``where`` names its source in errors)."""
     t = text.strip()
     try:
         key = bytes.fromhex(t)
@@ -157,11 +163,14 @@ def swarm_settings(sc: Scenario, duration: float | None, rate_hz: float | None) 
 
 @dataclass
 class Kill:
+    """``--kill DRONE@SECONDS``: SIGKILL drone ``drone``'s process ``at`` s into the flight."""
+
     drone: int
     at: float  # s of flight time
 
 
 def parse_kill(text: str, n: int) -> Kill:
+    """``DRONE@SECONDS`` for a swarm of ``n`` drones."""
     m = re.fullmatch(r"\s*(\d+)\s*@\s*([0-9.eE+-]+)\s*", text)
     if not m:
         raise ScenarioError("--kill", f"{text!r}: write DRONE@SECONDS, e.g. 2@1.5")
@@ -175,6 +184,8 @@ def parse_kill(text: str, n: int) -> Kill:
 
 @dataclass
 class SwarmOptions:
+    """The options of ``formflight swarm`` beyond the scenario (times in s)."""
+
     stale_after: float = 0.2  # s of silence before a neighbour is flagged stale
     hold: float = 0.2  # s the plant holds a silent drone's last control, then zero
     kills: list[Kill] = field(default_factory=list)
@@ -200,7 +211,7 @@ class Child:
         self.role = role
         self.index = index
         self.incarnation = incarnation
-        self.name = rt.node_name(role, index)
+        self.name = node_name(role, index)
         self.log_path = log_path
         self.ready = False
         self.done = False
@@ -255,30 +266,6 @@ class Child:
         return "\n".join(lines[-n:])
 
 
-@dataclass
-class Event:
-    t: float  # s of flight time
-    what: str
-
-
-@dataclass
-class SwarmRun:
-    """What :func:`run_swarm` produced."""
-
-    dataset: xr.Dataset
-    links: list[LinkStats]
-    budgets: list[Budget]
-    events: list[Event]
-    timing: rt.Timing
-    failures: list[str]  # unexpected process failures
-    key_source: str
-    wall: float
-    rejected: dict[str, dict[str, int]]  # node -> reason -> count
-    tick_lateness: dict[str, np.ndarray]  # node -> start lateness (s) of each tick
-    skipped: dict[str, int]  # drone -> ticks skipped to catch up after losing the CPU
-    run_dir: Path | None = None
-
-
 class Launcher:
     """Starts, supervises and stops the node processes of one run."""
 
@@ -299,17 +286,16 @@ class Launcher:
         self.epoch: float | None = None
         self.run_dir = Path(tempfile.mkdtemp(prefix="formflight-swarm-"))
         os.chmod(self.run_dir, 0o700)
+        self.spec_path = self.run_dir / "spec.json"
         self._cleaned = False
 
     # -- processes ------------------------------------------------------------------------
 
     def _env(self) -> dict[str, str]:
         env = dict(os.environ)
-        env[rt.KEY_ENV] = self.key.hex()
-        env["OPENBLAS_NUM_THREADS"] = "1"
-        env["OMP_NUM_THREADS"] = "1"
+        env[KEY_ENV] = self.key.hex()
         env["PYTHONUNBUFFERED"] = "1"
-        root = str(Path(__file__).resolve().parent.parent)  # this checkout, not another
+        root = str(Path(__file__).resolve().parent.parent.parent)  # this checkout, not another
         env["PYTHONPATH"] = os.pathsep.join([root, *filter(None, [env.get("PYTHONPATH")])])
         return env
 
@@ -321,15 +307,16 @@ class Launcher:
         floor: int = 0,
         standby: bool = False,
     ) -> Child:
-        argv = [sys.executable, "-m", "formflight.runtime.nodes", role, str(self.spec_path)]
+        """Start one node process (``standby``: pre-imported, waiting for ``GO``)."""
+        argv = [sys.executable, "-m", "formflight.runtime.child", role, str(self.spec_path)]
         if index is not None:
             argv += ["--index", str(index)]
         argv += ["--incarnation", str(incarnation), "--floor", str(floor)]
         if standby:
             argv.append("--standby")
-        name = rt.node_name(role, index)
+        name = node_name(role, index)
         env = self._env()
-        env["FORMFLIGHT_SPAWNED"] = repr(time.time())
+        env[SPAWNED_ENV] = repr(time.time())
         child = Child(
             role,
             index,
@@ -367,6 +354,7 @@ class Launcher:
     # -- the run ----------------------------------------------------------------------------
 
     def flight_time(self) -> float:
+        """Seconds since the start epoch (0 before it)."""
         return time.time() - self.epoch if self.epoch is not None else 0.0
 
     def _event(self, what: str) -> None:
@@ -409,43 +397,46 @@ class Launcher:
             if c.role == "plant":
                 raise SwarmError(f"the plant process died (status {rc}): {c.log_tail()}")
 
-    def run(self) -> tuple[float, rt.RunSpec]:
-        """Run the flight; returns the epoch and the spec. Children are stopped on exit."""
-        sc, opts = self.sc, self.opts
-        n = sc.n_drones
+    def _write_spec(self) -> RunSpec:
+        """The scenario and the run spec, into the run folder."""
         scenario_file = self.run_dir / "scenario.pkl"
-        with open(scenario_file, "wb") as fh:
-            pickle.dump(sc, fh)
-        names = ["leader", "plant", *[f"drone-{i}" for i in range(1, n + 1)]]
-        ports = dict(zip(names, free_ports(len(names))))
-        spec = rt.RunSpec(
+        save_scenario(scenario_file, self.sc)
+        names = node_names(self.sc.n_drones)
+        spec = RunSpec(
             session=self.session,
             swarm=self.swarm,
             n_ticks=self.n_ticks,
             rate_hz=self.rate,
-            ports=ports,
+            ports=dict(zip(names, free_ports(len(names)))),
             run_dir=str(self.run_dir),
             scenario_file=str(scenario_file),
-            stale_after=max(1, round(opts.stale_after * self.rate)),
-            hold=max(1, round(opts.hold * self.rate)),
+            stale_after=max(1, round(self.opts.stale_after * self.rate)),
+            hold=max(1, round(self.opts.hold * self.rate)),
             launcher_pid=os.getpid(),
         )
-        self.spec_path = self.run_dir / "spec.json"
         spec.save(self.spec_path)
+        return spec
+
+    def _spawn_all(self, kills: list[Kill]) -> dict[int, list[Child]]:
+        """The plant, the leader, the drones, and a standby per restart to come."""
         self.spawn("plant")
         self.spawn("leader")
-        for i in range(1, n + 1):
+        for i in range(1, self.sc.n_drones + 1):
             self.spawn("drone", i)
-        kills = sorted(opts.kills, key=lambda k: k.at)
         spares: dict[int, list[Child]] = {}
-        if opts.restart_after is not None:  # pre-imported interpreters for the restarts
+        if self.opts.restart_after is not None:  # pre-imported interpreters for the restarts
             count: dict[int, int] = {}
             for k in kills:
                 count[k.drone] = count.get(k.drone, 0) + 1
                 spares.setdefault(k.drone, []).append(
                     self.spawn("drone", k.drone, count[k.drone], standby=True)
                 )
-        deadline = time.monotonic() + opts.ready_timeout
+        return spares
+
+    def _wait_ready(self) -> None:
+        """Until every node (not the standbys) has its links up; then the start epoch."""
+        timeout = self.opts.ready_timeout
+        deadline = time.monotonic() + timeout
         while not all(c.ready for c in self.children if not c.standby):
             self._pump(0.1)
             for c in self.children:
@@ -456,260 +447,107 @@ class Launcher:
                     )
             if time.monotonic() > deadline:
                 late = ", ".join(c.name for c in self.children if not c.ready and not c.standby)
-                raise SwarmError(f"nodes not ready after {opts.ready_timeout:g} s: {late}")
+                raise SwarmError(f"nodes not ready after {timeout:g} s: {late}")
         self.epoch = time.time() + START_MARGIN
         for c in self.children:
             if not c.standby:
                 c.send(f"START {self.epoch!r}")
+
+    def _kill(self, k: Kill) -> None:
+        for c in self.children:
+            if c.index == k.drone and c.alive() and not c.standby:
+                c.killed = True
+                c.signal(signal.SIGKILL)
+                self._event(f"drone-{k.drone} process {c.proc.pid} sent SIGKILL")
+
+    def _restart(self, i: int, spares: dict[int, list[Child]], ft: float) -> None:
+        spare = spares[i].pop(0)
+        spare.standby = False
+        floor = max(0, math.floor(ft * self.rate))
+        spare.send(f"GO {floor}")
+        self._event(
+            f"drone-{i} restarted (incarnation {spare.incarnation}, process {spare.proc.pid})"
+        )
+
+    def _supervise(self, kills: list[Kill], spares: dict[int, list[Child]], bar: Any) -> None:
+        """Inject the faults on time and watch the children until the plant is done."""
+        assert self.epoch is not None
         end = self.epoch + (self.n_ticks + 1) * self.dt
         restarts: list[tuple[float, int]] = []
-        bar = None
-        if opts.progress:
-            from tqdm.auto import tqdm
-
-            bar = tqdm(
-                total=round(sc.simulation.duration, 3),
-                unit="s",
-                leave=False,
-                desc=f"{n} drone processes",
-                bar_format="{l_bar}{bar}| {n:.1f}/{total:.1f} s flight",
-            )
+        duration = self.sc.simulation.duration
         shown = 0.0
         plant = self.children[0]
+        while True:
+            now = time.time()
+            ft = now - self.epoch
+            while kills and ft >= kills[0].at:
+                k = kills.pop(0)
+                self._kill(k)
+                if self.opts.restart_after is not None:
+                    restarts.append((ft + self.opts.restart_after, k.drone))
+            for at, i in list(restarts):
+                if ft >= at:
+                    restarts.remove((at, i))
+                    self._restart(i, spares, ft)
+            self._pump(0.02)
+            self._check_exits()
+            if bar is not None and ft > shown + 0.1:
+                step = min(ft, duration) - shown
+                if step > 0:
+                    bar.update(step)
+                    shown += step
+            if not plant.alive():
+                return
+            if now > end + END_GRACE:
+                self.failures.append(f"plant still running {END_GRACE:g} s after the end")
+                return
+
+    def _wind_down(self) -> None:
+        """The flight is over: retire the nodes that never joined it, wait for the rest."""
+        for c in self.children:
+            if c.alive() and (c.standby or not c.ready):
+                c.retired = True
+                c.signal(signal.SIGTERM)
+                if not c.standby:
+                    self._event(f"{c.name} (restart {c.incarnation}) was not up before the end")
+        stop_by = time.time() + END_GRACE
+        while any(c.alive() for c in self.children) and time.time() < stop_by:
+            self._pump(0.05)
+            self._check_exits()
+        for c in self.children:
+            if c.alive():
+                self.failures.append(f"{c.name} still running {END_GRACE:g} s after the end")
+                c.retired = True
+                c.signal(signal.SIGTERM)
+
+    def _progress_bar(self) -> Any:
+        from tqdm.auto import tqdm
+
+        return tqdm(
+            total=round(self.sc.simulation.duration, 3),
+            unit="s",
+            leave=False,
+            desc=f"{self.sc.n_drones} drone processes",
+            bar_format="{l_bar}{bar}| {n:.1f}/{total:.1f} s flight",
+        )
+
+    def run(self) -> tuple[float, RunSpec]:
+        """Run the flight; returns the epoch and the spec. Children are stopped on exit."""
+        spec = self._write_spec()
+        kills = sorted(self.opts.kills, key=lambda k: k.at)
+        spares = self._spawn_all(kills)
+        self._wait_ready()
+        assert self.epoch is not None
+        bar = self._progress_bar() if self.opts.progress else None
         try:
-            while True:
-                now = time.time()
-                ft = now - self.epoch
-                while kills and ft >= kills[0].at:
-                    k = kills.pop(0)
-                    for c in self.children:
-                        if c.index == k.drone and c.alive() and not c.standby:
-                            c.killed = True
-                            c.signal(signal.SIGKILL)
-                            self._event(f"drone-{k.drone} process {c.proc.pid} sent SIGKILL")
-                    if opts.restart_after is not None:
-                        restarts.append((ft + opts.restart_after, k.drone))
-                for at, i in list(restarts):
-                    if ft >= at:
-                        restarts.remove((at, i))
-                        spare = spares[i].pop(0)
-                        spare.standby = False
-                        floor = max(0, math.floor(ft * self.rate))
-                        spare.send(f"GO {floor}")
-                        self._event(
-                            f"drone-{i} restarted (incarnation {spare.incarnation}, "
-                            f"process {spare.proc.pid})"
-                        )
-                self._pump(0.02)
-                self._check_exits()
-                if bar is not None and ft > shown + 0.1:
-                    step = min(ft, sc.simulation.duration) - shown
-                    if step > 0:
-                        bar.update(step)
-                        shown += step
-                if not plant.alive():
-                    break
-                if now > end + END_GRACE:
-                    self.failures.append(f"plant still running {END_GRACE:g} s after the end")
-                    break
-            # the flight is over: nodes that have not joined it never will
-            for c in self.children:
-                if c.alive() and (c.standby or not c.ready):
-                    c.retired = True
-                    c.signal(signal.SIGTERM)
-                    if not c.standby:
-                        self._event(f"{c.name} (restart {c.incarnation}) was not up before the end")
-            stop_by = time.time() + END_GRACE
-            while any(c.alive() for c in self.children) and time.time() < stop_by:
-                self._pump(0.05)
-                self._check_exits()
-            for c in self.children:
-                if c.alive():
-                    self.failures.append(f"{c.name} still running {END_GRACE:g} s after the end")
-                    c.retired = True
-                    c.signal(signal.SIGTERM)
+            self._supervise(kills, spares, bar)
+            self._wind_down()
         finally:
             if bar is not None:
                 bar.close()
         time.sleep(0.1)
         self._check_exits()
         return self.epoch, spec
-
-
-# ---------------------------------------------------------------------------------------
-# Gathering the logs
-
-
-def _json(path: Path) -> dict[str, Any]:
-    try:
-        return dict(json.loads(path.read_text()))
-    except (OSError, ValueError):
-        return {}
-
-
-def gather(
-    sc: Scenario, run_dir: Path, spec: rt.RunSpec
-) -> tuple[dict[str, np.ndarray], rt.Timing, dict[str, Any]]:
-    """Per-tick arrays of the whole run from the children's logs, and what they used."""
-    n, phi = sc.n_drones, sc.phi
-    T = spec.n_ticks + 1
-    plant = rt.read_records(run_dir / "plant.0.ticks", rt.plant_dtype(n))
-    if plant.size < T or not np.array_equal(plant["tick"][:T], np.arange(T)):
-        raise SwarmError(f"the plant logged {plant.size} of {T} ticks; the run did not complete")
-    plant = plant[:T]
-    x, u, applied = plant["x"], plant["u"], plant["applied"]
-    alpha = np.full((T, n, phi), np.nan)
-    phat = np.full((T, n, 3), np.nan)
-    drones: dict[int, list[rt.Incarnation]] = {}
-    recv: dict[str, np.ndarray] = {}
-    meta: dict[str, dict[str, Any]] = {}
-    refreshes = 0
-    for i in range(1, n + 1):
-        nb = len(sc.graph.in_neighbours(i))
-        dtype = rt.drone_dtype(nb, phi)
-        incs = []
-        m = 0
-        while (run_dir / f"drone-{i}.{m}.ticks").exists():
-            recs = rt.read_records(run_dir / f"drone-{i}.{m}.ticks", dtype)
-            recs = recs[recs["tick"] < T]
-            if recs.size:
-                incs.append(rt.Incarnation(int(recs["tick"][0]), recs))
-                alpha[recs["tick"], i - 1] = recs["alpha"]
-                phat[recs["tick"], i - 1] = recs["phat"]
-            recv[f"drone-{i}.{m}"] = rt.read_records(
-                run_dir / f"drone-{i}.{m}.recv", rt.RECEIPT_DTYPE
-            )
-            meta[f"drone-{i}.{m}"] = _json(run_dir / f"drone-{i}.{m}.json")
-            refreshes += int(meta[f"drone-{i}.{m}"].get("refreshes", 0))
-            m += 1
-        drones[i] = incs
-    recv["plant.0"] = rt.read_records(run_dir / "plant.0.recv", rt.RECEIPT_DTYPE)
-    meta["plant.0"] = _json(run_dir / "plant.0.json")
-    meta["leader.0"] = _json(run_dir / "leader.0.json")
-    leader = rt.read_records(run_dir / "leader.0.ticks", rt.LEADER_DTYPE)
-    arrays = {"x": x, "u": u, "applied": applied, "alpha": alpha, "phat": phat, "plant": plant}
-    extra = {"recv": recv, "meta": meta, "leader": leader, "refreshes": refreshes}
-    return arrays, rt.Timing(drones, applied), extra
-
-
-def leader_path(sc: Scenario, n_ticks: int) -> np.ndarray:
-    """``p0(t_k)`` for k = 0..n_ticks, computed as the leader process computes it."""
-    lead = LeaderAgent(sc)
-    dt = 1.0 / sc.simulation.rate_hz
-    return np.array([lead.p0(k, dt) for k in range(n_ticks + 1)])
-
-
-def swarm_dataset(
-    sc: Scenario, arrays: dict[str, np.ndarray], p0: np.ndarray, attrs: dict[str, object]
-) -> xr.Dataset:
-    """The result dataset (same variables as every engine) at the scenario's sample times."""
-    s = sc.simulation
-    t = s.times
-    n_ticks = p0.shape[0] - 1
-    k = np.minimum(np.round(t * s.rate_hz).astype(int), n_ticks)
-    p = arrays["x"][k, :, :3]
-    out = {
-        "p": p,
-        "v": arrays["x"][k, :, 3:],
-        "e": p - p0[k, None, :] - np.asarray(sc.formation)[None],
-        "u": arrays["u"][k],
-        "p_hat": arrays["phat"][k],
-        "alpha": arrays["alpha"][k],
-        "p0": p0[k],
-    }
-    return make_dataset(sc, t, out, attrs)
-
-
-def compute_links(
-    sc: Scenario, arrays: dict[str, np.ndarray], timing: rt.Timing, extra: dict[str, Any]
-) -> tuple[list[LinkStats], dict[int, int]]:
-    """Per-link statistics (graph links, leader links, on-board plant links)."""
-    n, phi = sc.n_drones, sc.phi
-    g = sc.graph
-    T = arrays["x"].shape[0]
-    recv, meta = extra["recv"], extra["meta"]
-    sent_drone: dict[int, np.ndarray] = {}
-    sent_control: dict[int, np.ndarray] = {}
-    for i in range(1, n + 1):
-        ticks = [inc.ticks["tick"] for inc in timing.drones.get(i, [])]
-        tk = np.concatenate(ticks) if ticks else np.zeros(0, dtype=np.int64)
-        sent_drone[i] = tk + 1
-        sent_control[i] = tk
-    sent_leader = extra["leader"]["seq"]
-    sent_state = np.arange(T)
-
-    def rejected(node: str, sender: int) -> int:
-        total = 0
-        for key, m in meta.items():
-            if key.startswith(node + "."):
-                total += sum(c for s, _, c in m.get("rejected_from", []) if s == sender)
-        return total
-
-    rows: list[LinkStats] = []
-
-    def drone_side(i: int, kind: Kind, sender: int, sent: np.ndarray, label: str) -> None:
-        seqs, lats, windows = [], [], []
-        misses = stale = 0
-        for m, inc in enumerate(timing.drones.get(i, [])):
-            r = recv.get(f"drone-{i}.{m}", np.zeros(0, rt.RECEIPT_DTYPE))
-            sel = (r["kind"] == int(kind)) & (r["sender"] == sender)
-            seqs.append(r["seq"][sel])
-            lats.append(r["arrival"][sel] - r["stamp"][sel])
-            tk = inc.ticks["tick"]
-            windows.append((int(tk[0]), int(tk[-1])))
-            nbrs = g.in_neighbours(i)
-            if kind == Kind.DRONE:
-                col = nbrs.index(sender)
-                used = inc.ticks["nb_seq"][:, col]
-                stale += int(inc.ticks["stale"][:, col].sum())
-            elif kind == Kind.LEADER:
-                used = inc.ticks["leader_seq"]
-                stale += int(inc.ticks["stale"][:, -1].sum())
-            else:
-                used = inc.ticks["state_seq"]
-            misses += deadline_misses(tk, used, sent)
-        node = f"drone-{i}"
-        rows.append(
-            link_stats(
-                label,
-                kind,
-                phi,
-                sent,
-                np.concatenate(seqs) if seqs else np.zeros(0),
-                np.concatenate(lats) if lats else np.zeros(0),
-                windows,
-                rejected(node, sender),
-                misses,
-                stale,
-            )
-        )
-
-    for i in range(1, n + 1):
-        if g.adjacency[i, 0] > 0:
-            drone_side(i, Kind.LEADER, 0, sent_leader, f"leader->{i}")
-        for j in g.in_neighbours(i):
-            drone_side(i, Kind.DRONE, j, sent_drone[j], f"{j}->{i}")
-    for i in range(1, n + 1):
-        drone_side(i, Kind.STATE, PLANT_ID, sent_state, f"plant->{i}")
-    r = recv["plant.0"]
-    for i in range(1, n + 1):
-        sel = (r["kind"] == int(Kind.CONTROL)) & (r["sender"] == i)
-        misses = deadline_misses(np.arange(T), arrays["applied"][:, i - 1], sent_control[i])
-        rows.append(
-            link_stats(
-                f"{i}->plant",
-                Kind.CONTROL,
-                phi,
-                sent_control[i],
-                r["seq"][sel],
-                r["arrival"][sel] - r["stamp"][sel],
-                [(0, T - 1)],
-                rejected("plant", i),
-                misses,
-                0,
-            )
-        )
-    return rows, {i: int(sent_drone[i].size) for i in range(1, n + 1)}
 
 
 def run_swarm(sc: Scenario, key: bytes, key_source: str, opts: SwarmOptions) -> SwarmRun:
@@ -733,175 +571,15 @@ def run_swarm(sc: Scenario, key: bytes, key_source: str, opts: SwarmOptions) -> 
         _, spec = launcher.run()
         wall = time.perf_counter() - start
         # every child has exited: the logs are complete
-        arrays, timing, extra = gather(sc, launcher.run_dir, spec)
+        logs = gather(sc, launcher.run_dir, spec)
     finally:
         launcher.cleanup()
         atexit.unregister(launcher.cleanup)
         if in_main:
             for s, h in old.items():
                 signal.signal(s, h)
-    T = spec.n_ticks + 1
-    p0 = leader_path(sc, spec.n_ticks)
-    links, sent_counts = compute_links(sc, arrays, timing, extra)
-    out_degree = {
-        j: int(np.count_nonzero(sc.graph.adjacency[1:, j])) for j in range(1, sc.n_drones + 1)
-    }
-    bud = budgets(sent_counts, out_degree, sc.phi, sc.leader.q, sc.simulation.duration)
-    rejected = {
-        k: dict(m.get("rejected", {})) for k, m in extra["meta"].items() if m.get("rejected")
-    }
-    late = {"plant": arrays["plant"]["late"], "leader": extra["leader"]["late"]}
-    skipped = {}
-    for i, incs in timing.drones.items():
-        if incs:
-            late[f"drone-{i}"] = np.concatenate([inc.ticks["late"] for inc in incs])
-            skipped[f"drone-{i}"] = int(sum((inc.ticks["elapsed"] - 1).sum() for inc in incs))
-    attrs = dataset_attrs(sc, "distributed", wall, gain_refreshes=extra["refreshes"])
-    attrs.update(
-        transport="zenoh (peer, loopback tcp, scouting/gossip/shm off)",
-        session=f"{spec.session:016x}",
-        processes=f"leader, plant, {sc.n_drones} drones",
-        stale_after_ticks=spec.stale_after,
-        hold_ticks=spec.hold,
-        events=json.dumps([[round(e.t, 4), e.what] for e in launcher.events]),
-        failures=json.dumps(launcher.failures),
-        ticks=T,
-    )
-    ds = swarm_dataset(sc, arrays, p0, attrs)
-    return SwarmRun(
-        ds,
-        links,
-        bud,
-        launcher.events,
-        timing,
-        launcher.failures,
-        key_source,
-        wall,
-        rejected,
-        late,
-        skipped,
-        launcher.run_dir if opts.keep_logs else None,
-    )
-
-
-def compare_positions(swarm: xr.Dataset, other: xr.Dataset) -> np.ndarray:
-    """``max_t |p_swarm - p_other|`` per drone (m)."""
-    d = np.linalg.norm(swarm["p"].values - other["p"].values, axis=-1)
-    return np.asarray(np.nanmax(d, axis=0))
-
-
-def replay_dataset(sc: Scenario, run: SwarmRun) -> xr.Dataset:
-    """The lockstep replay of the run with the inputs every node used (one process)."""
-    n_ticks = int(run.dataset.attrs["ticks"]) - 1
-    res = rt.run_lockstep(
-        sc,
-        n_ticks,
-        timing=run.timing,
-        stale_after=int(run.dataset.attrs["stale_after_ticks"]),
-        hold=int(run.dataset.attrs["hold_ticks"]),
-    )
-    arrays = {"x": res.x, "u": res.u, "alpha": res.alpha, "phat": res.phat}
-    p0 = leader_path(sc, n_ticks)
-    attrs = dataset_attrs(sc, "replay", 0.0)
-    return swarm_dataset(sc, arrays, p0, attrs)
-
-
-def lateness_table(late: dict[str, np.ndarray], skipped: dict[str, int], dt: float) -> str:
-    head = (
-        f"{'node':<10} {'ticks':>6} {'late p50 ms':>11} {'p99 ms':>8} {'max ms':>8} "
-        f"{'> 1 period':>10} {'skipped':>7}"
-    )
-    rows = [head, "-" * len(head)]
-    for name in sorted(late, key=lambda s: (s != "leader", s != "plant", s)):
-        x = np.asarray(late[name]) * 1e3
-        if x.size == 0:
-            continue
-        skip = str(skipped[name]) if name in skipped else "-"
-        rows.append(
-            f"{name:<10} {x.size:>6d} {np.percentile(x, 50):>11.3f} {np.percentile(x, 99):>8.3f} "
-            f"{x.max():>8.2f} {int(np.count_nonzero(x > dt * 1e3)):>10d} {skip:>7}"
-        )
-    return "\n".join(rows)
-
-
-def ensure_finite(ds: xr.Dataset) -> None:
-    p = ds["p"].values
-    if not np.isfinite(p).all() or np.abs(p).max() > 1e9:
-        raise SimulationError("the distributed run blew up")
-
-
-SWARM_FILES = [
-    "swarm.nc",
-    "errors.png",
-    "errors.pdf",
-    "paths.png",
-    "paths.pdf",
-    "links.csv",
-    "summary.txt",
-]
-
-
-def swarm_report(
-    sc: Scenario,
-    run: SwarmRun,
-    engine: xr.Dataset | None = None,
-    replayed: xr.Dataset | None = None,
-) -> str:
-    """The text summary: tracking, comparison with the engine, links, budgets, faults."""
-    from ..results.metrics import format_table, summarize
-    from .linkstats import format_budgets, format_links
-
-    ds = run.dataset
-    s = sc.simulation
-    parts = [
-        f"{sc.name}: {sc.n_drones} drone processes + leader + plant, {s.rate_hz:g} Hz, "
-        f"{s.duration:g} s of flight; swarm key {run.key_source}",
-        "",
-    ]
-    sums = [replace(summarize(ds), name="distributed (zenoh)")]
-    if engine is not None:
-        sums.append(replace(summarize(engine), name="sampled-data engine"))
-    if replayed is not None:
-        sums.append(replace(summarize(replayed), name="lockstep replay"))
-    parts += [format_table(sums), ""]
-    if engine is not None:
-        d = compare_positions(ds, engine)
-        fin = np.linalg.norm(ds["p"].values[-1] - engine["p"].values[-1], axis=-1)
-        parts.append(
-            "max over time of |p_distributed - p_engine| per drone (m): "
-            + ", ".join(f"{i + 1}: {x:.3g}" for i, x in enumerate(d))
-        )
-        parts.append("at the end (m): " + ", ".join(f"{i + 1}: {x:.3g}" for i, x in enumerate(fin)))
-    if replayed is not None:
-        d = compare_positions(ds, replayed)
-        parts.append(
-            "max over time of |p_distributed - p_replay| per drone (m): "
-            + ", ".join(f"{i + 1}: {x:.3g}" for i, x in enumerate(d))
-            + "  (replay = one process, each node fed exactly the messages it used)"
-        )
-    misses = sum(r.deadline_misses for r in run.links)
-    parts.append(f"deadline misses over all links: {misses} (an older message was used)")
-    parts += ["", "per-link message statistics:", format_links(run.links), ""]
-    parts += ["communication per drone:", format_budgets(run.budgets), ""]
-    parts += [
-        "tick start lateness (skipped: ticks a drone jumped over after losing the CPU):",
-        lateness_table(run.tick_lateness, run.skipped, 1.0 / s.rate_hz),
-        "",
-    ]
-    if run.rejected:
-        parts.append("rejected messages (counted and logged, never used):")
-        for node, reasons in sorted(run.rejected.items()):
-            parts.append(f"  {node}: " + ", ".join(f"{r} {c}" for r, c in sorted(reasons.items())))
-    else:
-        parts.append("rejected messages: none")
-    parts.append("events:" if run.events else "events: none")
-    parts += [f"  t = {e.t:7.3f} s  {e.what}" for e in run.events]
-    if run.failures:
-        parts.append("UNEXPECTED PROCESS FAILURES:")
-        parts += [f"  {f}" for f in run.failures]
-    if run.run_dir is not None:
-        parts.append(f"raw logs kept in {run.run_dir}")
-    return "\n".join(parts)
+    run_dir = launcher.run_dir if opts.keep_logs else None
+    return swarm_run(sc, spec, logs, launcher.events, launcher.failures, key_source, wall, run_dir)
 
 
 def write_swarm_outputs(
@@ -917,9 +595,7 @@ def write_swarm_outputs(
     """The whole ``formflight swarm`` command after option parsing."""
     import click
 
-    from ..results.output import OutputDir
     from ..results.plotting import plot_errors, plot_paths
-    from .linkstats import links_csv
 
     outdir = OutputDir(out, force=force)
     outdir.check(SWARM_FILES)

@@ -20,10 +20,11 @@ from __future__ import annotations
 import csv
 import io
 from collections.abc import Iterable
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, astuple, dataclass
 
 import numpy as np
 
+from .. import tables
 from .messages import Kind, full_information_count, payload_count, wire_size
 
 
@@ -100,20 +101,24 @@ def deadline_misses(ticks: np.ndarray, used: np.ndarray, sent: np.ndarray) -> in
 
 
 def format_links(rows: list[LinkStats]) -> str:
-    head = (
-        f"{'link':<16} {'kind':<8} {'nums':>4} {'bytes':>5} {'sent':>6} {'recv':>6} "
-        f"{'lost':>5} {'rej':>4} {'p50 ms':>7} {'p90 ms':>7} {'p99 ms':>7} {'max ms':>7} "
-        f"{'miss':>5} {'stale':>6}"
-    )
-    out = [head, "-" * len(head)]
-    for r in rows:
-        out.append(
-            f"{r.link:<16} {r.kind:<8} {r.numbers:>4d} {r.bytes:>5d} {r.sent:>6d} "
-            f"{r.received:>6d} {r.lost:>5d} {r.rejected:>4d} {r.lat_p50_ms:>7.3f} "
-            f"{r.lat_p90_ms:>7.3f} {r.lat_p99_ms:>7.3f} {r.lat_max_ms:>7.2f} "
-            f"{r.deadline_misses:>5d} {r.stale_ticks:>6d}"
-        )
-    return "\n".join(out)
+    """The per-link statistics as a fixed-width table (latencies in ms)."""
+    columns = [
+        ("link", "<16"),
+        ("kind", "<8"),
+        ("nums", ">4d"),
+        ("bytes", ">5d"),
+        ("sent", ">6d"),
+        ("recv", ">6d"),
+        ("lost", ">5d"),
+        ("rej", ">4d"),
+        ("p50 ms", ">7.3f"),
+        ("p90 ms", ">7.3f"),
+        ("p99 ms", ">7.3f"),
+        ("max ms", ">7.2f"),
+        ("miss", ">5d"),
+        ("stale", ">6d"),
+    ]
+    return tables.format_table(columns, [astuple(r) for r in rows])
 
 
 def links_csv(rows: list[LinkStats]) -> str:
@@ -143,6 +148,7 @@ class Budget:
 def budgets(
     sent_counts: dict[int, int], out_degree: dict[int, int], phi: int, q: int, duration: float
 ) -> list[Budget]:
+    """The :class:`Budget` of every drone from the graph messages it sent over ``duration`` s."""
     n, nf = payload_count(Kind.DRONE, phi), full_information_count(q)
     rows = []
     for i in sorted(sent_counts):
@@ -154,18 +160,18 @@ def budgets(
 
 
 def format_budgets(rows: list[Budget]) -> str:
-    head = (
-        f"{'drone':>5} {'out':>3} {'msgs/s':>7} {'numbers/msg':>11} {'bytes/s':>9} "
-        f"{'full-info numbers/msg':>21} {'full-info bytes/s':>17}"
-    )
-    out = [head, "-" * len(head)]
-    for b in rows:
-        out.append(
-            f"{b.drone:>5d} {b.out_degree:>3d} {b.msgs_per_s:>7.1f} {b.numbers:>11d} "
-            f"{b.bytes_per_s:>9.0f} {b.full_numbers:>21d} {b.full_bytes_per_s:>17.0f}"
-        )
-    out.append(
-        "(bytes/s per published stream; each out-neighbour link carries it once. The "
+    """The communication budget per drone as a fixed-width table, with a note."""
+    columns = [
+        ("drone", ">5d"),
+        ("out", ">3d"),
+        ("msgs/s", ">7.1f"),
+        ("numbers/msg", ">11d"),
+        ("bytes/s", ">9.0f"),
+        ("full-info numbers/msg", ">21d"),
+        ("full-info bytes/s", ">17.0f"),
+    ]
+    return (
+        tables.format_table(columns, [astuple(b) for b in rows])
+        + "\n(bytes/s per published stream; each out-neighbour link carries it once. The "
         "full-information observer shares estimates of S0, W0 and the leader state.)"
     )
-    return "\n".join(out)

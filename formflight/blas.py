@@ -1,0 +1,26 @@
+"""The one place that limits the BLAS libraries' threads.
+
+formflight's linear algebra is many small LAPACK calls (Riccati equations, matrix
+exponentials of a few dozen rows), not large products: with several BLAS threads each
+call pays for waking and synchronising them, and on a loaded box (the node processes of a
+swarm share the cores) such calls get 10-25x slower. :func:`single_threaded` limits the
+BLAS libraries for a scope instead of changing the user's environment.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Iterator
+from contextlib import contextmanager
+
+from threadpoolctl import threadpool_limits
+
+
+@contextmanager
+def single_threaded() -> Iterator[None]:
+    """One BLAS thread inside the ``with`` block, the previous limits restored after it.
+
+    The limit reaches the BLAS libraries loaded when the block is entered (numpy's and,
+    once ``scipy.linalg`` is imported, scipy's): import them before entering it.
+    """
+    with threadpool_limits(limits=1, user_api="blas"):
+        yield

@@ -1,0 +1,1 @@
+"""formflight.results."""

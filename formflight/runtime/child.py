@@ -1,0 +1,497 @@
+"""A node process of a distributed run: ``python -m formflight.runtime.child ROLE SPEC ...``.
+
+Timing, with ``t_k = epoch + k dt`` on the common wall clock (``time.time``, shared by all
+processes of one machine; drones would use a synchronised clock): at phase 0 of period
+``k`` the leader sends ``p0(t_{k+1})``; at phase :data:`PLANT_PHASE` the plant applies, for
+every drone, the control for tick ``k - 1`` (if that one is late, the newest earlier one
+not older than ``hold`` ticks, else a zero command), integrates to ``t_k`` exactly and
+sends ``x_i(t_k)``. Drone ``i`` runs its tick ``k`` at phase :func:`drone_phase` (waiting
+up to phase :data:`STATE_WAIT` for ``x_i(t_k)``); the drones' phases are staggered over
+:data:`DRONE_PHASES` only so that, sharing the cores of one machine, they do not all wake
+at the same instant.
+
+Protocol with the launcher (stdin/stdout pipes): the child prints ``READY`` once its links
+are up, reads ``START <epoch>``, runs, prints ``DONE``. With ``--standby`` (a pre-imported
+interpreter kept for a restart, like a fork server) it first prints ``STANDBY`` and waits
+for ``GO <floor>``. End of stdin (the launcher is gone) or SIGTERM/SIGINT stops it at the
+next tick; a child whose launcher died removes the run folder (nobody will gather it).
+"""
+
+from __future__ import annotations
+
+import argparse
+import contextlib
+import ctypes
+import json
+import math
+import os
+import shutil
+import signal
+import sys
+import threading
+import time
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from ..blas import single_threaded
+from ..results.output import AtomicFile
+from ..scenario.model import Scenario
+from .messages import Codec, Rejection
+from .nodes import DroneNode, LeaderNode, PlantNode
+from .records import LEADER_DTYPE, RECEIPT_DTYPE, FileSink, drone_dtype, plant_dtype
+from .spec import SPAWNED_ENV, RunSpec, connections, node_name
+from .transport import ZenohTransport, control_key, drone_key, leader_key, state_key
+
+#: Phase (fraction of a period) at which the plant applies the controls of the last tick.
+PLANT_PHASE = 0.1
+#: Range of phases over which the drones' ticks are spread.
+DRONE_PHASES = (0.25, 0.55)
+#: Latest phase until which a drone waits for its state message of the tick.
+STATE_WAIT = 0.95
+
+Node = DroneNode | LeaderNode | PlantNode
+
+
+def drone_phase(index: int, n: int) -> float:
+    """Phase of drone ``index`` (1-based) of ``n`` within each period."""
+    lo, hi = DRONE_PHASES
+    return lo + (hi - lo) * (index - 1) / max(1, n - 1)
+
+
+class StopFlag:
+    """A stop request that a signal handler may set: no lock is ever taken (a handler that
+    takes a lock the interrupted main thread holds would deadlock it)."""
+
+    def __init__(self) -> None:
+        self._flag = False
+
+    def set(self) -> None:
+        self._flag = True
+
+    def is_set(self) -> bool:
+        return self._flag
+
+
+# ---------------------------------------------------------------------------------------
+# The loops: each node's ticks against the wall clock
+
+
+def _sleep_until(t: float, clock: Callable[[], float] = time.time) -> None:
+    while True:
+        left = t - clock()
+        if left <= 0:
+            return
+        time.sleep(left)
+
+
+def drone_loop(
+    node: DroneNode,
+    epoch: float,
+    n_ticks: int,
+    first: int,
+    stop: StopFlag,
+    clock: Callable[[], float] = time.time,
+) -> None:
+    """Tick ``first, first + 1, ...`` on schedule. A drone that has fallen a whole period
+    behind (it lost the CPU) skips to the current tick rather than working through stale
+    ones: its controller then advances over the longer interval (``elapsed`` in the log)."""
+    dt = node.dt
+    phase = drone_phase(node.index, node.scenario.n_drones)
+    k = first
+    while k <= n_ticks:
+        if stop.is_set():
+            return
+        now = math.floor((clock() - epoch) / dt - phase)
+        k = max(k, min(now, n_ticks))
+        target = epoch + (k + phase) * dt
+        _sleep_until(target, clock)
+        start = clock()
+        state = node.state(k, deadline=epoch + (k + STATE_WAIT) * dt)
+        node.tick(k, state, wall=start, late=start - target)
+        k += 1
+
+
+def leader_loop(
+    node: LeaderNode,
+    epoch: float,
+    n_ticks: int,
+    stop: StopFlag,
+    clock: Callable[[], float] = time.time,
+) -> None:
+    """Send ``p0(t_{k+1})`` at phase 0 of every period ``k = -1, 0, ...``."""
+    dt = node.dt
+    for k in range(-1, n_ticks):
+        if stop.is_set():
+            return
+        target = epoch + k * dt
+        _sleep_until(target, clock)
+        now = clock()
+        node.send(k + 1, wall=now, late=now - target)
+
+
+def plant_loop(
+    node: PlantNode,
+    epoch: float,
+    n_ticks: int,
+    stop: StopFlag,
+    clock: Callable[[], float] = time.time,
+) -> None:
+    """Apply the controls of tick ``k`` at phase :data:`PLANT_PHASE` of period ``k + 1``,
+    integrate, send the states of ``t_{k+1}``."""
+    dt = node.dt
+    _sleep_until(epoch + PLANT_PHASE * dt, clock)
+    node.publish_states(0)
+    for k in range(n_ticks + 1):
+        if stop.is_set():
+            return
+        target = epoch + (k + 1 + PLANT_PHASE) * dt  # the controls of tick k are due
+        _sleep_until(target, clock)
+        now = clock()
+        node.apply(k, wall=now, late=now - target, advance=k < n_ticks)
+        if k < n_ticks:
+            node.publish_states(k + 1)
+
+
+# ---------------------------------------------------------------------------------------
+# The launcher link: its commands on stdin, our lines on stdout, dying with it
+
+
+class Lifeline:
+    """The launcher's commands on stdin, read by a daemon thread.
+
+    ``START <epoch>`` sets :attr:`epoch`, ``GO <floor>`` sets :attr:`floor` (the first of
+    each counts). End of stdin (the launcher closed the pipe or died) stops the node; if
+    the main loop has not ended 5 s later, the process cleans up and exits by itself.
+    """
+
+    def __init__(self, spec: RunSpec, stop: StopFlag) -> None:
+        self.spec = spec
+        self.stop = stop
+        self.epoch: float | None = None
+        self.floor: int | None = None
+        self.started = threading.Event()
+        self.go = threading.Event()
+        threading.Thread(target=self._read, daemon=True).start()
+
+    def _read(self) -> None:
+        for line in sys.stdin:
+            if line.startswith("GO "):
+                if self.floor is None:
+                    self.floor = int(line.split()[1])
+                self.go.set()
+            elif line.startswith("START "):
+                if self.epoch is None:
+                    self.epoch = float(line.split()[1])
+                self.started.set()
+        self.stop.set()
+        self.started.set()
+        self.go.set()
+        time.sleep(5.0)
+        _orphan_cleanup(self.spec)
+        os._exit(4)  # the main loop did not stop by itself
+
+
+def _say(line: str) -> None:
+    """A line to the launcher; if it is gone, stdout goes to /dev/null (no error at exit)."""
+    try:
+        print(line, flush=True)
+    except (BrokenPipeError, OSError, ValueError):
+        with contextlib.suppress(OSError):
+            devnull = os.open(os.devnull, os.O_WRONLY)
+            os.dup2(devnull, sys.stdout.fileno())
+
+
+def _orphan_cleanup(spec: RunSpec) -> None:
+    """If the launcher died (this process was re-parented), remove the run folder: nobody
+    will gather it, and a crashed launcher must not leave files behind."""
+    if os.getppid() != spec.launcher_pid:
+        shutil.rmtree(spec.run_dir, ignore_errors=True)
+
+
+def _die_with_parent(spec: RunSpec) -> None:
+    """Ask the kernel for SIGTERM when the launcher dies (Linux); else rely on the pipe."""
+    try:
+        libc = ctypes.CDLL(None)
+        libc.prctl(1, signal.SIGTERM)  # PR_SET_PDEATHSIG
+    except (OSError, AttributeError):
+        pass
+    if os.getppid() != spec.launcher_pid:  # it died before we got here
+        _orphan_cleanup(spec)
+        os._exit(3)
+
+
+class _RejectionLog:
+    """Every refused message to stderr, the first 20 per reason in full, then 1 in 100."""
+
+    def __init__(self, name: str) -> None:
+        self.name = name
+        self.count: dict[str, int] = {}
+
+    def __call__(self, rej: Rejection) -> None:
+        c = self.count.get(rej.reason, 0) + 1
+        self.count[rej.reason] = c
+        if c <= 20 or c % 100 == 0:
+            print(
+                f"[{self.name}] rejected #{c} ({rej.reason}) claimed sender "
+                f"{rej.sender}: {rej.detail}",
+                file=sys.stderr,
+                flush=True,
+            )
+
+
+# ---------------------------------------------------------------------------------------
+# Building the node: its transport, codec, logs
+
+
+@dataclass
+class _Wiring:
+    """What a node of this process is built from."""
+
+    sc: Scenario
+    spec: RunSpec
+    codec: Codec
+    transport: ZenohTransport
+    stem: str  # path of this incarnation's logs without the suffix
+    tick_clock: Callable[[], float | None]
+    log: _RejectionLog
+
+    def sink(self, suffix: str, dtype: np.dtype) -> FileSink:
+        return FileSink(Path(f"{self.stem}.{suffix}"), dtype)
+
+
+def _leader(w: _Wiring) -> tuple[LeaderNode, list[FileSink]]:
+    ticks = w.sink("ticks", LEADER_DTYPE)
+    return LeaderNode(w.sc, w.codec, w.transport, w.spec.swarm, ticks=ticks), [ticks]
+
+
+def _plant(w: _Wiring) -> tuple[PlantNode, list[FileSink]]:
+    ticks = w.sink("ticks", plant_dtype(w.sc.n_drones))
+    recv = w.sink("recv", RECEIPT_DTYPE)
+    node = PlantNode(
+        w.sc,
+        w.codec,
+        w.transport,
+        w.spec.swarm,
+        hold=w.spec.hold,
+        tick_clock=w.tick_clock,
+        ticks=ticks,
+        receipts=recv,
+        log=w.log,
+    )
+    return node, [ticks, recv]
+
+
+def _drone(w: _Wiring, index: int, floor: int) -> tuple[DroneNode, list[FileSink]]:
+    n_neighbours = len(w.sc.graph.in_neighbours(index))
+    ticks = w.sink("ticks", drone_dtype(n_neighbours, w.sc.phi))
+    recv = w.sink("recv", RECEIPT_DTYPE)
+    node = DroneNode(
+        w.sc,
+        index,
+        w.codec,
+        w.transport,
+        w.spec.swarm,
+        stale_after=w.spec.stale_after,
+        floor=floor,
+        tick_clock=w.tick_clock,
+        ticks=ticks,
+        receipts=recv,
+        log=w.log,
+    )
+    node.prepare()
+    return node, [ticks, recv]
+
+
+def _published(sc: Scenario, swarm: str, role: str, index: int | None, heard: bool) -> list[str]:
+    """The keys this node publishes that its peers subscribe to (matched before ``READY``)."""
+    if role == "leader":
+        return [leader_key(swarm)]
+    if role == "plant":
+        return [state_key(swarm, i) for i in range(1, sc.n_drones + 1)]
+    assert index is not None
+    return [control_key(swarm, index), *([drone_key(swarm, index)] if heard else [])]
+
+
+# ---------------------------------------------------------------------------------------
+# The entry point
+
+
+def _arguments(argv: Sequence[str] | None) -> argparse.Namespace:
+    ap = argparse.ArgumentParser(prog="formflight.runtime.child")
+    ap.add_argument("role", choices=["drone", "leader", "plant"])
+    ap.add_argument("spec", type=Path)
+    ap.add_argument("--index", type=int, default=None)
+    ap.add_argument("--incarnation", type=int, default=0)
+    ap.add_argument("--floor", type=int, default=0)
+    ap.add_argument("--standby", action="store_true")
+    return ap.parse_args(argv)
+
+
+def _stand_by(life: Lifeline, stop: StopFlag) -> int | None:
+    """Wait, pre-imported, for ``GO <floor>``; the floor, or ``None`` if told to stop."""
+    import zenoh  # noqa: F401  (imported now, so that a restart is quick)
+
+    _say("STANDBY")
+    while not life.go.wait(0.5):
+        if stop.is_set():
+            return None
+    if stop.is_set():
+        return None
+    return life.floor
+
+
+def _connect(
+    transport: ZenohTransport,
+    name: str,
+    n_links: int,
+    matched: list[str],
+    stop: StopFlag,
+    born: float,
+) -> None:
+    """Wait (up to 20 s) until the links are up and the peers subscribed to ``matched``."""
+    opened = time.time()
+    ok = transport.wait_links(n_links, matched, timeout=20.0, stop=stop.is_set)
+    if not ok and not stop.is_set():
+        print(f"[{name}] not every link is up; starting anyway", file=sys.stderr, flush=True)
+    spawned = float(os.environ.get(SPAWNED_ENV, born))
+    print(
+        f"[{name}] pid {os.getpid()}: started {born - spawned:.2f} s after spawn, session "
+        f"open {opened - born:.2f} s later, links up {time.time() - opened:.2f} s later "
+        f"({transport.peers()} peers)",
+        file=sys.stderr,
+        flush=True,
+    )
+
+
+def _fly(
+    node: Node,
+    spec: RunSpec,
+    epoch: float,
+    incarnation: int,
+    stop: StopFlag,
+    meta: dict[str, Any],
+) -> None:
+    """The node's loop from ``epoch``; a restarted drone rejoins two periods from now."""
+    if isinstance(node, DroneNode):
+        first = 0
+        if incarnation > 0:
+            first = max(0, math.ceil((time.time() - epoch) / spec.dt) + 2)
+        meta["first_tick"] = first
+        drone_loop(node, epoch, spec.n_ticks, first, stop)
+    elif isinstance(node, LeaderNode):
+        leader_loop(node, epoch, spec.n_ticks, stop)
+    else:
+        plant_loop(node, epoch, spec.n_ticks, stop)
+
+
+def _finish(
+    node: Node, w: _Wiring, sinks: list[FileSink], stop: StopFlag, meta: dict[str, Any]
+) -> None:
+    """Last receipts, the metadata file (atomically), the logs and the transport closed."""
+    if isinstance(node, DroneNode | PlantNode):
+        time.sleep(min(0.2, 5 * w.spec.dt))  # let the last messages in, for the statistics
+        node.flush_receipts()
+        meta["rejected"] = dict(node.gate.rejected)
+        meta["rejected_from"] = [[s, r, c] for (s, r), c in node.gate.rejected_from.items()]
+    if isinstance(node, DroneNode):
+        meta["refreshes"] = node.agent.refreshes
+    meta["stopped"] = stop.is_set()
+    with AtomicFile(f"{w.stem}.json") as tmp:
+        tmp.write_text(json.dumps(meta))
+    for s in sinks:
+        s.close()
+    w.transport.close()
+
+
+def _run(
+    args: argparse.Namespace, spec: RunSpec, key: bytes, life: Lifeline, stop: StopFlag, born: float
+) -> None:
+    """Build the node, report ``READY``, fly from the launcher's epoch, write the metadata."""
+    sc = spec.scenario()
+    name = node_name(args.role, args.index)
+    dial, heard_by = connections(sc, args.role, args.index)
+    transport = ZenohTransport(spec.ports[name], [spec.ports[d] for d in dial])
+
+    def tick_clock() -> float | None:
+        epoch = life.epoch
+        return None if epoch is None else (time.time() - epoch) / spec.dt
+
+    w = _Wiring(
+        sc,
+        spec,
+        Codec(key, spec.session, sc.n_drones, sc.phi),
+        transport,
+        f"{Path(spec.run_dir) / name}.{args.incarnation}",
+        tick_clock,
+        _RejectionLog(name),
+    )
+    node: Node
+    sinks: list[FileSink]
+    if args.role == "leader":
+        node, sinks = _leader(w)
+    elif args.role == "plant":
+        node, sinks = _plant(w)
+    else:
+        node, sinks = _drone(w, args.index, args.floor)
+    meta: dict[str, Any] = {
+        "role": args.role,
+        "index": args.index,
+        "incarnation": args.incarnation,
+        "floor": args.floor,
+        "pid": os.getpid(),
+    }
+    matched = _published(sc, spec.swarm, args.role, args.index, bool(heard_by))
+    _connect(transport, name, len(dial) + len(heard_by), matched, stop, born)
+    _say("READY")
+    while not life.started.wait(0.1) and not stop.is_set():
+        pass
+    try:
+        if life.epoch is not None and not stop.is_set():
+            _fly(node, spec, life.epoch, args.incarnation, stop, meta)
+    finally:
+        _finish(node, w, sinks, stop, meta)
+
+
+def child_main(argv: Sequence[str] | None = None) -> int:
+    """Entry point of a node process: ``python -m formflight.runtime.child ROLE SPEC [...]``.
+
+    ``ROLE`` is ``drone`` (with ``--index``), ``leader`` or ``plant``; ``SPEC`` the run
+    spec the launcher wrote. The exit status is 0 (also when stopped), 2 without a key.
+    """
+    born = time.time()
+    args = _arguments(argv)
+    spec = RunSpec.load(args.spec)
+    _die_with_parent(spec)
+    stop = StopFlag()
+
+    def on_signal(signum: int, frame: Any) -> None:
+        stop.set()
+
+    signal.signal(signal.SIGTERM, on_signal)
+    signal.signal(signal.SIGINT, on_signal)
+    key_hex = os.environ.pop(spec.key_env, None)
+    if not key_hex:
+        print(f"no swarm key in ${spec.key_env}", file=sys.stderr)
+        return 2
+    key = bytes.fromhex(key_hex)
+    life = Lifeline(spec, stop)
+    if args.standby:
+        floor = _stand_by(life, stop)
+        if floor is None:
+            return 0
+        args.floor = floor
+        born = time.time()
+        os.environ[SPAWNED_ENV] = repr(born)
+    with single_threaded():
+        _run(args, spec, key, life, stop, born)
+    _say("DONE")
+    _orphan_cleanup(spec)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(child_main())

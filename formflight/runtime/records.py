@@ -1,0 +1,114 @@
+"""The binary logs of a distributed run: one fixed-size record per tick, and the receipts.
+
+Every node appends one record per tick to its log before it sends anything (one ``write``
+system call, :class:`FileSink`), and the messages it accepted tick by tick (``RECEIPT``
+records), so a killed process loses nothing it did. Lockstep runs keep the same records in
+memory (:class:`MemorySink`). The launcher reads the files back with :func:`read_records`.
+"""
+
+from __future__ import annotations
+
+import os
+from pathlib import Path
+from typing import Protocol
+
+import numpy as np
+
+#: One accepted message: kind, claimed sender, subject, seq, sender's stamp, arrival (s).
+RECEIPT_DTYPE = np.dtype(
+    [
+        ("kind", "u1"),
+        ("sender", "u2"),
+        ("subject", "u2"),
+        ("seq", "i8"),
+        ("stamp", "f8"),
+        ("arrival", "f8"),
+    ]
+)
+#: One leader tick: the seq sent, wall clock at sending, lateness (s).
+LEADER_DTYPE = np.dtype([("seq", "i8"), ("wall", "f8"), ("late", "f8")])
+
+
+def drone_dtype(n_neighbours: int, phi: int) -> np.dtype:
+    """One drone tick: when, which inputs (by sequence number), and the values."""
+    return np.dtype(
+        [
+            ("tick", "i8"),
+            ("wall", "f8"),  # wall clock at the start of the tick
+            ("late", "f8"),  # start minus scheduled start (s)
+            ("busy", "f8"),  # time from start to the record (s)
+            ("elapsed", "i8"),  # periods since this drone's previous tick (>1: ticks skipped)
+            ("state_seq", "i8"),
+            ("nb_seq", "i8", (n_neighbours,)),  # -1: never heard
+            ("leader_seq", "i8"),  # -1: never heard or does not hear the leader
+            ("stale", "?", (n_neighbours + 1,)),  # neighbours, then the leader
+            ("refreshed", "?"),
+            ("alpha", "f8", (phi,)),  # alpha_i(t_k), before the tick
+            ("phat", "f8", (3,)),  # phat_i(t_k), before the tick
+            ("u", "f8", (3,)),
+            ("p", "f8", (3,)),
+            ("v", "f8", (3,)),
+        ]
+    )
+
+
+def plant_dtype(n: int) -> np.dtype:
+    """One plant tick of ``n`` drones: the states at ``t_k`` and the controls applied."""
+    return np.dtype(
+        [
+            ("tick", "i8"),
+            ("wall", "f8"),
+            ("late", "f8"),
+            ("x", "f8", (n, 6)),  # x_i(t_k)
+            ("u", "f8", (n, 3)),  # applied on [t_k, t_{k+1})
+            ("applied", "i8", (n,)),  # seq of the control applied; -1: none (zero command)
+        ]
+    )
+
+
+class Sink(Protocol):
+    """Where a node's records go."""
+
+    def write(self, rec: np.ndarray) -> None: ...
+
+
+class MemorySink:
+    """Records kept in memory (lockstep runs)."""
+
+    def __init__(self, dtype: np.dtype) -> None:
+        self.dtype = dtype
+        self.rows: list[np.ndarray] = []
+
+    def write(self, rec: np.ndarray) -> None:
+        self.rows.append(rec.copy())
+
+    def array(self) -> np.ndarray:
+        return np.concatenate(self.rows) if self.rows else np.zeros(0, self.dtype)
+
+
+class FileSink:
+    """Records appended to a file with one ``write`` system call each (survives SIGKILL)."""
+
+    def __init__(self, path: Path, dtype: np.dtype) -> None:
+        self.dtype = dtype
+        self.path = path
+        self._fd = os.open(path, os.O_WRONLY | os.O_CREAT | os.O_APPEND, 0o600)
+
+    def write(self, rec: np.ndarray) -> None:
+        os.write(self._fd, rec.tobytes())
+
+    def close(self) -> None:
+        os.close(self._fd)
+
+
+def write_receipts(sink: Sink, rows: list[tuple[int, int, int, int, float, float]]) -> None:
+    """Append the receipts ``rows`` (``RECEIPT_DTYPE`` fields) to ``sink``, if there are any."""
+    if rows:
+        sink.write(np.array(rows, dtype=RECEIPT_DTYPE))
+
+
+def read_records(path: Path, dtype: np.dtype) -> np.ndarray:
+    """The whole records in a :class:`FileSink` file (a torn last record is dropped)."""
+    raw = path.read_bytes() if path.exists() else b""
+    n = len(raw) // dtype.itemsize
+    return np.frombuffer(raw[: n * dtype.itemsize], dtype=dtype).copy()

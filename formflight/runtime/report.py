@@ -1,0 +1,453 @@
+"""A distributed run's logs turned into results: the dataset, link statistics, the summary.
+
+:func:`gather` reads back the records every node process logged
+(:mod:`~formflight.runtime.records`); :func:`swarm_run` makes of them a :class:`SwarmRun`:
+the result dataset (the same variables as every engine), per-link message statistics,
+the communication budget and the tick lateness of every node; :func:`replay_dataset`
+replays the run in one process (:func:`~formflight.runtime.lockstep.run_lockstep`) and
+:func:`swarm_report` writes the text summary.
+"""
+
+from __future__ import annotations
+
+import json
+from dataclasses import dataclass, replace
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import xarray as xr
+
+from .. import tables
+from ..engines.continuous import BLOWUP_M
+from ..errors import FormflightError, SimulationError
+from ..results.dataset import dataset_attrs, make_dataset
+from ..results.metrics import format_table, summarize
+from ..scenario.model import Scenario
+from .agent import LeaderAgent
+from .linkstats import (
+    Budget,
+    LinkStats,
+    budgets,
+    deadline_misses,
+    format_budgets,
+    format_links,
+    link_stats,
+)
+from .lockstep import Incarnation, Timing, run_lockstep
+from .messages import PLANT_ID, Kind
+from .records import LEADER_DTYPE, RECEIPT_DTYPE, drone_dtype, plant_dtype, read_records
+from .spec import RunSpec, node_name
+
+
+class SwarmError(FormflightError):
+    """The distributed run could not be carried out (a node failed to start, the plant died)."""
+
+
+@dataclass
+class Event:
+    """Something the launcher did or saw, at ``t`` s of flight time."""
+
+    t: float  # s of flight time
+    what: str
+
+
+@dataclass
+class SwarmRun:
+    """What :func:`~formflight.runtime.launcher.run_swarm` produced."""
+
+    dataset: xr.Dataset
+    links: list[LinkStats]
+    budgets: list[Budget]
+    events: list[Event]
+    timing: Timing
+    failures: list[str]  # unexpected process failures
+    key_source: str
+    wall: float
+    rejected: dict[str, dict[str, int]]  # node -> reason -> count
+    tick_lateness: dict[str, np.ndarray]  # node -> start lateness (s) of each tick
+    skipped: dict[str, int]  # drone -> ticks skipped to catch up after losing the CPU
+    run_dir: Path | None = None
+
+
+# ---------------------------------------------------------------------------------------
+# Gathering the logs
+
+
+@dataclass
+class Logs:
+    """The logs of every node of a run, read back (``T`` ticks, ``N`` drones)."""
+
+    #: ``x`` (T, N, 6), ``u`` (T, N, 3), ``applied`` (T, N) from the plant, ``alpha``
+    #: (T, N, phi) and ``phat`` (T, N, 3) from the drones (NaN where a drone was down),
+    #: ``plant`` the plant's records
+    arrays: dict[str, np.ndarray]
+    timing: Timing
+    recv: dict[str, np.ndarray]  # "<node>.<incarnation>" -> its receipts
+    meta: dict[str, dict[str, Any]]  # "<node>.<incarnation>" -> its metadata file
+    leader: np.ndarray  # the leader's records
+    refreshes: int  # drone ticks with a gain refresh, over every incarnation
+
+
+def _json(path: Path) -> dict[str, Any]:
+    try:
+        return dict(json.loads(path.read_text()))
+    except (OSError, ValueError):
+        return {}
+
+
+def gather(sc: Scenario, run_dir: Path, spec: RunSpec) -> Logs:
+    """The logs of the whole run from the children's files, and which inputs they used."""
+    n, phi = sc.n_drones, sc.phi
+    T = spec.n_ticks + 1
+    plant = read_records(run_dir / "plant.0.ticks", plant_dtype(n))
+    if plant.size < T or not np.array_equal(plant["tick"][:T], np.arange(T)):
+        raise SwarmError(f"the plant logged {plant.size} of {T} ticks; the run did not complete")
+    plant = plant[:T]
+    alpha = np.full((T, n, phi), np.nan)
+    phat = np.full((T, n, 3), np.nan)
+    drones: dict[int, list[Incarnation]] = {}
+    recv: dict[str, np.ndarray] = {}
+    meta: dict[str, dict[str, Any]] = {}
+    refreshes = 0
+    for i in range(1, n + 1):
+        dtype = drone_dtype(len(sc.graph.in_neighbours(i)), phi)
+        incs = []
+        m = 0
+        while (run_dir / f"drone-{i}.{m}.ticks").exists():
+            stem = f"drone-{i}.{m}"
+            recs = read_records(run_dir / f"{stem}.ticks", dtype)
+            recs = recs[recs["tick"] < T]
+            if recs.size:
+                incs.append(Incarnation(int(recs["tick"][0]), recs))
+                alpha[recs["tick"], i - 1] = recs["alpha"]
+                phat[recs["tick"], i - 1] = recs["phat"]
+            recv[stem] = read_records(run_dir / f"{stem}.recv", RECEIPT_DTYPE)
+            meta[stem] = _json(run_dir / f"{stem}.json")
+            refreshes += int(meta[stem].get("refreshes", 0))
+            m += 1
+        drones[i] = incs
+    recv["plant.0"] = read_records(run_dir / "plant.0.recv", RECEIPT_DTYPE)
+    meta["plant.0"] = _json(run_dir / "plant.0.json")
+    meta["leader.0"] = _json(run_dir / "leader.0.json")
+    leader = read_records(run_dir / "leader.0.ticks", LEADER_DTYPE)
+    arrays = {
+        "x": plant["x"],
+        "u": plant["u"],
+        "applied": plant["applied"],
+        "alpha": alpha,
+        "phat": phat,
+        "plant": plant,
+    }
+    return Logs(arrays, Timing(drones, plant["applied"]), recv, meta, leader, refreshes)
+
+
+# ---------------------------------------------------------------------------------------
+# The dataset
+
+
+def leader_path(sc: Scenario, n_ticks: int) -> np.ndarray:
+    """``p0(t_k)`` for k = 0..n_ticks, computed as the leader process computes it."""
+    lead = LeaderAgent(sc)
+    dt = 1.0 / sc.simulation.rate_hz
+    return np.array([lead.p0(k, dt) for k in range(n_ticks + 1)])
+
+
+def swarm_dataset(
+    sc: Scenario, arrays: dict[str, np.ndarray], p0: np.ndarray, attrs: dict[str, object]
+) -> xr.Dataset:
+    """The result dataset (same variables as every engine) at the scenario's sample times."""
+    s = sc.simulation
+    t = s.times
+    n_ticks = p0.shape[0] - 1
+    k = np.minimum(np.round(t * s.rate_hz).astype(int), n_ticks)
+    p = arrays["x"][k, :, :3]
+    out = {
+        "p": p,
+        "v": arrays["x"][k, :, 3:],
+        "e": p - p0[k, None, :] - np.asarray(sc.formation)[None],
+        "u": arrays["u"][k],
+        "p_hat": arrays["phat"][k],
+        "alpha": arrays["alpha"][k],
+        "p0": p0[k],
+    }
+    return make_dataset(sc, t, out, attrs)
+
+
+def ensure_finite(ds: xr.Dataset) -> None:
+    """Raise :class:`SimulationError` if a position is not finite or beyond ``BLOWUP_M``."""
+    p = ds["p"].values
+    if not np.isfinite(p).all() or np.abs(p).max() > BLOWUP_M:
+        raise SimulationError("the distributed run blew up")
+
+
+def replay_dataset(sc: Scenario, run: SwarmRun) -> xr.Dataset:
+    """The lockstep replay of the run with the inputs every node used (one process)."""
+    n_ticks = int(run.dataset.attrs["ticks"]) - 1
+    res = run_lockstep(
+        sc,
+        n_ticks,
+        timing=run.timing,
+        stale_after=int(run.dataset.attrs["stale_after_ticks"]),
+        hold=int(run.dataset.attrs["hold_ticks"]),
+    )
+    arrays = {"x": res.x, "u": res.u, "alpha": res.alpha, "phat": res.phat}
+    p0 = leader_path(sc, n_ticks)
+    attrs = dataset_attrs(sc, "replay", 0.0)
+    return swarm_dataset(sc, arrays, p0, attrs)
+
+
+# ---------------------------------------------------------------------------------------
+# Link statistics
+
+
+def _rejected(meta: dict[str, dict[str, Any]], node: str, sender: int) -> int:
+    """Messages claiming ``sender`` that ``node`` refused, over all its incarnations."""
+    total = 0
+    for key, m in meta.items():
+        if key.startswith(node + "."):
+            total += sum(c for s, _, c in m.get("rejected_from", []) if s == sender)
+    return total
+
+
+def _drone_link(
+    sc: Scenario, logs: Logs, i: int, kind: Kind, sender: int, sent: np.ndarray, label: str
+) -> LinkStats:
+    """The link ``sender -> drone i`` (graph, leader or state messages), from drone ``i``'s
+    receipts and from the inputs its tick records say it used."""
+    seqs, lats, windows = [], [], []
+    misses = stale = 0
+    for m, inc in enumerate(logs.timing.drones.get(i, [])):
+        r = logs.recv.get(f"drone-{i}.{m}", np.zeros(0, RECEIPT_DTYPE))
+        sel = (r["kind"] == int(kind)) & (r["sender"] == sender)
+        seqs.append(r["seq"][sel])
+        lats.append(r["arrival"][sel] - r["stamp"][sel])
+        tk = inc.ticks["tick"]
+        windows.append((int(tk[0]), int(tk[-1])))
+        if kind == Kind.DRONE:
+            col = sc.graph.in_neighbours(i).index(sender)
+            used = inc.ticks["nb_seq"][:, col]
+            stale += int(inc.ticks["stale"][:, col].sum())
+        elif kind == Kind.LEADER:
+            used = inc.ticks["leader_seq"]
+            stale += int(inc.ticks["stale"][:, -1].sum())
+        else:
+            used = inc.ticks["state_seq"]
+        misses += deadline_misses(tk, used, sent)
+    return link_stats(
+        label,
+        kind,
+        sc.phi,
+        sent,
+        np.concatenate(seqs) if seqs else np.zeros(0),
+        np.concatenate(lats) if lats else np.zeros(0),
+        windows,
+        _rejected(logs.meta, node_name("drone", i), sender),
+        misses,
+        stale,
+    )
+
+
+def _control_link(sc: Scenario, logs: Logs, i: int, sent: np.ndarray) -> LinkStats:
+    """The link ``drone i -> plant``, from the plant's receipts and the controls it applied."""
+    T = logs.arrays["x"].shape[0]
+    r = logs.recv["plant.0"]
+    sel = (r["kind"] == int(Kind.CONTROL)) & (r["sender"] == i)
+    misses = deadline_misses(np.arange(T), logs.arrays["applied"][:, i - 1], sent)
+    return link_stats(
+        f"{i}->plant",
+        Kind.CONTROL,
+        sc.phi,
+        sent,
+        r["seq"][sel],
+        r["arrival"][sel] - r["stamp"][sel],
+        [(0, T - 1)],
+        _rejected(logs.meta, "plant", i),
+        misses,
+        0,
+    )
+
+
+def compute_links(sc: Scenario, logs: Logs) -> tuple[list[LinkStats], dict[int, int]]:
+    """Per-link statistics (graph links, leader links, on-board plant links), and the
+    number of graph messages each drone sent."""
+    n, g = sc.n_drones, sc.graph
+    T = logs.arrays["x"].shape[0]
+    sent_control: dict[int, np.ndarray] = {}  # drone i's control for tick k has seq k ...
+    for i in range(1, n + 1):
+        ticks = [inc.ticks["tick"] for inc in logs.timing.drones.get(i, [])]
+        sent_control[i] = np.concatenate(ticks) if ticks else np.zeros(0, dtype=np.int64)
+    sent_drone = {i: tk + 1 for i, tk in sent_control.items()}  # ... its estimates k + 1
+    rows: list[LinkStats] = []
+    for i in range(1, n + 1):
+        if g.adjacency[i, 0] > 0:
+            rows.append(
+                _drone_link(sc, logs, i, Kind.LEADER, 0, logs.leader["seq"], f"leader->{i}")
+            )
+        for j in g.in_neighbours(i):
+            rows.append(_drone_link(sc, logs, i, Kind.DRONE, j, sent_drone[j], f"{j}->{i}"))
+    for i in range(1, n + 1):
+        rows.append(_drone_link(sc, logs, i, Kind.STATE, PLANT_ID, np.arange(T), f"plant->{i}"))
+    rows += [_control_link(sc, logs, i, sent_control[i]) for i in range(1, n + 1)]
+    return rows, {i: int(sent_drone[i].size) for i in range(1, n + 1)}
+
+
+# ---------------------------------------------------------------------------------------
+# The run and its summary
+
+
+def swarm_run(
+    sc: Scenario,
+    spec: RunSpec,
+    logs: Logs,
+    events: list[Event],
+    failures: list[str],
+    key_source: str,
+    wall: float,
+    run_dir: Path | None,
+) -> SwarmRun:
+    """The :class:`SwarmRun` of a flight from its logs and what the launcher saw."""
+    T = spec.n_ticks + 1
+    p0 = leader_path(sc, spec.n_ticks)
+    links, sent_counts = compute_links(sc, logs)
+    out_degree = {
+        j: int(np.count_nonzero(sc.graph.adjacency[1:, j])) for j in range(1, sc.n_drones + 1)
+    }
+    bud = budgets(sent_counts, out_degree, sc.phi, sc.leader.q, sc.simulation.duration)
+    rejected = {k: dict(m.get("rejected", {})) for k, m in logs.meta.items() if m.get("rejected")}
+    late = {"plant": logs.arrays["plant"]["late"], "leader": logs.leader["late"]}
+    skipped = {}
+    for i, incs in logs.timing.drones.items():
+        if incs:
+            late[f"drone-{i}"] = np.concatenate([inc.ticks["late"] for inc in incs])
+            skipped[f"drone-{i}"] = int(sum((inc.ticks["elapsed"] - 1).sum() for inc in incs))
+    attrs = dataset_attrs(sc, "distributed", wall, gain_refreshes=logs.refreshes)
+    attrs.update(
+        transport="zenoh (peer, loopback tcp, scouting/gossip/shm off)",
+        session=f"{spec.session:016x}",
+        processes=f"leader, plant, {sc.n_drones} drones",
+        stale_after_ticks=spec.stale_after,
+        hold_ticks=spec.hold,
+        events=json.dumps([[round(e.t, 4), e.what] for e in events]),
+        failures=json.dumps(failures),
+        ticks=T,
+    )
+    ds = swarm_dataset(sc, logs.arrays, p0, attrs)
+    return SwarmRun(
+        ds,
+        links,
+        bud,
+        events,
+        logs.timing,
+        failures,
+        key_source,
+        wall,
+        rejected,
+        late,
+        skipped,
+        run_dir,
+    )
+
+
+def compare_positions(swarm: xr.Dataset, other: xr.Dataset) -> np.ndarray:
+    """``max_t |p_swarm - p_other|`` per drone (m)."""
+    d = np.linalg.norm(swarm["p"].values - other["p"].values, axis=-1)
+    return np.asarray(np.nanmax(d, axis=0))
+
+
+def lateness_table(late: dict[str, np.ndarray], skipped: dict[str, int], dt: float) -> str:
+    """Tick start lateness per node (ms) and the ticks each drone skipped; ``dt`` in s."""
+    columns = [
+        ("node", "<10"),
+        ("ticks", ">6d"),
+        ("late p50 ms", ">11.3f"),
+        ("p99 ms", ">8.3f"),
+        ("max ms", ">8.2f"),
+        ("> 1 period", ">10d"),
+        ("skipped", ">7"),
+    ]
+    rows = []
+    for name in sorted(late, key=lambda s: (s != "leader", s != "plant", s)):
+        x = np.asarray(late[name]) * 1e3
+        if x.size == 0:
+            continue
+        skip = str(skipped[name]) if name in skipped else "-"
+        p50, p99 = np.percentile(x, 50), np.percentile(x, 99)
+        rows.append((name, x.size, p50, p99, x.max(), int(np.count_nonzero(x > dt * 1e3)), skip))
+    return tables.format_table(columns, rows)
+
+
+def _per_drone(values: np.ndarray) -> str:
+    return ", ".join(f"{i + 1}: {x:.3g}" for i, x in enumerate(values))
+
+
+def _comparisons(
+    ds: xr.Dataset, engine: xr.Dataset | None, replayed: xr.Dataset | None
+) -> list[str]:
+    """The position differences from the engine and from the replay, per drone."""
+    parts = []
+    if engine is not None:
+        d = compare_positions(ds, engine)
+        fin = np.linalg.norm(ds["p"].values[-1] - engine["p"].values[-1], axis=-1)
+        parts.append("max over time of |p_distributed - p_engine| per drone (m): " + _per_drone(d))
+        parts.append("at the end (m): " + _per_drone(fin))
+    if replayed is not None:
+        d = compare_positions(ds, replayed)
+        parts.append(
+            "max over time of |p_distributed - p_replay| per drone (m): "
+            + _per_drone(d)
+            + "  (replay = one process, each node fed exactly the messages it used)"
+        )
+    return parts
+
+
+def _faults(run: SwarmRun) -> list[str]:
+    """Rejected messages, the launcher's events, unexpected failures, kept logs."""
+    parts = []
+    if run.rejected:
+        parts.append("rejected messages (counted and logged, never used):")
+        for node, reasons in sorted(run.rejected.items()):
+            parts.append(f"  {node}: " + ", ".join(f"{r} {c}" for r, c in sorted(reasons.items())))
+    else:
+        parts.append("rejected messages: none")
+    parts.append("events:" if run.events else "events: none")
+    parts += [f"  t = {e.t:7.3f} s  {e.what}" for e in run.events]
+    if run.failures:
+        parts.append("UNEXPECTED PROCESS FAILURES:")
+        parts += [f"  {f}" for f in run.failures]
+    if run.run_dir is not None:
+        parts.append(f"raw logs kept in {run.run_dir}")
+    return parts
+
+
+def swarm_report(
+    sc: Scenario,
+    run: SwarmRun,
+    engine: xr.Dataset | None = None,
+    replayed: xr.Dataset | None = None,
+) -> str:
+    """The text summary: tracking, comparison with the engine, links, budgets, faults."""
+    ds = run.dataset
+    s = sc.simulation
+    parts = [
+        f"{sc.name}: {sc.n_drones} drone processes + leader + plant, {s.rate_hz:g} Hz, "
+        f"{s.duration:g} s of flight; swarm key {run.key_source}",
+        "",
+    ]
+    sums = [replace(summarize(ds), name="distributed (zenoh)")]
+    if engine is not None:
+        sums.append(replace(summarize(engine), name="sampled-data engine"))
+    if replayed is not None:
+        sums.append(replace(summarize(replayed), name="lockstep replay"))
+    parts += [format_table(sums), ""]
+    parts += _comparisons(ds, engine, replayed)
+    misses = sum(r.deadline_misses for r in run.links)
+    parts.append(f"deadline misses over all links: {misses} (an older message was used)")
+    parts += ["", "per-link message statistics:", format_links(run.links), ""]
+    parts += ["communication per drone:", format_budgets(run.budgets), ""]
+    parts += [
+        "tick start lateness (skipped: ticks a drone jumped over after losing the CPU):",
+        lateness_table(run.tick_lateness, run.skipped, 1.0 / s.rate_hz),
+        "",
+    ]
+    return "\n".join(parts + _faults(run))
