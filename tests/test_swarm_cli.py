@@ -20,7 +20,7 @@ import pytest
 from formflight.results.output import load_dataset
 
 ROOT = Path(__file__).resolve().parent.parent
-ENV = {**os.environ, "OPENBLAS_NUM_THREADS": "1", "OMP_NUM_THREADS": "1", "PYTHONPATH": str(ROOT)}
+ENV = {**os.environ, "PYTHONPATH": str(ROOT)}
 
 
 def node_processes() -> dict[int, int]:

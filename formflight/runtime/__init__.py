@@ -5,18 +5,19 @@ From the wire up: ``messages`` (the authenticated wire format and the per-receiv
 plant model: no transport), ``records`` (the binary logs), ``nodes`` (the agents wired to
 a transport and a log), ``lockstep`` (all nodes in one process: reference and replay),
 ``spec`` (what the launcher and its children share), ``child`` (a node process against
-the wall clock), ``launcher`` (``formflight swarm``), ``report`` and ``linkstats`` (the
-logs turned into results).
+the wall clock), ``options`` and ``process`` (the launcher's inputs and its handle on a
+child), ``launcher`` (``formflight swarm``), ``report`` and ``linkstats`` (the logs turned
+into results).
 """
 
-from .launcher import SwarmOptions as SwarmOptions
 from .launcher import free_ports as free_ports
-from .launcher import parse_kill as parse_kill
 from .launcher import resolve_key as resolve_key
 from .launcher import resolve_scenario as resolve_scenario
-from .launcher import swarm_settings as swarm_settings
 from .launcher import write_swarm_outputs as write_swarm_outputs
 from .lockstep import Incarnation as Incarnation
 from .lockstep import Timing as Timing
 from .lockstep import run_lockstep as run_lockstep
+from .options import SwarmOptions as SwarmOptions
+from .options import parse_kill as parse_kill
+from .options import swarm_settings as swarm_settings
 from .spec import KEY_ENV as KEY_ENV

@@ -31,15 +31,18 @@ import sys
 import tempfile
 import threading
 import time
-from dataclasses import dataclass, field, replace
 from pathlib import Path
-from typing import IO, Any
+from typing import Any
 
 from ..errors import ScenarioError
 from ..results.output import OutputDir
 from ..scenario.model import Scenario, paper_scenario
 from . import spec as rt  # resolve_key reads rt.KEY_ENV
 from .linkstats import links_csv
+from .options import Kill, SwarmOptions, parse_key
+from .options import parse_kill as parse_kill
+from .options import swarm_settings as swarm_settings
+from .process import Child
 from .report import (
     Event,
     SwarmError,
@@ -86,20 +89,6 @@ def resolve_scenario(spec: str) -> tuple[Scenario, Path | None]:
     return sc, path
 
 
-def parse_key(text: str, where: str) -> bytes:
-    """The swarm key written in hex in ``text`` (``where`` names its source in errors)."""
-    t = text.strip()
-    try:
-        key = bytes.fromhex(t)
-    except ValueError:
-        raise ScenarioError(
-            where, "the swarm key must be hexadecimal (e.g. 64 hex digits)"
-        ) from None
-    if len(key) < 16:
-        raise ScenarioError(where, f"the swarm key has {len(key)} bytes; use at least 16 (32 hex)")
-    return key
-
-
 def resolve_key(key_env: str | None, scenario_path: Path | None) -> tuple[bytes, str]:
     """The swarm key and where it came from.
 
@@ -143,127 +132,6 @@ def free_ports(n: int) -> list[int]:
     finally:
         for s in socks:
             s.close()
-
-
-def swarm_settings(sc: Scenario, duration: float | None, rate_hz: float | None) -> Scenario:
-    """The scenario in sampled-data mode at ``rate_hz``, its sample interval on the tick grid."""
-    s = sc.simulation
-    rate = float(rate_hz if rate_hz is not None else s.rate_hz)
-    dur = float(duration if duration is not None else s.duration)
-    if not (math.isfinite(rate) and rate > 0):
-        raise ScenarioError("--rate", f"must be a positive number of Hz, got {rate:g}")
-    ticks = max(1, round(s.sample_interval * rate))
-    return replace(
-        sc,
-        simulation=replace(
-            s, mode="sampled", rate_hz=rate, duration=dur, sample_interval=ticks / rate
-        ),
-    )
-
-
-@dataclass
-class Kill:
-    """``--kill DRONE@SECONDS``: SIGKILL drone ``drone``'s process ``at`` s into the flight."""
-
-    drone: int
-    at: float  # s of flight time
-
-
-def parse_kill(text: str, n: int) -> Kill:
-    """``DRONE@SECONDS`` for a swarm of ``n`` drones."""
-    m = re.fullmatch(r"\s*(\d+)\s*@\s*([0-9.eE+-]+)\s*", text)
-    if not m:
-        raise ScenarioError("--kill", f"{text!r}: write DRONE@SECONDS, e.g. 2@1.5")
-    i, t = int(m.group(1)), float(m.group(2))
-    if not 1 <= i <= n:
-        raise ScenarioError("--kill", f"drone {i} out of range 1..{n}")
-    if not (math.isfinite(t) and t >= 0):
-        raise ScenarioError("--kill", f"time {t:g} must be >= 0 s")
-    return Kill(i, t)
-
-
-@dataclass
-class SwarmOptions:
-    """The options of ``formflight swarm`` beyond the scenario (times in s)."""
-
-    stale_after: float = 0.2  # s of silence before a neighbour is flagged stale
-    hold: float = 0.2  # s the plant holds a silent drone's last control, then zero
-    kills: list[Kill] = field(default_factory=list)
-    restart_after: float | None = None
-    progress: bool = True
-    ready_timeout: float = 90.0
-    keep_logs: bool = False
-
-
-class Child:
-    """One node process and the thread that reads its stdout."""
-
-    def __init__(
-        self,
-        role: str,
-        index: int | None,
-        incarnation: int,
-        argv: list[str],
-        env: dict[str, str],
-        log_path: Path,
-        lines: queue.Queue[tuple[Child, str]],
-    ) -> None:
-        self.role = role
-        self.index = index
-        self.incarnation = incarnation
-        self.name = node_name(role, index)
-        self.log_path = log_path
-        self.ready = False
-        self.done = False
-        self.killed = False
-        self.reported = False
-        self.standby = False  # a pre-imported interpreter waiting to replace a killed drone
-        self.retired = False  # stopped by the launcher at the end, not a failure
-        self._log: IO[bytes] = open(log_path, "wb")
-        self.proc = subprocess.Popen(
-            argv,
-            stdin=subprocess.PIPE,
-            stdout=subprocess.PIPE,
-            stderr=self._log,
-            env=env,
-            start_new_session=True,
-            text=True,
-            bufsize=1,
-        )
-        self._reader = threading.Thread(target=self._read, args=(lines,), daemon=True)
-        self._reader.start()
-
-    def _read(self, lines: queue.Queue[tuple[Child, str]]) -> None:
-        assert self.proc.stdout is not None
-        for line in self.proc.stdout:
-            lines.put((self, line.strip()))
-
-    def send(self, text: str) -> None:
-        with contextlib.suppress(OSError, ValueError):
-            assert self.proc.stdin is not None
-            self.proc.stdin.write(text + "\n")
-            self.proc.stdin.flush()
-
-    def alive(self) -> bool:
-        return self.proc.poll() is None
-
-    def signal(self, sig: int) -> None:
-        with contextlib.suppress(ProcessLookupError, PermissionError):
-            os.killpg(self.proc.pid, sig)
-
-    def close(self) -> None:
-        with contextlib.suppress(OSError, ValueError):
-            if self.proc.stdin is not None:
-                self.proc.stdin.close()
-        with contextlib.suppress(OSError):
-            self._log.close()
-
-    def log_tail(self, n: int = 12) -> str:
-        try:
-            lines = self.log_path.read_text(errors="replace").splitlines()
-        except OSError:
-            return ""
-        return "\n".join(lines[-n:])
 
 
 class Launcher:

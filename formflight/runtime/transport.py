@@ -4,8 +4,7 @@
 * :class:`ZenohTransport` -- Eclipse Zenoh in peer mode on explicit loopback endpoints:
   each process listens on its own ``tcp/127.0.0.1:PORT`` and connects to the endpoints of
   the processes it must hear from; multicast scouting, gossip and shared memory are off, so
-  the links are exactly the ones configured (platform notes) and nothing is left in
-  ``/dev/shm``.
+  the links are exactly the ones configured and nothing is left in ``/dev/shm``.
 
 Key expressions: ``formflight/<swarm-id>/drone/<i>`` (``alpha_i, phat_i``),
 ``formflight/<swarm-id>/leader``, ``formflight/<swarm-id>/state/<i>`` (plant -> drone i) and

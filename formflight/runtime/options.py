@@ -1,0 +1,75 @@
+"""The inputs of ``formflight swarm`` beyond the scenario file: the settings, the options,
+the faults to inject, the swarm key's format."""
+
+from __future__ import annotations
+
+import math
+import re
+from dataclasses import dataclass, field, replace
+
+from ..errors import ScenarioError
+from ..scenario.model import Scenario
+
+
+def parse_key(text: str, where: str) -> bytes:
+    """The swarm key written in hex in ``text`` (``where`` names its source in errors)."""
+    t = text.strip()
+    try:
+        key = bytes.fromhex(t)
+    except ValueError:
+        raise ScenarioError(
+            where, "the swarm key must be hexadecimal (e.g. 64 hex digits)"
+        ) from None
+    if len(key) < 16:
+        raise ScenarioError(where, f"the swarm key has {len(key)} bytes; use at least 16 (32 hex)")
+    return key
+
+
+def swarm_settings(sc: Scenario, duration: float | None, rate_hz: float | None) -> Scenario:
+    """The scenario in sampled-data mode at ``rate_hz``, its sample interval on the tick grid."""
+    s = sc.simulation
+    rate = float(rate_hz if rate_hz is not None else s.rate_hz)
+    dur = float(duration if duration is not None else s.duration)
+    if not (math.isfinite(rate) and rate > 0):
+        raise ScenarioError("--rate", f"must be a positive number of Hz, got {rate:g}")
+    ticks = max(1, round(s.sample_interval * rate))
+    return replace(
+        sc,
+        simulation=replace(
+            s, mode="sampled", rate_hz=rate, duration=dur, sample_interval=ticks / rate
+        ),
+    )
+
+
+@dataclass
+class Kill:
+    """``--kill DRONE@SECONDS``: SIGKILL drone ``drone``'s process ``at`` s into the flight."""
+
+    drone: int
+    at: float  # s of flight time
+
+
+def parse_kill(text: str, n: int) -> Kill:
+    """``DRONE@SECONDS`` for a swarm of ``n`` drones."""
+    m = re.fullmatch(r"\s*(\d+)\s*@\s*([0-9.eE+-]+)\s*", text)
+    if not m:
+        raise ScenarioError("--kill", f"{text!r}: write DRONE@SECONDS, e.g. 2@1.5")
+    i, t = int(m.group(1)), float(m.group(2))
+    if not 1 <= i <= n:
+        raise ScenarioError("--kill", f"drone {i} out of range 1..{n}")
+    if not (math.isfinite(t) and t >= 0):
+        raise ScenarioError("--kill", f"time {t:g} must be >= 0 s")
+    return Kill(i, t)
+
+
+@dataclass
+class SwarmOptions:
+    """The options of ``formflight swarm`` beyond the scenario (times in s)."""
+
+    stale_after: float = 0.2  # s of silence before a neighbour is flagged stale
+    hold: float = 0.2  # s the plant holds a silent drone's last control, then zero
+    kills: list[Kill] = field(default_factory=list)
+    restart_after: float | None = None
+    progress: bool = True
+    ready_timeout: float = 90.0
+    keep_logs: bool = False
