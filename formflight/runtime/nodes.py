@@ -38,6 +38,7 @@ from .messages import (
     Kind,
     Message,
     Rejection,
+    Source,
     control_message,
     state_message,
 )
@@ -53,7 +54,36 @@ from .records import (
 from .transport import Transport, control_key, drone_key, leader_key, state_key
 
 
-class DroneNode:
+class _Receiver:
+    """What the drone and the plant nodes share: a gate, an inbox and a receipts log."""
+
+    gate: Gate
+    inbox: Inbox
+    receipts: Sink
+
+    def _listen(
+        self,
+        codec: Codec,
+        sources: list[Source],
+        floor: int,
+        tick_clock: Callable[[], float | None] | None,
+        max_age: int,
+        log: Callable[[Rejection], None] | None,
+        history: int | None,
+        clock: Callable[[], float],
+        receipts: Sink | None,
+    ) -> None:
+        """The gate (``max_age`` in ticks) and the inbox for ``sources``, the receipts log."""
+        self.gate = Gate(codec, sources, floor, _tick_clock(tick_clock), max_age, log=log)
+        self.inbox = Inbox(self.gate, history, clock)
+        self.receipts = receipts if receipts is not None else MemorySink(RECEIPT_DTYPE)
+
+    def flush_receipts(self) -> None:
+        """The messages accepted since the last flush, to the receipts log."""
+        write_receipts(self.receipts, self.inbox.drain_receipts())
+
+
+class DroneNode(_Receiver):
     """A drone's controller wired to a transport: inbox, gate, agent, log."""
 
     def __init__(
@@ -83,13 +113,10 @@ class DroneNode:
         self.floor = floor
         self.clock = clock
         self.agent = DroneAgent(scenario, index, stale_after)
-        self.gate = Gate(
-            codec, self.agent.sources(), floor, _tick_clock(tick_clock), stale_after, 2.5, log
-        )
-        self.inbox = Inbox(self.gate, history, clock)
+        sources = self.agent.sources()
+        self._listen(codec, sources, floor, tick_clock, stale_after, log, history, clock, receipts)
         self.dtype = drone_dtype(len(self.agent.neighbours), scenario.phi)
         self.ticks = ticks if ticks is not None else MemorySink(self.dtype)
-        self.receipts = receipts if receipts is not None else MemorySink(RECEIPT_DTYPE)
         self.state_src = (Kind.STATE, PLANT_ID, index)
         self.last_tick: int | None = None
         for key in self.keys():
@@ -165,10 +192,6 @@ class DroneNode:
         self.flush_receipts()
         return True
 
-    def flush_receipts(self) -> None:
-        """The messages accepted since the last flush, to the receipts log."""
-        write_receipts(self.receipts, self.inbox.drain_receipts())
-
 
 class LeaderNode:
     """The virtual leader wired to a transport."""
@@ -200,7 +223,7 @@ class LeaderNode:
         )
 
 
-class PlantNode:
+class PlantNode(_Receiver):
     """The true dynamics of every drone, fed by the drones' control messages.
 
     ``hold``: ticks for which the last control of a silent drone is held before the
@@ -230,16 +253,15 @@ class PlantNode:
         self.swarm = swarm
         self.hold = hold
         self.clock = clock
-        sources = [(Kind.CONTROL, i, i) for i in range(1, self.n + 1)]
-        self.gate = Gate(codec, sources, 0, _tick_clock(tick_clock), max(hold, 4), 2.5, log)
-        self.inbox = Inbox(self.gate, history, clock)
+        sources: list[Source] = [(Kind.CONTROL, i, i) for i in range(1, self.n + 1)]
+        self._listen(codec, sources, 0, tick_clock, max(hold, 4), log, history, clock, receipts)
         self.dtype = plant_dtype(self.n)
         self.ticks = ticks if ticks is not None else MemorySink(self.dtype)
-        self.receipts = receipts if receipts is not None else MemorySink(RECEIPT_DTYPE)
         for i in range(1, self.n + 1):
             transport.subscribe(control_key(swarm, i), self.inbox.deliver)
 
     def publish_states(self, k: int) -> None:
+        """Send every drone its state ``x_i(t_k)``."""
         now = self.clock()
         p, v = self.model.p, self.model.v
         for i in range(1, self.n + 1):
@@ -277,10 +299,6 @@ class PlantNode:
         self.flush_receipts()
         if advance:
             self.model.step(U)
-
-    def flush_receipts(self) -> None:
-        """The messages accepted since the last flush, to the receipts log."""
-        write_receipts(self.receipts, self.inbox.drain_receipts())
 
 
 def _tick_clock(
