@@ -204,7 +204,11 @@ def test_rogue_on_the_bus_leaves_the_swarm_trajectory_unchanged():
     bus = InProcessBus()
     tapes: list[tuple[int, str, bytes]] = []
     tick = [0]
-    bus.tap = lambda k, d: tapes.append((tick[0], k, d))
+    tap = bus.endpoint()  # subscribed first to every key: sees every publication first
+    keys = [leader_key(swarm)]
+    keys += [f(swarm, i) for i in range(1, 6) for f in (drone_key, state_key, control_key)]
+    for key in keys:
+        tap.subscribe(key, lambda k, d: tapes.append((tick[0], k, d)))
     forger = Codec(b"the rogue's own key, 32 bytes.", SESSION, 5, 4)
     other_run = Codec(KEY, SESSION + 1, 5, 4)
     rogue = bus.endpoint()

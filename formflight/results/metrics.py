@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from dataclasses import asdict, dataclass
+from dataclasses import dataclass
 
 import numpy as np
 import xarray as xr
@@ -22,9 +22,6 @@ class Summary:
     swing_mean: float  # that swing averaged over all drones and axes
     work: int  # continuous: right-hand-side evaluations; sampled: drone gain refreshes
     wall_time: float
-
-    def as_dict(self) -> dict[str, float | int | str]:
-        return asdict(self)
 
 
 def error_norm(ds: xr.Dataset) -> np.ndarray:

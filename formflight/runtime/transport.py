@@ -54,15 +54,13 @@ class InProcessBus:
     """Synchronous in-process delivery: :meth:`endpoint` gives one node's transport.
 
     ``publish`` calls every callback subscribed to exactly that key, in subscription order,
-    before it returns. ``tap`` sees every publication (for tests).
+    before it returns.
     """
 
     def __init__(self) -> None:
         self._subs: dict[str, list[tuple[int, Callback]]] = defaultdict(list)
         self._lock = threading.Lock()
         self._next = 0
-        self.published = 0
-        self.tap: Callback | None = None
 
     def endpoint(self) -> BusEndpoint:
         with self._lock:
@@ -72,9 +70,6 @@ class InProcessBus:
     def _publish(self, key: str, payload: bytes) -> None:
         with self._lock:
             subs = list(self._subs.get(key, ()))
-            self.published += 1
-        if self.tap is not None:
-            self.tap(key, payload)
         for _, cb in subs:
             cb(key, payload)
 
