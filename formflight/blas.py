@@ -12,15 +12,14 @@ from __future__ import annotations
 from collections.abc import Iterator
 from contextlib import contextmanager
 
+# A limit reaches only the BLAS libraries loaded when it is set: load numpy's and scipy's.
+import numpy  # noqa: F401
+import scipy.linalg  # noqa: F401
 from threadpoolctl import threadpool_limits
 
 
 @contextmanager
 def single_threaded() -> Iterator[None]:
-    """One BLAS thread inside the ``with`` block, the previous limits restored after it.
-
-    The limit reaches the BLAS libraries loaded when the block is entered (numpy's and,
-    once ``scipy.linalg`` is imported, scipy's): import them before entering it.
-    """
+    """One BLAS thread inside the ``with`` block, the previous limits restored after it."""
     with threadpool_limits(limits=1, user_api="blas"):
         yield
