@@ -4,8 +4,7 @@
 * :class:`ZenohTransport` -- Eclipse Zenoh in peer mode on explicit loopback endpoints:
   each process listens on its own ``tcp/127.0.0.1:PORT`` and connects to the endpoints of
   the processes it must hear from; multicast scouting, gossip and shared memory are off, so
-  the links are exactly the ones configured (platform notes) and nothing is left in
-  ``/dev/shm``.
+  the links are exactly the ones configured and nothing is left in ``/dev/shm``.
 
 Key expressions: ``formflight/<swarm-id>/drone/<i>`` (``alpha_i, phat_i``),
 ``formflight/<swarm-id>/leader``, ``formflight/<swarm-id>/state/<i>`` (plant -> drone i) and
@@ -55,15 +54,13 @@ class InProcessBus:
     """Synchronous in-process delivery: :meth:`endpoint` gives one node's transport.
 
     ``publish`` calls every callback subscribed to exactly that key, in subscription order,
-    before it returns. ``tap`` sees every publication (for tests).
+    before it returns.
     """
 
     def __init__(self) -> None:
         self._subs: dict[str, list[tuple[int, Callback]]] = defaultdict(list)
         self._lock = threading.Lock()
         self._next = 0
-        self.published = 0
-        self.tap: Callback | None = None
 
     def endpoint(self) -> BusEndpoint:
         with self._lock:
@@ -73,9 +70,6 @@ class InProcessBus:
     def _publish(self, key: str, payload: bytes) -> None:
         with self._lock:
             subs = list(self._subs.get(key, ()))
-            self.published += 1
-        if self.tap is not None:
-            self.tap(key, payload)
         for _, cb in subs:
             cb(key, payload)
 
