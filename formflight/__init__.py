@@ -5,13 +5,6 @@ Implements the cooperative-output-regulation scheme of Gao, Li & Cai (Drones 202
 
 from __future__ import annotations
 
-import os
-
-# Small LAPACK calls get 10-25x slower with several BLAS threads on a loaded box.
-os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
-os.environ.setdefault("OMP_NUM_THREADS", "1")
-
-
 from .core.graph import Graph
 from .core.leader import Leader, minimal_polynomial
 from .core.plant import Plant
@@ -23,7 +16,7 @@ from .errors import (
     ScenarioError,
     SimulationError,
 )
-from .scenario.model import Gains, Scenario, SimulationSettings, paper_scenario
+from .scenario import Gains, Scenario, SimulationSettings, paper_scenario
 from .version import __version__
 
 __all__ = [

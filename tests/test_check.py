@@ -16,8 +16,9 @@ import pytest
 
 from formflight.core.controller import closed_loop_matrix
 from formflight.gains import GainSolver
-from formflight.scenario.checks import MARGIN_CAP, check, format_report, robustness_margin
-from formflight.scenario.files import load_spec, parse_document
+from formflight.scenario import load_spec, parse_document
+from formflight.scenario.checks import MARGIN_CAP, check, robustness_margin
+from formflight.scenario.report import format_report
 
 ROOT = Path(__file__).resolve().parents[1]
 EXAMPLES = ROOT / "examples"

@@ -15,7 +15,7 @@ import tomli_w
 import yaml
 from click.testing import CliRunner
 
-from formflight.cli._all import main
+from formflight.cli import main
 from formflight.scenario.starter import STARTER_TOML, STARTER_YAML
 from tests.malformed import BATTERY, PAPER, mutated
 

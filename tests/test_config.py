@@ -18,7 +18,7 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 from formflight.errors import ScenarioError
-from formflight.scenario.files import (
+from formflight.scenario import (
     json_schema_text,
     load_scenario,
     load_spec,

@@ -13,9 +13,10 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
+from formflight.core.assumptions import unreachable
 from formflight.errors import ScenarioError
 from formflight.scenario import generators as gen
-from formflight.scenario.files import parse_document, unreachable
+from formflight.scenario import parse_document
 from formflight.scenario.model import paper_scenario
 
 ROOT = Path(__file__).resolve().parents[1]

@@ -1,3 +1,8 @@
-"""The command line: ``formflight paper|run|check|init|schema|swarm``."""
+"""The command line: ``formflight paper|run|check|init|schema|swarm``.
 
-from ._all import main as main
+Modules: ``main`` (the command group), ``exits`` (errors as one line and an exit status),
+``options`` (the simulation options, derived from the settings), ``simulate`` (paper, run,
+check, init, schema) and ``swarm``.
+"""
+
+from .main import main as main

@@ -14,9 +14,9 @@ from functools import cached_property
 
 import numpy as np
 import scipy.sparse
-import scipy.sparse.csgraph
 
 from ..errors import ScenarioError
+from .assumptions import unreachable, unreachable_error
 
 
 @dataclass(frozen=True, eq=False)
@@ -54,14 +54,8 @@ class Graph:
             )
         A.setflags(write=False)
         object.__setattr__(self, "adjacency", A)
-        unreachable = self.unreachable
-        if unreachable:
-            raise ScenarioError(
-                "graph",
-                "Assumption 1 fails: no spanning tree rooted at the leader (node 0); drones "
-                f"{', '.join(map(str, unreachable))} receive no leader information. Add an "
-                "edge from the leader or from a reachable drone to each of them",
-            )
+        if self.unreachable:
+            raise unreachable_error(self.unreachable, "graph")
 
     @classmethod
     def from_edges(
@@ -132,14 +126,8 @@ class Graph:
 
     @cached_property
     def unreachable(self) -> list[int]:
-        """Drones (1-based) with no directed path from node 0."""
-        sends = scipy.sparse.csr_array(self.adjacency.T)  # sends[j, i] > 0: j sends to i
-        reached = scipy.sparse.csgraph.breadth_first_order(
-            sends, 0, directed=True, return_predecessors=False
-        )
-        mask = np.ones(self.adjacency.shape[0], dtype=bool)
-        mask[reached] = False
-        return [int(i) for i in np.flatnonzero(mask)]
+        """Drones (1-based) with no directed path from node 0 (Assumption 1: none)."""
+        return unreachable(self.adjacency)
 
     @cached_property
     def in_neighbour_csr(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:

@@ -13,9 +13,8 @@ import numpy as np
 import scipy.linalg
 
 from ..errors import ScenarioError
+from .assumptions import decaying_error, decaying_modes
 
-#: Eigenvalues with real part below ``-DECAY_TOL * max(1, |S0|)`` count as decaying modes.
-DECAY_TOL = 1e-9
 #: Relative residual below which a power of S0 counts as dependent on the lower ones.
 MINPOLY_TOL = 1e-9
 
@@ -121,15 +120,9 @@ class Leader:
             raise ScenarioError("leader.S0", f"must be a non-empty square matrix, got {S0.shape}")
         W0 = _as_matrix("leader.W0", self.W0, (3, q))
         r0 = _as_matrix("leader.r0", self.r0, (q,))
-        eig = np.linalg.eigvals(S0)
-        scale = max(1.0, float(np.abs(eig).max(initial=0.0)))
-        if np.any(eig.real < -DECAY_TOL * scale):
-            bad = ", ".join(f"{z:.4g}" for z in eig[eig.real < -DECAY_TOL * scale])
-            raise ScenarioError(
-                "leader.S0",
-                f"has decaying modes (eigenvalues {bad} with Re < 0); a reference signal "
-                "must not decay: every eigenvalue of S0 needs Re >= 0 (paper eq. (6))",
-            )
+        decaying = decaying_modes(S0)
+        if decaying.size:
+            raise decaying_error(decaying)
         object.__setattr__(self, "S0", S0)
         object.__setattr__(self, "W0", W0)
         object.__setattr__(self, "r0", r0)

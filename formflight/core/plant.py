@@ -11,9 +11,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from ..errors import ScenarioError
-
-#: Relative singular-value floor below which ``Gamma^o`` counts as rank deficient.
-RANK_TOL = 1e-9
+from .assumptions import rank_deficient, rank_error
 
 
 def _stack(name: str, value: object, n: int) -> np.ndarray:
@@ -54,15 +52,9 @@ class Plant:
         n = _count(self.E_nom, self.Gamma_nom, self.dE, self.dGamma)
         for name in ("E_nom", "Gamma_nom", "dE", "dGamma"):
             object.__setattr__(self, name, _stack(f"drones.{name}", getattr(self, name), n))
-        sv = np.linalg.svd(self.Gamma_nom, compute_uv=False)
-        bad = sv[:, -1] <= RANK_TOL * np.maximum(sv[:, 0], 1e-300)
-        if np.any(bad):
-            i = int(np.flatnonzero(bad)[0])
-            raise ScenarioError(
-                f"drones.Gamma_nom[{i}]",
-                f"rank(Gamma_i^o) < 3 for drone {i + 1} (singular values "
-                f"{', '.join(f'{s:.3g}' for s in sv[i])}); every drone must be fully actuated",
-            )
+        bad = rank_deficient(self.Gamma_nom)
+        if bad:
+            raise rank_error(self.Gamma_nom, bad, f"drones.Gamma_nom[{bad[0] - 1}]")
 
     @property
     def n_drones(self) -> int:

@@ -65,6 +65,8 @@ class SwarmError(FormflightError):
 
 def resolve_scenario(spec: str) -> tuple[Scenario, Path | None]:
     """``paper`` / ``paper:N`` for the built-in preset, else a scenario file (if loadable)."""
+    from ..scenario import load_scenario
+
     m = re.fullmatch(r"paper(?::(\d+))?", spec.strip())
     if m:
         return paper_scenario(int(m.group(1) or 1)), None
@@ -73,12 +75,7 @@ def resolve_scenario(spec: str) -> tuple[Scenario, Path | None]:
         raise ScenarioError(
             "FILE", f"{spec}: no such file; give a scenario file, 'paper' or 'paper:N'"
         )
-    from ..scenario import files as config
-
-    sc = config.load_scenario(path)
-    if not isinstance(sc, Scenario):
-        raise ScenarioError("FILE", f"{spec}: the loader returned {type(sc).__name__}")
-    return sc, path
+    return load_scenario(path), path
 
 
 def parse_key(text: str, where: str) -> bytes:
@@ -97,28 +94,25 @@ def parse_key(text: str, where: str) -> bytes:
 def resolve_key(key_env: str | None, scenario_path: Path | None) -> tuple[bytes, str]:
     """The swarm key and where it came from.
 
-    In this order: ``--key-env VAR``; a ``[swarm]`` table of a TOML scenario file with
-    ``key_env = "VAR"`` or ``key = "<hex>"``; ``$FORMFLIGHT_SWARM_KEY``; else a fresh
-    random 32-byte key for this run.
+    In this order: ``--key-env VAR``; the ``[swarm]`` table of the scenario file (TOML or
+    YAML, read by :func:`formflight.scenario.load_swarm_key`) with ``key_env = "VAR"`` or
+    ``key = "<hex>"``; ``$FORMFLIGHT_SWARM_KEY``; else a fresh random 32-byte key.
     """
+    from ..scenario import load_swarm_key
+
     if key_env:
         val = os.environ.get(key_env)
         if not val:
             raise ScenarioError("--key-env", f"${key_env} is not set or empty")
         return parse_key(val, f"${key_env}"), f"environment ${key_env}"
-    if scenario_path is not None and scenario_path.suffix == ".toml":
-        import tomllib
-
-        with contextlib.suppress(OSError, tomllib.TOMLDecodeError):
-            table = tomllib.loads(scenario_path.read_text()).get("swarm", {})
-            if isinstance(table, dict) and table.get("key_env"):
-                var = str(table["key_env"])
-                val = os.environ.get(var)
-                if not val:
-                    raise ScenarioError("swarm.key_env", f"${var} is not set or empty")
-                return parse_key(val, "swarm.key_env"), f"environment ${var} (scenario file)"
-            if isinstance(table, dict) and table.get("key"):
-                return parse_key(str(table["key"]), "swarm.key"), "scenario file [swarm] key"
+    table = load_swarm_key(scenario_path) if scenario_path is not None else None
+    if table is not None and table.key_env:
+        val = os.environ.get(table.key_env)
+        if not val:
+            raise ScenarioError("swarm.key_env", f"${table.key_env} is not set or empty")
+        return parse_key(val, "swarm.key_env"), f"environment ${table.key_env} (scenario file)"
+    if table is not None and table.key:
+        return parse_key(table.key, "swarm.key"), "scenario file [swarm] key"
     val = os.environ.get(rt.KEY_ENV)
     if val:
         return parse_key(val, f"${rt.KEY_ENV}"), f"environment ${rt.KEY_ENV}"

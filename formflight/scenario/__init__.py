@@ -1,1 +1,27 @@
-"""formflight.scenario."""
+"""Scenarios: the :class:`Scenario` of one flight, and scenario files (TOML or YAML).
+
+Modules: ``model`` (Scenario, SimulationSettings, Gains, the paper's scenario), ``schema``
+(the file schema), ``read`` (file syntax), ``messages`` (errors in the file's words),
+``values``, ``build_leader``, ``build_graph``, ``build`` (a document into a
+``ScenarioSpec``), ``spec``, ``generators`` (named graphs and shapes), ``checks`` and
+``report`` (``formflight check``), ``starter`` (``formflight init``).
+"""
+
+from .build import load_scenario as load_scenario
+from .build import load_spec as load_spec
+from .build import load_swarm_key as load_swarm_key
+from .build import loads_scenario as loads_scenario
+from .build import parse_document as parse_document
+from .model import INTEGRATORS as INTEGRATORS
+from .model import Gains as Gains
+from .model import Scenario as Scenario
+from .model import SimulationSettings as SimulationSettings
+from .model import paper_scenario as paper_scenario
+from .read import FORMATS as FORMATS
+from .read import parse_text as parse_text
+from .read import read_document as read_document
+from .schema import ScenarioFile as ScenarioFile
+from .schema import json_schema as json_schema
+from .schema import json_schema_text as json_schema_text
+from .spec import ScenarioSpec as ScenarioSpec
+from .spec import SwarmKey as SwarmKey

@@ -26,11 +26,13 @@ from typing import Any, Literal
 
 import numpy as np
 
+from ..core.assumptions import decay_floor, gamma_ranks
 from ..core.controller import closed_loop_matrix
-from ..core.leader import DECAY_TOL, minimal_polynomial
+from ..core.leader import minimal_polynomial
+from ..core.leader_spec import signal_degree
 from ..errors import FormflightError
 from ..gains import GainSolver
-from .files import ScenarioSpec
+from .spec import ScenarioSpec
 
 #: Largest uncertainty scaling the margin search tries.
 MARGIN_CAP = 1e3
@@ -210,184 +212,188 @@ def _drones_text(drones: list[int], n: int) -> str:
     return f"{word} {', '.join(map(str, drones))}"
 
 
-def check(spec: ScenarioSpec, margins: bool = True) -> CheckReport:
-    """Evaluate every condition of the paper for a parsed scenario file."""
-    n = spec.n_drones
-    A = spec.adjacency
-    conditions: list[Condition] = []
+_ASSUMPTION_1 = "Assumption 1: spanning tree rooted at the leader"
+_LEMMA_1 = (
+    "Lemma 1: mu_alpha > max Re eig(S0) / min Re eig(H)",
+    "Lemma 1: mu_zeta > 1 / min Re eig(H)",
+)
+_CLOSED_LOOP = "closed loop at alpha_0 Hurwitz with the true E_i, Gamma_i"
 
-    # -- Assumption 1 -----------------------------------------------------------------------
+
+def _assumption_1(spec: ScenarioSpec, min_re_H: float) -> Condition:
+    n, A = spec.n_drones, spec.adjacency
     unreachable = spec.unreachable()
-    Ad = A[1:, 1:]
-    H = np.diag(Ad.sum(axis=1)) - Ad + np.diag(A[1:, 0])
-    min_re_H = float(np.linalg.eigvals(H).real.min())
     if unreachable:
-        conditions.append(
-            Condition(
-                "standing",
-                "Assumption 1: spanning tree rooted at the leader",
-                False,
-                f"{_drones_text(unreachable, n)} "
-                f"cannot be reached from node 0 (min Re eig(H) = {min_re_H:.4g})",
-                unreachable,
-            )
+        return Condition(
+            "standing",
+            _ASSUMPTION_1,
+            False,
+            f"{_drones_text(unreachable, n)} "
+            f"cannot be reached from node 0 (min Re eig(H) = {min_re_H:.4g})",
+            unreachable,
         )
-    else:
-        hearing = [int(i) + 1 for i in np.flatnonzero(A[1:, 0])]
-        conditions.append(
-            Condition(
-                "standing",
-                "Assumption 1: spanning tree rooted at the leader",
-                True,
-                f"all {n} drones reachable from node 0 (leader heard by "
-                f"{_drones_text(hearing, n)}); "
-                f"min Re eig(H) = {min_re_H:.4g}",
-            )
-        )
+    hearing = [int(i) + 1 for i in np.flatnonzero(A[1:, 0])]
+    return Condition(
+        "standing",
+        _ASSUMPTION_1,
+        True,
+        f"all {n} drones reachable from node 0 (leader heard by "
+        f"{_drones_text(hearing, n)}); "
+        f"min Re eig(H) = {min_re_H:.4g}",
+    )
 
-    # -- the leader -------------------------------------------------------------------------
-    eig_S0 = np.linalg.eigvals(spec.S0)
-    scale = max(1.0, float(np.abs(eig_S0).max(initial=0.0)))
-    max_re_S0 = float(eig_S0.real.max())
-    if abs(max_re_S0) <= DECAY_TOL * scale:
-        max_re_S0 = 0.0
+
+def _leader_modes(spec: ScenarioSpec, eig_S0: np.ndarray) -> tuple[Condition, np.ndarray]:
+    """The leader-modes condition and the decaying modes."""
     decaying = spec.decaying_modes()
-    conditions.append(
-        Condition(
-            "standing",
-            "leader modes: every eigenvalue of S0 has Re >= 0",
-            not decaying.size,
-            (f"decaying modes {', '.join(f'{z:.4g}' for z in decaying)}; " if decaying.size else "")
-            + f"eig(S0) = {_modes_text(eig_S0)}",
-        )
+    cond = Condition(
+        "standing",
+        "leader modes: every eigenvalue of S0 has Re >= 0",
+        not decaying.size,
+        (f"decaying modes {', '.join(f'{z:.4g}' for z in decaying)}; " if decaying.size else "")
+        + f"eig(S0) = {_modes_text(eig_S0)}",
     )
-    alpha0: np.ndarray | None
+    return cond, decaying
+
+
+def _alpha0(spec: ScenarioSpec, decaying: np.ndarray) -> np.ndarray | None:
+    """``alpha_0`` of the leader (of ``S0`` alone when it decays); None if it cannot be had."""
     try:
-        alpha0 = spec.leader().alpha0 if not decaying.size else minimal_polynomial(spec.S0)
+        return spec.leader().alpha0 if not decaying.size else minimal_polynomial(spec.S0)
     except FormflightError:
-        alpha0 = None
-    phi = None if alpha0 is None else int(alpha0.shape[0])
-    q = int(spec.S0.shape[0])
-    if alpha0 is not None:
-        from ..core.leader_spec import signal_degree
+        return None
 
-        note = ""
-        sig = signal_degree(spec.leader()) if not decaying.size else phi
-        if sig is not None and phi is not None and 0 < sig < phi:
-            note = (
-                f"; the path itself needs only degree {sig}: a smaller S0 would send "
-                f"{phi - sig} fewer numbers per message"
-            )
-        conditions.append(
-            Condition(
-                "info",
-                "leader minimal polynomial",
-                True,
-                f"{_poly_text(alpha0)} (phi = {phi}, q = {q} states), alpha_0 = "
-                f"({', '.join(f'{a:.6g}' for a in alpha0)}){note}",
-            )
+
+def _minimal_polynomial_note(
+    spec: ScenarioSpec, alpha0: np.ndarray, decaying: np.ndarray
+) -> Condition:
+    phi, q = int(alpha0.shape[0]), int(spec.S0.shape[0])
+    note = ""
+    sig = signal_degree(spec.leader()) if not decaying.size else phi
+    if 0 < sig < phi:
+        note = (
+            f"; the path itself needs only degree {sig}: a smaller S0 would send "
+            f"{phi - sig} fewer numbers per message"
         )
+    return Condition(
+        "info",
+        "leader minimal polynomial",
+        True,
+        f"{_poly_text(alpha0)} (phi = {phi}, q = {q} states), alpha_0 = "
+        f"({', '.join(f'{a:.6g}' for a in alpha0)}){note}",
+    )
 
-    # -- rank(Gamma_i^o) --------------------------------------------------------------------
-    sv = np.linalg.svd(spec.Gamma_nom, compute_uv=False)
-    ranks = [int(np.sum(s > 1e-9 * max(s[0], 1e-300))) for s in sv]
+
+def _rank_condition(spec: ScenarioSpec, sv: np.ndarray) -> Condition:
     deficient = spec.rank_deficient()
-    conditions.append(
-        Condition(
-            "standing",
-            "rank(Gamma_i^o) = 3 for every drone",
-            not deficient,
-            (f"rank < 3 for {_drones_text(deficient, n)}; " if deficient else "")
-            + f"smallest singular value {sv[:, -1].min():.4g} "
-            f"(drone {int(sv[:, -1].argmin()) + 1})",
-            deficient,
-        )
+    return Condition(
+        "standing",
+        "rank(Gamma_i^o) = 3 for every drone",
+        not deficient,
+        (f"rank < 3 for {_drones_text(deficient, spec.n_drones)}; " if deficient else "")
+        + f"smallest singular value {sv[:, -1].min():.4g} "
+        f"(drone {int(sv[:, -1].argmin()) + 1})",
+        deficient,
     )
 
-    # -- Lemma 1 ----------------------------------------------------------------------------
-    if min_re_H > 1e-12:
-        bound_a = max_re_S0 / min_re_H
-        bound_z = 1.0 / min_re_H
-        bad_a = [i + 1 for i in range(n) if not spec.mu_alpha[i] > bound_a]
-        bad_z = [i + 1 for i in range(n) if not spec.mu_zeta[i] > bound_z]
-        conditions.append(
-            Condition(
-                "sufficient",
-                "Lemma 1: mu_alpha > max Re eig(S0) / min Re eig(H)",
-                not bad_a,
-                f"min mu_alpha = {spec.mu_alpha.min():.4g} vs {max_re_S0:.4g} / {min_re_H:.4g} = "
-                f"{bound_a:.4g}" + (f"; fails for {_drones_text(bad_a, n)}" if bad_a else ""),
-                bad_a,
-            )
-        )
-        conditions.append(
-            Condition(
-                "sufficient",
-                "Lemma 1: mu_zeta > 1 / min Re eig(H)",
-                not bad_z,
-                f"min mu_zeta = {spec.mu_zeta.min():.4g} vs 1 / {min_re_H:.4g} = {bound_z:.4g}"
-                + (f"; fails for {_drones_text(bad_z, n)}" if bad_z else ""),
-                bad_z,
-            )
-        )
-    else:
-        for name in (
-            "Lemma 1: mu_alpha > max Re eig(S0) / min Re eig(H)",
-            "Lemma 1: mu_zeta > 1 / min Re eig(H)",
-        ):
-            conditions.append(
-                Condition(
-                    "sufficient",
-                    name,
-                    None,
-                    f"not evaluated: min Re eig(H) = {min_re_H:.4g} (Assumption 1 fails)",
-                )
-            )
 
-    # -- closed loop per drone --------------------------------------------------------------
-    kappa_low = [i + 1 for i in range(n) if spec.kappa[i] < 0.5]
-    conditions.append(
+def _lemma_1(spec: ScenarioSpec, max_re_S0: float, min_re_H: float) -> list[Condition]:
+    n = spec.n_drones
+    if not min_re_H > 1e-12:
+        return [
+            Condition(
+                "sufficient",
+                name,
+                None,
+                f"not evaluated: min Re eig(H) = {min_re_H:.4g} (Assumption 1 fails)",
+            )
+            for name in _LEMMA_1
+        ]
+    bound_a = max_re_S0 / min_re_H
+    bound_z = 1.0 / min_re_H
+    bad_a = [i + 1 for i in range(n) if not spec.mu_alpha[i] > bound_a]
+    bad_z = [i + 1 for i in range(n) if not spec.mu_zeta[i] > bound_z]
+    return [
         Condition(
-            "info",
-            "kappa_i >= 1/2 (nominal closed loop Hurwitz by the paper's Lemma 2.12)",
-            not kappa_low,
-            "holds for every drone"
-            if not kappa_low
-            else f"kappa < 1/2 for {_drones_text(kappa_low, n)}; see the nominal column",
-            kappa_low,
-        )
+            "sufficient",
+            _LEMMA_1[0],
+            not bad_a,
+            f"min mu_alpha = {spec.mu_alpha.min():.4g} vs {max_re_S0:.4g} / {min_re_H:.4g} = "
+            f"{bound_a:.4g}" + (f"; fails for {_drones_text(bad_a, n)}" if bad_a else ""),
+            bad_a,
+        ),
+        Condition(
+            "sufficient",
+            _LEMMA_1[1],
+            not bad_z,
+            f"min mu_zeta = {spec.mu_zeta.min():.4g} vs 1 / {min_re_H:.4g} = {bound_z:.4g}"
+            + (f"; fails for {_drones_text(bad_z, n)}" if bad_z else ""),
+            bad_z,
+        ),
+    ]
+
+
+def _kappa_note(spec: ScenarioSpec) -> Condition:
+    kappa_low = [i + 1 for i in range(spec.n_drones) if spec.kappa[i] < 0.5]
+    return Condition(
+        "info",
+        "kappa_i >= 1/2 (nominal closed loop Hurwitz by the paper's Lemma 2.12)",
+        not kappa_low,
+        "holds for every drone"
+        if not kappa_low
+        else f"kappa < 1/2 for {_drones_text(kappa_low, spec.n_drones)}; see the nominal column",
+        kappa_low,
     )
-    E_true = spec.E_nom + spec.dE
-    G_true = spec.Gamma_nom + spec.dGamma
+
+
+def _loop_numbers(
+    spec: ScenarioSpec,
+    i: int,
+    alpha0: np.ndarray,
+    margins: bool,
+    not_hurwitz: list[int],
+    unevaluated: list[int],
+) -> tuple[float | None, float | None, float | None]:
+    """Drone ``i`` (0-based): max Re eig of the loop at ``alpha0`` with the nominal and the
+    true plant, and its robustness margin (None unless ``margins``); the drone is added to
+    ``not_hurwitz`` and ``unevaluated`` as it comes."""
+    max_nom = max_true = margin = None
+    E_nom, G_nom, dE, dG = spec.E_nom[i], spec.Gamma_nom[i], spec.dE[i], spec.dGamma[i]
+    try:
+        _, K = GainSolver(E_nom, G_nom, spec.kappa[i], "fast")(alpha0)
+        _, max_nom = _is_hurwitz(closed_loop_matrix(K, alpha0, E_nom, G_nom))
+        ok_true, max_true = _is_hurwitz(closed_loop_matrix(K, alpha0, E_nom + dE, G_nom + dG))
+        if not ok_true:
+            not_hurwitz.append(i + 1)
+        if margins:
+            margin = robustness_margin(K, alpha0, E_nom, G_nom, dE, dG)
+    except (FormflightError, np.linalg.LinAlgError, ArithmeticError, ValueError):
+        unevaluated.append(i + 1)
+    return max_nom, max_true, margin
+
+
+def _drone_rows(
+    spec: ScenarioSpec, alpha0: np.ndarray | None, ranks: np.ndarray, margins: bool
+) -> tuple[list[DroneRow], list[int], list[int]]:
+    """The per-drone rows, the drones whose true loop is not Hurwitz, those not evaluated."""
+    A = spec.adjacency
     rows: list[DroneRow] = []
     not_hurwitz: list[int] = []
     unevaluated: list[int] = []
-    for i in range(n):
+    for i in range(spec.n_drones):
         max_nom = max_true = margin = None
-        if alpha0 is not None and (i + 1) not in deficient:
-            try:
-                _, K = GainSolver(spec.E_nom[i], spec.Gamma_nom[i], spec.kappa[i], "fast")(alpha0)
-                _, max_nom = _is_hurwitz(
-                    closed_loop_matrix(K, alpha0, spec.E_nom[i], spec.Gamma_nom[i])
-                )
-                ok_true, max_true = _is_hurwitz(closed_loop_matrix(K, alpha0, E_true[i], G_true[i]))
-                if not ok_true:
-                    not_hurwitz.append(i + 1)
-                if margins:
-                    margin = robustness_margin(
-                        K, alpha0, spec.E_nom[i], spec.Gamma_nom[i], spec.dE[i], spec.dGamma[i]
-                    )
-            except (FormflightError, np.linalg.LinAlgError, ArithmeticError, ValueError):
-                unevaluated.append(i + 1)
+        if alpha0 is not None and ranks[i] == 3:
+            max_nom, max_true, margin = _loop_numbers(
+                spec, i, alpha0, margins, not_hurwitz, unevaluated
+            )
         else:
             unevaluated.append(i + 1)
-        nbrs = [int(j) for j in np.flatnonzero(A[i + 1, 1:]) + 1]
         rows.append(
             DroneRow(
                 i + 1,
-                nbrs,
+                [int(j) for j in np.flatnonzero(A[i + 1, 1:]) + 1],
                 float(A[i + 1, 0]),
-                ranks[i],
+                int(ranks[i]),
                 float(spec.mu_alpha[i]),
                 float(spec.mu_zeta[i]),
                 float(spec.kappa[i]),
@@ -396,35 +402,64 @@ def check(spec: ScenarioSpec, margins: bool = True) -> CheckReport:
                 margin,
             )
         )
-    name = "closed loop at alpha_0 Hurwitz with the true E_i, Gamma_i"
-    if unevaluated:
-        conditions.append(
-            Condition(
-                "sufficient",
-                name,
-                None if not not_hurwitz else False,
-                f"not evaluated for {_drones_text(unevaluated, n)}"
-                + (f"; not Hurwitz for {_drones_text(not_hurwitz, n)}" if not_hurwitz else ""),
-                not_hurwitz + unevaluated,
-            )
-        )
-    else:
-        worst = max(rows, key=lambda r: r.max_re_true or -math.inf)
-        conditions.append(
-            Condition(
-                "sufficient",
-                name,
-                not not_hurwitz,
-                (
-                    f"NOT Hurwitz for {_drones_text(not_hurwitz, n)}; "
-                    if not_hurwitz
-                    else f"Hurwitz for all {n} drones; "
-                )
-                + f"largest Re eig {worst.max_re_true:.4g} (drone {worst.drone})",
-                not_hurwitz,
-            )
-        )
+    return rows, not_hurwitz, unevaluated
 
+
+def _closed_loop(
+    rows: list[DroneRow], not_hurwitz: list[int], unevaluated: list[int], n: int
+) -> Condition:
+    if unevaluated:
+        return Condition(
+            "sufficient",
+            _CLOSED_LOOP,
+            None if not not_hurwitz else False,
+            f"not evaluated for {_drones_text(unevaluated, n)}"
+            + (f"; not Hurwitz for {_drones_text(not_hurwitz, n)}" if not_hurwitz else ""),
+            not_hurwitz + unevaluated,
+        )
+    worst = max(rows, key=lambda r: r.max_re_true or -math.inf)
+    return Condition(
+        "sufficient",
+        _CLOSED_LOOP,
+        not not_hurwitz,
+        (
+            f"NOT Hurwitz for {_drones_text(not_hurwitz, n)}; "
+            if not_hurwitz
+            else f"Hurwitz for all {n} drones; "
+        )
+        + f"largest Re eig {worst.max_re_true:.4g} (drone {worst.drone})",
+        not_hurwitz,
+    )
+
+
+def _min_re_eig_H(adjacency: np.ndarray) -> float:
+    """Smallest real part of an eigenvalue of ``H = L_s + diag(a_i0)`` (N, N)."""
+    Ad = adjacency[1:, 1:]
+    H = np.diag(Ad.sum(axis=1)) - Ad + np.diag(adjacency[1:, 0])
+    return float(np.linalg.eigvals(H).real.min())
+
+
+def check(spec: ScenarioSpec, margins: bool = True) -> CheckReport:
+    """Evaluate every condition of the paper for a parsed scenario file."""
+    n = spec.n_drones
+    min_re_H = _min_re_eig_H(spec.adjacency)
+    eig_S0 = np.linalg.eigvals(spec.S0)
+    max_re_S0 = float(eig_S0.real.max())
+    if abs(max_re_S0) <= decay_floor(eig_S0):
+        max_re_S0 = 0.0
+    modes, decaying = _leader_modes(spec, eig_S0)
+    conditions = [_assumption_1(spec, min_re_H), modes]
+    alpha0 = _alpha0(spec, decaying)
+    phi = None if alpha0 is None else int(alpha0.shape[0])
+    q = int(spec.S0.shape[0])
+    if alpha0 is not None:
+        conditions.append(_minimal_polynomial_note(spec, alpha0, decaying))
+    ranks, sv = gamma_ranks(spec.Gamma_nom)
+    conditions.append(_rank_condition(spec, sv))
+    conditions += _lemma_1(spec, max_re_S0, min_re_H)
+    conditions.append(_kappa_note(spec))
+    rows, not_hurwitz, unevaluated = _drone_rows(spec, alpha0, ranks, margins)
+    conditions.append(_closed_loop(rows, not_hurwitz, unevaluated, n))
     return CheckReport(
         name=spec.name,
         source=spec.source,
@@ -439,97 +474,3 @@ def check(spec: ScenarioSpec, margins: bool = True) -> CheckReport:
         numbers_per_message=None if phi is None else phi + 3,
         full_information_numbers=q * q + 3 * q + q,
     )
-
-
-# ---------------------------------------------------------------------------------------
-
-
-def _mark(ok: bool | None) -> str:
-    return {True: "ok  ", False: "FAIL", None: "n/a "}[ok]
-
-
-def _margin_text(m: float | None) -> str:
-    if m is None:
-        return "-"
-    if math.isinf(m):
-        return "no unc."
-    if m >= MARGIN_CAP:
-        return f">={MARGIN_CAP:g}"
-    return f"{m:.4g}"
-
-
-def _re_text(x: float | None) -> str:
-    return "-" if x is None else f"{x:.4g}"
-
-
-def format_report(report: CheckReport, max_rows: int = 60) -> str:
-    """The report as plain text."""
-    where = f" ({report.source})" if report.source else ""
-    lines = [
-        f"check {report.name}{where}: {report.n_drones} drones, phi = {report.phi}, q = {report.q}",
-        "",
-        "Standing assumptions (a violation makes the file invalid: exit 2)",
-    ]
-    for grade, title in (
-        ("standing", None),
-        (
-            "sufficient",
-            "Sufficient conditions of the paper (a failure: exit 1; a run is still possible)",
-        ),
-        ("info", "Notes"),
-    ):
-        if title:
-            lines += ["", title]
-        for c in report.conditions:
-            if c.grade == grade:
-                mark = _mark(c.ok) if grade != "info" else ("    " if c.ok else "note")
-                lines.append(f"  [{mark}] {c.name}")
-                lines.append(f"         {c.detail}")
-    lines += [
-        "",
-        "Per drone: max Re eig of the closed loop at alpha_0 with the nominal and the true",
-        "plant; margin = the largest s such that it stays Hurwitz with t*dE_i, t*dGamma_i for",
-        f"every 0 <= t <= s (the true plant is s = 1; capped at {MARGIN_CAP:g})",
-    ]
-    head = (
-        f"  {'drone':>5} {'hears (drones)':<14} {'a_i0':>5} {'rank':>4} {'mu_alpha':>9} "
-        f"{'mu_zeta':>8} {'kappa':>6} {'maxRe nom':>10} {'maxRe true':>10} {'margin':>8}"
-    )
-    lines += [head, "  " + "-" * (len(head) - 2)]
-    shown = (
-        report.drones
-        if len(report.drones) <= max_rows
-        else (report.drones[: max_rows // 2] + report.drones[-max_rows // 2 :])
-    )
-    for k, r in enumerate(shown):
-        if len(report.drones) > max_rows and k == max_rows // 2:
-            lines.append(f"  ... {len(report.drones) - max_rows} more drones ...")
-        hears = ",".join(map(str, r.in_neighbours)) or "-"
-        if len(hears) > 14:
-            hears = hears[:11] + "..."
-        flag = " <" if (r.max_re_true is not None and r.max_re_true >= 0) else ""
-        lines.append(
-            f"  {r.drone:>5} {hears:<14} {r.leader_weight:>5.3g} {r.rank_gamma:>4} "
-            f"{r.mu_alpha:>9.4g} {r.mu_zeta:>8.4g} {r.kappa:>6.4g} "
-            f"{_re_text(r.max_re_nominal):>10} {_re_text(r.max_re_true):>10} "
-            f"{_margin_text(r.margin):>8}{flag}"
-        )
-    lines += ["", "Communication per message"]
-    if report.numbers_per_message is not None:
-        lines.append(
-            f"  each drone sends phi + 3 = {report.numbers_per_message} numbers (alpha_i and "
-            f"phat_i);\n  a full-information adaptive observer would send q^2 + 3q + q = "
-            f"{report.full_information_numbers}\n  (estimates of S0, W0 and the leader state)"
-        )
-    else:
-        lines.append("  not evaluated (the leader is invalid)")
-    status = report.status
-    verdict = {
-        0: "all conditions hold (exit 0)",
-        1: "valid, but a sufficient condition fails (exit 1): "
-        + "; ".join(c.name for c in report.failures("sufficient")),
-        2: "INVALID: a standing assumption fails (exit 2): "
-        + "; ".join(c.name for c in report.failures("standing")),
-    }[status]
-    lines += ["", f"Result: {verdict}"]
-    return "\n".join(lines)

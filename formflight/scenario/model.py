@@ -1,13 +1,15 @@
 """The scenario: everything that defines one flight, immutable and validated on construction.
 
-:func:`paper_scenario` is the paper's Section 5 exactly as section 7 of
-``docs/paper-scheme.md`` writes it.
+:class:`SimulationSettings` (how to integrate) is the one owner of the settings; the file
+schema and the command-line options derive from its fields. :func:`paper_scenario` is the
+paper's Section 5.
 """
 
 from __future__ import annotations
 
 import json
-from dataclasses import dataclass, field, replace
+import typing
+from dataclasses import dataclass, field, fields, replace
 from typing import Any, Literal
 
 import numpy as np
@@ -18,72 +20,179 @@ from ..core.plant import Plant
 from ..errors import ScenarioError
 
 IntegratorMethod = Literal["DOP853", "RK45", "Radau", "BDF", "LSODA"]
-INTEGRATORS: tuple[str, ...] = ("DOP853", "RK45", "Radau", "BDF", "LSODA")
+RiccatiPath = Literal["fast", "reference"]
+Mode = Literal["continuous", "sampled"]
+#: scipy ``solve_ivp`` integrators a scenario may name.
+INTEGRATORS: tuple[str, ...] = typing.get_args(IntegratorMethod)
 
 
-def _positive(name: str, value: float, allow_zero: bool = False) -> float:
+@dataclass(frozen=True)
+class Setting:
+    """What one field of :class:`SimulationSettings` means to a file and to the command line.
+
+    ``doc`` describes the key of a file's ``[simulation]`` table (the JSON schema shows
+    it), ``flag_help`` the command-line option ``flag`` (default ``--field-name``).
+    ``minimum`` is a lower bound on a number, strict unless ``inclusive``. ``in_file``:
+    a file must give the key (its default serves the Python API only).
+    """
+
+    doc: str
+    flag_help: str
+    flag: str | None = None
+    minimum: float | None = None
+    inclusive: bool = False
+    in_file: bool = False
+
+
+def _meta(**setting: Any) -> dict[str, Setting]:
+    return {"setting": Setting(**setting)}
+
+
+@dataclass(frozen=True)
+class SettingField:
+    """One field of :class:`SimulationSettings`: name, default, choices (a Literal) and meaning."""
+
+    name: str
+    default: Any
+    choices: tuple[str, ...] | None
+    setting: Setting
+
+
+def setting_fields() -> tuple[SettingField, ...]:
+    """The fields of :class:`SimulationSettings` in order, read by the file schema and the CLI."""
+    hints = typing.get_type_hints(SimulationSettings)
+    out = []
+    for f in fields(SimulationSettings):
+        choices = typing.get_args(hints[f.name]) if typing.get_origin(hints[f.name]) else None
+        out.append(SettingField(f.name, f.default, choices, f.metadata["setting"]))
+    return tuple(out)
+
+
+def _bounded(name: str, value: Any, setting: Setting) -> float:
+    """``value`` as a finite float above ``setting.minimum`` (0 for every bounded field)."""
     try:
         x = float(value)
     except (TypeError, ValueError):
         raise ScenarioError(name, f"must be a number, got {value!r}") from None
-    if not np.isfinite(x) or x < 0 or (x == 0 and not allow_zero):
+    low = setting.minimum
+    if not np.isfinite(x) or (
+        low is not None and (x < low or (x == low and not setting.inclusive))
+    ):
         raise ScenarioError(
-            name, f"must be a finite number {'>=' if allow_zero else '>'} 0, got {x:g}"
+            name, f"must be a finite number {'>=' if setting.inclusive else '>'} {low:g}, got {x:g}"
         )
     return x
 
 
 @dataclass(frozen=True)
 class SimulationSettings:
-    """How to integrate: horizon and sampling (s), tolerances, integrator, Riccati path."""
+    """How to integrate: horizon and sampling (s), tolerances, integrator, Riccati path.
 
-    duration: float = 100.0
-    sample_interval: float = 0.05
-    rtol: float = 1e-8
-    atol: float = 1e-10
-    method: IntegratorMethod = "DOP853"
-    riccati: Literal["reference", "fast"] = "fast"
-    mode: Literal["continuous", "sampled"] = "continuous"
-    rate_hz: float = 100.0  # controller rate of the sampled-data mode
-    gain_tolerance: float = 1e-4  # sampled mode: refresh a drone's gains when alpha moved more
+    The one owner of the settings: each field's :class:`Setting` (its ``metadata``) gives
+    the file schema (:mod:`formflight.scenario.schema`) and the command-line options
+    (:mod:`formflight.cli.options`) their descriptions, bounds and choices.
+    """
+
+    duration: float = field(
+        default=100.0,
+        metadata=_meta(
+            doc="simulated horizon in s (> 0)",
+            flag_help="Simulated horizon in s [default: the scenario's; 100 s for the paper].",
+            minimum=0,
+            in_file=True,
+        ),
+    )
+    sample_interval: float = field(
+        default=0.05,
+        metadata=_meta(
+            doc="interval between saved samples in s (> 0)",
+            flag_help="Interval between saved samples in seconds [default: 0.05].",
+            minimum=0,
+            in_file=True,
+        ),
+    )
+    rtol: float = field(
+        default=1e-8,
+        metadata=_meta(
+            doc="relative tolerance of the integrator (> 0)",
+            flag_help="Relative tolerance of the integrator [default: 1e-8].",
+            minimum=0,
+            in_file=True,
+        ),
+    )
+    atol: float = field(
+        default=1e-10,
+        metadata=_meta(
+            doc="absolute tolerance of the integrator (> 0)",
+            flag_help="Absolute tolerance of the integrator [default: 1e-10].",
+            minimum=0,
+            in_file=True,
+        ),
+    )
+    method: IntegratorMethod = field(
+        default="DOP853",
+        metadata=_meta(
+            doc="scipy solve_ivp integrator",
+            flag_help="scipy solve_ivp integrator [default: DOP853].",
+        ),
+    )
+    riccati: RiccatiPath = field(
+        default="fast",
+        metadata=_meta(
+            doc="Riccati path: 'fast' (batched, structured) or 'reference' (scipy)",
+            flag_help="Riccati path: batched and structure-exploiting ('fast', default) or "
+            "scipy per drone on the full equation ('reference').",
+        ),
+    )
+    mode: Mode = field(
+        default="continuous",
+        metadata=_meta(
+            doc="continuous closed loop, or sampled-data controllers",
+            flag_help="Continuous-time closed loop (default) or the sampled-data (digital) "
+            "controller with zero-order hold.",
+        ),
+    )
+    rate_hz: float = field(
+        default=100.0,
+        metadata=_meta(
+            doc="sampled mode: controller rate in Hz (> 0)",
+            flag_help="Controller rate in Hz of the sampled mode [default: 100].",
+            flag="--rate",
+            minimum=0,
+        ),
+    )
+    gain_tolerance: float = field(
+        default=1e-4,
+        metadata=_meta(
+            doc="sampled mode: refresh a drone's gains when alpha moved more",
+            flag_help="Sampled mode: recompute a drone's gains when its alpha moved more than "
+            "this (relative) [default: 1e-4; 0 = on every tick].",
+            minimum=0,
+            inclusive=True,
+        ),
+    )
 
     def __post_init__(self) -> None:
-        object.__setattr__(self, "duration", _positive("simulation.duration", self.duration))
-        dt = _positive("simulation.sample_interval", self.sample_interval)
-        if dt > self.duration:
+        for f in setting_fields():
+            name, value = f"simulation.{f.name}", getattr(self, f.name)
+            if f.choices is not None:
+                if value not in f.choices:
+                    valid = ", ".join(map(repr, f.choices))
+                    raise ScenarioError(name, f"unknown {value!r}; use one of {valid}")
+            else:
+                object.__setattr__(self, f.name, _bounded(name, value, f.setting))
+        if self.sample_interval > self.duration:
             raise ScenarioError(
                 "simulation.sample_interval",
-                f"{dt:g} s is longer than the duration {self.duration:g} s",
+                f"{self.sample_interval:g} s is longer than the duration {self.duration:g} s",
             )
-        object.__setattr__(self, "sample_interval", dt)
-        object.__setattr__(self, "rtol", _positive("simulation.rtol", self.rtol))
-        object.__setattr__(self, "atol", _positive("simulation.atol", self.atol))
-        if self.method not in INTEGRATORS:
-            raise ScenarioError(
-                "simulation.method", f"unknown integrator {self.method!r}; use one of {INTEGRATORS}"
-            )
-        if self.riccati not in ("reference", "fast"):
-            raise ScenarioError(
-                "simulation.riccati", f"unknown {self.riccati!r}; use 'reference' or 'fast'"
-            )
-        if self.mode not in ("continuous", "sampled"):
-            raise ScenarioError(
-                "simulation.mode", f"unknown {self.mode!r}; use 'continuous' or 'sampled'"
-            )
-        rate = _positive("simulation.rate_hz", self.rate_hz)
-        object.__setattr__(self, "rate_hz", rate)
-        ticks = self.sample_interval * rate
+        ticks = self.sample_interval * self.rate_hz
         if self.mode == "sampled" and abs(ticks - round(ticks)) > 1e-9 * max(ticks, 1.0):
             raise ScenarioError(
                 "simulation.sample_interval",
                 f"{self.sample_interval:g} s is not a whole number of controller periods "
-                f"(1/{rate:g} s); pick a multiple of {1 / rate:g} s",
+                f"(1/{self.rate_hz:g} s); pick a multiple of {1 / self.rate_hz:g} s",
             )
-        object.__setattr__(
-            self,
-            "gain_tolerance",
-            _positive("simulation.gain_tolerance", self.gain_tolerance, allow_zero=True),
-        )
 
     @property
     def times(self) -> np.ndarray:
@@ -224,17 +333,7 @@ class Scenario:
                 "mu_zeta": self.gains.mu_zeta.tolist(),
                 "kappa": self.gains.kappa.tolist(),
             },
-            "simulation": {
-                "duration": self.simulation.duration,
-                "sample_interval": self.simulation.sample_interval,
-                "rtol": self.simulation.rtol,
-                "atol": self.simulation.atol,
-                "method": self.simulation.method,
-                "riccati": self.simulation.riccati,
-                "mode": self.simulation.mode,
-                "rate_hz": self.simulation.rate_hz,
-                "gain_tolerance": self.simulation.gain_tolerance,
-            },
+            "simulation": {f.name: getattr(self.simulation, f.name) for f in setting_fields()},
         }
 
     def to_json(self) -> str:

@@ -1,0 +1,24 @@
+"""The ``formflight`` command group and its commands (``paper``, ``run``, ``check``, ...)."""
+
+from __future__ import annotations
+
+import click
+
+from .simulate import check_cmd, init, paper, run, schema
+from .swarm import swarm
+
+
+@click.group(context_settings={"help_option_names": ["-h", "--help"]})
+@click.version_option(package_name="formflight")
+def main() -> None:
+    """formflight: fully distributed robust formation flying of drone swarms.
+
+    Implements Gao, Li & Cai, "Fully Distributed Robust Formation Flying Control of Drones
+    Swarm Based on Minimal Virtual Leader Information" (Drones 2022): an output-based
+    adaptive distributed observer, an asymptotic internal model and a Riccati-based local
+    tracking controller per drone.
+    """
+
+
+for _command in (paper, run, check_cmd, init, schema, swarm):
+    main.add_command(_command)

@@ -1,0 +1,60 @@
+"""The simulation options of ``formflight paper`` and ``run``, derived from
+:class:`~formflight.scenario.model.SimulationSettings` (names, help texts, choices)."""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Any
+
+import click
+
+from ..scenario.model import setting_fields
+from .exits import F
+
+#: The order in which ``--help`` lists the settings' options.
+_HELP_ORDER = (
+    "duration",
+    "rtol",
+    "atol",
+    "sample_interval",
+    "method",
+    "riccati",
+    "mode",
+    "rate_hz",
+    "gain_tolerance",
+)
+
+
+def _setting_options() -> list[Any]:
+    by_name = {f.name: f for f in setting_fields()}
+    out = []
+    for name in _HELP_ORDER:
+        f = by_name[name]
+        flag = f.setting.flag or "--" + name.replace("_", "-")
+        kind: Any = float if f.choices is None else click.Choice(list(f.choices))
+        out.append(click.option(flag, name, type=kind, default=None, help=f.setting.flag_help))
+    return out
+
+
+def settings_options(func: F) -> F:
+    """Add one option per simulation setting, then ``--out``, ``--force``, ``--no-progress``."""
+    options = [
+        *_setting_options(),
+        click.option(
+            "--out",
+            "out",
+            type=click.Path(file_okay=False, path_type=Path),
+            default=None,
+            help="Output folder.",
+        ),
+        click.option("--force", is_flag=True, help="Overwrite existing files in the folder."),
+        click.option("--no-progress", is_flag=True, help="Hide the progress bar."),
+    ]
+    for opt in reversed(options):
+        func = opt(func)
+    return func
+
+
+def overrides(**kw: Any) -> dict[str, Any]:
+    """The settings given on the command line, for :meth:`Scenario.with_settings`."""
+    return {f.name: kw[f.name] for f in setting_fields() if kw.get(f.name) is not None}

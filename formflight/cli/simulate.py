@@ -1,0 +1,190 @@
+"""``formflight paper``, ``run``, ``check``, ``init`` and ``schema``: one process, one engine.
+
+The engines, results and plots are imported inside the commands that need them, so that
+``check``, ``init``, ``schema`` and ``--help`` start quickly.
+"""
+
+from __future__ import annotations
+
+import sys
+import time
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Any
+
+import click
+import numpy as np
+
+from ..errors import OutputExistsError, ScenarioError, SimulationError
+from ..scenario import FORMATS, json_schema_text, load_spec, paper_scenario
+from ..scenario.checks import check
+from ..scenario.report import format_report
+from ..scenario.starter import starter
+from .exits import friendly
+from .options import overrides, settings_options
+
+
+def _run_and_save(
+    scenarios: Sequence[Any], stems: Sequence[str], out: Path, force: bool, progress: bool
+) -> None:
+    """Simulate each scenario, save ``{stem}.nc`` and the two figures, print the table."""
+    from ..engines import simulate
+    from ..engines.sampled import simulate_sampled
+    from ..results.metrics import format_table, summarize
+    from ..results.output import OutputDir
+    from ..results.plotting import plot_errors, plot_paths
+
+    outdir = OutputDir(out, force=force)
+    figures = [f"{name}.{ext}" for name in ("errors", "paths") for ext in ("png", "pdf")]
+    outdir.check([f"{s}.nc" for s in stems] + figures + ["summary.txt"])
+    if any(sc.simulation.riccati == "fast" for sc in scenarios):
+        from ..engines import warm_up
+
+        t0 = time.perf_counter()
+        warm_up()  # so that the wall times below are the runs', not the compiler's
+        if time.perf_counter() - t0 > 2.0:
+            click.echo(
+                f"compiled the fast path in {time.perf_counter() - t0:.0f} s "
+                "(once: later runs load it from numba's cache)",
+                err=True,
+            )
+    results = []
+    for sc, stem in zip(scenarios, stems):
+        if progress:
+            click.echo(f"simulating {sc.name} ...", err=True)
+        if sc.simulation.mode == "sampled":  # stream samples to disk as they come
+            path = outdir.stream_target(f"{stem}.nc")
+            ds = simulate_sampled(sc, progress=progress, stream_to=path)
+            outdir.register(f"{stem}.nc")
+        else:
+            ds = simulate(sc, progress=progress)
+            path = outdir.write_dataset(f"{stem}.nc", ds)
+        click.echo(f"wrote {path}", err=True)
+        results.append(ds)
+    for stem, fig in (("errors", plot_errors(results)), ("paths", plot_paths(results))):
+        for ext in ("png", "pdf"):
+            click.echo(f"wrote {outdir.write_figure(f'{stem}.{ext}', fig)}", err=True)
+    table = format_table([summarize(ds) for ds in results])
+    outdir.write_text("summary.txt", table + "\n")
+    click.echo(table)
+
+
+@click.command()
+@click.option(
+    "--gain-set",
+    type=click.Choice(["1", "2", "3", "all"]),
+    default="all",
+    show_default=True,
+    help="Which of the paper's gain sets to run.",
+)
+@settings_options
+@friendly
+def paper(gain_set: str, out: Path | None, force: bool, no_progress: bool, **kw: Any) -> None:
+    """Reproduce the paper's Section 5: five drones flying a wedge along (0, t, sin 0.3t).
+
+    Writes DIR/gain-set-{g}.nc (netCDF, readable by xarray, pandas, MATLAB's ncread),
+    DIR/errors.{png,pdf} (the paper's Figure 5: tracking-error components against time, a
+    column per gain set), DIR/paths.{png,pdf} (Figure 6: 3-D paths with the wedge drawn at
+    several instants) and DIR/summary.txt, and prints the summary table. DIR defaults to
+    results/paper.
+    """
+    sets = [1, 2, 3] if gain_set == "all" else [int(gain_set)]
+    scenarios = [paper_scenario(g).with_settings(**overrides(**kw)) for g in sets]
+    _run_and_save(
+        scenarios,
+        [f"gain-set-{g}" for g in sets],
+        out or Path("results/paper"),
+        force,
+        not no_progress,
+    )
+
+
+_FILE = click.Path(dir_okay=False, path_type=Path)
+
+
+@click.command()
+@click.argument("file", type=_FILE)
+@settings_options
+@friendly
+def run(file: Path, out: Path | None, force: bool, no_progress: bool, **kw: Any) -> None:
+    """Simulate the scenario FILE (.toml, .yaml or .yml).
+
+    Checks the file first: an invalid one (bad input, or a standing assumption of the paper
+    violated; see `formflight check`) is refused with exit status 2; when only a sufficient
+    condition fails a warning is printed and the run goes ahead. Writes DIR/{stem}.nc
+    (netCDF), DIR/errors.{png,pdf} (tracking errors against time), DIR/paths.{png,pdf} (3-D
+    paths) and DIR/summary.txt, and prints the summary table. DIR defaults to
+    results/{stem}; the --duration etc. options override the file's [simulation] table.
+    """
+    spec = load_spec(file)
+    scenario = spec.scenario()
+    report = check(spec, margins=False)
+    if report.status == 1:
+        for c in report.failures("sufficient"):
+            click.echo(f"warning: {file}: {c.name}: {c.detail}", err=True)
+        click.echo(
+            "warning: the paper's sufficient conditions do not all hold, so convergence is "
+            "not guaranteed; running anyway (see `formflight check`)",
+            err=True,
+        )
+    scenario = scenario.with_settings(**overrides(**kw))
+    try:
+        _run_and_save(
+            [scenario], [file.stem], out or Path("results") / file.stem, force, not no_progress
+        )
+    except (np.linalg.LinAlgError, ArithmeticError) as exc:  # extreme but valid numbers
+        raise SimulationError(f"numerical failure ({type(exc).__name__}: {exc})") from None
+
+
+@click.command("check")
+@click.argument("file", type=_FILE)
+@click.option("--json", "as_json", is_flag=True, help="Print the report as JSON.")
+@click.option(
+    "--no-margins", is_flag=True, help="Skip the robustness margins (faster for large swarms)."
+)
+@friendly
+def check_cmd(file: Path, as_json: bool, no_margins: bool) -> None:
+    """Report every condition of the paper for FILE, with the numbers, without simulating.
+
+    Assumption 1 (a spanning tree rooted at the leader), the leader's modes (Re >= 0),
+    rank(Gamma_i^o) = 3, Lemma 1's gain bounds, the closed loop at alpha_0 with the true
+    plant for every drone, each drone's robustness margin, and the numbers sent per message.
+    Exit status: 0 when everything holds; 1 when the file is valid but a sufficient
+    condition fails (a run is still possible); 2 when the file is invalid (including a
+    violated standing assumption).
+    """
+    spec = load_spec(file)
+    report = check(spec, margins=not no_margins)
+    click.echo(report.to_json() if as_json else format_report(report))
+    for err in spec.violations():
+        click.echo(f"error: {err}", err=True)
+    sys.exit(report.status)
+
+
+@click.command()
+@click.argument("file", type=_FILE, default=Path("scenario.toml"), required=False)
+@click.option("--force", is_flag=True, help="Overwrite FILE if it exists.")
+@friendly
+def init(file: Path, force: bool) -> None:
+    """Write a commented starter scenario to FILE [default: scenario.toml].
+
+    The starter is the paper's Section 5 scenario (gain set 1) with every option explained;
+    a .yaml or .yml FILE gets the YAML version, '-' prints the TOML to standard output.
+    """
+    if str(file) == "-":
+        click.echo(starter("toml"), nl=False)
+        return
+    fmt = FORMATS.get(file.suffix.lower())
+    if fmt is None:
+        raise ScenarioError("FILE", f"unknown file type {file.suffix!r}; use .toml, .yaml or .yml")
+    if file.exists() and not force:
+        raise OutputExistsError(f"{file} exists; choose another FILE or pass --force")
+    file.parent.mkdir(parents=True, exist_ok=True)
+    file.write_text(starter(fmt), encoding="utf-8")
+    click.echo(f"wrote {file}; next: formflight check {file}", err=True)
+
+
+@click.command()
+def schema() -> None:
+    """Print the JSON Schema of scenario files (docs/scenario.schema.json)."""
+    click.echo(json_schema_text(), nl=False)

@@ -1,0 +1,124 @@
+"""``formflight swarm``: fly a scenario truly distributed (:mod:`formflight.runtime`)."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import click
+
+from ..errors import ScenarioError
+from .exits import friendly
+
+
+@click.command()
+@click.argument("file", metavar="FILE")
+@click.option(
+    "--out",
+    type=click.Path(file_okay=False, path_type=Path),
+    default=None,
+    help="Output folder [default: results/swarm].",
+)
+@click.option(
+    "--duration", type=float, default=None, help="Flight time in s [default: the scenario's]."
+)
+@click.option(
+    "--rate", type=float, default=None, help="Controller rate in Hz [default: the scenario's, 100]."
+)
+@click.option(
+    "--key-env",
+    default=None,
+    metavar="VAR",
+    help="Read the swarm key (hex, >= 16 bytes) from $VAR [default: the scenario file's "
+    "[swarm] key_env/key, else $FORMFLIGHT_SWARM_KEY, else a fresh random key].",
+)
+@click.option(
+    "--kill",
+    "kills",
+    multiple=True,
+    metavar="DRONE@T",
+    help="Fault injection: SIGKILL drone DRONE's process T s into the flight (repeatable).",
+)
+@click.option(
+    "--restart-after",
+    type=float,
+    default=None,
+    metavar="S",
+    help="Restart each killed drone process S s after its kill (it rejoins the swarm).",
+)
+@click.option(
+    "--stale-after",
+    type=float,
+    default=0.2,
+    show_default=True,
+    help="Seconds of silence after which a neighbour is flagged stale (its last value is held).",
+)
+@click.option(
+    "--hold",
+    type=float,
+    default=0.2,
+    show_default=True,
+    help="Seconds the plant holds a silent drone's last control before commanding zero.",
+)
+@click.option(
+    "--compare/--no-compare",
+    default=True,
+    show_default=True,
+    help="Also run the sampled-data engine on the same scenario and report the difference.",
+)
+@click.option(
+    "--replay",
+    is_flag=True,
+    help="Also replay the run in one process with the inputs every node used (shows that "
+    "the difference from the engine is the message timing and nothing else).",
+)
+@click.option("--keep-logs", is_flag=True, help="Keep the raw per-process logs (path printed).")
+@click.option("--force", is_flag=True, help="Overwrite existing files in the folder.")
+@click.option("--no-progress", is_flag=True, help="Hide the progress bar.")
+@friendly
+def swarm(
+    file: str,
+    out: Path | None,
+    duration: float | None,
+    rate: float | None,
+    key_env: str | None,
+    kills: tuple[str, ...],
+    restart_after: float | None,
+    stale_after: float,
+    hold: float,
+    compare: bool,
+    replay: bool,
+    keep_logs: bool,
+    force: bool,
+    no_progress: bool,
+) -> None:
+    """Fly FILE truly distributed: the leader, a plant and one OS process per drone.
+
+    FILE is a scenario file or the built-in preset 'paper' / 'paper:N' (gain set N).
+    Every node runs at the controller rate against the wall clock and talks over Eclipse
+    Zenoh on loopback (peer mode, explicit 127.0.0.1 endpoints; each drone subscribes only
+    to its in-neighbours); every message carries an HMAC-SHA256 tag under the swarm key.
+    The plant process integrates the drones' true dynamics. Writes DIR/swarm.nc (the same
+    dataset as 'formflight run'), DIR/errors.{png,pdf}, DIR/paths.{png,pdf}, DIR/links.csv
+    (per-link message statistics) and DIR/summary.txt, and prints the summary.
+    """
+    from ..runtime import launcher as ln
+
+    sc, path = ln.resolve_scenario(file)
+    sc = ln.swarm_settings(sc, duration, rate)
+    key, key_source = ln.resolve_key(key_env, path)
+    opts = ln.SwarmOptions(
+        stale_after=stale_after,
+        hold=hold,
+        kills=[ln.parse_kill(k, sc.n_drones) for k in kills],
+        restart_after=restart_after,
+        progress=not no_progress,
+        keep_logs=keep_logs,
+    )
+    if restart_after is not None and not (restart_after >= 0):
+        raise ScenarioError("--restart-after", "must be >= 0 s")
+    for name, value in (("--stale-after", stale_after), ("--hold", hold)):
+        if not value > 0:
+            raise ScenarioError(name, "must be > 0 s")
+    ln.write_swarm_outputs(
+        sc, key, key_source, opts, out or Path("results/swarm"), force, compare, replay
+    )

@@ -1,0 +1,177 @@
+"""A scenario document into a :class:`ScenarioSpec`, and the loaders built on it.
+
+Reading goes in three steps, each of which reports the first problem it finds as a
+:class:`ScenarioError` naming the file, the dotted field path (``graph.edges[3]``) and what
+would be valid:
+
+1. :mod:`formflight.scenario.read`: the file's syntax into plain data;
+2. :func:`parse_document`: the schema (:mod:`formflight.scenario.schema`), then the values
+   it cannot check alone (:mod:`formflight.scenario.values`), the leader
+   (:mod:`~formflight.scenario.build_leader`), the formation and the graph
+   (:mod:`~formflight.scenario.build_graph`) into a :class:`ScenarioSpec` of plain arrays;
+3. :meth:`ScenarioSpec.scenario`: the problem's standing assumptions, then the core objects.
+
+``formflight check`` stops after step 2 so that it can report every condition with its
+numbers (:mod:`formflight.scenario.checks`); ``formflight run`` needs all three.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from ..errors import ScenarioError
+from . import generators as gen
+from .build_graph import build_graph
+from .build_leader import build_leader
+from .messages import join, validate_model
+from .model import Scenario, SimulationSettings
+from .read import check_plain_data, parse_text, read_document
+from .schema import FormationModel, ScenarioFile, ShapeModel, ShapeParams, SwarmModel
+from .spec import ScenarioSpec, SwarmKey
+from .values import Ctx, per_drone_gain, per_drone_matrix, uncertainty, vec3, vectors
+
+_SHAPE_ONLY = {"drop": ("wedge", "v"), "radius": ("ring",), "columns": ("grid",), "axis": ("line",)}
+
+
+def _shape_points(ctx: Ctx, m: ShapeParams, shape: str, path: str, n: int) -> np.ndarray:
+    given = m.model_fields_set
+    for key, shapes in _SHAPE_ONLY.items():
+        if key in given and shape not in shapes:
+            raise ctx.error(
+                join(path, key), f"applies to shape {' or '.join(shapes)} only, not {shape!r}"
+            )
+    if shape in ("wedge", "v"):
+        pts = gen.wedge(n, m.spacing, m.drop or 0.0)
+    elif shape == "line":
+        pts = gen.line(n, m.spacing, m.axis or "x")
+    elif shape == "ring":
+        pts = gen.ring_shape(n, m.spacing, m.radius)
+    else:
+        pts = gen.grid(n, m.spacing, m.columns)
+    pts = gen.rotate_z(pts, m.heading_deg)
+    if m.jitter > 0:
+        if m.seed is None:
+            raise ctx.error(join(path, "seed"), "is required when jitter > 0")
+        pts = pts + np.random.default_rng(m.seed).uniform(-m.jitter, m.jitter, size=pts.shape)
+    centre = vec3(
+        ctx, list(m.centre) if isinstance(m.centre, tuple) else m.centre, join(path, "centre")
+    )
+    return np.asarray(pts + centre)
+
+
+def _formation(ctx: Ctx, m: FormationModel, n: int) -> np.ndarray:
+    path = "formation"
+    shape_keys = set(m.model_fields_set) - {"offsets", "shape"}
+    if m.offsets is not None and m.shape is not None:
+        raise ctx.error(path, "give either 'offsets' or 'shape', not both")
+    if m.offsets is not None:
+        if shape_keys:
+            key = sorted(shape_keys)[0]
+            raise ctx.error(join(path, key), "applies to a named 'shape' only, not 'offsets'")
+        return vectors(ctx, m.offsets, join(path, "offsets"), n, allow_one=False)
+    if m.shape is None:
+        raise ctx.error(
+            path,
+            "needs 'offsets' (one [x, y, z] per drone) or a 'shape' (wedge, v, line, ring, grid)",
+        )
+    return _shape_points(ctx, m, m.shape, path, n)
+
+
+def _initial_positions(ctx: Ctx, v: Any, n: int) -> np.ndarray:
+    path = "drones.p_init"
+    if isinstance(v, dict):
+        m = validate_model(ShapeModel, v, path, ctx.source)
+        return _shape_points(ctx, m, m.shape, path, n)
+    return vectors(ctx, v, path, n)
+
+
+def _settings(ctx: Ctx, m: ScenarioFile) -> SimulationSettings:
+    try:
+        return SimulationSettings(**m.simulation.model_dump())
+    except ScenarioError as exc:
+        raise ctx.error(exc.field, exc.message) from None
+
+
+def _swarm_key(m: SwarmModel | None) -> SwarmKey:
+    return SwarmKey() if m is None else SwarmKey(m.key_env, m.key)
+
+
+def parse_document(
+    doc: dict[str, Any], source: str | None = None, default_name: str = "scenario"
+) -> ScenarioSpec:
+    """Step 2 for plain data ``doc`` (module docstring)."""
+    check_plain_data(doc, source)
+    return _spec(doc, source, default_name)
+
+
+def _spec(doc: dict[str, Any], source: str | None, default_name: str) -> ScenarioSpec:
+    """Step 2 for a document that :func:`check_plain_data` has passed."""
+    ctx = Ctx(source)
+    m = validate_model(ScenarioFile, doc, "", source)
+    settings = _settings(ctx, m)
+    n = m.drones.count
+    leader = build_leader(ctx, m.leader)
+    formation = _formation(ctx, m.formation, n)
+    adjacency, graph_field = build_graph(ctx, m.graph, n, formation)
+    E_nom, _ = per_drone_matrix(ctx, m.drones.E_nom, "drones.E_nom", n)
+    Gamma_nom, gamma_per_drone = per_drone_matrix(ctx, m.drones.Gamma_nom, "drones.Gamma_nom", n)
+    dE, _ = uncertainty(ctx, m.drones.dE, "drones.dE", n)
+    dGamma, _ = uncertainty(ctx, m.drones.dGamma, "drones.dGamma", n)
+    p_init = _initial_positions(ctx, m.drones.p_init, n)
+    v_init = vectors(ctx, m.drones.v_init, "drones.v_init", n)
+    g = m.gains
+    return ScenarioSpec(
+        name=m.name or default_name,
+        source=source,
+        settings=settings,
+        leader_spec=leader.spec,
+        S0=leader.S0,
+        W0=leader.W0,
+        r0=leader.r0,
+        minpoly=leader.minpoly,
+        leader_name=leader.name,
+        adjacency=adjacency,
+        graph_field=graph_field,
+        formation=formation,
+        E_nom=E_nom,
+        Gamma_nom=Gamma_nom,
+        dE=dE,
+        dGamma=dGamma,
+        gamma_per_drone=gamma_per_drone,
+        p_init=p_init,
+        v_init=v_init,
+        mu_alpha=per_drone_gain(ctx, g.mu_alpha, "gains.mu_alpha", n),
+        mu_zeta=per_drone_gain(ctx, g.mu_zeta, "gains.mu_zeta", n),
+        kappa=per_drone_gain(ctx, g.kappa, "gains.kappa", n),
+        description=m.description or "",
+        swarm=_swarm_key(m.swarm),
+        document=doc,
+    )
+
+
+def load_spec(path: str | Path) -> ScenarioSpec:
+    """Steps 1 and 2 for a file."""
+    return _spec(read_document(path), str(path), Path(path).stem)
+
+
+def load_scenario(path: str | Path) -> Scenario:
+    """A scenario file as a validated :class:`Scenario` (all three steps)."""
+    return load_spec(path).scenario()
+
+
+def loads_scenario(text: str, fmt: str = "toml", source: str | None = None) -> Scenario:
+    """A scenario from TOML (``fmt="toml"``) or YAML (``fmt="yaml"``) text."""
+    return _spec(parse_text(text, fmt, source), source, "scenario").scenario()
+
+
+def load_swarm_key(path: str | Path) -> SwarmKey:
+    """The ``[swarm]`` table of a TOML or YAML file (read and checked like the rest of a
+    scenario file; the other tables are not looked at)."""
+    doc = read_document(path)
+    table = doc.get("swarm")
+    if table is None:
+        return SwarmKey()
+    return _swarm_key(validate_model(SwarmModel, table, "swarm", str(path)))

@@ -1,0 +1,197 @@
+"""The ``[graph]`` table: explicit edges and named generators into an adjacency matrix."""
+
+from __future__ import annotations
+
+import typing
+from collections.abc import Sequence
+from typing import Any
+
+import numpy as np
+
+from . import generators as gen
+from .messages import join, shown, suggest, validate_model
+from .schema import GeneratorKind, GeneratorModel, GraphModel
+from .values import Ctx, number
+
+
+def _node_list(ctx: Ctx, v: Any, path: str, n: int, lo: int = 1) -> list[int]:
+    if not isinstance(v, list) or not v:
+        raise ctx.error(
+            path, f"must be a non-empty list of drone numbers {lo}..{n}, got {shown(v)}"
+        )
+    out = []
+    for i, x in enumerate(v):
+        if not isinstance(x, int) or isinstance(x, bool):
+            raise ctx.error(
+                join(path, i), f"must be a drone number (an integer {lo}..{n}), got {shown(x)}"
+            )
+        if not lo <= x <= n:
+            raise ctx.error(join(path, i), f"drone {x} is out of range {lo}..{n}")
+        if x in out:
+            raise ctx.error(join(path, i), f"drone {x} is listed twice")
+        out.append(x)
+    return out
+
+
+def _edge(ctx: Ctx, e: Any, path: str, n: int) -> tuple[int, int, float]:
+    if not isinstance(e, list) or len(e) not in (2, 3):
+        raise ctx.error(path, f"must be [from, to] or [from, to, weight], got {shown(e)}")
+    nodes = []
+    for j, x in enumerate(e[:2]):
+        if not isinstance(x, int) or isinstance(x, bool):
+            raise ctx.error(
+                path,
+                f"entry {j} ({('from', 'to')[j]}) must be a node number "
+                f"(an integer 0..{n}; 0 is the leader), got {shown(x)}",
+            )
+        if not 0 <= x <= n:
+            raise ctx.error(
+                path, f"node {x} is out of range 0..{n} (0 is the leader, drones 1..{n})"
+            )
+        nodes.append(int(x))
+    src, dst = nodes
+    w = number(ctx, e[2], path, "a weight (a number > 0)") if len(e) == 3 else 1.0
+    if w <= 0:
+        raise ctx.error(path, f"weight {w:g} must be > 0 (leave the edge out for no link)")
+    if src == dst:
+        raise ctx.error(path, f"self-loop at node {src}; an edge needs two different nodes")
+    if dst == 0:
+        raise ctx.error(path, "edge into the leader (node 0): the leader listens to nobody")
+    return src, dst, w
+
+
+_GEN_ONLY = {
+    "hub": ("star",),
+    "k": ("knn",),
+    "p": ("random",),
+    "seed": ("random",),
+    "tree": ("random",),
+}
+
+
+def _generated(
+    ctx: Ctx, m: GeneratorModel, path: str, n: int, points: np.ndarray, roots: Sequence[int]
+) -> list[tuple[int, int, float]]:
+    given = m.model_fields_set
+    for key, kinds in _GEN_ONLY.items():
+        if key in given and m.kind not in kinds:
+            raise ctx.error(
+                join(path, key), f"applies to kind {' or '.join(kinds)} only, not {m.kind!r}"
+            )
+    nodes = (
+        _node_list(ctx, m.nodes, join(path, "nodes"), n)
+        if m.nodes is not None
+        else list(range(1, n + 1))
+    )
+    w, both = m.weight, m.bidirectional
+    if m.kind == "chain":
+        return gen.chain(nodes, w, both)
+    if m.kind == "ring":
+        return gen.ring(nodes, w, both)
+    if m.kind == "star":
+        hub = nodes[0] if m.hub is None else m.hub
+        if hub not in nodes:
+            raise ctx.error(
+                join(path, "hub"),
+                f"drone {hub} is not among the nodes {nodes if m.nodes is not None else f'1..{n}'}",
+            )
+        return gen.star(nodes, hub, w, both)
+    if m.kind == "knn":
+        if m.k is None:
+            raise ctx.error(join(path, "k"), "is required for kind 'knn' (neighbours per drone)")
+        if m.k > len(nodes) - 1:
+            raise ctx.error(
+                join(path, "k"),
+                f"must be <= {len(nodes) - 1} (the other drones of the generator), got {m.k}",
+            )
+        return gen.knn(nodes, points, m.k, w, both)
+    for key in ("p", "seed"):
+        if key not in given:
+            raise ctx.error(join(path, key), "is required for kind 'random'")
+    assert m.p is not None and m.seed is not None
+    return gen.random_graph(
+        nodes,
+        m.p,
+        m.seed,
+        w,
+        tree=True if m.tree is None else m.tree,
+        roots=[r for r in roots if r in nodes],
+        bidirectional=both,
+    )
+
+
+class _Edges:
+    """The adjacency (N+1, N+1) being filled, with the field that made each edge."""
+
+    def __init__(self, ctx: Ctx, n: int) -> None:
+        self.ctx = ctx
+        self.A = np.zeros((n + 1, n + 1))
+        self.origin: dict[tuple[int, int], str] = {}
+
+    def add(self, src: int, dst: int, w: float, path: str) -> None:
+        if (src, dst) in self.origin:
+            first = self.origin[(src, dst)]
+            also = "" if first == path else f" (already made by {first})"
+            raise self.ctx.error(path, f"duplicate edge {src} -> {dst}{also}; give each edge once")
+        self.origin[(src, dst)] = path
+        self.A[dst, src] = w
+
+
+def _generator_tables(ctx: Ctx, g: Any) -> list[tuple[Any, str]]:
+    """``graph.generator`` as ``(table, field)`` pairs."""
+    if isinstance(g, str):
+        kinds = list(typing.get_args(GeneratorKind))
+        if g not in kinds:
+            raise ctx.error(
+                "graph.generator",
+                f"unknown generator {g!r}{suggest(g, kinds)} (valid: {', '.join(kinds)})",
+            )
+        return [({"kind": g}, "graph.generator")]
+    if isinstance(g, dict):
+        return [(g, "graph.generator")]
+    if isinstance(g, list):
+        return [(x, f"graph.generator[{i}]") for i, x in enumerate(g)]
+    raise ctx.error(
+        "graph.generator",
+        "must be a name (chain, ring, star, knn, "
+        f"random), a table with 'kind', or a list of tables; got {shown(g)}",
+    )
+
+
+def build_graph(ctx: Ctx, m: GraphModel, n: int, points: np.ndarray) -> tuple[np.ndarray, str]:
+    """Adjacency (N+1, N+1) of the ``[graph]`` table and the field to blame if Assumption 1
+    fails; ``points`` (N, 3) place the drones for the ``knn`` generator."""
+    if m.edges is None and m.generator is None:
+        raise ctx.error(
+            "graph",
+            "needs 'edges' ([from, to] or [from, to, weight]; node 0 is "
+            "the leader) and/or a 'generator' (chain, ring, star, knn, random)",
+        )
+    edges = _Edges(ctx, n)
+    leader_to = (
+        _node_list(ctx, m.leader_to, "graph.leader_to", n) if m.leader_to is not None else []
+    )
+    if m.edges is not None:
+        if not isinstance(m.edges, list):
+            raise ctx.error(
+                "graph.edges",
+                f"must be a list of [from, to] or [from, to, weight] edges, got {shown(m.edges)}",
+            )
+        for k, e in enumerate(m.edges):
+            path = f"graph.edges[{k}]"
+            edges.add(*_edge(ctx, e, path, n), path)
+    if m.generator is not None:
+        for data, path in _generator_tables(ctx, m.generator):
+            gm = validate_model(GeneratorModel, data, path, ctx.source)
+            for src, dst, w in _generated(ctx, gm, path, n, points, leader_to):
+                edges.add(src, dst, w, path)
+        if not leader_to and not any(s == 0 for s, _ in edges.origin):
+            raise ctx.error(
+                "graph.leader_to",
+                "is required with a generator: list the drones "
+                "that hear the leader, e.g. leader_to = [1]",
+            )
+    for i, d in enumerate(leader_to):
+        edges.add(0, d, m.leader_weight, f"graph.leader_to[{i}]")
+    blame = "graph.edges" if m.generator is None and m.leader_to is None else "graph"
+    return edges.A, blame
