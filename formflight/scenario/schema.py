@@ -42,9 +42,12 @@ def _simulation_model() -> type[BaseModel]:
     for f in setting_fields():
         s = f.setting
         kind: Any = float if f.choices is None else Literal[f.choices]
-        bound = {} if s.minimum is None else {("ge" if s.inclusive else "gt"): s.minimum}
-        default = {} if s.in_file else {"default": f.default}
-        keys[f.name] = (kind, Field(**default, description=s.doc, **bound))
+        field: dict[str, Any] = {"description": s.doc}
+        if not s.in_file:
+            field["default"] = f.default
+        if s.minimum is not None:
+            field["ge" if s.inclusive else "gt"] = s.minimum
+        keys[f.name] = (kind, Field(**field))
     return create_model(
         "SimulationModel", __base__=_Model, __doc__="How to integrate the closed loop.", **keys
     )
