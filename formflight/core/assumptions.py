@@ -1,4 +1,4 @@
-"""The paper's standing assumptions, each one predicate and one message.
+"""The paper's standing assumptions, each one predicate and one message; well-formed arrays.
 
 * Assumption 1: every drone is reachable from the leader (node 0) by a directed path;
 * the leader's modes do not decay (every eigenvalue of ``S0`` has ``Re >= 0``, eq. (6));
@@ -7,6 +7,7 @@
 The constructors of :class:`~formflight.core.graph.Graph`,
 :class:`~formflight.core.leader.Leader` and :class:`~formflight.core.plant.Plant`, the
 scenario loader and ``formflight check`` all use these predicates and messages.
+:func:`finite_array` is the one guard of the arrays the Python API takes.
 """
 
 from __future__ import annotations
@@ -21,6 +22,22 @@ from ..errors import ScenarioError
 DECAY_TOL = 1e-9
 #: Relative singular-value floor below which ``Gamma^o`` counts as rank deficient.
 RANK_TOL = 1e-9
+
+
+def finite_array(name: str, value: object, shape: tuple[int | None, ...]) -> np.ndarray:
+    """``value`` as a read-only float array of ``shape`` (None: any size) with finite entries;
+    else a :class:`ScenarioError` naming the field ``name``."""
+    try:
+        arr = np.array(value, dtype=float)
+    except (TypeError, ValueError) as exc:
+        raise ScenarioError(name, f"must be numbers ({exc})") from None
+    if arr.ndim != len(shape) or any(s is not None and s != d for s, d in zip(shape, arr.shape)):
+        want = " x ".join("n" if s is None else str(s) for s in shape)
+        raise ScenarioError(name, f"must have shape {want}, got {arr.shape}")
+    if not np.all(np.isfinite(arr)):
+        raise ScenarioError(name, "contains NaN or infinity; every entry must be finite")
+    arr.setflags(write=False)
+    return arr
 
 
 def _plural(items: list[int], word: str) -> str:

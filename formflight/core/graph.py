@@ -8,6 +8,7 @@ cheaper for an adaptive integrator than Laplacian products (platform notes).
 
 from __future__ import annotations
 
+import math
 from collections.abc import Iterable
 from dataclasses import dataclass
 from functools import cached_property
@@ -17,6 +18,26 @@ import scipy.sparse
 
 from ..errors import ScenarioError
 from .assumptions import unreachable, unreachable_error
+
+
+def node_error(node: int, n_drones: int) -> str | None:
+    """Why ``node`` cannot be a node of a graph of ``n_drones`` drones, or None."""
+    if not 0 <= node <= n_drones:
+        return f"node {node} is out of range 0..{n_drones} (0 is the leader, drones 1..{n_drones})"
+    return None
+
+
+def edge_error(src: int, dst: int, weight: float) -> str | None:
+    """Why ``src -> dst`` with ``weight`` cannot be an edge, or None."""
+    if not math.isfinite(weight):
+        return f"weight {weight:g} must be finite and > 0"
+    if weight <= 0:
+        return f"weight {weight:g} must be > 0 (leave the edge out for no link)"
+    if src == dst:
+        return f"self-loop at node {src}; an edge needs two different nodes"
+    if dst == 0:
+        return "edge into the leader (node 0): the leader listens to nobody"
+    return None
 
 
 @dataclass(frozen=True, eq=False)
@@ -66,17 +87,12 @@ class Graph:
         for k, edge in enumerate(edges):
             src, dst = int(edge[0]), int(edge[1])
             w = float(edge[2]) if len(edge) > 2 else 1.0
-            for node in (src, dst):
-                if not 0 <= node <= n_drones:
-                    raise ScenarioError(
-                        f"graph.edges[{k}]", f"node {node} out of range 0..{n_drones}"
-                    )
-            if A[dst, src] != 0:
-                raise ScenarioError(f"graph.edges[{k}]", f"duplicate edge {src} -> {dst}")
-            if src == dst:
-                raise ScenarioError(f"graph.edges[{k}]", f"self-loop at node {src}; remove it")
-            if not np.isfinite(w) or w <= 0:
-                raise ScenarioError(f"graph.edges[{k}]", f"weight {w:g} must be finite and > 0")
+            problem = node_error(src, n_drones) or node_error(dst, n_drones)
+            problem = problem or edge_error(src, dst, w)
+            if problem is None and A[dst, src] != 0:
+                problem = f"duplicate edge {src} -> {dst}; give each edge once"
+            if problem is not None:
+                raise ScenarioError(f"graph.edges[{k}]", problem)
             A[dst, src] = w
         return cls(A)
 

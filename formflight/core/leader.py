@@ -13,7 +13,7 @@ import numpy as np
 import scipy.linalg
 
 from ..errors import ScenarioError
-from .assumptions import decaying_error, decaying_modes
+from .assumptions import decaying_error, decaying_modes, finite_array
 
 #: Relative residual below which a power of S0 counts as dependent on the lower ones.
 MINPOLY_TOL = 1e-9
@@ -82,20 +82,6 @@ def _annihilation_residual(S: np.ndarray, a: np.ndarray) -> float:
     return float(np.linalg.norm(P, 2)) / max(scale, 1e-300)
 
 
-def _as_matrix(name: str, value: object, shape: tuple[int | None, ...]) -> np.ndarray:
-    try:
-        arr = np.array(value, dtype=float)
-    except (TypeError, ValueError) as exc:
-        raise ScenarioError(name, f"must be a matrix of numbers ({exc})") from None
-    if arr.ndim != len(shape) or any(s is not None and s != d for s, d in zip(shape, arr.shape)):
-        want = " x ".join("n" if s is None else str(s) for s in shape)
-        raise ScenarioError(name, f"must have shape {want}, got {arr.shape}")
-    if not np.all(np.isfinite(arr)):
-        raise ScenarioError(name, "contains NaN or infinity; every entry must be finite")
-    arr.setflags(write=False)
-    return arr
-
-
 @dataclass(frozen=True, eq=False)
 class Leader:
     """Exosystem ``r0' = S0 r0``, ``p0 = W0 r0``, ``r0(0) = r0``.
@@ -114,12 +100,12 @@ class Leader:
     minpoly: np.ndarray | None = field(default=None)
 
     def __post_init__(self) -> None:
-        S0 = _as_matrix("leader.S0", self.S0, (None, None))
+        S0 = finite_array("leader.S0", self.S0, (None, None))
         q = S0.shape[0]
         if S0.shape != (q, q) or q == 0:
             raise ScenarioError("leader.S0", f"must be a non-empty square matrix, got {S0.shape}")
-        W0 = _as_matrix("leader.W0", self.W0, (3, q))
-        r0 = _as_matrix("leader.r0", self.r0, (q,))
+        W0 = finite_array("leader.W0", self.W0, (3, q))
+        r0 = finite_array("leader.r0", self.r0, (q,))
         decaying = decaying_modes(S0)
         if decaying.size:
             raise decaying_error(decaying)
@@ -127,7 +113,7 @@ class Leader:
         object.__setattr__(self, "W0", W0)
         object.__setattr__(self, "r0", r0)
         if self.minpoly is not None:
-            a = _as_matrix("leader.minpoly", self.minpoly, (None,))
+            a = finite_array("leader.minpoly", self.minpoly, (None,))
             if a.shape[0] == 0 or a.shape[0] > q or _annihilation_residual(S0, a) > 1e-8:
                 raise ScenarioError(
                     "leader.minpoly", "is not a polynomial of degree <= q that annihilates S0"

@@ -11,7 +11,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from ..errors import ScenarioError
-from .assumptions import rank_deficient, rank_error
+from .assumptions import finite_array, rank_deficient, rank_error
 
 
 def _stack(name: str, value: object, n: int) -> np.ndarray:
@@ -32,11 +32,7 @@ def _stack(name: str, value: object, n: int) -> np.ndarray:
             f"must be a scalar, a 3x3 matrix, {n} scalars or {n} 3x3 matrices; "
             f"got shape {arr.shape}",
         )
-    if not np.all(np.isfinite(arr)):
-        raise ScenarioError(name, "contains NaN or infinity; every entry must be finite")
-    arr = np.array(arr)
-    arr.setflags(write=False)
-    return arr
+    return finite_array(name, arr, (n, 3, 3))
 
 
 @dataclass(frozen=True, eq=False)

@@ -8,25 +8,25 @@ from typing import Any
 
 import numpy as np
 
+from ..core.graph import edge_error, node_error
 from . import generators as gen
 from .messages import join, shown, suggest, validate_model
 from .schema import GeneratorKind, GeneratorModel, GraphModel
 from .values import Ctx, number
 
 
-def _node_list(ctx: Ctx, v: Any, path: str, n: int, lo: int = 1) -> list[int]:
+def _node_list(ctx: Ctx, v: Any, path: str, n: int) -> list[int]:
+    """Distinct drone numbers 1..n."""
     if not isinstance(v, list) or not v:
-        raise ctx.error(
-            path, f"must be a non-empty list of drone numbers {lo}..{n}, got {shown(v)}"
-        )
+        raise ctx.error(path, f"must be a non-empty list of drone numbers 1..{n}, got {shown(v)}")
     out = []
     for i, x in enumerate(v):
         if not isinstance(x, int) or isinstance(x, bool):
             raise ctx.error(
-                join(path, i), f"must be a drone number (an integer {lo}..{n}), got {shown(x)}"
+                join(path, i), f"must be a drone number (an integer 1..{n}), got {shown(x)}"
             )
-        if not lo <= x <= n:
-            raise ctx.error(join(path, i), f"drone {x} is out of range {lo}..{n}")
+        if not 1 <= x <= n:
+            raise ctx.error(join(path, i), f"drone {x} is out of range 1..{n}")
         if x in out:
             raise ctx.error(join(path, i), f"drone {x} is listed twice")
         out.append(x)
@@ -44,19 +44,15 @@ def _edge(ctx: Ctx, e: Any, path: str, n: int) -> tuple[int, int, float]:
                 f"entry {j} ({('from', 'to')[j]}) must be a node number "
                 f"(an integer 0..{n}; 0 is the leader), got {shown(x)}",
             )
-        if not 0 <= x <= n:
-            raise ctx.error(
-                path, f"node {x} is out of range 0..{n} (0 is the leader, drones 1..{n})"
-            )
+        problem = node_error(x, n)
+        if problem is not None:
+            raise ctx.error(path, problem)
         nodes.append(int(x))
     src, dst = nodes
     w = number(ctx, e[2], path, "a weight (a number > 0)") if len(e) == 3 else 1.0
-    if w <= 0:
-        raise ctx.error(path, f"weight {w:g} must be > 0 (leave the edge out for no link)")
-    if src == dst:
-        raise ctx.error(path, f"self-loop at node {src}; an edge needs two different nodes")
-    if dst == 0:
-        raise ctx.error(path, "edge into the leader (node 0): the leader listens to nobody")
+    problem = edge_error(src, dst, w)
+    if problem is not None:
+        raise ctx.error(path, problem)
     return src, dst, w
 
 

@@ -14,6 +14,7 @@ from typing import Any, Literal
 
 import numpy as np
 
+from ..core.assumptions import finite_array
 from ..core.graph import Graph, paper_graph
 from ..core.leader import Leader, paper_leader
 from ..core.plant import Plant
@@ -205,35 +206,11 @@ class SimulationSettings:
         return t
 
 
-def _per_drone(name: str, value: object, n: int) -> np.ndarray:
-    try:
-        arr = np.array(value, dtype=float)
-    except (TypeError, ValueError):
-        raise ScenarioError(name, f"must be a number or {n} numbers, got {value!r}") from None
-    if arr.ndim == 0:
-        arr = np.full(n, float(arr))
-    if arr.shape != (n,):
-        raise ScenarioError(
-            name, f"must be a scalar or one value per drone ({n}); got shape {arr.shape}"
-        )
-    if not np.all(np.isfinite(arr)) or np.any(arr <= 0):
-        raise ScenarioError(name, f"every value must be finite and > 0, got {arr.tolist()}")
-    arr.setflags(write=False)
-    return arr
-
-
-def _vectors(name: str, value: object, n: int) -> np.ndarray:
-    try:
-        arr = np.array(value, dtype=float)
-    except (TypeError, ValueError):
-        raise ScenarioError(name, f"must be {n} vectors of 3 numbers") from None
-    if arr.shape != (n, 3):
-        raise ScenarioError(
-            name, f"must be {n} vectors of 3 numbers (shape ({n}, 3)); got {arr.shape}"
-        )
-    if not np.all(np.isfinite(arr)):
-        raise ScenarioError(name, "contains NaN or infinity; every entry must be finite")
-    arr.setflags(write=False)
+def _per_drone(name: str, value: Any, n: int) -> np.ndarray:
+    """(n,) positive gains from one number for every drone or one per drone."""
+    arr = finite_array(name, [value] * n if np.ndim(value) == 0 else value, (n,))
+    if np.any(arr <= 0):
+        raise ScenarioError(name, f"every value must be > 0, got {arr.tolist()}")
     return arr
 
 
@@ -281,9 +258,11 @@ class Scenario:
             raise ScenarioError(
                 "drones", f"{self.plant.n_drones} drones in the plant but {n} in the graph"
             )
-        object.__setattr__(self, "formation", _vectors("formation.offsets", self.formation, n))
-        object.__setattr__(self, "p_init", _vectors("drones.p_init", self.p_init, n))
-        object.__setattr__(self, "v_init", _vectors("drones.v_init", self.v_init, n))
+        object.__setattr__(
+            self, "formation", finite_array("formation.offsets", self.formation, (n, 3))
+        )
+        object.__setattr__(self, "p_init", finite_array("drones.p_init", self.p_init, (n, 3)))
+        object.__setattr__(self, "v_init", finite_array("drones.v_init", self.v_init, (n, 3)))
         for attr in ("mu_alpha", "mu_zeta", "kappa"):
             if getattr(self.gains, attr).shape != (n,):
                 raise ScenarioError(f"gains.{attr}", f"needs one value per drone ({n})")
