@@ -1,9 +1,9 @@
 """Communication digraph: node 0 is the virtual leader, nodes 1..N the drones.
 
-``adjacency[i, j] = a_ij > 0`` when node ``j`` sends to node ``i`` (page section 3).
+``adjacency[i, j] = a_ij > 0`` when node ``j`` sends to node ``i``.
 ``H = L_s + diag(a_10, ..., a_N0)``; Assumption 1 is a spanning tree rooted at node 0.
 Consensus sums are formed as pairwise differences ``sum_j a_ij (y_j - y_i)``, which are
-cheaper for an adaptive integrator than Laplacian products (platform notes).
+cheaper for an adaptive integrator than Laplacian products.
 """
 
 from __future__ import annotations
@@ -208,5 +208,5 @@ def local_innovation(
 
 
 def paper_graph() -> Graph:
-    """The paper's graph (page section 7): 0->1, 1->2, 1->3, 2->3, 2->4, 3->5, unit weights."""
+    """The graph of the paper's Section 5: 0->1, 1->2, 1->3, 2->3, 2->4, 3->5, unit weights."""
     return Graph.from_edges(5, [(0, 1), (1, 2), (1, 3), (2, 3), (2, 4), (3, 5)])

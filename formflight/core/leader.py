@@ -1,6 +1,6 @@
 """The virtual leader (exosystem) ``r0' = S0 r0, p0 = W0 r0`` and its minimal polynomial.
 
-Paper eq. (6); page section 2. Only ``alpha_0`` (the minimal-polynomial coefficients) and
+Paper eq. (6). Only ``alpha_0`` (the minimal-polynomial coefficients) and
 the output ``p0(t)`` ever leave the leader.
 """
 
@@ -23,7 +23,7 @@ def companion(coeffs: np.ndarray) -> np.ndarray:
     """Companion matrix of ``s^m + c_1 s^(m-1) + ... + c_m``.
 
     ``coeffs`` has shape ``(..., m)``; the result ``(..., m, m)`` has ones on the
-    superdiagonal and last row ``(-c_m, ..., -c_1)`` (page, notation).
+    superdiagonal and last row ``(-c_m, ..., -c_1)``.
     """
     c = np.asarray(coeffs, dtype=float)
     m = c.shape[-1]
@@ -88,7 +88,7 @@ class Leader:
 
     Shapes: ``S0`` (q, q), ``W0`` (3, q), ``r0`` (q,); positions in m, time in s.
     ``minpoly``: the minimal-polynomial coefficients ``alpha_0`` when they are known in
-    closed form (the Remark-1 builder, :mod:`formflight.leaders`); they are checked to
+    closed form (the Remark-1 builder, :mod:`formflight.core.leader_spec`); they are checked to
     annihilate ``S0`` and then used instead of the numerical :func:`minimal_polynomial`,
     which loses accuracy for many widely spread modes.
     """
@@ -155,7 +155,7 @@ class Leader:
 
 
 def paper_leader(omega: float = 0.3) -> Leader:
-    """The paper's leader ``p0(t) = (0, t, sin(omega t))`` (page, section 7)."""
+    """The paper's leader ``p0(t) = (0, t, sin(omega t))`` (the paper's Section 5)."""
     S0 = scipy.linalg.block_diag([[0.0, 1.0], [0.0, 0.0]], [[0.0, 1.0], [-(omega**2), 0.0]])
     W0 = np.array([[0.0, 0, 0, 0], [1, 0, 0, 0], [0, 0, 1, 0]])
     r0 = np.array([0.0, 1.0, 0.0, omega])

@@ -1,4 +1,4 @@
-"""Uncertain second-order drones ``p' = v, v' = E v + Gamma u`` (paper eq. (3), page section 1).
+"""Uncertain second-order drones ``p' = v, v' = E v + Gamma u`` (paper eq. (3)).
 
 ``E = E^o + dE`` and ``Gamma = Gamma^o + dGamma``: the controller only ever sees the nominal
 matrices ``E^o, Gamma^o``; the simulated plant uses the true ones.

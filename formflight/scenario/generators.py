@@ -1,7 +1,7 @@
 """Named communication graphs and formation shapes.
 
 Graphs are returned as edge lists ``(from, to, weight)`` over nodes ``0..N`` (node 0 is the
-leader; drones are 1-based, as in :class:`formflight.graph.Graph`). Generators only connect
+leader; drones are 1-based, as in :class:`formflight.core.graph.Graph`). Generators only connect
 drones; which drones hear the leader is a separate choice (:func:`leader_edges`).
 
 Formation shapes return ``(N, 3)`` offsets in metres. The swarm's forward direction is +y

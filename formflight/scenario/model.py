@@ -319,7 +319,7 @@ class Scenario:
         return json.dumps(self.to_dict())
 
 
-#: The paper's three gain sets ``(mu_alpha, mu_zeta, kappa)`` (page section 7).
+#: The paper's three gain sets ``(mu_alpha, mu_zeta, kappa)`` of its Section 5.
 PAPER_GAIN_SETS: dict[int, tuple[float, float, float]] = {
     1: (0.1, 5.0, 0.5),
     2: (1.0, 10.0, 0.5),
@@ -328,7 +328,7 @@ PAPER_GAIN_SETS: dict[int, tuple[float, float, float]] = {
 
 
 def paper_scenario(gain_set: int = 1) -> Scenario:
-    """The paper's Section 5 scenario with gain set 1, 2 or 3 (page section 7)."""
+    """The paper's Section 5 scenario with gain set 1, 2 or 3."""
     if gain_set not in PAPER_GAIN_SETS:
         raise ScenarioError("gain_set", f"must be 1, 2 or 3, got {gain_set!r}")
     n = 5

@@ -4,7 +4,9 @@
 scenario in YAML. Both load to exactly :func:`formflight.paper_scenario` ``(1)``.
 """
 
-STARTER_TOML = """\
+from .model import setting_fields
+
+_TOML = """\
 # formflight scenario: the paper's Section 5 (Gao, Li & Cai, Drones 2022), gain set 1.
 #
 # Five uncertain drones fly a wedge along the leader path p0(t) = (0, t, sin(0.3 t)).
@@ -24,8 +26,8 @@ duration = 100.0          # s, > 0
 sample_interval = 0.05    # s between saved samples
 rtol = 1e-8               # integrator tolerances
 atol = 1e-10
-method = "DOP853"         # DOP853 | RK45 | Radau | BDF | LSODA
-riccati = "fast"          # fast | reference
+method = "DOP853"         # <integrators>
+riccati = "fast"          # <riccati paths>
 
 # The virtual leader: any path of the paper's Remark 1, per axis
 #   p0(t) = c0 + c1 t + c2 t^2 + ...  +  sum of amplitude * sin(omega t + phase).
@@ -80,7 +82,7 @@ mu_zeta = 5.0
 kappa = 0.5
 """
 
-STARTER_YAML = """\
+_YAML = """\
 # formflight scenario: the paper's Section 5 (Gao, Li & Cai, Drones 2022), gain set 1.
 #
 # Five uncertain drones fly a wedge along the leader path p0(t) = (0, t, sin(0.3 t)).
@@ -100,8 +102,8 @@ simulation:
   sample_interval: 0.05    # s between saved samples
   rtol: 1.0e-8             # integrator tolerances
   atol: 1.0e-10
-  method: DOP853           # DOP853 | RK45 | Radau | BDF | LSODA
-  riccati: fast            # fast | reference
+  method: DOP853           # <integrators>
+  riccati: fast            # <riccati paths>
 
 # The virtual leader: any path of the paper's Remark 1, per axis
 #   p0(t) = c0 + c1 t + c2 t^2 + ...  +  sum of amplitude * sin(omega t + phase).
@@ -160,6 +162,18 @@ gains:
   mu_zeta: 5.0
   kappa: 0.5
 """
+
+
+def _filled(template: str) -> str:
+    """The template with the choices of :class:`SimulationSettings` written in."""
+    choices = {f.name: " | ".join(f.choices or ()) for f in setting_fields()}
+    return template.replace("<integrators>", choices["method"]).replace(
+        "<riccati paths>", choices["riccati"]
+    )
+
+
+STARTER_TOML = _filled(_TOML)
+STARTER_YAML = _filled(_YAML)
 
 
 def starter(fmt: str = "toml") -> str:
