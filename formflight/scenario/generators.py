@@ -20,13 +20,6 @@ from ..errors import ScenarioError
 
 Edge = tuple[int, int, float]
 
-GRAPH_KINDS: tuple[str, ...] = ("chain", "ring", "star", "knn", "random")
-SHAPES: tuple[str, ...] = ("wedge", "v", "line", "ring", "grid")
-
-
-def _nodes(nodes: Sequence[int] | None, n: int) -> list[int]:
-    return list(range(1, n + 1)) if nodes is None else [int(i) for i in nodes]
-
 
 def _both_ways(edges: list[Edge]) -> list[Edge]:
     out = list(edges)

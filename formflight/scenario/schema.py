@@ -24,7 +24,6 @@ MAX_SINUSOIDS = 16
 MAX_OMEGA = 1e4
 MAX_ABS = 1e12
 
-Number = float
 Vec3 = tuple[float, float, float]
 Mat3 = tuple[Vec3, Vec3, Vec3]
 #: A 3x3 matrix per drone: ``c`` (c I3 for every drone), one 3x3 matrix for every drone,
