@@ -159,6 +159,13 @@ def _message(err: Any, model: type[BaseModel]) -> tuple[str, str]:
 _M = typing.TypeVar("_M", bound=BaseModel)
 
 
+def _under(prefix: str, path: str) -> str:
+    """The field ``path`` of a table found at ``prefix``."""
+    if not prefix or not path:
+        return path or prefix
+    return f"{prefix}{path}" if path.startswith("[") else join(prefix, path)
+
+
 def validate_model(model: type[_M], data: Any, prefix: str = "", source: str | None = None) -> _M:
     """``model.model_validate(data)`` with every error as one :class:`ScenarioError`."""
     try:
@@ -168,18 +175,7 @@ def validate_model(model: type[_M], data: Any, prefix: str = "", source: str | N
         msgs = []
         for e in errors:
             path, msg = _message(e, model)
-            full = (
-                path
-                if not prefix
-                else (
-                    f"{prefix}{path}"
-                    if path.startswith("[")
-                    else join(prefix, path)
-                    if path
-                    else prefix
-                )
-            )
-            msgs.append((full, msg))
+            msgs.append((_under(prefix, path), msg))
         first_path, first_msg = msgs[0]
         more = [f"{p}: {m}" for p, m in msgs[1:6]]
         if len(msgs) > 6:

@@ -21,17 +21,22 @@ from .schema import RandomMatrixModel
 
 @dataclass
 class Ctx:
+    """The file being read (None for text): every error names it."""
+
     source: str | None
 
     def error(self, path: str, message: str) -> ScenarioError:
+        """The error at the dotted field ``path`` of this file."""
         return ScenarioError(path, message, self.source)
 
 
 def is_number(v: Any) -> bool:
+    """An int or float, not a boolean."""
     return isinstance(v, int | float) and not isinstance(v, bool)
 
 
 def number(ctx: Ctx, v: Any, path: str, what: str = "a number") -> float:
+    """A finite number; ``what`` says what is wanted."""
     if not is_number(v):
         raise ctx.error(path, f"must be {what}, got {shown(v)}")
     x = float(v)
@@ -41,6 +46,7 @@ def number(ctx: Ctx, v: Any, path: str, what: str = "a number") -> float:
 
 
 def vec3(ctx: Ctx, v: Any, path: str, what: str = "3 numbers [x, y, z]") -> np.ndarray:
+    """(3,) from a list of 3 finite numbers."""
     if not isinstance(v, list):
         raise ctx.error(path, f"must be {what}, got {shown(v)}")
     if len(v) != 3:
@@ -49,6 +55,7 @@ def vec3(ctx: Ctx, v: Any, path: str, what: str = "3 numbers [x, y, z]") -> np.n
 
 
 def mat3(ctx: Ctx, v: Any, path: str) -> np.ndarray:
+    """(3, 3) from 3 rows of 3 finite numbers."""
     if not isinstance(v, list) or len(v) != 3:
         got = f"has {len(v)} rows" if isinstance(v, list) else f"got {shown(v)}"
         raise ctx.error(path, f"must be a 3x3 matrix (3 rows of 3 numbers); {got}")
@@ -72,6 +79,7 @@ def matrix(ctx: Ctx, v: Any, path: str) -> np.ndarray:
 
 
 def vector(ctx: Ctx, v: Any, path: str) -> np.ndarray:
+    """(k,) from a non-empty list of finite numbers."""
     if not isinstance(v, list) or not v:
         raise ctx.error(path, f"must be a non-empty list of numbers, got {shown(v)}")
     return np.array([number(ctx, x, join(path, i)) for i, x in enumerate(v)])
@@ -108,6 +116,7 @@ def per_drone_matrix(ctx: Ctx, v: Any, path: str, n: int) -> tuple[np.ndarray, b
 
 
 def _random_matrices(ctx: Ctx, v: dict[str, Any], path: str, n: int) -> np.ndarray:
+    """(N, 3, 3) drawn as the ``RandomMatrixModel`` table ``v`` says."""
     m = validate_model(RandomMatrixModel, v, path, ctx.source)
     given = m.model_fields_set
     if m.distribution == "uniform":
@@ -140,12 +149,14 @@ def _random_matrices(ctx: Ctx, v: dict[str, Any], path: str, n: int) -> np.ndarr
 
 
 def uncertainty(ctx: Ctx, v: Any, path: str, n: int) -> tuple[np.ndarray, bool]:
+    """Like :func:`per_drone_matrix`, or a seeded random draw (a table), (N, 3, 3)."""
     if isinstance(v, dict):
         return _random_matrices(ctx, v, path, n), True
     return per_drone_matrix(ctx, v, path, n)
 
 
 def per_drone_gain(ctx: Ctx, v: Any, path: str, n: int) -> np.ndarray:
+    """(N,) gains > 0 from one number for every drone or one per drone."""
     if is_number(v):
         x = number(ctx, v, path)
         if x <= 0:
