@@ -16,9 +16,7 @@ from formflight.errors import ScenarioError
 from formflight.scenario import parse_document
 from formflight.scenario.checks import check
 
-PAPER = tomllib.loads(
-    (Path(__file__).resolve().parents[1] / "examples" / "paper.toml").read_text()
-)
+PAPER = tomllib.loads((Path(__file__).resolve().parents[1] / "examples" / "paper.toml").read_text())
 
 
 def _doc(**changes):
