@@ -15,8 +15,8 @@ from typing import Any
 import click
 import numpy as np
 
-from ..errors import OutputExistsError, ScenarioError, SimulationError
-from ..scenario import FORMATS, json_schema_text, load_spec, paper_scenario
+from ..errors import OutputExistsError, SimulationError
+from ..scenario import file_format, json_schema_text, load_spec, paper_scenario
 from ..scenario.checks import check
 from ..scenario.report import format_report
 from ..scenario.starter import starter
@@ -174,9 +174,7 @@ def init(file: Path, force: bool) -> None:
     if str(file) == "-":
         click.echo(starter("toml"), nl=False)
         return
-    fmt = FORMATS.get(file.suffix.lower())
-    if fmt is None:
-        raise ScenarioError("FILE", f"unknown file type {file.suffix!r}; use .toml, .yaml or .yml")
+    fmt = file_format(file, "FILE")
     if file.exists() and not force:
         raise OutputExistsError(f"{file} exists; choose another FILE or pass --force")
     file.parent.mkdir(parents=True, exist_ok=True)

@@ -18,6 +18,7 @@ from .model import Scenario as Scenario
 from .model import SimulationSettings as SimulationSettings
 from .model import paper_scenario as paper_scenario
 from .read import FORMATS as FORMATS
+from .read import file_format as file_format
 from .read import parse_text as parse_text
 from .read import read_document as read_document
 from .schema import ScenarioFile as ScenarioFile

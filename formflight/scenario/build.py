@@ -127,7 +127,6 @@ def _spec(doc: dict[str, Any], source: str | None, default_name: str) -> Scenari
         name=m.name or default_name,
         source=source,
         settings=settings,
-        leader_spec=leader.spec,
         S0=leader.S0,
         W0=leader.W0,
         r0=leader.r0,
@@ -148,7 +147,6 @@ def _spec(doc: dict[str, Any], source: str | None, default_name: str) -> Scenari
         kappa=per_drone_gain(ctx, g.kappa, "gains.kappa", n),
         description=m.description or "",
         swarm=_swarm_key(m.swarm),
-        document=doc,
     )
 
 

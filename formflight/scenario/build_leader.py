@@ -15,11 +15,10 @@ from .values import Ctx, is_number, matrix, number, vec3, vector
 class LeaderParts(NamedTuple):
     """The leader of a file, not yet checked for decaying modes.
 
-    ``spec``: the Remark-1 path (None for explicit matrices); ``S0`` (q, q), ``W0`` (3, q),
-    ``r0`` (q,); ``minpoly``: ``alpha_0`` in closed form when it is needed, else None.
+    ``S0`` (q, q), ``W0`` (3, q), ``r0`` (q,); ``minpoly``: ``alpha_0`` in closed form when
+    it is needed (a Remark-1 path with many modes), else None.
     """
 
-    spec: LeaderSpec | None
     S0: np.ndarray
     W0: np.ndarray
     r0: np.ndarray
@@ -69,7 +68,7 @@ def _explicit(ctx: Ctx, m: LeaderModel) -> LeaderParts:
         raise ctx.error(
             "leader.r0", f"must have {q} numbers (one per state of S0), got {r0.shape[0]}"
         )
-    return LeaderParts(None, S0, W0, r0, None, m.name or "explicit leader")
+    return LeaderParts(S0, W0, r0, None, m.name or "explicit leader")
 
 
 def _sinusoid(ctx: Ctx, s: SinusoidModel, path: str) -> Sinusoid:
@@ -107,4 +106,4 @@ def _remark_path(ctx: Ctx, m: LeaderModel) -> LeaderParts:
             raise ctx.error(
                 name, "gives non-finite exosystem matrices: a coefficient or amplitude is too large"
             )
-    return LeaderParts(spec, S0, W0, r0, closed_form_if_needed(S0, alpha), spec.name)
+    return LeaderParts(S0, W0, r0, closed_form_if_needed(S0, alpha), spec.name)

@@ -60,15 +60,21 @@ _StrictYamlLoader.add_constructor(
 FORMATS = {".toml": "toml", ".yaml": "yaml", ".yml": "yaml"}
 
 
+def file_format(path: Path, field: str = "file", source: str | None = None) -> str:
+    """``"toml"`` or ``"yaml"`` by the suffix of ``path``; else an error naming ``field``."""
+    fmt = FORMATS.get(path.suffix.lower())
+    if fmt is None:
+        raise ScenarioError(
+            field, f"unknown file type {path.suffix!r}; use .toml, .yaml or .yml", source
+        )
+    return fmt
+
+
 def read_document(path: str | Path) -> dict[str, Any]:
     """The file's contents as plain data (dicts, lists, numbers, strings, booleans)."""
     p = Path(path)
     src = str(path)
-    fmt = FORMATS.get(p.suffix.lower())
-    if fmt is None:
-        raise ScenarioError(
-            "file", f"unknown file type {p.suffix!r}; use .toml, .yaml or .yml", src
-        )
+    fmt = file_format(p, "file", src)
     try:
         text = p.read_text(encoding="utf-8")
     except FileNotFoundError:

@@ -8,14 +8,12 @@ the :class:`~formflight.scenario.model.Scenario` that ``formflight run`` simulat
 from __future__ import annotations
 
 from dataclasses import dataclass, field
-from typing import Any
 
 import numpy as np
 
 from ..core import assumptions
 from ..core.graph import Graph
 from ..core.leader import Leader
-from ..core.leader_spec import LeaderSpec
 from ..core.plant import Plant
 from ..errors import ScenarioError
 from .model import Gains, Scenario, SimulationSettings
@@ -45,7 +43,6 @@ class ScenarioSpec:
     name: str
     source: str | None
     settings: SimulationSettings
-    leader_spec: LeaderSpec | None
     S0: np.ndarray
     W0: np.ndarray
     r0: np.ndarray
@@ -66,7 +63,6 @@ class ScenarioSpec:
     kappa: np.ndarray
     description: str = ""
     swarm: SwarmKey = field(default_factory=SwarmKey)
-    document: dict[str, Any] = field(default_factory=dict)
 
     @property
     def n_drones(self) -> int:
