@@ -7,6 +7,7 @@ paper's Section 5.
 
 from __future__ import annotations
 
+import functools
 import json
 import typing
 from dataclasses import dataclass, field, fields, replace
@@ -59,6 +60,7 @@ class SettingField:
     setting: Setting
 
 
+@functools.cache
 def setting_fields() -> tuple[SettingField, ...]:
     """The fields of :class:`SimulationSettings` in order, read by the file schema and the CLI."""
     hints = typing.get_type_hints(SimulationSettings)
@@ -70,18 +72,16 @@ def setting_fields() -> tuple[SettingField, ...]:
 
 
 def _bounded(name: str, value: Any, setting: Setting) -> float:
-    """``value`` as a finite float above ``setting.minimum`` (0 for every bounded field)."""
+    """``value`` as a finite float above ``setting.minimum`` (if any), else an error."""
     try:
         x = float(value)
     except (TypeError, ValueError):
         raise ScenarioError(name, f"must be a number, got {value!r}") from None
     low = setting.minimum
-    if not np.isfinite(x) or (
-        low is not None and (x < low or (x == low and not setting.inclusive))
-    ):
-        raise ScenarioError(
-            name, f"must be a finite number {'>=' if setting.inclusive else '>'} {low:g}, got {x:g}"
-        )
+    below = low is not None and (x < low or (x == low and not setting.inclusive))
+    if not np.isfinite(x) or below:
+        bound = "" if low is None else f" {'>=' if setting.inclusive else '>'} {low:g}"
+        raise ScenarioError(name, f"must be a finite number{bound}, got {x:g}")
     return x
 
 
