@@ -231,8 +231,8 @@ def test_key_sources_and_precedence(tmp_path, monkeypatch):
 
 def test_scenario_argument(tmp_path):
     from click.testing import CliRunner
-    from formflight.cli._all import main
 
+    from formflight.cli._all import main
     from formflight.errors import ScenarioError
     from formflight.runtime import launcher
 
