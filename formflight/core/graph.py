@@ -1,22 +1,43 @@
 """Communication digraph: node 0 is the virtual leader, nodes 1..N the drones.
 
-``adjacency[i, j] = a_ij > 0`` when node ``j`` sends to node ``i`` (page section 3).
+``adjacency[i, j] = a_ij > 0`` when node ``j`` sends to node ``i``.
 ``H = L_s + diag(a_10, ..., a_N0)``; Assumption 1 is a spanning tree rooted at node 0.
 Consensus sums are formed as pairwise differences ``sum_j a_ij (y_j - y_i)``, which are
-cheaper for an adaptive integrator than Laplacian products (platform notes).
+cheaper for an adaptive integrator than Laplacian products.
 """
 
 from __future__ import annotations
 
+import math
 from collections.abc import Iterable
 from dataclasses import dataclass
 from functools import cached_property
 
 import numpy as np
 import scipy.sparse
-import scipy.sparse.csgraph
 
 from ..errors import ScenarioError
+from .assumptions import unreachable, unreachable_error
+
+
+def node_error(node: int, n_drones: int) -> str | None:
+    """Why ``node`` cannot be a node of a graph of ``n_drones`` drones, or None."""
+    if not 0 <= node <= n_drones:
+        return f"node {node} is out of range 0..{n_drones} (0 is the leader, drones 1..{n_drones})"
+    return None
+
+
+def edge_error(src: int, dst: int, weight: float) -> str | None:
+    """Why ``src -> dst`` with ``weight`` cannot be an edge, or None."""
+    if not math.isfinite(weight):
+        return f"weight {weight:g} must be finite and > 0"
+    if weight <= 0:
+        return f"weight {weight:g} must be > 0 (leave the edge out for no link)"
+    if src == dst:
+        return f"self-loop at node {src}; an edge needs two different nodes"
+    if dst == 0:
+        return "edge into the leader (node 0): the leader listens to nobody"
+    return None
 
 
 @dataclass(frozen=True, eq=False)
@@ -54,14 +75,8 @@ class Graph:
             )
         A.setflags(write=False)
         object.__setattr__(self, "adjacency", A)
-        unreachable = self.unreachable
-        if unreachable:
-            raise ScenarioError(
-                "graph",
-                "Assumption 1 fails: no spanning tree rooted at the leader (node 0); drones "
-                f"{', '.join(map(str, unreachable))} receive no leader information. Add an "
-                "edge from the leader or from a reachable drone to each of them",
-            )
+        if self.unreachable:
+            raise unreachable_error(self.unreachable, "graph")
 
     @classmethod
     def from_edges(
@@ -72,17 +87,12 @@ class Graph:
         for k, edge in enumerate(edges):
             src, dst = int(edge[0]), int(edge[1])
             w = float(edge[2]) if len(edge) > 2 else 1.0
-            for node in (src, dst):
-                if not 0 <= node <= n_drones:
-                    raise ScenarioError(
-                        f"graph.edges[{k}]", f"node {node} out of range 0..{n_drones}"
-                    )
-            if A[dst, src] != 0:
-                raise ScenarioError(f"graph.edges[{k}]", f"duplicate edge {src} -> {dst}")
-            if src == dst:
-                raise ScenarioError(f"graph.edges[{k}]", f"self-loop at node {src}; remove it")
-            if not np.isfinite(w) or w <= 0:
-                raise ScenarioError(f"graph.edges[{k}]", f"weight {w:g} must be finite and > 0")
+            problem = node_error(src, n_drones) or node_error(dst, n_drones)
+            problem = problem or edge_error(src, dst, w)
+            if problem is None and A[dst, src] != 0:
+                problem = f"duplicate edge {src} -> {dst}; give each edge once"
+            if problem is not None:
+                raise ScenarioError(f"graph.edges[{k}]", problem)
             A[dst, src] = w
         return cls(A)
 
@@ -132,14 +142,8 @@ class Graph:
 
     @cached_property
     def unreachable(self) -> list[int]:
-        """Drones (1-based) with no directed path from node 0."""
-        sends = scipy.sparse.csr_array(self.adjacency.T)  # sends[j, i] > 0: j sends to i
-        reached = scipy.sparse.csgraph.breadth_first_order(
-            sends, 0, directed=True, return_predecessors=False
-        )
-        mask = np.ones(self.adjacency.shape[0], dtype=bool)
-        mask[reached] = False
-        return [int(i) for i in np.flatnonzero(mask)]
+        """Drones (1-based) with no directed path from node 0 (Assumption 1: none)."""
+        return unreachable(self.adjacency)
 
     @cached_property
     def in_neighbour_csr(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -204,5 +208,5 @@ def local_innovation(
 
 
 def paper_graph() -> Graph:
-    """The paper's graph (page section 7): 0->1, 1->2, 1->3, 2->3, 2->4, 3->5, unit weights."""
+    """The graph of the paper's Section 5: 0->1, 1->2, 1->3, 2->3, 2->4, 3->5, unit weights."""
     return Graph.from_edges(5, [(0, 1), (1, 2), (1, 3), (2, 3), (2, 4), (3, 5)])

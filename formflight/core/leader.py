@@ -1,6 +1,6 @@
 """The virtual leader (exosystem) ``r0' = S0 r0, p0 = W0 r0`` and its minimal polynomial.
 
-Paper eq. (6); page section 2. Only ``alpha_0`` (the minimal-polynomial coefficients) and
+Paper eq. (6). Only ``alpha_0`` (the minimal-polynomial coefficients) and
 the output ``p0(t)`` ever leave the leader.
 """
 
@@ -13,9 +13,8 @@ import numpy as np
 import scipy.linalg
 
 from ..errors import ScenarioError
+from .assumptions import decaying_error, decaying_modes, finite_array
 
-#: Eigenvalues with real part below ``-DECAY_TOL * max(1, |S0|)`` count as decaying modes.
-DECAY_TOL = 1e-9
 #: Relative residual below which a power of S0 counts as dependent on the lower ones.
 MINPOLY_TOL = 1e-9
 
@@ -24,7 +23,7 @@ def companion(coeffs: np.ndarray) -> np.ndarray:
     """Companion matrix of ``s^m + c_1 s^(m-1) + ... + c_m``.
 
     ``coeffs`` has shape ``(..., m)``; the result ``(..., m, m)`` has ones on the
-    superdiagonal and last row ``(-c_m, ..., -c_1)`` (page, notation).
+    superdiagonal and last row ``(-c_m, ..., -c_1)``.
     """
     c = np.asarray(coeffs, dtype=float)
     m = c.shape[-1]
@@ -83,27 +82,13 @@ def _annihilation_residual(S: np.ndarray, a: np.ndarray) -> float:
     return float(np.linalg.norm(P, 2)) / max(scale, 1e-300)
 
 
-def _as_matrix(name: str, value: object, shape: tuple[int | None, ...]) -> np.ndarray:
-    try:
-        arr = np.array(value, dtype=float)
-    except (TypeError, ValueError) as exc:
-        raise ScenarioError(name, f"must be a matrix of numbers ({exc})") from None
-    if arr.ndim != len(shape) or any(s is not None and s != d for s, d in zip(shape, arr.shape)):
-        want = " x ".join("n" if s is None else str(s) for s in shape)
-        raise ScenarioError(name, f"must have shape {want}, got {arr.shape}")
-    if not np.all(np.isfinite(arr)):
-        raise ScenarioError(name, "contains NaN or infinity; every entry must be finite")
-    arr.setflags(write=False)
-    return arr
-
-
 @dataclass(frozen=True, eq=False)
 class Leader:
     """Exosystem ``r0' = S0 r0``, ``p0 = W0 r0``, ``r0(0) = r0``.
 
     Shapes: ``S0`` (q, q), ``W0`` (3, q), ``r0`` (q,); positions in m, time in s.
     ``minpoly``: the minimal-polynomial coefficients ``alpha_0`` when they are known in
-    closed form (the Remark-1 builder, :mod:`formflight.leaders`); they are checked to
+    closed form (the Remark-1 builder, :mod:`formflight.core.leader_spec`); they are checked to
     annihilate ``S0`` and then used instead of the numerical :func:`minimal_polynomial`,
     which loses accuracy for many widely spread modes.
     """
@@ -115,26 +100,20 @@ class Leader:
     minpoly: np.ndarray | None = field(default=None)
 
     def __post_init__(self) -> None:
-        S0 = _as_matrix("leader.S0", self.S0, (None, None))
+        S0 = finite_array("leader.S0", self.S0, (None, None))
         q = S0.shape[0]
         if S0.shape != (q, q) or q == 0:
             raise ScenarioError("leader.S0", f"must be a non-empty square matrix, got {S0.shape}")
-        W0 = _as_matrix("leader.W0", self.W0, (3, q))
-        r0 = _as_matrix("leader.r0", self.r0, (q,))
-        eig = np.linalg.eigvals(S0)
-        scale = max(1.0, float(np.abs(eig).max(initial=0.0)))
-        if np.any(eig.real < -DECAY_TOL * scale):
-            bad = ", ".join(f"{z:.4g}" for z in eig[eig.real < -DECAY_TOL * scale])
-            raise ScenarioError(
-                "leader.S0",
-                f"has decaying modes (eigenvalues {bad} with Re < 0); a reference signal "
-                "must not decay: every eigenvalue of S0 needs Re >= 0 (paper eq. (6))",
-            )
+        W0 = finite_array("leader.W0", self.W0, (3, q))
+        r0 = finite_array("leader.r0", self.r0, (q,))
+        decaying = decaying_modes(S0)
+        if decaying.size:
+            raise decaying_error(decaying)
         object.__setattr__(self, "S0", S0)
         object.__setattr__(self, "W0", W0)
         object.__setattr__(self, "r0", r0)
         if self.minpoly is not None:
-            a = _as_matrix("leader.minpoly", self.minpoly, (None,))
+            a = finite_array("leader.minpoly", self.minpoly, (None,))
             if a.shape[0] == 0 or a.shape[0] > q or _annihilation_residual(S0, a) > 1e-8:
                 raise ScenarioError(
                     "leader.minpoly", "is not a polynomial of degree <= q that annihilates S0"
@@ -176,7 +155,7 @@ class Leader:
 
 
 def paper_leader(omega: float = 0.3) -> Leader:
-    """The paper's leader ``p0(t) = (0, t, sin(omega t))`` (page, section 7)."""
+    """The paper's leader ``p0(t) = (0, t, sin(omega t))`` (the paper's Section 5)."""
     S0 = scipy.linalg.block_diag([[0.0, 1.0], [0.0, 0.0]], [[0.0, 1.0], [-(omega**2), 0.0]])
     W0 = np.array([[0.0, 0, 0, 0], [1, 0, 0, 0], [0, 0, 1, 0]])
     r0 = np.array([0.0, 1.0, 0.0, omega])

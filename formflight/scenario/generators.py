@@ -1,7 +1,7 @@
 """Named communication graphs and formation shapes.
 
 Graphs are returned as edge lists ``(from, to, weight)`` over nodes ``0..N`` (node 0 is the
-leader; drones are 1-based, as in :class:`formflight.graph.Graph`). Generators only connect
+leader; drones are 1-based, as in :class:`formflight.core.graph.Graph`). Generators only connect
 drones; which drones hear the leader is a separate choice (:func:`leader_edges`).
 
 Formation shapes return ``(N, 3)`` offsets in metres. The swarm's forward direction is +y
@@ -19,13 +19,6 @@ import numpy as np
 from ..errors import ScenarioError
 
 Edge = tuple[int, int, float]
-
-GRAPH_KINDS: tuple[str, ...] = ("chain", "ring", "star", "knn", "random")
-SHAPES: tuple[str, ...] = ("wedge", "v", "line", "ring", "grid")
-
-
-def _nodes(nodes: Sequence[int] | None, n: int) -> list[int]:
-    return list(range(1, n + 1)) if nodes is None else [int(i) for i in nodes]
 
 
 def _both_ways(edges: list[Edge]) -> list[Edge]:

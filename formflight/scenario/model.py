@@ -1,89 +1,199 @@
 """The scenario: everything that defines one flight, immutable and validated on construction.
 
-:func:`paper_scenario` is the paper's Section 5 exactly as section 7 of
-``docs/paper-scheme.md`` writes it.
+:class:`SimulationSettings` (how to integrate) is the one owner of the settings; the file
+schema and the command-line options derive from its fields. :func:`paper_scenario` is the
+paper's Section 5.
 """
 
 from __future__ import annotations
 
+import functools
 import json
-from dataclasses import dataclass, field, replace
+import typing
+from dataclasses import dataclass, field, fields, replace
 from typing import Any, Literal
 
 import numpy as np
 
+from ..core.assumptions import finite_array
 from ..core.graph import Graph, paper_graph
 from ..core.leader import Leader, paper_leader
 from ..core.plant import Plant
 from ..errors import ScenarioError
 
 IntegratorMethod = Literal["DOP853", "RK45", "Radau", "BDF", "LSODA"]
-INTEGRATORS: tuple[str, ...] = ("DOP853", "RK45", "Radau", "BDF", "LSODA")
+RiccatiPath = Literal["fast", "reference"]
+Mode = Literal["continuous", "sampled"]
+#: scipy ``solve_ivp`` integrators a scenario may name.
+INTEGRATORS: tuple[str, ...] = typing.get_args(IntegratorMethod)
 
 
-def _positive(name: str, value: float, allow_zero: bool = False) -> float:
+@dataclass(frozen=True)
+class Setting:
+    """What one field of :class:`SimulationSettings` means to a file and to the command line.
+
+    ``doc`` describes the key of a file's ``[simulation]`` table (the JSON schema shows
+    it), ``flag_help`` the command-line option ``flag`` (default ``--field-name``).
+    ``minimum`` is a lower bound on a number, strict unless ``inclusive``. ``in_file``:
+    a file must give the key (its default serves the Python API only).
+    """
+
+    doc: str
+    flag_help: str
+    flag: str | None = None
+    minimum: float | None = None
+    inclusive: bool = False
+    in_file: bool = False
+
+
+def _meta(**setting: Any) -> dict[str, Setting]:
+    return {"setting": Setting(**setting)}
+
+
+@dataclass(frozen=True)
+class SettingField:
+    """One field of :class:`SimulationSettings`: name, default, choices (a Literal) and meaning."""
+
+    name: str
+    default: Any
+    choices: tuple[str, ...] | None
+    setting: Setting
+
+
+@functools.cache
+def setting_fields() -> tuple[SettingField, ...]:
+    """The fields of :class:`SimulationSettings` in order, read by the file schema and the CLI."""
+    hints = typing.get_type_hints(SimulationSettings)
+    out = []
+    for f in fields(SimulationSettings):
+        choices = typing.get_args(hints[f.name]) if typing.get_origin(hints[f.name]) else None
+        out.append(SettingField(f.name, f.default, choices, f.metadata["setting"]))
+    return tuple(out)
+
+
+def _bounded(name: str, value: Any, setting: Setting) -> float:
+    """``value`` as a finite float above ``setting.minimum`` (if any), else an error."""
     try:
         x = float(value)
     except (TypeError, ValueError):
         raise ScenarioError(name, f"must be a number, got {value!r}") from None
-    if not np.isfinite(x) or x < 0 or (x == 0 and not allow_zero):
-        raise ScenarioError(
-            name, f"must be a finite number {'>=' if allow_zero else '>'} 0, got {x:g}"
-        )
+    low = setting.minimum
+    below = low is not None and (x < low or (x == low and not setting.inclusive))
+    if not np.isfinite(x) or below:
+        bound = "" if low is None else f" {'>=' if setting.inclusive else '>'} {low:g}"
+        raise ScenarioError(name, f"must be a finite number{bound}, got {x:g}")
     return x
 
 
 @dataclass(frozen=True)
 class SimulationSettings:
-    """How to integrate: horizon and sampling (s), tolerances, integrator, Riccati path."""
+    """How to integrate: horizon and sampling (s), tolerances, integrator, Riccati path.
 
-    duration: float = 100.0
-    sample_interval: float = 0.05
-    rtol: float = 1e-8
-    atol: float = 1e-10
-    method: IntegratorMethod = "DOP853"
-    riccati: Literal["reference", "fast"] = "fast"
-    mode: Literal["continuous", "sampled"] = "continuous"
-    rate_hz: float = 100.0  # controller rate of the sampled-data mode
-    gain_tolerance: float = 1e-4  # sampled mode: refresh a drone's gains when alpha moved more
+    The one owner of the settings: each field's :class:`Setting` (its ``metadata``) gives
+    the file schema (:mod:`formflight.scenario.schema`) and the command-line options
+    (:mod:`formflight.cli.options`) their descriptions, bounds and choices.
+    """
+
+    duration: float = field(
+        default=100.0,
+        metadata=_meta(
+            doc="simulated horizon in s (> 0)",
+            flag_help="Simulated horizon in s [default: the scenario's; 100 s for the paper].",
+            minimum=0,
+            in_file=True,
+        ),
+    )
+    sample_interval: float = field(
+        default=0.05,
+        metadata=_meta(
+            doc="interval between saved samples in s (> 0)",
+            flag_help="Interval between saved samples in seconds [default: 0.05].",
+            minimum=0,
+            in_file=True,
+        ),
+    )
+    rtol: float = field(
+        default=1e-8,
+        metadata=_meta(
+            doc="relative tolerance of the integrator (> 0)",
+            flag_help="Relative tolerance of the integrator [default: 1e-8].",
+            minimum=0,
+            in_file=True,
+        ),
+    )
+    atol: float = field(
+        default=1e-10,
+        metadata=_meta(
+            doc="absolute tolerance of the integrator (> 0)",
+            flag_help="Absolute tolerance of the integrator [default: 1e-10].",
+            minimum=0,
+            in_file=True,
+        ),
+    )
+    method: IntegratorMethod = field(
+        default="DOP853",
+        metadata=_meta(
+            doc="scipy solve_ivp integrator",
+            flag_help="scipy solve_ivp integrator [default: DOP853].",
+        ),
+    )
+    riccati: RiccatiPath = field(
+        default="fast",
+        metadata=_meta(
+            doc="Riccati path: 'fast' (batched, structured) or 'reference' (scipy)",
+            flag_help="Riccati path: batched and structure-exploiting ('fast', default) or "
+            "scipy per drone on the full equation ('reference').",
+        ),
+    )
+    mode: Mode = field(
+        default="continuous",
+        metadata=_meta(
+            doc="continuous closed loop, or sampled-data controllers",
+            flag_help="Continuous-time closed loop (default) or the sampled-data (digital) "
+            "controller with zero-order hold.",
+        ),
+    )
+    rate_hz: float = field(
+        default=100.0,
+        metadata=_meta(
+            doc="sampled mode: controller rate in Hz (> 0)",
+            flag_help="Controller rate in Hz of the sampled mode [default: 100].",
+            flag="--rate",
+            minimum=0,
+        ),
+    )
+    gain_tolerance: float = field(
+        default=1e-4,
+        metadata=_meta(
+            doc="sampled mode: refresh a drone's gains when alpha moved more",
+            flag_help="Sampled mode: recompute a drone's gains when its alpha moved more than "
+            "this (relative) [default: 1e-4; 0 = on every tick].",
+            minimum=0,
+            inclusive=True,
+        ),
+    )
 
     def __post_init__(self) -> None:
-        object.__setattr__(self, "duration", _positive("simulation.duration", self.duration))
-        dt = _positive("simulation.sample_interval", self.sample_interval)
-        if dt > self.duration:
+        for f in setting_fields():
+            name, value = f"simulation.{f.name}", getattr(self, f.name)
+            if f.choices is not None:
+                if value not in f.choices:
+                    valid = ", ".join(map(repr, f.choices))
+                    raise ScenarioError(name, f"unknown {value!r}; use one of {valid}")
+            else:
+                object.__setattr__(self, f.name, _bounded(name, value, f.setting))
+        if self.sample_interval > self.duration:
             raise ScenarioError(
                 "simulation.sample_interval",
-                f"{dt:g} s is longer than the duration {self.duration:g} s",
+                f"{self.sample_interval:g} s is longer than the duration {self.duration:g} s",
             )
-        object.__setattr__(self, "sample_interval", dt)
-        object.__setattr__(self, "rtol", _positive("simulation.rtol", self.rtol))
-        object.__setattr__(self, "atol", _positive("simulation.atol", self.atol))
-        if self.method not in INTEGRATORS:
-            raise ScenarioError(
-                "simulation.method", f"unknown integrator {self.method!r}; use one of {INTEGRATORS}"
-            )
-        if self.riccati not in ("reference", "fast"):
-            raise ScenarioError(
-                "simulation.riccati", f"unknown {self.riccati!r}; use 'reference' or 'fast'"
-            )
-        if self.mode not in ("continuous", "sampled"):
-            raise ScenarioError(
-                "simulation.mode", f"unknown {self.mode!r}; use 'continuous' or 'sampled'"
-            )
-        rate = _positive("simulation.rate_hz", self.rate_hz)
-        object.__setattr__(self, "rate_hz", rate)
-        ticks = self.sample_interval * rate
+        ticks = self.sample_interval * self.rate_hz
         if self.mode == "sampled" and abs(ticks - round(ticks)) > 1e-9 * max(ticks, 1.0):
             raise ScenarioError(
                 "simulation.sample_interval",
                 f"{self.sample_interval:g} s is not a whole number of controller periods "
-                f"(1/{rate:g} s); pick a multiple of {1 / rate:g} s",
+                f"(1/{self.rate_hz:g} s); pick a multiple of {1 / self.rate_hz:g} s",
             )
-        object.__setattr__(
-            self,
-            "gain_tolerance",
-            _positive("simulation.gain_tolerance", self.gain_tolerance, allow_zero=True),
-        )
 
     @property
     def times(self) -> np.ndarray:
@@ -96,35 +206,11 @@ class SimulationSettings:
         return t
 
 
-def _per_drone(name: str, value: object, n: int) -> np.ndarray:
-    try:
-        arr = np.array(value, dtype=float)
-    except (TypeError, ValueError):
-        raise ScenarioError(name, f"must be a number or {n} numbers, got {value!r}") from None
-    if arr.ndim == 0:
-        arr = np.full(n, float(arr))
-    if arr.shape != (n,):
-        raise ScenarioError(
-            name, f"must be a scalar or one value per drone ({n}); got shape {arr.shape}"
-        )
-    if not np.all(np.isfinite(arr)) or np.any(arr <= 0):
-        raise ScenarioError(name, f"every value must be finite and > 0, got {arr.tolist()}")
-    arr.setflags(write=False)
-    return arr
-
-
-def _vectors(name: str, value: object, n: int) -> np.ndarray:
-    try:
-        arr = np.array(value, dtype=float)
-    except (TypeError, ValueError):
-        raise ScenarioError(name, f"must be {n} vectors of 3 numbers") from None
-    if arr.shape != (n, 3):
-        raise ScenarioError(
-            name, f"must be {n} vectors of 3 numbers (shape ({n}, 3)); got {arr.shape}"
-        )
-    if not np.all(np.isfinite(arr)):
-        raise ScenarioError(name, "contains NaN or infinity; every entry must be finite")
-    arr.setflags(write=False)
+def _per_drone(name: str, value: Any, n: int) -> np.ndarray:
+    """(n,) positive gains from one number for every drone or one per drone."""
+    arr = finite_array(name, [value] * n if np.ndim(value) == 0 else value, (n,))
+    if np.any(arr <= 0):
+        raise ScenarioError(name, f"every value must be > 0, got {arr.tolist()}")
     return arr
 
 
@@ -172,9 +258,11 @@ class Scenario:
             raise ScenarioError(
                 "drones", f"{self.plant.n_drones} drones in the plant but {n} in the graph"
             )
-        object.__setattr__(self, "formation", _vectors("formation.offsets", self.formation, n))
-        object.__setattr__(self, "p_init", _vectors("drones.p_init", self.p_init, n))
-        object.__setattr__(self, "v_init", _vectors("drones.v_init", self.v_init, n))
+        object.__setattr__(
+            self, "formation", finite_array("formation.offsets", self.formation, (n, 3))
+        )
+        object.__setattr__(self, "p_init", finite_array("drones.p_init", self.p_init, (n, 3)))
+        object.__setattr__(self, "v_init", finite_array("drones.v_init", self.v_init, (n, 3)))
         for attr in ("mu_alpha", "mu_zeta", "kappa"):
             if getattr(self.gains, attr).shape != (n,):
                 raise ScenarioError(f"gains.{attr}", f"needs one value per drone ({n})")
@@ -224,24 +312,14 @@ class Scenario:
                 "mu_zeta": self.gains.mu_zeta.tolist(),
                 "kappa": self.gains.kappa.tolist(),
             },
-            "simulation": {
-                "duration": self.simulation.duration,
-                "sample_interval": self.simulation.sample_interval,
-                "rtol": self.simulation.rtol,
-                "atol": self.simulation.atol,
-                "method": self.simulation.method,
-                "riccati": self.simulation.riccati,
-                "mode": self.simulation.mode,
-                "rate_hz": self.simulation.rate_hz,
-                "gain_tolerance": self.simulation.gain_tolerance,
-            },
+            "simulation": {f.name: getattr(self.simulation, f.name) for f in setting_fields()},
         }
 
     def to_json(self) -> str:
         return json.dumps(self.to_dict())
 
 
-#: The paper's three gain sets ``(mu_alpha, mu_zeta, kappa)`` (page section 7).
+#: The paper's three gain sets ``(mu_alpha, mu_zeta, kappa)`` of its Section 5.
 PAPER_GAIN_SETS: dict[int, tuple[float, float, float]] = {
     1: (0.1, 5.0, 0.5),
     2: (1.0, 10.0, 0.5),
@@ -250,7 +328,7 @@ PAPER_GAIN_SETS: dict[int, tuple[float, float, float]] = {
 
 
 def paper_scenario(gain_set: int = 1) -> Scenario:
-    """The paper's Section 5 scenario with gain set 1, 2 or 3 (page section 7)."""
+    """The paper's Section 5 scenario with gain set 1, 2 or 3."""
     if gain_set not in PAPER_GAIN_SETS:
         raise ScenarioError("gain_set", f"must be 1, 2 or 3, got {gain_set!r}")
     n = 5
