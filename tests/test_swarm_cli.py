@@ -231,11 +231,11 @@ def test_key_sources_and_precedence(tmp_path, monkeypatch):
 def test_scenario_argument(tmp_path):
     from click.testing import CliRunner
 
-    from formflight.cli._all import main
+    from formflight import runtime
+    from formflight.cli import main
     from formflight.errors import ScenarioError
-    from formflight.runtime import launcher
 
-    sc, path = launcher.resolve_scenario("paper:3")
+    sc, path = runtime.resolve_scenario("paper:3")
     assert path is None and sc.gains.kappa[0] == 2.0
     res = CliRunner().invoke(main, ["swarm", "no/such/file.toml", "--no-progress"])
     assert res.exit_code == 2 and "no such file" in res.output
@@ -243,12 +243,12 @@ def test_scenario_argument(tmp_path):
     assert res.exit_code == 2 and "out of range" in res.output
 
     examples = Path(__file__).resolve().parents[1] / "examples"
-    from_file, where = launcher.resolve_scenario(str(examples / "paper.toml"))
+    from_file, where = runtime.resolve_scenario(str(examples / "paper.toml"))
     assert where == examples / "paper.toml" and from_file.n_drones == 5
     bad = tmp_path / "bad.toml"
     bad.write_text("name = 1\n")
     with pytest.raises(ScenarioError):  # a file goes through the scenario-file checks
-        launcher.resolve_scenario(str(bad))
-    s = launcher.swarm_settings(sc, 3.0, 50.0).simulation
+        runtime.resolve_scenario(str(bad))
+    s = runtime.swarm_settings(sc, 3.0, 50.0).simulation
     assert (s.mode, s.rate_hz, s.duration) == ("sampled", 50.0, 3.0)
     assert round(s.sample_interval * 50, 9) == round(s.sample_interval * 50)

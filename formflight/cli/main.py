@@ -4,13 +4,15 @@ from __future__ import annotations
 
 import click
 
+from ..blas import single_threaded
 from .simulate import check_cmd, init, paper, run, schema
 from .swarm import swarm
 
 
 @click.group(context_settings={"help_option_names": ["-h", "--help"]})
 @click.version_option(package_name="formflight")
-def main() -> None:
+@click.pass_context
+def main(ctx: click.Context) -> None:
     """formflight: fully distributed robust formation flying of drone swarms.
 
     Implements Gao, Li & Cai, "Fully Distributed Robust Formation Flying Control of Drones
@@ -18,6 +20,7 @@ def main() -> None:
     adaptive distributed observer, an asymptotic internal model and a Riccati-based local
     tracking controller per drone.
     """
+    ctx.with_resource(single_threaded())  # every command runs with one BLAS thread
 
 
 for _command in (paper, run, check_cmd, init, schema, swarm):

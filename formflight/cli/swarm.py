@@ -101,7 +101,7 @@ def swarm(
     dataset as 'formflight run'), DIR/errors.{png,pdf}, DIR/paths.{png,pdf}, DIR/links.csv
     (per-link message statistics) and DIR/summary.txt, and prints the summary.
     """
-    from ..runtime import launcher as ln
+    from .. import runtime as ln
 
     sc, path = ln.resolve_scenario(file)
     sc = ln.swarm_settings(sc, duration, rate)

@@ -36,12 +36,10 @@ from typing import Any
 
 from ..errors import ScenarioError
 from ..results.output import OutputDir
-from ..scenario.model import Scenario, paper_scenario
+from ..scenario import Scenario, load_scenario, load_swarm_key, paper_scenario
 from . import spec as rt  # resolve_key reads rt.KEY_ENV
 from .linkstats import links_csv
 from .options import Kill, SwarmOptions, parse_key
-from .options import parse_kill as parse_kill
-from .options import swarm_settings as swarm_settings
 from .process import Child
 from .report import (
     Event,
@@ -73,8 +71,6 @@ SWARM_FILES = [
 
 def resolve_scenario(spec: str) -> tuple[Scenario, Path | None]:
     """``paper`` / ``paper:N`` for the built-in preset, else a scenario file (if loadable)."""
-    from ..scenario import load_scenario
-
     m = re.fullmatch(r"paper(?::(\d+))?", spec.strip())
     if m:
         return paper_scenario(int(m.group(1) or 1)), None
@@ -93,8 +89,6 @@ def resolve_key(key_env: str | None, scenario_path: Path | None) -> tuple[bytes,
     YAML, read by :func:`formflight.scenario.load_swarm_key`) with ``key_env = "VAR"`` or
     ``key = "<hex>"``; ``$FORMFLIGHT_SWARM_KEY``; else a fresh random 32-byte key.
     """
-    from ..scenario import load_swarm_key
-
     if key_env:
         val = os.environ.get(key_env)
         if not val:
