@@ -45,7 +45,7 @@ def main() -> None:
     print("-" * len(head))
     for seed in args.seeds:
         sc = random_scenario(seed, n=args.drones)
-        general = gain_solver(sc)._scalars is None
+        general = not gain_solver(sc).isotropic
         n_ctrl = 6 + 3 * (sc.phi + 1) if general else 2 + sc.phi + 1
         lay = layout(sc)
         y = initial_state(sc)

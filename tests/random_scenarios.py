@@ -11,6 +11,16 @@ from formflight.core.plant import Plant
 from formflight.scenario.model import Gains, Scenario, SimulationSettings
 
 
+def random_stabilisable(rng: np.random.Generator, M: int, n: int, m: int) -> tuple[np.ndarray, ...]:
+    """``M`` random Riccati equations ``(A, B, Q, R)`` of order ``n`` with ``m`` inputs
+    (stabilisable almost surely), ``Q > 0``, ``R = r I``."""
+    A = rng.normal(size=(M, n, n))
+    B = rng.normal(size=(M, n, m))
+    Q = np.eye(n) + 0.1 * np.einsum("kij,klj->kil", *(2 * [rng.normal(size=(M, n, n))]))
+    R = np.eye(m) * rng.uniform(0.5, 2.0)
+    return A, B, Q, np.broadcast_to(R, (M, m, m))
+
+
 def random_graph(rng: np.random.Generator, n: int, extra: int | None = None) -> Graph:
     """A random spanning tree rooted at the leader plus ``extra`` random edges."""
     A = np.zeros((n + 1, n + 1))

@@ -1,4 +1,6 @@
-"""Fast paths against the plain reference path, on random valid inputs."""
+"""Fast paths against the plain reference path end to end, and the batched exponential.
+
+The compiled mirrors one by one are compared in test_pairs.py."""
 
 import numpy as np
 import pytest
@@ -7,44 +9,7 @@ from hypothesis import strategies as st
 
 from formflight.core.zoh import expm_batched, zoh
 from formflight.engines import simulate
-from formflight.gains import GainSolver
 from tests.random_scenarios import random_scenario
-
-
-@given(
-    seed=st.integers(0, 2**31),
-    n=st.integers(1, 6),
-    phi=st.integers(1, 6),
-    isotropic=st.booleans(),
-)
-def test_gain_solver_fast_equals_reference(seed, n, phi, isotropic):
-    rng = np.random.default_rng(seed)
-    e = -rng.uniform(0.2, 4.0, n)
-    g = rng.uniform(0.3, 3.0, n) * rng.choice([-1.0, 1.0], n)
-    E = e[:, None, None] * np.eye(3)
-    G = g[:, None, None] * np.eye(3)
-    if not isotropic:
-        E = E + 0.3 * rng.normal(size=(n, 3, 3))
-        G = G + 0.2 * rng.normal(size=(n, 3, 3))
-    kappa = rng.uniform(0.5, 5.0, n)
-    fast = GainSolver(E, G, kappa, "fast")
-    ref = GainSolver(E, G, kappa, "reference")
-    alpha = rng.uniform(-1.0, 1.0, (n, phi))
-    # Random companion matrices can make these equations ill conditioned (cond(X) ~ 1e5
-    # for phi = 6): both solvers reach residuals ~1e-16, yet differ by ~1e-8 relative.
-    for step in range(3):  # cold start, then warm-started chord iterations
-        a = alpha + step * 1e-3 * rng.normal(size=alpha.shape)
-        L, K = fast(a)
-        L_ref, K_ref = ref(a)
-        np.testing.assert_allclose(L, L_ref, rtol=1e-6, atol=1e-9 * np.abs(L_ref).max())
-        np.testing.assert_allclose(K, K_ref, rtol=1e-6, atol=1e-8 * np.abs(K_ref).max())
-    # a subset refresh (sampled mode) agrees too
-    idx = np.arange(n)[::2]
-    L_sub, K_sub = fast(alpha[idx], idx)
-    np.testing.assert_allclose(L_sub, ref(alpha)[0][idx], rtol=1e-6, atol=1e-9)
-    np.testing.assert_allclose(
-        K_sub, ref(alpha)[1][idx], rtol=1e-6, atol=1e-8 * np.abs(K_ref).max()
-    )
 
 
 @pytest.mark.parametrize("seed", [1, 3, 4])

@@ -1,4 +1,6 @@
-"""The compiled kernels against the plain numpy reference, on random valid inputs."""
+"""The compiled path's own behaviour: chord iterations, caches and memo, failures reported.
+
+The mirrored reference/compiled pairs are compared in test_pairs.py."""
 
 import numpy as np
 import pytest
@@ -7,68 +9,28 @@ from hypothesis import strategies as st
 
 from formflight.core.care import (
     care_residual,
-    lyapunov_operator,
-    solve_care_hamiltonian,
     solve_care_scipy,
 )
 from formflight.engines.continuous import closed_loop_rhs, gain_solver, initial_state, layout
 from formflight.errors import SimulationError
 from formflight.gains import ChordCare, GainSolver
-from formflight.kernels import care_chord_batch, packing
-from tests.random_scenarios import random_scenario
-
-
-def _stabilisable(rng: np.random.Generator, M: int, n: int, m: int):
-    A = rng.normal(size=(M, n, n))
-    B = rng.normal(size=(M, n, m))
-    Q = np.eye(n) + 0.1 * np.einsum("kij,klj->kil", *(2 * [rng.normal(size=(M, n, n))]))
-    R = np.eye(m) * rng.uniform(0.5, 2.0)
-    return A, B, Q, np.broadcast_to(R, (M, m, m))
-
-
-@given(seed=st.integers(0, 2**31), n=st.integers(1, 8), m=st.integers(1, 3))
-def test_chord_kernel_reaches_the_stabilising_solution(seed, n, m):
-    rng = np.random.default_rng(seed)
-    A, B, Q, R = _stabilisable(rng, 3, n, m)
-    ref = solve_care_scipy(A, B, Q, R)
-    G = B @ np.linalg.solve(R, np.swapaxes(B, -1, -2))
-    iu, ju, pos = packing(n)
-    # start near the solution (as after an earlier call at nearby parameters)
-    X = ref + 1e-4 * np.abs(ref).max(axis=(1, 2), keepdims=True) * rng.normal(size=ref.shape)
-    X = np.ascontiguousarray(0.5 * (X + np.swapaxes(X, -1, -2)))
-    Jinv = np.zeros((3, iu.size, iu.size))
-    fresh = np.ones(3, dtype=bool)
-    status, out = care_chord_batch(
-        np.ascontiguousarray(A), G, np.ascontiguousarray(Q), X, Jinv, fresh,
-        np.arange(3), pos, iu, ju, 1e-13, 30, 1e-3,
-    )  # fmt: skip
-    assert not fresh.any()
-    ok = status == 0
-    # a failure is allowed (the caller then restarts from the Hamiltonian solver) only for
-    # badly conditioned equations; whatever is reported converged must be the solution
-    cond = np.linalg.cond(ref)
-    assert ok[cond < 1e4].all()
-    assert (care_residual(A, B, Q, R, out)[ok] < 1e-12).all()
-    for k in np.flatnonzero(ok):
-        assert np.linalg.eigvals(A[k] - G[k] @ out[k]).real.max() < 0  # the stabilising one
-        scale = np.abs(ref[k]).max()
-        assert np.abs(out[k] - ref[k]).max() <= 1e-10 * cond[k] * scale
+from formflight.kernels import CareCache, Chord, care_chord_batch, packing
+from tests.random_scenarios import random_scenario, random_stabilisable
 
 
 def test_chord_kernel_rejects_a_non_stabilising_solution():
     """Started next to the anti-stabilising solution, the iteration converges there: that
     must be reported as a failure, not returned."""
     rng = np.random.default_rng(4)
-    A, B, Q, R = _stabilisable(rng, 1, 3, 1)
+    A, B, Q, R = random_stabilisable(rng, 1, 3, 1)
     G = B @ np.linalg.solve(R, np.swapaxes(B, -1, -2))
     # -X_stab of the mirrored equation (A -> -A) is the anti-stabilising solution here
     X_anti = -solve_care_scipy(-A, B, Q, R)
-    iu, ju, pos = packing(3)
-    status, _ = care_chord_batch(
-        np.ascontiguousarray(A), G, np.ascontiguousarray(Q), np.ascontiguousarray(X_anti),
-        np.zeros((1, iu.size, iu.size)), np.ones(1, dtype=bool), np.arange(1),
-        pos, iu, ju, 1e-13, 30, 1e-3,
-    )  # fmt: skip
+    pack = packing(3)
+    ns = pack.iu.size
+    cache = CareCache(np.ascontiguousarray(X_anti), np.zeros((1, ns, ns)), np.ones(1, bool), pack)
+    A, Q = np.ascontiguousarray(A), np.ascontiguousarray(Q)
+    status, _ = care_chord_batch(A, G, Q, cache, np.arange(1), Chord(1e-13, 30, 1e-3))
     assert care_residual(A, B, Q, R, X_anti)[0] < 1e-12  # it is a solution
     assert status[0] == 1
 
@@ -76,7 +38,7 @@ def test_chord_kernel_rejects_a_non_stabilising_solution():
 def test_chord_care_repeated_rows_warm_start_in_order():
     """A row seen several times in one call (a time series of one system) is solved in order."""
     rng = np.random.default_rng(5)
-    A, B, Q, R = _stabilisable(rng, 1, 5, 2)
+    A, B, Q, R = random_stabilisable(rng, 1, 5, 2)
     steps = A + 1e-3 * np.arange(6)[:, None, None] * rng.normal(size=(5, 5))
     B6, Q6, R6 = (np.repeat(x, 6, axis=0) for x in (B, Q, R))
     out = ChordCare("test")(steps, B6, Q6, R6, index=np.zeros(6, dtype=int), size=1)
@@ -86,7 +48,7 @@ def test_chord_care_repeated_rows_warm_start_in_order():
 def test_chord_care_recovers_from_a_far_jump():
     """After a jump the kept operator is useless: the call must restart, not return junk."""
     rng = np.random.default_rng(2)
-    A, B, Q, R = _stabilisable(rng, 4, 6, 1)
+    A, B, Q, R = random_stabilisable(rng, 4, 6, 1)
     care = ChordCare("test")
     care(A, B, Q, R)
     A2 = A + 3.0 * rng.normal(size=A.shape)
@@ -116,36 +78,6 @@ def test_gain_memo_is_exact(seed, n, phi):
         assert not np.array_equal(K1, K2)
 
 
-@pytest.mark.parametrize("seed", range(8))
-def test_compiled_rhs_equals_reference_rhs(seed):
-    """The compiled right-hand side against the numpy composition of the per-drone law,
-    at random states (isotropic and general nominal plants, random graphs and leaders)."""
-    sc = random_scenario(seed, n=int(np.random.default_rng(seed).integers(1, 7)))
-    lay = layout(sc)
-    rng = np.random.default_rng(100 + seed)
-    f_fast = closed_loop_rhs(sc, gain_solver(sc, "fast"))
-    f_ref = closed_loop_rhs(sc, gain_solver(sc, "reference"))
-    y = initial_state(sc)
-    for k in range(4):
-        yk = y + (0.0 if k == 0 else 0.3) * rng.normal(size=y.shape)
-        alpha = lay.split(yk)[3]
-        alpha[:] = sc.leader.alpha0 + 0.1 * rng.normal(size=alpha.shape) * (k > 0)
-        d_fast, d_ref = f_fast(float(k), yk), f_ref(float(k), yk)
-        scale = np.abs(d_ref).max()
-        np.testing.assert_allclose(d_fast, d_ref, rtol=1e-8, atol=1e-10 * scale)
-
-
-def test_compiled_rhs_without_internal_model_freezes_z():
-    sc = random_scenario(3, n=3)
-    lay = layout(sc)
-    y = initial_state(sc) + 0.1
-    f_fast = closed_loop_rhs(sc, gain_solver(sc, "fast"), internal_model=False)
-    f_ref = closed_loop_rhs(sc, gain_solver(sc, "reference"), internal_model=False)
-    d_fast = f_fast(0.0, y)
-    assert not lay.split(d_fast)[5].any()
-    np.testing.assert_allclose(d_fast, f_ref(0.0, y), rtol=1e-8, atol=1e-10)
-
-
 @pytest.mark.parametrize("method", ["fast", "reference"])
 @pytest.mark.parametrize("where", ["p", "zeta"])
 def test_rhs_reports_the_drone_that_blew_up(method, where):
@@ -159,69 +91,6 @@ def test_rhs_reports_the_drone_that_blew_up(method, where):
         f(1.5, y)
     assert info.value.drone == 3
     assert info.value.time == 1.5
-
-
-def test_hamiltonian_restart_matches_scipy_for_the_kernel_operator():
-    """The operator the kernel inverts is the numpy reference's lyapunov_operator."""
-    rng = np.random.default_rng(9)
-    A, B, Q, R = _stabilisable(rng, 2, 4, 1)
-    X = solve_care_hamiltonian(A, B, Q, R)
-    G = B @ np.swapaxes(B, -1, -2) / R[:, :1, :1]
-    iu, ju, pos = packing(4)
-    Jinv = np.zeros((2, iu.size, iu.size))
-    care_chord_batch(
-        np.ascontiguousarray(A), np.ascontiguousarray(G), np.ascontiguousarray(Q),
-        np.ascontiguousarray(X), Jinv, np.ones(2, dtype=bool), np.arange(2),
-        pos, iu, ju, 1e-13, 30, 1e-3,
-    )  # fmt: skip
-    assert np.isfinite(Jinv).all()
-    np.testing.assert_allclose(
-        np.linalg.inv(Jinv), lyapunov_operator(A - G @ X), rtol=1e-7, atol=1e-9
-    )
-
-
-@given(seed=st.integers(0, 2**31), n=st.integers(1, 10), m=st.integers(1, 3))
-def test_zoh_kernel_matches_the_numpy_reference(seed, n, m):
-    from formflight.core.zoh import zoh
-    from formflight.kernels._all import _zoh_into
-
-    rng = np.random.default_rng(seed)
-    F = rng.normal(size=(n, n)) * rng.uniform(0.1, 30.0)
-    G = rng.normal(size=(n, m))
-    dt = float(rng.choice([0.001, 0.01, 0.1]))
-    Phi, Gam = np.empty((n, n)), np.empty((n, m))
-    _zoh_into(F, G, dt, Phi, Gam)
-    Phi_ref, Gam_ref = zoh(F, G, dt)
-    scale = max(1.0, np.abs(Phi_ref).max(), np.abs(Gam_ref).max())
-    assert np.abs(Phi - Phi_ref).max() < 1e-12 * scale
-    assert np.abs(Gam - Gam_ref).max() < 1e-12 * scale
-
-
-@pytest.mark.parametrize("seed", [0, 2, 5])
-@pytest.mark.parametrize("gain_tolerance", [0.0, 1e-4])
-def test_compiled_sampled_engine_equals_the_reference_engine(seed, gain_tolerance):
-    """Tick for tick, the compiled engine against the numpy composition of the per-drone
-    law (random graphs, leaders, uncertainties; isotropic and general nominal plants)."""
-    from formflight.engines.sampled import SampledSwarm
-
-    sc = random_scenario(seed, n=5, duration=1.0, mode="sampled", rate_hz=40.0)
-    sc = sc.with_settings(gain_tolerance=gain_tolerance)
-    fast = SampledSwarm(sc)
-    ref = SampledSwarm(sc, gain_solver(sc, "reference"))
-    assert fast.compiled and not ref.compiled
-    for _ in range(50):
-        u_fast, u_ref = fast.step(), ref.step()
-        # random equations can be ill conditioned: the two Riccati solvers then agree to
-        # ~1e-8 relative (see test_gain_solver_fast_equals_reference)
-        np.testing.assert_allclose(u_fast, u_ref, rtol=1e-6, atol=1e-8)
-    assert fast.refreshes == ref.refreshes
-    for name in ("p", "v", "alpha", "zeta", "z", "r0"):
-        a, b = getattr(fast.state, name), getattr(ref.state, name)
-        np.testing.assert_allclose(a, b, rtol=1e-7, atol=1e-9, err_msg=name)
-    assert fast.state.t == pytest.approx(ref.state.t)
-    out_f, out_r = fast.outputs(), ref.outputs()
-    for name in out_f:
-        np.testing.assert_allclose(out_f[name], out_r[name], rtol=1e-6, atol=1e-8)
 
 
 def test_stream_in_small_blocks_equals_in_memory(tmp_path):
@@ -243,7 +112,7 @@ def test_stream_in_small_blocks_equals_in_memory(tmp_path):
 
 
 def test_semidefinite_test_rejects_indefinite_matrices_with_zero_pivots():
-    from formflight.kernels._all import _positive_semidefinite
+    from formflight.kernels.care import _positive_semidefinite
 
     assert not _positive_semidefinite(np.array([[0.0, 1.0], [1.0, 0.0]]))
     assert not _positive_semidefinite(np.array([[-1e-13, 1.0], [1.0, 5.0]]))
@@ -277,7 +146,12 @@ def test_ill_conditioned_observer_equation_is_solved_not_rejected():
         fast(a)
         A, B, Q, R = observer_care(a)
         X, X_ref = fast._observer.X[:1], solve_care_scipy(A, B, Q, R)
-        assert care_residual(A, B, Q, R, X)[0] <= care_residual(A, B, Q, R, X_ref)[0]
+        # A relative Riccati residual is a backward error: rounding alone bounds it by a few
+        # n eps whatever cond(X) (1e15 here), and which of two solutions at that level is
+        # smaller depends on the machine's rounding. A spoiled polish step is far above it.
+        at_rounding = 10 * A.shape[-1] * np.finfo(float).eps
+        res, res_ref = care_residual(A, B, Q, R, X)[0], care_residual(A, B, Q, R, X_ref)[0]
+        assert res <= max(res_ref, at_rounding)
         assert np.linalg.eigvalsh(X[0]).min() > 0
         np.testing.assert_allclose(X[0, :, 0], X_ref[0, :, 0], rtol=1e-3)
 

@@ -86,8 +86,8 @@ def test_check_solution_rejects_wrong_answer():
 def test_observer_riccati(alpha):
     """Sigma S^T + S Sigma - Sigma W^T W Sigma + I = 0 and Sigma > 0, both paths."""
     phi = alpha.size
-    ref = observer_riccati(alpha, "scipy")
-    fast = observer_riccati(alpha, "hamiltonian")
+    ref = observer_riccati(alpha, solve_care_scipy)
+    fast = observer_riccati(alpha, solve_care_hamiltonian)
     from formflight.core.leader import companion
 
     S = companion(alpha)
@@ -107,7 +107,7 @@ def test_observer_riccati(alpha):
 def test_structured_gain_equals_full(alpha, e, gamma, kappa):
     """The 3 x (2+m) split is exact when E^o = e I3, Gamma^o = gamma I3."""
     E, G = e * np.eye(3), gamma * np.eye(3)
-    Lam, Bbar = controller_riccati(alpha, E, G, "scipy")
+    Lam, Bbar = controller_riccati(alpha, E, G, solve_care_scipy)
     K_full = feedback_gain(Lam, Bbar, kappa)
     K_fast = structured_gain(alpha, np.float64(e), np.float64(gamma), kappa)
     np.testing.assert_allclose(K_fast, K_full, rtol=1e-7, atol=1e-8 * np.abs(K_full).max())
@@ -119,7 +119,7 @@ def test_nominal_closed_loop_hurwitz_for_kappa_at_least_half(alpha, kappa, seed)
     rng = np.random.default_rng(seed)
     E = rng.normal(size=(3, 3))
     G = rng.normal(size=(3, 3)) + 3 * np.eye(3)
-    Lam, Bbar = controller_riccati(alpha, E, G, "hamiltonian")
+    Lam, Bbar = controller_riccati(alpha, E, G, solve_care_hamiltonian)
     Abar, _ = augmented_system(alpha, E, G)
     K = feedback_gain(Lam, Bbar, kappa)
     assert np.linalg.eigvals(Abar + Bbar @ K).real.max() < 0

@@ -10,12 +10,14 @@ Every solver returns the stabilising solution ``X`` of
   polished by a Newton (Kleinman) step.
 * :func:`newton_care` -- Newton-Kleinman iterations from a stabilising guess, batched
   (Lyapunov equations solved in Kronecker form; meant for small ``n``).
-* :class:`ChordCare` -- the swarm's fast path: chord iterations warm-started from the
-  previous call's solutions, polished to rounding, falling back to the Hamiltonian solver.
+
+The swarm's fast path iterates from the previous solutions instead (``gains.ChordCare``,
+compiled in ``kernels.care``), restarting from :func:`solve_care_hamiltonian`.
 """
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from functools import lru_cache
 
 import numpy as np
@@ -25,6 +27,10 @@ from ..errors import RiccatiError
 
 #: Largest accepted relative residual of a Riccati solution.
 RESIDUAL_TOL = 1e-8
+
+#: A CARE solver: ``X`` from stacks ``A, B, Q, R`` (:func:`solve_care_scipy`,
+#: :func:`solve_care_hamiltonian`).
+CareSolver = Callable[[np.ndarray, np.ndarray, np.ndarray, np.ndarray], np.ndarray]
 
 
 def _mT(a: np.ndarray) -> np.ndarray:

@@ -10,7 +10,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from .care import check_solution, solve_care_hamiltonian, solve_care_scipy
+from .care import CareSolver, check_solution, solve_care_hamiltonian, solve_care_scipy
 from .internal_model import internal_model_matrix
 from .plant import state_matrices
 
@@ -38,16 +38,16 @@ def augmented_system(
 
 
 def controller_riccati(
-    alpha: np.ndarray, E_nom: np.ndarray, Gamma_nom: np.ndarray, method: str = "scipy"
+    alpha: np.ndarray,
+    E_nom: np.ndarray,
+    Gamma_nom: np.ndarray,
+    solve: CareSolver = solve_care_scipy,
 ) -> tuple[np.ndarray, np.ndarray]:
     """``(Lambda_i, Bbar_i)`` from the full n x n Riccati equation of eq. (18)."""
     Abar, Bbar = augmented_system(alpha, E_nom, Gamma_nom)
     n = Abar.shape[-1]
     Q, R = np.eye(n), np.eye(3)
-    if method == "scipy":
-        Lam = solve_care_scipy(Abar, Bbar, Q, R)
-    else:
-        Lam = solve_care_hamiltonian(Abar, Bbar, Q, R)
+    Lam = solve(Abar, Bbar, Q, R)
     check_solution(Abar, Bbar, Q, R, Lam, "controller")
     return Lam, Bbar
 
@@ -84,7 +84,7 @@ def structured_gain(
     e: np.ndarray,
     gamma: np.ndarray,
     kappa: np.ndarray | float,
-    method: str = "hamiltonian",
+    solve: CareSolver = solve_care_hamiltonian,
 ) -> np.ndarray:
     """Exact ``K_i`` (..., 3, n) from three identical (2+m) x (2+m) Riccati equations.
 
@@ -95,7 +95,7 @@ def structured_gain(
     a, b = axis_system(alpha, e, gamma)
     n_ax = a.shape[-1]
     Q, R = np.eye(n_ax), np.eye(1)
-    lam = solve_care_scipy(a, b, Q, R) if method == "scipy" else solve_care_hamiltonian(a, b, Q, R)
+    lam = solve(a, b, Q, R)
     check_solution(a, b, Q, R, lam, "controller")
     return expand_axis_gain(axis_gain(lam, b, kappa))
 

@@ -11,7 +11,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from .care import check_solution, solve_care_hamiltonian, solve_care_scipy
+from .care import CareSolver, check_solution, solve_care_scipy
 from .leader import companion
 
 
@@ -29,13 +29,13 @@ def observer_care(alpha: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray
     return np.swapaxes(S, -1, -2), B, np.eye(phi), np.eye(1)
 
 
-def observer_riccati(alpha: np.ndarray, method: str = "scipy") -> np.ndarray:
+def observer_riccati(alpha: np.ndarray, solve: CareSolver = solve_care_scipy) -> np.ndarray:
     """``Sigma_i > 0`` with ``Sigma S^T + S Sigma - Sigma W^T W Sigma + I = 0``, (..., phi, phi).
 
-    ``method``: ``"scipy"`` (per matrix) or ``"hamiltonian"`` (batched).
+    ``solve``: a solver of :mod:`core.care` (scipy per matrix, or the batched Hamiltonian).
     """
     A, B, Q, R = observer_care(alpha)
-    X = solve_care_scipy(A, B, Q, R) if method == "scipy" else solve_care_hamiltonian(A, B, Q, R)
+    X = solve(A, B, Q, R)
     check_solution(A, B, Q, R, X, "observer")
     return X
 

@@ -7,11 +7,12 @@ from dataclasses import replace
 import numpy as np
 import xarray as xr
 
+from ..kernels import BLOWUP_M
 from ..scenario.model import Scenario, SimulationSettings
 from .continuous import simulate_continuous
 from .sampled import simulate_sampled
 
-__all__ = ["simulate", "simulate_continuous", "simulate_sampled", "warm_up"]
+__all__ = ["BLOWUP_M", "simulate", "simulate_continuous", "simulate_sampled", "warm_up"]
 
 
 def simulate(

@@ -10,7 +10,6 @@ from __future__ import annotations
 import time as _time
 from collections.abc import Callable
 from dataclasses import dataclass, replace
-from typing import Any
 
 import numpy as np
 import scipy.integrate
@@ -22,13 +21,10 @@ from ..core.law import drone_rates
 from ..core.observer import estimate
 from ..core.plant import plant_rates
 from ..errors import RiccatiError, SimulationError
-from ..gains import GainSolver
-from ..kernels import BLEW_UP, OK, swarm_rhs
+from ..gains import CompiledGains, GainSolver, ReferenceGains, RiccatiMethod
+from ..kernels import BLEW_UP, BLOWUP_M, ContinuousLoop, GainArgs, Neighbours, bind, swarm_rhs
 from ..results.dataset import dataset_attrs, make_dataset
 from ..scenario.model import Scenario, SimulationSettings
-
-#: Positions beyond this many metres count as a blown-up simulation.
-BLOWUP_M = 1e9
 
 
 @dataclass(frozen=True)
@@ -83,31 +79,36 @@ def initial_state(scenario: Scenario) -> np.ndarray:
 
 
 def layout(scenario: Scenario) -> StateLayout:
+    """The ODE state's layout for ``scenario``."""
     return StateLayout(scenario.n_drones, scenario.leader.q, scenario.phi)
 
 
-def gain_solver(scenario: Scenario, method: str | None = None) -> GainSolver:
+def gain_solver(scenario: Scenario, riccati: RiccatiMethod | None = None) -> GainSolver:
+    """The drones' gains backend: ``riccati`` or else the scenario's ``simulation.riccati``."""
     plant = scenario.plant
     return GainSolver(
-        plant.E_nom,
-        plant.Gamma_nom,
-        scenario.gains.kappa,
-        method or scenario.simulation.riccati,  # type: ignore[arg-type]
+        plant.E_nom, plant.Gamma_nom, scenario.gains.kappa, riccati or scenario.simulation.riccati
     )
 
 
-def closed_loop_rhs(
-    scenario: Scenario, gains: GainSolver, internal_model: bool = True
-) -> Callable[[float, np.ndarray], np.ndarray]:
+Rhs = Callable[[float, np.ndarray], np.ndarray]
+
+
+def closed_loop_rhs(scenario: Scenario, gains: GainSolver, internal_model: bool = True) -> Rhs:
     """``f(t, y)`` of the whole swarm: the per-drone law applied to all drones at once.
 
-    With ``gains.method == "fast"`` this is the compiled kernel :func:`kernels.swarm_rhs`,
-    else the plain numpy composition of :func:`law.drone_rates` (the reference). Both raise
+    On the compiled backend this is the kernel :func:`kernels.swarm_rhs`, on the reference
+    one the plain numpy composition of :func:`core.law.drone_rates`. Both raise
     :class:`SimulationError` for a state that blew up or a Riccati equation not solved.
     ``internal_model=False`` freezes ``z`` (an ablation: the law without its internal model).
     """
-    if gains.method == "fast":
-        return _compiled_rhs(scenario, gains, internal_model)
+    return gains.pick(
+        reference=lambda g: _reference_rhs(scenario, g, internal_model),
+        compiled=lambda g: _compiled_rhs(scenario, g, internal_model),
+    )
+
+
+def _reference_rhs(scenario: Scenario, gains: ReferenceGains, internal_model: bool) -> Rhs:
     lay = layout(scenario)
     S0, W0 = scenario.leader.S0, scenario.leader.W0
     alpha0 = scenario.leader.alpha0
@@ -124,8 +125,7 @@ def closed_loop_rhs(
         try:
             L, K = gains(alpha)
         except RiccatiError as exc:
-            drone = exc.index[0] + 1 if exc.index else None
-            raise SimulationError(str(exc), time=t, drone=drone) from None
+            raise _failed(exc, t) from None
         rates = drone_rates(
             p,
             v,
@@ -147,27 +147,22 @@ def closed_loop_rhs(
     return rhs
 
 
-def _compiled_rhs(
-    scenario: Scenario, gains: GainSolver, internal_model: bool
-) -> Callable[[float, np.ndarray], np.ndarray]:
+def _failed(exc: RiccatiError, t: float) -> SimulationError:
+    return SimulationError(str(exc), time=t, drone=exc.index[0] + 1 if exc.index else None)
+
+
+def continuous_loop(scenario: Scenario, internal_model: bool = True) -> ContinuousLoop:
+    """The fixed data of :func:`kernels.swarm_rhs` for ``scenario``."""
     lay = layout(scenario)
-    n, phi = lay.n, lay.phi
-    graph = scenario.graph
-    Ad = graph.adjacency[1:, 1:]
-    counts = (Ad != 0).sum(axis=1)
-    dst, src = np.nonzero(Ad)  # sorted by receiver, then sender
     f64 = np.ascontiguousarray
-    fixed = (
-        n,
+    return ContinuousLoop(
+        lay.n,
         lay.q,
-        phi,
+        lay.phi,
         f64(scenario.leader.S0, dtype=float),
         f64(scenario.leader.W0, dtype=float),
         f64(scenario.leader.alpha0, dtype=float),
-        np.concatenate([[0], np.cumsum(counts)]).astype(np.int64),
-        src.astype(np.int64),
-        f64(Ad[dst, src], dtype=float),
-        f64(graph.leader_weights, dtype=float),
+        neighbours(scenario),
         f64(scenario.plant.E, dtype=float),
         f64(scenario.plant.Gamma, dtype=float),
         f64(scenario.formation, dtype=float),
@@ -175,51 +170,45 @@ def _compiled_rhs(
         f64(scenario.gains.mu_zeta, dtype=float),
         not internal_model,
     )
-    rows = np.arange(n)
-    status = np.zeros(n, dtype=np.int64)
-    call: tuple[Any, ...] = ()  # every kernel argument after (y, dy)
 
-    def restart(t: float, y: np.ndarray) -> None:
-        """(Re)start the Riccati iterations of the drones with no solution to start from."""
-        nonlocal call
-        try:
-            gains.prepare(lay.split(y)[3], rows)
-        except RiccatiError as exc:
-            drone = exc.index[0] + 1 if exc.index else None
-            raise SimulationError(str(exc), time=t, drone=drone) from None
-        call = (*fixed, gains.kernel_args(phi), status)
+
+def neighbours(scenario: Scenario) -> Neighbours:
+    """The drones' in-neighbours and leader weights as the kernels take them."""
+    graph = scenario.graph
+    return Neighbours(
+        *graph.in_neighbour_csr, np.ascontiguousarray(graph.leader_weights, dtype=float)
+    )
+
+
+def _compiled_rhs(scenario: Scenario, gains: CompiledGains, internal_model: bool) -> Rhs:
+    lay = layout(scenario)
+    sw = continuous_loop(scenario, internal_model)
+    rows = np.arange(lay.n)
+    status = np.zeros(lay.n, dtype=np.int64)
+    a0 = sum(lay.sizes[:3])
+    a1 = a0 + lay.n * lay.phi
+    kernel: list[Callable[..., int]] = []  # swarm_rhs bound to its argument types
 
     def rhs(t: float, y: np.ndarray) -> np.ndarray:
         y = np.ascontiguousarray(y)  # implicit methods pass strided columns for Jacobians
         dy = np.empty_like(y)
-        fresh = False
-        try:
-            if call and swarm_rhs(y, dy, *call) == OK:  # the common case
-                return dy
-        except np.linalg.LinAlgError:  # a singular Lyapunov operator: restart everyone
-            gains.invalidate(rows)
-            fresh = True
-        for attempt in range(2):
-            if not call or attempt or fresh:
-                restart(t, y)
-            try:
-                code = swarm_rhs(y, dy, *call)
-            except np.linalg.LinAlgError as exc:
-                raise SimulationError(f"Riccati iteration failed: {exc}", time=t) from None
-            if code == OK:
-                return dy
-            bad = np.flatnonzero(status)
-            if code == BLEW_UP:
+
+        def run(args: GainArgs) -> None:
+            if not kernel:
+                kernel.append(bind(swarm_rhs, y, dy, sw, args, status))
+            if kernel[0](y, dy, sw, args, status) == BLEW_UP:
+                bad = np.flatnonzero(status)
                 if bad.size == 0:
                     raise SimulationError("leader state is non-finite", time=t)
                 raise SimulationError(
                     "state is non-finite or blew up", time=t, drone=int(bad[0]) + 1
                 )
-            gains.invalidate(bad)  # an iteration failed: restart those drones from scratch
-        what = "observer" if status[bad[0]] == 1 else "controller"
-        raise SimulationError(
-            f"{what} Riccati iteration did not converge", time=t, drone=int(bad[0]) + 1
-        )
+
+        try:
+            gains.solve(run, y[a0:a1].reshape(lay.n, lay.phi), rows, status)
+        except RiccatiError as exc:
+            raise _failed(exc, t) from None
+        return dy
 
     return rhs
 
@@ -248,8 +237,8 @@ def simulate_continuous(
     Coordinates ``time`` (s), ``drone`` (1..N), ``axis`` (x, y, z), ``coef`` (1..phi);
     variables ``p, v, e, u, p_hat`` (time, drone, axis), ``alpha`` (time, drone, coef),
     ``p0`` (time, axis). Raises :class:`SimulationError` on any numerical failure.
-    ``internal_model=False`` runs the ablation with ``z`` frozen at zero. With
-    ``settings.mode == "sampled"`` this runs :func:`sampled.simulate_sampled`.
+    ``internal_model=False`` runs the ablation with ``z`` frozen at zero. The sampled
+    mode is :func:`engines.sampled.simulate_sampled` (:func:`engines.simulate` dispatches).
     """
     settings = settings or scenario.simulation
     scenario = replace(scenario, simulation=settings)

@@ -6,21 +6,22 @@ their previous tick) and, if it hears the leader, ``alpha_0, p0(t_k)``; it appli
 ``u_i = K_i1 x_i + K_i2 z_i``, held until the next tick (zero-order hold), advances its
 observer and internal model exactly over one period with those inputs held
 (:func:`kernels.drone_tick`, the function each drone process runs too; its numpy
-reference is :func:`law.controller_tick`), and sends ``alpha_i, phat_i`` for ``t_{k+1}``.
+reference is :func:`core.law.controller_tick`), and sends ``alpha_i, phat_i`` for ``t_{k+1}``.
 The plant between ticks is integrated exactly (its matrix exponential). A drone's gains
 are recomputed when its ``alpha_i`` has moved by more than ``gain_tolerance`` (relative)
 since they were last formed; 0 recomputes them on every tick that ``alpha_i`` changed.
 
-One Python loop over ticks; every tick is two compiled calls for all drones (or, with
-``riccati = "reference"``, the numpy composition over all drones at once).
+One Python loop over ticks; every tick is two compiled calls for all drones (or, on the
+reference backend, ``riccati = "reference"``, the numpy composition over all drones at once).
 """
 
 from __future__ import annotations
 
 import time as _time
+from collections.abc import Callable
 from dataclasses import dataclass, replace
 from pathlib import Path
-from typing import Any
+from typing import Protocol
 
 import numpy as np
 import xarray as xr
@@ -32,11 +33,19 @@ from ..core.observer import estimate
 from ..core.plant import state_matrices
 from ..core.zoh import zoh
 from ..errors import RiccatiError, SimulationError
-from ..gains import GainSolver
-from ..kernels import swarm_advance, swarm_refresh
+from ..gains import CompiledGains, GainSolver, ReferenceGains
+from ..kernels import (
+    BLOWUP_M,
+    GainArgs,
+    SampledLoop,
+    SwarmArrays,
+    bind,
+    swarm_advance,
+    swarm_refresh,
+)
 from ..results.dataset import NetCDFStream, dataset_attrs, make_dataset
 from ..scenario.model import Scenario, SimulationSettings
-from .continuous import BLOWUP_M, gain_solver
+from .continuous import gain_solver, neighbours
 
 
 @dataclass
@@ -55,10 +64,10 @@ class SwarmState:
 class SampledSwarm:
     """The digital swarm: :meth:`step` advances all drones by one controller period.
 
-    With the fast Riccati path the whole tick is compiled (:func:`kernels.swarm_refresh`,
-    :func:`kernels.swarm_advance`) and the state is updated in place; with
-    ``riccati = "reference"`` it is the plain numpy composition of :func:`law.controller_tick`
-    and friends, which the tests hold the compiled tick to.
+    On the compiled backend the whole tick is compiled (:func:`kernels.swarm_refresh`,
+    :func:`kernels.swarm_advance`) and the state is updated in place; on the reference
+    backend it is the plain numpy composition of :func:`core.law.controller_tick` and
+    friends, which the tests hold the compiled tick to.
     """
 
     def __init__(self, scenario: Scenario, gains: GainSolver | None = None) -> None:
@@ -82,111 +91,18 @@ class SampledSwarm:
             np.array(scenario.leader.r0, dtype=float),
         )
         self.refreshes = 0  # drone-ticks on which gains were recomputed
-        self.compiled = self.gains.method == "fast"
-        if self.compiled:
-            self._setup_kernels()
-        else:
-            self.model = self._form(self.state.alpha, None)
+        self._ticks: _Ticks = self.gains.pick(self._reference_ticks, self._compiled_ticks)
+        self.model = self._ticks.start()
 
-    # -- compiled path ------------------------------------------------------------------
+    def _reference_ticks(self, gains: ReferenceGains) -> _Ticks:
+        return _ReferenceTicks(self, gains)
 
-    def _setup_kernels(self) -> None:
-        sc, n, phi = self.scenario, self.scenario.n_drones, self.scenario.phi
-        m = 2 * phi + 1
-        nan = np.full((n, phi), np.nan)
-        self.model = ControllerModel(
-            nan, np.zeros((n, phi)), np.zeros((n, 3, 6 + 3 * (phi + 1))),
-            np.zeros((n, m, m)), np.zeros((n, m, 2)),
-        )  # fmt: skip
-        Ad = sc.graph.adjacency[1:, 1:]
-        dst, src = np.nonzero(Ad)  # sorted by receiver, then sender
-        f64 = np.ascontiguousarray
-        self._graph = (
-            np.concatenate([[0], np.cumsum((Ad != 0).sum(axis=1))]).astype(np.int64),
-            src.astype(np.int64),
-            f64(Ad[dst, src], dtype=float),
-            f64(sc.graph.leader_weights, dtype=float),
-        )
-        self._fixed = (
-            f64(self.plant_Phi),
-            f64(self.plant_Gam),
-            f64(self.leader_Phi),
-            f64(sc.leader.W0, dtype=float),
-            f64(sc.leader.alpha0, dtype=float),
-            *self._graph,
-            f64(self.degree, dtype=float),
-            f64(sc.gains.mu_alpha, dtype=float),
-            f64(sc.formation, dtype=float),
-            self.dt,
-        )
-        self._mu_z = f64(sc.gains.mu_zeta, dtype=float)
-        self._degree = f64(self.degree, dtype=float)
-        self._status = np.zeros(n, dtype=np.int64)
-        self._u = np.zeros((n, 3))
-        self._args: tuple[Any, ...] = ()
-        self._refresh_compiled(force=True)
-
-    def _refresh_compiled(self, force: bool = False) -> None:
-        st, md = self.state, self.model
-        rows = np.arange(st.alpha.shape[0])
-        for attempt in range(2):
-            try:
-                if not self._args:
-                    self.gains.prepare(st.alpha, rows)
-                    self._args = self.gains.kernel_args(st.alpha.shape[1])
-                try:
-                    count = swarm_refresh(
-                        st.alpha, -1.0 if force else self.tol, md.alpha, md.L, md.K,
-                        md.Phi, md.Gam, self._degree, self._mu_z, self.dt, self._args,
-                        self._status,
-                    )  # fmt: skip
-                except np.linalg.LinAlgError:  # a singular Lyapunov operator
-                    self._status[:] = 2
-                    count = -1
-                if count >= 0:
-                    self.refreshes += 0 if force else count
-                    return
-                failed = np.flatnonzero(self._status)
-                if attempt == 0:  # restart those drones from the Hamiltonian solver
-                    self.gains.invalidate(failed)
-                    self._args = ()
-            except RiccatiError as exc:
-                drone = int(exc.index[0]) + 1 if exc.index else None
-                raise SimulationError(str(exc), time=st.t, drone=drone) from None
-        raise SimulationError(
-            "Riccati iteration did not converge", time=st.t, drone=int(failed[0]) + 1
-        )
-
-    # -- reference path -----------------------------------------------------------------
-
-    def _form(self, alpha: np.ndarray, index: np.ndarray | None) -> ControllerModel:
-        sc = self.scenario
-        idx = slice(None) if index is None else index
-        try:
-            L, K = self.gains(alpha, index)
-        except RiccatiError as exc:
-            drone = int(exc.index[0]) + 1 if exc.index else None  # GainSolver: drone index
-            raise SimulationError(str(exc), time=self.state.t, drone=drone) from None
-        return controller_model(alpha, L, K, self.degree[idx], sc.gains.mu_zeta[idx], self.dt)
+    def _compiled_ticks(self, gains: CompiledGains) -> _Ticks:
+        return _CompiledTicks(self, gains)
 
     def _refresh(self) -> None:
         """Re-form the gains of every drone whose alpha moved more than the tolerance."""
-        if self.compiled:
-            self._refresh_compiled()
-            return
-        a, ref = self.state.alpha, self.model.alpha
-        if self.tol == 0.0:
-            moved = np.any(a != ref, axis=1)
-        else:
-            scale = np.maximum(1.0, np.abs(ref).max(axis=1))
-            moved = np.abs(a - ref).max(axis=1) > self.tol * scale
-        idx = np.flatnonzero(moved)
-        if idx.size == 0:
-            return
-        new = self._form(a[idx], idx)
-        for field, value in zip(ControllerModel._fields, new):
-            getattr(self.model, field)[idx] = value
-        self.refreshes += idx.size
+        self.refreshes += self._ticks.refresh()
 
     def outputs(self) -> dict[str, np.ndarray]:
         """The recorded quantities at the current tick (``u`` is what is applied now)."""
@@ -205,40 +121,8 @@ class SampledSwarm:
 
     def step(self) -> np.ndarray:
         """One controller period for every drone; returns the applied ``u`` (N, 3)."""
-        sc, st = self.scenario, self.state
         self._refresh()
-        if self.compiled:
-            md = self.model
-            swarm_advance(
-                st.p, st.v, st.alpha, st.zeta, st.z, st.r0, md.Phi, md.Gam, md.K,
-                *self._fixed, self._u,
-            )  # fmt: skip
-            st.t += self.dt
-            return self._u.copy()
-        p0 = sc.leader.W0 @ st.r0
-        phat = estimate(st.zeta)
-        ia = sc.graph.innovation(st.alpha, sc.leader.alpha0)
-        ip = sc.graph.innovation(phat, p0)
-        u = control(self.model.K, st.p, st.v, st.z)
-        alpha, zeta, z = controller_tick(
-            self.model,
-            st.alpha,
-            st.zeta,
-            st.z,
-            st.p,
-            sc.formation,
-            ia,
-            ip,
-            self.degree,
-            sc.gains.mu_alpha,
-            self.dt,
-        )
-        x = np.concatenate([st.p, st.v], axis=1)
-        x = np.einsum("nij,nj->ni", self.plant_Phi, x) + np.einsum("nij,nj->ni", self.plant_Gam, u)
-        self.state = SwarmState(
-            st.t + self.dt, x[:, :3], x[:, 3:], alpha, zeta, z, self.leader_Phi @ st.r0
-        )
-        return u
+        return self._ticks.advance()
 
     def check(self) -> None:
         st = self.state
@@ -250,13 +134,173 @@ class SampledSwarm:
             )
 
 
+class _Ticks(Protocol):
+    """One implementation of the sampled swarm's tick (reference or compiled)."""
+
+    def start(self) -> ControllerModel:
+        """The drones' first gains and models (at ``alpha = 0``, not counted as refreshes)."""
+        ...
+
+    def refresh(self) -> int:
+        """Re-form the drones whose ``alpha`` moved beyond the tolerance; how many did."""
+        ...
+
+    def advance(self) -> np.ndarray:
+        """Every drone's control (N, 3) applied now, then the swarm one period on."""
+        ...
+
+
+def _riccati_failed(exc: RiccatiError, t: float) -> SimulationError:
+    drone = int(exc.index[0]) + 1 if exc.index else None  # the gains' drone index
+    return SimulationError(str(exc), time=t, drone=drone)
+
+
+class _ReferenceTicks:
+    """The numpy composition over all drones at once (new arrays every tick)."""
+
+    def __init__(self, swarm: SampledSwarm, gains: ReferenceGains) -> None:
+        self.swarm, self.gains = swarm, gains
+
+    def _form(self, alpha: np.ndarray, index: np.ndarray | None) -> ControllerModel:
+        sw = self.swarm
+        idx = slice(None) if index is None else index
+        try:
+            L, K = self.gains(alpha, index)
+        except RiccatiError as exc:
+            raise _riccati_failed(exc, sw.state.t) from None
+        mu_z = sw.scenario.gains.mu_zeta[idx]
+        return controller_model(alpha, L, K, sw.degree[idx], mu_z, sw.dt)
+
+    def start(self) -> ControllerModel:
+        return self._form(self.swarm.state.alpha, None)
+
+    def refresh(self) -> int:
+        sw = self.swarm
+        a, ref = sw.state.alpha, sw.model.alpha
+        if sw.tol == 0.0:
+            moved = np.any(a != ref, axis=1)
+        else:
+            scale = np.maximum(1.0, np.abs(ref).max(axis=1))
+            moved = np.abs(a - ref).max(axis=1) > sw.tol * scale
+        idx = np.flatnonzero(moved)
+        if idx.size == 0:
+            return 0
+        new = self._form(a[idx], idx)
+        for name, value in zip(ControllerModel._fields, new):
+            getattr(sw.model, name)[idx] = value
+        return int(idx.size)
+
+    def advance(self) -> np.ndarray:
+        sw = self.swarm
+        sc, st = sw.scenario, sw.state
+        p0 = sc.leader.W0 @ st.r0
+        phat = estimate(st.zeta)
+        ia = sc.graph.innovation(st.alpha, sc.leader.alpha0)
+        ip = sc.graph.innovation(phat, p0)
+        u = control(sw.model.K, st.p, st.v, st.z)
+        alpha, zeta, z = controller_tick(
+            sw.model,
+            st.alpha,
+            st.zeta,
+            st.z,
+            st.p,
+            sc.formation,
+            ia,
+            ip,
+            sw.degree,
+            sc.gains.mu_alpha,
+            sw.dt,
+        )
+        x = np.concatenate([st.p, st.v], axis=1)
+        x = np.einsum("nij,nj->ni", sw.plant_Phi, x) + np.einsum("nij,nj->ni", sw.plant_Gam, u)
+        sw.state = SwarmState(
+            st.t + sw.dt, x[:, :3], x[:, 3:], alpha, zeta, z, sw.leader_Phi @ st.r0
+        )
+        return u
+
+
+class _CompiledTicks:
+    """Two compiled calls a tick for all drones, in place; kernels bound on first use."""
+
+    def __init__(self, swarm: SampledSwarm, gains: CompiledGains) -> None:
+        self.swarm, self.gains = swarm, gains
+        sc, n = swarm.scenario, swarm.scenario.n_drones
+        f64 = np.ascontiguousarray
+        self.fixed = SampledLoop(
+            f64(swarm.plant_Phi),
+            f64(swarm.plant_Gam),
+            f64(swarm.leader_Phi),
+            f64(sc.leader.W0, dtype=float),
+            f64(sc.leader.alpha0, dtype=float),
+            neighbours(sc),
+            f64(swarm.degree, dtype=float),
+            f64(sc.gains.mu_alpha, dtype=float),
+            f64(sc.gains.mu_zeta, dtype=float),
+            f64(sc.formation, dtype=float),
+            swarm.dt,
+        )
+        self.rows = np.arange(n)
+        self.status = np.zeros(n, dtype=np.int64)
+        self.u = np.zeros((n, 3))
+        self._refresh: Callable[..., int] | None = None
+        self._advance: Callable[..., None] | None = None
+
+    def start(self) -> ControllerModel:
+        n, phi = self.swarm.scenario.n_drones, self.swarm.scenario.phi
+        m = 2 * phi + 1
+        self.swarm.model = ControllerModel(
+            np.full((n, phi), np.nan),
+            np.zeros((n, phi)),
+            np.zeros((n, 3, 6 + 3 * (phi + 1))),
+            np.zeros((n, m, m)),
+            np.zeros((n, m, 2)),
+        )
+        self._run(-1.0)  # every drone
+        return self.swarm.model
+
+    def _run(self, tol: float) -> int:
+        st, md = self.swarm.state, self.swarm.model
+        count = 0
+
+        def run(args: GainArgs) -> None:
+            nonlocal count
+            call = (st.alpha, tol, md, self.fixed, args, self.status)
+            if self._refresh is None:
+                self._refresh = bind(swarm_refresh, *call)
+            count = self._refresh(*call)
+
+        try:
+            self.gains.solve(run, st.alpha, self.rows, self.status)
+        except RiccatiError as exc:
+            raise _riccati_failed(exc, st.t) from None
+        return count
+
+    def refresh(self) -> int:
+        return self._run(self.swarm.tol)
+
+    def advance(self) -> np.ndarray:
+        sw = self.swarm
+        st = sw.state
+        call = (
+            SwarmArrays(st.p, st.v, st.alpha, st.zeta, st.z, st.r0),
+            sw.model,
+            self.fixed,
+            self.u,
+        )
+        if self._advance is None:
+            self._advance = bind(swarm_advance, *call)
+        self._advance(*call)
+        st.t += sw.dt
+        return self.u.copy()
+
+
 def simulate_sampled(
     scenario: Scenario,
     settings: SimulationSettings | None = None,
     progress: bool = False,
     stream_to: str | Path | None = None,
 ) -> xr.Dataset:
-    """Run the sampled-data swarm; results as in :func:`simulation.simulate`.
+    """Run the sampled-data swarm; results as in :func:`engines.simulate`.
 
     ``stream_to``: write samples to that netCDF file as they are produced (the returned
     dataset is then opened lazily from it) instead of holding them in memory.

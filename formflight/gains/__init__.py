@@ -1,5 +1,9 @@
-"""The one owner of the drones' gains: Riccati solves, their caches and retry policy."""
+"""The one owner of the drones' gains: the reference or compiled backend, chosen once
+(``GainSolver(..., riccati)``), with its Riccati caches and the one retry policy."""
 
 from .chord import ChordCare as ChordCare
+from .retry import restart_once as restart_once
+from .solver import CompiledGains as CompiledGains
 from .solver import GainSolver as GainSolver
+from .solver import ReferenceGains as ReferenceGains
 from .solver import RiccatiMethod as RiccatiMethod

@@ -9,9 +9,10 @@ from __future__ import annotations
 
 import numpy as np
 
-from ..core.care import SMALL_N, _gram, check_solution, solve_care_hamiltonian
+from ..core.care import _gram, check_solution, solve_care_hamiltonian
 from ..errors import RiccatiError
-from ..kernels import care_chord_batch, packing
+from ..kernels import CareCache, Chord, care_chord_batch, packing, slow_ratio
+from .retry import restart_once
 
 
 class ChordCare:
@@ -22,15 +23,15 @@ class ChordCare:
     operator of ``A - G X``) kept from an earlier call: a chord method, linearly
     convergent at a rate proportional to how far the systems drifted since ``J`` was
     formed. A system's ``J`` is re-formed (a true Newton step) when a step gains less
-    than 10x. A system seen for the first time, or whose iteration fails, restarts from
-    the batched Hamiltonian solver, with the residual checked. The iteration stops once
-    the relative residual is below ``tol`` and then takes one more (free) chord step with
-    the residual it just computed: the solution must be accurate to rounding, not just to
-    ``tol``, because the gains multiply large states and a history-dependent error shows
-    up as noise in the ODE's right-hand side (it cost DOP853 2.8x more evaluations on the
-    paper scenario). ``J^-1`` has ``(n(n+1)/2)^2`` entries per system (53,361 for the
-    full 21x21 controller equation). The iterations are compiled
-    (:func:`kernels.care_chord`).
+    than 10x (5x above ``kernels.care.SMALL_N``). A system seen for the first time, or
+    whose iteration fails, restarts from the batched Hamiltonian solver, with the residual
+    checked (:func:`retry.restart_once`). The iteration stops once the relative residual is
+    below ``tol`` and then takes one more (free) chord step with the residual it just
+    computed: the solution must be accurate to rounding, not just to ``tol``, because the
+    gains multiply large states and a history-dependent error shows up as noise in the
+    ODE's right-hand side (it cost DOP853 2.8x more evaluations on the paper scenario).
+    ``J^-1`` has ``(n(n+1)/2)^2`` entries per system (53,361 for the full 21x21 controller
+    equation). The iterations are compiled (:func:`kernels.care_chord`).
 
     The stack is ``(M, n, n)``; ``index`` (M,) says which systems of a cache of ``size``
     these are (default: all of them), so a caller can refresh a subset. The same cache
@@ -56,6 +57,11 @@ class ChordCare:
             self.fresh = np.zeros(size, dtype=bool)
             self.valid = np.zeros(size, dtype=bool)
 
+    @property
+    def cache(self) -> CareCache:
+        """The cache as the kernels take it."""
+        return CareCache(self.X, self.Jinv, self.fresh, packing(self.X.shape[-1]))
+
     def restart(
         self, A: np.ndarray, B: np.ndarray, Q: np.ndarray, R: np.ndarray, index: np.ndarray
     ) -> None:
@@ -73,12 +79,6 @@ class ChordCare:
         self.X[index] = X
         self.fresh[index] = True
         self.valid[index] = True
-
-    @property
-    def slow_ratio(self) -> float:
-        # for small n a fresh J is cheap (refresh below 10x); for large n its inverse
-        # costs O(n^6) (refresh below 5x)
-        return 0.1 if self.X.shape[-1] <= SMALL_N else 0.2
 
     def __call__(
         self,
@@ -102,22 +102,27 @@ class ChordCare:
         if cold.any():
             self.restart(A[cold], B[cold], Q[cold], R[cold], index[cold])
         G = np.ascontiguousarray(np.broadcast_to(_gram(B, R), (M, n, n)))
-        iu, ju, pos = packing(n)
-        args = (pos, iu, ju, self.tol, self.max_iter, self.slow_ratio)
-        status, out = care_chord_batch(A, G, Q, self.X, self.Jinv, self.fresh, index, *args)
-        failed = np.flatnonzero(status)
-        if failed.size:
-            fi = index[failed]
-            self.restart(A[failed], B[failed], Q[failed], R[failed], fi)
-            again, out[failed] = care_chord_batch(
-                A[failed], G[failed], Q[failed], self.X, self.Jinv, self.fresh, fi, *args
+        chord = Chord(self.tol, self.max_iter, slow_ratio(n))
+        out = np.empty_like(A)
+        todo = np.arange(M)
+
+        def run() -> np.ndarray:
+            status, out[todo] = care_chord_batch(
+                A[todo], G[todo], Q[todo], self.cache, index[todo], chord
             )
-            if again.any():
-                self.valid[fi] = False
-                at = int(fi[np.flatnonzero(again)[0]])
-                raise RiccatiError(
-                    f"{self.what} Riccati iteration did not converge from the Hamiltonian "
-                    "solution (ill-conditioned equation)",
-                    (at,),
-                )
+            return todo[np.flatnonzero(status)]
+
+        def restart(failed: np.ndarray) -> None:
+            nonlocal todo
+            self.restart(A[failed], B[failed], Q[failed], R[failed], index[failed])
+            todo = failed
+
+        again = restart_once(run, restart)
+        if again.size:
+            self.valid[index[again]] = False
+            raise RiccatiError(
+                f"{self.what} Riccati iteration did not converge from the Hamiltonian "
+                "solution (ill-conditioned equation)",
+                (int(index[again[0]]),),
+            )
         return out

@@ -1,22 +1,54 @@
-"""GainSolver: the observer and controller gains of every drone from its ``alpha_i``."""
+"""The gains backends: the drones' ``(L_i, K_i)`` from their ``alpha_i``, and the per-drone
+sampled-data law that uses them, by the plain reference or by the compiled kernels.
+
+``GainSolver(E_nom, Gamma_nom, kappa, riccati)`` is where the reference/compiled choice is
+made, once: it constructs a :class:`ReferenceGains` (``riccati = "reference"``) or a
+:class:`CompiledGains` (``"fast"``). Both implement one interface: ``__call__`` (the gains),
+:meth:`~GainSolver.drone_model` and :meth:`~GainSolver.drone_tick` (one drone's sampled-data
+law), and :meth:`~GainSolver.pick`, by which an engine runs its own reference or compiled
+implementation without asking which backend it has.
+"""
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from collections.abc import Callable
+from dataclasses import InitVar, dataclass, field
 from functools import cached_property
-from typing import Any, Literal
+from typing import Any, ClassVar, Literal, TypeVar
 
 import numpy as np
 
-from ..core.controller import augmented_system, axis_system, controller_riccati, feedback_gain
+from ..core.care import solve_care_scipy
+from ..core.controller import (
+    augmented_system,
+    axis_system,
+    control,
+    controller_riccati,
+    feedback_gain,
+)
+from ..core.law import ControllerModel, controller_model, controller_tick
 from ..core.observer import observer_care, observer_gain, observer_riccati
 from ..errors import RiccatiError
-from ..kernels import gains_batch, packing
+from ..kernels import (
+    CONTROLLER_FAILED,
+    OBSERVER_FAILED,
+    DroneLaw,
+    DroneState,
+    GainArgs,
+    GainMemo,
+    Nominal,
+    drone_model,
+    drone_tick,
+    gains_batch,
+)
 from .chord import ChordCare
+from .retry import restart_once
 
 #: ``"reference"``: scipy's solver per drone on the full 21x21 equation (the plain path);
-#: ``"fast"``: batched Hamiltonian solves, with the exact 3 x (7x7) split when it applies.
+#: ``"fast"``: compiled chord iterations, with the exact 3 x (7x7) split when it applies.
 RiccatiMethod = Literal["reference", "fast"]
+
+T = TypeVar("T")
 
 
 def _isotropic(M: np.ndarray) -> np.ndarray | None:
@@ -25,35 +57,31 @@ def _isotropic(M: np.ndarray) -> np.ndarray | None:
     return c if np.array_equal(M, c[..., None, None] * np.eye(3)) else None
 
 
-@dataclass
-class _GainMemo:
-    """Each drone's last gains and the ``alpha`` they were formed at (NaN: none)."""
-
-    alpha_at: np.ndarray = field(default_factory=lambda: np.zeros((0, 0)))
-    L: np.ndarray = field(default_factory=lambda: np.zeros((0, 0)))
-    K: np.ndarray = field(default_factory=lambda: np.zeros((0, 3, 0)))
-
-
 @dataclass(frozen=True, eq=False)
 class GainSolver:
     """Computes ``(L_i, K_i)`` from ``alpha_i`` for fixed nominal parameters.
 
     ``E_nom, Gamma_nom`` (N, 3, 3) and ``kappa`` (N,) for N drones (or (3, 3) and () for
-    one). The fast path solves both Riccati equations of each drone by compiled chord
-    iterations warm-started from that drone's last solutions (:class:`riccati.ChordCare`,
-    :func:`kernels.drone_gains`), on three identical axis equations when
-    ``E_i^o, Gamma_i^o`` are multiples of ``I3``. Results do not depend on that history
-    beyond rounding, since every solution is iterated to a relative Riccati residual of
-    1e-13 and polished once more.
+    one). ``GainSolver(E_nom, Gamma_nom, kappa, riccati)`` returns the backend ``riccati``
+    names (default ``"fast"``).
     """
 
     E_nom: np.ndarray
     Gamma_nom: np.ndarray
     kappa: np.ndarray
-    method: RiccatiMethod = "fast"
-    _observer: ChordCare = field(default_factory=lambda: ChordCare("observer"), repr=False)
-    _controller: ChordCare = field(default_factory=lambda: ChordCare("controller"), repr=False)
-    _memo: _GainMemo = field(default_factory=lambda: _GainMemo(), repr=False)
+    riccati: InitVar[RiccatiMethod | None] = None
+    #: the ``SimulationSettings.riccati`` spelling of this backend
+    name: ClassVar[RiccatiMethod]
+
+    def __new__(cls, *args: Any, **kwargs: Any) -> GainSolver:
+        if cls is GainSolver:
+            riccati = args[3] if len(args) > 3 else kwargs.get("riccati") or "fast"
+            cls = _BACKENDS[riccati]
+        return super().__new__(cls)
+
+    def __post_init__(self, riccati: RiccatiMethod | None) -> None:
+        if riccati not in (None, self.name):
+            raise ValueError(f"{type(self).__name__} is the {self.name!r} backend, not {riccati!r}")
 
     @cached_property
     def _scalars(self) -> tuple[np.ndarray, np.ndarray] | None:
@@ -61,9 +89,14 @@ class GainSolver:
         e, g = _isotropic(np.asarray(self.E_nom)), _isotropic(np.asarray(self.Gamma_nom))
         return None if e is None or g is None else (e, g)
 
+    @property
+    def isotropic(self) -> bool:
+        """Every ``E_i^o, Gamma_i^o`` is a multiple of ``I3`` (the controller equation splits)."""
+        return self._scalars is not None
+
     @cached_property
-    def _params(self) -> tuple[np.ndarray, ...]:
-        """Per-drone ``(e, g, E_nom, Gamma_nom, kappa)`` as contiguous (D, ...) arrays."""
+    def _params(self) -> Nominal:
+        """Per-drone nominal parameters as contiguous (D, ...) arrays."""
         kappa = np.array(self.kappa, dtype=float).reshape(-1)
         d = kappa.size
         # own writable copies: numba compiles read-only arrays as another type
@@ -73,122 +106,21 @@ class GainSolver:
             e, g = np.zeros(d), np.zeros(d)
         else:
             e, g = (np.array(x, dtype=float).reshape(-1) for x in self._scalars)
-        return e, g, E, G, kappa
+        return Nominal(self._scalars is not None, e, g, E, G, kappa)
 
     @property
     def drones(self) -> int:
         """How many drones' parameters this solver holds (its cache rows)."""
         return int(np.asarray(self.kappa).size)
 
-    def _controller_care(
-        self, alpha: np.ndarray, rows: np.ndarray
-    ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-        e, g, E, G, _ = self._params
-        if self._scalars is not None:
-            a, b = axis_system(alpha, e[rows], g[rows])
-            return a, b, np.eye(a.shape[-1]), np.eye(1)
-        Abar, Bbar = augmented_system(alpha, E[rows], G[rows])
-        return Abar, Bbar, np.eye(Abar.shape[-1]), np.eye(3)
-
-    def restart(self, alpha: np.ndarray, rows: np.ndarray) -> None:
-        """Drones ``rows`` (M,) start again from Hamiltonian solutions at ``alpha`` (M, phi)."""
-        phi = alpha.shape[-1]
-        n = 2 + phi + 1 if self._scalars is not None else 6 + 3 * (phi + 1)
-        self._observer.ensure(self.drones, phi)
-        self._controller.ensure(self.drones, n)
-        memo = self._memo
-        if memo.alpha_at.shape != (self.drones, phi):
-            memo.alpha_at = np.full((self.drones, phi), np.nan)
-            memo.L = np.zeros((self.drones, phi))
-            memo.K = np.zeros((self.drones, 3, 6 + 3 * (phi + 1)))
-        memo.alpha_at[rows] = np.nan
-        self._observer.restart(*observer_care(alpha), rows)
-        self._controller.restart(*self._controller_care(alpha, rows), rows)
-
-    def kernel_args(self, phi: int) -> tuple[Any, ...]:
-        """The ``gains`` tuple of :func:`kernels.drone_gains` (caches, parameters, memo)."""
-        e, g, E, G, kappa = self._params
-        o, c = self._observer, self._controller
-        if o.X.shape[-1] != phi:
-            raise ValueError("kernel_args before the first restart")
-        n = c.X.shape[-1]
-        opack = (packing(phi)[2], *packing(phi)[:2])
-        cpack = (packing(n)[2], *packing(n)[:2])
-        return (
-            self._scalars is not None, e, g, E, G, kappa,
-            o.X, o.Jinv, o.fresh, c.X, c.Jinv, c.fresh, opack, cpack, o.tol, o.max_iter,
-            self._memo.alpha_at, self._memo.L, self._memo.K,
-        )  # fmt: skip
-
-    def invalidate(self, rows: np.ndarray) -> None:
-        """Forget the solutions of drones ``rows``: the next call restarts them."""
-        self._observer.valid[rows] = False
-        self._controller.valid[rows] = False
-        self._memo.alpha_at[rows] = np.nan
-
-    def prepare(self, alpha: np.ndarray, rows: np.ndarray) -> None:
-        """Restart the drones among ``rows`` that have no solution to start from yet."""
-        phi = alpha.shape[-1]
-        if self._observer.X.shape[-1] != phi or self._observer.X.shape[0] != self.drones:
-            self.restart(alpha, rows)
-            return
-        cold = ~(self._observer.valid[rows] & self._controller.valid[rows])
-        if cold.any():
-            self.restart(alpha[cold], rows[cold])
-
-    def _fast(self, a: np.ndarray, rows: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        M, phi = a.shape
-        a = np.ascontiguousarray(a, dtype=float)
-        L = np.empty((M, phi))
-        K = np.empty((M, 3, 6 + 3 * (phi + 1)))
-        status = np.zeros(M, dtype=np.int64)
-        for attempt in range(2):
-            self.prepare(a, rows)
-            try:
-                gains_batch(a, rows, self.kernel_args(phi), L, K, status)
-            except np.linalg.LinAlgError:  # a singular Lyapunov operator
-                status[:] = 2
-            failed = np.flatnonzero(status)
-            if failed.size == 0:
-                break
-            if attempt == 0:
-                self.restart(a[failed], rows[failed])  # raises RiccatiError if that fails
-                continue
-            what = "observer" if status[failed[0]] == 1 else "controller"
-            self._observer.valid[rows[failed]] = False
-            raise RiccatiError(
-                f"{what} Riccati iteration did not converge from the Hamiltonian solution "
-                "(ill-conditioned equation)",
-                (int(rows[failed[0]]),),
-            )
-        return L, K
-
-    def _fast_series(self, a: np.ndarray, rows: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """Drones repeated along ``a`` (M, phi), e.g. a time series: each solve warm-starts
-        from the row before of the same drone. A failure restarts row block by row block."""
-        M, phi = a.shape
-        a = np.ascontiguousarray(a, dtype=float)
-        L = np.empty((M, phi))
-        K = np.empty((M, 3, 6 + 3 * (phi + 1)))
-        status = np.zeros(M, dtype=np.int64)
-        d = self.drones
-        self.prepare(a[:d], rows[:d])
-        try:
-            gains_batch(a, rows, self.kernel_args(phi), L, K, status)
-        except np.linalg.LinAlgError:
-            status[:] = 2
-        if status.any():
-            for k in range(0, M, d):
-                L[k : k + d], K[k : k + d] = self._fast(a[k : k + d], rows[k : k + d])
-        return L, K
-
     def __call__(
         self, alpha: np.ndarray, index: np.ndarray | None = None
     ) -> tuple[np.ndarray, np.ndarray]:
         """``L`` (..., phi) and ``K`` (..., 3, 6 + 3(phi+1)) for ``alpha`` (..., phi).
 
-        ``alpha``'s leading shape is that of the parameters (or ends with it); with
-        ``index`` (M,), ``alpha`` (M, phi) holds only the drones ``index`` (each at most once).
+        ``alpha``'s leading shape is that of the parameters (or ends with it, e.g. a time
+        series); with ``index`` (M,), ``alpha`` (M, phi) holds only the drones ``index``
+        (each at most once).
         """
         lead, phi = alpha.shape[:-1], alpha.shape[-1]
         a = alpha.reshape(-1, phi)
@@ -196,16 +128,286 @@ class GainSolver:
             rows = np.arange(a.shape[0]) % self.drones
         else:
             rows = np.asarray(index, dtype=np.int64).reshape(-1)
-        if self.method == "reference":
-            _, _, E, G, kappa = self._params
-            try:
-                L = observer_gain(observer_riccati(a, "scipy"))
-                Lam, Bbar = controller_riccati(a, E[rows], G[rows], "scipy")
-            except RiccatiError as exc:  # report the drone, not the position in the stack
-                raise RiccatiError(str(exc), (int(rows[exc.index[0]]),)) from None
-            K = feedback_gain(Lam, Bbar, kappa[rows])
-        elif a.shape[0] > self.drones and index is None:  # e.g. (time, drone)
-            L, K = self._fast_series(a, rows)
-        else:
-            L, K = self._fast(a, rows)
+        L, K = self._gains(a, rows, series=a.shape[0] > self.drones and index is None)
         return L.reshape(*lead, phi), K.reshape(*lead, *K.shape[-2:])
+
+    def _gains(
+        self, a: np.ndarray, rows: np.ndarray, series: bool
+    ) -> tuple[np.ndarray, np.ndarray]:
+        """``L`` (M, phi), ``K`` (M, 3, n) of the drones ``rows`` (M,) at ``a`` (M, phi);
+        ``series``: drones repeat along ``a`` (a time series)."""
+        raise NotImplementedError  # each backend implements the interface
+
+    def drone_model(
+        self,
+        alpha: np.ndarray,
+        L: np.ndarray,
+        K: np.ndarray,
+        degree: float,
+        mu_zeta: float,
+        dt: float,
+    ) -> ControllerModel:
+        """One drone's exact ZOH model over ``dt`` (:func:`core.law.controller_model`)."""
+        raise NotImplementedError
+
+    def drone_tick(
+        self,
+        model: ControllerModel,
+        x: DroneState,
+        ia: np.ndarray,
+        ip: np.ndarray,
+        law: DroneLaw,
+        dt: float,
+    ) -> tuple[np.ndarray, DroneState]:
+        """One controller period of one drone: the control ``u`` (3,) it applies and its
+        state after the period (its controller state advanced with the innovations
+        ``ia`` (phi,), ``ip`` (3,) held; :func:`core.law.controller_tick`)."""
+        raise NotImplementedError
+
+    def pick(
+        self,
+        reference: Callable[[ReferenceGains], T],
+        compiled: Callable[[CompiledGains], T],
+    ) -> T:
+        """``reference(self)`` or ``compiled(self)``, whichever this backend is: an engine
+        passes its two implementations and gets the one that runs on these gains."""
+        raise NotImplementedError
+
+
+@dataclass(frozen=True, eq=False)
+class ReferenceGains(GainSolver):
+    """The plain path: scipy's solver per drone on the full ``6 + 3(phi+1)`` equation, and
+    the numpy per-drone law of :mod:`core.law`."""
+
+    name: ClassVar[RiccatiMethod] = "reference"
+
+    def _gains(
+        self, a: np.ndarray, rows: np.ndarray, series: bool
+    ) -> tuple[np.ndarray, np.ndarray]:
+        nom = self._params
+        try:
+            L = observer_gain(observer_riccati(a, solve_care_scipy))
+            Lam, Bbar = controller_riccati(a, nom.E[rows], nom.Gamma[rows], solve_care_scipy)
+        except RiccatiError as exc:  # report the drone, not the position in the stack
+            raise RiccatiError(str(exc), (int(rows[exc.index[0]]),)) from None
+        return L, feedback_gain(Lam, Bbar, nom.kappa[rows])
+
+    def drone_model(
+        self,
+        alpha: np.ndarray,
+        L: np.ndarray,
+        K: np.ndarray,
+        degree: float,
+        mu_zeta: float,
+        dt: float,
+    ) -> ControllerModel:
+        return controller_model(alpha, L, K, degree, mu_zeta, dt)
+
+    def drone_tick(
+        self,
+        model: ControllerModel,
+        x: DroneState,
+        ia: np.ndarray,
+        ip: np.ndarray,
+        law: DroneLaw,
+        dt: float,
+    ) -> tuple[np.ndarray, DroneState]:
+        u = control(model.K, x.p, x.v, x.z)
+        alpha, zeta, z = controller_tick(
+            model, x.alpha, x.zeta, x.z, x.p, law.formation, ia, ip, law.degree, law.mu_alpha, dt
+        )
+        return u, DroneState(x.p, x.v, alpha, zeta, z)
+
+    def pick(
+        self,
+        reference: Callable[[ReferenceGains], T],
+        compiled: Callable[[CompiledGains], T],
+    ) -> T:
+        return reference(self)
+
+
+@dataclass
+class _Memo:
+    """Each drone's last gains, and the kernel arguments over the caches (rebuilt on restart)."""
+
+    memo: GainMemo = field(
+        default_factory=lambda: GainMemo(*(np.zeros((0, 0)),) * 2, np.zeros((0, 3, 0)))
+    )
+    args: GainArgs | None = None
+    ready: bool = False  # every drone has solutions to start from
+
+
+@dataclass(frozen=True, eq=False)
+class CompiledGains(GainSolver):
+    """The fast path: both Riccati equations of each drone by compiled chord iterations
+    warm-started from that drone's last solutions (:class:`ChordCare` caches,
+    :func:`kernels.drone_gains`), on three identical axis equations when ``E_i^o, Gamma_i^o``
+    are multiples of ``I3``; the per-drone law by :func:`kernels.drone_model` and
+    :func:`kernels.drone_tick`. Results do not depend on that history beyond rounding,
+    since every solution is iterated to a relative Riccati residual of 1e-13 and polished
+    once more.
+    """
+
+    name: ClassVar[RiccatiMethod] = "fast"
+    _observer: ChordCare = field(default_factory=lambda: ChordCare("observer"), repr=False)
+    _controller: ChordCare = field(default_factory=lambda: ChordCare("controller"), repr=False)
+    _state: _Memo = field(default_factory=_Memo, repr=False)
+
+    def _controller_care(
+        self, alpha: np.ndarray, rows: np.ndarray
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        nom = self._params
+        if self._scalars is not None:
+            a, b = axis_system(alpha, nom.e[rows], nom.g[rows])
+            return a, b, np.eye(a.shape[-1]), np.eye(1)
+        Abar, Bbar = augmented_system(alpha, nom.E[rows], nom.Gamma[rows])
+        return Abar, Bbar, np.eye(Abar.shape[-1]), np.eye(3)
+
+    def restart(self, alpha: np.ndarray, rows: np.ndarray) -> None:
+        """Drones ``rows`` (M,) start again from Hamiltonian solutions at ``alpha`` (M, phi)."""
+        phi = alpha.shape[-1]
+        n = 2 + phi + 1 if self._scalars is not None else 6 + 3 * (phi + 1)
+        d = self.drones
+        self._observer.ensure(d, phi)
+        self._controller.ensure(d, n)
+        st = self._state
+        if st.memo.alpha_at.shape != (d, phi):
+            st.memo = GainMemo(
+                np.full((d, phi), np.nan), np.zeros((d, phi)), np.zeros((d, 3, 6 + 3 * (phi + 1)))
+            )
+        st.args = None
+        st.memo.alpha_at[rows] = np.nan
+        self._observer.restart(*observer_care(alpha), rows)
+        self._controller.restart(*self._controller_care(alpha, rows), rows)
+
+    def kernel_args(self) -> GainArgs:
+        """The caches, parameters and memo as :func:`kernels.drone_gains` takes them."""
+        st = self._state
+        if st.args is None:
+            if self._observer.X.shape[0] != self.drones:
+                raise ValueError("kernel_args before the first restart")
+            o = self._observer
+            st.args = GainArgs(
+                self._params, o.cache, self._controller.cache, o.tol, o.max_iter, st.memo
+            )
+        return st.args
+
+    def invalidate(self, rows: np.ndarray) -> None:
+        """Forget the solutions of drones ``rows``: the next call restarts them."""
+        self._observer.valid[rows] = False
+        self._controller.valid[rows] = False
+        self._state.memo.alpha_at[rows] = np.nan
+        self._state.ready = False
+
+    def prepare(self, alpha: np.ndarray, rows: np.ndarray) -> None:
+        """Restart the drones among ``rows`` that have no solution to start from yet."""
+        phi = alpha.shape[-1]
+        o, c = self._observer, self._controller
+        if self._state.ready and o.X.shape[-1] == phi:
+            return
+        if o.X.shape[-1] != phi or o.X.shape[0] != self.drones:
+            self.restart(alpha, rows)
+        else:
+            cold = ~(o.valid[rows] & c.valid[rows])
+            if cold.any():
+                self.restart(alpha[cold], rows[cold])
+        self._state.ready = bool(o.valid.all() and c.valid.all())
+
+    def solve(
+        self,
+        kernel: Callable[[GainArgs], object],
+        alpha: np.ndarray,
+        rows: np.ndarray,
+        status: np.ndarray,
+    ) -> None:
+        """Run ``kernel(args)``, a compiled call that solves the drones ``rows`` (M,) at
+        ``alpha`` (M, phi) and sets ``status`` (M,) as :func:`kernels.drone_gains`, under the
+        one retry policy (:func:`retry.restart_once`); raises :class:`RiccatiError` naming
+        the first drone that failed twice."""
+
+        def run() -> np.ndarray:
+            self.prepare(alpha, rows)
+            status[:] = 0
+            try:
+                kernel(self.kernel_args())
+            except np.linalg.LinAlgError:  # a singular Lyapunov operator: all start again
+                status[:] = CONTROLLER_FAILED
+            return np.flatnonzero(status)
+
+        failed = restart_once(run, lambda f: self.restart(alpha[f], rows[f]))
+        if failed.size:
+            what = "observer" if status[failed[0]] == OBSERVER_FAILED else "controller"
+            self.invalidate(rows[failed])
+            raise RiccatiError(
+                f"{what} Riccati iteration did not converge from the Hamiltonian solution "
+                "(ill-conditioned equation)",
+                (int(rows[failed[0]]),),
+            )
+
+    def _batch(self, a: np.ndarray, rows: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        M, phi = a.shape
+        L = np.empty((M, phi))
+        K = np.empty((M, 3, 6 + 3 * (phi + 1)))
+        status = np.zeros(M, dtype=np.int64)
+        self.solve(lambda args: gains_batch(a, rows, args, L, K, status), a, rows, status)
+        return L, K
+
+    def _gains(
+        self, a: np.ndarray, rows: np.ndarray, series: bool
+    ) -> tuple[np.ndarray, np.ndarray]:
+        a = np.ascontiguousarray(a, dtype=float)
+        if not series:
+            return self._batch(a, rows)
+        # drones repeat along a: each solve warm-starts from the row before of the same
+        # drone; a failure redoes the series block by block under the retry policy
+        M, phi = a.shape
+        L = np.empty((M, phi))
+        K = np.empty((M, 3, 6 + 3 * (phi + 1)))
+        status = np.zeros(M, dtype=np.int64)
+        d = self.drones
+        self.prepare(a[:d], rows[:d])
+        try:
+            gains_batch(a, rows, self.kernel_args(), L, K, status)
+        except np.linalg.LinAlgError:
+            status[:] = CONTROLLER_FAILED
+        if status.any():
+            for k in range(0, M, d):
+                L[k : k + d], K[k : k + d] = self._batch(a[k : k + d], rows[k : k + d])
+        return L, K
+
+    def drone_model(
+        self,
+        alpha: np.ndarray,
+        L: np.ndarray,
+        K: np.ndarray,
+        degree: float,
+        mu_zeta: float,
+        dt: float,
+    ) -> ControllerModel:
+        m = 2 * alpha.shape[-1] + 1
+        Phi, Gam = np.empty((m, m)), np.empty((m, 2))
+        drone_model(alpha, L, degree, mu_zeta, dt, Phi, Gam)
+        return ControllerModel(alpha, L, K, Phi, Gam)
+
+    def drone_tick(
+        self,
+        model: ControllerModel,
+        x: DroneState,
+        ia: np.ndarray,
+        ip: np.ndarray,
+        law: DroneLaw,
+        dt: float,
+    ) -> tuple[np.ndarray, DroneState]:
+        u = np.empty(3)
+        drone_tick(model.Phi, model.Gam, model.K, x, ia, ip, law, dt, u)
+        return u, x
+
+    def pick(
+        self,
+        reference: Callable[[ReferenceGains], T],
+        compiled: Callable[[CompiledGains], T],
+    ) -> T:
+        return compiled(self)
+
+
+_BACKENDS: dict[str, type[GainSolver]] = {"reference": ReferenceGains, "fast": CompiledGains}

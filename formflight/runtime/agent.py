@@ -5,11 +5,12 @@ own parameters (nominal ``E_i^o, Gamma_i^o``, gains, formation offset, its row o
 graph); it never sees the true plant. Each :meth:`DroneAgent.step` is one tick of the
 sampled-data law exactly as :class:`sampled.SampledSwarm` runs it, through the same
 per-drone functions (refresh of the gains when ``alpha_i`` moved more than the tolerance,
-then ``u_i`` and one period of the observer and internal model: the compiled
-:func:`kernels.drone_gains`, :func:`kernels.drone_model` and :func:`kernels.drone_tick`
-with the fast Riccati path, their numpy references :func:`law.controller_model` and
-:func:`law.controller_tick` with ``riccati = "reference"``), with the consensus terms
-formed from the inbox by :func:`graph.local_innovation`.
+then ``u_i`` and one period of the observer and internal model), those of the drone's
+gains backend (:class:`gains.GainSolver`: the compiled :func:`kernels.drone_gains`,
+:func:`kernels.drone_model` and :func:`kernels.drone_tick`, or their numpy references
+:func:`core.law.controller_model` and :func:`core.law.controller_tick` with
+``riccati = "reference"``), with the consensus terms formed from the inbox by
+:func:`core.graph.local_innovation`.
 
 Timing convention (that of the engine): the message a node sends at tick ``k`` carries its
 values for ``t_{k+1}`` and has sequence number ``k + 1``; at tick ``k`` a drone uses, from
@@ -32,15 +33,14 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ..core.controller import control
 from ..core.graph import local_innovation
-from ..core.law import ControllerModel, controller_model, controller_tick
+from ..core.law import ControllerModel
 from ..core.observer import estimate
 from ..core.plant import state_matrices
 from ..core.zoh import zoh
 from ..errors import RiccatiError, SimulationError
 from ..gains import GainSolver
-from ..kernels import drone_model, drone_tick
+from ..kernels import DroneLaw, DroneState
 from ..scenario.model import Scenario
 from .messages import PLANT_ID, Gate, Kind, Message, Source, drone_message, leader_message
 
@@ -159,7 +159,7 @@ class DroneAgent:
             np.asarray(float(sc.gains.kappa[i])),
             sc.simulation.riccati,
         )
-        self.compiled = self.solver.method == "fast"
+        self.law = DroneLaw(self.degree, self.mu_alpha, self.formation)
         self.alpha = np.zeros(self.phi)
         self.zeta = np.zeros((self.phi, 3))
         self.z = np.zeros((3, self.phi + 1))
@@ -211,12 +211,7 @@ class DroneAgent:
         return InboxView(tick, tuple(msgs), tuple(stale), lead, bool(lead_stale))
 
     def _model(self, alpha: np.ndarray, L: np.ndarray, K: np.ndarray, dt: float) -> ControllerModel:
-        if not self.compiled:
-            return controller_model(alpha, L, K, self.degree, self.mu_zeta, dt)
-        m = 2 * self.phi + 1
-        Phi, Gam = np.empty((m, m)), np.empty((m, 2))
-        drone_model(alpha, L, self.degree, self.mu_zeta, dt, Phi, Gam)
-        return ControllerModel(alpha, L, K, Phi, Gam)
+        return self.solver.drone_model(alpha, L, K, self.degree, self.mu_zeta, dt)
 
     def _form(self, dt: float) -> ControllerModel:
         try:
@@ -230,13 +225,9 @@ class DroneAgent:
         the first real tick is not slower than the others: loading a kernel from numba's
         cache takes a good part of a second, far more than a controller period."""
         self._refresh(dt)
-        if self.compiled and self.model is not None:
-            md = self.model
-            drone_tick(
-                md.Phi, md.Gam, md.K, np.zeros(3), np.zeros(3), self.alpha.copy(),
-                self.zeta.copy(), self.z.copy(), np.zeros(self.phi), np.zeros(3),
-                self.degree, self.mu_alpha, self.formation, dt, np.empty(3),
-            )  # fmt: skip
+        assert self.model is not None
+        x = DroneState(np.zeros(3), np.zeros(3), self.alpha.copy(), self.zeta.copy(), self.z.copy())
+        self.solver.drone_tick(self.model, x, np.zeros(self.phi), np.zeros(3), self.law, dt)
 
     def _refresh(self, dt: float) -> bool:
         """Re-form the gains if ``alpha`` moved more than the tolerance (as the engine).
@@ -291,28 +282,9 @@ class DroneAgent:
             lw, la, lp = self.leader_weight, inbox.leader.alpha, inbox.leader.position
         ia = local_innovation(self.alpha, na, self.weights, lw, la)
         ip = local_innovation(phat, npos, self.weights, lw, lp)
-        if self.compiled:
-            u = np.empty(3)
-            md = self.model
-            drone_tick(
-                md.Phi, md.Gam, md.K, p, v, self.alpha, self.zeta, self.z, ia, ip,
-                self.degree, self.mu_alpha, self.formation, dt, u,
-            )  # fmt: skip
-            return u, drone_message(self.index, inbox.tick + 1, self.alpha, self.phat)
-        u = control(self.model.K, p, v, self.z)
-        self.alpha, self.zeta, self.z = controller_tick(
-            self.model,
-            self.alpha,
-            self.zeta,
-            self.z,
-            p,
-            self.formation,
-            ia,
-            ip,
-            self.degree,
-            self.mu_alpha,
-            dt,
-        )
+        x = DroneState(p, v, self.alpha, self.zeta, self.z)
+        u, x = self.solver.drone_tick(self.model, x, ia, ip, self.law, dt)
+        self.alpha, self.zeta, self.z = x.alpha, x.zeta, x.z
         return u, drone_message(self.index, inbox.tick + 1, self.alpha, self.phat)
 
 

@@ -1,0 +1,143 @@
+"""The kernels' arguments with names: NamedTuples of arrays (numba compiles them as records).
+
+Shapes: ``D`` cache rows (drones), ``N`` drones, ``n`` the order of an equation and
+``ns = n(n+1)/2`` its packed unknowns, ``phi`` the leader's degree, ``m = 2 phi + 1`` the
+controller state of one axis, ``E`` drone-to-drone edges. Arrays are C-contiguous float64
+(int64 for indices, bool for flags) and writable: numba compiles read-only arrays as
+another type.
+"""
+
+from __future__ import annotations
+
+from typing import NamedTuple
+
+import numpy as np
+
+Arr = np.ndarray
+
+
+class Packing(NamedTuple):
+    """The packed upper triangle of a symmetric ``n x n`` matrix (:func:`packing`)."""
+
+    pos: Arr  # (n, n) packed index of (i, j) and (j, i)
+    iu: Arr  # (ns,) row of each packed unknown
+    ju: Arr  # (ns,) column
+
+
+class Chord(NamedTuple):
+    """When a chord iteration stops and when it re-forms its operator (:func:`care_chord`)."""
+
+    tol: float  # relative Riccati residual to reach
+    max_iter: int
+    slow_ratio: float  # a step that keeps more than this fraction of the residual re-forms J
+
+
+class CareCache(NamedTuple):
+    """Per cache row: the last solution, the kept chord operator and whether it is stale."""
+
+    X: Arr  # (D, n, n)
+    Jinv: Arr  # (D, ns, ns)
+    fresh: Arr  # (D,) bool: Jinv must be re-formed before use
+    pack: Packing
+
+
+class Nominal(NamedTuple):
+    """What each drone's controller knows of its plant (``E_i^o, Gamma_i^o``) and ``kappa_i``."""
+
+    isotropic: bool  # every E_i^o = e_i I3 and Gamma_i^o = g_i I3
+    e: Arr  # (D,) the e_i (zero unless isotropic)
+    g: Arr  # (D,) the g_i (zero unless isotropic)
+    E: Arr  # (D, 3, 3)
+    Gamma: Arr  # (D, 3, 3)
+    kappa: Arr  # (D,)
+
+
+class GainMemo(NamedTuple):
+    """Each drone's last gains and the ``alpha`` they were formed at (NaN: none)."""
+
+    alpha_at: Arr  # (D, phi)
+    L: Arr  # (D, phi)
+    K: Arr  # (D, 3, 6 + 3(phi+1))
+
+
+class GainArgs(NamedTuple):
+    """Everything :func:`drone_gains` reads and updates (``GainSolver.kernel_args``)."""
+
+    nominal: Nominal
+    observer: CareCache  # n = phi
+    controller: CareCache  # n = 2 + (phi+1) per axis when isotropic, else 6 + 3(phi+1)
+    tol: float
+    max_iter: int
+    memo: GainMemo
+
+
+class Neighbours(NamedTuple):
+    """In-neighbours of every drone in CSR form (0-based), and the leader's weights."""
+
+    ptr: Arr  # (N+1,) drone i's edges are ptr[i]:ptr[i+1]
+    idx: Arr  # (E,) sender of each edge
+    w: Arr  # (E,) a_ij
+    lead_w: Arr  # (N,) a_i0
+
+
+class ContinuousLoop(NamedTuple):
+    """The fixed data of the continuous closed loop (:func:`swarm_rhs`), true plant included."""
+
+    n_drones: int
+    q: int  # leader states
+    phi: int
+    S0: Arr  # (q, q)
+    W0: Arr  # (3, q)
+    alpha0: Arr  # (phi,)
+    graph: Neighbours
+    E: Arr  # (N, 3, 3) true damping
+    Gamma: Arr  # (N, 3, 3) true input gain
+    formation: Arr  # (N, 3)
+    mu_alpha: Arr  # (N,)
+    mu_zeta: Arr  # (N,)
+    freeze_z: bool  # the ablation without internal model
+
+
+class SampledLoop(NamedTuple):
+    """The fixed data of one controller period of the sampled swarm (:func:`swarm_advance`)."""
+
+    plant_Phi: Arr  # (N, 6, 6) exact ZOH transition of the true plant
+    plant_Gam: Arr  # (N, 6, 3)
+    leader_Phi: Arr  # (q, q)
+    W0: Arr  # (3, q)
+    alpha0: Arr  # (phi,)
+    graph: Neighbours
+    degree: Arr  # (N,) d_i = sum_j a_ij + a_i0
+    mu_alpha: Arr  # (N,)
+    mu_zeta: Arr  # (N,)
+    formation: Arr  # (N, 3)
+    dt: float  # s
+
+
+class SwarmArrays(NamedTuple):
+    """The sampled swarm's changing state, stacked over drones (updated in place)."""
+
+    p: Arr  # (N, 3)
+    v: Arr  # (N, 3)
+    alpha: Arr  # (N, phi)
+    zeta: Arr  # (N, phi, 3)
+    z: Arr  # (N, 3, phi+1)
+    r0: Arr  # (q,) leader state
+
+
+class DroneState(NamedTuple):
+    """One drone's measured state and controller state (controller state updated in place)."""
+
+    p: Arr  # (3,)
+    v: Arr  # (3,)
+    alpha: Arr  # (phi,)
+    zeta: Arr  # (phi, 3)
+    z: Arr  # (3, phi+1)
+
+
+class DroneLaw(NamedTuple):
+    """One drone's parameters of the sampled-data law (:func:`drone_tick`)."""
+
+    degree: float  # d_i
+    mu_alpha: float
+    formation: Arr  # (3,) p_fi

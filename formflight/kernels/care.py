@@ -1,0 +1,273 @@
+"""Riccati equations by chord/Newton iterations on packed symmetric unknowns (numba).
+
+Mirrors :mod:`formflight.core.care`: :func:`care_chord` iterates
+``X <- X - J^-1 F(X)`` with ``F`` the residual of ``A^T X + X A - X G X + Q = 0`` and
+``J^-1`` the inverse of the Lyapunov operator of ``A - G X`` (``core.care.lyapunov_operator``)
+kept from an earlier ``X``. Symmetric ``n x n`` unknowns are packed as their upper triangle,
+in the order of ``numpy.triu_indices(n)`` (:func:`packing`).
+"""
+
+from __future__ import annotations
+
+from functools import lru_cache
+
+import numba as nb
+import numpy as np
+
+from ._args import Arr, CareCache, Chord, Packing
+
+_jit = nb.njit(cache=True, nogil=True)
+
+#: Kernel status codes.
+OK, RICCATI_FAILED = 0, 1
+#: Largest order whose chord operator is re-formed when a step gains less than 10x; larger
+#: equations re-form it below 5x (a fresh ``J^-1`` costs O(n^6)).
+SMALL_N = 10
+
+
+def slow_ratio(n: int) -> float:
+    """The ``Chord.slow_ratio`` for an equation of order ``n`` (see :data:`SMALL_N`)."""
+    return 0.1 if n <= SMALL_N else 0.2
+
+
+@lru_cache(maxsize=16)
+def packing(n: int) -> Packing:
+    """The packed upper triangle of a symmetric ``n x n`` matrix (cached; do not modify)."""
+    iu, ju = np.triu_indices(n)
+    pos = np.zeros((n, n), dtype=np.int64)
+    pos[iu, ju] = np.arange(iu.size)
+    pos[ju, iu] = np.arange(iu.size)
+    return Packing(pos, iu.astype(np.int64), ju.astype(np.int64))
+
+
+@_jit
+def _lyapunov_inverse(Ac: Arr, pack: Packing) -> Arr:
+    """Inverse of ``X -> Ac^T X + X Ac`` on packed symmetric ``X`` (ns x ns)."""
+    pos, iu, ju = pack
+    n = Ac.shape[0]
+    ns = iu.size
+    M = np.zeros((ns, ns))
+    for e in range(ns):
+        i, j = iu[e], ju[e]
+        for k in range(n):
+            M[e, pos[k, j]] += Ac[k, i]
+            M[e, pos[i, k]] += Ac[k, j]
+    return np.linalg.inv(M)
+
+
+@_jit
+def _reform(A: Arr, G: Arr, X: Arr, Jinv: Arr, pack: Packing) -> None:
+    """Re-form ``J^-1`` at ``X``: the Lyapunov operator of ``A - G X`` (a Newton step)."""
+    n = A.shape[0]
+    Ac = np.empty((n, n))
+    for i in range(n):
+        for j in range(n):
+            s = 0.0
+            for k in range(n):
+                s += G[i, k] * X[k, j]
+            Ac[i, j] = A[i, j] - s
+    Jinv[:, :] = _lyapunov_inverse(Ac, pack)
+
+
+@_jit
+def _nonzeros(M: Arr) -> tuple[Arr, Arr]:
+    """Rows of ``M`` holding a nonzero, per column: CSR-like ``(ptr (n+1,), idx)``."""
+    n, w = M.shape
+    ptr = np.zeros(w + 1, dtype=np.int64)
+    idx = np.empty(n * w, dtype=np.int64)
+    c = 0
+    for j in range(w):
+        for k in range(n):
+            if M[k, j] != 0.0:
+                idx[c] = k
+                c += 1
+        ptr[j + 1] = c
+    return ptr, idx
+
+
+@_jit
+def _nonzero_columns(ptr: Arr) -> Arr:
+    """Columns with at least one nonzero, from :func:`_nonzeros`' ``ptr``."""
+    n = ptr.size - 1
+    nc = 0
+    for j in range(n):
+        nc += ptr[j + 1] > ptr[j]
+    cols = np.empty(nc, dtype=np.int64)
+    nc = 0
+    for j in range(n):
+        if ptr[j + 1] > ptr[j]:
+            cols[nc] = j
+            nc += 1
+    return cols
+
+
+@_jit
+def _packed_residual(A, G, Q, X, f, P, XG, a_ptr, a_idx, g_ptr, g_idx, g_cols) -> float:
+    """``f`` = packed ``A^T X + X A - X G X + Q``; returns ``max |f|``.
+
+    ``A`` and ``G`` are sparse here (companion blocks, ``G = B B^T`` of few inputs): the
+    products run over their nonzeros (``_nonzeros``); ``g_cols`` lists G's nonzero columns.
+    """
+    n = A.shape[0]
+    for i in range(n):  # P = A^T X
+        for j in range(n):
+            s = 0.0
+            for e in range(a_ptr[i], a_ptr[i + 1]):
+                k = a_idx[e]
+                s += A[k, i] * X[k, j]
+            P[i, j] = s
+    for i in range(n):  # XG, only its nonzero columns
+        for j in g_cols:
+            s = 0.0
+            for e in range(g_ptr[j], g_ptr[j + 1]):
+                k = g_idx[e]
+                s += X[i, k] * G[k, j]
+            XG[i, j] = s
+    big = 0.0
+    e = 0
+    for i in range(n):
+        for j in range(i, n):
+            s = Q[i, j] + P[i, j] + P[j, i]
+            for k in g_cols:
+                s -= XG[i, k] * X[k, j]
+            f[e] = s
+            a = abs(s)
+            if not a <= big:  # also catches NaN
+                big = a
+            e += 1
+    return big
+
+
+@_jit
+def _chord_step(X: Arr, Jinv: Arr, f: Arr, pack: Packing) -> None:
+    """``X -= J^-1 f`` on the packed unknowns (four partial sums keep the pipeline busy)."""
+    iu, ju = pack.iu, pack.ju
+    ns = iu.size
+    for e in range(ns):
+        s0 = s1 = s2 = s3 = 0.0
+        c = 0
+        while c + 3 < ns:
+            s0 += Jinv[e, c] * f[c]
+            s1 += Jinv[e, c + 1] * f[c + 1]
+            s2 += Jinv[e, c + 2] * f[c + 2]
+            s3 += Jinv[e, c + 3] * f[c + 3]
+            c += 4
+        while c < ns:
+            s0 += Jinv[e, c] * f[c]
+            c += 1
+        i, j = iu[e], ju[e]
+        X[i, j] -= (s0 + s1) + (s2 + s3)
+        if i != j:
+            X[j, i] = X[i, j]
+
+
+@_jit
+def _max_abs(M: Arr) -> float:
+    big = 0.0
+    for v in M.ravel():
+        big = max(big, abs(v))
+    return big
+
+
+@_jit
+def _positive_semidefinite(X: Arr) -> bool:
+    """Cholesky-like test ``X >= 0`` (pivots may dip to ``-1e-12 max|X|`` by rounding).
+
+    A (near) zero pivot passes only if the rest of its column is (near) zero too: for
+    ``X >= 0``, ``|X_ik|^2 <= X_ii X_kk``.
+    """
+    n = X.shape[0]
+    C = X.copy()
+    big = _max_abs(X)
+    eps = 1e-12 * big
+    off = np.sqrt(eps * big)
+    for k in range(n):
+        d = C[k, k]
+        if d < -eps:
+            return False
+        if d <= eps:
+            for i in range(k + 1, n):
+                if abs(C[i, k]) > off:
+                    return False
+            continue
+        r = np.sqrt(d)
+        for i in range(k + 1, n):
+            C[i, k] /= r
+        for j in range(k + 1, n):
+            for i in range(j, n):
+                C[i, j] -= C[i, k] * C[j, k]
+    return True
+
+
+@_jit
+def _polished(X: Arr, Jinv: Arr, f: Arr, pack: Packing) -> int:
+    """The last chord step from a converged ``X``, kept only if it stays semidefinite.
+
+    With ``Q >= 0`` (and detectability) the stabilising solution is the only ``X >= 0``; a
+    far warm start can converge to another one. An ill-conditioned ``J`` can spoil the
+    polish step: the converged ``X`` is kept then.
+    """
+    X0 = X.copy()
+    _chord_step(X, Jinv, f, pack)
+    if _positive_semidefinite(X):
+        return OK
+    X[:, :] = X0
+    return OK if _positive_semidefinite(X) else RICCATI_FAILED
+
+
+@_jit
+def care_chord(
+    A: Arr, G: Arr, Q: Arr, X: Arr, Jinv: Arr, fresh: bool, pack: Packing, chord: Chord
+) -> int:
+    """Iterate ``X`` (n, n, in place) to the stabilising solution of
+    ``A^T X + X A - X G X + Q = 0``; ``Jinv`` (ns, ns) is the kept chord operator, re-formed
+    first if ``fresh`` and whenever a step gains less than ``1/chord.slow_ratio`` (then the
+    step is a Newton step).
+
+    Stops when ``max|F| <= tol (max|Q| + 2 max|A| max|X| + max|G| max|X|^2)`` and then takes
+    one more chord step with the residual just computed. Returns :data:`OK` or
+    :data:`RICCATI_FAILED` (non-finite residual, no convergence in ``max_iter``, or
+    convergence to a solution that is not positive semidefinite, hence not stabilising).
+    """
+    n = A.shape[0]
+    f = np.empty(pack.iu.size)
+    P = np.empty((n, n))
+    XG = np.zeros((n, n))
+    a_ptr, a_idx = _nonzeros(A)
+    g_ptr, g_idx = _nonzeros(G)
+    g_cols = _nonzero_columns(g_ptr)
+    a_max, g_max, q_max = _max_abs(A), _max_abs(G), _max_abs(Q)
+    if fresh:
+        _reform(A, G, X, Jinv, pack)
+    last = np.inf
+    for _ in range(chord.max_iter):
+        size = _packed_residual(A, G, Q, X, f, P, XG, a_ptr, a_idx, g_ptr, g_idx, g_cols)
+        if not np.isfinite(size):
+            return RICCATI_FAILED
+        xm = _max_abs(X)
+        if size <= chord.tol * (q_max + 2.0 * a_max * xm + g_max * xm * xm):
+            return _polished(X, Jinv, f, pack)
+        if size > chord.slow_ratio * last:  # the kept J is too far off: take a Newton step
+            _reform(A, G, X, Jinv, pack)
+        last = size
+        _chord_step(X, Jinv, f, pack)
+    return RICCATI_FAILED
+
+
+@_jit
+def care_chord_batch(
+    A: Arr, G: Arr, Q: Arr, cache: CareCache, index: Arr, chord: Chord
+) -> tuple[Arr, Arr]:
+    """:func:`care_chord` for the stack ``A, G, Q`` (M, n, n) against the cache rows
+    ``index`` (M,). Returns the status of each system (M,) and the solutions (M, n, n)."""
+    M = A.shape[0]
+    status = np.zeros(M, dtype=np.int64)
+    out = np.empty(A.shape)
+    for s in range(M):
+        c = index[s]
+        status[s] = care_chord(
+            A[s], G[s], Q[s], cache.X[c], cache.Jinv[c], cache.fresh[c], cache.pack, chord
+        )
+        cache.fresh[c] = False
+        out[s] = cache.X[c]
+    return status, out
