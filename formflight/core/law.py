@@ -44,7 +44,7 @@ def drone_rates(
 
     Shapes (leading ``...`` = one drone or a stack): ``p, v, p_formation`` (..., 3),
     ``alpha`` (..., phi), ``zeta`` (..., phi, 3), ``z`` (..., 3, phi+1), ``L`` (..., phi),
-    ``K`` (..., 3, 6 + 3(phi+1)); innovations as in :func:`observer.observer_rates`.
+    ``K`` (..., 3, 6 + 3(phi+1)); innovations as in :func:`core.observer.observer_rates`.
     """
     u = control(K, p, v, z)
     alpha_dot, zeta_dot = observer_rates(

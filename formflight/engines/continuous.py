@@ -22,7 +22,7 @@ from ..core.observer import estimate
 from ..core.plant import plant_rates
 from ..errors import RiccatiError, SimulationError
 from ..gains import CompiledGains, GainSolver, ReferenceGains, RiccatiMethod
-from ..kernels import BLEW_UP, BLOWUP_M, ContinuousLoop, GainArgs, Neighbours, bind, swarm_rhs
+from ..kernels import BLEW_UP, BLOWUP_M, OK, ContinuousLoop, GainArgs, Neighbours, bind, swarm_rhs
 from ..results.dataset import dataset_attrs, make_dataset
 from ..scenario.model import Scenario, SimulationSettings
 
@@ -193,16 +193,18 @@ def _compiled_rhs(scenario: Scenario, gains: CompiledGains, internal_model: bool
         y = np.ascontiguousarray(y)  # implicit methods pass strided columns for Jacobians
         dy = np.empty_like(y)
 
-        def run(args: GainArgs) -> None:
+        def run(args: GainArgs) -> bool:
             if not kernel:
                 kernel.append(bind(swarm_rhs, y, dy, sw, args, status))
-            if kernel[0](y, dy, sw, args, status) == BLEW_UP:
+            code = kernel[0](y, dy, sw, args, status)
+            if code == BLEW_UP:
                 bad = np.flatnonzero(status)
                 if bad.size == 0:
                     raise SimulationError("leader state is non-finite", time=t)
                 raise SimulationError(
                     "state is non-finite or blew up", time=t, drone=int(bad[0]) + 1
                 )
+            return bool(code == OK)
 
         try:
             gains.solve(run, y[a0:a1].reshape(lay.n, lay.phi), rows, status)

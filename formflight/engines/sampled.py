@@ -262,12 +262,13 @@ class _CompiledTicks:
         st, md = self.swarm.state, self.swarm.model
         count = 0
 
-        def run(args: GainArgs) -> None:
+        def run(args: GainArgs) -> bool:
             nonlocal count
             call = (st.alpha, tol, md, self.fixed, args, self.status)
             if self._refresh is None:
                 self._refresh = bind(swarm_refresh, *call)
             count = self._refresh(*call)
+            return count >= 0
 
         try:
             self.gains.solve(run, st.alpha, self.rows, self.status)

@@ -58,6 +58,11 @@ class ChordCare:
             self.valid = np.zeros(size, dtype=bool)
 
     @property
+    def chord(self) -> Chord:
+        """The iteration's stopping and re-forming rule for this cache's order."""
+        return Chord(self.tol, self.max_iter, slow_ratio(self.X.shape[-1]))
+
+    @property
     def cache(self) -> CareCache:
         """The cache as the kernels take it."""
         return CareCache(self.X, self.Jinv, self.fresh, packing(self.X.shape[-1]))
@@ -102,7 +107,7 @@ class ChordCare:
         if cold.any():
             self.restart(A[cold], B[cold], Q[cold], R[cold], index[cold])
         G = np.ascontiguousarray(np.broadcast_to(_gram(B, R), (M, n, n)))
-        chord = Chord(self.tol, self.max_iter, slow_ratio(n))
+        chord = self.chord
         out = np.empty_like(A)
         todo = np.arange(M)
 

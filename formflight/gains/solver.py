@@ -49,6 +49,7 @@ from .retry import restart_once
 RiccatiMethod = Literal["reference", "fast"]
 
 T = TypeVar("T")
+_NONE = np.zeros(0, dtype=np.int64)  # no drone failed
 
 
 def _isotropic(M: np.ndarray) -> np.ndarray | None:
@@ -286,10 +287,8 @@ class CompiledGains(GainSolver):
         if st.args is None:
             if self._observer.X.shape[0] != self.drones:
                 raise ValueError("kernel_args before the first restart")
-            o = self._observer
-            st.args = GainArgs(
-                self._params, o.cache, self._controller.cache, o.tol, o.max_iter, st.memo
-            )
+            o, c = self._observer, self._controller
+            st.args = GainArgs(self._params, o.cache, c.cache, o.chord, c.chord, st.memo)
         return st.args
 
     def invalidate(self, rows: np.ndarray) -> None:
@@ -315,21 +314,23 @@ class CompiledGains(GainSolver):
 
     def solve(
         self,
-        kernel: Callable[[GainArgs], object],
+        kernel: Callable[[GainArgs], bool],
         alpha: np.ndarray,
         rows: np.ndarray,
         status: np.ndarray,
     ) -> None:
         """Run ``kernel(args)``, a compiled call that solves the drones ``rows`` (M,) at
-        ``alpha`` (M, phi) and sets ``status`` (M,) as :func:`kernels.drone_gains`, under the
-        one retry policy (:func:`retry.restart_once`); raises :class:`RiccatiError` naming
-        the first drone that failed twice."""
+        ``alpha`` (M, phi), sets ``status`` (M,) as :func:`kernels.drone_gains` and returns
+        whether all were solved, under the one retry policy (:func:`retry.restart_once`);
+        raises :class:`RiccatiError` naming the first drone that failed twice."""
 
         def run() -> np.ndarray:
-            self.prepare(alpha, rows)
-            status[:] = 0
+            st = self._state
+            if not (st.ready and st.args is not None):
+                self.prepare(alpha, rows)
             try:
-                kernel(self.kernel_args())
+                if kernel(self.kernel_args()):
+                    return _NONE
             except np.linalg.LinAlgError:  # a singular Lyapunov operator: all start again
                 status[:] = CONTROLLER_FAILED
             return np.flatnonzero(status)
@@ -349,7 +350,12 @@ class CompiledGains(GainSolver):
         L = np.empty((M, phi))
         K = np.empty((M, 3, 6 + 3 * (phi + 1)))
         status = np.zeros(M, dtype=np.int64)
-        self.solve(lambda args: gains_batch(a, rows, args, L, K, status), a, rows, status)
+
+        def kernel(args: GainArgs) -> bool:
+            gains_batch(a, rows, args, L, K, status)
+            return not status.any()
+
+        self.solve(kernel, a, rows, status)
         return L, K
 
     def _gains(

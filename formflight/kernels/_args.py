@@ -61,13 +61,13 @@ class GainMemo(NamedTuple):
 
 
 class GainArgs(NamedTuple):
-    """Everything :func:`drone_gains` reads and updates (``GainSolver.kernel_args``)."""
+    """Everything :func:`drone_gains` reads and updates (``CompiledGains.kernel_args``)."""
 
     nominal: Nominal
     observer: CareCache  # n = phi
     controller: CareCache  # n = 2 + (phi+1) per axis when isotropic, else 6 + 3(phi+1)
-    tol: float
-    max_iter: int
+    observer_chord: Chord
+    controller_chord: Chord
     memo: GainMemo
 
 

@@ -13,11 +13,10 @@ import numba as nb
 import numpy as np
 
 from ._args import Arr, Chord, DroneLaw, DroneState, GainArgs, Neighbours, Packing
-from .care import OK, care_chord, slow_ratio
+from .care import OK, care_chord
 
 _jit = nb.njit(cache=True, nogil=True)
 _inline = nb.njit(cache=True, nogil=True, inline="always")  # helpers of one caller
-_slow_ratio = nb.njit(cache=True, nogil=True)(slow_ratio)
 
 #: Status of :func:`drone_gains`: which Riccati iteration failed.
 OBSERVER_FAILED, CONTROLLER_FAILED = 1, 2
@@ -200,7 +199,7 @@ def drone_gains(alpha: Arr, i: int, gains: GainArgs) -> int:
     isotropic nominal plant the controller equation splits into three identical axis
     equations. Returns :data:`OK`, :data:`OBSERVER_FAILED` or :data:`CONTROLLER_FAILED`.
     """
-    nom, obs, ctrl, memo = gains.nominal, gains.observer, gains.controller, gains.memo
+    memo = gains.memo
     phi = alpha.size
     alpha_at = memo.alpha_at
     same = True
@@ -211,7 +210,8 @@ def drone_gains(alpha: Arr, i: int, gains: GainArgs) -> int:
         return OK
     for k in range(phi):
         alpha_at[i, k] = np.nan  # not valid until both equations are solved
-    chord = Chord(gains.tol, gains.max_iter, _slow_ratio(phi))
+    nom, obs, ctrl = gains.nominal, gains.observer, gains.controller
+    chord = gains.observer_chord
     st = _observer_gain(alpha, obs.X[i], obs.Jinv[i], obs.fresh[i], obs.pack, chord, memo.L[i])
     obs.fresh[i] = False
     if st != OK:
@@ -219,7 +219,7 @@ def drone_gains(alpha: Arr, i: int, gains: GainArgs) -> int:
     K = memo.K[i]
     K[:, :] = 0.0
     X, Jinv, fresh, pack = ctrl.X[i], ctrl.Jinv[i], ctrl.fresh[i], ctrl.pack
-    chord = Chord(gains.tol, gains.max_iter, _slow_ratio(X.shape[0]))
+    chord = gains.controller_chord
     if nom.isotropic:
         st = _axis_gain(alpha, nom.e[i], nom.g[i], nom.kappa[i], X, Jinv, fresh, pack, chord, K)
     else:
@@ -336,7 +336,7 @@ def drone_model(
     _zoh_into(F, G, dt, Phi, Gam)
 
 
-@_jit
+@_inline
 def _control(K: Arr, p: Arr, v: Arr, z: Arr, u: Arr) -> None:
     """``u = K1 (p, v) + K2 z`` with ``z`` (3, phi+1) axis by axis
     (:func:`core.controller.control`)."""

@@ -42,9 +42,8 @@ def gains_batch(alpha: Arr, index: Arr, gains: GainArgs, L: Arr, K: Arr, status:
 
 
 @_inline
-def _offsets(sw: ContinuousLoop) -> tuple[int, int, int, int, int]:
+def _offsets(N: int, q: int, phi: int) -> tuple[int, int, int, int, int]:
     """Start of ``p, v, alpha, zeta, z`` in ``y``."""
-    N, q, phi = sw.n_drones, sw.q, sw.phi
     o_v = q + 3 * N
     o_a = o_v + 3 * N
     o_zeta = o_a + N * phi
@@ -60,13 +59,13 @@ def _finite(y: Arr, start: int, stop: int) -> bool:
 
 
 @_inline
-def _blown_up(y: Arr, sw: ContinuousLoop, status: Arr) -> bool:
+def _blown_up(y: Arr, N: int, q: int, phi: int, status: Arr) -> bool:
     """Marks ``status[i] = 1`` for the drones whose state is non-finite or beyond
     :data:`BLOWUP_M`; true if any did or the leader's state is non-finite."""
-    N, phi, m = sw.n_drones, sw.phi, sw.phi + 1
-    o_p, o_v, o_a, o_zeta, o_z = _offsets(sw)
+    m = phi + 1
+    o_p, o_v, o_a, o_zeta, o_z = _offsets(N, q, phi)
     status[:] = 0
-    bad = not _finite(y, 0, sw.q)
+    bad = not _finite(y, 0, q)
     for i in range(N):
         blown = False
         for k in range(3):
@@ -83,62 +82,57 @@ def _blown_up(y: Arr, sw: ContinuousLoop, status: Arr) -> bool:
 
 
 @_inline
-def _leader(y: Arr, dy: Arr, sw: ContinuousLoop) -> Arr:
+def _leader(y: Arr, dy: Arr, S0: Arr, W0: Arr) -> Arr:
     """``r0' = S0 r0`` into ``dy``; returns ``p0 = W0 r0`` (3,)."""
-    q = sw.q
+    q = S0.shape[0]
     p0 = np.zeros(3)
     for a in range(3):
         s = 0.0
         for k in range(q):
-            s += sw.W0[a, k] * y[k]
+            s += W0[a, k] * y[k]
         p0[a] = s
     for k in range(q):
         s = 0.0
         for c in range(q):
-            s += sw.S0[k, c] * y[c]
+            s += S0[k, c] * y[c]
         dy[k] = s
     return p0
 
 
 @_inline
-def _observer_rates(
-    i: int, alpha: Arr, zeta: Arr, L: Arr, ia: Arr, ip: Arr, sw: ContinuousLoop, dy: Arr
-) -> None:
-    """``alpha' = mu_a innovation``, ``zeta' = S_i zeta + mu_z L innovation^T`` of drone ``i``."""
-    phi = sw.phi
-    o_a, o_zeta = _offsets(sw)[2:4]
-    for k in range(phi):
-        dy[o_a + i * phi + k] = sw.mu_alpha[i] * ia[k]
-    zo = o_zeta + i * phi * 3
+def _observer_rates(alpha: Arr, zeta: Arr, L: Arr, ip: Arr, mu_z: float, out: Arr) -> None:
+    """One drone's ``zeta' = S_i zeta + mu_z L innovation^T`` into ``out``, its ``zeta'``
+    block of ``dy`` (3 phi,)."""
+    phi = alpha.size
     for a in range(3):
         for k in range(phi - 1):
-            dy[zo + 3 * k + a] = zeta[i, k + 1, a]
+            out[3 * k + a] = zeta[k + 1, a]
         s = 0.0
         for k in range(phi):
-            s -= alpha[i, phi - 1 - k] * zeta[i, k, a]
-        dy[zo + 3 * (phi - 1) + a] = s
+            s -= alpha[phi - 1 - k] * zeta[k, a]
+        out[3 * (phi - 1) + a] = s
         for k in range(phi):
-            dy[zo + 3 * k + a] += sw.mu_zeta[i] * L[k] * ip[a]
+            out[3 * k + a] += mu_z * L[k] * ip[a]
 
 
 @_inline
 def _internal_model_rates(
-    i: int, alpha: Arr, zeta: Arr, pi: Arr, zi: Arr, sw: ContinuousLoop, dy: Arr
+    alpha: Arr, zeta: Arr, p: Arr, z: Arr, pf: Arr, freeze: bool, out: Arr
 ) -> None:
-    """``z_a' = g_i1 z_a + e_m ehat_a`` of drone ``i``, ``g_i1 = companion((alpha_i, 0))``."""
-    phi, m = sw.phi, sw.phi + 1
-    zo = _offsets(sw)[4] + i * 3 * m
+    """One drone's ``z_a' = g_i1 z_a + e_m ehat_a``, ``g_i1 = companion((alpha_i, 0))``, into
+    ``out`` (3, phi+1) (zero when ``freeze``)."""
+    phi, m = alpha.size, alpha.size + 1
     for a in range(3):
-        if sw.freeze_z:
+        if freeze:
             for k in range(m):
-                dy[zo + a * m + k] = 0.0
+                out[a, k] = 0.0
             continue
         for k in range(m - 1):
-            dy[zo + a * m + k] = zi[a, k + 1]
+            out[a, k] = z[a, k + 1]
         s = 0.0
         for k in range(1, m):  # companion((alpha, 0)): last row (0, -a_phi, ..., -a_1)
-            s -= alpha[i, phi - k] * zi[a, k]
-        dy[zo + a * m + m - 1] = s + pi[a] - zeta[i, 0, a] - sw.formation[i, a]
+            s -= alpha[phi - k] * z[a, k]
+        out[a, m - 1] = s + p[a] - zeta[0, a] - pf[a]
 
 
 @_jit
@@ -149,13 +143,16 @@ def swarm_rhs(y: Arr, dy: Arr, sw: ContinuousLoop, gains: GainArgs, status: Arr)
     ``i`` failed, as :func:`drone_gains`) or :data:`BLEW_UP` (``status[i] = 1`` for the drones
     concerned, or all zero for the leader).
     """
-    if _blown_up(y, sw, status):
-        return BLEW_UP
     N, phi, m = sw.n_drones, sw.phi, sw.phi + 1
-    o_p, o_v, o_a, o_zeta, o_z = _offsets(sw)
-    p0 = _leader(y, dy, sw)
+    if _blown_up(y, N, sw.q, phi, status):
+        return BLEW_UP
+    o_p, o_v, o_a, o_zeta, o_z = _offsets(N, sw.q, phi)
+    p0 = _leader(y, dy, sw.S0, sw.W0)
     alpha = y[o_a : o_a + N * phi].reshape((N, phi))
     zeta = y[o_zeta : o_zeta + N * phi * 3].reshape((N, phi, 3))
+    E, Gam, pf, mu_a, mu_z = sw.E, sw.Gamma, sw.formation, sw.mu_alpha, sw.mu_zeta
+    L, K = gains.memo.L, gains.memo.K
+    graph, alpha0 = sw.graph, sw.alpha0
     failed = False
     ia = np.empty(phi)
     ip = np.empty(3)
@@ -166,19 +163,22 @@ def swarm_rhs(y: Arr, dy: Arr, sw: ContinuousLoop, gains: GainArgs, status: Arr)
             status[i] = st
             failed = True
             continue
-        _innovations(i, alpha, zeta, sw.alpha0, p0, sw.graph, ia, ip)
+        _innovations(i, alpha, zeta, alpha0, p0, graph, ia, ip)
         pi = y[o_p + 3 * i : o_p + 3 * i + 3]
         vi = y[o_v + 3 * i : o_v + 3 * i + 3]
         zi = y[o_z + i * 3 * m : o_z + (i + 1) * 3 * m].reshape((3, m))
-        _control(gains.memo.K[i], pi, vi, zi, u)
+        _control(K[i], pi, vi, zi, u)
         for a in range(3):  # plant: p' = v, v' = E v + Gamma u (true matrices)
             dy[o_p + 3 * i + a] = vi[a]
             s = 0.0
             for k in range(3):
-                s += sw.E[i, a, k] * vi[k] + sw.Gamma[i, a, k] * u[k]
+                s += E[i, a, k] * vi[k] + Gam[i, a, k] * u[k]
             dy[o_v + 3 * i + a] = s
-        _observer_rates(i, alpha, zeta, gains.memo.L[i], ia, ip, sw, dy)
-        _internal_model_rates(i, alpha, zeta, pi, zi, sw, dy)
+        for k in range(phi):  # observer: alpha' = mu_a innovation
+            dy[o_a + i * phi + k] = mu_a[i] * ia[k]
+        _observer_rates(alpha[i], zeta[i], L[i], ip, mu_z[i], dy[o_zeta + i * phi * 3 :])
+        dz = dy[o_z + i * 3 * m : o_z + (i + 1) * 3 * m].reshape((3, m))
+        _internal_model_rates(alpha[i], zeta[i], pi, zi, pf[i], sw.freeze_z, dz)
     return RICCATI_FAILED if failed else OK
 
 
@@ -203,12 +203,13 @@ def swarm_refresh(
     ``models`` is a ``core.law.ControllerModel`` of stacked arrays ``alpha`` (N, phi),
     ``L`` (N, phi), ``K`` (N, 3, 6+3(phi+1)), ``Phi`` (N, m, m), ``Gam`` (N, m, 2), updated in
     place. Returns how many drones were refreshed, or ``-1`` when a Riccati iteration failed
-    (``status[i]`` as :func:`drone_gains`).
+    (``status`` (N,) as :func:`drone_gains`, OK for the drones not refreshed).
     """
     memo = gains.memo
     count = 0
     failed = False
     for i in range(alpha.shape[0]):
+        status[i] = OK
         if tol >= 0.0 and not _moved(alpha[i], models.alpha[i], tol):
             continue
         st = drone_gains(alpha[i], i, gains)

@@ -3,7 +3,7 @@
 :class:`DroneAgent` holds only its own controller state ``(alpha_i, zeta_i, z_i)`` and its
 own parameters (nominal ``E_i^o, Gamma_i^o``, gains, formation offset, its row of the
 graph); it never sees the true plant. Each :meth:`DroneAgent.step` is one tick of the
-sampled-data law exactly as :class:`sampled.SampledSwarm` runs it, through the same
+sampled-data law exactly as :class:`engines.sampled.SampledSwarm` runs it, through the same
 per-drone functions (refresh of the gains when ``alpha_i`` moved more than the tolerance,
 then ``u_i`` and one period of the observer and internal model), those of the drone's
 gains backend (:class:`gains.GainSolver`: the compiled :func:`kernels.drone_gains`,
@@ -19,7 +19,7 @@ heard from a neighbour its term of the consensus sum is zero (the drone uses its
 in place of the neighbour's); at ``t_0`` this is exactly the engine's convention that every
 drone starts from ``alpha = 0, phat = 0``.
 
-:class:`Inbox` stores what a node's :class:`messages.Gate` accepted (thread-safe: transport
+:class:`Inbox` stores what a node's :class:`runtime.messages.Gate` accepted (thread-safe: transport
 callbacks may run on other threads), a few sequence numbers deep per source, and tells
 which sources are stale (silent for more than ``stale_after`` ticks).
 """
