@@ -261,7 +261,7 @@ def drone_tick_pair(seed, phi):
     ref = controller_tick(model, alpha, zeta, z, p, pf, ia, ip, degree, mu_a, dt)
     x = DroneState(p, v, alpha.copy(), zeta.copy(), z.copy())
     u = np.empty(3)
-    drone_tick(model.Phi, model.Gam, K, x, ia, ip, DroneLaw(degree, mu_a, pf), dt, u)
+    drone_tick(model.Phi, model.Gam, K, x, ia, ip, DroneLaw(degree, mu_a, mu_z, pf), dt, u)
     # each result is a sum of k products, summed in another order (and exp from another
     # library for alpha's step): at most 4 k eps times the sum of the terms' magnitudes
     m = 2 * phi + 1

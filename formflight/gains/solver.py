@@ -140,13 +140,7 @@ class GainSolver:
         raise NotImplementedError  # each backend implements the interface
 
     def drone_model(
-        self,
-        alpha: np.ndarray,
-        L: np.ndarray,
-        K: np.ndarray,
-        degree: float,
-        mu_zeta: float,
-        dt: float,
+        self, alpha: np.ndarray, L: np.ndarray, K: np.ndarray, law: DroneLaw, dt: float
     ) -> ControllerModel:
         """One drone's exact ZOH model over ``dt`` (:func:`core.law.controller_model`)."""
         raise NotImplementedError
@@ -194,15 +188,9 @@ class ReferenceGains(GainSolver):
         return L, feedback_gain(Lam, Bbar, nom.kappa[rows])
 
     def drone_model(
-        self,
-        alpha: np.ndarray,
-        L: np.ndarray,
-        K: np.ndarray,
-        degree: float,
-        mu_zeta: float,
-        dt: float,
+        self, alpha: np.ndarray, L: np.ndarray, K: np.ndarray, law: DroneLaw, dt: float
     ) -> ControllerModel:
-        return controller_model(alpha, L, K, degree, mu_zeta, dt)
+        return controller_model(alpha, L, K, law.degree, law.mu_zeta, dt)
 
     def drone_tick(
         self,
@@ -382,17 +370,11 @@ class CompiledGains(GainSolver):
         return L, K
 
     def drone_model(
-        self,
-        alpha: np.ndarray,
-        L: np.ndarray,
-        K: np.ndarray,
-        degree: float,
-        mu_zeta: float,
-        dt: float,
+        self, alpha: np.ndarray, L: np.ndarray, K: np.ndarray, law: DroneLaw, dt: float
     ) -> ControllerModel:
         m = 2 * alpha.shape[-1] + 1
         Phi, Gam = np.empty((m, m)), np.empty((m, 2))
-        drone_model(alpha, L, degree, mu_zeta, dt, Phi, Gam)
+        drone_model(alpha, L, law.degree, law.mu_zeta, dt, Phi, Gam)
         return ControllerModel(alpha, L, K, Phi, Gam)
 
     def drone_tick(

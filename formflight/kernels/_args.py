@@ -136,8 +136,9 @@ class DroneState(NamedTuple):
 
 
 class DroneLaw(NamedTuple):
-    """One drone's parameters of the sampled-data law (:func:`drone_tick`)."""
+    """One drone's parameters of the sampled-data law (:func:`drone_tick`, :func:`drone_model`)."""
 
     degree: float  # d_i
     mu_alpha: float
+    mu_zeta: float
     formation: Arr  # (3,) p_fi

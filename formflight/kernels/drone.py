@@ -12,7 +12,7 @@ from __future__ import annotations
 import numba as nb
 import numpy as np
 
-from ._args import Arr, Chord, DroneLaw, DroneState, GainArgs, Neighbours, Packing
+from ._args import Arr, DroneLaw, DroneState, GainArgs, Neighbours
 from .care import OK, care_chord
 
 _jit = nb.njit(cache=True, nogil=True)
@@ -105,87 +105,27 @@ def _augmented_system(alpha: Arr, E: Arr, Gam: Arr, A: Arr, Bbar: Arr, G: Arr, Q
 
 
 @_inline
-def _observer_gain(
-    alpha: Arr, X: Arr, Jinv: Arr, fresh: bool, pack: Packing, chord: Chord, L: Arr
-) -> int:
-    """Observer equation of one drone from its last solution ``X`` (phi, phi), in place;
-    ``L`` (phi,) = first column of ``Sigma_i``. Returns the chord status."""
-    phi = alpha.size
-    A = np.empty((phi, phi))
-    G = np.empty((phi, phi))
-    Q = np.empty((phi, phi))
-    _observer_system(alpha, A, G, Q)
-    st = care_chord(A, G, Q, X, Jinv, fresh, pack, chord)
-    if st == OK:
-        for k in range(phi):
-            L[k] = X[k, 0]
-    return st
-
-
-@_inline
-def _axis_gain(
-    alpha: Arr,
-    e: float,
-    g: float,
-    kappa: float,
-    X: Arr,
-    Jinv: Arr,
-    fresh: bool,
-    pack: Packing,
-    chord: Chord,
-    K: Arr,
-) -> int:
-    """``K`` (3, 6+3m) from three identical axis equations (``E_i^o = e I3``,
-    ``Gamma_i^o = g I3``), one solved from its last solution ``X`` (2+m, 2+m)."""
-    m = alpha.size + 1
-    n = 2 + m
-    A = np.empty((n, n))
-    G = np.empty((n, n))
-    Q = np.empty((n, n))
-    _axis_system(alpha, e, g, A, G, Q)
-    st = care_chord(A, G, Q, X, Jinv, fresh, pack, chord)
-    if st != OK:
-        return st
-    scale = -kappa * g
+def _axis_feedback(X: Arr, scale: float, K: Arr) -> None:
+    """``K`` (3, 6+3m) from one axis' ``X`` (2+m, 2+m): ``scale = -kappa g`` times its row 1,
+    the same on every axis."""
+    m = X.shape[0] - 2
     for a in range(3):
         K[a, a] = scale * X[1, 0]
         K[a, 3 + a] = scale * X[1, 1]
         for k in range(m):
             K[a, 6 + a * m + k] = scale * X[1, 2 + k]
-    return OK
 
 
 @_inline
-def _augmented_gain(
-    alpha: Arr,
-    E: Arr,
-    Gam: Arr,
-    kappa: float,
-    X: Arr,
-    Jinv: Arr,
-    fresh: bool,
-    pack: Packing,
-    chord: Chord,
-    K: Arr,
-) -> int:
-    """``K = -kappa Bbar^T Lambda`` (3, n) from the full ``n = 6 + 3(phi+1)`` equation,
-    solved from its last solution ``X`` (n, n)."""
-    n = 6 + 3 * (alpha.size + 1)
-    A = np.empty((n, n))
-    B = np.empty((n, 3))
-    G = np.empty((n, n))
-    Q = np.empty((n, n))
-    _augmented_system(alpha, E, Gam, A, B, G, Q)
-    st = care_chord(A, G, Q, X, Jinv, fresh, pack, chord)
-    if st != OK:
-        return st
+def _augmented_feedback(B: Arr, X: Arr, kappa: float, K: Arr) -> None:
+    """``K = -kappa Bbar^T Lambda`` (3, n) from the full equation's ``X`` (n, n)."""
+    n = X.shape[0]
     for a in range(3):
         for j in range(n):
             s = 0.0
             for k in range(n):
                 s += B[k, a] * X[k, j]
             K[a, j] = -kappa * s
-    return OK
 
 
 @_jit
@@ -211,24 +151,32 @@ def drone_gains(alpha: Arr, i: int, gains: GainArgs) -> int:
     for k in range(phi):
         alpha_at[i, k] = np.nan  # not valid until both equations are solved
     nom, obs, ctrl = gains.nominal, gains.observer, gains.controller
-    chord = gains.observer_chord
-    st = _observer_gain(alpha, obs.X[i], obs.Jinv[i], obs.fresh[i], obs.pack, chord, memo.L[i])
+    A, G, Q = np.empty((phi, phi)), np.empty((phi, phi)), np.empty((phi, phi))
+    _observer_system(alpha, A, G, Q)
+    X = obs.X[i]
+    st = care_chord(A, G, Q, X, obs.Jinv[i], obs.fresh[i], obs.pack, gains.observer_chord)
     obs.fresh[i] = False
     if st != OK:
         return OBSERVER_FAILED
+    for k in range(phi):
+        memo.L[i, k] = X[k, 0]
     K = memo.K[i]
     K[:, :] = 0.0
-    X, Jinv, fresh, pack = ctrl.X[i], ctrl.Jinv[i], ctrl.fresh[i], ctrl.pack
-    chord = gains.controller_chord
+    n = ctrl.X.shape[1]
+    A, B, G, Q = np.empty((n, n)), np.empty((n, 3)), np.empty((n, n)), np.empty((n, n))
     if nom.isotropic:
-        st = _axis_gain(alpha, nom.e[i], nom.g[i], nom.kappa[i], X, Jinv, fresh, pack, chord, K)
+        _axis_system(alpha, nom.e[i], nom.g[i], A, G, Q)
     else:
-        st = _augmented_gain(
-            alpha, nom.E[i], nom.Gamma[i], nom.kappa[i], X, Jinv, fresh, pack, chord, K
-        )
+        _augmented_system(alpha, nom.E[i], nom.Gamma[i], A, B, G, Q)
+    X = ctrl.X[i]
+    st = care_chord(A, G, Q, X, ctrl.Jinv[i], ctrl.fresh[i], ctrl.pack, gains.controller_chord)
     ctrl.fresh[i] = False
     if st != OK:
         return CONTROLLER_FAILED
+    if nom.isotropic:
+        _axis_feedback(X, -nom.kappa[i] * nom.g[i], K)
+    else:
+        _augmented_feedback(B, X, nom.kappa[i], K)
     alpha_at[i, :] = alpha
     return OK
 

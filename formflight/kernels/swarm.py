@@ -251,7 +251,7 @@ def swarm_advance(x: SwarmArrays, models: Any, sw: SampledLoop, u: Arr) -> None:
             s[a] = x.p[i, a]
             s[3 + a] = x.v[i, a]
         drone = DroneState(x.p[i], x.v[i], x.alpha[i], x.zeta[i], x.z[i])
-        law = DroneLaw(sw.degree[i], sw.mu_alpha[i], sw.formation[i])
+        law = DroneLaw(sw.degree[i], sw.mu_alpha[i], sw.mu_zeta[i], sw.formation[i])
         drone_tick(models.Phi[i], models.Gam[i], models.K[i], drone, ia[i], ip[i], law, sw.dt, u[i])
         for r in range(6):
             acc = 0.0

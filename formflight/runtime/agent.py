@@ -159,7 +159,7 @@ class DroneAgent:
             np.asarray(float(sc.gains.kappa[i])),
             sc.simulation.riccati,
         )
-        self.law = DroneLaw(self.degree, self.mu_alpha, self.formation)
+        self.law = DroneLaw(self.degree, self.mu_alpha, self.mu_zeta, self.formation)
         self.alpha = np.zeros(self.phi)
         self.zeta = np.zeros((self.phi, 3))
         self.z = np.zeros((3, self.phi + 1))
@@ -211,7 +211,7 @@ class DroneAgent:
         return InboxView(tick, tuple(msgs), tuple(stale), lead, bool(lead_stale))
 
     def _model(self, alpha: np.ndarray, L: np.ndarray, K: np.ndarray, dt: float) -> ControllerModel:
-        return self.solver.drone_model(alpha, L, K, self.degree, self.mu_zeta, dt)
+        return self.solver.drone_model(alpha, L, K, self.law, dt)
 
     def _form(self, dt: float) -> ControllerModel:
         try:
