@@ -76,8 +76,8 @@ class GainSolver:
 
     def __new__(cls, *args: Any, **kwargs: Any) -> GainSolver:
         if cls is GainSolver:
-            riccati = args[3] if len(args) > 3 else kwargs.get("riccati") or "fast"
-            cls = _BACKENDS[riccati]
+            riccati = (args[3] if len(args) > 3 else kwargs.get("riccati")) or "fast"
+            cls = _BACKENDS[riccati]  # the one place the reference/compiled choice is made
         return super().__new__(cls)
 
     def __post_init__(self, riccati: RiccatiMethod | None) -> None:
