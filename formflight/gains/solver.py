@@ -216,7 +216,7 @@ class ReferenceGains(GainSolver):
 
 
 @dataclass
-class _Memo:
+class _KernelState:
     """Each drone's last gains, and the kernel arguments over the caches (rebuilt on restart)."""
 
     memo: GainMemo = field(
@@ -240,7 +240,7 @@ class CompiledGains(GainSolver):
     name: ClassVar[RiccatiMethod] = "fast"
     _observer: ChordCare = field(default_factory=lambda: ChordCare("observer"), repr=False)
     _controller: ChordCare = field(default_factory=lambda: ChordCare("controller"), repr=False)
-    _state: _Memo = field(default_factory=_Memo, repr=False)
+    _state: _KernelState = field(default_factory=_KernelState, repr=False)
 
     def _controller_care(
         self, alpha: np.ndarray, rows: np.ndarray
@@ -314,7 +314,7 @@ class CompiledGains(GainSolver):
 
         def run() -> np.ndarray:
             st = self._state
-            if not (st.ready and st.args is not None):
+            if not (st.ready and st.args is not None and st.memo.L.shape[1] == alpha.shape[-1]):
                 self.prepare(alpha, rows)
             try:
                 if kernel(self.kernel_args()):
