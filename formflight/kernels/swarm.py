@@ -1,0 +1,270 @@
+"""Whole-swarm loops (numba): the continuous right-hand side and one sampled-data tick.
+
+Mirrors of the engines' numpy reference paths: :func:`swarm_rhs` of the continuous closed
+loop (``core.law.drone_rates`` + ``core.plant.plant_rates`` for every drone),
+:func:`swarm_refresh` and :func:`swarm_advance` of one controller period of the sampled
+swarm (``engines.sampled.SampledSwarm`` with the reference backend). The ODE state ``y``
+is laid out as ``engines.continuous.StateLayout``: ``(r0, p, v, alpha, zeta, z)``.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numba as nb
+import numpy as np
+
+from ._args import Arr, ContinuousLoop, DroneLaw, DroneState, GainArgs, SampledLoop, SwarmArrays
+from .care import OK, RICCATI_FAILED
+from .drone import _control, _innovations, drone_gains, drone_model, drone_tick
+
+_jit = nb.njit(cache=True, nogil=True)
+#: helpers that take a whole argument record: inlined, so that the record is not passed
+#: (its arrays reference-counted) on every call
+_inline = nb.njit(cache=True, nogil=True, inline="always")
+
+#: :func:`swarm_rhs` status: the state blew up.
+BLEW_UP = 2
+#: Positions beyond this many metres count as a blown-up simulation.
+BLOWUP_M = 1e9
+
+
+@_jit
+def gains_batch(alpha: Arr, index: Arr, gains: GainArgs, L: Arr, K: Arr, status: Arr) -> None:
+    """:func:`drone_gains` for ``alpha`` (M, phi) at cache rows ``index`` (M,), copied out
+    to ``L`` (M, phi), ``K`` (M, 3, 6+3m); ``status`` (M,) as :func:`drone_gains`."""
+    memo = gains.memo
+    for s in range(alpha.shape[0]):
+        c = index[s]
+        status[s] = drone_gains(alpha[s], c, gains)
+        L[s] = memo.L[c]
+        K[s] = memo.K[c]
+
+
+@_inline
+def _offsets(N: int, q: int, phi: int) -> tuple[int, int, int, int, int]:
+    """Start of ``p, v, alpha, zeta, z`` in ``y``."""
+    o_v = q + 3 * N
+    o_a = o_v + 3 * N
+    o_zeta = o_a + N * phi
+    return q, o_v, o_a, o_zeta, o_zeta + N * phi * 3
+
+
+@_inline
+def _finite(y: Arr, start: int, stop: int) -> bool:
+    for k in range(start, stop):
+        if not np.isfinite(y[k]):
+            return False
+    return True
+
+
+@_inline
+def _blown_up(y: Arr, N: int, q: int, phi: int, status: Arr) -> bool:
+    """Marks ``status[i] = 1`` for the drones whose state is non-finite or beyond
+    :data:`BLOWUP_M`; true if any did or the leader's state is non-finite."""
+    m = phi + 1
+    o_p, o_v, o_a, o_zeta, o_z = _offsets(N, q, phi)
+    status[:] = 0
+    bad = not _finite(y, 0, q)
+    for i in range(N):
+        blown = False
+        for k in range(3):
+            if not abs(y[o_p + 3 * i + k]) < BLOWUP_M:
+                blown = True
+        blown |= not _finite(y, o_v + 3 * i, o_v + 3 * i + 3)
+        blown |= not _finite(y, o_a + i * phi, o_a + (i + 1) * phi)
+        blown |= not _finite(y, o_zeta + i * phi * 3, o_zeta + (i + 1) * phi * 3)
+        blown |= not _finite(y, o_z + i * 3 * m, o_z + (i + 1) * 3 * m)
+        if blown:
+            status[i] = 1
+            bad = True
+    return bad
+
+
+@_inline
+def _leader(y: Arr, dy: Arr, S0: Arr, W0: Arr) -> Arr:
+    """``r0' = S0 r0`` into ``dy``; returns ``p0 = W0 r0`` (3,)."""
+    q = S0.shape[0]
+    p0 = np.zeros(3)
+    for a in range(3):
+        s = 0.0
+        for k in range(q):
+            s += W0[a, k] * y[k]
+        p0[a] = s
+    for k in range(q):
+        s = 0.0
+        for c in range(q):
+            s += S0[k, c] * y[c]
+        dy[k] = s
+    return p0
+
+
+@_inline
+def _observer_rates(alpha: Arr, zeta: Arr, L: Arr, ip: Arr, mu_z: float, out: Arr) -> None:
+    """One drone's ``zeta' = S_i zeta + mu_z L innovation^T`` into ``out``, its ``zeta'``
+    block of ``dy`` (3 phi,)."""
+    phi = alpha.size
+    for a in range(3):
+        for k in range(phi - 1):
+            out[3 * k + a] = zeta[k + 1, a]
+        s = 0.0
+        for k in range(phi):
+            s -= alpha[phi - 1 - k] * zeta[k, a]
+        out[3 * (phi - 1) + a] = s
+        for k in range(phi):
+            out[3 * k + a] += mu_z * L[k] * ip[a]
+
+
+@_inline
+def _internal_model_rates(
+    alpha: Arr, zeta: Arr, p: Arr, z: Arr, pf: Arr, freeze: bool, out: Arr
+) -> None:
+    """One drone's ``z_a' = g_i1 z_a + e_m ehat_a``, ``g_i1 = companion((alpha_i, 0))``, into
+    ``out`` (3, phi+1) (zero when ``freeze``)."""
+    phi, m = alpha.size, alpha.size + 1
+    for a in range(3):
+        if freeze:
+            for k in range(m):
+                out[a, k] = 0.0
+            continue
+        for k in range(m - 1):
+            out[a, k] = z[a, k + 1]
+        s = 0.0
+        for k in range(1, m):  # companion((alpha, 0)): last row (0, -a_phi, ..., -a_1)
+            s -= alpha[phi - k] * z[a, k]
+        out[a, m - 1] = s + p[a] - zeta[0, a] - pf[a]
+
+
+@_jit
+def swarm_rhs(y: Arr, dy: Arr, sw: ContinuousLoop, gains: GainArgs, status: Arr) -> int:
+    """Right-hand side of the whole swarm (``engines.continuous.closed_loop_rhs``) into ``dy``.
+
+    Returns :data:`OK`, :data:`RICCATI_FAILED` (``status[i]`` says which equation of drone
+    ``i`` failed, as :func:`drone_gains`) or :data:`BLEW_UP` (``status[i] = 1`` for the drones
+    concerned, or all zero for the leader).
+    """
+    N, phi, m = sw.n_drones, sw.phi, sw.phi + 1
+    if _blown_up(y, N, sw.q, phi, status):
+        return BLEW_UP
+    o_p, o_v, o_a, o_zeta, o_z = _offsets(N, sw.q, phi)
+    p0 = _leader(y, dy, sw.S0, sw.W0)
+    alpha = y[o_a : o_a + N * phi].reshape((N, phi))
+    zeta = y[o_zeta : o_zeta + N * phi * 3].reshape((N, phi, 3))
+    E, Gam, pf, mu_a, mu_z = sw.E, sw.Gamma, sw.formation, sw.mu_alpha, sw.mu_zeta
+    L, K = gains.memo.L, gains.memo.K
+    graph, alpha0 = sw.graph, sw.alpha0
+    failed = False
+    ia = np.empty(phi)
+    ip = np.empty(3)
+    u = np.empty(3)
+    for i in range(N):
+        st = drone_gains(alpha[i], i, gains)
+        if st != OK:
+            status[i] = st
+            failed = True
+            continue
+        _innovations(i, alpha, zeta, alpha0, p0, graph, ia, ip)
+        pi = y[o_p + 3 * i : o_p + 3 * i + 3]
+        vi = y[o_v + 3 * i : o_v + 3 * i + 3]
+        zi = y[o_z + i * 3 * m : o_z + (i + 1) * 3 * m].reshape((3, m))
+        _control(K[i], pi, vi, zi, u)
+        for a in range(3):  # plant: p' = v, v' = E v + Gamma u (true matrices)
+            dy[o_p + 3 * i + a] = vi[a]
+            s = 0.0
+            for k in range(3):
+                s += E[i, a, k] * vi[k] + Gam[i, a, k] * u[k]
+            dy[o_v + 3 * i + a] = s
+        for k in range(phi):  # observer: alpha' = mu_a innovation
+            dy[o_a + i * phi + k] = mu_a[i] * ia[k]
+        _observer_rates(alpha[i], zeta[i], L[i], ip, mu_z[i], dy[o_zeta + i * phi * 3 :])
+        dz = dy[o_z + i * 3 * m : o_z + (i + 1) * 3 * m].reshape((3, m))
+        _internal_model_rates(alpha[i], zeta[i], pi, zi, pf[i], sw.freeze_z, dz)
+    return RICCATI_FAILED if failed else OK
+
+
+@_inline
+def _moved(alpha: Arr, ref: Arr, tol: float) -> bool:
+    """``alpha`` moved from ``ref`` by more than ``tol`` relative (0: any change)."""
+    big, diff = 1.0, 0.0
+    for k in range(alpha.size):
+        big = max(big, abs(ref[k]))
+        diff = max(diff, abs(alpha[k] - ref[k]))
+    return diff > tol * big if tol > 0.0 else diff > 0.0
+
+
+@_jit
+def swarm_refresh(
+    alpha: Arr, tol: float, models: Any, sw: SampledLoop, gains: GainArgs, status: Arr
+) -> int:
+    """Re-form gains and ZOH models of the drones whose ``alpha`` (N, phi) moved more than
+    ``tol`` (relative, against ``models.alpha``; 0: any change; negative: all drones) since
+    they were formed (``engines.sampled.SampledSwarm``).
+
+    ``models`` is a ``core.law.ControllerModel`` of stacked arrays ``alpha`` (N, phi),
+    ``L`` (N, phi), ``K`` (N, 3, 6+3(phi+1)), ``Phi`` (N, m, m), ``Gam`` (N, m, 2), updated in
+    place. Returns how many drones were refreshed, or ``-1`` when a Riccati iteration failed
+    (``status`` (N,) as :func:`drone_gains`, OK for the drones not refreshed).
+    """
+    memo = gains.memo
+    count = 0
+    failed = False
+    for i in range(alpha.shape[0]):
+        status[i] = OK
+        if tol >= 0.0 and not _moved(alpha[i], models.alpha[i], tol):
+            continue
+        st = drone_gains(alpha[i], i, gains)
+        status[i] = st
+        if st != OK:
+            failed = True
+            continue
+        drone_model(
+            alpha[i], memo.L[i], sw.degree[i], sw.mu_zeta[i], sw.dt, models.Phi[i], models.Gam[i]
+        )
+        models.L[i] = memo.L[i]
+        models.K[i] = memo.K[i]
+        models.alpha[i] = alpha[i]
+        count += 1
+    return -1 if failed else count
+
+
+@_jit
+def swarm_advance(x: SwarmArrays, models: Any, sw: SampledLoop, u: Arr) -> None:
+    """One controller period of every drone, in place (``engines.sampled.SampledSwarm.step``).
+
+    Innovations are formed from this tick's values before anyone moves; each drone then
+    runs :func:`drone_tick` with its ``models`` row (``u`` (N, 3) receives the applied
+    controls) and its true plant moves by the exact ZOH transition; the leader too.
+    """
+    N, phi = x.alpha.shape
+    r0 = x.r0
+    p0 = np.zeros(3)
+    for a in range(3):
+        for k in range(r0.size):
+            p0[a] += sw.W0[a, k] * r0[k]
+    ia = np.empty((N, phi))
+    ip = np.empty((N, 3))
+    for i in range(N):
+        _innovations(i, x.alpha, x.zeta, sw.alpha0, p0, sw.graph, ia[i], ip[i])
+    s = np.empty(6)
+    for i in range(N):
+        for a in range(3):
+            s[a] = x.p[i, a]
+            s[3 + a] = x.v[i, a]
+        drone = DroneState(x.p[i], x.v[i], x.alpha[i], x.zeta[i], x.z[i])
+        law = DroneLaw(sw.degree[i], sw.mu_alpha[i], sw.mu_zeta[i], sw.formation[i])
+        drone_tick(models.Phi[i], models.Gam[i], models.K[i], drone, ia[i], ip[i], law, sw.dt, u[i])
+        for r in range(6):
+            acc = 0.0
+            for c in range(6):
+                acc += sw.plant_Phi[i, r, c] * s[c]
+            for c in range(3):
+                acc += sw.plant_Gam[i, r, c] * u[i, c]
+            if r < 3:
+                x.p[i, r] = acc
+            else:
+                x.v[i, r - 3] = acc
+    r_next = np.zeros(r0.size)
+    for k in range(r0.size):
+        for c in range(r0.size):
+            r_next[k] += sw.leader_Phi[k, c] * r0[c]
+    r0[:] = r_next
