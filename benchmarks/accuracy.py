@@ -12,17 +12,16 @@ mode at several rates against the continuous mode (the cost of going digital).
 from __future__ import annotations
 
 import argparse
-import os
 import sys
 import time
 from pathlib import Path
 
-os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 import numpy as np
 
 from formflight import paper_scenario, simulate
+from formflight.blas import single_threaded
 
 
 def timed(sc):  # type: ignore[no-untyped-def]
@@ -87,4 +86,5 @@ def main() -> None:
 
 
 if __name__ == "__main__":
-    main()
+    with single_threaded():
+        main()

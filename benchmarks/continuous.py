@@ -19,13 +19,12 @@ import sys
 import time
 from pathlib import Path
 
-os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
-os.environ.setdefault("OMP_NUM_THREADS", "1")
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 import numpy as np
 
 from formflight import paper_scenario, simulate
+from formflight.blas import single_threaded
 
 
 def main() -> None:
@@ -70,4 +69,5 @@ def main() -> None:
 
 
 if __name__ == "__main__":
-    main()
+    with single_threaded():
+        main()

@@ -1,4 +1,4 @@
-"""Cross-check: formflight's simulator against the independent implementation of the page.
+"""Cross-check: formflight's simulator against the independent implementation of the paper.
 
     python benchmarks/crosscheck_independent.py [--gain-set 1 2 3] [--duration 100]
 
@@ -11,17 +11,16 @@ explicit Kronecker products and calls scipy per drone, so it takes minutes per g
 from __future__ import annotations
 
 import argparse
-import os
 import sys
 import time
 from pathlib import Path
 
-os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 import numpy as np
 
 from formflight import paper_scenario, simulate
+from formflight.blas import single_threaded
 from tests.independent.paper_reference import paper_inputs, simulate_reference
 
 
@@ -56,4 +55,5 @@ def main() -> None:
 
 
 if __name__ == "__main__":
-    main()
+    with single_threaded():
+        main()

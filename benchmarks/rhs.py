@@ -19,11 +19,11 @@ import sys
 import time
 from pathlib import Path
 
-os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 import numpy as np
 
+from formflight.blas import single_threaded
 from formflight.engines import warm_up
 from formflight.engines.continuous import closed_loop_rhs, gain_solver, initial_state, layout
 from tests.random_scenarios import random_scenario
@@ -71,4 +71,5 @@ def main() -> None:
 
 
 if __name__ == "__main__":
-    main()
+    with single_threaded():
+        main()

@@ -28,10 +28,10 @@ sys.path.insert(0, str(HERE))
 
 
 def one(n: int, duration: float, rate: float, tol: float | None) -> None:
-    os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
     import numpy as np
     from _swarms import random_sparse_swarm
 
+    from formflight.blas import single_threaded
     from formflight.engines import warm_up
     from formflight.engines.sampled import simulate_sampled
 
@@ -40,7 +40,7 @@ def one(n: int, duration: float, rate: float, tol: float | None) -> None:
     load = time.perf_counter() - t0
     extra = {} if tol is None else {"gain_tolerance": tol}
     sc = random_sparse_swarm(n, duration=duration, mode="sampled", rate_hz=rate, **extra)
-    with tempfile.TemporaryDirectory() as tmp:
+    with tempfile.TemporaryDirectory() as tmp, single_threaded():
         t0 = time.perf_counter()
         ds = simulate_sampled(sc, stream_to=Path(tmp) / "run.nc")
         wall = time.perf_counter() - t0

@@ -1,9 +1,7 @@
-import os
-
-os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
-os.environ.setdefault("OMP_NUM_THREADS", "1")
-
+import pytest
 from hypothesis import HealthCheck, settings
+
+from formflight.blas import single_threaded
 
 settings.register_profile(
     "formflight",
@@ -20,3 +18,10 @@ def pytest_configure(config):
     from formflight.engines import warm_up
 
     warm_up()
+
+
+@pytest.fixture(autouse=True, scope="session")
+def _one_blas_thread():
+    """The tests run their small LAPACK calls as formflight's own commands do."""
+    with single_threaded():
+        yield

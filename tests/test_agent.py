@@ -6,9 +6,9 @@ import numpy as np
 import pytest
 
 from formflight.engines.sampled import SampledSwarm
+from formflight.runtime import Incarnation, Timing, run_lockstep
 from formflight.runtime.agent import DroneAgent, Inbox, InboxView, LeaderAgent, PlantModel
 from formflight.runtime.messages import Codec, Gate, drone_message
-from formflight.runtime.nodes import Incarnation, Timing, run_lockstep
 from formflight.scenario.model import paper_scenario
 
 TOL = 1e-9

@@ -1,9 +1,5 @@
 """``formflight check`` as data: every condition of the paper, its numbers and its grade."""
 
-import os
-
-os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
-
 import copy
 import json
 import math
@@ -15,7 +11,7 @@ import numpy as np
 import pytest
 
 from formflight.core.controller import closed_loop_matrix
-from formflight.gains import GainSolver
+from formflight.gains import solver_for
 from formflight.scenario import load_spec, parse_document
 from formflight.scenario.checks import MARGIN_CAP, check, robustness_margin
 from formflight.scenario.report import format_report
@@ -88,7 +84,7 @@ def test_fragile_example_fails_the_true_closed_loop_for_drone_4():
     assert row.margin is not None and 0 < row.margin < 1
     # the margin is where the loop stops being Hurwitz (Gamma_4 = 1 - 0.3 s)
     alpha0 = np.asarray(r.alpha0)
-    _, K = GainSolver(spec.E_nom[3], spec.Gamma_nom[3], spec.kappa[3])(alpha0)
+    _, K = solver_for(spec.E_nom[3], spec.Gamma_nom[3], spec.kappa[3])(alpha0)
     for s, hurwitz in ((0.99 * row.margin, True), (1.01 * row.margin, False)):
         M = closed_loop_matrix(
             K, alpha0, spec.E_nom[3] + s * spec.dE[3], spec.Gamma_nom[3] + s * spec.dGamma[3]
@@ -138,12 +134,12 @@ def test_non_minimal_explicit_leader_is_noted():
 def test_robustness_margin_edge_cases():
     alpha0 = np.array([0.0, 0.09, 0.0, 0.0])
     E, G = -2.0 * np.eye(3), np.eye(3)
-    _, K = GainSolver(E, G, np.array(0.5))(alpha0)
+    _, K = solver_for(E, G, np.array(0.5))(alpha0)
     assert math.isinf(robustness_margin(K, alpha0, E, G, 0 * E, 0 * G))
     assert robustness_margin(K, alpha0, E, G, 0 * E, G) == MARGIN_CAP  # more gain: never fails
     m = robustness_margin(K, alpha0, E, G, 0 * E, -G)  # less gain
     assert 0 < m < 0.2
-    _, K_bad = GainSolver(E, G, np.array(0.01))(alpha0)
+    _, K_bad = solver_for(E, G, np.array(0.01))(alpha0)
     if np.linalg.eigvals(closed_loop_matrix(K_bad, alpha0, E, G)).real.max() >= 0:
         assert robustness_margin(K_bad, alpha0, E, G, 0 * E, G) == 0.0
 

@@ -1,10 +1,7 @@
 """``formflight run``, ``check`` and ``init`` on scenario files, as a user runs them."""
 
-import os
-
-os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
-
 import json
+import os
 import subprocess
 import sys
 import tomllib
@@ -21,7 +18,7 @@ from tests.malformed import BATTERY, PAPER, mutated
 
 ROOT = Path(__file__).resolve().parents[1]
 EXAMPLES = ROOT / "examples"
-ENV = {**os.environ, "OPENBLAS_NUM_THREADS": "1", "OMP_NUM_THREADS": "1"}
+ENV = dict(os.environ)
 
 
 def cli(*args: str, timeout: float = 120) -> subprocess.CompletedProcess[str]:

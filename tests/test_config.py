@@ -1,9 +1,5 @@
 """Scenario files: one schema in TOML and YAML, the paper preset, and every kind of bad input."""
 
-import os
-
-os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
-
 import copy
 import dataclasses
 import json

@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 
 from formflight.core.controller import closed_loop_matrix, control, expand_axis_gain
-from formflight.gains import GainSolver
+from formflight.gains import solver_for
 from formflight.scenario.model import paper_scenario
 
 
@@ -13,7 +13,7 @@ def test_true_closed_loop_hurwitz_every_paper_drone(gain_set):
     sc = paper_scenario(gain_set)
     alpha0 = np.broadcast_to(sc.leader.alpha0, (sc.n_drones, sc.phi))
     for method in ("reference", "fast"):
-        _, K = GainSolver(sc.plant.E_nom, sc.plant.Gamma_nom, sc.gains.kappa, method)(alpha0)
+        _, K = solver_for(sc.plant.E_nom, sc.plant.Gamma_nom, sc.gains.kappa, method)(alpha0)
         Acl = closed_loop_matrix(K, alpha0, sc.plant.E, sc.plant.Gamma)
         worst = np.linalg.eigvals(Acl).real.max(axis=-1)
         assert np.all(worst < 0), worst
@@ -23,7 +23,7 @@ def test_unstable_when_uncertainty_flips_input_gain():
     """Sanity: the Hurwitz check can fail: Gamma = -I makes every loop unstable."""
     sc = paper_scenario(2)
     alpha0 = np.broadcast_to(sc.leader.alpha0, (sc.n_drones, sc.phi))
-    _, K = GainSolver(sc.plant.E_nom, sc.plant.Gamma_nom, sc.gains.kappa)(alpha0)
+    _, K = solver_for(sc.plant.E_nom, sc.plant.Gamma_nom, sc.gains.kappa)(alpha0)
     Acl = closed_loop_matrix(K, alpha0, sc.plant.E_nom, -sc.plant.Gamma_nom)
     assert np.all(np.linalg.eigvals(Acl).real.max(axis=-1) > 0)
 

@@ -1,9 +1,5 @@
 """Named graphs and formation shapes, on their own and through scenario files."""
 
-import os
-
-os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
-
 import copy
 import tomllib
 from pathlib import Path

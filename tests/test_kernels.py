@@ -13,7 +13,7 @@ from formflight.core.care import (
 )
 from formflight.engines.continuous import closed_loop_rhs, gain_solver, initial_state, layout
 from formflight.errors import SimulationError
-from formflight.gains import ChordCare, GainSolver
+from formflight.gains import ChordCare, solver_for
 from formflight.kernels import CareCache, Chord, care_chord_batch, packing
 from tests.random_scenarios import random_scenario, random_stabilisable
 
@@ -64,14 +64,14 @@ def test_gain_memo_is_exact(seed, n, phi):
     E = -rng.uniform(0.5, 3.0, n)[:, None, None] * np.eye(3)
     G = rng.uniform(0.5, 2.0, n)[:, None, None] * np.eye(3)
     kappa = rng.uniform(0.5, 2.0, n)
-    fast = GainSolver(E, G, kappa, "fast")
+    fast = solver_for(E, G, kappa, "fast")
     a1 = rng.uniform(-0.5, 0.5, (n, phi))
     a2 = a1 + 1e-5 * rng.normal(size=a1.shape)
     L1, K1 = fast(a1)
     L1b, K1b = fast(a1)
     assert np.array_equal(L1, L1b) and np.array_equal(K1, K1b)  # memo hit: bit for bit
     L2, K2 = fast(a2)
-    L2_ref, K2_ref = GainSolver(E, G, kappa, "reference")(a2)
+    L2_ref, K2_ref = solver_for(E, G, kappa, "reference")(a2)
     np.testing.assert_allclose(K2, K2_ref, rtol=1e-7, atol=1e-9 * np.abs(K2_ref).max())
     np.testing.assert_allclose(L2, L2_ref, rtol=1e-7, atol=1e-9 * np.abs(L2_ref).max())
     if not np.array_equal(a1, a2):
@@ -140,7 +140,7 @@ def test_ill_conditioned_observer_equation_is_solved_not_rejected():
     from formflight.core.observer import observer_care
 
     alpha = np.array([[-115.38474853, 88.48382451, 46.87722916, 33.88239976]])
-    fast = GainSolver(-2.0 * np.eye(3)[None], np.eye(3)[None], np.ones(1), "fast")
+    fast = solver_for(-2.0 * np.eye(3)[None], np.eye(3)[None], np.ones(1), "fast")
     for step in (0.0, 3.5e-9):
         a = alpha + step
         fast(a)

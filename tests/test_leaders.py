@@ -1,9 +1,5 @@
 """The Remark-1 leader builder: minimal exosystems that reproduce their closed-form paths."""
 
-import os
-
-os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
-
 import numpy as np
 import pytest
 import scipy.integrate

@@ -39,7 +39,7 @@ from formflight.core.observer import observer_care
 from formflight.core.zoh import zoh
 from formflight.engines.continuous import closed_loop_rhs, gain_solver, initial_state, layout
 from formflight.engines.sampled import SampledSwarm
-from formflight.gains import GainSolver
+from formflight.gains import solver_for
 from formflight.kernels import Chord, DroneLaw, DroneState, Neighbours, drone_model, drone_tick
 from formflight.kernels._args import CareCache
 from formflight.kernels.care import _lyapunov_inverse, care_chord_batch, packing
@@ -192,8 +192,8 @@ def gains_pair(seed, n, phi, isotropic):
         E = E + 0.3 * rng.normal(size=(n, 3, 3))
         G = G + 0.2 * rng.normal(size=(n, 3, 3))
     kappa = rng.uniform(0.5, 5.0, n)
-    fast = GainSolver(E, G, kappa, "fast")
-    ref = GainSolver(E, G, kappa, "reference")
+    fast = solver_for(E, G, kappa, "fast")
+    ref = solver_for(E, G, kappa, "reference")
     alpha = rng.uniform(-1.0, 1.0, (n, phi))
     # Random companion matrices can make these equations ill conditioned (cond(X) ~ 1e5
     # for phi = 6): both solvers reach residuals ~1e-16, yet differ by ~1e-8 relative.

@@ -115,7 +115,7 @@ def test_structured_gain_equals_full(alpha, e, gamma, kappa):
 
 @given(alpha=alphas, kappa=st.floats(0.5, 20.0), seed=st.integers(0, 2**31))
 def test_nominal_closed_loop_hurwitz_for_kappa_at_least_half(alpha, kappa, seed):
-    """Abar + Bbar K is Hurwitz for every kappa >= 1/2 (page, section 6)."""
+    """Abar + Bbar K is Hurwitz for every kappa >= 1/2 (paper Section 4.3)."""
     rng = np.random.default_rng(seed)
     E = rng.normal(size=(3, 3))
     G = rng.normal(size=(3, 3)) + 3 * np.eye(3)

@@ -95,7 +95,7 @@ def test_fast_path_matches_reference_path():
 
 @pytest.mark.parametrize(("gain_set", "T"), [(1, 1.0), (3, 1.5)])
 def test_agrees_with_independent_implementation(gain_set, T):
-    """A second, plain implementation of the page (tests/independent) agrees to 1e-6 m.
+    """A second, plain implementation of the paper (tests/independent) agrees to 1e-6 m.
 
     Short horizons keep the suite quick; benchmarks/crosscheck_independent.py runs 100 s.
     """

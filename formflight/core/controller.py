@@ -1,4 +1,4 @@
-"""Local trajectory-tracking controller (paper Section 4.3, eq. (18); page section 6).
+"""Local trajectory-tracking controller (paper Section 4.3, eq. (18)).
 
 ``Abar_i = [[A_i^o, 0], [G_02 C_i, G_i1]]``, ``Bbar_i = [[B_i^o], [0]]`` (n = 6 + 3(phi+1)),
 ``Lambda_i`` solves ``Lambda Abar + Abar^T Lambda - Lambda Bbar Bbar^T Lambda + I = 0``,

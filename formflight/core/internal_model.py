@@ -1,4 +1,4 @@
-"""Asymptotic internal model (paper Section 4.2, page section 5).
+"""Asymptotic internal model (paper Section 4.2).
 
 ``g_i1 = companion((alpha_i, 0))`` ((phi+1) x (phi+1), characteristic polynomial
 ``s * minpoly_i(s)``), ``g_02 = e_{phi+1}``; ``z_i`` is stored axis by axis as (3, phi+1)

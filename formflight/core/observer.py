@@ -1,4 +1,4 @@
-"""Output-based adaptive distributed observer (paper eqs. (8)-(9), page section 4).
+"""Output-based adaptive distributed observer (paper eqs. (8)-(9)).
 
 Per drone: ``alpha_i`` (phi,) estimates the leader's minimal-polynomial coefficients,
 ``zeta_i`` (phi, 3) is the observer state with row ``k`` the ``k``-th coefficient block

@@ -7,6 +7,7 @@ from dataclasses import replace
 import numpy as np
 import xarray as xr
 
+from ..blas import single_threaded
 from ..kernels import BLOWUP_M
 from ..scenario.model import Scenario, SimulationSettings
 from .continuous import simulate_continuous
@@ -15,6 +16,7 @@ from .sampled import simulate_sampled
 __all__ = ["BLOWUP_M", "simulate", "simulate_continuous", "simulate_sampled", "warm_up"]
 
 
+@single_threaded()
 def simulate(
     scenario: Scenario,
     settings: SimulationSettings | None = None,
@@ -37,6 +39,7 @@ def simulate(
     return simulate_continuous(scenario, progress=progress, internal_model=internal_model)
 
 
+@single_threaded()
 def warm_up() -> None:
     """Compile every kernel (or load it from numba's cache) on a tiny problem, so that
     processes started afterwards (one per drone) find them cached instead of each

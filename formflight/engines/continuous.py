@@ -21,7 +21,7 @@ from ..core.law import drone_rates
 from ..core.observer import estimate
 from ..core.plant import plant_rates
 from ..errors import RiccatiError, SimulationError
-from ..gains import CompiledGains, GainSolver, ReferenceGains, RiccatiMethod
+from ..gains import CompiledGains, GainSolver, ReferenceGains, RiccatiMethod, solver_for
 from ..kernels import BLEW_UP, BLOWUP_M, OK, ContinuousLoop, GainArgs, Neighbours, bind, swarm_rhs
 from ..results.dataset import dataset_attrs, make_dataset
 from ..scenario.model import Scenario, SimulationSettings
@@ -86,7 +86,7 @@ def layout(scenario: Scenario) -> StateLayout:
 def gain_solver(scenario: Scenario, riccati: RiccatiMethod | None = None) -> GainSolver:
     """The drones' gains backend: ``riccati`` or else the scenario's ``simulation.riccati``."""
     plant = scenario.plant
-    return GainSolver(
+    return solver_for(
         plant.E_nom, plant.Gamma_nom, scenario.gains.kappa, riccati or scenario.simulation.riccati
     )
 

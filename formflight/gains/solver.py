@@ -1,20 +1,21 @@
 """The gains backends: the drones' ``(L_i, K_i)`` from their ``alpha_i``, and the per-drone
 sampled-data law that uses them, by the plain reference or by the compiled kernels.
 
-``GainSolver(E_nom, Gamma_nom, kappa, riccati)`` is where the reference/compiled choice is
-made, once: it constructs a :class:`ReferenceGains` (``riccati = "reference"``) or a
-:class:`CompiledGains` (``"fast"``). Both implement one interface: ``__call__`` (the gains),
-:meth:`~GainSolver.drone_model` and :meth:`~GainSolver.drone_tick` (one drone's sampled-data
-law), and :meth:`~GainSolver.pick`, by which an engine runs its own reference or compiled
-implementation without asking which backend it has.
+:func:`solver_for` is where the reference/compiled choice is made, once: it constructs a
+:class:`ReferenceGains` (``riccati = "reference"``) or a :class:`CompiledGains`
+(``"fast"``). Both implement the one interface :class:`GainSolver` declares: ``__call__``
+(the gains), :meth:`~GainSolver.drone_model` and :meth:`~GainSolver.drone_tick` (one
+drone's sampled-data law), and :meth:`~GainSolver.pick`, by which an engine runs its own
+reference or compiled implementation without asking which backend it has.
 """
 
 from __future__ import annotations
 
+from abc import ABC, abstractmethod
 from collections.abc import Callable
-from dataclasses import InitVar, dataclass, field
+from dataclasses import dataclass, field
 from functools import cached_property
-from typing import Any, ClassVar, Literal, TypeVar
+from typing import ClassVar, Literal, TypeVar
 
 import numpy as np
 
@@ -59,30 +60,19 @@ def _isotropic(M: np.ndarray) -> np.ndarray | None:
 
 
 @dataclass(frozen=True, eq=False)
-class GainSolver:
+class GainSolver(ABC):
     """Computes ``(L_i, K_i)`` from ``alpha_i`` for fixed nominal parameters.
 
     ``E_nom, Gamma_nom`` (N, 3, 3) and ``kappa`` (N,) for N drones (or (3, 3) and () for
-    one). ``GainSolver(E_nom, Gamma_nom, kappa, riccati)`` returns the backend ``riccati``
-    names (default ``"fast"``).
+    one). The interface of the two backends, :class:`ReferenceGains` and
+    :class:`CompiledGains`; :func:`solver_for` makes the choice.
     """
 
     E_nom: np.ndarray
     Gamma_nom: np.ndarray
     kappa: np.ndarray
-    riccati: InitVar[RiccatiMethod | None] = None
     #: the ``SimulationSettings.riccati`` spelling of this backend
     name: ClassVar[RiccatiMethod]
-
-    def __new__(cls, *args: Any, **kwargs: Any) -> GainSolver:
-        if cls is GainSolver:
-            riccati = (args[3] if len(args) > 3 else kwargs.get("riccati")) or "fast"
-            cls = _BACKENDS[riccati]  # the one place the reference/compiled choice is made
-        return super().__new__(cls)
-
-    def __post_init__(self, riccati: RiccatiMethod | None) -> None:
-        if riccati not in (None, self.name):
-            raise ValueError(f"{type(self).__name__} is the {self.name!r} backend, not {riccati!r}")
 
     @cached_property
     def _scalars(self) -> tuple[np.ndarray, np.ndarray] | None:
@@ -132,19 +122,20 @@ class GainSolver:
         L, K = self._gains(a, rows, series=a.shape[0] > self.drones and index is None)
         return L.reshape(*lead, phi), K.reshape(*lead, *K.shape[-2:])
 
+    @abstractmethod
     def _gains(
         self, a: np.ndarray, rows: np.ndarray, series: bool
     ) -> tuple[np.ndarray, np.ndarray]:
         """``L`` (M, phi), ``K`` (M, 3, n) of the drones ``rows`` (M,) at ``a`` (M, phi);
         ``series``: drones repeat along ``a`` (a time series)."""
-        raise NotImplementedError  # each backend implements the interface
 
+    @abstractmethod
     def drone_model(
         self, alpha: np.ndarray, L: np.ndarray, K: np.ndarray, law: DroneLaw, dt: float
     ) -> ControllerModel:
         """One drone's exact ZOH model over ``dt`` (:func:`core.law.controller_model`)."""
-        raise NotImplementedError
 
+    @abstractmethod
     def drone_tick(
         self,
         model: ControllerModel,
@@ -157,8 +148,8 @@ class GainSolver:
         """One controller period of one drone: the control ``u`` (3,) it applies and its
         state after the period (its controller state advanced with the innovations
         ``ia`` (phi,), ``ip`` (3,) held; :func:`core.law.controller_tick`)."""
-        raise NotImplementedError
 
+    @abstractmethod
     def pick(
         self,
         reference: Callable[[ReferenceGains], T],
@@ -166,7 +157,6 @@ class GainSolver:
     ) -> T:
         """``reference(self)`` or ``compiled(self)``, whichever this backend is: an engine
         passes its two implementations and gets the one that runs on these gains."""
-        raise NotImplementedError
 
 
 @dataclass(frozen=True, eq=False)
@@ -399,3 +389,11 @@ class CompiledGains(GainSolver):
 
 
 _BACKENDS: dict[str, type[GainSolver]] = {"reference": ReferenceGains, "fast": CompiledGains}
+
+
+def solver_for(
+    E_nom: np.ndarray, Gamma_nom: np.ndarray, kappa: np.ndarray, riccati: RiccatiMethod = "fast"
+) -> GainSolver:
+    """The gains backend ``riccati`` names (``SimulationSettings.riccati``) for these drones:
+    ``E_nom, Gamma_nom`` (N, 3, 3) and ``kappa`` (N,), or (3, 3) and () for one drone."""
+    return _BACKENDS[riccati](E_nom, Gamma_nom, kappa)

@@ -39,7 +39,7 @@ from ..core.observer import estimate
 from ..core.plant import state_matrices
 from ..core.zoh import zoh
 from ..errors import RiccatiError, SimulationError
-from ..gains import GainSolver
+from ..gains import solver_for
 from ..kernels import DroneLaw, DroneState
 from ..scenario.model import Scenario
 from .messages import PLANT_ID, Gate, Kind, Message, Source, drone_message, leader_message
@@ -153,7 +153,7 @@ class DroneAgent:
         self.mu_zeta = float(sc.gains.mu_zeta[i])
         self.tol = sc.simulation.gain_tolerance
         self.stale_after = int(stale_after)
-        self.solver = GainSolver(
+        self.solver = solver_for(
             np.array(sc.plant.E_nom[i]),
             np.array(sc.plant.Gamma_nom[i]),
             np.asarray(float(sc.gains.kappa[i])),

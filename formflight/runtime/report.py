@@ -19,7 +19,7 @@ import numpy as np
 import xarray as xr
 
 from .. import tables
-from ..engines.continuous import BLOWUP_M
+from ..engines import BLOWUP_M
 from ..errors import FormflightError, SimulationError
 from ..results.dataset import dataset_attrs, make_dataset
 from ..results.metrics import format_table, summarize

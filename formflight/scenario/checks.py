@@ -31,7 +31,7 @@ from ..core.controller import closed_loop_matrix
 from ..core.leader import minimal_polynomial
 from ..core.leader_spec import signal_degree
 from ..errors import FormflightError
-from ..gains import GainSolver
+from ..gains import solver_for
 from .spec import ScenarioSpec
 
 #: Largest uncertainty scaling the margin search tries.
@@ -360,7 +360,7 @@ def _loop_numbers(
     max_nom = max_true = margin = None
     E_nom, G_nom, dE, dG = spec.E_nom[i], spec.Gamma_nom[i], spec.dE[i], spec.dGamma[i]
     try:
-        _, K = GainSolver(E_nom, G_nom, spec.kappa[i], "fast")(alpha0)
+        _, K = solver_for(E_nom, G_nom, spec.kappa[i], "fast")(alpha0)
         _, max_nom = _is_hurwitz(closed_loop_matrix(K, alpha0, E_nom, G_nom))
         ok_true, max_true = _is_hurwitz(closed_loop_matrix(K, alpha0, E_nom + dE, G_nom + dG))
         if not ok_true:

@@ -3,9 +3,10 @@
 Gao, Li, Cai, "Fully Distributed Robust Formation Flying Control of Drones Swarm
 Based on Minimal Virtual Leader Information", Drones 2022, 6(10), 266.
 
-Every equation and sign follows /work/shared/docs/paper-scheme.md (sections 1-7).
+Every equation and sign follows the paper (the symbols and equations as docs/theory.md
+maps them), re-derived here without using formflight's code.
 This module is a plain, slow cross-check for the main simulator: every matrix is built
-exactly as the page writes it (explicit np.kron, full Abar_i, companion matrices), both
+exactly as the paper writes it (explicit np.kron, full Abar_i, companion matrices), both
 Riccati equations are solved at every right-hand-side evaluation with the drone's current
 alpha_i, and everything runs in per-drone Python loops. Only numpy and scipy are used.
 
@@ -21,7 +22,7 @@ from scipy.integrate import solve_ivp
 from scipy.linalg import solve_continuous_are
 
 # ---------------------------------------------------------------------------
-# Building blocks from the page
+# Building blocks from the paper
 # ---------------------------------------------------------------------------
 
 
@@ -75,7 +76,7 @@ def observer_gain(alpha_i):
     S_i = companion(alpha_i)
     W = np.zeros((1, phi))
     W[0, 0] = 1.0
-    # scipy solves a^T X + X a - X b r^-1 b^T X + q = 0; a = S_i^T, b = W^T gives the page's equation.
+    # scipy solves a^T X + X a - X b r^-1 b^T X + q = 0; a = S_i^T, b = W^T gives the paper's equation.
     Sigma = solve_continuous_are(S_i.T, W.T, np.eye(phi), np.eye(1))
     L_i = Sigma @ W.T
     return S_i, W, Sigma, L_i
@@ -239,7 +240,7 @@ def simulate_reference(
     atol=1e-12,
     method="DOP853",
 ):
-    """Simulate the closed loop of the page (sections 1-6) and return samples at t_eval.
+    """Simulate the closed loop of the paper (Sections 3-4) and return samples at t_eval.
 
     adjacency[i, j] = a_ij = weight of edge j -> i on nodes 0 (leader), 1..N; row 0 ignored.
     E_nom, Gamma_nom, E_true, Gamma_true: (N, 3, 3). p_formation, p_init, v_init: (N, 3).
@@ -342,7 +343,7 @@ def simulate_reference(
 
 
 # ---------------------------------------------------------------------------
-# The paper scenario (section 7 of the page)
+# The paper scenario (Section 5 of the paper)
 # ---------------------------------------------------------------------------
 
 
