@@ -9,7 +9,7 @@ from __future__ import annotations
 
 import time as _time
 from collections.abc import Callable
-from dataclasses import dataclass, replace
+from dataclasses import dataclass
 
 import numpy as np
 import scipy.integrate
@@ -24,7 +24,7 @@ from ..errors import RiccatiError, SimulationError
 from ..gains import CompiledGains, GainSolver, ReferenceGains, RiccatiMethod, solver_for
 from ..kernels import BLEW_UP, BLOWUP_M, OK, ContinuousLoop, GainArgs, Neighbours, bind, swarm_rhs
 from ..results.dataset import dataset_attrs, make_dataset
-from ..scenario.model import Scenario, SimulationSettings
+from ..scenario.model import Scenario
 
 
 @dataclass(frozen=True)
@@ -229,21 +229,12 @@ def _check_state(lay: StateLayout, t: float, y: np.ndarray) -> None:
 
 
 def simulate_continuous(
-    scenario: Scenario,
-    settings: SimulationSettings | None = None,
-    progress: bool = False,
-    internal_model: bool = True,
+    scenario: Scenario, progress: bool = False, internal_model: bool = True
 ) -> xr.Dataset:
-    """Integrate the closed loop and return the sampled results as an ``xarray.Dataset``.
-
-    Coordinates ``time`` (s), ``drone`` (1..N), ``axis`` (x, y, z), ``coef`` (1..phi);
-    variables ``p, v, e, u, p_hat`` (time, drone, axis), ``alpha`` (time, drone, coef),
-    ``p0`` (time, axis). Raises :class:`SimulationError` on any numerical failure.
-    ``internal_model=False`` runs the ablation with ``z`` frozen at zero. The sampled
-    mode is :func:`engines.sampled.simulate_sampled` (:func:`engines.simulate` dispatches).
-    """
-    settings = settings or scenario.simulation
-    scenario = replace(scenario, simulation=settings)
+    """Integrate the closed loop of ``scenario`` (continuous mode) into the result dataset
+    that :func:`formflight.engines.simulate` describes; ``internal_model=False`` runs the
+    ablation with ``z`` frozen at zero."""
+    settings = scenario.simulation
     if settings.mode == "sampled":
         raise ValueError("simulate_continuous runs continuous mode; use engines.simulate")
     lay = layout(scenario)
