@@ -141,22 +141,22 @@ def test_check_json():
 # -- init ---------------------------------------------------------------------------------
 
 
-def test_init_writes_the_commented_starter(tmp_path):
+def test_init_writes_the_commented_starter(tmp_path, monkeypatch):
     runner = CliRunner()
-    with runner.isolated_filesystem(temp_dir=tmp_path):
-        res = runner.invoke(main, ["init"])
-        assert res.exit_code == 0
-        assert Path("scenario.toml").read_text() == STARTER_TOML
-        again = runner.invoke(main, ["init"])
-        assert again.exit_code == 2 and "exists" in again.stderr
-        assert runner.invoke(main, ["init", "--force"]).exit_code == 0
-        assert runner.invoke(main, ["init", "sub/flight.yaml"]).exit_code == 0
-        assert Path("sub/flight.yaml").read_text() == STARTER_YAML
-        assert runner.invoke(main, ["check", "sub/flight.yaml"]).exit_code == 0
-        odd = runner.invoke(main, ["init", "x.json"])
-        assert odd.exit_code == 2 and "unknown file type" in odd.stderr
-        std = runner.invoke(main, ["init", "-"])
-        assert std.exit_code == 0 and std.stdout == STARTER_TOML
+    monkeypatch.chdir(tmp_path)
+    res = runner.invoke(main, ["init"])
+    assert res.exit_code == 0
+    assert Path("scenario.toml").read_text() == STARTER_TOML
+    again = runner.invoke(main, ["init"])
+    assert again.exit_code == 2 and "exists" in again.stderr
+    assert runner.invoke(main, ["init", "--force"]).exit_code == 0
+    assert runner.invoke(main, ["init", "sub/flight.yaml"]).exit_code == 0
+    assert Path("sub/flight.yaml").read_text() == STARTER_YAML
+    assert runner.invoke(main, ["check", "sub/flight.yaml"]).exit_code == 0
+    odd = runner.invoke(main, ["init", "x.json"])
+    assert odd.exit_code == 2 and "unknown file type" in odd.stderr
+    std = runner.invoke(main, ["init", "-"])
+    assert std.exit_code == 0 and std.stdout == STARTER_TOML
     assert "#" in STARTER_TOML.splitlines()[0]
 
 
