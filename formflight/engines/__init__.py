@@ -8,8 +8,9 @@ import numpy as np
 import xarray as xr
 
 from ..blas import single_threaded
+from ..gains import ChordCare
 from ..kernels import BLOWUP_M
-from ..scenario.model import Scenario, SimulationSettings
+from ..scenario.model import Scenario, SimulationSettings, paper_scenario
 from .continuous import simulate_continuous
 from .sampled import simulate_sampled
 
@@ -44,9 +45,6 @@ def warm_up() -> None:
     """Compile every kernel (or load it from numba's cache) on a tiny problem, so that
     processes started afterwards (one per drone) find them cached instead of each
     compiling them at once."""
-    from ..gains import ChordCare
-    from ..scenario.model import paper_scenario
-
     sc = paper_scenario(1).with_settings(duration=0.05, sample_interval=0.05)
     simulate(sc)
     simulate(sc.with_settings(mode="sampled"))

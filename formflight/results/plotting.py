@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import json
 from collections.abc import Sequence
 
 import matplotlib
@@ -73,8 +74,6 @@ def formation_links(offsets: np.ndarray) -> list[tuple[int, int]]:
 
 def plot_paths(datasets: Sequence[xr.Dataset], snapshots: int = 5) -> Figure:
     """3-D paths of the drones and the leader; the formation drawn at ``snapshots`` instants."""
-    import json
-
     ncol = len(datasets)
     fig = plt.figure(figsize=(5.2 * ncol, 5.4))
     for c, ds in enumerate(datasets):
