@@ -137,3 +137,14 @@ def controller_tick(
     u_in = np.stack([c, w], axis=-2)  # (..., 2, 3)
     s_next = model.Phi @ s + model.Gam @ u_in
     return alpha_next, s_next[..., :phi, :], np.swapaxes(s_next[..., phi:, :], -1, -2)
+
+
+def gains_moved(alpha: np.ndarray, ref: np.ndarray, tol: float) -> np.ndarray:
+    """Whether each drone's ``alpha`` (..., phi) moved from ``ref`` (..., phi), the ``alpha``
+    its gains were formed at, by more than ``tol`` relative to ``max(1, max|ref|)``
+    (``tol = 0``: any change); shape ``alpha.shape[:-1]``. The sampled-data law re-forms a
+    drone's gains where this holds."""
+    if tol == 0.0:
+        return np.any(alpha != ref, axis=-1)
+    scale = np.maximum(1.0, np.abs(ref).max(axis=-1))
+    return np.abs(alpha - ref).max(axis=-1) > tol * scale

@@ -28,7 +28,7 @@ import xarray as xr
 from tqdm.auto import tqdm
 
 from ..core.controller import control
-from ..core.law import ControllerModel, controller_model, controller_tick
+from ..core.law import ControllerModel, controller_model, controller_tick, gains_moved
 from ..core.observer import estimate
 from ..core.plant import state_matrices
 from ..core.zoh import zoh
@@ -176,13 +176,8 @@ class _ReferenceTicks:
 
     def refresh(self) -> int:
         sw = self.swarm
-        a, ref = sw.state.alpha, sw.model.alpha
-        if sw.tol == 0.0:
-            moved = np.any(a != ref, axis=1)
-        else:
-            scale = np.maximum(1.0, np.abs(ref).max(axis=1))
-            moved = np.abs(a - ref).max(axis=1) > sw.tol * scale
-        idx = np.flatnonzero(moved)
+        a = sw.state.alpha
+        idx = np.flatnonzero(gains_moved(a, sw.model.alpha, sw.tol))
         if idx.size == 0:
             return 0
         new = self._form(a[idx], idx)

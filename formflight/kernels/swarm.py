@@ -184,7 +184,8 @@ def swarm_rhs(y: Arr, dy: Arr, sw: ContinuousLoop, gains: GainArgs, status: Arr)
 
 @_inline
 def _moved(alpha: Arr, ref: Arr, tol: float) -> bool:
-    """``alpha`` moved from ``ref`` by more than ``tol`` relative (0: any change)."""
+    """``alpha`` moved from ``ref`` by more than ``tol`` relative (0: any change); the mirror
+    of :func:`core.law.gains_moved`."""
     big, diff = 1.0, 0.0
     for k in range(alpha.size):
         big = max(big, abs(ref[k]))

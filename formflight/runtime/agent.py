@@ -34,7 +34,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from ..core.graph import local_innovation
-from ..core.law import ControllerModel
+from ..core.law import ControllerModel, gains_moved
 from ..core.observer import estimate
 from ..core.plant import state_matrices
 from ..core.zoh import zoh
@@ -238,11 +238,7 @@ class DroneAgent:
         if self.model is None:
             self.model, self._dt = self._form(dt), dt
             return True
-        a, ref = self.alpha, self.model.alpha
-        if self.tol == 0.0:
-            moved = bool(np.any(a != ref))
-        else:
-            moved = bool(np.abs(a - ref).max() > self.tol * max(1.0, float(np.abs(ref).max())))
+        moved = bool(gains_moved(self.alpha, self.model.alpha, self.tol))
         if moved:
             self.model, self._dt = self._form(dt), dt
             self.refreshes += 1
