@@ -2,9 +2,31 @@
 
 Every user mistake is reported as a :class:`ScenarioError` naming the field and the fix;
 every numerical failure during a run as a :class:`SimulationError` naming time and drone.
+Messages quote their input only in part (:func:`shorten`, :func:`quoted`): a megabyte of
+input gives a short line, not a megabyte of error.
 """
 
 from __future__ import annotations
+
+#: The most characters an error message quotes from its input (a value, a key, a path).
+MAX_QUOTE = 200
+#: The most characters of one error message (several problems, each quoting input).
+MAX_MESSAGE = 2000
+
+
+def shorten(text: str, limit: int = MAX_QUOTE) -> str:
+    """``text`` cut to ``limit`` characters, saying how many were left out."""
+    if len(text) <= limit:
+        return text
+    return f"{text[:limit]}... ({len(text) - limit} more characters)"
+
+
+def quoted(value: object, limit: int = MAX_QUOTE) -> str:
+    """``repr(value)`` cut to ``limit`` characters; an integer too long to print in full
+    (Python refuses beyond 4300 digits) is described by its number of digits."""
+    if isinstance(value, int) and not isinstance(value, bool) and value.bit_length() > 64:
+        return f"an integer of about {int(value.bit_length() * 0.30103) + 1} digits"
+    return shorten(repr(value), limit)
 
 
 class FormflightError(Exception):
@@ -15,9 +37,9 @@ class ScenarioError(FormflightError, ValueError):
     """An invalid scenario: ``field`` is the dotted path of the offending entry."""
 
     def __init__(self, field: str, message: str, source: str | None = None) -> None:
-        self.field = field
-        self.message = message
-        self.source = source
+        self.field = field = shorten(field)
+        self.message = message = shorten(message, MAX_MESSAGE)
+        self.source = source = None if source is None else shorten(source)
         where = f"{source}: " if source else ""
         super().__init__(f"{where}{field}: {message}")
 

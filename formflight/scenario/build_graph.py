@@ -9,6 +9,7 @@ from typing import Any
 import numpy as np
 
 from ..core.graph import edge_error, node_error
+from ..errors import quoted
 from . import generators as gen
 from .messages import join, shown, suggest, validate_model
 from .schema import GeneratorKind, GeneratorModel, GraphModel
@@ -140,7 +141,7 @@ def _generator_tables(ctx: Ctx, g: Any) -> list[tuple[Any, str]]:
         if g not in kinds:
             raise ctx.error(
                 "graph.generator",
-                f"unknown generator {g!r}{suggest(g, kinds)} (valid: {', '.join(kinds)})",
+                f"unknown generator {quoted(g)}{suggest(g, kinds)} (valid: {', '.join(kinds)})",
             )
         return [({"kind": g}, "graph.generator")]
     if isinstance(g, dict):

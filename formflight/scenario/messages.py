@@ -12,7 +12,7 @@ from typing import Any
 
 from pydantic import BaseModel, ValidationError
 
-from ..errors import ScenarioError
+from ..errors import ScenarioError, quoted
 
 
 def join(path: str, key: str | int) -> str:
@@ -73,14 +73,14 @@ def shown(value: Any) -> str:
     if isinstance(value, bool):
         return f"{str(value).lower()} (a boolean)"
     if isinstance(value, str):
-        return f"{value!r} (a string)"
+        return f"{quoted(value)} (a string)"
     if isinstance(value, dict):
         return "a table"
     if isinstance(value, list):
         return f"a list of {len(value)}"
     if isinstance(value, int | float):
-        return f"{value!r}"
-    return f"{value!r} (a {type(value).__name__})"
+        return quoted(value)
+    return f"{quoted(value)} (a {type(value).__name__})"
 
 
 _WANTED = {
@@ -97,6 +97,8 @@ _WANTED = {
 
 def suggest(word: str, choices: Sequence[str]) -> str:
     """``"; did you mean 'x'?"`` when a choice is close to ``word``, else ``""``."""
+    if len(word) > 100:  # no name is this long, and difflib's time grows with it
+        return ""
     close = difflib.get_close_matches(word, list(choices), n=1, cutoff=0.6)
     if not close:
         lowered = {c.lower(): c for c in choices}
@@ -119,7 +121,7 @@ def _message(err: Any, model: type[BaseModel]) -> tuple[str, str]:
         key = str(loc[-1])
         hint = suggest(key, keys)
         valid = f" (valid keys here: {', '.join(keys)})" if keys else ""
-        return path, f"unknown key {key!r}{hint}{valid}"
+        return path, f"unknown key {quoted(key)}{hint}{valid}"
     _, info = _walk(model, loc)
     desc = f" -- {info.description}" if info is not None and info.description else ""
     value = err.get("input")
@@ -135,7 +137,7 @@ def _message(err: Any, model: type[BaseModel]) -> tuple[str, str]:
                 pass
         return path, f"must be {_WANTED[kind]}, got {shown(value)}{hint}{desc}"
     if kind == "finite_number":
-        return path, f"must be a finite number, got {value!r}"
+        return path, f"must be a finite number, got {quoted(value)}"
     if kind in ("greater_than", "greater_than_equal", "less_than", "less_than_equal"):
         op = {
             "greater_than": ">",

@@ -19,7 +19,7 @@ from ..core.assumptions import finite_array
 from ..core.graph import Graph, paper_graph
 from ..core.leader import Leader, paper_leader
 from ..core.plant import Plant
-from ..errors import ScenarioError
+from ..errors import ScenarioError, quoted
 
 IntegratorMethod = Literal["DOP853", "RK45", "Radau", "BDF", "LSODA"]
 RiccatiPath = Literal["fast", "reference"]
@@ -76,7 +76,7 @@ def _bounded(name: str, value: Any, setting: Setting) -> float:
     try:
         x = float(value)
     except (TypeError, ValueError):
-        raise ScenarioError(name, f"must be a number, got {value!r}") from None
+        raise ScenarioError(name, f"must be a number, got {quoted(value)}") from None
     low = setting.minimum
     below = low is not None and (x < low or (x == low and not setting.inclusive))
     if not np.isfinite(x) or below:
@@ -179,7 +179,7 @@ class SimulationSettings:
             if f.choices is not None:
                 if value not in f.choices:
                     valid = ", ".join(map(repr, f.choices))
-                    raise ScenarioError(name, f"unknown {value!r}; use one of {valid}")
+                    raise ScenarioError(name, f"unknown {quoted(value)}; use one of {valid}")
             else:
                 object.__setattr__(self, f.name, _bounded(name, value, f.setting))
         if self.sample_interval > self.duration:

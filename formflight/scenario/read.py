@@ -1,13 +1,18 @@
-"""Reading a scenario file: its syntax (TOML or YAML) into plain data.
+"""Reading a scenario file: its syntax (TOML or YAML) into plain data, with bounded work.
 
-TOML is read by ``tomllib``; YAML by a safe loader that rejects duplicate keys and reads
-``1e-8`` as a number. Nulls, keys that are not names and numbers beyond ``MAX_ABS`` are
-rejected here, each as a :class:`ScenarioError` naming the file and the dotted field path.
+TOML is read by ``tomllib``; YAML by a safe loader (libyaml's when installed) that rejects
+duplicate keys and reads ``1e-8`` as a number. Before anything is parsed, a file must be
+at most :data:`MAX_FILE_BYTES`; a YAML file's events are counted first so that nesting
+beyond :data:`MAX_DEPTH` and aliases that expand beyond :data:`MAX_VALUES` values (a
+"billion laughs") are refused before they are built. Nulls, keys that are not names,
+numbers beyond ``MAX_ABS`` and documents deeper or larger than those limits are rejected,
+each as a :class:`ScenarioError` naming the file and the dotted field path.
 """
 
 from __future__ import annotations
 
 import math
+import os
 import re
 import tomllib
 from pathlib import Path
@@ -15,12 +20,21 @@ from typing import Any
 
 import yaml
 
-from ..errors import ScenarioError
+from ..errors import ScenarioError, quoted
 from .messages import join
 from .schema import MAX_ABS
 
+#: Largest scenario file read, in bytes (1 MiB); large swarms are described by generators.
+MAX_FILE_BYTES = 1 << 20
+#: Deepest nesting of tables and lists (the schema itself needs 5 levels).
+MAX_DEPTH = 32
+#: Most values (tables, lists and scalars) in a document, counted after YAML aliases.
+MAX_VALUES = 500_000
 
-class _StrictYamlLoader(yaml.SafeLoader):
+_SafeLoader: type[yaml.SafeLoader] = getattr(yaml, "CSafeLoader", yaml.SafeLoader)
+
+
+class _StrictYamlLoader(_SafeLoader):  # type: ignore[valid-type,misc]
     """A safe loader that rejects duplicate keys instead of keeping the last one, and reads
     ``1e-8`` as a number (YAML 1.1 wants ``1.0e-8``)."""
 
@@ -44,6 +58,11 @@ def _construct_mapping(loader: yaml.SafeLoader, node: yaml.MappingNode) -> dict[
     out: dict[Any, Any] = {}
     for key_node, value_node in node.value:
         key = loader.construct_object(key_node, deep=True)
+        if not isinstance(key, str | int | float | bool):  # a list or table as a key
+            mark = key_node.start_mark
+            raise yaml.constructor.ConstructorError(
+                None, None, "a key must be a name, not a list or a table", mark
+            )
         if key in out:
             mark = key_node.start_mark
             raise yaml.constructor.ConstructorError(
@@ -70,66 +89,189 @@ def file_format(path: Path, field: str = "file", source: str | None = None) -> s
     return fmt
 
 
+def _too_large(size: int, source: str | None) -> ScenarioError:
+    return ScenarioError(
+        "file",
+        f"is {size:,} bytes; scenario files are limited to {MAX_FILE_BYTES:,} bytes "
+        "(describe large swarms with graph generators and formation shapes)",
+        source,
+    )
+
+
 def read_document(path: str | Path) -> dict[str, Any]:
-    """The file's contents as plain data (dicts, lists, numbers, strings, booleans)."""
+    """The file's contents as plain data (dicts, lists, numbers, strings, booleans).
+
+    At most :data:`MAX_FILE_BYTES` are read, whatever the file claims to be.
+    """
     p = Path(path)
     src = str(path)
     fmt = file_format(p, "file", src)
     try:
-        text = p.read_text(encoding="utf-8")
+        with p.open("rb") as fh:
+            size = os.fstat(fh.fileno()).st_size
+            if size > MAX_FILE_BYTES:
+                raise _too_large(size, src)
+            data = fh.read(MAX_FILE_BYTES + 1)  # a device or a growing file lies about its size
+        if len(data) > MAX_FILE_BYTES:
+            raise _too_large(len(data), src)
+        text = data.decode("utf-8")
     except FileNotFoundError:
         raise ScenarioError("file", "no such file", src) from None
-    except (OSError, UnicodeDecodeError) as exc:
-        raise ScenarioError("file", f"cannot be read ({exc})", src) from None
+    except UnicodeDecodeError as exc:
+        raise ScenarioError(
+            "file", f"is not UTF-8 text ({exc.reason} at byte {exc.start})", src
+        ) from None
+    except OSError as exc:
+        raise ScenarioError("file", f"cannot be read ({exc.strerror or exc})", src) from None
     return parse_text(text, fmt, src)
 
 
 def parse_text(text: str, fmt: str, source: str | None = None) -> dict[str, Any]:
-    """Parse TOML (``fmt="toml"``) or YAML text into plain data."""
+    """Parse TOML (``fmt="toml"``) or YAML text into plain data, within the limits above."""
+    if len(text) > MAX_FILE_BYTES:
+        raise _too_large(len(text), source)
     if fmt == "toml":
-        try:
-            doc: Any = tomllib.loads(text)
-        except tomllib.TOMLDecodeError as exc:
-            raise ScenarioError("TOML syntax", str(exc), source) from None
+        doc = _parse_toml(text, source)
     else:
-        try:
-            doc = yaml.load(text, Loader=_StrictYamlLoader)  # a SafeLoader
-        except yaml.YAMLError as exc:
-            mark = getattr(exc, "problem_mark", None)
-            where = f" (line {mark.line + 1}, column {mark.column + 1})" if mark else ""
-            problem = getattr(exc, "problem", None) or str(exc)
-            raise ScenarioError("YAML syntax", f"{problem}{where}", source) from None
+        doc = _parse_yaml(text, source)
     check_plain_data(doc, source)
     return doc
 
 
+def _too_deep(field: str, source: str | None) -> ScenarioError:
+    return ScenarioError(
+        field, f"is nested more than {MAX_DEPTH} levels deep (tables or lists)", source
+    )
+
+
+def _unreadable_number(exc: ValueError, source: str | None) -> ScenarioError:
+    digits = re.search(r"value has (\d+) digits", str(exc))
+    size = f" ({digits.group(1)} digits)" if digits else ""
+    return ScenarioError("file", f"holds an integer too long to read{size}", source)
+
+
+def _parse_toml(text: str, source: str | None) -> Any:
+    try:
+        return tomllib.loads(text)
+    except tomllib.TOMLDecodeError as exc:
+        raise ScenarioError("TOML syntax", str(exc), source) from None
+    except RecursionError:  # tomllib is pure Python: the stack unwinds cleanly
+        raise _too_deep("file", source) from None
+    except ValueError as exc:  # an integer beyond Python's 4300-digit conversion limit
+        raise _unreadable_number(exc, source) from None
+
+
+def _yaml_error(exc: yaml.YAMLError, source: str | None) -> ScenarioError:
+    mark = getattr(exc, "problem_mark", None)
+    where = f" (line {mark.line + 1}, column {mark.column + 1})" if mark else ""
+    problem = getattr(exc, "problem", None) or str(exc)
+    return ScenarioError("YAML syntax", f"{problem}{where}", source)
+
+
+def _yaml_budget(text: str, source: str | None) -> None:
+    """Refuse YAML nested beyond :data:`MAX_DEPTH`, expanding beyond :data:`MAX_VALUES`
+    values through aliases, or with an alias inside the node it names (a cycle), from
+    the parser's events alone (the parser keeps its own stack: no recursion)."""
+    open_nodes: list[tuple[str | None, int]] = []  # (anchor, value count at its start)
+    sizes: dict[str, int] = {}  # anchor -> values it expands to
+    count = 0
+    for ev in yaml.parse(text, Loader=_SafeLoader):
+        if isinstance(ev, yaml.CollectionStartEvent):
+            count += 1
+            open_nodes.append((ev.anchor, count))
+            if len(open_nodes) > MAX_DEPTH:
+                raise _too_deep("file", source)
+        elif isinstance(ev, yaml.CollectionEndEvent):
+            anchor, start = open_nodes.pop()
+            if anchor is not None:
+                sizes[anchor] = count - start + 1
+        elif isinstance(ev, yaml.ScalarEvent):
+            count += 1
+            if ev.anchor is not None:
+                sizes[ev.anchor] = 1
+        elif isinstance(ev, yaml.AliasEvent):
+            if any(anchor == ev.anchor for anchor, _ in open_nodes):
+                raise ScenarioError(
+                    "file",
+                    f"the YAML alias *{_anchor(ev.anchor)} refers to a node that "
+                    "contains it (a cycle)",
+                    source,
+                )
+            count += sizes.get(ev.anchor or "", 1)
+        if count > MAX_VALUES:
+            raise ScenarioError(
+                "file",
+                f"expands to more than {MAX_VALUES:,} values (YAML aliases repeat what they "
+                "name; write the values out or use fewer aliases)",
+                source,
+            )
+
+
+def _anchor(name: str | None) -> str:
+    return quoted(name or "")[1:-1]
+
+
+def _parse_yaml(text: str, source: str | None) -> Any:
+    try:
+        _yaml_budget(text, source)
+        return yaml.load(text, Loader=_StrictYamlLoader)  # a SafeLoader
+    except ScenarioError:
+        raise
+    except yaml.YAMLError as exc:
+        raise _yaml_error(exc, source) from None
+    except RecursionError:  # pragma: no cover - the budget above keeps nesting shallow
+        raise _too_deep("file", source) from None
+    except ValueError as exc:  # an integer beyond Python's 4300-digit conversion limit
+        raise _unreadable_number(exc, source) from None
+
+
 def check_plain_data(doc: Any, source: str | None = None) -> None:
-    """Raise unless ``doc`` is a table with no null, no key that is not a name and no
-    number beyond ``MAX_ABS`` anywhere in it."""
+    """Raise unless ``doc`` is a table with no null, no key that is not a name, no number
+    beyond ``MAX_ABS``, no nesting beyond :data:`MAX_DEPTH` and at most
+    :data:`MAX_VALUES` values anywhere in it (walked with an explicit stack, depth first)."""
     if not isinstance(doc, dict):
         raise ScenarioError(
             "file", "must hold a table of sections (simulation, leader, graph, ...)", source
         )
-    _reject_nulls_and_odd_keys(doc, "", source)
+    stack: list[tuple[Any, str, int]] = [(doc, "", 0)]
+    count = 0
+    while stack:
+        obj, path, depth = stack.pop()
+        count += 1
+        if count > MAX_VALUES:
+            raise ScenarioError("file", f"holds more than {MAX_VALUES:,} values", source)
+        if depth > MAX_DEPTH:
+            raise _too_deep(path, source)
+        _check_value(obj, path, source)
+        if isinstance(obj, dict):
+            items = list(obj.items())
+            for k, _ in items:
+                if not isinstance(k, str):
+                    raise ScenarioError(
+                        join(path, quoted(k)), f"keys must be names, got {quoted(k)}", source
+                    )
+            stack.extend((v, join(path, k), depth + 1) for k, v in reversed(items))
+        elif isinstance(obj, list):
+            stack.extend((v, join(path, i), depth + 1) for i, v in reversed(list(enumerate(obj))))
 
 
-def _reject_nulls_and_odd_keys(obj: Any, path: str, source: str | None) -> None:
+def _check_value(obj: Any, path: str, source: str | None) -> None:
     if obj is None:
         raise ScenarioError(
             path or "file", "is empty (null); give a value or remove the key", source
         )
-    if isinstance(obj, dict):
-        for k, v in obj.items():
-            if not isinstance(k, str):
-                raise ScenarioError(join(path, str(k)), f"keys must be names, got {k!r}", source)
-            _reject_nulls_and_odd_keys(v, join(path, k), source)
-    elif isinstance(obj, list):
-        for i, v in enumerate(obj):
-            _reject_nulls_and_odd_keys(v, join(path, i), source)
-    elif isinstance(obj, int | float) and not isinstance(obj, bool):
-        if math.isfinite(obj) and abs(obj) > MAX_ABS:
-            raise ScenarioError(
-                path or "file",
-                f"{obj:g} is too large: every number must be within +/-{MAX_ABS:g}",
-                source,
-            )
+    if isinstance(obj, bool):
+        return
+    if isinstance(obj, int):  # exact: math.isfinite would overflow on a 400-digit integer
+        too_large = abs(obj) > MAX_ABS
+    elif isinstance(obj, float):
+        too_large = math.isfinite(obj) and abs(obj) > MAX_ABS
+    else:
+        return
+    if too_large:
+        raise ScenarioError(
+            path or "file",
+            f"{quoted(obj) if isinstance(obj, int) else format(obj, 'g')} is too large: "
+            f"every number must be within +/-{MAX_ABS:g}",
+            source,
+        )

@@ -14,7 +14,7 @@ from typing import Any
 
 import numpy as np
 
-from ..errors import ScenarioError
+from ..errors import ScenarioError, quoted
 from .messages import join, shown, validate_model
 from .schema import RandomMatrixModel
 
@@ -41,7 +41,7 @@ def number(ctx: Ctx, v: Any, path: str, what: str = "a number") -> float:
         raise ctx.error(path, f"must be {what}, got {shown(v)}")
     x = float(v)
     if not math.isfinite(x):
-        raise ctx.error(path, f"must be a finite number, got {v!r}")
+        raise ctx.error(path, f"must be a finite number, got {quoted(v)}")
     return x
 
 
