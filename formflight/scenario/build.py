@@ -22,12 +22,13 @@ from typing import Any
 
 import numpy as np
 
+from ..core.leader import minimal_polynomial
 from ..errors import ScenarioError
 from . import generators as gen
 from .build_graph import build_graph
-from .build_leader import build_leader
+from .build_leader import LeaderParts, build_leader
 from .messages import join, validate_model
-from .model import Scenario, SimulationSettings
+from .model import Scenario, SimulationSettings, result_size_error
 from .read import check_plain_data, parse_text, read_document
 from .schema import FormationModel, ScenarioFile, ShapeModel, ShapeParams, SwarmModel
 from .spec import ScenarioSpec, SwarmKey
@@ -95,6 +96,14 @@ def _settings(ctx: Ctx, m: ScenarioFile) -> SimulationSettings:
         raise ctx.error(exc.field, exc.message) from None
 
 
+def _result_size(ctx: Ctx, settings: SimulationSettings, n: int, leader: LeaderParts) -> None:
+    """Refuse, before any work, a run whose results would not fit (see ``Scenario``)."""
+    phi = len(leader.minpoly if leader.minpoly is not None else minimal_polynomial(leader.S0))
+    err = result_size_error(settings, n, phi)
+    if err is not None:
+        raise ctx.error(err.field, err.message)
+
+
 def _swarm_key(m: SwarmModel | None) -> SwarmKey:
     return SwarmKey() if m is None else SwarmKey(m.key_env, m.key)
 
@@ -114,6 +123,7 @@ def _spec(doc: dict[str, Any], source: str | None, default_name: str) -> Scenari
     settings = _settings(ctx, m)
     n = m.drones.count
     leader = build_leader(ctx, m.leader)
+    _result_size(ctx, settings, n, leader)
     formation = _formation(ctx, m.formation, n)
     adjacency, graph_field = build_graph(ctx, m.graph, n, formation)
     E_nom, _ = per_drone_matrix(ctx, m.drones.E_nom, "drones.E_nom", n)

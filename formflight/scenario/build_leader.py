@@ -8,7 +8,7 @@ import numpy as np
 
 from ..core.leader_spec import LeaderSpec, Sinusoid, closed_form_if_needed
 from .messages import join
-from .schema import LeaderModel, PolynomialModel, SinusoidModel
+from .schema import MAX_Q, LeaderModel, PolynomialModel, SinusoidModel
 from .values import Ctx, is_number, matrix, number, vec3, vector
 
 
@@ -52,6 +52,12 @@ def _explicit(ctx: Ctx, m: LeaderModel) -> LeaderParts:
                 f"leader.{k}",
                 "is required with an explicit leader (S0 q x q, W0 3 x q, r0 q numbers)",
             )
+    if isinstance(m.S0, list) and len(m.S0) > MAX_Q:
+        raise ctx.error(
+            "leader.S0",
+            f"has {len(m.S0)} rows; an explicit exosystem may have at most q = {MAX_Q} states "
+            "(a Remark-1 path needs at most 45)",
+        )
     S0 = matrix(ctx, m.S0, "leader.S0")
     q = S0.shape[0]
     if S0.shape != (q, q):

@@ -147,6 +147,9 @@ def _message(err: Any, model: type[BaseModel]) -> tuple[str, str]:
         }[kind]
         bound = next(iter(err.get("ctx", {}).values()), "?")
         return path, f"must be {op} {bound}, got {shown(value)}"
+    if kind == "string_too_long":
+        most = err.get("ctx", {}).get("max_length", "?")
+        return path, f"is too long ({len(value)} characters; at most {most}){desc}"
     if kind == "too_long":
         most = err.get("ctx", {}).get("max_length", "?")
         return path, f"has too many entries (at most {most}){desc}"
@@ -182,5 +185,5 @@ def validate_model(model: type[_M], data: Any, prefix: str = "", source: str | N
         more = [f"{p}: {m}" for p, m in msgs[1:6]]
         if len(msgs) > 6:
             more.append(f"... and {len(msgs) - 6} more")
-        text = first_msg + ("".join(f"\n  also {m}" for m in more) if more else "")
+        text = first_msg + "".join(f"; also {m}" for m in more)  # one line
         raise ScenarioError(first_path, text, source) from None

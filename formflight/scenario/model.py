@@ -26,6 +26,16 @@ RiccatiPath = Literal["fast", "reference"]
 Mode = Literal["continuous", "sampled"]
 #: scipy ``solve_ivp`` integrators a scenario may name.
 INTEGRATORS: tuple[str, ...] = typing.get_args(IntegratorMethod)
+#: Bounds on the work one run may ask for, checked before it starts: the horizon (s), the
+#: controller ticks of a sampled run, and the size of its results (bytes).
+MAX_DURATION = 1e6
+MAX_TICKS = 10_000_000
+MAX_RESULT_BYTES = 4 * 2**30
+#: Longest name of a run or a leader, in characters (plots and tables show it).
+MAX_NAME = 200
+#: Numbers a result stores per drone and sample besides ``alpha`` (phi more): p, v, e, u,
+#: p_hat, three each (the dataset's layout; tests/test_limits.py ties the two together).
+STORED_PER_DRONE = 15
 
 
 @dataclass(frozen=True)
@@ -182,18 +192,41 @@ class SimulationSettings:
                     raise ScenarioError(name, f"unknown {quoted(value)}; use one of {valid}")
             else:
                 object.__setattr__(self, f.name, _bounded(name, value, f.setting))
+        if self.duration > MAX_DURATION:
+            raise ScenarioError(
+                "simulation.duration", f"{self.duration:g} s is longer than {MAX_DURATION:g} s"
+            )
         if self.sample_interval > self.duration:
             raise ScenarioError(
                 "simulation.sample_interval",
                 f"{self.sample_interval:g} s is longer than the duration {self.duration:g} s",
             )
         ticks = self.sample_interval * self.rate_hz
+        if self.mode == "sampled" and ticks < 1 - 1e-9:
+            raise ScenarioError(
+                "simulation.rate_hz",
+                f"{self.rate_hz:g} Hz is less than one controller tick per sample "
+                f"({self.sample_interval:g} s); raise it to at least {1 / self.sample_interval:g}",
+            )
+        if self.mode == "sampled" and self.duration * self.rate_hz > MAX_TICKS:
+            raise ScenarioError(
+                "simulation.rate_hz",
+                f"{self.rate_hz:g} Hz for {self.duration:g} s is "
+                f"{self.duration * self.rate_hz:.3g} controller ticks; a run may have at most "
+                f"{MAX_TICKS:,}",
+            )
         if self.mode == "sampled" and abs(ticks - round(ticks)) > 1e-9 * max(ticks, 1.0):
             raise ScenarioError(
                 "simulation.sample_interval",
                 f"{self.sample_interval:g} s is not a whole number of controller periods "
                 f"(1/{self.rate_hz:g} s); pick a multiple of {1 / self.rate_hz:g} s",
             )
+
+    @property
+    def n_samples(self) -> int:
+        """Number of saved samples, ``len(self.times)``, without building them."""
+        n = int(np.floor(self.duration / self.sample_interval + 1e-9))
+        return n + 1 + int(self.duration - n * self.sample_interval > 1e-9 * self.duration)
 
     @property
     def times(self) -> np.ndarray:
@@ -204,6 +237,27 @@ class SimulationSettings:
         if self.duration - t[-1] > 1e-9 * self.duration:
             t = np.append(t, self.duration)
         return t
+
+
+def result_bytes(settings: SimulationSettings, n_drones: int, phi: int) -> int:
+    """Estimated size in bytes of a run's results (float64 samples of every drone and p0)."""
+    return 8 * settings.n_samples * (n_drones * (STORED_PER_DRONE + phi) + 3)
+
+
+def result_size_error(
+    settings: SimulationSettings, n_drones: int, phi: int
+) -> ScenarioError | None:
+    """The error for a run whose results would exceed :data:`MAX_RESULT_BYTES`, else None."""
+    size = result_bytes(settings, n_drones, phi)
+    if size <= MAX_RESULT_BYTES:
+        return None
+    return ScenarioError(
+        "simulation.sample_interval",
+        f"{settings.sample_interval:g} s over {settings.duration:g} s gives "
+        f"{settings.n_samples:,} samples of {n_drones} drones, about {size / 2**30:.3g} GiB of "
+        f"results; a run may store at most {MAX_RESULT_BYTES / 2**30:g} GiB: save fewer "
+        "samples (a longer sample_interval) or fly a shorter duration",
+    )
 
 
 def _per_drone(name: str, value: Any, n: int) -> np.ndarray:
@@ -266,6 +320,11 @@ class Scenario:
         for attr in ("mu_alpha", "mu_zeta", "kappa"):
             if getattr(self.gains, attr).shape != (n,):
                 raise ScenarioError(f"gains.{attr}", f"needs one value per drone ({n})")
+        if len(self.name) > MAX_NAME:
+            raise ScenarioError("name", f"is {len(self.name)} characters long; at most {MAX_NAME}")
+        err = result_size_error(self.simulation, n, self.leader.phi)
+        if err is not None:
+            raise err
 
     @property
     def n_drones(self) -> int:

@@ -14,7 +14,7 @@ from typing import TYPE_CHECKING, Any, Literal
 from pydantic import BaseModel, ConfigDict, Field, SkipValidation, create_model
 from pydantic.json_schema import GenerateJsonSchema
 
-from .model import setting_fields
+from .model import MAX_NAME, setting_fields
 
 _CONFIG = ConfigDict(strict=True, extra="forbid", allow_inf_nan=False)
 #: Limits that keep a file from asking for more than the scheme can sensibly compute.
@@ -23,6 +23,10 @@ MAX_DEGREE = 12
 MAX_SINUSOIDS = 16
 MAX_OMEGA = 1e4
 MAX_ABS = 1e12
+#: Largest explicit exosystem (q x q ``S0``); a Remark-1 path needs at most 13 + 2 * 16 = 45.
+MAX_Q = 48
+#: Longest description, in characters.
+MAX_TEXT = 10_000
 
 Vec3 = tuple[float, float, float]
 Mat3 = tuple[Vec3, Vec3, Vec3]
@@ -112,7 +116,9 @@ class LeaderModel(_Model):
     r0: SkipValidation[list[float]] | None = Field(
         None, description="explicit initial exosystem state (q numbers)"
     )
-    name: str | None = Field(None, description="a label for the leader")
+    name: str | None = Field(
+        None, max_length=MAX_NAME, description=f"a label for the leader (<= {MAX_NAME} characters)"
+    )
 
 
 GeneratorKind = Literal["chain", "ring", "star", "knn", "random"]
@@ -130,7 +136,9 @@ class GeneratorModel(_Model):
     hub: int | None = Field(None, description="star: the drone that sends to the others")
     k: int | None = Field(None, ge=1, description="knn: each drone hears its k nearest drones")
     p: float | None = Field(None, ge=0, le=1, description="random: probability of each edge")
-    seed: int | None = Field(None, description="random: seed of the generator")
+    seed: int | None = Field(
+        None, ge=0, le=2**63 - 1, description="random: seed of the generator (>= 0)"
+    )
     tree: bool | None = Field(
         None, description="random: lay a random spanning tree first (default true)"
     )
@@ -171,7 +179,9 @@ class ShapeParams(_Model):
         (0.0, 0.0, 0.0), description="added to every point, m (3 numbers)"
     )
     jitter: float = Field(0.0, ge=0, description="uniform random displacement per axis, +/- m")
-    seed: int | None = Field(None, description="seed of the jitter (needed when jitter > 0)")
+    seed: int | None = Field(
+        None, ge=0, le=2**63 - 1, description="seed of the jitter (>= 0; needed when jitter > 0)"
+    )
 
 
 class ShapeModel(ShapeParams):
@@ -193,7 +203,7 @@ class RandomMatrixModel(_Model):
     """Per-drone random uncertainty matrices, drawn with a seed."""
 
     distribution: Literal["uniform", "normal"] = Field(description="uniform or normal")
-    seed: int = Field(description="seed of the draw")
+    seed: int = Field(ge=0, le=2**63 - 1, description="seed of the draw (>= 0)")
     low: float | None = Field(None, description="uniform: lower bound")
     high: float | None = Field(None, description="uniform: upper bound (> low)")
     mean: float | None = Field(None, description="normal: mean (default 0)")
@@ -246,10 +256,14 @@ class SwarmModel(_Model):
     """``formflight swarm``: where the per-swarm HMAC key comes from (optional table)."""
 
     key_env: str | None = Field(
-        None, min_length=1, description="name of the environment variable holding the hex key"
+        None,
+        min_length=1,
+        max_length=MAX_NAME,
+        description="name of the environment variable holding the hex key",
     )
     key: str | None = Field(
         None,
+        max_length=1024,
         pattern=r"^([0-9a-fA-F]{2}){16,}$",
         description="the key itself, hexadecimal, at least 16 bytes (prefer key_env)",
     )
@@ -258,8 +272,14 @@ class SwarmModel(_Model):
 class ScenarioFile(_Model):
     """A formflight scenario (Gao, Li & Cai, Drones 2022)."""
 
-    name: str | None = Field(None, description="a label for the run (default: the file name)")
-    description: str | None = Field(None, description="free text")
+    name: str | None = Field(
+        None,
+        max_length=MAX_NAME,
+        description=f"a label for the run (default: the file name; <= {MAX_NAME} characters)",
+    )
+    description: str | None = Field(
+        None, max_length=MAX_TEXT, description=f"free text (<= {MAX_TEXT} characters)"
+    )
     simulation: SimulationModel
     leader: LeaderModel
     graph: GraphModel
