@@ -142,8 +142,14 @@ def run(file: Path, out: Path | None, force: bool, no_progress: bool, **kw: Any)
 @click.option(
     "--no-margins", is_flag=True, help="Skip the robustness margins (faster for large swarms)."
 )
+@click.option(
+    "--all-margins",
+    is_flag=True,
+    help="Compute the margins however much work they take (by default they are skipped, "
+    "with a note, beyond about 400 distinct drones of the paper's size).",
+)
 @friendly
-def check_cmd(file: Path, as_json: bool, no_margins: bool) -> None:
+def check_cmd(file: Path, as_json: bool, no_margins: bool, all_margins: bool) -> None:
     """Report every condition of the paper for FILE, with the numbers, without simulating.
 
     Assumption 1 (a spanning tree rooted at the leader), the leader's modes (Re >= 0),
@@ -154,7 +160,7 @@ def check_cmd(file: Path, as_json: bool, no_margins: bool) -> None:
     violated standing assumption).
     """
     spec = load_spec(file)
-    report = check(spec, margins=not no_margins)
+    report = check(spec, margins=False if no_margins else (True if all_margins else None))
     click.echo(report.to_json() if as_json else format_report(report))
     for err in spec.violations():
         click.echo(f"error: {err}", err=True)

@@ -38,6 +38,11 @@ from .spec import ScenarioSpec
 MARGIN_CAP = 1e3
 #: Number of geometric scan points between 1e-3 and the cap.
 MARGIN_SCAN = 160
+#: The margins' eigenvalue work ``check`` does unless asked for all (:func:`margin_work`):
+#: about 1,000 distinct drones of the paper's 18-state loops, or 1 of 150 states...
+MARGIN_WORK = 7e8
+#: Most bytes of matrices one batched eigenvalue call is given.
+CHUNK_BYTES = 1 << 26
 #: A matrix counts as Hurwitz when max Re eig < -HURWITZ_TOL * max(1, |A|).
 HURWITZ_TOL = 1e-9
 
@@ -83,6 +88,7 @@ class CheckReport:
     drones: list[DroneRow]
     numbers_per_message: int | None
     full_information_numbers: int
+    margins_note: str | None = None  # why the margins were not computed
 
     @property
     def status(self) -> int:
@@ -139,32 +145,67 @@ def robustness_margin(
 
     One drone: ``K`` (3, n), the rest (3, 3). ``inf`` when the uncertainty is zero and the
     nominal loop is Hurwitz; ``0`` when the nominal loop itself is not; ``cap`` when no
-    failure is found up to ``cap``.
+    failure is found up to ``cap``. One row of :func:`robustness_margins`.
     """
+    one = (K[None], E_nom[None], Gamma_nom[None], dE[None], dGamma[None])
+    return float(robustness_margins(*one[:1], alpha0, *one[1:], cap, scan, rtol)[0])
 
-    def ok(ts: np.ndarray) -> np.ndarray:
-        E = E_nom + ts[:, None, None] * dE
-        G = Gamma_nom + ts[:, None, None] * dGamma
-        return _hurwitz_batch(closed_loop_matrix(K, alpha0, E, G))
 
-    if not ok(np.zeros(1))[0]:
-        return 0.0
-    if not (np.any(dE) or np.any(dGamma)):
-        return math.inf
-    ts = np.concatenate([np.geomspace(1e-3, cap, scan), [1.0]])
-    ts.sort()
-    good = ok(ts)
-    if good.all():
-        return cap
-    k = int(np.argmin(good))
-    lo, hi = (ts[k - 1] if k else 0.0), ts[k]
-    while hi - lo > rtol * hi:
-        mid = 0.5 * (lo + hi)
-        if ok(np.array([mid]))[0]:
-            lo = mid
-        else:
-            hi = mid
-    return float(lo)
+def _chunks(count: int, per_item_bytes: int) -> list[slice]:
+    """Slices of ``range(count)`` holding at most :data:`CHUNK_BYTES` each."""
+    step = max(1, CHUNK_BYTES // max(per_item_bytes, 1))
+    return [slice(i, min(i + step, count)) for i in range(0, count, step)]
+
+
+def robustness_margins(
+    K: np.ndarray,
+    alpha0: np.ndarray,
+    E_nom: np.ndarray,
+    Gamma_nom: np.ndarray,
+    dE: np.ndarray,
+    dGamma: np.ndarray,
+    cap: float = MARGIN_CAP,
+    scan: int = MARGIN_SCAN,
+    rtol: float = 1e-4,
+) -> np.ndarray:
+    """:func:`robustness_margin` of ``U`` drones at once: ``K`` (U, 3, n), the rest
+    (U, 3, 3); returns (U,). The scan and every bisection step are one batched eigenvalue
+    call over the drones still searching (in chunks of bounded memory)."""
+    U, n = K.shape[0], K.shape[-1]
+
+    def ok(idx: np.ndarray, ts: np.ndarray) -> np.ndarray:
+        out = np.empty(idx.shape[0], dtype=bool)
+        for c in _chunks(idx.shape[0], 8 * n * n):
+            i, t = idx[c], ts[c][:, None, None]
+            E = E_nom[i] + t * dE[i]
+            G = Gamma_nom[i] + t * dGamma[i]
+            out[c] = _hurwitz_batch(closed_loop_matrix(K[i], alpha0, E, G))
+        return out
+
+    margin = np.full(U, np.nan)
+    every = np.arange(U)
+    nominal = ok(every, np.zeros(U))
+    certain = ~(dE.any(axis=(1, 2)) | dGamma.any(axis=(1, 2)))
+    margin[~nominal] = 0.0
+    margin[nominal & certain] = math.inf
+    todo = every[nominal & ~certain]
+    ts = np.sort(np.concatenate([np.geomspace(1e-3, cap, scan), [1.0]]))
+    good = ok(np.repeat(todo, ts.size), np.tile(ts, todo.size)).reshape(todo.size, ts.size)
+    never = good.all(axis=1)
+    margin[todo[never]] = cap
+    rest, k = todo[~never], np.argmin(good[~never], axis=1)
+    lo = np.where(k > 0, ts[np.maximum(k - 1, 0)], 0.0)
+    hi = ts[k]
+    while True:
+        active = np.flatnonzero(hi - lo > rtol * hi)
+        if active.size == 0:
+            break
+        mid = 0.5 * (lo[active] + hi[active])
+        stable = ok(rest[active], mid)
+        lo[active[stable]] = mid[stable]
+        hi[active[~stable]] = mid[~stable]
+    margin[rest] = lo
+    return margin
 
 
 def _poly_text(alpha: np.ndarray) -> str:
@@ -346,48 +387,101 @@ def _kappa_note(spec: ScenarioSpec) -> Condition:
     )
 
 
+def _distinct_drones(spec: ScenarioSpec) -> tuple[np.ndarray, np.ndarray]:
+    """``(first, which)``: the first drone (0-based) of each distinct plant and gain, and
+    for every drone the index of its distinct one (drones alike share their numbers)."""
+    n = spec.n_drones
+    keys = np.concatenate(
+        [
+            np.broadcast_to(a, (n, 3, 3)).reshape(n, 9)
+            for a in (spec.E_nom, spec.Gamma_nom, spec.dE, spec.dGamma)
+        ]
+        + [np.asarray(spec.kappa, dtype=float).reshape(n, 1)],
+        axis=1,
+    )
+    _, first, which = np.unique(keys, axis=0, return_index=True, return_inverse=True)
+    return first, which.reshape(n)
+
+
+def margin_work(distinct: int, n_states: int) -> float:
+    """The eigenvalue work of the margins of ``distinct`` drones with loops of
+    ``n_states`` states, in units of ``n_states**3`` (compare :data:`MARGIN_WORK`)."""
+    return float(distinct) * (MARGIN_SCAN + 18) * float(n_states) ** 3
+
+
 def _loop_numbers(
-    spec: ScenarioSpec,
-    i: int,
-    alpha0: np.ndarray,
-    margins: bool,
-    not_hurwitz: list[int],
-    unevaluated: list[int],
-) -> tuple[float | None, float | None, float | None]:
-    """Drone ``i`` (0-based): max Re eig of the loop at ``alpha0`` with the nominal and the
-    true plant, and its robustness margin (None unless ``margins``); the drone is added to
-    ``not_hurwitz`` and ``unevaluated`` as it comes."""
-    max_nom = max_true = margin = None
-    E_nom, G_nom, dE, dG = spec.E_nom[i], spec.Gamma_nom[i], spec.dE[i], spec.dGamma[i]
-    try:
-        _, K = solver_for(E_nom, G_nom, spec.kappa[i], "fast")(alpha0)
-        _, max_nom = _is_hurwitz(closed_loop_matrix(K, alpha0, E_nom, G_nom))
-        ok_true, max_true = _is_hurwitz(closed_loop_matrix(K, alpha0, E_nom + dE, G_nom + dG))
-        if not ok_true:
-            not_hurwitz.append(i + 1)
-        if margins:
-            margin = robustness_margin(K, alpha0, E_nom, G_nom, dE, dG)
-    except (FormflightError, np.linalg.LinAlgError, ArithmeticError, ValueError):
-        unevaluated.append(i + 1)
-    return max_nom, max_true, margin
+    spec: ScenarioSpec, alpha0: np.ndarray, ranks: np.ndarray, margins: bool | None
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, list[int], list[int], str | None]:
+    """Per drone (N,): max Re eig of the loop at ``alpha0`` with the nominal and with the
+    true plant, and the robustness margin (NaN: not evaluated); the 1-based drones whose
+    true loop is not Hurwitz and those not evaluated; and why the margins were not
+    computed (or None). ``margins``: True computes them, None within :data:`MARGIN_WORK`,
+    False not at all."""
+    n = spec.n_drones
+    first, which = _distinct_drones(spec)
+    E_nom, G_nom, dE, dG = (
+        np.broadcast_to(a, (n, 3, 3))[first]
+        for a in (spec.E_nom, spec.Gamma_nom, spec.dE, spec.dGamma)
+    )
+    U = first.size
+    n_states = 6 + 3 * (alpha0.shape[0] + 1)  # p, v and the internal model z (3, phi + 1)
+    K = np.full((U, 3, n_states), np.nan)
+    for u, i in enumerate(first):
+        if ranks[i] != 3:
+            continue
+        try:
+            K[u] = solver_for(E_nom[u], G_nom[u], spec.kappa[i], "fast")(alpha0)[1]
+        except (FormflightError, np.linalg.LinAlgError, ArithmeticError, ValueError):
+            pass
+    done = np.flatnonzero(np.isfinite(K).all(axis=(1, 2)))
+    nominal = np.full(U, np.nan)
+    true = np.full(U, np.nan)
+    true_ok = np.ones(U, dtype=bool)
+    margin = np.full(U, np.nan)
+    note = None
+    if done.size:
+        nominal[done] = _max_re(closed_loop_matrix(K[done], alpha0, E_nom[done], G_nom[done]))[0]
+        true[done], true_ok[done] = _max_re(
+            closed_loop_matrix(K[done], alpha0, E_nom[done] + dE[done], G_nom[done] + dG[done])
+        )
+        if margins is None and margin_work(done.size, n_states) > MARGIN_WORK:
+            note = (
+                f"not computed: {done.size} distinct drones with {n_states}-state loops exceed "
+                "the work `formflight check` does by default; --all-margins computes them"
+            )
+        elif margins is not False:
+            margin[done] = robustness_margins(
+                K[done], alpha0, E_nom[done], G_nom[done], dE[done], dG[done]
+            )
+    missing = [int(i) + 1 for i in np.flatnonzero(~np.isfinite(true[which]))]
+    not_hurwitz = [int(i) + 1 for i in np.flatnonzero(~true_ok[which])]
+    return nominal[which], true[which], margin[which], not_hurwitz, missing, note
+
+
+def _max_re(M: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Largest real part of an eigenvalue of each matrix of ``M`` (U, n, n), and whether
+    each is Hurwitz (the test of :func:`_is_hurwitz`)."""
+    top = np.empty(M.shape[0])
+    for c in _chunks(M.shape[0], 8 * M.shape[-1] ** 2):
+        top[c] = np.linalg.eigvals(M[c]).real.max(axis=-1)
+    return top, top < -HURWITZ_TOL * np.maximum(1.0, np.abs(M).max(axis=(-2, -1)))
 
 
 def _drone_rows(
-    spec: ScenarioSpec, alpha0: np.ndarray | None, ranks: np.ndarray, margins: bool
-) -> tuple[list[DroneRow], list[int], list[int]]:
-    """The per-drone rows, the drones whose true loop is not Hurwitz, those not evaluated."""
+    spec: ScenarioSpec, alpha0: np.ndarray | None, ranks: np.ndarray, margins: bool | None
+) -> tuple[list[DroneRow], list[int], list[int], str | None]:
+    """The per-drone rows, the drones whose true loop is not Hurwitz, those not evaluated,
+    and why the margins were not computed (or None)."""
     A = spec.adjacency
+    n = spec.n_drones
+    nan = np.full(n, np.nan)
+    nominal, true, margin, not_hurwitz, unevaluated, note = (
+        _loop_numbers(spec, alpha0, ranks, margins)
+        if alpha0 is not None
+        else (nan, nan, nan, [], list(range(1, n + 1)), None)
+    )
     rows: list[DroneRow] = []
-    not_hurwitz: list[int] = []
-    unevaluated: list[int] = []
-    for i in range(spec.n_drones):
-        max_nom = max_true = margin = None
-        if alpha0 is not None and ranks[i] == 3:
-            max_nom, max_true, margin = _loop_numbers(
-                spec, i, alpha0, margins, not_hurwitz, unevaluated
-            )
-        else:
-            unevaluated.append(i + 1)
+    for i in range(n):
         rows.append(
             DroneRow(
                 i + 1,
@@ -397,12 +491,16 @@ def _drone_rows(
                 float(spec.mu_alpha[i]),
                 float(spec.mu_zeta[i]),
                 float(spec.kappa[i]),
-                max_nom,
-                max_true,
-                margin,
+                _number(nominal[i]),
+                _number(true[i]),
+                _number(margin[i]),
             )
         )
-    return rows, not_hurwitz, unevaluated
+    return rows, not_hurwitz, unevaluated, note
+
+
+def _number(x: float) -> float | None:
+    return None if np.isnan(x) else float(x)
 
 
 def _closed_loop(
@@ -439,8 +537,12 @@ def _min_re_eig_H(adjacency: np.ndarray) -> float:
     return float(np.linalg.eigvals(H).real.min())
 
 
-def check(spec: ScenarioSpec, margins: bool = True) -> CheckReport:
-    """Evaluate every condition of the paper for a parsed scenario file."""
+def check(spec: ScenarioSpec, margins: bool | None = None) -> CheckReport:
+    """Evaluate every condition of the paper for a parsed scenario file.
+
+    ``margins``: None computes the robustness margins when their work is within
+    :data:`MARGIN_WORK` (the report says when it is not), True always, False never.
+    """
     n = spec.n_drones
     min_re_H = _min_re_eig_H(spec.adjacency)
     eig_S0 = np.linalg.eigvals(spec.S0)
@@ -458,7 +560,7 @@ def check(spec: ScenarioSpec, margins: bool = True) -> CheckReport:
     conditions.append(_rank_condition(spec, sv))
     conditions += _lemma_1(spec, max_re_S0, min_re_H)
     conditions.append(_kappa_note(spec))
-    rows, not_hurwitz, unevaluated = _drone_rows(spec, alpha0, ranks, margins)
+    rows, not_hurwitz, unevaluated, margins_note = _drone_rows(spec, alpha0, ranks, margins)
     conditions.append(_closed_loop(rows, not_hurwitz, unevaluated, n))
     return CheckReport(
         name=spec.name,
@@ -473,4 +575,5 @@ def check(spec: ScenarioSpec, margins: bool = True) -> CheckReport:
         drones=rows,
         numbers_per_message=None if phi is None else phi + 3,
         full_information_numbers=q * q + 3 * q + q,
+        margins_note=margins_note,
     )

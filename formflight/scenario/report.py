@@ -101,6 +101,8 @@ def format_report(report: CheckReport, max_rows: int = 60) -> str:
         "plant; margin = the largest s such that it stays Hurwitz with t*dE_i, t*dGamma_i for",
         f"every 0 <= t <= s (the true plant is s = 1; capped at {MARGIN_CAP:g})",
     ]
+    if report.margins_note:
+        lines.append(f"(margins {report.margins_note})")
     lines.append(_drone_table(report.drones, max_rows))
     lines += ["", "Communication per message"]
     if report.numbers_per_message is not None:
