@@ -17,6 +17,8 @@ from .assumptions import decaying_error, decaying_modes, finite_array
 
 #: Relative residual below which a power of S0 counts as dependent on the lower ones.
 MINPOLY_TOL = 1e-9
+#: How far from zero a computed minimal polynomial may be on an eigenvalue (relative).
+MINPOLY_SPECTRUM_TOL = 1e-5
 
 
 def companion(coeffs: np.ndarray) -> np.ndarray:
@@ -69,6 +71,36 @@ def minimal_polynomial(S: np.ndarray, tol: float = MINPOLY_TOL) -> np.ndarray:
         powers.append(target / t_norm)
         norms.append(t_norm)
     raise AssertionError("Cayley-Hamilton guarantees a dependency by degree q")  # pragma: no cover
+
+
+def checked_minimal_polynomial(S: np.ndarray) -> np.ndarray:
+    """:func:`minimal_polynomial` of ``S``, refused unless it vanishes on its eigenvalues.
+
+    The Krylov construction's dependency test is relative, so for many widely spread
+    modes (some 25 and more) or long Jordan chains beside other modes it can stop at too
+    low a degree with a small residual; the polynomial then misses eigenvalues of ``S`` and
+    ``alpha_0`` would be silently wrong. Every well-conditioned eigenvalue ``lambda``
+    (condition number below 1e6; those of a Jordan block are not, and their computed
+    values scatter) must give ``|p(lambda)| / sum_k |a_k| |lambda|^(phi-k)`` below
+    :data:`MINPOLY_SPECTRUM_TOL`.
+    """
+    a = minimal_polynomial(S)
+    lam, left, right = scipy.linalg.eig(S, left=True, right=True)
+    cond = 1.0 / np.maximum(np.abs(np.sum(left.conj() * right, axis=0)), 1e-300)
+    p = np.ones_like(lam)
+    scale = np.ones(lam.shape)
+    for c in a:  # Horner
+        p = p * lam + c
+        scale = scale * np.abs(lam) + abs(float(c))
+    miss = (cond < 1e6) & (np.abs(p) > MINPOLY_SPECTRUM_TOL * np.maximum(scale, 1e-300))
+    if np.any(miss):
+        raise ScenarioError(
+            "leader.S0",
+            f"its minimal polynomial cannot be computed accurately (a degree-{a.shape[0]} "
+            f"candidate misses {int(miss.sum())} of its {S.shape[0]} eigenvalues); describe "
+            "the path by 'polynomial' and 'sinusoids' instead, whose alpha_0 is known exactly",
+        )
+    return a
 
 
 def _annihilation_residual(S: np.ndarray, a: np.ndarray) -> float:
@@ -125,7 +157,7 @@ class Leader:
         """Minimal-polynomial coefficients ``(a_01..a_0phi)``, shape (phi,)."""
         if self.minpoly is not None:
             return self.minpoly
-        a = minimal_polynomial(self.S0)
+        a = checked_minimal_polynomial(self.S0)
         a.setflags(write=False)
         return a
 

@@ -22,7 +22,7 @@ from typing import Any
 
 import numpy as np
 
-from ..core.leader import minimal_polynomial
+from ..core.leader import checked_minimal_polynomial
 from ..errors import ScenarioError
 from . import generators as gen
 from .build_graph import build_graph
@@ -98,7 +98,11 @@ def _settings(ctx: Ctx, m: ScenarioFile) -> SimulationSettings:
 
 def _result_size(ctx: Ctx, settings: SimulationSettings, n: int, leader: LeaderParts) -> None:
     """Refuse, before any work, a run whose results would not fit (see ``Scenario``)."""
-    phi = len(leader.minpoly if leader.minpoly is not None else minimal_polynomial(leader.S0))
+    try:
+        minpoly = leader.minpoly
+        phi = len(minpoly if minpoly is not None else checked_minimal_polynomial(leader.S0))
+    except ScenarioError as exc:
+        raise ctx.error(exc.field, exc.message) from None
     err = result_size_error(settings, n, phi)
     if err is not None:
         raise ctx.error(err.field, err.message)

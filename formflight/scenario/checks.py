@@ -28,7 +28,7 @@ import numpy as np
 
 from ..core.assumptions import decay_floor, gamma_ranks
 from ..core.controller import closed_loop_matrix
-from ..core.leader import minimal_polynomial
+from ..core.leader import checked_minimal_polynomial
 from ..core.leader_spec import signal_degree
 from ..errors import FormflightError
 from ..gains import solver_for
@@ -300,7 +300,7 @@ def _leader_modes(spec: ScenarioSpec, eig_S0: np.ndarray) -> tuple[Condition, np
 def _alpha0(spec: ScenarioSpec, decaying: np.ndarray) -> np.ndarray | None:
     """``alpha_0`` of the leader (of ``S0`` alone when it decays); None if it cannot be had."""
     try:
-        return spec.leader().alpha0 if not decaying.size else minimal_polynomial(spec.S0)
+        return spec.leader().alpha0 if not decaying.size else checked_minimal_polynomial(spec.S0)
     except FormflightError:
         return None
 

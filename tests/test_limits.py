@@ -1,0 +1,347 @@
+"""Hostile scenario files: each is refused with one line and exit 2, quickly, before work.
+
+The cases an attack run found (numbers beyond float range, deep nesting, negative seeds,
+YAML alias bombs, files of megabytes, huge leader matrices, values that pass validation
+but cannot run, error lines that echo their input) and the limits that answer them.
+"""
+
+import math
+import time
+import tomllib
+from pathlib import Path
+
+import numpy as np
+import pytest
+import tomli_w
+import yaml
+from click.testing import CliRunner
+
+from formflight.cli import main
+from formflight.errors import MAX_MESSAGE, ScenarioError, quoted, shorten
+from formflight.scenario import load_spec, paper_scenario, parse_text
+from formflight.scenario.model import (
+    MAX_RESULT_BYTES,
+    MAX_TICKS,
+    STORED_PER_DRONE,
+    result_bytes,
+)
+from formflight.scenario.read import MAX_DEPTH, MAX_FILE_BYTES, MAX_VALUES
+from formflight.scenario.schema import MAX_Q
+
+ROOT = Path(__file__).resolve().parents[1]
+PAPER_TEXT = (ROOT / "examples" / "paper.toml").read_text()
+PAPER = tomllib.loads(PAPER_TEXT)
+#: Generous for a loaded 2-core machine: each of these is refused in well under a second.
+QUICK_S = 10.0
+
+
+def _cli(*args: str) -> tuple[int, str, float]:
+    """``formflight ARGS`` in process: (exit status, output, seconds); fails on a traceback."""
+    t0 = time.perf_counter()
+    r = CliRunner().invoke(main, list(args))
+    dt = time.perf_counter() - t0
+    if r.exception is not None and not isinstance(r.exception, SystemExit):
+        raise AssertionError(f"traceback for {args}: {r.exception!r}") from r.exception
+    return r.exit_code, r.output, dt
+
+
+def _refused(path: Path, field: str | tuple[str, ...], *more: str) -> str:
+    """Check ``path``: exit 2, one line naming ``field`` (or one of several), quickly."""
+    code, out, dt = _cli("check", str(path), *more)
+    assert code == 2, out
+    lines = [ln for ln in out.splitlines() if ln.startswith("error:")]
+    assert len(lines) == 1 and len(out.strip().splitlines()) == 1, out[:2000]
+    fields = (field,) if isinstance(field, str) else field
+    assert any(f"{path}: {f}" in lines[0] for f in fields), lines[0][:500]
+    assert dt < QUICK_S, f"{path.name}: {dt:.1f} s"
+    return lines[0]
+
+
+def _paper(tmp_path: Path, name: str, change=None) -> Path:
+    doc = tomllib.loads(PAPER_TEXT)
+    if change is not None:
+        change(doc)
+    path = tmp_path / name
+    if path.suffix == ".toml":
+        path.write_text(tomli_w.dumps(doc))
+    else:
+        path.write_text(yaml.safe_dump(doc))
+    return path
+
+
+# -- numbers, nesting, seeds --------------------------------------------------------------
+
+
+@pytest.mark.parametrize("suffix", [".toml", ".yaml"])
+def test_integer_beyond_float_range(tmp_path, suffix):
+    big = "1" + "0" * 400
+    path = tmp_path / f"big{suffix}"
+    if suffix == ".toml":
+        path.write_text(PAPER_TEXT.replace("mu_alpha = 0.1", f"mu_alpha = {big}"))
+    else:
+        path.write_text(yaml.safe_dump(PAPER).replace("mu_alpha: 0.1", f"mu_alpha: {big}"))
+    line = _refused(path, "gains.mu_alpha")
+    assert "401 digits" in line and "too large" in line
+
+
+@pytest.mark.parametrize("suffix", [".toml", ".yaml"])
+def test_integer_beyond_pythons_conversion_limit(tmp_path, suffix):
+    path = tmp_path / f"huge{suffix}"
+    sep = " = " if suffix == ".toml" else ": "
+    path.write_text(f"x{sep}1{'0' * 5000}\n")
+    assert "too long to read" in _refused(path, "file")
+
+
+@pytest.mark.parametrize("depth", [40, 450, 5000])
+@pytest.mark.parametrize("suffix", [".toml", ".yaml"])
+def test_deep_nesting(tmp_path, suffix, depth):
+    path = tmp_path / f"deep{suffix}"
+    sep = " = " if suffix == ".toml" else ": "
+    path.write_text(PAPER_TEXT.split("[simulation]")[0] if suffix == ".toml" else "")
+    with path.open("a") as fh:
+        fh.write(f"extra{sep}{'[' * depth}1{']' * depth}\n")
+    # the parser refuses it ("file"), or formflight does, naming the path ("extra[0][0]...")
+    assert "nested more than" in _refused(path, ("file", "extra[0]"))
+
+
+def test_nesting_at_the_limit_is_a_schema_error_not_a_depth_error(tmp_path):
+    path = tmp_path / "ok.yaml"
+    d = MAX_DEPTH - 2
+    path.write_text(yaml.safe_dump(PAPER) + f"extra: {'[' * d}1{']' * d}\n")
+    assert "unknown key 'extra'" in _refused(path, "extra")
+
+
+@pytest.mark.parametrize(
+    "where",
+    [
+        ("drones", "dE", {"distribution": "uniform", "low": -0.5, "high": 0.5, "seed": -1}),
+        ("graph", "generator", {"kind": "random", "p": 0.3, "seed": -3}),
+        ("drones", "p_init", {"shape": "grid", "jitter": 1.0, "seed": -7}),
+    ],
+    ids=["dE", "random graph", "jitter"],
+)
+def test_negative_seeds(tmp_path, where):
+    table, key, value = where
+
+    def change(doc):
+        doc[table][key] = value
+        if table == "graph":
+            doc["graph"].pop("edges")
+            doc["graph"]["leader_to"] = [1]
+
+    line = _refused(_paper(tmp_path, "seed.toml", change), f"{table}.{key}.seed")
+    assert ">= 0" in line
+
+
+# -- YAML aliases, file sizes -------------------------------------------------------------
+
+
+def _alias_bomb(levels: int, fan: int = 9) -> str:
+    lines = [f"a0: &a0 [{', '.join(['1'] * fan)}]"]
+    for k in range(1, levels + 1):
+        lines.append(f"a{k}: &a{k} [{', '.join([f'*a{k - 1}'] * fan)}]")
+    lines.append(f"name: *a{levels}")
+    return "\n".join(lines) + "\n"
+
+
+@pytest.mark.parametrize("levels", [7, 12])
+def test_yaml_alias_bomb(tmp_path, levels):
+    path = tmp_path / "bomb.yaml"
+    path.write_text(_alias_bomb(levels))
+    assert path.stat().st_size < 1000
+    assert f"more than {MAX_VALUES:,} values" in _refused(path, "file")
+
+
+def test_yaml_aliases_within_budget_are_read(tmp_path):
+    doc = parse_text("m: &m [1, 2, 3]\nrows: [*m, *m, *m]\n", "yaml")
+    assert doc["rows"] == [[1, 2, 3]] * 3
+
+
+def test_yaml_alias_cycle(tmp_path):
+    path = tmp_path / "cycle.yaml"
+    path.write_text("a: &a [1, *a]\n")
+    assert "cycle" in _refused(path, "file")
+
+
+def test_file_size_checked_before_reading(tmp_path):
+    path = tmp_path / "huge.yaml"
+    with path.open("wb") as fh:  # 1 GB, sparse: refused from its size, never read
+        fh.truncate(1 << 30)
+    line = _refused(path, "file")
+    assert "1,073,741,824 bytes" in line and f"{MAX_FILE_BYTES:,}" in line
+
+
+def test_big_yaml_refused(tmp_path):
+    path = tmp_path / "big.yaml"
+    path.write_text("x: [" + ", ".join(["0.5"] * 500_000) + "]\n")  # 2.5 MB
+    _refused(path, "file")
+
+
+def test_endless_device_read_in_bounded_pieces(tmp_path):
+    link = tmp_path / "zero.toml"
+    link.symlink_to("/dev/zero")  # reports size 0, never ends
+    assert f"{MAX_FILE_BYTES + 1:,} bytes" in _refused(link, "file")
+
+
+def test_file_at_the_size_limit_is_read_in_bounded_time(tmp_path):
+    path = tmp_path / "long.yaml"
+    filler = "# " + "x" * 97 + "\n"
+    body = yaml.safe_dump(PAPER)
+    path.write_text(body + filler * ((MAX_FILE_BYTES - len(body)) // len(filler)))
+    assert path.stat().st_size <= MAX_FILE_BYTES
+    code, out, dt = _cli("check", str(path))
+    assert code == 0, out
+    assert dt < 3 * QUICK_S
+
+
+# -- leader size, run budgets, names ------------------------------------------------------
+
+
+def test_explicit_leader_limited(tmp_path):
+    q = 200
+    rng = np.random.default_rng(0)
+
+    def change(doc):
+        del doc["leader"]["polynomial"], doc["leader"]["sinusoids"]
+        doc["leader"]["S0"] = rng.standard_normal((q, q)).round(3).tolist()
+        doc["leader"]["W0"] = np.zeros((3, q)).tolist()
+        doc["leader"]["r0"] = np.ones(q).tolist()
+
+    line = _refused(_paper(tmp_path, "s0.toml", change), "leader.S0")
+    assert f"at most q = {MAX_Q}" in line
+
+
+def _rotations(q: int, modes: int) -> np.ndarray:
+    """(q, q): ``modes`` distinct rotations 0.1, 0.2, ... rad/s, then a nilpotent chain."""
+    S0 = np.zeros((q, q))
+    for k in range(modes):
+        S0[2 * k, 2 * k + 1], S0[2 * k + 1, 2 * k] = 0.1 * (k + 1), -0.1 * (k + 1)
+    for k in range(2 * modes, q - 1):
+        S0[k, k + 1] = 1.0
+    return S0
+
+
+def _explicit(S0: np.ndarray):
+    q = S0.shape[0]
+
+    def change(doc):
+        del doc["leader"]["polynomial"], doc["leader"]["sinusoids"]
+        doc["leader"].update(S0=S0.tolist(), W0=np.eye(3, q).tolist(), r0=np.ones(q).tolist())
+
+    return change
+
+
+def test_explicit_leader_at_the_limit_is_checked_in_bounded_time(tmp_path):
+    # q = 48 states: 24 copies of one rotation (phi = 2), and 12 distinct ones (phi = 24)
+    R = np.array([[0.0, 0.3], [-0.3, 0.0]])
+    for S0, phi in ((np.kron(np.eye(MAX_Q // 2), R), 2), (_rotations(24, 12), 24)):
+        code, out, dt = _cli("check", str(_paper(tmp_path, "q.toml", _explicit(S0))))
+        assert code in (0, 1) and f"phi = {phi}, q = {S0.shape[0]}" in out, out
+        assert dt < 3 * QUICK_S
+
+
+@pytest.mark.parametrize("q, modes", [(48, 24), (30, 2), (28, 14)])
+def test_explicit_leader_whose_minimal_polynomial_is_out_of_reach(tmp_path, q, modes):
+    # the Krylov construction would stop at degree 31 / 26 / 26: alpha_0 silently wrong
+    path = _paper(tmp_path, "q.toml", _explicit(_rotations(q, modes)))
+    assert "cannot be computed accurately" in _refused(path, "leader.S0")
+
+
+@pytest.mark.parametrize("q, modes", [(24, 12), (20, 4), (13, 0), (16, 2)])
+def test_explicit_leaders_within_reach_keep_their_degree(tmp_path, q, modes):
+    code, out, _ = _cli("check", str(_paper(tmp_path, "q.toml", _explicit(_rotations(q, modes)))))
+    assert code in (0, 1) and f"phi = {q}, q = {q}" in out, out
+
+
+@pytest.mark.parametrize(
+    "key, value, field",
+    [
+        ("sample_interval", 1e-12, "simulation.sample_interval"),
+        ("duration", 1e300, "simulation.duration"),
+    ],
+)
+def test_runs_that_would_not_fit_are_refused(tmp_path, key, value, field):
+    path = _paper(tmp_path, "p.toml", lambda d: d["simulation"].__setitem__(key, value))
+    _refused(path, field)
+    code, out, _ = _cli("run", str(path), "--out", str(tmp_path / "out"))
+    assert code == 2 and f"{field}: " in out
+    assert not (tmp_path / "out").exists()
+
+
+def test_command_line_override_is_bounded_too(tmp_path):
+    code, out, dt = _cli(
+        "run", str(ROOT / "examples/paper.toml"), "--sample-interval", "1e-12", "--out",
+        str(tmp_path / "o"),
+    )  # fmt: skip
+    assert code == 2 and "simulation.sample_interval: " in out and "GiB" in out
+    assert dt < QUICK_S and not (tmp_path / "o").exists()
+
+
+def test_slow_controller_rate_refused(tmp_path):
+    def change(doc):
+        doc["simulation"].update(mode="sampled", rate_hz=1e-300)
+
+    assert "less than one controller tick" in _refused(_paper(tmp_path, "r.toml", change),
+                                                       "simulation.rate_hz")  # fmt: skip
+
+
+def test_too_many_ticks_refused(tmp_path):
+    def change(doc):
+        doc["simulation"].update(mode="sampled", rate_hz=1e6, duration=1e3, sample_interval=1.0)
+
+    assert f"{MAX_TICKS:,}" in _refused(_paper(tmp_path, "t.toml", change), "simulation.rate_hz")
+
+
+def test_long_name_refused(tmp_path):
+    path = _paper(tmp_path, "n.toml", lambda d: d.__setitem__("name", "x" * 300_000))
+    line = _refused(path, "name")
+    assert "300000 characters" in line and len(line) < 1000
+    with pytest.raises(ScenarioError, match="name"):
+        paper_scenario(1).__class__(**{**paper_scenario(1).__dict__, "name": "y" * 201})
+
+
+def test_result_size_estimate_matches_the_dataset():
+    from formflight.engines import simulate
+
+    sc = paper_scenario(1).with_settings(duration=1.0)
+    ds = simulate(sc, progress=False)
+    per_drone = [v for v in ds.data_vars.values() if "drone" in v.dims]
+    stored = sum(int(np.prod(v.shape)) for v in per_drone) + ds["p0"].size
+    assert stored * 8 == result_bytes(sc.simulation, sc.n_drones, sc.phi)
+    assert STORED_PER_DRONE == sum(v.sizes.get("axis", 0) for v in per_drone)
+    assert result_bytes(sc.simulation, 2000, 45) < MAX_RESULT_BYTES  # the paper's horizon
+
+
+# -- error lines are bounded --------------------------------------------------------------
+
+
+def test_error_lines_do_not_echo_their_input(tmp_path):
+    key = "k" * 900_000
+    path = tmp_path / "key.toml"
+    path.write_text(PAPER_TEXT.replace("[simulation]", f"{key} = 1\n\n[simulation]"))
+    line = _refused(path, "k" * 200 + "...")
+    assert len(line) < 2 * MAX_MESSAGE
+
+
+def test_long_string_values_are_quoted_in_part(tmp_path):
+    path = _paper(tmp_path, "s.toml", lambda d: d["simulation"].__setitem__("method", "R" * 10**5))
+    line = _refused(path, "simulation.method")
+    assert "more characters" in line and len(line) < 1000
+
+
+def test_shorten_and_quoted():
+    assert shorten("abc", 5) == "abc"
+    assert shorten("a" * 10, 4) == "aaaa... (6 more characters)"
+    assert quoted(10**400) == "an integer of about 401 digits"
+    assert quoted(10**5000).endswith("5001 digits")  # beyond Python's str() limit
+    assert quoted(2.5) == "2.5" and quoted(True) == "True"
+    assert math.isinf(float(quoted(math.inf)))
+
+
+def test_load_spec_error_carries_the_shortened_source(tmp_path):
+    path = tmp_path / ("d" * 150) / ("f" * 150 + ".toml")
+    path.parent.mkdir()
+    path.write_text("[simulation\n")
+    with pytest.raises(ScenarioError) as info:
+        load_spec(path)
+    assert len(str(info.value)) < 1000 and "more characters" in str(info.value)
