@@ -64,13 +64,14 @@ def knn(
 
     Ties in distance are broken by the lower drone number, so the result is deterministic.
     """
-    idx = [int(i) for i in nodes]
-    P = np.asarray(points, float)[[i - 1 for i in idx]]
+    idx = np.array([int(i) for i in nodes], dtype=np.int64)
+    P = np.asarray(points, float)[idx - 1]
     edges: list[Edge] = []
-    for a, i in enumerate(idx):
+    for a, i in enumerate(idx.tolist()):  # one row of distances at a time: memory O(N)
         d = np.linalg.norm(P - P[a], axis=1)
-        order = sorted((float(d[b]), idx[b]) for b in range(len(idx)) if b != a)
-        edges.extend((j, i, weight) for _, j in order[:k])
+        d[a] = np.inf  # not its own neighbour
+        order = np.lexsort((idx, d))[: min(k, idx.size - 1)]  # by distance, then number
+        edges.extend((int(j), i, weight) for j in idx[order])
     return _both_ways(edges) if bidirectional else edges
 
 
@@ -103,11 +104,16 @@ def random_graph(
             edges.append((parent, i, weight))
             have.add((parent, i))
             placed.append(i)
-    for j in idx:
-        for i in idx:
-            if i != j and (j, i) not in have and rng.random() < p:
-                edges.append((j, i, weight))
-                have.add((j, i))
+    # one draw per ordered pair (j, i), j-major, skipping i == j and the tree's edges: the
+    # same stream as drawing pair by pair, in one call
+    arr = np.array(idx, dtype=np.int64)
+    pos = {node: k for k, node in enumerate(idx)}
+    eligible = ~np.eye(arr.size, dtype=bool)
+    for j, i in have:
+        eligible[pos[j], pos[i]] = False
+    jj, ii = np.nonzero(eligible)
+    hit = rng.random(jj.size) < p
+    edges.extend((int(arr[j]), int(arr[i]), weight) for j, i in zip(jj[hit], ii[hit]))
     return _both_ways(edges) if bidirectional else edges
 
 
