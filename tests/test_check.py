@@ -13,7 +13,7 @@ import pytest
 from formflight.core.controller import closed_loop_matrix
 from formflight.gains import solver_for
 from formflight.scenario import load_spec, parse_document
-from formflight.scenario.checks import MARGIN_CAP, check, robustness_margin
+from formflight.scenario.checks import MARGIN_CAP, check, robustness_margin, robustness_margins
 from formflight.scenario.report import format_report
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -172,3 +172,84 @@ def test_report_as_json():
     assert d["status"] == 1
     assert d["drones"][0]["margin"] == "inf"
     assert {c["grade"] for c in d["conditions"]} == {"standing", "sufficient", "info"}
+
+
+def _margin_one_by_one(K, alpha0, E, G, dE, dG, cap=MARGIN_CAP, scan=160, rtol=1e-4):
+    """The margin search written plainly for one drone: scan, then bisect."""
+
+    def ok(t):
+        M = closed_loop_matrix(K, alpha0, E + t * dE, G + t * dG)
+        return np.linalg.eigvals(M).real.max() < -1e-9 * max(1.0, np.abs(M).max())
+
+    if not ok(0.0):
+        return 0.0
+    if not (dE.any() or dG.any()):
+        return math.inf
+    ts = np.sort(np.concatenate([np.geomspace(1e-3, cap, scan), [1.0]]))
+    bad = [t for t in ts if not ok(t)]
+    if not bad:
+        return cap
+    hi = bad[0]
+    lo = max([0.0] + [t for t in ts if t < hi])
+    while hi - lo > rtol * hi:
+        mid = 0.5 * (lo + hi)
+        lo, hi = (mid, hi) if ok(mid) else (lo, mid)
+    return lo
+
+
+def test_batched_margins_match_the_plain_search():
+    rng = np.random.default_rng(5)
+    alpha0 = np.array([0.0, 0.09, 0.0, 0.0])
+    U = 12
+    E = -2.0 * np.eye(3) + 0.3 * rng.standard_normal((U, 3, 3))
+    G = np.eye(3) + 0.2 * rng.standard_normal((U, 3, 3))
+    dE = rng.standard_normal((U, 3, 3)) * rng.choice([0.0, 1.0, 5.0], (U, 1, 1))
+    dG = rng.standard_normal((U, 3, 3)) * rng.choice([0.0, 0.3, 1.0], (U, 1, 1))
+    kappa = rng.choice([0.01, 0.5, 2.0], U)
+    K = np.stack([solver_for(E[u], G[u], np.array(kappa[u]))(alpha0)[1] for u in range(U)])
+    batched = robustness_margins(K, alpha0, E, G, dE, dG)
+    plain = [_margin_one_by_one(K[u], alpha0, E[u], G[u], dE[u], dG[u]) for u in range(U)]
+    # same scan, same bisection: equal up to the bisection's own tolerance
+    np.testing.assert_allclose(batched, plain, rtol=2e-4)
+    kinds = {0.0 if m == 0 else math.inf if math.isinf(m) else 1.0 for m in plain}
+    assert len(kinds) >= 2  # the draw covers more than one branch of the search
+
+
+def test_drone_numbers_follow_relabelling_and_are_shared_by_drones_alike():
+    doc = _doc()
+    doc["graph"] = {"generator": "chain", "leader_to": [1]}
+    doc["drones"]["count"] = 6
+    doc["formation"] = {"shape": "line"}
+    doc["drones"]["p_init"] = {"shape": "line", "spacing": 3.0}
+    doc["drones"]["dE"] = [1.0, 2.0, 1.0, 3.0, 2.0, 1.0]  # three distinct drones
+    doc["drones"]["dGamma"] = 0.5
+    r = check(parse_document(doc))
+    rows = {row.drone: row for row in r.drones}
+    for a, b in ((1, 3), (1, 6), (2, 5)):
+        assert rows[a].max_re_true == rows[b].max_re_true and rows[a].margin == rows[b].margin
+    assert rows[1].max_re_true != rows[2].max_re_true
+    perm = [4, 2, 6, 1, 3, 5]  # drone k of the relabelled file is drone perm[k-1] here
+    doc2 = copy.deepcopy(doc)
+    doc2["drones"]["dE"] = [doc["drones"]["dE"][p - 1] for p in perm]
+    r2 = check(parse_document(doc2))
+    for k, p in enumerate(perm, start=1):
+        assert r2.drones[k - 1].margin == rows[p].margin
+        assert r2.drones[k - 1].max_re_nominal == rows[p].max_re_nominal
+
+
+def test_margins_skipped_beyond_the_work_bound_with_a_note():
+    doc = _doc()
+    doc["graph"] = {"generator": "chain", "leader_to": [1]}
+    n = 450
+    doc["drones"].update(
+        count=n,
+        dE={"distribution": "uniform", "low": -0.5, "high": 0.5, "seed": 3},
+        dGamma=0.0,
+        p_init={"shape": "grid"},
+    )
+    doc["formation"] = {"shape": "grid"}
+    r = check(parse_document(doc), margins=None)
+    assert r.margins_note and "--all-margins" in r.margins_note
+    assert all(row.margin is None for row in r.drones)
+    assert all(row.max_re_true is not None for row in r.drones)
+    assert "--all-margins" in format_report(r)
