@@ -217,7 +217,7 @@ def main(argv: list[str] | None = None) -> None:
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--cases", type=int, default=200)
     ap.add_argument("--dir", type=Path, required=True)
-    ap.add_argument("--run-every", type=int, default=25, help="also `run` every k-th valid case")
+    ap.add_argument("--run-every", type=int, default=8, help="also `run` every k-th valid case")
     a = ap.parse_args(argv)
 
     from click.testing import CliRunner
@@ -237,7 +237,7 @@ def main(argv: list[str] | None = None) -> None:
             rec: dict[str, Any] = {"id": cid, "check": code, "seconds": 0.0, "traceback": tb}
             if code in (0, 1):
                 valid += 1
-                if valid % a.run_every == 0:
+                if valid % a.run_every == 1:  # the first valid case, then every k-th
                     out = a.dir / f"{cid}.out"
                     args = [
                         "run",
