@@ -50,3 +50,18 @@ class SimulationError(FormflightError, RuntimeError):
 
 class OutputExistsError(FormflightError, FileExistsError):
     """Refusing to overwrite a file formflight did not write."""
+
+
+class OutputError(FormflightError, OSError):
+    """An output folder could not be written (read-only, no permission, full disk).
+
+    ``path`` is the folder or file, ``reason`` the cause (``strerror``); the run's files
+    were all removed, so the folder is as it was.
+    """
+
+    def __init__(self, path: object, reason: str, detail: str = "") -> None:
+        self.path = path
+        self.reason = reason
+        self.detail = detail
+        extra = f" ({detail})" if detail else ""
+        super().__init__(f"cannot write {path}: {reason}{extra}; nothing was written")

@@ -1,14 +1,25 @@
 """Exit statuses of the command line: formflight errors as one line, never a traceback.
 
-2: the input is invalid (a scenario file, an option) or an output exists; 1: a simulation
-failed or another formflight error; ``formflight check`` exits with its report's status.
+- 0: done.
+- 1: a simulation failed, an output folder could not be written (read-only, no permission,
+  full disk: :class:`~formflight.errors.OutputError`, "error: cannot write DIR: <cause>;
+  nothing was written") or another formflight or operating-system error.
+- 2: the input is invalid (a scenario file, an option) or an output exists.
+- 130 / 143 / 129: ``paper`` or ``run`` stopped by SIGINT (ctrl-c) / SIGTERM / SIGHUP,
+  i.e. 128 + the signal's number as a shell reports a process killed by it; the run's
+  files are removed and one line says so ("stopped by SIGTERM; nothing was written").
+
+``formflight check`` exits with its report's status.
 """
 
 from __future__ import annotations
 
+import signal
 import sys
+import threading
 from collections.abc import Callable
 from functools import wraps
+from types import FrameType
 from typing import Any, TypeVar
 
 import click
@@ -16,6 +27,28 @@ import click
 from ..errors import FormflightError, OutputExistsError, ScenarioError, SimulationError
 
 F = TypeVar("F", bound=Callable[..., Any])
+
+#: the signals that stop a run the way ctrl-c does (SIGINT raises KeyboardInterrupt already)
+STOP_SIGNALS = (signal.SIGTERM, signal.SIGHUP)
+
+
+class Stopped(KeyboardInterrupt):
+    """Raised in the main thread on SIGTERM or SIGHUP, so that they unwind like ctrl-c.
+
+    ``written``: set to the output folder when the signal came after the run's files were
+    already in place (the message then says so instead of "nothing was written").
+    """
+
+    def __init__(self, signum: int) -> None:
+        self.signum = signum
+        super().__init__(signal.Signals(signum).name)
+
+
+def _say(line: str) -> None:
+    try:
+        click.echo(line, err=True)
+    except OSError:  # the terminal is gone (SIGHUP): nothing to tell
+        pass
 
 
 def friendly(func: F) -> F:
@@ -26,13 +59,56 @@ def friendly(func: F) -> F:
         try:
             return func(*args, **kwargs)
         except (ScenarioError, OutputExistsError) as exc:
-            click.echo(f"error: {exc}", err=True)
+            _say(f"error: {exc}")
             sys.exit(2)
         except SimulationError as exc:
-            click.echo(f"simulation failed: {exc}; nothing was written for this run", err=True)
+            _say(f"simulation failed: {exc}; nothing was written for this run")
             sys.exit(1)
         except FormflightError as exc:
-            click.echo(f"error: {exc}", err=True)
+            _say(f"error: {exc}")
             sys.exit(1)
+        except OSError as exc:  # an operating-system failure outside formflight's writes
+            where = f"{exc.filename}: " if exc.filename else ""
+            _say(f"error: {where}{exc.strerror or exc}")
+            sys.exit(1)
+
+    return wrapper  # type: ignore[return-value]
+
+
+def stoppable(func: F) -> F:
+    """Make SIGTERM and SIGHUP stop the command as ctrl-c does, with one line and 128 + N.
+
+    The command cleans up on the way out (``KeyboardInterrupt`` unwinds through its
+    ``finally`` blocks and output transaction); then one line names the signal. Installed
+    only for the command it wraps (``formflight swarm`` has its own handling) and only in
+    the main thread; a signal the caller set to be ignored (``nohup``) stays ignored.
+    """
+
+    @wraps(func)
+    def wrapper(*args: Any, **kwargs: Any) -> Any:
+        def on_signal(signum: int, frame: FrameType | None) -> None:
+            raise Stopped(signum)
+
+        old: dict[signal.Signals, Any] = {}
+        main = threading.current_thread() is threading.main_thread()
+        if main:
+            for sig in STOP_SIGNALS:
+                if signal.getsignal(sig) != signal.SIG_IGN:
+                    old[sig] = signal.signal(sig, on_signal)
+        try:
+            return func(*args, **kwargs)
+        except KeyboardInterrupt as exc:
+            if main:  # one message, however many signals follow
+                for held in (signal.SIGINT, *old):
+                    signal.signal(held, signal.SIG_IGN)
+                old.clear()
+            signum = int(exc.signum if isinstance(exc, Stopped) else signal.SIGINT)
+            written = getattr(exc, "written", None)
+            outcome = f"the results were written to {written}" if written else "nothing was written"
+            _say(f"stopped by {signal.Signals(signum).name}; {outcome}")
+            sys.exit(128 + signum)
+        finally:
+            for again, handler in old.items():
+                signal.signal(again, handler)
 
     return wrapper  # type: ignore[return-value]

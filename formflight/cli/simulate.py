@@ -10,7 +10,7 @@ import sys
 import time
 from collections.abc import Sequence
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import click
 import numpy as np
@@ -20,23 +20,47 @@ from ..scenario import file_format, json_schema_text, load_spec, paper_scenario
 from ..scenario.checks import check
 from ..scenario.report import format_report
 from ..scenario.starter import starter
-from .exits import friendly
+from .exits import friendly, stoppable
 from .options import overrides, settings_options
+
+if TYPE_CHECKING:
+    from ..results.output import OutputDir
 
 
 def _run_and_save(
     scenarios: Sequence[Any], stems: Sequence[str], out: Path, force: bool, progress: bool
 ) -> None:
-    """Simulate each scenario, save ``{stem}.nc`` and the two figures, print the table."""
-    from ..engines import simulate
-    from ..engines.sampled import simulate_sampled
-    from ..results.metrics import format_table, summarize
+    """Simulate each scenario, save ``{stem}.nc``, the figures and the summary, print it."""
+    from ..results.dataset import result_bytes
     from ..results.output import OutputDir
-    from ..results.plotting import plot_errors, plot_paths
 
     outdir = OutputDir(out, force=force)
     figures = [f"{name}.{ext}" for name in ("errors", "paths") for ext in ("png", "pdf")]
-    outdir.check([f"{s}.nc" for s in stems] + figures + ["summary.txt"])
+    names = [f"{s}.nc" for s in stems] + figures + ["summary.txt"]
+    # every file appears at the end, together, or none does; a read-only or full folder
+    # is refused here, before any work
+    tx = outdir.transaction(names, need_bytes=sum(result_bytes(sc) for sc in scenarios))
+    try:
+        with tx:
+            table = _simulate_into(outdir, scenarios, stems, progress)
+    except KeyboardInterrupt as exc:
+        if tx.committed:  # the signal came after the commit
+            exc.written = outdir.path  # type: ignore[attr-defined]
+        raise
+    for path in tx.committed:
+        click.echo(f"wrote {path}", err=True)
+    click.echo(table)
+
+
+def _simulate_into(
+    outdir: OutputDir, scenarios: Sequence[Any], stems: Sequence[str], progress: bool
+) -> str:
+    """Run the scenarios, stage their files in ``outdir``'s transaction; the summary table."""
+    from ..engines import simulate
+    from ..engines.sampled import simulate_sampled
+    from ..results.metrics import format_table, summarize
+    from ..results.plotting import plot_errors, plot_paths
+
     if any(sc.simulation.riccati == "fast" for sc in scenarios):
         from ..engines import warm_up
 
@@ -53,20 +77,19 @@ def _run_and_save(
         if progress:
             click.echo(f"simulating {sc.name} ...", err=True)
         if sc.simulation.mode == "sampled":  # stream samples to disk as they come
-            path = outdir.stream_target(f"{stem}.nc")
-            ds = simulate_sampled(sc, progress=progress, stream_to=path)
+            target = outdir.stream_target(f"{stem}.nc")
+            ds = simulate_sampled(sc, progress=progress, stream_to=target)
             outdir.register(f"{stem}.nc")
         else:
             ds = simulate(sc, progress=progress)
-            path = outdir.write_dataset(f"{stem}.nc", ds)
-        click.echo(f"wrote {path}", err=True)
+            outdir.write_dataset(f"{stem}.nc", ds)
         results.append(ds)
     for stem, fig in (("errors", plot_errors(results)), ("paths", plot_paths(results))):
         for ext in ("png", "pdf"):
-            click.echo(f"wrote {outdir.write_figure(f'{stem}.{ext}', fig)}", err=True)
+            outdir.write_figure(f"{stem}.{ext}", fig)
     table = format_table([summarize(ds) for ds in results])
     outdir.write_text("summary.txt", table + "\n")
-    click.echo(table)
+    return table
 
 
 @click.command()
@@ -78,6 +101,7 @@ def _run_and_save(
     help="Which of the paper's gain sets to run.",
 )
 @settings_options
+@stoppable
 @friendly
 def paper(gain_set: str, out: Path | None, force: bool, no_progress: bool, **kw: Any) -> None:
     """Reproduce the paper's Section 5: five drones flying a wedge along (0, t, sin 0.3t).
@@ -105,6 +129,7 @@ _FILE = click.Path(dir_okay=False, path_type=Path)
 @click.command()
 @click.argument("file", type=_FILE)
 @settings_options
+@stoppable
 @friendly
 def run(file: Path, out: Path | None, force: bool, no_progress: bool, **kw: Any) -> None:
     """Simulate the scenario FILE (.toml, .yaml or .yml).

@@ -2,7 +2,11 @@
 
 from __future__ import annotations
 
+import errno
 import os
+from collections.abc import Iterator
+from contextlib import contextmanager
+from dataclasses import replace
 from pathlib import Path
 from typing import TYPE_CHECKING
 
@@ -10,8 +14,9 @@ import h5netcdf
 import numpy as np
 import xarray as xr
 
+from ..errors import OutputError
 from ..version import __version__
-from .output import AtomicFile
+from .output import AtomicFile, megabytes, reason
 
 if TYPE_CHECKING:
     from ..scenario.model import Scenario
@@ -70,6 +75,37 @@ def dataset_attrs(
     return attrs
 
 
+#: samples gathered in memory before one HDF5 write of a stream (at most)
+_BLOCK_BYTES = 32 * 2**20
+
+
+def _sample_bytes(scenario: Scenario) -> int:
+    """Bytes of one sample of every time-dependent variable."""
+    n, phi = scenario.n_drones, scenario.phi
+    return 8 * (5 * n * 3 + n * phi + 3)
+
+
+def _block(per_sample: int, n_times: int, block_bytes: int) -> int:
+    return int(max(1, min(256, n_times, block_bytes // per_sample)))
+
+
+def result_bytes(scenario: Scenario, block_bytes: int = _BLOCK_BYTES) -> int:
+    """About the size of the run's netCDF file (a little more, never much less).
+
+    The data, rounded up to whole chunks when streamed (sampled mode), plus HDF5's headers,
+    chunk index and the attributes (the scenario as JSON).
+    """
+    n_t = scenario.simulation.times.size
+    per_sample = _sample_bytes(scenario)
+    if scenario.simulation.mode == "sampled":
+        block = _block(per_sample, n_t, block_bytes)
+        chunks = -(-n_t // block)
+        data = per_sample * block * chunks + 1024 * chunks * len(VARIABLES)
+    else:
+        data = per_sample * n_t
+    return int(1.02 * (data + 8 * n_t)) + 2 * len(scenario.to_json()) + 96 * 1024
+
+
 def make_dataset(
     scenario: Scenario,
     t: np.ndarray,
@@ -81,6 +117,22 @@ def make_dataset(
     return xr.Dataset(data, coords=coordinates(scenario, t), attrs=attrs)
 
 
+def _start_file(path: Path, head: bytes | memoryview, size: int) -> None:
+    """Write ``head`` to the empty file ``path`` and reserve ``size`` bytes of disk for it."""
+    fd = os.open(path, os.O_WRONLY)
+    try:
+        view = memoryview(head).cast("B")
+        while view:
+            view = view[os.write(fd, view) :]
+        try:
+            os.posix_fallocate(fd, 0, size)
+        except OSError as exc:
+            if exc.errno not in (errno.EINVAL, errno.EOPNOTSUPP, errno.ENOSYS):
+                raise  # without fallocate (some file systems) there is no reservation
+    finally:
+        os.close(fd)
+
+
 class NetCDFStream:
     """Write the result dataset sample by sample, for swarms too large to hold in memory.
 
@@ -89,6 +141,11 @@ class NetCDFStream:
     about a millisecond, far more than a tick of a small swarm. The file is written under
     a temporary name beside ``path`` and moved into place by :meth:`close`
     (:class:`~formflight.results.output.AtomicFile`); :meth:`abort` removes it.
+
+    Disk space for the whole file is reserved at the start (``posix_fallocate``): a full
+    disk is an :class:`~formflight.errors.OutputError` before the first tick, and HDF5,
+    which crashes the process (segmentation fault) when it meets a full disk mid-file,
+    never meets one. The skeleton file is built in memory and written by ``os.write``.
     """
 
     def __init__(
@@ -96,20 +153,31 @@ class NetCDFStream:
         path: str | os.PathLike[str],
         scenario: Scenario,
         t: np.ndarray,
-        block_bytes: int = 32 * 2**20,
+        block_bytes: int = _BLOCK_BYTES,
     ) -> None:
         self.path = Path(path)
-        self.path.parent.mkdir(parents=True, exist_ok=True)
-        self._atomic = AtomicFile(self.path)
-        tmp = self._atomic.tmp
-        xr.Dataset(coords=coordinates(scenario, t)).to_netcdf(tmp, engine="h5netcdf")
-        self._file = h5netcdf.File(tmp, "a")
+        self._failed = False
+        skeleton = xr.Dataset(coords=coordinates(scenario, t)).to_netcdf(engine="h5netcdf")
+        assert skeleton is not None
+        stream = replace(scenario, simulation=replace(scenario.simulation, mode="sampled"))
+        reserve = result_bytes(stream, block_bytes)
+        try:
+            self.path.parent.mkdir(parents=True, exist_ok=True)
+            self._atomic = AtomicFile(self.path)
+        except OSError as exc:
+            raise OutputError(self.path.parent, reason(exc)) from None
+        try:
+            _start_file(self._atomic.tmp, skeleton, reserve)
+            self._file = h5netcdf.File(self._atomic.tmp, "a")
+        except OSError as exc:
+            self._atomic.discard()
+            detail = f"the dataset needs about {megabytes(reserve)}"
+            raise OutputError(self.path.parent, reason(exc), detail) from None
         self._vars = {}
         n, phi = scenario.n_drones, scenario.phi
         sizes = {"drone": n, "axis": 3, "coef": phi}
         shapes = {k: tuple(sizes[d] for d in dims[1:]) for k, (dims, _, _) in VARIABLES.items()}
-        per_sample = 8 * sum(int(np.prod(shape)) for shape in shapes.values())
-        self._block = int(max(1, min(256, t.size, block_bytes // per_sample)))
+        self._block = _block(_sample_bytes(scenario), t.size, block_bytes)
         self._buf = {k: np.empty((self._block, *shape)) for k, shape in shapes.items()}
         self._start, self._count = 0, 0
         for name, (dims, _, _) in VARIABLES.items():
@@ -131,19 +199,43 @@ class NetCDFStream:
     def flush(self) -> None:
         """Write the gathered samples to the file."""
         a, b = self._start, self._start + self._count
-        for name, var in self._vars.items():
-            var[a:b] = self._buf[name][: self._count]
+        with self._guard():
+            for name, var in self._vars.items():
+                var[a:b] = self._buf[name][: self._count]
         self._count = 0
 
+    @contextmanager
+    def _guard(self) -> Iterator[None]:
+        """An HDF5 write error ends the stream: the file is never touched again (HDF5
+        after a failed write can crash the process), and the error is an OutputError."""
+        if self._failed:
+            raise OutputError(self.path.parent, "an earlier write to the file failed")
+        try:
+            yield
+        except (OSError, RuntimeError) as exc:
+            self._failed = True
+            self._atomic.discard()
+            cause = reason(exc) if isinstance(exc, OSError) else str(exc).split("(")[0]
+            raise OutputError(self.path.parent, cause.strip()) from None
+
     def close(self, attrs: dict[str, object]) -> Path:
+        """Write the last samples and ``attrs``, close the file and move it into place."""
         self.flush()
-        for key, value in attrs.items():
-            self._file.attrs[key] = value
-        self._file.close()
-        return self._atomic.commit()
+        with self._guard():
+            for key, value in attrs.items():
+                self._file.attrs[key] = value
+            self._file.close()
+        try:
+            return self._atomic.commit()
+        except OSError as exc:
+            raise OutputError(self.path.parent, reason(exc)) from None
 
     def abort(self) -> None:
+        """Remove the file (a stream whose write failed is not closed: see ``_guard``)."""
         try:
-            self._file.close()
+            if not self._failed:
+                self._file.close()
+        except (OSError, RuntimeError):
+            pass
         finally:
             self._atomic.discard()

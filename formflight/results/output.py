@@ -1,8 +1,16 @@
-"""Writing results: atomically, and never over a file formflight did not write.
+"""Writing results: all files of a run together or none, never over a file formflight did not write.
 
-Every file formflight writes goes through :class:`AtomicFile`: written under a temporary
-name beside its target, flushed to disk, then renamed over the target, so a reader sees
-the old file or the whole new one, never a torn one, even after a crash.
+Every file formflight writes appears in one rename: a reader sees the old file or the whole
+new one, never a torn one. :class:`AtomicFile` does it for one file (a temporary name
+beside the target, ``fsync``, rename, ``fsync`` of the folder).
+
+The files of one run go through an :class:`OutputDir` :meth:`~OutputDir.transaction`:
+each is written (from memory, by plain ``os.write``; HDF5 never writes to the folder
+directly, see :meth:`OutputDir.write_dataset`) into a hidden staging folder inside the
+output folder and flushed to disk; only when all are there are they renamed into place,
+which needs no new data blocks, so a full disk, a read-only folder, ctrl-c or SIGTERM
+while the run writes leaves the folder exactly as it was. See :class:`Transaction` for
+the commit and the one window it leaves.
 
 Each output folder keeps a manifest ``.formflight-manifest.json`` of the files formflight
 wrote there with their SHA-256. A file is replaced only if the manifest lists it with the
@@ -11,23 +19,37 @@ hash it still has (so a file the user edited or made is never replaced), or if `
 
 from __future__ import annotations
 
+import errno
 import hashlib
+import io
 import json
 import os
+import shutil
+import signal
+import socket
 import tempfile
-from collections.abc import Callable
+import threading
+from collections.abc import Callable, Iterator, Sequence
+from contextlib import contextmanager
 from pathlib import Path
-from types import TracebackType
+from types import FrameType, TracebackType
 from typing import TYPE_CHECKING
 
 import xarray as xr
 
-from ..errors import OutputExistsError
+from ..errors import OutputError, OutputExistsError
 
 if TYPE_CHECKING:
     from matplotlib.figure import Figure
 
 MANIFEST = ".formflight-manifest.json"
+#: hidden folder in which a transaction stages its files: ``{prefix}{host}-{pid}-{random}``
+STAGING_PREFIX = ".formflight-staging-"
+# inside the staging folder: the two manifests a commit moves and the old files' links
+_NEXT, _FINAL, _PREVIOUS = ".formflight-next", ".formflight-final", ".formflight-previous"
+_HELD_SIGNALS = tuple(
+    getattr(signal, name) for name in ("SIGINT", "SIGTERM", "SIGHUP") if hasattr(signal, name)
+)
 
 
 def default_mode() -> int:
@@ -43,6 +65,68 @@ def _fsync(path: Path) -> None:
         os.fsync(fd)
     finally:
         os.close(fd)
+
+
+def reason(exc: OSError) -> str:
+    """The cause of an OS error in words (``strerror``), for a one-line message."""
+    return exc.strerror or str(exc) or type(exc).__name__
+
+
+def write_bytes(path: str | os.PathLike[str], data: bytes | memoryview) -> None:
+    """Create ``path`` (it must not exist) holding ``data``, flushed to disk.
+
+    Plain ``os.write`` calls: a full disk or any other failure is an ``OSError`` here and
+    nothing else (a half-written file is left for the caller to remove).
+    """
+    fd = os.open(path, os.O_WRONLY | os.O_CREAT | os.O_EXCL | os.O_CLOEXEC, 0o666)
+    try:
+        view = memoryview(data).cast("B")
+        while view:
+            view = view[os.write(fd, view[: 1 << 24]) :]
+        os.fsync(fd)
+    finally:
+        os.close(fd)
+
+
+def free_bytes(path: str | os.PathLike[str]) -> int:
+    """Bytes that this process may still write on the file system holding ``path``."""
+    st = os.statvfs(path)
+    blocks = st.f_bfree if os.geteuid() == 0 else st.f_bavail  # root may use reserved blocks
+    return int(blocks * st.f_frsize)
+
+
+def megabytes(n: int) -> str:
+    return f"{n / 1e6:.3g} MB" if n >= 10**5 else f"{n / 1e3:.3g} kB"
+
+
+@contextmanager
+def deferred_signals() -> Iterator[None]:
+    """Hold SIGINT, SIGTERM and SIGHUP until the block ends, then deliver them.
+
+    A commit or a clean-up is never cut half way by ctrl-c. Only in the main thread (where
+    Python runs signal handlers); a signal ignored or handled outside Python is left alone.
+    """
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+    pending: list[int] = []
+
+    def hold(signum: int, frame: FrameType | None) -> None:
+        pending.append(signum)
+
+    old: dict[int, Callable[[int, FrameType | None], object] | int] = {}
+    try:
+        for s in _HELD_SIGNALS:
+            prev = signal.getsignal(s)
+            if prev is not None and prev != signal.SIG_IGN:
+                old[s] = prev
+                signal.signal(s, hold)
+        yield
+    finally:
+        for s, handler in old.items():
+            signal.signal(s, handler)
+        for s in dict.fromkeys(pending):
+            signal.raise_signal(s)
 
 
 class AtomicFile:
@@ -102,19 +186,264 @@ def _sha256(path: Path) -> str:
     return h.hexdigest()
 
 
+def _pid_alive(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:
+        return True
+    return True
+
+
+#: errors of a file system that cannot take the files (as opposed to a bug)
+_STORAGE_ERRNOS = {
+    errno.ENOSPC,
+    errno.EDQUOT,
+    errno.EROFS,
+    errno.EACCES,
+    errno.EPERM,
+    errno.EIO,
+    errno.EFBIG,
+    errno.ENOTDIR,
+    errno.ENAMETOOLONG,
+}
+
+
+class Transaction:
+    """The files of one run: staged in a hidden folder, moved into place together.
+
+    :meth:`begin` (before any work) refuses clobbering names, creates the output folder
+    and the staging folder, and probes both a write and the free space (``need_bytes``):
+    a read-only folder, a missing permission or a disk too full for the datasets fail in
+    a second, not after the simulation. Files are then staged by :meth:`write_bytes`, or by
+    a writer given :meth:`stage` and then :meth:`add`. On an error, ctrl-c or SIGTERM the
+    staging folder is removed (and any folders :meth:`begin` created): the output folder
+    is as it was.
+
+    :meth:`commit` writes nothing new: the manifest files are staged with the others, and
+    the commit only renames, with SIGINT/SIGTERM/SIGHUP held (:func:`deferred_signals`):
+    first a transitional manifest that accepts the old or the new version of each file,
+    then every file, then the final manifest. If a rename fails (the file system went away
+    or read-only half way), the files already moved are put back from hard links of the old
+    ones taken beforehand, so the folder is again as it was. What remains: a crash or
+    SIGKILL within the renames (microseconds) leaves some files new and some old, with the
+    transitional manifest, so the next run replaces them without ``--force``; and on a file
+    system without hard links a failed rename cannot restore an old file it replaced.
+    """
+
+    def __init__(self, outdir: OutputDir, names: Sequence[str], need_bytes: int = 0) -> None:
+        self.outdir = outdir
+        self.names = list(names)
+        self.need_bytes = int(need_bytes)
+        self.staging: Path | None = None
+        self.committed: list[Path] = []
+        self._staged: dict[str, str] = {}  # name -> sha256, in the order staged
+        self._made: list[Path] = []  # folders begin() created, innermost last
+
+    # -- before the work ------------------------------------------------------------------
+
+    def begin(self) -> None:
+        od = self.outdir
+        od.check(self.names)
+        try:
+            self._mkdirs(od.path)
+            od.sweep_stale()
+            host = socket.gethostname().replace("-", "_")[:40]
+            prefix = f"{STAGING_PREFIX}{host}-{os.getpid()}-"
+            self.staging = Path(tempfile.mkdtemp(prefix=prefix, dir=od.path))
+            probe = self.staging / ".probe"
+            write_bytes(probe, b"formflight\n")
+            probe.unlink()
+            free = free_bytes(self.staging)
+        except OSError as exc:
+            self._remove_staging()
+            raise OutputError(od.path, reason(exc)) from None
+        if self.need_bytes > free:
+            self._remove_staging()
+            raise OutputError(
+                od.path,
+                os.strerror(errno.ENOSPC),
+                f"the datasets need about {megabytes(self.need_bytes)}, {megabytes(free)} free",
+            )
+
+    def _mkdirs(self, path: Path) -> None:
+        missing = []
+        p = path.absolute()
+        while not p.exists():
+            missing.append(p)
+            p = p.parent
+        for d in reversed(missing):
+            d.mkdir()
+            self._made.append(d)
+
+    # -- staging --------------------------------------------------------------------------
+
+    def stage(self, name: str) -> Path:
+        """The staged path of ``name``, for a writer that creates it; then :meth:`add`."""
+        if self.staging is None:
+            raise RuntimeError("the transaction has not begun")
+        if Path(name).name != name or name.startswith(".formflight"):
+            raise ValueError(f"not a plain result file name: {name!r}")
+        if name not in self.names:
+            self.outdir.check([name])
+            self.names.append(name)
+        return self.staging / name
+
+    def add(self, name: str, sha256: str | None = None) -> Path:
+        """Record the staged file ``name`` as part of the run; returns its final path."""
+        self._staged[name] = sha256 or _sha256(self.stage(name))
+        return self.outdir.path / name
+
+    def write_bytes(self, name: str, data: bytes | memoryview) -> Path:
+        """Stage ``name`` holding ``data``; returns the path it will have after the commit."""
+        path = self.stage(name)
+        try:
+            write_bytes(path, data)
+        except OSError as exc:
+            raise OutputError(self.outdir.path, reason(exc)) from None
+        return self.add(name, hashlib.sha256(data).hexdigest())
+
+    # -- the end --------------------------------------------------------------------------
+
+    def commit(self) -> list[Path]:
+        """Move every staged file into place (see the class); returns their paths."""
+        assert self.staging is not None
+        od, staging = self.outdir, self.staging
+        with deferred_signals():
+            try:
+                manifest = od.manifest_with(self._staged)
+                transitional = od.manifest_with(self._staged, keep_old=True)
+                write_bytes(staging / _NEXT, _manifest_bytes(transitional))
+                write_bytes(staging / _FINAL, _manifest_bytes(manifest))
+                backups = staging / _PREVIOUS
+                backups.mkdir()
+                linked = self._link_previous(backups)
+                _fsync(staging)
+            except OSError as exc:
+                self.rollback()
+                raise OutputError(od.path, reason(exc)) from None
+            moves = [(_NEXT, MANIFEST), *((n, n) for n in self._staged), (_FINAL, MANIFEST)]
+            done: list[str] = []
+            try:
+                for i, (src, dst) in enumerate(moves):
+                    os.replace(staging / src, od.path / dst)
+                    done.append(dst)
+                    if i == 0 or i == len(moves) - 1:  # the manifest is durable first and last
+                        _fsync(od.path)
+            except OSError as exc:
+                self._undo(done, backups, linked)
+                self.rollback()
+                raise OutputError(od.path, reason(exc)) from None
+            od.set_manifest(manifest)
+            self.committed = [od.path / n for n in self._staged]
+            self._remove_staging(keep_made=True)
+        return self.committed
+
+    def _link_previous(self, backups: Path) -> set[str]:
+        """Hard-link each file about to be replaced into ``backups``; returns their names."""
+        linked = set()
+        for name in [*self._staged, MANIFEST]:
+            target = self.outdir.path / name
+            if not target.exists():
+                continue
+            try:
+                os.link(target, backups / name)
+            except OSError as exc:
+                if exc.errno in (errno.EPERM, errno.EOPNOTSUPP, errno.EXDEV, errno.EMLINK):
+                    continue  # no hard links here: that old file cannot be put back
+                raise
+            linked.add(name)
+        return linked
+
+    def _undo(self, done: list[str], backups: Path, linked: set[str]) -> None:
+        od = self.outdir
+        for name in dict.fromkeys(reversed(done)):
+            target = od.path / name
+            try:
+                if name in linked:
+                    os.replace(backups / name, target)
+                elif not (name == MANIFEST and od.had_manifest):
+                    target.unlink(missing_ok=True)
+            except OSError:
+                pass  # best effort: the folder is failing under us
+        try:
+            _fsync(od.path)
+        except OSError:
+            pass
+
+    def rollback(self) -> None:
+        """Remove every staged file and the folders :meth:`begin` created."""
+        with deferred_signals():
+            self._remove_staging()
+
+    def _remove_staging(self, keep_made: bool = False) -> None:
+        if self.staging is not None:
+            shutil.rmtree(self.staging, ignore_errors=True)
+            self.staging = None
+        if not keep_made:
+            for d in reversed(self._made):
+                try:
+                    d.rmdir()  # only if still empty
+                except OSError:
+                    break
+            self._made = []
+
+    def __enter__(self) -> Transaction:
+        self.begin()
+        self.outdir._tx = self
+        return self
+
+    def __exit__(
+        self,
+        exc_type: type[BaseException] | None,
+        exc: BaseException | None,
+        tb: TracebackType | None,
+    ) -> None:
+        self.outdir._tx = None
+        if exc is None:
+            self.commit()
+            return
+        self.rollback()
+        if isinstance(exc, OutputError):
+            raise OutputError(self.outdir.path, exc.reason, exc.detail) from None
+        if isinstance(exc, OSError) and exc.errno in _STORAGE_ERRNOS:
+            raise OutputError(self.outdir.path, reason(exc)) from None
+
+
+def _is_hashes(v: object) -> bool:
+    return isinstance(v, str) or (isinstance(v, list) and all(isinstance(h, str) for h in v))
+
+
+def _manifest_bytes(manifest: dict[str, str | list[str]]) -> bytes:
+    return json.dumps(manifest, indent=1, sort_keys=True).encode()
+
+
 class OutputDir:
-    """A results folder with overwrite protection."""
+    """A results folder with overwrite protection and all-or-nothing runs.
+
+    ``with outdir.transaction(names) as tx:`` stages every ``write_*`` made inside the
+    block and moves them into place together at its end (:class:`Transaction`); a
+    ``write_*`` outside a transaction is a transaction of its own.
+    """
 
     def __init__(self, path: str | os.PathLike[str], force: bool = False) -> None:
         self.path = Path(path)
         self.force = force
         self._manifest_path = self.path / MANIFEST
-        self._manifest: dict[str, str] = {}
-        if self._manifest_path.exists():
+        self._manifest: dict[str, str | list[str]] = {}
+        self._tx: Transaction | None = None
+        self.had_manifest = self._manifest_path.exists()
+        if self.had_manifest:
             try:
-                self._manifest = dict(json.loads(self._manifest_path.read_text()))
-            except (ValueError, TypeError):
+                loaded = dict(json.loads(self._manifest_path.read_text()))
+                self._manifest = {str(k): v for k, v in loaded.items() if _is_hashes(v)}
+            except (ValueError, TypeError, OSError):
                 self._manifest = {}
+
+    def _known(self, name: str) -> set[str]:
+        v = self._manifest.get(name)
+        return set() if v is None else {v} if isinstance(v, str) else set(v)
 
     def check(self, names: list[str]) -> None:
         """Raise :class:`OutputExistsError` before any work if a name would clobber a file."""
@@ -124,8 +453,8 @@ class OutputDir:
         for name in names:
             target = self.path / name
             if target.exists() and not self.force:
-                known = self._manifest.get(name)
-                if known is None or known != _sha256(target):
+                known = self._known(name)
+                if not known or _sha256(target) not in known:
                     clobbered.append(str(target))
         if clobbered:
             raise OutputExistsError(
@@ -134,43 +463,84 @@ class OutputDir:
                 + "; choose another --out or pass --force"
             )
 
-    def _write(self, name: str, writer: Callable[[Path], None]) -> Path:
-        self.check([name])
-        self.path.mkdir(parents=True, exist_ok=True)
-        target = self.path / name
-        with AtomicFile(target) as tmp:
-            writer(tmp)
-        self._manifest[name] = _sha256(target)
-        self._save_manifest()
-        return target
+    def transaction(self, names: Sequence[str], need_bytes: int = 0) -> Transaction:
+        """All files written in the ``with`` block appear together at its end, or none do.
 
-    def _save_manifest(self) -> None:
-        with AtomicFile(self._manifest_path) as tmp:
-            tmp.write_text(json.dumps(self._manifest, indent=1, sort_keys=True))
+        ``names``: the files the run will write (checked before any work); ``need_bytes``:
+        a lower bound of their size, checked against the free space at the start.
+        """
+        if self._tx is not None:
+            raise RuntimeError("a transaction is already open on this folder")
+        return Transaction(self, names, need_bytes)
 
-    def stream_target(self, name: str) -> Path:
-        """Path for a writer that creates ``name`` atomically itself; call :meth:`register`."""
-        self.check([name])
-        self.path.mkdir(parents=True, exist_ok=True)
+    def manifest_with(
+        self, hashes: dict[str, str], keep_old: bool = False
+    ) -> dict[str, str | list[str]]:
+        """The manifest after writing ``hashes``; ``keep_old``: accept the old file too."""
+        out = dict(self._manifest)
+        for name, new in hashes.items():
+            old = sorted(self._known(name) - {new}) if keep_old else []
+            out[name] = [*old, new] if old else new
+        return out
+
+    def set_manifest(self, manifest: dict[str, str | list[str]]) -> None:
+        self._manifest = dict(manifest)
+        self.had_manifest = True
+
+    def sweep_stale(self) -> None:
+        """Remove staging folders left by a formflight process of this host that died."""
+        host = socket.gethostname().replace("-", "_")[:40]
+        if not self.path.is_dir():
+            return
+        for entry in self.path.iterdir():
+            if not entry.name.startswith(STAGING_PREFIX):
+                continue
+            parts = entry.name[len(STAGING_PREFIX) :].split("-")
+            if len(parts) == 3 and parts[0] == host and parts[1].isdigit():
+                if not _pid_alive(int(parts[1])):
+                    shutil.rmtree(entry, ignore_errors=True)
+
+    def _put(self, name: str, data: bytes | memoryview) -> Path:
+        if self._tx is not None:
+            return self._tx.write_bytes(name, data)
+        with self.transaction([name]) as tx:
+            tx.write_bytes(name, data)
         return self.path / name
 
-    def register(self, name: str) -> None:
-        """Record a file written through :meth:`stream_target` as formflight's own."""
-        self._manifest[name] = _sha256(self.path / name)
-        self._save_manifest()
+    def stream_target(self, name: str) -> Path:
+        """Staged path for a writer that creates ``name`` itself; then :meth:`register`.
+
+        Only inside a :meth:`transaction`.
+        """
+        if self._tx is None:
+            raise RuntimeError("stream_target needs an open transaction")
+        return self._tx.stage(name)
+
+    def register(self, name: str) -> Path:
+        """Record a file written through :meth:`stream_target` as part of the run."""
+        if self._tx is None:
+            raise RuntimeError("register needs an open transaction")
+        return self._tx.add(name)
 
     def write_dataset(self, name: str, ds: xr.Dataset) -> Path:
-        return self._write(name, lambda p: ds.to_netcdf(p, engine="h5netcdf"))
+        """Stage ``ds`` as netCDF, serialised in memory first.
+
+        HDF5 that meets a full disk while writing a file leaves itself in a state where
+        h5netcdf's clean-up (deleting the half-made variable, closing the file again)
+        crashes the process with a segmentation fault; built in memory, only ``os.write``
+        meets the disk.
+        """
+        data = ds.to_netcdf(engine="h5netcdf")
+        assert data is not None
+        return self._put(name, data)
 
     def write_figure(self, name: str, fig: Figure) -> Path:
-        fmt = Path(name).suffix.lstrip(".")
-        return self._write(name, lambda p: fig.savefig(p, format=fmt, dpi=150))
+        buf = io.BytesIO()
+        fig.savefig(buf, format=Path(name).suffix.lstrip("."), dpi=150)
+        return self._put(name, buf.getbuffer())
 
     def write_text(self, name: str, text: str) -> Path:
-        def write(p: Path) -> None:
-            p.write_text(text)
-
-        return self._write(name, write)
+        return self._put(name, text.encode("utf-8"))
 
 
 def load_dataset(path: str | os.PathLike[str]) -> xr.Dataset:
