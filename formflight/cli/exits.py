@@ -14,6 +14,7 @@
 
 from __future__ import annotations
 
+import os
 import signal
 import sys
 import threading
@@ -51,6 +52,20 @@ def _say(line: str) -> None:
         pass
 
 
+def _exit(status: int) -> None:
+    """``sys.exit``; but ``os._exit`` once HDF5 failed a write (its clean-up at interpreter
+    exit could crash: :func:`formflight.results.dataset.hdf5_failed`)."""
+    dataset = sys.modules.get("formflight.results.dataset")
+    if dataset is not None and dataset.hdf5_failed():
+        for stream in (sys.stdout, sys.stderr):
+            try:
+                stream.flush()
+            except (OSError, ValueError):
+                pass
+        os._exit(status)
+    sys.exit(status)
+
+
 def friendly(func: F) -> F:
     """Turn formflight errors into one clear line and an exit status, never a traceback."""
 
@@ -66,7 +81,7 @@ def friendly(func: F) -> F:
             sys.exit(1)
         except FormflightError as exc:
             _say(f"error: {exc}")
-            sys.exit(1)
+            _exit(1)
         except OSError as exc:  # an operating-system failure outside formflight's writes
             where = f"{exc.filename}: " if exc.filename else ""
             _say(f"error: {where}{exc.strerror or exc}")

@@ -4,11 +4,15 @@ from __future__ import annotations
 
 import errno
 import os
+import re
+import sys
+import traceback
 from collections.abc import Iterator
 from contextlib import contextmanager
 from dataclasses import replace
 from pathlib import Path
-from typing import TYPE_CHECKING
+from types import TracebackType
+from typing import TYPE_CHECKING, Any
 
 import h5netcdf
 import numpy as np
@@ -117,6 +121,54 @@ def make_dataset(
     return xr.Dataset(data, coords=coordinates(scenario, t), attrs=attrs)
 
 
+#: streams' HDF5 files whose write failed, kept alive to the end of the process
+_FAILED_FILES: list[object] = []
+
+
+def hdf5_failed() -> bool:
+    """Whether a stream's HDF5 write failed in this process (a disk full beyond the space
+    reserved, on a file system without ``fallocate``). HDF5 is then in a state where
+    freeing or closing that file, even at interpreter exit, can crash the process
+    (segmentation fault): the command line then ends with ``os._exit`` after its message.
+    """
+    return bool(_FAILED_FILES)
+
+
+def _hdf5_reason(exc: OSError | RuntimeError) -> str:
+    """The operating system's words inside an HDF5 error, else HDF5's first phrase."""
+    found = re.search(r"error message = '([^']+)'", str(exc))
+    if found:
+        return found.group(1)
+    if isinstance(exc, OSError) and exc.errno:
+        return os.strerror(exc.errno)
+    return f"HDF5 failed to write ({str(exc).split('(')[0].strip()})"
+
+
+def _from_h5py(tb: TracebackType | None) -> bool:
+    files = [frame.f_code.co_filename for frame, _ in traceback.walk_tb(tb)]
+    return bool(files) and all("h5py" in f for f in files)
+
+
+def _quiet_h5py() -> None:
+    """Silence the errors h5py prints while freeing the objects of a file whose write
+    failed (a traceback each, from inside h5py only); the failure itself is reported
+    once, as an OutputError. Any other error is printed as before."""
+    if getattr(sys.unraisablehook, "_formflight", False):
+        return
+    unraisable, excepthook = sys.unraisablehook, sys.excepthook
+
+    def on_unraisable(info: Any) -> None:
+        if not ("h5py" in repr(info.object) or _from_h5py(info.exc_traceback)):
+            unraisable(info)
+
+    def on_except(kind: type[BaseException], value: BaseException, tb: Any) -> None:
+        if not _from_h5py(tb):
+            excepthook(kind, value, tb)
+
+    on_unraisable._formflight = True  # type: ignore[attr-defined]
+    sys.unraisablehook, sys.excepthook = on_unraisable, on_except
+
+
 def _start_file(path: Path, head: bytes | memoryview, size: int) -> None:
     """Write ``head`` to the empty file ``path`` and reserve ``size`` bytes of disk for it."""
     fd = os.open(path, os.O_WRONLY)
@@ -173,6 +225,7 @@ class NetCDFStream:
             self._atomic.discard()
             detail = f"the dataset needs about {megabytes(reserve)}"
             raise OutputError(self.path.parent, reason(exc), detail) from None
+        _quiet_h5py()
         self._vars = {}
         n, phi = scenario.n_drones, scenario.phi
         sizes = {"drone": n, "axis": 3, "coef": phi}
@@ -214,9 +267,9 @@ class NetCDFStream:
             yield
         except (OSError, RuntimeError) as exc:
             self._failed = True
+            _FAILED_FILES.append(self._file)  # never finalised: see hdf5_failed()
             self._atomic.discard()
-            cause = reason(exc) if isinstance(exc, OSError) else str(exc).split("(")[0]
-            raise OutputError(self.path.parent, cause.strip()) from None
+            raise OutputError(self.path.parent, _hdf5_reason(exc)) from None
 
     def close(self, attrs: dict[str, object]) -> Path:
         """Write the last samples and ``attrs``, close the file and move it into place."""
