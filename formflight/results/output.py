@@ -259,6 +259,9 @@ class Transaction:
         except OSError as exc:
             self._remove_staging()
             raise OutputError(od.path, reason(exc)) from None
+        except BaseException:  # ctrl-c here: __exit__ will not run
+            self.rollback()
+            raise
         if self.need_bytes > free:
             self._remove_staging()
             raise OutputError(
