@@ -25,7 +25,14 @@ from typing import Any, TypeVar
 
 import click
 
-from ..errors import FormflightError, OutputExistsError, ScenarioError, SimulationError
+from ..errors import (
+    MAX_MESSAGE,
+    FormflightError,
+    OutputExistsError,
+    ScenarioError,
+    SimulationError,
+    shorten,
+)
 
 F = TypeVar("F", bound=Callable[..., Any])
 
@@ -47,7 +54,7 @@ class Stopped(KeyboardInterrupt):
 
 def _say(line: str) -> None:
     try:
-        click.echo(line, err=True)
+        click.echo(shorten(line, 2 * MAX_MESSAGE), err=True)  # never a megabyte of error
     except OSError:  # the terminal is gone (SIGHUP): nothing to tell
         pass
 
@@ -86,6 +93,9 @@ def friendly(func: F) -> F:
             where = f"{exc.filename}: " if exc.filename else ""
             _say(f"error: {where}{exc.strerror or exc}")
             sys.exit(1)
+        except MemoryError:
+            _say("error: out of memory; nothing was written (fewer drones or samples need less)")
+            _exit(1)
 
     return wrapper  # type: ignore[return-value]
 
