@@ -307,7 +307,7 @@ def test_result_size_estimate_matches_the_dataset():
     ds = simulate(sc, progress=False)
     per_drone = [v for v in ds.data_vars.values() if "drone" in v.dims]
     stored = sum(int(np.prod(v.shape)) for v in per_drone) + ds["p0"].size
-    assert stored * 8 == result_bytes(sc.simulation, sc.n_drones, sc.phi)
+    assert stored * 8 == result_bytes(sc.simulation, sc.n_drones, sc.phi)  # the data exactly
     assert STORED_PER_DRONE == sum(v.sizes.get("axis", 0) for v in per_drone)
     assert result_bytes(sc.simulation, 2000, 45) < MAX_RESULT_BYTES  # the paper's horizon
 

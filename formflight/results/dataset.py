@@ -19,6 +19,7 @@ import numpy as np
 import xarray as xr
 
 from ..errors import OutputError
+from ..scenario.model import sample_bytes
 from ..version import __version__
 from .output import AtomicFile, megabytes, reason
 
@@ -85,8 +86,7 @@ _BLOCK_BYTES = 32 * 2**20
 
 def _sample_bytes(scenario: Scenario) -> int:
     """Bytes of one sample of every time-dependent variable."""
-    n, phi = scenario.n_drones, scenario.phi
-    return 8 * (5 * n * 3 + n * phi + 3)
+    return sample_bytes(scenario.n_drones, scenario.phi)
 
 
 def _block(per_sample: int, n_times: int, block_bytes: int) -> int:

@@ -239,9 +239,14 @@ class SimulationSettings:
         return t
 
 
+def sample_bytes(n_drones: int, phi: int) -> int:
+    """Bytes of one saved sample: float64 p, v, e, u, p_hat, alpha of every drone, and p0."""
+    return 8 * (n_drones * (STORED_PER_DRONE + phi) + 3)
+
+
 def result_bytes(settings: SimulationSettings, n_drones: int, phi: int) -> int:
-    """Estimated size in bytes of a run's results (float64 samples of every drone and p0)."""
-    return 8 * settings.n_samples * (n_drones * (STORED_PER_DRONE + phi) + 3)
+    """Size in bytes of a run's samples (the data of its dataset, without headers)."""
+    return settings.n_samples * sample_bytes(n_drones, phi)
 
 
 def result_size_error(
