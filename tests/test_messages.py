@@ -221,3 +221,28 @@ def test_codec_refuses_short_keys_and_wrong_sizes():
         Codec(b"short", 1, N, PHI)
     with pytest.raises(ValueError):
         CODEC.encode(Message(Kind.CONTROL, 1, 1, 0, np.zeros(4)))
+
+
+class CountingCodec(Codec):
+    """A codec that counts the HMACs it computes."""
+
+    tags = 0
+
+    def _tag(self, body):
+        self.tags += 1
+        return super()._tag(body)
+
+
+def test_size_is_checked_before_the_hmac():
+    """A message whose declared or actual size is wrong for its kind costs no HMAC, and the
+    gate counts it as rejected like any other refusal."""
+    codec = CountingCodec(KEY, CODEC.session, N, PHI)
+    gate = Gate(codec, [(Kind.DRONE, 2, 2)])
+    big = raw(values=np.zeros(60_000))  # 480 kB declared and present: wrong count for a drone
+    assert gate.admit(sign(big)) is None
+    head = raw()[: HEADER.size]
+    assert gate.admit(head + bytes(1_000_000)) is None  # right count, 1 MB of payload
+    assert gate.admit(sign(raw(kind=3, sender=PLANT_ID, subject=2))) is None  # 7 values, needs 6
+    assert codec.tags == 0
+    assert dict(gate.rejected) == {"count": 2, "length": 1}
+    assert gate.admit(sign(raw())) is not None and codec.tags == 1

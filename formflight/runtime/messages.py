@@ -18,7 +18,9 @@ Layout (little endian)::
 
 A drone message carries ``phi + 3`` numbers (``alpha_i`` then ``phat_i``), the leader's
 ``alpha_0`` then ``p0(t)``. :meth:`Codec.decode` checks, in this order, the length, magic,
-version, declared length, tag, kind, session, sender/subject and finiteness, and raises
+version, kind, declared count (for the kind) and actual length -- all before the HMAC, so a
+mis-sized message costs no hashing --, then the tag, session, sender/subject and
+finiteness, and raises
 :class:`MessageError` naming the first failure. Which senders a node accepts, and the
 no-replay rule (a sequence number strictly newer than the last one from that sender), are
 per receiver: :class:`Gate`.
@@ -209,21 +211,23 @@ class Codec:
             raise MessageError("magic", f"starts with {magic!r}, not {MAGIC!r}")
         if version != VERSION:
             raise MessageError("version", f"version {version}, this build speaks {VERSION}")
-        if n != wire_size(count):
-            raise MessageError("length", f"{n} bytes, {count} values need {wire_size(count)}")
-        body = memoryview(data)[: n - TAG_SIZE]
-        if not hmac.compare_digest(self._tag(body), bytes(data[n - TAG_SIZE :])):
-            raise MessageError("tag", "HMAC-SHA256 tag does not verify under the swarm key")
         try:
             k = Kind(kind)
         except ValueError:
             raise MessageError("kind", f"unknown kind {kind}") from None
+        # the declared and actual sizes are checked against the kind before any HMAC is
+        # computed: an oversized or mis-sized message costs a header parse, nothing more
         if count != payload_count(k, self.phi):
             raise MessageError(
                 "count",
                 f"{k.name} message with {count} values; phi = {self.phi} needs "
                 f"{payload_count(k, self.phi)}",
             )
+        if n != wire_size(count):
+            raise MessageError("length", f"{n} bytes, {count} values need {wire_size(count)}")
+        body = memoryview(data)[: n - TAG_SIZE]
+        if not hmac.compare_digest(self._tag(body), bytes(data[n - TAG_SIZE :])):
+            raise MessageError("tag", "HMAC-SHA256 tag does not verify under the swarm key")
         if session != self.session:
             raise MessageError("session", f"session {session:#x}, this run is {self.session:#x}")
         drones = range(1, self.n_drones + 1)
