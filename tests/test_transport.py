@@ -1,6 +1,7 @@
 """Transports (in-process and Zenoh on loopback) and rogue publishers on the swarm's keys."""
 
 import os
+import socket
 import threading
 import time
 from collections import Counter
@@ -26,6 +27,7 @@ from formflight.runtime.transport import (
     leader_key,
     state_key,
     zenoh_config,
+    zenoh_credentials,
 )
 from formflight.scenario.model import paper_scenario
 
@@ -68,8 +70,8 @@ def test_zenoh_config_is_loopback_only():
 def zenoh_sessions():
     opened = []
 
-    def make(listen, connect=()):
-        t = ZenohTransport(listen, connect)
+    def make(listen, connect=(), credentials=None, max_sessions=None):
+        t = ZenohTransport(listen, connect, credentials, max_sessions)
         opened.append(t)
         return t
 
@@ -254,3 +256,56 @@ def test_rogue_on_the_bus_leaves_the_swarm_trajectory_unchanged():
     assert total["replay"] > 0 and total["tag"] > 0 and total["session"] > 0
     assert total["not-neighbour"] > 0 and total["magic"] > 0
     assert sum(n.gate.rejected["replay"] for n in clean.drones.values()) == 0
+
+
+CREDS = zenoh_credentials(KEY, SESSION)
+
+
+def test_credentials_come_from_the_key_and_the_run():
+    user, password = CREDS
+    assert user == "formflight" and len(password) == 64 and KEY.hex() not in password
+    assert zenoh_credentials(KEY, SESSION + 1) != CREDS
+    assert zenoh_credentials(b"another swarm key, 32 bytes long", SESSION) != CREDS
+    cfg = str(zenoh_config(7447, [], CREDS, "/proc/self/fd/3", max_sessions=5))
+    for part in ('"accept_timeout":2000', '"max_sessions":5', '"max_message_size":65536'):
+        assert part in cfg.replace(" ", "")
+
+
+def test_unauthenticated_peers_are_refused_at_the_handshake(zenoh_sessions):
+    """Peers without the swarm's credentials (none, or derived from another key) never get
+    a session with a node; one with them does, even after the others tried."""
+    pa, pb, pc, pd = free_ports(4)
+    a = zenoh_sessions(pa, credentials=CREDS)
+    stranger = zenoh_sessions(pc, [pa])
+    wrong = zenoh_sessions(pd, [pa], credentials=zenoh_credentials(b"x" * 32, SESSION))
+    time.sleep(1.0)  # both keep retrying meanwhile
+    b = zenoh_sessions(pb, [pa], credentials=CREDS)
+    assert wait_until(lambda: b.peers() == 1, timeout=20)
+    time.sleep(0.5)
+    assert a.peers() == 1 and stranger.peers() == 0 and wrong.peers() == 0
+
+
+def test_idle_raw_connections_do_not_lock_a_node_out(zenoh_sessions):
+    """A local process holds 300 idle TCP connections to a node's port (they never start a
+    handshake): the node keeps delivering its existing link's messages, and a peer that
+    dials it meanwhile still gets a session (Zenoh's defaults held it out ~10 s)."""
+    pa, pb, pc = free_ports(3)
+    a = zenoh_sessions(pa, credentials=CREDS)
+    c = zenoh_sessions(pc, [pa], credentials=CREDS)
+    got = []
+    a.subscribe("formflight/t/drone/1", lambda k, d: got.append(d))
+    assert c.wait_links(1, ["formflight/t/drone/1"], timeout=20)
+    held = []
+    try:
+        for _ in range(300):
+            s = socket.create_connection(("127.0.0.1", pa), timeout=5)
+            held.append(s)
+        b = zenoh_sessions(pb, [pa], credentials=CREDS)
+        for i in range(100):
+            c.publish("formflight/t/drone/1", i.to_bytes(2, "little"))
+            time.sleep(0.005)
+        assert wait_until(lambda: b.peers() == 1, timeout=30)
+        assert wait_until(lambda: len(got) == 100, timeout=10), len(got)
+    finally:
+        for s in held:
+            s.close()

@@ -44,7 +44,14 @@ from .messages import Codec, Rejection
 from .nodes import DroneNode, LeaderNode, PlantNode
 from .records import LEADER_DTYPE, RECEIPT_DTYPE, FileSink, drone_dtype, plant_dtype
 from .spec import SPAWNED_ENV, RunSpec, connections, node_name
-from .transport import ZenohTransport, control_key, drone_key, leader_key, state_key
+from .transport import (
+    ZenohTransport,
+    control_key,
+    drone_key,
+    leader_key,
+    state_key,
+    zenoh_credentials,
+)
 
 #: Phase (fraction of a period) at which the plant applies the controls of the last tick.
 PLANT_PHASE = 0.1
@@ -52,6 +59,9 @@ PLANT_PHASE = 0.1
 DRONE_PHASES = (0.25, 0.55)
 #: Latest phase until which a drone waits for its state message of the tick.
 STATE_WAIT = 0.95
+
+#: Zenoh sessions a node accepts beyond its graph links (restarted peers rejoining).
+SPARE_SESSIONS = 4
 
 Node = DroneNode | LeaderNode | PlantNode
 
@@ -328,6 +338,7 @@ def _arguments(argv: Sequence[str] | None) -> argparse.Namespace:
     ap.add_argument("--incarnation", type=int, default=0)
     ap.add_argument("--floor", type=int, default=0)
     ap.add_argument("--standby", action="store_true")
+    ap.add_argument("--key-fd", type=int, default=None)
     return ap.parse_args(argv)
 
 
@@ -414,7 +425,13 @@ def _run(
     sc = spec.scenario()
     name = node_name(args.role, args.index)
     dial, heard_by = connections(sc, args.role, args.index)
-    transport = ZenohTransport(spec.ports[name], [spec.ports[d] for d in dial])
+    transport = ZenohTransport(
+        spec.ports[name],
+        [spec.ports[d] for d in dial],
+        credentials=zenoh_credentials(key, spec.session),
+        # its graph links, and room for links of killed peers not yet closed and restarts
+        max_sessions=len(dial) + len(heard_by) + SPARE_SESSIONS,
+    )
 
     def tick_clock() -> float | None:
         epoch = life.epoch
@@ -456,11 +473,32 @@ def _run(
         _finish(node, w, sinks, stop, meta)
 
 
+def _read_key(fd: int | None) -> bytes | None:
+    """The key (hex) from the pipe the launcher left open as ``fd``, which is then closed."""
+    if fd is None:
+        return None
+    chunks = []
+    try:
+        while chunk := os.read(fd, 4096):
+            chunks.append(chunk)
+    except OSError:
+        return None
+    finally:
+        with contextlib.suppress(OSError):
+            os.close(fd)
+    try:
+        key = bytes.fromhex(b"".join(chunks).decode("ascii"))
+    except ValueError:
+        return None
+    return key or None
+
+
 def child_main(argv: Sequence[str] | None = None) -> int:
     """Entry point of a node process: ``python -m formflight.runtime.child ROLE SPEC [...]``.
 
     ``ROLE`` is ``drone`` (with ``--index``), ``leader`` or ``plant``; ``SPEC`` the run
-    spec the launcher wrote. The exit status is 0 (also when stopped), 2 without a key.
+    spec the launcher wrote; ``--key-fd N`` the inherited pipe with the swarm key. The exit
+    status is 0 (also when stopped), 2 without a key.
     """
     born = time.time()
     args = _arguments(argv)
@@ -473,11 +511,10 @@ def child_main(argv: Sequence[str] | None = None) -> int:
 
     signal.signal(signal.SIGTERM, on_signal)
     signal.signal(signal.SIGINT, on_signal)
-    key_hex = os.environ.pop(spec.key_env, None)
-    if not key_hex:
-        print(f"no swarm key in ${spec.key_env}", file=sys.stderr)
+    key = _read_key(args.key_fd)
+    if key is None:
+        print("no swarm key on the inherited pipe (--key-fd)", file=sys.stderr)
         return 2
-    key = bytes.fromhex(key_hex)
     life = Lifeline(spec, stop)
     if args.standby:
         floor = _stand_by(life, stop)

@@ -1,8 +1,9 @@
 """``formflight swarm``: the leader, the plant and one OS process per drone, over Zenoh.
 
 The launcher picks the run's session id and loopback ports, writes the run spec (no key)
-and the scenario to a private temporary folder, hands the swarm key to the children in
-the environment (never on the command line), waits until every child reports its links
+and the scenario to a private temporary folder, hands the swarm key to each child through
+an inherited pipe (never on a command line, on disk or in a child's environment; children
+get only the variables of :func:`~formflight.runtime.spec.child_env`), waits until every child reports its links
 up, gives them a common start epoch, injects the requested faults (``--kill``,
 ``--restart-after``) and, at the end, has :mod:`~formflight.runtime.report` gather the
 children's logs into the same result dataset and figures as ``formflight run``, plus
@@ -51,7 +52,7 @@ from .report import (
     swarm_report,
     swarm_run,
 )
-from .spec import KEY_ENV, SPAWNED_ENV, RunSpec, node_name, node_names, save_scenario
+from .spec import SPAWNED_ENV, RunSpec, child_env, node_name, node_names, save_scenario
 
 #: Seconds between "all ready" and the start epoch.
 START_MARGIN = 0.5
@@ -148,12 +149,17 @@ class Launcher:
     # -- processes ------------------------------------------------------------------------
 
     def _env(self) -> dict[str, str]:
-        env = dict(os.environ)
-        env[KEY_ENV] = self.key.hex()
-        env["PYTHONUNBUFFERED"] = "1"
         root = str(Path(__file__).resolve().parent.parent.parent)  # this checkout, not another
-        env["PYTHONPATH"] = os.pathsep.join([root, *filter(None, [env.get("PYTHONPATH")])])
-        return env
+        return child_env(os.environ, self.key, root)
+
+    def _key_pipe(self) -> int:
+        """The read end of a pipe that holds the key (hex) and is closed for writing."""
+        r, w = os.pipe()
+        try:
+            os.write(w, self.key.hex().encode())  # 64-odd bytes: far below a pipe's buffer
+        finally:
+            os.close(w)
+        return r
 
     def spawn(
         self,
@@ -173,15 +179,21 @@ class Launcher:
         name = node_name(role, index)
         env = self._env()
         env[SPAWNED_ENV] = repr(time.time())
-        child = Child(
-            role,
-            index,
-            incarnation,
-            argv,
-            env,
-            self.run_dir / f"{name}.{incarnation}.log",
-            self.lines,
-        )
+        key_fd = self._key_pipe()
+        argv += ["--key-fd", str(key_fd)]
+        try:
+            child = Child(
+                role,
+                index,
+                incarnation,
+                argv,
+                env,
+                self.run_dir / f"{name}.{incarnation}.log",
+                self.lines,
+                pass_fds=(key_fd,),
+            )
+        finally:
+            os.close(key_fd)
         child.standby = standby
         self.children.append(child)
         return child

@@ -26,6 +26,7 @@ class Child:
         env: dict[str, str],
         log_path: Path,
         lines: queue.Queue[tuple[Child, str]],
+        pass_fds: tuple[int, ...] = (),
     ) -> None:
         self.role = role
         self.index = index
@@ -45,6 +46,7 @@ class Child:
             stdout=subprocess.PIPE,
             stderr=self._log,
             env=env,
+            pass_fds=pass_fds,
             start_new_session=True,
             text=True,
             bufsize=1,

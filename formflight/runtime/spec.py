@@ -1,21 +1,26 @@
 """What the launcher and its node processes agree on: the run spec, node names, the links.
 
 The launcher writes the :class:`RunSpec` (JSON) and the scenario (pickle) into the run's
-private folder and passes the spec's path on each child's command line; the swarm key
-travels in the environment variable :data:`KEY_ENV`, never on a command line or on disk.
+private folder and passes the spec's path on each child's command line. The swarm key
+travels through a pipe the child inherits (``--key-fd N``: the child reads it once and
+closes it), never on a command line, on disk or in a child's environment (a child's
+``/proc/<pid>/environ`` is its initial environment: removing a variable later does not
+scrub it). Each child gets only the environment of :func:`child_env`.
 """
 
 from __future__ import annotations
 
 import dataclasses
 import json
+import os
 import pickle
 from dataclasses import dataclass
+from collections.abc import Mapping
 from pathlib import Path
 
 from ..scenario.model import Scenario
 
-#: Environment variable that carries the swarm key (hex) to the child processes.
+#: Environment variable the launcher may read the swarm key (hex) from (never a child's).
 KEY_ENV = "FORMFLIGHT_SWARM_KEY"
 #: Environment variable with the wall clock (``repr`` of ``time.time()``) at a child's spawn.
 SPAWNED_ENV = "FORMFLIGHT_SPAWNED"
@@ -23,7 +28,7 @@ SPAWNED_ENV = "FORMFLIGHT_SPAWNED"
 
 @dataclass
 class RunSpec:
-    """Everything a child process needs, except the key (that comes by environment)."""
+    """Everything a child process needs, except the key (that comes through a pipe)."""
 
     session: int
     swarm: str
@@ -35,7 +40,6 @@ class RunSpec:
     stale_after: int  # ticks
     hold: int  # ticks
     launcher_pid: int
-    key_env: str = KEY_ENV
 
     @property
     def dt(self) -> float:
@@ -55,6 +59,49 @@ class RunSpec:
             sc = pickle.load(fh)
         assert isinstance(sc, Scenario)
         return sc
+
+
+#: Variables of the launcher's environment a node process inherits (all others are dropped).
+CHILD_ENV_NAMES = frozenset(
+    {
+        "PATH",
+        "HOME",
+        "LANG",
+        "LANGUAGE",
+        "TZ",
+        "TMPDIR",
+        "PYTHONHASHSEED",
+        "PYTHONDONTWRITEBYTECODE",
+        "PYTHONNOUSERSITE",
+        "PYTHONWARNINGS",
+        "PYTHONFAULTHANDLER",
+        "MPLBACKEND",
+        "OPENBLAS_NUM_THREADS",
+        "OMP_NUM_THREADS",
+        "MKL_NUM_THREADS",
+        "VIRTUAL_ENV",
+        "RUST_LOG",
+        "COVERAGE_PROCESS_START",
+    }
+)
+#: Prefixes of inherited variables (locale; numba's cache and threading settings).
+CHILD_ENV_PREFIXES = ("LC_", "NUMBA_")
+#: Variables the launcher sets itself in every node process.
+CHILD_ENV_SET = frozenset({"PYTHONPATH", "PYTHONUNBUFFERED", SPAWNED_ENV})
+
+
+def child_env(environ: Mapping[str, str], key: bytes, pythonpath: str) -> dict[str, str]:
+    """The environment of a node process: the allowed variables of ``environ``, none whose
+    value contains the key (whatever its name), ``PYTHONPATH`` with ``pythonpath`` first."""
+    secret = key.hex()
+    env = {
+        k: v
+        for k, v in environ.items()
+        if (k in CHILD_ENV_NAMES or k.startswith(CHILD_ENV_PREFIXES)) and secret not in v.lower()
+    }
+    env["PYTHONUNBUFFERED"] = "1"
+    env["PYTHONPATH"] = os.pathsep.join([pythonpath, *filter(None, [environ.get("PYTHONPATH")])])
+    return env
 
 
 def save_scenario(path: Path, scenario: Scenario) -> None:

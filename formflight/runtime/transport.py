@@ -4,7 +4,12 @@
 * :class:`ZenohTransport` -- Eclipse Zenoh in peer mode on explicit loopback endpoints:
   each process listens on its own ``tcp/127.0.0.1:PORT`` and connects to the endpoints of
   the processes it must hear from; multicast scouting, gossip and shared memory are off, so
-  the links are exactly the ones configured and nothing is left in ``/dev/shm``.
+  the links are exactly the ones configured and nothing is left in ``/dev/shm``. With
+``credentials`` (derived from the swarm key by :func:`zenoh_credentials`) Zenoh's own
+user/password authentication refuses, at the handshake, every peer that does not hold the
+key; a handshake that does not finish within :data:`ACCEPT_TIMEOUT_MS` is dropped (an idle
+raw TCP connection holds a pending slot that long, not Zenoh's default 10 s), and a node
+keeps at most ``max_sessions`` sessions.
 
 Key expressions: ``formflight/<swarm-id>/drone/<i>`` (``alpha_i, phat_i``),
 ``formflight/<swarm-id>/leader``, ``formflight/<swarm-id>/state/<i>`` (plant -> drone i) and
@@ -14,7 +19,11 @@ of its in-neighbours. Callbacks may run on the transport's own threads.
 
 from __future__ import annotations
 
+import contextlib
+import hashlib
+import hmac
 import json
+import os
 import threading
 import time
 from collections import defaultdict
@@ -22,6 +31,20 @@ from collections.abc import Callable, Iterable
 from typing import Any, Protocol
 
 Callback = Callable[[str, bytes], None]
+
+#: Zenoh user of every node; the password is derived from the swarm key.
+ZENOH_USER = "formflight"
+#: ms a peer has to finish the handshake on a link it opened to us (Zenoh's default: 10 s).
+ACCEPT_TIMEOUT_MS = 2000
+#: ms we give a peer to answer a link we open (Zenoh's default: 10 s); then we retry.
+OPEN_TIMEOUT_MS = 2000
+#: Handshakes in progress at once (Zenoh's default: 100). Held idle connections beyond it
+#: make Zenoh close and re-accept in a loop that starves the real links (measured: 750
+#: reconnecting connections against 100 slots lost 78 % of a link's messages), so it is
+#: above what one local process can hold open at little cost.
+ACCEPT_PENDING = 1024
+#: Largest message Zenoh reassembles (default 1 GiB); ours are a few hundred bytes.
+MAX_MESSAGE_SIZE = 65536
 
 
 def drone_key(swarm: str, i: int) -> str:
@@ -107,8 +130,24 @@ def loopback(port: int) -> str:
     return f"tcp/127.0.0.1:{int(port)}"
 
 
-def zenoh_config(listen_port: int | None, connect_ports: Iterable[int]) -> Any:
-    """A Zenoh peer configuration bound to loopback only, with scouting and shm off."""
+def zenoh_credentials(key: bytes, session: int) -> tuple[str, str]:
+    """The Zenoh user and password of every node of run ``session`` (from the swarm key)."""
+    label = b"formflight zenoh usrpwd " + int(session).to_bytes(8, "little")
+    return ZENOH_USER, hmac.new(key, label, hashlib.sha256).hexdigest()
+
+
+def zenoh_config(
+    listen_port: int | None,
+    connect_ports: Iterable[int],
+    credentials: tuple[str, str] | None = None,
+    dictionary_file: str | None = None,
+    max_sessions: int | None = None,
+) -> Any:
+    """A Zenoh peer configuration bound to loopback only, with scouting and shm off.
+
+    ``credentials``: this node's user and password; ``dictionary_file``: the ``user:password``
+    lines accepted from peers (with both, unauthenticated peers are refused).
+    """
     import zenoh
 
     cfg = zenoh.Config()
@@ -128,6 +167,18 @@ def zenoh_config(listen_port: int | None, connect_ports: Iterable[int]) -> Any:
     # (several processes share two cores here) queues instead of dropping
     for prio in ("real_time", "interactive_high", "interactive_low", "data_high", "data"):
         cfg.insert_json5(f"transport/link/tx/queue/size/{prio}", "16")
+    cfg.insert_json5("transport/unicast/accept_timeout", str(ACCEPT_TIMEOUT_MS))
+    cfg.insert_json5("transport/unicast/open_timeout", str(OPEN_TIMEOUT_MS))
+    cfg.insert_json5("transport/unicast/accept_pending", str(ACCEPT_PENDING))
+    cfg.insert_json5("transport/link/rx/max_message_size", str(MAX_MESSAGE_SIZE))
+    if max_sessions is not None:
+        cfg.insert_json5("transport/unicast/max_sessions", str(int(max_sessions)))
+    if credentials is not None:
+        user, password = credentials
+        cfg.insert_json5("transport/auth/usrpwd/user", json.dumps(user))
+        cfg.insert_json5("transport/auth/usrpwd/password", json.dumps(password))
+    if dictionary_file is not None:
+        cfg.insert_json5("transport/auth/usrpwd/dictionary_file", json.dumps(dictionary_file))
     return cfg
 
 
@@ -135,15 +186,37 @@ class ZenohTransport:
     """A Zenoh peer session: listens on ``listen_port``, connects to ``connect_ports``.
 
     Publications use express (unbatched) puts. Received samples are handed to the
-    callback on a Zenoh thread as ``(key, bytes)``.
+    callback on a Zenoh thread as ``(key, bytes)``. With ``credentials`` the session
+    authenticates itself and accepts only peers with the same ones: the dictionary Zenoh
+    reads lives in an anonymous memory file of this process (``memfd``), never on disk.
     """
 
-    def __init__(self, listen_port: int | None, connect_ports: Iterable[int] = ()) -> None:
+    def __init__(
+        self,
+        listen_port: int | None,
+        connect_ports: Iterable[int] = (),
+        credentials: tuple[str, str] | None = None,
+        max_sessions: int | None = None,
+    ) -> None:
         import zenoh
 
         self._zenoh = zenoh
         self.connect_ports = list(connect_ports)
-        self.session = zenoh.open(zenoh_config(listen_port, self.connect_ports))
+        dictionary = None
+        fd = None
+        if credentials is not None:
+            fd = os.memfd_create("formflight-zenoh-users", os.MFD_CLOEXEC)
+            os.write(fd, f"{credentials[0]}:{credentials[1]}\n".encode())
+            dictionary = f"/proc/self/fd/{fd}"
+        try:
+            cfg = zenoh_config(
+                listen_port, self.connect_ports, credentials, dictionary, max_sessions
+            )
+            self.session = zenoh.open(cfg)
+        finally:
+            if fd is not None:  # Zenoh has read the dictionary when the session is open
+                with contextlib.suppress(OSError):
+                    os.close(fd)
         self._pubs: dict[str, Any] = {}
         self._subs: list[Any] = []
         self._lock = threading.Lock()
