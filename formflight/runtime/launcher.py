@@ -3,9 +3,9 @@
 The launcher picks the run's session id and loopback ports, writes the run spec (no key)
 and the scenario to a private temporary folder, hands the swarm key to each child through
 an inherited pipe (never on a command line, on disk or in a child's environment; children
-get only the variables of :func:`~formflight.runtime.spec.child_env`), waits until every child reports its links
-up, gives them a common start epoch, injects the requested faults (``--kill``,
-``--restart-after``) and, at the end, has :mod:`~formflight.runtime.report` gather the
+get only the variables of :func:`~formflight.runtime.spec.child_env`), waits until every
+child reports its links up, gives them a common start epoch, injects the requested faults
+(``--kill``, ``--restart-after``) and, at the end, has :mod:`~formflight.runtime.report` gather the
 children's logs into the same result dataset and figures as ``formflight run``, plus
 per-link message statistics.
 

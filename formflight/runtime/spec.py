@@ -14,8 +14,8 @@ import dataclasses
 import json
 import os
 import pickle
-from dataclasses import dataclass
 from collections.abc import Mapping
+from dataclasses import dataclass
 from pathlib import Path
 
 from ..scenario.model import Scenario
