@@ -60,6 +60,9 @@ DRONE_PHASES = (0.25, 0.55)
 #: Latest phase until which a drone waits for its state message of the tick.
 STATE_WAIT = 0.95
 
+#: Exit status of a node stopped before the end because its launcher went away.
+EXIT_ORPHANED = 4
+
 #: Zenoh sessions a node accepts beyond its graph links (restarted peers rejoining).
 SPARE_SESSIONS = 4
 
@@ -74,12 +77,17 @@ def drone_phase(index: int, n: int) -> float:
 
 class StopFlag:
     """A stop request that a signal handler may set: no lock is ever taken (a handler that
-    takes a lock the interrupted main thread holds would deadlock it)."""
+    takes a lock the interrupted main thread holds would deadlock it). ``reason``: the first
+    cause given (a signal's name, or ``launcher gone``); ``signum`` the signal, if any."""
 
     def __init__(self) -> None:
         self._flag = False
+        self.reason: str | None = None
+        self.signum: int | None = None
 
-    def set(self) -> None:
+    def set(self, reason: str | None = None, signum: int | None = None) -> None:
+        if self.reason is None and reason is not None:
+            self.reason, self.signum = reason, signum
         self._flag = True
 
     def is_set(self) -> bool:
@@ -197,12 +205,12 @@ class Lifeline:
                 if self.epoch is None:
                     self.epoch = float(line.split()[1])
                 self.started.set()
-        self.stop.set()
+        self.stop.set("launcher gone")
         self.started.set()
         self.go.set()
         time.sleep(5.0)
         _orphan_cleanup(self.spec)
-        os._exit(4)  # the main loop did not stop by itself
+        os._exit(EXIT_ORPHANED)  # the main loop did not stop by itself
 
 
 def _say(line: str) -> None:
@@ -420,8 +428,9 @@ def _finish(
 
 def _run(
     args: argparse.Namespace, spec: RunSpec, key: bytes, life: Lifeline, stop: StopFlag, born: float
-) -> None:
-    """Build the node, report ``READY``, fly from the launcher's epoch, write the metadata."""
+) -> bool:
+    """Build the node, report ``READY``, fly from the launcher's epoch, write the metadata;
+    whether the node flew to the end (not stopped on the way)."""
     sc = spec.scenario()
     name = node_name(args.role, args.index)
     dial, heard_by = connections(sc, args.role, args.index)
@@ -466,11 +475,16 @@ def _run(
     _say("READY")
     while not life.started.wait(0.1) and not stop.is_set():
         pass
+    completed = False
     try:
         if life.epoch is not None and not stop.is_set():
             _fly(node, spec, life.epoch, args.incarnation, stop, meta)
+            completed = not stop.is_set()
     finally:
+        meta["completed"] = completed
+        meta["stop_reason"] = stop.reason
         _finish(node, w, sinks, stop, meta)
+    return completed
 
 
 def _read_key(fd: int | None) -> bytes | None:
@@ -498,7 +512,9 @@ def child_main(argv: Sequence[str] | None = None) -> int:
 
     ``ROLE`` is ``drone`` (with ``--index``), ``leader`` or ``plant``; ``SPEC`` the run
     spec the launcher wrote; ``--key-fd N`` the inherited pipe with the swarm key. The exit
-    status is 0 (also when stopped), 2 without a key.
+    status is 0 once the node has flown to the end (it then prints ``DONE``); a node
+    stopped before the end prints ``STOPPED <cause>`` and exits with ``128 + signal`` (or
+    :data:`EXIT_ORPHANED` when its launcher went away); 2 without a key.
     """
     born = time.time()
     args = _arguments(argv)
@@ -507,7 +523,7 @@ def child_main(argv: Sequence[str] | None = None) -> int:
     stop = StopFlag()
 
     def on_signal(signum: int, frame: Any) -> None:
-        stop.set()
+        stop.set(signal.Signals(signum).name, signum)
 
     signal.signal(signal.SIGTERM, on_signal)
     signal.signal(signal.SIGINT, on_signal)
@@ -516,18 +532,24 @@ def child_main(argv: Sequence[str] | None = None) -> int:
         print("no swarm key on the inherited pipe (--key-fd)", file=sys.stderr)
         return 2
     life = Lifeline(spec, stop)
+    completed = False
+    go = True
     if args.standby:
         floor = _stand_by(life, stop)
-        if floor is None:
-            return 0
-        args.floor = floor
-        born = time.time()
-        os.environ[SPAWNED_ENV] = repr(born)
-    with single_threaded():
-        _run(args, spec, key, life, stop, born)
-    _say("DONE")
+        go = floor is not None
+        if floor is not None:
+            args.floor = floor
+            born = time.time()
+            os.environ[SPAWNED_ENV] = repr(born)
+    if go:
+        with single_threaded():
+            completed = _run(args, spec, key, life, stop, born)
     _orphan_cleanup(spec)
-    return 0
+    if completed:
+        _say("DONE")
+        return 0
+    _say(f"STOPPED {stop.reason or 'unknown'}")
+    return EXIT_ORPHANED if stop.signum is None else 128 + stop.signum
 
 
 if __name__ == "__main__":

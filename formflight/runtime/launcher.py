@@ -35,7 +35,7 @@ import time
 from pathlib import Path
 from typing import Any
 
-from ..errors import ScenarioError
+from ..errors import ScenarioError, SimulationError
 from ..results.output import OutputDir
 from ..scenario import Scenario, load_scenario, load_swarm_key, paper_scenario
 from . import spec as rt  # resolve_key reads rt.KEY_ENV
@@ -47,6 +47,7 @@ from .report import (
     SwarmError,
     SwarmRun,
     ensure_finite,
+    fault_line,
     gather,
     replay_dataset,
     swarm_report,
@@ -58,6 +59,10 @@ from .spec import SPAWNED_ENV, RunSpec, child_env, node_name, node_names, save_s
 START_MARGIN = 0.5
 #: Seconds the launcher waits past the last tick before it stops the children.
 END_GRACE = 10.0
+#: Seconds without a tick record from a running node after which it is reported stalled
+#: (every node logs a record each period: 20-100 ms; a node that loses the CPU on a loaded
+#: box is late by milliseconds, one stopped by SIGSTOP or hung stays silent).
+STALL_AFTER = 1.0
 #: The files ``formflight swarm`` writes into its output folder.
 SWARM_FILES = [
     "swarm.nc",
@@ -68,6 +73,18 @@ SWARM_FILES = [
     "links.csv",
     "summary.txt",
 ]
+
+
+def exit_cause(rc: int, stopped_by: str | None) -> str:
+    """Why a node process ended, from its exit status and its ``STOPPED`` line."""
+    if rc < 0:
+        try:
+            return f"killed by {signal.Signals(-rc).name}"
+        except ValueError:
+            return f"killed by signal {-rc}"
+    if stopped_by:
+        return f"stopped by {stopped_by} (exit status {rc})"
+    return f"exit status {rc}"
 
 
 def resolve_scenario(spec: str) -> tuple[Scenario, Path | None]:
@@ -225,8 +242,13 @@ class Launcher:
         """Seconds since the start epoch (0 before it)."""
         return time.time() - self.epoch if self.epoch is not None else 0.0
 
-    def _event(self, what: str) -> None:
-        self.events.append(Event(self.flight_time(), what))
+    def _event(self, what: str, t: float | None = None) -> None:
+        self.events.append(Event(self.flight_time() if t is None else t, what))
+
+    def _fault(self, what: str, detail: str = "", t: float | None = None) -> None:
+        """Something nobody asked for: an event, and a failure of the run."""
+        self.events.append(Event(self.flight_time() if t is None else t, what, fault=True))
+        self.failures.append(what + (f"; {detail}" if detail else ""))
 
     def _pump(self, timeout: float) -> None:
         """Handle the children's stdout lines for up to ``timeout`` s."""
@@ -238,15 +260,20 @@ class Launcher:
                 return
             if line == "READY":
                 child.ready = True
+                child.ready_at = time.time()
                 if self.epoch is not None:  # a restarted node joins the running swarm
                     child.send(f"START {self.epoch!r}")
                     self._event(f"{child.name} (restart {child.incarnation}) rejoined")
             elif line == "DONE":
                 child.done = True
+            elif line.startswith("STOPPED "):
+                child.stopped_by = line.split(None, 1)[1]
             if time.monotonic() >= end:
                 return
 
     def _check_exits(self) -> None:
+        """Every node that exited: expected (flew to the end, injected kill, retired by the
+        launcher) or a fault, with its cause (signal or exit status)."""
         for c in self.children:
             rc = c.proc.poll()
             if rc is None or c.reported:
@@ -257,13 +284,46 @@ class Launcher:
                 continue
             if (c.done and rc == 0) or c.retired:
                 continue
-            msg = f"{c.name} exited unexpectedly with status {rc}"
-            self._event(msg)
-            self.failures.append(
-                msg + (f"; last log lines:\n{c.log_tail()}" if c.log_tail() else "")
-            )
+            self._pump(0.05)  # its last line (STOPPED <cause>) may still be in the queue
+            what = f"{c.name} stopped before the end: {exit_cause(rc, c.stopped_by)}"
+            tail = c.log_tail()
+            self._fault(what, f"last log lines:\n{tail}" if tail else "")
             if c.role == "plant":
-                raise SwarmError(f"the plant process died (status {rc}): {c.log_tail()}")
+                raise SwarmError(f"the plant process {what.split(': ', 1)[1]}: {tail}")
+
+    def _check_stalls(self) -> None:
+        """Report a running node whose tick log has not grown for :data:`STALL_AFTER` s, and
+        how long the silence lasted once it ticks again."""
+        assert self.epoch is not None
+        now = time.time()
+        flying = now - self.epoch < self.sc.simulation.duration
+        plant = self.children[0]
+        for c in self.children:
+            if c.standby or not c.ready or c.killed or c.retired or not c.alive():
+                continue
+            last = max(c.last_tick_at() or 0.0, self.epoch, c.ready_at or 0.0)
+            if c.stalled_since is not None:
+                if last > c.stalled_since:
+                    self._stall_over(c, last)
+            elif flying and now - last > STALL_AFTER:
+                if c.role == "drone" and plant.stalled_since is not None:
+                    continue  # it waits for the plant's state: the plant is the fault
+                c.stalled_since = last
+                self._event(
+                    f"{c.name} silent: no tick for {STALL_AFTER:g} s (process alive)",
+                    t=last - self.epoch,
+                )
+
+    def _stall_over(self, c: Child, resumed: float | None) -> None:
+        assert self.epoch is not None and c.stalled_since is not None
+        since = c.stalled_since - self.epoch
+        if resumed is None:
+            self._fault(f"{c.name} stalled from t = {since:.2f} s to the end", t=since)
+        else:
+            self._fault(
+                f"{c.name} stalled {resumed - c.stalled_since:.2f} s (no tick logged)", t=since
+            )
+        c.stalled_since = None
 
     def _write_spec(self) -> RunSpec:
         """The scenario and the run spec, into the run folder."""
@@ -359,6 +419,7 @@ class Launcher:
                     self._restart(i, spares, ft)
             self._pump(0.02)
             self._check_exits()
+            self._check_stalls()
             if bar is not None and ft > shown + 0.1:
                 step = min(ft, duration) - shown
                 if step > 0:
@@ -367,11 +428,14 @@ class Launcher:
             if not plant.alive():
                 return
             if now > end + END_GRACE:
-                self.failures.append(f"plant still running {END_GRACE:g} s after the end")
+                self._fault(f"plant still running {END_GRACE:g} s after the end")
                 return
 
     def _wind_down(self) -> None:
         """The flight is over: retire the nodes that never joined it, wait for the rest."""
+        for c in self.children:
+            if c.stalled_since is not None:
+                self._stall_over(c, None)
         for c in self.children:
             if c.alive() and (c.standby or not c.ready):
                 c.retired = True
@@ -384,7 +448,7 @@ class Launcher:
             self._check_exits()
         for c in self.children:
             if c.alive():
-                self.failures.append(f"{c.name} still running {END_GRACE:g} s after the end")
+                self._fault(f"{c.name} still running {END_GRACE:g} s after the end")
                 c.retired = True
                 c.signal(signal.SIGTERM)
 
@@ -474,7 +538,14 @@ def write_swarm_outputs(
         err=True,
     )
     run = run_swarm(sc, key, key_source, opts)
-    ensure_finite(run.dataset)
+    faults = fault_line(run)
+    try:
+        ensure_finite(run.dataset)
+    except SimulationError as exc:
+        if faults is None:
+            raise
+        _print_events(run)
+        raise SwarmError(f"{exc}: {faults}") from None
     click.echo(f"wrote {outdir.write_dataset('swarm.nc', run.dataset)}", err=True)
     engine = replayed = None
     if compare:
@@ -494,8 +565,13 @@ def write_swarm_outputs(
     text = swarm_report(sc, run, engine, replayed)
     outdir.write_text("summary.txt", text + "\n")
     click.echo(text)
-    if run.failures:
-        raise SwarmError(
-            f"{len(run.failures)} node process(es) failed unexpectedly (see above); the "
-            "results were written"
-        )
+    if faults is not None:
+        raise SwarmError(f"{faults} (the results were written)")
+
+
+def _print_events(run: SwarmRun) -> None:
+    """The launcher's events on stderr (when no summary can be written)."""
+    import click
+
+    for e in run.events:
+        click.echo(f"  t = {e.t:7.3f} s  {'FAULT: ' if e.fault else ''}{e.what}", err=True)

@@ -39,6 +39,10 @@ class Child:
         self.reported = False
         self.standby = False  # a pre-imported interpreter waiting to replace a killed drone
         self.retired = False  # stopped by the launcher at the end, not a failure
+        self.stopped_by: str | None = None  # the cause its ``STOPPED <cause>`` line gave
+        self.ready_at: float | None = None  # wall clock of its ``READY``
+        self.stalled_since: float | None = None  # wall clock of its last tick before a stall
+        self.ticks_path = log_path.with_suffix(".ticks")
         self._log: IO[bytes] = open(log_path, "wb")
         self.proc = subprocess.Popen(
             argv,
@@ -64,6 +68,13 @@ class Child:
             assert self.proc.stdin is not None
             self.proc.stdin.write(text + "\n")
             self.proc.stdin.flush()
+
+    def last_tick_at(self) -> float | None:
+        """Wall clock of the last tick record it logged (the file's mtime), if any."""
+        try:
+            return os.stat(self.ticks_path).st_mtime
+        except OSError:
+            return None
 
     def alive(self) -> bool:
         return self.proc.poll() is None

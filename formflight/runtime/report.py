@@ -46,10 +46,12 @@ class SwarmError(FormflightError):
 
 @dataclass
 class Event:
-    """Something the launcher did or saw, at ``t`` s of flight time."""
+    """Something the launcher did or saw, at ``t`` s of flight time; ``fault``: something
+    that was not asked for (a node that stopped early or stalled): the run fails."""
 
     t: float  # s of flight time
     what: str
+    fault: bool = False
 
 
 @dataclass
@@ -328,7 +330,7 @@ def swarm_run(
         processes=f"leader, plant, {sc.n_drones} drones",
         stale_after_ticks=spec.stale_after,
         hold_ticks=spec.hold,
-        events=json.dumps([[round(e.t, 4), e.what] for e in events]),
+        events=json.dumps([[round(e.t, 4), e.what, e.fault] for e in events]),
         failures=json.dumps(failures),
         ticks=T,
     )
@@ -346,6 +348,21 @@ def swarm_run(
         late,
         skipped,
         run_dir,
+    )
+
+
+def fault_line(run: SwarmRun) -> str | None:
+    """One line naming every fault of the run and the tracking error it ended with."""
+    faults = [f"{e.what} (t = {e.t:.2f} s)" for e in run.events if e.fault]
+    faults += [f for f in run.failures if not any(f.startswith(e.what) for e in run.events)]
+    if not faults:
+        return None
+    e = run.dataset["e"].values
+    end = float(np.nanmax(np.linalg.norm(e[-1], axis=-1))) if e.size else float("nan")
+    return (
+        f"{len(faults)} swarm fault(s): "
+        + "; ".join(f.splitlines()[0] for f in faults)
+        + f"; max |e| at the end {end:.3g} m"
     )
 
 
@@ -411,7 +428,7 @@ def _faults(run: SwarmRun) -> list[str]:
     else:
         parts.append("rejected messages: none")
     parts.append("events:" if run.events else "events: none")
-    parts += [f"  t = {e.t:7.3f} s  {e.what}" for e in run.events]
+    parts += [f"  t = {e.t:7.3f} s  {'FAULT: ' if e.fault else ''}{e.what}" for e in run.events]
     if run.failures:
         parts.append("UNEXPECTED PROCESS FAILURES:")
         parts += [f"  {f}" for f in run.failures]
