@@ -81,7 +81,8 @@ class Logs:
     """The logs of every node of a run, read back (``T`` ticks, ``N`` drones)."""
 
     #: ``x`` (T, N, 6), ``u`` (T, N, 3), ``applied`` (T, N) from the plant, ``alpha``
-    #: (T, N, phi) and ``phat`` (T, N, 3) from the drones (NaN where a drone was down),
+    #: (T, N, phi) and ``phat`` (T, N, 3) from the drones (NaN where a drone was down; the
+    #: values it held where it skipped a tick), ``skipped`` (T, N) those skipped ticks,
     #: ``plant`` the plant's records
     arrays: dict[str, np.ndarray]
     timing: Timing
@@ -133,15 +134,41 @@ def gather(sc: Scenario, run_dir: Path, spec: RunSpec) -> Logs:
     meta["plant.0"] = _json(run_dir / "plant.0.json")
     meta["leader.0"] = _json(run_dir / "leader.0.json")
     leader = read_records(run_dir / "leader.0.ticks", LEADER_DTYPE)
+    timing = Timing(drones, plant["applied"])
+    skipped = skipped_ticks(timing, T, n)
     arrays = {
         "x": plant["x"],
         "u": plant["u"],
         "applied": plant["applied"],
-        "alpha": alpha,
-        "phat": phat,
+        "alpha": hold_skipped(alpha, skipped),
+        "phat": hold_skipped(phat, skipped),
+        "skipped": skipped,
         "plant": plant,
     }
-    return Logs(arrays, Timing(drones, plant["applied"]), recv, meta, leader, refreshes)
+    return Logs(arrays, timing, recv, meta, leader, refreshes)
+
+
+def skipped_ticks(timing: Timing, T: int, n: int) -> np.ndarray:
+    """(T, n): the ticks a running drone jumped over (between two ticks of one process
+    lifetime); not the ticks before, between or after its lifetimes (it was down)."""
+    mask = np.zeros((T, n), dtype=bool)
+    for i, incs in timing.drones.items():
+        for inc in incs:
+            tk = inc.ticks["tick"]
+            tk = tk[tk < T]
+            for a, b in zip(tk[:-1], tk[1:]):
+                mask[a + 1 : b, i - 1] = True
+    return mask
+
+
+def hold_skipped(values: np.ndarray, skipped: np.ndarray) -> np.ndarray:
+    """``values`` (T, n, ...) with each skipped tick given what the drone held then: its
+    value before the next tick it ran (a drone's state does not move between its ticks)."""
+    out = values.copy()
+    for k in np.flatnonzero(skipped.any(axis=1))[::-1]:  # backwards: runs of skipped ticks
+        m = skipped[k]
+        out[k, m] = out[k + 1, m]
+    return out
 
 
 # ---------------------------------------------------------------------------------------
@@ -173,7 +200,18 @@ def swarm_dataset(
         "alpha": arrays["alpha"][k],
         "p0": p0[k],
     }
-    return make_dataset(sc, t, out, attrs)
+    ds = make_dataset(sc, t, out, attrs)
+    ds["skipped"] = (
+        ("time", "drone"),
+        arrays["skipped"][k].astype(np.int8),
+        {
+            "long_name": "tick skipped by a running drone (alpha, p_hat: the values it held)",
+            "units": "1",
+            "flag_values": np.array([0, 1], dtype=np.int8),
+            "flag_meanings": "ticked_or_down skipped",
+        },
+    )
+    return ds
 
 
 def ensure_finite(ds: xr.Dataset) -> None:
@@ -193,7 +231,14 @@ def replay_dataset(sc: Scenario, run: SwarmRun) -> xr.Dataset:
         stale_after=int(run.dataset.attrs["stale_after_ticks"]),
         hold=int(run.dataset.attrs["hold_ticks"]),
     )
-    arrays = {"x": res.x, "u": res.u, "alpha": res.alpha, "phat": res.phat}
+    skipped = skipped_ticks(run.timing, n_ticks + 1, sc.n_drones)
+    arrays = {
+        "x": res.x,
+        "u": res.u,
+        "alpha": hold_skipped(res.alpha, skipped),
+        "phat": hold_skipped(res.phat, skipped),
+        "skipped": skipped,
+    }
     p0 = leader_path(sc, n_ticks)
     attrs = dataset_attrs(sc, "replay", 0.0)
     return swarm_dataset(sc, arrays, p0, attrs)
