@@ -35,6 +35,8 @@ import time
 from pathlib import Path
 from typing import Any
 
+import numpy as np
+
 from ..errors import ScenarioError, SimulationError
 from ..results.output import OutputDir
 from ..scenario import Scenario, load_scenario, load_swarm_key, paper_scenario
@@ -539,13 +541,15 @@ def write_swarm_outputs(
     )
     run = run_swarm(sc, key, key_source, opts)
     faults = fault_line(run)
+    diverged = None
     try:
         ensure_finite(run.dataset)
     except SimulationError as exc:
-        if faults is None:
-            raise
-        _print_events(run)
-        raise SwarmError(f"{exc}: {faults}") from None
+        # after a fault the outputs are what shows what went wrong: write them if they can be
+        if faults is None or not np.isfinite(run.dataset["p"].values).all():
+            _print_events(run)
+            raise SwarmError(f"{exc}: {faults}") if faults else exc from None
+        diverged = f"{exc} (max |p| {np.abs(run.dataset['p'].values).max():.3g} m)"
     click.echo(f"wrote {outdir.write_dataset('swarm.nc', run.dataset)}", err=True)
     engine = replayed = None
     if compare:
@@ -566,7 +570,9 @@ def write_swarm_outputs(
     outdir.write_text("summary.txt", text + "\n")
     click.echo(text)
     if faults is not None:
-        raise SwarmError(f"{faults} (the results were written)")
+        raise SwarmError(
+            f"{faults}{'; ' + diverged if diverged else ''} (the results were written)"
+        )
 
 
 def _print_events(run: SwarmRun) -> None:
