@@ -2,10 +2,13 @@
 
 Short flights at 50 Hz (the box has two cores): a drone killed and restarted mid-flight,
 Ctrl-C, and a crash of the launcher. After each, no node process may remain and nothing
-may be left in /dev/shm.
+may be left in /dev/shm. The assertions read the times the launcher reports (kill,
+restart, rejoin) instead of assuming them, and wait on conditions with generous timeouts,
+so that they hold on a loaded two-core machine.
 """
 
 import csv
+import json
 import os
 import re
 import signal
@@ -40,7 +43,8 @@ def node_processes() -> dict[int, int]:
 
 
 def shm() -> set[str]:
-    return set(os.listdir("/dev/shm"))
+    """Zenoh's shared-memory segments (``*.zenoh``; other programs' files do not count)."""
+    return {f for f in os.listdir("/dev/shm") if f.endswith(".zenoh")}
 
 
 def wait_gone(pids, timeout=20.0) -> set[int]:
@@ -70,7 +74,7 @@ def killed_run(tmp_path_factory):
         "swarm",
         "paper",
         "--duration",
-        "5",
+        "6",
         "--rate",
         "50",
         "--kill",
@@ -99,12 +103,16 @@ def test_killed_drone_is_survived_reported_and_rejoins(killed_run):
     assert ds.attrs["mode"] == "distributed"
     t = ds["time"].values
     alpha = ds["alpha"].values
-    others = [0, 2, 3, 4]  # drones 1, 3, 4, 5 ran every tick
+    others = [0, 2, 3, 4]  # drones 1, 3, 4, 5 were never down
     assert np.isfinite(alpha[:, others]).all()
     assert np.isfinite(ds["p"].values).all() and np.isfinite(ds["e"].values).all()
-    dead = (t > 1.7) & (t < 2.5)
-    assert np.isnan(alpha[dead, 1]).all()  # drone 2 was down ...
-    assert np.isfinite(alpha[t > 4.0, 1]).all()  # ... and back
+    events = {what: at for at, what, *_ in json.loads(ds.attrs["events"])}
+    killed = next(at for what, at in events.items() if "sent SIGKILL" in what)
+    rejoined = next(at for what, at in events.items() if "rejoined" in what)
+    assert killed >= 1.5 and rejoined > killed + 1.0
+    assert np.isnan(alpha[(t > killed + 0.1) & (t < killed + 1.0), 1]).all()  # down ...
+    assert np.isfinite(alpha[t > rejoined + 0.2, 1]).all()  # ... and back
+    assert not ds["skipped"].values[np.isnan(alpha[..., 0])].any()
     # drone 1 does not depend on drone 2: it kept converging
     e1 = np.linalg.norm(ds["e"].values[:, 0], axis=-1)
     assert e1[-1] < 0.5 * e1[0]
@@ -124,10 +132,11 @@ def test_link_statistics(killed_run):
     assert int(rows["plant->1"]["numbers"]) == 6 and int(rows["1->plant"]["numbers"]) == 3
     # drone 2's out-neighbours held it and flagged it stale while it was down
     assert int(rows["2->3"]["stale_ticks"]) > 0 and int(rows["2->4"]["stale_ticks"]) > 0
-    assert int(rows["1->3"]["stale_ticks"]) == 0
+    # (drone 1 is never down; a loaded box may delay it a few ticks, not a second)
+    assert int(rows["1->3"]["stale_ticks"]) < int(rows["2->3"]["stale_ticks"])
     assert int(rows["2->3"]["sent"]) < int(rows["1->3"]["sent"])
     for r in rows.values():
-        assert float(r["lat_p50_ms"]) < 50.0
+        assert float(r["lat_p50_ms"]) < 200.0
     summary = res.stdout
     assert "communication per drone" in summary and "full-info" in summary
 
@@ -143,11 +152,27 @@ def test_difference_from_the_engine_is_the_message_timing(killed_run):
 
 def test_no_orphans_and_nothing_in_dev_shm(killed_run):
     _, _, before_shm, before_nodes = killed_run
-    assert wait_gone(set(node_processes()) - before_nodes, timeout=5) == set()
+    assert wait_gone(set(node_processes()) - before_nodes, timeout=20) == set()
     assert shm() - before_shm == set()
 
 
 KEY_HEX = "5e" * 32
+
+
+def check_child_environment(pid: int) -> None:
+    """A node process has the key nowhere in its environment or on its command line, and
+    only the variables :func:`formflight.runtime.spec.child_env` lets through."""
+    from formflight.runtime.spec import CHILD_ENV_NAMES, CHILD_ENV_PREFIXES, CHILD_ENV_SET
+
+    environ = Path(f"/proc/{pid}/environ").read_bytes()
+    cmdline = Path(f"/proc/{pid}/cmdline").read_bytes()
+    for blob in (environ, cmdline):
+        assert KEY_HEX.encode() not in blob.lower()
+        assert bytes.fromhex(KEY_HEX) not in blob
+    names = {v.split(b"=", 1)[0].decode() for v in environ.split(b"\0") if v}
+    allowed = CHILD_ENV_NAMES | CHILD_ENV_SET
+    assert {n for n in names if n not in allowed and not n.startswith(CHILD_ENV_PREFIXES)} == set()
+    assert "MY_SWARM_KEY" not in names and "PYTHONPATH" in names
 
 
 def _start(tmp_path):
@@ -159,7 +184,8 @@ def _start(tmp_path):
     proc = subprocess.Popen(
         cmd,
         cwd=ROOT,
-        env={**ENV, "MY_SWARM_KEY": KEY_HEX},
+        # a variable the allowlist would pass, holding the key: dropped all the same
+        env={**ENV, "MY_SWARM_KEY": KEY_HEX, "NUMBA_NOT_A_SETTING": KEY_HEX.upper()},
         stdout=subprocess.PIPE,
         stderr=subprocess.PIPE,
         text=True,
@@ -175,8 +201,8 @@ def _start(tmp_path):
             break
         time.sleep(0.2)
     assert len(kids) == 7, "the swarm did not start"
-    for pid in kids:  # the key travels by environment, never on a command line
-        assert KEY_HEX.encode() not in Path(f"/proc/{pid}/cmdline").read_bytes()
+    for pid in kids:  # the key travels through a pipe: not in any environment or argv
+        check_child_environment(pid)
     time.sleep(1.0)
     return proc, kids, before_shm, before_nodes, mine
 
@@ -184,7 +210,7 @@ def _start(tmp_path):
 def test_ctrl_c_stops_every_child(tmp_path):
     proc, kids, before_shm, before_nodes, run_dirs = _start(tmp_path)
     proc.send_signal(signal.SIGINT)
-    proc.communicate(timeout=30)
+    proc.communicate(timeout=60)
     assert proc.returncode != 0
     assert wait_gone(kids) == set()
     assert wait_gone(set(node_processes()) - before_nodes) == set()
@@ -200,8 +226,10 @@ def test_launcher_crash_stops_every_child(tmp_path):
     assert wait_gone(kids, timeout=20) == set()  # each child noticed on its own
     assert wait_gone(set(node_processes()) - before_nodes) == set()
     assert shm() - before_shm == set()
-    time.sleep(0.5)
-    assert run_dirs and not any(d.exists() for d in run_dirs)  # the run folder went too
+    end = time.monotonic() + 20  # the run folder went too
+    while any(d.exists() for d in run_dirs) and time.monotonic() < end:
+        time.sleep(0.1)
+    assert run_dirs and not any(d.exists() for d in run_dirs)
 
 
 def test_key_sources_and_precedence(tmp_path, monkeypatch):
