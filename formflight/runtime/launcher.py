@@ -160,6 +160,7 @@ class Launcher:
         self.events: list[Event] = []
         self.failures: list[str] = []
         self.epoch: float | None = None
+        self.plant_back = 0.0  # wall clock at which the plant resumed after a stall
         self.run_dir = Path(tempfile.mkdtemp(prefix="formflight-swarm-"))
         os.chmod(self.run_dir, 0o700)
         self.spec_path = self.run_dir / "spec.json"
@@ -273,6 +274,11 @@ class Launcher:
             if time.monotonic() >= end:
                 return
 
+    def _pump_queued(self) -> None:
+        """Handle the lines already read from the children, without waiting."""
+        while not self.lines.empty():
+            self._pump(0.0)
+
     def _check_exits(self) -> None:
         """Every node that exited: expected (flew to the end, injected kill, retired by the
         launcher) or a fault, with its cause (signal or exit status)."""
@@ -284,9 +290,11 @@ class Launcher:
             if c.killed:
                 self._event(f"{c.name} killed (SIGKILL, injected); exit status {rc}")
                 continue
+            if not c.done:  # its last line (DONE, STOPPED <cause>) may not be read yet
+                c.drain(2.0)
+                self._pump_queued()
             if (c.done and rc == 0) or c.retired:
                 continue
-            self._pump(0.05)  # its last line (STOPPED <cause>) may still be in the queue
             what = f"{c.name} stopped before the end: {exit_cause(rc, c.stopped_by)}"
             tail = c.log_tail()
             self._fault(what, f"last log lines:\n{tail}" if tail else "")
@@ -304,6 +312,8 @@ class Launcher:
             if c.standby or not c.ready or c.killed or c.retired or not c.alive():
                 continue
             last = max(c.last_tick_at() or 0.0, self.epoch, c.ready_at or 0.0)
+            if c.role == "drone":  # a drone ticks only once it has its state from the plant
+                last = max(last, self.plant_back)
             if c.stalled_since is not None:
                 if last > c.stalled_since:
                     self._stall_over(c, last)
@@ -319,6 +329,8 @@ class Launcher:
     def _stall_over(self, c: Child, resumed: float | None) -> None:
         assert self.epoch is not None and c.stalled_since is not None
         since = c.stalled_since - self.epoch
+        if c.role == "plant":
+            self.plant_back = resumed or time.time()
         if resumed is None:
             self._fault(f"{c.name} stalled from t = {since:.2f} s to the end", t=since)
         else:

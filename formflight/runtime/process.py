@@ -63,6 +63,10 @@ class Child:
         for line in self.proc.stdout:
             lines.put((self, line.strip()))
 
+    def drain(self, timeout: float) -> None:
+        """Wait (up to ``timeout`` s) until every line of its stdout has been queued."""
+        self._reader.join(timeout)
+
     def send(self, text: str) -> None:
         with contextlib.suppress(OSError, ValueError):
             assert self.proc.stdin is not None
