@@ -1,10 +1,11 @@
 """``formflight swarm``: the leader, the plant and one OS process per drone, over Zenoh.
 
 The launcher picks the run's session id and loopback ports, writes the run spec (no key)
-and the scenario to a private temporary folder, hands the swarm key to the children in
-the environment (never on the command line), waits until every child reports its links
-up, gives them a common start epoch, injects the requested faults (``--kill``,
-``--restart-after``) and, at the end, has :mod:`~formflight.runtime.report` gather the
+and the scenario to a private temporary folder, hands the swarm key to each child through
+an inherited pipe (never on a command line, on disk or in a child's environment; children
+get only the variables of :func:`~formflight.runtime.spec.child_env`), waits until every
+child reports its links up, gives them a common start epoch, injects the requested faults
+(``--kill``, ``--restart-after``) and, at the end, has :mod:`~formflight.runtime.report` gather the
 children's logs into the same result dataset and figures as ``formflight run``, plus
 per-link message statistics.
 
@@ -34,7 +35,9 @@ import time
 from pathlib import Path
 from typing import Any
 
-from ..errors import ScenarioError
+import numpy as np
+
+from ..errors import ScenarioError, SimulationError
 from ..results.output import OutputDir
 from ..scenario import Scenario, load_scenario, load_swarm_key, paper_scenario
 from . import spec as rt  # resolve_key reads rt.KEY_ENV
@@ -46,17 +49,22 @@ from .report import (
     SwarmError,
     SwarmRun,
     ensure_finite,
+    fault_line,
     gather,
     replay_dataset,
     swarm_report,
     swarm_run,
 )
-from .spec import KEY_ENV, SPAWNED_ENV, RunSpec, node_name, node_names, save_scenario
+from .spec import SPAWNED_ENV, RunSpec, child_env, node_name, node_names, save_scenario
 
 #: Seconds between "all ready" and the start epoch.
 START_MARGIN = 0.5
 #: Seconds the launcher waits past the last tick before it stops the children.
 END_GRACE = 10.0
+#: Seconds without a tick record from a running node after which it is reported stalled
+#: (every node logs a record each period: 20-100 ms; a node that loses the CPU on a loaded
+#: box is late by milliseconds, one stopped by SIGSTOP or hung stays silent).
+STALL_AFTER = 1.0
 #: The files ``formflight swarm`` writes into its output folder.
 SWARM_FILES = [
     "swarm.nc",
@@ -67,6 +75,18 @@ SWARM_FILES = [
     "links.csv",
     "summary.txt",
 ]
+
+
+def exit_cause(rc: int, stopped_by: str | None) -> str:
+    """Why a node process ended, from its exit status and its ``STOPPED`` line."""
+    if rc < 0:
+        try:
+            return f"killed by {signal.Signals(-rc).name}"
+        except ValueError:
+            return f"killed by signal {-rc}"
+    if stopped_by:
+        return f"stopped by {stopped_by} (exit status {rc})"
+    return f"exit status {rc}"
 
 
 def resolve_scenario(spec: str) -> tuple[Scenario, Path | None]:
@@ -140,6 +160,7 @@ class Launcher:
         self.events: list[Event] = []
         self.failures: list[str] = []
         self.epoch: float | None = None
+        self.plant_back = 0.0  # wall clock at which the plant resumed after a stall
         self.run_dir = Path(tempfile.mkdtemp(prefix="formflight-swarm-"))
         os.chmod(self.run_dir, 0o700)
         self.spec_path = self.run_dir / "spec.json"
@@ -148,12 +169,17 @@ class Launcher:
     # -- processes ------------------------------------------------------------------------
 
     def _env(self) -> dict[str, str]:
-        env = dict(os.environ)
-        env[KEY_ENV] = self.key.hex()
-        env["PYTHONUNBUFFERED"] = "1"
         root = str(Path(__file__).resolve().parent.parent.parent)  # this checkout, not another
-        env["PYTHONPATH"] = os.pathsep.join([root, *filter(None, [env.get("PYTHONPATH")])])
-        return env
+        return child_env(os.environ, self.key, root)
+
+    def _key_pipe(self) -> int:
+        """The read end of a pipe that holds the key (hex) and is closed for writing."""
+        r, w = os.pipe()
+        try:
+            os.write(w, self.key.hex().encode())  # 64-odd bytes: far below a pipe's buffer
+        finally:
+            os.close(w)
+        return r
 
     def spawn(
         self,
@@ -173,15 +199,21 @@ class Launcher:
         name = node_name(role, index)
         env = self._env()
         env[SPAWNED_ENV] = repr(time.time())
-        child = Child(
-            role,
-            index,
-            incarnation,
-            argv,
-            env,
-            self.run_dir / f"{name}.{incarnation}.log",
-            self.lines,
-        )
+        key_fd = self._key_pipe()
+        argv += ["--key-fd", str(key_fd)]
+        try:
+            child = Child(
+                role,
+                index,
+                incarnation,
+                argv,
+                env,
+                self.run_dir / f"{name}.{incarnation}.log",
+                self.lines,
+                pass_fds=(key_fd,),
+            )
+        finally:
+            os.close(key_fd)
         child.standby = standby
         self.children.append(child)
         return child
@@ -213,8 +245,13 @@ class Launcher:
         """Seconds since the start epoch (0 before it)."""
         return time.time() - self.epoch if self.epoch is not None else 0.0
 
-    def _event(self, what: str) -> None:
-        self.events.append(Event(self.flight_time(), what))
+    def _event(self, what: str, t: float | None = None) -> None:
+        self.events.append(Event(self.flight_time() if t is None else t, what))
+
+    def _fault(self, what: str, detail: str = "", t: float | None = None) -> None:
+        """Something nobody asked for: an event, and a failure of the run."""
+        self.events.append(Event(self.flight_time() if t is None else t, what, fault=True))
+        self.failures.append(what + (f"; {detail}" if detail else ""))
 
     def _pump(self, timeout: float) -> None:
         """Handle the children's stdout lines for up to ``timeout`` s."""
@@ -226,15 +263,25 @@ class Launcher:
                 return
             if line == "READY":
                 child.ready = True
+                child.ready_at = time.time()
                 if self.epoch is not None:  # a restarted node joins the running swarm
                     child.send(f"START {self.epoch!r}")
                     self._event(f"{child.name} (restart {child.incarnation}) rejoined")
             elif line == "DONE":
                 child.done = True
+            elif line.startswith("STOPPED "):
+                child.stopped_by = line.split(None, 1)[1]
             if time.monotonic() >= end:
                 return
 
+    def _pump_queued(self) -> None:
+        """Handle the lines already read from the children, without waiting."""
+        while not self.lines.empty():
+            self._pump(0.0)
+
     def _check_exits(self) -> None:
+        """Every node that exited: expected (flew to the end, injected kill, retired by the
+        launcher) or a fault, with its cause (signal or exit status)."""
         for c in self.children:
             rc = c.proc.poll()
             if rc is None or c.reported:
@@ -243,15 +290,54 @@ class Launcher:
             if c.killed:
                 self._event(f"{c.name} killed (SIGKILL, injected); exit status {rc}")
                 continue
+            if not c.done:  # its last line (DONE, STOPPED <cause>) may not be read yet
+                c.drain(2.0)
+                self._pump_queued()
             if (c.done and rc == 0) or c.retired:
                 continue
-            msg = f"{c.name} exited unexpectedly with status {rc}"
-            self._event(msg)
-            self.failures.append(
-                msg + (f"; last log lines:\n{c.log_tail()}" if c.log_tail() else "")
-            )
+            what = f"{c.name} stopped before the end: {exit_cause(rc, c.stopped_by)}"
+            tail = c.log_tail()
+            self._fault(what, f"last log lines:\n{tail}" if tail else "")
             if c.role == "plant":
-                raise SwarmError(f"the plant process died (status {rc}): {c.log_tail()}")
+                raise SwarmError(f"the plant process {what.split(': ', 1)[1]}: {tail}")
+
+    def _check_stalls(self) -> None:
+        """Report a running node whose tick log has not grown for :data:`STALL_AFTER` s, and
+        how long the silence lasted once it ticks again."""
+        assert self.epoch is not None
+        now = time.time()
+        flying = now - self.epoch < self.sc.simulation.duration
+        plant = self.children[0]
+        for c in self.children:
+            if c.standby or not c.ready or c.killed or c.retired or not c.alive():
+                continue
+            last = max(c.last_tick_at() or 0.0, self.epoch, c.ready_at or 0.0)
+            if c.role == "drone":  # a drone ticks only once it has its state from the plant
+                last = max(last, self.plant_back)
+            if c.stalled_since is not None:
+                if last > c.stalled_since:
+                    self._stall_over(c, last)
+            elif flying and now - last > STALL_AFTER:
+                if c.role == "drone" and plant.stalled_since is not None:
+                    continue  # it waits for the plant's state: the plant is the fault
+                c.stalled_since = last
+                self._event(
+                    f"{c.name} silent: no tick for {STALL_AFTER:g} s (process alive)",
+                    t=last - self.epoch,
+                )
+
+    def _stall_over(self, c: Child, resumed: float | None) -> None:
+        assert self.epoch is not None and c.stalled_since is not None
+        since = c.stalled_since - self.epoch
+        if c.role == "plant":
+            self.plant_back = resumed or time.time()
+        if resumed is None:
+            self._fault(f"{c.name} stalled from t = {since:.2f} s to the end", t=since)
+        else:
+            self._fault(
+                f"{c.name} stalled {resumed - c.stalled_since:.2f} s (no tick logged)", t=since
+            )
+        c.stalled_since = None
 
     def _write_spec(self) -> RunSpec:
         """The scenario and the run spec, into the run folder."""
@@ -347,6 +433,7 @@ class Launcher:
                     self._restart(i, spares, ft)
             self._pump(0.02)
             self._check_exits()
+            self._check_stalls()
             if bar is not None and ft > shown + 0.1:
                 step = min(ft, duration) - shown
                 if step > 0:
@@ -355,11 +442,14 @@ class Launcher:
             if not plant.alive():
                 return
             if now > end + END_GRACE:
-                self.failures.append(f"plant still running {END_GRACE:g} s after the end")
+                self._fault(f"plant still running {END_GRACE:g} s after the end")
                 return
 
     def _wind_down(self) -> None:
         """The flight is over: retire the nodes that never joined it, wait for the rest."""
+        for c in self.children:
+            if c.stalled_since is not None:
+                self._stall_over(c, None)
         for c in self.children:
             if c.alive() and (c.standby or not c.ready):
                 c.retired = True
@@ -372,7 +462,7 @@ class Launcher:
             self._check_exits()
         for c in self.children:
             if c.alive():
-                self.failures.append(f"{c.name} still running {END_GRACE:g} s after the end")
+                self._fault(f"{c.name} still running {END_GRACE:g} s after the end")
                 c.retired = True
                 c.signal(signal.SIGTERM)
 
@@ -462,7 +552,16 @@ def write_swarm_outputs(
         err=True,
     )
     run = run_swarm(sc, key, key_source, opts)
-    ensure_finite(run.dataset)
+    faults = fault_line(run)
+    diverged = None
+    try:
+        ensure_finite(run.dataset)
+    except SimulationError as exc:
+        # after a fault the outputs are what shows what went wrong: write them if they can be
+        if faults is None or not np.isfinite(run.dataset["p"].values).all():
+            _print_events(run)
+            raise SwarmError(f"{exc}: {faults}") if faults else exc from None
+        diverged = f"{exc} (max |p| {np.abs(run.dataset['p'].values).max():.3g} m)"
     click.echo(f"wrote {outdir.write_dataset('swarm.nc', run.dataset)}", err=True)
     engine = replayed = None
     if compare:
@@ -482,8 +581,15 @@ def write_swarm_outputs(
     text = swarm_report(sc, run, engine, replayed)
     outdir.write_text("summary.txt", text + "\n")
     click.echo(text)
-    if run.failures:
+    if faults is not None:
         raise SwarmError(
-            f"{len(run.failures)} node process(es) failed unexpectedly (see above); the "
-            "results were written"
+            f"{faults}{'; ' + diverged if diverged else ''} (the results were written)"
         )
+
+
+def _print_events(run: SwarmRun) -> None:
+    """The launcher's events on stderr (when no summary can be written)."""
+    import click
+
+    for e in run.events:
+        click.echo(f"  t = {e.t:7.3f} s  {'FAULT: ' if e.fault else ''}{e.what}", err=True)
