@@ -207,15 +207,18 @@ def _start(tmp_path):
     return proc, kids, before_shm, before_nodes, mine
 
 
-def test_ctrl_c_stops_every_child(tmp_path):
+@pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM], ids=["ctrl-c", "SIGTERM"])
+def test_ctrl_c_stops_every_child(tmp_path, sig):
     proc, kids, before_shm, before_nodes, run_dirs = _start(tmp_path)
-    proc.send_signal(signal.SIGINT)
-    proc.communicate(timeout=60)
-    assert proc.returncode != 0
+    proc.send_signal(sig)
+    _, err = proc.communicate(timeout=60)
+    assert proc.returncode == 128 + sig, err[-2000:]
+    assert f"stopped by {signal.Signals(sig).name}; nothing was written" in err
+    assert "Traceback" not in err
     assert wait_gone(kids) == set()
     assert wait_gone(set(node_processes()) - before_nodes) == set()
     assert shm() - before_shm == set()
-    assert not (tmp_path / "swarm.nc").exists()
+    assert list(tmp_path.iterdir()) == []  # no file, no staging folder left
     assert not any(d.exists() for d in run_dirs)
 
 

@@ -127,7 +127,7 @@ def stoppable(func: F) -> F:
                 for held in (signal.SIGINT, *old):
                     signal.signal(held, signal.SIG_IGN)
                 old.clear()
-            signum = int(exc.signum if isinstance(exc, Stopped) else signal.SIGINT)
+            signum = int(getattr(exc, "signum", signal.SIGINT))  # a Stopped, or the swarm's
             written = getattr(exc, "written", None)
             outcome = f"the results were written to {written}" if written else "nothing was written"
             _say(f"stopped by {signal.Signals(signum).name}; {outcome}")

@@ -7,7 +7,7 @@ from pathlib import Path
 import click
 
 from ..errors import ScenarioError
-from .exits import friendly
+from .exits import friendly, stoppable
 
 
 @click.command()
@@ -74,6 +74,7 @@ from .exits import friendly
 @click.option("--keep-logs", is_flag=True, help="Keep the raw per-process logs (path printed).")
 @click.option("--force", is_flag=True, help="Overwrite existing files in the folder.")
 @click.option("--no-progress", is_flag=True, help="Hide the progress bar.")
+@stoppable
 @friendly
 def swarm(
     file: str,

@@ -504,7 +504,9 @@ def run_swarm(sc: Scenario, key: bytes, key_source: str, opts: SwarmOptions) -> 
     launcher = Launcher(sc, key, opts)
 
     def on_term(signum: int, frame: Any) -> None:
-        raise KeyboardInterrupt(f"signal {signum}")
+        stop = KeyboardInterrupt(f"signal {signum}")
+        stop.signum = signum  # type: ignore[attr-defined]  # the CLI names the signal
+        raise stop
 
     old = {s: signal.getsignal(s) for s in (signal.SIGTERM, signal.SIGHUP)}
     in_main = threading.current_thread() is threading.main_thread()
@@ -541,10 +543,38 @@ def write_swarm_outputs(
     """The whole ``formflight swarm`` command after option parsing."""
     import click
 
-    from ..results.plotting import plot_errors, plot_paths
+    from ..results.dataset import result_bytes
 
     outdir = OutputDir(out, force=force)
-    outdir.check(SWARM_FILES)
+    # every file appears at the end, together, or none does; a read-only or full folder is
+    # refused here, before the flight
+    tx = outdir.transaction(SWARM_FILES, need_bytes=result_bytes(sc))
+    with tx:
+        text, faults, diverged = _fly_into(outdir, sc, key, key_source, opts, compare, replay)
+    for path in tx.committed:
+        click.echo(f"wrote {path}", err=True)
+    click.echo(text)
+    if faults is not None:
+        raise SwarmError(
+            f"{faults}{'; ' + diverged if diverged else ''} (the results were written)"
+        )
+
+
+def _fly_into(
+    outdir: OutputDir,
+    sc: Scenario,
+    key: bytes,
+    key_source: str,
+    opts: SwarmOptions,
+    compare: bool,
+    replay: bool,
+) -> tuple[str, str | None, str | None]:
+    """Fly the swarm and stage its files in ``outdir``'s transaction: (summary, faults,
+    divergence), the last two None when there were none."""
+    import click
+
+    from ..results.plotting import plot_errors, plot_paths
+
     s = sc.simulation
     click.echo(
         f"flying {sc.name}: {sc.n_drones} drone processes + leader + plant at {s.rate_hz:g} Hz "
@@ -562,7 +592,7 @@ def write_swarm_outputs(
             _print_events(run)
             raise SwarmError(f"{exc}: {faults}") if faults else exc from None
         diverged = f"{exc} (max |p| {np.abs(run.dataset['p'].values).max():.3g} m)"
-    click.echo(f"wrote {outdir.write_dataset('swarm.nc', run.dataset)}", err=True)
+    outdir.write_dataset("swarm.nc", run.dataset)
     engine = replayed = None
     if compare:
         from ..engines.sampled import simulate_sampled
@@ -576,15 +606,11 @@ def write_swarm_outputs(
         replayed = replay_dataset(sc, run)
     for stem, fig in (("errors", plot_errors([run.dataset])), ("paths", plot_paths([run.dataset]))):
         for ext in ("png", "pdf"):
-            click.echo(f"wrote {outdir.write_figure(f'{stem}.{ext}', fig)}", err=True)
-    click.echo(f"wrote {outdir.write_text('links.csv', links_csv(run.links))}", err=True)
+            outdir.write_figure(f"{stem}.{ext}", fig)
+    outdir.write_text("links.csv", links_csv(run.links))
     text = swarm_report(sc, run, engine, replayed)
     outdir.write_text("summary.txt", text + "\n")
-    click.echo(text)
-    if faults is not None:
-        raise SwarmError(
-            f"{faults}{'; ' + diverged if diverged else ''} (the results were written)"
-        )
+    return text, faults, diverged
 
 
 def _print_events(run: SwarmRun) -> None:
