@@ -100,8 +100,10 @@ def test_deep_nesting(tmp_path, suffix, depth):
     path.write_text(PAPER_TEXT.split("[simulation]")[0] if suffix == ".toml" else "")
     with path.open("a") as fh:
         fh.write(f"extra{sep}{'[' * depth}1{']' * depth}\n")
-    # the parser refuses it ("file"), or formflight does, naming the path ("extra[0][0]...")
-    assert "nested more than" in _refused(path, ("file", "extra[0]"))
+    # formflight refuses it ("file", or naming the path "extra[0][0]..."), or the parser
+    # does first (libyaml 0.2.5 of PyYAML 6.0.5 stops at 1000 levels: "YAML syntax")
+    line = _refused(path, ("file", "extra[0]", "YAML syntax"))
+    assert "nested more than" in line or "nesting depth" in line
 
 
 def test_nesting_at_the_limit_is_a_schema_error_not_a_depth_error(tmp_path):
