@@ -65,6 +65,8 @@ class RunSpec:
 CHILD_ENV_NAMES = frozenset(
     {
         "PATH",
+        "LD_LIBRARY_PATH",  # Pythons built against libraries outside the system paths
+        "PYTHONHOME",
         "HOME",
         "LANG",
         "LANGUAGE",
