@@ -22,6 +22,13 @@ from ..errors import OutputError
 from ..scenario.model import sample_bytes
 from ..version import __version__
 from .output import AtomicFile, megabytes, reason
+from .separation import (
+    SEPARATION_BYTES,
+    SEPARATION_VARIABLES,
+    Closest,
+    add_separation,
+    separation_arrays,
+)
 
 if TYPE_CHECKING:
     from ..scenario.model import Scenario
@@ -49,6 +56,7 @@ def coordinates(scenario: Scenario, t: np.ndarray) -> dict[str, tuple]:
         "drone": ("drone", np.arange(1, scenario.n_drones + 1)),
         "axis": ("axis", np.array(["x", "y", "z"])),
         "coef": ("coef", np.arange(1, scenario.phi + 1)),
+        "pair": ("pair", np.array([1, 2]), {"long_name": "member of the closest pair"}),
     }
 
 
@@ -67,6 +75,7 @@ def dataset_attrs(
         "sample_interval": s.sample_interval,
         "duration": s.duration,
         "riccati": s.riccati,
+        "safety_radius": scenario.safety.radius,
         "nfev": int(nfev),
         "wall_time_s": float(wall),
         "formflight_version": __version__,
@@ -100,11 +109,12 @@ def result_bytes(scenario: Scenario, block_bytes: int = _BLOCK_BYTES) -> int:
     chunk index and the attributes (the scenario as JSON).
     """
     n_t = scenario.simulation.times.size
-    per_sample = _sample_bytes(scenario)
+    per_sample = _sample_bytes(scenario) + SEPARATION_BYTES
     if scenario.simulation.mode == "sampled":
-        block = _block(per_sample, n_t, block_bytes)
+        block = _block(_sample_bytes(scenario), n_t, block_bytes)
         chunks = -(-n_t // block)
-        data = per_sample * block * chunks + 1024 * chunks * len(VARIABLES)
+        n_vars = len(VARIABLES) + len(SEPARATION_VARIABLES)
+        data = per_sample * block * chunks + 1024 * chunks * n_vars
     else:
         data = per_sample * n_t
     return int(1.02 * (data + 8 * n_t)) + 2 * len(scenario.to_json()) + 96 * 1024
@@ -116,9 +126,10 @@ def make_dataset(
     arrays: dict[str, np.ndarray],
     attrs: dict[str, object],
 ) -> xr.Dataset:
-    """The result dataset from full arrays (shapes as in ``VARIABLES``)."""
+    """The result dataset from full arrays (shapes as in ``VARIABLES``), with its
+    separation (:mod:`formflight.results.separation`)."""
     data = {k: (VARIABLES[k][0], arrays[k], _var_attrs(k)) for k in VARIABLES}
-    return xr.Dataset(data, coords=coordinates(scenario, t), attrs=attrs)
+    return add_separation(xr.Dataset(data, coords=coordinates(scenario, t), attrs=attrs))
 
 
 #: streams' HDF5 files whose write failed, kept alive to the end of the process
@@ -238,6 +249,15 @@ class NetCDFStream:
             var = self._file.create_variable(name, dims, dtype="f8", chunks=chunks)
             var.attrs.update(_var_attrs(name))
             self._vars[name] = var
+        self._t = np.asarray(t, dtype=float)
+        self._closest = Closest.none()  # of the samples flushed so far
+        self._sep = {}  # computed per block from p, as the block is written
+        for name, (dims, sep_attrs) in SEPARATION_VARIABLES.items():
+            kind = "f8" if name == "min_separation" else "i4"
+            chunks = (self._block, *((2,) if len(dims) == 2 else ()))
+            var = self._file.create_variable(name, dims, dtype=kind, chunks=chunks)
+            var.attrs.update(sep_attrs)
+            self._sep[name] = var
 
     def write(self, k: int, arrays: dict[str, np.ndarray]) -> None:
         """Store sample ``k`` of every variable (shapes without the time axis)."""
@@ -252,9 +272,16 @@ class NetCDFStream:
     def flush(self) -> None:
         """Write the gathered samples to the file."""
         a, b = self._start, self._start + self._count
+        if not self._count:
+            return
+        sep = separation_arrays(self._buf["p"][: self._count])
         with self._guard():
             for name, var in self._vars.items():
                 var[a:b] = self._buf[name][: self._count]
+            for name, var in self._sep.items():
+                var[a:b] = sep[name]
+        block = Closest.of(self._t[a:b], sep["min_separation"], sep["closest_pair"])
+        self._closest = self._closest.closer(block)
         self._count = 0
 
     @contextmanager
@@ -275,7 +302,7 @@ class NetCDFStream:
         """Write the last samples and ``attrs``, close the file and move it into place."""
         self.flush()
         with self._guard():
-            for key, value in attrs.items():
+            for key, value in {**attrs, **self._closest.attrs()}.items():
                 self._file.attrs[key] = value
             self._file.close()
         try:

@@ -28,7 +28,7 @@ from . import generators as gen
 from .build_graph import build_graph
 from .build_leader import LeaderParts, build_leader
 from .messages import join, validate_model
-from .model import Scenario, SimulationSettings, result_size_error
+from .model import Safety, Scenario, SimulationSettings, result_size_error
 from .read import check_plain_data, parse_text, read_document
 from .schema import FormationModel, ScenarioFile, ShapeModel, ShapeParams, SwarmModel
 from .spec import ScenarioSpec, SwarmKey
@@ -161,6 +161,7 @@ def _spec(doc: dict[str, Any], source: str | None, default_name: str) -> Scenari
         kappa=per_drone_gain(ctx, g.kappa, "gains.kappa", n),
         description=m.description or "",
         swarm=_swarm_key(m.swarm),
+        safety=Safety() if m.safety is None else Safety(m.safety.radius),
     )
 
 

@@ -239,6 +239,32 @@ class SimulationSettings:
         return t
 
 
+#: What the safety radius means, to a file (``[safety] radius``) and to the command line
+#: (``--safety-radius``); :class:`Safety` owns the setting.
+SAFETY_RADIUS_DOC = (
+    "safety radius in m (>= 0; 0, the default, checks nothing): a run whose drones come "
+    "closer to each other than this warns and exits with status 3"
+)
+SAFETY_RADIUS_HELP = (
+    "Warn and exit with status 3 (after writing every file) when two drones come closer "
+    "than R m [default: the scenario's [safety] radius; 0 = no check]."
+)
+
+
+@dataclass(frozen=True)
+class Safety:
+    """The safety radius in m: two drones closer than it at any sample violate it (0: off)."""
+
+    radius: float = 0.0
+
+    def __post_init__(self) -> None:
+        object.__setattr__(
+            self,
+            "radius",
+            _bounded("safety.radius", self.radius, Setting("", "", minimum=0, inclusive=True)),
+        )
+
+
 def sample_bytes(n_drones: int, phi: int) -> int:
     """Bytes of one saved sample: float64 p, v, e, u, p_hat, alpha of every drone, and p0."""
     return 8 * (n_drones * (STORED_PER_DRONE + phi) + 3)
@@ -310,6 +336,7 @@ class Scenario:
     gains: Gains
     simulation: SimulationSettings = field(default_factory=SimulationSettings)
     name: str = "scenario"
+    safety: Safety = field(default_factory=Safety)
 
     def __post_init__(self) -> None:
         n = self.graph.n_drones
@@ -342,6 +369,10 @@ class Scenario:
     def with_settings(self, **changes: Any) -> Scenario:
         """A copy with some :class:`SimulationSettings` fields replaced."""
         return replace(self, simulation=replace(self.simulation, **changes))
+
+    def with_safety_radius(self, radius: float | None) -> Scenario:
+        """A copy with the safety radius ``radius`` (m); None keeps the scenario's."""
+        return self if radius is None else replace(self, safety=Safety(radius))
 
     def relabelled(self, perm: np.ndarray) -> Scenario:
         """The same flight with drone ``perm[k]`` (0-based) renamed drone ``k``."""
@@ -377,6 +408,7 @@ class Scenario:
                 "kappa": self.gains.kappa.tolist(),
             },
             "simulation": {f.name: getattr(self.simulation, f.name) for f in setting_fields()},
+            "safety": {"radius": self.safety.radius},
         }
 
     def to_json(self) -> str:

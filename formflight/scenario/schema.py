@@ -14,7 +14,7 @@ from typing import TYPE_CHECKING, Any, Literal
 from pydantic import BaseModel, ConfigDict, Field, SkipValidation, create_model
 from pydantic.json_schema import GenerateJsonSchema
 
-from .model import MAX_NAME, setting_fields
+from .model import MAX_NAME, SAFETY_RADIUS_DOC, setting_fields
 
 _CONFIG = ConfigDict(strict=True, extra="forbid", allow_inf_nan=False)
 #: Limits that keep a file from asking for more than the scheme can sensibly compute.
@@ -252,6 +252,12 @@ class GainsModel(_Model):
     )
 
 
+class SafetyModel(_Model):
+    """Separation between drones (optional table; owner: ``scenario.model.Safety``)."""
+
+    radius: float = Field(0.0, ge=0, description=SAFETY_RADIUS_DOC)
+
+
 class SwarmModel(_Model):
     """``formflight swarm``: where the per-swarm HMAC key comes from (optional table)."""
 
@@ -286,6 +292,7 @@ class ScenarioFile(_Model):
     formation: FormationModel
     drones: DronesModel
     gains: GainsModel
+    safety: SafetyModel | None = Field(None, description="the safety radius between drones")
     swarm: SwarmModel | None = Field(None, description="settings of `formflight swarm`")
 
 

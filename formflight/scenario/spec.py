@@ -16,7 +16,7 @@ from ..core.graph import Graph
 from ..core.leader import Leader
 from ..core.plant import Plant
 from ..errors import ScenarioError
-from .model import Gains, Scenario, SimulationSettings
+from .model import Gains, Safety, Scenario, SimulationSettings
 
 
 @dataclass(frozen=True)
@@ -63,6 +63,7 @@ class ScenarioSpec:
     kappa: np.ndarray
     description: str = ""
     swarm: SwarmKey = field(default_factory=SwarmKey)
+    safety: Safety = field(default_factory=Safety)
 
     @property
     def n_drones(self) -> int:
@@ -117,6 +118,7 @@ class ScenarioSpec:
                 gains=Gains.of(self.n_drones, self.mu_alpha, self.mu_zeta, self.kappa),
                 simulation=self.settings,
                 name=self.name,
+                safety=self.safety,
             )
         except ScenarioError as exc:
             raise ScenarioError(exc.field, exc.message, self.source) from None
