@@ -5,6 +5,10 @@
   full disk: :class:`~formflight.errors.OutputError`, "error: cannot write DIR: <cause>;
   nothing was written") or another formflight or operating-system error.
 - 2: the input is invalid (a scenario file, an option) or an output exists.
+- 3 (:data:`SAFETY_VIOLATED`): ``paper``, ``run`` or ``swarm`` finished and wrote every
+  file, but two drones came closer than the safety radius (``[safety] radius`` or
+  ``--safety-radius``); one warning line per run names the pair, the time and the
+  distance. A swarm fault (exit 1) takes precedence.
 - 130 / 143 / 129: ``paper`` or ``run`` stopped by SIGINT (ctrl-c) / SIGTERM / SIGHUP,
   i.e. 128 + the signal's number as a shell reports a process killed by it; the run's
   files are removed and one line says so ("stopped by SIGTERM; nothing was written").
@@ -35,6 +39,9 @@ from ..errors import (
 )
 
 F = TypeVar("F", bound=Callable[..., Any])
+
+#: Exit status of a run whose drones came closer than the safety radius (files written).
+SAFETY_VIOLATED = 3
 
 #: the signals that stop a run the way ctrl-c does (SIGINT raises KeyboardInterrupt already)
 STOP_SIGNALS = (signal.SIGTERM, signal.SIGHUP)
@@ -71,6 +78,15 @@ def _exit(status: int) -> None:
                 pass
         os._exit(status)
     sys.exit(status)
+
+
+def exit_if_unsafe(warnings: list[str]) -> None:
+    """Print each safety warning (one line each) and exit with :data:`SAFETY_VIOLATED`;
+    nothing when there are none."""
+    for line in warnings:
+        _say(line)
+    if warnings:
+        sys.exit(SAFETY_VIOLATED)
 
 
 def friendly(func: F) -> F:

@@ -8,7 +8,8 @@ from typing import Any
 
 import click
 
-from ..scenario.model import setting_fields
+from ..errors import ScenarioError
+from ..scenario.model import SAFETY_RADIUS_HELP, Safety, setting_fields
 from .exits import F
 
 #: The order in which ``--help`` lists the settings' options.
@@ -36,10 +37,34 @@ def _setting_options() -> list[Any]:
     return out
 
 
+def _radius(ctx: click.Context, param: click.Parameter, value: float | None) -> float | None:
+    """A valid radius (m) or None; a bad one is a usage error (exit status 2)."""
+    if value is None:
+        return None
+    try:
+        return Safety(value).radius
+    except ScenarioError as exc:
+        raise click.BadParameter(exc.message) from None
+
+
+#: ``--safety-radius R`` (m), for :meth:`~formflight.scenario.model.Scenario.with_safety_radius`
+safety_option = click.option(
+    "--safety-radius",
+    "safety_radius",
+    type=float,
+    default=None,
+    metavar="R",
+    callback=_radius,
+    help=SAFETY_RADIUS_HELP,
+)
+
+
 def settings_options(func: F) -> F:
-    """Add one option per simulation setting, then ``--out``, ``--force``, ``--no-progress``."""
+    """Add one option per simulation setting, ``--safety-radius``, then ``--out``,
+    ``--force``, ``--no-progress``."""
     options = [
         *_setting_options(),
+        safety_option,
         click.option(
             "--out",
             "out",

@@ -20,7 +20,7 @@ from ..scenario import file_format, json_schema_text, load_spec, paper_scenario
 from ..scenario.checks import check
 from ..scenario.report import format_report
 from ..scenario.starter import starter
-from .exits import friendly, stoppable
+from .exits import exit_if_unsafe, friendly, stoppable
 from .options import overrides, settings_options
 
 if TYPE_CHECKING:
@@ -30,7 +30,11 @@ if TYPE_CHECKING:
 def _run_and_save(
     scenarios: Sequence[Any], stems: Sequence[str], out: Path, force: bool, progress: bool
 ) -> None:
-    """Simulate each scenario, save ``{stem}.nc``, the figures and the summary, print it."""
+    """Simulate each scenario, save ``{stem}.nc``, the figures and the summary, print it.
+
+    Then, if two drones of a run came closer than its safety radius, one warning line per
+    such run and exit status :data:`~formflight.cli.exits.SAFETY_VIOLATED` (the files are
+    written)."""
     from ..results.dataset import result_bytes
     from ..results.output import OutputDir
 
@@ -42,7 +46,7 @@ def _run_and_save(
     tx = outdir.transaction(names, need_bytes=sum(result_bytes(sc) for sc in scenarios))
     try:
         with tx:
-            table = _simulate_into(outdir, scenarios, stems, progress)
+            table, warnings = _simulate_into(outdir, scenarios, stems, progress)
     except KeyboardInterrupt as exc:
         if tx.committed:  # the signal came after the commit
             exc.written = outdir.path  # type: ignore[attr-defined]
@@ -50,16 +54,19 @@ def _run_and_save(
     for path in tx.committed:
         click.echo(f"wrote {path}", err=True)
     click.echo(table)
+    exit_if_unsafe(warnings)
 
 
 def _simulate_into(
     outdir: OutputDir, scenarios: Sequence[Any], stems: Sequence[str], progress: bool
-) -> str:
-    """Run the scenarios, stage their files in ``outdir``'s transaction; the summary table."""
+) -> tuple[str, list[str]]:
+    """Run the scenarios, stage their files in ``outdir``'s transaction; the summary table
+    and the safety warnings."""
     from ..engines import simulate
     from ..engines.sampled import simulate_sampled
     from ..results.metrics import format_table, summarize
     from ..results.plotting import plot_errors, plot_paths
+    from ..results.separation import safety_warning
 
     if any(sc.simulation.riccati == "fast" for sc in scenarios):
         from ..engines import warm_up
@@ -89,7 +96,8 @@ def _simulate_into(
             outdir.write_figure(f"{stem}.{ext}", fig)
     table = format_table([summarize(ds) for ds in results])
     outdir.write_text("summary.txt", table + "\n")
-    return table
+    warnings = [safety_warning(ds, sc.safety.radius) for ds, sc in zip(results, scenarios)]
+    return table, [w for w in warnings if w]
 
 
 @click.command()
@@ -103,7 +111,14 @@ def _simulate_into(
 @settings_options
 @stoppable
 @friendly
-def paper(gain_set: str, out: Path | None, force: bool, no_progress: bool, **kw: Any) -> None:
+def paper(
+    gain_set: str,
+    out: Path | None,
+    force: bool,
+    no_progress: bool,
+    safety_radius: float | None,
+    **kw: Any,
+) -> None:
     """Reproduce the paper's Section 5: five drones flying a wedge along (0, t, sin 0.3t).
 
     Writes DIR/gain-set-{g}.nc (netCDF, readable by xarray, pandas, MATLAB's ncread),
@@ -113,7 +128,10 @@ def paper(gain_set: str, out: Path | None, force: bool, no_progress: bool, **kw:
     results/paper.
     """
     sets = [1, 2, 3] if gain_set == "all" else [int(gain_set)]
-    scenarios = [paper_scenario(g).with_settings(**overrides(**kw)) for g in sets]
+    scenarios = [
+        paper_scenario(g).with_settings(**overrides(**kw)).with_safety_radius(safety_radius)
+        for g in sets
+    ]
     _run_and_save(
         scenarios,
         [f"gain-set-{g}" for g in sets],
@@ -131,7 +149,14 @@ _FILE = click.Path(dir_okay=False, path_type=Path)
 @settings_options
 @stoppable
 @friendly
-def run(file: Path, out: Path | None, force: bool, no_progress: bool, **kw: Any) -> None:
+def run(
+    file: Path,
+    out: Path | None,
+    force: bool,
+    no_progress: bool,
+    safety_radius: float | None,
+    **kw: Any,
+) -> None:
     """Simulate the scenario FILE (.toml, .yaml or .yml).
 
     Checks the file first: an invalid one (bad input, or a standing assumption of the paper
@@ -152,7 +177,7 @@ def run(file: Path, out: Path | None, force: bool, no_progress: bool, **kw: Any)
             "not guaranteed; running anyway (see `formflight check`)",
             err=True,
         )
-    scenario = scenario.with_settings(**overrides(**kw))
+    scenario = scenario.with_settings(**overrides(**kw)).with_safety_radius(safety_radius)
     try:
         _run_and_save(
             [scenario], [file.stem], out or Path("results") / file.stem, force, not no_progress

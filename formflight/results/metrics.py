@@ -2,12 +2,13 @@
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 import xarray as xr
 
 from .. import tables
+from .separation import Closest
 
 
 @dataclass(frozen=True)
@@ -22,6 +23,9 @@ class Summary:
     swing_mean: float  # that swing averaged over all drones and axes
     work: int  # continuous: right-hand-side evaluations; sampled: drone gain refreshes
     wall_time: float
+    closest: Closest = field(
+        default_factory=Closest.none
+    )  # the closest approach of two drones (m, s)
 
 
 def error_norm(ds: xr.Dataset) -> np.ndarray:
@@ -67,6 +71,7 @@ def summarize(ds: xr.Dataset, band: float = 0.1) -> Summary:
         swing_mean=float(sw.mean()),
         work=int(ds.attrs.get("gain_refreshes", ds.attrs.get("nfev", 0))),
         wall_time=float(ds.attrs.get("wall_time_s", float("nan"))),
+        closest=Closest.from_dataset(ds),
     )
 
 
@@ -79,6 +84,8 @@ def format_table(summaries: list[Summary], band: float = 0.1) -> str:
         (f"settle<{band:g}m s", ">14"),
         ("swing max m", ">11.4g"),
         ("swing mean m", ">12.4g"),
+        ("min sep m", ">9.4g"),
+        ("pair @ t s", ">12"),
         ("work", ">10d"),
         ("wall s", ">8.2f"),
     ]
@@ -90,6 +97,8 @@ def format_table(summaries: list[Summary], band: float = 0.1) -> str:
             "never" if np.isnan(s.settling_time) else f"{s.settling_time:.2f}",
             s.swing_max,
             s.swing_mean,
+            s.closest.distance,
+            _pair_at(s.closest),
             s.work,
             s.wall_time,
         )
@@ -98,5 +107,13 @@ def format_table(summaries: list[Summary], band: float = 0.1) -> str:
     return (
         tables.format_table(columns, rows)
         + "\nwork: right-hand-side evaluations (continuous mode) or drone gain refreshes "
-        "(sampled); swing: largest |e| of a component after it first crosses zero"
+        "(sampled); swing: largest |e| of a component after it first crosses zero; "
+        "min sep: smallest distance between two drones, the pair and when"
     )
+
+
+def _pair_at(c: Closest) -> str:
+    """``3-4 @ 0.25`` (the drones of the closest approach and its time in s), or ``-``."""
+    if np.isnan(c.distance):
+        return "-"
+    return f"{c.pair[0]}-{c.pair[1]} @ {c.time:.2f}"

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 from collections.abc import Sequence
+from typing import Any
 
 import matplotlib
 
@@ -14,6 +15,8 @@ import scipy.sparse.csgraph
 import scipy.spatial.distance
 import xarray as xr
 from matplotlib.figure import Figure
+
+from .separation import Closest
 
 AXES = ("x", "y", "z")
 #: Figures of larger swarms draw this many drones, evenly spread over the numbering.
@@ -92,6 +95,7 @@ def plot_paths(datasets: Sequence[xr.Dataset], snapshots: int = 5) -> Figure:
             ax.scatter(p[k, :, 0], p[k, :, 1], p[k, :, 2], color=colors, s=12, depthshade=False)
             for a, b in links:
                 ax.plot(*(p[k, [a, b], :].T), color="tab:red", lw=0.9, alpha=0.8)
+        _mark_closest(ax, ds)
         span = np.ptp(np.concatenate([p.reshape(-1, 3), p0]), axis=0)
         ax.set_box_aspect(tuple(np.clip(span / span.max(), 0.25, 1.0)))
         ax.set_xlabel("x (m)")
@@ -100,6 +104,22 @@ def plot_paths(datasets: Sequence[xr.Dataset], snapshots: int = 5) -> Figure:
         ax.set_title(_title(ds), fontsize=10)
         if c == 0:
             ax.legend(loc="upper left", fontsize=8)
-    fig.suptitle("Swarm paths; formation drawn at evenly spaced instants")
+    fig.suptitle("Swarm paths; formation drawn at evenly spaced instants; closest approach marked")
     fig.tight_layout()
     return fig
+
+
+def _mark_closest(ax: Any, ds: xr.Dataset) -> None:
+    """The closest approach of ``ds``: its two drones' positions joined, labelled with the
+    distance, the pair and the time (drawn whether or not the figure draws those drones)."""
+    c = Closest.from_dataset(ds)
+    if np.isnan(c.distance):
+        return
+    k = int(np.abs(ds["time"].values - c.time).argmin())
+    drones = list(ds["drone"].values)
+    q = ds["p"].isel(time=k, drone=[drones.index(c.pair[0]), drones.index(c.pair[1])]).values
+    ax.plot(*q.T, color="magenta", lw=2.0, marker="o", ms=5, label="closest approach")
+    mid = q.mean(axis=0)
+    label = f"{c.distance:.3g} m\n{c.pair[0]}-{c.pair[1]}, t = {c.time:.2f} s"
+    box = {"facecolor": "white", "edgecolor": "magenta", "alpha": 0.85, "pad": 1.5}
+    ax.text(*mid, label, color="purple", fontsize=7, bbox=box, zorder=10)
