@@ -17,7 +17,7 @@ import numpy as np
 
 from ..errors import OutputExistsError, SimulationError
 from ..scenario import file_format, json_schema_text, load_spec, paper_scenario
-from ..scenario.checks import check
+from ..scenario.checks import SPACING, check
 from ..scenario.report import format_report
 from ..scenario.starter import starter
 from .exits import exit_if_unsafe, friendly, stoppable
@@ -204,7 +204,9 @@ def check_cmd(file: Path, as_json: bool, no_margins: bool, all_margins: bool) ->
 
     Assumption 1 (a spanning tree rooted at the leader), the leader's modes (Re >= 0),
     rank(Gamma_i^o) = 3, Lemma 1's gain bounds, the closed loop at alpha_0 with the true
-    plant for every drone, each drone's robustness margin, and the numbers sent per message.
+    plant for every drone, each drone's robustness margin, the numbers sent per message,
+    and the closest formation offsets and initial positions (a warning when closer than
+    the [safety] radius; the exit status is unchanged).
     Exit status: 0 when everything holds; 1 when the file is valid but a sufficient
     condition fails (a run is still possible); 2 when the file is invalid (including a
     violated standing assumption).
@@ -212,6 +214,9 @@ def check_cmd(file: Path, as_json: bool, no_margins: bool, all_margins: bool) ->
     spec = load_spec(file)
     report = check(spec, margins=False if no_margins else (True if all_margins else None))
     click.echo(report.to_json() if as_json else format_report(report))
+    for c in report.conditions:
+        if c.name == SPACING and c.ok is False:
+            click.echo(f"warning: {file}: {c.detail}", err=True)
     for err in spec.violations():
         click.echo(f"error: {err}", err=True)
     sys.exit(report.status)

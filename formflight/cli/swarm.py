@@ -7,7 +7,8 @@ from pathlib import Path
 import click
 
 from ..errors import ScenarioError
-from .exits import friendly, stoppable
+from .exits import exit_if_unsafe, friendly, stoppable
+from .options import safety_option
 
 
 @click.command()
@@ -71,6 +72,7 @@ from .exits import friendly, stoppable
     help="Also replay the run in one process with the inputs every node used (shows that "
     "the difference from the engine is the message timing and nothing else).",
 )
+@safety_option
 @click.option("--keep-logs", is_flag=True, help="Keep the raw per-process logs (path printed).")
 @click.option("--force", is_flag=True, help="Overwrite existing files in the folder.")
 @click.option("--no-progress", is_flag=True, help="Hide the progress bar.")
@@ -88,6 +90,7 @@ def swarm(
     hold: float,
     compare: bool,
     replay: bool,
+    safety_radius: float | None,
     keep_logs: bool,
     force: bool,
     no_progress: bool,
@@ -100,12 +103,13 @@ def swarm(
     to its in-neighbours); every message carries an HMAC-SHA256 tag under the swarm key.
     The plant process integrates the drones' true dynamics. Writes DIR/swarm.nc (the same
     dataset as 'formflight run'), DIR/errors.{png,pdf}, DIR/paths.{png,pdf}, DIR/links.csv
-    (per-link message statistics) and DIR/summary.txt, and prints the summary.
+    (per-link message statistics) and DIR/summary.txt, and prints the summary. Exit
+    status 3 when two drones came closer than the safety radius (the files are written).
     """
     from .. import runtime as ln
 
     sc, path = ln.resolve_scenario(file)
-    sc = ln.swarm_settings(sc, duration, rate)
+    sc = ln.swarm_settings(sc, duration, rate).with_safety_radius(safety_radius)
     key, key_source = ln.resolve_key(key_env, path)
     opts = ln.SwarmOptions(
         stale_after=stale_after,
@@ -120,6 +124,7 @@ def swarm(
     for name, value in (("--stale-after", stale_after), ("--hold", hold)):
         if not value > 0:
             raise ScenarioError(name, "must be > 0 s")
-    ln.write_swarm_outputs(
+    warnings = ln.write_swarm_outputs(
         sc, key, key_source, opts, out or Path("results/swarm"), force, compare, replay
     )
+    exit_if_unsafe(warnings)

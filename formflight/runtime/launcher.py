@@ -539,8 +539,9 @@ def write_swarm_outputs(
     force: bool,
     compare: bool,
     replay: bool,
-) -> None:
-    """The whole ``formflight swarm`` command after option parsing."""
+) -> list[str]:
+    """The whole ``formflight swarm`` command after option parsing; the safety warnings
+    (:func:`~formflight.results.separation.safety_warning`) of the flight, if any."""
     import click
 
     from ..results.dataset import result_bytes
@@ -550,14 +551,19 @@ def write_swarm_outputs(
     # refused here, before the flight
     tx = outdir.transaction(SWARM_FILES, need_bytes=result_bytes(sc))
     with tx:
-        text, faults, diverged = _fly_into(outdir, sc, key, key_source, opts, compare, replay)
+        text, faults, diverged, warning = _fly_into(
+            outdir, sc, key, key_source, opts, compare, replay
+        )
     for path in tx.committed:
         click.echo(f"wrote {path}", err=True)
     click.echo(text)
     if faults is not None:
+        if warning:
+            click.echo(warning, err=True)
         raise SwarmError(
             f"{faults}{'; ' + diverged if diverged else ''} (the results were written)"
         )
+    return [warning] if warning else []
 
 
 def _fly_into(
@@ -568,12 +574,13 @@ def _fly_into(
     opts: SwarmOptions,
     compare: bool,
     replay: bool,
-) -> tuple[str, str | None, str | None]:
+) -> tuple[str, str | None, str | None, str | None]:
     """Fly the swarm and stage its files in ``outdir``'s transaction: (summary, faults,
-    divergence), the last two None when there were none."""
+    divergence, safety warning), the last three None when there were none."""
     import click
 
     from ..results.plotting import plot_errors, plot_paths
+    from ..results.separation import safety_warning
 
     s = sc.simulation
     click.echo(
@@ -610,7 +617,7 @@ def _fly_into(
     outdir.write_text("links.csv", links_csv(run.links))
     text = swarm_report(sc, run, engine, replayed)
     outdir.write_text("summary.txt", text + "\n")
-    return text, faults, diverged
+    return text, faults, diverged, safety_warning(run.dataset, sc.safety.radius)
 
 
 def _print_events(run: SwarmRun) -> None:

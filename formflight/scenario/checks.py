@@ -30,6 +30,7 @@ from ..core.assumptions import decay_floor, gamma_ranks
 from ..core.controller import closed_loop_matrix
 from ..core.leader import checked_minimal_polynomial
 from ..core.leader_spec import signal_degree
+from ..core.separation import closest_pairs
 from ..errors import FormflightError
 from ..gains import solver_for
 from .spec import ScenarioSpec
@@ -387,6 +388,32 @@ def _kappa_note(spec: ScenarioSpec) -> Condition:
     )
 
 
+#: The name of the separation line of the report (``formflight check`` warns when it fails).
+SPACING = "formation offsets and initial positions apart by the safety radius"
+
+
+def _spacing(spec: ScenarioSpec) -> Condition:
+    """The closest formation offsets and initial positions, against ``[safety] radius``
+    (an ``info`` line: it fails when either is closer, without changing the status)."""
+    radius = spec.safety.radius
+    parts, close = [], []
+    for what, pts in (("offsets", spec.formation), ("initial positions", spec.p_init)):
+        dist, pair = closest_pairs(np.asarray(pts, dtype=float)[None])
+        if np.isnan(dist[0]):
+            continue
+        i, j = (int(x) + 1 for x in pair[0])
+        parts.append(f"closest {what}: drones {i} and {j}, {dist[0]:.4g} m")
+        if dist[0] < radius:
+            close.extend((i, j))
+    if not parts:
+        return Condition("info", SPACING, True, "one drone: nothing to separate")
+    if close:
+        limit = f": closer than the safety radius {radius:g} m"
+    else:
+        limit = f" (safety radius {radius:g} m)" if radius > 0 else " (no safety radius)"
+    return Condition("info", SPACING, not close, "; ".join(parts) + limit, sorted(set(close)))
+
+
 def _distinct_drones(spec: ScenarioSpec) -> tuple[np.ndarray, np.ndarray]:
     """``(first, which)``: the first drone (0-based) of each distinct plant and gain, and
     for every drone the index of its distinct one (drones alike share their numbers)."""
@@ -562,6 +589,7 @@ def check(spec: ScenarioSpec, margins: bool | None = None) -> CheckReport:
     conditions.append(_kappa_note(spec))
     rows, not_hurwitz, unevaluated, margins_note = _drone_rows(spec, alpha0, ranks, margins)
     conditions.append(_closed_loop(rows, not_hurwitz, unevaluated, n))
+    conditions.append(_spacing(spec))
     return CheckReport(
         name=spec.name,
         source=spec.source,
