@@ -122,8 +122,10 @@ def test_blow_up_is_reported_not_written():
 def test_dataset_layout_and_netcdf_round_trip(tmp_path):
     sc = paper_scenario(1).with_settings(duration=1.0, sample_interval=0.1)
     ds = simulate(sc)
-    assert dict(ds.sizes) == {"time": 11, "drone": 5, "axis": 3, "coef": 4}
+    assert dict(ds.sizes) == {"time": 11, "drone": 5, "axis": 3, "coef": 4, "pair": 2}
     assert list(ds["drone"].values) == [1, 2, 3, 4, 5]
+    assert ds["min_separation"].dims == ("time",)
+    assert ds["closest_pair"].dims == ("time", "pair")
     assert ds["p"].dims == ("time", "drone", "axis")
     assert ds["alpha"].dims == ("time", "drone", "coef")
     assert ds["p0"].dims == ("time", "axis")
