@@ -396,7 +396,8 @@ def _spacing(spec: ScenarioSpec) -> Condition:
     """The closest formation offsets and initial positions, against ``[safety] radius``
     (an ``info`` line: it fails when either is closer, without changing the status)."""
     radius = spec.safety.radius
-    parts, close = [], []
+    parts: list[str] = []
+    close: list[int] = []
     for what, pts in (("offsets", spec.formation), ("initial positions", spec.p_init)):
         dist, pair = closest_pairs(np.asarray(pts, dtype=float)[None])
         if np.isnan(dist[0]):
