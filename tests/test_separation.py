@@ -215,3 +215,15 @@ def test_check_warns_when_the_formation_is_inside_the_radius(tmp_path):
     path.write_text(PAPER_TOML + "\n[safety]\nradius = 1.0\n")
     clean = ff("check", str(path), "--no-margins")
     assert clean.returncode == 0 and "warning" not in clean.stderr
+
+
+def test_swarm_warns_and_exits_3_inside_the_safety_radius(tmp_path):
+    out = ff(
+        "swarm", "paper", "--duration", "1", "--no-compare", "--safety-radius", "3",
+        "--out", str(tmp_path / "s"), "--no-progress",
+    )  # fmt: skip
+    assert out.returncode == 3, out.stderr[-2000:]
+    assert "drones 3 and 4 came" in out.stderr and "safety radius 3 m" in out.stderr
+    assert "min sep m" in out.stdout
+    ds = load_dataset(tmp_path / "s" / "swarm.nc")
+    assert list(ds.attrs["min_separation_pair"]) == [3, 4] and ds.attrs["min_separation"] < 3

@@ -104,7 +104,10 @@ def plot_paths(datasets: Sequence[xr.Dataset], snapshots: int = 5) -> Figure:
         ax.set_title(_title(ds), fontsize=10)
         if c == 0:
             ax.legend(loc="upper left", fontsize=8)
-    fig.suptitle("Swarm paths; formation drawn at evenly spaced instants; closest approach marked")
+    fig.suptitle(
+        "Swarm paths; formation drawn at evenly spaced instants\n"
+        "closest approach of two drones in magenta"
+    )
     fig.tight_layout()
     return fig
 
@@ -119,7 +122,8 @@ def _mark_closest(ax: Any, ds: xr.Dataset) -> None:
     drones = list(ds["drone"].values)
     q = ds["p"].isel(time=k, drone=[drones.index(c.pair[0]), drones.index(c.pair[1])]).values
     ax.plot(*q.T, color="magenta", lw=2.0, marker="o", ms=5, label="closest approach")
-    mid = q.mean(axis=0)
-    label = f"{c.distance:.3g} m\n{c.pair[0]}-{c.pair[1]}, t = {c.time:.2f} s"
+    span = np.ptp(ds["p"].values.reshape(-1, 3), axis=0)
+    mid = q.mean(axis=0) + np.array([0.0, 0.0, 0.08]) * span  # above, not over, the mark
+    label = f"{c.distance:.4g} m\n{c.pair[0]}-{c.pair[1]}, t = {c.time:.2f} s"
     box = {"facecolor": "white", "edgecolor": "magenta", "alpha": 0.85, "pad": 1.5}
     ax.text(*mid, label, color="purple", fontsize=7, bbox=box, zorder=10)
