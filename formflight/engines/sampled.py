@@ -37,15 +37,18 @@ from ..gains import CompiledGains, GainSolver, ReferenceGains
 from ..kernels import (
     BLOWUP_M,
     GainArgs,
+    HeldInputs,
     SampledLoop,
     SwarmArrays,
     bind,
     swarm_advance,
+    swarm_advance_held,
     swarm_refresh,
 )
 from ..results.dataset import NetCDFStream, dataset_attrs, make_dataset
 from ..scenario.model import Scenario, SimulationSettings
 from .continuous import gain_solver, neighbours
+from .links import NetworkLayer
 
 
 @dataclass
@@ -78,6 +81,11 @@ class SampledSwarm:
         self.gains = gains or gain_solver(scenario)
         n, phi = scenario.n_drones, scenario.phi
         self.degree = scenario.graph.in_degree
+        #: the unreliable network (``[network]``), None for perfect links
+        self.network = NetworkLayer(scenario) if scenario.network is not None else None
+        if self.network is not None:
+            self.degree = self.network.degree  # changes in place when the graph switches
+        self.tick = 0
         A, B = state_matrices(scenario.plant.E, scenario.plant.Gamma)
         self.plant_Phi, self.plant_Gam = zoh(A, B, self.dt)  # true plant, exact ZOH
         self.leader_Phi, _ = zoh(scenario.leader.S0, np.zeros((scenario.leader.q, 1)), self.dt)
@@ -121,8 +129,16 @@ class SampledSwarm:
 
     def step(self) -> np.ndarray:
         """One controller period for every drone; returns the applied ``u`` (N, 3)."""
+        held = None
+        if self.network is not None:
+            st = self.state
+            p0 = self.scenario.leader.W0 @ st.r0
+            if self.network.update(self.tick, st.alpha, st.zeta, p0):
+                self.refreshes += self._ticks.refresh(force=True)  # the degrees changed
+            held = self.network.held_inputs(st.alpha, st.zeta)
         self._refresh()
-        return self._ticks.advance()
+        self.tick += 1
+        return self._ticks.advance(held)
 
     def check(self) -> None:
         st = self.state
@@ -141,12 +157,14 @@ class _Ticks(Protocol):
         """The drones' first gains and models (at ``alpha = 0``, not counted as refreshes)."""
         ...
 
-    def refresh(self) -> int:
-        """Re-form the drones whose ``alpha`` moved beyond the tolerance; how many did."""
+    def refresh(self, force: bool = False) -> int:
+        """Re-form the drones whose ``alpha`` moved beyond the tolerance (``force``: every
+        drone); how many were."""
         ...
 
-    def advance(self) -> np.ndarray:
-        """Every drone's control (N, 3) applied now, then the swarm one period on."""
+    def advance(self, held: HeldInputs | None = None) -> np.ndarray:
+        """Every drone's control (N, 3) applied now, then the swarm one period on; ``held``:
+        the in-neighbours' values as received (None: this tick's, perfect links)."""
         ...
 
 
@@ -174,10 +192,11 @@ class _ReferenceTicks:
     def start(self) -> ControllerModel:
         return self._form(self.swarm.state.alpha, None)
 
-    def refresh(self) -> int:
+    def refresh(self, force: bool = False) -> int:
         sw = self.swarm
         a = sw.state.alpha
-        idx = np.flatnonzero(gains_moved(a, sw.model.alpha, sw.tol))
+        moved = np.ones(a.shape[0], dtype=bool) if force else gains_moved(a, sw.model.alpha, sw.tol)
+        idx = np.flatnonzero(moved)
         if idx.size == 0:
             return 0
         new = self._form(a[idx], idx)
@@ -185,13 +204,16 @@ class _ReferenceTicks:
             getattr(sw.model, name)[idx] = value
         return int(idx.size)
 
-    def advance(self) -> np.ndarray:
+    def advance(self, held: HeldInputs | None = None) -> np.ndarray:
         sw = self.swarm
         sc, st = sw.scenario, sw.state
         p0 = sc.leader.W0 @ st.r0
         phat = estimate(st.zeta)
-        ia = sc.graph.innovation(st.alpha, sc.leader.alpha0)
-        ip = sc.graph.innovation(phat, p0)
+        if held is None or sw.network is None:
+            ia = sc.graph.innovation(st.alpha, sc.leader.alpha0)
+            ip = sc.graph.innovation(phat, p0)
+        else:
+            ia, ip = sw.network.innovations(held, st.alpha, phat)
         u = control(sw.model.K, st.p, st.v, st.z)
         alpha, zeta, z = controller_tick(
             sw.model,
@@ -227,8 +249,8 @@ class _CompiledTicks:
             f64(swarm.leader_Phi),
             f64(sc.leader.W0, dtype=float),
             f64(sc.leader.alpha0, dtype=float),
-            neighbours(sc),
-            f64(swarm.degree, dtype=float),
+            neighbours(sc) if swarm.network is None else swarm.network.graph,
+            swarm.degree if swarm.network is not None else f64(swarm.degree, dtype=float),
             f64(sc.gains.mu_alpha, dtype=float),
             f64(sc.gains.mu_zeta, dtype=float),
             f64(sc.formation, dtype=float),
@@ -239,6 +261,7 @@ class _CompiledTicks:
         self.u = np.zeros((n, 3))
         self._refresh: Callable[..., int] | None = None
         self._advance: Callable[..., None] | None = None
+        self._advance_held: Callable[..., None] | None = None
 
     def start(self) -> ControllerModel:
         n, phi = self.swarm.scenario.n_drones, self.swarm.scenario.phi
@@ -271,21 +294,23 @@ class _CompiledTicks:
             raise _riccati_failed(exc, st.t) from None
         return count
 
-    def refresh(self) -> int:
-        return self._run(self.swarm.tol)
+    def refresh(self, force: bool = False) -> int:
+        return self._run(-1.0 if force else self.swarm.tol)
 
-    def advance(self) -> np.ndarray:
+    def advance(self, held: HeldInputs | None = None) -> np.ndarray:
         sw = self.swarm
         st = sw.state
-        call = (
-            SwarmArrays(st.p, st.v, st.alpha, st.zeta, st.z, st.r0),
-            sw.model,
-            self.fixed,
-            self.u,
-        )
-        if self._advance is None:
-            self._advance = bind(swarm_advance, *call)
-        self._advance(*call)
+        x = SwarmArrays(st.p, st.v, st.alpha, st.zeta, st.z, st.r0)
+        if held is None:
+            call = (x, sw.model, self.fixed, self.u)
+            if self._advance is None:
+                self._advance = bind(swarm_advance, *call)
+            self._advance(*call)
+        else:
+            hcall = (x, sw.model, self.fixed, held, self.u)
+            if self._advance_held is None:
+                self._advance_held = bind(swarm_advance_held, *hcall)
+            self._advance_held(*hcall)
         st.t += sw.dt
         return self.u.copy()
 
@@ -356,7 +381,11 @@ def simulate_sampled(
         bar.close()
     wall = _time.perf_counter() - start
     attrs = dataset_attrs(scenario, "sampled", wall, gain_refreshes=swarm.refreshes)
+    extra: dict[str, tuple] = {}
+    if swarm.network is not None:
+        extra, net_attrs = swarm.network.results(settings.duration)
+        attrs.update(net_attrs)
     if stream is not None:
-        path = stream.close(attrs)
+        path = stream.close(attrs, extra)
         return xr.open_dataset(path, engine="h5netcdf")
-    return make_dataset(scenario, t, arrays, attrs)
+    return make_dataset(scenario, t, arrays, attrs).assign(extra)

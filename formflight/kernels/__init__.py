@@ -8,6 +8,7 @@ from ._args import DroneLaw as DroneLaw
 from ._args import DroneState as DroneState
 from ._args import GainArgs as GainArgs
 from ._args import GainMemo as GainMemo
+from ._args import HeldInputs as HeldInputs
 from ._args import Neighbours as Neighbours
 from ._args import Nominal as Nominal
 from ._args import Packing as Packing
@@ -29,5 +30,6 @@ from .swarm import BLEW_UP as BLEW_UP
 from .swarm import BLOWUP_M as BLOWUP_M
 from .swarm import gains_batch as gains_batch
 from .swarm import swarm_advance as swarm_advance
+from .swarm import swarm_advance_held as swarm_advance_held
 from .swarm import swarm_refresh as swarm_refresh
 from .swarm import swarm_rhs as swarm_rhs

@@ -142,3 +142,16 @@ class DroneLaw(NamedTuple):
     mu_alpha: float
     mu_zeta: float
     formation: Arr  # (3,) p_fi
+
+
+class HeldInputs(NamedTuple):
+    """What each drone uses of its in-neighbours under an unreliable network
+    (:func:`swarm_advance_held`): per edge of the loop's ``graph`` (CSR order) and per drone
+    for the leader; ``heard`` false: nothing received yet (the term is zero)."""
+
+    alpha: Arr  # (E, phi) alpha_j as received
+    p_hat: Arr  # (E, 3) p_hat_j as used (held or extrapolated)
+    heard: Arr  # (E,) bool
+    lead_alpha: Arr  # (N, phi) alpha_0 as received
+    lead_p: Arr  # (N, 3) p_0 as used
+    lead_heard: Arr  # (N,) bool

@@ -14,7 +14,17 @@ from typing import Any
 import numba as nb
 import numpy as np
 
-from ._args import Arr, ContinuousLoop, DroneLaw, DroneState, GainArgs, SampledLoop, SwarmArrays
+from ._args import (
+    Arr,
+    ContinuousLoop,
+    DroneLaw,
+    DroneState,
+    GainArgs,
+    HeldInputs,
+    Neighbours,
+    SampledLoop,
+    SwarmArrays,
+)
 from .care import OK, RICCATI_FAILED
 from .drone import _control, _innovations, drone_gains, drone_model, drone_tick
 
@@ -228,24 +238,21 @@ def swarm_refresh(
     return -1 if failed else count
 
 
-@_jit
-def swarm_advance(x: SwarmArrays, models: Any, sw: SampledLoop, u: Arr) -> None:
-    """One controller period of every drone, in place (``engines.sampled.SampledSwarm.step``).
-
-    Innovations are formed from this tick's values before anyone moves; each drone then
-    runs :func:`drone_tick` with its ``models`` row (``u`` (N, 3) receives the applied
-    controls) and its true plant moves by the exact ZOH transition; the leader too.
-    """
-    N, phi = x.alpha.shape
-    r0 = x.r0
+@_inline
+def _leader_output(r0: Arr, W0: Arr) -> Arr:
     p0 = np.zeros(3)
     for a in range(3):
         for k in range(r0.size):
-            p0[a] += sw.W0[a, k] * r0[k]
-    ia = np.empty((N, phi))
-    ip = np.empty((N, 3))
-    for i in range(N):
-        _innovations(i, x.alpha, x.zeta, sw.alpha0, p0, sw.graph, ia[i], ip[i])
+            p0[a] += W0[a, k] * r0[k]
+    return p0
+
+
+@_inline
+def _advance_all(x: SwarmArrays, models: Any, sw: SampledLoop, ia: Arr, ip: Arr, u: Arr) -> None:
+    """Every drone's :func:`drone_tick` with innovations ``ia`` (N, phi), ``ip`` (N, 3), its
+    true plant by the exact ZOH transition, then the leader."""
+    N = x.alpha.shape[0]
+    r0 = x.r0
     s = np.empty(6)
     for i in range(N):
         for a in range(3):
@@ -269,3 +276,60 @@ def swarm_advance(x: SwarmArrays, models: Any, sw: SampledLoop, u: Arr) -> None:
         for c in range(r0.size):
             r_next[k] += sw.leader_Phi[k, c] * r0[c]
     r0[:] = r_next
+
+
+@_jit
+def swarm_advance(x: SwarmArrays, models: Any, sw: SampledLoop, u: Arr) -> None:
+    """One controller period of every drone, in place (``engines.sampled.SampledSwarm.step``).
+
+    Innovations are formed from this tick's values before anyone moves; each drone then
+    runs :func:`drone_tick` with its ``models`` row (``u`` (N, 3) receives the applied
+    controls) and its true plant moves by the exact ZOH transition; the leader too.
+    """
+    N, phi = x.alpha.shape
+    p0 = _leader_output(x.r0, sw.W0)
+    ia = np.empty((N, phi))
+    ip = np.empty((N, 3))
+    for i in range(N):
+        _innovations(i, x.alpha, x.zeta, sw.alpha0, p0, sw.graph, ia[i], ip[i])
+    _advance_all(x, models, sw, ia, ip, u)
+
+
+@_inline
+def _held_innovations(
+    i: int, alpha: Arr, zeta: Arr, held: HeldInputs, graph: Neighbours, ia: Arr, ip: Arr
+) -> None:
+    """Drone ``i``'s consensus terms from what it received (:class:`HeldInputs`), in the
+    order of :func:`_innovations` (the same numbers when every value is fresh)."""
+    phi = ia.size
+    ia[:] = 0.0
+    ip[:] = 0.0
+    for e in range(graph.ptr[i], graph.ptr[i + 1]):
+        if not held.heard[e]:
+            continue
+        w = graph.w[e]
+        for k in range(phi):
+            ia[k] += w * (held.alpha[e, k] - alpha[i, k])
+        for a in range(3):
+            ip[a] += w * (held.p_hat[e, a] - zeta[i, 0, a])
+    lw = graph.lead_w[i]
+    if lw != 0.0 and held.lead_heard[i]:
+        for k in range(phi):
+            ia[k] += lw * (held.lead_alpha[i, k] - alpha[i, k])
+        for a in range(3):
+            ip[a] += lw * (held.lead_p[i, a] - zeta[i, 0, a])
+
+
+@_jit
+def swarm_advance_held(
+    x: SwarmArrays, models: Any, sw: SampledLoop, held: HeldInputs, u: Arr
+) -> None:
+    """:func:`swarm_advance` with the in-neighbours' values as received over an unreliable
+    network (``engines.links.NetworkLayer``): per edge of ``sw.graph`` and per drone for the
+    leader (:class:`HeldInputs`)."""
+    N, phi = x.alpha.shape
+    ia = np.empty((N, phi))
+    ip = np.empty((N, 3))
+    for i in range(N):
+        _held_innovations(i, x.alpha, x.zeta, held, sw.graph, ia[i], ip[i])
+    _advance_all(x, models, sw, ia, ip, u)

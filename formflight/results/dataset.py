@@ -271,12 +271,21 @@ class NetCDFStream:
             self._atomic.discard()
             raise OutputError(self.path.parent, _hdf5_reason(exc)) from None
 
-    def close(self, attrs: dict[str, object]) -> Path:
-        """Write the last samples and ``attrs``, close the file and move it into place."""
+    def close(self, attrs: dict[str, object], extra: dict[str, tuple] | None = None) -> Path:
+        """Write the last samples, ``attrs`` and the ``extra`` variables (``name -> (dims,
+        values, attrs)``, e.g. the per-link network statistics; a new dimension is made
+        from its first variable's size), close the file and move it into place."""
         self.flush()
         with self._guard():
             for key, value in attrs.items():
                 self._file.attrs[key] = value
+            for name, (dims, values, var_attrs) in (extra or {}).items():
+                values = np.asarray(values)
+                for d, size in zip(dims, values.shape):
+                    if d not in self._file.dimensions:
+                        self._file.dimensions[d] = size
+                var = self._file.create_variable(name, dims, data=values)
+                var.attrs.update(var_attrs)
             self._file.close()
         try:
             return self._atomic.commit()

@@ -27,6 +27,7 @@ from ..errors import ScenarioError
 from . import generators as gen
 from .build_graph import build_graph
 from .build_leader import LeaderParts, build_leader
+from .build_network import build_network
 from .messages import join, validate_model
 from .model import Scenario, SimulationSettings, result_size_error
 from .read import check_plain_data, parse_text, read_document
@@ -161,6 +162,7 @@ def _spec(doc: dict[str, Any], source: str | None, default_name: str) -> Scenari
         kappa=per_drone_gain(ctx, g.kappa, "gains.kappa", n),
         description=m.description or "",
         swarm=_swarm_key(m.swarm),
+        network=build_network(ctx, m.network, n),
     )
 
 

@@ -20,6 +20,7 @@ from ..core.graph import Graph, paper_graph
 from ..core.leader import Leader, paper_leader
 from ..core.plant import Plant
 from ..errors import ScenarioError, quoted
+from ..network import NetworkModel
 
 IntegratorMethod = Literal["DOP853", "RK45", "Radau", "BDF", "LSODA"]
 RiccatiPath = Literal["fast", "reference"]
@@ -265,6 +266,26 @@ def result_size_error(
     )
 
 
+def network_error(network: NetworkModel, settings: SimulationSettings) -> None:
+    """Raise the error for a ``[network]`` table these settings cannot run."""
+    if settings.mode != "sampled":
+        raise ScenarioError(
+            "network",
+            f"unreliable links need the sampled-data mode, not {settings.mode!r}: set "
+            'simulation.mode = "sampled" (or --mode sampled), or remove the [network] table',
+        )
+    rate = network.rate_hz
+    if rate is None:
+        return
+    ratio = settings.rate_hz / rate
+    if ratio < 1 - 1e-9 or abs(ratio - round(ratio)) > 1e-9 * ratio:
+        raise ScenarioError(
+            "network.rate_hz",
+            f"{rate:g} Hz must be the controller rate {settings.rate_hz:g} Hz divided by a "
+            "whole number (drones send at most once a tick)",
+        )
+
+
 def _per_drone(name: str, value: Any, n: int) -> np.ndarray:
     """(n,) positive gains from one number for every drone or one per drone."""
     arr = finite_array(name, [value] * n if np.ndim(value) == 0 else value, (n,))
@@ -310,6 +331,7 @@ class Scenario:
     gains: Gains
     simulation: SimulationSettings = field(default_factory=SimulationSettings)
     name: str = "scenario"
+    network: NetworkModel | None = None  # unreliable links (sampled mode only)
 
     def __post_init__(self) -> None:
         n = self.graph.n_drones
@@ -330,6 +352,15 @@ class Scenario:
         err = result_size_error(self.simulation, n, self.leader.phi)
         if err is not None:
             raise err
+        if self.network is not None:
+            network_error(self.network, self.simulation)
+
+    @property
+    def send_ratio(self) -> int:
+        """Controller ticks per send slot (1 without a ``[network]`` table)."""
+        if self.network is None or self.network.rate_hz is None:
+            return 1
+        return round(self.simulation.rate_hz / self.network.rate_hz)
 
     @property
     def n_drones(self) -> int:
@@ -354,6 +385,7 @@ class Scenario:
             p_init=self.p_init[perm],
             v_init=self.v_init[perm],
             gains=self.gains.permuted(perm),
+            network=None if self.network is None else self.network.permuted(perm, self.n_drones),
         )
 
     def to_dict(self) -> dict[str, Any]:
@@ -377,6 +409,7 @@ class Scenario:
                 "kappa": self.gains.kappa.tolist(),
             },
             "simulation": {f.name: getattr(self.simulation, f.name) for f in setting_fields()},
+            **({} if self.network is None else {"network": self.network.to_dict()}),
         }
 
     def to_json(self) -> str:

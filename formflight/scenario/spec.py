@@ -16,6 +16,7 @@ from ..core.graph import Graph
 from ..core.leader import Leader
 from ..core.plant import Plant
 from ..errors import ScenarioError
+from ..network import NetworkModel
 from .model import Gains, Scenario, SimulationSettings
 
 
@@ -63,6 +64,7 @@ class ScenarioSpec:
     kappa: np.ndarray
     description: str = ""
     swarm: SwarmKey = field(default_factory=SwarmKey)
+    network: NetworkModel | None = None
 
     @property
     def n_drones(self) -> int:
@@ -117,6 +119,7 @@ class ScenarioSpec:
                 gains=Gains.of(self.n_drones, self.mu_alpha, self.mu_zeta, self.kappa),
                 simulation=self.settings,
                 name=self.name,
+                network=self.network,
             )
         except ScenarioError as exc:
             raise ScenarioError(exc.field, exc.message, self.source) from None

@@ -1,0 +1,185 @@
+"""What a ``[network]`` table says, as plain immutable data (validated by ``scenario``).
+
+Drones are named by stable identities (``ids``, default ``1..N``; ``0`` is the leader), not
+by their position in the arrays: per-link overrides, dropouts, switching graphs and the
+random streams follow a drone when the drones are relabelled
+(:meth:`NetworkModel.permuted`).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field, replace
+from typing import Any, Literal
+
+import numpy as np
+
+#: What a receiver does with a neighbour's value between messages (``network.hold``).
+HOLDS: tuple[str, ...] = ("hold", "extrapolate")
+Hold = Literal["hold", "extrapolate"]
+DelayDistribution = Literal["constant", "uniform", "exponential"]
+#: Exponential jitter is truncated at ``base + EXP_TRUNCATION * jitter`` unless ``max`` is
+#: given (probability e^-20, about 2e-9, of a longer draw).
+EXP_TRUNCATION = 20.0
+
+
+@dataclass(frozen=True)
+class Loss:
+    """Message loss on a link: Bernoulli (``good`` only) or Gilbert-Elliott.
+
+    Gilbert-Elliott: a two-state Markov chain on the sender's send slots, starting good;
+    each slot first moves (good -> bad with probability ``1 - exp(-to_bad T)``, bad -> good
+    with ``1 - exp(-to_good T)``, ``T`` the send period in s), then the message is lost
+    with probability ``good`` or ``bad`` of the state. Rates in 1/s.
+    """
+
+    good: float = 0.0  # loss probability (Bernoulli: the only one)
+    bad: float = 0.0
+    to_bad: float = 0.0  # 1/s; 0: never leaves the good state (Bernoulli)
+    to_good: float = 1.0  # 1/s
+
+    @property
+    def bursty(self) -> bool:
+        return self.to_bad > 0.0
+
+    def transition(self, period: float) -> tuple[float, float]:
+        """Per-slot probabilities (good -> bad, bad -> good) for a send period in s."""
+        return -float(np.expm1(-self.to_bad * period)), -float(np.expm1(-self.to_good * period))
+
+    def mean(self, period: float) -> float:
+        """Stationary loss probability for a send period in s."""
+        if not self.bursty:
+            return self.good
+        gb, bg = self.transition(period)
+        pb = gb / (gb + bg)
+        return (1.0 - pb) * self.good + pb * self.bad
+
+    def to_dict(self) -> dict[str, Any]:
+        if not self.bursty:
+            return {"model": "bernoulli", "p": self.good}
+        return {"model": "gilbert-elliott", **self.__dict__}
+
+
+@dataclass(frozen=True)
+class Delay:
+    """Per-message delay in s: ``base`` plus jitter ``uniform`` on ``[0, jitter]`` or
+    ``exponential`` of mean ``jitter``, at most ``max`` (a later message is lost)."""
+
+    base: float = 0.0
+    jitter: float = 0.0
+    distribution: DelayDistribution = "constant"
+    max: float | None = None
+
+    @property
+    def bound(self) -> float:
+        """The longest delay a message can have, s."""
+        if self.jitter == 0.0 or self.distribution == "constant":
+            return self.base
+        if self.distribution == "uniform":
+            return self.base + self.jitter
+        return self.max if self.max is not None else self.base + EXP_TRUNCATION * self.jitter
+
+    def to_dict(self) -> dict[str, Any]:
+        return dict(self.__dict__)
+
+
+@dataclass(frozen=True)
+class Dropout:
+    """Node ``node`` (an id; 0 = the leader's broadcast) sends nothing for ``start <= t < end``."""
+
+    node: int
+    start: float
+    end: float
+
+
+@dataclass(frozen=True)
+class Trigger:
+    """Event-triggered sending: a drone sends at a send slot only when its ``alpha_i`` moved
+    more than ``alpha`` (max-norm) or its ``p_hat_i`` more than ``p_hat`` (m) since its last
+    message, or ``heartbeat`` s have passed since it. The leader always sends."""
+
+    alpha: float
+    p_hat: float
+    heartbeat: float
+
+
+@dataclass(frozen=True)
+class Switching:
+    """The graph over time. ``graphs``: edge sets ``(from, to, weight)`` over ids (0 the
+    leader). ``kind = "schedule"``: graph ``order[k]`` from ``times[k]`` on (the scenario's
+    own graph before ``times[0]``); ``kind = "random"``: every ``dwell`` s a graph drawn
+    uniformly (seeded). ``window`` (s): ``check`` tests the union of the graphs active in
+    each window for a spanning tree from the leader (default: ``dwell``, or the shortest gap
+    of the schedule)."""
+
+    kind: Literal["schedule", "random"]
+    graphs: tuple[tuple[tuple[int, int, float], ...], ...]
+    times: tuple[float, ...] = ()
+    order: tuple[int, ...] = ()
+    dwell: float = 0.0
+    seed: int = 0
+    window: float | None = None
+
+
+@dataclass(frozen=True)
+class NetworkModel:
+    """A ``[network]`` table: defaults for every link, overrides, and the rest.
+
+    ``links``: ``(from_id, to_id) -> (Loss, Delay)`` overrides; ``rate_hz``: the send rate
+    (None: the controller's); ``ids`` (N,): each position's stable drone id (None: 1..N).
+    """
+
+    seed: int = 0
+    loss: Loss = field(default_factory=Loss)
+    delay: Delay = field(default_factory=Delay)
+    rate_hz: float | None = None
+    hold: Hold = "hold"
+    links: tuple[tuple[int, int, Loss, Delay], ...] = ()
+    dropouts: tuple[Dropout, ...] = ()
+    trigger: Trigger | None = None
+    switching: Switching | None = None
+    ids: tuple[int, ...] | None = None
+
+    def drone_ids(self, n: int) -> np.ndarray:
+        """(n,) the id of the drone at each position."""
+        return np.arange(1, n + 1) if self.ids is None else np.asarray(self.ids)
+
+    def permuted(self, perm: np.ndarray, n: int) -> NetworkModel:
+        """The same network after drone ``perm[k]`` (0-based) became drone ``k``."""
+        ids = self.drone_ids(n)[np.asarray(perm)]
+        return replace(self, ids=tuple(int(i) for i in ids))
+
+    def link(self, sender: int, receiver: int) -> tuple[Loss, Delay]:
+        """Loss and delay of the link ``sender -> receiver`` (ids)."""
+        for j, i, loss, delay in self.links:
+            if (j, i) == (sender, receiver):
+                return loss, delay
+        return self.loss, self.delay
+
+    @property
+    def ideal(self) -> bool:
+        """No loss, no delay, no trigger, no dropouts, no switching."""
+        perfect = all(
+            lo.good == 0.0 and (not lo.bursty or lo.bad == 0.0) and de.bound == 0.0
+            for lo, de in [(self.loss, self.delay)] + [(x[2], x[3]) for x in self.links]
+        )
+        return perfect and not self.dropouts and self.trigger is None and self.switching is None
+
+    def to_dict(self) -> dict[str, Any]:
+        """Plain data (stored with every result)."""
+        return {
+            "seed": self.seed,
+            "loss": self.loss.to_dict(),
+            "delay": self.delay.to_dict(),
+            "rate_hz": self.rate_hz,
+            "hold": self.hold,
+            "links": [
+                {"from": j, "to": i, "loss": lo.to_dict(), "delay": de.to_dict()}
+                for j, i, lo, de in self.links
+            ],
+            "dropouts": [d.__dict__ for d in self.dropouts],
+            "trigger": None if self.trigger is None else self.trigger.__dict__,
+            "switching": None
+            if self.switching is None
+            else {**self.switching.__dict__, "graphs": [list(g) for g in self.switching.graphs]},
+            "ids": None if self.ids is None else list(self.ids),
+        }

@@ -1,0 +1,58 @@
+"""The graph over time: which edge set is active when, and joint connectivity per window."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from .model import Switching
+
+#: Mixed into the seed of the random switching sequence.
+SWITCH_TAG = 0x53574954  # "SWIT"
+
+
+def graph_sequence(sw: Switching, duration: float) -> list[tuple[float, int]]:
+    """``[(start s, graph index), ...]`` over ``[0, duration]``; index -1 is the scenario's
+    own graph (before a schedule's first time)."""
+    if sw.kind == "schedule":
+        order = sw.order or tuple(range(len(sw.times)))
+        seq = [(float(t), int(g)) for t, g in zip(sw.times, order)]
+        if not seq or seq[0][0] > 0.0:
+            seq.insert(0, (0.0, -1))
+        return [s for s in seq if s[0] <= duration]
+    rng = np.random.Generator(np.random.PCG64(np.random.SeedSequence([sw.seed, SWITCH_TAG])))
+    count = int(np.floor(duration / sw.dwell)) + 1
+    picks = rng.integers(0, len(sw.graphs), size=count)
+    return [(k * sw.dwell, int(g)) for k, g in enumerate(picks)]
+
+
+def _reachable(adjacency: np.ndarray) -> np.ndarray:
+    """(N+1,) bool: nodes with a directed path from node 0 (``adjacency[i, j]``: j -> i)."""
+    seen = np.zeros(adjacency.shape[0], dtype=bool)
+    seen[0] = True
+    frontier = [0]
+    while frontier:
+        j = frontier.pop()
+        for i in np.flatnonzero(adjacency[:, j] > 0):
+            if not seen[i]:
+                seen[i] = True
+                frontier.append(int(i))
+    return seen
+
+
+def joint_reachability(
+    adjacencies: list[np.ndarray], sequence: list[tuple[float, int]], window: float, duration: float
+) -> list[tuple[float, list[int]]]:
+    """For each window ``[k w, (k+1) w)`` of ``[0, duration)``, the nodes (1-based) the union
+    of the graphs active in it leaves unreachable from the leader; only failing windows.
+    ``adjacencies[g + 1]`` is graph ``g`` (index 0: the scenario's own graph)."""
+    out = []
+    starts = np.array([s for s, _ in sequence])
+    n_win = max(1, int(np.ceil(duration / window - 1e-9)))
+    for k in range(n_win):
+        a, b = k * window, min((k + 1) * window, duration)
+        active = [g for (s, g), e in zip(sequence, list(starts[1:]) + [np.inf]) if s < b and e > a]
+        union = sum(adjacencies[g + 1] for g in active)
+        bad = [int(i) for i in np.flatnonzero(~_reachable(np.asarray(union)))]
+        if bad:
+            out.append((a, bad))
+    return out
