@@ -61,7 +61,7 @@ class NetworkLayer:
             seq = graph_sequence(net.switching, s.duration)
         self.adjs = adjs
         self.switch_ticks = {round(t * s.rate_hz): g for t, g in seq}
-        union = sum(a > 0 for a in adjs)
+        union = np.sum([a > 0 for a in adjs], axis=0) > 0
         dst, src = np.nonzero(union[1:, 1:])
         order = np.lexsort((ids[src], dst))  # by receiver, then by the sender's id
         self.src, self.dst = src[order], dst[order]

@@ -50,7 +50,9 @@ def joint_reachability(
     n_win = max(1, int(np.ceil(duration / window - 1e-9)))
     for k in range(n_win):
         a, b = k * window, min((k + 1) * window, duration)
-        active = [g for (s, g), e in zip(sequence, list(starts[1:]) + [np.inf]) if s < b and e > a]
+        active = [
+            g for (s, g), e in zip(sequence, [*starts[1:].tolist(), np.inf]) if s < b and e > a
+        ]
         union = sum(adjacencies[g + 1] for g in active)
         bad = [int(i) for i in np.flatnonzero(~_reachable(np.asarray(union)))]
         if bad:

@@ -28,7 +28,7 @@ def _loss(ctx: Ctx, v: Any, path: str) -> Loss:
         return Loss(m.good, m.bad, m.to_bad, m.to_good)
     raise ctx.error(
         path,
-        "must be a probability 0..1 (Bernoulli) or a table { model = \"gilbert-elliott\", "
+        'must be a probability 0..1 (Bernoulli) or a table { model = "gilbert-elliott", '
         f"good, bad, to_bad, to_good }}, got {shown(v)}",
     )
 
@@ -66,7 +66,8 @@ def _switching(ctx: Ctx, m: NetworkFileModel, n: int) -> Switching | None:
     path = "network.switching"
     if not isinstance(sw.graphs, list) or not sw.graphs or len(sw.graphs) > MAX_GRAPHS:
         raise ctx.error(
-            join(path, "graphs"), f"must be a list of 1..{MAX_GRAPHS} edge lists, got {shown(sw.graphs)}"
+            join(path, "graphs"),
+            f"must be a list of 1..{MAX_GRAPHS} edge lists, got {shown(sw.graphs)}",
         )
     graphs = []
     for g, edges in enumerate(sw.graphs):

@@ -32,6 +32,8 @@ from ..core.leader import checked_minimal_polynomial
 from ..core.leader_spec import signal_degree
 from ..errors import FormflightError
 from ..gains import solver_for
+from ..network import NetworkModel, graph_sequence, joint_reachability, message_bytes
+from .model import network_error
 from .spec import ScenarioSpec
 
 #: Largest uncertainty scaling the margin search tries.
@@ -537,6 +539,65 @@ def _min_re_eig_H(adjacency: np.ndarray) -> float:
     return float(np.linalg.eigvals(H).real.min())
 
 
+def _switching_windows(spec: ScenarioSpec, net: NetworkModel) -> Condition:
+    """Joint connectivity: the union of the graphs active in each window has a spanning
+    tree rooted at the leader (the usual sufficient condition under switching)."""
+    sw = net.switching
+    assert sw is not None
+    n, duration = spec.n_drones, spec.settings.duration
+    adjs = [spec.adjacency]
+    for g in sw.graphs:
+        A = np.zeros((n + 1, n + 1))
+        for j, i, w in g:
+            A[i, j] = w
+        adjs.append(A)
+    seq = graph_sequence(sw, duration)
+    if sw.window is not None:
+        window = sw.window
+    elif sw.kind == "random":
+        window = sw.dwell
+    else:
+        starts = [t for t, _ in seq] + [duration]
+        window = (
+            min(b - a for a, b in zip(starts, starts[1:]) if b > a) if len(seq) > 1 else duration
+        )
+    bad = joint_reachability(adjs, seq, window, duration)
+    name = f"switching: union over each {window:g} s window has a spanning tree from the leader"
+    if not bad:
+        return Condition("sufficient", name, True, f"{len(seq)} graph periods over {duration:g} s")
+    t0, drones = bad[0]
+    detail = (
+        f"{len(bad)} window(s) fail, the first from t = {t0:g} s: drone(s) "
+        f"{_drones_text(drones, n)} unreachable"
+    )
+    return Condition("sufficient", name, False, detail, drones)
+
+
+def _network(spec: ScenarioSpec, net: NetworkModel, phi: int | None) -> list[Condition]:
+    """The ``[network]`` table: runnable in this mode, what it does, switching windows."""
+    out = []
+    try:
+        network_error(net, spec.settings)
+        out.append(Condition("standing", "network: sampled-data mode, send rate", True, "ok"))
+    except FormflightError as exc:
+        out.append(Condition("standing", "network: sampled-data mode, send rate", False, str(exc)))
+    rate = net.rate_hz or spec.settings.rate_hz
+    lo, de = net.loss, net.delay
+    loss = f"loss {lo.mean(1.0 / rate):.3g} per message" + (" (bursts)" if lo.bursty else "")
+    delay = f"delay {de.base:g} s" if de.bound == de.base else f"delay {de.base:g}..{de.bound:g} s"
+    cost = "" if phi is None else f", {message_bytes(phi) * rate:g} B/s per drone at most"
+    detail = (
+        f"{loss}, {delay}, send rate {rate:g} Hz{cost}, hold {net.hold!r}, seed {net.seed}"
+        f"{f', {len(net.links)} link override(s)' if net.links else ''}"
+        f"{f', {len(net.dropouts)} dropout(s)' if net.dropouts else ''}"
+        f"{', event-triggered' if net.trigger else ''}"
+    )
+    out.append(Condition("info", "network", True, detail))
+    if net.switching is not None:
+        out.append(_switching_windows(spec, net))
+    return out
+
+
 def check(spec: ScenarioSpec, margins: bool | None = None) -> CheckReport:
     """Evaluate every condition of the paper for a parsed scenario file.
 
@@ -562,6 +623,8 @@ def check(spec: ScenarioSpec, margins: bool | None = None) -> CheckReport:
     conditions.append(_kappa_note(spec))
     rows, not_hurwitz, unevaluated, margins_note = _drone_rows(spec, alpha0, ranks, margins)
     conditions.append(_closed_loop(rows, not_hurwitz, unevaluated, n))
+    if spec.network is not None:
+        conditions += _network(spec, spec.network, phi)
     return CheckReport(
         name=spec.name,
         source=spec.source,
