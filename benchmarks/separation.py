@@ -36,7 +36,9 @@ def main() -> None:
     for n in args.n:
         T = max(20, min(2001, 4_000_000 // (n * n)))
         p = rng.uniform(-10 * n**0.5, 10 * n**0.5, size=(T, n, 3))
-        us = [_time(lambda x, m=m: closest_pairs(x, m), p) * 1e6 for m in ("dense", "pairs", "kdtree")]
+        us = [
+            _time(lambda x, m=m: closest_pairs(x, m), p) * 1e6 for m in ("dense", "pairs", "kdtree")
+        ]
         auto = "dense" if n < PAIRS_FROM else "pdist" if n < KDTREE_FROM else "kdtree"
         print(f"{n:>6} {T:>8} {us[0]:>10.1f} {us[1]:>10.1f} {us[2]:>10.1f}  {auto}")
 

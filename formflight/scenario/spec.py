@@ -16,6 +16,7 @@ from ..core.graph import Graph
 from ..core.leader import Leader
 from ..core.plant import Plant
 from ..errors import ScenarioError
+from ..network import NetworkModel
 from .model import Gains, Safety, Scenario, SimulationSettings
 
 
@@ -64,6 +65,7 @@ class ScenarioSpec:
     description: str = ""
     swarm: SwarmKey = field(default_factory=SwarmKey)
     safety: Safety = field(default_factory=Safety)
+    network: NetworkModel | None = None
 
     @property
     def n_drones(self) -> int:
@@ -119,6 +121,7 @@ class ScenarioSpec:
                 simulation=self.settings,
                 name=self.name,
                 safety=self.safety,
+                network=self.network,
             )
         except ScenarioError as exc:
             raise ScenarioError(exc.field, exc.message, self.source) from None
