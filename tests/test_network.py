@@ -282,3 +282,12 @@ def test_check_reports_switching_windows():
     ok = bad.replace("[[0, 1], [1, 2]]", "[[0, 1], [1, 2], [1, 3], [2, 4], [3, 5]]")
     rep = check(parse_document(parse_text(_text(ok), "toml")), margins=False)
     assert next(c for c in rep.conditions if c.name.startswith("switching")).ok is True
+
+
+def test_message_bytes_are_the_swarms_wire_size():
+    from formflight.network.links import message_bytes
+    from formflight.runtime.messages import wire_size
+
+    for phi in (1, 4, 7, 45):
+        assert message_bytes(phi) == wire_size(phi + 3)
+    assert message_bytes(4) == 124  # the paper's message (README)

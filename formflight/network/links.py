@@ -25,14 +25,17 @@ from .model import Delay, Loss
 
 #: Mixed into every link's seed, so that link streams differ from other seeded draws.
 STREAM_TAG = 0x4C494E4B  # "LINK"
-#: Bytes of one drone message of ``phi`` coefficients: ``alpha_i`` (phi float64), ``p_hat_i``
-#: (3 float64), the timestamp (float64) and the sender's id and slot index (uint32 each).
-HEADER_BYTES = 16
+#: The wire format of formflight's messages (``runtime.messages``: a 36-byte header with
+#: version, kind, sender, subject, count, session, sequence and timestamp; the float64
+#: values; a 32-byte HMAC-SHA256 tag), so the engine counts what the swarm would send.
+#: tests/test_network.py ties these to ``runtime.messages.wire_size``.
+HEADER_BYTES = 36
+TAG_BYTES = 32
 
 
 def message_bytes(phi: int) -> int:
-    """Payload bytes of one message (``alpha``, ``p_hat``, timestamp, sender, index)."""
-    return 8 * (phi + 3) + HEADER_BYTES
+    """Bytes on the wire of one drone message: ``alpha_i`` (phi) and ``p_hat_i`` (3)."""
+    return HEADER_BYTES + 8 * (phi + 3) + TAG_BYTES
 
 
 def stream_seed(seed: int, sender: int, receiver: int) -> np.random.SeedSequence:

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from typing import Any
 
 import numpy as np
 import xarray as xr
@@ -26,6 +27,11 @@ class Summary:
     closest: Closest = field(
         default_factory=Closest.none
     )  # the closest approach of two drones (m, s)
+    # with a [network] table: messages and bytes sent per second per drone, and the share
+    # of messages delivered (nan: no network model)
+    messages_per_s: float = float("nan")
+    bytes_per_s: float = float("nan")
+    delivered: float = float("nan")
 
 
 def error_norm(ds: xr.Dataset) -> np.ndarray:
@@ -72,7 +78,14 @@ def summarize(ds: xr.Dataset, band: float = 0.1) -> Summary:
         work=int(ds.attrs.get("gain_refreshes", ds.attrs.get("nfev", 0))),
         wall_time=float(ds.attrs.get("wall_time_s", float("nan"))),
         closest=Closest.from_dataset(ds),
+        messages_per_s=_attr(ds, "network_messages_per_s_per_drone"),
+        bytes_per_s=_attr(ds, "network_bytes_per_s_per_drone"),
+        delivered=_attr(ds, "network_delivered_ratio"),
     )
+
+
+def _attr(ds: xr.Dataset, name: str) -> float:
+    return float(ds.attrs.get(name, float("nan")))
 
 
 def format_table(summaries: list[Summary], band: float = 0.1) -> str:
@@ -89,7 +102,7 @@ def format_table(summaries: list[Summary], band: float = 0.1) -> str:
         ("work", ">10d"),
         ("wall s", ">8.2f"),
     ]
-    rows = [
+    rows: list[tuple[Any, ...]] = [
         (
             s.name,
             s.peak_error,
@@ -104,12 +117,18 @@ def format_table(summaries: list[Summary], band: float = 0.1) -> str:
         )
         for s in summaries
     ]
-    return (
-        tables.format_table(columns, rows)
-        + "\nwork: right-hand-side evaluations (continuous mode) or drone gain refreshes "
+    note = (
+        "\nwork: right-hand-side evaluations (continuous mode) or drone gain refreshes "
         "(sampled); swing: largest |e| of a component after it first crosses zero; "
         "min sep: smallest distance between two drones, the pair and when"
     )
+    if any(not np.isnan(s.messages_per_s) for s in summaries):  # the communication cost
+        columns += [("msg/s/drone", ">11.4g"), ("B/s/drone", ">10.4g"), ("delivered", ">9.1%")]
+        rows = [
+            (*row, s.messages_per_s, s.bytes_per_s, s.delivered) for row, s in zip(rows, summaries)
+        ]
+        note += "; msg/s, B/s: sent per drone (network model); delivered: share that arrived"
+    return tables.format_table(columns, rows) + note
 
 
 def _pair_at(c: Closest) -> str:
