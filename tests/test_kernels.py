@@ -97,16 +97,16 @@ def test_stream_in_small_blocks_equals_in_memory(tmp_path):
     import xarray as xr
 
     from formflight.engines.sampled import simulate_sampled
-    from formflight.results.dataset import NetCDFStream
+    from formflight.results.dataset import VARIABLES, NetCDFStream
 
     sc = random_scenario(4, n=3, duration=0.5, mode="sampled", rate_hz=40.0)
     mem = simulate_sampled(sc)
     t = sc.simulation.times
     stream = NetCDFStream(tmp_path / "b.nc", sc, t, block_bytes=1)  # one sample per block
     for k in range(t.size):
-        stream.write(k, {name: mem[name].values[k] for name in mem.data_vars})
+        stream.write(k, {name: mem[name].values[k] for name in VARIABLES})
     path = stream.close({})
-    with xr.open_dataset(path, engine="h5netcdf") as ds:
+    with xr.open_dataset(path, engine="h5netcdf") as ds:  # separation computed by the stream
         for name in mem.data_vars:
             np.testing.assert_array_equal(ds[name].values, mem[name].values)
 

@@ -121,18 +121,6 @@ class CheckReport:
 # ---------------------------------------------------------------------------------------
 
 
-def _is_hurwitz(M: np.ndarray) -> tuple[bool, float]:
-    eig = np.linalg.eigvals(M)
-    top = float(eig.real.max())
-    return top < -HURWITZ_TOL * max(1.0, float(np.abs(M).max())), top
-
-
-def _hurwitz_batch(Ms: np.ndarray) -> np.ndarray:
-    eig = np.linalg.eigvals(Ms)
-    scale = np.maximum(1.0, np.abs(Ms).max(axis=(-2, -1)))
-    return np.asarray(eig.real.max(axis=-1) < -HURWITZ_TOL * scale)
-
-
 def robustness_margin(
     K: np.ndarray,
     alpha0: np.ndarray,
@@ -182,7 +170,7 @@ def robustness_margins(
             i, t = idx[c], ts[c][:, None, None]
             E = E_nom[i] + t * dE[i]
             G = Gamma_nom[i] + t * dGamma[i]
-            out[c] = _hurwitz_batch(closed_loop_matrix(K[i], alpha0, E, G))
+            out[c] = _max_re(closed_loop_matrix(K[i], alpha0, E, G))[1]
         return out
 
     margin = np.full(U, np.nan)
@@ -490,7 +478,7 @@ def _loop_numbers(
 
 def _max_re(M: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Largest real part of an eigenvalue of each matrix of ``M`` (U, n, n), and whether
-    each is Hurwitz (the test of :func:`_is_hurwitz`)."""
+    each is Hurwitz: ``max Re eig < -HURWITZ_TOL * max(1, |M|)`` (in bounded chunks)."""
     top = np.empty(M.shape[0])
     for c in _chunks(M.shape[0], 8 * M.shape[-1] ** 2):
         top[c] = np.linalg.eigvals(M[c]).real.max(axis=-1)
