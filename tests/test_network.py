@@ -157,7 +157,7 @@ def test_engine_loss_rate_and_age_match_the_model():
     assert ds.link_age_mean.values.mean() == pytest.approx(d + p / (1 - p) / rate, rel=0.02)
     assert (ds.link_late.values == 0).all()  # constant delay: never out of order
     assert ds.attrs["network_messages_per_s_per_drone"] == pytest.approx(rate)
-    assert ds.attrs["network_bytes_per_s_per_drone"] == pytest.approx(rate * (8 * 7 + 16))
+    assert ds.attrs["network_bytes_per_s_per_drone"] == pytest.approx(rate * 124)  # wire size
 
 
 def test_jitter_reorders_and_the_newest_wins():
