@@ -27,8 +27,57 @@ import scipy.sparse
 from ..core.leader import companion
 from ..core.zoh import expm_batched
 from ..kernels import HeldInputs, Neighbours
-from ..network import LinkBank, LinkChannel, graph_sequence, message_bytes
+from ..network import LinkBank, LinkChannel, Trigger, graph_sequence, message_bytes
 from ..scenario.model import Scenario
+
+
+def network_graphs(scenario: Scenario) -> tuple[list[np.ndarray], dict[int, int]]:
+    """Every graph a run may use as ``(N+1, N+1)`` adjacencies over positions (index 0: the
+    scenario's own graph, ``g + 1``: switching graph ``g``) and ``tick -> graph index``
+    (-1: the scenario's own) at the switching ticks."""
+    net, s, n = scenario.network, scenario.simulation, scenario.n_drones
+    assert net is not None
+    pos = {int(d): k for k, d in enumerate(net.drone_ids(n))}
+    adjs = [np.asarray(scenario.graph.adjacency, dtype=float)]
+    seq: list[tuple[float, int]] = [(0.0, -1)]
+    if net.switching is not None:
+        for g in net.switching.graphs:
+            A = np.zeros((n + 1, n + 1))
+            for j, i, w in g:
+                A[0 if i == 0 else pos[i] + 1, 0 if j == 0 else pos[j] + 1] = w
+            adjs.append(A)
+        seq = graph_sequence(net.switching, s.duration)
+    return adjs, {round(t * s.rate_hz): g for t, g in seq}
+
+
+def dropped(drops: list[tuple[int, float, float]], node: int, k: int) -> bool:
+    """Whether ``node`` is in a dropout at tick ``k`` (``drops``: ``(node, start tick, end
+    tick)``, node -1 the leader)."""
+    return any(nd == node and a - 1e-9 <= k < b - 1e-9 for nd, a, b in drops)
+
+
+def trigger_fires(
+    trig: Trigger, msg: np.ndarray, last: np.ndarray, waited: np.ndarray, phi: int
+) -> np.ndarray:
+    """(R,) bool: the event trigger lets rows ``msg`` (R, phi + 3) go, against the last
+    messages sent ``last`` (NaN: never) and the time since them ``waited`` (R,) s."""
+    moved_a = np.abs(msg[:, :phi] - last[:, :phi])
+    moved_p = np.abs(msg[:, phi:] - last[:, phi:])
+    due = waited >= trig.heartbeat - 1e-9
+    return np.asarray(
+        ~(moved_a.max(axis=1) <= trig.alpha) | ~(moved_p.max(axis=1) <= trig.p_hat) | due
+    )
+
+
+def extrapolated(
+    p_hat: np.ndarray, alpha: np.ndarray, zeta: np.ndarray, tau: np.ndarray
+) -> np.ndarray:
+    """(s, 3) ``p_hat`` (s, 3) carried forward over ``tau`` (s,) s by the receivers' own
+    exosystem estimates (``alpha`` (s, phi), ``zeta`` (s, phi, 3)):
+    ``p_hat + W (I - expm(-S(alpha) tau)) zeta``."""
+    S = companion(alpha)  # (s, phi, phi)
+    row0 = expm_batched(-S * tau[:, None, None])[:, 0, :]  # e_1^T expm(-S tau)
+    return p_hat + (zeta[:, 0, :] - np.einsum("sk,ska->sa", row0, zeta))
 
 
 class NetworkLayer:
@@ -50,17 +99,8 @@ class NetworkLayer:
         self.ids = ids
         pos = {int(d): k for k, d in enumerate(ids)}
         # every graph the run may use, as (N+1, N+1) adjacencies over positions
-        adjs = [np.asarray(scenario.graph.adjacency, dtype=float)]
-        seq: list[tuple[float, int]] = [(0.0, -1)]
-        if net.switching is not None:
-            for g in net.switching.graphs:
-                A = np.zeros((n + 1, n + 1))
-                for j, i, w in g:
-                    A[0 if i == 0 else pos[i] + 1, 0 if j == 0 else pos[j] + 1] = w
-                adjs.append(A)
-            seq = graph_sequence(net.switching, s.duration)
+        adjs, self.switch_ticks = network_graphs(scenario)
         self.adjs = adjs
-        self.switch_ticks = {round(t * s.rate_hz): g for t, g in seq}
         union = np.sum([a > 0 for a in adjs], axis=0) > 0
         dst, src = np.nonzero(union[1:, 1:])
         order = np.lexsort((ids[src], dst))  # by receiver, then by the sender's id
@@ -146,16 +186,10 @@ class NetworkLayer:
             if a - 1e-9 <= k < b - 1e-9:
                 sends[node] = False
         trig = self.net.trigger
-        if trig is not None:
-            moved_a = np.abs(msg[: self.n, : self.phi] - self.last_sent[: self.n, : self.phi])
-            moved_p = np.abs(msg[: self.n, self.phi :] - self.last_sent[: self.n, self.phi :])
-            due = (k - self.last_tick[: self.n]) * self.dt >= trig.heartbeat - 1e-9
-            fire = (
-                ~(moved_a.max(axis=1) <= trig.alpha)  # NaN (never sent) fires
-                | ~(moved_p.max(axis=1) <= trig.p_hat)
-                | due
-            )
-            sends[: self.n] &= fire
+        if trig is not None:  # NaN (never sent) fires
+            waited = (k - self.last_tick[: self.n]) * self.dt
+            n = self.n
+            sends[:n] &= trigger_fires(trig, msg[:n], self.last_sent[:n], waited, self.phi)
         self.last_sent[sends] = msg[sends]
         self.last_tick[sends] = k
         return sends
@@ -222,12 +256,8 @@ class NetworkLayer:
             stale = np.flatnonzero(heard & (age > 0))
             if stale.size:
                 i = rx[stale]
-                S = companion(alpha[i])  # (s, phi, phi)
                 tau = age[stale] * self.dt
-                row0 = expm_batched(-S * tau[:, None, None])[:, 0, :]  # e_1^T expm(-S tau)
-                z = zeta[i]  # (s, phi, 3)
-                moved = z[:, 0, :] - np.einsum("sk,ska->sa", row0, z)
-                used[stale, phi:] += moved
+                used[stale, phi:] = extrapolated(used[stale, phi:], alpha[i], zeta[i], tau)
         lead_alpha = np.zeros((n, phi))
         lead_p = np.zeros((n, 3))
         lead_heard = np.zeros(n, dtype=bool)

@@ -38,11 +38,13 @@ from ..core.law import ControllerModel, gains_moved
 from ..core.observer import estimate
 from ..core.plant import state_matrices
 from ..core.zoh import zoh
+from ..engines.links import extrapolated
 from ..errors import RiccatiError, SimulationError
 from ..gains import solver_for
 from ..kernels import DroneLaw, DroneState
 from ..scenario.model import Scenario
 from .messages import PLANT_ID, Gate, Kind, Message, Source, drone_message, leader_message
+from .netlayer import GraphClock, Incoming, SendRules, hears_leader, in_neighbours
 
 
 @dataclass(frozen=True)
@@ -108,6 +110,13 @@ class Inbox:
             best = max((s for s in ring if s <= tick), default=None)
             return None if best is None else ring[best]
 
+    def since(self, src: Source, seq: int) -> list[Message]:
+        """The accepted messages from ``src`` with a sequence number above ``seq``, oldest
+        first (at most ``history`` of them)."""
+        with self._cond:
+            ring = self._store.get(src, {})
+            return [ring[s] for s in sorted(ring) if s > seq]
+
     def exact(self, src: Source, seq: int) -> Message | None:
         with self._cond:
             return self._store.get(src, {}).get(seq)
@@ -144,10 +153,28 @@ class DroneAgent:
         sc, graph = scenario, scenario.graph
         self.index = index
         self.phi = sc.phi
-        self.neighbours: tuple[int, ...] = tuple(graph.in_neighbours(index))
+        self.dt = 1.0 / sc.simulation.rate_hz
+        self.neighbours: tuple[int, ...] = tuple(in_neighbours(sc, index))
         self.weights = np.array([graph.adjacency[index, j] for j in self.neighbours])
         self.leader_weight = float(graph.adjacency[index, 0])
         self.degree = float(graph.in_degree[i])
+        #: the ``[network]`` model (None: perfect links): the graph over time, the drone's
+        #: in-links at the receiver and its own sending rules
+        self.graphs: GraphClock | None = None
+        self.links: dict[int, Incoming] = {}  # neighbour (0: the leader) -> its link
+        self.rules: SendRules | None = None
+        self.hold = "hold"
+        self.graph = -1  # the graph the drone's weights and model are of
+        self.can_hear_leader = self.leader_weight > 0
+        if sc.network is not None:
+            self.graphs = GraphClock(sc)
+            self.can_hear_leader = hears_leader(sc, index)
+            self.rules = SendRules(sc, index)
+            self.hold = sc.network.hold
+            for j in self.neighbours:
+                self.links[j] = Incoming(sc, (Kind.DRONE, j, j), j, index, self.graphs)
+            if self.can_hear_leader:
+                self.links[0] = Incoming(sc, (Kind.LEADER, 0, 0), 0, index, self.graphs)
         self.formation = np.array(sc.formation[i])
         self.mu_alpha = float(sc.gains.mu_alpha[i])
         self.mu_zeta = float(sc.gains.mu_zeta[i])
@@ -169,7 +196,22 @@ class DroneAgent:
 
     @property
     def hears_leader(self) -> bool:
-        return self.leader_weight > 0
+        """Whether the drone listens to the leader (over the run, with switching graphs)."""
+        return self.can_hear_leader
+
+    def _set_graph(self, g: int) -> None:
+        """Weights, degree and law of graph ``g`` (-1: the scenario's own)."""
+        assert self.graphs is not None
+        gc, i = self.graphs, self.index
+        self.graph = g
+        self.weights = np.array([gc.weight(g, i, j) for j in self.neighbours])
+        self.leader_weight = gc.weight(g, i, 0)
+        self.degree = gc.degree(g, i)
+        self.law = DroneLaw(self.degree, self.mu_alpha, self.mu_zeta, self.formation)
+
+    def sends(self, seq: int, alpha: np.ndarray, phat: np.ndarray) -> bool:
+        """Whether this drone's message for ``t_seq`` goes out (always, without a network)."""
+        return True if self.rules is None else self.rules.sends(seq, alpha, phat)
 
     @property
     def phat(self) -> np.ndarray:
@@ -198,6 +240,9 @@ class DroneAgent:
         def pick(src: Source, who: int) -> Message | None:
             if force is not None and who in force:
                 return None if force[who] < 0 else inbox.exact(src, force[who])
+            link = self.links.get(who)
+            if link is not None:  # the network model: what the link delivered by now
+                return link.update(inbox.since(src, link.seen), tick)
             return inbox.latest(src, tick)
 
         for j in self.neighbours:
@@ -248,6 +293,17 @@ class DroneAgent:
             self._dt = dt
         return moved
 
+    def _used(self, m: Message | None, k: int, phat: np.ndarray) -> np.ndarray:
+        """The position estimate used at tick ``k`` from message ``m`` (None: nothing heard,
+        the drone's own): held, or with ``hold = "extrapolate"`` carried forward over its
+        age by this drone's own exosystem estimate (the engine's arithmetic)."""
+        if m is None:
+            return phat
+        if self.hold != "extrapolate" or m.seq >= k:
+            return m.position
+        tau = np.array([(k - m.seq) * self.dt])
+        return extrapolated(m.position[None], self.alpha[None], self.zeta[None], tau)[0]
+
     def step(
         self,
         t: float,
@@ -265,17 +321,28 @@ class DroneAgent:
         """
         # copies: received arrays are read-only, which numba would compile the tick for anew
         p, v = (np.array(x, dtype=float) for x in own_state)
+        k = inbox.tick
+        if self.graphs is not None:
+            g = self.graphs.at(k)
+            if g != self.graph:
+                self._set_graph(g)
+                # as the engine: re-formed at a switch after t_0 (at t_0 the law changes,
+                # the model formed before the start stays until its next refresh)
+                if k > 0 and self.model is not None:
+                    self.model, self._dt = self._form(dt), dt
+                    self.refreshes += 1
         self._refresh(dt)
         assert self.model is not None
         phat = self.phat
         if self.neighbours:
             na = np.stack([self.alpha if m is None else m.alpha for m in inbox.neighbours])
-            npos = np.stack([phat if m is None else m.position for m in inbox.neighbours])
+            npos = np.stack([self._used(m, k, phat) for m in inbox.neighbours])
         else:
             na, npos = np.zeros((0, self.phi)), np.zeros((0, 3))
         lw, la, lp = 0.0, None, None
         if self.hears_leader and inbox.leader is not None:
-            lw, la, lp = self.leader_weight, inbox.leader.alpha, inbox.leader.position
+            lw, la = self.leader_weight, inbox.leader.alpha
+            lp = self._used(inbox.leader, k, phat)
         ia = local_innovation(self.alpha, na, self.weights, lw, la)
         ip = local_innovation(phat, npos, self.weights, lw, lp)
         x = DroneState(p, v, self.alpha, self.zeta, self.z)

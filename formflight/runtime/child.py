@@ -41,6 +41,7 @@ from ..blas import single_threaded
 from ..results.output import AtomicFile
 from ..scenario.model import Scenario
 from .messages import Codec, Rejection
+from .netlayer import in_neighbours
 from .nodes import DroneNode, LeaderNode, PlantNode
 from .records import LEADER_DTYPE, RECEIPT_DTYPE, FileSink, drone_dtype, plant_dtype
 from .spec import SPAWNED_ENV, RunSpec, connections, node_name
@@ -304,7 +305,7 @@ def _plant(w: _Wiring) -> tuple[PlantNode, list[FileSink]]:
 
 
 def _drone(w: _Wiring, index: int, floor: int) -> tuple[DroneNode, list[FileSink]]:
-    n_neighbours = len(w.sc.graph.in_neighbours(index))
+    n_neighbours = len(in_neighbours(w.sc, index))
     ticks = w.sink("ticks", drone_dtype(n_neighbours, w.sc.phi))
     recv = w.sink("recv", RECEIPT_DTYPE)
     node = DroneNode(

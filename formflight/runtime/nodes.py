@@ -40,11 +40,15 @@ from .messages import (
     Rejection,
     Source,
     control_message,
+    drone_message,
     state_message,
 )
+from .netlayer import SendRules
 from .records import (
     LEADER_DTYPE,
     RECEIPT_DTYPE,
+    SENT_FIRST,
+    SENT_NEXT,
     MemorySink,
     Sink,
     drone_dtype,
@@ -179,16 +183,25 @@ class DroneNode(_Receiver):
         r["refreshed"] = ag.refreshes != before or model is None
         r["alpha"], r["phat"], r["u"] = alpha, phat, u
         r["p"], r["v"] = state.position, state.velocity
+        # with a [network] table the first tick also sends the message for t_0 (the
+        # engine's first send slot: every drone's initial alpha = 0, phat = 0)
+        first = None
+        if ag.rules is not None and k == 0 and elapsed == 1 and ag.sends(0, alpha, phat):
+            first = drone_message(self.index, 0, alpha, phat)
+        sent = ag.sends(msg.seq, msg.alpha, msg.position)
+        r["sent"] = (SENT_NEXT if sent else 0) | (SENT_FIRST if first is not None else 0)
         self.ticks.write(rec)  # log first: a tick that was logged may not have been sent
         now = self.clock()
         self.transport.publish(
             control_key(self.swarm, self.index),
             self.codec.encode(control_message(self.index, k, u, now)),
         )
-        self.transport.publish(
-            drone_key(self.swarm, self.index),
-            self.codec.encode(dataclasses.replace(msg, stamp=now)),
-        )
+        for out in (first, msg if sent else None):
+            if out is not None:
+                self.transport.publish(
+                    drone_key(self.swarm, self.index),
+                    self.codec.encode(dataclasses.replace(out, stamp=now)),
+                )
         self.flush_receipts()
         return True
 
@@ -213,14 +226,18 @@ class LeaderNode:
         self.dt = 1.0 / scenario.simulation.rate_hz
         self.clock = clock
         self.ticks = ticks if ticks is not None else MemorySink(LEADER_DTYPE)
+        self.rules = SendRules(scenario, 0) if scenario.network is not None else None
 
     def send(self, seq: int, wall: float = 0.0, late: float = 0.0) -> None:
-        """Send the message for ``t_seq``."""
+        """Send the message for ``t_seq`` (unless the ``[network]`` send rate or a dropout
+        keeps it back; the tick is logged either way)."""
         msg = self.agent.message(seq, self.dt)
-        self.ticks.write(np.array([(seq, wall, late)], dtype=LEADER_DTYPE))
-        self.transport.publish(
-            self.key, self.codec.encode(dataclasses.replace(msg, stamp=self.clock()))
-        )
+        sent = self.rules is None or self.rules.sends(seq, msg.alpha, msg.position)
+        self.ticks.write(np.array([(seq, wall, late, sent)], dtype=LEADER_DTYPE))
+        if sent:
+            self.transport.publish(
+                self.key, self.codec.encode(dataclasses.replace(msg, stamp=self.clock()))
+            )
 
 
 class PlantNode(_Receiver):

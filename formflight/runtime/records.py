@@ -25,8 +25,12 @@ RECEIPT_DTYPE = np.dtype(
         ("arrival", "f8"),
     ]
 )
-#: One leader tick: the seq sent, wall clock at sending, lateness (s).
-LEADER_DTYPE = np.dtype([("seq", "i8"), ("wall", "f8"), ("late", "f8")])
+#: One leader tick: the seq, wall clock at sending, lateness (s), whether it was sent (the
+#: ``[network]`` send rate and dropouts may keep it back).
+LEADER_DTYPE = np.dtype([("seq", "i8"), ("wall", "f8"), ("late", "f8"), ("sent", "?")])
+#: ``sent`` bits of a drone tick: the message for ``t_{k+1}`` went out; (at tick 0, with a
+#: ``[network]`` table) the one for ``t_0`` too.
+SENT_NEXT, SENT_FIRST = 1, 2
 
 
 def drone_dtype(n_neighbours: int, phi: int) -> np.dtype:
@@ -43,6 +47,7 @@ def drone_dtype(n_neighbours: int, phi: int) -> np.dtype:
             ("leader_seq", "i8"),  # -1: never heard or does not hear the leader
             ("stale", "?", (n_neighbours + 1,)),  # neighbours, then the leader
             ("refreshed", "?"),
+            ("sent", "u1"),  # SENT_NEXT | SENT_FIRST: which graph messages went out
             ("alpha", "f8", (phi,)),  # alpha_i(t_k), before the tick
             ("phat", "f8", (3,)),  # phat_i(t_k), before the tick
             ("u", "f8", (3,)),

@@ -18,7 +18,10 @@ from collections.abc import Mapping
 from dataclasses import dataclass
 from pathlib import Path
 
+import numpy as np
+
 from ..scenario.model import Scenario
+from .netlayer import union_adjacency
 
 #: Environment variable the launcher may read the swarm key (hex) from (never a child's).
 KEY_ENV = "FORMFLIGHT_SWARM_KEY"
@@ -125,19 +128,19 @@ def node_names(n: int) -> list[str]:
 def connections(scenario: Scenario, role: str, index: int | None) -> tuple[list[str], list[str]]:
     """``(connect_to, accepted_from)``: node names this node dials, and those that dial it.
 
-    A drone dials the nodes it hears (in-neighbours, the leader if it hears it) and the
-    plant; the leader and the plant only listen.
+    A drone dials the nodes it hears (in-neighbours, the leader if it hears it, in any graph
+    of the run) and the plant; the leader and the plant only listen.
     """
-    g = scenario.graph
+    A = union_adjacency(scenario)
     drones = range(1, scenario.n_drones + 1)
     if role == "leader":
-        return [], [node_name("drone", i) for i in drones if g.adjacency[i, 0] > 0]
+        return [], [node_name("drone", i) for i in drones if A[i, 0]]
     if role == "plant":
         return [], [node_name("drone", i) for i in drones]
     assert index is not None
-    dial = [node_name("drone", j) for j in g.in_neighbours(index)]
-    if g.adjacency[index, 0] > 0:
+    dial = [node_name("drone", int(j)) for j in np.flatnonzero(A[index, 1:]) + 1]
+    if A[index, 0]:
         dial.append("leader")
     dial.append("plant")
-    heard_by = [node_name("drone", i) for i in drones if g.adjacency[i, index] > 0]
+    heard_by = [node_name("drone", i) for i in drones if A[i, index]]
     return dial, heard_by
