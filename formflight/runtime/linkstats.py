@@ -13,6 +13,11 @@ wires, not radio. For each link:
 * ``deadline misses``: ticks at which the message due (the one for ``t_k``) had been sent
   but had not arrived when the receiver needed it, so an older one was used;
 * ``stale ticks``: receiver ticks with the sender flagged stale.
+
+With a ``[network]`` table, ``lost`` is what the transport lost (the model's losses are
+``model_lost``), a deadline miss is a tick at which the receiver used an older message
+than the model delivered by then (it had not really arrived), and the graph and leader
+links have the model's columns (:func:`format_network`).
 """
 
 from __future__ import annotations
@@ -44,6 +49,17 @@ class LinkStats:
     lat_max_ms: float
     deadline_misses: int
     stale_ticks: int
+    # the [network] model (graph and leader links of a run with a [network] table; empty
+    # otherwise): messages sent on the link while it was active, lost by the model, delayed
+    # by it, delivered (due by the last tick), late (delivered, never used: a newer one was
+    # held), and the age of the data used at each tick the link was active and heard
+    net_sent: int | None = None
+    model_lost: int | None = None
+    delayed: int | None = None
+    delivered: int | None = None
+    late: int | None = None
+    age_mean_ms: float | None = None
+    age_max_ms: float | None = None
 
 
 def link_stats(
@@ -118,7 +134,7 @@ def format_links(rows: list[LinkStats]) -> str:
         ("miss", ">5d"),
         ("stale", ">6d"),
     ]
-    return tables.format_table(columns, [astuple(r) for r in rows])
+    return tables.format_table(columns, [astuple(r)[: len(columns)] for r in rows])
 
 
 def links_csv(rows: list[LinkStats]) -> str:
@@ -175,3 +191,36 @@ def format_budgets(rows: list[Budget]) -> str:
         + "\n(bytes/s per published stream; each out-neighbour link carries it once. The "
         "full-information observer shares estimates of S0, W0 and the leader state.)"
     )
+
+
+def format_network(rows: list[LinkStats]) -> str:
+    """The ``[network]`` model's per-link statistics (graph and leader links)."""
+    columns = [
+        ("link", "<16"),
+        ("sent", ">6d"),
+        ("model lost", ">10d"),
+        ("transport lost", ">14d"),
+        ("delayed", ">7d"),
+        ("delivered", ">9d"),
+        ("late", ">5d"),
+        ("miss", ">5d"),
+        ("age mean ms", ">11.2f"),
+        ("age max ms", ">10.2f"),
+    ]
+    data = [
+        (
+            r.link,
+            r.net_sent,
+            r.model_lost,
+            r.lost,
+            r.delayed,
+            r.delivered,
+            r.late,
+            r.deadline_misses,
+            r.age_mean_ms,
+            r.age_max_ms,
+        )
+        for r in rows
+        if r.net_sent is not None
+    ]
+    return tables.format_table(columns, data)

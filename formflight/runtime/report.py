@@ -21,6 +21,7 @@ import xarray as xr
 from .. import tables
 from ..engines import BLOWUP_M
 from ..errors import FormflightError, SimulationError
+from ..network import message_bytes
 from ..results.dataset import dataset_attrs, make_dataset
 from ..results.metrics import format_table, summarize
 from ..scenario.model import Scenario
@@ -32,11 +33,21 @@ from .linkstats import (
     deadline_misses,
     format_budgets,
     format_links,
+    format_network,
     link_stats,
 )
 from .lockstep import Incarnation, Timing, run_lockstep
-from .messages import PLANT_ID, Kind
-from .records import LEADER_DTYPE, RECEIPT_DTYPE, drone_dtype, plant_dtype, read_records
+from .messages import PLANT_ID, Kind, payload_count, wire_size
+from .netlayer import GraphClock, Incoming, in_neighbours, union_adjacency
+from .records import (
+    LEADER_DTYPE,
+    RECEIPT_DTYPE,
+    SENT_FIRST,
+    SENT_NEXT,
+    drone_dtype,
+    plant_dtype,
+    read_records,
+)
 from .spec import RunSpec, node_name
 
 
@@ -114,7 +125,7 @@ def gather(sc: Scenario, run_dir: Path, spec: RunSpec) -> Logs:
     meta: dict[str, dict[str, Any]] = {}
     refreshes = 0
     for i in range(1, n + 1):
-        dtype = drone_dtype(len(sc.graph.in_neighbours(i)), phi)
+        dtype = drone_dtype(len(in_neighbours(sc, i)), phi)
         incs = []
         m = 0
         while (run_dir / f"drone-{i}.{m}.ticks").exists():
@@ -272,7 +283,7 @@ def _drone_link(
         tk = inc.ticks["tick"]
         windows.append((int(tk[0]), int(tk[-1])))
         if kind == Kind.DRONE:
-            col = sc.graph.in_neighbours(i).index(sender)
+            col = in_neighbours(sc, i).index(sender)
             used = inc.ticks["nb_seq"][:, col]
             stale += int(inc.ticks["stale"][:, col].sum())
         elif kind == Kind.LEADER:
@@ -280,7 +291,22 @@ def _drone_link(
             stale += int(inc.ticks["stale"][:, -1].sum())
         else:
             used = inc.ticks["state_seq"]
-        misses += deadline_misses(tk, used, sent)
+        if sc.network is None or kind == Kind.STATE:
+            misses += deadline_misses(tk, used, sent)
+    if sc.network is not None and kind != Kind.STATE:
+        row = link_stats(
+            label,
+            kind,
+            sc.phi,
+            sent,
+            np.concatenate(seqs) if seqs else np.zeros(0),
+            np.concatenate(lats) if lats else np.zeros(0),
+            windows,
+            _rejected(logs.meta, node_name("drone", i), sender),
+            0,
+            stale,
+        )
+        return _network_link(sc, logs, i, kind, sender, sent, seqs, windows, row)
     return link_stats(
         label,
         kind,
@@ -292,6 +318,68 @@ def _drone_link(
         _rejected(logs.meta, node_name("drone", i), sender),
         misses,
         stale,
+    )
+
+
+def _network_link(
+    sc: Scenario,
+    logs: Logs,
+    i: int,
+    kind: Kind,
+    sender: int,
+    sent: np.ndarray,
+    seqs: list[np.ndarray],
+    windows: list[tuple[int, int]],
+    row: LinkStats,
+) -> LinkStats:
+    """``row`` with the ``[network]`` model's columns: the link's decisions replayed for
+    what its sender sent (exactly the receiver's, from ``(seed, link, slot)``), the inputs
+    the receiver's records say it used, what really arrived."""
+    T = logs.arrays["x"].shape[0]
+    n_ticks = T - 1  # the engine's send slots and deliveries are at ticks 0 .. n_ticks - 1
+    graphs = GraphClock(sc)
+    src = (kind, sender, sender)
+    link = Incoming(sc, src, sender, i, graphs)
+    sent = np.unique(np.asarray(sent, dtype=np.int64))
+    sent = sent[(sent < n_ticks) & np.array([link.active(int(s)) for s in sent], dtype=bool)]
+    dec = [link.decision(int(s)) for s in sent]
+    lost = np.array([d[0] for d in dec], dtype=bool)
+    due = sent + np.array([d[1] for d in dec], dtype=np.int64)
+    got = np.unique(np.concatenate(seqs)) if seqs else np.zeros(0, dtype=np.int64)
+    inside = np.zeros(sent.shape, dtype=bool)
+    for lo, hi in windows:
+        inside |= (sent >= lo) & (sent <= hi)
+    ok = ~lost
+    received = np.isin(sent, got)
+    delivered = ok & received & (due <= n_ticks - 1)
+    misses, used_all, ages = 0, [], []
+    order = np.argsort(due[ok], kind="stable")
+    due_ok = due[ok][order]
+    newest = np.concatenate([[-1], np.maximum.accumulate(sent[ok][order])])  # by due tick
+    for inc in logs.timing.drones.get(i, []):
+        tk = inc.ticks["tick"]
+        keep = tk < n_ticks
+        col = in_neighbours(sc, i).index(sender) if kind == Kind.DRONE else None
+        used = inc.ticks["nb_seq"][:, col] if col is not None else inc.ticks["leader_seq"]
+        tk, used = tk[keep], used[keep]
+        used_all.append(used)
+        ideal = newest[np.searchsorted(due_ok, tk, side="right")]  # what the model delivered
+        misses += int(np.count_nonzero(used < ideal))
+        act = np.array([link.active(int(k)) for k in tk], dtype=bool) & (used >= 0)
+        ages.append((tk - used)[act] / sc.simulation.rate_hz)
+    used_set = np.unique(np.concatenate(used_all)) if used_all else np.zeros(0)
+    age = np.concatenate(ages) if ages else np.zeros(0)
+    return replace(
+        row,
+        lost=int(np.count_nonzero(ok & inside & ~received)),
+        deadline_misses=misses,
+        net_sent=int(sent.size),
+        model_lost=int(np.count_nonzero(lost)),
+        delayed=int(np.count_nonzero(ok & (due > sent))),
+        delivered=int(np.count_nonzero(delivered)),
+        late=int(np.count_nonzero(delivered & ~np.isin(sent, used_set))),
+        age_mean_ms=float(age.mean() * 1e3) if age.size else float("nan"),
+        age_max_ms=float(age.max() * 1e3) if age.size else float("nan"),
     )
 
 
@@ -318,20 +406,24 @@ def _control_link(sc: Scenario, logs: Logs, i: int, sent: np.ndarray) -> LinkSta
 def compute_links(sc: Scenario, logs: Logs) -> tuple[list[LinkStats], dict[int, int]]:
     """Per-link statistics (graph links, leader links, on-board plant links), and the
     number of graph messages each drone sent."""
-    n, g = sc.n_drones, sc.graph
+    n = sc.n_drones
     T = logs.arrays["x"].shape[0]
     sent_control: dict[int, np.ndarray] = {}  # drone i's control for tick k has seq k ...
+    sent_drone: dict[int, np.ndarray] = {}  # ... its estimates k + 1 (those it sent)
     for i in range(1, n + 1):
-        ticks = [inc.ticks["tick"] for inc in logs.timing.drones.get(i, [])]
+        incs = logs.timing.drones.get(i, [])
+        ticks = [inc.ticks["tick"] for inc in incs]
         sent_control[i] = np.concatenate(ticks) if ticks else np.zeros(0, dtype=np.int64)
-    sent_drone = {i: tk + 1 for i, tk in sent_control.items()}  # ... its estimates k + 1
+        est = [inc.ticks["tick"][(inc.ticks["sent"] & SENT_NEXT) > 0] + 1 for inc in incs]
+        est += [inc.ticks["tick"][(inc.ticks["sent"] & SENT_FIRST) > 0] * 0 for inc in incs]
+        sent_drone[i] = np.sort(np.concatenate(est)) if est else np.zeros(0, dtype=np.int64)
+    lead_sent = logs.leader["seq"][logs.leader["sent"]]
+    A = union_adjacency(sc)
     rows: list[LinkStats] = []
     for i in range(1, n + 1):
-        if g.adjacency[i, 0] > 0:
-            rows.append(
-                _drone_link(sc, logs, i, Kind.LEADER, 0, logs.leader["seq"], f"leader->{i}")
-            )
-        for j in g.in_neighbours(i):
+        if A[i, 0]:
+            rows.append(_drone_link(sc, logs, i, Kind.LEADER, 0, lead_sent, f"leader->{i}"))
+        for j in in_neighbours(sc, i):
             rows.append(_drone_link(sc, logs, i, Kind.DRONE, j, sent_drone[j], f"{j}->{i}"))
     for i in range(1, n + 1):
         rows.append(_drone_link(sc, logs, i, Kind.STATE, PLANT_ID, np.arange(T), f"plant->{i}"))
@@ -357,9 +449,8 @@ def swarm_run(
     T = spec.n_ticks + 1
     p0 = leader_path(sc, spec.n_ticks)
     links, sent_counts = compute_links(sc, logs)
-    out_degree = {
-        j: int(np.count_nonzero(sc.graph.adjacency[1:, j])) for j in range(1, sc.n_drones + 1)
-    }
+    A = union_adjacency(sc)
+    out_degree = {j: int(np.count_nonzero(A[1:, j])) for j in range(1, sc.n_drones + 1)}
     bud = budgets(sent_counts, out_degree, sc.phi, sc.leader.q, sc.simulation.duration)
     rejected = {k: dict(m.get("rejected", {})) for k, m in logs.meta.items() if m.get("rejected")}
     late = {"plant": logs.arrays["plant"]["late"], "leader": logs.leader["late"]}
@@ -380,6 +471,8 @@ def swarm_run(
         ticks=T,
     )
     ds = swarm_dataset(sc, logs.arrays, p0, attrs)
+    if sc.network is not None:
+        ds = _network_results(sc, ds, links, logs, spec.n_ticks)
     return SwarmRun(
         ds,
         links,
@@ -394,6 +487,50 @@ def swarm_run(
         skipped,
         run_dir,
     )
+
+
+def _network_results(
+    sc: Scenario, ds: xr.Dataset, links: list[LinkStats], logs: Logs, n_ticks: int
+) -> xr.Dataset:
+    """The engine's network variables and attributes (:meth:`engines.links.NetworkLayer.
+    results`) from what the swarm did: messages each drone sent at the send slots of ticks
+    ``0 .. n_ticks - 1`` (the engine's), the per-link counts."""
+    mb = message_bytes(sc.phi)
+    duration = max(sc.simulation.duration, 1e-300)
+    count = np.zeros(sc.n_drones)
+    for i, incs in logs.timing.drones.items():
+        for inc in incs:
+            tk, bits = inc.ticks["tick"], inc.ticks["sent"]
+            count[i - 1] += np.count_nonzero(((bits & SENT_NEXT) > 0) & (tk + 1 < n_ticks))
+            count[i - 1] += np.count_nonzero((bits & SENT_FIRST) > 0)
+    rate = count / duration
+    net = [r for r in links if r.net_sent is not None]
+    sent = sum(r.net_sent or 0 for r in net)
+    ds = ds.assign(
+        messages_per_s=(
+            ("drone",),
+            rate,
+            {"long_name": "messages each drone sent", "units": "1/s"},
+        ),
+        bytes_per_s=(
+            ("drone",),
+            rate * mb,
+            {"long_name": "payload bytes each drone sent", "units": "B/s"},
+        ),
+    )
+    ds.attrs.update(
+        network=json.dumps(sc.network.to_dict()) if sc.network is not None else "",
+        network_message_bytes=mb,
+        network_wire_bytes=wire_size(payload_count(Kind.DRONE, sc.phi)),
+        network_messages_per_s_per_drone=float(rate.mean()) if rate.size else 0.0,
+        network_bytes_per_s_per_drone=float(rate.mean() * mb) if rate.size else 0.0,
+        network_sent=sent,
+        network_lost=sum(r.model_lost or 0 for r in net),
+        network_transport_lost=sum(r.lost for r in net),
+        network_late=sum(r.late or 0 for r in net),
+        network_delivered_ratio=float(sum(r.delivered or 0 for r in net) / sent) if sent else 1.0,
+    )
+    return ds
 
 
 def fault_line(run: SwarmRun) -> str | None:
@@ -506,6 +643,19 @@ def swarm_report(
     misses = sum(r.deadline_misses for r in run.links)
     parts.append(f"deadline misses over all links: {misses} (an older message was used)")
     parts += ["", "per-link message statistics:", format_links(run.links), ""]
+    if sc.network is not None:
+        a = ds.attrs
+        parts += [
+            "the [network] model per link (lost: by the model; transport lost: sent, kept by "
+            "the model, never arrived; miss: ticks an older message was used than the model "
+            "had delivered; age: of the data used):",
+            format_network(run.links),
+            f"communication cost: {a['network_messages_per_s_per_drone']:.2f} messages/s per "
+            f"drone, {a['network_bytes_per_s_per_drone']:.0f} B/s payload "
+            f"({a['network_message_bytes']} B/message as the engine counts it; "
+            f"{a['network_wire_bytes']} B on the wire, signed)",
+            "",
+        ]
     parts += ["communication per drone:", format_budgets(run.budgets), ""]
     parts += [
         "tick start lateness (skipped: ticks a drone jumped over after losing the CPU):",
