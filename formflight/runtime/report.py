@@ -37,7 +37,7 @@ from .linkstats import (
     link_stats,
 )
 from .lockstep import Incarnation, Timing, run_lockstep
-from .messages import PLANT_ID, Kind, payload_count, wire_size
+from .messages import PLANT_ID, Kind
 from .netlayer import GraphClock, Incoming, in_neighbours, union_adjacency
 from .records import (
     LEADER_DTYPE,
@@ -515,13 +515,12 @@ def _network_results(
         bytes_per_s=(
             ("drone",),
             rate * mb,
-            {"long_name": "payload bytes each drone sent", "units": "B/s"},
+            {"long_name": "bytes each drone sent (signed messages on the wire)", "units": "B/s"},
         ),
     )
     ds.attrs.update(
         network=json.dumps(sc.network.to_dict()) if sc.network is not None else "",
         network_message_bytes=mb,
-        network_wire_bytes=wire_size(payload_count(Kind.DRONE, sc.phi)),
         network_messages_per_s_per_drone=float(rate.mean()) if rate.size else 0.0,
         network_bytes_per_s_per_drone=float(rate.mean() * mb) if rate.size else 0.0,
         network_sent=sent,
@@ -651,9 +650,8 @@ def swarm_report(
             "had delivered; age: of the data used):",
             format_network(run.links),
             f"communication cost: {a['network_messages_per_s_per_drone']:.2f} messages/s per "
-            f"drone, {a['network_bytes_per_s_per_drone']:.0f} B/s payload "
-            f"({a['network_message_bytes']} B/message as the engine counts it; "
-            f"{a['network_wire_bytes']} B on the wire, signed)",
+            f"drone, {a['network_bytes_per_s_per_drone']:.0f} B/s "
+            f"({a['network_message_bytes']} B per signed message on the wire)",
             "",
         ]
     parts += ["communication per drone:", format_budgets(run.budgets), ""]
