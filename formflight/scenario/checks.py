@@ -34,6 +34,7 @@ from ..core.separation import closest_pairs
 from ..errors import FormflightError
 from ..gains import solver_for
 from ..network import NetworkModel, graph_sequence, joint_reachability, message_bytes
+from .delay_margin import DENSE_MAX, delay_margin, observer_loop, tick_margin, tick_stable
 from .model import network_error
 from .spec import ScenarioSpec
 
@@ -601,7 +602,84 @@ def _switching_windows(spec: ScenarioSpec, net: NetworkModel) -> Condition:
     return Condition("sufficient", name, False, detail, drones)
 
 
-def _network(spec: ScenarioSpec, net: NetworkModel, phi: int | None) -> list[Condition]:
+#: The name of the delay-margin line of the report.
+DELAY_MARGIN = "network: delay below the margin of the observer's consensus loop at alpha_0"
+#: Largest ``N phi`` (states per axis) whose delay margin ``check`` sweeps on a cyclic graph.
+DELAY_MARGIN_STATES = 160
+
+
+def _seconds(x: float) -> str:
+    return "inf" if math.isinf(x) else f"{x:.4g} s"
+
+
+def _delay_margin(spec: ScenarioSpec, net: NetworkModel, alpha0: np.ndarray) -> Condition:
+    """The delay margin of the observer's consensus loop at ``alpha_0``, linearised, on the
+    scenario's graph (``scenario.delay_margin``): the continuous one (frequency sweep, the
+    receiver's own value current) and the sampled engine's tick system for the configured
+    hold strategy, scanned over every whole delay the configured delays (and send period)
+    can give."""
+    rate = spec.settings.rate_hz
+    ratio = 1 if net.rate_hz is None else max(1, round(rate / net.rate_hz))
+    pairs = [(net.loss, net.delay)] + [(lo, de) for _, _, lo, de in net.links]
+    low = min(de.base for _, de in pairs)
+    high = max(de.bound for _, de in pairs)
+    d_lo = math.ceil(low * rate - 1e-9)
+    d_hi = math.ceil(high * rate - 1e-9) + ratio - 1
+    loop = observer_loop(alpha0, spec.adjacency, spec.mu_zeta)
+    where = "scenario graph" + (" only (not the switched ones)" if net.switching else "")
+    states = loop.n_drones * loop.phi
+    if not loop.acyclic and states > DELAY_MARGIN_STATES:
+        return Condition(
+            "sufficient",
+            DELAY_MARGIN,
+            None,
+            f"not computed: {states} states per axis on a graph with cycles "
+            f"(at most {DELAY_MARGIN_STATES})",
+        )
+    tau = math.inf if loop.acyclic else delay_margin(*loop.continuous())
+    tm = tick_margin(loop, 1.0 / rate, net.hold, d_hi)
+    ticks = f"{d_lo}..{d_hi}" if d_lo != d_hi else f"{d_hi}"
+    head = (
+        f"linearised, {where}, constant delays; continuous margin (hold) tau* = "
+        f"{_seconds(tau)}{' (acyclic graph: every delay)' if loop.acyclic else ''}; "
+        f"tick system at {rate:g} Hz, hold {net.hold!r}, configured delays {ticks} ticks "
+        f"(<= {high:g} s" + (f", send every {ratio} ticks" if ratio > 1 else "") + "): "
+    )
+    cross = ""
+    if tm.crossing is not None and math.isfinite(tm.crossing) and tm.crossing > 0:
+        c = tm.crossing
+        cross = f"; first root on the unit circle at {c:.4g} ticks ({c / rate:.4g} s)"
+    at = ""
+    if not loop.acyclic and states * (d_hi + 1) <= 4 * DENSE_MAX:
+        r = tick_stable(loop, 1.0 / rate, d_hi, net.hold)[1]
+        at = f"; spectral radius at {d_hi} ticks {r:.6g}"
+    if tm.first is not None:
+        return Condition(
+            "sufficient",
+            DELAY_MARGIN,
+            tm.first > d_hi,
+            head + f"margin {tm.first} ticks ({tm.first / rate:g} s): the first unstable "
+            f"delay{cross}{at}",
+        )
+    if tm.checked < d_hi:
+        return Condition(
+            "sufficient",
+            DELAY_MARGIN,
+            None,
+            head + f"stable up to {tm.checked} ticks, not checked beyond{cross}{at}",
+        )
+    every = tm.crossing is not None and math.isinf(tm.crossing)
+    return Condition(
+        "sufficient",
+        DELAY_MARGIN,
+        True,
+        head + ("stable for every delay" if every else f"stable up to {d_hi} ticks") + cross + at,
+    )
+
+
+def _network(
+    spec: ScenarioSpec, net: NetworkModel, phi: int | None, alpha0: np.ndarray | None = None
+) -> list[Condition]:
     """The ``[network]`` table: runnable in this mode, what it does, switching windows."""
     out = []
     try:
@@ -623,6 +701,9 @@ def _network(spec: ScenarioSpec, net: NetworkModel, phi: int | None) -> list[Con
     out.append(Condition("info", "network", True, detail))
     if net.switching is not None:
         out.append(_switching_windows(spec, net))
+    delays = [net.delay] + [de for _, _, _, de in net.links]
+    if alpha0 is not None and max(de.bound for de in delays) > 0.0:
+        out.append(_delay_margin(spec, net, alpha0))
     return out
 
 
@@ -653,7 +734,7 @@ def check(spec: ScenarioSpec, margins: bool | None = None) -> CheckReport:
     conditions.append(_closed_loop(rows, not_hurwitz, unevaluated, n))
     conditions.append(_spacing(spec))
     if spec.network is not None:
-        conditions += _network(spec, spec.network, phi)
+        conditions += _network(spec, spec.network, phi, alpha0)
     return CheckReport(
         name=spec.name,
         source=spec.source,

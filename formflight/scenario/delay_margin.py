@@ -120,9 +120,7 @@ def _hurwitz(M: np.ndarray) -> bool:
     return bool(np.linalg.eigvals(M).real.max() < -1e-12 * max(1.0, float(np.abs(M).max())))
 
 
-def _crossings(
-    M: Callable[[float], np.ndarray], grid: np.ndarray
-) -> list[tuple[float, complex]]:
+def _crossings(M: Callable[[float], np.ndarray], grid: np.ndarray) -> list[tuple[float, complex]]:
     """Where an eigenvalue of ``M(x)`` crosses the unit circle along the sorted ``grid``
     (a change in how many lie outside, refined by bisection): ``(x, lambda)`` pairs, one
     for each eigenvalue on the circle at the crossing."""
@@ -294,7 +292,9 @@ def tick_margin(
         crossing = math.inf if loop.acyclic else tick_crossing(F0, F1)
         if loop.acyclic or math.isinf(crossing):
             return TickMargin(None, upto, math.inf)
-        start = max(1, int(math.floor(crossing)))
+        if crossing > upto:  # no root reaches the circle below it
+            return TickMargin(None, upto, crossing)
+        start = max(1, math.floor(crossing))
     n = loop.n_drones * loop.phi
     checked = start - 1
     for D in range(start, upto + 1):
