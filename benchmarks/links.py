@@ -34,8 +34,7 @@ from dataclasses import replace
 from pathlib import Path
 from typing import Any
 
-ROOT = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(ROOT))
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 import numpy as np
 
@@ -49,6 +48,7 @@ from formflight.scenario import Scenario, load_scenario, load_spec
 from formflight.scenario.checks import check
 from formflight.scenario.delay_margin import observer_loop, tick_margin
 
+ROOT = Path(__file__).resolve().parents[1]
 LOSSES = (0.0, 0.2, 0.4, 0.6, 0.8)
 DELAYS = (0.0, 0.05, 0.1, 0.2, 0.5)
 HOLDS = ("hold", "extrapolate")
@@ -136,7 +136,7 @@ def part_a(duration: float, out: dict[str, Any]) -> None:
             ]
             print(f"  {lo:<5g} {row[0]}   |{row[1]}")
     peak = [grid[k]["peak"] for k in grid if not grid[k]["diverged"]]
-    print(f"\n  peak error over the grid: {min(peak):.4g} .. {max(peak):.4g} m (the initial offset)")
+    print(f"\n  peak error over the grid: {min(peak):.4g} .. {max(peak):.4g} m (initial offsets)")
     spec = load_spec(ROOT / "examples" / "lossy-paper.toml")
     loop = observer_loop(spec.leader().alpha0, spec.adjacency, spec.mu_zeta)
     print(f"\n  breaking point (tail > {BREAK:g} m or diverged) and the theory:")
@@ -223,7 +223,10 @@ def part_c(duration: float, out: dict[str, Any]) -> None:
     text = text.replace("loss = 0.2 ", "loss = 0.0 ").replace("delay = 0.05 ", "delay = 0.0 ")
     text = text.replace("duration = 100.0", f"duration = {duration:g}")
     times = list(np.arange(0.0, duration, 1.0))
-    print(f"\n(c) switching every 1 s between graphs A and B (paper, 100 Hz, {duration:g} s; check: union over 2 s windows)")
+    print(
+        f"\n(c) switching every 1 s between graphs A and B (paper, 100 Hz, {duration:g} s; "
+        "check: the union over 2 s windows)"
+    )
     out["switching"] = {}
     for name, (ga, gb) in SWITCH.items():
         order = [k % 2 for k in range(len(times))]
@@ -310,8 +313,8 @@ def figures(out: dict[str, Any], where: Path) -> None:
                 ]
             )
             im = ax.imshow(np.log10(Z), origin="lower", cmap="viridis", vmin=-2, vmax=1)
-            for a, lo in enumerate(LOSSES):
-                for b, _de in enumerate(DELAYS):
+            for a in range(len(LOSSES)):
+                for b in range(len(DELAYS)):
                     ax.text(b, a, f"{Z[a, b]:.3g}", ha="center", va="center", color="w", size=8)
             ax.set_xticks(range(len(DELAYS)), [f"{d:g}" for d in DELAYS])
             ax.set_yticks(range(len(LOSSES)), [f"{lo:g}" for lo in LOSSES])
