@@ -168,8 +168,11 @@ def part_a(duration: float, out: dict[str, Any]) -> None:
 def part_b(out: dict[str, Any]) -> None:
     hard = load_scenario(ROOT / "examples" / "hard-digraph.toml")
     cases = [
-        ("paper (gain set 1), 30 s", paper_scenario(1).with_settings(duration=30.0)),
-        ("hard digraph, 40 s", hard.with_settings(duration=40.0)),
+        (
+            "paper (gain set 1), 30 s",
+            paper_scenario(1).with_settings(duration=30.0, sample_interval=0.04),
+        ),
+        ("hard digraph, 40 s", hard.with_settings(duration=40.0, sample_interval=0.04)),
     ]
     print("\n(b) max |p - p_continuous| over all samples (m); continuous DOP853 rtol 1e-10")
     out["order"] = {}
