@@ -130,3 +130,17 @@ def test_check_reports_the_margin(tmp_path) -> None:  # type: ignore[no-untyped-
     lossy = check(load_spec("examples/lossy-paper.toml"))
     line = next(c for c in lossy.conditions if c.name == DELAY_MARGIN)
     assert line.ok is True and "every delay" in line.detail
+
+
+def test_check_suggests_extrapolate_only_where_it_is_stable(tmp_path) -> None:  # type: ignore[no-untyped-def]
+    def detail(table: str) -> str:
+        spec = load_spec(_with_network("examples/hard-digraph.toml", table, tmp_path))
+        return next(c for c in check(spec).conditions if c.name == DELAY_MARGIN).detail
+
+    assert "'extrapolate' is stable" in detail('delay = 0.05\nhold = "hold"\n')  # 5 < 10 ticks
+    assert "'extrapolate'" not in detail('delay = 0.2\nhold = "hold"\n')  # beyond its margin
+    paper = check(load_spec("examples/lossy-paper.toml"))
+    assert (
+        "'extrapolate' is stable"
+        in next(c for c in paper.conditions if c.name == DELAY_MARGIN).detail
+    )

@@ -34,7 +34,14 @@ from ..core.separation import closest_pairs
 from ..errors import FormflightError
 from ..gains import solver_for
 from ..network import NetworkModel, graph_sequence, joint_reachability, message_bytes
-from .delay_margin import DENSE_MAX, delay_margin, observer_loop, tick_margin, tick_stable
+from .delay_margin import (
+    DENSE_MAX,
+    ObserverLoop,
+    delay_margin,
+    observer_loop,
+    tick_margin,
+    tick_stable,
+)
 from .model import network_error
 from .spec import ScenarioSpec
 
@@ -661,7 +668,26 @@ def _delay_margin(spec: ScenarioSpec, net: NetworkModel, alpha0: np.ndarray) -> 
         "sufficient",
         DELAY_MARGIN,
         True,
-        head + ("stable for every delay" if every else f"stable up to {d_hi} ticks") + cross + at,
+        head
+        + ("stable for every delay" if every else f"stable up to {d_hi} ticks")
+        + cross
+        + at
+        + _extrapolate_hint(loop, net.hold, 1.0 / rate, d_hi),
+    )
+
+
+def _extrapolate_hint(loop: ObserverLoop, hold: str, dt: float, d_hi: int) -> str:
+    """With ``hold = "hold"``: a suggestion of ``"extrapolate"`` where its tick system is
+    stable for every configured delay (it kept the tail error at the undelayed level on the
+    paper under 0.5 s of delay; on graphs with cycles it has a finite margin)."""
+    if hold != "hold" or d_hi == 0:
+        return ""
+    alt = tick_margin(loop, dt, "extrapolate", d_hi)
+    if alt.first is not None or alt.checked < d_hi:
+        return ""
+    return (
+        "; hold = 'extrapolate' is stable for these delays too and cuts the lag they cause "
+        "(docs/network.md, Measured)"
     )
 
 
