@@ -25,12 +25,17 @@ def format_table(
 
     ``columns`` are ``(title, spec)`` pairs; ``spec`` is a format spec that starts with an
     alignment and width (``'<22'``, ``'>11.4g'``): the cells of that column are formatted
-    with it and the title with its alignment and width. ``indent`` prefixes every line.
+    with it and the title with its alignment and width; a ``None`` cell shows ``-``.
+    ``indent`` prefixes every line.
     """
     head = indent + " ".join(f"{title:{_head_spec(spec)}}" for title, spec in columns)
     lines = [head, indent + "-" * (len(head) - len(indent))]
     for row in rows:
         if len(row) != len(columns):
             raise ValueError(f"a row has {len(row)} cells for {len(columns)} columns")
-        lines.append(indent + " ".join(f"{v:{spec}}" for v, (_, spec) in zip(row, columns)))
+        lines.append(indent + " ".join(_cell(v, spec) for v, (_, spec) in zip(row, columns)))
     return "\n".join(lines)
+
+
+def _cell(value: object, spec: str) -> str:
+    return f"{'-':{_head_spec(spec)}}" if value is None else f"{value:{spec}}"

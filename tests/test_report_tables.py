@@ -52,3 +52,10 @@ def test_lateness_table_is_unchanged():
         "plant           2       0.200    0.298     0.30          0       -\n"
         "drone-2         3       1.000   29.420    30.00          1       3"
     )
+
+
+def test_missing_cells_show_a_dash():
+    from formflight.tables import format_table
+
+    text = format_table([("a", ">6.2f"), ("b", "<4")], [(1.0, "x"), (None, None)])
+    assert text.splitlines()[-1] == "     - -   "

@@ -125,7 +125,14 @@ def format_table(summaries: list[Summary], band: float = 0.1) -> str:
     if any(not np.isnan(s.messages_per_s) for s in summaries):  # the communication cost
         columns += [("msg/s/drone", ">11.4g"), ("B/s/drone", ">10.4g"), ("delivered", ">9.1%")]
         rows = [
-            (*row, s.messages_per_s, s.bytes_per_s, s.delivered) for row, s in zip(rows, summaries)
+            (
+                *row,
+                *(
+                    None if np.isnan(x) else x
+                    for x in (s.messages_per_s, s.bytes_per_s, s.delivered)
+                ),
+            )
+            for row, s in zip(rows, summaries)
         ]
         note += "; msg/s, B/s: sent per drone (network model); delivered: share that arrived"
     return tables.format_table(columns, rows) + note
