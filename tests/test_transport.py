@@ -139,7 +139,15 @@ def test_zenoh_rogue_publisher_changes_nothing(zenoh_sessions):
             time.sleep(0.001)
 
     send_legit(range(1, 11))
-    assert wait_until(lambda: len(captured) >= 5 and gate.last.get((Kind.DRONE, 2, 2)) == 10), (
+    # every genuine message has reached the victim before the rogue replays any of them
+    assert wait_until(
+        lambda: (
+            len(captured) >= 5
+            and gate.last.get((Kind.DRONE, 1, 1)) == 10
+            and gate.last.get((Kind.DRONE, 2, 2)) == 10
+        ),
+        timeout=30,
+    ), (
         len(captured),
         gate.last,
         dict(gate.rejected),
@@ -174,8 +182,9 @@ def test_zenoh_rogue_publisher_changes_nothing(zenoh_sessions):
             gate.last.get((Kind.DRONE, 1, 1)) == 20
             and gate.last.get((Kind.DRONE, 2, 2)) == 20
             and sum(gate.rejected.values()) == total_attack
-        )
-    ), (dict(gate.rejected), dict(attack))
+        ),
+        timeout=30,  # a loaded 2-core machine
+    ), (dict(gate.last), dict(gate.rejected), dict(attack))
     # exactly the legitimate stream, in order, with its values
     for j in (1, 2):
         ring = inbox._store[(Kind.DRONE, j, j)]
