@@ -293,21 +293,7 @@ def _drone_link(
             used = inc.ticks["state_seq"]
         if sc.network is None or kind == Kind.STATE:
             misses += deadline_misses(tk, used, sent)
-    if sc.network is not None and kind != Kind.STATE:
-        row = link_stats(
-            label,
-            kind,
-            sc.phi,
-            sent,
-            np.concatenate(seqs) if seqs else np.zeros(0),
-            np.concatenate(lats) if lats else np.zeros(0),
-            windows,
-            _rejected(logs.meta, node_name("drone", i), sender),
-            0,
-            stale,
-        )
-        return _network_link(sc, logs, i, kind, sender, sent, seqs, windows, row)
-    return link_stats(
+    row = link_stats(
         label,
         kind,
         sc.phi,
@@ -316,9 +302,12 @@ def _drone_link(
         np.concatenate(lats) if lats else np.zeros(0),
         windows,
         _rejected(logs.meta, node_name("drone", i), sender),
-        misses,
+        misses,  # 0 on a modelled link: its misses are counted against the model below
         stale,
     )
+    if sc.network is not None and kind != Kind.STATE:
+        return _network_link(sc, logs, i, kind, sender, sent, seqs, windows, row)
+    return row
 
 
 def _network_link(
