@@ -11,7 +11,20 @@ import tomllib
 from pathlib import Path
 from typing import Any
 
+import tomli_w
+import yaml
+
 PAPER = tomllib.loads((Path(__file__).resolve().parents[1] / "examples" / "paper.toml").read_text())
+
+
+def write_doc(folder: Path, name: str, doc: dict[str, Any]) -> Path:
+    """``doc`` written to ``folder/name`` as TOML or YAML by the name's suffix."""
+    path = folder / name
+    if path.suffix == ".toml":
+        path.write_text(tomli_w.dumps(doc))
+    else:
+        path.write_text(yaml.safe_dump(doc))
+    return path
 
 
 def mutated(mutation: Any) -> dict[str, Any]:

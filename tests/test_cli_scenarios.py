@@ -8,13 +8,11 @@ import tomllib
 from pathlib import Path
 
 import pytest
-import tomli_w
-import yaml
 from click.testing import CliRunner
 
 from formflight.cli import main
 from formflight.scenario.starter import STARTER_TOML, STARTER_YAML
-from tests.malformed import BATTERY, PAPER, mutated
+from tests.malformed import BATTERY, PAPER, mutated, write_doc
 
 ROOT = Path(__file__).resolve().parents[1]
 EXAMPLES = ROOT / "examples"
@@ -31,15 +29,6 @@ def cli(*args: str, timeout: float = 120) -> subprocess.CompletedProcess[str]:
         text=True,
         timeout=timeout,
     )
-
-
-def _write(tmp_path: Path, name: str, doc: dict) -> Path:
-    path = tmp_path / name
-    if path.suffix == ".toml":
-        path.write_text(tomli_w.dumps(doc))
-    else:
-        path.write_text(yaml.safe_dump(doc))
-    return path
 
 
 # -- run ----------------------------------------------------------------------------------
@@ -85,7 +74,7 @@ def test_run_warns_on_exit_1_files_and_runs(tmp_path):
 
 def test_run_refuses_exit_2_files_before_simulating(tmp_path):
     doc = mutated(lambda d: d["graph"].update(edges=d["graph"]["edges"][:4]))
-    path = _write(tmp_path, "broken.toml", doc)
+    path = write_doc(tmp_path, "broken.toml", doc)
     r = cli("run", str(path), "--out", str(tmp_path / "o"))
     assert r.returncode == 2
     assert "broken.toml: graph.edges: Assumption 1 fails" in r.stderr
@@ -121,7 +110,7 @@ def test_check_exit_statuses(tmp_path):
         assert words in ok.stdout, words
     weak = cli("check", str(EXAMPLES / "fragile.toml"))
     assert weak.returncode == 1 and "exit 1" in weak.stdout
-    bad = _write(tmp_path, "bad.yaml", mutated(lambda d: d["drones"].update(Gamma_nom=0.0)))
+    bad = write_doc(tmp_path, "bad.yaml", mutated(lambda d: d["drones"].update(Gamma_nom=0.0)))
     invalid = cli("check", str(bad))
     assert invalid.returncode == 2
     assert "[FAIL] rank(Gamma_i^o) = 3" in invalid.stdout
@@ -173,7 +162,7 @@ def test_schema_command():
     ("mutation", "field"), [c[1:] for c in BATTERY], ids=[c[0] for c in BATTERY]
 )
 def test_battery_through_the_cli(mutation, field, tmp_path):
-    path = _write(tmp_path, "bad.toml", mutated(mutation))
+    path = write_doc(tmp_path, "bad.toml", mutated(mutation))
     runner = CliRunner()
     for command in (["check", str(path)], ["run", str(path), "--out", str(tmp_path / "o")]):
         res = runner.invoke(main, command)
@@ -200,7 +189,7 @@ SUBSET = [
 @pytest.mark.parametrize(("case", "suffix"), SUBSET)
 def test_battery_subset_in_a_subprocess(case, suffix, tmp_path):
     ((_, mutation, field),) = [c for c in BATTERY if c[0] == case]
-    path = _write(tmp_path, f"bad{suffix}", mutated(mutation))
+    path = write_doc(tmp_path, f"bad{suffix}", mutated(mutation))
     r = cli("check", str(path), timeout=60)
     assert r.returncode == 2, r.stdout + r.stderr
     assert f"bad{suffix}: {field}: " in r.stderr

@@ -12,7 +12,6 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-import tomli_w
 import yaml
 from click.testing import CliRunner
 
@@ -27,6 +26,7 @@ from formflight.scenario.model import (
 )
 from formflight.scenario.read import MAX_DEPTH, MAX_FILE_BYTES, MAX_VALUES
 from formflight.scenario.schema import MAX_Q
+from tests.malformed import write_doc
 
 ROOT = Path(__file__).resolve().parents[1]
 PAPER_TEXT = (ROOT / "examples" / "paper.toml").read_text()
@@ -61,12 +61,7 @@ def _paper(tmp_path: Path, name: str, change=None) -> Path:
     doc = tomllib.loads(PAPER_TEXT)
     if change is not None:
         change(doc)
-    path = tmp_path / name
-    if path.suffix == ".toml":
-        path.write_text(tomli_w.dumps(doc))
-    else:
-        path.write_text(yaml.safe_dump(doc))
-    return path
+    return write_doc(tmp_path, name, doc)
 
 
 # -- numbers, nesting, seeds --------------------------------------------------------------

@@ -146,8 +146,10 @@ def robustness_margin(
     nominal loop is Hurwitz; ``0`` when the nominal loop itself is not; ``cap`` when no
     failure is found up to ``cap``. One row of :func:`robustness_margins`.
     """
-    one = (K[None], E_nom[None], Gamma_nom[None], dE[None], dGamma[None])
-    return float(robustness_margins(*one[:1], alpha0, *one[1:], cap, scan, rtol)[0])
+    stack = robustness_margins(
+        K[None], alpha0, E_nom[None], Gamma_nom[None], dE[None], dGamma[None], cap, scan, rtol
+    )
+    return float(stack[0])
 
 
 def _chunks(count: int, per_item_bytes: int) -> list[slice]:
