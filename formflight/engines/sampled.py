@@ -45,6 +45,7 @@ from ..kernels import (
     swarm_advance_held,
     swarm_refresh,
 )
+from ..plants import make_plant
 from ..results.dataset import NetCDFStream, dataset_attrs, make_dataset
 from ..scenario.model import Scenario, SimulationSettings
 from .continuous import gain_solver, neighbours
@@ -86,8 +87,21 @@ class SampledSwarm:
         if self.network is not None:
             self.degree = self.network.degree  # changes in place when the graph switches
         self.tick = 0
-        A, B = state_matrices(scenario.plant.E, scenario.plant.Gamma)
-        self.plant_Phi, self.plant_Gam = zoh(A, B, self.dt)  # true plant, exact ZOH
+        #: the true plant when it is stepped outside the tick (actuator limits, RotorPy);
+        #: None: the tick integrates the double integrators itself (exact ZOH)
+        self.true_plant = make_plant(
+            scenario.plant, scenario.actuation, scenario.vehicle,
+            scenario.p_init, scenario.v_init, self.dt,
+        )  # fmt: skip
+        if self.true_plant is None:
+            A, B = state_matrices(scenario.plant.E, scenario.plant.Gamma)
+            self.plant_Phi, self.plant_Gam = zoh(A, B, self.dt)  # true plant, exact ZOH
+        else:  # the tick leaves p, v alone; true_plant moves them
+            self.plant_Phi = np.broadcast_to(np.eye(6), (n, 6, 6)).copy()
+            self.plant_Gam = np.zeros((n, 6, 3))
+        #: drones whose command met an actuator limit in the last period
+        self.clipped = np.zeros(n, dtype=bool)
+        self._freeze_z = scenario.actuation.anti_windup == "conditional"
         self.leader_Phi, _ = zoh(scenario.leader.S0, np.zeros((scenario.leader.q, 1)), self.dt)
         self.state = SwarmState(
             0.0,
@@ -117,7 +131,7 @@ class SampledSwarm:
         self._refresh()  # the gains this tick applies (step() then finds nothing to do)
         st, sc = self.state, self.scenario
         p0 = sc.leader.W0 @ st.r0
-        return {
+        out = {
             "p": st.p,
             "v": st.v,
             "e": st.p - p0 - sc.formation,
@@ -126,6 +140,10 @@ class SampledSwarm:
             "alpha": st.alpha,
             "p0": p0,
         }
+        if self.true_plant is not None:
+            out["saturated"] = self.clipped.astype(float)
+            out.update(self.true_plant.sample())
+        return out
 
     def step(self) -> np.ndarray:
         """One controller period for every drone; returns the applied ``u`` (N, 3)."""
@@ -138,7 +156,17 @@ class SampledSwarm:
             held = self.network.held_inputs(st.alpha, st.zeta)
         self._refresh()
         self.tick += 1
-        return self._ticks.advance(held)
+        if self.true_plant is None:
+            return self._ticks.advance(held)
+        t0 = self.state.t
+        z_before = self.state.z.copy() if self._freeze_z else None
+        u = self._ticks.advance(held)
+        st = self.state  # (the reference tick makes a new state)
+        self.clipped = self.true_plant.advance(t0, st.p, st.v, u)
+        if z_before is not None and self.clipped.any():
+            # conditional integration: no internal-model integration while at the limit
+            st.z[self.clipped] = z_before[self.clipped]
+        return u
 
     def check(self) -> None:
         st = self.state
@@ -385,6 +413,14 @@ def simulate_sampled(
     if swarm.network is not None:
         extra, net_attrs = swarm.network.results(settings.duration)
         attrs.update(net_attrs)
+    if swarm.true_plant is not None:
+        frac = swarm.true_plant.saturation_fraction
+        extra["saturation"] = (
+            ("drone",),
+            frac,
+            {"long_name": "fraction of the time at an actuator limit"},
+        )
+        attrs["saturation_max"] = float(frac.max())
     if stream is not None:
         path = stream.close(attrs, extra)
         return xr.open_dataset(path, engine="h5netcdf")

@@ -44,9 +44,30 @@ VARIABLES: dict[str, tuple[tuple[str, ...], str, str | None]] = {
     "p0": (("time", "axis"), "leader path", "m"),
 }
 
+#: Variables of runs whose plant is stepped outside the kernels: ``saturated`` where the
+#: drones have actuator limits (or are RotorPy vehicles), the rest for RotorPy vehicles.
+PLANT_VARIABLES: dict[str, tuple[tuple[str, ...], str, str | None]] = {
+    "saturated": (("time", "drone"), "command at an actuator limit in the last period", None),
+    "attitude": (("time", "drone", "angle"), "attitude (roll, pitch, yaw; xyz Euler)", "rad"),
+    "rotor_speeds": (("time", "drone", "rotor"), "rotor speeds", "rad/s"),
+    "thrust": (("time", "drone"), "collective rotor thrust", "N"),
+    "wind": (("time", "drone", "axis"), "wind velocity at the drone", "m/s"),
+}
+
+
+def variables_for(scenario: Scenario) -> dict[str, tuple[tuple[str, ...], str, str | None]]:
+    """The time-dependent variables a run of ``scenario`` stores (name -> dims, long name,
+    units): :data:`VARIABLES`, and those of :data:`PLANT_VARIABLES` its plant has."""
+    out = dict(VARIABLES)
+    if scenario.vehicle is not None:
+        out.update(PLANT_VARIABLES)
+    elif scenario.actuation.limited:
+        out["saturated"] = PLANT_VARIABLES["saturated"]
+    return out
+
 
 def _var_attrs(name: str) -> dict[str, str]:
-    _, long_name, units = VARIABLES[name]
+    _, long_name, units = {**VARIABLES, **PLANT_VARIABLES}[name]
     return {"long_name": long_name, **({"units": units} if units else {})}
 
 
@@ -57,6 +78,14 @@ def coordinates(scenario: Scenario, t: np.ndarray) -> dict[str, tuple]:
         "axis": ("axis", np.array(["x", "y", "z"])),
         "coef": ("coef", np.arange(1, scenario.phi + 1)),
         "pair": ("pair", np.array([1, 2]), {"long_name": "member of the closest pair"}),
+        **(
+            {}
+            if scenario.vehicle is None
+            else {
+                "angle": ("angle", np.array(["roll", "pitch", "yaw"])),
+                "rotor": ("rotor", np.arange(1, scenario.vehicle.params["num_rotors"] + 1)),
+            }
+        ),
     }
 
 
@@ -95,7 +124,10 @@ _BLOCK_BYTES = 32 * 2**20
 
 def _sample_bytes(scenario: Scenario) -> int:
     """Bytes of one sample of every time-dependent variable."""
-    return sample_bytes(scenario.n_drones, scenario.phi)
+    extra = len(variables_for(scenario)) - len(VARIABLES)
+    rotors = 0 if scenario.vehicle is None else scenario.vehicle.params["num_rotors"]
+    plant = 8 * scenario.n_drones * (extra and (extra + 6 + rotors))
+    return sample_bytes(scenario.n_drones, scenario.phi) + plant
 
 
 def _block(per_sample: int, n_times: int, block_bytes: int) -> int:
@@ -113,7 +145,7 @@ def result_bytes(scenario: Scenario, block_bytes: int = _BLOCK_BYTES) -> int:
     if scenario.simulation.mode == "sampled":
         block = _block(_sample_bytes(scenario), n_t, block_bytes)
         chunks = -(-n_t // block)
-        n_vars = len(VARIABLES) + len(SEPARATION_VARIABLES)
+        n_vars = len(variables_for(scenario)) + len(SEPARATION_VARIABLES)
         data = per_sample * block * chunks + 1024 * chunks * n_vars
     else:
         data = per_sample * n_t
@@ -128,7 +160,9 @@ def make_dataset(
 ) -> xr.Dataset:
     """The result dataset from full arrays (shapes as in ``VARIABLES``), with its
     separation (:mod:`formflight.results.separation`)."""
-    data = {k: (VARIABLES[k][0], arrays[k], _var_attrs(k)) for k in VARIABLES}
+    data = {
+        k: (dims, arrays[k], _var_attrs(k)) for k, (dims, _, _) in variables_for(scenario).items()
+    }
     return add_separation(xr.Dataset(data, coords=coordinates(scenario, t), attrs=attrs))
 
 
@@ -239,12 +273,14 @@ class NetCDFStream:
         _quiet_h5py()
         self._vars = {}
         n, phi = scenario.n_drones, scenario.phi
-        sizes = {"drone": n, "axis": 3, "coef": phi}
-        shapes = {k: tuple(sizes[d] for d in dims[1:]) for k, (dims, _, _) in VARIABLES.items()}
+        rotors = 0 if scenario.vehicle is None else scenario.vehicle.params["num_rotors"]
+        sizes = {"drone": n, "axis": 3, "coef": phi, "angle": 3, "rotor": rotors}
+        variables = variables_for(scenario)
+        shapes = {k: tuple(sizes[d] for d in dims[1:]) for k, (dims, _, _) in variables.items()}
         self._block = _block(_sample_bytes(scenario), t.size, block_bytes)
         self._buf = {k: np.empty((self._block, *shape)) for k, shape in shapes.items()}
         self._start, self._count = 0, 0
-        for name, (dims, _, _) in VARIABLES.items():
+        for name, (dims, _, _) in variables.items():
             chunks = (self._block, *shapes[name])
             var = self._file.create_variable(name, dims, dtype="f8", chunks=chunks)
             var.attrs.update(_var_attrs(name))

@@ -28,12 +28,13 @@ from . import generators as gen
 from .build_graph import build_graph
 from .build_leader import LeaderParts, build_leader
 from .build_network import build_network
+from .build_plant import build_actuation, build_plant, nominal_matrices
 from .messages import join, validate_model
 from .model import Safety, Scenario, SimulationSettings, result_size_error
 from .read import check_plain_data, parse_text, read_document
 from .schema import FormationModel, ScenarioFile, ShapeModel, ShapeParams, SwarmModel
 from .spec import ScenarioSpec, SwarmKey
-from .values import Ctx, per_drone_gain, per_drone_matrix, uncertainty, vec3, vectors
+from .values import Ctx, per_drone_gain, uncertainty, vec3, vectors
 
 _SHAPE_ONLY = {"drop": ("wedge", "v"), "radius": ("ring",), "columns": ("grid",), "axis": ("line",)}
 
@@ -131,10 +132,15 @@ def _spec(doc: dict[str, Any], source: str | None, default_name: str) -> Scenari
     _result_size(ctx, settings, n, leader)
     formation = _formation(ctx, m.formation, n)
     adjacency, graph_field = build_graph(ctx, m.graph, n, formation)
-    E_nom, _ = per_drone_matrix(ctx, m.drones.E_nom, "drones.E_nom", n)
-    Gamma_nom, gamma_per_drone = per_drone_matrix(ctx, m.drones.Gamma_nom, "drones.Gamma_nom", n)
-    dE, _ = uncertainty(ctx, m.drones.dE, "drones.dE", n)
-    dGamma, _ = uncertainty(ctx, m.drones.dGamma, "drones.dGamma", n)
+    vehicle = build_plant(ctx, m.plant)
+    E_nom, Gamma_nom, gamma_per_drone = nominal_matrices(ctx, m.drones, vehicle, n)
+    no_unc = np.zeros((n, 3, 3))
+    dE = no_unc if m.drones.dE is None else uncertainty(ctx, m.drones.dE, "drones.dE", n)[0]
+    dGamma = (
+        no_unc
+        if m.drones.dGamma is None
+        else uncertainty(ctx, m.drones.dGamma, "drones.dGamma", n)[0]
+    )
     p_init = _initial_positions(ctx, m.drones.p_init, n)
     v_init = vectors(ctx, m.drones.v_init, "drones.v_init", n)
     g = m.gains
@@ -164,6 +170,8 @@ def _spec(doc: dict[str, Any], source: str | None, default_name: str) -> Scenari
         swarm=_swarm_key(m.swarm),
         safety=Safety() if m.safety is None else Safety(m.safety.radius),
         network=build_network(ctx, m.network, n),
+        actuation=build_actuation(ctx, m.drones, n),
+        vehicle=vehicle,
     )
 
 

@@ -21,6 +21,7 @@ from ..core.leader import Leader, paper_leader
 from ..core.plant import Plant
 from ..errors import ScenarioError, quoted
 from ..network import NetworkModel
+from ..plants import Actuation, VehicleSpec
 
 IntegratorMethod = Literal["DOP853", "RK45", "Radau", "BDF", "LSODA"]
 RiccatiPath = Literal["fast", "reference"]
@@ -312,6 +313,43 @@ def network_error(network: NetworkModel, settings: SimulationSettings) -> None:
         )
 
 
+def _actuation(actuation: Actuation, n: int) -> Actuation:
+    """``actuation`` with one limit per drone (a single limit applies to every drone)."""
+    u = actuation.u_max
+    if u is None or u.shape == (n,):
+        return actuation
+    if u.shape != (1,):
+        raise ScenarioError("drones.u_max", f"needs one value or one per drone ({n}), got {u.size}")
+    return replace(actuation, u_max=np.full(n, u[0]))
+
+
+def vehicle_error(vehicle: VehicleSpec, scenario: Scenario) -> None:
+    """Raise the error for RotorPy vehicles this scenario cannot fly."""
+    s = scenario.simulation
+    if s.mode != "sampled":
+        raise ScenarioError(
+            "plant.model",
+            f"RotorPy vehicles need the sampled-data mode, not {s.mode!r}: set "
+            'simulation.mode = "sampled" (or --mode sampled); the law then runs at rate_hz '
+            "and RotorPy at plant.physics_step",
+        )
+    vehicle.substeps(1.0 / s.rate_hz)
+    if scenario.actuation.u_max is not None:
+        raise ScenarioError(
+            "drones.u_max",
+            "RotorPy vehicles are limited by their own motors (rotor_speed_max); drones.u_max "
+            "applies to the double integrator: remove it",
+        )
+    for name in ("dE", "dGamma"):
+        if np.any(getattr(scenario.plant, name) != 0):
+            raise ScenarioError(
+                f"drones.{name}",
+                "the true dynamics of a RotorPy vehicle are RotorPy's; an uncertainty of the "
+                "double integrator does not apply: remove it (E_nom and Gamma_nom are what "
+                "the law is told)",
+            )
+
+
 def _per_drone(name: str, value: Any, n: int) -> np.ndarray:
     """(n,) positive gains from one number for every drone or one per drone."""
     arr = finite_array(name, [value] * n if np.ndim(value) == 0 else value, (n,))
@@ -359,6 +397,10 @@ class Scenario:
     name: str = "scenario"
     safety: Safety = field(default_factory=Safety)
     network: NetworkModel | None = None  # unreliable links (sampled mode only)
+    #: the drones' actuator limits and the law's anti-windup remedy
+    actuation: Actuation = field(default_factory=Actuation)
+    #: the true plant: None for the paper's double integrators, else RotorPy vehicles
+    vehicle: VehicleSpec | None = None
 
     def __post_init__(self) -> None:
         n = self.graph.n_drones
@@ -381,6 +423,9 @@ class Scenario:
             raise err
         if self.network is not None:
             network_error(self.network, self.simulation)
+        object.__setattr__(self, "actuation", _actuation(self.actuation, n))
+        if self.vehicle is not None:
+            vehicle_error(self.vehicle, self)
 
     @property
     def send_ratio(self) -> int:
@@ -416,6 +461,7 @@ class Scenario:
             p_init=self.p_init[perm],
             v_init=self.v_init[perm],
             gains=self.gains.permuted(perm),
+            actuation=self.actuation.permuted(perm),
             network=None if self.network is None else self.network.permuted(perm, self.n_drones),
         )
 
@@ -433,6 +479,7 @@ class Scenario:
                 "dGamma": self.plant.dGamma.tolist(),
                 "p_init": self.p_init.tolist(),
                 "v_init": self.v_init.tolist(),
+                **self.actuation.to_dict(),
             },
             "gains": {
                 "mu_alpha": self.gains.mu_alpha.tolist(),
@@ -442,6 +489,9 @@ class Scenario:
             "simulation": {f.name: getattr(self.simulation, f.name) for f in setting_fields()},
             "safety": {"radius": self.safety.radius},
             **({} if self.network is None else {"network": self.network.to_dict()}),
+            "plant": {"model": "double-integrator"}
+            if self.vehicle is None
+            else self.vehicle.to_dict(),
         }
 
     def to_json(self) -> str:

@@ -221,18 +221,39 @@ class DronesModel(_Model):
     """N uncertain drones ``p' = v, v' = E v + Gamma u``.
 
     ``E = E_nom + dE`` and ``Gamma = Gamma_nom + dGamma``; the controller knows only the nominal.
+    With RotorPy vehicles (``[plant]``) the true dynamics are the vehicle's: ``dE, dGamma``
+    do not apply and ``E_nom, Gamma_nom`` default to the vehicle's nominal model.
     """
 
     count: int = Field(ge=1, le=MAX_DRONES, description=f"number of drones N (1..{MAX_DRONES})")
-    E_nom: SkipValidation[PerDroneMatrix] = Field(description="nominal damping E_i^o (1/s)")
-    Gamma_nom: SkipValidation[PerDroneMatrix] = Field(
-        description="nominal input gain Gamma_i^o (rank 3)"
+    E_nom: SkipValidation[PerDroneMatrix] | None = Field(
+        None, description="nominal damping E_i^o (1/s); required for the double integrator"
     )
-    dE: SkipValidation[PerDroneMatrix | RandomMatrixModel] = Field(
-        description="uncertainty of E_i (true minus nominal), or a random draw"
+    Gamma_nom: SkipValidation[PerDroneMatrix] | None = Field(
+        None,
+        description="nominal input gain Gamma_i^o (rank 3); required for the double integrator",
     )
-    dGamma: SkipValidation[PerDroneMatrix | RandomMatrixModel] = Field(
-        description="uncertainty of Gamma_i, or a random draw"
+    dE: SkipValidation[PerDroneMatrix | RandomMatrixModel] | None = Field(
+        None,
+        description="uncertainty of E_i (true minus nominal), or a random draw; "
+        "required for the double integrator",
+    )
+    dGamma: SkipValidation[PerDroneMatrix | RandomMatrixModel] | None = Field(
+        None,
+        description="uncertainty of Gamma_i, or a random draw; required for the double integrator",
+    )
+    u_max: SkipValidation[float | list[float]] | None = Field(
+        None,
+        description="actuator limit of the double integrator in m/s^2 (> 0): a number "
+        "or one per drone; none by default",
+    )
+    u_limit: Literal["norm", "axis"] = Field(
+        "norm", description="u_max bounds the command's norm (direction kept) or each axis"
+    )
+    anti_windup: Literal["none", "conditional"] = Field(
+        "none",
+        description="conditional: stop integrating the internal model while the "
+        "drone's command is at its limit",
     )
     p_init: SkipValidation[list[Vec3] | Vec3 | ShapeModel] = Field(
         description="initial positions in m: one [x, y, z] per drone, one for all, or a shape"
@@ -254,6 +275,45 @@ class GainsModel(_Model):
     kappa: SkipValidation[float | list[float]] = Field(
         description="> 0 (>= 0.5 for the nominal guarantee): a number, or one per drone"
     )
+
+
+class WindModel(_Model):
+    """RotorPy's wind on every drone (world frame, m/s)."""
+
+    kind: Literal["constant", "sinusoid", "dryden"] = Field(
+        description="constant, sinusoid or dryden (gusts)"
+    )
+    velocity: Vec3 | None = Field(None, description="constant: the wind; dryden: its mean")
+    amplitude: Vec3 | None = Field(None, description="sinusoid: amplitude per axis")
+    frequency: Vec3 | None = Field(None, description="sinusoid: frequency per axis, Hz (>= 0)")
+    phase: Vec3 | None = Field(None, description="sinusoid: phase per axis, s")
+    sigma: Vec3 | None = Field(None, description="dryden: gust intensity per axis (>= 0)")
+    altitude: float | None = Field(None, gt=0, le=1e4, description="dryden: altitude, m")
+    seed: int | None = Field(
+        None, ge=0, le=2**32 - 1025, description="dryden: drone i draws from seed + i - 1"
+    )
+
+
+class PlantFileModel(_Model):
+    """The true plant: the paper's double integrators, or RotorPy quadrotors."""
+
+    model: Literal["double-integrator", "rotorpy"] = Field(
+        "double-integrator", description="double-integrator (default) or rotorpy"
+    )
+    vehicle: str | None = Field(
+        None,
+        min_length=1,
+        max_length=MAX_NAME,
+        description="rotorpy: crazyflie (default), hummingbird, or a parameter file",
+    )
+    command: Literal["cmd_acc", "cmd_motor_speeds"] | None = Field(
+        None, description="rotorpy: cmd_motor_speeds (SE3 controller, default) or cmd_acc"
+    )
+    physics_step: float | None = Field(
+        None, gt=0, le=0.05, description="rotorpy: physics step in s (default 0.002)"
+    )
+    aero: bool | None = Field(None, description="rotorpy: aerodynamic drag (default true)")
+    wind: WindModel | None = Field(None, description="rotorpy: the wind")
 
 
 class SafetyModel(_Model):
@@ -401,6 +461,9 @@ class ScenarioFile(_Model):
     swarm: SwarmModel | None = Field(None, description="settings of `formflight swarm`")
     network: NetworkFileModel | None = Field(
         None, description="unreliable links (sampled mode only)"
+    )
+    plant: PlantFileModel | None = Field(
+        None, description="the true plant (default: the double integrator)"
     )
 
 

@@ -17,6 +17,7 @@ from ..core.leader import Leader
 from ..core.plant import Plant
 from ..errors import ScenarioError
 from ..network import NetworkModel
+from ..plants import Actuation, VehicleSpec
 from .model import Gains, Safety, Scenario, SimulationSettings
 
 
@@ -66,6 +67,8 @@ class ScenarioSpec:
     swarm: SwarmKey = field(default_factory=SwarmKey)
     safety: Safety = field(default_factory=Safety)
     network: NetworkModel | None = None
+    actuation: Actuation = field(default_factory=Actuation)
+    vehicle: VehicleSpec | None = None
 
     @property
     def n_drones(self) -> int:
@@ -122,6 +125,8 @@ class ScenarioSpec:
                 name=self.name,
                 safety=self.safety,
                 network=self.network,
+                actuation=self.actuation,
+                vehicle=self.vehicle,
             )
         except ScenarioError as exc:
             raise ScenarioError(exc.field, exc.message, self.source) from None
