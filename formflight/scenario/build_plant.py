@@ -103,7 +103,8 @@ def nominal_matrices(
                     "does not apply to RotorPy vehicles (their true dynamics are RotorPy's): "
                     "remove it",
                 )
-    E0, G0 = (None, None) if vehicle is None else nominal_model(vehicle.params)
+    if vehicle is not None:
+        E0, G0 = nominal_model(vehicle.params)
     if m.E_nom is None:
         E_nom = np.broadcast_to(E0, (n, 3, 3)).copy()
     else:
