@@ -32,6 +32,10 @@ class Summary:
     messages_per_s: float = float("nan")
     bytes_per_s: float = float("nan")
     delivered: float = float("nan")
+    # with actuator limits or RotorPy vehicles: the largest fraction of the time a drone
+    # spent at a limit, and the RMS of max_i |e_i| over the last fifth of the run (m)
+    saturation: float = float("nan")
+    tail_error: float = float("nan")
 
 
 def error_norm(ds: xr.Dataset) -> np.ndarray:
@@ -65,6 +69,13 @@ def swings(ds: xr.Dataset) -> np.ndarray:
     return np.asarray(after.max(axis=0, initial=0.0)).reshape(e.shape[1], e.shape[2])
 
 
+def tail_error(ds: xr.Dataset, fraction: float = 0.2) -> float:
+    """RMS over the last ``fraction`` of the samples of ``max_i |e_i(t)|``, in m."""
+    en = error_norm(ds)
+    k = max(1, round(fraction * en.size))
+    return float(np.sqrt(np.mean(en[-k:] ** 2)))
+
+
 def summarize(ds: xr.Dataset, band: float = 0.1) -> Summary:
     en = error_norm(ds)
     sw = swings(ds)
@@ -81,6 +92,8 @@ def summarize(ds: xr.Dataset, band: float = 0.1) -> Summary:
         messages_per_s=_attr(ds, "network_messages_per_s_per_drone"),
         bytes_per_s=_attr(ds, "network_bytes_per_s_per_drone"),
         delivered=_attr(ds, "network_delivered_ratio"),
+        saturation=_attr(ds, "saturation_max"),
+        tail_error=tail_error(ds) if "saturation_max" in ds.attrs else float("nan"),
     )
 
 
@@ -135,6 +148,16 @@ def format_table(summaries: list[Summary], band: float = 0.1) -> str:
             for row, s in zip(rows, summaries)
         ]
         note += "; msg/s, B/s: sent per drone (network model); delivered: share that arrived"
+    if any(not np.isnan(s.saturation) for s in summaries):  # actuator limits, vehicles
+        columns += [("tail |e| m", ">10.3g"), ("sat", ">6.1%")]
+        rows = [
+            (*row, *(None if np.isnan(x) else x for x in (s.tail_error, s.saturation)))
+            for row, s in zip(rows, summaries)
+        ]
+        note += (
+            "; tail |e|: RMS of max_i |e_i| over the last fifth of the run; sat: the largest "
+            "share of the time a drone spent at an actuator limit"
+        )
     return tables.format_table(columns, rows) + note
 
 

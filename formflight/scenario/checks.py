@@ -34,6 +34,7 @@ from ..core.separation import closest_pairs
 from ..errors import FormflightError
 from ..gains import solver_for
 from ..network import NetworkModel, graph_sequence, joint_reachability, message_bytes
+from ..plants import max_acceleration
 from .delay_margin import (
     DENSE_MAX,
     ObserverLoop,
@@ -392,6 +393,9 @@ def _kappa_note(spec: ScenarioSpec) -> Condition:
 SPACING = "formation offsets and initial positions apart by the safety radius"
 
 
+PLANT = "true plant"
+
+
 def _spacing(spec: ScenarioSpec) -> Condition:
     """The closest formation offsets and initial positions, against ``[safety] radius``
     (an ``info`` line: it fails when either is closer, without changing the status)."""
@@ -723,6 +727,33 @@ def _network(
     return out
 
 
+def _plant(spec: ScenarioSpec) -> Condition:
+    """What the true plant is, and what the paper's conditions then cover."""
+    veh, act = spec.vehicle, spec.actuation
+    if veh is None:
+        if not act.limited:
+            return Condition("info", PLANT, True, "double integrators, no actuator limit")
+        assert act.u_max is not None
+        lim = f"|u_i| <= {act.u_max.min():g}" + (
+            f"..{act.u_max.max():g}" if act.u_max.max() > act.u_max.min() else ""
+        )
+        detail = (
+            f"double integrators, {lim} m/s^2 ({act.kind}), anti-windup {act.anti_windup!r}; "
+            "the paper's guarantees assume no limit: an open-loop unstable drone "
+            "(Re eig(E_i) > 0) at its limit can be lost"
+        )
+        return Condition("info", PLANT, True, detail)
+    wind = "no wind" if veh.wind is None else f"{veh.wind.kind} wind"
+    detail = (
+        f"RotorPy {veh.vehicle} via {veh.command}, physics step {veh.physics_step:g} s, "
+        f"{'aero' if veh.aero else 'no aero'}, {wind}; at most {max_acceleration(veh.params):.3g} "
+        "m/s^2 upward beyond hover. The conditions above are for the nominal model "
+        "(E_nom, Gamma_nom): the vehicle's attitude and motor lag, quadratic drag, motor "
+        "limits and wind are outside them (docs/quadrotors.md)"
+    )
+    return Condition("info", PLANT, True, detail)
+
+
 def check(spec: ScenarioSpec, margins: bool | None = None) -> CheckReport:
     """Evaluate every condition of the paper for a parsed scenario file.
 
@@ -749,6 +780,7 @@ def check(spec: ScenarioSpec, margins: bool | None = None) -> CheckReport:
     rows, not_hurwitz, unevaluated, margins_note = _drone_rows(spec, alpha0, ranks, margins)
     conditions.append(_closed_loop(rows, not_hurwitz, unevaluated, n))
     conditions.append(_spacing(spec))
+    conditions.append(_plant(spec))
     if spec.network is not None:
         conditions += _network(spec, spec.network, phi, alpha0)
     return CheckReport(

@@ -283,11 +283,21 @@ class WindModel(_Model):
     kind: Literal["constant", "sinusoid", "dryden"] = Field(
         description="constant, sinusoid or dryden (gusts)"
     )
-    velocity: Vec3 | None = Field(None, description="constant: the wind; dryden: its mean")
-    amplitude: Vec3 | None = Field(None, description="sinusoid: amplitude per axis")
-    frequency: Vec3 | None = Field(None, description="sinusoid: frequency per axis, Hz (>= 0)")
-    phase: Vec3 | None = Field(None, description="sinusoid: phase per axis, s")
-    sigma: Vec3 | None = Field(None, description="dryden: gust intensity per axis (>= 0)")
+    velocity: list[float] | None = Field(
+        None, min_length=3, max_length=3, description="constant: the wind; dryden: its mean"
+    )
+    amplitude: list[float] | None = Field(
+        None, min_length=3, max_length=3, description="sinusoid: amplitude per axis"
+    )
+    frequency: list[float] | None = Field(
+        None, min_length=3, max_length=3, description="sinusoid: frequency per axis, Hz (>= 0)"
+    )
+    phase: list[float] | None = Field(
+        None, min_length=3, max_length=3, description="sinusoid: phase per axis, s"
+    )
+    sigma: list[float] | None = Field(
+        None, min_length=3, max_length=3, description="dryden: gust intensity per axis (>= 0)"
+    )
     altitude: float | None = Field(None, gt=0, le=1e4, description="dryden: altitude, m")
     seed: int | None = Field(
         None, ge=0, le=2**32 - 1025, description="dryden: drone i draws from seed + i - 1"
