@@ -37,7 +37,7 @@ def _doc(**changes: object) -> dict:
     doc["graph"]["edges"] = [[0, 1], [1, 2]]
     doc["formation"] = {"offsets": [[0.0, 0.0, 0.0], [-0.5, -0.5, -0.1]]}
     doc["drones"]["count"] = 2
-    doc["drones"]["p_init"] = [[0.0, -0.3, 1.0], [0.0, 0.3, 1.0]]
+    doc["drones"]["p_init"] = [[0.0, -0.3, 0.2], [0.0, 0.3, 0.2]]
     doc["plant"]["physics_step"] = 0.005
     for key, value in changes.items():
         doc[key] = value
@@ -202,11 +202,16 @@ def test_rotorpy_run_is_repeatable_and_leaves_numpys_random_state_alone() -> Non
 
 
 def _ideal(tau: float) -> VehicleSpec:
-    """A Crazyflie whose motors (time constant ``tau``) and attitude loop (natural
-    frequency 1/tau, damping 1) get faster with ``tau``; no drag, no wind."""
+    """A Crazyflie whose attitude loop (natural frequency 1/tau, damping 1) and motors
+    (time constant tau/4, so that they do not destabilise it) get faster with ``tau``; its
+    inertia shrinks as tau^2, so that the faster loop asks no more torque of the rotors
+    (which then never saturate on this flight); no drag, no wind; the physics step
+    resolves both loops (tau/40)."""
     params = named_params("crazyflie")
-    params.update(tau_m=tau, kp_att=1.0 / tau**2, kd_att=2.0 / tau)
-    return VehicleSpec("crazyflie", "cmd_acc", physics_step=tau / 20, aero=False, params=params)
+    shrink = (tau / 0.04) ** 2
+    params.update(tau_m=tau / 4, kp_att=1.0 / tau**2, kd_att=2.0 / tau)
+    params.update({k: params[k] * shrink for k in ("Ixx", "Iyy", "Izz")})
+    return VehicleSpec("crazyflie", "cmd_acc", physics_step=tau / 40, aero=False, params=params)
 
 
 def test_ideal_vehicle_limit_approaches_the_double_integrator() -> None:
@@ -214,18 +219,19 @@ def test_ideal_vehicle_limit_approaches_the_double_integrator() -> None:
     shrunk (and the physics step with it): the positions approach the double-integrator
     run of the same law. The lag delays the applied acceleration by about 2 tau, so the
     deviation shrinks about in proportion to tau."""
-    base = parse_document(_doc()).scenario().with_settings(duration=2.0, sample_interval=0.01)
+    base = parse_document(_doc()).scenario().with_settings(duration=1.0, sample_interval=0.01)
     n = base.n_drones
     di = replace(base, vehicle=None)  # nominal = true: E = 0 (no drag), Gamma = I
     di = replace(di, plant=replace(di.plant, E_nom=np.zeros((n, 3, 3))))
     ref = ff.simulate(di).p.values
     devs = []
-    for tau in (0.02, 0.01, 0.005):
+    for tau in (0.04, 0.02, 0.01):
         sc = replace(base, vehicle=_ideal(tau), plant=di.plant)
         devs.append(float(np.abs(ff.simulate(sc).p.values - ref).max()))
+    print("deviation from the double integrator, m:", devs)
     assert devs[0] > devs[1] > devs[2]
-    assert devs[0] / devs[2] > 2.5  # roughly linear in tau (4 ideally)
-    assert devs[2] < 0.01  # m, for a flight that moves ~0.5 m
+    assert devs[0] / devs[2] > 3.0  # linear in tau: 4 ideally
+    assert devs[2] < 0.02  # m, for a flight that moves ~0.5 m
 
 
 def test_fleet_refuses_a_step_that_does_not_divide_the_period() -> None:
