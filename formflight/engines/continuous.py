@@ -3,6 +3,13 @@
 The leader state is integrated inside the ODE (``r0' = S0 r0``); both Riccati equations of
 every drone are solved at every right-hand-side evaluation, as the paper states. The ODE
 state is ``(r0, p, v, alpha, zeta, z)``, each block stacked over drones.
+
+Actuator limits (``scenario.actuation``): the plant's ``v'`` takes the saturated command
+(:meth:`plants.Actuation.saturate`), and with ``anti_windup = "conditional"`` a drone's
+``z' = 0`` while its command is beyond its limit (conditional integration in continuous
+time). The right-hand side is then only piecewise smooth (Lipschitz in the state, and
+with conditional integration discontinuous in ``z'``): the adaptive integrator still
+converges, with more steps (rejected ones) where a drone enters or leaves its limit.
 """
 
 from __future__ import annotations
@@ -116,6 +123,8 @@ def _reference_rhs(scenario: Scenario, gains: ReferenceGains, internal_model: bo
     E, Gamma = scenario.plant.E, scenario.plant.Gamma
     pf = scenario.formation
     mu_a, mu_z = scenario.gains.mu_alpha, scenario.gains.mu_zeta
+    act = scenario.actuation
+    limited, conditional = act.limited, act.anti_windup == "conditional"
 
     def rhs(t: float, y: np.ndarray) -> np.ndarray:
         _check_state(lay, t, y)
@@ -140,8 +149,15 @@ def _reference_rhs(scenario: Scenario, gains: ReferenceGains, internal_model: bo
             mu_a,
             mu_z,
         )
-        p_dot, v_dot = plant_rates(v, rates.u, E, Gamma)
-        z_dot = rates.z_dot if internal_model else np.zeros_like(z)
+        if not limited:
+            p_dot, v_dot = plant_rates(v, rates.u, E, Gamma)
+            z_dot = rates.z_dot if internal_model else np.zeros_like(z)
+        else:
+            u, clipped = act.saturate(rates.u)
+            p_dot, v_dot = plant_rates(v, u, E, Gamma)
+            z_dot = rates.z_dot.copy() if internal_model else np.zeros_like(z)
+            if conditional:
+                z_dot[clipped] = 0.0  # conditional integration: not while at the limit
         return lay.join(S0 @ r0, p_dot, v_dot, rates.alpha_dot, rates.zeta_dot, z_dot)
 
     return rhs
@@ -155,6 +171,8 @@ def continuous_loop(scenario: Scenario, internal_model: bool = True) -> Continuo
     """The fixed data of :func:`kernels.swarm_rhs` for ``scenario``."""
     lay = layout(scenario)
     f64 = np.ascontiguousarray
+    act = scenario.actuation
+    u_max = np.full(lay.n, np.inf) if act.u_max is None else f64(act.u_max, dtype=float)
     return ContinuousLoop(
         lay.n,
         lay.q,
@@ -169,6 +187,9 @@ def continuous_loop(scenario: Scenario, internal_model: bool = True) -> Continuo
         f64(scenario.gains.mu_alpha, dtype=float),
         f64(scenario.gains.mu_zeta, dtype=float),
         not internal_model,
+        u_max.copy(),
+        act.kind == "axis",
+        act.anti_windup == "conditional",
     )
 
 
@@ -288,13 +309,32 @@ def _dataset(
     r0, p, v, alpha, zeta, z = lay.split(Y)
     p0 = r0 @ scenario.leader.W0.T
     _, K = gains(alpha)
+    u = control(K, p, v, z)
     arrays = {
         "p": p,
         "v": v,
         "e": p - p0[:, None, :] - scenario.formation[None],
-        "u": control(K, p, v, z),
+        "u": u,
         "p_hat": estimate(zeta),
         "alpha": alpha,
         "p0": p0,
     }
-    return make_dataset(scenario, t, arrays, dataset_attrs(scenario, "continuous", wall, nfev=nfev))
+    attrs = dataset_attrs(scenario, "continuous", wall, nfev=nfev)
+    act = scenario.actuation
+    if not act.limited:
+        return make_dataset(scenario, t, arrays, attrs)
+    # the recorded command against the limit at each saved sample
+    saturated = np.array([act.saturate(uk)[1] for uk in u], dtype=float).reshape(u.shape[:2])
+    arrays["saturated"] = saturated
+    frac = saturated.mean(axis=0) if saturated.size else np.zeros(scenario.n_drones)
+    attrs["saturation_max"] = float(frac.max())
+    saturation = (
+        ("drone",),
+        frac,
+        {
+            "long_name": "fraction of the time at an actuator limit",
+            "comment": "continuous mode: the fraction of the saved samples at which the "
+            "command was beyond the limit (sampled mode: of the controller periods)",
+        },
+    )
+    return make_dataset(scenario, t, arrays, attrs).assign(saturation=saturation)

@@ -96,6 +96,9 @@ class ContinuousLoop(NamedTuple):
     mu_alpha: Arr  # (N,)
     mu_zeta: Arr  # (N,)
     freeze_z: bool  # the ablation without internal model
+    u_max: Arr  # (N,) actuator limit of each drone's command in m/s^2, inf: none
+    limit_axis: bool  # clip each axis to u_max (else the norm, the direction kept)
+    conditional: bool  # anti-windup: z' = 0 while a drone's command is beyond its limit
 
 
 class SampledLoop(NamedTuple):

@@ -145,9 +145,34 @@ def _internal_model_rates(
         out[a, m - 1] = s + p[a] - zeta[0, a] - pf[a]
 
 
+@_inline
+def _saturate(u: Arr, limit: float, axis: bool) -> bool:
+    """``u`` (3,) within ``limit``, in place (``plants.Actuation.saturate`` of one drone):
+    each component clipped (``axis``) or the vector scaled to norm ``limit``, its direction
+    kept; true if ``u`` was beyond the limit."""
+    if axis:
+        clipped = False
+        for a in range(3):
+            if abs(u[a]) > limit:
+                clipped = True
+                u[a] = limit if u[a] > 0.0 else -limit
+        return clipped
+    norm = np.sqrt(u[0] * u[0] + u[1] * u[1] + u[2] * u[2])
+    if not norm > limit:
+        return False
+    scale = limit / norm
+    for a in range(3):
+        u[a] *= scale
+    return True
+
+
 @_jit
 def swarm_rhs(y: Arr, dy: Arr, sw: ContinuousLoop, gains: GainArgs, status: Arr) -> int:
     """Right-hand side of the whole swarm (``engines.continuous.closed_loop_rhs``) into ``dy``.
+
+    A drone with a finite ``sw.u_max[i]`` gets its command saturated before the plant
+    (:func:`_saturate`), and with ``sw.conditional`` its ``z' = 0`` while the command is
+    beyond the limit (conditional integration); an unlimited drone takes the plain path.
 
     Returns :data:`OK`, :data:`RICCATI_FAILED` (``status[i]`` says which equation of drone
     ``i`` failed, as :func:`drone_gains`) or :data:`BLEW_UP` (``status[i] = 1`` for the drones
@@ -163,6 +188,7 @@ def swarm_rhs(y: Arr, dy: Arr, sw: ContinuousLoop, gains: GainArgs, status: Arr)
     E, Gam, pf, mu_a, mu_z = sw.E, sw.Gamma, sw.formation, sw.mu_alpha, sw.mu_zeta
     L, K = gains.memo.L, gains.memo.K
     graph, alpha0 = sw.graph, sw.alpha0
+    u_max = sw.u_max
     failed = False
     ia = np.empty(phi)
     ip = np.empty(3)
@@ -178,6 +204,10 @@ def swarm_rhs(y: Arr, dy: Arr, sw: ContinuousLoop, gains: GainArgs, status: Arr)
         vi = y[o_v + 3 * i : o_v + 3 * i + 3]
         zi = y[o_z + i * 3 * m : o_z + (i + 1) * 3 * m].reshape((3, m))
         _control(K[i], pi, vi, zi, u)
+        freeze = sw.freeze_z
+        if u_max[i] < np.inf:  # actuator limit: the plant gets the saturated command
+            clipped = _saturate(u, u_max[i], sw.limit_axis)
+            freeze = freeze or (sw.conditional and clipped)
         for a in range(3):  # plant: p' = v, v' = E v + Gamma u (true matrices)
             dy[o_p + 3 * i + a] = vi[a]
             s = 0.0
@@ -188,7 +218,7 @@ def swarm_rhs(y: Arr, dy: Arr, sw: ContinuousLoop, gains: GainArgs, status: Arr)
             dy[o_a + i * phi + k] = mu_a[i] * ia[k]
         _observer_rates(alpha[i], zeta[i], L[i], ip, mu_z[i], dy[o_zeta + i * phi * 3 :])
         dz = dy[o_z + i * 3 * m : o_z + (i + 1) * 3 * m].reshape((3, m))
-        _internal_model_rates(alpha[i], zeta[i], pi, zi, pf[i], sw.freeze_z, dz)
+        _internal_model_rates(alpha[i], zeta[i], pi, zi, pf[i], freeze, dz)
     return RICCATI_FAILED if failed else OK
 
 
