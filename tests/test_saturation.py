@@ -72,7 +72,7 @@ def test_compiled_rhs_matches_reference_with_limits(kind, anti_windup):
         free_fast = closed_loop_rhs(sc, fast)
         free_ref = closed_loop_rhs(sc, gain_solver(sc, "reference"))
         y = initial_state(sc)
-        for k in range(3):
+        for _ in range(3):
             yk = y + 0.3 * rng.normal(size=y.shape)
             lay.split(yk)[3][:] = sc.leader.alpha0 + 0.1 * rng.normal(size=(sc.n_drones, sc.phi))
             d_free = free_fast(0.0, yk)
@@ -93,7 +93,9 @@ def test_compiled_rhs_matches_reference_with_limits(kind, anti_windup):
             clipped_seen += int(clipped.sum())
             u_big = max(np.abs(u_cmd).max(), 1.0)
             np.testing.assert_allclose(applied(sc, yk, d_fast), u_sat, atol=1e-9 * u_big)
-            assert (_magnitude(applied(sc, yk, d_fast)[clipped], kind) <= u_max[clipped] * (1 + 1e-9)).all()
+            assert (
+                _magnitude(applied(sc, yk, d_fast)[clipped], kind) <= u_max[clipped] * (1 + 1e-9)
+            ).all()
 
             free_parts, parts = lay.split(d_free), lay.split(d_fast)
             for name, j in (("r0", 0), ("p", 1), ("alpha", 3), ("zeta", 4)):
@@ -181,3 +183,53 @@ def test_limited_run_honours_the_limit(limited_run, free_run):
     assert ds.attrs["saturation_max"] == frac.max()
     assert "saved samples" in ds.saturation.attrs["comment"]
     assert ds.attrs["nfev"] > free_run.attrs["nfev"]
+
+
+# -- against the sampled engine ------------------------------------------------------------
+
+
+def _sampled(sc: Scenario, rate_hz: float):
+    return simulate_sampled(sc.with_settings(mode="sampled", rate_hz=rate_hz, gain_tolerance=0.0))
+
+
+@pytest.mark.parametrize("anti_windup", ["none", "conditional"])
+def test_agrees_with_sampled_engine_at_a_high_rate(anti_windup, limited_run):
+    """The sampled engine converges to the continuous one at first order in its period
+    ``dt`` (zero-order hold, held neighbour data, a clip held over a period): its error
+    ``~ C dt``, so the continuous run's distance from the 1000 Hz run is about that run's
+    distance from the 500 Hz run (Richardson); measured ratios 0.97 (none) and 0.84
+    (conditional), 0.14 m and 0.015 m over 5 s with 25 m initial errors. The saturated
+    fractions agree to within the resolution of the saved samples."""
+    sc = limited(SHORT, LIMIT, anti_windup=anti_windup)
+    cont = limited_run if anti_windup == "none" else simulate_continuous(sc)
+    fine, coarse = _sampled(sc, 1000.0), _sampled(sc, 500.0)
+    err = np.abs(cont.p.values - fine.p.values).max()
+    zoh = np.abs(fine.p.values - coarse.p.values).max()
+    assert 0 < err <= 1.5 * zoh
+    assert zoh < 0.5  # m: the hold itself is small at 1000 Hz
+    n_samples = cont.time.size
+    np.testing.assert_allclose(cont.saturation, fine.saturation, atol=2.0 / n_samples)
+    assert cont.saturation.values.max() > 0 and fine.saturation.values.max() > 0
+
+
+# -- a limit too tight for the paper's unstable drones -------------------------------------
+
+
+@pytest.mark.parametrize("anti_windup", ["none", "conditional"])
+def test_tight_limit_loses_the_unstable_drones_in_both_engines(anti_windup):
+    """The paper's true damping is ``E_i = -2 + i`` (drones 3..5 open-loop unstable; drone
+    5's ``v' = 3 v + 6 u``). With ``|u| <= 20`` m/s^2 the transient drives drone 5 past the
+    speed its limited thrust can still hold (``|v| < 6 * 20 / 3 = 40`` m/s) and it is lost.
+    Documented fact, found here: this is not an artefact of the zero-order hold. The
+    continuous engine loses drone 5 too, at nearly the same time (measured: 6.61 s sampled,
+    6.62 s continuous without anti-windup; 7.06 s and 7.09 s with conditional integration,
+    which delays but does not prevent it)."""
+    sc = limited(paper_scenario(1).with_settings(duration=10.0), 20.0, anti_windup=anti_windup)
+    with pytest.raises(SimulationError) as sampled:
+        simulate_sampled(sc.with_settings(mode="sampled"))
+    with pytest.raises(SimulationError) as continuous:
+        simulate_continuous(sc)
+    assert sampled.value.drone == continuous.value.drone == 5
+    assert sampled.value.time is not None and continuous.value.time is not None
+    assert 5.0 < continuous.value.time < 9.0
+    assert abs(sampled.value.time - continuous.value.time) < 0.2
