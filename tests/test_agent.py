@@ -7,7 +7,7 @@ import pytest
 
 from formflight.engines.sampled import SampledSwarm
 from formflight.runtime import Incarnation, Timing, run_lockstep
-from formflight.runtime.agent import DroneAgent, Inbox, InboxView, LeaderAgent, PlantModel
+from formflight.runtime.agent import DroneAgent, Inbox, InboxView, LeaderAgent, SwarmPlant
 from formflight.runtime.messages import Codec, Gate, drone_message
 from formflight.scenario.model import paper_scenario
 
@@ -58,7 +58,7 @@ def test_agent_api_without_transport():
     )
     dt = 1 / 50
     agents = [DroneAgent(sc, i) for i in range(1, 6)]
-    leader, plant = LeaderAgent(sc), PlantModel(sc, dt)
+    leader, plant = LeaderAgent(sc), SwarmPlant(sc, dt)
     eng = SampledSwarm(sc)
     last: dict[int, object] = {}
     for k in range(50):

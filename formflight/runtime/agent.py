@@ -36,12 +36,12 @@ import numpy as np
 from ..core.graph import local_innovation
 from ..core.law import ControllerModel, gains_moved
 from ..core.observer import estimate
-from ..core.plant import state_matrices
 from ..core.zoh import zoh
 from ..engines.links import extrapolated
-from ..errors import RiccatiError, SimulationError
+from ..errors import RiccatiError, ScenarioError, SimulationError
 from ..gains import solver_for
 from ..kernels import DroneLaw, DroneState
+from ..plants import Actuation, LinearPlant, PlantModel, make_plant
 from ..scenario.model import Scenario
 from .messages import PLANT_ID, Gate, Kind, Message, Source, drone_message, leader_message
 from .netlayer import GraphClock, Incoming, SendRules, hears_leader, in_neighbours
@@ -138,6 +138,21 @@ class Inbox:
             return out
 
 
+def swarm_plant_error(scenario: Scenario) -> None:
+    """Raise :class:`ScenarioError` for a plant the distributed runtime cannot fly as the
+    engine does: conditional integration on RotorPy vehicles. There the motors' saturation
+    is known only to the plant process, after the drone's tick; the swarm applies
+    conditional integration only to the double integrators, whose drones know their own
+    limit ``u_max_i``."""
+    if scenario.vehicle is not None and scenario.actuation.anti_windup == "conditional":
+        raise ScenarioError(
+            "drones.anti_windup",
+            '"conditional" is not supported by formflight swarm with RotorPy vehicles (only '
+            'the plant sees motor saturation); use anti_windup = "none" or the sampled engine '
+            "(formflight run)",
+        )
+
+
 class DroneAgent:
     """Drone ``index`` (1-based) of ``scenario``: its controller and only its own state.
 
@@ -146,6 +161,7 @@ class DroneAgent:
     """
 
     def __init__(self, scenario: Scenario, index: int, stale_after: int = 20) -> None:
+        swarm_plant_error(scenario)
         n = scenario.n_drones
         if not 1 <= index <= n:
             raise ValueError(f"drone index {index} out of range 1..{n}")
@@ -193,6 +209,17 @@ class DroneAgent:
         self.model: ControllerModel | None = None
         self._dt: float | None = None
         self.refreshes = 0
+        #: conditional integration (``anti_windup = "conditional"``) of a double integrator
+        #: with a limit: the drone's own limit, by which it tells itself whether its command
+        #: is clipped (:meth:`plants.Actuation.saturate`, the plant's rule); None: never
+        self.actuation: Actuation | None = None
+        act = sc.actuation
+        if act.anti_windup == "conditional" and act.u_max is not None and sc.vehicle is None:
+            own = act.u_max[i : i + 1]
+            if np.isfinite(own).all():
+                self.actuation = Actuation(own, act.kind, act.anti_windup)
+        #: whether this drone's command of its last tick was clipped (its z was then kept)
+        self.clipped = False
 
     @property
     def hears_leader(self) -> bool:
@@ -345,9 +372,17 @@ class DroneAgent:
             lp = self._used(inbox.leader, k, phat)
         ia = local_innovation(self.alpha, na, self.weights, lw, la)
         ip = local_innovation(phat, npos, self.weights, lw, lp)
-        x = DroneState(p, v, self.alpha, self.zeta, self.z)
+        z_before = self.z
+        z = self.z if self.actuation is None else self.z.copy()  # the tick may write in place
+        x = DroneState(p, v, self.alpha, self.zeta, z)
         u, x = self.solver.drone_tick(self.model, x, ia, ip, self.law, dt)
         self.alpha, self.zeta, self.z = x.alpha, x.zeta, x.z
+        if self.actuation is not None:
+            # conditional integration, as the engine: while the command is clipped the
+            # internal model does not integrate (z_i keeps its value of before the tick)
+            self.clipped = bool(self.actuation.saturate(np.asarray(u)[None])[1][0])
+            if self.clipped:
+                self.z = z_before
         return u, drone_message(self.index, inbox.tick + 1, self.alpha, self.phat)
 
 
@@ -388,31 +423,48 @@ class LeaderAgent:
         return self.message(round(t / dt) + 1, dt)
 
 
-class PlantModel:
-    """The TRUE dynamics of all drones, integrated exactly over one period with ``u`` held.
+def true_plant(scenario: Scenario, dt: float) -> PlantModel:
+    """The plant the scenario flies, stepped one period ``dt`` at a time: the
+    :mod:`~formflight.plants` layer's (actuator limits, RotorPy vehicles), else the
+    unlimited double integrators as :class:`~formflight.plants.LinearPlant` with no limit
+    (the same exact zero-order hold the engine's tick integrates)."""
+    sc = scenario
+    plant = make_plant(sc.plant, sc.actuation, sc.vehicle, sc.p_init, sc.v_init, dt)
+    return plant if plant is not None else LinearPlant(sc.plant, Actuation(), dt)
 
-    Lives in the plant process; the drones' controllers never see ``E, Gamma``.
+
+class SwarmPlant:
+    """The TRUE dynamics of all drones, stepped over one period with ``u`` held.
+
+    Lives in the plant process; the drones' controllers never see ``E, Gamma`` (nor the
+    vehicle). ``p, v`` (N, 3) are the states at the current tick; :attr:`clipped` (N,)
+    the drones whose command met an actuator limit in the last period.
     """
 
     def __init__(self, scenario: Scenario, dt: float) -> None:
-        A, B = state_matrices(scenario.plant.E, scenario.plant.Gamma)
-        self.Phi, self.Gam = zoh(A, B, dt)
+        self.model = true_plant(scenario, dt)
         self.dt = dt
-        self.x = np.concatenate(
-            [np.array(scenario.p_init, dtype=float), np.array(scenario.v_init, dtype=float)],
-            axis=1,
-        )
+        self.p = np.array(scenario.p_init, dtype=float)
+        self.v = np.array(scenario.v_init, dtype=float)
+        self.clipped = np.zeros(scenario.n_drones, dtype=bool)
+        self.tick = 0
 
     @property
-    def p(self) -> np.ndarray:
-        return self.x[:, :3]
+    def x(self) -> np.ndarray:
+        """(N, 6) ``[p, v]`` now."""
+        return np.concatenate([self.p, self.v], axis=1)
+
+    def sample(self) -> dict[str, np.ndarray]:
+        """The plant's states beside ``p, v`` now (RotorPy: attitude, rotor speeds, ...)."""
+        return self.model.sample()
 
     @property
-    def v(self) -> np.ndarray:
-        return self.x[:, 3:]
+    def saturation_fraction(self) -> np.ndarray:
+        return self.model.saturation_fraction
 
     def step(self, u: np.ndarray) -> np.ndarray:
-        """Advance every drone by one period under ``u`` (N, 3); returns the new state."""
-        x = self.x
-        self.x = np.einsum("nij,nj->ni", self.Phi, x) + np.einsum("nij,nj->ni", self.Gam, u)
+        """Advance every drone by one period under ``u`` (N, 3) from ``t_k = k dt`` (the
+        plant clips it to the actuator limits); returns the new state (N, 6)."""
+        self.clipped = self.model.advance(self.tick * self.dt, self.p, self.v, u)
+        self.tick += 1
         return self.x

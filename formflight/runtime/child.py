@@ -43,7 +43,7 @@ from ..scenario.model import Scenario
 from .messages import Codec, Rejection
 from .netlayer import in_neighbours
 from .nodes import DroneNode, LeaderNode, PlantNode
-from .records import LEADER_DTYPE, RECEIPT_DTYPE, FileSink, drone_dtype, plant_dtype
+from .records import LEADER_DTYPE, RECEIPT_DTYPE, FileSink, drone_dtype, scenario_plant_dtype
 from .spec import SPAWNED_ENV, RunSpec, connections, node_name
 from .transport import (
     ZenohTransport,
@@ -288,7 +288,7 @@ def _leader(w: _Wiring) -> tuple[LeaderNode, list[FileSink]]:
 
 
 def _plant(w: _Wiring) -> tuple[PlantNode, list[FileSink]]:
-    ticks = w.sink("ticks", plant_dtype(w.sc.n_drones))
+    ticks = w.sink("ticks", scenario_plant_dtype(w.sc))
     recv = w.sink("recv", RECEIPT_DTYPE)
     node = PlantNode(
         w.sc,

@@ -41,6 +41,7 @@ from ..errors import ScenarioError, SimulationError
 from ..results.output import OutputDir
 from ..scenario import Scenario, load_scenario, load_swarm_key, paper_scenario
 from . import spec as rt  # resolve_key reads rt.KEY_ENV
+from .agent import swarm_plant_error
 from .linkstats import links_csv
 from .options import Kill, SwarmOptions, parse_key
 from .process import Child
@@ -500,6 +501,7 @@ def run_swarm(sc: Scenario, key: bytes, key_source: str, opts: SwarmOptions) -> 
     """Fly ``sc`` with one process per node; gather everything into a :class:`SwarmRun`."""
     from ..engines import warm_up
 
+    swarm_plant_error(sc)  # before any process starts
     warm_up()  # the drone processes then load the compiled law from the cache
     launcher = Launcher(sc, key, opts)
 

@@ -48,6 +48,8 @@ class LockstepResult:
     phat: np.ndarray  # (T+1, N, 3)
     drones: dict[int, DroneNode] = field(default_factory=dict)
     plant: PlantNode | None = None
+    #: the plant's records (``records.plant_dtype``: clipped flags, vehicle states, ...)
+    plant_records: np.ndarray | None = None
 
     @property
     def p(self) -> np.ndarray:
@@ -141,4 +143,4 @@ def run_lockstep(
     recs = plant.ticks.array()
     x, u = recs["x"], recs["u"].copy()
     t = np.arange(T) / sc.simulation.rate_hz
-    return LockstepResult(t, x, u, alpha, phat, drones, plant)
+    return LockstepResult(t, x, u, alpha, phat, drones, plant, recs)

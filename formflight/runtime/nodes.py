@@ -7,7 +7,8 @@
 * :class:`LeaderNode` -- sends ``(alpha_0, p0(t_{k+1}))`` at tick ``k`` (``p0(t_0)`` before
   the start).
 * :class:`PlantNode` -- the true dynamics of all drones
-  (:class:`~formflight.runtime.agent.PlantModel`). The plant is a process of its own, not
+  (:class:`~formflight.runtime.agent.SwarmPlant`: the scenario's plant from
+  :mod:`formflight.plants`, with its actuator limits or RotorPy vehicles). The plant is a process of its own, not
   part of each drone's process, because it stands for the physical drones: a crashed or
   killed controller leaves its drone in the air, the plant keeps integrating it (holding
   the last command for ``hold`` ticks, then zero command), and a restarted controller
@@ -30,7 +31,7 @@ from collections.abc import Callable
 import numpy as np
 
 from ..scenario.model import Scenario
-from .agent import DroneAgent, Inbox, LeaderAgent, PlantModel
+from .agent import DroneAgent, Inbox, LeaderAgent, SwarmPlant
 from .messages import (
     PLANT_ID,
     Codec,
@@ -52,7 +53,7 @@ from .records import (
     MemorySink,
     Sink,
     drone_dtype,
-    plant_dtype,
+    scenario_plant_dtype,
     write_receipts,
 )
 from .transport import Transport, control_key, drone_key, leader_key, state_key
@@ -264,7 +265,7 @@ class PlantNode(_Receiver):
     ) -> None:
         self.n = scenario.n_drones
         self.dt = 1.0 / scenario.simulation.rate_hz
-        self.model = PlantModel(scenario, self.dt)
+        self.model = SwarmPlant(scenario, self.dt)
         self.codec = codec
         self.transport = transport
         self.swarm = swarm
@@ -272,7 +273,7 @@ class PlantNode(_Receiver):
         self.clock = clock
         sources: list[Source] = [(Kind.CONTROL, i, i) for i in range(1, self.n + 1)]
         self._listen(codec, sources, 0, tick_clock, max(hold, 4), log, history, clock, receipts)
-        self.dtype = plant_dtype(self.n)
+        self.dtype = scenario_plant_dtype(scenario)
         self.ticks = ticks if ticks is not None else MemorySink(self.dtype)
         for i in range(1, self.n + 1):
             transport.subscribe(control_key(swarm, i), self.inbox.deliver)
@@ -312,6 +313,9 @@ class PlantNode(_Receiver):
         r = rec[0]
         r["tick"], r["wall"], r["late"] = k, wall, late
         r["x"], r["u"], r["applied"] = self.model.x, U, applied
+        r["clipped"], r["saturation"] = self.model.clipped, self.model.saturation_fraction
+        for name, value in self.model.sample().items():
+            r[name] = value
         self.ticks.write(rec)
         self.flush_receipts()
         if advance:

@@ -10,9 +10,12 @@ from __future__ import annotations
 
 import os
 from pathlib import Path
-from typing import Protocol
+from typing import TYPE_CHECKING, Any, Protocol
 
 import numpy as np
+
+if TYPE_CHECKING:
+    from ..scenario.model import Scenario
 
 #: One accepted message: kind, claimed sender, subject, seq, sender's stamp, arrival (s).
 RECEIPT_DTYPE = np.dtype(
@@ -57,18 +60,38 @@ def drone_dtype(n_neighbours: int, phi: int) -> np.dtype:
     )
 
 
-def plant_dtype(n: int) -> np.dtype:
-    """One plant tick of ``n`` drones: the states at ``t_k`` and the controls applied."""
-    return np.dtype(
-        [
-            ("tick", "i8"),
-            ("wall", "f8"),
-            ("late", "f8"),
-            ("x", "f8", (n, 6)),  # x_i(t_k)
-            ("u", "f8", (n, 3)),  # applied on [t_k, t_{k+1})
-            ("applied", "i8", (n,)),  # seq of the control applied; -1: none (zero command)
+def plant_dtype(n: int, rotors: int = 0) -> np.dtype:
+    """One plant tick of ``n`` drones: the states at ``t_k``, the controls applied, the
+    actuator limits met; with ``rotors > 0`` (RotorPy vehicles of that many rotors) also
+    the vehicle states at ``t_k`` the results keep (:data:`results.dataset.PLANT_VARIABLES`)."""
+    fields: list[tuple[Any, ...]] = [
+        ("tick", "i8"),
+        ("wall", "f8"),
+        ("late", "f8"),
+        ("x", "f8", (n, 6)),  # x_i(t_k)
+        ("u", "f8", (n, 3)),  # received on [t_k, t_{k+1}) (before the actuator limits)
+        ("applied", "i8", (n,)),  # seq of the control applied; -1: none (zero command)
+        ("clipped", "?", (n,)),  # the command met an actuator limit on [t_{k-1}, t_k)
+        ("saturation", "f8", (n,)),  # fraction of the plant's steps at a limit, up to t_k
+    ]
+    if rotors > 0:
+        fields += [
+            ("attitude", "f8", (n, 3)),  # roll, pitch, yaw (rad; xyz Euler)
+            ("rotor_speeds", "f8", (n, rotors)),  # rad/s
+            ("thrust", "f8", (n,)),  # N
+            ("wind", "f8", (n, 3)),  # m/s
         ]
-    )
+    return np.dtype(fields)
+
+
+def vehicle_rotors(scenario: Scenario) -> int:
+    """Rotors of the scenario's RotorPy vehicles; 0 for the double integrators."""
+    return 0 if scenario.vehicle is None else int(scenario.vehicle.params["num_rotors"])
+
+
+def scenario_plant_dtype(scenario: Scenario) -> np.dtype:
+    """:func:`plant_dtype` of the scenario's plant."""
+    return plant_dtype(scenario.n_drones, vehicle_rotors(scenario))
 
 
 class Sink(Protocol):

@@ -22,7 +22,7 @@ from .. import tables
 from ..engines import BLOWUP_M
 from ..errors import FormflightError, SimulationError
 from ..network import message_bytes
-from ..results.dataset import dataset_attrs, make_dataset
+from ..results.dataset import dataset_attrs, make_dataset, variables_for
 from ..results.metrics import format_table, summarize
 from ..scenario.model import Scenario
 from .agent import LeaderAgent
@@ -45,8 +45,8 @@ from .records import (
     SENT_FIRST,
     SENT_NEXT,
     drone_dtype,
-    plant_dtype,
     read_records,
+    scenario_plant_dtype,
 )
 from .spec import RunSpec, node_name
 
@@ -114,7 +114,7 @@ def gather(sc: Scenario, run_dir: Path, spec: RunSpec) -> Logs:
     """The logs of the whole run from the children's files, and which inputs they used."""
     n, phi = sc.n_drones, sc.phi
     T = spec.n_ticks + 1
-    plant = read_records(run_dir / "plant.0.ticks", plant_dtype(n))
+    plant = read_records(run_dir / "plant.0.ticks", scenario_plant_dtype(sc))
     if plant.size < T or not np.array_equal(plant["tick"][:T], np.arange(T)):
         raise SwarmError(f"the plant logged {plant.size} of {T} ticks; the run did not complete")
     plant = plant[:T]
@@ -211,7 +211,19 @@ def swarm_dataset(
         "alpha": arrays["alpha"][k],
         "p0": p0[k],
     }
+    plant = arrays["plant"]
+    extra = [name for name in variables_for(sc) if name not in out]
+    for name in extra:  # the plant's own (actuator limits, RotorPy vehicles)
+        out[name] = plant[name if name != "saturated" else "clipped"][k].astype(float)
     ds = make_dataset(sc, t, out, attrs)
+    if extra:  # as the sampled engine: the time at a limit, over the whole run
+        frac = np.asarray(plant["saturation"][-1], dtype=float)
+        ds["saturation"] = (
+            ("drone",),
+            frac,
+            {"long_name": "fraction of the time at an actuator limit"},
+        )
+        ds.attrs["saturation_max"] = float(frac.max())
     ds["skipped"] = (
         ("time", "drone"),
         arrays["skipped"][k].astype(np.int8),
@@ -243,12 +255,14 @@ def replay_dataset(sc: Scenario, run: SwarmRun) -> xr.Dataset:
         hold=int(run.dataset.attrs["hold_ticks"]),
     )
     skipped = skipped_ticks(run.timing, n_ticks + 1, sc.n_drones)
+    assert res.plant_records is not None
     arrays = {
         "x": res.x,
         "u": res.u,
         "alpha": hold_skipped(res.alpha, skipped),
         "phat": hold_skipped(res.phat, skipped),
         "skipped": skipped,
+        "plant": res.plant_records,
     }
     p0 = leader_path(sc, n_ticks)
     attrs = dataset_attrs(sc, "replay", 0.0)
