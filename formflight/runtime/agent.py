@@ -448,6 +448,7 @@ class SwarmPlant:
         self.v = np.array(scenario.v_init, dtype=float)
         self.clipped = np.zeros(scenario.n_drones, dtype=bool)
         self.tick = 0
+        self.sample()  # what it imports (RotorPy: scipy's rotations) is loaded before the flight
 
     @property
     def x(self) -> np.ndarray:

@@ -8,11 +8,12 @@
   the start).
 * :class:`PlantNode` -- the true dynamics of all drones
   (:class:`~formflight.runtime.agent.SwarmPlant`: the scenario's plant from
-  :mod:`formflight.plants`, with its actuator limits or RotorPy vehicles). The plant is a process of its own, not
-  part of each drone's process, because it stands for the physical drones: a crashed or
-  killed controller leaves its drone in the air, the plant keeps integrating it (holding
-  the last command for ``hold`` ticks, then zero command), and a restarted controller
-  picks up the drone where it is.
+  :mod:`formflight.plants`, with its actuator limits or RotorPy vehicles; each tick it
+  logs the commands clipped and the vehicle states). The plant is a process of its own,
+  not part of each drone's process, because it stands for the physical drones: a crashed
+  or killed controller leaves its drone in the air, the plant keeps integrating it
+  (holding the last command for ``hold`` ticks, then zero command), and a restarted
+  controller picks up the drone where it is.
 
 Every input a node uses is chosen by sequence number, so when every message arrives in
 time the run is exactly the sampled-data engine's; when one is late the newest older one
