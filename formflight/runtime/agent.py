@@ -10,7 +10,16 @@ gains backend (:class:`gains.GainSolver`: the compiled :func:`kernels.drone_gain
 :func:`kernels.drone_model` and :func:`kernels.drone_tick`, or their numpy references
 :func:`core.law.controller_model` and :func:`core.law.controller_tick` with
 ``riccati = "reference"``), with the consensus terms formed from the inbox by
-:func:`core.graph.local_innovation`.
+:func:`core.graph.local_innovation`. With actuator limits and ``anti_windup =
+"conditional"`` (double integrators) a drone tells from its own limit ``u_max_i`` whether
+its command is clipped (the plant's rule, :meth:`plants.Actuation.saturate`) and then keeps
+its internal model ``z_i`` as it was before the tick, as the engine does. RotorPy vehicles
+saturate in their motors, which only the plant process sees: the swarm refuses conditional
+integration for them (:func:`swarm_plant_error`).
+
+:class:`SwarmPlant` is the plant process's true plant, the :mod:`formflight.plants` layer's
+(the unlimited double integrators as a :class:`~formflight.plants.LinearPlant` without
+limit).
 
 Timing convention (that of the engine): the message a node sends at tick ``k`` carries its
 values for ``t_{k+1}`` and has sequence number ``k + 1``; at tick ``k`` a drone uses, from
