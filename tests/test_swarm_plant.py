@@ -28,7 +28,7 @@ from formflight.results.dataset import variables_for
 from formflight.runtime.launcher import run_swarm
 from formflight.runtime.lockstep import run_lockstep
 from formflight.runtime.options import SwarmOptions
-from formflight.runtime.report import compare_positions, replay_dataset
+from formflight.runtime.report import compare_positions, replay_dataset, swarm_report
 from formflight.scenario import load_scenario
 from tests.malformed import write_doc
 
@@ -134,6 +134,8 @@ def test_swarm_limited_double_integrator(tmp_path):
     else:  # a loaded box: a late message changes what was used, a little
         assert d < 5.0, (d, misses)
         assert dsat < 0.2, (dsat, misses)
+    text = swarm_report(sc, run, eng)
+    assert "fraction of the time at an actuator limit per drone: 1: " in text
     assert wall < 60.0
 
 

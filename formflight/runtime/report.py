@@ -642,6 +642,12 @@ def swarm_report(
         sums.append(replace(summarize(replayed), name="lockstep replay"))
     parts += [format_table(sums), ""]
     parts += _comparisons(ds, engine, replayed)
+    if "saturation" in ds:
+        line = "fraction of the time at an actuator limit per drone: "
+        line += _per_drone(ds["saturation"].values)
+        if engine is not None and "saturation" in engine:
+            line += "  (engine: " + _per_drone(engine["saturation"].values) + ")"
+        parts.append(line)
     misses = sum(r.deadline_misses for r in run.links)
     parts.append(f"deadline misses over all links: {misses} (an older message was used)")
     parts += ["", "per-link message statistics:", format_links(run.links), ""]
