@@ -184,7 +184,7 @@ def test_a_parameter_file_is_a_vehicle(tmp_path: Path) -> None:
 # -- RotorPy vehicles ---------------------------------------------------------------------------
 def test_rotorpy_run_is_repeatable_and_leaves_numpys_random_state_alone() -> None:
     sc = parse_document(_doc()).scenario()
-    np.random.seed(123)
+    np.random.seed(123)  # noqa: NPY002
     before = np.random.get_state()[1].copy()  # noqa: NPY002
     a = ff.simulate(sc)
     assert (np.random.get_state()[1] == before).all()  # noqa: NPY002
@@ -238,5 +238,5 @@ def test_fleet_refuses_a_step_that_does_not_divide_the_period() -> None:
     spec = VehicleSpec("crazyflie", "cmd_acc", physics_step=0.003)
     with pytest.raises(ScenarioError, match="divide"):
         RotorPyFleet(spec, np.zeros((1, 3)), np.zeros((1, 3)), 0.01)
-    with pytest.raises(ScenarioError, match="plant.wind"):
+    with pytest.raises(ScenarioError, match=r"plant\.wind"):
         WindSpec("dryden", sigma=[-1.0, 0, 0])

@@ -47,7 +47,11 @@ VARIABLES: dict[str, tuple[tuple[str, ...], str, str | None]] = {
 #: Variables of runs whose plant is stepped outside the kernels: ``saturated`` where the
 #: drones have actuator limits (or are RotorPy vehicles), the rest for RotorPy vehicles.
 PLANT_VARIABLES: dict[str, tuple[tuple[str, ...], str, str | None]] = {
-    "saturated": (("time", "drone"), "command at an actuator limit in the last period", None),
+    "saturated": (
+        ("time", "drone"),
+        "command beyond an actuator limit (sampled: in the period before the sample)",
+        None,
+    ),
     "attitude": (("time", "drone", "angle"), "attitude (roll, pitch, yaw; xyz Euler)", "rad"),
     "rotor_speeds": (("time", "drone", "rotor"), "rotor speeds", "rad/s"),
     "thrust": (("time", "drone"), "collective rotor thrust", "N"),
