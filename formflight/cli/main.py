@@ -5,6 +5,7 @@ from __future__ import annotations
 import click
 
 from ..blas import single_threaded
+from .identify import identify_cmd
 from .simulate import check_cmd, init, paper, run, schema
 from .swarm import swarm
 
@@ -23,5 +24,5 @@ def main(ctx: click.Context) -> None:
     ctx.with_resource(single_threaded())  # every command runs with one BLAS thread
 
 
-for _command in (paper, run, check_cmd, init, schema, swarm):
+for _command in (paper, run, check_cmd, init, schema, swarm, identify_cmd):
     main.add_command(_command)

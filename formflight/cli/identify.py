@@ -1,0 +1,164 @@
+"""``formflight identify``: the nominal model of a RotorPy vehicle from a closed-loop flight.
+
+Flies the vehicle about hover (:func:`formflight.plants.identify.identify`), prints the
+identified ``E, Gamma`` and lag beside the drag-derived nominal, and a ``[drones]`` snippet
+to paste into a scenario file.
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+from typing import Any
+
+import click
+import numpy as np
+
+from ..errors import ScenarioError, quoted
+from ..plants import COMMANDS, VEHICLES, VehicleSpec
+from ..plants.identify import DEFAULT_DURATION, Identification, identify
+from ..scenario import read_document
+from .exits import friendly, stoppable
+
+#: Flights longer than this (s of flight) show a progress bar.
+_BAR_AFTER = 2.0
+
+
+def _spec(vehicle: str, command: str, aero: bool) -> VehicleSpec:
+    """The vehicle named, or the RotorPy parameter file at the path ``vehicle``."""
+    if vehicle in VEHICLES:
+        return VehicleSpec(vehicle=vehicle, command=command, aero=aero)  # type: ignore[arg-type]
+    path = Path(vehicle)
+    if not path.is_file():
+        raise ScenarioError(
+            "plant.vehicle",
+            f"{quoted(vehicle)} is neither {' nor '.join(VEHICLES)} nor a parameter file",
+        )
+    try:
+        params = read_document(path)
+    except ScenarioError as exc:
+        raise ScenarioError("plant.vehicle", f"{path}: {exc.message}") from None
+    return VehicleSpec(vehicle=vehicle, command=command, aero=aero, params=params)  # type: ignore[arg-type]
+
+
+def _matrix(m: np.ndarray) -> str:
+    rows = ", ".join("[" + ", ".join(f"{x:.4g}" for x in row) + "]" for row in m)
+    return f"[{rows}]"
+
+
+def snippet(r: Identification) -> str:
+    """The ``[drones]`` lines of a scenario file that give the law the identified model.
+
+    The diagonals only: the vehicles are symmetric, and the off-diagonal terms the fit
+    finds are the size of its own error (the table prints their largest)."""
+    E, G = np.diag(np.diag(r.E)), np.diag(np.diag(r.Gamma))
+    return "\n".join(
+        [
+            f"# {r.vehicle} ({r.command}, aero {'on' if r.aero else 'off'}): "
+            f"identified by `formflight identify` (seed {r.seed}, {r.duration:g} s)",
+            "[drones]",
+            f"E_nom = {_matrix(E)}",
+            f"Gamma_nom = {_matrix(G)}",
+        ]
+    )
+
+
+def _off(m: np.ndarray) -> float:
+    return float(np.abs(m - np.diag(np.diag(m))).max())
+
+
+def format_identification(r: Identification) -> str:
+    """The table ``formflight identify`` prints."""
+    head = (
+        f"{r.vehicle} ({r.command}, aero {'on' if r.aero else 'off'}): {r.duration:g} s about "
+        f"hover at {r.rate_hz:g} Hz, seed {r.seed}, excitation {r.amplitude:.3g} m/s^2 peak "
+        f"per axis, max speed {r.max_speed:.2f} m/s, motors saturated {100 * r.saturation:.1f}%"
+    )
+    cols = "axis   E_id      E_nom     dE      Gamma_id  Gamma_nom dGamma  tau [s]  R^2     rms [m/s^2]"
+    lines = [head, "", "model v' = E v + Gamma w, w' = (u - w)/tau (per axis)", cols]
+    for i, ax in enumerate("xyz"):
+        lines.append(
+            f"{ax:<6} {r.E[i, i]:<+9.4f} {r.E_nom[i, i]:<+9.4f} {r.dE[i, i]:<+7.3f} "
+            f"{r.Gamma[i, i]:<9.4f} {r.Gamma_nom[i, i]:<9.4f} {r.dGamma[i, i]:<+7.3f} "
+            f"{r.tau[i]:<8.4f} {r.r2[i]:<7.4f} {r.rms[i]:.4f}"
+        )
+    lines += [
+        f"off-diagonal max |E_ij| {_off(r.E):.3g} 1/s, |Gamma_ij| {_off(r.Gamma):.3g}; "
+        f"bias [{', '.join(f'{b:+.3g}' for b in r.bias)}] m/s^2",
+        "ignoring the lag (v' = E v + Gamma u): E diag "
+        f"[{', '.join(f'{x:+.3f}' for x in np.diag(r.E_nolag))}], Gamma diag "
+        f"[{', '.join(f'{x:.3f}' for x in np.diag(r.Gamma_nolag))}], R^2 "
+        f"[{', '.join(f'{x:.3f}' for x in r.r2_nolag)}]",
+        "",
+        snippet(r),
+    ]
+    return "\n".join(lines)
+
+
+@click.command("identify")
+@click.argument("vehicle")
+@click.option(
+    "--command",
+    type=click.Choice(list(COMMANDS)),
+    default="cmd_motor_speeds",
+    show_default=True,
+    help="How the acceleration command reaches the motors (as [plant] command).",
+)
+@click.option(
+    "--duration",
+    type=float,
+    default=DEFAULT_DURATION,
+    show_default=True,
+    help="Seconds of flight (RotorPy takes about 1 ms of wall time per 2 ms step).",
+)
+@click.option("--seed", type=int, default=0, show_default=True, help="Seed of the excitation.")
+@click.option("--no-aero", is_flag=True, help="Fly without RotorPy's aerodynamic drag.")
+@click.option("--json", "as_json", is_flag=True, help="Print the result as JSON.")
+@click.option("--no-progress", is_flag=True, help="Hide the progress bar.")
+@stoppable
+@friendly
+def identify_cmd(
+    vehicle: str,
+    command: str,
+    duration: float,
+    seed: int,
+    no_aero: bool,
+    as_json: bool,
+    no_progress: bool,
+) -> None:
+    """Identify E_nom, Gamma_nom of the RotorPy VEHICLE from a short closed-loop flight.
+
+    VEHICLE is crazyflie, hummingbird or a file of RotorPy parameters (quad_params keys,
+    TOML or YAML). The vehicle hovers under a gentle PD position loop plus a seeded
+    multisine excitation; v' = E v + Gamma u, with a first-order lag tau per axis, is fitted
+    to the flown velocities and commands. Prints the identified values beside the
+    drag-derived nominal and a [drones] snippet for a scenario file.
+    """
+    spec = _spec(vehicle, command, not no_aero)
+    show = not no_progress and duration > _BAR_AFTER
+    bar: Any = None
+    if show:
+        from tqdm.auto import tqdm
+
+        bar = tqdm(total=duration, unit="s", leave=False, desc="flying", delay=0.5)
+
+    def step(flown: float) -> None:
+        bar.update(flown - bar.n)
+
+    try:
+        result = identify(spec, duration=duration, seed=seed, progress=step if show else None)
+    finally:
+        if bar is not None:
+            bar.close()
+    if as_json:
+        out = result.to_dict()
+        out["snippet"] = snippet(result)
+        click.echo(json.dumps(out, indent=2))
+    else:
+        click.echo(format_identification(result))
+    if result.saturation > 0:
+        click.echo(
+            f"warning: the motors were at a limit on {100 * result.saturation:.1f}% of the "
+            "steps; the fit assumes none",
+            err=True,
+        )
