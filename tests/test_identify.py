@@ -1,4 +1,4 @@
-"""Identifying a RotorPy vehicle's nominal model (formflight.plants.identify, `formflight identify`).
+"""Identifying a RotorPy vehicle's nominal model: plants.identify and `formflight identify`.
 
 Each flight costs about 1 ms of wall time per 2 ms physics step, so the flights are short
 (8 s, 800 samples at 100 Hz) and each is flown once per module.
@@ -13,9 +13,9 @@ from click.testing import CliRunner
 
 pytest.importorskip("rotorpy")
 
-from formflight.cli.main import main  # noqa: E402
-from formflight.plants.identify import identify  # noqa: E402
-from formflight.plants.vehicle import VehicleSpec  # noqa: E402
+from formflight.cli.main import main
+from formflight.plants.identify import identify
+from formflight.plants.vehicle import VehicleSpec
 
 FLIGHT = 8.0
 

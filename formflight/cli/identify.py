@@ -74,7 +74,10 @@ def format_identification(r: Identification) -> str:
         f"hover at {r.rate_hz:g} Hz, seed {r.seed}, excitation {r.amplitude:.3g} m/s^2 peak "
         f"per axis, max speed {r.max_speed:.2f} m/s, motors saturated {100 * r.saturation:.1f}%"
     )
-    cols = "axis   E_id      E_nom     dE      Gamma_id  Gamma_nom dGamma  tau [s]  R^2     rms [m/s^2]"
+    cols = (
+        "axis   E_id      E_nom     dE      Gamma_id  Gamma_nom dGamma  tau [s]  R^2     "
+        "rms [m/s^2]"
+    )
     lines = [head, "", "model v' = E v + Gamma w, w' = (u - w)/tau (per axis)", cols]
     for i, ax in enumerate("xyz"):
         lines.append(

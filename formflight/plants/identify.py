@@ -169,7 +169,9 @@ def _lagged(u: np.ndarray, tau: np.ndarray, dt: float) -> np.ndarray:
     return w
 
 
-def _lag_step(E: np.ndarray, Gamma: np.ndarray, c: np.ndarray, tau: np.ndarray, dt: float):
+def _lag_step(
+    E: np.ndarray, Gamma: np.ndarray, c: np.ndarray, tau: np.ndarray, dt: float
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     """``(Ad, Bw, Bu, bc)``: ``v_{k+1} = Ad v_k + Bw w_k + Bu u_k + bc`` exactly, for
     ``v' = E v + Gamma w + c``, ``w' = (u - w) / tau`` with ``u`` held over ``dt``."""
     M = np.zeros((10, 10))
@@ -180,9 +182,7 @@ def _lag_step(E: np.ndarray, Gamma: np.ndarray, c: np.ndarray, tau: np.ndarray, 
     return top[:, :3], top[:, 3:6], top[:, 6:9], top[:, 9]
 
 
-def _lag_fit(
-    v: np.ndarray, u: np.ndarray, dt: float, tau0: np.ndarray
-) -> tuple[np.ndarray, ...]:
+def _lag_fit(v: np.ndarray, u: np.ndarray, dt: float, tau0: np.ndarray) -> tuple[np.ndarray, ...]:
     """``(E, Gamma, bias, tau, rms, r2)`` of the lag model, all axes at once, by nonlinear
     least squares on the one-step prediction of ``v_{k+1}`` (the lag state ``w`` is a
     function of ``u`` and ``tau`` alone, so the residual is an equation error)."""
@@ -239,7 +239,7 @@ def identify(
     if not (np.isfinite(rate_hz) and rate_hz > 0):
         raise ScenarioError("rate_hz", f"must be > 0 Hz, got {rate_hz!r}")
     dt = 1.0 / rate_hz
-    n = int(round(duration * rate_hz)) if np.isfinite(duration) else 0
+    n = round(duration * rate_hz) if np.isfinite(duration) else 0
     if n < MIN_SAMPLES:
         raise ScenarioError(
             "duration", f"must give at least {MIN_SAMPLES} samples ({MIN_SAMPLES * dt:g} s)"
@@ -254,7 +254,7 @@ def identify(
     fleet = RotorPyFleet(spec, np.zeros((1, 3)), np.zeros((1, 3)), dt)
     p, v = np.zeros((1, 3)), np.zeros((1, 3))
     vs, us = np.zeros((n + 1, 3)), np.zeros((n, 3))
-    per_second = max(1, int(round(rate_hz)))
+    per_second = max(1, round(rate_hz))
     for k in range(n):
         u = -kp * p - kd * v + r[k]
         u[0, 2] = max(u[0, 2], -0.5 * G)  # never ask for less than half the hover thrust
