@@ -5,18 +5,25 @@ frequency :data:`PD_OMEGA`, well below the attitude and motor loops) plus a seed
 random-phase multisine on each axis, records the velocity ``v_k`` and the held command
 ``u_k`` at the controller rate, and fits the law's model ``v' = E v + Gamma u`` to them.
 
-The fit is on the exact zero-order-hold relation ``v_{k+1} = Ad v_k + Bd u_k + c``: the
-fleet holds ``u`` over each controller period, so for a linear plant that relation is
-exact, where a continuous fit on finite differences ``(v_{k+1} - v_k) / dt`` carries an
-``O(dt)`` bias of its own. ``[[E, Gamma], [0, 0]] = logm([[Ad, Bd], [0, I]]) / dt`` then
-undoes the discretisation. The multisine lines are shared out among the axes, so the three
-excitations are uncorrelated and the full 3x3 matrices are identifiable.
+Both fits are on exact zero-order-hold relations: the fleet holds ``u`` over each
+controller period, so for a linear plant ``v_{k+1} = Ad v_k + Bd u_k + c`` holds exactly,
+where a continuous fit on finite differences ``(v_{k+1} - v_k) / dt`` carries an ``O(dt)``
+bias of its own; ``[[E, Gamma, c], [0, 0, 0]] = logm([[Ad, Bd, c], [0, I, 0], [0, 0, 1]])
+/ dt`` then undoes the discretisation. The multisine frequencies are dealt out among the
+axes, so the three excitations are nearly uncorrelated and full 3x3 matrices are
+identifiable.
 
-What the double integrator cannot express is the attitude and motor loops' lag between
-the command and the acceleration; a second, per-axis fit of ``v' = e v + g w + c``,
-``w' = (u - w) / tau`` reports ``tau``. The lag also biases the first fit: to first order
-``u(t - tau) ~ u - tau u'`` and, through the PD loop ``u = -kp p - kd v + r``, that shows as
-``E ~ +tau kp`` and ``Gamma ~ 1 + tau kd`` on top of the true values (hence the gentle loop).
+What the double integrator cannot express is the lag of the attitude and motor loops
+between the command and the acceleration. The reported ``E, Gamma`` are therefore those of
+``v' = E v + Gamma w + c`` with ``w_i' = (u_i - w_i) / tau_i``, fitted (nonlinear least
+squares on the one-step prediction, through the exact discretisation of that lagged
+model) together with the lag ``tau`` per axis. The plain fit ``v' = E v + Gamma u + c`` is
+kept beside it (``E_nolag``): it has to absorb the lag, to first order
+``u(t - tau) ~ u - tau u'``, and through the PD loop ``u = -kp p - kd v + r`` and the
+excitation's own derivative that shows as a positive E and a Gamma below 1 whose size
+depends on the excitation's band, not on the vehicle alone. The band, :data:`BAND_HZ`,
+ends at 1 Hz: the first-order lag stands in for the attitude loop and the motors (a
+higher-order chain), which it matches well below ``1 / (2 pi tau)``.
 
 Deterministic given ``seed`` (RotorPy's own draws are seeded by the fleet).
 """
