@@ -75,10 +75,16 @@ def format_identification(r: Identification) -> str:
         f"per axis, max speed {r.max_speed:.2f} m/s, motors saturated {100 * r.saturation:.1f}%"
     )
     cols = (
-        "axis   E_id      E_nom     dE      Gamma_id  Gamma_nom dGamma  tau [s]  R^2     "
+        "axis   E_id      E_drag    dE      Gamma_id  Gamma_0   dGamma  tau [s]  R^2     "
         "rms [m/s^2]"
     )
-    lines = [head, "", "model v' = E v + Gamma w, w' = (u - w)/tau (per axis)", cols]
+    lines = [
+        head,
+        "",
+        "fitted: v' = E v + Gamma w + bias, w' = (u - w)/tau per axis; E_drag, Gamma_0: "
+        "nominal_model() (rotor drag at hover, I); dE, dGamma: identified - nominal",
+        cols,
+    ]
     for i, ax in enumerate("xyz"):
         lines.append(
             f"{ax:<6} {r.E[i, i]:<+9.4f} {r.E_nom[i, i]:<+9.4f} {r.dE[i, i]:<+7.3f} "
