@@ -16,7 +16,7 @@ import numpy as np
 
 from ..errors import ScenarioError, quoted
 from ..plants import COMMANDS, VEHICLES, VehicleSpec
-from ..plants.identify import DEFAULT_DURATION, Identification, identify
+from ..plants.identify import BAND_HZ, DEFAULT_DURATION, Identification, identify
 from ..scenario import read_document
 from .exits import friendly, stoppable
 
@@ -165,6 +165,12 @@ def identify_cmd(
         click.echo(json.dumps(out, indent=2))
     else:
         click.echo(format_identification(result))
+    if duration < 1.0 / BAND_HZ[0]:
+        click.echo(
+            f"warning: {duration:g} s is under one period of the slowest excitation "
+            f"({1.0 / BAND_HZ[0]:g} s): E is poorly determined; fly longer for numbers to use",
+            err=True,
+        )
     if result.saturation > 0:
         click.echo(
             f"warning: the motors were at a limit on {100 * result.saturation:.1f}% of the "
