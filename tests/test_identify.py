@@ -50,9 +50,9 @@ def test_without_drag_the_vehicle_is_a_lagged_double_integrator(ideal):
     tau_m = VehicleSpec(vehicle="crazyflie").params["tau_m"]
     assert ideal.tau[2] == pytest.approx(tau_m, rel=0.2)
     assert (ideal.tau[:2] > 1.5 * ideal.tau[2]).all()
-    # nominal_model is the drag-derived value whether or not RotorPy's drag is on: here
-    # the "true" uncertainty is that drag, missing
-    assert np.abs(ideal.dE + ideal.E_nom).max() < E_TOL
+    # with RotorPy's drag off the nominal has none either: the uncertainty is what is left
+    assert not ideal.E_nom.any()
+    np.testing.assert_array_equal(ideal.dE, ideal.E - ideal.E_nom)
 
 
 def test_lag_matters(ideal):

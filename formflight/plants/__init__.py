@@ -9,6 +9,8 @@ import numpy as np
 
 from ..core.plant import Plant
 from .fleet import RotorPyFleet as RotorPyFleet
+from .identify import Identification as Identification
+from .identify import identify as identify
 from .limits import ANTI_WINDUP as ANTI_WINDUP
 from .limits import LIMIT_KINDS as LIMIT_KINDS
 from .limits import Actuation as Actuation

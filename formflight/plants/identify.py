@@ -274,7 +274,7 @@ def identify(
         raise ScenarioError("plant.vehicle", "the identification flight diverged")
     E0, G0, _, rms0, r20 = _zoh_fit(vs, us, dt)
     E, Gamma, bias, tau, rms, r2 = _lag_fit(vs, us, dt, _tau_guess(vs, us, dt))
-    E_nom, Gamma_nom = nominal_model(spec.params)
+    E_nom, Gamma_nom = nominal_model(spec.params, spec.aero)
     return Identification(
         vehicle=spec.vehicle,
         command=spec.command,

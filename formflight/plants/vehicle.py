@@ -96,8 +96,9 @@ def max_acceleration(params: dict[str, Any]) -> float:
     return thrust / params["mass"] - G
 
 
-def nominal_model(params: dict[str, Any]) -> tuple[np.ndarray, np.ndarray]:
-    """``(E_nom, Gamma_nom)`` (3, 3) of a vehicle flown through an acceleration command.
+def nominal_model(params: dict[str, Any], aero: bool = True) -> tuple[np.ndarray, np.ndarray]:
+    """``(E_nom, Gamma_nom)`` (3, 3) of a vehicle flown through an acceleration command
+    (``aero=False``: RotorPy computes no drag, and ``E_nom = 0``).
 
     Linearised at hover, RotorPy's rotor drag ``H = -omega k_d v`` per rotor (``k_z`` on
     z) gives ``E_nom = -diag(n omega_h k_d, n omega_h k_d, n omega_h k_z) / m``; its
@@ -105,6 +106,8 @@ def nominal_model(params: dict[str, Any]) -> tuple[np.ndarray, np.ndarray]:
     the commanded acceleration: ``Gamma_nom = I``. Their lag, the quadratic drag and the
     wind are what the law does not know.
     """
+    if not aero:
+        return np.zeros((3, 3)), np.eye(3)
     n, m, w = params["num_rotors"], params["mass"], hover_speed(params)
     drag = n * w * np.array([params["k_d"], params["k_d"], params["k_z"]]) / m
     return -np.diag(drag), np.eye(3)

@@ -104,7 +104,7 @@ def nominal_matrices(
                     "remove it",
                 )
     if vehicle is not None:
-        E0, G0 = nominal_model(vehicle.params)
+        E0, G0 = nominal_model(vehicle.params, vehicle.aero)
     if m.E_nom is None:
         E_nom = np.broadcast_to(E0, (n, 3, 3)).copy()
     else:
