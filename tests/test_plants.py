@@ -240,3 +240,20 @@ def test_fleet_refuses_a_step_that_does_not_divide_the_period() -> None:
         RotorPyFleet(spec, np.zeros((1, 3)), np.zeros((1, 3)), 0.01)
     with pytest.raises(ScenarioError, match=r"plant\.wind"):
         WindSpec("dryden", sigma=[-1.0, 0, 0])
+
+
+def test_conditional_integration_cures_windup_on_stable_drones() -> None:
+    """The paper's drones without their uncertainty (E = -2 I3, Gamma = I3: stable) and
+    |u_i| <= 10 m/s^2: the internal model winds up while the start saturates the drones,
+    and the loop never recovers; conditional integration brings it back."""
+    sc = ff.paper_scenario(2).with_settings(mode="sampled", duration=60.0)
+    sc = replace(sc, plant=sc.plant.scaled(0.0))
+    tails = {}
+    for remedy in ("none", "conditional"):
+        ds = ff.simulate(replace(sc, actuation=Actuation(np.full(5, 10.0), "norm", remedy)))
+        tails[remedy] = float(np.linalg.norm(ds.e.values[-200:], axis=-1).max())
+        if remedy == "none":
+            assert ds.saturation.values.min() > 0.9  # pinned at the limit
+        else:
+            assert ds.saturation.values.max() < 0.2
+    assert tails["none"] > 50.0 and tails["conditional"] < 2.0
