@@ -26,7 +26,7 @@ EXAMPLE = tomllib.loads((ROOT / "examples" / "crazyflie.toml").read_text())
 
 def _doc(plant: str, wind: bool, rate: float, kappa: float, duration: float) -> dict[str, Any]:
     doc = copy.deepcopy(EXAMPLE)
-    doc["simulation"].update(duration=duration, rate_hz=rate)
+    doc["simulation"].update(duration=duration, rate_hz=rate, sample_interval=0.1)
     doc["gains"]["kappa"] = kappa
     doc["safety"]["radius"] = 0.0
     if plant == "double integrator":
@@ -104,7 +104,7 @@ def main() -> None:
         "| run | peak max_i abs(e_i) m | tail m (RMS, last 20 %) | settle < 0.1 m, s | "
         "sat | min separation m (pair @ t) | wall s |\n|---|---|---|---|---|---|---|"
     )
-    print(f"Plants ({d:g} s, law at 100 Hz, physics step 2 ms):\n{head}")
+    print(f"Plants ({d:g} s, law at 100 Hz, physics step 2 ms, samples every 0.1 s):\n{head}")
     for r in results[: len(plants)]:
         print(_row(r))
     print(f"\nLaw rate, Crazyflie in the gust ({d:g} s):\n{head}")

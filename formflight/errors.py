@@ -8,6 +8,8 @@ input gives a short line, not a megabyte of error.
 
 from __future__ import annotations
 
+from typing import Any
+
 #: The most characters an error message quotes from its input (a value, a key, a path).
 MAX_QUOTE = 200
 #: The most characters of one error message (several problems, each quoting input).
@@ -43,6 +45,9 @@ class ScenarioError(FormflightError, ValueError):
         where = f"{source}: " if source else ""
         super().__init__(f"{where}{field}: {message}")
 
+    def __reduce__(self) -> tuple[Any, ...]:  # picklable: errors cross process pools
+        return (type(self), (self.field, self.message, self.source))
+
 
 class RiccatiError(FormflightError, ArithmeticError):
     """A Riccati equation could not be solved to the required accuracy.
@@ -52,7 +57,11 @@ class RiccatiError(FormflightError, ArithmeticError):
 
     def __init__(self, message: str, index: tuple[int, ...] = ()) -> None:
         self.index = index
+        self.message = message
         super().__init__(message)
+
+    def __reduce__(self) -> tuple[Any, ...]:
+        return (type(self), (self.message, self.index))
 
 
 class SimulationError(FormflightError, RuntimeError):
@@ -61,6 +70,7 @@ class SimulationError(FormflightError, RuntimeError):
     def __init__(self, message: str, time: float | None = None, drone: int | None = None) -> None:
         self.time = time
         self.drone = drone
+        self.message = message
         parts = []
         if time is not None:
             parts.append(f"t = {time:.6g} s")
@@ -68,6 +78,9 @@ class SimulationError(FormflightError, RuntimeError):
             parts.append(f"drone {drone}")
         where = f" ({', '.join(parts)})" if parts else ""
         super().__init__(f"{message}{where}")
+
+    def __reduce__(self) -> tuple[Any, ...]:
+        return (type(self), (self.message, self.time, self.drone))
 
 
 class OutputExistsError(FormflightError, FileExistsError):
@@ -87,3 +100,6 @@ class OutputError(FormflightError, OSError):
         self.detail = detail
         extra = f" ({detail})" if detail else ""
         super().__init__(f"cannot write {path}: {reason}{extra}; nothing was written")
+
+    def __reduce__(self) -> tuple[Any, ...]:
+        return (type(self), (self.path, self.reason, self.detail))

@@ -102,3 +102,20 @@ def test_sample_times_cover_duration():
     assert t[0] == 0 and t[-1] == pytest.approx(1.02)
     t = SimulationSettings(duration=100.0, sample_interval=0.05).times
     assert t.size == 2001 and t[-1] == pytest.approx(100.0)
+
+
+def test_errors_survive_pickling() -> None:
+    """Errors cross process pools (benchmarks, campaigns) with their fields intact."""
+    import pickle
+
+    from formflight.errors import OutputError, RiccatiError, ScenarioError, SimulationError
+
+    for err in (
+        ScenarioError("drones.u_max", "must be > 0", "a.toml"),
+        RiccatiError("no solution", (2,)),
+        SimulationError("state blew up", 1.5, 3),
+        OutputError("/results", "read-only file system", "needs 1 MB"),
+    ):
+        back = pickle.loads(pickle.dumps(err))
+        assert type(back) is type(err) and str(back) == str(err)
+        assert back.__dict__ == err.__dict__
