@@ -257,3 +257,23 @@ def test_conditional_integration_cures_windup_on_stable_drones() -> None:
         else:
             assert ds.saturation.values.max() < 0.2
     assert tails["none"] > 50.0 and tails["conditional"] < 2.0
+
+
+@pytest.mark.parametrize(
+    ("wind", "expected"),
+    [
+        (WindSpec("constant", velocity=[1.0, -2.0, 0.5]), [1.0, -2.0, 0.5]),
+        # amplitude * sin(2 pi f (t + phase)) at the last physics step, t = 0.01 - 0.005
+        (
+            WindSpec("sinusoid", amplitude=[1.0, 0, 0], frequency=[2.0, 0, 0], phase=[0.1, 0, 0]),
+            [np.sin(2 * np.pi * 2.0 * (0.005 + 0.1)), 0.0, 0.0],
+        ),
+    ],
+)
+def test_rotorpy_winds_reach_the_vehicles(wind: WindSpec, expected: list) -> None:
+    spec = VehicleSpec("crazyflie", "cmd_acc", physics_step=0.005, wind=wind)
+    fleet = RotorPyFleet(spec, np.zeros((2, 3)), np.zeros((2, 3)), 0.01)
+    p, v = np.zeros((2, 3)), np.zeros((2, 3))
+    fleet.advance(0.0, p, v, np.zeros((2, 3)))
+    np.testing.assert_allclose(fleet.sample()["wind"], [expected, expected], atol=1e-12)
+    assert np.isfinite(p).all() and (p != 0).any()  # the wind moved them
