@@ -3,7 +3,7 @@
 Flies examples/crazyflie.toml (the paper's formation at 1/10 scale) on each plant, calm
 and in its Dryden gust, then the Crazyflie at law rates of 50/100/200/500 Hz, and the
 Crazyflie with the paper's kappa = 0.5. Prints two markdown tables (the README's) and
-writes docs/figures/quadrotors.png. Runs on both cores (~10 min on this machine).
+writes docs/figures/quadrotors.png. Runs on both cores (~15 min on this machine).
 
     python benchmarks/quadrotors.py [--duration 30] [--out docs/figures/quadrotors.png]
 """
@@ -24,9 +24,15 @@ ROOT = Path(__file__).resolve().parents[1]
 EXAMPLE = tomllib.loads((ROOT / "examples" / "crazyflie.toml").read_text())
 
 
-def _doc(plant: str, wind: bool, rate: float, kappa: float, duration: float) -> dict[str, Any]:
+Case = tuple[str, str, bool, float, float, float, float]
+
+
+def _doc(
+    plant: str, wind: bool, rate: float, kappa: float, duration: float, step: float
+) -> dict[str, Any]:
     doc = copy.deepcopy(EXAMPLE)
     doc["simulation"].update(duration=duration, rate_hz=rate, sample_interval=0.1)
+    doc["plant"]["physics_step"] = step
     doc["gains"]["kappa"] = kappa
     doc["safety"]["radius"] = 0.0
     if plant == "double integrator":
@@ -45,14 +51,19 @@ def _doc(plant: str, wind: bool, rate: float, kappa: float, duration: float) -> 
     return doc
 
 
-def _run(case: tuple[str, str, bool, float, float, float]) -> dict[str, Any]:
+def _scenario(case: Case) -> Any:
+    from formflight.scenario.build import parse_document
+
+    return parse_document(_doc(*case[1:])).scenario()
+
+
+def _run(case: Case) -> dict[str, Any]:
     from formflight.engines import simulate
     from formflight.errors import SimulationError
     from formflight.results.metrics import error_norm, summarize, tail_error
-    from formflight.scenario.build import parse_document
 
-    label, plant, wind, rate, kappa, duration = case
-    sc = parse_document(_doc(plant, wind, rate, kappa, duration)).scenario()
+    label = case[0]
+    sc = _scenario(case)
     start = time.perf_counter()
     try:
         ds = simulate(sc)
@@ -85,19 +96,26 @@ def _row(r: dict[str, Any]) -> str:
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
-    ap.add_argument("--duration", type=float, default=30.0)
+    ap.add_argument("--duration", type=float, default=30.0, help="plants table, s")
+    ap.add_argument("--rate-duration", type=float, default=20.0, help="rates table, s")
     ap.add_argument("--out", default=str(ROOT / "docs" / "figures" / "quadrotors.png"))
     args = ap.parse_args()
-    d = args.duration
-    plants = [
-        ("double integrator, calm", "double integrator", False, 100.0, 1.0, d),
-        ("Crazyflie, calm", "crazyflie", False, 100.0, 1.0, d),
-        ("Crazyflie, Dryden gust", "crazyflie", True, 100.0, 1.0, d),
-        ("Hummingbird, calm", "hummingbird", False, 100.0, 1.0, d),
-        ("Hummingbird, Dryden gust", "hummingbird", True, 100.0, 1.0, d),
-        ("Crazyflie, calm, kappa = 0.5", "crazyflie", False, 100.0, 0.5, d),
+    d, dr = args.duration, args.rate_duration
+    plants: list[Case] = [
+        ("double integrator, calm", "double integrator", False, 100.0, 1.0, d, 0.002),
+        ("Crazyflie, calm", "crazyflie", False, 100.0, 1.0, d, 0.002),
+        ("Crazyflie, Dryden gust", "crazyflie", True, 100.0, 1.0, d, 0.002),
+        ("Hummingbird, calm", "hummingbird", False, 100.0, 1.0, d, 0.002),
+        ("Hummingbird, Dryden gust", "hummingbird", True, 100.0, 1.0, d, 0.002),
+        ("Crazyflie, calm, kappa = 0.5", "crazyflie", False, 100.0, 0.5, d, 0.002),
     ]
-    rates = [(f"Crazyflie, gust, {r:g} Hz", "crazyflie", True, r, 1.0, d) for r in (50, 200, 500)]
+    # a physics step of 1 ms divides every law period of the rates table
+    rates: list[Case] = [
+        (f"Crazyflie, gust, {r:g} Hz", "crazyflie", True, r, 1.0, dr, 0.001)
+        for r in (50, 100, 200, 500)
+    ]
+    for case in plants + rates:  # every case is valid before any work starts
+        _scenario(case)
     with ProcessPoolExecutor(2) as pool:
         results = list(pool.map(_run, plants + rates))
     head = (
@@ -107,9 +125,9 @@ def main() -> None:
     print(f"Plants ({d:g} s, law at 100 Hz, physics step 2 ms, samples every 0.1 s):\n{head}")
     for r in results[: len(plants)]:
         print(_row(r))
-    print(f"\nLaw rate, Crazyflie in the gust ({d:g} s):\n{head}")
-    for r in [results[2], *results[len(plants) :]]:
-        print(_row(r).replace("Crazyflie, Dryden gust", "Crazyflie, gust, 100 Hz"))
+    print(f"\nLaw rate, Crazyflie in the gust ({dr:g} s, physics step 1 ms):\n{head}")
+    for r in results[len(plants) :]:
+        print(_row(r))
     import matplotlib
 
     matplotlib.use("Agg")
