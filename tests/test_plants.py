@@ -277,3 +277,14 @@ def test_rotorpy_winds_reach_the_vehicles(wind: WindSpec, expected: list) -> Non
     fleet.advance(0.0, p, v, np.zeros((2, 3)))
     np.testing.assert_allclose(fleet.sample()["wind"], [expected, expected], atol=1e-12)
     assert np.isfinite(p).all() and (p != 0).any()  # the wind moved them
+
+
+def test_swarm_warns_when_its_plant_cannot_keep_real_time() -> None:
+    from formflight.runtime.launcher import plant_budget_warning
+
+    heavy = load_scenario(EXAMPLES / "crazyflie.toml")  # 5 drones x 5 steps of ~1 ms a tick
+    line = plant_budget_warning(heavy)
+    assert line is not None and "fall behind real time" in line
+    light = parse_document(_doc()).scenario().with_settings(rate_hz=20.0)  # 2 x 10 in 50 ms
+    assert plant_budget_warning(light) is None
+    assert plant_budget_warning(ff.paper_scenario(1)) is None

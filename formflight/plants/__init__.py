@@ -9,6 +9,7 @@ import numpy as np
 
 from ..core.plant import Plant
 from .fleet import RotorPyFleet as RotorPyFleet
+from .fleet import step_cost as step_cost
 from .identify import Identification as Identification
 from .identify import identify as identify
 from .limits import ANTI_WINDUP as ANTI_WINDUP

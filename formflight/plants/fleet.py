@@ -161,3 +161,17 @@ class RotorPyFleet:
     def saturation_fraction(self) -> np.ndarray:
         """(N,) fraction of physics steps on which a drone's motors were at a limit."""
         return self.saturated_steps / max(self.steps, 1)
+
+
+def step_cost(spec: VehicleSpec, steps: int = 25) -> float:
+    """Seconds one vehicle's physics step takes here (RotorPy's ``step`` and the command),
+    timed on a throwaway vehicle hovering: what a real-time plant must budget for."""
+    import time
+
+    fleet = RotorPyFleet(spec, np.zeros((1, 3)), np.zeros((1, 3)), spec.physics_step)
+    p, v, u = np.zeros((1, 3)), np.zeros((1, 3)), np.zeros((1, 3))
+    fleet.advance(0.0, p, v, u)  # first call: imports and caches
+    start = time.perf_counter()
+    for k in range(steps):
+        fleet.advance(k * spec.physics_step, p, v, u)
+    return (time.perf_counter() - start) / steps

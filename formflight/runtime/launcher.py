@@ -497,6 +497,27 @@ class Launcher:
         return self.epoch, spec
 
 
+def plant_budget_warning(sc: Scenario) -> str | None:
+    """A warning when the plant process cannot step RotorPy's vehicles in real time: its
+    work per tick (drones x physics steps x the measured cost of one) against the period."""
+    if sc.vehicle is None:
+        return None
+    from ..plants import step_cost
+
+    period = 1.0 / sc.simulation.rate_hz
+    steps = sc.n_drones * sc.vehicle.substeps(period)
+    need = steps * step_cost(sc.vehicle)
+    if need <= 0.5 * period:
+        return None
+    return (
+        f"warning: the plant process steps RotorPy {steps} times a tick ({sc.n_drones} drones "
+        f"x {steps // sc.n_drones} physics steps), about {need * 1e3:.3g} ms here, against a "
+        f"period of {period * 1e3:.3g} ms: it will fall behind real time and the drones will "
+        "act on stale states; raise plant.physics_step, lower simulation.rate_hz or fly "
+        "fewer drones (the sampled engine has no deadline: formflight run)"
+    )
+
+
 def run_swarm(sc: Scenario, key: bytes, key_source: str, opts: SwarmOptions) -> SwarmRun:
     """Fly ``sc`` with one process per node; gather everything into a :class:`SwarmRun`."""
     from ..engines import warm_up
@@ -590,6 +611,9 @@ def _fly_into(
         f"for {s.duration:g} s (swarm key {key_source})",
         err=True,
     )
+    budget = plant_budget_warning(sc)
+    if budget is not None:
+        click.echo(budget, err=True)
     run = run_swarm(sc, key, key_source, opts)
     faults = fault_line(run)
     diverged = None
