@@ -24,15 +24,19 @@ ROOT = Path(__file__).resolve().parents[1]
 EXAMPLE = tomllib.loads((ROOT / "examples" / "crazyflie.toml").read_text())
 
 
-Case = tuple[str, str, bool, float, float, float, float]
+Case = tuple[str, str, bool | str, float, float, float, float]
+#: the rates table's gust: 2 m/s mean, 1 m/s intensity (the example's is 0.5 and 0.3)
+STRONG = {"velocity": [2.0, 0.0, 0.0], "sigma": [1.0, 1.0, 0.3]}
 
 
 def _doc(
-    plant: str, wind: bool, rate: float, kappa: float, duration: float, step: float
+    plant: str, wind: bool | str, rate: float, kappa: float, duration: float, step: float
 ) -> dict[str, Any]:
     doc = copy.deepcopy(EXAMPLE)
     doc["simulation"].update(duration=duration, rate_hz=rate, sample_interval=0.1)
     doc["plant"]["physics_step"] = step
+    if wind == "strong":
+        doc["plant"]["wind"].update(STRONG)
     doc["gains"]["kappa"] = kappa
     doc["safety"]["radius"] = 0.0
     if plant == "double integrator":
@@ -97,7 +101,8 @@ def _row(r: dict[str, Any]) -> str:
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--duration", type=float, default=30.0, help="plants table, s")
-    ap.add_argument("--rate-duration", type=float, default=20.0, help="rates table, s")
+    ap.add_argument("--rate-duration", type=float, default=40.0, help="rates table, s")
+    ap.add_argument("--tables", default="plants,rates", help="plants, rates or both")
     ap.add_argument("--out", default=str(ROOT / "docs" / "figures" / "quadrotors.png"))
     args = ap.parse_args()
     d, dr = args.duration, args.rate_duration
@@ -111,9 +116,12 @@ def main() -> None:
     ]
     # a physics step of 1 ms divides every law period of the rates table
     rates: list[Case] = [
-        (f"Crazyflie, gust, {r:g} Hz", "crazyflie", True, r, 1.0, dr, 0.001)
+        (f"Crazyflie, strong gust, {r:g} Hz", "crazyflie", "strong", r, 1.0, dr, 0.001)
         for r in (50, 100, 200, 500)
     ]
+    tables = args.tables.split(",")
+    plants = plants if "plants" in tables else []
+    rates = rates if "rates" in tables else []
     for case in plants + rates:  # every case is valid before any work starts
         _scenario(case)
     with ProcessPoolExecutor(2) as pool:
@@ -122,12 +130,17 @@ def main() -> None:
         "| run | peak max_i abs(e_i) m | tail m (RMS, last 20 %) | settle < 0.1 m, s | "
         "sat | min separation m (pair @ t) | wall s |\n|---|---|---|---|---|---|---|"
     )
-    print(f"Plants ({d:g} s, law at 100 Hz, physics step 2 ms, samples every 0.1 s):\n{head}")
-    for r in results[: len(plants)]:
-        print(_row(r))
-    print(f"\nLaw rate, Crazyflie in the gust ({dr:g} s, physics step 1 ms):\n{head}")
-    for r in results[len(plants) :]:
-        print(_row(r))
+    if plants:
+        print(f"Plants ({d:g} s, law at 100 Hz, physics step 2 ms, samples every 0.1 s):")
+        print(head)
+        for r in results[: len(plants)]:
+            print(_row(r))
+    if rates:
+        print(f"\nLaw rate, Crazyflie, gust {STRONG} ({dr:g} s, physics step 1 ms):\n{head}")
+        for r in results[len(plants) :]:
+            print(_row(r))
+    if not plants:
+        return
     import matplotlib
 
     matplotlib.use("Agg")
