@@ -352,6 +352,24 @@ def sampled_swarm_pair():
             assert isinstance(fast.model, ControllerModel)
 
 
+def saturate_pair():
+    """The kernels' per-drone clip against ``plants.Actuation.saturate``, both kinds, on
+    random commands and limits (inside, on and beyond the limit)."""
+    from formflight.kernels.swarm import _saturate
+    from formflight.plants import Actuation
+
+    rng = np.random.default_rng(11)
+    for kind in ("norm", "axis"):
+        u = rng.normal(scale=10.0, size=(200, 3))
+        limit = rng.uniform(0.1, 20.0, size=200)
+        u[:5] = limit[:5, None] * np.eye(3)[[0, 1, 2, 0, 1]]  # exactly at the limit
+        ref, clipped = Actuation(limit, kind).saturate(u)
+        for i in range(u.shape[0]):
+            ui = u[i].copy()
+            assert _saturate(ui, limit[i], kind == "axis") == clipped[i]
+            np.testing.assert_allclose(ui, ref[i], rtol=1e-15, atol=0)
+
+
 #: reference / compiled mirror: the check (docs/theory.md lists the same pairs)
 PAIRS: dict[str, Callable[[], None]] = {
     "companion / _companion_into": companion_pair,
@@ -367,6 +385,7 @@ PAIRS: dict[str, Callable[[], None]] = {
     "observer_riccati + controller_riccati / drone_gains": gains_pair,
     "drone_rates + plant_rates / swarm_rhs": swarm_rhs_pair,
     "SampledSwarm reference tick / swarm_refresh + swarm_advance": sampled_swarm_pair,
+    "Actuation.saturate / _saturate": saturate_pair,
 }
 
 
