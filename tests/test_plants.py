@@ -291,3 +291,20 @@ def test_swarm_warns_when_its_plant_cannot_keep_real_time() -> None:
     light = parse_document(doc).scenario()  # 2 drones x 1 step of ~1 ms in 20 ms
     assert plant_budget_warning(light) is None
     assert plant_budget_warning(ff.paper_scenario(1)) is None
+
+
+def test_check_reports_the_true_plant() -> None:
+    from formflight.scenario.checks import check
+
+    doc = _doc()
+    rows = {c.name: c for c in check(parse_document(doc)).conditions}
+    assert rows["true plant"].ok and "RotorPy crazyflie via cmd_motor_speeds" in (
+        rows["true plant"].detail
+    )
+    doc["simulation"]["mode"] = "continuous"
+    bad = {c.name: c for c in check(parse_document(doc)).conditions}["true plant"]
+    assert not bad.ok and bad.grade == "standing"
+    limited = copy.deepcopy(tomllib.loads((EXAMPLES / "paper.toml").read_text()))
+    limited["drones"]["u_max"] = 40.0
+    row = {c.name: c for c in check(parse_document(limited)).conditions}["true plant"]
+    assert "|u_i| <= 40" in row.detail and "unstable" in row.detail

@@ -743,6 +743,14 @@ def _plant(spec: ScenarioSpec) -> Condition:
             "(Re eig(E_i) > 0) at its limit can be lost"
         )
         return Condition("info", PLANT, True, detail)
+    if spec.settings.mode != "sampled":
+        return Condition(
+            "standing",
+            PLANT,
+            False,
+            f"RotorPy vehicles need the sampled-data mode, not {spec.settings.mode!r}: set "
+            'simulation.mode = "sampled"',
+        )
     wind = "no wind" if veh.wind is None else f"{veh.wind.kind} wind"
     detail = (
         f"RotorPy {veh.vehicle} via {veh.command}, physics step {veh.physics_step:g} s, "
