@@ -5,6 +5,7 @@ Implements the cooperative-output-regulation scheme of Gao, Li & Cai (Drones 202
 
 from __future__ import annotations
 
+from .campaign import sweep
 from .core.graph import Graph
 from .core.leader import Leader, minimal_polynomial
 from .core.plant import Plant
@@ -35,4 +36,5 @@ __all__ = [
     "minimal_polynomial",
     "paper_scenario",
     "simulate",
+    "sweep",
 ]

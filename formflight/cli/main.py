@@ -8,6 +8,7 @@ from ..blas import single_threaded
 from .identify import identify_cmd
 from .simulate import check_cmd, init, paper, run, schema
 from .swarm import swarm
+from .sweep import sweep_cmd
 
 
 @click.group(context_settings={"help_option_names": ["-h", "--help"]})
@@ -24,5 +25,5 @@ def main(ctx: click.Context) -> None:
     ctx.with_resource(single_threaded())  # every command runs with one BLAS thread
 
 
-for _command in (paper, run, check_cmd, init, schema, swarm, identify_cmd):
+for _command in (paper, run, check_cmd, init, schema, swarm, identify_cmd, sweep_cmd):
     main.add_command(_command)

@@ -1,0 +1,37 @@
+"""Campaigns: parameter sweeps and Monte Carlo over a scenario, on this machine or a Dask
+cluster, with the results as one labelled dataset (``formflight sweep``)."""
+
+from __future__ import annotations
+
+from .execute import SWEEP_FILE, Outcome, assemble, run_campaign, sweep, validate
+from .grid import Point, digest, points, reseed, seeded_tables
+from .point import FIGURES, STATUS_NAMES, WarmUp, figures_of, run_point
+from .store import POINTS, PointStore
+from .vary import Vary, as_vary, parse_key, parse_vary, set_path, with_values
+
+__all__ = [
+    "FIGURES",
+    "POINTS",
+    "STATUS_NAMES",
+    "SWEEP_FILE",
+    "Outcome",
+    "Point",
+    "PointStore",
+    "Vary",
+    "WarmUp",
+    "as_vary",
+    "assemble",
+    "digest",
+    "figures_of",
+    "parse_key",
+    "parse_vary",
+    "points",
+    "reseed",
+    "run_campaign",
+    "run_point",
+    "seeded_tables",
+    "set_path",
+    "sweep",
+    "validate",
+    "with_values",
+]

@@ -1,0 +1,282 @@
+"""Running a campaign on Dask: validate every point, skip the stored ones, run the rest on
+the workers, write each record as it completes, assemble ``sweep.nc``.
+
+Execution: a ``dask.distributed.LocalCluster`` (``workers`` processes, one thread each,
+loopback, no dashboard) unless ``scheduler`` names an existing cluster
+(``tcp://HOST:PORT``) or ``client`` is a :class:`dask.distributed.Client` the caller
+already has. Each worker compiles or loads the kernels once when it joins (the
+:class:`~formflight.campaign.point.WarmUp` plugin). The records are written by this
+process as the points complete, so the workers need no shared folder and an interrupt
+keeps every completed point.
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import os
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import xarray as xr
+from tqdm import tqdm
+
+from ..errors import ScenarioError
+from ..results.output import OutputDir
+from ..scenario import parse_document, read_document
+from ..version import __version__
+from .grid import Point, points, seeded_tables
+from .point import FIGURES, STATUS_NAMES, WarmUp, run_point
+from .store import PointStore
+from .vary import Vary, as_vary
+
+SWEEP_FILE = "sweep.nc"
+
+
+@dataclass
+class Outcome:
+    """A finished campaign: the dataset and how many points ran or were reused."""
+
+    dataset: xr.Dataset
+    points: list[Point]
+    records: list[dict[str, Any]]
+    computed: int = 0
+    reused: int = 0
+    varies: list[Vary] = field(default_factory=list)
+
+
+def validate(pts: Sequence[Point], varies: list[Vary], source: str | None, name: str) -> None:
+    """Build every point's scenario; the first invalid one is a :class:`ScenarioError`
+    naming the point."""
+    for p in pts:
+        try:
+            parse_document(p.doc, source, name).scenario()
+        except ScenarioError as exc:
+            raise ScenarioError(
+                p.label(varies) or "the base scenario", f"{exc.field}: {exc.message}", source
+            ) from None
+
+
+def _client(scheduler: str | None, workers: int) -> tuple[Any, Any]:
+    from dask.distributed import Client, LocalCluster
+
+    if scheduler is not None:
+        try:
+            return Client(scheduler, timeout="20s"), None
+        except (OSError, TimeoutError, ValueError) as exc:
+            raise ScenarioError("--scheduler", f"cannot reach {scheduler!r}: {exc}") from None
+    cluster = LocalCluster(
+        n_workers=workers,
+        threads_per_worker=1,
+        processes=True,
+        host="127.0.0.1",
+        dashboard_address=None,
+        silence_logs=logging.ERROR,
+    )
+    return Client(cluster), cluster
+
+
+def _run(
+    todo: list[Point],
+    store: PointStore | None,
+    records: dict[str, dict[str, Any]],
+    args: tuple[str | None, str, bool],
+    client: Any,
+    progress: bool,
+) -> None:
+    from dask.distributed import as_completed
+
+    client.register_plugin(WarmUp())
+    source, name, keep = args
+    futures = {
+        client.submit(run_point, p.doc, source, name, keep, key=f"formflight-point-{p.digest}"): p
+        for p in todo
+    }
+    bar = tqdm(total=len(todo), unit="point", disable=not progress, desc="sweep")
+    try:
+        for fut in as_completed(futures):
+            p = futures[fut]
+            record, run = fut.result()
+            if store is not None:
+                store.save(p, record, run)
+            records[p.digest] = record
+            bar.update(1)
+    except BaseException:
+        for fut in futures:
+            fut.cancel()
+        raise
+    finally:
+        bar.close()
+
+
+def assemble(
+    pts: Sequence[Point],
+    records: Mapping[str, dict[str, Any]],
+    varies: list[Vary],
+    samples: int,
+    attrs: dict[str, Any],
+) -> xr.Dataset:
+    """The campaign's dataset: one dimension per varied key (and ``sample``)."""
+    dims = [v.key for v in varies] + (["sample"] if samples > 1 else [])
+    shape = tuple(len(v.values) for v in varies) + ((samples,) if samples > 1 else ())
+    data = {k: np.full(shape, np.nan) for k in FIGURES}
+    status = np.zeros(shape, np.int8)
+    reason = np.full(shape, "", dtype=object)
+    for p in pts:
+        r = records[p.digest]
+        for k in FIGURES:
+            data[k][p.index] = r[k]
+        status[p.index] = STATUS_NAMES.index(r["status"])
+        reason[p.index] = r["reason"]
+    coords: dict[str, Any] = {v.key: (v.key, np.asarray(v.values)) for v in varies}
+    if samples > 1:
+        coords["sample"] = ("sample", np.arange(samples))
+    ds = xr.Dataset(
+        {
+            **{
+                k: (dims, data[k], {"units": units, "description": desc})
+                for k, (units, desc) in FIGURES.items()
+            },
+            "status": (
+                dims,
+                status,
+                {
+                    "flag_values": np.arange(len(STATUS_NAMES), dtype=np.int8),
+                    "flag_meanings": " ".join(STATUS_NAMES),
+                    "description": "0: ok, 1: failed (see reason)",
+                },
+            ),
+            "reason": (dims, reason.astype(str), {"description": "why a failed point failed"}),
+        },
+        coords=coords,
+        attrs=attrs,
+    )
+    return ds
+
+
+def run_campaign(
+    base: dict[str, Any],
+    vary: Sequence[Vary],
+    *,
+    source: str | None = None,
+    name: str = "scenario",
+    samples: int = 1,
+    seed: int = 0,
+    out: str | os.PathLike[str] | None = None,
+    client: Any = None,
+    scheduler: str | None = None,
+    workers: int = 2,
+    keep_runs: bool = False,
+    force: bool = False,
+    progress: bool = True,
+    command: str = "",
+) -> Outcome:
+    """The whole campaign (module docstring); see :func:`sweep` for the arguments."""
+    varies = list(vary)
+    keys = [v.key for v in varies]
+    if len(set(keys)) != len(keys):
+        raise ScenarioError("--vary", "a key is varied twice; give each key once")
+    if "sample" in keys:
+        raise ScenarioError("--vary", "'sample' is the Monte Carlo dimension's name")
+    if samples < 1:
+        raise ScenarioError("--samples", f"{samples} must be >= 1")
+    if workers < 1:
+        raise ScenarioError("--workers", f"{workers} must be >= 1")
+    if keep_runs and out is None:
+        raise ScenarioError("keep_runs", "needs an output folder (out)")
+    if samples > 1 and not seeded_tables(base):
+        raise ScenarioError(
+            "--samples",
+            "the scenario has no seeded random draw (a table with a 'seed', e.g. drones.dE = "
+            "{distribution = ..., seed = ...}, or a [network]): every sample would be the same",
+        )
+    pts = points(base, varies, samples, seed)
+    validate(pts, varies, source, name)
+    attrs = {
+        "base_scenario": json.dumps(base, sort_keys=True),
+        "varied": json.dumps(keys),
+        "command": command,
+        "seed": int(seed),
+        "samples": int(samples),
+        "formflight_version": __version__,
+    }
+    outdir = store = None
+    records: dict[str, dict[str, Any]] = {}
+    if out is not None:
+        outdir = OutputDir(out, force=force)
+        outdir.check([SWEEP_FILE])  # before any work
+        store = PointStore(Path(out), keep_runs, force)
+        for p in pts:
+            r = store.load(p)
+            if r is not None:
+                records[p.digest] = r
+    todo = [p for p in pts if p.digest not in records]
+    reused = len(pts) - len(todo)
+    if todo:
+        own = None
+        if client is None:
+            client, own = _client(scheduler, workers)
+        try:
+            _run(todo, store, records, (source, name, keep_runs), client, progress)
+        finally:
+            if own is not None:
+                client.close()
+                own.close()
+    ds = assemble(pts, records, varies, samples, attrs)
+    if outdir is not None:
+        outdir.write_dataset(SWEEP_FILE, ds)
+    return Outcome(ds, pts, [records[p.digest] for p in pts], len(todo), reused, varies)
+
+
+def sweep(
+    path_or_doc: str | os.PathLike[str] | Mapping[str, Any],
+    vary: Mapping[str, Any],
+    samples: int = 1,
+    seed: int = 0,
+    out: str | os.PathLike[str] | None = None,
+    client: Any = None,
+    workers: int = 2,
+    keep_runs: bool = False,
+    progress: bool = True,
+    force: bool = False,
+    scheduler: str | None = None,
+) -> xr.Dataset:
+    """Run a parameter sweep / Monte Carlo campaign and return its dataset.
+
+    ``path_or_doc``: a scenario file (TOML, YAML) or its document (a dict);
+    ``vary``: dotted key -> a list of values or a VALUES text (``"0.5:4:8"``,
+    ``"log:0.01:1:5"``); several keys make a grid. ``samples``: Monte Carlo draws per
+    point, the seeded random tables re-seeded from ``seed``. ``out``: a folder for
+    ``sweep.nc`` and the per-point records (a rerun resumes); ``client``: a
+    ``dask.distributed.Client`` to run on (else ``scheduler``'s cluster, else a
+    ``LocalCluster`` of ``workers`` processes); ``keep_runs``: also keep each run's dataset.
+    """
+    if isinstance(path_or_doc, Mapping):
+        base, source, name = json.loads(json.dumps(dict(path_or_doc))), None, "scenario"
+    else:
+        base = read_document(path_or_doc)
+        source, name = str(path_or_doc), Path(path_or_doc).stem
+    varies = [as_vary(k, v) for k, v in vary.items()]
+    command = (
+        f"formflight.sweep({source or '<document>'!r}, vary={dict(vary)!r}, "
+        f"samples={samples}, seed={seed})"
+    )
+    return run_campaign(
+        base,
+        varies,
+        source=source,
+        name=name,
+        samples=samples,
+        seed=seed,
+        out=out,
+        client=client,
+        scheduler=scheduler,
+        workers=workers,
+        keep_runs=keep_runs,
+        force=force,
+        progress=progress,
+        command=command,
+    ).dataset

@@ -1,0 +1,75 @@
+"""One point of a campaign: build its scenario, simulate it, reduce the run to figures.
+
+This is what a worker runs. The figures come from the same code as ``formflight run``'s
+summary (:func:`formflight.results.metrics.summarize`, :func:`~formflight.results.metrics.tail_error`).
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Any
+
+import numpy as np
+from distributed.diagnostics.plugin import WorkerPlugin
+
+from ..engines import simulate
+from ..errors import RiccatiError, SimulationError
+from ..results.metrics import summarize, tail_error
+from ..scenario import parse_document
+
+#: the figures of a point, in the order of the result dataset; name -> (units, description)
+FIGURES: dict[str, tuple[str, str]] = {
+    "peak_error": ("m", "max over t and i of |e_i(t)|"),
+    "tail_error": ("m", "RMS of max_i |e_i| over the last fifth of the run"),
+    "final_error": ("m", "max_i |e_i(T)|"),
+    "settling_time": ("s", "first t after which max_i |e_i| stays below 0.1 m (nan: never)"),
+    "min_separation": ("m", "smallest distance between two drones"),
+    "saturation": ("1", "largest share of the time a drone spent at a limit (nan: no limits)"),
+    "messages_per_s": ("1/s", "messages sent per second per drone (nan: no network model)"),
+}
+OK, FAILED = 0, 1
+STATUS_NAMES = ("ok", "failed")
+
+
+def figures_of(ds: Any) -> dict[str, float]:
+    """The figures of a result dataset."""
+    s = summarize(ds)
+    return {
+        "peak_error": s.peak_error,
+        "tail_error": tail_error(ds),
+        "final_error": s.final_error,
+        "settling_time": s.settling_time,
+        "min_separation": s.closest.distance,
+        "saturation": s.saturation,
+        "messages_per_s": s.messages_per_s,
+    }
+
+
+def run_point(
+    doc: dict[str, Any], source: str | None, name: str, keep_run: bool
+) -> tuple[dict[str, Any], bytes | None]:
+    """Simulate ``doc``; its record (figures, status, reason) and, with ``keep_run``, the
+    run's dataset as netCDF bytes. A numerical failure is recorded, not raised."""
+    scenario = parse_document(doc, source, name).scenario()
+    try:
+        ds = simulate(scenario)
+    except (SimulationError, RiccatiError, np.linalg.LinAlgError, ArithmeticError) as exc:
+        record: dict[str, Any] = dict.fromkeys(FIGURES, math.nan)
+        record.update(status="failed", reason=f"{type(exc).__name__}: {exc}")
+        return record, None
+    record = {**figures_of(ds), "status": "ok", "reason": ""}
+    data = ds.to_netcdf(engine="h5netcdf") if keep_run else None
+    return record, (bytes(data) if data is not None else None)
+
+
+class WarmUp(WorkerPlugin):  # type: ignore[misc]
+    """A Dask worker plugin: compile (or load from numba's cache) the kernels once per
+    worker, when it joins, instead of in its first point."""
+
+    name = "formflight-warm-up"
+
+    def setup(self, worker: Any) -> None:
+        from ..engines import warm_up
+
+        warm_up()
+

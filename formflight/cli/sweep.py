@@ -1,0 +1,163 @@
+"""``formflight sweep``: a parameter sweep / Monte Carlo campaign on Dask
+(:mod:`formflight.campaign`)."""
+
+from __future__ import annotations
+
+import math
+import shlex
+import sys
+from pathlib import Path
+from typing import Any
+
+import click
+
+from .. import tables
+from ..scenario import read_document
+from .exits import friendly, stoppable
+
+_FILE = click.Path(dir_okay=False, path_type=Path)
+
+
+def _cell(x: Any) -> Any:
+    return None if isinstance(x, float) and math.isnan(x) else x
+
+
+def point_table(outcome: Any) -> str:
+    """One row per point: its values, status and the main figures."""
+    columns: list[tuple[str, str]] = [(v.key, ">14") for v in outcome.varies]
+    if any(p.sample >= 0 for p in outcome.points):
+        columns.append(("sample", ">6"))
+    columns += [
+        ("status", "<6"),
+        ("peak |e| m", ">10.4g"),
+        ("tail |e| m", ">10.3g"),
+        ("settle s", ">8.2f"),
+        ("min sep m", ">9.4g"),
+        ("sat", ">6.1%"),
+        ("msg/s", ">8.4g"),
+    ]
+    rows = []
+    for p, r in zip(outcome.points, outcome.records):
+        row: list[Any] = [str(x) for x in p.values]
+        if p.sample >= 0:
+            row.append(p.sample)
+        row += [r["status"]] + [
+            _cell(r[k])
+            for k in (
+                "peak_error",
+                "tail_error",
+                "settling_time",
+                "min_separation",
+                "saturation",
+                "messages_per_s",
+            )
+        ]
+        rows.append(row)
+    failed = [
+        f"failed: {p.label(outcome.varies)}: {r['reason']}"
+        for p, r in zip(outcome.points, outcome.records)
+        if r["status"] != "ok"
+    ]
+    return "\n".join([tables.format_table(columns, rows), *failed])
+
+
+@click.command("sweep")
+@click.argument("file", type=_FILE)
+@click.option(
+    "--vary",
+    "vary",
+    multiple=True,
+    required=True,
+    metavar="KEY=VALUES",
+    help="A dotted scenario key (gains.kappa, drones.dE, network.loss, graph.generator.p, "
+    "formation.offsets[2][0]) and its values: a list 0.5,1,2, a range a:b:n (n values) or "
+    "log:a:b:n. Several --vary make a grid.",
+)
+@click.option(
+    "--samples",
+    type=click.IntRange(min=1),
+    default=1,
+    show_default=True,
+    help="Monte Carlo draws per grid point: every seeded random table (a 'seed' key, "
+    "[network]) is re-seeded per sample from --seed.",
+)
+@click.option("--seed", type=click.IntRange(min=0), default=0, show_default=True, help="Seed of the samples' seeds.")
+@click.option(
+    "--scheduler",
+    metavar="ADDRESS",
+    default=None,
+    help="Run on an existing Dask cluster (tcp://HOST:PORT) instead of a local one.",
+)
+@click.option(
+    "--workers",
+    type=click.IntRange(min=1),
+    default=2,
+    show_default=True,
+    help="Worker processes of the local Dask cluster (one thread each).",
+)
+@click.option(
+    "--out",
+    type=click.Path(file_okay=False, path_type=Path),
+    default=None,
+    help="Output folder [default: results/{stem}-sweep].",
+)
+@click.option("--keep-runs", is_flag=True, help="Also keep each run's dataset (points/<hash>.nc).")
+@click.option("--force", is_flag=True, help="Overwrite files formflight did not write.")
+@click.option("--no-progress", is_flag=True, help="Hide the progress bar.")
+@stoppable
+@friendly
+def sweep_cmd(
+    file: Path,
+    vary: tuple[str, ...],
+    samples: int,
+    seed: int,
+    scheduler: str | None,
+    workers: int,
+    out: Path | None,
+    keep_runs: bool,
+    force: bool,
+    no_progress: bool,
+) -> None:
+    """Run the scenario FILE over a grid of values (and Monte Carlo samples) on Dask.
+
+    Every point is checked before any work starts; a point that fails numerically is
+    recorded as failed with its reason. Each point's record is written to
+    DIR/points/<hash>.json as it completes (the hash of its resolved scenario), so that
+    rerunning the same command resumes; DIR/sweep.nc holds one dimension per varied key
+    (and 'sample'), the figures (peak_error, tail_error, final_error, settling_time,
+    min_separation, saturation, messages_per_s), status and reason. Prints a table of the
+    points.
+    """
+    from ..campaign import POINTS, SWEEP_FILE, parse_vary, run_campaign
+
+    varies = [parse_vary(v) for v in vary]
+    base = read_document(file)
+    out = out or Path("results") / f"{file.stem}-sweep"
+    command = shlex.join(["formflight", *sys.argv[1:]])
+    try:
+        outcome = run_campaign(
+            base,
+            varies,
+            source=str(file),
+            name=file.stem,
+            samples=samples,
+            seed=seed,
+            out=out,
+            scheduler=scheduler,
+            workers=workers,
+            keep_runs=keep_runs,
+            force=force,
+            progress=not no_progress,
+            command=command,
+        )
+    except KeyboardInterrupt as exc:  # the completed points are on disk
+        if (out / POINTS).is_dir():
+            exc.written = out / POINTS  # type: ignore[attr-defined]
+        raise
+    click.echo(
+        f"{len(outcome.points)} points: {outcome.computed} computed, {outcome.reused} "
+        f"reused from {out / POINTS}",
+        err=True,
+    )
+    click.echo(f"wrote {out / SWEEP_FILE}", err=True)
+    click.echo(point_table(outcome))
