@@ -29,7 +29,7 @@ from ..results.output import OutputDir
 from ..scenario import parse_document, read_document
 from ..version import __version__
 from .grid import Point, points, seeded_tables
-from .point import FIGURES, STATUS_NAMES, WarmUp, run_point
+from .point import FIGURES, STATUS_NAMES, WarmUp, no_dask_locks, run_point
 from .store import PointStore
 from .vary import Vary, as_vary
 
@@ -227,7 +227,8 @@ def run_campaign(
                 own.close()
     ds = assemble(pts, records, varies, samples, attrs)
     if outdir is not None:
-        outdir.write_dataset(SWEEP_FILE, ds)
+        with no_dask_locks():
+            outdir.write_dataset(SWEEP_FILE, ds)
     return Outcome(ds, pts, [records[p.digest] for p in pts], len(todo), reused, varies)
 
 

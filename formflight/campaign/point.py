@@ -7,6 +7,8 @@ summary (:func:`formflight.results.metrics.summarize`, :func:`~formflight.result
 from __future__ import annotations
 
 import math
+from collections.abc import Iterator
+from contextlib import contextmanager
 from typing import Any
 
 import numpy as np
@@ -58,8 +60,25 @@ def run_point(
         record.update(status="failed", reason=f"{type(exc).__name__}: {exc}")
         return record, None
     record = {**figures_of(ds), "status": "ok", "reason": ""}
-    data = ds.to_netcdf(engine="h5netcdf") if keep_run else None
-    return record, (bytes(data) if data is not None else None)
+    return record, (netcdf_bytes(ds) if keep_run else None)
+
+
+@contextmanager
+def no_dask_locks() -> Iterator[None]:
+    """xarray writes netCDF with a ``distributed`` lock named by its target whenever a
+    Dask client is current (in a worker, or beside the user's client), which fails for an
+    in-memory target; the results here are in memory, so no lock is needed."""
+    import dask
+
+    with dask.config.set(scheduler="synchronous"):
+        yield
+
+
+def netcdf_bytes(ds: Any) -> bytes:
+    """``ds`` as netCDF (h5netcdf), in memory."""
+    with no_dask_locks():
+        data = ds.to_netcdf(engine="h5netcdf")
+    return bytes(data)
 
 
 class WarmUp(WorkerPlugin):  # type: ignore[misc]
@@ -72,4 +91,3 @@ class WarmUp(WorkerPlugin):  # type: ignore[misc]
         from ..engines import warm_up
 
         warm_up()
-

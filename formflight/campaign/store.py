@@ -76,7 +76,12 @@ class PointStore:
             with AtomicFile(self._nc(p)) as tmp:
                 tmp.write_bytes(run)
         text = json.dumps(
-            {"hash": p.digest, "formflight": __version__, "document": p.doc, "record": _clean(record)},
+            {
+                "hash": p.digest,
+                "formflight": __version__,
+                "document": p.doc,
+                "record": _clean(record),
+            },
             sort_keys=True,
             indent=1,
         )

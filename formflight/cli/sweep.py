@@ -5,7 +5,6 @@ from __future__ import annotations
 
 import math
 import shlex
-import sys
 from pathlib import Path
 from typing import Any
 
@@ -81,7 +80,13 @@ def point_table(outcome: Any) -> str:
     help="Monte Carlo draws per grid point: every seeded random table (a 'seed' key, "
     "[network]) is re-seeded per sample from --seed.",
 )
-@click.option("--seed", type=click.IntRange(min=0), default=0, show_default=True, help="Seed of the samples' seeds.")
+@click.option(
+    "--seed",
+    type=click.IntRange(min=0),
+    default=0,
+    show_default=True,
+    help="Seed of the samples' seeds.",
+)
 @click.option(
     "--scheduler",
     metavar="ADDRESS",
@@ -133,7 +138,13 @@ def sweep_cmd(
     varies = [parse_vary(v) for v in vary]
     base = read_document(file)
     out = out or Path("results") / f"{file.stem}-sweep"
-    command = shlex.join(["formflight", *sys.argv[1:]])
+    words = ["formflight", "sweep", str(file)]
+    for v in vary:
+        words += ["--vary", v]
+    words += ["--samples", str(samples), "--seed", str(seed)]
+    words += ["--scheduler", scheduler] if scheduler else ["--workers", str(workers)]
+    words += ["--out", str(out)] + ["--keep-runs"] * keep_runs + ["--force"] * force
+    command = shlex.join(words)
     try:
         outcome = run_campaign(
             base,

@@ -1,0 +1,281 @@
+"""``formflight sweep`` and :mod:`formflight.campaign`: grids, Monte Carlo, Dask, resume."""
+
+from __future__ import annotations
+
+import json
+import os
+import socket
+import subprocess
+import sys
+import time
+from collections.abc import Iterator
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pytest
+import xarray as xr
+from click.testing import CliRunner
+
+import formflight as ff
+from formflight.campaign import (
+    FIGURES,
+    figures_of,
+    parse_vary,
+    points,
+    reseed,
+    run_campaign,
+    set_path,
+)
+from formflight.cli import main
+from formflight.errors import ScenarioError
+from formflight.results.output import load_dataset
+from formflight.scenario import parse_document, read_document
+
+ROOT = Path(__file__).resolve().parents[1]
+PAPER = ROOT / "examples" / "paper.toml"
+
+
+def _short(tmp: Path, duration: float = 3.0, name: str = "short") -> Path:
+    text = PAPER.read_text().replace("duration = 100.0", f"duration = {duration}")
+    path = tmp / f"{name}.toml"
+    path.write_text(text)
+    return path
+
+
+def _figures_equal(ds: xr.Dataset, sel: dict[str, Any], direct: xr.Dataset) -> None:
+    want = figures_of(direct)
+    for k in FIGURES:
+        got = float(ds[k].sel(sel))
+        assert (got == want[k]) or (np.isnan(got) and np.isnan(want[k])), k
+
+
+@pytest.fixture(scope="module")
+def client() -> Iterator[Any]:
+    from dask.distributed import Client, LocalCluster
+
+    cluster = LocalCluster(
+        n_workers=2, threads_per_worker=1, processes=True, host="127.0.0.1", dashboard_address=None
+    )
+    with Client(cluster) as c:
+        yield c
+    cluster.close()
+
+
+@pytest.fixture(scope="module")
+def local_sweep(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, Path, Any]:
+    tmp = tmp_path_factory.mktemp("local")
+    base = _short(tmp)
+    out = tmp / "out"
+    res = CliRunner().invoke(
+        main,
+        ["sweep", str(base), "--vary", "gains.kappa=0.5,2", "--vary", "gains.mu_zeta=5,10"]
+        + ["--out", str(out), "--no-progress"],
+    )
+    assert res.exit_code == 0, res.output
+    return base, out, res
+
+
+# -- the grid ---------------------------------------------------------------------------------
+def test_grid_writes_sweep_nc_and_a_point_equals_a_direct_run(local_sweep: Any) -> None:
+    base, out, res = local_sweep
+    ds = load_dataset(out / "sweep.nc")
+    assert ds["peak_error"].dims == ("gains.kappa", "gains.mu_zeta")
+    assert list(ds["gains.kappa"].values) == [0.5, 2.0]
+    assert list(ds["gains.mu_zeta"].values) == [5, 10]
+    assert (ds["status"].values == 0).all() and ds["status"].attrs["flag_meanings"] == "ok failed"
+    assert json.loads(ds.attrs["base_scenario"]) == read_document(base)
+    assert "--vary gains.kappa=0.5,2" in ds.attrs["command"]
+    doc = read_document(base)
+    doc["gains"].update(kappa=0.5, mu_zeta=5)
+    direct = ff.simulate(parse_document(doc, str(base), base.stem).scenario())
+    _figures_equal(ds, {"gains.kappa": 0.5, "gains.mu_zeta": 5}, direct)
+    # and what `formflight run` reports for that scenario
+    run_doc = read_document(PAPER)
+    run_doc["simulation"]["duration"] = 3.0
+    run_doc["gains"].update(kappa=0.5, mu_zeta=5)
+    assert ff.simulate(parse_document(run_doc).scenario()).e.equals(direct.e)
+    assert len(list((out / "points").glob("*.json"))) == 4
+    assert "4 points: 4 computed, 0 reused" in res.output
+    assert res.output.count(" ok ") == 4
+
+
+def _free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return int(s.getsockname()[1])
+
+
+def test_an_existing_cluster_through_scheduler_gives_the_same_dataset(
+    local_sweep: Any, tmp_path: Path
+) -> None:
+    base, out, _ = local_sweep
+    port = _free_port()
+    env = {**os.environ, "PYTHONPATH": str(ROOT)}
+    dask = [sys.executable, "-m", "distributed.cli.dask_spec"]  # replaced below
+    dask = [str(Path(sys.executable).with_name("dask"))]
+    if not Path(dask[0]).exists():
+        dask = [sys.executable, "-m", "dask"]
+    quiet = {"stdout": subprocess.DEVNULL, "stderr": subprocess.DEVNULL, "env": env}
+    procs = [
+        subprocess.Popen(
+            [*dask, "scheduler", "--host", "127.0.0.1", "--port", str(port), "--no-dashboard"],
+            **quiet,  # type: ignore[call-overload]
+        )
+    ]
+    try:
+        address = f"tcp://127.0.0.1:{port}"
+        procs.append(
+            subprocess.Popen(
+                [*dask, "worker", address, "--nthreads", "1", "--no-dashboard"],
+                **quiet,  # type: ignore[call-overload]
+            )
+        )
+        from dask.distributed import Client
+
+        deadline = time.monotonic() + 60
+        while True:  # the scheduler is up and the worker has joined
+            try:
+                with Client(address, timeout="5s") as c:
+                    c.wait_for_workers(1, timeout=30)
+                break
+            except (OSError, TimeoutError):
+                if time.monotonic() > deadline:
+                    raise
+                time.sleep(0.5)
+        res = CliRunner().invoke(
+            main,
+            ["sweep", str(base), "--vary", "gains.kappa=0.5,2", "--vary", "gains.mu_zeta=5,10"]
+            + ["--out", str(tmp_path / "remote"), "--scheduler", address, "--no-progress"],
+        )
+        assert res.exit_code == 0, res.output
+    finally:
+        for p in reversed(procs):
+            p.terminate()
+        for p in reversed(procs):
+            try:
+                p.wait(timeout=20)
+            except subprocess.TimeoutExpired:
+                p.kill()
+                p.wait()
+    local = load_dataset(out / "sweep.nc")
+    remote = load_dataset(tmp_path / "remote" / "sweep.nc")
+    assert remote.attrs.pop("command") != local.attrs.pop("command")
+    xr.testing.assert_identical(remote, local)
+
+
+# -- resume, failures, refusals ---------------------------------------------------------------
+def test_rerun_computes_only_the_missing_points(tmp_path: Path, client: Any) -> None:
+    base = read_document(_short(tmp_path, 2.0))
+    vary = [parse_vary("gains.kappa=0.5:2:3"), parse_vary("gains.mu_alpha=0.1,0.2")]
+    out = tmp_path / "out"
+    first = run_campaign(base, vary, out=out, client=client, progress=False)
+    assert (first.computed, first.reused) == (6, 0)
+    files = sorted((out / "points").glob("*.json"))
+    for f in files[:2]:
+        f.unlink()
+    again = run_campaign(base, vary, out=out, client=client, progress=False)
+    assert (again.computed, again.reused) == (2, 4)
+    xr.testing.assert_identical(again.dataset, first.dataset)
+    assert load_dataset(out / "sweep.nc").equals(first.dataset)
+    # a changed base is a new set of points (the hash is of the resolved document)
+    base["simulation"]["duration"] = 1.0
+    third = run_campaign(base, vary[:1], out=out, client=client, progress=False)
+    assert (third.computed, third.reused) == (3, 0)
+
+
+def test_a_failing_point_is_recorded_and_the_others_complete(tmp_path: Path, client: Any) -> None:
+    base = read_document(_short(tmp_path, 8.0))
+    base["simulation"]["mode"] = "sampled"
+    out = tmp_path / "out"
+    res = run_campaign(
+        base,
+        [parse_vary("drones.u_max=20,40")],
+        out=out,
+        client=client,
+        keep_runs=True,
+        progress=False,
+    )
+    ds = res.dataset
+    assert list(ds["status"].values) == [1, 0]
+    assert "blew up" in str(ds["reason"].values[0]) and ds["reason"].values[1] == ""
+    assert np.isnan(ds["peak_error"].values[0]) and ds["saturation"].values[1] > 0
+    ok = res.points[1]
+    run = load_dataset(out / "points" / f"{ok.digest}.nc")  # --keep-runs
+    assert figures_of(run)["tail_error"] == float(ds["tail_error"].values[1])
+    assert not (out / "points" / f"{res.points[0].digest}.nc").exists()
+
+
+def test_a_bad_value_is_refused_before_any_work_naming_the_point(tmp_path: Path) -> None:
+    base = _short(tmp_path)
+    out = tmp_path / "out"
+    res = CliRunner().invoke(
+        main, ["sweep", str(base), "--vary", "gains.kappa=1,-1", "--out", str(out)]
+    )
+    assert res.exit_code == 2
+    assert "gains.kappa=-1: gains.kappa: must be > 0" in res.output
+    assert not out.exists()
+    res = CliRunner().invoke(main, ["sweep", str(base), "--vary", "gains.kappa"])
+    assert res.exit_code == 2 and "--vary" in res.output and "a:b:n" in res.output
+
+
+def test_sweep_nc_never_replaces_a_file_formflight_did_not_write(tmp_path: Path) -> None:
+    base = _short(tmp_path)
+    out = tmp_path / "out"
+    out.mkdir()
+    (out / "sweep.nc").write_text("mine")
+    res = CliRunner().invoke(
+        main, ["sweep", str(base), "--vary", "gains.kappa=1", "--out", str(out)]
+    )
+    assert res.exit_code == 2 and "--force" in res.output
+    assert (out / "sweep.nc").read_text() == "mine" and not (out / "points").exists()
+
+
+# -- parsing and Monte Carlo ------------------------------------------------------------------
+def test_value_lists_and_ranges_parse() -> None:
+    assert parse_vary("gains.kappa=0.5,1,2").values == (0.5, 1, 2)
+    assert parse_vary("simulation.mode=continuous,sampled").values == ("continuous", "sampled")
+    np.testing.assert_allclose(parse_vary("gains.kappa=0.5:4:8").values, np.linspace(0.5, 4, 8))
+    np.testing.assert_allclose(
+        parse_vary("network.loss=log:0.01:1:5").values, [0.01, 0.0316227766, 0.1, 0.316227766, 1]
+    )
+    assert parse_vary("formation.offsets[2][0]=1,2").path == ("formation", "offsets", 2, 0)
+    for bad in (
+        "gains.kappa=",
+        "=1",
+        "gains.kappa=1:2",
+        "gains.kappa=log:-1:1:3",
+        "a..b=1",
+        "gains.kappa=1,1",
+        "gains.kappa=1:2:0",
+        "gains.kappa=1,,2",
+    ):
+        with pytest.raises(ScenarioError, match="--vary"):
+            parse_vary(bad)
+    doc: dict[str, Any] = {"formation": {"offsets": [[0, 0, 0]]}}
+    set_path(doc, "formation.offsets[0][1]", ("formation", "offsets", 0, 1), 7)
+    assert doc["formation"]["offsets"] == [[0, 7, 0]]
+    with pytest.raises(ScenarioError, match=r"has 1 items, no \[3\]"):
+        set_path(doc, "formation.offsets[3]", ("formation", "offsets", 3), 1)
+
+
+def test_monte_carlo_reseeds_every_seeded_draw_deterministically(
+    tmp_path: Path, client: Any
+) -> None:
+    base = read_document(_short(tmp_path, 2.0))
+    base["drones"]["dE"] = {"distribution": "uniform", "low": -0.5, "high": 0.5, "seed": 1}
+    pts = points(base, [parse_vary("gains.kappa=0.5,2")], 3, seed=7)
+    seeds = [p.doc["drones"]["dE"]["seed"] for p in pts]
+    assert seeds[:3] == seeds[3:] and len(set(seeds[:3])) == 3  # per sample, not per point
+    again = json.loads(json.dumps(base))
+    reseed(again, 7, 1)
+    assert again["drones"]["dE"]["seed"] == seeds[1]
+    assert points(base, [parse_vary("gains.kappa=0.5,2")], 3, seed=8)[0].doc != pts[0].doc
+    ds = ff.sweep(
+        base, vary={"gains.kappa": [0.5, 2]}, samples=3, seed=7, client=client, progress=False
+    )
+    assert ds["peak_error"].dims == ("gains.kappa", "sample") and ds.attrs["seed"] == 7
+    tails = ds["tail_error"].values
+    assert np.isfinite(tails).all() and len(set(tails[0])) == 3
+    with pytest.raises(ScenarioError, match="no seeded random draw"):
+        ff.sweep(read_document(PAPER), vary={"gains.kappa": [1]}, samples=2, client=client)
