@@ -34,6 +34,7 @@ from formflight.scenario import parse_document, read_document
 
 ROOT = Path(__file__).resolve().parents[1]
 PAPER = ROOT / "examples" / "paper.toml"
+GRID = ["sweep", "--vary", "gains.kappa=0.5,2", "--vary", "gains.mu_zeta=5,10"]
 
 
 def _short(tmp: Path, duration: float = 3.0, name: str = "short") -> Path:
@@ -69,8 +70,7 @@ def local_sweep(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, Path, A
     out = tmp / "out"
     res = CliRunner().invoke(
         main,
-        ["sweep", str(base), "--vary", "gains.kappa=0.5,2", "--vary", "gains.mu_zeta=5,10"]
-        + ["--out", str(out), "--no-progress"],
+        [*GRID, str(base), "--out", str(out), "--no-progress"],
     )
     assert res.exit_code == 0, res.output
     return base, out, res
@@ -112,7 +112,6 @@ def test_an_existing_cluster_through_scheduler_gives_the_same_dataset(
     base, out, _ = local_sweep
     port = _free_port()
     env = {**os.environ, "PYTHONPATH": str(ROOT)}
-    dask = [sys.executable, "-m", "distributed.cli.dask_spec"]  # replaced below
     dask = [str(Path(sys.executable).with_name("dask"))]
     if not Path(dask[0]).exists():
         dask = [sys.executable, "-m", "dask"]
@@ -145,8 +144,7 @@ def test_an_existing_cluster_through_scheduler_gives_the_same_dataset(
                 time.sleep(0.5)
         res = CliRunner().invoke(
             main,
-            ["sweep", str(base), "--vary", "gains.kappa=0.5,2", "--vary", "gains.mu_zeta=5,10"]
-            + ["--out", str(tmp_path / "remote"), "--scheduler", address, "--no-progress"],
+            [*GRID, str(base), "--out", str(tmp_path / "remote"), "--scheduler", address],
         )
         assert res.exit_code == 0, res.output
     finally:

@@ -258,7 +258,7 @@ def sweep(
     if isinstance(path_or_doc, Mapping):
         base, source, name = json.loads(json.dumps(dict(path_or_doc))), None, "scenario"
     else:
-        base = read_document(path_or_doc)
+        base = read_document(Path(path_or_doc))
         source, name = str(path_or_doc), Path(path_or_doc).stem
     varies = [as_vary(k, v) for k, v in vary.items()]
     command = (

@@ -1,7 +1,8 @@
 """One point of a campaign: build its scenario, simulate it, reduce the run to figures.
 
 This is what a worker runs. The figures come from the same code as ``formflight run``'s
-summary (:func:`formflight.results.metrics.summarize`, :func:`~formflight.results.metrics.tail_error`).
+summary (:func:`~formflight.results.metrics.summarize`,
+:func:`~formflight.results.metrics.tail_error`).
 """
 
 from __future__ import annotations
@@ -81,7 +82,7 @@ def netcdf_bytes(ds: Any) -> bytes:
     return bytes(data)
 
 
-class WarmUp(WorkerPlugin):  # type: ignore[misc]
+class WarmUp(WorkerPlugin):
     """A Dask worker plugin: compile (or load from numba's cache) the kernels once per
     worker, when it joins, instead of in its first point."""
 
