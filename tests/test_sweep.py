@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 import os
+import signal
 import socket
 import subprocess
 import sys
@@ -180,6 +181,36 @@ def test_rerun_computes_only_the_missing_points(tmp_path: Path, client: Any) -> 
     base["simulation"]["duration"] = 1.0
     third = run_campaign(base, vary[:1], out=out, client=client, progress=False)
     assert (third.computed, third.reused) == (3, 0)
+
+
+def test_ctrl_c_keeps_the_completed_points_and_a_rerun_resumes(tmp_path: Path) -> None:
+    """A real SIGINT to a running ``formflight sweep``: exit 130, the completed points are
+    on disk (sweep.nc is not), and the same command then computes only the rest."""
+    out = tmp_path / "out"
+    args = ["sweep", str(PAPER), "--vary", "gains.kappa=0.5:4:6", "--out", str(out)]
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "formflight", *args, "--no-progress"],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+        env={**os.environ, "PYTHONPATH": str(ROOT)},
+        preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL),  # not ignored
+    )
+    points_dir = out / "points"
+    deadline = time.monotonic() + 120
+    while len(list(points_dir.glob("*.json"))) < 2 and proc.poll() is None:
+        assert time.monotonic() < deadline
+        time.sleep(0.05)
+    proc.send_signal(signal.SIGINT)
+    _, err = proc.communicate(timeout=60)
+    assert proc.returncode == 130, err
+    assert f"stopped by SIGINT; the results were written to {points_dir}" in err
+    kept = len(list(points_dir.glob("*.json")))
+    assert 2 <= kept < 6 and not (out / "sweep.nc").exists()
+    res = CliRunner().invoke(main, [*args, "--no-progress"])
+    assert res.exit_code == 0, res.output
+    assert f"6 points: {6 - kept} computed, {kept} reused" in res.output
+    assert (load_dataset(out / "sweep.nc")["status"].values == 0).all()
 
 
 def test_a_failing_point_is_recorded_and_the_others_complete(tmp_path: Path, client: Any) -> None:

@@ -37,7 +37,7 @@ def point_table(outcome: Any) -> str:
     ]
     rows = []
     for p, r in zip(outcome.points, outcome.records):
-        row: list[Any] = [str(x) for x in p.values]
+        row: list[Any] = [f"{x:.6g}" if isinstance(x, float) else str(x) for x in p.values]
         if p.sample >= 0:
             row.append(p.sample)
         row += [r["status"]] + [
