@@ -57,7 +57,12 @@ def client() -> Iterator[Any]:
     from dask.distributed import Client, LocalCluster
 
     cluster = LocalCluster(
-        n_workers=2, threads_per_worker=1, processes=True, host="127.0.0.1", dashboard_address=None
+        n_workers=2,
+        threads_per_worker=1,
+        processes=True,
+        host="127.0.0.1",
+        dashboard_address=None,
+        scheduler_kwargs={"dashboard_address": "127.0.0.1:0"},
     )
     with Client(cluster) as c:
         yield c
@@ -188,13 +193,17 @@ def test_ctrl_c_keeps_the_completed_points_and_a_rerun_resumes(tmp_path: Path) -
     on disk (sweep.nc is not), and the same command then computes only the rest."""
     out = tmp_path / "out"
     args = ["sweep", str(PAPER), "--vary", "gains.kappa=0.5:4:6", "--out", str(out)]
+    # SIGINT as ctrl-c raises it, even where this test's parent ignores it (a background job)
+    code = (
+        "import signal, sys; signal.signal(signal.SIGINT, signal.default_int_handler); "
+        "from formflight.cli import main; main(sys.argv[1:], prog_name='formflight')"
+    )
     proc = subprocess.Popen(
-        [sys.executable, "-m", "formflight", *args, "--no-progress"],
+        [sys.executable, "-c", code, *args, "--no-progress"],
         stdout=subprocess.PIPE,
         stderr=subprocess.PIPE,
         text=True,
         env={**os.environ, "PYTHONPATH": str(ROOT)},
-        preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL),  # not ignored
     )
     points_dir = out / "points"
     deadline = time.monotonic() + 120
