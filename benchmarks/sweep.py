@@ -11,13 +11,13 @@ after :func:`formflight.engines.warm_up`; each Dask run uses a ``LocalCluster`` 
 from __future__ import annotations
 
 import argparse
-import logging
 import time
 from pathlib import Path
 
-from dask.distributed import Client, LocalCluster
+from dask.distributed import Client
 
 from formflight.campaign import parse_vary, points, run_campaign, run_point
+from formflight.campaign.execute import local_cluster
 from formflight.campaign.point import WarmUp
 from formflight.engines import warm_up
 from formflight.scenario import read_document
@@ -42,15 +42,7 @@ def main() -> None:
     print(f"{'sequential loop':<18} {args.points / loop * 60:8.1f} points/min  ({loop:.2f} s)")
     for workers in (1, 2):
         t0 = time.perf_counter()
-        cluster = LocalCluster(
-            n_workers=workers,
-            threads_per_worker=1,
-            processes=True,
-            host="127.0.0.1",
-            dashboard_address=None,
-            scheduler_kwargs={"dashboard_address": "127.0.0.1:0"},
-            silence_logs=logging.ERROR,
-        )
+        cluster = local_cluster(workers)
         with Client(cluster) as client:
             client.register_plugin(WarmUp())
             start = time.perf_counter() - t0

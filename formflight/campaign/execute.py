@@ -60,24 +60,31 @@ def validate(pts: Sequence[Point], varies: list[Vary], source: str | None, name:
             ) from None
 
 
+def local_cluster(workers: int) -> Any:
+    """The campaign's own Dask cluster: ``workers`` processes of one thread on 127.0.0.1,
+    no dashboard (the scheduler's health routes on a free loopback port, not :8787)."""
+    from dask.distributed import LocalCluster
+
+    return LocalCluster(
+        n_workers=workers,
+        threads_per_worker=1,
+        processes=True,
+        host="127.0.0.1",
+        dashboard_address=None,
+        scheduler_kwargs={"dashboard_address": "127.0.0.1:0"},
+        silence_logs=logging.ERROR,
+    )
+
+
 def _client(scheduler: str | None, workers: int) -> tuple[Any, Any]:
-    from dask.distributed import Client, LocalCluster
+    from dask.distributed import Client
 
     if scheduler is not None:
         try:
             return Client(scheduler, timeout="20s"), None
         except (OSError, TimeoutError, ValueError) as exc:
             raise ScenarioError("--scheduler", f"cannot reach {scheduler!r}: {exc}") from None
-    cluster = LocalCluster(
-        n_workers=workers,
-        threads_per_worker=1,
-        processes=True,
-        host="127.0.0.1",
-        dashboard_address=None,
-        # no dashboard; the scheduler's health routes on a free loopback port, not :8787
-        scheduler_kwargs={"dashboard_address": "127.0.0.1:0"},
-        silence_logs=logging.ERROR,
-    )
+    cluster = local_cluster(workers)
     return Client(cluster), cluster
 
 
