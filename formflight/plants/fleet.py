@@ -97,7 +97,6 @@ class RotorPyFleet:
                 self.winds.append(_wind(spec.wind, self.h))
             finally:
                 self._rng[i] = _swap(saved)
-        self.cmd = np.full((self.n, self.n_rotors), w_h)  # last motor-speed commands, rad/s
         self.saturated_steps = np.zeros(self.n, dtype=np.int64)
         self.steps = 0
 
@@ -137,7 +136,6 @@ class RotorPyFleet:
                 if not (cmd >= self.speed_min).all() or not (cmd <= self.speed_max).all():
                     clipped[i] = True
                     self.saturated_steps[i] += 1
-                self.cmd[i] = cmd
         self.steps += self.n_sub
         for i, s in enumerate(self.states):
             p[i], v[i] = s["x"], s["v"]

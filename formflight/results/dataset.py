@@ -128,10 +128,14 @@ _BLOCK_BYTES = 32 * 2**20
 
 def _sample_bytes(scenario: Scenario) -> int:
     """Bytes of one sample of every time-dependent variable."""
-    extra = len(variables_for(scenario)) - len(VARIABLES)
     rotors = 0 if scenario.vehicle is None else scenario.vehicle.params["num_rotors"]
-    plant = 8 * scenario.n_drones * (extra and (extra + 6 + rotors))
-    return sample_bytes(scenario.n_drones, scenario.phi) + plant
+    sizes = {"axis": 3, "angle": 3, "rotor": rotors}
+    per_drone = sum(  # numbers per drone of the plant's variables (time, drone, ...)
+        int(np.prod([sizes[d] for d in dims[2:]]))
+        for name, (dims, _, _) in variables_for(scenario).items()
+        if name not in VARIABLES
+    )
+    return sample_bytes(scenario.n_drones, scenario.phi) + 8 * scenario.n_drones * per_drone
 
 
 def _block(per_sample: int, n_times: int, block_bytes: int) -> int:
