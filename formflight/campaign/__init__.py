@@ -3,7 +3,8 @@ cluster, with the results as one labelled dataset (``formflight sweep``)."""
 
 from __future__ import annotations
 
-from .execute import SWEEP_FILE, Outcome, assemble, run_campaign, sweep, validate
+from .execute import FIGURE_FILES, SWEEP_FILE, Outcome, assemble, run_campaign, sweep, validate
+from .figures import plot_sweep, wilson_interval
 from .grid import Point, digest, points, reseed, seeded_tables
 from .point import FIGURES, STATUS_NAMES, WarmUp, figures_of, run_point
 from .store import POINTS, PointStore
@@ -11,6 +12,7 @@ from .vary import Vary, as_vary, parse_key, parse_vary, set_path, with_values
 
 __all__ = [
     "FIGURES",
+    "FIGURE_FILES",
     "POINTS",
     "STATUS_NAMES",
     "SWEEP_FILE",
@@ -25,6 +27,7 @@ __all__ = [
     "figures_of",
     "parse_key",
     "parse_vary",
+    "plot_sweep",
     "points",
     "reseed",
     "run_campaign",
@@ -33,5 +36,6 @@ __all__ = [
     "set_path",
     "sweep",
     "validate",
+    "wilson_interval",
     "with_values",
 ]

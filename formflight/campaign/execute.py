@@ -28,12 +28,15 @@ from ..errors import ScenarioError
 from ..results.output import OutputDir
 from ..scenario import parse_document, read_document
 from ..version import __version__
+from .figures import plot_sweep
 from .grid import Point, points, seeded_tables
 from .point import FIGURES, STATUS_NAMES, WarmUp, no_dask_locks, run_point
 from .store import PointStore
 from .vary import Vary, as_vary
 
 SWEEP_FILE = "sweep.nc"
+#: the campaign's figure (:func:`~formflight.campaign.figures.plot_sweep`), beside sweep.nc
+FIGURE_FILES = ("sweep.png", "sweep.pdf")
 
 
 @dataclass
@@ -46,6 +49,8 @@ class Outcome:
     computed: int = 0
     reused: int = 0
     varies: list[Vary] = field(default_factory=list)
+    #: the files written to ``out`` (sweep.nc and the figure), after the commit
+    written: list[Path] = field(default_factory=list)
 
 
 def validate(pts: Sequence[Point], varies: list[Vary], source: str | None, name: str) -> None:
@@ -216,7 +221,7 @@ def run_campaign(
     records: dict[str, dict[str, Any]] = {}
     if out is not None:
         outdir = OutputDir(out, force=force)
-        outdir.check([SWEEP_FILE])  # before any work
+        outdir.check([SWEEP_FILE, *FIGURE_FILES])  # before any work
         store = PointStore(Path(out), keep_runs, force)
         for p in pts:
             r = store.load(p)
@@ -235,10 +240,21 @@ def run_campaign(
                 client.close()
                 own.close()
     ds = assemble(pts, records, varies, samples, attrs)
+    written: list[Path] = []
     if outdir is not None:
-        with no_dask_locks():
-            outdir.write_dataset(SWEEP_FILE, ds)
-    return Outcome(ds, pts, [records[p.digest] for p in pts], len(todo), reused, varies)
+        drawn = varies and any(r["status"] == "ok" for r in records.values())
+        fig = plot_sweep(ds) if drawn else None
+        names = [SWEEP_FILE, *(FIGURE_FILES if fig is not None else ())]
+        with outdir.transaction(names) as tx:  # the dataset and the figure together
+            with no_dask_locks():
+                outdir.write_dataset(SWEEP_FILE, ds)
+            if fig is not None:
+                for name in FIGURE_FILES:
+                    outdir.write_figure(name, fig)
+        written = tx.committed
+    outcome = Outcome(ds, pts, [records[p.digest] for p in pts], len(todo), reused, varies)
+    outcome.written = written
+    return outcome
 
 
 def sweep(
@@ -260,7 +276,9 @@ def sweep(
     ``vary``: dotted key -> a list of values or a VALUES text (``"0.5:4:8"``,
     ``"log:0.01:1:5"``); several keys make a grid. ``samples``: Monte Carlo draws per
     point, the seeded random tables re-seeded from ``seed``. ``out``: a folder for
-    ``sweep.nc`` and the per-point records (a rerun resumes); ``client``: a
+    ``sweep.nc``, its figure ``sweep.png`` / ``sweep.pdf`` (written together, as
+    ``formflight sweep`` does; none when nothing is varied or every point failed) and the per-point
+    records (a rerun resumes); ``client``: a
     ``dask.distributed.Client`` to run on (else ``scheduler``'s cluster, else a
     ``LocalCluster`` of ``workers`` processes); ``keep_runs``: also keep each run's dataset.
     """

@@ -130,10 +130,12 @@ def sweep_cmd(
     DIR/points/<hash>.json as it completes (the hash of its resolved scenario), so that
     rerunning the same command resumes; DIR/sweep.nc holds one dimension per varied key
     (and 'sample'), the figures (peak_error, tail_error, final_error, settling_time,
-    min_separation, saturation, messages_per_s), status and reason. Prints a table of the
-    points.
+    min_separation, saturation, messages_per_s), status and reason; DIR/sweep.{png,pdf}
+    its figure (lines or heat maps against the keys, Monte Carlo medians, bands and
+    success probabilities with 95 % Wilson intervals), written together with sweep.nc.
+    Prints a table of the points.
     """
-    from ..campaign import POINTS, SWEEP_FILE, parse_vary, run_campaign
+    from ..campaign import POINTS, parse_vary, run_campaign
 
     varies = [parse_vary(v) for v in vary]
     base = read_document(file)
@@ -170,5 +172,6 @@ def sweep_cmd(
         f"reused from {out / POINTS}",
         err=True,
     )
-    click.echo(f"wrote {out / SWEEP_FILE}", err=True)
+    for path in outcome.written:
+        click.echo(f"wrote {path}", err=True)
     click.echo(point_table(outcome))

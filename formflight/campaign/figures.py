@@ -1,0 +1,301 @@
+"""Figures of a campaign, drawn from its dataset (``sweep.nc``) alone.
+
+One varied key: a panel per figure variable against the key; with ``sample`` the median
+over the samples, a 10-90 % band and the samples as faint dots. Two keys: a heat map per
+variable (median over the samples), failed points marked with x. More keys: lines against
+the first key, one per combination of the others (at most :data:`MAX_LINES`). With
+``sample`` an extra panel: the success probability (status ok and ``tail_error`` below
+``tol``) with 95 % Wilson score intervals (one key, more keys) or as a heat map (two keys).
+
+matplotlib is imported when a figure is drawn, and only its object API is used (no
+``pyplot``): the user's backend is never switched and no figure is left registered.
+"""
+
+from __future__ import annotations
+
+import itertools
+import math
+import warnings
+from typing import TYPE_CHECKING, Any
+
+import numpy as np
+import xarray as xr
+
+from .point import FIGURES, OK
+
+if TYPE_CHECKING:
+    from matplotlib.axes import Axes
+    from matplotlib.figure import Figure
+
+#: the variables drawn, in panel order (``final_error`` is left to the dataset)
+PLOTTED = (
+    "peak_error",
+    "tail_error",
+    "settling_time",
+    "min_separation",
+    "saturation",
+    "messages_per_s",
+)
+LABELS = {
+    "peak_error": "peak tracking error |e|",
+    "tail_error": "tail tracking error |e|",
+    "settling_time": "settling time",
+    "min_separation": "minimum separation",
+    "saturation": "time at a limit",
+    "messages_per_s": "messages per drone",
+}
+#: variables drawn on a log axis when all their finite values are > 0
+LOG_Y = frozenset({"peak_error", "tail_error"})
+#: lines of a figure of more than two keys; the other combinations are left out
+MAX_LINES = 8
+#: panels per row
+COLUMNS = 3
+
+
+def wilson_interval(successes: int, n: int, z: float = 1.96) -> tuple[float, float]:
+    """The Wilson score interval of a binomial proportion ``successes / n``.
+
+    ``z = 1.96``: the 95 % interval. It lies in [0, 1] and contains ``successes / n``.
+    """
+    if n < 1:
+        raise ValueError(f"n = {n}: the interval needs at least one trial")
+    if not 0 <= successes <= n:
+        raise ValueError(f"successes = {successes} is not in [0, n = {n}]")
+    p = successes / n
+    z2 = z * z
+    denom = 1.0 + z2 / n
+    centre = (p + z2 / (2 * n)) / denom
+    half = z * math.sqrt(p * (1.0 - p) / n + z2 / (4.0 * n * n)) / denom
+    lo = 0.0 if successes == 0 else max(0.0, min(p, centre - half))  # exact at the ends,
+    hi = 1.0 if successes == n else min(1.0, max(p, centre + half))  # whatever the rounding
+    return lo, hi
+
+
+def _quiet(fn: Any, *args: Any, **kwargs: Any) -> Any:
+    """``fn`` with numpy's all-nan-slice warnings silenced (a point failed in every sample)."""
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", RuntimeWarning)
+        return fn(*args, **kwargs)
+
+
+def _unit(ds: xr.Dataset, var: str) -> str:
+    u = str(ds[var].attrs.get("units", FIGURES.get(var, ("1",))[0]))
+    return "share" if u == "1" else u
+
+
+def _label(ds: xr.Dataset, var: str) -> str:
+    return f"{LABELS.get(var, var)} ({_unit(ds, var)})"
+
+
+def _text(v: Any) -> str:
+    return f"{v:.3g}" if isinstance(v, (float, np.floating)) else str(v)
+
+
+def _axis(values: np.ndarray) -> tuple[np.ndarray, bool, list[str] | None]:
+    """Positions of a key's values on an axis, whether it is logarithmic, and tick labels
+    (for values that are not numbers)."""
+    if values.dtype.kind in "iuf":
+        x = values.astype(float)
+        log = bool(np.all(x > 0) and x.max() > 20 * x.min())
+        return x, log, None
+    return np.arange(len(values), dtype=float), False, [_text(v) for v in values]
+
+
+def _set_x(ax: Axes, key: str, values: np.ndarray) -> np.ndarray:
+    x, log, ticks = _axis(values)
+    if log:
+        ax.set_xscale("log")
+    if ticks is not None:
+        ax.set_xticks(x, ticks)
+    ax.set_xlabel(key)
+    return x
+
+
+def _log_ok(data: np.ndarray) -> bool:
+    finite = data[np.isfinite(data)]
+    return finite.size > 0 and bool(np.all(finite > 0))
+
+
+def _success(ds: xr.Dataset, tol: float) -> xr.DataArray:
+    """Per point and sample: status ok and tail_error below ``tol``."""
+    tail = ds["tail_error"].fillna(np.inf)
+    return (ds["status"] == OK) & (tail < tol)
+
+
+def _combinations(ds: xr.Dataset, others: list[str]) -> tuple[list[dict[str, int]], int]:
+    """Index selections of the keys after the first, at most :data:`MAX_LINES`; and the
+    number of all combinations."""
+    combos = [
+        dict(zip(others, idx))
+        for idx in itertools.product(*(range(ds.sizes[k]) for k in others))
+    ]
+    return combos[:MAX_LINES], len(combos)
+
+
+def _combo_label(ds: xr.Dataset, sel: dict[str, int]) -> str:
+    return ", ".join(f"{k}={_text(ds[k].values[i])}" for k, i in sel.items())
+
+
+def _lines(ax: Axes, ds: xr.Dataset, var: str, keys: list[str], colors: Any) -> None:
+    """``var`` against the first key; one line per combination of the others."""
+    key, others = keys[0], keys[1:]
+    x = _set_x(ax, key, ds[key].values)
+    combos, total = _combinations(ds, others)
+    sampled = "sample" in ds.dims
+    for c, sel in enumerate(combos):
+        da = ds[var].isel(sel).transpose(key, ...)
+        y = da.values  # (key,) or (key, sample)
+        color = colors(c % 10)
+        label = _combo_label(ds, sel) or None
+        if sampled:
+            med = _quiet(np.nanmedian, y, axis=1)
+            if not others:
+                lo, hi = _quiet(np.nanpercentile, y, [10, 90], axis=1)
+                ax.fill_between(x, lo, hi, color=color, alpha=0.25, lw=0, label="10-90 %")
+                xs = np.repeat(x[:, None], y.shape[1], axis=1)
+                ax.plot(xs.ravel(), y.ravel(), ".", color=color, alpha=0.3, ms=3,
+                        label="samples")  # fmt: skip
+                label = "median"
+            ax.plot(x, med, "-o", color=color, ms=3, lw=1.4, label=label)
+        else:
+            ax.plot(x, y, "-o", color=color, ms=3, lw=1.4, label=label)
+        failed = (ds["status"].isel(sel).transpose(key, ...).values != OK).reshape(len(x), -1)
+        if failed.all(axis=1).any():
+            ax.plot(x[failed.all(axis=1)], np.zeros(failed.all(axis=1).sum()), "x",
+                    color="k", transform=ax.get_xaxis_transform(),
+                    label="failed" if c == 0 else None, clip_on=False)  # fmt: skip
+    if var in LOG_Y and _log_ok(ds[var].values):
+        ax.set_yscale("log")
+    ax.set_ylabel(_label(ds, var))
+    title = LABELS.get(var, var)
+    if sampled:
+        title += f", median of {ds.sizes['sample']} samples"
+    if total > len(combos):
+        title += f"\n(first {len(combos)} of {total} combinations drawn, the rest left out)"
+    ax.set_title(title, fontsize=9)
+    ax.grid(alpha=0.3)
+    if others or sampled or ax.get_legend_handles_labels()[1]:
+        ax.legend(fontsize=6, loc="best")
+
+
+def _success_lines(ax: Axes, ds: xr.Dataset, keys: list[str], tol: float, colors: Any) -> None:
+    key, others = keys[0], keys[1:]
+    x = _set_x(ax, key, ds[key].values)
+    ok = _success(ds, tol)
+    n = ds.sizes["sample"]
+    combos, total = _combinations(ds, others)
+    for c, sel in enumerate(combos):
+        s = ok.isel(sel).transpose(key, "sample").values.sum(axis=1)
+        p = s / n
+        lo, hi = np.array([wilson_interval(int(k), n) for k in s]).T
+        ax.errorbar(x, p, yerr=[p - lo, hi - p], fmt="-o", ms=3, capsize=3, lw=1.2,
+                    color=colors(c % 10), label=_combo_label(ds, sel) or None)  # fmt: skip
+    ax.set_ylim(-0.03, 1.03)
+    ax.set_ylabel("success probability (share)")
+    title = f"success: ok and tail |e| < {tol:g} m\n95 % Wilson intervals, {n} samples"
+    if total > len(combos):
+        title += f" (first {len(combos)} of {total} combinations)"
+    ax.set_title(title, fontsize=9)
+    ax.grid(alpha=0.3)
+    if others:
+        ax.legend(fontsize=6, loc="best")
+
+
+def _ticks(ax: Axes, which: str, values: np.ndarray) -> None:
+    step = max(1, math.ceil(len(values) / 10))
+    pos = np.arange(0, len(values), step)
+    labels = [_text(values[i]) for i in pos]
+    (ax.set_xticks if which == "x" else ax.set_yticks)(pos, labels)
+
+
+def _heatmap(
+    fig: Figure,
+    ax: Axes,
+    ds: xr.Dataset,
+    data: np.ndarray,
+    keys: list[str],
+    failed: np.ndarray,
+    label: str,
+    title: str,
+    log: bool = False,
+    unit_range: bool = False,
+) -> None:
+    """``data`` (first key, second key) as an image, the first key along x."""
+    from matplotlib.colors import LogNorm, Normalize
+
+    finite = data[np.isfinite(data)]
+    if unit_range:
+        norm: Normalize = Normalize(0.0, 1.0)
+    elif log:
+        norm = LogNorm(finite.min(), finite.max())
+    else:
+        norm = Normalize(finite.min(), finite.max()) if finite.size else Normalize(0, 1)
+    im = ax.imshow(
+        np.ma.masked_invalid(data.T), origin="lower", aspect="auto", cmap="viridis", norm=norm,
+        interpolation="nearest",
+    )  # fmt: skip
+    k0, k1 = keys
+    _ticks(ax, "x", ds[k0].values)
+    _ticks(ax, "y", ds[k1].values)
+    ax.set_xlabel(k0)
+    ax.set_ylabel(k1)
+    i, j = np.nonzero(failed)
+    if i.size:
+        ax.plot(i, j, "x", color="tab:red", ms=8, mew=2, ls="none", label="failed")
+        ax.legend(fontsize=6, loc="upper right")
+        title += "\nx: a failed point" + (" (a sample or more)" if "sample" in ds.dims else "")
+    ax.set_title(title, fontsize=9)
+    fig.colorbar(im, ax=ax, label=label)
+
+
+def plot_sweep(ds: xr.Dataset, tol: float = 0.1) -> Figure:
+    """The campaign's figure (module docstring) from its dataset; ``tol`` (m): the
+    tail-error bound of a successful sample."""
+    from matplotlib import colormaps
+    from matplotlib.figure import Figure
+
+    keys = [d for d in ds["status"].dims if d != "sample"]
+    if not keys:
+        raise ValueError("a campaign figure needs at least one varied key")
+    sampled = "sample" in ds.dims
+    variables = [v for v in PLOTTED if v in ds and np.isfinite(ds[v].values).any()]
+    panels: list[str] = variables + (["success"] if sampled else [])
+    if not panels:
+        raise ValueError("no point of the campaign has a finite figure (every point failed)")
+    ncols = min(COLUMNS, len(panels))
+    nrows = math.ceil(len(panels) / ncols)
+    fig = Figure(figsize=(4.8 * ncols, 3.8 * nrows), layout="constrained")
+    grid = fig.add_gridspec(nrows, ncols)
+    colors = colormaps["tab10"]
+    failed = ds["status"] != OK
+    if sampled:
+        failed = failed.any("sample")
+    for n, var in enumerate(panels):
+        ax = fig.add_subplot(grid[n // ncols, n % ncols])
+        if len(keys) == 2:
+            if var == "success":
+                p = _success(ds, tol).mean("sample").transpose(*keys).values
+                title = (
+                    f"success probability: ok and tail |e| < {tol:g} m\n"
+                    f"{ds.sizes['sample']} samples"
+                )
+                _heatmap(fig, ax, ds, p, keys, np.zeros_like(p, bool),
+                         "success probability (share)", title, unit_range=True)  # fmt: skip
+            else:
+                da = ds[var]
+                if sampled:
+                    da = _quiet(da.median, "sample")
+                data = da.transpose(*keys).values
+                title = LABELS.get(var, var)
+                if sampled:
+                    title += f", median of {ds.sizes['sample']} samples"
+                _heatmap(fig, ax, ds, data, keys, failed.transpose(*keys).values,
+                         _label(ds, var), title,
+                         log=var in LOG_Y and _log_ok(data))  # fmt: skip
+        elif var == "success":
+            _success_lines(ax, ds, keys, tol, colors)
+        else:
+            _lines(ax, ds, var, keys, colors)
+    what = " x ".join(keys) + (f", {ds.sizes['sample']} samples per point" if sampled else "")
+    fig.suptitle(f"Campaign over {what}")
+    return fig
