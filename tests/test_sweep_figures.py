@@ -136,8 +136,8 @@ def test_nothing_to_draw() -> None:
 
 def test_cli_writes_the_figure(tmp_path: Path) -> None:
     out = tmp_path / "out"
-    args = ["sweep", str(PAPER), "--vary", "gains.kappa=0.5,2", "--vary",
-            "simulation.duration=2", "--out", str(out), "--workers", "1", "--no-progress"]  # fmt: skip
+    vary = ["--vary", "gains.kappa=0.5,2", "--vary", "simulation.duration=2"]
+    args = ["sweep", str(PAPER), *vary, "--out", str(out), "--workers", "1", "--no-progress"]
     res = CliRunner().invoke(main, args)
     assert res.exit_code == 0, res.output
     for name in ("sweep.nc", "sweep.png", "sweep.pdf"):

@@ -126,8 +126,7 @@ def _combinations(ds: xr.Dataset, others: list[str]) -> tuple[list[dict[str, int
     """Index selections of the keys after the first, at most :data:`MAX_LINES`; and the
     number of all combinations."""
     combos = [
-        dict(zip(others, idx))
-        for idx in itertools.product(*(range(ds.sizes[k]) for k in others))
+        dict(zip(others, idx)) for idx in itertools.product(*(range(ds.sizes[k]) for k in others))
     ]
     return combos[:MAX_LINES], len(combos)
 
@@ -254,7 +253,7 @@ def plot_sweep(ds: xr.Dataset, tol: float = 0.1) -> Figure:
     from matplotlib import colormaps
     from matplotlib.figure import Figure
 
-    keys = [d for d in ds["status"].dims if d != "sample"]
+    keys = [str(d) for d in ds["status"].dims if d != "sample"]
     if not keys:
         raise ValueError("a campaign figure needs at least one varied key")
     sampled = "sample" in ds.dims
