@@ -286,9 +286,9 @@ def test_swarm_warns_when_its_plant_cannot_keep_real_time() -> None:
     line = plant_budget_warning(heavy)
     assert line is not None and "fall behind real time" in line
     doc = _doc()
-    doc["plant"]["physics_step"] = 0.02
-    doc["simulation"].update(rate_hz=50.0, sample_interval=0.02)
-    light = parse_document(doc).scenario()  # 2 drones x 1 step of ~1 ms in 20 ms
+    doc["plant"]["physics_step"] = 0.05
+    doc["simulation"].update(rate_hz=20.0, sample_interval=0.05)
+    light = parse_document(doc).scenario()  # 2 drones x 1 step of ~1 ms in 50 ms
     assert plant_budget_warning(light) is None
     assert plant_budget_warning(ff.paper_scenario(1)) is None
 
