@@ -17,40 +17,35 @@ from .exits import friendly, stoppable
 _FILE = click.Path(dir_okay=False, path_type=Path)
 
 
+#: header and format of each figure's column, in the figure's order (campaign.PLOTTED)
+_COLUMNS: dict[str, tuple[str, str]] = {
+    "peak_error": ("peak |e| m", ">10.4g"),
+    "tail_error": ("tail |e| m", ">10.3g"),
+    "settling_time": ("settle s", ">8.2f"),
+    "min_separation": ("min sep m", ">9.4g"),
+    "saturation": ("sat", ">6.1%"),
+    "messages_per_s": ("msg/s", ">8.4g"),
+}
+
+
 def _cell(x: Any) -> Any:
     return None if isinstance(x, float) and math.isnan(x) else x
 
 
 def point_table(outcome: Any) -> str:
-    """One row per point: its values, status and the main figures."""
+    """One row per point: its values, status and the figures the campaign plots."""
+    from ..campaign.figures import PLOTTED  # (the campaign is loaded by now)
+
     columns: list[tuple[str, str]] = [(v.key, ">14") for v in outcome.varies]
     if any(p.sample >= 0 for p in outcome.points):
         columns.append(("sample", ">6"))
-    columns += [
-        ("status", "<6"),
-        ("peak |e| m", ">10.4g"),
-        ("tail |e| m", ">10.3g"),
-        ("settle s", ">8.2f"),
-        ("min sep m", ">9.4g"),
-        ("sat", ">6.1%"),
-        ("msg/s", ">8.4g"),
-    ]
+    columns += [("status", "<6"), *(_COLUMNS[k] for k in PLOTTED)]
     rows = []
     for p, r in zip(outcome.points, outcome.records):
         row: list[Any] = [f"{x:.6g}" if isinstance(x, float) else str(x) for x in p.values]
         if p.sample >= 0:
             row.append(p.sample)
-        row += [r["status"]] + [
-            _cell(r[k])
-            for k in (
-                "peak_error",
-                "tail_error",
-                "settling_time",
-                "min_separation",
-                "saturation",
-                "messages_per_s",
-            )
-        ]
+        row += [r["status"], *(_cell(r[k]) for k in PLOTTED)]
         rows.append(row)
     failed = [
         f"failed: {p.label(outcome.varies)}: {r['reason']}"
