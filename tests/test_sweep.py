@@ -21,6 +21,7 @@ from click.testing import CliRunner
 import formflight as ff
 from formflight.campaign import (
     FIGURES,
+    check_figures,
     figures_of,
     parse_vary,
     points,
@@ -45,9 +46,15 @@ def _short(tmp: Path, duration: float = 3.0, name: str = "short") -> Path:
     return path
 
 
-def _figures_equal(ds: xr.Dataset, sel: dict[str, Any], direct: xr.Dataset) -> None:
+def _figures_equal(
+    ds: xr.Dataset, sel: dict[str, Any], direct: xr.Dataset, spec: Any = None
+) -> None:
+    """The point's figures are those of the direct run (and of `formflight check`)."""
     want = figures_of(direct)
-    for k in FIGURES:
+    if spec is not None:
+        want.update(check_figures(spec))
+    assert set(want) == set(FIGURES) or spec is None
+    for k in want:
         got = float(ds[k].sel(sel))
         assert (got == want[k]) or (np.isnan(got) and np.isnan(want[k])), k
 
@@ -94,8 +101,10 @@ def test_grid_writes_sweep_nc_and_a_point_equals_a_direct_run(local_sweep: Any) 
     assert "--vary gains.kappa=0.5,2" in ds.attrs["command"]
     doc = read_document(base)
     doc["gains"].update(kappa=0.5, mu_zeta=5)
-    direct = ff.simulate(parse_document(doc, str(base), base.stem).scenario())
-    _figures_equal(ds, {"gains.kappa": 0.5, "gains.mu_zeta": 5}, direct)
+    spec = parse_document(doc, str(base), base.stem)
+    direct = ff.simulate(spec.scenario())
+    _figures_equal(ds, {"gains.kappa": 0.5, "gains.mu_zeta": 5}, direct, spec)
+    assert float(ds["margin"].sel({"gains.kappa": 0.5, "gains.mu_zeta": 5})) == 1e3  # capped
     # and what `formflight run` reports for that scenario
     run_doc = read_document(PAPER)
     run_doc["simulation"]["duration"] = 3.0

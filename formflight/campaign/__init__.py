@@ -4,13 +4,22 @@ cluster, with the results as one labelled dataset (``formflight sweep``)."""
 from __future__ import annotations
 
 from .execute import FIGURE_FILES, SWEEP_FILE, Outcome, assemble, run_campaign, sweep, validate
-from .figures import plot_sweep, wilson_interval
+from .figures import drawable, plot_sweep, wilson_interval
 from .grid import Point, digest, points, reseed, seeded_tables
-from .point import FIGURES, STATUS_NAMES, WarmUp, figures_of, run_point
+from .point import (
+    CHECK_FIGURES,
+    FIGURES,
+    STATUS_NAMES,
+    WarmUp,
+    check_figures,
+    figures_of,
+    run_point,
+)
 from .store import POINTS, PointStore
 from .vary import Vary, as_vary, parse_key, parse_vary, set_path, with_values
 
 __all__ = [
+    "CHECK_FIGURES",
     "FIGURES",
     "FIGURE_FILES",
     "POINTS",
@@ -23,7 +32,9 @@ __all__ = [
     "WarmUp",
     "as_vary",
     "assemble",
+    "check_figures",
     "digest",
+    "drawable",
     "figures_of",
     "parse_key",
     "parse_vary",

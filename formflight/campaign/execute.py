@@ -28,7 +28,7 @@ from ..errors import ScenarioError
 from ..results.output import OutputDir
 from ..scenario import parse_document, read_document
 from ..version import __version__
-from .figures import plot_sweep
+from .figures import drawable, plot_sweep
 from .grid import Point, points, seeded_tables
 from .point import FIGURES, STATUS_NAMES, WarmUp, no_dask_locks, run_point
 from .store import PointStore
@@ -65,9 +65,32 @@ def validate(pts: Sequence[Point], varies: list[Vary], source: str | None, name:
             ) from None
 
 
-def local_cluster(workers: int) -> Any:
-    """The campaign's own Dask cluster: ``workers`` processes of one thread on 127.0.0.1,
-    no dashboard (the scheduler's health routes on a free loopback port, not :8787)."""
+def dashboard_address(text: str) -> str:
+    """``--dashboard [HOST:]PORT`` as Dask's address; a bare port is on 127.0.0.1."""
+    host, sep, port = text.rpartition(":")
+    host = host if sep else "127.0.0.1"
+    try:
+        number = int(port)
+    except ValueError:
+        number = -1
+    if not 0 <= number <= 65535 or not host:
+        raise ScenarioError(
+            "--dashboard", f"{text!r} is not [HOST:]PORT (e.g. 8787 or 127.0.0.1:8787)"
+        )
+    try:
+        import bokeh  # noqa: F401  (Dask serves its dashboard with bokeh)
+    except ImportError:
+        raise ScenarioError(
+            "--dashboard", "needs bokeh: pip install 'formflight[dashboard]'"
+        ) from None
+    return f"{host}:{number}"
+
+
+def local_cluster(workers: int, dashboard: str | None = None) -> Any:
+    """The campaign's own Dask cluster: ``workers`` processes of one thread on 127.0.0.1;
+    no dashboard unless ``dashboard`` (``HOST:PORT``, see :func:`dashboard_address`)
+    names where to serve it (without it, the scheduler's health routes are on a free
+    loopback port, not :8787)."""
     from dask.distributed import LocalCluster
 
     return LocalCluster(
@@ -75,13 +98,13 @@ def local_cluster(workers: int) -> Any:
         threads_per_worker=1,
         processes=True,
         host="127.0.0.1",
-        dashboard_address=None,
-        scheduler_kwargs={"dashboard_address": "127.0.0.1:0"},
+        dashboard_address=dashboard,
+        scheduler_kwargs={} if dashboard else {"dashboard_address": "127.0.0.1:0"},
         silence_logs=logging.ERROR,
     )
 
 
-def _client(scheduler: str | None, workers: int) -> tuple[Any, Any]:
+def _client(scheduler: str | None, workers: int, dashboard: str | None) -> tuple[Any, Any]:
     from dask.distributed import Client
 
     if scheduler is not None:
@@ -89,7 +112,7 @@ def _client(scheduler: str | None, workers: int) -> tuple[Any, Any]:
             return Client(scheduler, timeout="20s"), None
         except (OSError, TimeoutError, ValueError) as exc:
             raise ScenarioError("--scheduler", f"cannot reach {scheduler!r}: {exc}") from None
-    cluster = local_cluster(workers)
+    cluster = local_cluster(workers, dashboard)
     return Client(cluster), cluster
 
 
@@ -145,7 +168,10 @@ def assemble(
             data[k][p.index] = r[k]
         status[p.index] = STATUS_NAMES.index(r["status"])
         reason[p.index] = r["reason"]
-    coords: dict[str, Any] = {v.key: (v.key, np.asarray(v.values)) for v in varies}
+    coords: dict[str, Any] = {}
+    for v in varies:
+        for m in v.members():
+            coords[m.key] = (v.key, np.asarray(m.coordinate()))
     if samples > 1:
         coords["sample"] = ("sample", np.arange(samples))
     ds = xr.Dataset(
@@ -187,10 +213,21 @@ def run_campaign(
     force: bool = False,
     progress: bool = True,
     command: str = "",
+    dashboard: str | None = None,
+    on_start: Any = None,
 ) -> Outcome:
-    """The whole campaign (module docstring); see :func:`sweep` for the arguments."""
+    """The whole campaign (module docstring); see :func:`sweep` for the arguments.
+
+    ``dashboard``: ``[HOST:]PORT`` of the local cluster's Dask dashboard (none by default);
+    ``on_start(client)`` is called once the cluster is up, before the points run."""
     varies = list(vary)
-    keys = [v.key for v in varies]
+    if dashboard is not None:
+        if client is not None or scheduler is not None:
+            raise ScenarioError(
+                "--dashboard", "applies to the local cluster; an existing cluster has its own"
+            )
+        dashboard = dashboard_address(dashboard)
+    keys = [k for v in varies for k in v.keys]
     if len(set(keys)) != len(keys):
         raise ScenarioError("--vary", "a key is varied twice; give each key once")
     if "sample" in keys:
@@ -211,7 +248,8 @@ def run_campaign(
     validate(pts, varies, source, name)
     attrs = {
         "base_scenario": json.dumps(base, sort_keys=True),
-        "varied": json.dumps(keys),
+        "varied": json.dumps([v.key for v in varies]),
+        "linked": json.dumps({v.key: [m.key for m in v.linked] for v in varies if v.linked}),
         "command": command,
         "seed": int(seed),
         "samples": int(samples),
@@ -232,7 +270,9 @@ def run_campaign(
     if todo:
         own = None
         if client is None:
-            client, own = _client(scheduler, workers)
+            client, own = _client(scheduler, workers, dashboard)
+        if on_start is not None:
+            on_start(client)
         try:
             _run(todo, store, records, (source, name, keep_runs), client, progress)
         finally:
@@ -242,8 +282,7 @@ def run_campaign(
     ds = assemble(pts, records, varies, samples, attrs)
     written: list[Path] = []
     if outdir is not None:
-        drawn = varies and any(r["status"] == "ok" for r in records.values())
-        fig = plot_sweep(ds) if drawn else None
+        fig = plot_sweep(ds) if drawable(ds) else None
         names = [SWEEP_FILE, *(FIGURE_FILES if fig is not None else ())]
         with outdir.transaction(names) as tx:  # the dataset and the figure together
             with no_dask_locks():
@@ -269,18 +308,21 @@ def sweep(
     progress: bool = True,
     force: bool = False,
     scheduler: str | None = None,
+    dashboard: str | None = None,
 ) -> xr.Dataset:
     """Run a parameter sweep / Monte Carlo campaign and return its dataset.
 
     ``path_or_doc``: a scenario file (TOML, YAML) or its document (a dict);
-    ``vary``: dotted key -> a list of values or a VALUES text (``"0.5:4:8"``,
-    ``"log:0.01:1:5"``); several keys make a grid. ``samples``: Monte Carlo draws per
-    point, the seeded random tables re-seeded from ``seed``. ``out``: a folder for
-    ``sweep.nc``, its figure ``sweep.png`` / ``sweep.pdf`` (written together, as
-    ``formflight sweep`` does; none when nothing is varied or every point failed) and the per-point
-    records (a rerun resumes); ``client``: a
+    ``vary``: dotted key -> a list of values (numbers, texts, lists, tables) or a VALUES
+    text (``"0.5:4:8"``, ``"log:0.01:1:5"``); several keys make a grid; a tuple of keys
+    with a tuple of value lists links them (one dimension, named by the first key).
+    ``samples``: Monte Carlo draws per point, the seeded random tables re-seeded from
+    ``seed``. ``out``: a folder for ``sweep.nc``, its figure ``sweep.png`` / ``sweep.pdf``
+    (written together, as ``formflight sweep`` does; none when there is nothing to draw
+    or every point failed) and the per-point records (a rerun resumes); ``client``: a
     ``dask.distributed.Client`` to run on (else ``scheduler``'s cluster, else a
-    ``LocalCluster`` of ``workers`` processes); ``keep_runs``: also keep each run's dataset.
+    ``LocalCluster`` of ``workers`` processes); ``keep_runs``: also keep each run's dataset;
+    ``dashboard``: ``[HOST:]PORT`` where the local cluster serves Dask's dashboard.
     """
     if isinstance(path_or_doc, Mapping):
         base, source, name = json.loads(json.dumps(dict(path_or_doc))), None, "scenario"
@@ -307,4 +349,5 @@ def sweep(
         force=force,
         progress=progress,
         command=command,
+        dashboard=dashboard,
     ).dataset

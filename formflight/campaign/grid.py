@@ -10,6 +10,7 @@ so that the points of one sample differ only in the varied keys.
 
 from __future__ import annotations
 
+import copy
 import hashlib
 import itertools
 import json
@@ -18,7 +19,7 @@ from typing import Any
 
 import numpy as np
 
-from .vary import Scalar, Vary, with_values
+from .vary import Value, Vary, text_of, with_values
 
 #: the largest seed given to a table (the smallest limit of any ``seed`` field, Dryden's)
 _SEED_LIMIT = 2**31
@@ -29,13 +30,20 @@ class Point:
     """One run of the campaign: its position in the grid, its values and its document."""
 
     index: tuple[int, ...]  # one per varied key, then the sample (when samples > 1)
-    values: tuple[Scalar, ...]
+    values: tuple[Value, ...]  # one per varied key (its linked keys are in ``doc``)
     sample: int
     doc: dict[str, Any]
     digest: str  # content hash of the resolved document
 
     def label(self, varies: list[Vary]) -> str:
-        parts = [f"{v.key}={x}" for v, x in zip(varies, self.values)]
+        """``gains.kappa=0.5, sample=3``; linked keys follow their key in parentheses."""
+        parts = []
+        for v, i in zip(varies, self.index):
+            text = f"{v.key}={text_of(v.values[i])}"
+            if v.linked:
+                text += " (" + ", ".join(f"{m.key}={text_of(m.values[i])}" for m in v.linked)
+                text += ")"
+            parts.append(text)
         return ", ".join([*parts, f"sample={self.sample}"] if self.sample >= 0 else parts)
 
 
@@ -78,9 +86,9 @@ def points(base: dict[str, Any], varies: list[Vary], samples: int, seed: int) ->
     out = []
     for idx in itertools.product(*grids):
         values = tuple(v.values[i] for v, i in zip(varies, idx))
-        doc0 = with_values(base, varies, values)
+        doc0 = with_values(base, varies, idx)
         for s in sample_range:
-            doc = with_values(doc0, [], ())
+            doc = copy.deepcopy(doc0)
             if s >= 0:
                 reseed(doc, seed, s)
             full = (*idx, s) if s >= 0 else idx

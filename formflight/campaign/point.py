@@ -18,7 +18,8 @@ from distributed.diagnostics.plugin import WorkerPlugin
 from ..engines import simulate
 from ..errors import RiccatiError, SimulationError
 from ..results.metrics import summarize, tail_error
-from ..scenario import parse_document
+from ..scenario import ScenarioSpec, parse_document
+from ..scenario.checks import check
 
 #: the figures of a point, in the order of the result dataset; name -> (units, description)
 FIGURES: dict[str, tuple[str, str]] = {
@@ -29,7 +30,20 @@ FIGURES: dict[str, tuple[str, str]] = {
     "min_separation": ("m", "smallest distance between two drones"),
     "saturation": ("1", "largest share of the time a drone spent at a limit (nan: no limits)"),
     "messages_per_s": ("1/s", "messages sent per second per drone (nan: no network model)"),
+    "margin": (
+        "1",
+        "smallest robustness margin of formflight check over the drones: the loop at alpha_0 "
+        "stays Hurwitz with t*dE_i, t*dGamma_i for all t up to it (the true plant is t = 1; "
+        "inf: no uncertainty; nan: not computed)",
+    ),
+    "check_status": (
+        "1",
+        "formflight check's status: 0 every condition of the paper holds (convergence "
+        "guaranteed), 1 a sufficient condition fails",
+    ),
 }
+#: the figures a point has before it is flown (from ``formflight check``)
+CHECK_FIGURES = ("margin", "check_status")
 OK, FAILED = 0, 1
 STATUS_NAMES = ("ok", "failed")
 
@@ -48,19 +62,38 @@ def figures_of(ds: Any) -> dict[str, float]:
     }
 
 
+def check_figures(spec: ScenarioSpec) -> dict[str, float]:
+    """``margin`` and ``check_status`` of a point (:data:`FIGURES`), from
+    :func:`~formflight.scenario.checks.check` with its default work bound."""
+    report = check(spec)
+    margins = [r.margin for r in report.drones]
+    known = [m for m in margins if m is not None]
+    margin = float(min(known, default=math.inf)) if len(known) == len(margins) else math.nan
+    return {"margin": margin, "check_status": float(report.status)}
+
+
+_NUMERICAL = (SimulationError, RiccatiError, np.linalg.LinAlgError, ArithmeticError)
+
+
 def run_point(
     doc: dict[str, Any], source: str | None, name: str, keep_run: bool
 ) -> tuple[dict[str, Any], bytes | None]:
-    """Simulate ``doc``; its record (figures, status, reason) and, with ``keep_run``, the
-    run's dataset as netCDF bytes. A numerical failure is recorded, not raised."""
-    scenario = parse_document(doc, source, name).scenario()
+    """Check and simulate ``doc``; its record (figures, status, reason) and, with
+    ``keep_run``, the run's dataset as netCDF bytes. A numerical failure is recorded, not
+    raised."""
+    spec = parse_document(doc, source, name)
+    scenario = spec.scenario()
+    record: dict[str, Any] = dict.fromkeys(FIGURES, math.nan)
+    try:
+        record.update(check_figures(spec))
+    except _NUMERICAL:
+        pass  # the conditions could not be evaluated: nan, and the flight still runs
     try:
         ds = simulate(scenario)
-    except (SimulationError, RiccatiError, np.linalg.LinAlgError, ArithmeticError) as exc:
-        record: dict[str, Any] = dict.fromkeys(FIGURES, math.nan)
+    except _NUMERICAL as exc:
         record.update(status="failed", reason=f"{type(exc).__name__}: {exc}")
         return record, None
-    record = {**figures_of(ds), "status": "ok", "reason": ""}
+    record.update(figures_of(ds), status="ok", reason="")
     return record, (netcdf_bytes(ds) if keep_run else None)
 
 

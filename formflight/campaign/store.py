@@ -18,6 +18,7 @@ from ..errors import OutputExistsError
 from ..results.output import AtomicFile
 from ..version import __version__
 from .grid import Point, digest
+from .point import FIGURES
 
 POINTS = "points"
 
@@ -67,6 +68,8 @@ class PointStore:
             )
         if self.keep_runs and not self._nc(p).exists():
             return None  # the record is there but not the run asked for
+        if not set(FIGURES) <= record.keys():
+            return None  # an older formflight's record, without today's figures
         return _restore(record)
 
     def save(self, p: Point, record: dict[str, Any], run: bytes | None) -> None:

@@ -25,6 +25,7 @@ _COLUMNS: dict[str, tuple[str, str]] = {
     "min_separation": ("min sep m", ">9.4g"),
     "saturation": ("sat", ">6.1%"),
     "messages_per_s": ("msg/s", ">8.4g"),
+    "margin": ("margin", ">8.3g"),
 }
 
 
@@ -35,14 +36,17 @@ def _cell(x: Any) -> Any:
 def point_table(outcome: Any) -> str:
     """One row per point: its values, status and the figures the campaign plots."""
     from ..campaign.figures import PLOTTED  # (the campaign is loaded by now)
+    from ..campaign.vary import text_of
 
-    columns: list[tuple[str, str]] = [(v.key, ">14") for v in outcome.varies]
+    columns: list[tuple[str, str]] = [(k, ">14") for v in outcome.varies for k in v.keys]
     if any(p.sample >= 0 for p in outcome.points):
         columns.append(("sample", ">6"))
     columns += [("status", "<6"), *(_COLUMNS[k] for k in PLOTTED)]
     rows = []
     for p, r in zip(outcome.points, outcome.records):
-        row: list[Any] = [f"{x:.6g}" if isinstance(x, float) else str(x) for x in p.values]
+        row: list[Any] = [
+            text_of(m.values[i]) for v, i in zip(outcome.varies, p.index) for m in v.members()
+        ]
         if p.sample >= 0:
             row.append(p.sample)
         row += [r["status"], *(_cell(r[k]) for k in PLOTTED)]
@@ -55,6 +59,10 @@ def point_table(outcome: Any) -> str:
     return "\n".join([tables.format_table(columns, rows), *failed])
 
 
+def _announce_dashboard(client: Any) -> None:
+    click.echo(f"Dask dashboard: {client.dashboard_link}", err=True)
+
+
 @click.command("sweep")
 @click.argument("file", type=_FILE)
 @click.option(
@@ -64,8 +72,9 @@ def point_table(outcome: Any) -> str:
     required=True,
     metavar="KEY=VALUES",
     help="A dotted scenario key (gains.kappa, drones.dE, network.loss, graph.generator.p, "
-    "formation.offsets[2][0]) and its values: a list 0.5,1,2, a range a:b:n (n values) or "
-    "log:a:b:n. Several --vary make a grid.",
+    "formation.offsets[2][0]) and its values: a list 0.5,1,2, a range a:b:n (n values), "
+    "log:a:b:n or a JSON array [[1,2],[3,4]]. Several --vary make a grid; 'KEY=VALUES & "
+    "KEY2=VALUES2' in one --vary links KEY2 to KEY (one dimension, value by value).",
 )
 @click.option(
     "--samples",
@@ -101,6 +110,13 @@ def point_table(outcome: Any) -> str:
     default=None,
     help="Output folder [default: results/{stem}-sweep].",
 )
+@click.option(
+    "--dashboard",
+    metavar="[HOST:]PORT",
+    default=None,
+    help="Serve the local Dask cluster's dashboard there (a bare port is on 127.0.0.1; "
+    "needs bokeh: pip install 'formflight[dashboard]'). Off by default.",
+)
 @click.option("--keep-runs", is_flag=True, help="Also keep each run's dataset (points/<hash>.nc).")
 @click.option("--force", is_flag=True, help="Overwrite files formflight did not write.")
 @click.option("--no-progress", is_flag=True, help="Hide the progress bar.")
@@ -114,6 +130,7 @@ def sweep_cmd(
     scheduler: str | None,
     workers: int,
     out: Path | None,
+    dashboard: str | None,
     keep_runs: bool,
     force: bool,
     no_progress: bool,
@@ -140,6 +157,7 @@ def sweep_cmd(
         words += ["--vary", v]
     words += ["--samples", str(samples), "--seed", str(seed)]
     words += ["--scheduler", scheduler] if scheduler else ["--workers", str(workers)]
+    words += ["--dashboard", dashboard] if dashboard else []
     words += ["--out", str(out)] + ["--keep-runs"] * keep_runs + ["--force"] * force
     command = shlex.join(words)
     try:
@@ -157,6 +175,8 @@ def sweep_cmd(
             force=force,
             progress=not no_progress,
             command=command,
+            dashboard=dashboard,
+            on_start=_announce_dashboard if dashboard else None,
         )
     except KeyboardInterrupt as exc:  # the completed points are on disk
         if (out / POINTS).is_dir():
