@@ -74,7 +74,7 @@ def _dataset(keys: list[tuple[str, list[Any]]], samples: int = 0, seed: int = 0)
 
 
 # messages_per_s is nan everywhere: 5 of the 6 plotted variables have a panel
-PANELS = 5
+PANELS = 6  # peak, tail, settling, separation, saturation, margin (messages: nan)
 
 
 def _titles(fig: Any) -> str:
@@ -90,8 +90,18 @@ def test_one_key() -> None:
     assert ax.get_yscale() == "log" and "(m)" in ax.get_ylabel()
 
 
+def test_log_axes_for_wide_spans_and_log_ranges() -> None:
+    from formflight.campaign.figures import _axis
+
+    assert _axis(np.array([0.5, 1.0, 2.0]))[1]  # log:0.5:2:3
+    assert not _axis(np.array([0.5, 1.0, 1.5]))[1]  # evenly spaced, a span of 3
+    assert _axis(np.array([1.0, 30.0]))[1]  # a span over 20
+    assert not _axis(np.array([-1.0, 1.0, 3.0]))[1]
+    assert not _axis(np.array([2.0, 2.0 * 1.0000001, 2.0 * 1.0000002]))[1]
+
+
 def test_one_key_monte_carlo() -> None:
-    ds = _dataset([("gains.kappa", [0.5, 1.0, 2.0])], samples=12)
+    ds = _dataset([("gains.kappa", [0.5, 1.0, 1.5])], samples=12)
     ds["tail_error"][...] = 0.05  # every ok sample succeeds
     fig = plot_sweep(ds)
     assert len(fig.axes) == PANELS + 1

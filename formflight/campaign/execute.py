@@ -100,7 +100,7 @@ def local_cluster(workers: int, dashboard: str | None = None) -> Any:
         host="127.0.0.1",
         dashboard_address=dashboard,
         scheduler_kwargs={} if dashboard else {"dashboard_address": "127.0.0.1:0"},
-        silence_logs=logging.ERROR,
+        silence_logs=logging.CRITICAL,  # a worker losing its heartbeat at shutdown
     )
 
 

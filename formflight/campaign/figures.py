@@ -101,12 +101,22 @@ def _text(v: Any) -> str:
     return f"{v:.3g}" if isinstance(v, (float, np.floating)) else str(v)
 
 
+def _geometric(x: np.ndarray) -> bool:
+    """Three or more values evenly spaced in log scale (a ``log:a:b:n`` range), not in
+    linear scale."""
+    if x.size < 3 or np.any(x <= 0):
+        return False
+    ratios = x[1:] / x[:-1]
+    steps = np.diff(x)
+    return bool(np.ptp(ratios) < 1e-6 * ratios.max() and np.ptp(steps) > 1e-6 * np.abs(steps).max())
+
+
 def _axis(values: np.ndarray) -> tuple[np.ndarray, bool, list[str] | None]:
     """Positions of a key's values on an axis, whether it is logarithmic, and tick labels
     (for values that are not numbers)."""
     if values.dtype.kind in "iuf":
         x = values.astype(float)
-        log = bool(np.all(x > 0) and x.max() > 20 * x.min())
+        log = bool(np.all(x > 0) and (x.max() > 20 * x.min() or _geometric(x)))
         return x, log, None
     return np.arange(len(values), dtype=float), False, [_text(v) for v in values]
 

@@ -142,7 +142,8 @@ def sweep_cmd(
     DIR/points/<hash>.json as it completes (the hash of its resolved scenario), so that
     rerunning the same command resumes; DIR/sweep.nc holds one dimension per varied key
     (and 'sample'), the figures (peak_error, tail_error, final_error, settling_time,
-    min_separation, saturation, messages_per_s), status and reason; DIR/sweep.{png,pdf}
+    min_separation, saturation, messages_per_s; check's margin and check_status), status
+    and reason; DIR/sweep.{png,pdf}
     its figure (lines or heat maps against the keys, Monte Carlo medians, bands and
     success probabilities with 95 % Wilson intervals), written together with sweep.nc.
     Prints a table of the points.
