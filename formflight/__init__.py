@@ -5,6 +5,8 @@ Implements the cooperative-output-regulation scheme of Gao, Li & Cai (Drones 202
 
 from __future__ import annotations
 
+import logging
+
 from .campaign import sweep
 from .core.graph import Graph
 from .core.leader import Leader, minimal_polynomial
@@ -19,6 +21,10 @@ from .errors import (
 )
 from .scenario import Gains, Scenario, SimulationSettings, paper_scenario
 from .version import __version__
+
+# The library reports through the ``formflight`` logger hierarchy and leaves the output to
+# the application (the command line configures it: formflight.cli.logs).
+logging.getLogger(__name__).addHandler(logging.NullHandler())
 
 __all__ = [
     "FormflightError",

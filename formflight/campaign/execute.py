@@ -28,6 +28,8 @@ from ..errors import ScenarioError
 from ..results.output import OutputDir
 from ..scenario import parse_document, read_document
 from ..version import __version__
+
+log = logging.getLogger(__name__)
 from .figures import plot_sweep
 from .grid import Point, points, seeded_tables
 from .point import FIGURES, STATUS_NAMES, WarmUp, no_dask_locks, run_point
@@ -229,10 +231,12 @@ def run_campaign(
                 records[p.digest] = r
     todo = [p for p in pts if p.digest not in records]
     reused = len(pts) - len(todo)
+    log.debug("%d points: %d to compute, %d on disk", len(pts), len(todo), reused)
     if todo:
         own = None
         if client is None:
             client, own = _client(scheduler, workers)
+        log.debug("computing on the Dask scheduler at %s", client.scheduler.address)
         try:
             _run(todo, store, records, (source, name, keep_runs), client, progress)
         finally:

@@ -8,6 +8,7 @@ to paste into a scenario file.
 from __future__ import annotations
 
 import json
+import logging
 from pathlib import Path
 from typing import Any
 
@@ -19,6 +20,8 @@ from ..plants import COMMANDS, VEHICLES, VehicleSpec
 from ..plants.identify import BAND_HZ, DEFAULT_DURATION, Identification, identify
 from ..scenario import read_document
 from .exits import friendly, stoppable
+
+log = logging.getLogger(__name__)
 
 #: Flights longer than this (s of flight) show a progress bar.
 _BAR_AFTER = 2.0
@@ -166,14 +169,14 @@ def identify_cmd(
     else:
         click.echo(format_identification(result))
     if duration < 1.0 / BAND_HZ[0]:
-        click.echo(
-            f"warning: {duration:g} s is under one period of the slowest excitation "
-            f"({1.0 / BAND_HZ[0]:g} s): E is poorly determined; fly longer for numbers to use",
-            err=True,
+        log.warning(
+            "%g s is under one period of the slowest excitation (%g s): E is poorly "
+            "determined; fly longer for numbers to use",
+            duration,
+            1.0 / BAND_HZ[0],
         )
     if result.saturation > 0:
-        click.echo(
-            f"warning: the motors were at a limit on {100 * result.saturation:.1f}% of the "
-            "steps; the fit assumes none",
-            err=True,
+        log.warning(
+            "the motors were at a limit on %.1f%% of the steps; the fit assumes none",
+            100 * result.saturation,
         )

@@ -6,6 +6,7 @@ import click
 
 from ..blas import single_threaded
 from .identify import identify_cmd
+from .logs import command_logging, level_for
 from .simulate import check_cmd, init, paper, run, schema
 from .swarm import swarm
 from .sweep import sweep_cmd
@@ -13,8 +14,10 @@ from .sweep import sweep_cmd
 
 @click.group(context_settings={"help_option_names": ["-h", "--help"]})
 @click.version_option(package_name="formflight")
+@click.option("-v", "--verbose", count=True, help="Also print diagnostics (debug lines).")
+@click.option("-q", "--quiet", is_flag=True, help="Print warnings and errors only, no notices.")
 @click.pass_context
-def main(ctx: click.Context) -> None:
+def main(ctx: click.Context, verbose: int, quiet: bool) -> None:
     """formflight: fully distributed robust formation flying of drone swarms.
 
     Implements Gao, Li & Cai, "Fully Distributed Robust Formation Flying Control of Drones
@@ -23,6 +26,7 @@ def main(ctx: click.Context) -> None:
     tracking controller per drone.
     """
     ctx.with_resource(single_threaded())  # every command runs with one BLAS thread
+    ctx.with_resource(command_logging(level_for(verbose, quiet)))  # formflight.cli.logs
 
 
 for _command in (paper, run, check_cmd, init, schema, swarm, identify_cmd, sweep_cmd):

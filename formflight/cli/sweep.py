@@ -3,6 +3,7 @@
 
 from __future__ import annotations
 
+import logging
 import math
 import shlex
 from pathlib import Path
@@ -13,6 +14,8 @@ import click
 from .. import tables
 from ..scenario import read_document
 from .exits import friendly, stoppable
+
+log = logging.getLogger(__name__)
 
 _FILE = click.Path(dir_okay=False, path_type=Path)
 
@@ -162,10 +165,12 @@ def sweep_cmd(
         if (out / POINTS).is_dir():
             exc.written = out / POINTS  # type: ignore[attr-defined]
         raise
-    click.echo(
-        f"{len(outcome.points)} points: {outcome.computed} computed, {outcome.reused} "
-        f"reused from {out / POINTS}",
-        err=True,
+    log.info(
+        "%d points: %d computed, %d reused from %s",
+        len(outcome.points),
+        outcome.computed,
+        outcome.reused,
+        out / POINTS,
     )
     for path in outcome.written:
         click.echo(f"wrote {path}", err=True)

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import logging
 from dataclasses import replace
 
 import numpy as np
@@ -15,6 +16,8 @@ from .continuous import simulate_continuous
 from .sampled import simulate_sampled
 
 __all__ = ["BLOWUP_M", "simulate", "simulate_continuous", "simulate_sampled", "warm_up"]
+
+log = logging.getLogger(__name__)
 
 
 @single_threaded()
@@ -33,6 +36,13 @@ def simulate(
     """
     settings = settings or scenario.simulation
     scenario = replace(scenario, simulation=settings)
+    log.debug(
+        "simulating %s: %d drones, %s mode, %g s",
+        scenario.name,
+        scenario.n_drones,
+        settings.mode,
+        settings.duration,
+    )
     if settings.mode == "sampled":
         if not internal_model:
             raise ValueError("internal_model=False is only available in continuous mode")

@@ -23,6 +23,7 @@ import argparse
 import contextlib
 import ctypes
 import json
+import logging
 import math
 import os
 import shutil
@@ -214,6 +215,19 @@ class Lifeline:
         os._exit(EXIT_ORPHANED)  # the main loop did not stop by itself
 
 
+log = logging.getLogger(__name__)
+
+
+def _log_to_stderr() -> None:
+    """A node's diagnostics (rejected messages, link set-up) as plain lines on its stderr,
+    which the launcher keeps as the node's log file (this process is the application)."""
+    handler = logging.StreamHandler(sys.stderr)
+    handler.setFormatter(logging.Formatter("%(message)s"))
+    logger = logging.getLogger("formflight")
+    logger.addHandler(handler)
+    logger.setLevel(logging.INFO)
+
+
 def _say(line: str) -> None:
     """A line to the launcher; if it is gone, stdout goes to /dev/null (no error at exit)."""
     try:
@@ -254,11 +268,13 @@ class _RejectionLog:
         c = self.count.get(rej.reason, 0) + 1
         self.count[rej.reason] = c
         if c <= 20 or c % 100 == 0:
-            print(
-                f"[{self.name}] rejected #{c} ({rej.reason}) claimed sender "
-                f"{rej.sender}: {rej.detail}",
-                file=sys.stderr,
-                flush=True,
+            log.warning(
+                "[%s] rejected #%d (%s) claimed sender %s: %s",
+                self.name,
+                c,
+                rej.reason,
+                rej.sender,
+                rej.detail,
             )
 
 
@@ -376,14 +392,17 @@ def _connect(
     opened = time.time()
     ok = transport.wait_links(n_links, matched, timeout=20.0, stop=stop.is_set)
     if not ok and not stop.is_set():
-        print(f"[{name}] not every link is up; starting anyway", file=sys.stderr, flush=True)
+        log.warning("[%s] not every link is up; starting anyway", name)
     spawned = float(os.environ.get(SPAWNED_ENV, born))
-    print(
-        f"[{name}] pid {os.getpid()}: started {born - spawned:.2f} s after spawn, session "
-        f"open {opened - born:.2f} s later, links up {time.time() - opened:.2f} s later "
-        f"({transport.peers()} peers)",
-        file=sys.stderr,
-        flush=True,
+    log.info(
+        "[%s] pid %d: started %.2f s after spawn, session open %.2f s later, links up "
+        "%.2f s later (%d peers)",
+        name,
+        os.getpid(),
+        born - spawned,
+        opened - born,
+        time.time() - opened,
+        transport.peers(),
     )
 
 
@@ -518,6 +537,7 @@ def child_main(argv: Sequence[str] | None = None) -> int:
     :data:`EXIT_ORPHANED` when its launcher went away); 2 without a key.
     """
     born = time.time()
+    _log_to_stderr()
     args = _arguments(argv)
     spec = RunSpec.load(args.spec)
     _die_with_parent(spec)
@@ -530,7 +550,7 @@ def child_main(argv: Sequence[str] | None = None) -> int:
     signal.signal(signal.SIGINT, on_signal)
     key = _read_key(args.key_fd)
     if key is None:
-        print("no swarm key on the inherited pipe (--key-fd)", file=sys.stderr)
+        log.error("no swarm key on the inherited pipe (--key-fd)")
         return 2
     life = Lifeline(spec, stop)
     completed = False

@@ -11,6 +11,7 @@ each as a :class:`ScenarioError` naming the file and the dotted field path.
 
 from __future__ import annotations
 
+import logging
 import math
 import os
 import re
@@ -23,6 +24,8 @@ import yaml
 from ..errors import ScenarioError, quoted
 from .messages import join
 from .schema import MAX_ABS
+
+log = logging.getLogger(__name__)
 
 #: Largest scenario file read, in bytes (1 MiB); large swarms are described by generators.
 MAX_FILE_BYTES = 1 << 20
@@ -123,6 +126,7 @@ def read_document(path: str | Path) -> dict[str, Any]:
         ) from None
     except OSError as exc:
         raise ScenarioError("file", f"cannot be read ({exc.strerror or exc})", src) from None
+    log.debug("read %s: %s, %d bytes", src, fmt, len(data))
     return parse_text(text, fmt, src)
 
 
