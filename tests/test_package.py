@@ -2,8 +2,10 @@
 
 from __future__ import annotations
 
+import importlib.util
 import logging
 import re
+import shutil
 import subprocess
 import sys
 import tomllib
@@ -29,17 +31,25 @@ def test_license_is_the_mit_licence_the_metadata_claims() -> None:
     text = (ROOT / "LICENSE").read_text()
     assert text.startswith("MIT License\n")
     assert "Copyright (c) 2026 the formflight developers" in text
-    assert "THE SOFTWARE IS PROVIDED \"AS IS\", WITHOUT WARRANTY OF ANY KIND" in text
+    assert 'THE SOFTWARE IS PROVIDED "AS IS", WITHOUT WARRANTY OF ANY KIND' in text
 
 
-def test_citation_is_valid_cff_for_this_version_and_the_paper() -> None:
-    run = subprocess.run(
-        [sys.executable, "-m", "cffconvert", "--validate", "-i", str(ROOT / "CITATION.cff")],
-        capture_output=True,
-        text=True,
-        timeout=120,
+def _cffconvert_validate(path: Path) -> subprocess.CompletedProcess[str]:
+    script = Path(sys.executable).with_name("cffconvert")  # the test extra's console script
+    command = str(script) if script.is_file() else shutil.which("cffconvert")
+    assert command, "cffconvert is in the test extra: pip install -e '.[test]'"
+    return subprocess.run(
+        [command, "--validate", "-i", str(path)], capture_output=True, text=True, timeout=120
     )
+
+
+def test_citation_is_valid_cff_for_this_version_and_the_paper(tmp_path: Path) -> None:
+    run = _cffconvert_validate(ROOT / "CITATION.cff")
     assert run.returncode == 0, run.stdout + run.stderr
+    # the validator refuses a broken file (a DOI that is not one)
+    broken = tmp_path / "CITATION.cff"
+    broken.write_text((ROOT / "CITATION.cff").read_text().replace("10.3390/", "doi:"))
+    assert _cffconvert_validate(broken).returncode != 0
     cff = yaml.safe_load((ROOT / "CITATION.cff").read_text())
     assert cff["cff-version"] == "1.2.0"
     assert cff["title"] == "formflight" and cff["license"] == "MIT"
@@ -89,13 +99,7 @@ def test_built_wheel_and_sdist_carry_py_typed_and_the_licence(tmp_path: Path) ->
 
 def test_docs_nav_names_existing_pages_and_every_public_module() -> None:
     """mkdocs.yml's pages exist (mkdocs build --strict in .ci/run checks their links)."""
-
-    class Loader(yaml.SafeLoader):
-        pass
-
-    # mkdocs.yml uses !!python/name tags for the Material extensions' functions
-    Loader.add_multi_constructor("tag:yaml.org,2002:python/name:", lambda *_: None)
-    config = yaml.load((ROOT / "mkdocs.yml").read_text(), Loader=Loader)  # noqa: S506
+    config = yaml.safe_load((ROOT / "mkdocs.yml").read_text())
 
     def pages(nav: object) -> list[str]:
         if isinstance(nav, str):
@@ -106,9 +110,17 @@ def test_docs_nav_names_existing_pages_and_every_public_module() -> None:
             return [p for v in nav.values() for p in pages(v)]
         return []
 
+    spec = importlib.util.spec_from_file_location("readme_hook", ROOT / "docs" / "readme_hook.py")
+    assert spec is not None and spec.loader is not None
+    hook = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(hook)
     listed = pages(config["nav"])
-    for page in listed:
-        assert (ROOT / "docs" / page).is_file(), page
+    assert {"index.md", "changelog.md"} <= set(listed) and "docs/readme_hook.py" in config["hooks"]
+    for page in listed:  # a file of docs/, or a repository file the hook makes a page of
+        path = ROOT / hook.PAGES[page] if page in hook.PAGES else ROOT / "docs" / page
+        assert path.is_file(), page
+    reports = ROOT / "docs" / "reports.md"
+    assert ("reports.md" in listed) == reports.is_file()
     api = "".join((ROOT / "docs" / p).read_text() for p in listed if p.startswith("api/"))
     for module in (
         "formflight",

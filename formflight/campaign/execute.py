@@ -28,13 +28,13 @@ from ..errors import ScenarioError
 from ..results.output import OutputDir
 from ..scenario import parse_document, read_document
 from ..version import __version__
-
-log = logging.getLogger(__name__)
 from .figures import plot_sweep
 from .grid import Point, points, seeded_tables
 from .point import FIGURES, STATUS_NAMES, WarmUp, no_dask_locks, run_point
 from .store import PointStore
 from .vary import Vary, as_vary
+
+log = logging.getLogger(__name__)
 
 SWEEP_FILE = "sweep.nc"
 #: the campaign's figure (:func:`~formflight.campaign.figures.plot_sweep`), beside sweep.nc
