@@ -1,6 +1,7 @@
 """The command line: ``formflight paper|run|check|init|schema|swarm``.
 
-Modules: ``main`` (the command group), ``exits`` (errors as one line and an exit status),
+Modules: ``main`` (the command group), ``logs`` (the ``formflight`` loggers on stderr, ``-v``
+and ``-q``), ``exits`` (errors as one line and an exit status),
 ``options`` (the simulation options, derived from the settings), ``simulate`` (paper, run,
 check, init, schema) and ``swarm``.
 """
