@@ -7,7 +7,6 @@ site_dir: site
 strict: true
 exclude_docs: |
   readme_hook.py
-  scenario.schema.json
 hooks:
   - docs/readme_hook.py  # the Home page is the README (README.md stays the one copy)
 

@@ -21,8 +21,8 @@ PAGES = {"index.md": "README.md", "changelog.md": "CHANGELOG.md"}
 
 def _readme(text: str) -> str:
     text = re.sub(r"\]\(docs/", "](", text)  # images and links into docs/
-    # `docs/network.md` (a page of the site) as a link to it
-    return re.sub(r"`docs/([a-z0-9-]+\.md)`", r"[\1](\1)", text)
+    # `docs/network.md` (a page or file of the site) as a link to it
+    return re.sub(r"`docs/([a-z0-9.-]+\.(?:md|json))`", r"[\1](\1)", text)
 
 
 def on_files(files: Files, config: Any) -> Files:
