@@ -34,6 +34,8 @@ from .point import FIGURES, STATUS_NAMES, WarmUp, no_dask_locks, run_point
 from .store import PointStore
 from .vary import Vary, as_vary
 
+log = logging.getLogger(__name__)
+
 SWEEP_FILE = "sweep.nc"
 #: the campaign's figure (:func:`~formflight.campaign.figures.plot_sweep`), beside sweep.nc
 FIGURE_FILES = ("sweep.png", "sweep.pdf")
@@ -267,10 +269,12 @@ def run_campaign(
                 records[p.digest] = r
     todo = [p for p in pts if p.digest not in records]
     reused = len(pts) - len(todo)
+    log.debug("%d points: %d to compute, %d on disk", len(pts), len(todo), reused)
     if todo:
         own = None
         if client is None:
             client, own = _client(scheduler, workers, dashboard)
+        log.debug("computing on the Dask scheduler at %s", client.scheduler.address)
         if on_start is not None:
             on_start(client)
         try:
