@@ -1,0 +1,289 @@
+"""An animation of one run, from its result dataset alone (``formflight animate``).
+
+Left: the swarm in 3-D — each drone a marker with a fading trail, the virtual leader's
+point and path ``p0``, and the communication graph's edges as arrows from sender to
+receiver (the leader's from its point). Right: the tracking-error norms ``|e_i(t)|`` with
+``max_i |e_i|`` and a cursor at the frame's time. Frames are taken at evenly spaced
+simulated times (``speed`` simulated seconds per second of video at ``fps`` frames per
+second), interpolated linearly between the result's samples.
+
+Figures are made with :class:`matplotlib.figure.Figure` and the Agg canvas, never through
+pyplot: the caller's matplotlib backend and state are left alone.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Iterable
+from dataclasses import dataclass
+from io import BytesIO
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import xarray as xr
+
+from . import describe
+
+#: Okabe & Ito's colour-blind-safe palette, black left for the leader
+PALETTE = ("#E69F00", "#56B4E9", "#009E73", "#F0E442", "#0072B2", "#D55E00", "#CC79A7", "#999999")
+LEADER_COLOR = "#000000"
+GRAPH_COLOR = "#7F7F7F"
+#: the file types ``render`` writes, by suffix
+FORMATS = {".mp4": "mp4", ".gif": "gif"}
+#: a run of this many simulated seconds lasts about ``VIDEO_SECONDS`` by default
+VIDEO_SECONDS = 20.0
+#: at most this many frames, whatever ``fps`` and ``speed`` ask (about 8 min at 20 fps)
+MAX_FRAMES = 10_000
+#: resolution of GIF frames (MP4: 100 dpi, 1280 x 560 pixels)
+GIF_DPI = 64
+#: at most this many drones get a legend entry of their own
+MAX_LEGEND = 10
+
+
+def default_speed(ds: xr.Dataset) -> float:
+    """Simulated seconds per second of video such that the run lasts ``VIDEO_SECONDS``."""
+    t = ds["time"].values
+    return max(float(t[-1] - t[0]), 1e-9) / VIDEO_SECONDS
+
+
+def frame_times(t: np.ndarray, fps: float, speed: float) -> np.ndarray:
+    """Simulated times (s) of the frames: every ``speed / fps`` s from ``t[0]``, the last
+    sample always included; shape (F,), F <= :data:`MAX_FRAMES`."""
+    step = speed / fps
+    span = float(t[-1] - t[0])
+    count = min(int(np.floor(span / step + 1e-9)) + 1, MAX_FRAMES)
+    times = t[0] + step * np.arange(count)
+    if times[-1] < t[-1] - 1e-9 * max(1.0, abs(t[-1])):
+        times = np.append(times[: MAX_FRAMES - 1], t[-1])
+    return np.asarray(times)
+
+
+def _interp(t: np.ndarray, values: np.ndarray, at: np.ndarray) -> np.ndarray:
+    """``values`` (T, ...) linearly interpolated at the times ``at`` (F,) -> (F, ...)."""
+    flat = values.reshape(values.shape[0], -1)
+    out = np.empty((at.size, flat.shape[1]))
+    for c in range(flat.shape[1]):
+        out[:, c] = np.interp(at, t, flat[:, c])
+    return out.reshape(at.size, *values.shape[1:])
+
+
+def drone_colors(n: int) -> list[str]:
+    """One colour per drone from :data:`PALETTE` (repeating beyond its length)."""
+    return [PALETTE[i % len(PALETTE)] for i in range(n)]
+
+
+@dataclass(frozen=True)
+class Frames:
+    """What the frames show, at the frame times ``t`` (F,): drone positions ``p``
+    (F, N, 3), the leader ``p0`` (F, 3), error norms ``err`` (F, N) in m."""
+
+    t: np.ndarray
+    p: np.ndarray
+    p0: np.ndarray
+    err: np.ndarray
+
+    @classmethod
+    def from_dataset(cls, ds: xr.Dataset, fps: float, speed: float) -> Frames:
+        t = ds["time"].values.astype(float)
+        at = frame_times(t, fps, speed)
+        err = np.linalg.norm(ds["e"].values, axis=-1)
+        return cls(
+            t=at,
+            p=_interp(t, ds["p"].values, at),
+            p0=_interp(t, ds["p0"].values, at),
+            err=_interp(t, err, at),
+        )
+
+
+def _trail_segments(path: np.ndarray) -> np.ndarray:
+    """Segments (K-1, 2, 3) joining consecutive points of ``path`` (K, 3)."""
+    return np.stack([path[:-1], path[1:]], axis=1)
+
+
+def _fade(color: str, count: int) -> np.ndarray:
+    """RGBA (count, 4) of ``color``, transparent at the oldest segment, opaque at the newest."""
+    from matplotlib.colors import to_rgba
+
+    rgba = np.tile(to_rgba(color), (max(count, 0), 1))
+    rgba[:, 3] = np.linspace(0.05, 0.9, count) if count else []
+    return rgba
+
+
+class Animation:
+    """The figure of one run and how to draw frame ``k`` on it (:meth:`draw`)."""
+
+    def __init__(self, ds: xr.Dataset, frames: Frames, trail_s: float | None = None) -> None:
+        from matplotlib.backends.backend_agg import FigureCanvasAgg
+        from matplotlib.figure import Figure
+        from matplotlib.lines import Line2D
+        from mpl_toolkits.mplot3d.art3d import Line3DCollection
+
+        self.frames = frames
+        n = frames.p.shape[1]
+        self.drones = [int(d) for d in ds["drone"].values]
+        self.colors = drone_colors(n)
+        src, dst, _ = describe.graph_edges(ds)
+        self.src, self.dst = src, dst
+        span_t = float(frames.t[-1] - frames.t[0])
+        self.trail = max(2, int(round((trail_s or span_t / 8) / max(_dt(frames.t), 1e-12))))
+
+        fig = Figure(figsize=(12.8, 5.6), dpi=100)
+        FigureCanvasAgg(fig)
+        self.fig = fig
+        ax = fig.add_axes((0.12, 0.02, 0.5, 0.9), projection="3d")
+        ex = fig.add_axes((0.67, 0.12, 0.31, 0.72))
+        self.ax, self.ex = ax, ex
+        name = str(ds.attrs.get("scenario_name", ""))
+        fig.text(0.01, 0.96, f"formflight: {name}", fontsize=12, weight="bold", va="top")
+        self.clock = fig.text(0.01, 0.91, "", fontsize=11, family="monospace", va="top")
+
+        everything = np.concatenate([frames.p.reshape(-1, 3), frames.p0])
+        finite = everything[np.isfinite(everything).all(axis=1)]
+        lo, hi = finite.min(axis=0), finite.max(axis=0)
+        pad = 0.05 * np.maximum(hi - lo, 1e-6)
+        ax.set_xlim(lo[0] - pad[0], hi[0] + pad[0])
+        ax.set_ylim(lo[1] - pad[1], hi[1] + pad[1])
+        ax.set_zlim(lo[2] - pad[2], hi[2] + pad[2])
+        span = np.maximum(hi - lo, 1e-6)
+        ax.set_box_aspect(tuple(np.clip(span / span.max(), 0.25, 1.0)))
+        ax.set_xlabel("x (m)")
+        ax.set_ylabel("y (m)")
+        ax.set_zlabel("z (m)")
+
+        p0 = frames.p0
+        ax.plot(p0[:, 0], p0[:, 1], p0[:, 2], color=LEADER_COLOR, lw=0.8, ls="--", alpha=0.5)
+        (self.leader,) = ax.plot([], [], [], "*", color=LEADER_COLOR, ms=13)
+        self.graph = Line3DCollection(np.zeros((0, 2, 3)), colors=GRAPH_COLOR, lw=0.9)
+        ax.add_collection3d(self.graph, autolim=False)
+        self.heads: Any = None  # the arrow heads of the graph's edges, redrawn per frame
+        self.trails = []
+        self.markers = []
+        for i in range(n):
+            trail = Line3DCollection(np.zeros((0, 2, 3)), lw=1.6)
+            ax.add_collection3d(trail, autolim=False)
+            self.trails.append(trail)
+            (m,) = ax.plot([], [], [], "o", color=self.colors[i], ms=7, mec="k", mew=0.5)
+            self.markers.append(m)
+
+        handles = [
+            Line2D([], [], marker="*", ls="--", color=LEADER_COLOR, ms=11, label="leader $p_0$"),
+            Line2D([], [], color=GRAPH_COLOR, marker=">", label="communication graph"),
+        ]
+        if n <= MAX_LEGEND:
+            handles += [
+                Line2D([], [], marker="o", ls="", color=c, mec="k", label=f"drone {d}")
+                for c, d in zip(self.colors, self.drones)
+            ]
+        else:
+            handles.append(
+                Line2D([], [], marker="o", ls="", color=PALETTE[0], label=f"{n} drones")
+            )
+        fig.legend(handles=handles, loc="upper left", fontsize=8, bbox_to_anchor=(0.005, 0.86), frameon=False)
+
+        err = frames.err
+        for i in range(n):
+            ex.plot(frames.t, _positive(err[:, i]), color=self.colors[i], lw=0.9, alpha=0.8)
+        ex.plot(frames.t, _positive(np.nanmax(err, axis=1)), color="k", lw=1.6, label="max")
+        ex.set_yscale("log")
+        ex.set_xlim(frames.t[0], frames.t[-1])
+        ex.set_xlabel("time (s)")
+        ex.set_ylabel(r"$|e_i|$ (m)")
+        ex.set_title(r"tracking error $|e_i|$, $\max_i |e_i|$ in black", fontsize=10)
+        ex.grid(alpha=0.3, which="both")
+        self.cursor = ex.axvline(frames.t[0], color="#D55E00", lw=1.2)
+        self.readout = ex.text(0.98, 0.95, "", transform=ex.transAxes, ha="right", va="top")
+
+    def draw(self, k: int) -> None:
+        """Put frame ``k`` on the figure (its artists only; the canvas draws on grab)."""
+        f = self.frames
+        p, p0 = f.p[k], f.p0[k]
+        start = max(0, k - self.trail)
+        for i, (trail, m) in enumerate(zip(self.trails, self.markers)):
+            segs = _trail_segments(f.p[start : k + 1, i])
+            trail.set_segments(segs)
+            trail.set_color(_fade(self.colors[i], len(segs)))
+            m.set_data_3d([p[i, 0]], [p[i, 1]], [p[i, 2]])
+        self.leader.set_data_3d([p0[0]], [p0[1]], [p0[2]])
+        nodes = np.vstack([p0[None, :], p])  # node 0: the leader, node i: drone i
+        a, b = nodes[self.src], nodes[self.dst]
+        self.graph.set_segments(np.stack([a, b], axis=1))
+        if self.heads is not None:
+            self.heads.remove()
+        # a short arrow near each receiver shows the direction (sender -> receiver)
+        tip = a + 0.85 * (b - a)
+        d = 0.12 * (b - a)
+        self.heads = self.ax.quiver(
+            *(tip - d).T,
+            *d.T,
+            color=GRAPH_COLOR,
+            arrow_length_ratio=0.9,
+            lw=1.2,
+            normalize=False,
+        )
+        self.clock.set_text(f"t = {f.t[k]:7.2f} s")
+        self.cursor.set_xdata([f.t[k], f.t[k]])
+        self.readout.set_text(f"max |e| = {np.nanmax(f.err[k]):.3g} m")
+
+
+def _dt(t: np.ndarray) -> float:
+    return float(np.diff(t).mean()) if t.size > 1 else 1.0
+
+
+def _positive(x: np.ndarray) -> np.ndarray:
+    """``x`` with values <= 0 as NaN (a log axis cannot show them)."""
+    return np.where(x > 0, x, np.nan)
+
+
+def _gif_writer(fps: float) -> Any:
+    """Matplotlib's Pillow GIF writer, keeping each frame as 256 colours (a third of the
+    memory of RGB frames: all frames are held until the file is written); octree
+    quantisation keeps the drones' few-pixel colours, which median cut merges away."""
+    from matplotlib.animation import PillowWriter
+    from PIL import Image
+
+    class PalettedPillowWriter(PillowWriter):
+        def grab_frame(self, **savefig_kwargs: Any) -> None:
+            buf = BytesIO()
+            self.fig.savefig(buf, format="rgba", dpi=self.dpi)
+            im = Image.frombuffer("RGBA", self.frame_size, buf.getbuffer(), "raw", "RGBA", 0, 1)
+            self._frames.append(im.convert("RGB").quantize(256, Image.Quantize.FASTOCTREE))
+
+    return PalettedPillowWriter(fps=fps)
+
+
+def _mp4_writer(fps: float) -> Any:
+    import imageio_ffmpeg
+    import matplotlib
+    from matplotlib.animation import FFMpegWriter
+
+    matplotlib.rcParams["animation.ffmpeg_path"] = imageio_ffmpeg.get_ffmpeg_exe()
+    return FFMpegWriter(
+        fps=fps, codec="libx264", extra_args=["-pix_fmt", "yuv420p", "-crf", "23", "-f", "mp4"]
+    )
+
+
+def render(
+    ds: xr.Dataset,
+    path: str | Path,
+    fps: float = 20.0,
+    speed: float | None = None,
+    progress: Callable[[Iterable[int]], Iterable[int]] | None = None,
+) -> int:
+    """Write the animation of ``ds`` to ``path`` (``.mp4`` or ``.gif``, by its suffix);
+    returns the number of frames. ``speed``: simulated seconds per second of video
+    (default :func:`default_speed`); ``progress`` wraps the frame indices (a progress bar).
+    """
+    path = Path(path)
+    kind = FORMATS.get(path.suffix.lower())
+    if kind is None:
+        raise ValueError(f"unknown animation file type {path.suffix!r}; use .mp4 or .gif")
+    frames = Frames.from_dataset(ds, fps, speed or default_speed(ds))
+    anim = Animation(ds, frames)
+    writer = _mp4_writer(fps) if kind == "mp4" else _gif_writer(fps)
+    indices: Iterable[int] = range(frames.t.size)
+    dpi = anim.fig.dpi if kind == "mp4" else GIF_DPI  # GIFs hold every frame in memory
+    with writer.saving(anim.fig, str(path), dpi=dpi):
+        for k in progress(indices) if progress else indices:
+            anim.draw(k)
+            writer.grab_frame()
+    return int(frames.t.size)
