@@ -9,6 +9,7 @@ from .identify import identify_cmd
 from .simulate import check_cmd, init, paper, run, schema
 from .swarm import swarm
 from .sweep import sweep_cmd
+from .view import animate, report
 
 
 @click.group(context_settings={"help_option_names": ["-h", "--help"]})
@@ -25,5 +26,16 @@ def main(ctx: click.Context) -> None:
     ctx.with_resource(single_threaded())  # every command runs with one BLAS thread
 
 
-for _command in (paper, run, check_cmd, init, schema, swarm, identify_cmd, sweep_cmd):
+for _command in (
+    paper,
+    run,
+    check_cmd,
+    init,
+    schema,
+    swarm,
+    identify_cmd,
+    sweep_cmd,
+    animate,
+    report,
+):
     main.add_command(_command)

@@ -46,7 +46,7 @@ def default_speed(ds: xr.Dataset) -> float:
     return max(float(t[-1] - t[0]), 1e-9) / VIDEO_SECONDS
 
 
-def frame_times(t: np.ndarray, fps: float, speed: float) -> np.ndarray:
+def frame_times(t: np.ndarray, fps: int, speed: float) -> np.ndarray:
     """Simulated times (s) of the frames: every ``speed / fps`` s from ``t[0]``, the last
     sample always included; shape (F,), F <= :data:`MAX_FRAMES`."""
     step = speed / fps
@@ -83,7 +83,7 @@ class Frames:
     err: np.ndarray
 
     @classmethod
-    def from_dataset(cls, ds: xr.Dataset, fps: float, speed: float) -> Frames:
+    def from_dataset(cls, ds: xr.Dataset, fps: int, speed: float) -> Frames:
         t = ds["time"].values.astype(float)
         at = frame_times(t, fps, speed)
         err = np.linalg.norm(ds["e"].values, axis=-1)
@@ -125,12 +125,12 @@ class Animation:
         src, dst, _ = describe.graph_edges(ds)
         self.src, self.dst = src, dst
         span_t = float(frames.t[-1] - frames.t[0])
-        self.trail = max(2, int(round((trail_s or span_t / 8) / max(_dt(frames.t), 1e-12))))
+        self.trail = max(2, round((trail_s or span_t / 8) / max(_dt(frames.t), 1e-12)))
 
         fig = Figure(figsize=(12.8, 5.6), dpi=100)
         FigureCanvasAgg(fig)
         self.fig = fig
-        ax = fig.add_axes((0.12, 0.02, 0.5, 0.9), projection="3d")
+        ax: Any = fig.add_axes((0.12, 0.02, 0.5, 0.9), projection="3d")
         ex = fig.add_axes((0.67, 0.12, 0.31, 0.72))
         self.ax, self.ex = ax, ex
         name = str(ds.attrs.get("scenario_name", ""))
@@ -156,8 +156,8 @@ class Animation:
         self.graph = Line3DCollection(np.zeros((0, 2, 3)), colors=GRAPH_COLOR, lw=0.9)
         ax.add_collection3d(self.graph, autolim=False)
         self.heads: Any = None  # the arrow heads of the graph's edges, redrawn per frame
-        self.trails = []
-        self.markers = []
+        self.trails: list[Any] = []
+        self.markers: list[Any] = []
         for i in range(n):
             trail = Line3DCollection(np.zeros((0, 2, 3)), lw=1.6)
             ax.add_collection3d(trail, autolim=False)
@@ -175,10 +175,14 @@ class Animation:
                 for c, d in zip(self.colors, self.drones)
             ]
         else:
-            handles.append(
-                Line2D([], [], marker="o", ls="", color=PALETTE[0], label=f"{n} drones")
-            )
-        fig.legend(handles=handles, loc="upper left", fontsize=8, bbox_to_anchor=(0.005, 0.86), frameon=False)
+            handles.append(Line2D([], [], marker="o", ls="", color=PALETTE[0], label=f"{n} drones"))
+        fig.legend(
+            handles=handles,
+            loc="upper left",
+            fontsize=8,
+            bbox_to_anchor=(0.005, 0.86),
+            frameon=False,
+        )
 
         err = frames.err
         for i in range(n):
@@ -234,7 +238,7 @@ def _positive(x: np.ndarray) -> np.ndarray:
     return np.where(x > 0, x, np.nan)
 
 
-def _gif_writer(fps: float) -> Any:
+def _gif_writer(fps: int) -> Any:
     """Matplotlib's Pillow GIF writer, keeping each frame as 256 colours (a third of the
     memory of RGB frames: all frames are held until the file is written); octree
     quantisation keeps the drones' few-pixel colours, which median cut merges away."""
@@ -242,16 +246,18 @@ def _gif_writer(fps: float) -> Any:
     from PIL import Image
 
     class PalettedPillowWriter(PillowWriter):
+        _frames: list[Any]
+
         def grab_frame(self, **savefig_kwargs: Any) -> None:
             buf = BytesIO()
             self.fig.savefig(buf, format="rgba", dpi=self.dpi)
-            im = Image.frombuffer("RGBA", self.frame_size, buf.getbuffer(), "raw", "RGBA", 0, 1)
+            im = Image.frombuffer("RGBA", self.frame_size, buf.getvalue(), "raw", "RGBA", 0, 1)
             self._frames.append(im.convert("RGB").quantize(256, Image.Quantize.FASTOCTREE))
 
     return PalettedPillowWriter(fps=fps)
 
 
-def _mp4_writer(fps: float) -> Any:
+def _mp4_writer(fps: int) -> Any:
     import imageio_ffmpeg
     import matplotlib
     from matplotlib.animation import FFMpegWriter
@@ -265,7 +271,7 @@ def _mp4_writer(fps: float) -> Any:
 def render(
     ds: xr.Dataset,
     path: str | Path,
-    fps: float = 20.0,
+    fps: int = 20,
     speed: float | None = None,
     progress: Callable[[Iterable[int]], Iterable[int]] | None = None,
 ) -> int:
