@@ -210,7 +210,8 @@ class Animation:
         self.leader.set_data_3d([p0[0]], [p0[1]], [p0[2]])
         nodes = np.vstack([p0[None, :], p])  # node 0: the leader, node i: drone i
         a, b = nodes[self.src], nodes[self.dst]
-        self.graph.set_segments(np.stack([a, b], axis=1))
+        self.edge_segments = np.stack([a, b], axis=1)  # (E, 2, 3): sender, receiver
+        self.graph.set_segments(self.edge_segments)
         if self.heads is not None:
             self.heads.remove()
         # a short arrow near each receiver shows the direction (sender -> receiver)
