@@ -46,7 +46,7 @@ def _make(kind: str, folder: Path) -> Path:
         simulate_sampled(sc, stream_to=path)
         return path
     if kind == "saturated":  # sampled mode, drones limited to 40 m/s^2: they saturate early
-        sc = paper_scenario(1).with_settings(duration=4.0, mode="sampled", rate_hz=50.0)
+        sc = paper_scenario(1).with_settings(duration=4.0, mode="sampled", rate_hz=40.0)
         u_max = np.full(sc.n_drones, 40.0)
         sc = replace(sc, actuation=Actuation(u_max, "norm", "conditional"))
         path = folder / "limited.nc"
