@@ -192,7 +192,7 @@ class Animation:
         ex.set_xlim(frames.t[0], frames.t[-1])
         ex.set_xlabel("time (s)")
         ex.set_ylabel(r"$|e_i|$ (m)")
-        ex.set_title(r"tracking error $|e_i|$, $\max_i |e_i|$ in black", fontsize=10)
+        ex.set_title("tracking error |e_i| per drone; black: max over the drones", fontsize=10)
         ex.grid(alpha=0.3, which="both")
         self.cursor = ex.axvline(frames.t[0], color="#D55E00", lw=1.2)
         self.readout = ex.text(0.98, 0.95, "", transform=ex.transAxes, ha="right", va="top")
