@@ -1,11 +1,12 @@
 """An animation of one run, from its result dataset alone (``formflight animate``).
 
 Left: the swarm in 3-D — each drone a marker with a fading trail, the virtual leader's
-point and path ``p0``, and the communication graph's edges as arrows from sender to
-receiver (the leader's from its point). Right: the tracking-error norms ``|e_i(t)|`` with
-``max_i |e_i|`` and a cursor at the frame's time. Frames are taken at evenly spaced
-simulated times (``speed`` simulated seconds per second of video at ``fps`` frames per
-second), interpolated linearly between the result's samples.
+point and path ``p0``, and the communication graph's edges in force at the frame's time
+as arrows from sender to receiver (the leader's from its point). Right: the
+tracking-error norms ``|e_i(t)|`` with ``max_i |e_i|`` and a cursor at the frame's time.
+Frames are taken at evenly spaced simulated times (``speed`` simulated seconds per second
+of video at ``fps`` frames per second), interpolated linearly between the result's
+samples.
 
 Figures are made with :class:`matplotlib.figure.Figure` and the Agg canvas, never through
 pyplot: the caller's matplotlib backend and state are left alone.
@@ -122,8 +123,7 @@ class Animation:
         n = frames.p.shape[1]
         self.drones = [int(d) for d in ds["drone"].values]
         self.colors = drone_colors(n)
-        src, dst, _ = describe.graph_edges(ds)
-        self.src, self.dst = src, dst
+        self.schedule = describe.graph_schedule(ds)  # the graph over time
         span_t = float(frames.t[-1] - frames.t[0])
         self.trail = max(2, round((trail_s or span_t / 8) / max(_dt(frames.t), 1e-12)))
 
@@ -167,7 +167,13 @@ class Animation:
 
         handles = [
             Line2D([], [], marker="*", ls="--", color=LEADER_COLOR, ms=11, label="leader $p_0$"),
-            Line2D([], [], color=GRAPH_COLOR, marker=">", label="communication graph"),
+            Line2D(
+                [],
+                [],
+                color=GRAPH_COLOR,
+                marker=">",
+                label="communication graph" + (" (switching)" if len(self.schedule) > 1 else ""),
+            ),
         ]
         if n <= MAX_LEGEND:
             handles += [
@@ -209,7 +215,8 @@ class Animation:
             m.set_data_3d([p[i, 0]], [p[i, 1]], [p[i, 2]])
         self.leader.set_data_3d([p0[0]], [p0[1]], [p0[2]])
         nodes = np.vstack([p0[None, :], p])  # node 0: the leader, node i: drone i
-        a, b = nodes[self.src], nodes[self.dst]
+        src, dst, _ = describe.graph_at(self.schedule, float(f.t[k]))
+        a, b = nodes[src], nodes[dst]
         self.edge_segments = np.stack([a, b], axis=1)  # (E, 2, 3): sender, receiver
         self.graph.set_segments(self.edge_segments)
         if self.heads is not None:

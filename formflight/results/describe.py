@@ -38,3 +38,52 @@ def graph_edges(ds: Any) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
 def formation_offsets(ds: Any) -> np.ndarray:
     """The formation offsets ``p_fi`` (N, 3), m."""
     return np.asarray(scenario_dict(ds)["formation"], dtype=float)
+
+
+def graph_schedule(ds: Any) -> list[tuple[float, np.ndarray, np.ndarray, np.ndarray]]:
+    """The communication graph over time: ``[(start s, source, target, weight), ...]`` in
+    time order, the first from 0 s, each in force until the next starts; one entry when the
+    graph is fixed. A ``[network.switching]`` table's graphs (schedule or seeded random
+    sequence, as the sampled engine follows it) replace the scenario's own graph from their
+    start times. Nodes as in :func:`graph_edges`: 0 the leader, drones 1..N by position."""
+    from ..network import graph_sequence
+    from ..network.model import Switching
+
+    scenario = scenario_dict(ds)
+    base = graph_edges(ds)
+    network = scenario.get("network") or {}
+    sw = network.get("switching")
+    if not sw:
+        return [(0.0, *base)]
+    switching = Switching(
+        kind=sw["kind"],
+        graphs=tuple(tuple((int(e[0]), int(e[1]), float(e[2])) for e in g) for g in sw["graphs"]),
+        times=tuple(float(x) for x in sw.get("times") or ()),
+        order=tuple(int(x) for x in sw.get("order") or ()),
+        dwell=float(sw.get("dwell") or 0.0),
+        seed=int(sw.get("seed") or 0),
+        window=sw.get("window"),
+    )
+    ids = network.get("ids")
+    n = len(scenario["formation"])
+    position = {0: 0, **{int(d): k + 1 for k, d in enumerate(ids or range(1, n + 1))}}
+    out = []
+    for start, g in graph_sequence(switching, float(scenario["simulation"]["duration"])):
+        if g < 0:
+            out.append((start, *base))
+            continue
+        edges = switching.graphs[g]
+        src = np.array([position[j] for j, _, _ in edges], dtype=np.int64)
+        dst = np.array([position[i] for _, i, _ in edges], dtype=np.int64)
+        out.append((start, src, dst, np.array([w for _, _, w in edges], dtype=float)))
+    return out
+
+
+def graph_at(
+    schedule: list[tuple[float, np.ndarray, np.ndarray, np.ndarray]], t: float
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The ``(source, target, weight)`` of :func:`graph_schedule`'s entry in force at ``t`` s."""
+    starts = np.array([s for s, *_ in schedule])
+    k = max(0, int(np.searchsorted(starts, t + 1e-9, side="right")) - 1)
+    _, src, dst, w = schedule[k]
+    return src, dst, w

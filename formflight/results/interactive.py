@@ -78,11 +78,17 @@ def paths_figure(ds: xr.Dataset) -> Any:
     p0 = ds["p0"].values
     labels = [f"drone {int(d)}" for d in ds["drone"].values[keep]]
     colors = drone_colors(keep.size)
-    src, dst, _ = describe.graph_edges(ds)
-    shown = np.isin(src, [0, *(keep + 1)]) & np.isin(dst, keep + 1)
+    schedule = describe.graph_schedule(ds)
     position = {0: 0, **{int(k) + 1: j + 1 for j, k in enumerate(keep)}}
-    src = np.array([position[int(s)] for s in src[shown]], dtype=int)
-    dst = np.array([position[int(d)] for d in dst[shown]], dtype=int)
+
+    def edges_at(time: float) -> tuple[np.ndarray, np.ndarray]:
+        """The edges in force at ``time`` between drawn nodes, as indices of the drawn nodes."""
+        src, dst, _ = describe.graph_at(schedule, time)
+        shown = np.isin(src, list(position)) & np.isin(dst, list(position))
+        return (
+            np.array([position[int(s)] for s in src[shown]], dtype=int),
+            np.array([position[int(d)] for d in dst[shown]], dtype=int),
+        )
 
     kf = _subsample(t.size, MAX_FRAMES)  # sample index of each frame
     per_trail = max(20, TRAIL_BUDGET // max(1, keep.size * kf.size * 3 // 2))
@@ -94,7 +100,7 @@ def paths_figure(ds: xr.Dataset) -> Any:
 
     def moving(k: int) -> list[Any]:
         nodes = np.vstack([p0[k][None, :], p[k]])
-        ex, ey, ez = _edge_lines(nodes, src, dst)
+        ex, ey, ez = _edge_lines(nodes, *edges_at(float(t[k])))
         out: list[Any] = [
             go.Scatter3d(x=_f32(ex), y=_f32(ey), z=_f32(ez)),
             go.Scatter3d(x=[p0[k, 0]], y=[p0[k, 1]], z=[p0[k, 2]]),
@@ -404,12 +410,26 @@ def summary_rows(ds: xr.Dataset, s: Summary) -> list[tuple[str, str]]:
     listed = ", ".join(f"{a}→{b}" for a, b in zip(src[:MAX_EDGES_LISTED], dst[:MAX_EDGES_LISTED]))
     more = f", ... ({src.size - MAX_EDGES_LISTED} more)" if src.size > MAX_EDGES_LISTED else ""
     c = s.closest
+    schedule = describe.graph_schedule(ds)
     rows = [
         ("scenario", s.name),
         ("mode", how),
         ("drones", f"{n}" + (f" ({MAX_DRAWN} drawn)" if n > MAX_DRAWN else "")),
         ("duration", f"{float(ds['time'].values[-1]):g} s ({ds.sizes['time']} samples)"),
         ("graph", f"{src.size} edges (0: the leader; sender→receiver): {listed}{more}"),
+        *(
+            [
+                (
+                    "graph switching",
+                    f"{len(schedule) - 1} switches, at "
+                    + ", ".join(f"{start:g}" for start, *_ in schedule[1:21])
+                    + (" ..." if len(schedule) > 21 else "")
+                    + " s (the slider shows the graph in force)",
+                )
+            ]
+            if len(schedule) > 1
+            else []
+        ),
         ("peak max_i |e_i|", _number(s.peak_error, " m")),
         ("final max_i |e_i|", _number(s.final_error, " m", ".3e")),
         ("tail max_i |e_i| (RMS, last 20 %)", _number(tail_error(ds), " m", ".3g")),
