@@ -17,12 +17,15 @@ import numpy as np
 
 from formflight import paper_scenario, simulate
 from formflight.engines.sampled import simulate_sampled
+from formflight.network.model import NetworkModel, Switching
 from formflight.plants.limits import Actuation
 from formflight.results.output import OutputDir
 from formflight.scenario import load_spec
 
 ROOT = Path(__file__).resolve().parent.parent
-KINDS = ("continuous", "network", "saturated", "swarm")
+KINDS = ("continuous", "network", "saturated", "switching", "swarm")
+#: the graph that ``switching`` flies from 1 s on (a chain; the paper's graph before)
+CHAIN = ((0, 1, 1.0), (1, 2, 1.0), (2, 3, 1.0), (3, 4, 1.0), (4, 5, 1.0))
 _MADE: dict[str, Path] = {}
 
 
@@ -50,6 +53,13 @@ def _make(kind: str, folder: Path) -> Path:
         u_max = np.full(sc.n_drones, 40.0)
         sc = replace(sc, actuation=Actuation(u_max, "norm", "conditional"))
         path = folder / "limited.nc"
+        simulate_sampled(sc, stream_to=path)
+        return path
+    if kind == "switching":  # sampled mode, the graph switches to a chain at 1 s
+        sc = paper_scenario(1).with_settings(duration=2.0, mode="sampled", rate_hz=100.0)
+        switching = Switching("schedule", (CHAIN,), times=(1.0,), order=(0,))
+        sc = replace(sc, network=NetworkModel(switching=switching))
+        path = folder / "switching.nc"
         simulate_sampled(sc, stream_to=path)
         return path
     if kind == "swarm":  # real node processes over Zenoh on loopback

@@ -16,7 +16,7 @@ import pytest
 import xarray as xr
 from click.testing import CliRunner
 from PIL import Image
-from result_files import result_file
+from result_files import CHAIN, result_file
 
 from formflight.cli import main
 from formflight.results.animate import MAX_FRAMES, frame_times, render
@@ -156,3 +156,24 @@ def test_every_edge_of_the_graph_is_drawn(continuous):
         start = p0 if a == 0 else p[a - 1]
         np.testing.assert_allclose(np.asarray(seg)[0], start)
         np.testing.assert_allclose(np.asarray(seg)[1], p[b - 1])
+
+
+def test_a_switching_graph_is_drawn_as_it_switches(tmp_path_factory):
+    from formflight.results.animate import Animation, Frames
+    from formflight.results.describe import graph_edges, graph_schedule
+
+    ds = load_dataset(result_file("switching", tmp_path_factory))
+    schedule = graph_schedule(ds)
+    assert [start for start, *_ in schedule] == [0.0, 1.0]
+    base = graph_edges(ds)
+    anim = Animation(ds, Frames.from_dataset(ds, fps=4, speed=1.0))  # frames every 0.25 s
+    drawn = {}
+    for k, t in enumerate(anim.frames.t):
+        anim.draw(k)
+        drawn[float(t)] = anim.edge_segments.copy()
+    assert len(drawn[0.75]) == base[0].size == 6
+    assert len(drawn[1.0]) == len(drawn[2.0]) == len(CHAIN)
+    p, p0 = anim.frames.p[-1], anim.frames.p0[-1]
+    for (a, b, _), seg in zip(CHAIN, drawn[2.0]):
+        np.testing.assert_allclose(seg[0], p0 if a == 0 else p[a - 1])
+        np.testing.assert_allclose(seg[1], p[b - 1])

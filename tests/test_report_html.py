@@ -91,6 +91,21 @@ def test_slider_frames_are_bounded_and_follow_the_drones(pages):
     )
 
 
+def test_a_switching_graph_in_the_header_and_the_slider(tmp_path_factory):
+    from result_files import CHAIN
+
+    from formflight.results.interactive import report_html
+
+    ds = load_dataset(result_file("switching", tmp_path_factory))
+    assert "1 switch, at 1 s" in report_html(ds)
+    fig = paths_figure(ds)
+    edges = {f.name: f.data[0] for f in fig.frames}  # the first moving trace: the graph
+    segments = {
+        name: int(np.isnan(np.asarray(tr.x, dtype=float)).sum()) for name, tr in edges.items()
+    }
+    assert segments["0.50"] == 6 and segments["2.00"] == len(CHAIN)
+
+
 def test_bad_input_and_the_overwrite_rule(pages, tmp_path):
     nc, _ = pages["continuous"]
     assert report(tmp_path / "none.nc").exit_code == 2

@@ -421,7 +421,7 @@ def summary_rows(ds: xr.Dataset, s: Summary) -> list[tuple[str, str]]:
             [
                 (
                     "graph switching",
-                    f"{len(schedule) - 1} switches, at "
+                    f"{len(schedule) - 1} switch{'es' if len(schedule) > 2 else ''}, at "
                     + ", ".join(f"{start:g}" for start, *_ in schedule[1:21])
                     + (" ..." if len(schedule) > 21 else "")
                     + " s (the slider shows the graph in force)",
