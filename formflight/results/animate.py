@@ -130,8 +130,8 @@ class Animation:
         fig = Figure(figsize=(12.8, 5.6), dpi=100)
         FigureCanvasAgg(fig)
         self.fig = fig
-        ax: Any = fig.add_axes((0.12, 0.02, 0.5, 0.9), projection="3d")
-        ex = fig.add_axes((0.67, 0.12, 0.31, 0.72))
+        ax: Any = fig.add_axes((0.12, 0.02, 0.48, 0.9), projection="3d")
+        ex = fig.add_axes((0.7, 0.12, 0.28, 0.72))
         self.ax, self.ex = ax, ex
         name = str(ds.attrs.get("scenario_name", ""))
         fig.text(0.01, 0.96, f"formflight: {name}", fontsize=12, weight="bold", va="top")
@@ -190,18 +190,18 @@ class Animation:
             frameon=False,
         )
 
-        err = frames.err
+        t_all = ds["time"].values  # the curves at every sample, not only the frames'
+        err = np.linalg.norm(ds["e"].values, axis=-1)
         for i in range(n):
-            ex.plot(frames.t, _positive(err[:, i]), color=self.colors[i], lw=0.9, alpha=0.8)
-        ex.plot(frames.t, _positive(np.nanmax(err, axis=1)), color="k", lw=1.6, label="max")
+            ex.plot(t_all, _positive(err[:, i]), color=self.colors[i], lw=0.9, alpha=0.8)
+        ex.plot(t_all, _positive(np.nanmax(err, axis=1)), color="k", lw=1.6, label="max")
         ex.set_yscale("log")
         ex.set_xlim(frames.t[0], frames.t[-1])
         ex.set_xlabel("time (s)")
         ex.set_ylabel(r"$|e_i|$ (m)")
-        ex.set_title("tracking error |e_i| per drone; black: max over the drones", fontsize=10)
+        ex.set_title("tracking error |e_i| per drone (black: the largest)", fontsize=10)
         ex.grid(alpha=0.3, which="both")
         self.cursor = ex.axvline(frames.t[0], color="#D55E00", lw=1.2)
-        self.readout = ex.text(0.98, 0.95, "", transform=ex.transAxes, ha="right", va="top")
 
     def draw(self, k: int) -> None:
         """Put frame ``k`` on the figure (its artists only; the canvas draws on grab)."""
@@ -232,9 +232,8 @@ class Animation:
             lw=1.2,
             normalize=False,
         )
-        self.clock.set_text(f"t = {f.t[k]:7.2f} s")
+        self.clock.set_text(f"t = {f.t[k]:7.2f} s    max |e_i| = {np.nanmax(f.err[k]):8.3g} m")
         self.cursor.set_xdata([f.t[k], f.t[k]])
-        self.readout.set_text(f"max |e| = {np.nanmax(f.err[k]):.3g} m")
 
 
 def _dt(t: np.ndarray) -> float:
