@@ -177,3 +177,31 @@ def test_a_switching_graph_is_drawn_as_it_switches(tmp_path_factory):
     for (a, b, _), seg in zip(CHAIN, drawn[2.0]):
         np.testing.assert_allclose(seg[0], p0 if a == 0 else p[a - 1])
         np.testing.assert_allclose(seg[1], p[b - 1])
+
+
+def test_sigterm_while_rendering_leaves_nothing(continuous, tmp_path):
+    """Stopped half way, the command says so (exit 143) and the folder is as it was."""
+    import os
+    import signal
+    import subprocess
+    import sys
+    import time
+    from pathlib import Path
+
+    root = Path(__file__).resolve().parent.parent
+    out = tmp_path / "long.mp4"
+    cmd = [sys.executable, "-m", "formflight", "animate", str(continuous), "--out", str(out)]
+    cmd += ["--fps", "20", "--speed", "0.01"]  # 8,001 frames: far longer than the wait
+    env = {**os.environ, "PYTHONPATH": str(root), "MPLBACKEND": "Agg"}
+    proc = subprocess.Popen(cmd, env=env, stderr=subprocess.PIPE, text=True)
+    assert proc.stderr is not None
+    seen = ""
+    deadline = time.monotonic() + 240
+    while "frame" not in seen and time.monotonic() < deadline:  # the progress bar is up
+        seen += proc.stderr.read(1)
+    assert "frame" in seen, seen
+    proc.send_signal(signal.SIGTERM)
+    _, err = proc.communicate(timeout=120)
+    assert proc.returncode == 143, seen + err
+    assert "stopped by SIGTERM; nothing was written" in err
+    assert sorted(p.name for p in tmp_path.iterdir()) == []
