@@ -135,10 +135,13 @@ def test_render_leaves_pyplot_and_the_backend_alone(continuous, tmp_path):
     import matplotlib.pyplot as plt
 
     backend, figures = matplotlib.get_backend(), plt.get_fignums()
+    ffmpeg = matplotlib.rcParams["animation.ffmpeg_path"]
     ds = load_dataset(continuous)
     assert render(ds, tmp_path / "a.gif", fps=2, speed=4.0) == 3
+    assert render(ds, tmp_path / "a.mp4", fps=2, speed=4.0) == 3
     assert matplotlib.get_backend() == backend
     assert plt.get_fignums() == figures
+    assert matplotlib.rcParams["animation.ffmpeg_path"] == ffmpeg  # set for the call only
 
 
 def test_every_edge_of_the_graph_is_drawn(continuous):

@@ -264,12 +264,17 @@ def _gif_writer(fps: int) -> Any:
     return PalettedPillowWriter(fps=fps)
 
 
-def _mp4_writer(fps: int) -> Any:
+def _ffmpeg() -> str:
     import imageio_ffmpeg
-    import matplotlib
+
+    return str(imageio_ffmpeg.get_ffmpeg_exe())
+
+
+def _mp4_writer(fps: int) -> Any:
+    """Matplotlib's ffmpeg writer (H.264, yuv420p), run with ``animation.ffmpeg_path`` set
+    to :func:`_ffmpeg`."""
     from matplotlib.animation import FFMpegWriter
 
-    matplotlib.rcParams["animation.ffmpeg_path"] = imageio_ffmpeg.get_ffmpeg_exe()
     return FFMpegWriter(
         fps=fps, codec="libx264", extra_args=["-pix_fmt", "yuv420p", "-crf", "23", "-f", "mp4"]
     )
@@ -286,6 +291,8 @@ def render(
     returns the number of frames. ``speed``: simulated seconds per second of video
     (default :func:`default_speed`); ``progress`` wraps the frame indices (a progress bar).
     """
+    import matplotlib
+
     path = Path(path)
     kind = FORMATS.get(path.suffix.lower())
     if kind is None:
@@ -295,7 +302,9 @@ def render(
     writer = _mp4_writer(fps) if kind == "mp4" else _gif_writer(fps)
     indices: Iterable[int] = range(frames.t.size)
     dpi = anim.fig.dpi if kind == "mp4" else GIF_DPI  # GIFs hold every frame in memory
-    with writer.saving(anim.fig, str(path), dpi=dpi):
+    # the ffmpeg binary that imageio-ffmpeg ships, for this call only (rcParams restored)
+    rc: dict[Any, Any] = {"animation.ffmpeg_path": _ffmpeg()} if kind == "mp4" else {}
+    with matplotlib.rc_context(rc), writer.saving(anim.fig, str(path), dpi=dpi):
         for k in progress(indices) if progress else indices:
             anim.draw(k)
             writer.grab_frame()
