@@ -10,6 +10,7 @@ from .logs import command_logging, level_for
 from .simulate import check_cmd, init, paper, run, schema
 from .swarm import swarm
 from .sweep import sweep_cmd
+from .view import animate, report
 
 
 @click.group(context_settings={"help_option_names": ["-h", "--help"]})
@@ -29,5 +30,16 @@ def main(ctx: click.Context, verbose: int, quiet: bool) -> None:
     ctx.with_resource(command_logging(level_for(verbose, quiet)))  # formflight.cli.logs
 
 
-for _command in (paper, run, check_cmd, init, schema, swarm, identify_cmd, sweep_cmd):
+for _command in (
+    paper,
+    run,
+    check_cmd,
+    init,
+    schema,
+    swarm,
+    identify_cmd,
+    sweep_cmd,
+    animate,
+    report,
+):
     main.add_command(_command)
