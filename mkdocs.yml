@@ -58,6 +58,7 @@ nav:
   - Swarm: swarm.md
   - Quadrotors: quadrotors.md
   - Campaigns: campaigns.md
+  - Reports: reports.md
   - Architecture: architecture.md
   - Changelog: changelog.md
   - API reference:

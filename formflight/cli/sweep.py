@@ -63,7 +63,7 @@ def point_table(outcome: Any) -> str:
 
 
 def _announce_dashboard(client: Any) -> None:
-    click.echo(f"Dask dashboard: {client.dashboard_link}", err=True)
+    log.info("Dask dashboard: %s", client.dashboard_link)
 
 
 @click.command("sweep")
