@@ -6,6 +6,7 @@ import click
 
 from ..blas import single_threaded
 from .identify import identify_cmd
+from .router import router_cmd
 from .simulate import check_cmd, init, paper, run, schema
 from .swarm import swarm
 from .sweep import sweep_cmd
@@ -25,5 +26,5 @@ def main(ctx: click.Context) -> None:
     ctx.with_resource(single_threaded())  # every command runs with one BLAS thread
 
 
-for _command in (paper, run, check_cmd, init, schema, swarm, identify_cmd, sweep_cmd):
+for _command in (paper, run, check_cmd, init, schema, swarm, identify_cmd, sweep_cmd, router_cmd):
     main.add_command(_command)

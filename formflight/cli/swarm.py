@@ -72,6 +72,28 @@ from .options import safety_option
     help="Also replay the run in one process with the inputs every node used (shows that "
     "the difference from the engine is the message timing and nothing else).",
 )
+@click.option(
+    "--router",
+    "routers",
+    multiple=True,
+    metavar="tcp/HOST:PORT",
+    help="Across machines: connect the nodes as Zenoh clients to this router (repeatable) "
+    "[default: the scenario file's [swarm] routers; none: every node on this machine].",
+)
+@click.option(
+    "--nodes",
+    default=None,
+    metavar="LIST",
+    help="Across machines: the nodes this launcher runs, e.g. 'leader,plant,1-10' or '11-20' "
+    "(the one with 'plant' writes the results) [default: the [[swarm.hosts]] entry of --host "
+    "or of this machine's name].",
+)
+@click.option(
+    "--host",
+    default=None,
+    metavar="NAME",
+    help="Across machines: run the nodes of the scenario file's [[swarm.hosts]] entry NAME.",
+)
 @safety_option
 @click.option("--keep-logs", is_flag=True, help="Keep the raw per-process logs (path printed).")
 @click.option("--force", is_flag=True, help="Overwrite existing files in the folder.")
@@ -90,6 +112,9 @@ def swarm(
     hold: float,
     compare: bool,
     replay: bool,
+    routers: tuple[str, ...],
+    nodes: str | None,
+    host: str | None,
     safety_radius: float | None,
     keep_logs: bool,
     force: bool,
@@ -105,19 +130,37 @@ def swarm(
     dataset as 'formflight run'), DIR/errors.{png,pdf}, DIR/paths.{png,pdf}, DIR/links.csv
     (per-link message statistics) and DIR/summary.txt, and prints the summary. Exit
     status 3 when two drones came closer than the safety radius (the files are written).
+
+    Across machines (--router, --nodes/--host): each launcher runs its share of the nodes
+    as clients of the Zenoh routers (start one with 'formflight router'); every launcher
+    waits until all nodes are up; the one that runs the plant writes the results, the
+    others print their nodes' statistics.
     """
     from .. import runtime as ln
 
     sc, path = ln.resolve_scenario(file)
     sc = ln.swarm_settings(sc, duration, rate).with_safety_radius(safety_radius)
     key, key_source = ln.resolve_key(key_env, path)
+    parsed_kills = [ln.parse_kill(k, sc.n_drones) for k in kills]
+    table = ln.load_swarm_table(path)
+    plan = ln.plan_hosts(
+        sc,
+        table,
+        ln.scenario_source(file, path),
+        routers,
+        nodes,
+        host,
+        parsed_kills,
+        (stale_after, hold),
+    )
     opts = ln.SwarmOptions(
         stale_after=stale_after,
         hold=hold,
-        kills=[ln.parse_kill(k, sc.n_drones) for k in kills],
+        kills=parsed_kills,
         restart_after=restart_after,
         progress=not no_progress,
         keep_logs=keep_logs,
+        hosts=plan,
     )
     if restart_after is not None and not (restart_after >= 0):
         raise ScenarioError("--restart-after", "must be >= 0 s")

@@ -10,7 +10,10 @@ child), ``launcher`` (``formflight swarm``), ``report`` and ``linkstats`` (the l
 into results).
 """
 
+from .hosts import plan_hosts as plan_hosts
+from .hosts import scenario_source as scenario_source
 from .launcher import free_ports as free_ports
+from .launcher import load_swarm_table as load_swarm_table
 from .launcher import resolve_key as resolve_key
 from .launcher import resolve_scenario as resolve_scenario
 from .launcher import write_swarm_outputs as write_swarm_outputs

@@ -10,8 +10,8 @@ up to phase :data:`STATE_WAIT` for ``x_i(t_k)``); the drones' phases are stagger
 :data:`DRONE_PHASES` only so that, sharing the cores of one machine, they do not all wake
 at the same instant.
 
-Protocol with the launcher (stdin/stdout pipes): the child prints ``READY`` once its links
-are up, reads ``START <epoch>``, runs, prints ``DONE``. With ``--standby`` (a pre-imported
+Protocol with the launcher (stdin/stdout pipes): the child prints ``READY <zenoh id>`` once
+its links are up, reads ``START <epoch>``, runs, prints ``DONE``. With ``--standby`` (a pre-imported
 interpreter kept for a restart, like a fork server) it first prints ``STANDBY`` and waits
 for ``GO <floor>``. End of stdin (the launcher is gone) or SIGTERM/SIGINT stops it at the
 next tick; a child whose launcher died removes the run folder (nobody will gather it).
@@ -44,15 +44,8 @@ from .messages import Codec, Rejection
 from .netlayer import in_neighbours
 from .nodes import DroneNode, LeaderNode, PlantNode
 from .records import LEADER_DTYPE, RECEIPT_DTYPE, FileSink, drone_dtype, scenario_plant_dtype
-from .spec import SPAWNED_ENV, RunSpec, connections, node_name
-from .transport import (
-    ZenohTransport,
-    control_key,
-    drone_key,
-    leader_key,
-    state_key,
-    zenoh_credentials,
-)
+from .spec import SPAWNED_ENV, RunSpec, connections, node_keys, node_name
+from .transport import ZenohTransport, router_credentials, zenoh_credentials
 
 #: Phase (fraction of a period) at which the plant applies the controls of the last tick.
 PLANT_PHASE = 0.1
@@ -325,16 +318,6 @@ def _drone(w: _Wiring, index: int, floor: int) -> tuple[DroneNode, list[FileSink
     return node, [ticks, recv]
 
 
-def _published(sc: Scenario, swarm: str, role: str, index: int | None, heard: bool) -> list[str]:
-    """The keys this node publishes that its peers subscribe to (matched before ``READY``)."""
-    if role == "leader":
-        return [leader_key(swarm)]
-    if role == "plant":
-        return [state_key(swarm, i) for i in range(1, sc.n_drones + 1)]
-    assert index is not None
-    return [control_key(swarm, index), *([drone_key(swarm, index)] if heard else [])]
-
-
 # ---------------------------------------------------------------------------------------
 # The entry point
 
@@ -371,10 +354,12 @@ def _connect(
     matched: list[str],
     stop: StopFlag,
     born: float,
+    timeout: float,
 ) -> None:
-    """Wait (up to 20 s) until the links are up and the peers subscribed to ``matched``."""
+    """Wait (up to ``timeout`` s) until the links are up and the peers subscribed to
+    ``matched``."""
     opened = time.time()
-    ok = transport.wait_links(n_links, matched, timeout=20.0, stop=stop.is_set)
+    ok = transport.wait_links(n_links, matched, timeout=timeout, stop=stop.is_set)
     if not ok and not stop.is_set():
         print(f"[{name}] not every link is up; starting anyway", file=sys.stderr, flush=True)
     spawned = float(os.environ.get(SPAWNED_ENV, born))
@@ -435,13 +420,18 @@ def _run(
     sc = spec.scenario()
     name = node_name(args.role, args.index)
     dial, heard_by = connections(sc, args.role, args.index)
-    transport = ZenohTransport(
-        spec.ports[name],
-        [spec.ports[d] for d in dial],
-        credentials=zenoh_credentials(key, spec.session),
-        # its graph links, and room for links of killed peers not yet closed and restarts
-        max_sessions=len(dial) + len(heard_by) + SPARE_SESSIONS,
-    )
+    if spec.routers:  # a client of the routers: one link, the same keys
+        transport = ZenohTransport(None, routers=spec.routers, credentials=router_credentials(key))
+        n_links = 1
+    else:
+        transport = ZenohTransport(
+            spec.ports[name],
+            [spec.ports[d] for d in dial],
+            credentials=zenoh_credentials(key, spec.session),
+            # its graph links, and room for links of killed peers not yet closed and restarts
+            max_sessions=len(dial) + len(heard_by) + SPARE_SESSIONS,
+        )
+        n_links = len(dial) + len(heard_by)
 
     def tick_clock() -> float | None:
         epoch = life.epoch
@@ -471,9 +461,9 @@ def _run(
         "floor": args.floor,
         "pid": os.getpid(),
     }
-    matched = _published(sc, spec.swarm, args.role, args.index, bool(heard_by))
-    _connect(transport, name, len(dial) + len(heard_by), matched, stop, born)
-    _say("READY")
+    matched = node_keys(sc, spec.swarm, args.role, args.index)[1]
+    _connect(transport, name, n_links, matched, stop, born, spec.link_timeout)
+    _say(f"READY {transport.zid()}")
     while not life.started.wait(0.1) and not stop.is_set():
         pass
     completed = False

@@ -6,9 +6,13 @@ from __future__ import annotations
 import math
 import re
 from dataclasses import dataclass, field, replace
+from typing import TYPE_CHECKING
 
 from ..errors import ScenarioError
 from ..scenario.model import Scenario
+
+if TYPE_CHECKING:
+    from .hosts import HostPlan
 
 
 def parse_key(text: str, where: str) -> bytes:
@@ -73,3 +77,4 @@ class SwarmOptions:
     progress: bool = True
     ready_timeout: float = 90.0
     keep_logs: bool = False
+    hosts: HostPlan | None = None  # across machines: this launcher's share (None: all here)

@@ -41,6 +41,7 @@ class Child:
         self.retired = False  # stopped by the launcher at the end, not a failure
         self.stopped_by: str | None = None  # the cause its ``STOPPED <cause>`` line gave
         self.ready_at: float | None = None  # wall clock of its ``READY``
+        self.zid: str | None = None  # its Zenoh session's id (from ``READY <zid>``)
         self.stalled_since: float | None = None  # wall clock of its last tick before a stall
         self.ticks_path = log_path.with_suffix(".ticks")
         self._log: IO[bytes] = open(log_path, "wb")

@@ -81,6 +81,7 @@ class SwarmRun:
     tick_lateness: dict[str, np.ndarray]  # node -> start lateness (s) of each tick
     skipped: dict[str, int]  # drone -> ticks skipped to catch up after losing the CPU
     run_dir: Path | None = None
+    routing: str | None = None  # across machines: what the routers showed each node declared
 
 
 # ---------------------------------------------------------------------------------------
@@ -464,7 +465,11 @@ def swarm_run(
             skipped[f"drone-{i}"] = int(sum((inc.ticks["elapsed"] - 1).sum() for inc in incs))
     attrs = dataset_attrs(sc, "distributed", wall, gain_refreshes=logs.refreshes)
     attrs.update(
-        transport="zenoh (peer, loopback tcp, scouting/gossip/shm off)",
+        transport=(
+            f"zenoh (clients of the routers {', '.join(spec.routers)}, scouting/gossip/shm off)"
+            if spec.routers
+            else "zenoh (peer, loopback tcp, scouting/gossip/shm off)"
+        ),
         session=f"{spec.session:016x}",
         processes=f"leader, plant, {sc.n_drones} drones",
         stale_after_ticks=spec.stale_after,
@@ -669,4 +674,39 @@ def swarm_report(
         lateness_table(run.tick_lateness, run.skipped, 1.0 / s.rate_hz),
         "",
     ]
+    if run.routing is not None:
+        parts += [run.routing, ""]
     return "\n".join(parts + _faults(run))
+
+
+def local_report(sc: Scenario, run_dir: Path, names: list[str]) -> str:
+    """The statistics of some nodes of a run from their logs in ``run_dir`` (what a launcher
+    that does not record the run prints): tick lateness, messages accepted and refused."""
+    late: dict[str, np.ndarray] = {}
+    skipped: dict[str, int] = {}
+    lines = []
+    dt = 1.0 / sc.simulation.rate_hz
+    for name in names:
+        role, _, idx = name.partition("-")
+        if role == "leader":
+            dtype = LEADER_DTYPE
+        elif role == "plant":
+            dtype = scenario_plant_dtype(sc)
+        else:
+            dtype = drone_dtype(len(in_neighbours(sc, int(idx))), sc.phi)
+        ticks, accepted, refused = [], 0, 0
+        m = 0
+        while (run_dir / f"{name}.{m}.ticks").exists():
+            ticks.append(read_records(run_dir / f"{name}.{m}.ticks", dtype))
+            if (run_dir / f"{name}.{m}.recv").exists():
+                accepted += read_records(run_dir / f"{name}.{m}.recv", RECEIPT_DTYPE).size
+            refused += sum(_json(run_dir / f"{name}.{m}.json").get("rejected", {}).values())
+            m += 1
+        if ticks:
+            recs = np.concatenate(ticks)
+            late[name] = recs["late"]
+            if role == "drone":
+                skipped[name] = int((recs["elapsed"] - 1).sum())
+        lines.append(f"  {name:<10} {m} process(es), {accepted} accepted, {refused} refused")
+    head = "messages (the recorder has the per-link table):"
+    return "\n".join([lateness_table(late, skipped, dt), head, *lines])

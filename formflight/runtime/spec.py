@@ -15,13 +15,14 @@ import json
 import os
 import pickle
 from collections.abc import Mapping
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
 
 from ..scenario.model import Scenario
-from .netlayer import union_adjacency
+from .netlayer import hears_leader, in_neighbours, union_adjacency
+from .transport import control_key, drone_key, leader_key, state_key
 
 #: Environment variable the launcher may read the swarm key (hex) from (never a child's).
 KEY_ENV = "FORMFLIGHT_SWARM_KEY"
@@ -43,6 +44,10 @@ class RunSpec:
     stale_after: int  # ticks
     hold: int  # ticks
     launcher_pid: int
+    #: router endpoints: the nodes are Zenoh clients of these (``ports`` unused); empty: peers
+    routers: list[str] = field(default_factory=list)
+    #: s a node waits for its links before it reports ready anyway
+    link_timeout: float = 20.0
 
     @property
     def dt(self) -> float:
@@ -144,3 +149,26 @@ def connections(scenario: Scenario, role: str, index: int | None) -> tuple[list[
     dial.append("plant")
     heard_by = [node_name("drone", i) for i in drones if A[i, index]]
     return dial, heard_by
+
+
+def node_keys(
+    scenario: Scenario, swarm: str, role: str, index: int | None
+) -> tuple[list[str], list[str]]:
+    """``(subscribes, publishes)``: the key expressions of one node, from the graphs of the
+    run (their union). A drone subscribes to its in-neighbours, the leader if it hears it
+    and its state, and publishes its control and (if anyone hears it) its own key; the
+    leader publishes its key; the plant subscribes to every control and publishes every
+    state."""
+    n = scenario.n_drones
+    if role == "leader":
+        return [], [leader_key(swarm)]
+    if role == "plant":
+        drones = range(1, n + 1)
+        return [control_key(swarm, i) for i in drones], [state_key(swarm, i) for i in drones]
+    assert index is not None
+    subs = [drone_key(swarm, j) for j in in_neighbours(scenario, index)]
+    if hears_leader(scenario, index):
+        subs.append(leader_key(swarm))
+    subs.append(state_key(swarm, index))
+    heard = bool(union_adjacency(scenario)[1:, index].any())
+    return subs, [control_key(swarm, index), *([drone_key(swarm, index)] if heard else [])]

@@ -4,7 +4,10 @@
 * :class:`ZenohTransport` -- Eclipse Zenoh in peer mode on explicit loopback endpoints:
   each process listens on its own ``tcp/127.0.0.1:PORT`` and connects to the endpoints of
   the processes it must hear from; multicast scouting, gossip and shared memory are off, so
-  the links are exactly the ones configured and nothing is left in ``/dev/shm``. With
+  the links are exactly the ones configured and nothing is left in ``/dev/shm``. Across
+  machines (``routers``) every node is instead a client of a Zenoh router
+  (:func:`router_config`; ``formflight router`` or ``zenohd``), with the credentials of
+  :func:`router_credentials`, and still subscribes only to its in-neighbours' keys. With
 ``credentials`` (derived from the swarm key by :func:`zenoh_credentials`) Zenoh's own
 user/password authentication refuses, at the handshake, every peer that does not hold the
 key; a handshake that does not finish within :data:`ACCEPT_TIMEOUT_MS` is dropped (an idle
@@ -136,14 +139,23 @@ def zenoh_credentials(key: bytes, session: int) -> tuple[str, str]:
     return ZENOH_USER, hmac.new(key, label, hashlib.sha256).hexdigest()
 
 
+def router_credentials(key: bytes) -> tuple[str, str]:
+    """The Zenoh user and password of every client of a router (from the swarm key alone:
+    a router serves many runs, so the session id is not in it; the messages still are)."""
+    return ZENOH_USER, hmac.new(key, b"formflight zenoh router usrpwd", hashlib.sha256).hexdigest()
+
+
 def zenoh_config(
     listen_port: int | None,
     connect_ports: Iterable[int],
     credentials: tuple[str, str] | None = None,
     dictionary_file: str | None = None,
     max_sessions: int | None = None,
+    routers: Iterable[str] = (),
 ) -> Any:
-    """A Zenoh peer configuration bound to loopback only, with scouting and shm off.
+    """A Zenoh configuration with scouting and shm off: a peer bound to loopback only, or,
+    with ``routers`` (endpoints ``tcp/HOST:PORT``), a client of those routers (it listens
+    on nothing and links only to the first router it reaches).
 
     ``credentials``: this node's user and password; ``dictionary_file``: the ``user:password``
     lines accepted from peers (with both, unauthenticated peers are refused).
@@ -151,10 +163,45 @@ def zenoh_config(
     import zenoh
 
     cfg = zenoh.Config()
-    listen = [loopback(listen_port)] if listen_port is not None else []
-    cfg.insert_json5("mode", '"peer"')
+    via = list(routers)
+    listen = [loopback(listen_port)] if listen_port is not None and not via else []
+    cfg.insert_json5("mode", '"client"' if via else '"peer"')
     cfg.insert_json5("listen/endpoints", json.dumps(listen))
-    cfg.insert_json5("connect/endpoints", json.dumps([loopback(p) for p in connect_ports]))
+    connect = via or [loopback(p) for p in connect_ports]
+    cfg.insert_json5("connect/endpoints", json.dumps(connect))
+    _common(cfg, credentials, dictionary_file, max_sessions)
+    return cfg
+
+
+def router_config(
+    listen: Iterable[str],
+    connect: Iterable[str] = (),
+    dictionary_file: str | None = None,
+    credentials: tuple[str, str] | None = None,
+) -> Any:
+    """A Zenoh router on the ``listen`` endpoints (linked to the routers at ``connect``),
+    scouting and shm off, its admin space readable (who subscribes to what, for the
+    launchers' check). ``dictionary_file``: the clients accepted (others are refused);
+    ``credentials``: how it authenticates to the routers it connects to."""
+    import zenoh
+
+    cfg = zenoh.Config()
+    cfg.insert_json5("mode", '"router"')
+    cfg.insert_json5("listen/endpoints", json.dumps(list(listen)))
+    cfg.insert_json5("connect/endpoints", json.dumps(list(connect)))
+    cfg.insert_json5("adminspace/enabled", "true")
+    cfg.insert_json5("adminspace/permissions", "{read: true, write: false}")
+    _common(cfg, credentials, dictionary_file, None)
+    return cfg
+
+
+def _common(
+    cfg: Any,
+    credentials: tuple[str, str] | None,
+    dictionary_file: str | None,
+    max_sessions: int | None,
+) -> None:
+    """What every session of ours sets: retries, no scouting, no shm, limits, the auth."""
     # keep retrying a neighbour that is not up yet or went away (a restarted drone rejoins)
     cfg.insert_json5(
         "connect/retry", "{period_init_ms: 100, period_max_ms: 400, period_increase_factor: 1.5}"
@@ -179,11 +226,27 @@ def zenoh_config(
         cfg.insert_json5("transport/auth/usrpwd/password", json.dumps(password))
     if dictionary_file is not None:
         cfg.insert_json5("transport/auth/usrpwd/dictionary_file", json.dumps(dictionary_file))
-    return cfg
+
+
+def open_session(make_config: Callable[[str | None], Any], accepted: str | None) -> Any:
+    """``zenoh.open(make_config(dictionary))``, the ``accepted`` ``user:password`` line in an
+    anonymous memory file (``memfd``, closed once Zenoh has read it), never on disk."""
+    import zenoh
+
+    if accepted is None:
+        return zenoh.open(make_config(None))
+    fd = os.memfd_create("formflight-zenoh-users", os.MFD_CLOEXEC)
+    try:
+        os.write(fd, f"{accepted}\n".encode())
+        return zenoh.open(make_config(f"/proc/self/fd/{fd}"))
+    finally:  # Zenoh has read the dictionary when the session is open
+        with contextlib.suppress(OSError):
+            os.close(fd)
 
 
 class ZenohTransport:
-    """A Zenoh peer session: listens on ``listen_port``, connects to ``connect_ports``.
+    """A Zenoh session: a peer that listens on ``listen_port`` and connects to
+    ``connect_ports``, or (``routers``) a client of the first router it reaches.
 
     Publications use express (unbatched) puts. Received samples are handed to the
     callback on a Zenoh thread as ``(key, bytes)``. With ``credentials`` the session
@@ -197,26 +260,18 @@ class ZenohTransport:
         connect_ports: Iterable[int] = (),
         credentials: tuple[str, str] | None = None,
         max_sessions: int | None = None,
+        routers: Iterable[str] = (),
     ) -> None:
-        import zenoh
-
-        self._zenoh = zenoh
         self.connect_ports = list(connect_ports)
-        dictionary = None
-        fd = None
-        if credentials is not None:
-            fd = os.memfd_create("formflight-zenoh-users", os.MFD_CLOEXEC)
-            os.write(fd, f"{credentials[0]}:{credentials[1]}\n".encode())
-            dictionary = f"/proc/self/fd/{fd}"
-        try:
-            cfg = zenoh_config(
-                listen_port, self.connect_ports, credentials, dictionary, max_sessions
-            )
-            self.session = zenoh.open(cfg)
-        finally:
-            if fd is not None:  # Zenoh has read the dictionary when the session is open
-                with contextlib.suppress(OSError):
-                    os.close(fd)
+        self.routers = list(routers)
+        # a client accepts no links: it needs no dictionary
+        accepted = None if credentials is None or self.routers else ":".join(credentials)
+        self.session = open_session(
+            lambda dictionary: zenoh_config(
+                listen_port, self.connect_ports, credentials, dictionary, max_sessions, self.routers
+            ),
+            accepted,
+        )
         self._pubs: dict[str, Any] = {}
         self._subs: list[Any] = []
         self._lock = threading.Lock()
@@ -241,8 +296,13 @@ class ZenohTransport:
         self._subs.append(self.session.declare_subscriber(key, handler))
 
     def peers(self) -> int:
-        """Number of peers this session has a link with now."""
-        return len(list(self.session.info.peers_zid()))
+        """Number of peers (a client: routers) this session has a link with now."""
+        info = self.session.info
+        return len(list(info.routers_zid() if self.routers else info.peers_zid()))
+
+    def zid(self) -> str:
+        """This session's Zenoh id (how a router names it in its admin space)."""
+        return str(self.session.info.zid())
 
     def matched(self, key: str) -> bool:
         """Whether some remote subscriber matches our publisher on ``key``."""

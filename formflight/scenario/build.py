@@ -111,7 +111,10 @@ def _result_size(ctx: Ctx, settings: SimulationSettings, n: int, leader: LeaderP
 
 
 def _swarm_key(m: SwarmModel | None) -> SwarmKey:
-    return SwarmKey() if m is None else SwarmKey(m.key_env, m.key)
+    if m is None:
+        return SwarmKey()
+    hosts = tuple((h.name, h.nodes) for h in m.hosts)
+    return SwarmKey(m.key_env, m.key, tuple(m.routers), hosts)
 
 
 def parse_document(

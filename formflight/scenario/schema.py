@@ -332,8 +332,23 @@ class SafetyModel(_Model):
     radius: float = Field(0.0, ge=0, description=SAFETY_RADIUS_DOC)
 
 
+class SwarmHostModel(_Model):
+    """One machine of a swarm across machines and the nodes its launcher runs."""
+
+    name: str = Field(
+        min_length=1, max_length=MAX_NAME, description="the host (`formflight swarm --host NAME`)"
+    )
+    nodes: str = Field(
+        min_length=1,
+        max_length=10_000,
+        description="the nodes it runs: drone numbers and ranges, `leader`, `plant` "
+        "(e.g. `leader,plant,1-10`)",
+    )
+
+
 class SwarmModel(_Model):
-    """``formflight swarm``: where the per-swarm HMAC key comes from (optional table)."""
+    """``formflight swarm``: where the per-swarm HMAC key comes from, and (across machines)
+    the routers and the hosts (optional table)."""
 
     key_env: str | None = Field(
         None,
@@ -346,6 +361,17 @@ class SwarmModel(_Model):
         max_length=1024,
         pattern=r"^([0-9a-fA-F]{2}){16,}$",
         description="the key itself, hexadecimal, at least 16 bytes (prefer key_env)",
+    )
+    routers: list[str] = Field(
+        default_factory=list,
+        max_length=64,
+        description="Zenoh router endpoints `tcp/HOST:PORT` the nodes connect to as clients "
+        "(a swarm across machines)",
+    )
+    hosts: list[SwarmHostModel] = Field(
+        default_factory=list,
+        max_length=MAX_DRONES + 2,
+        description="which machine runs which nodes; each node on exactly one host",
     )
 
 

@@ -23,13 +23,18 @@ from .model import Gains, Safety, Scenario, SimulationSettings
 
 @dataclass(frozen=True)
 class SwarmKey:
-    """Where ``formflight swarm`` gets the swarm key: the ``[swarm]`` table of a file.
+    """The ``[swarm]`` table of a file: where ``formflight swarm`` gets the swarm key and,
+    across machines, its routers and hosts.
 
-    ``key_env``: the environment variable holding the hex key; ``key``: the key itself.
+    ``key_env``: the environment variable holding the hex key; ``key``: the key itself;
+    ``routers``: Zenoh router endpoints; ``hosts``: ``(name, nodes)`` per machine (checked by
+    :mod:`formflight.runtime.hosts`, which knows the node names).
     """
 
     key_env: str | None = None
     key: str | None = None
+    routers: tuple[str, ...] = ()
+    hosts: tuple[tuple[str, str], ...] = ()
 
 
 @dataclass(frozen=True, eq=False)
