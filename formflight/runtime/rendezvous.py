@@ -226,9 +226,16 @@ class _Channel:
         self.key = key
         self.base = f"formflight/{rendezvous_name(key)}/launch"
         creds = router_credentials(key)
-        self.session = open_session(
-            lambda d: zenoh_config(None, (), creds, d, None, plan.routers), None
-        )
+        try:
+            self.session = open_session(
+                lambda d: zenoh_config(None, (), creds, d, None, plan.routers), None
+            )
+        except Exception as exc:  # zenoh.ZError: no router answered the handshake
+            raise SwarmError(
+                f"no Zenoh router reachable at {', '.join(plan.routers)} ({exc}): check "
+                "--router, that the router runs, the firewall, and that the router was "
+                "started with the same swarm key"
+            ) from None
         self.inbox: queue.Queue[tuple[dict[str, Any], bytes]] = queue.Queue()
 
         def heard(sample: Any) -> None:
