@@ -324,7 +324,7 @@ def test_two_launchers_fly_the_engines_flight(flight):
     else:  # a late message: an input one tick old, over 3 s
         assert d < 0.05, (d, misses)
     # every drone's alpha and phat came back from the other launcher's logs
-    assert np.isfinite(ds["alpha"].values).all() and np.isfinite(ds["phat"].values).all()
+    assert np.isfinite(ds["alpha"].values).all() and np.isfinite(ds["p_hat"].values).all()
     assert "launcher on " in a_out and "joined with 3-5" in a_out
     # the other launcher printed its own nodes' statistics, not the results
     assert "this launcher's nodes (3-5)" in b_out

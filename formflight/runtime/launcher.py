@@ -436,6 +436,8 @@ class Launcher:
                 late = [c.name for c in self.children if not c.ready and not c.standby]
                 if not late and isinstance(self.rendezvous, Recorder):
                     late = self.rendezvous.missing() or ["the other launchers' nodes"]
+                elif not late:
+                    late = ["the recorder's start (another launcher's nodes are not up)"]
                 raise SwarmError(f"nodes not ready after {timeout:g} s: {', '.join(late)}")
         self.epoch = epoch
         for c in self.children:
