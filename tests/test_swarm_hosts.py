@@ -18,7 +18,6 @@ import re
 import socket
 import subprocess
 import sys
-import time
 from pathlib import Path
 
 import numpy as np
@@ -35,7 +34,6 @@ from formflight.runtime.hosts import (
     plan_hosts,
 )
 from formflight.runtime.options import Kill, swarm_settings
-from formflight.runtime.report import SwarmError
 from formflight.runtime.rendezvous import (
     Routes,
     bundle,
@@ -45,6 +43,7 @@ from formflight.runtime.rendezvous import (
     unbundle,
     unseal,
 )
+from formflight.runtime.report import SwarmError
 from formflight.runtime.spec import node_keys
 from formflight.scenario import SwarmKey, load_scenario, load_swarm_key, paper_scenario
 
@@ -101,7 +100,7 @@ def test_nodes_and_endpoints():
     assert parse_endpoint("tcp/pi-a.local:7447", "--router") == "tcp/pi-a.local:7447"
     assert parse_endpoint("tcp/[::1]:7447", "--router") == "tcp/[::1]:7447"
     for bad in ("10.0.0.1:7447", "udp/1.2.3.4:1", "tcp/host", "tcp/host:99999", "tcp/a b:1"):
-        with pytest.raises(ScenarioError, match="tcp/HOST:PORT|1..65535"):
+        with pytest.raises(ScenarioError, match=r"tcp/HOST:PORT|1\.\.65535"):
             parse_endpoint(bad, "swarm.routers[0]")
 
 
@@ -121,7 +120,8 @@ def test_partition_of_the_hosts_table():
 
 def test_plan_of_one_launcher():
     sc = paper_scenario(1)
-    table = SwarmKey(routers=("tcp/10.0.0.1:7447",), hosts=(("a", "leader,plant,1-2"), ("b", "3-5")))
+    hosts = (("a", "leader,plant,1-2"), ("b", "3-5"))
+    table = SwarmKey(routers=("tcp/10.0.0.1:7447",), hosts=hosts)
     assert plan_hosts(sc, SwarmKey(), "paper", (), None, None) is None  # all on this machine
     p = plan_hosts(sc, table, "paper", (), None, "b")
     assert p is not None and p.routers == ("tcp/10.0.0.1:7447",) and not p.recorder
@@ -199,7 +199,8 @@ def test_log_bundles_carry_only_the_helpers_logs(tmp_path):
     (src / "spec.json").write_text("{}")
     mine = NodeSet(drones=frozenset({3, 4}))
     data = bundle(src, mine)
-    assert sorted(unbundle(data, dst, mine)) == ["drone-3.0.json", "drone-3.0.ticks", "drone-4.1.recv"]
+    written = sorted(unbundle(data, dst, mine))
+    assert written == ["drone-3.0.json", "drone-3.0.ticks", "drone-4.1.recv"]
     assert (dst / "drone-4.1.recv").read_bytes() == (src / "drone-4.1.recv").read_bytes()
     with pytest.raises(SwarmError, match="not a log of its nodes"):
         unbundle(data, dst, NodeSet(drones=frozenset({3})))  # drone 4's logs are not its
@@ -255,9 +256,7 @@ def test_bad_hosts_tables(tmp_path):
 
 def test_unreachable_router_is_a_clear_error(tmp_path):
     port = free_port()  # nobody listens there
-    res = _swarm(
-        "paper", "--duration", "1", "--router", f"tcp/127.0.0.1:{port}", "--nodes", "3-5"
-    )
+    res = _swarm("paper", "--duration", "1", "--router", f"tcp/127.0.0.1:{port}", "--nodes", "3-5")
     assert res.returncode != 0
     assert "no Zenoh router reachable" in res.stderr, res.stderr
 
@@ -299,18 +298,16 @@ def flight(tmp_path_factory):
             env=ENV,
             start_new_session=True,
         )
-        start = time.monotonic()
         a_out, a_err = a.communicate(timeout=300)
         b_out, b_err = b.communicate(timeout=120)
-        wall = time.monotonic() - start
     finally:
         router.terminate()
         router.wait(10)
-    return f, out, (a.returncode, a_out, a_err), (b.returncode, b_out, b_err), wall, router
+    return f, out, (a.returncode, a_out, a_err), (b.returncode, b_out, b_err), router
 
 
 def test_two_launchers_fly_the_engines_flight(flight):
-    f, out, (arc, a_out, a_err), (brc, b_out, b_err), wall, _ = flight
+    f, out, (arc, a_out, a_err), (brc, b_out, b_err), _ = flight
     assert arc == 0, a_err[-3000:]
     assert brc == 0, b_err[-3000:]
     ds = load_dataset(out / "swarm.nc")
@@ -334,13 +331,14 @@ def test_two_launchers_fly_the_engines_flight(flight):
 
 def test_no_node_declared_a_non_neighbours_keys(flight):
     """The routers' view (in the summary) against the graph, computed here."""
-    _, out, (_, a_out, _), _, _, _ = flight
+    out = flight[1]
     sc = paper_scenario(1)
     A = sc.graph.adjacency
     text = (out / "summary.txt").read_text()
     assert "(all within its own keys)" in text and "VIOLATION" not in text
     seen = {}
-    for m in re.finditer(r"^  (leader|plant|drone-\d)\s+subscribes (.*); publishes (.*)$", text, re.M):
+    line = re.compile(r"^  (leader|plant|drone-\d)\s+subscribes (.*); publishes (.*)$", re.M)
+    for m in line.finditer(text):
         seen[m.group(1)] = (set(m.group(2).split()) - {"-"}, set(m.group(3).split()))
     assert len(seen) == 7
     for i in range(1, 6):
