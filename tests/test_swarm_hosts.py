@@ -33,7 +33,7 @@ from formflight.runtime.hosts import (
     parse_nodes,
     plan_hosts,
 )
-from formflight.runtime.options import Kill, swarm_settings
+from formflight.runtime.options import swarm_settings
 from formflight.runtime.rendezvous import (
     Routes,
     bundle,
@@ -132,7 +132,7 @@ def test_plan_of_one_launcher():
     assert plan_hosts(sc, table, "other", (), None, "b").plan != p.plan
     assert plan_hosts(sc, table, "paper", (), None, "b", settings=(0.3,)).plan != p.plan
     with pytest.raises(ScenarioError, match="runs on another launcher") as e:
-        plan_hosts(sc, table, "paper", (), None, "b", kills=[Kill(1, 1.0)])
+        plan_hosts(sc, table, "paper", (), None, "b", killed=[1])
     assert e.value.field == "--kill"
     with pytest.raises(ScenarioError, match="not in") as e:
         plan_hosts(sc, table, "paper", (), None, "c")

@@ -150,7 +150,7 @@ def swarm(
         routers,
         nodes,
         host,
-        parsed_kills,
+        [k.drone for k in parsed_kills],
         (stale_after, hold),
     )
     opts = ln.SwarmOptions(

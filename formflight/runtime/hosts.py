@@ -21,7 +21,6 @@ from ..errors import ScenarioError, quoted
 from ..scenario.model import Scenario
 from ..scenario.spec import SwarmKey
 from ..version import __version__
-from .options import Kill
 from .spec import node_name
 
 #: ``tcp/HOST:PORT`` (HOST a name, an IPv4 address or ``[IPv6]``).
@@ -171,7 +170,7 @@ def plan_hosts(
     routers: Sequence[str],
     nodes: str | None,
     host: str | None,
-    kills: Sequence[Kill] = (),
+    killed: Sequence[int] = (),
     settings: Sequence[float] = (),
 ) -> HostPlan | None:
     """This launcher's share of the swarm (``None``: the whole swarm on this machine).
@@ -179,7 +178,8 @@ def plan_hosts(
     ``routers``, ``nodes``, ``host``: ``--router``, ``--nodes``, ``--host`` (``()``/``None``
     when not given); ``table``: the scenario file's ``[swarm]`` table; ``source``: the
     scenario file's bytes digest or the preset's name; ``settings``: the other options all
-    launchers must share (``--stale-after``, ``--hold``).
+    launchers must share (``--stale-after``, ``--hold``); ``killed``: the drones of ``--kill``
+    (they must run here).
     """
     n = sc.n_drones
     if routers:
@@ -216,10 +216,10 @@ def plan_hosts(
         local, name = entries[match[0]], match[0]
     if not local:
         raise ScenarioError("--nodes", "this launcher would run no node")
-    for k in kills:
-        if k.drone not in local.drones:
+    for i in killed:
+        if i not in local.drones:
             raise ScenarioError(
-                "--kill", f"drone {k.drone} runs on another launcher (this one runs {local})"
+                "--kill", f"drone {i} runs on another launcher (this one runs {local})"
             )
     return HostPlan(eps, local, name, plan_digest(sc, source, settings))
 
