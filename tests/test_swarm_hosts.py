@@ -45,6 +45,12 @@ from formflight.runtime.rendezvous import (
 )
 from formflight.runtime.report import SwarmError
 from formflight.runtime.spec import node_keys
+from formflight.runtime.transport import (
+    ZenohTransport,
+    open_session,
+    router_config,
+    router_credentials,
+)
 from formflight.scenario import SwarmKey, load_scenario, load_swarm_key, paper_scenario
 
 ROOT = Path(__file__).resolve().parent.parent
@@ -252,6 +258,56 @@ def test_bad_hosts_tables(tmp_path):
     missing = '[[swarm.hosts]]\nname = "a"\nnodes = "leader,1-3"\n'
     res = _swarm(str(scenario_file(tmp_path, 7447, missing)), "--host", "a")
     assert res.returncode == 2 and "no host runs plant, drone-4, drone-5" in res.stderr
+
+
+def test_bad_router_in_the_file(tmp_path):
+    f = scenario_file(tmp_path, 7447, HOSTS)
+    f.write_text(f.read_text().replace('"tcp/127.0.0.1:7447"', '"10.0.0.1:7447"'))
+    res = _swarm(str(f), "--host", "b")
+    assert res.returncode == 2 and "swarm.routers[0]: '10.0.0.1:7447'" in res.stderr, res.stderr
+
+
+def test_router_admits_only_the_swarms_clients():
+    """A real router in this process: a client with the key's credentials gets a session,
+    one with another key's is refused at the handshake."""
+    port = free_port()
+    key = bytes.fromhex(KEY_HEX)
+    creds = router_credentials(key)
+    router = open_session(
+        lambda d: router_config([f"tcp/127.0.0.1:{port}"], (), d, creds), ":".join(creds)
+    )
+    try:
+        ok = ZenohTransport(None, routers=[f"tcp/127.0.0.1:{port}"], credentials=creds)
+        assert ok.peers() == 1
+        ok.close()
+        with pytest.raises(Exception, match="Unable to connect"):
+            ZenohTransport(
+                None, routers=[f"tcp/127.0.0.1:{port}"], credentials=router_credentials(bytes(32))
+            )
+    finally:
+        router.close()
+
+
+def test_router_command_needs_a_key():
+    env = {k: v for k, v in ENV.items() if k != "FORMFLIGHT_SWARM_KEY"}
+    res = subprocess.run(
+        [sys.executable, "-m", "formflight", "router", "--listen", "tcp/127.0.0.1:1"],
+        capture_output=True,
+        text=True,
+        env=env,
+        timeout=120,
+    )
+    assert res.returncode == 2 and "--open" in res.stderr, res.stderr
+    res = subprocess.run(
+        [sys.executable, "-m", "formflight", "router", "--print-dictionary"],
+        capture_output=True,
+        text=True,
+        env=ENV,
+        timeout=120,
+    )
+    assert res.returncode == 0
+    assert res.stdout.strip() == ":".join(router_credentials(bytes.fromhex(KEY_HEX)))
+    assert KEY_HEX not in res.stdout
 
 
 def test_unreachable_router_is_a_clear_error(tmp_path):
