@@ -18,11 +18,14 @@ import re
 import socket
 import subprocess
 import sys
+import time
 from pathlib import Path
 
 import numpy as np
 import pytest
+from click.testing import CliRunner, Result
 
+from formflight.cli.main import main
 from formflight.engines.sampled import simulate_sampled
 from formflight.errors import ScenarioError
 from formflight.results.output import load_dataset
@@ -64,6 +67,22 @@ ENV = {
 }
 EXACT = 1e-9  # m: every input on time, the same arithmetic up to rounding
 SWARM = "00000000000000aa"
+
+
+def node_processes() -> set[int]:
+    """The pids of the node processes of this checkout (the launcher puts it first on their
+    PYTHONPATH; other checkouts' tests on the machine do not count)."""
+    out = set()
+    mine = f"PYTHONPATH={ROOT}".encode()
+    for d in Path("/proc").iterdir():
+        try:
+            if not d.name.isdigit() or b"formflight.runtime.child" not in (d / "cmdline").read_bytes():
+                continue
+            if any(v.startswith(mine) for v in (d / "environ").read_bytes().split(b"\0")):
+                out.add(int(d.name))
+        except OSError:
+            continue
+    return out
 
 
 def free_port() -> int:
@@ -222,15 +241,13 @@ def test_log_bundles_carry_only_the_helpers_logs(tmp_path):
 # Bad input on the command line: refused before anything starts
 
 
-def _swarm(*args: str, timeout: float = 120.0) -> subprocess.CompletedProcess:
-    return subprocess.run(
-        [sys.executable, "-m", "formflight", "swarm", *args],
-        capture_output=True,
-        text=True,
-        env=ENV,
-        timeout=timeout,
-        cwd=ROOT,
-    )
+def _cli(*args: str, key: str | None = KEY_HEX) -> Result:
+    """``formflight ARGS`` in this process (no interpreter start): exit code, stdout, stderr."""
+    return CliRunner(env={"FORMFLIGHT_SWARM_KEY": key}).invoke(main, list(args))
+
+
+def _swarm(*args: str) -> Result:
+    return _cli("swarm", *args)
 
 
 @pytest.mark.parametrize(
@@ -243,28 +260,30 @@ def _swarm(*args: str, timeout: float = 120.0) -> subprocess.CompletedProcess:
     ],
 )
 def test_bad_command_lines(tmp_path, args, says):
+    before = node_processes()
     res = _swarm("paper", "--duration", "1", "--out", str(tmp_path / "o"), *args)
-    assert res.returncode == 2, res.stderr
+    assert res.exit_code == 2, res.stderr
     assert re.search(says, res.stderr), res.stderr
     assert "flying" not in res.stderr and not (tmp_path / "o").exists()
+    assert node_processes() <= before  # nothing was started
 
 
 def test_bad_hosts_tables(tmp_path):
     overlap = '[[swarm.hosts]]\nname = "a"\nnodes = "leader,plant,1-3"\n'
     overlap += '[[swarm.hosts]]\nname = "b"\nnodes = "3-5"\n'
     res = _swarm(str(scenario_file(tmp_path, 7447, overlap)), "--host", "b")
-    assert res.returncode == 2
+    assert res.exit_code == 2
     assert "swarm.hosts[1].nodes: drone-3 also on host 'a'" in res.stderr, res.stderr
     missing = '[[swarm.hosts]]\nname = "a"\nnodes = "leader,1-3"\n'
     res = _swarm(str(scenario_file(tmp_path, 7447, missing)), "--host", "a")
-    assert res.returncode == 2 and "no host runs plant, drone-4, drone-5" in res.stderr
+    assert res.exit_code == 2 and "no host runs plant, drone-4, drone-5" in res.stderr
 
 
 def test_bad_router_in_the_file(tmp_path):
     f = scenario_file(tmp_path, 7447, HOSTS)
     f.write_text(f.read_text().replace('"tcp/127.0.0.1:7447"', '"10.0.0.1:7447"'))
     res = _swarm(str(f), "--host", "b")
-    assert res.returncode == 2 and "swarm.routers[0]: '10.0.0.1:7447'" in res.stderr, res.stderr
+    assert res.exit_code == 2 and "swarm.routers[0]: '10.0.0.1:7447'" in res.stderr, res.stderr
 
 
 def test_router_admits_only_the_swarms_clients():
@@ -289,23 +308,10 @@ def test_router_admits_only_the_swarms_clients():
 
 
 def test_router_command_needs_a_key():
-    env = {k: v for k, v in ENV.items() if k != "FORMFLIGHT_SWARM_KEY"}
-    res = subprocess.run(
-        [sys.executable, "-m", "formflight", "router", "--listen", "tcp/127.0.0.1:1"],
-        capture_output=True,
-        text=True,
-        env=env,
-        timeout=120,
-    )
-    assert res.returncode == 2 and "--open" in res.stderr, res.stderr
-    res = subprocess.run(
-        [sys.executable, "-m", "formflight", "router", "--print-dictionary"],
-        capture_output=True,
-        text=True,
-        env=ENV,
-        timeout=120,
-    )
-    assert res.returncode == 0
+    res = _cli("router", "--listen", "tcp/127.0.0.1:1", key=None)
+    assert res.exit_code == 2 and "--open" in res.stderr, res.stderr
+    res = _cli("router", "--print-dictionary")
+    assert res.exit_code == 0
     assert res.stdout.strip() == ":".join(router_credentials(bytes.fromhex(KEY_HEX)))
     assert KEY_HEX not in res.stdout
 
@@ -313,7 +319,7 @@ def test_router_command_needs_a_key():
 def test_unreachable_router_is_a_clear_error(tmp_path):
     port = free_port()  # nobody listens there
     res = _swarm("paper", "--duration", "1", "--router", f"tcp/127.0.0.1:{port}", "--nodes", "3-5")
-    assert res.returncode != 0
+    assert res.exit_code != 0
     assert "no Zenoh router reachable" in res.stderr, res.stderr
 
 
@@ -327,6 +333,7 @@ def flight(tmp_path_factory):
     port = free_port()
     f = scenario_file(tmp, port, HOSTS)
     out = tmp / "out"
+    before = node_processes()
     router = subprocess.Popen(
         [sys.executable, "-m", "formflight", "router", "--listen", f"tcp/127.0.0.1:{port}"],
         stdout=subprocess.PIPE,
@@ -359,11 +366,11 @@ def flight(tmp_path_factory):
     finally:
         router.terminate()
         router.wait(10)
-    return f, out, (a.returncode, a_out, a_err), (b.returncode, b_out, b_err), router
+    return f, out, (a.returncode, a_out, a_err), (b.returncode, b_out, b_err), router, before
 
 
 def test_two_launchers_fly_the_engines_flight(flight):
-    f, out, (arc, a_out, a_err), (brc, b_out, b_err), _ = flight
+    f, out, (arc, a_out, a_err), (brc, b_out, b_err), _, _ = flight
     assert arc == 0, a_err[-3000:]
     assert brc == 0, b_err[-3000:]
     ds = load_dataset(out / "swarm.nc")
@@ -407,6 +414,10 @@ def test_no_node_declared_a_non_neighbours_keys(flight):
     assert seen["plant"][0] == {f"control/{i}" for i in range(1, 6)}
 
 
-def test_router_stops_on_sigterm(flight):
-    router = flight[-1]
+def test_router_stops_on_sigterm_and_no_node_is_left(flight):
+    router, before = flight[-2], flight[-1]
     assert router.returncode == 0
+    end = time.monotonic() + 20.0
+    while node_processes() - before and time.monotonic() < end:
+        time.sleep(0.1)
+    assert node_processes() - before == set()
