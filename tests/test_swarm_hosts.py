@@ -76,7 +76,9 @@ def node_processes() -> set[int]:
     mine = f"PYTHONPATH={ROOT}".encode()
     for d in Path("/proc").iterdir():
         try:
-            if not d.name.isdigit() or b"formflight.runtime.child" not in (d / "cmdline").read_bytes():
+            if not d.name.isdigit():
+                continue
+            if b"formflight.runtime.child" not in (d / "cmdline").read_bytes():
                 continue
             if any(v.startswith(mine) for v in (d / "environ").read_bytes().split(b"\0")):
                 out.add(int(d.name))
