@@ -18,6 +18,7 @@ import re
 import socket
 import subprocess
 import sys
+import threading
 import time
 from pathlib import Path
 
@@ -38,6 +39,8 @@ from formflight.runtime.hosts import (
 )
 from formflight.runtime.options import swarm_settings
 from formflight.runtime.rendezvous import (
+    Helper,
+    Recorder,
     Routes,
     bundle,
     check_routes,
@@ -306,6 +309,60 @@ def test_router_admits_only_the_swarms_clients():
                 None, routers=[f"tcp/127.0.0.1:{port}"], credentials=router_credentials(bytes(32))
             )
     finally:
+        router.close()
+
+
+def test_rendezvous_welcomes_refuses_and_aborts():
+    """The recorder and helpers over a real router (in this process): a helper is welcomed
+    into the recorder's session; one that claims another's nodes or flies another plan is
+    refused with the reason; a helper's abort before the start stops the recorder."""
+    port = free_port()
+    key = bytes.fromhex(KEY_HEX)
+    creds = router_credentials(key)
+    router = open_session(
+        lambda d: router_config([f"tcp/127.0.0.1:{port}"], (), d, creds), ":".join(creds)
+    )
+    sc = paper_scenario(1)
+    table = SwarmKey(routers=(f"tcp/127.0.0.1:{port}",))
+
+    def plan(nodes, source="paper"):
+        return plan_hosts(sc, table, source, (), nodes, None)
+
+    rec = Recorder(sc, key, plan("leader,plant,1-2"))
+    stop = threading.Event()
+    errors = []
+
+    def serve():
+        while not stop.is_set():
+            try:
+                rec.poll(None)
+            except SwarmError as exc:
+                errors.append(str(exc))
+                return
+            time.sleep(0.02)
+
+    server = threading.Thread(target=serve, daemon=True)
+    server.start()
+    helpers = []
+    try:
+        ok = Helper(sc, key, plan("3-4"), timeout=20)
+        helpers.append(ok)
+        assert ok.session == rec.session
+        assert rec.missing() == ["drone-5"]
+        with pytest.raises(SwarmError, match="drone-2, drone-4 already run by"):
+            helpers.append(Helper(sc, key, plan("2,4-5"), timeout=20))
+        with pytest.raises(SwarmError, match="another plan"):
+            helpers.append(Helper(sc, key, plan("5", source="other"), timeout=20))
+        with pytest.raises(SwarmError, match="no Zenoh router reachable"):  # another key
+            helpers.append(Helper(sc, bytes(32), plan("5"), timeout=5))
+        ok.abort("stopped by SIGINT")
+        server.join(10)
+        assert errors and "gave up: stopped by SIGINT" in errors[0]
+    finally:
+        stop.set()
+        rec.close()
+        for h in helpers:
+            h.close()
         router.close()
 
 
