@@ -7,7 +7,8 @@ a transport and a log), ``lockstep`` (all nodes in one process: reference and re
 ``spec`` (what the launcher and its children share), ``child`` (a node process against
 the wall clock), ``options`` and ``process`` (the launcher's inputs and its handle on a
 child), ``launcher`` (``formflight swarm``), ``report`` and ``linkstats`` (the logs turned
-into results).
+into results); across machines ``hosts`` (which nodes this launcher runs, the routers) and
+``rendezvous`` (the launchers' start barrier and log collection over the Zenoh routers).
 """
 
 from .hosts import plan_hosts as plan_hosts

@@ -9,6 +9,11 @@ child reports its links up, gives them a common start epoch, injects the request
 children's logs into the same result dataset and figures as ``formflight run``, plus
 per-link message statistics.
 
+Across machines (``SwarmOptions.hosts``) a launcher runs only its share of the nodes, as
+clients of Zenoh routers, and meets the other launchers through
+:mod:`~formflight.runtime.rendezvous` for the session id, the start epoch and (at the
+recorder, the launcher that runs the plant) their logs.
+
 Children (:mod:`~formflight.runtime.child`) run in their own sessions (process groups):
 the launcher stops them with SIGTERM then SIGKILL on every way out (normal end, error,
 Ctrl-C, SIGTERM, interpreter exit). If the launcher itself is killed, each child sees its

@@ -255,6 +255,7 @@ class _Channel:
         )
 
     def wait_router(self, timeout: float) -> None:
+        """Until the session has its router (``timeout`` s at most)."""
         end = time.monotonic() + timeout
         while not list(self.session.info.routers_zid()):
             if time.monotonic() > end:
@@ -265,6 +266,7 @@ class _Channel:
             time.sleep(0.05)
 
     def messages(self, timeout: float = 0.0) -> list[tuple[dict[str, Any], bytes]]:
+        """What was heard (authentic messages only), waiting up to ``timeout`` s for one."""
         out = []
         try:
             out.append(self.inbox.get(timeout=timeout) if timeout > 0 else self.inbox.get_nowait())
@@ -323,7 +325,11 @@ class Recorder(Rendezvous):
         self.zids: dict[str, str] = {}  # zid -> node, every node of the swarm
         self.routes: Routes | None = None
         self._said = 0.0
-        self.channel.wait_router(10.0)
+        try:
+            self.channel.wait_router(10.0)
+        except BaseException:
+            self.close()
+            raise
 
     def covered(self) -> NodeSet:
         out = self.plan.local
@@ -494,8 +500,12 @@ class Helper(Rendezvous):
     def __init__(self, sc: Scenario, key: bytes, plan: HostPlan, timeout: float) -> None:
         super().__init__(sc, key, plan, "down")
         self.nonce = secrets.token_hex(16)
-        self.channel.wait_router(10.0)
-        self.session = self._join(timeout)
+        try:
+            self.channel.wait_router(10.0)
+            self.session = self._join(timeout)
+        except BaseException:
+            self.close()
+            raise
         self._said = 0.0
         self.acked = False
 
@@ -583,10 +593,7 @@ class Helper(Rendezvous):
                 self.channel.send("up", header, part)
             stop = time.monotonic() + 5.0
             while time.monotonic() < stop and not self.acked:
-                try:
-                    self.poll(None)
-                except SwarmError:
-                    break
+                self.poll(None)  # raises if the recorder gave up
                 time.sleep(0.05)
             if self.acked:
                 return
