@@ -624,7 +624,7 @@ def _run_with(
             raise
         wall = time.perf_counter() - start
         if isinstance(rv, Helper):
-            rv.deliver(launcher.run_dir, launcher.events, launcher.failures)
+            rv.deliver(launcher.run_dir, launcher.events + rv.events, launcher.failures)
             text = local_report(sc, launcher.run_dir, launcher.local.names())
             if launcher.failures:
                 raise SwarmError(
