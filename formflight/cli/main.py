@@ -7,6 +7,7 @@ import click
 from ..blas import single_threaded
 from .identify import identify_cmd
 from .logs import command_logging, level_for
+from .router import router_cmd
 from .simulate import check_cmd, init, paper, run, schema
 from .swarm import swarm
 from .sweep import sweep_cmd
@@ -41,5 +42,6 @@ for _command in (
     sweep_cmd,
     animate,
     report,
+    router_cmd,
 ):
     main.add_command(_command)
