@@ -23,7 +23,9 @@ def test_every_setting_is_an_option_with_its_choices(command):
     for f in setting_fields():
         opt = options[f.name]
         assert opt.help == f.setting.flag_help and opt.default is None
-        if f.choices is None:
+        if f.switch:
+            assert opt.is_flag and opt.secondary_opts == ["--no-" + f.name.replace("_", "-")]
+        elif f.choices is None:
             assert opt.type is click.FLOAT
         else:
             assert isinstance(opt.type, click.Choice) and tuple(opt.type.choices) == f.choices

@@ -23,6 +23,8 @@ _HELP_ORDER = (
     "mode",
     "rate_hz",
     "gain_tolerance",
+    "save_internal",
+    "record_timing",
 )
 
 
@@ -32,6 +34,10 @@ def _setting_options() -> list[Any]:
     for name in _HELP_ORDER:
         f = by_name[name]
         flag = f.setting.flag or "--" + name.replace("_", "-")
+        if f.switch:  # --flag / --no-flag; None when neither is given (the file's value)
+            flag = f"{flag}/--no-{flag[2:]}"
+            out.append(click.option(flag, name, default=None, help=f.setting.flag_help))
+            continue
         kind: Any = float if f.choices is None else click.Choice(list(f.choices))
         out.append(click.option(flag, name, type=kind, default=None, help=f.setting.flag_help))
     return out

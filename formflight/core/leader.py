@@ -8,6 +8,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 from functools import cached_property
+from typing import Any
 
 import numpy as np
 import scipy.linalg
@@ -183,7 +184,26 @@ class Leader:
         return self.state(t) @ self.W0.T
 
     def to_dict(self) -> dict[str, object]:
-        return {"S0": self.S0.tolist(), "W0": self.W0.tolist(), "r0": self.r0.tolist()}
+        """Plain data: the matrices, the name and the closed-form ``minpoly`` (or None)."""
+        return {
+            "S0": self.S0.tolist(),
+            "W0": self.W0.tolist(),
+            "r0": self.r0.tolist(),
+            "name": self.name,
+            "minpoly": None if self.minpoly is None else self.minpoly.tolist(),
+        }
+
+    @classmethod
+    def from_dict(cls, d: dict[str, Any]) -> Leader:
+        """The leader :meth:`to_dict` describes (one stored before names were: "leader")."""
+        minpoly = d.get("minpoly")
+        return cls(
+            np.array(d["S0"], dtype=float),
+            np.array(d["W0"], dtype=float),
+            np.array(d["r0"], dtype=float),
+            name=d.get("name", "leader"),
+            minpoly=None if minpoly is None else np.array(minpoly, dtype=float),
+        )
 
 
 def paper_leader(omega: float = 0.3) -> Leader:

@@ -319,6 +319,8 @@ def _dataset(
         "alpha": alpha,
         "p0": p0,
     }
+    if scenario.simulation.save_internal:
+        arrays.update(zeta=zeta, z=z)
     attrs = dataset_attrs(scenario, "continuous", wall, nfev=nfev)
     act = scenario.actuation
     if not act.limited:
@@ -333,6 +335,7 @@ def _dataset(
         frac,
         {
             "long_name": "fraction of the time at an actuator limit",
+            "units": "1",
             "comment": "continuous mode: the fraction of the saved samples at which the "
             "command was beyond the limit (sampled mode: of the controller periods)",
         },

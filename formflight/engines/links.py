@@ -297,17 +297,17 @@ class NetworkLayer:
         inflight = self.sent - self.lost - self.delivered
         mean_age = np.where(self.age_n > 0, self.age_sum / np.maximum(self.age_n, 1), np.nan)
         var = {
-            "link_from": (("link",), self.link_from, {"long_name": "sender (0: the leader)"}),
-            "link_to": (("link",), self.link_to, {"long_name": "receiver"}),
-            "link_sent": (("link",), self.sent, {"long_name": "messages sent on the link"}),
-            "link_delivered": (("link",), self.delivered, {"long_name": "messages that arrived"}),
-            "link_lost": (("link",), self.lost, {"long_name": "messages lost"}),
+            "link_from": (("link",), self.link_from, {"long_name": "sender (0: the leader)", "units": "1"}),
+            "link_to": (("link",), self.link_to, {"long_name": "receiver", "units": "1"}),
+            "link_sent": (("link",), self.sent, {"long_name": "messages sent on the link", "units": "1"}),
+            "link_delivered": (("link",), self.delivered, {"long_name": "messages that arrived", "units": "1"}),
+            "link_lost": (("link",), self.lost, {"long_name": "messages lost", "units": "1"}),
             "link_late": (
                 ("link",),
                 self.late,
-                {"long_name": "arrived but older than one already held (never used)"},
+                {"long_name": "arrived but older than one already held (never used)", "units": "1"},
             ),
-            "link_in_flight": (("link",), inflight, {"long_name": "still in flight at the end"}),
+            "link_in_flight": (("link",), inflight, {"long_name": "still in flight at the end", "units": "1"}),
             "link_age_mean": (
                 ("link",),
                 mean_age,
@@ -321,12 +321,12 @@ class NetworkLayer:
             "messages_per_s": (
                 ("drone",),
                 rate,
-                {"long_name": "messages each drone sent (broadcasts)", "units": "1/s"},
+                {"long_name": "messages each drone sent (broadcasts)", "units": "s-1"},
             ),
             "bytes_per_s": (
                 ("drone",),
                 rate * mb,
-                {"long_name": "payload bytes each drone sent", "units": "B/s"},
+                {"long_name": "payload bytes each drone sent", "units": "byte s-1"},
             ),
         }
         sent = int(self.sent.sum())

@@ -140,6 +140,8 @@ class SampledSwarm:
             "alpha": st.alpha,
             "p0": p0,
         }
+        if sc.simulation.save_internal:
+            out.update(zeta=st.zeta, z=st.z)
         if self.true_plant is not None:
             out["saturated"] = self.clipped.astype(float)
             out.update(self.true_plant.sample())
@@ -408,7 +410,9 @@ def simulate_sampled(
     finally:
         bar.close()
     wall = _time.perf_counter() - start
-    attrs = dataset_attrs(scenario, "sampled", wall, gain_refreshes=swarm.refreshes)
+    attrs = dataset_attrs(
+        scenario, "sampled", wall, gain_refreshes=swarm.refreshes, call="engines.simulate_sampled"
+    )
     extra: dict[str, tuple] = {}
     if swarm.network is not None:
         extra, net_attrs = swarm.network.results(settings.duration)
@@ -418,10 +422,12 @@ def simulate_sampled(
         extra["saturation"] = (
             ("drone",),
             frac,
-            {"long_name": "fraction of the time at an actuator limit"},
+            {"long_name": "fraction of the time at an actuator limit", "units": "1"},
         )
         attrs["saturation_max"] = float(frac.max())
     if stream is not None:
         path = stream.close(attrs, extra)
-        return xr.open_dataset(path, engine="h5netcdf")
+        ds = xr.open_dataset(path, engine="h5netcdf", decode_times=False)
+        ds.attrs.update(attrs)  # the wall time too, which the file stores only when asked
+        return ds
     return make_dataset(scenario, t, arrays, attrs).assign(extra)

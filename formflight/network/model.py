@@ -58,6 +58,13 @@ class Loss:
             return {"model": "bernoulli", "p": self.good}
         return {"model": "gilbert-elliott", **self.__dict__}
 
+    @classmethod
+    def from_dict(cls, d: dict[str, Any]) -> Loss:
+        """The loss :meth:`to_dict` describes."""
+        if d["model"] == "bernoulli":
+            return cls(good=d["p"])
+        return cls(**{k: v for k, v in d.items() if k != "model"})
+
 
 @dataclass(frozen=True)
 class Delay:
@@ -80,6 +87,10 @@ class Delay:
 
     def to_dict(self) -> dict[str, Any]:
         return dict(self.__dict__)
+
+    @classmethod
+    def from_dict(cls, d: dict[str, Any]) -> Delay:
+        return cls(**d)
 
 
 @dataclass(frozen=True)
@@ -183,3 +194,32 @@ class NetworkModel:
             else {**self.switching.__dict__, "graphs": [list(g) for g in self.switching.graphs]},
             "ids": None if self.ids is None else list(self.ids),
         }
+
+    @classmethod
+    def from_dict(cls, d: dict[str, Any]) -> NetworkModel:
+        """The network :meth:`to_dict` describes (lists back to tuples)."""
+        sw, trig, ids = d.get("switching"), d.get("trigger"), d.get("ids")
+        return cls(
+            seed=d["seed"],
+            loss=Loss.from_dict(d["loss"]),
+            delay=Delay.from_dict(d["delay"]),
+            rate_hz=d["rate_hz"],
+            hold=d["hold"],
+            links=tuple(
+                (k["from"], k["to"], Loss.from_dict(k["loss"]), Delay.from_dict(k["delay"]))
+                for k in d["links"]
+            ),
+            dropouts=tuple(Dropout(**x) for x in d["dropouts"]),
+            trigger=None if trig is None else Trigger(**trig),
+            switching=None
+            if sw is None
+            else Switching(
+                **{
+                    **sw,
+                    "graphs": tuple(tuple(tuple(e) for e in g) for g in sw["graphs"]),
+                    "times": tuple(sw["times"]),
+                    "order": tuple(sw["order"]),
+                }
+            ),
+            ids=None if ids is None else tuple(ids),
+        )

@@ -11,7 +11,7 @@ command was clipped (conditional integration), and resumes once it is not.
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import Literal, get_args
+from typing import Any, Literal, get_args
 
 import numpy as np
 
@@ -74,3 +74,10 @@ class Actuation:
     def to_dict(self) -> dict[str, object]:
         u = None if self.u_max is None else [x if np.isfinite(x) else "inf" for x in self.u_max]
         return {"u_max": u, "u_limit": self.kind, "anti_windup": self.anti_windup}
+
+    @classmethod
+    def from_dict(cls, d: dict[str, Any]) -> Actuation:
+        """The actuation :meth:`to_dict` describes (``"inf"``: no limit)."""
+        u = d.get("u_max")
+        u_max = None if u is None else np.array([float(x) for x in u])
+        return cls(u_max, d.get("u_limit", "norm"), d.get("anti_windup", "none"))

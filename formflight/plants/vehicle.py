@@ -156,6 +156,11 @@ class WindSpec:
             out[k] = v.tolist() if isinstance(v, np.ndarray) else v
         return out
 
+    @classmethod
+    def from_dict(cls, d: dict[str, Any]) -> WindSpec:
+        """The wind :meth:`to_dict` describes."""
+        return cls(**d)
+
 
 @dataclass(frozen=True, eq=False)
 class VehicleSpec:
@@ -211,6 +216,19 @@ class VehicleSpec:
         if self.wind is not None:
             out["wind"] = self.wind.to_dict()
         return out
+
+    @classmethod
+    def from_dict(cls, d: dict[str, Any]) -> VehicleSpec:
+        """The plant :meth:`to_dict` describes (a named vehicle's parameters are RotorPy's)."""
+        wind = d.get("wind")
+        return cls(
+            vehicle=d["vehicle"],
+            command=d["command"],
+            physics_step=d["physics_step"],
+            aero=d["aero"],
+            wind=None if wind is None else WindSpec.from_dict(wind),
+            params=dict(d.get("params") or {}),
+        )
 
 
 def _plain(value: Any) -> Any:

@@ -21,6 +21,7 @@ import xarray as xr
 from ..errors import OutputError
 from ..scenario.model import sample_bytes
 from ..version import __version__
+from . import cf
 from .output import AtomicFile, megabytes, reason
 from .separation import (
     SEPARATION_BYTES,
@@ -34,73 +35,131 @@ if TYPE_CHECKING:
     from ..scenario.model import Scenario
 
 #: name -> (dims, long name, units) of every result variable
-VARIABLES: dict[str, tuple[tuple[str, ...], str, str | None]] = {
+VARIABLES: dict[str, tuple[tuple[str, ...], str, str]] = {
     "p": (("time", "drone", "axis"), "position", "m"),
-    "v": (("time", "drone", "axis"), "velocity", "m/s"),
+    "v": (("time", "drone", "axis"), "velocity", "m s-1"),
     "e": (("time", "drone", "axis"), "tracking error p_i - p_0 - p_fi", "m"),
-    "u": (("time", "drone", "axis"), "control input", "m/s^2"),
+    "u": (("time", "drone", "axis"), "control input (commanded acceleration)", "m s-2"),
     "p_hat": (("time", "drone", "axis"), "estimate of the leader path", "m"),
-    "alpha": (("time", "drone", "coef"), "estimate of the leader's minimal polynomial", None),
+    "alpha": (("time", "drone", "coef"), "estimate of the leader's minimal polynomial", "1"),
     "p0": (("time", "axis"), "leader path", "m"),
+}
+
+#: The law's internal states, stored when ``simulation.save_internal`` (not by the swarm,
+#: whose drones hold them in their own processes).
+INTERNAL_VARIABLES: dict[str, tuple[tuple[str, ...], str, str]] = {
+    "zeta": (
+        ("time", "drone", "coef", "axis"),
+        "observer state zeta_i (row coef = k + 1: k-th derivative of the estimated path)",
+        "m",
+    ),
+    "z": (
+        ("time", "drone", "axis", "state"),
+        "internal-model state z_i (last component: the integral of the tracking error)",
+        "m s",
+    ),
 }
 
 #: Variables of runs whose plant is stepped outside the kernels: ``saturated`` where the
 #: drones have actuator limits (or are RotorPy vehicles), the rest for RotorPy vehicles.
-PLANT_VARIABLES: dict[str, tuple[tuple[str, ...], str, str | None]] = {
+PLANT_VARIABLES: dict[str, tuple[tuple[str, ...], str, str]] = {
     "saturated": (
         ("time", "drone"),
         "command beyond an actuator limit (sampled: in the period before the sample)",
-        None,
+        "1",
     ),
     "attitude": (("time", "drone", "angle"), "attitude (roll, pitch, yaw; xyz Euler)", "rad"),
-    "rotor_speeds": (("time", "drone", "rotor"), "rotor speeds", "rad/s"),
+    "rotor_speeds": (("time", "drone", "rotor"), "rotor speeds", "rad s-1"),
     "thrust": (("time", "drone"), "collective rotor thrust", "N"),
-    "wind": (("time", "drone", "axis"), "wind velocity at the drone", "m/s"),
+    "wind": (("time", "drone", "axis"), "wind velocity at the drone", "m s-1"),
 }
 
 
-def variables_for(scenario: Scenario) -> dict[str, tuple[tuple[str, ...], str, str | None]]:
+def variables_for(
+    scenario: Scenario, internal: bool = True
+) -> dict[str, tuple[tuple[str, ...], str, str]]:
     """The time-dependent variables a run of ``scenario`` stores (name -> dims, long name,
-    units): :data:`VARIABLES`, and those of :data:`PLANT_VARIABLES` its plant has."""
+    units): :data:`VARIABLES`, those of :data:`PLANT_VARIABLES` its plant has, and, when
+    ``internal`` and ``simulation.save_internal``, :data:`INTERNAL_VARIABLES`."""
     out = dict(VARIABLES)
     if scenario.vehicle is not None:
         out.update(PLANT_VARIABLES)
     elif scenario.actuation.limited:
         out["saturated"] = PLANT_VARIABLES["saturated"]
+    if internal and scenario.simulation.save_internal:
+        out.update(INTERNAL_VARIABLES)
     return out
 
 
-def _var_attrs(name: str) -> dict[str, str]:
-    _, long_name, units = {**VARIABLES, **PLANT_VARIABLES}[name]
-    return {"long_name": long_name, **({"units": units} if units else {})}
+def _var_attrs(name: str, phi: int) -> dict[str, Any]:
+    """The CF attributes of a time-dependent variable (``phi``: the polynomial's degree)."""
+    _, long_name, units = {**VARIABLES, **PLANT_VARIABLES, **INTERNAL_VARIABLES}[name]
+    out: dict[str, Any] = {"long_name": long_name, "units": units}
+    if name == "alpha":
+        out["coef_units"] = cf.coef_units(phi)
+        out["comment"] = (
+            "coefficient a_k (coef = k) of s^phi + a_1 s^(phi-1) + ... + a_phi is in s-k; "
+            "one variable has one units attribute, so units is 1 and coef_units lists "
+            "each coefficient's"
+        )
+    elif name == "zeta":
+        out["coef_units"] = cf.coef_units(phi, "m")
+        out["comment"] = "row coef = k + 1 is in m s-k (units: that of row 1, p_hat)"
+    elif name == "z":
+        out["state_units"] = ", ".join(f"m s{phi + 1 - j}" for j in range(phi)) + ", m s"
+        out["comment"] = "component state = j + 1 is in m s^(phi + 1 - j) (units: the last's)"
+    elif name == "saturated":
+        out["flag_values"] = np.array([0.0, 1.0])
+        out["flag_meanings"] = "within_limit beyond_limit"
+    return out
 
 
 def coordinates(scenario: Scenario, t: np.ndarray) -> dict[str, tuple]:
-    return {
-        "time": ("time", np.asarray(t, dtype=float), {"units": "s"}),
-        "drone": ("drone", np.arange(1, scenario.n_drones + 1)),
-        "axis": ("axis", np.array(["x", "y", "z"])),
-        "coef": ("coef", np.arange(1, scenario.phi + 1)),
-        "pair": ("pair", np.array([1, 2]), {"long_name": "member of the closest pair"}),
-        **(
-            {}
-            if scenario.vehicle is None
-            else {
-                "angle": ("angle", np.array(["roll", "pitch", "yaw"])),
-                "rotor": ("rotor", np.arange(1, scenario.vehicle.params["num_rotors"] + 1)),
-            }
-        ),
+    """The coordinates of a run's dataset, with their CF attributes."""
+    attrs = cf.coordinate_attrs()
+    phi = scenario.phi
+    out: dict[str, tuple] = {
+        "time": ("time", np.asarray(t, dtype=float), attrs["time"]),
+        "drone": ("drone", np.arange(1, scenario.n_drones + 1), attrs["drone"]),
+        "axis": ("axis", np.array(["x", "y", "z"]), attrs["axis"]),
+        "axis2": ("axis2", np.array(["x", "y", "z"]), attrs["axis2"]),
+        "coef": ("coef", np.arange(1, phi + 1), attrs["coef"]),
+        "pair": ("pair", np.array([1, 2]), attrs["pair"]),
     }
+    if scenario.simulation.save_internal:
+        out["state"] = ("state", np.arange(1, phi + 2), attrs["state"])
+    if scenario.vehicle is not None:
+        rotors = scenario.vehicle.params["num_rotors"]
+        out["angle"] = ("angle", np.array(["roll", "pitch", "yaw"]), attrs["angle"])
+        out["rotor"] = ("rotor", np.arange(1, rotors + 1), attrs["rotor"])
+    return out
+
+
+def api_call(scenario: Scenario, function: str) -> str:
+    """What ``history`` says of a run made from the Python API: the call."""
+    return f"formflight.{function}(<Scenario {scenario.name!r}>)"
 
 
 def dataset_attrs(
-    scenario: Scenario, mode: str, wall: float, nfev: int = 0, gain_refreshes: int | None = None
+    scenario: Scenario,
+    mode: str,
+    wall: float,
+    nfev: int = 0,
+    gain_refreshes: int | None = None,
+    call: str = "engines.simulate",
 ) -> dict[str, object]:
-    """Run metadata: ``nfev`` counts ODE right-hand sides (continuous mode),
-    ``gain_refreshes`` the drone ticks on which gains were recomputed (sampled modes)."""
+    """Run metadata: the CF global attributes (:func:`formflight.results.cf.provenance`;
+    ``call``: the function of formflight that ran it, for ``history`` when not run from the
+    command line), ``nfev`` counts ODE right-hand sides (continuous mode),
+    ``gain_refreshes`` the drone ticks on which gains were recomputed (sampled modes);
+    ``wall`` (s) is stored in a file only when ``simulation.record_timing``."""
     s = scenario.simulation
     attrs: dict[str, object] = {
         "title": f"formflight: {scenario.name}",
+        **cf.provenance(api_call(scenario, call)),
+        "comment": "a flight of the distributed formation-flying law of Gao, Li & Cai "
+        "(2022) simulated by formflight; the scenario attribute is the whole run as JSON "
+        "(formflight.scenario.Scenario.from_dataset rebuilds it)",
         "scenario_name": scenario.name,
         "scenario": scenario.to_json(),
         "alpha0": scenario.leader.alpha0.tolist(),
@@ -122,6 +181,9 @@ def dataset_attrs(
     return attrs
 
 
+#: how a stream compresses its variables (as :func:`formflight.results.cf.encoding`)
+_ZLIB: dict[str, Any] = {"compression": "gzip", "compression_opts": cf.COMPLEVEL, "shuffle": True}
+
 #: samples gathered in memory before one HDF5 write of a stream (at most)
 _BLOCK_BYTES = 32 * 2**20
 
@@ -130,7 +192,8 @@ def _sample_bytes(scenario: Scenario) -> int:
     """Bytes of one sample of every time-dependent variable."""
     rotors = 0 if scenario.vehicle is None else scenario.vehicle.params["num_rotors"]
     sizes = {"axis": 3, "angle": 3, "rotor": rotors}
-    per_drone = sum(  # numbers per drone of the plant's variables (time, drone, ...)
+    sizes.update(coef=scenario.phi, state=scenario.phi + 1)
+    per_drone = sum(  # numbers per drone of the plant's and internal variables (time, drone, ...)
         int(np.prod([sizes[d] for d in dims[2:]]))
         for name, (dims, _, _) in variables_for(scenario).items()
         if name not in VARIABLES
@@ -157,7 +220,9 @@ def result_bytes(scenario: Scenario, block_bytes: int = _BLOCK_BYTES) -> int:
         data = per_sample * block * chunks + 1024 * chunks * n_vars
     else:
         data = per_sample * n_t
-    return int(1.02 * (data + 8 * n_t)) + 2 * len(scenario.to_json()) + 96 * 1024
+    n = scenario.n_drones
+    static = 16 * int(np.count_nonzero(scenario.graph.adjacency)) + 8 * n * 40 + 8 * scenario.phi
+    return int(1.02 * (data + 8 * n_t + static)) + 2 * len(scenario.to_json()) + 96 * 1024
 
 
 def make_dataset(
@@ -167,10 +232,15 @@ def make_dataset(
     attrs: dict[str, object],
 ) -> xr.Dataset:
     """The result dataset from full arrays (shapes as in ``VARIABLES``), with its
-    separation (:mod:`formflight.results.separation`)."""
+    separation (:mod:`formflight.results.separation`) and the run's structure
+    (:func:`formflight.results.cf.static_variables`)."""
+    phi = scenario.phi
     data = {
-        k: (dims, arrays[k], _var_attrs(k)) for k, (dims, _, _) in variables_for(scenario).items()
+        k: (dims, arrays[k], _var_attrs(k, phi))
+        for k, (dims, _, _) in variables_for(scenario).items()
+        if k in arrays or k not in INTERNAL_VARIABLES  # the swarm has no internal states
     }
+    data.update(cf.static_variables(scenario))
     return add_separation(xr.Dataset(data, coords=coordinates(scenario, t), attrs=attrs))
 
 
@@ -262,7 +332,9 @@ class NetCDFStream:
     ) -> None:
         self.path = Path(path)
         self._failed = False
-        skeleton = xr.Dataset(coords=coordinates(scenario, t)).to_netcdf(engine="h5netcdf")
+        static = xr.Dataset(cf.static_variables(scenario), coords=coordinates(scenario, t))
+        skeleton = static.to_netcdf(engine="h5netcdf", encoding=cf.encoding(static))
+        self._record_timing = scenario.simulation.record_timing
         assert skeleton is not None
         stream = replace(scenario, simulation=replace(scenario.simulation, mode="sampled"))
         reserve = result_bytes(stream, block_bytes)
@@ -282,7 +354,7 @@ class NetCDFStream:
         self._vars = {}
         n, phi = scenario.n_drones, scenario.phi
         rotors = 0 if scenario.vehicle is None else scenario.vehicle.params["num_rotors"]
-        sizes = {"drone": n, "axis": 3, "coef": phi, "angle": 3, "rotor": rotors}
+        sizes = {"drone": n, "axis": 3, "coef": phi, "angle": 3, "rotor": rotors, "state": phi + 1}
         variables = variables_for(scenario)
         shapes = {k: tuple(sizes[d] for d in dims[1:]) for k, (dims, _, _) in variables.items()}
         self._block = _block(_sample_bytes(scenario), t.size, block_bytes)
@@ -290,8 +362,8 @@ class NetCDFStream:
         self._start, self._count = 0, 0
         for name, (dims, _, _) in variables.items():
             chunks = (self._block, *shapes[name])
-            var = self._file.create_variable(name, dims, dtype="f8", chunks=chunks)
-            var.attrs.update(_var_attrs(name))
+            var = self._file.create_variable(name, dims, dtype="f8", chunks=chunks, **_ZLIB)
+            var.attrs.update(_var_attrs(name, phi))
             self._vars[name] = var
         self._t = np.asarray(t, dtype=float)
         self._closest = Closest.none()  # of the samples flushed so far
@@ -299,7 +371,7 @@ class NetCDFStream:
         for name, (dims, sep_attrs) in SEPARATION_VARIABLES.items():
             kind = "f8" if name == "min_separation" else "i4"
             chunks = (self._block, *((2,) if len(dims) == 2 else ()))
-            var = self._file.create_variable(name, dims, dtype=kind, chunks=chunks)
+            var = self._file.create_variable(name, dims, dtype=kind, chunks=chunks, **_ZLIB)
             var.attrs.update(sep_attrs)
             self._sep[name] = var
 
@@ -348,14 +420,16 @@ class NetCDFStream:
         from its first variable's size), close the file and move it into place."""
         self.flush()
         with self._guard():
-            for key, value in {**attrs, **self._closest.attrs()}.items():
+            stored = cf.file_attrs({**attrs, **self._closest.attrs()}, self._record_timing)
+            for key, value in stored.items():
                 self._file.attrs[key] = value
             for name, (dims, values, var_attrs) in (extra or {}).items():
                 values = np.asarray(values)
                 for d, size in zip(dims, values.shape):
                     if d not in self._file.dimensions:
                         self._file.dimensions[d] = size
-                var = self._file.create_variable(name, dims, data=values)
+                packed = _ZLIB if values.ndim and values.dtype.kind in "fiub" else {}
+                var = self._file.create_variable(name, dims, data=values, **packed)
                 var.attrs.update(var_attrs)
             self._file.close()
         try:

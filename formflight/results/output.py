@@ -38,6 +38,7 @@ from typing import TYPE_CHECKING
 import xarray as xr
 
 from ..errors import OutputError, OutputExistsError
+from . import cf
 
 if TYPE_CHECKING:
     from matplotlib.figure import Figure
@@ -533,7 +534,9 @@ class OutputDir:
         crashes the process with a segmentation fault; built in memory, only ``os.write``
         meets the disk.
         """
-        data = ds.to_netcdf(engine="h5netcdf")
+        stored = ds.copy()
+        stored.attrs = cf.file_attrs(ds.attrs, cf.records_timing(ds.attrs))
+        data = stored.to_netcdf(engine="h5netcdf", encoding=cf.encoding(stored))
         assert data is not None
         return self._put(name, data)
 
@@ -547,6 +550,7 @@ class OutputDir:
 
 
 def load_dataset(path: str | os.PathLike[str]) -> xr.Dataset:
-    """Read a result file written by formflight (fully into memory)."""
-    with xr.open_dataset(path, engine="h5netcdf") as ds:
+    """Read a result file written by formflight (fully into memory; times in s, see
+    :mod:`formflight.results.cf`)."""
+    with xr.open_dataset(path, engine="h5netcdf", decode_times=False) as ds:
         return ds.load()

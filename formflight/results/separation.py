@@ -31,7 +31,7 @@ SEPARATION_VARIABLES: dict[str, tuple[tuple[str, ...], dict[str, str]]] = {
         {
             "long_name": "minimum distance between two drones",
             "units": "m",
-            "cell_methods": "drone: minimum (pairwise distance)",
+            "comment": "the minimum over all pairs of drones of their distance",
         },
     ),
     "closest_pair": (

@@ -221,7 +221,7 @@ def swarm_dataset(
         ds["saturation"] = (
             ("drone",),
             frac,
-            {"long_name": "fraction of the time at an actuator limit"},
+            {"long_name": "fraction of the time at an actuator limit", "units": "1"},
         )
         ds.attrs["saturation_max"] = float(frac.max())
     ds["skipped"] = (
@@ -462,7 +462,9 @@ def swarm_run(
         if incs:
             late[f"drone-{i}"] = np.concatenate([inc.ticks["late"] for inc in incs])
             skipped[f"drone-{i}"] = int(sum((inc.ticks["elapsed"] - 1).sum() for inc in incs))
-    attrs = dataset_attrs(sc, "distributed", wall, gain_refreshes=logs.refreshes)
+    attrs = dataset_attrs(
+        sc, "distributed", wall, gain_refreshes=logs.refreshes, call="runtime.launcher.run_swarm"
+    )
     attrs.update(
         transport="zenoh (peer, loopback tcp, scouting/gossip/shm off)",
         session=f"{spec.session:016x}",
@@ -513,12 +515,12 @@ def _network_results(
         messages_per_s=(
             ("drone",),
             rate,
-            {"long_name": "messages each drone sent", "units": "1/s"},
+            {"long_name": "messages each drone sent", "units": "s-1"},
         ),
         bytes_per_s=(
             ("drone",),
             rate * mb,
-            {"long_name": "bytes each drone sent (signed messages on the wire)", "units": "B/s"},
+            {"long_name": "bytes each drone sent (signed messages on the wire)", "units": "byte s-1"},
         ),
     )
     ds.attrs.update(

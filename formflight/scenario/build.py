@@ -30,8 +30,8 @@ from .build_leader import LeaderParts, build_leader
 from .build_network import build_network
 from .build_plant import build_actuation, build_plant, nominal_matrices
 from .messages import join, validate_model
-from .model import Safety, Scenario, SimulationSettings, result_size_error
-from .read import check_plain_data, parse_text, read_document
+from .model import Safety, Scenario, SimulationSettings, result_size_error, stored_scenario
+from .read import RESULT_SUFFIX, check_plain_data, parse_text, read_document, read_result_attrs
 from .schema import FormationModel, ScenarioFile, ShapeModel, ShapeParams, SwarmModel
 from .spec import ScenarioSpec, SwarmKey
 from .values import Ctx, per_drone_gain, uncertainty, vec3, vectors
@@ -176,7 +176,11 @@ def _spec(doc: dict[str, Any], source: str | None, default_name: str) -> Scenari
 
 
 def load_spec(path: str | Path) -> ScenarioSpec:
-    """Steps 1 and 2 for a file."""
+    """Steps 1 and 2 for a file; a result file (``.nc``) gives the scenario it stores
+    (:meth:`Scenario.from_dataset`), exactly."""
+    if Path(path).suffix.lower() == RESULT_SUFFIX:
+        src = str(path)
+        return ScenarioSpec.of(stored_scenario(read_result_attrs(path), src), src)
     return _spec(read_document(path), str(path), Path(path).stem)
 
 

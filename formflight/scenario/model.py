@@ -71,6 +71,11 @@ class SettingField:
     choices: tuple[str, ...] | None
     setting: Setting
 
+    @property
+    def switch(self) -> bool:
+        """Whether the setting is on or off (a ``bool``: ``--flag/--no-flag``)."""
+        return isinstance(self.default, bool)
+
 
 @functools.cache
 def setting_fields() -> tuple[SettingField, ...]:
@@ -185,10 +190,33 @@ class SimulationSettings:
         ),
     )
 
+    save_internal: bool = field(
+        default=False,
+        metadata=_meta(
+            doc="also store the law's internal states zeta (observer) and z (internal "
+            "model) at every sample (not by formflight swarm)",
+            flag_help="Also store the law's internal states zeta (observer) and z (internal "
+            "model) in the result file [default: the scenario's; off].",
+        ),
+    )
+    record_timing: bool = field(
+        default=False,
+        metadata=_meta(
+            doc="store the run's wall time (wall_time_s) in the result file, which then "
+            "differs between identical runs",
+            flag_help="Store the run's wall time in the result file (identical runs then "
+            "differ) [default: the scenario's; off: it is in summary.txt only].",
+        ),
+    )
+
     def __post_init__(self) -> None:
         for f in setting_fields():
             name, value = f"simulation.{f.name}", getattr(self, f.name)
-            if f.choices is not None:
+            if f.switch:
+                if not isinstance(value, bool | np.bool_):
+                    raise ScenarioError(name, f"must be true or false, got {quoted(value)}")
+                object.__setattr__(self, f.name, bool(value))
+            elif f.choices is not None:
                 if value not in f.choices:
                     valid = ", ".join(map(repr, f.choices))
                     raise ScenarioError(name, f"unknown {quoted(value)}; use one of {valid}")
@@ -272,9 +300,16 @@ def sample_bytes(n_drones: int, phi: int) -> int:
     return 8 * (n_drones * (STORED_PER_DRONE + phi) + 3)
 
 
+def internal_bytes(n_drones: int, phi: int) -> int:
+    """Bytes of one sample of the internal states (``simulation.save_internal``): float64
+    zeta (phi, 3) and z (3, phi + 1) of every drone."""
+    return 8 * n_drones * (3 * phi + 3 * (phi + 1))
+
+
 def result_bytes(settings: SimulationSettings, n_drones: int, phi: int) -> int:
     """Size in bytes of a run's samples (the data of its dataset, without headers)."""
-    return settings.n_samples * sample_bytes(n_drones, phi)
+    extra = internal_bytes(n_drones, phi) if settings.save_internal else 0
+    return settings.n_samples * (sample_bytes(n_drones, phi) + extra)
 
 
 def result_size_error(
@@ -496,6 +531,76 @@ class Scenario:
 
     def to_json(self) -> str:
         return json.dumps(self.to_dict())
+
+    @classmethod
+    def from_dict(cls, d: dict[str, Any]) -> Scenario:
+        """The scenario :meth:`to_dict` describes, exactly (``from_dict(s.to_dict())`` flies
+        as ``s`` does, bit for bit)."""
+        drones, gains, n = d["drones"], d["gains"], len(d["formation"])
+        known = {f.name for f in setting_fields()}
+        plant = d.get("plant", {"model": "double-integrator"})
+        return cls(
+            leader=Leader.from_dict(d["leader"]),
+            graph=Graph.from_edges(n, [tuple(e) for e in d["graph"]["edges"]]),
+            formation=np.array(d["formation"], dtype=float),
+            plant=Plant(*(np.array(drones[k], dtype=float) for k in _PLANT_KEYS)),
+            p_init=np.array(drones["p_init"], dtype=float),
+            v_init=np.array(drones["v_init"], dtype=float),
+            gains=Gains.of(n, *(np.array(gains[k], dtype=float) for k in _GAIN_KEYS)),
+            simulation=SimulationSettings(
+                **{k: v for k, v in d["simulation"].items() if k in known}
+            ),
+            name=d["name"],
+            safety=Safety(d.get("safety", {}).get("radius", 0.0)),
+            network=None if "network" not in d else NetworkModel.from_dict(d["network"]),
+            actuation=Actuation.from_dict(drones),
+            vehicle=None if plant["model"] != "rotorpy" else VehicleSpec.from_dict(plant),
+        )
+
+    @classmethod
+    def from_dataset(cls, ds: Any) -> Scenario:
+        """The scenario a result dataset (an ``xarray.Dataset``, or anything with its
+        ``attrs``) was flown from, rebuilt from its ``scenario`` attribute."""
+        return stored_scenario(ds.attrs)
+
+
+_PLANT_KEYS = ("E_nom", "Gamma_nom", "dE", "dGamma")
+_GAIN_KEYS = ("mu_alpha", "mu_zeta", "kappa")
+
+
+def stored_scenario(attrs: Any, source: str | None = None) -> Scenario:
+    """:meth:`Scenario.from_dataset` of a result's global attributes ``attrs``."""
+    d = stored_dict(attrs, source)
+    try:
+        return Scenario.from_dict(d)
+    except ScenarioError as exc:
+        raise ScenarioError(exc.field, exc.message, source) from None
+    except (KeyError, TypeError, ValueError, AttributeError) as exc:
+        raise ScenarioError(
+            "scenario",
+            f"the stored scenario cannot be read ({type(exc).__name__}: {exc}); was the file "
+            "written by another version of formflight?",
+            source,
+        ) from None
+
+
+def stored_dict(attrs: Any, source: str | None = None) -> dict[str, Any]:
+    """The scenario (:meth:`Scenario.to_dict`) stored in a result's global attributes
+    ``attrs`` (its ``scenario`` attribute, JSON); ``source`` names the file in errors."""
+    text = attrs.get("scenario")
+    if isinstance(text, bytes):
+        text = text.decode("utf-8")
+    if not isinstance(text, str):
+        raise ScenarioError(
+            "scenario", "the dataset has no 'scenario' attribute: not a formflight result", source
+        )
+    try:
+        out = json.loads(text)
+    except ValueError as exc:
+        raise ScenarioError("scenario", f"the attribute is not JSON ({exc})", source) from None
+    if not isinstance(out, dict):
+        raise ScenarioError("scenario", "the attribute is not a JSON object", source)
+    return out
 
 
 #: The paper's three gain sets ``(mu_alpha, mu_zeta, kappa)`` of its Section 5.

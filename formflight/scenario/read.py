@@ -18,6 +18,7 @@ import tomllib
 from pathlib import Path
 from typing import Any
 
+import h5netcdf
 import yaml
 
 from ..errors import ScenarioError, quoted
@@ -77,6 +78,22 @@ _StrictYamlLoader.add_constructor(
 )
 
 FORMATS = {".toml": "toml", ".yaml": "yaml", ".yml": "yaml"}
+#: The suffix of a result file, whose stored scenario ``formflight run`` re-flies.
+RESULT_SUFFIX = ".nc"
+
+
+def read_result_attrs(path: str | Path) -> dict[str, Any]:
+    """The global attributes of the result file (netCDF) ``path``."""
+    src = str(path)
+    try:
+        with h5netcdf.File(path, "r") as f:
+            return dict(f.attrs)
+    except FileNotFoundError:
+        raise ScenarioError("file", "no such file", src) from None
+    except OSError as exc:
+        raise ScenarioError(
+            "file", f"cannot be read as a netCDF result ({exc.strerror or exc})", src
+        ) from None
 
 
 def file_format(path: Path, field: str = "file", source: str | None = None) -> str:

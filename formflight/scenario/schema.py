@@ -48,7 +48,7 @@ def _simulation_model() -> type[BaseModel]:
     keys: dict[str, Any] = {}
     for f in setting_fields():
         s = f.setting
-        kind: Any = float if f.choices is None else Literal[f.choices]
+        kind: Any = bool if f.switch else float if f.choices is None else Literal[f.choices]
         field: dict[str, Any] = {"description": s.doc}
         if not s.in_file:
             field["default"] = f.default

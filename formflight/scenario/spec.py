@@ -70,6 +70,38 @@ class ScenarioSpec:
     actuation: Actuation = field(default_factory=Actuation)
     vehicle: VehicleSpec | None = None
 
+    @classmethod
+    def of(cls, sc: Scenario, source: str | None = None) -> ScenarioSpec:
+        """The spec whose :meth:`scenario` is ``sc`` (a run re-flown from its result file)."""
+        lead, plant, g = sc.leader, sc.plant, sc.gains
+        return cls(
+            name=sc.name,
+            source=source,
+            settings=sc.simulation,
+            S0=lead.S0,
+            W0=lead.W0,
+            r0=lead.r0,
+            minpoly=lead.minpoly,
+            leader_name=lead.name,
+            adjacency=sc.graph.adjacency,
+            graph_field="graph.edges",
+            formation=sc.formation,
+            E_nom=plant.E_nom,
+            Gamma_nom=plant.Gamma_nom,
+            dE=plant.dE,
+            dGamma=plant.dGamma,
+            gamma_per_drone=True,
+            p_init=sc.p_init,
+            v_init=sc.v_init,
+            mu_alpha=g.mu_alpha,
+            mu_zeta=g.mu_zeta,
+            kappa=g.kappa,
+            safety=sc.safety,
+            network=sc.network,
+            actuation=sc.actuation,
+            vehicle=sc.vehicle,
+        )
+
     @property
     def n_drones(self) -> int:
         return int(self.formation.shape[0])
