@@ -258,11 +258,10 @@ def test_the_cli_flags_reach_the_settings(tmp_path):
 
 
 def test_compression_shrinks_the_file():
-    sc = paper_scenario(1).with_settings(duration=20.0)
-    ds = simulate(sc)
+    ds = simulate(paper_scenario(2))  # 100 s; 1.65 MB plain, 1.02 MB packed
     packed = ds.to_netcdf(engine="h5netcdf", encoding=cf.encoding(ds))
     plain = ds.to_netcdf(engine="h5netcdf")
-    assert len(bytes(packed)) < 0.8 * len(bytes(plain))
+    assert len(bytes(packed)) < 0.7 * len(bytes(plain))
 
 
 def test_the_swarm_report_follows_cf(tmp_path):
