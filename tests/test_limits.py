@@ -302,10 +302,15 @@ def test_result_size_estimate_matches_the_dataset():
 
     sc = paper_scenario(1).with_settings(duration=1.0)
     ds = simulate(sc, progress=False)
-    per_drone = [v for v in ds.data_vars.values() if "drone" in v.dims]
+    # the samples (the run's structure, edge_source, formation_offset, ..., is not counted)
+    per_drone = [v for v in ds.data_vars.values() if {"time", "drone"} <= set(v.dims)]
     stored = sum(int(np.prod(v.shape)) for v in per_drone) + ds["p0"].size
     assert stored * 8 == result_bytes(sc.simulation, sc.n_drones, sc.phi)  # the data exactly
     assert STORED_PER_DRONE == sum(v.sizes.get("axis", 0) for v in per_drone)
+    inner = simulate(sc.with_settings(save_internal=True), progress=False)
+    extra = inner["zeta"].size + inner["z"].size
+    settings = sc.with_settings(save_internal=True).simulation
+    assert (stored + extra) * 8 == result_bytes(settings, sc.n_drones, sc.phi)
     assert result_bytes(sc.simulation, 2000, 45) < MAX_RESULT_BYTES  # the paper's horizon
 
 

@@ -122,7 +122,15 @@ def test_blow_up_is_reported_not_written():
 def test_dataset_layout_and_netcdf_round_trip(tmp_path):
     sc = paper_scenario(1).with_settings(duration=1.0, sample_interval=0.1)
     ds = simulate(sc)
-    assert dict(ds.sizes) == {"time": 11, "drone": 5, "axis": 3, "coef": 4, "pair": 2}
+    assert dict(ds.sizes) == {
+        "time": 11,
+        "drone": 5,
+        "axis": 3,
+        "coef": 4,
+        "pair": 2,
+        "axis2": 3,  # the 3 x 3 matrices of the nominal model and the uncertainty
+        "edge": 6,  # the graph's edge list
+    }
     assert list(ds["drone"].values) == [1, 2, 3, 4, 5]
     assert ds["min_separation"].dims == ("time",)
     assert ds["closest_pair"].dims == ("time", "pair")
@@ -135,4 +143,6 @@ def test_dataset_layout_and_netcdf_round_trip(tmp_path):
     path = OutputDir(tmp_path).write_dataset("run.nc", ds)
     assert path.stat().st_mode & 0o777 == default_mode()  # not mkstemp's private 0600
     back = load_dataset(path)
-    xr.testing.assert_identical(back, ds)
+    stored = ds.copy()
+    del stored.attrs["wall_time_s"]  # in memory only (simulation.record_timing stores it)
+    xr.testing.assert_identical(back, stored)
