@@ -297,17 +297,33 @@ class NetworkLayer:
         inflight = self.sent - self.lost - self.delivered
         mean_age = np.where(self.age_n > 0, self.age_sum / np.maximum(self.age_n, 1), np.nan)
         var = {
-            "link_from": (("link",), self.link_from, {"long_name": "sender (0: the leader)", "units": "1"}),
+            "link_from": (
+                ("link",),
+                self.link_from,
+                {"long_name": "sender (0: the leader)", "units": "1"},
+            ),
             "link_to": (("link",), self.link_to, {"long_name": "receiver", "units": "1"}),
-            "link_sent": (("link",), self.sent, {"long_name": "messages sent on the link", "units": "1"}),
-            "link_delivered": (("link",), self.delivered, {"long_name": "messages that arrived", "units": "1"}),
+            "link_sent": (
+                ("link",),
+                self.sent,
+                {"long_name": "messages sent on the link", "units": "1"},
+            ),
+            "link_delivered": (
+                ("link",),
+                self.delivered,
+                {"long_name": "messages that arrived", "units": "1"},
+            ),
             "link_lost": (("link",), self.lost, {"long_name": "messages lost", "units": "1"}),
             "link_late": (
                 ("link",),
                 self.late,
                 {"long_name": "arrived but older than one already held (never used)", "units": "1"},
             ),
-            "link_in_flight": (("link",), inflight, {"long_name": "still in flight at the end", "units": "1"}),
+            "link_in_flight": (
+                ("link",),
+                inflight,
+                {"long_name": "still in flight at the end", "units": "1"},
+            ),
             "link_age_mean": (
                 ("link",),
                 mean_age,

@@ -520,7 +520,10 @@ def _network_results(
         bytes_per_s=(
             ("drone",),
             rate * mb,
-            {"long_name": "bytes each drone sent (signed messages on the wire)", "units": "byte s-1"},
+            {
+                "long_name": "bytes each drone sent (signed messages on the wire)",
+                "units": "byte s-1",
+            },
         ),
     )
     ds.attrs.update(
