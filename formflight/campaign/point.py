@@ -18,6 +18,7 @@ from distributed.diagnostics.plugin import WorkerPlugin
 from ..engines import simulate
 from ..errors import RiccatiError, SimulationError
 from ..results.metrics import summarize, tail_error
+from ..results.output import dataset_bytes
 from ..scenario import parse_document
 
 #: the figures of a point, in the order of the result dataset; name -> (units, description)
@@ -76,10 +77,9 @@ def no_dask_locks() -> Iterator[None]:
 
 
 def netcdf_bytes(ds: Any) -> bytes:
-    """``ds`` as netCDF (h5netcdf), in memory."""
+    """``ds`` as netCDF (h5netcdf), in memory, as every result file is stored."""
     with no_dask_locks():
-        data = ds.to_netcdf(engine="h5netcdf")
-    return bytes(data)
+        return dataset_bytes(ds)
 
 
 class WarmUp(WorkerPlugin):

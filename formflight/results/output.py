@@ -534,11 +534,7 @@ class OutputDir:
         crashes the process with a segmentation fault; built in memory, only ``os.write``
         meets the disk.
         """
-        stored = ds.copy()
-        stored.attrs = cf.file_attrs(ds.attrs, cf.records_timing(ds.attrs))
-        data = stored.to_netcdf(engine="h5netcdf", encoding=cf.encoding(stored))
-        assert data is not None
-        return self._put(name, data)
+        return self._put(name, dataset_bytes(ds))
 
     def write_figure(self, name: str, fig: Figure) -> Path:
         buf = io.BytesIO()
@@ -547,6 +543,16 @@ class OutputDir:
 
     def write_text(self, name: str, text: str) -> Path:
         return self._put(name, text.encode("utf-8"))
+
+
+def dataset_bytes(ds: xr.Dataset) -> bytes:
+    """``ds`` as the netCDF file formflight stores (:mod:`formflight.results.cf`: compressed,
+    the wall time only when the run asked for it), serialised in memory."""
+    stored = ds.copy()
+    stored.attrs = cf.file_attrs(ds.attrs, cf.records_timing(ds.attrs))
+    data = stored.to_netcdf(engine="h5netcdf", encoding=cf.encoding(stored))
+    assert data is not None
+    return bytes(data)
 
 
 def load_dataset(path: str | os.PathLike[str]) -> xr.Dataset:
