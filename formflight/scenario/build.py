@@ -196,7 +196,9 @@ def loads_scenario(text: str, fmt: str = "toml", source: str | None = None) -> S
 
 def load_swarm_key(path: str | Path) -> SwarmKey:
     """The ``[swarm]`` table of a TOML or YAML file (read and checked like the rest of a
-    scenario file; the other tables are not looked at)."""
+    scenario file; the other tables are not looked at). A result file (``.nc``) has none."""
+    if Path(path).suffix.lower() == RESULT_SUFFIX:
+        return SwarmKey()
     doc = read_document(path)
     table = doc.get("swarm")
     if table is None:
