@@ -177,6 +177,18 @@ def test_the_scenario_round_trips(name):
     assert back.leader.name == sc.leader.name
 
 
+@pytest.mark.parametrize("seed", range(6))
+def test_random_scenarios_round_trip(seed):
+    from tests.random_scenarios import random_scenario
+
+    sc = random_scenario(seed, n=5, mode="sampled" if seed % 2 else "continuous")
+    back = Scenario.from_dict(sc.to_dict())
+    assert back.to_dict() == sc.to_dict()
+    for name in ("E_nom", "Gamma_nom", "dE", "dGamma"):
+        np.testing.assert_array_equal(getattr(back.plant, name), getattr(sc.plant, name))
+    np.testing.assert_array_equal(back.graph.adjacency, sc.graph.adjacency)
+
+
 def test_a_rotorpy_scenario_round_trips():
     pytest.importorskip("rotorpy")
     sc = load_scenario(EXAMPLES / "crazyflie.toml")

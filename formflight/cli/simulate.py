@@ -157,7 +157,7 @@ def run(
     safety_radius: float | None,
     **kw: Any,
 ) -> None:
-    """Simulate the scenario FILE (.toml, .yaml or .yml).
+    """Simulate the scenario FILE (.toml, .yaml or .yml; or a result .nc: its run again).
 
     Checks the file first: an invalid one (bad input, or a standing assumption of the paper
     violated; see `formflight check`) is refused with exit status 2; when only a sufficient
