@@ -246,7 +246,12 @@ def test_wall_time_only_on_request(tmp_path):
         assert ds.attrs["wall_time_s"] >= 0  # in memory, for the summary
         with out.transaction([f"{stem}.nc"]):
             out.write_dataset(f"{stem}.nc", ds)
-    assert "wall_time_s" not in load_dataset(tmp_path / "plain.nc").attrs
+    plain = load_dataset(tmp_path / "plain.nc")
+    assert "wall_time_s" not in plain.attrs
+    # from the Python API, history holds the call (pytest is not formflight's command line)
+    assert plain.attrs["history"].endswith(
+        " formflight.engines.simulate(<Scenario 'paper, gain set 1'>)"
+    )
     assert load_dataset(tmp_path / "timed.nc").attrs["wall_time_s"] >= 0
 
 

@@ -212,7 +212,7 @@ def swarm_dataset(
         "p0": p0[k],
     }
     plant = arrays["plant"]
-    extra = [name for name in variables_for(sc) if name not in out]
+    extra = [name for name in variables_for(sc, internal=False) if name not in out]
     for name in extra:  # the plant's own (actuator limits, RotorPy vehicles)
         out[name] = plant[name if name != "saturated" else "clipped"][k].astype(float)
     ds = make_dataset(sc, t, out, attrs)
