@@ -213,7 +213,7 @@ def swarm_dataset(
         "p0": p0[k],
     }
     plant = arrays["plant"]
-    extra = [name for name in variables_for(sc) if name not in out]
+    extra = [name for name in variables_for(sc, internal=False) if name not in out]
     for name in extra:  # the plant's own (actuator limits, RotorPy vehicles)
         out[name] = plant[name if name != "saturated" else "clipped"][k].astype(float)
     ds = make_dataset(sc, t, out, attrs)
@@ -222,7 +222,7 @@ def swarm_dataset(
         ds["saturation"] = (
             ("drone",),
             frac,
-            {"long_name": "fraction of the time at an actuator limit"},
+            {"long_name": "fraction of the time at an actuator limit", "units": "1"},
         )
         ds.attrs["saturation_max"] = float(frac.max())
     ds["skipped"] = (
@@ -463,7 +463,9 @@ def swarm_run(
         if incs:
             late[f"drone-{i}"] = np.concatenate([inc.ticks["late"] for inc in incs])
             skipped[f"drone-{i}"] = int(sum((inc.ticks["elapsed"] - 1).sum() for inc in incs))
-    attrs = dataset_attrs(sc, "distributed", wall, gain_refreshes=logs.refreshes)
+    attrs = dataset_attrs(
+        sc, "distributed", wall, gain_refreshes=logs.refreshes, call="runtime.launcher.run_swarm"
+    )
     attrs.update(
         transport=(
             f"zenoh (clients of the routers {', '.join(spec.routers)}, scouting/gossip/shm off)"
@@ -518,12 +520,15 @@ def _network_results(
         messages_per_s=(
             ("drone",),
             rate,
-            {"long_name": "messages each drone sent", "units": "1/s"},
+            {"long_name": "messages each drone sent", "units": "s-1"},
         ),
         bytes_per_s=(
             ("drone",),
             rate * mb,
-            {"long_name": "bytes each drone sent (signed messages on the wire)", "units": "B/s"},
+            {
+                "long_name": "bytes each drone sent (signed messages on the wire)",
+                "units": "byte s-1",
+            },
         ),
     )
     ds.attrs.update(
