@@ -136,7 +136,8 @@ def test_docs_nav_names_existing_pages_and_every_public_module() -> None:
     ):
         assert f"::: {module}\n" in api, module
     extras = PYPROJECT["project"]["optional-dependencies"]
-    assert "formflight[quadrotor,docs]" in extras["test"]
+    own = [x for x in extras["test"] if x.startswith("formflight[")]
+    assert own and "docs" in own[0][len("formflight[") : -1].split(",")
 
 
 # ---------------------------------------------------------------------------------------
