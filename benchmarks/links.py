@@ -138,7 +138,7 @@ def part_a(duration: float, out: dict[str, Any]) -> None:
     peak = [grid[k]["peak"] for k in grid if not grid[k]["diverged"]]
     print(f"\n  peak error over the grid: {min(peak):.4g} .. {max(peak):.4g} m (initial offsets)")
     spec = load_spec(ROOT / "examples" / "lossy-paper.toml")
-    loop = observer_loop(spec.leader().alpha0, spec.adjacency, spec.mu_zeta)
+    loop = observer_loop(spec.leader().alpha0, spec.graph, spec.mu_zeta)
     print(f"\n  breaking point (tail > {BREAK:g} m or diverged) and the theory:")
     out["breaking"] = {}
     for hold in HOLDS:
@@ -278,7 +278,7 @@ def part_e(out: dict[str, Any]) -> None:
         mode="sampled", rate_hz=100.0, duration=40.0
     )
     spec = load_spec(ROOT / "examples" / "hard-digraph.toml")
-    loop = observer_loop(spec.leader().alpha0, spec.adjacency, spec.mu_zeta)
+    loop = observer_loop(spec.leader().alpha0, spec.graph, spec.mu_zeta)
     delays = (0.0, 0.05, 0.08, 0.09, 0.1, 0.12, 0.2)
     print("\n(e) hard digraph, 100 Hz, 40 s, no loss: tail error (m) under constant delay (s)")
     out["hard_delay"] = {}

@@ -30,7 +30,7 @@ def _doc(**changes):
 def test_reachability():
     edges = [[0, 1], [1, 2], [2, 3], [4, 5], [5, 4]]
     spec = parse_document(_doc(graph__edges=edges), "f.toml")
-    A = spec.adjacency
+    A = spec.graph.adjacency
     assert assumptions.unreachable(A) == spec.unreachable() == [4, 5]
     with pytest.raises(ScenarioError) as info:
         Graph(A)

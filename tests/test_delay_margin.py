@@ -78,7 +78,7 @@ def test_direct_simulation_brackets_the_margin() -> None:
 def test_acyclic_graph_is_delay_independent() -> None:
     """On an acyclic graph A1 is nilpotent: every delay is stable (the paper's graph)."""
     spec = load_spec("examples/paper.toml")
-    loop = observer_loop(spec.leader().alpha0, spec.adjacency, spec.mu_zeta)
+    loop = observer_loop(spec.leader().alpha0, spec.graph, spec.mu_zeta)
     assert loop.acyclic
     assert delay_margin(*loop.continuous()) == math.inf
     assert tick_margin(loop, 0.01, "hold", 500).first is None
@@ -100,7 +100,7 @@ def test_tick_margin_agrees_with_the_augmented_matrix_and_the_continuous_one() -
 def test_extrapolate_margin_is_the_first_unstable_delay() -> None:
     """Full scan: every delay below the margin stable, the margin itself not."""
     spec = load_spec("examples/hard-digraph.toml")
-    loop = observer_loop(spec.leader().alpha0, spec.adjacency, spec.mu_zeta)
+    loop = observer_loop(spec.leader().alpha0, spec.graph, spec.mu_zeta)
     tm = tick_margin(loop, 0.01, "extrapolate", 30)
     assert tm.first is not None
     assert all(tick_stable(loop, 0.01, D, "extrapolate")[0] for D in range(tm.first))

@@ -154,7 +154,7 @@ def test_jitter_is_seeded():
 )
 def test_graph_generators_in_a_file(graph, pairs):
     spec = parse_document(_doc(graph=graph))
-    A = spec.adjacency
+    A = spec.graph.adjacency
     got = sorted((int(j), int(i)) for i, j in zip(*np.nonzero(A)))
     assert got == sorted(pairs)
     if "leader_weight" in graph:
@@ -164,8 +164,8 @@ def test_graph_generators_in_a_file(graph, pairs):
 
 def test_random_generator_in_a_file_is_reproducible():
     g = {"generator": {"kind": "random", "p": 0.3, "seed": 5}, "leader_to": [2]}
-    a = parse_document(_doc(graph=g)).adjacency
-    b = parse_document(_doc(graph=copy.deepcopy(g))).adjacency
+    a = parse_document(_doc(graph=g)).graph.adjacency
+    b = parse_document(_doc(graph=copy.deepcopy(g))).graph.adjacency
     np.testing.assert_array_equal(a, b)
     assert unreachable(a) == []
     assert a[2, 0] == 1.0 and a[1:, 0].sum() == 1.0  # only drone 2 hears the leader

@@ -41,7 +41,7 @@ def test_innovation_is_minus_H_plus_leader(g, seed):
     y0 = rng.normal(size=4)
     expected = -g.H @ y + g.leader_weights[:, None] * y0
     np.testing.assert_allclose(g.innovation(y, y0), expected, atol=1e-12)
-    assert np.linalg.eigvals(g.H).real.min() > 0  # Assumption 1 => H is stable
+    assert np.linalg.eigvals(g.H.toarray()).real.min() > 0  # Assumption 1 => H is stable
 
 
 @given(g=rooted_graphs(), seed=st.integers(0, 2**31))

@@ -31,23 +31,32 @@ from ..network import LinkBank, LinkChannel, Trigger, graph_sequence, message_by
 from ..scenario.model import Scenario
 
 
-def network_graphs(scenario: Scenario) -> tuple[list[np.ndarray], dict[int, int]]:
-    """Every graph a run may use as ``(N+1, N+1)`` adjacencies over positions (index 0: the
-    scenario's own graph, ``g + 1``: switching graph ``g``) and ``tick -> graph index``
-    (-1: the scenario's own) at the switching ticks."""
+def network_graphs(scenario: Scenario) -> tuple[list[scipy.sparse.csr_array], dict[int, int]]:
+    """Every graph a run may use as sparse ``(N+1, N+1)`` adjacencies over positions
+    (``[i, j]``: the weight of ``j -> i``; index 0: the scenario's own graph, ``g + 1``:
+    switching graph ``g``) and ``tick -> graph index`` (-1: the scenario's own) at the
+    switching ticks."""
     net, s, n = scenario.network, scenario.simulation, scenario.n_drones
     assert net is not None
-    pos = {int(d): k for k, d in enumerate(net.drone_ids(n))}
-    adjs = [np.asarray(scenario.graph.adjacency, dtype=float)]
+    pos = np.zeros(n + 1, dtype=np.int64)  # drone id -> position + 1 (0: the leader)
+    pos[np.asarray(net.drone_ids(n), dtype=np.int64)] = np.arange(1, n + 1)
+    adjs = [scenario.graph.sparse]
     seq: list[tuple[float, int]] = [(0.0, -1)]
     if net.switching is not None:
         for g in net.switching.graphs:
-            A = np.zeros((n + 1, n + 1))
-            for j, i, w in g:
-                A[0 if i == 0 else pos[i] + 1, 0 if j == 0 else pos[j] + 1] = w
-            adjs.append(A)
+            e = np.asarray([(j, i, w) for j, i, w in g], dtype=float).reshape(-1, 3)
+            src, dst = pos[e[:, 0].astype(np.int64)], pos[e[:, 1].astype(np.int64)]
+            adjs.append(scipy.sparse.csr_array((e[:, 2], (dst, src)), shape=(n + 1, n + 1)))
         seq = graph_sequence(net.switching, s.duration)
     return adjs, {round(t * s.rate_hz): g for t, g in seq}
+
+
+def union_of(adjs: list[scipy.sparse.csr_array]) -> scipy.sparse.csr_array:
+    """(N+1, N+1) sparse: 1 where ``j -> i`` is an edge of any of ``adjs``."""
+    total = adjs[0] != 0
+    for a in adjs[1:]:
+        total = total + (a != 0)
+    return scipy.sparse.csr_array(total.astype(float))
 
 
 def dropped(drops: list[tuple[int, float, float]], node: int, k: int) -> bool:
@@ -101,11 +110,11 @@ class NetworkLayer:
         # every graph the run may use, as (N+1, N+1) adjacencies over positions
         adjs, self.switch_ticks = network_graphs(scenario)
         self.adjs = adjs
-        union = np.sum([a > 0 for a in adjs], axis=0) > 0
-        dst, src = np.nonzero(union[1:, 1:])
+        union = union_of(adjs)
+        dst, src = union[1:, 1:].nonzero()
         order = np.lexsort((ids[src], dst))  # by receiver, then by the sender's id
-        self.src, self.dst = src[order], dst[order]
-        self.lead_dst = np.flatnonzero(union[1:, 0])
+        self.src, self.dst = src[order].astype(np.int64), dst[order].astype(np.int64)
+        self.lead_dst = np.flatnonzero(union[1:, [0]].toarray().ravel())
         E, L = self.src.size, self.lead_dst.size
         self.E = E
         ptr = np.concatenate([[0], np.cumsum(np.bincount(self.dst, minlength=n))])
@@ -160,8 +169,8 @@ class NetworkLayer:
         """Make graph ``g`` (-1: the scenario's own) the active one, in place."""
         A = self.adjs[g + 1]
         self.graph.w[:] = A[self.dst + 1, self.src + 1]
-        self.graph.lead_w[:] = A[1:, 0]
-        self.degree[:] = A[1:, :].sum(axis=1)
+        self.graph.lead_w[:] = A[1:, [0]].toarray().ravel()
+        self.degree[:] = np.asarray(A[1:, :].sum(axis=1)).ravel()
         self._scatter = None
 
     @property

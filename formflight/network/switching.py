@@ -25,26 +25,30 @@ def graph_sequence(sw: Switching, duration: float) -> list[tuple[float, int]]:
     return [(k * sw.dwell, int(g)) for k, g in enumerate(picks)]
 
 
-def _reachable(adjacency: np.ndarray) -> np.ndarray:
-    """(N+1,) bool: nodes with a directed path from node 0 (``adjacency[i, j]``: j -> i)."""
-    seen = np.zeros(adjacency.shape[0], dtype=bool)
+def _unreached(n: int, src: np.ndarray, dst: np.ndarray) -> list[int]:
+    """Nodes 1..n with no directed path from node 0 along ``src -> dst``: a frontier sweep,
+    O(depth x E), vectorised over the edges."""
+    seen = np.zeros(n + 1, dtype=bool)
     seen[0] = True
-    frontier = [0]
-    while frontier:
-        j = frontier.pop()
-        for i in np.flatnonzero(adjacency[:, j] > 0):
-            if not seen[i]:
-                seen[i] = True
-                frontier.append(int(i))
-    return seen
+    while True:
+        new = dst[seen[src] & ~seen[dst]]
+        if new.size == 0:
+            break
+        seen[new] = True
+    return [int(i) for i in np.flatnonzero(~seen)]
 
 
 def joint_reachability(
-    adjacencies: list[np.ndarray], sequence: list[tuple[float, int]], window: float, duration: float
+    graphs: list[tuple[np.ndarray, np.ndarray]],
+    sequence: list[tuple[float, int]],
+    window: float,
+    duration: float,
+    n_drones: int,
 ) -> list[tuple[float, list[int]]]:
     """For each window ``[k w, (k+1) w)`` of ``[0, duration)``, the nodes (1-based) the union
     of the graphs active in it leaves unreachable from the leader; only failing windows.
-    ``adjacencies[g + 1]`` is graph ``g`` (index 0: the scenario's own graph)."""
+    ``graphs[g + 1]`` is graph ``g`` (index 0: the scenario's own graph) as its edges
+    ``(src (E,), dst (E,))``, node 0 the leader."""
     out = []
     starts = np.array([s for s, _ in sequence])
     n_win = max(1, int(np.ceil(duration / window - 1e-9)))
@@ -53,8 +57,9 @@ def joint_reachability(
         active = [
             g for (s, g), e in zip(sequence, [*starts[1:].tolist(), np.inf]) if s < b and e > a
         ]
-        union = sum(adjacencies[g + 1] for g in active)
-        bad = [int(i) for i in np.flatnonzero(~_reachable(np.asarray(union)))]
+        src = np.concatenate([graphs[g + 1][0] for g in active])
+        dst = np.concatenate([graphs[g + 1][1] for g in active])
+        bad = _unreached(n_drones, src, dst)
         if bad:
             out.append((a, bad))
     return out

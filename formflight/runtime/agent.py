@@ -180,8 +180,9 @@ class DroneAgent:
         self.phi = sc.phi
         self.dt = 1.0 / sc.simulation.rate_hz
         self.neighbours: tuple[int, ...] = tuple(in_neighbours(sc, index))
-        self.weights = np.array([graph.adjacency[index, j] for j in self.neighbours])
-        self.leader_weight = float(graph.adjacency[index, 0])
+        base = dict(zip(graph.in_neighbours(index), graph.in_weights(index).tolist()))
+        self.weights = np.array([base.get(j, 0.0) for j in self.neighbours])
+        self.leader_weight = float(graph.leader_weights[i])
         self.degree = float(graph.in_degree[i])
         #: the ``[network]`` model (None: perfect links): the graph over time, the drone's
         #: in-links at the receiver and its own sending rules

@@ -20,31 +20,34 @@ import bisect
 from dataclasses import dataclass
 
 import numpy as np
+import scipy.sparse
 
-from ..engines.links import dropped, network_graphs, trigger_fires
+from ..engines.links import dropped, network_graphs, trigger_fires, union_of
 from ..network import LinkBank, LinkChannel
 from ..scenario.model import Scenario
 from .messages import Message, Source
 
 
-def union_adjacency(scenario: Scenario) -> np.ndarray:
-    """(N+1, N+1) bool: ``[i, j]`` when ``j -> i`` is an edge of any graph the run may use
-    (the scenario's own, and with switching every switching graph)."""
-    A = np.asarray(scenario.graph.adjacency) > 0
+def union_adjacency(scenario: Scenario) -> scipy.sparse.csr_array:
+    """(N+1, N+1) sparse, nonzero at ``[i, j]`` when ``j -> i`` is an edge of any graph the
+    run may use (the scenario's own, and with switching every switching graph)."""
     if scenario.network is not None and scenario.network.switching is not None:
-        adjs, _ = network_graphs(scenario)
-        A = np.sum([a > 0 for a in adjs], axis=0) > 0
-    return np.asarray(A)
+        return union_of(network_graphs(scenario)[0])
+    return scenario.graph.sparse
+
+
+def _row(scenario: Scenario, drone: int) -> np.ndarray:
+    return np.asarray(union_adjacency(scenario)[[drone], :].toarray()).ravel()
 
 
 def in_neighbours(scenario: Scenario, drone: int) -> list[int]:
     """Drones (1-based) that may send to ``drone`` over the run (ascending)."""
-    return [int(j) for j in np.flatnonzero(union_adjacency(scenario)[drone, 1:]) + 1]
+    return [int(j) for j in np.flatnonzero(_row(scenario, drone)[1:]) + 1]
 
 
 def hears_leader(scenario: Scenario, drone: int) -> bool:
     """Whether ``drone`` may hear the leader over the run."""
-    return bool(union_adjacency(scenario)[drone, 0])
+    return bool(_row(scenario, drone)[0])
 
 
 class GraphClock:
@@ -66,7 +69,7 @@ class GraphClock:
 
     def degree(self, g: int, receiver: int) -> float:
         """``d_i`` in graph ``g`` (the engine's sum over the row, leader included)."""
-        return float(self.adjs[g + 1][receiver, :].sum())
+        return float(self.adjs[g + 1][[receiver], :].sum())
 
 
 class SendRules:

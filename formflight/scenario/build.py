@@ -131,7 +131,7 @@ def _spec(doc: dict[str, Any], source: str | None, default_name: str) -> Scenari
     leader = build_leader(ctx, m.leader)
     _result_size(ctx, settings, n, leader)
     formation = _formation(ctx, m.formation, n)
-    adjacency, graph_field = build_graph(ctx, m.graph, n, formation)
+    graph, graph_field = build_graph(ctx, m.graph, n, formation)
     vehicle = build_plant(ctx, m.plant)
     E_nom, Gamma_nom, gamma_per_drone = nominal_matrices(ctx, m.drones, vehicle, n)
     no_unc = np.zeros((n, 3, 3))
@@ -153,7 +153,7 @@ def _spec(doc: dict[str, Any], source: str | None, default_name: str) -> Scenari
         r0=leader.r0,
         minpoly=leader.minpoly,
         leader_name=leader.name,
-        adjacency=adjacency,
+        graph=graph,
         graph_field=graph_field,
         formation=formation,
         E_nom=E_nom,

@@ -8,7 +8,7 @@ from typing import Any
 
 import numpy as np
 
-from ..core.graph import edge_error, node_error
+from ..core.graph import Graph, edge_error, node_error
 from ..errors import quoted
 from . import generators as gen
 from .messages import join, shown, suggest, validate_model
@@ -118,11 +118,12 @@ def _generated(
 
 
 class _Edges:
-    """The adjacency (N+1, N+1) being filled, with the field that made each edge."""
+    """The edges being gathered, with the field that made each edge."""
 
     def __init__(self, ctx: Ctx, n: int) -> None:
         self.ctx = ctx
-        self.A = np.zeros((n + 1, n + 1))
+        self.n = n
+        self.weights: list[float] = []
         self.origin: dict[tuple[int, int], str] = {}
 
     def add(self, src: int, dst: int, w: float, path: str) -> None:
@@ -131,7 +132,14 @@ class _Edges:
             also = "" if first == path else f" (already made by {first})"
             raise self.ctx.error(path, f"duplicate edge {src} -> {dst}{also}; give each edge once")
         self.origin[(src, dst)] = path
-        self.A[dst, src] = w
+        self.weights.append(w)
+
+    def graph(self) -> Graph:
+        """The edges as a :class:`Graph` (Assumption 1 is checked by the caller)."""
+        pairs = np.array(list(self.origin), dtype=np.int64).reshape(-1, 2)
+        return Graph.from_arrays(
+            self.n, pairs[:, 0], pairs[:, 1], np.array(self.weights), require_reachable=False
+        )
 
 
 def _generator_tables(ctx: Ctx, g: Any) -> list[tuple[Any, str]]:
@@ -155,9 +163,10 @@ def _generator_tables(ctx: Ctx, g: Any) -> list[tuple[Any, str]]:
     )
 
 
-def build_graph(ctx: Ctx, m: GraphModel, n: int, points: np.ndarray) -> tuple[np.ndarray, str]:
-    """Adjacency (N+1, N+1) of the ``[graph]`` table and the field to blame if Assumption 1
-    fails; ``points`` (N, 3) place the drones for the ``knn`` generator."""
+def build_graph(ctx: Ctx, m: GraphModel, n: int, points: np.ndarray) -> tuple[Graph, str]:
+    """The :class:`Graph` of the ``[graph]`` table (not yet checked for Assumption 1) and
+    the field to blame if Assumption 1 fails; ``points`` (N, 3) place the drones for the
+    ``knn`` generator."""
     if m.edges is None and m.generator is None:
         raise ctx.error(
             "graph",
@@ -191,4 +200,4 @@ def build_graph(ctx: Ctx, m: GraphModel, n: int, points: np.ndarray) -> tuple[np
     for i, d in enumerate(leader_to):
         edges.add(0, d, m.leader_weight, f"graph.leader_to[{i}]")
     blame = "graph.edges" if m.generator is None and m.leader_to is None else "graph"
-    return edges.A, blame
+    return edges.graph(), blame

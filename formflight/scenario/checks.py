@@ -264,7 +264,7 @@ _CLOSED_LOOP = "closed loop at alpha_0 Hurwitz with the true E_i, Gamma_i"
 
 
 def _assumption_1(spec: ScenarioSpec, min_re_H: float) -> Condition:
-    n, A = spec.n_drones, spec.adjacency
+    n = spec.n_drones
     unreachable = spec.unreachable()
     if unreachable:
         return Condition(
@@ -275,15 +275,20 @@ def _assumption_1(spec: ScenarioSpec, min_re_H: float) -> Condition:
             f"cannot be reached from node 0 (min Re eig(H) = {min_re_H:.4g})",
             unreachable,
         )
-    hearing = [int(i) + 1 for i in np.flatnonzero(A[1:, 0])]
+    hearing = [int(i) + 1 for i in np.flatnonzero(spec.graph.leader_weights)]
     return Condition(
         "standing",
         _ASSUMPTION_1,
         True,
         f"all {n} drones reachable from node 0 (leader heard by "
         f"{_drones_text(hearing, n)}); "
-        f"min Re eig(H) = {min_re_H:.4g}",
+        f"min Re eig(H) = {min_re_H:.4g}" + _spectrum_note(spec),
     )
+
+
+def _spectrum_note(spec: ScenarioSpec) -> str:
+    note = spec.graph.spectrum_note()
+    return "" if note is None else f" ({note})"
 
 
 def _leader_modes(spec: ScenarioSpec, eig_S0: np.ndarray) -> tuple[Condition, np.ndarray]:
@@ -504,7 +509,7 @@ def _drone_rows(
 ) -> tuple[list[DroneRow], list[int], list[int], str | None]:
     """The per-drone rows, the drones whose true loop is not Hurwitz, those not evaluated,
     and why the margins were not computed (or None)."""
-    A = spec.adjacency
+    g = spec.graph
     n = spec.n_drones
     nan = np.full(n, np.nan)
     nominal, true, margin, not_hurwitz, unevaluated, note = (
@@ -517,8 +522,8 @@ def _drone_rows(
         rows.append(
             DroneRow(
                 i + 1,
-                [int(j) for j in np.flatnonzero(A[i + 1, 1:]) + 1],
-                float(A[i + 1, 0]),
+                g.in_neighbours(i + 1),
+                float(g.leader_weights[i]),
                 int(ranks[i]),
                 float(spec.mu_alpha[i]),
                 float(spec.mu_zeta[i]),
@@ -562,25 +567,16 @@ def _closed_loop(
     )
 
 
-def _min_re_eig_H(adjacency: np.ndarray) -> float:
-    """Smallest real part of an eigenvalue of ``H = L_s + diag(a_i0)`` (N, N)."""
-    Ad = adjacency[1:, 1:]
-    H = np.diag(Ad.sum(axis=1)) - Ad + np.diag(adjacency[1:, 0])
-    return float(np.linalg.eigvals(H).real.min())
-
-
 def _switching_windows(spec: ScenarioSpec, net: NetworkModel) -> Condition:
     """Joint connectivity: the union of the graphs active in each window has a spanning
     tree rooted at the leader (the usual sufficient condition under switching)."""
     sw = net.switching
     assert sw is not None
     n, duration = spec.n_drones, spec.settings.duration
-    adjs = [spec.adjacency]
+    adjs = [(spec.graph.src, spec.graph.dst)]
     for g in sw.graphs:
-        A = np.zeros((n + 1, n + 1))
-        for j, i, w in g:
-            A[i, j] = w
-        adjs.append(A)
+        arr = np.asarray([(j, i) for j, i, _ in g], dtype=np.int64).reshape(-1, 2)
+        adjs.append((arr[:, 0], arr[:, 1]))
     seq = graph_sequence(sw, duration)
     if sw.window is not None:
         window = sw.window
@@ -591,7 +587,7 @@ def _switching_windows(spec: ScenarioSpec, net: NetworkModel) -> Condition:
         window = (
             min(b - a for a, b in zip(starts, starts[1:]) if b > a) if len(seq) > 1 else duration
         )
-    bad = joint_reachability(adjs, seq, window, duration)
+    bad = joint_reachability(adjs, seq, window, duration, n)
     name = f"switching: union over each {window:g} s window has a spanning tree from the leader"
     if not bad:
         return Condition("sufficient", name, True, f"{len(seq)} graph periods over {duration:g} s")
@@ -626,7 +622,7 @@ def _delay_margin(spec: ScenarioSpec, net: NetworkModel, alpha0: np.ndarray) -> 
     high = max(de.bound for _, de in pairs)
     d_lo = math.ceil(low * rate - 1e-9)
     d_hi = math.ceil(high * rate - 1e-9) + ratio - 1
-    loop = observer_loop(alpha0, spec.adjacency, spec.mu_zeta)
+    loop = observer_loop(alpha0, spec.graph, spec.mu_zeta)
     where = "scenario graph" + (" only (not the switched ones)" if net.switching else "")
     states = loop.n_drones * loop.phi
     if not loop.acyclic and states > DELAY_MARGIN_STATES:
@@ -769,7 +765,7 @@ def check(spec: ScenarioSpec, margins: bool | None = None) -> CheckReport:
     :data:`MARGIN_WORK` (the report says when it is not), True always, False never.
     """
     n = spec.n_drones
-    min_re_H = _min_re_eig_H(spec.adjacency)
+    min_re_H = spec.graph.min_re_eig_H
     eig_S0 = np.linalg.eigvals(spec.S0)
     max_re_S0 = float(eig_S0.real.max())
     if abs(max_re_S0) <= decay_floor(eig_S0):

@@ -39,6 +39,7 @@ import scipy.linalg
 import scipy.sparse
 import scipy.sparse.linalg
 
+from ..core.graph import Graph
 from ..core.leader import companion
 from ..core.observer import observer_gain, observer_riccati
 from ..core.zoh import zoh
@@ -57,12 +58,12 @@ class ObserverLoop:
 
     S: np.ndarray  # (phi, phi) companion(alpha_0)
     L: np.ndarray  # (phi,) observer gain
-    adjacency: np.ndarray  # (N+1, N+1), row i hears column j; node 0 the leader
+    graph: Graph  # node 0 the leader
     mu_zeta: np.ndarray  # (N,)
 
     @property
     def n_drones(self) -> int:
-        return int(self.adjacency.shape[0] - 1)
+        return self.graph.n_drones
 
     @property
     def phi(self) -> int:
@@ -70,50 +71,64 @@ class ObserverLoop:
 
     @property
     def degree(self) -> np.ndarray:
-        return np.asarray(self.adjacency[1:, :].sum(axis=1))
+        return self.graph.in_degree
 
     @property
     def acyclic(self) -> bool:
         """The drones' graph has no directed cycle (``A1`` nilpotent)."""
-        A = self.adjacency[1:, 1:] > 0
-        return bool(np.allclose(np.linalg.matrix_power(A.astype(float), self.n_drones), 0.0))
+        return self.graph.acyclic
+
+    def _drones(self) -> np.ndarray:
+        """The drone-to-drone adjacency (N, N), dense: for the bounded loops of graphs with
+        cycles only (:data:`DENSE_MAX`)."""
+        return np.asarray(self.graph.sparse[1:, 1:].toarray())
 
     def continuous(self) -> tuple[np.ndarray, np.ndarray]:
         """``(A0, A1)`` of ``x' = A0 x + A1 x(t - tau)``, (N phi, N phi) each."""
         n, phi = self.n_drones, self.phi
         LW = np.outer(self.L, np.eye(phi)[0])
         A0 = np.zeros((n * phi, n * phi))
-        A1 = np.kron(self.adjacency[1:, 1:] * self.mu_zeta[:, None], LW)
+        A1 = np.kron(self._drones() * self.mu_zeta[:, None], LW)
         for i in range(n):
             b = slice(i * phi, (i + 1) * phi)
             A0[b, b] = self.S - self.mu_zeta[i] * self.degree[i] * LW
         return A0, A1
 
-    def ticks(self, dt: float, D: int, hold: str) -> tuple[np.ndarray, np.ndarray]:
-        """``(F0, F1)`` of ``x_{k+1} = F0 x_k + F1 x_{k-D}`` (per axis) at period ``dt``."""
-        n, phi = self.n_drones, self.phi
+    def blocks(self, dt: float, D: int, hold: str) -> tuple[np.ndarray, np.ndarray]:
+        """Each drone's own tick map ``Phi`` (N, phi, phi) and input ``Gam`` (N, phi, 1) at
+        period ``dt``: the diagonal blocks of :meth:`ticks`, O(N) memory."""
+        phi = self.phi
         W = np.eye(phi)[0]
         d = self.degree
-        F = np.array([self.S - self.mu_zeta[i] * d[i] * np.outer(self.L, W) for i in range(n)])
+        LW = np.outer(self.L, W)
+        F = self.S[None] - (self.mu_zeta * d)[:, None, None] * LW[None]
         G = (self.mu_zeta[:, None] * self.L[None, :])[:, :, None]  # (N, phi, 1)
         Phi, Gam = zoh(F, G, dt)
         if hold == "extrapolate" and D > 0:
             back = W @ (np.eye(phi) - scipy.linalg.expm(-self.S * D * dt))  # (phi,)
             Phi = Phi + d[:, None, None] * Gam * back[None, None, :]
+        return Phi, Gam
+
+    def ticks(self, dt: float, D: int, hold: str) -> tuple[np.ndarray, np.ndarray]:
+        """``(F0, F1)`` of ``x_{k+1} = F0 x_k + F1 x_{k-D}`` (per axis) at period ``dt``,
+        dense (N phi, N phi): for the bounded loops of graphs with cycles."""
+        W = np.eye(self.phi)[0]
+        Phi, Gam = self.blocks(dt, D, hold)
         F0 = scipy.linalg.block_diag(*Phi)
-        F1 = np.kron(self.adjacency[1:, 1:], np.outer(np.ones(1), W))  # (N, N phi)
+        F1 = np.kron(self._drones(), np.outer(np.ones(1), W))  # (N, N phi)
         Gb = scipy.linalg.block_diag(*Gam)  # (N phi, N)
         return F0, Gb @ F1
 
 
 def observer_loop(
-    alpha0: np.ndarray, adjacency: np.ndarray, mu_zeta: np.ndarray | float
+    alpha0: np.ndarray, graph: Graph | np.ndarray, mu_zeta: np.ndarray | float
 ) -> ObserverLoop:
-    """The loop of a scenario: ``S = companion(alpha_0)``, ``L`` from the observer CARE."""
+    """The loop of a scenario: ``S = companion(alpha_0)``, ``L`` from the observer CARE;
+    ``graph`` a :class:`Graph` (or a small dense adjacency (N+1, N+1))."""
     alpha0 = np.asarray(alpha0, dtype=float)
-    A = np.asarray(adjacency, dtype=float)
-    mu = np.broadcast_to(np.asarray(mu_zeta, dtype=float), (A.shape[0] - 1,)).copy()
-    return ObserverLoop(companion(alpha0), observer_gain(observer_riccati(alpha0)), A, mu)
+    g = graph if isinstance(graph, Graph) else Graph(np.asarray(graph, dtype=float))
+    mu = np.broadcast_to(np.asarray(mu_zeta, dtype=float), (g.n_drones,)).copy()
+    return ObserverLoop(companion(alpha0), observer_gain(observer_riccati(alpha0)), g, mu)
 
 
 def _hurwitz(M: np.ndarray) -> bool:
@@ -251,14 +266,11 @@ def tick_stable(loop: ObserverLoop, dt: float, D: int, hold: str) -> tuple[bool,
     radius (nan: not converged). On an acyclic graph the augmented matrix is block
     triangular: its radius is that of the drones' own blocks (the shift adds zero
     eigenvalues), computed drone by drone."""
-    F0, F1 = loop.ticks(dt, D, hold)
-    phi = loop.phi
-    own = max(
-        float(np.abs(np.linalg.eigvals(F0[i * phi : (i + 1) * phi, i * phi : (i + 1) * phi])).max())
-        for i in range(loop.n_drones)
-    )
+    Phi, _ = loop.blocks(dt, D, hold)
+    own = float(np.abs(np.linalg.eigvals(Phi)).max())
     if loop.acyclic or own >= 1.0:
         return own < 1.0 - 1e-12, own
+    F0, F1 = loop.ticks(dt, D, hold)
     r = tick_radius(F0, F1, D)
     return bool(r < 1.0 - 1e-12), r
 
@@ -286,10 +298,9 @@ def tick_margin(
     crossing = None
     start = 0
     if hold == "hold":
-        F0, F1 = loop.ticks(dt, 1, hold)
         if not tick_stable(loop, dt, 0, hold)[0]:
             return TickMargin(0, 0, 0.0)
-        crossing = math.inf if loop.acyclic else tick_crossing(F0, F1)
+        crossing = math.inf if loop.acyclic else tick_crossing(*loop.ticks(dt, 1, hold))
         if loop.acyclic or math.isinf(crossing):
             return TickMargin(None, upto, math.inf)
         if crossing > upto:  # no root reaches the circle below it

@@ -36,8 +36,9 @@ class SwarmKey:
 class ScenarioSpec:
     """A scenario file read and checked for form, not yet for the standing assumptions.
 
-    Arrays: ``S0`` (q, q), ``W0`` (3, q), ``r0`` (q,); ``adjacency`` (N+1, N+1) with
-    ``adjacency[i, j]`` the weight of j -> i; ``formation``, ``p_init``, ``v_init`` (N, 3)
+    Arrays: ``S0`` (q, q), ``W0`` (3, q), ``r0`` (q,); ``graph`` the file's
+    :class:`Graph` (its edges; Assumption 1 not yet enforced); ``formation``, ``p_init``,
+    ``v_init`` (N, 3)
     in m and m/s; ``E_nom, Gamma_nom, dE, dGamma`` (N, 3, 3); gains (N,).
     ``graph_field`` is the field blamed when Assumption 1 fails.
     """
@@ -50,7 +51,7 @@ class ScenarioSpec:
     r0: np.ndarray
     minpoly: np.ndarray | None
     leader_name: str
-    adjacency: np.ndarray
+    graph: Graph
     graph_field: str
     formation: np.ndarray
     E_nom: np.ndarray
@@ -77,7 +78,7 @@ class ScenarioSpec:
     # -- the standing assumptions (formflight.core.assumptions) -----------------------------
     def unreachable(self) -> list[int]:
         """Drones (1-based) with no directed path from the leader."""
-        return assumptions.unreachable(self.adjacency)
+        return self.graph.unreachable
 
     def decaying_modes(self) -> np.ndarray:
         """Eigenvalues of ``S0`` with ``Re < 0`` (beyond the tolerance of :class:`Leader`)."""
@@ -115,7 +116,7 @@ class ScenarioSpec:
         try:
             return Scenario(
                 leader=self.leader(),
-                graph=Graph(self.adjacency),
+                graph=self.graph,
                 formation=self.formation,
                 plant=Plant(self.E_nom, self.Gamma_nom, self.dE, self.dGamma),
                 p_init=self.p_init,

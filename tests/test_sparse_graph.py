@@ -1,0 +1,122 @@
+"""The graph held as its edges: the same answers as the dense matrix, O(N + E) memory,
+exact spectra through strongly connected components, and estimates said to be so."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import scipy.sparse
+
+from formflight.core.graph import DENSE_SPECTRUM_MAX, Graph
+from formflight.errors import ScenarioError
+
+
+def _random(n: int, p: float, seed: int, cycles: bool = True) -> np.ndarray:
+    """A dense adjacency (N+1, N+1): a random tree from the leader plus random links."""
+    rng = np.random.default_rng(seed)
+    A = np.zeros((n + 1, n + 1))
+    for i in range(1, n + 1):
+        A[i, rng.integers(0, i)] = rng.uniform(0.5, 2.0)  # a tree from node 0
+    extra = rng.random((n + 1, n + 1)) < p
+    if not cycles:
+        extra &= np.tril(np.ones_like(extra), -1).astype(bool)
+    extra[0] = False
+    np.fill_diagonal(extra, False)
+    A[extra & (A == 0)] = rng.uniform(0.5, 2.0, int((extra & (A == 0)).sum()))
+    return A
+
+
+def _dense_H(A: np.ndarray) -> np.ndarray:
+    Ad = A[1:, 1:]
+    return np.diag(Ad.sum(axis=1)) - Ad + np.diag(A[1:, 0])
+
+
+@pytest.mark.parametrize("seed", range(8))
+def test_edges_answer_as_the_dense_matrix(seed: int) -> None:
+    n = int(np.random.default_rng(seed).integers(2, 40))
+    A = _random(n, 0.15, seed, cycles=seed % 2 == 0)
+    g = Graph(A)
+    dst, src = np.nonzero(A)
+    assert g.edges == [(int(j), int(i), float(A[i, j])) for i, j in zip(dst, src)]
+    for other in (
+        Graph(scipy.sparse.csr_array(A)),
+        Graph.from_edges(n, g.edges[::-1]),
+        Graph.from_arrays(n, src[::-1], dst[::-1], A[dst, src][::-1]),
+    ):
+        assert other.edges == g.edges
+    np.testing.assert_array_equal(g.adjacency, A)
+    np.testing.assert_array_equal(g.leader_weights, A[1:, 0])
+    np.testing.assert_allclose(g.in_degree, A[1:].sum(axis=1), rtol=1e-15)
+    np.testing.assert_allclose(g.H.toarray(), _dense_H(A), rtol=1e-15)
+    want = float(np.linalg.eigvals(_dense_H(A)).real.min())
+    assert g.min_re_eig_H == pytest.approx(want, rel=1e-9, abs=1e-12)
+    assert g.spectrum_note() is None
+    nilpotent = np.allclose(np.linalg.matrix_power((A[1:, 1:] > 0).astype(float), n), 0)
+    assert g.acyclic == nilpotent
+    ptr, idx, w = g.in_neighbour_csr
+    for i in range(n):
+        assert list(idx[ptr[i] : ptr[i + 1]] + 1) == list(np.flatnonzero(A[i + 1, 1:]) + 1)
+        assert g.in_neighbours(i + 1) == list(idx[ptr[i] : ptr[i + 1]] + 1)
+        np.testing.assert_array_equal(w[ptr[i] : ptr[i + 1]], A[i + 1, 1:][A[i + 1, 1:] > 0])
+    perm = np.random.default_rng(seed).permutation(n)
+    r = g.relabel(perm)
+    order = np.concatenate([[0], perm + 1])
+    np.testing.assert_array_equal(r.adjacency, A[np.ix_(order, order)])
+    assert r.min_re_eig_H == pytest.approx(g.min_re_eig_H, rel=1e-9, abs=1e-12)
+
+
+def test_bad_edges_are_named_by_their_position() -> None:
+    for src, dst, w, at, why in (
+        ([0, 1, 1], [1, 2, 2], 1.0, 2, "duplicate edge 1 -> 2"),
+        ([0, 2], [1, 2], 1.0, 1, "self-loop"),
+        ([0, 1], [1, 0], 1.0, 1, "into the leader"),
+        ([0, 1], [1, 2], [1.0, -1.0], 1, "must be > 0"),
+        ([0, 1], [1, 7], 1.0, 1, "out of range"),
+        ([0, 1], [1, 2], [1.0, np.nan], 1, "finite"),
+    ):
+        with pytest.raises(ScenarioError, match=why) as info:
+            Graph.from_arrays(2, src, dst, w)
+        assert info.value.field == f"graph.edges[{at}]"
+    with pytest.raises(ScenarioError, match="Assumption 1"):
+        Graph.from_arrays(3, [0, 1], [1, 2])
+    g = Graph.from_arrays(3, [0, 1], [1, 2], require_reachable=False)
+    assert g.unreachable == [3]
+
+
+def test_a_large_graph_stays_sparse_and_its_spectrum_exact() -> None:
+    """100,000 drones: each hears the leader or up to 3 earlier drones (a DAG), plus
+    bidirectional pairs (small cycles). Nothing dense is formed; the spectrum is exact,
+    from the strongly connected components (singletons: the in-degree; pairs: 2x2)."""
+    n = 100_000
+    rng = np.random.default_rng(1)
+    dst = np.repeat(np.arange(2, n + 1), 3)
+    src = np.maximum(1, (dst - 1 - rng.integers(0, 50, dst.size)))
+    keep = src < dst
+    src, dst = src[keep], dst[keep]
+    key = np.unique(src * (n + 1) + dst)
+    src, dst = key // (n + 1), key % (n + 1)
+    back = (dst % 1000 == 0) & (dst - src == 1)  # close a few 2-cycles
+    src, dst = np.concatenate([[0], src, dst[back]]), np.concatenate([[1], dst, src[back]])
+    g = Graph.from_arrays(n, src, dst, 1.0)
+    assert g.n_edges == src.size and "adjacency" not in g.__dict__
+    lam = g.min_re_eig_H
+    assert g.spectrum_note() is None
+    assert "adjacency" not in g.__dict__
+    assert not g.acyclic and g.unreachable == []
+    # the pairs' 2x2 blocks [[d_a, -1], [-1, d_b]] reach below the in-degrees
+    assert lam < float(g.in_degree.min()) + 1e-12
+    assert lam > 0
+
+
+def test_a_giant_cycle_is_estimated_and_said_to_be() -> None:
+    """A bidirectional ring of DENSE_SPECTRUM_MAX + 1 drones, one hearing the leader: H is
+    symmetric positive definite; ARPACK's estimate matches the dense eigenvalue."""
+    n = DENSE_SPECTRUM_MAX + 1
+    i = np.arange(1, n + 1)
+    src = np.concatenate([[0], i, np.roll(i, 1)])
+    dst = np.concatenate([[1], np.roll(i, 1), i])
+    g = Graph.from_arrays(n, src, dst, 1.0)
+    want = float(np.linalg.eigvalsh(g.H.toarray()).min())
+    assert g.min_re_eig_H == pytest.approx(want, rel=1e-6)
+    note = g.spectrum_note()
+    assert note is not None and "estimated" in note and str(n) in note
