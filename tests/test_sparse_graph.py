@@ -3,6 +3,8 @@ exact spectra through strongly connected components, and estimates said to be so
 
 from __future__ import annotations
 
+import pickle
+
 import numpy as np
 import pytest
 import scipy.sparse
@@ -58,6 +60,8 @@ def test_edges_answer_as_the_dense_matrix(seed: int) -> None:
         assert list(idx[ptr[i] : ptr[i + 1]] + 1) == list(np.flatnonzero(A[i + 1, 1:]) + 1)
         assert g.in_neighbours(i + 1) == list(idx[ptr[i] : ptr[i + 1]] + 1)
         np.testing.assert_array_equal(w[ptr[i] : ptr[i + 1]], A[i + 1, 1:][A[i + 1, 1:] > 0])
+    back = pickle.loads(pickle.dumps(g))
+    assert back.edges == g.edges and back.n_drones == n
     perm = np.random.default_rng(seed).permutation(n)
     r = g.relabel(perm)
     order = np.concatenate([[0], perm + 1])

@@ -141,6 +141,9 @@ class Graph:
     def __setattr__(self, name: str, value: Any) -> None:
         raise AttributeError(f"Graph is immutable; cannot set {name!r}")
 
+    def __reduce__(self) -> tuple[Any, ...]:
+        return (_rebuilt, (self.n_drones, self.src, self.dst, self.weight))
+
     @classmethod
     def from_arrays(
         cls,
@@ -349,6 +352,13 @@ class Graph:
         g = Graph.__new__(Graph)
         g._set(self.n_drones, new[self.src], new[self.dst], self.weight.copy())
         return g
+
+
+def _rebuilt(n: int, src: np.ndarray, dst: np.ndarray, weight: np.ndarray) -> Graph:
+    """A pickled :class:`Graph` back (its edges were checked when it was made)."""
+    g = Graph.__new__(Graph)
+    g._set(n, np.array(src), np.array(dst), np.array(weight), reachable=False)
+    return g
 
 
 def min_re_eig(H: Any) -> float:

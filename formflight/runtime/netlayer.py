@@ -28,7 +28,7 @@ from ..scenario.model import Scenario
 from .messages import Message, Source
 
 
-def union_adjacency(scenario: Scenario) -> scipy.sparse.csr_array:
+def union_sparse(scenario: Scenario) -> scipy.sparse.csr_array:
     """(N+1, N+1) sparse, nonzero at ``[i, j]`` when ``j -> i`` is an edge of any graph the
     run may use (the scenario's own, and with switching every switching graph)."""
     if scenario.network is not None and scenario.network.switching is not None:
@@ -36,8 +36,14 @@ def union_adjacency(scenario: Scenario) -> scipy.sparse.csr_array:
     return scenario.graph.sparse
 
 
+def union_adjacency(scenario: Scenario) -> np.ndarray:
+    """:func:`union_sparse` as a dense (N+1, N+1) bool array: for the swarm's launcher and
+    report, whose swarms are tens of processes on a host."""
+    return np.asarray(union_sparse(scenario).toarray() != 0)
+
+
 def _row(scenario: Scenario, drone: int) -> np.ndarray:
-    return np.asarray(union_adjacency(scenario)[[drone], :].toarray()).ravel()
+    return np.asarray(union_sparse(scenario)[[drone], :].toarray()).ravel()
 
 
 def in_neighbours(scenario: Scenario, drone: int) -> list[int]:
