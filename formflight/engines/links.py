@@ -14,7 +14,7 @@ in that time). With no loss, no delay and the default hold the values used are t
 values, bit for bit those of a run without the table.
 
 All of it is per-tick numpy over the links, shared by both backends; the compiled backend
-reads the result through :func:`kernels.swarm_advance_held`.
+reads the result through :func:`kernels.swarm_held_innovations`.
 """
 
 from __future__ import annotations

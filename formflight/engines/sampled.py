@@ -41,8 +41,10 @@ from ..kernels import (
     SampledLoop,
     SwarmArrays,
     bind,
-    swarm_advance,
-    swarm_advance_held,
+    swarm_drones,
+    swarm_held_innovations,
+    swarm_innovations,
+    swarm_leader,
     swarm_refresh,
 )
 from ..plants import make_plant
@@ -50,6 +52,7 @@ from ..results.dataset import NetCDFStream, dataset_attrs, make_dataset
 from ..scenario.model import Scenario, SimulationSettings
 from .continuous import gain_solver, neighbours
 from .links import NetworkLayer
+from .threads import over_ranges, ranges, thread_count
 
 
 @dataclass
@@ -69,7 +72,9 @@ class SampledSwarm:
     """The digital swarm: :meth:`step` advances all drones by one controller period.
 
     On the compiled backend the whole tick is compiled (:func:`kernels.swarm_refresh`,
-    :func:`kernels.swarm_advance`) and the state is updated in place; on the reference
+    :func:`kernels.swarm_innovations`, :func:`kernels.swarm_drones`, cut into ranges of
+    drones for threads by :mod:`engines.threads`) and the state is updated in place; on
+    the reference
     backend it is the plain numpy composition of :func:`core.law.controller_tick` and
     friends, which the tests hold the compiled tick to.
     """
@@ -287,9 +292,15 @@ class _CompiledTicks:
         self.rows = np.arange(n)
         self.status = np.zeros(n, dtype=np.int64)
         self.u = np.zeros((n, 3))
+        self.ia = np.zeros((n, sc.phi))
+        self.ip = np.zeros((n, 3))
+        #: the drones' ranges, one per thread (:mod:`engines.threads`), fixed for the run
+        self.parts = ranges(n, thread_count())
         self._refresh: Callable[..., int] | None = None
-        self._advance: Callable[..., None] | None = None
-        self._advance_held: Callable[..., None] | None = None
+        self._innovations: Callable[..., None] | None = None
+        self._held: Callable[..., None] | None = None
+        self._drones: Callable[..., None] | None = None
+        self._leader: Callable[..., None] | None = None
 
     def start(self) -> ControllerModel:
         n, phi = self.swarm.scenario.n_drones, self.swarm.scenario.phi
@@ -312,8 +323,10 @@ class _CompiledTicks:
             nonlocal count
             call = (st.alpha, tol, md, self.fixed, args, self.status)
             if self._refresh is None:
-                self._refresh = bind(swarm_refresh, *call)
-            count = self._refresh(*call)
+                self._refresh = bind(swarm_refresh, *call, 0, 0)
+            kernel = self._refresh
+            counts = over_ranges(lambda lo, hi: kernel(*call, lo, hi), self.parts)
+            count = -1 if min(counts) < 0 else sum(counts)
             return count >= 0
 
         try:
@@ -326,19 +339,29 @@ class _CompiledTicks:
         return self._run(-1.0 if force else self.swarm.tol)
 
     def advance(self, held: HeldInputs | None = None) -> np.ndarray:
+        """One tick: every drone's consensus terms from this tick's values, then every
+        drone's step, then the leader's; the first two over the drones' ranges."""
         sw = self.swarm
         st = sw.state
         x = SwarmArrays(st.p, st.v, st.alpha, st.zeta, st.z, st.r0)
+        ia, ip, fixed = self.ia, self.ip, self.fixed
         if held is None:
-            call = (x, sw.model, self.fixed, self.u)
-            if self._advance is None:
-                self._advance = bind(swarm_advance, *call)
-            self._advance(*call)
+            if self._innovations is None:
+                self._innovations = bind(swarm_innovations, x, fixed, ia, ip, 0, 0)
+            inn = self._innovations
+            over_ranges(lambda lo, hi: inn(x, fixed, ia, ip, lo, hi), self.parts)
         else:
-            hcall = (x, sw.model, self.fixed, held, self.u)
-            if self._advance_held is None:
-                self._advance_held = bind(swarm_advance_held, *hcall)
-            self._advance_held(*hcall)
+            if self._held is None:
+                self._held = bind(swarm_held_innovations, x, fixed, held, ia, ip, 0, 0)
+            hinn = self._held
+            over_ranges(lambda lo, hi: hinn(x, fixed, held, ia, ip, lo, hi), self.parts)
+        if self._drones is None:
+            self._drones = bind(swarm_drones, x, sw.model, fixed, ia, ip, self.u, 0, 0)
+            self._leader = bind(swarm_leader, x, fixed)
+        step, model, u = self._drones, sw.model, self.u
+        over_ranges(lambda lo, hi: step(x, model, fixed, ia, ip, u, lo, hi), self.parts)
+        assert self._leader is not None
+        self._leader(x, fixed)
         st.t += sw.dt
         return self.u.copy()
 

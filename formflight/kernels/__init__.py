@@ -29,7 +29,9 @@ from .drone import drone_tick as drone_tick
 from .swarm import BLEW_UP as BLEW_UP
 from .swarm import BLOWUP_M as BLOWUP_M
 from .swarm import gains_batch as gains_batch
-from .swarm import swarm_advance as swarm_advance
-from .swarm import swarm_advance_held as swarm_advance_held
+from .swarm import swarm_drones as swarm_drones
+from .swarm import swarm_held_innovations as swarm_held_innovations
+from .swarm import swarm_innovations as swarm_innovations
+from .swarm import swarm_leader as swarm_leader
 from .swarm import swarm_refresh as swarm_refresh
 from .swarm import swarm_rhs as swarm_rhs

@@ -102,7 +102,7 @@ class ContinuousLoop(NamedTuple):
 
 
 class SampledLoop(NamedTuple):
-    """The fixed data of one controller period of the sampled swarm (:func:`swarm_advance`)."""
+    """The fixed data of one controller period of the sampled swarm (:func:`swarm_drones`)."""
 
     plant_Phi: Arr  # (N, 6, 6) exact ZOH transition of the true plant
     plant_Gam: Arr  # (N, 6, 3)
@@ -149,7 +149,7 @@ class DroneLaw(NamedTuple):
 
 class HeldInputs(NamedTuple):
     """What each drone uses of its in-neighbours under an unreliable network
-    (:func:`swarm_advance_held`): per edge of the loop's ``graph`` (CSR order) and per drone
+    (:func:`swarm_held_innovations`): per edge of the loop's ``graph`` (CSR order) and per drone
     for the leader; ``heard`` false: nothing received yet (the term is zero)."""
 
     alpha: Arr  # (E, phi) alpha_j as received

@@ -2,7 +2,8 @@
 
 Mirrors of the engines' numpy reference paths: :func:`swarm_rhs` of the continuous closed
 loop (``core.law.drone_rates`` + ``core.plant.plant_rates`` for every drone),
-:func:`swarm_refresh` and :func:`swarm_advance` of one controller period of the sampled
+:func:`swarm_refresh`, :func:`swarm_innovations` / :func:`swarm_held_innovations`,
+:func:`swarm_drones` and :func:`swarm_leader` of one controller period of the sampled
 swarm (``engines.sampled.SampledSwarm`` with the reference backend). The ODE state ``y``
 is laid out as ``engines.continuous.StateLayout``: ``(r0, p, v, alpha, zeta, z)``.
 """
@@ -235,7 +236,14 @@ def _moved(alpha: Arr, ref: Arr, tol: float) -> bool:
 
 @_jit
 def swarm_refresh(
-    alpha: Arr, tol: float, models: Any, sw: SampledLoop, gains: GainArgs, status: Arr
+    alpha: Arr,
+    tol: float,
+    models: Any,
+    sw: SampledLoop,
+    gains: GainArgs,
+    status: Arr,
+    lo: int,
+    hi: int,
 ) -> int:
     """Re-form gains and ZOH models of the drones whose ``alpha`` (N, phi) moved more than
     ``tol`` (relative, against ``models.alpha``; 0: any change; negative: all drones) since
@@ -244,12 +252,14 @@ def swarm_refresh(
     ``models`` is a ``core.law.ControllerModel`` of stacked arrays ``alpha`` (N, phi),
     ``L`` (N, phi), ``K`` (N, 3, 6+3(phi+1)), ``Phi`` (N, m, m), ``Gam`` (N, m, 2), updated in
     place. Returns how many drones were refreshed, or ``-1`` when a Riccati iteration failed
-    (``status`` (N,) as :func:`drone_gains`, OK for the drones not refreshed).
+    (``status`` (N,) as :func:`drone_gains`, OK for the drones not refreshed). Only drones
+    ``lo <= i < hi`` are visited: disjoint ranges may run in parallel threads (each drone's
+    work reads and writes its own rows only).
     """
     memo = gains.memo
     count = 0
     failed = False
-    for i in range(alpha.shape[0]):
+    for i in range(lo, hi):
         status[i] = OK
         if tol >= 0.0 and not _moved(alpha[i], models.alpha[i], tol):
             continue
@@ -277,14 +287,16 @@ def _leader_output(r0: Arr, W0: Arr) -> Arr:
     return p0
 
 
-@_inline
-def _advance_all(x: SwarmArrays, models: Any, sw: SampledLoop, ia: Arr, ip: Arr, u: Arr) -> None:
-    """Every drone's :func:`drone_tick` with innovations ``ia`` (N, phi), ``ip`` (N, 3), its
-    true plant by the exact ZOH transition, then the leader."""
-    N = x.alpha.shape[0]
-    r0 = x.r0
+@_jit
+def swarm_drones(
+    x: SwarmArrays, models: Any, sw: SampledLoop, ia: Arr, ip: Arr, u: Arr, lo: int, hi: int
+) -> None:
+    """Drones ``lo <= i < hi``: :func:`drone_tick` with innovations ``ia`` (N, phi), ``ip``
+    (N, 3), then the true plant by the exact ZOH transition (``u`` (N, 3) receives the
+    applied controls). Each drone reads and writes its own rows only: disjoint ranges may
+    run in parallel threads."""
     s = np.empty(6)
-    for i in range(N):
+    for i in range(lo, hi):
         for a in range(3):
             s[a] = x.p[i, a]
             s[3 + a] = x.v[i, a]
@@ -301,6 +313,12 @@ def _advance_all(x: SwarmArrays, models: Any, sw: SampledLoop, ia: Arr, ip: Arr,
                 x.p[i, r] = acc
             else:
                 x.v[i, r - 3] = acc
+
+
+@_jit
+def swarm_leader(x: SwarmArrays, sw: SampledLoop) -> None:
+    """The leader's exact step ``r0 <- leader_Phi r0``, in place (after the drones)."""
+    r0 = x.r0
     r_next = np.zeros(r0.size)
     for k in range(r0.size):
         for c in range(r0.size):
@@ -309,20 +327,12 @@ def _advance_all(x: SwarmArrays, models: Any, sw: SampledLoop, ia: Arr, ip: Arr,
 
 
 @_jit
-def swarm_advance(x: SwarmArrays, models: Any, sw: SampledLoop, u: Arr) -> None:
-    """One controller period of every drone, in place (``engines.sampled.SampledSwarm.step``).
-
-    Innovations are formed from this tick's values before anyone moves; each drone then
-    runs :func:`drone_tick` with its ``models`` row (``u`` (N, 3) receives the applied
-    controls) and its true plant moves by the exact ZOH transition; the leader too.
-    """
-    N, phi = x.alpha.shape
+def swarm_innovations(x: SwarmArrays, sw: SampledLoop, ia: Arr, ip: Arr, lo: int, hi: int) -> None:
+    """The consensus terms of drones ``lo <= i < hi`` into ``ia`` (N, phi), ``ip`` (N, 3),
+    from this tick's values (before anyone moves)."""
     p0 = _leader_output(x.r0, sw.W0)
-    ia = np.empty((N, phi))
-    ip = np.empty((N, 3))
-    for i in range(N):
+    for i in range(lo, hi):
         _innovations(i, x.alpha, x.zeta, sw.alpha0, p0, sw.graph, ia[i], ip[i])
-    _advance_all(x, models, sw, ia, ip, u)
 
 
 @_inline
@@ -351,15 +361,11 @@ def _held_innovations(
 
 
 @_jit
-def swarm_advance_held(
-    x: SwarmArrays, models: Any, sw: SampledLoop, held: HeldInputs, u: Arr
+def swarm_held_innovations(
+    x: SwarmArrays, sw: SampledLoop, held: HeldInputs, ia: Arr, ip: Arr, lo: int, hi: int
 ) -> None:
-    """:func:`swarm_advance` with the in-neighbours' values as received over an unreliable
-    network (``engines.links.NetworkLayer``): per edge of ``sw.graph`` and per drone for the
-    leader (:class:`HeldInputs`)."""
-    N, phi = x.alpha.shape
-    ia = np.empty((N, phi))
-    ip = np.empty((N, 3))
-    for i in range(N):
+    """:func:`swarm_innovations` from the in-neighbours' values as received over an
+    unreliable network (``engines.links.NetworkLayer``): per edge of ``sw.graph`` and per
+    drone for the leader (:class:`HeldInputs`)."""
+    for i in range(lo, hi):
         _held_innovations(i, x.alpha, x.zeta, held, sw.graph, ia[i], ip[i])
-    _advance_all(x, models, sw, ia, ip, u)
