@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import numpy as np
-import scipy.sparse
 
 from formflight.core.graph import Graph
 from formflight.core.leader import paper_leader
@@ -20,18 +19,14 @@ def random_sparse_swarm(n: int, seed: int = 0, **settings: object) -> Scenario:
     per-drone uncertainties ``dE, dGamma`` in ``[0, 2] I3``.
     """
     rng = np.random.default_rng(seed)
-    rows, cols = [], []
     hear = max(1, n // 100)
-    for i in range(1, n + 1):
-        if i <= hear:
-            senders = [0]
-        else:
-            k = 1 if i == 2 else int(rng.integers(1, 3))
-            senders = list(rng.choice(np.arange(1, i), size=min(k, i - 1), replace=False))
-        rows += [i] * len(senders)
-        cols += [int(s) for s in senders]
-    A = scipy.sparse.coo_array((np.ones(len(rows)), (rows, cols)), shape=(n + 1, n + 1))
-    graph = Graph(A.toarray())
+    i = np.arange(1, n + 1)
+    first = np.where(i <= hear, 0, 1 + (rng.random(n) * (i - 1)).astype(np.int64))
+    second = 1 + (rng.random(n) * (i - 1)).astype(np.int64)
+    two = (i > hear) & (i > 2) & (rng.random(n) < 0.5) & (second != first)
+    src = np.concatenate([first, second[two]])
+    dst = np.concatenate([i, i[two]])
+    graph = Graph.from_arrays(n, src, dst, 1.0)
     side = int(np.ceil(np.sqrt(n)))
     grid = np.stack(np.meshgrid(np.arange(side), np.arange(side)), -1).reshape(-1, 2)[:n]
     formation = np.column_stack([5.0 * grid, np.zeros(n)])

@@ -117,11 +117,18 @@ def netcdf_bytes(ds: Any) -> bytes:
 
 class WarmUp(WorkerPlugin):
     """A Dask worker plugin: compile (or load from numba's cache) the kernels once per
-    worker, when it joins, instead of in its first point."""
+    worker, when it joins, instead of in its first point; and keep the worker's runs on one
+    thread (``FORMFLIGHT_THREADS=1`` unless the worker's environment says otherwise)."""
 
     name = "formflight-warm-up"
 
     def setup(self, worker: Any) -> None:
-        from ..engines import warm_up
+        import os
 
+        from ..engines import warm_up
+        from ..engines.threads import THREADS_ENV
+
+        # a worker is one process of one thread among others on its machine: its runs
+        # take one thread each (engines.threads), not every CPU
+        os.environ.setdefault(THREADS_ENV, "1")
         warm_up()
