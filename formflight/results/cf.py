@@ -144,8 +144,8 @@ def coef_units(phi: int, base: str = "") -> str:
 def static_variables(scenario: Scenario) -> dict[str, tuple[tuple[str, ...], Any, dict[str, Any]]]:
     """The run's structure as variables (name -> dims, values, attributes): the graph as
     an edge list, the formation, the nominal model and the true uncertainty."""
-    A = scenario.graph.adjacency
-    dst, src = np.nonzero(A)  # sorted by receiver, then sender (Graph.edges' order)
+    g = scenario.graph  # edges sorted by receiver, then sender (Graph.edges' order)
+    src, dst = g.src, g.dst
     matrix = ("drone", "axis", "axis2")
     plant = scenario.plant
     return {
@@ -161,7 +161,7 @@ def static_variables(scenario: Scenario) -> dict[str, tuple[tuple[str, ...], Any
         ),
         "edge_weight": (
             ("edge",),
-            A[dst, src],
+            np.asarray(g.weight),
             {"long_name": "weight a_ij of the edge j -> i", "units": "1"},
         ),
         "leader_weight": (

@@ -221,7 +221,7 @@ def result_bytes(scenario: Scenario, block_bytes: int = _BLOCK_BYTES) -> int:
     else:
         data = per_sample * n_t
     n = scenario.n_drones
-    static = 16 * int(np.count_nonzero(scenario.graph.adjacency)) + 8 * n * 40 + 8 * scenario.phi
+    static = 16 * scenario.graph.n_edges + 8 * n * 40 + 8 * scenario.phi
     return int(1.02 * (data + 8 * n_t + static)) + 2 * len(scenario.to_json()) + 96 * 1024
 
 

@@ -89,7 +89,7 @@ class ScenarioSpec:
             r0=lead.r0,
             minpoly=lead.minpoly,
             leader_name=lead.name,
-            adjacency=sc.graph.adjacency,
+            graph=sc.graph,
             graph_field="graph.edges",
             formation=sc.formation,
             E_nom=plant.E_nom,
