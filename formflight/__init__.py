@@ -1,15 +1,17 @@
 """formflight: fully distributed robust formation flying of drone swarms.
 
 Implements the cooperative-output-regulation scheme of Gao, Li & Cai (Drones 2022).
+
+The public names below are imported on first use (module ``__getattr__``), so that
+``import formflight`` and the command line's ``--help`` load neither scipy, xarray, numba,
+dask nor matplotlib.
 """
 
 from __future__ import annotations
 
-from .campaign import sweep
-from .core.graph import Graph
-from .core.leader import Leader, minimal_polynomial
-from .core.plant import Plant
-from .engines import simulate
+import importlib
+from typing import TYPE_CHECKING, Any
+
 from .errors import (
     FormflightError,
     OutputExistsError,
@@ -17,8 +19,42 @@ from .errors import (
     ScenarioError,
     SimulationError,
 )
-from .scenario import Gains, Scenario, SimulationSettings, paper_scenario
 from .version import __version__
+
+if TYPE_CHECKING:
+    from .campaign import sweep
+    from .core.graph import Graph
+    from .core.leader import Leader, minimal_polynomial
+    from .core.plant import Plant
+    from .engines import simulate
+    from .scenario import Gains, Scenario, SimulationSettings, paper_scenario
+
+#: public name -> the module that defines it (imported when the name is first used)
+_LAZY = {
+    "sweep": ".campaign",
+    "Graph": ".core.graph",
+    "Leader": ".core.leader",
+    "minimal_polynomial": ".core.leader",
+    "Plant": ".core.plant",
+    "simulate": ".engines",
+    "Gains": ".scenario",
+    "Scenario": ".scenario",
+    "SimulationSettings": ".scenario",
+    "paper_scenario": ".scenario",
+}
+
+
+def __getattr__(name: str) -> Any:
+    if name not in _LAZY:
+        raise AttributeError(f"module 'formflight' has no attribute {name!r}")
+    value = getattr(importlib.import_module(_LAZY[name], __name__), name)
+    globals()[name] = value  # once
+    return value
+
+
+def __dir__() -> list[str]:
+    return sorted([*globals(), *_LAZY])
+
 
 __all__ = [
     "FormflightError",

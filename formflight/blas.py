@@ -12,14 +12,17 @@ from __future__ import annotations
 from collections.abc import Iterator
 from contextlib import contextmanager
 
-# A limit reaches only the BLAS libraries loaded when it is set: load numpy's and scipy's.
-import numpy  # noqa: F401
-import scipy.linalg  # noqa: F401
-from threadpoolctl import threadpool_limits
-
 
 @contextmanager
 def single_threaded() -> Iterator[None]:
-    """One BLAS thread inside the ``with`` block, the previous limits restored after it."""
+    """One BLAS thread inside the ``with`` block, the previous limits restored after it.
+
+    A limit reaches only the BLAS libraries loaded when it is set, so numpy's and scipy's
+    are loaded here (on entry, not when this module is imported).
+    """
+    import numpy  # noqa: F401
+    import scipy.linalg  # noqa: F401
+    from threadpoolctl import threadpool_limits
+
     with threadpool_limits(limits=1, user_api="blas"):
         yield

@@ -4,14 +4,22 @@
 - 1: a simulation failed, an output folder could not be written (read-only, no permission,
   full disk: :class:`~formflight.errors.OutputError`, "error: cannot write DIR: <cause>;
   nothing was written") or another formflight or operating-system error.
-- 2: the input is invalid (a scenario file, an option) or an output exists.
+- 2: the input is invalid (a scenario file, an option, an option that does not apply to
+  the run's mode) or the output folder already holds files the run would replace (pass
+  ``--force``, or another ``--out``).
 - 3 (:data:`SAFETY_VIOLATED`): ``paper``, ``run`` or ``swarm`` finished and wrote every
   file, but two drones came closer than the safety radius (``[safety] radius`` or
   ``--safety-radius``); one warning line per run names the pair, the time and the
   distance. A swarm fault (exit 1) takes precedence.
-- 130 / 143 / 129: ``paper`` or ``run`` stopped by SIGINT (ctrl-c) / SIGTERM / SIGHUP,
-  i.e. 128 + the signal's number as a shell reports a process killed by it; the run's
-  files are removed and one line says so ("stopped by SIGTERM; nothing was written").
+- 4 (:data:`NOT_CONVERGED`): ``paper`` or ``run`` finished and wrote every file, but a
+  run's tracking error did not converge (:func:`formflight.results.metrics.convergence_warning`:
+  over the last fifth of the run ``max_i |e_i|`` stayed above both its value at the start
+  and the settling band); one warning line per run. It takes precedence over 3 (both
+  warnings are printed).
+- 130 / 143 / 129: a command stopped by SIGINT (ctrl-c) / SIGTERM / SIGHUP, i.e. 128 +
+  the signal's number as a shell reports a process killed by it; one line names the
+  command and what was kept ("formflight paper stopped by SIGTERM; nothing was written:
+  results/paper is as it was (interrupted while simulating paper, gain set 2)").
 
 ``formflight check`` exits with its report's status.
 """
@@ -22,13 +30,14 @@ import os
 import signal
 import sys
 import threading
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from functools import wraps
 from types import FrameType
 from typing import Any, TypeVar
 
 import click
 
+from ..blas import single_threaded
 from ..errors import (
     MAX_MESSAGE,
     FormflightError,
@@ -42,6 +51,8 @@ F = TypeVar("F", bound=Callable[..., Any])
 
 #: Exit status of a run whose drones came closer than the safety radius (files written).
 SAFETY_VIOLATED = 3
+#: Exit status of a run whose tracking error did not converge (files written).
+NOT_CONVERGED = 4
 
 #: the signals that stop a run the way ctrl-c does (SIGINT raises KeyboardInterrupt already)
 STOP_SIGNALS = (signal.SIGTERM, signal.SIGHUP)
@@ -80,22 +91,37 @@ def _exit(status: int) -> None:
     sys.exit(status)
 
 
-def exit_if_unsafe(warnings: list[str]) -> None:
-    """Print each safety warning (one line each) and exit with :data:`SAFETY_VIOLATED`;
-    nothing when there are none."""
-    for line in warnings:
+def exit_if_unsafe(warnings: list[str], diverged: Sequence[str] = ()) -> None:
+    """Print each safety and convergence warning (one line each), then exit with
+    :data:`NOT_CONVERGED` when a run did not converge, else :data:`SAFETY_VIOLATED` when
+    drones came too close; nothing when there are no warnings."""
+    for line in [*warnings, *diverged]:
         _say(line)
+    if diverged:
+        sys.exit(NOT_CONVERGED)
     if warnings:
         sys.exit(SAFETY_VIOLATED)
 
 
+#: What the command is doing now, for the line printed when a signal stops it.
+_doing: list[str] = []
+
+
+def doing(what: str) -> None:
+    """Say what the command does now (``"simulating paper, gain set 2"``); a signal's
+    line names it."""
+    _doing[:] = [what]
+
+
 def friendly(func: F) -> F:
-    """Turn formflight errors into one clear line and an exit status, never a traceback."""
+    """Turn formflight errors into one clear line and an exit status, never a traceback;
+    the command runs with one BLAS thread (:func:`formflight.blas.single_threaded`)."""
 
     @wraps(func)
     def wrapper(*args: Any, **kwargs: Any) -> Any:
         try:
-            return func(*args, **kwargs)
+            with single_threaded():
+                return func(*args, **kwargs)
         except (ScenarioError, OutputExistsError) as exc:
             _say(f"error: {exc}")
             sys.exit(2)
@@ -120,9 +146,13 @@ def stoppable(func: F) -> F:
     """Make SIGTERM and SIGHUP stop the command as ctrl-c does, with one line and 128 + N.
 
     The command cleans up on the way out (``KeyboardInterrupt`` unwinds through its
-    ``finally`` blocks and output transaction); then one line names the signal. Installed
-    only for the command it wraps (``formflight swarm`` has its own handling) and only in
-    the main thread; a signal the caller set to be ignored (``nohup``) stays ignored.
+    ``finally`` blocks and output transaction); then one line names the command, the
+    signal, what it was doing (:func:`doing`) and what was kept: the exception's
+    ``written`` (the results in place), ``kept`` (what an interrupted command keeps, e.g. a
+    campaign's completed points) or nothing, and ``folder`` (the output folder, as it was).
+    Installed only for the command it wraps (``formflight swarm`` has its own handling)
+    and only in the main thread; a signal the caller set to be ignored (``nohup``) stays
+    ignored.
     """
 
     @wraps(func)
@@ -131,6 +161,7 @@ def stoppable(func: F) -> F:
             raise Stopped(signum)
 
         old: dict[signal.Signals, Any] = {}
+        _doing.clear()
         main = threading.current_thread() is threading.main_thread()
         if main:
             for sig in STOP_SIGNALS:
@@ -144,12 +175,27 @@ def stoppable(func: F) -> F:
                     signal.signal(held, signal.SIG_IGN)
                 old.clear()
             signum = int(getattr(exc, "signum", signal.SIGINT))  # a Stopped, or the swarm's
-            written = getattr(exc, "written", None)
-            outcome = f"the results were written to {written}" if written else "nothing was written"
-            _say(f"stopped by {signal.Signals(signum).name}; {outcome}")
+            _say(_stopped_line(exc, signum))
             sys.exit(128 + signum)
         finally:
             for again, handler in old.items():
                 signal.signal(again, handler)
 
     return wrapper  # type: ignore[return-value]
+
+
+def _stopped_line(exc: BaseException, signum: int) -> str:
+    """``formflight paper stopped by SIGINT; nothing was written: DIR is as it was
+    (interrupted while simulating ...)``."""
+    ctx = click.get_current_context(silent=True)
+    command = ctx.command_path if ctx is not None else "formflight"
+    written, kept = getattr(exc, "written", None), getattr(exc, "kept", None)
+    folder = getattr(exc, "folder", None)
+    if written:
+        outcome = f"the results were written to {written}"
+    elif kept:
+        outcome = f"kept {kept}"
+    else:
+        outcome = "nothing was written" + (f": {folder} is as it was" if folder else "")
+    line = f"{command} stopped by {signal.Signals(signum).name}; {outcome}"
+    return line + (f" (interrupted while {_doing[0]})" if _doing else "")

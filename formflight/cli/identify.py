@@ -17,7 +17,6 @@ import numpy as np
 from ..errors import ScenarioError, quoted
 from ..plants import COMMANDS, VEHICLES, VehicleSpec
 from ..plants.identify import BAND_HZ, DEFAULT_DURATION, Identification, identify
-from ..scenario import read_document
 from .exits import friendly, stoppable
 
 #: Flights longer than this (s of flight) show a progress bar.
@@ -28,6 +27,8 @@ def _spec(vehicle: str, command: str, aero: bool) -> VehicleSpec:
     """The vehicle named, or the RotorPy parameter file at the path ``vehicle``."""
     if vehicle in VEHICLES:
         return VehicleSpec(vehicle=vehicle, command=command, aero=aero)  # type: ignore[arg-type]
+    from ..scenario.read import read_document
+
     path = Path(vehicle)
     if not path.is_file():
         raise ScenarioError(

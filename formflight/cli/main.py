@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import click
 
-from ..blas import single_threaded
 from .identify import identify_cmd
 from .simulate import check_cmd, init, paper, run, schema
 from .swarm import swarm
@@ -22,7 +21,8 @@ def main(ctx: click.Context) -> None:
     adaptive distributed observer, an asymptotic internal model and a Riccati-based local
     tracking controller per drone.
     """
-    ctx.with_resource(single_threaded())  # every command runs with one BLAS thread
+    # every command runs with one BLAS thread: cli.exits.friendly sets it around the
+    # command's work, so that --help loads no BLAS library
 
 
 for _command in (paper, run, check_cmd, init, schema, swarm, identify_cmd, sweep_cmd):

@@ -80,6 +80,39 @@ def settings_options(func: F) -> F:
     return func
 
 
+#: The settings that only one mode reads: the other mode would ignore them silently.
+#: Sampled mode integrates the plant exactly between ticks (no ODE solver); continuous
+#: mode has no controller rate and solves the gains at every evaluation.
+ONLY_IN_MODE = {
+    "rate_hz": "sampled",
+    "gain_tolerance": "sampled",
+    "rtol": "continuous",
+    "atol": "continuous",
+    "method": "continuous",
+}
+
+
+def _flag(name: str) -> str:
+    f = next(f for f in setting_fields() if f.name == name)
+    return f.setting.flag or "--" + name.replace("_", "-")
+
+
+def refuse_inapplicable(given: dict[str, Any], mode: str) -> None:
+    """Raise a :class:`ScenarioError` naming the first option of ``given`` (settings given
+    on the command line) that the run's ``mode`` does not use."""
+    for name in given:
+        need = ONLY_IN_MODE.get(name)
+        if need is not None and need != mode:
+            fix = (
+                "add --mode sampled"
+                if need == "sampled"
+                else "drop it (sampled mode integrates the plant exactly, with no ODE solver)"
+            )
+            raise ScenarioError(
+                _flag(name), f"applies to {need} mode only and this run is {mode}; {fix}"
+            )
+
+
 def overrides(**kw: Any) -> dict[str, Any]:
     """The settings given on the command line, for :meth:`Scenario.with_settings`."""
     return {f.name: kw[f.name] for f in setting_fields() if kw.get(f.name) is not None}

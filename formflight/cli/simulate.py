@@ -7,21 +7,15 @@ The engines, results and plots are imported inside the commands that need them, 
 from __future__ import annotations
 
 import sys
-import time
 from collections.abc import Sequence
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 import click
-import numpy as np
 
-from ..errors import OutputExistsError, SimulationError
-from ..scenario import file_format, json_schema_text, load_spec, paper_scenario
-from ..scenario.checks import SPACING, check
-from ..scenario.report import format_report
-from ..scenario.starter import starter
-from .exits import exit_if_unsafe, friendly, stoppable
-from .options import overrides, settings_options
+from ..errors import OutputExistsError, ScenarioError, SimulationError
+from .exits import doing, exit_if_unsafe, friendly, stoppable
+from .options import overrides, refuse_inapplicable, settings_options
 
 if TYPE_CHECKING:
     from ..results.output import OutputDir
@@ -32,55 +26,50 @@ def _run_and_save(
 ) -> None:
     """Simulate each scenario, save ``{stem}.nc``, the figures and the summary, print it.
 
-    Then, if two drones of a run came closer than its safety radius, one warning line per
-    such run and exit status :data:`~formflight.cli.exits.SAFETY_VIOLATED` (the files are
-    written)."""
+    The folder is checked first (:class:`~formflight.results.output.OutputDir`: it must
+    not hold files the run would replace, unless ``force``). Then, if a run did not
+    converge or two drones of a run came closer than its safety radius, one warning line
+    per such run and exit status :data:`~formflight.cli.exits.NOT_CONVERGED` or
+    :data:`~formflight.cli.exits.SAFETY_VIOLATED` (the files are written)."""
     from ..results.dataset import result_bytes
     from ..results.output import OutputDir
 
     outdir = OutputDir(out, force=force)
     figures = [f"{name}.{ext}" for name in ("errors", "paths") for ext in ("png", "pdf")]
     names = [f"{s}.nc" for s in stems] + figures + ["summary.txt"]
-    # every file appears at the end, together, or none does; a read-only or full folder
-    # is refused here, before any work
+    # every file appears at the end, together, or none does; a folder holding earlier
+    # results, a read-only or a full folder is refused here, before any work
     tx = outdir.transaction(names, need_bytes=sum(result_bytes(sc) for sc in scenarios))
     try:
         with tx:
-            table, warnings = _simulate_into(outdir, scenarios, stems, progress)
+            table, warnings, diverged = _simulate_into(outdir, scenarios, stems, progress)
     except KeyboardInterrupt as exc:
         if tx.committed:  # the signal came after the commit
             exc.written = outdir.path  # type: ignore[attr-defined]
+        exc.folder = outdir.path  # type: ignore[attr-defined]
         raise
     for path in tx.committed:
         click.echo(f"wrote {path}", err=True)
     click.echo(table)
-    exit_if_unsafe(warnings)
+    exit_if_unsafe(warnings, diverged)
 
 
 def _simulate_into(
     outdir: OutputDir, scenarios: Sequence[Any], stems: Sequence[str], progress: bool
-) -> tuple[str, list[str]]:
-    """Run the scenarios, stage their files in ``outdir``'s transaction; the summary table
-    and the safety warnings."""
-    from ..engines import simulate
+) -> tuple[str, list[str], list[str]]:
+    """Run the scenarios, stage their files in ``outdir``'s transaction; the summary table,
+    the safety warnings and the convergence warnings."""
+    from ..engines import prepare, simulate
     from ..engines.sampled import simulate_sampled
-    from ..results.metrics import format_table, summarize
+    from ..results.metrics import convergence_warning, format_table, summarize
     from ..results.plotting import plot_errors, plot_paths
     from ..results.separation import safety_warning
 
-    if any(sc.simulation.riccati == "fast" for sc in scenarios):
-        from ..engines import warm_up
-
-        t0 = time.perf_counter()
-        warm_up()  # so that the wall times below are the runs', not the compiler's
-        if time.perf_counter() - t0 > 2.0:
-            click.echo(
-                f"compiled the fast path in {time.perf_counter() - t0:.0f} s "
-                "(once: later runs load it from numba's cache)",
-                err=True,
-            )
+    doing("compiling the kernels")
+    prepare(scenarios)  # compiled (or loaded) first: the wall times below are the runs'
     results = []
     for sc, stem in zip(scenarios, stems):
+        doing(f"simulating {sc.name}")
         if progress:
             click.echo(f"simulating {sc.name} ...", err=True)
         if sc.simulation.mode == "sampled":  # stream samples to disk as they come
@@ -91,13 +80,25 @@ def _simulate_into(
             ds = simulate(sc, progress=progress)
             outdir.write_dataset(f"{stem}.nc", ds)
         results.append(ds)
+    doing("drawing the figures")
     for stem, fig in (("errors", plot_errors(results)), ("paths", plot_paths(results))):
         for ext in ("png", "pdf"):
             outdir.write_figure(f"{stem}.{ext}", fig)
     table = format_table([summarize(ds) for ds in results])
     outdir.write_text("summary.txt", table + "\n")
+    doing("moving the files into place")
     warnings = [safety_warning(ds, sc.safety.radius) for ds, sc in zip(results, scenarios)]
-    return table, [w for w in warnings if w]
+    diverged = [convergence_warning(ds) for ds in results]
+    return table, [w for w in warnings if w], [w for w in diverged if w]
+
+
+def _settings(scenario: Any, kw: dict[str, Any], safety_radius: float | None) -> Any:
+    """``scenario`` with the command line's settings; an option its mode would ignore is
+    refused (exit status 2)."""
+    given = overrides(**kw)
+    scenario = scenario.with_settings(**given)
+    refuse_inapplicable(given, scenario.simulation.mode)
+    return scenario.with_safety_radius(safety_radius)
 
 
 @click.command()
@@ -125,13 +126,12 @@ def paper(
     DIR/errors.{png,pdf} (the paper's Figure 5: tracking-error components against time, a
     column per gain set), DIR/paths.{png,pdf} (Figure 6: 3-D paths with the wedge drawn at
     several instants) and DIR/summary.txt, and prints the summary table. DIR defaults to
-    results/paper.
+    results/paper; a folder holding earlier results is refused unless --force.
     """
+    from ..scenario.model import paper_scenario
+
     sets = [1, 2, 3] if gain_set == "all" else [int(gain_set)]
-    scenarios = [
-        paper_scenario(g).with_settings(**overrides(**kw)).with_safety_radius(safety_radius)
-        for g in sets
-    ]
+    scenarios = [_settings(paper_scenario(g), kw, safety_radius) for g in sets]
     _run_and_save(
         scenarios,
         [f"gain-set-{g}" for g in sets],
@@ -164,8 +164,17 @@ def run(
     condition fails a warning is printed and the run goes ahead. Writes DIR/{stem}.nc
     (netCDF), DIR/errors.{png,pdf} (tracking errors against time), DIR/paths.{png,pdf} (3-D
     paths) and DIR/summary.txt, and prints the summary table. DIR defaults to
-    results/{stem}; the --duration etc. options override the file's [simulation] table.
+    results/{stem} (a folder holding earlier results is refused unless --force); the
+    --duration etc. options override the file's [simulation] table, and an option that
+    the run's mode does not use (--rate in continuous mode, --rtol in sampled mode, ...)
+    is refused.
     """
+    import numpy as np
+
+    from ..scenario import load_spec
+    from ..scenario.checks import check
+
+    doing(f"checking {file}")
     spec = load_spec(file)
     scenario = spec.scenario()
     report = check(spec, margins=False)
@@ -177,7 +186,7 @@ def run(
             "not guaranteed; running anyway (see `formflight check`)",
             err=True,
         )
-    scenario = scenario.with_settings(**overrides(**kw)).with_safety_radius(safety_radius)
+    scenario = _settings(scenario, kw, safety_radius)
     try:
         _run_and_save(
             [scenario], [file.stem], out or Path("results") / file.stem, force, not no_progress
@@ -198,6 +207,7 @@ def run(
     help="Compute the margins however much work they take (by default they are skipped, "
     "with a note, beyond about 400 distinct drones of the paper's size).",
 )
+@stoppable
 @friendly
 def check_cmd(file: Path, as_json: bool, no_margins: bool, all_margins: bool) -> None:
     """Report every condition of the paper for FILE, with the numbers, without simulating.
@@ -209,9 +219,25 @@ def check_cmd(file: Path, as_json: bool, no_margins: bool, all_margins: bool) ->
     the [safety] radius; the exit status is unchanged).
     Exit status: 0 when everything holds; 1 when the file is valid but a sufficient
     condition fails (a run is still possible); 2 when the file is invalid (including a
-    violated standing assumption).
+    violated standing assumption). With --json an invalid file prints
+    {"status": 2, "error": {"source": ..., "field": ..., "message": ...}}.
     """
-    spec = load_spec(file)
+    import json
+
+    from ..scenario import load_spec
+    from ..scenario.checks import SPACING, check
+    from ..scenario.report import format_report
+
+    if no_margins and all_margins:
+        raise ScenarioError("--no-margins", "and --all-margins contradict each other; pick one")
+    doing(f"checking {file}")
+    try:
+        spec = load_spec(file)
+    except ScenarioError as exc:
+        if as_json:  # a reader of the JSON gets the error as JSON (and the same exit status)
+            error = {"source": exc.source, "field": exc.field, "message": exc.message}
+            click.echo(json.dumps({"status": 2, "error": error}, indent=1))
+        raise
     report = check(spec, margins=False if no_margins else (True if all_margins else None))
     click.echo(report.to_json() if as_json else format_report(report))
     for c in report.conditions:
@@ -225,6 +251,7 @@ def check_cmd(file: Path, as_json: bool, no_margins: bool, all_margins: bool) ->
 @click.command()
 @click.argument("file", type=_FILE, default=Path("scenario.toml"), required=False)
 @click.option("--force", is_flag=True, help="Overwrite FILE if it exists.")
+@stoppable
 @friendly
 def init(file: Path, force: bool) -> None:
     """Write a commented starter scenario to FILE [default: scenario.toml].
@@ -232,6 +259,9 @@ def init(file: Path, force: bool) -> None:
     The starter is the paper's Section 5 scenario (gain set 1) with every option explained;
     a .yaml or .yml FILE gets the YAML version, '-' prints the TOML to standard output.
     """
+    from ..scenario.read import file_format
+    from ..scenario.starter import starter
+
     if str(file) == "-":
         click.echo(starter("toml"), nl=False)
         return
@@ -246,4 +276,6 @@ def init(file: Path, force: bool) -> None:
 @click.command()
 def schema() -> None:
     """Print the JSON Schema of scenario files (docs/scenario.schema.json)."""
+    from ..scenario.schema import json_schema_text
+
     click.echo(json_schema_text(), nl=False)

@@ -121,6 +121,8 @@ def swarm(
     )
     if restart_after is not None and not (restart_after >= 0):
         raise ScenarioError("--restart-after", "must be >= 0 s")
+    if restart_after is not None and not kills:
+        raise ScenarioError("--restart-after", "restarts killed drones; add --kill DRONE@T")
     for name, value in (("--stale-after", stale_after), ("--hold", hold)):
         if not value > 0:
             raise ScenarioError(name, "must be > 0 s")

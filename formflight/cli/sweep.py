@@ -11,7 +11,7 @@ from typing import Any
 import click
 
 from .. import tables
-from ..scenario import read_document
+from ..errors import ScenarioError
 from .exits import friendly, stoppable
 
 _FILE = click.Path(dir_okay=False, path_type=Path)
@@ -131,7 +131,12 @@ def sweep_cmd(
     Prints a table of the points.
     """
     from ..campaign import POINTS, parse_vary, run_campaign
+    from ..scenario.read import read_document
 
+    if scheduler is not None and workers != 2:
+        raise ScenarioError(
+            "--workers", "sizes the local cluster; with --scheduler the cluster has its own"
+        )
     varies = [parse_vary(v) for v in vary]
     base = read_document(file)
     out = out or Path("results") / f"{file.stem}-sweep"
@@ -159,8 +164,15 @@ def sweep_cmd(
             command=command,
         )
     except KeyboardInterrupt as exc:  # the completed points are on disk
-        if (out / POINTS).is_dir():
-            exc.written = out / POINTS  # type: ignore[attr-defined]
+        points = out / POINTS
+        done = len(list(points.glob("*.json"))) if points.is_dir() else 0
+        if done:
+            exc.kept = (  # type: ignore[attr-defined]
+                f"{done} completed point{'s' * (done != 1)} in {points} (the same command "
+                "resumes from them)"
+            )
+        else:
+            exc.folder = out  # type: ignore[attr-defined]
         raise
     click.echo(
         f"{len(outcome.points)} points: {outcome.computed} computed, {outcome.reused} "

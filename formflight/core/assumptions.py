@@ -13,8 +13,6 @@ scenario loader and ``formflight check`` all use these predicates and messages.
 from __future__ import annotations
 
 import numpy as np
-import scipy.sparse
-import scipy.sparse.csgraph
 
 from ..errors import ScenarioError
 
@@ -49,6 +47,8 @@ def _plural(items: list[int], word: str) -> str:
 
 def unreachable(adjacency: np.ndarray) -> list[int]:
     """Drones (1-based) with no directed path from node 0 (``adjacency[i, j]``: j -> i)."""
+    import scipy.sparse.csgraph  # here: importing formflight.core stays light
+
     A = np.asarray(adjacency)
     sends = scipy.sparse.csr_array(A.T)  # sends[j, i] > 0: j sends to i
     reached = scipy.sparse.csgraph.breadth_first_order(

@@ -12,12 +12,15 @@ import math
 from collections.abc import Iterable
 from dataclasses import dataclass
 from functools import cached_property
+from typing import TYPE_CHECKING
 
 import numpy as np
-import scipy.sparse
 
 from ..errors import ScenarioError
 from .assumptions import unreachable, unreachable_error
+
+if TYPE_CHECKING:
+    import scipy.sparse
 
 
 def node_error(node: int, n_drones: int) -> str | None:
@@ -164,6 +167,8 @@ class Graph:
     @cached_property
     def _incidence(self) -> tuple[np.ndarray, np.ndarray, scipy.sparse.csr_array]:
         """Drone-to-drone edges as (src, dst) 0-based indices and the (N, E) weighted scatter."""
+        import scipy.sparse  # here: importing formflight.core stays light
+
         Ad = self.adjacency[1:, 1:]
         dst, src = np.nonzero(Ad)
         w = Ad[dst, src]

@@ -10,7 +10,6 @@ from dataclasses import dataclass, field
 from functools import cached_property
 
 import numpy as np
-import scipy.linalg
 
 from ..errors import ScenarioError
 from .assumptions import decaying_error, decaying_modes, finite_array
@@ -84,6 +83,8 @@ def checked_minimal_polynomial(S: np.ndarray) -> np.ndarray:
     values scatter) must give ``|p(lambda)| / sum_k |a_k| |lambda|^(phi-k)`` below
     :data:`MINPOLY_SPECTRUM_TOL`.
     """
+    import scipy.linalg  # here: importing formflight.core stays light
+
     a = minimal_polynomial(S)
     lam, left, right = scipy.linalg.eig(S, left=True, right=True)
     cond = 1.0 / np.maximum(np.abs(np.sum(left.conj() * right, axis=0)), 1e-300)
@@ -175,6 +176,8 @@ class Leader:
         """Closed-form leader state ``expm(S0 t) r0``; shape ``(*t.shape, q)``."""
         t_arr = np.asarray(t, dtype=float)
         flat = t_arr.ravel()
+        import scipy.linalg
+
         out = np.stack([scipy.linalg.expm(self.S0 * tk) @ self.r0 for tk in flat])
         return out.reshape(*t_arr.shape, self.q)
 
@@ -188,7 +191,9 @@ class Leader:
 
 def paper_leader(omega: float = 0.3) -> Leader:
     """The paper's leader ``p0(t) = (0, t, sin(omega t))`` (the paper's Section 5)."""
-    S0 = scipy.linalg.block_diag([[0.0, 1.0], [0.0, 0.0]], [[0.0, 1.0], [-(omega**2), 0.0]])
+    S0 = np.zeros((4, 4))
+    # the blocks [[0, 1], [0, 0]] and [[0, 1], [-omega^2, 0]] on the diagonal
+    S0[0, 1], S0[2, 3], S0[3, 2] = 1.0, 1.0, -(omega**2)
     W0 = np.array([[0.0, 0, 0, 0], [1, 0, 0, 0], [0, 0, 1, 0]])
     r0 = np.array([0.0, 1.0, 0.0, omega])
     return Leader(S0=S0, W0=W0, r0=r0, name=f"paper (omega = {omega} rad/s)")

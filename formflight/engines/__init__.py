@@ -10,11 +10,21 @@ import xarray as xr
 from ..blas import single_threaded
 from ..gains import ChordCare
 from ..kernels import BLOWUP_M
-from ..scenario.model import Scenario, SimulationSettings, paper_scenario
+from ..scenario.model import Scenario, SimulationSettings
+from .compile import MODES, cache_is_cold, prepare, say
+from .compile import warm_up as _warm_modes
 from .continuous import simulate_continuous
 from .sampled import simulate_sampled
 
-__all__ = ["BLOWUP_M", "simulate", "simulate_continuous", "simulate_sampled", "warm_up"]
+__all__ = [
+    "BLOWUP_M",
+    "cache_is_cold",
+    "prepare",
+    "simulate",
+    "simulate_continuous",
+    "simulate_sampled",
+    "warm_up",
+]
 
 
 @single_threaded()
@@ -30,9 +40,13 @@ def simulate(
     variables ``p, v, e, u, p_hat`` (time, drone, axis), ``alpha`` (time, drone, coef),
     ``p0`` (time, axis). Raises :class:`SimulationError` on any numerical failure.
     ``internal_model=False`` runs the ablation with ``z`` frozen at zero (continuous mode).
+    With ``progress`` the kernels are compiled first (:func:`prepare`, one line on standard
+    error when numba's cache is cold), so the bar starts with the run.
     """
     settings = settings or scenario.simulation
     scenario = replace(scenario, simulation=settings)
+    if progress:
+        prepare([scenario])
     if settings.mode == "sampled":
         if not internal_model:
             raise ValueError("internal_model=False is only available in continuous mode")
@@ -40,12 +54,11 @@ def simulate(
     return simulate_continuous(scenario, progress=progress, internal_model=internal_model)
 
 
-@single_threaded()
-def warm_up() -> None:
-    """Compile every kernel (or load it from numba's cache) on a tiny problem, so that
-    processes started afterwards (one per drone) find them cached instead of each
-    compiling them at once."""
-    sc = paper_scenario(1).with_settings(duration=0.05, sample_interval=0.05)
-    simulate(sc)
-    simulate(sc.with_settings(mode="sampled"))
-    ChordCare("warm-up")(-np.eye(2)[None], np.ones((1, 2, 1)), np.eye(2), np.eye(1))
+def warm_up(notice: bool = True) -> None:
+    """Compile every kernel of both modes (or load it from numba's cache) on a tiny
+    problem, so that processes started afterwards (one per drone) find them cached instead
+    of each compiling them at once; one line on standard error first when the cache is
+    cold (``notice``). Free when they are already compiled in this process."""
+    _warm_modes(MODES, say if notice else None)
+    with single_threaded():  # the stacked chord iteration of the Riccati caches
+        ChordCare("warm-up")(-np.eye(2)[None], np.ones((1, 2, 1)), np.eye(2), np.eye(1))

@@ -3,15 +3,12 @@ RotorPy quadrotors. One interface, :class:`PlantModel`; the law never sees which
 
 from __future__ import annotations
 
-from typing import Protocol
+import importlib
+from typing import TYPE_CHECKING, Any, Protocol
 
 import numpy as np
 
 from ..core.plant import Plant
-from .fleet import RotorPyFleet as RotorPyFleet
-from .fleet import step_cost as step_cost
-from .identify import Identification as Identification
-from .identify import identify as identify
 from .limits import ANTI_WINDUP as ANTI_WINDUP
 from .limits import LIMIT_KINDS as LIMIT_KINDS
 from .limits import Actuation as Actuation
@@ -23,6 +20,28 @@ from .vehicle import VehicleSpec as VehicleSpec
 from .vehicle import WindSpec as WindSpec
 from .vehicle import max_acceleration as max_acceleration
 from .vehicle import nominal_model as nominal_model
+
+if TYPE_CHECKING:
+    from .fleet import RotorPyFleet as RotorPyFleet
+    from .fleet import step_cost as step_cost
+    from .identify import Identification as Identification
+    from .identify import identify as identify
+
+#: imported on first use: the fleet and the identification load scipy.signal (and RotorPy)
+_LAZY = {
+    "RotorPyFleet": ".fleet",
+    "step_cost": ".fleet",
+    "Identification": ".identify",
+    "identify": ".identify",
+}
+
+
+def __getattr__(name: str) -> Any:
+    if name not in _LAZY:
+        raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
+    value = getattr(importlib.import_module(_LAZY[name], __name__), name)
+    globals()[name] = value
+    return value
 
 
 class PlantModel(Protocol):
@@ -54,6 +73,8 @@ def make_plant(
     """The plant a run steps outside the compiled tick; None where the tick's own exact
     integration of the unlimited double integrators does it (the fast path)."""
     if vehicle is not None:
+        from .fleet import RotorPyFleet
+
         return RotorPyFleet(vehicle, p_init, v_init, control_dt)
     if actuation.limited:
         return LinearPlant(plant, actuation, control_dt)

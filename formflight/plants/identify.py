@@ -35,9 +35,6 @@ from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
-from scipy.linalg import expm, logm
-from scipy.optimize import least_squares
-from scipy.signal import lfilter
 
 from ..errors import ScenarioError
 from .fleet import RotorPyFleet
@@ -157,6 +154,8 @@ def _zoh_fit(v: np.ndarray, u: np.ndarray, dt: float) -> tuple[np.ndarray, ...]:
     M[:3, :3] = theta[:3].T + np.eye(3)
     M[:3, 3:] = theta[3:].T
     M[3:, 3:] = np.eye(4)
+    from scipy.linalg import logm  # scipy is imported by the fit, not by the module
+
     L = np.real(logm(M)) / dt
     return (L[:3, :3], L[:3, 3:6], L[:3, 6], *_quality(res, dv, dt))
 
@@ -169,6 +168,8 @@ def _quality(res: np.ndarray, dv: np.ndarray, dt: float) -> tuple[np.ndarray, np
 
 def _lagged(u: np.ndarray, tau: np.ndarray, dt: float) -> np.ndarray:
     """``w_k`` (K, 3) of ``w' = (u - w) / tau`` per axis under the held ``u_k``, from rest."""
+    from scipy.signal import lfilter
+
     w = np.empty_like(u)
     for i in range(u.shape[1]):
         a = np.exp(-dt / tau[i])
@@ -185,6 +186,8 @@ def _lag_step(
     M[:3, :3], M[:3, 3:6], M[:3, 9] = E, Gamma, c
     M[3:6, 3:6] = -np.diag(1.0 / tau)
     M[3:6, 6:9] = np.diag(1.0 / tau)
+    from scipy.linalg import expm
+
     top = expm(M * dt)[:3]
     return top[:, :3], top[:, 3:6], top[:, 6:9], top[:, 9]
 
@@ -204,6 +207,8 @@ def _lag_fit(v: np.ndarray, u: np.ndarray, dt: float, tau0: np.ndarray) -> tuple
         w = _lagged(u, tau, dt)
         pred = v[:-1] @ (Ad - np.eye(3)).T + w @ Bw.T + u @ Bu.T + bc
         return (dv - pred).ravel()
+
+    from scipy.optimize import least_squares
 
     x0 = np.concatenate([np.zeros(9), np.eye(3).ravel(), np.zeros(3), np.log(tau0)])
     sol = least_squares(residual, x0, method="lm", x_scale="jac")

@@ -76,6 +76,30 @@ def tail_error(ds: xr.Dataset, fraction: float = 0.2) -> float:
     return float(np.sqrt(np.mean(en[-k:] ** 2)))
 
 
+def convergence_warning(ds: xr.Dataset, band: float = 0.1) -> str | None:
+    """The one-line warning when the tracking error of ``ds`` did not converge, else None.
+
+    The rule: the law drives every ``e_i`` to zero, so a run whose error over its last
+    fifth (:func:`tail_error`, the RMS of ``max_i |e_i|``) is still above both the error
+    it started with (``max_i |e_i(0)|``) and the settling band (``band``, m) went the
+    wrong way: it diverged, or grew and never came back. A short run that is still
+    converging (its tail below its start) and a run left in a bounded lag band (stale
+    links) are not flagged; a non-finite error is.
+    """
+    en = error_norm(ds)
+    if en.size == 0:
+        return None
+    tail, start = tail_error(ds), float(en[0])
+    if np.isfinite(tail) and not (tail > start and tail > band):
+        return None
+    name = ds.attrs.get("scenario_name", "")
+    return (
+        f"warning: {name}: the tracking error did not converge: max_i |e_i| is {tail:.4g} m "
+        f"(RMS over the last fifth of the run) against {start:.4g} m at the start, peak "
+        f"{float(np.nanmax(en)):.4g} m; see `formflight check` (the results were written)"
+    )
+
+
 def summarize(ds: xr.Dataset, band: float = 0.1) -> Summary:
     en = error_norm(ds)
     sw = swings(ds)

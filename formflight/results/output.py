@@ -13,8 +13,16 @@ while the run writes leaves the folder exactly as it was. See :class:`Transactio
 the commit and the one window it leaves.
 
 Each output folder keeps a manifest ``.formflight-manifest.json`` of the files formflight
-wrote there with their SHA-256. A file is replaced only if the manifest lists it with the
-hash it still has (so a file the user edited or made is never replaced), or if ``force``.
+wrote there with their SHA-256. The one policy for every command (``paper``, ``run``,
+``swarm``, ``sweep``): **a run never replaces a file that exists**, whether an earlier run
+(of the same command or another) wrote it or the user did, unless ``force`` (``--force``);
+the error names the folder, the files and the two ways on (``--force`` or another
+``--out``). Before any work: a run finds out in a second, not after its simulation.
+
+Partial files: an :class:`AtomicFile`'s temporary name carries the host and the process
+id (``.NAME.formflight-HOST-PID-XXXX.part``), and the staging folders likewise, so that
+the next write to the folder removes those whose process is gone (killed by SIGKILL, or
+by SIGTERM outside the command line, which cleans up on SIGTERM itself).
 """
 
 from __future__ import annotations
@@ -35,16 +43,17 @@ from pathlib import Path
 from types import FrameType, TracebackType
 from typing import TYPE_CHECKING
 
-import xarray as xr
-
 from ..errors import OutputError, OutputExistsError
 
 if TYPE_CHECKING:
+    import xarray as xr
     from matplotlib.figure import Figure
 
 MANIFEST = ".formflight-manifest.json"
 #: hidden folder in which a transaction stages its files: ``{prefix}{host}-{pid}-{random}``
 STAGING_PREFIX = ".formflight-staging-"
+#: the temporary file of an :class:`AtomicFile`: ``.{name}{PART_TAG}{host}-{pid}-{random}.part``
+PART_TAG, PART_SUFFIX = ".formflight-", ".part"
 # inside the staging folder: the two manifests a commit moves and the old files' links
 _NEXT, _FINAL, _PREVIOUS = ".formflight-next", ".formflight-final", ".formflight-previous"
 _HELD_SIGNALS = tuple(
@@ -141,8 +150,11 @@ class AtomicFile:
 
     def __init__(self, target: str | os.PathLike[str]) -> None:
         self.target = Path(target)
+        remove_stale_parts(self.target)
         fd, tmp = tempfile.mkstemp(
-            prefix=f".{self.target.name}.", suffix=".part", dir=self.target.parent
+            prefix=f".{self.target.name}{PART_TAG}{_host()}-{os.getpid()}-",
+            suffix=PART_SUFFIX,
+            dir=self.target.parent,
         )
         os.close(fd)
         self.tmp = Path(tmp)
@@ -176,6 +188,39 @@ class AtomicFile:
             self.commit()
         else:
             self.discard()
+
+
+def _host() -> str:
+    """This host's name as staging and partial file names carry it (no ``-``)."""
+    return socket.gethostname().replace("-", "_")[:40]
+
+
+def _stale(tag: str) -> bool:
+    """``tag`` is ``HOST-PID-RANDOM`` of this host and that process is gone."""
+    parts = tag.split("-")
+    if len(parts) != 3 or parts[0] != _host() or not parts[1].isdigit():
+        return False
+    return not _pid_alive(int(parts[1]))
+
+
+def remove_stale_parts(target: str | os.PathLike[str]) -> list[Path]:
+    """Remove the partial files of ``target`` (:class:`AtomicFile` temporaries) that a
+    formflight process of this host left when it died; returns them. Only formflight's
+    own names (``.NAME.formflight-HOST-PID-XXXX.part``) of processes no longer running."""
+    target = Path(target)
+    head = f".{target.name}{PART_TAG}"
+    removed = []
+    try:
+        entries = list(target.parent.iterdir())
+    except OSError:
+        return []
+    for entry in entries:
+        name = entry.name
+        if name.startswith(head) and name.endswith(PART_SUFFIX):
+            if _stale(name[len(head) : -len(PART_SUFFIX)]) and entry.is_file():
+                entry.unlink(missing_ok=True)
+                removed.append(entry)
+    return removed
 
 
 def _sha256(path: Path) -> str:
@@ -228,7 +273,8 @@ class Transaction:
     or read-only half way), the files already moved are put back from hard links of the old
     ones taken beforehand, so the folder is again as it was. What remains: a crash or
     SIGKILL within the renames (microseconds) leaves some files new and some old, with the
-    transitional manifest, so the next run replaces them without ``--force``; and on a file
+    transitional manifest (the next run names them as formflight's; ``--force`` replaces
+    them); and on a file
     system without hard links a failed rename cannot restore an old file it replaced.
     """
 
@@ -249,8 +295,7 @@ class Transaction:
         try:
             self._mkdirs(od.path)
             od.sweep_stale()
-            host = socket.gethostname().replace("-", "_")[:40]
-            prefix = f"{STAGING_PREFIX}{host}-{os.getpid()}-"
+            prefix = f"{STAGING_PREFIX}{_host()}-{os.getpid()}-"
             self.staging = Path(tempfile.mkdtemp(prefix=prefix, dir=od.path))
             probe = self.staging / ".probe"
             write_bytes(probe, b"formflight\n")
@@ -449,22 +494,32 @@ class OutputDir:
         return set() if v is None else {v} if isinstance(v, str) else set(v)
 
     def check(self, names: list[str]) -> None:
-        """Raise :class:`OutputExistsError` before any work if a name would clobber a file."""
+        """Raise :class:`OutputExistsError` before any work if a name would replace a file
+        (the module's policy: never without ``force``)."""
         if self.path.exists() and not self.path.is_dir():
             raise OutputExistsError(f"{self.path} exists and is not a folder; choose another --out")
-        clobbered = []
+        if self.force:
+            return
+        ours, foreign = [], []
         for name in names:
             target = self.path / name
-            if target.exists() and not self.force:
+            if target.exists() or target.is_symlink():
                 known = self._known(name)
-                if not known or _sha256(target) not in known:
-                    clobbered.append(str(target))
-        if clobbered:
-            raise OutputExistsError(
-                "refusing to overwrite files formflight did not write (or that changed since): "
-                + ", ".join(clobbered)
-                + "; choose another --out or pass --force"
+                mine = target.is_file() and bool(known) and _sha256(target) in known
+                (ours if mine else foreign).append(name)
+        if not (ours or foreign):
+            return
+        what = []
+        if ours:
+            what.append(f"results of an earlier run ({', '.join(ours)})")
+        if foreign:
+            what.append(
+                f"files formflight did not write or that changed since ({', '.join(foreign)})"
             )
+        raise OutputExistsError(
+            f"{self.path} already holds {' and '.join(what)}; refusing to replace them: "
+            "pass --force to replace them, or --out DIR to write elsewhere"
+        )
 
     def transaction(self, names: Sequence[str], need_bytes: int = 0) -> Transaction:
         """All files written in the ``with`` block appear together at its end, or none do.
@@ -492,16 +547,11 @@ class OutputDir:
 
     def sweep_stale(self) -> None:
         """Remove staging folders left by a formflight process of this host that died."""
-        host = socket.gethostname().replace("-", "_")[:40]
         if not self.path.is_dir():
             return
         for entry in self.path.iterdir():
-            if not entry.name.startswith(STAGING_PREFIX):
-                continue
-            parts = entry.name[len(STAGING_PREFIX) :].split("-")
-            if len(parts) == 3 and parts[0] == host and parts[1].isdigit():
-                if not _pid_alive(int(parts[1])):
-                    shutil.rmtree(entry, ignore_errors=True)
+            if entry.name.startswith(STAGING_PREFIX) and _stale(entry.name[len(STAGING_PREFIX) :]):
+                shutil.rmtree(entry, ignore_errors=True)
 
     def _put(self, name: str, data: bytes | memoryview) -> Path:
         if self._tx is not None:
@@ -548,5 +598,7 @@ class OutputDir:
 
 def load_dataset(path: str | os.PathLike[str]) -> xr.Dataset:
     """Read a result file written by formflight (fully into memory)."""
+    import xarray as xr
+
     with xr.open_dataset(path, engine="h5netcdf") as ds:
         return ds.load()

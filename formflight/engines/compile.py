@@ -1,0 +1,87 @@
+"""Compiling the kernels before a run: once per process, said aloud when the cache is cold.
+
+The compiled kernels (:mod:`formflight.kernels`, numba, ``cache=True``) are compiled on a
+first run and loaded from numba's cache afterwards. :func:`warm_up` compiles (or loads)
+those of the modes asked for on a tiny problem, so that a run's wall time and its progress
+bar's estimate are the run's, not the compiler's; when numba's cache holds none of them
+(:func:`cache_is_cold`) it first says so in one line. Each mode is prepared only when a run
+needs it: a continuous run does not compile the sampled tick.
+"""
+
+from __future__ import annotations
+
+import sys
+from collections.abc import Callable, Iterable, Sequence
+from typing import Any
+
+from ..blas import single_threaded
+
+MODES = ("continuous", "sampled")
+#: About how long compiling each mode's kernels takes with a cold cache (s, one core of
+#: the 2-core development machine; the notice quotes the sum of the modes it compiles).
+COMPILE_S = {"continuous": 25, "sampled": 20}
+
+
+def _kernels(mode: str) -> list[Any]:
+    """The dispatchers a run of ``mode`` calls from Python (their callees compile with them)."""
+    from .. import kernels
+
+    if mode == "continuous":
+        return [kernels.swarm_rhs]
+    return [kernels.swarm_refresh, kernels.swarm_advance]
+
+
+def _in_memory(mode: str) -> bool:
+    return all(k.overloads for k in _kernels(mode))
+
+
+def _cached(dispatcher: Any) -> bool:
+    """Whether numba's cache holds compiled code of ``dispatcher`` for its current source."""
+    try:
+        return bool(dispatcher._cache._cache_file._load_index())
+    except (AttributeError, OSError, ValueError, EOFError):  # no cache (or unreadable)
+        return False
+
+
+def cache_is_cold(modes: Iterable[str] = MODES) -> bool:
+    """True when a kernel of ``modes`` is neither compiled in this process nor in the cache."""
+    return any(not _in_memory(m) and not all(map(_cached, _kernels(m))) for m in modes)
+
+
+def say(line: str) -> None:
+    """The notice on standard error."""
+    print(line, file=sys.stderr, flush=True)
+
+
+def warm_up(modes: Sequence[str] = MODES, notice: Callable[[str], None] | None = say) -> None:
+    """Compile every kernel of ``modes`` (or load it from numba's cache) on a tiny problem.
+
+    Modes already compiled in this process are skipped (a second call is free). When
+    numba's cache is cold, ``notice`` (default: a line on standard error; None: silent)
+    gets one line first: ``compiling the kernels once (~N s); later runs load them from
+    the cache``. Processes started afterwards (one per drone) find them cached.
+    """
+    todo = [m for m in modes if not _in_memory(m)]
+    if not todo:
+        return
+    if notice is not None and cache_is_cold(todo):
+        seconds = sum(COMPILE_S[m] for m in todo)
+        notice(f"compiling the kernels once (~{seconds} s); later runs load them from the cache")
+    from ..scenario.model import paper_scenario
+    from .continuous import simulate_continuous
+    from .sampled import simulate_sampled
+
+    sc = paper_scenario(1).with_settings(duration=0.05, sample_interval=0.05)
+    with single_threaded():
+        for mode in todo:
+            if mode == "continuous":
+                simulate_continuous(sc)
+            else:
+                simulate_sampled(sc.with_settings(mode="sampled"))
+
+
+def prepare(scenarios: Iterable[Any], notice: Callable[[str], None] | None = say) -> None:
+    """:func:`warm_up` the modes that the compiled (``riccati = "fast"``) ones of
+    ``scenarios`` run, in the order first needed."""
+    modes = [sc.simulation.mode for sc in scenarios if sc.simulation.riccati == "fast"]
+    warm_up(list(dict.fromkeys(modes)), notice)
