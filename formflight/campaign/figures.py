@@ -240,7 +240,7 @@ def _heatmap(
     ax.set_ylabel(k1)
     i, j = np.nonzero(failed)
     if i.size:
-        ax.plot(i, j, "x", color="tab:red", ms=8, mew=2, ls="none", label="failed")
+        ax.plot(i, j, "x", color=palette(5), ms=8, mew=2, ls="none", label="failed")
         ax.legend(fontsize=6, loc="upper right")
         title += "\nx: a failed point" + (" (a sample or more)" if "sample" in ds.dims else "")
     ax.set_title(title, fontsize=9)
@@ -250,8 +250,9 @@ def _heatmap(
 def plot_sweep(ds: xr.Dataset, tol: float = 0.1) -> Figure:
     """The campaign's figure (module docstring) from its dataset; ``tol`` (m): the
     tail-error bound of a successful sample."""
-    from matplotlib import colormaps
     from matplotlib.figure import Figure
+
+    from ..results.plotting import palette
 
     keys = [str(d) for d in ds["status"].dims if d != "sample"]
     if not keys:
@@ -265,7 +266,7 @@ def plot_sweep(ds: xr.Dataset, tol: float = 0.1) -> Figure:
     nrows = math.ceil(len(panels) / ncols)
     fig = Figure(figsize=(4.8 * ncols, 3.8 * nrows), layout="constrained")
     grid = fig.add_gridspec(nrows, ncols)
-    colors = colormaps["tab10"]
+    colors = palette  # Okabe-Ito, as every figure of formflight
     failed = ds["status"] != OK
     if sampled:
         failed = failed.any("sample")

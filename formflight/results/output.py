@@ -589,7 +589,7 @@ class OutputDir:
 
     def write_figure(self, name: str, fig: Figure) -> Path:
         buf = io.BytesIO()
-        fig.savefig(buf, format=Path(name).suffix.lstrip("."), dpi=150)
+        fig.savefig(buf, format=Path(name).suffix.lstrip("."), dpi=150, bbox_inches="tight")
         return self._put(name, buf.getbuffer())
 
     def write_text(self, name: str, text: str) -> Path:

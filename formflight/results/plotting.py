@@ -1,26 +1,71 @@
-"""Figures from result datasets: tracking errors (paper Fig. 5) and 3-D paths (paper Fig. 6)."""
+"""Figures from result datasets: tracking errors (paper Fig. 5) and 3-D paths (paper Fig. 6).
+
+matplotlib is imported when a figure is drawn, and only through its object API
+(:class:`matplotlib.figure.Figure`, saved with ``savefig``): importing this module, or
+drawing a figure, never selects or switches the user's matplotlib backend, and
+``import formflight`` loads no matplotlib at all.
+
+Colours: the Okabe-Ito palette (:data:`OKABE_ITO`, safe for the common colour-vision
+deficiencies), one colour per drone up to :data:`DRONE_COLOURS` drones, black for the
+leader, reddish purple for the closest approach; larger swarms get the sequential,
+colour-blind-safe ``cividis`` map. Every figure of formflight (the sweep's too) takes its
+colours from here.
+"""
 
 from __future__ import annotations
 
 import json
 from collections.abc import Sequence
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
-import matplotlib
-
-matplotlib.use("Agg")
-import matplotlib.pyplot as plt
 import numpy as np
-import scipy.sparse.csgraph
-import scipy.spatial.distance
-import xarray as xr
-from matplotlib.figure import Figure
 
 from .separation import Closest
+
+if TYPE_CHECKING:
+    import xarray as xr
+    from matplotlib.figure import Figure
 
 AXES = ("x", "y", "z")
 #: Figures of larger swarms draw this many drones, evenly spread over the numbering.
 MAX_DRAWN = 60
+
+#: The Okabe-Ito palette (Okabe & Ito 2008): distinguishable with every common colour-vision
+#: deficiency, and in grey.
+OKABE_ITO = {
+    "black": "#000000",
+    "orange": "#E69F00",
+    "sky blue": "#56B4E9",
+    "bluish green": "#009E73",
+    "yellow": "#F0E442",
+    "blue": "#0072B2",
+    "vermillion": "#D55E00",
+    "reddish purple": "#CC79A7",
+}
+#: Drone colours in order (black is the leader's, reddish purple the closest approach's;
+#: yellow, faint on white, last).
+DRONE_COLOURS = tuple(
+    OKABE_ITO[k] for k in ("orange", "sky blue", "bluish green", "vermillion", "blue", "yellow")
+)
+LEADER_COLOUR = OKABE_ITO["black"]
+CLOSEST_COLOUR = OKABE_ITO["reddish purple"]
+#: the formation's links between drones at a snapshot
+LINK_COLOUR = "0.45"
+
+
+def palette(k: int) -> str:
+    """The ``k``-th categorical colour (Okabe-Ito, cycling), for lines that are not drones."""
+    colours = [c for c in OKABE_ITO.values() if c != OKABE_ITO["black"]]
+    return colours[k % len(colours)]
+
+
+def drone_colours(n: int) -> list[Any]:
+    """One colour per drawn drone: Okabe-Ito up to :data:`DRONE_COLOURS`, else ``cividis``."""
+    if n <= len(DRONE_COLOURS):
+        return list(DRONE_COLOURS[:n])
+    from matplotlib import colormaps
+
+    return list(colormaps["cividis"](np.linspace(0.0, 0.9, n)))
 
 
 def _drawn(n: int) -> np.ndarray:
@@ -29,35 +74,68 @@ def _drawn(n: int) -> np.ndarray:
 
 def _title(ds: xr.Dataset) -> str:
     n = ds.sizes["drone"]
-    shown = "" if n <= MAX_DRAWN else f" ({MAX_DRAWN} of {n} drones drawn)"
+    shown = "" if n <= MAX_DRAWN else f"\n({MAX_DRAWN} of {n} drones drawn)"
     return str(ds.attrs.get("scenario_name", "")) + shown
 
 
+def _figure(width: float, height: float) -> Figure:
+    from matplotlib.figure import Figure
+
+    return Figure(figsize=(width, height), layout="constrained")
+
+
+def _log_floor(norms: list[np.ndarray]) -> float:
+    """The bottom of the log panels: the smallest positive error, but at most 10 decades
+    below the largest (m)."""
+    flat = np.concatenate([a.ravel() for a in norms]) if norms else np.ones(1)
+    flat = flat[np.isfinite(flat)]
+    top = float(flat.max(initial=1.0))
+    positive = flat[flat > 0]
+    low = float(positive.min()) if positive.size else top * 1e-10
+    return max(low, top * 1e-10)
+
+
 def plot_errors(datasets: Sequence[xr.Dataset], max_legend: int = 12) -> Figure:
-    """Tracking-error components of every drone against time; one column per dataset."""
-    ncol = len(datasets)
-    fig, axes = plt.subplots(3, ncol, figsize=(4.2 * ncol + 0.6, 7.5), sharex="col", squeeze=False)
+    """Tracking errors of every drone against time; one column per dataset.
+
+    Rows 1-3: the components ``e_{i,x}, e_{i,y}, e_{i,z}`` (m); row 4: ``|e_i|`` on a log
+    scale, where the runs' tails differ. Every row shares its y axis across the columns,
+    so gain sets compare at a glance.
+    """
+    ncol = max(1, len(datasets))
+    fig = _figure(3.6 * ncol + 0.9, 9.0)
+    axes = fig.subplots(4, ncol, sharex="col", sharey="row", squeeze=False)
+    norms = [np.linalg.norm(ds["e"].isel(drone=_drawn(ds.sizes["drone"])).values, axis=-1)
+             for ds in datasets]  # fmt: skip
+    floor = _log_floor(norms)
     for c, ds in enumerate(datasets):
         t = ds["time"].values
         keep = _drawn(ds.sizes["drone"])
         e = ds["e"].isel(drone=keep).values
         n = e.shape[1]
-        colors = plt.cm.viridis(np.linspace(0, 0.92, n))
+        colours = drone_colours(n)
+        ids = ds["drone"].values[keep]
         for a in range(3):
             ax = axes[a, c]
             for i in range(n):
-                label = f"drone {int(ds['drone'].values[keep[i]])}" if n <= max_legend else None
-                ax.plot(t, e[:, i, a], color=colors[i], lw=1.0, label=label)
-            ax.axhline(0.0, color="0.6", lw=0.6)
-            ax.grid(alpha=0.3)
-            if c == 0:
-                ax.set_ylabel(f"$e_{{i,{AXES[a]}}}$ (m)")
+                label = f"drone {int(ids[i])}" if n <= max_legend else None
+                ax.plot(t, e[:, i, a], color=colours[i], lw=1.0, label=label)
+            ax.axhline(0.0, color="0.6", lw=0.6, zorder=0)
+        ax = axes[3, c]
+        for i in range(n):
+            ax.plot(t, np.maximum(norms[c][:, i], floor), color=colours[i], lw=1.0)
+        ax.set_yscale("log")
+        ax.set_ylim(bottom=floor)
         axes[0, c].set_title(_title(ds), fontsize=10)
-        axes[2, c].set_xlabel("time (s)")
-    if datasets and datasets[0].sizes["drone"] <= max_legend:
-        axes[0, -1].legend(loc="upper right", fontsize=7, ncol=1)
+        axes[3, c].set_xlabel("time (s)")
+    for a in range(4):
+        axes[a, 0].set_ylabel("$|e_i|$ (m), log" if a == 3 else f"$e_{{i,{AXES[a]}}}$ (m)")
+        for ax in axes[a]:
+            ax.grid(alpha=0.3, which="major")
+    if datasets and min(ds.sizes["drone"] for ds in datasets) <= max_legend:
+        fig.legend(*axes[0, 0].get_legend_handles_labels(), loc="outside right upper",
+                   fontsize=8, frameon=False)  # fmt: skip
     fig.suptitle("Tracking errors $e_i = p_i - p_0 - p_{fi}$")
-    fig.tight_layout()
     return fig
 
 
@@ -69,61 +147,98 @@ def formation_links(offsets: np.ndarray) -> list[tuple[int, int]]:
     """
     if offsets.shape[0] < 2:
         return []
+    import scipy.sparse.csgraph
+    import scipy.spatial.distance
+
     d = scipy.spatial.distance.squareform(scipy.spatial.distance.pdist(offsets))
     mst = scipy.sparse.csgraph.minimum_spanning_tree(d + 1e-12 * (d == 0) * (1 - np.eye(len(d))))
     i, j = mst.nonzero()
     return [(int(a), int(b)) for a, b in zip(i, j)]
 
 
+def _limits(datasets: Sequence[xr.Dataset]) -> np.ndarray:
+    """(3, 2) axis limits holding every drone and the leader of every dataset, padded."""
+    lo, hi = np.full(3, np.inf), np.full(3, -np.inf)
+    for ds in datasets:
+        pts = np.concatenate([ds["p"].values.reshape(-1, 3), ds["p0"].values])
+        pts = pts[np.isfinite(pts).all(axis=1)]
+        if pts.size:
+            lo, hi = np.minimum(lo, pts.min(axis=0)), np.maximum(hi, pts.max(axis=0))
+    lo, hi = np.where(np.isfinite(lo), lo, -1.0), np.where(np.isfinite(hi), hi, 1.0)
+    pad = 0.04 * np.maximum(hi - lo, 1e-9) + 1e-9 * (hi == lo)
+    return np.stack([lo - pad, hi + pad], axis=1)
+
+
 def plot_paths(datasets: Sequence[xr.Dataset], snapshots: int = 5) -> Figure:
-    """3-D paths of the drones and the leader; the formation drawn at ``snapshots`` instants."""
-    ncol = len(datasets)
-    fig = plt.figure(figsize=(5.2 * ncol, 5.4))
+    """3-D paths of the drones and the leader, one column per dataset, on the same axis
+    ranges; the formation drawn (grey links) at ``snapshots`` instants, each labelled with
+    its time beside the leader, and the closest approach of two drones marked."""
+    from matplotlib.lines import Line2D
+    from matplotlib.ticker import MaxNLocator
+
+    ncol = max(1, len(datasets))
+    fig = _figure(4.4 * ncol + 0.6, 5.0)
+    lim = _limits(datasets)
+    span = lim[:, 1] - lim[:, 0]
+    handles: dict[str, Any] = {}
     for c, ds in enumerate(datasets):
         ax = fig.add_subplot(1, ncol, c + 1, projection="3d")
         keep = _drawn(ds.sizes["drone"])
         p = ds["p"].isel(drone=keep).values
         p0 = ds["p0"].values
+        t = ds["time"].values
         n = p.shape[1]
-        colors = plt.cm.viridis(np.linspace(0, 0.92, n))
-        ax.plot(p0[:, 0], p0[:, 1], p0[:, 2], "k--", lw=1.2, label="leader $p_0$")
+        colours = drone_colours(n)
+        ids = ds["drone"].values[keep]
         for i in range(n):
-            ax.plot(p[:, i, 0], p[:, i, 1], p[:, i, 2], color=colors[i], lw=0.8)
+            (line,) = ax.plot(p[:, i, 0], p[:, i, 1], p[:, i, 2], color=colours[i], lw=0.9)
+            if n <= 12:
+                handles.setdefault(f"drone {int(ids[i])}", line)
+        (lead,) = ax.plot(p0[:, 0], p0[:, 1], p0[:, 2], color=LEADER_COLOUR, lw=1.8, ls="--")
+        handles.setdefault("leader $p_0$", lead)
         offsets = np.array(json.loads(ds.attrs["scenario"])["formation"])[keep]
         links = formation_links(offsets)
-        for k in np.linspace(0, p.shape[0] - 1, snapshots).astype(int):
-            ax.scatter(p[k, :, 0], p[k, :, 1], p[k, :, 2], color=colors, s=12, depthshade=False)
+        for k in np.unique(np.linspace(0, p.shape[0] - 1, snapshots).round().astype(int)):
             for a, b in links:
-                ax.plot(*(p[k, [a, b], :].T), color="tab:red", lw=0.9, alpha=0.8)
-        _mark_closest(ax, ds)
-        span = np.ptp(np.concatenate([p.reshape(-1, 3), p0]), axis=0)
-        ax.set_box_aspect(tuple(np.clip(span / span.max(), 0.25, 1.0)))
-        ax.set_xlabel("x (m)")
-        ax.set_ylabel("y (m)")
-        ax.set_zlabel("z (m)")
+                ax.plot(*(p[k, [a, b], :].T), color=LINK_COLOUR, lw=0.9)
+            ax.scatter(p[k, :, 0], p[k, :, 1], p[k, :, 2], color=colours, s=14,
+                       depthshade=False, edgecolors="none")  # fmt: skip
+            ax.scatter(*p0[k], color=LEADER_COLOUR, s=10, marker="s", depthshade=False)
+            at = p0[k] + np.array([0.0, 0.0, 0.1]) * span
+            ax.text(*at, f"{t[k]:.0f} s", fontsize=7, ha="center", va="bottom")
+        handles.setdefault("formation at the labelled times", Line2D([], [], color=LINK_COLOUR))
+        closest = _mark_closest(ax, ds, span)
+        if closest is not None:
+            handles.setdefault("closest approach", closest)
+        ax.set(xlim=lim[0], ylim=lim[1], zlim=lim[2])
+        ax.view_init(elev=22, azim=-58)
+        ax.set_box_aspect(tuple(np.clip(span / span.max(), 0.4, 1.0)), zoom=1.05)
+        for axis, name in zip((ax.xaxis, ax.yaxis, ax.zaxis), AXES):
+            axis.set_major_locator(MaxNLocator(4))
+            axis.set_label_text(f"{name} (m)")
+        ax.tick_params(labelsize=7, pad=0)
         ax.set_title(_title(ds), fontsize=10)
-        if c == 0:
-            ax.legend(loc="upper left", fontsize=8)
-    fig.suptitle(
-        "Swarm paths; formation drawn at evenly spaced instants\n"
-        "closest approach of two drones in magenta"
-    )
-    fig.tight_layout()
+    fig.legend(list(handles.values()), list(handles), loc="outside lower center", fontsize=8,
+               frameon=False, ncols=min(len(handles), 5))  # fmt: skip
+    fig.suptitle("Swarm paths; the formation drawn at evenly spaced times")
     return fig
 
 
-def _mark_closest(ax: Any, ds: xr.Dataset) -> None:
-    """The closest approach of ``ds``: its two drones' positions joined, labelled with the
-    distance, the pair and the time (drawn whether or not the figure draws those drones)."""
+def _mark_closest(ax: Any, ds: xr.Dataset, span: np.ndarray) -> Any:
+    """The closest approach of ``ds``: its two drones' positions joined (drawn whether
+    or not the figure draws those drones), the distance, the pair and the time written
+    under the title; its line, or None when there is none."""
     c = Closest.from_dataset(ds)
     if np.isnan(c.distance):
-        return
+        return None
     k = int(np.abs(ds["time"].values - c.time).argmin())
     drones = list(ds["drone"].values)
     q = ds["p"].isel(time=k, drone=[drones.index(c.pair[0]), drones.index(c.pair[1])]).values
-    ax.plot(*q.T, color="magenta", lw=2.0, marker="o", ms=5, label="closest approach")
-    span = np.ptp(ds["p"].values.reshape(-1, 3), axis=0)
-    mid = q.mean(axis=0) + np.array([0.0, 0.0, 0.08]) * span  # above, not over, the mark
-    label = f"{c.distance:.4g} m\n{c.pair[0]}-{c.pair[1]}, t = {c.time:.2f} s"
-    box = {"facecolor": "white", "edgecolor": "magenta", "alpha": 0.85, "pad": 1.5}
-    ax.text(*mid, label, color="purple", fontsize=7, bbox=box, zorder=10)
+    (line,) = ax.plot(*q.T, color=CLOSEST_COLOUR, lw=2.0, marker="o", ms=5)
+    label = (
+        f"closest approach {c.distance:.4g} m: drones {c.pair[0]}-{c.pair[1]}, t = {c.time:.2f} s"
+    )
+    box = {"facecolor": "white", "edgecolor": CLOSEST_COLOUR, "pad": 2.0}
+    ax.text2D(0.5, 0.97, label, transform=ax.transAxes, fontsize=7, bbox=box, ha="center",
+              va="top")  # fmt: skip
+    return line
