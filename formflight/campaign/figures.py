@@ -222,6 +222,8 @@ def _heatmap(
     """``data`` (first key, second key) as an image, the first key along x."""
     from matplotlib.colors import LogNorm, Normalize
 
+    from ..results.plotting import palette
+
     finite = data[np.isfinite(data)]
     if unit_range:
         norm: Normalize = Normalize(0.0, 1.0)
