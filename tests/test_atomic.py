@@ -48,10 +48,20 @@ def test_an_error_leaves_the_target_and_no_temporary_file(tmp_path):
     assert sorted(p.name for p in tmp_path.iterdir()) == ["a.txt"]
 
 
-def test_output_dir_writes_atomically_and_never_over_a_foreign_file(tmp_path):
+def assert_ours(folder, names):
+    """``names`` in ``folder`` are refused as formflight's earlier results (not foreign)."""
+    with pytest.raises(output.OutputExistsError) as err:
+        OutputDir(folder).check(names)
+    assert f"results of an earlier run ({', '.join(names)})" in str(err.value)
+    assert "did not write" not in str(err.value)
+
+
+def test_output_dir_writes_atomically_and_never_over_a_file(tmp_path):
     out = OutputDir(tmp_path)
     out.write_text("summary.txt", "one\n")
-    out.write_text("summary.txt", "two\n")  # its own file: replaced
+    with pytest.raises(output.OutputExistsError, match="earlier run"):
+        out.write_text("summary.txt", "two\n")  # its own earlier file: kept
+    OutputDir(tmp_path, force=True).write_text("summary.txt", "two\n")
     assert (tmp_path / "summary.txt").read_text() == "two\n"
     (tmp_path / "links.csv").write_text("the user's\n")
     with pytest.raises(output.OutputExistsError, match=r"links\.csv"):
@@ -72,7 +82,7 @@ def _previous_run(folder):
 
 def test_a_transaction_shows_nothing_until_its_end_then_everything(tmp_path):
     before = _previous_run(tmp_path)
-    out = OutputDir(tmp_path)
+    out = OutputDir(tmp_path, force=True)
     with out.transaction(["a.txt", "b.txt", "c.txt"]) as tx:
         for name in ("a.txt", "b.txt", "c.txt"):
             out.write_text(name, f"new {name}\n")
@@ -80,13 +90,13 @@ def test_a_transaction_shows_nothing_until_its_end_then_everything(tmp_path):
     assert tx.committed == [tmp_path / n for n in ("a.txt", "b.txt", "c.txt")]
     assert (tmp_path / "c.txt").read_text() == "new c.txt\n"
     assert sorted(p.name for p in tmp_path.iterdir()) == [MANIFEST, "a.txt", "b.txt", "c.txt"]
-    OutputDir(tmp_path).check(["a.txt", "b.txt", "c.txt"])  # all recorded as ours
+    assert_ours(tmp_path, ["a.txt", "b.txt", "c.txt"])  # all recorded as ours
 
 
 @pytest.mark.parametrize("error", [KeyboardInterrupt, OSError])
 def test_an_interrupted_transaction_leaves_the_folder_as_it_was(tmp_path, error):
     before = _previous_run(tmp_path)
-    out = OutputDir(tmp_path)
+    out = OutputDir(tmp_path, force=True)
     with pytest.raises((KeyboardInterrupt, OSError)), out.transaction(["a.txt"]):
         out.write_text("a.txt", "new\n")
         raise error()
@@ -112,7 +122,7 @@ def test_a_rename_failing_half_way_through_the_commit_is_undone(tmp_path, monkey
             raise OSError(5, "Input/output error")
         real_replace(a, b)
 
-    out = OutputDir(tmp_path)
+    out = OutputDir(tmp_path, force=True)
     monkeypatch.setattr(output.os, "replace", replace)
     with pytest.raises(output.OutputError, match="Input/output error; nothing was written"):
         with out.transaction(["a.txt", "b.txt"]):
@@ -128,9 +138,9 @@ def test_the_transitional_manifest_accepts_old_and_new(tmp_path):
     out = OutputDir(tmp_path)
     new = hashlib.sha256(b"new a\n").hexdigest()
     (tmp_path / MANIFEST).write_text(json.dumps(out.manifest_with({"a.txt": new}, keep_old=True)))
-    OutputDir(tmp_path).check(["a.txt"])  # the old a.txt
+    assert_ours(tmp_path, ["a.txt"])  # the old a.txt
     (tmp_path / "a.txt").write_text("new a\n")
-    OutputDir(tmp_path).check(["a.txt"])  # the new one
+    assert_ours(tmp_path, ["a.txt"])  # the new one
 
 
 def test_a_dead_runs_staging_folder_is_swept(tmp_path):

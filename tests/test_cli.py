@@ -47,13 +47,9 @@ def test_paper_end_to_end_and_overwrite_protection(tmp_path):
     ds = load_dataset(out_dir / "gain-set-2.nc")
     assert ds.sizes["time"] == 41 and ds.attrs["mode"] == "continuous"
 
-    # rerunning over its own files is fine
-    assert (
-        ff(
-            "paper", "--gain-set", "2", "--duration", "2", "--out", str(out_dir), "--no-progress"
-        ).returncode
-        == 0
-    )
+    # rerunning over its own earlier results is refused too (they are kept)
+    rerun = ff("paper", "--gain-set", "2", "--duration", "2", "--out", str(out_dir))
+    assert rerun.returncode == 2 and "results of an earlier run" in rerun.stderr
     # a file the user changed is never overwritten silently
     (out_dir / "summary.txt").write_text("my notes\n")
     again = ff(

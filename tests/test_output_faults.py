@@ -20,6 +20,7 @@ from pathlib import Path
 
 import pytest
 
+from formflight.errors import OutputExistsError
 from formflight.results.output import MANIFEST, STAGING_PREFIX, OutputDir
 
 QUICK = ["paper", "--gain-set", "2", "--duration", "2"]
@@ -118,7 +119,7 @@ def test_read_only_folder_fails_before_the_run_and_changes_nothing(tmp_path, pre
         assert ff(*QUICK, "--out", str(out), "--no-progress").returncode == 0
     before = snapshot(out)
     with read_only(out):
-        run = ff(*QUICK, "--duration", "3", "--out", str(out))
+        run = ff(*QUICK, "--duration", "3", "--out", str(out), "--force")
         after = snapshot(out)
     assert_one_line_failure(run)
     assert "simulating" not in run.stderr  # refused before any work
@@ -171,11 +172,13 @@ def test_full_disk_keeps_the_previous_run_byte_for_byte(tmp_path, args):
         before = snapshot(out)
         free = os.statvfs(disk).f_bavail * os.statvfs(disk).f_frsize
         (disk / "filler").write_bytes(b"x" * max(0, free - 150_000))
-        run = ff(*args, "--duration", "3", "--out", str(out), "--no-progress")
+        run = ff(*args, "--duration", "3", "--out", str(out), "--no-progress", "--force")
         assert_one_line_failure(run)
         assert snapshot(out) == before
         ours = [name for name in before or {} if name != MANIFEST]
-        OutputDir(out).check(ours)  # still formflight's own, to replace without --force
+        with pytest.raises(OutputExistsError, match="earlier run") as err:
+            OutputDir(out).check(ours)  # still formflight's own (the manifest says so)
+        assert "did not write" not in str(err.value)
 
 
 def test_hdf5_meeting_a_full_disk_mid_stream_ends_cleanly(tmp_path):
@@ -266,7 +269,7 @@ def test_a_signal_mid_run_stops_it_cleanly(tmp_path, sig, status, previous):
         prev = ff(*QUICK, "--out", str(out), "--no-progress")
         assert prev.returncode == 0, prev.stderr
     before = snapshot(out)
-    run = Run(*LONG, "--out", str(out))
+    run = Run(*LONG, "--out", str(out), "--force")
     run.wait_for(b"simulating")
     run.wait_for(b"ticks")  # the progress bar: the stream is open and being written
     assert any(p.name.startswith(STAGING_PREFIX) for p in out.iterdir())
@@ -275,7 +278,8 @@ def test_a_signal_mid_run_stops_it_cleanly(tmp_path, sig, status, previous):
     assert code == status, err
     assert "Traceback" not in err
     name = signal.Signals(sig).name
-    assert err.rstrip().splitlines()[-1].endswith(f"stopped by {name}; nothing was written")
+    last = err.rstrip().splitlines()[-1]
+    assert last.startswith(f"formflight paper stopped by {name}; nothing was written: {out}")
     assert snapshot(out) == before
     no_leftovers(tmp_path)
 

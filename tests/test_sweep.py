@@ -29,7 +29,7 @@ from formflight.campaign import (
     set_path,
 )
 from formflight.cli import main
-from formflight.errors import ScenarioError
+from formflight.errors import OutputExistsError, ScenarioError
 from formflight.results.output import load_dataset
 from formflight.scenario import parse_document, read_document
 
@@ -178,13 +178,16 @@ def test_rerun_computes_only_the_missing_points(tmp_path: Path, client: Any) -> 
     files = sorted((out / "points").glob("*.json"))
     for f in files[:2]:
         f.unlink()
-    again = run_campaign(base, vary, out=out, client=client, progress=False)
+    # sweep.nc of the first run is replaced only with force (the points are reused anyway)
+    with pytest.raises(OutputExistsError, match=r"sweep\.nc"):
+        run_campaign(base, vary, out=out, client=client, progress=False)
+    again = run_campaign(base, vary, out=out, client=client, progress=False, force=True)
     assert (again.computed, again.reused) == (2, 4)
     xr.testing.assert_identical(again.dataset, first.dataset)
     assert load_dataset(out / "sweep.nc").equals(first.dataset)
     # a changed base is a new set of points (the hash is of the resolved document)
     base["simulation"]["duration"] = 1.0
-    third = run_campaign(base, vary[:1], out=out, client=client, progress=False)
+    third = run_campaign(base, vary[:1], out=out, client=client, progress=False, force=True)
     assert (third.computed, third.reused) == (3, 0)
 
 
@@ -213,8 +216,9 @@ def test_ctrl_c_keeps_the_completed_points_and_a_rerun_resumes(tmp_path: Path) -
     proc.send_signal(signal.SIGINT)
     _, err = proc.communicate(timeout=60)
     assert proc.returncode == 130, err
-    assert f"stopped by SIGINT; the results were written to {points_dir}" in err
     kept = len(list(points_dir.glob("*.json")))
+    line = f"formflight sweep stopped by SIGINT; kept {kept} completed points in {points_dir}"
+    assert line in err
     assert 2 <= kept < 6 and not (out / "sweep.nc").exists()
     res = CliRunner().invoke(main, [*args, "--no-progress"])
     assert res.exit_code == 0, res.output

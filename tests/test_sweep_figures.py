@@ -149,6 +149,8 @@ def test_cli_writes_the_figure(tmp_path: Path) -> None:
     pixels = imread(str(out / "sweep.png"))
     assert pixels.shape[0] > 100 and np.ptp(pixels[..., :3]) > 0.5  # not blank
     assert (out / "sweep.pdf").read_bytes().startswith(b"%PDF")
-    # a rerun reuses every point and replaces its own figures
-    again = CliRunner().invoke(main, args)
+    # a rerun keeps the earlier results; with --force it reuses every point and replaces them
+    kept = CliRunner().invoke(main, args)
+    assert kept.exit_code == 2 and "results of an earlier run" in kept.output
+    again = CliRunner().invoke(main, [*args, "--force"])
     assert again.exit_code == 0 and "0 computed, 2 reused" in again.output

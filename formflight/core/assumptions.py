@@ -66,7 +66,7 @@ def unreachable_error(bad: list[int], field: str, source: str | None = None) -> 
         "Assumption 1 fails: no spanning tree rooted at the leader (node 0); "
         f"{_plural(bad, 'drone')} {', '.join(map(str, bad))} "
         f"receive{'' if len(bad) > 1 else 's'} no leader information. Add an edge "
-        "from the leader or from a reachable drone to each",
+        "from the leader or from a reachable drone to each of them.",
         source,
     )
 
