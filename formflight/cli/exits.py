@@ -187,8 +187,12 @@ def stoppable(func: F) -> F:
 def _stopped_line(exc: BaseException, signum: int) -> str:
     """``formflight paper stopped by SIGINT; nothing was written: DIR is as it was
     (interrupted while simulating ...)``."""
+    names = []
     ctx = click.get_current_context(silent=True)
-    command = ctx.command_path if ctx is not None else "formflight"
+    while ctx is not None and ctx.parent is not None:  # the root's name may be "python -m ..."
+        names.insert(0, ctx.info_name or "")
+        ctx = ctx.parent
+    command = " ".join(["formflight", *names])
     written, kept = getattr(exc, "written", None), getattr(exc, "kept", None)
     folder = getattr(exc, "folder", None)
     if written:

@@ -588,8 +588,16 @@ class OutputDir:
         return self._put(name, data)
 
     def write_figure(self, name: str, fig: Figure) -> Path:
+        """Stage ``fig`` rendered in the format of ``name``'s suffix (png at 150 dpi, pdf).
+
+        The figure's layout (constrained) is computed on its first write and then kept, so
+        that writing it in a second format renders it once more instead of laying it out
+        again (the positions stay those of the first write).
+        """
         buf = io.BytesIO()
-        fig.savefig(buf, format=Path(name).suffix.lstrip("."), dpi=150, bbox_inches="tight")
+        fig.savefig(buf, format=Path(name).suffix.lstrip("."), dpi=150)
+        if fig.get_layout_engine() is not None:
+            fig.set_layout_engine("none")  # keep the positions just computed
         return self._put(name, buf.getbuffer())
 
     def write_text(self, name: str, text: str) -> Path:

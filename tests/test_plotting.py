@@ -1,0 +1,111 @@
+"""The figures: the paper's Figures 5 and 6 as a reader needs them, drawn without pyplot."""
+
+from __future__ import annotations
+
+import subprocess
+import sys
+from pathlib import Path
+
+import matplotlib.colors as mcolors
+import numpy as np
+import pytest
+
+from formflight.engines import simulate
+from formflight.results.plotting import (
+    CLOSEST_COLOUR,
+    DRONE_COLOURS,
+    LEADER_COLOUR,
+    OKABE_ITO,
+    drone_colours,
+    plot_errors,
+    plot_paths,
+)
+from formflight.scenario.model import paper_scenario
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+@pytest.fixture(scope="module")
+def runs():
+    """Gain sets 1 and 3 of the paper, 4 s."""
+    return [simulate(paper_scenario(g).with_settings(duration=4.0)) for g in (1, 3)]
+
+
+def test_drawing_never_switches_the_users_backend():
+    code = (
+        "import matplotlib; matplotlib.use('svg')\n"
+        "import formflight.results.plotting as p\n"
+        "assert matplotlib.get_backend() == 'svg', matplotlib.get_backend()\n"
+        "import sys; assert 'matplotlib.pyplot' not in sys.modules\n"
+        "from formflight.scenario.model import paper_scenario\n"
+        "from formflight.engines import simulate\n"
+        "ds = simulate(paper_scenario(1).with_settings(duration=0.5, riccati='reference'))\n"
+        "p.plot_errors([ds]).savefig(sys.argv[1] + '/e.png')\n"
+        "p.plot_paths([ds]).savefig(sys.argv[1] + '/p.png')\n"
+        "assert matplotlib.get_backend() == 'svg', matplotlib.get_backend()\n"
+        "assert 'matplotlib.pyplot' not in sys.modules\n"
+    )
+    import tempfile
+
+    with tempfile.TemporaryDirectory() as tmp:
+        r = subprocess.run([sys.executable, "-c", code, tmp], cwd=ROOT, capture_output=True,
+                           text=True, timeout=300)  # fmt: skip
+        assert r.returncode == 0, r.stderr
+        assert (Path(tmp) / "e.png").stat().st_size > 10_000
+
+
+def test_errors_share_their_y_axes_and_show_the_tail_on_a_log_scale(runs):
+    fig = plot_errors(runs)
+    axes = np.array(fig.axes).reshape(4, 2)
+    for row in axes:
+        assert row[0].get_shared_y_axes().joined(row[0], row[1])
+        assert row[0].get_ylim() == row[1].get_ylim()
+    assert [ax.get_yscale() for ax in axes[:, 0]] == ["linear"] * 3 + ["log"]
+    # the log row reaches below the linear rows' resolution: the tail is visible
+    assert axes[3, 0].get_ylim()[0] < 1e-2 * axes[3, 0].get_ylim()[1]
+    labels = [t.get_text() for t in fig.legends[0].get_texts()]
+    assert labels == [f"drone {i}" for i in range(1, 6)]
+
+
+def _rgb(c):
+    return tuple(np.round(mcolors.to_rgb(c), 4))
+
+
+def test_paths_share_ranges_label_times_and_name_every_line(runs):
+    fig = plot_paths(runs, snapshots=5)
+    a, b = fig.axes
+    assert a.get_zlim() == b.get_zlim() and a.get_xlim() == b.get_xlim()
+    lo, hi = a.get_zlim()
+    for ds in runs:  # everything drawn lies within the common range
+        z = np.concatenate([ds["p"].values[..., 2].ravel(), ds["p0"].values[:, 2]])
+        assert lo <= z.min() and z.max() <= hi
+    texts = [t.get_text() for t in a.texts]
+    assert [t for t in texts if t.endswith(" s") and "closest" not in t] == [
+        "0 s", "1 s", "2 s", "3 s", "4 s"
+    ]  # fmt: skip
+    assert any(t.startswith("closest approach") for t in texts)
+    legend = [t.get_text() for t in fig.legends[0].get_texts()]
+    assert legend[:5] == [f"drone {i}" for i in range(1, 6)]
+    assert "leader $p_0$" in legend and "closest approach" in legend
+    colours = {_rgb(line.get_color()) for line in a.get_lines()}
+    assert {_rgb(c) for c in DRONE_COLOURS[:5]} <= colours
+    assert _rgb(LEADER_COLOUR) in colours and _rgb(CLOSEST_COLOUR) in colours
+
+
+def test_the_palette_is_okabe_ito_and_large_swarms_get_cividis():
+    assert set(DRONE_COLOURS) < set(OKABE_ITO.values())
+    assert LEADER_COLOUR not in DRONE_COLOURS and CLOSEST_COLOUR not in DRONE_COLOURS
+    many = drone_colours(40)
+    assert len(many) == 40 and len({tuple(c) for c in many}) == 40
+
+
+def test_a_written_figure_keeps_its_layout_for_the_second_format(runs, tmp_path):
+    from formflight.results.output import OutputDir
+
+    fig = plot_paths(runs)
+    out = OutputDir(tmp_path)
+    out.write_figure("paths.png", fig)
+    positions = [ax.get_position().bounds for ax in fig.axes]
+    out.write_figure("paths.pdf", fig)
+    assert [ax.get_position().bounds for ax in fig.axes] == positions
+    assert (tmp_path / "paths.pdf").read_bytes().startswith(b"%PDF")
