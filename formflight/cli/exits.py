@@ -187,7 +187,7 @@ def stoppable(func: F) -> F:
 def _stopped_line(exc: BaseException, signum: int) -> str:
     """``formflight paper stopped by SIGINT; nothing was written: DIR is as it was
     (interrupted while simulating ...)``."""
-    names = []
+    names: list[str] = []
     ctx = click.get_current_context(silent=True)
     while ctx is not None and ctx.parent is not None:  # the root's name may be "python -m ..."
         names.insert(0, ctx.info_name or "")

@@ -500,7 +500,8 @@ class OutputDir:
             raise OutputExistsError(f"{self.path} exists and is not a folder; choose another --out")
         if self.force:
             return
-        ours, foreign = [], []
+        ours: list[str] = []
+        foreign: list[str] = []
         for name in names:
             target = self.path / name
             if target.exists() or target.is_symlink():
