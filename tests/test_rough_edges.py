@@ -150,6 +150,7 @@ def test_the_convergence_rule():
     assert convergence_warning(_errors(25 * np.exp(-0.01 * t))) is None  # still converging
     assert convergence_warning(_errors(1.5 + 0 * t)) is None  # a bounded lag, not growing
     assert convergence_warning(_errors(1e-3 * (1 + t))) is None  # grows, within the band
+    assert convergence_warning(_errors(1 + 0.5 * t)) is None  # a transient's few-fold growth
     grows = convergence_warning(_errors(1 + t**3))
     assert grows is not None and "did not converge" in grows
     assert convergence_warning(_errors(np.where(t < 9, 1.0, np.nan))) is not None

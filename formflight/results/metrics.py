@@ -76,21 +76,27 @@ def tail_error(ds: xr.Dataset, fraction: float = 0.2) -> float:
     return float(np.sqrt(np.mean(en[-k:] ** 2)))
 
 
+#: A run whose tail error is this many times the error it started with diverged.
+DIVERGED_GROWTH = 10.0
+
+
 def convergence_warning(ds: xr.Dataset, band: float = 0.1) -> str | None:
     """The one-line warning when the tracking error of ``ds`` did not converge, else None.
 
     The rule: the law drives every ``e_i`` to zero, so a run whose error over its last
-    fifth (:func:`tail_error`, the RMS of ``max_i |e_i|``) is still above both the error
-    it started with (``max_i |e_i(0)|``) and the settling band (``band``, m) went the
-    wrong way: it diverged, or grew and never came back. A short run that is still
-    converging (its tail below its start) and a run left in a bounded lag band (stale
-    links) are not flagged; a non-finite error is.
+    fifth (:func:`tail_error`, the RMS of ``max_i |e_i|``) ends above both the settling
+    band (``band``, m) and :data:`DIVERGED_GROWTH` times the error it started with
+    (``max_i |e_i(0)|``) went the wrong way: it diverged. A transient may grow a few-fold
+    first (drones near their places while the leader accelerates from rest: a short run
+    of ``examples/grid-50.toml`` ends 6x above its start), so growth alone is not enough;
+    a short run still converging and a run left in a bounded lag band (stale links) are
+    not flagged; a non-finite error is.
     """
     en = error_norm(ds)
     if en.size == 0:
         return None
     tail, start = tail_error(ds), float(en[0])
-    if np.isfinite(tail) and not (tail > start and tail > band):
+    if np.isfinite(tail) and not tail > max(band, DIVERGED_GROWTH * start):
         return None
     name = ds.attrs.get("scenario_name", "")
     return (
