@@ -78,10 +78,22 @@ def _title(ds: xr.Dataset) -> str:
     return str(ds.attrs.get("scenario_name", "")) + shown
 
 
-def _figure(width: float, height: float) -> Figure:
+def _figure(width: float, height: float, margins: dict[str, float], **space: float) -> Figure:
+    """A figure of ``width`` x ``height`` inches whose subplots leave ``margins`` (inches:
+    left, right, bottom, top) free. A fixed layout, not matplotlib's constrained one: the
+    grids here are regular, and laying them out again at every save took most of the
+    time of writing them."""
     from matplotlib.figure import Figure
 
-    return Figure(figsize=(width, height), layout="constrained")
+    fig = Figure(figsize=(width, height))
+    fig.subplots_adjust(
+        left=margins["left"] / width,
+        right=1.0 - margins["right"] / width,
+        bottom=margins["bottom"] / height,
+        top=1.0 - margins["top"] / height,
+        **space,
+    )
+    return fig
 
 
 def _log_floor(norms: list[np.ndarray]) -> float:
@@ -103,7 +115,8 @@ def plot_errors(datasets: Sequence[xr.Dataset], max_legend: int = 12) -> Figure:
     so gain sets compare at a glance.
     """
     ncol = max(1, len(datasets))
-    fig = _figure(3.6 * ncol + 0.9, 9.0)
+    margins = {"left": 0.85, "right": 1.15, "bottom": 0.55, "top": 0.7}
+    fig = _figure(3.4 * ncol + 1.9, 9.0, margins, wspace=0.06, hspace=0.1)
     axes = fig.subplots(4, ncol, sharex="col", sharey="row", squeeze=False)
     norms = [np.linalg.norm(ds["e"].isel(drone=_drawn(ds.sizes["drone"])).values, axis=-1)
              for ds in datasets]  # fmt: skip
@@ -133,8 +146,9 @@ def plot_errors(datasets: Sequence[xr.Dataset], max_legend: int = 12) -> Figure:
         for ax in axes[a]:
             ax.grid(alpha=0.3, which="major")
     if datasets and min(ds.sizes["drone"] for ds in datasets) <= max_legend:
-        fig.legend(*axes[0, 0].get_legend_handles_labels(), loc="outside right upper",
-                   fontsize=8, frameon=False)  # fmt: skip
+        fig.legend(*axes[0, 0].get_legend_handles_labels(), loc="upper right",
+                   bbox_to_anchor=(1.0, 1.0 - margins["top"] / 9.0), fontsize=8,
+                   frameon=False)  # fmt: skip
     fig.suptitle("Tracking errors $e_i = p_i - p_0 - p_{fi}$")
     return fig
 
@@ -177,7 +191,8 @@ def plot_paths(datasets: Sequence[xr.Dataset], snapshots: int = 5) -> Figure:
     from matplotlib.ticker import MaxNLocator
 
     ncol = max(1, len(datasets))
-    fig = _figure(4.4 * ncol + 0.6, 5.0)
+    fig = _figure(4.4 * ncol + 0.6, 5.0, {"left": 0.0, "right": 0.3, "bottom": 0.55, "top": 0.7},
+                  wspace=0.0)  # fmt: skip
     lim = _limits(datasets)
     span = lim[:, 1] - lim[:, 0]
     handles: dict[str, Any] = {}
@@ -218,7 +233,7 @@ def plot_paths(datasets: Sequence[xr.Dataset], snapshots: int = 5) -> Figure:
             axis.set_label_text(f"{name} (m)")
         ax.tick_params(labelsize=7, pad=0)
         ax.set_title(_title(ds), fontsize=10)
-    fig.legend(list(handles.values()), list(handles), loc="outside lower center", fontsize=8,
+    fig.legend(list(handles.values()), list(handles), loc="lower center", fontsize=8,
                frameon=False, ncols=min(len(handles), 5))  # fmt: skip
     fig.suptitle("Swarm paths; the formation drawn at evenly spaced times")
     return fig
