@@ -19,7 +19,7 @@ from ..blas import single_threaded
 MODES = ("continuous", "sampled")
 #: About how long compiling each mode's kernels takes with a cold cache (s, one core of
 #: the 2-core development machine; the notice quotes the sum of the modes it compiles).
-COMPILE_S = {"continuous": 25, "sampled": 20}
+COMPILE_S = {"continuous": 30, "sampled": 15}
 
 
 def _kernels(mode: str) -> list[Any]:
