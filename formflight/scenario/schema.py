@@ -19,10 +19,11 @@ from .model import MAX_NAME, SAFETY_RADIUS_DOC, setting_fields
 _CONFIG = ConfigDict(strict=True, extra="forbid", allow_inf_nan=False)
 #: Limits that keep a file from asking for more than the scheme can sensibly compute.
 #: ``MAX_DRONES``: the largest swarm a file may describe, the one limit on ``drones.count``
-#: (docs/scenario-files.md, README): the engines fly 10,000 drones (benchmarks/
-#: sampled_scale.py) and ``formflight check`` of such a file stays bounded (the graph is
-#: dense, 0.8 GB at 10,000 drones, until sparse graphs arrive).
-MAX_DRONES = 10_000
+#: (docs/scenario-files.md, README). It keeps ``formflight check`` (which ``run`` calls)
+#: bounded: its conditions take eigenvalues of dense N x N matrices, O(N^3): 2 s of CPU
+#: at 2,000 drones, more than 8 minutes at 10,000. Larger swarms fly from Python (the
+#: engines take 10,000 drones and more: benchmarks/sampled_scale.py).
+MAX_DRONES = 2000
 MAX_DEGREE = 12
 MAX_SINUSOIDS = 16
 MAX_OMEGA = 1e4
