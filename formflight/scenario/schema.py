@@ -21,7 +21,7 @@ _CONFIG = ConfigDict(strict=True, extra="forbid", allow_inf_nan=False)
 #: ``MAX_DRONES``: the largest swarm a file may describe, the one limit on ``drones.count``
 #: (docs/scenario-files.md, README). It keeps ``formflight check`` (which ``run`` calls)
 #: bounded: its conditions take eigenvalues of dense N x N matrices, O(N^3): 2 s of CPU
-#: at 2,000 drones, more than 8 minutes at 10,000. Larger swarms fly from Python (the
+#: at 2,000 drones, unfinished after 8 minutes at 10,000. Larger swarms fly from Python (the
 #: engines take 10,000 drones and more: benchmarks/sampled_scale.py).
 MAX_DRONES = 2000
 MAX_DEGREE = 12
