@@ -253,3 +253,30 @@ def test_a_signal_says_what_was_interrupted_and_kept(tmp_path, sig, status):
     assert last.endswith("(interrupted while simulating paper, gain set 1)")
     assert "Aborted!" not in err and "Traceback" not in err
     assert not out.exists()  # the folder the run created is gone again
+
+
+# -- 1. compiling, said aloud only when the cache is cold -----------------------------------
+
+
+def test_a_cold_cache_is_recognised_without_compiling(tmp_path):
+    code = (
+        "import sys; from formflight.engines.compile import cache_is_cold; "
+        "print(cache_is_cold(['continuous']), cache_is_cold(['sampled']), "
+        "'numba' in sys.modules)"
+    )
+    env = {**os.environ, "NUMBA_CACHE_DIR": str(tmp_path)}
+    cold = subprocess.run([sys.executable, "-c", code], cwd=ROOT, env=env, capture_output=True,
+                          text=True, timeout=120)  # fmt: skip
+    assert cold.returncode == 0, cold.stderr
+    assert cold.stdout.split() == ["True", "True", "True"]
+    assert not list(tmp_path.rglob("*.nbc"))  # nothing was compiled to find out
+    warm = python(code)  # the cache the test session warmed up (tests/conftest.py)
+    assert warm.stdout.split()[:2] == ["False", "False"], warm.stderr
+
+
+def test_kernels_compiled_in_this_process_are_not_compiled_again():
+    from formflight.engines.compile import cache_is_cold, warm_up
+
+    said: list[str] = []
+    warm_up(("continuous", "sampled"), notice=said.append)  # compiled by tests/conftest.py
+    assert said == [] and not cache_is_cold()
