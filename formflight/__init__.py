@@ -1,17 +1,18 @@
 """formflight: fully distributed robust formation flying of drone swarms.
 
 Implements the cooperative-output-regulation scheme of Gao, Li & Cai (Drones 2022).
+
+The public names below are imported on first use (module ``__getattr__``), so that
+``import formflight`` and the command line's ``--help`` load neither scipy, xarray, numba,
+dask nor matplotlib.
 """
 
 from __future__ import annotations
 
+import importlib
 import logging
+from typing import TYPE_CHECKING, Any
 
-from .campaign import sweep
-from .core.graph import Graph
-from .core.leader import Leader, minimal_polynomial
-from .core.plant import Plant
-from .engines import simulate
 from .errors import (
     FormflightError,
     OutputExistsError,
@@ -19,8 +20,42 @@ from .errors import (
     ScenarioError,
     SimulationError,
 )
-from .scenario import Gains, Scenario, SimulationSettings, paper_scenario
 from .version import __version__
+
+if TYPE_CHECKING:
+    from .campaign import sweep
+    from .core.graph import Graph
+    from .core.leader import Leader, minimal_polynomial
+    from .core.plant import Plant
+    from .engines import simulate
+    from .scenario import Gains, Scenario, SimulationSettings, paper_scenario
+
+#: public name -> the module that defines it (imported when the name is first used)
+_LAZY = {
+    "sweep": ".campaign",
+    "Graph": ".core.graph",
+    "Leader": ".core.leader",
+    "minimal_polynomial": ".core.leader",
+    "Plant": ".core.plant",
+    "simulate": ".engines",
+    "Gains": ".scenario",
+    "Scenario": ".scenario",
+    "SimulationSettings": ".scenario",
+    "paper_scenario": ".scenario",
+}
+
+
+def __getattr__(name: str) -> Any:
+    if name not in _LAZY:
+        raise AttributeError(f"module 'formflight' has no attribute {name!r}")
+    value = getattr(importlib.import_module(_LAZY[name], __name__), name)
+    globals()[name] = value  # once
+    return value
+
+
+def __dir__() -> list[str]:
+    return sorted([*globals(), *_LAZY])
+
 
 # The library reports through the ``formflight`` logger hierarchy and leaves the output to
 # the application (the command line configures it: formflight.cli.logs).

@@ -320,6 +320,8 @@ def _heatmap(
     """``data`` (first key, second key) as an image, the first key along x."""
     from matplotlib.colors import LogNorm, Normalize
 
+    from ..results.plotting import palette
+
     finite = data[np.isfinite(data)]
     if unit_range:
         norm: Normalize = Normalize(0.0, 1.0)
@@ -338,7 +340,7 @@ def _heatmap(
     ax.set_ylabel(" / ".join((k1, *linked(ds, k1))))
     i, j = np.nonzero(failed)
     if i.size:
-        ax.plot(i, j, "x", color="tab:red", ms=8, mew=2, ls="none", label="failed")
+        ax.plot(i, j, "x", color=palette(5), ms=8, mew=2, ls="none", label="failed")
         ax.legend(fontsize=6, loc="upper right")
         title += "\nx: a failed point" + (" (a sample or more)" if "sample" in ds.dims else "")
     ax.set_title(title, fontsize=9)
@@ -362,8 +364,9 @@ def _fixed_text(ds: xr.Dataset, fixed: list[str]) -> str:
 def plot_sweep(ds: xr.Dataset, tol: float = 0.1) -> Figure:
     """The campaign's figure (module docstring) from its dataset; ``tol`` (m): the
     tail-error bound of a successful sample."""
-    from matplotlib import colormaps
     from matplotlib.figure import Figure
+
+    from ..results.plotting import palette
 
     all_keys = [str(d) for d in ds["status"].dims if d != "sample"]
     if not all_keys:
@@ -387,7 +390,7 @@ def plot_sweep(ds: xr.Dataset, tol: float = 0.1) -> Figure:
     nrows = math.ceil(len(panels) / ncols)
     fig = Figure(figsize=(4.8 * ncols, 3.8 * nrows), layout="constrained")
     grid = fig.add_gridspec(nrows, ncols)
-    colors = colormaps["tab10"]
+    colors = palette  # Okabe-Ito, as every figure of formflight
     failed = ds["status"] != OK
     if sampled:
         failed = failed.any("sample")

@@ -18,7 +18,6 @@ import numpy as np
 from ..errors import ScenarioError, quoted
 from ..plants import COMMANDS, VEHICLES, VehicleSpec
 from ..plants.identify import BAND_HZ, DEFAULT_DURATION, Identification, identify
-from ..scenario import read_document
 from .exits import friendly, stoppable
 
 log = logging.getLogger(__name__)
@@ -31,6 +30,8 @@ def _spec(vehicle: str, command: str, aero: bool) -> VehicleSpec:
     """The vehicle named, or the RotorPy parameter file at the path ``vehicle``."""
     if vehicle in VEHICLES:
         return VehicleSpec(vehicle=vehicle, command=command, aero=aero)  # type: ignore[arg-type]
+    from ..scenario.read import read_document
+
     path = Path(vehicle)
     if not path.is_file():
         raise ScenarioError(

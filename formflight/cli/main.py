@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import click
 
-from ..blas import single_threaded
 from .identify import identify_cmd
 from .logs import command_logging, level_for
 from .router import router_cmd
@@ -27,7 +26,8 @@ def main(ctx: click.Context, verbose: int, quiet: bool) -> None:
     adaptive distributed observer, an asymptotic internal model and a Riccati-based local
     tracking controller per drone.
     """
-    ctx.with_resource(single_threaded())  # every command runs with one BLAS thread
+    # every command runs with one BLAS thread: cli.exits.friendly sets it around the
+    # command's work, so that --help loads no BLAS library
     ctx.with_resource(command_logging(level_for(verbose, quiet)))  # formflight.cli.logs
 
 

@@ -12,15 +12,15 @@ from __future__ import annotations
 import math
 from collections.abc import Iterable
 from functools import cached_property
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
-import scipy.sparse
-import scipy.sparse.csgraph
-import scipy.sparse.linalg
 
 from ..errors import ScenarioError
 from .assumptions import unreachable_error
+
+if TYPE_CHECKING:
+    import scipy.sparse
 
 
 def node_error(node: int, n_drones: int) -> str | None:
@@ -43,10 +43,12 @@ def edge_error(src: int, dst: int, weight: float) -> str | None:
     return None
 
 
-#: Graphs of at most this many drones have the spectrum of ``H`` computed densely
-#: (exactly); larger ones by sparse iterations (ARPACK), which :meth:`Graph.spectrum_note`
-#: reports as estimates.
-DENSE_SPECTRUM_MAX = 2000
+#: Strongly connected components of at most this many drones have the spectrum of their
+#: block of ``H`` computed densely; larger ones by sparse iterations (ARPACK, shift-invert),
+#: which :meth:`Graph.spectrum_note` reports.
+DENSE_SPECTRUM_MAX = 400
+#: components up to this size have their blocks stacked and solved in one batched call
+_BATCHED_MAX = 32
 
 
 def _validated(
@@ -91,6 +93,8 @@ class Graph:
     weight: np.ndarray
 
     def __init__(self, adjacency: Any) -> None:
+        import scipy.sparse
+
         if scipy.sparse.issparse(adjacency):
             A = scipy.sparse.coo_array(adjacency)
             shape, rows, cols, vals = A.shape, A.row, A.col, A.data.astype(float)
@@ -195,6 +199,8 @@ class Graph:
     @cached_property
     def sparse(self) -> scipy.sparse.csr_array:
         """The adjacency (N+1, N+1) as a CSR matrix, ``[i, j] = a_ij`` (j -> i)."""
+        import scipy.sparse
+
         m = self.n_drones + 1
         return scipy.sparse.csr_array((self.weight, (self.dst, self.src)), shape=(m, m))
 
@@ -225,6 +231,8 @@ class Graph:
     @cached_property
     def laplacian(self) -> scipy.sparse.csr_array:
         """``L_s`` among the drones, (N, N) sparse."""
+        import scipy.sparse
+
         Ad = self.sparse[1:, 1:]
         deg = np.asarray(Ad.sum(axis=1)).ravel()
         return scipy.sparse.csr_array(scipy.sparse.diags_array(deg) - Ad)
@@ -232,6 +240,8 @@ class Graph:
     @cached_property
     def H(self) -> scipy.sparse.csr_array:
         """``H = L_s + diag(a_i0)``, (N, N) sparse."""
+        import scipy.sparse
+
         return scipy.sparse.csr_array(
             self.laplacian + scipy.sparse.diags_array(self.leader_weights)
         )
@@ -239,6 +249,9 @@ class Graph:
     @cached_property
     def _components(self) -> tuple[int, np.ndarray]:
         """Strongly connected components of the drones' graph: ``(count, label (N,))``."""
+        import scipy.sparse
+        import scipy.sparse.csgraph
+
         drones = self.src > 0
         m = scipy.sparse.csr_array(
             (np.ones(int(drones.sum())), (self.src[drones] - 1, self.dst[drones] - 1)),
@@ -262,8 +275,27 @@ class Graph:
         sizes = np.bincount(label, minlength=count)
         single = sizes[label] == 1
         best = float(self.in_degree[single].min()) if single.any() else math.inf
+        # the blocks of small components at once, built from the edges: (K, s, s) per size
+        order = np.argsort(label, kind="stable")
+        starts = np.cumsum(sizes) - sizes
+        pos = np.empty(self.n_drones, dtype=np.int64)
+        pos[order] = np.arange(self.n_drones) - starts[label[order]]
+        drones = self.src > 0
+        src, dst, w = self.src[drones] - 1, self.dst[drones] - 1, self.weight[drones]
+        inner = label[src] == label[dst]
+        src, dst, w = src[inner], dst[inner], w[inner]
+        for size in np.unique(sizes[(sizes > 1) & (sizes <= _BATCHED_MAX)]):
+            comps = np.flatnonzero(sizes == size)
+            k = np.full(count, -1, dtype=np.int64)
+            k[comps] = np.arange(comps.size)
+            blocks = np.zeros((comps.size, size, size))
+            nodes = np.flatnonzero(k[label] >= 0)
+            blocks[k[label[nodes]], pos[nodes], pos[nodes]] = self.in_degree[nodes]
+            e = k[label[dst]] >= 0
+            np.subtract.at(blocks, (k[label[dst[e]]], pos[dst[e]], pos[src[e]]), w[e])
+            best = min(best, float(np.linalg.eigvals(blocks).real.min()))
         H = self.H
-        for c in np.flatnonzero(sizes > 1):
+        for c in np.flatnonzero(sizes > _BATCHED_MAX):
             idx = np.flatnonzero(label == c)
             best = min(best, min_re_eig(H[idx][:, idx]))
         return best, int(sizes.max(initial=0))
@@ -281,8 +313,8 @@ class Graph:
         if largest <= DENSE_SPECTRUM_MAX:
             return None
         return (
-            f"estimated by sparse iterations (ARPACK): a strongly connected component of "
-            f"{largest} > {DENSE_SPECTRUM_MAX} drones"
+            f"by sparse iterations (ARPACK, shift-invert; tolerance 1e-12) for a strongly "
+            f"connected component of {largest} > {DENSE_SPECTRUM_MAX} drones"
         )
 
     @property
@@ -324,6 +356,8 @@ class Graph:
     @cached_property
     def _incidence(self) -> tuple[np.ndarray, np.ndarray, scipy.sparse.csr_array]:
         """Drone-to-drone edges as (src, dst) 0-based indices and the (N, E) weighted scatter."""
+        import scipy.sparse  # here: importing formflight.core stays light
+
         drones = self.src > 0
         src, dst, w = self.src[drones] - 1, self.dst[drones] - 1, self.weight[drones]
         scatter = scipy.sparse.csr_array(
@@ -362,26 +396,42 @@ def _rebuilt(n: int, src: np.ndarray, dst: np.ndarray, weight: np.ndarray) -> Gr
 
 
 def min_re_eig(H: Any) -> float:
-    """Smallest real part of an eigenvalue of the square matrix ``H`` (dense or sparse):
-    dense up to :data:`DENSE_SPECTRUM_MAX` rows, ARPACK (``which="SR"``) beyond."""
+    """Smallest real part of an eigenvalue of ``H`` (dense or sparse), a (block of the)
+    matrix ``L_s + diag(a_i0)``: dense up to :data:`DENSE_SPECTRUM_MAX` rows; beyond, by
+    ARPACK in shift-invert mode about 0.
+
+    ``H`` has non-positive off-diagonal entries and is diagonally dominant by rows: an
+    M-matrix, whose eigenvalue of smallest real part is real (Perron-Frobenius) and, as no
+    eigenvalue has a smaller real part, also the one nearest 0, which shift-invert finds
+    (to ARPACK's tolerance, 1e-12 relative) from one sparse LU factorisation.
+    """
+    import scipy.sparse
+
     n = H.shape[0]
     if n <= DENSE_SPECTRUM_MAX:
         dense = H.toarray() if scipy.sparse.issparse(H) else np.asarray(H)
         return float(np.linalg.eigvals(dense).real.min())
-    M = scipy.sparse.csr_array(H, dtype=float)
+    import scipy.sparse.linalg
+
+    M = scipy.sparse.csc_array(H, dtype=float)
     try:
         vals = scipy.sparse.linalg.eigs(
-            M, k=1, which="SR", return_eigenvectors=False, maxiter=20 * n, tol=1e-8
+            M, k=1, sigma=0.0, which="LM", return_eigenvectors=False, tol=1e-12
         )
     except scipy.sparse.linalg.ArpackNoConvergence as exc:
         if exc.eigenvalues.size == 0:
             return math.nan
         vals = exc.eigenvalues
+    except RuntimeError:  # a singular H: an eigenvalue 0 (no leader input to a component)
+        return 0.0
     return float(np.asarray(vals).real.min())
 
 
 def unreachable_from_edges(n: int, src: np.ndarray, dst: np.ndarray) -> list[int]:
     """Nodes 1..n with no directed path from node 0 along ``src -> dst`` edges."""
+    import scipy.sparse
+    import scipy.sparse.csgraph
+
     sends = scipy.sparse.csr_array(
         (np.ones(src.size), (src, dst)), shape=(n + 1, n + 1)
     )  # sends[j, i] > 0: j sends to i
