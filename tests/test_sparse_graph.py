@@ -123,4 +123,21 @@ def test_a_giant_cycle_is_estimated_and_said_to_be() -> None:
     want = float(np.linalg.eigvalsh(g.H.toarray()).min())
     assert g.min_re_eig_H == pytest.approx(want, rel=1e-6)
     note = g.spectrum_note()
-    assert note is not None and "estimated" in note and str(n) in note
+    assert note is not None and "sparse iterations" in note and str(n) in note
+
+
+def test_a_giant_directed_cycle_by_shift_invert_matches_the_dense_spectrum() -> None:
+    """A one-way ring (non-normal H, complex eigenvalues on a circle) with random weights
+    and two drones hearing the leader: the M-matrix's eigenvalue of smallest real part is
+    real, and shift-invert finds it as the dense solver does."""
+    n = DENSE_SPECTRUM_MAX + 50
+    rng = np.random.default_rng(4)
+    i = np.arange(1, n + 1)
+    src = np.concatenate([[0, 0], np.roll(i, 1)])
+    dst = np.concatenate([[1, n // 2], i])
+    g = Graph.from_arrays(n, src, dst, np.concatenate([[1.0, 0.5], rng.uniform(0.5, 2, n)]))
+    eig = np.linalg.eigvals(g.H.toarray())
+    want = float(eig.real.min())
+    assert abs(eig[np.argmin(eig.real)].imag) < 1e-8  # real, as Perron-Frobenius says
+    assert g.min_re_eig_H == pytest.approx(want, rel=1e-8)
+    assert g.spectrum_note() is not None
