@@ -14,7 +14,7 @@ from pathlib import Path
 import pytest
 
 ROOT = Path(__file__).resolve().parents[1]
-#: A case that takes longer is a hang (the slowest here, a 2,000-drone random graph
+#: A case that takes longer is a hang (the slowest here, a 2,001-drone random graph
 #: with per-drone random plants, takes some 10 s on a quiet core).
 CASE_S = 60.0
 #: The whole process, numba and all: a blow-up of one case shows here.

@@ -126,10 +126,10 @@ def test_a_giant_cycle_is_estimated_and_said_to_be() -> None:
     assert note is not None and "sparse iterations" in note and str(n) in note
 
 
-def test_a_giant_directed_cycle_by_shift_invert_matches_the_dense_spectrum() -> None:
+def test_a_giant_directed_cycle_by_its_perron_root_matches_the_dense_spectrum() -> None:
     """A one-way ring (non-normal H, complex eigenvalues on a circle) with random weights
     and two drones hearing the leader: the M-matrix's eigenvalue of smallest real part is
-    real, and shift-invert finds it as the dense solver does."""
+    real, and the Perron root of s I - H gives it as the dense solver does."""
     n = DENSE_SPECTRUM_MAX + 50
     rng = np.random.default_rng(4)
     i = np.arange(1, n + 1)

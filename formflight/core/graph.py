@@ -44,11 +44,13 @@ def edge_error(src: int, dst: int, weight: float) -> str | None:
 
 
 #: Strongly connected components of at most this many drones have the spectrum of their
-#: block of ``H`` computed densely; larger ones by sparse iterations (ARPACK, shift-invert),
-#: which :meth:`Graph.spectrum_note` reports.
+#: block of ``H`` computed densely; larger ones by sparse iterations (ARPACK, the Perron
+#: root of ``s I - H``), which :meth:`Graph.spectrum_note` reports.
 DENSE_SPECTRUM_MAX = 400
 #: components up to this size have their blocks stacked and solved in one batched call
 _BATCHED_MAX = 32
+#: the largest relative gap of the certified bounds accepted before a second method
+_BOUND_GAP = 1e-6
 
 
 def _validated(
@@ -313,8 +315,8 @@ class Graph:
         if largest <= DENSE_SPECTRUM_MAX:
             return None
         return (
-            f"by sparse iterations (ARPACK, shift-invert; tolerance 1e-12) for a strongly "
-            f"connected component of {largest} > {DENSE_SPECTRUM_MAX} drones"
+            f"by sparse iterations (ARPACK; a certified lower bound) for a "
+            f"strongly connected component of {largest} > {DENSE_SPECTRUM_MAX} drones"
         )
 
     @property
@@ -395,15 +397,30 @@ def _rebuilt(n: int, src: np.ndarray, dst: np.ndarray, weight: np.ndarray) -> Gr
     return g
 
 
+def _collatz_wielandt(M: Any, x: np.ndarray) -> tuple[float, float]:
+    """Bounds ``lo <= min Re eig(M) <= hi`` of an irreducible M-matrix ``M`` from any
+    vector: ``min_i (M x)_i / x_i`` and ``max_i ...`` with ``x = |x|`` (valid for every
+    positive ``x``; tight when ``x`` is the Perron vector)."""
+    x = np.abs(np.real(x)).ravel()
+    if not np.all(x > 0):
+        return -math.inf, math.inf
+    r = (M @ x) / x
+    return float(r.min()), float(r.max())
+
+
 def min_re_eig(H: Any) -> float:
     """Smallest real part of an eigenvalue of ``H`` (dense or sparse), a (block of the)
-    matrix ``L_s + diag(a_i0)``: dense up to :data:`DENSE_SPECTRUM_MAX` rows; beyond, by
-    ARPACK in shift-invert mode about 0.
+    matrix ``L_s + diag(a_i0)`` of one strongly connected component: dense up to
+    :data:`DENSE_SPECTRUM_MAX` rows; beyond, from the Perron vector, certified.
 
-    ``H`` has non-positive off-diagonal entries and is diagonally dominant by rows: an
-    M-matrix, whose eigenvalue of smallest real part is real (Perron-Frobenius) and, as no
-    eigenvalue has a smaller real part, also the one nearest 0, which shift-invert finds
-    (to ARPACK's tolerance, 1e-12 relative) from one sparse LU factorisation.
+    ``H`` has non-positive off-diagonal entries and is diagonally dominant by rows (an
+    irreducible M-matrix): its eigenvalue of smallest real part is real, with a positive
+    eigenvector, and any positive ``x`` bounds it by ``min_i (Hx)_i / x_i <= lambda <=
+    max_i (Hx)_i / x_i`` (Collatz-Wielandt). ARPACK gives ``x`` as the Perron vector of the
+    non-negative ``s I - H`` (``s = max_i H_ii``; only products with ``H``), or, when its
+    bounds are not within :data:`_BOUND_GAP` (relative) of each other (a non-normal ``H``
+    whose leftmost eigenvalues crowd), by shift-invert about 0 (a sparse LU of ``H``). The
+    lower bound is returned: it is never above the true value.
     """
     import scipy.sparse
 
@@ -413,18 +430,29 @@ def min_re_eig(H: Any) -> float:
         return float(np.linalg.eigvals(dense).real.min())
     import scipy.sparse.linalg
 
-    M = scipy.sparse.csc_array(H, dtype=float)
+    M = scipy.sparse.csr_array(H, dtype=float)
+    shift = float(M.diagonal().max())
+    B = scipy.sparse.csr_array(scipy.sparse.identity(n, format="csr") * shift - M)
+    lo, hi = -math.inf, math.inf
     try:
-        vals = scipy.sparse.linalg.eigs(
-            M, k=1, sigma=0.0, which="LM", return_eigenvectors=False, tol=1e-12
-        )
-    except scipy.sparse.linalg.ArpackNoConvergence as exc:
-        if exc.eigenvalues.size == 0:
-            return math.nan
-        vals = exc.eigenvalues
-    except RuntimeError:  # a singular H: an eigenvalue 0 (no leader input to a component)
-        return 0.0
-    return float(np.asarray(vals).real.min())
+        _, vec = scipy.sparse.linalg.eigs(
+            B, k=1, which="LR", tol=1e-12, ncv=min(n - 1, 40), maxiter=100 * n,
+            v0=np.ones(n),  # positive, as the Perron vector; and deterministic
+        )  # fmt: skip
+        lo, hi = _collatz_wielandt(M, vec)
+    except scipy.sparse.linalg.ArpackNoConvergence:
+        pass
+    if not hi - lo <= _BOUND_GAP * max(abs(hi), 1e-300):
+        try:
+            _, vec = scipy.sparse.linalg.eigs(
+                scipy.sparse.csc_array(M), k=1, sigma=0.0, which="LM", tol=1e-12
+            )
+            lo2, hi2 = _collatz_wielandt(M, vec)
+            if hi2 - lo2 < hi - lo:
+                lo, hi = lo2, hi2
+        except (scipy.sparse.linalg.ArpackNoConvergence, RuntimeError):
+            pass
+    return lo if math.isfinite(lo) else math.nan
 
 
 def unreachable_from_edges(n: int, src: np.ndarray, dst: np.ndarray) -> list[int]:

@@ -75,6 +75,10 @@ def knn(
     return _both_ways(edges) if bidirectional else edges
 
 
+#: pairs drawn at once by :func:`random_graph` (bounds its memory)
+_DRAW_BLOCK = 1 << 22
+
+
 def random_graph(
     nodes: Sequence[int],
     p: float,
@@ -105,15 +109,22 @@ def random_graph(
             have.add((parent, i))
             placed.append(i)
     # one draw per ordered pair (j, i), j-major, skipping i == j and the tree's edges: the
-    # same stream as drawing pair by pair, in one call
+    # same stream as drawing pair by pair, drawn a block of senders at a time (memory
+    # O(block x N), not O(N^2))
     arr = np.array(idx, dtype=np.int64)
     pos = {node: k for k, node in enumerate(idx)}
-    eligible = ~np.eye(arr.size, dtype=bool)
-    for j, i in have:
-        eligible[pos[j], pos[i]] = False
-    jj, ii = np.nonzero(eligible)
-    hit = rng.random(jj.size) < p
-    edges.extend((int(arr[j]), int(arr[i]), weight) for j, i in zip(jj[hit], ii[hit]))
+    taken = np.array([(pos[j], pos[i]) for j, i in have], dtype=np.int64).reshape(-1, 2)
+    m = arr.size
+    block = max(1, _DRAW_BLOCK // max(m, 1))
+    for start in range(0, m, block):
+        rows = np.arange(start, min(start + block, m))
+        eligible = np.ones((rows.size, m), dtype=bool)
+        eligible[np.arange(rows.size), rows] = False
+        mine = (taken[:, 0] >= rows[0]) & (taken[:, 0] <= rows[-1])
+        eligible[taken[mine, 0] - start, taken[mine, 1]] = False
+        jj, ii = np.nonzero(eligible)
+        hit = rng.random(jj.size) < p
+        edges.extend((int(arr[j]), int(arr[i]), weight) for j, i in zip(jj[hit] + start, ii[hit]))
     return _both_ways(edges) if bidirectional else edges
 
 

@@ -19,11 +19,12 @@ from .model import MAX_NAME, SAFETY_RADIUS_DOC, setting_fields
 _CONFIG = ConfigDict(strict=True, extra="forbid", allow_inf_nan=False)
 #: Limits that keep a file from asking for more than the scheme can sensibly compute.
 #: ``MAX_DRONES``: the largest swarm a file may describe, the one limit on ``drones.count``
-#: (docs/scenario-files.md, README). It keeps ``formflight check`` (which ``run`` calls)
-#: bounded: its conditions take eigenvalues of dense N x N matrices, O(N^3): 2 s of CPU
-#: at 2,000 drones, unfinished after 8 minutes at 10,000. Larger swarms fly from Python (the
-#: engines take 10,000 drones and more: benchmarks/sampled_scale.py).
-MAX_DRONES = 2000
+#: (docs/scenario-files.md, README). It keeps reading a file bounded: the ``random`` and
+#: ``knn`` graph generators visit every ordered pair of drones, O(N^2) (about 2 s at
+#: 10,000 drones here), while ``formflight check`` is near O(N + E) (sparse graph, spectra
+#: by components: under 1 s at 10,000). Larger swarms fly from Python (the engines take
+#: 100,000 drones: benchmarks/sampled_scale.py).
+MAX_DRONES = 10_000
 MAX_DEGREE = 12
 MAX_SINUSOIDS = 16
 MAX_OMEGA = 1e4
