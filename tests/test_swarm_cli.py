@@ -82,12 +82,23 @@ def killed_run(tmp_path_factory):
         "--restart-after",
         "1",
         "--replay",
+        "--keep-logs",
         "--no-progress",
         "--out",
         str(out),
     ]
     res = subprocess.run(cmd, cwd=ROOT, env=ENV, capture_output=True, text=True, timeout=240)
     return res, out, before_shm, before_nodes
+
+
+def test_kept_logs_are_inside_out(killed_run):
+    res, out, _, _ = killed_run
+    logs = out / "logs"
+    assert f"kept the node processes' logs in {logs}" in res.stderr
+    names = {p.name for p in logs.iterdir()}
+    assert {"drone-1.0.log", "plant.0.log", "leader.0.log"} <= names
+    assert "drone-2.1.log" in names  # the restarted incarnation's too
+    assert f"raw logs kept in {logs}" in (out / "summary.txt").read_text()
 
 
 def test_killed_drone_is_survived_reported_and_rejoins(killed_run):

@@ -95,7 +95,12 @@ from .options import safety_option
     help="Across machines: run the nodes of the scenario file's [[swarm.hosts]] entry NAME.",
 )
 @safety_option
-@click.option("--keep-logs", is_flag=True, help="Keep the raw per-process logs (path printed).")
+@click.option(
+    "--keep-logs",
+    is_flag=True,
+    help="Keep the raw per-process logs in DIR/logs (with --force an earlier DIR/logs is "
+    "replaced).",
+)
 @click.option("--force", is_flag=True, help="Overwrite existing files in the folder.")
 @click.option("--no-progress", is_flag=True, help="Hide the progress bar.")
 @stoppable
@@ -129,7 +134,8 @@ def swarm(
     The plant process integrates the drones' true dynamics. Writes DIR/swarm.nc (the same
     dataset as 'formflight run'), DIR/errors.{png,pdf}, DIR/paths.{png,pdf}, DIR/links.csv
     (per-link message statistics) and DIR/summary.txt, and prints the summary. Exit
-    status 3 when two drones came closer than the safety radius (the files are written).
+    status 3 when two drones came closer than the safety radius, 4 when the tracking
+    error did not converge (the files are written either way).
 
     Across machines (--router, --nodes/--host): each launcher runs its share of the nodes
     as clients of the Zenoh routers (start one with 'formflight router'); every launcher
@@ -169,7 +175,7 @@ def swarm(
     for name, value in (("--stale-after", stale_after), ("--hold", hold)):
         if not value > 0:
             raise ScenarioError(name, "must be > 0 s")
-    warnings = ln.write_swarm_outputs(
+    warnings, diverged = ln.write_swarm_outputs(
         sc, key, key_source, opts, out or Path("results/swarm"), force, compare, replay
     )
-    exit_if_unsafe(warnings)
+    exit_if_unsafe(warnings, diverged)

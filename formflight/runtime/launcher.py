@@ -42,7 +42,7 @@ from typing import Any
 
 import numpy as np
 
-from ..errors import ScenarioError, SimulationError
+from ..errors import OutputExistsError, ScenarioError, SimulationError
 from ..results.output import OutputDir
 from ..scenario import Scenario, SwarmKey, load_scenario, load_swarm_key, paper_scenario
 from . import spec as rt  # resolve_key reads rt.KEY_ENV
@@ -653,6 +653,10 @@ def _run_with(
     return run
 
 
+#: the folder of ``--out`` that ``--keep-logs`` keeps the node processes' logs in
+LOGS_DIR = "logs"
+
+
 def write_swarm_outputs(
     sc: Scenario,
     key: bytes,
@@ -662,25 +666,39 @@ def write_swarm_outputs(
     force: bool,
     compare: bool,
     replay: bool,
-) -> list[str]:
+) -> tuple[list[str], list[str]]:
     """The whole ``formflight swarm`` command after option parsing; the safety warnings
-    (:func:`~formflight.results.separation.safety_warning`) of the flight, if any."""
+    (:func:`~formflight.results.separation.safety_warning`) and the convergence warning
+    (:func:`~formflight.results.metrics.convergence_warning`) of the flight, if any. With
+    ``keep_logs`` the node processes' logs are moved to ``out/logs`` after the files."""
     import click
 
     from ..results.dataset import result_bytes
+    from ..results.metrics import convergence_warning
 
     if opts.hosts is not None and not opts.hosts.recorder:
-        return _fly_share(sc, key, key_source, opts)
+        return _fly_share(sc, key, key_source, opts), []
+    logs_to = Path(out) / LOGS_DIR
+    if opts.keep_logs and logs_to.exists() and not force:
+        raise OutputExistsError(
+            f"{logs_to} holds the logs of an earlier run: pass --force to replace them, "
+            "or --out DIR to write elsewhere"
+        )
     outdir = OutputDir(out, force=force)
     # every file appears at the end, together, or none does; a read-only or full folder is
     # refused here, before the flight
     tx = outdir.transaction(SWARM_FILES, need_bytes=result_bytes(sc))
     with tx:
-        text, faults, diverged, warning = _fly_into(
-            outdir, sc, key, key_source, opts, compare, replay
+        text, faults, diverged, warning, run, kept = _fly_into(
+            outdir, sc, key, key_source, opts, compare, replay, logs_to
         )
     for path in tx.committed:
         click.echo(f"wrote {path}", err=True)
+    if kept is not None and kept.is_dir():
+        if logs_to.exists():
+            shutil.rmtree(logs_to)
+        shutil.move(str(kept), logs_to)
+        click.echo(f"kept the node processes' logs in {logs_to}", err=True)
     click.echo(text)
     if faults is not None:
         if warning:
@@ -688,7 +706,8 @@ def write_swarm_outputs(
         raise SwarmError(
             f"{faults}{'; ' + diverged if diverged else ''} (the results were written)"
         )
-    return [warning] if warning else []
+    unconverged = convergence_warning(run.dataset)
+    return ([warning] if warning else []), ([unconverged] if unconverged else [])
 
 
 def _fly_into(
@@ -699,9 +718,11 @@ def _fly_into(
     opts: SwarmOptions,
     compare: bool,
     replay: bool,
-) -> tuple[str, str | None, str | None, str | None]:
+    logs_to: Path,
+) -> tuple[str, str | None, str | None, str | None, SwarmRun, Path | None]:
     """Fly the swarm and stage its files in ``outdir``'s transaction: (summary, faults,
-    divergence, safety warning), the last three None when there were none."""
+    divergence, safety warning, the run, where its kept logs are now), faults to warning
+    None when there were none; the summary names ``logs_to`` for kept logs."""
     import click
 
     from ..results.plotting import plot_errors, plot_paths
@@ -744,9 +765,11 @@ def _fly_into(
         for ext in ("png", "pdf"):
             outdir.write_figure(f"{stem}.{ext}", fig)
     outdir.write_text("links.csv", links_csv(run.links))
+    kept = run.run_dir
+    run.run_dir = logs_to if kept is not None else None  # where they will be
     text = swarm_report(sc, run, engine, replayed)
     outdir.write_text("summary.txt", text + "\n")
-    return text, faults, diverged, safety_warning(run.dataset, sc.safety.radius)
+    return text, faults, diverged, safety_warning(run.dataset, sc.safety.radius), run, kept
 
 
 def _fly_share(sc: Scenario, key: bytes, key_source: str, opts: SwarmOptions) -> list[str]:
