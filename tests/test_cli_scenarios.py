@@ -16,6 +16,8 @@ from tests.malformed import BATTERY, PAPER, mutated, write_doc
 
 ROOT = Path(__file__).resolve().parents[1]
 EXAMPLES = ROOT / "examples"
+#: the example scenario files (examples/ also holds scripts that use them)
+SCENARIOS = sorted(p for p in EXAMPLES.iterdir() if p.suffix in (".toml", ".yaml", ".yml"))
 ENV = dict(os.environ)
 
 
@@ -82,7 +84,7 @@ def test_run_refuses_exit_2_files_before_simulating(tmp_path):
     assert not (tmp_path / "o").exists()
 
 
-@pytest.mark.parametrize("path", sorted(EXAMPLES.iterdir()), ids=lambda p: p.name)
+@pytest.mark.parametrize("path", SCENARIOS, ids=lambda p: p.name)
 def test_every_example_runs_briefly(path, tmp_path):
     res = CliRunner().invoke(
         main, ["run", str(path), "--out", str(tmp_path), "--duration", "0.5", "--no-progress"]

@@ -29,6 +29,8 @@ from tests.malformed import BATTERY, EDGES, _del, _rename, _set
 
 ROOT = Path(__file__).resolve().parents[1]
 EXAMPLES = ROOT / "examples"
+#: the example scenario files (examples/ also holds scripts that use them)
+SCENARIOS = sorted(p for p in EXAMPLES.iterdir() if p.suffix in (".toml", ".yaml", ".yml"))
 PAPER_TEXT = (EXAMPLES / "paper.toml").read_text()
 PAPER = tomllib.loads(PAPER_TEXT)
 
@@ -90,7 +92,7 @@ def test_paper_toml_simulates_like_the_preset():
         np.testing.assert_array_equal(a[var].values, b[var].values)
 
 
-@pytest.mark.parametrize("path", sorted(EXAMPLES.iterdir()), ids=lambda p: p.name)
+@pytest.mark.parametrize("path", SCENARIOS, ids=lambda p: p.name)
 def test_every_example_loads(path):
     sc = load_scenario(path)
     assert sc.n_drones >= 5

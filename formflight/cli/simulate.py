@@ -6,6 +6,7 @@ The engines, results and plots are imported inside the commands that need them, 
 
 from __future__ import annotations
 
+import logging
 import sys
 from collections.abc import Sequence
 from pathlib import Path
@@ -71,7 +72,7 @@ def _simulate_into(
     for sc, stem in zip(scenarios, stems):
         doing(f"simulating {sc.name}")
         if progress:
-            click.echo(f"simulating {sc.name} ...", err=True)
+            log.info("simulating %s ...", sc.name)
         if sc.simulation.mode == "sampled":  # stream samples to disk as they come
             target = outdir.stream_target(f"{stem}.nc")
             ds = simulate_sampled(sc, progress=progress, stream_to=target)
@@ -141,6 +142,7 @@ def paper(
     )
 
 
+log = logging.getLogger(__name__)
 _FILE = click.Path(dir_okay=False, path_type=Path)
 
 
@@ -180,11 +182,10 @@ def run(
     report = check(spec, margins=False)
     if report.status == 1:
         for c in report.failures("sufficient"):
-            click.echo(f"warning: {file}: {c.name}: {c.detail}", err=True)
-        click.echo(
-            "warning: the paper's sufficient conditions do not all hold, so convergence is "
-            "not guaranteed; running anyway (see `formflight check`)",
-            err=True,
+            log.warning("%s: %s: %s", file, c.name, c.detail)
+        log.warning(
+            "the paper's sufficient conditions do not all hold, so convergence is "
+            "not guaranteed; running anyway (see `formflight check`)"
         )
     scenario = _settings(scenario, kw, safety_radius)
     try:
@@ -242,7 +243,7 @@ def check_cmd(file: Path, as_json: bool, no_margins: bool, all_margins: bool) ->
     click.echo(report.to_json() if as_json else format_report(report))
     for c in report.conditions:
         if c.name == SPACING and c.ok is False:
-            click.echo(f"warning: {file}: {c.detail}", err=True)
+            log.warning("%s: %s", file, c.detail)
     for err in spec.violations():
         click.echo(f"error: {err}", err=True)
     sys.exit(report.status)

@@ -24,6 +24,7 @@ from __future__ import annotations
 
 import atexit
 import contextlib
+import logging
 import math
 import os
 import queue
@@ -65,6 +66,8 @@ from .report import (
     swarm_run,
 )
 from .spec import SPAWNED_ENV, RunSpec, child_env, node_name, node_names, save_scenario
+
+log = logging.getLogger(__name__)
 
 #: Seconds between "all ready" and the start epoch.
 START_MARGIN = 0.5
@@ -723,20 +726,17 @@ def _fly_into(
     """Fly the swarm and stage its files in ``outdir``'s transaction: (summary, faults,
     divergence, safety warning, the run, where its kept logs are now), faults to warning
     None when there were none; the summary names ``logs_to`` for kept logs."""
-    import click
-
     from ..results.plotting import plot_errors, plot_paths
     from ..results.separation import safety_warning
 
     s = sc.simulation
-    click.echo(
-        f"flying {sc.name}: {sc.n_drones} drone processes + leader + plant at {s.rate_hz:g} Hz "
-        f"for {s.duration:g} s (swarm key {key_source})",
-        err=True,
-    )
+    log.info(
+        "flying %s: %d drone processes + leader + plant at %g Hz for %g s (swarm key %s)",
+        sc.name, sc.n_drones, s.rate_hz, s.duration, key_source,
+    )  # fmt: skip
     budget = plant_budget_warning(sc)
     if budget is not None:
-        click.echo(budget, err=True)
+        log.warning("%s", budget.removeprefix("warning: "))
     run = run_swarm(sc, key, key_source, opts)
     assert isinstance(run, SwarmRun)
     faults = fault_line(run)
@@ -755,11 +755,11 @@ def _fly_into(
         from ..engines.sampled import simulate_sampled
 
         if opts.progress:
-            click.echo("running the sampled-data engine on the same scenario ...", err=True)
+            log.info("running the sampled-data engine on the same scenario ...")
         engine = simulate_sampled(sc, progress=opts.progress)
     if replay:
         if opts.progress:
-            click.echo("replaying the run in lockstep with the recorded inputs ...", err=True)
+            log.info("replaying the run in lockstep with the recorded inputs ...")
         replayed = replay_dataset(sc, run)
     for stem, fig in (("errors", plot_errors([run.dataset])), ("paths", plot_paths([run.dataset]))):
         for ext in ("png", "pdf"):
