@@ -98,13 +98,15 @@ def test_default_output_beside_the_result_and_the_overwrite_rule(continuous, tmp
     assert res.exit_code == 0, res.output
     made = tmp_path / "copy.mp4"
     assert made.stat().st_size > 10_000
-    again = animate(result, "--fps", "2", "--speed", "4")  # its own file: replaced
-    assert again.exit_code == 0, again.output
+    before = made.read_bytes()
+    again = animate(result, "--fps", "2", "--speed", "4")  # even its own file: refused
+    assert again.exit_code == 2 and "--force" in again.output
+    assert made.read_bytes() == before
     mine = tmp_path / "mine.gif"
     mine.write_bytes(b"not formflight's")
     refused = animate(result, "--out", mine, "--fps", "2", "--speed", "4")
     assert refused.exit_code == 2
-    assert "refusing to overwrite" in refused.output and "--force" in refused.output
+    assert "refusing to" in refused.output and "--force" in refused.output
     assert mine.read_bytes() == b"not formflight's"
     forced = animate(result, "--out", mine, "--fps", "2", "--speed", "4", "--force")
     assert forced.exit_code == 0, forced.output

@@ -13,6 +13,7 @@ import yaml
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
+from formflight.core.graph import Graph
 from formflight.errors import ScenarioError
 from formflight.scenario import (
     json_schema_text,
@@ -44,6 +45,8 @@ def assert_same_scenario(a: Scenario, b: Scenario, name: bool = True) -> None:
                 if f.name == "minpoly" or (f.name == "name" and not name):
                     continue
                 walk(getattr(x, f.name), getattr(y, f.name), f"{where}.{f.name}")
+        elif isinstance(x, Graph):
+            assert x.n_drones == y.n_drones and x.edges == y.edges, where
         elif isinstance(x, np.ndarray):
             assert x.shape == y.shape and x.dtype == y.dtype, where
             assert np.array_equal(x, y), where

@@ -182,7 +182,7 @@ def test_quiet_silences_notices(tmp_path: Path) -> None:
     first = CliRunner().invoke(main, args)
     assert first.exit_code == 0, first.output
     assert "1 points: 1 computed, 0 reused" in first.stderr
-    again = CliRunner().invoke(main, ["-q", *args])  # every point reused
+    again = CliRunner().invoke(main, ["-q", *args, "--force"])  # every point reused
     assert again.exit_code == 0, again.output
     assert "points:" not in again.stderr and "reused" not in again.stderr
     assert " ok " in again.stdout  # the command's own output stays
