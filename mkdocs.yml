@@ -54,6 +54,7 @@ nav:
   - Home: index.md
   - Theory: theory.md
   - Scenario files: scenario-files.md
+  - Result files: results.md
   - Network: network.md
   - Swarm: swarm.md
   - Quadrotors: quadrotors.md
