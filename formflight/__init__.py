@@ -9,9 +9,8 @@ dask nor matplotlib.
 
 from __future__ import annotations
 
-import importlib
 import logging
-from typing import TYPE_CHECKING, Any
+from typing import TYPE_CHECKING
 
 from .errors import (
     FormflightError,
@@ -20,6 +19,7 @@ from .errors import (
     ScenarioError,
     SimulationError,
 )
+from .lazy import lazy_attributes
 from .version import __version__
 
 if TYPE_CHECKING:
@@ -45,12 +45,7 @@ _LAZY = {
 }
 
 
-def __getattr__(name: str) -> Any:
-    if name not in _LAZY:
-        raise AttributeError(f"module 'formflight' has no attribute {name!r}")
-    value = getattr(importlib.import_module(_LAZY[name], __name__), name)
-    globals()[name] = value  # once
-    return value
+__getattr__ = lazy_attributes(__name__, _LAZY, globals())
 
 
 def __dir__() -> list[str]:

@@ -3,12 +3,12 @@ RotorPy quadrotors. One interface, :class:`PlantModel`; the law never sees which
 
 from __future__ import annotations
 
-import importlib
-from typing import TYPE_CHECKING, Any, Protocol
+from typing import TYPE_CHECKING, Protocol
 
 import numpy as np
 
 from ..core.plant import Plant
+from ..lazy import lazy_attributes
 from .limits import ANTI_WINDUP as ANTI_WINDUP
 from .limits import LIMIT_KINDS as LIMIT_KINDS
 from .limits import Actuation as Actuation
@@ -36,12 +36,7 @@ _LAZY = {
 }
 
 
-def __getattr__(name: str) -> Any:
-    if name not in _LAZY:
-        raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
-    value = getattr(importlib.import_module(_LAZY[name], __name__), name)
-    globals()[name] = value
-    return value
+__getattr__ = lazy_attributes(__name__, _LAZY, globals())
 
 
 class PlantModel(Protocol):
