@@ -234,7 +234,13 @@ def test_a_signal_says_what_was_interrupted_and_kept(tmp_path, sig, status):
     args = ["paper", "--gain-set", "1", "--mode", "sampled", "--duration", "100000",
             "--sample-interval", "10", "--out", str(out)]  # fmt: skip
     proc = subprocess.Popen(
-        [sys.executable, "-m", "formflight", *args], cwd=ROOT, stderr=subprocess.PIPE, text=True
+        [sys.executable, "-m", "formflight", *args],
+        cwd=ROOT,
+        stderr=subprocess.PIPE,
+        text=True,
+        # SIGINT as ctrl-c raises it, even where this test's parent ignores it (a
+        # background job inherits SIGINT ignored, and Python then leaves it so)
+        preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL),
     )
     try:
         assert proc.stderr is not None
