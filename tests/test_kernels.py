@@ -114,12 +114,15 @@ def test_stream_in_small_blocks_equals_in_memory(tmp_path):
 def test_semidefinite_test_rejects_indefinite_matrices_with_zero_pivots():
     from formflight.kernels.care import _positive_semidefinite
 
-    assert not _positive_semidefinite(np.array([[0.0, 1.0], [1.0, 0.0]]))
-    assert not _positive_semidefinite(np.array([[-1e-13, 1.0], [1.0, 5.0]]))
-    assert not _positive_semidefinite(np.diag([1.0, -1e-3]))
-    assert _positive_semidefinite(np.array([[1.0, 1.0], [1.0, 1.0]]))  # singular, >= 0
-    assert _positive_semidefinite(np.array([[2.0, 0.5], [0.5, 1.0]]))
-    assert _positive_semidefinite(np.zeros((3, 3)))
+    def psd(X: np.ndarray) -> bool:
+        return _positive_semidefinite(X, np.empty_like(X))
+
+    assert not psd(np.array([[0.0, 1.0], [1.0, 0.0]]))
+    assert not psd(np.array([[-1e-13, 1.0], [1.0, 5.0]]))
+    assert not psd(np.diag([1.0, -1e-3]))
+    assert psd(np.array([[1.0, 1.0], [1.0, 1.0]]))  # singular, >= 0
+    assert psd(np.array([[2.0, 0.5], [0.5, 1.0]]))
+    assert psd(np.zeros((3, 3)))
 
 
 @pytest.mark.parametrize("method", ["Radau", "BDF"])

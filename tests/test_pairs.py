@@ -46,9 +46,8 @@ from formflight.kernels.care import _lyapunov_inverse, care_chord_batch, packing
 from formflight.kernels.drone import (
     _augmented_system,
     _axis_system,
-    _companion_into,
+    _companion_at,
     _innovations,
-    _internal_model_coeffs,
     _observer_system,
     _zoh_into,
 )
@@ -69,7 +68,7 @@ def _alpha(rng: np.random.Generator, phi: int) -> np.ndarray:
 def companion_pair(seed, phi):
     c = _alpha(np.random.default_rng(seed), phi)
     out = np.zeros((phi, phi))
-    _companion_into(out, c)
+    _companion_at(out, 0, c, phi)
     np.testing.assert_array_equal(out, companion(c))
 
 
@@ -88,7 +87,7 @@ def observer_care_pair(seed, phi):
 def internal_model_pair(seed, phi):
     alpha = _alpha(np.random.default_rng(seed), phi)
     g = np.zeros((phi + 1, phi + 1))
-    _companion_into(g, _internal_model_coeffs(alpha))
+    _companion_at(g, 0, alpha, phi + 1)
     np.testing.assert_array_equal(g, internal_model_matrix(alpha))
 
 
@@ -284,14 +283,16 @@ def innovations_pair(seed, n, phi):
     alpha0, p0 = rng.normal(size=phi), rng.normal(size=3)
     nb = Neighbours(*graph.in_neighbour_csr, np.ascontiguousarray(graph.leader_weights))
     ref_a, ref_p = graph.innovation(alpha, alpha0), graph.innovation(zeta[:, 0], p0)
-    ia, ip = np.empty(phi), np.empty(3)
+    ia, ip = np.empty((1, phi)), np.empty((1, 3))
     weight = np.abs(graph.adjacency[1:]).sum(axis=1)  # sum_j a_ij + a_i0
     for i in range(n):
-        _innovations(i, alpha, zeta, alpha0, p0, nb, ia, ip)
+        _innovations(i, alpha, zeta, alpha0, p0, nb, ia, ip, 0)
         # the same differences, summed in another order: (degree + 1) eps of their size
         bound = (len(graph.in_neighbours(i + 1)) + 2) * EPS * weight[i] * 2
-        assert np.abs(ia - ref_a[i]).max() <= bound * max(np.abs(alpha).max(), np.abs(alpha0).max())
-        assert np.abs(ip - ref_p[i]).max() <= bound * max(np.abs(zeta).max(), np.abs(p0).max())
+        assert np.abs(ia[0] - ref_a[i]).max() <= bound * max(
+            np.abs(alpha).max(), np.abs(alpha0).max()
+        )
+        assert np.abs(ip[0] - ref_p[i]).max() <= bound * max(np.abs(zeta).max(), np.abs(p0).max())
 
 
 # -- whole-swarm loops ---------------------------------------------------------------------
@@ -326,7 +327,8 @@ def swarm_rhs_pair():
 
 
 def sampled_swarm_pair():
-    """Tick for tick, the compiled engine (swarm_refresh + swarm_advance) against the
+    """Tick for tick, the compiled engine (swarm_refresh, swarm_innovations, swarm_drones)
+    against the
     numpy composition of the per-drone law (random graphs, leaders, uncertainties;
     isotropic and general nominal plants), refreshing on every change or on a tolerance."""
     for seed in (0, 2, 5):
@@ -372,10 +374,10 @@ def saturate_pair():
 
 #: reference / compiled mirror: the check (docs/theory.md lists the same pairs)
 PAIRS: dict[str, Callable[[], None]] = {
-    "companion / _companion_into": companion_pair,
+    "companion / _companion_at": companion_pair,
     "observer_care / _observer_system": observer_care_pair,
     "axis_system + augmented_system / _axis_system + _augmented_system": controller_systems_pair,
-    "internal_model_matrix / _internal_model_coeffs": internal_model_pair,
+    "internal_model_matrix / _companion_at": internal_model_pair,
     "zoh / _zoh_into": zoh_pair,
     "controller_model / drone_model": drone_model_pair,
     "controller_tick + control / drone_tick": drone_tick_pair,
@@ -384,7 +386,7 @@ PAIRS: dict[str, Callable[[], None]] = {
     "solve_care_scipy / care_chord": care_chord_pair,
     "observer_riccati + controller_riccati / drone_gains": gains_pair,
     "drone_rates + plant_rates / swarm_rhs": swarm_rhs_pair,
-    "SampledSwarm reference tick / swarm_refresh + swarm_advance": sampled_swarm_pair,
+    "SampledSwarm reference tick / swarm_refresh + swarm_drones": sampled_swarm_pair,
     "Actuation.saturate / _saturate": saturate_pair,
 }
 

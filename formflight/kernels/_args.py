@@ -41,6 +41,22 @@ class CareCache(NamedTuple):
     pack: Packing
 
 
+class CareWork(NamedTuple):
+    """Working space of one chord iteration of order ``n`` (``kernels.care.care_work``),
+    reused from equation to equation so that none allocates."""
+
+    f: Arr  # (ns,) packed residual
+    P: Arr  # (n, n) A^T X
+    XG: Arr  # (n, n) X G, only G's nonzero columns are written
+    X0: Arr  # (n, n) the converged X before its polish step
+    C: Arr  # (n, n) the semidefiniteness test's factor
+    a_ptr: Arr  # (n+1,) int64: A's nonzeros by column (_nonzeros)
+    a_idx: Arr  # (n n,) int64
+    g_ptr: Arr  # (n+1,) int64: G's
+    g_idx: Arr  # (n n,) int64
+    g_cols: Arr  # (n,) int64: G's nonzero columns
+
+
 class Nominal(NamedTuple):
     """What each drone's controller knows of its plant (``E_i^o, Gamma_i^o``) and ``kappa_i``."""
 
@@ -58,6 +74,27 @@ class GainMemo(NamedTuple):
     alpha_at: Arr  # (D, phi)
     L: Arr  # (D, phi)
     K: Arr  # (D, 3, 6 + 3(phi+1))
+
+
+class GainWork(NamedTuple):
+    """Working space of one drone's gains and ZOH model (``kernels.drone.gain_work``),
+    reused from drone to drone so that forming them allocates nothing."""
+
+    observer: CareWork  # order phi
+    controller: CareWork  # order n of the controller equation
+    A_o: Arr  # (phi, phi) the observer equation
+    G_o: Arr
+    Q_o: Arr
+    A_c: Arr  # (n, n) the controller equation
+    B_c: Arr  # (n, 3)
+    G_c: Arr  # (n, n)
+    Q_c: Arr  # (n, n)
+    F: Arr  # (m, m) the drone's observer and internal model, m = 2 phi + 1
+    Gz: Arr  # (m, 2) their inputs
+    T: Arr  # (m, m + 2) the exponential's Taylor terms
+    U: Arr  # (m, m + 2)
+    nz: Arr  # (m m,) int64: F's nonzeros by row
+    ptr: Arr  # (m + 1,) int64
 
 
 class GainArgs(NamedTuple):

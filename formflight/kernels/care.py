@@ -14,9 +14,11 @@ from functools import lru_cache
 import numba as nb
 import numpy as np
 
-from ._args import Arr, CareCache, Chord, Packing
+from ._args import Arr, CareCache, CareWork, Chord, Packing
 
 _jit = nb.njit(cache=True, nogil=True)
+#: the iteration's steps, inlined into it: a call would reference-count its arrays
+_inline = nb.njit(cache=True, nogil=True, inline="always")
 
 #: Kernel status codes.
 OK, RICCATI_FAILED = 0, 1
@@ -69,12 +71,12 @@ def _reform(A: Arr, G: Arr, X: Arr, Jinv: Arr, pack: Packing) -> None:
     Jinv[:, :] = _lyapunov_inverse(Ac, pack)
 
 
-@_jit
-def _nonzeros(M: Arr) -> tuple[Arr, Arr]:
-    """Rows of ``M`` holding a nonzero, per column: CSR-like ``(ptr (n+1,), idx)``."""
+@_inline
+def _nonzeros(M: Arr, ptr: Arr, idx: Arr) -> None:
+    """Rows of ``M`` holding a nonzero, per column, CSR-like into ``ptr`` (w+1,) and ``idx``
+    (n w,)."""
     n, w = M.shape
-    ptr = np.zeros(w + 1, dtype=np.int64)
-    idx = np.empty(n * w, dtype=np.int64)
+    ptr[0] = 0
     c = 0
     for j in range(w):
         for k in range(n):
@@ -82,32 +84,42 @@ def _nonzeros(M: Arr) -> tuple[Arr, Arr]:
                 idx[c] = k
                 c += 1
         ptr[j + 1] = c
-    return ptr, idx
 
 
-@_jit
-def _nonzero_columns(ptr: Arr) -> Arr:
-    """Columns with at least one nonzero, from :func:`_nonzeros`' ``ptr``."""
-    n = ptr.size - 1
+@_inline
+def _nonzero_columns(ptr: Arr, cols: Arr) -> int:
+    """Columns with at least one nonzero, from :func:`_nonzeros`' ``ptr``, into ``cols``;
+    returns how many."""
     nc = 0
-    for j in range(n):
-        nc += ptr[j + 1] > ptr[j]
-    cols = np.empty(nc, dtype=np.int64)
-    nc = 0
-    for j in range(n):
+    for j in range(ptr.size - 1):
         if ptr[j + 1] > ptr[j]:
             cols[nc] = j
             nc += 1
-    return cols
+    return nc
 
 
 @_jit
-def _packed_residual(A, G, Q, X, f, P, XG, a_ptr, a_idx, g_ptr, g_idx, g_cols) -> float:
-    """``f`` = packed ``A^T X + X A - X G X + Q``; returns ``max |f|``.
+def care_work(n: int) -> CareWork:
+    """Working space of :func:`care_chord` for equations of order ``n``."""
+    ns = n * (n + 1) // 2
+    i64 = np.int64
+    return CareWork(
+        np.empty(ns), np.empty((n, n)), np.zeros((n, n)), np.empty((n, n)), np.empty((n, n)),
+        np.zeros(n + 1, dtype=i64), np.zeros(n * n, dtype=i64),
+        np.zeros(n + 1, dtype=i64), np.zeros(n * n, dtype=i64), np.zeros(n, dtype=i64),
+    )  # fmt: skip
+
+
+@_inline
+def _packed_residual(A, G, Q, X, w: CareWork, nc: int) -> float:
+    """``w.f`` = packed ``A^T X + X A - X G X + Q``; returns ``max |f|``.
 
     ``A`` and ``G`` are sparse here (companion blocks, ``G = B B^T`` of few inputs): the
-    products run over their nonzeros (``_nonzeros``); ``g_cols`` lists G's nonzero columns.
+    products run over their nonzeros (``_nonzeros`` in ``w``); ``w.g_cols[:nc]`` lists G's
+    nonzero columns.
     """
+    f, P, XG = w.f, w.P, w.XG
+    a_ptr, a_idx, g_ptr, g_idx, g_cols = w.a_ptr, w.a_idx, w.g_ptr, w.g_idx, w.g_cols
     n = A.shape[0]
     for i in range(n):  # P = A^T X
         for j in range(n):
@@ -117,7 +129,8 @@ def _packed_residual(A, G, Q, X, f, P, XG, a_ptr, a_idx, g_ptr, g_idx, g_cols) -
                 s += A[k, i] * X[k, j]
             P[i, j] = s
     for i in range(n):  # XG, only its nonzero columns
-        for j in g_cols:
+        for t in range(nc):
+            j = g_cols[t]
             s = 0.0
             for e in range(g_ptr[j], g_ptr[j + 1]):
                 k = g_idx[e]
@@ -128,7 +141,8 @@ def _packed_residual(A, G, Q, X, f, P, XG, a_ptr, a_idx, g_ptr, g_idx, g_cols) -
     for i in range(n):
         for j in range(i, n):
             s = Q[i, j] + P[i, j] + P[j, i]
-            for k in g_cols:
+            for t in range(nc):
+                k = g_cols[t]
                 s -= XG[i, k] * X[k, j]
             f[e] = s
             a = abs(s)
@@ -138,7 +152,7 @@ def _packed_residual(A, G, Q, X, f, P, XG, a_ptr, a_idx, g_ptr, g_idx, g_cols) -
     return big
 
 
-@_jit
+@_inline
 def _chord_step(X: Arr, Jinv: Arr, f: Arr, pack: Packing) -> None:
     """``X -= J^-1 f`` on the packed unknowns (four partial sums keep the pipeline busy)."""
     iu, ju = pack.iu, pack.ju
@@ -161,7 +175,7 @@ def _chord_step(X: Arr, Jinv: Arr, f: Arr, pack: Packing) -> None:
             X[j, i] = X[i, j]
 
 
-@_jit
+@_inline
 def _max_abs(M: Arr) -> float:
     big = 0.0
     for v in M.ravel():
@@ -169,15 +183,15 @@ def _max_abs(M: Arr) -> float:
     return big
 
 
-@_jit
-def _positive_semidefinite(X: Arr) -> bool:
+@_inline
+def _positive_semidefinite(X: Arr, C: Arr) -> bool:
     """Cholesky-like test ``X >= 0`` (pivots may dip to ``-1e-12 max|X|`` by rounding).
 
     A (near) zero pivot passes only if the rest of its column is (near) zero too: for
     ``X >= 0``, ``|X_ik|^2 <= X_ii X_kk``.
     """
     n = X.shape[0]
-    C = X.copy()
+    C[:, :] = X  # ``C`` (n, n): working space
     big = _max_abs(X)
     eps = 1e-12 * big
     off = np.sqrt(eps * big)
@@ -199,20 +213,21 @@ def _positive_semidefinite(X: Arr) -> bool:
     return True
 
 
-@_jit
-def _polished(X: Arr, Jinv: Arr, f: Arr, pack: Packing) -> int:
+@_inline
+def _polished(X: Arr, Jinv: Arr, pack: Packing, w: CareWork) -> int:
     """The last chord step from a converged ``X``, kept only if it stays semidefinite.
 
     With ``Q >= 0`` (and detectability) the stabilising solution is the only ``X >= 0``; a
     far warm start can converge to another one. An ill-conditioned ``J`` can spoil the
     polish step: the converged ``X`` is kept then.
     """
-    X0 = X.copy()
-    _chord_step(X, Jinv, f, pack)
-    if _positive_semidefinite(X):
+    X0 = w.X0
+    X0[:, :] = X
+    _chord_step(X, Jinv, w.f, pack)
+    if _positive_semidefinite(X, w.C):
         return OK
     X[:, :] = X0
-    return OK if _positive_semidefinite(X) else RICCATI_FAILED
+    return OK if _positive_semidefinite(X, w.C) else RICCATI_FAILED
 
 
 @_jit
@@ -229,28 +244,41 @@ def care_chord(
     :data:`RICCATI_FAILED` (non-finite residual, no convergence in ``max_iter``, or
     convergence to a solution that is not positive semidefinite, hence not stabilising).
     """
-    n = A.shape[0]
-    f = np.empty(pack.iu.size)
-    P = np.empty((n, n))
-    XG = np.zeros((n, n))
-    a_ptr, a_idx = _nonzeros(A)
-    g_ptr, g_idx = _nonzeros(G)
-    g_cols = _nonzero_columns(g_ptr)
+    return care_chord_in(A, G, Q, X, Jinv, fresh, pack, chord, care_work(A.shape[0]))
+
+
+@_jit
+def care_chord_in(
+    A: Arr,
+    G: Arr,
+    Q: Arr,
+    X: Arr,
+    Jinv: Arr,
+    fresh: bool,
+    pack: Packing,
+    chord: Chord,
+    w: CareWork,
+) -> int:
+    """:func:`care_chord` in the working space ``w`` (:func:`care_work` of order n), which
+    a caller solving many equations allocates once."""
+    _nonzeros(A, w.a_ptr, w.a_idx)
+    _nonzeros(G, w.g_ptr, w.g_idx)
+    nc = _nonzero_columns(w.g_ptr, w.g_cols)
     a_max, g_max, q_max = _max_abs(A), _max_abs(G), _max_abs(Q)
     if fresh:
         _reform(A, G, X, Jinv, pack)
     last = np.inf
     for _ in range(chord.max_iter):
-        size = _packed_residual(A, G, Q, X, f, P, XG, a_ptr, a_idx, g_ptr, g_idx, g_cols)
+        size = _packed_residual(A, G, Q, X, w, nc)
         if not np.isfinite(size):
             return RICCATI_FAILED
         xm = _max_abs(X)
         if size <= chord.tol * (q_max + 2.0 * a_max * xm + g_max * xm * xm):
-            return _polished(X, Jinv, f, pack)
+            return _polished(X, Jinv, pack, w)
         if size > chord.slow_ratio * last:  # the kept J is too far off: take a Newton step
             _reform(A, G, X, Jinv, pack)
         last = size
-        _chord_step(X, Jinv, f, pack)
+        _chord_step(X, Jinv, w.f, pack)
     return RICCATI_FAILED
 
 
@@ -263,10 +291,11 @@ def care_chord_batch(
     M = A.shape[0]
     status = np.zeros(M, dtype=np.int64)
     out = np.empty(A.shape)
+    w = care_work(A.shape[1])
     for s in range(M):
         c = index[s]
-        status[s] = care_chord(
-            A[s], G[s], Q[s], cache.X[c], cache.Jinv[c], cache.fresh[c], cache.pack, chord
+        status[s] = care_chord_in(
+            A[s], G[s], Q[s], cache.X[c], cache.Jinv[c], cache.fresh[c], cache.pack, chord, w
         )
         cache.fresh[c] = False
         out[s] = cache.X[c]

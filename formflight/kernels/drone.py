@@ -12,8 +12,8 @@ from __future__ import annotations
 import numba as nb
 import numpy as np
 
-from ._args import Arr, DroneLaw, DroneState, GainArgs, Neighbours
-from .care import OK, care_chord
+from ._args import Arr, DroneLaw, DroneState, GainArgs, GainWork, Neighbours
+from .care import OK, care_chord_in, care_work
 
 _jit = nb.njit(cache=True, nogil=True)
 _inline = nb.njit(cache=True, nogil=True, inline="always")  # helpers of one caller
@@ -22,14 +22,17 @@ _inline = nb.njit(cache=True, nogil=True, inline="always")  # helpers of one cal
 OBSERVER_FAILED, CONTROLLER_FAILED = 1, 2
 
 
-@_jit
-def _companion_into(out: Arr, c: Arr) -> None:
-    """``out[:m, :m] = companion(c)``, ``c`` (m,) (see :func:`core.leader.companion`)."""
-    m = c.size
+@_inline
+def _companion_at(out: Arr, r: int, alpha: Arr, m: int) -> None:
+    """``out[r:r+m, r:r+m] = companion(c)`` for ``c`` = ``alpha`` (m = phi) or ``(alpha, 0)``
+    (m = phi + 1, whose companion is ``g_i1``, :func:`core.internal_model.internal_model_matrix`)
+    onto zeros (see :func:`core.leader.companion`)."""
+    phi = alpha.size
     for i in range(m - 1):
-        out[i, i + 1] = 1.0
+        out[r + i, r + i + 1] = 1.0
     for k in range(m):
-        out[m - 1, k] = -c[m - 1 - k]
+        c = alpha[m - 1 - k] if m - 1 - k < phi else 0.0
+        out[r + m - 1, r + k] = -c
 
 
 @_jit
@@ -37,24 +40,15 @@ def _observer_system(alpha: Arr, A: Arr, G: Arr, Q: Arr) -> None:
     """Observer CARE (:func:`core.observer.observer_care`): ``A = S_i^T``, ``G = e_1 e_1^T``."""
     phi = alpha.size
     A[:, :] = 0.0
-    S = np.zeros((phi, phi))
-    _companion_into(S, alpha)
-    A[:, :] = S.T
+    for i in range(phi - 1):  # the transpose of companion(alpha)
+        A[i + 1, i] = 1.0
+    for k in range(phi):
+        A[k, phi - 1] = -alpha[phi - 1 - k]
     G[:, :] = 0.0
     G[0, 0] = 1.0
     Q[:, :] = 0.0
     for i in range(phi):
         Q[i, i] = 1.0
-
-
-@_jit
-def _internal_model_coeffs(alpha: Arr) -> Arr:
-    """``(alpha, 0)``, whose companion is ``g_i1``
-    (:func:`core.internal_model.internal_model_matrix`)."""
-    m = alpha.size + 1
-    c = np.zeros(m)
-    c[: m - 1] = alpha
-    return c
 
 
 @_jit
@@ -65,9 +59,7 @@ def _axis_system(alpha: Arr, e: float, gamma: float, A: Arr, G: Arr, Q: Arr) -> 
     A[:, :] = 0.0
     A[0, 1] = 1.0
     A[1, 1] = e
-    g = np.zeros((m, m))
-    _companion_into(g, _internal_model_coeffs(alpha))
-    A[2:, 2:] = g
+    _companion_at(A, 2, alpha, m)
     A[1 + m, 0] = 1.0
     G[:, :] = 0.0
     G[1, 1] = gamma * gamma
@@ -85,11 +77,9 @@ def _augmented_system(alpha: Arr, E: Arr, Gam: Arr, A: Arr, Bbar: Arr, G: Arr, Q
     for a in range(3):
         A[a, 3 + a] = 1.0
     A[3:6, 3:6] = E
-    g = np.zeros((m, m))
-    _companion_into(g, _internal_model_coeffs(alpha))
     for a in range(3):
         r = 6 + a * m
-        A[r : r + m, r : r + m] = g
+        _companion_at(A, r, alpha, m)
         A[r + m - 1, a] = 1.0
     Bbar[:, :] = 0.0
     Bbar[3:6, :] = Gam
@@ -102,6 +92,21 @@ def _augmented_system(alpha: Arr, E: Arr, Gam: Arr, A: Arr, Bbar: Arr, G: Arr, Q
     Q[:, :] = 0.0
     for i in range(n):
         Q[i, i] = 1.0
+
+
+@_jit
+def gain_work(phi: int, n: int) -> GainWork:
+    """Working space of :func:`drone_gains_in` and :func:`drone_model_in` for a leader of
+    degree ``phi`` and a controller equation of order ``n``."""
+    m = 2 * phi + 1
+    i64 = np.int64
+    return GainWork(
+        care_work(phi), care_work(n),
+        np.empty((phi, phi)), np.empty((phi, phi)), np.empty((phi, phi)),
+        np.empty((n, n)), np.empty((n, 3)), np.empty((n, n)), np.empty((n, n)),
+        np.empty((m, m)), np.empty((m, 2)), np.empty((m, m + 2)), np.empty((m, m + 2)),
+        np.zeros(m * m, dtype=i64), np.zeros(m + 1, dtype=i64),
+    )  # fmt: skip
 
 
 @_inline
@@ -139,6 +144,14 @@ def drone_gains(alpha: Arr, i: int, gains: GainArgs) -> int:
     isotropic nominal plant the controller equation splits into three identical axis
     equations. Returns :data:`OK`, :data:`OBSERVER_FAILED` or :data:`CONTROLLER_FAILED`.
     """
+    n = gains.controller.X.shape[1]
+    return drone_gains_in(alpha, i, gains, gain_work(alpha.size, n))
+
+
+@_jit
+def drone_gains_in(alpha: Arr, i: int, gains: GainArgs, work: GainWork) -> int:
+    """:func:`drone_gains` in the working space ``work`` (:func:`gain_work`), which a caller
+    forming many drones' gains allocates once."""
     memo = gains.memo
     phi = alpha.size
     alpha_at = memo.alpha_at
@@ -151,10 +164,12 @@ def drone_gains(alpha: Arr, i: int, gains: GainArgs) -> int:
     for k in range(phi):
         alpha_at[i, k] = np.nan  # not valid until both equations are solved
     nom, obs, ctrl = gains.nominal, gains.observer, gains.controller
-    A, G, Q = np.empty((phi, phi)), np.empty((phi, phi)), np.empty((phi, phi))
+    A, G, Q = work.A_o, work.G_o, work.Q_o
     _observer_system(alpha, A, G, Q)
     X = obs.X[i]
-    st = care_chord(A, G, Q, X, obs.Jinv[i], obs.fresh[i], obs.pack, gains.observer_chord)
+    st = care_chord_in(
+        A, G, Q, X, obs.Jinv[i], obs.fresh[i], obs.pack, gains.observer_chord, work.observer
+    )
     obs.fresh[i] = False
     if st != OK:
         return OBSERVER_FAILED
@@ -162,14 +177,15 @@ def drone_gains(alpha: Arr, i: int, gains: GainArgs) -> int:
         memo.L[i, k] = X[k, 0]
     K = memo.K[i]
     K[:, :] = 0.0
-    n = ctrl.X.shape[1]
-    A, B, G, Q = np.empty((n, n)), np.empty((n, 3)), np.empty((n, n)), np.empty((n, n))
+    A, B, G, Q = work.A_c, work.B_c, work.G_c, work.Q_c
     if nom.isotropic:
         _axis_system(alpha, nom.e[i], nom.g[i], A, G, Q)
     else:
         _augmented_system(alpha, nom.E[i], nom.Gamma[i], A, B, G, Q)
     X = ctrl.X[i]
-    st = care_chord(A, G, Q, X, ctrl.Jinv[i], ctrl.fresh[i], ctrl.pack, gains.controller_chord)
+    st = care_chord_in(
+        A, G, Q, X, ctrl.Jinv[i], ctrl.fresh[i], ctrl.pack, gains.controller_chord, work.controller
+    )
     ctrl.fresh[i] = False
     if st != OK:
         return CONTROLLER_FAILED
@@ -181,29 +197,32 @@ def drone_gains(alpha: Arr, i: int, gains: GainArgs) -> int:
     return OK
 
 
-@_jit
+@_inline
 def _innovations(
-    i: int, alpha: Arr, zeta: Arr, alpha0: Arr, p0: Arr, graph: Neighbours, ia: Arr, ip: Arr
-) -> None:
+    i: int, alpha: Arr, zeta: Arr, alpha0: Arr, p0: Arr, graph: Neighbours, ia: Arr, ip: Arr,
+    r: int,
+) -> None:  # fmt: skip
     """Drone ``i``'s ``sum_j a_ij (y_j - y_i) + a_i0 (y_0 - y_i)`` for ``alpha`` (N, phi) into
-    ``ia`` (phi,) and for ``phat = zeta[:, 0]`` into ``ip`` (3,)
+    row ``r`` of ``ia`` (R, phi) and for ``phat = zeta[:, 0]`` into row ``r`` of ``ip`` (R, 3)
     (:meth:`core.graph.Graph.innovation`), as pairwise differences: the differences of
     nearly equal estimates keep their accuracy, which an adaptive integrator needs."""
-    phi = ia.size
-    ia[:] = 0.0
-    ip[:] = 0.0
+    phi = alpha.shape[1]
+    for k in range(phi):
+        ia[r, k] = 0.0
+    for a in range(3):
+        ip[r, a] = 0.0
     for e in range(graph.ptr[i], graph.ptr[i + 1]):
         j, w = graph.idx[e], graph.w[e]
         for k in range(phi):
-            ia[k] += w * (alpha[j, k] - alpha[i, k])
+            ia[r, k] += w * (alpha[j, k] - alpha[i, k])
         for a in range(3):
-            ip[a] += w * (zeta[j, 0, a] - zeta[i, 0, a])
+            ip[r, a] += w * (zeta[j, 0, a] - zeta[i, 0, a])
     lw = graph.lead_w[i]
     if lw != 0.0:
         for k in range(phi):
-            ia[k] += lw * (alpha0[k] - alpha[i, k])
+            ia[r, k] += lw * (alpha0[k] - alpha[i, k])
         for a in range(3):
-            ip[a] += lw * (p0[a] - zeta[i, 0, a])
+            ip[r, a] += lw * (p0[a] - zeta[i, 0, a])
 
 
 @_jit
@@ -214,6 +233,18 @@ def _zoh_into(F: Arr, G: Arr, dt: float, Phi: Arr, Gam: Arr) -> None:
     ``expm([[F, G], [0, 0]] dt)``; the degree is the smallest whose remainder is below
     ``2^-56`` relative for the scaled 1-norm (at most 14, as in :func:`core.zoh.expm_batched`).
     """
+    n, m = G.shape
+    T, U = np.empty((n, n + m)), np.empty((n, n + m))
+    nz, ptr = np.empty(n * n, dtype=np.int64), np.empty(n + 1, dtype=np.int64)
+    _zoh_in(F, G, dt, Phi, Gam, T, U, nz, ptr)
+
+
+@_jit
+def _zoh_in(
+    F: Arr, G: Arr, dt: float, Phi: Arr, Gam: Arr, T: Arr, U: Arr, nz: Arr, ptr: Arr
+) -> None:
+    """:func:`_zoh_into` in working space: ``T``, ``U`` (n, n+m), ``nz`` (n n,) and ``ptr``
+    (n+1,) int64."""
     n, m = G.shape
     w = n + m
     norm = 0.0
@@ -231,22 +262,33 @@ def _zoh_into(F: Arr, G: Arr, dt: float, Phi: Arr, Gam: Arr) -> None:
     while degree < 14 and term / (degree + 1) > 1.4e-17:
         degree += 1
         term *= norm / degree
-    T = np.zeros((n, w))  # Horner: T = [I | 0] + (A T_ext) / k, T_ext = [[T], [0, I]]
+    # F is sparse (companion blocks and one column): its nonzeros row by row, in order, so
+    # that the products below add the same terms in the same order as dense ones would
+    ptr[0] = 0
+    for i in range(n):
+        c0 = ptr[i]
+        for c in range(n):
+            if F[i, c] != 0.0:
+                nz[c0] = c
+                c0 += 1
+        ptr[i + 1] = c0
+    T[:, :] = 0.0  # Horner: T = [I | 0] + (A T_ext) / k, T_ext = [[T], [0, I]]
     for i in range(n):
         T[i, i] = 1.0
-    U = np.empty((n, w))
     for k in range(degree, 0, -1):
+        for i in range(n):  # U = F T_ext, row i as the sum over F's nonzeros of that row
+            for j in range(w):
+                U[i, j] = 0.0
+            for e in range(ptr[i], ptr[i + 1]):
+                c = nz[e]
+                f = F[i, c]
+                for j in range(w):
+                    U[i, j] += f * T[c, j]
+            for j in range(n, w):
+                U[i, j] += G[i, j - n]
         for i in range(n):
             for j in range(w):
-                s = 0.0
-                for c in range(n):
-                    s += F[i, c] * T[c, j]
-                if j >= n:
-                    s += G[i, j - n]
-                U[i, j] = s * h / k
-        for i in range(n):
-            for j in range(w):
-                T[i, j] = U[i, j] + (1.0 if i == j else 0.0)
+                T[i, j] = U[i, j] * h / k + (1.0 if i == j else 0.0)
     for _ in range(sq):  # [[P, R], [0, I]]^2 = [[P P, P R + R], [0, I]]
         for i in range(n):
             for j in range(w):
@@ -265,23 +307,30 @@ def drone_model(
 ) -> None:
     """Exact ZOH model of one drone's observer and internal model per axis
     (:func:`core.law.controller_model`): ``Phi`` (m, m), ``Gam`` (m, 2), m = 2 phi + 1."""
+    work = gain_work(alpha.size, 1)
+    drone_model_in(alpha, L, degree, mu_z, dt, Phi, Gam, work)
+
+
+@_jit
+def drone_model_in(
+    alpha: Arr, L: Arr, degree: float, mu_z: float, dt: float, Phi: Arr, Gam: Arr, work: GainWork
+) -> None:
+    """:func:`drone_model` in the working space ``work`` (:func:`gain_work`)."""
     phi = alpha.size
     m = 2 * phi + 1
-    F = np.zeros((m, m))
-    S = np.zeros((phi, phi))
-    _companion_into(S, alpha)
-    F[:phi, :phi] = S
+    F = work.F
+    F[:, :] = 0.0
+    _companion_at(F, 0, alpha, phi)
     for k in range(phi):
         F[k, 0] -= mu_z * degree * L[k]
-    g = np.zeros((phi + 1, phi + 1))
-    _companion_into(g, _internal_model_coeffs(alpha))
-    F[phi:, phi:] = g
+    _companion_at(F, phi, alpha, phi + 1)
     F[m - 1, 0] -= 1.0
-    G = np.zeros((m, 2))
+    G = work.Gz
+    G[:, :] = 0.0
     for k in range(phi):
         G[k, 0] = mu_z * L[k]
     G[m - 1, 1] = 1.0
-    _zoh_into(F, G, dt, Phi, Gam)
+    _zoh_in(F, G, dt, Phi, Gam, work.T, work.U, work.nz, work.ptr)
 
 
 @_inline
@@ -299,6 +348,61 @@ def _control(K: Arr, p: Arr, v: Arr, z: Arr, u: Arr) -> None:
         u[a] = acc
 
 
+@_inline
+def tick_row(
+    i: int, Phi: Arr, Gam: Arr, K: Arr, x: DroneState, ia: Arr, ip: Arr, law: DroneLaw,
+    dt: float, u: Arr, scratch: Arr,
+) -> None:  # fmt: skip
+    """One controller period of drone row ``i`` of stacked arrays, in place: the per-drone
+    sampled-data law, written once for the swarm engine (every row) and the drone process
+    (:func:`drone_tick`, one row).
+
+    ``Phi`` (N, m, m), ``Gam`` (N, m, 2), ``K`` (N, 3, 6+3(phi+1)) are the drones' ZOH models
+    (:func:`drone_model`) and gains; ``x`` holds stacked ``p, v`` (N, 3), ``alpha`` (N, phi),
+    ``zeta`` (N, phi, 3), ``z`` (N, 3, phi+1); ``law`` stacked ``degree, mu_alpha, mu_zeta``
+    (N,) and ``formation`` (N, 3); ``ia`` (N, phi), ``ip`` (N, 3) the innovations. Applies
+    ``u = K1 (p, v) + K2 z`` (into ``u[i]``), then advances ``alpha, zeta, z`` of row ``i``
+    over ``dt`` with the innovations held: ``alpha`` exactly, ``(zeta_a, z_a)`` by the ZOH
+    model. ``scratch`` (m + 2, 3) is working space. Rows are indexed, never sliced: no array
+    views (and their reference counts) per drone.
+    """
+    p, v, alpha, zeta, z = x.p, x.v, x.alpha, x.zeta, x.z
+    phi = alpha.shape[1]
+    m1 = phi + 1
+    m = 2 * phi + 1
+    for a in range(3):  # u = K1 (p, v) + K2 z, z axis by axis (core.controller.control)
+        acc = 0.0
+        for k in range(3):
+            acc += K[i, a, k] * p[i, k] + K[i, a, 3 + k] * v[i, k]
+        for b in range(3):
+            for k in range(m1):
+                acc += K[i, a, 6 + b * m1 + k] * z[i, b, k]
+        u[i, a] = acc
+    # scratch[:m, a] = s_a = (zeta[:, a], z[a, :]); scratch[m:, a] = inputs (c_a, w_a)
+    d = law.degree[i]
+    for a in range(3):
+        for k in range(phi):
+            scratch[k, a] = zeta[i, k, a]
+        for k in range(m1):
+            scratch[phi + k, a] = z[i, a, k]
+        scratch[m, a] = ip[i, a] + d * zeta[i, 0, a]  # sum_j a_ij phat_j + a_i0 p0
+        scratch[m + 1, a] = p[i, a] - law.formation[i, a]
+    for r in range(m):
+        for a in range(3):
+            acc = Gam[i, r, 0] * scratch[m, a] + Gam[i, r, 1] * scratch[m + 1, a]
+            for c in range(m):
+                acc += Phi[i, r, c] * scratch[c, a]
+            if r < phi:
+                zeta[i, r, a] = acc
+            else:
+                z[i, a, r - phi] = acc
+    # alpha' = mu_a (b - d alpha) with b = ia + d alpha held: exact solution
+    mu_a = law.mu_alpha[i]
+    step = (1.0 - np.exp(-mu_a * d * dt)) / d if d > 0.0 else mu_a * dt
+    for k in range(phi):
+        alpha[i, k] += step * ia[i, k]
+
+
 @_jit
 def drone_tick(
     Phi: Arr,
@@ -311,40 +415,30 @@ def drone_tick(
     dt: float,
     u: Arr,
 ) -> None:
-    """One controller period of one drone, in place: the per-drone sampled-data law.
+    """One controller period of one drone, in place: :func:`tick_row` of a single row.
 
     Applies ``u = K1 (p, v) + K2 z`` (into ``u`` (3,)), then advances ``x.alpha`` (phi,),
     ``x.zeta`` (phi, 3), ``x.z`` (3, phi+1) over ``dt`` with the innovations ``ia`` (phi,),
-    ``ip`` (3,) held: ``alpha`` exactly, ``(zeta_a, z_a)`` by the drone's ZOH model
-    ``Phi`` (m, m), ``Gam`` (m, 2) of :func:`drone_model` (the numpy reference is
-    :func:`core.law.controller_tick`). Used by the sampled swarm engine for every drone and
-    by the per-drone agent for its own.
+    ``ip`` (3,) held, by the drone's ZOH model ``Phi`` (m, m), ``Gam`` (m, 2) of
+    :func:`drone_model` (the numpy reference is :func:`core.law.controller_tick`). What
+    each drone process runs; the sampled swarm engine runs :func:`tick_row` on every row.
     """
-    alpha, zeta, z = x.alpha, x.zeta, x.z
-    phi = alpha.size
-    m1 = phi + 1
+    phi = x.alpha.size
     m = 2 * phi + 1
-    _control(K, x.p, x.v, z, u)
-    s = np.empty((m, 3))  # s_a = (zeta[:, a], z[a, :]); inputs (c_a, w_a)
-    cw = np.empty((2, 3))
-    for a in range(3):
-        for k in range(phi):
-            s[k, a] = zeta[k, a]
-        for k in range(m1):
-            s[phi + k, a] = z[a, k]
-        cw[0, a] = ip[a] + law.degree * zeta[0, a]  # sum_j a_ij phat_j + a_i0 p0
-        cw[1, a] = x.p[a] - law.formation[a]
-    for r in range(m):
-        for a in range(3):
-            acc = Gam[r, 0] * cw[0, a] + Gam[r, 1] * cw[1, a]
-            for c in range(m):
-                acc += Phi[r, c] * s[c, a]
-            if r < phi:
-                zeta[r, a] = acc
-            else:
-                z[a, r - phi] = acc
-    # alpha' = mu_a (b - d alpha) with b = ia + d alpha held: exact solution
-    d, mu_a = law.degree, law.mu_alpha
-    step = (1.0 - np.exp(-mu_a * d * dt)) / d if d > 0.0 else mu_a * dt
-    for k in range(phi):
-        alpha[k] += step * ia[k]
+    # one-row stacks (copies: the arguments may be of any layout), the state copied back
+    Phi1, Gam1, K1 = np.empty((1, m, m)), np.empty((1, m, 2)), np.empty((1, 3, K.shape[1]))
+    Phi1[0], Gam1[0], K1[0] = Phi, Gam, K
+    rows = DroneState(
+        np.empty((1, 3)), np.empty((1, 3)), np.empty((1, phi)), np.empty((1, phi, 3)),
+        np.empty((1, 3, phi + 1)),
+    )  # fmt: skip
+    rows.p[0], rows.v[0], rows.alpha[0], rows.zeta[0], rows.z[0] = x.p, x.v, x.alpha, x.zeta, x.z
+    ia1, ip1, u1 = np.empty((1, phi)), np.empty((1, 3)), np.empty((1, 3))
+    ia1[0], ip1[0] = ia, ip
+    one = np.ones(1)
+    f1 = np.empty((1, 3))
+    f1[0] = law.formation
+    law1 = DroneLaw(law.degree * one, law.mu_alpha * one, law.mu_zeta * one, f1)
+    tick_row(0, Phi1, Gam1, K1, rows, ia1, ip1, law1, dt, u1, np.empty((m + 2, 3)))
+    x.alpha[:], x.zeta[:, :], x.z[:, :] = rows.alpha[0], rows.zeta[0], rows.z[0]
+    u[:] = u1[0]

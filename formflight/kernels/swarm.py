@@ -19,7 +19,6 @@ from ._args import (
     Arr,
     ContinuousLoop,
     DroneLaw,
-    DroneState,
     GainArgs,
     HeldInputs,
     Neighbours,
@@ -27,7 +26,15 @@ from ._args import (
     SwarmArrays,
 )
 from .care import OK, RICCATI_FAILED
-from .drone import _control, _innovations, drone_gains, drone_model, drone_tick
+from .drone import (
+    _control,
+    _innovations,
+    drone_gains,
+    drone_gains_in,
+    drone_model_in,
+    gain_work,
+    tick_row,
+)
 
 _jit = nb.njit(cache=True, nogil=True)
 #: helpers that take a whole argument record: inlined, so that the record is not passed
@@ -45,9 +52,10 @@ def gains_batch(alpha: Arr, index: Arr, gains: GainArgs, L: Arr, K: Arr, status:
     """:func:`drone_gains` for ``alpha`` (M, phi) at cache rows ``index`` (M,), copied out
     to ``L`` (M, phi), ``K`` (M, 3, 6+3m); ``status`` (M,) as :func:`drone_gains`."""
     memo = gains.memo
+    work = gain_work(alpha.shape[1], gains.controller.X.shape[1])
     for s in range(alpha.shape[0]):
         c = index[s]
-        status[s] = drone_gains(alpha[s], c, gains)
+        status[s] = drone_gains_in(alpha[s], c, gains, work)
         L[s] = memo.L[c]
         K[s] = memo.K[c]
 
@@ -191,8 +199,8 @@ def swarm_rhs(y: Arr, dy: Arr, sw: ContinuousLoop, gains: GainArgs, status: Arr)
     graph, alpha0 = sw.graph, sw.alpha0
     u_max = sw.u_max
     failed = False
-    ia = np.empty(phi)
-    ip = np.empty(3)
+    ia = np.empty((1, phi))
+    ip = np.empty((1, 3))
     u = np.empty(3)
     for i in range(N):
         st = drone_gains(alpha[i], i, gains)
@@ -200,7 +208,7 @@ def swarm_rhs(y: Arr, dy: Arr, sw: ContinuousLoop, gains: GainArgs, status: Arr)
             status[i] = st
             failed = True
             continue
-        _innovations(i, alpha, zeta, alpha0, p0, graph, ia, ip)
+        _innovations(i, alpha, zeta, alpha0, p0, graph, ia, ip, 0)
         pi = y[o_p + 3 * i : o_p + 3 * i + 3]
         vi = y[o_v + 3 * i : o_v + 3 * i + 3]
         zi = y[o_z + i * 3 * m : o_z + (i + 1) * 3 * m].reshape((3, m))
@@ -216,21 +224,21 @@ def swarm_rhs(y: Arr, dy: Arr, sw: ContinuousLoop, gains: GainArgs, status: Arr)
                 s += E[i, a, k] * vi[k] + Gam[i, a, k] * u[k]
             dy[o_v + 3 * i + a] = s
         for k in range(phi):  # observer: alpha' = mu_a innovation
-            dy[o_a + i * phi + k] = mu_a[i] * ia[k]
-        _observer_rates(alpha[i], zeta[i], L[i], ip, mu_z[i], dy[o_zeta + i * phi * 3 :])
+            dy[o_a + i * phi + k] = mu_a[i] * ia[0, k]
+        _observer_rates(alpha[i], zeta[i], L[i], ip[0], mu_z[i], dy[o_zeta + i * phi * 3 :])
         dz = dy[o_z + i * 3 * m : o_z + (i + 1) * 3 * m].reshape((3, m))
         _internal_model_rates(alpha[i], zeta[i], pi, zi, pf[i], freeze, dz)
     return RICCATI_FAILED if failed else OK
 
 
 @_inline
-def _moved(alpha: Arr, ref: Arr, tol: float) -> bool:
-    """``alpha`` moved from ``ref`` by more than ``tol`` relative (0: any change); the mirror
-    of :func:`core.law.gains_moved`."""
+def _moved(alpha: Arr, ref: Arr, i: int, tol: float) -> bool:
+    """Row ``i`` of ``alpha`` moved from that of ``ref`` by more than ``tol`` relative (0: any
+    change); the mirror of :func:`core.law.gains_moved`."""
     big, diff = 1.0, 0.0
-    for k in range(alpha.size):
-        big = max(big, abs(ref[k]))
-        diff = max(diff, abs(alpha[k] - ref[k]))
+    for k in range(alpha.shape[1]):
+        big = max(big, abs(ref[i, k]))
+        diff = max(diff, abs(alpha[i, k] - ref[i, k]))
     return diff > tol * big if tol > 0.0 else diff > 0.0
 
 
@@ -259,17 +267,26 @@ def swarm_refresh(
     memo = gains.memo
     count = 0
     failed = False
+    work = gain_work(alpha.shape[1], gains.controller.X.shape[1])
+    ref = models.alpha
     for i in range(lo, hi):
         status[i] = OK
-        if tol >= 0.0 and not _moved(alpha[i], models.alpha[i], tol):
+        if tol >= 0.0 and not _moved(alpha, ref, i, tol):
             continue
-        st = drone_gains(alpha[i], i, gains)
+        st = drone_gains_in(alpha[i], i, gains, work)
         status[i] = st
         if st != OK:
             failed = True
             continue
-        drone_model(
-            alpha[i], memo.L[i], sw.degree[i], sw.mu_zeta[i], sw.dt, models.Phi[i], models.Gam[i]
+        drone_model_in(
+            alpha[i],
+            memo.L[i],
+            sw.degree[i],
+            sw.mu_zeta[i],
+            sw.dt,
+            models.Phi[i],
+            models.Gam[i],
+            work,
         )
         models.L[i] = memo.L[i]
         models.K[i] = memo.K[i]
@@ -291,28 +308,31 @@ def _leader_output(r0: Arr, W0: Arr) -> Arr:
 def swarm_drones(
     x: SwarmArrays, models: Any, sw: SampledLoop, ia: Arr, ip: Arr, u: Arr, lo: int, hi: int
 ) -> None:
-    """Drones ``lo <= i < hi``: :func:`drone_tick` with innovations ``ia`` (N, phi), ``ip``
+    """Drones ``lo <= i < hi``: :func:`tick_row` with innovations ``ia`` (N, phi), ``ip``
     (N, 3), then the true plant by the exact ZOH transition (``u`` (N, 3) receives the
     applied controls). Each drone reads and writes its own rows only: disjoint ranges may
     run in parallel threads."""
+    phi = x.alpha.shape[1]
     s = np.empty(6)
+    scratch = np.empty((2 * phi + 3, 3))
+    law = DroneLaw(sw.degree, sw.mu_alpha, sw.mu_zeta, sw.formation)
+    p, v, P, G = x.p, x.v, sw.plant_Phi, sw.plant_Gam
+    Phi, Gam, K = models.Phi, models.Gam, models.K
     for i in range(lo, hi):
         for a in range(3):
-            s[a] = x.p[i, a]
-            s[3 + a] = x.v[i, a]
-        drone = DroneState(x.p[i], x.v[i], x.alpha[i], x.zeta[i], x.z[i])
-        law = DroneLaw(sw.degree[i], sw.mu_alpha[i], sw.mu_zeta[i], sw.formation[i])
-        drone_tick(models.Phi[i], models.Gam[i], models.K[i], drone, ia[i], ip[i], law, sw.dt, u[i])
+            s[a] = p[i, a]
+            s[3 + a] = v[i, a]
+        tick_row(i, Phi, Gam, K, x, ia, ip, law, sw.dt, u, scratch)
         for r in range(6):
             acc = 0.0
             for c in range(6):
-                acc += sw.plant_Phi[i, r, c] * s[c]
+                acc += P[i, r, c] * s[c]
             for c in range(3):
-                acc += sw.plant_Gam[i, r, c] * u[i, c]
+                acc += G[i, r, c] * u[i, c]
             if r < 3:
-                x.p[i, r] = acc
+                p[i, r] = acc
             else:
-                x.v[i, r - 3] = acc
+                v[i, r - 3] = acc
 
 
 @_jit
@@ -331,33 +351,37 @@ def swarm_innovations(x: SwarmArrays, sw: SampledLoop, ia: Arr, ip: Arr, lo: int
     """The consensus terms of drones ``lo <= i < hi`` into ``ia`` (N, phi), ``ip`` (N, 3),
     from this tick's values (before anyone moves)."""
     p0 = _leader_output(x.r0, sw.W0)
+    alpha, zeta, graph, alpha0 = x.alpha, x.zeta, sw.graph, sw.alpha0
     for i in range(lo, hi):
-        _innovations(i, x.alpha, x.zeta, sw.alpha0, p0, sw.graph, ia[i], ip[i])
+        _innovations(i, alpha, zeta, alpha0, p0, graph, ia, ip, i)
 
 
 @_inline
 def _held_innovations(
     i: int, alpha: Arr, zeta: Arr, held: HeldInputs, graph: Neighbours, ia: Arr, ip: Arr
 ) -> None:
-    """Drone ``i``'s consensus terms from what it received (:class:`HeldInputs`), in the
-    order of :func:`_innovations` (the same numbers when every value is fresh)."""
-    phi = ia.size
-    ia[:] = 0.0
-    ip[:] = 0.0
+    """Drone ``i``'s consensus terms from what it received (:class:`HeldInputs`) into row
+    ``i`` of ``ia`` (N, phi), ``ip`` (N, 3), in the order of :func:`_innovations` (the same
+    numbers when every value is fresh)."""
+    phi = alpha.shape[1]
+    for k in range(phi):
+        ia[i, k] = 0.0
+    for a in range(3):
+        ip[i, a] = 0.0
     for e in range(graph.ptr[i], graph.ptr[i + 1]):
         if not held.heard[e]:
             continue
         w = graph.w[e]
         for k in range(phi):
-            ia[k] += w * (held.alpha[e, k] - alpha[i, k])
+            ia[i, k] += w * (held.alpha[e, k] - alpha[i, k])
         for a in range(3):
-            ip[a] += w * (held.p_hat[e, a] - zeta[i, 0, a])
+            ip[i, a] += w * (held.p_hat[e, a] - zeta[i, 0, a])
     lw = graph.lead_w[i]
     if lw != 0.0 and held.lead_heard[i]:
         for k in range(phi):
-            ia[k] += lw * (held.lead_alpha[i, k] - alpha[i, k])
+            ia[i, k] += lw * (held.lead_alpha[i, k] - alpha[i, k])
         for a in range(3):
-            ip[a] += lw * (held.lead_p[i, a] - zeta[i, 0, a])
+            ip[i, a] += lw * (held.lead_p[i, a] - zeta[i, 0, a])
 
 
 @_jit
@@ -368,4 +392,4 @@ def swarm_held_innovations(
     unreliable network (``engines.links.NetworkLayer``): per edge of ``sw.graph`` and per
     drone for the leader (:class:`HeldInputs`)."""
     for i in range(lo, hi):
-        _held_innovations(i, x.alpha, x.zeta, held, sw.graph, ia[i], ip[i])
+        _held_innovations(i, x.alpha, x.zeta, held, sw.graph, ia, ip)
