@@ -328,8 +328,7 @@ def swarm_rhs_pair():
 
 def sampled_swarm_pair():
     """Tick for tick, the compiled engine (swarm_refresh, swarm_innovations, swarm_drones)
-    against the
-    numpy composition of the per-drone law (random graphs, leaders, uncertainties;
+    against the numpy composition of the per-drone law (random graphs, leaders, uncertainties;
     isotropic and general nominal plants), refreshing on every change or on a tolerance."""
     for seed in (0, 2, 5):
         for gain_tolerance in (0.0, 1e-4):

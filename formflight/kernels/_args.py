@@ -184,6 +184,25 @@ class DroneLaw(NamedTuple):
     formation: Arr  # (3,) p_fi
 
 
+class DroneRows(NamedTuple):
+    """:class:`DroneState` stacked over drones, a row each (``kernels.drone.tick_row``)."""
+
+    p: Arr  # (N, 3)
+    v: Arr  # (N, 3)
+    alpha: Arr  # (N, phi)
+    zeta: Arr  # (N, phi, 3)
+    z: Arr  # (N, 3, phi+1)
+
+
+class LawRows(NamedTuple):
+    """:class:`DroneLaw` stacked over drones, a row each (``kernels.drone.tick_row``)."""
+
+    degree: Arr  # (N,)
+    mu_alpha: Arr  # (N,)
+    mu_zeta: Arr  # (N,)
+    formation: Arr  # (N, 3)
+
+
 class HeldInputs(NamedTuple):
     """What each drone uses of its in-neighbours under an unreliable network
     (:func:`swarm_held_innovations`): per edge of the loop's ``graph`` (CSR order) and per drone

@@ -12,7 +12,7 @@ from __future__ import annotations
 import numba as nb
 import numpy as np
 
-from ._args import Arr, DroneLaw, DroneState, GainArgs, GainWork, Neighbours
+from ._args import Arr, DroneLaw, DroneRows, DroneState, GainArgs, GainWork, LawRows, Neighbours
 from .care import OK, care_chord_in, care_work
 
 _jit = nb.njit(cache=True, nogil=True)
@@ -350,7 +350,7 @@ def _control(K: Arr, p: Arr, v: Arr, z: Arr, u: Arr) -> None:
 
 @_inline
 def tick_row(
-    i: int, Phi: Arr, Gam: Arr, K: Arr, x: DroneState, ia: Arr, ip: Arr, law: DroneLaw,
+    i: int, Phi: Arr, Gam: Arr, K: Arr, x: DroneRows, ia: Arr, ip: Arr, law: LawRows,
     dt: float, u: Arr, scratch: Arr,
 ) -> None:  # fmt: skip
     """One controller period of drone row ``i`` of stacked arrays, in place: the per-drone
@@ -428,7 +428,7 @@ def drone_tick(
     # one-row stacks (copies: the arguments may be of any layout), the state copied back
     Phi1, Gam1, K1 = np.empty((1, m, m)), np.empty((1, m, 2)), np.empty((1, 3, K.shape[1]))
     Phi1[0], Gam1[0], K1[0] = Phi, Gam, K
-    rows = DroneState(
+    rows = DroneRows(
         np.empty((1, 3)), np.empty((1, 3)), np.empty((1, phi)), np.empty((1, phi, 3)),
         np.empty((1, 3, phi + 1)),
     )  # fmt: skip
@@ -438,7 +438,7 @@ def drone_tick(
     one = np.ones(1)
     f1 = np.empty((1, 3))
     f1[0] = law.formation
-    law1 = DroneLaw(law.degree * one, law.mu_alpha * one, law.mu_zeta * one, f1)
+    law1 = LawRows(law.degree * one, law.mu_alpha * one, law.mu_zeta * one, f1)
     tick_row(0, Phi1, Gam1, K1, rows, ia1, ip1, law1, dt, u1, np.empty((m + 2, 3)))
     x.alpha[:], x.zeta[:, :], x.z[:, :] = rows.alpha[0], rows.zeta[0], rows.z[0]
     u[:] = u1[0]

@@ -18,9 +18,10 @@ import numpy as np
 from ._args import (
     Arr,
     ContinuousLoop,
-    DroneLaw,
+    DroneRows,
     GainArgs,
     HeldInputs,
+    LawRows,
     Neighbours,
     SampledLoop,
     SwarmArrays,
@@ -315,14 +316,15 @@ def swarm_drones(
     phi = x.alpha.shape[1]
     s = np.empty(6)
     scratch = np.empty((2 * phi + 3, 3))
-    law = DroneLaw(sw.degree, sw.mu_alpha, sw.mu_zeta, sw.formation)
+    law = LawRows(sw.degree, sw.mu_alpha, sw.mu_zeta, sw.formation)
+    rows = DroneRows(x.p, x.v, x.alpha, x.zeta, x.z)
     p, v, P, G = x.p, x.v, sw.plant_Phi, sw.plant_Gam
     Phi, Gam, K = models.Phi, models.Gam, models.K
     for i in range(lo, hi):
         for a in range(3):
             s[a] = p[i, a]
             s[3 + a] = v[i, a]
-        tick_row(i, Phi, Gam, K, x, ia, ip, law, sw.dt, u, scratch)
+        tick_row(i, Phi, Gam, K, rows, ia, ip, law, sw.dt, u, scratch)
         for r in range(6):
             acc = 0.0
             for c in range(6):
