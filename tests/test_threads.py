@@ -15,6 +15,7 @@ from formflight.engines.threads import (
     THREADS_ENV,
     compute_threads,
     ranges,
+    split,
     thread_count,
 )
 from formflight.scenario import parse_document, read_document
@@ -28,6 +29,17 @@ def test_ranges_cut_the_drones_into_disjoint_parts() -> None:
         parts = ranges(n, t)
         assert len(parts) == t
         assert parts[0][0] == 0 and parts[-1][1] == n
+        assert all(a[1] == b[0] for a, b in zip(parts, parts[1:]))
+        sizes = [hi - lo for lo, hi in parts]
+        assert max(sizes) - min(sizes) <= 1
+
+
+def test_split_gives_each_thread_as_much_work() -> None:
+    few = PARALLEL_MIN_DRONES // 8 - 1
+    assert split(few, 4) == [(0, few)] and split(0, 2) == [(0, 0)]
+    for count, t in ((64, 2), (1001, 3), (5000, 16)):
+        parts = split(count, t)
+        assert len(parts) == t and parts[0][0] == 0 and parts[-1][1] == count
         assert all(a[1] == b[0] for a, b in zip(parts, parts[1:]))
         sizes = [hi - lo for lo, hi in parts]
         assert max(sizes) - min(sizes) <= 1

@@ -29,6 +29,7 @@ def _kernels(mode: str) -> list[Any]:
     if mode == "continuous":
         return [kernels.swarm_rhs]
     return [
+        kernels.swarm_moved,
         kernels.swarm_refresh,
         kernels.swarm_innovations,
         kernels.swarm_drones,

@@ -45,6 +45,7 @@ from ..kernels import (
     swarm_held_innovations,
     swarm_innovations,
     swarm_leader,
+    swarm_moved,
     swarm_refresh,
 )
 from ..plants import make_plant
@@ -52,7 +53,7 @@ from ..results.dataset import NetCDFStream, dataset_attrs, make_dataset
 from ..scenario.model import Scenario, SimulationSettings
 from .continuous import gain_solver, neighbours
 from .links import NetworkLayer
-from .threads import over_ranges, ranges, thread_count
+from .threads import over_ranges, ranges, split, thread_count
 
 
 @dataclass
@@ -293,11 +294,14 @@ class _CompiledTicks:
         )
         self.rows = np.arange(n)
         self.status = np.zeros(n, dtype=np.int64)
+        self.moved = np.zeros(n, dtype=np.int64)  # the drones to refresh, first so many
         self.u = np.zeros((n, 3))
         self.ia = np.zeros((n, sc.phi))
         self.ip = np.zeros((n, 3))
         #: the drones' ranges, one per thread (:mod:`engines.threads`), fixed for the run
         self.parts = ranges(n, thread_count())
+        self.threads = len(self.parts)
+        self._moved: Callable[..., int] | None = None
         self._refresh: Callable[..., int] | None = None
         self._innovations: Callable[..., None] | None = None
         self._held: Callable[..., None] | None = None
@@ -323,11 +327,18 @@ class _CompiledTicks:
 
         def run(args: GainArgs) -> bool:
             nonlocal count
-            call = (st.alpha, tol, md, self.fixed, args, self.status)
+            if self._moved is None:
+                self._moved = bind(swarm_moved, st.alpha, tol, md.alpha, self.moved, self.status)
+            moved = self._moved(st.alpha, tol, md.alpha, self.moved, self.status)
+            if moved == 0:
+                count = 0
+                return True
+            call = (st.alpha, self.moved, md, self.fixed, args, self.status)
             if self._refresh is None:
                 self._refresh = bind(swarm_refresh, *call, 0, 0)
             kernel = self._refresh
-            counts = over_ranges(lambda lo, hi: kernel(*call, lo, hi), self.parts)
+            # the moved drones in equal parts: each thread gets as many refreshes
+            counts = over_ranges(lambda lo, hi: kernel(*call, lo, hi), split(moved, self.threads))
             count = -1 if min(counts) < 0 else sum(counts)
             return count >= 0
 

@@ -74,6 +74,15 @@ def ranges(n: int, threads: int) -> list[tuple[int, int]]:
     return list(zip(cuts[:-1], cuts[1:]))
 
 
+def split(count: int, threads: int) -> list[tuple[int, int]]:
+    """``[lo, hi)`` ranges cutting ``count`` items of per-drone work (e.g. the drones whose
+    gains are refreshed this tick) into ``threads`` near-equal parts, one part when there
+    are fewer than ``PARALLEL_MIN_DRONES / 8`` (a thread hand-off would cost more)."""
+    parts = 1 if count < PARALLEL_MIN_DRONES // 8 else max(1, min(threads, count))
+    cuts = [count * k // parts for k in range(parts + 1)]
+    return list(zip(cuts[:-1], cuts[1:]))
+
+
 @cache
 def _pool(threads: int) -> ThreadPoolExecutor:
     return ThreadPoolExecutor(max_workers=threads, thread_name_prefix="formflight-drones")

@@ -33,5 +33,6 @@ from .swarm import swarm_drones as swarm_drones
 from .swarm import swarm_held_innovations as swarm_held_innovations
 from .swarm import swarm_innovations as swarm_innovations
 from .swarm import swarm_leader as swarm_leader
+from .swarm import swarm_moved as swarm_moved
 from .swarm import swarm_refresh as swarm_refresh
 from .swarm import swarm_rhs as swarm_rhs

@@ -244,9 +244,24 @@ def _moved(alpha: Arr, ref: Arr, i: int, tol: float) -> bool:
 
 
 @_jit
+def swarm_moved(alpha: Arr, tol: float, ref: Arr, moved: Arr, status: Arr) -> int:
+    """The drones whose ``alpha`` (N, phi) moved more than ``tol`` (relative, against ``ref``
+    (N, phi), the ``alpha`` their gains were formed at; 0: any change; negative: every
+    drone) into ``moved`` (N,) in increasing order; returns how many. Sets ``status`` (N,)
+    to OK: :func:`swarm_refresh` then marks the failures."""
+    count = 0
+    for i in range(alpha.shape[0]):
+        status[i] = OK
+        if tol < 0.0 or _moved(alpha, ref, i, tol):
+            moved[count] = i
+            count += 1
+    return count
+
+
+@_jit
 def swarm_refresh(
     alpha: Arr,
-    tol: float,
+    moved: Arr,
     models: Any,
     sw: SampledLoop,
     gains: GainArgs,
@@ -254,26 +269,22 @@ def swarm_refresh(
     lo: int,
     hi: int,
 ) -> int:
-    """Re-form gains and ZOH models of the drones whose ``alpha`` (N, phi) moved more than
-    ``tol`` (relative, against ``models.alpha``; 0: any change; negative: all drones) since
-    they were formed (``engines.sampled.SampledSwarm``).
+    """Re-form gains and ZOH models of the drones ``moved[lo:hi]`` (:func:`swarm_moved`) at
+    their ``alpha`` (N, phi) (``engines.sampled.SampledSwarm``).
 
     ``models`` is a ``core.law.ControllerModel`` of stacked arrays ``alpha`` (N, phi),
     ``L`` (N, phi), ``K`` (N, 3, 6+3(phi+1)), ``Phi`` (N, m, m), ``Gam`` (N, m, 2), updated in
     place. Returns how many drones were refreshed, or ``-1`` when a Riccati iteration failed
-    (``status`` (N,) as :func:`drone_gains`, OK for the drones not refreshed). Only drones
-    ``lo <= i < hi`` are visited: disjoint ranges may run in parallel threads (each drone's
-    work reads and writes its own rows only).
+    (``status`` (N,) as :func:`drone_gains` for those drones). Each drone's work reads and
+    writes its own rows only: disjoint parts of ``moved`` may run in parallel threads, and
+    cutting the moved drones (not all drones) into equal parts balances the threads' work.
     """
     memo = gains.memo
     count = 0
     failed = False
     work = gain_work(alpha.shape[1], gains.controller.X.shape[1])
-    ref = models.alpha
-    for i in range(lo, hi):
-        status[i] = OK
-        if tol >= 0.0 and not _moved(alpha, ref, i, tol):
-            continue
+    for t in range(lo, hi):
+        i = moved[t]
         st = drone_gains_in(alpha[i], i, gains, work)
         status[i] = st
         if st != OK:
