@@ -1,16 +1,18 @@
 """Sampled mode at scale: N = 10 ... 100,000 drones on a random sparse graph.
 
     python benchmarks/sampled_scale.py [--n 10 100 1000 10000] [--duration 100] [--rate 100]
-                                       [--threads 2]
+                                       [--threads 2] [--serial-max 10000] [--base 1000]
 
 Each N runs in its own process (so its peak memory is its own) with results streamed to a
 temporary netCDF file, twice: with one thread and with ``--threads`` (the default: every
-CPU), side by side. The table gives both wall times and their ratio, whether the two runs'
-final states are identical bit for bit, simulated seconds per wall second and the cost per
-drone-second (of the threaded run), that cost relative to N = 100 (or the smallest N), gain
-refreshes per drone-tick, peak resident memory, the largest tracking error at the end, and
-the time to compile the kernels or load them from numba's cache (before the timed run,
-not in it).
+CPU), side by side (above ``--serial-max`` drones only the threaded run). The table gives
+both wall times and their ratio, whether the two runs' final states are identical bit for
+bit, the threaded run's CPU time (all threads), simulated seconds per wall second and the
+cost per drone-second (of the threaded run), that cost relative to N = ``--base`` (or the
+smallest N), gain refreshes per drone-tick, peak resident memory, the largest tracking
+error at the end, the time to compile the kernels or load them from numba's cache (before
+the timed run, not in it) and the machine's 1-minute load average when the row ended
+(about the thread count when nothing else runs).
 """
 
 from __future__ import annotations
@@ -48,9 +50,9 @@ def one(n: int, duration: float, rate: float, tol: float | None, threads: int) -
     extra = {} if tol is None else {"gain_tolerance": tol}
     sc = random_sparse_swarm(n, duration=duration, mode="sampled", rate_hz=rate, **extra)
     with tempfile.TemporaryDirectory() as tmp, single_threaded(), compute_threads(threads):
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), time.process_time()
         ds = simulate_sampled(sc, stream_to=Path(tmp) / "run.nc")
-        wall = time.perf_counter() - t0
+        wall, cpu = time.perf_counter() - t0, time.process_time() - c0
         last = ds.isel(time=-1)
         final = float(np.linalg.norm(last["e"].values, axis=-1).max())
         state = np.concatenate([last[v].values.ravel() for v in ("p", "v", "alpha", "p_hat")])
@@ -63,12 +65,14 @@ def one(n: int, duration: float, rate: float, tol: float | None, threads: int) -
             {
                 "n": n,
                 "wall": wall,
+                "cpu": cpu,
                 "load": load,
                 "final": final,
                 "refreshes": refreshes,
                 "peak_mb": peak_kb / 1024,
                 "ticks": round(duration * rate),
                 "digest": digest,
+                "loadavg": os.getloadavg()[0],
             }
         )
     )
@@ -81,6 +85,10 @@ def main() -> None:
     ap.add_argument("--rate", type=float, default=100.0)
     ap.add_argument("--gain-tolerance", type=float, default=None)
     ap.add_argument("--threads", type=int, default=None, help="threads of the parallel run")
+    ap.add_argument(
+        "--serial-max", type=int, default=10_000, help="largest N also run with one thread"
+    )
+    ap.add_argument("--base", type=int, default=1000, help="N of the relative cost 1.00")
     ap.add_argument("--one", type=int, help=argparse.SUPPRESS)
     ap.add_argument("--one-threads", type=int, default=1, help=argparse.SUPPRESS)
     args = ap.parse_args()
@@ -95,13 +103,14 @@ def main() -> None:
         f"{args.duration:g} s of flight at {args.rate:g} Hz"
     )
     head = (
-        f"{'N':>6} {'1 thr s':>8} {f'{threads} thr s':>8} {'ratio':>6} {'same':>5} "
+        f"{'N':>6} {'1 thr s':>8} {f'{threads} thr s':>8} {'ratio':>6} {'same':>5} {'cpu s':>7} "
         f"{'sim-s/s':>8} {'us/drone-s':>11} {'rel. cost':>9} "
-        f"{'refresh/tick':>12} {'peak MB':>8} {'final |e| m':>11} {'load s':>6}"
+        f"{'refresh/tick':>12} {'peak MB':>8} {'final |e| m':>11} {'load s':>6} {'load':>5}"
     )
     print(head)
     print("-" * len(head))
     base = None
+    rows = []
     for n in args.n:
         cmd = [
             sys.executable,
@@ -116,21 +125,30 @@ def main() -> None:
         if args.gain_tolerance is not None:
             cmd += ["--gain-tolerance", str(args.gain_tolerance)]
         runs = []
-        for t in (1, threads):
+        for t in (1, threads) if n <= args.serial_max else (threads,):
             out = subprocess.run(
                 [*cmd, "--one-threads", str(t)], capture_output=True, text=True, check=True
             )
             runs.append(json.loads(out.stdout.strip().splitlines()[-1]))
-        s, r = runs
+            print(f"  N = {n}, {t} thread(s): {runs[-1]['wall']:.1f} s", file=sys.stderr)
+        r = runs[-1]
         cost = r["wall"] / (n * args.duration) * 1e6
-        if base is None or n == 100:
+        rows.append((n, runs, cost))
+        if base is None or n == args.base:
             base = cost
-        same = "yes" if s["digest"] == r["digest"] else "NO"
+    for n, runs, cost in rows:  # printed at the end: the relative cost needs the base row
+        r = runs[-1]
+        if len(runs) == 2:
+            s = runs[0]
+            serial = f"{s['wall']:>8.1f} {r['wall']:>8.1f} {s['wall'] / r['wall']:>6.2f} "
+            serial += f"{'yes' if s['digest'] == r['digest'] else 'NO':>5}"
+        else:
+            serial = f"{'-':>8} {r['wall']:>8.1f} {'-':>6} {'-':>5}"
+        peak = max(x["peak_mb"] for x in runs)
         print(
-            f"{n:>6} {s['wall']:>8.1f} {r['wall']:>8.1f} {s['wall'] / r['wall']:>6.2f} "
-            f"{same:>5} {args.duration / r['wall']:>8.2f} {cost:>11.1f} "
+            f"{n:>6} {serial} {r['cpu']:>7.1f} {args.duration / r['wall']:>8.2f} {cost:>11.1f} "
             f"{cost / base:>9.2f} {r['refreshes'] / (n * r['ticks']):>12.3f} "
-            f"{max(s['peak_mb'], r['peak_mb']):>8.0f} {r['final']:>11.3e} {r['load']:>6.1f}",
+            f"{peak:>8.0f} {r['final']:>11.3e} {r['load']:>6.1f} {r['loadavg']:>5.1f}",
             flush=True,
         )
 

@@ -121,13 +121,14 @@ def _packed_residual(A, G, Q, X, w: CareWork, nc: int) -> float:
     f, P, XG = w.f, w.P, w.XG
     a_ptr, a_idx, g_ptr, g_idx, g_cols = w.a_ptr, w.a_idx, w.g_ptr, w.g_idx, w.g_cols
     n = A.shape[0]
-    for i in range(n):  # P = A^T X
+    for i in range(n):  # P = A^T X, row i as the sum over column i of A's nonzeros
         for j in range(n):
-            s = 0.0
-            for e in range(a_ptr[i], a_ptr[i + 1]):
-                k = a_idx[e]
-                s += A[k, i] * X[k, j]
-            P[i, j] = s
+            P[i, j] = 0.0
+        for e in range(a_ptr[i], a_ptr[i + 1]):
+            k = a_idx[e]
+            a = A[k, i]
+            for j in range(n):
+                P[i, j] += a * X[k, j]
     for i in range(n):  # XG, only its nonzero columns
         for t in range(nc):
             j = g_cols[t]
@@ -153,26 +154,61 @@ def _packed_residual(A, G, Q, X, w: CareWork, nc: int) -> float:
 
 
 @_inline
+def _row_dot(Jinv: Arr, e: int, f: Arr) -> float:
+    """Row ``e`` of ``Jinv`` times ``f``, in four partial sums (the order every step uses)."""
+    ns = f.size
+    s0 = s1 = s2 = s3 = 0.0
+    c = 0
+    while c + 3 < ns:
+        s0 += Jinv[e, c] * f[c]
+        s1 += Jinv[e, c + 1] * f[c + 1]
+        s2 += Jinv[e, c + 2] * f[c + 2]
+        s3 += Jinv[e, c + 3] * f[c + 3]
+        c += 4
+    while c < ns:
+        s0 += Jinv[e, c] * f[c]
+        c += 1
+    return (s0 + s1) + (s2 + s3)
+
+
+@_inline
 def _chord_step(X: Arr, Jinv: Arr, f: Arr, pack: Packing) -> None:
-    """``X -= J^-1 f`` on the packed unknowns (four partial sums keep the pipeline busy)."""
+    """``X -= J^-1 f`` on the packed unknowns. Two rows at a time: eight independent partial
+    sums keep the pipeline busy, each row summed in the order of :func:`_row_dot`."""
     iu, ju = pack.iu, pack.ju
     ns = iu.size
-    for e in range(ns):
+    e = 0
+    while e + 1 < ns:
         s0 = s1 = s2 = s3 = 0.0
+        t0 = t1 = t2 = t3 = 0.0
         c = 0
         while c + 3 < ns:
             s0 += Jinv[e, c] * f[c]
+            t0 += Jinv[e + 1, c] * f[c]
             s1 += Jinv[e, c + 1] * f[c + 1]
+            t1 += Jinv[e + 1, c + 1] * f[c + 1]
             s2 += Jinv[e, c + 2] * f[c + 2]
+            t2 += Jinv[e + 1, c + 2] * f[c + 2]
             s3 += Jinv[e, c + 3] * f[c + 3]
+            t3 += Jinv[e + 1, c + 3] * f[c + 3]
             c += 4
         while c < ns:
             s0 += Jinv[e, c] * f[c]
+            t0 += Jinv[e + 1, c] * f[c]
             c += 1
-        i, j = iu[e], ju[e]
-        X[i, j] -= (s0 + s1) + (s2 + s3)
-        if i != j:
-            X[j, i] = X[i, j]
+        _subtract(X, iu[e], ju[e], (s0 + s1) + (s2 + s3))
+        _subtract(X, iu[e + 1], ju[e + 1], (t0 + t1) + (t2 + t3))
+        e += 2
+    if e < ns:
+        _subtract(X, iu[e], ju[e], _row_dot(Jinv, e, f))
+
+
+@_inline
+def _subtract(X: Arr, i: int, j: int, d: float) -> None:
+    """``X[i, j] -= d`` and its mirror ``X[j, i]``."""
+    X[i, j] -= d
+    if i != j:
+        X[j, i] = X[i, j]
 
 
 @_inline
