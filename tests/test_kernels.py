@@ -12,7 +12,7 @@ from formflight.core.care import (
     solve_care_scipy,
 )
 from formflight.engines.continuous import closed_loop_rhs, gain_solver, initial_state, layout
-from formflight.errors import SimulationError
+from formflight.errors import RiccatiError, SimulationError
 from formflight.gains import ChordCare, solver_for
 from formflight.kernels import CareCache, Chord, care_chord_batch, packing
 from tests.random_scenarios import random_scenario, random_stabilisable
@@ -55,6 +55,29 @@ def test_chord_care_recovers_from_a_far_jump():
     out = care(A2, B, Q, R)
     assert care_residual(A2, B, Q, R, out).max() < 1e-12
     assert np.linalg.eigvals(A2 - B @ np.swapaxes(B, -1, -2) / R[0, 0, 0] @ out).real.max() < 0
+
+
+def test_equal_systems_start_from_one_solve_that_is_each_ones_own() -> None:
+    """A restart solves equal systems once: the same numbers as solving each alone; a
+    system without a stabilising solution among them is still refused."""
+    rng = np.random.default_rng(3)
+    A, B, Q, R = random_stabilisable(rng, 3, 5, 2)
+    rows = np.array([2, 0, 2, 1, 0, 2])  # six systems, three distinct
+    care = ChordCare("test")
+    care.ensure(6, 5)
+    care.restart(A[rows], B[rows], Q[rows], R[rows], np.arange(6))
+    for k, r in enumerate(rows):
+        alone = ChordCare("alone")
+        alone.ensure(1, 5)
+        alone.restart(A[r : r + 1], B[r : r + 1], Q[r : r + 1], R[r : r + 1], np.arange(1))
+        np.testing.assert_array_equal(care.X[k], alone.X[0])
+    bad = A[rows].copy()
+    bad[3] = np.eye(5)  # unstable and B of that row cannot reach it all: no stabilising X
+    Bz = B[rows].copy()
+    Bz[3] = 0.0
+    with pytest.raises(RiccatiError) as err:
+        care.restart(bad, Bz, Q[rows], R[rows], np.arange(10, 16))
+    assert err.value.index[0] in range(10, 16)
 
 
 @given(seed=st.integers(0, 2**31), n=st.integers(1, 5), phi=st.integers(1, 5))

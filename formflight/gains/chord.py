@@ -70,18 +70,33 @@ class ChordCare:
     def restart(
         self, A: np.ndarray, B: np.ndarray, Q: np.ndarray, R: np.ndarray, index: np.ndarray
     ) -> None:
-        """Cache rows ``index`` start again from the Hamiltonian solutions (checked)."""
+        """Cache rows ``index`` start again from the Hamiltonian solutions (checked).
+
+        Equal systems are solved once (a swarm starts with every ``alpha_i = 0``: one
+        equation per distinct nominal plant); each solution is that of its own system
+        alone, so this changes no number."""
+        M = A.shape[0]
+        parts = [np.broadcast_to(x, (M, *x.shape[-2:])).reshape(M, -1) for x in (A, B, Q, R)]
+        _, first, inverse = np.unique(
+            np.concatenate(parts, axis=1), axis=0, return_index=True, return_inverse=True
+        )
+        inverse = inverse.reshape(-1)
+
+        def one(x: np.ndarray) -> np.ndarray:
+            return np.broadcast_to(x, (M, *x.shape[-2:]))[first]
+
+        Au, Bu, Qu, Ru = one(A), one(B), one(Q), one(R)
         try:
-            X = solve_care_hamiltonian(A, B, Q, R)
+            X = solve_care_hamiltonian(Au, Bu, Qu, Ru)
         except np.linalg.LinAlgError as exc:  # no stable invariant subspace to speak of
             raise RiccatiError(
                 f"{self.what} Riccati equation not solved ({exc})", (int(index[0]),)
             ) from None
         try:
-            check_solution(A, B, Q, R, X, self.what)
+            check_solution(Au, Bu, Qu, Ru, X, self.what)
         except RiccatiError as exc:
-            raise RiccatiError(str(exc), (int(index[exc.index[0]]),)) from None
-        self.X[index] = X
+            raise RiccatiError(str(exc), (int(index[first[exc.index[0]]]),)) from None
+        self.X[index] = X[inverse]
         self.fresh[index] = True
         self.valid[index] = True
 
