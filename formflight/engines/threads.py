@@ -93,5 +93,10 @@ def over_ranges(work: Callable[[int, int], int | None], parts: list[tuple[int, i
     order (an exception in one is raised here, after all have finished)."""
     if len(parts) == 1:
         return [work(*parts[0])]
-    futures = [_pool(len(parts)).submit(work, lo, hi) for lo, hi in parts]
-    return [f.result() for f in futures]
+    # the first range in this thread, the others in the pool's: one hand-off fewer
+    futures = [_pool(len(parts) - 1).submit(work, lo, hi) for lo, hi in parts[1:]]
+    try:
+        first = work(*parts[0])
+    finally:
+        rest = [f.result() for f in futures]  # all finished before anything is raised
+    return [first, *rest]
