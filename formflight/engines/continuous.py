@@ -10,6 +10,11 @@ Actuator limits (``scenario.actuation``): the plant's ``v'`` takes the saturated
 time). The right-hand side is then only piecewise smooth (Lipschitz in the state, and
 with conditional integration discontinuous in ``z'``): the adaptive integrator still
 converges, with more steps (rejected ones) where a drone enters or leaves its limit.
+
+For large swarms the compiled right-hand side runs its drones in ranges over threads
+(:mod:`engines.threads`), with the numbers of one thread bit for bit. The implicit
+integrators (``method = "Radau"`` or ``"BDF"``) get the analytic sparse Jacobian of the
+loop with the gains frozen (:func:`closed_loop_jacobian`) on the compiled backend.
 """
 
 from __future__ import annotations
@@ -20,6 +25,7 @@ from dataclasses import dataclass
 
 import numpy as np
 import scipy.integrate
+import scipy.sparse
 import xarray as xr
 from tqdm.auto import tqdm
 
@@ -29,9 +35,21 @@ from ..core.observer import estimate
 from ..core.plant import plant_rates
 from ..errors import RiccatiError, SimulationError
 from ..gains import CompiledGains, GainSolver, ReferenceGains, RiccatiMethod, solver_for
-from ..kernels import BLEW_UP, BLOWUP_M, OK, ContinuousLoop, GainArgs, Neighbours, bind, swarm_rhs
+from ..kernels import (
+    BLEW_UP,
+    BLOWUP_M,
+    OK,
+    ContinuousLoop,
+    GainArgs,
+    Neighbours,
+    bind,
+    jacobian_starts,
+    swarm_jacobian,
+    swarm_rhs,
+)
 from ..results.dataset import dataset_attrs, make_dataset
 from ..scenario.model import Scenario
+from .threads import over_ranges, ranges, thread_count
 
 
 @dataclass(frozen=True)
@@ -208,6 +226,7 @@ def _compiled_rhs(scenario: Scenario, gains: CompiledGains, internal_model: bool
     status = np.zeros(lay.n, dtype=np.int64)
     a0 = sum(lay.sizes[:3])
     a1 = a0 + lay.n * lay.phi
+    parts = ranges(lay.n, thread_count())  # fixed for the run: the numbers do not depend on it
     kernel: list[Callable[..., int]] = []  # swarm_rhs bound to its argument types
 
     def rhs(t: float, y: np.ndarray) -> np.ndarray:
@@ -216,16 +235,22 @@ def _compiled_rhs(scenario: Scenario, gains: CompiledGains, internal_model: bool
 
         def run(args: GainArgs) -> bool:
             if not kernel:
-                kernel.append(bind(swarm_rhs, y, dy, sw, args, status))
-            code = kernel[0](y, dy, sw, args, status)
-            if code == BLEW_UP:
-                bad = np.flatnonzero(status)
-                if bad.size == 0:
+                kernel.append(bind(swarm_rhs, y, dy, sw, args, status, 0, lay.n))
+            call = kernel[0]
+            codes = over_ranges(lambda lo, hi: call(y, dy, sw, args, status, lo, hi), parts)
+            if BLEW_UP in codes:  # each range checked its drones before any gains
+                bad = [
+                    lo + np.flatnonzero(status[lo:hi])
+                    for (lo, hi), code in zip(parts, codes)
+                    if code == BLEW_UP
+                ]
+                first = np.concatenate(bad)
+                if first.size == 0:
                     raise SimulationError("leader state is non-finite", time=t)
                 raise SimulationError(
-                    "state is non-finite or blew up", time=t, drone=int(bad[0]) + 1
+                    "state is non-finite or blew up", time=t, drone=int(first[0]) + 1
                 )
-            return bool(code == OK)
+            return all(code == OK for code in codes)
 
         try:
             gains.solve(run, y[a0:a1].reshape(lay.n, lay.phi), rows, status)
@@ -234,6 +259,92 @@ def _compiled_rhs(scenario: Scenario, gains: CompiledGains, internal_model: bool
         return dy
 
     return rhs
+
+
+#: the integrators that take the frozen-gain Jacobian (:func:`closed_loop_jacobian`)
+IMPLICIT_METHODS = ("Radau", "BDF")
+
+Jacobian = Callable[[float, np.ndarray], scipy.sparse.csc_matrix]
+
+
+def closed_loop_jacobian(
+    scenario: Scenario, gains: GainSolver, internal_model: bool = True
+) -> Jacobian | None:
+    """``J(t, y)``: the sparse Jacobian (size x size, CSC) of :func:`closed_loop_rhs` with
+    the gains frozen (:mod:`kernels.jacobian` says exactly what is frozen), for the
+    implicit integrators; ``gains`` must be those of the right-hand side (they share the
+    drones' gain caches).
+
+    The compiled backend has it (:func:`kernels.swarm_jacobian`, its drone ranges over
+    threads as the right-hand side's); the reference backend returns None: its
+    integrators estimate the Jacobian by finite differences of the reference right-hand
+    side, so that the reference path stays plain numpy and scipy.
+    """
+    return gains.pick(
+        reference=lambda g: None,
+        compiled=lambda g: _compiled_jacobian(scenario, g, internal_model),
+    )
+
+
+@dataclass(frozen=True)
+class _Pattern:
+    """Where each entry of :func:`kernels.swarm_jacobian` lands in the CSC arrays."""
+
+    slot: np.ndarray  # (entries,) position in ``data`` (repeated positions add)
+    indices: np.ndarray  # (nnz,) CSC row indices
+    indptr: np.ndarray  # (size+1,)
+
+    @classmethod
+    def of(cls, rows: np.ndarray, cols: np.ndarray, size: int) -> _Pattern:
+        key = cols * size + rows  # column-major: sorted keys are CSC order
+        uniq, slot = np.unique(key, return_inverse=True)
+        indptr = np.zeros(size + 1, dtype=np.int64)
+        np.cumsum(np.bincount(uniq // size, minlength=size), out=indptr[1:])
+        return cls(slot.reshape(-1), uniq % size, indptr)
+
+
+def _compiled_jacobian(scenario: Scenario, gains: CompiledGains, internal_model: bool) -> Jacobian:
+    lay = layout(scenario)
+    sw = continuous_loop(scenario, internal_model)
+    drones = np.arange(lay.n)
+    status = np.zeros(lay.n, dtype=np.int64)
+    start = jacobian_starts(sw)
+    entries = int(start[-1])
+    rows = np.full(entries, -1, dtype=np.int64)
+    cols = np.full(entries, -1, dtype=np.int64)
+    vals = np.zeros(entries)
+    a0 = sum(lay.sizes[:3])
+    a1 = a0 + lay.n * lay.phi
+    parts = ranges(lay.n, thread_count())
+    kernel: list[Callable[..., int]] = []
+    pattern: list[_Pattern] = []  # built from the first call's entries (they never move)
+
+    def jac(t: float, y: np.ndarray) -> scipy.sparse.csc_matrix:
+        y = np.ascontiguousarray(y)
+
+        def run(args: GainArgs) -> bool:
+            if not kernel:
+                kernel.append(
+                    bind(swarm_jacobian, y, sw, args, status, start, rows, cols, vals, 0, lay.n)
+                )
+            call = kernel[0]
+            codes = over_ranges(
+                lambda lo, hi: call(y, sw, args, status, start, rows, cols, vals, lo, hi), parts
+            )
+            return all(code == OK for code in codes)
+
+        try:
+            gains.solve(run, y[a0:a1].reshape(lay.n, lay.phi), drones, status)
+        except RiccatiError as exc:
+            raise _failed(exc, t) from None
+        if not pattern:
+            pattern.append(_Pattern.of(rows, cols, lay.size))
+        pat = pattern[0]
+        data = np.bincount(pat.slot, weights=vals, minlength=pat.indices.size)
+        shape = (lay.size, lay.size)
+        return scipy.sparse.csc_matrix((data, pat.indices.copy(), pat.indptr.copy()), shape)
+
+    return jac
 
 
 def _check_state(lay: StateLayout, t: float, y: np.ndarray) -> None:
@@ -261,6 +372,8 @@ def simulate_continuous(
     lay = layout(scenario)
     gains = gain_solver(scenario)
     f = closed_loop_rhs(scenario, gains, internal_model)
+    implicit = settings.method in IMPLICIT_METHODS
+    jac = closed_loop_jacobian(scenario, gains, internal_model) if implicit else None
     t_eval = settings.times
     nfev = 0
     bar = tqdm(
@@ -290,6 +403,7 @@ def simulate_continuous(
             t_eval=t_eval,
             rtol=settings.rtol,
             atol=settings.atol,
+            **({} if jac is None else {"jac": jac}),
         )
     finally:
         bar.close()
@@ -299,11 +413,12 @@ def simulate_continuous(
     Y = sol.y.T  # (T, size)
     for k in (0, Y.shape[0] - 1):
         _check_state(lay, float(sol.t[k]), Y[k])
-    return _dataset(scenario, sol.t, Y, gains, nfev=nfev, wall=wall)
+    work = {"nfev": nfev, "njev": int(sol.njev), "nlu": int(sol.nlu)}
+    return _dataset(scenario, sol.t, Y, gains, work, wall=wall)
 
 
 def _dataset(
-    scenario: Scenario, t: np.ndarray, Y: np.ndarray, gains: GainSolver, nfev: int, wall: float
+    scenario: Scenario, t: np.ndarray, Y: np.ndarray, gains: GainSolver, work: dict[str, int], wall: float
 ) -> xr.Dataset:
     lay = layout(scenario)
     r0, p, v, alpha, zeta, z = lay.split(Y)
@@ -321,7 +436,9 @@ def _dataset(
     }
     if scenario.simulation.save_internal:
         arrays.update(zeta=zeta, z=z)
-    attrs = dataset_attrs(scenario, "continuous", wall, nfev=nfev)
+    attrs = dataset_attrs(scenario, "continuous", wall, nfev=work["nfev"])
+    # the implicit integrators' Jacobians and LU factorisations (0 for the explicit ones)
+    attrs.update(njev=work["njev"], nlu=work["nlu"])
     act = scenario.actuation
     if not act.limited:
         return make_dataset(scenario, t, arrays, attrs)

@@ -70,14 +70,15 @@ def _finite(y: Arr, start: int, stop: int) -> bool:
 
 
 @_inline
-def _blown_up(y: Arr, N: int, q: int, phi: int, status: Arr) -> bool:
-    """Marks ``status[i] = 1`` for the drones whose state is non-finite or beyond
-    :data:`BLOWUP_M`; true if any did or the leader's state is non-finite."""
+def _blown_up(y: Arr, N: int, q: int, phi: int, status: Arr, lo: int, hi: int) -> bool:
+    """Marks ``status[i] = 1`` for the drones ``lo <= i < hi`` whose state is non-finite or
+    beyond :data:`BLOWUP_M` (``status[i] = 0`` for the others of the range); true if any
+    did or the leader's state is non-finite."""
     m = phi + 1
     o_p, o_v, o_a, o_zeta, o_z = _offsets(N, q, phi)
-    status[:] = 0
     bad = not _finite(y, 0, q)
-    for i in range(N):
+    for i in range(lo, hi):
+        status[i] = 0
         blown = False
         for k in range(3):
             if not abs(y[o_p + 3 * i + k]) < BLOWUP_M:
@@ -93,8 +94,8 @@ def _blown_up(y: Arr, N: int, q: int, phi: int, status: Arr) -> bool:
 
 
 @_inline
-def _leader(y: Arr, dy: Arr, S0: Arr, W0: Arr) -> Arr:
-    """``r0' = S0 r0`` into ``dy``; returns ``p0 = W0 r0`` (3,)."""
+def _leader(y: Arr, dy: Arr, S0: Arr, W0: Arr, rates: bool) -> Arr:
+    """``p0 = W0 r0`` (3,); with ``rates``, also ``r0' = S0 r0`` into ``dy``."""
     q = S0.shape[0]
     p0 = np.zeros(3)
     for a in range(3):
@@ -102,6 +103,8 @@ def _leader(y: Arr, dy: Arr, S0: Arr, W0: Arr) -> Arr:
         for k in range(q):
             s += W0[a, k] * y[k]
         p0[a] = s
+    if not rates:
+        return p0
     for k in range(q):
         s = 0.0
         for c in range(q):
@@ -168,22 +171,29 @@ def _saturate(u: Arr, limit: float, axis: bool) -> bool:
 
 
 @_jit
-def swarm_rhs(y: Arr, dy: Arr, sw: ContinuousLoop, gains: GainArgs, status: Arr) -> int:
-    """Right-hand side of the whole swarm (``engines.continuous.closed_loop_rhs``) into ``dy``.
+def swarm_rhs(
+    y: Arr, dy: Arr, sw: ContinuousLoop, gains: GainArgs, status: Arr, lo: int, hi: int
+) -> int:
+    """Right-hand side of the whole swarm (``engines.continuous.closed_loop_rhs``) into ``dy``:
+    the rows of drones ``lo <= i < hi``, and the leader's when ``lo == 0``.
+
+    Each drone reads the state ``y`` and writes only its own rows of ``dy``, its gain cache
+    rows and ``status[i]``: disjoint ranges may run in parallel threads, with the numbers
+    of one call over ``0..N`` bit for bit.
 
     A drone with a finite ``sw.u_max[i]`` gets its command saturated before the plant
     (:func:`_saturate`), and with ``sw.conditional`` its ``z' = 0`` while the command is
     beyond the limit (conditional integration); an unlimited drone takes the plain path.
 
     Returns :data:`OK`, :data:`RICCATI_FAILED` (``status[i]`` says which equation of drone
-    ``i`` failed, as :func:`drone_gains`) or :data:`BLEW_UP` (``status[i] = 1`` for the drones
-    concerned, or all zero for the leader).
+    ``i`` failed, as :func:`drone_gains`) or :data:`BLEW_UP` (checked before any gains:
+    ``status[i] = 1`` for the range's drones concerned, or all zero for the leader).
     """
     N, phi, m = sw.n_drones, sw.phi, sw.phi + 1
-    if _blown_up(y, N, sw.q, phi, status):
+    if _blown_up(y, N, sw.q, phi, status, lo, hi):
         return BLEW_UP
     o_p, o_v, o_a, o_zeta, o_z = _offsets(N, sw.q, phi)
-    p0 = _leader(y, dy, sw.S0, sw.W0)
+    p0 = _leader(y, dy, sw.S0, sw.W0, lo == 0)
     alpha = y[o_a : o_a + N * phi].reshape((N, phi))
     zeta = y[o_zeta : o_zeta + N * phi * 3].reshape((N, phi, 3))
     E, Gam, pf, mu_a, mu_z = sw.E, sw.Gamma, sw.formation, sw.mu_alpha, sw.mu_zeta
@@ -194,7 +204,7 @@ def swarm_rhs(y: Arr, dy: Arr, sw: ContinuousLoop, gains: GainArgs, status: Arr)
     ia = np.empty(phi)
     ip = np.empty(3)
     u = np.empty(3)
-    for i in range(N):
+    for i in range(lo, hi):
         st = drone_gains(alpha[i], i, gains)
         if st != OK:
             status[i] = st
