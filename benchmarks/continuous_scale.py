@@ -107,9 +107,7 @@ def dop853_steps(sc: Scenario) -> tuple[int, int, float]:
     second half (12 right-hand sides an attempt)."""
     f = closed_loop_rhs(sc, gain_solver(sc, "fast"))
     s = sc.simulation
-    solver = scipy.integrate.DOP853(
-        f, 0.0, initial_state(sc), s.duration, rtol=s.rtol, atol=s.atol
-    )
+    solver = scipy.integrate.DOP853(f, 0.0, initial_state(sc), s.duration, rtol=s.rtol, atol=s.atol)
     times = [0.0]
     while solver.status == "running":
         solver.step()

@@ -418,7 +418,12 @@ def simulate_continuous(
 
 
 def _dataset(
-    scenario: Scenario, t: np.ndarray, Y: np.ndarray, gains: GainSolver, work: dict[str, int], wall: float
+    scenario: Scenario,
+    t: np.ndarray,
+    Y: np.ndarray,
+    gains: GainSolver,
+    work: dict[str, int],
+    wall: float,
 ) -> xr.Dataset:
     lay = layout(scenario)
     r0, p, v, alpha, zeta, z = lay.split(Y)
