@@ -176,6 +176,15 @@ def test_implicit_runs_agree_with_dop853_and_count_their_work() -> None:
         assert np.abs(run["p"].values - ref["p"].values).max() < 1e-4
 
 
+def test_an_implicit_run_is_prepared_with_its_jacobian() -> None:
+    from formflight.engines import compile as kernels_compile
+
+    sc = random_scenario(2, n=3, method="BDF")
+    said: list[str] = []
+    kernels_compile.prepare([sc], notice=said.append)
+    assert kernels_compile._in_memory("implicit") and kernels_compile._in_memory("continuous")
+
+
 def test_the_reference_path_keeps_scipy_finite_differences() -> None:
     sc = random_scenario(2, n=3)
     assert closed_loop_jacobian(sc, gain_solver(sc, "reference")) is None

@@ -5,7 +5,8 @@ first run and loaded from numba's cache afterwards. :func:`warm_up` compiles (or
 those of the modes asked for on a tiny problem, so that a run's wall time and its progress
 bar's estimate are the run's, not the compiler's; when numba's cache holds none of them
 (:func:`cache_is_cold`) it first says so in one line. Each mode is prepared only when a run
-needs it: a continuous run does not compile the sampled tick.
+needs it: a continuous run does not compile the sampled tick, nor, unless its integrator
+is implicit (Radau, BDF), the frozen-gain Jacobian (the kernel set ``"implicit"``).
 """
 
 from __future__ import annotations
@@ -18,8 +19,10 @@ from ..blas import single_threaded
 
 MODES = ("continuous", "sampled")
 #: About how long compiling each mode's kernels takes with a cold cache (s, one core of
-#: the 2-core development machine; the notice quotes the sum of the modes it compiles).
-COMPILE_S = {"continuous": 30, "sampled": 15}
+#: the 2-core development machine; the notice quotes the sum of the modes it compiles);
+#: ``"implicit"``: the Jacobian of continuous runs with Radau or BDF (18 s measured on the
+#: shared, loaded machine).
+COMPILE_S = {"continuous": 30, "sampled": 15, "implicit": 20}
 
 
 def _kernels(mode: str) -> list[Any]:
@@ -28,6 +31,8 @@ def _kernels(mode: str) -> list[Any]:
 
     if mode == "continuous":
         return [kernels.swarm_rhs]
+    if mode == "implicit":
+        return [kernels.swarm_jacobian]
     return [
         kernels.swarm_refresh,
         kernels.swarm_innovations,
@@ -59,7 +64,8 @@ def say(line: str) -> None:
 
 
 def warm_up(modes: Sequence[str] = MODES, notice: Callable[[str], None] | None = say) -> None:
-    """Compile every kernel of ``modes`` (or load it from numba's cache) on a tiny problem.
+    """Compile every kernel of ``modes`` (of :data:`MODES`, and ``"implicit"``: the
+    Jacobian of the implicit integrators) or load it from numba's cache, on a tiny problem.
 
     Modes already compiled in this process are skipped (a second call is free). When
     numba's cache is cold, ``notice`` (default: a line on standard error; None: silent)
@@ -81,12 +87,23 @@ def warm_up(modes: Sequence[str] = MODES, notice: Callable[[str], None] | None =
         for mode in todo:
             if mode == "continuous":
                 simulate_continuous(sc)
+            elif mode == "implicit":
+                simulate_continuous(sc.with_settings(method="BDF"))
             else:
                 simulate_sampled(sc.with_settings(mode="sampled"))
 
 
 def prepare(scenarios: Iterable[Any], notice: Callable[[str], None] | None = say) -> None:
     """:func:`warm_up` the modes that the compiled (``riccati = "fast"``) ones of
-    ``scenarios`` run, in the order first needed."""
-    modes = [sc.simulation.mode for sc in scenarios if sc.simulation.riccati == "fast"]
+    ``scenarios`` run, in the order first needed, and the ``"implicit"`` kernels for a
+    continuous run with an implicit integrator."""
+    from .continuous import IMPLICIT_METHODS
+
+    modes = []
+    for sc in scenarios:
+        s = sc.simulation
+        if s.riccati == "fast":
+            modes.append(s.mode)
+            if s.mode == "continuous" and s.method in IMPLICIT_METHODS:
+                modes.append("implicit")
     warm_up(list(dict.fromkeys(modes)), notice)
