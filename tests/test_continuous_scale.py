@@ -21,7 +21,8 @@ from formflight.engines.continuous import (
     initial_state,
     layout,
 )
-from formflight.engines.threads import PARALLEL_MIN_DRONES, compute_threads
+from formflight.engines.threads import PARALLEL_MIN_DRONES, compute_threads, ranges
+from formflight.errors import SimulationError
 from formflight.kernels import jacobian_starts, swarm_jacobian
 from formflight.plants.limits import Actuation
 from formflight.scenario.model import Scenario
@@ -45,6 +46,29 @@ def test_two_threads_give_the_numbers_of_one(method: str) -> None:
         assert one.attrs[key] == two.attrs[key], key
     assert (one.attrs["njev"] > 0) == (method == "BDF")
     assert np.abs(one["p"].values[-1] - one["p"].values[0]).min() > 0  # every drone flew
+    assert len(ranges(sc.n_drones, 2)) == 2  # the two-thread run was cut in two
+
+
+def test_a_blow_up_names_the_first_drone_whatever_the_threads() -> None:
+    """Each range checks its own drones before any gains; the error is the one thread's:
+    the first blown-up drone, or the leader when no drone is."""
+    n = PARALLEL_MIN_DRONES + 88
+    sc = random_sparse_swarm(n, duration=1.0)
+    lay = layout(sc)
+    y = initial_state(sc)
+    p = lay.split(y)[1]
+    p[n - 10, 0] = 1e12  # in the second range
+    p[n // 2 - 5, 1] = np.nan  # in the first
+    leader = initial_state(sc)
+    leader[0] = np.inf
+    for threads in (1, 2):
+        with compute_threads(threads):
+            f = closed_loop_rhs(sc, gain_solver(sc, "fast"))
+        with pytest.raises(SimulationError) as err:
+            f(0.0, y)
+        assert err.value.drone == n // 2 - 4
+        with pytest.raises(SimulationError, match="leader"):
+            f(0.0, leader)
 
 
 def _state(sc: Scenario, rng: np.random.Generator) -> np.ndarray:
