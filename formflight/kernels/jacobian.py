@@ -29,7 +29,7 @@ import numpy as np
 
 from ._args import Arr, ContinuousLoop, GainArgs
 from .care import OK, RICCATI_FAILED
-from .drone import _control, drone_gains
+from .drone import _control, drone_gains_in, gain_work
 from .swarm import _offsets
 
 _jit = nb.njit(cache=True, nogil=True)
@@ -132,8 +132,9 @@ def swarm_jacobian(
     u = np.empty(3)
     D = np.empty((3, 3))
     M = np.empty((3, 3))
+    work = gain_work(phi, gains.controller.X.shape[1])
     for i in range(lo, hi):
-        st = drone_gains(alpha[i], i, gains)
+        st = drone_gains_in(alpha[i], i, gains, work)
         status[i] = st
         if st != OK:
             failed = True

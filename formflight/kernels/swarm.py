@@ -30,7 +30,6 @@ from .care import OK, RICCATI_FAILED
 from .drone import (
     _control,
     _innovations,
-    drone_gains,
     drone_gains_in,
     drone_model_in,
     gain_work,
@@ -213,8 +212,9 @@ def swarm_rhs(
     ia = np.empty((1, phi))
     ip = np.empty((1, 3))
     u = np.empty(3)
+    work = gain_work(phi, gains.controller.X.shape[1])
     for i in range(lo, hi):
-        st = drone_gains(alpha[i], i, gains)
+        st = drone_gains_in(alpha[i], i, gains, work)
         if st != OK:
             status[i] = st
             failed = True
