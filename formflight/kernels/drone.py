@@ -215,20 +215,23 @@ def _innovations(
     phi = alpha.shape[1]
     for k in range(phi):
         ia[r, k] = 0.0
-    for a in range(3):
-        ip[r, a] = 0.0
+    q0 = q1 = q2 = 0.0  # ip's three sums in locals (each in the order of the edges)
+    z0, z1, z2 = zeta[i, 0, 0], zeta[i, 0, 1], zeta[i, 0, 2]
     for e in range(graph.ptr[i], graph.ptr[i + 1]):
         j, w = graph.idx[e], graph.w[e]
         for k in range(phi):
             ia[r, k] += w * (alpha[j, k] - alpha[i, k])
-        for a in range(3):
-            ip[r, a] += w * (zeta[j, 0, a] - zeta[i, 0, a])
+        q0 += w * (zeta[j, 0, 0] - z0)
+        q1 += w * (zeta[j, 0, 1] - z1)
+        q2 += w * (zeta[j, 0, 2] - z2)
     lw = graph.lead_w[i]
     if lw != 0.0:
         for k in range(phi):
             ia[r, k] += lw * (alpha0[k] - alpha[i, k])
-        for a in range(3):
-            ip[r, a] += lw * (p0[a] - zeta[i, 0, a])
+        q0 += lw * (p0[0] - z0)
+        q1 += lw * (p0[1] - z1)
+        q2 += lw * (p0[2] - z2)
+    ip[r, 0], ip[r, 1], ip[r, 2] = q0, q1, q2
 
 
 @_jit
@@ -376,14 +379,20 @@ def tick_row(
     phi = alpha.shape[1]
     m1 = phi + 1
     m = 2 * phi + 1
-    for a in range(3):  # u = K1 (p, v) + K2 z, z axis by axis (core.controller.control)
-        acc = 0.0
-        for k in range(3):
-            acc += K[i, a, k] * p[i, k] + K[i, a, 3 + k] * v[i, k]
-        for b in range(3):
-            for k in range(m1):
-                acc += K[i, a, 6 + b * m1 + k] * z[i, b, k]
-        u[i, a] = acc
+    # the three axes side by side: independent sums, each in the order of one axis alone
+    u0 = u1 = u2 = 0.0  # u = K1 (p, v) + K2 z, z axis by axis (core.controller.control)
+    for k in range(3):
+        pk, vk = p[i, k], v[i, k]
+        u0 += K[i, 0, k] * pk + K[i, 0, 3 + k] * vk
+        u1 += K[i, 1, k] * pk + K[i, 1, 3 + k] * vk
+        u2 += K[i, 2, k] * pk + K[i, 2, 3 + k] * vk
+    for b in range(3):
+        for k in range(m1):
+            zk, col = z[i, b, k], 6 + b * m1 + k
+            u0 += K[i, 0, col] * zk
+            u1 += K[i, 1, col] * zk
+            u2 += K[i, 2, col] * zk
+    u[i, 0], u[i, 1], u[i, 2] = u0, u1, u2
     # scratch[:m, a] = s_a = (zeta[:, a], z[a, :]); scratch[m:, a] = inputs (c_a, w_a)
     d = law.degree[i]
     for a in range(3):
@@ -394,14 +403,19 @@ def tick_row(
         scratch[m, a] = ip[i, a] + d * zeta[i, 0, a]  # sum_j a_ij phat_j + a_i0 p0
         scratch[m + 1, a] = p[i, a] - law.formation[i, a]
     for r in range(m):
-        for a in range(3):
-            acc = Gam[i, r, 0] * scratch[m, a] + Gam[i, r, 1] * scratch[m + 1, a]
-            for c in range(m):
-                acc += Phi[i, r, c] * scratch[c, a]
-            if r < phi:
-                zeta[i, r, a] = acc
-            else:
-                z[i, a, r - phi] = acc
+        g0, g1 = Gam[i, r, 0], Gam[i, r, 1]
+        s0 = g0 * scratch[m, 0] + g1 * scratch[m + 1, 0]
+        s1 = g0 * scratch[m, 1] + g1 * scratch[m + 1, 1]
+        s2 = g0 * scratch[m, 2] + g1 * scratch[m + 1, 2]
+        for c in range(m):
+            f = Phi[i, r, c]
+            s0 += f * scratch[c, 0]
+            s1 += f * scratch[c, 1]
+            s2 += f * scratch[c, 2]
+        if r < phi:
+            zeta[i, r, 0], zeta[i, r, 1], zeta[i, r, 2] = s0, s1, s2
+        else:
+            z[i, 0, r - phi], z[i, 1, r - phi], z[i, 2, r - phi] = s0, s1, s2
     # alpha' = mu_a (b - d alpha) with b = ia + d alpha held: exact solution
     mu_a = law.mu_alpha[i]
     step = (1.0 - np.exp(-mu_a * d * dt)) / d if d > 0.0 else mu_a * dt

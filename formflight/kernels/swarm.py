@@ -336,6 +336,7 @@ def swarm_drones(
     run in parallel threads."""
     phi = x.alpha.shape[1]
     s = np.empty(6)
+    acc = np.empty(6)
     scratch = np.empty((2 * phi + 3, 3))
     law = LawRows(sw.degree, sw.mu_alpha, sw.mu_zeta, sw.formation)
     rows = DroneRows(x.p, x.v, x.alpha, x.zeta, x.z)
@@ -346,16 +347,17 @@ def swarm_drones(
             s[a] = p[i, a]
             s[3 + a] = v[i, a]
         tick_row(i, Phi, Gam, K, rows, ia, ip, law, sw.dt, u, scratch)
-        for r in range(6):
-            acc = 0.0
-            for c in range(6):
-                acc += P[i, r, c] * s[c]
-            for c in range(3):
-                acc += G[i, r, c] * u[i, c]
-            if r < 3:
-                p[i, r] = acc
-            else:
-                v[i, r - 3] = acc
+        for r in range(6):  # the six rows' sums side by side, each in its own order
+            acc[r] = 0.0
+        for c in range(6):
+            for r in range(6):
+                acc[r] += P[i, r, c] * s[c]
+        for c in range(3):
+            for r in range(6):
+                acc[r] += G[i, r, c] * u[i, c]
+        for r in range(3):
+            p[i, r] = acc[r]
+            v[i, r] = acc[3 + r]
 
 
 @_jit
