@@ -1,0 +1,249 @@
+"""Runtime headroom: ``formflight swarm`` with N drone processes at 100 Hz on this machine.
+
+    python benchmarks/swarm_headroom.py [--n 5 12 25] [--duration 60] [--rate 100] [--seed 1]
+
+For each N the launcher API (:func:`formflight.runtime.launcher.run_swarm`, what
+``formflight swarm`` runs) flies a random sparse swarm (``_swarms.random_sparse_swarm``:
+mean in-degree ~2) with one process per drone plus the leader and the plant, then the
+sampled-data engine flies the same scenario. One row per N:
+
+* ``procs``: node processes (N + 2); ``start s``: launch (the call) to the start epoch,
+  i.e. the first tick (spawning, imports, kernels, links);
+* ``ticks``: ticks per node; ``misses``: the report's deadline misses summed over every
+  link (a link's miss: a receiver tick at which the message for that tick had been sent but
+  had not arrived, so an older one was used), as a count and as % of link-ticks (every
+  link at every tick of its receiver); ``node %``: node-ticks at which at least one input
+  missed, % of all node-ticks (drones and plant);
+* ``skipped``: ticks drones jumped over after losing the CPU for a whole period;
+* ``max dp m``: ``max |p - p_engine|`` over drones and time against the sampled engine;
+* ``cpu %``: CPU time of each node process over the flight, % of one core (median and
+  max over processes; from ``/proc/<pid>/stat``, sampled every second), and the share of it
+  spent on Zenoh's threads (``app``/``rx``/``tx``/``net``/``acc``, by thread name);
+* ``load``: ``/proc/loadavg`` (1 min) at the end of the flight; ``wall s``: the whole call.
+
+Every node process is a child of this one. The machine may be shared: the load column
+says how busy it was.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import platform
+import sys
+import threading
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+HERE = Path(__file__).resolve().parent
+sys.path.insert(0, str(HERE.parent))
+sys.path.insert(0, str(HERE))
+
+#: Zenoh's tokio runtimes name their worker threads ``<runtime>-<i>``.
+ZENOH_THREADS = ("app-", "rx-", "tx-", "net-", "acc-")
+TICK = os.sysconf("SC_CLK_TCK")
+
+
+def _cpu_of(pid: int) -> tuple[float, float] | None:
+    """(all threads, Zenoh's threads) CPU seconds of process ``pid``, or None if gone."""
+    total = zenoh = 0.0
+    try:
+        for tid in os.listdir(f"/proc/{pid}/task"):
+            with open(f"/proc/{pid}/task/{tid}/stat") as fh:
+                stat = fh.read()
+            name = stat[stat.index("(") + 1 : stat.rindex(")")]
+            rest = stat[stat.rindex(")") + 2 :].split()
+            s = (int(rest[11]) + int(rest[12])) / TICK  # utime + stime
+            total += s
+            if name.startswith(ZENOH_THREADS):
+                zenoh += s
+    except (OSError, ValueError):
+        return None
+    return total, zenoh
+
+
+def _children(parent: int) -> list[int]:
+    out = []
+    for d in os.listdir("/proc"):
+        if not d.isdigit():
+            continue
+        try:
+            with open(f"/proc/{d}/stat") as fh:
+                stat = fh.read()
+        except OSError:
+            continue
+        if int(stat[stat.rindex(")") + 2 :].split()[1]) == parent:
+            out.append(int(d))
+    return out
+
+
+@dataclass
+class Sampler:
+    """CPU seconds of every child process, sampled every second until :meth:`stop`."""
+
+    history: dict[int, list[tuple[float, float, float]]] = field(default_factory=dict)
+    _done: threading.Event = field(default_factory=threading.Event)
+
+    def start(self) -> None:
+        threading.Thread(target=self._run, daemon=True).start()
+
+    def _run(self) -> None:
+        me = os.getpid()
+        while not self._done.wait(1.0):
+            now = time.time()
+            for pid in _children(me):
+                c = _cpu_of(pid)
+                if c is not None:
+                    self.history.setdefault(pid, []).append((now, *c))
+
+    def stop(self) -> None:
+        self._done.set()
+
+    def usage(self, epoch: float) -> tuple[np.ndarray, float]:
+        """CPU % of one core of each process from ``epoch`` on; Zenoh threads' share."""
+        pct, tot, zen = [], 0.0, 0.0
+        for samples in self.history.values():
+            before = [s for s in samples if s[0] <= epoch]
+            t0, c0, z0 = before[-1] if before else samples[0]
+            t1, c1, z1 = samples[-1]
+            if t1 - t0 < 2.0:
+                continue  # a process that lived < 2 s of the flight (standby, helper)
+            pct.append(100 * (c1 - c0) / (t1 - t0))
+            tot += c1 - c0
+            zen += z1 - z0
+        return np.array(pct), (zen / tot if tot > 0 else float("nan"))
+
+
+def _epoch(run_dir: Path) -> float:
+    """The start epoch, from the leader's first record (its send for ``t_0`` at ``k = -1``,
+    phase 0 of the period before the epoch)."""
+    from formflight.runtime.records import LEADER_DTYPE, read_records
+
+    rec = read_records(run_dir / "leader.0.ticks", LEADER_DTYPE)
+    return float(rec["wall"][0] - rec["late"][0])
+
+
+def _node_misses(run: object, sc: object) -> tuple[int, int, int]:
+    """(node-ticks with a miss, node-ticks, link-ticks) from the recorded inputs (no
+    ``[network]`` table: every message for ``t_k`` is sent)."""
+    from formflight.runtime.netlayer import in_neighbours
+
+    timing = run.timing  # type: ignore[attr-defined]
+    missed = ticks = links = 0
+    for i, incs in timing.drones.items():
+        n_links = len(in_neighbours(sc, i)) + 1  # type: ignore[arg-type]
+        for inc in incs:
+            r = inc.ticks
+            k = r["tick"]
+            bad = r["state_seq"] < k
+            if r["nb_seq"].size:
+                bad |= (r["nb_seq"].reshape(len(r), -1) < k[:, None]).any(axis=1)
+            leader = r["leader_seq"]
+            hears = float(sc.graph.leader_weights[i - 1]) > 0  # type: ignore[attr-defined]
+            if hears:
+                bad |= leader < k
+                n_links += 1
+            missed += int(bad.sum())
+            ticks += len(r)
+            links += n_links * len(r)
+    applied = timing.plant_applied  # (T, N): the plant at tick k applies u for tick k
+    k = np.arange(len(applied))[:, None]
+    missed += int((applied < k).any(axis=1).sum())
+    ticks += len(applied)
+    links += applied.size
+    return missed, ticks, links
+
+
+def one(n: int, duration: float, rate: float, seed: int) -> dict[str, object]:
+    import shutil
+
+    from _swarms import random_sparse_swarm
+
+    from formflight.engines.sampled import simulate_sampled
+    from formflight.runtime.launcher import run_swarm
+    from formflight.runtime.options import SwarmOptions, swarm_settings
+    from formflight.runtime.report import compare_positions
+
+    sc = swarm_settings(random_sparse_swarm(n, seed=seed), duration, rate)
+    sampler = Sampler()
+    sampler.start()
+    t0 = time.time()
+    opts = SwarmOptions(progress=False, keep_logs=True)
+    run = run_swarm(sc, os.urandom(32), "generated by the benchmark", opts)
+    wall = time.time() - t0
+    load = float(Path("/proc/loadavg").read_text().split()[0])
+    sampler.stop()
+    assert run.run_dir is not None
+    epoch = _epoch(run.run_dir)
+    cpu, zenoh_share = sampler.usage(epoch)
+    shutil.rmtree(run.run_dir, ignore_errors=True)
+    misses = sum(r.deadline_misses for r in run.links)
+    node_missed, node_ticks, link_ticks = _node_misses(run, sc)
+    engine = simulate_sampled(sc)
+    dp = float(np.nanmax(compare_positions(run.dataset, engine)))
+    return {
+        "n": n,
+        "procs": n + 2,
+        "start": epoch - t0,
+        "ticks": round(duration * rate) + 1,
+        "misses": misses,
+        "miss_pct": 100 * misses / link_ticks,
+        "node_pct": 100 * node_missed / node_ticks,
+        "skipped": sum(run.skipped.values()),
+        "dp": dp,
+        "cpu_med": float(np.median(cpu)) if cpu.size else float("nan"),
+        "cpu_max": float(cpu.max()) if cpu.size else float("nan"),
+        "zenoh": 100 * zenoh_share,
+        "load": load,
+        "wall": wall,
+        "faults": len(run.failures),
+    }
+
+
+def _table(rows: list[dict[str, object]]) -> str:
+    head = (
+        "|   N | procs | start s | ticks | misses | miss % | node % | skipped | max dp m "
+        "| cpu % med/max | zenoh % | load | wall s |"
+    )
+    out = [head, "|" + "|".join("-" * (len(c)) for c in head.split("|")[1:-1]) + "|"]
+    for r in rows:
+        out.append(
+            f"| {r['n']:>3} | {r['procs']:>5} | {r['start']:>7.1f} | {r['ticks']:>5} "
+            f"| {r['misses']:>6} | {r['miss_pct']:>6.3f} | {r['node_pct']:>6.2f} "
+            f"| {r['skipped']:>7} | {r['dp']:>8.2g} "
+            f"| {r['cpu_med']:>6.1f}/{r['cpu_max']:<6.1f} | {r['zenoh']:>7.0f} "
+            f"| {r['load']:>4.1f} | {r['wall']:>6.1f} |"
+        )
+    return "\n".join(out)
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--n", type=int, nargs="+", default=[5, 12, 25])
+    ap.add_argument("--duration", type=float, default=60.0)
+    ap.add_argument("--rate", type=float, default=100.0)
+    ap.add_argument("--seed", type=int, default=1)
+    args = ap.parse_args()
+    print(
+        f"# {platform.node()}: {os.cpu_count()} CPUs, Python {platform.python_version()}, "
+        f"{args.duration:g} s at {args.rate:g} Hz, load before {Path('/proc/loadavg').read_text().split()[0]}",
+        flush=True,
+    )
+    from formflight.engines import warm_up
+
+    warm_up()  # compiled once here: the first row's start-up is not a cold cache
+    rows = []
+    for n in args.n:
+        rows.append(one(n, args.duration, args.rate, args.seed))
+        r = rows[-1]
+        if r["faults"]:
+            print(f"# N = {n}: {r['faults']} fault(s) (stalls or nodes that stopped)", flush=True)
+        print(_table(rows[-1:]).splitlines()[-1], flush=True)
+    print(_table(rows))
+
+
+if __name__ == "__main__":
+    main()
