@@ -126,6 +126,22 @@ def _epoch(run_dir: Path) -> float:
     return float(rec["wall"][0] - rec["late"][0])
 
 
+def _startup(run_dir: Path) -> dict[str, float]:
+    """Median and max over the node processes of each start-up step (s): ``spawn`` (the
+    interpreter and the imports), ``session`` (Zenoh open), ``node`` (the scenario, the
+    gains, the kernels from numba's cache), ``links`` (until every link is up)."""
+    import json
+
+    steps: dict[str, list[float]] = {}
+    for f in run_dir.glob("*.0.json"):
+        for k, v in json.loads(f.read_text()).get("startup_s", {}).items():
+            steps.setdefault(k, []).append(v)
+    out = {}
+    for k, v in steps.items():
+        out[f"{k} med"], out[f"{k} max"] = float(np.median(v)), float(np.max(v))
+    return out
+
+
 def _node_misses(run: object, sc: object) -> tuple[int, int, int]:
     """(node-ticks with a miss, node-ticks, link-ticks) from the recorded inputs (no
     ``[network]`` table: every message for ``t_k`` is sent)."""
@@ -179,6 +195,7 @@ def one(n: int, duration: float, rate: float, seed: int) -> dict[str, object]:
     assert run.run_dir is not None
     epoch = _epoch(run.run_dir)
     cpu, zenoh_share = sampler.usage(epoch)
+    startup = _startup(run.run_dir)
     shutil.rmtree(run.run_dir, ignore_errors=True)
     misses = sum(r.deadline_misses for r in run.links)
     node_missed, node_ticks, link_ticks = _node_misses(run, sc)
@@ -200,6 +217,7 @@ def one(n: int, duration: float, rate: float, seed: int) -> dict[str, object]:
         "load": load,
         "wall": wall,
         "faults": len(run.failures),
+        "startup": startup,
     }
 
 
@@ -242,6 +260,8 @@ def main() -> None:
         if r["faults"]:
             print(f"# N = {n}: {r['faults']} fault(s) (stalls or nodes that stopped)", flush=True)
         print(_table(rows[-1:]).splitlines()[-1], flush=True)
+        steps = ", ".join(f"{k} {v:.2f}" for k, v in r["startup"].items())  # type: ignore[union-attr]
+        print(f"#   N = {n} start-up per process (s): {steps}", flush=True)
     print(_table(rows))
 
 

@@ -101,6 +101,31 @@ def test_kept_logs_are_inside_out(killed_run):
     assert f"raw logs kept in {logs}" in (out / "summary.txt").read_text()
 
 
+def test_each_node_logs_where_its_start_up_went(killed_run):
+    _, out, _, _ = killed_run
+    logs = out / "logs"
+    for name in ("leader.0", "plant.0", "drone-1.0", "drone-2.1"):
+        assert "s after spawn (interpreter, imports), session open in" in (
+            logs / f"{name}.log"
+        ).read_text(), name
+        steps = json.loads((logs / f"{name}.json").read_text())["startup_s"]
+        assert set(steps) == {"spawn", "session", "node", "links"}
+        assert all(0 <= v < 240 for v in steps.values()), steps
+
+
+def test_a_node_process_imports_none_of_the_launchers_libraries():
+    code = (
+        "import sys, formflight.runtime.child\n"
+        "print(sorted(m for m in ('xarray', 'pandas', 'matplotlib', 'dask', 'tqdm', 'click')"
+        " if m in sys.modules))"
+    )
+    r = subprocess.run(
+        [sys.executable, "-c", code], cwd=ROOT, env=ENV, capture_output=True, text=True, timeout=120
+    )
+    assert r.returncode == 0, r.stderr
+    assert r.stdout.strip() == "[]"
+
+
 def test_killed_drone_is_survived_reported_and_rejoins(killed_run):
     res, out, _, _ = killed_run
     assert res.returncode == 0, res.stderr[-3000:]

@@ -4,18 +4,22 @@ from __future__ import annotations
 
 import logging
 from dataclasses import replace
+from typing import TYPE_CHECKING
 
 import numpy as np
-import xarray as xr
 
 from ..blas import single_threaded
-from ..gains import ChordCare
 from ..kernels import BLOWUP_M
+from ..lazy import lazy_attributes
 from ..scenario.model import Scenario, SimulationSettings
 from .compile import MODES, cache_is_cold, prepare, say
 from .compile import warm_up as _warm_modes
-from .continuous import simulate_continuous
-from .sampled import simulate_sampled
+
+if TYPE_CHECKING:
+    import xarray as xr
+
+    from .continuous import simulate_continuous as simulate_continuous
+    from .sampled import simulate_sampled as simulate_sampled
 
 __all__ = [
     "BLOWUP_M",
@@ -26,6 +30,12 @@ __all__ = [
     "simulate_sampled",
     "warm_up",
 ]
+
+#: imported on first use: the engines load xarray and scipy.integrate, which a node
+#: process of ``formflight swarm`` (it imports ``engines.links``) does not need
+_LAZY = {"simulate_continuous": ".continuous", "simulate_sampled": ".sampled"}
+
+__getattr__ = lazy_attributes(__name__, _LAZY, globals())
 
 log = logging.getLogger(__name__)
 
@@ -57,6 +67,9 @@ def simulate(
     )
     if progress:
         prepare([scenario])
+    from .continuous import simulate_continuous
+    from .sampled import simulate_sampled
+
     if settings.mode == "sampled":
         if not internal_model:
             raise ValueError("internal_model=False is only available in continuous mode")
@@ -69,6 +82,8 @@ def warm_up(notice: bool = True) -> None:
     problem, so that processes started afterwards (one per drone) find them cached instead
     of each compiling them at once; one line on standard error first when the cache is
     cold (``notice``). Free when they are already compiled in this process."""
+    from ..gains import ChordCare
+
     _warm_modes(MODES, say if notice else None)
     with single_threaded():  # the stacked chord iteration of the Riccati caches
         ChordCare("warm-up")(-np.eye(2)[None], np.ones((1, 2, 1)), np.eye(2), np.eye(1))

@@ -11,17 +11,43 @@ into results); across machines ``hosts`` (which nodes this launcher runs, the ro
 ``rendezvous`` (the launchers' start barrier and log collection over the Zenoh routers).
 """
 
-from .hosts import plan_hosts as plan_hosts
-from .hosts import scenario_source as scenario_source
-from .launcher import free_ports as free_ports
-from .launcher import load_swarm_table as load_swarm_table
-from .launcher import resolve_key as resolve_key
-from .launcher import resolve_scenario as resolve_scenario
-from .launcher import write_swarm_outputs as write_swarm_outputs
-from .lockstep import Incarnation as Incarnation
-from .lockstep import Timing as Timing
-from .lockstep import run_lockstep as run_lockstep
-from .options import SwarmOptions as SwarmOptions
-from .options import parse_kill as parse_kill
-from .options import swarm_settings as swarm_settings
-from .spec import KEY_ENV as KEY_ENV
+from typing import TYPE_CHECKING
+
+from ..lazy import lazy_attributes
+
+if TYPE_CHECKING:
+    from .hosts import plan_hosts as plan_hosts
+    from .hosts import scenario_source as scenario_source
+    from .launcher import free_ports as free_ports
+    from .launcher import load_swarm_table as load_swarm_table
+    from .launcher import resolve_key as resolve_key
+    from .launcher import resolve_scenario as resolve_scenario
+    from .launcher import write_swarm_outputs as write_swarm_outputs
+    from .lockstep import Incarnation as Incarnation
+    from .lockstep import Timing as Timing
+    from .lockstep import run_lockstep as run_lockstep
+    from .options import SwarmOptions as SwarmOptions
+    from .options import parse_kill as parse_kill
+    from .options import swarm_settings as swarm_settings
+    from .spec import KEY_ENV as KEY_ENV
+
+#: imported on first use: a node process (``runtime.child``) imports this package first
+#: and needs none of the launcher's libraries (xarray, the report, the figures)
+_LAZY = {
+    "plan_hosts": ".hosts",
+    "scenario_source": ".hosts",
+    "free_ports": ".launcher",
+    "load_swarm_table": ".launcher",
+    "resolve_key": ".launcher",
+    "resolve_scenario": ".launcher",
+    "write_swarm_outputs": ".launcher",
+    "Incarnation": ".lockstep",
+    "Timing": ".lockstep",
+    "run_lockstep": ".lockstep",
+    "SwarmOptions": ".options",
+    "parse_kill": ".options",
+    "swarm_settings": ".options",
+    "KEY_ENV": ".spec",
+}
+
+__getattr__ = lazy_attributes(__name__, _LAZY, globals())

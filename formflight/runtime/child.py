@@ -22,6 +22,7 @@ from __future__ import annotations
 import argparse
 import contextlib
 import ctypes
+import gc
 import json
 import logging
 import math
@@ -208,7 +209,9 @@ class Lifeline:
         os._exit(EXIT_ORPHANED)  # the main loop did not stop by itself
 
 
-log = logging.getLogger(__name__)
+# not ``__name__``: run as ``python -m``, this module is ``__main__``, outside the
+# "formflight" logger that :func:`_log_to_stderr` gives a handler
+log = logging.getLogger("formflight.runtime.child")
 
 
 def _log_to_stderr() -> None:
@@ -369,24 +372,25 @@ def _connect(
     n_links: int,
     matched: list[str],
     stop: StopFlag,
-    born: float,
     timeout: float,
+    startup: dict[str, float],
 ) -> None:
     """Wait (up to ``timeout`` s) until the links are up and the peers subscribed to
-    ``matched``."""
+    ``matched``; log where the start-up went (``startup``: s per step, ``links`` added)."""
     opened = time.time()
     ok = transport.wait_links(n_links, matched, timeout=timeout, stop=stop.is_set)
     if not ok and not stop.is_set():
         log.warning("[%s] not every link is up; starting anyway", name)
-    spawned = float(os.environ.get(SPAWNED_ENV, born))
+    startup["links"] = time.time() - opened
     log.info(
-        "[%s] pid %d: started %.2f s after spawn, session open %.2f s later, links up "
-        "%.2f s later (%d peers)",
+        "[%s] pid %d: started %.2f s after spawn (interpreter, imports), session open in "
+        "%.2f s, node built in %.2f s, links up %.2f s later (%d peers)",
         name,
         os.getpid(),
-        born - spawned,
-        opened - born,
-        time.time() - opened,
+        startup["spawn"],
+        startup["session"],
+        startup["node"],
+        startup["links"],
         transport.peers(),
     )
 
@@ -439,6 +443,8 @@ def _run(
     sc = spec.scenario()
     name = node_name(args.role, args.index)
     dial, heard_by = connections(sc, args.role, args.index)
+    startup = {"spawn": born - float(os.environ.get(SPAWNED_ENV, born))}
+    t = time.time()
     if spec.routers:  # a client of the routers: one link, the same keys
         transport = ZenohTransport(None, routers=spec.routers, credentials=router_credentials(key))
         n_links = 1
@@ -451,6 +457,7 @@ def _run(
             max_sessions=len(dial) + len(heard_by) + SPARE_SESSIONS,
         )
         n_links = len(dial) + len(heard_by)
+    startup["session"] = time.time() - t
 
     def tick_clock() -> float | None:
         epoch = life.epoch
@@ -467,21 +474,29 @@ def _run(
     )
     node: Node
     sinks: list[FileSink]
+    t = time.time()
     if args.role == "leader":
         node, sinks = _leader(w)
     elif args.role == "plant":
         node, sinks = _plant(w)
     else:
         node, sinks = _drone(w, args.index, args.floor)
+    startup["node"] = time.time() - t
     meta: dict[str, Any] = {
         "role": args.role,
         "index": args.index,
         "incarnation": args.incarnation,
         "floor": args.floor,
         "pid": os.getpid(),
+        "startup_s": startup,
     }
     matched = node_keys(sc, spec.swarm, args.role, args.index)[1]
-    _connect(transport, name, n_links, matched, stop, born, spec.link_timeout)
+    _connect(transport, name, n_links, matched, stop, spec.link_timeout, startup)
+    # everything built so far (modules, numba's dispatchers, the node) lives to the end:
+    # out of the collector's way, a full collection takes ~0.1 ms instead of ~40 ms (4
+    # periods at 100 Hz) in the flight
+    gc.collect()
+    gc.freeze()
     _say(f"READY {transport.zid()}")
     while not life.started.wait(0.1) and not stop.is_set():
         pass

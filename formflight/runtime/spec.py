@@ -91,6 +91,7 @@ CHILD_ENV_NAMES = frozenset(
         "MKL_NUM_THREADS",
         "VIRTUAL_ENV",
         "RUST_LOG",
+        "ZENOH_RUNTIME",  # the Zenoh runtimes' worker threads (the launcher sets a default)
         "COVERAGE_PROCESS_START",
     }
 )
