@@ -16,6 +16,8 @@ sampled-data engine flies the same scenario. One row per N:
   missed, % of all node-ticks (drones and plant);
 * ``skipped``: ticks drones jumped over after losing the CPU for a whole period;
 * ``max dp m``: ``max |p - p_engine|`` over drones and time against the sampled engine;
+* ``tick ms``: a drone's tick, from its start to its record (waiting for the state
+  message, the law, the log), p50 and p99 over every drone tick;
 * ``cpu %``: CPU time of each node process over the flight, % of one core (median and
   max over processes; from ``/proc/<pid>/stat``, sampled every second), and the share of it
   spent on Zenoh's threads (``app``/``rx``/``tx``/``net``/``acc``, by thread name);
@@ -199,6 +201,9 @@ def one(n: int, duration: float, rate: float, seed: int) -> dict[str, object]:
     shutil.rmtree(run.run_dir, ignore_errors=True)
     misses = sum(r.deadline_misses for r in run.links)
     node_missed, node_ticks, link_ticks = _node_misses(run, sc)
+    busy = np.concatenate(
+        [inc.ticks["busy"] for incs in run.timing.drones.values() for inc in incs]
+    )
     engine = simulate_sampled(sc)
     dp = float(np.nanmax(compare_positions(run.dataset, engine)))
     return {
@@ -211,6 +216,8 @@ def one(n: int, duration: float, rate: float, seed: int) -> dict[str, object]:
         "node_pct": 100 * node_missed / node_ticks,
         "skipped": sum(run.skipped.values()),
         "dp": dp,
+        "busy50": 1e3 * float(np.median(busy)),
+        "busy99": 1e3 * float(np.percentile(busy, 99)),
         "cpu_med": float(np.median(cpu)) if cpu.size else float("nan"),
         "cpu_max": float(cpu.max()) if cpu.size else float("nan"),
         "zenoh": 100 * zenoh_share,
@@ -224,14 +231,14 @@ def one(n: int, duration: float, rate: float, seed: int) -> dict[str, object]:
 def _table(rows: list[dict[str, object]]) -> str:
     head = (
         "|   N | procs | start s | ticks | misses | miss % | node % | skipped | max dp m "
-        "| cpu % med/max | zenoh % | load | wall s |"
+        "| tick ms p50/p99 | cpu % med/max | zenoh % | load | wall s |"
     )
     out = [head, "|" + "|".join("-" * (len(c)) for c in head.split("|")[1:-1]) + "|"]
     for r in rows:
         out.append(
             f"| {r['n']:>3} | {r['procs']:>5} | {r['start']:>7.1f} | {r['ticks']:>5} "
             f"| {r['misses']:>6} | {r['miss_pct']:>6.3f} | {r['node_pct']:>6.2f} "
-            f"| {r['skipped']:>7} | {r['dp']:>8.2g} "
+            f"| {r['skipped']:>7} | {r['dp']:>8.2g} | {r['busy50']:>7.2f}/{r['busy99']:<7.2f} "
             f"| {r['cpu_med']:>6.1f}/{r['cpu_max']:<6.1f} | {r['zenoh']:>7.0f} "
             f"| {r['load']:>4.1f} | {r['wall']:>6.1f} |"
         )
@@ -245,9 +252,10 @@ def main() -> None:
     ap.add_argument("--rate", type=float, default=100.0)
     ap.add_argument("--seed", type=int, default=1)
     args = ap.parse_args()
+    load = Path("/proc/loadavg").read_text().split()[0]
     print(
         f"# {platform.node()}: {os.cpu_count()} CPUs, Python {platform.python_version()}, "
-        f"{args.duration:g} s at {args.rate:g} Hz, load before {Path('/proc/loadavg').read_text().split()[0]}",
+        f"{args.duration:g} s at {args.rate:g} Hz, load before {load}",
         flush=True,
     )
     from formflight.engines import warm_up

@@ -105,9 +105,10 @@ def test_each_node_logs_where_its_start_up_went(killed_run):
     _, out, _, _ = killed_run
     logs = out / "logs"
     for name in ("leader.0", "plant.0", "drone-1.0", "drone-2.1"):
-        assert "s after spawn (interpreter, imports), session open in" in (
-            logs / f"{name}.log"
-        ).read_text(), name
+        assert (
+            "s after spawn (interpreter, imports), session open in"
+            in (logs / f"{name}.log").read_text()
+        ), name
         steps = json.loads((logs / f"{name}.json").read_text())["startup_s"]
         assert set(steps) == {"spawn", "session", "node", "links"}
         assert all(0 <= v < 240 for v in steps.values()), steps
