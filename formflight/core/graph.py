@@ -482,7 +482,12 @@ def local_innovation(
 
     ``own`` (...), ``neighbour_values`` (k, ...), ``weights`` (k,).
     """
-    out = np.tensordot(np.asarray(weights, dtype=float), neighbour_values - own, axes=(0, 0))
+    d = np.asarray(neighbour_values - own, dtype=float)
+    rest = d.shape[1:]
+    # np.tensordot(weights, d, axes=(0, 0)) without its Python overhead (~10 us a call, two
+    # calls a drone tick): the same single dot product, so the same floating-point result
+    w = np.asarray(weights, dtype=float).reshape(1, -1)
+    out = np.dot(w, d.reshape(d.shape[0], math.prod(rest))).reshape(rest)
     if leader_weight and leader_value is not None:
         out = out + leader_weight * (leader_value - own)
     return np.asarray(out, dtype=float)

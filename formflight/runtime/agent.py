@@ -116,6 +116,8 @@ class Inbox:
             ring = self._store.get(src)
             if not ring:
                 return None
+            if tick in ring:  # the usual case: the message for this very tick is in
+                return ring[tick]
             best = max((s for s in ring if s <= tick), default=None)
             return None if best is None else ring[best]
 

@@ -28,7 +28,6 @@ per receiver: :class:`Gate`.
 
 from __future__ import annotations
 
-import hashlib
 import hmac
 import struct
 from collections import Counter, deque
@@ -176,7 +175,7 @@ class Codec:
         self.phi = int(phi)
 
     def _tag(self, body: bytes | memoryview) -> bytes:
-        return hmac.new(self._key, body, hashlib.sha256).digest()
+        return hmac.digest(self._key, body, "sha256")  # hmac.new(...).digest(), one C call
 
     def encode(self, msg: Message) -> bytes:
         values = np.ascontiguousarray(msg.values, dtype="<f8")
