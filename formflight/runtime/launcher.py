@@ -50,6 +50,7 @@ from . import spec as rt  # resolve_key reads rt.KEY_ENV
 from .agent import swarm_plant_error
 from .hosts import NodeSet
 from .linkstats import links_csv
+from .lockstep import warm_up_nodes
 from .options import Kill, SwarmOptions, parse_key
 from .process import Child
 from .rendezvous import Helper, Recorder, Rendezvous, format_routes
@@ -590,6 +591,7 @@ def run_swarm(sc: Scenario, key: bytes, key_source: str, opts: SwarmOptions) -> 
 
     swarm_plant_error(sc)  # before any process starts
     warm_up()  # the drone processes then load the compiled law from the cache
+    warm_up_nodes(sc)  # and the nodes' own kernels (with this scenario's types)
     plan = opts.hosts
     rv: Rendezvous | None = None
     if plan is not None:

@@ -144,3 +144,12 @@ def run_lockstep(
     x, u = recs["x"], recs["u"].copy()
     t = np.arange(T) / sc.simulation.rate_hz
     return LockstepResult(t, x, u, alpha, phat, drones, plant, recs)
+
+
+def warm_up_nodes(scenario: Scenario) -> None:
+    """Compile the kernels the node processes of ``scenario`` call (the drones' law, the
+    plant), or load them from numba's cache, by one lockstep tick: the node processes
+    started afterwards then load them from the cache. Without it, with a cold cache every
+    drone process compiles them at once (~10 s of one core each: 25 drones on 2 cores
+    were not up within the launcher's 90 s)."""
+    run_lockstep(scenario, 1)
