@@ -21,7 +21,10 @@ sampled-data engine flies the same scenario. One row per N:
 * ``cpu %``: CPU time of each node process over the flight, % of one core (median and
   max over processes; from ``/proc/<pid>/stat``, sampled every second), and the share of it
   spent on Zenoh's threads (``app``/``rx``/``tx``/``net``/``acc``, by thread name);
-* ``load``: ``/proc/loadavg`` (1 min) at the end of the flight; ``wall s``: the whole call.
+* ``others``: cores busy with other work during the flight (the machine's CPU time from
+  ``/proc/stat`` less this process's and its children's), of ``os.cpu_count()``;
+* ``load``: ``/proc/loadavg`` (1 min) at the end of the flight (it counts this run's own
+  processes too); ``wall s``: the whole call.
 
 Every node process is a child of this one. The machine may be shared: the load column
 says how busy it was.
@@ -67,6 +70,13 @@ def _cpu_of(pid: int) -> tuple[float, float] | None:
     return total, zenoh
 
 
+def _busy() -> float:
+    """CPU seconds the whole machine has been busy (every state but idle and iowait)."""
+    with open("/proc/stat") as fh:
+        f = [int(x) for x in fh.readline().split()[1:]]
+    return (sum(f[:8]) - f[3] - f[4]) / TICK
+
+
 def _children(parent: int) -> list[int]:
     out = []
     for d in os.listdir("/proc"):
@@ -87,6 +97,8 @@ class Sampler:
     """CPU seconds of every child process, sampled every second until :meth:`stop`."""
 
     history: dict[int, list[tuple[float, float, float]]] = field(default_factory=dict)
+    #: (time, CPU seconds of the whole machine, of this process)
+    machine: list[tuple[float, float, float]] = field(default_factory=list)
     _done: threading.Event = field(default_factory=threading.Event)
 
     def start(self) -> None:
@@ -100,9 +112,24 @@ class Sampler:
                 c = _cpu_of(pid)
                 if c is not None:
                     self.history.setdefault(pid, []).append((now, *c))
+            own = os.times()
+            self.machine.append((now, _busy(), own.user + own.system))
 
     def stop(self) -> None:
         self._done.set()
+
+    def others(self, epoch: float) -> float:
+        """Cores busy with other work than this run (the machine's CPU time less that of
+        this process and its children), on average from ``epoch`` to the last sample."""
+        before = [m for m in self.machine if m[0] <= epoch] or self.machine[:1]
+        (t0, b0, o0), (t1, b1, o1) = before[-1], self.machine[-1]
+        ours = o1 - o0
+        for samples in self.history.values():
+            old = [x for x in samples if x[0] <= t0]
+            new = [x for x in samples if x[0] <= t1]
+            if new:
+                ours += new[-1][1] - (old[-1][1] if old else 0.0)
+        return (b1 - b0 - ours) / max(t1 - t0, 1e-9)
 
     def usage(self, epoch: float) -> tuple[np.ndarray, float]:
         """CPU % of one core of each process from ``epoch`` on; Zenoh threads' share."""
@@ -119,13 +146,13 @@ class Sampler:
         return np.array(pct), (zen / tot if tot > 0 else float("nan"))
 
 
-def _epoch(run_dir: Path) -> float:
-    """The start epoch, from the leader's first record (its send for ``t_0`` at ``k = -1``,
-    phase 0 of the period before the epoch)."""
+def _leader(run_dir: Path, dt: float) -> tuple[float, np.ndarray]:
+    """The start epoch, from the leader's first record (its send for ``t_0``, at phase 0
+    of the period before the epoch), and the sequence numbers the leader sent."""
     from formflight.runtime.records import LEADER_DTYPE, read_records
 
     rec = read_records(run_dir / "leader.0.ticks", LEADER_DTYPE)
-    return float(rec["wall"][0] - rec["late"][0])
+    return float(rec["wall"][0] - rec["late"][0]) + dt, rec["seq"][rec["sent"]]
 
 
 def _startup(run_dir: Path) -> dict[str, float]:
@@ -144,32 +171,39 @@ def _startup(run_dir: Path) -> dict[str, float]:
     return out
 
 
-def _node_misses(run: object, sc: object) -> tuple[int, int, int]:
-    """(node-ticks with a miss, node-ticks, link-ticks) from the recorded inputs (no
-    ``[network]`` table: every message for ``t_k`` is sent)."""
+def _node_misses(run: object, sc: object, leader_sent: np.ndarray) -> tuple[int, int, int]:
+    """(node-ticks with a miss, node-ticks, link-ticks) from the recorded inputs, with the
+    report's rule: at tick ``k`` an input misses when the message for ``t_k`` was sent and
+    an older one was used (no ``[network]`` table: a drone sends ``t_{k+1}`` and ``u_k`` at
+    each tick it runs, the plant every state)."""
     from formflight.runtime.netlayer import in_neighbours
 
     timing = run.timing  # type: ignore[attr-defined]
+    ticked = {
+        i: np.concatenate([inc.ticks["tick"] for inc in incs]) for i, incs in timing.drones.items()
+    }
     missed = ticks = links = 0
     for i, incs in timing.drones.items():
-        n_links = len(in_neighbours(sc, i)) + 1  # type: ignore[arg-type]
+        nbs = in_neighbours(sc, i)  # type: ignore[arg-type]
+        hears = float(sc.graph.leader_weights[i - 1]) > 0  # type: ignore[attr-defined]
         for inc in incs:
             r = inc.ticks
             k = r["tick"]
             bad = r["state_seq"] < k
-            if r["nb_seq"].size:
-                bad |= (r["nb_seq"].reshape(len(r), -1) < k[:, None]).any(axis=1)
-            leader = r["leader_seq"]
-            hears = float(sc.graph.leader_weights[i - 1]) > 0  # type: ignore[attr-defined]
+            nb = r["nb_seq"].reshape(len(r), -1)
+            for col, j in enumerate(nbs):
+                bad |= np.isin(k, ticked.get(j, np.zeros(0)) + 1) & (nb[:, col] < k)
             if hears:
-                bad |= leader < k
-                n_links += 1
+                bad |= np.isin(k, leader_sent) & (r["leader_seq"] < k)
             missed += int(bad.sum())
             ticks += len(r)
-            links += n_links * len(r)
+            links += (len(nbs) + 1 + hears) * len(r)
     applied = timing.plant_applied  # (T, N): the plant at tick k applies u for tick k
-    k = np.arange(len(applied))[:, None]
-    missed += int((applied < k).any(axis=1).sum())
+    k = np.arange(len(applied))
+    sent = np.stack(
+        [np.isin(k, ticked.get(i, np.zeros(0))) for i in range(1, applied.shape[1] + 1)], 1
+    )
+    missed += int((sent & (applied < k[:, None])).any(axis=1).sum())
     ticks += len(applied)
     links += applied.size
     return missed, ticks, links
@@ -195,12 +229,13 @@ def one(n: int, duration: float, rate: float, seed: int) -> dict[str, object]:
     load = float(Path("/proc/loadavg").read_text().split()[0])
     sampler.stop()
     assert run.run_dir is not None
-    epoch = _epoch(run.run_dir)
+    epoch, leader_sent = _leader(run.run_dir, 1.0 / rate)
     cpu, zenoh_share = sampler.usage(epoch)
+    others = sampler.others(epoch)
     startup = _startup(run.run_dir)
     shutil.rmtree(run.run_dir, ignore_errors=True)
     misses = sum(r.deadline_misses for r in run.links)
-    node_missed, node_ticks, link_ticks = _node_misses(run, sc)
+    node_missed, node_ticks, link_ticks = _node_misses(run, sc, leader_sent)
     busy = np.concatenate(
         [inc.ticks["busy"] for incs in run.timing.drones.values() for inc in incs]
     )
@@ -222,6 +257,7 @@ def one(n: int, duration: float, rate: float, seed: int) -> dict[str, object]:
         "cpu_max": float(cpu.max()) if cpu.size else float("nan"),
         "zenoh": 100 * zenoh_share,
         "load": load,
+        "others": others,
         "wall": wall,
         "faults": len(run.failures),
         "startup": startup,
@@ -231,7 +267,7 @@ def one(n: int, duration: float, rate: float, seed: int) -> dict[str, object]:
 def _table(rows: list[dict[str, object]]) -> str:
     head = (
         "|   N | procs | start s | ticks | misses | miss % | node % | skipped | max dp m "
-        "| tick ms p50/p99 | cpu % med/max | zenoh % | load | wall s |"
+        "| tick ms p50/p99 | cpu % med/max | zenoh % | others | load | wall s |"
     )
     out = [head, "|" + "|".join("-" * (len(c)) for c in head.split("|")[1:-1]) + "|"]
     for r in rows:
@@ -240,7 +276,7 @@ def _table(rows: list[dict[str, object]]) -> str:
             f"| {r['misses']:>6} | {r['miss_pct']:>6.3f} | {r['node_pct']:>6.2f} "
             f"| {r['skipped']:>7} | {r['dp']:>8.2g} | {r['busy50']:>7.2f}/{r['busy99']:<7.2f} "
             f"| {r['cpu_med']:>6.1f}/{r['cpu_max']:<6.1f} | {r['zenoh']:>7.0f} "
-            f"| {r['load']:>4.1f} | {r['wall']:>6.1f} |"
+            f"| {r['others']:>6.2f} | {r['load']:>4.1f} | {r['wall']:>6.1f} |"
         )
     return "\n".join(out)
 
