@@ -235,6 +235,9 @@ def one(n: int, duration: float, rate: float, seed: int) -> dict[str, object]:
     startup = _startup(run.run_dir)
     shutil.rmtree(run.run_dir, ignore_errors=True)
     misses = sum(r.deadline_misses for r in run.links)
+    by_kind: dict[str, int] = {}
+    for link in run.links:  # kinds: drone (graph edges), leader, state, control
+        by_kind[link.kind] = by_kind.get(link.kind, 0) + link.deadline_misses
     node_missed, node_ticks, link_ticks = _node_misses(run, sc, leader_sent)
     busy = np.concatenate(
         [inc.ticks["busy"] for incs in run.timing.drones.values() for inc in incs]
@@ -261,6 +264,7 @@ def one(n: int, duration: float, rate: float, seed: int) -> dict[str, object]:
         "wall": wall,
         "faults": len(run.failures),
         "startup": startup,
+        "by_kind": by_kind,
     }
 
 
@@ -306,6 +310,8 @@ def main() -> None:
         print(_table(rows[-1:]).splitlines()[-1], flush=True)
         steps = ", ".join(f"{k} {v:.2f}" for k, v in r["startup"].items())  # type: ignore[union-attr]
         print(f"#   N = {n} start-up per process (s): {steps}", flush=True)
+        kinds = ", ".join(f"{k} {v}" for k, v in r["by_kind"].items())  # type: ignore[union-attr]
+        print(f"#   N = {n} misses by link kind: {kinds}", flush=True)
     print(_table(rows))
 
 
