@@ -40,8 +40,13 @@ import threading
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
+
+if TYPE_CHECKING:
+    from formflight.runtime.report import SwarmRun
+    from formflight.scenario.model import Scenario
 
 HERE = Path(__file__).resolve().parent
 sys.path.insert(0, str(HERE.parent))
@@ -171,21 +176,21 @@ def _startup(run_dir: Path) -> dict[str, float]:
     return out
 
 
-def _node_misses(run: object, sc: object, leader_sent: np.ndarray) -> tuple[int, int, int]:
+def _node_misses(run: SwarmRun, sc: Scenario, leader_sent: np.ndarray) -> tuple[int, int, int]:
     """(node-ticks with a miss, node-ticks, link-ticks) from the recorded inputs, with the
     report's rule: at tick ``k`` an input misses when the message for ``t_k`` was sent and
     an older one was used (no ``[network]`` table: a drone sends ``t_{k+1}`` and ``u_k`` at
     each tick it runs, the plant every state)."""
     from formflight.runtime.netlayer import in_neighbours
 
-    timing = run.timing  # type: ignore[attr-defined]
+    timing = run.timing
     ticked = {
         i: np.concatenate([inc.ticks["tick"] for inc in incs]) for i, incs in timing.drones.items()
     }
     missed = ticks = links = 0
     for i, incs in timing.drones.items():
-        nbs = in_neighbours(sc, i)  # type: ignore[arg-type]
-        hears = float(sc.graph.leader_weights[i - 1]) > 0  # type: ignore[attr-defined]
+        nbs = in_neighbours(sc, i)
+        hears = float(sc.graph.leader_weights[i - 1]) > 0
         for inc in incs:
             r = inc.ticks
             k = r["tick"]
@@ -209,7 +214,7 @@ def _node_misses(run: object, sc: object, leader_sent: np.ndarray) -> tuple[int,
     return missed, ticks, links
 
 
-def one(n: int, duration: float, rate: float, seed: int) -> dict[str, object]:
+def one(n: int, duration: float, rate: float, seed: int) -> dict[str, Any]:
     import shutil
 
     from _swarms import random_sparse_swarm
@@ -217,7 +222,7 @@ def one(n: int, duration: float, rate: float, seed: int) -> dict[str, object]:
     from formflight.engines.sampled import simulate_sampled
     from formflight.runtime.launcher import run_swarm
     from formflight.runtime.options import SwarmOptions, swarm_settings
-    from formflight.runtime.report import compare_positions
+    from formflight.runtime.report import SwarmRun, compare_positions
 
     sc = swarm_settings(random_sparse_swarm(n, seed=seed), duration, rate)
     sampler = Sampler()
@@ -228,13 +233,13 @@ def one(n: int, duration: float, rate: float, seed: int) -> dict[str, object]:
     wall = time.time() - t0
     load = float(Path("/proc/loadavg").read_text().split()[0])
     sampler.stop()
-    assert run.run_dir is not None
+    assert isinstance(run, SwarmRun) and run.run_dir is not None  # one machine: the recorder
     epoch, leader_sent = _leader(run.run_dir, 1.0 / rate)
     cpu, zenoh_share = sampler.usage(epoch)
     others = sampler.others(epoch)
     startup = _startup(run.run_dir)
     shutil.rmtree(run.run_dir, ignore_errors=True)
-    misses = sum(r.deadline_misses for r in run.links)
+    misses = sum(int(r.deadline_misses) for r in run.links)
     by_kind: dict[str, int] = {}
     for link in run.links:  # kinds: drone (graph edges), leader, state, control
         by_kind[link.kind] = by_kind.get(link.kind, 0) + link.deadline_misses
@@ -268,7 +273,7 @@ def one(n: int, duration: float, rate: float, seed: int) -> dict[str, object]:
     }
 
 
-def _table(rows: list[dict[str, object]]) -> str:
+def _table(rows: list[dict[str, Any]]) -> str:
     head = (
         "|   N | procs | start s | ticks | misses | miss % | node % | skipped | max dp m "
         "| tick ms p50/p99 | cpu % med/max | zenoh % | others | load | wall s |"
@@ -308,9 +313,9 @@ def main() -> None:
         if r["faults"]:
             print(f"# N = {n}: {r['faults']} fault(s) (stalls or nodes that stopped)", flush=True)
         print(_table(rows[-1:]).splitlines()[-1], flush=True)
-        steps = ", ".join(f"{k} {v:.2f}" for k, v in r["startup"].items())  # type: ignore[union-attr]
+        steps = ", ".join(f"{k} {v:.2f}" for k, v in r["startup"].items())
         print(f"#   N = {n} start-up per process (s): {steps}", flush=True)
-        kinds = ", ".join(f"{k} {v}" for k, v in r["by_kind"].items())  # type: ignore[union-attr]
+        kinds = ", ".join(f"{k} {v}" for k, v in r["by_kind"].items())
         print(f"#   N = {n} misses by link kind: {kinds}", flush=True)
     print(_table(rows))
 

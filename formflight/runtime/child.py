@@ -493,8 +493,8 @@ def _run(
     matched = node_keys(sc, spec.swarm, args.role, args.index)[1]
     _connect(transport, name, n_links, matched, stop, spec.link_timeout, startup)
     # everything built so far (modules, numba's dispatchers, the node) lives to the end:
-    # out of the collector's way, a full collection takes ~0.1 ms instead of ~40 ms (4
-    # periods at 100 Hz) in the flight
+    # out of the collector's way, a full collection in the flight takes well under a
+    # millisecond instead of ~40 ms (126,000 objects: four periods at 100 Hz)
     gc.collect()
     gc.freeze()
     _say(f"READY {transport.zid()}")
