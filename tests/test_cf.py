@@ -8,6 +8,7 @@ continuous), the streamed one (sampled mode, a lossy network), a RotorPy vehicle
 import os
 import subprocess
 import sys
+from dataclasses import replace
 from datetime import datetime
 from pathlib import Path
 
@@ -272,6 +273,23 @@ def test_the_cli_flags_reach_the_settings(tmp_path):
     ds = load_dataset(tmp_path / "paper.nc")
     assert "zeta" in ds and "wall_time_s" in ds.attrs, res.stderr
     assert Scenario.from_dataset(ds).simulation.save_internal
+
+
+def test_large_datasets_are_stored_plain(tmp_path, monkeypatch):
+    """Beyond COMPRESS_MAX_BYTES neither writer compresses (deflate would cost more time
+    than the little it saves on trajectories); below it both do."""
+    sc = paper_scenario(1)
+    sc = replace(sc, simulation=replace(sc.simulation, duration=2.0, mode="sampled"))
+    for limit, packed in ((cf.COMPRESS_MAX_BYTES, True), (1000, False)):
+        monkeypatch.setattr(cf, "COMPRESS_MAX_BYTES", limit)
+        stream = tmp_path / f"stream-{limit}.nc"
+        simulate_sampled(sc, stream_to=stream).close()
+        ds = simulate(sc)
+        memory = tmp_path / f"memory-{limit}.nc"
+        ds.to_netcdf(memory, engine="h5netcdf", encoding=cf.encoding(ds))
+        for path in (stream, memory):
+            with h5py.File(path, "r") as f:
+                assert (f["p"].compression == "gzip") is packed, (path, limit)
 
 
 def test_compression_shrinks_the_file():

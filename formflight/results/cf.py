@@ -52,6 +52,18 @@ TIME_ORIGIN = "1970-01-01 00:00:00"
 TIME_UNITS = f"seconds since {TIME_ORIGIN}"
 #: zlib level of every data variable (with the shuffle filter).
 COMPLEVEL = 4
+#: Largest dataset (its variables' bytes before compression) stored compressed. Larger
+#: ones are stored plain: many drones' float64 trajectories shrink by only 15-20 % while
+#: deflate runs at about 45 MB/s, which was a third of a 1,000-drone sampled run's time;
+#: small datasets compress well (the paper's: 1.02 MB against 1.65 MB) and cheaply.
+COMPRESS_MAX_BYTES = 64 * 2**20
+
+
+def compressed(data_bytes: int) -> bool:
+    """Whether a dataset of ``data_bytes`` (before compression) is stored compressed."""
+    return data_bytes <= COMPRESS_MAX_BYTES
+
+
 #: Global attributes that differ between identical runs; left out of a file unless
 #: ``simulation.record_timing`` (they stay on the dataset in memory, for the summary).
 TIMING_ATTRS = ("wall_time_s",)
@@ -210,13 +222,15 @@ def static_variables(scenario: Scenario) -> dict[str, tuple[tuple[str, ...], Any
 
 def encoding(ds: xr.Dataset) -> dict[str, dict[str, Any]]:
     """How :func:`formflight.results.output.OutputDir.write_dataset` stores each variable:
-    coordinates without ``_FillValue`` (CF), numeric data compressed (zlib, shuffle)."""
+    coordinates without ``_FillValue`` (CF), numeric data compressed (zlib, shuffle) unless
+    the dataset is larger than :data:`COMPRESS_MAX_BYTES`."""
     out: dict[str, dict[str, Any]] = {}
+    pack = compressed(int(ds.nbytes))
     for name, var in ds.variables.items():
         enc: dict[str, Any] = {}
         if name in ds.coords:
             enc["_FillValue"] = None
-        elif var.ndim and var.dtype.kind in "fiub":
+        elif pack and var.ndim and var.dtype.kind in "fiub":
             enc.update(zlib=True, complevel=COMPLEVEL, shuffle=True)
         out[str(name)] = enc
     return out

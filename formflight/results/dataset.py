@@ -181,7 +181,8 @@ def dataset_attrs(
     return attrs
 
 
-#: how a stream compresses its variables (as :func:`formflight.results.cf.encoding`)
+#: how a stream compresses its variables (as :func:`formflight.results.cf.encoding`, when
+#: :func:`formflight.results.cf.compressed`)
 _ZLIB: dict[str, Any] = {"compression": "gzip", "compression_opts": cf.COMPLEVEL, "shuffle": True}
 
 #: samples gathered in memory before one HDF5 write of a stream (at most)
@@ -358,11 +359,12 @@ class NetCDFStream:
         variables = variables_for(scenario)
         shapes = {k: tuple(sizes[d] for d in dims[1:]) for k, (dims, _, _) in variables.items()}
         self._block = _block(_sample_bytes(scenario), t.size, block_bytes)
+        packing = _ZLIB if cf.compressed(_sample_bytes(scenario) * t.size) else {}
         self._buf = {k: np.empty((self._block, *shape)) for k, shape in shapes.items()}
         self._start, self._count = 0, 0
         for name, (dims, _, _) in variables.items():
             chunks = (self._block, *shapes[name])
-            var = self._file.create_variable(name, dims, dtype="f8", chunks=chunks, **_ZLIB)
+            var = self._file.create_variable(name, dims, dtype="f8", chunks=chunks, **packing)
             var.attrs.update(_var_attrs(name, phi))
             self._vars[name] = var
         self._t = np.asarray(t, dtype=float)
@@ -371,7 +373,7 @@ class NetCDFStream:
         for name, (dims, sep_attrs) in SEPARATION_VARIABLES.items():
             kind = "f8" if name == "min_separation" else "i4"
             chunks = (self._block, *((2,) if len(dims) == 2 else ()))
-            var = self._file.create_variable(name, dims, dtype=kind, chunks=chunks, **_ZLIB)
+            var = self._file.create_variable(name, dims, dtype=kind, chunks=chunks, **packing)
             var.attrs.update(sep_attrs)
             self._sep[name] = var
 
