@@ -10,8 +10,9 @@ number of drones (:data:`KDTREE_FROM`, measured on the 2-core development machin
 * ``"pairs"`` (up to :data:`KDTREE_FROM`): per sample, every pair's distance by scipy's
   ``pdist`` (compiled; ``N (N - 1) / 2`` numbers of memory);
 * ``"kdtree"`` (from :data:`KDTREE_FROM` drones): per sample, a
-  :class:`scipy.spatial.cKDTree` and each drone's nearest other drone (``O(N log N)``
-  time and ``O(N)`` memory per sample).
+  :class:`scipy.spatial.cKDTree`, a bound on the closest distance from a few drones'
+  nearest neighbours and every pair within it (``O(N log N)`` time and ``O(N)`` memory
+  per sample, as long as few pairs are within the bound).
 
 Both are exact (differences of coordinates, never the Gram-matrix shortcut, which loses
 precision for far-off swarms) and agree with a plain double loop.
@@ -30,6 +31,8 @@ Method = Literal["auto", "dense", "pairs", "kdtree"]
 PAIRS_FROM = 48
 #: ... and from this many on, with a k-d tree (``benchmarks/separation.py``).
 KDTREE_FROM = 550
+#: Drones whose nearest neighbours bound the closest distance of the k-d tree method.
+PROBES = 64
 #: Most bytes of the pairwise-distance block of the dense method.
 CHUNK_BYTES = 1 << 25
 
@@ -102,15 +105,23 @@ def _pairs(q: np.ndarray, t: int, dist: np.ndarray, pair: np.ndarray) -> None:
 
 
 def _kdtree(q: np.ndarray, t: int, dist: np.ndarray, pair: np.ndarray) -> None:
-    """Sample ``t`` (positions ``q``, (N, d)) by each drone's nearest other drone."""
+    """Sample ``t`` (positions ``q``, (N, d)) by a k-d tree: a bound ``r`` on the closest
+    distance from the nearest neighbours of :data:`PROBES` drones, then every pair within
+    ``r`` (:meth:`cKDTree.query_pairs`), of which the closest; about three times faster
+    than asking every drone for its nearest neighbour."""
     idx = np.flatnonzero(np.isfinite(q).all(axis=1))
     if idx.size < 2:
         return
     pts = q[idx]
-    dd, nb = scipy.spatial.cKDTree(pts).query(pts, k=2)
-    me = np.arange(idx.size)
-    other = np.where(nb[:, 1] == me, nb[:, 0], nb[:, 1])  # duplicates may come first
-    k = int(dd[:, 1].argmin())
-    i, j = sorted((int(idx[k]), int(idx[other[k]])))
+    tree = scipy.spatial.cKDTree(pts, balanced_tree=False, compact_nodes=False)
+    probes = np.unique(np.linspace(0, idx.size - 1, min(PROBES, idx.size)).astype(np.int64))
+    dd, _ = tree.query(pts[probes], k=2)
+    # the probes' own distance 0 comes first, a duplicate's 0 too: the second column bounds
+    r = float(dd[:, 1].min())
+    near = tree.query_pairs(r * (1.0 + 1e-9) + 1e-300, output_type="ndarray")
+    diff = pts[near[:, 0]] - pts[near[:, 1]]
+    d2 = np.sum(diff * diff, axis=1)
+    k = int(d2.argmin())
+    i, j = sorted((int(idx[near[k, 0]]), int(idx[near[k, 1]])))
     dist[t] = float(np.sqrt(np.sum((q[i] - q[j]) ** 2)))
     pair[t] = (i, j)
