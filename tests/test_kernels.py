@@ -190,3 +190,18 @@ def test_absurd_alpha_is_reported_not_raised_from_numpy():
     f = closed_loop_rhs(sc, gain_solver(sc, "fast"))
     with pytest.raises(SimulationError):
         f(0.0, y)
+
+
+def test_path_step_is_the_projection_on_the_last_step():
+    """The predicted warm start's step along alpha's path: the new move projected on the
+    last one, within [0, 2], and 0 without a history."""
+    from formflight.kernels.drone import _path_step
+
+    prev = np.array([[0.0, 0.0, 1.0]])
+    at = np.array([[1.0, 0.0, 1.0]])
+    assert _path_step(np.array([1.5, 0.0, 1.0]), at, prev, 0) == 0.5
+    assert _path_step(np.array([1.5, 3.0, 1.0]), at, prev, 0) == 0.5  # the sideways part
+    assert _path_step(np.array([0.5, 0.0, 1.0]), at, prev, 0) == 0.0  # backwards: no step
+    assert _path_step(np.array([9.0, 0.0, 1.0]), at, prev, 0) == 2.0  # at most twice
+    assert _path_step(np.array([1.5, 0.0, 1.0]), at, np.full((1, 3), np.nan), 0) == 0.0
+    assert _path_step(np.array([1.5, 0.0, 1.0]), at, at, 0) == 0.0  # no last step

@@ -210,7 +210,12 @@ class _KernelState:
     """Each drone's last gains, and the kernel arguments over the caches (rebuilt on restart)."""
 
     memo: GainMemo = field(
-        default_factory=lambda: GainMemo(*(np.zeros((0, 0)),) * 2, np.zeros((0, 3, 0)))
+        default_factory=lambda: GainMemo(
+            *(np.zeros((0, 0)),) * 2,
+            np.zeros((0, 3, 0)),
+            np.zeros((0, 0)),
+            *(np.zeros((0, 0, 0)),) * 2,
+        )
     )
     args: GainArgs | None = None
     ready: bool = False  # every drone has solutions to start from
@@ -250,9 +255,14 @@ class CompiledGains(GainSolver):
         self._observer.ensure(d, phi)
         self._controller.ensure(d, n)
         st = self._state
-        if st.memo.alpha_at.shape != (d, phi):
+        if st.memo.alpha_at.shape != (d, phi) or st.memo.X_ctrl.shape[1:] != (n, n):
             st.memo = GainMemo(
-                np.full((d, phi), np.nan), np.zeros((d, phi)), np.zeros((d, 3, 6 + 3 * (phi + 1)))
+                np.full((d, phi), np.nan),
+                np.zeros((d, phi)),
+                np.zeros((d, 3, 6 + 3 * (phi + 1))),
+                np.full((d, phi), np.nan),
+                np.zeros((d, phi, phi)),
+                np.zeros((d, n, n)),
             )
         st.args = None
         st.memo.alpha_at[rows] = np.nan

@@ -69,11 +69,15 @@ class Nominal(NamedTuple):
 
 
 class GainMemo(NamedTuple):
-    """Each drone's last gains and the ``alpha`` they were formed at (NaN: none)."""
+    """Each drone's last gains and the ``alpha`` they were formed at (NaN: none), and the
+    formation before (its ``alpha`` and Riccati solutions: a predicted warm start)."""
 
     alpha_at: Arr  # (D, phi)
     L: Arr  # (D, phi)
     K: Arr  # (D, 3, 6 + 3(phi+1))
+    alpha_prev: Arr  # (D, phi) the alpha of the formation before the last (NaN: none)
+    X_obs: Arr  # (D, phi, phi) the observer solution at alpha_prev
+    X_ctrl: Arr  # (D, n, n) the controller solution at alpha_prev
 
 
 class GainWork(NamedTuple):

@@ -133,6 +133,34 @@ def _augmented_feedback(B: Arr, X: Arr, kappa: float, K: Arr) -> None:
             K[a, j] = -kappa * s
 
 
+@_inline
+def _path_step(alpha: Arr, alpha_at: Arr, alpha_prev: Arr, i: int) -> float:
+    """How far along the last step of drone ``i``'s ``alpha`` (from ``alpha_prev[i]`` to
+    ``alpha_at[i]``) the new ``alpha`` lies beyond ``alpha_at[i]``: the projection, within
+    ``[0, 2]`` (0 when either is unknown or the last step was zero)."""
+    num, den = 0.0, 0.0
+    for k in range(alpha.size):
+        last = alpha_at[i, k] - alpha_prev[i, k]
+        num += (alpha[k] - alpha_at[i, k]) * last
+        den += last * last
+    if not (np.isfinite(num) and np.isfinite(den)) or den == 0.0:
+        return 0.0
+    return min(max(num / den, 0.0), 2.0)
+
+
+@_inline
+def _predicted(X: Arr, X_prev: Arr, s: float) -> None:
+    """``X <- X + s (X - X_prev)`` and ``X_prev <-`` the old ``X`` (the linear extrapolation
+    of the solutions along ``alpha``'s path; ``X`` unchanged for ``s = 0``)."""
+    n = X.shape[0]
+    for r in range(n):
+        for c in range(n):
+            x = X[r, c]
+            if s != 0.0:
+                X[r, c] = x + s * (x - X_prev[r, c])
+            X_prev[r, c] = x
+
+
 @_jit
 def drone_gains(alpha: Arr, i: int, gains: GainArgs) -> int:
     """Gains of drone ``i`` (cache row) at ``alpha`` (phi,) into ``gains.memo.L[i]`` (phi,)
@@ -151,13 +179,19 @@ def drone_gains(alpha: Arr, i: int, gains: GainArgs) -> int:
     if same:  # (drone_gains_in checks it too; this only saves allocating its work)
         return OK
     n = gains.controller.X.shape[1]
-    return drone_gains_in(alpha, i, gains, gain_work(alpha.size, n))
+    return drone_gains_in(alpha, i, gains, gain_work(alpha.size, n), False)
 
 
 @_jit
-def drone_gains_in(alpha: Arr, i: int, gains: GainArgs, work: GainWork) -> int:
+def drone_gains_in(alpha: Arr, i: int, gains: GainArgs, work: GainWork, predict: bool) -> int:
     """:func:`drone_gains` in the working space ``work`` (:func:`gain_work`), which a caller
-    forming many drones' gains allocates once."""
+    forming many drones' gains allocates once.
+
+    ``predict``: start both iterations from the last solutions extrapolated along the path
+    of ``alpha`` (:func:`_path_step`), for a drone whose ``alpha`` moves smoothly from
+    formation to formation (the sampled engine's refreshes): the start is then second-order
+    close and the iterations take fewer steps to the same residual tolerance.
+    """
     memo = gains.memo
     phi = alpha.size
     alpha_at = memo.alpha_at
@@ -167,12 +201,15 @@ def drone_gains_in(alpha: Arr, i: int, gains: GainArgs, work: GainWork) -> int:
             same = False
     if same:
         return OK
+    s = _path_step(alpha, alpha_at, memo.alpha_prev, i) if predict else 0.0
     for k in range(phi):
+        memo.alpha_prev[i, k] = alpha_at[i, k]
         alpha_at[i, k] = np.nan  # not valid until both equations are solved
     nom, obs, ctrl = gains.nominal, gains.observer, gains.controller
     A, G, Q = work.A_o, work.G_o, work.Q_o
     _observer_system(alpha, A, G, Q)
     X = obs.X[i]
+    _predicted(X, memo.X_obs[i], s)
     st = care_chord_in(
         A, G, Q, X, obs.Jinv[i], obs.fresh[i], obs.pack, gains.observer_chord, work.observer
     )
@@ -189,6 +226,7 @@ def drone_gains_in(alpha: Arr, i: int, gains: GainArgs, work: GainWork) -> int:
     else:
         _augmented_system(alpha, nom.E[i], nom.Gamma[i], A, B, G, Q)
     X = ctrl.X[i]
+    _predicted(X, memo.X_ctrl[i], s)
     st = care_chord_in(
         A, G, Q, X, ctrl.Jinv[i], ctrl.fresh[i], ctrl.pack, gains.controller_chord, work.controller
     )

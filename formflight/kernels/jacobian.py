@@ -134,7 +134,7 @@ def swarm_jacobian(
     M = np.empty((3, 3))
     work = gain_work(phi, gains.controller.X.shape[1])
     for i in range(lo, hi):
-        st = drone_gains_in(alpha[i], i, gains, work)
+        st = drone_gains_in(alpha[i], i, gains, work, False)
         status[i] = st
         if st != OK:
             failed = True

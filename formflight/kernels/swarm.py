@@ -55,7 +55,7 @@ def gains_batch(alpha: Arr, index: Arr, gains: GainArgs, L: Arr, K: Arr, status:
     work = gain_work(alpha.shape[1], gains.controller.X.shape[1])
     for s in range(alpha.shape[0]):
         c = index[s]
-        status[s] = drone_gains_in(alpha[s], c, gains, work)
+        status[s] = drone_gains_in(alpha[s], c, gains, work, False)
         L[s] = memo.L[c]
         K[s] = memo.K[c]
 
@@ -214,7 +214,7 @@ def swarm_rhs(
     u = np.empty(3)
     work = gain_work(phi, gains.controller.X.shape[1])
     for i in range(lo, hi):
-        st = drone_gains_in(alpha[i], i, gains, work)
+        st = drone_gains_in(alpha[i], i, gains, work, False)
         if st != OK:
             status[i] = st
             failed = True
@@ -295,7 +295,7 @@ def swarm_refresh(
     work = gain_work(alpha.shape[1], gains.controller.X.shape[1])
     for t in range(lo, hi):
         i = moved[t]
-        st = drone_gains_in(alpha[i], i, gains, work)
+        st = drone_gains_in(alpha[i], i, gains, work, True)
         status[i] = st
         if st != OK:
             failed = True
