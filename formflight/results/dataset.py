@@ -8,8 +8,10 @@ import re
 import sys
 import traceback
 from collections.abc import Iterator
+from concurrent.futures import Future, ThreadPoolExecutor
 from contextlib import contextmanager
 from dataclasses import replace
+from functools import cache
 from pathlib import Path
 from types import TracebackType
 from typing import TYPE_CHECKING, Any
@@ -184,6 +186,13 @@ def dataset_attrs(
 #: how a stream compresses its variables (as :func:`formflight.results.cf.encoding`, when
 #: :func:`formflight.results.cf.compressed`)
 _ZLIB: dict[str, Any] = {"compression": "gzip", "compression_opts": cf.COMPLEVEL, "shuffle": True}
+
+
+@cache
+def _writer() -> ThreadPoolExecutor:
+    """The one thread that writes streamed blocks (HDF5 is not to be entered from two)."""
+    return ThreadPoolExecutor(max_workers=1, thread_name_prefix="formflight-writer")
+
 
 #: samples gathered in memory before one HDF5 write of a stream (at most)
 _BLOCK_BYTES = 32 * 2**20
@@ -368,7 +377,8 @@ class NetCDFStream:
             var.attrs.update(_var_attrs(name, phi))
             self._vars[name] = var
         self._t = np.asarray(t, dtype=float)
-        self._closest = Closest.none()  # of the samples flushed so far
+        self._closest = Closest.none()  # of the samples written so far
+        self._pending: Future[None] | None = None  # the block the writer thread writes
         self._sep = {}  # computed per block from p, as the block is written
         for name, (dims, sep_attrs) in SEPARATION_VARIABLES.items():
             kind = "f8" if name == "min_separation" else "i4"
@@ -388,19 +398,33 @@ class NetCDFStream:
         self._count += 1
 
     def flush(self) -> None:
-        """Write the gathered samples to the file."""
+        """Hand the gathered samples to the writer thread: their separation and the HDF5
+        write (whose compression and I/O release the GIL) run beside the simulation. One
+        block at a time: the previous one is finished first, so blocks land in order and
+        at most two are in memory; a failed write is raised here or at :meth:`close`."""
         a, b = self._start, self._start + self._count
         if not self._count:
             return
-        sep = separation_arrays(self._buf["p"][: self._count])
+        block = {name: buf[: self._count].copy() for name, buf in self._buf.items()}
+        self._count = 0
+        self._wait()
+        self._pending = _writer().submit(self._write_block, a, b, block)
+
+    def _wait(self) -> None:
+        """Finish the block being written (raising its error, if any)."""
+        pending, self._pending = self._pending, None
+        if pending is not None:
+            pending.result()
+
+    def _write_block(self, a: int, b: int, block: dict[str, np.ndarray]) -> None:
+        sep = separation_arrays(block["p"])
         with self._guard():
             for name, var in self._vars.items():
-                var[a:b] = self._buf[name][: self._count]
+                var[a:b] = block[name]
             for name, var in self._sep.items():
                 var[a:b] = sep[name]
-        block = Closest.of(self._t[a:b], sep["min_separation"], sep["closest_pair"])
-        self._closest = self._closest.closer(block)
-        self._count = 0
+        closest = Closest.of(self._t[a:b], sep["min_separation"], sep["closest_pair"])
+        self._closest = self._closest.closer(closest)
 
     @contextmanager
     def _guard(self) -> Iterator[None]:
@@ -421,6 +445,7 @@ class NetCDFStream:
         values, attrs)``, e.g. the per-link network statistics; a new dimension is made
         from its first variable's size), close the file and move it into place."""
         self.flush()
+        self._wait()
         with self._guard():
             stored = cf.file_attrs({**attrs, **self._closest.attrs()}, self._record_timing)
             for key, value in stored.items():
@@ -441,6 +466,10 @@ class NetCDFStream:
 
     def abort(self) -> None:
         """Remove the file (a stream whose write failed is not closed: see ``_guard``)."""
+        try:
+            self._wait()
+        except BaseException:  # the stream is being discarded: its last error is moot
+            pass
         try:
             if not self._failed:
                 self._file.close()
