@@ -178,6 +178,10 @@ class SampledSwarm:
 
     def check(self) -> None:
         st = self.state
+        # one pass over each array; the drone is looked for only when something is wrong
+        if np.isfinite(st.zeta).all() and np.isfinite(st.z).all():
+            if np.abs(st.p).max(initial=0.0) < BLOWUP_M:  # (NaN compares false: not here)
+                return
         bad = ~np.isfinite(st.p).all(axis=1) | (np.abs(st.p).max(axis=1) >= BLOWUP_M)
         bad |= ~np.isfinite(st.zeta).all(axis=(1, 2)) | ~np.isfinite(st.z).all(axis=(1, 2))
         if bad.any():
