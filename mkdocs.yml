@@ -53,6 +53,7 @@ validation:
 nav:
   - Home: index.md
   - Theory: theory.md
+  - Scale (sampled engine): scale.md
   - Continuous mode at scale: continuous-scale.md
   - Scenario files: scenario-files.md
   - Result files: results.md

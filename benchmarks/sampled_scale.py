@@ -2,6 +2,7 @@
 
     python benchmarks/sampled_scale.py [--n 10 100 1000 10000] [--duration 100] [--rate 100]
                                        [--threads 2] [--serial-max 10000] [--base 1000]
+                                       [--sample-interval 0.05]
 
 Each N runs in its own process (so its peak memory is its own) with results streamed to a
 temporary netCDF file, twice: with one thread and with ``--threads`` (the default: every
@@ -33,7 +34,9 @@ sys.path.insert(0, str(HERE.parent))
 sys.path.insert(0, str(HERE))
 
 
-def one(n: int, duration: float, rate: float, tol: float | None, threads: int) -> None:
+def one(
+    n: int, duration: float, rate: float, tol: float | None, threads: int, every: float | None
+) -> None:
     import hashlib
 
     import numpy as np
@@ -47,7 +50,9 @@ def one(n: int, duration: float, rate: float, tol: float | None, threads: int) -
     t0 = time.perf_counter()
     warm_up()  # compile the kernels or load them from numba's cache: reported apart
     load = time.perf_counter() - t0
-    extra = {} if tol is None else {"gain_tolerance": tol}
+    extra: dict[str, float] = {} if tol is None else {"gain_tolerance": tol}
+    if every is not None:
+        extra["sample_interval"] = every
     sc = random_sparse_swarm(n, duration=duration, mode="sampled", rate_hz=rate, **extra)
     with tempfile.TemporaryDirectory() as tmp, single_threaded(), compute_threads(threads):
         t0, c0 = time.perf_counter(), time.process_time()
@@ -89,18 +94,29 @@ def main() -> None:
         "--serial-max", type=int, default=10_000, help="largest N also run with one thread"
     )
     ap.add_argument("--base", type=int, default=1000, help="N of the relative cost 1.00")
+    ap.add_argument(
+        "--sample-interval", type=float, default=None, help="s between samples (default 0.05)"
+    )
     ap.add_argument("--one", type=int, help=argparse.SUPPRESS)
     ap.add_argument("--one-threads", type=int, default=1, help=argparse.SUPPRESS)
     args = ap.parse_args()
     if args.one is not None:
-        one(args.one, args.duration, args.rate, args.gain_tolerance, args.one_threads)
+        one(
+            args.one,
+            args.duration,
+            args.rate,
+            args.gain_tolerance,
+            args.one_threads,
+            args.sample_interval,
+        )
         return
     from formflight.engines.threads import thread_count
 
     threads = args.threads or thread_count()
     print(
         f"machine: {platform.processor() or platform.machine()}, {os.cpu_count()} cores; "
-        f"{args.duration:g} s of flight at {args.rate:g} Hz"
+        f"{args.duration:g} s of flight at {args.rate:g} Hz, a sample every "
+        f"{args.sample_interval or 0.05:g} s"
     )
     head = (
         f"{'N':>6} {'1 thr s':>8} {f'{threads} thr s':>8} {'ratio':>6} {'same':>5} {'cpu s':>7} "
@@ -124,11 +140,13 @@ def main() -> None:
         ]
         if args.gain_tolerance is not None:
             cmd += ["--gain-tolerance", str(args.gain_tolerance)]
+        if args.sample_interval is not None:
+            cmd += ["--sample-interval", str(args.sample_interval)]
         runs = []
         for t in (1, threads) if n <= args.serial_max else (threads,):
-            out = subprocess.run(
-                [*cmd, "--one-threads", str(t)], capture_output=True, text=True, check=True
-            )
+            out = subprocess.run([*cmd, "--one-threads", str(t)], capture_output=True, text=True)
+            if out.returncode:
+                sys.exit(f"N = {n}, {t} thread(s) failed:\n{out.stderr[-3000:]}")
             runs.append(json.loads(out.stdout.strip().splitlines()[-1]))
             print(f"  N = {n}, {t} thread(s): {runs[-1]['wall']:.1f} s", file=sys.stderr)
         r = runs[-1]
