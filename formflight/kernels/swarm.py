@@ -50,12 +50,15 @@ BLOWUP_M = 1e9
 @_jit
 def gains_batch(alpha: Arr, index: Arr, gains: GainArgs, L: Arr, K: Arr, status: Arr) -> None:
     """:func:`drone_gains` for ``alpha`` (M, phi) at cache rows ``index`` (M,), copied out
-    to ``L`` (M, phi), ``K`` (M, 3, 6+3m); ``status`` (M,) as :func:`drone_gains`."""
+    to ``L`` (M, phi), ``K`` (M, 3, 6+3m); ``status`` (M,) as :func:`drone_gains`. Each
+    drone's iterations start from its solutions predicted along its ``alpha``'s path, as
+    :func:`swarm_refresh`'s do: a drone process forming its gains (``CompiledGains``) gets
+    the sampled engine's numbers bit for bit."""
     memo = gains.memo
     work = gain_work(alpha.shape[1], gains.controller.X.shape[1])
     for s in range(alpha.shape[0]):
         c = index[s]
-        status[s] = drone_gains_in(alpha[s], c, gains, work, False)
+        status[s] = drone_gains_in(alpha[s], c, gains, work, True)
         L[s] = memo.L[c]
         K[s] = memo.K[c]
 
