@@ -58,8 +58,8 @@ def test_chord_care_recovers_from_a_far_jump():
 
 
 def test_equal_systems_start_from_one_solve_that_is_each_ones_own() -> None:
-    """A restart solves equal systems once: the same numbers as solving each alone; a
-    system without a stabilising solution among them is still refused."""
+    """A restart solves equal systems once: the solution of each system alone; a system
+    without a stabilising solution among them is still refused."""
     rng = np.random.default_rng(3)
     A, B, Q, R = random_stabilisable(rng, 3, 5, 2)
     rows = np.array([2, 0, 2, 1, 0, 2])  # six systems, three distinct
@@ -70,7 +70,9 @@ def test_equal_systems_start_from_one_solve_that_is_each_ones_own() -> None:
         alone = ChordCare("alone")
         alone.ensure(1, 5)
         alone.restart(A[r : r + 1], B[r : r + 1], Q[r : r + 1], R[r : r + 1], np.arange(1))
-        np.testing.assert_array_equal(care.X[k], alone.X[0])
+        # the same solve; a batched and a single eigensolver call may round apart on
+        # some BLAS builds, so not bit for bit: to the conditioning of these systems
+        np.testing.assert_allclose(care.X[k], alone.X[0], rtol=1e-11, atol=1e-12)
     bad = A[rows].copy()
     bad[3] = np.eye(5)  # unstable and B of that row cannot reach it all: no stabilising X
     Bz = B[rows].copy()

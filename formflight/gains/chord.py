@@ -74,7 +74,7 @@ class ChordCare:
 
         Equal systems are solved once (a swarm starts with every ``alpha_i = 0``: one
         equation per distinct nominal plant); each solution is that of its own system
-        alone, so this changes no number."""
+        alone."""
         M = A.shape[0]
         parts = [np.broadcast_to(x, (M, *x.shape[-2:])).reshape(M, -1) for x in (A, B, Q, R)]
         _, first, inverse = np.unique(
