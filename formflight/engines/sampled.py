@@ -304,7 +304,6 @@ class _CompiledTicks:
         self.ip = np.zeros((n, 3))
         #: the drones' ranges, one per thread (:mod:`engines.threads`), fixed for the run
         self.parts = ranges(n, thread_count())
-        self.threads = len(self.parts)
         self._moved: Callable[..., int] | None = None
         self._refresh: Callable[..., int] | None = None
         self._innovations: Callable[..., None] | None = None
@@ -342,7 +341,8 @@ class _CompiledTicks:
                 self._refresh = bind(swarm_refresh, *call, 0, 0)
             kernel = self._refresh
             # the moved drones in equal parts: each thread gets as many refreshes
-            counts = over_ranges(lambda lo, hi: kernel(*call, lo, hi), split(moved, self.threads))
+            parts = split(moved, len(self.parts))
+            counts = over_ranges(lambda lo, hi: kernel(*call, lo, hi), parts)
             count = -1 if min(counts) < 0 else sum(counts)
             return count >= 0
 

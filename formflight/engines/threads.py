@@ -69,17 +69,20 @@ def compute_threads(n: int | None) -> Iterator[None]:
 def ranges(n: int, threads: int) -> list[tuple[int, int]]:
     """``[lo, hi)`` ranges cutting ``0..n`` into ``threads`` near-equal parts (one range
     below :data:`PARALLEL_MIN_DRONES` drones or with one thread)."""
-    parts = 1 if n < PARALLEL_MIN_DRONES else max(1, min(threads, n))
-    cuts = [n * k // parts for k in range(parts + 1)]
-    return list(zip(cuts[:-1], cuts[1:]))
+    return _cut(n, 1 if n < PARALLEL_MIN_DRONES else threads)
 
 
 def split(count: int, threads: int) -> list[tuple[int, int]]:
     """``[lo, hi)`` ranges cutting ``count`` items of per-drone work (e.g. the drones whose
     gains are refreshed this tick) into ``threads`` near-equal parts, one part when there
     are fewer than ``PARALLEL_MIN_DRONES / 8`` (a thread hand-off would cost more)."""
-    parts = 1 if count < PARALLEL_MIN_DRONES // 8 else max(1, min(threads, count))
-    cuts = [count * k // parts for k in range(parts + 1)]
+    return _cut(count, 1 if count < PARALLEL_MIN_DRONES // 8 else threads)
+
+
+def _cut(n: int, parts: int) -> list[tuple[int, int]]:
+    """``0..n`` as ``parts`` near-equal ``[lo, hi)`` ranges (at most ``n``, at least one)."""
+    parts = max(1, min(parts, n))
+    cuts = [n * k // parts for k in range(parts + 1)]
     return list(zip(cuts[:-1], cuts[1:]))
 
 

@@ -172,12 +172,6 @@ def drone_gains(alpha: Arr, i: int, gains: GainArgs) -> int:
     isotropic nominal plant the controller equation splits into three identical axis
     equations. Returns :data:`OK`, :data:`OBSERVER_FAILED` or :data:`CONTROLLER_FAILED`.
     """
-    same = True
-    for k in range(alpha.size):
-        if alpha[k] != gains.memo.alpha_at[i, k]:
-            same = False
-    if same:  # (drone_gains_in checks it too; this only saves allocating its work)
-        return OK
     n = gains.controller.X.shape[1]
     return drone_gains_in(alpha, i, gains, gain_work(alpha.size, n), False)
 
