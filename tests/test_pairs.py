@@ -36,6 +36,7 @@ from formflight.core.internal_model import internal_model_matrix
 from formflight.core.law import ControllerModel, controller_model, controller_tick
 from formflight.core.leader import companion
 from formflight.core.observer import observer_care
+from formflight.core.separation import closest_pairs
 from formflight.core.zoh import zoh
 from formflight.engines.continuous import closed_loop_rhs, gain_solver, initial_state, layout
 from formflight.engines.sampled import SampledSwarm
@@ -51,6 +52,7 @@ from formflight.kernels.drone import (
     _observer_system,
     _zoh_into,
 )
+from formflight.kernels.separation import closest_pairs_grid
 from tests.random_scenarios import random_graph, random_scenario, random_stabilisable
 
 EPS = np.finfo(float).eps
@@ -371,6 +373,38 @@ def saturate_pair():
             np.testing.assert_allclose(ui, ref[i], rtol=1e-15, atol=0)
 
 
+# -- separation ---------------------------------------------------------------------
+
+
+@given(
+    seed=st.integers(0, 2**32 - 1),
+    n=st.integers(2, 400),
+    layout=st.sampled_from(["ball", "plane", "line", "clusters", "lattice"]),
+)
+def separation_pair(seed, n, layout):
+    """The grid's hard cases: flat and thin swarms (a thin axis), far-apart clusters (the
+    first cells too fine: they coarsen), exact lattices (ties, pairs on cell borders)."""
+    rng = np.random.default_rng(seed)
+    p = rng.normal(size=(2, n, 3)) * 20.0
+    if layout == "plane":
+        p[..., 2] = 0.0
+    elif layout == "line":
+        p[..., 1:] = 1e-9 * p[..., 1:]
+    elif layout == "clusters":
+        p = 1e-3 * p
+        p[:, n // 2 :] += 1e4
+    elif layout == "lattice":
+        side = int(np.ceil(n ** (1 / 3)))
+        p[:] = 5.0 * np.stack(np.unravel_index(np.arange(n), (side,) * 3), -1)
+    dist, pair = closest_pairs_grid(p)
+    want, _ = closest_pairs(p, "pairs")
+    np.testing.assert_allclose(dist, want, rtol=1e-12)
+    for t in range(2):
+        i, j = pair[t]
+        assert 0 <= i < j < n
+        assert np.sqrt(np.sum((p[t, i] - p[t, j]) ** 2)) == dist[t]
+
+
 #: reference / compiled mirror: the check (docs/theory.md lists the same pairs)
 PAIRS: dict[str, Callable[[], None]] = {
     "companion / _companion_at": companion_pair,
@@ -387,6 +421,7 @@ PAIRS: dict[str, Callable[[], None]] = {
     "drone_rates + plant_rates / swarm_rhs": swarm_rhs_pair,
     "SampledSwarm reference tick / swarm_refresh + swarm_drones": sampled_swarm_pair,
     "Actuation.saturate / _saturate": saturate_pair,
+    "closest_pairs / closest_pairs_grid": separation_pair,
 }
 
 

@@ -12,16 +12,24 @@ from hypothesis import given
 from hypothesis import strategies as st
 from hypothesis.extra.numpy import arrays
 
-from formflight.core.separation import closest_pairs
+from formflight.core.separation import closest_pairs as reference_closest_pairs
 from formflight.errors import ScenarioError
+from formflight.kernels.separation import closest_pairs_grid
 from formflight.results.metrics import format_table, summarize
 from formflight.results.output import load_dataset
 from formflight.results.separation import Closest, safety_warning
 from formflight.scenario import loads_scenario, paper_scenario
 from formflight.scenario.model import Safety
 
-METHODS = ("dense", "pairs", "kdtree")
+METHODS = ("dense", "pairs", "kdtree", "grid")
 PAPER_TOML = (Path(__file__).parents[1] / "examples" / "paper.toml").read_text()
+
+
+def closest_pairs(p: np.ndarray, method: str = "auto") -> tuple[np.ndarray, np.ndarray]:
+    """``core.separation.closest_pairs``'s methods, and ``"grid"``: the compiled mirror."""
+    if method == "grid":
+        return closest_pairs_grid(np.asarray(p, dtype=float))
+    return reference_closest_pairs(p, method)
 
 
 def reference(p: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -73,6 +81,19 @@ def test_methods_agree_on_random_swarms(n):
     if n <= 60:
         np.testing.assert_allclose(results[0][0], reference(p)[0], rtol=1e-12)
     np.testing.assert_array_equal(closest_pairs(p)[1], results[0][1])  # "auto"
+
+
+def test_datasets_take_the_grid_from_grid_from_drones():
+    from formflight.results.separation import GRID_FROM, separation_arrays
+
+    for n in (GRID_FROM - 1, GRID_FROM, 3000):
+        p = np.random.default_rng(n).uniform(-5 * n**0.5, 5 * n**0.5, size=(3, n, 3))
+        p[..., 2] *= 0.01
+        p[1, 0] = np.nan
+        sep = separation_arrays(p)
+        dist, pair = closest_pairs(p, "kdtree" if n > 500 else "pairs")
+        np.testing.assert_allclose(sep["min_separation"], dist, rtol=1e-12)
+        np.testing.assert_array_equal(sep["closest_pair"], pair + 1)
 
 
 @pytest.mark.parametrize("method", METHODS)

@@ -1,8 +1,10 @@
 """The closest pair of drones at each sample: minimum pairwise distance and who.
 
-:func:`closest_pairs` is the one computation of separation in formflight (the result
-datasets, the summary, ``formflight check``'s formation spacing). It picks a method by the
-number of drones (:data:`KDTREE_FROM`, measured on the 2-core development machine):
+:func:`closest_pairs` is the numpy reference of separation in formflight (``formflight
+check``'s formation spacing; result datasets from ``results.separation.GRID_FROM`` drones
+take its compiled mirror ``kernels.separation.closest_pairs_grid``, which gives the same
+distances). It picks a method by the number of drones (:data:`KDTREE_FROM`, measured on
+the 2-core development machine):
 
 * ``"dense"`` (N < :data:`PAIRS_FROM`): every pair's distance, vectorised over a block
   of samples at once, the block sized so that its ``(block, N (N - 1) / 2)`` arrays stay

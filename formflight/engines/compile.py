@@ -28,12 +28,14 @@ COMPILE_S = {"continuous": 30, "sampled": 15, "implicit": 20}
 def _kernels(mode: str) -> list[Any]:
     """The dispatchers a run of ``mode`` calls from Python (their callees compile with them)."""
     from .. import kernels
+    from ..kernels.separation import closest_pairs_grid  # every result dataset's separation
 
     if mode == "continuous":
-        return [kernels.swarm_rhs]
+        return [kernels.swarm_rhs, closest_pairs_grid]
     if mode == "implicit":
         return [kernels.swarm_jacobian]
     return [
+        closest_pairs_grid,
         kernels.swarm_moved,
         kernels.swarm_refresh,
         kernels.swarm_innovations,
@@ -79,12 +81,16 @@ def warm_up(modes: Sequence[str] = MODES, notice: Callable[[str], None] | None =
     if notice is not None and cache_is_cold(todo):
         seconds = sum(COMPILE_S[m] for m in todo)
         notice(f"compiling the kernels once (~{seconds} s); later runs load them from the cache")
+    import numpy as np
+
+    from ..kernels.separation import closest_pairs_grid
     from ..scenario.model import paper_scenario
     from .continuous import simulate_continuous
     from .sampled import simulate_sampled
 
     sc = paper_scenario(1).with_settings(duration=0.05, sample_interval=0.05)
     with single_threaded():
+        closest_pairs_grid(np.zeros((1, 2, 3)))  # the paper's six drones do not need it
         for mode in todo:
             if mode == "continuous":
                 simulate_continuous(sc)

@@ -13,12 +13,13 @@ this process may run on; :func:`compute_threads` sets it for a block (1: the ser
 
 from __future__ import annotations
 
+import _thread
 import os
+import threading
 from collections.abc import Callable, Iterator
-from concurrent.futures import ThreadPoolExecutor
 from contextlib import contextmanager
 from contextvars import ContextVar
-from functools import cache
+from typing import Any
 
 #: the smallest swarm whose ticks are cut into ranges for threads
 PARALLEL_MIN_DRONES = 512
@@ -86,20 +87,84 @@ def _cut(n: int, parts: int) -> list[tuple[int, int]]:
     return list(zip(cuts[:-1], cuts[1:]))
 
 
-@cache
-def _pool(threads: int) -> ThreadPoolExecutor:
-    return ThreadPoolExecutor(max_workers=threads, thread_name_prefix="formflight-drones")
+class _Helper:
+    """One persistent thread doing one ``work(lo, hi)`` at a time for :func:`over_ranges`.
+
+    Raw locks hand the job over and back: a hand-off costs about 20 us against a
+    ``ThreadPoolExecutor``'s 70 (its queue, futures and conditions), and a sampled tick
+    makes three, 10,000 times a 100 s run.
+    """
+
+    def __init__(self) -> None:
+        self._go, self._done = _thread.allocate_lock(), _thread.allocate_lock()
+        self._go.acquire()
+        self._done.acquire()
+        self._job: tuple[Callable[[int, int], Any], int, int] | None = None
+        self._result: Any = None
+        self._error: BaseException | None = None
+        threading.Thread(target=self._serve, name="formflight-drones", daemon=True).start()
+
+    def _serve(self) -> None:
+        while True:
+            self._go.acquire()
+            assert self._job is not None
+            work, lo, hi = self._job
+            self._job = None
+            try:
+                self._result, self._error = work(lo, hi), None
+            except BaseException as exc:  # handed to the caller
+                self._result, self._error = None, exc
+            self._done.release()
+
+    def start(self, work: Callable[[int, int], Any], lo: int, hi: int) -> None:
+        self._job = (work, lo, hi)
+        self._go.release()
+
+    def wait(self) -> tuple[Any, BaseException | None]:
+        """The job's result and exception (None when it returned), once it has finished."""
+        self._done.acquire()
+        result, error = self._result, self._error
+        self._result = self._error = None
+        return result, error
 
 
-def over_ranges(work: Callable[[int, int], int | None], parts: list[tuple[int, int]]) -> list:
+#: each calling thread's helpers (a helper serves one caller at a time), by count
+_crews: dict[tuple[int, int], list[_Helper]] = {}
+_crews_lock = threading.Lock()
+
+
+def _crew(size: int) -> list[_Helper]:
+    key = (threading.get_ident(), size)
+    with _crews_lock:
+        if key not in _crews:
+            _crews[key] = [_Helper() for _ in range(size)]
+        return _crews[key]
+
+
+def _forget_crews() -> None:
+    """In a forked child the helpers' threads do not exist: start afresh."""
+    global _crews_lock
+    _crews.clear()
+    _crews_lock = threading.Lock()
+
+
+os.register_at_fork(after_in_child=_forget_crews)
+
+
+def over_ranges(work: Callable[[int, int], Any], parts: list[tuple[int, int]]) -> list:
     """``work(lo, hi)`` for every range, at once when there are several; their results in
     order (an exception in one is raised here, after all have finished)."""
     if len(parts) == 1:
         return [work(*parts[0])]
-    # the first range in this thread, the others in the pool's: one hand-off fewer
-    futures = [_pool(len(parts) - 1).submit(work, lo, hi) for lo, hi in parts[1:]]
+    # the first range in this thread, the others in helper threads: one hand-off fewer
+    helpers = _crew(len(parts) - 1)
+    for helper, (lo, hi) in zip(helpers, parts[1:]):
+        helper.start(work, lo, hi)
     try:
         first = work(*parts[0])
     finally:
-        rest = [f.result() for f in futures]  # all finished before anything is raised
-    return [first, *rest]
+        rest = [helper.wait() for helper in helpers]  # all finished before anything is raised
+    for _, error in rest:
+        if error is not None:
+            raise error
+    return [first, *(result for result, _ in rest)]

@@ -1,6 +1,7 @@
 """The compiled backend (numba), split by what it mirrors: Riccati iterations (``care``),
 the per-drone law (``drone``), whole-swarm loops (``swarm``), the continuous loop's
-frozen-gain Jacobian (``jacobian``); named arguments (``_args``)."""
+frozen-gain Jacobian (``jacobian``), the closest pair of drones per sample (``separation``);
+named arguments (``_args``)."""
 
 from ._args import CareCache as CareCache
 from ._args import Chord as Chord
@@ -29,6 +30,7 @@ from .drone import drone_model as drone_model
 from .drone import drone_tick as drone_tick
 from .jacobian import jacobian_starts as jacobian_starts
 from .jacobian import swarm_jacobian as swarm_jacobian
+from .separation import closest_pairs_grid as closest_pairs_grid
 from .swarm import BLEW_UP as BLEW_UP
 from .swarm import BLOWUP_M as BLOWUP_M
 from .swarm import gains_batch as gains_batch

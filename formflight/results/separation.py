@@ -2,8 +2,10 @@
 and the safety-radius warning.
 
 Every result dataset (continuous, sampled, streamed, distributed, replayed) gets its
-separation here, from its positions ``p`` (:func:`separation_arrays`, computed by
-:func:`formflight.core.separation.closest_pairs`), when the dataset is made
+separation here, from its positions ``p`` (:func:`separation_arrays`: from
+:data:`GRID_FROM` drones by the compiled grid
+:func:`formflight.kernels.separation.closest_pairs_grid`, below by the numpy reference
+:func:`formflight.core.separation.closest_pairs`; the same distances), when the dataset is made
 (:func:`formflight.results.dataset.make_dataset`) or streamed block by block
 (:class:`formflight.results.dataset.NetCDFStream`):
 
@@ -42,6 +44,11 @@ SEPARATION_VARIABLES: dict[str, tuple[tuple[str, ...], dict[str, str]]] = {
         },
     ),
 }
+#: From this many drones on, :func:`separation_arrays` measures by the compiled grid
+#: (``benchmarks/separation.py`` on the 2-core development machine, per sample: 1.2x
+#: faster than the dense method at 12 drones, 2.6x at 25, 4.4x faster than the k-d tree
+#: at 10,000).
+GRID_FROM = 12
 #: Bytes per sample of the separation variables (float64 distance, two int32 drones).
 SEPARATION_BYTES = 8 + 2 * 4
 
@@ -49,7 +56,12 @@ SEPARATION_BYTES = 8 + 2 * 4
 def separation_arrays(p: np.ndarray) -> dict[str, np.ndarray]:
     """``min_separation`` (T,) in m and ``closest_pair`` (T, 2) drone numbers (1-based,
     int32, 0 for none) of positions ``p`` (T, N, 3) in m."""
-    dist, pair = closest_pairs(p)
+    if p.ndim == 3 and p.shape[1] >= GRID_FROM and p.shape[2] == 3:
+        from ..kernels.separation import closest_pairs_grid  # numba: loaded when needed
+
+        dist, pair = closest_pairs_grid(np.ascontiguousarray(p, dtype=float))
+    else:
+        dist, pair = closest_pairs(p)
     return {"min_separation": dist, "closest_pair": (pair + 1).astype(np.int32)}
 
 
