@@ -1,8 +1,8 @@
 """A swarm across machines: a Zenoh router, launchers that each run part of the nodes.
 
-End to end on loopback: ``formflight router`` and two launcher process trees (one with
-the leader, the plant and drones 1-2 via ``[[swarm.hosts]]``/``--host``, one with drones
-3-5 via ``--nodes``) fly the paper's five drones for 3 s at 50 Hz; the recorder's result
+End to end on loopback: ``formflight router`` (or two routers linked by ``--connect``, each
+launcher on its own) and two launcher process trees (one with the leader, the plant and
+drones 1-2 via ``[[swarm.hosts]]``/``--host``, one with drones 3-5 via ``--nodes``) fly the paper's five drones for 3 s at 50 Hz; the recorder's result
 is the sampled engine's flight (exact when no message missed its deadline, as in
 tests/test_swarm_plant.py; its one-process replay is exact whatever the timing), and the
 routers' admin space shows every node declared only its own keys (checked here against
@@ -386,23 +386,36 @@ def test_unreachable_router_is_a_clear_error(tmp_path):
 # End to end: a router and two launchers
 
 
-@pytest.fixture(scope="module")
-def flight(tmp_path_factory):
+def _router(port: int, *link: int) -> subprocess.Popen:
+    """``formflight router`` on ``port``, linked to the routers on ``link``, once listening."""
+    cmd = [sys.executable, "-m", "formflight", "router", "--listen", f"tcp/127.0.0.1:{port}"]
+    for other in link:
+        cmd += ["--connect", f"tcp/127.0.0.1:{other}"]
+    router = subprocess.Popen(
+        cmd, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, env=ENV
+    )
+    assert router.stdout is not None and "listening on" in router.stdout.readline()
+    return router
+
+
+@pytest.fixture(scope="module", params=["one router", "two linked routers"])
+def flight(request, tmp_path_factory):
+    """Launcher a (leader, plant, drones 1-2; the routers of the file's [swarm] table) and
+    launcher b (drones 3-5, ``--router``): on one router, or each on its own router with
+    the two linked (``formflight router --connect``), as on two sites."""
     tmp = tmp_path_factory.mktemp("hosts")
     port = free_port()
     f = scenario_file(tmp, port, HOSTS)
     out = tmp / "out"
     before = node_processes()
-    router = subprocess.Popen(
-        [sys.executable, "-m", "formflight", "router", "--listen", f"tcp/127.0.0.1:{port}"],
-        stdout=subprocess.PIPE,
-        stderr=subprocess.STDOUT,
-        text=True,
-        env=ENV,
-    )
+    routers = [_router(port)]
+    b_router: list[str] = []  # launcher b: the file's router, or its own
     common = ["--duration", "3", "--rate", "50", "--no-progress"]
     try:
-        assert "listening on" in router.stdout.readline()
+        if request.param == "two linked routers":
+            b_port = free_port()
+            routers.append(_router(b_port, port))
+            b_router = ["--router", f"tcp/127.0.0.1:{b_port}"]
         cmd = [sys.executable, "-m", "formflight", "swarm", str(f), *common]
         a = subprocess.Popen(
             [*cmd, "--host", "a", "--out", str(out)],
@@ -413,7 +426,7 @@ def flight(tmp_path_factory):
             start_new_session=True,
         )
         b = subprocess.Popen(
-            [*cmd, "--nodes", "3-5"],
+            [*cmd, *b_router, "--nodes", "3-5"],
             stdout=subprocess.PIPE,
             stderr=subprocess.PIPE,
             text=True,
@@ -423,9 +436,11 @@ def flight(tmp_path_factory):
         a_out, a_err = a.communicate(timeout=300)
         b_out, b_err = b.communicate(timeout=120)
     finally:
-        router.terminate()
-        router.wait(10)
-    return f, out, (a.returncode, a_out, a_err), (b.returncode, b_out, b_err), router, before
+        for router in routers:
+            router.terminate()
+        for router in routers:
+            router.wait(10)
+    return f, out, (a.returncode, a_out, a_err), (b.returncode, b_out, b_err), routers, before
 
 
 def test_two_launchers_fly_the_engines_flight(flight):
@@ -474,8 +489,8 @@ def test_no_node_declared_a_non_neighbours_keys(flight):
 
 
 def test_router_stops_on_sigterm_and_no_node_is_left(flight):
-    router, before = flight[-2], flight[-1]
-    assert router.returncode == 0
+    routers, before = flight[-2], flight[-1]
+    assert [router.returncode for router in routers] == [0] * len(routers)
     end = time.monotonic() + 20.0
     while node_processes() - before and time.monotonic() < end:
         time.sleep(0.1)
