@@ -439,7 +439,9 @@ def tick_row(
         s0 = g0 * scratch[m, 0] + g1 * scratch[m + 1, 0]
         s1 = g0 * scratch[m, 1] + g1 * scratch[m + 1, 1]
         s2 = g0 * scratch[m, 2] + g1 * scratch[m + 1, 2]
-        for c in range(m):
+        # the observer does not hear the internal model: Phi's observer rows are exact
+        # zeros in its columns (drone_model), products that would add nothing
+        for c in range(phi if r < phi else m):
             f = Phi[i, r, c]
             s0 += f * scratch[c, 0]
             s1 += f * scratch[c, 1]
