@@ -277,15 +277,17 @@ def _zoh_into(F: Arr, G: Arr, dt: float, Phi: Arr, Gam: Arr) -> None:
     n, m = G.shape
     T, U = np.empty((n, n + m)), np.empty((n, n + m))
     nz, ptr = np.empty(n * n, dtype=np.int64), np.empty(n + 1, dtype=np.int64)
-    _zoh_in(F, G, dt, Phi, Gam, T, U, nz, ptr)
+    _zoh_in(F, G, dt, Phi, Gam, T, U, nz, ptr, n)
 
 
 @_jit
 def _zoh_in(
-    F: Arr, G: Arr, dt: float, Phi: Arr, Gam: Arr, T: Arr, U: Arr, nz: Arr, ptr: Arr
+    F: Arr, G: Arr, dt: float, Phi: Arr, Gam: Arr, T: Arr, U: Arr, nz: Arr, ptr: Arr, top: int
 ) -> None:
-    """:func:`_zoh_into` in working space: ``T``, ``U`` (n, n+m), ``nz`` (n n,) and ``ptr``
-    (n+1,) int64."""
+    """:func:`_zoh_into` in working space: ``T``, ``U`` (n, m+n), ``nz`` (n n,) and ``ptr``
+    (n+1,) int64. ``top``: the first ``top`` rows of ``F`` and ``G[:, 1:]`` are zero beyond
+    column ``top`` (the first ``top`` states do not hear the others; ``n``: no such block),
+    so the first ``top`` rows of ``Phi`` are too, and their products are left out."""
     n, m = G.shape
     w = n + m
     norm = 0.0
@@ -313,33 +315,41 @@ def _zoh_in(
                 nz[c0] = c
                 c0 += 1
         ptr[i + 1] = c0
-    T[:, :] = 0.0  # Horner: T = [I | 0] + (A T_ext) / k, T_ext = [[T], [0, I]]
+    # T = [Gam | Phi], the input columns first: row i's possibly nonzero columns are then
+    # its first ``m + top`` (an observer row) or all of them, one contiguous loop each
+    T[:, :] = 0.0  # Horner: T = [0 | I] + (A T_ext) / k, T_ext = [[0, I], [T]]
     for i in range(n):
-        T[i, i] = 1.0
+        T[i, m + i] = 1.0
     for k in range(degree, 0, -1):
         for i in range(n):  # U = F T_ext, row i as the sum over F's nonzeros of that row
-            for j in range(w):
+            cols = m + (top if i < top else n)
+            for j in range(cols):
                 U[i, j] = 0.0
             for e in range(ptr[i], ptr[i + 1]):
                 c = nz[e]
                 f = F[i, c]
-                for j in range(w):
+                for j in range(cols):
                     U[i, j] += f * T[c, j]
-            for j in range(n, w):
-                U[i, j] += G[i, j - n]
+            for j in range(m):
+                U[i, j] += G[i, j]
         for i in range(n):
-            for j in range(w):
-                T[i, j] = U[i, j] * h / k + (1.0 if i == j else 0.0)
-    for _ in range(sq):  # [[P, R], [0, I]]^2 = [[P P, P R + R], [0, I]]
+            cols = m + (top if i < top else n)
+            for j in range(cols):
+                T[i, j] = U[i, j] * h / k + (1.0 if j == m + i else 0.0)
+    for _ in range(sq):  # [[R, P], [I, 0]]^2 = [[P R + R, P P], [I, 0]], with T = [R | P]
         for i in range(n):
-            for j in range(w):
-                s = T[i, j] if j >= n else 0.0
-                for c in range(n):
-                    s += T[i, c] * T[c, j]
+            cols = m + (top if i < top else n)
+            for j in range(cols):
+                s = T[i, j] if j < m else 0.0
+                for c in range(cols - m):
+                    s += T[i, m + c] * T[c, j]
                 U[i, j] = s
-        T[:, :] = U
-    Phi[:, :] = T[:, :n]
-    Gam[:, :] = T[:, n:]
+        for i in range(n):
+            cols = m + (top if i < top else n)
+            for j in range(cols):
+                T[i, j] = U[i, j]
+    Phi[:, :] = T[:, m:]
+    Gam[:, :] = T[:, :m]
 
 
 @_jit
@@ -371,7 +381,7 @@ def drone_model_in(
     for k in range(phi):
         G[k, 0] = mu_z * L[k]
     G[m - 1, 1] = 1.0
-    _zoh_in(F, G, dt, Phi, Gam, work.T, work.U, work.nz, work.ptr)
+    _zoh_in(F, G, dt, Phi, Gam, work.T, work.U, work.nz, work.ptr, phi)
 
 
 @_inline
