@@ -2,8 +2,9 @@
 
 End to end on loopback: ``formflight router`` (or two routers linked by ``--connect``, each
 launcher on its own) and two launcher process trees (one with the leader, the plant and
-drones 1-2 via ``[[swarm.hosts]]``/``--host``, one with drones 3-5 via ``--nodes``) fly the paper's five drones for 3 s at 50 Hz; the recorder's result
-is the sampled engine's flight (exact when no message missed its deadline, as in
+drones 1-2 via ``[[swarm.hosts]]``/``--host``, one with drones 3-5 via ``--nodes``) fly
+the paper's five drones for 3 s at 50 Hz; the recorder's result is the sampled engine's
+flight (exact when no message missed its deadline and no drone skipped a tick, as in
 tests/test_swarm_plant.py; its one-process replay is exact whatever the timing), and the
 routers' admin space shows every node declared only its own keys (checked here against
 the graph, independently of the launcher's own check). Bad input is refused before any
@@ -453,7 +454,7 @@ def test_two_launchers_fly_the_engines_flight(flight):
     d = float(np.nanmax(np.linalg.norm(ds["p"].values - eng["p"].values, axis=-1)))
     with open(out / "links.csv") as fh:
         misses = sum(int(r["deadline_misses"]) for r in csv.DictReader(fh))
-    if misses == 0:
+    if misses == 0 and not ds["skipped"].values.any():  # every input on time, every tick
         assert d < EXACT, d
     else:  # a late message: an input one tick old, over 3 s
         assert d < 0.05, (d, misses)

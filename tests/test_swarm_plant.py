@@ -127,7 +127,7 @@ def test_swarm_limited_double_integrator(tmp_path):
     np.testing.assert_array_equal(ds["saturation"].values, rep["saturation"].values)
     d = compare_positions(ds, eng).max()
     dsat = np.abs(ds["saturation"].values - eng["saturation"].values).max()
-    if misses == 0:
+    if misses == 0 and sum(run.skipped.values()) == 0:  # every input on time, every tick
         assert d < EXACT, d
         assert dsat < 1e-12, dsat
         np.testing.assert_array_equal(ds["saturated"].values, eng["saturated"].values)
@@ -153,12 +153,16 @@ def test_swarm_rotorpy(tmp_path):
     assert ds.sizes["rotor"] == 4 and list(ds["angle"].values) == ["roll", "pitch", "yaw"]
     eng = simulate_sampled(sc)
     d = compare_positions(ds, eng).max()
-    if misses == 0:
+    skipped = sum(run.skipped.values())
+    if misses == 0 and skipped == 0:
         assert d < EXACT, d
         for name in ("attitude", "rotor_speeds", "thrust"):
             np.testing.assert_allclose(ds[name].values, eng[name].values, rtol=0, atol=1e-6)
-    else:  # a late message: a command one tick old, over 1 s at ~3 m/s^2 at most
+    elif skipped == 0:  # a late message: a command one tick old, over 1 s at ~3 m/s^2 at most
         assert d < 0.05, (d, misses)
+    # else a drone lost the CPU for whole periods and skipped ticks (sending no command
+    # for them: the plant held the last one): another flight than the engine's, which the
+    # replay reproduces exactly
     rep = replay_dataset(sc, run)
     assert compare_positions(ds, rep).max() < EXACT
     assert wall < 60.0

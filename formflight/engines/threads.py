@@ -92,7 +92,7 @@ class _Helper:
 
     Raw locks hand the job over and back: a hand-off costs about 20 us against a
     ``ThreadPoolExecutor``'s 70 (its queue, futures and conditions), and a sampled tick
-    makes three, 10,000 times a 100 s run.
+    makes two or three, 10,000 ticks in a 100 s run.
     """
 
     def __init__(self) -> None:
