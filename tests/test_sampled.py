@@ -80,3 +80,19 @@ def test_sample_interval_must_be_whole_ticks():
     with pytest.raises(ScenarioError) as info:
         SimulationSettings(mode="sampled", rate_hz=-1.0)
     assert info.value.field == "simulation.rate_hz"
+
+
+def test_recorded_control_is_the_applied_one():
+    """The compiled engine records ``u`` by the tick's own arithmetic (``control_row``):
+    what ``outputs()`` gives at a tick is what the next step applies, bit for bit, on one
+    thread and across threads' ranges (1,200 drones: two ranges)."""
+    from formflight.engines.threads import compute_threads
+    from tests.random_scenarios import random_scenario
+
+    for n, threads in ((5, 1), (1200, 2)):
+        sc = random_scenario(3, n=n, duration=1.0, mode="sampled", rate_hz=40.0)
+        with compute_threads(threads):
+            sw = SampledSwarm(sc)
+            for _ in range(20):
+                recorded = sw.outputs()["u"].copy()
+                np.testing.assert_array_equal(recorded, sw.step())

@@ -40,6 +40,7 @@ def _kernels(mode: str) -> list[Any]:
         kernels.swarm_refresh,
         kernels.swarm_innovations,
         kernels.swarm_drones,
+        kernels.swarm_control,
         kernels.swarm_leader,
     ]
 

@@ -41,6 +41,7 @@ from ..kernels import (
     SampledLoop,
     SwarmArrays,
     bind,
+    swarm_control,
     swarm_drones,
     swarm_held_innovations,
     swarm_innovations,
@@ -141,7 +142,7 @@ class SampledSwarm:
             "p": st.p,
             "v": st.v,
             "e": st.p - p0 - sc.formation,
-            "u": control(self.model.K, st.p, st.v, st.z),
+            "u": self._ticks.control(),
             "p_hat": estimate(st.zeta),
             "alpha": st.alpha,
             "p0": p0,
@@ -207,6 +208,10 @@ class _Ticks(Protocol):
         the in-neighbours' values as received (None: this tick's, perfect links)."""
         ...
 
+    def control(self) -> np.ndarray:
+        """The controls (N, 3) :meth:`advance` applies next (a new array), for the record."""
+        ...
+
 
 def _riccati_failed(exc: RiccatiError, t: float) -> SimulationError:
     drone = int(exc.index[0]) + 1 if exc.index else None  # the gains' drone index
@@ -243,6 +248,10 @@ class _ReferenceTicks:
         for name, value in zip(ControllerModel._fields, new):
             getattr(sw.model, name)[idx] = value
         return int(idx.size)
+
+    def control(self) -> np.ndarray:
+        st = self.swarm.state
+        return control(self.swarm.model.K, st.p, st.v, st.z)
 
     def advance(self, held: HeldInputs | None = None) -> np.ndarray:
         sw = self.swarm
@@ -310,6 +319,7 @@ class _CompiledTicks:
         self._held: Callable[..., None] | None = None
         self._drones: Callable[..., None] | None = None
         self._leader: Callable[..., None] | None = None
+        self._control: Callable[..., None] | None = None
 
     def start(self) -> ControllerModel:
         n, phi = self.swarm.scenario.n_drones, self.swarm.scenario.phi
@@ -354,6 +364,16 @@ class _CompiledTicks:
 
     def refresh(self, force: bool = False) -> int:
         return self._run(-1.0 if force else self.swarm.tol)
+
+    def control(self) -> np.ndarray:
+        st, model = self.swarm.state, self.swarm.model
+        x = SwarmArrays(st.p, st.v, st.alpha, st.zeta, st.z, st.r0)
+        u = np.empty_like(self.u)
+        if self._control is None:
+            self._control = bind(swarm_control, x, model, u, 0, 0)
+        kernel = self._control
+        over_ranges(lambda lo, hi: kernel(x, model, u, lo, hi), self.parts)
+        return u
 
     def advance(self, held: HeldInputs | None = None) -> np.ndarray:
         """One tick: every drone's consensus terms from this tick's values, then every

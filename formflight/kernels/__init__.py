@@ -34,6 +34,7 @@ from .separation import closest_pairs_grid as closest_pairs_grid
 from .swarm import BLEW_UP as BLEW_UP
 from .swarm import BLOWUP_M as BLOWUP_M
 from .swarm import gains_batch as gains_batch
+from .swarm import swarm_control as swarm_control
 from .swarm import swarm_drones as swarm_drones
 from .swarm import swarm_held_innovations as swarm_held_innovations
 from .swarm import swarm_innovations as swarm_innovations

@@ -400,6 +400,28 @@ def _control(K: Arr, p: Arr, v: Arr, z: Arr, u: Arr) -> None:
 
 
 @_inline
+def control_row(i: int, K: Arr, p: Arr, v: Arr, z: Arr, u: Arr) -> None:
+    """``u[i] = K1 (p, v) + K2 z`` of drone row ``i`` of stacked ``K`` (N, 3, 6+3(phi+1)),
+    ``p, v`` (N, 3), ``z`` (N, 3, phi+1) (:func:`core.controller.control`): the control
+    :func:`tick_row` applies, also what the sampled engine records (``swarm_control``)."""
+    m1 = z.shape[2]
+    # the three axes side by side: independent sums, each in the order of one axis alone
+    u0 = u1 = u2 = 0.0
+    for k in range(3):
+        pk, vk = p[i, k], v[i, k]
+        u0 += K[i, 0, k] * pk + K[i, 0, 3 + k] * vk
+        u1 += K[i, 1, k] * pk + K[i, 1, 3 + k] * vk
+        u2 += K[i, 2, k] * pk + K[i, 2, 3 + k] * vk
+    for b in range(3):
+        for k in range(m1):
+            zk, col = z[i, b, k], 6 + b * m1 + k
+            u0 += K[i, 0, col] * zk
+            u1 += K[i, 1, col] * zk
+            u2 += K[i, 2, col] * zk
+    u[i, 0], u[i, 1], u[i, 2] = u0, u1, u2
+
+
+@_inline
 def tick_row(
     i: int, Phi: Arr, Gam: Arr, K: Arr, x: DroneRows, ia: Arr, ip: Arr, law: LawRows,
     dt: float, u: Arr, scratch: Arr,
@@ -421,20 +443,7 @@ def tick_row(
     phi = alpha.shape[1]
     m1 = phi + 1
     m = 2 * phi + 1
-    # the three axes side by side: independent sums, each in the order of one axis alone
-    u0 = u1 = u2 = 0.0  # u = K1 (p, v) + K2 z, z axis by axis (core.controller.control)
-    for k in range(3):
-        pk, vk = p[i, k], v[i, k]
-        u0 += K[i, 0, k] * pk + K[i, 0, 3 + k] * vk
-        u1 += K[i, 1, k] * pk + K[i, 1, 3 + k] * vk
-        u2 += K[i, 2, k] * pk + K[i, 2, 3 + k] * vk
-    for b in range(3):
-        for k in range(m1):
-            zk, col = z[i, b, k], 6 + b * m1 + k
-            u0 += K[i, 0, col] * zk
-            u1 += K[i, 1, col] * zk
-            u2 += K[i, 2, col] * zk
-    u[i, 0], u[i, 1], u[i, 2] = u0, u1, u2
+    control_row(i, K, p, v, z, u)
     # scratch[:m, a] = s_a = (zeta[:, a], z[a, :]); scratch[m:, a] = inputs (c_a, w_a)
     d = law.degree[i]
     for a in range(3):

@@ -30,6 +30,7 @@ from .care import OK, RICCATI_FAILED
 from .drone import (
     _control,
     _innovations,
+    control_row,
     drone_gains_in,
     drone_model_in,
     gain_work,
@@ -361,6 +362,15 @@ def swarm_drones(
         for r in range(3):
             p[i, r] = acc[r]
             v[i, r] = acc[3 + r]
+
+
+@_jit
+def swarm_control(x: SwarmArrays, models: Any, u: Arr, lo: int, hi: int) -> None:
+    """The controls ``u`` (N, 3) the drones ``lo <= i < hi`` apply now (``control_row``,
+    the numbers :func:`swarm_drones` applies at the next tick bit for bit): what the
+    sampled engine records. Rows are independent: disjoint ranges may run in parallel."""
+    for i in range(lo, hi):
+        control_row(i, models.K, x.p, x.v, x.z, u)
 
 
 @_jit

@@ -369,7 +369,11 @@ class NetCDFStream:
         shapes = {k: tuple(sizes[d] for d in dims[1:]) for k, (dims, _, _) in variables.items()}
         self._block = _block(_sample_bytes(scenario), t.size, block_bytes)
         packing = _ZLIB if cf.compressed(_sample_bytes(scenario) * t.size) else {}
-        self._buf = {k: np.empty((self._block, *shape)) for k, shape in shapes.items()}
+        # two sets of block buffers: one filled by write() while the writer thread writes
+        # the other (no copy of a block to hand it over)
+        self._buf, self._spare = (
+            {k: np.empty((self._block, *shape)) for k, shape in shapes.items()} for _ in range(2)
+        )
         self._start, self._count = 0, 0
         for name, (dims, _, _) in variables.items():
             chunks = (self._block, *shapes[name])
@@ -405,9 +409,10 @@ class NetCDFStream:
         a, b = self._start, self._start + self._count
         if not self._count:
             return
-        block = {name: buf[: self._count].copy() for name, buf in self._buf.items()}
+        self._wait()  # the writer is done with the spare set: the next block fills it
+        block = {name: buf[: self._count] for name, buf in self._buf.items()}
+        self._buf, self._spare = self._spare, self._buf
         self._count = 0
-        self._wait()
         self._pending = _writer().submit(self._write_block, a, b, block)
 
     def _wait(self) -> None:
