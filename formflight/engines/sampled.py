@@ -106,6 +106,10 @@ class SampledSwarm:
         else:  # the tick leaves p, v alone; true_plant moves them
             self.plant_Phi = np.broadcast_to(np.eye(6), (n, 6, 6)).copy()
             self.plant_Gam = np.zeros((n, 6, 3))
+        # the compiled tick adds p as a double integrator's transition does: exactly
+        top, bottom = self.plant_Phi[:, :, :3], np.eye(6)[:, :3]
+        if not (top == bottom).all():
+            raise RuntimeError("the plant's transition is not a double integrator's")
         #: drones whose command met an actuator limit in the last period
         self.clipped = np.zeros(n, dtype=bool)
         self._freeze_z = scenario.actuation.anti_windup == "conditional"

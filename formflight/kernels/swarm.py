@@ -335,9 +335,10 @@ def swarm_drones(
     x: SwarmArrays, models: Any, sw: SampledLoop, ia: Arr, ip: Arr, u: Arr, lo: int, hi: int
 ) -> None:
     """Drones ``lo <= i < hi``: :func:`tick_row` with innovations ``ia`` (N, phi), ``ip``
-    (N, 3), then the true plant by the exact ZOH transition (``u`` (N, 3) receives the
-    applied controls). Each drone reads and writes its own rows only: disjoint ranges may
-    run in parallel threads."""
+    (N, 3), then the true plant by the exact ZOH transition ``sw.plant_Phi``, a double
+    integrator's ``[[I, P12], [0, P22]]`` (``u`` (N, 3) receives the applied controls).
+    Each drone reads and writes its own rows only: disjoint ranges may run in parallel
+    threads."""
     phi = x.alpha.shape[1]
     s = np.empty(6)
     acc = np.empty(6)
@@ -351,9 +352,12 @@ def swarm_drones(
             s[a] = p[i, a]
             s[3 + a] = v[i, a]
         tick_row(i, Phi, Gam, K, rows, ia, ip, law, sw.dt, u, scratch)
-        for r in range(6):  # the six rows' sums side by side, each in its own order
-            acc[r] = 0.0
-        for c in range(6):
+        # the six rows' sums side by side, each in its own order; P = [[I, P12], [0, P22]]
+        # (a double integrator's transition, exactly): its first three columns add p
+        for r in range(3):
+            acc[r] = s[r]
+            acc[3 + r] = 0.0
+        for c in range(3, 6):
             for r in range(6):
                 acc[r] += P[i, r, c] * s[c]
         for c in range(3):
