@@ -402,7 +402,8 @@ def separation_pair(seed, n, layout):
     for t in range(2):
         i, j = pair[t]
         assert 0 <= i < j < n
-        assert np.sqrt(np.sum((p[t, i] - p[t, j]) ** 2)) == dist[t]
+        # the pair's own distance (numpy may sum the three squares in another order)
+        assert np.sqrt(np.sum((p[t, i] - p[t, j]) ** 2)) == pytest.approx(dist[t], rel=4 * EPS)
 
 
 #: reference / compiled mirror: the check (docs/theory.md lists the same pairs)
