@@ -107,8 +107,7 @@ class SampledSwarm:
             self.plant_Phi = np.broadcast_to(np.eye(6), (n, 6, 6)).copy()
             self.plant_Gam = np.zeros((n, 6, 3))
         # the compiled tick adds p as a double integrator's transition does: exactly
-        top, bottom = self.plant_Phi[:, :, :3], np.eye(6)[:, :3]
-        if not (top == bottom).all():
+        if not (self.plant_Phi[:, :, :3] == np.eye(6)[:, :3]).all():
             raise RuntimeError("the plant's transition is not a double integrator's")
         #: drones whose command met an actuator limit in the last period
         self.clipped = np.zeros(n, dtype=bool)

@@ -385,25 +385,11 @@ def drone_model_in(
 
 
 @_inline
-def _control(K: Arr, p: Arr, v: Arr, z: Arr, u: Arr) -> None:
-    """``u = K1 (p, v) + K2 z`` with ``z`` (3, phi+1) axis by axis
-    (:func:`core.controller.control`)."""
-    m1 = z.shape[1]
-    for a in range(3):
-        acc = 0.0
-        for k in range(3):
-            acc += K[a, k] * p[k] + K[a, 3 + k] * v[k]
-        for b in range(3):
-            for k in range(m1):
-                acc += K[a, 6 + b * m1 + k] * z[b, k]
-        u[a] = acc
-
-
-@_inline
-def control_row(i: int, K: Arr, p: Arr, v: Arr, z: Arr, u: Arr) -> None:
-    """``u[i] = K1 (p, v) + K2 z`` of drone row ``i`` of stacked ``K`` (N, 3, 6+3(phi+1)),
-    ``p, v`` (N, 3), ``z`` (N, 3, phi+1) (:func:`core.controller.control`): the control
-    :func:`tick_row` applies, also what the sampled engine records (``swarm_control``)."""
+def control_row(i: int, K: Arr, p: Arr, v: Arr, z: Arr, u: Arr, r: int) -> None:
+    """``u[r] = K1 (p, v) + K2 z`` of drone row ``i`` of stacked ``K`` (N, 3, 6+3(phi+1)),
+    ``p, v`` (N, 3), ``z`` (N, 3, phi+1) (:func:`core.controller.control`), ``z`` axis by
+    axis: the one control of the kernels (:func:`tick_row` applies it, the sampled engine
+    records it, the continuous right-hand side and its Jacobian use it)."""
     m1 = z.shape[2]
     # the three axes side by side: independent sums, each in the order of one axis alone
     u0 = u1 = u2 = 0.0
@@ -418,7 +404,7 @@ def control_row(i: int, K: Arr, p: Arr, v: Arr, z: Arr, u: Arr) -> None:
             u0 += K[i, 0, col] * zk
             u1 += K[i, 1, col] * zk
             u2 += K[i, 2, col] * zk
-    u[i, 0], u[i, 1], u[i, 2] = u0, u1, u2
+    u[r, 0], u[r, 1], u[r, 2] = u0, u1, u2
 
 
 @_inline
@@ -443,7 +429,7 @@ def tick_row(
     phi = alpha.shape[1]
     m1 = phi + 1
     m = 2 * phi + 1
-    control_row(i, K, p, v, z, u)
+    control_row(i, K, p, v, z, u, i)
     # scratch[:m, a] = s_a = (zeta[:, a], z[a, :]); scratch[m:, a] = inputs (c_a, w_a)
     d = law.degree[i]
     for a in range(3):

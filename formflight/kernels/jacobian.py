@@ -29,7 +29,7 @@ import numpy as np
 
 from ._args import Arr, ContinuousLoop, GainArgs
 from .care import OK, RICCATI_FAILED
-from .drone import _control, drone_gains_in, gain_work
+from .drone import control_row, drone_gains_in, gain_work
 from .swarm import _offsets
 
 _jit = nb.njit(cache=True, nogil=True)
@@ -126,10 +126,13 @@ def swarm_jacobian(
                 k = _put(rows, cols, vals, k, r, c, sw.S0[r, c])
     alpha = y[o_a : o_a + N * phi].reshape((N, phi))
     zeta = y[o_zeta : o_zeta + N * phi * 3].reshape((N, phi, 3))
+    P, V = y[o_p : o_p + 3 * N].reshape((N, 3)), y[o_v : o_v + 3 * N].reshape((N, 3))
+    Z = y[o_z : o_z + N * 3 * m].reshape((N, 3, m))
     L, K = gains.memo.L, gains.memo.K
     graph = sw.graph
     failed = False
-    u = np.empty(3)
+    ub = np.empty((1, 3))
+    u = ub[0]
     D = np.empty((3, 3))
     M = np.empty((3, 3))
     work = gain_work(phi, gains.controller.X.shape[1])
@@ -141,11 +144,9 @@ def swarm_jacobian(
             continue
         ip, iv, ia = o_p + 3 * i, o_v + 3 * i, o_a + i * phi
         iz, izz = o_zeta + i * phi * 3, o_z + i * 3 * m
-        pi = y[ip : ip + 3]
-        vi = y[iv : iv + 3]
         zi = y[izz : izz + 3 * m].reshape((3, m))
         Ki = K[i]
-        _control(Ki, pi, vi, zi, u)
+        control_row(i, K, P, V, Z, ub, 0)
         clipped = _input_derivative(u, sw.u_max[i], sw.limit_axis, D)
         held = sw.freeze_z or (sw.conditional and clipped)
         for a in range(3):  # M = Gamma_i D: v' = E v + M (K1 (p, v) + K2 z) locally

@@ -28,7 +28,6 @@ from ._args import (
 )
 from .care import OK, RICCATI_FAILED
 from .drone import (
-    _control,
     _innovations,
     control_row,
     drone_gains_in,
@@ -208,6 +207,8 @@ def swarm_rhs(
     p0 = _leader(y, dy, sw.S0, sw.W0, lo == 0)
     alpha = y[o_a : o_a + N * phi].reshape((N, phi))
     zeta = y[o_zeta : o_zeta + N * phi * 3].reshape((N, phi, 3))
+    P, V = y[o_p : o_p + 3 * N].reshape((N, 3)), y[o_v : o_v + 3 * N].reshape((N, 3))
+    Z = y[o_z : o_z + N * 3 * m].reshape((N, 3, m))
     E, Gam, pf, mu_a, mu_z = sw.E, sw.Gamma, sw.formation, sw.mu_alpha, sw.mu_zeta
     L, K = gains.memo.L, gains.memo.K
     graph, alpha0 = sw.graph, sw.alpha0
@@ -215,7 +216,8 @@ def swarm_rhs(
     failed = False
     ia = np.empty((1, phi))
     ip = np.empty((1, 3))
-    u = np.empty(3)
+    ub = np.empty((1, 3))
+    u = ub[0]
     work = gain_work(phi, gains.controller.X.shape[1])
     for i in range(lo, hi):
         st = drone_gains_in(alpha[i], i, gains, work, False)
@@ -227,7 +229,7 @@ def swarm_rhs(
         pi = y[o_p + 3 * i : o_p + 3 * i + 3]
         vi = y[o_v + 3 * i : o_v + 3 * i + 3]
         zi = y[o_z + i * 3 * m : o_z + (i + 1) * 3 * m].reshape((3, m))
-        _control(K[i], pi, vi, zi, u)
+        control_row(i, K, P, V, Z, ub, 0)
         freeze = sw.freeze_z
         if u_max[i] < np.inf:  # actuator limit: the plant gets the saturated command
             clipped = _saturate(u, u_max[i], sw.limit_axis)
@@ -374,7 +376,7 @@ def swarm_control(x: SwarmArrays, models: Any, u: Arr, lo: int, hi: int) -> None
     the numbers :func:`swarm_drones` applies at the next tick bit for bit): what the
     sampled engine records. Rows are independent: disjoint ranges may run in parallel."""
     for i in range(lo, hi):
-        control_row(i, models.K, x.p, x.v, x.z, u)
+        control_row(i, models.K, x.p, x.v, x.z, u, i)
 
 
 @_jit
