@@ -194,16 +194,59 @@ def test_absurd_alpha_is_reported_not_raised_from_numpy():
         f(0.0, y)
 
 
-def test_path_step_is_the_projection_on_the_last_step():
-    """The predicted warm start's step along alpha's path: the new move projected on the
-    last one, within [0, 2], and 0 without a history."""
-    from formflight.kernels.drone import _path_step
+def _memo(at: list[float], prev: list[float], prev2: list[float]):
+    """A one-drone GainMemo holding only the alpha history (the rest is not read)."""
+    from formflight.kernels import GainMemo
 
-    prev = np.array([[0.0, 0.0, 1.0]])
-    at = np.array([[1.0, 0.0, 1.0]])
-    assert _path_step(np.array([1.5, 0.0, 1.0]), at, prev, 0) == 0.5
-    assert _path_step(np.array([1.5, 3.0, 1.0]), at, prev, 0) == 0.5  # the sideways part
-    assert _path_step(np.array([0.5, 0.0, 1.0]), at, prev, 0) == 0.0  # backwards: no step
-    assert _path_step(np.array([9.0, 0.0, 1.0]), at, prev, 0) == 2.0  # at most twice
-    assert _path_step(np.array([1.5, 0.0, 1.0]), at, np.full((1, 3), np.nan), 0) == 0.0
-    assert _path_step(np.array([1.5, 0.0, 1.0]), at, at, 0) == 0.0  # no last step
+    rows = [np.array([x], dtype=float) for x in (at, prev, prev2)]
+    z2, z3 = np.zeros((1, 3)), np.zeros((1, 1, 1))
+    return GainMemo(rows[0], z2, z3, rows[1], z3, z3, rows[2], z3, z3)
+
+
+def test_path_weights_project_on_the_last_step():
+    """The predicted warm start's step along alpha's path: the new move projected on the
+    last one, within [0, 2]; linear without the formation before, none without a history."""
+    from formflight.kernels.drone import _path_weights
+
+    nan = [np.nan] * 3
+    memo = _memo([1.0, 0.0, 1.0], [0.0, 0.0, 1.0], nan)
+    assert _path_weights(np.array([1.5, 0.0, 1.0]), memo, 0) == (1.5, -0.5, 0.0)
+    assert _path_weights(np.array([1.5, 3.0, 1.0]), memo, 0) == (1.5, -0.5, 0.0)  # sideways
+    assert _path_weights(np.array([0.5, 0.0, 1.0]), memo, 0) == (1.0, 0.0, 0.0)  # backwards
+    assert _path_weights(np.array([9.0, 0.0, 1.0]), memo, 0) == (3.0, -2.0, 0.0)  # at most 2x
+    assert _path_weights(np.array([1.5, 0.0, 1.0]), _memo([1.0] * 3, nan, nan), 0) == (1, 0, 0)
+    no_step = _memo([1.0, 0.0, 1.0], [1.0, 0.0, 1.0], [0.0, 0.0, 1.0])
+    assert _path_weights(np.array([1.5, 0.0, 1.0]), no_step, 0) == (1.0, 0.0, 0.0)
+    # the move before the last one 6x longer (beyond SPACING): linear
+    far = _memo([1.0, 0.0, 1.0], [0.0, 0.0, 1.0], [-6.0, 0.0, 1.0])
+    assert _path_weights(np.array([1.5, 0.0, 1.0]), far, 0) == (1.5, -0.5, 0.0)
+
+
+@given(
+    st.floats(0.21, 4.9),  # h2 / h1 (within SPACING)
+    st.floats(0.01, 2.0),  # s
+    st.floats(1e-6, 1.0),  # h1
+    st.lists(st.floats(-3.0, 3.0), min_size=3, max_size=3),  # a quadratic's coefficients
+)
+def test_path_weights_are_exact_on_quadratics_along_a_line(ratio, s, h1, coef):
+    """Three formations on a line, ``h1`` and ``h2`` apart: the weights extrapolate any
+    quadratic in the distance along the path exactly (to the rounding of weights up to
+    about 20 in size), and sum to one."""
+    from formflight.kernels.drone import _path_weights
+
+    h2 = ratio * h1
+    d = np.array([0.6, -0.8, 0.0])  # unit direction
+    base = np.array([0.3, 0.1, -0.2])
+    at, prev, prev2 = base, base - h1 * d, base - (h1 + h2) * d
+    w = _path_weights(base + s * h1 * d, _memo(list(at), list(prev), list(prev2)), 0)
+    assert w[2] != 0.0
+    assert sum(w) == pytest.approx(1.0, abs=1e-12)
+
+    def f(t: float) -> float:
+        return coef[0] + coef[1] * t + coef[2] * t * t
+
+    t = np.array([0.0, -h1, -h1 - h2])  # the three formations' distances
+    # the rounding of the weighted sum (sum |w| < 70) and of the distances (from alpha's
+    # differences, about 1e-16 each) times the slope
+    tol = 1e-12 * (1.0 + sum(abs(c) for c in coef))
+    assert float(np.dot(w, [f(x) for x in t])) == pytest.approx(f(s * h1), abs=tol)

@@ -1,11 +1,13 @@
 """The sampled-data (digital) engine."""
 
+import h5py
 import numpy as np
 import pytest
 
 from formflight.engines import simulate
 from formflight.engines.sampled import SampledSwarm, simulate_sampled
 from formflight.errors import ScenarioError
+from formflight.results import cf
 from formflight.results.metrics import error_norm
 from formflight.results.output import load_dataset
 from formflight.scenario.model import SimulationSettings, paper_scenario
@@ -62,6 +64,21 @@ def test_streaming_equals_in_memory(tmp_path):
         np.testing.assert_array_equal(back[var].values, mem[var].values)
     assert back.attrs["mode"] == "sampled"
     assert not list(tmp_path.glob("*.part"))
+
+
+def test_plain_streams_write_whole_chunks_and_equal_in_memory(tmp_path, monkeypatch):
+    """Uncompressed, the stream writes each block as a raw chunk (the last one partial:
+    601 samples in blocks of 256); the file reads back as the in-memory run, bit for bit."""
+    monkeypatch.setattr(cf, "COMPRESS_MAX_BYTES", 0)
+    sc = paper_scenario(2).with_settings(duration=30.0, mode="sampled")
+    mem = simulate_sampled(sc)
+    simulate_sampled(sc, stream_to=tmp_path / "s.nc").close()
+    with h5py.File(tmp_path / "s.nc", "r") as f:
+        assert f["p"].compression is None and f["p"].chunks[0] == 256
+        assert f["p"].id.get_num_chunks() == 3
+    back = load_dataset(tmp_path / "s.nc")
+    for var in ("p", "v", "e", "u", "p_hat", "alpha", "p0", "min_separation"):
+        np.testing.assert_array_equal(back[var].values, mem[var].values, err_msg=var)
 
 
 def test_step_holds_control_between_ticks():

@@ -8,12 +8,16 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from formflight.engines import simulate
+from formflight.engines import simulate, threads
 from formflight.engines.sampled import SampledSwarm
 from formflight.engines.threads import (
+    CHUNK_DRONES,
+    CHUNK_REFRESHES,
+    CHUNKS_PER_THREAD,
     PARALLEL_MIN_DRONES,
     THREADS_ENV,
     compute_threads,
+    over_ranges,
     ranges,
     split,
     thread_count,
@@ -23,26 +27,55 @@ from formflight.scenario import parse_document, read_document
 ROOT = Path(__file__).resolve().parents[1]
 
 
+def _assert_cut(parts: list[tuple[int, int]], n: int, count: int) -> None:
+    assert len(parts) == count
+    assert parts[0][0] == 0 and parts[-1][1] == n
+    assert all(a[1] == b[0] for a, b in zip(parts, parts[1:]))
+    sizes = [hi - lo for lo, hi in parts]
+    assert max(sizes) - min(sizes) <= 1
+
+
 def test_ranges_cut_the_drones_into_disjoint_parts() -> None:
     assert ranges(PARALLEL_MIN_DRONES - 1, 4) == [(0, PARALLEL_MIN_DRONES - 1)]
+    assert ranges(10_000, 1) == [(0, 10_000)]
     for n, t in ((512, 2), (1001, 3), (10_000, 16), (600, 1)):
-        parts = ranges(n, t)
-        assert len(parts) == t
-        assert parts[0][0] == 0 and parts[-1][1] == n
-        assert all(a[1] == b[0] for a, b in zip(parts, parts[1:]))
-        sizes = [hi - lo for lo, hi in parts]
-        assert max(sizes) - min(sizes) <= 1
+        _assert_cut(ranges(n, t), n, t)  # one range per thread
+    # large swarms: several per thread, each of at least CHUNK_DRONES drones
+    _assert_cut(ranges(4 * CHUNK_DRONES, 2), 4 * CHUNK_DRONES, 4)
+    _assert_cut(ranges(100_000, 2), 100_000, 2 * CHUNKS_PER_THREAD)
 
 
 def test_split_gives_each_thread_as_much_work() -> None:
     few = PARALLEL_MIN_DRONES // 8 - 1
     assert split(few, 4) == [(0, few)] and split(0, 2) == [(0, 0)]
-    for count, t in ((64, 2), (1001, 3), (5000, 16)):
-        parts = split(count, t)
-        assert len(parts) == t and parts[0][0] == 0 and parts[-1][1] == count
-        assert all(a[1] == b[0] for a, b in zip(parts, parts[1:]))
-        sizes = [hi - lo for lo, hi in parts]
-        assert max(sizes) - min(sizes) <= 1
+    for count, t in ((64, 2), (1001, 16), (5000, 100)):
+        _assert_cut(split(count, t), count, t)
+    _assert_cut(split(6 * CHUNK_REFRESHES, 2), 6 * CHUNK_REFRESHES, 6)
+    _assert_cut(split(5000, 2), 5000, 2 * CHUNKS_PER_THREAD)
+
+
+def test_over_ranges_does_every_range_once_and_keeps_their_order() -> None:
+    parts = [(k, k + 1) for k in range(40)]
+    seen: list[int] = []
+
+    def work(lo: int, hi: int) -> int:
+        seen.append(lo)  # (list.append is atomic under the GIL)
+        return 10 * lo
+
+    assert over_ranges(work, parts, 3) == [10 * k for k in range(40)]
+    assert sorted(seen) == list(range(40))
+    assert over_ranges(work, parts[:1], 3) == [0]
+
+    def fail(lo: int, hi: int) -> int:
+        seen.append(lo)
+        if lo == 7:
+            raise ValueError("range 7")
+        return lo
+
+    seen.clear()
+    with pytest.raises(ValueError, match="range 7"):
+        over_ranges(fail, parts, 2)
+    assert sorted(seen) == list(range(40))  # the other ranges were still done
 
 
 def test_thread_count_follows_the_block_then_the_environment(
@@ -85,3 +118,22 @@ def test_two_threads_give_the_numbers_of_one(network: bool) -> None:
         assert len(SampledSwarm(sc)._ticks.parts) == 2  # type: ignore[attr-defined]
     moved = np.abs(one["p"].values[-1] - one["p"].values[0]).min()
     assert np.isfinite(one["p"].values).all() and moved > 0  # every drone flew
+
+
+@pytest.mark.parametrize("network", [False, True])
+def test_ranges_taken_as_threads_finish_give_the_numbers_of_one(
+    network: bool, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """Several ranges per thread (as for large swarms, here with small chunks), taken in
+    whatever order three threads finish them."""
+    monkeypatch.setattr(threads, "CHUNK_DRONES", 32)
+    monkeypatch.setattr(threads, "CHUNK_REFRESHES", 4)
+    sc = _swarm(PARALLEL_MIN_DRONES + 88, network)
+    with compute_threads(1):
+        one = simulate(sc)
+    with compute_threads(3):
+        three = simulate(sc)
+        assert len(SampledSwarm(sc)._ticks.parts) == 3 * CHUNKS_PER_THREAD  # type: ignore[attr-defined]
+    for name in ("p", "v", "e", "u", "alpha", "p_hat"):
+        np.testing.assert_array_equal(one[name].values, three[name].values, err_msg=name)
+    assert one.attrs["gain_refreshes"] == three.attrs["gain_refreshes"]

@@ -226,7 +226,8 @@ def _compiled_rhs(scenario: Scenario, gains: CompiledGains, internal_model: bool
     status = np.zeros(lay.n, dtype=np.int64)
     a0 = sum(lay.sizes[:3])
     a1 = a0 + lay.n * lay.phi
-    parts = ranges(lay.n, thread_count())  # fixed for the run: the numbers do not depend on it
+    threads = thread_count()
+    parts = ranges(lay.n, threads)  # fixed for the run: the numbers do not depend on it
     kernel: list[Callable[..., int]] = []  # swarm_rhs bound to its argument types
 
     def rhs(t: float, y: np.ndarray) -> np.ndarray:
@@ -237,7 +238,9 @@ def _compiled_rhs(scenario: Scenario, gains: CompiledGains, internal_model: bool
             if not kernel:
                 kernel.append(bind(swarm_rhs, y, dy, sw, args, status, 0, lay.n))
             call = kernel[0]
-            codes = over_ranges(lambda lo, hi: call(y, dy, sw, args, status, lo, hi), parts)
+            codes = over_ranges(
+                lambda lo, hi: call(y, dy, sw, args, status, lo, hi), parts, threads
+            )
             if BLEW_UP in codes:  # each range checked its drones before any gains
                 bad = [
                     lo + np.flatnonzero(status[lo:hi])
@@ -315,7 +318,8 @@ def _compiled_jacobian(scenario: Scenario, gains: CompiledGains, internal_model:
     vals = np.zeros(entries)
     a0 = sum(lay.sizes[:3])
     a1 = a0 + lay.n * lay.phi
-    parts = ranges(lay.n, thread_count())
+    threads = thread_count()
+    parts = ranges(lay.n, threads)
     kernel: list[Callable[..., int]] = []
     pattern: list[_Pattern] = []  # built from the first call's entries (they never move)
 
@@ -329,7 +333,9 @@ def _compiled_jacobian(scenario: Scenario, gains: CompiledGains, internal_model:
                 )
             call = kernel[0]
             codes = over_ranges(
-                lambda lo, hi: call(y, sw, args, status, start, rows, cols, vals, lo, hi), parts
+                lambda lo, hi: call(y, sw, args, status, start, rows, cols, vals, lo, hi),
+                parts,
+                threads,
             )
             return all(code == OK for code in codes)
 

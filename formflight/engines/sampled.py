@@ -314,8 +314,10 @@ class _CompiledTicks:
         self.u = np.zeros((n, 3))
         self.ia = np.zeros((n, sc.phi))
         self.ip = np.zeros((n, 3))
-        #: the drones' ranges, one per thread (:mod:`engines.threads`), fixed for the run
-        self.parts = ranges(n, thread_count())
+        #: the threads and the drones' ranges they share (:mod:`engines.threads`), fixed
+        #: for the run
+        self.threads = thread_count()
+        self.parts = ranges(n, self.threads)
         self._moved: Callable[..., int] | None = None
         self._refresh: Callable[..., int] | None = None
         self._innovations: Callable[..., None] | None = None
@@ -353,9 +355,9 @@ class _CompiledTicks:
             if self._refresh is None:
                 self._refresh = bind(swarm_refresh, *call, 0, 0)
             kernel = self._refresh
-            # the moved drones in equal parts: each thread gets as many refreshes
-            parts = split(moved, len(self.parts))
-            counts = over_ranges(lambda lo, hi: kernel(*call, lo, hi), parts)
+            # the moved drones in equal parts: each thread gets about as many refreshes
+            parts = split(moved, self.threads)
+            counts = over_ranges(lambda lo, hi: kernel(*call, lo, hi), parts, self.threads)
             count = -1 if min(counts) < 0 else sum(counts)
             return count >= 0
 
@@ -375,7 +377,7 @@ class _CompiledTicks:
         if self._control is None:
             self._control = bind(swarm_control, x, model, u, 0, 0)
         kernel = self._control
-        over_ranges(lambda lo, hi: kernel(x, model, u, lo, hi), self.parts)
+        over_ranges(lambda lo, hi: kernel(x, model, u, lo, hi), self.parts, self.threads)
         return u
 
     def advance(self, held: HeldInputs | None = None) -> np.ndarray:
@@ -389,17 +391,21 @@ class _CompiledTicks:
             if self._innovations is None:
                 self._innovations = bind(swarm_innovations, x, fixed, ia, ip, 0, 0)
             inn = self._innovations
-            over_ranges(lambda lo, hi: inn(x, fixed, ia, ip, lo, hi), self.parts)
+            over_ranges(lambda lo, hi: inn(x, fixed, ia, ip, lo, hi), self.parts, self.threads)
         else:
             if self._held is None:
                 self._held = bind(swarm_held_innovations, x, fixed, held, ia, ip, 0, 0)
             hinn = self._held
-            over_ranges(lambda lo, hi: hinn(x, fixed, held, ia, ip, lo, hi), self.parts)
+            over_ranges(
+                lambda lo, hi: hinn(x, fixed, held, ia, ip, lo, hi), self.parts, self.threads
+            )
         if self._drones is None:
             self._drones = bind(swarm_drones, x, sw.model, fixed, ia, ip, self.u, 0, 0)
             self._leader = bind(swarm_leader, x, fixed)
         step, model, u = self._drones, sw.model, self.u
-        over_ranges(lambda lo, hi: step(x, model, fixed, ia, ip, u, lo, hi), self.parts)
+        over_ranges(
+            lambda lo, hi: step(x, model, fixed, ia, ip, u, lo, hi), self.parts, self.threads
+        )
         assert self._leader is not None
         self._leader(x, fixed)
         st.t += sw.dt

@@ -5,7 +5,10 @@ and write only the drone's own rows, so disjoint ranges of drones can run at onc
 compiled kernels release the GIL (``nogil``), and each drone's arithmetic is the same in
 any thread, so the results are those of one thread bit for bit. The ranges are cut only
 for swarms of at least :data:`PARALLEL_MIN_DRONES` drones (below it a thread hand-off
-costs more than it saves).
+costs more than it saves). Large swarms are cut into several ranges per thread, which
+the threads take one after another as they finish (:func:`over_ranges`): a thread that
+shares its core with something else (the results writer, another process) does less of
+the work instead of holding the others up.
 
 The thread count is :func:`thread_count`: ``FORMFLIGHT_THREADS`` when set, else the CPUs
 this process may run on; :func:`compute_threads` sets it for a block (1: the serial path).
@@ -14,6 +17,7 @@ this process may run on; :func:`compute_threads` sets it for a block (1: the ser
 from __future__ import annotations
 
 import _thread
+import itertools
 import os
 import threading
 from collections.abc import Callable, Iterator
@@ -23,6 +27,10 @@ from typing import Any
 
 #: the smallest swarm whose ticks are cut into ranges for threads
 PARALLEL_MIN_DRONES = 512
+#: at most this many ranges per thread ...
+CHUNKS_PER_THREAD = 4
+#: ... of at least this many drones' ticks (about 0.3 us each) or refreshes (about 10 us)
+CHUNK_DRONES, CHUNK_REFRESHES = 1024, 32
 #: environment variable of the default thread count
 THREADS_ENV = "FORMFLIGHT_THREADS"
 
@@ -68,16 +76,27 @@ def compute_threads(n: int | None) -> Iterator[None]:
 
 
 def ranges(n: int, threads: int) -> list[tuple[int, int]]:
-    """``[lo, hi)`` ranges cutting ``0..n`` into ``threads`` near-equal parts (one range
-    below :data:`PARALLEL_MIN_DRONES` drones or with one thread)."""
-    return _cut(n, 1 if n < PARALLEL_MIN_DRONES else threads)
+    """``[lo, hi)`` ranges cutting ``0..n`` drones into near-equal parts for ``threads``
+    threads (:func:`over_ranges`): one per thread, up to :data:`CHUNKS_PER_THREAD` per
+    thread for large swarms (each at least :data:`CHUNK_DRONES`), one range below
+    :data:`PARALLEL_MIN_DRONES` drones or with one thread."""
+    if n < PARALLEL_MIN_DRONES or threads == 1:
+        return _cut(n, 1)
+    return _cut(n, threads * _per_thread(n, threads, CHUNK_DRONES))
 
 
 def split(count: int, threads: int) -> list[tuple[int, int]]:
     """``[lo, hi)`` ranges cutting ``count`` items of per-drone work (e.g. the drones whose
-    gains are refreshed this tick) into ``threads`` near-equal parts, one part when there
-    are fewer than ``PARALLEL_MIN_DRONES / 8`` (a thread hand-off would cost more)."""
-    return _cut(count, 1 if count < PARALLEL_MIN_DRONES // 8 else threads)
+    gains are refreshed this tick) into near-equal parts for ``threads`` threads, as
+    :func:`ranges` (chunks of at least :data:`CHUNK_REFRESHES`), one part when there are
+    fewer than ``PARALLEL_MIN_DRONES / 8`` (a thread hand-off would cost more)."""
+    if count < PARALLEL_MIN_DRONES // 8 or threads == 1:
+        return _cut(count, 1)
+    return _cut(count, threads * _per_thread(count, threads, CHUNK_REFRESHES))
+
+
+def _per_thread(n: int, threads: int, least: int) -> int:
+    return max(1, min(CHUNKS_PER_THREAD, n // (threads * least)))
 
 
 def _cut(n: int, parts: int) -> list[tuple[int, int]]:
@@ -151,20 +170,34 @@ def _forget_crews() -> None:
 os.register_at_fork(after_in_child=_forget_crews)
 
 
-def over_ranges(work: Callable[[int, int], Any], parts: list[tuple[int, int]]) -> list:
-    """``work(lo, hi)`` for every range, at once when there are several; their results in
-    order (an exception in one is raised here, after all have finished)."""
-    if len(parts) == 1:
-        return [work(*parts[0])]
-    # the first range in this thread, the others in helper threads: one hand-off fewer
-    helpers = _crew(len(parts) - 1)
-    for helper, (lo, hi) in zip(helpers, parts[1:]):
-        helper.start(work, lo, hi)
+def over_ranges(
+    work: Callable[[int, int], Any], parts: list[tuple[int, int]], threads: int | None = None
+) -> list:
+    """``work(lo, hi)`` for every range, their results in order (an exception in one is
+    raised here, after all have finished). With several ranges they run in ``threads``
+    threads (default: one per range), this one and helpers, each taking the next range
+    not yet taken when it is done with one."""
+    count = len(parts)
+    workers = count if threads is None else max(1, min(threads, count))
+    if workers == 1:
+        return [work(lo, hi) for lo, hi in parts]
+    results: list[Any] = [None] * count
+    take = itertools.count().__next__  # atomic: one C call under the GIL
+
+    def drain(_lo: int = 0, _hi: int = 0) -> None:
+        k = take()
+        while k < count:
+            results[k] = work(*parts[k])
+            k = take()
+
+    helpers = _crew(workers - 1)
+    for helper in helpers:
+        helper.start(drain, 0, 0)
     try:
-        first = work(*parts[0])
+        drain()
     finally:
         rest = [helper.wait() for helper in helpers]  # all finished before anything is raised
     for _, error in rest:
         if error is not None:
             raise error
-    return [first, *(result for result, _ in rest)]
+    return results

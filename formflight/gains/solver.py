@@ -215,6 +215,8 @@ class _KernelState:
             np.zeros((0, 3, 0)),
             np.zeros((0, 0)),
             *(np.zeros((0, 0, 0)),) * 2,
+            np.zeros((0, 0)),
+            *(np.zeros((0, 0, 0)),) * 2,
         )
     )
     args: GainArgs | None = None
@@ -260,6 +262,9 @@ class CompiledGains(GainSolver):
                 np.full((d, phi), np.nan),
                 np.zeros((d, phi)),
                 np.zeros((d, 3, 6 + 3 * (phi + 1))),
+                np.full((d, phi), np.nan),
+                np.zeros((d, phi, phi)),
+                np.zeros((d, n, n)),
                 np.full((d, phi), np.nan),
                 np.zeros((d, phi, phi)),
                 np.zeros((d, n, n)),

@@ -70,7 +70,7 @@ class Nominal(NamedTuple):
 
 class GainMemo(NamedTuple):
     """Each drone's last gains and the ``alpha`` they were formed at (NaN: none), and the
-    formation before (its ``alpha`` and Riccati solutions: a predicted warm start)."""
+    two formations before (their ``alpha`` and Riccati solutions: a predicted warm start)."""
 
     alpha_at: Arr  # (D, phi)
     L: Arr  # (D, phi)
@@ -78,6 +78,9 @@ class GainMemo(NamedTuple):
     alpha_prev: Arr  # (D, phi) the alpha of the formation before the last (NaN: none)
     X_obs: Arr  # (D, phi, phi) the observer solution at alpha_prev
     X_ctrl: Arr  # (D, n, n) the controller solution at alpha_prev
+    alpha_prev2: Arr  # (D, phi) the alpha of the formation before that (NaN: none)
+    X_obs2: Arr  # (D, phi, phi) the observer solution at alpha_prev2
+    X_ctrl2: Arr  # (D, n, n) the controller solution at alpha_prev2
 
 
 class GainWork(NamedTuple):

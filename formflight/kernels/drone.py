@@ -12,7 +12,17 @@ from __future__ import annotations
 import numba as nb
 import numpy as np
 
-from ._args import Arr, DroneLaw, DroneRows, DroneState, GainArgs, GainWork, LawRows, Neighbours
+from ._args import (
+    Arr,
+    DroneLaw,
+    DroneRows,
+    DroneState,
+    GainArgs,
+    GainMemo,
+    GainWork,
+    LawRows,
+    Neighbours,
+)
 from .care import OK, care_chord_in, care_work
 
 _jit = nb.njit(cache=True, nogil=True)
@@ -133,32 +143,60 @@ def _augmented_feedback(B: Arr, X: Arr, kappa: float, K: Arr) -> None:
             K[a, j] = -kappa * s
 
 
+#: The three-point prediction needs the last two moves within this ratio of each other
+#: (unequal spacing amplifies the extrapolation's errors); otherwise the prediction is linear.
+SPACING = 5.0
+
+
 @_inline
-def _path_step(alpha: Arr, alpha_at: Arr, alpha_prev: Arr, i: int) -> float:
-    """How far along the last step of drone ``i``'s ``alpha`` (from ``alpha_prev[i]`` to
-    ``alpha_at[i]``) the new ``alpha`` lies beyond ``alpha_at[i]``: the projection, within
-    ``[0, 2]`` (0 when either is unknown or the last step was zero)."""
-    num, den = 0.0, 0.0
+def _path_weights(alpha: Arr, memo: GainMemo, i: int) -> tuple[float, float, float]:
+    """Weights ``(w0, w1, w2)`` of drone ``i``'s solutions at ``memo.alpha_at[i]``,
+    ``alpha_prev[i]``, ``alpha_prev2[i]`` that predict those at ``alpha``: the quadratic
+    through the three, in the distance along the path (``h1 = |at - prev|``,
+    ``h2 = |prev - prev2|``), evaluated at ``s h1`` beyond ``alpha_at[i]``, ``s`` the new
+    move projected on the last one within ``[0, 2]``. Linear ``(1 + s, -s, 0)`` when the
+    formation before the last is unknown or its move is not within :data:`SPACING` of the
+    last one; ``(1, 0, 0)`` (no prediction) when the last move is unknown or zero."""
+    at, prev, prev2 = memo.alpha_at, memo.alpha_prev, memo.alpha_prev2
+    num, den, before = 0.0, 0.0, 0.0
     for k in range(alpha.size):
-        last = alpha_at[i, k] - alpha_prev[i, k]
-        num += (alpha[k] - alpha_at[i, k]) * last
+        last = at[i, k] - prev[i, k]
+        num += (alpha[k] - at[i, k]) * last
         den += last * last
+        step = prev[i, k] - prev2[i, k]
+        before += step * step
     if not (np.isfinite(num) and np.isfinite(den)) or den == 0.0:
-        return 0.0
-    return min(max(num / den, 0.0), 2.0)
+        return 1.0, 0.0, 0.0
+    s = min(max(num / den, 0.0), 2.0)
+    if s == 0.0:
+        return 1.0, 0.0, 0.0
+    r = SPACING * SPACING
+    if not (den <= r * before and before <= r * den):  # also NaN: prev2 unknown
+        return 1.0 + s, -s, 0.0
+    h1, h2 = np.sqrt(den), np.sqrt(before)
+    t = s * h1
+    return (
+        (t + h1) * (t + h1 + h2) / (h1 * (h1 + h2)),
+        -t * (t + h1 + h2) / (h1 * h2),
+        t * (t + h1) / ((h1 + h2) * h2),
+    )
 
 
 @_inline
-def _predicted(X: Arr, X_prev: Arr, s: float) -> None:
-    """``X <- X + s (X - X_prev)`` and ``X_prev <-`` the old ``X`` (the linear extrapolation
-    of the solutions along ``alpha``'s path; ``X`` unchanged for ``s = 0``)."""
+def _predicted(X: Arr, X1: Arr, X2: Arr, w: tuple[float, float, float]) -> None:
+    """``X <- w0 X + w1 X1 + w2 X2`` (:func:`_path_weights`; ``X`` unchanged for
+    ``(1, 0, 0)``), then the history moves on: ``X2 <- X1``, ``X1 <-`` the old ``X``."""
+    w0, w1, w2 = w
     n = X.shape[0]
     for r in range(n):
         for c in range(n):
-            x = X[r, c]
-            if s != 0.0:
-                X[r, c] = x + s * (x - X_prev[r, c])
-            X_prev[r, c] = x
+            x, x1 = X[r, c], X1[r, c]
+            if w2 != 0.0:
+                X[r, c] = w0 * x + w1 * x1 + w2 * X2[r, c]
+            elif w1 != 0.0:
+                X[r, c] = w0 * x + w1 * x1
+            X2[r, c] = x1
+            X1[r, c] = x
 
 
 @_jit
@@ -181,10 +219,11 @@ def drone_gains_in(alpha: Arr, i: int, gains: GainArgs, work: GainWork, predict:
     """:func:`drone_gains` in the working space ``work`` (:func:`gain_work`), which a caller
     forming many drones' gains allocates once.
 
-    ``predict``: start both iterations from the last solutions extrapolated along the path
-    of ``alpha`` (:func:`_path_step`), for a drone whose ``alpha`` moves smoothly from
-    formation to formation (the sampled engine's refreshes): the start is then second-order
-    close and the iterations take fewer steps to the same residual tolerance.
+    ``predict``: start both iterations from the last three solutions extrapolated along
+    the path of ``alpha`` (:func:`_path_weights`), for a drone whose ``alpha`` moves
+    smoothly from formation to formation (the sampled engine's refreshes): the start is
+    then third-order close (second-order after a restart) and the iterations take fewer
+    steps, often none but the polishing one, to the same residual tolerance.
     """
     memo = gains.memo
     phi = alpha.size
@@ -195,15 +234,16 @@ def drone_gains_in(alpha: Arr, i: int, gains: GainArgs, work: GainWork, predict:
             same = False
     if same:
         return OK
-    s = _path_step(alpha, alpha_at, memo.alpha_prev, i) if predict else 0.0
+    w = _path_weights(alpha, memo, i) if predict else (1.0, 0.0, 0.0)
     for k in range(phi):
+        memo.alpha_prev2[i, k] = memo.alpha_prev[i, k]
         memo.alpha_prev[i, k] = alpha_at[i, k]
         alpha_at[i, k] = np.nan  # not valid until both equations are solved
     nom, obs, ctrl = gains.nominal, gains.observer, gains.controller
     A, G, Q = work.A_o, work.G_o, work.Q_o
     _observer_system(alpha, A, G, Q)
     X = obs.X[i]
-    _predicted(X, memo.X_obs[i], s)
+    _predicted(X, memo.X_obs[i], memo.X_obs2[i], w)
     st = care_chord_in(
         A, G, Q, X, obs.Jinv[i], obs.fresh[i], obs.pack, gains.observer_chord, work.observer
     )
@@ -220,7 +260,7 @@ def drone_gains_in(alpha: Arr, i: int, gains: GainArgs, work: GainWork, predict:
     else:
         _augmented_system(alpha, nom.E[i], nom.Gamma[i], A, B, G, Q)
     X = ctrl.X[i]
-    _predicted(X, memo.X_ctrl[i], s)
+    _predicted(X, memo.X_ctrl[i], memo.X_ctrl2[i], w)
     st = care_chord_in(
         A, G, Q, X, ctrl.Jinv[i], ctrl.fresh[i], ctrl.pack, gains.controller_chord, work.controller
     )

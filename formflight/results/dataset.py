@@ -318,6 +318,29 @@ def _start_file(path: Path, head: bytes | memoryview, size: int) -> None:
         os.close(fd)
 
 
+def _put(var: Any, a: int, b: int, values: np.ndarray, direct: bool) -> None:
+    """``var[a:b] = values`` for a block of samples that starts at a chunk boundary of the
+    time axis (chunks of whole blocks). ``direct`` (no compression): as one raw chunk,
+    without HDF5's selection and copy, which cost twice as long for 10,000 drones' samples
+    (a last partial block is padded with zeros, beyond the variable's end)."""
+    h5ds = getattr(var, "_h5ds", None)  # h5netcdf's h5py dataset
+    size = var.chunks[0] if var.chunks else 0
+    whole = bool(size) and a % size == 0 and b - a <= size
+    if (
+        h5ds is None
+        or not (direct and whole)
+        or values.dtype != h5ds.dtype
+        or values.shape[1:] != tuple(var.chunks[1:])
+    ):
+        var[a:b] = values
+        return
+    if b - a < size:
+        full = np.zeros((size, *values.shape[1:]), dtype=values.dtype)
+        full[: b - a] = values
+        values = full
+    h5ds.id.write_direct_chunk((a,) + (0,) * (values.ndim - 1), np.ascontiguousarray(values))
+
+
 class NetCDFStream:
     """Write the result dataset sample by sample, for swarms too large to hold in memory.
 
@@ -369,6 +392,7 @@ class NetCDFStream:
         shapes = {k: tuple(sizes[d] for d in dims[1:]) for k, (dims, _, _) in variables.items()}
         self._block = _block(_sample_bytes(scenario), t.size, block_bytes)
         packing = _ZLIB if cf.compressed(_sample_bytes(scenario) * t.size) else {}
+        self._direct = not packing  # whole chunks written as they are (_put)
         # two sets of block buffers: one filled by write() while the writer thread writes
         # the other (no copy of a block to hand it over)
         self._buf, self._spare = (
@@ -425,7 +449,7 @@ class NetCDFStream:
         sep = separation_arrays(block["p"])
         with self._guard():
             for name, var in self._vars.items():
-                var[a:b] = block[name]
+                _put(var, a, b, block[name], self._direct)
             for name, var in self._sep.items():
                 var[a:b] = sep[name]
         closest = Closest.of(self._t[a:b], sep["min_separation"], sep["closest_pair"])
