@@ -2,6 +2,8 @@
 
 The mirrored reference/compiled pairs are compared in test_pairs.py."""
 
+import sys
+
 import numpy as np
 import pytest
 from hypothesis import given
@@ -134,6 +136,22 @@ def test_stream_in_small_blocks_equals_in_memory(tmp_path):
     with xr.open_dataset(path, engine="h5netcdf") as ds:  # separation computed by the stream
         for name in mem.data_vars:
             np.testing.assert_array_equal(ds[name].values, mem[name].values)
+
+
+@pytest.mark.skipif(not sys.platform.startswith("linux"), reason="per-thread niceness: Linux")
+def test_the_stream_writer_thread_runs_below_the_simulation():
+    """Niced, the writer does not take a core from a compute thread mid-tick."""
+    import os
+    import threading
+
+    from formflight.results.dataset import WRITER_NICE, _writer
+
+    def niceness() -> int:
+        return os.getpriority(os.PRIO_PROCESS, threading.get_native_id())
+
+    here = niceness()
+    assert _writer().submit(niceness).result() == min(19, here + WRITER_NICE)
+    assert niceness() == here  # the calling thread keeps its own
 
 
 def test_semidefinite_test_rejects_indefinite_matrices_with_zero_pivots():

@@ -6,6 +6,7 @@ import errno
 import os
 import re
 import sys
+import threading
 import traceback
 from collections.abc import Iterator
 from concurrent.futures import Future, ThreadPoolExecutor
@@ -188,10 +189,30 @@ def dataset_attrs(
 _ZLIB: dict[str, Any] = {"compression": "gzip", "compression_opts": cf.COMPLEVEL, "shuffle": True}
 
 
+#: niceness of the thread that writes streamed blocks (:func:`_lower_priority`)
+WRITER_NICE = 5
+
+
 @cache
 def _writer() -> ThreadPoolExecutor:
     """The one thread that writes streamed blocks (HDF5 is not to be entered from two)."""
-    return ThreadPoolExecutor(max_workers=1, thread_name_prefix="formflight-writer")
+    return ThreadPoolExecutor(
+        max_workers=1, thread_name_prefix="formflight-writer", initializer=_lower_priority
+    )
+
+
+def _lower_priority() -> None:
+    """Run the writer thread at nice :data:`WRITER_NICE` (Linux, where a thread has its own
+    niceness): at equal priority it took a core from a compute thread in the middle of a
+    tick while the other spun at the tick's end, which cost a 10,000-drone swarm on 2 cores
+    a seventh of its wall time (61 s against 52 s for 100 s of flight, benchmarks/
+    sampled_scale.py); niced, it runs in the gaps. It still gets its share on a loaded
+    machine (a stream waits for it at the latest when its next block is full)."""
+    if sys.platform.startswith("linux"):
+        try:
+            os.setpriority(os.PRIO_PROCESS, threading.get_native_id(), WRITER_NICE)
+        except OSError:  # e.g. a sandbox that forbids it: equal priority, slower, correct
+            pass
 
 
 #: samples gathered in memory before one HDF5 write of a stream (at most)
