@@ -12,8 +12,11 @@ bit, the threaded run's CPU time (all threads), simulated seconds per wall secon
 cost per drone-second (of the threaded run), that cost relative to N = ``--base`` (or the
 smallest N), gain refreshes per drone-tick, peak resident memory, the largest tracking
 error at the end, the time to compile the kernels or load them from numba's cache (before
-the timed run, not in it) and the machine's 1-minute load average when the row ended
-(about the thread count when nothing else runs).
+the timed run, not in it), the machine's 1-minute load average when the row ended
+(about the thread count when nothing else runs) and ``ceil``: how many cores' worth a
+CPU-bound loop got from the threaded run's cores just before and after it (``_machine.
+ceiling``; 2.00 on two cores that both run at full speed, less where the VM's cores
+slow each other down), the bound on its ratio that the machine set.
 """
 
 from __future__ import annotations
@@ -32,6 +35,8 @@ from pathlib import Path
 HERE = Path(__file__).resolve().parent
 sys.path.insert(0, str(HERE.parent))
 sys.path.insert(0, str(HERE))
+
+from _machine import ceiling  # noqa: E402
 
 
 def one(
@@ -121,7 +126,8 @@ def main() -> None:
     head = (
         f"{'N':>6} {'1 thr s':>8} {f'{threads} thr s':>8} {'ratio':>6} {'same':>5} {'cpu s':>7} "
         f"{'sim-s/s':>8} {'us/drone-s':>11} {'rel. cost':>9} "
-        f"{'refresh/tick':>12} {'peak MB':>8} {'final |e| m':>11} {'load s':>6} {'load':>5}"
+        f"{'refresh/tick':>12} {'peak MB':>8} {'final |e| m':>11} {'load s':>6} {'load':>5} "
+        f"{'ceil':>5}"
     )
     print(head)
     print("-" * len(head))
@@ -144,10 +150,12 @@ def main() -> None:
             cmd += ["--sample-interval", str(args.sample_interval)]
         runs = []
         for t in (1, threads) if n <= args.serial_max else (threads,):
+            before = ceiling(t)
             out = subprocess.run([*cmd, "--one-threads", str(t)], capture_output=True, text=True)
             if out.returncode:
                 sys.exit(f"N = {n}, {t} thread(s) failed:\n{out.stderr[-3000:]}")
             runs.append(json.loads(out.stdout.strip().splitlines()[-1]))
+            runs[-1]["ceiling"] = (before + ceiling(t)) / 2
             print(f"  N = {n}, {t} thread(s): {runs[-1]['wall']:.1f} s", file=sys.stderr)
         r = runs[-1]
         cost = r["wall"] / (n * args.duration) * 1e6
@@ -166,7 +174,8 @@ def main() -> None:
         print(
             f"{n:>6} {serial} {r['cpu']:>7.1f} {args.duration / r['wall']:>8.2f} {cost:>11.1f} "
             f"{cost / base:>9.2f} {r['refreshes'] / (n * r['ticks']):>12.3f} "
-            f"{peak:>8.0f} {r['final']:>11.3e} {r['load']:>6.1f} {r['loadavg']:>5.1f}",
+            f"{peak:>8.0f} {r['final']:>11.3e} {r['load']:>6.1f} {r['loadavg']:>5.1f} "
+            f"{r['ceiling']:>5.2f}",
             flush=True,
         )
 
