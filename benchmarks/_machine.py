@@ -9,6 +9,7 @@ measures that bound beside the benchmark's runs.
 
 from __future__ import annotations
 
+import os
 import subprocess
 import sys
 
@@ -37,8 +38,12 @@ def ceiling(cores: int, n: int = 5_000_000) -> float:
     time alone over its time with ``cores`` copies running at once, summed over the
     copies (work taken as threads finish, like ``engines.threads.over_ranges``, gets
     that much at best; ``cores`` where every core runs at full speed beside the others).
-    CPU-bound and cache-resident, so memory-bandwidth contention is not in it. ~1 s."""
+    CPU-bound and cache-resident, so memory-bandwidth contention is not in it. Dirty
+    pages are written out first and the loop alone is the faster of two runs: the kernel's
+    writeback of a run's results file would slow it and lift the figure above ``cores``.
+    ~1.5 s."""
     if cores <= 1:
         return 1.0
-    alone = _loops(1, n)[0]
+    os.sync()
+    alone = min(_loops(1, n)[0], _loops(1, n)[0])
     return sum(alone / t for t in _loops(cores, n))

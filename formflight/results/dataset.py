@@ -203,11 +203,12 @@ def _writer() -> ThreadPoolExecutor:
 
 def _lower_priority() -> None:
     """Run the writer thread at nice :data:`WRITER_NICE` (Linux, where a thread has its own
-    niceness): at equal priority it took a core from a compute thread in the middle of a
-    tick while the other spun at the tick's end, which cost a 10,000-drone swarm on 2 cores
-    a seventh of its wall time (61 s against 52 s for 100 s of flight, benchmarks/
-    sampled_scale.py); niced, it runs in the gaps. It still gets its share on a loaded
-    machine (a stream waits for it at the latest when its next block is full)."""
+    niceness), so that it runs in the gaps of the compute threads rather than taking a core
+    from one in the middle of a tick while the other waits at the tick's end. Measured on
+    the 2-core VM, 10,000 drones x 100 s, runs alternated: niced 52-53 s against 61-62 s
+    wall in one series; in a later one 57 and 65 s against 60 and 58 s (the VM's drift).
+    On a loaded machine it still gets its share (tested with two busy processes beside
+    it: the same wall time), and a stream waits for it when its next block is full."""
     if sys.platform.startswith("linux"):
         try:
             os.setpriority(os.PRIO_PROCESS, threading.get_native_id(), WRITER_NICE)
