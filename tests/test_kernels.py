@@ -2,6 +2,7 @@
 
 The mirrored reference/compiled pairs are compared in test_pairs.py."""
 
+import os
 import sys
 
 import numpy as np
@@ -136,6 +137,35 @@ def test_stream_in_small_blocks_equals_in_memory(tmp_path):
     with xr.open_dataset(path, engine="h5netcdf") as ds:  # separation computed by the stream
         for name in mem.data_vars:
             np.testing.assert_array_equal(ds[name].values, mem[name].values)
+
+
+@pytest.mark.skipif(not hasattr(os, "posix_fadvise"), reason="no posix_fadvise here")
+@pytest.mark.parametrize("large", [True, False])
+def test_a_large_stream_drops_its_written_blocks_from_the_page_cache(tmp_path, monkeypatch, large):
+    """A block of a stream reserving UNCACHED_FROM or more is dropped once written (small
+    streams stay cached), and the results are the same either way."""
+    from formflight.engines.sampled import simulate_sampled
+    from formflight.results import dataset
+
+    advice: list[int] = []
+    real = os.posix_fadvise
+
+    def spy(fd: int, offset: int, length: int, what: int) -> None:
+        advice.append(what)
+        real(fd, offset, length, what)
+
+    monkeypatch.setattr(dataset, "UNCACHED_FROM", 0 if large else 2**62)
+    monkeypatch.setattr(os, "posix_fadvise", spy)
+    sc = random_scenario(5, n=3, duration=0.5, mode="sampled", rate_hz=40.0)
+    mem = simulate_sampled(sc)
+    ds = simulate_sampled(sc, stream_to=tmp_path / "s.nc")
+    try:
+        for name in mem.data_vars:
+            np.testing.assert_array_equal(ds[name].values, mem[name].values)
+    finally:
+        ds.close()
+    assert set(advice) == ({os.POSIX_FADV_DONTNEED} if large else set())
+    assert len(advice) == (1 if large else 0)  # the run is one block
 
 
 @pytest.mark.skipif(not sys.platform.startswith("linux"), reason="per-thread niceness: Linux")

@@ -219,6 +219,42 @@ def _lower_priority() -> None:
 #: samples gathered in memory before one HDF5 write of a stream (at most)
 _BLOCK_BYTES = 32 * 2**20
 
+#: streams reserving at least this much disk drop their written blocks from the page cache
+UNCACHED_FROM = 256 * 2**20
+
+
+class _PageCache:
+    """Drops a large stream's written blocks from the kernel's page cache (Linux).
+
+    Written once and read (if at all) after the run, they would otherwise grow the cache
+    by the whole file, page by fresh page. On the 2-core VM a fresh page of cache cost
+    about 1.2 ms of CPU per MB written, against 0.3 ms for a recycled one: 10,000 drones'
+    samples took 2.4 ms each to write, 1.6 ms with their blocks dropped. ``DONTNEED``
+    also starts writing the dirty pages out; those still dirty are dropped at the next
+    block's call. Files below :data:`UNCACHED_FROM` stay cached for the plots that follow.
+    """
+
+    def __init__(self, path: Path, size: int) -> None:
+        self._fd: int | None = None
+        if size >= UNCACHED_FROM and hasattr(os, "posix_fadvise"):
+            try:
+                self._fd = os.open(path, os.O_RDONLY)
+            except OSError:  # then the file is cached as any other
+                pass
+
+    def drop(self) -> None:
+        """Drop the file's pages that are written out; start writing out the rest."""
+        if self._fd is not None:
+            try:
+                os.posix_fadvise(self._fd, 0, 0, os.POSIX_FADV_DONTNEED)
+            except OSError:  # advice only
+                pass
+
+    def close(self) -> None:
+        if self._fd is not None:
+            os.close(self._fd)
+            self._fd = None
+
 
 def _sample_bytes(scenario: Scenario) -> int:
     """Bytes of one sample of every time-dependent variable."""
@@ -401,6 +437,7 @@ class NetCDFStream:
         try:
             _start_file(self._atomic.tmp, skeleton, reserve)
             self._file = h5netcdf.File(self._atomic.tmp, "a")
+            self._cache = _PageCache(self._atomic.tmp, reserve)
         except OSError as exc:
             self._atomic.discard()
             detail = f"the dataset needs about {megabytes(reserve)}"
@@ -474,6 +511,7 @@ class NetCDFStream:
                 _put(var, a, b, block[name], self._direct)
             for name, var in self._sep.items():
                 var[a:b] = sep[name]
+        self._cache.drop()
         closest = Closest.of(self._t[a:b], sep["min_separation"], sep["closest_pair"])
         self._closest = self._closest.closer(closest)
 
@@ -510,6 +548,7 @@ class NetCDFStream:
                 var = self._file.create_variable(name, dims, data=values, **packed)
                 var.attrs.update(var_attrs)
             self._file.close()
+        self._cache.close()
         try:
             return self._atomic.commit()
         except OSError as exc:
@@ -527,4 +566,5 @@ class NetCDFStream:
         except (OSError, RuntimeError):
             pass
         finally:
+            self._cache.close()
             self._atomic.discard()
