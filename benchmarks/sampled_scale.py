@@ -2,7 +2,7 @@
 
     python benchmarks/sampled_scale.py [--n 10 100 1000 10000] [--duration 100] [--rate 100]
                                        [--threads 2] [--serial-max 10000] [--base 1000]
-                                       [--sample-interval 0.05]
+                                       [--sample-interval 0.05] [--repeat 1]
 
 Each N runs in its own process (so its peak memory is its own) with results streamed to a
 temporary netCDF file, twice: with one thread and with ``--threads`` (the default: every
@@ -16,7 +16,10 @@ the timed run, not in it), the machine's 1-minute load average when the row ende
 (about the thread count when nothing else runs) and ``ceil``: how many cores' worth a
 CPU-bound loop got from the threaded run's cores just before and after it (``_machine.
 ceiling``; 2.00 on two cores that both run at full speed, less where the VM's cores
-slow each other down), the bound on its ratio that the machine set.
+slow each other down), the bound on its ratio that the machine set. With ``--repeat R``
+each N runs R times per thread count, one thread and the threaded run alternated: the
+table gives the medians (the ratio is that of the median walls) and ``pairs``, the range
+of the R pairs' ratios, for a machine whose speed drifts between runs.
 """
 
 from __future__ import annotations
@@ -102,6 +105,13 @@ def main() -> None:
     ap.add_argument(
         "--sample-interval", type=float, default=None, help="s between samples (default 0.05)"
     )
+    ap.add_argument(
+        "--repeat",
+        type=int,
+        default=1,
+        help="runs of each thread count per N, alternated (one thread, then the threaded "
+        "run, ...); the table gives their medians and the range of the pairs' ratios",
+    )
     ap.add_argument("--one", type=int, help=argparse.SUPPRESS)
     ap.add_argument("--one-threads", type=int, default=1, help=argparse.SUPPRESS)
     args = ap.parse_args()
@@ -127,7 +137,7 @@ def main() -> None:
         f"{'N':>6} {'1 thr s':>8} {f'{threads} thr s':>8} {'ratio':>6} {'same':>5} {'cpu s':>7} "
         f"{'sim-s/s':>8} {'us/drone-s':>11} {'rel. cost':>9} "
         f"{'refresh/tick':>12} {'peak MB':>8} {'final |e| m':>11} {'load s':>6} {'load':>5} "
-        f"{'ceil':>5}"
+        f"{'ceil':>5}{'  pairs' if args.repeat > 1 else ''}"
     )
     print(head)
     print("-" * len(head))
@@ -148,36 +158,53 @@ def main() -> None:
             cmd += ["--gain-tolerance", str(args.gain_tolerance)]
         if args.sample_interval is not None:
             cmd += ["--sample-interval", str(args.sample_interval)]
-        runs = []
-        for t in (1, threads) if n <= args.serial_max else (threads,):
-            before = ceiling(t)
-            out = subprocess.run([*cmd, "--one-threads", str(t)], capture_output=True, text=True)
-            if out.returncode:
-                sys.exit(f"N = {n}, {t} thread(s) failed:\n{out.stderr[-3000:]}")
-            runs.append(json.loads(out.stdout.strip().splitlines()[-1]))
-            runs[-1]["ceiling"] = (before + ceiling(t)) / 2
-            print(f"  N = {n}, {t} thread(s): {runs[-1]['wall']:.1f} s", file=sys.stderr)
-        r = runs[-1]
-        cost = r["wall"] / (n * args.duration) * 1e6
+        counts = (1, threads) if n <= args.serial_max else (threads,)
+        runs: dict[int, list[dict]] = {t: [] for t in counts}
+        for _ in range(max(1, args.repeat)):
+            for t in counts:
+                before = ceiling(t)
+                out = subprocess.run(
+                    [*cmd, "--one-threads", str(t)], capture_output=True, text=True
+                )
+                if out.returncode:
+                    sys.exit(f"N = {n}, {t} thread(s) failed:\n{out.stderr[-3000:]}")
+                run = json.loads(out.stdout.strip().splitlines()[-1])
+                run["ceiling"] = (before + ceiling(t)) / 2
+                runs[t].append(run)
+                print(f"  N = {n}, {t} thread(s): {run['wall']:.1f} s", file=sys.stderr)
+        cost = _median(runs[threads], "wall") / (n * args.duration) * 1e6
         rows.append((n, runs, cost))
         if base is None or n == args.base:
             base = cost
     for n, runs, cost in rows:  # printed at the end: the relative cost needs the base row
-        r = runs[-1]
-        if len(runs) == 2:
-            s = runs[0]
-            serial = f"{s['wall']:>8.1f} {r['wall']:>8.1f} {s['wall'] / r['wall']:>6.2f} "
-            serial += f"{'yes' if s['digest'] == r['digest'] else 'NO':>5}"
+        par = runs[threads]
+        r = par[len(par) // 2]  # the refresh count and error are the same in every run
+        wall = _median(par, "wall")
+        pairs = ""
+        if 1 in runs and threads != 1:
+            ser = runs[1]
+            same = len({x["digest"] for x in ser + par}) == 1
+            serial = f"{_median(ser, 'wall'):>8.1f} {wall:>8.1f} "
+            serial += f"{_median(ser, 'wall') / wall:>6.2f} {'yes' if same else 'NO':>5}"
+            if len(par) > 1:
+                each = [s["wall"] / p["wall"] for s, p in zip(ser, par)]
+                pairs = f" {min(each):>5.2f}-{max(each):.2f}"
         else:
-            serial = f"{'-':>8} {r['wall']:>8.1f} {'-':>6} {'-':>5}"
-        peak = max(x["peak_mb"] for x in runs)
+            serial = f"{'-':>8} {wall:>8.1f} {'-':>6} {'-':>5}"
+        peak = max(x["peak_mb"] for t in runs for x in runs[t])
         print(
-            f"{n:>6} {serial} {r['cpu']:>7.1f} {args.duration / r['wall']:>8.2f} {cost:>11.1f} "
-            f"{cost / base:>9.2f} {r['refreshes'] / (n * r['ticks']):>12.3f} "
-            f"{peak:>8.0f} {r['final']:>11.3e} {r['load']:>6.1f} {r['loadavg']:>5.1f} "
-            f"{r['ceiling']:>5.2f}",
+            f"{n:>6} {serial} {_median(par, 'cpu'):>7.1f} {args.duration / wall:>8.2f} "
+            f"{cost:>11.1f} {cost / base:>9.2f} {r['refreshes'] / (n * r['ticks']):>12.3f} "
+            f"{peak:>8.0f} {r['final']:>11.3e} {_median(par, 'load'):>6.1f} "
+            f"{_median(par, 'loadavg'):>5.1f} {_median(par, 'ceiling'):>5.2f}{pairs}",
             flush=True,
         )
+
+
+def _median(runs: list[dict], key: str) -> float:
+    values = sorted(x[key] for x in runs)
+    mid = len(values) // 2
+    return values[mid] if len(values) % 2 else (values[mid - 1] + values[mid]) / 2
 
 
 if __name__ == "__main__":
