@@ -376,27 +376,41 @@ def _start_file(path: Path, head: bytes | memoryview, size: int) -> None:
         os.close(fd)
 
 
-def _put(var: Any, a: int, b: int, values: np.ndarray, direct: bool) -> None:
-    """``var[a:b] = values`` for a block of samples that starts at a chunk boundary of the
-    time axis (chunks of whole blocks). ``direct`` (no compression): as one raw chunk,
-    without HDF5's selection and copy, which cost twice as long for 10,000 drones' samples
-    (a last partial block is padded with zeros, beyond the variable's end)."""
-    h5ds = getattr(var, "_h5ds", None)  # h5netcdf's h5py dataset
-    size = var.chunks[0] if var.chunks else 0
-    whole = bool(size) and a % size == 0 and b - a <= size
-    if (
-        h5ds is None
-        or not (direct and whole)
-        or values.dtype != h5ds.dtype
-        or values.shape[1:] != tuple(var.chunks[1:])
-    ):
-        var[a:b] = values
-        return
-    if b - a < size:
-        full = np.zeros((size, *values.shape[1:]), dtype=values.dtype)
-        full[: b - a] = values
-        values = full
-    h5ds.id.write_direct_chunk((a,) + (0,) * (values.ndim - 1), np.ascontiguousarray(values))
+class _Chunked:
+    """One streamed variable: its h5py dataset and chunk shape, looked up once. (h5netcdf
+    resolves the dataset anew on every property access: ``var.chunks`` took 0.5 ms,
+    ``var.shape`` 0.4 ms, against 0.07 ms for a whole raw chunk's write.)"""
+
+    def __init__(self, var: Any, direct: bool) -> None:
+        self.var = var
+        self.ds = getattr(var, "_h5ds", None)  # h5netcdf's h5py dataset
+        self.chunks = tuple(var.chunks) if var.chunks else ()
+        self.direct = direct and self.ds is not None and bool(self.chunks)
+
+    def put(self, a: int, b: int, values: np.ndarray) -> None:
+        """``var[a:b] = values`` for a block of samples that starts at a chunk boundary of
+        the time axis (chunks of whole blocks). Direct (no compression): as one raw chunk,
+        without HDF5's selection and copy, which cost twice as long for 10,000 drones'
+        samples (a last partial block is padded with zeros, beyond the variable's end)."""
+        if self.ds is None:
+            self.var[a:b] = values
+            return
+        size = self.chunks[0] if self.chunks else 0
+        if not (
+            self.direct
+            and a % size == 0
+            and b - a <= size
+            and values.dtype == self.ds.dtype
+            and values.shape[1:] == self.chunks[1:]
+        ):
+            self.ds[a:b] = values
+            return
+        if b - a < size:
+            full = np.zeros((size, *values.shape[1:]), dtype=values.dtype)
+            full[: b - a] = values
+            values = full
+        offset = (a,) + (0,) * (values.ndim - 1)
+        self.ds.id.write_direct_chunk(offset, np.ascontiguousarray(values))
 
 
 class NetCDFStream:
@@ -443,7 +457,7 @@ class NetCDFStream:
             detail = f"the dataset needs about {megabytes(reserve)}"
             raise OutputError(self.path.parent, reason(exc), detail) from None
         _quiet_h5py()
-        self._vars = {}
+        self._vars: dict[str, _Chunked] = {}
         n, phi = scenario.n_drones, scenario.phi
         rotors = 0 if scenario.vehicle is None else scenario.vehicle.params["num_rotors"]
         sizes = {"drone": n, "axis": 3, "coef": phi, "angle": 3, "rotor": rotors, "state": phi + 1}
@@ -451,7 +465,7 @@ class NetCDFStream:
         shapes = {k: tuple(sizes[d] for d in dims[1:]) for k, (dims, _, _) in variables.items()}
         self._block = _block(_sample_bytes(scenario), t.size, block_bytes)
         packing = _ZLIB if cf.compressed(_sample_bytes(scenario) * t.size) else {}
-        self._direct = not packing  # whole chunks written as they are (_put)
+        direct = not packing  # whole chunks written as they are (_Chunked.put)
         # two sets of block buffers: one filled by write() while the writer thread writes
         # the other (no copy of a block to hand it over)
         self._buf, self._spare = (
@@ -462,17 +476,17 @@ class NetCDFStream:
             chunks = (self._block, *shapes[name])
             var = self._file.create_variable(name, dims, dtype="f8", chunks=chunks, **packing)
             var.attrs.update(_var_attrs(name, phi))
-            self._vars[name] = var
+            self._vars[name] = _Chunked(var, direct)
         self._t = np.asarray(t, dtype=float)
         self._closest = Closest.none()  # of the samples written so far
         self._pending: Future[None] | None = None  # the block the writer thread writes
-        self._sep = {}  # computed per block from p, as the block is written
+        self._sep: dict[str, _Chunked] = {}  # computed per block from p, as it is written
         for name, (dims, sep_attrs) in SEPARATION_VARIABLES.items():
             kind = "f8" if name == "min_separation" else "i4"
             chunks = (self._block, *((2,) if len(dims) == 2 else ()))
             var = self._file.create_variable(name, dims, dtype=kind, chunks=chunks, **packing)
             var.attrs.update(sep_attrs)
-            self._sep[name] = var
+            self._sep[name] = _Chunked(var, direct)
 
     def write(self, k: int, arrays: dict[str, np.ndarray]) -> None:
         """Store sample ``k`` of every variable (shapes without the time axis)."""
@@ -508,9 +522,9 @@ class NetCDFStream:
         sep = separation_arrays(block["p"])
         with self._guard():
             for name, var in self._vars.items():
-                _put(var, a, b, block[name], self._direct)
+                var.put(a, b, block[name])
             for name, var in self._sep.items():
-                var[a:b] = sep[name]
+                var.put(a, b, sep[name])
         self._cache.drop()
         closest = Closest.of(self._t[a:b], sep["min_separation"], sep["closest_pair"])
         self._closest = self._closest.closer(closest)
