@@ -18,6 +18,7 @@ from formflight.engines.threads import (
     THREADS_ENV,
     compute_threads,
     over_ranges,
+    over_tasks,
     ranges,
     split,
     thread_count,
@@ -76,6 +77,23 @@ def test_over_ranges_does_every_range_once_and_keeps_their_order() -> None:
     with pytest.raises(ValueError, match="range 7"):
         over_ranges(fail, parts, 2)
     assert sorted(seen) == list(range(40))  # the other ranges were still done
+
+
+def test_over_tasks_runs_different_works_in_one_phase_in_order() -> None:
+    """Refresh-like tasks then consensus-like ones (the sampled tick's merged phase)."""
+    seen: list[tuple[str, int]] = []
+
+    def big(lo: int, hi: int) -> int:
+        seen.append(("big", lo))
+        return hi - lo
+
+    def small(lo: int, hi: int) -> None:
+        seen.append(("small", lo))
+
+    tasks = [(big, 0, 5), (big, 5, 7)] + [(small, k, k + 1) for k in range(6)]
+    assert over_tasks(tasks, 2) == [5, 2] + [None] * 6
+    assert sorted(seen) == sorted([("big", 0), ("big", 5)] + [("small", k) for k in range(6)])
+    assert over_tasks(tasks[:1], 2) == [5]
 
 
 def test_thread_count_follows_the_block_then_the_environment(

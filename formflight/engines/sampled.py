@@ -54,7 +54,7 @@ from ..results.dataset import NetCDFStream, dataset_attrs, make_dataset
 from ..scenario.model import Scenario, SimulationSettings
 from .continuous import gain_solver, neighbours
 from .links import NetworkLayer
-from .threads import over_ranges, ranges, split, thread_count
+from .threads import Task, over_ranges, over_tasks, ranges, split, thread_count
 
 
 @dataclass
@@ -166,7 +166,7 @@ class SampledSwarm:
             if self.network.update(self.tick, st.alpha, st.zeta, p0):
                 self.refreshes += self._ticks.refresh(force=True)  # the degrees changed
             held = self.network.held_inputs(st.alpha, st.zeta)
-        self._refresh()
+        self.refreshes += self._ticks.refresh(ahead=held is None)
         self.tick += 1
         if self.true_plant is None:
             return self._ticks.advance(held)
@@ -201,9 +201,10 @@ class _Ticks(Protocol):
         """The drones' first gains and models (at ``alpha = 0``, not counted as refreshes)."""
         ...
 
-    def refresh(self, force: bool = False) -> int:
+    def refresh(self, force: bool = False, ahead: bool = False) -> int:
         """Re-form the drones whose ``alpha`` moved beyond the tolerance (``force``: every
-        drone); how many were."""
+        drone); how many were. ``ahead``: :meth:`advance` follows with perfect links, and
+        its consensus terms may be computed now, beside the refreshes."""
         ...
 
     def advance(self, held: HeldInputs | None = None) -> np.ndarray:
@@ -240,7 +241,7 @@ class _ReferenceTicks:
     def start(self) -> ControllerModel:
         return self._form(self.swarm.state.alpha, None)
 
-    def refresh(self, force: bool = False) -> int:
+    def refresh(self, force: bool = False, ahead: bool = False) -> int:
         sw = self.swarm
         a = sw.state.alpha
         moved = np.ones(a.shape[0], dtype=bool) if force else gains_moved(a, sw.model.alpha, sw.tol)
@@ -318,6 +319,7 @@ class _CompiledTicks:
         #: for the run
         self.threads = thread_count()
         self.parts = ranges(n, self.threads)
+        self._consensus_done = False  # this tick's by refresh(ahead=True)
         self._moved: Callable[..., int] | None = None
         self._refresh: Callable[..., int] | None = None
         self._innovations: Callable[..., None] | None = None
@@ -339,7 +341,7 @@ class _CompiledTicks:
         self._run(-1.0)  # every drone
         return self.swarm.model
 
-    def _run(self, tol: float) -> int:
+    def _run(self, tol: float, ahead: bool = False) -> int:
         st, md = self.swarm.state, self.swarm.model
         count = 0
 
@@ -355,9 +357,18 @@ class _CompiledTicks:
             if self._refresh is None:
                 self._refresh = bind(swarm_refresh, *call, 0, 0)
             kernel = self._refresh
+
+            def refresh(lo: int, hi: int) -> int:
+                return kernel(*call, lo, hi)
+
             # the moved drones in equal parts: each thread gets about as many refreshes
-            parts = split(moved, self.threads)
-            counts = over_ranges(lambda lo, hi: kernel(*call, lo, hi), parts, self.threads)
+            tasks: list[Task] = [(refresh, lo, hi) for lo, hi in split(moved, self.threads)]
+            # ahead: this tick's consensus terms after them, in the same parallel phase
+            # (they read the state, the refreshes write the gains), so that a thread done
+            # with its refreshes takes them rather than wait for the last refresh
+            more = self._consensus() if ahead and not self._consensus_done else []
+            counts = over_tasks(tasks + more, self.threads)[: len(tasks)]
+            self._consensus_done |= bool(more)  # (not redone by a retry)
             count = -1 if min(counts) < 0 else sum(counts)
             return count >= 0
 
@@ -367,8 +378,23 @@ class _CompiledTicks:
             raise _riccati_failed(exc, st.t) from None
         return count
 
-    def refresh(self, force: bool = False) -> int:
-        return self._run(-1.0 if force else self.swarm.tol)
+    def refresh(self, force: bool = False, ahead: bool = False) -> int:
+        return self._run(-1.0 if force else self.swarm.tol, ahead)
+
+    def _consensus(self) -> list[Task]:
+        """Every drone's consensus terms from this tick's values (perfect links), into
+        ``ia, ip``, as tasks over the drones' ranges."""
+        st = self.swarm.state
+        x = SwarmArrays(st.p, st.v, st.alpha, st.zeta, st.z, st.r0)
+        ia, ip, fixed = self.ia, self.ip, self.fixed
+        if self._innovations is None:
+            self._innovations = bind(swarm_innovations, x, fixed, ia, ip, 0, 0)
+        inn = self._innovations
+
+        def work(lo: int, hi: int) -> None:
+            inn(x, fixed, ia, ip, lo, hi)
+
+        return [(work, lo, hi) for lo, hi in self.parts]
 
     def control(self) -> np.ndarray:
         st, model = self.swarm.state, self.swarm.model
@@ -388,10 +414,8 @@ class _CompiledTicks:
         x = SwarmArrays(st.p, st.v, st.alpha, st.zeta, st.z, st.r0)
         ia, ip, fixed = self.ia, self.ip, self.fixed
         if held is None:
-            if self._innovations is None:
-                self._innovations = bind(swarm_innovations, x, fixed, ia, ip, 0, 0)
-            inn = self._innovations
-            over_ranges(lambda lo, hi: inn(x, fixed, ia, ip, lo, hi), self.parts, self.threads)
+            if not self._consensus_done:  # (else computed beside this tick's refreshes)
+                over_tasks(self._consensus(), self.threads)
         else:
             if self._held is None:
                 self._held = bind(swarm_held_innovations, x, fixed, held, ia, ip, 0, 0)
@@ -409,6 +433,7 @@ class _CompiledTicks:
         assert self._leader is not None
         self._leader(x, fixed)
         st.t += sw.dt
+        self._consensus_done = False
         return self.u.copy()
 
 

@@ -36,6 +36,9 @@ THREADS_ENV = "FORMFLIGHT_THREADS"
 
 _threads: ContextVar[int | None] = ContextVar("formflight_threads", default=None)
 
+#: one piece of per-drone work for :func:`over_tasks`: ``work(lo, hi)``
+Task = tuple[Callable[[int, int], Any], int, int]
+
 
 def _cpus() -> int:
     try:
@@ -177,17 +180,25 @@ def over_ranges(
     raised here, after all have finished). With several ranges they run in ``threads``
     threads (default: one per range), this one and helpers, each taking the next range
     not yet taken when it is done with one."""
-    count = len(parts)
+    return over_tasks([(work, lo, hi) for lo, hi in parts], threads)
+
+
+def over_tasks(tasks: list[Task], threads: int | None = None) -> list:
+    """:func:`over_ranges` for ``work(lo, hi)`` tasks of different works, in one parallel
+    phase: the threads take them in order, so the later (smaller) ones fill the time a
+    thread would wait for the others at the phase's end."""
+    count = len(tasks)
     workers = count if threads is None else max(1, min(threads, count))
     if workers == 1:
-        return [work(lo, hi) for lo, hi in parts]
+        return [work(lo, hi) for work, lo, hi in tasks]
     results: list[Any] = [None] * count
     take = itertools.count().__next__  # atomic: one C call under the GIL
 
     def drain(_lo: int = 0, _hi: int = 0) -> None:
         k = take()
         while k < count:
-            results[k] = work(*parts[k])
+            work, lo, hi = tasks[k]
+            results[k] = work(lo, hi)
             k = take()
 
     helpers = _crew(workers - 1)
