@@ -29,6 +29,7 @@ import json
 import os
 import platform
 import resource
+import statistics
 import subprocess
 import sys
 import tempfile
@@ -202,9 +203,7 @@ def main() -> None:
 
 
 def _median(runs: list[dict], key: str) -> float:
-    values = sorted(x[key] for x in runs)
-    mid = len(values) // 2
-    return values[mid] if len(values) % 2 else (values[mid - 1] + values[mid]) / 2
+    return statistics.median(x[key] for x in runs)
 
 
 if __name__ == "__main__":
