@@ -11,6 +11,7 @@ from __future__ import annotations
 
 from collections.abc import Iterator
 from contextlib import contextmanager
+from pathlib import Path
 
 
 @contextmanager
@@ -26,3 +27,25 @@ def single_threaded() -> Iterator[None]:
 
     with threadpool_limits(limits=1, user_api="blas"):
         yield
+
+
+def numerics() -> list[str]:
+    """What selects this process's numerics, one line per loaded BLAS library (its file,
+    version and the kernel it picked for this CPU) and NumPy's CPU dispatch: equal lists
+    compute the same numbers from the same inputs. Loads numpy and scipy.linalg."""
+    import numpy
+    import scipy.linalg  # noqa: F401
+    from threadpoolctl import threadpool_info
+
+    lines = sorted(
+        f"{Path(str(i.get('filepath', '?'))).name} {i.get('internal_api', '?')} "
+        f"{i.get('version', '?')} kernel {i.get('architecture', '?')}"
+        for i in threadpool_info()
+        if i.get("user_api") == "blas"  # (OpenMP runtimes: only threads; loaded by role)
+    )
+    config = getattr(numpy, "_core", None)
+    umath = getattr(config, "_multiarray_umath", None)
+    found = getattr(umath, "__cpu_features__", None)
+    if isinstance(found, dict):
+        lines.append("numpy cpu " + " ".join(k for k, on in sorted(found.items()) if on))
+    return lines

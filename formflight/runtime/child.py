@@ -39,7 +39,7 @@ from typing import Any
 
 import numpy as np
 
-from ..blas import single_threaded
+from ..blas import numerics, single_threaded
 from ..results.output import AtomicFile
 from ..scenario.model import Scenario
 from .messages import Codec, Rejection
@@ -556,6 +556,15 @@ def child_main(argv: Sequence[str] | None = None) -> int:
     key = _read_key(args.key_fd)
     if key is None:
         log.error("no swarm key on the inherited pipe (--key-fd)")
+        return 2
+    mine = numerics()
+    if spec.numerics and mine != spec.numerics:
+        differ = sorted(set(mine) ^ set(spec.numerics))
+        log.error(
+            "this node's numerics differ from its launcher's (%s): an environment variable "
+            "that selects them did not reach it; it would not compute the launcher's numbers",
+            "; ".join(differ),
+        )
         return 2
     life = Lifeline(spec, stop)
     completed = False

@@ -43,6 +43,7 @@ from typing import Any
 
 import numpy as np
 
+from ..blas import numerics
 from ..errors import OutputExistsError, ScenarioError, SimulationError
 from ..results.output import OutputDir
 from ..scenario import Scenario, SwarmKey, load_scenario, load_swarm_key, paper_scenario
@@ -389,6 +390,7 @@ class Launcher:
             # across machines a node waits for its subscribers as long as its launcher does
             routers=[] if rv is None else list(rv.plan.routers),
             link_timeout=20.0 if rv is None else self.opts.ready_timeout,
+            numerics=numerics(),
         )
         spec.save(self.spec_path)
         return spec

@@ -48,6 +48,9 @@ class RunSpec:
     routers: list[str] = field(default_factory=list)
     #: s a node waits for its links before it reports ready anyway
     link_timeout: float = 20.0
+    #: the launcher's :func:`formflight.blas.numerics`: a node whose own differs refuses
+    #: to fly (empty: not checked)
+    numerics: list[str] = field(default_factory=list)
 
     @property
     def dt(self) -> float:
@@ -86,17 +89,32 @@ CHILD_ENV_NAMES = frozenset(
         "PYTHONWARNINGS",
         "PYTHONFAULTHANDLER",
         "MPLBACKEND",
-        "OPENBLAS_NUM_THREADS",
-        "OMP_NUM_THREADS",
-        "MKL_NUM_THREADS",
         "VIRTUAL_ENV",
         "RUST_LOG",
         "ZENOH_RUNTIME",  # the Zenoh runtimes' worker threads (the launcher sets a default)
         "COVERAGE_PROCESS_START",
     }
 )
-#: Prefixes of inherited variables (locale; numba's cache and threading settings).
-CHILD_ENV_PREFIXES = ("LC_", "NUMBA_")
+#: Prefixes of inherited variables: the locale, and everything that selects numerics (the
+#: BLAS and LAPACK libraries' kernels, cache sizes and threads: OpenBLAS, GotoBLAS, BLIS,
+#: MKL, OpenMP; NumPy's CPU dispatch; numba's cache and code generation), so that every
+#: process of a run computes the same numbers the same way (:func:`formflight.blas.numerics`
+#: is checked by each node against the launcher's).
+CHILD_ENV_PREFIXES = (
+    "LC_",
+    "NUMBA_",
+    "OPENBLAS_",
+    "GOTO",
+    "BLIS_",
+    "MKL_",
+    "OMP_",
+    "GOMP_",
+    "KMP_",
+    "FLEXIBLAS",
+    "NPY_",
+    "VECLIB_",
+    "NVPL_",
+)
 #: Variables the launcher sets itself in every node process.
 CHILD_ENV_SET = frozenset({"PYTHONPATH", "PYTHONUNBUFFERED", SPAWNED_ENV})
 
