@@ -65,12 +65,47 @@ safety_option = click.option(
 )
 
 
+#: The barrier filter's flags: option name -> (the ``[safety]`` key, type, help).
+FILTER_FLAGS: dict[str, tuple[str, Any, str]] = {
+    "safety_filter": (
+        "filter",
+        click.Choice(["none", "barrier"]),
+        "Filter each drone's command to keep the safety radius from the drones it senses "
+        "(barrier; sampled mode) or not (none) [default: the scenario's [safety] filter].",
+    ),
+    "sensing_radius": ("sensing_radius", float, "Barrier: a drone avoids the drones within "
+                       "this many m [default: the file's, else 5 safety radii]."),
+    "barrier_gain": ("gain", float, "Barrier: its gain in 1/s, dh/dt >= -gain h [default 4]."),
+    "braking": ("braking", float, "Barrier: the deceleration it assumes, m/s^2 [default: half "
+                "the smallest u_max, or 2]."),
+    "vertical_stretch": ("vertical_stretch", float, "Barrier: the keep-out ellipsoid's height "
+                         "in radii (>= 1, for downwash) [default 1]."),
+}  # fmt: skip
+
+
+def filter_overrides(kw: dict[str, Any]) -> dict[str, Any]:
+    """Take the barrier filter's flags out of ``kw``: the ``[safety]`` keys given."""
+    return {
+        key: value
+        for name, (key, _, _) in FILTER_FLAGS.items()
+        if (value := kw.pop(name, None)) is not None
+    }
+
+
+def _filter_options() -> list[Any]:
+    return [
+        click.option("--" + name.replace("_", "-"), name, type=kind, default=None, help=text)
+        for name, (_, kind, text) in FILTER_FLAGS.items()
+    ]
+
+
 def settings_options(func: F) -> F:
-    """Add one option per simulation setting, ``--safety-radius``, then ``--out``,
-    ``--force``, ``--no-progress``."""
+    """Add one option per simulation setting, ``--safety-radius`` and the filter's flags,
+    then ``--out``, ``--force``, ``--no-progress``."""
     options = [
         *_setting_options(),
         safety_option,
+        *_filter_options(),
         click.option(
             "--out",
             "out",

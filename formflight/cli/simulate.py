@@ -16,7 +16,7 @@ import click
 
 from ..errors import OutputExistsError, ScenarioError, SimulationError
 from .exits import doing, exit_if_unsafe, friendly, stoppable
-from .options import overrides, refuse_inapplicable, settings_options
+from .options import filter_overrides, overrides, refuse_inapplicable, settings_options
 
 if TYPE_CHECKING:
     from ..results.output import OutputDir
@@ -96,10 +96,12 @@ def _simulate_into(
 def _settings(scenario: Any, kw: dict[str, Any], safety_radius: float | None) -> Any:
     """``scenario`` with the command line's settings; an option its mode would ignore is
     refused (exit status 2)."""
+    safety = filter_overrides(kw)
     given = overrides(**kw)
+    scenario = scenario.with_safety(radius=safety_radius, **safety)
     scenario = scenario.with_settings(**given)
     refuse_inapplicable(given, scenario.simulation.mode)
-    return scenario.with_safety_radius(safety_radius)
+    return scenario
 
 
 @click.command()

@@ -54,6 +54,7 @@ from ..results.dataset import NetCDFStream, dataset_attrs, make_dataset
 from ..scenario.model import Scenario, SimulationSettings
 from .continuous import gain_solver, neighbours
 from .links import NetworkLayer
+from .safety import SafetyRecord
 from .threads import Task, over_ranges, over_tasks, ranges, split, thread_count
 
 
@@ -96,9 +97,13 @@ class SampledSwarm:
         self.tick = 0
         #: the true plant when it is stepped outside the tick (actuator limits, RotorPy);
         #: None: the tick integrates the double integrators itself (exact ZOH)
+        #: the safety filter between the law and the plant (``[safety] filter``), or None
+        self.safety = (
+            None if scenario.safety.filter is None else SafetyRecord(scenario, self.gains, self.dt)
+        )
         self.true_plant = make_plant(
             scenario.plant, scenario.actuation, scenario.vehicle,
-            scenario.p_init, scenario.v_init, self.dt,
+            scenario.p_init, scenario.v_init, self.dt, outside=self.safety is not None,
         )  # fmt: skip
         if self.true_plant is None:
             A, B = state_matrices(scenario.plant.E, scenario.plant.Gamma)
@@ -153,8 +158,11 @@ class SampledSwarm:
         if sc.simulation.save_internal:
             out.update(zeta=st.zeta, z=st.z)
         if self.true_plant is not None:
-            out["saturated"] = self.clipped.astype(float)
+            if sc.actuation.limited or sc.vehicle is not None:
+                out["saturated"] = self.clipped.astype(float)
             out.update(self.true_plant.sample())
+        if self.safety is not None:
+            out.update(self.safety.sample())
         return out
 
     def step(self) -> np.ndarray:
@@ -174,10 +182,16 @@ class SampledSwarm:
         z_before = self.state.z.copy() if self._freeze_z else None
         u = self._ticks.advance(held)
         st = self.state  # (the reference tick makes a new state)
-        self.clipped = self.true_plant.advance(t0, st.p, st.v, u)
-        if z_before is not None and self.clipped.any():
-            # conditional integration: no internal-model integration while at the limit
-            st.z[self.clipped] = z_before[self.clipped]
+        applied = u
+        if self.safety is not None:  # p, v are still this tick's: the tick left them
+            applied, filtered = self.safety.apply(st.p, st.v, u, t0)
+        self.clipped = self.true_plant.advance(t0, st.p, st.v, applied)
+        if z_before is not None:
+            held_z = self.clipped if self.safety is None else self.clipped | filtered
+            if held_z.any():
+                # conditional integration: no internal-model integration while at the
+                # limit or while the safety filter changes the command
+                st.z[held_z] = z_before[held_z]
         return u
 
     def check(self) -> None:
@@ -509,7 +523,11 @@ def simulate_sampled(
     if swarm.network is not None:
         extra, net_attrs = swarm.network.results(settings.duration)
         attrs.update(net_attrs)
-    if swarm.true_plant is not None:
+    if swarm.safety is not None:
+        more, filter_attrs = swarm.safety.results(settings.duration)
+        extra.update(more)
+        attrs.update(filter_attrs)
+    if swarm.true_plant is not None and (scenario.actuation.limited or scenario.vehicle):
         frac = swarm.true_plant.saturation_fraction
         extra["saturation"] = (
             ("drone",),

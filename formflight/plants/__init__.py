@@ -64,13 +64,15 @@ def make_plant(
     p_init: np.ndarray,
     v_init: np.ndarray,
     control_dt: float,
+    outside: bool = False,
 ) -> PlantModel | None:
     """The plant a run steps outside the compiled tick; None where the tick's own exact
-    integration of the unlimited double integrators does it (the fast path)."""
+    integration of the unlimited double integrators does it (the fast path; ``outside``:
+    never, the command is changed between the law and the plant)."""
     if vehicle is not None:
         from .fleet import RotorPyFleet
 
         return RotorPyFleet(vehicle, p_init, v_init, control_dt)
-    if actuation.limited:
+    if actuation.limited or outside:
         return LinearPlant(plant, actuation, control_dt)
     return None

@@ -78,6 +78,23 @@ PLANT_VARIABLES: dict[str, tuple[tuple[str, ...], str, str]] = {
 }
 
 
+#: name -> (dims, long name, units) of the per-sample variables of a filtered run
+FILTER_VARIABLES: dict[str, tuple[tuple[str, ...], str, str]] = {
+    "filter_change": (
+        ("time", "drone"),
+        "largest change |u_applied - u| the safety filter made to the command in the "
+        "period before the sample",
+        "m s-2",
+    ),
+    "filter_active": (
+        ("time", "drone"),
+        "share of the controller ticks in the period before the sample on which the "
+        "safety filter changed the command",
+        "1",
+    ),
+}
+
+
 def variables_for(
     scenario: Scenario, internal: bool = True
 ) -> dict[str, tuple[tuple[str, ...], str, str]]:
@@ -89,6 +106,8 @@ def variables_for(
         out.update(PLANT_VARIABLES)
     elif scenario.actuation.limited:
         out["saturated"] = PLANT_VARIABLES["saturated"]
+    if scenario.safety.filter is not None:
+        out.update(FILTER_VARIABLES)
     if internal and scenario.simulation.save_internal:
         out.update(INTERNAL_VARIABLES)
     return out
@@ -96,7 +115,8 @@ def variables_for(
 
 def _var_attrs(name: str, phi: int) -> dict[str, Any]:
     """The CF attributes of a time-dependent variable (``phi``: the polynomial's degree)."""
-    _, long_name, units = {**VARIABLES, **PLANT_VARIABLES, **INTERNAL_VARIABLES}[name]
+    every = {**VARIABLES, **PLANT_VARIABLES, **INTERNAL_VARIABLES, **FILTER_VARIABLES}
+    _, long_name, units = every[name]
     out: dict[str, Any] = {"long_name": long_name, "units": units}
     if name == "alpha":
         out["coef_units"] = cf.coef_units(phi)

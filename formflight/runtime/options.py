@@ -36,6 +36,13 @@ def swarm_settings(sc: Scenario, duration: float | None, rate_hz: float | None) 
     dur = float(duration if duration is not None else s.duration)
     if not (math.isfinite(rate) and rate > 0):
         raise ScenarioError("--rate", f"must be a positive number of Hz, got {rate:g}")
+    if sc.safety.filter is not None:
+        raise ScenarioError(
+            "safety.filter",
+            "the distributed swarm does not run the barrier filter yet (its drones would fly "
+            "unfiltered): fly the scenario with `formflight run` (sampled mode), or set "
+            'safety.filter = "none" to fly the swarm without it',
+        )
     ticks = max(1, round(s.sample_interval * rate))
     return replace(
         sc,

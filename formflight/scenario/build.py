@@ -171,7 +171,7 @@ def _spec(doc: dict[str, Any], source: str | None, default_name: str) -> Scenari
         kappa=per_drone_gain(ctx, g.kappa, "gains.kappa", n),
         description=m.description or "",
         swarm=_swarm_key(m.swarm),
-        safety=Safety() if m.safety is None else Safety(m.safety.radius),
+        safety=Safety() if m.safety is None else Safety.from_dict(_present(m.safety)),
         network=build_network(ctx, m.network, n),
         actuation=build_actuation(ctx, m.drones, n),
         vehicle=vehicle,
@@ -207,3 +207,8 @@ def load_swarm_key(path: str | Path) -> SwarmKey:
     if table is None:
         return SwarmKey()
     return _swarm_key(validate_model(SwarmModel, table, "swarm", str(path)))
+
+
+def _present(model: Any) -> dict[str, Any]:
+    """The fields of a table the file set (None: left to the default)."""
+    return {k: v for k, v in model.model_dump().items() if v is not None}

@@ -22,6 +22,7 @@ from ..core.plant import Plant
 from ..errors import ScenarioError, quoted
 from ..network import NetworkModel
 from ..plants import Actuation, VehicleSpec
+from ..safety import BarrierFilter
 
 IntegratorMethod = Literal["DOP853", "RK45", "Radau", "BDF", "LSODA"]
 RiccatiPath = Literal["fast", "reference"]
@@ -283,15 +284,44 @@ SAFETY_RADIUS_HELP = (
 
 @dataclass(frozen=True)
 class Safety:
-    """The safety radius in m: two drones closer than it at any sample violate it (0: off)."""
+    """The safety radius in m: two drones closer than it at any sample violate it (0: off);
+    ``filter``: the per-drone barrier filter that keeps them apart (None: off, the law's
+    commands fly as they are)."""
 
     radius: float = 0.0
+    filter: BarrierFilter | None = None
 
     def __post_init__(self) -> None:
         object.__setattr__(
             self,
             "radius",
             _bounded("safety.radius", self.radius, Setting("", "", minimum=0, inclusive=True)),
+        )
+        if self.filter is not None and self.radius <= 0.0:
+            raise ScenarioError(
+                "safety.radius",
+                'the barrier filter (safety.filter = "barrier") keeps drones this far apart: '
+                "set a radius > 0 m (or --safety-radius R)",
+            )
+
+    def to_dict(self) -> dict[str, Any]:
+        """Plain data; the filter's settings beside the radius."""
+        return {"radius": self.radius, **({} if self.filter is None else self.filter.to_dict())}
+
+    @classmethod
+    def from_dict(cls, d: dict[str, Any]) -> Safety:
+        """The safety :meth:`to_dict` describes."""
+        return cls(float(d.get("radius", 0.0)), BarrierFilter.from_dict(d))
+
+
+def safety_error(safety: Safety, settings: SimulationSettings) -> None:
+    """Raise the error for a safety filter these settings cannot run."""
+    if safety.filter is not None and settings.mode != "sampled":
+        raise ScenarioError(
+            "safety.filter",
+            f"the safety filter acts on each drone's command at its controller ticks: it "
+            f"needs the sampled-data mode, not {settings.mode!r}: set simulation.mode = "
+            '"sampled" (or --mode sampled), or safety.filter = "none"',
         )
 
 
@@ -458,6 +488,7 @@ class Scenario:
             raise err
         if self.network is not None:
             network_error(self.network, self.simulation)
+        safety_error(self.safety, self.simulation)
         object.__setattr__(self, "actuation", _actuation(self.actuation, n))
         if self.vehicle is not None:
             vehicle_error(self.vehicle, self)
@@ -483,7 +514,21 @@ class Scenario:
 
     def with_safety_radius(self, radius: float | None) -> Scenario:
         """A copy with the safety radius ``radius`` (m); None keeps the scenario's."""
-        return self if radius is None else replace(self, safety=Safety(radius))
+        return self if radius is None else replace(self, safety=replace(self.safety, radius=radius))
+
+    def with_safety(self, radius: float | None = None, **changes: Any) -> Scenario:
+        """A copy with the safety radius ``radius`` (m; None keeps the scenario's) and the
+        ``[safety]`` keys ``changes`` (``filter``, ``sensing_radius``, ``gain``, ...)."""
+        if radius is None and not changes:
+            return self
+        d = self.safety.to_dict()
+        if radius is not None:
+            d["radius"] = radius
+        if changes.get("filter") == "none":
+            d = {"radius": d["radius"]}
+            changes = {k: v for k, v in changes.items() if k == "filter"}
+        d.update(changes)
+        return replace(self, safety=Safety.from_dict(d))
 
     def relabelled(self, perm: np.ndarray) -> Scenario:
         """The same flight with drone ``perm[k]`` (0-based) renamed drone ``k``."""
@@ -522,7 +567,7 @@ class Scenario:
                 "kappa": self.gains.kappa.tolist(),
             },
             "simulation": {f.name: getattr(self.simulation, f.name) for f in setting_fields()},
-            "safety": {"radius": self.safety.radius},
+            "safety": self.safety.to_dict(),
             **({} if self.network is None else {"network": self.network.to_dict()}),
             "plant": {"model": "double-integrator"}
             if self.vehicle is None
@@ -551,7 +596,7 @@ class Scenario:
                 **{k: v for k, v in d["simulation"].items() if k in known}
             ),
             name=d["name"],
-            safety=Safety(d.get("safety", {}).get("radius", 0.0)),
+            safety=Safety.from_dict(d.get("safety", {})),
             network=None if "network" not in d else NetworkModel.from_dict(d["network"]),
             actuation=Actuation.from_dict(drones),
             vehicle=None if plant["model"] != "rotorpy" else VehicleSpec.from_dict(plant),

@@ -336,6 +336,40 @@ class SafetyModel(_Model):
     """Separation between drones (optional table; owner: ``scenario.model.Safety``)."""
 
     radius: float = Field(0.0, ge=0, description=SAFETY_RADIUS_DOC)
+    filter: Literal["none", "barrier"] = Field(
+        "none",
+        description="barrier: each drone filters the law's command to keep the radius from "
+        "every drone it senses (sampled mode); none (default): the commands fly as they are",
+    )
+    sensing_radius: float | None = Field(
+        None, gt=0, le=1e6, description="m: a drone avoids the drones within it (default 5 radii)"
+    )
+    gain: float | None = Field(
+        None, gt=0, le=1e6, description="1/s: the barrier's gain, dh/dt >= -gain h (default 4)"
+    )
+    braking: float | None = Field(
+        None,
+        gt=0,
+        le=1e6,
+        description="m/s^2: the deceleration the barrier assumes (default half the smallest "
+        "u_max, or 2 without limits)",
+    )
+    vertical_stretch: float | None = Field(
+        None, ge=1, le=100, description="the keep-out ellipsoid's height in radii (>= 1; 1)"
+    )
+    accel_margin: float | None = Field(
+        None,
+        ge=0,
+        le=1e6,
+        description="m/s^2: the nominal model's acceleration error the barrier holds against",
+    )
+    neighbour_accel: float | None = Field(
+        None,
+        gt=0,
+        le=1e6,
+        description="m/s^2: a neighbour's largest acceleration between two of its state "
+        "messages (default 2 braking)",
+    )
 
 
 class SwarmHostModel(_Model):

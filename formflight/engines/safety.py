@@ -1,0 +1,122 @@
+"""The safety filter inside the sampled engine: what it changes each tick, over threads,
+and what a run records of it (per sample, per drone, the run's figures)."""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+
+import numpy as np
+
+from ..gains import GainSolver
+from ..safety import FALLBACK, KEPT, BarrierParams, SafetyFilter
+from ..safety.barrier import model_error
+from ..scenario.model import Scenario
+from .threads import over_ranges, ranges, thread_count
+
+
+def barrier_params(scenario: Scenario) -> BarrierParams:
+    """The scenario's ``[safety]`` filter resolved against its radius, limits and nominal
+    model."""
+    spec = scenario.safety.filter
+    assert spec is not None
+    act = scenario.actuation
+    return BarrierParams.resolve(
+        spec, scenario.safety.radius, scenario.plant.E_nom, scenario.plant.Gamma_nom,
+        act.u_max, act.kind == "norm",
+    )  # fmt: skip
+
+
+class SafetyRecord:
+    """The run's :class:`~formflight.safety.SafetyFilter` (the gains' backend: compiled
+    unless ``riccati = "reference"``) and its tallies."""
+
+    def __init__(self, scenario: Scenario, gains: GainSolver, dt: float) -> None:
+        compiled = gains.pick(lambda g: False, lambda g: True)
+        self.filter = SafetyFilter(barrier_params(scenario), compiled=compiled)
+        n = scenario.n_drones
+        self.dt = dt
+        self.threads = thread_count()
+        self.parts = ranges(n, self.threads)
+        self.peak = np.zeros(n)  # since the last sample
+        self.active = np.zeros(n, dtype=np.int64)
+        self.ticks = 0
+        self.active_total = np.zeros(n, dtype=np.int64)  # over the run
+        self.fallbacks = np.zeros(n, dtype=np.int64)
+        self.any_active_ticks = 0
+        self.largest = 0.0
+        self.first_fallback: tuple[float, int] | None = None  # (t, drone)
+        #: each drone's velocity and applied command at the last tick (the model error)
+        self.v_before: np.ndarray | None = None
+        self.u_before = np.zeros((n, 3))
+        self.dist = np.zeros((n, 3))
+
+    def _over(self, work: Callable[[int, int], None], n: int) -> None:
+        over_ranges(work, self.parts, self.threads)
+
+    def apply(
+        self, p: np.ndarray, v: np.ndarray, u: np.ndarray, t: float
+    ) -> tuple[np.ndarray, np.ndarray]:
+        """``(u_applied (N, 3), filtered (N,) bool)`` at the tick at ``t`` s."""
+        prm = self.filter.params
+        if self.v_before is not None:
+            self.dist = model_error(self.dist, v, self.v_before, self.u_before, prm, self.dt)
+        out = self.filter.apply(p, v, u, self.dist, self._over)
+        self.v_before = v.copy()
+        self.u_before = out.u
+        filtered = out.status != KEPT
+        fell = out.status == FALLBACK
+        np.maximum(self.peak, out.change, out=self.peak)
+        self.active += filtered
+        self.active_total += filtered
+        self.ticks += 1
+        if filtered.any():
+            self.any_active_ticks += 1
+            self.largest = max(self.largest, float(out.change.max()))
+        if fell.any():
+            self.fallbacks += fell
+            if self.first_fallback is None:
+                self.first_fallback = (t, int(np.flatnonzero(fell)[0]) + 1)
+        return out.u, filtered
+
+    def sample(self) -> dict[str, np.ndarray]:
+        """This sample's ``results.dataset.FILTER_VARIABLES``; the tallies start again."""
+        out = {
+            "filter_change": self.peak.copy(),
+            "filter_active": self.active / max(self.ticks, 1),
+        }
+        self.peak[:] = 0.0
+        self.active[:] = 0
+        self.ticks = 0
+        return out
+
+    def results(self, duration: float) -> tuple[dict[str, tuple], dict[str, object]]:
+        """Per-drone variables and the run's attributes."""
+        steps = max(round(duration / self.dt), 1)
+        extra: dict[str, tuple] = {
+            "filter_time": (
+                ("drone",),
+                self.active_total / steps,
+                {"long_name": "share of the time the safety filter changed the command",
+                 "units": "1"},
+            ),
+            "filter_fallbacks": (
+                ("drone",),
+                self.fallbacks.copy(),
+                {"long_name": "controller ticks on which no command kept every barrier "
+                 "(the drone braked)", "units": "1"},
+            ),
+        }  # fmt: skip
+        prm = self.filter.params
+        attrs: dict[str, object] = {
+            "filter": "barrier",
+            "filter_active_s": self.any_active_ticks * self.dt,
+            "filter_max_change": self.largest,
+            "filter_infeasible_ticks": int(self.fallbacks.sum()),
+            "filter_braking": prm.braking,
+            "filter_sensing_radius": prm.sensing,
+        }
+        if self.first_fallback is not None:
+            attrs["filter_first_infeasible"] = (
+                f"drone {self.first_fallback[1]} at t = {self.first_fallback[0]:.3f} s"
+            )
+        return extra, attrs

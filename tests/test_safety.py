@@ -1,0 +1,200 @@
+"""The barrier safety filter: its least-distance solver against maintained QP solvers, the
+compiled mirror against the numpy reference, and what the filter guarantees in flight."""
+
+from __future__ import annotations
+
+import warnings
+from dataclasses import replace
+
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from formflight.engines import simulate
+from formflight.errors import ScenarioError
+from formflight.kernels import safety as K
+from formflight.safety import BarrierFilter, BarrierParams, SafetyFilter
+from formflight.safety import barrier as B
+from formflight.scenario.model import Safety, paper_scenario
+
+qpsolvers = pytest.importorskip("qpsolvers")
+
+
+def _instance(seed: int, m: int) -> tuple[np.ndarray, np.ndarray, np.ndarray, float]:
+    """Half-spaces ``a u <= r`` (unit rows) around a strictly feasible point within 5 of
+    the origin, and a target ``u0``; the scale of the answer, for tolerances."""
+    rng = np.random.default_rng(seed)
+    a = rng.normal(size=(m, 3))
+    a /= np.linalg.norm(a, axis=1)[:, None]
+    inside = rng.uniform(-5, 5, size=3)
+    r = a @ inside + rng.uniform(0.01, 2.0, size=m)
+    u0 = rng.normal(size=3) * 6
+    return a, r, u0, 1.0 + float(np.linalg.norm(u0 - inside))
+
+
+def _compiled(u0: np.ndarray, a: np.ndarray, r: np.ndarray) -> np.ndarray | None:
+    m = a.shape[0]
+    rows = m + 6 + K.NORM_CUTS + 1
+    A, R = np.zeros((rows, 3)), np.zeros(rows)
+    A[:m], R[:m] = a, r
+    u = np.empty(3)
+    ok = K.least_distance(
+        u0, A, R, m, u, np.empty(6 * rows + 32), np.empty(4, np.int64), np.empty(rows, bool)
+    )
+    return u if ok else None
+
+
+def test_constants_of_the_mirror_are_the_reference_s():
+    names = ("NORM_CUTS", "LIMIT_RTOL", "FEASIBLE_TOL", "INFEASIBLE_TOL", "RELAX_STEPS")
+    assert all(getattr(K, n) == getattr(B, n) for n in names)
+    assert (K.KEPT, K.CHANGED, K.FALLBACK) == (B.KEPT, B.CHANGED, B.FALLBACK)
+
+
+@settings(max_examples=300, deadline=None)
+@given(st.integers(0, 2**32 - 1), st.integers(1, 14))
+def test_least_distance_is_the_qp_solvers_answer(seed, m):
+    """The projection of u0 on a polyhedron is unique: the reference (scipy's NNLS), the
+    compiled NNLS and daqp and clarabel (through qpsolvers) find the same point, to the
+    solvers' accuracy (an objective within 1e-12 of the optimum moves the point by 1e-6 of
+    the scale)."""
+    a, r, u0, scale = _instance(seed, m)
+    ref = B.least_distance(u0, a, r)
+    comp = _compiled(u0, a, r)
+    assert ref is not None and comp is not None
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        daqp = qpsolvers.solve_qp(np.eye(3), -u0, a, r, solver="daqp")
+        clar = qpsolvers.solve_qp(np.eye(3), -u0, a, r, solver="clarabel")
+    for x in (ref, comp, clar):
+        assert np.abs(x - daqp).max() <= 1e-6 * scale
+    assert np.abs(ref - comp).max() <= 1e-8 * scale
+    for x in (ref, comp):
+        assert (a @ x - r).max() <= 1e-8 * scale
+
+
+@settings(max_examples=200, deadline=None)
+@given(st.integers(0, 2**32 - 1))
+def test_infeasible_sets_are_found_infeasible(seed):
+    """Two opposite half-spaces with a gap between them: nobody keeps both (daqp agrees)."""
+    rng = np.random.default_rng(seed)
+    n = rng.normal(size=3)
+    n /= np.linalg.norm(n)
+    extra = rng.normal(size=(rng.integers(0, 5), 3))
+    a = np.vstack([n, -n, extra / np.linalg.norm(extra, axis=1)[:, None]])
+    gap = rng.uniform(0.01, 3.0)
+    r = np.concatenate([[0.0, -gap], rng.uniform(0, 5, size=extra.shape[0])])
+    u0 = rng.normal(size=3)
+    assert B.least_distance(u0, a, r) is None
+    assert _compiled(u0, a, r) is None
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        assert qpsolvers.solve_qp(np.eye(3), -u0, a, r, solver="daqp") is None
+
+
+def _swarm(seed: int, n: int) -> tuple[np.ndarray, ...]:
+    rng = np.random.default_rng(seed)
+    p = rng.uniform(0, 4, size=(n, 3))
+    v = rng.normal(size=(n, 3)) * 2
+    u = rng.normal(size=(n, 3)) * 5
+    dist = rng.normal(size=(n, 3)) * 0.3
+    E = -np.eye(3) * rng.uniform(0.5, 2, size=(n, 1, 1))
+    G = np.eye(3) * rng.uniform(0.5, 2, size=(n, 1, 1)) + rng.normal(size=(n, 3, 3)) * 0.05
+    return p, v, u, dist, E, G
+
+
+@settings(max_examples=40, deadline=None)
+@given(
+    st.integers(0, 2**32 - 1),
+    st.integers(2, 60),
+    st.sampled_from([None, 4.0]),
+    st.booleans(),
+    st.sampled_from([1.0, 2.0]),
+)
+def test_compiled_filter_equals_the_reference(seed, n, u_max, norm, stretch):
+    """A random swarm (positions, velocities, commands, model errors, nominal models): the
+    compiled filter's commands and statuses are the reference's, to the least-distance
+    solver's accuracy; its neighbour grid finds exactly the k-d tree's pairs."""
+    p, v, u, dist, E, G = _swarm(seed, n)
+    spec = BarrierFilter(sensing_radius=1.5, vertical_stretch=stretch, accel_margin=0.1)
+    lim = None if u_max is None else np.full(n, u_max)
+    prm = BarrierParams.resolve(spec, 0.3, E, G, lim, norm)
+    start, nbr = K.sensed_neighbours(p, prm.sensing)
+    pairs = B.sensed_pairs(p, prm.sensing)
+    grid = {(i, int(j)) for i in range(n) for j in nbr[start[i] : start[i + 1]] if i < j}
+    assert grid == {(int(i), int(j)) for i, j in pairs}
+    ref = SafetyFilter(prm, compiled=False).apply(p, v, u, dist)
+    comp = SafetyFilter(prm, compiled=True).apply(p, v, u, dist)
+    same = ref.status == comp.status
+    assert same.mean() >= 0.9  # (a status may flip on a constraint met within rounding)
+    # kept and changed commands are unique answers; a fallback's is the end of a bisection
+    # whose steps may classify a point on the boundary either way: finite and within the
+    # limit, checked below
+    exact = same & (ref.status != B.FALLBACK)
+    scale = 1.0 + np.abs(u).max() + np.abs(ref.u).max()
+    assert np.abs(ref.u[exact] - comp.u[exact]).max(initial=0) <= 1e-7 * scale
+    assert np.isfinite(comp.u).all()
+    if u_max is not None:  # every changed command within the limit (kept ones: clipped
+        # by the plant, as without the filter)
+        size = np.linalg.norm(comp.u, axis=1) if norm else np.abs(comp.u).max(axis=1)
+        assert (size[comp.status != B.KEPT] <= u_max * (1 + 1e-9)).all()
+
+
+def test_the_filter_keeps_a_head_on_pair_apart():
+    """Two drones flying at each other at 4 m/s with the law commanding nothing: without
+    the filter they pass through each other; with it they stop beyond the radius."""
+    E = np.stack([np.zeros((3, 3))] * 2)
+    G = np.stack([np.eye(3)] * 2)
+    prm = BarrierParams.resolve(BarrierFilter(sensing_radius=20.0, braking=3.0), 0.5, E, G,
+                                None, True)  # fmt: skip
+    filt = SafetyFilter(prm)
+    p = np.array([[-5.0, 0, 0], [5.0, 0, 0]])
+    v = np.array([[2.0, 0, 0], [-2.0, 0, 0]])
+    dt, closest = 0.01, np.inf
+    for _ in range(1000):
+        out = filt.apply(p, v, np.zeros((2, 3)), np.zeros((2, 3)))
+        p = p + v * dt + 0.5 * out.u * dt**2
+        v = v + out.u * dt
+        closest = min(closest, float(np.linalg.norm(p[0] - p[1])))
+    assert 0.5 < closest < 1.0  # stopped beyond R, not far beyond it
+    assert np.abs(v).max() < 0.05
+
+
+def test_a_filtered_paper_flight_is_safe_and_converges():
+    """The paper's five drones (the true input gain twice the nominal one, damping half):
+    unfiltered they pass 2.0 m apart; with a 2.2 m radius the filter keeps every sample
+    beyond it, and the formation is reached as without it (the filter is idle near the
+    end: the final errors agree to the sampled law's own residual)."""
+    sc = paper_scenario(1).with_settings(mode="sampled", duration=60.0)
+    off = simulate(sc)
+    on = simulate(replace(sc, safety=Safety(2.2, BarrierFilter(sensing_radius=8.0))))
+    assert float(off.min_separation.min()) < 2.2
+    assert float(on.min_separation.min()) >= 2.2
+    assert on.attrs["filter_infeasible_ticks"] == 0
+    assert on.attrs["filter_active_s"] > 0
+    assert float(on.filter_change.values[-100:].max()) == 0.0  # idle over the last 10 s
+    e_off = np.linalg.norm(off.e.values[-1], axis=-1).max()
+    e_on = np.linalg.norm(on.e.values[-1], axis=-1).max()
+    assert abs(e_on - e_off) <= 0.02 + 0.2 * e_off
+
+
+def test_the_reference_and_compiled_filtered_flights_agree():
+    sc = paper_scenario(1).with_settings(mode="sampled", duration=8.0)
+    sc = replace(sc, safety=Safety(2.2, BarrierFilter(sensing_radius=8.0)))
+    fast = simulate(sc)
+    ref = simulate(sc.with_settings(riccati="reference"))
+    assert np.abs(fast.p.values - ref.p.values).max() < 1e-5
+    assert fast.attrs["filter_active_s"] == ref.attrs["filter_active_s"]
+
+
+def test_settings_are_checked():
+    with pytest.raises(ScenarioError, match=r"safety\.radius"):
+        Safety(0.0, BarrierFilter())
+    with pytest.raises(ScenarioError, match=r"safety\.vertical_stretch"):
+        BarrierFilter(vertical_stretch=0.5)
+    with pytest.raises(ScenarioError, match=r"safety\.gain"):
+        Safety.from_dict({"radius": 1.0, "gain": 2.0})
+    with pytest.raises(ScenarioError, match="sampled"):
+        replace(paper_scenario(1), safety=Safety(1.0, BarrierFilter()))
+    d = Safety(1.0, BarrierFilter(gain=2.0, braking=3.0)).to_dict()
+    assert Safety.from_dict(d) == Safety(1.0, BarrierFilter(gain=2.0, braking=3.0))
