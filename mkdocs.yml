@@ -58,6 +58,7 @@ nav:
   - Scenario files: scenario-files.md
   - Result files: results.md
   - Network: network.md
+  - Safety filter: safety.md
   - Swarm: swarm.md
   - Quadrotors: quadrotors.md
   - Campaigns: campaigns.md
@@ -72,6 +73,7 @@ nav:
       - formflight.campaign: api/campaign.md
       - formflight.runtime: api/runtime.md
       - formflight.plants: api/plants.md
+      - formflight.safety: api/safety.md
       - formflight.core: api/core.md
       - formflight.gains: api/gains.md
       - formflight.network: api/network.md

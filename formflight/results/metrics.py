@@ -36,6 +36,11 @@ class Summary:
     # spent at a limit, and the RMS of max_i |e_i| over the last fifth of the run (m)
     saturation: float = float("nan")
     tail_error: float = float("nan")
+    # with the safety filter: the time any drone's command was changed (s), the largest
+    # change (m/s^2) and the drone-ticks on which no command kept every barrier
+    filter_active: float = float("nan")
+    filter_change: float = float("nan")
+    filter_infeasible: float = float("nan")
 
 
 def error_norm(ds: xr.Dataset) -> np.ndarray:
@@ -124,6 +129,9 @@ def summarize(ds: xr.Dataset, band: float = 0.1) -> Summary:
         delivered=_attr(ds, "network_delivered_ratio"),
         saturation=_attr(ds, "saturation_max"),
         tail_error=tail_error(ds) if "saturation_max" in ds.attrs else float("nan"),
+        filter_active=_attr(ds, "filter_active_s"),
+        filter_change=_attr(ds, "filter_max_change"),
+        filter_infeasible=_attr(ds, "filter_infeasible_ticks"),
     )
 
 
@@ -165,30 +173,41 @@ def format_table(summaries: list[Summary], band: float = 0.1) -> str:
         "(sampled); swing: largest |e| of a component after it first crosses zero; "
         "min sep: smallest distance between two drones, the pair and when"
     )
-    if any(not np.isnan(s.messages_per_s) for s in summaries):  # the communication cost
-        columns += [("msg/s/drone", ">11.4g"), ("B/s/drone", ">10.4g"), ("delivered", ">9.1%")]
-        rows = [
-            (
-                *row,
-                *(
-                    None if np.isnan(x) else x
-                    for x in (s.messages_per_s, s.bytes_per_s, s.delivered)
-                ),
-            )
-            for row, s in zip(rows, summaries)
-        ]
-        note += "; msg/s, B/s: sent per drone (network model); delivered: share that arrived"
-    if any(not np.isnan(s.saturation) for s in summaries):  # actuator limits, vehicles
-        columns += [("tail |e| m", ">10.3g"), ("sat", ">6.1%")]
-        rows = [
-            (*row, *(None if np.isnan(x) else x for x in (s.tail_error, s.saturation)))
-            for row, s in zip(rows, summaries)
-        ]
-        note += (
-            "; tail |e|: RMS of max_i |e_i| over the last fifth of the run; sat: the largest "
-            "share of the time a drone spent at an actuator limit"
-        )
+    for present, fields, cols, text in _OPTIONAL_COLUMNS:
+        if any(not np.isnan(getattr(s, present)) for s in summaries):
+            columns += cols
+            rows = [
+                (*row, *(None if np.isnan(x := getattr(s, f)) else x for f in fields))
+                for row, s in zip(rows, summaries)
+            ]
+            note += text
     return tables.format_table(columns, rows) + note
+
+
+#: The column groups a table gets when any run has them: the Summary field that is nan
+#: where a run has none, the fields shown, the columns, the note's text.
+_OPTIONAL_COLUMNS: list[tuple[str, tuple[str, ...], list[tuple[str, str]], str]] = [
+    (  # the communication cost
+        "messages_per_s",
+        ("messages_per_s", "bytes_per_s", "delivered"),
+        [("msg/s/drone", ">11.4g"), ("B/s/drone", ">10.4g"), ("delivered", ">9.1%")],
+        "; msg/s, B/s: sent per drone (network model); delivered: share that arrived",
+    ),
+    (  # actuator limits, vehicles
+        "saturation",
+        ("tail_error", "saturation"),
+        [("tail |e| m", ">10.3g"), ("sat", ">6.1%")],
+        "; tail |e|: RMS of max_i |e_i| over the last fifth of the run; sat: the largest "
+        "share of the time a drone spent at an actuator limit",
+    ),
+    (  # the safety filter
+        "filter_active",
+        ("filter_active", "filter_change", "filter_infeasible"),
+        [("filter s", ">8.2f"), ("max du", ">8.3g"), ("infeasible", ">10.0f")],
+        "; filter s: time the safety filter changed a command; max du: its largest "
+        "change, m/s^2; infeasible: drone-ticks no command kept every barrier",
+    ),
+]
 
 
 def _pair_at(c: Closest) -> str:

@@ -44,6 +44,7 @@ from .delay_margin import (
     tick_stable,
 )
 from .model import network_error
+from .safety_checks import filter_conditions
 from .spec import ScenarioSpec
 
 #: Largest uncertainty scaling the margin search tries.
@@ -784,6 +785,7 @@ def check(spec: ScenarioSpec, margins: bool | None = None) -> CheckReport:
     rows, not_hurwitz, unevaluated, margins_note = _drone_rows(spec, alpha0, ranks, margins)
     conditions.append(_closed_loop(rows, not_hurwitz, unevaluated, n))
     conditions.append(_spacing(spec))
+    conditions += [Condition(*c) for c in filter_conditions(spec)]
     conditions.append(_plant(spec))
     if spec.network is not None:
         conditions += _network(spec, spec.network, phi, alpha0)

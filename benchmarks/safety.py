@@ -1,0 +1,84 @@
+"""The safety filter's cost as a user sees it: the same sampled run with and without
+``[safety] filter = "barrier"``, whole wall times side by side, in one process.
+
+    python benchmarks/safety.py [--n 1000 10000] [--duration 10] [--radius 0.3]
+
+Drones start uniformly at random in a box (mean spacing about 1 m) and fly into a 2 m
+grid behind the paper's leader; prints per N: both wall times, their ratio, the
+filtered run's closest approach, the samples closer than the radius, its infeasible
+drone-ticks and the final formation errors of both runs.
+"""
+
+from __future__ import annotations
+
+import argparse
+import time
+from dataclasses import replace
+
+import numpy as np
+from scipy.spatial import cKDTree
+
+from formflight.blas import single_threaded
+from formflight.core.graph import Graph
+from formflight.engines import simulate, warm_up
+from formflight.safety import BarrierFilter
+from formflight.scenario.generators import knn, leader_edges
+from formflight.scenario.model import Safety, paper_scenario
+
+
+def scenario(n: int, duration: float, radius: float, seed: int = 0):  # type: ignore[no-untyped-def]
+    """``n`` drones at random in a box of mean spacing 1 m, into a 2 m grid."""
+    base = paper_scenario(1)
+    rng = np.random.default_rng(seed)
+    side = n ** (1 / 3)
+    p0 = rng.uniform(0, side, size=(n, 3))
+    while True:  # none closer than twice the radius at the start: redraw one of each pair
+        close = cKDTree(p0).query_pairs(2 * radius, output_type="ndarray")
+        if close.size == 0:
+            break
+        redo = np.unique(close[:, 1])
+        p0[redo] = rng.uniform(0, side, size=(redo.size, 3))
+    cols = int(np.ceil(np.sqrt(n)))
+    k = np.arange(n)
+    slots = np.stack([2.0 * (k % cols), -2.0 * (k // cols), np.zeros(n)], axis=1)
+    drones = list(range(1, n + 1))
+    edges = knn(drones, slots, 3) + leader_edges(drones[:10])
+    graph = Graph.from_edges(n, edges)
+    plant = base.plant.__class__(
+        *(np.broadcast_to(getattr(base.plant, f)[0], (n, 3, 3)).copy()
+          for f in ("E_nom", "Gamma_nom", "dE", "dGamma"))
+    )  # fmt: skip
+    gains = base.gains.of(n, 1.0, 4.0, 1.0)
+    sc = replace(base, graph=graph, formation=slots, plant=plant, p_init=p0,
+                 v_init=np.zeros((n, 3)), gains=gains, name=f"{n} from a box")  # fmt: skip
+    sc = sc.with_settings(mode="sampled", duration=duration, sample_interval=0.1)
+    return sc, replace(sc, safety=Safety(radius, BarrierFilter(sensing_radius=4 * radius)))
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--n", type=int, nargs="+", default=[1000])
+    ap.add_argument("--duration", type=float, default=10.0)
+    ap.add_argument("--radius", type=float, default=0.3)
+    a = ap.parse_args()
+    with single_threaded():
+        warm_up("sampled")
+        print(f"{'N':>7} {'off s':>8} {'on s':>8} {'ratio':>6} {'min sep m':>10} "
+              f"{'viol':>5} {'infeas':>7} {'|e| off':>9} {'|e| on':>9}")  # fmt: skip
+        for n in a.n:
+            off_sc, on_sc = scenario(n, a.duration, a.radius)
+            t0 = time.perf_counter()
+            off = simulate(off_sc)
+            t1 = time.perf_counter()
+            on = simulate(on_sc)
+            t2 = time.perf_counter()
+            sep = on["min_separation"].values
+            e = [float(np.linalg.norm(d["e"].values[-1], axis=-1).max()) for d in (off, on)]
+            bad, infeasible = int((sep < a.radius).sum()), on.attrs["filter_infeasible_ticks"]
+            print(f"{n:>7} {t1 - t0:>8.2f} {t2 - t1:>8.2f} {(t2 - t1) / (t1 - t0):>6.2f} "
+                  f"{np.nanmin(sep):>10.4g} {bad:>5} {infeasible:>7} {e[0]:>9.3g} "
+                  f"{e[1]:>9.3g}")  # fmt: skip
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,75 @@
+"""``formflight check`` for the safety filter: the formation it must let the drones reach,
+and whether the drones sense each other early enough to brake."""
+
+from __future__ import annotations
+
+from typing import Literal
+
+import numpy as np
+from scipy.linalg import expm
+
+from ..core.separation import closest_pairs
+from ..safety import BarrierParams
+from .spec import ScenarioSpec
+
+#: The names of the filter's lines in the report.
+FILTER_SLOTS = "formation slots apart by twice the safety radius (safety filter)"
+FILTER_SENSING = "braking distance within the sensing radius (safety filter)"
+#: Times at which the leader's speed is sampled over the run.
+SPEED_SAMPLES = 400
+
+
+def leader_speed(spec: ScenarioSpec) -> float:
+    """The leader's largest speed (m/s) over the run, sampled at :data:`SPEED_SAMPLES`
+    times."""
+    S0, W0, r0 = (np.asarray(x, dtype=float) for x in (spec.S0, spec.W0, spec.r0))
+    t = np.linspace(0.0, spec.settings.duration, SPEED_SAMPLES)
+    step = expm(S0 * (t[1] - t[0])) if t.size > 1 else np.eye(S0.shape[0])
+    r, best = r0.copy(), 0.0
+    for _ in t:
+        best = max(best, float(np.linalg.norm(W0 @ S0 @ r)))
+        r = step @ r
+    return best
+
+
+#: ``(grade, name, ok, detail, drones)``: a report line's fields
+Line = tuple[Literal["standing", "sufficient", "info"], str, bool, str, list[int]]
+
+
+def filter_conditions(spec: ScenarioSpec) -> list[Line]:
+    """``(grade, name, ok, detail, drones)`` of the filter's lines (none without it):
+    slots closer than ``2 R`` in the keep-out metric are refused (standing: the barrier
+    would stay active at the formation and hold the drones short of it); a braking
+    distance at twice the leader's largest speed beyond the sensing radius warns."""
+    filt = spec.safety.filter
+    if filt is None:
+        return []
+    radius = spec.safety.radius
+    prm = BarrierParams.resolve(
+        filt, radius, np.broadcast_to(spec.E_nom, (spec.n_drones, 3, 3)),
+        np.broadcast_to(spec.Gamma_nom, (spec.n_drones, 3, 3)), spec.actuation.u_max,
+        spec.actuation.kind == "norm",
+    )  # fmt: skip
+    out: list[Line] = []
+    scaled = np.asarray(spec.formation, dtype=float) * prm.scale
+    dist, pair = closest_pairs(scaled[None])
+    if np.isfinite(dist[0]):
+        i, j = (int(x) + 1 for x in pair[0])
+        ok = bool(dist[0] >= 2.0 * radius)
+        shape = "" if prm.stretch == 1.0 else f" (keep-out stretched {prm.stretch:g}x in z)"
+        detail = (
+            f"closest slots: drones {i} and {j}, {dist[0]:.4g} m{shape} against 2 x "
+            f"{radius:g} m" + ("" if ok else ": move the slots apart or lower the radius")
+        )
+        out.append(("standing", FILTER_SLOTS, ok, detail, [] if ok else [i, j]))
+    speed = 2.0 * leader_speed(spec)
+    stop = speed**2 / (4.0 * prm.braking)
+    ok = bool(radius + stop <= prm.sensing)
+    detail = (
+        f"two drones closing at {speed:.3g} m/s (twice the leader's top speed) need "
+        f"{stop:.3g} m to stop braking {prm.braking:g} m/s^2 each, beyond the radius "
+        f"{radius:g} m: {radius + stop:.3g} m against the sensing radius {prm.sensing:g} m"
+        + ("" if ok else " (raise safety.sensing_radius or safety.braking)")
+    )
+    out.append(("sufficient", FILTER_SENSING, ok, detail, []))
+    return out
