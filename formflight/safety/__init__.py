@@ -10,11 +10,29 @@ compiled mirror is :mod:`formflight.kernels.safety`).
 
 from __future__ import annotations
 
-from .barrier import CHANGED as CHANGED
-from .barrier import FALLBACK as FALLBACK
-from .barrier import KEPT as KEPT
-from .barrier import BarrierParams as BarrierParams
-from .barrier import Outcome as Outcome
-from .filter import SafetyFilter as SafetyFilter
+from typing import TYPE_CHECKING
+
+from ..lazy import lazy_attributes
 from .spec import FILTER_KINDS as FILTER_KINDS
 from .spec import BarrierFilter as BarrierFilter
+
+if TYPE_CHECKING:
+    from .barrier import CHANGED as CHANGED
+    from .barrier import FALLBACK as FALLBACK
+    from .barrier import KEPT as KEPT
+    from .barrier import BarrierParams as BarrierParams
+    from .barrier import Outcome as Outcome
+    from .filter import SafetyFilter as SafetyFilter
+
+#: imported on first use: the maths load scipy, the filter numba (the settings are all a
+#: scenario file needs)
+_LAZY = {
+    "CHANGED": ".barrier",
+    "FALLBACK": ".barrier",
+    "KEPT": ".barrier",
+    "BarrierParams": ".barrier",
+    "Outcome": ".barrier",
+    "SafetyFilter": ".filter",
+}
+
+__getattr__ = lazy_attributes(__name__, _LAZY, globals())
