@@ -49,3 +49,15 @@ def numerics() -> list[str]:
     if isinstance(found, dict):
         lines.append("numpy cpu " + " ".join(k for k, on in sorted(found.items()) if on))
     return lines
+
+
+def numerics_differ(mine: list[str], theirs: list[str]) -> list[str]:
+    """The lines of two :func:`numerics` that disagree on what both processes loaded (a
+    library one of them never loaded computes nothing there): each library by its file,
+    and NumPy's CPU dispatch."""
+    a = {line.split(" ", 1)[0]: line for line in mine}
+    b = {line.split(" ", 1)[0]: line for line in theirs}
+    return sorted(
+        {a[k] for k in a.keys() & b.keys() if a[k] != b[k]}
+        | {b[k] for k in a.keys() & b.keys() if a[k] != b[k]}
+    )

@@ -42,14 +42,19 @@ def test_numerics_selecting_variables_reach_a_node_process():
 
 
 def test_a_node_whose_numerics_differ_refuses_to_fly(tmp_path):
-    """The check itself: a run spec naming other numerics stops the node at once with a
-    line saying why (exit status 2), before it builds anything."""
+    """The check itself: a run spec whose launcher picked another kernel in a library the
+    node loads too stops the node at once with a line saying why (exit status 2), before
+    it builds anything; a library only the launcher loaded is no difference."""
     from formflight.runtime.spec import RunSpec
+
+    mine = numerics()
+    other = [mine[0].rsplit(" kernel ", 1)[0] + " kernel Katmai", *mine[1:]]
+    other.append("libonlythelauncher.so openblas 0.3.15 kernel Haswell")
 
     spec = RunSpec(
         session=1, swarm="t", n_ticks=1, rate_hz=10.0, ports={}, run_dir=str(tmp_path),
         scenario_file=str(tmp_path / "none.pickle"), stale_after=1, hold=1,
-        launcher_pid=os.getpid(), numerics=[*numerics(), "another BLAS kernel Katmai"],
+        launcher_pid=os.getpid(), numerics=other,
     )  # fmt: skip
     path = tmp_path / "spec.json"
     spec.save(path)
@@ -65,4 +70,4 @@ def test_a_node_whose_numerics_differ_refuses_to_fly(tmp_path):
     os.close(r)
     assert res.returncode == 2
     assert "numerics differ from its launcher's" in res.stderr
-    assert "another BLAS kernel Katmai" in res.stderr
+    assert "kernel Katmai" in res.stderr and "libonlythelauncher" not in res.stderr

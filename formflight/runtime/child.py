@@ -39,7 +39,7 @@ from typing import Any
 
 import numpy as np
 
-from ..blas import numerics, single_threaded
+from ..blas import numerics, numerics_differ, single_threaded
 from ..results.output import AtomicFile
 from ..scenario.model import Scenario
 from .messages import Codec, Rejection
@@ -557,9 +557,8 @@ def child_main(argv: Sequence[str] | None = None) -> int:
     if key is None:
         log.error("no swarm key on the inherited pipe (--key-fd)")
         return 2
-    mine = numerics()
-    if spec.numerics and mine != spec.numerics:
-        differ = sorted(set(mine) ^ set(spec.numerics))
+    differ = numerics_differ(numerics(), spec.numerics)
+    if differ:
         log.error(
             "this node's numerics differ from its launcher's (%s): an environment variable "
             "that selects them did not reach it; it would not compute the launcher's numbers",
