@@ -57,7 +57,5 @@ def numerics_differ(mine: list[str], theirs: list[str]) -> list[str]:
     and NumPy's CPU dispatch."""
     a = {line.split(" ", 1)[0]: line for line in mine}
     b = {line.split(" ", 1)[0]: line for line in theirs}
-    return sorted(
-        {a[k] for k in a.keys() & b.keys() if a[k] != b[k]}
-        | {b[k] for k in a.keys() & b.keys() if a[k] != b[k]}
-    )
+    differ = [k for k in a.keys() & b.keys() if a[k] != b[k]]
+    return sorted([a[k] for k in differ] + [b[k] for k in differ])

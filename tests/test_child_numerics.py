@@ -11,7 +11,6 @@ from pathlib import Path
 
 import pytest
 
-from formflight.blas import numerics
 from formflight.runtime.spec import child_env
 
 ROOT = Path(__file__).resolve().parent.parent
@@ -47,7 +46,8 @@ def test_a_node_whose_numerics_differ_refuses_to_fly(tmp_path):
     it builds anything; a library only the launcher loaded is no difference."""
     from formflight.runtime.spec import RunSpec
 
-    mine = numerics()
+    env = child_env({**os.environ}, b"\x02" * 32, str(ROOT))
+    mine = _numerics_of(env)  # a node's (this process may have loaded more libraries)
     other = [mine[0].rsplit(" kernel ", 1)[0] + " kernel Katmai", *mine[1:]]
     other.append("libonlythelauncher.so openblas 0.3.15 kernel Haswell")
 
@@ -61,7 +61,6 @@ def test_a_node_whose_numerics_differ_refuses_to_fly(tmp_path):
     r, w = os.pipe()
     os.write(w, (b"\x02" * 32).hex().encode())
     os.close(w)
-    env = child_env({**os.environ}, b"\x02" * 32, str(ROOT))
     res = subprocess.run(
         [sys.executable, "-m", "formflight.runtime.child", "leader", str(path),
          "--key-fd", str(r)],

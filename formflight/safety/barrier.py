@@ -78,7 +78,6 @@ class BarrierParams:
     braking: float
     stretch: float
     margin: float
-    neighbour_accel: float
     E_nom: np.ndarray
     G_nom: np.ndarray
     u_max: np.ndarray
@@ -105,11 +104,10 @@ class BarrierParams:
         else:
             braking = DEFAULT_BRAKING
         sensing = spec.sensing_radius or DEFAULT_SENSING * radius
-        accel = spec.neighbour_accel or 2.0 * braking
         G = np.ascontiguousarray(G_nom, dtype=float)
         return cls(
             float(radius), float(sensing), spec.gain, float(braking), spec.vertical_stretch,
-            spec.accel_margin, float(accel), np.ascontiguousarray(E_nom, dtype=float), G,
+            spec.accel_margin, np.ascontiguousarray(E_nom, dtype=float), G,
             np.ascontiguousarray(lim), bool(norm_limit),
         )  # fmt: skip
 

@@ -48,9 +48,7 @@ class BarrierFilter:
     ``vertical_stretch``: the keep-out shape's vertical semi-axis in radii (>= 1: an
     ellipsoid taller than wide, for downwash). ``accel_margin``: the largest difference
     between a drone's true acceleration and its nominal model's, m/s^2, that the
-    barrier condition is kept against. ``neighbour_accel``: the largest acceleration of a
-    neighbour between two of its state messages, m/s^2, that stale data are inflated by
-    (None: ``2 braking``).
+    barrier condition is kept against.
     """
 
     sensing_radius: float | None = None
@@ -58,7 +56,6 @@ class BarrierFilter:
     braking: float | None = None
     vertical_stretch: float = 1.0
     accel_margin: float = 0.0
-    neighbour_accel: float | None = None
 
     def __post_init__(self) -> None:
         f = "safety."
@@ -73,10 +70,6 @@ class BarrierFilter:
         object.__setattr__(self, "vertical_stretch", stretch)
         margin = _positive(f + "accel_margin", self.accel_margin, strict=False)
         object.__setattr__(self, "accel_margin", margin)
-        if self.neighbour_accel is not None:
-            object.__setattr__(
-                self, "neighbour_accel", _positive(f + "neighbour_accel", self.neighbour_accel)
-            )
 
     def to_dict(self) -> dict[str, Any]:
         return {"filter": "barrier", **asdict(self)}

@@ -363,13 +363,6 @@ class SafetyModel(_Model):
         le=1e6,
         description="m/s^2: the nominal model's acceleration error the barrier holds against",
     )
-    neighbour_accel: float | None = Field(
-        None,
-        gt=0,
-        le=1e6,
-        description="m/s^2: a neighbour's largest acceleration between two of its state "
-        "messages (default 2 braking)",
-    )
 
 
 class SwarmHostModel(_Model):
