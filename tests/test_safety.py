@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import warnings
 from dataclasses import replace
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -17,6 +18,8 @@ from formflight.kernels import safety as K
 from formflight.safety import BarrierFilter, BarrierParams, SafetyFilter
 from formflight.safety import barrier as B
 from formflight.scenario.model import Safety, paper_scenario
+
+EXAMPLES = Path(__file__).resolve().parents[1] / "examples"
 
 qpsolvers = pytest.importorskip("qpsolvers")
 
@@ -198,3 +201,42 @@ def test_settings_are_checked():
         replace(paper_scenario(1), safety=Safety(1.0, BarrierFilter()))
     d = Safety(1.0, BarrierFilter(gain=2.0, braking=3.0)).to_dict()
     assert Safety.from_dict(d) == Safety(1.0, BarrierFilter(gain=2.0, braking=3.0))
+
+
+def test_the_measured_model_error_is_the_plant_s_also_at_the_limit():
+    """The filter's model-error estimate compares the measured acceleration with the
+    nominal model under the command the plant applied: the law's command clipped to
+    ``u_max``. With the true plant equal to the nominal one the estimate stays at the
+    zero-order hold's own O(|E| dt |a|) difference although the law asks for several times
+    the limit; with the paper's plant (twice the nominal input gain) it sees the gain."""
+    from formflight.scenario.model import Actuation
+
+    sc = paper_scenario(1).with_settings(mode="sampled", duration=6.0)
+    n = sc.n_drones
+    act = Actuation(u_max=np.full(n, 1.0), kind="norm", anti_windup="conditional")
+    p = sc.plant
+    exact = replace(sc, plant=p.__class__(p.E_nom, p.Gamma_nom, 0 * p.dE, 0 * p.dGamma))
+    safe = Safety(0.5, BarrierFilter(sensing_radius=2.0))
+    ran = simulate(replace(exact, actuation=act, safety=safe))
+    assert float(np.abs(ran.u.values).max()) > 3.0  # the law asks well beyond the limit
+    dt, E = 1.0 / sc.simulation.rate_hz, float(np.abs(p.E_nom).max())
+    speed = float(np.linalg.norm(ran.v.values, axis=-1).max())
+    assert ran.attrs["filter_model_error"] <= E * dt * (1.0 + E * speed)  # |a| <= 1 + |E v|
+    true = simulate(replace(sc, actuation=act, safety=safe))
+    assert true.attrs["filter_model_error"] > 0.5  # the doubled gain on a 1 m/s^2 command
+
+
+def test_the_command_line_turns_the_filter_on_with_the_sampled_mode(tmp_path):
+    """``--mode sampled --safety-filter barrier`` on a continuous file: the mode is set
+    before the filter is checked."""
+    import subprocess
+    import sys
+
+    run = subprocess.run(
+        [sys.executable, "-m", "formflight", "run", str(EXAMPLES / "paper.toml"), "--mode",
+         "sampled", "--safety-filter", "barrier", "--safety-radius", "2.2",
+         "--sensing-radius", "8", "--duration", "3", "--out", str(tmp_path), "--no-progress"],
+        capture_output=True, text=True, timeout=300,
+    )  # fmt: skip
+    assert run.returncode == 0, run.stderr
+    assert "filter s" in (tmp_path / "summary.txt").read_text()

@@ -98,8 +98,11 @@ def _settings(scenario: Any, kw: dict[str, Any], safety_radius: float | None) ->
     refused (exit status 2)."""
     safety = filter_overrides(kw)
     given = overrides(**kw)
-    scenario = scenario.with_safety(radius=safety_radius, **safety)
-    scenario = scenario.with_settings(**given)
+    # a filter needs the sampled mode: turn it off before, or on after, the mode changes
+    if safety.get("filter") == "none":
+        scenario = scenario.with_safety(radius=safety_radius, **safety).with_settings(**given)
+    else:
+        scenario = scenario.with_settings(**given).with_safety(radius=safety_radius, **safety)
     refuse_inapplicable(given, scenario.simulation.mode)
     return scenario
 

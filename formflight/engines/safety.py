@@ -9,7 +9,7 @@ import numpy as np
 
 from ..gains import GainSolver
 from ..safety import FALLBACK, KEPT, BarrierParams, SafetyFilter
-from ..safety.barrier import model_error
+from ..safety.barrier import clip_commands, model_error
 from ..scenario.model import Scenario
 from .threads import over_ranges, ranges, thread_count
 
@@ -49,6 +49,7 @@ class SafetyRecord:
         self.v_before: np.ndarray | None = None
         self.u_before = np.zeros((n, 3))
         self.dist = np.zeros((n, 3))
+        self.largest_error = 0.0  # m/s^2, the largest |dist| of the run
 
     def _over(self, work: Callable[[int, int], None], n: int) -> None:
         over_ranges(work, self.parts, self.threads)
@@ -60,9 +61,11 @@ class SafetyRecord:
         prm = self.filter.params
         if self.v_before is not None:
             self.dist = model_error(self.dist, v, self.v_before, self.u_before, prm, self.dt)
+            peak = float(np.sqrt(np.einsum("ij,ij->i", self.dist, self.dist).max(initial=0.0)))
+            self.largest_error = max(self.largest_error, peak)
         out = self.filter.apply(p, v, u, self.dist, self._over)
         self.v_before = v.copy()
-        self.u_before = out.u
+        self.u_before = clip_commands(out.u, prm)  # what the plant applies
         filtered = out.status != KEPT
         fell = out.status == FALLBACK
         np.maximum(self.peak, out.change, out=self.peak)
@@ -112,6 +115,7 @@ class SafetyRecord:
             "filter_active_s": self.any_active_ticks * self.dt,
             "filter_max_change": self.largest,
             "filter_infeasible_ticks": int(self.fallbacks.sum()),
+            "filter_model_error": self.largest_error,
             "filter_braking": prm.braking,
             "filter_sensing_radius": prm.sensing,
         }

@@ -196,6 +196,16 @@ def within(u: np.ndarray, u_max: float, norm_limit: bool) -> np.ndarray:
     return np.clip(u, -u_max, u_max)
 
 
+def clip_commands(u: np.ndarray, prm: BarrierParams) -> np.ndarray:
+    """(N, 3): the commands ``u`` (N, 3) clipped to each drone's limit as the plant clips
+    them (what it applies)."""
+    lim = prm.u_max[:, None]
+    if prm.norm_limit:
+        m = np.linalg.norm(u, axis=1, keepdims=True)
+        return np.asarray(u * np.where(m > lim, lim / np.where(m > 0.0, m, 1.0), 1.0))
+    return np.clip(u, -lim, lim)
+
+
 def solve_drone(
     u0: np.ndarray, a: np.ndarray, r: np.ndarray, u_max: float, norm_limit: bool
 ) -> np.ndarray | None:
