@@ -2,11 +2,15 @@
 ``[safety] filter = "barrier"``, whole wall times side by side, in one process.
 
     python benchmarks/safety.py [--n 1000 10000] [--duration 10] [--radius 0.3]
+                                [--sensing 2] [--u-max 4]
 
-Drones start uniformly at random in a box (mean spacing about 1 m) and fly into a 2 m
-grid behind the paper's leader; prints per N: both wall times, their ratio, the
-filtered run's closest approach, the samples closer than the radius, its infeasible
-drone-ticks and the final formation errors of both runs.
+Drones (the paper's vehicles, their acceleration limited to ``u_max``) start uniformly at
+random in a box (mean spacing about 1 m, none closer than twice the radius) and fly into
+a 2 m grid behind the paper's leader; the filter senses ``--sensing`` m and keeps every
+drone below the speed at which drones first sensed head on still stop apart
+(``max_speed = "auto"``). Prints per N: both wall times, their ratio, the filtered run's
+closest approach, the samples closer than the radius, its infeasible drone-ticks and the
+final formation errors of both runs.
 """
 
 from __future__ import annotations
@@ -23,10 +27,10 @@ from formflight.core.graph import Graph
 from formflight.engines import simulate, warm_up
 from formflight.safety import BarrierFilter
 from formflight.scenario.generators import knn, leader_edges
-from formflight.scenario.model import Safety, paper_scenario
+from formflight.scenario.model import Actuation, Safety, paper_scenario
 
 
-def scenario(n: int, duration: float, radius: float, seed: int = 0):  # type: ignore[no-untyped-def]
+def scenario(n: int, duration: float, radius: float, sensing: float, u_max: float, seed: int = 0):  # type: ignore[no-untyped-def]
     """``n`` drones at random in a box of mean spacing 1 m, into a 2 m grid."""
     base = paper_scenario(1)
     rng = np.random.default_rng(seed)
@@ -52,7 +56,9 @@ def scenario(n: int, duration: float, radius: float, seed: int = 0):  # type: ig
     sc = replace(base, graph=graph, formation=slots, plant=plant, p_init=p0,
                  v_init=np.zeros((n, 3)), gains=gains, name=f"{n} from a box")  # fmt: skip
     sc = sc.with_settings(mode="sampled", duration=duration, sample_interval=0.1)
-    return sc, replace(sc, safety=Safety(radius, BarrierFilter(sensing_radius=4 * radius)))
+    sc = replace(sc, actuation=Actuation(np.full(n, u_max), "norm", "conditional"))
+    spec = BarrierFilter(sensing_radius=sensing, max_speed="auto")
+    return sc, replace(sc, safety=Safety(radius, spec))
 
 
 def main() -> None:
@@ -60,13 +66,15 @@ def main() -> None:
     ap.add_argument("--n", type=int, nargs="+", default=[1000])
     ap.add_argument("--duration", type=float, default=10.0)
     ap.add_argument("--radius", type=float, default=0.3)
+    ap.add_argument("--sensing", type=float, default=2.0)
+    ap.add_argument("--u-max", type=float, default=4.0)
     a = ap.parse_args()
     with single_threaded():
         warm_up("sampled")
         print(f"{'N':>7} {'off s':>8} {'on s':>8} {'ratio':>6} {'min sep m':>10} "
               f"{'viol':>5} {'infeas':>7} {'|e| off':>9} {'|e| on':>9}")  # fmt: skip
         for n in a.n:
-            off_sc, on_sc = scenario(n, a.duration, a.radius)
+            off_sc, on_sc = scenario(n, a.duration, a.radius, a.sensing, a.u_max)
             t0 = time.perf_counter()
             off = simulate(off_sc)
             t1 = time.perf_counter()

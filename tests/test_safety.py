@@ -49,9 +49,10 @@ def _compiled(u0: np.ndarray, a: np.ndarray, r: np.ndarray) -> np.ndarray | None
 
 
 def test_constants_of_the_mirror_are_the_reference_s():
-    names = ("NORM_CUTS", "LIMIT_RTOL", "FEASIBLE_TOL", "INFEASIBLE_TOL", "RELAX_STEPS")
+    names = ("NORM_CUTS", "LIMIT_RTOL", "FEASIBLE_TOL", "INFEASIBLE_TOL", "RELAX_STEPS",
+             "SEGMENT_EPS", "PULL_STEPS")  # fmt: skip
     assert all(getattr(K, n) == getattr(B, n) for n in names)
-    assert (K.KEPT, K.CHANGED, K.FALLBACK) == (B.KEPT, B.CHANGED, B.FALLBACK)
+    assert (K.KEPT, K.CHANGED, K.FALLBACK, K.PULLED) == (B.KEPT, B.CHANGED, B.FALLBACK, B.PULLED)
 
 
 @settings(max_examples=300, deadline=None)
@@ -121,19 +122,20 @@ def test_compiled_filter_equals_the_reference(seed, n, u_max, norm, stretch):
     p, v, u, dist, E, G = _swarm(seed, n)
     spec = BarrierFilter(sensing_radius=1.5, vertical_stretch=stretch, accel_margin=0.1)
     lim = None if u_max is None else np.full(n, u_max)
-    prm = BarrierParams.resolve(spec, 0.3, E, G, lim, norm)
+    prm = BarrierParams.resolve(spec, 0.3, E, G, lim, norm, 0.01)
     start, nbr = K.sensed_neighbours(p, prm.sensing)
     pairs = B.sensed_pairs(p, prm.sensing)
     grid = {(i, int(j)) for i in range(n) for j in nbr[start[i] : start[i + 1]] if i < j}
     assert grid == {(int(i), int(j)) for i, j in pairs}
-    ref = SafetyFilter(prm, compiled=False).apply(p, v, u, dist)
-    comp = SafetyFilter(prm, compiled=True).apply(p, v, u, dist)
+    model = (E, G, dist)
+    ref = SafetyFilter(prm, compiled=False).apply(p, v, u, model)
+    comp = SafetyFilter(prm, compiled=True).apply(p, v, u, model)
     same = ref.status == comp.status
     assert same.mean() >= 0.9  # (a status may flip on a constraint met within rounding)
-    # kept and changed commands are unique answers; a fallback's is the end of a bisection
-    # whose steps may classify a point on the boundary either way: finite and within the
-    # limit, checked below
-    exact = same & (ref.status != B.FALLBACK)
+    # kept and changed commands are unique answers; a fallback's or a pulled one's is the
+    # end of a bisection whose steps may classify a point on the boundary either way:
+    # finite and within the limit, checked below
+    exact = same & ((ref.status == B.KEPT) | (ref.status == B.CHANGED))
     scale = 1.0 + np.abs(u).max() + np.abs(ref.u).max()
     assert np.abs(ref.u[exact] - comp.u[exact]).max(initial=0) <= 1e-7 * scale
     assert np.isfinite(comp.u).all()
@@ -149,13 +151,13 @@ def test_the_filter_keeps_a_head_on_pair_apart():
     E = np.stack([np.zeros((3, 3))] * 2)
     G = np.stack([np.eye(3)] * 2)
     prm = BarrierParams.resolve(BarrierFilter(sensing_radius=20.0, braking=3.0), 0.5, E, G,
-                                None, True)  # fmt: skip
+                                None, True, 0.01)  # fmt: skip
     filt = SafetyFilter(prm)
     p = np.array([[-5.0, 0, 0], [5.0, 0, 0]])
     v = np.array([[2.0, 0, 0], [-2.0, 0, 0]])
     dt, closest = 0.01, np.inf
     for _ in range(1000):
-        out = filt.apply(p, v, np.zeros((2, 3)), np.zeros((2, 3)))
+        out = filt.apply(p, v, np.zeros((2, 3)), (E, G, np.zeros((2, 3))))
         p = p + v * dt + 0.5 * out.u * dt**2
         v = v + out.u * dt
         closest = min(closest, float(np.linalg.norm(p[0] - p[1])))
@@ -170,7 +172,8 @@ def test_a_filtered_paper_flight_is_safe_and_converges():
     end: the final errors agree to the sampled law's own residual)."""
     sc = paper_scenario(1).with_settings(mode="sampled", duration=60.0)
     off = simulate(sc)
-    on = simulate(replace(sc, safety=Safety(2.2, BarrierFilter(sensing_radius=8.0))))
+    # the law accelerates its drones at tens of m/s^2 in its first second: braking at 10
+    on = simulate(replace(sc, safety=Safety(2.2, BarrierFilter(sensing_radius=8.0, braking=10.0))))
     assert float(off.min_separation.min()) < 2.2
     assert float(on.min_separation.min()) >= 2.2
     assert on.attrs["filter_infeasible_ticks"] == 0

@@ -80,6 +80,9 @@ FILTER_FLAGS: dict[str, tuple[str, Any, str]] = {
                 "the smallest u_max, or 2]."),
     "vertical_stretch": ("vertical_stretch", float, "Barrier: the keep-out ellipsoid's height "
                          "in radii (>= 1, for downwash) [default 1]."),
+    "max_speed": ("max_speed", str, "Barrier: a speed barrier in m/s, or auto (the largest "
+                  "speed at which drones first sensed head on still stop apart) [default: "
+                  "none]."),
 }  # fmt: skip
 
 

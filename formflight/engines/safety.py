@@ -9,20 +9,21 @@ import numpy as np
 
 from ..gains import GainSolver
 from ..safety import FALLBACK, KEPT, BarrierParams, SafetyFilter
-from ..safety.barrier import clip_commands, model_error
+from ..safety.barrier import clip_commands
+from ..safety.estimate import ModelEstimate
 from ..scenario.model import Scenario
 from .threads import over_ranges, ranges, thread_count
 
 
 def barrier_params(scenario: Scenario) -> BarrierParams:
-    """The scenario's ``[safety]`` filter resolved against its radius, limits and nominal
-    model."""
+    """The scenario's ``[safety]`` filter resolved against its radius, limits, nominal
+    model and controller period."""
     spec = scenario.safety.filter
     assert spec is not None
     act = scenario.actuation
     return BarrierParams.resolve(
         spec, scenario.safety.radius, scenario.plant.E_nom, scenario.plant.Gamma_nom,
-        act.u_max, act.kind == "norm",
+        act.u_max, act.kind == "norm", 1.0 / scenario.simulation.rate_hz,
     )  # fmt: skip
 
 
@@ -45,11 +46,11 @@ class SafetyRecord:
         self.any_active_ticks = 0
         self.largest = 0.0
         self.first_fallback: tuple[float, int] | None = None  # (t, drone)
-        #: each drone's velocity and applied command at the last tick (the model error)
+        #: each drone's velocity and applied command at the last tick (its fitted model)
         self.v_before: np.ndarray | None = None
         self.u_before = np.zeros((n, 3))
-        self.dist = np.zeros((n, 3))
-        self.largest_error = 0.0  # m/s^2, the largest |dist| of the run
+        prm = self.filter.params
+        self.estimate = ModelEstimate(prm.E_nom, prm.G_nom, dt)
 
     def _over(self, work: Callable[[int, int], None], n: int) -> None:
         over_ranges(work, self.parts, self.threads)
@@ -60,10 +61,8 @@ class SafetyRecord:
         """``(u_applied (N, 3), filtered (N,) bool)`` at the tick at ``t`` s."""
         prm = self.filter.params
         if self.v_before is not None:
-            self.dist = model_error(self.dist, v, self.v_before, self.u_before, prm, self.dt)
-            peak = float(np.sqrt(np.einsum("ij,ij->i", self.dist, self.dist).max(initial=0.0)))
-            self.largest_error = max(self.largest_error, peak)
-        out = self.filter.apply(p, v, u, self.dist, self._over)
+            self.estimate.update(v, self.v_before, self.u_before)
+        out = self.filter.apply(p, v, u, self.estimate.model(), self._over)
         self.v_before = v.copy()
         self.u_before = clip_commands(out.u, prm)  # what the plant applies
         filtered = out.status != KEPT
@@ -115,7 +114,7 @@ class SafetyRecord:
             "filter_active_s": self.any_active_ticks * self.dt,
             "filter_max_change": self.largest,
             "filter_infeasible_ticks": int(self.fallbacks.sum()),
-            "filter_model_error": self.largest_error,
+            "filter_model_error": self.estimate.largest_miss,
             "filter_braking": prm.braking,
             "filter_sensing_radius": prm.sensing,
         }

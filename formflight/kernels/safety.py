@@ -4,12 +4,13 @@
 :func:`sensed_neighbours` finds, for every drone, the drones within the sensing radius
 through a hashed uniform grid of cells as wide as the radius (a counting sort into
 ``2 N`` buckets; each drone looks in its own and the 26 adjacent cells): ``O(N)`` a tick,
-never all pairs. :func:`filter_range` forms each drone's half-spaces (:func:`pair_row`, the
-numbers of ``safety.barrier.pair_rows``), keeps the law's command where it keeps them, and
-otherwise solves the least-distance problem by Lawson and Hanson's NNLS (:func:`nnls`, the
-active-set algorithm scipy's ``nnls`` implements) with the same tangent cuts of a norm
-limit and the same relaxed fallback (:func:`relaxed`). Rows are independent: disjoint
-ranges of drones may run in parallel.
+never all pairs. :func:`filter_range` forms each drone's separating planes against its
+stopping segments (:func:`pair_plane`, the numbers of ``safety.barrier.pair_planes``, the
+lower-numbered drone's segment first as there), keeps the law's command where it
+:func:`holds`, and otherwise solves the least-distance problem of its rows
+(:func:`drone_rows`; :mod:`.safety_ldp`), pulls a linearised solution back toward braking
+where it does not hold, and falls back to the least common slack where none does. Rows
+are independent: disjoint ranges of drones may run in parallel.
 """
 
 from __future__ import annotations
@@ -18,18 +19,19 @@ import numba as nb
 import numpy as np
 
 from ._args import Arr
+from .safety_ldp import FEASIBLE_TOL, NORM_CUTS, relaxed, solve_drone, within
+from .safety_ldp import INFEASIBLE_TOL as INFEASIBLE_TOL
+from .safety_ldp import LIMIT_RTOL as LIMIT_RTOL
+from .safety_ldp import RELAX_STEPS as RELAX_STEPS
+from .safety_ldp import least_distance as least_distance
 
 _jit = nb.njit(cache=True, nogil=True)
 _inline = nb.njit(cache=True, nogil=True, inline="always")
 
 # the numbers of safety.barrier (tests/test_safety.py ties them)
-NORM_CUTS = 16
-LIMIT_RTOL = 1e-9
-FEASIBLE_TOL = 1e-9
-INFEASIBLE_TOL = 1e-12
-RELAX_STEPS = 30
-KEPT, CHANGED, FALLBACK = 0, 1, 2
-_EPS = 2.220446049250313e-16
+SEGMENT_EPS = 1e-18
+PULL_STEPS = 30
+KEPT, CHANGED, FALLBACK, PULLED = 0, 1, 2, 3
 
 
 @_inline
@@ -96,235 +98,187 @@ def sensed_neighbours(p: Arr, sensing: float) -> tuple[Arr, Arr]:
     return count, nbr
 
 
-@_jit
-def pair_row(
-    pi: Arr, vi: Arr, pj: Arr, vj: Arr, E: Arr, G: Arr, di: Arr, prm: Arr, row: Arr
-) -> float:
-    """Drone ``i``'s half-space ``row . u <= r`` against drone ``j`` (``row`` (3,) filled with a
-    unit vector; returns ``r``); ``di`` (3,) drone ``i``'s measured model error. ``prm``:
-    radius, gain, braking, stretch, margin."""
-    radius, gain, braking, stretch, margin = prm[0], prm[1], prm[2], prm[3], prm[4]
-    s0, s1, s2 = 1.0, 1.0, 1.0 / stretch
-    d0, d1, d2 = (pi[0] - pj[0]) * s0, (pi[1] - pj[1]) * s1, (pi[2] - pj[2]) * s2
-    w0, w1, w2 = (vi[0] - vj[0]) * s0, (vi[1] - vj[1]) * s1, (vi[2] - vj[2]) * s2
-    D = np.sqrt(d0 * d0 + d1 * d1 + d2 * d2)
-    if D > 0.0:
-        n0, n1, n2 = d0 / D, d1 / D, d2 / D
-    else:  # one point: apart along x (any way is as good; D = 0 is inside the radius)
-        n0, n1, n2 = 1.0, 0.0, 0.0
-    Ddot = n0 * w0 + n1 * w1 + n2 * w2
-    gap = D - radius
-    if gap > 0.0:
-        root = np.sqrt(braking * gap)
-        h = 2.0 * root + Ddot
-        bend = ((w0 * w0 + w1 * w1 + w2 * w2) - Ddot * Ddot) / D
-        c = -gain * h - braking * Ddot / root - bend
-    else:
-        c = 2.0 * braking
-    need = 0.5 * c + margin
-    m0, m1, m2 = n0 * s0, n1 * s1, n2 * s2  # S n
-    r = 0.0
-    for a in range(3):
-        row[a] = -(G[0, a] * m0 + G[1, a] * m1 + G[2, a] * m2)
-        r += (m0 * E[0, a] + m1 * E[1, a] + m2 * E[2, a]) * vi[a]
-    r += m0 * di[0] + m1 * di[1] + m2 * di[2]
-    r -= need
-    norm = np.sqrt(row[0] * row[0] + row[1] * row[1] + row[2] * row[2])
-    for a in range(3):
-        row[a] /= norm
-    return r / norm
+@_inline
+def _clip01(x: float) -> float:
+    return min(max(x, 0.0), 1.0)
 
 
 @_jit
-def nnls(E: Arr, f: Arr, x: Arr, passive: Arr, z: Arr, Q: Arr, R: Arr, cols: Arr) -> bool:
-    """Lawson and Hanson's NNLS: ``x`` (m,) >= 0 minimising ``|E x - f|`` (``E`` (4, m),
-    ``f`` (4,)); ``passive`` (m,) bool, ``z`` (m,), ``Q`` (4, 4), ``R`` (4, 4), ``cols``
-    (4,) int64 are working space. False when it stopped at its iteration limit."""
-    rows, m = E.shape[0], E.shape[1]
-    norm1 = 0.0
-    for j in range(m):
-        col = 0.0
-        for r in range(rows):
-            col += abs(E[r, j])
-        norm1 = max(norm1, col)
-    tol = 10.0 * max(rows, m) * _EPS * norm1
-    x[:m] = 0.0
-    passive[:m] = False
-    resid = np.empty(rows)
-    for _ in range(3 * m + 10):
-        for r in range(rows):
-            acc = f[r]
-            for j in range(m):
-                acc -= E[r, j] * x[j]
-            resid[r] = acc
-        t, best = -1, tol
-        for j in range(m):
-            if not passive[j]:
-                w = 0.0
-                for r in range(rows):
-                    w += E[r, j] * resid[r]
-                if w > best:
-                    t, best = j, w
-        if t < 0:
-            return True
-        passive[t] = True
-        for _inner in range(3 * m + 10):
-            _passive_lstsq(E, f, passive, z, Q, R, cols)
-            alpha, blocked = 2.0, False
-            for j in range(m):
-                if passive[j] and z[j] <= 0.0:
-                    blocked = True
-                    gap = x[j] - z[j]  # >= 0; 0 only where both are 0
-                    alpha = min(alpha, x[j] / gap if gap > 0.0 else 0.0)
-            if not blocked:
-                for j in range(m):
-                    x[j] = z[j] if passive[j] else 0.0
-                break
-            for j in range(m):
-                if passive[j]:
-                    x[j] += alpha * (z[j] - x[j])
-                    if x[j] <= tol:
-                        x[j] = 0.0
-                        passive[j] = False
-    return False
-
-
-@_jit
-def _passive_lstsq(E: Arr, f: Arr, passive: Arr, z: Arr, Q: Arr, R: Arr, cols: Arr) -> None:
-    """``z`` (m,): the least-squares solution on the passive columns of ``E`` (0 elsewhere),
-    by modified Gram-Schmidt; a column dependent on those before it gets 0."""
-    rows, m = E.shape[0], E.shape[1]
-    k = 0
-    for j in range(m):
-        z[j] = 0.0
-        if not passive[j] or k == rows:
-            continue
-        scale = 0.0
-        for r in range(rows):
-            Q[r, k] = E[r, j]
-            scale += E[r, j] * E[r, j]
-        for c in range(k):
-            dot = 0.0
-            for r in range(rows):
-                dot += Q[r, c] * Q[r, k]
-            R[c, k] = dot
-            for r in range(rows):
-                Q[r, k] -= dot * Q[r, c]
-        nrm = 0.0
-        for r in range(rows):
-            nrm += Q[r, k] * Q[r, k]
-        nrm = np.sqrt(nrm)
-        if nrm <= 1e-13 * np.sqrt(scale):
-            continue
-        R[k, k] = nrm
-        for r in range(rows):
-            Q[r, k] /= nrm
-        cols[k] = j
-        k += 1
-    qf = np.zeros(rows)
-    for c in range(k):
-        acc = 0.0
-        for r in range(rows):
-            acc += Q[r, c] * f[r]
-        qf[c] = acc
-    for c in range(k - 1, -1, -1):
-        acc = qf[c]
-        for e in range(c + 1, k):
-            acc -= R[c, e] * z[cols[e]]
-        z[cols[c]] = acc / R[c, c]
-
-
-@_jit
-def least_distance(u0: Arr, a: Arr, r: Arr, m: int, u: Arr, work: Arr, iw: Arr, flags: Arr) -> bool:
-    """``u`` (3,): the command closest to ``u0`` with ``a[:m] u <= r[:m]`` (unit rows);
-    False when none keeps them all (``u`` is then undefined). ``work`` (>= 6 m + 32,)
-    float, ``iw`` (>= 4,) int64 and ``flags`` (>= m,) bool are working space."""
-    viol = False
-    for k in range(m):
-        if a[k, 0] * u0[0] + a[k, 1] * u0[1] + a[k, 2] * u0[2] - r[k] > 0.0:
-            viol = True
-            break
-    if not viol:
-        u[:] = u0
-        return True
-    E = work[: 4 * m].reshape(4, m)
-    for k in range(m):
-        for c in range(3):
-            E[c, k] = -a[k, c]
-        E[3, k] = a[k, 0] * u0[0] + a[k, 1] * u0[1] + a[k, 2] * u0[2] - r[k]
-    f = np.zeros(4)
-    f[3] = 1.0
-    x = work[4 * m : 5 * m]
-    z = work[5 * m : 6 * m]
-    Q = work[6 * m : 6 * m + 16].reshape(4, 4)
-    R = work[6 * m + 16 : 6 * m + 32].reshape(4, 4)
-    passive = flags[:m]
-    cols = iw[:4]
-    nnls(E, f, x, passive, z, Q, R, cols)
-    res = np.zeros(4)
-    for c in range(4):
-        acc = -f[c]
-        for k in range(m):
-            acc += E[c, k] * x[k]
-        res[c] = acc
-    if -res[3] < INFEASIBLE_TOL:
-        return False
-    for c in range(3):
-        u[c] = u0[c] - res[c] / res[3]
-    unorm = np.sqrt(u[0] * u[0] + u[1] * u[1] + u[2] * u[2])
-    for k in range(m):
-        lhs = a[k, 0] * u[0] + a[k, 1] * u[1] + a[k, 2] * u[2] - r[k]
-        if lhs > FEASIBLE_TOL * (1.0 + abs(r[k]) + unorm):
-            return False
-    return True
+def closest_points(P1: Arr, Q1: Arr, P2: Arr, Q2: Arr) -> tuple[float, float]:
+    """The mirror of ``safety.barrier.closest_points`` for one pair of segments (3,)."""
+    a = e = f = c = b = 0.0
+    for x in range(3):
+        d1, d2, r = Q1[x] - P1[x], Q2[x] - P2[x], P1[x] - P2[x]
+        a += d1 * d1
+        e += d2 * d2
+        f += d2 * r
+        c += d1 * r
+        b += d1 * d2
+    line1, line2 = a > SEGMENT_EPS, e > SEGMENT_EPS
+    a1 = a if line1 else 1.0
+    e1 = e if line2 else 1.0
+    denom = a * e - b * b
+    s = _clip01((b * f - c * e) / denom) if denom > SEGMENT_EPS * a * e else 0.0
+    t = (b * s + f) / e1
+    if t < 0.0:
+        s = _clip01(-c / a1)
+    elif t > 1.0:
+        s = _clip01((b - c) / a1)
+    t = _clip01(t)
+    if not line2:
+        s, t = _clip01(-c / a1), 0.0
+    if not line1:
+        t = _clip01(f / e1) if line2 else 0.0
+        s = 0.0
+    return s, t
 
 
 @_inline
-def _within(u: Arr, u_max: float, norm_limit: bool, out: Arr) -> None:
-    """``out`` (3,): ``u`` clipped to the limit as the plant clips it."""
-    out[:] = u
-    if not np.isfinite(u_max):
-        return
-    if norm_limit:
-        m = np.sqrt(u[0] * u[0] + u[1] * u[1] + u[2] * u[2])
-        if m > u_max:
-            for c in range(3):
-                out[c] = u[c] * (u_max / m)
-    else:
-        for c in range(3):
-            out[c] = min(max(u[c], -u_max), u_max)
+def _stop(p: Arr, v: Arr, tick: float, braking: float, sc: Arr, out: Arr) -> None:
+    """``out`` (3,): the far end of the stopping segment, scaled by ``sc``."""
+    speed = np.sqrt(v[0] * v[0] + v[1] * v[1] + v[2] * v[2])
+    k = tick + speed / (2.0 * braking)
+    for x in range(3):
+        out[x] = (p[x] + v[x] * k) * sc[x]
 
 
 @_jit
-def solve_drone(
-    u0: Arr, a: Arr, r: Arr, m: int, u_max: float, norm_limit: bool, u: Arr,
-    work: Arr, iw: Arr, flags: Arr,
-) -> bool:  # fmt: skip
-    """The mirror of ``safety.barrier.solve_drone``: ``a``, ``r`` hold ``m`` half-spaces and
-    room for ``6 + NORM_CUTS`` more (the limit's rows and cuts are appended)."""
-    if np.isfinite(u_max) and not norm_limit:
-        for c in range(3):
-            for s in range(2):
-                k = m + c + 3 * s  # +e_c rows, then -e_c
-                a[k, 0], a[k, 1], a[k, 2] = 0.0, 0.0, 0.0
-                a[k, c] = 1.0 if s == 0 else -1.0
-                r[k] = u_max
-        m += 6
-    cut = norm_limit and np.isfinite(u_max)
-    for _ in range(NORM_CUTS + 1):
-        ok = least_distance(u0, a, r, m, u, work, iw, flags)
-        if not ok or not cut:
-            return ok
-        nrm = np.sqrt(u[0] * u[0] + u[1] * u[1] + u[2] * u[2])
-        if nrm <= u_max * (1.0 + LIMIT_RTOL):
-            return True
-        for c in range(3):
-            a[m, c] = u[c] / nrm
-        r[m] = u_max
-        m += 1
-    for c in range(3):  # (the last cut's point, onto the ball)
-        u[c] *= u_max / nrm
-    return True
+def pair_plane(p1: Arr, v1: Arr, p2: Arr, v2: Arr, first: bool, prm: Arr, m: Arr) -> float:
+    """The half-space ``m . x >= L`` of the first (``first``) or second drone of the pair
+    (the lower-numbered drone first): fills ``m`` (3,), returns ``L``."""
+    gain, braking, stretch, tick = prm[1], prm[2], prm[3], prm[5]
+    sc = np.array([1.0, 1.0, 1.0 / stretch])
+    P1, Q1, P2, Q2 = np.empty(3), np.empty(3), np.empty(3), np.empty(3)
+    for x in range(3):
+        P1[x] = p1[x] * sc[x]
+        P2[x] = p2[x] * sc[x]
+    _stop(p1, v1, tick, braking, sc, Q1)
+    _stop(p2, v2, tick, braking, sc, Q2)
+    s, t = closest_points(P1, Q1, P2, Q2)
+    ci, cj, d = np.empty(3), np.empty(3), np.empty(3)
+    for x in range(3):
+        ci[x] = P1[x] + s * (Q1[x] - P1[x])
+        cj[x] = P2[x] + t * (Q2[x] - P2[x])
+        d[x] = ci[x] - cj[x]
+    D = np.sqrt(d[0] * d[0] + d[1] * d[1] + d[2] * d[2])
+    if not D > 0.0:  # segments that touch: apart along the drones' offset, or along x
+        for x in range(3):
+            d[x] = P1[x] - P2[x]
+        if not d[0] * d[0] + d[1] * d[1] + d[2] * d[2] > 0.0:
+            d[0], d[1], d[2] = 1.0, 0.0, 0.0
+    nd = np.sqrt(d[0] * d[0] + d[1] * d[1] + d[2] * d[2])
+    eps = 0.5 * gain * tick * (D - prm[0] - prm[7])
+    sign = 1.0 if first else -1.0
+    dot = 0.0
+    for x in range(3):
+        nx = d[x] / nd
+        m[x] = sign * nx * sc[x]
+        dot += nx * (ci[x] if first else cj[x])
+    return sign * dot - eps
+
+
+@_inline
+def _norm3(x: Arr) -> float:
+    return np.sqrt(x[0] * x[0] + x[1] * x[1] + x[2] * x[2])
+
+
+@_jit
+def braking(v: Arr, prm: Arr, out: Arr) -> None:
+    """``out`` (3,): the mirror of ``safety.barrier.braking``."""
+    speed = _norm3(v)
+    size = min(prm[2], speed / prm[5])
+    scale = size / speed if speed > 0.0 else 0.0
+    for x in range(3):
+        out[x] = -v[x] * scale
+
+
+@_jit
+def holds(p: Arr, v: Arr, drift: Arr, G: Arr, m: Arr, L: Arr, k: int, u: Arr, prm: Arr) -> bool:
+    """The mirror of ``safety.barrier.holds`` for the ``k`` planes ``m[:k]``, ``L[:k]``."""
+    b, eps, dt = prm[2], prm[4], prm[5]
+    a, start, v1, end = np.empty(3), np.empty(3), np.empty(3), np.empty(3)
+    for x in range(3):
+        a[x] = drift[x] + G[x, 0] * u[0] + G[x, 1] * u[1] + G[x, 2] * u[2]
+        start[x] = p[x] + v[x] * dt + 0.5 * dt * dt * a[x]
+        v1[x] = v[x] + a[x] * dt
+    sp1 = _norm3(v1)
+    for x in range(3):
+        end[x] = start[x] + v1[x] * (dt + sp1 / (2.0 * b))
+    reach = dt * (1.5 * dt + sp1 / b) * eps
+    for q in range(k):
+        mn = _norm3(m[q])
+        tol = FEASIBLE_TOL * (1.0 + abs(L[q]))
+        ms = m[q, 0] * start[0] + m[q, 1] * start[1] + m[q, 2] * start[2]
+        if ms - 0.5 * dt * dt * eps * mn < L[q] - tol:
+            return False
+        me = m[q, 0] * end[0] + m[q, 1] * end[1] + m[q, 2] * end[2]
+        if me - reach * mn < L[q] - tol:
+            return False
+    if not np.isfinite(prm[6]):
+        return True
+    sp2 = v[0] * v[0] + v[1] * v[1] + v[2] * v[2]
+    top = 0.5 * prm[1] * (prm[6] * prm[6] - sp2) - eps * np.sqrt(sp2)
+    va = v[0] * a[0] + v[1] * a[1] + v[2] * a[2]
+    return va <= top + FEASIBLE_TOL * (1.0 + abs(top))
+
+
+@_jit
+def drone_rows(
+    p: Arr, v: Arr, drift: Arr, G: Arr, m: Arr, L: Arr, k: int, prm: Arr, a: Arr, r: Arr
+) -> int:
+    """The mirror of ``safety.barrier.drone_rows`` into ``a``, ``r``; returns their count
+    (the start rows of the ``k`` planes, then their end rows, then the speed row)."""
+    b, eps, dt = prm[2], prm[4], prm[5]
+    a_b, v1, end_b, base = np.empty(3), np.empty(3), np.empty(3), np.empty(3)
+    braking(v, prm, a_b)
+    for x in range(3):
+        v1[x] = v[x] + a_b[x] * dt
+    sp = _norm3(v1)
+    Js = np.zeros((3, 3))
+    for x in range(3):
+        Js[x, x] = 1.5 * dt * dt + dt / (2.0 * b) * sp
+        for y in range(3):
+            if sp > 0.0:
+                Js[x, y] += dt / (2.0 * b) * v1[x] * v1[y] / sp
+    for x in range(3):
+        start_b = p[x] + v[x] * dt + 0.5 * dt * dt * a_b[x]
+        end_b[x] = start_b + v1[x] * (dt + sp / (2.0 * b))
+        base[x] = p[x] + v[x] * dt + 0.5 * dt * dt * drift[x]
+    n = 0
+    w = np.empty(3)
+    for q in range(k):
+        mn = _norm3(m[q])
+        rr = -L[q] - 0.5 * dt * dt * eps * mn
+        for x in range(3):
+            a[n, x] = -(0.5 * dt * dt) * (m[q, 0] * G[0, x] + m[q, 1] * G[1, x] + m[q, 2] * G[2, x])
+            rr += m[q, x] * base[x]
+        r[n] = rr
+        n += 1
+    for q in range(k):
+        for y in range(3):
+            w[y] = m[q, 0] * Js[0, y] + m[q, 1] * Js[1, y] + m[q, 2] * Js[2, y]
+        rr = -L[q] - _norm3(w) * eps
+        for x in range(3):
+            a[n, x] = -(w[0] * G[0, x] + w[1] * G[1, x] + w[2] * G[2, x])
+            rr += m[q, x] * end_b[x] + w[x] * (drift[x] - a_b[x])
+        r[n] = rr
+        n += 1
+    sp2 = v[0] * v[0] + v[1] * v[1] + v[2] * v[2]
+    if np.isfinite(prm[6]) and sp2 > 0.0:
+        top = 0.5 * prm[1] * (prm[6] * prm[6] - sp2) - eps * np.sqrt(sp2)
+        for x in range(3):
+            a[n, x] = G[0, x] * v[0] + G[1, x] * v[1] + G[2, x] * v[2]
+        r[n] = top - (v[0] * drift[0] + v[1] * drift[1] + v[2] * drift[2])
+        n += 1
+    kept = 0
+    for q in range(n):
+        nrm = _norm3(a[q])
+        if nrm > 0.0:
+            for x in range(3):
+                a[kept, x] = a[q, x] / nrm
+            r[kept] = r[q] / nrm
+            kept += 1
+    return kept
 
 
 @_jit
@@ -334,74 +288,70 @@ def filter_range(
     lo: int, hi: int,
 ) -> None:  # fmt: skip
     """Drones ``lo <= i < hi`` of ``safety.barrier.filter_commands`` (``dist`` (N, 3) the
-    measured model errors): ``out`` (N, 3) the
-    commands to apply, ``change`` (N,) ``|out - u|``, ``status`` (N,) KEPT, CHANGED or
-    FALLBACK. ``prm``: radius, gain, braking, stretch, margin."""
+    measured model errors): ``out`` (N, 3) the commands to apply, ``change`` (N,)
+    ``|out - u|``, ``status`` (N,) KEPT, CHANGED or FALLBACK. ``prm``:
+    ``BarrierParams.vector()``."""
     most = 0
     for i in range(lo, hi):
         most = max(most, start[i + 1] - start[i])
-    rows = most + 6 + NORM_CUTS + 1
+    rows = 2 * most + 1 + 6 + NORM_CUTS + 1
+    m = np.empty((max(most, 1), 3))
+    L = np.empty(max(most, 1))
     a = np.empty((rows, 3))
     r = np.empty(rows)
     work = np.empty(6 * rows + 32)
     iw = np.empty(4, dtype=np.int64)
     flags = np.empty(rows, dtype=np.bool_)
-    applied = np.empty(3)
-    safe = np.empty(3)
-    base = np.empty(rows)
+    applied, safe, base, drift = np.empty(3), np.empty(3), np.empty(rows), np.empty(3)
+    a_b, u_b, clipped, mix = np.empty(3), np.empty(3), np.empty(3), np.empty(3)
+    here = np.zeros(3)  # the planes are measured from the drone itself
     for i in range(lo, hi):
         out[i, :] = u[i]
         change[i] = 0.0
         status[i] = KEPT
-        m = start[i + 1] - start[i]
-        if m == 0:
+        k = start[i + 1] - start[i]
+        for q in range(k):
+            j = nbr[start[i] + q]
+            if i < j:
+                L[q] = pair_plane(p[i], v[i], p[j], v[j], True, prm, m[q])
+            else:
+                L[q] = pair_plane(p[j], v[j], p[i], v[i], False, prm, m[q])
+            L[q] -= m[q, 0] * p[i, 0] + m[q, 1] * p[i, 1] + m[q, 2] * p[i, 2]
+        E, G = E_nom[i], G_nom[i]
+        for x in range(3):
+            drift[x] = dist[i, x] + E[x, 0] * v[i, 0] + E[x, 1] * v[i, 1] + E[x, 2] * v[i, 2]
+        within(u[i], u_max[i], norm_limit, applied)
+        if holds(here, v[i], drift, G, m, L, k, applied, prm):
             continue
-        for k in range(m):
-            j = nbr[start[i] + k]
-            r[k] = pair_row(p[i], v[i], p[j], v[j], E_nom[i], G_nom[i], dist[i], prm, a[k])
-        _within(u[i], u_max[i], norm_limit, applied)
-        keeps = True
-        for k in range(m):
-            if a[k, 0] * applied[0] + a[k, 1] * applied[1] + a[k, 2] * applied[2] > r[k]:
-                keeps = False
-                break
-        if keeps:
-            continue
-        if solve_drone(u[i], a, r, m, u_max[i], norm_limit, safe, work, iw, flags):
+        n = drone_rows(here, v[i], drift, G, m, L, k, prm, a, r)
+        solved = solve_drone(u[i], a, r, n, u_max[i], norm_limit, safe, work, iw, flags)
+        if solved and holds(here, v[i], drift, G, m, L, k, safe, prm):
             status[i] = CHANGED
         else:
-            relaxed(u[i], a, r, m, u_max[i], norm_limit, safe, work, iw, flags, base, applied)
-            status[i] = FALLBACK
+            braking(v[i], prm, a_b)
+            u_b[:] = np.linalg.solve(G, a_b - drift)
+            within(u_b, u_max[i], norm_limit, clipped)
+            inside = clipped[0] == u_b[0] and clipped[1] == u_b[1] and clipped[2] == u_b[2]
+            if inside and holds(here, v[i], drift, G, m, L, k, u_b, prm):
+                if not solved:  # toward the law's command
+                    safe[:] = applied
+                lo_, hi_ = 0.0, 1.0
+                for _ in range(PULL_STEPS):
+                    mid = 0.5 * (lo_ + hi_)
+                    for x in range(3):
+                        mix[x] = u_b[x] + mid * (safe[x] - u_b[x])
+                    if holds(here, v[i], drift, G, m, L, k, mix, prm):
+                        lo_ = mid
+                    else:
+                        hi_ = mid
+                for x in range(3):
+                    safe[x] = u_b[x] + lo_ * (safe[x] - u_b[x])
+                status[i] = PULLED
+            elif solved:
+                status[i] = CHANGED
+            else:
+                relaxed(u[i], a, r, n, u_max[i], norm_limit, safe, work, iw, flags, base, applied)
+                status[i] = FALLBACK
         out[i, :] = safe
         d0, d1, d2 = safe[0] - u[i, 0], safe[1] - u[i, 1], safe[2] - u[i, 2]
         change[i] = np.sqrt(d0 * d0 + d1 * d1 + d2 * d2)
-
-
-@_jit
-def relaxed(
-    u0: Arr, a: Arr, r: Arr, m: int, u_max: float, norm_limit: bool, u: Arr,
-    work: Arr, iw: Arr, flags: Arr, base: Arr, applied: Arr,
-) -> None:  # fmt: skip
-    """The mirror of ``safety.barrier.relaxed`` into ``u`` (3,); ``base`` (>= m,) and
-    ``applied`` (3,) are working space (``r[:m]`` is restored)."""
-    _within(u0, u_max, norm_limit, applied)
-    hi = 0.0
-    for k in range(m):
-        base[k] = r[k]
-        hi = max(hi, a[k, 0] * applied[0] + a[k, 1] * applied[1] + a[k, 2] * applied[2] - r[k])
-    lo = 0.0
-    for _ in range(RELAX_STEPS):
-        mid = 0.5 * (lo + hi)
-        for k in range(m):
-            r[k] = base[k] + mid
-        if solve_drone(u0, a, r, m, u_max, norm_limit, u, work, iw, flags):
-            hi = mid
-        else:
-            lo = mid
-    for k in range(m):
-        r[k] = base[k] + hi
-    if not solve_drone(u0, a, r, m, u_max, norm_limit, u, work, iw, flags):
-        u[:] = applied
-    _within(u.copy(), u_max, norm_limit, u)
-    for k in range(m):
-        r[k] = base[k]

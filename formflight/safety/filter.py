@@ -29,25 +29,25 @@ class SafetyFilter:
     def __init__(self, params: BarrierParams, compiled: bool = True) -> None:
         self.params = params
         self.compiled = compiled
-        p = params
-        self._prm = np.array([p.radius, p.gain, p.braking, p.stretch, p.margin])
+        self._prm = params.vector()
 
     def apply(
         self,
         p: np.ndarray,
         v: np.ndarray,
         u: np.ndarray,
-        dist: np.ndarray,
+        model: tuple[np.ndarray, np.ndarray, np.ndarray],
         over: Over = _serial,
     ) -> Outcome:
         """The commands to apply (N, 3) m/s^2, how much each changed (N,) m/s^2 and each
-        drone's status (N,) (``barrier.KEPT``, ``CHANGED``, ``FALLBACK``), from the law's
-        ``u``, the sensed positions ``p`` and velocities ``v`` and each drone's measured
-        model error ``dist`` (N, 3; ``barrier.model_error``)."""
+        drone's status (N,) (``barrier.KEPT``, ``CHANGED``, ``FALLBACK``, ``PULLED``), from
+        the law's ``u``, the sensed positions ``p`` and velocities ``v`` and each drone's
+        model ``(E, G, d)`` (``a = E v + G u + d``; :class:`~.estimate.ModelEstimate`)."""
         if not self.compiled:
-            return filter_commands(p, v, u, self.params, dist)
+            return filter_commands(p, v, u, self.params, model)
         n = p.shape[0]
-        pc, vc, uc, dc = (np.ascontiguousarray(x, dtype=float) for x in (p, v, u, dist))
+        pc, vc, uc = (np.ascontiguousarray(x, dtype=float) for x in (p, v, u))
+        E, G, d = (np.ascontiguousarray(x, dtype=float) for x in model)
         start, nbr = sensed_neighbours(pc, self.params.sensing)
         out = np.empty((n, 3))
         change = np.empty(n)
@@ -56,7 +56,7 @@ class SafetyFilter:
 
         def work(lo: int, hi: int) -> None:
             filter_range(
-                pc, vc, uc, dc, start, nbr, prm.E_nom, prm.G_nom, prm.u_max,
+                pc, vc, uc, d, start, nbr, E, G, prm.u_max,
                 prm.norm_limit, self._prm, out, change, status, lo, hi,
             )  # fmt: skip
 

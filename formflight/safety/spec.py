@@ -47,8 +47,10 @@ class BarrierFilter:
     ``BRAKING_SHARE`` of the smallest ``u_max``, or ``DEFAULT_BRAKING`` without limits).
     ``vertical_stretch``: the keep-out shape's vertical semi-axis in radii (>= 1: an
     ellipsoid taller than wide, for downwash). ``accel_margin``: the largest difference
-    between a drone's true acceleration and its nominal model's, m/s^2, that the
-    barrier condition is kept against.
+    between a drone's true acceleration and its model's, m/s^2, that the barrier
+    condition is kept against. ``max_speed``: a speed barrier, m/s; ``"auto"``: the
+    largest speed at which two drones first sensed head on can still stop apart (None:
+    none, and drones must not meet faster than the sensing radius allows).
     """
 
     sensing_radius: float | None = None
@@ -56,6 +58,7 @@ class BarrierFilter:
     braking: float | None = None
     vertical_stretch: float = 1.0
     accel_margin: float = 0.0
+    max_speed: float | str | None = None
 
     def __post_init__(self) -> None:
         f = "safety."
@@ -70,6 +73,15 @@ class BarrierFilter:
         object.__setattr__(self, "vertical_stretch", stretch)
         margin = _positive(f + "accel_margin", self.accel_margin, strict=False)
         object.__setattr__(self, "accel_margin", margin)
+        if self.max_speed is not None and self.max_speed != "auto":
+            if isinstance(self.max_speed, str):
+                try:
+                    float(self.max_speed)
+                except ValueError:
+                    raise ScenarioError(
+                        f + "max_speed", f'must be m/s or "auto", got {quoted(self.max_speed)}'
+                    ) from None
+            object.__setattr__(self, "max_speed", _positive(f + "max_speed", self.max_speed))
 
     def to_dict(self) -> dict[str, Any]:
         return {"filter": "barrier", **asdict(self)}

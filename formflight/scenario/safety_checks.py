@@ -40,7 +40,8 @@ def filter_conditions(spec: ScenarioSpec) -> list[Line]:
     """``(grade, name, ok, detail, drones)`` of the filter's lines (none without it):
     slots closer than ``2 R`` in the keep-out metric are refused (standing: the barrier
     would stay active at the formation and hold the drones short of it); a braking
-    distance at twice the leader's largest speed beyond the sensing radius warns."""
+    distance of two drones meeting head on at the leader's largest speed beyond the sensing
+    radius warns."""
     filt = spec.safety.filter
     if filt is None:
         return []
@@ -48,7 +49,7 @@ def filter_conditions(spec: ScenarioSpec) -> list[Line]:
     prm = BarrierParams.resolve(
         filt, radius, np.broadcast_to(spec.E_nom, (spec.n_drones, 3, 3)),
         np.broadcast_to(spec.Gamma_nom, (spec.n_drones, 3, 3)), spec.actuation.u_max,
-        spec.actuation.kind == "norm",
+        spec.actuation.kind == "norm", 1.0 / spec.settings.rate_hz,
     )  # fmt: skip
     out: list[Line] = []
     scaled = np.asarray(spec.formation, dtype=float) * prm.scale
@@ -62,14 +63,16 @@ def filter_conditions(spec: ScenarioSpec) -> list[Line]:
             f"{radius:g} m" + ("" if ok else ": move the slots apart or lower the radius")
         )
         out.append(("standing", FILTER_SLOTS, ok, detail, [] if ok else [i, j]))
-    speed = 2.0 * leader_speed(spec)
-    stop = speed**2 / (4.0 * prm.braking)
-    ok = bool(radius + stop <= prm.sensing)
+    top = leader_speed(spec)
+    tick = prm.tick
+    stop = 2.0 * top * (2.0 * tick + top / (2.0 * prm.braking))  # both segments, one tick
+    ok = bool(radius + stop <= prm.sensing / prm.stretch)
     detail = (
-        f"two drones closing at {speed:.3g} m/s (twice the leader's top speed) need "
+        f"two drones meeting head on at {top:.3g} m/s each (the leader's top speed) need "
         f"{stop:.3g} m to stop braking {prm.braking:g} m/s^2 each, beyond the radius "
         f"{radius:g} m: {radius + stop:.3g} m against the sensing radius {prm.sensing:g} m"
         + ("" if ok else " (raise safety.sensing_radius or safety.braking)")
+        + f'; max_speed = "auto" would be {prm.speed:.3g} m/s'
     )
     out.append(("sufficient", FILTER_SENSING, ok, detail, []))
     return out

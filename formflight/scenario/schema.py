@@ -363,6 +363,11 @@ class SafetyModel(_Model):
         le=1e6,
         description="m/s^2: the nominal model's acceleration error the barrier holds against",
     )
+    max_speed: float | Literal["auto"] | None = Field(
+        None,
+        description='m/s: a speed barrier; "auto": the largest speed at which two drones first '
+        "sensed head on still stop apart (default: none)",
+    )
 
 
 class SwarmHostModel(_Model):
