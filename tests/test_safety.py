@@ -243,3 +243,23 @@ def test_the_command_line_turns_the_filter_on_with_the_sampled_mode(tmp_path):
     )  # fmt: skip
     assert run.returncode == 0, run.stderr
     assert "filter s" in (tmp_path / "summary.txt").read_text()
+
+
+def test_a_filtered_run_prepares_the_filter_s_kernels():
+    """``prepare`` (what ``formflight run`` calls before the progress bar) compiles or loads
+    the filter's kernels when a scenario has the filter: a fresh process has none."""
+    import subprocess
+    import sys
+
+    code = (
+        "from formflight.engines.compile import _kernels, prepare\n"
+        "from formflight.scenario.model import paper_scenario\n"
+        "sc = paper_scenario(1).with_settings(mode='sampled')\n"
+        "before = any(k.overloads for k in _kernels('safety'))\n"
+        "prepare([sc.with_safety(radius=1.0, filter='barrier')], notice=None)\n"
+        "print(before, all(k.overloads for k in _kernels('safety')))\n"
+    )
+    run = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                         timeout=600)  # fmt: skip
+    assert run.returncode == 0, run.stderr
+    assert run.stdout.split() == ["False", "True"]

@@ -22,7 +22,7 @@ MODES = ("continuous", "sampled")
 #: the 2-core development machine; the notice quotes the sum of the modes it compiles);
 #: ``"implicit"``: the Jacobian of continuous runs with Radau or BDF (18 s measured on the
 #: shared, loaded machine).
-COMPILE_S = {"continuous": 30, "sampled": 15, "implicit": 20}
+COMPILE_S = {"continuous": 30, "sampled": 15, "implicit": 20, "safety": 20}
 
 
 def _kernels(mode: str) -> list[Any]:
@@ -34,6 +34,10 @@ def _kernels(mode: str) -> list[Any]:
         return [kernels.swarm_rhs, closest_pairs_grid]
     if mode == "implicit":
         return [kernels.swarm_jacobian]
+    if mode == "safety":
+        from ..kernels.safety import filter_range, sensed_neighbours
+
+        return [sensed_neighbours, filter_range]
     return [
         closest_pairs_grid,
         kernels.swarm_moved,
@@ -97,6 +101,9 @@ def warm_up(modes: Sequence[str] = MODES, notice: Callable[[str], None] | None =
                 simulate_continuous(sc)
             elif mode == "implicit":
                 simulate_continuous(sc.with_settings(method="BDF"))
+            elif mode == "safety":  # the paper's drones start 5 m apart: all sensed
+                sampled = sc.with_settings(mode="sampled")
+                simulate_sampled(sampled.with_safety(radius=1.0, filter="barrier"))
             else:
                 simulate_sampled(sc.with_settings(mode="sampled"))
 
@@ -114,4 +121,6 @@ def prepare(scenarios: Iterable[Any], notice: Callable[[str], None] | None = say
             modes.append(s.mode)
             if s.mode == "continuous" and s.method in IMPLICIT_METHODS:
                 modes.append("implicit")
+            if sc.safety.filter is not None:
+                modes.append("safety")
     warm_up(list(dict.fromkeys(modes)), notice)
