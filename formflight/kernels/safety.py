@@ -224,10 +224,12 @@ def holds(p: Arr, v: Arr, drift: Arr, G: Arr, m: Arr, L: Arr, k: int, u: Arr, pr
 
 @_jit
 def drone_rows(
-    p: Arr, v: Arr, drift: Arr, G: Arr, m: Arr, L: Arr, k: int, prm: Arr, a: Arr, r: Arr
-) -> int:
+    p: Arr, v: Arr, drift: Arr, G: Arr, m: Arr, L: Arr, k: int, prm: Arr, a: Arr, r: Arr,
+    reach: float,
+) -> int:  # fmt: skip
     """The mirror of ``safety.barrier.drone_rows`` into ``a``, ``r``; returns their count
-    (the start rows of the ``k`` planes, then their end rows, then the speed row)."""
+    (the start rows of the ``k`` planes, then their end rows, then the speed row; those
+    that no command within ``reach`` of 0 can break are left out)."""
     b, eps, dt = prm[2], prm[4], prm[5]
     a_b, v1, end_b, base = np.empty(3), np.empty(3), np.empty(3), np.empty(3)
     braking(v, prm, a_b)
@@ -273,7 +275,7 @@ def drone_rows(
     kept = 0
     for q in range(n):
         nrm = _norm3(a[q])
-        if nrm > 0.0:
+        if nrm > 0.0 and r[q] / nrm < reach:
             for x in range(3):
                 a[kept, x] = a[q, x] / nrm
             r[kept] = r[q] / nrm
@@ -323,7 +325,8 @@ def filter_range(
         within(u[i], u_max[i], norm_limit, applied)
         if holds(here, v[i], drift, G, m, L, k, applied, prm):
             continue
-        n = drone_rows(here, v[i], drift, G, m, L, k, prm, a, r)
+        reach = u_max[i] * (1.0 if norm_limit else np.sqrt(3.0)) * (1.0 + 2.0 * LIMIT_RTOL)
+        n = drone_rows(here, v[i], drift, G, m, L, k, prm, a, r, reach)
         solved = solve_drone(u[i], a, r, n, u_max[i], norm_limit, safe, work, iw, flags)
         if solved and holds(here, v[i], drift, G, m, L, k, safe, prm):
             status[i] = CHANGED

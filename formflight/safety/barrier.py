@@ -261,10 +261,13 @@ def holds(dr: Drone, u: np.ndarray, prm: BarrierParams) -> bool:
     return bool(ok and dr.v @ a <= top + FEASIBLE_TOL * (1.0 + abs(top)))
 
 
-def drone_rows(dr: Drone, prm: BarrierParams) -> tuple[np.ndarray, np.ndarray]:
+def drone_rows(
+    dr: Drone, prm: BarrierParams, reach: float = np.inf
+) -> tuple[np.ndarray, np.ndarray]:
     """Drone ``dr``'s rules as half-spaces ``a . u <= r`` in its command (unit rows): the
     start of its next segment, its end linearised at braking, the speed barrier (with a
-    ``max_speed``)."""
+    ``max_speed``); those that no command within ``reach`` of 0 can break (``r >=
+    reach``: beyond the actuator limit) are left out."""
     dt, b, eps = prm.tick, prm.braking, prm.margin
     a_b = braking(dr.v, prm)
     v1 = dr.v + a_b * dt
@@ -288,7 +291,7 @@ def drone_rows(dr: Drone, prm: BarrierParams) -> tuple[np.ndarray, np.ndarray]:
         rhs.append(np.array([top - dr.v @ dr.drift]))
     a, r = np.vstack(rows), np.concatenate(rhs)
     norm = np.linalg.norm(a, axis=1)
-    keep = norm > 0.0
+    keep = (norm > 0.0) & (r < reach * norm)
     return a[keep] / norm[keep, None], r[keep] / norm[keep]
 
 
@@ -320,7 +323,8 @@ def filter_drone(dr: Drone, u: np.ndarray, k: int, prm: BarrierParams) -> tuple[
     lim = float(prm.u_max[k])
     if holds(dr, within(u, lim, prm.norm_limit), prm):
         return u, KEPT
-    a, r = drone_rows(dr, prm)
+    reach = lim * (1.0 if prm.norm_limit else np.sqrt(3.0)) * (1.0 + 2.0 * LIMIT_RTOL)
+    a, r = drone_rows(dr, prm, reach)
     safe = solve_drone(u, a, r, lim, prm.norm_limit)
     if safe is not None and holds(dr, safe, prm):
         return safe, CHANGED
