@@ -9,7 +9,6 @@ import numpy as np
 
 from ..gains import GainSolver
 from ..safety import FALLBACK, KEPT, BarrierParams, SafetyFilter
-from ..safety.barrier import clip_commands
 from ..safety.estimate import ModelEstimate
 from ..scenario.model import Scenario
 from .threads import over_ranges, ranges, thread_count
@@ -51,6 +50,7 @@ class SafetyRecord:
         self.u_before = np.zeros((n, 3))
         prm = self.filter.params
         self.estimate = ModelEstimate(prm.E_nom, prm.G_nom, dt)
+        self.actuation = scenario.actuation
 
     def _over(self, work: Callable[[int, int], None], n: int) -> None:
         over_ranges(work, self.parts, self.threads)
@@ -59,12 +59,11 @@ class SafetyRecord:
         self, p: np.ndarray, v: np.ndarray, u: np.ndarray, t: float
     ) -> tuple[np.ndarray, np.ndarray]:
         """``(u_applied (N, 3), filtered (N,) bool)`` at the tick at ``t`` s."""
-        prm = self.filter.params
         if self.v_before is not None:
             self.estimate.update(v, self.v_before, self.u_before)
         out = self.filter.apply(p, v, u, self.estimate.model(), self._over)
         self.v_before = v.copy()
-        self.u_before = clip_commands(out.u, prm)  # what the plant applies
+        self.u_before = self.actuation.saturate(out.u)[0]  # what the plant applies
         filtered = out.status != KEPT
         fell = out.status == FALLBACK
         np.maximum(self.peak, out.change, out=self.peak)

@@ -308,16 +308,6 @@ def pull_back(dr: Drone, u: np.ndarray, u_brake: np.ndarray, prm: BarrierParams)
     return np.asarray(u_brake + lo * (u - u_brake))
 
 
-def clip_commands(u: np.ndarray, prm: BarrierParams) -> np.ndarray:
-    """(N, 3): the commands ``u`` (N, 3) clipped to each drone's limit as the plant clips
-    them (what it applies)."""
-    lim = prm.u_max[:, None]
-    if prm.norm_limit:
-        m = np.linalg.norm(u, axis=1, keepdims=True)
-        return np.asarray(u * np.where(m > lim, lim / np.where(m > 0.0, m, 1.0), 1.0))
-    return np.clip(u, -lim, lim)
-
-
 def filter_drone(dr: Drone, u: np.ndarray, k: int, prm: BarrierParams) -> tuple[np.ndarray, int]:
     """Drone ``k``'s command and status from the law's ``u`` (3,)."""
     lim = float(prm.u_max[k])
