@@ -143,19 +143,22 @@ def _stop(p: Arr, v: Arr, tick: float, braking: float, sc: Arr, out: Arr) -> Non
 
 
 @_jit
-def pair_plane(p1: Arr, v1: Arr, p2: Arr, v2: Arr, first: bool, prm: Arr, m: Arr) -> float:
+def pair_plane(
+    p1: Arr, v1: Arr, p2: Arr, v2: Arr, first: bool, prm: Arr, m: Arr, work: Arr
+) -> float:
     """The half-space ``m . x >= L`` of the first (``first``) or second drone of the pair
-    (the lower-numbered drone first): fills ``m`` (3,), returns ``L``."""
+    (the lower-numbered drone first): fills ``m`` (3,), returns ``L``. ``work`` (8, 3) is
+    working space."""
     gain, braking, stretch, tick = prm[1], prm[2], prm[3], prm[5]
-    sc = np.array([1.0, 1.0, 1.0 / stretch])
-    P1, Q1, P2, Q2 = np.empty(3), np.empty(3), np.empty(3), np.empty(3)
+    sc, P1, Q1, P2 = work[0], work[1], work[2], work[3]
+    Q2, ci, cj, d = work[4], work[5], work[6], work[7]
+    sc[0], sc[1], sc[2] = 1.0, 1.0, 1.0 / stretch
     for x in range(3):
         P1[x] = p1[x] * sc[x]
         P2[x] = p2[x] * sc[x]
     _stop(p1, v1, tick, braking, sc, Q1)
     _stop(p2, v2, tick, braking, sc, Q2)
     s, t = closest_points(P1, Q1, P2, Q2)
-    ci, cj, d = np.empty(3), np.empty(3), np.empty(3)
     for x in range(3):
         ci[x] = P1[x] + s * (Q1[x] - P1[x])
         cj[x] = P2[x] + t * (Q2[x] - P2[x])
@@ -193,10 +196,13 @@ def braking(v: Arr, prm: Arr, out: Arr) -> None:
 
 
 @_jit
-def holds(p: Arr, v: Arr, drift: Arr, G: Arr, m: Arr, L: Arr, k: int, u: Arr, prm: Arr) -> bool:
-    """The mirror of ``safety.barrier.holds`` for the ``k`` planes ``m[:k]``, ``L[:k]``."""
+def holds(
+    p: Arr, v: Arr, drift: Arr, G: Arr, m: Arr, L: Arr, k: int, u: Arr, prm: Arr, work: Arr
+) -> bool:
+    """The mirror of ``safety.barrier.holds`` for the ``k`` planes ``m[:k]``, ``L[:k]``;
+    ``work`` (4, 3) is working space."""
     b, eps, dt = prm[2], prm[4], prm[5]
-    a, start, v1, end = np.empty(3), np.empty(3), np.empty(3), np.empty(3)
+    a, start, v1, end = work[0], work[1], work[2], work[3]
     for x in range(3):
         a[x] = drift[x] + G[x, 0] * u[0] + G[x, 1] * u[1] + G[x, 2] * u[2]
         start[x] = p[x] + v[x] * dt + 0.5 * dt * dt * a[x]
@@ -307,6 +313,7 @@ def filter_range(
     applied, safe, base, drift = np.empty(3), np.empty(3), np.empty(rows), np.empty(3)
     a_b, u_b, clipped, mix = np.empty(3), np.empty(3), np.empty(3), np.empty(3)
     here = np.zeros(3)  # the planes are measured from the drone itself
+    scratch = np.empty((8, 3))  # pair_plane's and holds' working space
     for i in range(lo, hi):
         out[i, :] = u[i]
         change[i] = 0.0
@@ -315,27 +322,27 @@ def filter_range(
         for q in range(k):
             j = nbr[start[i] + q]
             if i < j:
-                L[q] = pair_plane(p[i], v[i], p[j], v[j], True, prm, m[q])
+                L[q] = pair_plane(p[i], v[i], p[j], v[j], True, prm, m[q], scratch)
             else:
-                L[q] = pair_plane(p[j], v[j], p[i], v[i], False, prm, m[q])
+                L[q] = pair_plane(p[j], v[j], p[i], v[i], False, prm, m[q], scratch)
             L[q] -= m[q, 0] * p[i, 0] + m[q, 1] * p[i, 1] + m[q, 2] * p[i, 2]
         E, G = E_nom[i], G_nom[i]
         for x in range(3):
             drift[x] = dist[i, x] + E[x, 0] * v[i, 0] + E[x, 1] * v[i, 1] + E[x, 2] * v[i, 2]
         within(u[i], u_max[i], norm_limit, applied)
-        if holds(here, v[i], drift, G, m, L, k, applied, prm):
+        if holds(here, v[i], drift, G, m, L, k, applied, prm, scratch):
             continue
         reach = u_max[i] * (1.0 if norm_limit else np.sqrt(3.0)) * (1.0 + 2.0 * LIMIT_RTOL)
         n = drone_rows(here, v[i], drift, G, m, L, k, prm, a, r, reach)
         solved = solve_drone(u[i], a, r, n, u_max[i], norm_limit, safe, work, iw, flags)
-        if solved and holds(here, v[i], drift, G, m, L, k, safe, prm):
+        if solved and holds(here, v[i], drift, G, m, L, k, safe, prm, scratch):
             status[i] = CHANGED
         else:
             braking(v[i], prm, a_b)
             u_b[:] = np.linalg.solve(G, a_b - drift)
             within(u_b, u_max[i], norm_limit, clipped)
             inside = clipped[0] == u_b[0] and clipped[1] == u_b[1] and clipped[2] == u_b[2]
-            if inside and holds(here, v[i], drift, G, m, L, k, u_b, prm):
+            if inside and holds(here, v[i], drift, G, m, L, k, u_b, prm, scratch):
                 if not solved:  # toward the law's command
                     safe[:] = applied
                 lo_, hi_ = 0.0, 1.0
@@ -343,7 +350,7 @@ def filter_range(
                     mid = 0.5 * (lo_ + hi_)
                     for x in range(3):
                         mix[x] = u_b[x] + mid * (safe[x] - u_b[x])
-                    if holds(here, v[i], drift, G, m, L, k, mix, prm):
+                    if holds(here, v[i], drift, G, m, L, k, mix, prm, scratch):
                         lo_ = mid
                     else:
                         hi_ = mid
