@@ -2,12 +2,14 @@
 
 Each writer is checked on a real file: the in-memory dataset (``formflight run``,
 continuous), the streamed one (sampled mode, a lossy network), a RotorPy vehicle's
-(skipped without RotorPy) and the swarm's report (real processes, one short flight).
+(skipped without RotorPy) and the swarm's report (real processes, one short flight), by
+formflight's own rules and by the IOOS compliance checker's CF-1.10 suite.
 """
 
 import os
 import subprocess
 import sys
+import warnings
 from dataclasses import replace
 from datetime import datetime
 from pathlib import Path
@@ -17,6 +19,7 @@ import h5py
 import numpy as np
 import pytest
 import xarray as xr
+from compliance_checker.runner import CheckSuite
 
 from formflight.engines import simulate
 from formflight.engines.sampled import simulate_sampled
@@ -42,6 +45,34 @@ STATIC = (
 )
 
 
+#: The one rule of the compliance checker that a result file breaks, on purpose: it guesses
+#: from the *name* ``time`` that the dimension is a CF time coordinate and wants
+#: ``standard_name = "time"``, which (in the same checker, section 4.4) needs units with a
+#: reference date, which plain xarray decodes to dates. A flight has no date: its ``time``
+#: is elapsed seconds (units ``s``), which CF allows; CF does not standardise names.
+NAME_GUESS = "Coordinate variable 'time' should have standard_name='time', found: 'None'"
+#: A check of the compliance checker that fails on string coordinates (x, y, z): its bug.
+CHECKER_BUGS = {"check_coordinate_variables_strict_monotonicity"}
+
+
+def cf_checker_failures(path: Path) -> list[str]:
+    """What the IOOS compliance checker's CF-1.10 suite finds wrong in the file (medium
+    and high priority; low ones are recommendations), less :data:`NAME_GUESS`."""
+    suite = CheckSuite()
+    with warnings.catch_warnings():  # its deprecated IOOS SOS checkers, not used here
+        warnings.simplefilter("ignore", DeprecationWarning)
+        suite.load_all_available_checkers()
+    ds = suite.load_dataset(str(path))
+    results, crashed = suite.run_all(ds, ["cf:1.10"], skip_checks=[])["cf:1.10"]
+    ds.close()
+    out = [f"the checker crashed in {name}" for name in set(crashed) - CHECKER_BUGS]
+    for r in results:
+        scored, possible = r.value if isinstance(r.value, tuple) else (r.value, True)
+        if r.weight >= 2 and scored < possible:
+            out += [f"{r.name}: {m}" for m in r.msgs if m != NAME_GUESS]
+    return out
+
+
 def cf_problems(path: Path) -> list[str]:
     """Every way the file at ``path`` breaks the rules of docs/results.md (empty: none)."""
     out = []
@@ -59,11 +90,9 @@ def cf_problems(path: Path) -> list[str]:
             out.append(f"source lacks {pkg}")
     if "wall_time_s" in ds.attrs:
         out.append("the wall time is stored without record_timing")
-    t = ds["time"].attrs
-    if (t.get("standard_name"), t.get("axis")) != ("time", "T"):
-        out.append("time lacks standard_name/axis")
-    if not str(t.get("units", "")).startswith("seconds since "):
-        out.append(f"time units {t.get('units')!r}")
+    with xr.open_dataset(path) as plain:  # as users open it: seconds, not dates
+        if plain["time"].dtype != np.float64 or plain["time"].attrs.get("units") != "s":
+            out.append(f"time opens as {plain['time'].dtype}, {plain['time'].attrs}")
     for name, var in ds.variables.items():
         if "long_name" not in var.attrs and "standard_name" not in var.attrs:
             out.append(f"{name} has no long_name")
@@ -84,9 +113,9 @@ def cf_problems(path: Path) -> list[str]:
             if var.size > 1 and var.dtype.kind in "fiu":
                 if h5.compression != "gzip" or not h5.shuffle:
                     out.append(f"{name} is not compressed (zlib + shuffle)")
-    if ds.cf.axes.get("T") != ["time"]:
-        out.append("cf_xarray finds no T axis")
-    return out
+    if ds.cf.coordinates.get("time"):
+        out.append("cf_xarray takes the elapsed time for a dated time coordinate")
+    return out + cf_checker_failures(path)
 
 
 def _run(args: list[str], cwd: Path, **env: str) -> subprocess.CompletedProcess:
@@ -142,10 +171,40 @@ def test_the_run_is_described_by_variables(runs):
     for name in ("E_nom", "Gamma_nom", "dE", "dGamma"):
         assert ds[name].dims == ("drone", "axis", "axis2")
         np.testing.assert_array_equal(ds[name].values, getattr(sc.plant, name))
-    # the time is seconds from the start: a CF reference time, kept as numbers by formflight
     np.testing.assert_allclose(ds["time"].values[[0, -1]], [0.0, 3.0])
-    with xr.open_dataset(runs["paper", "a"], engine="h5netcdf") as raw:  # CF decoding: dates
+
+
+def test_plain_xarray_gives_seconds(runs):
+    """``xr.open_dataset(path)`` with no options, as users open a file: seconds from the
+    start, selectable by number."""
+    with xr.open_dataset(runs["paper", "a"]) as ds:
+        assert ds["time"].dtype == np.float64
+        assert float(ds["time"][-1]) == 3.0
+        at = ds["e"].sel(time=1.5, method="nearest")
+        assert float(at["time"]) == pytest.approx(1.5, abs=0.02)
+        np.testing.assert_array_equal(
+            at.values, load_dataset(runs["paper", "a"])["e"].sel(time=1.5, method="nearest").values
+        )
+        assert Scenario.from_dataset(ds).name == "paper, gain set 1"
+
+
+def test_files_from_before_elapsed_time_still_load(runs, tmp_path):
+    """A file written with the placeholder date (``seconds since 1970-01-01``) reads as
+    seconds with this version's attributes, and re-flies."""
+    old = tmp_path / "old.nc"
+    old.write_bytes(runs["paper", "a"].read_bytes())
+    with h5py.File(old, "r+") as f:
+        f["time"].attrs["units"] = cf.LEGACY_TIME_UNITS
+        f["time"].attrs["standard_name"] = "time"
+    with xr.open_dataset(old) as raw:  # what such a file gave plain xarray: dates
         assert raw["time"].dtype.kind == "M"
+    ds = load_dataset(old)
+    assert ds["time"].dtype == np.float64 and ds["time"].attrs == cf.coordinate_attrs()["time"]
+    np.testing.assert_array_equal(ds["time"].values, load_dataset(runs["paper", "a"])["time"])
+    assert (
+        Scenario.from_dataset(ds).to_dict()
+        == load_scenario(EXAMPLES / "paper.toml").with_settings(duration=3.0).to_dict()
+    )
 
 
 def test_a_result_file_reflies_bit_for_bit(runs, tmp_path):

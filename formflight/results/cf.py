@@ -8,10 +8,14 @@ model and true uncertainty), how variables are stored (:func:`encoding`, zlib le
 :data:`COMPLEVEL` with shuffle) and what a file leaves out unless asked
 (:func:`file_attrs`: the wall time).
 
-Time is ``seconds since`` :data:`TIME_ORIGIN`: CF needs a reference date for a time
-coordinate; t = 0 is the start of the flight, and the date is a placeholder. Read with
-``decode_times=False`` (as :func:`formflight.results.output.load_dataset` does) to get
-seconds; without it xarray shows the times as dates on 1970-01-01.
+Time is elapsed time: the coordinate ``time`` is in seconds from the start of the flight
+(:data:`TIME_UNITS`, ``"s"``), so a plain ``xarray.open_dataset(path)`` gives floats and
+``ds.e.sel(time=50.0, method="nearest")`` works. A flight has no date, so the coordinate is
+not a CF *time coordinate* (one with ``units = "X since DATE"``, ``standard_name = "time"``
+or ``axis = "T"``, CF-1.10 section 4.4, which readers decode to dates): it is a coordinate
+of a duration, which CF allows with any time unit. Files before this change say
+``"seconds since 1970-01-01 00:00:00"`` (:data:`LEGACY_TIME_UNITS`, a placeholder date);
+:func:`formflight.results.output.load_dataset` reads both as seconds.
 
 Two identical runs give byte-identical files: nothing in a file depends on the run's
 wall clock but ``date_created`` and the prefix of ``history``, which are the time of
@@ -47,9 +51,10 @@ REFERENCES = (
     "Based on Minimal Virtual Leader Information, Drones 2022, 6(10), 266, "
     "doi:10.3390/drones6100266"
 )
-#: The reference date of the time coordinate (a placeholder: t = 0 is the flight's start).
-TIME_ORIGIN = "1970-01-01 00:00:00"
-TIME_UNITS = f"seconds since {TIME_ORIGIN}"
+#: The units of the time coordinate: seconds from the start of the flight (a duration).
+TIME_UNITS = "s"
+#: The time units of files written before time became elapsed seconds (placeholder date).
+LEGACY_TIME_UNITS = "seconds since 1970-01-01 00:00:00"
 #: zlib level of every data variable (with the shuffle filter).
 COMPLEVEL = 4
 #: Largest dataset (its variables' bytes before compression) stored compressed. Larger
@@ -125,13 +130,9 @@ def coordinate_attrs() -> dict[str, dict[str, str]]:
     """name -> attributes of every coordinate a result may have."""
     return {
         "time": {
-            "standard_name": "time",
             "long_name": "time since the start of the flight",
-            "axis": "T",
             "units": TIME_UNITS,
-            "calendar": "standard",
-            "comment": "t = 0 is the start of the flight; the reference date is a "
-            "placeholder (read with decode_times=False for seconds)",
+            "comment": "elapsed seconds: t = 0 is the start of the flight, which has no date",
         },
         "drone": {"long_name": "drone number (graph node; 0 is the virtual leader)"},
         "axis": {"long_name": "world axis (x, y, z; z up)"},
@@ -143,6 +144,15 @@ def coordinate_attrs() -> dict[str, dict[str, str]]:
         "angle": {"long_name": "Euler angle (roll, pitch, yaw; xyz)"},
         "rotor": {"long_name": "rotor number"},
     }
+
+
+def elapsed_time(ds: xr.Dataset) -> xr.Dataset:
+    """``ds`` (read with ``decode_times=False``) with the time coordinate's attributes of
+    this version: a file written before time became elapsed seconds
+    (:data:`LEGACY_TIME_UNITS`) holds the same numbers under a placeholder date."""
+    if "time" in ds.coords and ds["time"].attrs.get("units") == LEGACY_TIME_UNITS:
+        ds["time"].attrs = coordinate_attrs()["time"]
+    return ds
 
 
 def coef_units(phi: int, base: str = "") -> str:

@@ -615,9 +615,9 @@ def dataset_bytes(ds: xr.Dataset) -> bytes:
 
 
 def load_dataset(path: str | os.PathLike[str]) -> xr.Dataset:
-    """Read a result file written by formflight (fully into memory; times in s, see
-    :mod:`formflight.results.cf`)."""
+    """Read a result file written by formflight (fully into memory; times in s from the
+    start of the flight, older files' placeholder dates too: :func:`cf.elapsed_time`)."""
     import xarray as xr
 
     with xr.open_dataset(path, engine="h5netcdf", decode_times=False) as ds:
-        return ds.load()
+        return cf.elapsed_time(ds.load())
