@@ -92,7 +92,7 @@ BATTERY: list[tuple[str, Any, str]] = [
     ("unknown-poly-axis", _set("leader.polynomial.w", [1.0]), "leader.polynomial.w"),
     # removed fields
     ("missing-duration", _del("simulation.duration"), "simulation.duration"),
-    ("missing-rtol", _del("simulation.rtol"), "simulation.rtol"),
+    ("missing-sample-interval", _del("simulation.sample_interval"), "simulation.sample_interval"),
     ("missing-count", _del("drones.count"), "drones.count"),
     ("missing-kappa", _del("gains.kappa"), "gains.kappa"),
     ("missing-dGamma", _del("drones.dGamma"), "drones.dGamma"),

@@ -29,6 +29,31 @@ def test_help_is_complete(cmd):
             assert opt in out.stdout
 
 
+def test_help_lists_each_command_with_its_whole_summary():
+    """``formflight --help``: every command, its first sentence whole (no "..."), in the
+    order of a first use; the summaries are the commands' own, and listing them imports
+    no command (numpy would double the time of ``--help``)."""
+    import click
+
+    from formflight.cli.main import COMMANDS, main
+
+    out = ff("--help").stdout
+    listed = out.split("Commands:")[1]
+    assert "..." not in listed
+    names = [line.split()[0] for line in listed.splitlines() if line[:3].strip().isalpha()]
+    assert names == list(COMMANDS)
+    assert names[:6] == ["paper", "init", "check", "run", "report", "animate"]
+    for name, (_, _, summary) in COMMANDS.items():
+        command = main.get_command(click.Context(main), name)
+        assert command is not None and command.get_short_help_str(10_000) == summary
+        assert " ".join(summary.split()) in " ".join(listed.split())
+    code = "import sys, runpy; sys.argv = ['formflight', '--help']\ntry:\n"
+    code += "    runpy.run_module('formflight', run_name='__main__')\nexcept SystemExit:\n"
+    code += "    print('numpy' in sys.modules, 'formflight.cli.simulate' in sys.modules)"
+    r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True)
+    assert r.stdout.strip().splitlines()[-1] == "False False", r.stderr
+
+
 def test_paper_end_to_end_and_overwrite_protection(tmp_path):
     out_dir = tmp_path / "res"
     run = ff("paper", "--gain-set", "2", "--duration", "2", "--out", str(out_dir), "--no-progress")

@@ -11,7 +11,7 @@ import pytest
 from click.testing import CliRunner
 
 from formflight.cli import main
-from formflight.scenario.starter import STARTER_TOML, STARTER_YAML
+from formflight.scenario.starter import STARTER_TOML, starter
 from tests.malformed import BATTERY, PAPER, mutated, write_doc
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -137,12 +137,20 @@ def test_init_writes_the_commented_starter(tmp_path, monkeypatch):
     monkeypatch.chdir(tmp_path)
     res = runner.invoke(main, ["init"])
     assert res.exit_code == 0
-    assert Path("scenario.toml").read_text() == STARTER_TOML
+    text = Path("scenario.toml").read_text()
+    # the starter, whose header names the file written and where its results go
+    assert text == starter("toml", "scenario.toml") != STARTER_TOML
+    header = text.split("\n\n")[0]
+    assert "#   formflight check scenario.toml " in header
+    assert "paper.toml" not in header and "results/paper" not in header
+    assert "formflight report results/scenario/scenario.nc" in text
+    assert text.split("\n\n", 1)[1] == STARTER_TOML.split("\n\n", 1)[1]  # the same body
     again = runner.invoke(main, ["init"])
     assert again.exit_code == 2 and "exists" in again.stderr
     assert runner.invoke(main, ["init", "--force"]).exit_code == 0
     assert runner.invoke(main, ["init", "sub/flight.yaml"]).exit_code == 0
-    assert Path("sub/flight.yaml").read_text() == STARTER_YAML
+    assert Path("sub/flight.yaml").read_text() == starter("yaml", "sub/flight.yaml")
+    assert "formflight run sub/flight.yaml " in Path("sub/flight.yaml").read_text()
     assert runner.invoke(main, ["check", "sub/flight.yaml"]).exit_code == 0
     odd = runner.invoke(main, ["init", "x.json"])
     assert odd.exit_code == 2 and "unknown file type" in odd.stderr

@@ -1,6 +1,7 @@
 """SimulationSettings owns the settings: the file schema and the CLI options derive from it."""
 
 import typing
+from pathlib import Path
 
 import click
 import pytest
@@ -11,9 +12,12 @@ from formflight.scenario import INTEGRATORS, SimulationSettings
 from formflight.scenario.model import IntegratorMethod, setting_fields
 from formflight.scenario.schema import SimulationModel
 
+EXAMPLES = Path(__file__).resolve().parents[1] / "examples"
+
 
 def _options(command: str) -> dict[str, click.Option]:
-    cmd = main.commands[command]
+    cmd = main.get_command(None, command)
+    assert cmd is not None
     return {p.name: p for p in cmd.params if isinstance(p, click.Option) and p.name}
 
 
@@ -54,3 +58,19 @@ def test_the_file_table_has_every_setting():
 def test_the_python_api_uses_the_same_bounds(kwargs, words):
     with pytest.raises(ScenarioError, match=words):
         SimulationSettings(**kwargs)
+
+
+def test_a_sampled_file_needs_no_integrator_settings(tmp_path):
+    """rtol, atol and method are the continuous mode's (the sampled mode integrates the
+    plant exactly): a file may leave them out, and gets the defaults."""
+    from formflight.scenario import load_scenario
+
+    lossy = load_scenario(EXAMPLES / "lossy-paper.toml")  # has none of them
+    assert lossy.simulation.mode == "sampled"
+    s = lossy.simulation
+    assert (s.rtol, s.atol, s.method) == (1e-8, 1e-10, "DOP853")
+    text = (EXAMPLES / "paper.toml").read_text()
+    lines = [line for line in text.splitlines() if not line.startswith(("rtol", "atol"))]
+    bare = tmp_path / "bare.toml"
+    bare.write_text("\n".join(lines) + "\n")
+    assert load_scenario(bare).simulation == load_scenario(EXAMPLES / "paper.toml").simulation

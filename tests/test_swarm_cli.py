@@ -320,3 +320,34 @@ def test_scenario_argument(tmp_path):
     s = runtime.swarm_settings(sc, 3.0, 50.0).simulation
     assert (s.mode, s.rate_hz, s.duration) == ("sampled", 50.0, 3.0)
     assert round(s.sample_interval * 50, 9) == round(s.sample_interval * 50)
+
+
+def test_the_summary_says_what_wall_time_holds(killed_run):
+    res = killed_run[0]
+    note = re.search(
+        r"wall s of the distributed run: ([\d.]+) = ([\d.]+) s of flight in real time "
+        r"\+ ([\d.]+) s starting its 7 processes",
+        res.stdout,
+    )
+    assert note, res.stdout[-3000:]
+    wall, flight, rest = map(float, note.groups())
+    assert flight == 6.0 and abs(wall - flight - rest) < 0.02
+    assert "the lockstep replay is not timed (0)" in res.stdout
+
+
+def test_zero_after_and_its_old_name(tmp_path):
+    """--zero-after S (the plant's hold of a silent drone's control) was --hold, which
+    clashed with [network] hold: the old name still works, with a notice."""
+    from click.testing import CliRunner
+
+    from formflight.cli import main
+
+    run = CliRunner()
+    res = run.invoke(main, ["swarm", "paper", "--zero-after", "0", "--out", str(tmp_path)])
+    assert res.exit_code == 2 and "--zero-after: must be > 0 s" in res.output
+    res = run.invoke(main, ["swarm", "paper", "--hold", "0", "--out", str(tmp_path)])
+    assert res.exit_code == 2 and "--zero-after: must be > 0 s" in res.output
+    assert "--hold S is now --zero-after S" in res.output
+    res = run.invoke(main, ["swarm", "paper", "--hold", "1", "--zero-after", "1"])
+    assert res.exit_code == 2 and "give only --zero-after" in res.output
+    assert "--hold" not in run.invoke(main, ["swarm", "--help"]).output

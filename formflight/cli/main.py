@@ -1,19 +1,103 @@
-"""The ``formflight`` command group and its commands (``paper``, ``run``, ``check``, ...)."""
+"""The ``formflight`` command group and its commands (``paper``, ``run``, ``check``, ...).
+
+The commands are imported when one is run (or its ``--help`` asked for), not to list
+them: ``formflight --help`` reads each one's summary from :data:`COMMANDS` and imports
+only click (numpy alone would double its time; ``tests/test_cli.py`` ties the summaries
+to the commands' own first sentences).
+"""
 
 from __future__ import annotations
 
+import importlib
+
 import click
 
-from .identify import identify_cmd
 from .logs import command_logging, level_for
-from .router import router_cmd
-from .simulate import check_cmd, init, paper, run, schema
-from .swarm import swarm
-from .sweep import sweep_cmd
-from .view import animate, report
+
+#: name -> (module of formflight.cli, the command in it, its summary): in the order of a
+#: first use, then the rest. The summary is the first sentence of the command's help.
+COMMANDS: dict[str, tuple[str, str, str]] = {
+    "paper": (
+        "simulate",
+        "paper",
+        "Reproduce the paper's Section 5: five drones flying a wedge along (0, t, sin 0.3t).",
+    ),
+    "init": (
+        "simulate",
+        "init",
+        "Write a commented starter scenario to FILE [default: scenario.toml].",
+    ),
+    "check": (
+        "simulate",
+        "check_cmd",
+        "Report every condition of the paper for FILE, with the numbers, without simulating.",
+    ),
+    "run": (
+        "simulate",
+        "run",
+        "Simulate the scenario FILE (.toml, .yaml or .yml; or a result .nc: its run again).",
+    ),
+    "report": (
+        "view",
+        "report",
+        "Write one self-contained HTML report of the run in RESULT (a .nc file), viewable "
+        "offline.",
+    ),
+    "animate": (
+        "view",
+        "animate",
+        "Animate the run in RESULT (a .nc file) as an MP4 or a GIF: the swarm in 3-D, its "
+        "graph and its tracking errors.",
+    ),
+    "sweep": (
+        "sweep",
+        "sweep_cmd",
+        "Run the scenario FILE over a grid of values (and Monte Carlo samples) on Dask.",
+    ),
+    "swarm": (
+        "swarm",
+        "swarm",
+        "Fly FILE truly distributed: the leader, a plant and one OS process per drone.",
+    ),
+    "router": (
+        "router",
+        "router_cmd",
+        "Run a Zenoh router for 'formflight swarm --router' until Ctrl-C or SIGTERM.",
+    ),
+    "identify": (
+        "identify",
+        "identify_cmd",
+        "Identify E_nom, Gamma_nom of the RotorPy VEHICLE from a short closed-loop flight.",
+    ),
+    "schema": (
+        "simulate",
+        "schema",
+        "Print the JSON Schema of scenario files (docs/scenario.schema.json).",
+    ),
+}  # fmt: skip
 
 
-@click.group(context_settings={"help_option_names": ["-h", "--help"]})
+class _Commands(click.Group):
+    """The command group of :data:`COMMANDS`: each command imported on first use, and
+    ``--help`` listing the whole summaries, wrapped (not cut at "...")."""
+
+    def list_commands(self, ctx: click.Context) -> list[str]:
+        return list(COMMANDS)
+
+    def get_command(self, ctx: click.Context | None, cmd_name: str) -> click.Command | None:
+        if cmd_name not in COMMANDS:
+            return None
+        module, name, _ = COMMANDS[cmd_name]
+        command = getattr(importlib.import_module(f"{__package__}.{module}"), name)
+        assert isinstance(command, click.Command)
+        return command
+
+    def format_commands(self, ctx: click.Context, formatter: click.HelpFormatter) -> None:
+        with formatter.section("Commands"):
+            formatter.write_dl([(name, summary) for name, (_, _, summary) in COMMANDS.items()])
+
+
+@click.group(cls=_Commands, context_settings={"help_option_names": ["-h", "--help"]})
 @click.version_option(package_name="formflight")
 @click.option("-v", "--verbose", count=True, help="Also print diagnostics (debug lines).")
 @click.option("-q", "--quiet", is_flag=True, help="Print warnings and errors only, no notices.")
@@ -25,23 +109,15 @@ def main(ctx: click.Context, verbose: int, quiet: bool) -> None:
     Swarm Based on Minimal Virtual Leader Information" (Drones 2022): an output-based
     adaptive distributed observer, an asymptotic internal model and a Riccati-based local
     tracking controller per drone.
+
+    \b
+    A first flight of your own:
+      formflight init my.toml      a commented starter scenario
+      formflight check my.toml     the paper's conditions, without flying
+      formflight run my.toml       fly it: results/my/ (my.nc, figures, summary)
+      formflight report results/my/my.nc    one HTML page to look at
+      formflight animate results/my/my.nc   an MP4 (or --out my.gif)
     """
     # every command runs with one BLAS thread: cli.exits.friendly sets it around the
     # command's work, so that --help loads no BLAS library
     ctx.with_resource(command_logging(level_for(verbose, quiet)))  # formflight.cli.logs
-
-
-for _command in (
-    paper,
-    run,
-    check_cmd,
-    init,
-    schema,
-    swarm,
-    identify_cmd,
-    sweep_cmd,
-    animate,
-    report,
-    router_cmd,
-):
-    main.add_command(_command)

@@ -12,6 +12,9 @@ from ..errors import ScenarioError
 from ..scenario.model import SAFETY_RADIUS_HELP, Safety, setting_fields
 from .exits import F
 
+#: What ``--force`` does, in every command that writes files.
+FORCE_HELP = "Replace files that are already there instead of refusing to."
+
 #: The order in which ``--help`` lists the settings' options.
 _HELP_ORDER = (
     "duration",
@@ -116,7 +119,7 @@ def settings_options(func: F) -> F:
             default=None,
             help="Output folder.",
         ),
-        click.option("--force", is_flag=True, help="Overwrite existing files in the folder."),
+        click.option("--force", is_flag=True, help=FORCE_HELP),
         click.option("--no-progress", is_flag=True, help="Hide the progress bar."),
     ]
     for opt in reversed(options):

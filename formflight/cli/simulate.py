@@ -16,7 +16,7 @@ import click
 
 from ..errors import OutputExistsError, ScenarioError, SimulationError
 from .exits import doing, exit_if_unsafe, friendly, stoppable
-from .options import filter_overrides, overrides, refuse_inapplicable, settings_options
+from .options import FORCE_HELP, filter_overrides, overrides, refuse_inapplicable, settings_options
 
 if TYPE_CHECKING:
     from ..results.output import OutputDir
@@ -256,7 +256,7 @@ def check_cmd(file: Path, as_json: bool, no_margins: bool, all_margins: bool) ->
 
 @click.command()
 @click.argument("file", type=_FILE, default=Path("scenario.toml"), required=False)
-@click.option("--force", is_flag=True, help="Overwrite FILE if it exists.")
+@click.option("--force", is_flag=True, help=FORCE_HELP)
 @stoppable
 @friendly
 def init(file: Path, force: bool) -> None:
@@ -275,7 +275,7 @@ def init(file: Path, force: bool) -> None:
     if file.exists() and not force:
         raise OutputExistsError(f"{file} exists; choose another FILE or pass --force")
     file.parent.mkdir(parents=True, exist_ok=True)
-    file.write_text(starter(fmt), encoding="utf-8")
+    file.write_text(starter(fmt, str(file)), encoding="utf-8")
     click.echo(f"wrote {file}; next: formflight check {file}", err=True)
 
 

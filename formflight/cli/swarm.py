@@ -2,13 +2,30 @@
 
 from __future__ import annotations
 
+import logging
 from pathlib import Path
 
 import click
 
 from ..errors import ScenarioError
 from .exits import exit_if_unsafe, friendly, stoppable
-from .options import safety_option
+from .options import FORCE_HELP, safety_option
+
+log = logging.getLogger(__name__)
+#: Seconds the plant holds a silent drone's last control by default (``--zero-after``).
+ZERO_AFTER = 0.2
+
+
+def _zero_after(zero_after: float | None, old_hold: float | None) -> float:
+    """The seconds of ``--zero-after``, or of ``--hold``, its name before it (with a
+    deprecation notice: ``[network] hold`` is another thing, how a lost message is
+    replaced)."""
+    if old_hold is None:
+        return ZERO_AFTER if zero_after is None else zero_after
+    if zero_after is not None:
+        raise ScenarioError("--hold", "is the old name of --zero-after; give only --zero-after")
+    log.warning("--hold S is now --zero-after S (the same seconds); --hold will go away")
+    return old_hold
 
 
 @click.command()
@@ -54,12 +71,14 @@ from .options import safety_option
     help="Seconds of silence after which a neighbour is flagged stale (its last value is held).",
 )
 @click.option(
-    "--hold",
+    "--zero-after",
     type=float,
-    default=0.2,
-    show_default=True,
-    help="Seconds the plant holds a silent drone's last control before commanding zero.",
+    default=None,
+    metavar="S",
+    help="Seconds the plant holds a silent drone's last control; then it commands zero "
+    f"[default: {ZERO_AFTER}].",
 )
+@click.option("--hold", "old_hold", type=float, default=None, hidden=True)  # before --zero-after
 @click.option(
     "--compare/--no-compare",
     default=True,
@@ -101,7 +120,7 @@ from .options import safety_option
     help="Keep the raw per-process logs in DIR/logs (with --force an earlier DIR/logs is "
     "replaced).",
 )
-@click.option("--force", is_flag=True, help="Overwrite existing files in the folder.")
+@click.option("--force", is_flag=True, help=FORCE_HELP)
 @click.option("--no-progress", is_flag=True, help="Hide the progress bar.")
 @stoppable
 @friendly
@@ -114,7 +133,8 @@ def swarm(
     kills: tuple[str, ...],
     restart_after: float | None,
     stale_after: float,
-    hold: float,
+    zero_after: float | None,
+    old_hold: float | None,
     compare: bool,
     replay: bool,
     routers: tuple[str, ...],
@@ -144,6 +164,7 @@ def swarm(
     """
     from .. import runtime as ln
 
+    hold = _zero_after(zero_after, old_hold)
     sc, path = ln.resolve_scenario(file)
     sc = ln.swarm_settings(sc, duration, rate).with_safety_radius(safety_radius)
     key, key_source = ln.resolve_key(key_env, path)
@@ -172,7 +193,7 @@ def swarm(
         raise ScenarioError("--restart-after", "must be >= 0 s")
     if restart_after is not None and not kills:
         raise ScenarioError("--restart-after", "restarts killed drones; add --kill DRONE@T")
-    for name, value in (("--stale-after", stale_after), ("--hold", hold)):
+    for name, value in (("--stale-after", stale_after), ("--zero-after", hold)):
         if not value > 0:
             raise ScenarioError(name, "must be > 0 s")
     warnings, diverged = ln.write_swarm_outputs(

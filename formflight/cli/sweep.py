@@ -14,6 +14,7 @@ import click
 from .. import tables
 from ..errors import ScenarioError
 from .exits import friendly, stoppable
+from .options import FORCE_HELP
 
 log = logging.getLogger(__name__)
 
@@ -121,7 +122,11 @@ def _announce_dashboard(client: Any) -> None:
     "needs bokeh: pip install 'formflight[dashboard]'). Off by default.",
 )
 @click.option("--keep-runs", is_flag=True, help="Also keep each run's dataset (points/<hash>.nc).")
-@click.option("--force", is_flag=True, help="Overwrite files formflight did not write.")
+@click.option(
+    "--force",
+    is_flag=True,
+    help=FORCE_HELP[:-1] + " (points computed there before are reused either way).",
+)
 @click.option("--no-progress", is_flag=True, help="Hide the progress bar.")
 @stoppable
 @friendly

@@ -15,6 +15,7 @@ import click
 
 from ..errors import ScenarioError
 from .exits import friendly, stoppable
+from .options import FORCE_HELP
 
 if TYPE_CHECKING:
     import xarray as xr
@@ -83,7 +84,10 @@ def write_atomically(target: Path, force: bool, write: Callable[[Path], object])
     return target
 
 
-@click.command()
+@click.command(
+    short_help="Animate the run in RESULT (a .nc file) as an MP4 or a GIF: the swarm in "
+    "3-D, its graph and its tracking errors."
+)
 @click.argument("result", type=_RESULT)
 @click.option(
     "--out",
@@ -105,9 +109,7 @@ def write_atomically(target: Path, force: bool, write: Callable[[Path], object])
     metavar="X",
     help="Simulated seconds per second of video [default: the run lasts about 20 s].",
 )
-@click.option(
-    "--force", is_flag=True, help="Overwrite the file even if formflight did not write it."
-)
+@click.option("--force", is_flag=True, help=FORCE_HELP)
 @click.option("--no-progress", is_flag=True, help="Hide the progress bar.")
 @stoppable
 @friendly
@@ -137,14 +139,15 @@ def animate(
     click.echo(f"wrote {write_atomically(target, force, write)}", err=True)
 
 
-@click.command()
+@click.command(
+    short_help="Write one self-contained HTML report of the run in RESULT (a .nc file), "
+    "viewable offline."
+)
 @click.argument("result", type=_RESULT)
 @click.option(
     "--out", type=_OUT, default=None, help="The report file (.html) [default: RESULT with .html]."
 )
-@click.option(
-    "--force", is_flag=True, help="Overwrite the file even if formflight did not write it."
-)
+@click.option("--force", is_flag=True, help=FORCE_HELP)
 @stoppable
 @friendly
 def report(result: Path, out: Path | None, force: bool) -> None:

@@ -178,7 +178,7 @@ def plan_hosts(
     ``routers``, ``nodes``, ``host``: ``--router``, ``--nodes``, ``--host`` (``()``/``None``
     when not given); ``table``: the scenario file's ``[swarm]`` table; ``source``: the
     scenario file's bytes digest or the preset's name; ``settings``: the other options all
-    launchers must share (``--stale-after``, ``--hold``); ``killed``: the drones of ``--kill``
+    launchers must share (``--stale-after``, ``--zero-after``); ``killed``: the drones of ``--kill``
     (they must run here).
     """
     n = sc.n_drones

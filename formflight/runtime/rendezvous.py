@@ -379,7 +379,7 @@ class Recorder(Rendezvous):
         if why is None and h.get("plan") != self.plan.plan:
             why = (
                 f"it flies another plan than the recorder on {self.plan.host}: give every "
-                "launcher the same scenario file, --duration, --rate, --stale-after, --hold "
+                "launcher the same scenario file, --duration, --rate, --stale-after, --zero-after "
                 "and formflight version"
             )
         if why is None and self.epoch is not None:

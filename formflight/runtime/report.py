@@ -631,6 +631,22 @@ def _faults(run: SwarmRun) -> list[str]:
     return parts
 
 
+def _wall_note(sc: Scenario, wall: float, engine: bool, replay: bool) -> str:
+    """What the table's ``wall s`` holds: for the distributed run, the flight in real time
+    and the rest; for the engine, its computation; the replay is not timed."""
+    flight = sc.simulation.duration
+    text = (
+        f"wall s of the distributed run: {wall:.2f} = {flight:.2f} s of flight in real time "
+        f"+ {max(wall - flight, 0.0):.2f} s starting its {sc.n_drones + 2} processes, "
+        "waiting until every node was up, and stopping them"
+    )
+    if engine:
+        text += "; of the sampled-data engine: its computation alone"
+    if replay:
+        text += "; the lockstep replay is not timed (0)"
+    return text
+
+
 def swarm_report(
     sc: Scenario,
     run: SwarmRun,
@@ -650,7 +666,11 @@ def swarm_report(
         sums.append(replace(summarize(engine), name="sampled-data engine"))
     if replayed is not None:
         sums.append(replace(summarize(replayed), name="lockstep replay"))
-    parts += [format_table(sums), ""]
+    parts += [
+        format_table(sums),
+        _wall_note(sc, sums[0].wall_time, engine is not None, replayed is not None),
+        "",
+    ]
     parts += _comparisons(ds, engine, replayed)
     if "saturation" in ds:
         line = "fraction of the time at an actuator limit per drone: "

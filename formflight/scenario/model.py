@@ -116,7 +116,8 @@ class SimulationSettings:
         default=100.0,
         metadata=_meta(
             doc="simulated horizon in s (> 0)",
-            flag_help="Simulated horizon in s [default: the scenario's; 100 s for the paper].",
+            flag_help="Simulated horizon in s [default: the scenario's [simulation] duration; "
+            "100 s for the paper].",
             minimum=0,
             in_file=True,
         ),
@@ -125,7 +126,8 @@ class SimulationSettings:
         default=0.05,
         metadata=_meta(
             doc="interval between saved samples in s (> 0)",
-            flag_help="Interval between saved samples in seconds [default: 0.05].",
+            flag_help="Interval between saved samples in s [default: the scenario's "
+            "[simulation] sample_interval; 0.05 s for the paper].",
             minimum=0,
             in_file=True,
         ),
@@ -133,49 +135,52 @@ class SimulationSettings:
     rtol: float = field(
         default=1e-8,
         metadata=_meta(
-            doc="relative tolerance of the integrator (> 0)",
-            flag_help="Relative tolerance of the integrator [default: 1e-8].",
+            doc="continuous mode: relative tolerance of the integrator (> 0; default 1e-8)",
+            flag_help="Continuous mode: relative tolerance of the integrator [default: the "
+            "scenario's [simulation] rtol, else 1e-8].",
             minimum=0,
-            in_file=True,
         ),
     )
     atol: float = field(
         default=1e-10,
         metadata=_meta(
-            doc="absolute tolerance of the integrator (> 0)",
-            flag_help="Absolute tolerance of the integrator [default: 1e-10].",
+            doc="continuous mode: absolute tolerance of the integrator (> 0; default 1e-10)",
+            flag_help="Continuous mode: absolute tolerance of the integrator [default: the "
+            "scenario's [simulation] atol, else 1e-10].",
             minimum=0,
-            in_file=True,
         ),
     )
     method: IntegratorMethod = field(
         default="DOP853",
         metadata=_meta(
             doc="scipy solve_ivp integrator",
-            flag_help="scipy solve_ivp integrator [default: DOP853].",
+            flag_help="Continuous mode: the scipy solve_ivp integrator [default: the "
+            "scenario's [simulation] method, else DOP853].",
         ),
     )
     riccati: RiccatiPath = field(
         default="fast",
         metadata=_meta(
             doc="Riccati path: 'fast' (batched, structured) or 'reference' (scipy)",
-            flag_help="Riccati path: batched and structure-exploiting ('fast', default) or "
-            "scipy per drone on the full equation ('reference').",
+            flag_help="Riccati path: batched and structure-exploiting (fast) or scipy per "
+            "drone on the full equation (reference) [default: the scenario's, else fast].",
         ),
     )
     mode: Mode = field(
         default="continuous",
         metadata=_meta(
             doc="continuous closed loop, or sampled-data controllers",
-            flag_help="Continuous-time closed loop (default) or the sampled-data (digital) "
-            "controller with zero-order hold.",
+            flag_help="Continuous-time closed loop or the sampled-data (digital) controller "
+            "with zero-order hold [default: the scenario's [simulation] mode, else "
+            "continuous].",
         ),
     )
     rate_hz: float = field(
         default=100.0,
         metadata=_meta(
             doc="sampled mode: controller rate in Hz (> 0)",
-            flag_help="Controller rate in Hz of the sampled mode [default: 100].",
+            flag_help="Sampled mode: controller rate in Hz [default: the scenario's "
+            "[simulation] rate_hz, else 100].",
             flag="--rate",
             minimum=0,
         ),
@@ -185,7 +190,7 @@ class SimulationSettings:
         metadata=_meta(
             doc="sampled mode: refresh a drone's gains when alpha moved more",
             flag_help="Sampled mode: recompute a drone's gains when its alpha moved more than "
-            "this (relative) [default: 1e-4; 0 = on every tick].",
+            "this (relative; 0 = on every tick) [default: the scenario's, else 1e-4].",
             minimum=0,
             inclusive=True,
         ),
@@ -197,7 +202,7 @@ class SimulationSettings:
             doc="also store the law's internal states zeta (observer) and z (internal "
             "model) at every sample (not by formflight swarm)",
             flag_help="Also store the law's internal states zeta (observer) and z (internal "
-            "model) in the result file [default: the scenario's; off].",
+            "model) in the result file [default: the scenario's, else off].",
         ),
     )
     record_timing: bool = field(
@@ -206,7 +211,7 @@ class SimulationSettings:
             doc="store the run's wall time (wall_time_s) in the result file, which then "
             "differs between identical runs",
             flag_help="Store the run's wall time in the result file (identical runs then "
-            "differ) [default: the scenario's; off: it is in summary.txt only].",
+            "differ) [default: the scenario's, else off: it is in summary.txt only].",
         ),
     )
 

@@ -2,7 +2,10 @@
 
 ``STARTER_TOML`` is byte for byte ``examples/paper.toml``; ``STARTER_YAML`` is the same
 scenario in YAML. Both load to exactly :func:`formflight.paper_scenario` ``(1)``.
+:func:`starter` writes the name of the file it goes to into the header's commands.
 """
+
+from pathlib import PurePath
 
 from .model import setting_fields
 
@@ -12,8 +15,10 @@ _TOML = """\
 # Five uncertain drones fly a wedge along the leader path p0(t) = (0, t, sin(0.3 t)).
 # This file loads to exactly `formflight.paper_scenario(1)`.
 #
-#   formflight check paper.toml     # every condition of the paper, with the numbers
-#   formflight run paper.toml       # simulate; writes results/paper/{paper.nc,errors.*,paths.*}
+#   formflight check <file>        # every condition of the paper, with the numbers
+#   formflight run <file>          # fly it: results/<stem>/ (<stem>.nc, errors.*, paths.*)
+#   formflight report results/<stem>/<stem>.nc     # one HTML page of the run
+#   formflight animate results/<stem>/<stem>.nc    # an MP4 of the flight
 #
 # Units: metres, seconds, radians. Drones are numbered 1..N; node 0 is the virtual leader.
 # Schema: docs/scenario.schema.json. Where a 3x3 matrix is expected a number c means c*I3;
@@ -88,8 +93,10 @@ _YAML = """\
 # Five uncertain drones fly a wedge along the leader path p0(t) = (0, t, sin(0.3 t)).
 # This file loads to exactly `formflight.paper_scenario(1)`.
 #
-#   formflight check paper.yaml     # every condition of the paper, with the numbers
-#   formflight run paper.yaml       # simulate; writes results/paper/{paper.nc,errors.*,paths.*}
+#   formflight check <file>        # every condition of the paper, with the numbers
+#   formflight run <file>          # fly it: results/<stem>/ (<stem>.nc, errors.*, paths.*)
+#   formflight report results/<stem>/<stem>.nc     # one HTML page of the run
+#   formflight animate results/<stem>/<stem>.nc    # an MP4 of the flight
 #
 # Units: metres, seconds, radians. Drones are numbered 1..N; node 0 is the virtual leader.
 # Schema: docs/scenario.schema.json. Where a 3x3 matrix is expected a number c means c*I3;
@@ -164,18 +171,28 @@ gains:
 """
 
 
-def _filled(template: str) -> str:
-    """The template with the choices of :class:`SimulationSettings` written in."""
+def _filled(template: str, file: str) -> str:
+    """The template with the choices of :class:`SimulationSettings` and the name of the
+    file (``file``, its results under ``results/STEM``) written in."""
     choices = {f.name: " | ".join(f.choices or ()) for f in setting_fields()}
-    return template.replace("<integrators>", choices["method"]).replace(
-        "<riccati paths>", choices["riccati"]
-    )
+    words = {
+        "<integrators>": choices["method"],
+        "<riccati paths>": choices["riccati"],
+        "<file>": f"{file:<14}",
+        "<stem>": PurePath(file).stem,
+    }
+    for key, value in words.items():
+        template = template.replace(key, value)
+    return template
 
 
-STARTER_TOML = _filled(_TOML)
-STARTER_YAML = _filled(_YAML)
+STARTER_TOML = _filled(_TOML, "paper.toml")
+STARTER_YAML = _filled(_YAML, "paper.yaml")
 
 
-def starter(fmt: str = "toml") -> str:
-    """The starter scenario text, ``"toml"`` or ``"yaml"``."""
-    return STARTER_YAML if fmt == "yaml" else STARTER_TOML
+def starter(fmt: str = "toml", file: str | None = None) -> str:
+    """The starter scenario text, ``"toml"`` or ``"yaml"``, whose header names ``file``
+    (the path it is written to) in its commands [default: paper.toml or paper.yaml]."""
+    if file is None:
+        return STARTER_YAML if fmt == "yaml" else STARTER_TOML
+    return _filled(_YAML if fmt == "yaml" else _TOML, file)
