@@ -35,9 +35,10 @@ def _kernels(mode: str) -> list[Any]:
     if mode == "implicit":
         return [kernels.swarm_jacobian]
     if mode == "safety":
-        from ..kernels.safety import filter_range, sensed_neighbours
+        from ..kernels.safety import filter_range, moved_apart, sensed_neighbours
+        from ..kernels.safety_estimate import estimate_model, estimate_update
 
-        return [sensed_neighbours, filter_range]
+        return [sensed_neighbours, moved_apart, filter_range, estimate_update, estimate_model]
     return [
         closest_pairs_grid,
         kernels.swarm_moved,

@@ -49,7 +49,7 @@ class SafetyRecord:
         self.v_before: np.ndarray | None = None
         self.u_before = np.zeros((n, 3))
         prm = self.filter.params
-        self.estimate = ModelEstimate(prm.E_nom, prm.G_nom, dt)
+        self.estimate = ModelEstimate(prm.E_nom, prm.G_nom, dt, compiled, self._over)
         self.actuation = scenario.actuation
 
     def _over(self, work: Callable[[int, int], None], n: int) -> None:

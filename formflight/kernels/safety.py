@@ -98,6 +98,30 @@ def sensed_neighbours(p: Arr, sensing: float) -> tuple[Arr, Arr]:
     return count, nbr
 
 
+@_jit
+def moved_apart(p: Arr, ref: Arr) -> float:
+    """m: the largest distance of a drone's displacement ``p - ref`` (N, 3) from the
+    drones' mean displacement (a pair's distance changed by at most twice this; NaN where
+    a position is)."""
+    n = p.shape[0]
+    c0, c1, c2 = 0.0, 0.0, 0.0
+    for i in range(n):
+        c0 += p[i, 0] - ref[i, 0]
+        c1 += p[i, 1] - ref[i, 1]
+        c2 += p[i, 2] - ref[i, 2]
+    c0, c1, c2 = c0 / max(n, 1), c1 / max(n, 1), c2 / max(n, 1)
+    most = 0.0
+    for i in range(n):
+        d0 = p[i, 0] - ref[i, 0] - c0
+        d1 = p[i, 1] - ref[i, 1] - c1
+        d2 = p[i, 2] - ref[i, 2] - c2
+        d = d0 * d0 + d1 * d1 + d2 * d2
+        if not np.isfinite(d):
+            return np.nan
+        most = max(most, d)
+    return np.sqrt(most)
+
+
 @_inline
 def _clip01(x: float) -> float:
     return min(max(x, 0.0), 1.0)
@@ -291,13 +315,15 @@ def drone_rows(
 
 @_jit
 def filter_range(
-    p: Arr, v: Arr, u: Arr, dist: Arr, start: Arr, nbr: Arr, E_nom: Arr, G_nom: Arr,
-    u_max: Arr, norm_limit: bool, prm: Arr, out: Arr, change: Arr, status: Arr,
+    p: Arr, v: Arr, u: Arr, dist: Arr, start: Arr, nbr: Arr, sensing: float, E_nom: Arr,
+    G_nom: Arr, u_max: Arr, norm_limit: bool, prm: Arr, out: Arr, change: Arr, status: Arr,
     lo: int, hi: int,
 ) -> None:  # fmt: skip
     """Drones ``lo <= i < hi`` of ``safety.barrier.filter_commands`` (``dist`` (N, 3) the
-    measured model errors): ``out`` (N, 3) the commands to apply, ``change`` (N,)
-    ``|out - u|``, ``status`` (N,) KEPT, CHANGED or FALLBACK. ``prm``:
+    fitted model's drift; ``E_nom``, ``G_nom`` (N, 3, 3) its ``E``, ``G``): ``out`` (N, 3)
+    the commands to apply, ``change`` (N,) ``|out - u|``, ``status`` (N,) KEPT, CHANGED,
+    FALLBACK or PULLED. A drone senses the candidates ``nbr[start[i]:start[i+1]]``
+    (:func:`sensed_neighbours` of a larger radius) within ``sensing`` m. ``prm``:
     ``BarrierParams.vector()``."""
     most = 0
     for i in range(lo, hi):
@@ -314,18 +340,26 @@ def filter_range(
     a_b, u_b, clipped, mix = np.empty(3), np.empty(3), np.empty(3), np.empty(3)
     here = np.zeros(3)  # the planes are measured from the drone itself
     scratch = np.empty((8, 3))  # pair_plane's and holds' working space
+    r2 = sensing * sensing
+    limited = np.isfinite(prm[6])
     for i in range(lo, hi):
         out[i, :] = u[i]
         change[i] = 0.0
         status[i] = KEPT
-        k = start[i + 1] - start[i]
-        for q in range(k):
-            j = nbr[start[i] + q]
+        k = 0
+        for c in range(start[i], start[i + 1]):
+            j = nbr[c]
+            d0, d1, d2 = p[j, 0] - p[i, 0], p[j, 1] - p[i, 1], p[j, 2] - p[i, 2]
+            if d0 * d0 + d1 * d1 + d2 * d2 > r2:
+                continue
             if i < j:
-                L[q] = pair_plane(p[i], v[i], p[j], v[j], True, prm, m[q], scratch)
+                L[k] = pair_plane(p[i], v[i], p[j], v[j], True, prm, m[k], scratch)
             else:
-                L[q] = pair_plane(p[j], v[j], p[i], v[i], False, prm, m[q], scratch)
-            L[q] -= m[q, 0] * p[i, 0] + m[q, 1] * p[i, 1] + m[q, 2] * p[i, 2]
+                L[k] = pair_plane(p[j], v[j], p[i], v[i], False, prm, m[k], scratch)
+            L[k] -= m[k, 0] * p[i, 0] + m[k, 1] * p[i, 1] + m[k, 2] * p[i, 2]
+            k += 1
+        if k == 0 and not limited:  # nothing to keep: the law's command
+            continue
         E, G = E_nom[i], G_nom[i]
         for x in range(3):
             drift[x] = dist[i, x] + E[x, 0] * v[i, 0] + E[x, 1] * v[i, 1] + E[x, 2] * v[i, 2]

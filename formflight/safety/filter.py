@@ -1,5 +1,13 @@
 """One interface to the safety filter of a run: the numpy reference or the compiled mirror,
-chosen once (as the gains are: ``riccati = "reference"`` picks the reference)."""
+chosen once (as the gains are: ``riccati = "reference"`` picks the reference).
+
+The compiled filter keeps, between ticks, each drone's candidates: the drones within the
+sensing radius plus a skin (:data:`SKIN` of it) when the lists were made. It makes them
+again only once some drone has moved more than 0.45 of the skin from the swarm's
+mean motion since (a pair's distance then changed by at most 0.9 of the skin: every pair
+within the sensing radius now is among the candidates), so a tick costs a pass over the
+candidates instead of a search of the grid; which drones a drone senses is unchanged.
+"""
 
 from __future__ import annotations
 
@@ -7,11 +15,15 @@ from collections.abc import Callable
 
 import numpy as np
 
-from ..kernels.safety import filter_range, sensed_neighbours
+from ..kernels.safety import filter_range, moved_apart, sensed_neighbours
 from .barrier import BarrierParams, Outcome, filter_commands
 
 #: ``over(work, n)`` runs ``work(lo, hi)`` over disjoint ranges covering ``0 .. n`` (threads).
 Over = Callable[[Callable[[int, int], None], int], None]
+
+
+#: The candidates' skin as a share of the sensing radius.
+SKIN = 0.5
 
 
 def _serial(work: Callable[[int, int], None], n: int) -> None:
@@ -30,6 +42,19 @@ class SafetyFilter:
         self.params = params
         self.compiled = compiled
         self._prm = params.vector()
+        self._made_at: np.ndarray | None = None  # positions when the candidates were made
+        self._candidates = (np.zeros(1, dtype=np.int64), np.zeros(0, dtype=np.int64))
+        self.rebuilds = 0  # how often they were made
+
+    def _sensed(self, p: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Each drone's candidates ``(start (N+1,), nbr)`` for positions ``p`` (N, 3)."""
+        skin = SKIN * self.params.sensing
+        ref = self._made_at
+        if ref is None or ref.shape != p.shape or not moved_apart(p, ref) <= 0.45 * skin:
+            self._candidates = sensed_neighbours(p, self.params.sensing + skin)
+            self._made_at = p.copy()
+            self.rebuilds += 1
+        return self._candidates
 
     def apply(
         self,
@@ -48,7 +73,7 @@ class SafetyFilter:
         n = p.shape[0]
         pc, vc, uc = (np.ascontiguousarray(x, dtype=float) for x in (p, v, u))
         E, G, d = (np.ascontiguousarray(x, dtype=float) for x in model)
-        start, nbr = sensed_neighbours(pc, self.params.sensing)
+        start, nbr = self._sensed(pc)
         out = np.empty((n, 3))
         change = np.empty(n)
         status = np.empty(n, dtype=np.int64)
@@ -56,7 +81,7 @@ class SafetyFilter:
 
         def work(lo: int, hi: int) -> None:
             filter_range(
-                pc, vc, uc, d, start, nbr, E, G, prm.u_max,
+                pc, vc, uc, d, start, nbr, prm.sensing, E, G, prm.u_max,
                 prm.norm_limit, self._prm, out, change, status, lo, hi,
             )  # fmt: skip
 

@@ -1,0 +1,95 @@
+"""The safety filter's parts that keep state between ticks: each drone's fitted model
+(compiled against the numpy reference) and the compiled filter's neighbour candidates
+(kept between ticks: the same commands as a search of the grid every tick)."""
+
+from __future__ import annotations
+
+import numpy as np
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from formflight.kernels.safety_estimate import condition3
+from formflight.safety import BarrierFilter, BarrierParams, SafetyFilter
+from formflight.safety.estimate import ModelEstimate
+
+
+def _models(seed: int, n: int) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """Nominal ``E, G`` and true ``E, G`` (N, 3, 3) of ``n`` random drones."""
+    rng = np.random.default_rng(seed)
+    E_nom = -np.eye(3) * rng.uniform(0.5, 2, size=(n, 1, 1))
+    G_nom = np.eye(3) * rng.uniform(0.5, 2, size=(n, 1, 1)) + rng.normal(size=(n, 3, 3)) * 0.1
+    E = E_nom + rng.normal(size=(n, 3, 3)) * 0.3
+    G = G_nom @ (np.eye(3) + rng.normal(size=(n, 3, 3)) * 0.3)
+    return E_nom, G_nom, E, G
+
+
+@settings(max_examples=25, deadline=None)
+@given(st.integers(0, 2**32 - 1), st.integers(1, 40), st.integers(1, 60))
+def test_the_compiled_model_estimate_is_the_reference(seed, n, ticks):
+    """The same measurements (a random linear plant driven by random commands) into both
+    estimates: the fitted parameters, their covariances, the largest miss and the models
+    agree to rounding amplified by the filter's conditioning (the covariance shrinks as
+    ``NOISE / |phi|^2``: relative 1e-6 of each quantity's scale)."""
+    rng = np.random.default_rng(seed)
+    E_nom, G_nom, E, G = _models(seed, n)
+    dt = 0.01
+    ref = ModelEstimate(E_nom, G_nom, dt)
+    comp = ModelEstimate(E_nom, G_nom, dt, compiled=True)
+    v = rng.normal(size=(n, 3))
+    for _ in range(ticks):
+        u = rng.normal(size=(n, 3)) * 3
+        a = np.einsum("nij,nj->ni", E, v) + np.einsum("nij,nj->ni", G, u) + 0.2
+        v_now = v + a * dt
+        ref.update(v_now, v, u)
+        comp.update(v_now, v, u)
+        v = v_now
+    for got, want in zip((comp.theta, comp.P), (ref.theta, ref.P), strict=True):
+        assert np.abs(got - want).max() <= 1e-6 * (1.0 + np.abs(want).max())
+    assert abs(comp.largest_miss - ref.largest_miss) <= 1e-9 * (1.0 + ref.largest_miss)
+    for got, want in zip(comp.model(), ref.model(), strict=True):
+        assert np.abs(got - want).max() <= 1e-6 * (1.0 + np.abs(want).max())
+
+
+@settings(max_examples=200, deadline=None)
+@given(st.integers(0, 2**32 - 1), st.floats(0, 8))
+def test_the_closed_form_condition_number_is_numpy_s(seed, log_cond):
+    """3 x 3 matrices of condition 1 .. 1e8 (random singular vectors, the middle singular
+    value anywhere between): the cofactor form agrees with numpy's ``cond(G, "fro")`` to
+    rounding times the condition number squared (the determinant's, relative; 1e-8 at the
+    estimate's threshold 1e3)."""
+    rng = np.random.default_rng(seed)
+    q1, _ = np.linalg.qr(rng.normal(size=(3, 3)))
+    q2, _ = np.linalg.qr(rng.normal(size=(3, 3)))
+    s = np.array([1.0, 10 ** (log_cond * rng.uniform()), 10**log_cond])
+    G = q1 @ np.diag(s * rng.uniform(0.1, 10)) @ q2
+    want = np.linalg.cond(G, "fro")
+    assert abs(condition3(G) - want) <= (1e-13 + 1e-14 * want * want) * want
+    assert condition3(np.zeros((3, 3))) == np.inf
+    assert condition3(np.diag([1.0, 1.0, 0.0])) == np.inf
+    assert abs(condition3(2.0 * np.eye(3)) - 3.0) <= 1e-15
+
+
+def test_candidates_kept_between_ticks_give_the_commands_of_a_fresh_search():
+    """A crowd of 300 drones moving for 60 ticks (some fast, so the candidates are made
+    again several times): a filter that keeps its candidates gives, every tick, exactly the
+    commands and statuses of a filter that searches the grid anew (the same sensed drones
+    in the same order)."""
+    rng = np.random.default_rng(7)
+    n, dt = 300, 0.01
+    p = rng.uniform(0, 7, size=(n, 3))
+    v = rng.normal(size=(n, 3)) * 2.0
+    v[:10] *= 2.5  # these force new candidates every few ticks
+    E = np.broadcast_to(-np.eye(3), (n, 3, 3)).copy()
+    G = np.broadcast_to(np.eye(3), (n, 3, 3)).copy()
+    spec = BarrierFilter(sensing_radius=1.5, braking=4.0)
+    prm = BarrierParams.resolve(spec, 0.2, E, G, np.full(n, 8.0), True, dt)
+    kept = SafetyFilter(prm)
+    model = (E, G, np.zeros((n, 3)))
+    for _ in range(60):
+        u = rng.normal(size=(n, 3)) * 4
+        got = kept.apply(p, v, u, model)
+        want = SafetyFilter(prm).apply(p, v, u, model)
+        assert np.array_equal(got.u, want.u)
+        assert np.array_equal(got.status, want.status)
+        p = p + v * dt
+    assert 3 <= kept.rebuilds < 60
