@@ -1,3 +1,5 @@
+import time
+
 import pytest
 from hypothesis import HealthCheck, settings
 
@@ -13,11 +15,24 @@ settings.register_profile(
 settings.load_profile("formflight")
 
 
-def pytest_configure(config):
-    """Compile the numba kernels once, before any test starts drone processes."""
-    from formflight.engines import warm_up
+def pytest_collection_finish(session):
+    """Compile the numba kernels once, before any test starts drone processes: after
+    pytest's header, said with its estimate and then with the time it took."""
+    from formflight.engines import warm_up as warm_up_all
+    from formflight.engines.compile import MODES, warm_up
 
-    warm_up()
+    terminal = session.config.pluginmanager.get_plugin("terminalreporter")
+    said = []
+
+    def notice(line: str) -> None:
+        said.append(time.monotonic())
+        if terminal is not None:
+            terminal.write_line(f"{line} (before the first test)")
+
+    warm_up(MODES, notice)
+    warm_up_all(notice=False)  # and the stacked Riccati iteration (the modes are loaded)
+    if said and terminal is not None:
+        terminal.write_line(f"compiled the kernels in {time.monotonic() - said[0]:.0f} s")
 
 
 @pytest.fixture(autouse=True, scope="session")

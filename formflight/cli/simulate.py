@@ -17,6 +17,7 @@ import click
 from ..errors import OutputExistsError, ScenarioError, SimulationError
 from .exits import doing, exit_if_unsafe, friendly, stoppable
 from .options import FORCE_HELP, filter_overrides, overrides, refuse_inapplicable, settings_options
+from .waits import Wait
 
 if TYPE_CHECKING:
     from ..results.output import OutputDir
@@ -67,7 +68,8 @@ def _simulate_into(
     from ..results.separation import safety_warning
 
     doing("compiling the kernels")
-    prepare(scenarios)  # compiled (or loaded) first: the wall times below are the runs'
+    with Wait(count=progress) as wait:  # said and counted only when the cache is cold
+        prepare(scenarios, wait)  # compiled (or loaded) first: the wall times are the runs'
     results = []
     for sc, stem in zip(scenarios, stems):
         doing(f"simulating {sc.name}")
@@ -82,9 +84,12 @@ def _simulate_into(
             outdir.write_dataset(f"{stem}.nc", ds)
         results.append(ds)
     doing("drawing the figures")
-    for stem, fig in (("errors", plot_errors(results)), ("paths", plot_paths(results))):
-        for ext in ("png", "pdf"):
-            outdir.write_figure(f"{stem}.{ext}", fig)
+    with Wait(count=progress) as wait:
+        if progress:  # as "simulating ...": not with --no-progress
+            wait("drawing the figures (errors and paths, PNG and PDF)")
+        for stem, fig in (("errors", plot_errors(results)), ("paths", plot_paths(results))):
+            for ext in ("png", "pdf"):
+                outdir.write_figure(f"{stem}.{ext}", fig)
     table = format_table([summarize(ds) for ds in results])
     outdir.write_text("summary.txt", table + "\n")
     doing("moving the files into place")

@@ -18,11 +18,20 @@ from typing import Any
 from ..blas import single_threaded
 
 MODES = ("continuous", "sampled")
-#: About how long compiling each mode's kernels takes with a cold cache (s, one core of
-#: the 2-core development machine; the notice quotes the sum of the modes it compiles);
-#: ``"implicit"``: the Jacobian of continuous runs with Radau or BDF (18 s measured on the
-#: shared, loaded machine).
-COMPILE_S = {"continuous": 30, "sampled": 15, "implicit": 20, "safety": 20}
+#: About how long compiling each mode's kernels alone takes with a cold cache (s, the
+#: 2-core development machine with the other core busy, 2026-12-24: continuous 40-43 s,
+#: sampled 37 s, both 57 s); ``"implicit"``: the Jacobian of continuous runs with Radau or
+#: BDF (18 s measured on the shared, loaded machine).
+COMPILE_S = {"continuous": 40, "sampled": 37, "implicit": 20, "safety": 20}
+#: Seconds of :data:`COMPILE_S` that the continuous and sampled modes share (the gains,
+#: the separation): compiled once when a run needs both.
+SHARED_S = 20
+
+
+def compile_seconds(modes: Sequence[str]) -> int:
+    """About how long compiling the kernels of ``modes`` takes with a cold cache (s)."""
+    both = sum(m in modes for m in MODES) == len(MODES)
+    return sum(COMPILE_S[m] for m in modes) - (SHARED_S if both else 0)
 
 
 def _kernels(mode: str) -> list[Any]:
@@ -78,15 +87,18 @@ def warm_up(modes: Sequence[str] = MODES, notice: Callable[[str], None] | None =
 
     Modes already compiled in this process are skipped (a second call is free). When
     numba's cache is cold, ``notice`` (default: a line on standard error; None: silent)
-    gets one line first: ``compiling the kernels once (~N s); later runs load them from
-    the cache``. Processes started afterwards (one per drone) find them cached.
+    gets one line first: ``compiling the kernels once (about N s ...); later runs load
+    them from the cache`` (:func:`compile_seconds`). Processes started afterwards (one
+    per drone) find them cached.
     """
     todo = [m for m in modes if not _in_memory(m)]
     if not todo:
         return
     if notice is not None and cache_is_cold(todo):
-        seconds = sum(COMPILE_S[m] for m in todo)
-        notice(f"compiling the kernels once (~{seconds} s); later runs load them from the cache")
+        notice(
+            f"compiling the kernels once (about {compile_seconds(todo)} s on 2 cores, longer "
+            "on a busy machine); later runs load them from the cache"
+        )
     import numpy as np
 
     from ..kernels.separation import closest_pairs_grid

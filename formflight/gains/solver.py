@@ -90,9 +90,10 @@ class GainSolver(ABC):
         """Per-drone nominal parameters as contiguous (D, ...) arrays."""
         kappa = np.array(self.kappa, dtype=float).reshape(-1)
         d = kappa.size
-        # own writable copies: numba compiles read-only arrays as another type
-        E = np.array(np.broadcast_to(self.E_nom, (d, 3, 3)), dtype=float)
-        G = np.array(np.broadcast_to(self.Gamma_nom, (d, 3, 3)), dtype=float)
+        # own writable C-ordered copies: numba compiles read-only or strided arrays as
+        # other types (the kernels warmed up on one layout would compile again on another)
+        E = np.array(np.broadcast_to(self.E_nom, (d, 3, 3)), dtype=float, order="C")
+        G = np.array(np.broadcast_to(self.Gamma_nom, (d, 3, 3)), dtype=float, order="C")
         if self._scalars is None:
             e, g = np.zeros(d), np.zeros(d)
         else:
