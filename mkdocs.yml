@@ -52,18 +52,27 @@ validation:
 
 nav:
   - Home: index.md
-  - Theory: theory.md
-  - Scale (sampled engine): scale.md
-  - Continuous mode at scale: continuous-scale.md
-  - Scenario files: scenario-files.md
-  - Result files: results.md
-  - Network: network.md
-  - Safety filter: safety.md
-  - Swarm: swarm.md
-  - Quadrotors: quadrotors.md
-  - Campaigns: campaigns.md
-  - Reports: reports.md
-  - Architecture: architecture.md
+  - Getting started:
+      - The paper's Section 5: paper.md
+      - A tour: tour.md
+      - The command line: command-line.md
+      - Python API: python-api.md
+  - Using formflight:
+      - Scenario files: scenario-files.md
+      - Result files: results.md
+      - Reports and animations: reports.md
+      - Network: network.md
+      - Swarm: swarm.md
+      - Quadrotors: quadrotors.md
+      - Safety filter: safety.md
+      - Campaigns: campaigns.md
+  - Inside:
+      - How the simulation works: how-it-works.md
+      - Theory: theory.md
+      - Scale (sampled engine): scale.md
+      - Continuous mode at scale: continuous-scale.md
+      - Benchmarks: benchmarks.md
+      - Architecture: architecture.md
   - Changelog: changelog.md
   - API reference:
       - formflight: api/formflight.md

@@ -2,7 +2,7 @@
 
 Flies examples/crazyflie.toml (the paper's formation at 1/10 scale) on each plant, calm
 and in its Dryden gust, then the Crazyflie at law rates of 50/100/200/500 Hz, and the
-Crazyflie with the paper's kappa = 0.5. Prints two markdown tables (the README's) and
+Crazyflie with the paper's kappa = 0.5. Prints two markdown tables (docs/quadrotors.md's) and
 writes docs/figures/quadrotors.png. Runs on both cores (~15 min on this machine).
 
     python benchmarks/quadrotors.py [--duration 30] [--out docs/figures/quadrotors.png]

@@ -290,4 +290,4 @@ def test_message_bytes_are_the_swarms_wire_size():
 
     for phi in (1, 4, 7, 45):
         assert message_bytes(phi) == wire_size(phi + 3)
-    assert message_bytes(4) == 124  # the paper's message (README)
+    assert message_bytes(4) == 124  # the paper's message (docs/swarm.md)

@@ -19,7 +19,7 @@ from .model import MAX_NAME, SAFETY_RADIUS_DOC, setting_fields
 _CONFIG = ConfigDict(strict=True, extra="forbid", allow_inf_nan=False)
 #: Limits that keep a file from asking for more than the scheme can sensibly compute.
 #: ``MAX_DRONES``: the largest swarm a file may describe, the one limit on ``drones.count``
-#: (docs/scenario-files.md, README). It keeps reading a file bounded: the ``random`` and
+#: (docs/scenario-files.md). It keeps reading a file bounded: the ``random`` and
 #: ``knn`` graph generators visit every ordered pair of drones, O(N^2) (about 2 s at
 #: 10,000 drones here), while ``formflight check`` is near O(N + E) (sparse graph, spectra
 #: by components: under 1 s at 10,000). Larger swarms fly from Python (the engines take
