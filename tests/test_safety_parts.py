@@ -1,14 +1,17 @@
 """The safety filter's parts that keep state between ticks: each drone's fitted model
 (compiled against the numpy reference) and the compiled filter's neighbour candidates
-(kept between ticks: the same commands as a search of the grid every tick)."""
+(kept between ticks: the same commands as a search of the grid every tick); and the
+deadlock a filtered run's summary flags."""
 
 from __future__ import annotations
 
 import numpy as np
+import xarray as xr
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from formflight.kernels.safety_estimate import condition3
+from formflight.results.metrics import convergence_warning, held_apart
 from formflight.safety import BarrierFilter, BarrierParams, SafetyFilter
 from formflight.safety.estimate import ModelEstimate
 
@@ -93,3 +96,36 @@ def test_candidates_kept_between_ticks_give_the_commands_of_a_fresh_search():
         assert np.array_equal(got.status, want.status)
         p = p + v * dt
     assert 3 <= kept.rebuilds < 60
+
+
+def _filtered(e_norms: np.ndarray, active: np.ndarray) -> xr.Dataset:
+    """A filtered run's dataset: drone ``i``'s ``|e_i|`` (time, drone) along x and the
+    share of ticks its filter acted (time, drone)."""
+    e = np.zeros((*e_norms.shape, 3))
+    e[..., 0] = e_norms
+    drones = np.arange(1, e_norms.shape[1] + 1)
+    return xr.Dataset(
+        {"e": (("time", "drone", "axis"), e), "filter_active": (("time", "drone"), active)},
+        coords={"drone": drones},
+        attrs={"scenario_name": "s"},
+    )
+
+
+def test_a_deadlock_is_flagged_with_the_drones_named():
+    """Drones 2 and 4 stay 1.5 and 0.8 m short of their slots while the filter acts on
+    every tick: flagged as held, named with their errors; drone 1 converges under the
+    filter, drone 3 is stuck with the filter idle (a lag, not the filter's doing) and
+    drone 5 is still closing in: none of them is."""
+    t = np.linspace(0, 10, 101)[:, None]
+    e = np.hstack([2 * np.exp(-t), 1.5 + 0 * t, 1.0 + 0 * t, 0.8 + 0.01 * np.sin(t),
+                   3 * np.exp(-0.2 * t)])  # fmt: skip
+    active = np.ones_like(e)
+    active[:, 2] = 0.0
+    ds = _filtered(e, active)
+    assert list(held_apart(ds)) == [1, 3]
+    warning = convergence_warning(ds)
+    assert warning is not None and "deadlock" in warning
+    assert "drones 2, 4 (|e| 1.5, 0.79 m at the end)" in warning
+    assert held_apart(ds.drop_vars("filter_active")).size == 0  # unfiltered: never
+    calm = _filtered(e, 0.2 * active)  # the filter acted on a fifth of the ticks only
+    assert convergence_warning(calm) is None

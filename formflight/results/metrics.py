@@ -95,20 +95,64 @@ def convergence_warning(ds: xr.Dataset, band: float = 0.1) -> str | None:
     first (drones near their places while the leader accelerates from rest: a short run
     of ``examples/grid-50.toml`` ends 6x above its start), so growth alone is not enough;
     a short run still converging and a run left in a bounded lag band (stale links) are
-    not flagged; a non-finite error is.
+    not flagged; a non-finite error is. A filtered run whose filter holds drones short of
+    their slots at the end (:func:`held_apart`: a deadlock) is flagged the same way, the
+    drones named.
     """
     en = error_norm(ds)
     if en.size == 0:
         return None
     tail, start = tail_error(ds), float(en[0])
-    if np.isfinite(tail) and not tail > max(band, DIVERGED_GROWTH * start):
-        return None
     name = ds.attrs.get("scenario_name", "")
+    if np.isfinite(tail) and not tail > max(band, DIVERGED_GROWTH * start):
+        held = held_apart(ds, band)
+        if held.size == 0:
+            return None
+        return (
+            f"warning: {name}: the safety filter held {_drones(ds, held)} short of their "
+            f"slots over the last fifth of the run (deadlock: |e_i| stayed above {band:g} m "
+            "and did not shrink while the filter changed their commands); the results were "
+            "written"
+        )
     return (
         f"warning: {name}: the tracking error did not converge: max_i |e_i| is {tail:.4g} m "
         f"(RMS over the last fifth of the run) against {start:.4g} m at the start, peak "
         f"{float(np.nanmax(en)):.4g} m; see `formflight check` (the results were written)"
     )
+
+
+#: Of the samples in the last fifth of a filtered run: the share on which the filter must
+#: have acted on a drone, and how little its error may shrink, for it to count as held.
+HELD_ACTIVE, HELD_SHRINK = 0.5, 0.9
+
+
+def held_apart(ds: xr.Dataset, band: float = 0.1, fraction: float = 0.2) -> np.ndarray:
+    """Indices (0-based) of the drones the safety filter holds short of their slots at the
+    end of a filtered run (none without the filter): over the last ``fraction`` of the
+    samples each one's ``|e_i|`` stays above ``band`` m and ends above :data:`HELD_SHRINK`
+    times where it began, while the filter changed its command on at least
+    :data:`HELD_ACTIVE` of the ticks."""
+    if "filter_active" not in ds:
+        return np.zeros(0, dtype=np.int64)
+    en = np.linalg.norm(ds["e"].values, axis=-1)  # (time, drone)
+    k = max(2, round(fraction * en.shape[0]))
+    if en.shape[0] < k:
+        return np.zeros(0, dtype=np.int64)
+    last = en[-k:]
+    active = np.asarray(ds["filter_active"].values)[-k:].mean(axis=0)
+    held = (last.min(axis=0) > band) & (last[-1] >= HELD_SHRINK * last[0])
+    return np.flatnonzero(held & (active >= HELD_ACTIVE))
+
+
+def _drones(ds: xr.Dataset, index: np.ndarray, most: int = 8) -> str:
+    """``drones 7, 16 (|e| 1.2, 0.9 m)``: the first ``most`` by id, then a count."""
+    ids = np.asarray(ds["drone"].values)[index] if "drone" in ds.coords else index + 1
+    e = np.linalg.norm(ds["e"].values[-1], axis=-1)[index]
+    shown = ", ".join(str(int(i)) for i in ids[:most])
+    errs = ", ".join(f"{x:.2g}" for x in e[:most])
+    more = f" and {index.size - most} more" if index.size > most else ""
+    word = "drone" if index.size == 1 else "drones"
+    return f"{word} {shown}{more} (|e| {errs} m at the end)"
 
 
 def summarize(ds: xr.Dataset, band: float = 0.1) -> Summary:
