@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import copy
 import json
 import os
 import signal
@@ -330,3 +331,26 @@ def test_monte_carlo_reseeds_every_seeded_draw_deterministically(
     assert np.isfinite(tails).all() and len(set(tails[0])) == 3
     with pytest.raises(ScenarioError, match="no seeded random draw"):
         ff.sweep(read_document(PAPER), vary={"gains.kappa": [1]}, samples=2, client=client)
+
+
+def test_a_sweep_varies_the_safety_filter_and_records_what_it_did(
+    tmp_path: Path, client: Any
+) -> None:
+    """``safety.gain`` and ``safety.braking`` varied on the filtered paper flight: each
+    point's filter figures are those of the direct run (time active > 0, infeasible
+    drone-ticks counted) and its separation stays above the radius."""
+    base = read_document(_short(tmp_path, 3.0))
+    base["simulation"].update(mode="sampled")
+    for key in ("rtol", "atol", "method"):
+        base["simulation"].pop(key, None)
+    base["safety"] = {"radius": 2.2, "filter": "barrier", "sensing_radius": 8.0, "braking": 10.0}
+    vary = [parse_vary("safety.gain=2,4"), parse_vary("safety.braking=5,10")]
+    res = run_campaign(base, vary, out=tmp_path / "out", client=client, progress=False)
+    ds = res.dataset
+    assert (ds["status"].values == 0).all()
+    assert (ds["filter_active"].values > 0).all()
+    assert (ds["min_separation"].values >= 2.2).all()
+    doc = copy.deepcopy(base)
+    doc["safety"].update(gain=4, braking=5)
+    direct = ff.simulate(parse_document(doc).scenario())
+    _figures_equal(ds, {"safety.gain": 4, "safety.braking": 5}, direct)

@@ -31,6 +31,14 @@ FIGURES: dict[str, tuple[str, str]] = {
     "min_separation": ("m", "smallest distance between two drones"),
     "saturation": ("1", "largest share of the time a drone spent at a limit (nan: no limits)"),
     "messages_per_s": ("1/s", "messages sent per second per drone (nan: no network model)"),
+    "filter_active": (
+        "s",
+        "time during which the safety filter changed some drone's command (nan: no filter)",
+    ),
+    "filter_infeasible": (
+        "1",
+        "drone-ticks on which no command kept every barrier and the drone braked (nan: no filter)",
+    ),
     "margin": (
         "1",
         "smallest robustness margin of formflight check over the drones: the loop at alpha_0 "
@@ -60,6 +68,8 @@ def figures_of(ds: Any) -> dict[str, float]:
         "min_separation": s.closest.distance,
         "saturation": s.saturation,
         "messages_per_s": s.messages_per_s,
+        "filter_active": s.filter_active,
+        "filter_infeasible": s.filter_infeasible,
     }
 
 
