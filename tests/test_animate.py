@@ -210,3 +210,21 @@ def test_sigterm_while_rendering_leaves_nothing(continuous, tmp_path):
     assert proc.returncode == 143, seen + err
     assert "stopped by SIGTERM; nothing was written" in err
     assert sorted(p.name for p in tmp_path.iterdir()) == []
+
+
+def test_gif_defaults_and_one_colour_per_drone(continuous, tmp_path):
+    """A GIF is 10 frames a second unless asked (an MP4 20: the paper's 100 s GIF is
+    4.5 MB instead of 10.5); each drone has its figures' colour; a short side of the 3-D
+    box gets few ticks, so that its labels do not overlap."""
+    from formflight.results.animate import FPS, Animation, Frames, frame_times
+    from formflight.results.plotting import drone_colours
+
+    ds = load_dataset(continuous)
+    t = ds["time"].values
+    assert FPS == {"mp4": 20, "gif": 10}
+    assert render(ds, tmp_path / "b.gif", speed=4.0) == frame_times(t, 10, 4.0).size
+    anim = Animation(ds, Frames.from_dataset(ds, fps=2, speed=4.0))
+    assert anim.colors == drone_colours(ds["drone"].values)
+    box = anim.ax.get_box_aspect()
+    for axis, side in zip((anim.ax.xaxis, anim.ax.yaxis, anim.ax.zaxis), box / max(box)):
+        assert axis.get_major_locator()._nbins <= max(2, round(6 * side))

@@ -11,6 +11,7 @@ import numpy as np
 import pytest
 
 from formflight.engines import simulate
+from formflight.results import animate
 from formflight.results.plotting import (
     CLOSEST_COLOUR,
     DRONE_COLOURS,
@@ -92,11 +93,15 @@ def test_paths_share_ranges_label_times_and_name_every_line(runs):
     assert _rgb(LEADER_COLOUR) in colours and _rgb(CLOSEST_COLOUR) in colours
 
 
-def test_the_palette_is_okabe_ito_and_large_swarms_get_cividis():
-    assert set(DRONE_COLOURS) < set(OKABE_ITO.values())
+def test_a_drone_has_one_colour_in_every_output():
+    """By number: Okabe-Ito for drones 1-6, six more colour-blind-safe ones for 7-12, then
+    the same twelve again; never the leader's or the closest approach's colour."""
+    assert set(DRONE_COLOURS[:6]) < set(OKABE_ITO.values())
+    assert len(set(DRONE_COLOURS)) == 12
     assert LEADER_COLOUR not in DRONE_COLOURS and CLOSEST_COLOUR not in DRONE_COLOURS
-    many = drone_colours(40)
-    assert len(many) == 40 and len({tuple(c) for c in many}) == 40
+    assert drone_colours(12) == list(DRONE_COLOURS) == drone_colours(range(1, 13))
+    assert drone_colours([3, 15]) == [DRONE_COLOURS[2]] * 2  # whatever else is drawn
+    assert animate.PALETTE == DRONE_COLOURS and animate.drone_colors([4]) == drone_colours([4])
 
 
 def test_a_written_figure_keeps_its_layout_for_the_second_format(runs, tmp_path):

@@ -104,7 +104,8 @@ def test_one_key_monte_carlo() -> None:
     ds = _dataset([("gains.kappa", [0.5, 1.0, 1.5])], samples=12)
     ds["tail_error"][...] = 0.05  # every ok sample succeeds
     fig = plot_sweep(ds)
-    assert len(fig.axes) == PANELS + 1
+    assert len(fig.axes) == PANELS - 1 + 1  # the constant tail error: no panel; success
+    assert "tail tracking error |e| 0.05 m" in fig.get_suptitle()
     success = fig.axes[-1]
     assert "Wilson" in success.get_title() and success.get_xscale() == "linear"
     assert "success probability" in success.get_ylabel()
@@ -134,6 +135,25 @@ def test_three_keys_lines_and_the_rest_left_out() -> None:
     assert len(fig.axes) == PANELS + 1
     assert "first 8 of 9 combinations" in fig.axes[0].get_title()
     assert len(fig.axes[0].get_lines()) >= 8
+
+
+def test_only_what_varies_is_drawn() -> None:
+    """A figure constant over the grid (no time at a limit, messages sent at a fixed rate,
+    whatever the loss) gets no heat map and no colour bar, only its value under the title;
+    the messages panel says that it counts those sent."""
+    ds = _dataset([("network.loss", [0.0, 0.25, 0.5]), ("network.delay", [0.0, 0.1])])
+    ds["saturation"][...] = 0.0
+    ds["messages_per_s"][...] = 100.0
+    fig = plot_sweep(ds)
+    titles = _titles(fig)
+    assert "time at a limit" not in titles and "messages" not in titles
+    assert len(fig.axes) == 2 * (PANELS - 1)
+    note = fig.get_suptitle().split("\n")[-1]
+    assert (
+        note == "the same at every point: time at a limit 0 share, messages sent per drone 100 1/s"
+    )
+    ds["messages_per_s"][0, 0] = 50.0  # now it varies: a panel, named for what it counts
+    assert "messages sent per drone" in _titles(plot_sweep(ds))
 
 
 def test_nothing_to_draw() -> None:

@@ -1,7 +1,9 @@
 """Figures of a campaign, drawn from its dataset (``sweep.nc``) alone.
 
 Keys varied over one value only are fixed: the title names them, the figure is over the
-others. One key: a panel per figure variable against the key; with ``sample`` the median
+others. A variable with the same value at every point and sample (the messages sent at a
+fixed rate, no time at a limit) gets no panel: a line under the title gives its value.
+One key: a panel per figure variable against the key; with ``sample`` the median
 over the samples, a 10-90 % band and the samples as faint dots. Two keys: a heat map per
 variable (median over the samples), failed points marked with x. More keys: lines against
 the first key, one per combination of the others (at most :data:`MAX_LINES`). No key left
@@ -19,6 +21,7 @@ from __future__ import annotations
 
 import itertools
 import math
+import textwrap
 import warnings
 from typing import TYPE_CHECKING, Any
 
@@ -47,7 +50,7 @@ LABELS = {
     "settling_time": "settling time",
     "min_separation": "minimum separation",
     "saturation": "time at a limit",
-    "messages_per_s": "messages per drone",
+    "messages_per_s": "messages sent per drone",
     "margin": "robustness margin (check)",
 }
 #: variables drawn on a log axis when all their finite values are > 0
@@ -146,8 +149,10 @@ def _set_x(ax: Axes, ds: xr.Dataset, key: str) -> np.ndarray:
 
 
 def _log_ok(data: np.ndarray) -> bool:
+    """Whether ``data`` is drawn on a log scale: all its finite values positive, and
+    spanning more than a factor of ten (a narrower range reads better in linear)."""
     finite = data[np.isfinite(data)]
-    return finite.size > 0 and bool(np.all(finite > 0))
+    return finite.size > 0 and bool(np.all(finite > 0)) and finite.max() > 10 * finite.min()
 
 
 def _success(ds: xr.Dataset, tol: float) -> xr.DataArray:
@@ -382,6 +387,11 @@ def plot_sweep(ds: xr.Dataset, tol: float = 0.1) -> Figure:
     variables = [v for v in PLOTTED if v in ds and np.isfinite(ds[v].values).any()]
     if not variables:
         raise ValueError("no point of the campaign has a finite figure (every point failed)")
+    constant = [v for v in variables if _constant(ds[v].values)]
+    if len(constant) < len(variables):  # draw only what varies, when something does
+        variables = [v for v in variables if v not in constant]
+    else:
+        constant = []
     guaranteed = _guaranteed(ds) if sampled else None
     panels: list[str] = variables + (["success"] if sampled else [])
     if len(keys) == 2 and guaranteed is not None:
@@ -434,5 +444,25 @@ def plot_sweep(ds: xr.Dataset, tol: float = 0.1) -> Figure:
         what += f", {ds.sizes['sample']} samples per point"
     if fixed:
         what += f" ({fixed_text})"
-    fig.suptitle(f"Campaign over {what}")
+    title = f"Campaign over {what}"
+    if constant:
+        same = ", ".join(
+            f"{LABELS.get(v, v)} {_text(_value(ds[v].values))}"
+            + ("" if v in CHECK_FIGURES else f" {_unit(ds, v)}")  # the margin: a factor
+            for v in constant
+        )
+        width = int(fig.get_figwidth() * 9)  # characters of 12 pt on a line
+        title += "\n" + textwrap.fill(f"the same at every point: {same}", width)
+    fig.suptitle(title)
     return fig
+
+
+def _value(data: np.ndarray) -> float:
+    """The one finite value of a constant variable."""
+    return float(data[np.isfinite(data)].flat[0])
+
+
+def _constant(data: np.ndarray) -> bool:
+    """Whether the finite values of ``data`` are all equal (to rounding: 1e-9 relative)."""
+    finite = data[np.isfinite(data)]
+    return bool(np.ptp(finite) <= 1e-9 * max(np.abs(finite).max(), 1e-300))

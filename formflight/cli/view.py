@@ -98,9 +98,8 @@ def write_atomically(target: Path, force: bool, write: Callable[[Path], object])
 @click.option(
     "--fps",
     type=click.IntRange(1, 100),
-    default=20,
-    show_default=True,
-    help="Frames per second of the video.",
+    default=None,
+    help="Frames per second of the video [default: 20 for an MP4, 10 for a GIF].",
 )
 @click.option(
     "--speed",
@@ -114,7 +113,12 @@ def write_atomically(target: Path, force: bool, write: Callable[[Path], object])
 @stoppable
 @friendly
 def animate(
-    result: Path, out: Path | None, fps: int, speed: float | None, force: bool, no_progress: bool
+    result: Path,
+    out: Path | None,
+    fps: int | None,
+    speed: float | None,
+    force: bool,
+    no_progress: bool,
 ) -> None:
     """Animate the run in RESULT (a .nc file): the swarm in 3-D with fading trails, the
     leader, the communication graph (sender to receiver), and the tracking error |e_i| over

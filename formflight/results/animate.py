@@ -14,7 +14,7 @@ pyplot: the caller's matplotlib backend and state are left alone.
 
 from __future__ import annotations
 
-from collections.abc import Callable, Iterable
+from collections.abc import Callable, Iterable, Sequence
 from dataclasses import dataclass
 from io import BytesIO
 from pathlib import Path
@@ -24,10 +24,11 @@ import numpy as np
 import xarray as xr
 
 from . import describe
+from .plotting import DRONE_COLOURS, LEADER_COLOUR, drone_colours
 
-#: Okabe & Ito's colour-blind-safe palette, black left for the leader
-PALETTE = ("#E69F00", "#56B4E9", "#009E73", "#F0E442", "#0072B2", "#D55E00", "#CC79A7", "#999999")
-LEADER_COLOR = "#000000"
+#: The drones' colours by number, as in every figure (:mod:`formflight.results.plotting`)
+PALETTE = DRONE_COLOURS
+LEADER_COLOR = LEADER_COLOUR
 GRAPH_COLOR = "#7F7F7F"
 #: the file types ``render`` writes, by suffix
 FORMATS = {".mp4": "mp4", ".gif": "gif"}
@@ -37,6 +38,9 @@ VIDEO_SECONDS = 20.0
 MAX_FRAMES = 10_000
 #: resolution of GIF frames (MP4: 100 dpi, 1280 x 560 pixels)
 GIF_DPI = 64
+#: frames per second by default: an MP4's, and a GIF's (each GIF frame is a whole picture:
+#: 10 frames a second keep the paper's 100 s run, 20 s of animation, near 5 MB)
+FPS = {"mp4": 20, "gif": 10}
 #: at most this many drones get a legend entry of their own
 MAX_LEGEND = 10
 
@@ -68,9 +72,10 @@ def _interp(t: np.ndarray, values: np.ndarray, at: np.ndarray) -> np.ndarray:
     return out.reshape(at.size, *values.shape[1:])
 
 
-def drone_colors(n: int) -> list[str]:
-    """One colour per drone from :data:`PALETTE` (repeating beyond its length)."""
-    return [PALETTE[i % len(PALETTE)] for i in range(n)]
+def drone_colors(drones: Sequence[int] | np.ndarray | int) -> list[str]:
+    """The colours of the drones numbered ``drones`` (an int ``n``: drones 1..n), the same
+    as in the figures (:func:`formflight.results.plotting.drone_colours`)."""
+    return drone_colours(drones)
 
 
 @dataclass(frozen=True)
@@ -117,12 +122,13 @@ class Animation:
         from matplotlib.backends.backend_agg import FigureCanvasAgg
         from matplotlib.figure import Figure
         from matplotlib.lines import Line2D
+        from matplotlib.ticker import MaxNLocator
         from mpl_toolkits.mplot3d.art3d import Line3DCollection
 
         self.frames = frames
         n = frames.p.shape[1]
         self.drones = [int(d) for d in ds["drone"].values]
-        self.colors = drone_colors(n)
+        self.colors = drone_colors(self.drones)
         self.schedule = describe.graph_schedule(ds)  # the graph over time
         span_t = float(frames.t[-1] - frames.t[0])
         self.trail = max(2, round((trail_s or span_t / 8) / max(_dt(frames.t), 1e-12)))
@@ -145,10 +151,13 @@ class Animation:
         ax.set_ylim(lo[1] - pad[1], hi[1] + pad[1])
         ax.set_zlim(lo[2] - pad[2], hi[2] + pad[2])
         span = np.maximum(hi - lo, 1e-6)
-        ax.set_box_aspect(tuple(np.clip(span / span.max(), 0.25, 1.0)))
-        ax.set_xlabel("x (m)")
-        ax.set_ylabel("y (m)")
-        ax.set_zlabel("z (m)")
+        box = np.clip(span / span.max(), 0.4, 1.0)
+        ax.set_box_aspect(tuple(box))
+        for axis, name, side in zip((ax.xaxis, ax.yaxis, ax.zaxis), "xyz", box):
+            # a short side of the box gets few ticks, so that its labels never overlap
+            axis.set_major_locator(MaxNLocator(int(np.clip(round(6 * side), 2, 5))))
+            axis.set_label_text(f"{name} (m)")
+        ax.tick_params(labelsize=8, pad=0)
 
         p0 = frames.p0
         ax.plot(p0[:, 0], p0[:, 1], p0[:, 2], color=LEADER_COLOR, lw=0.8, ls="--", alpha=0.5)
@@ -200,8 +209,8 @@ class Animation:
         ex.set_xlabel("time (s)")
         ex.set_ylabel(r"$|e_i|$ (m)")
         ex.set_title("tracking error |e_i| per drone (black: the largest)", fontsize=10)
-        ex.grid(alpha=0.3, which="both")
-        self.cursor = ex.axvline(frames.t[0], color="#D55E00", lw=1.2)
+        ex.grid(alpha=0.3, which="major")
+        self.cursor = ex.axvline(frames.t[0], color="0.3", lw=1.2, ls="--")  # no drone's colour
 
     def draw(self, k: int) -> None:
         """Put frame ``k`` on the figure (its artists only; the canvas draws on grab)."""
@@ -283,13 +292,14 @@ def _mp4_writer(fps: int) -> Any:
 def render(
     ds: xr.Dataset,
     path: str | Path,
-    fps: int = 20,
+    fps: int | None = None,
     speed: float | None = None,
     progress: Callable[[Iterable[int]], Iterable[int]] | None = None,
 ) -> int:
     """Write the animation of ``ds`` to ``path`` (``.mp4`` or ``.gif``, by its suffix);
-    returns the number of frames. ``speed``: simulated seconds per second of video
-    (default :func:`default_speed`); ``progress`` wraps the frame indices (a progress bar).
+    returns the number of frames. ``fps``: frames per second (default :data:`FPS` of the
+    file type); ``speed``: simulated seconds per second of video (default
+    :func:`default_speed`); ``progress`` wraps the frame indices (a progress bar).
     """
     import matplotlib
 
@@ -297,6 +307,7 @@ def render(
     kind = FORMATS.get(path.suffix.lower())
     if kind is None:
         raise ValueError(f"unknown animation file type {path.suffix!r}; use .mp4 or .gif")
+    fps = fps or FPS[kind]
     frames = Frames.from_dataset(ds, fps, speed or default_speed(ds))
     anim = Animation(ds, frames)
     writer = _mp4_writer(fps) if kind == "mp4" else _gif_writer(fps)

@@ -77,7 +77,7 @@ def paths_figure(ds: xr.Dataset) -> Any:
     p = ds["p"].values[:, keep]  # (T, n, 3)
     p0 = ds["p0"].values
     labels = [f"drone {int(d)}" for d in ds["drone"].values[keep]]
-    colors = drone_colors(keep.size)
+    colors = drone_colors(ds["drone"].values[keep])
     schedule = describe.graph_schedule(ds)
     position = {0: 0, **{int(k) + 1: j + 1 for j, k in enumerate(keep)}}
 
@@ -231,7 +231,7 @@ def _time_curves(
     t = ds["time"].values.astype(float)
     ks = _subsample(t.size, MAX_POINTS)
     keep = drawn_drones(values.shape[1])
-    colors = drone_colors(keep.size)
+    colors = drone_colors(ds["drone"].values[keep])
     rows = len(titles)
     fig = make_subplots(rows=rows, cols=1, shared_xaxes=True, subplot_titles=titles)
     for r in range(rows):

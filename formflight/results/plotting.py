@@ -5,10 +5,12 @@ matplotlib is imported when a figure is drawn, and only through its object API
 drawing a figure, never selects or switches the user's matplotlib backend, and
 ``import formflight`` loads no matplotlib at all.
 
-Colours: the Okabe-Ito palette (:data:`OKABE_ITO`, safe for the common colour-vision
-deficiencies), one colour per drone up to :data:`DRONE_COLOURS` drones, black for the
-leader, reddish purple for the closest approach; larger swarms get the sequential,
-colour-blind-safe ``cividis`` map. Every figure of formflight (the sweep's too) takes its
+Colours: a drone's colour is a function of its number alone (:func:`drone_colour`), so
+drone 3 is the same colour in the errors and paths figures, the animation and the HTML
+report, whatever the swarm's size: the Okabe-Ito palette (:data:`OKABE_ITO`, safe for the
+common colour-vision deficiencies) for drones 1-6, then six of Paul Tol's colour-blind-safe
+colours, :data:`DRONE_COLOURS` repeating after twelve. Black is the leader's, reddish
+purple the closest approach's. Every figure of formflight (the sweep's too) takes its
 colours from here.
 """
 
@@ -29,6 +31,10 @@ if TYPE_CHECKING:
 AXES = ("x", "y", "z")
 #: Figures of larger swarms draw this many drones, evenly spread over the numbering.
 MAX_DRAWN = 60
+#: Swarms of at most this many drones get a legend entry per drone.
+MAX_LEGEND = 12
+#: Width of one column of the paths figure's legend, inches (its longest entry at 8 pt).
+LEGEND_COLUMN_IN = 1.75
 
 #: The Okabe-Ito palette (Okabe & Ito 2008): distinguishable with every common colour-vision
 #: deficiency, and in grey.
@@ -42,10 +48,14 @@ OKABE_ITO = {
     "vermillion": "#D55E00",
     "reddish purple": "#CC79A7",
 }
-#: Drone colours in order (black is the leader's, reddish purple the closest approach's;
-#: yellow, faint on white, last).
-DRONE_COLOURS = tuple(
-    OKABE_ITO[k] for k in ("orange", "sky blue", "bluish green", "vermillion", "blue", "yellow")
+#: Six more colour-blind-safe colours for drones 7-12 (Paul Tol's "muted" scheme: indigo,
+#: wine, olive, green, cyan, and his dark brown), unlike the Okabe-Ito ones before them.
+TOL_MORE = ("#332288", "#882255", "#999933", "#117733", "#88CCEE", "#661100")
+#: Drone colours by number: drone i gets ``DRONE_COLOURS[(i - 1) % 12]`` (black is the
+#: leader's, reddish purple the closest approach's; yellow, faint on white, sixth).
+DRONE_COLOURS = (
+    *(OKABE_ITO[k] for k in ("orange", "sky blue", "bluish green", "vermillion", "blue", "yellow")),
+    *TOL_MORE,
 )
 LEADER_COLOUR = OKABE_ITO["black"]
 CLOSEST_COLOUR = OKABE_ITO["reddish purple"]
@@ -59,13 +69,15 @@ def palette(k: int) -> str:
     return colours[k % len(colours)]
 
 
-def drone_colours(n: int) -> list[Any]:
-    """One colour per drawn drone: Okabe-Ito up to :data:`DRONE_COLOURS`, else ``cividis``."""
-    if n <= len(DRONE_COLOURS):
-        return list(DRONE_COLOURS[:n])
-    from matplotlib import colormaps
+def drone_colour(drone: int) -> str:
+    """The colour of drone number ``drone`` (1..N) in every figure, animation and report."""
+    return DRONE_COLOURS[(int(drone) - 1) % len(DRONE_COLOURS)]
 
-    return list(colormaps["cividis"](np.linspace(0.0, 0.9, n)))
+
+def drone_colours(drones: Sequence[int] | np.ndarray | int) -> list[str]:
+    """The colours of the drones numbered ``drones`` (an int ``n``: drones 1..n)."""
+    ids = range(1, drones + 1) if isinstance(drones, int | np.integer) else drones
+    return [drone_colour(int(i)) for i in ids]
 
 
 def _drawn(n: int) -> np.ndarray:
@@ -107,7 +119,7 @@ def _log_floor(norms: list[np.ndarray]) -> float:
     return max(low, top * 1e-10)
 
 
-def plot_errors(datasets: Sequence[xr.Dataset], max_legend: int = 12) -> Figure:
+def plot_errors(datasets: Sequence[xr.Dataset], max_legend: int = MAX_LEGEND) -> Figure:
     """Tracking errors of every drone against time; one column per dataset.
 
     Rows 1-3: the components ``e_{i,x}, e_{i,y}, e_{i,z}`` (m); row 4: ``|e_i|`` on a log
@@ -126,8 +138,8 @@ def plot_errors(datasets: Sequence[xr.Dataset], max_legend: int = 12) -> Figure:
         keep = _drawn(ds.sizes["drone"])
         e = ds["e"].isel(drone=keep).values
         n = e.shape[1]
-        colours = drone_colours(n)
         ids = ds["drone"].values[keep]
+        colours = drone_colours(ids)
         for a in range(3):
             ax = axes[a, c]
             for i in range(n):
@@ -183,6 +195,14 @@ def _limits(datasets: Sequence[xr.Dataset]) -> np.ndarray:
     return np.stack([lo - pad, hi + pad], axis=1)
 
 
+def _legend_entries(datasets: Sequence[xr.Dataset]) -> int:
+    """How many entries the paths figure's legend has: each labelled drone, the leader,
+    the formation and the closest approach."""
+    drones = {int(d) for ds in datasets if ds.sizes["drone"] <= MAX_LEGEND
+              for d in ds["drone"].values}  # fmt: skip
+    return len(drones) + 3
+
+
 def plot_paths(datasets: Sequence[xr.Dataset], snapshots: int = 5) -> Figure:
     """3-D paths of the drones and the leader, one column per dataset, on the same axis
     ranges; the formation drawn (grey links) at ``snapshots`` instants, each labelled with
@@ -191,8 +211,13 @@ def plot_paths(datasets: Sequence[xr.Dataset], snapshots: int = 5) -> Figure:
     from matplotlib.ticker import MaxNLocator
 
     ncol = max(1, len(datasets))
-    fig = _figure(4.4 * ncol + 0.6, 5.0, {"left": 0.0, "right": 0.3, "bottom": 0.55, "top": 0.7},
-                  wspace=0.0)  # fmt: skip
+    width = 4.4 * ncol + 0.6
+    entries = _legend_entries(datasets)
+    rows = -(-entries // max(1, min(entries, int(width // LEGEND_COLUMN_IN))))
+    columns = -(-entries // rows)  # the rows as full as each other
+    legend_in = 0.2 * rows
+    fig = _figure(width, 4.7 + legend_in, {"left": 0.0, "right": 0.3, "bottom": 0.25 + legend_in,
+                  "top": 0.7}, wspace=0.0)  # fmt: skip
     lim = _limits(datasets)
     span = lim[:, 1] - lim[:, 0]
     handles: dict[str, Any] = {}
@@ -203,11 +228,11 @@ def plot_paths(datasets: Sequence[xr.Dataset], snapshots: int = 5) -> Figure:
         p0 = ds["p0"].values
         t = ds["time"].values
         n = p.shape[1]
-        colours = drone_colours(n)
         ids = ds["drone"].values[keep]
+        colours = drone_colours(ids)
         for i in range(n):
             (line,) = ax.plot(p[:, i, 0], p[:, i, 1], p[:, i, 2], color=colours[i], lw=0.9)
-            if n <= 12:
+            if n <= MAX_LEGEND:
                 handles.setdefault(f"drone {int(ids[i])}", line)
         (lead,) = ax.plot(p0[:, 0], p0[:, 1], p0[:, 2], color=LEADER_COLOUR, lw=1.8, ls="--")
         handles.setdefault("leader $p_0$", lead)
@@ -221,7 +246,7 @@ def plot_paths(datasets: Sequence[xr.Dataset], snapshots: int = 5) -> Figure:
             ax.scatter(*p0[k], color=LEADER_COLOUR, s=10, marker="s", depthshade=False)
             at = p0[k] + np.array([0.0, 0.0, 0.1]) * span
             ax.text(*at, f"{t[k]:.0f} s", fontsize=7, ha="center", va="bottom")
-        handles.setdefault("formation at the labelled times", Line2D([], [], color=LINK_COLOUR))
+        handles.setdefault("formation (at the times shown)", Line2D([], [], color=LINK_COLOUR))
         closest = _mark_closest(ax, ds, span)
         if closest is not None:
             handles.setdefault("closest approach", closest)
@@ -234,8 +259,8 @@ def plot_paths(datasets: Sequence[xr.Dataset], snapshots: int = 5) -> Figure:
         ax.tick_params(labelsize=7, pad=0)
         ax.set_title(_title(ds), fontsize=10)
     fig.legend(list(handles.values()), list(handles), loc="lower center", fontsize=8,
-               frameon=False, ncols=min(len(handles), 5))  # fmt: skip
-    fig.suptitle("Swarm paths; the formation drawn at evenly spaced times")
+               frameon=False, ncols=columns, bbox_to_anchor=(0.5, 0.02))  # fmt: skip
+    fig.suptitle(f"Swarm paths, the formation at {snapshots} times")
     return fig
 
 
