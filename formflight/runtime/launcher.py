@@ -738,6 +738,8 @@ def _fly_into(
         "flying %s: %d drone processes + leader + plant at %g Hz for %g s (swarm key %s)",
         sc.name, sc.n_drones, s.rate_hz, s.duration, key_source,
     )  # fmt: skip
+    log.info("starting the %d processes; the flight begins once every node is up "
+             "(a few seconds: 4 s for the paper's here)", sc.n_drones + 2)  # fmt: skip
     budget = plant_budget_warning(sc)
     if budget is not None:
         log.warning("%s", budget.removeprefix("warning: "))
