@@ -117,7 +117,8 @@ def settings_options(func: F) -> F:
             "out",
             type=click.Path(file_okay=False, path_type=Path),
             default=None,
-            help="Output folder.",
+            help="Output folder [default: results/STEM, STEM the file's name without its "
+            "suffix; results/paper for formflight paper].",
         ),
         click.option("--force", is_flag=True, help=FORCE_HELP),
         click.option("--no-progress", is_flag=True, help="Hide the progress bar."),
