@@ -263,3 +263,19 @@ def test_a_filtered_run_prepares_the_filter_s_kernels():
                          timeout=600)  # fmt: skip
     assert run.returncode == 0, run.stderr
     assert run.stdout.split() == ["False", "True"]
+
+
+def test_a_filtered_crazyflie_flight_predicts_with_the_nominal_model():
+    """RotorPy Crazyflies in a gust with the filter: the command a vehicle's attitude loop
+    tracks lags by a tenth of a second, so the filter predicts with the vehicle's nominal
+    model (a static fit would learn a vanishing input gain and ask for hundreds of m/s^2).
+    The filtered commands stay of the law's size and the radius is kept."""
+    from formflight.scenario.build import load_scenario
+
+    sc = load_scenario(EXAMPLES / "crazyflie.toml").with_settings(duration=3.0)
+    off = simulate(sc)
+    on = simulate(replace(sc, safety=Safety(0.1, BarrierFilter())))
+    assert float(on.min_separation.min()) >= 0.1
+    assert "filter_model_error" not in on.attrs  # nothing fitted
+    assert on.attrs["filter_max_change"] <= 2.0 * float(np.abs(off.u.values).max())
+    assert np.isfinite(on.p.values).all()

@@ -51,6 +51,10 @@ class SafetyRecord:
         prm = self.filter.params
         self.estimate = ModelEstimate(prm.E_nom, prm.G_nom, dt, compiled, self._over)
         self.actuation = scenario.actuation
+        #: a vehicle's acceleration follows its command through its attitude loop (a lag
+        #: of a tenth of a second): a static fit learns a vanishing input gain from it, so
+        #: vehicles keep their nominal model (plants.nominal_model)
+        self.fitted = scenario.vehicle is None
 
     def _over(self, work: Callable[[int, int], None], n: int) -> None:
         over_ranges(work, self.parts, self.threads)
@@ -59,7 +63,7 @@ class SafetyRecord:
         self, p: np.ndarray, v: np.ndarray, u: np.ndarray, t: float
     ) -> tuple[np.ndarray, np.ndarray]:
         """``(u_applied (N, 3), filtered (N,) bool)`` at the tick at ``t`` s."""
-        if self.v_before is not None:
+        if self.v_before is not None and self.fitted:
             self.estimate.update(v, self.v_before, self.u_before)
         out = self.filter.apply(p, v, u, self.estimate.model(), self._over)
         self.v_before = v.copy()
@@ -113,10 +117,11 @@ class SafetyRecord:
             "filter_active_s": self.any_active_ticks * self.dt,
             "filter_max_change": self.largest,
             "filter_infeasible_ticks": int(self.fallbacks.sum()),
-            "filter_model_error": self.estimate.largest_miss,
             "filter_braking": prm.braking,
             "filter_sensing_radius": prm.sensing,
         }
+        if self.fitted:  # (a vehicle's filter predicts with its nominal model)
+            attrs["filter_model_error"] = self.estimate.largest_miss
         if self.first_fallback is not None:
             attrs["filter_first_infeasible"] = (
                 f"drone {self.first_fallback[1]} at t = {self.first_fallback[0]:.3f} s"
