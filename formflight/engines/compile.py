@@ -19,10 +19,10 @@ from ..blas import single_threaded
 
 MODES = ("continuous", "sampled")
 #: About how long compiling each mode's kernels alone takes with a cold cache (s, the
-#: 2-core development machine with the other core busy, 2026-12-24: continuous 40-43 s,
-#: sampled 37 s, both 57 s); ``"implicit"``: the Jacobian of continuous runs with Radau or
-#: BDF (18 s measured on the shared, loaded machine).
-COMPILE_S = {"continuous": 40, "sampled": 37, "implicit": 20, "safety": 20}
+#: 2-core development machine, 2026-12-24: continuous 25-43 s, sampled 37 s, both 36-57 s,
+#: the longer ones with the other core busy; the middle is quoted); ``"implicit"``: the
+#: Jacobian of continuous runs with Radau or BDF (18 s measured on the shared machine).
+COMPILE_S = {"continuous": 35, "sampled": 32, "implicit": 20, "safety": 20}
 #: Seconds of :data:`COMPILE_S` that the continuous and sampled modes share (the gains,
 #: the separation): compiled once when a run needs both.
 SHARED_S = 20
