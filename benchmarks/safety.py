@@ -2,11 +2,12 @@
 ``[safety] filter = "barrier"``, whole wall times side by side, in one process.
 
     python benchmarks/safety.py [--n 1000 10000] [--duration 10] [--radius 0.3]
-                                [--sensing 2] [--u-max 4]
+                                [--sensing 2] [--u-max 4] [--start box|slots]
 
 Drones (the paper's vehicles, their acceleration limited to ``u_max``) start uniformly at
-random in a box (mean spacing about 1 m, none closer than twice the radius) and fly into
-a 2 m grid behind the paper's leader; the filter senses ``--sensing`` m and keeps every
+random in a box (mean spacing about 1 m, none closer than twice the radius; or, with
+``--start slots``, within 0.2 m of their slots) and fly into a 2 m grid behind the
+paper's leader; the filter senses ``--sensing`` m and keeps every
 drone below the speed at which drones first sensed head on still stop apart
 (``max_speed = "auto"``). Prints per N: both wall times, their ratio, the filtered run's
 closest approach, the samples closer than the radius, its infeasible drone-ticks and the
@@ -30,21 +31,29 @@ from formflight.scenario.generators import knn, leader_edges
 from formflight.scenario.model import Actuation, Safety, paper_scenario
 
 
-def scenario(n: int, duration: float, radius: float, sensing: float, u_max: float, seed: int = 0):  # type: ignore[no-untyped-def]
-    """``n`` drones at random in a box of mean spacing 1 m, into a 2 m grid."""
+def scenario(n: int, duration: float, radius: float, sensing: float, u_max: float,
+             start: str = "box", seed: int = 0):  # type: ignore[no-untyped-def]  # fmt: skip
+    """``n`` drones at random in a box of mean spacing 1 m (``start = "box"``) or within
+    0.2 m of their slots (``"slots"``), into a 2 m grid."""
     base = paper_scenario(1)
     rng = np.random.default_rng(seed)
-    side = n ** (1 / 3)
-    p0 = rng.uniform(0, side, size=(n, 3))
+    cols = int(np.ceil(np.sqrt(n)))
+    k = np.arange(n)
+    slots = np.stack([2.0 * (k % cols), -2.0 * (k // cols), np.zeros(n)], axis=1)
+    leader = np.asarray(base.leader.output(0.0)).ravel()
+
+    def draw(which: np.ndarray) -> np.ndarray:
+        if start == "slots":
+            return leader + slots[which] + rng.uniform(-0.2, 0.2, size=(which.size, 3))
+        return rng.uniform(0, n ** (1 / 3), size=(which.size, 3))
+
+    p0 = draw(k)
     while True:  # none closer than twice the radius at the start: redraw one of each pair
         close = cKDTree(p0).query_pairs(2 * radius, output_type="ndarray")
         if close.size == 0:
             break
         redo = np.unique(close[:, 1])
-        p0[redo] = rng.uniform(0, side, size=(redo.size, 3))
-    cols = int(np.ceil(np.sqrt(n)))
-    k = np.arange(n)
-    slots = np.stack([2.0 * (k % cols), -2.0 * (k // cols), np.zeros(n)], axis=1)
+        p0[redo] = draw(redo)
     drones = list(range(1, n + 1))
     edges = knn(drones, slots, 3) + leader_edges(drones[:10])
     graph = Graph.from_edges(n, edges)
@@ -68,13 +77,16 @@ def main() -> None:
     ap.add_argument("--radius", type=float, default=0.3)
     ap.add_argument("--sensing", type=float, default=2.0)
     ap.add_argument("--u-max", type=float, default=4.0)
+    ap.add_argument("--start", choices=["box", "slots"], default="box",
+                    help="a crowd in a box (the filter busy) or near the slots (a formation "
+                    "in flight, the filter mostly idle: its fixed cost)")  # fmt: skip
     a = ap.parse_args()
     with single_threaded():
         warm_up("sampled")
         print(f"{'N':>7} {'off s':>8} {'on s':>8} {'ratio':>6} {'min sep m':>10} "
               f"{'viol':>5} {'infeas':>7} {'|e| off':>9} {'|e| on':>9}")  # fmt: skip
         for n in a.n:
-            off_sc, on_sc = scenario(n, a.duration, a.radius, a.sensing, a.u_max)
+            off_sc, on_sc = scenario(n, a.duration, a.radius, a.sensing, a.u_max, a.start)
             t0 = time.perf_counter()
             off = simulate(off_sc)
             t1 = time.perf_counter()

@@ -5,6 +5,8 @@ deadlock a filtered run's summary flags."""
 
 from __future__ import annotations
 
+from pathlib import Path
+
 import numpy as np
 import xarray as xr
 from hypothesis import given, settings
@@ -14,6 +16,8 @@ from formflight.kernels.safety_estimate import condition3
 from formflight.results.metrics import convergence_warning, held_apart
 from formflight.safety import BarrierFilter, BarrierParams, SafetyFilter
 from formflight.safety.estimate import ModelEstimate
+
+EXAMPLES = Path(__file__).resolve().parents[1] / "examples"
 
 
 def _models(seed: int, n: int) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
@@ -129,3 +133,40 @@ def test_a_deadlock_is_flagged_with_the_drones_named():
     assert held_apart(ds.drop_vars("filter_active")).size == 0  # unfiltered: never
     calm = _filtered(e, 0.2 * active)  # the filter acted on a fifth of the ticks only
     assert convergence_warning(calm) is None
+
+
+def _filtered_paper(tmp_path: Path, safety: str) -> Path:
+    """The paper's scenario file, sampled, with the ``[safety]`` table ``safety``."""
+    text = (EXAMPLES / "paper.toml").read_text()
+    text = text.replace("[simulation]", '[simulation]\nmode = "sampled"', 1)
+    path = tmp_path / "filtered.toml"
+    path.write_text(text + "\n[safety]\n" + safety)
+    return path
+
+
+def test_check_reports_the_filter_s_slots_sensing_and_speed(tmp_path):
+    """``formflight check`` on filtered scenarios: slots closer than twice the radius are
+    refused (the paper's closest slots are 7.07 m apart), a sensing radius the braking
+    distance exceeds warns, and so does a ``max_speed`` below the leader's top speed
+    (1.04 m/s); a filter that fits passes every line."""
+    from click.testing import CliRunner
+
+    from formflight.cli import main
+
+    def report(safety: str) -> str:
+        res = CliRunner().invoke(main, ["check", str(_filtered_paper(tmp_path, safety))])
+        return res.output
+
+    fine = report('radius = 2.2\nfilter = "barrier"\nsensing_radius = 8.0\nbraking = 10.0\n')
+    assert "safety filter" in fine and "cannot keep up" not in fine
+    assert "move the slots apart" not in fine and "raise safety.sensing_radius" not in fine
+    assert "the leader slower than max_speed" not in fine  # no speed barrier: no line
+    slots = report('radius = 4.0\nfilter = "barrier"\nsensing_radius = 30.0\n')
+    assert "move the slots apart" in slots
+    sensing = report('radius = 2.2\nfilter = "barrier"\nsensing_radius = 2.5\nbraking = 0.1\n')
+    assert "raise safety.sensing_radius or safety.braking" in sensing
+    slow = report('radius = 2.2\nfilter = "barrier"\nsensing_radius = 8.0\nmax_speed = 0.5\n')
+    assert "the leader's top speed 1.04 m/s against max_speed 0.5 m/s" in slow
+    assert "cannot keep up" in slow
+    fast = report('radius = 2.2\nfilter = "barrier"\nsensing_radius = 8.0\nmax_speed = 3.0\n')
+    assert "m/s left to close the formation errors" in fast

@@ -15,6 +15,7 @@ from .spec import ScenarioSpec
 #: The names of the filter's lines in the report.
 FILTER_SLOTS = "formation slots apart by twice the safety radius (safety filter)"
 FILTER_SENSING = "braking distance within the sensing radius (safety filter)"
+FILTER_SPEED = "the leader slower than max_speed (safety filter)"
 #: Times at which the leader's speed is sampled over the run.
 SPEED_SAMPLES = 400
 
@@ -41,7 +42,8 @@ def filter_conditions(spec: ScenarioSpec) -> list[Line]:
     slots closer than ``2 R`` in the keep-out metric are refused (standing: the barrier
     would stay active at the formation and hold the drones short of it); a braking
     distance of two drones meeting head on at the leader's largest speed beyond the sensing
-    radius warns."""
+    radius warns, and so does a ``max_speed`` the leader reaches (the formation could not
+    follow it)."""
     filt = spec.safety.filter
     if filt is None:
         return []
@@ -75,4 +77,16 @@ def filter_conditions(spec: ScenarioSpec) -> list[Line]:
         + f'; max_speed = "auto" would be {prm.speed:.3g} m/s'
     )
     out.append(("sufficient", FILTER_SENSING, ok, detail, []))
+    if np.isfinite(prm.speed_limit):
+        ok = bool(top < prm.speed_limit)
+        detail = (
+            f"the leader's top speed {top:.3g} m/s against max_speed {prm.speed_limit:.3g} m/s"
+            + (
+                f": {prm.speed_limit - top:.3g} m/s left to close the formation errors"
+                if ok
+                else ": the drones cannot keep up with their slots (raise safety.max_speed, "
+                'or safety.sensing_radius for "auto")'
+            )
+        )
+        out.append(("sufficient", FILTER_SPEED, ok, detail, []))
     return out
