@@ -170,3 +170,22 @@ def test_check_reports_the_filter_s_slots_sensing_and_speed(tmp_path):
     assert "cannot keep up" in slow
     fast = report('radius = 2.2\nfilter = "barrier"\nsensing_radius = 8.0\nmax_speed = 3.0\n')
     assert "m/s left to close the formation errors" in fast
+
+
+def test_infeasible_ticks_are_recorded_per_sample():
+    """The paper's drones with the default braking (2 m/s^2) meet faster than it can stop
+    them: the infeasible ticks, counted per sample and drone, add up to the run's count
+    and each drone's, and fall in the samples where the filter acted."""
+    from dataclasses import replace
+
+    from formflight.engines import simulate
+    from formflight.safety import BarrierFilter
+    from formflight.scenario.model import Safety, paper_scenario
+
+    sc = paper_scenario(1).with_settings(mode="sampled", duration=3.0)
+    run = simulate(replace(sc, safety=Safety(2.2, BarrierFilter(sensing_radius=8.0))))
+    per_sample = run["filter_infeasible"].values
+    assert run["filter_infeasible"].dims == ("time", "drone")
+    assert per_sample.sum() == run.attrs["filter_infeasible_ticks"] >= 1
+    assert (per_sample.sum(axis=0) == run["filter_fallbacks"].values).all()
+    assert (run["filter_active"].values[per_sample > 0] > 0).all()

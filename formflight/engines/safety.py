@@ -39,6 +39,7 @@ class SafetyRecord:
         self.parts = ranges(n, self.threads)
         self.peak = np.zeros(n)  # since the last sample
         self.active = np.zeros(n, dtype=np.int64)
+        self.fell = np.zeros(n, dtype=np.int64)  # infeasible ticks since the last sample
         self.ticks = 0
         self.active_total = np.zeros(n, dtype=np.int64)  # over the run
         self.fallbacks = np.zeros(n, dtype=np.int64)
@@ -79,6 +80,7 @@ class SafetyRecord:
             self.largest = max(self.largest, float(out.change.max()))
         if fell.any():
             self.fallbacks += fell
+            self.fell += fell
             if self.first_fallback is None:
                 self.first_fallback = (t, int(np.flatnonzero(fell)[0]) + 1)
         return out.u, filtered
@@ -88,9 +90,11 @@ class SafetyRecord:
         out = {
             "filter_change": self.peak.copy(),
             "filter_active": self.active / max(self.ticks, 1),
+            "filter_infeasible": self.fell.copy(),
         }
         self.peak[:] = 0.0
         self.active[:] = 0
+        self.fell[:] = 0
         self.ticks = 0
         return out
 

@@ -92,6 +92,12 @@ FILTER_VARIABLES: dict[str, tuple[tuple[str, ...], str, str]] = {
         "safety filter changed the command",
         "1",
     ),
+    "filter_infeasible": (
+        ("time", "drone"),
+        "controller ticks in the period before the sample on which no command kept every "
+        "barrier (the drone took the filter's fallback)",
+        "1",
+    ),
 }
 
 
