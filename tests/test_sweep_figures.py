@@ -56,6 +56,7 @@ def _dataset(keys: list[tuple[str, list[Any]]], samples: int = 0, seed: int = 0)
     shape = tuple(len(v) for _, v in keys) + ((samples,) if samples else ())
     data = {k: rng.uniform(0.01, 2.0, shape) for k in FIGURES}
     data["messages_per_s"][...] = np.nan
+    data["delivered_per_s"][...] = np.nan
     status = np.zeros(shape, np.int8)
     status.flat[1] = 1
     for v in data.values():
@@ -73,7 +74,7 @@ def _dataset(keys: list[tuple[str, list[Any]]], samples: int = 0, seed: int = 0)
     )
 
 
-# messages_per_s is nan everywhere: 5 of the 6 plotted variables have a panel
+# messages_per_s and delivered_per_s are nan everywhere: 6 of the 8 plotted variables
 PANELS = 6  # peak, tail, settling, separation, saturation, margin (messages: nan)
 
 
@@ -144,10 +145,12 @@ def test_only_what_varies_is_drawn() -> None:
     ds = _dataset([("network.loss", [0.0, 0.25, 0.5]), ("network.delay", [0.0, 0.1])])
     ds["saturation"][...] = 0.0
     ds["messages_per_s"][...] = 100.0
+    ds["delivered_per_s"][...] = (100.0 * (1 - ds["network.loss"])).broadcast_like(ds["status"])
     fig = plot_sweep(ds)
     titles = _titles(fig)
-    assert "time at a limit" not in titles and "messages" not in titles
-    assert len(fig.axes) == 2 * (PANELS - 1)
+    assert "time at a limit" not in titles and "messages sent" not in titles
+    assert "messages delivered per drone" in titles  # what falls with the loss
+    assert len(fig.axes) == 2 * PANELS  # saturation out, messages delivered in
     note = fig.get_suptitle().split("\n")[-1]
     assert (
         note == "the same at every point: time at a limit 0 share, messages sent per drone 100 1/s"

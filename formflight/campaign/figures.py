@@ -42,6 +42,7 @@ PLOTTED = (
     "min_separation",
     "saturation",
     "messages_per_s",
+    "delivered_per_s",
     "margin",
 )
 LABELS = {
@@ -51,6 +52,7 @@ LABELS = {
     "min_separation": "minimum separation",
     "saturation": "time at a limit",
     "messages_per_s": "messages sent per drone",
+    "delivered_per_s": "messages delivered per drone",
     "margin": "robustness margin (check)",
 }
 #: variables drawn on a log axis when all their finite values are > 0

@@ -31,6 +31,11 @@ FIGURES: dict[str, tuple[str, str]] = {
     "min_separation": ("m", "smallest distance between two drones"),
     "saturation": ("1", "largest share of the time a drone spent at a limit (nan: no limits)"),
     "messages_per_s": ("1/s", "messages sent per second per drone (nan: no network model)"),
+    "delivered_per_s": (
+        "1/s",
+        "messages delivered per second per drone: those sent times the share that arrived "
+        "(nan: no network model)",
+    ),
     "filter_active": (
         "s",
         "time during which the safety filter changed some drone's command (nan: no filter)",
@@ -68,6 +73,7 @@ def figures_of(ds: Any) -> dict[str, float]:
         "min_separation": s.closest.distance,
         "saturation": s.saturation,
         "messages_per_s": s.messages_per_s,
+        "delivered_per_s": s.messages_per_s * s.delivered,
         "filter_active": s.filter_active,
         "filter_infeasible": s.filter_infeasible,
     }

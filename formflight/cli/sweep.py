@@ -29,6 +29,7 @@ _COLUMNS: dict[str, tuple[str, str]] = {
     "min_separation": ("min sep m", ">9.4g"),
     "saturation": ("sat", ">6.1%"),
     "messages_per_s": ("msg/s", ">8.4g"),
+    "delivered_per_s": ("recv/s", ">8.4g"),
     "margin": ("margin", ">8.3g"),
 }
 
@@ -150,7 +151,8 @@ def sweep_cmd(
     DIR/points/<hash>.json as it completes (the hash of its resolved scenario), so that
     rerunning the same command resumes; DIR/sweep.nc holds one dimension per varied key
     (and 'sample'), the figures (peak_error, tail_error, final_error, settling_time,
-    min_separation, saturation, messages_per_s; check's margin and check_status), status
+    min_separation, saturation, messages_per_s, delivered_per_s; check's margin and
+    check_status), status
     and reason; DIR/sweep.{png,pdf}
     its figure (lines or heat maps against the keys, Monte Carlo medians, bands and
     success probabilities with 95 % Wilson intervals), written together with sweep.nc.
