@@ -86,6 +86,9 @@ FILTER_FLAGS: dict[str, tuple[str, Any, str]] = {
     "max_speed": ("max_speed", str, "Barrier: a speed barrier in m/s, or auto (the largest "
                   "speed at which drones first sensed head on still stop apart) [default: "
                   "none]."),
+    "neighbour_accel": ("neighbour_accel", float, "Barrier with [network]: the largest "
+                        "acceleration a drone assumes of the drones it hears late, m/s^2 "
+                        "[default: twice the largest |Gamma_nom| u_max]."),
 }  # fmt: skip
 
 

@@ -11,6 +11,7 @@ from ..gains import GainSolver
 from ..safety import FALLBACK, KEPT, BarrierParams, SafetyFilter
 from ..safety.estimate import ModelEstimate
 from ..scenario.model import Scenario
+from .sensing import StateLinks
 from .threads import over_ranges, ranges, thread_count
 
 
@@ -56,6 +57,9 @@ class SafetyRecord:
         #: of a tenth of a second): a static fit learns a vanishing input gain from it, so
         #: vehicles keep their nominal model (plants.nominal_model)
         self.fitted = scenario.vehicle is None
+        #: with a [network] table the neighbours' states come over the links
+        self.links = None if scenario.network is None else StateLinks(scenario, prm)
+        self.k = 0  # the tick
 
     def _over(self, work: Callable[[int, int], None], n: int) -> None:
         over_ranges(work, self.parts, self.threads)
@@ -66,7 +70,12 @@ class SafetyRecord:
         """``(u_applied (N, 3), filtered (N,) bool)`` at the tick at ``t`` s."""
         if self.v_before is not None and self.fitted:
             self.estimate.update(v, self.v_before, self.u_before)
-        out = self.filter.apply(p, v, u, self.estimate.model(), self._over)
+        received = None
+        if self.links is not None:
+            start, nbr = self.filter.candidates(np.ascontiguousarray(p, dtype=float))
+            received = self.links.update(self.k, p, v, start, nbr)
+        self.k += 1
+        out = self.filter.apply(p, v, u, self.estimate.model(), self._over, received)
         self.v_before = v.copy()
         self.u_before = self.actuation.saturate(out.u)[0]  # what the plant applies
         filtered = out.status != KEPT
@@ -124,6 +133,8 @@ class SafetyRecord:
             "filter_braking": prm.braking,
             "filter_sensing_radius": prm.sensing,
         }
+        if self.links is not None:
+            attrs.update(self.links.attrs())
         if self.fitted:  # (a vehicle's filter predicts with its nominal model)
             attrs["filter_model_error"] = self.estimate.largest_miss
         if self.first_fallback is not None:

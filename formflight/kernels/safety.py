@@ -168,11 +168,14 @@ def _stop(p: Arr, v: Arr, tick: float, braking: float, sc: Arr, out: Arr) -> Non
 
 @_jit
 def pair_plane(
-    p1: Arr, v1: Arr, p2: Arr, v2: Arr, first: bool, prm: Arr, m: Arr, work: Arr
-) -> float:
+    p1: Arr, v1: Arr, p2: Arr, v2: Arr, first: bool, prm: Arr, m: Arr, work: Arr,
+    share: float = 0.5, extra: float = 0.0,
+) -> float:  # fmt: skip
     """The half-space ``m . x >= L`` of the first (``first``) or second drone of the pair
     (the lower-numbered drone first): fills ``m`` (3,), returns ``L``. ``work`` (8, 3) is
-    working space."""
+    working space. ``share``: the part of the pair's barrier the drone takes (half; the
+    whole pair against a stale neighbour), ``extra``: m added to the radius (how far a
+    stale neighbour's segment may have moved, :func:`formflight.safety.stale.stale_reach`)."""
     gain, braking, stretch, tick = prm[1], prm[2], prm[3], prm[5]
     sc, P1, Q1, P2 = work[0], work[1], work[2], work[3]
     Q2, ci, cj, d = work[4], work[5], work[6], work[7]
@@ -194,7 +197,7 @@ def pair_plane(
         if not d[0] * d[0] + d[1] * d[1] + d[2] * d[2] > 0.0:
             d[0], d[1], d[2] = 1.0, 0.0, 0.0
     nd = np.sqrt(d[0] * d[0] + d[1] * d[1] + d[2] * d[2])
-    eps = 0.5 * gain * tick * (D - prm[0] - prm[7])
+    eps = share * gain * tick * (D - prm[0] - extra - prm[7])
     sign = 1.0 if first else -1.0
     dot = 0.0
     for x in range(3):
@@ -317,14 +320,17 @@ def drone_rows(
 def filter_range(
     p: Arr, v: Arr, u: Arr, dist: Arr, start: Arr, nbr: Arr, sensing: float, E_nom: Arr,
     G_nom: Arr, u_max: Arr, norm_limit: bool, prm: Arr, out: Arr, change: Arr, status: Arr,
-    lo: int, hi: int,
+    lo: int, hi: int, linked: bool, qp: Arr, qv: Arr, qr: Arr,
 ) -> None:  # fmt: skip
     """Drones ``lo <= i < hi`` of ``safety.barrier.filter_commands`` (``dist`` (N, 3) the
     fitted model's drift; ``E_nom``, ``G_nom`` (N, 3, 3) its ``E``, ``G``): ``out`` (N, 3)
     the commands to apply, ``change`` (N,) ``|out - u|``, ``status`` (N,) KEPT, CHANGED,
     FALLBACK or PULLED. A drone senses the candidates ``nbr[start[i]:start[i+1]]``
-    (:func:`sensed_neighbours` of a larger radius) within ``sensing`` m. ``prm``:
-    ``BarrierParams.vector()``."""
+    (:func:`sensed_neighbours` of a larger radius) within ``sensing`` m; ``linked``: as
+    the candidates' states ``qp``, ``qv`` (C, 3) received over the links (NaN: none yet),
+    each farther by ``qr`` (C,) m, the drone taking the whole pair and braking where no
+    command keeps its rules; else as they are.
+    ``prm``: ``BarrierParams.vector()``."""
     most = 0
     for i in range(lo, hi):
         most = max(most, start[i + 1] - start[i])
@@ -349,6 +355,14 @@ def filter_range(
         k = 0
         for c in range(start[i], start[i + 1]):
             j = nbr[c]
+            if linked:
+                d0, d1, d2 = qp[c, 0] - p[i, 0], qp[c, 1] - p[i, 1], qp[c, 2] - p[i, 2]
+                if not d0 * d0 + d1 * d1 + d2 * d2 <= r2:  # (NaN: nothing received)
+                    continue
+                L[k] = pair_plane(p[i], v[i], qp[c], qv[c], True, prm, m[k], scratch, 1.0, qr[c])
+                L[k] -= m[k, 0] * p[i, 0] + m[k, 1] * p[i, 1] + m[k, 2] * p[i, 2]
+                k += 1
+                continue
             d0, d1, d2 = p[j, 0] - p[i, 0], p[j, 1] - p[i, 1], p[j, 2] - p[i, 2]
             if d0 * d0 + d1 * d1 + d2 * d2 > r2:
                 continue
@@ -393,6 +407,9 @@ def filter_range(
                 status[i] = PULLED
             elif solved:
                 status[i] = CHANGED
+            elif linked:  # against stale neighbours: brake
+                within(u_b, u_max[i], norm_limit, safe)
+                status[i] = FALLBACK
             else:
                 relaxed(u[i], a, r, n, u_max[i], norm_limit, safe, work, iw, flags, base, applied)
                 status[i] = FALLBACK

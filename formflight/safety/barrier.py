@@ -50,7 +50,7 @@ from .ldp import NORM_CUTS as NORM_CUTS
 from .ldp import RELAX_STEPS as RELAX_STEPS
 from .ldp import least_distance as least_distance
 from .ldp import limit_rows as limit_rows
-from .spec import BRAKING_SHARE, DEFAULT_BRAKING, DEFAULT_SENSING, BarrierFilter
+from .spec import BRAKING_SHARE, DEFAULT_BRAKING, DEFAULT_SENSING, NEIGHBOUR_SHARE, BarrierFilter
 
 #: A segment shorter than ``sqrt(SEGMENT_EPS)`` m is a point.
 SEGMENT_EPS = 1e-18
@@ -83,6 +83,8 @@ class BarrierParams:
     norm_limit: bool
     tick: float
     speed_limit: float = np.inf
+    #: m/s^2: the acceleration a drone assumes of the drones it senses over lossy links
+    neighbour_accel: float = np.inf
 
     @classmethod
     def resolve(
@@ -113,6 +115,11 @@ class BarrierParams:
             spec.accel_margin, np.ascontiguousarray(E_nom, dtype=float), G,
             np.ascontiguousarray(lim), bool(norm_limit), float(tick),
         )  # fmt: skip
+        if spec.neighbour_accel is not None:
+            prm = replace(prm, neighbour_accel=float(spec.neighbour_accel))
+        elif finite.size == n:
+            gain = float(np.linalg.norm(G, ord=2, axis=(1, 2)).max(initial=0.0))
+            prm = replace(prm, neighbour_accel=NEIGHBOUR_SHARE * gain * float(lim.max()))
         if spec.max_speed is None:
             return prm
         top = prm.speed if spec.max_speed == "auto" else float(spec.max_speed)
@@ -308,8 +315,11 @@ def pull_back(dr: Drone, u: np.ndarray, u_brake: np.ndarray, prm: BarrierParams)
     return np.asarray(u_brake + lo * (u - u_brake))
 
 
-def filter_drone(dr: Drone, u: np.ndarray, k: int, prm: BarrierParams) -> tuple[np.ndarray, int]:
-    """Drone ``k``'s command and status from the law's ``u`` (3,)."""
+def filter_drone(
+    dr: Drone, u: np.ndarray, k: int, prm: BarrierParams, brake: bool = False
+) -> tuple[np.ndarray, int]:
+    """Drone ``k``'s command and status from the law's ``u`` (3,); ``brake``: where no
+    command keeps every rule, brake (within the limit) instead of the least slack."""
     lim = float(prm.u_max[k])
     if holds(dr, within(u, lim, prm.norm_limit), prm):
         return u, KEPT
@@ -325,6 +335,8 @@ def filter_drone(dr: Drone, u: np.ndarray, k: int, prm: BarrierParams) -> tuple[
         return pull_back(dr, toward, u_brake, prm), PULLED
     if safe is not None:
         return safe, CHANGED
+    if brake:
+        return within(u_brake, lim, prm.norm_limit), FALLBACK
     return relaxed(u, a, r, lim, prm.norm_limit), FALLBACK
 
 
@@ -334,16 +346,22 @@ def filter_commands(
     u: np.ndarray,
     prm: BarrierParams,
     model: tuple[np.ndarray, np.ndarray, np.ndarray],
+    planes: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None,
+    brake: bool = False,
 ) -> Outcome:
     """Every drone's filtered command from the law's ``u`` (N, 3), the positions ``p`` and
     velocities ``v`` (N, 3) the drones sense and each drone's model ``(E, G, d)`` ((N, 3, 3),
     (N, 3, 3), (N, 3): ``a = E v + G u + d``, :class:`~.estimate.ModelEstimate`): the
-    reference path, one drone at a time."""
+    reference path, one drone at a time. ``planes``: the drones' half-spaces ``(drone, m,
+    L)`` (:func:`~.stale.sensed_planes`), else those of :func:`pair_planes` between the
+    drones within the sensing radius; ``brake``: the fallback brakes (:func:`filter_drone`)."""
     E, G, d = model
     n = p.shape[0]
     out, change = u.copy(), np.zeros(n)
     status = np.zeros(n, dtype=np.int64)
-    drone, m, L = pair_planes(p, v, sensed_pairs(p, prm.sensing), prm)
+    if planes is None:
+        planes = pair_planes(p, v, sensed_pairs(p, prm.sensing), prm)
+    drone, m, L = planes
     order = np.argsort(drone, kind="stable")
     drone, m, L = drone[order], m[order], L[order]
     bounds = np.searchsorted(drone, np.arange(n + 1))
@@ -353,7 +371,7 @@ def filter_commands(
     for k in range(n):
         lo, hi = bounds[k], bounds[k + 1]
         dr = Drone(here, v[k], drift[k], G[k], m[lo:hi], L[lo:hi])
-        safe, status[k] = filter_drone(dr, u[k], k, prm)
+        safe, status[k] = filter_drone(dr, u[k], k, prm, brake)
         out[k] = safe
         change[k] = float(np.linalg.norm(safe - u[k]))
     return Outcome(out, change, status)

@@ -17,6 +17,7 @@ import numpy as np
 
 from ..kernels.safety import filter_range, moved_apart, sensed_neighbours
 from .barrier import BarrierParams, Outcome, filter_commands
+from .stale import sensed_planes
 
 #: ``over(work, n)`` runs ``work(lo, hi)`` over disjoint ranges covering ``0 .. n`` (threads).
 Over = Callable[[Callable[[int, int], None], int], None]
@@ -46,8 +47,10 @@ class SafetyFilter:
         self._candidates = (np.zeros(1, dtype=np.int64), np.zeros(0, dtype=np.int64))
         self.rebuilds = 0  # how often they were made
 
-    def _sensed(self, p: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """Each drone's candidates ``(start (N+1,), nbr)`` for positions ``p`` (N, 3)."""
+    def candidates(self, p: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Each drone's candidates ``(start (N+1,), nbr)`` for positions ``p`` (N, 3): drone
+        ``i``'s are ``nbr[start[i]:start[i+1]]`` (0-based, ascending), a superset of the
+        drones within the sensing radius; valid until the next call."""
         skin = SKIN * self.params.sensing
         ref = self._made_at
         if ref is None or ref.shape != p.shape or not moved_apart(p, ref) <= 0.45 * skin:
@@ -63,17 +66,33 @@ class SafetyFilter:
         u: np.ndarray,
         model: tuple[np.ndarray, np.ndarray, np.ndarray],
         over: Over = _serial,
+        received: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None,
     ) -> Outcome:
         """The commands to apply (N, 3) m/s^2, how much each changed (N,) m/s^2 and each
         drone's status (N,) (``barrier.KEPT``, ``CHANGED``, ``FALLBACK``, ``PULLED``), from
         the law's ``u``, the sensed positions ``p`` and velocities ``v`` and each drone's
-        model ``(E, G, d)`` (``a = E v + G u + d``; :class:`~.estimate.ModelEstimate`)."""
-        if not self.compiled:
-            return filter_commands(p, v, u, self.params, model)
+        model ``(E, G, d)`` (``a = E v + G u + d``; :class:`~.estimate.ModelEstimate`).
+        ``received``: the neighbours' states as the links delivered them, ``(qp, qv, rho)``
+        (C, 3), (C, 3), (C,) aligned with :meth:`candidates` at ``p`` (NaN where nothing
+        arrived; ``rho``: :func:`~.stale.stale_reach`), each drone then taking the whole
+        pair (:mod:`.stale`) and braking where no command keeps its rules; else the drones
+        sense each other as they are."""
         n = p.shape[0]
         pc, vc, uc = (np.ascontiguousarray(x, dtype=float) for x in (p, v, u))
+        if not self.compiled:
+            planes = None
+            if received is not None:
+                receiver = np.repeat(np.arange(n), np.diff(self.candidates(pc)[0]))
+                planes = sensed_planes(pc, vc, receiver, *received, self.params)
+            return filter_commands(p, v, u, self.params, model, planes, received is not None)
+        start, nbr = self.candidates(pc)
         E, G, d = (np.ascontiguousarray(x, dtype=float) for x in model)
-        start, nbr = self._sensed(pc)
+        linked = received is not None
+        if received is None:
+            qp = qv = np.zeros((0, 3))
+            qr = np.zeros(0)
+        else:
+            qp, qv, qr = (np.ascontiguousarray(x, dtype=float) for x in received)
         out = np.empty((n, 3))
         change = np.empty(n)
         status = np.empty(n, dtype=np.int64)
@@ -82,7 +101,7 @@ class SafetyFilter:
         def work(lo: int, hi: int) -> None:
             filter_range(
                 pc, vc, uc, d, start, nbr, prm.sensing, E, G, prm.u_max,
-                prm.norm_limit, self._prm, out, change, status, lo, hi,
+                prm.norm_limit, self._prm, out, change, status, lo, hi, linked, qp, qv, qr,
             )  # fmt: skip
 
         over(work, n)

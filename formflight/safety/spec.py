@@ -23,6 +23,9 @@ DEFAULT_BRAKING = 2.0
 BRAKING_SHARE = 0.5
 #: The sensing radius, in safety radii, when the scenario names none.
 DEFAULT_SENSING = 5.0
+#: The acceleration a drone assumes of the drones it senses over lossy links, as a multiple
+#: of the largest nominal ``|Gamma_nom| u_max`` (room for an input gain twice the nominal).
+NEIGHBOUR_SHARE = 2.0
 
 
 def _positive(field: str, value: object, minimum: float = 0.0, strict: bool = True) -> float:
@@ -51,6 +54,9 @@ class BarrierFilter:
     condition is kept against. ``max_speed``: a speed barrier, m/s; ``"auto"``: the
     largest speed at which two drones first sensed head on can still stop apart (None:
     none, and drones must not meet faster than the sensing radius allows).
+    ``neighbour_accel``: with a ``[network]`` table, the largest acceleration a drone
+    assumes of a drone whose state it received some ticks ago, m/s^2 (None:
+    ``NEIGHBOUR_SHARE`` times the largest ``|Gamma_nom| u_max``).
     """
 
     sensing_radius: float | None = None
@@ -59,6 +65,7 @@ class BarrierFilter:
     vertical_stretch: float = 1.0
     accel_margin: float = 0.0
     max_speed: float | str | None = None
+    neighbour_accel: float | None = None
 
     def __post_init__(self) -> None:
         f = "safety."
@@ -82,6 +89,10 @@ class BarrierFilter:
                         f + "max_speed", f'must be m/s or "auto", got {quoted(self.max_speed)}'
                     ) from None
             object.__setattr__(self, "max_speed", _positive(f + "max_speed", self.max_speed))
+
+        if self.neighbour_accel is not None:
+            accel = _positive(f + "neighbour_accel", self.neighbour_accel)
+            object.__setattr__(self, "neighbour_accel", accel)
 
     def to_dict(self) -> dict[str, Any]:
         return {"filter": "barrier", **asdict(self)}

@@ -319,8 +319,11 @@ class Safety:
         return cls(float(d.get("radius", 0.0)), BarrierFilter.from_dict(d))
 
 
-def safety_error(safety: Safety, settings: SimulationSettings) -> None:
-    """Raise the error for a safety filter these settings cannot run."""
+def safety_error(
+    safety: Safety, settings: SimulationSettings, linked: bool = False, limited: bool = False
+) -> None:
+    """Raise the error for a safety filter these settings cannot run (``linked``: a
+    ``[network]`` table; ``limited``: ``drones.u_max`` is set)."""
     if safety.filter is not None and settings.mode != "sampled":
         raise ScenarioError(
             "safety.filter",
@@ -328,6 +331,14 @@ def safety_error(safety: Safety, settings: SimulationSettings) -> None:
             f"needs the sampled-data mode, not {settings.mode!r}: set simulation.mode = "
             '"sampled" (or --mode sampled), or safety.filter = "none"',
         )
+    if safety.filter is not None and linked and not limited:
+        if safety.filter.neighbour_accel is None:
+            raise ScenarioError(
+                "safety.neighbour_accel",
+                "with a [network] table each drone receives the others' states late and "
+                "keeps away from where they can have got to since: it needs a bound on their "
+                "acceleration: set safety.neighbour_accel (m/s^2) or drones.u_max",
+            )
 
 
 def sample_bytes(n_drones: int, phi: int) -> int:
@@ -493,7 +504,9 @@ class Scenario:
             raise err
         if self.network is not None:
             network_error(self.network, self.simulation)
-        safety_error(self.safety, self.simulation)
+        u_max = self.actuation.u_max
+        limited = u_max is not None and bool(np.isfinite(np.asarray(u_max, dtype=float)).all())
+        safety_error(self.safety, self.simulation, self.network is not None, limited)
         object.__setattr__(self, "actuation", _actuation(self.actuation, n))
         if self.vehicle is not None:
             vehicle_error(self.vehicle, self)

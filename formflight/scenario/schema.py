@@ -368,6 +368,13 @@ class SafetyModel(_Model):
         description='m/s: a speed barrier; "auto": the largest speed at which two drones first '
         "sensed head on still stop apart (default: none)",
     )
+    neighbour_accel: float | None = Field(
+        None,
+        gt=0,
+        le=1e6,
+        description="m/s^2: with [network], the largest acceleration a drone assumes of the "
+        "drones it senses over the links (default twice the largest |Gamma_nom| u_max)",
+    )
 
 
 class SwarmHostModel(_Model):
