@@ -174,3 +174,30 @@ def test_links_without_an_acceleration_bound_are_refused():
         replace(sc, network=net, safety=Safety(2.2, BarrierFilter()))
     ok = replace(sc, network=net, safety=Safety(2.2, BarrierFilter(neighbour_accel=50.0)))
     assert ok.safety.filter is not None and ok.safety.filter.neighbour_accel == 50.0
+
+
+def test_over_links_every_command_is_kept_within_what_the_others_assume():
+    """Without an actuator limit the drones' commands are held to ``neighbour_accel``
+    through their nominal input gain (the bound the others' reach assumes); with a limit
+    the default bound (twice ``|Gamma_nom| u_max``) leaves it as it is."""
+    from formflight.engines.safety import linked_limit
+
+    n = 3
+    E = np.zeros((n, 3, 3))
+    G = np.broadcast_to(2.0 * np.eye(3), (n, 3, 3)).copy()
+    free = BarrierParams.resolve(BarrierFilter(neighbour_accel=12.0), 0.3, E, G, None, True, 0.01)
+    capped = linked_limit(free)
+    assert np.allclose(capped.u_max, 6.0) and capped.norm_limit
+    limited = BarrierParams.resolve(BarrierFilter(), 0.3, E, G, np.full(n, 4.0), True, 0.01)
+    assert limited.neighbour_accel == pytest.approx(16.0)
+    assert np.array_equal(linked_limit(limited).u_max, limited.u_max)
+    prm = linked_limit(free)
+    filt = SafetyFilter(prm)
+    p = np.array([[0.0, 0, 0], [10.0, 0, 0], [20.0, 0, 0]])
+    v = np.zeros((n, 3))
+    u = np.array([[50.0, 0, 0], [1.0, 0, 0], [0, 0, 0]])
+    _, nbr = filt.candidates(p)
+    out = filt.apply(
+        p, v, u, (E, G, np.zeros((n, 3))), received=(p[nbr], v[nbr], np.zeros(nbr.size))
+    )
+    assert np.allclose(out.u[0], [6.0, 0, 0]) and np.array_equal(out.u[1:], u[1:])

@@ -4,6 +4,7 @@ and what a run records of it (per sample, per drone, the run's figures)."""
 from __future__ import annotations
 
 from collections.abc import Callable
+from dataclasses import replace
 
 import numpy as np
 
@@ -27,13 +28,29 @@ def barrier_params(scenario: Scenario) -> BarrierParams:
     )  # fmt: skip
 
 
+def linked_limit(prm: BarrierParams) -> BarrierParams:
+    """``prm`` for drones that hear each other over links: every drone's command is kept
+    within what the others assume of it, ``|Gamma_nom u| <= neighbour_accel`` (a norm
+    limit where it had none; an axis limit of a third of it, by the norm, where it had
+    one), besides its own limit."""
+    gain = np.linalg.norm(prm.G_nom, ord=2, axis=(1, 2))
+    cap = prm.neighbour_accel / np.where(gain > 0.0, gain, 1.0)
+    if not prm.norm_limit:
+        cap = cap / np.sqrt(3.0)
+    norm = prm.norm_limit or not np.isfinite(prm.u_max).any()
+    return replace(prm, u_max=np.ascontiguousarray(np.minimum(prm.u_max, cap)), norm_limit=norm)
+
+
 class SafetyRecord:
     """The run's :class:`~formflight.safety.SafetyFilter` (the gains' backend: compiled
     unless ``riccati = "reference"``) and its tallies."""
 
     def __init__(self, scenario: Scenario, gains: GainSolver, dt: float) -> None:
         compiled = gains.pick(lambda g: False, lambda g: True)
-        self.filter = SafetyFilter(barrier_params(scenario), compiled=compiled)
+        prm = barrier_params(scenario)
+        if scenario.network is not None:
+            prm = linked_limit(prm)
+        self.filter = SafetyFilter(prm, compiled=compiled)
         n = scenario.n_drones
         self.dt = dt
         self.threads = thread_count()

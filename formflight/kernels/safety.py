@@ -372,13 +372,17 @@ def filter_range(
                 L[k] = pair_plane(p[j], v[j], p[i], v[i], False, prm, m[k], scratch)
             L[k] -= m[k, 0] * p[i, 0] + m[k, 1] * p[i, 1] + m[k, 2] * p[i, 2]
             k += 1
-        if k == 0 and not limited:  # nothing to keep: the law's command
+        if k == 0 and not limited and not linked:  # nothing to keep: the law's command
             continue
         E, G = E_nom[i], G_nom[i]
         for x in range(3):
             drift[x] = dist[i, x] + E[x, 0] * v[i, 0] + E[x, 1] * v[i, 1] + E[x, 2] * v[i, 2]
         within(u[i], u_max[i], norm_limit, applied)
         if holds(here, v[i], drift, G, m, L, k, applied, prm, scratch):
+            if linked:  # the others assume it within the limit: it is applied so
+                out[i, :] = applied
+                d0, d1, d2 = applied[0] - u[i, 0], applied[1] - u[i, 1], applied[2] - u[i, 2]
+                change[i] = np.sqrt(d0 * d0 + d1 * d1 + d2 * d2)
             continue
         reach = u_max[i] * (1.0 if norm_limit else np.sqrt(3.0)) * (1.0 + 2.0 * LIMIT_RTOL)
         n = drone_rows(here, v[i], drift, G, m, L, k, prm, a, r, reach)

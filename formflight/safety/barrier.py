@@ -318,11 +318,13 @@ def pull_back(dr: Drone, u: np.ndarray, u_brake: np.ndarray, prm: BarrierParams)
 def filter_drone(
     dr: Drone, u: np.ndarray, k: int, prm: BarrierParams, brake: bool = False
 ) -> tuple[np.ndarray, int]:
-    """Drone ``k``'s command and status from the law's ``u`` (3,); ``brake``: where no
-    command keeps every rule, brake (within the limit) instead of the least slack."""
+    """Drone ``k``'s command and status from the law's ``u`` (3,); ``brake`` (against stale
+    neighbours): where no command keeps every rule, brake (within the limit) instead of
+    the least slack, and a kept command is the limited one (what the others assume)."""
     lim = float(prm.u_max[k])
-    if holds(dr, within(u, lim, prm.norm_limit), prm):
-        return u, KEPT
+    applied = within(u, lim, prm.norm_limit)
+    if holds(dr, applied, prm):
+        return (applied if brake else u), KEPT
     reach = lim * (1.0 if prm.norm_limit else np.sqrt(3.0)) * (1.0 + 2.0 * LIMIT_RTOL)
     a, r = drone_rows(dr, prm, reach)
     safe = solve_drone(u, a, r, lim, prm.norm_limit)
