@@ -136,7 +136,7 @@ def test_a_crowd_over_lossy_late_links_keeps_the_radius():
     sc = _box(40, 3.0)
     net = NetworkModel(seed=4, loss=Loss(good=0.2), delay=Delay(base=0.05))
     off = simulate(replace(sc, network=net))
-    safe = Safety(0.3, BarrierFilter(sensing_radius=2.0, max_speed="auto"))
+    safe = Safety(0.3, BarrierFilter(sensing_radius=2.0, max_speed="auto", neighbours="links"))
     on = simulate(replace(sc, network=net, safety=safe))
     assert float(off.min_separation.min()) < 0.3
     assert float(on.min_separation.min()) >= 0.3
@@ -151,7 +151,8 @@ def test_links_without_loss_or_delay_give_the_states_as_they_are():
     from formflight.engines.sensing import StateLinks
 
     sc = _box(30, 1.0)
-    sc = replace(sc, network=NetworkModel(seed=1), safety=Safety(0.3, BarrierFilter()))
+    sc = replace(sc, network=NetworkModel(seed=1))
+    sc = replace(sc, safety=Safety(0.3, BarrierFilter(neighbours="links")))
     from formflight.engines.safety import barrier_params
 
     prm = barrier_params(sc)
@@ -167,13 +168,22 @@ def test_links_without_loss_or_delay_give_the_states_as_they_are():
         p = p + v * 0.01
 
 
-def test_links_without_an_acceleration_bound_are_refused():
+def test_links_need_a_network_and_an_acceleration_bound():
+    """``neighbours = "links"`` without a [network] table, or without ``u_max`` and
+    ``neighbour_accel``, is refused naming the key; the default ("sensed") needs neither."""
     sc = paper_scenario(1).with_settings(mode="sampled", duration=1.0)
     net = NetworkModel(seed=1, loss=Loss(good=0.1))
+    links = BarrierFilter(neighbours="links")
+    with pytest.raises(ScenarioError, match=r"safety\.neighbours.*\[network\]"):
+        replace(sc, safety=Safety(2.2, links))
     with pytest.raises(ScenarioError, match=r"safety\.neighbour_accel"):
-        replace(sc, network=net, safety=Safety(2.2, BarrierFilter()))
-    ok = replace(sc, network=net, safety=Safety(2.2, BarrierFilter(neighbour_accel=50.0)))
+        replace(sc, network=net, safety=Safety(2.2, links))
+    with pytest.raises(ScenarioError, match=r"safety\.neighbours"):
+        BarrierFilter(neighbours="radio")
+    bound = BarrierFilter(neighbours="links", neighbour_accel=50.0)
+    ok = replace(sc, network=net, safety=Safety(2.2, bound))
     assert ok.safety.filter is not None and ok.safety.filter.neighbour_accel == 50.0
+    assert replace(sc, network=net, safety=Safety(2.2, BarrierFilter())).safety.filter
 
 
 def test_over_links_every_command_is_kept_within_what_the_others_assume():

@@ -86,9 +86,12 @@ FILTER_FLAGS: dict[str, tuple[str, Any, str]] = {
     "max_speed": ("max_speed", str, "Barrier: a speed barrier in m/s, or auto (the largest "
                   "speed at which drones first sensed head on still stop apart) [default: "
                   "none]."),
-    "neighbour_accel": ("neighbour_accel", float, "Barrier with [network]: the largest "
-                        "acceleration a drone assumes of the drones it hears late, m/s^2 "
-                        "[default: twice the largest |Gamma_nom| u_max]."),
+    "neighbours": ("neighbours", click.Choice(["sensed", "links"]), "Barrier: the "
+                   "neighbours' states sensed onboard as they are, or received over the "
+                   "[network] links, late or lost [default: sensed]."),
+    "neighbour_accel": ("neighbour_accel", float, "Barrier over links: the largest "
+                        "acceleration a drone assumes of the others, m/s^2 [default: twice "
+                        "the largest |Gamma_nom| u_max]."),
 }  # fmt: skip
 
 

@@ -48,7 +48,9 @@ class SafetyRecord:
     def __init__(self, scenario: Scenario, gains: GainSolver, dt: float) -> None:
         compiled = gains.pick(lambda g: False, lambda g: True)
         prm = barrier_params(scenario)
-        if scenario.network is not None:
+        spec = scenario.safety.filter
+        linked = spec is not None and spec.neighbours == "links"
+        if linked:
             prm = linked_limit(prm)
         self.filter = SafetyFilter(prm, compiled=compiled)
         n = scenario.n_drones
@@ -74,8 +76,8 @@ class SafetyRecord:
         #: of a tenth of a second): a static fit learns a vanishing input gain from it, so
         #: vehicles keep their nominal model (plants.nominal_model)
         self.fitted = scenario.vehicle is None
-        #: with a [network] table the neighbours' states come over the links
-        self.links = None if scenario.network is None else StateLinks(scenario, prm)
+        #: neighbours = "links": their states come over the [network] links
+        self.links = StateLinks(scenario, prm) if linked else None
         self.k = 0  # the tick
 
     def _over(self, work: Callable[[int, int], None], n: int) -> None:

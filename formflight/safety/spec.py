@@ -15,6 +15,10 @@ from ..errors import ScenarioError, quoted
 
 FilterKind = Literal["none", "barrier"]
 FILTER_KINDS: tuple[str, ...] = get_args(FilterKind)
+#: How a drone knows its neighbours' states: sensed onboard as they are, or received
+#: over the ``[network]`` links (late, sometimes lost).
+Neighbours = Literal["sensed", "links"]
+NEIGHBOUR_SOURCES: tuple[str, ...] = get_args(Neighbours)
 #: The braking acceleration (m/s^2) the barrier assumes when the drones have no
 #: actuator limit and the scenario names none.
 DEFAULT_BRAKING = 2.0
@@ -54,9 +58,11 @@ class BarrierFilter:
     condition is kept against. ``max_speed``: a speed barrier, m/s; ``"auto"``: the
     largest speed at which two drones first sensed head on can still stop apart (None:
     none, and drones must not meet faster than the sensing radius allows).
-    ``neighbour_accel``: with a ``[network]`` table, the largest acceleration a drone
-    assumes of a drone whose state it received some ticks ago, m/s^2 (None:
-    ``NEIGHBOUR_SHARE`` times the largest ``|Gamma_nom| u_max``).
+    ``neighbours``: ``"sensed"`` (the drones sense each other's states onboard, as they
+    are) or ``"links"`` (each drone receives the others' states over the ``[network]``
+    links, late or lost: :mod:`.stale`). ``neighbour_accel``: with ``"links"``, the
+    largest acceleration a drone assumes of a drone whose state it received some ticks
+    ago, m/s^2 (None: ``NEIGHBOUR_SHARE`` times the largest ``|Gamma_nom| u_max``).
     """
 
     sensing_radius: float | None = None
@@ -65,6 +71,7 @@ class BarrierFilter:
     vertical_stretch: float = 1.0
     accel_margin: float = 0.0
     max_speed: float | str | None = None
+    neighbours: str = "sensed"
     neighbour_accel: float | None = None
 
     def __post_init__(self) -> None:
@@ -90,6 +97,11 @@ class BarrierFilter:
                     ) from None
             object.__setattr__(self, "max_speed", _positive(f + "max_speed", self.max_speed))
 
+        if self.neighbours not in NEIGHBOUR_SOURCES:
+            raise ScenarioError(
+                f + "neighbours",
+                f"unknown {quoted(self.neighbours)}; use one of {', '.join(NEIGHBOUR_SOURCES)}",
+            )
         if self.neighbour_accel is not None:
             accel = _positive(f + "neighbour_accel", self.neighbour_accel)
             object.__setattr__(self, "neighbour_accel", accel)

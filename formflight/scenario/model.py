@@ -323,7 +323,7 @@ def safety_error(
     safety: Safety, settings: SimulationSettings, linked: bool = False, limited: bool = False
 ) -> None:
     """Raise the error for a safety filter these settings cannot run (``linked``: a
-    ``[network]`` table; ``limited``: ``drones.u_max`` is set)."""
+    ``[network]`` table; ``limited``: ``drones.u_max`` is set for every drone)."""
     if safety.filter is not None and settings.mode != "sampled":
         raise ScenarioError(
             "safety.filter",
@@ -331,14 +331,21 @@ def safety_error(
             f"needs the sampled-data mode, not {settings.mode!r}: set simulation.mode = "
             '"sampled" (or --mode sampled), or safety.filter = "none"',
         )
-    if safety.filter is not None and linked and not limited:
-        if safety.filter.neighbour_accel is None:
-            raise ScenarioError(
-                "safety.neighbour_accel",
-                "with a [network] table each drone receives the others' states late and "
-                "keeps away from where they can have got to since: it needs a bound on their "
-                "acceleration: set safety.neighbour_accel (m/s^2) or drones.u_max",
-            )
+    if safety.filter is None or safety.filter.neighbours != "links":
+        return
+    if not linked:
+        raise ScenarioError(
+            "safety.neighbours",
+            '"links" receives the neighbours\' states over the [network] links: add a '
+            '[network] table, or set safety.neighbours = "sensed"',
+        )
+    if not limited and safety.filter.neighbour_accel is None:
+        raise ScenarioError(
+            "safety.neighbour_accel",
+            "over the links each drone receives the others' states late and keeps away from "
+            "where they can have got to since: it needs a bound on their acceleration: set "
+            "drones.u_max or safety.neighbour_accel (m/s^2)",
+        )
 
 
 def sample_bytes(n_drones: int, phi: int) -> int:

@@ -368,12 +368,17 @@ class SafetyModel(_Model):
         description='m/s: a speed barrier; "auto": the largest speed at which two drones first '
         "sensed head on still stop apart (default: none)",
     )
+    neighbours: Literal["sensed", "links"] | None = Field(
+        None,
+        description='how a drone knows the others\' states: "sensed" onboard as they are, or '
+        '"links": received over the [network] links, late or lost (default "sensed")',
+    )
     neighbour_accel: float | None = Field(
         None,
         gt=0,
         le=1e6,
-        description="m/s^2: with [network], the largest acceleration a drone assumes of the "
-        "drones it senses over the links (default twice the largest |Gamma_nom| u_max)",
+        description='m/s^2: with neighbours = "links", the largest acceleration a drone assumes '
+        "of the others (default twice the largest |Gamma_nom| u_max)",
     )
 
 
