@@ -77,21 +77,26 @@ FILTER_FLAGS: dict[str, tuple[str, Any, str]] = {
         "(barrier; sampled mode) or not (none) [default: the scenario's [safety] filter].",
     ),
     "sensing_radius": ("sensing_radius", float, "Barrier: a drone avoids the drones within "
-                       "this many m [default: the file's, else 5 safety radii]."),
-    "barrier_gain": ("gain", float, "Barrier: its gain in 1/s, dh/dt >= -gain h [default 4]."),
-    "braking": ("braking", float, "Barrier: the deceleration it assumes, m/s^2 [default: half "
-                "the smallest u_max, or 2]."),
+                       "this many m [default: the scenario's [safety] sensing_radius, "
+                       "else 5 safety radii]."),
+    "barrier_gain": ("gain", float, "Barrier: its gain in 1/s, dh/dt >= -gain h [default: the "
+                     "scenario's [safety] gain, else 4]."),
+    "braking": ("braking", float, "Barrier: the deceleration it assumes, m/s^2 [default: the "
+                "scenario's [safety] braking, else half the smallest u_max, or 2]."),
     "vertical_stretch": ("vertical_stretch", float, "Barrier: the keep-out ellipsoid's height "
-                         "in radii (>= 1, for downwash) [default 1]."),
+                         "in radii (>= 1, for downwash) [default: the scenario's [safety] "
+                         "vertical_stretch, else 1]."),
     "max_speed": ("max_speed", str, "Barrier: a speed barrier in m/s, or auto (the largest "
                   "speed at which drones first sensed head on still stop apart) [default: "
-                  "none]."),
+                  "the scenario's [safety] max_speed, else none]."),
     "neighbours": ("neighbours", click.Choice(["sensed", "links"]), "Barrier: the "
                    "neighbours' states sensed onboard as they are, or received over the "
-                   "[network] links, late or lost [default: sensed]."),
+                   "[network] links, late or lost [default: the scenario's [safety] "
+                   "neighbours, else sensed]."),
     "neighbour_accel": ("neighbour_accel", float, "Barrier over links: the largest "
-                        "acceleration a drone assumes of the others, m/s^2 [default: twice "
-                        "the largest |Gamma_nom| u_max]."),
+                        "acceleration a drone assumes of the others, m/s^2 [default: the "
+                        "scenario's [safety] neighbour_accel, else twice the largest "
+                        "|Gamma_nom| u_max]."),
 }  # fmt: skip
 
 
