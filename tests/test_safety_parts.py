@@ -189,3 +189,28 @@ def test_infeasible_ticks_are_recorded_per_sample():
     assert per_sample.sum() == run.attrs["filter_infeasible_ticks"] >= 1
     assert (per_sample.sum(axis=0) == run["filter_fallbacks"].values).all()
     assert (run["filter_active"].values[per_sample > 0] > 0).all()
+
+
+def test_a_drift_larger_than_the_formation_is_flagged():
+    """An error growing from 24.6 m to 214 m (less than tenfold) in a formation 20 m
+    across is flagged as not converged; the same growth within a formation larger than
+    it, a drift that has stopped growing, and a run without the formation's slots (the
+    rule's other cases, ``test_the_convergence_rule``) are not."""
+    t = np.linspace(0, 40, 401)
+    drift = 24.6 + (214 - 24.6) * (t / 40) ** 2
+
+    def run(norms: np.ndarray, across: float) -> xr.Dataset:
+        e = np.zeros((norms.size, 1, 3))
+        e[:, 0, 0] = norms
+        slots = np.array([[0.0, 0, 0], [across, 0, 0]])
+        return xr.Dataset(
+            {"e": (("time", "drone", "axis"), e[:, [0, 0]]),
+             "formation_offset": (("drone", "axis"), slots)},
+            attrs={"scenario_name": "s"},
+        )  # fmt: skip
+
+    warning = convergence_warning(run(drift, 20.0))
+    assert warning is not None and "more than the formation is across (20 m)" in warning
+    assert convergence_warning(run(drift, 400.0)) is None
+    levelled = np.minimum(drift, 100.0)  # grew, then held: a lag, not a drift
+    assert convergence_warning(run(levelled, 20.0)) is None

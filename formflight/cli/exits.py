@@ -14,7 +14,8 @@
 - 4 (:data:`NOT_CONVERGED`): ``paper`` or ``run`` finished and wrote every file, but a
   run's tracking error did not converge (:func:`formflight.results.metrics.convergence_warning`:
   over the last fifth of the run ``max_i |e_i|`` ended above both ten times its value at
-  the start and the settling band; or the safety filter held drones short of their slots at
+  the start and the settling band, or above the formation's own size and still growing;
+  or the safety filter held drones short of their slots at
   the end, a deadlock: :func:`formflight.results.metrics.held_apart`, the drones named); one
   warning line per run. It takes precedence over 3 (both
   warnings are printed).

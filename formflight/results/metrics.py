@@ -95,15 +95,25 @@ def convergence_warning(ds: xr.Dataset, band: float = 0.1) -> str | None:
     first (drones near their places while the leader accelerates from rest: a short run
     of ``examples/grid-50.toml`` ends 6x above its start), so growth alone is not enough;
     a short run still converging and a run left in a bounded lag band (stale links) are
-    not flagged; a non-finite error is. A filtered run whose filter holds drones short of
-    their slots at the end (:func:`held_apart`: a deadlock) is flagged the same way, the
-    drones named.
+    not flagged; a non-finite error is; so is a tail larger than the formation itself is
+    across (:func:`formation_size`) that is still growing (:func:`growing`: a slow drift,
+    24.6 -> 214 m over 40 s, grows less than tenfold). A filtered run whose filter holds
+    drones short of their slots at the end (:func:`held_apart`: a deadlock) is flagged the
+    same way, the drones named.
     """
     en = error_norm(ds)
     if en.size == 0:
         return None
     tail, start = tail_error(ds), float(en[0])
     name = ds.attrs.get("scenario_name", "")
+    across = formation_size(ds)
+    if np.isfinite(tail) and tail > max(band, across) and growing(ds):
+        return (
+            f"warning: {name}: the tracking error did not converge: max_i |e_i| is {tail:.4g} m "
+            f"(RMS over the last fifth of the run), more than the formation is across "
+            f"({across:.4g} m), and still growing (against {start:.4g} m at the start); see "
+            "`formflight check` (the results were written)"
+        )
     if np.isfinite(tail) and not tail > max(band, DIVERGED_GROWTH * start):
         held = held_apart(ds, band)
         if held.size == 0:
@@ -119,6 +129,32 @@ def convergence_warning(ds: xr.Dataset, band: float = 0.1) -> str | None:
         f"(RMS over the last fifth of the run) against {start:.4g} m at the start, peak "
         f"{float(np.nanmax(en)):.4g} m; see `formflight check` (the results were written)"
     )
+
+
+def formation_size(ds: xr.Dataset) -> float:
+    """m: the largest distance between two slots of the run's formation (its
+    ``formation_offset``; ``inf`` without one, so that no error exceeds it)."""
+    if "formation_offset" not in ds:
+        return float("inf")
+    f = np.asarray(ds["formation_offset"].values, dtype=float).reshape(-1, 3)
+    centre = f.mean(axis=0)
+    return float(2.0 * np.linalg.norm(f - centre, axis=1).max(initial=0.0))
+
+
+#: How much larger (RMS) the error of the last fifth must be than that of the fifth
+#: before it for the run to count as still growing.
+STILL_GROWING = 1.05
+
+
+def growing(ds: xr.Dataset, fraction: float = 0.2) -> bool:
+    """Whether ``max_i |e_i|`` was :data:`STILL_GROWING` times larger (RMS) over the last
+    ``fraction`` of the samples than over the ``fraction`` before it."""
+    en = error_norm(ds)
+    k = max(1, round(fraction * en.size))
+    if en.size < 2 * k:
+        return False
+    last, before = en[-k:], en[-2 * k : -k]
+    return bool(np.sqrt(np.mean(last**2)) > STILL_GROWING * np.sqrt(np.mean(before**2)))
 
 
 #: Of the samples in the last fifth of a filtered run: the share on which the filter must
