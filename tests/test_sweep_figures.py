@@ -49,14 +49,16 @@ def test_wilson_properties() -> None:
 
 
 def _dataset(keys: list[tuple[str, list[Any]]], samples: int = 0, seed: int = 0) -> xr.Dataset:
-    """A dataset in sweep.nc's layout: random figures, messages_per_s all nan, the second
-    point (or its first sample) failed."""
+    """A dataset in sweep.nc's layout: random figures, the messages' and the filter's all
+    nan, the second point (or its first sample) failed."""
     rng = np.random.default_rng(seed)
     dims = [k for k, _ in keys] + (["sample"] if samples else [])
     shape = tuple(len(v) for _, v in keys) + ((samples,) if samples else ())
     data = {k: rng.uniform(0.01, 2.0, shape) for k in FIGURES}
     data["messages_per_s"][...] = np.nan
     data["delivered_per_s"][...] = np.nan
+    data["filter_active"][...] = np.nan  # (no safety filter)
+    data["filter_infeasible"][...] = np.nan
     status = np.zeros(shape, np.int8)
     status.flat[1] = 1
     for v in data.values():
@@ -74,7 +76,7 @@ def _dataset(keys: list[tuple[str, list[Any]]], samples: int = 0, seed: int = 0)
     )
 
 
-# messages_per_s and delivered_per_s are nan everywhere: 6 of the 8 plotted variables
+# messages_per_s, delivered_per_s and the filter's are nan everywhere: 6 of the 10 plotted
 PANELS = 6  # peak, tail, settling, separation, saturation, margin (messages: nan)
 
 

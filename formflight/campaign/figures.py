@@ -43,6 +43,8 @@ PLOTTED = (
     "saturation",
     "messages_per_s",
     "delivered_per_s",
+    "filter_active",
+    "filter_infeasible",
     "margin",
 )
 LABELS = {
@@ -53,6 +55,8 @@ LABELS = {
     "saturation": "time at a limit",
     "messages_per_s": "messages sent per drone",
     "delivered_per_s": "messages delivered per drone",
+    "filter_active": "safety filter active",
+    "filter_infeasible": "infeasible drone-ticks (filter)",
     "margin": "robustness margin (check)",
 }
 #: variables drawn on a log axis when all their finite values are > 0
@@ -91,9 +95,15 @@ def _quiet(fn: Any, *args: Any, **kwargs: Any) -> Any:
         return fn(*args, **kwargs)
 
 
+#: dimensionless figures that count something (not a share)
+COUNTS = frozenset({"filter_infeasible"})
+
+
 def _unit(ds: xr.Dataset, var: str) -> str:
     u = str(ds[var].attrs.get("units", FIGURES.get(var, ("1",))[0]))
-    return "share" if u == "1" else u
+    if u == "1":
+        return "count" if var in COUNTS else "share"
+    return u
 
 
 def _label(ds: xr.Dataset, var: str) -> str:

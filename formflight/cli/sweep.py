@@ -30,6 +30,8 @@ _COLUMNS: dict[str, tuple[str, str]] = {
     "saturation": ("sat", ">6.1%"),
     "messages_per_s": ("msg/s", ">8.4g"),
     "delivered_per_s": ("recv/s", ">8.4g"),
+    "filter_active": ("filter s", ">8.3g"),
+    "filter_infeasible": ("infeas", ">7.0f"),
     "margin": ("margin", ">8.3g"),
 }
 
