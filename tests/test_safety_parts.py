@@ -214,3 +214,29 @@ def test_a_drift_larger_than_the_formation_is_flagged():
     assert convergence_warning(run(drift, 400.0)) is None
     levelled = np.minimum(drift, 100.0)  # grew, then held: a lag, not a drift
     assert convergence_warning(run(levelled, 20.0)) is None
+
+
+def test_the_animation_marks_where_the_filter_acted():
+    """A filtered run's animation: each frame knows which drones' commands the filter
+    changed (the sample period holding it), their markers are ringed in the filter's
+    colour, the clock says how many, and the error panel shades the periods."""
+    from dataclasses import replace
+
+    from formflight.engines import simulate
+    from formflight.results.animate import FILTER_COLOR, Animation, Frames
+    from formflight.safety import BarrierFilter
+    from formflight.scenario.model import Safety, paper_scenario
+
+    sc = paper_scenario(1).with_settings(mode="sampled", duration=3.0)
+    ds = simulate(replace(sc, safety=Safety(2.2, BarrierFilter(sensing_radius=8.0))))
+    frames = Frames.from_dataset(ds, fps=10, speed=1.0)
+    assert frames.filtered is not None and frames.filtered.shape == frames.err.shape
+    k = int(np.flatnonzero(frames.filtered.any(axis=1))[0])
+    anim = Animation(ds, frames)
+    anim.draw(k)
+    i = int(np.flatnonzero(frames.filtered[k])[0])
+    assert anim.markers[i].get_markeredgecolor() == FILTER_COLOR
+    assert f"filter acting on {int(frames.filtered[k].sum())}" in anim.clock.get_text()
+    assert len(anim.ex.patches) >= 1  # the shaded periods
+    plain = Frames.from_dataset(simulate(sc), fps=10, speed=1.0)
+    assert plain.filtered is None

@@ -24,12 +24,13 @@ import numpy as np
 import xarray as xr
 
 from . import describe
-from .plotting import DRONE_COLOURS, LEADER_COLOUR, drone_colours
+from .plotting import DRONE_COLOURS, FILTER_COLOUR, LEADER_COLOUR, drone_colours
 
 #: The drones' colours by number, as in every figure (:mod:`formflight.results.plotting`)
 PALETTE = DRONE_COLOURS
 LEADER_COLOR = LEADER_COLOUR
 GRAPH_COLOR = "#7F7F7F"
+FILTER_COLOR = FILTER_COLOUR
 #: the file types ``render`` writes, by suffix
 FORMATS = {".mp4": "mp4", ".gif": "gif"}
 #: a run of this many simulated seconds lasts about ``VIDEO_SECONDS`` by default
@@ -87,17 +88,25 @@ class Frames:
     p: np.ndarray
     p0: np.ndarray
     err: np.ndarray
+    #: (F, N) bool: the safety filter changed the drone's command in the sample period
+    #: holding the frame (all False without the filter)
+    filtered: np.ndarray | None = None
 
     @classmethod
     def from_dataset(cls, ds: xr.Dataset, fps: int, speed: float) -> Frames:
         t = ds["time"].values.astype(float)
         at = frame_times(t, fps, speed)
         err = np.linalg.norm(ds["e"].values, axis=-1)
+        filtered = None
+        if "filter_active" in ds:  # a sample covers the period before it
+            k = np.clip(np.searchsorted(t, at, side="left"), 0, t.size - 1)
+            filtered = np.asarray(ds["filter_active"].values)[k] > 0
         return cls(
             t=at,
             p=_interp(t, ds["p"].values, at),
             p0=_interp(t, ds["p0"].values, at),
             err=_interp(t, err, at),
+            filtered=filtered,
         )
 
 
@@ -210,6 +219,16 @@ class Animation:
         ex.set_ylabel(r"$|e_i|$ (m)")
         ex.set_title("tracking error |e_i| per drone (black: the largest)", fontsize=10)
         ex.grid(alpha=0.3, which="major")
+        if "filter_active" in ds:  # where the safety filter changed some drone's command
+            acting = np.asarray(ds["filter_active"].values).max(axis=1) > 0
+            dt = _dt(t_all)
+            for a, b in _spans(acting):
+                ex.axvspan(t_all[a] - dt, t_all[b - 1], color=FILTER_COLOR, alpha=0.15, lw=0)
+            handles.append(Line2D([], [], marker="o", ls="", color="w", mec=FILTER_COLOR,
+                                  mew=2.0, label="safety filter acting"))  # fmt: skip
+            fig.legends[-1].remove()
+            fig.legend(handles=handles, loc="upper left", fontsize=8,
+                       bbox_to_anchor=(0.005, 0.86), frameon=False)  # fmt: skip
         self.cursor = ex.axvline(frames.t[0], color="0.3", lw=1.2, ls="--")  # no drone's colour
 
     def draw(self, k: int) -> None:
@@ -222,6 +241,9 @@ class Animation:
             trail.set_segments(segs)
             trail.set_color(_fade(self.colors[i], len(segs)))
             m.set_data_3d([p[i, 0]], [p[i, 1]], [p[i, 2]])
+            acting = f.filtered is not None and bool(f.filtered[k, i])
+            m.set_markeredgecolor(FILTER_COLOR if acting else "k")
+            m.set_markeredgewidth(2.0 if acting else 0.5)
         self.leader.set_data_3d([p0[0]], [p0[1]], [p0[2]])
         nodes = np.vstack([p0[None, :], p])  # node 0: the leader, node i: drone i
         src, dst, _ = describe.graph_at(self.schedule, float(f.t[k]))
@@ -241,8 +263,17 @@ class Animation:
             lw=1.2,
             normalize=False,
         )
-        self.clock.set_text(f"t = {f.t[k]:7.2f} s    max |e_i| = {np.nanmax(f.err[k]):8.3g} m")
+        clock = f"t = {f.t[k]:7.2f} s    max |e_i| = {np.nanmax(f.err[k]):8.3g} m"
+        if f.filtered is not None:
+            clock += f"    filter acting on {int(f.filtered[k].sum())}"
+        self.clock.set_text(clock)
         self.cursor.set_xdata([f.t[k], f.t[k]])
+
+
+def _spans(flags: np.ndarray) -> list[tuple[int, int]]:
+    """``[(start, end), ...]``: the runs of True in ``flags`` (T,), as index ranges."""
+    edges = np.diff(np.concatenate([[0], flags.astype(np.int8), [0]]))
+    return list(zip(np.flatnonzero(edges == 1).tolist(), np.flatnonzero(edges == -1).tolist()))
 
 
 def _dt(t: np.ndarray) -> float:

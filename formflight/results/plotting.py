@@ -58,6 +58,8 @@ DRONE_COLOURS = (
     *TOL_MORE,
 )
 LEADER_COLOUR = OKABE_ITO["black"]
+#: where the safety filter acted (the animation's marker rings and spans, the report's)
+FILTER_COLOUR = "#C00000"
 CLOSEST_COLOUR = OKABE_ITO["reddish purple"]
 #: the formation's links between drones at a snapshot
 LINK_COLOUR = "0.45"
