@@ -240,3 +240,21 @@ def test_the_animation_marks_where_the_filter_acted():
     assert len(anim.ex.patches) >= 1  # the shaded periods
     plain = Frames.from_dataset(simulate(sc), fps=10, speed=1.0)
     assert plain.filtered is None
+
+
+def test_the_report_has_a_safety_filter_section():
+    """A filtered run's HTML report: a summary row with what the filter did and a section
+    of where it acted; an unfiltered run's has neither."""
+    from dataclasses import replace
+
+    from formflight.engines import simulate
+    from formflight.results.interactive import report_html
+    from formflight.safety import BarrierFilter
+    from formflight.scenario.model import Safety, paper_scenario
+
+    sc = paper_scenario(1).with_settings(mode="sampled", duration=2.0)
+    ds = simulate(replace(sc, safety=Safety(2.2, BarrierFilter(sensing_radius=8.0))))
+    page = report_html(ds)
+    assert "<h2>Safety filter</h2>" in page
+    assert f"changed a command during {ds.attrs['filter_active_s']:.3g} s" in page
+    assert "Safety filter" not in report_html(simulate(sc))

@@ -455,6 +455,15 @@ def summary_rows(ds: xr.Dataset, s: Summary) -> list[tuple[str, str]]:
         )
     if np.isfinite(s.saturation):
         rows.append(("saturation", f"{s.saturation:.1%} of the time (the most of any drone)"))
+    if np.isfinite(s.filter_active):
+        rows.append(
+            (
+                "safety filter",
+                f"changed a command during {s.filter_active:.3g} s, by up to "
+                f"{_number(s.filter_change, ' m/s^2')}; {int(s.filter_infeasible)} infeasible "
+                "drone-ticks",
+            )
+        )
     for key in ("failures", "events"):
         value = ds.attrs.get(key)
         if isinstance(value, str) and value not in ("", "[]"):
@@ -512,6 +521,16 @@ def report_html(ds: xr.Dataset) -> str:
                 ),
             )
         )
+    if "filter_active" in ds:
+        sections.append(
+            (
+                "Safety filter",
+                "Where the filter changed the law's command: the drones it acted on (their "
+                "shares of each sample period, summed) and each drone's share of the time.",
+                _share_figure(ds, "filter_active", "safety filter", "drones acted on",
+                              "filter_time"),
+            )
+        )  # fmt: skip
     parts = []
     for i, (title, note, fig) in enumerate(sections):
         body = fig.to_html(
