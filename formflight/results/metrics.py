@@ -96,7 +96,8 @@ def convergence_warning(ds: xr.Dataset, band: float = 0.1) -> str | None:
     of ``examples/grid-50.toml`` ends 6x above its start), so growth alone is not enough;
     a short run still converging and a run left in a bounded lag band (stale links) are
     not flagged; a non-finite error is; so is a tail larger than the formation itself is
-    across (:func:`formation_size`) that is still growing (:func:`growing`: a slow drift,
+    across (:func:`formation_size`) and than the error at the start that is still
+    growing (:func:`growing`: a slow drift,
     24.6 -> 214 m over 40 s, grows less than tenfold). A filtered run whose filter holds
     drones short of their slots at the end (:func:`held_apart`: a deadlock) is flagged the
     same way, the drones named.
@@ -107,11 +108,11 @@ def convergence_warning(ds: xr.Dataset, band: float = 0.1) -> str | None:
     tail, start = tail_error(ds), float(en[0])
     name = ds.attrs.get("scenario_name", "")
     across = formation_size(ds)
-    if np.isfinite(tail) and tail > max(band, across) and growing(ds):
+    if np.isfinite(tail) and tail > max(band, across, start) and growing(ds):
         return (
             f"warning: {name}: the tracking error did not converge: max_i |e_i| is {tail:.4g} m "
             f"(RMS over the last fifth of the run), more than the formation is across "
-            f"({across:.4g} m), and still growing (against {start:.4g} m at the start); see "
+            f"({across:.4g} m) and than at the start ({start:.4g} m), and still growing; see "
             "`formflight check` (the results were written)"
         )
     if np.isfinite(tail) and not tail > max(band, DIVERGED_GROWTH * start):
