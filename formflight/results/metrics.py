@@ -108,7 +108,7 @@ def convergence_warning(ds: xr.Dataset, band: float = 0.1) -> str | None:
     tail, start = tail_error(ds), float(en[0])
     name = ds.attrs.get("scenario_name", "")
     across = formation_size(ds)
-    if np.isfinite(tail) and tail > max(band, across, start) and growing(ds):
+    if np.isfinite(tail) and tail > max(band, across, start) and growing(en):
         return (
             f"warning: {name}: the tracking error did not converge: max_i |e_i| is {tail:.4g} m "
             f"(RMS over the last fifth of the run), more than the formation is across "
@@ -147,10 +147,9 @@ def formation_size(ds: xr.Dataset) -> float:
 STILL_GROWING = 1.05
 
 
-def growing(ds: xr.Dataset, fraction: float = 0.2) -> bool:
-    """Whether ``max_i |e_i|`` was :data:`STILL_GROWING` times larger (RMS) over the last
-    ``fraction`` of the samples than over the ``fraction`` before it."""
-    en = error_norm(ds)
+def growing(en: np.ndarray, fraction: float = 0.2) -> bool:
+    """Whether ``en`` (time,) (:func:`error_norm`) was :data:`STILL_GROWING` times larger
+    (RMS) over the last ``fraction`` of the samples than over the ``fraction`` before it."""
     k = max(1, round(fraction * en.size))
     if en.size < 2 * k:
         return False

@@ -203,6 +203,23 @@ def stops(p: np.ndarray, v: np.ndarray, prm: BarrierParams) -> np.ndarray:
     return p + v * (prm.tick + speed / (2.0 * prm.braking))
 
 
+def segment_gaps(
+    P1: np.ndarray, Q1: np.ndarray, P2: np.ndarray, Q2: np.ndarray
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """``(c1, c2, n, D)`` of each pair of (scaled) segments ``[P1, Q1]``, ``[P2, Q2]``
+    (K, 3): their closest points, the unit normal from the second toward the first (along
+    the drones' offset, or x, where they touch) and the distance between them (K,)."""
+    s, t = closest_points(P1, Q1, P2, Q2)
+    c1 = P1 + s[:, None] * (Q1 - P1)
+    c2 = P2 + t[:, None] * (Q2 - P2)
+    d = c1 - c2
+    D = np.linalg.norm(d, axis=1)
+    off = P1 - P2  # (segments that touch: apart along the drones' offset, or along x)
+    off = np.where((np.linalg.norm(off, axis=1) > 0.0)[:, None], off, [1.0, 0.0, 0.0])
+    d = np.where((D > 0.0)[:, None], d, off)
+    return c1, c2, d / np.linalg.norm(d, axis=1, keepdims=True), D
+
+
 def pair_planes(
     p: np.ndarray, v: np.ndarray, pairs: np.ndarray, prm: BarrierParams
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -212,16 +229,7 @@ def pair_planes(
     i, j = pairs[:, 0], pairs[:, 1]
     sc = prm.scale
     stop = stops(p, v, prm)
-    P1, Q1, P2, Q2 = p[i] * sc, stop[i] * sc, p[j] * sc, stop[j] * sc
-    s, t = closest_points(P1, Q1, P2, Q2)
-    ci = P1 + s[:, None] * (Q1 - P1)
-    cj = P2 + t[:, None] * (Q2 - P2)
-    d = ci - cj
-    D = np.linalg.norm(d, axis=1)
-    off = P1 - P2  # (segments that touch: apart along the drones' offset, or along x)
-    off = np.where((np.linalg.norm(off, axis=1) > 0.0)[:, None], off, [1.0, 0.0, 0.0])
-    d = np.where((D > 0.0)[:, None], d, off)
-    n = d / np.linalg.norm(d, axis=1, keepdims=True)
+    ci, cj, n, D = segment_gaps(p[i] * sc, stop[i] * sc, p[j] * sc, stop[j] * sc)
     eps = 0.5 * prm.gain * prm.tick * (D - prm.radius - prm.buffer)
     drone = np.concatenate([i, j])
     m = np.concatenate([n, -n]) * sc

@@ -29,7 +29,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from .barrier import BarrierParams, closest_points, stops
+from .barrier import BarrierParams, segment_gaps, stops
 
 
 def stale_reach(age: np.ndarray, v_received: np.ndarray, prm: BarrierParams) -> np.ndarray:
@@ -60,16 +60,8 @@ def sensed_planes(
     near = np.linalg.norm(qp - p[receiver], axis=1) <= prm.sensing  # (NaN: not)
     i, qp, qv, rho = receiver[near], qp[near], qv[near], rho[near]
     sc = prm.scale
-    P1, Q1 = p[i] * sc, stops(p[i], v[i], prm) * sc
-    P2, Q2 = qp * sc, stops(qp, qv, prm) * sc
-    s, t = closest_points(P1, Q1, P2, Q2)
-    ci = P1 + s[:, None] * (Q1 - P1)
-    cj = P2 + t[:, None] * (Q2 - P2)
-    d = ci - cj
-    D = np.linalg.norm(d, axis=1)
-    off = P1 - P2  # (segments that touch: apart along the drones' offset, or along x)
-    off = np.where((np.linalg.norm(off, axis=1) > 0.0)[:, None], off, [1.0, 0.0, 0.0])
-    d = np.where((D > 0.0)[:, None], d, off)
-    n = d / np.linalg.norm(d, axis=1, keepdims=True)
-    eps = 1.0 * prm.gain * prm.tick * (D - prm.radius - rho - prm.buffer)
+    ci, _, n, D = segment_gaps(
+        p[i] * sc, stops(p[i], v[i], prm) * sc, qp * sc, stops(qp, qv, prm) * sc
+    )
+    eps = prm.gain * prm.tick * (D - prm.radius - rho - prm.buffer)
     return i, n * sc, np.einsum("ij,ij->i", n, ci) - eps
