@@ -13,11 +13,13 @@ step, so runs repeat exactly and the caller's global state is left as it was.
 
 from __future__ import annotations
 
-from typing import Any
+from typing import Any, Literal
 
 import numpy as np
 
-from .vehicle import G, VehicleSpec, WindSpec, hover_speed
+from .vehicle import G, VehicleSpec, WindSpec, flyable, hover_speed, unflyable
+
+Integrator = Literal["RK45", "RK4"]
 
 
 def _wind(spec: WindSpec | None, dt: float) -> Any:
@@ -53,15 +55,24 @@ class RotorPyFleet:
 
     ``p_init, v_init`` (N, 3) in m and m/s; vehicles start level, at rest in rotation,
     their rotors at hover speed. :meth:`advance` flies one controller period ``control_dt``.
+    ``integrator``: ``"RK45"`` is RotorPy's own ``Multirotor.step`` (scipy's adaptive
+    ``solve_ivp``); ``"RK4"`` steps RotorPy's same equations (``_s_dot_fn``) by one classical
+    RK4 step per physics step, as the batched fleet does (the pair tests' reference).
     """
 
     def __init__(
-        self, spec: VehicleSpec, p_init: np.ndarray, v_init: np.ndarray, control_dt: float
+        self,
+        spec: VehicleSpec,
+        p_init: np.ndarray,
+        v_init: np.ndarray,
+        control_dt: float,
+        integrator: Integrator = "RK45",
     ) -> None:
         from rotorpy.controllers.quadrotor_control import SE3Control
         from rotorpy.vehicles.multirotor import Multirotor
 
         self.spec = spec
+        self.integrator = integrator
         self.n_sub = spec.substeps(control_dt)
         self.h = spec.physics_step
         params = spec.params
@@ -117,6 +128,25 @@ class RotorPyFleet:
         acc = u + np.array([0.0, 0.0, G])  # RotorPy's cmd_acc is the mass-normalised thrust
         return np.asarray(self.alloc.get_cmd_motor_speeds(state, {"cmd_acc": acc}), dtype=float)
 
+    def _step(self, state: dict[str, Any], cmd: np.ndarray) -> dict[str, Any]:
+        """One physics step of one vehicle under the motor command ``cmd`` (R,) rad/s."""
+        body = self.body
+        if self.integrator == "RK45":
+            return body.step(state, {"cmd_motor_speeds": cmd}, self.h)
+        c = np.clip(cmd, body.rotor_speed_min, body.rotor_speed_max)
+        y0, h = body._pack_state(state), self.h
+        k1 = body._s_dot_fn(0.0, y0, c)
+        k2 = body._s_dot_fn(0.0, y0 + (h / 2.0) * k1, c)
+        k3 = body._s_dot_fn(0.0, y0 + (h / 2.0) * k2, c)
+        k4 = body._s_dot_fn(0.0, y0 + h * k3, c)
+        out = body._unpack_state(y0 + (h / 6.0) * (k1 + 2.0 * k2 + 2.0 * k3 + k4))
+        out["q"] = out["q"] / np.linalg.norm(out["q"])  # then as Multirotor.step does
+        noise = np.random.normal(scale=np.abs(body.motor_noise), size=(body.num_rotors,))  # noqa: NPY002
+        out["rotor_speeds"] = np.clip(
+            out["rotor_speeds"] + noise, body.rotor_speed_min, body.rotor_speed_max
+        )
+        return out
+
     def advance(self, t: float, p: np.ndarray, v: np.ndarray, u: np.ndarray) -> np.ndarray:
         """Fly every vehicle from ``t`` over one controller period with ``u`` (N, 3) held;
         ``p, v`` (N, 3) are overwritten with the new positions and velocities. Returns (N,)
@@ -126,11 +156,13 @@ class RotorPyFleet:
             tk = t + k * self.h
             for i in range(self.n):
                 s = self.states[i]
+                if not flyable(u[i]):
+                    raise unflyable(u[i], t, i)
                 saved = _swap(self._rng[i])
                 try:
                     s["wind"] = np.asarray(self.winds[i].update(tk, s["x"]), dtype=float)
                     cmd = self._command(tk, s, u[i])
-                    self.states[i] = self.body.step(s, {"cmd_motor_speeds": cmd}, self.h)
+                    self.states[i] = self._step(s, cmd)
                 finally:
                     self._rng[i] = _swap(saved)
                 if not (cmd >= self.speed_min).all() or not (cmd <= self.speed_max).all():

@@ -13,7 +13,7 @@ from typing import Any, Literal, get_args
 
 import numpy as np
 
-from ..errors import ScenarioError, quoted
+from ..errors import ScenarioError, SimulationError, quoted
 
 Command = Literal["cmd_acc", "cmd_motor_speeds"]
 WindKind = Literal["constant", "sinusoid", "dryden"]
@@ -88,6 +88,32 @@ def checked_params(params: dict[str, Any], source: str) -> dict[str, Any]:
 def hover_speed(params: dict[str, Any]) -> float:
     """Rotor speed (rad/s) at which the rotors together carry the weight."""
     return float(np.sqrt(params["mass"] * G / (params["num_rotors"] * params["k_eta"])))
+
+
+def attitude_gains(params: dict[str, Any], command: str) -> tuple[float, float]:
+    """``(kp_att, kd_att)`` the vehicle's attitude loop uses through ``command``: the file's,
+    else RotorPy's defaults (``SE3Control``: 310, 57; ``Multirotor``'s ``cmd_acc``: 3000, 360)."""
+    if command == "cmd_acc":
+        return float(params.get("kp_att", 3000.0)), float(params.get("kd_att", 360.0))
+    return float(params.get("kp_att", 310.0)), float(params.get("kd_att", 57.0))
+
+
+def flyable(u: np.ndarray) -> bool:
+    """Whether an attitude gives the acceleration ``u`` (3,) m/s^2 at yaw 0: the force
+    ``m (u + g e3)`` is finite, and neither zero nor along x (where the SE3 controller's
+    heading, ``b3 x e1``, is undefined)."""
+    return bool(np.isfinite(u).all()) and (u[1] != 0.0 or u[2] + G != 0.0)
+
+
+def unflyable(u: np.ndarray, t: float, i: int) -> SimulationError:
+    """The error of drone ``i``'s (0-based) command ``u`` at ``t`` s that no attitude flies."""
+    return SimulationError(
+        f"no attitude gives the commanded acceleration u = {np.round(u, 6).tolist()} m/s^2 "
+        "(the force m (u + g e3) is zero or along x, where the SE3 controller's attitude "
+        "is undefined); limit the command (drones.u_max)",
+        time=t,
+        drone=i + 1,
+    )
 
 
 def max_acceleration(params: dict[str, Any]) -> float:
