@@ -24,6 +24,7 @@ from formflight.runtime.messages import (
     full_information_count,
     leader_message,
     payload_count,
+    sensed_message,
     state_message,
     wire_size,
 )
@@ -42,6 +43,12 @@ def messages(draw: st.DrawFn) -> Message:
     drone = draw(st.integers(1, N))
     seq = draw(seqs)
     stamp = draw(finite)
+    if kind == Kind.SENSED:  # some of the other drones, ascending, with their states
+        others = [j for j in range(1, N + 1) if j != drone]
+        ids = sorted(draw(st.lists(st.sampled_from(others), unique=True, max_size=N - 1)))
+        pv = np.array(draw(st.lists(finite, min_size=6 * len(ids), max_size=6 * len(ids))))
+        pv = pv.reshape(-1, 6)
+        return sensed_message(drone, seq, np.array(ids), pv[:, :3], pv[:, 3:], stamp)
     vals = np.array(draw(st.lists(finite, min_size=payload_count(kind, PHI), max_size=10)))
     vals = vals[: payload_count(kind, PHI)]
     if kind == Kind.DRONE:
@@ -82,7 +89,9 @@ def reason(data: bytes, codec: Codec = CODEC) -> str:
 @given(messages())
 def test_round_trip(msg):
     data = CODEC.encode(msg)
-    assert len(data) == wire_size(payload_count(msg.kind, PHI))
+    assert len(data) == wire_size(msg.values.size)
+    if msg.kind != Kind.SENSED:
+        assert msg.values.size == payload_count(msg.kind, PHI)
     out = CODEC.decode(data)
     assert (out.kind, out.sender, out.subject, out.seq) == (
         msg.kind,

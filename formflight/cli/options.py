@@ -116,6 +116,14 @@ def _filter_options() -> list[Any]:
     ]
 
 
+def filter_options(func: F) -> F:
+    """Add the barrier filter's flags (:data:`FILTER_FLAGS`; take them out of the keyword
+    arguments with :func:`filter_overrides`)."""
+    for opt in reversed(_filter_options()):
+        func = opt(func)
+    return func
+
+
 def settings_options(func: F) -> F:
     """Add one option per simulation setting, ``--safety-radius`` and the filter's flags,
     then ``--out``, ``--force``, ``--no-progress``."""

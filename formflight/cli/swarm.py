@@ -4,12 +4,13 @@ from __future__ import annotations
 
 import logging
 from pathlib import Path
+from typing import Any
 
 import click
 
 from ..errors import ScenarioError
 from .exits import exit_if_unsafe, friendly, stoppable
-from .options import FORCE_HELP, safety_option
+from .options import FORCE_HELP, filter_options, filter_overrides, safety_option
 
 log = logging.getLogger(__name__)
 #: Seconds the plant holds a silent drone's last control by default (``--zero-after``).
@@ -114,6 +115,7 @@ def _zero_after(zero_after: float | None, old_hold: float | None) -> float:
     help="Across machines: run the nodes of the scenario file's [[swarm.hosts]] entry NAME.",
 )
 @safety_option
+@filter_options
 @click.option(
     "--keep-logs",
     is_flag=True,
@@ -144,6 +146,7 @@ def swarm(
     keep_logs: bool,
     force: bool,
     no_progress: bool,
+    **filter_flags: Any,
 ) -> None:
     """Fly FILE truly distributed: the leader, a plant and one OS process per drone.
 
@@ -151,7 +154,11 @@ def swarm(
     Every node runs at the controller rate against the wall clock and talks over Eclipse
     Zenoh on loopback (peer mode, explicit 127.0.0.1 endpoints; each drone subscribes only
     to its in-neighbours); every message carries an HMAC-SHA256 tag under the swarm key.
-    The plant process integrates the drones' true dynamics. Writes DIR/swarm.nc (the same
+    The plant process integrates the drones' true dynamics. With the safety filter
+    ([safety] filter = "barrier" or --safety-filter barrier) the plant also sends each
+    drone the states of the drones within its sensing radius, and each drone filters its
+    own command before sending it (one that misses that message for a tick brakes).
+    Writes DIR/swarm.nc (the same
     dataset as 'formflight run'), DIR/errors.{png,pdf}, DIR/paths.{png,pdf}, DIR/links.csv
     (per-link message statistics) and DIR/summary.txt, and prints the summary. Exit
     status 3 when two drones came closer than the safety radius, 4 when the tracking
@@ -166,7 +173,7 @@ def swarm(
 
     hold = _zero_after(zero_after, old_hold)
     sc, path = ln.resolve_scenario(file)
-    sc = ln.swarm_settings(sc, duration, rate).with_safety_radius(safety_radius)
+    sc = ln.swarm_settings(sc, duration, rate, safety_radius, filter_overrides(filter_flags))
     key, key_source = ln.resolve_key(key_env, path)
     parsed_kills = [ln.parse_kill(k, sc.n_drones) for k in kills]
     table = ln.load_swarm_table(path)

@@ -232,6 +232,7 @@ class DroneAgent:
                 self.actuation = Actuation(own, act.kind, act.anti_windup)
         #: whether this drone's command of its last tick was clipped (its z was then kept)
         self.clipped = False
+        self.conditional = act.anti_windup == "conditional"
 
     @property
     def hears_leader(self) -> bool:
@@ -349,6 +350,7 @@ class DroneAgent:
         dt: float,
         own_state: tuple[np.ndarray, np.ndarray],
         inbox: InboxView,
+        shield: Callable[[np.ndarray], tuple[np.ndarray, bool]] | None = None,
     ) -> tuple[np.ndarray, Message]:
         """One controller tick at ``t``: the control ``u_i`` to hold until ``t + dt`` and the
         message (``alpha_i, phat_i`` for the next tick, sequence number ``inbox.tick + 1``)
@@ -356,7 +358,10 @@ class DroneAgent:
 
         ``dt`` is the time since this drone's previous tick: one controller period, or a
         multiple of it after ticks it had to skip (the controller state is then advanced
-        exactly over that longer interval, with the inputs held).
+        exactly over that longer interval, with the inputs held). ``shield``: the safety
+        filter, ``u -> (u_applied, filtered)`` (:mod:`~.sensing`); the command returned is
+        then the filtered one, and with conditional anti-windup ``z_i`` holds while it
+        changes the command, as in the engine.
         """
         # copies: received arrays are read-only, which numba would compile the tick for anew
         p, v = (np.array(x, dtype=float) for x in own_state)
@@ -385,15 +390,21 @@ class DroneAgent:
         ia = local_innovation(self.alpha, na, self.weights, lw, la)
         ip = local_innovation(phat, npos, self.weights, lw, lp)
         z_before = self.z
-        z = self.z if self.actuation is None else self.z.copy()  # the tick may write in place
+        freeze = self.actuation is not None or (shield is not None and self.conditional)
+        z = self.z.copy() if freeze else self.z  # the tick may write in place
         x = DroneState(p, v, self.alpha, self.zeta, z)
         u, x = self.solver.drone_tick(self.model, x, ia, ip, self.law, dt)
         self.alpha, self.zeta, self.z = x.alpha, x.zeta, x.z
-        if self.actuation is not None:
-            # conditional integration, as the engine: while the command is clipped the
-            # internal model does not integrate (z_i keeps its value of before the tick)
-            self.clipped = bool(self.actuation.saturate(np.asarray(u)[None])[1][0])
-            if self.clipped:
+        filtered = False
+        if shield is not None:
+            u, filtered = shield(np.asarray(u))
+        if freeze:
+            # conditional integration, as the engine: while the command is clipped (or
+            # the safety filter changes it) the internal model does not integrate (z_i
+            # keeps its value of before the tick)
+            if self.actuation is not None:
+                self.clipped = bool(self.actuation.saturate(np.asarray(u)[None])[1][0])
+            if self.clipped or (filtered and self.conditional):
                 self.z = z_before
         return u, drone_message(self.index, inbox.tick + 1, self.alpha, self.phat)
 

@@ -43,9 +43,14 @@ from ..blas import numerics, numerics_differ, single_threaded
 from ..results.output import AtomicFile
 from ..scenario.model import Scenario
 from .messages import Codec, Rejection
-from .netlayer import in_neighbours
 from .nodes import DroneNode, LeaderNode, PlantNode
-from .records import LEADER_DTYPE, RECEIPT_DTYPE, FileSink, drone_dtype, scenario_plant_dtype
+from .records import (
+    LEADER_DTYPE,
+    RECEIPT_DTYPE,
+    FileSink,
+    scenario_drone_dtype,
+    scenario_plant_dtype,
+)
 from .spec import SPAWNED_ENV, RunSpec, connections, node_keys, node_name
 from .transport import ZenohTransport, router_credentials, zenoh_credentials
 
@@ -124,8 +129,11 @@ def drone_loop(
         target = epoch + (k + phase) * dt
         _sleep_until(target, clock)
         start = clock()
-        state = node.state(k, deadline=epoch + (k + STATE_WAIT) * dt)
-        node.tick(k, state, wall=start, late=start - target)
+        deadline = epoch + (k + STATE_WAIT) * dt
+        state = node.state(k, deadline=deadline)
+        # the safety filter: what it senses at t_k, sent by the plant after the states
+        sensed = node.sensed(k, deadline) if node.safety is not None else None
+        node.tick(k, state, wall=start, late=start - target, sensed=sensed)
         k += 1
 
 
@@ -317,8 +325,7 @@ def _plant(w: _Wiring) -> tuple[PlantNode, list[FileSink]]:
 
 
 def _drone(w: _Wiring, index: int, floor: int) -> tuple[DroneNode, list[FileSink]]:
-    n_neighbours = len(in_neighbours(w.sc, index))
-    ticks = w.sink("ticks", drone_dtype(n_neighbours, w.sc.phi))
+    ticks = w.sink("ticks", scenario_drone_dtype(w.sc, index))
     recv = w.sink("recv", RECEIPT_DTYPE)
     node = DroneNode(
         w.sc,

@@ -67,6 +67,7 @@ from .report import (
     swarm_report,
     swarm_run,
 )
+from .sensing import swarm_filter_error
 from .spec import SPAWNED_ENV, RunSpec, child_env, node_name, node_names, save_scenario
 
 log = logging.getLogger(__name__)
@@ -592,6 +593,7 @@ def run_swarm(sc: Scenario, key: bytes, key_source: str, opts: SwarmOptions) -> 
     from ..engines import warm_up
 
     swarm_plant_error(sc)  # before any process starts
+    swarm_filter_error(sc)
     warm_up()  # the drone processes then load the compiled law from the cache
     warm_up_nodes(sc)  # and the nodes' own kernels (with this scenario's types)
     plan = opts.hosts

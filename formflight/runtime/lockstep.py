@@ -72,15 +72,19 @@ def _schedule(timing: Timing) -> Schedule:
 
 def _recorded_inputs(
     node: DroneNode, restart: bool, rec: np.void
-) -> tuple[Message | None, dict[int, int]]:
-    """The state and the neighbour/leader sequence numbers a drone used at a recorded tick
-    (restarting its controller first where the recorded drone restarted)."""
+) -> tuple[Message | None, dict[int, int], Message | None]:
+    """The state, the neighbour/leader sequence numbers and (safety filter) the sensed
+    message a drone used at a recorded tick (restarting its controller first where the
+    recorded drone restarted)."""
     if restart:
         node.restart()
     force = {j: int(s) for j, s in zip(node.agent.neighbours, rec["nb_seq"])}
     if node.agent.hears_leader:
         force[0] = int(rec["leader_seq"])
-    return node.inbox.exact(node.state_src, int(rec["state_seq"])), force
+    sensed = None
+    if node.safety is not None and int(rec["sensed_seq"]) >= 0:
+        sensed = node.inbox.exact(node.sensed_src, int(rec["sensed_seq"]))
+    return node.inbox.exact(node.state_src, int(rec["state_seq"])), force, sensed
 
 
 def run_lockstep(
@@ -130,13 +134,14 @@ def run_lockstep(
         for i, node in drones.items():
             if timing is None:
                 state, force = node.state(k), None
+                sensed = node.sensed(k) if node.safety is not None else None
             else:
                 entry = schedule.get(k, {}).get(i)
                 if entry is None:
                     continue
-                state, force = _recorded_inputs(node, *entry)
+                state, force, sensed = _recorded_inputs(node, *entry)
             alpha[k, i - 1], phat[k, i - 1] = node.agent.alpha, node.agent.phat
-            node.tick(k, state, force=force)
+            node.tick(k, state, force=force, sensed=sensed)
         forced = None if timing is None else timing.plant_applied[k]
         plant.apply(k, advance=k < n_ticks, force=forced)
     assert isinstance(plant.ticks, MemorySink)

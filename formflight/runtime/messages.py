@@ -6,7 +6,8 @@ Layout (little endian)::
          0     4  magic b"FFLY"
          4     1  version (1)
          5     1  kind: 1 drone (alpha_i, phat_i), 2 leader (alpha_0, p0),
-                        3 state (p_i, v_i; plant -> drone), 4 control (u_i; drone -> plant)
+                        3 state (p_i, v_i; plant -> drone), 4 control (u_i; drone -> plant),
+                        5 sensed (the drones within drone i's sensing radius; plant -> drone)
          6     2  sender: 0 leader, 1..N drones, 65535 the plant
          8     2  subject: the drone the values are about (0 for the leader)
         10     2  count: number of float64 values that follow
@@ -17,13 +18,19 @@ Layout (little endian)::
          ...   32  HMAC-SHA256 under the swarm key of every byte before it
 
 A drone message carries ``phi + 3`` numbers (``alpha_i`` then ``phat_i``), the leader's
-``alpha_0`` then ``p0(t)``. :meth:`Codec.decode` checks, in this order, the length, magic,
-version, kind, declared count (for the kind) and actual length -- all before the HMAC, so a
-mis-sized message costs no hashing --, then the tag, session, sender/subject and
-finiteness, and raises
-:class:`MessageError` naming the first failure. Which senders a node accepts, and the
-no-replay rule (a sequence number strictly newer than the last one from that sender), are
-per receiver: :class:`Gate`.
+``alpha_0`` then ``p0(t)``. A sensed message (the safety filter's input, sent by the plant
+process, which is the world and knows every true state) carries :data:`SENSED_STRIDE` = 7
+numbers per drone within the subject's sensing radius -- its number, ``p_j``, ``v_j`` --,
+the drones in ascending order: ``7 M`` values, ``0 <= M <= min(N - 1, MAX_SENSED)``,
+``68 + 56 M`` bytes on the wire (at most 56,068, under the transport's 64 KiB).
+
+:meth:`Codec.decode` checks, in this order, the length, magic, version, kind, declared
+count (for the kind) and actual length -- all before the HMAC, so a mis-sized message
+costs no hashing --, then the tag, session, sender/subject, finiteness and (sensed
+messages) the drone numbers (whole numbers of this swarm's drones, ascending, none the
+subject's), and raises :class:`MessageError` naming the first failure. Which senders a
+node accepts, and the no-replay rule (a sequence number strictly newer than the last one
+from that sender), are per receiver: :class:`Gate`.
 """
 
 from __future__ import annotations
@@ -51,6 +58,15 @@ class Kind(IntEnum):
     LEADER = 2
     STATE = 3
     CONTROL = 4
+    SENSED = 5
+
+
+#: Numbers per sensed drone in a sensed message: its drone number, then ``p_j``, ``v_j``.
+SENSED_STRIDE = 7
+#: Most drones one sensed message carries (56,068 bytes on the wire, under the 64 KiB
+#: Zenoh reassembles); the plant keeps the nearest this many (a swarm of processes is far
+#: smaller: two cores hold about 12).
+MAX_SENSED = 1000
 
 
 class MessageError(ValueError):
@@ -67,6 +83,7 @@ class MessageError(ValueError):
         "session",  # from another swarm run
         "sender",  # sender / subject impossible for the kind or out of range
         "non-finite",
+        "content",  # a sensed message whose drone numbers are not distinct, ascending drones
         "not-neighbour",  # a valid message from a node this receiver does not listen to
         "replay",  # sequence number not newer than the last accepted one
         "too-old",  # older than the receiver's freshness window
@@ -81,8 +98,27 @@ class MessageError(ValueError):
 
 
 def payload_count(kind: Kind, phi: int) -> int:
-    """Number of float64 values a message of ``kind`` carries."""
-    return {Kind.DRONE: phi + 3, Kind.LEADER: phi + 3, Kind.STATE: 6, Kind.CONTROL: 3}[kind]
+    """Number of float64 values a message of ``kind`` carries (a sensed message: the
+    values of one sensed drone, :data:`SENSED_STRIDE`; it carries a multiple of them)."""
+    return {
+        Kind.DRONE: phi + 3,
+        Kind.LEADER: phi + 3,
+        Kind.STATE: 6,
+        Kind.CONTROL: 3,
+        Kind.SENSED: SENSED_STRIDE,
+    }[kind]
+
+
+def sensed_limit(n_drones: int) -> int:
+    """Most drones a sensed message of a swarm of ``n_drones`` may carry."""
+    return max(0, min(n_drones - 1, MAX_SENSED))
+
+
+def count_allowed(kind: Kind, count: int, phi: int, n_drones: int) -> bool:
+    """Whether a message of ``kind`` may carry ``count`` values."""
+    if kind != Kind.SENSED:
+        return count == payload_count(kind, phi)
+    return count % SENSED_STRIDE == 0 and count // SENSED_STRIDE <= sensed_limit(n_drones)
 
 
 def wire_size(count: int) -> int:
@@ -130,6 +166,13 @@ class Message:
         """``u_i`` of a control message."""
         return self.values
 
+    @property
+    def sensed(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """A sensed message's drones ``(numbers (M,) int, 1-based ascending; p (M, 3) m;
+        v (M, 3) m/s)``."""
+        rows = self.values.reshape(-1, SENSED_STRIDE)
+        return rows[:, 0].astype(np.int64), rows[:, 1:4], rows[:, 4:7]
+
 
 def _values(*parts: Iterable[float] | np.ndarray) -> np.ndarray:
     v = np.concatenate([np.asarray(p, dtype=float).ravel() for p in parts])
@@ -157,6 +200,16 @@ def control_message(drone: int, seq: int, u: np.ndarray, stamp: float = 0.0) -> 
     return Message(Kind.CONTROL, drone, drone, seq, _values(u), stamp)
 
 
+def sensed_message(
+    drone: int, seq: int, numbers: np.ndarray, p: np.ndarray, v: np.ndarray, stamp: float = 0.0
+) -> Message:
+    """What drone ``drone`` senses at ``t_seq``: the drones ``numbers`` (M,) (1-based,
+    ascending) at ``p`` (M, 3) m moving at ``v`` (M, 3) m/s."""
+    rows = np.empty((len(numbers), SENSED_STRIDE))
+    rows[:, 0], rows[:, 1:4], rows[:, 4:7] = numbers, p, v
+    return Message(Kind.SENSED, PLANT_ID, drone, seq, _values(rows), stamp)
+
+
 class Codec:
     """Encodes and strictly decodes messages of one swarm run.
 
@@ -179,10 +232,9 @@ class Codec:
 
     def encode(self, msg: Message) -> bytes:
         values = np.ascontiguousarray(msg.values, dtype="<f8")
-        if values.ndim != 1 or values.size != payload_count(msg.kind, self.phi):
+        if values.ndim != 1 or not count_allowed(msg.kind, values.size, self.phi, self.n_drones):
             raise ValueError(
-                f"{msg.kind.name} message needs {payload_count(msg.kind, self.phi)} values, "
-                f"got {values.size}"
+                f"{msg.kind.name} message needs {self._needs(msg.kind)} values, got {values.size}"
             )
         body = (
             HEADER.pack(
@@ -200,6 +252,11 @@ class Codec:
         )
         return body + self._tag(body)
 
+    def _needs(self, kind: Kind) -> str:
+        if kind != Kind.SENSED:
+            return str(payload_count(kind, self.phi))
+        return f"a multiple of {SENSED_STRIDE} up to {SENSED_STRIDE * sensed_limit(self.n_drones)}"
+
     def decode(self, data: bytes) -> Message:
         """The message in ``data``; :class:`MessageError` names the first check that fails."""
         n = len(data)
@@ -216,11 +273,11 @@ class Codec:
             raise MessageError("kind", f"unknown kind {kind}") from None
         # the declared and actual sizes are checked against the kind before any HMAC is
         # computed: an oversized or mis-sized message costs a header parse, nothing more
-        if count != payload_count(k, self.phi):
+        if not count_allowed(k, count, self.phi, self.n_drones):
             raise MessageError(
                 "count",
-                f"{k.name} message with {count} values; phi = {self.phi} needs "
-                f"{payload_count(k, self.phi)}",
+                f"{k.name} message with {count} values; phi = {self.phi}, "
+                f"N = {self.n_drones} needs {self._needs(k)}",
             )
         if n != wire_size(count):
             raise MessageError("length", f"{n} bytes, {count} values need {wire_size(count)}")
@@ -232,7 +289,7 @@ class Codec:
         drones = range(1, self.n_drones + 1)
         if k == Kind.LEADER:
             ok = sender == LEADER_ID and subject == LEADER_ID
-        elif k == Kind.STATE:
+        elif k in (Kind.STATE, Kind.SENSED):
             ok = sender == PLANT_ID and subject in drones
         else:
             ok = sender in drones and subject == sender
@@ -241,8 +298,23 @@ class Codec:
         values = np.frombuffer(data, dtype="<f8", count=count, offset=HEADER.size).astype(float)
         if not (np.isfinite(values).all() and np.isfinite(stamp)):
             raise MessageError("non-finite", f"{k.name} message from {sender} has NaN or inf")
+        if k == Kind.SENSED:
+            self._check_sensed(values, subject)
         values.setflags(write=False)
         return Message(k, sender, subject, seq, values, stamp)
+
+    def _check_sensed(self, values: np.ndarray, subject: int) -> None:
+        """The drone numbers of a sensed message about ``subject``: whole numbers of
+        drones of this swarm, strictly ascending, none ``subject`` itself."""
+        ids = values[::SENSED_STRIDE]
+        ok = bool(((ids >= 1) & (ids <= self.n_drones) & (ids == np.floor(ids))).all())
+        ok = ok and bool((np.diff(ids) > 0).all()) and not bool((ids == subject).any())
+        if not ok:
+            raise MessageError(
+                "content",
+                f"SENSED message about {subject} names drones {ids[:8].tolist()}: not "
+                f"distinct drones 1..{self.n_drones} in ascending order other than {subject}",
+            )
 
 
 Source = tuple[Kind, int, int]  # (kind, sender, subject)

@@ -3,7 +3,8 @@
 * :class:`DroneNode` -- one :class:`~formflight.runtime.agent.DroneAgent` with its inbox;
   at tick ``k`` it reads its measured state ``x_i(t_k)`` (from the plant) and its inbox,
   sends ``u_i`` to the plant and ``(alpha_i, phat_i)`` for ``t_{k+1}`` to its
-  out-neighbours.
+  out-neighbours. With the safety filter it filters ``u_i`` first, against the drones it
+  senses (its sensed message from the plant: :mod:`~formflight.runtime.sensing`).
 * :class:`LeaderNode` -- sends ``(alpha_0, p0(t_{k+1}))`` at tick ``k`` (``p0(t_0)`` before
   the start).
 * :class:`PlantNode` -- the true dynamics of all drones
@@ -13,7 +14,8 @@
   not part of each drone's process, because it stands for the physical drones: a crashed
   or killed controller leaves its drone in the air, the plant keeps integrating it
   (holding the last command for ``hold`` ticks, then zero command), and a restarted
-  controller picks up the drone where it is.
+  controller picks up the drone where it is. With the safety filter it also tells each
+  drone what it senses (the world knows every true state).
 
 Every input a node uses is chosen by sequence number, so when every message arrives in
 time the run is exactly the sampled-data engine's; when one is late the newest older one
@@ -53,11 +55,12 @@ from .records import (
     SENT_NEXT,
     MemorySink,
     Sink,
-    drone_dtype,
+    scenario_drone_dtype,
     scenario_plant_dtype,
     write_receipts,
 )
-from .transport import Transport, control_key, drone_key, leader_key, state_key
+from .sensing import DroneSafety, Sensing
+from .transport import Transport, control_key, drone_key, leader_key, sensed_key, state_key
 
 
 class _Receiver:
@@ -119,11 +122,14 @@ class DroneNode(_Receiver):
         self.floor = floor
         self.clock = clock
         self.agent = DroneAgent(scenario, index, stale_after)
-        sources = self.agent.sources()
-        self._listen(codec, sources, floor, tick_clock, stale_after, log, history, clock, receipts)
-        self.dtype = drone_dtype(len(self.agent.neighbours), scenario.phi)
-        self.ticks = ticks if ticks is not None else MemorySink(self.dtype)
         self.state_src = (Kind.STATE, PLANT_ID, index)
+        self.sensed_src = (Kind.SENSED, PLANT_ID, index)
+        #: the safety filter (``[safety] filter``), None without it
+        self.safety = self._safety()
+        sources = self.agent.sources() + ([self.sensed_src] if self.safety else [])
+        self._listen(codec, sources, floor, tick_clock, stale_after, log, history, clock, receipts)
+        self.dtype = scenario_drone_dtype(scenario, index)
+        self.ticks = ticks if ticks is not None else MemorySink(self.dtype)
         self.last_tick: int | None = None
         for key in self.keys():
             transport.subscribe(key, self.inbox.deliver)
@@ -134,16 +140,28 @@ class DroneNode(_Receiver):
         if self.agent.hears_leader:
             keys.append(leader_key(self.swarm))
         keys.append(state_key(self.swarm, self.index))
+        if self.safety is not None:
+            keys.append(sensed_key(self.swarm, self.index))
         return keys
+
+    def _safety(self) -> DroneSafety | None:
+        if self.scenario.safety.filter is None:
+            return None
+        compiled = self.agent.solver.pick(lambda g: False, lambda g: True)
+        return DroneSafety(self.scenario, self.index, compiled)
 
     def restart(self) -> None:
         """A fresh controller (a rebooted companion computer): state back to zero."""
         self.agent = DroneAgent(self.scenario, self.index, self.stale_after)
+        self.safety = self._safety()
         self.last_tick = None
 
     def prepare(self) -> None:
-        """Form the gains now, so that the first tick is not slower than the others."""
+        """Form the gains (and load the safety filter's kernels) now, so that the first
+        tick is not slower than the others."""
         self.agent.prepare(self.dt)
+        if self.safety is not None:
+            self.safety.prepare()
 
     def state(self, k: int, deadline: float | None = None) -> Message | None:
         """The measured state for tick ``k`` (newest with ``seq <= k``); with ``deadline``
@@ -152,6 +170,13 @@ class DroneNode(_Receiver):
             return self.inbox.latest(self.state_src, k)
         return self.inbox.wait_for(self.state_src, k, deadline)
 
+    def sensed(self, k: int, deadline: float | None = None) -> Message | None:
+        """What the drone senses at tick ``k`` (its sensed message ``seq = k``, None if
+        it has not come); with ``deadline``, wait until then for it."""
+        if deadline is not None:
+            self.inbox.wait_for(self.sensed_src, k, deadline)
+        return self.inbox.exact(self.sensed_src, k)
+
     def tick(
         self,
         k: int,
@@ -159,8 +184,11 @@ class DroneNode(_Receiver):
         wall: float = 0.0,
         late: float = 0.0,
         force: dict[int, int] | None = None,
+        sensed: Message | None = None,
     ) -> bool:
-        """Tick ``k`` from measured ``state``; ``False`` (nothing sent) if there is none."""
+        """Tick ``k`` from measured ``state``; ``False`` (nothing sent) if there is none.
+        ``sensed``: what the drone senses at ``k`` (with the safety filter; None: nothing
+        came, and the drone brakes)."""
         if state is None:
             return False
         self.flush_receipts()  # what arrived in time for this tick is on disk before the tick
@@ -172,7 +200,15 @@ class DroneNode(_Receiver):
         elapsed = 1 if self.last_tick is None else k - self.last_tick
         self.last_tick = k
         step = elapsed * self.dt
-        u, msg = ag.step(k * self.dt, step, (state.position, state.velocity), view)
+        safety = self.safety
+        shield = None
+        if safety is not None:
+
+            def shield(u: np.ndarray) -> tuple[np.ndarray, bool]:
+                assert safety is not None and state is not None
+                return safety.apply(k, state, sensed, u)
+
+        u, msg = ag.step(k * self.dt, step, (state.position, state.velocity), view, shield)
         rec = np.zeros(1, self.dtype)
         r = rec[0]
         r["tick"], r["wall"], r["late"] = k, wall, late
@@ -185,6 +221,8 @@ class DroneNode(_Receiver):
         r["refreshed"] = ag.refreshes != before or model is None
         r["alpha"], r["phat"], r["u"] = alpha, phat, u
         r["p"], r["v"] = state.position, state.velocity
+        if safety is not None:
+            safety.record(r)
         # with a [network] table the first tick also sends the message for t_0 (the
         # engine's first send slot: every drone's initial alpha = 0, phat = 0)
         first = None
@@ -276,11 +314,14 @@ class PlantNode(_Receiver):
         self._listen(codec, sources, 0, tick_clock, max(hold, 4), log, history, clock, receipts)
         self.dtype = scenario_plant_dtype(scenario)
         self.ticks = ticks if ticks is not None else MemorySink(self.dtype)
+        #: what each drone senses, for the safety filter (None without it)
+        self.sensing = Sensing(scenario) if scenario.safety.filter is not None else None
         for i in range(1, self.n + 1):
             transport.subscribe(control_key(swarm, i), self.inbox.deliver)
 
     def publish_states(self, k: int) -> None:
-        """Send every drone its state ``x_i(t_k)``."""
+        """Send every drone its state ``x_i(t_k)`` (and, with the safety filter, then what
+        it senses at ``t_k``)."""
         now = self.clock()
         p, v = self.model.p, self.model.v
         for i in range(1, self.n + 1):
@@ -288,6 +329,9 @@ class PlantNode(_Receiver):
                 state_key(self.swarm, i),
                 self.codec.encode(state_message(i, k, p[i - 1], v[i - 1], now)),
             )
+        if self.sensing is not None:
+            for i, msg in enumerate(self.sensing.messages(k, p, v, now), start=1):
+                self.transport.publish(sensed_key(self.swarm, i), self.codec.encode(msg))
 
     def apply(
         self,

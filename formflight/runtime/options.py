@@ -6,7 +6,7 @@ from __future__ import annotations
 import math
 import re
 from dataclasses import dataclass, field, replace
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, Any
 
 from ..errors import ScenarioError
 from ..scenario.model import Scenario
@@ -29,27 +29,33 @@ def parse_key(text: str, where: str) -> bytes:
     return key
 
 
-def swarm_settings(sc: Scenario, duration: float | None, rate_hz: float | None) -> Scenario:
-    """The scenario in sampled-data mode at ``rate_hz``, its sample interval on the tick grid."""
+def swarm_settings(
+    sc: Scenario,
+    duration: float | None,
+    rate_hz: float | None,
+    radius: float | None = None,
+    safety: dict[str, Any] | None = None,
+) -> Scenario:
+    """The scenario in sampled-data mode at ``rate_hz``, its sample interval on the tick
+    grid, with the safety radius ``radius`` (m; None: the scenario's) and the ``[safety]``
+    keys ``safety`` (the filter's flags). A filter the swarm does not fly is refused here
+    (:func:`~.sensing.swarm_filter_error`: ``neighbours = "links"``)."""
     s = sc.simulation
     rate = float(rate_hz if rate_hz is not None else s.rate_hz)
     dur = float(duration if duration is not None else s.duration)
     if not (math.isfinite(rate) and rate > 0):
         raise ScenarioError("--rate", f"must be a positive number of Hz, got {rate:g}")
-    if sc.safety.filter is not None:
-        raise ScenarioError(
-            "safety.filter",
-            "the distributed swarm does not run the barrier filter yet (its drones would fly "
-            "unfiltered): fly the scenario with `formflight run` (sampled mode), or set "
-            'safety.filter = "none" to fly the swarm without it',
-        )
     ticks = max(1, round(s.sample_interval * rate))
-    return replace(
+    sc = replace(
         sc,
         simulation=replace(
             s, mode="sampled", rate_hz=rate, duration=dur, sample_interval=ticks / rate
         ),
-    )
+    ).with_safety(radius=radius, **(safety or {}))
+    from .sensing import swarm_filter_error  # (the filter's kernels: only when it flies)
+
+    swarm_filter_error(sc)
+    return sc
 
 
 @dataclass

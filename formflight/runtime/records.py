@@ -14,6 +14,8 @@ from typing import TYPE_CHECKING, Any, Protocol
 
 import numpy as np
 
+from .netlayer import in_neighbours
+
 if TYPE_CHECKING:
     from ..scenario.model import Scenario
 
@@ -36,28 +38,45 @@ LEADER_DTYPE = np.dtype([("seq", "i8"), ("wall", "f8"), ("late", "f8"), ("sent",
 SENT_NEXT, SENT_FIRST = 1, 2
 
 
-def drone_dtype(n_neighbours: int, phi: int) -> np.dtype:
-    """One drone tick: when, which inputs (by sequence number), and the values."""
-    return np.dtype(
-        [
-            ("tick", "i8"),
-            ("wall", "f8"),  # wall clock at the start of the tick
-            ("late", "f8"),  # start minus scheduled start (s)
-            ("busy", "f8"),  # time from start to the record (s)
-            ("elapsed", "i8"),  # periods since this drone's previous tick (>1: ticks skipped)
-            ("state_seq", "i8"),
-            ("nb_seq", "i8", (n_neighbours,)),  # -1: never heard
-            ("leader_seq", "i8"),  # -1: never heard or does not hear the leader
-            ("stale", "?", (n_neighbours + 1,)),  # neighbours, then the leader
-            ("refreshed", "?"),
-            ("sent", "u1"),  # SENT_NEXT | SENT_FIRST: which graph messages went out
-            ("alpha", "f8", (phi,)),  # alpha_i(t_k), before the tick
-            ("phat", "f8", (3,)),  # phat_i(t_k), before the tick
-            ("u", "f8", (3,)),
-            ("p", "f8", (3,)),
-            ("v", "f8", (3,)),
-        ]
-    )
+#: What a drone with the safety filter adds to its tick record (:mod:`.sensing`).
+SAFETY_FIELDS: list[tuple[Any, ...]] = [
+    ("u_law", "f8", (3,)),  # the law's command, m/s^2 (``u``: the filtered one sent)
+    ("sensed_seq", "i8"),  # seq of the sensed message used; -1: none for this tick
+    ("filter_status", "i1"),  # safety.barrier.KEPT, CHANGED, FALLBACK or PULLED
+    ("filter_change", "f8"),  # |u - u_law| m/s^2
+    ("filter_missed", "?"),  # braked: the state or sensed message of the tick was missing
+    ("model_miss", "f8"),  # the fitted model's largest miss so far, m/s^2
+]
+
+
+def drone_dtype(n_neighbours: int, phi: int, safety: bool = False) -> np.dtype:
+    """One drone tick: when, which inputs (by sequence number), and the values
+    (``safety``: and what its safety filter did, :data:`SAFETY_FIELDS`)."""
+    fields: list[tuple[Any, ...]] = [
+        ("tick", "i8"),
+        ("wall", "f8"),  # wall clock at the start of the tick
+        ("late", "f8"),  # start minus scheduled start (s)
+        ("busy", "f8"),  # time from start to the record (s)
+        ("elapsed", "i8"),  # periods since this drone's previous tick (>1: ticks skipped)
+        ("state_seq", "i8"),
+        ("nb_seq", "i8", (n_neighbours,)),  # -1: never heard
+        ("leader_seq", "i8"),  # -1: never heard or does not hear the leader
+        ("stale", "?", (n_neighbours + 1,)),  # neighbours, then the leader
+        ("refreshed", "?"),
+        ("sent", "u1"),  # SENT_NEXT | SENT_FIRST: which graph messages went out
+        ("alpha", "f8", (phi,)),  # alpha_i(t_k), before the tick
+        ("phat", "f8", (3,)),  # phat_i(t_k), before the tick
+        ("u", "f8", (3,)),
+        ("p", "f8", (3,)),
+        ("v", "f8", (3,)),
+    ]
+    return np.dtype(fields + (SAFETY_FIELDS if safety else []))
+
+
+def scenario_drone_dtype(scenario: Scenario, index: int) -> np.dtype:
+    """:func:`drone_dtype` of drone ``index`` (1-based) of ``scenario``."""
+    n = len(in_neighbours(scenario, index))
+    return drone_dtype(n, scenario.phi, scenario.safety.filter is not None)
 
 
 def plant_dtype(n: int, rotors: int = 0) -> np.dtype:

@@ -44,10 +44,12 @@ from .records import (
     RECEIPT_DTYPE,
     SENT_FIRST,
     SENT_NEXT,
-    drone_dtype,
+    MemorySink,
     read_records,
+    scenario_drone_dtype,
     scenario_plant_dtype,
 )
+from .safetyreport import FilterLog, filter_lines, with_filter
 from .spec import RunSpec, node_name
 
 
@@ -126,7 +128,7 @@ def gather(sc: Scenario, run_dir: Path, spec: RunSpec) -> Logs:
     meta: dict[str, dict[str, Any]] = {}
     refreshes = 0
     for i in range(1, n + 1):
-        dtype = drone_dtype(len(in_neighbours(sc, i)), phi)
+        dtype = scenario_drone_dtype(sc, i)
         incs = []
         m = 0
         while (run_dir / f"drone-{i}.{m}.ticks").exists():
@@ -195,9 +197,15 @@ def leader_path(sc: Scenario, n_ticks: int) -> np.ndarray:
 
 
 def swarm_dataset(
-    sc: Scenario, arrays: dict[str, np.ndarray], p0: np.ndarray, attrs: dict[str, object]
+    sc: Scenario,
+    arrays: dict[str, np.ndarray],
+    p0: np.ndarray,
+    attrs: dict[str, object],
+    flog: FilterLog | None = None,
 ) -> xr.Dataset:
-    """The result dataset (same variables as every engine) at the scenario's sample times."""
+    """The result dataset (same variables as every engine) at the scenario's sample times;
+    ``flog``: what the drones' safety filters did (``u`` is then the law's command, as the
+    engine records it; the plant applied the filtered one)."""
     s = sc.simulation
     t = s.times
     n_ticks = p0.shape[0] - 1
@@ -212,11 +220,16 @@ def swarm_dataset(
         "alpha": arrays["alpha"][k],
         "p0": p0[k],
     }
+    if flog is not None:
+        out["u"] = flog.law_commands(arrays["u"], k)
+        out.update(flog.samples(k))
     plant = arrays["plant"]
     extra = [name for name in variables_for(sc, internal=False) if name not in out]
     for name in extra:  # the plant's own (actuator limits, RotorPy vehicles)
         out[name] = plant[name if name != "saturated" else "clipped"][k].astype(float)
     ds = make_dataset(sc, t, out, attrs)
+    if flog is not None:
+        ds = with_filter(ds, flog, sc)
     if extra:  # as the sampled engine: the time at a limit, over the whole run
         frac = np.asarray(plant["saturation"][-1], dtype=float)
         ds["saturation"] = (
@@ -267,7 +280,14 @@ def replay_dataset(sc: Scenario, run: SwarmRun) -> xr.Dataset:
     }
     p0 = leader_path(sc, n_ticks)
     attrs = dataset_attrs(sc, "replay", 0.0)
-    return swarm_dataset(sc, arrays, p0, attrs)
+    flog = None
+    if sc.safety.filter is not None:
+        records = {}
+        for i, node in res.drones.items():
+            assert isinstance(node.ticks, MemorySink)
+            records[i] = [node.ticks.array()]
+        flog = FilterLog.from_records(sc, records, n_ticks)
+    return swarm_dataset(sc, arrays, p0, attrs, flog)
 
 
 # ---------------------------------------------------------------------------------------
@@ -305,8 +325,8 @@ def _drone_link(
             used = inc.ticks["leader_seq"]
             stale += int(inc.ticks["stale"][:, -1].sum())
         else:
-            used = inc.ticks["state_seq"]
-        if sc.network is None or kind == Kind.STATE:
+            used = inc.ticks["state_seq" if kind == Kind.STATE else "sensed_seq"]
+        if sc.network is None or kind in (Kind.STATE, Kind.SENSED):
             misses += deadline_misses(tk, used, sent)
     row = link_stats(
         label,
@@ -320,7 +340,7 @@ def _drone_link(
         misses,  # 0 on a modelled link: its misses are counted against the model below
         stale,
     )
-    if sc.network is not None and kind != Kind.STATE:
+    if sc.network is not None and kind not in (Kind.STATE, Kind.SENSED):
         return _network_link(sc, logs, i, kind, sender, sent, seqs, windows, row)
     return row
 
@@ -431,6 +451,11 @@ def compute_links(sc: Scenario, logs: Logs) -> tuple[list[LinkStats], dict[int, 
             rows.append(_drone_link(sc, logs, i, Kind.DRONE, j, sent_drone[j], f"{j}->{i}"))
     for i in range(1, n + 1):
         rows.append(_drone_link(sc, logs, i, Kind.STATE, PLANT_ID, np.arange(T), f"plant->{i}"))
+    if sc.safety.filter is not None:  # what each drone senses (numbers: per sensed drone)
+        for i in range(1, n + 1):
+            rows.append(
+                _drone_link(sc, logs, i, Kind.SENSED, PLANT_ID, np.arange(T), f"plant->{i}")
+            )
     rows += [_control_link(sc, logs, i, sent_control[i]) for i in range(1, n + 1)]
     return rows, {i: int(sent_drone[i].size) for i in range(1, n + 1)}
 
@@ -480,7 +505,11 @@ def swarm_run(
         failures=json.dumps(failures),
         ticks=T,
     )
-    ds = swarm_dataset(sc, logs.arrays, p0, attrs)
+    flog = None
+    if sc.safety.filter is not None:
+        records = {i: [inc.ticks for inc in incs] for i, incs in logs.timing.drones.items()}
+        flog = FilterLog.from_records(sc, records, spec.n_ticks)
+    ds = swarm_dataset(sc, logs.arrays, p0, attrs, flog)
     if sc.network is not None:
         ds = _network_results(sc, ds, links, logs, spec.n_ticks)
     return SwarmRun(
@@ -678,6 +707,7 @@ def swarm_report(
         if engine is not None and "saturation" in engine:
             line += "  (engine: " + _per_drone(engine["saturation"].values) + ")"
         parts.append(line)
+    parts += filter_lines(ds, engine)
     misses = sum(r.deadline_misses for r in run.links)
     parts.append(f"deadline misses over all links: {misses} (an older message was used)")
     parts += ["", "per-link message statistics:", format_links(run.links), ""]
@@ -718,7 +748,7 @@ def local_report(sc: Scenario, run_dir: Path, names: list[str]) -> str:
         elif role == "plant":
             dtype = scenario_plant_dtype(sc)
         else:
-            dtype = drone_dtype(len(in_neighbours(sc, int(idx))), sc.phi)
+            dtype = scenario_drone_dtype(sc, int(idx))
         ticks, accepted, refused = [], 0, 0
         m = 0
         while (run_dir / f"{name}.{m}.ticks").exists():

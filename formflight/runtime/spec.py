@@ -22,7 +22,7 @@ import numpy as np
 
 from ..scenario.model import Scenario
 from .netlayer import hears_leader, in_neighbours, union_adjacency
-from .transport import control_key, drone_key, leader_key, state_key
+from .transport import control_key, drone_key, leader_key, sensed_key, state_key
 
 #: Environment variable the launcher may read the swarm key (hex) from (never a child's).
 KEY_ENV = "FORMFLIGHT_SWARM_KEY"
@@ -177,17 +177,23 @@ def node_keys(
     run (their union). A drone subscribes to its in-neighbours, the leader if it hears it
     and its state, and publishes its control and (if anyone hears it) its own key; the
     leader publishes its key; the plant subscribes to every control and publishes every
-    state."""
+    state (with the safety filter, every drone's sensed neighbours too: a drone then
+    subscribes to its own)."""
     n = scenario.n_drones
+    sensed = scenario.safety.filter is not None
     if role == "leader":
         return [], [leader_key(swarm)]
     if role == "plant":
         drones = range(1, n + 1)
-        return [control_key(swarm, i) for i in drones], [state_key(swarm, i) for i in drones]
+        pubs = [state_key(swarm, i) for i in drones]
+        pubs += [sensed_key(swarm, i) for i in drones] if sensed else []
+        return [control_key(swarm, i) for i in drones], pubs
     assert index is not None
     subs = [drone_key(swarm, j) for j in in_neighbours(scenario, index)]
     if hears_leader(scenario, index):
         subs.append(leader_key(swarm))
     subs.append(state_key(swarm, index))
+    if sensed:
+        subs.append(sensed_key(swarm, index))
     heard = bool(union_adjacency(scenario)[1:, index].any())
     return subs, [control_key(swarm, index), *([drone_key(swarm, index)] if heard else [])]

@@ -66,6 +66,11 @@ def control_key(swarm: str, i: int) -> str:
     return f"formflight/{swarm}/control/{i}"
 
 
+def sensed_key(swarm: str, i: int) -> str:
+    """Where the plant publishes what drone ``i`` senses (the safety filter's input)."""
+    return f"formflight/{swarm}/sensed/{i}"
+
+
 class Transport(Protocol):
     """Publish bytes on a key; deliver what others publish on subscribed keys."""
 
