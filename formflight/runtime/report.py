@@ -36,7 +36,7 @@ from .linkstats import (
     format_network,
     link_stats,
 )
-from .lockstep import Incarnation, Timing, run_lockstep
+from .lockstep import Incarnation, LockstepResult, Timing, run_lockstep
 from .messages import PLANT_ID, Kind
 from .netlayer import GraphClock, Incoming, in_neighbours, union_adjacency
 from .records import (
@@ -268,7 +268,16 @@ def replay_dataset(sc: Scenario, run: SwarmRun) -> xr.Dataset:
         stale_after=int(run.dataset.attrs["stale_after_ticks"]),
         hold=int(run.dataset.attrs["hold_ticks"]),
     )
-    skipped = skipped_ticks(run.timing, n_ticks + 1, sc.n_drones)
+    return lockstep_dataset(sc, res, run.timing)
+
+
+def lockstep_dataset(sc: Scenario, res: LockstepResult, timing: Timing | None = None) -> xr.Dataset:
+    """The result dataset of a lockstep run (``timing``: the recorded run it replayed)."""
+    n_ticks = res.x.shape[0] - 1
+    if timing is None:
+        skipped = np.zeros((n_ticks + 1, sc.n_drones), dtype=bool)
+    else:
+        skipped = skipped_ticks(timing, n_ticks + 1, sc.n_drones)
     assert res.plant_records is not None
     arrays = {
         "x": res.x,
@@ -279,7 +288,7 @@ def replay_dataset(sc: Scenario, run: SwarmRun) -> xr.Dataset:
         "plant": res.plant_records,
     }
     p0 = leader_path(sc, n_ticks)
-    attrs = dataset_attrs(sc, "replay", 0.0)
+    attrs = dataset_attrs(sc, "replay" if timing is not None else "lockstep", 0.0)
     flog = None
     if sc.safety.filter is not None:
         records = {}
