@@ -55,7 +55,7 @@ from ..scenario.model import Scenario, SimulationSettings
 from .continuous import gain_solver, neighbours
 from .links import NetworkLayer
 from .safety import SafetyRecord
-from .threads import Task, over_ranges, over_tasks, ranges, split, thread_count
+from .threads import Task, over_ranges, over_split, over_tasks, ranges, split, thread_count
 
 
 @dataclass
@@ -104,6 +104,7 @@ class SampledSwarm:
         self.true_plant = make_plant(
             scenario.plant, scenario.actuation, scenario.vehicle,
             scenario.p_init, scenario.v_init, self.dt, outside=self.safety is not None,
+            over=over_split,
         )  # fmt: skip
         if self.true_plant is None:
             A, B = state_matrices(scenario.plant.E, scenario.plant.Gamma)

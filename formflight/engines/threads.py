@@ -183,6 +183,13 @@ def over_ranges(
     return over_tasks([(work, lo, hi) for lo, hi in parts], threads)
 
 
+def over_split(work: Callable[[int, int], Any], n: int) -> None:
+    """``work(lo, hi)`` over :func:`split`'s ranges of ``n`` items in :func:`thread_count`
+    threads: per-item work of microseconds (a plant's vehicles over a period)."""
+    threads = thread_count()
+    over_ranges(work, split(n, threads), threads)
+
+
 def over_tasks(tasks: list[Task], threads: int | None = None) -> list:
     """:func:`over_ranges` for ``work(lo, hi)`` tasks of different works, in one parallel
     phase: the threads take them in order, so the later (smaller) ones fill the time a

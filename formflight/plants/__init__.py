@@ -3,6 +3,7 @@ RotorPy quadrotors. One interface, :class:`PlantModel`; the law never sees which
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from typing import TYPE_CHECKING, Protocol
 
 import numpy as np
@@ -13,7 +14,9 @@ from .limits import ANTI_WINDUP as ANTI_WINDUP
 from .limits import LIMIT_KINDS as LIMIT_KINDS
 from .limits import Actuation as Actuation
 from .linear import LinearPlant as LinearPlant
+from .vehicle import BATCHED_FROM as BATCHED_FROM
 from .vehicle import COMMANDS as COMMANDS
+from .vehicle import FLEETS as FLEETS
 from .vehicle import VEHICLES as VEHICLES
 from .vehicle import WIND_KINDS as WIND_KINDS
 from .vehicle import VehicleSpec as VehicleSpec
@@ -22,13 +25,15 @@ from .vehicle import max_acceleration as max_acceleration
 from .vehicle import nominal_model as nominal_model
 
 if TYPE_CHECKING:
+    from .batched import BatchedFleet as BatchedFleet
     from .fleet import RotorPyFleet as RotorPyFleet
     from .fleet import step_cost as step_cost
     from .identify import Identification as Identification
     from .identify import identify as identify
 
-#: imported on first use: the fleet and the identification load scipy.signal (and RotorPy)
+#: imported on first use: the fleets and the identification load scipy.signal, RotorPy, numba
 _LAZY = {
+    "BatchedFleet": ".batched",
     "RotorPyFleet": ".fleet",
     "step_cost": ".fleet",
     "Identification": ".identify",
@@ -37,6 +42,14 @@ _LAZY = {
 
 
 __getattr__ = lazy_attributes(__name__, _LAZY, globals())
+
+
+#: ``over(work, n)`` runs ``work(lo, hi)`` over disjoint ranges covering ``0 .. n`` (threads)
+Over = Callable[[Callable[[int, int], None], int], None]
+
+
+def _serial(work: Callable[[int, int], None], n: int) -> None:
+    work(0, n)
 
 
 class PlantModel(Protocol):
@@ -65,11 +78,18 @@ def make_plant(
     v_init: np.ndarray,
     control_dt: float,
     outside: bool = False,
+    over: Over = _serial,
 ) -> PlantModel | None:
     """The plant a run steps outside the compiled tick; None where the tick's own exact
     integration of the unlimited double integrators does it (the fast path; ``outside``:
-    never, the command is changed between the law and the plant)."""
+    never, the command is changed between the law and the plant). RotorPy vehicles are
+    a :class:`BatchedFleet` (its ranges of vehicles run by ``over``, e.g. in threads) or a
+    :class:`RotorPyFleet` as ``vehicle.fleet`` and their number say."""
     if vehicle is not None:
+        if vehicle.batched(int(p_init.shape[0])):
+            from .batched import BatchedFleet
+
+            return BatchedFleet(vehicle, p_init, v_init, control_dt, over)
         from .fleet import RotorPyFleet
 
         return RotorPyFleet(vehicle, p_init, v_init, control_dt)

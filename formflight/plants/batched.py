@@ -14,7 +14,7 @@ numbers. Needs numpy and numba only (RotorPy for a named vehicle's parameters).
 from __future__ import annotations
 
 from collections.abc import Callable
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
@@ -22,8 +22,8 @@ from ..kernels import mt19937
 from ..kernels import quadrotor as kq
 from .vehicle import G, VehicleSpec, WindSpec, attitude_gains, hover_speed, unflyable
 
-#: ``over(work, n)`` runs ``work(lo, hi)`` over disjoint ranges covering ``0 .. n`` (threads).
-Over = Callable[[Callable[[int, int], None], int], None]
+if TYPE_CHECKING:
+    from . import Over
 
 
 def _serial(work: Callable[[int, int], None], n: int) -> None:

@@ -17,8 +17,17 @@ from ..errors import ScenarioError, SimulationError, quoted
 
 Command = Literal["cmd_acc", "cmd_motor_speeds"]
 WindKind = Literal["constant", "sinusoid", "dryden"]
+#: how the vehicles are stepped: ``rotorpy`` one at a time through RotorPy's own classes
+#: (the reference), ``batched`` all together in the compiled kernel, ``auto`` batched
+#: from :data:`BATCHED_FROM` vehicles on
+Fleet = Literal["auto", "rotorpy", "batched"]
 COMMANDS: tuple[str, ...] = get_args(Command)
 WIND_KINDS: tuple[str, ...] = get_args(WindKind)
+FLEETS: tuple[str, ...] = get_args(Fleet)
+#: ``fleet = "auto"`` steps this many vehicles or more in the batched kernel (fewer go
+#: through RotorPy itself, at ~1.3 ms a vehicle-step: 10 Crazyflies at 500 Hz ~6 s per
+#: second of flight against ~3 ms batched; docs/quadrotors.md)
+BATCHED_FROM = 10
 #: RotorPy's parameter sets a file may name, and the modules that hold them.
 VEHICLES: dict[str, str] = {
     "crazyflie": "rotorpy.vehicles.crazyflie_params",
@@ -193,7 +202,7 @@ class VehicleSpec:
     """A RotorPy plant: ``vehicle`` (a name of :data:`VEHICLES`, or the label of a file whose
     parameters are ``params``), the ``command`` the law's acceleration goes through, the
     ``physics_step`` (s; the SE3 and motor commands are updated once a step), RotorPy's
-    aerodynamics on or off, and the wind."""
+    aerodynamics on or off, the wind, and how the fleet is stepped (:data:`Fleet`)."""
 
     vehicle: str = "crazyflie"
     command: Command = "cmd_motor_speeds"
@@ -201,8 +210,13 @@ class VehicleSpec:
     aero: bool = True
     wind: WindSpec | None = None
     params: dict[str, Any] = field(default_factory=dict)
+    fleet: Fleet = "auto"
 
     def __post_init__(self) -> None:
+        if self.fleet not in FLEETS:
+            raise ScenarioError(
+                "plant.fleet", f"unknown {quoted(self.fleet)}; use one of {', '.join(FLEETS)}"
+            )
         if self.command not in COMMANDS:
             raise ScenarioError(
                 "plant.command", f"unknown {quoted(self.command)}; use one of {', '.join(COMMANDS)}"
@@ -229,6 +243,10 @@ class VehicleSpec:
             )
         return k
 
+    def batched(self, n: int) -> bool:
+        """Whether ``n`` vehicles are stepped by the batched kernel."""
+        return self.fleet == "batched" or (self.fleet == "auto" and n >= BATCHED_FROM)
+
     def to_dict(self) -> dict[str, Any]:
         out: dict[str, Any] = {
             "model": "rotorpy",
@@ -241,6 +259,8 @@ class VehicleSpec:
             out["params"] = _plain(self.params)
         if self.wind is not None:
             out["wind"] = self.wind.to_dict()
+        if self.fleet != "auto":  # (earlier files have no such key)
+            out["fleet"] = self.fleet
         return out
 
     @classmethod
@@ -254,6 +274,7 @@ class VehicleSpec:
             aero=d["aero"],
             wind=None if wind is None else WindSpec.from_dict(wind),
             params=dict(d.get("params") or {}),
+            fleet=d.get("fleet", "auto"),
         )
 
 

@@ -751,6 +751,7 @@ def _plant(spec: ScenarioSpec) -> Condition:
     wind = "no wind" if veh.wind is None else f"{veh.wind.kind} wind"
     detail = (
         f"RotorPy {veh.vehicle} via {veh.command}, physics step {veh.physics_step:g} s, "
+        f"{'batched (compiled RK4)' if veh.batched(spec.n_drones) else 'one by one (RotorPy)'}, "
         f"{'aero' if veh.aero else 'no aero'}, {wind}; at most {max_acceleration(veh.params):.3g} "
         "m/s^2 upward beyond hover. The conditions above are for the nominal model "
         "(E_nom, Gamma_nom): the vehicle's attitude and motor lag, quadratic drag, motor "

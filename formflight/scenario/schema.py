@@ -330,6 +330,12 @@ class PlantFileModel(_Model):
     )
     aero: bool | None = Field(None, description="rotorpy: aerodynamic drag (default true)")
     wind: WindModel | None = Field(None, description="rotorpy: the wind")
+    fleet: Literal["auto", "rotorpy", "batched"] | None = Field(
+        None,
+        description="rotorpy: batched (all vehicles in one compiled RK4 kernel), rotorpy "
+        "(one at a time through RotorPy's own step, the reference) or auto (default: "
+        "batched from 10 vehicles on)",
+    )
 
 
 class SafetyModel(_Model):

@@ -1,0 +1,89 @@
+"""The batched quadrotor fleet inside the sampled engine: chosen by ``[plant] fleet`` (or
+by the number of vehicles), threaded over vehicles bit for bit with one thread, the same
+result variables as the per-vehicle RotorPy path and the same flight to its accuracy."""
+
+from __future__ import annotations
+
+import copy
+import tomllib
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from formflight.engines import simulate
+from formflight.engines.sampled import SampledSwarm
+from formflight.engines.threads import compute_threads
+from formflight.errors import ScenarioError
+from formflight.plants import BATCHED_FROM, BatchedFleet, RotorPyFleet, VehicleSpec
+from formflight.scenario import parse_document
+
+EXAMPLES = Path(__file__).resolve().parents[1] / "examples"
+LARGE = tomllib.loads((EXAMPLES / "crazyflie-1000.toml").read_text())
+SMALL = tomllib.loads((EXAMPLES / "crazyflie.toml").read_text())
+
+
+def _large(count: int, seconds: float, **plant: object) -> dict:
+    doc = copy.deepcopy(LARGE)
+    doc["drones"]["count"] = count
+    doc["graph"]["leader_to"] = list(range(1, 11))
+    doc["formation"]["columns"] = doc["drones"]["p_init"]["columns"] = 10
+    doc["simulation"]["duration"] = seconds
+    doc["plant"].update(plant)
+    return doc
+
+
+def _small(seconds: float, **plant: object) -> dict:
+    doc = copy.deepcopy(SMALL)
+    doc["simulation"]["duration"] = seconds
+    doc["plant"].update(plant)
+    return doc
+
+
+def test_the_fleet_is_chosen_by_the_key_and_the_count() -> None:
+    for doc, fleet in (
+        (_small(0.1), RotorPyFleet),
+        (_small(0.1, fleet="batched"), BatchedFleet),
+        (_large(BATCHED_FROM, 0.1), BatchedFleet),
+        (_large(BATCHED_FROM, 0.1, fleet="rotorpy"), RotorPyFleet),
+    ):
+        sc = parse_document(doc).scenario()
+        assert isinstance(SampledSwarm(sc).true_plant, fleet)
+    # the key travels with the scenario (and old scenarios, without it, read as "auto")
+    sc = parse_document(_small(0.1, fleet="batched")).scenario()
+    assert sc.vehicle is not None and VehicleSpec.from_dict(sc.vehicle.to_dict()).fleet == "batched"
+    assert "fleet" not in parse_document(_small(0.1)).scenario().vehicle.to_dict()  # type: ignore[union-attr]
+
+
+def test_a_bad_fleet_names_the_key() -> None:
+    with pytest.raises(ScenarioError, match=r"plant\.fleet"):
+        parse_document(_small(0.1, fleet="gpu")).scenario()
+    doc = _small(0.1)
+    doc["plant"] = {"model": "double-integrator", "fleet": "batched"}
+    with pytest.raises(ScenarioError, match=r"plant\.fleet"):
+        parse_document(doc).scenario()
+
+
+def test_threads_give_the_numbers_of_one_thread() -> None:
+    sc = parse_document(_large(160, 0.3)).scenario()
+    with compute_threads(1):
+        one = simulate(sc)
+    with compute_threads(2):
+        two = simulate(sc)
+    for ds in (one, two):
+        del ds.attrs["wall_time_s"]
+    assert one.identical(two)
+
+
+def test_the_batched_flight_is_the_rotorpy_flight() -> None:
+    """The crazyflie example (5 vehicles, Dryden gust) for 2 s on both paths: the same
+    variables, positions within the RK45-against-RK4 bound of tests/test_batched_fleet.py."""
+    ref = simulate(parse_document(_small(2.0)).scenario())
+    mine = simulate(parse_document(_small(2.0, fleet="batched")).scenario())
+    assert set(ref.data_vars) == set(mine.data_vars)
+    for name in ("attitude", "rotor_speeds", "thrust", "wind", "saturated", "saturation"):
+        assert name in mine and mine[name].dims == ref[name].dims
+    assert float(abs(mine.p - ref.p).max()) < 1e-8
+    assert (mine.wind == ref.wind).all()  # the same gusts, bit for bit
+    assert float(abs(mine.rotor_speeds - ref.rotor_speeds).max()) < 1e-4
+    assert np.array_equal(mine.saturated.values, ref.saturated.values)
