@@ -288,6 +288,40 @@ def test_lockstep_filtered_flight_is_the_engines(tmp_path, drones):
     assert int(ds.attrs["filter_sensed_missed_ticks"]) == 0
 
 
+def test_lockstep_rotorpy_filter_is_the_engines(tmp_path):
+    """Two RotorPy Crazyflies started 0.35 m apart, slots 0.42 m apart, radius 0.1 m: each
+    drone filters with the vehicle's nominal model (no fit, as the engine); the engine's
+    flight and filter variables bit for bit."""
+    from tests.test_swarm_plant import rotorpy_doc
+
+    d = rotorpy_doc()
+    d["formation"] = {"offsets": [[0.0, 0.0, 0.0], [-0.3, -0.3, 0.0]]}
+    d["drones"]["p_init"] = [[0.0, 0.0, 0.0], [0.25, 0.25, 0.0]]
+    d["safety"] = {"radius": 0.1, "filter": "barrier"}
+    sc = scenario(tmp_path, d, "rotor.toml")
+    eng = simulate_sampled(sc)
+    ds = lockstep_dataset(sc, run_lockstep(sc))
+    assert compare_positions(ds, eng).max() == 0.0
+    assert_filter_equal(ds, eng)
+    assert "filter_model_error" not in ds.attrs and eng.attrs["filter_active_s"] > 0.1
+
+
+def test_cli_refuses_links_before_any_process(tmp_path):
+    from click.testing import CliRunner
+
+    from formflight.cli import main
+
+    doc = paper_doc()
+    doc["network"] = {"loss": 0.1}
+    path = write_doc(tmp_path, "net.toml", doc)
+    args = ["swarm", str(path), "--neighbours", "links", "--neighbour-accel", "50",
+            "--out", str(tmp_path / "out")]  # fmt: skip
+    res = CliRunner().invoke(main, args)
+    assert res.exit_code == 2, res.output
+    assert "safety.neighbours" in res.output and '"sensed"' in res.output
+    assert not (tmp_path / "out").exists()
+
+
 def test_lockstep_reference_backend(tmp_path):
     """``riccati = "reference"``: the drones filter through the numpy reference, the
     engine too: the same flight to 1e-6 m."""
