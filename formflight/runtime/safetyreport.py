@@ -164,7 +164,7 @@ def filter_lines(ds: xr.Dataset, engine: xr.Dataset | None = None) -> list[str]:
         f"{i + 1}: {int(x)}" for i, x in enumerate(ds["filter_sensed_missed"].values) if x
     )
     out.append(
-        f"sensed message missing or late: {missed} drone-ticks (the drone braked; counted "
-        "as infeasible)" + (f" -- per drone {per}" if per else "")
+        f"state or sensed message of the tick missing or late: {missed} drone-ticks (a "
+        "drone without it brakes; counted as infeasible)" + (f" -- per drone {per}" if per else "")
     )
     return out
