@@ -70,8 +70,9 @@ def test_threads_give_the_numbers_of_one_thread() -> None:
         one = simulate(sc)
     with compute_threads(2):
         two = simulate(sc)
-    for ds in (one, two):
-        del ds.attrs["wall_time_s"]
+    for ds in (one, two):  # when and how long: the clock's
+        for name in ("wall_time_s", "date_created", "history"):
+            del ds.attrs[name]
     assert one.identical(two)
 
 
@@ -87,3 +88,47 @@ def test_the_batched_flight_is_the_rotorpy_flight() -> None:
     assert (mine.wind == ref.wind).all()  # the same gusts, bit for bit
     assert float(abs(mine.rotor_speeds - ref.rotor_speeds).max()) < 1e-4
     assert np.array_equal(mine.saturated.values, ref.saturated.values)
+
+
+def test_identify_flies_either_fleet() -> None:
+    """``formflight identify --fleet batched``: the same fit to the integrators' agreement."""
+    from formflight.plants import identify
+
+    ref = identify(VehicleSpec(fleet="rotorpy"), duration=4.0)
+    mine = identify(VehicleSpec(fleet="batched"), duration=4.0)
+    assert np.abs(mine.E - ref.E).max() < 1e-5
+    assert np.abs(mine.Gamma - ref.Gamma).max() < 1e-5
+    assert mine.saturation == ref.saturation
+
+
+def test_identify_cli_takes_the_fleet() -> None:
+    from click.testing import CliRunner
+
+    from formflight.cli.main import main
+
+    args = ["identify", "crazyflie", "--duration", "2", "--fleet", "batched", "--no-progress"]
+    run = CliRunner().invoke(main, args)
+    assert run.exit_code == 0, run.output
+    assert "[drones]" in run.output
+
+
+def test_step_cost_times_the_fleet_the_swarm_flies() -> None:
+    from formflight.plants import step_cost
+
+    batched = step_cost(VehicleSpec(fleet="batched"), steps=50, n=100)
+    assert 0 < batched < 1e-4  # a few us a vehicle-step at most, loaded machine and all
+    assert step_cost(VehicleSpec(), steps=2) > 10 * batched  # RotorPy's own step
+
+
+def test_the_swarm_plant_flies_the_batched_fleet() -> None:
+    """``formflight swarm``'s plant process (``plants.make_plant``, one thread), every
+    message on time (lockstep): the engine's flight with the batched fleet, to rounding."""
+    from formflight.engines.sampled import simulate_sampled
+    from formflight.runtime.lockstep import run_lockstep
+
+    sc = parse_document(_small(0.5, fleet="batched")).scenario()
+    eng = simulate_sampled(sc)
+    res = run_lockstep(sc)
+    s = sc.simulation
+    k = np.minimum(np.round(s.times * s.rate_hz).astype(int), res.x.shape[0] - 1)
+    assert np.abs(res.p[k] - eng["p"].values).max() < 1e-9

@@ -16,7 +16,7 @@ import click
 import numpy as np
 
 from ..errors import ScenarioError, quoted
-from ..plants import COMMANDS, VEHICLES, VehicleSpec
+from ..plants import COMMANDS, FLEETS, VEHICLES, VehicleSpec
 from ..plants.identify import BAND_HZ, DEFAULT_DURATION, Identification, identify
 from .exits import friendly, stoppable
 
@@ -26,10 +26,11 @@ log = logging.getLogger(__name__)
 _BAR_AFTER = 2.0
 
 
-def _spec(vehicle: str, command: str, aero: bool) -> VehicleSpec:
+def _spec(vehicle: str, command: str, aero: bool, fleet: str = "auto") -> VehicleSpec:
     """The vehicle named, or the RotorPy parameter file at the path ``vehicle``."""
+    kw: Any = {"command": command, "aero": aero, "fleet": fleet}
     if vehicle in VEHICLES:
-        return VehicleSpec(vehicle=vehicle, command=command, aero=aero)  # type: ignore[arg-type]
+        return VehicleSpec(vehicle=vehicle, **kw)
     from ..scenario.read import read_document
 
     path = Path(vehicle)
@@ -42,7 +43,7 @@ def _spec(vehicle: str, command: str, aero: bool) -> VehicleSpec:
         params = read_document(path)
     except ScenarioError as exc:
         raise ScenarioError("plant.vehicle", f"{path}: {exc.message}") from None
-    return VehicleSpec(vehicle=vehicle, command=command, aero=aero, params=params)  # type: ignore[arg-type]
+    return VehicleSpec(vehicle=vehicle, params=params, **kw)
 
 
 def _matrix(m: np.ndarray) -> str:
@@ -126,6 +127,13 @@ def format_identification(r: Identification) -> str:
 )
 @click.option("--seed", type=int, default=0, show_default=True, help="Seed of the excitation.")
 @click.option("--no-aero", is_flag=True, help="Fly without RotorPy's aerodynamic drag.")
+@click.option(
+    "--fleet",
+    type=click.Choice(list(FLEETS)),
+    default="auto",
+    show_default=True,
+    help="batched: the compiled RK4 kernel; rotorpy (auto, for one vehicle): RotorPy's step.",
+)
 @click.option("--json", "as_json", is_flag=True, help="Print the result as JSON.")
 @click.option("--no-progress", is_flag=True, help="Hide the progress bar.")
 @stoppable
@@ -136,6 +144,7 @@ def identify_cmd(
     duration: float,
     seed: int,
     no_aero: bool,
+    fleet: str,
     as_json: bool,
     no_progress: bool,
 ) -> None:
@@ -147,7 +156,7 @@ def identify_cmd(
     to the flown velocities and commands. Prints the identified values beside the
     drag-derived nominal and a [drones] snippet for a scenario file.
     """
-    spec = _spec(vehicle, command, not no_aero)
+    spec = _spec(vehicle, command, not no_aero, fleet)
     show = not no_progress and duration > _BAR_AFTER
     bar: Any = None
     if show:

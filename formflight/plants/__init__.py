@@ -70,6 +70,25 @@ class PlantModel(Protocol):
         ...
 
 
+def vehicle_fleet(
+    vehicle: VehicleSpec,
+    p_init: np.ndarray,
+    v_init: np.ndarray,
+    control_dt: float,
+    over: Over = _serial,
+) -> RotorPyFleet | BatchedFleet:
+    """N RotorPy vehicles from ``p_init, v_init`` (N, 3): a :class:`BatchedFleet` (its
+    ranges of vehicles run by ``over``, e.g. in threads) or a :class:`RotorPyFleet`, as
+    ``vehicle.fleet`` and N say (:meth:`VehicleSpec.batched`)."""
+    if vehicle.batched(int(p_init.shape[0])):
+        from .batched import BatchedFleet
+
+        return BatchedFleet(vehicle, p_init, v_init, control_dt, over)
+    from .fleet import RotorPyFleet
+
+    return RotorPyFleet(vehicle, p_init, v_init, control_dt)
+
+
 def make_plant(
     plant: Plant,
     actuation: Actuation,
@@ -82,17 +101,10 @@ def make_plant(
 ) -> PlantModel | None:
     """The plant a run steps outside the compiled tick; None where the tick's own exact
     integration of the unlimited double integrators does it (the fast path; ``outside``:
-    never, the command is changed between the law and the plant). RotorPy vehicles are
-    a :class:`BatchedFleet` (its ranges of vehicles run by ``over``, e.g. in threads) or a
-    :class:`RotorPyFleet` as ``vehicle.fleet`` and their number say."""
+    never, the command is changed between the law and the plant). RotorPy vehicles:
+    :func:`vehicle_fleet`."""
     if vehicle is not None:
-        if vehicle.batched(int(p_init.shape[0])):
-            from .batched import BatchedFleet
-
-            return BatchedFleet(vehicle, p_init, v_init, control_dt, over)
-        from .fleet import RotorPyFleet
-
-        return RotorPyFleet(vehicle, p_init, v_init, control_dt)
+        return vehicle_fleet(vehicle, p_init, v_init, control_dt, over)
     if actuation.limited or outside:
         return LinearPlant(plant, actuation, control_dt)
     return None

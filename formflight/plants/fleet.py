@@ -193,15 +193,20 @@ class RotorPyFleet:
         return self.saturated_steps / max(self.steps, 1)
 
 
-def step_cost(spec: VehicleSpec, steps: int = 25) -> float:
-    """Seconds one vehicle's physics step takes here (RotorPy's ``step`` and the command),
-    timed on a throwaway vehicle hovering: what a real-time plant must budget for."""
+def step_cost(spec: VehicleSpec, steps: int = 25, n: int = 1) -> float:
+    """Seconds one vehicle's physics step takes here (the wind, the command and the step)
+    in a fleet of ``n`` vehicles hovering (the fleet ``spec`` gives ``n``: batched or
+    RotorPy's, :func:`~formflight.plants.vehicle_fleet`), one thread: what a real-time
+    plant must budget for."""
     import time
 
-    fleet = RotorPyFleet(spec, np.zeros((1, 3)), np.zeros((1, 3)), spec.physics_step)
-    p, v, u = np.zeros((1, 3)), np.zeros((1, 3)), np.zeros((1, 3))
-    fleet.advance(0.0, p, v, u)  # first call: imports and caches
+    from . import vehicle_fleet
+
+    p, v = np.zeros((n, 3)), np.zeros((n, 3))
+    fleet = vehicle_fleet(spec, p.copy(), v.copy(), spec.physics_step)
+    u = np.zeros((n, 3))
+    fleet.advance(0.0, p, v, u)  # first call: imports and caches (or compiles)
     start = time.perf_counter()
     for k in range(steps):
         fleet.advance(k * spec.physics_step, p, v, u)
-    return (time.perf_counter() - start) / steps
+    return (time.perf_counter() - start) / (steps * n)

@@ -37,7 +37,7 @@ from typing import Any
 import numpy as np
 
 from ..errors import ScenarioError
-from .fleet import RotorPyFleet
+from . import vehicle_fleet
 from .vehicle import G, VehicleSpec, max_acceleration, nominal_model
 
 #: Natural frequency (rad/s) and damping of the stabilising PD position loop.
@@ -263,7 +263,7 @@ def identify(
         raise ScenarioError("seed", f"must be >= 0, got {seed}")
     kp, kd = PD_OMEGA**2, 2.0 * PD_ZETA * PD_OMEGA
     r = excitation(n, dt, amp, seed)
-    fleet = RotorPyFleet(spec, np.zeros((1, 3)), np.zeros((1, 3)), dt)
+    fleet = vehicle_fleet(spec, np.zeros((1, 3)), np.zeros((1, 3)), dt)
     p, v = np.zeros((1, 3)), np.zeros((1, 3))
     vs, us = np.zeros((n + 1, 3)), np.zeros((n, 3))
     per_second = max(1, round(rate_hz))
