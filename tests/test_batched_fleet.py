@@ -1,5 +1,7 @@
 """The batched quadrotor fleet (``[plant] fleet = "batched"``) against the per-vehicle
-RotorPy path it mirrors, and numpy's legacy random stream against its compiled mirror.
+RotorPy path it mirrors, and numpy's legacy random stream against its compiled mirror
+(those two pairs, one step from random states and the stream, run in
+``tests/test_pairs.py::test_compiled_mirror_equals_reference``).
 
 Tolerances. With a fixed-step RK4 on both sides (:class:`RotorPyFleet` with
 ``integrator="RK4"`` drives RotorPy's own ``Multirotor._s_dot_fn`` and ``SE3Control``) the
@@ -63,7 +65,8 @@ def _draws(key, pos, has, gauss, i, kinds, scale, out):  # type: ignore[no-untyp
     kinds=st.lists(st.integers(0, 1), min_size=1, max_size=2000),
     scale=st.floats(0.0, 10.0),
 )
-def test_the_compiled_stream_is_numpys_legacy_stream(seed: int, kinds: list, scale: float) -> None:
+def legacy_stream_pair(seed: int, kinds: list, scale: float) -> None:
+    """numpy's ``RandomState`` draws and state against :mod:`formflight.kernels.mt19937`."""
     key, pos, has, gauss = mt.streams(np.array([seed, seed + 1]))
     out = np.empty(len(kinds))
     _draws(key, pos, has, gauss, 1, np.array(kinds), scale, out)
@@ -106,9 +109,7 @@ def _unit(v: np.ndarray) -> np.ndarray:
     aero=st.booleans(),
     seed=st.integers(0, 2**31),
 )
-def test_one_step_from_random_states_matches_rotorpy_rk4(
-    name: str, command: str, aero: bool, seed: int
-) -> None:
+def quadrotor_step_pair(name: str, command: str, aero: bool, seed: int) -> None:
     """Random attitude, body rates, rotor speeds, velocity, wind and command: the batched
     step and RotorPy's equations through RK4 agree to rounding."""
     rng = np.random.default_rng(seed)

@@ -54,6 +54,7 @@ from formflight.kernels.drone import (
 )
 from formflight.kernels.separation import closest_pairs_grid
 from tests.random_scenarios import random_graph, random_scenario, random_stabilisable
+from tests.test_batched_fleet import legacy_stream_pair, quadrotor_step_pair
 
 EPS = np.finfo(float).eps
 seeds = st.integers(0, 2**31)
@@ -423,6 +424,8 @@ PAIRS: dict[str, Callable[[], None]] = {
     "SampledSwarm reference tick / swarm_refresh + swarm_drones": sampled_swarm_pair,
     "Actuation.saturate / _saturate": saturate_pair,
     "closest_pairs / closest_pairs_grid": separation_pair,
+    "RotorPyFleet(integrator='RK4') / fleet_advance": quadrotor_step_pair,
+    "numpy RandomState (legacy) / kernels.mt19937": legacy_stream_pair,
 }
 
 
