@@ -92,7 +92,7 @@ def test_the_batched_flight_is_the_rotorpy_flight() -> None:
 
 def test_identify_flies_either_fleet() -> None:
     """``formflight identify --fleet batched``: the same fit to the integrators' agreement."""
-    from formflight.plants import identify
+    from formflight.plants.identify import identify
 
     ref = identify(VehicleSpec(fleet="rotorpy"), duration=4.0)
     mine = identify(VehicleSpec(fleet="batched"), duration=4.0)

@@ -85,6 +85,7 @@ def format_identification(r: Identification) -> str:
     )
     lines = [
         head,
+        "" if r.limit is None else r.limit.describe(),
         "",
         "fitted: v' = E v + Gamma w + bias, w' = (u - w)/tau per axis; E_drag, Gamma_0: "
         "nominal_model() (rotor drag at hover, I); dE, dGamma: identified - nominal",

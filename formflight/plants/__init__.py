@@ -10,6 +10,7 @@ import numpy as np
 
 from ..core.plant import Plant
 from ..lazy import lazy_attributes
+from .command_limit import CommandLimit as CommandLimit
 from .limits import ANTI_WINDUP as ANTI_WINDUP
 from .limits import LIMIT_KINDS as LIMIT_KINDS
 from .limits import Actuation as Actuation
@@ -17,6 +18,7 @@ from .linear import LinearPlant as LinearPlant
 from .vehicle import BATCHED_FROM as BATCHED_FROM
 from .vehicle import COMMANDS as COMMANDS
 from .vehicle import FLEETS as FLEETS
+from .vehicle import LIMITS as LIMITS
 from .vehicle import VEHICLES as VEHICLES
 from .vehicle import WIND_KINDS as WIND_KINDS
 from .vehicle import VehicleSpec as VehicleSpec

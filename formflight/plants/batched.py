@@ -20,6 +20,7 @@ import numpy as np
 
 from ..kernels import mt19937
 from ..kernels import quadrotor as kq
+from .command_limit import CommandLimit
 from .vehicle import G, VehicleSpec, WindSpec, attitude_gains, hover_speed, unflyable
 
 if TYPE_CHECKING:
@@ -43,7 +44,7 @@ def vehicle_arrays(spec: VehicleSpec) -> tuple[np.ndarray, np.ndarray, np.ndarra
         ],
         dtype=float,
     )
-    kp, kd = attitude_gains(q, spec.command)
+    kp, kd = attitude_gains(q)
     prm = np.zeros(kq.PARAMS)
     values = {
         kq.MASS: q["mass"], kq.G: G, kq.TAU: q["tau_m"], kq.SPEED_MIN: q["rotor_speed_min"],
@@ -114,6 +115,7 @@ class BatchedFleet:
         self.n_sub = spec.substeps(control_dt)
         self.h = spec.physics_step
         self.prm, self.geom, self.dirs, self.alloc = vehicle_arrays(spec)
+        self.limit = CommandLimit.of(spec.params) if spec.command_limit == "vehicle" else None
         n, nr = int(p_init.shape[0]), len(self.dirs)
         self.n, self.n_rotors = n, nr
         self.k_eta = float(spec.params["k_eta"])
@@ -146,7 +148,11 @@ class BatchedFleet:
     def advance(self, t: float, p: np.ndarray, v: np.ndarray, u: np.ndarray) -> np.ndarray:
         """Fly every vehicle from ``t`` over one controller period with ``u`` (N, 3) held;
         ``p, v`` (N, 3) are overwritten with the new positions and velocities. Returns (N,)
-        bool: whether a drone's motors were asked for more (or less) than they can give."""
+        bool: whether a drone's command was limited (``command_limit``) or its motors were
+        asked for more (or less) than they can give."""
+        limited = None
+        if self.limit is not None:
+            u, limited = self.limit.apply(u)
         cmd = np.ascontiguousarray(u, dtype=float)
 
         def work(lo: int, hi: int) -> None:
@@ -164,7 +170,7 @@ class BatchedFleet:
         self.steps += self.n_sub
         p[:] = self.s[:, kq.X : kq.X + 3]
         v[:] = self.s[:, kq.V : kq.V + 3]
-        return self._clipped.copy()
+        return self._clipped.copy() if limited is None else self._clipped | limited
 
     def sample(self) -> dict[str, np.ndarray]:
         """The vehicle states the results keep, now: ``attitude`` (N, 3) roll, pitch, yaw in

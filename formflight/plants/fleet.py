@@ -17,6 +17,7 @@ from typing import Any, Literal
 
 import numpy as np
 
+from .command_limit import CommandLimit
 from .vehicle import G, VehicleSpec, WindSpec, flyable, hover_speed, unflyable
 
 Integrator = Literal["RK45", "RK4"]
@@ -87,6 +88,7 @@ class RotorPyFleet:
             else None
         )
         self.se3 = SE3Control(params) if spec.command == "cmd_motor_speeds" else None
+        self.limit = CommandLimit.of(params) if spec.command_limit == "vehicle" else None
         w_h = hover_speed(params)
         self.states = [
             {
@@ -150,8 +152,11 @@ class RotorPyFleet:
     def advance(self, t: float, p: np.ndarray, v: np.ndarray, u: np.ndarray) -> np.ndarray:
         """Fly every vehicle from ``t`` over one controller period with ``u`` (N, 3) held;
         ``p, v`` (N, 3) are overwritten with the new positions and velocities. Returns (N,)
-        bool: whether a drone's motors were asked for more (or less) than they can give."""
+        bool: whether a drone's command was limited (``command_limit``) or its motors were
+        asked for more (or less) than they can give."""
         clipped = np.zeros(self.n, dtype=bool)
+        if self.limit is not None:
+            u, clipped = self.limit.apply(u)
         for k in range(self.n_sub):
             tk = t + k * self.h
             for i in range(self.n):

@@ -38,6 +38,7 @@ import numpy as np
 
 from ..errors import ScenarioError
 from . import vehicle_fleet
+from .command_limit import CommandLimit
 from .vehicle import G, VehicleSpec, max_acceleration, nominal_model
 
 #: Natural frequency (rad/s) and damping of the stabilising PD position loop.
@@ -92,6 +93,7 @@ class Identification:
     Gamma_nom: np.ndarray
     saturation: float
     max_speed: float
+    limit: CommandLimit | None = None  # what the vehicle flies (plants.command_limit)
 
     @property
     def dE(self) -> np.ndarray:
@@ -121,6 +123,12 @@ class Identification:
         out["nominal"] = {"E_nom": self.E_nom.tolist(), "Gamma_nom": self.Gamma_nom.tolist()}
         out["uncertainty"] = {"dE": self.dE.tolist(), "dGamma": self.dGamma.tolist()}
         out["saturation"], out["max_speed"] = self.saturation, self.max_speed
+        if self.limit is not None:
+            lim = self.limit
+            out["command_limit"] = {
+                "f_min": lim.f_min, "f_max": lim.f_max, "up": lim.up, "down": lim.down,
+                "max_tilt_deg": float(np.rad2deg(lim.max_tilt)), "sideways": lim.sideways,
+            }  # fmt: skip
         return out
 
 
@@ -303,4 +311,5 @@ def identify(
         Gamma_nom=Gamma_nom,
         saturation=float(fleet.saturation_fraction[0]),
         max_speed=float(np.abs(vs).max()),
+        limit=CommandLimit.of(spec.params),
     )

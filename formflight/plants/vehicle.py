@@ -21,9 +21,13 @@ WindKind = Literal["constant", "sinusoid", "dryden"]
 #: (the reference), ``batched`` all together in the compiled kernel, ``auto`` batched
 #: from :data:`BATCHED_FROM` vehicles on
 Fleet = Literal["auto", "rotorpy", "batched"]
+#: the law's command as it is (``none``), or within what the vehicle flies (``vehicle``:
+#: :class:`~formflight.plants.command_limit.CommandLimit`)
+Limit = Literal["none", "vehicle"]
 COMMANDS: tuple[str, ...] = get_args(Command)
 WIND_KINDS: tuple[str, ...] = get_args(WindKind)
 FLEETS: tuple[str, ...] = get_args(Fleet)
+LIMITS: tuple[str, ...] = get_args(Limit)
 #: ``fleet = "auto"`` steps this many vehicles or more in the batched kernel (fewer go
 #: through RotorPy itself, at ~1.3 ms a vehicle-step: 10 Crazyflies at 500 Hz ~6 s per
 #: second of flight against ~3 ms batched; docs/quadrotors.md)
@@ -40,6 +44,10 @@ REQUIRED_PARAMS = (
 )  # fmt: skip
 #: Optional keys RotorPy reads with a default of 0 (the SE3 controller needs them set).
 ZERO_DEFAULTS = ("c_Dx", "c_Dy", "c_Dz", "k_d", "k_z", "k_h", "k_flap")
+#: The attitude gains of a vehicle file without them: RotorPy's ``SE3Control`` defaults
+#: (its ``Multirotor`` gives ``cmd_acc`` 3000 and 360 instead; set here, both commands fly
+#: the same attitude loop)
+ATTITUDE_DEFAULTS = {"kp_att": 310.0, "kd_att": 57.0}
 #: Standard gravity as RotorPy uses it, m/s^2.
 G = 9.81
 #: Longest physics step, s (RotorPy's motor and attitude loops need far less).
@@ -76,6 +84,8 @@ def checked_params(params: dict[str, Any], source: str) -> dict[str, Any]:
     out = dict(params)
     for k in ZERO_DEFAULTS:
         out.setdefault(k, 0.0)
+    for k, gain in ATTITUDE_DEFAULTS.items():
+        out.setdefault(k, gain)
     n = out["num_rotors"]
     if not isinstance(n, int) or n < 4:
         raise ScenarioError("plant.vehicle", f"{source}: num_rotors must be an integer >= 4")
@@ -99,11 +109,9 @@ def hover_speed(params: dict[str, Any]) -> float:
     return float(np.sqrt(params["mass"] * G / (params["num_rotors"] * params["k_eta"])))
 
 
-def attitude_gains(params: dict[str, Any], command: str) -> tuple[float, float]:
-    """``(kp_att, kd_att)`` the vehicle's attitude loop uses through ``command``: the file's,
-    else RotorPy's defaults (``SE3Control``: 310, 57; ``Multirotor``'s ``cmd_acc``: 3000, 360)."""
-    if command == "cmd_acc":
-        return float(params.get("kp_att", 3000.0)), float(params.get("kd_att", 360.0))
+def attitude_gains(params: dict[str, Any]) -> tuple[float, float]:
+    """``(kp_att, kd_att)`` of the vehicle's attitude loop, either command (the file's, else
+    :data:`ATTITUDE_DEFAULTS`, as :func:`checked_params` sets them)."""
     return float(params.get("kp_att", 310.0)), float(params.get("kd_att", 57.0))
 
 
@@ -202,7 +210,8 @@ class VehicleSpec:
     """A RotorPy plant: ``vehicle`` (a name of :data:`VEHICLES`, or the label of a file whose
     parameters are ``params``), the ``command`` the law's acceleration goes through, the
     ``physics_step`` (s; the SE3 and motor commands are updated once a step), RotorPy's
-    aerodynamics on or off, the wind, and how the fleet is stepped (:data:`Fleet`)."""
+    aerodynamics on or off, the wind, how the fleet is stepped (:data:`Fleet`) and whether
+    the law's command is kept within what the vehicle flies (:data:`Limit`)."""
 
     vehicle: str = "crazyflie"
     command: Command = "cmd_motor_speeds"
@@ -211,11 +220,17 @@ class VehicleSpec:
     wind: WindSpec | None = None
     params: dict[str, Any] = field(default_factory=dict)
     fleet: Fleet = "auto"
+    command_limit: Limit = "none"
 
     def __post_init__(self) -> None:
         if self.fleet not in FLEETS:
             raise ScenarioError(
                 "plant.fleet", f"unknown {quoted(self.fleet)}; use one of {', '.join(FLEETS)}"
+            )
+        if self.command_limit not in LIMITS:
+            raise ScenarioError(
+                "plant.command_limit",
+                f"unknown {quoted(self.command_limit)}; use one of {', '.join(LIMITS)}",
             )
         if self.command not in COMMANDS:
             raise ScenarioError(
@@ -259,8 +274,10 @@ class VehicleSpec:
             out["params"] = _plain(self.params)
         if self.wind is not None:
             out["wind"] = self.wind.to_dict()
-        if self.fleet != "auto":  # (earlier files have no such key)
+        if self.fleet != "auto":  # (earlier files have no such keys)
             out["fleet"] = self.fleet
+        if self.command_limit != "none":
+            out["command_limit"] = self.command_limit
         return out
 
     @classmethod
@@ -275,6 +292,7 @@ class VehicleSpec:
             wind=None if wind is None else WindSpec.from_dict(wind),
             params=dict(d.get("params") or {}),
             fleet=d.get("fleet", "auto"),
+            command_limit=d.get("command_limit", "none"),
         )
 
 

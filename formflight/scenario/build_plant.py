@@ -20,7 +20,7 @@ from .schema import DronesModel, PlantFileModel, WindModel
 from .values import Ctx, per_drone_matrix
 
 #: [plant] keys that only a RotorPy plant takes.
-_ROTORPY_KEYS = ("vehicle", "command", "physics_step", "aero", "wind", "fleet")
+_ROTORPY_KEYS = ("vehicle", "command", "physics_step", "aero", "wind", "fleet", "command_limit")
 #: [plant.wind] keys each kind takes.
 _WIND_KEYS = {
     "constant": ("velocity",),
@@ -78,6 +78,7 @@ def build_plant(ctx: Ctx, m: PlantFileModel | None) -> VehicleSpec | None:
             wind=None if m.wind is None else _wind(ctx, m.wind),
             params=params,
             fleet=m.fleet or "auto",
+            command_limit=m.command_limit or "none",
         )
     except ScenarioError as exc:
         raise ctx.error(exc.field, exc.message) from None

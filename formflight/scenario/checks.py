@@ -34,7 +34,7 @@ from ..core.separation import closest_pairs
 from ..errors import FormflightError
 from ..gains import solver_for
 from ..network import NetworkModel, graph_sequence, joint_reachability, message_bytes
-from ..plants import max_acceleration
+from ..plants import CommandLimit, max_acceleration
 from .delay_margin import (
     DENSE_MAX,
     ObserverLoop,
@@ -753,7 +753,9 @@ def _plant(spec: ScenarioSpec) -> Condition:
         f"RotorPy {veh.vehicle} via {veh.command}, physics step {veh.physics_step:g} s, "
         f"{'batched (compiled RK4)' if veh.batched(spec.n_drones) else 'one by one (RotorPy)'}, "
         f"{'aero' if veh.aero else 'no aero'}, {wind}; at most {max_acceleration(veh.params):.3g} "
-        "m/s^2 upward beyond hover. The conditions above are for the nominal model "
+        f"m/s^2 upward beyond hover; {CommandLimit.of(veh.params).describe()}"
+        f"{'' if veh.command_limit == 'vehicle' else ' (not applied: plant.command_limit)'}"
+        ". The conditions above are for the nominal model "
         "(E_nom, Gamma_nom): the vehicle's attitude and motor lag, quadratic drag, motor "
         "limits and wind are outside them (docs/quadrotors.md)"
     )

@@ -336,6 +336,11 @@ class PlantFileModel(_Model):
         "(one at a time through RotorPy's own step, the reference) or auto (default: "
         "batched from 10 vehicles on)",
     )
+    command_limit: Literal["none", "vehicle"] | None = Field(
+        None,
+        description="rotorpy: vehicle (keep the law's command within the collective thrust "
+        "and tilt the vehicle flies with attitude authority to spare) or none (default)",
+    )
 
 
 class SafetyModel(_Model):
