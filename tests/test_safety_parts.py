@@ -258,3 +258,73 @@ def test_the_report_has_a_safety_filter_section():
     assert "<h2>Safety filter</h2>" in page
     assert f"changed a command during {ds.attrs['filter_active_s']:.3g} s" in page
     assert "Safety filter" not in report_html(simulate(sc))
+
+
+@settings(max_examples=200, deadline=None)
+@given(st.integers(0, 2**32 - 1), st.integers(1, 30))
+def test_conditional_integration_holds_only_what_winds_the_command_out(seed, n):
+    """``held_integration``: a clipped drone holds; a filtered one holds exactly where the
+    period's integration (``du``) moves the law's command farther from the applied one
+    (to first order in ``du``: ``|change - s du| > |change|`` for small ``s``)."""
+    from formflight.plants.limits import held_integration
+
+    rng = np.random.default_rng(seed)
+    clipped, filtered = rng.random(n) < 0.3, rng.random(n) < 0.6
+    du, change = rng.normal(size=(n, 3)), rng.normal(size=(n, 3))
+    held = held_integration(clipped, filtered, du, change)
+    assert (held[clipped]).all()
+    s = 1e-6
+    farther = np.linalg.norm(change - s * du, axis=1) > np.linalg.norm(change, axis=1)
+    clear = np.abs(np.einsum("ni,ni->n", du, change)) > 1e-3  # not a first-order tie
+    free = ~clipped & clear
+    np.testing.assert_array_equal(held[free], (filtered & farther)[free])
+
+
+def test_a_filtered_conditional_flight_integrates_where_it_does_not_wind_up(monkeypatch):
+    """The sampled engine with ``anti_windup = "conditional"`` and the filter: on a period
+    where the filter changed a drone's command (and the limit did not clip it) the
+    internal model integrated exactly where its integration ``du = K_2 dz`` points toward
+    the applied command (``du . (u_applied - u) >= 0``), and held elsewhere; both happen
+    in the paper's jostling start."""
+    from dataclasses import replace
+
+    import formflight.engines.sampled as sampled
+    from formflight.core.controller import internal_model_effect
+    from formflight.scenario.model import Actuation, Safety, paper_scenario
+
+    sc = paper_scenario(1).with_settings(mode="sampled", duration=3.0)
+    act = Actuation(u_max=np.full(sc.n_drones, 30.0), kind="norm", anti_windup="conditional")
+    sc = replace(sc, actuation=act, safety=Safety(1.0, BarrierFilter(sensing_radius=8.0)))
+    swarm = sampled.SampledSwarm(sc)
+    assert swarm.safety is not None
+    seen = {"integrated": 0, "held": 0}
+    record, rule = swarm.safety.apply, sampled.held_integration
+    last: dict[str, np.ndarray] = {}
+
+    def apply(p, v, u, t):  # type: ignore[no-untyped-def]
+        out, filtered = record(p, v, u, t)
+        last.update(u=u.copy(), applied=out.copy(), filtered=filtered.copy())
+        return out, filtered
+
+    def held(clipped, filtered, du, change):  # type: ignore[no-untyped-def]
+        last.update(du=du.copy())
+        return rule(clipped, filtered, du, change)
+
+    swarm.safety.apply = apply  # type: ignore[method-assign]
+    monkeypatch.setattr(sampled, "held_integration", held)
+    for _ in range(300):
+        z_before = swarm.state.z.copy()
+        last.clear()
+        swarm.step()
+        free = last["filtered"] & ~swarm.clipped
+        if not free.any():
+            continue
+        moved = (swarm.state.z != z_before).any(axis=(1, 2))
+        toward = np.einsum("ni,ni->n", last["du"], last["applied"] - last["u"]) >= 0.0
+        np.testing.assert_array_equal(moved[free], toward[free])
+        # the rule saw the tick's own integration: the moved drones' du is K_2 dz
+        du = internal_model_effect(swarm.model.K, swarm.state.z, z_before)
+        np.testing.assert_allclose(du[moved], last["du"][moved], rtol=1e-12, atol=1e-12)
+        seen["integrated"] += int((free & moved).sum())
+        seen["held"] += int((free & ~moved).sum())
+    assert seen["integrated"] > 0 and seen["held"] > 0

@@ -273,8 +273,13 @@ def assert_filter_equal(ds, eng):
 
 @pytest.mark.parametrize(
     "drones",
-    [{}, {"u_max": 30.0, "u_limit": "norm"}, {"u_max": 12.0, "u_limit": "axis"}],
-    ids=["unlimited", "norm-limited", "axis-limited"],
+    [
+        {},
+        {"u_max": 30.0, "u_limit": "norm"},
+        {"u_max": 12.0, "u_limit": "axis"},
+        {"u_max": 30.0, "u_limit": "norm", "anti_windup": "conditional"},
+    ],
+    ids=["unlimited", "norm-limited", "axis-limited", "conditional"],
 )
 def test_lockstep_filtered_flight_is_the_engines(tmp_path, drones):
     """Every message on time: the swarm's filtered flight is the sampled engine's bit for

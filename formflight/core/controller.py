@@ -128,3 +128,11 @@ def closed_loop_matrix(
     """Regulator closed loop ``[[A + B K1, B K2], [G_02 C, G_i1]]`` with the TRUE ``E, Gamma``."""
     Abar, Bbar = augmented_system(alpha, E, Gamma)
     return Abar + Bbar @ K
+
+
+def internal_model_effect(K: np.ndarray, z: np.ndarray, z_before: np.ndarray) -> np.ndarray:
+    """(..., 3) m/s^2: how much moving the internal model from ``z_before`` to ``z``
+    (..., 3, phi+1) moves the command ``u = K_1 x + K_2 z`` (``K`` (..., 3, n)): ``K_2 (z -
+    z_before)``, the law being linear in ``z``."""
+    dz = (z - z_before).reshape(*z.shape[:-2], -1)  # z axis by axis, as in the state
+    return np.einsum("...ij,...j->...i", K[..., 6:], dz)

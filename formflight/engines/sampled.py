@@ -27,7 +27,7 @@ import numpy as np
 import xarray as xr
 from tqdm.auto import tqdm
 
-from ..core.controller import control
+from ..core.controller import control, internal_model_effect
 from ..core.law import ControllerModel, controller_model, controller_tick, gains_moved
 from ..core.observer import estimate
 from ..core.plant import state_matrices
@@ -50,6 +50,7 @@ from ..kernels import (
     swarm_refresh,
 )
 from ..plants import make_plant
+from ..plants.limits import held_integration
 from ..results.dataset import NetCDFStream, dataset_attrs, make_dataset
 from ..scenario.model import Scenario, SimulationSettings
 from .continuous import gain_solver, neighbours
@@ -188,10 +189,11 @@ class SampledSwarm:
             applied, filtered = self.safety.apply(st.p, st.v, u, t0)
         self.clipped = self.true_plant.advance(t0, st.p, st.v, applied)
         if z_before is not None:
-            held_z = self.clipped if self.safety is None else self.clipped | filtered
-            if held_z.any():
-                # conditional integration: no internal-model integration while at the
-                # limit or while the safety filter changes the command
+            held_z = self.clipped
+            if self.safety is not None and filtered.any():
+                du = internal_model_effect(self.model.K, st.z, z_before)
+                held_z = held_integration(held_z, filtered, du, applied - u)
+            if held_z.any():  # conditional integration (plants.limits)
                 st.z[held_z] = z_before[held_z]
         return u
 

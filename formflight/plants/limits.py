@@ -5,7 +5,11 @@ the plant: on its Euclidean norm (``"norm"``, the direction kept) or on each axi
 (``"axis"``). While a drone's command is clipped its internal model ``z_i`` (the integral
 action of the law) keeps integrating the tracking error and winds up; with
 ``anti_windup = "conditional"`` the law stops integrating ``z_i`` on the periods its
-command was clipped (conditional integration), and resumes once it is not.
+command was clipped (conditional integration), and resumes once it is not. Periods on
+which the safety filter changed the command are held only where integrating would push the
+law's next command further from the filtered one (:func:`held_integration`): a swarm the
+filter holds in a jam must still build up the pull toward its slots, or the jam is a fixed
+point.
 """
 
 from __future__ import annotations
@@ -26,6 +30,18 @@ ANTI_WINDUP: tuple[str, ...] = get_args(AntiWindup)
 def _choice(field: str, value: object, choices: tuple[str, ...]) -> None:
     if value not in choices:
         raise ScenarioError(field, f"unknown {quoted(value)}; use one of {', '.join(choices)}")
+
+
+def held_integration(
+    clipped: np.ndarray, filtered: np.ndarray, du: np.ndarray, change: np.ndarray
+) -> np.ndarray:
+    """The drones (N,) bool whose internal model keeps its value over the period
+    (``anti_windup = "conditional"``): those whose command was clipped, and those whose
+    command the safety filter changed (``filtered`` (N,) bool, by ``change = u_applied -
+    u`` (N, 3) m/s^2) where the period's integration moves the law's command by ``du``
+    (N, 3) m/s^2 away from the applied one (``du . change < 0``: the clamping rule of
+    anti-windup, integration stopped only while it winds the command further out)."""
+    return clipped | (filtered & (np.einsum("ni,ni->n", du, change) < 0.0))
 
 
 @dataclass(frozen=True, eq=False)

@@ -42,6 +42,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from ..core.controller import internal_model_effect
 from ..core.graph import local_innovation
 from ..core.law import ControllerModel, gains_moved
 from ..core.observer import estimate
@@ -51,6 +52,7 @@ from ..errors import RiccatiError, ScenarioError, SimulationError
 from ..gains import solver_for
 from ..kernels import DroneLaw, DroneState
 from ..plants import Actuation, LinearPlant, PlantModel, make_plant
+from ..plants.limits import held_integration
 from ..scenario.model import Scenario
 from .messages import PLANT_ID, Gate, Kind, Message, Source, drone_message, leader_message
 from .netlayer import GraphClock, Incoming, SendRules, hears_leader, in_neighbours
@@ -395,16 +397,22 @@ class DroneAgent:
         x = DroneState(p, v, self.alpha, self.zeta, z)
         u, x = self.solver.drone_tick(self.model, x, ia, ip, self.law, dt)
         self.alpha, self.zeta, self.z = x.alpha, x.zeta, x.z
-        filtered = False
+        filtered, law = False, np.asarray(u)
         if shield is not None:
-            u, filtered = shield(np.asarray(u))
+            u, filtered = shield(law)
         if freeze:
-            # conditional integration, as the engine: while the command is clipped (or
-            # the safety filter changes it) the internal model does not integrate (z_i
-            # keeps its value of before the tick)
+            # conditional integration, as the engine (plants.limits.held_integration):
+            # while the command is clipped, or the safety filter changes it and
+            # integrating winds the law's command further from it, the internal model
+            # does not integrate (z_i keeps its value of before the tick)
             if self.actuation is not None:
                 self.clipped = bool(self.actuation.saturate(np.asarray(u)[None])[1][0])
-            if self.clipped or (filtered and self.conditional):
+            held = self.clipped
+            if filtered and self.conditional:
+                du = internal_model_effect(self.model.K[None], self.z[None], z_before[None])
+                change = (np.asarray(u) - law)[None]
+                held = bool(held_integration(np.array([held]), np.array([True]), du, change)[0])
+            if held:
                 self.z = z_before
         return u, drone_message(self.index, inbox.tick + 1, self.alpha, self.phat)
 
