@@ -3,6 +3,7 @@
 
     python benchmarks/safety.py [--n 1000 10000] [--duration 10] [--radius 0.3]
                                 [--sensing 2] [--u-max 4] [--start box|slots]
+                                [--leaders 10] [--model-start zero|slot] [--max-speed auto]
 
 Drones (the paper's vehicles, their acceleration limited to ``u_max``) start uniformly at
 random in a box (mean spacing about 1 m, none closer than twice the radius; or, with
@@ -32,9 +33,11 @@ from formflight.scenario.model import Actuation, Safety, paper_scenario
 
 
 def scenario(n: int, duration: float, radius: float, sensing: float, u_max: float,
-             start: str = "box", seed: int = 0):  # type: ignore[no-untyped-def]  # fmt: skip
+             start: str = "box", seed: int = 0, leaders: int = 10,
+             model_start: str = "zero", max_speed: str = "auto"):  # type: ignore[no-untyped-def]  # fmt: skip
     """``n`` drones at random in a box of mean spacing 1 m (``start = "box"``) or within
-    0.2 m of their slots (``"slots"``), into a 2 m grid."""
+    0.2 m of their slots (``"slots"``), into a 2 m grid; the first ``leaders`` drones hear
+    the leader."""
     base = paper_scenario(1)
     rng = np.random.default_rng(seed)
     cols = int(np.ceil(np.sqrt(n)))
@@ -55,7 +58,7 @@ def scenario(n: int, duration: float, radius: float, sensing: float, u_max: floa
         redo = np.unique(close[:, 1])
         p0[redo] = draw(redo)
     drones = list(range(1, n + 1))
-    edges = knn(drones, slots, 3) + leader_edges(drones[:10])
+    edges = knn(drones, slots, 3) + leader_edges(drones[:leaders])
     graph = Graph.from_edges(n, edges)
     plant = base.plant.__class__(
         *(np.broadcast_to(getattr(base.plant, f)[0], (n, 3, 3)).copy()
@@ -64,9 +67,13 @@ def scenario(n: int, duration: float, radius: float, sensing: float, u_max: floa
     gains = base.gains.of(n, 1.0, 4.0, 1.0)
     sc = replace(base, graph=graph, formation=slots, plant=plant, p_init=p0,
                  v_init=np.zeros((n, 3)), gains=gains, name=f"{n} from a box")  # fmt: skip
-    sc = sc.with_settings(mode="sampled", duration=duration, sample_interval=0.1)
+    sc = sc.with_settings(
+        mode="sampled", duration=duration, sample_interval=0.1, model_start=model_start
+    )
     sc = replace(sc, actuation=Actuation(np.full(n, u_max), "norm", "conditional"))
-    spec = BarrierFilter(sensing_radius=sensing, max_speed="auto")
+    spec = BarrierFilter(
+        sensing_radius=sensing, max_speed=None if max_speed == "none" else max_speed
+    )
     return sc, replace(sc, safety=Safety(radius, spec))
 
 
@@ -80,13 +87,23 @@ def main() -> None:
     ap.add_argument("--start", choices=["box", "slots"], default="box",
                     help="a crowd in a box (the filter busy) or near the slots (a formation "
                     "in flight, the filter mostly idle: its fixed cost)")  # fmt: skip
+    ap.add_argument("--leaders", type=int, default=10, help="drones hearing the leader")
+    ap.add_argument(
+        "--model-start",
+        choices=["zero", "slot"],
+        default="zero",
+        help="the law's internal model at the start (simulation.model_start)",
+    )
+    ap.add_argument("--max-speed", default="auto", help="the speed barrier: auto, none or m/s")
     a = ap.parse_args()
     with single_threaded():
         warm_up("sampled")
         print(f"{'N':>7} {'off s':>8} {'on s':>8} {'ratio':>6} {'min sep m':>10} "
               f"{'viol':>5} {'infeas':>7} {'|e| off':>9} {'|e| on':>9}")  # fmt: skip
         for n in a.n:
-            off_sc, on_sc = scenario(n, a.duration, a.radius, a.sensing, a.u_max, a.start)
+            off_sc, on_sc = scenario(n, a.duration, a.radius, a.sensing, a.u_max, a.start,
+                                     leaders=a.leaders, model_start=a.model_start,
+                                     max_speed=a.max_speed)  # fmt: skip
             t0 = time.perf_counter()
             off = simulate(off_sc)
             t1 = time.perf_counter()

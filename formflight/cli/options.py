@@ -26,6 +26,7 @@ _HELP_ORDER = (
     "mode",
     "rate_hz",
     "gain_tolerance",
+    "model_start",
     "save_internal",
     "record_timing",
 )

@@ -30,6 +30,7 @@ import xarray as xr
 from tqdm.auto import tqdm
 
 from ..core.controller import control
+from ..core.internal_model import slot_start
 from ..core.law import drone_rates
 from ..core.observer import estimate
 from ..core.plant import plant_rates
@@ -89,18 +90,42 @@ class StateLayout:
         return np.concatenate([np.asarray(x).reshape(-1) for x in parts])
 
 
-def initial_state(scenario: Scenario) -> np.ndarray:
-    """Flat initial state: leader ``r0(0)``, drones at rest where given, observers at zero."""
+def initial_state(scenario: Scenario, gains: GainSolver | None = None) -> np.ndarray:
+    """Flat initial state: leader ``r0(0)``, drones where given, observers at zero, the
+    internal models at zero or (``simulation.model_start = "slot"``, from the first
+    ``gains``) at :func:`model_start`'s."""
     lay = layout(scenario)
     n, phi = lay.n, lay.phi
+    z0 = np.zeros((n, 3, phi + 1))
+    if scenario.simulation.model_start == "slot":
+        if gains is None:
+            gains = gain_solver(scenario)
+        z0 = model_start(scenario, gains(np.zeros((n, phi)))[1])
     return lay.join(
         scenario.leader.r0,
         scenario.p_init,
         scenario.v_init,
         np.zeros((n, phi)),
         np.zeros((n, phi, 3)),
-        np.zeros((n, 3, phi + 1)),
+        z0,
     )
+
+
+def model_start(scenario: Scenario, K: np.ndarray) -> np.ndarray:
+    """(N, 3, phi+1): every drone's internal model at the start for ``model_start =
+    "slot"`` from its first gains ``K`` (N, 3, n) (:func:`core.internal_model.slot_start`:
+    the law's first command pulls the drone toward its slot, not the origin)."""
+    try:
+        return slot_start(K, scenario.formation)
+    except np.linalg.LinAlgError:
+        m = (K.shape[-1] - 6) // 3
+        worst = np.linalg.cond(K[:, :, 6::m][:, :, :3])
+        raise SimulationError(
+            'simulation.model_start = "slot": the first gains give no constant internal-model '
+            'mode to start from (singular); use model_start = "zero"',
+            time=0.0,
+            drone=int(np.argmax(~np.isfinite(worst) | (worst > 1e15))) + 1,
+        ) from None
 
 
 def layout(scenario: Scenario) -> StateLayout:
@@ -404,7 +429,7 @@ def simulate_continuous(
         sol = scipy.integrate.solve_ivp(
             counted,
             (0.0, settings.duration),
-            initial_state(scenario),
+            initial_state(scenario, gains),
             method=settings.method,
             t_eval=t_eval,
             rtol=settings.rtol,

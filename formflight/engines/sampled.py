@@ -53,7 +53,7 @@ from ..plants import make_plant
 from ..plants.limits import held_integration
 from ..results.dataset import NetCDFStream, dataset_attrs, make_dataset
 from ..scenario.model import Scenario, SimulationSettings
-from .continuous import gain_solver, neighbours
+from .continuous import gain_solver, model_start, neighbours
 from .links import NetworkLayer
 from .safety import SafetyRecord
 from .threads import Task, over_ranges, over_split, over_tasks, ranges, split, thread_count
@@ -132,6 +132,8 @@ class SampledSwarm:
         self.refreshes = 0  # drone-ticks on which gains were recomputed
         self._ticks: _Ticks = self.gains.pick(self._reference_ticks, self._compiled_ticks)
         self.model = self._ticks.start()
+        if scenario.simulation.model_start == "slot":  # from the first gains, as the tick's
+            self.state.z[:] = model_start(scenario, self.model.K)
 
     def _reference_ticks(self, gains: ReferenceGains) -> _Ticks:
         return _ReferenceTicks(self, gains)

@@ -44,6 +44,7 @@ import numpy as np
 
 from ..core.controller import internal_model_effect
 from ..core.graph import local_innovation
+from ..core.internal_model import slot_start
 from ..core.law import ControllerModel, gains_moved
 from ..core.observer import estimate
 from ..core.zoh import zoh
@@ -206,6 +207,7 @@ class DroneAgent:
             if self.can_hear_leader:
                 self.links[0] = Incoming(sc, (Kind.LEADER, 0, 0), 0, index, self.graphs)
         self.formation = np.array(sc.formation[i])
+        self.start_at_slot = sc.simulation.model_start == "slot"
         self.mu_alpha = float(sc.gains.mu_alpha[i])
         self.mu_zeta = float(sc.gains.mu_zeta[i])
         self.tol = sc.simulation.gain_tolerance
@@ -324,6 +326,8 @@ class DroneAgent:
         """
         if self.model is None:
             self.model, self._dt = self._form(dt), dt
+            if self.start_at_slot:  # from the first gains, as the engine
+                self.z = slot_start(self.model.K, self.formation)
             return True
         moved = bool(gains_moved(self.alpha, self.model.alpha, self.tol))
         if moved:

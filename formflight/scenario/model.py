@@ -26,6 +26,9 @@ from ..safety import BarrierFilter
 
 IntegratorMethod = Literal["DOP853", "RK45", "Radau", "BDF", "LSODA"]
 RiccatiPath = Literal["fast", "reference"]
+#: the internal model's initial state: zero (the paper), or the one that starts each drone
+#: toward its own slot (``core.internal_model.slot_start``)
+ModelStart = Literal["zero", "slot"]
 Mode = Literal["continuous", "sampled"]
 #: scipy ``solve_ivp`` integrators a scenario may name.
 INTEGRATORS: tuple[str, ...] = typing.get_args(IntegratorMethod)
@@ -57,6 +60,9 @@ class Setting:
     minimum: float | None = None
     inclusive: bool = False
     in_file: bool = False
+    #: stored with a result only when not the default (a key added later: the results of
+    #: runs that leave it alone stay byte for byte what they were)
+    stored_if_set: bool = False
 
 
 def _meta(**setting: Any) -> dict[str, Setting]:
@@ -196,6 +202,17 @@ class SimulationSettings:
         ),
     )
 
+    model_start: ModelStart = field(
+        default="zero",
+        metadata=_meta(
+            doc="the internal model's initial state: 'zero' (the paper: the law's first "
+            "commands pull every drone toward the origin) or 'slot' (toward its own slot)",
+            flag_help="The law's internal model starts at zero (the paper: its first "
+            "commands pull every drone toward the origin) or where they pull each drone "
+            "toward its own slot (slot) [default: the scenario's, else zero].",
+            stored_if_set=True,
+        ),
+    )
     save_internal: bool = field(
         default=False,
         metadata=_meta(
@@ -591,7 +608,11 @@ class Scenario:
                 "mu_zeta": self.gains.mu_zeta.tolist(),
                 "kappa": self.gains.kappa.tolist(),
             },
-            "simulation": {f.name: getattr(self.simulation, f.name) for f in setting_fields()},
+            "simulation": {
+                f.name: getattr(self.simulation, f.name)
+                for f in setting_fields()
+                if not f.setting.stored_if_set or getattr(self.simulation, f.name) != f.default
+            },
             "safety": self.safety.to_dict(),
             **({} if self.network is None else {"network": self.network.to_dict()}),
             "plant": {"model": "double-integrator"}
