@@ -17,7 +17,9 @@
 3. ``--engine``: ``examples/crazyflie-1000.toml`` through formflight's sampled engine (the
    paper's law, results kept in memory) for ``--flight`` s: the wall time of the run.
 4. ``--large``: the memory of 10,000 Crazyflies x 10 s through the sampled engine (the
-   example at 10,000 drones; its own process, peak resident set).
+   example at 10,000 drones; its own process, peak resident set). The vehicles' nominal
+   drag model is diagonal but not a multiple of I3, so the gains take the full 21x21
+   Riccati path: its per-drone caches (~0.43 MB a drone) are most of that memory.
 
 The machine's own bound for two threads is printed (``_machine.ceiling``): on a shared VM
 one core may run slower than the other.
@@ -27,6 +29,7 @@ from __future__ import annotations
 
 import argparse
 import copy
+import gc
 import json
 import platform
 import resource
@@ -153,7 +156,8 @@ def engine(count: int, seconds: float, threads: int) -> dict:
     sc = _example(count, seconds)
     warm_up()
     with single_threaded(), compute_threads(threads):
-        simulate(_example(count, 0.1))  # the fleet's kernel compiled or loaded
+        simulate(_example(100, 0.1))  # the fleet's kernel compiled or loaded
+        gc.collect()  # (its swarm's gains and caches gone before the timed run)
         t0 = time.perf_counter()
         ds = simulate(sc)  # type: ignore[arg-type]
         wall = time.perf_counter() - t0

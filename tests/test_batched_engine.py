@@ -132,3 +132,11 @@ def test_the_swarm_plant_flies_the_batched_fleet() -> None:
     s = sc.simulation
     k = np.minimum(np.round(s.times * s.rate_hz).astype(int), res.x.shape[0] - 1)
     assert np.abs(res.p[k] - eng["p"].values).max() < 1e-9
+
+
+def test_a_batched_run_compiles_its_kernel_first() -> None:
+    from formflight.engines.compile import _kernels, cache_is_cold, prepare
+
+    prepare([parse_document(_large(BATCHED_FROM, 0.1)).scenario()], notice=None)
+    assert all(k.overloads for k in _kernels("quadrotor"))
+    assert not cache_is_cold(["quadrotor"])

@@ -21,8 +21,9 @@ MODES = ("continuous", "sampled")
 #: About how long compiling each mode's kernels alone takes with a cold cache (s, the
 #: 2-core development machine, 2026-12-24: continuous 25-43 s, sampled 37 s, both 36-57 s,
 #: the longer ones with the other core busy; the middle is quoted); ``"implicit"``: the
-#: Jacobian of continuous runs with Radau or BDF (18 s measured on the shared machine).
-COMPILE_S = {"continuous": 35, "sampled": 32, "implicit": 20, "safety": 20}
+#: Jacobian of continuous runs with Radau or BDF (18 s measured on the shared machine);
+#: ``"quadrotor"``: the batched RotorPy fleet (plants.BatchedFleet; 7.3 s measured).
+COMPILE_S = {"continuous": 35, "sampled": 32, "implicit": 20, "safety": 20, "quadrotor": 8}
 #: Seconds of :data:`COMPILE_S` that the continuous and sampled modes share (the gains,
 #: the separation): compiled once when a run needs both.
 SHARED_S = 20
@@ -43,6 +44,10 @@ def _kernels(mode: str) -> list[Any]:
         return [kernels.swarm_rhs, closest_pairs_grid]
     if mode == "implicit":
         return [kernels.swarm_jacobian]
+    if mode == "quadrotor":  # the batched RotorPy fleet (plants.BatchedFleet)
+        from ..kernels.quadrotor import fleet_advance
+
+        return [fleet_advance]
     if mode == "safety":
         from ..kernels.safety import filter_range, moved_apart, sensed_neighbours
         from ..kernels.safety_estimate import estimate_model, estimate_update
@@ -117,8 +122,22 @@ def warm_up(modes: Sequence[str] = MODES, notice: Callable[[str], None] | None =
             elif mode == "safety":  # the paper's drones start 5 m apart: all sensed
                 sampled = sc.with_settings(mode="sampled")
                 simulate_sampled(sampled.with_safety(radius=1.0, filter="barrier"))
+            elif mode == "quadrotor":
+                _fly_a_quadrotor()
             else:
                 simulate_sampled(sc.with_settings(mode="sampled"))
+
+
+def _fly_a_quadrotor() -> None:
+    """One period of one batched vehicle in a Dryden gust (every branch compiled)."""
+    import numpy as np
+
+    from ..plants import BatchedFleet, VehicleSpec, WindSpec
+
+    spec = VehicleSpec(wind=WindSpec("dryden"), fleet="batched")
+    BatchedFleet(spec, np.zeros((1, 3)), np.zeros((1, 3)), 0.01).advance(
+        0.0, np.zeros((1, 3)), np.zeros((1, 3)), np.zeros((1, 3))
+    )
 
 
 def prepare(scenarios: Iterable[Any], notice: Callable[[str], None] | None = say) -> None:
@@ -136,4 +155,6 @@ def prepare(scenarios: Iterable[Any], notice: Callable[[str], None] | None = say
                 modes.append("implicit")
             if sc.safety.filter is not None:
                 modes.append("safety")
+            if sc.vehicle is not None and sc.vehicle.batched(sc.n_drones):
+                modes.append("quadrotor")
     warm_up(list(dict.fromkeys(modes)), notice)
