@@ -5,8 +5,10 @@ that draws the same numbers in the same order from the same state repeats those 
 A stream is one row of ``key`` (M, 624) uint32 with its ``pos`` (M,), ``has_gauss`` (M,)
 and ``gauss`` (M,): the fields of ``RandomState.get_state()``. :func:`uniform` is
 ``RandomState.uniform(low, high)``, :func:`normal` ``RandomState.normal(loc, scale)``
-(the polar method with its cached second value), bit for bit (``tests/test_quadrotor_kernel.py``).
-Rows are independent: disjoint rows may be drawn from in parallel threads.
+(the polar method with its cached second value), bit for bit (``tests/test_pairs.py``).
+Rows are independent: disjoint rows may be drawn from in parallel threads. (numba's cache
+of a caller in another module, ``quadrotor.fleet_advance``, does not see edits here: clear
+``kernels/__pycache__/quadrotor.*`` after one.)
 """
 
 from __future__ import annotations
