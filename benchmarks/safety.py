@@ -20,6 +20,7 @@ from __future__ import annotations
 import argparse
 import time
 from dataclasses import replace
+from pathlib import Path
 
 import numpy as np
 from scipy.spatial import cKDTree
@@ -28,8 +29,11 @@ from formflight.blas import single_threaded
 from formflight.core.graph import Graph
 from formflight.engines import simulate, warm_up
 from formflight.safety import BarrierFilter
+from formflight.scenario import load_scenario
 from formflight.scenario.generators import knn, leader_edges
 from formflight.scenario.model import Actuation, Safety, paper_scenario
+
+ROOT = Path(__file__).resolve().parents[1]
 
 
 def scenario(n: int, duration: float, radius: float, sensing: float, u_max: float,
@@ -77,6 +81,43 @@ def scenario(n: int, duration: float, radius: float, sensing: float, u_max: floa
     return sc, replace(sc, safety=Safety(radius, spec))
 
 
+def crazyflies_from_a_box(n: int = 20, duration: float = 20.0, seed: int = 5):  # type: ignore[no-untyped-def]  # fmt: skip
+    """``n`` RotorPy Crazyflies (``examples/crazyflie.toml``'s vehicle, gains, leader and
+    Dryden gust) started at rest uniformly at random in a box of mean spacing 0.5 m (none
+    closer than 0.25 m), into a 0.5 m grid; the vehicle's command limit, conditional
+    anti-windup and the slot start; radius 0.1 m, sensing 0.6 m, ``max_speed = "auto"``.
+    Returns the unfiltered and the filtered scenario."""
+    base = load_scenario(ROOT / "examples" / "crazyflie.toml")
+    radius = 0.1
+    rng = np.random.default_rng(seed)
+    side = 0.5 * n ** (1 / 3)
+    lift = np.array([0.0, 0.0, 0.5])
+    p0 = rng.uniform(0, side, size=(n, 3)) + lift
+    while (close := cKDTree(p0).query_pairs(0.25, output_type="ndarray")).size:
+        redo = np.unique(close[:, 1])
+        p0[redo] = rng.uniform(0, side, size=(redo.size, 3)) + lift
+    cols = 5
+    k = np.arange(n)
+    slots = np.stack([0.5 * (k % cols), -0.5 * (k // cols), np.zeros(n)], axis=1)
+    drones = list(range(1, n + 1))
+    graph = Graph.from_edges(n, knn(drones, slots, 3) + leader_edges(drones[:4]))
+    pl = base.plant
+    plant = pl.__class__(
+        *(np.broadcast_to(getattr(pl, f)[0], (n, 3, 3)).copy()
+          for f in ("E_nom", "Gamma_nom", "dE", "dGamma"))
+    )  # fmt: skip
+    g = base.gains
+    gains = g.of(n, float(g.mu_alpha[0]), float(g.mu_zeta[0]), float(g.kappa[0]))
+    assert base.vehicle is not None
+    sc = replace(base, graph=graph, formation=slots, plant=plant, p_init=p0,
+                 v_init=np.zeros((n, 3)), gains=gains, name=f"{n} crazyflies from a box",
+                 vehicle=replace(base.vehicle, command_limit="vehicle"),
+                 actuation=Actuation(None, "norm", "conditional"))  # fmt: skip
+    sc = sc.with_settings(duration=duration, model_start="slot")
+    spec = BarrierFilter(sensing_radius=0.6, max_speed="auto")
+    return sc, replace(sc, safety=Safety(radius, spec))
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--n", type=int, nargs="+", default=[1000])
@@ -95,15 +136,23 @@ def main() -> None:
         help="the law's internal model at the start (simulation.model_start)",
     )
     ap.add_argument("--max-speed", default="auto", help="the speed barrier: auto, none or m/s")
+    ap.add_argument("--crazyflies", type=int, default=0, metavar="N",
+                    help="instead: N RotorPy Crazyflies from a box in a gust (radius 0.1 m, "
+                    "--duration s; crazyflies_from_a_box)")  # fmt: skip
     a = ap.parse_args()
     with single_threaded():
-        warm_up("sampled")
+        warm_up(["sampled"])
         print(f"{'N':>7} {'off s':>8} {'on s':>8} {'ratio':>6} {'min sep m':>10} "
               f"{'viol':>5} {'infeas':>7} {'|e| off':>9} {'|e| on':>9}")  # fmt: skip
-        for n in a.n:
-            off_sc, on_sc = scenario(n, a.duration, a.radius, a.sensing, a.u_max, a.start,
-                                     leaders=a.leaders, model_start=a.model_start,
-                                     max_speed=a.max_speed)  # fmt: skip
+        for n in [a.crazyflies] if a.crazyflies else a.n:
+            if a.crazyflies:
+                off_sc, on_sc = crazyflies_from_a_box(n, a.duration)
+            else:
+                off_sc, on_sc = scenario(
+                    n, a.duration, a.radius, a.sensing, a.u_max, a.start,
+                    leaders=a.leaders, model_start=a.model_start, max_speed=a.max_speed,
+                )  # fmt: skip
+            radius = on_sc.safety.radius
             t0 = time.perf_counter()
             off = simulate(off_sc)
             t1 = time.perf_counter()
@@ -111,7 +160,7 @@ def main() -> None:
             t2 = time.perf_counter()
             sep = on["min_separation"].values
             e = [float(np.linalg.norm(d["e"].values[-1], axis=-1).max()) for d in (off, on)]
-            bad, infeasible = int((sep < a.radius).sum()), on.attrs["filter_infeasible_ticks"]
+            bad, infeasible = int((sep < radius).sum()), on.attrs["filter_infeasible_ticks"]
             print(f"{n:>7} {t1 - t0:>8.2f} {t2 - t1:>8.2f} {(t2 - t1) / (t1 - t0):>6.2f} "
                   f"{np.nanmin(sep):>10.4g} {bad:>5} {infeasible:>7} {e[0]:>9.3g} "
                   f"{e[1]:>9.3g}")  # fmt: skip

@@ -279,3 +279,23 @@ def test_a_filtered_crazyflie_flight_predicts_with_the_nominal_model():
     assert "filter_model_error" not in on.attrs  # nothing fitted
     assert on.attrs["filter_max_change"] <= 2.0 * float(np.abs(off.u.values).max())
     assert np.isfinite(on.p.values).all()
+
+
+def test_crazyflies_from_a_box_in_a_gust_keep_their_radius():
+    """20 RotorPy Crazyflies (the batched fleet, Dryden gust, the vehicle's command limit)
+    started at random in a box of mean spacing 0.5 m into a 0.5 m grid: unfiltered some
+    pass closer than the 0.1 m radius; filtered none does, and the formation ends as
+    close to its slots as the unfiltered one (the filter idle long before the end: the
+    same final error to the law's residual, 1e-2 m)."""
+    from benchmarks.safety import crazyflies_from_a_box
+
+    off_sc, on_sc = crazyflies_from_a_box(20, 20.0)
+    off, on = simulate(off_sc), simulate(on_sc)
+    radius = on_sc.safety.radius
+    assert int((off.min_separation.values < radius).sum()) > 0  # the start is a real crowd
+    assert int((on.min_separation.values < radius).sum()) == 0
+    assert float(np.nanmin(on.min_separation.values)) >= radius
+    tail = on.time.values >= 15.0
+    assert float(on.filter_active.values[tail].max()) == 0.0  # idle over the last 5 s
+    e_off, e_on = (float(np.linalg.norm(d.e.values[-1], axis=-1).max()) for d in (off, on))
+    assert abs(e_on - e_off) < 1e-2, (e_on, e_off)
