@@ -6,8 +6,11 @@
 1. **Cost per vehicle-step** (one physics step of one vehicle: wind, SE3 controller, motors,
    rigid body) at each N, measured side by side in this run: the per-vehicle RotorPy path
    (``plants.RotorPyFleet``: RotorPy's ``Multirotor.step``, scipy RK45, and ``SE3Control``;
-   flat in N, so a few periods of at most 10 of the N vehicles are timed), the batched
-   fleet (``plants.BatchedFleet``) on one thread and on ``--threads`` (the sampled engine's
+   flat in N, so a few periods of at most 10 of the N vehicles are timed), RotorPy's own
+   batched torch classes on the CPU (``BatchedMultirotor`` with its ``rk4``,
+   ``BatchedSE3Control``, ``BatchedDrydenGust``; ``--threads`` torch threads; needs
+   torchdiffeq and roma, in the ``test`` extra), the batched fleet
+   (``plants.BatchedFleet``) on one thread and on ``--threads`` (the sampled engine's
    ``engines.threads.over_split``), and their ratios. Crazyflies hovering near their slots
    under a PD law at 100 Hz, physics at 500 Hz, Dryden gusts (the crazyflie example's).
    ``--large`` adds N = 10,000.
@@ -98,17 +101,62 @@ def _rotorpy(n: int, periods: int) -> float:
     return _per_step(RotorPyFleet(spec, p, v, 1.0 / RATE), slots, p, v, periods)
 
 
+def _torch(n: int, steps: int, threads: int) -> float:
+    """Seconds per vehicle-step of RotorPy's own batched torch classes (``BatchedMultirotor``
+    with its ``rk4``, ``BatchedSE3Control``, ``BatchedDrydenGust``) on the CPU, ``threads``
+    torch threads; NaN without torch, torchdiffeq and roma (the ``test`` extra)."""
+    try:
+        import roma  # noqa: F401
+        import torch
+        import torchdiffeq  # noqa: F401
+        from rotorpy.controllers.quadrotor_control import BatchedSE3Control
+        from rotorpy.vehicles.multirotor import BatchedMultirotor, BatchedMultirotorParams
+        from rotorpy.wind.dryden_winds import BatchedDrydenGust
+    except ImportError:
+        return float("nan")
+    from formflight.plants.vehicle import hover_speed
+
+    torch.set_num_threads(threads)
+    dev, d = torch.device("cpu"), torch.float64
+    q = VehicleSpec().params
+    bp = BatchedMultirotorParams([q] * n, n, dev)
+    slots, p, v = (torch.tensor(a, dtype=d) for a in _start(n))
+    st = {
+        "x": p, "v": v, "q": torch.tensor([[0.0, 0.0, 0.0, 1.0]] * n, dtype=d),
+        "w": torch.zeros(n, 3, dtype=d), "wind": torch.zeros(n, 3, dtype=d),
+        "rotor_speeds": torch.full((n, 4), hover_speed(q), dtype=d),
+    }  # fmt: skip
+    body = BatchedMultirotor(bp, n, st, dev, aero=True, integrator="rk4")
+    se3 = BatchedSE3Control(bp, n, dev)
+    wind = (torch.tensor(np.tile(a, (n, 1)), dtype=d) for a in (GUST.velocity, GUST.sigma))
+    gust = BatchedDrydenGust(STEP, *wind, GUST.altitude, dev)
+    zero, yaw = torch.zeros(n, 3, dtype=d), torch.zeros(n, dtype=d)
+    spent = 0.0
+    for k in range(steps + 1):
+        t0 = time.perf_counter()
+        st["wind"] = gust.update(k * STEP, st["x"])
+        u = -4.0 * (st["x"] - slots) - 3.0 * st["v"]
+        flat = {"x": st["x"], "x_dot": st["v"], "x_ddot": u, "x_dddot": zero,
+                "x_ddddot": zero, "yaw": yaw, "yaw_dot": yaw}  # fmt: skip
+        st = body.step(st, se3.update(k * STEP, st, flat), STEP)
+        spent += (time.perf_counter() - t0) if k else 0.0  # the first step warms up
+    return spent / (steps * n)
+
+
 def costs(ns: list[int], threads: int) -> None:
     print(f"cost per vehicle-step, us (law {RATE:g} Hz, physics {1 / STEP:g} Hz, Dryden gusts)")
-    head = f"{'N':>6} {'RotorPy':>9} {'batched 1t':>11} {f'batched {threads}t':>11} "
-    print(head + f"{'ratio 1t':>9} {f'ratio {threads}t':>9} {f'{threads}t/1t':>7}")
+    head = f"{'N':>6} {'RotorPy':>9} {f'torch {threads}t':>9} {'batched 1t':>11} "
+    head += f"{f'batched {threads}t':>11} {'ratio 1t':>9} {f'ratio {threads}t':>9} "
+    print(head + f"{f'torch/{threads}t':>8} {f'{threads}t/1t':>7}")
     for n in ns:
         ref = _rotorpy(n, 4 if n <= 100 else 2)
+        batch = _torch(n, 20 if n <= 100 else 3, threads)
         periods = max(20, min(400, 400_000 // n))
         one, many = _batched(n, 1, periods), _batched(n, threads, periods)
         print(
-            f"{n:>6} {ref * 1e6:>9.1f} {one * 1e6:>11.3f} {many * 1e6:>11.3f} "
-            f"{ref / one:>9.0f} {ref / many:>9.0f} {one / many:>7.2f}"
+            f"{n:>6} {ref * 1e6:>9.1f} {batch * 1e6:>9.1f} {one * 1e6:>11.3f} "
+            f"{many * 1e6:>11.3f} {ref / one:>9.0f} {ref / many:>9.0f} {batch / many:>8.0f} "
+            f"{one / many:>7.2f}"
         )
 
 

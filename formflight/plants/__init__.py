@@ -3,13 +3,15 @@ RotorPy quadrotors. One interface, :class:`PlantModel`; the law never sees which
 
 from __future__ import annotations
 
-from collections.abc import Callable
 from typing import TYPE_CHECKING, Protocol
 
 import numpy as np
 
 from ..core.plant import Plant
 from ..lazy import lazy_attributes
+from .choice import Over as Over
+from .choice import _serial
+from .choice import vehicle_fleet as vehicle_fleet
 from .command_limit import CommandLimit as CommandLimit
 from .limits import ANTI_WINDUP as ANTI_WINDUP
 from .limits import LIMIT_KINDS as LIMIT_KINDS
@@ -28,8 +30,8 @@ from .vehicle import nominal_model as nominal_model
 
 if TYPE_CHECKING:
     from .batched import BatchedFleet as BatchedFleet
+    from .choice import step_cost as step_cost
     from .fleet import RotorPyFleet as RotorPyFleet
-    from .fleet import step_cost as step_cost
     from .identify import Identification as Identification
     from .identify import identify as identify
 
@@ -37,21 +39,13 @@ if TYPE_CHECKING:
 _LAZY = {
     "BatchedFleet": ".batched",
     "RotorPyFleet": ".fleet",
-    "step_cost": ".fleet",
+    "step_cost": ".choice",
     "Identification": ".identify",
     "identify": ".identify",
 }
 
 
 __getattr__ = lazy_attributes(__name__, _LAZY, globals())
-
-
-#: ``over(work, n)`` runs ``work(lo, hi)`` over disjoint ranges covering ``0 .. n`` (threads)
-Over = Callable[[Callable[[int, int], None], int], None]
-
-
-def _serial(work: Callable[[int, int], None], n: int) -> None:
-    work(0, n)
 
 
 class PlantModel(Protocol):
@@ -70,25 +64,6 @@ class PlantModel(Protocol):
     def saturation_fraction(self) -> np.ndarray:
         """(N,) fraction of steps so far on which each drone met an actuator limit."""
         ...
-
-
-def vehicle_fleet(
-    vehicle: VehicleSpec,
-    p_init: np.ndarray,
-    v_init: np.ndarray,
-    control_dt: float,
-    over: Over = _serial,
-) -> RotorPyFleet | BatchedFleet:
-    """N RotorPy vehicles from ``p_init, v_init`` (N, 3): a :class:`BatchedFleet` (its
-    ranges of vehicles run by ``over``, e.g. in threads) or a :class:`RotorPyFleet`, as
-    ``vehicle.fleet`` and N say (:meth:`VehicleSpec.batched`)."""
-    if vehicle.batched(int(p_init.shape[0])):
-        from .batched import BatchedFleet
-
-        return BatchedFleet(vehicle, p_init, v_init, control_dt, over)
-    from .fleet import RotorPyFleet
-
-    return RotorPyFleet(vehicle, p_init, v_init, control_dt)
 
 
 def make_plant(

@@ -14,7 +14,7 @@ numbers. Needs numpy and numba only (RotorPy for a named vehicle's parameters).
 from __future__ import annotations
 
 from collections.abc import Callable
-from typing import TYPE_CHECKING, Any
+from typing import Any
 
 import numpy as np
 
@@ -23,8 +23,9 @@ from ..kernels import quadrotor as kq
 from .command_limit import CommandLimit
 from .vehicle import G, VehicleSpec, WindSpec, attitude_gains, hover_speed, unflyable
 
-if TYPE_CHECKING:
-    from . import Over
+#: ``over(work, n)`` runs ``work(lo, hi)`` over disjoint ranges covering ``0 .. n`` (threads;
+#: ``plants.Over``)
+Ranges = Callable[[Callable[[int, int], None], int], None]
 
 
 def _serial(work: Callable[[int, int], None], n: int) -> None:
@@ -109,7 +110,7 @@ class BatchedFleet:
         p_init: np.ndarray,
         v_init: np.ndarray,
         control_dt: float,
-        over: Over = _serial,
+        over: Ranges = _serial,
     ) -> None:
         self.spec, self.over = spec, over
         self.n_sub = spec.substeps(control_dt)

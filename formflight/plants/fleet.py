@@ -196,22 +196,3 @@ class RotorPyFleet:
     def saturation_fraction(self) -> np.ndarray:
         """(N,) fraction of physics steps on which a drone's motors were at a limit."""
         return self.saturated_steps / max(self.steps, 1)
-
-
-def step_cost(spec: VehicleSpec, steps: int = 25, n: int = 1) -> float:
-    """Seconds one vehicle's physics step takes here (the wind, the command and the step)
-    in a fleet of ``n`` vehicles hovering (the fleet ``spec`` gives ``n``: batched or
-    RotorPy's, :func:`~formflight.plants.vehicle_fleet`), one thread: what a real-time
-    plant must budget for."""
-    import time
-
-    from . import vehicle_fleet
-
-    p, v = np.zeros((n, 3)), np.zeros((n, 3))
-    fleet = vehicle_fleet(spec, p.copy(), v.copy(), spec.physics_step)
-    u = np.zeros((n, 3))
-    fleet.advance(0.0, p, v, u)  # first call: imports and caches (or compiles)
-    start = time.perf_counter()
-    for k in range(steps):
-        fleet.advance(k * spec.physics_step, p, v, u)
-    return (time.perf_counter() - start) / (steps * n)

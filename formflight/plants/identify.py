@@ -37,7 +37,7 @@ from typing import Any
 import numpy as np
 
 from ..errors import ScenarioError
-from . import vehicle_fleet
+from .choice import vehicle_fleet
 from .command_limit import CommandLimit
 from .vehicle import G, VehicleSpec, max_acceleration, nominal_model
 
