@@ -31,6 +31,16 @@ def quoted(value: object, limit: int = MAX_QUOTE) -> str:
     return shorten(repr(value), limit)
 
 
+def control_character(text: str) -> str | None:
+    """The first control character of ``text`` as ``U+XXXX`` (C0, DEL, C1: NUL, escape
+    sequences, carriage returns that would forge or hide terminal lines), or None."""
+    for ch in text:
+        o = ord(ch)
+        if o < 0x20 or 0x7F <= o < 0xA0:
+            return f"U+{o:04X}"
+    return None
+
+
 class FormflightError(Exception):
     """Base class of all formflight errors."""
 

@@ -174,10 +174,12 @@ def test_big_yaml_refused(tmp_path):
     _refused(path, "file")
 
 
-def test_endless_device_read_in_bounded_pieces(tmp_path):
+def test_an_endless_device_is_not_read(tmp_path):
+    """A link to /dev/zero (size 0, never ends) is refused as not a regular file before
+    it is opened; a regular file is read at most ``MAX_FILE_BYTES + 1`` bytes."""
     link = tmp_path / "zero.toml"
-    link.symlink_to("/dev/zero")  # reports size 0, never ends
-    assert f"{MAX_FILE_BYTES + 1:,} bytes" in _refused(link, "file")
+    link.symlink_to("/dev/zero")
+    assert "not a regular file" in _refused(link, "file")
 
 
 def test_file_at_the_size_limit_is_read_in_bounded_time(tmp_path):
@@ -347,3 +349,122 @@ def test_load_spec_error_carries_the_shortened_source(tmp_path):
     with pytest.raises(ScenarioError) as info:
         load_spec(path)
     assert len(str(info.value)) < 1000 and "more characters" in str(info.value)
+
+
+# -- what the file is, what a name may hold, graphs, result files -----------------------------
+
+
+def test_only_regular_files_are_read(tmp_path):
+    """A FIFO (which would block the reading forever) and a folder are refused, one line,
+    exit 2, before anything opens them: by ``check`` and by ``run``, scenario or result."""
+    import os
+
+    for name in ("pipe.toml", "pipe.nc"):
+        fifo = tmp_path / name
+        os.mkfifo(fifo)
+        _refused(fifo, "file")
+        code, out, dt = _cli("run", str(fifo), "--out", str(tmp_path / "o"))
+        assert code == 2 and "not a regular file" in out and dt < QUICK_S, out
+    from formflight.scenario import load_spec
+
+    folder = tmp_path / "folder.toml"
+    folder.mkdir()
+    with pytest.raises(ScenarioError, match="folder"):
+        load_spec(folder)
+
+
+@pytest.mark.parametrize(
+    "name", ["paper\x00x", "\x1b]0;title\x07", "a\rforged line", "bell\x07", "c1\x9b"]
+)
+def test_names_with_control_characters_are_refused(tmp_path, name):
+    """A NUL (which the result file cannot store) or a terminal control sequence in the
+    run's or the leader's name: one line naming the field, the character escaped."""
+
+    def run_name(doc):
+        doc["name"] = name
+
+    def leader_name(doc):
+        doc["leader"]["name"] = name
+
+    for field, change in (("name", run_name), ("leader.name", leader_name)):
+        line = _refused(_paper(tmp_path, "bad.toml", change), field)
+        assert "control character U+" in line
+        assert all(ch.isprintable() for ch in line), repr(line)
+
+
+@pytest.mark.parametrize(
+    ("generator", "field"),
+    [({"kind": "random", "p": 1.0, "seed": 1}, "graph.generator.p"),
+     ({"kind": "knn", "k": 9999}, "graph.generator.k")],
+)  # fmt: skip
+def test_a_graph_is_bounded_before_its_edges_are_made(tmp_path, generator, field):
+    """10,000 drones and a generator that would make 1e8 edges (a 3 KB file): refused from
+    its parameters in bounded time, naming the parameter, before any edge is made."""
+    import tracemalloc
+
+    from formflight.scenario.schema import MAX_EDGES
+
+    def change(doc):
+        eye, zero = np.eye(3).tolist(), np.zeros((3, 3)).tolist()
+        doc["drones"] = {
+            "E_nom": (-np.eye(3)).tolist(), "Gamma_nom": eye, "dE": zero, "dGamma": zero,
+            "count": 10_000, "p_init": [0.0, 0.0, 0.0], "v_init": [0.0, 0.0, 0.0],
+        }  # fmt: skip
+        doc["graph"] = {"generator": generator, "leader_to": [1]}
+        doc["formation"] = {"shape": "grid", "spacing": 2.0}
+
+    path = _paper(tmp_path, "dense.toml", change)
+    tracemalloc.start()
+    line = _refused(path, field)
+    peak = tracemalloc.get_traced_memory()[1]
+    tracemalloc.stop()
+    assert f"{MAX_EDGES:,}" in line
+    assert peak < 500e6, peak  # far from the 1e8 edges' gigabytes
+
+
+def _result(tmp_path: Path) -> Path:
+    """A real result file of a short paper run."""
+    code, out, _ = _cli(
+        "run", str(ROOT / "examples" / "paper.toml"), "--duration", "1", "--out",
+        str(tmp_path / "r"), "--no-progress",
+    )  # fmt: skip
+    assert code == 0, out
+    (nc,) = (tmp_path / "r").glob("*.nc")
+    return nc
+
+
+def _restored(nc: Path, dest: Path, scenario: str) -> Path:
+    """``nc`` with its stored scenario replaced by ``scenario`` (JSON text)."""
+    import shutil
+
+    import h5netcdf
+
+    shutil.copy(nc, dest)
+    with h5netcdf.File(dest, "a") as f:
+        f.attrs["scenario"] = scenario
+    return dest
+
+
+def test_a_result_file_is_held_to_the_scenario_limits(tmp_path):
+    """The stored scenario of a ``.nc`` given to ``check``: nested JSON (which would raise
+    RecursionError) and a leader beyond ``MAX_Q`` are refused with one line; a damaged
+    file too."""
+    import json
+
+    nc = _result(tmp_path)
+    import h5netcdf
+
+    with h5netcdf.File(nc, "r") as f:
+        text = f.attrs["scenario"]
+    doc = json.loads(text)
+    deep = text[:-1] + ', "deep": ' + "[" * 100_000 + "]" * 100_000 + "}"  # valid JSON
+    line = _refused(_restored(nc, tmp_path / "deep.nc", deep), "scenario")
+    assert "nested" in line
+    big = {**doc, "leader": {**doc["leader"], "S0": [[0.0] * 100] * 100}}
+    _refused(_restored(nc, tmp_path / "big.nc", json.dumps(big)), "leader.S0")
+    damaged = tmp_path / "damaged.nc"
+    data = bytearray(nc.read_bytes())
+    data[len(data) // 3 : len(data) // 3 + 4096] = b"\xff" * 4096
+    damaged.write_bytes(bytes(data))
+    code, out, _ = _cli("check", str(damaged))
+    assert code == 2 and out.startswith("error:") and len(out.strip().splitlines()) == 1, out

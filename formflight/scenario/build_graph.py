@@ -12,7 +12,7 @@ from ..core.graph import Graph, edge_error, node_error
 from ..errors import quoted
 from . import generators as gen
 from .messages import join, shown, suggest, validate_model
-from .schema import GeneratorKind, GeneratorModel, GraphModel
+from .schema import MAX_EDGES, GeneratorKind, GeneratorModel, GraphModel
 from .values import Ctx, number
 
 
@@ -66,8 +66,33 @@ _GEN_ONLY = {
 }
 
 
+def _bounded(ctx: Ctx, m: GeneratorModel, path: str, size: int, made: int) -> None:
+    """Refuse a generator over ``size`` drones that could take the graph past
+    :data:`~.schema.MAX_EDGES` edges (``made`` already), from its parameters alone."""
+    per = {"chain": 1.0, "ring": 1.0, "star": 1.0, "knn": float(m.k or 0)}
+    if m.kind == "random":  # its expected count, and the spanning tree laid first
+        most = (m.p or 0.0) * size * (size - 1) + size
+    else:
+        most = per[m.kind] * size
+    most *= 2.0 if m.bidirectional else 1.0
+    if made + most > MAX_EDGES:
+        what = {"random": "p", "knn": "k"}.get(m.kind)
+        fix = f"lower {what} or " if what else ""
+        raise ctx.error(
+            join(path, what) if what else path,
+            f"would make about {most:,.0f} edges; a graph may have at most {MAX_EDGES:,} "
+            f"({fix}use fewer drones)",
+        )
+
+
 def _generated(
-    ctx: Ctx, m: GeneratorModel, path: str, n: int, points: np.ndarray, roots: Sequence[int]
+    ctx: Ctx,
+    m: GeneratorModel,
+    path: str,
+    n: int,
+    points: np.ndarray,
+    roots: Sequence[int],
+    made: int = 0,
 ) -> list[tuple[int, int, float]]:
     given = m.model_fields_set
     for key, kinds in _GEN_ONLY.items():
@@ -81,6 +106,7 @@ def _generated(
         else list(range(1, n + 1))
     )
     w, both = m.weight, m.bidirectional
+    _bounded(ctx, m, path, len(nodes), made)
     if m.kind == "chain":
         return gen.chain(nodes, w, both)
     if m.kind == "ring":
@@ -189,7 +215,8 @@ def build_graph(ctx: Ctx, m: GraphModel, n: int, points: np.ndarray) -> tuple[Gr
     if m.generator is not None:
         for data, path in _generator_tables(ctx, m.generator):
             gm = validate_model(GeneratorModel, data, path, ctx.source)
-            for src, dst, w in _generated(ctx, gm, path, n, points, leader_to):
+            made = len(edges.origin)
+            for src, dst, w in _generated(ctx, gm, path, n, points, leader_to, made):
                 edges.add(src, dst, w, path)
         if not leader_to and not any(s == 0 for s, _ in edges.origin):
             raise ctx.error(

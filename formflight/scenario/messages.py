@@ -147,7 +147,7 @@ def _message(err: Any, model: type[BaseModel]) -> tuple[str, str]:
         }[kind]
         bound = next(iter(err.get("ctx", {}).values()), "?")
         return path, f"must be {op} {bound}, got {shown(value)}"
-    if kind == "string_too_long":
+    if kind == "string_too_long" or (kind == "too_long" and isinstance(value, str)):
         most = err.get("ctx", {}).get("max_length", "?")
         return path, f"is too long ({len(value)} characters; at most {most}){desc}"
     if kind == "too_long":
@@ -158,6 +158,8 @@ def _message(err: Any, model: type[BaseModel]) -> tuple[str, str]:
         choices = [c.strip().strip("'") for c in expected.replace(" or ", ", ").split(",")]
         hint = suggest(str(value), choices) if isinstance(value, str) else ""
         return path, f"must be one of {expected}, got {shown(value)}{hint}"
+    if kind == "value_error":  # a validator's own message, without pydantic's prefix
+        return path, str(err.get("ctx", {}).get("error", err["msg"]))
     return path, f"{err['msg']}{desc}"
 
 

@@ -19,7 +19,7 @@ from ..core.assumptions import finite_array
 from ..core.graph import Graph, paper_graph
 from ..core.leader import Leader, paper_leader
 from ..core.plant import Plant
-from ..errors import ScenarioError, quoted
+from ..errors import ScenarioError, control_character, quoted
 from ..network import NetworkModel
 from ..plants import Actuation, VehicleSpec
 from ..safety import BarrierFilter
@@ -523,6 +523,12 @@ class Scenario:
                 raise ScenarioError(f"gains.{attr}", f"needs one value per drone ({n})")
         if len(self.name) > MAX_NAME:
             raise ScenarioError("name", f"is {len(self.name)} characters long; at most {MAX_NAME}")
+        for key, text in (("name", self.name), ("leader.name", self.leader.name)):
+            bad = control_character(text)
+            if bad is not None:
+                raise ScenarioError(
+                    key, f"contains the control character {bad}; use printable characters"
+                )
         err = result_size_error(self.simulation, n, self.leader.phi)
         if err is not None:
             raise err

@@ -11,20 +11,23 @@ each as a :class:`ScenarioError` naming the file and the dotted field path.
 
 from __future__ import annotations
 
+import json
 import logging
 import math
 import os
 import re
+import stat
 import tomllib
 from pathlib import Path
 from typing import Any
 
 import h5netcdf
+import numpy as np
 import yaml
 
-from ..errors import ScenarioError, quoted
+from ..errors import ScenarioError, quoted, shorten
 from .messages import join
-from .schema import MAX_ABS
+from .schema import MAX_ABS, MAX_Q
 
 log = logging.getLogger(__name__)
 
@@ -85,18 +88,66 @@ FORMATS = {".toml": "toml", ".yaml": "yaml", ".yml": "yaml"}
 RESULT_SUFFIX = ".nc"
 
 
+#: The largest scenario a result file may store (its JSON ``scenario`` attribute, bytes):
+#: a stored scenario lists every drone's matrices, so it outgrows its scenario file (about
+#: 12 MB at 10,000 drones); beyond this it is not read.
+MAX_STORED_BYTES = 256 << 20
+
+
 def read_result_attrs(path: str | Path) -> dict[str, Any]:
-    """The global attributes of the result file (netCDF) ``path``."""
+    """The global attributes of the result file (netCDF) ``path``; a file that is not a
+    regular one, is damaged, or stores a scenario beyond the limits (its size, nesting,
+    the leader's ``q``) is refused with a :class:`ScenarioError`."""
     src = str(path)
+    regular_file(Path(path), src)
     try:
         with h5netcdf.File(path, "r") as f:
-            return dict(f.attrs)
+            attrs = dict(f.attrs)
     except FileNotFoundError:
         raise ScenarioError("file", "no such file", src) from None
     except OSError as exc:
         raise ScenarioError(
             "file", f"cannot be read as a netCDF result ({exc.strerror or exc})", src
         ) from None
+    except (KeyError, AttributeError, RuntimeError, ValueError, TypeError) as exc:
+        raise ScenarioError(
+            "file", f"is a damaged netCDF result ({type(exc).__name__}: {shorten(str(exc))})", src
+        ) from None
+    _check_stored(attrs.get("scenario"), src)
+    return attrs
+
+
+def _check_stored(text: Any, source: str) -> None:
+    """Refuse a stored scenario larger than :data:`MAX_STORED_BYTES` or nested deeper than
+    :data:`MAX_DEPTH` (bounded from its brackets, before JSON's recursive parser sees it),
+    or whose leader is larger than the file schema's ``MAX_Q``."""
+    if isinstance(text, bytes):
+        text = text.decode("utf-8", errors="replace")
+    if not isinstance(text, str):
+        return  # (stored_dict says what is missing)
+    if len(text) > MAX_STORED_BYTES:
+        raise ScenarioError(
+            "scenario",
+            f"the stored scenario is {len(text):,} bytes; at most {MAX_STORED_BYTES:,}",
+            source,
+        )
+    raw = np.frombuffer(text.encode("utf-8"), dtype=np.uint8)
+    step = np.isin(raw, _OPENERS).astype(np.int64) - np.isin(raw, _CLOSERS)
+    if step.size and int(np.cumsum(step).max()) > MAX_DEPTH:
+        raise ScenarioError("scenario", f"the stored scenario is nested more than {MAX_DEPTH} "
+                            "levels deep", source)  # fmt: skip
+    try:
+        s0 = json.loads(text).get("leader", {}).get("S0")
+    except (ValueError, AttributeError):
+        return  # (stored_dict says it is not JSON)
+    if isinstance(s0, list) and len(s0) > MAX_Q:
+        raise ScenarioError(
+            "leader.S0", f"the stored leader has q = {len(s0)}; at most {MAX_Q}", source
+        )
+
+
+_OPENERS = np.frombuffer(b"[{", dtype=np.uint8)
+_CLOSERS = np.frombuffer(b"]}", dtype=np.uint8)
 
 
 def file_format(path: Path, field: str = "file", source: str | None = None) -> str:
@@ -118,14 +169,30 @@ def _too_large(size: int, source: str | None) -> ScenarioError:
     )
 
 
+def regular_file(path: Path, source: str | None = None) -> None:
+    """Refuse ``path`` unless it is a regular file (a FIFO or a device would block the
+    reading or never end; a folder cannot be read), before it is opened."""
+    try:
+        mode = path.stat().st_mode
+    except FileNotFoundError:
+        raise ScenarioError("file", "no such file", source) from None
+    except OSError as exc:
+        raise ScenarioError("file", f"cannot be read ({exc.strerror or exc})", source) from None
+    if not stat.S_ISREG(mode):
+        kind = "a folder" if stat.S_ISDIR(mode) else "not a regular file (a FIFO, socket or device)"
+        raise ScenarioError("file", f"is {kind}; give a scenario or result file", source)
+
+
 def read_document(path: str | Path) -> dict[str, Any]:
     """The file's contents as plain data (dicts, lists, numbers, strings, booleans).
 
-    At most :data:`MAX_FILE_BYTES` are read, whatever the file claims to be.
+    Only a regular file is read, and at most :data:`MAX_FILE_BYTES` of it, whatever the
+    file claims to be.
     """
     p = Path(path)
     src = str(path)
     fmt = file_format(p, "file", src)
+    regular_file(p, src)
     try:
         with p.open("rb") as fh:
             size = os.fstat(fh.fileno()).st_size

@@ -9,11 +9,12 @@ depend on ``drones.count`` and are checked by :mod:`formflight.scenario.values`.
 from __future__ import annotations
 
 import json
-from typing import TYPE_CHECKING, Any, Literal
+from typing import TYPE_CHECKING, Annotated, Any, Literal
 
-from pydantic import BaseModel, ConfigDict, Field, SkipValidation, create_model
+from pydantic import AfterValidator, BaseModel, ConfigDict, Field, SkipValidation, create_model
 from pydantic.json_schema import GenerateJsonSchema
 
+from ..errors import control_character
 from .model import MAX_NAME, SAFETY_RADIUS_DOC, setting_fields
 
 _CONFIG = ConfigDict(strict=True, extra="forbid", allow_inf_nan=False)
@@ -25,6 +26,10 @@ _CONFIG = ConfigDict(strict=True, extra="forbid", allow_inf_nan=False)
 #: by components: under 1 s at 10,000). Larger swarms fly from Python (the engines take
 #: 100,000 drones: benchmarks/sampled_scale.py).
 MAX_DRONES = 10_000
+#: The most edges a file's ``[graph]`` may make (explicit, generated and the leader's), a
+#: hundred per drone at ``MAX_DRONES``: bounded from the generators' parameters before any
+#: edge is made (a ``random`` graph of ``p = 1`` over 10,000 drones would be 1e8 edges).
+MAX_EDGES = 1_000_000
 MAX_DEGREE = 12
 MAX_SINUSOIDS = 16
 MAX_OMEGA = 1e4
@@ -43,6 +48,18 @@ Mat3 = tuple[Vec3, Vec3, Vec3]
 #: A 3x3 matrix per drone: ``c`` (c I3 for every drone), one 3x3 matrix for every drone,
 #: or a list with one entry (a number or a 3x3 matrix) per drone.
 PerDroneMatrix = float | Mat3 | list[float | Mat3]
+
+
+def _printable(text: str) -> str:
+    bad = control_character(text)
+    if bad is not None:
+        raise ValueError(f"contains the control character {bad}; use printable characters")
+    return text
+
+
+#: a string printed on terminals and into files: no control characters (a NUL, an escape
+#: sequence or a carriage return would break the files or forge terminal lines)
+Printable = Annotated[str, AfterValidator(_printable)]
 
 
 class _Model(BaseModel):
@@ -126,7 +143,7 @@ class LeaderModel(_Model):
     r0: SkipValidation[list[float]] | None = Field(
         None, description="explicit initial exosystem state (q numbers)"
     )
-    name: str | None = Field(
+    name: Printable | None = Field(
         None, max_length=MAX_NAME, description=f"a label for the leader (<= {MAX_NAME} characters)"
     )
 
@@ -540,7 +557,7 @@ class NetworkFileModel(_Model):
 class ScenarioFile(_Model):
     """A formflight scenario (Gao, Li & Cai, Drones 2022)."""
 
-    name: str | None = Field(
+    name: Printable | None = Field(
         None,
         max_length=MAX_NAME,
         description=f"a label for the run (default: the file name; <= {MAX_NAME} characters)",
