@@ -114,3 +114,43 @@ def test_check_and_identify_show_the_limit() -> None:
     assert "command limit: specific thrust" in out and "not applied" not in out
     run = CliRunner().invoke(main, ["identify", "crazyflie", "--duration", "2", "--no-progress"])
     assert "command limit: specific thrust 1.96..15.3" in run.output
+
+
+@settings(max_examples=200, deadline=None)
+@given(
+    st.lists(st.floats(-1, 1), min_size=3, max_size=3).filter(lambda d: np.linalg.norm(d) > 1e-3),
+    st.sampled_from(["crazyflie", "hummingbird"]),
+)
+def test_the_braking_bound_is_inside_the_limit_in_every_direction(d: list, name: str) -> None:
+    """``CommandLimit.braking`` (the ball about hover inside the limit): an acceleration of
+    that size in any direction passes the limit unchanged, and a little more does not in
+    the tightest direction."""
+    lim = CommandLimit.of(named_params(name))
+    r = lim.braking
+    u = r * (1.0 - 1e-9) * np.asarray(d) / np.linalg.norm(d)
+    out, limited = lim.apply(u[None])
+    assert not limited[0]
+    np.testing.assert_allclose(out[0], u, rtol=0, atol=1e-12)
+    tight = [np.array([0.0, 0.0, 1.0]), np.array([0.0, 0.0, -1.0])]
+    assert any(lim.apply((1.01 * r * t)[None])[1][0] for t in tight) or r < lim.sideways
+
+
+def test_the_filter_brakes_within_the_vehicles_limit() -> None:
+    """A command-limited vehicle's filter assumes half the limit's braking bound (as half
+    the smallest ``u_max`` for double integrators); an unlimited one the default."""
+    from dataclasses import replace
+
+    from formflight.engines.safety import barrier_params
+    from formflight.safety import BarrierFilter
+    from formflight.safety.spec import BRAKING_SHARE, DEFAULT_BRAKING
+    from formflight.scenario import load_scenario
+    from formflight.scenario.model import Safety
+    from tests.test_plants import EXAMPLES
+
+    sc = load_scenario(EXAMPLES / "crazyflie.toml")
+    sc = replace(sc, safety=Safety(0.1, BarrierFilter()))
+    assert sc.vehicle is not None
+    assert barrier_params(sc).braking == DEFAULT_BRAKING
+    limited = replace(sc, vehicle=replace(sc.vehicle, command_limit="vehicle"))
+    bound = CommandLimit.of(named_params("crazyflie")).braking
+    assert barrier_params(limited).braking == pytest.approx(BRAKING_SHARE * bound)

@@ -9,6 +9,7 @@ from dataclasses import replace
 import numpy as np
 
 from ..gains import GainSolver
+from ..plants.command_limit import vehicle_reach
 from ..safety import FALLBACK, KEPT, BarrierParams, SafetyFilter
 from ..safety.estimate import ModelEstimate
 from ..scenario.model import Scenario
@@ -25,6 +26,7 @@ def barrier_params(scenario: Scenario) -> BarrierParams:
     return BarrierParams.resolve(
         spec, scenario.safety.radius, scenario.plant.E_nom, scenario.plant.Gamma_nom,
         act.u_max, act.kind == "norm", 1.0 / scenario.simulation.rate_hz,
+        vehicle_reach(scenario.vehicle),
     )  # fmt: skip
 
 

@@ -63,6 +63,14 @@ class CommandLimit:
         """The largest horizontal acceleration at zero vertical acceleration, m/s^2."""
         return float(min(G * np.tan(self.max_tilt), np.sqrt(max(self.f_max**2 - G**2, 0.0))))
 
+    @property
+    def braking(self) -> float:
+        """m/s^2: the largest acceleration it lets through in every direction, the radius
+        of the largest ball about hover inside the limit (up to ``f_max``, down to
+        ``f_min``, the tilt cone's distance ``g sin(max_tilt)``): a vehicle can brake this
+        hard whichever way it flies."""
+        return float(min(self.up, self.down, G * np.sin(self.max_tilt)))
+
     def apply(self, u: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """``(u_limited (N, 3), limited (N,) bool)`` for commands ``u`` (N, 3) m/s^2."""
         f = np.array(u, dtype=float)
@@ -85,3 +93,12 @@ class CommandLimit:
             f"(up {self.up:.3g}, down {self.down:.3g} m/s^2), tilt <= "
             f"{np.rad2deg(self.max_tilt):.3g} deg (sideways {self.sideways:.3g} m/s^2 level)"
         )
+
+
+def vehicle_reach(vehicle: Any) -> float | None:
+    """m/s^2: :attr:`CommandLimit.braking` of a vehicle (a ``plants.VehicleSpec``) whose
+    command is limited (``command_limit = "vehicle"``); None otherwise (no vehicle, or
+    nothing bounds its command)."""
+    if vehicle is None or vehicle.command_limit != "vehicle":
+        return None
+    return CommandLimit.of(vehicle.params).braking

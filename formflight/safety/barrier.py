@@ -96,9 +96,12 @@ class BarrierParams:
         u_max: np.ndarray | None,
         norm_limit: bool,
         tick: float,
+        reach: float | None = None,
     ) -> BarrierParams:
         """The defaults of ``spec`` filled in from the scenario's radius, limits and
-        controller period ``tick`` (s)."""
+        controller period ``tick`` (s); ``reach``: m/s^2 every drone can accelerate in
+        every direction where its limit is not ``u_max`` (a vehicle's command limit,
+        :attr:`plants.CommandLimit.braking`)."""
         n = E_nom.shape[0]
         lim = np.full(n, np.inf) if u_max is None else np.asarray(u_max, dtype=float)
         finite = lim[np.isfinite(lim)]
@@ -106,6 +109,8 @@ class BarrierParams:
             braking = spec.braking
         elif finite.size:
             braking = BRAKING_SHARE * float(finite.min())
+        elif reach is not None:
+            braking = BRAKING_SHARE * reach
         else:
             braking = DEFAULT_BRAKING
         sensing = spec.sensing_radius or DEFAULT_SENSING * radius

@@ -9,6 +9,7 @@ import numpy as np
 from scipy.linalg import expm
 
 from ..core.separation import closest_pairs
+from ..plants.command_limit import vehicle_reach
 from ..safety import BarrierParams
 from .spec import ScenarioSpec
 
@@ -51,7 +52,7 @@ def filter_conditions(spec: ScenarioSpec) -> list[Line]:
     prm = BarrierParams.resolve(
         filt, radius, np.broadcast_to(spec.E_nom, (spec.n_drones, 3, 3)),
         np.broadcast_to(spec.Gamma_nom, (spec.n_drones, 3, 3)), spec.actuation.u_max,
-        spec.actuation.kind == "norm", 1.0 / spec.settings.rate_hz,
+        spec.actuation.kind == "norm", 1.0 / spec.settings.rate_hz, vehicle_reach(spec.vehicle),
     )  # fmt: skip
     out: list[Line] = []
     scaled = np.asarray(spec.formation, dtype=float) * prm.scale
