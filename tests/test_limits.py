@@ -468,3 +468,28 @@ def test_a_result_file_is_held_to_the_scenario_limits(tmp_path):
     damaged.write_bytes(bytes(data))
     code, out, _ = _cli("check", str(damaged))
     assert code == 2 and out.startswith("error:") and len(out.strip().splitlines()) == 1, out
+
+
+@pytest.mark.parametrize(
+    ("dwell", "duration", "words"),
+    [(1e-9, 20.0, "shorter than one controller period"), (0.01, 20_000.0, "switches; at most")],
+)
+def test_random_switching_is_bounded_before_its_sequence_is_made(tmp_path, dwell, duration, words):
+    """A random ``[network.switching]`` faster than the controller ticks, or with more
+    switches than ``MAX_SWITCHES``, is refused naming ``dwell`` (it was "out of memory")."""
+
+    def change(doc):
+        doc["simulation"].update(mode="sampled", duration=duration)
+        doc["network"] = {
+            "loss": 0.1,
+            "switching": {
+                "kind": "random", "dwell": dwell,
+                "graphs": [[[0, 1], [1, 2], [1, 3], [2, 4], [3, 5]],
+                           [[0, 1], [1, 2], [2, 3], [3, 4], [4, 5]]],
+            },
+        }  # fmt: skip
+
+    line = _refused(_paper(tmp_path, "switch.toml", change), "network.switching.dwell")
+    assert words in line
+    code, out, dt = _cli("run", str(tmp_path / "switch.toml"), "--out", str(tmp_path / "o"))
+    assert code == 2 and "network.switching.dwell" in out and dt < QUICK_S, out

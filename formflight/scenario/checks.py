@@ -31,7 +31,7 @@ from ..core.controller import closed_loop_matrix
 from ..core.leader import checked_minimal_polynomial
 from ..core.leader_spec import signal_degree
 from ..core.separation import closest_pairs
-from ..errors import FormflightError
+from ..errors import FormflightError, ScenarioError
 from ..gains import solver_for
 from ..network import NetworkModel, graph_sequence, joint_reachability, message_bytes
 from ..plants import CommandLimit, max_acceleration
@@ -43,7 +43,7 @@ from .delay_margin import (
     tick_margin,
     tick_stable,
 )
-from .model import network_error
+from .model import network_error, switching_error
 from .safety_checks import filter_conditions
 from .spec import ScenarioSpec
 
@@ -699,6 +699,10 @@ def _network(
 ) -> list[Condition]:
     """The ``[network]`` table: runnable in this mode, what it does, switching windows."""
     out = []
+    try:  # a bound on the work below: refused (exit 2)
+        switching_error(net, spec.settings)
+    except ScenarioError as exc:
+        raise ScenarioError(exc.field, exc.message, spec.source) from None
     try:
         network_error(net, spec.settings)
         out.append(Condition("standing", "network: sampled-data mode, send rate", True, "ok"))

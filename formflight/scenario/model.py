@@ -39,6 +39,8 @@ MAX_TICKS = 10_000_000
 MAX_RESULT_BYTES = 4 * 2**30
 #: Longest name of a run or a leader, in characters (plots and tables show it).
 MAX_NAME = 200
+#: The most graph switches a random ``[network.switching]`` may make over a flight.
+MAX_SWITCHES = 1_000_000
 #: Numbers a result stores per drone and sample besides ``alpha`` (phi more): p, v, e, u,
 #: p_hat, three each (the dataset's layout; tests/test_limits.py ties the two together).
 STORED_PER_DRONE = 15
@@ -406,6 +408,7 @@ def network_error(network: NetworkModel, settings: SimulationSettings) -> None:
             f"unreliable links need the sampled-data mode, not {settings.mode!r}: set "
             'simulation.mode = "sampled" (or --mode sampled), or remove the [network] table',
         )
+    switching_error(network, settings)
     rate = network.rate_hz
     if rate is None:
         return
@@ -416,6 +419,28 @@ def network_error(network: NetworkModel, settings: SimulationSettings) -> None:
             f"{rate:g} Hz must be the controller rate {settings.rate_hz:g} Hz divided by a "
             "whole number (drones send at most once a tick)",
         )
+
+
+def switching_error(network: NetworkModel, settings: SimulationSettings) -> None:
+    """Raise the error for a random ``[network.switching]`` that would switch faster than
+    the controller ticks or more than :data:`MAX_SWITCHES` times (bounded before any graph
+    sequence is made)."""
+    sw = network.switching
+    if sw is not None and sw.kind == "random":
+        period = 1.0 / settings.rate_hz
+        if sw.dwell < period * (1 - 1e-9):
+            raise ScenarioError(
+                "network.switching.dwell",
+                f"{sw.dwell:g} s is shorter than one controller period ({period:g} s): the "
+                "graph can change at most once a tick; give at least that",
+            )
+        switches = settings.duration / sw.dwell + 1
+        if switches > MAX_SWITCHES:
+            raise ScenarioError(
+                "network.switching.dwell",
+                f"{sw.dwell:g} s over {settings.duration:g} s makes {switches:,.0f} switches; at "
+                f"most {MAX_SWITCHES:,} (a longer dwell or a shorter flight)",
+            )
 
 
 def _actuation(actuation: Actuation, n: int) -> Actuation:
