@@ -493,3 +493,34 @@ def test_random_switching_is_bounded_before_its_sequence_is_made(tmp_path, dwell
     assert words in line
     code, out, dt = _cli("run", str(tmp_path / "switch.toml"), "--out", str(tmp_path / "o"))
     assert code == 2 and "network.switching.dwell" in out and dt < QUICK_S, out
+
+
+@pytest.mark.parametrize(("key", "value"), [("rtol", 1e-300), ("atol", 1e-300)])
+def test_tolerances_float64_cannot_meet_are_refused(tmp_path, key, value):
+    """``rtol = 1e-300`` (and atol) passed ``check`` and then failed in ``run`` with an
+    IndexError; now both refuse it naming the key and its floor."""
+    path = _paper(tmp_path, "tol.toml", lambda d: d["simulation"].__setitem__(key, value))
+    line = _refused(path, f"simulation.{key}")
+    assert "must be >=" in line
+    code, out, _ = _cli("run", str(path), "--out", str(tmp_path / "o"))
+    assert code == 2 and f"simulation.{key}" in out, out
+
+
+def test_an_integrator_that_fails_at_once_is_a_named_error():
+    """A solver failing before its first output time (no sample at all) is a
+    SimulationError at t = 0, not an IndexError."""
+    from unittest import mock
+
+    import scipy.integrate
+
+    from formflight.engines import simulate
+    from formflight.errors import SimulationError
+
+    class Failed:
+        status, message, t, y = -1, "Required step size is less than spacing", np.zeros(0), None
+
+    sc = paper_scenario(1).with_settings(duration=1.0)
+    with mock.patch.object(scipy.integrate, "solve_ivp", return_value=Failed()):
+        with pytest.raises(SimulationError, match="integrator failed") as info:
+            simulate(sc)
+    assert "t = 0" in str(info.value) or info.value.time == 0.0

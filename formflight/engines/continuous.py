@@ -440,7 +440,8 @@ def simulate_continuous(
         bar.close()
     wall = _time.perf_counter() - start
     if sol.status != 0:
-        raise SimulationError(f"integrator failed: {sol.message}", time=float(sol.t[-1]))
+        last = float(sol.t[-1]) if len(sol.t) else 0.0  # (none: failed before t_eval[0])
+        raise SimulationError(f"integrator failed: {sol.message}", time=last)
     Y = sol.y.T  # (T, size)
     for k in (0, Y.shape[0] - 1):
         _check_state(lay, float(sol.t[k]), Y[k])

@@ -39,6 +39,10 @@ MAX_TICKS = 10_000_000
 MAX_RESULT_BYTES = 4 * 2**30
 #: Longest name of a run or a leader, in characters (plots and tables show it).
 MAX_NAME = 200
+#: The integrator's tightest tolerances: scipy raises any rtol below 100 eps (2.2e-14) to
+#: it, and with an atol of 1e-300 no step size meets the tolerance where a state crosses 0.
+MIN_RTOL = 1e-13
+MIN_ATOL = 1e-20
 #: The most graph switches a random ``[network.switching]`` may make over a flight.
 MAX_SWITCHES = 1_000_000
 #: Numbers a result stores per drone and sample besides ``alpha`` (phi more): p, v, e, u,
@@ -143,19 +147,23 @@ class SimulationSettings:
     rtol: float = field(
         default=1e-8,
         metadata=_meta(
-            doc="continuous mode: relative tolerance of the integrator (> 0; default 1e-8)",
-            flag_help="Continuous mode: relative tolerance of the integrator [default: the "
-            "scenario's [simulation] rtol, else 1e-8].",
-            minimum=0,
+            doc="continuous mode: relative tolerance of the integrator (>= 1e-13, float64's "
+            "reach; default 1e-8)",
+            flag_help="Continuous mode: relative tolerance of the integrator, >= 1e-13 "
+            "[default: the scenario's [simulation] rtol, else 1e-8].",
+            minimum=MIN_RTOL,
+            inclusive=True,
         ),
     )
     atol: float = field(
         default=1e-10,
         metadata=_meta(
-            doc="continuous mode: absolute tolerance of the integrator (> 0; default 1e-10)",
-            flag_help="Continuous mode: absolute tolerance of the integrator [default: the "
-            "scenario's [simulation] atol, else 1e-10].",
-            minimum=0,
+            doc="continuous mode: absolute tolerance of the integrator (>= 1e-20; default "
+            "1e-10)",
+            flag_help="Continuous mode: absolute tolerance of the integrator, >= 1e-20 "
+            "[default: the scenario's [simulation] atol, else 1e-10].",
+            minimum=MIN_ATOL,
+            inclusive=True,
         ),
     )
     method: IntegratorMethod = field(
