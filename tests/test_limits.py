@@ -356,7 +356,8 @@ def test_load_spec_error_carries_the_shortened_source(tmp_path):
 
 def test_only_regular_files_are_read(tmp_path):
     """A FIFO (which would block the reading forever) and a folder are refused, one line,
-    exit 2, before anything opens them: by ``check`` and by ``run``, scenario or result."""
+    exit 2, before anything opens them: by ``check`` and ``run`` (scenario or result),
+    ``report`` and ``animate``."""
     import os
 
     for name in ("pipe.toml", "pipe.nc"):
@@ -364,6 +365,9 @@ def test_only_regular_files_are_read(tmp_path):
         os.mkfifo(fifo)
         _refused(fifo, "file")
         code, out, dt = _cli("run", str(fifo), "--out", str(tmp_path / "o"))
+        assert code == 2 and "not a regular file" in out and dt < QUICK_S, out
+    for command, out_name in (("report", "r.html"), ("animate", "a.gif")):
+        code, out, dt = _cli(command, str(tmp_path / "pipe.nc"), "--out", str(tmp_path / out_name))
         assert code == 2 and "not a regular file" in out and dt < QUICK_S, out
     from formflight.scenario import load_spec
 

@@ -7,6 +7,7 @@ inside the commands, so that ``formflight --help`` starts quickly.
 
 from __future__ import annotations
 
+import stat
 from collections.abc import Callable, Iterable
 from pathlib import Path
 from typing import TYPE_CHECKING
@@ -37,9 +38,11 @@ def open_result(path: Path) -> xr.Dataset:
         raise ScenarioError(_FIELD, f"{path} does not exist; {_FIX}")
     if path.is_dir():
         raise ScenarioError(_FIELD, f"{path} is a folder; {_FIX} (e.g. {path}/NAME.nc)")
+    if not stat.S_ISREG(path.stat().st_mode):  # a FIFO would block the reading for ever
+        raise ScenarioError(_FIELD, f"{path} is not a regular file (a FIFO or device); {_FIX}")
     try:
         ds = load_dataset(path)
-    except (OSError, ValueError) as exc:
+    except (OSError, ValueError, KeyError, AttributeError, RuntimeError, TypeError) as exc:
         reason = str(exc).split("(")[0].strip() or type(exc).__name__
         raise ScenarioError(_FIELD, f"{path} is not a netCDF file ({reason}); {_FIX}") from None
     try:
