@@ -298,3 +298,26 @@ def test_a_signal_the_caller_ignores_stays_ignored(tmp_path):
     code, err = run.finish()
     assert code == 143, err
     assert snapshot(out) is None
+
+
+@pytest.mark.parametrize("sig", [signal.SIGTERM, signal.SIGHUP, signal.SIGINT])
+def test_a_signal_while_a_command_is_starting_is_one_line_and_128_plus_n(sig, capsys):
+    """A real signal arriving while a command's module is imported (before the command's
+    own handler): one line and exit 128 + N, not a silent death or a traceback."""
+    import os
+
+    from formflight.cli.exits import starting
+
+    def load() -> None:
+        os.kill(os.getpid(), sig)
+        for _ in range(1000):  # the handler runs between bytecodes
+            pass
+        raise AssertionError("the signal did not stop the import")
+
+    with pytest.raises(SystemExit) as info:
+        starting("run", load)
+    assert info.value.code == 128 + sig
+    err = capsys.readouterr().err.strip().splitlines()
+    assert err == [f"formflight run stopped by {signal.Signals(sig).name} while starting; "
+                   "nothing was done"]  # fmt: skip
+    assert signal.getsignal(signal.SIGTERM) is not None

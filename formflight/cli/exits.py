@@ -145,6 +145,37 @@ def friendly(func: F) -> F:
     return wrapper  # type: ignore[return-value]
 
 
+def starting(command: str, load: Callable[[], Any]) -> Any:
+    """``load()`` (a command's module import: numpy, scipy, xarray, a second or two) with
+    SIGTERM and SIGHUP raising as ctrl-c does, and any of them answered with one line and
+    128 + N: before :func:`stoppable`'s handler is in place a signal would otherwise kill
+    the process silently, or ctrl-c print a traceback from deep inside an import."""
+    old: dict[signal.Signals, Any] = {}
+    main = threading.current_thread() is threading.main_thread()
+
+    def on_signal(signum: int, frame: FrameType | None) -> None:
+        raise Stopped(signum)
+
+    if main:
+        old[signal.SIGINT] = signal.getsignal(signal.SIGINT)
+        for sig in STOP_SIGNALS:
+            if signal.getsignal(sig) != signal.SIG_IGN:
+                old[sig] = signal.signal(sig, on_signal)
+    try:
+        return load()
+    except KeyboardInterrupt as exc:
+        signum = int(getattr(exc, "signum", signal.SIGINT))
+        if main:  # one message, however many signals follow (restored below)
+            for held in old:
+                signal.signal(held, signal.SIG_IGN)
+        _say(f"formflight {command} stopped by {signal.Signals(signum).name} while starting; "
+             "nothing was done")  # fmt: skip
+        sys.exit(128 + signum)
+    finally:
+        for again, handler in old.items():
+            signal.signal(again, handler)
+
+
 def stoppable(func: F) -> F:
     """Make SIGTERM and SIGHUP stop the command as ctrl-c does, with one line and 128 + N.
 

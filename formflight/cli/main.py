@@ -12,6 +12,7 @@ import importlib
 
 import click
 
+from .exits import starting
 from .logs import command_logging, level_for
 
 #: name -> (module of formflight.cli, the command in it, its summary): in the order of a
@@ -88,7 +89,8 @@ class _Commands(click.Group):
         if cmd_name not in COMMANDS:
             return None
         module, name, _ = COMMANDS[cmd_name]
-        command = getattr(importlib.import_module(f"{__package__}.{module}"), name)
+        loaded = starting(cmd_name, lambda: importlib.import_module(f"{__package__}.{module}"))
+        command = getattr(loaded, name)
         assert isinstance(command, click.Command)
         return command
 

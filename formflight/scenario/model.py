@@ -158,8 +158,7 @@ class SimulationSettings:
     atol: float = field(
         default=1e-10,
         metadata=_meta(
-            doc="continuous mode: absolute tolerance of the integrator (>= 1e-20; default "
-            "1e-10)",
+            doc="continuous mode: absolute tolerance of the integrator (>= 1e-20; default 1e-10)",
             flag_help="Continuous mode: absolute tolerance of the integrator, >= 1e-20 "
             "[default: the scenario's [simulation] atol, else 1e-10].",
             minimum=MIN_ATOL,
