@@ -464,6 +464,8 @@ def test_a_result_file_is_held_to_the_scenario_limits(tmp_path):
     deep = text[:-1] + ', "deep": ' + "[" * 100_000 + "]" * 100_000 + "}"  # valid JSON
     line = _refused(_restored(nc, tmp_path / "deep.nc", deep), "scenario")
     assert "nested" in line
+    code, out, _ = _cli("report", str(tmp_path / "deep.nc"), "--out", str(tmp_path / "r.html"))
+    assert code == 2 and "nested" in out and len(out.strip().splitlines()) == 1, out
     big = {**doc, "leader": {**doc["leader"], "S0": [[0.0] * 100] * 100}}
     _refused(_restored(nc, tmp_path / "big.nc", json.dumps(big)), "leader.S0")
     damaged = tmp_path / "damaged.nc"

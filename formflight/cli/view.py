@@ -33,6 +33,7 @@ def open_result(path: Path) -> xr.Dataset:
     from ..results.dataset import VARIABLES
     from ..results.describe import scenario_dict
     from ..results.output import load_dataset
+    from ..scenario.read import check_stored
 
     if not path.exists():
         raise ScenarioError(_FIELD, f"{path} does not exist; {_FIX}")
@@ -46,7 +47,10 @@ def open_result(path: Path) -> xr.Dataset:
         reason = str(exc).split("(")[0].strip() or type(exc).__name__
         raise ScenarioError(_FIELD, f"{path} is not a netCDF file ({reason}); {_FIX}") from None
     try:
+        check_stored(ds.attrs.get("scenario"), str(path))  # (its size and nesting)
         scenario_dict(ds)
+    except ScenarioError as exc:
+        raise ScenarioError(_FIELD, f"{path}: {exc.message}; {_FIX}") from None
     except ValueError as exc:
         raise ScenarioError(_FIELD, f"{path}: {exc}; {_FIX}") from None
     missing = [name for name in (*VARIABLES, "min_separation") if name not in ds]

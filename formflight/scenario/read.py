@@ -113,11 +113,11 @@ def read_result_attrs(path: str | Path) -> dict[str, Any]:
         raise ScenarioError(
             "file", f"is a damaged netCDF result ({type(exc).__name__}: {shorten(str(exc))})", src
         ) from None
-    _check_stored(attrs.get("scenario"), src)
+    check_stored(attrs.get("scenario"), src)
     return attrs
 
 
-def _check_stored(text: Any, source: str) -> None:
+def check_stored(text: Any, source: str) -> None:
     """Refuse a stored scenario larger than :data:`MAX_STORED_BYTES` or nested deeper than
     :data:`MAX_DEPTH` (bounded from its brackets, before JSON's recursive parser sees it),
     or whose leader is larger than the file schema's ``MAX_Q``."""
