@@ -41,6 +41,17 @@ def control_character(text: str) -> str | None:
     return None
 
 
+def printable(text: str) -> str:
+    """``text`` with its control characters (:func:`control_character`'s; tabs and line
+    ends kept) written as escapes (``\\x1b``, ``\\r``), so that a path or a value given to
+    formflight cannot move the cursor, retitle the terminal or forge a line."""
+    if not any(ch not in "\t\n" and control_character(ch) for ch in text):
+        return text
+    return "".join(
+        ch if ch in "\t\n" or control_character(ch) is None else repr(ch)[1:-1] for ch in text
+    )
+
+
 class FormflightError(Exception):
     """Base class of all formflight errors."""
 

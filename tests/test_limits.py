@@ -530,3 +530,19 @@ def test_an_integrator_that_fails_at_once_is_a_named_error():
         with pytest.raises(SimulationError, match="integrator failed") as info:
             simulate(sc)
     assert "t = 0" in str(info.value) or info.value.time == 0.0
+
+
+def test_error_lines_escape_control_characters_of_paths(tmp_path):
+    """A file name with an escape sequence and a carriage return reaches the terminal
+    escaped (``\\x1b``, ``\\r``), in the process's real stderr."""
+    import subprocess
+    import sys
+
+    name = "x\x1b]0;title\x07y\rforged.toml"
+    run = subprocess.run(
+        [sys.executable, "-m", "formflight", "check", str(tmp_path / name)],
+        capture_output=True, text=True, timeout=120,
+    )  # fmt: skip
+    assert run.returncode == 2
+    assert "\x1b" not in run.stderr and "\r" not in run.stderr and "\x07" not in run.stderr
+    assert "x\\x1b]0;title\\x07y\\rforged.toml" in run.stderr

@@ -47,6 +47,7 @@ from ..errors import (
     OutputExistsError,
     ScenarioError,
     SimulationError,
+    printable,
     shorten,
 )
 
@@ -75,7 +76,8 @@ class Stopped(KeyboardInterrupt):
 
 def _say(line: str) -> None:
     try:
-        click.echo(shorten(line, 2 * MAX_MESSAGE), err=True)  # never a megabyte of error
+        # never a megabyte of error, never a terminal control sequence from the input
+        click.echo(printable(shorten(line, 2 * MAX_MESSAGE)), err=True)
     except OSError:  # the terminal is gone (SIGHUP): nothing to tell
         pass
 
