@@ -9,6 +9,7 @@ from pathlib import Path
 import matplotlib.colors as mcolors
 import numpy as np
 import pytest
+import xarray as xr
 
 from formflight.engines import simulate
 from formflight.results import animate
@@ -114,3 +115,37 @@ def test_a_written_figure_keeps_its_layout_for_the_second_format(runs, tmp_path)
     out.write_figure("paths.pdf", fig)
     assert [ax.get_position().bounds for ax in fig.axes] == positions
     assert (tmp_path / "paths.pdf").read_bytes().startswith(b"%PDF")
+
+
+def test_a_large_swarm_draws_a_subset_and_the_whole_swarm_s_envelope():
+    """Above MAX_DRAWN drones the error figure draws MAX_DRAWN of them (said in the title)
+    and, on the log panel, the maximum and the median..90 % band of |e_i| over every drone,
+    the numbers of the dataset itself; drawing 2,000 drones takes about as long as 60."""
+    import time as _time
+
+    from formflight.engines import simulate
+    from formflight.results.plotting import ENVELOPE_PERCENTILES, MAX_DRAWN
+    from formflight.scenario.model import paper_scenario
+
+    sc = paper_scenario(1).with_settings(mode="sampled", duration=1.0, sample_interval=0.1)
+    ds = simulate(sc)
+    n, rng = 2000, np.random.default_rng(3)
+    big = ds.isel(drone=np.arange(n) % ds.sizes["drone"]).assign_coords(drone=np.arange(1, n + 1))
+    big["e"] = big["e"] * xr.DataArray(rng.uniform(0.5, 2.0, n), dims="drone")
+    t0 = _time.perf_counter()
+    fig = plot_errors([big])
+    dt = _time.perf_counter() - t0
+    log = np.array(fig.axes).reshape(4, 1)[3, 0]
+    assert f"({MAX_DRAWN} of {n} drones drawn)" in fig.axes[0].get_title()
+    norms = np.linalg.norm(big["e"].values, axis=-1)
+    top = next(line for line in log.get_lines() if line.get_label() == f"max of {n} drones")
+    floor = log.get_ylim()[0]
+    np.testing.assert_allclose(top.get_ydata(), np.maximum(norms.max(axis=1), floor))
+    band = [c for c in log.collections if c.get_label() == f"median..90 % of {n} drones"]
+    assert len(band) == 1
+    lo, hi = np.percentile(norms, ENVELOPE_PERCENTILES, axis=1)
+    ys = band[0].get_paths()[0].vertices[:, 1]
+    assert ys.min() >= min(np.maximum(lo, floor).min(), floor) * (1 - 1e-9)
+    assert ys.max() <= np.maximum(hi, floor).max() * (1 + 1e-9)
+    assert len([ln for ln in log.get_lines() if ln.get_label().startswith("_")]) <= MAX_DRAWN
+    assert dt < 30.0

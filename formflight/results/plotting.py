@@ -33,6 +33,9 @@ AXES = ("x", "y", "z")
 MAX_DRAWN = 60
 #: Swarms of at most this many drones get a legend entry per drone.
 MAX_LEGEND = 12
+#: Above MAX_DRAWN drones the log panel also shows the whole swarm's |e_i|: its maximum
+#: and the band between these percentiles over the drones.
+ENVELOPE_PERCENTILES = (50.0, 90.0)
 #: Width of one column of the paths figure's legend, inches (its longest entry at 8 pt).
 LEGEND_COLUMN_IN = 1.75
 
@@ -121,12 +124,27 @@ def _log_floor(norms: list[np.ndarray]) -> float:
     return max(low, top * 1e-10)
 
 
+def _envelope(ax: Any, t: np.ndarray, norms: np.ndarray, floor: float) -> None:
+    """On a log panel: every drone's ``|e_i|`` (T, N) m as its maximum over the drones
+    (a black line) and the band from the median to the 90th percentile (grey), labelled;
+    drawn once for the swarm whatever its size."""
+    lo, hi = np.percentile(norms, ENVELOPE_PERCENTILES, axis=1)
+    n = norms.shape[1]
+    ax.fill_between(t, np.maximum(lo, floor), np.maximum(hi, floor), color="0.75", alpha=0.6,
+                    lw=0, zorder=0, label=f"median..90 % of {n} drones")  # fmt: skip
+    ax.plot(t, np.maximum(norms.max(axis=1), floor), color=LEADER_COLOUR, lw=1.2, ls="-",
+            label=f"max of {n} drones")  # fmt: skip
+    ax.legend(loc="upper right", fontsize=7, frameon=False)
+
+
 def plot_errors(datasets: Sequence[xr.Dataset], max_legend: int = MAX_LEGEND) -> Figure:
     """Tracking errors of every drone against time; one column per dataset.
 
     Rows 1-3: the components ``e_{i,x}, e_{i,y}, e_{i,z}`` (m); row 4: ``|e_i|`` on a log
-    scale, where the runs' tails differ. Every row shares its y axis across the columns,
-    so gain sets compare at a glance.
+    scale, where the runs' tails differ. Above :data:`MAX_DRAWN` drones a labelled,
+    evenly spread subset is drawn, and row 4 adds the whole swarm's envelope (its maximum
+    and the median to 90th percentile band over all drones). Every row shares its y axis
+    across the columns, so gain sets compare at a glance.
     """
     ncol = max(1, len(datasets))
     margins = {"left": 0.85, "right": 1.15, "bottom": 0.55, "top": 0.7}
@@ -151,6 +169,8 @@ def plot_errors(datasets: Sequence[xr.Dataset], max_legend: int = MAX_LEGEND) ->
         ax = axes[3, c]
         for i in range(n):
             ax.plot(t, np.maximum(norms[c][:, i], floor), color=colours[i], lw=1.0)
+        if ds.sizes["drone"] > n:  # the drones not drawn: the whole swarm's envelope
+            _envelope(ax, t, np.linalg.norm(ds["e"].values, axis=-1), floor)
         ax.set_yscale("log")
         ax.set_ylim(bottom=floor)
         axes[0, c].set_title(_title(ds), fontsize=10)
