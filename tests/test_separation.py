@@ -248,3 +248,26 @@ def test_swarm_warns_and_exits_3_inside_the_safety_radius(tmp_path):
     assert "min sep m" in out.stdout
     ds = load_dataset(tmp_path / "s" / "swarm.nc")
     assert list(ds.attrs["min_separation_pair"]) == [3, 4] and ds.attrs["min_separation"] < 3
+
+
+@pytest.mark.parametrize("method", ["kdtree", "grid"])
+def test_a_heap_of_coincident_drones_is_found_in_bounded_work(method):
+    """10,000 drones at one point (a file's ``p_init = [0, 0, 0]``): the closest pair is 0 m
+    apart and two of the heap's drones, found without listing the heap's 5e7 pairs (which
+    took `formflight check` 13 s and 3.8 GB)."""
+    import time
+    import tracemalloc
+
+    rng = np.random.default_rng(0)
+    p = np.zeros((1, 10_000, 3))
+    p[0, :100] = rng.uniform(5, 50, (100, 3))  # some elsewhere, apart
+    tracemalloc.start()
+    t0 = time.perf_counter()
+    dist, pair = closest_pairs(p, method)
+    dt = time.perf_counter() - t0
+    peak = tracemalloc.get_traced_memory()[1]
+    tracemalloc.stop()
+    assert dist[0] == 0.0
+    i, j = (int(x) for x in pair[0])
+    assert i != j and (p[0, i] == p[0, j]).all()
+    assert peak < 200e6 and dt < 10.0, (peak, dt)

@@ -117,9 +117,15 @@ def _kdtree(q: np.ndarray, t: int, dist: np.ndarray, pair: np.ndarray) -> None:
     pts = q[idx]
     tree = scipy.spatial.cKDTree(pts, balanced_tree=False, compact_nodes=False)
     probes = np.unique(np.linspace(0, idx.size - 1, min(PROBES, idx.size)).astype(np.int64))
-    dd, _ = tree.query(pts[probes], k=2)
+    dd, nn = tree.query(pts[probes], k=2)
     # the probes' own distance 0 comes first, a duplicate's 0 too: the second column bounds
     r = float(dd[:, 1].min())
+    if r == 0.0:  # two drones at one point (both columns at 0 from the probe): the closest
+        # pair, found without listing every pair of a heap of coincident drones (N^2)
+        p = int(np.argmin(dd[:, 1]))
+        i, j = sorted((int(idx[nn[p, 0]]), int(idx[nn[p, 1]])))
+        dist[t], pair[t] = 0.0, (i, j)
+        return
     near = tree.query_pairs(r * (1.0 + 1e-9) + 1e-300, output_type="ndarray")
     diff = pts[near[:, 0]] - pts[near[:, 1]]
     d2 = np.sum(diff * diff, axis=1)
