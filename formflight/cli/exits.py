@@ -147,22 +147,31 @@ def friendly(func: F) -> F:
     return wrapper  # type: ignore[return-value]
 
 
+def _raise_stopped(signum: int, frame: FrameType | None) -> None:
+    raise Stopped(signum)
+
+
+def _catch_stops() -> dict[signal.Signals, Any]:
+    """In the main thread, SIGTERM and SIGHUP raise :class:`Stopped` from now on (not one
+    the caller set to be ignored, ``nohup``); returns the handlers they had."""
+    old: dict[signal.Signals, Any] = {}
+    if threading.current_thread() is threading.main_thread():
+        for sig in STOP_SIGNALS:
+            if signal.getsignal(sig) != signal.SIG_IGN:
+                old[sig] = signal.signal(sig, _raise_stopped)
+    return old
+
+
 def starting(command: str, load: Callable[[], Any]) -> Any:
     """``load()`` (a command's module import: numpy, scipy, xarray, a second or two) with
     SIGTERM and SIGHUP raising as ctrl-c does, and any of them answered with one line and
     128 + N: before :func:`stoppable`'s handler is in place a signal would otherwise kill
     the process silently, or ctrl-c print a traceback from deep inside an import."""
-    old: dict[signal.Signals, Any] = {}
     main = threading.current_thread() is threading.main_thread()
-
-    def on_signal(signum: int, frame: FrameType | None) -> None:
-        raise Stopped(signum)
-
-    if main:
-        old[signal.SIGINT] = signal.getsignal(signal.SIGINT)
-        for sig in STOP_SIGNALS:
-            if signal.getsignal(sig) != signal.SIG_IGN:
-                old[sig] = signal.signal(sig, on_signal)
+    old: dict[signal.Signals, Any] = (
+        {signal.SIGINT: signal.getsignal(signal.SIGINT)} if main else {}
+    )
+    old.update(_catch_stops())
     try:
         return load()
     except KeyboardInterrupt as exc:
@@ -193,16 +202,9 @@ def stoppable(func: F) -> F:
 
     @wraps(func)
     def wrapper(*args: Any, **kwargs: Any) -> Any:
-        def on_signal(signum: int, frame: FrameType | None) -> None:
-            raise Stopped(signum)
-
-        old: dict[signal.Signals, Any] = {}
         _doing.clear()
         main = threading.current_thread() is threading.main_thread()
-        if main:
-            for sig in STOP_SIGNALS:
-                if signal.getsignal(sig) != signal.SIG_IGN:
-                    old[sig] = signal.signal(sig, on_signal)
+        old = _catch_stops()
         try:
             return func(*args, **kwargs)
         except KeyboardInterrupt as exc:
