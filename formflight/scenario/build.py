@@ -32,7 +32,7 @@ from .build_plant import build_actuation, build_plant, nominal_matrices
 from .messages import join, validate_model
 from .model import Safety, Scenario, SimulationSettings, result_size_error, stored_scenario
 from .read import RESULT_SUFFIX, check_plain_data, parse_text, read_document, read_result_attrs
-from .schema import FormationModel, ScenarioFile, ShapeModel, ShapeParams, SwarmModel
+from .schema import MAX_Q, FormationModel, ScenarioFile, ShapeModel, ShapeParams, SwarmModel
 from .spec import ScenarioSpec, SwarmKey
 from .values import Ctx, per_drone_gain, uncertainty, vec3, vectors
 
@@ -183,7 +183,7 @@ def load_spec(path: str | Path) -> ScenarioSpec:
     (:meth:`Scenario.from_dataset`), exactly."""
     if Path(path).suffix.lower() == RESULT_SUFFIX:
         src = str(path)
-        return ScenarioSpec.of(stored_scenario(read_result_attrs(path), src), src)
+        return ScenarioSpec.of(stored_scenario(read_result_attrs(path), src, MAX_Q), src)
     return _spec(read_document(path), str(path), Path(path).stem)
 
 

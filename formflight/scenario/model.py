@@ -697,9 +697,15 @@ _PLANT_KEYS = ("E_nom", "Gamma_nom", "dE", "dGamma")
 _GAIN_KEYS = ("mu_alpha", "mu_zeta", "kappa")
 
 
-def stored_scenario(attrs: Any, source: str | None = None) -> Scenario:
-    """:meth:`Scenario.from_dataset` of a result's global attributes ``attrs``."""
+def stored_scenario(attrs: Any, source: str | None = None, max_q: int | None = None) -> Scenario:
+    """:meth:`Scenario.from_dataset` of a result's global attributes ``attrs``; with
+    ``max_q``, a stored leader of more states is refused before it is built."""
     d = stored_dict(attrs, source)
+    s0 = d.get("leader", {}).get("S0") if isinstance(d.get("leader"), dict) else None
+    if max_q is not None and isinstance(s0, list) and len(s0) > max_q:
+        raise ScenarioError(
+            "leader.S0", f"the stored leader has q = {len(s0)}; at most {max_q}", source
+        )
     try:
         return Scenario.from_dict(d)
     except ScenarioError as exc:

@@ -11,7 +11,6 @@ each as a :class:`ScenarioError` naming the file and the dotted field path.
 
 from __future__ import annotations
 
-import json
 import logging
 import math
 import os
@@ -27,7 +26,7 @@ import yaml
 
 from ..errors import ScenarioError, quoted, shorten
 from .messages import join
-from .schema import MAX_ABS, MAX_Q
+from .schema import MAX_ABS
 
 log = logging.getLogger(__name__)
 
@@ -96,8 +95,8 @@ MAX_STORED_BYTES = 256 << 20
 
 def read_result_attrs(path: str | Path) -> dict[str, Any]:
     """The global attributes of the result file (netCDF) ``path``; a file that is not a
-    regular one, is damaged, or stores a scenario beyond the limits (its size, nesting,
-    the leader's ``q``) is refused with a :class:`ScenarioError`."""
+    regular one, is damaged, or stores a scenario beyond the limits (its size, nesting)
+    is refused with a :class:`ScenarioError`."""
     src = str(path)
     regular_file(Path(path), src)
     try:
@@ -119,8 +118,8 @@ def read_result_attrs(path: str | Path) -> dict[str, Any]:
 
 def check_stored(text: Any, source: str) -> None:
     """Refuse a stored scenario larger than :data:`MAX_STORED_BYTES` or nested deeper than
-    :data:`MAX_DEPTH` (bounded from its brackets, before JSON's recursive parser sees it),
-    or whose leader is larger than the file schema's ``MAX_Q``."""
+    :data:`MAX_DEPTH` (bounded from its brackets, before JSON's recursive parser sees it;
+    its leader's size is :func:`~.model.stored_scenario`'s to bound, once it is parsed)."""
     if isinstance(text, bytes):
         text = text.decode("utf-8", errors="replace")
     if not isinstance(text, str):
@@ -136,14 +135,6 @@ def check_stored(text: Any, source: str) -> None:
     if step.size and int(np.cumsum(step).max()) > MAX_DEPTH:
         raise ScenarioError("scenario", f"the stored scenario is nested more than {MAX_DEPTH} "
                             "levels deep", source)  # fmt: skip
-    try:
-        s0 = json.loads(text).get("leader", {}).get("S0")
-    except (ValueError, AttributeError):
-        return  # (stored_dict says it is not JSON)
-    if isinstance(s0, list) and len(s0) > MAX_Q:
-        raise ScenarioError(
-            "leader.S0", f"the stored leader has q = {len(s0)}; at most {MAX_Q}", source
-        )
 
 
 _OPENERS = np.frombuffer(b"[{", dtype=np.uint8)
