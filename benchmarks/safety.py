@@ -19,6 +19,7 @@ from __future__ import annotations
 
 import argparse
 import time
+from collections.abc import Callable
 from dataclasses import replace
 from pathlib import Path
 
@@ -36,6 +37,30 @@ from formflight.scenario.model import Actuation, Safety, paper_scenario
 ROOT = Path(__file__).resolve().parents[1]
 
 
+def _apart(draw: Callable[[np.ndarray], np.ndarray], n: int, gap: float) -> np.ndarray:
+    """(n, 3) positions from ``draw(which)``, none closer than ``gap`` m: one drone of each
+    pair too close is drawn again until none is."""
+    p0 = draw(np.arange(n))
+    while (close := cKDTree(p0).query_pairs(gap, output_type="ndarray")).size:
+        redo = np.unique(close[:, 1])
+        p0[redo] = draw(redo)
+    return p0
+
+
+def _grid(n: int, spacing: float, cols: int) -> np.ndarray:
+    """(n, 3) slots of a grid in the plane z = 0, ``cols`` to a row along x, rows along -y."""
+    k = np.arange(n)
+    return np.stack([spacing * (k % cols), -spacing * (k // cols), np.zeros(n)], axis=1)
+
+
+def _alike(plant, n: int):  # type: ignore[no-untyped-def]
+    """``plant``'s first drone, ``n`` times."""
+    return plant.__class__(
+        *(np.broadcast_to(getattr(plant, f)[0], (n, 3, 3)).copy()
+          for f in ("E_nom", "Gamma_nom", "dE", "dGamma"))
+    )  # fmt: skip
+
+
 def scenario(n: int, duration: float, radius: float, sensing: float, u_max: float,
              start: str = "box", seed: int = 0, leaders: int = 10,
              model_start: str = "zero", max_speed: str = "auto"):  # type: ignore[no-untyped-def]  # fmt: skip
@@ -44,9 +69,7 @@ def scenario(n: int, duration: float, radius: float, sensing: float, u_max: floa
     the leader."""
     base = paper_scenario(1)
     rng = np.random.default_rng(seed)
-    cols = int(np.ceil(np.sqrt(n)))
-    k = np.arange(n)
-    slots = np.stack([2.0 * (k % cols), -2.0 * (k // cols), np.zeros(n)], axis=1)
+    slots = _grid(n, 2.0, int(np.ceil(np.sqrt(n))))
     leader = np.asarray(base.leader.output(0.0)).ravel()
 
     def draw(which: np.ndarray) -> np.ndarray:
@@ -54,20 +77,11 @@ def scenario(n: int, duration: float, radius: float, sensing: float, u_max: floa
             return leader + slots[which] + rng.uniform(-0.2, 0.2, size=(which.size, 3))
         return rng.uniform(0, n ** (1 / 3), size=(which.size, 3))
 
-    p0 = draw(k)
-    while True:  # none closer than twice the radius at the start: redraw one of each pair
-        close = cKDTree(p0).query_pairs(2 * radius, output_type="ndarray")
-        if close.size == 0:
-            break
-        redo = np.unique(close[:, 1])
-        p0[redo] = draw(redo)
+    p0 = _apart(draw, n, 2 * radius)  # none closer than twice the radius at the start
     drones = list(range(1, n + 1))
     edges = knn(drones, slots, 3) + leader_edges(drones[:leaders])
     graph = Graph.from_edges(n, edges)
-    plant = base.plant.__class__(
-        *(np.broadcast_to(getattr(base.plant, f)[0], (n, 3, 3)).copy()
-          for f in ("E_nom", "Gamma_nom", "dE", "dGamma"))
-    )  # fmt: skip
+    plant = _alike(base.plant, n)
     gains = base.gains.of(n, 1.0, 4.0, 1.0)
     sc = replace(base, graph=graph, formation=slots, plant=plant, p_init=p0,
                  v_init=np.zeros((n, 3)), gains=gains, name=f"{n} from a box")  # fmt: skip
@@ -92,20 +106,11 @@ def crazyflies_from_a_box(n: int = 20, duration: float = 20.0, seed: int = 5):  
     rng = np.random.default_rng(seed)
     side = 0.5 * n ** (1 / 3)
     lift = np.array([0.0, 0.0, 0.5])
-    p0 = rng.uniform(0, side, size=(n, 3)) + lift
-    while (close := cKDTree(p0).query_pairs(0.25, output_type="ndarray")).size:
-        redo = np.unique(close[:, 1])
-        p0[redo] = rng.uniform(0, side, size=(redo.size, 3)) + lift
-    cols = 5
-    k = np.arange(n)
-    slots = np.stack([0.5 * (k % cols), -0.5 * (k // cols), np.zeros(n)], axis=1)
+    p0 = _apart(lambda which: rng.uniform(0, side, size=(which.size, 3)) + lift, n, 0.25)
+    slots = _grid(n, 0.5, 5)
     drones = list(range(1, n + 1))
     graph = Graph.from_edges(n, knn(drones, slots, 3) + leader_edges(drones[:4]))
-    pl = base.plant
-    plant = pl.__class__(
-        *(np.broadcast_to(getattr(pl, f)[0], (n, 3, 3)).copy()
-          for f in ("E_nom", "Gamma_nom", "dE", "dGamma"))
-    )  # fmt: skip
+    plant = _alike(base.plant, n)
     g = base.gains
     gains = g.of(n, float(g.mu_alpha[0]), float(g.mu_zeta[0]), float(g.kappa[0]))
     assert base.vehicle is not None
