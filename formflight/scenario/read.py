@@ -131,14 +131,15 @@ def check_stored(text: Any, source: str) -> None:
             source,
         )
     raw = np.frombuffer(text.encode("utf-8"), dtype=np.uint8)
-    step = np.isin(raw, _OPENERS).astype(np.int64) - np.isin(raw, _CLOSERS)
+    brackets = raw[np.isin(raw, _BRACKETS)]  # only they nest: a few per cent of the text
+    step = np.where(np.isin(brackets, _OPENERS), 1, -1).astype(np.int32)
     if step.size and int(np.cumsum(step).max()) > MAX_DEPTH:
         raise ScenarioError("scenario", f"the stored scenario is nested more than {MAX_DEPTH} "
                             "levels deep", source)  # fmt: skip
 
 
 _OPENERS = np.frombuffer(b"[{", dtype=np.uint8)
-_CLOSERS = np.frombuffer(b"]}", dtype=np.uint8)
+_BRACKETS = np.frombuffer(b"[{]}", dtype=np.uint8)
 
 
 def file_format(path: Path, field: str = "file", source: str | None = None) -> str:
