@@ -256,8 +256,22 @@ def main(argv: list[str] | None = None) -> None:
             path.unlink()  # keep the failures' files only (rewritten below)
             if tb is not None or rec.get("run_traceback"):
                 path.write_text(text)
-    peak_kib = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
-    print(json.dumps({"peak_rss_mib": peak_kib / 1024}), flush=True)
+    print(json.dumps({"peak_rss_mib": peak_rss_kib() / 1024}), flush=True)
+
+
+def peak_rss_kib() -> float:
+    """This process's own peak resident size, KiB: Linux's ``VmHWM`` of its address space.
+    ``ru_maxrss`` is not that: exec keeps the high-water mark of the address space it
+    replaces, so a process forked from a large one (pytest after hundreds of tests)
+    reports its parent's size."""
+    try:
+        with open("/proc/self/status") as f:
+            for line in f:
+                if line.startswith("VmHWM:"):
+                    return float(line.split()[1])
+    except OSError:
+        pass
+    return float(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss)
 
 
 if __name__ == "__main__":
