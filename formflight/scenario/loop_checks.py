@@ -1,0 +1,258 @@
+"""``formflight check``'s closed loops, drone by drone: the loop at ``alpha_0`` with the
+nominal and the true plant, whether it is Hurwitz, and each drone's robustness margin.
+
+Each drone's robustness margin is the largest ``s`` such that the closed loop at
+``alpha_0`` (controller designed on the nominal plant) stays Hurwitz for every plant
+``E_i^o + t dE_i, Gamma_i^o + t dGamma_i`` with ``0 <= t <= s``; the true plant is
+``t = 1``. It is found by a geometric scan of ``t`` followed by bisection, and capped at
+:data:`MARGIN_CAP`.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from ..core.controller import closed_loop_matrix
+from ..errors import FormflightError
+from ..gains import solver_for
+from .check_data import Condition, DroneRow, drones_text
+from .spec import ScenarioSpec
+
+#: Largest uncertainty scaling the margin search tries.
+MARGIN_CAP = 1e3
+#: Number of geometric scan points between 1e-3 and the cap.
+MARGIN_SCAN = 160
+#: The margins' eigenvalue work ``check`` does unless asked for all (:func:`margin_work`):
+#: about 1,000 distinct drones of the paper's 18-state loops, or 1 of 150 states...
+MARGIN_WORK = 7e8
+#: Most bytes of matrices one batched eigenvalue call is given.
+CHUNK_BYTES = 1 << 26
+#: A matrix counts as Hurwitz when max Re eig < -HURWITZ_TOL * max(1, |A|).
+HURWITZ_TOL = 1e-9
+
+_CLOSED_LOOP = "closed loop at alpha_0 Hurwitz with the true E_i, Gamma_i"
+
+
+def robustness_margin(
+    K: np.ndarray,
+    alpha0: np.ndarray,
+    E_nom: np.ndarray,
+    Gamma_nom: np.ndarray,
+    dE: np.ndarray,
+    dGamma: np.ndarray,
+    cap: float = MARGIN_CAP,
+    scan: int = MARGIN_SCAN,
+    rtol: float = 1e-4,
+) -> float:
+    """Largest ``s <= cap`` with the loop Hurwitz for every scaling ``t`` in ``[0, s]``.
+
+    One drone: ``K`` (3, n), the rest (3, 3). ``inf`` when the uncertainty is zero and the
+    nominal loop is Hurwitz; ``0`` when the nominal loop itself is not; ``cap`` when no
+    failure is found up to ``cap``. One row of :func:`robustness_margins`.
+    """
+    stack = robustness_margins(
+        K[None], alpha0, E_nom[None], Gamma_nom[None], dE[None], dGamma[None], cap, scan, rtol
+    )
+    return float(stack[0])
+
+
+def _chunks(count: int, per_item_bytes: int) -> list[slice]:
+    """Slices of ``range(count)`` holding at most :data:`CHUNK_BYTES` each."""
+    step = max(1, CHUNK_BYTES // max(per_item_bytes, 1))
+    return [slice(i, min(i + step, count)) for i in range(0, count, step)]
+
+
+def robustness_margins(
+    K: np.ndarray,
+    alpha0: np.ndarray,
+    E_nom: np.ndarray,
+    Gamma_nom: np.ndarray,
+    dE: np.ndarray,
+    dGamma: np.ndarray,
+    cap: float = MARGIN_CAP,
+    scan: int = MARGIN_SCAN,
+    rtol: float = 1e-4,
+) -> np.ndarray:
+    """:func:`robustness_margin` of ``U`` drones at once: ``K`` (U, 3, n), the rest
+    (U, 3, 3); returns (U,). The scan and every bisection step are one batched eigenvalue
+    call over the drones still searching (in chunks of bounded memory)."""
+    U, n = K.shape[0], K.shape[-1]
+
+    def ok(idx: np.ndarray, ts: np.ndarray) -> np.ndarray:
+        out = np.empty(idx.shape[0], dtype=bool)
+        for c in _chunks(idx.shape[0], 8 * n * n):
+            i, t = idx[c], ts[c][:, None, None]
+            E = E_nom[i] + t * dE[i]
+            G = Gamma_nom[i] + t * dGamma[i]
+            out[c] = _max_re(closed_loop_matrix(K[i], alpha0, E, G))[1]
+        return out
+
+    margin = np.full(U, np.nan)
+    every = np.arange(U)
+    nominal = ok(every, np.zeros(U))
+    certain = ~(dE.any(axis=(1, 2)) | dGamma.any(axis=(1, 2)))
+    margin[~nominal] = 0.0
+    margin[nominal & certain] = math.inf
+    todo = every[nominal & ~certain]
+    ts = np.sort(np.concatenate([np.geomspace(1e-3, cap, scan), [1.0]]))
+    good = ok(np.repeat(todo, ts.size), np.tile(ts, todo.size)).reshape(todo.size, ts.size)
+    never = good.all(axis=1)
+    margin[todo[never]] = cap
+    rest, k = todo[~never], np.argmin(good[~never], axis=1)
+    lo = np.where(k > 0, ts[np.maximum(k - 1, 0)], 0.0)
+    hi = ts[k]
+    while True:
+        active = np.flatnonzero(hi - lo > rtol * hi)
+        if active.size == 0:
+            break
+        mid = 0.5 * (lo[active] + hi[active])
+        stable = ok(rest[active], mid)
+        lo[active[stable]] = mid[stable]
+        hi[active[~stable]] = mid[~stable]
+    margin[rest] = lo
+    return margin
+
+
+def _distinct_drones(spec: ScenarioSpec) -> tuple[np.ndarray, np.ndarray]:
+    """``(first, which)``: the first drone (0-based) of each distinct plant and gain, and
+    for every drone the index of its distinct one (drones alike share their numbers)."""
+    n = spec.n_drones
+    keys = np.concatenate(
+        [
+            np.broadcast_to(a, (n, 3, 3)).reshape(n, 9)
+            for a in (spec.E_nom, spec.Gamma_nom, spec.dE, spec.dGamma)
+        ]
+        + [np.asarray(spec.kappa, dtype=float).reshape(n, 1)],
+        axis=1,
+    )
+    _, first, which = np.unique(keys, axis=0, return_index=True, return_inverse=True)
+    return first, which.reshape(n)
+
+
+def margin_work(distinct: int, n_states: int) -> float:
+    """The eigenvalue work of the margins of ``distinct`` drones with loops of
+    ``n_states`` states, in units of ``n_states**3`` (compare :data:`MARGIN_WORK`)."""
+    return float(distinct) * (MARGIN_SCAN + 18) * float(n_states) ** 3
+
+
+def _loop_numbers(
+    spec: ScenarioSpec, alpha0: np.ndarray, ranks: np.ndarray, margins: bool | None
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, list[int], list[int], str | None]:
+    """Per drone (N,): max Re eig of the loop at ``alpha0`` with the nominal and with the
+    true plant, and the robustness margin (NaN: not evaluated); the 1-based drones whose
+    true loop is not Hurwitz and those not evaluated; and why the margins were not
+    computed (or None). ``margins``: True computes them, None within :data:`MARGIN_WORK`,
+    False not at all."""
+    n = spec.n_drones
+    first, which = _distinct_drones(spec)
+    E_nom, G_nom, dE, dG = (
+        np.broadcast_to(a, (n, 3, 3))[first]
+        for a in (spec.E_nom, spec.Gamma_nom, spec.dE, spec.dGamma)
+    )
+    U = first.size
+    n_states = 6 + 3 * (alpha0.shape[0] + 1)  # p, v and the internal model z (3, phi + 1)
+    K = np.full((U, 3, n_states), np.nan)
+    for u, i in enumerate(first):
+        if ranks[i] != 3:
+            continue
+        try:
+            K[u] = solver_for(E_nom[u], G_nom[u], spec.kappa[i], "fast")(alpha0)[1]
+        except (FormflightError, np.linalg.LinAlgError, ArithmeticError, ValueError):
+            pass
+    done = np.flatnonzero(np.isfinite(K).all(axis=(1, 2)))
+    nominal = np.full(U, np.nan)
+    true = np.full(U, np.nan)
+    true_ok = np.ones(U, dtype=bool)
+    margin = np.full(U, np.nan)
+    note = None
+    if done.size:
+        nominal[done] = _max_re(closed_loop_matrix(K[done], alpha0, E_nom[done], G_nom[done]))[0]
+        true[done], true_ok[done] = _max_re(
+            closed_loop_matrix(K[done], alpha0, E_nom[done] + dE[done], G_nom[done] + dG[done])
+        )
+        if margins is None and margin_work(done.size, n_states) > MARGIN_WORK:
+            note = (
+                f"not computed: {done.size} distinct drones with {n_states}-state loops exceed "
+                "the work `formflight check` does by default; --all-margins computes them"
+            )
+        elif margins is not False:
+            margin[done] = robustness_margins(
+                K[done], alpha0, E_nom[done], G_nom[done], dE[done], dG[done]
+            )
+    missing = [int(i) + 1 for i in np.flatnonzero(~np.isfinite(true[which]))]
+    not_hurwitz = [int(i) + 1 for i in np.flatnonzero(~true_ok[which])]
+    return nominal[which], true[which], margin[which], not_hurwitz, missing, note
+
+
+def _max_re(M: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Largest real part of an eigenvalue of each matrix of ``M`` (U, n, n), and whether
+    each is Hurwitz: ``max Re eig < -HURWITZ_TOL * max(1, |M|)`` (in bounded chunks)."""
+    top = np.empty(M.shape[0])
+    for c in _chunks(M.shape[0], 8 * M.shape[-1] ** 2):
+        top[c] = np.linalg.eigvals(M[c]).real.max(axis=-1)
+    return top, top < -HURWITZ_TOL * np.maximum(1.0, np.abs(M).max(axis=(-2, -1)))
+
+
+def drone_rows(
+    spec: ScenarioSpec, alpha0: np.ndarray | None, ranks: np.ndarray, margins: bool | None
+) -> tuple[list[DroneRow], list[int], list[int], str | None]:
+    """The per-drone rows, the drones whose true loop is not Hurwitz, those not evaluated,
+    and why the margins were not computed (or None)."""
+    g = spec.graph
+    n = spec.n_drones
+    nan = np.full(n, np.nan)
+    nominal, true, margin, not_hurwitz, unevaluated, note = (
+        _loop_numbers(spec, alpha0, ranks, margins)
+        if alpha0 is not None
+        else (nan, nan, nan, [], list(range(1, n + 1)), None)
+    )
+    rows: list[DroneRow] = []
+    for i in range(n):
+        rows.append(
+            DroneRow(
+                i + 1,
+                g.in_neighbours(i + 1),
+                float(g.leader_weights[i]),
+                int(ranks[i]),
+                float(spec.mu_alpha[i]),
+                float(spec.mu_zeta[i]),
+                float(spec.kappa[i]),
+                _number(nominal[i]),
+                _number(true[i]),
+                _number(margin[i]),
+            )
+        )
+    return rows, not_hurwitz, unevaluated, note
+
+
+def _number(x: float) -> float | None:
+    return None if np.isnan(x) else float(x)
+
+
+def closed_loop(
+    rows: list[DroneRow], not_hurwitz: list[int], unevaluated: list[int], n: int
+) -> Condition:
+    if unevaluated:
+        return Condition(
+            "sufficient",
+            _CLOSED_LOOP,
+            None if not not_hurwitz else False,
+            f"not evaluated for {drones_text(unevaluated, n)}"
+            + (f"; not Hurwitz for {drones_text(not_hurwitz, n)}" if not_hurwitz else ""),
+            not_hurwitz + unevaluated,
+        )
+    worst = max(rows, key=lambda r: r.max_re_true or -math.inf)
+    return Condition(
+        "sufficient",
+        _CLOSED_LOOP,
+        not not_hurwitz,
+        (
+            f"NOT Hurwitz for {drones_text(not_hurwitz, n)}; "
+            if not_hurwitz
+            else f"Hurwitz for all {n} drones; "
+        )
+        + f"largest Re eig {worst.max_re_true:.4g} (drone {worst.drone})",
+        not_hurwitz,
+    )
