@@ -183,13 +183,14 @@ def run(
     """
     import numpy as np
 
+    from ..engines.threads import thread_count
     from ..scenario import load_spec
     from ..scenario.checks import check
 
     doing(f"checking {file}")
     spec = load_spec(file)
     scenario = spec.scenario()
-    report = check(spec, margins=False)
+    report = check(spec, margins=False, threads=thread_count())
     if report.status == 1:
         for c in report.failures("sufficient"):
             log.warning("%s: %s: %s", file, c.name, c.detail)
@@ -235,6 +236,7 @@ def check_cmd(file: Path, as_json: bool, no_margins: bool, all_margins: bool) ->
     """
     import json
 
+    from ..engines.threads import thread_count
     from ..scenario import load_spec
     from ..scenario.checks import SPACING, check
     from ..scenario.report import format_report
@@ -249,7 +251,8 @@ def check_cmd(file: Path, as_json: bool, no_margins: bool, all_margins: bool) ->
             error = {"source": exc.source, "field": exc.field, "message": exc.message}
             click.echo(json.dumps({"status": 2, "error": error}, indent=1))
         raise
-    report = check(spec, margins=False if no_margins else (True if all_margins else None))
+    margins = False if no_margins else (True if all_margins else None)
+    report = check(spec, margins=margins, threads=thread_count())
     click.echo(report.to_json() if as_json else format_report(report))
     for c in report.conditions:
         if c.name == SPACING and c.ok is False:

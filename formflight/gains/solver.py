@@ -29,7 +29,7 @@ from ..core.controller import (
 )
 from ..core.law import ControllerModel, controller_model, controller_tick
 from ..core.observer import observer_care, observer_gain, observer_riccati
-from ..errors import RiccatiError
+from ..errors import FormflightError, RiccatiError
 from ..kernels import (
     CONTROLLER_FAILED,
     OBSERVER_FAILED,
@@ -43,6 +43,7 @@ from ..kernels import (
     gains_batch,
 )
 from .chord import ChordCare
+from .parts import over_parts
 from .retry import restart_once
 
 #: ``"reference"``: scipy's solver per drone on the full 21x21 equation (the plain path);
@@ -106,13 +107,14 @@ class GainSolver(ABC):
         return int(np.asarray(self.kappa).size)
 
     def __call__(
-        self, alpha: np.ndarray, index: np.ndarray | None = None
+        self, alpha: np.ndarray, index: np.ndarray | None = None, threads: int = 1
     ) -> tuple[np.ndarray, np.ndarray]:
         """``L`` (..., phi) and ``K`` (..., 3, 6 + 3(phi+1)) for ``alpha`` (..., phi).
 
         ``alpha``'s leading shape is that of the parameters (or ends with it, e.g. a time
         series); with ``index`` (M,), ``alpha`` (M, phi) holds only the drones ``index``
-        (each at most once).
+        (each at most once). ``threads``: the compiled backend splits the drones' solves
+        over that many threads (:func:`parts.over_parts`; the numbers are those of one).
         """
         lead, phi = alpha.shape[:-1], alpha.shape[-1]
         a = alpha.reshape(-1, phi)
@@ -120,15 +122,47 @@ class GainSolver(ABC):
             rows = np.arange(a.shape[0]) % self.drones
         else:
             rows = np.asarray(index, dtype=np.int64).reshape(-1)
-        L, K = self._gains(a, rows, series=a.shape[0] > self.drones and index is None)
+        series = a.shape[0] > self.drones and index is None
+        L, K = self._gains(a, rows, series, threads)
         return L.reshape(*lead, phi), K.reshape(*lead, *K.shape[-2:])
+
+    def each(
+        self, alpha: np.ndarray, threads: int = 1
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Every drone's gains at ``alpha`` (D, phi), one batch, each drone on its own:
+        ``L`` (D, phi), ``K`` (D, 3, 6 + 3(phi+1)) and ``solved`` (D,). A drone whose
+        equations are not solved (:class:`RiccatiError`, a singular system) gets NaN gains
+        and ``solved`` False instead of failing the others: the drone an error names is
+        tried alone and the rest solved again in two halves (drones already solved are
+        answered from their memo), an error naming none halves the batch; a drone alone
+        that fails is the one not solved."""
+        D, phi = alpha.shape
+        L = np.full((D, phi), np.nan)
+        K = np.full((D, 3, 6 + 3 * (phi + 1)), np.nan)
+        solved = np.zeros(D, dtype=bool)
+        todo = [np.arange(D)]
+        while todo:
+            rows = todo.pop()
+            try:
+                L[rows], K[rows] = self(alpha[rows], rows, threads)
+                solved[rows] = True
+            except (FormflightError, np.linalg.LinAlgError, ArithmeticError, ValueError) as exc:
+                if rows.size == 1:
+                    continue  # this drone's equations: not solved
+                named = getattr(exc, "index", ())
+                alone = rows == named[0] if named else np.zeros(rows.size, dtype=bool)
+                rest = rows[~alone]
+                half = (rest.size + 1) // 2
+                todo += [part for part in (rows[alone], rest[:half], rest[half:]) if part.size]
+        return L, K, solved
 
     @abstractmethod
     def _gains(
-        self, a: np.ndarray, rows: np.ndarray, series: bool
+        self, a: np.ndarray, rows: np.ndarray, series: bool, threads: int
     ) -> tuple[np.ndarray, np.ndarray]:
         """``L`` (M, phi), ``K`` (M, 3, n) of the drones ``rows`` (M,) at ``a`` (M, phi);
-        ``series``: drones repeat along ``a`` (a time series)."""
+        ``series``: drones repeat along ``a`` (a time series); ``threads`` as
+        :meth:`__call__`."""
 
     @abstractmethod
     def drone_model(
@@ -168,7 +202,7 @@ class ReferenceGains(GainSolver):
     name: ClassVar[RiccatiMethod] = "reference"
 
     def _gains(
-        self, a: np.ndarray, rows: np.ndarray, series: bool
+        self, a: np.ndarray, rows: np.ndarray, series: bool, threads: int
     ) -> tuple[np.ndarray, np.ndarray]:
         nom = self._params
         try:
@@ -339,25 +373,31 @@ class CompiledGains(GainSolver):
                 (int(rows[failed[0]]),),
             )
 
-    def _batch(self, a: np.ndarray, rows: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    def _batch(
+        self, a: np.ndarray, rows: np.ndarray, threads: int = 1
+    ) -> tuple[np.ndarray, np.ndarray]:
         M, phi = a.shape
         L = np.empty((M, phi))
         K = np.empty((M, 3, 6 + 3 * (phi + 1)))
         status = np.zeros(M, dtype=np.int64)
 
+        def part(args: GainArgs, lo: int, hi: int) -> None:
+            # each drone reads and writes only its own cache rows: ranges run at once
+            gains_batch(a[lo:hi], rows[lo:hi], args, L[lo:hi], K[lo:hi], status[lo:hi])
+
         def kernel(args: GainArgs) -> bool:
-            gains_batch(a, rows, args, L, K, status)
+            over_parts(lambda lo, hi: part(args, lo, hi), M, threads)
             return not status.any()
 
         self.solve(kernel, a, rows, status)
         return L, K
 
     def _gains(
-        self, a: np.ndarray, rows: np.ndarray, series: bool
+        self, a: np.ndarray, rows: np.ndarray, series: bool, threads: int
     ) -> tuple[np.ndarray, np.ndarray]:
         a = np.ascontiguousarray(a, dtype=float)
         if not series:
-            return self._batch(a, rows)
+            return self._batch(a, rows, threads)
         # drones repeat along a: each solve warm-starts from the row before of the same
         # drone; a failure redoes the series block by block under the retry policy
         M, phi = a.shape

@@ -247,11 +247,14 @@ def _plant(spec: ScenarioSpec) -> Condition:
     return Condition("info", PLANT, True, detail)
 
 
-def check(spec: ScenarioSpec, margins: bool | None = None) -> CheckReport:
+def check(spec: ScenarioSpec, margins: bool | None = None, threads: int = 1) -> CheckReport:
     """Evaluate every condition of the paper for a parsed scenario file.
 
     ``margins``: None computes the robustness margins when their work is within
     :data:`MARGIN_WORK` (the report says when it is not), True always, False never.
+    ``threads``: the per-drone gains and closed loops over that many threads (the
+    command line gives :func:`engines.threads.thread_count`; the numbers do not depend
+    on it).
     """
     n = spec.n_drones
     min_re_H = spec.graph.min_re_eig_H
@@ -270,7 +273,7 @@ def check(spec: ScenarioSpec, margins: bool | None = None) -> CheckReport:
     conditions.append(_rank_condition(spec, sv))
     conditions += _lemma_1(spec, max_re_S0, min_re_H)
     conditions.append(_kappa_note(spec))
-    rows, not_hurwitz, unevaluated, margins_note = drone_rows(spec, alpha0, ranks, margins)
+    rows, not_hurwitz, unevaluated, margins_note = drone_rows(spec, alpha0, ranks, margins, threads)
     conditions.append(closed_loop(rows, not_hurwitz, unevaluated, n))
     conditions.append(_spacing(spec))
     conditions += [Condition(*c) for c in filter_conditions(spec)]

@@ -11,12 +11,13 @@ Each drone's robustness margin is the largest ``s`` such that the closed loop at
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 
 import numpy as np
 
 from ..core.controller import closed_loop_matrix
-from ..errors import FormflightError
 from ..gains import solver_for
+from ..gains.parts import over_parts
 from .check_data import Condition, DroneRow, drones_text
 from .spec import ScenarioSpec
 
@@ -74,20 +75,22 @@ def robustness_margins(
     cap: float = MARGIN_CAP,
     scan: int = MARGIN_SCAN,
     rtol: float = 1e-4,
+    threads: int = 1,
 ) -> np.ndarray:
     """:func:`robustness_margin` of ``U`` drones at once: ``K`` (U, 3, n), the rest
     (U, 3, 3); returns (U,). The scan and every bisection step are one batched eigenvalue
-    call over the drones still searching (in chunks of bounded memory)."""
+    call over the drones still searching (in chunks of bounded memory, over ``threads``
+    threads: the numbers do not depend on it)."""
     U, n = K.shape[0], K.shape[-1]
 
     def ok(idx: np.ndarray, ts: np.ndarray) -> np.ndarray:
-        out = np.empty(idx.shape[0], dtype=bool)
-        for c in _chunks(idx.shape[0], 8 * n * n):
-            i, t = idx[c], ts[c][:, None, None]
+        def form(s: slice) -> np.ndarray:
+            i, t = idx[s], ts[s][:, None, None]
             E = E_nom[i] + t * dE[i]
             G = Gamma_nom[i] + t * dGamma[i]
-            out[c] = _max_re(closed_loop_matrix(K[i], alpha0, E, G))[1]
-        return out
+            return closed_loop_matrix(K[i], alpha0, E, G)
+
+        return _max_re(idx.shape[0], n, form, threads)[1]
 
     margin = np.full(U, np.nan)
     every = np.arange(U)
@@ -115,20 +118,21 @@ def robustness_margins(
     return margin
 
 
+def _alike(*stacks: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """``(first, which)`` over rows of the stacks (each (M, ...)): the first row of each
+    distinct combination, and for every row the index of its distinct one."""
+    M = stacks[0].shape[0]
+    keys = np.concatenate([np.asarray(a, dtype=float).reshape(M, -1) for a in stacks], axis=1)
+    _, first, which = np.unique(keys, axis=0, return_index=True, return_inverse=True)
+    return first, which.reshape(M)
+
+
 def _distinct_drones(spec: ScenarioSpec) -> tuple[np.ndarray, np.ndarray]:
     """``(first, which)``: the first drone (0-based) of each distinct plant and gain, and
     for every drone the index of its distinct one (drones alike share their numbers)."""
     n = spec.n_drones
-    keys = np.concatenate(
-        [
-            np.broadcast_to(a, (n, 3, 3)).reshape(n, 9)
-            for a in (spec.E_nom, spec.Gamma_nom, spec.dE, spec.dGamma)
-        ]
-        + [np.asarray(spec.kappa, dtype=float).reshape(n, 1)],
-        axis=1,
-    )
-    _, first, which = np.unique(keys, axis=0, return_index=True, return_inverse=True)
-    return first, which.reshape(n)
+    plants = (spec.E_nom, spec.Gamma_nom, spec.dE, spec.dGamma)
+    return _alike(*(np.broadcast_to(a, (n, 3, 3)) for a in plants), np.asarray(spec.kappa))
 
 
 def margin_work(distinct: int, n_states: int) -> float:
@@ -137,30 +141,86 @@ def margin_work(distinct: int, n_states: int) -> float:
     return float(distinct) * (MARGIN_SCAN + 18) * float(n_states) ** 3
 
 
+def loop_gains(
+    alpha0: np.ndarray,
+    E_nom: np.ndarray,
+    G_nom: np.ndarray,
+    kappa: np.ndarray,
+    full_rank: np.ndarray,
+    threads: int = 1,
+) -> np.ndarray:
+    """``K`` (U, 3, 6 + 3(phi+1)) at ``alpha0`` (phi,) of drones with ``E_nom, G_nom``
+    (U, 3, 3) and ``kappa`` (U,); NaN where ``full_rank`` (U,) is False or the equations
+    are not solved. One batch through the gains layer's compiled path (the engines'),
+    each distinct nominal drone solved once, over ``threads`` threads."""
+    U, phi = E_nom.shape[0], alpha0.shape[0]
+    first, which = _alike(E_nom, G_nom, kappa)
+    K = np.full((first.size, 3, 6 + 3 * (phi + 1)), np.nan)
+    solve = first[full_rank[first]]
+    if solve.size:
+        solver = solver_for(E_nom[solve], G_nom[solve], kappa[solve], "fast")
+        alpha = np.array(np.broadcast_to(alpha0, (solve.size, phi)), dtype=float)
+        K[full_rank[first]] = solver.each(alpha, threads)[1]
+    return K[which] if U else K
+
+
+def loop_max_re(
+    K: np.ndarray, alpha0: np.ndarray, E: np.ndarray, G: np.ndarray, threads: int = 1
+) -> tuple[np.ndarray, np.ndarray]:
+    """The closed loops at ``alpha0`` of gains ``K`` (U, 3, n) on plants ``E, G`` (U, 3, 3):
+    :func:`_max_re` of each."""
+    return _max_re(
+        K.shape[0],
+        K.shape[-1],
+        lambda s: closed_loop_matrix(K[s], alpha0, E[s], G[s]),
+        threads,
+    )
+
+
+def _max_re(
+    count: int, n: int, form: Callable[[slice], np.ndarray], threads: int
+) -> tuple[np.ndarray, np.ndarray]:
+    """The largest real part of an eigenvalue of each of ``count`` matrices (n, n), and
+    whether each is Hurwitz (``max Re eig < -HURWITZ_TOL * max(1, |M|)``); ``form(s)``
+    makes the matrices ``s`` (a slice of ``range(count)``), called in chunks of bounded
+    memory over ``threads`` threads (the numbers do not depend on it)."""
+    top = np.empty(count)
+    hurwitz = np.empty(count, dtype=bool)
+
+    def part(lo: int, hi: int) -> None:
+        for c in _chunks(hi - lo, 8 * n * n):
+            s = slice(lo + c.start, lo + c.stop)
+            M = form(s)
+            top[s] = np.linalg.eigvals(M).real.max(axis=-1)
+            hurwitz[s] = top[s] < -HURWITZ_TOL * np.maximum(1.0, np.abs(M).max(axis=(-2, -1)))
+
+    over_parts(part, count, threads)
+    return top, hurwitz
+
+
 def _loop_numbers(
-    spec: ScenarioSpec, alpha0: np.ndarray, ranks: np.ndarray, margins: bool | None
+    spec: ScenarioSpec,
+    alpha0: np.ndarray,
+    ranks: np.ndarray,
+    margins: bool | None,
+    threads: int = 1,
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray, list[int], list[int], str | None]:
     """Per drone (N,): max Re eig of the loop at ``alpha0`` with the nominal and with the
     true plant, and the robustness margin (NaN: not evaluated); the 1-based drones whose
     true loop is not Hurwitz and those not evaluated; and why the margins were not
     computed (or None). ``margins``: True computes them, None within :data:`MARGIN_WORK`,
-    False not at all."""
+    False not at all. Drones alike are evaluated once: the gains and the nominal loop per
+    distinct nominal drone, the true loop and the margin per distinct true one."""
     n = spec.n_drones
     first, which = _distinct_drones(spec)
     E_nom, G_nom, dE, dG = (
         np.broadcast_to(a, (n, 3, 3))[first]
         for a in (spec.E_nom, spec.Gamma_nom, spec.dE, spec.dGamma)
     )
+    kappa = np.asarray(spec.kappa, dtype=float).reshape(n)[first]
     U = first.size
     n_states = 6 + 3 * (alpha0.shape[0] + 1)  # p, v and the internal model z (3, phi + 1)
-    K = np.full((U, 3, n_states), np.nan)
-    for u, i in enumerate(first):
-        if ranks[i] != 3:
-            continue
-        try:
-            K[u] = solver_for(E_nom[u], G_nom[u], spec.kappa[i], "fast")(alpha0)[1]
-        except (FormflightError, np.linalg.LinAlgError, ArithmeticError, ValueError):
-            pass
+    K = loop_gains(alpha0, E_nom, G_nom, kappa, ranks[first] == 3, threads)
     done = np.flatnonzero(np.isfinite(K).all(axis=(1, 2)))
     nominal = np.full(U, np.nan)
     true = np.full(U, np.nan)
@@ -168,9 +228,12 @@ def _loop_numbers(
     margin = np.full(U, np.nan)
     note = None
     if done.size:
-        nominal[done] = _max_re(closed_loop_matrix(K[done], alpha0, E_nom[done], G_nom[done]))[0]
-        true[done], true_ok[done] = _max_re(
-            closed_loop_matrix(K[done], alpha0, E_nom[done] + dE[done], G_nom[done] + dG[done])
+        g_first, g_which = _alike(E_nom[done], G_nom[done], kappa[done])
+        nominal[done] = loop_max_re(
+            K[done][g_first], alpha0, E_nom[done][g_first], G_nom[done][g_first], threads
+        )[0][g_which]
+        true[done], true_ok[done] = loop_max_re(
+            K[done], alpha0, E_nom[done] + dE[done], G_nom[done] + dG[done], threads
         )
         if margins is None and margin_work(done.size, n_states) > MARGIN_WORK:
             note = (
@@ -179,24 +242,19 @@ def _loop_numbers(
             )
         elif margins is not False:
             margin[done] = robustness_margins(
-                K[done], alpha0, E_nom[done], G_nom[done], dE[done], dG[done]
+                K[done], alpha0, E_nom[done], G_nom[done], dE[done], dG[done], threads=threads
             )
     missing = [int(i) + 1 for i in np.flatnonzero(~np.isfinite(true[which]))]
     not_hurwitz = [int(i) + 1 for i in np.flatnonzero(~true_ok[which])]
     return nominal[which], true[which], margin[which], not_hurwitz, missing, note
 
 
-def _max_re(M: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Largest real part of an eigenvalue of each matrix of ``M`` (U, n, n), and whether
-    each is Hurwitz: ``max Re eig < -HURWITZ_TOL * max(1, |M|)`` (in bounded chunks)."""
-    top = np.empty(M.shape[0])
-    for c in _chunks(M.shape[0], 8 * M.shape[-1] ** 2):
-        top[c] = np.linalg.eigvals(M[c]).real.max(axis=-1)
-    return top, top < -HURWITZ_TOL * np.maximum(1.0, np.abs(M).max(axis=(-2, -1)))
-
-
 def drone_rows(
-    spec: ScenarioSpec, alpha0: np.ndarray | None, ranks: np.ndarray, margins: bool | None
+    spec: ScenarioSpec,
+    alpha0: np.ndarray | None,
+    ranks: np.ndarray,
+    margins: bool | None,
+    threads: int = 1,
 ) -> tuple[list[DroneRow], list[int], list[int], str | None]:
     """The per-drone rows, the drones whose true loop is not Hurwitz, those not evaluated,
     and why the margins were not computed (or None)."""
@@ -204,7 +262,7 @@ def drone_rows(
     n = spec.n_drones
     nan = np.full(n, np.nan)
     nominal, true, margin, not_hurwitz, unevaluated, note = (
-        _loop_numbers(spec, alpha0, ranks, margins)
+        _loop_numbers(spec, alpha0, ranks, margins, threads)
         if alpha0 is not None
         else (nan, nan, nan, [], list(range(1, n + 1)), None)
     )
