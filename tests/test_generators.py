@@ -52,6 +52,70 @@ def test_knn_listens_to_the_nearest():
     assert sorted(a for a, b, _ in gen.knn([1, 2, 3, 4], square, k=2) if b == 1) == [2, 3]
 
 
+def _knn_every_pair(nodes, points, k, weight=1.0, bidirectional=False):
+    """The generator as it was before its k-d tree: every node against every node (the
+    reference the k-d tree's edges must equal, in the same order)."""
+    idx = np.array([int(i) for i in nodes], dtype=np.int64)
+    P = np.asarray(points, float)[idx - 1]
+    edges = []
+    for a, i in enumerate(idx.tolist()):
+        d = np.linalg.norm(P - P[a], axis=1)
+        d[a] = np.inf
+        order = np.lexsort((idx, d))[: min(k, idx.size - 1)]
+        edges.extend((int(j), i, weight) for j in idx[order])
+    return gen._both_ways(edges) if bidirectional else edges
+
+
+def _points(kind, n, seed):
+    """Points in general position, on a grid (ties in distance), with heaps of duplicates
+    and at one point (every distance ties), or spread over many orders of magnitude."""
+    rng = np.random.default_rng(seed)
+    if kind == "random":
+        return rng.normal(size=(n, 3)) * 10.0
+    if kind == "grid":
+        side = int(np.ceil(np.sqrt(n)))
+        g = np.stack(np.meshgrid(np.arange(side), np.arange(side)), -1).reshape(-1, 2)[:n]
+        return np.column_stack([1.5 * g, np.zeros(n)])
+    if kind == "duplicates":
+        return rng.integers(0, 3, size=(n, 3)).astype(float)
+    if kind == "heap":
+        return np.zeros((n, 3))
+    return rng.normal(size=(n, 3)) * 10.0 ** rng.integers(-8, 8, size=(n, 1))
+
+
+@settings(max_examples=60, deadline=None, derandomize=True)
+@given(
+    kind=st.sampled_from(["random", "grid", "duplicates", "heap", "scales"]),
+    n=st.integers(2, 60),
+    k=st.integers(1, 12),
+    seed=st.integers(0, 2**31),
+    subset=st.booleans(),
+    both=st.booleans(),
+)
+def test_knn_k_d_tree_equals_every_pair(kind, n, k, seed, subset, both):
+    """The k-d tree's edges are the every-pair method's, in the same order, on random
+    inputs (ties and duplicates included), over all drones or a subset of them."""
+    points = _points(kind, n, seed)
+    nodes = list(range(1, n + 1))
+    if subset:
+        nodes = sorted(np.random.default_rng(seed).permutation(nodes)[: max(2, n // 2)].tolist())
+    kk = min(k, len(nodes) - 1)
+    assert gen.knn(nodes, points, kk, 0.5, both) == _knn_every_pair(nodes, points, kk, 0.5, both)
+
+
+def test_knn_many_ties_fall_back_to_every_node(monkeypatch):
+    """Over a thousand drones at one point (more ties than the k-d tree is asked for):
+    those drones' rows come from every node's distance, and the edges are the same."""
+    points = np.zeros((1500, 3))
+    points[::7] = 1.0
+    nodes = list(range(1, 1501))
+    rows = []
+    every = gen._knn_rows
+    monkeypatch.setattr(gen, "_knn_rows", lambda *a: rows.append(a[-1]) or every(*a))
+    assert gen.knn(nodes, points, 3) == _knn_every_pair(nodes, points, 3)
+    assert len(rows) == 1500 - 1500 // 7 - 1  # the drones at the origin
+
+
 @settings(max_examples=40, deadline=None, derandomize=True)
 @given(st.integers(2, 30), st.integers(0, 10_000), st.floats(0.0, 0.5))
 def test_random_graph_is_seeded_and_spans(n, seed, p):

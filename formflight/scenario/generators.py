@@ -15,6 +15,7 @@ import math
 from collections.abc import Sequence
 
 import numpy as np
+import scipy.spatial
 
 from ..errors import ScenarioError
 
@@ -63,16 +64,67 @@ def knn(
     """Each node listens to its ``k`` nearest other nodes (``points[i-1]`` is drone ``i``).
 
     Ties in distance are broken by the lower drone number, so the result is deterministic.
+    The distances are ``np.linalg.norm`` of coordinate differences; a k-d tree
+    (:class:`scipy.spatial.cKDTree`) finds the candidates (:func:`_knn_candidates`), so
+    the work is ``O(N log N)`` for points in general position (``O(N^2)`` only where
+    hundreds of points tie in distance around one).
     """
     idx = np.array([int(i) for i in nodes], dtype=np.int64)
     P = np.asarray(points, float)[idx - 1]
-    edges: list[Edge] = []
-    for a, i in enumerate(idx.tolist()):  # one row of distances at a time: memory O(N)
-        d = np.linalg.norm(P - P[a], axis=1)
-        d[a] = np.inf  # not its own neighbour
-        order = np.lexsort((idx, d))[: min(k, idx.size - 1)]  # by distance, then number
-        edges.extend((int(j), i, weight) for j in idx[order])
+    k = min(k, idx.size - 1)
+    if k <= 0:
+        return []
+    order = _knn_order(P, idx, k)  # (M, k) positions into idx, nearest first
+    edges = [
+        (int(j), int(i), weight) for i, row in zip(idx.tolist(), idx[order]) for j in row.tolist()
+    ]
     return _both_ways(edges) if bidirectional else edges
+
+
+#: how far apart a k-d tree's distance and ``np.linalg.norm``'s may be, relative (a few
+#: roundings of a 3-term sum of squares and a square root each)
+_DIST_RTOL = 1e-12
+#: the most candidates per node the k-d tree is asked for before a node's distances to
+#: every node are computed instead (only where this many tie in distance)
+_MAX_CANDIDATES = 256
+
+
+def _knn_order(P: np.ndarray, idx: np.ndarray, k: int) -> np.ndarray:
+    """(M, k): for each of the M points ``P`` (M, d), the positions of its ``k`` nearest
+    others, by distance and then by number ``idx``, as :func:`_knn_rows` gives them."""
+    M = P.shape[0]
+    out = np.empty((M, k), dtype=np.int64)
+    tree = scipy.spatial.cKDTree(P)
+    todo = np.arange(M)
+    q = min(M, k + 1)
+    while todo.size:
+        if q > _MAX_CANDIDATES and q < M:
+            for a in todo.tolist():  # many ties: this node against every node
+                out[a] = _knn_rows(P, idx, k, a)
+            break
+        reach, cand = tree.query(P[todo], k=q)
+        reach = reach.reshape(todo.size, q)[:, -1]
+        cand = cand.reshape(todo.size, q)
+        d = np.linalg.norm(P[cand] - P[todo][:, None, :], axis=2)
+        d[cand == todo[:, None]] = np.inf  # not its own neighbour
+        pick = np.lexsort((idx[cand], d), axis=-1)[:, :k]
+        best = np.take_along_axis(cand, pick, axis=1)
+        kth = np.take_along_axis(d, pick[:, -1:], axis=1)[:, 0]
+        # every node the tree left out is farther than its last candidate: settled when
+        # that is beyond the k-th distance by more than the two distances' rounding
+        settled = (q == M) | (reach * (1.0 - _DIST_RTOL) > kth * (1.0 + _DIST_RTOL))
+        out[todo[settled]] = best[settled]
+        todo = todo[~settled]
+        q = min(M, 4 * q)
+    return out
+
+
+def _knn_rows(P: np.ndarray, idx: np.ndarray, k: int, a: int) -> np.ndarray:
+    """(k,): the positions of the ``k`` nodes nearest to node ``a`` among ``P`` (M, d), by
+    distance and then by number, from every node's distance (``O(M)``)."""
+    d = np.linalg.norm(P - P[a], axis=1)
+    d[a] = np.inf  # not its own neighbour
+    return np.lexsort((idx, d))[:k]
 
 
 #: pairs drawn at once by :func:`random_graph` (bounds its memory)
