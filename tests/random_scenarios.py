@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from dataclasses import replace
+
 import numpy as np
 import scipy.linalg
 
@@ -83,3 +85,18 @@ def random_scenario(seed: int, n: int = 4, duration: float = 2.0, **settings) ->
         simulation=SimulationSettings(duration=duration, sample_interval=0.05, **settings),
         name=f"random {seed}",
     )
+
+
+def with_random_show(sc: Scenario, seed: int, feedforward: str = "slot") -> Scenario:
+    """``sc`` flying a random show: two more random shapes, moving from 0.2 s over 0.4 s
+    and from 0.7 s over 0.4 s, the slots handed out in a random order."""
+    from formflight.shows.plan import ShowPlan
+
+    rng = np.random.default_rng(seed)
+    n = sc.n_drones
+    shapes = np.concatenate([sc.formation[None], rng.normal(scale=3.0, size=(2, n, 3))])
+    assignment = np.stack([np.arange(n), rng.permutation(n), rng.permutation(n)])
+    plan = ShowPlan(
+        shapes, assignment, np.array([0.2, 0.7]), np.array([0.4, 0.4]), "index", feedforward
+    )
+    return replace(sc, show=plan)

@@ -53,7 +53,12 @@ from formflight.kernels.drone import (
     _zoh_into,
 )
 from formflight.kernels.separation import closest_pairs_grid
-from tests.random_scenarios import random_graph, random_scenario, random_stabilisable
+from tests.random_scenarios import (
+    random_graph,
+    random_scenario,
+    random_stabilisable,
+    with_random_show,
+)
 from tests.test_batched_fleet import legacy_stream_pair, quadrotor_step_pair
 
 EPS = np.finfo(float).eps
@@ -356,6 +361,40 @@ def sampled_swarm_pair():
             assert isinstance(fast.model, ControllerModel)
 
 
+def sampled_show_pair():
+    """The compiled tick against the reference tick in a show (moving slots written into
+    the offsets the kernels read, the feedforward added to the command and the plant), each
+    feedforward, through two entries (one of them mid-transition at the end)."""
+    for seed, feedforward in ((1, "slot"), (4, "model"), (6, "none")):
+        sc = random_scenario(seed, n=5, duration=1.5, mode="sampled", rate_hz=40.0)
+        sc = with_random_show(sc, seed, feedforward)
+        fast = SampledSwarm(sc)
+        ref = SampledSwarm(sc, gain_solver(sc, "reference"))
+        for _ in range(50):
+            np.testing.assert_allclose(fast.step(), ref.step(), rtol=1e-6, atol=1e-8)
+        for name in ("p", "v", "alpha", "zeta", "z"):
+            a, b = getattr(fast.state, name), getattr(ref.state, name)
+            np.testing.assert_allclose(a, b, rtol=1e-7, atol=1e-9, err_msg=name)
+        out_f, out_r = fast.outputs(), ref.outputs()
+        assert "p_f" in out_f and "slot" in out_f
+        for name in out_f:
+            np.testing.assert_allclose(out_f[name], out_r[name], rtol=1e-6, atol=1e-8)
+
+
+def continuous_show_pair():
+    """The compiled right-hand side against the reference one in a show, at times before,
+    inside and after the transitions (the offsets p_f(t) and the feedforward's Gamma u_ff)."""
+    for seed in range(3):
+        sc = with_random_show(random_scenario(seed, n=4), seed, ("slot", "model", "none")[seed])
+        f_fast = closed_loop_rhs(sc, gain_solver(sc, "fast"))
+        f_ref = closed_loop_rhs(sc, gain_solver(sc, "reference"))
+        y = initial_state(sc) + 0.1
+        for t in (0.1, 0.3, 0.65, 0.9, 1.5):
+            d_fast, d_ref = f_fast(t, y), f_ref(t, y)
+            scale = np.abs(d_ref).max()
+            np.testing.assert_allclose(d_fast, d_ref, rtol=1e-8, atol=1e-10 * scale)
+
+
 def saturate_pair():
     """The kernels' per-drone clip against ``plants.Actuation.saturate``, both kinds, on
     random commands and limits (inside, on and beyond the limit)."""
@@ -422,6 +461,8 @@ PAIRS: dict[str, Callable[[], None]] = {
     "observer_riccati + controller_riccati / drone_gains": gains_pair,
     "drone_rates + plant_rates / swarm_rhs": swarm_rhs_pair,
     "SampledSwarm reference tick / swarm_refresh + swarm_drones": sampled_swarm_pair,
+    "SampledSwarm reference tick / compiled tick, in a show": sampled_show_pair,
+    "closed_loop_rhs reference / swarm_rhs, in a show": continuous_show_pair,
     "Actuation.saturate / _saturate": saturate_pair,
     "closest_pairs / closest_pairs_grid": separation_pair,
     "RotorPyFleet(integrator='RK4') / fleet_advance": quadrotor_step_pair,

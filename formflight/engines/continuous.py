@@ -50,6 +50,7 @@ from ..kernels import (
 )
 from ..results.dataset import dataset_attrs, make_dataset
 from ..scenario.model import Scenario
+from .show import moving_rhs, recorded_show
 from .threads import over_ranges, ranges, thread_count
 
 
@@ -152,19 +153,31 @@ def closed_loop_rhs(scenario: Scenario, gains: GainSolver, internal_model: bool 
     :class:`SimulationError` for a state that blew up or a Riccati equation not solved.
     ``internal_model=False`` freezes ``z`` (an ablation: the law without its internal model).
     """
-    return gains.pick(
-        reference=lambda g: _reference_rhs(scenario, g, internal_model),
-        compiled=lambda g: _compiled_rhs(scenario, g, internal_model),
+    pf = np.array(scenario.formation, dtype=float)  # the offsets read: p_f(t) in a show
+    rhs: Rhs = gains.pick(
+        reference=lambda g: _reference_rhs(scenario, g, internal_model, pf),
+        compiled=lambda g: _compiled_rhs(scenario, g, internal_model, pf),
     )
+    if scenario.show is None or not scenario.show.moving:
+        return rhs
+    lay = layout(scenario)
+    edges = np.cumsum((0, *lay.sizes))
+    gains_at: Callable[[np.ndarray], np.ndarray] = gains.pick(
+        reference=lambda g: lambda alpha: g(alpha)[1],
+        compiled=lambda g: lambda alpha: g.kernel_args().memo.K,  # those rhs just formed
+    )
+    rows = (slice(edges[2], edges[3]), slice(edges[3], edges[4]))
+    return moving_rhs(scenario, rhs, pf, gains_at, rows)
 
 
-def _reference_rhs(scenario: Scenario, gains: ReferenceGains, internal_model: bool) -> Rhs:
+def _reference_rhs(
+    scenario: Scenario, gains: ReferenceGains, internal_model: bool, pf: np.ndarray
+) -> Rhs:
     lay = layout(scenario)
     S0, W0 = scenario.leader.S0, scenario.leader.W0
     alpha0 = scenario.leader.alpha0
     graph = scenario.graph
     E, Gamma = scenario.plant.E, scenario.plant.Gamma
-    pf = scenario.formation
     mu_a, mu_z = scenario.gains.mu_alpha, scenario.gains.mu_zeta
     act = scenario.actuation
     limited, conditional = act.limited, act.anti_windup == "conditional"
@@ -210,8 +223,11 @@ def _failed(exc: RiccatiError, t: float) -> SimulationError:
     return SimulationError(str(exc), time=t, drone=exc.index[0] + 1 if exc.index else None)
 
 
-def continuous_loop(scenario: Scenario, internal_model: bool = True) -> ContinuousLoop:
-    """The fixed data of :func:`kernels.swarm_rhs` for ``scenario``."""
+def continuous_loop(
+    scenario: Scenario, internal_model: bool = True, pf: np.ndarray | None = None
+) -> ContinuousLoop:
+    """The fixed data of :func:`kernels.swarm_rhs` for ``scenario``; ``pf`` (N, 3): the
+    offsets array it reads (default: a copy of the formation)."""
     lay = layout(scenario)
     f64 = np.ascontiguousarray
     act = scenario.actuation
@@ -226,7 +242,7 @@ def continuous_loop(scenario: Scenario, internal_model: bool = True) -> Continuo
         neighbours(scenario),
         f64(scenario.plant.E, dtype=float),
         f64(scenario.plant.Gamma, dtype=float),
-        f64(scenario.formation, dtype=float),
+        np.array(scenario.formation, dtype=float) if pf is None else pf,
         f64(scenario.gains.mu_alpha, dtype=float),
         f64(scenario.gains.mu_zeta, dtype=float),
         not internal_model,
@@ -244,9 +260,11 @@ def neighbours(scenario: Scenario) -> Neighbours:
     )
 
 
-def _compiled_rhs(scenario: Scenario, gains: CompiledGains, internal_model: bool) -> Rhs:
+def _compiled_rhs(
+    scenario: Scenario, gains: CompiledGains, internal_model: bool, pf: np.ndarray
+) -> Rhs:
     lay = layout(scenario)
-    sw = continuous_loop(scenario, internal_model)
+    sw = continuous_loop(scenario, internal_model, pf)
     rows = np.arange(lay.n)
     status = np.zeros(lay.n, dtype=np.int64)
     a0 = sum(lay.sizes[:3])
@@ -462,10 +480,14 @@ def _dataset(
     p0 = r0 @ scenario.leader.W0.T
     _, K = gains(alpha)
     u = control(K, p, v, z)
+    pf = scenario.formation[None]
+    show: dict[str, np.ndarray] = {}
+    if scenario.show is not None and scenario.show.moving:
+        pf, u = recorded_show(scenario, t, K, u, show)
     arrays = {
         "p": p,
         "v": v,
-        "e": p - p0[:, None, :] - scenario.formation[None],
+        "e": p - p0[:, None, :] - pf,
         "u": u,
         "p_hat": estimate(zeta),
         "alpha": alpha,
@@ -473,6 +495,7 @@ def _dataset(
     }
     if scenario.simulation.save_internal:
         arrays.update(zeta=zeta, z=z)
+    arrays.update(show)
     attrs = dataset_attrs(scenario, "continuous", wall, nfev=work["nfev"])
     # the implicit integrators' Jacobians and LU factorisations (0 for the explicit ones)
     attrs.update(njev=work["njev"], nlu=work["nlu"])

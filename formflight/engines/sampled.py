@@ -56,6 +56,7 @@ from ..scenario.model import Scenario, SimulationSettings
 from .continuous import gain_solver, model_start, neighbours
 from .links import NetworkLayer
 from .safety import SafetyRecord
+from .show import MovingSlots
 from .threads import Task, over_ranges, over_split, over_tasks, ranges, split, thread_count
 
 
@@ -130,6 +131,10 @@ class SampledSwarm:
             np.array(scenario.leader.r0, dtype=float),
         )
         self.refreshes = 0  # drone-ticks on which gains were recomputed
+        #: the offsets the law reads now (N, 3): ``p_f(t)`` of a show, else the formation
+        self.pf = np.array(scenario.formation, dtype=float)
+        #: a show's moving slots (``formation.schedule``), or None
+        self.slots = MovingSlots(scenario) if scenario.show and scenario.show.moving else None
         self._ticks: _Ticks = self.gains.pick(self._reference_ticks, self._compiled_ticks)
         self.model = self._ticks.start()
         if scenario.simulation.model_start == "slot":  # from the first gains, as the tick's
@@ -150,11 +155,13 @@ class SampledSwarm:
         self._refresh()  # the gains this tick applies (step() then finds nothing to do)
         st, sc = self.state, self.scenario
         p0 = sc.leader.W0 @ st.r0
+        pf, ff = (sc.formation, None) if self.slots is None else self.slots.at(st.t, self.model.K)
+        u = self._ticks.control()
         out = {
             "p": st.p,
             "v": st.v,
-            "e": st.p - p0 - sc.formation,
-            "u": self._ticks.control(),
+            "e": st.p - p0 - pf,
+            "u": u if ff is None else u + ff,
             "p_hat": estimate(st.zeta),
             "alpha": st.alpha,
             "p0": p0,
@@ -167,6 +174,8 @@ class SampledSwarm:
             out.update(self.true_plant.sample())
         if self.safety is not None:
             out.update(self.safety.sample())
+        if self.slots is not None:
+            out.update(self.slots.record(st.t))
         return out
 
     def step(self) -> np.ndarray:
@@ -180,23 +189,38 @@ class SampledSwarm:
             held = self.network.held_inputs(st.alpha, st.zeta)
         self.refreshes += self._ticks.refresh(ahead=held is None)
         self.tick += 1
+        ff = None
+        if self.slots is not None:  # this tick's slots, into the offsets the law reads
+            self.pf[:], ff = self.slots.at(self.state.t, self.model.K)
         if self.true_plant is None:
-            return self._ticks.advance(held)
+            u = self._ticks.advance(held)
+            if ff is None:
+                return u
+            st = self.state  # the tick's exact ZOH took u; the plant is linear in it
+            st.p += np.einsum("nij,nj->ni", self.plant_Gam[:, :3], ff)
+            st.v += np.einsum("nij,nj->ni", self.plant_Gam[:, 3:], ff)
+            return u + ff
         t0 = self.state.t
         z_before = self.state.z.copy() if self._freeze_z else None
         u = self._ticks.advance(held)
+        if ff is not None:
+            u = u + ff
         st = self.state  # (the reference tick makes a new state)
         applied = u
         if self.safety is not None:  # p, v are still this tick's: the tick left them
             applied, filtered = self.safety.apply(st.p, st.v, u, t0)
         self.clipped = self.true_plant.advance(t0, st.p, st.v, applied)
-        if z_before is not None:
-            held_z = self.clipped
-            if self.safety is not None and filtered.any():
+        conditioned = self.safety is not None and self.safety.conditioned
+        held_z = self.clipped if z_before is not None else None
+        if held_z is not None:
+            if self.safety is not None and filtered.any() and not conditioned:
                 du = internal_model_effect(self.model.K, st.z, z_before)
                 held_z = held_integration(held_z, filtered, du, applied - u)
             if held_z.any():  # conditional integration (plants.limits)
                 st.z[held_z] = z_before[held_z]
+        if conditioned and filtered.any():  # (safety.conditioning)
+            which = filtered if held_z is None else filtered & ~held_z
+            self.safety.condition(st.z, self.model.K, applied - u, which)
         return u
 
     def check(self) -> None:
@@ -293,7 +317,7 @@ class _ReferenceTicks:
             st.zeta,
             st.z,
             st.p,
-            sc.formation,
+            sw.pf,
             ia,
             ip,
             sw.degree,
@@ -325,7 +349,7 @@ class _CompiledTicks:
             swarm.degree if swarm.network is not None else f64(swarm.degree, dtype=float),
             f64(sc.gains.mu_alpha, dtype=float),
             f64(sc.gains.mu_zeta, dtype=float),
-            f64(sc.formation, dtype=float),
+            swarm.pf,  # (its own array: a show writes p_f(t) into it)
             swarm.dt,
         )
         self.rows = np.arange(n)

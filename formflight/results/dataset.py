@@ -100,6 +100,16 @@ FILTER_VARIABLES: dict[str, tuple[tuple[str, ...], str, str]] = {
     ),
 }
 
+#: a show's variables (a scenario whose formation moves in flight)
+SHOW_VARIABLES: dict[str, tuple[tuple[str, ...], str, str]] = {
+    "p_f": (("time", "drone", "axis"), "formation offset p_fi(t), the drone's slot", "m"),
+    "slot": (
+        ("time", "drone"),
+        "index of the point of the show's current shape the drone flies to (0-based)",
+        "1",
+    ),
+}
+
 
 def variables_for(
     scenario: Scenario, internal: bool = True
@@ -116,12 +126,17 @@ def variables_for(
         out.update(FILTER_VARIABLES)
     if internal and scenario.simulation.save_internal:
         out.update(INTERNAL_VARIABLES)
+    if scenario.show is not None and scenario.show.moving:
+        out.update(SHOW_VARIABLES)
     return out
 
 
 def _var_attrs(name: str, phi: int) -> dict[str, Any]:
     """The CF attributes of a time-dependent variable (``phi``: the polynomial's degree)."""
-    every = {**VARIABLES, **PLANT_VARIABLES, **INTERNAL_VARIABLES, **FILTER_VARIABLES}
+    every = {
+        **VARIABLES, **PLANT_VARIABLES, **INTERNAL_VARIABLES, **FILTER_VARIABLES,
+        **SHOW_VARIABLES,
+    }  # fmt: skip
     _, long_name, units = every[name]
     out: dict[str, Any] = {"long_name": long_name, "units": units}
     if name == "alpha":

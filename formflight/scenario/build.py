@@ -29,10 +29,12 @@ from .build_graph import build_graph
 from .build_leader import LeaderParts, build_leader
 from .build_network import build_network
 from .build_plant import build_actuation, build_plant, nominal_matrices
+from .build_show import build_show
 from .messages import join, validate_model
 from .model import Safety, Scenario, SimulationSettings, result_size_error, stored_scenario
 from .read import RESULT_SUFFIX, check_plain_data, parse_text, read_document, read_result_attrs
 from .schema import MAX_Q, FormationModel, ScenarioFile, ShapeModel, ShapeParams, SwarmModel
+from .shape_schema import SHOW_KEYS
 from .spec import ScenarioSpec, SwarmKey
 from .values import Ctx, per_drone_gain, uncertainty, vec3, vectors
 
@@ -67,7 +69,7 @@ def _shape_points(ctx: Ctx, m: ShapeParams, shape: str, path: str, n: int) -> np
 
 def _formation(ctx: Ctx, m: FormationModel, n: int) -> np.ndarray:
     path = "formation"
-    shape_keys = set(m.model_fields_set) - {"offsets", "shape"}
+    shape_keys = set(m.model_fields_set) - {"offsets", "shape", *SHOW_KEYS}
     if m.offsets is not None and m.shape is not None:
         raise ctx.error(path, "give either 'offsets' or 'shape', not both")
     if m.offsets is not None:
@@ -134,6 +136,11 @@ def _spec(doc: dict[str, Any], source: str | None, default_name: str) -> Scenari
     leader = build_leader(ctx, m.leader)
     _result_size(ctx, settings, n, leader)
     formation = _formation(ctx, m.formation, n)
+    p_init = _initial_positions(ctx, m.drones.p_init, n)
+    start = p_init - leader.W0 @ leader.r0  # relative to the leader, as the slots are
+    formation, show = build_show(
+        ctx, m.formation, formation, start, settings.duration, _shape_points
+    )
     graph, graph_field = build_graph(ctx, m.graph, n, formation)
     vehicle = build_plant(ctx, m.plant)
     E_nom, Gamma_nom, gamma_per_drone = nominal_matrices(ctx, m.drones, vehicle, n)
@@ -144,7 +151,6 @@ def _spec(doc: dict[str, Any], source: str | None, default_name: str) -> Scenari
         if m.drones.dGamma is None
         else uncertainty(ctx, m.drones.dGamma, "drones.dGamma", n)[0]
     )
-    p_init = _initial_positions(ctx, m.drones.p_init, n)
     v_init = vectors(ctx, m.drones.v_init, "drones.v_init", n)
     g = m.gains
     return ScenarioSpec(
@@ -175,6 +181,7 @@ def _spec(doc: dict[str, Any], source: str | None, default_name: str) -> Scenari
         network=build_network(ctx, m.network, n),
         actuation=build_actuation(ctx, m.drones, n),
         vehicle=vehicle,
+        show=show,
     )
 
 

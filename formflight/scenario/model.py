@@ -23,6 +23,8 @@ from ..errors import ScenarioError, control_character, quoted
 from ..network import NetworkModel
 from ..plants import Actuation, VehicleSpec
 from ..safety import BarrierFilter
+from ..shows.plan import ShowPlan
+from .show_model import show_dict, show_error, show_from_dict
 
 IntegratorMethod = Literal["DOP853", "RK45", "Radau", "BDF", "LSODA"]
 RiccatiPath = Literal["fast", "reference"]
@@ -538,6 +540,8 @@ class Scenario:
     actuation: Actuation = field(default_factory=Actuation)
     #: the true plant: None for the paper's double integrators, else RotorPy vehicles
     vehicle: VehicleSpec | None = None
+    #: a show's plan: shapes flown in turn and who takes which slot (None: ``formation``)
+    show: ShowPlan | None = None
 
     def __post_init__(self) -> None:
         n = self.graph.n_drones
@@ -572,6 +576,8 @@ class Scenario:
         object.__setattr__(self, "actuation", _actuation(self.actuation, n))
         if self.vehicle is not None:
             vehicle_error(self.vehicle, self)
+        if self.show is not None:
+            show_error(self.show, self.formation, self.simulation, limited)
 
     @property
     def send_ratio(self) -> int:
@@ -623,6 +629,7 @@ class Scenario:
             gains=self.gains.permuted(perm),
             actuation=self.actuation.permuted(perm),
             network=None if self.network is None else self.network.permuted(perm, self.n_drones),
+            show=None if self.show is None else self.show.permuted(perm),
         )
 
     def to_dict(self) -> dict[str, Any]:
@@ -656,6 +663,7 @@ class Scenario:
             "plant": {"model": "double-integrator"}
             if self.vehicle is None
             else self.vehicle.to_dict(),
+            **show_dict(self.show),
         }
 
     def to_json(self) -> str:
@@ -684,6 +692,7 @@ class Scenario:
             network=None if "network" not in d else NetworkModel.from_dict(d["network"]),
             actuation=Actuation.from_dict(drones),
             vehicle=None if plant["model"] != "rotorpy" else VehicleSpec.from_dict(plant),
+            show=show_from_dict(d),
         )
 
     @classmethod

@@ -16,6 +16,10 @@ from pydantic.json_schema import GenerateJsonSchema
 
 from ..errors import control_character
 from .model import MAX_NAME, SAFETY_RADIUS_DOC, setting_fields
+from .shape_schema import FormationModel as FormationModel  # (re-exported: shapes)
+from .shape_schema import ShapeModel as ShapeModel
+from .shape_schema import ShapeName as ShapeName
+from .shape_schema import ShapeParams as ShapeParams
 
 _CONFIG = ConfigDict(strict=True, extra="forbid", allow_inf_nan=False)
 #: Limits that keep a file from asking for more than the scheme can sensibly compute.
@@ -186,44 +190,6 @@ class GraphModel(_Model):
         None, description="drones (1..N) that hear the leader"
     )
     leader_weight: float = Field(1.0, gt=0, description="weight a_i0 of the leader_to edges")
-
-
-ShapeName = Literal["wedge", "v", "line", "ring", "grid"]
-
-
-class ShapeParams(_Model):
-    spacing: float = Field(5.0, gt=0, description="distance between neighbours in m (> 0)")
-    drop: float | None = Field(None, description="wedge: height lost per rank in m (default 0)")
-    radius: float | None = Field(
-        None, gt=0, description="ring: radius in m (default: from spacing)"
-    )
-    columns: int | None = Field(
-        None, ge=1, description="grid: drones per row (default ceil sqrt N)"
-    )
-    axis: Literal["x", "y", "z"] | None = Field(None, description="line: direction (default x)")
-    heading_deg: float = Field(0.0, description="turn the shape about z, degrees (0: fly +y)")
-    centre: SkipValidation[Vec3] = Field(
-        (0.0, 0.0, 0.0), description="added to every point, m (3 numbers)"
-    )
-    jitter: float = Field(0.0, ge=0, description="uniform random displacement per axis, +/- m")
-    seed: int | None = Field(
-        None, ge=0, le=2**63 - 1, description="seed of the jitter (>= 0; needed when jitter > 0)"
-    )
-
-
-class ShapeModel(ShapeParams):
-    """Points in a named shape (used for initial positions)."""
-
-    shape: ShapeName = Field(description="wedge (or v), line, ring or grid")
-
-
-class FormationModel(ShapeParams):
-    """Formation offsets ``p_fi``: explicit ``offsets`` or a named ``shape``."""
-
-    offsets: SkipValidation[list[Vec3]] | None = Field(
-        None, description="one [x, y, z] offset per drone, in m"
-    )
-    shape: ShapeName | None = Field(None, description="wedge (or v), line, ring or grid")
 
 
 class RandomMatrixModel(_Model):
@@ -407,6 +373,13 @@ class SafetyModel(_Model):
         le=1e6,
         description='m/s^2: with neighbours = "links", the largest acceleration a drone assumes '
         "of the others (default twice the largest |Gamma_nom| u_max)",
+    )
+    conditioning: Literal["none", "back_calculation"] | None = Field(
+        None,
+        description="the law's internal model while the filter changes its command: "
+        '"back_calculation" (given the error that would have made the law command what was '
+        'applied: no wind-up, no deadlock of law and filter) or "none" (as drones.anti_windup '
+        "says; default)",
     )
 
 

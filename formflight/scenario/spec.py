@@ -18,6 +18,7 @@ from ..core.plant import Plant
 from ..errors import ScenarioError
 from ..network import NetworkModel
 from ..plants import Actuation, VehicleSpec
+from ..shows.plan import ShowPlan
 from .model import Gains, Safety, Scenario, SimulationSettings
 
 
@@ -75,6 +76,8 @@ class ScenarioSpec:
     network: NetworkModel | None = None
     actuation: Actuation = field(default_factory=Actuation)
     vehicle: VehicleSpec | None = None
+    #: a show's plan (``[[formation.schedule]]``, ``formation.assign``), or None
+    show: ShowPlan | None = None
 
     @classmethod
     def of(cls, sc: Scenario, source: str | None = None) -> ScenarioSpec:
@@ -106,6 +109,7 @@ class ScenarioSpec:
             network=sc.network,
             actuation=sc.actuation,
             vehicle=sc.vehicle,
+            show=sc.show,
         )
 
     @property
@@ -165,6 +169,7 @@ class ScenarioSpec:
                 network=self.network,
                 actuation=self.actuation,
                 vehicle=self.vehicle,
+                show=self.show,
             )
         except ScenarioError as exc:
             raise ScenarioError(exc.field, exc.message, self.source) from None

@@ -1,0 +1,124 @@
+"""The engines' side of a show: each drone's moving slot at a time, and what it adds to
+the drone's command (:mod:`formflight.shows`).
+
+With a schedule the formation offset is ``p_f(t)`` (:class:`shows.schedule.SlotSchedule`):
+the regulation error every drone's internal model integrates becomes ``p_i - phat_i -
+p_fi(t)``, and the command gets the feedforward of :func:`shows.schedule.feedforward`
+(``formation.feedforward``). The law's kernels are not changed: the engines write
+``p_f(t)`` into the offsets the kernels read, and the feedforward is added to the
+command the law returns (the plant being linear in it, the sampled tick's exact ZOH
+adds ``Gam u_ff`` and the continuous right-hand side ``Gamma u_ff``).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+
+import numpy as np
+
+from ..scenario.model import Scenario
+from ..shows.schedule import feedforward
+
+
+class MovingSlots:
+    """Every drone's slot schedule of ``scenario`` (whose ``show`` moves) and its
+    feedforward; arrays (N, 3) over all drones at once."""
+
+    def __init__(self, scenario: Scenario) -> None:
+        plan = scenario.show
+        if plan is None or not plan.moving:
+            raise ValueError("MovingSlots needs a scenario whose formation moves")
+        self.plan = plan
+        self.schedule = plan.schedule
+        self.start = self.schedule.slots[0]
+        self.mode = plan.feedforward
+        self.E_nom = np.asarray(scenario.plant.E_nom, dtype=float)
+        self.Gamma_nom = np.asarray(scenario.plant.Gamma_nom, dtype=float)
+
+    def at(self, t: float, K: np.ndarray | None) -> tuple[np.ndarray, np.ndarray | None]:
+        """``p_f(t)`` (N, 3) m and the feedforward (N, 3) m/s^2 at ``t`` s with the drones'
+        gains ``K`` (N, 3, n) (:meth:`feed`)."""
+        pf, pf_dot, pf_ddot = self.schedule.at(t)
+        return pf, self.feed(t, pf, pf_dot, pf_ddot, K)
+
+    def feed(
+        self,
+        t: float,
+        pf: np.ndarray,
+        pf_dot: np.ndarray,
+        pf_ddot: np.ndarray,
+        K: np.ndarray | None,
+    ) -> np.ndarray | None:
+        """The feedforward (N, 3) at ``t`` s of the slots ``pf`` and their derivatives
+        (N, 3) with the gains ``K`` (N, 3, n): None with ``feedforward = "none"`` and before
+        the first entry (nothing has moved: it would be zero)."""
+        if self.mode == "none" or self.schedule.entry(t) == 0:
+            return None
+        if self.mode == "slot" and K is None:
+            raise ValueError("feedforward = 'slot' needs the drones' gains")
+        gain = K if self.mode == "slot" else None
+        return feedforward(pf, pf_dot, pf_ddot, self.start, self.E_nom, self.Gamma_nom, gain)
+
+    def record(self, t: float) -> dict[str, np.ndarray]:
+        """The show's variables at ``t`` s (``results.dataset.SHOW_VARIABLES``)."""
+        pf, _, _ = self.schedule.at(t)
+        k = self.schedule.entry(t)
+        return {"p_f": pf, "slot": self.plan.assignment[k].astype(float)}
+
+    def over(self, times: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """``p_f`` (T, N, 3) and ``slot`` (T, N) at the sample ``times`` (T,) s."""
+        rows = [self.record(float(t)) for t in times]  # one evaluation per sample time
+        n = self.start.shape[0]
+        if not rows:
+            return np.zeros((0, n, 3)), np.zeros((0, n))
+        return np.stack([r["p_f"] for r in rows]), np.stack([r["slot"] for r in rows])
+
+
+def moving_rhs(
+    scenario: Scenario,
+    rhs: Callable[[float, np.ndarray], np.ndarray],
+    pf: np.ndarray,
+    gains_at: Callable[[np.ndarray], np.ndarray],
+    rows: tuple[slice, slice],
+) -> Callable[[float, np.ndarray], np.ndarray]:
+    """The continuous engine's right-hand side ``rhs`` of a show: ``p_f(t)`` written into
+    ``pf`` (N, 3), the offsets ``rhs`` reads, before each call, and ``Gamma u_ff`` (the
+    true ``Gamma``) added to the velocities' rates after it. ``gains_at(alpha)`` (N, 3, n)
+    the gains ``rhs`` used at ``alpha`` (N, phi); ``rows``: the slices of ``y`` holding
+    ``v`` and ``alpha``."""
+    slots = MovingSlots(scenario)
+    gamma = np.asarray(scenario.plant.Gamma, dtype=float)
+    n = pf.shape[0]
+    v_rows, a_rows = rows
+
+    def f(t: float, y: np.ndarray) -> np.ndarray:
+        now, pf_dot, pf_ddot = slots.schedule.at(t)
+        pf[:] = now
+        dy = rhs(t, y)
+        if slots.mode == "none" or slots.schedule.entry(t) == 0:
+            return dy
+        K = gains_at(y[a_rows].reshape(n, -1)) if slots.mode == "slot" else None
+        ff = slots.feed(t, now, pf_dot, pf_ddot, K)
+        assert ff is not None
+        dy[v_rows] += np.einsum("nij,nj->ni", gamma, ff).reshape(-1)
+        return dy
+
+    return f
+
+
+def recorded_show(
+    scenario: Scenario, t: np.ndarray, K: np.ndarray, u: np.ndarray, out: dict[str, np.ndarray]
+) -> tuple[np.ndarray, np.ndarray]:
+    """``p_f`` (T, N, 3) at the sample times ``t`` (T,) and the command ``u`` (T, N, 3)
+    with the feedforward added (``K`` (T, N, 3, n) the gains at the samples); the show's
+    variables into ``out``."""
+    slots = MovingSlots(scenario)
+    pf, slot = slots.over(t)
+    out.update(p_f=pf, slot=slot)
+    u = u.copy()
+    for k, tk in enumerate(t):  # one evaluation per sample time
+        _, d1, d2 = slots.schedule.at(float(tk))
+        ff = slots.feed(float(tk), pf[k], d1, d2, K[k])
+        if ff is not None:
+            u[k] += ff
+    return pf, u

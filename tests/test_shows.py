@@ -1,0 +1,216 @@
+"""Shows (issue 27): the slot schedule's maths, the plan, the file keys, and what a
+moving formation costs the law with and without its feedforward."""
+
+from __future__ import annotations
+
+from dataclasses import replace
+from pathlib import Path
+
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from formflight.engines import simulate
+from formflight.errors import ScenarioError
+from formflight.scenario.build import load_scenario, loads_scenario
+from formflight.scenario.model import Scenario
+from formflight.shows.schedule import PEAK_ACCEL, PEAK_SPEED, SlotSchedule, quintic, schedule_error
+
+EPS = np.finfo(float).eps
+
+
+def test_quintic_is_c2_with_its_peaks() -> None:
+    h, h1, h2 = quintic(np.array([0.0, 1.0]))
+    np.testing.assert_array_equal(h, [0.0, 1.0])
+    np.testing.assert_array_equal(h1, [0.0, 0.0])
+    np.testing.assert_array_equal(h2, [0.0, 0.0])
+    s = np.linspace(0.0, 1.0, 200_001)
+    h, h1, h2 = quintic(s)
+    assert np.abs(h1).max() == pytest.approx(PEAK_SPEED, rel=1e-12)  # at s = 1/2, sampled
+    assert np.abs(h2).max() == pytest.approx(PEAK_ACCEL, rel=1e-9)
+    # h' and h'' are h's derivatives (central differences, O(ds^2))
+    ds = s[1] - s[0]
+    np.testing.assert_allclose(np.gradient(h, ds)[1:-1], h1[1:-1], atol=1e-8)
+    np.testing.assert_allclose(np.gradient(h1, ds)[1:-1], h2[1:-1], atol=1e-7)
+
+
+@settings(max_examples=30, deadline=None)
+@given(seed=st.integers(0, 2**32 - 1), n=st.integers(1, 20))
+def test_schedule_is_continuous_and_consistent(seed: int, n: int) -> None:
+    """p_f, p_f' and p_f'' of every drone: continuous at every entry's start and end (C2),
+    derivatives those of p_f, peaks as :meth:`SlotSchedule.peaks` states."""
+    rng = np.random.default_rng(seed)
+    k = int(rng.integers(1, 4))
+    T = rng.uniform(0.5, 3.0, size=k)
+    gaps = rng.uniform(0.0, 2.0, size=k)
+    times = gaps[0] + np.concatenate([[0.0], np.cumsum(T[:-1] + gaps[1:])])
+    assert schedule_error(times, T) is None
+    sch = SlotSchedule(times, T, rng.normal(scale=5.0, size=(k + 1, n, 3)))
+    for j in range(k):
+        for edge in (times[j], times[j] + T[j]):
+            a, b = sch.at(edge - 1e-9), sch.at(edge + 1e-9)
+            for x, y, scale in zip(a, b, (1e-7, 1e-5, 1e-3)):
+                np.testing.assert_allclose(x, y, atol=scale * 100)
+        t = np.linspace(times[j], times[j] + T[j], 4001)
+        pf = np.stack([sch.at(float(x))[0] for x in t])
+        v = np.stack([sch.at(float(x))[1] for x in t])
+        acc = np.stack([sch.at(float(x))[2] for x in t])
+        dt = t[1] - t[0]
+        np.testing.assert_allclose(np.gradient(pf, dt, axis=0)[1:-1], v[1:-1], atol=1e-4)
+        speed, accel = sch.peaks()
+        assert np.linalg.norm(v, axis=-1).max() <= speed[j] * (1 + 1e-12)
+        assert np.linalg.norm(v, axis=-1).max() >= speed[j] * (1 - 1e-6)
+        assert np.linalg.norm(acc, axis=-1).max() <= accel[j] * (1 + 1e-12)
+    np.testing.assert_array_equal(sch.at(float(times[-1] + T[-1] + 1))[0], sch.slots[-1])
+    np.testing.assert_array_equal(sch.at(0.0)[0], sch.slots[0])
+
+
+def test_schedule_timing_errors() -> None:
+    ok = np.array([1.0, 5.0]), np.array([2.0, 2.0])
+    assert schedule_error(*ok) is None
+    assert schedule_error(np.array([1.0, 2.0]), np.array([2.0, 1.0]))[:2] == (1, "t")
+    assert schedule_error(np.array([3.0, 2.0]), np.array([0.5, 1.0]))[:2] == (1, "t")
+    assert schedule_error(np.array([1.0]), np.array([0.0]))[:2] == (0, "transition")
+    assert schedule_error(np.array([10.0]), np.array([1.0]), duration=5.0)[:2] == (0, "t")
+
+
+SHOW = """
+name = "show"
+[simulation]
+duration = 16.0
+mode = "sampled"
+rate_hz = 50.0
+sample_interval = 0.1
+model_start = "slot"
+[leader]
+[leader.polynomial]
+x = [0.0]
+y = [0.0]
+z = [5.0]
+[graph]
+generator = {{ kind = "knn", k = 2 }}
+leader_to = [1, 2]
+[formation]
+shape = "grid"
+spacing = 3.0
+assign = "{assign}"
+{entries}
+[drones]
+count = 4
+E_nom = -1.0
+Gamma_nom = 1.0
+dE = 0.0
+dGamma = 0.0
+p_init = {{ shape = "grid", spacing = 3.0, centre = [0, 0, 5] }}
+v_init = [0.0, 0.0, 0.0]
+[gains]
+mu_alpha = 1.0
+mu_zeta = 3.0
+kappa = 1.0
+"""
+
+ENTRIES = """
+[[formation.schedule]]
+t = 3.0
+transition = 4.0
+shape = "ring"
+radius = 4.0
+[[formation.schedule]]
+t = 8.0
+transition = 3.0
+offsets = [[0, 0, 0], [3, 0, 0], [6, 0, 0], [9, 0, 0]]
+rotation = 90
+centre = [0, 0, 1]
+"""
+
+
+def _show(entries: str = ENTRIES, assign: str = "index") -> Scenario:
+    return loads_scenario(SHOW.format(entries=entries, assign=assign))
+
+
+def test_file_keys_make_the_plan_and_it_round_trips() -> None:
+    sc = _show()
+    plan = sc.show
+    assert plan is not None and plan.n_entries == 2
+    np.testing.assert_array_equal(plan.times, [3.0, 8.0])
+    # the inline offsets turned by 90 degrees about z, then moved by the centre
+    np.testing.assert_allclose(
+        plan.shapes[2], [[0, 0, 1], [0, 3, 1], [0, 6, 1], [0, 9, 1]], atol=1e-12
+    )
+    back = Scenario.from_dict(sc.to_dict())
+    assert back.show is not None
+    np.testing.assert_array_equal(back.show.slots, plan.slots)
+    np.testing.assert_array_equal(back.formation, sc.formation)
+    perm = np.array([2, 0, 3, 1])
+    moved = sc.relabelled(perm)
+    assert moved.show is not None
+    np.testing.assert_array_equal(moved.show.slots, plan.slots[:, perm])
+
+
+@pytest.mark.parametrize(
+    ("entries", "field", "words"),
+    [
+        (ENTRIES.replace("t = 8.0", "t = 6.0"), "formation.schedule[1].t", "runs to 7 s"),
+        (ENTRIES.replace("t = 8.0", "t = 2.0"), "formation.schedule[1].t", "not after"),
+        (ENTRIES.replace("[9, 0, 0]]", "]"), "formation.schedule[1].offsets", "has 3 entries"),
+        (ENTRIES.replace('shape = "ring"', 'shape = "ring"\nfile = "x.csv"'),
+         "formation.schedule[0]", "both 'shape' and 'file'"),
+        (ENTRIES.replace("rotation = 90", "columns = 2"), "formation.schedule[1].columns",
+         "named 'shape' only"),
+        (ENTRIES.replace("t = 8.0", "t = 80.0"), "formation.schedule[1].t", "after the flight"),
+        (ENTRIES.replace("transition = 3.0", "transition = 0.0"),
+         "formation.schedule[1].transition", "must be > 0"),
+    ],
+)  # fmt: skip
+def test_bad_schedules_name_the_field(entries: str, field: str, words: str) -> None:
+    with pytest.raises(ScenarioError) as err:
+        _show(entries)
+    assert err.value.field == field
+    assert words in err.value.message
+
+
+def test_points_files(tmp_path: Path) -> None:
+    pts = np.array([[0.0, 0, 0], [1, 0, 0], [0, 1, 0], [1, 1, 0]])
+    (tmp_path / "p.csv").write_text("x,y,z\n" + "\n".join(",".join(map(str, p)) for p in pts))
+    np.save(tmp_path / "p.npy", pts[:, :2])
+    for name in ("p.csv", "p.npy"):
+        entries = (
+            f'[[formation.schedule]]\nt = 1.0\ntransition = 2.0\nfile = "{name}"\nscale = 2.0\n'
+        )
+        path = tmp_path / f"show-{name}.toml"
+        path.write_text(SHOW.format(entries=entries, assign="index"))
+        sc = load_scenario(path)
+        assert sc.show is not None
+        np.testing.assert_array_equal(sc.show.shapes[1], 2 * pts)
+    (tmp_path / "q.csv").write_text("1,2,3\n4,5,6\n")
+    entries = '[[formation.schedule]]\nt = 1.0\ntransition = 2.0\nfile = "q.csv"\n'
+    (tmp_path / "bad.toml").write_text(SHOW.format(entries=entries, assign="index"))
+    with pytest.raises(ScenarioError, match="has 2 points; needs one per drone"):
+        load_scenario(tmp_path / "bad.toml")
+
+
+def test_no_schedule_no_plan() -> None:
+    sc = _show(entries="")
+    assert sc.show is None
+    assert "show" not in sc.to_dict()
+
+
+@pytest.mark.parametrize("mode", ["continuous", "sampled"])
+def test_the_feedforward_makes_a_transition_free_under_the_nominal_model(mode: str) -> None:
+    """With the nominal model true, ``x - (p_f - p_f(0), p_f')`` flies the constant
+    formation's closed loop exactly (docs/theory.md): the tracking error of the show is
+    that of the same flight without the schedule, to the integrator's tolerance
+    (continuous) or to the O(dt) of a feedforward held over a period (sampled); without
+    the feedforward a transition costs metres."""
+    sc = _show().with_settings(mode=mode, rtol=1e-9, atol=1e-11)
+    assert sc.show is not None
+    const = simulate(replace(sc, show=None))
+    cost = {}
+    for ff in ("slot", "none"):
+        ds = simulate(replace(sc, show=replace(sc.show, feedforward=ff)))
+        cost[ff] = float(np.abs(ds.e.values - const.e.values).max())
+        assert "p_f" in ds and "slot" in ds
+    bound = 1e-5 if mode == "continuous" else 0.05
+    assert cost["slot"] < bound
+    assert cost["none"] > 0.5
