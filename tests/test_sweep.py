@@ -34,6 +34,7 @@ from formflight.cli import main
 from formflight.errors import OutputExistsError, ScenarioError
 from formflight.results.output import load_dataset
 from formflight.scenario import parse_document, read_document
+from tests.dask_clusters import loopback_cluster
 
 ROOT = Path(__file__).resolve().parents[1]
 PAPER = ROOT / "examples" / "paper.toml"
@@ -62,16 +63,9 @@ def _figures_equal(
 
 @pytest.fixture(scope="module")
 def client() -> Iterator[Any]:
-    from dask.distributed import Client, LocalCluster
+    from dask.distributed import Client
 
-    cluster = LocalCluster(
-        n_workers=2,
-        threads_per_worker=1,
-        processes=True,
-        host="127.0.0.1",
-        dashboard_address=None,
-        scheduler_kwargs={"dashboard_address": "127.0.0.1:0"},
-    )
+    cluster = loopback_cluster(2)
     with Client(cluster) as c:
         yield c
     cluster.close()
@@ -97,7 +91,9 @@ def test_grid_writes_sweep_nc_and_a_point_equals_a_direct_run(local_sweep: Any) 
     assert ds["peak_error"].dims == ("gains.kappa", "gains.mu_zeta")
     assert list(ds["gains.kappa"].values) == [0.5, 2.0]
     assert list(ds["gains.mu_zeta"].values) == [5, 10]
-    assert (ds["status"].values == 0).all() and ds["status"].attrs["flag_meanings"] == "ok failed"
+    assert (ds["status"].values == 0).all() and ds["status"].attrs[
+        "flag_meanings"
+    ] == "ok failed crashed"
     assert json.loads(ds.attrs["base_scenario"]) == read_document(base)
     assert "--vary gains.kappa=0.5,2" in ds.attrs["command"]
     doc = read_document(base)

@@ -27,10 +27,11 @@ from tqdm import tqdm
 from ..errors import ScenarioError
 from ..results.output import OutputDir
 from ..scenario import parse_document, read_document
+from ..scenario.files import bundled
 from ..version import __version__
 from .figures import drawable, plot_sweep
 from .grid import Point, points, seeded_tables
-from .point import FIGURES, STATUS_NAMES, WarmUp, no_dask_locks, run_point
+from .point import FIGURES, STATUS_NAMES, WarmUp, failed_record, no_dask_locks, run_point
 from .store import PointStore
 from .vary import Vary, as_vary
 
@@ -55,12 +56,36 @@ class Outcome:
     written: list[Path] = field(default_factory=list)
 
 
+#: the campaign's client builds this many points' scenarios at most before any work
+#: (:func:`spot_points`); the workers build every point's anyway
+SPOT_MAX = 64
+
+
+def spot_points(pts: Sequence[Point], varies: list[Vary]) -> list[Point]:
+    """The points whose scenarios the client builds before any work: every value of every
+    varied key at least once (point ``j`` takes value ``j mod len`` of each key), the
+    first sample's only, at most :data:`SPOT_MAX`; a grid of 10,000 points over two keys
+    of 100 values is checked in 100 builds, not 10,000. A point the spot check did not
+    build and whose scenario is refused is recorded as failed, with the message."""
+    first = [p for p in pts if p.sample <= 0]
+    if not varies:
+        return first[:1]
+    by_index = {p.index[: len(varies)]: p for p in first}
+    sizes = [len(v.values) for v in varies]
+    chosen: dict[str, Point] = {}
+    for j in range(min(max(sizes), SPOT_MAX)):
+        p = by_index[tuple(j % n for n in sizes)]
+        chosen.setdefault(p.digest, p)
+    return list(chosen.values())
+
+
 def validate(pts: Sequence[Point], varies: list[Vary], source: str | None, name: str) -> None:
-    """Build every point's scenario; the first invalid one is a :class:`ScenarioError`
-    naming the point."""
+    """Build each of ``pts``' scenarios (with the files the client read for it); the
+    first invalid one is a :class:`ScenarioError` naming the point."""
     for p in pts:
         try:
-            parse_document(p.doc, source, name).scenario()
+            with bundled(p.files):
+                parse_document(p.doc, source, name).scenario()
         except ScenarioError as exc:
             raise ScenarioError(
                 p.label(varies) or "the base scenario", f"{exc.field}: {exc.message}", source
@@ -118,6 +143,22 @@ def _client(scheduler: str | None, workers: int, dashboard: str | None) -> tuple
     return Client(cluster), cluster
 
 
+#: threads that write the points' records: each write is two fsyncs, which overlap
+SAVERS = 8
+
+
+def killed_reason(exc: BaseException) -> str:
+    """Why Dask gave up on a point: it lost a worker while running it, as many times as
+    the scheduler allows (``distributed.scheduler.allowed-failures``)."""
+    import dask
+
+    allowed = dask.config.get("distributed.scheduler.allowed-failures", 3)
+    return (
+        f"KilledWorker: the point's worker died {allowed + 1} times while running it (out of "
+        f"memory, a crash in compiled code, or killed); {exc}"
+    )
+
+
 def _run(
     todo: list[Point],
     store: PointStore | None,
@@ -126,29 +167,68 @@ def _run(
     client: Any,
     progress: bool,
 ) -> None:
+    """Run ``todo`` on ``client``; each record is kept in ``records`` and written to
+    ``store`` (by :data:`SAVERS` threads) as its point completes. A point that killed its
+    workers is recorded as crashed; an interrupt writes what has arrived, then raises."""
+    from concurrent.futures import CancelledError, ThreadPoolExecutor
+
     from dask.distributed import as_completed
+    from distributed.scheduler import KilledWorker
 
     client.register_plugin(WarmUp())
     source, name, keep = args
     futures = {
-        client.submit(run_point, p.doc, source, name, keep, key=f"formflight-point-{p.digest}"): p
+        client.submit(
+            run_point, p.doc, source, name, keep, p.files, key=f"formflight-point-{p.digest}"
+        ): p
         for p in todo
     }
     bar = tqdm(total=len(todo), unit="point", disable=not progress, desc="sweep")
+    savers = ThreadPoolExecutor(SAVERS, thread_name_prefix="formflight-save")
+    pending: list[Any] = []
     try:
-        for fut in as_completed(futures):
-            p = futures[fut]
-            record, run = fut.result()
-            if store is not None:
-                store.save(p, record, run)
-            records[p.digest] = record
-            bar.update(1)
+        for batch in as_completed(futures).batches():
+            finished = [f for f in batch if f.status == "finished"]
+            results = dict(zip(finished, client.gather(finished))) if finished else {}
+            for fut in batch:
+                p = futures[fut]
+                if fut in results:
+                    record, run = results[fut]
+                elif fut.status == "error":
+                    exc = fut.exception()
+                    reason = (
+                        killed_reason(exc)
+                        if isinstance(exc, KilledWorker)
+                        else f"{type(exc).__name__}: {exc}"
+                    )
+                    record, run = failed_record("crashed", reason), None
+                else:  # cancelled: the cluster lost it (the campaign's fault, not the point's)
+                    raise CancelledError(f"Dask cancelled point {p.label([]) or p.digest}")
+                if store is not None:
+                    pending.append(savers.submit(store.save, p, record, run))
+                records[p.digest] = record
+            if len(pending) > 4 * SAVERS:
+                _settle(pending)
+            bar.update(len(batch))
     except BaseException:
         for fut in futures:
             fut.cancel()
         raise
     finally:
-        bar.close()
+        try:
+            _settle(pending)  # every record that arrived is on disk before this returns
+        finally:
+            savers.shutdown(wait=True)
+            bar.close()
+
+
+def _settle(pending: list[Any]) -> None:
+    """Wait for the queued record writes; the first that failed raises."""
+    try:
+        for f in pending:
+            f.result()
+    finally:
+        pending.clear()
 
 
 def assemble(
@@ -188,10 +268,15 @@ def assemble(
                 {
                     "flag_values": np.arange(len(STATUS_NAMES), dtype=np.int8),
                     "flag_meanings": " ".join(STATUS_NAMES),
-                    "description": "0: ok, 1: failed (see reason)",
+                    "description": "0: ok, 1: failed (numerically, or a refused value; see "
+                    "reason), 2: crashed (an error or a killed worker; see reason)",
                 },
             ),
-            "reason": (dims, reason.astype(str), {"description": "why a failed point failed"}),
+            "reason": (
+                dims,
+                reason.astype(str),
+                {"description": "why a failed or crashed point failed"},
+            ),
         },
         coords=coords,
         attrs=attrs,
@@ -217,11 +302,13 @@ def run_campaign(
     command: str = "",
     dashboard: str | None = None,
     on_start: Any = None,
+    retry_failed: bool = False,
 ) -> Outcome:
     """The whole campaign (module docstring); see :func:`sweep` for the arguments.
 
     ``dashboard``: ``[HOST:]PORT`` of the local cluster's Dask dashboard (none by default);
-    ``on_start(client)`` is called once the cluster is up, before the points run."""
+    ``on_start(client)`` is called once the cluster is up, before the points run;
+    ``retry_failed``: run again the stored points that failed or crashed (else reused)."""
     varies = list(vary)
     if dashboard is not None:
         if client is not None or scheduler is not None:
@@ -246,8 +333,8 @@ def run_campaign(
             "the scenario has no seeded random draw (a table with a 'seed', e.g. drones.dE = "
             "{distribution = ..., seed = ...}, or a [network]): every sample would be the same",
         )
-    pts = points(base, varies, samples, seed)
-    validate(pts, varies, source, name)
+    pts = points(base, varies, samples, seed, source)
+    validate(spot_points(pts, varies), varies, source, name)
     attrs = {
         "base_scenario": json.dumps(base, sort_keys=True),
         "varied": json.dumps([v.key for v in varies]),
@@ -265,7 +352,7 @@ def run_campaign(
         store = PointStore(Path(out), keep_runs, force)
         for p in pts:
             r = store.load(p)
-            if r is not None:
+            if r is not None and not (retry_failed and r["status"] != "ok"):
                 records[p.digest] = r
     todo = [p for p in pts if p.digest not in records]
     reused = len(pts) - len(todo)

@@ -14,11 +14,13 @@ import copy
 import hashlib
 import itertools
 import json
-from dataclasses import dataclass
+from dataclasses import dataclass, field
+from pathlib import Path
 from typing import Any
 
 import numpy as np
 
+from ..scenario.files import hashes, read_bundle
 from .vary import Value, Vary, text_of, with_values
 
 #: the largest seed given to a table (the smallest limit of any ``seed`` field, Dryden's)
@@ -33,7 +35,9 @@ class Point:
     values: tuple[Value, ...]  # one per varied key (its linked keys are in ``doc``)
     sample: int
     doc: dict[str, Any]
-    digest: str  # content hash of the resolved document
+    digest: str  # content hash of the resolved document (and of the files it names)
+    #: the files the document names (name as written -> contents), shipped with the point
+    files: dict[str, bytes] = field(default_factory=dict, repr=False, compare=False)
 
     def label(self, varies: list[Vary]) -> str:
         """``gains.kappa=0.5, sample=3``; linked keys follow their key in parentheses."""
@@ -47,9 +51,12 @@ class Point:
         return ", ".join([*parts, f"sample={self.sample}"] if self.sample >= 0 else parts)
 
 
-def digest(doc: dict[str, Any]) -> str:
-    """SHA-256 (first 32 hex digits) of ``json.dumps(doc, sort_keys=True)``."""
-    text = json.dumps(doc, sort_keys=True, separators=(",", ":"), allow_nan=False)
+def digest(doc: dict[str, Any], files: dict[str, str] | None = None) -> str:
+    """SHA-256 (first 32 hex digits) of ``json.dumps(doc, sort_keys=True)``; with
+    ``files`` (name -> SHA-256 of its contents, :func:`~formflight.scenario.files.hashes`)
+    of the document and those hashes, so that a changed parameter file is a new point."""
+    data: Any = doc if not files else {"document": doc, "files": files}
+    text = json.dumps(data, sort_keys=True, separators=(",", ":"), allow_nan=False)
     return hashlib.sha256(text.encode()).hexdigest()[:32]
 
 
@@ -79,8 +86,16 @@ def reseed(doc: dict[str, Any], seed: int, sample: int) -> None:
         table["seed"] = _seed_for(seed, sample, path)
 
 
-def points(base: dict[str, Any], varies: list[Vary], samples: int, seed: int) -> list[Point]:
-    """Every point, in C order of (varied keys..., sample)."""
+def points(
+    base: dict[str, Any],
+    varies: list[Vary],
+    samples: int,
+    seed: int,
+    source: str | None = None,
+) -> list[Point]:
+    """Every point, in C order of (varied keys..., sample); the files a point's document
+    names are read here, relative to ``source`` (each file once)."""
+    cache: dict[Path, bytes] = {}
     grids = [range(len(v.values)) for v in varies]
     sample_range = range(samples) if samples > 1 else [-1]
     out = []
@@ -92,5 +107,6 @@ def points(base: dict[str, Any], varies: list[Vary], samples: int, seed: int) ->
             if s >= 0:
                 reseed(doc, seed, s)
             full = (*idx, s) if s >= 0 else idx
-            out.append(Point(tuple(full), values, s, doc, digest(doc)))
+            files = read_bundle(doc, source, cache)
+            out.append(Point(tuple(full), values, s, doc, digest(doc, hashes(files)), files))
     return out

@@ -16,11 +16,12 @@ import numpy as np
 from distributed.diagnostics.plugin import WorkerPlugin
 
 from ..engines import simulate
-from ..errors import RiccatiError, SimulationError
+from ..errors import RiccatiError, ScenarioError, SimulationError
 from ..results.metrics import summarize, tail_error
 from ..results.output import dataset_bytes
 from ..scenario import ScenarioSpec, parse_document
 from ..scenario.checks import check
+from ..scenario.files import bundled
 
 #: the figures of a point, in the order of the result dataset; name -> (units, description)
 FIGURES: dict[str, tuple[str, str]] = {
@@ -58,8 +59,11 @@ FIGURES: dict[str, tuple[str, str]] = {
 }
 #: the figures a point has before it is flown (from ``formflight check``)
 CHECK_FIGURES = ("margin", "check_status")
-OK, FAILED = 0, 1
-STATUS_NAMES = ("ok", "failed")
+OK, FAILED, CRASHED = 0, 1, 2
+#: ok: flown; failed: the flight or its scenario failed (numerically, or a value the
+#: campaign's spot check let through), a result of the point; crashed: the point raised
+#: something else or killed its worker (Dask's ``allowed-failures`` times): a fault
+STATUS_NAMES = ("ok", "failed", "crashed")
 
 
 def figures_of(ds: Any) -> dict[str, float]:
@@ -92,26 +96,53 @@ def check_figures(spec: ScenarioSpec) -> dict[str, float]:
 _NUMERICAL = (SimulationError, RiccatiError, np.linalg.LinAlgError, ArithmeticError)
 
 
+def failed_record(status: str, reason: str) -> dict[str, Any]:
+    """The record of a point that has no figures: ``status`` (:data:`STATUS_NAMES`) and
+    why."""
+    record: dict[str, Any] = dict.fromkeys(FIGURES, math.nan)
+    record.update(status=status, reason=reason)
+    return record
+
+
+def _reason(exc: BaseException) -> str:
+    return f"{type(exc).__name__}: {exc}"
+
+
 def run_point(
-    doc: dict[str, Any], source: str | None, name: str, keep_run: bool
+    doc: dict[str, Any],
+    source: str | None,
+    name: str,
+    keep_run: bool,
+    files: dict[str, bytes] | None = None,
 ) -> tuple[dict[str, Any], bytes | None]:
-    """Check and simulate ``doc``; its record (figures, status, reason) and, with
-    ``keep_run``, the run's dataset as netCDF bytes. A numerical failure is recorded, not
-    raised."""
-    spec = parse_document(doc, source, name)
-    scenario = spec.scenario()
+    """Check and simulate ``doc`` (its files from ``files``, name -> bytes, never from
+    the worker's disk); its record (figures, status, reason) and, with ``keep_run``, the
+    run's dataset as netCDF bytes. Nothing a point does is raised: a numerical failure
+    or a refused value is ``failed``, anything else ``crashed``, each with its reason."""
+    try:
+        with bundled(files or {}):
+            spec = parse_document(doc, source, name)
+            scenario = spec.scenario()
+    except ScenarioError as exc:
+        return failed_record("failed", _reason(exc)), None
+    except Exception as exc:  # a fault of the point, not of the campaign: recorded
+        return failed_record("crashed", _reason(exc)), None
     record: dict[str, Any] = dict.fromkeys(FIGURES, math.nan)
     try:
         record.update(check_figures(spec))
     except _NUMERICAL:
         pass  # the conditions could not be evaluated: nan, and the flight still runs
+    except Exception as exc:
+        return failed_record("crashed", f"formflight check: {_reason(exc)}"), None
     try:
         ds = simulate(scenario)
+        record.update(figures_of(ds), status="ok", reason="")
+        return record, (netcdf_bytes(ds) if keep_run else None)
     except _NUMERICAL as exc:
-        record.update(status="failed", reason=f"{type(exc).__name__}: {exc}")
-        return record, None
-    record.update(figures_of(ds), status="ok", reason="")
-    return record, (netcdf_bytes(ds) if keep_run else None)
+        record.update(status="failed", reason=_reason(exc))
+    except Exception as exc:
+        record.update(status="crashed", reason=_reason(exc))
+    return record, None
 
 
 @contextmanager

@@ -1,7 +1,8 @@
 """A campaign's folder: one small JSON record per point under ``points/``, named by the
 content hash of the point's resolved document, written atomically as each point completes.
 
-``points/<hash>.json`` holds the hash, the document and the record (figures, with
+``points/<hash>.json`` holds the hash, the document (with the SHA-256 of each file it
+names, such as a vehicle's parameter file) and the record (figures, with
 ``null`` for nan; ``status``; ``reason``); with ``keep_runs`` the run's full dataset is
 ``points/<hash>.nc`` beside it. A rerun reuses a record whose file names the same hash
 and whose document hashes to it: that is the resume.
@@ -16,6 +17,7 @@ from typing import Any
 
 from ..errors import OutputExistsError
 from ..results.output import AtomicFile
+from ..scenario.files import hashes
 from ..version import __version__
 from .grid import Point, digest
 from .point import FIGURES
@@ -55,7 +57,8 @@ class PointStore:
             return None
         try:
             data = json.loads(path.read_text())
-            ok = data["hash"] == p.digest and digest(data["document"]) == p.digest
+            files = data.get("files") or None
+            ok = data["hash"] == p.digest and digest(data["document"], files) == p.digest
             record = dict(data["record"])
         except (ValueError, KeyError, TypeError, OSError):
             ok, record = False, {}
@@ -83,6 +86,7 @@ class PointStore:
                 "hash": p.digest,
                 "formflight": __version__,
                 "document": p.doc,
+                **({"files": hashes(p.files)} if p.files else {}),
                 "record": _clean(record),
             },
             sort_keys=True,

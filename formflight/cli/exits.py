@@ -24,7 +24,8 @@
   command and what was kept ("formflight paper stopped by SIGTERM; nothing was written:
   results/paper is as it was (interrupted while simulating paper, gain set 2)").
 
-``formflight check`` exits with its report's status.
+``formflight check`` exits with its report's status; ``formflight sweep`` exits 1 when a
+point crashed (every file written; the points that only failed numerically are results).
 """
 
 from __future__ import annotations

@@ -6,6 +6,7 @@ from __future__ import annotations
 import logging
 import math
 import shlex
+import sys
 from pathlib import Path
 from typing import Any
 
@@ -48,7 +49,7 @@ def point_table(outcome: Any) -> str:
     columns: list[tuple[str, str]] = [(k, ">14") for v in outcome.varies for k in v.keys]
     if any(p.sample >= 0 for p in outcome.points):
         columns.append(("sample", ">6"))
-    columns += [("status", "<6"), *(_COLUMNS[k] for k in PLOTTED)]
+    columns += [("status", "<7"), *(_COLUMNS[k] for k in PLOTTED)]
     rows = []
     for p, r in zip(outcome.points, outcome.records):
         row: list[Any] = [
@@ -59,7 +60,7 @@ def point_table(outcome: Any) -> str:
         row += [r["status"], *(_cell(r[k]) for k in PLOTTED)]
         rows.append(row)
     failed = [
-        f"failed: {p.label(outcome.varies)}: {r['reason']}"
+        f"{r['status']}: {p.label(outcome.varies) or 'the base scenario'}: {r['reason']}"
         for p, r in zip(outcome.points, outcome.records)
         if r["status"] != "ok"
     ]
@@ -130,6 +131,11 @@ def _announce_dashboard(client: Any) -> None:
     is_flag=True,
     help=FORCE_HELP[:-1] + " (points computed there before are reused either way).",
 )
+@click.option(
+    "--retry-failed",
+    is_flag=True,
+    help="Run again the points stored as failed or crashed (else their records are reused).",
+)
 @click.option("--no-progress", is_flag=True, help="Hide the progress bar.")
 @stoppable
 @friendly
@@ -144,20 +150,23 @@ def sweep_cmd(
     dashboard: str | None,
     keep_runs: bool,
     force: bool,
+    retry_failed: bool,
     no_progress: bool,
 ) -> None:
     """Run the scenario FILE over a grid of values (and Monte Carlo samples) on Dask.
 
-    Every point is checked before any work starts; a point that fails numerically is
-    recorded as failed with its reason. Each point's record is written to
-    DIR/points/<hash>.json as it completes (the hash of its resolved scenario), so that
-    rerunning the same command resumes; DIR/sweep.nc holds one dimension per varied key
-    (and 'sample'), the figures (peak_error, tail_error, final_error, settling_time,
-    min_separation, saturation, messages_per_s, delivered_per_s; check's margin and
-    check_status), status
-    and reason; DIR/sweep.{png,pdf}
-    its figure (lines or heat maps against the keys, Monte Carlo medians, bands and
-    success probabilities with 95 % Wilson intervals), written together with sweep.nc.
+    Every value of every key is checked before any work starts; a point that fails
+    numerically (or whose combination of values is refused) is recorded as failed with its
+    reason, one that raises anything else or kills its worker as crashed (exit status 1
+    once every file is written; --retry-failed runs such points again). Each point's
+    record is written to DIR/points/<hash>.json as it completes (the hash of its resolved
+    scenario and of the files it names), so that rerunning the same command resumes;
+    DIR/sweep.nc holds one dimension per varied key (and 'sample'), the figures
+    (peak_error, tail_error, final_error, settling_time, min_separation, saturation,
+    messages_per_s, delivered_per_s; check's margin and check_status), status and reason;
+    DIR/sweep.{png,pdf} its figure (lines or heat maps against the keys, Monte Carlo
+    medians, bands and success probabilities with 95 % Wilson intervals), written
+    together with sweep.nc.
     Prints a table of the points.
     """
     from ..campaign import POINTS, parse_vary, run_campaign
@@ -177,6 +186,7 @@ def sweep_cmd(
     words += ["--scheduler", scheduler] if scheduler else ["--workers", str(workers)]
     words += ["--dashboard", dashboard] if dashboard else []
     words += ["--out", str(out)] + ["--keep-runs"] * keep_runs + ["--force"] * force
+    words += ["--retry-failed"] * retry_failed
     command = shlex.join(words)
     try:
         outcome = run_campaign(
@@ -195,6 +205,7 @@ def sweep_cmd(
             command=command,
             dashboard=dashboard,
             on_start=_announce_dashboard if dashboard else None,
+            retry_failed=retry_failed,
         )
     except KeyboardInterrupt as exc:  # the completed points are on disk
         points = out / POINTS
@@ -217,3 +228,11 @@ def sweep_cmd(
     for path in outcome.written:
         click.echo(f"wrote {path}", err=True)
     click.echo(point_table(outcome))
+    crashed = sum(r["status"] == "crashed" for r in outcome.records)
+    if crashed:
+        click.echo(
+            f"error: {crashed} of {len(outcome.points)} points crashed (see their reasons "
+            "above); the same command with --retry-failed runs them again",
+            err=True,
+        )
+        sys.exit(1)

@@ -8,14 +8,13 @@ RotorPy's ``quad_params`` keys); ``drones.u_max, u_limit, anti_windup`` an
 
 from __future__ import annotations
 
-from pathlib import Path
 from typing import Any
 
 import numpy as np
 
 from ..errors import ScenarioError
 from ..plants import VEHICLES, Actuation, VehicleSpec, WindSpec, nominal_model
-from .read import read_document
+from .files import beside, bundle_active, referenced_document
 from .schema import DronesModel, PlantFileModel, WindModel
 from .values import Ctx, per_drone_matrix
 
@@ -45,18 +44,16 @@ def _wind(ctx: Ctx, m: WindModel) -> WindSpec:
 
 
 def _params(ctx: Ctx, vehicle: str) -> dict[str, Any]:
-    """A parameter file's contents; its path is relative to the scenario file."""
-    base = Path(ctx.source).parent if ctx.source else Path.cwd()
-    path = base / vehicle
-    if not path.is_file():
-        raise ctx.error(
-            "plant.vehicle",
-            f"{vehicle!r} is neither {' nor '.join(VEHICLES)} nor a file (looked for {path})",
-        )
-    try:
-        return read_document(path)
-    except ScenarioError as exc:
-        raise ctx.error("plant.vehicle", f"{path}: {exc.message}") from None
+    """A parameter file's contents; its path is relative to the scenario file (or the
+    file comes from the campaign's bundle, :mod:`.files`)."""
+    if not bundle_active():
+        path = beside(ctx.source, vehicle)
+        if not path.is_file():
+            raise ctx.error(
+                "plant.vehicle",
+                f"{vehicle!r} is neither {' nor '.join(VEHICLES)} nor a file (looked for {path})",
+            )
+    return referenced_document(ctx, "plant.vehicle", vehicle)
 
 
 def build_plant(ctx: Ctx, m: PlantFileModel | None) -> VehicleSpec | None:
