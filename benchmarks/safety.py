@@ -63,7 +63,8 @@ def _alike(plant, n: int):  # type: ignore[no-untyped-def]
 
 def scenario(n: int, duration: float, radius: float, sensing: float, u_max: float,
              start: str = "box", seed: int = 0, leaders: int = 10,
-             model_start: str = "zero", max_speed: str = "auto"):  # type: ignore[no-untyped-def]  # fmt: skip
+             model_start: str = "zero", max_speed: str = "auto",
+             conditioning: str = "back_calculation"):  # type: ignore[no-untyped-def]  # fmt: skip
     """``n`` drones at random in a box of mean spacing 1 m (``start = "box"``) or within
     0.2 m of their slots (``"slots"``), into a 2 m grid; the first ``leaders`` drones hear
     the leader."""
@@ -90,12 +91,14 @@ def scenario(n: int, duration: float, radius: float, sensing: float, u_max: floa
     )
     sc = replace(sc, actuation=Actuation(np.full(n, u_max), "norm", "conditional"))
     spec = BarrierFilter(
-        sensing_radius=sensing, max_speed=None if max_speed == "none" else max_speed
-    )
+        sensing_radius=sensing, max_speed=None if max_speed == "none" else max_speed,
+        conditioning=conditioning,
+    )  # fmt: skip
     return sc, replace(sc, safety=Safety(radius, spec))
 
 
-def crazyflies_from_a_box(n: int = 20, duration: float = 20.0, seed: int = 5):  # type: ignore[no-untyped-def]  # fmt: skip
+def crazyflies_from_a_box(n: int = 20, duration: float = 20.0, seed: int = 5,
+                          conditioning: str = "back_calculation"):  # type: ignore[no-untyped-def]  # fmt: skip
     """``n`` RotorPy Crazyflies (``examples/crazyflie.toml``'s vehicle, gains, leader and
     Dryden gust) started at rest uniformly at random in a box of mean spacing 0.5 m (none
     closer than 0.25 m), into a 0.5 m grid; the vehicle's command limit, conditional
@@ -119,7 +122,7 @@ def crazyflies_from_a_box(n: int = 20, duration: float = 20.0, seed: int = 5):  
                  vehicle=replace(base.vehicle, command_limit="vehicle"),
                  actuation=Actuation(None, "norm", "conditional"))  # fmt: skip
     sc = sc.with_settings(duration=duration, model_start="slot")
-    spec = BarrierFilter(sensing_radius=0.6, max_speed="auto")
+    spec = BarrierFilter(sensing_radius=0.6, max_speed="auto", conditioning=conditioning)
     return sc, replace(sc, safety=Safety(radius, spec))
 
 
@@ -141,6 +144,9 @@ def main() -> None:
         help="the law's internal model at the start (simulation.model_start)",
     )
     ap.add_argument("--max-speed", default="auto", help="the speed barrier: auto, none or m/s")
+    ap.add_argument("--conditioning", choices=["none", "back_calculation"],
+                    default="back_calculation", help="the law's internal model while "
+                    "filtered ([safety] conditioning)")  # fmt: skip
     ap.add_argument("--crazyflies", type=int, default=0, metavar="N",
                     help="instead: N RotorPy Crazyflies from a box in a gust (radius 0.1 m, "
                     "--duration s; crazyflies_from_a_box)")  # fmt: skip
@@ -151,11 +157,12 @@ def main() -> None:
               f"{'viol':>5} {'infeas':>7} {'|e| off':>9} {'|e| on':>9}")  # fmt: skip
         for n in [a.crazyflies] if a.crazyflies else a.n:
             if a.crazyflies:
-                off_sc, on_sc = crazyflies_from_a_box(n, a.duration)
+                off_sc, on_sc = crazyflies_from_a_box(n, a.duration, conditioning=a.conditioning)
             else:
                 off_sc, on_sc = scenario(
                     n, a.duration, a.radius, a.sensing, a.u_max, a.start,
                     leaders=a.leaders, model_start=a.model_start, max_speed=a.max_speed,
+                    conditioning=a.conditioning,
                 )  # fmt: skip
             radius = on_sc.safety.radius
             t0 = time.perf_counter()

@@ -98,6 +98,10 @@ FILTER_FLAGS: dict[str, tuple[str, Any, str]] = {
                         "acceleration a drone assumes of the others, m/s^2 [default: the "
                         "scenario's [safety] neighbour_accel, else twice the largest "
                         "|Gamma_nom| u_max]."),
+    "conditioning": ("conditioning", click.Choice(["none", "back_calculation"]), "Barrier: "
+                     "the law's internal model while the filter changes its command, "
+                     "conditioned by back-calculation or as drones.anti_windup says (none) "
+                     "[default: the scenario's [safety] conditioning, else none]."),
 }  # fmt: skip
 
 

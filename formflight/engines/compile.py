@@ -50,9 +50,13 @@ def _kernels(mode: str) -> list[Any]:
         return [fleet_advance]
     if mode == "safety":
         from ..kernels.safety import filter_range, moved_apart, sensed_neighbours
+        from ..kernels.safety_condition import condition_range
         from ..kernels.safety_estimate import estimate_model, estimate_update
 
-        return [sensed_neighbours, moved_apart, filter_range, estimate_update, estimate_model]
+        return [
+            sensed_neighbours, moved_apart, filter_range, estimate_update, estimate_model,
+            condition_range,
+        ]  # fmt: skip
     return [
         closest_pairs_grid,
         kernels.swarm_moved,
@@ -121,7 +125,10 @@ def warm_up(modes: Sequence[str] = MODES, notice: Callable[[str], None] | None =
                 simulate_continuous(sc.with_settings(method="BDF"))
             elif mode == "safety":  # the paper's drones start 5 m apart: all sensed
                 sampled = sc.with_settings(mode="sampled")
-                simulate_sampled(sampled.with_safety(radius=1.0, filter="barrier"))
+                filtered = sampled.with_safety(
+                    radius=1.0, filter="barrier", conditioning="back_calculation"
+                )  # (the first ticks filter: conditioning's kernel too)
+                simulate_sampled(filtered)
             elif mode == "quadrotor":
                 _fly_a_quadrotor()
             else:

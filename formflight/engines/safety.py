@@ -9,8 +9,10 @@ from dataclasses import replace
 import numpy as np
 
 from ..gains import GainSolver
+from ..kernels.safety_condition import condition_range
 from ..plants.command_limit import vehicle_reach
 from ..safety import FALLBACK, KEPT, BarrierParams, SafetyFilter
+from ..safety.conditioning import condition_model
 from ..safety.estimate import ModelEstimate
 from ..scenario.model import Scenario
 from .sensing import StateLinks
@@ -81,6 +83,9 @@ class SafetyRecord:
         #: neighbours = "links": their states come over the [network] links
         self.links = StateLinks(scenario, prm) if linked else None
         self.k = 0  # the tick
+        self.compiled = compiled
+        #: the law's internal model conditioned while filtered (safety.conditioning)
+        self.conditioned = spec is not None and spec.conditioning == "back_calculation"
 
     def _over(self, work: Callable[[int, int], None], n: int) -> None:
         over_ranges(work, self.parts, self.threads)
@@ -114,6 +119,22 @@ class SafetyRecord:
             if self.first_fallback is None:
                 self.first_fallback = (t, int(np.flatnonzero(fell)[0]) + 1)
         return out.u, filtered
+
+    def condition(self, z: np.ndarray, K: np.ndarray, gap: np.ndarray, which: np.ndarray) -> None:
+        """With ``conditioning = "back_calculation"``, condition the internal models ``z``
+        (N, 3, phi+1) in place after the tick's integration: the drones in ``which`` (N,)
+        bool by ``gap`` (N, 3) m/s^2, the applied command less the law's
+        (:func:`~formflight.safety.conditioning.condition_model`; compiled over the
+        threads' ranges, bit for bit as one range); otherwise nothing."""
+        if not self.conditioned or not which.any():
+            return
+        if not self.compiled:
+            condition_model(z, K, gap, which)
+            return
+        kc, gc = (np.ascontiguousarray(x, dtype=float) for x in (K, gap))
+        wc = np.ascontiguousarray(which, dtype=np.bool_)
+        assert z.flags.c_contiguous
+        self._over(lambda lo, hi: condition_range(z, kc, gc, wc, lo, hi), z.shape[0])
 
     def sample(self) -> dict[str, np.ndarray]:
         """This sample's ``results.dataset.FILTER_VARIABLES``; the tallies start again."""

@@ -210,13 +210,18 @@ class SampledSwarm:
         if self.safety is not None:  # p, v are still this tick's: the tick left them
             applied, filtered = self.safety.apply(st.p, st.v, u, t0)
         self.clipped = self.true_plant.advance(t0, st.p, st.v, applied)
+        conditioned = self.safety is not None and self.safety.conditioned
+        held_z = None
         if z_before is not None:
             held_z = self.clipped
-            if self.safety is not None and filtered.any():
+            if self.safety is not None and filtered.any() and not conditioned:
                 du = internal_model_effect(self.model.K, st.z, z_before)
                 held_z = held_integration(held_z, filtered, du, applied - u)
             if held_z.any():  # conditional integration (plants.limits)
                 st.z[held_z] = z_before[held_z]
+        if self.safety is not None and conditioned and filtered.any():  # safety.conditioning
+            which = filtered if held_z is None else filtered & ~held_z
+            self.safety.condition(st.z, self.model.K, applied - u, which)
         return u
 
     def check(self) -> None:

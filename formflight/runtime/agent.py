@@ -54,6 +54,7 @@ from ..gains import solver_for
 from ..kernels import DroneLaw, DroneState
 from ..plants import Actuation, LinearPlant, PlantModel, make_plant
 from ..plants.limits import held_integration
+from ..safety.conditioning import condition_model
 from ..scenario.model import Scenario
 from .messages import PLANT_ID, Gate, Kind, Message, Source, drone_message, leader_message
 from .netlayer import GraphClock, Incoming, SendRules, hears_leader, in_neighbours
@@ -237,6 +238,9 @@ class DroneAgent:
         #: whether this drone's command of its last tick was clipped (its z was then kept)
         self.clipped = False
         self.conditional = act.anti_windup == "conditional"
+        #: ``[safety] conditioning = "back_calculation"``: z conditioned while filtered
+        spec = sc.safety.filter
+        self.conditioned = spec is not None and spec.conditioning == "back_calculation"
 
     @property
     def hears_leader(self) -> bool:
@@ -396,7 +400,10 @@ class DroneAgent:
         ia = local_innovation(self.alpha, na, self.weights, lw, la)
         ip = local_innovation(phat, npos, self.weights, lw, lp)
         z_before = self.z
-        freeze = self.actuation is not None or (shield is not None and self.conditional)
+        conditioned = shield is not None and self.conditioned
+        freeze = self.actuation is not None or (
+            shield is not None and self.conditional and not conditioned
+        )
         z = self.z.copy() if freeze else self.z  # the tick may write in place
         x = DroneState(p, v, self.alpha, self.zeta, z)
         u, x = self.solver.drone_tick(self.model, x, ia, ip, self.law, dt)
@@ -412,12 +419,19 @@ class DroneAgent:
             if self.actuation is not None:
                 self.clipped = bool(self.actuation.saturate(np.asarray(u)[None])[1][0])
             held = self.clipped
-            if filtered and self.conditional:
+            if filtered and self.conditional and not conditioned:
                 du = internal_model_effect(self.model.K[None], self.z[None], z_before[None])
                 change = (np.asarray(u) - law)[None]
                 held = bool(held_integration(np.array([held]), np.array([True]), du, change)[0])
             if held:
                 self.z = z_before
+        if filtered and conditioned and not (freeze and self.clipped):
+            # as the engine: z given the error that would have made the law command what
+            # was applied (safety.conditioning)
+            z = self.z[None]
+            gap = (np.asarray(u) - law)[None]
+            condition_model(z, self.model.K[None], gap, np.array([True]))
+            self.z = z[0]
         return u, drone_message(self.index, inbox.tick + 1, self.alpha, self.phat)
 
 

@@ -19,6 +19,10 @@ FILTER_KINDS: tuple[str, ...] = get_args(FilterKind)
 #: over the ``[network]`` links (late, sometimes lost).
 Neighbours = Literal["sensed", "links"]
 NEIGHBOUR_SOURCES: tuple[str, ...] = get_args(Neighbours)
+#: What the law's internal model does while the filter changes its command: what
+#: ``[drones] anti_windup`` says (``"none"``), or conditioned (:mod:`.conditioning`).
+Conditioning = Literal["none", "back_calculation"]
+CONDITIONINGS: tuple[str, ...] = get_args(Conditioning)
 #: The braking acceleration (m/s^2) the barrier assumes when the drones have no
 #: actuator limit and the scenario names none.
 DEFAULT_BRAKING = 2.0
@@ -63,6 +67,9 @@ class BarrierFilter:
     links, late or lost: :mod:`.stale`). ``neighbour_accel``: with ``"links"``, the
     largest acceleration a drone assumes of a drone whose state it received some ticks
     ago, m/s^2 (None: ``NEIGHBOUR_SHARE`` times the largest ``|Gamma_nom| u_max``).
+    ``conditioning``: the law's internal model while the filter changes its command:
+    ``"none"`` (as ``[drones] anti_windup`` says) or ``"back_calculation"`` (given the
+    error that would have made the law command what was applied, :mod:`.conditioning`).
     """
 
     sensing_radius: float | None = None
@@ -73,6 +80,7 @@ class BarrierFilter:
     max_speed: float | str | None = None
     neighbours: str = "sensed"
     neighbour_accel: float | None = None
+    conditioning: str = "none"
 
     def __post_init__(self) -> None:
         f = "safety."
@@ -101,6 +109,11 @@ class BarrierFilter:
             raise ScenarioError(
                 f + "neighbours",
                 f"unknown {quoted(self.neighbours)}; use one of {', '.join(NEIGHBOUR_SOURCES)}",
+            )
+        if self.conditioning not in CONDITIONINGS:
+            raise ScenarioError(
+                f + "conditioning",
+                f"unknown {quoted(self.conditioning)}; use one of {', '.join(CONDITIONINGS)}",
             )
         if self.neighbour_accel is not None:
             accel = _positive(f + "neighbour_accel", self.neighbour_accel)

@@ -374,6 +374,13 @@ class SafetyModel(_Model):
         description='m/s^2: with neighbours = "links", the largest acceleration a drone assumes '
         "of the others (default twice the largest |Gamma_nom| u_max)",
     )
+    conditioning: Literal["none", "back_calculation"] | None = Field(
+        None,
+        description="the law's internal model while the filter changes its command: "
+        '"back_calculation" (given the error that would have made the law command what was '
+        'applied: no wind-up, no deadlock of law and filter) or "none" (as drones.anti_windup '
+        "says; default)",
+    )
 
 
 class SwarmHostModel(_Model):

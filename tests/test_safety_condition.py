@@ -1,0 +1,152 @@
+"""The law's internal model conditioned while the safety filter changes its command
+(``[safety] conditioning = "back_calculation"``, :mod:`formflight.safety.conditioning`):
+the compiled mirror against the numpy reference, what conditioning does to the law's
+command, and what it does in flight (a drone alone at the speed barrier)."""
+
+from __future__ import annotations
+
+from dataclasses import replace
+
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from formflight.core.controller import internal_model_effect
+from formflight.engines import simulate
+from formflight.errors import ScenarioError
+from formflight.kernels import safety_condition as KC
+from formflight.safety import BarrierFilter
+from formflight.safety import conditioning as C
+from formflight.scenario.model import Safety
+
+
+def _instance(seed: int, n: int, phi: int) -> tuple[np.ndarray, ...]:
+    """Internal models, gains whose ``M`` is well conditioned (a diagonal of the law's
+    sign and size plus a coupling of up to a third of it), gaps and the drones to condition."""
+    rng = np.random.default_rng(seed)
+    z = rng.normal(size=(n, 3, phi + 1)) * 10.0
+    K = rng.normal(size=(n, 3, 6 + 3 * (phi + 1)))
+    cols = C.input_columns(K.shape[-1], phi)
+    M = np.eye(3) * rng.uniform(0.5, 20.0, size=(n, 1, 1)) * rng.choice([-1.0, 1.0], (n, 1, 1))
+    M = M + rng.uniform(-1, 1, size=(n, 3, 3)) * np.abs(M).max(axis=(1, 2))[:, None, None] / 9
+    K[:, :, cols] = M
+    gap = rng.normal(size=(n, 3)) * 3.0
+    which = rng.random(n) < 0.7
+    return z, K, gap, which
+
+
+def test_the_mirror_s_constants_are_the_reference_s():
+    assert KC.SINGULAR == C.SINGULAR
+
+
+@settings(max_examples=200, deadline=None)
+@given(st.integers(0, 2**32 - 1), st.integers(1, 40), st.integers(1, 6))
+def test_the_compiled_conditioning_is_the_reference(seed, n, phi):
+    """The same cofactors in the same order: bit for bit, and in any cut into ranges (the
+    engine's threads) as in one."""
+    z, K, gap, which = _instance(seed, n, phi)
+    ref, one, cut = z.copy(), z.copy(), z.copy()
+    C.condition_model(ref, K, gap, which)
+    KC.condition_range(one, K, gap, which, 0, n)
+    k = n // 3
+    for lo, hi in ((k, n), (0, k)):  # (ranges in any order)
+        KC.condition_range(cut, K, gap, which, lo, hi)
+    assert np.array_equal(ref, one)
+    assert np.array_equal(one, cut)
+    assert np.array_equal(ref[~which], z[~which])  # the others untouched
+
+
+@settings(max_examples=200, deadline=None)
+@given(st.integers(0, 2**32 - 1), st.integers(1, 20), st.integers(1, 6))
+def test_conditioning_moves_the_law_s_command_by_the_gap(seed, n, phi):
+    """``K_2 (z' - z) = u_f - u``: the law's next command is its own moved by what the
+    filter took off this one, and only the input entries (the last of each axis) move.
+    Tolerance: the solve's relative rounding, ``cond(M)`` (below 10 here) times a few eps,
+    of ``|M| |delta|``."""
+    z, K, gap, which = _instance(seed, n, phi)
+    after = z.copy()
+    C.condition_model(after, K, gap, which)
+    du = internal_model_effect(K, after, z)
+    M = K[:, :, C.input_columns(K.shape[-1], phi)]
+    scale = np.abs(M).max(axis=(1, 2)) * np.abs(after - z).max(axis=(1, 2))
+    assert (np.abs(du - gap)[which] <= 1e-13 * (1.0 + scale[which, None])).all()
+    assert (du[~which] == 0.0).all()
+    assert np.array_equal(after[:, :, :phi], z[:, :, :phi])
+
+
+def test_a_singular_input_gain_leaves_the_drone_alone():
+    z, K, gap, _ = _instance(1, 3, 4)
+    K[1][:, C.input_columns(K.shape[-1], 4)] = [[1.0, 2.0, 3.0], [2.0, 4.0, 6.0], [0, 0, 1.0]]
+    for f in (C.condition_model, lambda *a: KC.condition_range(*a, 0, 3)):
+        out = z.copy()
+        f(out, K, gap, np.ones(3, dtype=bool))
+        assert np.array_equal(out[1], z[1]) and not np.array_equal(out[0], z[0])
+
+
+def test_the_setting_is_validated_and_kept():
+    with pytest.raises(ScenarioError, match=r"safety\.conditioning"):
+        BarrierFilter(conditioning="sometimes")
+    spec = BarrierFilter(conditioning="back_calculation")
+    d = Safety(0.3, spec).to_dict()
+    assert Safety.from_dict(d) == Safety(0.3, spec)
+    assert BarrierFilter().conditioning == "none"
+
+
+def _alone(conditioning: str, duration: float, riccati: str = "fast"):  # type: ignore[no-untyped-def]
+    """One drone of ``benchmarks/safety.py``'s box, 15 m behind its slot, the speed barrier
+    at 1.8 m/s (``max_speed = "auto"``, sensing 2 m) and the leader flying at 1 m/s."""
+    from benchmarks.safety import scenario
+
+    _, on = scenario(1, duration, 0.3, 2.0, 4.0, leaders=1, model_start="slot",
+                     conditioning=conditioning)  # fmt: skip
+    on = replace(on, p_init=np.array([[0.0, -15.0, 0.0]]))
+    return on.with_settings(riccati=riccati)
+
+
+def test_a_drone_alone_at_the_speed_barrier_settles_only_when_conditioned():
+    """The law's internal model (three integrators for the leader's ramp) winds up while
+    the speed barrier holds the drone: with the clamping rule the drone overshoots its slot
+    by metres and swings about it for good (measured: +-4 to 8 m over 120 s); conditioned,
+    it arrives at the barrier's speed and settles (within 2 cm by 50 s), the filter idle."""
+    held = simulate(_alone("none", 60.0))
+    cond = simulate(_alone("back_calculation", 60.0))
+    e_held, e_cond = (np.linalg.norm(d.e.values[:, 0], axis=-1) for d in (held, cond))
+    tail = cond.time.values >= 50.0
+    assert e_held[tail].max() > 1.0  # still swinging
+    assert e_cond[tail].max() < 0.02, e_cond[tail].max()
+    assert float(cond.filter_active.values[tail].max()) == 0.0
+
+
+def test_the_conditioned_flight_of_both_backends_agrees():
+    """The reference backend (numpy filter and conditioning) and the compiled one fly the
+    same conditioned drone to the filter's solver accuracy: the two filters' answers differ
+    by the least-distance solvers' rounding, which the closed loop carries over 20 s
+    (bound: 1e-6 m, measured far below)."""
+    a = simulate(_alone("back_calculation", 20.0))
+    b = simulate(_alone("back_calculation", 20.0, riccati="reference"))
+    assert float(np.abs(a.p.values - b.p.values).max()) < 1e-6
+
+
+@pytest.mark.parametrize("drones", [{}, {"u_max": 30.0, "anti_windup": "conditional"}],
+                         ids=["unlimited", "conditional"])  # fmt: skip
+def test_the_swarm_s_drones_condition_as_the_engine(tmp_path, drones):
+    """``formflight swarm`` in lockstep, every message on time: each drone process
+    conditions its own internal model (the numpy reference on one drone) and the flight
+    is the sampled engine's (the compiled kernel) bit for bit, 3 s at 100 Hz."""
+    from formflight.engines.sampled import simulate_sampled
+    from formflight.runtime.lockstep import run_lockstep
+    from formflight.runtime.report import compare_positions, lockstep_dataset
+    from tests.test_swarm_safety import assert_filter_equal, paper_doc, scenario
+
+    doc = paper_doc(**drones)
+    doc["safety"]["conditioning"] = "back_calculation"
+    sc = scenario(tmp_path, doc)
+    assert sc.safety.filter is not None and sc.safety.filter.conditioning == "back_calculation"
+    eng = simulate_sampled(sc)
+    ds = lockstep_dataset(sc, run_lockstep(sc))
+    assert compare_positions(ds, eng).max() == 0.0
+    assert_filter_equal(ds, eng)
+    assert eng.attrs["filter_active_s"] > 0.2  # the filter really acted
+    plain = simulate_sampled(replace(sc, safety=Safety(1.0, BarrierFilter())))
+    assert not np.array_equal(plain.p.values, eng.p.values)  # and conditioning changed it
