@@ -150,3 +150,25 @@ def test_the_swarm_s_drones_condition_as_the_engine(tmp_path, drones):
     assert eng.attrs["filter_active_s"] > 0.2  # the filter really acted
     plain = simulate_sampled(replace(sc, safety=Safety(1.0, BarrierFilter())))
     assert not np.array_equal(plain.p.values, eng.p.values)  # and conditioning changed it
+
+
+def test_a_crowd_from_a_box_converges_only_when_conditioned():
+    """40 drones of ``benchmarks/safety.py``'s box (mean spacing 1 m, radius 0.3 m, the
+    speed barrier) into the 2 m grid, 60 s: conditioned, the radius kept with no infeasible
+    tick and the formation as close to its slots as unfiltered (1e-2 m, the issue's bound;
+    measured 0.0168 against 0.0165, closest 0.313 m; unfiltered 0.015 m); with
+    ``conditioning = "none"`` the crowd swings at the speed barrier (measured 8.3 m).
+    Liveness is measured, not proven: this is the measurement."""
+    from benchmarks.safety import scenario
+
+    kw = dict(leaders=40, model_start="slot")
+    off_sc, on_sc = scenario(40, 60.0, 0.3, 2.0, 4.0, conditioning="back_calculation", **kw)
+    _, held_sc = scenario(40, 60.0, 0.3, 2.0, 4.0, conditioning="none", **kw)
+    off, on, held = simulate(off_sc), simulate(on_sc), simulate(held_sc)
+    assert float(np.nanmin(on.min_separation.values)) >= 0.3
+    assert on.attrs["filter_infeasible_ticks"] == 0
+    e_off, e_on, e_held = (
+        float(np.linalg.norm(d.e.values[-1], axis=-1).max()) for d in (off, on, held)
+    )
+    assert abs(e_on - e_off) < 1e-2, (e_on, e_off)
+    assert e_held > 1.0, e_held
