@@ -13,8 +13,9 @@ from hypothesis import strategies as st
 
 from formflight.engines import simulate
 from formflight.errors import ScenarioError
-from formflight.scenario.build import load_scenario, loads_scenario
+from formflight.scenario.build import load_scenario, loads_scenario, parse_document
 from formflight.scenario.model import Scenario
+from formflight.scenario.read import parse_text
 from formflight.shows.schedule import PEAK_ACCEL, PEAK_SPEED, SlotSchedule, quintic, schedule_error
 
 EPS = np.finfo(float).eps
@@ -214,3 +215,23 @@ def test_the_feedforward_makes_a_transition_free_under_the_nominal_model(mode: s
     bound = 1e-5 if mode == "continuous" else 0.05
     assert cost["slot"] < bound
     assert cost["none"] > 0.5
+
+
+
+def test_check_reports_each_shape_and_refuses_close_slots() -> None:
+    from formflight.scenario.checks import check
+    from formflight.scenario.show_checks import SHOW_ACCEL, SHOW_SLOTS
+
+    text = SHOW.format(entries=ENTRIES, assign="index") + (
+        '[safety]\nradius = 0.5\nfilter = "barrier"\n'
+    )
+    text = text.replace("v_init = [0.0, 0.0, 0.0]\n", "v_init = [0.0, 0.0, 0.0]\nu_max = 1.0\n")
+
+    lines = {c.name: c for c in check(parse_document(parse_text(text, "toml"))).conditions}
+    assert lines[SHOW_SLOTS].ok and lines[SHOW_SLOTS].grade == "standing"
+    # ring of 4 m over 4 s: 5.77 x 4.2 m / 16 s^2 = 1.5 m/s^2 for a drone, beyond u_max = 1
+    assert lines[SHOW_ACCEL].ok is False and lines[SHOW_ACCEL].drones
+    close = text.replace("radius = 4.0", "radius = 0.6")
+    lines = {c.name: c for c in check(parse_document(parse_text(close, "toml"))).conditions}
+    assert lines[SHOW_SLOTS].ok is False
+    assert "formation.schedule[0]" in lines[SHOW_SLOTS].detail

@@ -39,6 +39,7 @@ from .loop_checks import robustness_margins as robustness_margins
 from .network_checks import DELAY_MARGIN as DELAY_MARGIN
 from .network_checks import network_conditions
 from .safety_checks import filter_conditions
+from .show_checks import show_conditions
 from .spec import ScenarioSpec
 
 _ASSUMPTION_1 = "Assumption 1: spanning tree rooted at the leader"
@@ -277,6 +278,7 @@ def check(spec: ScenarioSpec, margins: bool | None = None, threads: int = 1) -> 
     conditions.append(closed_loop(rows, not_hurwitz, unevaluated, n))
     conditions.append(_spacing(spec))
     conditions += [Condition(*c) for c in filter_conditions(spec)]
+    conditions += [Condition(*c) for c in show_conditions(spec)]
     conditions.append(_plant(spec))
     if spec.network is not None:
         conditions += network_conditions(spec, spec.network, phi, alpha0)
