@@ -9,7 +9,8 @@ command was clipped (conditional integration), and resumes once it is not. Perio
 which the safety filter changed the command are held only where integrating would push the
 law's next command further from the filtered one (:func:`held_integration`): a swarm the
 filter holds in a jam must still build up the pull toward its slots, or the jam is a fixed
-point.
+point. With ``[safety] conditioning = "back_calculation"`` filtered periods are not held
+but conditioned instead (:mod:`formflight.safety.conditioning`); clipped ones still are.
 """
 
 from __future__ import annotations

@@ -5,7 +5,9 @@ braking barrier against every drone it senses and its actuator limit (a small
 least-distance problem), using only its nominal model, its own state and the sensed
 drones' positions and velocities. :mod:`.spec` holds the settings, :mod:`.barrier` the
 maths and the numpy reference, :mod:`.filter` the one interface the engines call (its
-compiled mirror is :mod:`formflight.kernels.safety`).
+compiled mirror is :mod:`formflight.kernels.safety`); :mod:`.conditioning` what the law's
+internal model does while the filter changes its command (``conditioning =
+"back_calculation"``; mirror :mod:`formflight.kernels.safety_condition`).
 """
 
 from __future__ import annotations
