@@ -1,0 +1,380 @@
+"""Where a drone process's CPU goes, tick by tick: one real drone node against a feeder.
+
+    python benchmarks/drone_tick.py [--n 25] [--drone I] [--duration 20] [--rate 100]
+
+This process builds drone ``I`` of the benchmark swarm (``_swarms.random_sparse_swarm``,
+``--n`` drones; default: the first drone with the most in-neighbours) exactly as a node
+process does (:func:`formflight.runtime.child._drone`: a :class:`ZenohTransport` with the
+swarm's credentials, the codec and gate, file logs) and flies it with the node process's
+own loop (:func:`formflight.runtime.child.drone_loop`) for ``--duration`` s. A feeder
+process (this script with ``--feed``) stands for the rest of the swarm over Zenoh: every
+period it sends the leader's and the in-neighbours' messages (``alpha_0`` and ``p_0``:
+the consensus the swarm reaches) and, at the plant's phase, the drone's state, and it
+subscribes to what the drone sends (so the drone's publishers have a remote subscriber).
+
+Measured: the CPU time of every thread of this process over the flight
+(``/proc/self/task/*/stat``: the main thread, Zenoh's threads by name, the others), and,
+inside it, the CPU time (``time.thread_time``, on whichever thread runs it) of each part
+of the drone's work, by wrapping the node's methods: the wait for the state and the inbox
+read, the law (its gain refresh, the compiled tick), the logs, the message encoding, the
+HMAC tags (both ways), the publication, and on Zenoh's threads the delivery (decode, gate,
+inbox). All figures are us of CPU per tick (inclusive: a part contains the parts indented
+under it); ``loop`` is the main thread's CPU outside the tick (the scheduler's sleeps and
+wake-ups). The wrappers cost about 1 us per call; they are in the figures.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import platform
+import subprocess
+import sys
+import tempfile
+import time
+from collections.abc import Callable
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+HERE = Path(__file__).resolve().parent
+sys.path.insert(0, str(HERE.parent))
+sys.path.insert(0, str(HERE))
+
+TICK = os.sysconf("SC_CLK_TCK")
+ZENOH_THREADS = ("app-", "rx-", "tx-", "net-", "acc-")
+SWARM = "bench"
+SESSION = 7
+
+
+def _threads() -> dict[str, float]:
+    """CPU seconds of this process's threads: ``main``, ``zenoh`` (by name), ``other``."""
+    out = {"main": 0.0, "zenoh": 0.0, "other": 0.0}
+    me = os.getpid()
+    for tid in os.listdir("/proc/self/task"):
+        try:
+            with open(f"/proc/self/task/{tid}/stat") as fh:
+                stat = fh.read()
+        except OSError:
+            continue
+        name = stat[stat.index("(") + 1 : stat.rindex(")")]
+        rest = stat[stat.rindex(")") + 2 :].split()
+        s = (int(rest[11]) + int(rest[12])) / TICK
+        kind = "main" if int(tid) == me else "zenoh" if name.startswith(ZENOH_THREADS) else "other"
+        out[kind] += s
+    return out
+
+
+def _rss_mib() -> float:
+    for line in Path("/proc/self/status").read_text().splitlines():
+        if line.startswith("VmRSS:"):
+            return int(line.split()[1]) / 1024
+    return float("nan")
+
+
+class Parts:
+    """CPU seconds (``time.thread_time``) and calls of each wrapped part."""
+
+    def __init__(self) -> None:
+        self.cpu: dict[str, float] = {}
+        self.calls: dict[str, int] = {}
+        self.on = False
+
+    def wrap(self, obj: Any, attr: str, part: str) -> None:
+        """Replace ``obj.attr`` by a timed call of it (on the instance)."""
+        inner = getattr(obj, attr)
+        clock = time.thread_time
+        self.cpu.setdefault(part, 0.0)
+        self.calls.setdefault(part, 0)
+
+        def timed(*a: Any, **kw: Any) -> Any:
+            if not self.on:
+                return inner(*a, **kw)
+            t = clock()
+            try:
+                return inner(*a, **kw)
+            finally:
+                self.cpu[part] += clock() - t
+                self.calls[part] += 1
+
+        if isinstance(obj, type):
+            setattr(obj, attr, timed)
+        else:
+            object.__setattr__(obj, attr, timed)  # frozen dataclasses too
+
+
+def _scenario(n: int, duration: float, rate: float) -> Any:
+    from _swarms import random_sparse_swarm
+
+    from formflight.runtime.options import swarm_settings
+
+    return swarm_settings(random_sparse_swarm(n, seed=1), duration, rate)
+
+
+def _pick(sc: Any) -> int:
+    from formflight.runtime.netlayer import in_neighbours
+
+    deg = [len(in_neighbours(sc, i)) for i in range(1, sc.n_drones + 1)]
+    return 1 + int(np.argmax(deg))
+
+
+def feed(args: argparse.Namespace) -> None:
+    """The rest of the swarm: leader, in-neighbours and plant messages for drone ``I``."""
+    from formflight.runtime.agent import LeaderAgent
+    from formflight.runtime.child import PLANT_PHASE, _sleep_until
+    from formflight.runtime.messages import Codec, drone_message, state_message
+    from formflight.runtime.netlayer import hears_leader, in_neighbours
+    from formflight.runtime.transport import (
+        ZenohTransport,
+        control_key,
+        drone_key,
+        leader_key,
+        state_key,
+        zenoh_credentials,
+    )
+
+    key = bytes.fromhex(sys.stdin.readline().strip())
+    sc = _scenario(args.n, args.duration, args.rate)
+    i = args.drone
+    codec = Codec(key, SESSION, sc.n_drones, sc.phi)
+    tr = ZenohTransport(args.port, [], credentials=zenoh_credentials(key, SESSION))
+    got = {"control": 0, "drone": 0}
+
+    def count(kind: str) -> Callable[[str, bytes], None]:
+        def cb(k: str, data: bytes) -> None:
+            got[kind] += 1
+
+        return cb
+
+    tr.subscribe(control_key(SWARM, i), count("control"))
+    tr.subscribe(drone_key(SWARM, i), count("drone"))
+    leader = LeaderAgent(sc)
+    nbs = in_neighbours(sc, i)
+    hears = hears_leader(sc, i)
+    print("READY", flush=True)
+    epoch = float(sys.stdin.readline().split()[1])
+    dt = 1.0 / args.rate
+    n_ticks = round(args.duration * args.rate)
+    form = np.asarray(sc.formation)
+    for k in range(-1, n_ticks + 1):
+        _sleep_until(epoch + k * dt)
+        lead = leader.message(k + 1, dt)
+        now = time.time()
+        if hears:
+            tr.publish(leader_key(SWARM), codec.encode(lead))
+        for j in nbs:
+            msg = drone_message(j, k + 1, lead.alpha, lead.position + form[j - 1], now)
+            tr.publish(drone_key(SWARM, j), codec.encode(msg))
+        if k < 0:
+            continue
+        _sleep_until(epoch + (k + PLANT_PHASE) * dt)
+        p = leader.p0(k, dt) + form[i - 1]
+        tr.publish(state_key(SWARM, i), codec.encode(state_message(i, k, p, np.zeros(3), now)))
+    time.sleep(0.3)
+    print(json.dumps(got), flush=True)
+    tr.close()
+
+
+def _ports() -> tuple[int, int]:
+    import socket
+
+    out = []
+    socks = []
+    for _ in range(2):
+        s = socket.socket()
+        s.bind(("127.0.0.1", 0))
+        socks.append(s)
+        out.append(s.getsockname()[1])
+    for s in socks:
+        s.close()
+    return out[0], out[1]
+
+
+def fly(args: argparse.Namespace) -> dict[str, Any]:
+    """One drone node flown against the feeder; the per-tick CPU of its parts."""
+    from formflight.blas import single_threaded
+    from formflight.runtime.child import StopFlag, _drone, _RejectionLog, _Wiring, drone_loop
+    from formflight.runtime.messages import Codec
+    from formflight.runtime.spec import connections, node_keys
+    from formflight.runtime.transport import ZenohTransport, zenoh_credentials
+
+    sc = _scenario(args.n, args.duration, args.rate)
+    i = args.drone
+    key = os.urandom(32)
+    feed_port, own_port = _ports()
+    feeder = subprocess.Popen(
+        [
+            *(sys.executable, __file__, "--feed", "--port", str(feed_port)),
+            *("--n", str(args.n), "--drone", str(i), "--duration", str(args.duration)),
+            *("--rate", str(args.rate)),
+        ],
+        stdin=subprocess.PIPE,
+        stdout=subprocess.PIPE,
+        text=True,
+    )
+    assert feeder.stdin is not None and feeder.stdout is not None
+    feeder.stdin.write(key.hex() + "\n")
+    feeder.stdin.flush()
+    assert feeder.stdout.readline().strip() == "READY"
+    dial, heard_by = connections(sc, "drone", i)
+    tmp = Path(tempfile.mkdtemp(prefix="drone_tick."))
+    with single_threaded():
+        t0 = time.thread_time()
+        tr = ZenohTransport(own_port, [feed_port], credentials=zenoh_credentials(key, SESSION))
+        session_s = time.thread_time() - t0
+        epoch_holder: list[float] = []
+
+        def tick_clock() -> float | None:
+            return (time.time() - epoch_holder[0]) * args.rate if epoch_holder else None
+
+        w = _Wiring(
+            sc, _spec_stub(sc), Codec(key, SESSION, sc.n_drones, sc.phi), tr,
+            str(tmp / f"drone{i}.0"), tick_clock, _RejectionLog(f"drone{i}"),
+        )  # fmt: skip
+        parts = Parts()
+        from formflight.runtime.agent import Inbox
+
+        parts.wrap(Inbox, "deliver", "deliver")  # the class: the node subscribes it as built
+        t0 = time.thread_time()
+        node, sinks = _drone(w, i, 0)
+        node_s = time.thread_time() - t0
+        matched = node_keys(sc, SWARM, "drone", i)[1]
+        tr.wait_links(1, matched, timeout=10)
+        ag = node.agent
+        parts.wrap(node, "state", "state wait")
+        parts.wrap(node, "tick", "tick")
+        parts.wrap(ag, "read", "inbox read")
+        parts.wrap(ag, "step", "law")
+        parts.wrap(ag, "_refresh", "gain refresh")
+        parts.wrap(ag.solver, "drone_tick", "compiled tick")
+        parts.wrap(node, "flush_receipts", "receipts log")
+        parts.wrap(node.ticks, "write", "tick log")
+        parts.wrap(node.codec, "encode", "encode")
+        parts.wrap(node.codec, "_tag", "hmac")
+        parts.wrap(tr, "publish", "zenoh put")
+        parts.wrap(node.codec, "decode", "decode")
+        parts.wrap(node.gate, "check", "gate")
+        n_ticks = round(args.duration * args.rate)
+        epoch = time.time() + 1.0
+        epoch_holder.append(epoch)
+        feeder.stdin.write(f"START {epoch!r}\n")
+        feeder.stdin.flush()
+        time.sleep(max(0.0, epoch - time.time() - 0.05))
+        parts.on = True
+        before = _threads()
+        drone_loop(node, epoch, n_ticks, 0, StopFlag())
+        after = _threads()
+        parts.on = False
+    result = json.loads(feeder.stdout.readline())
+    feeder.wait()
+    for s in sinks:
+        s.close()
+    tr.close()
+    ticks = n_ticks + 1
+    threads = {k: 1e6 * (after[k] - before[k]) / ticks for k in after}
+    part_us = {k: 1e6 * v / ticks for k, v in parts.cpu.items()}
+    return {
+        "n": args.n,
+        "drone": i,
+        "neighbours": len(ag.neighbours),
+        "hears_leader": ag.hears_leader,
+        "ticks": ticks,
+        "refreshes": ag.refreshes,
+        "received_by_feeder": result,
+        "threads_us": threads,
+        "parts_us": part_us,
+        "calls": parts.calls,
+        "session_s": session_s,
+        "node_s": node_s,
+        "rss_mib": _rss_mib(),
+        "dial": dial,
+        "heard_by": heard_by,
+    }
+
+
+def _spec_stub(sc: Any) -> Any:
+    """What :class:`_Wiring` reads of a run spec when building a drone."""
+
+    class Spec:
+        swarm = SWARM
+        stale_after = 20
+        dt = 1.0 / sc.simulation.rate_hz
+
+    return Spec()
+
+
+#: The report's rows: (part, indent); a part contains those indented under it.
+ROWS = [
+    ("state wait", 1),
+    ("tick", 1),
+    ("receipts log", 2),
+    ("inbox read", 2),
+    ("law", 2),
+    ("gain refresh", 3),
+    ("compiled tick", 3),
+    ("tick log", 2),
+    ("encode", 2),
+    ("zenoh put", 2),
+]
+ZENOH_ROWS = [("deliver", 1), ("decode", 2), ("gate", 2)]
+
+
+def report(r: dict[str, Any]) -> str:
+    th, pu = r["threads_us"], r["parts_us"]
+    loop = th["main"] - pu["state wait"] - pu["tick"]
+    total = sum(th.values())
+    out = [
+        f"# drone {r['drone']} of {r['n']}: {r['neighbours']} in-neighbours, "
+        f"hears the leader: {r['hears_leader']}; {r['ticks']} ticks, {r['refreshes']} gain "
+        f"refreshes; the feeder got {r['received_by_feeder']}",
+        f"# RSS {r['rss_mib']:.0f} MiB; session opened in {r['session_s'] * 1e3:.0f} ms CPU, "
+        f"node built in {r['node_s'] * 1e3:.0f} ms CPU",
+        "| part | us CPU per tick |",
+        "|---|---|",
+        f"| whole process (all threads) | {total:.1f} |",
+        f"| main thread | {th['main']:.1f} |",
+    ]
+    for name, ind in ROWS:
+        out.append(f"| {'&nbsp;' * 4 * ind}{name} | {pu.get(name, 0.0):.1f} |")
+    out.append(f"| {'&nbsp;' * 4}loop (sleeps, wake-ups) | {loop:.1f} |")
+    out.append(f"| Zenoh's threads | {th['zenoh']:.1f} |")
+    for name, ind in ZENOH_ROWS:
+        out.append(f"| {'&nbsp;' * 4 * ind}{name} | {pu.get(name, 0.0):.1f} |")
+    out.append(f"| other threads | {th['other']:.1f} |")
+    out.append(f"| hmac (both ways, any thread) | {pu.get('hmac', 0.0):.1f} |")
+    return "\n".join(out)
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--n", type=int, default=25)
+    ap.add_argument("--drone", type=int, default=None)
+    ap.add_argument("--duration", type=float, default=20.0)
+    ap.add_argument("--rate", type=float, default=100.0)
+    ap.add_argument("--feed", action="store_true", help=argparse.SUPPRESS)
+    ap.add_argument("--port", type=int, default=0, help=argparse.SUPPRESS)
+    ap.add_argument("--json", type=Path, default=None, help="also write the figures here")
+    args = ap.parse_args()
+    if args.feed:
+        feed(args)
+        return
+    if args.drone is None:
+        args.drone = _pick(_scenario(args.n, args.duration, args.rate))
+    load = Path("/proc/loadavg").read_text().split()[0]
+    print(
+        f"# {platform.node()}: {os.cpu_count()} CPUs, Python {platform.python_version()}, "
+        f"{args.duration:g} s at {args.rate:g} Hz, load before {load}",
+        flush=True,
+    )
+    r = fly(args)
+    r["load_after"] = Path("/proc/loadavg").read_text().split()[0]
+    print(report(r))
+    print(f"# load after {r['load_after']}")
+    if args.json is not None:
+        args.json.write_text(json.dumps(r, indent=1))
+
+
+if __name__ == "__main__":
+    main()
