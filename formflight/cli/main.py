@@ -9,6 +9,9 @@ to the commands' own first sentences).
 from __future__ import annotations
 
 import importlib
+import os
+import sys
+from typing import Any
 
 import click
 
@@ -78,9 +81,50 @@ COMMANDS: dict[str, tuple[str, str, str]] = {
 }  # fmt: skip
 
 
+#: The commands whose process ends as soon as they are done (standard output and error
+#: flushed, then ``os._exit`` with the command's status): their files are written, synced
+#: and moved into place by then, and the interpreter's own clean-up of numba, LLVM,
+#: matplotlib, HDF5 and the rest took 0.7 s of the whole command on an idle machine (2 s
+#: at load 9; ``benchmarks/phases.py``'s ``exit``). Commands that own other processes or
+#: connections (``swarm``, ``sweep``, ``router``) end as Python does.
+QUICK_EXIT = frozenset({"paper", "run", "check"})
+
+
+def _status(code: object) -> int:
+    """The exit status ``sys.exit(code)`` gives, its message said as Python would."""
+    if code is None:
+        return 0
+    if isinstance(code, int):
+        return code
+    print(code, file=sys.stderr)
+    return 1
+
+
 class _Commands(click.Group):
     """The command group of :data:`COMMANDS`: each command imported on first use, and
     ``--help`` listing the whole summaries, wrapped (not cut at "...")."""
+
+    #: the command this process runs (None before its name is read)
+    ran: str | None = None
+
+    def main(self, args: Any = None, *more: Any, **kwargs: Any) -> Any:
+        """The command line (``args`` None: ``sys.argv``); a command of :data:`QUICK_EXIT`
+        then ends the process at once. Called with ``args`` (a test's runner, a script),
+        it returns or raises as any click command does."""
+        if args is not None:
+            return super().main(args, *more, **kwargs)
+        try:
+            return super().main(args, *more, **kwargs)
+        except SystemExit as exc:
+            if self.ran not in QUICK_EXIT:
+                raise
+            status = _status(exc.code)
+        for stream in (sys.stdout, sys.stderr):
+            try:
+                stream.flush()
+            except (OSError, ValueError):  # a closed pipe: nothing more can be said
+                pass
+        os._exit(status)
 
     def list_commands(self, ctx: click.Context) -> list[str]:
         return list(COMMANDS)
@@ -88,6 +132,7 @@ class _Commands(click.Group):
     def get_command(self, ctx: click.Context | None, cmd_name: str) -> click.Command | None:
         if cmd_name not in COMMANDS:
             return None
+        self.ran = cmd_name
         module, name, _ = COMMANDS[cmd_name]
         loaded = starting(cmd_name, lambda: importlib.import_module(f"{__package__}.{module}"))
         command = getattr(loaded, name)

@@ -36,6 +36,7 @@ def _run_and_save(
     from ..results.dataset import result_bytes
     from ..results.output import OutputDir
 
+    doing(f"opening {out}")
     outdir = OutputDir(out, force=force)
     figures = [f"{name}.{ext}" for name in ("errors", "paths") for ext in ("png", "pdf")]
     names = [f"{s}.nc" for s in stems] + figures + ["summary.txt"]
@@ -90,6 +91,7 @@ def _simulate_into(
         for stem, fig in (("errors", plot_errors(results)), ("paths", plot_paths(results))):
             for ext in ("png", "pdf"):
                 outdir.write_figure(f"{stem}.{ext}", fig)
+    doing("summarising the runs")
     table = format_table([summarize(ds) for ds in results])
     outdir.write_text("summary.txt", table + "\n")
     doing("moving the files into place")
@@ -187,9 +189,10 @@ def run(
     from ..scenario import load_spec
     from ..scenario.checks import check
 
-    doing(f"checking {file}")
+    doing(f"reading {file}")
     spec = load_spec(file)
     scenario = spec.scenario()
+    doing(f"checking {file}")
     report = check(spec, margins=False, threads=thread_count())
     if report.status == 1:
         for c in report.failures("sufficient"):
