@@ -54,7 +54,7 @@ from .linkstats import links_csv
 from .lockstep import warm_up_nodes
 from .options import Kill, SwarmOptions, parse_key
 from .process import Child
-from .rendezvous import Helper, Recorder, Rendezvous, format_routes
+from .rendezvous import LOG_FILE, Helper, Recorder, Rendezvous, format_routes
 from .report import (
     Event,
     SwarmError,
@@ -524,6 +524,8 @@ class Launcher:
         stop_by = time.time() + END_GRACE
         while any(c.alive() for c in self.children) and time.time() < stop_by:
             self._pump(0.05)
+            if self.rendezvous is not None:
+                self.rendezvous.poll(None)  # keep beating: the others are watching
             self._check_exits()
         for c in self.children:
             if c.alive():
@@ -559,6 +561,18 @@ class Launcher:
         time.sleep(0.1)
         self._check_exits()
         return self.epoch, spec
+
+
+def keep_undelivered(run_dir: Path, rv: Helper) -> Path:
+    """A copy of this launcher's node logs that never reached the recorder (the files a
+    log bundle carries) in the working folder, ``formflight-swarm-logs-HOST-SESSION``,
+    before the run's own folder is removed."""
+    dest = Path.cwd() / f"formflight-swarm-logs-{rv.plan.host}-{rv.session:016x}"
+    dest.mkdir(exist_ok=True)
+    for p in sorted(run_dir.iterdir()):
+        if LOG_FILE.fullmatch(p.name):
+            shutil.copy2(p, dest / p.name)
+    return dest
 
 
 def plant_budget_warning(sc: Scenario) -> str | None:
@@ -633,12 +647,20 @@ def _run_with(
             raise
         wall = time.perf_counter() - start
         if isinstance(rv, Helper):
-            rv.deliver(launcher.run_dir, launcher.events + rv.events, launcher.failures)
             text = local_report(sc, launcher.run_dir, launcher.local.names())
-            if launcher.failures:
+            failures = launcher.failures + rv.failures
+            try:
+                rv.deliver(launcher.run_dir, launcher.events + rv.events, failures)
+            except SwarmError as exc:
+                kept = keep_undelivered(launcher.run_dir, rv)
                 raise SwarmError(
-                    f"{len(launcher.failures)} fault(s) of this launcher's nodes: "
-                    + "; ".join(launcher.failures)
+                    "; ".join([*failures, str(exc)])
+                    + f"; this launcher's node logs are kept in {kept}\n{text}"
+                ) from None
+            if failures:
+                raise SwarmError(
+                    f"{len(failures)} fault(s) of this launcher or its nodes: "
+                    + "; ".join(failures)
                     + f" (the logs went to the recorder)\n{text}"
                 )
             return text

@@ -18,6 +18,8 @@ message      from -> to                     bound to (against replays)
 ``abort``    either way                     the session (or the nonce); why
 ``logs``     helper -> recorder, in parts   the session; a digest over the whole bundle
 ``ack``      recorder -> helper             the session
+``beat``     either way, every 0.5 s        the session; a rising number
+                                            (:mod:`~formflight.runtime.linkwatch`)
 ===========  =============================  ==============================================
 
 Every message is ``HMAC-SHA256(key, "formflight launch v1" || body) || body`` with
@@ -33,20 +35,23 @@ import hashlib
 import hmac
 import json
 import queue
-import re
 import secrets
 import sys
 import time
 from abc import ABC, abstractmethod
-from collections.abc import Iterable
-from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
 from ..scenario.model import Scenario
 from .hosts import HostPlan, NodeSet, parse_nodes
+from .linkwatch import LOST_GRACE, LinkWatch
 from .report import Event, SwarmError
-from .spec import node_keys
+from .routes import LOG_FILE as LOG_FILE
+from .routes import Routes as Routes
+from .routes import bundle as bundle
+from .routes import check_routes as check_routes
+from .routes import format_routes as format_routes
+from .routes import read_routes, unbundle
 from .transport import open_session, router_credentials, zenoh_config
 
 #: Seconds a ``hello`` may be older or newer than the recorder's clock (a replayed one is
@@ -62,8 +67,6 @@ LOGS_TIMEOUT = 60.0
 ROUTES_TIMEOUT = 5.0
 #: Seconds between the start message and the first tick (it crosses the network).
 REMOTE_START_MARGIN = 1.0
-#: A node's log files (the only names a bundle may carry).
-LOG_FILE = re.compile(r"(leader|plant|drone-[0-9]{1,6})\.[0-9]{1,6}\.(ticks|recv|json|log)")
 _LABEL = b"formflight launch v1"
 
 
@@ -92,127 +95,6 @@ def unseal(key: bytes, data: bytes) -> tuple[dict[str, Any], bytes] | None:
     except ValueError:
         return None
     return (header, msg[4 + n :]) if isinstance(header, dict) else None
-
-
-# ---------------------------------------------------------------------------------------
-# The logs of a helper's nodes, as one bundle
-
-
-def bundle(run_dir: Path, local: NodeSet) -> bytes:
-    """The log files of ``local``'s nodes in ``run_dir``: ``(u16 name length, name, u64
-    size, bytes)`` each."""
-    names = set(local.names())
-    out = bytearray()
-    for p in sorted(run_dir.iterdir()):
-        m = LOG_FILE.fullmatch(p.name)
-        if m is None or m.group(1) not in names:
-            continue
-        data = p.read_bytes()
-        name = p.name.encode()
-        out += len(name).to_bytes(2, "little") + name + len(data).to_bytes(8, "little") + data
-    return bytes(out)
-
-
-def unbundle(data: bytes, run_dir: Path, allowed: NodeSet) -> list[str]:
-    """Write a :func:`bundle` into ``run_dir``: only log files of ``allowed``'s nodes."""
-    names = set(allowed.names())
-    written = []
-    i = 0
-    while i < len(data):
-        n = int.from_bytes(data[i : i + 2], "little")
-        name = data[i + 2 : i + 2 + n].decode("ascii", "replace")
-        size = int.from_bytes(data[i + 2 + n : i + 10 + n], "little")
-        body = data[i + 10 + n : i + 10 + n + size]
-        i += 10 + n + size
-        m = LOG_FILE.fullmatch(name)
-        if m is None or m.group(1) not in names or len(body) != size:
-            raise SwarmError(f"a helper's log bundle holds {name!r}, not a log of its nodes")
-        (run_dir / name).write_bytes(body)
-        written.append(name)
-    return written
-
-
-# ---------------------------------------------------------------------------------------
-# The routers' view: who subscribes to and publishes what
-
-
-@dataclass
-class Routes:
-    """What the routers' admin space showed: per node, the keys it declared."""
-
-    subscribes: dict[str, set[str]] = field(default_factory=dict)
-    publishes: dict[str, set[str]] = field(default_factory=dict)
-    strangers: dict[str, set[str]] = field(default_factory=dict)  # zid -> swarm keys
-    readable: bool = False  # the admin space answered
-
-
-def read_routes(session: Any, swarm: str, zids: dict[str, str]) -> Routes:
-    """The routers' declarations on ``formflight/<swarm>/**``, by node (``zids``: zid ->
-    node name; declarations of other clients go to ``strangers``)."""
-    routes = Routes()
-    for what, into in (("subscriber", routes.subscribes), ("publisher", routes.publishes)):
-        prefix = f"/router/{what}/"
-        for reply in session.get(f"@/*/router/{what}/formflight/{swarm}/**", timeout=2.0):
-            try:
-                sample = reply.ok
-            except Exception:  # an error reply
-                continue
-            if sample is None:
-                continue
-            routes.readable = True
-            key = str(sample.key_expr).split(prefix, 1)[-1]
-            try:
-                clients = json.loads(sample.payload.to_bytes()).get("clients", [])
-            except (ValueError, AttributeError):
-                continue
-            for zid in clients:
-                node = zids.get(str(zid))
-                if node is None:
-                    routes.strangers.setdefault(str(zid), set()).add(key)
-                else:
-                    into.setdefault(node, set()).add(key)
-    return routes
-
-
-def check_routes(
-    sc: Scenario, swarm: str, routes: Routes, nodes: Iterable[str]
-) -> tuple[list[str], list[str]]:
-    """``(violations, missing)``: declarations of keys a node has no business with (or of
-    clients that are no node), and the subscriptions of its own not (yet) declared."""
-    bad: list[str] = []
-    missing: list[str] = []
-    for name in nodes:
-        role, _, idx = name.partition("-")
-        subs, pubs = node_keys(sc, swarm, role, int(idx) if idx else None)
-        for key in sorted(routes.subscribes.get(name, set()) - set(subs)):
-            bad.append(f"{name} subscribed to {key}, not one of its neighbours' keys")
-        for key in sorted(routes.publishes.get(name, set()) - set(pubs)):
-            bad.append(f"{name} declared a publisher on {key}, not one of its keys")
-        missing += [f"{name}: {k}" for k in subs if k not in routes.subscribes.get(name, set())]
-    for zid, keys in sorted(routes.strangers.items()):
-        bad.append(f"a client {zid} that is no node of this run declared {', '.join(sorted(keys))}")
-    return bad, missing
-
-
-def format_routes(sc: Scenario, swarm: str, routes: Routes, nodes: Iterable[str]) -> str:
-    """The summary's section on the routers' view (one line per node)."""
-    if not routes.readable:
-        return (
-            "Routers: admin space not readable (zenohd without adminspace read permission): "
-            "the nodes' declarations were not checked"
-        )
-    bad, _ = check_routes(sc, swarm, routes, nodes)
-    prefix = f"formflight/{swarm}/"
-    lines = [
-        "Routers: what each node declared, from the routers' admin space "
-        f"({'all within its own keys' if not bad else f'{len(bad)} violation(s)'})"
-    ]
-    for name in nodes:
-        subs = sorted(k.removeprefix(prefix) for k in routes.subscribes.get(name, set()))
-        pubs = sorted(k.removeprefix(prefix) for k in routes.publishes.get(name, set()))
-        lines.append(f"  {name:<10} subscribes {' '.join(subs) or '-'}; publishes {' '.join(pubs)}")
-    lines += [f"  VIOLATION: {b}" for b in bad]
-    return "\n".join(lines)
 
 
 # ---------------------------------------------------------------------------------------
@@ -245,13 +127,16 @@ class _Channel:
 
         self._sub = self.session.declare_subscriber(f"{self.base}/{listen}", heard)
 
-    def send(self, to: str, header: dict[str, Any], body: bytes = b"") -> None:
+    def send(self, to: str, header: dict[str, Any], body: bytes = b"", drop: bool = False) -> None:
+        """Publish; ``drop``: rather lose the message than wait for a congested link."""
         import zenoh
 
         self.session.put(
             f"{self.base}/{to}",
             seal(self.key, header, body),
-            congestion_control=zenoh.CongestionControl.BLOCK,
+            congestion_control=(
+                zenoh.CongestionControl.DROP if drop else zenoh.CongestionControl.BLOCK
+            ),
         )
 
     def wait_router(self, timeout: float) -> None:
@@ -300,9 +185,19 @@ class Rendezvous(ABC):
         self.events: list[Event] = []
         self.failures: list[str] = []
         self.channel = _Channel(key, plan, listen)
+        self.watch: LinkWatch | None = None  # from the start on
 
     def close(self) -> None:
         self.channel.close()
+
+    def _watch(self) -> None:
+        """Beat, and record what the watch saw (a lost launcher or router is a fault)."""
+        if self.watch is None:
+            return
+        for e in self.watch.check():
+            self.events.append(e)
+            if e.fault:
+                self.failures.append(e.what)
 
     @abstractmethod
     def abort(self, reason: str) -> None:
@@ -347,6 +242,9 @@ class Recorder(Rendezvous):
             self._hello(h, sender)
         elif h.get("session") != self.session or sender not in self.helpers:
             return  # of another run, or of a launcher we did not welcome
+        elif kind == "beat":
+            if self.watch is not None:
+                self.watch.heard(sender, h)
         elif kind == "ready":
             helper = self.helpers[sender]
             zids = {str(z): str(node) for node, z in dict(h.get("zids", {})).items()}
@@ -407,8 +305,8 @@ class Recorder(Rendezvous):
         self.channel.send("down", {**reply, "kind": "welcome", "session": self.session})
         self.events.append(Event(0.0, f"launcher on {host} joined with {nodes}"))
 
-    def _fault(self, what: str) -> None:
-        self.events.append(Event(0.0, what, fault=True))
+    def _fault(self, what: str, t: float = 0.0) -> None:
+        self.events.append(Event(t, what, fault=True))
         self.failures.append(what)
 
     def poll(self, zids: dict[str, str] | None) -> float | None:
@@ -421,6 +319,7 @@ class Recorder(Rendezvous):
             self._handle(h)
         if self.aborted:
             raise SwarmError(self.aborted)
+        self._watch()
         if self.epoch is not None or zids is None:
             return self.epoch
         if self.missing() or any(h["zids"] is None for h in self.helpers.values()):
@@ -435,6 +334,11 @@ class Recorder(Rendezvous):
             self.zids.update(h["zids"])
         self._check_routes()
         self.epoch = time.time() + REMOTE_START_MARGIN
+        self.watch = LinkWatch(
+            self.channel, "down", self.id, self.session, self.epoch, self.plan.routers
+        )
+        for hid, h in self.helpers.items():
+            self.watch.add(hid, f"the launcher on {h['host']} ({h['nodes']})")
         self.channel.send(
             "down", {"kind": "start", "session": self.session, "epoch": self.epoch, "id": self.id}
         )
@@ -461,9 +365,11 @@ class Recorder(Rendezvous):
         )
 
     def collect(self, run_dir: Path) -> None:
-        """After the flight: every helper's logs into ``run_dir`` (each acknowledged)."""
-        end = time.monotonic() + LOGS_TIMEOUT
-        while time.monotonic() < end:
+        """After the flight: every helper's logs into ``run_dir`` (each acknowledged); a
+        helper lost during the flight is waited for :data:`LOST_GRACE` s, not
+        :data:`LOGS_TIMEOUT`."""
+        start = time.monotonic()
+        while time.monotonic() < start + LOGS_TIMEOUT:
             self.poll(None)
             for hid, h in self.helpers.items():
                 if h["logs"] is not None:
@@ -485,13 +391,30 @@ class Recorder(Rendezvous):
                     self.events.append(Event(float(t), f"[{h['host']}] {what}", bool(fault)))
                 self.failures += [f"[{h['host']}] {f}" for f in meta.get("failures", [])]
                 h["logs"] = len(data)
+                if self.watch is not None:
+                    self.watch.done(hid)
                 self.channel.send("down", {"kind": "ack", "to": hid, "session": self.session})
-            if all(h["logs"] is not None for h in self.helpers.values()):
+            waiting = [hid for hid, h in self.helpers.items() if h["logs"] is None]
+            if not waiting:
                 return
+            lost = self.watch is not None and all(self.watch.lost(hid) for hid in waiting)
+            if lost and time.monotonic() > start + LOST_GRACE:
+                break
             time.sleep(0.05)
-        for h in self.helpers.values():
+        for hid, h in self.helpers.items():
             if h["logs"] is None:
-                self._fault(f"the logs of the launcher on {h['host']} ({h['nodes']}) never arrived")
+                peer = None if self.watch is None else self.watch.peers.get(hid)
+                if peer is not None and peer.lost_at is not None:
+                    self._fault(
+                        f"the logs of the launcher on {h['host']} ({h['nodes']}) never "
+                        f"arrived: it was lost at t = {peer.lost_at:.2f} s; its nodes' "
+                        "records are not in the results",
+                        t=peer.lost_at,
+                    )
+                else:
+                    self._fault(
+                        f"the logs of the launcher on {h['host']} ({h['nodes']}) never arrived"
+                    )
 
 
 class Helper(Rendezvous):
@@ -508,6 +431,8 @@ class Helper(Rendezvous):
             raise
         self._said = 0.0
         self.acked = False
+
+    recorder = ""  # the recorder's launcher id (from its welcome)
 
     def _mine(self, h: dict[str, Any]) -> bool:
         return h.get("to") == self.id and h.get("nonce") == self.nonce
@@ -527,6 +452,7 @@ class Helper(Rendezvous):
             self.channel.send("up", {**hello, "time": time.time()})
             for h, _ in self.channel.messages(REPEAT):
                 if self._mine(h) and h.get("kind") == "welcome":
+                    self.recorder = str(h.get("id", ""))
                     return int(h["session"])
                 if self._mine(h) and h.get("kind") == "refuse":
                     raise SwarmError(f"the recorder refused this launcher: {h.get('reason')}")
@@ -541,8 +467,14 @@ class Helper(Rendezvous):
             if h.get("session") != self.session:
                 continue
             kind = h.get("kind")
-            if kind == "start" and self.epoch is None:
+            if kind == "beat" and self.watch is not None and h.get("id") == self.recorder:
+                self.watch.heard(self.recorder, h)
+            elif kind == "start" and self.epoch is None:
                 self.epoch = float(h["epoch"])
+                self.watch = LinkWatch(
+                    self.channel, "up", self.id, self.session, self.epoch, self.plan.routers
+                )
+                self.watch.add(self.recorder, "the recorder (the launcher that runs the plant)")
                 if self.epoch < time.time():
                     self.events.append(
                         Event(
@@ -556,6 +488,7 @@ class Helper(Rendezvous):
                 self.acked = True
         if self.aborted:
             raise SwarmError(self.aborted)
+        self._watch()
         if zids is not None and self.epoch is None:
             now = time.monotonic()
             if now - self._said > REPEAT:
@@ -578,8 +511,8 @@ class Helper(Rendezvous):
         )
         parts = [data[i : i + CHUNK] for i in range(0, len(data), CHUNK)] or [b""]
         digest = hashlib.sha256(data).hexdigest()
-        end = time.monotonic() + LOGS_TIMEOUT
-        while time.monotonic() < end:
+        start = time.monotonic()
+        while time.monotonic() < start + LOGS_TIMEOUT:
             for i, part in enumerate(parts):
                 header = {
                     "kind": "logs",
@@ -597,4 +530,22 @@ class Helper(Rendezvous):
                 time.sleep(0.05)
             if self.acked:
                 return
-        raise SwarmError("the recorder never acknowledged this launcher's logs")
+            if self._cut_off() and time.monotonic() > start + LOST_GRACE:
+                break
+        raise SwarmError("the recorder never acknowledged this launcher's logs" + self._why())
+
+    def _cut_off(self) -> bool:
+        """Whether this launcher lost its router or the recorder."""
+        w = self.watch
+        return w is not None and (w.router_lost_at is not None or w.lost(self.recorder))
+
+    def _why(self) -> str:
+        w = self.watch
+        if w is None:
+            return ""
+        if w.router_lost_at is not None:
+            return f" (this launcher lost its router at t = {w.router_lost_at:.2f} s)"
+        peer = w.peers.get(self.recorder)
+        if peer is not None and peer.lost_at is not None:
+            return f" (nothing heard from the recorder since t = {peer.lost_at:.2f} s)"
+        return ""
