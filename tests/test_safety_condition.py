@@ -172,3 +172,26 @@ def test_a_crowd_from_a_box_converges_only_when_conditioned():
     )
     assert abs(e_on - e_off) < 1e-2, (e_on, e_off)
     assert e_held > 1.0, e_held
+
+
+def test_check_says_whether_the_filter_s_changes_are_bounded(tmp_path):
+    """``formflight check``: conditioning without an actuator limit or a speed barrier
+    fails a sufficient line (measured on examples/grid-50.toml: an unlimited law cut by
+    thousands of m/s^2 diverged, 1e3 m); with ``max_speed`` it holds; without
+    conditioning there is no line."""
+    from click.testing import CliRunner
+
+    from formflight.cli import main
+    from tests.test_safety_parts import _filtered_paper
+
+    def report(safety: str) -> str:
+        path = _filtered_paper(tmp_path, 'radius = 2.2\nfilter = "barrier"\n' + safety)
+        return CliRunner().invoke(main, ["check", str(path)]).output
+
+    assert "for conditioning" not in report("")
+    bare = report('conditioning = "back_calculation"\n')
+    assert "[FAIL] the filter's changes bounded, for conditioning" in bare
+    assert "unbounded without drones.u_max or safety.max_speed" in bare
+    slow = report('conditioning = "back_calculation"\nmax_speed = 3.0\n')
+    assert "[ok  ] the filter's changes bounded, for conditioning" in slow
+    assert "bounded by max_speed" in slow
