@@ -11,7 +11,7 @@ import traceback
 from collections.abc import Iterator
 from concurrent.futures import Future, ThreadPoolExecutor
 from contextlib import contextmanager
-from dataclasses import replace
+from dataclasses import fields, replace
 from functools import cache
 from pathlib import Path
 from types import TracebackType
@@ -331,7 +331,35 @@ def result_bytes(scenario: Scenario, block_bytes: int = _BLOCK_BYTES) -> int:
         data = per_sample * n_t
     n = scenario.n_drones
     static = 16 * scenario.graph.n_edges + 8 * n * 40 + 8 * scenario.phi
-    return int(1.02 * (data + 8 * n_t + static)) + 2 * len(scenario.to_json()) + 96 * 1024
+    return int(1.02 * (data + 8 * n_t + static)) + 2 * _stored_length(scenario) + 96 * 1024
+
+
+#: the most characters a scenario's ``simulation`` settings take in its JSON
+SETTINGS_JSON_MAX = 4096
+#: scenarios' parts but their settings, and the length of one's JSON (the last few)
+_STORED: list[tuple[tuple[object, ...], int]] = []
+
+
+def _stored_length(scenario: Scenario) -> int:
+    """At least the length of ``scenario.to_json()``, the stored scenario, measured once for
+    scenarios that differ only in their settings (a command's scenario, the engine's copy
+    of it, the stream's: ``to_json`` of 10,000 drones took 0.5 s): the length of one's JSON
+    plus :data:`SETTINGS_JSON_MAX`."""
+    parts = tuple(getattr(scenario, f.name) for f in fields(scenario) if f.name != "simulation")
+    for known, length in _STORED:
+        if len(known) == len(parts) and all(map(_same, known, parts)):
+            return length
+    length = len(scenario.to_json()) + SETTINGS_JSON_MAX
+    _STORED[:] = [*_STORED[-3:], (parts, length)]
+    return length
+
+
+def _same(a: object, b: object) -> bool:
+    """One part of two scenarios alike: the same object, or equal arrays (a scenario keeps
+    its own copies of the offsets and initial states)."""
+    if a is b:
+        return True
+    return isinstance(a, np.ndarray) and isinstance(b, np.ndarray) and np.array_equal(a, b)
 
 
 def make_dataset(

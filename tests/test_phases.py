@@ -1,0 +1,48 @@
+"""The parts of a command around the flight (issue 29): the stored scenario's length known
+once per swarm, the quick end of ``paper``, ``run`` and ``check``, and the progress said
+on waits."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+from dataclasses import replace
+from pathlib import Path
+
+from formflight.results.dataset import SETTINGS_JSON_MAX, _stored_length
+from formflight.scenario.model import paper_scenario
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def test_stored_length_bounds_the_json_of_every_settings():
+    """``result_bytes``'s stored-scenario length: measured once for scenarios that differ
+    in their settings alone, never below any of their JSON's length."""
+    sc = paper_scenario(1)
+    assert len(json.dumps(sc.to_dict()["simulation"])) < SETTINGS_JSON_MAX
+    first = _stored_length(sc)
+    for change in (
+        {"duration": 123456.789, "sample_interval": 0.123456789},
+        {"rtol": 1.2345678901234567e-13, "atol": 1.2345678901234567e-20},
+        {"mode": "sampled", "rate_hz": 1000.0},
+    ):
+        # as the engine and the stream copy the command's scenario: new settings, same parts
+        other = replace(sc, simulation=replace(sc.simulation, **change))
+        assert _stored_length(other) == first >= len(other.to_json())
+    assert _stored_length(sc.with_settings(duration=3.0)) >= len(sc.to_json())
+
+
+def test_check_ends_at_once_with_its_status_and_its_output(tmp_path):
+    """``formflight check`` through the real command line (its quick exit): the whole
+    report on standard output, the status of the report."""
+    file = tmp_path / "fragile.toml"
+    file.write_text((ROOT / "examples" / "fragile.toml").read_text())
+    proc = subprocess.run(
+        [sys.executable, "-m", "formflight", "check", str(file), "--json"],
+        capture_output=True,
+        text=True,
+        timeout=300,
+    )
+    report = json.loads(proc.stdout)
+    assert proc.returncode == report["status"] == 1
