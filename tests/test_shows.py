@@ -217,7 +217,6 @@ def test_the_feedforward_makes_a_transition_free_under_the_nominal_model(mode: s
     assert cost["none"] > 0.5
 
 
-
 def test_check_reports_each_shape_and_refuses_close_slots() -> None:
     from formflight.scenario.checks import check
     from formflight.scenario.show_checks import SHOW_ACCEL, SHOW_SLOTS
@@ -235,3 +234,24 @@ def test_check_reports_each_shape_and_refuses_close_slots() -> None:
     lines = {c.name: c for c in check(parse_document(parse_text(close, "toml"))).conditions}
     assert lines[SHOW_SLOTS].ok is False
     assert "formation.schedule[0]" in lines[SHOW_SLOTS].detail
+
+
+def test_each_drone_process_flies_its_own_schedule_as_the_engine() -> None:
+    """The swarm runtime's agents, in lockstep, each with only its own slot schedule
+    (runtime.agent.DroneAgent.slots, N = 1): the sampled engine's trajectory in a show."""
+    from formflight.engines.sampled import SampledSwarm
+    from formflight.runtime import run_lockstep
+    from formflight.scenario.model import paper_scenario
+    from tests.random_scenarios import with_random_show
+
+    sc = paper_scenario(1).with_settings(mode="sampled", rate_hz=100.0, duration=1.5)
+    sc = with_random_show(sc, 3)
+    res = run_lockstep(sc, 120)
+    node = next(iter(res.drones.values()))
+    assert node.agent.slots is not None and node.agent.slots.schedule.slots.shape[1] == 1
+    eng = SampledSwarm(sc)
+    p = [eng.state.p.copy()]
+    for _ in range(120):
+        eng.step()
+        p.append(eng.state.p.copy())
+    np.testing.assert_allclose(res.p, np.array(p), rtol=0, atol=1e-9)

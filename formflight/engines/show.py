@@ -17,23 +17,27 @@ from collections.abc import Callable
 import numpy as np
 
 from ..scenario.model import Scenario
-from ..shows.schedule import feedforward
+from ..shows.schedule import SlotSchedule, feedforward
 
 
 class MovingSlots:
     """Every drone's slot schedule of ``scenario`` (whose ``show`` moves) and its
     feedforward; arrays (N, 3) over all drones at once."""
 
-    def __init__(self, scenario: Scenario) -> None:
+    def __init__(self, scenario: Scenario, drone: int | None = None) -> None:
         plan = scenario.show
         if plan is None or not plan.moving:
             raise ValueError("MovingSlots needs a scenario whose formation moves")
+        rows = slice(None) if drone is None else slice(drone, drone + 1)
         self.plan = plan
-        self.schedule = plan.schedule
+        #: every drone's schedule, or (``drone``: 0-based) that drone's own alone (N = 1),
+        #: what each drone process of the swarm runtime knows
+        self.schedule = SlotSchedule(plan.times, plan.transitions, plan.slots[:, rows])
+        self.assignment = plan.assignment[:, rows]
         self.start = self.schedule.slots[0]
         self.mode = plan.feedforward
-        self.E_nom = np.asarray(scenario.plant.E_nom, dtype=float)
-        self.Gamma_nom = np.asarray(scenario.plant.Gamma_nom, dtype=float)
+        self.E_nom = np.asarray(scenario.plant.E_nom, dtype=float)[rows]
+        self.Gamma_nom = np.asarray(scenario.plant.Gamma_nom, dtype=float)[rows]
 
     def at(self, t: float, K: np.ndarray | None) -> tuple[np.ndarray, np.ndarray | None]:
         """``p_f(t)`` (N, 3) m and the feedforward (N, 3) m/s^2 at ``t`` s with the drones'
@@ -63,7 +67,7 @@ class MovingSlots:
         """The show's variables at ``t`` s (``results.dataset.SHOW_VARIABLES``)."""
         pf, _, _ = self.schedule.at(t)
         k = self.schedule.entry(t)
-        return {"p_f": pf, "slot": self.plan.assignment[k].astype(float)}
+        return {"p_f": pf, "slot": self.assignment[k].astype(float)}
 
     def over(self, times: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """``p_f`` (T, N, 3) and ``slot`` (T, N) at the sample ``times`` (T,) s."""

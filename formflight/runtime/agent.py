@@ -49,6 +49,7 @@ from ..core.law import ControllerModel, gains_moved
 from ..core.observer import estimate
 from ..core.zoh import zoh
 from ..engines.links import extrapolated
+from ..engines.show import MovingSlots
 from ..errors import RiccatiError, ScenarioError, SimulationError
 from ..gains import solver_for
 from ..kernels import DroneLaw, DroneState
@@ -207,7 +208,9 @@ class DroneAgent:
                 self.links[j] = Incoming(sc, (Kind.DRONE, j, j), j, index, self.graphs)
             if self.can_hear_leader:
                 self.links[0] = Incoming(sc, (Kind.LEADER, 0, 0), 0, index, self.graphs)
-        self.formation = np.array(sc.formation[i])
+        self.formation = np.array(sc.formation[i])  # (the law reads p_f(t) here in a show)
+        #: this drone's own slot schedule in a show (``formation.schedule``), or None
+        self.slots = MovingSlots(sc, i) if sc.show is not None and sc.show.moving else None
         self.start_at_slot = sc.simulation.model_start == "slot"
         self.mu_alpha = float(sc.gains.mu_alpha[i])
         self.mu_zeta = float(sc.gains.mu_zeta[i])
@@ -406,7 +409,13 @@ class DroneAgent:
         )
         z = self.z.copy() if freeze else self.z  # the tick may write in place
         x = DroneState(p, v, self.alpha, self.zeta, z)
+        ff = None
+        if self.slots is not None:  # its slot now, and what its motion adds (engines.show)
+            pf, ff = self.slots.at(t, self.model.K[None])
+            self.formation[:] = pf[0]
         u, x = self.solver.drone_tick(self.model, x, ia, ip, self.law, dt)
+        if ff is not None:
+            u = np.asarray(u) + ff[0]
         self.alpha, self.zeta, self.z = x.alpha, x.zeta, x.z
         filtered, law = False, np.asarray(u)
         if shield is not None:

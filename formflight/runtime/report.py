@@ -20,6 +20,7 @@ import xarray as xr
 
 from .. import tables
 from ..engines import BLOWUP_M
+from ..engines.show import MovingSlots
 from ..errors import FormflightError, SimulationError
 from ..network import message_bytes
 from ..results.dataset import dataset_attrs, make_dataset, variables_for
@@ -220,6 +221,9 @@ def swarm_dataset(
         "alpha": arrays["alpha"][k],
         "p0": p0[k],
     }
+    if sc.show is not None and sc.show.moving:  # a show: the offsets of each sample time
+        out["p_f"], out["slot"] = MovingSlots(sc).over(t)
+        out["e"] = p - p0[k, None, :] - out["p_f"]
     if flog is not None:
         out["u"] = flog.law_commands(arrays["u"], k)
         out.update(flog.samples(k))
