@@ -23,7 +23,8 @@ from formflight.scenario.model import Safety
 
 def _instance(seed: int, n: int, phi: int) -> tuple[np.ndarray, ...]:
     """Internal models, gains whose ``M`` is well conditioned (a diagonal of the law's
-    sign and size plus a coupling of up to a third of it), gaps and the drones to condition."""
+    sign and size plus a coupling of up to a third of it), gaps (mostly holding the law's
+    command back, some not), the drones to condition and the law's commands."""
     rng = np.random.default_rng(seed)
     z = rng.normal(size=(n, 3, phi + 1)) * 10.0
     K = rng.normal(size=(n, 3, 6 + 3 * (phi + 1)))
@@ -31,9 +32,10 @@ def _instance(seed: int, n: int, phi: int) -> tuple[np.ndarray, ...]:
     M = np.eye(3) * rng.uniform(0.5, 20.0, size=(n, 1, 1)) * rng.choice([-1.0, 1.0], (n, 1, 1))
     M = M + rng.uniform(-1, 1, size=(n, 3, 3)) * np.abs(M).max(axis=(1, 2))[:, None, None] / 9
     K[:, :, cols] = M
-    gap = rng.normal(size=(n, 3)) * 3.0
+    law = rng.normal(size=(n, 3)) * 3.0
+    gap = -law * rng.uniform(0.0, 1.0, size=(n, 1)) + rng.normal(size=(n, 3)) * 0.3
     which = rng.random(n) < 0.7
-    return z, K, gap, which
+    return z, K, gap, which, law
 
 
 def test_the_mirror_s_constants_are_the_reference_s():
@@ -45,13 +47,13 @@ def test_the_mirror_s_constants_are_the_reference_s():
 def test_the_compiled_conditioning_is_the_reference(seed, n, phi):
     """The same cofactors in the same order: bit for bit, and in any cut into ranges (the
     engine's threads) as in one."""
-    z, K, gap, which = _instance(seed, n, phi)
+    z, K, gap, which, law = _instance(seed, n, phi)
     ref, one, cut = z.copy(), z.copy(), z.copy()
-    C.condition_model(ref, K, gap, which)
-    KC.condition_range(one, K, gap, which, 0, n)
+    C.condition_model(ref, K, gap, which, law)
+    KC.condition_range(one, K, gap, which, law, 0, n)
     k = n // 3
     for lo, hi in ((k, n), (0, k)):  # (ranges in any order)
-        KC.condition_range(cut, K, gap, which, lo, hi)
+        KC.condition_range(cut, K, gap, which, law, lo, hi)
     assert np.array_equal(ref, one)
     assert np.array_equal(one, cut)
     assert np.array_equal(ref[~which], z[~which])  # the others untouched
@@ -60,27 +62,31 @@ def test_the_compiled_conditioning_is_the_reference(seed, n, phi):
 @settings(max_examples=200, deadline=None)
 @given(st.integers(0, 2**32 - 1), st.integers(1, 20), st.integers(1, 6))
 def test_conditioning_moves_the_law_s_command_by_the_gap(seed, n, phi):
-    """``K_2 (z' - z) = u_f - u``: the law's next command is its own moved by what the
+    """``K_2 (z' - z) = u_f - u`` where the filter held the command back (``|u_f| <= |u|``),
+    nothing where it pushed harder: the law's next command is its own moved by what the
     filter took off this one, and only the input entries (the last of each axis) move.
     Tolerance: the solve's relative rounding, ``cond(M)`` (below 10 here) times a few eps,
     of ``|M| |delta|``."""
-    z, K, gap, which = _instance(seed, n, phi)
+    z, K, gap, which, law = _instance(seed, n, phi)
     after = z.copy()
-    C.condition_model(after, K, gap, which)
+    C.condition_model(after, K, gap, which, law)
     du = internal_model_effect(K, after, z)
     M = K[:, :, C.input_columns(K.shape[-1], phi)]
     scale = np.abs(M).max(axis=(1, 2)) * np.abs(after - z).max(axis=(1, 2))
-    assert (np.abs(du - gap)[which] <= 1e-13 * (1.0 + scale[which, None])).all()
-    assert (du[~which] == 0.0).all()
+    held = np.linalg.norm(law + gap, axis=1) <= np.linalg.norm(law, axis=1)
+    done = which & held
+    assert (np.abs(du - gap)[done] <= 1e-13 * (1.0 + scale[done, None])).all()
+    assert (du[~done] == 0.0).all()  # not chosen, or pushed harder than the law asked
     assert np.array_equal(after[:, :, :phi], z[:, :, :phi])
 
 
 def test_a_singular_input_gain_leaves_the_drone_alone():
-    z, K, gap, _ = _instance(1, 3, 4)
+    z, K, _, _, law = _instance(1, 3, 4)
+    gap = -0.5 * law
     K[1][:, C.input_columns(K.shape[-1], 4)] = [[1.0, 2.0, 3.0], [2.0, 4.0, 6.0], [0, 0, 1.0]]
     for f in (C.condition_model, lambda *a: KC.condition_range(*a, 0, 3)):
         out = z.copy()
-        f(out, K, gap, np.ones(3, dtype=bool))
+        f(out, K, gap, np.ones(3, dtype=bool), law)
         assert np.array_equal(out[1], z[1]) and not np.array_equal(out[0], z[0])
 
 
@@ -172,26 +178,3 @@ def test_a_crowd_from_a_box_converges_only_when_conditioned():
     )
     assert abs(e_on - e_off) < 1e-2, (e_on, e_off)
     assert e_held > 1.0, e_held
-
-
-def test_check_says_whether_the_filter_s_changes_are_bounded(tmp_path):
-    """``formflight check``: conditioning without an actuator limit or a speed barrier
-    fails a sufficient line (measured on examples/grid-50.toml: an unlimited law cut by
-    thousands of m/s^2 diverged, 1e3 m); with ``max_speed`` it holds; without
-    conditioning there is no line."""
-    from click.testing import CliRunner
-
-    from formflight.cli import main
-    from tests.test_safety_parts import _filtered_paper
-
-    def report(safety: str) -> str:
-        path = _filtered_paper(tmp_path, 'radius = 2.2\nfilter = "barrier"\n' + safety)
-        return CliRunner().invoke(main, ["check", str(path)]).output
-
-    assert "for conditioning" not in report("")
-    bare = report('conditioning = "back_calculation"\n')
-    assert "[FAIL] the filter's changes bounded, for conditioning" in bare
-    assert "unbounded without drones.u_max or safety.max_speed" in bare
-    slow = report('conditioning = "back_calculation"\nmax_speed = 3.0\n')
-    assert "[ok  ] the filter's changes bounded, for conditioning" in slow
-    assert "bounded by max_speed" in slow

@@ -120,21 +120,25 @@ class SafetyRecord:
                 self.first_fallback = (t, int(np.flatnonzero(fell)[0]) + 1)
         return out.u, filtered
 
-    def condition(self, z: np.ndarray, K: np.ndarray, gap: np.ndarray, which: np.ndarray) -> None:
+    def condition(
+        self, z: np.ndarray, K: np.ndarray, law: np.ndarray, applied: np.ndarray,
+        which: np.ndarray,
+    ) -> None:  # fmt: skip
         """With ``conditioning = "back_calculation"``, condition the internal models ``z``
         (N, 3, phi+1) in place after the tick's integration: the drones in ``which`` (N,)
-        bool by ``gap`` (N, 3) m/s^2, the applied command less the law's
-        (:func:`~formflight.safety.conditioning.condition_model`; compiled over the
-        threads' ranges, bit for bit as one range); otherwise nothing."""
+        bool whose ``applied`` command (N, 3) m/s^2 the filter held back from the law's
+        ``law`` (:func:`~formflight.safety.conditioning.condition_model`; compiled over
+        the threads' ranges, bit for bit as one range); otherwise nothing."""
         if not self.conditioned or not which.any():
             return
+        gap = applied - law
         if not self.compiled:
-            condition_model(z, K, gap, which)
+            condition_model(z, K, gap, which, law)
             return
-        kc, gc = (np.ascontiguousarray(x, dtype=float) for x in (K, gap))
+        kc, gc, lc = (np.ascontiguousarray(x, dtype=float) for x in (K, gap, law))
         wc = np.ascontiguousarray(which, dtype=np.bool_)
         assert z.flags.c_contiguous
-        self._over(lambda lo, hi: condition_range(z, kc, gc, wc, lo, hi), z.shape[0])
+        self._over(lambda lo, hi: condition_range(z, kc, gc, wc, lc, lo, hi), z.shape[0])
 
     def sample(self) -> dict[str, np.ndarray]:
         """This sample's ``results.dataset.FILTER_VARIABLES``; the tallies start again."""

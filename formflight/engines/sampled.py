@@ -221,7 +221,7 @@ class SampledSwarm:
                 st.z[held_z] = z_before[held_z]
         if self.safety is not None and conditioned and filtered.any():  # safety.conditioning
             which = filtered if held_z is None else filtered & ~held_z
-            self.safety.condition(st.z, self.model.K, applied - u, which)
+            self.safety.condition(st.z, self.model.K, u, applied, which)
         return u
 
     def check(self) -> None:

@@ -17,14 +17,22 @@ SINGULAR = 1e-12
 
 
 @_jit
-def condition_range(z: Arr, K: Arr, gap: Arr, which: Arr, lo: int, hi: int) -> None:
+def condition_range(z: Arr, K: Arr, gap: Arr, which: Arr, law: Arr, lo: int, hi: int) -> None:
     """Drones ``lo <= i < hi`` of ``condition_model``: ``z`` (N, 3, phi+1) in place, ``K``
-    (N, 3, 6 + 3(phi+1)), ``gap`` (N, 3) m/s^2, ``which`` (N,) bool."""
+    (N, 3, 6 + 3(phi+1)), ``gap`` and ``law`` (N, 3) m/s^2, ``which`` (N,) bool."""
     phi = z.shape[2] - 1
     M = np.empty((3, 3))
     adj = np.empty((3, 3))
     for i in range(lo, hi):
         if not which[i]:
+            continue
+        f2 = 0.0
+        l2 = 0.0
+        for a in range(3):
+            fa = law[i, a] + gap[i, a]
+            f2 += fa * fa
+            l2 += law[i, a] * law[i, a]
+        if not f2 <= l2:  # the filter pushed harder than the law: not windup
             continue
         big = 0.0
         for r in range(3):

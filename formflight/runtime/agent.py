@@ -439,7 +439,7 @@ class DroneAgent:
             # was applied (safety.conditioning)
             z = self.z[None]
             gap = (np.asarray(u) - law)[None]
-            condition_model(z, self.model.K[None], gap, np.array([True]))
+            condition_model(z, self.model.K[None], gap, np.array([True]), law[None])
             self.z = z[0]
         return u, drone_message(self.index, inbox.tick + 1, self.alpha, self.phat)
 

@@ -20,6 +20,13 @@ integration, the entries of ``z_i`` that ``ê_i`` drives (the last of each axis,
 are ``K_i2`` on those entries. The law's next command is then its own next command moved
 by what the filter took off this one: the internal model tracks the command the plant
 really had. Nothing changes where the filter kept the law's command (``u_f = u_i``).
+
+Only a command the filter held back (``|u_f| <= |u_i|``) is windup: where the filter
+pushed harder than the law asked (an evasive acceleration), the plant got more than the
+law wanted, and handing that to the internal model would make the law go on commanding it
+(measured on ``examples/grid-50.toml``, whose law has no limit: a 1,700 m/s^2 evasion,
+conditioned, sent a drone off at 220 m/s). Those drones' internal models integrate as
+ever.
 """
 
 from __future__ import annotations
@@ -37,13 +44,19 @@ def input_columns(n: int, phi: int) -> np.ndarray:
     return 6 + np.arange(3) * (phi + 1) + phi
 
 
-def condition_model(z: np.ndarray, K: np.ndarray, gap: np.ndarray, which: np.ndarray) -> None:
+def condition_model(
+    z: np.ndarray, K: np.ndarray, gap: np.ndarray, which: np.ndarray, law: np.ndarray
+) -> None:
     """Condition the internal models ``z`` (N, 3, phi+1) in place: each drone in ``which``
-    (N,) bool moves its input entries by ``M^-1 gap`` (``gap`` (N, 3) m/s^2: the applied
-    command less the law's; ``K`` (N, 3, 6 + 3(phi+1)) the law's gains; ``M`` (3, 3) the
-    columns of ``K`` at those entries). ``M^-1`` by cofactors (Cramer's rule, the
-    arithmetic of the compiled mirror); a drone whose ``M`` is singular (``|det M| <=
-    SINGULAR max|M|^3``) is left as it is."""
+    (N,) bool whose command the filter held back (``|law + gap| <= |law|``) moves its input
+    entries by ``M^-1 gap`` (``law`` (N, 3) m/s^2: the law's command; ``gap`` (N, 3)
+    m/s^2: the applied command less the law's; ``K`` (N, 3, 6 + 3(phi+1)) the law's
+    gains; ``M`` (3, 3) the columns of ``K`` at those entries). ``M^-1`` by cofactors
+    (Cramer's rule, the arithmetic of the compiled mirror); a drone whose ``M`` is
+    singular (``|det M| <= SINGULAR max|M|^3``) is left as it is."""
+    f = law + gap
+    held = np.einsum("ni,ni->n", f, f) <= np.einsum("ni,ni->n", law, law)
+    which = which & held
     idx = np.flatnonzero(which)
     if idx.size == 0:
         return

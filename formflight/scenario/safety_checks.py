@@ -17,7 +17,6 @@ from .spec import ScenarioSpec
 FILTER_SLOTS = "formation slots apart by twice the safety radius (safety filter)"
 FILTER_SENSING = "braking distance within the sensing radius (safety filter)"
 FILTER_SPEED = "the leader slower than max_speed (safety filter)"
-FILTER_CONDITIONING = "the filter's changes bounded, for conditioning (safety filter)"
 #: Times at which the leader's speed is sampled over the run.
 SPEED_SAMPLES = 400
 
@@ -91,15 +90,4 @@ def filter_conditions(spec: ScenarioSpec) -> list[Line]:
             )
         )
         out.append(("sufficient", FILTER_SPEED, ok, detail, []))
-    if filt.conditioning == "back_calculation":
-        limited = bool(np.isfinite(prm.u_max).all()) or vehicle_reach(spec.vehicle) is not None
-        ok = limited or bool(np.isfinite(prm.speed_limit))
-        detail = (
-            "conditioning hands the internal model what the filter takes off the law's "
-            "command: "
-            + ("bounded by " + ("the actuator limit" if limited else "max_speed") if ok else
-               "unbounded without drones.u_max or safety.max_speed (a law without limits "
-               "can be cut by thousands of m/s^2 and wound the other way: set one)")
-        )  # fmt: skip
-        out.append(("sufficient", FILTER_CONDITIONING, ok, detail, []))
     return out
