@@ -4,12 +4,17 @@ on waits."""
 
 from __future__ import annotations
 
+import io
 import json
+import logging
 import subprocess
 import sys
+import time
 from dataclasses import replace
 from pathlib import Path
 
+from formflight.cli import waits
+from formflight.cli.logs import command_logging
 from formflight.results.dataset import SETTINGS_JSON_MAX, _stored_length
 from formflight.scenario.model import paper_scenario
 
@@ -46,3 +51,24 @@ def test_check_ends_at_once_with_its_status_and_its_output(tmp_path):
     )
     report = json.loads(proc.stdout)
     assert proc.returncode == report["status"] == 1
+
+
+def test_a_step_is_said_only_once_it_has_taken_its_seconds(monkeypatch, capsys):
+    """``Wait(after=...)``: a quick step says nothing; a slow one its notice once it is
+    slow, the lines every few seconds and its time; ``-q`` none of them."""
+    monkeypatch.setattr(waits, "EVERY_S", 0.1)
+    with command_logging(logging.INFO), waits.Wait(stream=io.StringIO(), after=0.3) as wait:
+        wait("checking a small file")
+        time.sleep(0.05)
+    assert capsys.readouterr().err == ""
+    with command_logging(logging.INFO), waits.Wait(stream=io.StringIO(), after=0.2) as wait:
+        wait("checking a large file (10000 drones)")
+        time.sleep(0.6)
+    lines = capsys.readouterr().err.splitlines()
+    assert lines[0] == "checking a large file (10000 drones)"
+    assert lines[1] == "still checking a large file: 0 s so far"
+    assert lines[-1] == "checking a large file: done in 1 s"
+    with command_logging(logging.WARNING), waits.Wait(stream=io.StringIO(), after=0.1) as wait:
+        wait("checking quietly")
+        time.sleep(0.3)
+    assert capsys.readouterr().err == ""

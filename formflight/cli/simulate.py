@@ -17,7 +17,7 @@ import click
 from ..errors import OutputExistsError, ScenarioError, SimulationError
 from .exits import doing, exit_if_unsafe, friendly, stoppable
 from .options import FORCE_HELP, filter_overrides, overrides, refuse_inapplicable, settings_options
-from .waits import Wait
+from .waits import AFTER_S, Wait
 
 if TYPE_CHECKING:
     from ..results.output import OutputDir
@@ -43,9 +43,10 @@ def _run_and_save(
     # every file appears at the end, together, or none does; a folder holding earlier
     # results, a read-only or a full folder is refused here, before any work
     tx = outdir.transaction(names, need_bytes=sum(result_bytes(sc) for sc in scenarios))
-    try:
-        with tx:
+    try:  # the commit (the files synced and moved into place) said when it takes seconds
+        with Wait(count=progress, after=AFTER_S) as wait, tx:
             table, warnings, diverged = _simulate_into(outdir, scenarios, stems, progress)
+            wait("moving the files into place")
     except KeyboardInterrupt as exc:
         if tx.committed:  # the signal came after the commit
             exc.written = outdir.path  # type: ignore[attr-defined]
@@ -190,10 +191,14 @@ def run(
     from ..scenario.checks import check
 
     doing(f"reading {file}")
-    spec = load_spec(file)
-    scenario = spec.scenario()
+    with Wait(count=not no_progress, after=AFTER_S) as wait:  # said when it takes seconds
+        wait(f"reading {file}")
+        spec = load_spec(file)
+        scenario = spec.scenario()
     doing(f"checking {file}")
-    report = check(spec, margins=False, threads=thread_count())
+    with Wait(count=not no_progress, after=AFTER_S) as wait:
+        wait(f"checking {file} (the paper's conditions for {spec.n_drones} drones)")
+        report = check(spec, margins=False, threads=thread_count())
     if report.status == 1:
         for c in report.failures("sufficient"):
             log.warning("%s: %s: %s", file, c.name, c.detail)
@@ -248,14 +253,18 @@ def check_cmd(file: Path, as_json: bool, no_margins: bool, all_margins: bool) ->
         raise ScenarioError("--no-margins", "and --all-margins contradict each other; pick one")
     doing(f"checking {file}")
     try:
-        spec = load_spec(file)
+        with Wait(after=AFTER_S) as wait:  # said when it takes seconds
+            wait(f"reading {file}")
+            spec = load_spec(file)
     except ScenarioError as exc:
         if as_json:  # a reader of the JSON gets the error as JSON (and the same exit status)
             error = {"source": exc.source, "field": exc.field, "message": exc.message}
             click.echo(json.dumps({"status": 2, "error": error}, indent=1))
         raise
     margins = False if no_margins else (True if all_margins else None)
-    report = check(spec, margins=margins, threads=thread_count())
+    with Wait(after=AFTER_S) as wait:
+        wait(f"checking {file} (the paper's conditions for {spec.n_drones} drones)")
+        report = check(spec, margins=margins, threads=thread_count())
     click.echo(report.to_json() if as_json else format_report(report))
     for c in report.conditions:
         if c.name == SPACING and c.ok is False:

@@ -1,7 +1,9 @@
 """No silent waits: a line when a long step starts, its time while it runs, and when it ends.
 
 :class:`Wait` is for the steps of a command that take seconds and have no progress bar of
-their own (compiling the kernels, drawing the figures). It says the step on the
+their own (compiling the kernels, drawing the figures; reading a large scenario file,
+checking it, moving a run's files into place, which a :class:`Wait` with ``after`` says
+only once they have taken :data:`AFTER_S` seconds). It says the step on the
 ``formflight`` logger (a notice: ``-q`` hides it); on a terminal it then counts the
 seconds in place on that line, elsewhere (a log, CI) it adds a line every
 :data:`EVERY_S` seconds; at the end it says how long the step took (after an error,
@@ -23,22 +25,31 @@ log = logging.getLogger(__name__)
 EVERY_S = 15.0
 #: Seconds between two updates of the count on a terminal.
 TICK_S = 1.0
+#: Seconds a step may take before a :class:`Wait` with ``after`` says it (the house's
+#: "progress on every wait over 2 s").
+AFTER_S = 2.0
 
 
 class Wait:
     """``with Wait(count=True) as wait: wait("drawing the figures")``: the step said when
     ``wait`` is called (it may never be: a compile on a warm cache says nothing), then
     counted until the block ends. ``count``: count in place on a terminal (``--no-progress``
-    turns it off); ``stream``: where the count goes (standard error)."""
+    turns it off); ``stream``: where the count goes (standard error); ``after``: say the
+    step only once it has taken that many seconds (:data:`AFTER_S`; a step that ends
+    sooner says nothing), for steps that take seconds only for large swarms."""
 
-    def __init__(self, count: bool = True, stream: TextIO | None = None) -> None:
+    def __init__(
+        self, count: bool = True, stream: TextIO | None = None, after: float = 0.0
+    ) -> None:
         self.count = count
         self.stream = stream if stream is not None else sys.stderr
+        self.after = after
         self.what = ""
         self.started: float | None = None
         self._stop = threading.Event()
         self._thread: threading.Thread | None = None
         self._tty = False
+        self._said = False
 
     def __call__(self, what: str) -> None:
         self.what = what
@@ -46,12 +57,18 @@ class Wait:
         if not log.isEnabledFor(logging.INFO):
             return
         self._tty = self.count and self.stream.isatty()
-        if self._tty:  # the notice and its count share one line
-            self._write(f"{what} [0 s]")
-        else:
-            log.info("%s", what)
+        if self.after <= 0:
+            self._say()
         self._thread = threading.Thread(target=self._talk, daemon=True)
         self._thread.start()
+
+    def _say(self) -> None:
+        """The notice, with its count on a terminal."""
+        self._said = True
+        if self._tty:  # the notice and its count share one line
+            self._write(f"{self.what} [{self.elapsed():.0f} s]")
+        else:
+            log.info("%s", self.what)
 
     def _write(self, text: str) -> None:
         try:
@@ -61,6 +78,10 @@ class Wait:
             pass
 
     def _talk(self) -> None:
+        if not self._said:
+            if self._stop.wait(self.after):
+                return  # done before it was worth saying
+            self._say()
         while not self._stop.wait(TICK_S if self._tty else EVERY_S):
             if self._tty:
                 self._write(f"\r{self.what} [{self.elapsed():.0f} s]")
@@ -84,6 +105,8 @@ class Wait:
         if self._thread is None:
             return
         self._thread.join()
+        if not self._said:
+            return
         end = f"done in {self.elapsed():.0f} s"
         if self._tty:  # the line ends; an error's own line follows it
             self._write(f"\r{self.what} [{end if kind is None else 'stopped'}]\n")
