@@ -222,7 +222,10 @@ def fly(args: argparse.Namespace) -> dict[str, Any]:
     tmp = Path(tempfile.mkdtemp(prefix="drone_tick."))
     with single_threaded():
         t0 = time.thread_time()
-        tr = ZenohTransport(own_port, [feed_port], credentials=zenoh_credentials(key, SESSION))
+        parts = Parts()
+        tr = ZenohTransport(
+            own_port, [feed_port], credentials=zenoh_credentials(key, SESSION), pull=args.pull
+        )
         session_s = time.thread_time() - t0
         epoch_holder: list[float] = []
 
@@ -233,10 +236,10 @@ def fly(args: argparse.Namespace) -> dict[str, Any]:
             sc, _spec_stub(sc), Codec(key, SESSION, sc.n_drones, sc.phi), tr,
             str(tmp / f"drone{i}.0"), tick_clock, _RejectionLog(f"drone{i}"),
         )  # fmt: skip
-        parts = Parts()
         from formflight.runtime.agent import Inbox
 
-        parts.wrap(Inbox, "deliver", "deliver")  # the class: the node subscribes it as built
+        parts.wrap(Inbox, "deliver", "deliver")  # the classes: the node takes these as built
+        parts.wrap(ZenohTransport, "pump", "pump")
         t0 = time.thread_time()
         node, sinks = _drone(w, i, 0)
         node_s = time.thread_time() - t0
@@ -308,6 +311,7 @@ def _spec_stub(sc: Any) -> Any:
 #: The report's rows: (part, indent); a part contains those indented under it.
 ROWS = [
     ("state wait", 1),
+    ("pump", 2),
     ("tick", 1),
     ("receipts log", 2),
     ("inbox read", 2),
@@ -355,6 +359,12 @@ def main() -> None:
     ap.add_argument("--rate", type=float, default=100.0)
     ap.add_argument("--feed", action="store_true", help=argparse.SUPPRESS)
     ap.add_argument("--port", type=int, default=0, help=argparse.SUPPRESS)
+    ap.add_argument(
+        "--pull",
+        action=argparse.BooleanOptionalAction,
+        default=True,
+        help="pulled subscriptions (the node process's); --no-pull: zenoh-python callbacks",
+    )
     ap.add_argument("--json", type=Path, default=None, help="also write the figures here")
     args = ap.parse_args()
     if args.feed:

@@ -541,3 +541,24 @@ def drone_tick(
     tick_row(0, Phi1, Gam1, K1, rows, ia1, ip1, law1, dt, u1, np.empty((m + 2, 3)))
     x.alpha[:], x.zeta[:, :], x.z[:, :] = rows.alpha[0], rows.zeta[0], rows.z[0]
     u[:] = u1[0]
+
+
+@_jit
+def drone_step(
+    Phi: Arr, Gam: Arr, K: Arr, rows: DroneRows, graph: Neighbours, alpha0: Arr, p0: Arr,
+    law: LawRows, dt: float, u: Arr, ia: Arr, ip: Arr, scratch: Arr,
+) -> None:  # fmt: skip
+    """One tick of one drone from what it heard, in place, allocating nothing: its consensus
+    terms (:func:`_innovations`) and one controller period (:func:`tick_row`), the very
+    code the sampled swarm engine runs for every row (``kernels.swarm``).
+
+    Row 0 of ``rows`` is the drone (``p, v`` (3,) measured, ``alpha, zeta, z`` its
+    controller state, advanced in place); rows ``1..k`` hold its ``k`` in-neighbours'
+    ``alpha_j`` (in ``rows.alpha``) and ``phat_j`` (in ``rows.zeta[:, 0]``). ``graph``:
+    one CSR row (``ptr = [0, k]``, ``idx = 1..k``, the weights ``a_ij``; ``lead_w[0]``
+    ``a_i0``, 0 when the leader was not heard) with the leader's ``alpha0, p0``. The model
+    ``Phi, Gam, K`` and ``law`` are one-row stacks (:func:`tick_row`); ``u`` (1, 3) gets
+    the command, ``ia`` (1, phi), ``ip`` (1, 3) the innovations, ``scratch`` (m + 2, 3).
+    """
+    _innovations(0, rows.alpha, rows.zeta, alpha0, p0, graph, ia, ip, 0)
+    tick_row(0, Phi, Gam, K, rows, ia, ip, law, dt, u, scratch)

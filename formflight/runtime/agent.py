@@ -28,17 +28,12 @@ heard from a neighbour its term of the consensus sum is zero (the drone uses its
 in place of the neighbour's); at ``t_0`` this is exactly the engine's convention that every
 drone starts from ``alpha = 0, phat = 0``.
 
-:class:`Inbox` stores what a node's :class:`runtime.messages.Gate` accepted (thread-safe: transport
-callbacks may run on other threads), a few sequence numbers deep per source, and tells
-which sources are stale (silent for more than ``stale_after`` ticks).
+:class:`Inbox` (:mod:`.inbox`) stores what a node's gate accepted.
 """
 
 from __future__ import annotations
 
-import threading
-import time
 from collections.abc import Callable
-from dataclasses import dataclass
 
 import numpy as np
 
@@ -57,101 +52,12 @@ from ..plants import Actuation, LinearPlant, PlantModel, make_plant
 from ..plants.limits import held_integration
 from ..safety.conditioning import condition_model
 from ..scenario.model import Scenario
-from .messages import PLANT_ID, Gate, Kind, Message, Source, drone_message, leader_message
+from .compiled_tick import CompiledTick
+from .inbox import POLL_S as POLL_S
+from .inbox import Inbox as Inbox
+from .inbox import InboxView as InboxView
+from .messages import PLANT_ID, Kind, Message, Source, drone_message, leader_message
 from .netlayer import GraphClock, Incoming, SendRules, hears_leader, in_neighbours
-
-
-@dataclass(frozen=True)
-class InboxView:
-    """What a drone reads at tick ``tick``: newest message per source with ``seq <= tick``.
-
-    ``neighbours`` follows :attr:`DroneAgent.neighbours`; ``None`` where nothing was heard.
-    """
-
-    tick: int
-    neighbours: tuple[Message | None, ...]
-    stale: tuple[bool, ...]
-    leader: Message | None = None
-    leader_stale: bool = False
-
-    @property
-    def used(self) -> tuple[int, ...]:
-        """Sequence number used per neighbour (-1: never heard)."""
-        return tuple(-1 if m is None else m.seq for m in self.neighbours)
-
-
-class Inbox:
-    """Accepted messages of one node, ``history`` sequence numbers deep per source.
-
-    ``deliver`` is the transport callback: it passes the bytes through ``gate`` and stores
-    what is accepted, with its arrival time (``clock``) for the link statistics.
-    """
-
-    def __init__(
-        self,
-        gate: Gate,
-        history: int | None = 16,
-        clock: Callable[[], float] = time.time,
-    ) -> None:
-        self.gate = gate
-        self.history = history
-        self.clock = clock
-        self._store: dict[Source, dict[int, Message]] = {}
-        self._cond = threading.Condition()
-        #: accepted messages ``(kind, sender, subject, seq, stamp, arrival)`` not yet drained
-        self.receipts: list[tuple[int, int, int, int, float, float]] = []
-
-    def deliver(self, key: str, data: bytes) -> None:
-        at = self.clock()
-        with self._cond:
-            msg = self.gate.admit(data, at)
-            if msg is None:
-                return
-            src = (msg.kind, msg.sender, msg.subject)
-            ring = self._store.setdefault(src, {})
-            ring[msg.seq] = msg
-            if self.history is not None and len(ring) > self.history:
-                del ring[min(ring)]
-            self.receipts.append((int(msg.kind), msg.sender, msg.subject, msg.seq, msg.stamp, at))
-            self._cond.notify_all()
-
-    def latest(self, src: Source, tick: int) -> Message | None:
-        """The newest accepted message from ``src`` with ``seq <= tick``."""
-        with self._cond:
-            ring = self._store.get(src)
-            if not ring:
-                return None
-            if tick in ring:  # the usual case: the message for this very tick is in
-                return ring[tick]
-            best = max((s for s in ring if s <= tick), default=None)
-            return None if best is None else ring[best]
-
-    def since(self, src: Source, seq: int) -> list[Message]:
-        """The accepted messages from ``src`` with a sequence number above ``seq``, oldest
-        first (at most ``history`` of them)."""
-        with self._cond:
-            ring = self._store.get(src, {})
-            return [ring[s] for s in sorted(ring) if s > seq]
-
-    def exact(self, src: Source, seq: int) -> Message | None:
-        with self._cond:
-            return self._store.get(src, {}).get(seq)
-
-    def wait_for(self, src: Source, seq: int, deadline: float) -> Message | None:
-        """Wait (until ``clock() >= deadline``) for ``src``'s message ``seq``; then the newest
-        with ``seq`` or lower."""
-        with self._cond:
-            while seq not in self._store.get(src, {}):
-                left = deadline - self.clock()
-                if left <= 0:
-                    break
-                self._cond.wait(left)
-        return self.latest(src, seq)
-
-    def drain_receipts(self) -> list[tuple[int, int, int, int, float, float]]:
-        with self._cond:
-            out, self.receipts = self.receipts, []
-            return out
 
 
 def swarm_plant_error(scenario: Scenario) -> None:
@@ -223,6 +129,10 @@ class DroneAgent:
             sc.simulation.riccati,
         )
         self.law = DroneLaw(self.degree, self.mu_alpha, self.mu_zeta, self.formation)
+        #: the compiled backend's tick and its working arrays (None: the reference law)
+        self._compiled = self.solver.pick(
+            lambda g: None, lambda g: CompiledTick(self.phi, self.weights, self.law)
+        )
         self.alpha = np.zeros(self.phi)
         self.zeta = np.zeros((self.phi, 3))
         self.z = np.zeros((3, self.phi + 1))
@@ -259,6 +169,8 @@ class DroneAgent:
         self.leader_weight = gc.weight(g, i, 0)
         self.degree = gc.degree(g, i)
         self.law = DroneLaw(self.degree, self.mu_alpha, self.mu_zeta, self.formation)
+        if self._compiled is not None:
+            self._compiled.set_law(self.weights, self.degree)
 
     def sends(self, seq: int, alpha: np.ndarray, phat: np.ndarray) -> bool:
         """Whether this drone's message for ``t_seq`` goes out (always, without a network)."""
@@ -317,11 +229,14 @@ class DroneAgent:
         return self._model(self.alpha.copy(), L, K, dt)
 
     def prepare(self, dt: float) -> None:
-        """Form the gains and load the compiled tick now (a tick on scratch copies), so that
-        the first real tick is not slower than the others: loading a kernel from numba's
-        cache takes a good part of a second, far more than a controller period."""
+        """Form the gains and load the compiled tick now (the compiled backend's was bound
+        when the agent was built; the reference one ticks scratch copies), so that the first
+        real tick is not slower than the others: loading a kernel from numba's cache takes a
+        good part of a second, far more than a controller period."""
         self._refresh(dt)
         assert self.model is not None
+        if self._compiled is not None:
+            return
         x = DroneState(np.zeros(3), np.zeros(3), self.alpha.copy(), self.zeta.copy(), self.z.copy())
         self.solver.drone_tick(self.model, x, np.zeros(self.phi), np.zeros(3), self.law, dt)
 
@@ -357,6 +272,40 @@ class DroneAgent:
         tau = np.array([(k - m.seq) * self.dt])
         return extrapolated(m.position[None], self.alpha[None], self.zeta[None], tau)[0]
 
+    def _law(
+        self, t: float, p: np.ndarray, v: np.ndarray, inbox: InboxView, dt: float
+    ) -> np.ndarray:
+        """The sampled-data law of one period ``dt`` at ``t`` from the measured ``p, v``
+        (3,) and what ``inbox`` holds: the command ``u`` (3,), the controller state advanced
+        (in place on the compiled backend, :class:`~.compiled_tick.CompiledTick`)."""
+        assert self.model is not None
+        k = inbox.tick
+        phat = self.phat
+        heard = [None if m is None else (m.alpha, self._used(m, k, phat)) for m in inbox.neighbours]
+        lead = None
+        if self.hears_leader and inbox.leader is not None:
+            lead = (self.leader_weight, inbox.leader.alpha, self._used(inbox.leader, k, phat))
+        ff = None
+        if self.slots is not None:  # its slot now, and what its motion adds (engines.show)
+            pf, ff = self.slots.at(t, self.model.K[None])
+            self.formation[:] = pf[0]
+        ct = self._compiled
+        if ct is not None:
+            if self.alpha is not ct.alpha or self.zeta is not ct.zeta or self.z is not ct.z:
+                ct.load(self.alpha, self.zeta, self.z)  # state set from outside (a restart)
+                self.alpha, self.zeta, self.z = ct.alpha, ct.zeta, ct.z
+            u = ct.tick(self.model, p, v, heard, lead, dt).copy()
+        else:
+            na = np.stack([self.alpha if h is None else h[0] for h in heard] or [self.alpha[:0]])
+            npos = np.stack([phat if h is None else h[1] for h in heard] or [phat[:0]])
+            lw, la, lp = (0.0, None, None) if lead is None else lead
+            ia = local_innovation(self.alpha, na.reshape(-1, self.phi), self.weights, lw, la)
+            ip = local_innovation(phat, npos.reshape(-1, 3), self.weights, lw, lp)
+            x = DroneState(p, v, self.alpha, self.zeta, self.z)
+            u, x = self.solver.drone_tick(self.model, x, ia, ip, self.law, dt)
+            self.alpha, self.zeta, self.z = x.alpha, x.zeta, x.z
+        return u if ff is None else np.asarray(u) + ff[0]
+
     def step(
         self,
         t: float,
@@ -390,33 +339,12 @@ class DroneAgent:
                     self.refreshes += 1
         self._refresh(dt)
         assert self.model is not None
-        phat = self.phat
-        if self.neighbours:
-            na = np.stack([self.alpha if m is None else m.alpha for m in inbox.neighbours])
-            npos = np.stack([self._used(m, k, phat) for m in inbox.neighbours])
-        else:
-            na, npos = np.zeros((0, self.phi)), np.zeros((0, 3))
-        lw, la, lp = 0.0, None, None
-        if self.hears_leader and inbox.leader is not None:
-            lw, la = self.leader_weight, inbox.leader.alpha
-            lp = self._used(inbox.leader, k, phat)
-        ia = local_innovation(self.alpha, na, self.weights, lw, la)
-        ip = local_innovation(phat, npos, self.weights, lw, lp)
-        z_before = self.z
         conditioned = shield is not None and self.conditioned
         freeze = self.actuation is not None or (
             shield is not None and self.conditional and not conditioned
         )
-        z = self.z.copy() if freeze else self.z  # the tick may write in place
-        x = DroneState(p, v, self.alpha, self.zeta, z)
-        ff = None
-        if self.slots is not None:  # its slot now, and what its motion adds (engines.show)
-            pf, ff = self.slots.at(t, self.model.K[None])
-            self.formation[:] = pf[0]
-        u, x = self.solver.drone_tick(self.model, x, ia, ip, self.law, dt)
-        if ff is not None:
-            u = np.asarray(u) + ff[0]
-        self.alpha, self.zeta, self.z = x.alpha, x.zeta, x.z
+        z_before = self.z.copy() if freeze else self.z  # the tick may write in place
+        u = self._law(t, p, v, inbox, dt)
         filtered, law = False, np.asarray(u)
         if shield is not None:
             u, filtered = shield(law)

@@ -453,7 +453,9 @@ def _run(
     startup = {"spawn": born - float(os.environ.get(SPAWNED_ENV, born))}
     t = time.time()
     if spec.routers:  # a client of the routers: one link, the same keys
-        transport = ZenohTransport(None, routers=spec.routers, credentials=router_credentials(key))
+        transport = ZenohTransport(
+            None, routers=spec.routers, credentials=router_credentials(key), pull=True
+        )
         n_links = 1
     else:
         transport = ZenohTransport(
@@ -462,6 +464,7 @@ def _run(
             credentials=zenoh_credentials(key, spec.session),
             # its graph links, and room for links of killed peers not yet closed and restarts
             max_sessions=len(dial) + len(heard_by) + SPARE_SESSIONS,
+            pull=True,  # inputs taken in on this thread when the node needs them
         )
         n_links = len(dial) + len(heard_by)
     startup["session"] = time.time() - t

@@ -36,7 +36,9 @@ from that sender), are per receiver: :class:`Gate`.
 from __future__ import annotations
 
 import hmac
+import math
 import struct
+import sys
 from collections import Counter, deque
 from collections.abc import Callable, Iterable
 from dataclasses import dataclass
@@ -51,6 +53,8 @@ TAG_SIZE = 32
 PLANT_ID = 0xFFFF
 LEADER_ID = 0
 MAX_SEQ = 2**64 - 1
+#: Wire order of the values (little-endian float64).
+_F8 = np.dtype("<f8")
 
 
 class Kind(IntEnum):
@@ -60,6 +64,11 @@ class Kind(IntEnum):
     CONTROL = 4
     SENSED = 5
 
+
+#: Kind by its wire number.
+_KINDS = {int(k): k for k in Kind}
+#: ``memoryview.cast("d")`` reads native doubles: the finite check holds them as on the wire
+assert sys.byteorder == "little", "the message layer reads little-endian float64 natively"
 
 #: Numbers per sensed drone in a sensed message: its drone number, then ``p_j``, ``v_j``.
 SENSED_STRIDE = 7
@@ -226,13 +235,24 @@ class Codec:
         self.session = int(session)
         self.n_drones = int(n_drones)
         self.phi = int(phi)
+        #: values per message of each fixed-size kind (a sensed message: a multiple, checked
+        #: by :func:`count_allowed`), a lookup instead of a call per message
+        self._count = {int(k): payload_count(k, self.phi) for k in Kind if k != Kind.SENSED}
+
+    def _allowed(self, kind: int, count: int) -> bool:
+        fixed = self._count.get(kind)
+        if fixed is not None:
+            return count == fixed
+        return count_allowed(Kind(kind), count, self.phi, self.n_drones)
 
     def _tag(self, body: bytes | memoryview) -> bytes:
         return hmac.digest(self._key, body, "sha256")  # hmac.new(...).digest(), one C call
 
     def encode(self, msg: Message) -> bytes:
-        values = np.ascontiguousarray(msg.values, dtype="<f8")
-        if values.ndim != 1 or not count_allowed(msg.kind, values.size, self.phi, self.n_drones):
+        values = msg.values
+        if values.dtype != _F8 or not values.flags.c_contiguous:
+            values = np.ascontiguousarray(values, dtype=_F8)
+        if values.ndim != 1 or not self._allowed(msg.kind, values.size):
             raise ValueError(
                 f"{msg.kind.name} message needs {self._needs(msg.kind)} values, got {values.size}"
             )
@@ -267,13 +287,12 @@ class Codec:
             raise MessageError("magic", f"starts with {magic!r}, not {MAGIC!r}")
         if version != VERSION:
             raise MessageError("version", f"version {version}, this build speaks {VERSION}")
-        try:
-            k = Kind(kind)
-        except ValueError:
-            raise MessageError("kind", f"unknown kind {kind}") from None
+        k = _KINDS.get(kind)
+        if k is None:
+            raise MessageError("kind", f"unknown kind {kind}")
         # the declared and actual sizes are checked against the kind before any HMAC is
         # computed: an oversized or mis-sized message costs a header parse, nothing more
-        if not count_allowed(k, count, self.phi, self.n_drones):
+        if not self._allowed(kind, count):
             raise MessageError(
                 "count",
                 f"{k.name} message with {count} values; phi = {self.phi}, "
@@ -281,26 +300,30 @@ class Codec:
             )
         if n != wire_size(count):
             raise MessageError("length", f"{n} bytes, {count} values need {wire_size(count)}")
-        body = memoryview(data)[: n - TAG_SIZE]
-        if not hmac.compare_digest(self._tag(body), bytes(data[n - TAG_SIZE :])):
+        view = memoryview(data)
+        if not hmac.compare_digest(self._tag(view[: n - TAG_SIZE]), view[n - TAG_SIZE :]):
             raise MessageError("tag", "HMAC-SHA256 tag does not verify under the swarm key")
         if session != self.session:
             raise MessageError("session", f"session {session:#x}, this run is {self.session:#x}")
-        drones = range(1, self.n_drones + 1)
+        n_drones = self.n_drones
         if k == Kind.LEADER:
             ok = sender == LEADER_ID and subject == LEADER_ID
-        elif k in (Kind.STATE, Kind.SENSED):
-            ok = sender == PLANT_ID and subject in drones
+        elif k == Kind.STATE or k == Kind.SENSED:
+            ok = sender == PLANT_ID and 1 <= subject <= n_drones
         else:
-            ok = sender in drones and subject == sender
+            ok = 1 <= sender <= n_drones and subject == sender
         if not ok:
             raise MessageError("sender", f"{k.name} message from {sender} about {subject}")
-        values = np.frombuffer(data, dtype="<f8", count=count, offset=HEADER.size).astype(float)
-        if not (np.isfinite(values).all() and np.isfinite(stamp)):
+        # the values as a read-only view of the message's own bytes (no copy), checked
+        # finite number by number in C (math.isfinite over the memory, no array temporaries)
+        numbers = view[HEADER.size : HEADER.size + 8 * count]
+        if not (math.isfinite(stamp) and all(map(math.isfinite, numbers.cast("d")))):
             raise MessageError("non-finite", f"{k.name} message from {sender} has NaN or inf")
+        values = np.frombuffer(
+            bytes(data) if not isinstance(data, bytes) else data, _F8, count, HEADER.size
+        )
         if k == Kind.SENSED:
             self._check_sensed(values, subject)
-        values.setflags(write=False)
         return Message(k, sender, subject, seq, values, stamp)
 
     def _check_sensed(self, values: np.ndarray, subject: int) -> None:

@@ -62,12 +62,16 @@ from .records import (
 from .sensing import DroneSafety, Sensing
 from .transport import Transport, control_key, drone_key, leader_key, sensed_key, state_key
 
+#: Ticks of receipts written at once (0.5 s at 100 Hz).
+RECEIPT_BLOCK = 50
+
 
 class _Receiver:
     """What the drone and the plant nodes share: a gate, an inbox and a receipts log."""
 
     gate: Gate
     inbox: Inbox
+    transport: Transport
     receipts: Sink
 
     def _listen(
@@ -84,12 +88,21 @@ class _Receiver:
     ) -> None:
         """The gate (``max_age`` in ticks) and the inbox for ``sources``, the receipts log."""
         self.gate = Gate(codec, sources, floor, _tick_clock(tick_clock), max_age, log=log)
-        self.inbox = Inbox(self.gate, history, clock)
+        # a pulled transport's samples are taken in by the node's own thread (its pump)
+        pump = getattr(self.transport, "pump", None) if getattr(self.transport, "pull", 0) else None
+        self.inbox = Inbox(self.gate, history, clock, pump)
         self.receipts = receipts if receipts is not None else MemorySink(RECEIPT_DTYPE)
 
     def flush_receipts(self) -> None:
         """The messages accepted since the last flush, to the receipts log."""
         write_receipts(self.receipts, self.inbox.drain_receipts())
+
+    def flush_block(self, k: int) -> None:
+        """At every :data:`RECEIPT_BLOCK`-th tick ``k``, :meth:`flush_receipts` (one write
+        of a block of receipts instead of two a tick; the node flushes the rest at its end,
+        a killed one loses at most a block of them, used only for the link statistics)."""
+        if k % RECEIPT_BLOCK == 0:
+            self.flush_receipts()
 
 
 class DroneNode(_Receiver):
@@ -129,6 +142,7 @@ class DroneNode(_Receiver):
         sources = self.agent.sources() + ([self.sensed_src] if self.safety else [])
         self._listen(codec, sources, floor, tick_clock, stale_after, log, history, clock, receipts)
         self.dtype = scenario_drone_dtype(scenario, index)
+        self._rec = np.zeros(1, self.dtype)
         self.ticks = ticks if ticks is not None else MemorySink(self.dtype)
         self.last_tick: int | None = None
         for key in self.keys():
@@ -191,7 +205,8 @@ class DroneNode(_Receiver):
         came, and the drone brakes)."""
         if state is None:
             return False
-        self.flush_receipts()  # what arrived in time for this tick is on disk before the tick
+        self.inbox.pull()
+        self.flush_block(k)
         ag = self.agent
         view = ag.read(self.inbox, k, self.floor, force)
         alpha, phat = ag.alpha.copy(), ag.phat.copy()
@@ -209,7 +224,7 @@ class DroneNode(_Receiver):
                 return safety.apply(k, state, sensed, u)
 
         u, msg = ag.step(k * self.dt, step, (state.position, state.velocity), view, shield)
-        rec = np.zeros(1, self.dtype)
+        rec = self._rec  # every field is set below: one record array for every tick
         r = rec[0]
         r["tick"], r["wall"], r["late"] = k, wall, late
         r["busy"] = self.clock() - wall if wall else 0.0
@@ -242,7 +257,6 @@ class DroneNode(_Receiver):
                     drone_key(self.swarm, self.index),
                     self.codec.encode(dataclasses.replace(out, stamp=now)),
                 )
-        self.flush_receipts()
         return True
 
 
@@ -342,6 +356,7 @@ class PlantNode(_Receiver):
         force: np.ndarray | None = None,
     ) -> None:
         """Apply the controls for tick ``k`` and (``advance``) integrate to ``t_{k+1}``."""
+        self.inbox.pull()
         U = np.zeros((self.n, 3))
         applied = np.full(self.n, -1, dtype=np.int64)
         for i in range(1, self.n + 1):
@@ -362,7 +377,7 @@ class PlantNode(_Receiver):
         for name, value in self.model.sample().items():
             r[name] = value
         self.ticks.write(rec)
-        self.flush_receipts()
+        self.flush_block(k)
         if advance:
             self.model.step(U)
 

@@ -46,6 +46,10 @@ OPEN_TIMEOUT_MS = 2000
 #: reconnecting connections against 100 slots lost 78 % of a link's messages), so it is
 #: above what one local process can hold open at little cost.
 ACCEPT_PENDING = 1024
+#: Samples a pulled subscription keeps until :meth:`ZenohTransport.pump` (per key; the
+#: oldest are dropped beyond): a node pumps every period, and one key carries one message
+#: per period.
+PULL_DEPTH = 64
 #: Largest message Zenoh reassembles (default 1 GiB); ours are a few hundred bytes.
 MAX_MESSAGE_SIZE = 65536
 
@@ -254,7 +258,10 @@ class ZenohTransport:
     ``connect_ports``, or (``routers``) a client of the first router it reaches.
 
     Publications use express (unbatched) puts. Received samples are handed to the
-    callback on a Zenoh thread as ``(key, bytes)``. With ``credentials`` the session
+    callback as ``(key, bytes)``: on a thread of zenoh-python's, or, with ``pull``, kept in
+    a ring of :data:`PULL_DEPTH` per key (the oldest dropped) until the receiver's own
+    thread calls :meth:`pump` (a node process pumps when it needs its inputs: no Python
+    runs on Zenoh's threads, no thread switch per message). With ``credentials`` the session
     authenticates itself and accepts only peers with the same ones: the dictionary Zenoh
     reads lives in an anonymous memory file of this process (``memfd``), never on disk.
     """
@@ -266,8 +273,11 @@ class ZenohTransport:
         credentials: tuple[str, str] | None = None,
         max_sessions: int | None = None,
         routers: Iterable[str] = (),
+        pull: bool = False,
     ) -> None:
         self.connect_ports = list(connect_ports)
+        self.pull = pull
+        self._pulled: list[tuple[Any, str, Callback]] = []
         self.routers = list(routers)
         # a client accepts no links: it needs no dictionary
         accepted = None if credentials is None or self.routers else ":".join(credentials)
@@ -295,10 +305,30 @@ class ZenohTransport:
             self.publisher(key).put(payload)
 
     def subscribe(self, key: str, callback: Callback) -> None:
+        """Deliver what arrives on ``key`` to ``callback(key, bytes)``: on a Zenoh thread,
+        or (``pull``) on the thread that calls :meth:`pump`."""
+        if self.pull:
+            import zenoh
+
+            sub = self.session.declare_subscriber(key, zenoh.handlers.RingChannel(PULL_DEPTH))
+            self._subs.append(sub)
+            self._pulled.append((sub, key, callback))
+            return
+
         def handler(sample: Any) -> None:
             callback(str(sample.key_expr), sample.payload.to_bytes())
 
         self._subs.append(self.session.declare_subscriber(key, handler))
+
+    def pump(self) -> int:
+        """Hand every sample waiting in the pulled subscriptions to its callback, on this
+        thread; the number handed. Nothing to do for callback subscriptions."""
+        n = 0
+        for sub, key, callback in self._pulled:
+            while (sample := sub.try_recv()) is not None:
+                callback(key, sample.payload.to_bytes())
+                n += 1
+        return n
 
     def peers(self) -> int:
         """Number of peers (a client: routers) this session has a link with now."""
