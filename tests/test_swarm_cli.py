@@ -115,10 +115,12 @@ def test_each_node_logs_where_its_start_up_went(killed_run):
 
 
 def test_a_node_process_imports_none_of_the_launchers_libraries():
+    """Nor the safety filter's (scipy's optimize and spatial: ~0.5 s), loaded only when a
+    scenario flies the filter."""
     code = (
         "import sys, formflight.runtime.child\n"
-        "print(sorted(m for m in ('xarray', 'pandas', 'matplotlib', 'dask', 'tqdm', 'click')"
-        " if m in sys.modules))"
+        "print(sorted(m for m in ('xarray', 'pandas', 'matplotlib', 'dask', 'tqdm', 'click',"
+        " 'scipy.optimize', 'formflight.runtime.sensing') if m in sys.modules))"
     )
     r = subprocess.run(
         [sys.executable, "-c", code], cwd=ROOT, env=ENV, capture_output=True, text=True, timeout=120

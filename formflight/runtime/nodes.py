@@ -30,6 +30,7 @@ import dataclasses
 import math
 import time
 from collections.abc import Callable
+from typing import TYPE_CHECKING
 
 import numpy as np
 
@@ -59,8 +60,10 @@ from .records import (
     scenario_plant_dtype,
     write_receipts,
 )
-from .sensing import DroneSafety, Sensing
 from .transport import Transport, control_key, drone_key, leader_key, sensed_key, state_key
+
+if TYPE_CHECKING:  # imported when a filter is flown: it loads scipy's optimize and spatial
+    from .sensing import DroneSafety, Sensing
 
 #: Ticks of receipts written at once (0.5 s at 100 Hz).
 RECEIPT_BLOCK = 50
@@ -161,6 +164,8 @@ class DroneNode(_Receiver):
     def _safety(self) -> DroneSafety | None:
         if self.scenario.safety.filter is None:
             return None
+        from .sensing import DroneSafety  # ~0.5 s of imports a process without a filter skips
+
         compiled = self.agent.solver.pick(lambda g: False, lambda g: True)
         return DroneSafety(self.scenario, self.index, compiled)
 
@@ -329,7 +334,11 @@ class PlantNode(_Receiver):
         self.dtype = scenario_plant_dtype(scenario)
         self.ticks = ticks if ticks is not None else MemorySink(self.dtype)
         #: what each drone senses, for the safety filter (None without it)
-        self.sensing = Sensing(scenario) if scenario.safety.filter is not None else None
+        self.sensing: Sensing | None = None
+        if scenario.safety.filter is not None:
+            from .sensing import Sensing
+
+            self.sensing = Sensing(scenario)
         for i in range(1, self.n + 1):
             transport.subscribe(control_key(swarm, i), self.inbox.deliver)
 
