@@ -74,6 +74,7 @@ def test_schedule_timing_errors() -> None:
     assert schedule_error(np.array([3.0, 2.0]), np.array([0.5, 1.0]))[:2] == (1, "t")
     assert schedule_error(np.array([1.0]), np.array([0.0]))[:2] == (0, "transition")
     assert schedule_error(np.array([10.0]), np.array([1.0]), duration=5.0)[:2] == (0, "t")
+    assert _show(ENTRIES.replace("t = 8.0", "t = 80.0")).show is not None  # cut short: flies
 
 
 SHOW = """
@@ -159,7 +160,6 @@ def test_file_keys_make_the_plan_and_it_round_trips() -> None:
          "formation.schedule[0]", "both 'shape' and 'file'"),
         (ENTRIES.replace("rotation = 90", "columns = 2"), "formation.schedule[1].columns",
          "named 'shape' only"),
-        (ENTRIES.replace("t = 8.0", "t = 80.0"), "formation.schedule[1].t", "after the flight"),
         (ENTRIES.replace("transition = 3.0", "transition = 0.0"),
          "formation.schedule[1].transition", "must be > 0"),
     ],
@@ -219,7 +219,7 @@ def test_the_feedforward_makes_a_transition_free_under_the_nominal_model(mode: s
 
 def test_check_reports_each_shape_and_refuses_close_slots() -> None:
     from formflight.scenario.checks import check
-    from formflight.scenario.show_checks import SHOW_ACCEL, SHOW_SLOTS
+    from formflight.scenario.show_checks import SHOW_ACCEL, SHOW_END, SHOW_SLOTS
 
     text = SHOW.format(entries=ENTRIES, assign="index") + (
         '[safety]\nradius = 0.5\nfilter = "barrier"\n'
@@ -234,6 +234,9 @@ def test_check_reports_each_shape_and_refuses_close_slots() -> None:
     lines = {c.name: c for c in check(parse_document(parse_text(close, "toml"))).conditions}
     assert lines[SHOW_SLOTS].ok is False
     assert "formation.schedule[0]" in lines[SHOW_SLOTS].detail
+    late = text.replace("t = 8.0", "t = 80.0")
+    lines = {c.name: c for c in check(parse_document(parse_text(late, "toml"))).conditions}
+    assert lines[SHOW_END].ok is False and "formation.schedule[1]" in lines[SHOW_END].detail
 
 
 def test_each_drone_process_flies_its_own_schedule_as_the_engine() -> None:

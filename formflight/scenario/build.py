@@ -138,9 +138,7 @@ def _spec(doc: dict[str, Any], source: str | None, default_name: str) -> Scenari
     formation = _formation(ctx, m.formation, n)
     p_init = _initial_positions(ctx, m.drones.p_init, n)
     start = p_init - leader.W0 @ leader.r0  # relative to the leader, as the slots are
-    formation, show = build_show(
-        ctx, m.formation, formation, start, settings.duration, _shape_points
-    )
+    formation, show = build_show(ctx, m.formation, formation, start, _shape_points)
     graph, graph_field = build_graph(ctx, m.graph, n, formation)
     vehicle = build_plant(ctx, m.plant)
     E_nom, Gamma_nom, gamma_per_drone = nominal_matrices(ctx, m.drones, vehicle, n)

@@ -32,12 +32,12 @@ def build_show(
     m: FormationModel,
     formation: np.ndarray,
     p_start: np.ndarray,
-    duration: float,
     shape_points: ShapePoints,
 ) -> tuple[np.ndarray, ShowPlan | None]:
     """The formation each drone starts in (N, 3) and the show's plan, or ``formation``
     unchanged and None when the file has no schedule and ``assign = "index"``.
-    ``p_start`` (N, 3) m: the drones' start positions relative to the leader's."""
+    ``p_start`` (N, 3) m: the drones' start positions relative to the leader's. Entries
+    starting after the flight ends are allowed (``formflight check`` says so)."""
     if not m.schedule and m.assign == "index":
         return formation, None
     n = formation.shape[0]
@@ -46,7 +46,7 @@ def build_show(
         shapes.append(entry_points(ctx, entry, join("formation.schedule", k), n, shape_points))
     times = np.array([e.t for e in m.schedule or []], dtype=float)
     transitions = np.array([e.transition for e in m.schedule or []], dtype=float)
-    err = schedule_error(times, transitions, duration)
+    err = schedule_error(times, transitions)
     if err is not None:
         k, key, message = err
         raise ctx.error(join(join("formation.schedule", k), key), message)

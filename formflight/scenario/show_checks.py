@@ -17,6 +17,7 @@ from .spec import ScenarioSpec
 SHOW_SLOTS = "show: each shape's slots apart by twice the safety radius"
 SHOW_ACCEL = "show: slot accelerations of the transitions within u_max"
 SHOW_SPEED = "show: slot speeds of the transitions"
+SHOW_END = "show: every schedule entry starts within the flight"
 
 
 def show_conditions(spec: ScenarioSpec) -> list[Line]:
@@ -33,7 +34,21 @@ def show_conditions(spec: ScenarioSpec) -> list[Line]:
     if radius > 0.0:
         out.append(_spacing(slots, radius, spec.safety.filter is not None))
     out += _profile(plan, spec.actuation.u_max)
+    out.append(_within(plan, spec.settings.duration))
     return out
+
+
+def _within(plan: ShowPlan, duration: float) -> Line:
+    late = np.flatnonzero(plan.times > duration)
+    ok = late.size == 0
+    detail = (
+        f"the last starts at {plan.times[-1]:g} s of {duration:g} s"
+        if ok
+        else f"{_name(int(late[0]) + 1)} starts at {plan.times[late[0]]:g} s, after the "
+        f"flight ends ({duration:g} s): {late.size} entr{'y' if late.size == 1 else 'ies'} "
+        "never flown (lengthen simulation.duration)"
+    )
+    return ("sufficient", SHOW_END, ok, detail, [])
 
 
 def _name(k: int) -> str:

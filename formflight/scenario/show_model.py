@@ -36,7 +36,7 @@ def show_error(plan: ShowPlan, formation: np.ndarray, settings: Any, limited: bo
         raise ScenarioError(
             "formation.feedforward", f"is {plan.feedforward!r}; give {', '.join(FEEDFORWARDS)}"
         )
-    err = schedule_error(plan.times, plan.transitions, settings.duration)
+    err = schedule_error(plan.times, plan.transitions)
     if err is not None:
         k, key, message = err
         raise ScenarioError(f"formation.schedule[{k}].{key}", message)
