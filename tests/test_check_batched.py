@@ -22,6 +22,7 @@ from __future__ import annotations
 import copy
 import tomllib
 from pathlib import Path
+from unittest.mock import patch
 
 import numpy as np
 from hypothesis import given
@@ -29,7 +30,7 @@ from hypothesis import strategies as st
 
 from formflight.core.controller import augmented_system, closed_loop_matrix
 from formflight.gains import solver_for
-from formflight.scenario import parse_document
+from formflight.scenario import loop_checks, parse_document
 from formflight.scenario.checks import check, robustness_margin
 from formflight.scenario.loop_checks import loop_gains
 
@@ -81,14 +82,20 @@ def _eig_bound(M: np.ndarray, dM: np.ndarray) -> float:
     kinds=st.integers(1, 4),
     isotropic=st.booleans(),
     threads=st.sampled_from([1, 2]),
+    compiled=st.booleans(),
 )
-def test_batched_check_numbers_equal_the_reference_per_drone(seed, n, kinds, isotropic, threads):
+def test_batched_check_numbers_equal_the_reference_per_drone(
+    seed, n, kinds, isotropic, threads, compiled
+):
+    """``compiled``: the batch takes the compiled path however few its drones (the check
+    takes it from ``COMPILED_FROM`` distinct nominal drones)."""
     spec = parse_document(_swarm(seed, n, kinds, isotropic))
-    report = check(spec, margins=True, threads=threads)
-    alpha0 = np.asarray(report.alpha0)
-    E, G = np.asarray(spec.E_nom), np.asarray(spec.Gamma_nom)
-    dE, dG, kappa = np.asarray(spec.dE), np.asarray(spec.dGamma), np.asarray(spec.kappa)
-    K = loop_gains(alpha0, E, G, kappa, np.ones(n, dtype=bool), threads)
+    with patch.object(loop_checks, "COMPILED_FROM", 1 if compiled else loop_checks.COMPILED_FROM):
+        report = check(spec, margins=True, threads=threads)
+        alpha0 = np.asarray(report.alpha0)
+        E, G = np.asarray(spec.E_nom), np.asarray(spec.Gamma_nom)
+        dE, dG, kappa = np.asarray(spec.dE), np.asarray(spec.dGamma), np.asarray(spec.kappa)
+        K = loop_gains(alpha0, E, G, kappa, np.ones(n, dtype=bool), threads)
     for i, row in enumerate(report.drones):
         K_ref = solver_for(E[i], G[i], kappa[i], "reference")(alpha0)[1]
         np.testing.assert_allclose(K[i], K_ref, rtol=1e-6, atol=1e-8 * np.abs(K_ref).max())
@@ -110,11 +117,12 @@ def test_batched_check_numbers_equal_the_reference_per_drone(seed, n, kinds, iso
 
 
 def test_drones_alike_are_solved_once_and_share_their_numbers():
-    """Ten drones of two nominal kinds and five true ones: one batch of two gain solves;
-    drones alike get the same numbers bit for bit, whatever the thread count."""
+    """Ten drones of five kinds: one batch of at most five gain solves; drones alike get
+    the same numbers bit for bit, whatever the thread count."""
     doc = _swarm(3, 10, 5, isotropic=False)
     spec = parse_document(doc)
-    one, two = (check(spec, margins=True, threads=t) for t in (1, 2))
+    with patch.object(loop_checks, "COMPILED_FROM", 1):
+        one, two = (check(spec, margins=True, threads=t) for t in (1, 2))
     assert [r.__dict__ for r in one.drones] == [r.__dict__ for r in two.drones]
     keys = [
         (np.asarray(spec.E_nom)[i].tobytes(), np.asarray(spec.dE)[i].tobytes()) for i in range(10)

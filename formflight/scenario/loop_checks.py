@@ -16,7 +16,7 @@ from collections.abc import Callable
 import numpy as np
 
 from ..core.controller import closed_loop_matrix
-from ..gains import solver_for
+from ..gains import RiccatiMethod, solver_for
 from ..gains.parts import over_parts
 from .check_data import Condition, DroneRow, drones_text
 from .spec import ScenarioSpec
@@ -33,6 +33,11 @@ CHUNK_BYTES = 1 << 26
 #: A matrix counts as Hurwitz when max Re eig < -HURWITZ_TOL * max(1, |A|).
 HURWITZ_TOL = 1e-9
 
+#: Distinct nominal drones from which the check's gains take the compiled path: loading
+#: its kernel from numba's cache (0.3-1.3 s, which a sampled run does not otherwise need)
+#: costs more than scipy's ~2 ms per drone below it; both agree within the solvers'
+#: tolerance (tests/test_check_batched.py).
+COMPILED_FROM = 128
 _CLOSED_LOOP = "closed loop at alpha_0 Hurwitz with the true E_i, Gamma_i"
 
 
@@ -151,14 +156,16 @@ def loop_gains(
 ) -> np.ndarray:
     """``K`` (U, 3, 6 + 3(phi+1)) at ``alpha0`` (phi,) of drones with ``E_nom, G_nom``
     (U, 3, 3) and ``kappa`` (U,); NaN where ``full_rank`` (U,) is False or the equations
-    are not solved. One batch through the gains layer's compiled path (the engines'),
-    each distinct nominal drone solved once, over ``threads`` threads."""
+    are not solved. Each distinct nominal drone solved once, in one batch: through the
+    gains layer's compiled path (the engines'), over ``threads`` threads, from
+    :data:`COMPILED_FROM` distinct drones, through its reference path below."""
     U, phi = E_nom.shape[0], alpha0.shape[0]
     first, which = _alike(E_nom, G_nom, kappa)
     K = np.full((first.size, 3, 6 + 3 * (phi + 1)), np.nan)
     solve = first[full_rank[first]]
     if solve.size:
-        solver = solver_for(E_nom[solve], G_nom[solve], kappa[solve], "fast")
+        riccati: RiccatiMethod = "fast" if solve.size >= COMPILED_FROM else "reference"
+        solver = solver_for(E_nom[solve], G_nom[solve], kappa[solve], riccati)
         alpha = np.array(np.broadcast_to(alpha0, (solve.size, phi)), dtype=float)
         K[full_rank[first]] = solver.each(alpha, threads)[1]
     return K[which] if U else K
