@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import copy
 import os
+import time
 import tomllib
 from collections.abc import Iterator
 from pathlib import Path
@@ -48,38 +49,50 @@ def cluster() -> Iterator[Any]:
         cl.close()
 
 
-def test_a_point_that_kills_its_workers_is_recorded_and_the_rest_complete(
+def test_points_that_kill_their_workers_hang_or_raise_are_recorded_and_the_rest_complete(
     tmp_path: Path, cluster: Any, monkeypatch: pytest.MonkeyPatch
 ) -> None:
-    """The point with kappa = 2 ends its worker's process every time it runs (as a crash in
-    compiled code or the kernel's out-of-memory killer would): Dask gives up on it, the
-    campaign records it as crashed with the reason and completes every other point; a
-    rerun reuses the record, ``retry_failed`` runs it again."""
+    """On a real cluster with nannies: the point with kappa = 2 ends its worker's process
+    every time it runs (as a crash in compiled code or the kernel's out-of-memory killer
+    would), kappa = 3 never returns, kappa = 5 raises out of the task. Dask gives up on the
+    first, the watchdog on the second (its worker restarted), the third is an error: each is
+    recorded as crashed with its reason and every other point completes; a rerun reuses the
+    records, ``retry_failed`` runs them again."""
 
-    def dies_on_kappa_2(doc: dict[str, Any], *args: Any) -> Any:
-        if doc["gains"]["kappa"] == 2:
+    def faulty(doc: dict[str, Any], *args: Any) -> Any:
+        kappa = doc["gains"]["kappa"]
+        if kappa == 2:
             os._exit(17)
+        if kappa == 3:
+            time.sleep(3600)
+        if kappa == 5:
+            raise RuntimeError("a bug in a point")
         return run_point(doc, *args)
 
-    monkeypatch.setattr(execute, "run_point", dies_on_kappa_2)
+    monkeypatch.setattr(execute, "run_point", faulty)
     base, out = _short(tmp_path), tmp_path / "out"
-    vary = [parse_vary("gains.kappa=0.5,2,4")]
-    res = run_campaign(base, vary, out=out, client=cluster, progress=False)
+    vary = [parse_vary("gains.kappa=0.5,2,3,4,5")]
+    started = time.monotonic()
+    res = run_campaign(base, vary, out=out, client=cluster, progress=False, point_timeout=6.0)
+    assert time.monotonic() - started < 120
     status = [r["status"] for r in res.records]
-    assert status == ["ok", "crashed", "ok"]
-    assert "KilledWorker" in res.records[1]["reason"] and "died 2 times" in res.records[1]["reason"]
+    assert status == ["ok", "crashed", "crashed", "ok", "crashed"], res.records
+    reasons = [r["reason"] for r in res.records]
+    assert "KilledWorker" in reasons[1] and "died 2 times" in reasons[1]
+    assert reasons[2].startswith("timed out: still running after") and "restarted" in reasons[2]
+    assert reasons[4] == "RuntimeError: a bug in a point"
     assert np.isnan(res.dataset["peak_error"].values[1])
-    assert list(res.dataset["status"].values) == [0, 2, 0]
-    assert len(list((out / "points").glob("*.json"))) == 3
+    assert list(res.dataset["status"].values) == [0, 2, 2, 0, 2]
+    assert len(list((out / "points").glob("*.json"))) == 5
     again = run_campaign(base, vary, out=out, client=cluster, progress=False, force=True)
-    assert (again.computed, again.reused) == (0, 3)
-    assert again.records[1]["status"] == "crashed"
+    assert (again.computed, again.reused) == (0, 5)
+    assert [r["status"] for r in again.records] == status
     monkeypatch.setattr(execute, "run_point", run_point)
     retried = run_campaign(
         base, vary, out=out, client=cluster, progress=False, force=True, retry_failed=True
     )
-    assert (retried.computed, retried.reused) == (1, 2)
-    assert [r["status"] for r in retried.records] == ["ok", "ok", "ok"]
+    assert (retried.computed, retried.reused) == (3, 2)
+    assert [r["status"] for r in retried.records] == ["ok"] * 5
 
 
 def test_any_error_in_a_point_is_recorded_as_crashed_and_the_cli_exits_1(

@@ -15,6 +15,7 @@ from __future__ import annotations
 import json
 import logging
 import os
+import time
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -34,6 +35,7 @@ from .grid import Point, points, seeded_tables
 from .point import FIGURES, STATUS_NAMES, WarmUp, failed_record, no_dask_locks, run_point
 from .store import PointStore
 from .vary import Vary, as_vary
+from .watchdog import POINT_TIMEOUT, Watchdog
 
 log = logging.getLogger(__name__)
 
@@ -148,14 +150,16 @@ SAVERS = 8
 
 
 def killed_reason(exc: BaseException) -> str:
-    """Why Dask gave up on a point: it lost a worker while running it, as many times as
-    the scheduler allows (``distributed.scheduler.allowed-failures``)."""
+    """Why Dask gave up on a point: it lost a worker while holding it as many times as the
+    scheduler allows (``distributed.scheduler.allowed-failures``), and again when the point
+    was submitted once more on its own."""
     import dask
 
     allowed = dask.config.get("distributed.scheduler.allowed-failures", 3)
     return (
-        f"KilledWorker: the point's worker died {allowed + 1} times while running it (out of "
-        f"memory, a crash in compiled code, or killed); {exc}"
+        f"KilledWorker: the point's worker died {allowed + 1} times while running it, and "
+        "again when it ran once more on its own (out of memory, a crash in compiled code, "
+        f"or killed); {exc}"
     )
 
 
@@ -166,50 +170,86 @@ def _run(
     args: tuple[str | None, str, bool],
     client: Any,
     progress: bool,
+    point_timeout: float | None = POINT_TIMEOUT,
 ) -> None:
     """Run ``todo`` on ``client``; each record is kept in ``records`` and written to
     ``store`` (by :data:`SAVERS` threads) as its point completes. A point that killed its
-    workers is recorded as crashed; an interrupt writes what has arrived, then raises."""
-    from concurrent.futures import CancelledError, ThreadPoolExecutor
+    workers, or ran past ``point_timeout`` s (None: no limit; :mod:`.watchdog`), is
+    recorded as crashed; an interrupt writes what has arrived, then raises."""
+    from concurrent.futures import ThreadPoolExecutor
 
     from dask.distributed import as_completed
     from distributed.scheduler import KilledWorker
 
     client.register_plugin(WarmUp())
     source, name, keep = args
-    futures = {
-        client.submit(
-            run_point, p.doc, source, name, keep, p.files, key=f"formflight-point-{p.digest}"
-        ): p
-        for p in todo
-    }
+
+    def submit(p: Point, suffix: str = "") -> Any:
+        key = f"formflight-point-{p.digest}{suffix}"
+        return client.submit(run_point, p.doc, source, name, keep, p.files, key=key)
+
+    futures = {submit(p): p for p in todo}
+    again: set[str] = set()  # points resubmitted after a KilledWorker
     bar = tqdm(total=len(todo), unit="point", disable=not progress, desc="sweep")
     savers = ThreadPoolExecutor(SAVERS, thread_name_prefix="formflight-save")
     pending: list[Any] = []
+    timeouts: dict[Any, dict[str, Any]] = {}
+    by_key = {str(f.key): f for f in futures}
+    watchdog = Watchdog(client, point_timeout)
+    given_up: set[Any] = set()
     try:
-        for batch in as_completed(futures).batches():
-            finished = [f for f in batch if f.status == "finished"]
+        done = as_completed(futures)
+        while not done.is_empty():
+            batch = [f for f in done.next_batch(block=False) if f not in given_up]
+            for key, worker, took in watchdog.overdue():
+                fut = by_key.get(key)
+                if fut is None or fut in given_up or fut.done():
+                    continue
+                given_up.add(fut)
+                watchdog.give_up(fut, worker)
+                reason = (
+                    f"timed out: still running after {took:.0f} s on {worker} (--point-timeout "
+                    f"{point_timeout:g} s); its worker was restarted"
+                )
+                batch.append(fut)
+                timeouts[fut] = failed_record("crashed", reason)
+            if not batch:
+                time.sleep(0.05)
+                continue
+            finished = [f for f in batch if f.status == "finished" and f not in timeouts]
             results = dict(zip(finished, client.gather(finished))) if finished else {}
             for fut in batch:
                 p = futures[fut]
-                if fut in results:
+                if fut in timeouts:
+                    record, run = timeouts.pop(fut), None
+                elif fut in results:
                     record, run = results[fut]
-                elif fut.status == "error":
-                    exc = fut.exception()
-                    reason = (
-                        killed_reason(exc)
-                        if isinstance(exc, KilledWorker)
-                        else f"{type(exc).__name__}: {exc}"
-                    )
+                else:
+                    exc = fut.exception() if fut.status == "error" else None
+                    lost = exc is None or isinstance(exc, KilledWorker)
+                    if lost and p.digest not in again:
+                        # a worker's death counts against every point it held, queued ones
+                        # too (and a restarted worker's points may come back cancelled): on
+                        # its own once more, only the point that kills is convicted
+                        again.add(p.digest)
+                        redo = submit(p, "-again")
+                        futures[redo] = p
+                        by_key[str(redo.key)] = redo
+                        done.add(redo)
+                        continue
+                    if exc is None:
+                        reason = "cancelled by Dask twice: the cluster lost the point"
+                    elif isinstance(exc, KilledWorker):
+                        reason = killed_reason(exc)
+                    else:
+                        reason = f"{type(exc).__name__}: {exc}"
                     record, run = failed_record("crashed", reason), None
-                else:  # cancelled: the cluster lost it (the campaign's fault, not the point's)
-                    raise CancelledError(f"Dask cancelled point {p.label([]) or p.digest}")
                 if store is not None:
                     pending.append(savers.submit(store.save, p, record, run))
                 records[p.digest] = record
+                bar.update(1)
             if len(pending) > 4 * SAVERS:
                 _settle(pending)
-            bar.update(len(batch))
     except BaseException:
         for fut in futures:
             fut.cancel()
@@ -303,12 +343,14 @@ def run_campaign(
     dashboard: str | None = None,
     on_start: Any = None,
     retry_failed: bool = False,
+    point_timeout: float | None = POINT_TIMEOUT,
 ) -> Outcome:
     """The whole campaign (module docstring); see :func:`sweep` for the arguments.
 
     ``dashboard``: ``[HOST:]PORT`` of the local cluster's Dask dashboard (none by default);
     ``on_start(client)`` is called once the cluster is up, before the points run;
-    ``retry_failed``: run again the stored points that failed or crashed (else reused)."""
+    ``retry_failed``: run again the stored points that failed or crashed (else reused);
+    ``point_timeout``: seconds a point may run on its worker (None: no limit)."""
     varies = list(vary)
     if dashboard is not None:
         if client is not None or scheduler is not None:
@@ -325,6 +367,8 @@ def run_campaign(
         raise ScenarioError("--samples", f"{samples} must be >= 1")
     if workers < 1:
         raise ScenarioError("--workers", f"{workers} must be >= 1")
+    if point_timeout is not None and not point_timeout > 0:
+        raise ScenarioError("--point-timeout", f"{point_timeout} must be > 0 s")
     if keep_runs and out is None:
         raise ScenarioError("keep_runs", "needs an output folder (out)")
     if samples > 1 and not seeded_tables(base):
@@ -365,7 +409,7 @@ def run_campaign(
         if on_start is not None:
             on_start(client)
         try:
-            _run(todo, store, records, (source, name, keep_runs), client, progress)
+            _run(todo, store, records, (source, name, keep_runs), client, progress, point_timeout)
         finally:
             if own is not None:
                 client.close()

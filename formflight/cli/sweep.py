@@ -132,6 +132,15 @@ def _announce_dashboard(client: Any) -> None:
     help=FORCE_HELP[:-1] + " (points computed there before are reused either way).",
 )
 @click.option(
+    "--point-timeout",
+    type=click.FloatRange(min=0),
+    default=3600.0,
+    show_default=True,
+    metavar="SECONDS",
+    help="Give up a point still running after this long: recorded as crashed, its worker "
+    "restarted (0: no limit).",
+)
+@click.option(
     "--retry-failed",
     is_flag=True,
     help="Run again the points stored as failed or crashed (else their records are reused).",
@@ -150,6 +159,7 @@ def sweep_cmd(
     dashboard: str | None,
     keep_runs: bool,
     force: bool,
+    point_timeout: float,
     retry_failed: bool,
     no_progress: bool,
 ) -> None:
@@ -157,7 +167,8 @@ def sweep_cmd(
 
     Every value of every key is checked before any work starts; a point that fails
     numerically (or whose combination of values is refused) is recorded as failed with its
-    reason, one that raises anything else or kills its worker as crashed (exit status 1
+    reason, one that raises anything else, kills its worker or runs past --point-timeout
+    as crashed (exit status 1
     once every file is written; --retry-failed runs such points again). Each point's
     record is written to DIR/points/<hash>.json as it completes (the hash of its resolved
     scenario and of the files it names), so that rerunning the same command resumes;
@@ -186,7 +197,7 @@ def sweep_cmd(
     words += ["--scheduler", scheduler] if scheduler else ["--workers", str(workers)]
     words += ["--dashboard", dashboard] if dashboard else []
     words += ["--out", str(out)] + ["--keep-runs"] * keep_runs + ["--force"] * force
-    words += ["--retry-failed"] * retry_failed
+    words += ["--retry-failed"] * retry_failed + ["--point-timeout", f"{point_timeout:g}"]
     command = shlex.join(words)
     try:
         outcome = run_campaign(
@@ -206,6 +217,7 @@ def sweep_cmd(
             dashboard=dashboard,
             on_start=_announce_dashboard if dashboard else None,
             retry_failed=retry_failed,
+            point_timeout=point_timeout or None,
         )
     except KeyboardInterrupt as exc:  # the completed points are on disk
         points = out / POINTS
