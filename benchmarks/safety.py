@@ -11,8 +11,8 @@ random in a box (mean spacing about 1 m, none closer than twice the radius; or, 
 paper's leader; the filter senses ``--sensing`` m and keeps every
 drone below the speed at which drones first sensed head on still stop apart
 (``max_speed = "auto"``). Prints per N: both wall times, their ratio, the filtered run's
-closest approach, the samples closer than the radius, its infeasible drone-ticks and the
-final formation errors of both runs.
+closest approach, the samples closer than the radius, its infeasible drone-ticks, the
+final formation errors of both runs and the time the filter acted (s).
 """
 
 from __future__ import annotations
@@ -154,7 +154,7 @@ def main() -> None:
     with single_threaded():
         warm_up(["sampled"])
         print(f"{'N':>7} {'off s':>8} {'on s':>8} {'ratio':>6} {'min sep m':>10} "
-              f"{'viol':>5} {'infeas':>7} {'|e| off':>9} {'|e| on':>9}")  # fmt: skip
+              f"{'viol':>5} {'infeas':>7} {'|e| off':>9} {'|e| on':>9} {'acted s':>8}")  # fmt: skip
         for n in [a.crazyflies] if a.crazyflies else a.n:
             if a.crazyflies:
                 off_sc, on_sc = crazyflies_from_a_box(n, a.duration, conditioning=a.conditioning)
@@ -175,7 +175,7 @@ def main() -> None:
             bad, infeasible = int((sep < radius).sum()), on.attrs["filter_infeasible_ticks"]
             print(f"{n:>7} {t1 - t0:>8.2f} {t2 - t1:>8.2f} {(t2 - t1) / (t1 - t0):>6.2f} "
                   f"{np.nanmin(sep):>10.4g} {bad:>5} {infeasible:>7} {e[0]:>9.3g} "
-                  f"{e[1]:>9.3g}")  # fmt: skip
+                  f"{e[1]:>9.3g} {on.attrs['filter_active_s']:>8.1f}")  # fmt: skip
 
 
 if __name__ == "__main__":
