@@ -34,7 +34,7 @@ from formflight.cli import main
 from formflight.errors import OutputExistsError, ScenarioError
 from formflight.results.output import load_dataset
 from formflight.scenario import parse_document, read_document
-from tests.dask_clusters import loopback_cluster
+from tests.dask_clusters import loopback_cluster, vehicle_scenario
 
 ROOT = Path(__file__).resolve().parents[1]
 PAPER = ROOT / "examples" / "paper.toml"
@@ -124,6 +124,8 @@ def test_an_existing_cluster_through_scheduler_gives_the_same_dataset(
     base, out, _ = local_sweep
     port = _free_port()
     env = {**os.environ, "PYTHONPATH": str(ROOT)}
+    elsewhere = tmp_path / "worker"
+    elsewhere.mkdir()
     dask = [str(Path(sys.executable).with_name("dask"))]
     if not Path(dask[0]).exists():
         dask = [sys.executable, "-m", "dask"]
@@ -137,8 +139,9 @@ def test_an_existing_cluster_through_scheduler_gives_the_same_dataset(
     try:
         address = f"tcp://127.0.0.1:{port}"
         procs.append(
-            subprocess.Popen(
+            subprocess.Popen(  # in a folder of its own: it reads no scenario's files
                 [*dask, "worker", address, "--nthreads", "1", "--no-dashboard"],
+                cwd=elsewhere,
                 **quiet,  # type: ignore[call-overload]
             )
         )
@@ -159,6 +162,18 @@ def test_an_existing_cluster_through_scheduler_gives_the_same_dataset(
             [*GRID, str(base), "--out", str(tmp_path / "remote"), "--scheduler", address],
         )
         assert res.exit_code == 0, res.output
+        # a vehicle's parameter file beside the scenario, which the worker never sees
+        vehicle = tmp_path / "vehicle"
+        vehicle.mkdir()
+        quad = vehicle_scenario(vehicle)
+        res = CliRunner().invoke(
+            main,
+            ["sweep", str(quad), "--vary", "gains.kappa=1,2", "--scheduler", address,
+             "--out", str(vehicle / "out"), "--no-progress"],
+        )  # fmt: skip
+        assert res.exit_code == 0, res.output
+        ds = load_dataset(vehicle / "out" / "sweep.nc")
+        assert (ds["status"].values == 0).all() and np.isfinite(ds["final_error"].values).all()
     finally:
         for p in reversed(procs):
             p.terminate()

@@ -4,10 +4,8 @@ checks a grid by its values, not point by point."""
 
 from __future__ import annotations
 
-import copy
 import os
 import time
-import tomllib
 from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
@@ -20,9 +18,8 @@ from formflight.campaign import execute, parse_vary, points, run_campaign
 from formflight.campaign.execute import SPOT_MAX, spot_points
 from formflight.campaign.point import run_point
 from formflight.cli import main
-from formflight.plants.vehicle import named_params
 from formflight.scenario import read_document
-from tests.dask_clusters import loopback_cluster
+from tests.dask_clusters import crazyflies, loopback_cluster, vehicle_file
 from tests.malformed import write_doc
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -170,36 +167,14 @@ def test_the_spot_check_covers_every_value_of_every_key_in_few_builds() -> None:
     assert len(spot_points(points(base, many, 1, 0), many)) == SPOT_MAX
 
 
-def _vehicle_file(tmp: Path, mass: float) -> None:
-    params = named_params("crazyflie")
-    params = {k: (v.tolist() if isinstance(v, np.ndarray) else v) for k, v in params.items()}
-    params["rotor_pos"] = {k: np.asarray(v).tolist() for k, v in params["rotor_pos"].items()}
-    params["mass"] = mass
-    write_doc(tmp, "quad.toml", params)
-
-
-def _crazyflies(tmp: Path) -> dict[str, Any]:
-    doc = copy.deepcopy(tomllib.loads((ROOT / "examples" / "crazyflie.toml").read_text()))
-    doc["simulation"]["duration"] = 0.5
-    doc["graph"]["edges"] = [[0, 1], [1, 2]]
-    doc["formation"] = {"offsets": [[0.0, 0.0, 0.0], [-0.5, -0.5, -0.1]]}
-    doc["drones"]["count"] = 2
-    doc["drones"]["p_init"] = [[0.0, -0.3, 0.2], [0.0, 0.3, 0.2]]
-    doc["plant"]["physics_step"] = 0.005
-    doc["plant"]["vehicle"] = "quad.toml"
-    doc["plant"].pop("wind", None)
-    doc.pop("safety", None)
-    return doc
-
-
 def test_a_vehicle_file_travels_with_its_points_and_is_in_their_hash(
     tmp_path: Path, monkeypatch: pytest.MonkeyPatch
 ) -> None:
     """The client reads the parameter file (relative to the scenario file) once; the
     workers fly from the shipped bytes even where the file is not (here: removed, and the
     worker in another folder); a changed file is a new point, not a stale record."""
-    _vehicle_file(tmp_path, 0.03)
-    doc = _crazyflies(tmp_path)
+    vehicle_file(tmp_path, 0.03)
+    doc = crazyflies(tmp_path)
     source = str(write_doc(tmp_path, "cf.toml", doc))
     vary = [parse_vary("gains.kappa=1,2")]
     pts = points(doc, vary, 1, 0, source)
@@ -213,6 +188,6 @@ def test_a_vehicle_file_travels_with_its_points_and_is_in_their_hash(
     assert record["status"] == "ok", record["reason"]
     record, _ = run_point(pts[0].doc, source, "cf", False, {})
     assert record["status"] == "failed" and "plant.vehicle" in record["reason"]
-    _vehicle_file(tmp_path, 0.031)
+    vehicle_file(tmp_path, 0.031)
     changed = points(doc, vary, 1, 0, source)
     assert changed[0].digest != first and changed[0].doc == pts[0].doc
