@@ -258,3 +258,18 @@ def test_each_drone_process_flies_its_own_schedule_as_the_engine() -> None:
         eng.step()
         p.append(eng.state.p.copy())
     np.testing.assert_allclose(res.p, np.array(p), rtol=0, atol=1e-9)
+
+
+def test_the_report_draws_the_shapes() -> None:
+    from formflight.results.interactive import report_html
+    from formflight.results.show_figure import shapes_figure
+
+    sc = _show().with_settings(duration=4.0)
+    ds = simulate(sc)
+    fig = shapes_figure(ds)
+    assert fig is not None and len(fig.data) == 3  # the start and two entries
+    np.testing.assert_allclose(
+        np.asarray(fig.data[2].x, dtype=float), sc.show.slots[2, :, 0], atol=1e-5
+    )
+    assert "<h2>Shapes</h2>" in report_html(ds)
+    assert shapes_figure(simulate(replace(sc, show=None))) is None

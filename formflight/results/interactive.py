@@ -25,6 +25,7 @@ import xarray as xr
 from . import describe
 from .animate import LEADER_COLOR, drone_colors
 from .metrics import Summary, summarize, tail_error
+from .show_figure import shapes_figure
 
 #: slider frames of the 3-D view, at most
 MAX_FRAMES = 100
@@ -501,6 +502,9 @@ def report_html(ds: xr.Dataset) -> str:
         ),
         ("Separation", "", separation_figure(ds)),
     ]
+    shapes = shapes_figure(ds)
+    if shapes is not None:
+        sections.insert(1, ("Shapes", "The show's shapes, one at a time (the menu).", shapes))
     if "link_from" in ds:
         sections.append(("Links", "The network model's per-link statistics.", links_figure(ds)))
     if "skipped" in ds:
