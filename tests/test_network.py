@@ -8,6 +8,8 @@ from dataclasses import replace
 
 import numpy as np
 import pytest
+from hypothesis import given
+from hypothesis import strategies as st
 
 from formflight.engines import simulate
 from formflight.engines.continuous import gain_solver
@@ -252,6 +254,11 @@ def _text(extra: str, mode: str = "sampled") -> str:
             "network.switching.order[1]",
         ),
         ("[network.switching]\nkind = 'random'\ngraphs = [[[0, 1]]]\n", "network.switching.dwell"),
+        (  # two times on one controller tick: the first graph would never fly
+            "[network.switching]\nkind = 'schedule'\ngraphs = [[[0, 1]], [[0, 2]]]\n"
+            "times = [1.001, 1.004]\n",
+            "network.switching.times",
+        ),
         (
             "[network.switching]\nkind = 'random'\ngraphs = [[[0, 7]]]\ndwell = 1\n",
             "network.switching.graphs[0][0]",
@@ -262,6 +269,24 @@ def test_bad_network_tables_name_the_field(extra, field):
     with pytest.raises(ScenarioError) as exc:
         loads_scenario(_text(extra))
     assert exc.value.field == field
+
+
+@given(
+    rate=st.sampled_from([10.0, 20.0, 50.0, 100.0, 250.0]),
+    k=st.integers(0, 10_000),
+    frac=st.floats(0.0, 1.0, exclude_max=True),
+)
+def test_a_switch_holds_from_the_first_tick_at_or_after_its_time(rate, k, frac):
+    """``from times[k] on``: a time on a tick is that tick (whatever its float rounding),
+    a time between two ticks the later, never the nearest (up to half a period early)."""
+    from formflight.network import switch_tick
+
+    dt = 1.0 / rate
+    t = (k + frac) * dt
+    tick = switch_tick(t, rate)
+    assert tick * dt >= t - 1e-9 * dt and (tick - 1) * dt < t
+    assert switch_tick(k * dt, rate) == k
+    assert switch_tick(k / rate, rate) == k
 
 
 def test_continuous_file_with_network_is_refused():

@@ -27,7 +27,7 @@ import scipy.sparse
 from ..core.leader import companion
 from ..core.zoh import expm_batched
 from ..kernels import HeldInputs, Neighbours
-from ..network import LinkBank, LinkChannel, Trigger, graph_sequence, message_bytes
+from ..network import LinkBank, LinkChannel, Trigger, graph_sequence, message_bytes, switch_tick
 from ..scenario.model import Scenario
 
 
@@ -48,7 +48,7 @@ def network_graphs(scenario: Scenario) -> tuple[list[scipy.sparse.csr_array], di
             src, dst = pos[e[:, 0].astype(np.int64)], pos[e[:, 1].astype(np.int64)]
             adjs.append(scipy.sparse.csr_array((e[:, 2], (dst, src)), shape=(n + 1, n + 1)))
         seq = graph_sequence(net.switching, s.duration)
-    return adjs, {round(t * s.rate_hz): g for t, g in seq}
+    return adjs, {switch_tick(t, s.rate_hz): g for t, g in seq}
 
 
 def union_of(adjs: list[scipy.sparse.csr_array]) -> scipy.sparse.csr_array:

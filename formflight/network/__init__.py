@@ -20,3 +20,4 @@ from .model import Switching as Switching
 from .model import Trigger as Trigger
 from .switching import graph_sequence as graph_sequence
 from .switching import joint_reachability as joint_reachability
+from .switching import switch_tick as switch_tick

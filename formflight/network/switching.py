@@ -10,6 +10,13 @@ from .model import Switching
 SWITCH_TAG = 0x53574954  # "SWIT"
 
 
+def switch_tick(t: float, rate_hz: float) -> int:
+    """The controller tick from which a switch at ``t`` s holds: the first tick at or after
+    it (``from times[k] on``, as a dropout's start; ``1e-9`` absorbs the rounding of a time
+    given on a tick)."""
+    return int(np.ceil(t * rate_hz - 1e-9))
+
+
 def graph_sequence(sw: Switching, duration: float) -> list[tuple[float, int]]:
     """``[(start s, graph index), ...]`` over ``[0, duration]``; index -1 is the scenario's
     own graph (before a schedule's first time)."""

@@ -20,7 +20,7 @@ from ..core.graph import Graph, paper_graph
 from ..core.leader import Leader, paper_leader
 from ..core.plant import Plant
 from ..errors import ScenarioError, control_character, quoted
-from ..network import NetworkModel
+from ..network import NetworkModel, switch_tick
 from ..plants import Actuation, VehicleSpec
 from ..safety import BarrierFilter
 from ..shows.plan import ShowPlan
@@ -435,6 +435,18 @@ def switching_error(network: NetworkModel, settings: SimulationSettings) -> None
     the controller ticks or more than :data:`MAX_SWITCHES` times (bounded before any graph
     sequence is made)."""
     sw = network.switching
+    if sw is not None and sw.kind == "schedule":
+        ticks = [switch_tick(t, settings.rate_hz) for t in sw.times]
+        for k in range(len(ticks) - 1):
+            if ticks[k] == ticks[k + 1] and sw.times[k] <= settings.duration:
+                raise ScenarioError(
+                    "network.switching.times",
+                    f"times[{k}] = {sw.times[k]:g} s and times[{k + 1}] = {sw.times[k + 1]:g} "
+                    f"s fall on one controller tick (tick {ticks[k]} at {settings.rate_hz:g} "
+                    "Hz: a graph holds from the first tick at or after its time), so the "
+                    "first would never fly; space them at least one period "
+                    f"({1.0 / settings.rate_hz:g} s) apart",
+                )
     if sw is not None and sw.kind == "random":
         period = 1.0 / settings.rate_hz
         if sw.dwell < period * (1 - 1e-9):
