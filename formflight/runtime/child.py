@@ -42,6 +42,7 @@ import numpy as np
 from ..blas import numerics, numerics_differ, single_threaded
 from ..results.output import AtomicFile
 from ..scenario.model import Scenario
+from .forkserver import FORK_SERVER_ENV
 from .messages import Codec, Rejection
 from .nodes import DroneNode, LeaderNode, PlantNode
 from .records import (
@@ -242,10 +243,16 @@ def _say(line: str) -> None:
             os.dup2(devnull, sys.stdout.fileno())
 
 
+def _parent_alive(spec: RunSpec) -> bool:
+    """Whether this process's parent is still the launcher, or the launcher's fork server
+    (:mod:`.forkserver`) that forked it."""
+    return os.getppid() in (spec.launcher_pid, int(os.environ.get(FORK_SERVER_ENV, -1)))
+
+
 def _orphan_cleanup(spec: RunSpec) -> None:
     """If the launcher died (this process was re-parented), remove the run folder: nobody
     will gather it, and a crashed launcher must not leave files behind."""
-    if os.getppid() != spec.launcher_pid:
+    if not _parent_alive(spec):
         shutil.rmtree(spec.run_dir, ignore_errors=True)
 
 
@@ -256,7 +263,7 @@ def _die_with_parent(spec: RunSpec) -> None:
         libc.prctl(1, signal.SIGTERM)  # PR_SET_PDEATHSIG
     except (OSError, AttributeError):
         pass
-    if os.getppid() != spec.launcher_pid:  # it died before we got here
+    if not _parent_alive(spec):  # it died before we got here
         _orphan_cleanup(spec)
         os._exit(3)
 

@@ -49,6 +49,7 @@ from ..results.output import OutputDir
 from ..scenario import Scenario, SwarmKey, load_scenario, load_swarm_key, paper_scenario
 from . import spec as rt  # resolve_key reads rt.KEY_ENV
 from .agent import swarm_plant_error
+from .forkserver import ForkServer
 from .hosts import NodeSet
 from .linkstats import links_csv
 from .lockstep import warm_up_nodes
@@ -187,6 +188,7 @@ class Launcher:
         self.session = secrets.randbits(64) if rendezvous is None else rendezvous.session
         self.swarm = f"{self.session:016x}"
         self.children: list[Child] = []
+        self.forkserver: ForkServer | None = None  # opts.fork_server: started with the nodes
         self.lines: queue.Queue[tuple[Child, str]] = queue.Queue()
         self.events: list[Event] = []
         self.failures: list[str] = []
@@ -242,6 +244,7 @@ class Launcher:
                 self.run_dir / f"{name}.{incarnation}.log",
                 self.lines,
                 pass_fds=(key_fd,),
+                server=self.forkserver,
             )
         finally:
             os.close(key_fd)
@@ -267,6 +270,8 @@ class Launcher:
                 with contextlib.suppress(subprocess.TimeoutExpired):
                     c.proc.wait(2.0)
             c.close()
+        if self.forkserver is not None:
+            self.forkserver.close()
         if not self.opts.keep_logs:
             shutil.rmtree(self.run_dir, ignore_errors=True)
 
@@ -399,6 +404,10 @@ class Launcher:
     def _spawn_all(self, kills: list[Kill]) -> dict[int, list[Child]]:
         """The plant, the leader, the drones (those this launcher runs), and a standby per
         restart to come."""
+        if self.opts.fork_server and self.forkserver is None:
+            self.forkserver = ForkServer(
+                self.spec_path, self._env(), self.run_dir / "forkserver.log", 60.0
+            )
         if self.local.plant:
             self.spawn("plant")
         if self.local.leader:

@@ -91,3 +91,6 @@ class SwarmOptions:
     ready_timeout: float = 90.0
     keep_logs: bool = False
     hosts: HostPlan | None = None  # across machines: this launcher's share (None: all here)
+    #: fork the node processes from one warm interpreter (runtime.forkserver) instead of
+    #: starting each one (imports, kernels: ~1.5 s of CPU a process)
+    fork_server: bool = False

@@ -11,6 +11,7 @@ import threading
 from pathlib import Path
 from typing import IO
 
+from .forkserver import ForkedProcess, ForkServer
 from .spec import node_name
 
 
@@ -27,6 +28,7 @@ class Child:
         log_path: Path,
         lines: queue.Queue[tuple[Child, str]],
         pass_fds: tuple[int, ...] = (),
+        server: ForkServer | None = None,
     ) -> None:
         self.role = role
         self.index = index
@@ -45,17 +47,21 @@ class Child:
         self.stalled_since: float | None = None  # wall clock of its last tick before a stall
         self.ticks_path = log_path.with_suffix(".ticks")
         self._log: IO[bytes] = open(log_path, "wb")
-        self.proc = subprocess.Popen(
-            argv,
-            stdin=subprocess.PIPE,
-            stdout=subprocess.PIPE,
-            stderr=self._log,
-            env=env,
-            pass_fds=pass_fds,
-            start_new_session=True,
-            text=True,
-            bufsize=1,
-        )
+        self.proc: subprocess.Popen[str] | ForkedProcess
+        if server is not None:  # forked from the warm interpreter: argv after the module
+            self.proc = server.spawn(argv[3:], env, self._log.fileno(), pass_fds[0])
+        else:
+            self.proc = subprocess.Popen(
+                argv,
+                stdin=subprocess.PIPE,
+                stdout=subprocess.PIPE,
+                stderr=self._log,
+                env=env,
+                pass_fds=pass_fds,
+                start_new_session=True,
+                text=True,
+                bufsize=1,
+            )
         self._reader = threading.Thread(target=self._read, args=(lines,), daemon=True)
         self._reader.start()
 
