@@ -141,3 +141,22 @@ def test_a_giant_directed_cycle_by_its_perron_root_matches_the_dense_spectrum() 
     assert abs(eig[np.argmin(eig.real)].imag) < 1e-8  # real, as Perron-Frobenius says
     assert g.min_re_eig_H == pytest.approx(want, rel=1e-8)
     assert g.spectrum_note() is not None
+
+
+def test_slow_products_hand_over_to_shift_invert(monkeypatch) -> None:
+    """A grid of drones hearing their 4 nearest (a Perron gap that shrinks with N, slow
+    for products alone): past the restarts allowed, shift-invert about 0 gives the dense
+    solver's eigenvalue, as a certified lower bound."""
+    from formflight.core import graph
+    from formflight.scenario import generators as gen
+
+    monkeypatch.setattr(graph, "_ARNOLDI_RESTARTS", 1)
+    n = DENSE_SPECTRUM_MAX + 100
+    side = 25
+    xy = np.stack(np.meshgrid(np.arange(side), np.arange(side)), -1).reshape(-1, 2)[:n]
+    points = np.column_stack([3.0 * xy, np.zeros(n)])
+    edges = gen.knn(range(1, n + 1), points, 4) + gen.leader_edges([1, 2], 1.0)
+    g = Graph.from_edges(n, edges)
+    want = float(np.linalg.eigvals(g.H.toarray()).real.min())
+    got = g.min_re_eig_H
+    assert got <= want * (1 + 1e-9) and got == pytest.approx(want, rel=1e-6)

@@ -51,6 +51,11 @@ DENSE_SPECTRUM_MAX = 400
 _BATCHED_MAX = 32
 #: the largest relative gap of the certified bounds accepted before a second method
 _BOUND_GAP = 1e-6
+#: the most Arnoldi restarts of the products-only method before shift-invert takes over:
+#: a graph of slow convergence (a grid of drones hearing their nearest, whose Perron gap
+#: shrinks as 1/N) has a sparse LU of small fill (10 s -> 1 s at 100,000 drones), while an
+#: expander (a random graph, whose LU would fill) converges well within them
+_ARNOLDI_RESTARTS = 12
 
 
 def _validated(
@@ -417,9 +422,11 @@ def min_re_eig(H: Any) -> float:
     irreducible M-matrix): its eigenvalue of smallest real part is real, with a positive
     eigenvector, and any positive ``x`` bounds it by ``min_i (Hx)_i / x_i <= lambda <=
     max_i (Hx)_i / x_i`` (Collatz-Wielandt). ARPACK gives ``x`` as the Perron vector of the
-    non-negative ``s I - H`` (``s = max_i H_ii``; only products with ``H``), or, when its
+    non-negative ``s I - H`` (``s = max_i H_ii``; only products with ``H``, at most
+    :data:`_ARNOLDI_RESTARTS` restarts), or, when it has not converged by then or its
     bounds are not within :data:`_BOUND_GAP` (relative) of each other (a non-normal ``H``
-    whose leftmost eigenvalues crowd), by shift-invert about 0 (a sparse LU of ``H``). The
+    whose leftmost eigenvalues crowd), by shift-invert about 0 (a sparse LU of ``H``; the
+    eigenvalue of smallest real part of an M-matrix is also its smallest in modulus). The
     lower bound is returned: it is never above the true value.
     """
     import scipy.sparse
@@ -436,13 +443,13 @@ def min_re_eig(H: Any) -> float:
     lo, hi = -math.inf, math.inf
     try:
         _, vec = scipy.sparse.linalg.eigs(
-            B, k=1, which="LR", tol=1e-12, ncv=min(n - 1, 40), maxiter=100 * n,
+            B, k=1, which="LR", tol=1e-12, ncv=min(n - 1, 40), maxiter=_ARNOLDI_RESTARTS,
             v0=np.ones(n),  # positive, as the Perron vector; and deterministic
         )  # fmt: skip
         lo, hi = _collatz_wielandt(M, vec)
     except scipy.sparse.linalg.ArpackNoConvergence:
         pass
-    if not hi - lo <= _BOUND_GAP * max(abs(hi), 1e-300):
+    if not (math.isfinite(hi - lo) and hi - lo <= _BOUND_GAP * max(abs(hi), 1e-300)):
         try:
             _, vec = scipy.sparse.linalg.eigs(
                 scipy.sparse.csc_array(M), k=1, sigma=0.0, which="LM", tol=1e-12
