@@ -202,7 +202,7 @@ def test_the_feedforward_makes_a_transition_free_under_the_nominal_model(mode: s
     """With the nominal model true, ``x - (p_f - p_f(0), p_f')`` flies the constant
     formation's closed loop exactly (docs/theory.md): the tracking error of the show is
     that of the same flight without the schedule, to the integrator's tolerance
-    (continuous) or to the O(dt) of a feedforward held over a period (sampled); without
+    (continuous) or to the O(dt^2) of a feedforward held over a period (sampled); without
     the feedforward a transition costs metres."""
     sc = _show().with_settings(mode=mode, rtol=1e-9, atol=1e-11)
     assert sc.show is not None
@@ -212,7 +212,8 @@ def test_the_feedforward_makes_a_transition_free_under_the_nominal_model(mode: s
         ds = simulate(replace(sc, show=replace(sc.show, feedforward=ff)))
         cost[ff] = float(np.abs(ds.e.values - const.e.values).max())
         assert "p_f" in ds and "slot" in ds
-    bound = 1e-5 if mode == "continuous" else 0.05
+    # sampled: the nominal-model term held over a period from its middle, O(dt^2)
+    bound = 1e-5 if mode == "continuous" else 2e-3
     assert cost["slot"] < bound
     assert cost["none"] > 0.5
 

@@ -155,7 +155,11 @@ class SampledSwarm:
         self._refresh()  # the gains this tick applies (step() then finds nothing to do)
         st, sc = self.state, self.scenario
         p0 = sc.leader.W0 @ st.r0
-        pf, ff = (sc.formation, None) if self.slots is None else self.slots.at(st.t, self.model.K)
+        pf, ff = (
+            (sc.formation, None)
+            if self.slots is None
+            else self.slots.at(st.t, self.model.K, self.dt)
+        )
         u = self._ticks.control()
         out = {
             "p": st.p,
@@ -191,7 +195,7 @@ class SampledSwarm:
         self.tick += 1
         ff = None
         if self.slots is not None:  # this tick's slots, into the offsets the law reads
-            self.pf[:], ff = self.slots.at(self.state.t, self.model.K)
+            self.pf[:], ff = self.slots.at(self.state.t, self.model.K, self.dt)
         if self.true_plant is None:
             u = self._ticks.advance(held)
             if ff is None:

@@ -39,11 +39,14 @@ class MovingSlots:
         self.E_nom = np.asarray(scenario.plant.E_nom, dtype=float)[rows]
         self.Gamma_nom = np.asarray(scenario.plant.Gamma_nom, dtype=float)[rows]
 
-    def at(self, t: float, K: np.ndarray | None) -> tuple[np.ndarray, np.ndarray | None]:
+    def at(
+        self, t: float, K: np.ndarray | None, hold: float | None = None
+    ) -> tuple[np.ndarray, np.ndarray | None]:
         """``p_f(t)`` (N, 3) m and the feedforward (N, 3) m/s^2 at ``t`` s with the drones'
-        gains ``K`` (N, 3, n) (:meth:`feed`)."""
+        gains ``K`` (N, 3, n) (:meth:`feed`); ``hold``: the command is held for that many
+        seconds (a sampled law), its nominal-model term taken at the period's middle."""
         pf, pf_dot, pf_ddot = self.schedule.at(t)
-        return pf, self.feed(t, pf, pf_dot, pf_ddot, K)
+        return pf, self.feed(t, pf, pf_dot, pf_ddot, K, hold)
 
     def feed(
         self,
@@ -52,16 +55,21 @@ class MovingSlots:
         pf_dot: np.ndarray,
         pf_ddot: np.ndarray,
         K: np.ndarray | None,
+        hold: float | None = None,
     ) -> np.ndarray | None:
         """The feedforward (N, 3) at ``t`` s of the slots ``pf`` and their derivatives
-        (N, 3) with the gains ``K`` (N, 3, n): None with ``feedforward = "none"`` and before
-        the first entry (nothing has moved: it would be zero)."""
-        if self.mode == "none" or self.schedule.entry(t) == 0:
+        (N, 3) with the gains ``K`` (N, 3, n), for a command held ``hold`` s (None: not
+        held): None with ``feedforward = "none"`` and while nothing has moved yet (it
+        would be zero)."""
+        if self.mode == "none" or self.schedule.entry(t + (hold or 0.0)) == 0:
             return None
         if self.mode == "slot" and K is None:
             raise ValueError("feedforward = 'slot' needs the drones' gains")
         gain = K if self.mode == "slot" else None
-        return feedforward(pf, pf_dot, pf_ddot, self.start, self.E_nom, self.Gamma_nom, gain)
+        mid = None if hold is None else self.schedule.at(t + 0.5 * hold)[1:]
+        return feedforward(
+            pf, pf_dot, pf_ddot, self.start, self.E_nom, self.Gamma_nom, gain, model_at=mid
+        )
 
     def record(self, t: float) -> dict[str, np.ndarray]:
         """The show's variables at ``t`` s (``results.dataset.SHOW_VARIABLES``)."""

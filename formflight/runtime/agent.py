@@ -287,7 +287,7 @@ class DroneAgent:
             lead = (self.leader_weight, inbox.leader.alpha, self._used(inbox.leader, k, phat))
         ff = None
         if self.slots is not None:  # its slot now, and what its motion adds (engines.show)
-            pf, ff = self.slots.at(t, self.model.K[None])
+            pf, ff = self.slots.at(t, self.model.K[None], self.dt)
             self.formation[:] = pf[0]
         ct = self._compiled
         if ct is not None:

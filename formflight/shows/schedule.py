@@ -121,6 +121,7 @@ def feedforward(
     E_nom: np.ndarray,
     Gamma_nom: np.ndarray,
     K: np.ndarray | None,
+    model_at: tuple[np.ndarray, np.ndarray] | None = None,
 ) -> np.ndarray:
     """(N, 3) m/s^2 (command units): what a moving slot adds to each drone's command.
 
@@ -130,8 +131,11 @@ def feedforward(
     constant-formation closed loop exactly under the nominal model (docs/theory.md,
     "Formations that change in flight"). ``K`` (N, 3, n) the drones' current gains, or
     None for the first term alone. ``E_nom, Gamma_nom`` (N, 3, 3); the rest (N, 3).
+    ``model_at``: the ``(p_f', p_f'')`` the first term takes instead (a sampled law holds
+    the command over a period: those of the period's middle, O(dt^2) against O(dt)).
     """
-    rhs = pf_ddot - np.einsum("nij,nj->ni", E_nom, pf_dot)
+    d1, d2 = (pf_dot, pf_ddot) if model_at is None else model_at
+    rhs = d2 - np.einsum("nij,nj->ni", E_nom, d1)
     u = np.linalg.solve(Gamma_nom, rhs[..., None])[..., 0]
     if K is not None:
         u -= np.einsum("nij,nj->ni", K[:, :, :3], pf - pf_start)
