@@ -1,6 +1,7 @@
 """Runtime headroom: ``formflight swarm`` with N drone processes at 100 Hz on this machine.
 
     python benchmarks/swarm_headroom.py [--n 5 12 25] [--duration 60] [--rate 100] [--seed 1]
+                                        [--no-fork-server]
 
 For each N the launcher API (:func:`formflight.runtime.launcher.run_swarm`, what
 ``formflight swarm`` runs) flies a random sparse swarm (``_swarms.random_sparse_swarm``:
@@ -21,6 +22,9 @@ sampled-data engine flies the same scenario. One row per N:
 * ``cpu %``: CPU time of each node process over the flight, % of one core (median and
   max over processes; from ``/proc/<pid>/stat``, sampled every second), and the share of it
   spent on Zenoh's threads (``app``/``rx``/``tx``/``net``/``acc``, by thread name);
+* ``RSS MiB``: the largest resident memory of each node process (``VmRSS``, sampled every
+  second; forked processes count the pages they share with the fork server in each),
+  median and max over processes;
 * ``others``: cores busy with other work during the flight (the machine's CPU time from
   ``/proc/stat`` less this process's and its children's), of ``os.cpu_count()``;
 * ``load``: ``/proc/loadavg`` (1 min) at the end of the flight (it counts this run's own
@@ -76,6 +80,18 @@ def _cpu_of(pid: int) -> tuple[float, float] | None:
     return total, zenoh
 
 
+def _rss(pid: int) -> float | None:
+    """Resident memory of process ``pid`` (MiB), or None if gone."""
+    try:
+        with open(f"/proc/{pid}/status") as fh:
+            for line in fh:
+                if line.startswith("VmRSS:"):
+                    return int(line.split()[1]) / 1024
+    except OSError:
+        return None
+    return None
+
+
 def _busy() -> float:
     """CPU seconds the whole machine has been busy (every state but idle and iowait)."""
     with open("/proc/stat") as fh:
@@ -103,6 +119,8 @@ class Sampler:
     """CPU seconds of every child process, sampled every second until :meth:`stop`."""
 
     history: dict[int, list[tuple[float, float, float]]] = field(default_factory=dict)
+    #: largest resident memory seen of each process (MiB)
+    rss: dict[int, float] = field(default_factory=dict)
     #: (time, CPU seconds of the whole machine, of this process)
     machine: list[tuple[float, float, float]] = field(default_factory=list)
     _done: threading.Event = field(default_factory=threading.Event)
@@ -119,6 +137,9 @@ class Sampler:
                 c = _cpu_of(pid)
                 if c is not None:
                     self.history.setdefault(pid, []).append((now, *c))
+                m = _rss(pid)
+                if m is not None:
+                    self.rss[pid] = max(m, self.rss.get(pid, 0.0))
             own = os.times()
             self.machine.append((now, _busy(), own.user + own.system))
 
@@ -178,8 +199,12 @@ def _startup(run_dir: Path) -> dict[str, float]:
     return out
 
 
-def _node_misses(run: SwarmRun, sc: Scenario, leader_sent: np.ndarray) -> tuple[int, int, int]:
-    """(node-ticks with a miss, node-ticks, link-ticks) from the recorded inputs, with the
+def _node_misses(
+    run: SwarmRun, sc: Scenario, leader_sent: np.ndarray
+) -> tuple[int, int, int, np.ndarray]:
+    """(node-ticks with a miss, node-ticks, link-ticks, clean (N,) bool: drones none of
+    whose inputs, control link or upstream drones ever missed, or skipped a tick, so that
+    they fly the engine's flight) from the recorded inputs, with the
     report's rule: at tick ``k`` an input misses when the message for ``t_k`` was sent and
     an older one was used (no ``[network]`` table: a drone sends ``t_{k+1}`` and ``u_k`` at
     each tick it runs, the plant every state)."""
@@ -190,6 +215,7 @@ def _node_misses(run: SwarmRun, sc: Scenario, leader_sent: np.ndarray) -> tuple[
         i: np.concatenate([inc.ticks["tick"] for inc in incs]) for i, incs in timing.drones.items()
     }
     missed = ticks = links = 0
+    dirty = np.zeros(sc.n_drones + 1, dtype=bool)  # 1-based
     for i, incs in timing.drones.items():
         nbs = in_neighbours(sc, i)
         hears = float(sc.graph.leader_weights[i - 1]) > 0
@@ -203,6 +229,7 @@ def _node_misses(run: SwarmRun, sc: Scenario, leader_sent: np.ndarray) -> tuple[
             if hears:
                 bad |= np.isin(k, leader_sent) & (r["leader_seq"] < k)
             missed += int(bad.sum())
+            dirty[i] |= bool(bad.any()) or bool((r["elapsed"] > 1).any()) or len(incs) > 1
             ticks += len(r)
             links += (len(nbs) + 1 + hears) * len(r)
     applied = timing.plant_applied  # (T, N): the plant at tick k applies u for tick k
@@ -210,10 +237,15 @@ def _node_misses(run: SwarmRun, sc: Scenario, leader_sent: np.ndarray) -> tuple[
     sent = np.stack(
         [np.isin(k, ticked.get(i, np.zeros(0))) for i in range(1, applied.shape[1] + 1)], 1
     )
-    missed += int((sent & (applied < k[:, None])).any(axis=1).sum())
+    late = sent & (applied < k[:, None])
+    missed += int(late.any(axis=1).sum())
     ticks += len(applied)
     links += applied.size
-    return missed, ticks, links
+    dirty[1:] |= late.any(axis=0)
+    dirty[[i for i in range(1, sc.n_drones + 1) if i not in timing.drones]] = True
+    for i in range(1, sc.n_drones + 1):  # the graph is acyclic: upstream first
+        dirty[i] |= any(dirty[j] for j in in_neighbours(sc, i))
+    return missed, ticks, links, ~dirty[1:]
 
 
 def one(n: int, duration: float, rate: float, seed: int, fork: bool = False) -> dict[str, Any]:
@@ -238,6 +270,7 @@ def one(n: int, duration: float, rate: float, seed: int, fork: bool = False) -> 
     assert isinstance(run, SwarmRun) and run.run_dir is not None  # one machine: the recorder
     epoch, leader_sent = _leader(run.run_dir, 1.0 / rate)
     cpu, zenoh_share = sampler.usage(epoch)
+    rss = np.array([sampler.rss[p] for p in sampler.history if p in sampler.rss])
     others = sampler.others(epoch)
     startup = _startup(run.run_dir)
     shutil.rmtree(run.run_dir, ignore_errors=True)
@@ -245,12 +278,14 @@ def one(n: int, duration: float, rate: float, seed: int, fork: bool = False) -> 
     by_kind: dict[str, int] = {}
     for link in run.links:  # kinds: drone (graph edges), leader, state, control
         by_kind[link.kind] = by_kind.get(link.kind, 0) + link.deadline_misses
-    node_missed, node_ticks, link_ticks = _node_misses(run, sc, leader_sent)
+    node_missed, node_ticks, link_ticks, clean = _node_misses(run, sc, leader_sent)
     busy = np.concatenate(
         [inc.ticks["busy"] for incs in run.timing.drones.values() for inc in incs]
     )
     engine = simulate_sampled(sc)
-    dp = float(np.nanmax(compare_positions(run.dataset, engine)))
+    per_drone = compare_positions(run.dataset, engine)
+    dp = float(np.nanmax(per_drone))
+    dp_clean = float(per_drone[clean].max()) if clean.any() else float("nan")
     return {
         "n": n,
         "procs": n + 2,
@@ -261,10 +296,14 @@ def one(n: int, duration: float, rate: float, seed: int, fork: bool = False) -> 
         "node_pct": 100 * node_missed / node_ticks,
         "skipped": sum(run.skipped.values()),
         "dp": dp,
+        "clean": int(clean.sum()),
+        "dp_clean": dp_clean,
         "busy50": 1e3 * float(np.median(busy)),
         "busy99": 1e3 * float(np.percentile(busy, 99)),
         "cpu_med": float(np.median(cpu)) if cpu.size else float("nan"),
         "cpu_max": float(cpu.max()) if cpu.size else float("nan"),
+        "rss_med": float(np.median(rss)) if rss.size else float("nan"),
+        "rss_max": float(rss.max()) if rss.size else float("nan"),
         "zenoh": 100 * zenoh_share,
         "load": load,
         "others": others,
@@ -278,7 +317,8 @@ def one(n: int, duration: float, rate: float, seed: int, fork: bool = False) -> 
 def _table(rows: list[dict[str, Any]]) -> str:
     head = (
         "|   N | procs | start s | ticks | misses | miss % | node % | skipped | max dp m "
-        "| tick ms p50/p99 | cpu % med/max | zenoh % | others | load | wall s |"
+        "| tick ms p50/p99 | cpu % med/max | zenoh % | RSS MiB med/max | others | load "
+        "| wall s |"
     )
     out = [head, "|" + "|".join("-" * (len(c)) for c in head.split("|")[1:-1]) + "|"]
     for r in rows:
@@ -287,6 +327,7 @@ def _table(rows: list[dict[str, Any]]) -> str:
             f"| {r['misses']:>6} | {r['miss_pct']:>6.3f} | {r['node_pct']:>6.2f} "
             f"| {r['skipped']:>7} | {r['dp']:>8.2g} | {r['busy50']:>7.2f}/{r['busy99']:<7.2f} "
             f"| {r['cpu_med']:>6.1f}/{r['cpu_max']:<6.1f} | {r['zenoh']:>7.0f} "
+            f"| {r['rss_med']:>7.0f}/{r['rss_max']:<7.0f} "
             f"| {r['others']:>6.2f} | {r['load']:>4.1f} | {r['wall']:>6.1f} |"
         )
     return "\n".join(out)
@@ -300,8 +341,10 @@ def main() -> None:
     ap.add_argument("--seed", type=int, default=1)
     ap.add_argument(
         "--fork-server",
-        action="store_true",
-        help="fork the node processes from one warm interpreter (SwarmOptions.fork_server)",
+        action=argparse.BooleanOptionalAction,
+        default=True,
+        help="fork the node processes from one warm interpreter (SwarmOptions.fork_server; "
+        "--no-fork-server: start each one, as formflight swarm does by default)",
     )
     args = ap.parse_args()
     load = Path("/proc/loadavg").read_text().split()[0]
@@ -324,6 +367,11 @@ def main() -> None:
         print(f"#   N = {n} start-up per process (s): {steps}", flush=True)
         kinds = ", ".join(f"{k} {v}" for k, v in r["by_kind"].items())
         print(f"#   N = {n} misses by link kind: {kinds}", flush=True)
+        print(
+            f"#   N = {n}: {r['clean']} drones with no miss upstream (inputs, control, "
+            f"ticks): max |p - p_engine| {r['dp_clean']:.3g} m",
+            flush=True,
+        )
     print(_table(rows))
 
 

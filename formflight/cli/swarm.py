@@ -122,6 +122,12 @@ def _zero_after(zero_after: float | None, old_hold: float | None) -> float:
     help="Keep the raw per-process logs in DIR/logs (with --force an earlier DIR/logs is "
     "replaced).",
 )
+@click.option(
+    "--fork-server",
+    is_flag=True,
+    help="Fork the node processes from one warm interpreter (imports and kernels loaded "
+    "once) instead of starting each: every node ready in milliseconds.",
+)
 @click.option("--force", is_flag=True, help=FORCE_HELP)
 @click.option("--no-progress", is_flag=True, help="Hide the progress bar.")
 @stoppable
@@ -144,6 +150,7 @@ def swarm(
     host: str | None,
     safety_radius: float | None,
     keep_logs: bool,
+    fork_server: bool,
     force: bool,
     no_progress: bool,
     **filter_flags: Any,
@@ -195,6 +202,7 @@ def swarm(
         progress=not no_progress,
         keep_logs=keep_logs,
         hosts=plan,
+        fork_server=fork_server,
     )
     if restart_after is not None and not (restart_after >= 0):
         raise ScenarioError("--restart-after", "must be >= 0 s")

@@ -46,7 +46,6 @@ from .messages import (
     Source,
     control_message,
     drone_message,
-    state_message,
 )
 from .netlayer import SendRules
 from .records import (
@@ -341,17 +340,18 @@ class PlantNode(_Receiver):
             self.sensing = Sensing(scenario)
         for i in range(1, self.n + 1):
             transport.subscribe(control_key(swarm, i), self.inbox.deliver)
+        self._state_keys = [state_key(swarm, i) for i in range(1, self.n + 1)]
 
     def publish_states(self, k: int) -> None:
         """Send every drone its state ``x_i(t_k)`` (and, with the safety filter, then what
         it senses at ``t_k``)."""
         now = self.clock()
         p, v = self.model.p, self.model.v
-        for i in range(1, self.n + 1):
-            self.transport.publish(
-                state_key(self.swarm, i),
-                self.codec.encode(state_message(i, k, p[i - 1], v[i - 1], now)),
-            )
+        x = np.concatenate([p, v], axis=1)  # (N, 6): one array, a read-only row a message
+        x.setflags(write=False)
+        publish, encode = self.transport.publish, self.codec.encode
+        for i, key in enumerate(self._state_keys, start=1):
+            publish(key, encode(Message(Kind.STATE, PLANT_ID, i, k, x[i - 1], now)))
         if self.sensing is not None:
             for i, msg in enumerate(self.sensing.messages(k, p, v, now), start=1):
                 self.transport.publish(sensed_key(self.swarm, i), self.codec.encode(msg))
