@@ -274,3 +274,25 @@ def test_the_report_draws_the_shapes() -> None:
     )
     assert "<h2>Shapes</h2>" in report_html(ds)
     assert shapes_figure(simulate(replace(sc, show=None))) is None
+
+
+def test_a_campaign_ships_the_points_files(tmp_path: Path) -> None:
+    """A sweep's client reads a show's points files once and ships them (their hashes in
+    the point's): a worker builds the scenario from the bundle, not the disk."""
+    from formflight.scenario.files import bundled, hashes, read_bundle, references
+    from formflight.scenario.read import read_document
+
+    pts = np.array([[0.0, 0, 0], [2, 0, 0], [0, 2, 0], [2, 2, 0]])
+    (tmp_path / "p.csv").write_text("\n".join(",".join(map(str, p)) for p in pts))
+    entries = '[[formation.schedule]]\nt = 1.0\ntransition = 2.0\nfile = "p.csv"\n'
+    path = tmp_path / "show.toml"
+    path.write_text(SHOW.format(entries=entries, assign="index"))
+    doc = read_document(path)
+    assert references(doc) == [("formation.schedule[0].file", "p.csv")]
+    bundle = read_bundle(doc, str(path))
+    assert list(hashes(bundle)) == ["p.csv"]
+    (tmp_path / "p.csv").unlink()
+    with bundled(bundle):
+        sc = parse_document(doc, str(path)).scenario()
+    assert sc.show is not None
+    np.testing.assert_array_equal(sc.show.shapes[1], pts)

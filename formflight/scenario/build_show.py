@@ -4,7 +4,9 @@ slots assigned (``formation.assign``) before the flight (:mod:`formflight.shows.
 
 from __future__ import annotations
 
+import io
 import math
+import re
 from collections.abc import Callable
 from pathlib import Path
 from typing import Any
@@ -14,8 +16,8 @@ import numpy as np
 from ..errors import ScenarioError
 from ..shows.plan import ShowPlan, make_plan
 from ..shows.schedule import schedule_error
+from .files import referenced_bytes
 from .messages import join
-from .read import regular_file
 from .shape_schema import FormationModel, ScheduleEntryModel, ShapeParams
 from .values import Ctx, is_number, vec3, vectors
 
@@ -52,8 +54,11 @@ def build_show(
         raise ctx.error(join(join("formation.schedule", k), key), message)
     try:
         plan = make_plan(np.stack(shapes), times, transitions, p_start, m.assign, m.feedforward)
-    except ScenarioError as exc:
-        raise ctx.error(exc.field, exc.message) from None
+    except ScenarioError as exc:  # the assignment's: shapes[k] is this file's entry k - 1
+        found = re.fullmatch(r"shapes\[(\d+)\]", exc.field)
+        k = -1 if found is None else int(found.group(1))
+        where = "formation" if k <= 0 else join("formation.schedule", k - 1)
+        raise ctx.error(where, f"formation.assign = {m.assign!r}: {exc.message}") from None
     return plan.slots[0], plan
 
 
@@ -105,39 +110,37 @@ def rotation_matrix(ctx: Ctx, rotation: Any, path: str) -> np.ndarray:
 
 def read_points(ctx: Ctx, name: str, path: str, n: int) -> np.ndarray:
     """(N, 3) points of a ``.csv`` (x, y, z or x, y per line, comma separated, one header
-    line allowed) or ``.npy`` file, relative to the scenario file's folder; two columns
-    put the points in the plane z = 0."""
-    file = Path(name)
-    if not file.is_absolute() and ctx.source is not None:
-        file = Path(ctx.source).parent / file
+    line allowed) or ``.npy`` file, relative to the scenario file's folder (or from a
+    campaign's bundle: :func:`scenario.files.referenced_bytes`); two columns put the
+    points in the plane z = 0."""
+    suffix = Path(name).suffix.lower()
+    if suffix not in (".csv", ".npy"):
+        raise ctx.error(path, f"{name}: give a .csv or .npy file of points")
     try:
-        regular_file(file)
+        data = referenced_bytes(ctx, path, name)
     except ScenarioError as exc:
-        raise ctx.error(path, f"{file}: {exc.message}") from None
-    if file.stat().st_size > MAX_POINTS_BYTES:
-        raise ctx.error(path, f"{file}: larger than {MAX_POINTS_BYTES >> 20} MiB")
-    suffix = file.suffix.lower()
+        raise ctx.error(path, exc.message) from None
+    if len(data) > MAX_POINTS_BYTES:
+        raise ctx.error(path, f"{name}: larger than {MAX_POINTS_BYTES >> 20} MiB")
     try:
         if suffix == ".npy":
-            pts = np.load(file, allow_pickle=False)
-        elif suffix == ".csv":
-            text = file.read_text(encoding="utf-8").splitlines()
+            pts = np.load(io.BytesIO(data), allow_pickle=False)
+        else:
+            text = data.decode("utf-8").splitlines()
             first = text[0].split(",") if text else []
             skip = 0 if first and all(_numeric(c) for c in first) else 1
             pts = np.loadtxt(text[skip:], delimiter=",", ndmin=2, dtype=float)
-        else:
-            raise ctx.error(path, f"{file}: give a .csv or .npy file of points")
     except (OSError, ValueError, UnicodeDecodeError) as exc:
-        raise ctx.error(path, f"{file}: not a table of numbers ({exc})") from None
+        raise ctx.error(path, f"{name}: not a table of numbers ({exc})") from None
     pts = np.asarray(pts, dtype=float)
     if pts.ndim != 2 or pts.shape[1] not in (2, 3):
-        raise ctx.error(path, f"{file}: has shape {pts.shape}; give N rows of x, y, z")
+        raise ctx.error(path, f"{name}: has shape {pts.shape}; give N rows of x, y, z")
     if pts.shape[0] != n:
         raise ctx.error(
-            path, f"{file}: has {pts.shape[0]} points; needs one per drone (drones.count = {n})"
+            path, f"{name}: has {pts.shape[0]} points; needs one per drone (drones.count = {n})"
         )
     if not np.isfinite(pts).all():
-        raise ctx.error(path, f"{file}: holds a non-finite number")
+        raise ctx.error(path, f"{name}: holds a non-finite number")
     if pts.shape[1] == 2:
         pts = np.column_stack([pts, np.zeros(n)])
     return pts

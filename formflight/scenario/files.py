@@ -28,15 +28,22 @@ _BUNDLE: ContextVar[Mapping[str, bytes] | None] = ContextVar("formflight_bundle"
 
 
 def references(doc: Mapping[str, Any]) -> list[tuple[str, str]]:
-    """The files ``doc`` names, as ``(field, name as written)``: today a RotorPy plant's
-    vehicle when it is not one of :data:`~formflight.plants.VEHICLES`."""
+    """The files ``doc`` names, as ``(field, name as written)``: a RotorPy plant's vehicle
+    when it is not one of :data:`~formflight.plants.VEHICLES`, and the points files of a
+    show's ``[[formation.schedule]]`` entries."""
+    out: list[tuple[str, str]] = []
     plant = doc.get("plant")
-    if not isinstance(plant, Mapping) or plant.get("model") != "rotorpy":
-        return []
-    vehicle = plant.get("vehicle")
-    if isinstance(vehicle, str) and vehicle and vehicle not in VEHICLES:
-        return [("plant.vehicle", vehicle)]
-    return []
+    if isinstance(plant, Mapping) and plant.get("model") == "rotorpy":
+        vehicle = plant.get("vehicle")
+        if isinstance(vehicle, str) and vehicle and vehicle not in VEHICLES:
+            out.append(("plant.vehicle", vehicle))
+    formation = doc.get("formation")
+    schedule = formation.get("schedule") if isinstance(formation, Mapping) else None
+    for k, entry in enumerate(schedule if isinstance(schedule, list) else []):
+        name = entry.get("file") if isinstance(entry, Mapping) else None
+        if isinstance(name, str) and name:
+            out.append((f"formation.schedule[{k}].file", name))
+    return out
 
 
 def beside(source: str | None, name: str) -> Path:
@@ -124,3 +131,15 @@ def referenced_document(ctx: Ctx, field: str, name: str) -> dict[str, Any]:
         raise ctx.error(field, f"{name}: is not UTF-8 text ({exc.reason})") from None
     except ScenarioError as exc:
         raise ctx.error(field, f"{name}: {exc.message}") from None
+
+
+def referenced_bytes(ctx: Ctx, field: str, name: str) -> bytes:
+    """The bytes of the file ``name`` that the scenario's ``field`` names (a show's points):
+    from the bundle inside :func:`bundled`, else from the disk beside the scenario file
+    (an absolute ``name`` as it is)."""
+    bundle = _BUNDLE.get()
+    if bundle is None:
+        return _read_bytes(field, beside(ctx.source, name), ctx.source)
+    if name not in bundle:
+        raise ctx.error(field, f"{name!r} is not a file the campaign's client could read")
+    return bundle[name]
