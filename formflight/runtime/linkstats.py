@@ -14,6 +14,16 @@ wires, not radio. For each link:
   but had not arrived when the receiver needed it, so an older one was used;
 * ``stale ticks``: receiver ticks with the sender flagged stale.
 
+A count the logs cannot give is ``None`` (``-`` in the tables, empty in ``links.csv``),
+never 0: what a sender sent when its logs never reached the recorder (a launcher lost
+across machines), what a receiver accepted, lost, missed or found stale when its logs are
+missing.
+
+:func:`degraded` turns the counts into events: a link whose transport lost more than
+:data:`LOSS_EVENT` of what it carried, or whose receiver used an older message than due at
+more than :data:`MISS_EVENT` of its ticks, is named (a flooded or overloaded transport);
+past :data:`LOSS_FAULT` lost the run fails.
+
 With a ``[network]`` table, ``lost`` is what the transport lost (the model's losses are
 ``model_lost``), a deadline miss is a tick at which the receiver used an older message
 than the model delivered by then (it had not really arrived), and the graph and leader
@@ -39,16 +49,16 @@ class LinkStats:
     kind: str
     numbers: int  # float64 values per message
     bytes: int  # bytes per message on the wire
-    sent: int
-    received: int
-    lost: int
+    sent: int | None  # None: the sender's logs are missing
+    received: int | None  # None (and lost, misses, stale): the receiver's logs are missing
+    lost: int | None
     rejected: int
     lat_p50_ms: float
     lat_p90_ms: float
     lat_p99_ms: float
     lat_max_ms: float
-    deadline_misses: int
-    stale_ticks: int
+    deadline_misses: int | None
+    stale_ticks: int | None
     # the [network] model (graph and leader links of a run with a [network] table; empty
     # otherwise): messages sent on the link while it was active, lost by the model, delayed
     # by it, delivered (due by the last tick), late (delivered, never used: a newer one was
@@ -60,6 +70,7 @@ class LinkStats:
     late: int | None = None
     age_mean_ms: float | None = None
     age_max_ms: float | None = None
+    first_lost: int | None = None  # sequence number (tick) of the first message lost
 
 
 def link_stats(
@@ -73,17 +84,20 @@ def link_stats(
     rejected: int = 0,
     deadline_misses: int = 0,
     stale_ticks: int = 0,
+    sent_known: bool = True,
 ) -> LinkStats:
     """Statistics of one link from the sequence numbers sent and received.
 
-    ``windows``: the receiver's lifetimes as inclusive ranges of sequence numbers.
+    ``windows``: the receiver's lifetimes as inclusive ranges of sequence numbers (none:
+    its logs are missing); ``sent_known``: whether the sender's logs say what it sent.
     """
+    spans = list(windows)
     sent = np.unique(np.asarray(sent, dtype=np.int64))
     got = np.unique(np.asarray(received_seq, dtype=np.int64))
     inside = np.zeros(sent.shape, dtype=bool)
-    for lo, hi in windows:
+    for lo, hi in spans:
         inside |= (sent >= lo) & (sent <= hi)
-    lost = int(np.count_nonzero(inside & ~np.isin(sent, got)))
+    missing = sent[inside & ~np.isin(sent, got)]
     lat = np.asarray(latency, dtype=float) * 1e3
     if lat.size:
         p50, p90, p99 = (float(x) for x in np.percentile(lat, [50, 90, 99]))
@@ -91,22 +105,67 @@ def link_stats(
     else:
         p50 = p90 = p99 = lmax = float("nan")
     n = payload_count(kind, phi)
+    heard = bool(spans)
     return LinkStats(
         link,
         kind.name.lower(),
         n,
         wire_size(n),
-        int(sent.size),
-        int(got.size),
-        lost,
+        int(sent.size) if sent_known else None,
+        int(got.size) if heard else None,
+        int(missing.size) if heard and sent_known else None,
         int(rejected),
         p50,
         p90,
         p99,
         lmax,
-        int(deadline_misses),
-        int(stale_ticks),
+        int(deadline_misses) if heard and sent_known else None,
+        int(stale_ticks) if heard else None,
+        first_lost=int(missing[0]) if missing.size and heard and sent_known else None,
     )
+
+
+#: Share of a link's messages its transport may lose before the link is named (an event).
+LOSS_EVENT = 0.01
+#: Share of a receiver's ticks that may use an older message than due before the link is
+#: named (an event: late messages, a loaded machine or a flooded transport).
+MISS_EVENT = 0.10
+#: Share of a link's messages lost by its transport past which the run fails.
+LOSS_FAULT = 0.10
+
+
+def link_ends(link: str) -> tuple[str, str]:
+    """The node names at the two ends of a link label (``"3->plant"``: drone-3, plant)."""
+    ends = link.split("->")
+    a, b = (e if e in ("leader", "plant") else f"drone-{e}" for e in ends)
+    return a, b
+
+
+def degraded(
+    rows: list[LinkStats], ticks: int, dt: float, faulty: frozenset[str] | set[str] = frozenset()
+) -> list[tuple[float, str, bool]]:
+    """``(flight time s, what, fault)`` for each link past :data:`LOSS_EVENT` lost or
+    :data:`MISS_EVENT` missed (``ticks`` per receiver, ``dt`` s a tick); a fault past
+    :data:`LOSS_FAULT`. The time is that of the first lost message, or the end. Links of
+    the ``faulty`` nodes (already named: stalled, stopped, killed) are left out: what they
+    lost is explained."""
+    out: list[tuple[float, str, bool]] = []
+    for r in rows:
+        if r.sent is None or r.lost is None or r.deadline_misses is None or not r.sent:
+            continue
+        if faulty.intersection(link_ends(r.link)):
+            continue
+        loss, miss = r.lost / r.sent, r.deadline_misses / max(ticks, 1)
+        if loss <= LOSS_EVENT and miss <= MISS_EVENT:
+            continue
+        t = (r.first_lost if r.first_lost is not None else ticks - 1) * dt
+        what = (
+            f"link {r.link} ({r.kind}) degraded: its transport lost {r.lost} of {r.sent} "
+            f"messages ({loss:.1%}) and {r.deadline_misses} ticks ({miss:.1%}) used an older "
+            "message than due (a flooded transport or an overloaded machine)"
+        )
+        out.append((t, what, loss > LOSS_FAULT))
+    return out
 
 
 def deadline_misses(ticks: np.ndarray, used: np.ndarray, sent: np.ndarray) -> int:

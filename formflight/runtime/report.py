@@ -11,6 +11,7 @@ replays the run in one process (:func:`~formflight.runtime.lockstep.run_lockstep
 from __future__ import annotations
 
 import json
+import re
 from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Any
@@ -32,6 +33,7 @@ from .linkstats import (
     LinkStats,
     budgets,
     deadline_misses,
+    degraded,
     format_budgets,
     format_links,
     format_network,
@@ -352,6 +354,7 @@ def _drone_link(
         _rejected(logs.meta, node_name("drone", i), sender),
         misses,  # 0 on a modelled link: its misses are counted against the model below
         stale,
+        sent_known=kind != Kind.DRONE or bool(logs.timing.drones.get(sender)),
     )
     if sc.network is not None and kind not in (Kind.STATE, Kind.SENSED):
         return _network_link(sc, logs, i, kind, sender, sent, seqs, windows, row)
@@ -437,6 +440,7 @@ def _control_link(sc: Scenario, logs: Logs, i: int, sent: np.ndarray) -> LinkSta
         _rejected(logs.meta, "plant", i),
         misses,
         0,
+        sent_known=bool(logs.timing.drones.get(i)),
     )
 
 
@@ -491,6 +495,16 @@ def swarm_run(
     T = spec.n_ticks + 1
     p0 = leader_path(sc, spec.n_ticks)
     links, sent_counts = compute_links(sc, logs)
+    events = list(events)
+    failures = list(failures)
+    named = {
+        m for e in events if e.fault for m in re.findall(r"\b(?:leader|plant|drone-\d+)\b", e.what)
+    }
+    for t, what, fault in degraded(links, T, 1.0 / sc.simulation.rate_hz, named):
+        events.append(Event(t, what, fault))
+        if fault:
+            failures.append(what)
+    events.sort(key=lambda e: e.t)
     A = union_adjacency(sc)
     out_degree = {j: int(np.count_nonzero(A[1:, j])) for j in range(1, sc.n_drones + 1)}
     bud = budgets(sent_counts, out_degree, sc.phi, sc.leader.q, sc.simulation.duration)
@@ -580,7 +594,7 @@ def _network_results(
         network_bytes_per_s_per_drone=float(rate.mean() * mb) if rate.size else 0.0,
         network_sent=sent,
         network_lost=sum(r.model_lost or 0 for r in net),
-        network_transport_lost=sum(r.lost for r in net),
+        network_transport_lost=sum(r.lost or 0 for r in net),
         network_late=sum(r.late or 0 for r in net),
         network_delivered_ratio=float(sum(r.delivered or 0 for r in net) / sent) if sent else 1.0,
     )
@@ -721,8 +735,12 @@ def swarm_report(
             line += "  (engine: " + _per_drone(engine["saturation"].values) + ")"
         parts.append(line)
     parts += filter_lines(ds, engine)
-    misses = sum(r.deadline_misses for r in run.links)
-    parts.append(f"deadline misses over all links: {misses} (an older message was used)")
+    misses = sum(r.deadline_misses or 0 for r in run.links)
+    unknown = sum(r.received is None or r.sent is None for r in run.links)
+    parts.append(
+        f"deadline misses over all links: {misses} (an older message was used)"
+        + (f"; {unknown} link(s) unknown (-): a node's logs are missing" if unknown else "")
+    )
     parts += ["", "per-link message statistics:", format_links(run.links), ""]
     if sc.network is not None:
         a = ds.attrs
