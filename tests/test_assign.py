@@ -26,6 +26,12 @@ from formflight.shows.assign import (
     solve_assignment,
     sum_squares,
 )
+from formflight.shows.capt import (
+    CAPT_FACTOR,
+    capt_condition,
+    closest_approach,
+    path_separation,
+)
 
 EPS = float(np.finfo(float).eps)
 
@@ -161,3 +167,115 @@ def test_bad_method_and_sequence_shape() -> None:
     with pytest.raises(ScenarioError) as info:
         assign_sequence(a, [a, np.zeros((3, 3))])
     assert info.value.field == "shapes[1]"
+
+
+# --- CAPT -------------------------------------------------------------------------
+
+
+def _separated(rng: np.random.Generator, n: int, spacing: float) -> np.ndarray:
+    """n points (N, 3) m more than ``spacing`` apart: sites of a jittered cubic lattice
+    of step h = 1.3 spacing, jitter below (h - spacing) / 2 a coordinate (two sites
+    differ by h in some coordinate), in a random rotation and place."""
+    h = 1.3 * spacing
+    side = math.ceil((2 * n) ** (1 / 3)) + 1
+    sites = np.stack(np.meshgrid(*[np.arange(side)] * 3, indexing="ij"), -1).reshape(-1, 3)
+    pick = sites[rng.choice(len(sites), n, replace=False)] * h
+    jit = 0.49 * (h - spacing)
+    pick = pick + rng.uniform(-jit, jit, pick.shape)
+    q, _ = np.linalg.qr(rng.normal(size=(3, 3)))
+    return pick @ q.T + rng.uniform(-20, 20, 3)
+
+
+@settings(max_examples=60, deadline=None)
+@given(st.integers(0, 2**32 - 1), st.integers(2, 60), st.floats(0.05, 2.0))
+def test_capt_optimal_paths_keep_two_radii(seed: int, n: int, radius: float) -> None:
+    """Turpin, Michael & Kumar's theorem on random well-separated instances."""
+    rng = np.random.default_rng(seed)
+    starts = _separated(rng, n, CAPT_FACTOR * radius)
+    slots = _separated(rng, n, CAPT_FACTOR * radius)
+    goals = slots[assign_slots(starts, slots)]
+    cond = capt_condition(starts, goals, radius)
+    assert cond.met, cond
+    sep = path_separation(starts, goals, radius)
+    assert sep.met and sep.min_separation > 2 * radius, sep
+
+
+def test_capt_fails_for_crossing_paths() -> None:
+    """Two drones swapping places head-on ('index') meet halfway; the optimal keeps them."""
+    starts = np.array([[0.0, 0, 0], [10.0, 0, 0]])
+    slots = starts[::-1] + np.array([0, 0.0, 0.01])
+    sep = path_separation(starts, slots[assign_slots(starts, slots, "index")], 1.0)
+    assert not sep.met and sep.min_separation < 0.02 and sep.pair == (0, 1)
+    assert abs(sep.s - 0.5) < 1e-9
+    assert path_separation(starts, slots[assign_slots(starts, slots)], 1.0).met
+
+
+def test_capt_condition_reports_worst_pairs() -> None:
+    rng = np.random.default_rng(5)
+    starts = rng.uniform(0, 50, (300, 3))
+    goals = rng.uniform(0, 50, (300, 3))
+    cond = capt_condition(starts, goals, 0.1)
+    for pts, spacing, pair in (
+        (starts, cond.start_spacing, cond.start_pair),
+        (goals, cond.goal_spacing, cond.goal_pair),
+    ):
+        d = np.linalg.norm(pts[:, None] - pts[None], axis=-1)
+        d[np.diag_indices(len(pts))] = np.inf
+        assert spacing == pytest.approx(d.min(), rel=1e-12)
+        assert np.linalg.norm(pts[pair[0]] - pts[pair[1]]) == pytest.approx(spacing, rel=1e-12)
+    assert cond.met == (min(cond.start_spacing, cond.goal_spacing) > CAPT_FACTOR * 0.1)
+    twin = capt_condition(np.r_[starts, starts[:1]], np.r_[goals, goals[:1] + 1], 0.1)
+    assert twin.start_spacing == 0.0 and twin.start_pair == (0, 300) and not twin.met
+
+
+@pytest.mark.parametrize("seed", range(5))
+def test_closest_approach_matches_dense_sampling(seed: int) -> None:
+    """The analytic closest approach of each pair against samples of s every 1/M: the
+    samples are never closer, and at most |dd| / 2M farther (the nearest sample is
+    within 1/2M of s*)."""
+    rng = np.random.default_rng(seed)
+    n, m = 12, 4000
+    x = rng.uniform(-10, 10, (n, 3))
+    d = rng.uniform(-20, 20, (n, 3))
+    i, j = np.triu_indices(n, 1)
+    dist, s = closest_approach(x, d, i, j)
+    grid = np.linspace(0.0, 1.0, m + 1)
+    p = x[None] + grid[:, None, None] * d[None]
+    sampled = np.linalg.norm(p[:, j] - p[:, i], axis=-1).min(axis=0)
+    step = np.linalg.norm(d[j] - d[i], axis=1) / (2 * m)
+    scale = 1e-12 * (np.abs(x).max() + np.abs(d).max())
+    assert np.all(sampled >= dist - scale)
+    assert np.all(sampled <= dist + step + scale)
+    assert np.all((s >= 0) & (s <= 1))
+    sep = path_separation(x, x + d, 0.5)
+    k = int(np.argmin(dist))
+    assert sep.min_separation == pytest.approx(dist[k], rel=1e-12, abs=scale)
+
+
+@pytest.mark.parametrize("seed", range(3))
+def test_path_separation_equals_all_pairs(seed: int) -> None:
+    """The sliced spatial index finds the pair every pair's closest approach finds."""
+    rng = np.random.default_rng(seed)
+    n = 1500
+    x = rng.uniform(0, 60, (n, 3))
+    g = rng.uniform(0, 60, (n, 3)) + np.array([0, 0, 30.0 * seed])
+    i, j = np.triu_indices(n, 1)
+    dist, s = closest_approach(x, g - x, i, j)
+    k = int(np.argmin(dist))
+    sep = path_separation(x, g, 0.01)
+    assert sep.min_separation == pytest.approx(dist[k], rel=1e-12)
+    assert sep.pair == (int(i[k]), int(j[k]))
+    assert sep.s == pytest.approx(s[k], abs=1e-12)
+    assert sep.pairs_checked < len(i)
+
+
+def test_capt_bad_input() -> None:
+    a = np.eye(3)
+    with pytest.raises(ScenarioError) as info:
+        path_separation(a, a, 0.0)
+    assert info.value.field == "radius"
+    with pytest.raises(ScenarioError) as info:
+        capt_condition(a, a[:2], 1.0)
+    assert info.value.field == "goals"
+    one = path_separation(a[:1], a[:1], 1.0)
+    assert one.met and one.min_separation == math.inf and one.pair == (-1, -1)
