@@ -251,7 +251,10 @@ def fly(args: argparse.Namespace) -> dict[str, Any]:
         parts.wrap(ag, "read", "inbox read")
         parts.wrap(ag, "step", "law")
         parts.wrap(ag, "_refresh", "gain refresh")
-        parts.wrap(ag.solver, "drone_tick", "compiled tick")
+        if getattr(ag, "_compiled", None) is not None:  # the allocation-free tick
+            parts.wrap(ag._compiled, "tick", "compiled tick")
+        else:
+            parts.wrap(ag.solver, "drone_tick", "compiled tick")
         parts.wrap(node, "flush_receipts", "receipts log")
         parts.wrap(node.ticks, "write", "tick log")
         parts.wrap(node.codec, "encode", "encode")

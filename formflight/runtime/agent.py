@@ -53,7 +53,6 @@ from ..plants.limits import held_integration
 from ..safety.conditioning import condition_model
 from ..scenario.model import Scenario
 from .compiled_tick import CompiledTick
-from .inbox import POLL_S as POLL_S
 from .inbox import Inbox as Inbox
 from .inbox import InboxView as InboxView
 from .messages import PLANT_ID, Kind, Message, Source, drone_message, leader_message

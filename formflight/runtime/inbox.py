@@ -15,9 +15,6 @@ from dataclasses import dataclass
 
 from .messages import Gate, Message, Source
 
-#: Seconds between two looks at a pulled transport while a node waits for a message.
-POLL_S = 0.0005
-
 
 @dataclass(frozen=True)
 class InboxView:
@@ -106,17 +103,10 @@ class Inbox:
 
     def wait_for(self, src: Source, seq: int, deadline: float) -> Message | None:
         """Wait (until ``clock() >= deadline``) for ``src``'s message ``seq``; then the newest
-        with ``seq`` or lower. With a pulled transport, pump every :data:`POLL_S` s."""
-        if self.pump is not None:
-            while True:
-                self.pump()
-                if seq in self._store.get(src, {}):
-                    break
-                left = deadline - self.clock()
-                if left <= 0:
-                    break
-                time.sleep(min(left, POLL_S))
-            return self.latest(src, seq)
+        with ``seq`` or lower. With a pulled transport, pump first: ``src`` must then be
+        subscribed with ``wake`` (delivered as it arrives), since nothing polls."""
+        if self.pump is not None:  # what is pulled now; the awaited source wakes us
+            self.pump()
         with self._cond:
             while seq not in self._store.get(src, {}):
                 left = deadline - self.clock()

@@ -148,7 +148,14 @@ class DroneNode(_Receiver):
         self.ticks = ticks if ticks is not None else MemorySink(self.dtype)
         self.last_tick: int | None = None
         for key in self.keys():
-            transport.subscribe(key, self.inbox.deliver)
+            # the drone blocks on its state (and sensed) message: delivered as it arrives
+            transport.subscribe(key, self.inbox.deliver, wake=key in self._waking())
+
+    def _waking(self) -> set[str]:
+        keys = {state_key(self.swarm, self.index)}
+        if self.safety is not None:
+            keys.add(sensed_key(self.swarm, self.index))
+        return keys
 
     def keys(self) -> list[str]:
         """The keys this drone subscribes to: in-neighbours, the leader if heard, its state."""

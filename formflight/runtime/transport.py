@@ -80,7 +80,9 @@ class Transport(Protocol):
 
     def publish(self, key: str, payload: bytes) -> None: ...
 
-    def subscribe(self, key: str, callback: Callback) -> None: ...
+    def subscribe(self, key: str, callback: Callback, wake: bool = False) -> None:
+        """Deliver what others publish on ``key`` to ``callback``; ``wake``: as soon as it
+        arrives, even on a pulled transport (a receiver blocks on it)."""
 
     def close(self) -> None: ...
 
@@ -130,7 +132,7 @@ class BusEndpoint:
         if not self._closed:
             self._bus._publish(key, payload)
 
-    def subscribe(self, key: str, callback: Callback) -> None:
+    def subscribe(self, key: str, callback: Callback, wake: bool = False) -> None:
         self._bus._subscribe(self._owner, key, callback)
 
     def close(self) -> None:
@@ -304,9 +306,20 @@ class ZenohTransport:
         if not self._closed:
             self.publisher(key).put(payload)
 
-    def subscribe(self, key: str, callback: Callback) -> None:
+    def subscribe(self, key: str, callback: Callback, wake: bool = False) -> None:
         """Deliver what arrives on ``key`` to ``callback(key, bytes)``: on a Zenoh thread,
-        or (``pull``) on the thread that calls :meth:`pump`."""
+        or (``pull``) on the thread that calls :meth:`pump`; with ``pull`` and ``wake``, on
+        Zenoh's receiving thread itself as it arrives (no thread of zenoh-python's), so that
+        a receiver can block until it comes instead of polling."""
+        if self.pull and wake:
+            import zenoh
+
+            def direct(sample: Any) -> None:
+                callback(key, sample.payload.to_bytes())
+
+            on_zenoh = zenoh.handlers.Callback(direct, indirect=False)
+            self._subs.append(self.session.declare_subscriber(key, on_zenoh))
+            return
         if self.pull:
             import zenoh
 
