@@ -8,6 +8,7 @@ import math
 import numpy as np
 import pytest
 
+from formflight.engines import simulate
 from formflight.scenario import load_spec
 from formflight.scenario.checks import DELAY_MARGIN, check
 from formflight.scenario.delay_margin import (
@@ -144,3 +145,43 @@ def test_check_suggests_extrapolate_only_where_it_is_stable(tmp_path) -> None:  
         "'extrapolate' is stable"
         in next(c for c in paper.conditions if c.name == DELAY_MARGIN).detail
     )
+
+
+def _paper_lossy(delay: float, hold: str, duration: float | None = None) -> str:
+    text = open("examples/lossy-paper.toml").read().split("\n[network]\n")[0]
+    if duration is not None:
+        text = text.replace("duration = 100.0", f"duration = {duration}")
+    return text + f'\n[network]\ndelay = {delay}\nhold = "{hold}"\n'
+
+
+def test_extrapolate_is_advised_only_where_its_transient_is_no_worse_than_holds() -> None:
+    """Near its margin (99 ticks on the paper at 100 Hz) extrapolation stays stable but is
+    so badly damped that its linearised response to a unit estimate error peaks at 1e5 and
+    more: check no longer advises it there (it did, and the flight went 1e5 m off), and
+    says why; at small delays the advice stands. The engine agrees with the peaks."""
+    from formflight.scenario.build import loads_scenario, parse_document
+    from formflight.scenario.delay_margin import transient_peak
+    from formflight.scenario.network_checks import PEAK_RATIO
+    from formflight.scenario.read import parse_text
+
+    def detail(delay: float) -> str:
+        spec = parse_document(parse_text(_paper_lossy(delay, "hold"), "toml"))
+        return next(c for c in check(spec).conditions if c.name == DELAY_MARGIN).detail
+
+    assert "'extrapolate' is stable for these delays too" in detail(0.05)
+    near = detail(0.97)
+    assert "'extrapolate' would be stable too but badly damped" in near, near
+    assert "keep 'hold'" in near
+    sc = loads_scenario(_paper_lossy(0.97, "hold"))
+    loop = observer_loop(sc.leader.alpha0, sc.graph, sc.gains.mu_zeta)
+    peaks = [transient_peak(loop, 0.01, D, "extrapolate") for D in (5, 50, 90, 97)]
+    held = [transient_peak(loop, 0.01, D, "hold") for D in (5, 50, 90, 97)]
+    assert all(p is not None for p in peaks + held)
+    assert peaks == sorted(peaks) and peaks[-1] > 1e4 * held[-1]  # type: ignore[operator]
+    assert peaks[0] <= PEAK_RATIO * held[0]  # type: ignore[operator]
+    # the nonlinear engine: 15 s at 0.97 s of delay
+    errs = {}
+    for hold in ("hold", "extrapolate"):
+        ds = simulate(loads_scenario(_paper_lossy(0.97, hold, duration=15.0)))
+        errs[hold] = float(np.nanmax(np.linalg.norm(ds["e"].values, axis=-1)))
+    assert errs["extrapolate"] > 100 * errs["hold"], errs

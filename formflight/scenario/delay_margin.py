@@ -275,6 +275,34 @@ def tick_stable(loop: ObserverLoop, dt: float, D: int, hold: str) -> tuple[bool,
     return bool(r < 1.0 - 1e-12), r
 
 
+#: Most multiply-adds :func:`transient_peak` spends on one response.
+PEAK_WORK = 2e9
+
+
+def transient_peak(loop: ObserverLoop, dt: float, D: int, hold: str) -> float | None:
+    """The largest ``max_i |xi_i|`` of the tick system's response to a unit estimate
+    error in every drone (and the same error held in every delayed message), over
+    ``max(2000, 50 (D + 1))`` ticks (at most 20,000; stopped early once above ``1e12``):
+    what a stable but badly damped loop does before it settles. None where the dense
+    response would cost more than :data:`PEAK_WORK` (a large graph)."""
+    n = loop.n_drones * loop.phi
+    horizon = min(20_000, max(2_000, 50 * (D + 1)))
+    if n > DENSE_MAX or float(n) * n * 2 * horizon > PEAK_WORK:
+        return None
+    F0, F1 = loop.ticks(dt, D, hold)
+    x = np.zeros(n)
+    x[:: loop.phi] = 1.0
+    ring = np.tile(x, (D + 1, 1))  # x_{k-D} .. x_k, cyclically
+    peak = 1.0
+    for k in range(horizon):
+        x = F0 @ x + F1 @ ring[k % (D + 1)]
+        ring[k % (D + 1)] = x
+        peak = max(peak, float(np.abs(x).max()))
+        if not peak < 1e12:
+            break
+    return peak
+
+
 @dataclass(frozen=True)
 class TickMargin:
     """The tick system's delay margin for one hold strategy: ``first`` the smallest whole

@@ -18,6 +18,7 @@ from .delay_margin import (
     observer_loop,
     tick_margin,
     tick_stable,
+    transient_peak,
 )
 from .model import network_error, switching_error
 from .spec import ScenarioSpec
@@ -134,18 +135,37 @@ def _delay_margin(spec: ScenarioSpec, net: NetworkModel, alpha0: np.ndarray) -> 
     )
 
 
+#: ``hold = "extrapolate"`` is suggested only where its transient peak is at most this
+#: many times the hold's (:func:`~formflight.scenario.delay_margin.transient_peak`).
+PEAK_RATIO = 3.0
+
+
 def _extrapolate_hint(loop: ObserverLoop, hold: str, dt: float, d_hi: int) -> str:
     """With ``hold = "hold"``: a suggestion of ``"extrapolate"`` where its tick system is
-    stable for every configured delay (it kept the tail error at the undelayed level on the
-    paper under 0.5 s of delay; on graphs with cycles it has a finite margin)."""
+    stable for every configured delay *and* its transient peak at the largest delay is
+    within :data:`PEAK_RATIO` of the hold's: near its margin extrapolation is stable but
+    so badly damped that a unit estimate error peaks at 1e5-1e7 (the paper at 0.97-0.98 s:
+    followed, a 3.6 m lag became 1e5-1e6 m excursions). Otherwise a word on why not."""
     if hold != "hold" or d_hi == 0:
         return ""
     alt = tick_margin(loop, dt, "extrapolate", d_hi)
     if alt.first is not None or alt.checked < d_hi:
         return ""
+    mine, theirs = (
+        transient_peak(loop, dt, d_hi, "hold"),
+        transient_peak(loop, dt, d_hi, "extrapolate"),
+    )
+    if mine is None or theirs is None:
+        return ""  # not weighed: no advice
+    peaks = f"transient peak {theirs:.3g} against {mine:.3g} (a unit estimate error, linearised)"
+    if theirs <= PEAK_RATIO * mine:
+        return (
+            "; hold = 'extrapolate' is stable for these delays too and cuts the lag they "
+            f"cause, {peaks} (docs/network.md, Measured)"
+        )
     return (
-        "; hold = 'extrapolate' is stable for these delays too and cuts the lag they cause "
-        "(docs/network.md, Measured)"
+        f"; hold = 'extrapolate' would be stable too but badly damped at {d_hi} ticks, "
+        f"{peaks} ({theirs / mine:.3g}x, over the {PEAK_RATIO:g}x advised): keep 'hold'"
     )
 
 
