@@ -38,6 +38,7 @@ import socket
 import tempfile
 import threading
 from collections.abc import Callable, Iterator, Sequence
+from concurrent.futures import Future, ThreadPoolExecutor
 from contextlib import contextmanager
 from pathlib import Path
 from types import FrameType, TracebackType
@@ -232,6 +233,20 @@ def _sha256(path: Path) -> str:
     return h.hexdigest()
 
 
+_hasher_lock = threading.Lock()
+_hashers: list[ThreadPoolExecutor] = []
+
+
+def _hasher() -> ThreadPoolExecutor:
+    """The one thread that hashes staged files while the command goes on (reading and
+    hashing release the GIL: a 10,000-drone, 100 s result of 1.6 GB took seconds, now
+    beside the figures)."""
+    with _hasher_lock:
+        if not _hashers:
+            _hashers.append(ThreadPoolExecutor(1, thread_name_prefix="formflight-hash"))
+        return _hashers[0]
+
+
 def _pid_alive(pid: int) -> bool:
     try:
         os.kill(pid, 0)
@@ -286,6 +301,7 @@ class Transaction:
         self.staging: Path | None = None
         self.committed: list[Path] = []
         self._staged: dict[str, str] = {}  # name -> sha256, in the order staged
+        self._hashing: dict[str, Future[str]] = {}  # name -> its sha256 being computed
         self._made: list[Path] = []  # folders begin() created, innermost last
 
     # -- before the work ------------------------------------------------------------------
@@ -340,8 +356,13 @@ class Transaction:
         return self.staging / name
 
     def add(self, name: str, sha256: str | None = None) -> Path:
-        """Record the staged file ``name`` as part of the run; returns its final path."""
-        self._staged[name] = sha256 or _sha256(self.stage(name))
+        """Record the staged file ``name`` as part of the run; returns its final path. Its
+        hash, when not given, is computed in a thread of its own while the command goes
+        on (waited for by :meth:`commit`)."""
+        self._hashing.pop(name, None)
+        if sha256 is None:
+            self._hashing[name] = _hasher().submit(_sha256, self.stage(name))
+        self._staged[name] = sha256 or ""
         return self.outdir.path / name
 
     def write_bytes(self, name: str, data: bytes | memoryview) -> Path:
@@ -359,6 +380,13 @@ class Transaction:
         """Move every staged file into place (see the class); returns their paths."""
         assert self.staging is not None
         od, staging = self.outdir, self.staging
+        try:
+            for name, hashed in self._hashing.items():
+                self._staged[name] = hashed.result()
+        except OSError as exc:
+            self.rollback()
+            raise OutputError(od.path, reason(exc)) from None
+        self._hashing.clear()
         with deferred_signals():
             try:
                 manifest = od.manifest_with(self._staged)
