@@ -45,6 +45,8 @@ from formflight.kernels.assign import (
 
 #: Candidate slots per drone (and drones per slot) at the start.
 NEAREST = 16
+#: Slots kept around each slot a drone gets by ranks along a principal axis.
+AROUND = 4
 #: The most pairs a drone gains per pricing round.
 ADD_PER_ROW = 32
 #: The most rounds of matching and pricing.
@@ -85,18 +87,48 @@ def _gaussian_map(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     return ca @ (ihalf @ mid @ ihalf) + b.mean(axis=0)
 
 
+def _rank_targets(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """The slot each drone gets by matching ranks along each principal axis of the two
+    clouds (the least-squares assignment of the projections on that axis, exact in one
+    dimension), (N, 6) int: a vertical ring over a ground grid, whose covariance looks
+    like a disc's, pairs drones and slots by their order across the ring this way."""
+    axes = []
+    for p in (a, b):
+        c = p - p.mean(axis=0)
+        axes.append(np.linalg.eigh(c.T @ c)[1].T)
+    out = np.empty((len(a), 6), np.int64)
+    for k, w in enumerate(np.concatenate(axes)):
+        out[np.argsort(a @ w, kind="stable"), k] = np.argsort(b @ w, kind="stable")
+    return out
+
+
 def initial_candidates(a: np.ndarray, b: np.ndarray, k: int = NEAREST) -> np.ndarray:
-    """Candidate pairs as sorted keys ``i * N + j``, (M,) int64: each drone's ``k``
-    nearest slots and each slot's ``k`` nearest drones after centring and scaling both
-    clouds (``a`` drones, ``b`` slots, (N, 3) m), and every index pair ``(i, i)``."""
+    """Candidate pairs as sorted keys ``i * N + j``, (M,) int64, from drones ``a`` and
+    slots ``b`` ((N, 3) m): each drone's ``k`` nearest slots to where the Gaussian map
+    takes it and each slot's ``k`` nearest drones so mapped; the slot each drone gets by
+    ranks along each principal axis, and that slot's :data:`AROUND` nearest slots; every
+    index pair ``(i, i)``."""
     n = len(a)
     k = min(k, n)
-    an, bn = _gaussian_map(a, b), b
-    _, near_b = scipy.spatial.cKDTree(bn).query(an, k)
-    _, near_a = scipy.spatial.cKDTree(an).query(bn, k)
+    an = _gaussian_map(a, b)
+    tree_b = scipy.spatial.cKDTree(b)
+    _, near_b = tree_b.query(an, k)
+    _, near_a = scipy.spatial.cKDTree(an).query(b, k)
+    ranks = _rank_targets(a, b)
+    _, around = tree_b.query(b, min(AROUND, n))
+    around = np.asarray(around, np.int64).reshape(n, -1)[ranks].reshape(n, -1)
     idx = np.arange(n, dtype=np.int64)
-    rows = np.concatenate([np.repeat(idx, k), np.asarray(near_a, np.int64).ravel(), idx])
-    cols = np.concatenate([np.asarray(near_b, np.int64).ravel(), np.repeat(idx, k), idx])
+    rows = np.concatenate(
+        [
+            np.repeat(idx, k),
+            np.asarray(near_a, np.int64).ravel(),
+            np.repeat(idx, around.shape[1]),
+            idx,
+        ]
+    )
+    cols = np.concatenate(
+        [np.asarray(near_b, np.int64).ravel(), np.repeat(idx, k), around.ravel(), idx]
+    )
     return _sorted_unique(rows * n + cols)
 
 
