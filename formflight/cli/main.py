@@ -147,7 +147,9 @@ class _Commands(click.Group):
 @click.group(cls=_Commands, context_settings={"help_option_names": ["-h", "--help"]})
 @click.version_option(package_name="formflight")
 @click.option("-v", "--verbose", count=True, help="Also print diagnostics (debug lines).")
-@click.option("-q", "--quiet", is_flag=True, help="Print warnings and errors only, no notices.")
+@click.option(
+    "-q", "--quiet", is_flag=True, help="Print warnings and errors only: no notices, no progress."
+)
 @click.pass_context
 def main(ctx: click.Context, verbose: int, quiet: bool) -> None:
     """formflight: fully distributed robust formation flying of drone swarms.

@@ -36,6 +36,7 @@ def _run_and_save(
     from ..results.dataset import result_bytes
     from ..results.output import OutputDir
 
+    progress = progress and log.isEnabledFor(logging.INFO)  # -q: no bars either
     doing(f"opening {out}")
     outdir = OutputDir(out, force=force)
     figures = [f"{name}.{ext}" for name in ("errors", "paths") for ext in ("png", "pdf")]
