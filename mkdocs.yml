@@ -65,6 +65,7 @@ nav:
       - Swarm: swarm.md
       - Quadrotors: quadrotors.md
       - Safety filter: safety.md
+      - Shows: shows.md
       - Campaigns: campaigns.md
   - Inside:
       - How the simulation works: how-it-works.md

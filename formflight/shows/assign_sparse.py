@@ -148,6 +148,8 @@ def sparse_assignment(a: np.ndarray, b: np.ndarray) -> SparseResult:
     """The assignment of least sum of squared distances from drones at ``a`` (N, 3) m to
     distinct slots ``b`` (N, 3) m, exact with its lower bound (the module's steps).
     Inputs are taken as checked (:func:`formflight.shows.assign.solve_assignment`)."""
+    a = np.array(a, dtype=float, order="C")  # writable: numba types read-only apart
+    b = np.array(b, dtype=float, order="C")
     n = len(a)
     keys = initial_candidates(a, b)
     u, v = np.zeros(n), np.zeros(n)
