@@ -218,6 +218,9 @@ def test_the_feedforward_makes_a_transition_free_under_the_nominal_model(mode: s
     assert cost["none"] > 0.5
 
 
+EXAMPLE = Path(__file__).resolve().parents[1] / "examples" / "show.toml"
+
+
 def test_check_reports_each_shape_and_refuses_close_slots() -> None:
     from formflight.scenario.checks import check
     from formflight.scenario.show_checks import SHOW_ACCEL, SHOW_END, SHOW_SLOTS
@@ -238,6 +241,40 @@ def test_check_reports_each_shape_and_refuses_close_slots() -> None:
     late = text.replace("t = 8.0", "t = 80.0")
     lines = {c.name: c for c in check(parse_document(parse_text(late, "toml"))).conditions}
     assert lines[SHOW_END].ok is False and "formation.schedule[1]" in lines[SHOW_END].detail
+
+
+def test_the_example_show_checks_and_flies_apart() -> None:
+    """examples/show.toml: every check holds, and the flight keeps the radius at every
+    sample with the optimal assignment, on shorter paths than the index order's plan."""
+    from formflight.scenario.build import load_spec
+    from formflight.scenario.checks import check
+    from formflight.scenario.read import read_document
+    from formflight.scenario.show_checks import SHOW_CAPT
+    from formflight.shows.plan import make_plan
+
+    spec = load_spec(EXAMPLE)
+    report = check(spec)
+    assert all(c.ok is not False for c in report.conditions), [
+        c.name for c in report.conditions if c.ok is False
+    ]
+    capt = {c.name: c for c in report.conditions}[SHOW_CAPT]
+    assert capt.ok, capt.detail
+    doc = read_document(EXAMPLE)
+    doc["formation"]["assign"] = "index"  # the same shapes in the given order: crossings
+    crossed = {c.name: c for c in check(parse_document(doc, str(EXAMPLE))).conditions}
+    assert crossed[SHOW_CAPT].ok is False and crossed[SHOW_CAPT].drones
+    sc = spec.scenario()
+    assert sc.show is not None and sc.show.assign == "optimal" and sc.show.n_entries >= 3
+    ds = simulate(sc)
+    assert float(ds.min_separation.min()) >= sc.safety.radius
+    start = sc.p_init - sc.leader.W0 @ sc.leader.r0
+    plan = sc.show
+    index = make_plan(plan.shapes, plan.times, plan.transitions, start, "index", "slot")
+
+    def length(slots: np.ndarray) -> float:
+        return float(np.linalg.norm(np.diff(slots, axis=0), axis=-1).sum())
+
+    assert length(plan.slots) < length(index.slots)
 
 
 def test_each_drone_process_flies_its_own_schedule_as_the_engine() -> None:

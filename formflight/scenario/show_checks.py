@@ -1,6 +1,6 @@
 """``formflight check`` for a show (``[[formation.schedule]]``): per schedule entry, the
 slots' spacing against the safety radius, the largest slot speed and acceleration of its
-transition against the drones' limits."""
+transition against the drones' limits, and the CAPT condition of its straight moves."""
 
 from __future__ import annotations
 
@@ -9,6 +9,7 @@ from typing import Any
 import numpy as np
 
 from ..core.separation import closest_pairs
+from ..shows.capt import capt_condition, path_separation
 from ..shows.plan import ShowPlan
 from ..shows.schedule import PEAK_ACCEL, PEAK_SPEED
 from .safety_checks import Line
@@ -18,13 +19,18 @@ SHOW_SLOTS = "show: each shape's slots apart by twice the safety radius"
 SHOW_ACCEL = "show: slot accelerations of the transitions within u_max"
 SHOW_SPEED = "show: slot speeds of the transitions"
 SHOW_END = "show: every schedule entry starts within the flight"
+SHOW_CAPT = "show: CAPT separation of the straight moves (Turpin, Michael & Kumar 2014)"
 
 
 def show_conditions(spec: ScenarioSpec) -> list[Line]:
     """The show's report lines (none without a schedule): a shape whose closest slots are
     nearer than ``2 R`` is refused with the filter on (it would hold the drones short of
     them) and warned of without it; a transition asking a drone's slot for more
-    acceleration than its ``u_max`` warns; the speeds are stated."""
+    acceleration than its ``u_max`` warns; the speeds are stated; the CAPT line says
+    whether every move's starts and goals are spaced as Turpin, Michael & Kumar's theorem
+    asks for its straight paths to keep the radius (``sqrt 2`` radii: the radius is
+    between centres, ``2 R`` of the theorem's balls), and how close the drones' slots
+    actually come on the way (all slots move in step along one profile: those paths)."""
     plan = spec.show
     if plan is None or not plan.moving:
         return []
@@ -35,6 +41,8 @@ def show_conditions(spec: ScenarioSpec) -> list[Line]:
         out.append(_spacing(slots, radius, spec.safety.filter is not None))
     out += _profile(plan, spec.actuation.u_max)
     out.append(_within(plan, spec.settings.duration))
+    if radius > 0.0:
+        out.append(_capt(slots, radius))
     return out
 
 
@@ -102,3 +110,26 @@ def _profile(plan: ShowPlan, u_max: Any) -> list[Line]:
     )
     lines.append(("sufficient", SHOW_ACCEL, ok, detail, bad[:20]))
     return lines
+
+
+def _capt(slots: np.ndarray, radius: float) -> Line:
+    """Every move's CAPT premise and the separation its slots keep (:mod:`shows.capt`,
+    with the theorem's ball radius ``radius / 2``), the worst move named."""
+    met_all, worst, where = True, None, 0
+    for k in range(1, slots.shape[0]):
+        premise = capt_condition(slots[k - 1], slots[k], radius / 2.0)
+        met_all &= bool(premise.met)
+        sep = path_separation(slots[k - 1], slots[k], radius / 2.0)
+        if worst is None or sep.min_separation < worst.min_separation:
+            worst, where = sep, k
+    assert worst is not None
+    i, j = (int(x) + 1 for x in worst.pair)
+    keeps = bool(worst.met)
+    detail = (
+        ("every move's" if met_all else "not every move's")
+        + f" starts and goals spaced over sqrt 2 x {radius:g} m; the slots come closest "
+        f"in {_name(where)}: drones {i} and {j}, {worst.min_separation:.4g} m at s = "
+        f"{worst.s:.3g} of its move, against {radius:g} m"
+        + ("" if keeps else ': the filter must keep them apart (assign = "optimal"?)')
+    )
+    return ("sufficient", SHOW_CAPT, keeps, detail, [] if keeps else [i, j])

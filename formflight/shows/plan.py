@@ -8,12 +8,12 @@ the plan is stored with the result so that a replay flies the same assignment.
 
 from __future__ import annotations
 
-import importlib
 from dataclasses import dataclass
 from typing import Any, Literal
 
 import numpy as np
 
+from .assign import assign_sequence, assign_slots
 from .schedule import SlotSchedule
 
 AssignMethod = Literal["index", "optimal"]
@@ -92,9 +92,7 @@ def assign_points(starts: np.ndarray, points: np.ndarray, method: AssignMethod) 
     (:func:`shows.assign.assign_slots`)."""
     if method == "index":
         return np.arange(points.shape[0])
-    # scipy's assignment (shows.assign), loaded only when asked for
-    assign = importlib.import_module(".assign", __package__)
-    return np.asarray(assign.assign_slots(starts, points, method), dtype=np.int64)
+    return np.asarray(assign_slots(starts, points, method), dtype=np.int64)
 
 
 def make_plan(
@@ -106,10 +104,10 @@ def make_plan(
     feedforward: Feedforward,
 ) -> ShowPlan:
     """The plan of ``shapes`` (K+1, N, 3): shape 0 assigned from the start positions
-    ``p_init`` (N, 3), each next shape from the slots of the previous one."""
-    assignment = np.empty(shapes.shape[:2], dtype=np.int64)
-    before = np.asarray(p_init, dtype=float)
-    for k in range(shapes.shape[0]):  # one assignment per shape, not per drone
-        assignment[k] = assign_points(before, shapes[k], assign)
-        before = shapes[k][assignment[k]]
+    ``p_init`` (N, 3), each next shape from the slots of the previous one
+    (:func:`shows.assign.assign_sequence`; its errors name ``shapes[k]``)."""
+    if assign == "index":
+        assignment = np.broadcast_to(np.arange(shapes.shape[1]), shapes.shape[:2]).copy()
+    else:
+        assignment = np.stack(assign_sequence(p_init, list(shapes), assign)).astype(np.int64)
     return ShowPlan(shapes, assignment, times, transitions, assign, feedforward)
