@@ -113,6 +113,34 @@ def test_sparse_equals_dense(seed: int) -> None:
         assert sparse.gap <= 64 * n * EPS
 
 
+@settings(max_examples=40, deadline=None)
+@given(
+    st.integers(0, 2**32 - 1),
+    st.integers(2, 90),
+    st.sampled_from(["uniform", "ties", "flat", "shared starts"]),
+    st.floats(-1e4, 1e4),
+)
+def test_sparse_equals_dense_on_random_clouds(seed: int, n: int, kind: str, shift: float) -> None:
+    """Random clouds, with ties (integer coordinates), flat ones, drones sharing a start,
+    far from the origin: the sparse sum is the dense one and its bound is below it."""
+    rng = np.random.default_rng(seed)
+    a = rng.uniform(0, 10, (n, 3))
+    b = rng.uniform(0, 10, (n, 3))
+    if kind == "ties":
+        a, b = np.round(a), np.round(b) + np.arange(n)[:, None] * np.array([0, 0, 10.0])
+    elif kind == "flat":
+        a[:, 2] = 0.0
+        b[:, 0] = 3.0
+    elif kind == "shared starts":
+        a[: n // 2] = a[0]
+    b = b + shift
+    dense = solve_assignment(a, b, solver="dense")
+    sparse = solve_assignment(a, b, solver="sparse")
+    tol = _cost_tol(n, dense.cost) + 8 * n * EPS * float(np.abs(b).max()) ** 2
+    assert abs(sparse.cost - dense.cost) <= tol
+    assert sparse.lower_bound <= dense.cost + tol
+
+
 def test_index_is_identity() -> None:
     rng = np.random.default_rng(1)
     a, b = rng.normal(size=(9, 3)), rng.normal(size=(9, 3))

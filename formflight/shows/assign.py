@@ -13,8 +13,8 @@ Michael & Kumar 2014: :mod:`formflight.shows.capt`). ``"index"`` keeps the given
 Two exact solvers, picked by the number of drones (``solver="auto"``):
 
 * ``"dense"`` (N <= :data:`DENSE_MAX`): scipy's ``linear_sum_assignment`` on the full
-  (N, N) matrix of squared distances (``O(N^2)`` memory, about ``O(N^3)`` time: 0.3 s at
-  1,000 drones, 30 s at 3,000 on the 2-core development machine);
+  (N, N) matrix of squared distances (``O(N^2)`` memory, about ``O(N^3)`` time: 0.4-0.8 s
+  of CPU at 1,000 drones, 20-30 s at 3,000 on the 2-core development machine);
 * ``"sparse"`` (beyond): :func:`formflight.shows.assign_sparse.sparse_assignment`,
   an exact minimum on a few candidate slots per drone, enlarged by pricing the whole
   matrix against the dual prices until no slot left out could lower the sum; its lower
@@ -44,9 +44,11 @@ Solver = Literal["auto", "dense", "sparse"]
 METHODS: tuple[str, ...] = ("optimal", "index")
 SOLVERS: tuple[str, ...] = ("auto", "dense", "sparse")
 #: Up to this many drones ``"auto"`` takes the dense solver; beyond, the sparse one
-#: (``benchmarks/assignment.py``: the two cross near a few hundred drones; the dense one
-#: needs 8 N^2 bytes and grows about as N^3).
-DENSE_MAX = 500
+#: (``benchmarks/assignment.py``, CPU time: at 200 drones both take 4-8 ms, at 500 the
+#: dense one 61-78 ms and the sparse one 18-24 ms, at 1,000 0.4-0.8 s against 0.06-0.10 s;
+#: below this size the dense one also needs no compiled kernel: 2.4 s to compile on a
+#: cold numba cache, 0.3 s to load from a warm one).
+DENSE_MAX = 250
 
 
 @dataclass(frozen=True)
