@@ -278,6 +278,10 @@ def fly(args: argparse.Namespace) -> dict[str, Any]:
     for s in sinks:
         s.close()
     tr.close()
+    from formflight.runtime.records import read_records, scenario_drone_dtype
+
+    rec = read_records(tmp / f"drone{i}.0.ticks", scenario_drone_dtype(sc, i))
+    late_states = int((rec["state_seq"] < rec["tick"]).sum())
     ticks = n_ticks + 1
     threads = {k: 1e6 * (after[k] - before[k]) / ticks for k in after}
     part_us = {k: 1e6 * v / ticks for k, v in parts.cpu.items()}
@@ -288,6 +292,7 @@ def fly(args: argparse.Namespace) -> dict[str, Any]:
         "hears_leader": ag.hears_leader,
         "ticks": ticks,
         "refreshes": ag.refreshes,
+        "late_states": late_states,
         "received_by_feeder": result,
         "threads_us": threads,
         "parts_us": part_us,
@@ -335,7 +340,8 @@ def report(r: dict[str, Any]) -> str:
     out = [
         f"# drone {r['drone']} of {r['n']}: {r['neighbours']} in-neighbours, "
         f"hears the leader: {r['hears_leader']}; {r['ticks']} ticks, {r['refreshes']} gain "
-        f"refreshes; the feeder got {r['received_by_feeder']}",
+        f"refreshes, {r['late_states']} with an older state; the feeder got "
+        f"{r['received_by_feeder']}",
         f"# RSS {r['rss_mib']:.0f} MiB; session opened in {r['session_s'] * 1e3:.0f} ms CPU, "
         f"node built in {r['node_s'] * 1e3:.0f} ms CPU",
         "| part | us CPU per tick |",

@@ -274,10 +274,10 @@ def one(n: int, duration: float, rate: float, seed: int, fork: bool = False) -> 
     others = sampler.others(epoch)
     startup = _startup(run.run_dir)
     shutil.rmtree(run.run_dir, ignore_errors=True)
-    misses = sum(int(r.deadline_misses) for r in run.links)
+    misses = sum(int(r.deadline_misses or 0) for r in run.links)  # None: never heard
     by_kind: dict[str, int] = {}
     for link in run.links:  # kinds: drone (graph edges), leader, state, control
-        by_kind[link.kind] = by_kind.get(link.kind, 0) + link.deadline_misses
+        by_kind[link.kind] = by_kind.get(link.kind, 0) + int(link.deadline_misses or 0)
     node_missed, node_ticks, link_ticks, clean = _node_misses(run, sc, leader_sent)
     busy = np.concatenate(
         [inc.ticks["busy"] for incs in run.timing.drones.values() for inc in incs]

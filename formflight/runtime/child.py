@@ -529,6 +529,20 @@ def _run(
     return completed
 
 
+#: Nice value of the plant and the leader where the system allows raising priority.
+WORLD_NICE = -5
+
+
+def _ahead_of_the_drones() -> None:
+    """The plant (the physical drones) and the leader (a reference trajectory) are not
+    computers competing for a core in a real swarm: sharing one machine with the drone
+    processes, they ask for a higher priority (``WORLD_NICE``), so that a scheduler short
+    of CPU delays a drone's tick rather than the states every drone waits for. Where that
+    is not allowed (not root, no ``CAP_SYS_NICE``) nothing changes."""
+    with contextlib.suppress(OSError):
+        os.setpriority(os.PRIO_PROCESS, 0, WORLD_NICE)
+
+
 def _read_key(fd: int | None) -> bytes | None:
     """The key (hex) from the pipe the launcher left open as ``fd``, which is then closed."""
     if fd is None:
@@ -593,6 +607,8 @@ def child_main(argv: Sequence[str] | None = None) -> int:
             born = time.time()
             os.environ[SPAWNED_ENV] = repr(born)
     if go:
+        if args.role != "drone":
+            _ahead_of_the_drones()
         with single_threaded():
             completed = _run(args, spec, key, life, stop, born)
     _orphan_cleanup(spec)
