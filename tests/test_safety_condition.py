@@ -178,3 +178,22 @@ def test_a_crowd_from_a_box_converges_only_when_conditioned():
     )
     assert abs(e_on - e_off) < 1e-2, (e_on, e_off)
     assert e_held > 1.0, e_held
+
+
+def test_a_conditioned_crowd_is_the_same_on_any_number_of_threads():
+    """The sampled engine with the filter and conditioning, one thread and three (the
+    filter and conditioning cut into ranges of drones): bit for bit, 12 drones of the box
+    for 5 s (the filter busy from the first tick)."""
+    from benchmarks.safety import scenario
+    from formflight.engines.threads import compute_threads
+
+    _, sc = scenario(12, 5.0, 0.3, 2.0, 4.0, leaders=12, model_start="slot",
+                     conditioning="back_calculation")  # fmt: skip
+    runs = []
+    for threads in (1, 3):
+        with compute_threads(threads):
+            runs.append(simulate(sc))
+    a, b = runs
+    assert a.attrs["filter_active_s"] > 1.0
+    for name in ("p", "v", "u", "filter_change", "filter_active"):
+        assert np.array_equal(a[name].values, b[name].values), name
