@@ -333,3 +333,31 @@ def test_a_campaign_ships_the_points_files(tmp_path: Path) -> None:
         sc = parse_document(doc, str(path)).scenario()
     assert sc.show is not None
     np.testing.assert_array_equal(sc.show.shapes[1], pts)
+
+
+def test_run_replays_a_show_from_its_result_file(tmp_path: Path) -> None:
+    """``formflight run RESULT.nc`` of a show flies the plan the file stores (the same
+    assignment, not made again): the same positions and offsets, bit for bit."""
+    import subprocess
+    import sys
+
+    import xarray as xr
+
+    path = tmp_path / "show.toml"
+    path.write_text(SHOW.format(entries=ENTRIES, assign="optimal"))
+
+    def ff(*args: str) -> None:
+        cmd = [sys.executable, "-m", "formflight", "run", *args, "--no-progress"]
+        out = subprocess.run(cmd, capture_output=True, text=True, timeout=300)
+        assert out.returncode == 0, (out.returncode, out.stderr)
+
+    ff(str(path), "--out", str(tmp_path / "a"))
+    ff(str(tmp_path / "a" / "show.nc"), "--out", str(tmp_path / "b"))
+    with (
+        xr.open_dataset(tmp_path / "a" / "show.nc") as a,
+        xr.open_dataset(tmp_path / "b" / "show.nc") as b,
+    ):
+        assert "p_f" in a and "slot" in a
+        np.testing.assert_array_equal(a.p.values, b.p.values)
+        np.testing.assert_array_equal(a.p_f.values, b.p_f.values)
+        np.testing.assert_array_equal(a.slot.values, b.slot.values)
