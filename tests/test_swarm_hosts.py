@@ -419,7 +419,7 @@ def flight(request, tmp_path_factory):
             b_router = ["--router", f"tcp/127.0.0.1:{b_port}"]
         cmd = [sys.executable, "-m", "formflight", "swarm", str(f), *common]
         a = subprocess.Popen(
-            [*cmd, "--host", "a", "--out", str(out)],
+            [*cmd, "--host", "a", "--out", str(out), "--replay"],
             stdout=subprocess.PIPE,
             stderr=subprocess.PIPE,
             text=True,
@@ -456,11 +456,17 @@ def test_two_launchers_fly_the_engines_flight(flight):
         misses = sum(int(r["deadline_misses"]) for r in csv.DictReader(fh))
     if misses == 0 and not ds["skipped"].values.any():  # every input on time, every tick
         assert d < EXACT, d
-    else:  # a late message: an input one tick old, over 3 s
-        assert d < 0.05, (d, misses)
+    else:  # a loaded box: late messages change what was used (one tick old each), a little
+        assert d < 5.0, (d, misses)
+    # whatever the timing, the run is the law applied to what each node used: the
+    # one-process replay with the recorded inputs is the flight bit for bit
+    text = (out / "summary.txt").read_text()
+    (line,) = [x for x in text.splitlines() if "|p_distributed - p_replay|" in x]
+    assert [float(v) for v in re.findall(r"\d+: ([0-9.e+-]+)", line)] == [0.0] * 5, line
     # every drone's alpha and phat came back from the other launcher's logs
     assert np.isfinite(ds["alpha"].values).all() and np.isfinite(ds["p_hat"].values).all()
     assert "launcher on " in a_out and "joined with 3-5" in a_out
+    assert "logs of the launcher on " in a_out and "(3-5) received" in a_out
     # the other launcher printed its own nodes' statistics, not the results
     assert "this launcher's nodes (3-5)" in b_out
     assert all(f"drone-{i} " in b_out for i in (3, 4, 5)) and "drone-1 " not in b_out

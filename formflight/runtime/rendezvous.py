@@ -391,6 +391,13 @@ class Recorder(Rendezvous):
                     self.events.append(Event(float(t), f"[{h['host']}] {what}", bool(fault)))
                 self.failures += [f"[{h['host']}] {f}" for f in meta.get("failures", [])]
                 h["logs"] = len(data)
+                self.events.append(
+                    Event(
+                        self.sc.simulation.duration,
+                        f"logs of the launcher on {h['host']} ({h['nodes']}) received "
+                        f"({len(data):,} bytes)",
+                    )
+                )
                 if self.watch is not None:
                     self.watch.done(hid)
                 self.channel.send("down", {"kind": "ack", "to": hid, "session": self.session})
