@@ -84,6 +84,45 @@ def reprice_rows(
 
 
 @_jit
+def _push(heap_d: Arr, heap_j: Arr, size: int, d: float, j: int) -> int:
+    """Put ``(d, j)`` on the binary min-heap of ``size`` entries; returns the new size."""
+    k = size
+    while k > 0:
+        p = (k - 1) >> 1
+        if heap_d[p] <= d:
+            break
+        heap_d[k] = heap_d[p]
+        heap_j[k] = heap_j[p]
+        k = p
+    heap_d[k] = d
+    heap_j[k] = j
+    return size + 1
+
+
+@_jit
+def _pop(heap_d: Arr, heap_j: Arr, size: int) -> int:
+    """Drop the least entry (the top) of the heap of ``size``; returns the new size."""
+    size -= 1
+    last_d = heap_d[size]
+    last_j = heap_j[size]
+    k = 0
+    while True:
+        c = 2 * k + 1
+        if c >= size:
+            break
+        if c + 1 < size and heap_d[c + 1] < heap_d[c]:
+            c += 1
+        if heap_d[c] >= last_d:
+            break
+        heap_d[k] = heap_d[c]
+        heap_j[k] = heap_j[c]
+        k = c
+    heap_d[k] = last_d
+    heap_j[k] = last_j
+    return size
+
+
+@_jit
 def augment(
     ptr: Arr, cols: Arr, cost: Arr, u: Arr, v: Arr, col_of_row: Arr, row_of_col: Arr
 ) -> int:
@@ -128,40 +167,13 @@ def augment(
                         nt += 1
                     dist[j] = nd
                     pred[j] = row
-                    # push (nd, j)
-                    k = size
-                    size += 1
-                    while k > 0:
-                        p = (k - 1) >> 1
-                        if heap_d[p] <= nd:
-                            break
-                        heap_d[k] = heap_d[p]
-                        heap_j[k] = heap_j[p]
-                        k = p
-                    heap_d[k] = nd
-                    heap_j[k] = j
+                    size = _push(heap_d, heap_j, size, nd, j)
             # pop the nearest column not yet done
             j = -1
             while size > 0:
                 top_d = heap_d[0]
                 top_j = heap_j[0]
-                size -= 1
-                last_d = heap_d[size]
-                last_j = heap_j[size]
-                k = 0
-                while True:
-                    c = 2 * k + 1
-                    if c >= size:
-                        break
-                    if c + 1 < size and heap_d[c + 1] < heap_d[c]:
-                        c += 1
-                    if heap_d[c] >= last_d:
-                        break
-                    heap_d[k] = heap_d[c]
-                    heap_j[k] = heap_j[c]
-                    k = c
-                heap_d[k] = last_d
-                heap_j[k] = last_j
+                size = _pop(heap_d, heap_j, size)
                 if not done[top_j] and top_d == dist[top_j]:
                     j = top_j
                     break
