@@ -8,7 +8,9 @@ its rounds and optimality gap, the dense solver's time and sum where N is at mos
 ``--dense-max`` (scipy's linear_sum_assignment: the exact reference), the sum of squared
 distances and the total path length of "optimal" against "index" (the slots in the
 order the shape lists them), and the least distance of the synchronised straight-line
-paths of each (``formflight.shows.capt.path_separation``) with the time it took.
+paths of each (``formflight.shows.capt.path_separation``) with the time it took; then
+the time of ``assign_sequence`` over the three shapes in turn (grid, ring, random), each
+from the slots of the one before.
 """
 
 from __future__ import annotations
@@ -23,7 +25,7 @@ from typing import TypeVar
 import numpy as np
 
 from formflight.blas import single_threaded
-from formflight.shows.assign import path_length, solve_assignment
+from formflight.shows.assign import assign_sequence, path_length, solve_assignment
 from formflight.shows.capt import path_separation
 from formflight.tables import format_table
 
@@ -130,6 +132,13 @@ def main() -> None:
         " sum; idx/opt: 'index' over 'optimal'; m/drone: mean optimal path; sep: the least"
         " distance of the straight-line paths, its CPU time for 'optimal'."
     )
+    seq_rows = []
+    for n in args.n:
+        print(f"N = {n}, the three shapes in turn ...", file=sys.stderr, flush=True)
+        _, cpu, wall = timed(assign_sequence, box(n), list(shapes(n, rng).values()))
+        seq_rows.append((n, cpu, wall))
+    print()
+    print(format_table([("N", ">6"), ("sequence cpu s", ">14.3f"), ("wall s", ">7.3f")], seq_rows))
 
 
 if __name__ == "__main__":
