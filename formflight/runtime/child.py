@@ -42,7 +42,6 @@ import numpy as np
 from ..blas import numerics, numerics_differ, single_threaded
 from ..results.output import AtomicFile
 from ..scenario.model import Scenario
-from .forkserver import FORK_SERVER_ENV
 from .messages import Codec, Rejection
 from .nodes import DroneNode, LeaderNode, PlantNode
 from .records import (
@@ -52,7 +51,7 @@ from .records import (
     scenario_drone_dtype,
     scenario_plant_dtype,
 )
-from .spec import SPAWNED_ENV, RunSpec, connections, node_keys, node_name
+from .spec import FORK_SERVER_ENV, SPAWNED_ENV, RunSpec, connections, node_keys, node_name
 from .transport import ZenohTransport, router_credentials, zenoh_credentials
 
 #: Phase (fraction of a period) at which the plant applies the controls of the last tick.

@@ -18,7 +18,7 @@ Protocol (one JSON object per datagram on a ``SOCK_SEQPACKET`` pair): the launch
 exit status) when it has reaped child ``N``. The server forks only while it has one thread
 (checked), exits when the launcher's end of the socket closes, and gets SIGTERM if the
 launcher dies (``PR_SET_PDEATHSIG``); a forked node knows the server as its parent
-(:data:`FORK_SERVER_ENV`).
+(:data:`~formflight.runtime.spec.FORK_SERVER_ENV`).
 """
 
 from __future__ import annotations
@@ -36,8 +36,6 @@ import threading
 from pathlib import Path
 from typing import IO, Any
 
-#: Set in a forked node's environment: the pid of the fork server, its parent.
-FORK_SERVER_ENV = "FORMFLIGHT_FORK_SERVER_PID"
 #: Largest control message (JSON) either way.
 MAX_MESSAGE = 1 << 20
 
@@ -79,6 +77,8 @@ def _become(sock: socket.socket, msg: dict[str, Any], fds: list[int]) -> None:
         signal.signal(signal.SIGTERM, signal.SIG_DFL)
         os.environ.clear()
         os.environ.update(msg["env"])
+        from .spec import FORK_SERVER_ENV  # (warm by now: imported with the node's modules)
+
         os.environ[FORK_SERVER_ENV] = str(os.getppid())
         argv = list(msg["argv"])
         argv[argv.index("--key-fd") + 1] = str(key)

@@ -28,6 +28,9 @@ from .transport import control_key, drone_key, leader_key, sensed_key, state_key
 KEY_ENV = "FORMFLIGHT_SWARM_KEY"
 #: Environment variable with the wall clock (``repr`` of ``time.time()``) at a child's spawn.
 SPAWNED_ENV = "FORMFLIGHT_SPAWNED"
+#: Set in a node process forked by the fork server: the server's pid (its parent, which
+#: the node watches as it watches the launcher; :mod:`.forkserver`).
+FORK_SERVER_ENV = "FORMFLIGHT_FORK_SERVER_PID"
 
 
 @dataclass
