@@ -174,6 +174,13 @@ class ForkedProcess:
         return rc
 
 
+#: The server loads the BLAS and OpenMP runtimes with one thread: a pool started at their
+#: import is a thread a fork cannot carry (OpenBLAS starts one per core unless told). The
+#: nodes compute on one BLAS thread either way (``blas.single_threaded``), so their
+#: numbers are those of a spawned node.
+SERVER_THREADS = {"OPENBLAS_NUM_THREADS": "1", "OMP_NUM_THREADS": "1", "MKL_NUM_THREADS": "1"}
+
+
 class ForkServer:
     """The launcher's end: starts the server for the run spec ``spec_path`` in ``env``,
     forks node processes through it (:meth:`spawn`), follows their exits."""
@@ -193,7 +200,7 @@ class ForkServer:
             stdin=subprocess.DEVNULL,
             stdout=self._log,
             stderr=self._log,
-            env=env,
+            env={**env, **SERVER_THREADS},
             pass_fds=(theirs.fileno(),),
             start_new_session=True,
         )
