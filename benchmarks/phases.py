@@ -23,7 +23,8 @@ wall time the result file stores), ``engine`` (the rest of the engine's call), `
 printed), ``exit`` (the process's end after the command), ``rest`` (whatever the whole
 has beyond these), ``whole``, ``-flight`` (whole minus flight) and ``ratio`` (whole /
 flight), ``cpu`` (the process's user and system CPU seconds, all threads: steadier than
-the wall on a shared machine) and the machine's 1-minute load average when the row ended.
+the wall on a shared machine) and the machine's 1-minute load average when the row ended;
+then the CPU seconds of each part of the same runs.
 
 ``--big`` adds N = 100,000 (a scenario file holds at most ``scenario.schema.MAX_DRONES``
 = 10,000 drones: the 100,000 are written into a result file of one tick by
@@ -188,10 +189,13 @@ def child(file: str, out: str, duration: float, started: float) -> None:
 
     times: dict[str, float] = {}
     marks: list[tuple[float, str]] = []
+    cpu_marks: list[float] = []  # the process's CPU seconds (all threads) at each mark
+    cpu: dict[str, float] = {}
     said = simulate.doing
 
     def doing(what: str) -> None:
         marks.append((time.time(), MARKS.get(what.split()[0], what)))
+        cpu_marks.append(time.process_time())
         said(what)
 
     def timed(name: str, func):  # type: ignore[no-untyped-def]
@@ -223,6 +227,7 @@ def child(file: str, out: str, duration: float, started: float) -> None:
     sys.argv = ["formflight", "run", file, "--out", out, "--duration", str(duration)]
     t_run = time.time()
     times["import"] = t_run - started  # the interpreter, the modules above, the hooks
+    cpu["import"] = time.process_time()
     hard_exit = os._exit
 
     def report(status: int) -> None:
@@ -238,6 +243,12 @@ def child(file: str, out: str, duration: float, started: float) -> None:
         times["engine"] = times.get("engine", 0.0) - within  # the engine's own rest
         times["read"] = times.get("read", 0.0) + (marks[0][0] - t_run if marks else 0.0)
         times["ended"] = t_end
+        cpu_ends = [*cpu_marks[1:], time.process_time()]
+        for (_, part), c0, c1 in zip(marks, cpu_marks, cpu_ends):
+            cpu[part] = cpu.get(part, 0.0) + c1 - c0
+        if cpu_marks:  # the command's start, before its first mark, with its reading
+            cpu["read"] = cpu.get("read", 0.0) + cpu_marks[0] - cpu["import"]
+        times.update({f"cpu {part}": c for part, c in cpu.items()})
         print(json.dumps(times), flush=True)
 
     def end(status: int) -> None:
@@ -299,6 +310,20 @@ def table(rows: list[tuple[int, dict[str, float]]]) -> str:
     return "\n".join(lines)
 
 
+#: the parts whose CPU seconds the child measures (the engine's: set-up, stream, flight and
+#: the rest together)
+CPU_PARTS = ("import", "compile", "read", "check", "open", "engine", "figures", "summary", "commit")
+
+
+def cpu_table(rows: list[tuple[int, dict[str, float]]]) -> str:
+    """The CPU seconds (the process's, all threads) per part and in all, per N."""
+    lines = [" ".join(f"{h:>8}" for h in ("N", *CPU_PARTS, "cpu"))]
+    for n, t in rows:
+        cells = [f"{n:>8}"] + [f"{t.get(f'cpu {p}', 0.0):8.2f}" for p in CPU_PARTS]
+        lines.append(" ".join([*cells, f"{t['cpu']:8.2f}"]))
+    return "\n".join(lines)
+
+
 def main() -> None:
     if len(sys.argv) > 1 and sys.argv[1] == "--child":
         file, out, duration, started = sys.argv[2:6]
@@ -323,6 +348,8 @@ def main() -> None:
         for n in sizes:
             rows.append((n, one(n, args, Path(tmp))))
             print(table(rows).splitlines()[-1] if len(rows) > 1 else table(rows), flush=True)
+    print("\nCPU seconds of the same runs, per part (the engine: set-up, stream and flight)")
+    print(cpu_table(rows))
 
 
 if __name__ == "__main__":
