@@ -103,9 +103,9 @@ class Inbox:
 
     def wait_for(self, src: Source, seq: int, deadline: float) -> Message | None:
         """Wait (until ``clock() >= deadline``) for ``src``'s message ``seq``; then the newest
-        with ``seq`` or lower. With a pulled transport, pump first: ``src`` must then be
-        subscribed with ``wake`` (delivered as it arrives), since nothing polls."""
-        if self.pump is not None:  # what is pulled now; the awaited source wakes us
+        with ``seq`` or lower. With a pulled transport, pump first; ``src`` must then be
+        subscribed with ``wake`` (delivered as it arrives): nothing polls."""
+        if self.pump is not None:
             self.pump()
         with self._cond:
             while seq not in self._store.get(src, {}):

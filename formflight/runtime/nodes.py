@@ -147,15 +147,9 @@ class DroneNode(_Receiver):
         self._rec = np.zeros(1, self.dtype)
         self.ticks = ticks if ticks is not None else MemorySink(self.dtype)
         self.last_tick: int | None = None
-        for key in self.keys():
-            # the drone blocks on its state (and sensed) message: delivered as it arrives
-            transport.subscribe(key, self.inbox.deliver, wake=key in self._waking())
-
-    def _waking(self) -> set[str]:
-        keys = {state_key(self.swarm, self.index)}
-        if self.safety is not None:
-            keys.add(sensed_key(self.swarm, self.index))
-        return keys
+        waking = {state_key(swarm, index), sensed_key(swarm, index)}
+        for key in self.keys():  # the drone blocks on its state (and sensed) message
+            transport.subscribe(key, self.inbox.deliver, wake=key in waking)
 
     def keys(self) -> list[str]:
         """The keys this drone subscribes to: in-neighbours, the leader if heard, its state."""

@@ -307,20 +307,10 @@ class ZenohTransport:
             self.publisher(key).put(payload)
 
     def subscribe(self, key: str, callback: Callback, wake: bool = False) -> None:
-        """Deliver what arrives on ``key`` to ``callback(key, bytes)``: on a Zenoh thread,
-        or (``pull``) on the thread that calls :meth:`pump`; with ``pull`` and ``wake``, on
-        Zenoh's receiving thread itself as it arrives (no thread of zenoh-python's), so that
-        a receiver can block until it comes instead of polling."""
-        if self.pull and wake:
-            import zenoh
-
-            def direct(sample: Any) -> None:
-                callback(key, sample.payload.to_bytes())
-
-            on_zenoh = zenoh.handlers.Callback(direct, indirect=False)
-            self._subs.append(self.session.declare_subscriber(key, on_zenoh))
-            return
-        if self.pull:
+        """Deliver what arrives on ``key`` to ``callback(key, bytes)``: on a thread of
+        zenoh-python's as it arrives, or (``pull``, unless ``wake``) on the thread that
+        calls :meth:`pump`. A receiver that blocks on a key subscribes it with ``wake``."""
+        if self.pull and not wake:
             import zenoh
 
             sub = self.session.declare_subscriber(key, zenoh.handlers.RingChannel(PULL_DEPTH))
