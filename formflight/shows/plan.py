@@ -13,7 +13,6 @@ from typing import Any, Literal
 
 import numpy as np
 
-from .assign import assign_sequence, assign_slots
 from .schedule import SlotSchedule
 
 AssignMethod = Literal["index", "optimal"]
@@ -92,6 +91,8 @@ def assign_points(starts: np.ndarray, points: np.ndarray, method: AssignMethod) 
     (:func:`shows.assign.assign_slots`)."""
     if method == "index":
         return np.arange(points.shape[0])
+    from .assign import assign_slots  # scipy and the compiled solver, only when asked
+
     return np.asarray(assign_slots(starts, points, method), dtype=np.int64)
 
 
@@ -109,5 +110,7 @@ def make_plan(
     if assign == "index":
         assignment = np.broadcast_to(np.arange(shapes.shape[1]), shapes.shape[:2]).copy()
     else:
+        from .assign import assign_sequence  # scipy and the compiled solver, only when asked
+
         assignment = np.stack(assign_sequence(p_init, list(shapes), assign)).astype(np.int64)
     return ShowPlan(shapes, assignment, times, transitions, assign, feedforward)
