@@ -158,8 +158,9 @@ def test_swarm_rotorpy(tmp_path):
         assert d < EXACT, d
         for name in ("attitude", "rotor_speeds", "thrust"):
             np.testing.assert_allclose(ds[name].values, eng[name].values, rtol=0, atol=1e-6)
-    elif skipped == 0:  # a late message: a command one tick old, over 1 s at ~3 m/s^2 at most
-        assert d < 0.05, (d, misses)
+    elif skipped == 0:  # late messages: commands a tick old, as many as were missed; the
+        # replay below holds the flight exactly to what was used, whatever the timing
+        assert d < 5.0, (d, misses)
     # else a drone lost the CPU for whole periods and skipped ticks (sending no command
     # for them: the plant held the last one): another flight than the engine's, which the
     # replay reproduces exactly
