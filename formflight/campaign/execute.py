@@ -189,7 +189,8 @@ def _run(
         return client.submit(run_point, p.doc, source, name, keep, p.files, key=key)
 
     futures = {submit(p): p for p in todo}
-    again: set[str] = set()  # points resubmitted after a KilledWorker
+    again: set[str] = set()  # points run once more after a KilledWorker ...
+    suspects: list[Point] = []  # ... one at a time, once nothing else runs
     bar = tqdm(total=len(todo), unit="point", disable=not progress, desc="sweep")
     savers = ThreadPoolExecutor(SAVERS, thread_name_prefix="formflight-save")
     pending: list[Any] = []
@@ -199,7 +200,13 @@ def _run(
     given_up: set[Any] = set()
     try:
         done = as_completed(futures)
-        while not done.is_empty():
+        while not done.is_empty() or suspects:
+            if done.is_empty():  # alone on the cluster: only a point that kills dies
+                p = suspects.pop(0)
+                redo = submit(p, "-again")
+                futures[redo] = p
+                by_key[str(redo.key)] = redo
+                done.add(redo)
             batch = [f for f in done.next_batch(block=False) if f not in given_up]
             for key, worker, took in watchdog.overdue():
                 fut = by_key.get(key)
@@ -229,13 +236,10 @@ def _run(
                     lost = exc is None or isinstance(exc, KilledWorker)
                     if lost and p.digest not in again:
                         # a worker's death counts against every point it held, queued ones
-                        # too (and a restarted worker's points may come back cancelled): on
-                        # its own once more, only the point that kills is convicted
+                        # too (and a restarted worker's points may come back cancelled): run
+                        # once more alone, at the end, only the point that kills is convicted
                         again.add(p.digest)
-                        redo = submit(p, "-again")
-                        futures[redo] = p
-                        by_key[str(redo.key)] = redo
-                        done.add(redo)
+                        suspects.append(p)
                         continue
                     if exc is None:
                         reason = "cancelled by Dask twice: the cluster lost the point"
