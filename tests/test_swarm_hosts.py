@@ -387,7 +387,7 @@ def test_unreachable_router_is_a_clear_error(tmp_path):
 # End to end: a router and two launchers
 
 
-def _router(port: int, *link: int) -> subprocess.Popen:
+def start_router(port: int, *link: int) -> subprocess.Popen:
     """``formflight router`` on ``port``, linked to the routers on ``link``, once listening."""
     cmd = [sys.executable, "-m", "formflight", "router", "--listen", f"tcp/127.0.0.1:{port}"]
     for other in link:
@@ -409,13 +409,13 @@ def flight(request, tmp_path_factory):
     f = scenario_file(tmp, port, HOSTS)
     out = tmp / "out"
     before = node_processes()
-    routers = [_router(port)]
+    routers = [start_router(port)]
     b_router: list[str] = []  # launcher b: the file's router, or its own
     common = ["--duration", "3", "--rate", "50", "--no-progress"]
     try:
         if request.param == "two linked routers":
             b_port = free_port()
-            routers.append(_router(b_port, port))
+            routers.append(start_router(b_port, port))
             b_router = ["--router", f"tcp/127.0.0.1:{b_port}"]
         cmd = [sys.executable, "-m", "formflight", "swarm", str(f), *common]
         a = subprocess.Popen(

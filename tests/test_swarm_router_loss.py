@@ -22,21 +22,17 @@ import pytest
 
 from formflight.runtime.linkwatch import LOST_AFTER, LOST_GRACE
 from formflight.runtime.rendezvous import LOGS_TIMEOUT
-from tests.test_swarm_hosts import ENV, HOSTS, free_port, node_processes, scenario_file
+from tests.test_swarm_hosts import (
+    ENV,
+    HOSTS,
+    free_port,
+    node_processes,
+    scenario_file,
+    start_router,
+)
 
 DURATION = 10.0  # s of flight
 KILL_AT = 3.0  # s into the flight, roughly
-
-
-def _router(port: int, *link: int) -> subprocess.Popen[str]:
-    cmd = [sys.executable, "-m", "formflight", "router", "--listen", f"tcp/127.0.0.1:{port}"]
-    for other in link:
-        cmd += ["--connect", f"tcp/127.0.0.1:{other}"]
-    router = subprocess.Popen(
-        cmd, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, env=ENV
-    )
-    assert router.stdout is not None and "listening on" in router.stdout.readline()
-    return router
 
 
 @pytest.fixture(scope="module")
@@ -46,8 +42,8 @@ def cut_flight(tmp_path_factory: pytest.TempPathFactory):  # type: ignore[no-unt
     f = scenario_file(tmp, port, HOSTS)
     out = tmp / "out"
     before = node_processes()
-    a_router = _router(port)
-    b_router = _router(b_port, port)
+    a_router = start_router(port)
+    b_router = start_router(b_port, port)
     b_tmp = tmp / "b-tmp"
     b_tmp.mkdir()
     common = ["--duration", f"{DURATION:g}", "--rate", "20", "--no-progress"]
