@@ -20,7 +20,7 @@ from typing import Any
 
 from ..errors import ScenarioError
 from ..plants import VEHICLES
-from .read import MAX_FILE_BYTES, file_format, parse_text, read_document, regular_file
+from .read import file_format, parse_text, read_bytes, read_document
 from .values import Ctx
 
 #: the bundle the scenario being built reads its files from (None: the disk)
@@ -54,19 +54,11 @@ def beside(source: str | None, name: str) -> Path:
 
 
 def _read_bytes(field: str, path: Path, source: str | None) -> bytes:
+    """:func:`~formflight.scenario.read.read_bytes`, its error naming ``field``."""
     try:
-        regular_file(path, str(path))
-        with path.open("rb") as fh:
-            data = fh.read(MAX_FILE_BYTES + 1)
+        return read_bytes(path)
     except ScenarioError as exc:
         raise ScenarioError(field, f"{path}: {exc.message}", source) from None
-    except OSError as exc:
-        raise ScenarioError(
-            field, f"{path} cannot be read ({exc.strerror or exc})", source
-        ) from None
-    if len(data) > MAX_FILE_BYTES:
-        raise ScenarioError(field, f"{path} is over {MAX_FILE_BYTES} bytes", source)
-    return data
 
 
 def read_bundle(

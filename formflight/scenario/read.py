@@ -175,15 +175,11 @@ def regular_file(path: Path, source: str | None = None) -> None:
         raise ScenarioError("file", f"is {kind}; give a scenario or result file", source)
 
 
-def read_document(path: str | Path) -> dict[str, Any]:
-    """The file's contents as plain data (dicts, lists, numbers, strings, booleans).
-
-    Only a regular file is read, and at most :data:`MAX_FILE_BYTES` of it, whatever the
-    file claims to be.
-    """
+def read_bytes(path: str | Path) -> bytes:
+    """The bytes of a regular file, at most :data:`MAX_FILE_BYTES` whatever it claims to
+    be; a :class:`ScenarioError` on field ``file`` otherwise."""
     p = Path(path)
     src = str(path)
-    fmt = file_format(p, "file", src)
     regular_file(p, src)
     try:
         with p.open("rb") as fh:
@@ -191,17 +187,30 @@ def read_document(path: str | Path) -> dict[str, Any]:
             if size > MAX_FILE_BYTES:
                 raise _too_large(size, src)
             data = fh.read(MAX_FILE_BYTES + 1)  # a device or a growing file lies about its size
-        if len(data) > MAX_FILE_BYTES:
-            raise _too_large(len(data), src)
-        text = data.decode("utf-8")
     except FileNotFoundError:
         raise ScenarioError("file", "no such file", src) from None
+    except OSError as exc:
+        raise ScenarioError("file", f"cannot be read ({exc.strerror or exc})", src) from None
+    if len(data) > MAX_FILE_BYTES:
+        raise _too_large(len(data), src)
+    return data
+
+
+def read_document(path: str | Path) -> dict[str, Any]:
+    """The file's contents as plain data (dicts, lists, numbers, strings, booleans).
+
+    Only a regular file is read, and at most :data:`MAX_FILE_BYTES` of it, whatever the
+    file claims to be (:func:`read_bytes`).
+    """
+    src = str(path)
+    fmt = file_format(Path(path), "file", src)
+    data = read_bytes(path)
+    try:
+        text = data.decode("utf-8")
     except UnicodeDecodeError as exc:
         raise ScenarioError(
             "file", f"is not UTF-8 text ({exc.reason} at byte {exc.start})", src
         ) from None
-    except OSError as exc:
-        raise ScenarioError("file", f"cannot be read ({exc.strerror or exc})", src) from None
     log.debug("read %s: %s, %d bytes", src, fmt, len(data))
     return parse_text(text, fmt, src)
 
