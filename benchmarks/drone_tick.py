@@ -6,7 +6,7 @@ This process builds drone ``I`` of the benchmark swarm (``_swarms.random_sparse_
 ``--n`` drones; default: the first drone with the most in-neighbours) exactly as a node
 process does (:func:`formflight.runtime.child._drone`: a :class:`ZenohTransport` with the
 swarm's credentials, the codec and gate, file logs) and flies it with the node process's
-own loop (:func:`formflight.runtime.child.drone_loop`) for ``--duration`` s. A feeder
+own loop (:func:`formflight.runtime.loops.drone_loop`) for ``--duration`` s. A feeder
 process (this script with ``--feed``) stands for the rest of the swarm over Zenoh: every
 period it sends the leader's and the in-neighbours' messages (``alpha_0`` and ``p_0``:
 the consensus the swarm reaches) and, at the plant's phase, the drone's state, and it
@@ -123,7 +123,7 @@ def _pick(sc: Any) -> int:
 def feed(args: argparse.Namespace) -> None:
     """The rest of the swarm: leader, in-neighbours and plant messages for drone ``I``."""
     from formflight.runtime.agent import LeaderAgent
-    from formflight.runtime.child import PLANT_PHASE, _sleep_until
+    from formflight.runtime.loops import PLANT_PHASE, _sleep_until
     from formflight.runtime.messages import Codec, drone_message, state_message
     from formflight.runtime.netlayer import hears_leader, in_neighbours
     from formflight.runtime.transport import (
@@ -139,7 +139,15 @@ def feed(args: argparse.Namespace) -> None:
     sc = _scenario(args.n, args.duration, args.rate)
     i = args.drone
     codec = Codec(key, SESSION, sc.n_drones, sc.phi)
-    tr = ZenohTransport(args.port, [], credentials=zenoh_credentials(key, SESSION))
+    tr: Any
+    if args.transport == "udp":
+        from formflight.runtime.datagram import DatagramTransport
+
+        feeds = [leader_key(SWARM), state_key(SWARM, i)]
+        feeds += [drone_key(SWARM, j) for j in in_neighbours(sc, i)]
+        tr = DatagramTransport(args.port, {k: [args.drone_port] for k in feeds})
+    else:
+        tr = ZenohTransport(args.port, [], credentials=zenoh_credentials(key, SESSION))
     got = {"control": 0, "drone": 0}
 
     def count(kind: str) -> Callable[[str, bytes], None]:
@@ -158,8 +166,11 @@ def feed(args: argparse.Namespace) -> None:
     dt = 1.0 / args.rate
     n_ticks = round(args.duration * args.rate)
     form = np.asarray(sc.formation)
+    pump = getattr(tr, "pump", None) if args.transport == "udp" else None
     for k in range(-1, n_ticks + 1):
         _sleep_until(epoch + k * dt)
+        if pump is not None:
+            pump()
         lead = leader.message(k + 1, dt)
         now = time.time()
         if hears:
@@ -173,17 +184,19 @@ def feed(args: argparse.Namespace) -> None:
         p = leader.p0(k, dt) + form[i - 1]
         tr.publish(state_key(SWARM, i), codec.encode(state_message(i, k, p, np.zeros(3), now)))
     time.sleep(0.3)
+    if pump is not None:
+        pump()
     print(json.dumps(got), flush=True)
     tr.close()
 
 
-def _ports() -> tuple[int, int]:
+def _ports(udp: bool) -> tuple[int, int]:
     import socket
 
     out = []
     socks = []
     for _ in range(2):
-        s = socket.socket()
+        s = socket.socket(type=socket.SOCK_DGRAM if udp else socket.SOCK_STREAM)
         s.bind(("127.0.0.1", 0))
         socks.append(s)
         out.append(s.getsockname()[1])
@@ -195,7 +208,9 @@ def _ports() -> tuple[int, int]:
 def fly(args: argparse.Namespace) -> dict[str, Any]:
     """One drone node flown against the feeder; the per-tick CPU of its parts."""
     from formflight.blas import single_threaded
-    from formflight.runtime.child import StopFlag, _drone, _RejectionLog, _Wiring, drone_loop
+    from formflight.runtime.child import _drone, _RejectionLog, _Wiring
+    from formflight.runtime.datagram import DatagramTransport
+    from formflight.runtime.loops import StopFlag, drone_loop
     from formflight.runtime.messages import Codec
     from formflight.runtime.spec import connections, node_keys
     from formflight.runtime.transport import ZenohTransport, zenoh_credentials
@@ -203,10 +218,12 @@ def fly(args: argparse.Namespace) -> dict[str, Any]:
     sc = _scenario(args.n, args.duration, args.rate)
     i = args.drone
     key = os.urandom(32)
-    feed_port, own_port = _ports()
+    udp = args.transport == "udp"
+    feed_port, own_port = _ports(udp)
     feeder = subprocess.Popen(
         [
             *(sys.executable, __file__, "--feed", "--port", str(feed_port)),
+            *("--transport", args.transport, "--drone-port", str(own_port)),
             *("--n", str(args.n), "--drone", str(i), "--duration", str(args.duration)),
             *("--rate", str(args.rate)),
         ],
@@ -223,9 +240,16 @@ def fly(args: argparse.Namespace) -> dict[str, Any]:
     with single_threaded():
         t0 = time.thread_time()
         parts = Parts()
-        tr = ZenohTransport(
-            own_port, [feed_port], credentials=zenoh_credentials(key, SESSION), pull=args.pull
-        )
+        tr: Any
+        if udp:
+            from formflight.runtime.transport import control_key, drone_key
+
+            routes = {control_key(SWARM, i): [feed_port], drone_key(SWARM, i): [feed_port]}
+            tr = DatagramTransport(own_port, routes)
+        else:
+            tr = ZenohTransport(
+                own_port, [feed_port], credentials=zenoh_credentials(key, SESSION), pull=args.pull
+            )
         session_s = time.thread_time() - t0
         epoch_holder: list[float] = []
 
@@ -239,7 +263,7 @@ def fly(args: argparse.Namespace) -> dict[str, Any]:
         from formflight.runtime.agent import Inbox
 
         parts.wrap(Inbox, "deliver", "deliver")  # the classes: the node takes these as built
-        parts.wrap(ZenohTransport, "pump", "pump")
+        parts.wrap(type(tr), "pump", "pump")
         t0 = time.thread_time()
         node, sinks = _drone(w, i, 0)
         node_s = time.thread_time() - t0
@@ -259,7 +283,7 @@ def fly(args: argparse.Namespace) -> dict[str, Any]:
         parts.wrap(node.ticks, "write", "tick log")
         parts.wrap(node.codec, "encode", "encode")
         parts.wrap(node.codec, "_tag", "hmac")
-        parts.wrap(tr, "publish", "zenoh put")
+        parts.wrap(tr, "publish", "put")
         parts.wrap(node.codec, "decode", "decode")
         parts.wrap(node.gate, "check", "gate")
         n_ticks = round(args.duration * args.rate)
@@ -328,35 +352,49 @@ ROWS = [
     ("compiled tick", 3),
     ("tick log", 2),
     ("encode", 2),
-    ("zenoh put", 2),
+    ("put", 2),
 ]
 ZENOH_ROWS = [("deliver", 1), ("decode", 2), ("gate", 2)]
 
 
-def report(r: dict[str, Any]) -> str:
+def _column(r: dict[str, Any]) -> list[float]:
+    """One result's figures, in the order of :func:`report`'s rows."""
     th, pu = r["threads_us"], r["parts_us"]
     loop = th["main"] - pu["state wait"] - pu["tick"]
-    total = sum(th.values())
-    out = [
-        f"# drone {r['drone']} of {r['n']}: {r['neighbours']} in-neighbours, "
-        f"hears the leader: {r['hears_leader']}; {r['ticks']} ticks, {r['refreshes']} gain "
-        f"refreshes, {r['late_states']} with an older state; the feeder got "
-        f"{r['received_by_feeder']}",
-        f"# RSS {r['rss_mib']:.0f} MiB; session opened in {r['session_s'] * 1e3:.0f} ms CPU, "
-        f"node built in {r['node_s'] * 1e3:.0f} ms CPU",
-        "| part | us CPU per tick |",
-        "|---|---|",
-        f"| whole process (all threads) | {total:.1f} |",
-        f"| main thread | {th['main']:.1f} |",
-    ]
-    for name, ind in ROWS:
-        out.append(f"| {'&nbsp;' * 4 * ind}{name} | {pu.get(name, 0.0):.1f} |")
-    out.append(f"| {'&nbsp;' * 4}loop (sleeps, wake-ups) | {loop:.1f} |")
-    out.append(f"| Zenoh's threads | {th['zenoh']:.1f} |")
-    for name, ind in ZENOH_ROWS:
-        out.append(f"| {'&nbsp;' * 4 * ind}{name} | {pu.get(name, 0.0):.1f} |")
-    out.append(f"| other threads | {th['other']:.1f} |")
-    out.append(f"| hmac (both ways, any thread) | {pu.get('hmac', 0.0):.1f} |")
+    col = [sum(th.values()), th["main"]]
+    col += [pu.get(name, 0.0) for name, _ in ROWS]
+    col += [loop, th["zenoh"]]
+    col += [pu.get(name, 0.0) for name, _ in ZENOH_ROWS]
+    return [*col, th["other"], pu.get("hmac", 0.0)]
+
+
+def report(results: list[dict[str, Any]]) -> str:
+    """One column of us of CPU per tick per transport flown, side by side."""
+    labels = ["whole process (all threads)", "main thread"]
+    labels += [f"{'&nbsp;' * 4 * ind}{name}" for name, ind in ROWS]
+    labels += [f"{'&nbsp;' * 4}loop (sleeps, wake-ups)", "Zenoh's threads"]
+    labels += [f"{'&nbsp;' * 4 * ind}{name}" for name, ind in ZENOH_ROWS]
+    labels += ["other threads", "hmac (both ways, any thread)"]
+    out = []
+    for r in results:
+        out += [
+            f"# {r['transport']}: drone {r['drone']} of {r['n']}: {r['neighbours']} "
+            f"in-neighbours, hears the leader: {r['hears_leader']}; {r['ticks']} ticks, "
+            f"{r['refreshes']} gain refreshes, {r['late_states']} with an older state; the "
+            f"feeder got {r['received_by_feeder']}; RSS {r['rss_mib']:.0f} MiB; transport "
+            f"opened in {r['session_s'] * 1e3:.0f} ms CPU, node built in "
+            f"{r['node_s'] * 1e3:.0f} ms CPU",
+        ]
+    cols = [_column(r) for r in results]
+    out.append("| part, us CPU per tick | " + " | ".join(r["transport"] for r in results) + " |")
+    out.append("|---|" + "---:|" * len(results))
+    for i, label in enumerate(labels):
+        out.append(f"| {label} | " + " | ".join(f"{c[i]:.1f}" for c in cols) + " |")
+    if len(cols) == 2 and cols[1][0] > 0:
+        out.append(
+            f"# whole process, {results[0]['transport']} / {results[1]['transport']}: "
+            f"{cols[0][0] / cols[1][0]:.2f}x"
+        )
     return "\n".join(out)
 
 
@@ -374,6 +412,14 @@ def main() -> None:
         default=True,
         help="pulled subscriptions (the node process's); --no-pull: zenoh-python callbacks",
     )
+    ap.add_argument(
+        "--transport",
+        choices=["zenoh", "udp", "both"],
+        default="both",
+        help="the node's transport (runtime.transport's Zenoh, runtime.datagram's UDP); "
+        "both: one after the other, side by side",
+    )
+    ap.add_argument("--drone-port", type=int, default=0, help=argparse.SUPPRESS)
     ap.add_argument("--json", type=Path, default=None, help="also write the figures here")
     args = ap.parse_args()
     if args.feed:
@@ -387,12 +433,16 @@ def main() -> None:
         f"{args.duration:g} s at {args.rate:g} Hz, load before {load}",
         flush=True,
     )
-    r = fly(args)
-    r["load_after"] = Path("/proc/loadavg").read_text().split()[0]
-    print(report(r))
-    print(f"# load after {r['load_after']}")
+    results = []
+    for tr in ["zenoh", "udp"] if args.transport == "both" else [args.transport]:
+        r = fly(argparse.Namespace(**{**vars(args), "transport": tr}))
+        r["transport"] = tr
+        r["load_after"] = Path("/proc/loadavg").read_text().split()[0]
+        results.append(r)
+    print(report(results))
+    print(f"# load after {results[-1]['load_after']}")
     if args.json is not None:
-        args.json.write_text(json.dumps(r, indent=1))
+        args.json.write_text(json.dumps(results, indent=1))
 
 
 if __name__ == "__main__":

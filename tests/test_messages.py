@@ -255,3 +255,12 @@ def test_size_is_checked_before_the_hmac():
     assert codec.tags == 0
     assert dict(gate.rejected) == {"count": 2, "length": 1}
     assert gate.admit(sign(raw())) is not None and codec.tags == 1
+
+
+@given(st.binary(min_size=16, max_size=200), st.lists(st.binary(max_size=300), max_size=4))
+def test_the_tag_is_hmac_sha256_of_the_body_under_the_key(key, bodies):
+    """The codec's copied keyed state gives the standard tag, message after message."""
+    codec = Codec(key, 1, 5, 4)
+    for body in bodies:
+        assert codec._tag(body) == hmac.new(key, body, hashlib.sha256).digest()
+        assert codec._tag(memoryview(body)) == hmac.digest(key, body, "sha256")

@@ -14,6 +14,7 @@ import re
 import signal
 import subprocess
 import sys
+import tempfile
 import time
 from pathlib import Path
 
@@ -73,6 +74,7 @@ def killed_run(tmp_path_factory):
         "formflight",
         "swarm",
         "paper",
+        "--no-fork-server",  # the node processes are found as the launcher's children
         "--duration",
         "6",
         "--rate",
@@ -152,6 +154,11 @@ def test_killed_drone_is_survived_reported_and_rejoins(killed_run):
     assert np.isnan(alpha[(t > killed + 0.1) & (t < killed + 1.0), 1]).all()  # down ...
     assert np.isfinite(alpha[t > rejoined + 0.2, 1]).all()  # ... and back
     assert not ds["skipped"].values[np.isnan(alpha[..., 0])].any()
+    # its out-links were named silent in flight, within --stale-after (0.2 s) and a period
+    # or two of the kill
+    for link in ("2->3", "2->4"):
+        silent = next(at for what, at in events.items() if what.startswith(f"link {link} silent"))
+        assert killed < silent < killed + 0.8, (link, silent, killed)
     # drone 1 does not depend on drone 2: it kept converging
     e1 = np.linalg.norm(ds["e"].values[:, 0], axis=-1)
     assert e1[-1] < 0.5 * e1[0]
@@ -216,15 +223,23 @@ def check_child_environment(pid: int) -> None:
 
 def _start(tmp_path):
     before_shm, before_nodes = shm(), set(node_processes())
-    before_dirs = set(Path("/tmp").glob("formflight-swarm-*"))
+    # the launcher's run folder in a temporary folder of this test's own (not /tmp, where
+    # other runs on the machine make theirs)
+    tmp = Path(tempfile.mkdtemp(prefix="formflight-test-"))
     cmd = [sys.executable, "-m", "formflight", "swarm", "paper", "--duration", "60"]
+    cmd += ["--no-fork-server"]  # the node processes are found as the launcher's children
     cmd += ["--rate", "50", "--no-progress", "--no-compare", "--out", str(tmp_path)]
     cmd += ["--key-env", "MY_SWARM_KEY"]
     proc = subprocess.Popen(
         cmd,
         cwd=ROOT,
         # a variable the allowlist would pass, holding the key: dropped all the same
-        env={**ENV, "MY_SWARM_KEY": KEY_HEX, "NUMBA_NOT_A_SETTING": KEY_HEX.upper()},
+        env={
+            **ENV,
+            "MY_SWARM_KEY": KEY_HEX,
+            "NUMBA_NOT_A_SETTING": KEY_HEX.upper(),
+            "TMPDIR": str(tmp),
+        },
         stdout=subprocess.PIPE,
         stderr=subprocess.PIPE,
         text=True,
@@ -235,7 +250,7 @@ def _start(tmp_path):
     kids: set[int] = set()
     while time.monotonic() < end and proc.poll() is None:
         kids = {p for p, pp in node_processes().items() if pp == proc.pid}
-        mine = set(Path("/tmp").glob("formflight-swarm-*")) - before_dirs
+        mine = set(tmp.glob("formflight-swarm-*"))
         if len(kids) == 7 and any((d / "drone-5.0.ticks").exists() for d in mine):
             break
         time.sleep(0.2)

@@ -20,8 +20,8 @@ import pytest
 
 from formflight.results.output import load_dataset
 from formflight.runtime.lockstep import Incarnation, Timing
+from formflight.runtime.readback import hold_skipped, skipped_ticks
 from formflight.runtime.records import drone_dtype
-from formflight.runtime.report import hold_skipped, skipped_ticks
 
 ROOT = Path(__file__).resolve().parent.parent
 ENV = {**os.environ, "PYTHONPATH": str(ROOT)}
@@ -87,6 +87,7 @@ def faulty_run(tmp_path_factory):
     out = tmp_path_factory.mktemp("faults")
     before = set(Path("/tmp").glob("formflight-swarm-*"))
     cmd = [sys.executable, "-m", "formflight", "swarm", "paper", "--duration", "9"]
+    cmd += ["--no-fork-server"]  # the node processes are found as the launcher's children
     cmd += ["--rate", "50", "--no-progress", "--no-compare", "--replay", "--out", str(out)]
     proc = subprocess.Popen(
         cmd, cwd=ROOT, env=ENV, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True

@@ -253,7 +253,7 @@ def _cli(*args: str, key: str | None = KEY_HEX) -> Result:
 
 
 def _swarm(*args: str) -> Result:
-    return _cli("swarm", *args)
+    return _cli("swarm", "--no-fork-server", *args)  # nodes found by their command line
 
 
 @pytest.mark.parametrize(
@@ -411,7 +411,7 @@ def flight(request, tmp_path_factory):
     before = node_processes()
     routers = [start_router(port)]
     b_router: list[str] = []  # launcher b: the file's router, or its own
-    common = ["--duration", "3", "--rate", "50", "--no-progress"]
+    common = ["--duration", "3", "--rate", "50", "--no-progress", "--no-fork-server"]
     try:
         if request.param == "two linked routers":
             b_port = free_port()

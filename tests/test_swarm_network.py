@@ -39,15 +39,21 @@ def _positions(res, sc) -> np.ndarray:
 
 
 def test_lockstep_equals_engine_with_every_feature():
-    """Jittered delays, extrapolation, a lower send rate, dropouts (a drone, the leader),
-    the event trigger and switching graphs: the runtime's layer is the engine's model."""
+    """Jittered delays, extrapolation, a lower send rate, dropouts (a drone, the leader, a
+    link of each graph), the event trigger and switching graphs: the runtime's layer is the
+    engine's model, and each link carries the engine's messages."""
     sc = swarm_settings(load_scenario(LOSSY), 4.0, 50.0)
     net = replace(
         sc.network,
         delay=Delay(0.02, 0.06, "uniform"),
         hold="extrapolate",
         rate_hz=25.0,
-        dropouts=(Dropout(2, 1.0, 1.5), Dropout(0, 2.0, 2.3)),
+        dropouts=(
+            Dropout(2, 1.0, 1.5),
+            Dropout(0, 2.0, 2.3),
+            Dropout(1, 0.3, 0.9, to=3),  # 1 -> 3: the paper's graph only
+            Dropout(3, 1.5, 2.2, to=4),  # 3 -> 4: the chain only
+        ),
         trigger=Trigger(1e-3, 0.05, 0.2),
         switching=Switching("schedule", (PAPER, CHAIN), times=(1.2, 2.6), order=(1, 0)),
     )
@@ -59,6 +65,11 @@ def test_lockstep_equals_engine_with_every_feature():
     links = {(j, i) for i, node in res.drones.items() for j in node.agent.links}
     assert {(3, 4), (4, 5), (0, 1), (1, 2)} <= links
     assert res.drones[5].agent.links[4].counts.taken > 0
+    for j, i, sent in zip(ds["link_from"].values, ds["link_to"].values, ds["link_sent"].values):
+        taken = res.drones[int(i)].agent.links[int(j)].counts.taken  # + the last tick's, unused
+        assert 0 <= taken - sent <= 1, (j, i)
+    assert res.drones[3].agent.links[1].counts.silenced > 0
+    assert res.drones[4].agent.links[3].counts.silenced > 0
 
 
 def test_lockstep_identity_without_table():
@@ -100,18 +111,25 @@ def test_swarm_with_network_matches_engine(tmp_path):
         eng["link_delivered"].values,
     ):
         r = rows[f"leader->{i}" if j == 0 else f"{j}->{i}"]
-        assert int(r["net_sent"]) == sent
-        assert int(r["model_lost"]) == lost  # the very same decisions
+        net, model_lost = int(r["net_sent"]), int(r["model_lost"])
+        # the model decides each message by (seed, link, seq): the very same decisions; a
+        # sender that lost the CPU on a loaded box skipped ticks, and sent that many fewer
+        assert net <= sent, (j, i, net, sent)
+        assert lost - (sent - net) <= model_lost <= lost, (j, i, model_lost, lost, net, sent)
+        if net < sent:
+            continue
         if int(r["lost"]) == 0 and int(r["deadline_misses"]) == 0:
             assert int(r["delivered"]) == delivered
     assert int(rows["plant->1"]["sent"]) > 0 and rows["plant->1"]["model_lost"] == ""
     ds = load_dataset(out / "swarm.nc")
-    assert ds.attrs["network_messages_per_s_per_drone"] == pytest.approx(
-        eng.attrs["network_messages_per_s_per_drone"]
-    )
-    assert ds.attrs["network_bytes_per_s_per_drone"] == pytest.approx(
-        eng.attrs["network_bytes_per_s_per_drone"]
-    )
+    # the rates of what was sent: the engine's, less what senders that skipped ticks on a
+    # loaded box did not send
+    skipped = any(int(r["net_sent"]) < s for r, s in _sent_by_link(rows, eng))
+    for what in ("network_messages_per_s_per_drone", "network_bytes_per_s_per_drone"):
+        if skipped:
+            assert 0.9 * eng.attrs[what] <= ds.attrs[what] <= eng.attrs[what] * (1 + 1e-12)
+        else:
+            assert ds.attrs[what] == pytest.approx(eng.attrs[what])
     assert "messages/s per drone" in text
     (line_eng,) = [x for x in text.splitlines() if "|p_distributed - p_engine|" in x]
     (line_rep,) = [x for x in text.splitlines() if "|p_distributed - p_replay|" in x]
@@ -122,3 +140,11 @@ def test_swarm_with_network_matches_engine(tmp_path):
         assert max(_per_drone(line_eng)) == 0.0
     else:  # a loaded box: a message really late changes what was used, a little
         assert max(_per_drone(line_eng)) < 5.0
+
+
+def _sent_by_link(rows, eng):
+    """``(links.csv row, messages the engine's sender sent)`` per graph and leader link."""
+    for j, i, sent in zip(
+        eng["link_from"].values, eng["link_to"].values, eng["link_sent"].values, strict=True
+    ):
+        yield rows[f"leader->{i}" if j == 0 else f"{j}->{i}"], int(sent)

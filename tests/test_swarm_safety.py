@@ -26,7 +26,7 @@ from formflight.engines.safety import barrier_params
 from formflight.engines.sampled import simulate_sampled
 from formflight.errors import ScenarioError
 from formflight.kernels.safety import FALLBACK, sensed_neighbours
-from formflight.runtime.launcher import run_swarm
+from formflight.runtime.flight import run_swarm
 from formflight.runtime.lockstep import run_lockstep
 from formflight.runtime.messages import (
     HEADER,

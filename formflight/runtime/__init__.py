@@ -22,13 +22,14 @@ if TYPE_CHECKING:
     from .launcher import load_swarm_table as load_swarm_table
     from .launcher import resolve_key as resolve_key
     from .launcher import resolve_scenario as resolve_scenario
-    from .launcher import write_swarm_outputs as write_swarm_outputs
     from .lockstep import Incarnation as Incarnation
     from .lockstep import Timing as Timing
     from .lockstep import run_lockstep as run_lockstep
     from .options import SwarmOptions as SwarmOptions
+    from .options import node_transport as node_transport
     from .options import parse_kill as parse_kill
     from .options import swarm_settings as swarm_settings
+    from .outputs import write_swarm_outputs as write_swarm_outputs
     from .spec import KEY_ENV as KEY_ENV
 
 #: imported on first use: a node process (``runtime.child``) imports this package first
@@ -40,12 +41,13 @@ _LAZY = {
     "load_swarm_table": ".launcher",
     "resolve_key": ".launcher",
     "resolve_scenario": ".launcher",
-    "write_swarm_outputs": ".launcher",
+    "write_swarm_outputs": ".outputs",
     "Incarnation": ".lockstep",
     "Timing": ".lockstep",
     "run_lockstep": ".lockstep",
     "SwarmOptions": ".options",
     "parse_kill": ".options",
+    "node_transport": ".options",
     "swarm_settings": ".options",
     "KEY_ENV": ".spec",
 }

@@ -2,19 +2,19 @@
 
 Timing, with ``t_k = epoch + k dt`` on the common wall clock (``time.time``, shared by all
 processes of one machine; drones would use a synchronised clock): at phase 0 of period
-``k`` the leader sends ``p0(t_{k+1})``; at phase :data:`PLANT_PHASE` the plant applies, for
+``k`` the leader sends ``p0(t_{k+1})``; at phase :data:`~.loops.PLANT_PHASE` the plant applies, for
 every drone, the control for tick ``k - 1`` (if that one is late, the newest earlier one
 not older than ``hold`` ticks, else a zero command), integrates to ``t_k`` exactly and
-sends ``x_i(t_k)``. Drone ``i`` runs its tick ``k`` at phase :func:`drone_phase` (waiting
-up to phase :data:`STATE_WAIT` for ``x_i(t_k)``); the drones' phases are staggered over
-:data:`DRONE_PHASES` only so that, sharing the cores of one machine, they do not all wake
+sends ``x_i(t_k)``. Drone ``i`` runs its tick ``k`` at phase :func:`~.loops.drone_phase` (waiting
+up to phase :data:`~.loops.STATE_WAIT` for ``x_i(t_k)``); the drones' phases are staggered over
+:data:`~.loops.DRONE_PHASES` only so that, sharing the cores of one machine, they do not all wake
 at the same instant.
 
 Protocol with the launcher (stdin/stdout pipes): the child prints ``READY <zenoh id>`` once
 its links are up, reads ``START <epoch>``, runs, prints ``DONE``. With ``--standby`` (a pre-imported
 interpreter kept for a restart, like a fork server) it first prints ``STANDBY`` and waits
 for ``GO <floor>``. End of stdin (the launcher is gone) or SIGTERM/SIGINT stops it at the
-next tick; a child whose launcher died removes the run folder (nobody will gather it).
+next tick; the run folder of a launcher that died is its janitor's (:mod:`.janitor`).
 """
 
 from __future__ import annotations
@@ -27,7 +27,6 @@ import json
 import logging
 import math
 import os
-import shutil
 import signal
 import sys
 import threading
@@ -42,7 +41,9 @@ import numpy as np
 from ..blas import numerics, numerics_differ, single_threaded
 from ..results.output import AtomicFile
 from ..scenario.model import Scenario
+from .loops import StopFlag, drone_loop, leader_loop, plant_loop
 from .messages import Codec, Rejection
+from .node_transport import NodeTransport, open_transport
 from .nodes import DroneNode, LeaderNode, PlantNode
 from .records import (
     LEADER_DTYPE,
@@ -51,131 +52,12 @@ from .records import (
     scenario_drone_dtype,
     scenario_plant_dtype,
 )
-from .spec import FORK_SERVER_ENV, SPAWNED_ENV, RunSpec, connections, node_keys, node_name
-from .transport import ZenohTransport, router_credentials, zenoh_credentials
-
-#: Phase (fraction of a period) at which the plant applies the controls of the last tick.
-PLANT_PHASE = 0.1
-#: Range of phases over which the drones' ticks are spread.
-DRONE_PHASES = (0.25, 0.55)
-#: Latest phase until which a drone waits for its state message of the tick.
-STATE_WAIT = 0.95
+from .spec import FORK_SERVER_ENV, SPAWNED_ENV, RunSpec, node_keys, node_name
 
 #: Exit status of a node stopped before the end because its launcher went away.
 EXIT_ORPHANED = 4
 
-#: Zenoh sessions a node accepts beyond its graph links (restarted peers rejoining).
-SPARE_SESSIONS = 4
-
 Node = DroneNode | LeaderNode | PlantNode
-
-
-def drone_phase(index: int, n: int) -> float:
-    """Phase of drone ``index`` (1-based) of ``n`` within each period."""
-    lo, hi = DRONE_PHASES
-    return lo + (hi - lo) * (index - 1) / max(1, n - 1)
-
-
-class StopFlag:
-    """A stop request that a signal handler may set: no lock is ever taken (a handler that
-    takes a lock the interrupted main thread holds would deadlock it). ``reason``: the first
-    cause given (a signal's name, or ``launcher gone``); ``signum`` the signal, if any."""
-
-    def __init__(self) -> None:
-        self._flag = False
-        self.reason: str | None = None
-        self.signum: int | None = None
-
-    def set(self, reason: str | None = None, signum: int | None = None) -> None:
-        if self.reason is None and reason is not None:
-            self.reason, self.signum = reason, signum
-        self._flag = True
-
-    def is_set(self) -> bool:
-        return self._flag
-
-
-# ---------------------------------------------------------------------------------------
-# The loops: each node's ticks against the wall clock
-
-
-def _sleep_until(t: float, clock: Callable[[], float] = time.time) -> None:
-    while True:
-        left = t - clock()
-        if left <= 0:
-            return
-        time.sleep(left)
-
-
-def drone_loop(
-    node: DroneNode,
-    epoch: float,
-    n_ticks: int,
-    first: int,
-    stop: StopFlag,
-    clock: Callable[[], float] = time.time,
-) -> None:
-    """Tick ``first, first + 1, ...`` on schedule. A drone that has fallen a whole period
-    behind (it lost the CPU) skips to the current tick rather than working through stale
-    ones: its controller then advances over the longer interval (``elapsed`` in the log)."""
-    dt = node.dt
-    phase = drone_phase(node.index, node.scenario.n_drones)
-    k = first
-    while k <= n_ticks:
-        if stop.is_set():
-            return
-        now = math.floor((clock() - epoch) / dt - phase)
-        k = max(k, min(now, n_ticks))
-        target = epoch + (k + phase) * dt
-        _sleep_until(target, clock)
-        start = clock()
-        deadline = epoch + (k + STATE_WAIT) * dt
-        state = node.state(k, deadline=deadline)
-        # the safety filter: what it senses at t_k, sent by the plant after the states
-        sensed = node.sensed(k, deadline) if node.safety is not None else None
-        node.tick(k, state, wall=start, late=start - target, sensed=sensed)
-        k += 1
-
-
-def leader_loop(
-    node: LeaderNode,
-    epoch: float,
-    n_ticks: int,
-    stop: StopFlag,
-    clock: Callable[[], float] = time.time,
-) -> None:
-    """Send ``p0(t_{k+1})`` at phase 0 of every period ``k = -1, 0, ...``."""
-    dt = node.dt
-    for k in range(-1, n_ticks):
-        if stop.is_set():
-            return
-        target = epoch + k * dt
-        _sleep_until(target, clock)
-        now = clock()
-        node.send(k + 1, wall=now, late=now - target)
-
-
-def plant_loop(
-    node: PlantNode,
-    epoch: float,
-    n_ticks: int,
-    stop: StopFlag,
-    clock: Callable[[], float] = time.time,
-) -> None:
-    """Apply the controls of tick ``k`` at phase :data:`PLANT_PHASE` of period ``k + 1``,
-    integrate, send the states of ``t_{k+1}``."""
-    dt = node.dt
-    _sleep_until(epoch + PLANT_PHASE * dt, clock)
-    node.publish_states(0)
-    for k in range(n_ticks + 1):
-        if stop.is_set():
-            return
-        target = epoch + (k + 1 + PLANT_PHASE) * dt  # the controls of tick k are due
-        _sleep_until(target, clock)
-        now = clock()
-        node.apply(k, wall=now, late=now - target, advance=k < n_ticks)
-        if k < n_ticks:
-            node.publish_states(k + 1)
 
 
 # ---------------------------------------------------------------------------------------
@@ -213,7 +95,6 @@ class Lifeline:
         self.started.set()
         self.go.set()
         time.sleep(5.0)
-        _orphan_cleanup(self.spec)
         os._exit(EXIT_ORPHANED)  # the main loop did not stop by itself
 
 
@@ -248,13 +129,6 @@ def _parent_alive(spec: RunSpec) -> bool:
     return os.getppid() in (spec.launcher_pid, int(os.environ.get(FORK_SERVER_ENV, -1)))
 
 
-def _orphan_cleanup(spec: RunSpec) -> None:
-    """If the launcher died (this process was re-parented), remove the run folder: nobody
-    will gather it, and a crashed launcher must not leave files behind."""
-    if not _parent_alive(spec):
-        shutil.rmtree(spec.run_dir, ignore_errors=True)
-
-
 def _die_with_parent(spec: RunSpec) -> None:
     """Ask the kernel for SIGTERM when the launcher dies (Linux); else rely on the pipe."""
     try:
@@ -262,8 +136,7 @@ def _die_with_parent(spec: RunSpec) -> None:
         libc.prctl(1, signal.SIGTERM)  # PR_SET_PDEATHSIG
     except (OSError, AttributeError):
         pass
-    if not _parent_alive(spec):  # it died before we got here
-        _orphan_cleanup(spec)
+    if not _parent_alive(spec):  # it died before we got here (its janitor has the folder)
         os._exit(3)
 
 
@@ -299,7 +172,7 @@ class _Wiring:
     sc: Scenario
     spec: RunSpec
     codec: Codec
-    transport: ZenohTransport
+    transport: NodeTransport
     stem: str  # path of this incarnation's logs without the suffix
     tick_clock: Callable[[], float | None]
     log: _RejectionLog
@@ -346,8 +219,18 @@ def _drone(w: _Wiring, index: int, floor: int) -> tuple[DroneNode, list[FileSink
         receipts=recv,
         log=w.log,
     )
+    node.on_stale = _say_links
     node.prepare()
     return node, [ticks, recv]
+
+
+def _say_links(
+    k: int, sources: list[int], before: tuple[bool, ...], after: tuple[bool, ...]
+) -> None:
+    """``LINK <tick> <sender> <1: silent, 0: heard again>`` to the launcher, per change."""
+    for src, was, now in zip(sources, before, after, strict=True):
+        if was != now:
+            _say(f"LINK {k} {src} {int(now)}")
 
 
 # ---------------------------------------------------------------------------------------
@@ -380,7 +263,7 @@ def _stand_by(life: Lifeline, stop: StopFlag) -> int | None:
 
 
 def _connect(
-    transport: ZenohTransport,
+    transport: NodeTransport,
     name: str,
     n_links: int,
     matched: list[str],
@@ -455,24 +338,9 @@ def _run(
     whether the node flew to the end (not stopped on the way)."""
     sc = spec.scenario()
     name = node_name(args.role, args.index)
-    dial, heard_by = connections(sc, args.role, args.index)
     startup = {"spawn": born - float(os.environ.get(SPAWNED_ENV, born))}
     t = time.time()
-    if spec.routers:  # a client of the routers: one link, the same keys
-        transport = ZenohTransport(
-            None, routers=spec.routers, credentials=router_credentials(key), pull=True
-        )
-        n_links = 1
-    else:
-        transport = ZenohTransport(
-            spec.ports[name],
-            [spec.ports[d] for d in dial],
-            credentials=zenoh_credentials(key, spec.session),
-            # its graph links, and room for links of killed peers not yet closed and restarts
-            max_sessions=len(dial) + len(heard_by) + SPARE_SESSIONS,
-            pull=True,  # inputs taken in on this thread when the node needs them
-        )
-        n_links = len(dial) + len(heard_by)
+    transport, n_links = open_transport(spec, sc, args.role, args.index, key)
     startup["session"] = time.time() - t
 
     def tick_clock() -> float | None:
@@ -610,7 +478,6 @@ def child_main(argv: Sequence[str] | None = None) -> int:
             _ahead_of_the_drones()
         with single_threaded():
             completed = _run(args, spec, key, life, stop, born)
-    _orphan_cleanup(spec)
     if completed:
         _say("DONE")
         return 0

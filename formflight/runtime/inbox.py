@@ -48,11 +48,16 @@ class Inbox:
         history: int | None = 16,
         clock: Callable[[], float] = time.time,
         pump: Callable[[], int] | None = None,
+        block: Callable[[float], bool] | None = None,
     ) -> None:
         self.gate = gate
         #: a pulled transport's :meth:`~.transport.ZenohTransport.pump` (None: the
         #: transport delivers by itself): :meth:`pull` and :meth:`wait_for` call it
         self.pump = pump
+        #: a transport that delivers only when pumped waits on its own socket
+        #: (:meth:`~.datagram.DatagramTransport.wait`: up to ``s`` seconds for input);
+        #: None: a pulled key that :meth:`wait_for` waits on is delivered by the transport
+        self.block = block
         self.history = history
         self.clock = clock
         self._store: dict[Source, dict[int, Message]] = {}
@@ -104,9 +109,18 @@ class Inbox:
     def wait_for(self, src: Source, seq: int, deadline: float) -> Message | None:
         """Wait (until ``clock() >= deadline``) for ``src``'s message ``seq``; then the newest
         with ``seq`` or lower. With a pulled transport, pump first; ``src`` must then be
-        subscribed with ``wake`` (delivered as it arrives): nothing polls."""
+        subscribed with ``wake`` (delivered as it arrives), or the transport blocks on its
+        socket (``block``) and is pumped as input comes: nothing polls."""
         if self.pump is not None:
             self.pump()
+        if self.block is not None and self.pump is not None:
+            while seq not in self._store.get(src, {}):
+                left = deadline - self.clock()
+                if left <= 0:
+                    break
+                if self.block(left):
+                    self.pump()
+            return self.latest(src, seq)
         with self._cond:
             while seq not in self._store.get(src, {}):
                 left = deadline - self.clock()

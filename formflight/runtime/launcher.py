@@ -5,9 +5,9 @@ and the scenario to a private temporary folder, hands the swarm key to each chil
 an inherited pipe (never on a command line, on disk or in a child's environment; children
 get only the variables of :func:`~formflight.runtime.spec.child_env`), waits until every
 child reports its links up, gives them a common start epoch, injects the requested faults
-(``--kill``, ``--restart-after``) and, at the end, has :mod:`~formflight.runtime.report` gather the
-children's logs into the same result dataset and figures as ``formflight run``, plus
-per-link message statistics.
+(``--kill``, ``--restart-after``) and stops them; :mod:`~formflight.runtime.flight` then has
+the children's logs read back into the same result dataset and figures as ``formflight
+run``, plus per-link message statistics.
 
 Across machines (``SwarmOptions.hosts``) a launcher runs only its share of the nodes, as
 clients of Zenoh routers, and meets the other launchers through
@@ -17,12 +17,12 @@ recorder, the launcher that runs the plant) their logs.
 Children (:mod:`~formflight.runtime.child`) run in their own sessions (process groups):
 the launcher stops them with SIGTERM then SIGKILL on every way out (normal end, error,
 Ctrl-C, SIGTERM, interpreter exit). If the launcher itself is killed, each child sees its
-stdin pipe close (and gets SIGTERM from the kernel on Linux) and stops at its next tick.
+stdin pipe close (and gets SIGTERM from the kernel on Linux) and stops at its next tick,
+and the launcher's janitor (:mod:`~formflight.runtime.janitor`) removes the folder.
 """
 
 from __future__ import annotations
 
-import atexit
 import contextlib
 import logging
 import math
@@ -36,39 +36,23 @@ import socket
 import subprocess
 import sys
 import tempfile
-import threading
 import time
 from pathlib import Path
 from typing import Any
 
-import numpy as np
-
 from ..blas import numerics
-from ..errors import OutputExistsError, ScenarioError, SimulationError
-from ..results.output import OutputDir
+from ..errors import ScenarioError
 from ..scenario import Scenario, SwarmKey, load_scenario, load_swarm_key, paper_scenario
 from . import spec as rt  # resolve_key reads rt.KEY_ENV
-from .agent import swarm_plant_error
+from .events import Event, SwarmError
 from .forkserver import ForkServer
 from .hosts import NodeSet
-from .linkstats import links_csv
-from .lockstep import warm_up_nodes
-from .options import Kill, SwarmOptions, parse_key
+from .janitor import Janitor
+from .kept import KeptMeta, keep, kept_folder
+from .options import Kill, SwarmOptions, node_transport, parse_key
 from .process import Child
-from .rendezvous import LOG_FILE, Helper, Recorder, Rendezvous, format_routes
-from .report import (
-    Event,
-    SwarmError,
-    SwarmRun,
-    ensure_finite,
-    fault_line,
-    gather,
-    local_report,
-    replay_dataset,
-    swarm_report,
-    swarm_run,
-)
-from .sensing import swarm_filter_error
+from .rendezvous import Recorder, Rendezvous
+from .silence import Silences
 from .spec import SPAWNED_ENV, RunSpec, child_env, node_name, node_names, save_scenario
 
 log = logging.getLogger(__name__)
@@ -81,16 +65,6 @@ END_GRACE = 10.0
 #: (every node logs a record each period: 20-100 ms; a node that loses the CPU on a loaded
 #: box is late by milliseconds, one stopped by SIGSTOP or hung stays silent).
 STALL_AFTER = 1.0
-#: The files ``formflight swarm`` writes into its output folder.
-SWARM_FILES = [
-    "swarm.nc",
-    "errors.png",
-    "errors.pdf",
-    "paths.png",
-    "paths.pdf",
-    "links.csv",
-    "summary.txt",
-]
 
 
 def exit_cause(rc: int, stopped_by: str | None) -> str:
@@ -149,12 +123,14 @@ def load_swarm_table(scenario_path: Path | None) -> SwarmKey:
     return load_swarm_key(scenario_path) if scenario_path is not None else SwarmKey()
 
 
-def free_ports(n: int) -> list[int]:
-    """``n`` distinct free TCP ports on 127.0.0.1 (bound together, then released)."""
+def free_ports(n: int, udp: bool = False) -> list[int]:
+    """``n`` distinct free TCP (``udp``: UDP) ports on 127.0.0.1 (bound together, then
+    released)."""
     socks = []
+    kind = socket.SOCK_DGRAM if udp else socket.SOCK_STREAM
     try:
         for _ in range(n):
-            s = socket.socket(socket.AF_INET, socket.SOCK_STREAM)
+            s = socket.socket(socket.AF_INET, kind)
             s.bind(("127.0.0.1", 0))
             socks.append(s)
         return [s.getsockname()[1] for s in socks]
@@ -182,6 +158,7 @@ class Launcher:
         self.n_ticks = round(s.duration * self.rate)
         #: across machines: the other launchers, and the nodes this one runs
         self.rendezvous = rendezvous
+        self.transport = node_transport(opts.transport, rendezvous is not None)
         self.local = (
             NodeSet.everything(scenario.n_drones) if rendezvous is None else rendezvous.plan.local
         )
@@ -194,10 +171,17 @@ class Launcher:
         self.failures: list[str] = []
         self.epoch: float | None = None
         self.plant_back = 0.0  # wall clock at which the plant resumed after a stall
+        #: the links the drones found silent in flight
+        self.silences = Silences(self.dt, max(1, round(opts.stale_after * self.rate)))
         self.run_dir = Path(tempfile.mkdtemp(prefix="formflight-swarm-"))
         os.chmod(self.run_dir, 0o700)
         self.spec_path = self.run_dir / "spec.json"
         self._cleaned = False
+        self.keep_dir = opts.keep_logs  # the run folder outlives the launcher's clean-up
+        #: removes the folder (keeping a helper's node logs) if this process is killed
+        self.janitor = Janitor(self.run_dir, self._env())
+        if rendezvous is not None:  # across machines no launcher loses its nodes' logs
+            self.keep_if_killed()
 
     # -- processes ------------------------------------------------------------------------
 
@@ -250,13 +234,51 @@ class Launcher:
             os.close(key_fd)
         child.standby = standby
         self.children.append(child)
+        self.janitor.node(child.proc.pid)
         return child
 
+    @property
+    def kept_dir(self) -> Path:
+        """Where a launcher across machines keeps its nodes' logs that did not reach the
+        recorder (:mod:`.kept`)."""
+        assert self.rendezvous is not None
+        return kept_folder(Path.cwd(), self.rendezvous.plan.host, self.session)
+
+    def kept_meta(self, failures: list[str] | None = None) -> KeptMeta:
+        """This launcher's :class:`~.kept.KeptMeta` as of now."""
+        rv = self.rendezvous
+        assert rv is not None
+        events = [*self.events, *rv.events]
+        return KeptMeta(
+            session=self.session,
+            host=rv.plan.host,
+            nodes=str(self.local),
+            events=[(e.t, e.what, e.fault) for e in sorted(events, key=lambda e: e.t)],
+            failures=list(self.failures + rv.failures if failures is None else failures),
+        )
+
+    def keep_if_killed(self) -> None:
+        """Have the janitor keep this launcher's node logs if it is killed from now on."""
+        self.janitor.keep(self.kept_dir, self.kept_meta().to_dict())
+
+    def keep_logs(self, failures: list[str], why: str) -> Path:
+        """Keep this launcher's node logs (they did not reach the recorder)."""
+        meta = self.kept_meta(failures)
+        meta.why = why
+        return keep(self.run_dir, self.kept_dir, meta)
+
     def cleanup(self) -> None:
-        """Stop every child (SIGTERM, then SIGKILL after 3 s); idempotent."""
+        """Stop every child, remove the run folder (unless it is kept); idempotent."""
         if self._cleaned:
             return
         self._cleaned = True
+        self.stop_children()
+        if not self.keep_dir:
+            shutil.rmtree(self.run_dir, ignore_errors=True)
+        self.janitor.done()
+
+    def stop_children(self) -> None:
+        """Stop every child (SIGTERM, then SIGKILL after 3 s); idempotent."""
         live = [c for c in self.children if c.alive()]
         for c in live:
             c.signal(signal.SIGTERM)
@@ -272,8 +294,6 @@ class Launcher:
             c.close()
         if self.forkserver is not None:
             self.forkserver.close()
-        if not self.opts.keep_logs:
-            shutil.rmtree(self.run_dir, ignore_errors=True)
 
     # -- the run ----------------------------------------------------------------------------
 
@@ -304,6 +324,10 @@ class Launcher:
                 if self.epoch is not None:  # a restarted node joins the running swarm
                     child.send(f"START {self.epoch!r}")
                     self._event(f"{child.name} (restart {child.incarnation}) rejoined")
+            elif line.startswith("LINK ") and child.index is not None:
+                ev = self.silences.heard(child.index, line)
+                if ev is not None:
+                    self.events.append(ev)
             elif line == "DONE":
                 child.done = True
             elif line.startswith("STOPPED "):
@@ -336,7 +360,10 @@ class Launcher:
             tail = c.log_tail()
             self._fault(what, f"last log lines:\n{tail}" if tail else "")
             if c.role == "plant":
-                raise SwarmError(f"the plant process {what.split(': ', 1)[1]}: {tail}")
+                raise SwarmError(
+                    f"the plant process {what.split(': ', 1)[1]} at t = "
+                    f"{self.flight_time():.2f} s (no results without it): {tail}"
+                )
 
     def _check_stalls(self) -> None:
         """Report a running node whose tick log has not grown for :data:`STALL_AFTER` s, and
@@ -382,12 +409,13 @@ class Launcher:
         save_scenario(scenario_file, self.sc)
         names = node_names(self.sc.n_drones)
         rv = self.rendezvous
+        udp = self.transport == "udp"
         spec = RunSpec(
             session=self.session,
             swarm=self.swarm,
             n_ticks=self.n_ticks,
             rate_hz=self.rate,
-            ports={} if rv is not None else dict(zip(names, free_ports(len(names)))),
+            ports={} if rv is not None else dict(zip(names, free_ports(len(names), udp))),
             run_dir=str(self.run_dir),
             scenario_file=str(scenario_file),
             stale_after=max(1, round(self.opts.stale_after * self.rate)),
@@ -397,6 +425,7 @@ class Launcher:
             routers=[] if rv is None else list(rv.plan.routers),
             link_timeout=20.0 if rv is None else self.opts.ready_timeout,
             numerics=numerics(),
+            transport=self.transport,
         )
         spec.save(self.spec_path)
         return spec
@@ -461,6 +490,7 @@ class Launcher:
                     late = ["the recorder's start (another launcher's nodes are not up)"]
                 raise SwarmError(f"nodes not ready after {timeout:g} s: {', '.join(late)}")
         self.epoch = epoch
+        self.janitor.epoch(epoch)
         for c in self.children:
             if not c.standby:
                 c.send(f"START {self.epoch!r}")
@@ -524,6 +554,8 @@ class Launcher:
         for c in self.children:
             if c.stalled_since is not None:
                 self._stall_over(c, None)
+        self._pump_queued()
+        self.events += self.silences.close(self.sc.simulation.duration)
         for c in self.children:
             if c.alive() and (c.standby or not c.ready):
                 c.retired = True
@@ -570,268 +602,3 @@ class Launcher:
         time.sleep(0.1)
         self._check_exits()
         return self.epoch, spec
-
-
-def keep_undelivered(run_dir: Path, rv: Helper) -> Path:
-    """A copy of this launcher's node logs that never reached the recorder (the files a
-    log bundle carries) in the working folder, ``formflight-swarm-logs-HOST-SESSION``,
-    before the run's own folder is removed."""
-    dest = Path.cwd() / f"formflight-swarm-logs-{rv.plan.host}-{rv.session:016x}"
-    dest.mkdir(exist_ok=True)
-    for p in sorted(run_dir.iterdir()):
-        if LOG_FILE.fullmatch(p.name):
-            shutil.copy2(p, dest / p.name)
-    return dest
-
-
-def plant_budget_warning(sc: Scenario) -> str | None:
-    """A warning when the plant process cannot step RotorPy's vehicles in real time: its
-    work per tick (drones x physics steps x the measured cost of one) against the period."""
-    if sc.vehicle is None:
-        return None
-    from ..plants import step_cost
-
-    period = 1.0 / sc.simulation.rate_hz
-    steps = sc.n_drones * sc.vehicle.substeps(period)
-    need = steps * step_cost(sc.vehicle)
-    if need <= 0.5 * period:
-        return None
-    return (
-        f"warning: the plant process steps RotorPy {steps} times a tick ({sc.n_drones} drones "
-        f"x {steps // sc.n_drones} physics steps), about {need * 1e3:.3g} ms here, against a "
-        f"period of {period * 1e3:.3g} ms: it will fall behind real time and the drones will "
-        "act on stale states; raise plant.physics_step, lower simulation.rate_hz or fly "
-        "fewer drones (the sampled engine has no deadline: formflight run)"
-    )
-
-
-def run_swarm(sc: Scenario, key: bytes, key_source: str, opts: SwarmOptions) -> SwarmRun | str:
-    """Fly ``sc`` with one process per node; gather everything into a :class:`SwarmRun`.
-
-    Across machines (``opts.hosts``) only this launcher's nodes run here: the recorder
-    (it runs the plant) collects the others' logs and returns the :class:`SwarmRun`; any
-    other launcher delivers its logs to it and returns its nodes' statistics (text); a run
-    with a fault raises :class:`SwarmError` there.
-    """
-    from ..engines import warm_up
-
-    swarm_plant_error(sc)  # before any process starts
-    swarm_filter_error(sc)
-    warm_up()  # the drone processes then load the compiled law from the cache
-    warm_up_nodes(sc)  # and the nodes' own kernels (with this scenario's types)
-    plan = opts.hosts
-    rv: Rendezvous | None = None
-    if plan is not None:
-        rv = Recorder(sc, key, plan) if plan.recorder else Helper(sc, key, plan, opts.ready_timeout)
-    try:
-        return _run_with(sc, key, key_source, opts, rv)
-    finally:
-        if rv is not None:
-            rv.close()
-
-
-def _run_with(
-    sc: Scenario, key: bytes, key_source: str, opts: SwarmOptions, rv: Rendezvous | None
-) -> SwarmRun | str:
-    launcher = Launcher(sc, key, opts, rv)
-
-    def on_term(signum: int, frame: Any) -> None:
-        stop = KeyboardInterrupt(f"signal {signum}")
-        stop.signum = signum  # type: ignore[attr-defined]  # the CLI names the signal
-        raise stop
-
-    old = {s: signal.getsignal(s) for s in (signal.SIGTERM, signal.SIGHUP)}
-    in_main = threading.current_thread() is threading.main_thread()
-    if in_main:
-        for s in old:
-            signal.signal(s, on_term)
-    atexit.register(launcher.cleanup)
-    start = time.perf_counter()
-    try:
-        try:
-            _, spec = launcher.run()
-        except BaseException as exc:
-            if rv is not None:  # the other launchers stop too
-                rv.abort(str(exc) or type(exc).__name__)
-            raise
-        wall = time.perf_counter() - start
-        if isinstance(rv, Helper):
-            text = local_report(sc, launcher.run_dir, launcher.local.names())
-            failures = launcher.failures + rv.failures
-            try:
-                rv.deliver(launcher.run_dir, launcher.events + rv.events, failures)
-            except SwarmError as exc:
-                kept = keep_undelivered(launcher.run_dir, rv)
-                raise SwarmError(
-                    "; ".join([*failures, str(exc)])
-                    + f"; this launcher's node logs are kept in {kept}\n{text}"
-                ) from None
-            if failures:
-                raise SwarmError(
-                    f"{len(failures)} fault(s) of this launcher or its nodes: "
-                    + "; ".join(failures)
-                    + f" (the logs went to the recorder)\n{text}"
-                )
-            return text
-        if isinstance(rv, Recorder):
-            rv.collect(launcher.run_dir)
-            launcher.events += rv.events
-            launcher.failures += rv.failures
-            launcher.events.sort(key=lambda e: e.t)
-        # every child has exited: the logs are complete
-        logs = gather(sc, launcher.run_dir, spec)
-    finally:
-        launcher.cleanup()
-        atexit.unregister(launcher.cleanup)
-        if in_main:
-            for s, h in old.items():
-                signal.signal(s, h)
-    run_dir = launcher.run_dir if opts.keep_logs else None
-    run = swarm_run(sc, spec, logs, launcher.events, launcher.failures, key_source, wall, run_dir)
-    if isinstance(rv, Recorder) and rv.routes is not None:
-        run.routing = format_routes(sc, spec.swarm, rv.routes, node_names(sc.n_drones))
-    return run
-
-
-#: the folder of ``--out`` that ``--keep-logs`` keeps the node processes' logs in
-LOGS_DIR = "logs"
-
-
-def write_swarm_outputs(
-    sc: Scenario,
-    key: bytes,
-    key_source: str,
-    opts: SwarmOptions,
-    out: Path,
-    force: bool,
-    compare: bool,
-    replay: bool,
-) -> tuple[list[str], list[str]]:
-    """The whole ``formflight swarm`` command after option parsing; the safety warnings
-    (:func:`~formflight.results.separation.safety_warning`) and the convergence warning
-    (:func:`~formflight.results.metrics.convergence_warning`) of the flight, if any. With
-    ``keep_logs`` the node processes' logs are moved to ``out/logs`` after the files."""
-    import click
-
-    from ..results.dataset import result_bytes
-    from ..results.metrics import convergence_warning
-
-    if opts.hosts is not None and not opts.hosts.recorder:
-        return _fly_share(sc, key, key_source, opts), []
-    logs_to = Path(out) / LOGS_DIR
-    if opts.keep_logs and logs_to.exists() and not force:
-        raise OutputExistsError(
-            f"{logs_to} holds the logs of an earlier run: pass --force to replace them, "
-            "or --out DIR to write elsewhere"
-        )
-    outdir = OutputDir(out, force=force)
-    # every file appears at the end, together, or none does; a read-only or full folder is
-    # refused here, before the flight
-    tx = outdir.transaction(SWARM_FILES, need_bytes=result_bytes(sc))
-    with tx:
-        text, faults, diverged, warning, run, kept = _fly_into(
-            outdir, sc, key, key_source, opts, compare, replay, logs_to
-        )
-    for path in tx.committed:
-        click.echo(f"wrote {path}", err=True)
-    if kept is not None and kept.is_dir():
-        if logs_to.exists():
-            shutil.rmtree(logs_to)
-        shutil.move(str(kept), logs_to)
-        click.echo(f"kept the node processes' logs in {logs_to}", err=True)
-    click.echo(text)
-    if faults is not None:
-        if warning:
-            click.echo(warning, err=True)
-        raise SwarmError(
-            f"{faults}{'; ' + diverged if diverged else ''} (the results were written)"
-        )
-    unconverged = convergence_warning(run.dataset)
-    return ([warning] if warning else []), ([unconverged] if unconverged else [])
-
-
-def _fly_into(
-    outdir: OutputDir,
-    sc: Scenario,
-    key: bytes,
-    key_source: str,
-    opts: SwarmOptions,
-    compare: bool,
-    replay: bool,
-    logs_to: Path,
-) -> tuple[str, str | None, str | None, str | None, SwarmRun, Path | None]:
-    """Fly the swarm and stage its files in ``outdir``'s transaction: (summary, faults,
-    divergence, safety warning, the run, where its kept logs are now), faults to warning
-    None when there were none; the summary names ``logs_to`` for kept logs."""
-    from ..results.plotting import plot_errors, plot_paths
-    from ..results.separation import safety_warning
-
-    s = sc.simulation
-    log.info(
-        "flying %s: %d drone processes + leader + plant at %g Hz for %g s (swarm key %s)",
-        sc.name, sc.n_drones, s.rate_hz, s.duration, key_source,
-    )  # fmt: skip
-    log.info("starting the %d processes; the flight begins once every node is up "
-             "(a few seconds: 4 s for the paper's here)", sc.n_drones + 2)  # fmt: skip
-    budget = plant_budget_warning(sc)
-    if budget is not None:
-        log.warning("%s", budget.removeprefix("warning: "))
-    run = run_swarm(sc, key, key_source, opts)
-    assert isinstance(run, SwarmRun)
-    faults = fault_line(run)
-    diverged = None
-    try:
-        ensure_finite(run.dataset)
-    except SimulationError as exc:
-        # after a fault the outputs are what shows what went wrong: write them if they can be
-        if faults is None or not np.isfinite(run.dataset["p"].values).all():
-            _print_events(run)
-            raise SwarmError(f"{exc}: {faults}") if faults else exc from None
-        diverged = f"{exc} (max |p| {np.abs(run.dataset['p'].values).max():.3g} m)"
-    outdir.write_dataset("swarm.nc", run.dataset)
-    engine = replayed = None
-    if compare:
-        from ..engines.sampled import simulate_sampled
-
-        if opts.progress:
-            log.info("running the sampled-data engine on the same scenario ...")
-        engine = simulate_sampled(sc, progress=opts.progress)
-    if replay:
-        if opts.progress:
-            log.info("replaying the run in lockstep with the recorded inputs ...")
-        replayed = replay_dataset(sc, run)
-    for stem, fig in (("errors", plot_errors([run.dataset])), ("paths", plot_paths([run.dataset]))):
-        for ext in ("png", "pdf"):
-            outdir.write_figure(f"{stem}.{ext}", fig)
-    outdir.write_text("links.csv", links_csv(run.links))
-    kept = run.run_dir
-    run.run_dir = logs_to if kept is not None else None  # where they will be
-    text = swarm_report(sc, run, engine, replayed)
-    outdir.write_text("summary.txt", text + "\n")
-    return text, faults, diverged, safety_warning(run.dataset, sc.safety.radius), run, kept
-
-
-def _fly_share(sc: Scenario, key: bytes, key_source: str, opts: SwarmOptions) -> list[str]:
-    """A launcher that does not run the plant: its nodes fly, their logs go to the
-    recorder, their statistics are printed here."""
-    import click
-
-    plan = opts.hosts
-    assert plan is not None
-    click.echo(
-        f"flying {plan.local} of {sc.name} via {', '.join(plan.routers)} (swarm key "
-        f"{key_source}); the launcher that runs the plant writes the results",
-        err=True,
-    )
-    text = run_swarm(sc, key, key_source, opts)
-    assert isinstance(text, str)
-    click.echo(f"this launcher's nodes ({plan.local}):\n{text}")
-    return []
-
-
-def _print_events(run: SwarmRun) -> None:
-    """The launcher's events on stderr (when no summary can be written)."""
-    import click
-
-    for e in run.events:
-        click.echo(f"  t = {e.t:7.3f} s  {'FAULT: ' if e.fault else ''}{e.what}", err=True)

@@ -19,7 +19,7 @@ from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import Any
 
-from .report import Event
+from .events import Event
 
 #: Seconds between two beats of a launcher.
 BEAT = 0.5

@@ -232,6 +232,9 @@ class Codec:
         if not 0 <= session <= MAX_SEQ:
             raise ValueError("session must fit in 64 bits")
         self._key = bytes(key)
+        #: the keyed HMAC-SHA256 state, copied per message: the key's pads are hashed once,
+        #: not per message (the same tag as ``hmac.digest(key, body, "sha256")``)
+        self._mac = hmac.new(self._key, digestmod="sha256")
         self.session = int(session)
         self.n_drones = int(n_drones)
         self.phi = int(phi)
@@ -246,7 +249,9 @@ class Codec:
         return count_allowed(Kind(kind), count, self.phi, self.n_drones)
 
     def _tag(self, body: bytes | memoryview) -> bytes:
-        return hmac.digest(self._key, body, "sha256")  # hmac.new(...).digest(), one C call
+        mac = self._mac.copy()
+        mac.update(body)
+        return mac.digest()
 
     def encode(self, msg: Message) -> bytes:
         values = msg.values

@@ -2,15 +2,17 @@
 
 The same model as the sampled engine (:class:`engines.links.NetworkLayer`), applied where
 the messages are: the sender's rules at the sender (:class:`SendRules`: send slots,
-dropouts, the event trigger), the links' decisions at the receiver (:class:`Incoming`, one
-per in-link ``j -> i`` and ``leader -> i``). The receiver takes every authentic message the
-gate accepted, asks the link's :class:`network.LinkChannel` (seeded by ``(seed, j, i)``,
-stable ids) for the decision of the message's slot ``m = seq / ratio``: lost, or due at
-tick ``seq + delay_ticks`` (the first tick at or after ``t_seq + delay``, tick arithmetic,
-never the wall clock); at each of its ticks it takes what is due, newest by timestamp wins
-(an older one is *late*, never used), and uses the message held. A message the transport
-delivered after the tick it was due at is taken at the receiver's next tick (``missed``).
-A link carries only messages sent while it is in the active graph; a drone's weights and
+dropouts of the node, the event trigger), the links' decisions at the receiver
+(:class:`Incoming`, one per in-link ``j -> i`` and ``leader -> i``). The receiver takes
+every authentic message the gate accepted, asks the link's :class:`network.LinkChannel`
+(seeded by ``(seed, j, i)``, stable ids) for the decision of the message's slot ``m = seq /
+ratio``: lost, or due at tick ``seq + delay_ticks`` (the first tick at or after ``t_seq +
+delay``, tick arithmetic, never the wall clock); at each of its ticks it takes what is due,
+newest by timestamp wins (an older one is *late*, never used), and uses the message held.
+A message the transport delivered after the tick it was due at is taken at the receiver's
+next tick (``missed``). A link carries only messages sent while it is in the active graph
+and not in a dropout of that one link (a sender broadcasts to all its out-links at once, so
+the receiver discards what such a dropout silences: ``silenced``); a drone's weights and
 degree follow the graph over time (:func:`engines.links.network_graphs`).
 """
 
@@ -94,6 +96,7 @@ class SendRules:
         self.drops = [
             (-1 if d.node == 0 else pos[d.node], d.start * s.rate_hz, d.end * s.rate_hz)
             for d in net.dropouts
+            if d.to is None  # a dropout of one link is its receiver's (Incoming)
         ]
         self.trigger = net.trigger if node != 0 else None
         self.last = np.full(self.phi + 3, np.nan)
@@ -123,6 +126,7 @@ class LinkCounts:
     late: int = 0  # arrived but older than one held (never used)
     missed: int = 0  # the transport delivered it after the tick it was due at
     inactive: int = 0  # authentic but sent while the link was not in the active graph
+    silenced: int = 0  # authentic but sent while a dropout of this one link silenced it
 
 
 class Incoming:
@@ -142,6 +146,12 @@ class Incoming:
         chan = LinkChannel(net.seed, j, i, loss, delay, self.ratio / s.rate_hz)
         self.bank = LinkBank([chan], s.rate_hz, block=256)
         self.src, self.sender, self.receiver, self.graphs = src, sender, receiver, graphs
+        #: the dropouts of this one link, in ticks [start, end) (the sender still broadcasts)
+        self.cuts = [
+            (0, d.start * s.rate_hz, d.end * s.rate_hz)
+            for d in net.dropouts
+            if d.to == i and d.node == j
+        ]
         self.seen = -1  # newest sequence number taken from the inbox
         self.pending: dict[int, tuple[int, Message]] = {}  # seq -> (due tick, message)
         self.held: Message | None = None
@@ -153,7 +163,13 @@ class Incoming:
         return bool(lost[0]), int(ticks[0])
 
     def active(self, k: int) -> bool:
+        """Whether the link is in the graph active at tick ``k``."""
         return self.graphs.weight(self.graphs.at(k), self.receiver, self.sender) > 0
+
+    def carries(self, seq: int) -> bool:
+        """Whether the link carries the message for ``t_seq``: active, and not silenced by a
+        dropout of this link (the engine's ``sent`` on the link)."""
+        return self.active(seq) and not dropped(self.cuts, 0, seq)
 
     def update(self, new: list[Message], k: int) -> Message | None:
         """Tick ``k``: take the messages accepted since the last tick, deliver what is due;
@@ -163,6 +179,9 @@ class Incoming:
             self.seen = max(self.seen, m.seq)
             if m.seq % self.ratio or not self.active(m.seq):
                 c.inactive += 1
+                continue
+            if self.cuts and dropped(self.cuts, 0, m.seq):
+                c.silenced += 1  # the scenario's dropout of this link: never taken
                 continue
             c.taken += 1
             lost, d = self.decision(m.seq)

@@ -92,7 +92,9 @@ class _Receiver:
         self.gate = Gate(codec, sources, floor, _tick_clock(tick_clock), max_age, log=log)
         # a pulled transport's samples are taken in by the node's own thread (its pump)
         pump = getattr(self.transport, "pump", None) if getattr(self.transport, "pull", 0) else None
-        self.inbox = Inbox(self.gate, history, clock, pump)
+        # a transport with no thread of its own is waited on (its socket) by this thread
+        block = getattr(self.transport, "wait", None) if pump is not None else None
+        self.inbox = Inbox(self.gate, history, clock, pump, block)
         self.receipts = receipts if receipts is not None else MemorySink(RECEIPT_DTYPE)
 
     def flush_receipts(self) -> None:
@@ -147,6 +149,13 @@ class DroneNode(_Receiver):
         self._rec = np.zeros(1, self.dtype)
         self.ticks = ticks if ticks is not None else MemorySink(self.dtype)
         self.last_tick: int | None = None
+        #: called as ``on_stale(k, sources, before, after)`` when a link falls silent or is
+        #: heard again at tick ``k`` (``sources``: the in-neighbours' ids, then the leader's
+        #: 0; ``before``/``after``: their stale flags); None: links not watched
+        self.on_stale: Callable[[int, list[int], tuple[bool, ...], tuple[bool, ...]], None] | None
+        self.on_stale = None
+        self._sources = [*self.agent.neighbours, 0]
+        self._stale = (False,) * len(self._sources)
         waking = {state_key(swarm, index), sensed_key(swarm, index)}
         for key in self.keys():  # the drone blocks on its state (and sensed) message
             transport.subscribe(key, self.inbox.deliver, wake=key in waking)
@@ -229,27 +238,44 @@ class DroneNode(_Receiver):
                 return safety.apply(k, state, sensed, u)
 
         u, msg = ag.step(k * self.dt, step, (state.position, state.velocity), view, shield)
-        rec = self._rec  # every field is set below: one record array for every tick
-        r = rec[0]
-        r["tick"], r["wall"], r["late"] = k, wall, late
-        r["busy"] = self.clock() - wall if wall else 0.0
-        r["elapsed"] = elapsed
-        r["state_seq"] = state.seq
-        r["nb_seq"] = view.used
-        r["leader_seq"] = -1 if view.leader is None else view.leader.seq
-        r["stale"] = (*view.stale, view.leader_stale)
-        r["refreshed"] = ag.refreshes != before or model is None
-        r["alpha"], r["phat"], r["u"] = alpha, phat, u
-        r["p"], r["v"] = state.position, state.velocity
-        if safety is not None:
-            safety.record(r)
+        busy = self.clock() - wall if wall else 0.0
+        flags = (*view.stale, view.leader_stale)
+        if flags != self._stale:
+            if self.on_stale is not None:
+                self.on_stale(k, self._sources, self._stale, flags)
+            self._stale = flags
         # with a [network] table the first tick also sends the message for t_0 (the
         # engine's first send slot: every drone's initial alpha = 0, phat = 0)
         first = None
         if ag.rules is not None and k == 0 and elapsed == 1 and ag.sends(0, alpha, phat):
             first = drone_message(self.index, 0, alpha, phat)
         sent = ag.sends(msg.seq, msg.alpha, msg.position)
-        r["sent"] = (SENT_NEXT if sent else 0) | (SENT_FIRST if first is not None else 0)
+        rec = self._rec  # every field is set below: one record array for every tick
+        fields = (  # in the order of records.drone_dtype
+            k,
+            wall,
+            late,
+            busy,
+            elapsed,
+            state.seq,
+            view.used,
+            -1 if view.leader is None else view.leader.seq,
+            flags,
+            ag.refreshes != before or model is None,
+            (SENT_NEXT if sent else 0) | (SENT_FIRST if first is not None else 0),
+            alpha,
+            phat,
+            u,
+            state.position,
+            state.velocity,
+        )
+        if safety is None:
+            rec[0] = fields  # one assignment: ~1.5 us, field by field ~9 us
+        else:
+            r = rec[0]
+            for name, value in zip(self.dtype.names or (), fields, strict=False):
+                r[name] = value
+            safety.record(r)
         self.ticks.write(rec)  # log first: a tick that was logged may not have been sent
         now = self.clock()
         self.transport.publish(

@@ -6,7 +6,7 @@ from __future__ import annotations
 import math
 import re
 from dataclasses import dataclass, field, replace
-from typing import TYPE_CHECKING, Any
+from typing import TYPE_CHECKING, Any, Literal
 
 from ..errors import ScenarioError
 from ..scenario.model import Scenario
@@ -93,4 +93,25 @@ class SwarmOptions:
     hosts: HostPlan | None = None  # across machines: this launcher's share (None: all here)
     #: fork the node processes from one warm interpreter (runtime.forkserver) instead of
     #: starting each one (imports, kernels: ~1.5 s of CPU a process)
-    fork_server: bool = False
+    fork_server: bool = True
+    #: how the nodes' messages travel (:func:`node_transport`): ``"auto"`` (UDP on one
+    #: machine, Zenoh across machines), ``"udp"`` (datagrams on loopback, :mod:`.datagram`:
+    #: no transport threads; one machine only) or ``"zenoh"`` (peers on loopback, or
+    #: clients of the routers)
+    transport: Literal["auto", "zenoh", "udp"] = "auto"
+
+
+def node_transport(asked: str, across_machines: bool) -> str:
+    """The transport a run's nodes use: ``asked`` (``"auto"``: UDP on one machine, Zenoh
+    across machines); :class:`ScenarioError` for UDP across machines."""
+    if asked == "auto":
+        return "zenoh" if across_machines else "udp"
+    if asked == "udp" and across_machines:
+        raise ScenarioError(
+            "--transport",
+            "udp carries messages on one machine only; across machines (--router, --nodes, "
+            "--host, [[swarm.hosts]]) use --transport zenoh (or auto)",
+        )
+    if asked not in ("udp", "zenoh"):
+        raise ScenarioError("--transport", f"{asked!r}: choose auto, udp or zenoh")
+    return asked

@@ -43,9 +43,10 @@ from pathlib import Path
 from typing import Any
 
 from ..scenario.model import Scenario
+from .events import Event, SwarmError
 from .hosts import HostPlan, NodeSet, parse_nodes
+from .kept import Missing
 from .linkwatch import LOST_GRACE, LinkWatch
-from .report import Event, SwarmError
 from .routes import LOG_FILE as LOG_FILE
 from .routes import Routes as Routes
 from .routes import bundle as bundle
@@ -219,6 +220,7 @@ class Recorder(Rendezvous):
         self.helpers: dict[str, dict[str, Any]] = {}  # id -> nodes, host, zids, logs
         self.zids: dict[str, str] = {}  # zid -> node, every node of the swarm
         self.routes: Routes | None = None
+        self.missing_logs: list[Missing] = []  # the helpers whose logs never arrived
         self._said = 0.0
         try:
             self.channel.wait_router(10.0)
@@ -411,17 +413,10 @@ class Recorder(Rendezvous):
         for hid, h in self.helpers.items():
             if h["logs"] is None:
                 peer = None if self.watch is None else self.watch.peers.get(hid)
-                if peer is not None and peer.lost_at is not None:
-                    self._fault(
-                        f"the logs of the launcher on {h['host']} ({h['nodes']}) never "
-                        f"arrived: it was lost at t = {peer.lost_at:.2f} s; its nodes' "
-                        "records are not in the results",
-                        t=peer.lost_at,
-                    )
-                else:
-                    self._fault(
-                        f"the logs of the launcher on {h['host']} ({h['nodes']}) never arrived"
-                    )
+                lost_at = None if peer is None else peer.lost_at
+                m = Missing(h["host"], str(h["nodes"]), lost_at)
+                self.missing_logs.append(m)
+                self._fault(m.fault(), t=0.0 if lost_at is None else lost_at)
 
 
 class Helper(Rendezvous):

@@ -6,20 +6,16 @@ and the log bundles a helper's nodes' logs travel in after the flight."""
 from __future__ import annotations
 
 import json
-import re
 from collections.abc import Iterable
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
 from ..scenario.model import Scenario
+from .events import SwarmError
 from .hosts import NodeSet
-from .report import SwarmError
-from .spec import node_keys
-
-#: A node's log files (the only names a bundle may carry).
-LOG_FILE = re.compile(r"(leader|plant|drone-[0-9]{1,6})\.[0-9]{1,6}\.(ticks|recv|json|log)")
-
+from .kept import LOG_FILE as LOG_FILE
+from .spec import node_keys, node_role
 
 # ---------------------------------------------------------------------------------------
 # The logs of a helper's nodes, as one bundle
@@ -109,8 +105,7 @@ def check_routes(
     bad: list[str] = []
     missing: list[str] = []
     for name in nodes:
-        role, _, idx = name.partition("-")
-        subs, pubs = node_keys(sc, swarm, role, int(idx) if idx else None)
+        subs, pubs = node_keys(sc, swarm, *node_role(name))
         for key in sorted(routes.subscribes.get(name, set()) - set(subs)):
             bad.append(f"{name} subscribed to {key}, not one of its neighbours' keys")
         for key in sorted(routes.publishes.get(name, set()) - set(pubs)):

@@ -54,6 +54,9 @@ class RunSpec:
     #: the launcher's :func:`formflight.blas.numerics`: a node whose own differs refuses
     #: to fly (empty: not checked)
     numerics: list[str] = field(default_factory=list)
+    #: how the nodes' messages travel: ``"zenoh"`` (peers, or clients of ``routers``) or
+    #: ``"udp"`` (datagrams on loopback, one machine: :mod:`.datagram`)
+    transport: str = "zenoh"
 
     @property
     def dt(self) -> float:
@@ -147,6 +150,12 @@ def node_name(role: str, index: int | None = None) -> str:
     return f"drone-{index}" if role == "drone" else role
 
 
+def node_role(name: str) -> tuple[str, int | None]:
+    """``(role, index)`` of a node's :func:`node_name` (``drone-3``: ``("drone", 3)``)."""
+    role, _, idx = name.partition("-")
+    return role, int(idx) if idx else None
+
+
 def node_names(n: int) -> list[str]:
     """Every node of a swarm of ``n`` drones: the leader, the plant, the drones."""
     return ["leader", "plant", *[node_name("drone", i) for i in range(1, n + 1)]]
@@ -200,3 +209,12 @@ def node_keys(
         subs.append(sensed_key(swarm, index))
     heard = bool(union_adjacency(scenario)[1:, index].any())
     return subs, [control_key(swarm, index), *([drone_key(swarm, index)] if heard else [])]
+
+
+def subscribers(scenario: Scenario, swarm: str) -> dict[str, list[str]]:
+    """``key -> node names`` subscribing to it, over every node of the run (:func:`node_keys`)."""
+    out: dict[str, list[str]] = {}
+    for name in node_names(scenario.n_drones):
+        for key in node_keys(scenario, swarm, *node_role(name))[0]:
+            out.setdefault(key, []).append(name)
+    return out
