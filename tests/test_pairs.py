@@ -446,6 +446,49 @@ def separation_pair(seed, n, layout):
         assert np.sqrt(np.sum((p[t, i] - p[t, j]) ** 2)) == pytest.approx(dist[t], rel=4 * EPS)
 
 
+def safety_filter_pair():
+    """The barrier filter on random swarms (crowded, some drones limited, the keep-out
+    stretched): the commands the compiled filter keeps or changes are the reference's to
+    the least-distance solver's accuracy (both solve the same strictly convex problem
+    exactly: NNLS to ``1e-9`` relative; the hypothesis space is ``tests/test_safety.py``'s);
+    the conditioning of the law's internal model is the reference's bit for bit (the same
+    cofactors in the same order)."""
+    from formflight.kernels.safety_condition import condition_range
+    from formflight.safety import KEPT, BarrierFilter, BarrierParams, SafetyFilter
+    from formflight.safety.barrier import CHANGED
+    from formflight.safety.conditioning import condition_model, input_columns
+
+    for seed, n, u_max, norm in ((1, 40, 4.0, True), (2, 25, None, False), (3, 60, 6.0, False)):
+        rng = np.random.default_rng(seed)
+        p, v, u = (
+            rng.uniform(0, 4, (n, 3)),
+            rng.normal(size=(n, 3)) * 2,
+            rng.normal(size=(n, 3)) * 5,
+        )
+        E = -np.eye(3) * rng.uniform(0.5, 2, (n, 1, 1))
+        G = np.eye(3) * rng.uniform(0.5, 2, (n, 1, 1)) + rng.normal(size=(n, 3, 3)) * 0.05
+        spec = BarrierFilter(sensing_radius=1.5, vertical_stretch=1.0 + seed % 2, accel_margin=0.1)
+        lim = None if u_max is None else np.full(n, u_max)
+        prm = BarrierParams.resolve(spec, 0.3, E, G, lim, norm, 0.01)
+        model = (E, G, rng.normal(size=(n, 3)) * 0.3)
+        ref = SafetyFilter(prm, compiled=False).apply(p, v, u, model)
+        comp = SafetyFilter(prm, compiled=True).apply(p, v, u, model)
+        same = ref.status == comp.status  # (a status may flip on a rule met within rounding)
+        unique = same & np.isin(ref.status, (KEPT, CHANGED))  # (the rest: a bisection's end)
+        assert same.mean() >= 0.9 and (ref.status[unique] == CHANGED).any()
+        scale = 1.0 + np.abs(u).max() + np.abs(ref.u).max()
+        assert np.abs(ref.u[unique] - comp.u[unique]).max() <= 1e-7 * scale
+        phi = 1 + seed
+        z = rng.normal(size=(n, 3, phi + 1))
+        K = rng.normal(size=(n, 3, 6 + 3 * (phi + 1)))
+        K[:, :, input_columns(K.shape[-1], phi)] += 5.0 * np.eye(3)
+        which = ref.status != KEPT
+        want, got = z.copy(), z.copy()
+        condition_model(want, K, ref.u - u, which, u)
+        condition_range(got, K, ref.u - u, which, u, 0, n)
+        assert np.array_equal(want, got)
+
+
 #: reference / compiled mirror: the check (docs/theory.md lists the same pairs)
 PAIRS: dict[str, Callable[[], None]] = {
     "companion / _companion_at": companion_pair,
@@ -465,6 +508,7 @@ PAIRS: dict[str, Callable[[], None]] = {
     "closed_loop_rhs reference / swarm_rhs, in a show": continuous_show_pair,
     "Actuation.saturate / _saturate": saturate_pair,
     "closest_pairs / closest_pairs_grid": separation_pair,
+    "filter_commands + condition_model / filter_range + condition_range": safety_filter_pair,
     "RotorPyFleet(integrator='RK4') / fleet_advance": quadrotor_step_pair,
     "numpy RandomState (legacy) / kernels.mt19937": legacy_stream_pair,
 }

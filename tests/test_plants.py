@@ -280,7 +280,7 @@ def test_rotorpy_winds_reach_the_vehicles(wind: WindSpec, expected: list) -> Non
 
 
 def test_swarm_warns_when_its_plant_cannot_keep_real_time() -> None:
-    from formflight.runtime.launcher import plant_budget_warning
+    from formflight.runtime.flight import plant_budget_warning
 
     heavy = load_scenario(EXAMPLES / "crazyflie.toml")  # 5 drones x 5 steps of ~1 ms a tick
     line = plant_budget_warning(heavy)

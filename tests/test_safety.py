@@ -184,6 +184,23 @@ def test_a_filtered_paper_flight_is_safe_and_converges():
     assert abs(e_on - e_off) <= 0.02 + 0.2 * e_off
 
 
+def test_a_filter_that_never_acts_leaves_the_flight_bit_for_bit():
+    """The paper's drones stay 2 m apart or more; a filter of radius 0.3 m sensing 0.6 m
+    never acts, so the flight is the unfiltered one bit for bit (the law's commands are
+    applied as they are: every variable of the run equal), on both backends; and a
+    ``[safety]`` table without ``filter`` (or ``filter = "none"``) is no filter at all."""
+    sc = paper_scenario(1).with_settings(mode="sampled", duration=2.0)
+    for riccati in ("fast", "reference"):
+        base = sc.with_settings(riccati=riccati)
+        off = simulate(base)
+        idle = simulate(replace(base, safety=Safety(0.3, BarrierFilter(sensing_radius=0.6))))
+        assert idle.attrs["filter_active_s"] == 0.0
+        for name in off.data_vars:
+            assert np.array_equal(off[name].values, idle[name].values), name
+    assert Safety.from_dict({"radius": 0.3, "filter": "none"}).filter is None
+    assert Safety.from_dict({"radius": 0.3}).filter is None
+
+
 def test_the_reference_and_compiled_filtered_flights_agree():
     sc = paper_scenario(1).with_settings(mode="sampled", duration=8.0)
     sc = replace(sc, safety=Safety(2.2, BarrierFilter(sensing_radius=8.0)))
@@ -231,18 +248,26 @@ def test_the_measured_model_error_is_the_plant_s_also_at_the_limit():
 
 def test_the_command_line_turns_the_filter_on_with_the_sampled_mode(tmp_path):
     """``--mode sampled --safety-filter barrier`` on a continuous file: the mode is set
-    before the filter is checked."""
+    before the filter is checked; the filter's flags reach the scenario the run stores."""
     import subprocess
     import sys
+
+    import xarray as xr
+
+    from formflight.scenario.model import Scenario
 
     run = subprocess.run(
         [sys.executable, "-m", "formflight", "run", str(EXAMPLES / "paper.toml"), "--mode",
          "sampled", "--safety-filter", "barrier", "--safety-radius", "2.2",
-         "--sensing-radius", "8", "--duration", "3", "--out", str(tmp_path), "--no-progress"],
+         "--sensing-radius", "8", "--accel-margin", "0.25", "--duration", "3", "--out",
+         str(tmp_path), "--no-progress"],
         capture_output=True, text=True, timeout=300,
     )  # fmt: skip
     assert run.returncode == 0, run.stderr
     assert "filter s" in (tmp_path / "summary.txt").read_text()
+    with xr.open_dataset(tmp_path / "paper.nc") as ds:
+        spec = Scenario.from_dataset(ds).safety.filter
+    assert spec is not None and (spec.sensing_radius, spec.accel_margin) == (8.0, 0.25)
 
 
 def test_a_filtered_run_prepares_the_filter_s_kernels():

@@ -178,6 +178,8 @@ def test_a_crowd_from_a_box_converges_only_when_conditioned():
     )
     assert abs(e_on - e_off) < 1e-2, (e_on, e_off)
     assert e_held > 1.0, e_held
+    # the formation reached with the filter idle: the paper's convergence from there on
+    assert float(on.filter_active.values[on.time.values >= 50.0].max()) == 0.0
 
 
 def test_a_conditioned_crowd_is_the_same_on_any_number_of_threads():

@@ -13,7 +13,7 @@ from hypothesis import strategies as st
 
 from formflight.engines import simulate
 from formflight.errors import ScenarioError
-from formflight.network import Delay, Loss, NetworkModel
+from formflight.network import Delay, Dropout, Loss, NetworkModel
 from formflight.safety import BarrierFilter, BarrierParams, SafetyFilter
 from formflight.safety import barrier as B
 from formflight.safety.stale import stale_reach
@@ -166,6 +166,32 @@ def test_links_without_loss_or_delay_give_the_states_as_they_are():
         assert np.array_equal(qp, p[nbr]) and np.array_equal(qv, v[nbr])
         assert np.allclose(rho, stale_reach(np.zeros(nbr.size), v[nbr], prm))
         p = p + v * 0.01
+
+
+def test_a_dropped_link_silences_its_state_messages_too():
+    """A dropout of the graph link ``j -> i`` over its first 3 ticks: ``i`` holds no state
+    of ``j`` until tick 3 (perfect links otherwise: every other state is this tick's)."""
+    from formflight.engines.safety import barrier_params
+    from formflight.engines.sensing import StateLinks
+
+    base = replace(_box(30, 1.0), network=NetworkModel(seed=1))
+    sc = replace(base, safety=Safety(0.3, BarrierFilter(neighbours="links")))
+    filt = SafetyFilter(barrier_params(sc))
+    p, v = sc.p_init.copy(), np.zeros((30, 3))
+    start, nbr = filt.candidates(p)
+    recv = np.repeat(np.arange(30), np.diff(start))
+    edges = {(j, i) for j, i, _ in sc.graph.edges}
+    c = next(c for c in range(nbr.size) if (nbr[c] + 1, recv[c] + 1) in edges)
+    end = 3 / sc.simulation.rate_hz
+    cut = Dropout(int(nbr[c]) + 1, 0.0, end, to=int(recv[c]) + 1)
+    sc = replace(sc, network=NetworkModel(seed=1, dropouts=(cut,)))
+    links = StateLinks(sc, barrier_params(sc))
+    others = np.arange(nbr.size) != c
+    for k in range(5):
+        qp = links.update(k, p, v, start, nbr)[0]
+        assert np.array_equal(qp[others], p[nbr[others]])
+        assert np.isnan(qp[c]).all() if k < 3 else np.array_equal(qp[c], p[nbr[c]])
+    assert links.lost == 3  # counted as the state messages of a silent drone are
 
 
 def test_links_need_a_network_and_an_acceleration_bound():

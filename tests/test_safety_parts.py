@@ -102,6 +102,33 @@ def test_candidates_kept_between_ticks_give_the_commands_of_a_fresh_search():
     assert 3 <= kept.rebuilds < 60
 
 
+@settings(max_examples=30, deadline=None)
+@given(st.integers(0, 2**32 - 1), st.integers(1, 80), st.booleans())
+def test_only_the_models_the_filter_reads_are_formed(seed, n, barrier):
+    """The drones whose model the compiled filter reads are exactly those with another
+    within the sensing radius (every one with a speed barrier), and forming only theirs
+    changes no command: the filter's answers with that model are those with every
+    drone's (the others keep the law's command before their model is looked at)."""
+    rng = np.random.default_rng(seed)
+    p = rng.uniform(0, 2 * n ** (1 / 3), size=(n, 3))
+    v, u = rng.normal(size=(n, 3)), rng.normal(size=(n, 3)) * 4
+    E = np.broadcast_to(-np.eye(3), (n, 3, 3)).copy()
+    G = np.broadcast_to(np.eye(3), (n, 3, 3)).copy()
+    spec = BarrierFilter(sensing_radius=1.0, max_speed=3.0 if barrier else None)
+    prm = BarrierParams.resolve(spec, 0.2, E, G, np.full(n, 8.0), True, 0.01)
+    filt = SafetyFilter(prm)
+    need = filt.needs(p, False)
+    gap = np.linalg.norm(p[:, None] - p[None], axis=-1) + np.diag(np.full(n, np.inf))
+    assert np.array_equal(need, np.ones(n, bool) if barrier else (gap <= 1.0).any(axis=1))
+    est = ModelEstimate(E, G, 0.01, compiled=True)
+    est.update(v + 0.01 * rng.normal(size=(n, 3)), v, u)  # a fitted model, not the nominal
+    every = [x.copy() for x in est.model()]
+    est._model[0][:] = np.nan  # what a drone's model holds before it is formed
+    lazy = filt.apply(p, v, u, est.model(need))
+    full = SafetyFilter(prm).apply(p, v, u, tuple(every))
+    assert np.array_equal(lazy.u, full.u) and np.array_equal(lazy.status, full.status)
+
+
 def _filtered(e_norms: np.ndarray, active: np.ndarray) -> xr.Dataset:
     """A filtered run's dataset: drone ``i``'s ``|e_i|`` (time, drone) along x and the
     share of ticks its filter acted (time, drone)."""
@@ -117,19 +144,23 @@ def _filtered(e_norms: np.ndarray, active: np.ndarray) -> xr.Dataset:
 
 def test_a_deadlock_is_flagged_with_the_drones_named():
     """Drones 2 and 4 stay 1.5 and 0.8 m short of their slots while the filter acts on
-    every tick: flagged as held, named with their errors; drone 1 converges under the
-    filter, drone 3 is stuck with the filter idle (a lag, not the filter's doing) and
-    drone 5 is still closing in: none of them is."""
+    every tick, and drone 6 swings 0.5 to 3.5 m about its slot (at the filter's bounds,
+    measured on examples/multitone-star-chain.toml; it ends nearer than it began the
+    window, its RMS does not shrink): flagged as held, named with their errors; drone 1
+    converges under the filter, drone 3 is stuck with the filter idle (a lag, not the
+    filter's doing) and drone 5 is still closing in: none of them is."""
     t = np.linspace(0, 10, 101)[:, None]
+    swing = 2.0 + 1.5 * np.cos(3 * np.pi * (t - 8.1) / 1.9)
     e = np.hstack([2 * np.exp(-t), 1.5 + 0 * t, 1.0 + 0 * t, 0.8 + 0.01 * np.sin(t),
-                   3 * np.exp(-0.2 * t)])  # fmt: skip
+                   3 * np.exp(-0.2 * t), swing])  # fmt: skip
+    assert e[-20, 5] > 3.0 > 1.0 > e[-1, 5]  # (the last fifth's ends: 8.1 and 10 s)
     active = np.ones_like(e)
     active[:, 2] = 0.0
     ds = _filtered(e, active)
-    assert list(held_apart(ds)) == [1, 3]
+    assert list(held_apart(ds)) == [1, 3, 5]
     warning = convergence_warning(ds)
     assert warning is not None and "deadlock" in warning
-    assert "drones 2, 4 (|e| 1.5, 0.79 m at the end)" in warning
+    assert "drones 2, 4, 6 (|e| 1.5, 0.79, 0.5 m at the end)" in warning
     assert held_apart(ds.drop_vars("filter_active")).size == 0  # unfiltered: never
     calm = _filtered(e, 0.2 * active)  # the filter acted on a fifth of the ticks only
     assert convergence_warning(calm) is None
@@ -148,7 +179,8 @@ def test_check_reports_the_filter_s_slots_sensing_and_speed(tmp_path):
     """``formflight check`` on filtered scenarios: slots closer than twice the radius are
     refused (the paper's closest slots are 7.07 m apart), a sensing radius the braking
     distance exceeds warns, and so does a ``max_speed`` below the leader's top speed
-    (1.04 m/s); a filter that fits passes every line."""
+    (1.04 m/s), and so does a speed barrier above ``"auto"`` (a pair may then meet faster
+    than braking stops it; without one a line says so); a filter that fits passes."""
     from click.testing import CliRunner
 
     from formflight.cli import main
@@ -161,6 +193,7 @@ def test_check_reports_the_filter_s_slots_sensing_and_speed(tmp_path):
     assert "safety filter" in fine and "cannot keep up" not in fine
     assert "move the slots apart" not in fine and "raise safety.sensing_radius" not in fine
     assert "the leader slower than max_speed" not in fine  # no speed barrier: no line
+    assert 'not covered by the filter\'s guarantee (max_speed = "auto" covers it)' in fine
     slots = report('radius = 4.0\nfilter = "barrier"\nsensing_radius = 30.0\n')
     assert "move the slots apart" in slots
     sensing = report('radius = 2.2\nfilter = "barrier"\nsensing_radius = 2.5\nbraking = 0.1\n')
@@ -170,6 +203,11 @@ def test_check_reports_the_filter_s_slots_sensing_and_speed(tmp_path):
     assert "cannot keep up" in slow
     fast = report('radius = 2.2\nfilter = "barrier"\nsensing_radius = 8.0\nmax_speed = 3.0\n')
     assert "m/s left to close the formation errors" in fast
+    auto = report('radius = 2.2\nfilter = "barrier"\nsensing_radius = 8.0\nmax_speed = "auto"\n')
+    assert "[ok  ] the drones' speeds bounded by a speed barrier" in auto
+    assert "[ok  ] the drones' speeds bounded by a speed barrier" in fast  # "auto": 3.4 m/s
+    over = report('radius = 2.2\nfilter = "barrier"\nsensing_radius = 8.0\nmax_speed = 5.0\n')
+    assert "[FAIL] the drones' speeds bounded by a speed barrier" in over
 
 
 def test_infeasible_ticks_are_recorded_per_sample():

@@ -7,7 +7,7 @@ import pytest
 from formflight.engines import simulate
 from formflight.engines.sampled import SampledSwarm, simulate_sampled
 from formflight.errors import ScenarioError
-from formflight.results import cf
+from formflight.results import cf, dataset
 from formflight.results.metrics import error_norm
 from formflight.results.output import load_dataset
 from formflight.scenario.model import SimulationSettings, paper_scenario
@@ -54,15 +54,25 @@ def test_sampled_paper_tracks_to_a_rate_dependent_residual():
         assert en[0] > 20 and en[-1] < bound
 
 
-def test_streaming_equals_in_memory(tmp_path):
+def test_streaming_equals_in_memory(tmp_path, monkeypatch):
+    """The streamed file reads back as the in-memory run, bit for bit, and so does the
+    dataset the stream returns: its kept variables (p, e) in memory, or, beyond
+    ``KEPT_BYTES``, none kept and all read from the file."""
     sc = paper_scenario(1).with_settings(duration=2.0, mode="sampled")
     mem = simulate_sampled(sc)
-    streamed = simulate_sampled(sc, stream_to=tmp_path / "s.nc")
-    back = load_dataset(tmp_path / "s.nc")
-    streamed.close()
-    for var in ("p", "v", "e", "u", "p_hat", "alpha", "p0"):
-        np.testing.assert_array_equal(back[var].values, mem[var].values)
-    assert back.attrs["mode"] == "sampled"
+    for kept_bytes, kept in ((dataset.KEPT_BYTES, dataset.KEPT), (0, ())):
+        monkeypatch.setattr(dataset, "KEPT_BYTES", kept_bytes)
+        path = tmp_path / f"s{kept_bytes}.nc"
+        streamed = simulate_sampled(sc, stream_to=path)
+        back = load_dataset(path)
+        for var in ("p", "v", "e", "u", "p_hat", "alpha", "p0"):
+            np.testing.assert_array_equal(back[var].values, mem[var].values)
+            in_memory = isinstance(streamed[var].variable._data, np.ndarray)
+            assert in_memory == (var in kept), var
+            np.testing.assert_array_equal(streamed[var].values, mem[var].values)
+            assert streamed[var].attrs == back[var].attrs
+        streamed.close()
+        assert back.attrs["mode"] == "sampled"
     assert not list(tmp_path.glob("*.part"))
 
 

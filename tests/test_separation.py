@@ -271,3 +271,19 @@ def test_a_heap_of_coincident_drones_is_found_in_bounded_work(method):
     i, j = (int(x) for x in pair[0])
     assert i != j and (p[0, i] == p[0, j]).all()
     assert peak < 200e6 and dt < 10.0, (peak, dt)
+
+
+@pytest.mark.parametrize("method", METHODS)
+def test_tiny_extents_do_not_underflow_the_grid(method):
+    """A swarm a few hundred orders of magnitude below a metre (hypothesis found 3e-277 m:
+    the box's volume underflowed to 0 and the cell side with it): the closest pair all the
+    same, as the double loop finds it."""
+    for p in (
+        np.array([[[3.02381199e-277, 0.0, 0.0], [0.0, 0.0, 0.0]]]),
+        np.array([[[5e-324, 0.0, 0.0], [0.0, 0.0, 0.0], [0.0, 5e-324, 0.0]]]),
+        np.array([[[1e-200, 2e-200, 0.0], [0.0, 1e-200, 3e-200], [1e-200, 0.0, 0.0]]]),
+    ):
+        dist, pair = closest_pairs(p, method)
+        want, _ = reference(p)
+        np.testing.assert_allclose(dist, want, rtol=1e-12, atol=1e-300)
+        assert 0 <= pair[0, 0] < pair[0, 1] < p.shape[1]

@@ -11,9 +11,10 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
+from benchmarks._shows import ENTRIES, planned, reassigned, small_show, small_show_text
 from formflight.engines import simulate
 from formflight.errors import ScenarioError
-from formflight.scenario.build import load_scenario, loads_scenario, parse_document
+from formflight.scenario.build import load_scenario, parse_document
 from formflight.scenario.model import Scenario
 from formflight.scenario.read import parse_text
 from formflight.shows.schedule import PEAK_ACCEL, PEAK_SPEED, SlotSchedule, quintic, schedule_error
@@ -53,12 +54,14 @@ def test_schedule_is_continuous_and_consistent(seed: int, n: int) -> None:
             a, b = sch.at(edge - 1e-9), sch.at(edge + 1e-9)
             for x, y, scale in zip(a, b, (1e-7, 1e-5, 1e-3)):
                 np.testing.assert_allclose(x, y, atol=scale * 100)
-        t = np.linspace(times[j], times[j] + T[j], 4001)
-        pf = np.stack([sch.at(float(x))[0] for x in t])
-        v = np.stack([sch.at(float(x))[1] for x in t])
-        acc = np.stack([sch.at(float(x))[2] for x in t])
+        t = np.linspace(times[j], times[j] + T[j], 1001)
+        pf, v, acc = (np.stack(q) for q in zip(*(sch.at(float(x)) for x in t)))
         dt = t[1] - t[0]
-        np.testing.assert_allclose(np.gradient(pf, dt, axis=0)[1:-1], v[1:-1], atol=1e-4)
+        # a central difference is off by at most max |p_f'''| dt^2 / 6 (the quintic's
+        # third derivative is at most 60 on [0, 1]: 60 D / T^3), plus rounding
+        d = float(np.linalg.norm(sch.slots[j + 1] - sch.slots[j], axis=-1).max())
+        tol = 1.01 * 10.0 * d * dt**2 / T[j] ** 3 + 1e-12 * (1.0 + d) / dt
+        np.testing.assert_allclose(np.gradient(pf, dt, axis=0)[1:-1], v[1:-1], atol=tol)
         speed, accel = sch.peaks()
         assert np.linalg.norm(v, axis=-1).max() <= speed[j] * (1 + 1e-12)
         assert np.linalg.norm(v, axis=-1).max() >= speed[j] * (1 - 1e-6)
@@ -74,65 +77,11 @@ def test_schedule_timing_errors() -> None:
     assert schedule_error(np.array([3.0, 2.0]), np.array([0.5, 1.0]))[:2] == (1, "t")
     assert schedule_error(np.array([1.0]), np.array([0.0]))[:2] == (0, "transition")
     assert schedule_error(np.array([10.0]), np.array([1.0]), duration=5.0)[:2] == (0, "t")
-    assert _show(ENTRIES.replace("t = 8.0", "t = 80.0")).show is not None  # cut short: flies
-
-
-SHOW = """
-name = "show"
-[simulation]
-duration = 16.0
-mode = "sampled"
-rate_hz = 50.0
-sample_interval = 0.1
-model_start = "slot"
-[leader]
-[leader.polynomial]
-x = [0.0]
-y = [0.0]
-z = [5.0]
-[graph]
-generator = {{ kind = "knn", k = 2 }}
-leader_to = [1, 2]
-[formation]
-shape = "grid"
-spacing = 3.0
-assign = "{assign}"
-{entries}
-[drones]
-count = 4
-E_nom = -1.0
-Gamma_nom = 1.0
-dE = 0.0
-dGamma = 0.0
-p_init = {{ shape = "grid", spacing = 3.0, centre = [0, 0, 5] }}
-v_init = [0.0, 0.0, 0.0]
-[gains]
-mu_alpha = 1.0
-mu_zeta = 3.0
-kappa = 1.0
-"""
-
-ENTRIES = """
-[[formation.schedule]]
-t = 3.0
-transition = 4.0
-shape = "ring"
-radius = 4.0
-[[formation.schedule]]
-t = 8.0
-transition = 3.0
-offsets = [[0, 0, 0], [3, 0, 0], [6, 0, 0], [9, 0, 0]]
-rotation = 90
-centre = [0, 0, 1]
-"""
-
-
-def _show(entries: str = ENTRIES, assign: str = "index") -> Scenario:
-    return loads_scenario(SHOW.format(entries=entries, assign=assign))
+    assert small_show(ENTRIES.replace("t = 8.0", "t = 80.0")).show is not None  # cut short: flies
 
 
 def test_file_keys_make_the_plan_and_it_round_trips() -> None:
-    sc = _show()
+    sc = small_show()
     plan = sc.show
     assert plan is not None and plan.n_entries == 2
     np.testing.assert_array_equal(plan.times, [3.0, 8.0])
@@ -166,7 +115,7 @@ def test_file_keys_make_the_plan_and_it_round_trips() -> None:
 )  # fmt: skip
 def test_bad_schedules_name_the_field(entries: str, field: str, words: str) -> None:
     with pytest.raises(ScenarioError) as err:
-        _show(entries)
+        small_show(entries)
     assert err.value.field == field
     assert words in err.value.message
 
@@ -180,19 +129,19 @@ def test_points_files(tmp_path: Path) -> None:
             f'[[formation.schedule]]\nt = 1.0\ntransition = 2.0\nfile = "{name}"\nscale = 2.0\n'
         )
         path = tmp_path / f"show-{name}.toml"
-        path.write_text(SHOW.format(entries=entries, assign="index"))
+        path.write_text(small_show_text(entries))
         sc = load_scenario(path)
         assert sc.show is not None
         np.testing.assert_array_equal(sc.show.shapes[1], 2 * pts)
     (tmp_path / "q.csv").write_text("1,2,3\n4,5,6\n")
     entries = '[[formation.schedule]]\nt = 1.0\ntransition = 2.0\nfile = "q.csv"\n'
-    (tmp_path / "bad.toml").write_text(SHOW.format(entries=entries, assign="index"))
+    (tmp_path / "bad.toml").write_text(small_show_text(entries))
     with pytest.raises(ScenarioError, match="has 2 points; needs one per drone"):
         load_scenario(tmp_path / "bad.toml")
 
 
 def test_no_schedule_no_plan() -> None:
-    sc = _show(entries="")
+    sc = small_show(entries="")
     assert sc.show is None
     assert "show" not in sc.to_dict()
 
@@ -204,7 +153,7 @@ def test_the_feedforward_makes_a_transition_free_under_the_nominal_model(mode: s
     that of the same flight without the schedule, to the integrator's tolerance
     (continuous) or to the O(dt^2) of a feedforward held over a period (sampled); without
     the feedforward a transition costs metres."""
-    sc = _show().with_settings(mode=mode, rtol=1e-9, atol=1e-11)
+    sc = small_show().with_settings(mode=mode, rtol=1e-9, atol=1e-11)
     assert sc.show is not None
     const = simulate(replace(sc, show=None))
     cost = {}
@@ -218,20 +167,40 @@ def test_the_feedforward_makes_a_transition_free_under_the_nominal_model(mode: s
     assert cost["none"] > 0.5
 
 
+def test_the_continuous_engine_saturates_the_command_with_its_feedforward() -> None:
+    """With ``u_max`` the continuous engine saturates the law's command plus the
+    feedforward, as the sampled engine's plant does: the sampled flight (zero-order hold)
+    converges to the continuous one at first order in the period (4 x fewer metres at a
+    4 x shorter period). Saturating the law alone and adding the feedforward after would
+    fly another loop (measured: 48 m apart at every rate)."""
+    sc = small_show()
+    limited = replace(sc, actuation=replace(sc.actuation, u_max=np.full(4, 4.0)))
+    c = simulate(limited.with_settings(mode="continuous", duration=8.0, rtol=1e-7, atol=1e-9))
+    assert c.saturated.values.mean() > 0.3  # the limit is met, in the transition too
+    gap = []
+    for rate in (250.0, 1000.0):
+        ds = simulate(limited.with_settings(mode="sampled", duration=8.0, rate_hz=rate))
+        gap.append(float(np.abs(ds.p.values - c.p.values).max()))
+    assert gap[1] < 0.1 and gap[1] < gap[0] / 3, gap
+
+
 EXAMPLE = Path(__file__).resolve().parents[1] / "examples" / "show.toml"
 
 
 def test_check_reports_each_shape_and_refuses_close_slots() -> None:
     from formflight.scenario.checks import check
-    from formflight.scenario.show_checks import SHOW_ACCEL, SHOW_END, SHOW_SLOTS
+    from formflight.scenario.show_checks import SHOW_ACCEL, SHOW_END, SHOW_ENTRIES, SHOW_SLOTS
 
-    text = SHOW.format(entries=ENTRIES, assign="index") + (
-        '[safety]\nradius = 0.5\nfilter = "barrier"\n'
-    )
+    text = small_show_text() + ('[safety]\nradius = 0.5\nfilter = "barrier"\n')
     text = text.replace("v_init = [0.0, 0.0, 0.0]\n", "v_init = [0.0, 0.0, 0.0]\nu_max = 1.0\n")
 
     lines = {c.name: c for c in check(parse_document(parse_text(text, "toml"))).conditions}
     assert lines[SHOW_SLOTS].ok and lines[SHOW_SLOTS].grade == "standing"
+    rows = lines[SHOW_ENTRIES].detail.split("\n")  # one per entry, each with its figures
+    assert [r.split(":")[0] for r in rows] == ["formation.schedule[0]", "formation.schedule[1]"]
+    slots = small_show().show.slots  # type: ignore[union-attr]
+    peak = PEAK_ACCEL * np.linalg.norm(slots[1] - slots[0], axis=-1).max() / 4.0**2
+    assert f"{peak:.3g} m/s^2 ({peak:.0%} of the limit), CAPT met, moves " in rows[0]
     # ring of 4 m over 4 s: 5.77 x 4.2 m / 16 s^2 = 1.5 m/s^2 for a drone, beyond u_max = 1
     assert lines[SHOW_ACCEL].ok is False and lines[SHOW_ACCEL].drones
     close = text.replace("radius = 4.0", "radius = 0.6")
@@ -241,6 +210,13 @@ def test_check_reports_each_shape_and_refuses_close_slots() -> None:
     late = text.replace("t = 8.0", "t = 80.0")
     lines = {c.name: c for c in check(parse_document(parse_text(late, "toml"))).conditions}
     assert lines[SHOW_END].ok is False and "formation.schedule[1]" in lines[SHOW_END].detail
+    # a Crazyflie's command limit (5.52 m/s^2 in every direction) instead of u_max: the
+    # ring in 2 s asks 5.77 x 4.2 m / 4 s^2 = 6.1 m/s^2 of a slot
+    quad = text.replace("u_max = 1.0\n", "").replace("transition = 4.0", "transition = 2.0")
+    quad = quad.replace("dE = 0.0\ndGamma = 0.0\n", "")
+    quad += '[plant]\nmodel = "rotorpy"\nvehicle = "crazyflie"\ncommand_limit = "vehicle"\n'
+    lines = {c.name: c for c in check(parse_document(parse_text(quad, "toml"))).conditions}
+    assert lines[SHOW_ACCEL].ok is False and "command limit" in lines[SHOW_ACCEL].detail
 
 
 def test_the_example_show_checks_and_flies_apart() -> None:
@@ -250,7 +226,6 @@ def test_the_example_show_checks_and_flies_apart() -> None:
     from formflight.scenario.checks import check
     from formflight.scenario.read import read_document
     from formflight.scenario.show_checks import SHOW_CAPT
-    from formflight.shows.plan import make_plan
 
     spec = load_spec(EXAMPLE)
     report = check(spec)
@@ -267,14 +242,7 @@ def test_the_example_show_checks_and_flies_apart() -> None:
     assert sc.show is not None and sc.show.assign == "optimal" and sc.show.n_entries >= 3
     ds = simulate(sc)
     assert float(ds.min_separation.min()) >= sc.safety.radius
-    start = sc.p_init - sc.leader.W0 @ sc.leader.r0
-    plan = sc.show
-    index = make_plan(plan.shapes, plan.times, plan.transitions, start, "index", "slot")
-
-    def length(slots: np.ndarray) -> float:
-        return float(np.linalg.norm(np.diff(slots, axis=0), axis=-1).sum())
-
-    assert length(plan.slots) < length(index.slots)
+    assert planned(sc) < planned(reassigned(sc, "index"))
 
 
 def test_each_drone_process_flies_its_own_schedule_as_the_engine() -> None:
@@ -302,7 +270,7 @@ def test_the_report_draws_the_shapes() -> None:
     from formflight.results.interactive import report_html
     from formflight.results.show_figure import shapes_figure
 
-    sc = _show().with_settings(duration=4.0)
+    sc = small_show().with_settings(duration=4.0)
     ds = simulate(sc)
     fig = shapes_figure(ds)
     assert fig is not None and len(fig.data) == 3  # the start and two entries
@@ -323,7 +291,7 @@ def test_a_campaign_ships_the_points_files(tmp_path: Path) -> None:
     (tmp_path / "p.csv").write_text("\n".join(",".join(map(str, p)) for p in pts))
     entries = '[[formation.schedule]]\nt = 1.0\ntransition = 2.0\nfile = "p.csv"\n'
     path = tmp_path / "show.toml"
-    path.write_text(SHOW.format(entries=entries, assign="index"))
+    path.write_text(small_show_text(entries))
     doc = read_document(path)
     assert references(doc) == [("formation.schedule[0].file", "p.csv")]
     bundle = read_bundle(doc, str(path))
@@ -344,7 +312,7 @@ def test_run_replays_a_show_from_its_result_file(tmp_path: Path) -> None:
     import xarray as xr
 
     path = tmp_path / "show.toml"
-    path.write_text(SHOW.format(entries=ENTRIES, assign="optimal"))
+    path.write_text(small_show_text(assign="optimal"))
 
     def ff(*args: str) -> None:
         cmd = [sys.executable, "-m", "formflight", "run", *args, "--no-progress"]

@@ -8,8 +8,10 @@ import pickle
 import numpy as np
 import pytest
 import scipy.sparse
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
-from formflight.core.graph import DENSE_SPECTRUM_MAX, Graph
+from formflight.core.graph import _BOUND_GAP, DENSE_SPECTRUM_MAX, Graph
 from formflight.errors import ScenarioError
 
 
@@ -139,7 +141,9 @@ def test_a_giant_directed_cycle_by_its_perron_root_matches_the_dense_spectrum() 
     eig = np.linalg.eigvals(g.H.toarray())
     want = float(eig.real.min())
     assert abs(eig[np.argmin(eig.real)].imag) < 1e-8  # real, as Perron-Frobenius says
-    assert g.min_re_eig_H == pytest.approx(want, rel=1e-8)
+    # a certified lower bound, within the bounds' accepted gap of the eigenvalue
+    got = g.min_re_eig_H
+    assert want * (1 - _BOUND_GAP) <= got <= want * (1 + 1e-9)
     assert g.spectrum_note() is not None
 
 
@@ -160,3 +164,46 @@ def test_slow_products_hand_over_to_shift_invert(monkeypatch) -> None:
     want = float(np.linalg.eigvals(g.H.toarray()).real.min())
     got = g.min_re_eig_H
     assert got <= want * (1 + 1e-9) and got == pytest.approx(want, rel=1e-6)
+
+
+@settings(max_examples=10, deadline=None)
+@given(
+    kind=st.sampled_from(["grid", "random", "ring"]),
+    extra=st.integers(1, 120),
+    seed=st.integers(0, 2**16),
+    steps=st.sampled_from([1, 30]),
+)
+def test_sparse_spectra_are_certified_lower_bounds_within_the_gap(kind, extra, seed, steps) -> None:  # type: ignore[no-untyped-def]
+    """Every way of the sparse path (products alone, inverse iteration with the LU, and,
+    with one step of it allowed, ARPACK on ``H^-1``) on giant components of random
+    weights: a lower bound of the dense eigenvalue of smallest real part, within the
+    accepted gap of it (Collatz-Wielandt: ``lo <= lambda <= hi``, ``hi - lo <= gap hi``)."""
+    from formflight.core import graph
+    from formflight.scenario import generators as gen
+
+    n = DENSE_SPECTRUM_MAX + extra
+    rng = np.random.default_rng(seed)
+    if kind == "grid":  # slow for products alone
+        side = int(np.ceil(n**0.5))
+        xy = np.stack(np.meshgrid(np.arange(side), np.arange(side)), -1).reshape(-1, 2)[:n]
+        edges = gen.knn(range(1, n + 1), np.column_stack([3.0 * xy, np.zeros(n)]), 4)
+        src, dst = np.array([e[0] for e in edges]), np.array([e[1] for e in edges])
+    elif kind == "random":  # a ring (one component) and three random in-neighbours each
+        i = np.arange(1, n + 1)
+        src = np.concatenate([np.roll(i, 1), rng.integers(1, n + 1, 3 * n)])
+        dst = np.concatenate([i, np.repeat(i, 3)])
+        key = np.unique(src * (n + 1) + dst)
+        src, dst = key // (n + 1), key % (n + 1)
+        keep = src != dst
+        src, dst = src[keep], dst[keep]
+    else:  # a one-way ring: non-normal, its eigenvalues on a circle
+        i = np.arange(1, n + 1)
+        src, dst = np.roll(i, 1), i
+    lead = rng.choice(np.arange(1, n + 1), 2, replace=False)
+    src, dst = np.concatenate([[0, 0], src]), np.concatenate([lead, dst])
+    g = Graph.from_arrays(n, src, dst, rng.uniform(0.5, 2.0, src.size))
+    want = float(np.linalg.eigvals(g.H.toarray()).real.min())
+    with pytest.MonkeyPatch.context() as m:
+        m.setattr(graph, "_INVERSE_STEPS", steps)
+        got = g.min_re_eig_H
+    assert want * (1 - _BOUND_GAP) - 1e-12 * want <= got <= want * (1 + 1e-9)

@@ -119,6 +119,13 @@ def _swarm(n: int, network: bool) -> object:
     doc["simulation"].update(mode="sampled", rate_hz=50.0, duration=2.0, sample_interval=0.1)
     if network:
         doc["network"] = {"loss": 0.2, "seed": 3, "delay": {"base": 0.02, "jitter": 0.02}}
+        g = parse_document(doc).graph  # a drone's link and a leader's link silent a while
+        j, i = next((int(a), int(b)) for a, b in zip(g.src, g.dst) if a)
+        lead = next(int(b) for a, b in zip(g.src, g.dst) if not a)
+        doc["network"]["dropouts"] = [
+            {"node": j, "to": i, "start": 0.3, "end": 1.2},
+            {"node": 0, "to": lead, "start": 0.5, "end": 1.5},
+        ]
     return parse_document(doc).scenario()
 
 

@@ -125,9 +125,17 @@ def control(K: np.ndarray, p: np.ndarray, v: np.ndarray, z: np.ndarray) -> np.nd
 def closed_loop_matrix(
     K: np.ndarray, alpha: np.ndarray, E: np.ndarray, Gamma: np.ndarray
 ) -> np.ndarray:
-    """Regulator closed loop ``[[A + B K1, B K2], [G_02 C, G_i1]]`` with the TRUE ``E, Gamma``."""
-    Abar, Bbar = augmented_system(alpha, E, Gamma)
-    return Abar + Bbar @ K
+    """Regulator closed loop ``[[A + B K1, B K2], [G_02 C, G_i1]]`` with the TRUE ``E, Gamma``,
+    (..., n, n): ``Abar + Bbar K`` formed as ``Abar`` with ``Gamma K`` added to its velocity
+    rows, the only rows ``Bbar`` reaches (a sixth of the products)."""
+    Abar, _ = augmented_system(alpha, E, Gamma)
+    GK = np.asarray(Gamma, dtype=float) @ K
+    n = Abar.shape[-1]
+    batch = np.broadcast_shapes(Abar.shape[:-2], GK.shape[:-2])
+    if Abar.shape[:-2] != batch:
+        Abar = np.broadcast_to(Abar, (*batch, n, n)).copy()
+    Abar[..., 3:6, :] += GK
+    return Abar
 
 
 def internal_model_effect(K: np.ndarray, z: np.ndarray, z_before: np.ndarray) -> np.ndarray:

@@ -10,7 +10,7 @@ cheaper for an adaptive integrator than Laplacian products.
 from __future__ import annotations
 
 import math
-from collections.abc import Iterable
+from collections.abc import Callable, Iterable
 from functools import cached_property
 from typing import TYPE_CHECKING, Any
 
@@ -54,8 +54,13 @@ _BOUND_GAP = 1e-6
 #: the most Arnoldi restarts of the products-only method before shift-invert takes over:
 #: a graph of slow convergence (a grid of drones hearing their nearest, whose Perron gap
 #: shrinks as 1/N) has a sparse LU of small fill (10 s -> 1 s at 100,000 drones), while an
-#: expander (a random graph, whose LU would fill) converges well within them
-_ARNOLDI_RESTARTS = 12
+#: expander (a random graph, whose LU would fill) converges well within them (at the first,
+#: at 5,000-100,000 drones of 3-4 random in-neighbours; a grid of 100,000 had not after 12,
+#: 1.5 s of products)
+_ARNOLDI_RESTARTS = 3
+#: the most solves with the LU of inverse iteration from the all-ones vector before
+#: ARPACK's shift-invert takes over (a grid of 100,000 drones reached the gap in 7)
+_INVERSE_STEPS = 30
 
 
 def _validated(
@@ -320,7 +325,7 @@ class Graph:
         if largest <= DENSE_SPECTRUM_MAX:
             return None
         return (
-            f"by sparse iterations (ARPACK; a certified lower bound) for a "
+            f"by sparse iterations (ARPACK, inverse iteration; a certified lower bound) for a "
             f"strongly connected component of {largest} > {DENSE_SPECTRUM_MAX} drones"
         )
 
@@ -426,8 +431,10 @@ def min_re_eig(H: Any) -> float:
     :data:`_ARNOLDI_RESTARTS` restarts), or, when it has not converged by then or its
     bounds are not within :data:`_BOUND_GAP` (relative) of each other (a non-normal ``H``
     whose leftmost eigenvalues crowd), by shift-invert about 0 (a sparse LU of ``H``; the
-    eigenvalue of smallest real part of an M-matrix is also its smallest in modulus). The
-    lower bound is returned: it is never above the true value.
+    eigenvalue of smallest real part of an M-matrix is also its smallest in modulus):
+    inverse iteration from all ones, and ARPACK on ``H^-1`` if that has not reached the
+    gap in :data:`_INVERSE_STEPS` solves. The lower bound is returned: it is never above
+    the true value, and within :data:`_BOUND_GAP` of it whichever method gave it.
     """
     import scipy.sparse
 
@@ -449,17 +456,59 @@ def min_re_eig(H: Any) -> float:
         lo, hi = _collatz_wielandt(M, vec)
     except scipy.sparse.linalg.ArpackNoConvergence:
         pass
-    if not (math.isfinite(hi - lo) and hi - lo <= _BOUND_GAP * max(abs(hi), 1e-300)):
-        try:
-            _, vec = scipy.sparse.linalg.eigs(
-                scipy.sparse.csc_array(M), k=1, sigma=0.0, which="LM", tol=1e-12
-            )
-            lo2, hi2 = _collatz_wielandt(M, vec)
-            if hi2 - lo2 < hi - lo:
-                lo, hi = lo2, hi2
-        except (scipy.sparse.linalg.ArpackNoConvergence, RuntimeError):
-            pass
+    if not _tight(lo, hi):
+        lo, hi = _shift_invert(M, lo, hi)
     return lo if math.isfinite(lo) else math.nan
+
+
+def _shift_invert(M: Any, lo: float, hi: float) -> tuple[float, float]:
+    """Tighter Collatz-Wielandt bounds of ``M`` than ``lo, hi`` (when found) from vectors
+    toward the Perron vector of ``M^-1`` (by its sparse LU): inverse iteration, then, if
+    that has not reached :data:`_BOUND_GAP`, ARPACK on ``M^-1``."""
+    import scipy.sparse
+    import scipy.sparse.linalg
+
+    try:
+        lu = scipy.sparse.linalg.splu(scipy.sparse.csc_array(M))
+    except RuntimeError:  # singular: no eigenvalue of smallest real part above 0
+        return lo, hi
+    lo, hi = _inverse_iteration(M, lu.solve, lo, hi)
+    if _tight(lo, hi):
+        return lo, hi
+    try:
+        op = scipy.sparse.linalg.LinearOperator(M.shape, matvec=lu.solve, dtype=float)
+        _, vec = scipy.sparse.linalg.eigs(op, k=1, which="LM", tol=1e-12, v0=np.ones(M.shape[0]))
+        lo2, hi2 = _collatz_wielandt(M, vec)
+        if hi2 - lo2 < hi - lo:
+            lo, hi = lo2, hi2
+    except (scipy.sparse.linalg.ArpackNoConvergence, RuntimeError):
+        pass
+    return lo, hi
+
+
+def _tight(lo: float, hi: float) -> bool:
+    """The bounds ``lo <= lambda <= hi`` within :data:`_BOUND_GAP` of each other."""
+    return math.isfinite(hi - lo) and hi - lo <= _BOUND_GAP * max(abs(hi), 1e-300)
+
+
+def _inverse_iteration(
+    M: Any, solve: Callable[[np.ndarray], np.ndarray], lo: float, hi: float
+) -> tuple[float, float]:
+    """The tightest Collatz-Wielandt bounds of ``M`` (N, N), from ``lo, hi``, over the
+    iterates ``x <- M^-1 x`` from all ones (``solve``: ``M^-1`` by its LU), until within
+    :data:`_BOUND_GAP` or after :data:`_INVERSE_STEPS`: ``M^-1`` of an irreducible
+    M-matrix is positive, so every iterate is, and they turn toward its Perron vector,
+    the eigenvector of ``M``'s eigenvalue of smallest real part."""
+    x = np.ones(M.shape[0])
+    for _ in range(_INVERSE_STEPS):
+        x = solve(x)
+        x = x / np.abs(x).max()
+        lo2, hi2 = _collatz_wielandt(M, x)
+        if hi2 - lo2 < hi - lo or not math.isfinite(hi - lo):
+            lo, hi = lo2, hi2
+        if _tight(lo, hi):
+            break
+    return lo, hi
 
 
 def unreachable_from_edges(n: int, src: np.ndarray, dst: np.ndarray) -> list[int]:

@@ -49,13 +49,13 @@ def _kernels(mode: str) -> list[Any]:
 
         return [fleet_advance]
     if mode == "safety":
-        from ..kernels.safety import filter_range, moved_apart, sensed_neighbours
+        from ..kernels.safety import filter_range, moved_apart, needs_model, sensed_neighbours
         from ..kernels.safety_condition import condition_range
         from ..kernels.safety_estimate import estimate_model, estimate_update
 
         return [
-            sensed_neighbours, moved_apart, filter_range, estimate_update, estimate_model,
-            condition_range,
+            sensed_neighbours, moved_apart, needs_model, filter_range, estimate_update,
+            estimate_model, condition_range,
         ]  # fmt: skip
     return [
         closest_pairs_grid,
@@ -151,7 +151,7 @@ def prepare(scenarios: Iterable[Any], notice: Callable[[str], None] | None = say
     """:func:`warm_up` the modes that the compiled (``riccati = "fast"``) ones of
     ``scenarios`` run, in the order first needed, and the ``"implicit"`` kernels for a
     continuous run with an implicit integrator."""
-    from .continuous import IMPLICIT_METHODS
+    from .jacobian import IMPLICIT_METHODS
 
     modes = []
     for sc in scenarios:

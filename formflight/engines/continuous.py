@@ -21,126 +21,32 @@ from __future__ import annotations
 
 import time as _time
 from collections.abc import Callable
-from dataclasses import dataclass
 
 import numpy as np
 import scipy.integrate
-import scipy.sparse
 import xarray as xr
 from tqdm.auto import tqdm
 
 from ..core.controller import control
-from ..core.internal_model import slot_start
 from ..core.law import drone_rates
 from ..core.observer import estimate
 from ..core.plant import plant_rates
 from ..errors import RiccatiError, SimulationError
-from ..gains import CompiledGains, GainSolver, ReferenceGains, RiccatiMethod, solver_for
-from ..kernels import (
-    BLEW_UP,
-    BLOWUP_M,
-    OK,
-    ContinuousLoop,
-    GainArgs,
-    Neighbours,
-    bind,
-    jacobian_starts,
-    swarm_jacobian,
-    swarm_rhs,
-)
+from ..gains import CompiledGains, GainSolver, ReferenceGains
+from ..kernels import BLEW_UP, BLOWUP_M, OK, GainArgs, bind, swarm_rhs
 from ..results.dataset import dataset_attrs, make_dataset
 from ..scenario.model import Scenario
+from .jacobian import IMPLICIT_METHODS as IMPLICIT_METHODS
+from .jacobian import closed_loop_jacobian as closed_loop_jacobian
+from .loop import StateLayout as StateLayout
+from .loop import continuous_loop as continuous_loop
+from .loop import gain_solver as gain_solver
+from .loop import initial_state as initial_state
+from .loop import layout as layout
+from .loop import model_start as model_start
+from .loop import riccati_failed
 from .show import moving_rhs, recorded_show
 from .threads import over_ranges, ranges, thread_count
-
-
-@dataclass(frozen=True)
-class StateLayout:
-    """Slices of the flat ODE state for ``N`` drones, a ``q``-state leader and degree ``phi``."""
-
-    n: int
-    q: int
-    phi: int
-
-    @property
-    def sizes(self) -> tuple[int, ...]:
-        n, phi = self.n, self.phi
-        return (self.q, 3 * n, 3 * n, n * phi, n * phi * 3, n * 3 * (phi + 1))
-
-    @property
-    def size(self) -> int:
-        return sum(self.sizes)
-
-    def split(self, y: np.ndarray) -> tuple[np.ndarray, ...]:
-        """Views ``r0 (..., q), p, v (..., N, 3), alpha (..., N, phi), zeta (..., N, phi, 3),
-        z (..., N, 3, phi+1)`` of ``y (..., size)``."""
-        n, phi = self.n, self.phi
-        edges = np.cumsum((0, *self.sizes))
-        parts = [y[..., a:b] for a, b in zip(edges[:-1], edges[1:])]
-        lead = y.shape[:-1]
-        return (
-            parts[0],
-            parts[1].reshape(*lead, n, 3),
-            parts[2].reshape(*lead, n, 3),
-            parts[3].reshape(*lead, n, phi),
-            parts[4].reshape(*lead, n, phi, 3),
-            parts[5].reshape(*lead, n, 3, phi + 1),
-        )
-
-    def join(self, *parts: np.ndarray) -> np.ndarray:
-        return np.concatenate([np.asarray(x).reshape(-1) for x in parts])
-
-
-def initial_state(scenario: Scenario, gains: GainSolver | None = None) -> np.ndarray:
-    """Flat initial state: leader ``r0(0)``, drones where given, observers at zero, the
-    internal models at zero or (``simulation.model_start = "slot"``, from the first
-    ``gains``) at :func:`model_start`'s."""
-    lay = layout(scenario)
-    n, phi = lay.n, lay.phi
-    z0 = np.zeros((n, 3, phi + 1))
-    if scenario.simulation.model_start == "slot":
-        if gains is None:
-            gains = gain_solver(scenario)
-        z0 = model_start(scenario, gains(np.zeros((n, phi)))[1])
-    return lay.join(
-        scenario.leader.r0,
-        scenario.p_init,
-        scenario.v_init,
-        np.zeros((n, phi)),
-        np.zeros((n, phi, 3)),
-        z0,
-    )
-
-
-def model_start(scenario: Scenario, K: np.ndarray) -> np.ndarray:
-    """(N, 3, phi+1): every drone's internal model at the start for ``model_start =
-    "slot"`` from its first gains ``K`` (N, 3, n) (:func:`core.internal_model.slot_start`:
-    the law's first command pulls the drone toward its slot, not the origin)."""
-    try:
-        return slot_start(K, scenario.formation)
-    except np.linalg.LinAlgError:
-        m = (K.shape[-1] - 6) // 3
-        worst = np.linalg.cond(K[:, :, 6::m][:, :, :3])
-        raise SimulationError(
-            'simulation.model_start = "slot": the first gains give no constant internal-model '
-            'mode to start from (singular); use model_start = "zero"',
-            time=0.0,
-            drone=int(np.argmax(~np.isfinite(worst) | (worst > 1e15))) + 1,
-        ) from None
-
-
-def layout(scenario: Scenario) -> StateLayout:
-    """The ODE state's layout for ``scenario``."""
-    return StateLayout(scenario.n_drones, scenario.leader.q, scenario.phi)
-
-
-def gain_solver(scenario: Scenario, riccati: RiccatiMethod | None = None) -> GainSolver:
-    """The drones' gains backend: ``riccati`` or else the scenario's ``simulation.riccati``."""
-    plant = scenario.plant
-    return solver_for(
-        plant.E_nom, plant.Gamma_nom, scenario.gains.kappa, riccati or scenario.simulation.riccati
-    )
-
 
 Rhs = Callable[[float, np.ndarray], np.ndarray]
 
@@ -154,24 +60,27 @@ def closed_loop_rhs(scenario: Scenario, gains: GainSolver, internal_model: bool 
     ``internal_model=False`` freezes ``z`` (an ablation: the law without its internal model).
     """
     pf = np.array(scenario.formation, dtype=float)  # the offsets read: p_f(t) in a show
+    moving = scenario.show is not None and scenario.show.moving
+    limits = not moving  # a show saturates the command with its feedforward (moving_rhs)
     rhs: Rhs = gains.pick(
-        reference=lambda g: _reference_rhs(scenario, g, internal_model, pf),
-        compiled=lambda g: _compiled_rhs(scenario, g, internal_model, pf),
+        reference=lambda g: _reference_rhs(scenario, g, internal_model, pf, limits),
+        compiled=lambda g: _compiled_rhs(scenario, g, internal_model, pf, limits),
     )
-    if scenario.show is None or not scenario.show.moving:
+    if not moving:
         return rhs
-    lay = layout(scenario)
-    edges = np.cumsum((0, *lay.sizes))
     gains_at: Callable[[np.ndarray], np.ndarray] = gains.pick(
         reference=lambda g: lambda alpha: g(alpha)[1],
         compiled=lambda g: lambda alpha: g.kernel_args().memo.K,  # those rhs just formed
     )
-    rows = (slice(edges[2], edges[3]), slice(edges[3], edges[4]))
-    return moving_rhs(scenario, rhs, pf, gains_at, rows)
+    return moving_rhs(scenario, rhs, pf, gains_at, layout(scenario))
 
 
 def _reference_rhs(
-    scenario: Scenario, gains: ReferenceGains, internal_model: bool, pf: np.ndarray
+    scenario: Scenario,
+    gains: ReferenceGains,
+    internal_model: bool,
+    pf: np.ndarray,
+    limits: bool = True,
 ) -> Rhs:
     lay = layout(scenario)
     S0, W0 = scenario.leader.S0, scenario.leader.W0
@@ -180,7 +89,7 @@ def _reference_rhs(
     E, Gamma = scenario.plant.E, scenario.plant.Gamma
     mu_a, mu_z = scenario.gains.mu_alpha, scenario.gains.mu_zeta
     act = scenario.actuation
-    limited, conditional = act.limited, act.anti_windup == "conditional"
+    limited, conditional = act.limited and limits, act.anti_windup == "conditional"
 
     def rhs(t: float, y: np.ndarray) -> np.ndarray:
         _check_state(lay, t, y)
@@ -190,7 +99,7 @@ def _reference_rhs(
         try:
             L, K = gains(alpha)
         except RiccatiError as exc:
-            raise _failed(exc, t) from None
+            raise riccati_failed(exc, t) from None
         rates = drone_rates(
             p,
             v,
@@ -219,52 +128,15 @@ def _reference_rhs(
     return rhs
 
 
-def _failed(exc: RiccatiError, t: float) -> SimulationError:
-    return SimulationError(str(exc), time=t, drone=exc.index[0] + 1 if exc.index else None)
-
-
-def continuous_loop(
-    scenario: Scenario, internal_model: bool = True, pf: np.ndarray | None = None
-) -> ContinuousLoop:
-    """The fixed data of :func:`kernels.swarm_rhs` for ``scenario``; ``pf`` (N, 3): the
-    offsets array it reads (default: a copy of the formation)."""
-    lay = layout(scenario)
-    f64 = np.ascontiguousarray
-    act = scenario.actuation
-    u_max = np.full(lay.n, np.inf) if act.u_max is None else f64(act.u_max, dtype=float)
-    return ContinuousLoop(
-        lay.n,
-        lay.q,
-        lay.phi,
-        f64(scenario.leader.S0, dtype=float),
-        f64(scenario.leader.W0, dtype=float),
-        f64(scenario.leader.alpha0, dtype=float),
-        neighbours(scenario),
-        f64(scenario.plant.E, dtype=float),
-        f64(scenario.plant.Gamma, dtype=float),
-        np.array(scenario.formation, dtype=float) if pf is None else pf,
-        f64(scenario.gains.mu_alpha, dtype=float),
-        f64(scenario.gains.mu_zeta, dtype=float),
-        not internal_model,
-        u_max.copy(),
-        act.kind == "axis",
-        act.anti_windup == "conditional",
-    )
-
-
-def neighbours(scenario: Scenario) -> Neighbours:
-    """The drones' in-neighbours and leader weights as the kernels take them."""
-    graph = scenario.graph
-    return Neighbours(
-        *graph.in_neighbour_csr, np.ascontiguousarray(graph.leader_weights, dtype=float)
-    )
-
-
 def _compiled_rhs(
-    scenario: Scenario, gains: CompiledGains, internal_model: bool, pf: np.ndarray
+    scenario: Scenario,
+    gains: CompiledGains,
+    internal_model: bool,
+    pf: np.ndarray,
+    limits: bool = True,
 ) -> Rhs:
     lay = layout(scenario)
-    sw = continuous_loop(scenario, internal_model, pf)
+    sw = continuous_loop(scenario, internal_model, pf, limits)
     rows = np.arange(lay.n)
     status = np.zeros(lay.n, dtype=np.int64)
     a0 = sum(lay.sizes[:3])
@@ -301,99 +173,10 @@ def _compiled_rhs(
         try:
             gains.solve(run, y[a0:a1].reshape(lay.n, lay.phi), rows, status)
         except RiccatiError as exc:
-            raise _failed(exc, t) from None
+            raise riccati_failed(exc, t) from None
         return dy
 
     return rhs
-
-
-#: the integrators that take the frozen-gain Jacobian (:func:`closed_loop_jacobian`)
-IMPLICIT_METHODS = ("Radau", "BDF")
-
-Jacobian = Callable[[float, np.ndarray], scipy.sparse.csc_matrix]
-
-
-def closed_loop_jacobian(
-    scenario: Scenario, gains: GainSolver, internal_model: bool = True
-) -> Jacobian | None:
-    """``J(t, y)``: the sparse Jacobian (size x size, CSC) of :func:`closed_loop_rhs` with
-    the gains frozen (:mod:`kernels.jacobian` says exactly what is frozen), for the
-    implicit integrators; ``gains`` must be those of the right-hand side (they share the
-    drones' gain caches).
-
-    The compiled backend has it (:func:`kernels.swarm_jacobian`, its drone ranges over
-    threads as the right-hand side's); the reference backend returns None: its
-    integrators estimate the Jacobian by finite differences of the reference right-hand
-    side, so that the reference path stays plain numpy and scipy.
-    """
-    return gains.pick(
-        reference=lambda g: None,
-        compiled=lambda g: _compiled_jacobian(scenario, g, internal_model),
-    )
-
-
-@dataclass(frozen=True)
-class _Pattern:
-    """Where each entry of :func:`kernels.swarm_jacobian` lands in the CSC arrays."""
-
-    slot: np.ndarray  # (entries,) position in ``data`` (repeated positions add)
-    indices: np.ndarray  # (nnz,) CSC row indices
-    indptr: np.ndarray  # (size+1,)
-
-    @classmethod
-    def of(cls, rows: np.ndarray, cols: np.ndarray, size: int) -> _Pattern:
-        key = cols * size + rows  # column-major: sorted keys are CSC order
-        uniq, slot = np.unique(key, return_inverse=True)
-        indptr = np.zeros(size + 1, dtype=np.int64)
-        np.cumsum(np.bincount(uniq // size, minlength=size), out=indptr[1:])
-        return cls(slot.reshape(-1), uniq % size, indptr)
-
-
-def _compiled_jacobian(scenario: Scenario, gains: CompiledGains, internal_model: bool) -> Jacobian:
-    lay = layout(scenario)
-    sw = continuous_loop(scenario, internal_model)
-    drones = np.arange(lay.n)
-    status = np.zeros(lay.n, dtype=np.int64)
-    start = jacobian_starts(sw)
-    entries = int(start[-1])
-    rows = np.full(entries, -1, dtype=np.int64)
-    cols = np.full(entries, -1, dtype=np.int64)
-    vals = np.zeros(entries)
-    a0 = sum(lay.sizes[:3])
-    a1 = a0 + lay.n * lay.phi
-    threads = thread_count()
-    parts = ranges(lay.n, threads)
-    kernel: list[Callable[..., int]] = []
-    pattern: list[_Pattern] = []  # built from the first call's entries (they never move)
-
-    def jac(t: float, y: np.ndarray) -> scipy.sparse.csc_matrix:
-        y = np.ascontiguousarray(y)
-
-        def run(args: GainArgs) -> bool:
-            if not kernel:
-                kernel.append(
-                    bind(swarm_jacobian, y, sw, args, status, start, rows, cols, vals, 0, lay.n)
-                )
-            call = kernel[0]
-            codes = over_ranges(
-                lambda lo, hi: call(y, sw, args, status, start, rows, cols, vals, lo, hi),
-                parts,
-                threads,
-            )
-            return all(code == OK for code in codes)
-
-        try:
-            gains.solve(run, y[a0:a1].reshape(lay.n, lay.phi), drones, status)
-        except RiccatiError as exc:
-            raise _failed(exc, t) from None
-        if not pattern:
-            pattern.append(_Pattern.of(rows, cols, lay.size))
-        pat = pattern[0]
-        data = np.bincount(pat.slot, weights=vals, minlength=pat.indices.size)
-        shape = (lay.size, lay.size)
-        return scipy.sparse.csc_matrix((data, pat.indices.copy(), pat.indptr.copy()), shape)
-
-    return jac
 
 
 def _check_state(lay: StateLayout, t: float, y: np.ndarray) -> None:

@@ -3,7 +3,8 @@
 Every in-link of every drone (``j -> i`` and ``leader -> i``) carries messages stamped with
 the sender's tick ``k`` (its ``alpha_j, p_hat_j`` at ``t_k``; the leader's ``alpha_0,
 p_0(t_k)``), sent at the send slots (every ``controller rate / network.rate_hz`` ticks),
-unless the sender is in a dropout or its event trigger keeps it silent. Each message is lost
+unless the sender is in a dropout (of the node, or of that one link) or its event trigger keeps
+it silent. Each message is lost
 or delayed as :class:`network.LinkBank` decides from ``(seed, link, slot)``; it arrives at
 the first tick at or after ``t_k + delay``. A receiver keeps, per link, the newest message
 by timestamp that has arrived (an older one arriving later is *late* and dropped), and at
@@ -27,7 +28,15 @@ import scipy.sparse
 from ..core.leader import companion
 from ..core.zoh import expm_batched
 from ..kernels import HeldInputs, Neighbours
-from ..network import LinkBank, LinkChannel, Trigger, graph_sequence, message_bytes, switch_tick
+from ..network import (
+    LinkBank,
+    LinkChannel,
+    NetworkModel,
+    Trigger,
+    graph_sequence,
+    message_bytes,
+    switch_tick,
+)
 from ..scenario.model import Scenario
 
 
@@ -63,6 +72,33 @@ def dropped(drops: list[tuple[int, float, float]], node: int, k: int) -> bool:
     """Whether ``node`` is in a dropout at tick ``k`` (``drops``: ``(node, start tick, end
     tick)``, node -1 the leader)."""
     return any(nd == node and a - 1e-9 <= k < b - 1e-9 for nd, a, b in drops)
+
+
+#: Dropouts of single links: ``(link index (D,), start tick (D,), end tick (D,))``.
+Cuts = tuple[np.ndarray, np.ndarray, np.ndarray]
+
+
+def link_cuts(
+    net: NetworkModel, sender: np.ndarray, receiver: np.ndarray, rate_hz: float
+) -> Cuts | None:
+    """The dropouts of one link (``to`` set) as indices into the links ``sender ->
+    receiver`` (ids, 0 the leader; each named link is one of them, as the scenario
+    checked), in ticks ``[start, end)`` as a node dropout's; None when there are none."""
+    named = [d for d in net.dropouts if d.to is not None]
+    if not named:
+        return None
+    index = {(int(j), int(i)): e for e, (j, i) in enumerate(zip(sender, receiver))}
+    at = np.array([index[(d.node, d.to)] for d in named if d.to is not None], dtype=np.int64)
+    start = np.array([d.start * rate_hz for d in named])
+    end = np.array([d.end * rate_hz for d in named])
+    return at, start, end
+
+
+def cut_on(cuts: Cuts, k: int) -> np.ndarray:
+    """The entries (link indices, or keys) of ``cuts`` whose dropout holds at tick ``k``
+    (the rule of :func:`dropped`)."""
+    at, start, end = cuts
+    return at[(start - 1e-9 <= k) & (k < end - 1e-9)]
 
 
 def trigger_fires(
@@ -148,7 +184,9 @@ class NetworkLayer:
         self.drops = [
             (-1 if d.node == 0 else pos[d.node], d.start * s.rate_hz, d.end * s.rate_hz)
             for d in net.dropouts
+            if d.to is None
         ]
+        self.cuts = link_cuts(net, sender, receiver, s.rate_hz)
         self.last_sent = np.full((n + 1, phi + 3), np.nan)  # trigger: row n is the leader
         self.last_tick = np.full(n + 1, -(10**12), dtype=np.int64)
         # statistics
@@ -224,6 +262,8 @@ class NetworkLayer:
             self.broadcasts += sends[: self.n]
             rows = np.concatenate([self.src, np.full(self.lead_dst.size, self.n)])
             out = sends[rows] & self._active()
+            if self.cuts is not None:
+                out[cut_on(self.cuts, k)] = False
             lost, ticks = self.bank.slot(k // self.ratio)
             self.sent += out
             self.lost += out & lost

@@ -101,7 +101,9 @@ class SafetyRecord:
             start, nbr = self.filter.candidates(np.ascontiguousarray(p, dtype=float))
             received = self.links.update(self.k, p, v, start, nbr)
         self.k += 1
-        out = self.filter.apply(p, v, u, self.estimate.model(), self._over, received)
+        # (compiled: only the models the filter reads, the rest keep the law's command)
+        need = self.filter.needs(p, received is not None, self._over) if self.compiled else None
+        out = self.filter.apply(p, v, u, self.estimate.model(need), self._over, received)
         self.v_before = v.copy()
         self.u_before = self.actuation.saturate(out.u)[0]  # what the plant applies
         filtered = out.status != KEPT

@@ -5,9 +5,10 @@ Every drone broadcasts its position and velocity at every controller tick (a mes
 of its own: its links' random streams are seeded apart from the law's, by
 :data:`STATE_TAG`); link ``j -> i`` loses or delays each one as the scenario's link model
 says (``network.LinkChannel``, the same model and per-message decisions as the law's
-messages). Drone ``i`` holds, for each drone it may sense (the safety filter's
-candidates), the newest state that has arrived and its stamp; the filter keeps away from
-where that neighbour can have got to since (:mod:`formflight.safety.stale`).
+messages; a dropout of the drone, or of the link ``j -> i`` alone, silences them too). Drone
+``i`` holds, for each drone it may sense (the safety filter's candidates), the newest state
+that has arrived and its stamp; the filter keeps away from where that neighbour can have
+got to since (:mod:`formflight.safety.stale`).
 """
 
 from __future__ import annotations
@@ -18,7 +19,7 @@ from ..network import LinkBank, LinkChannel
 from ..safety import BarrierParams
 from ..safety.stale import stale_reach
 from ..scenario.model import Scenario
-from .links import dropped
+from .links import cut_on, dropped
 
 #: Mixed into the network's seed for the state messages' links.
 STATE_TAG = 0x53544154  # "STAT"
@@ -45,8 +46,20 @@ class StateLinks:
         self.drops = [
             (pos[d.node], d.start * self.rate, d.end * self.rate)
             for d in net.dropouts
-            if d.node != 0 and d.node in pos
+            if d.node != 0 and d.node in pos and d.to is None
         ]
+        #: a dropout of one link ``j -> i`` silences its state messages too: (receiver * N +
+        #: sender (D,), first tick (D,), end tick (D,)), None without one
+        cut = [(d, d.to) for d in net.dropouts if d.to is not None and d.node != 0]
+        self.cuts = (
+            None
+            if not cut
+            else (
+                np.array([pos[to] * n + pos[d.node] for d, to in cut], dtype=np.int64),
+                np.array([d.start * self.rate for d, _ in cut]),
+                np.array([d.end * self.rate for d, _ in cut]),
+            )
+        )
         self.history = np.full((self.H, n, 6), np.nan)  # every drone's state, by tick
         self._channels: dict[int, LinkChannel] = {}
         self._cand: tuple[np.ndarray, np.ndarray] | None = None
@@ -106,6 +119,10 @@ class StateLinks:
             for node in {d[0] for d in self.drops}:
                 silent[node] = dropped(self.drops, node, k)
             lost = lost | silent[self.key % self.n]
+        if self.cuts is not None:
+            on = cut_on(self.cuts, k)
+            if on.size:
+                lost = lost | np.isin(self.key, on)
         self.sent += lost.size
         self.lost += int(lost.sum())
         self.arrive[:, col] = np.where(lost, -1, k + wait)

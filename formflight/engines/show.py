@@ -7,7 +7,8 @@ p_fi(t)``, and the command gets the feedforward of :func:`shows.schedule.feedfor
 (``formation.feedforward``). The law's kernels are not changed: the engines write
 ``p_f(t)`` into the offsets the kernels read, and the feedforward is added to the
 command the law returns (the plant being linear in it, the sampled tick's exact ZOH
-adds ``Gam u_ff`` and the continuous right-hand side ``Gamma u_ff``).
+adds ``Gam u_ff`` and the continuous right-hand side ``Gamma u_ff``); with actuator
+limits the sum is saturated, in both engines.
 """
 
 from __future__ import annotations
@@ -16,8 +17,10 @@ from collections.abc import Callable
 
 import numpy as np
 
+from ..core.controller import control
 from ..scenario.model import Scenario
 from ..shows.schedule import SlotSchedule, feedforward
+from .loop import StateLayout
 
 
 class MovingSlots:
@@ -91,28 +94,53 @@ def moving_rhs(
     rhs: Callable[[float, np.ndarray], np.ndarray],
     pf: np.ndarray,
     gains_at: Callable[[np.ndarray], np.ndarray],
-    rows: tuple[slice, slice],
+    lay: StateLayout,
 ) -> Callable[[float, np.ndarray], np.ndarray]:
-    """The continuous engine's right-hand side ``rhs`` of a show: ``p_f(t)`` written into
-    ``pf`` (N, 3), the offsets ``rhs`` reads, before each call, and ``Gamma u_ff`` (the
-    true ``Gamma``) added to the velocities' rates after it. ``gains_at(alpha)`` (N, 3, n)
-    the gains ``rhs`` used at ``alpha`` (N, phi); ``rows``: the slices of ``y`` holding
-    ``v`` and ``alpha``."""
+    """The continuous engine's right-hand side of a show from ``rhs``, the closed loop
+    without actuator limits: ``p_f(t)`` written into ``pf`` (N, 3), the offsets ``rhs``
+    reads, before each call, and ``Gamma u_ff`` (the true ``Gamma``) added to the
+    velocities' rates after it. ``gains_at(alpha)`` (N, 3, n): the gains ``rhs`` used at
+    ``alpha`` (N, phi); ``lay``: the state's layout.
+
+    With actuator limits the law's command and its feedforward are saturated together
+    here (:meth:`plants.Actuation.saturate`, as the sampled engine's plant does): the
+    velocities' rates get ``Gamma (sat(u + u_ff) - u)`` beside ``rhs``'s ``Gamma u``, and
+    a drone clipped under ``anti_windup = "conditional"`` its ``z' = 0``. Saturating the
+    law's command alone and adding the feedforward after would fly commands beyond
+    ``u_max`` during every transition. (The implicit integrators' frozen-gain Jacobian,
+    :mod:`engines.jacobian`, linearises the limit at the law's command alone: it shapes
+    their Newton steps, not the solution.)
+    """
     slots = MovingSlots(scenario)
     gamma = np.asarray(scenario.plant.Gamma, dtype=float)
-    n = pf.shape[0]
-    v_rows, a_rows = rows
+    act = scenario.actuation
+    limited, conditional = act.limited, act.anti_windup == "conditional"
+    n, phi = pf.shape[0], lay.phi
+    edges = np.cumsum((0, *lay.sizes))
+    v_rows, a_rows = slice(edges[2], edges[3]), slice(edges[3], edges[4])
+    z_rows = slice(edges[5], edges[6])
 
     def f(t: float, y: np.ndarray) -> np.ndarray:
         now, pf_dot, pf_ddot = slots.schedule.at(t)
         pf[:] = now
         dy = rhs(t, y)
-        if slots.mode == "none" or slots.schedule.entry(t) == 0:
+        moved = slots.mode != "none" and slots.schedule.entry(t) > 0
+        if not (moved or limited):
             return dy
-        K = gains_at(y[a_rows].reshape(n, -1)) if slots.mode == "slot" else None
-        ff = slots.feed(t, now, pf_dot, pf_ddot, K)
-        assert ff is not None
-        dy[v_rows] += np.einsum("nij,nj->ni", gamma, ff).reshape(-1)
+        need_k = limited or slots.mode == "slot"
+        K = gains_at(y[a_rows].reshape(n, phi)) if need_k else None
+        ff = slots.feed(t, now, pf_dot, pf_ddot, K) if moved else None
+        if not limited:
+            assert ff is not None
+            dy[v_rows] += np.einsum("nij,nj->ni", gamma, ff).reshape(-1)
+            return dy
+        assert K is not None
+        _, p, v, _, _, z = lay.split(y)
+        u = control(K, p, v, z)
+        applied, clipped = act.saturate(u if ff is None else u + ff)
+        dy[v_rows] += np.einsum("nij,nj->ni", gamma, applied - u).reshape(-1)
+        if conditional and clipped.any():  # conditional integration: not at the limit
+            dy[z_rows].reshape(n, -1)[clipped] = 0.0
         return dy
 
     return f

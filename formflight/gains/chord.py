@@ -12,6 +12,7 @@ import numpy as np
 from ..core.care import _gram, check_solution, solve_care_hamiltonian
 from ..errors import RiccatiError
 from ..kernels import CareCache, Chord, care_chord_batch, packing, slow_ratio
+from .parts import distinct
 from .retry import restart_once
 
 
@@ -77,10 +78,7 @@ class ChordCare:
         alone."""
         M = A.shape[0]
         parts = [np.broadcast_to(x, (M, *x.shape[-2:])).reshape(M, -1) for x in (A, B, Q, R)]
-        _, first, inverse = np.unique(
-            np.concatenate(parts, axis=1), axis=0, return_index=True, return_inverse=True
-        )
-        inverse = inverse.reshape(-1)
+        first, inverse = distinct(np.concatenate(parts, axis=1))
 
         def one(x: np.ndarray) -> np.ndarray:
             return np.broadcast_to(x, (M, *x.shape[-2:]))[first]

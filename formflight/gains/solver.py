@@ -43,7 +43,7 @@ from ..kernels import (
     gains_batch,
 )
 from .chord import ChordCare
-from .parts import over_parts
+from .parts import over_parts, spread
 from .retry import restart_once
 
 #: ``"reference"``: scipy's solver per drone on the full 21x21 equation (the plain path);
@@ -308,6 +308,27 @@ class CompiledGains(GainSolver):
         st.memo.alpha_at[rows] = np.nan
         self._observer.restart(*observer_care(alpha), rows)
         self._controller.restart(*self._controller_care(alpha, rows), rows)
+
+    def alike_keys(self) -> np.ndarray | None:
+        """(D, 19): each drone's nominal ``E, Gamma, kappa`` as its solves read them, while
+        no drone has been solved (None after): from these empty caches, drones of equal rows
+        at equal ``alpha`` get the same gains and caches, bit for bit (:meth:`share`)."""
+        if self._observer.X.size or self._controller.X.size:  # solved before: a history
+            return None
+        nom = self._params
+        d = nom.kappa.size
+        return np.concatenate(
+            [nom.E.reshape(d, 9), nom.Gamma.reshape(d, 9), nom.kappa[:, None]], axis=1
+        )
+
+    def share(self, first: np.ndarray, which: np.ndarray) -> None:
+        """Every drone's caches and memo from those of drone ``first[which]`` (0-based; the
+        drones ``first`` solved, the others alike: :meth:`alike_keys`), as if each had
+        been solved on its own."""
+        o, c = self._observer, self._controller
+        spread([o.X, o.Jinv, o.fresh, o.valid, c.X, c.Jinv, c.fresh, c.valid], first, which)
+        spread(self._state.memo, first, which)
+        self._state.ready = bool(o.valid.all() and c.valid.all())
 
     def kernel_args(self) -> GainArgs:
         """The caches, parameters and memo as :func:`kernels.drone_gains` takes them."""

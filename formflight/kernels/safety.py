@@ -317,6 +317,26 @@ def drone_rows(
 
 
 @_jit
+def needs_model(
+    p: Arr, start: Arr, nbr: Arr, sensing: float, always: bool, need: Arr, lo: int, hi: int
+) -> None:
+    """Drones ``lo <= i < hi``: ``need[i]`` whether :func:`filter_range` reads drone ``i``'s
+    model (sensed as they are: a candidate within ``sensing`` m; ``always``: a speed
+    barrier or received states, where every drone's filter does); a drone that needs
+    none keeps the law's command before its model is looked at."""
+    r2 = sensing * sensing
+    for i in range(lo, hi):
+        found = always
+        c = start[i]
+        while not found and c < start[i + 1]:
+            j = nbr[c]
+            d0, d1, d2 = p[j, 0] - p[i, 0], p[j, 1] - p[i, 1], p[j, 2] - p[i, 2]
+            found = d0 * d0 + d1 * d1 + d2 * d2 <= r2
+            c += 1
+        need[i] = found
+
+
+@_jit
 def filter_range(
     p: Arr, v: Arr, u: Arr, dist: Arr, start: Arr, nbr: Arr, sensing: float, E_nom: Arr,
     G_nom: Arr, u_max: Arr, norm_limit: bool, prm: Arr, out: Arr, change: Arr, status: Arr,

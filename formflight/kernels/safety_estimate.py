@@ -94,11 +94,14 @@ def condition3(G: Arr) -> float:
 @_jit
 def estimate_model(
     theta: Arr, E_nom: Arr, G_nom: Arr, max_condition: float, E: Arr, G: Arr, d: Arr,
-    lo: int, hi: int,
+    lo: int, hi: int, need: Arr,
 ) -> None:  # fmt: skip
     """Drones ``lo <= i < hi`` of ``ModelEstimate.model`` into ``E``, ``G`` (N, 3, 3) and
-    ``d`` (N, 3)."""
+    ``d`` (N, 3); only those with ``need[i]`` when ``need`` (bool) has N entries."""
+    every = need.shape[0] == 0
     for i in range(lo, hi):
+        if not every and not need[i]:
+            continue
         th, En, Gn, Gi = theta[i], E_nom[i], G_nom[i], G[i]
         for r in range(3):
             d[i, r] = th[6, r]

@@ -75,9 +75,14 @@ def _sample(
         dist[t] = 0.0
         pair[t, 0], pair[t, 1] = idx[0], idx[1]
         return
-    thin = big / m  # an axis thinner than this counts as this thin
-    volume = max(ext[0], thin) * max(ext[1], thin) * max(ext[2], thin)
-    s = (volume / m) ** (1.0 / 3.0)
+    # the cell side from the box's volume per drone, in units of ``big`` (an axis thinner
+    # than big / m counts as that thin): the product of three tiny extents underflows
+    v = 1.0
+    for a in range(3):
+        v *= max(ext[a] / big, 1.0 / m)
+    s = big * (v / m) ** (1.0 / 3.0)
+    if not s > 0.0:  # ``big`` itself near the smallest float: one cell per axis
+        s = big
     cap = CELLS_PER_DRONE * m
     dims = np.empty(3, dtype=np.int64)
     while True:

@@ -95,11 +95,21 @@ class Delay:
 
 @dataclass(frozen=True)
 class Dropout:
-    """Node ``node`` (an id; 0 = the leader's broadcast) sends nothing for ``start <= t < end``."""
+    """Node ``node`` (an id; 0 = the leader's broadcast) sends nothing for ``start <= t < end``
+    (s; from the first controller tick at or after ``start``); with ``to`` (a drone id), only
+    the link ``node -> to`` is silent then and the sender's other links work."""
 
     node: int
     start: float
     end: float
+    to: int | None = None
+
+    def to_dict(self) -> dict[str, Any]:
+        """Plain data; a dropout of a whole node has no ``to`` (as before links could be named)."""
+        d: dict[str, Any] = {"node": self.node, "start": self.start, "end": self.end}
+        if self.to is not None:
+            d["to"] = self.to
+        return d
 
 
 @dataclass(frozen=True)
@@ -166,6 +176,43 @@ class NetworkModel:
                 return loss, delay
         return self.loss, self.delay
 
+    def link_dropout_error(
+        self, src: np.ndarray, dst: np.ndarray, n: int
+    ) -> tuple[int, str] | None:
+        """The first dropout of one link (``to`` set) this run cannot honour, as ``(its index,
+        why and the fix)``; None when every one names a link the run may use: an edge of the
+        scenario's own graph (``src, dst`` (E,), by position, 0 the leader) or of a switching
+        graph (a link of no graph carries nothing, so silencing it would mean nothing)."""
+        named = [(k, d.node, d.to) for k, d in enumerate(self.dropouts) if d.to is not None]
+        if not named:
+            return None
+        ids = np.concatenate([[0], self.drone_ids(n)]).astype(np.int64)
+        edges = set(zip(ids[np.asarray(src)].tolist(), ids[np.asarray(dst)].tolist()))
+        if self.switching is not None:
+            edges.update((int(j), int(i)) for g in self.switching.graphs for j, i, _ in g)
+        where = "the graph" + (" or any network.switching graph" if self.switching else "")
+        for k, node, to in named:
+            if not 1 <= to <= n:
+                return k, f"must be a drone 1..{n}, got {to}"
+            whole = "the leader's broadcast" if node == 0 else f"every link of drone {node}"
+            if to == node:
+                return k, (
+                    f"is the sender itself (node = {node}): name a drone that hears it, or "
+                    f"leave out 'to' to silence {whole}"
+                )
+            if (node, to) not in edges:
+                heard = sorted(i for j, i in edges if j == node)
+                shown = ", ".join(map(str, heard[:10])) + (", ..." if len(heard) > 10 else "")
+                them = f"drone(s) {shown}" if heard else "no drone"
+                what = (
+                    f"drone {to} does not hear the leader in {where} (the broadcast reaches "
+                    if node == 0
+                    else f"{node} -> {to} is not a link of {where} (drone {node} sends to "
+                )
+                fix = "name one of those, or leave out" if heard else "leave out"
+                return k, f"{what}{them}): {fix} 'to' to silence {whole}"
+        return None
+
     @property
     def ideal(self) -> bool:
         """No loss, no delay, no trigger, no dropouts, no switching."""
@@ -187,7 +234,7 @@ class NetworkModel:
                 {"from": j, "to": i, "loss": lo.to_dict(), "delay": de.to_dict()}
                 for j, i, lo, de in self.links
             ],
-            "dropouts": [d.__dict__ for d in self.dropouts],
+            "dropouts": [d.to_dict() for d in self.dropouts],
             "trigger": None if self.trigger is None else self.trigger.__dict__,
             "switching": None
             if self.switching is None

@@ -34,6 +34,8 @@ NOISE = 1e-6
 #: cheap in closed form, within 3x of the 2-norm one) is below this
 #: (and its determinant has the nominal one's sign); else the nominal model is.
 MAX_CONDITION = 1e3
+#: ``need`` of every drone (no mask) for :func:`~formflight.kernels.safety_estimate.estimate_model`
+_EVERY = np.zeros(0, dtype=np.bool_)
 
 
 class ModelEstimate:
@@ -86,14 +88,18 @@ class ModelEstimate:
         self.theta += np.einsum("nk,na->nka", gain, miss)
         self.P = P - np.einsum("ni,nj->nij", gain, Pphi)
 
-    def model(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    def model(self, need: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """``(E, G, d)`` (N, 3, 3), (N, 3, 3), (N, 3): the fitted ``a = E v + G u + d``
-        (compiled: arrays this estimate reuses, valid until its next call)."""
+        (compiled: arrays this estimate reuses, valid until its next call, and with
+        ``need`` (N,) bool only those drones' entries are formed)."""
         if self.compiled:
             E, G, d = self._model
+            mask = _EVERY if need is None else np.ascontiguousarray(need, dtype=np.bool_)
 
             def work(lo: int, hi: int) -> None:
-                estimate_model(self.theta, self.E_nom, self.G_nom, MAX_CONDITION, E, G, d, lo, hi)
+                estimate_model(
+                    self.theta, self.E_nom, self.G_nom, MAX_CONDITION, E, G, d, lo, hi, mask
+                )
 
             self.over(work, self.theta.shape[0])
             return self._model

@@ -15,7 +15,7 @@ from collections.abc import Callable
 
 import numpy as np
 
-from ..kernels.safety import filter_range, moved_apart, sensed_neighbours
+from ..kernels.safety import filter_range, moved_apart, needs_model, sensed_neighbours
 from .barrier import BarrierParams, Outcome, filter_commands
 from .stale import sensed_planes
 
@@ -58,6 +58,19 @@ class SafetyFilter:
             self._made_at = p.copy()
             self.rebuilds += 1
         return self._candidates
+
+    def needs(self, p: np.ndarray, linked: bool, over: Over = _serial) -> np.ndarray:
+        """(N,) bool: the drones whose compiled filter reads their model at positions ``p``
+        (N, 3) (``linked``: with received states): those with a candidate within the
+        sensing radius, or all with a speed barrier or over links; the others keep the
+        law's command whatever their model (:func:`~formflight.kernels.safety.needs_model`)."""
+        pc = np.ascontiguousarray(p, dtype=float)
+        start, nbr = self.candidates(pc)
+        need = np.empty(pc.shape[0], dtype=np.bool_)
+        always = linked or bool(np.isfinite(self.params.speed_limit))
+        sensing = self.params.sensing
+        over(lambda lo, hi: needs_model(pc, start, nbr, sensing, always, need, lo, hi), pc.shape[0])
+        return need
 
     def apply(
         self,
