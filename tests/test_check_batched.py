@@ -25,7 +25,7 @@ from pathlib import Path
 from unittest.mock import patch
 
 import numpy as np
-from hypothesis import given
+from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from formflight.core.controller import augmented_system, closed_loop_matrix
@@ -147,3 +147,29 @@ def test_a_drone_whose_equations_fail_is_left_out_alone():
         keep = [0, 1, 3, 4]
         _, K_alone = solver_for(E[keep], G[keep], kappa[keep], riccati)(alpha[keep])
         np.testing.assert_array_equal(K[keep], K_alone)
+
+
+@settings(max_examples=30, deadline=None)
+@given(
+    u=st.integers(1, 6),
+    seed=st.integers(0, 2**16),
+    shared=st.sampled_from(["none", "plant", "gain"]),
+)
+def test_the_closed_loop_is_abar_plus_bbar_k(u, seed, shared) -> None:  # type: ignore[no-untyped-def]
+    """``closed_loop_matrix`` (``Gamma K`` added to ``Abar``'s velocity rows) is ``Abar +
+    Bbar K`` to the rounding of three products summed (``3 eps sum_k |Gamma_ik| |K_kj|``),
+    batched over the plants, the gains or both."""
+    rng = np.random.default_rng(seed)
+    alpha0 = rng.uniform(0.0, 2.0, 3)
+    E = -2.0 * np.eye(3) + rng.uniform(-0.5, 0.5, (u, 3, 3))
+    G = np.eye(3) + rng.uniform(-0.3, 0.6, (u, 3, 3))
+    K = rng.standard_normal((u, 3, 18)) * 10.0 ** rng.integers(-2, 3, (u, 1, 1))
+    if shared == "plant":
+        E, G = E[0], G[0]
+    elif shared == "gain":
+        K = K[0]
+    got = closed_loop_matrix(K, alpha0, E, G)
+    Abar, Bbar = augmented_system(alpha0, E, G)
+    want = Abar + Bbar @ K
+    bound = 3 * np.finfo(float).eps * (np.abs(Bbar) @ np.abs(K))
+    assert got.shape == want.shape and np.all(np.abs(got - want) <= bound)

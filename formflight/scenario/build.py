@@ -176,7 +176,7 @@ def _spec(doc: dict[str, Any], source: str | None, default_name: str) -> Scenari
         description=m.description or "",
         swarm=_swarm_key(m.swarm),
         safety=Safety() if m.safety is None else Safety.from_dict(_present(m.safety)),
-        network=build_network(ctx, m.network, n),
+        network=build_network(ctx, m.network, n, graph),
         actuation=build_actuation(ctx, m.drones, n),
         vehicle=vehicle,
         show=show,

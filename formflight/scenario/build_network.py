@@ -2,7 +2,8 @@
 
 The schema (:class:`~formflight.scenario.schema.NetworkFileModel`) checks the keys and the
 plain numbers; this module the forms that depend on one another or on ``drones.count``:
-loss and delay (a number or a table), node numbers, switching graphs and times. The send
+loss and delay (a number or a table), node numbers, switching graphs and times, the link a
+dropout of one link names. The send
 rate against the controller rate is checked by :class:`~formflight.scenario.model.Scenario`
 (the command line may change the rate).
 """
@@ -11,6 +12,7 @@ from __future__ import annotations
 
 from typing import Any
 
+from ..core.graph import Graph
 from ..network import Delay, Dropout, Loss, NetworkModel, Switching, Trigger
 from .build_graph import _edge
 from .messages import join, shown, validate_model
@@ -111,8 +113,11 @@ def _switching(ctx: Ctx, m: NetworkFileModel, n: int) -> Switching | None:
     return Switching("schedule", tuple(graphs), tuple(times), tuple(order), window=sw.window)
 
 
-def build_network(ctx: Ctx, m: NetworkFileModel | None, n: int) -> NetworkModel | None:
-    """The ``[network]`` table of a file (None when there is none)."""
+def build_network(
+    ctx: Ctx, m: NetworkFileModel | None, n: int, graph: Graph
+) -> NetworkModel | None:
+    """The ``[network]`` table of a file (None when there is none) over ``graph`` (the
+    scenario's own: a dropout of one link names an edge of it or of a switching graph)."""
     if m is None:
         return None
     links = []
@@ -136,10 +141,10 @@ def build_network(ctx: Ctx, m: NetworkFileModel | None, n: int) -> NetworkModel 
         _node(ctx, d.node, join(p, "node"), n)
         if not d.end > d.start:
             raise ctx.error(join(p, "end"), f"{d.end:g} s is not after start {d.start:g} s")
-        drops.append(Dropout(d.node, d.start, d.end))
+        drops.append(Dropout(d.node, d.start, d.end, d.to))
     t = m.trigger
     trigger = None if t is None else Trigger(t.alpha, t.p_hat, t.heartbeat)
-    return NetworkModel(
+    net = NetworkModel(
         seed=m.seed,
         loss=loss,
         delay=delay,
@@ -150,3 +155,7 @@ def build_network(ctx: Ctx, m: NetworkFileModel | None, n: int) -> NetworkModel 
         trigger=trigger,
         switching=_switching(ctx, m, n),
     )
+    bad = net.link_dropout_error(graph.src, graph.dst, n)
+    if bad is not None:
+        raise ctx.error(join(join("network.dropouts", bad[0]), "to"), bad[1])
+    return net

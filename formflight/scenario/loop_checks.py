@@ -17,7 +17,7 @@ import numpy as np
 
 from ..core.controller import closed_loop_matrix
 from ..gains import RiccatiMethod, solver_for
-from ..gains.parts import over_parts
+from ..gains.parts import distinct, over_parts
 from .check_data import Condition, DroneRow, drones_text
 from .spec import ScenarioSpec
 
@@ -128,8 +128,7 @@ def _alike(*stacks: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     distinct combination, and for every row the index of its distinct one."""
     M = stacks[0].shape[0]
     keys = np.concatenate([np.asarray(a, dtype=float).reshape(M, -1) for a in stacks], axis=1)
-    _, first, which = np.unique(keys, axis=0, return_index=True, return_inverse=True)
-    return first, which.reshape(M)
+    return distinct(keys)
 
 
 def _distinct_drones(spec: ScenarioSpec) -> tuple[np.ndarray, np.ndarray]:
@@ -273,27 +272,27 @@ def drone_rows(
         if alpha0 is not None
         else (nan, nan, nan, [], list(range(1, n + 1)), None)
     )
-    rows: list[DroneRow] = []
-    for i in range(n):
-        rows.append(
-            DroneRow(
-                i + 1,
-                g.in_neighbours(i + 1),
-                float(g.leader_weights[i]),
-                int(ranks[i]),
-                float(spec.mu_alpha[i]),
-                float(spec.mu_zeta[i]),
-                float(spec.kappa[i]),
-                _number(nominal[i]),
-                _number(true[i]),
-                _number(margin[i]),
-            )
-        )
-    return rows, not_hurwitz, unevaluated, note
+    ptr, idx, _ = g.in_neighbour_csr
+    # every drone's numbers converted at once (one by one: 3 s for 100,000 drones)
+    senders = (idx + 1).tolist()
+    ends = ptr.tolist()
+    columns = zip(
+        range(1, n + 1),
+        (senders[a:b] for a, b in zip(ends[:-1], ends[1:])),
+        np.asarray(g.leader_weights, dtype=float).tolist(),
+        np.asarray(ranks).astype(int).tolist(),
+        *(
+            np.broadcast_to(np.asarray(x, dtype=float), (n,)).tolist()
+            for x in (spec.mu_alpha, spec.mu_zeta, spec.kappa)
+        ),
+        *(_numbers(x) for x in (nominal, true, margin)),
+    )
+    return [DroneRow(*c) for c in columns], not_hurwitz, unevaluated, note
 
 
-def _number(x: float) -> float | None:
-    return None if np.isnan(x) else float(x)
+def _numbers(x: np.ndarray) -> list[float | None]:
+    """``x`` (N,) as floats, None where NaN."""
+    return [None if v != v else v for v in np.asarray(x, dtype=float).tolist()]
 
 
 def closed_loop(

@@ -7,9 +7,12 @@ paper's Section 5.
 
 from __future__ import annotations
 
+import contextlib
 import functools
+import gc
 import json
 import typing
+from collections.abc import Iterator
 from dataclasses import dataclass, field, fields, replace
 from typing import Any, Literal
 
@@ -582,6 +585,9 @@ class Scenario:
             raise err
         if self.network is not None:
             network_error(self.network, self.simulation)
+            cut = self.network.link_dropout_error(self.graph.src, self.graph.dst, n)
+            if cut is not None:
+                raise ScenarioError(f"network.dropouts[{cut[0]}].to", cut[1])
         u_max = self.actuation.u_max
         limited = u_max is not None and bool(np.isfinite(np.asarray(u_max, dtype=float)).all())
         safety_error(self.safety, self.simulation, self.network is not None, limited)
@@ -589,7 +595,7 @@ class Scenario:
         if self.vehicle is not None:
             vehicle_error(self.vehicle, self)
         if self.show is not None:
-            show_error(self.show, self.formation, self.simulation, limited)
+            show_error(self.show, self.formation)
 
     @property
     def send_ratio(self) -> int:
@@ -646,9 +652,12 @@ class Scenario:
 
     def to_dict(self) -> dict[str, Any]:
         """Plain-data description (lists of numbers), stored with every result."""
+        with _gc_paused():
+            return self._described(self._swarm_dict())
+
+    def _swarm_dict(self) -> dict[str, Any]:
+        """The entries of :meth:`to_dict` that grow with the swarm."""
         return {
-            "name": self.name,
-            "leader": self.leader.to_dict(),
             "graph": {"edges": [list(e) for e in self.graph.edges]},
             "formation": self.formation.tolist(),
             "drones": {
@@ -665,6 +674,14 @@ class Scenario:
                 "mu_zeta": self.gains.mu_zeta.tolist(),
                 "kappa": self.gains.kappa.tolist(),
             },
+        }
+
+    def _described(self, swarm: dict[str, Any]) -> dict[str, Any]:
+        """:meth:`to_dict` around the swarm's entries ``swarm`` (:meth:`_swarm_dict`)."""
+        return {
+            "name": self.name,
+            "leader": self.leader.to_dict(),
+            **swarm,
             "simulation": {
                 f.name: getattr(self.simulation, f.name)
                 for f in setting_fields()
@@ -679,7 +696,18 @@ class Scenario:
         }
 
     def to_json(self) -> str:
-        return json.dumps(self.to_dict())
+        """``json.dumps(self.to_dict())``, the swarm's entries serialised once for the
+        scenarios that share them (a command's, the engine's copy, the stream's: they differ
+        in their settings alone; one serialisation of 100,000 drones took 3 s)."""
+        swarm = _swarm_json(self)
+        items = self._described(swarm).items()
+        return (
+            "{"
+            + ", ".join(
+                f"{json.dumps(k)}: {swarm[k] if k in swarm else json.dumps(v)}" for k, v in items
+            )
+            + "}"
+        )
 
     @classmethod
     def from_dict(cls, d: dict[str, Any]) -> Scenario:
@@ -690,7 +718,7 @@ class Scenario:
         plant = d.get("plant", {"model": "double-integrator"})
         return cls(
             leader=Leader.from_dict(d["leader"]),
-            graph=Graph.from_edges(n, [tuple(e) for e in d["graph"]["edges"]]),
+            graph=_stored_graph(n, d["graph"]["edges"]),
             formation=np.array(d["formation"], dtype=float),
             plant=Plant(*(np.array(drones[k], dtype=float) for k in _PLANT_KEYS)),
             p_init=np.array(drones["p_init"], dtype=float),
@@ -714,6 +742,57 @@ class Scenario:
         return stored_scenario(ds.attrs)
 
 
+#: the swarm's entries of :meth:`Scenario.to_json` as JSON, for the last few scenarios' parts
+_SWARM_JSON: list[tuple[tuple[object, ...], dict[str, str]]] = []
+
+
+def _swarm_json(s: Scenario) -> dict[str, str]:
+    """:meth:`Scenario._swarm_dict` as JSON, entry by entry, made once for scenarios of the
+    same parts (the same objects; arrays of the same bytes: a scenario keeps its own copies
+    of the offsets and initial states)."""
+    parts = (s.graph, s.plant, s.gains, s.actuation, s.formation, s.p_init, s.v_init)
+    for known, texts in _SWARM_JSON:
+        if all(map(_same_part, known, parts)):
+            return texts
+    with _gc_paused():
+        texts = {k: json.dumps(v) for k, v in s._swarm_dict().items()}
+    _SWARM_JSON[:] = [*_SWARM_JSON[-3:], (parts, texts)]
+    return texts
+
+
+def _stored_graph(n: int, edges: list[Any]) -> Graph:
+    """The graph of :meth:`Scenario.to_dict`'s ``(from, to, weight)`` edges: as arrays
+    (0.7 s for the 400,000 edges of 100,000 drones, tuple by tuple); other forms edge by
+    edge as :meth:`Graph.from_edges` takes them."""
+    arr = np.array(edges, dtype=float) if edges and len(edges[0]) == 3 else None
+    if arr is None or arr.ndim != 2 or arr.shape[1] != 3:
+        return Graph.from_edges(n, [tuple(e) for e in edges])
+    return Graph.from_arrays(n, arr[:, 0], arr[:, 1], arr[:, 2])
+
+
+@contextlib.contextmanager
+def _gc_paused() -> Iterator[None]:
+    """The cyclic garbage collector paused while plain data (numbers in lists: no cycles)
+    is built, serialised or parsed: its collections, one per 700 new lists, took most of
+    the time at 100,000 drones (``json.loads`` of the stored scenario 1.5 s, 0.6 s paused;
+    ``to_dict``'s lists 1.3 s, 0.3 s paused)."""
+    was = gc.isenabled()
+    gc.disable()
+    try:
+        yield
+    finally:
+        if was:
+            gc.enable()
+
+
+def _same_part(a: object, b: object) -> bool:
+    if a is b:
+        return True
+    if not (isinstance(a, np.ndarray) and isinstance(b, np.ndarray)):
+        return False
+    return a.shape == b.shape and a.dtype == b.dtype and a.tobytes() == b.tobytes()
+
+
 _PLANT_KEYS = ("E_nom", "Gamma_nom", "dE", "dGamma")
 _GAIN_KEYS = ("mu_alpha", "mu_zeta", "kappa")
 
@@ -728,7 +807,8 @@ def stored_scenario(attrs: Any, source: str | None = None, max_q: int | None = N
             "leader.S0", f"the stored leader has q = {len(s0)}; at most {max_q}", source
         )
     try:
-        return Scenario.from_dict(d)
+        with _gc_paused():
+            return Scenario.from_dict(d)
     except ScenarioError as exc:
         raise ScenarioError(exc.field, exc.message, source) from None
     except (KeyError, TypeError, ValueError, AttributeError) as exc:
@@ -751,7 +831,8 @@ def stored_dict(attrs: Any, source: str | None = None) -> dict[str, Any]:
             "scenario", "the dataset has no 'scenario' attribute: not a formflight result", source
         )
     try:
-        out = json.loads(text)
+        with _gc_paused():
+            out = json.loads(text)
     except ValueError as exc:
         raise ScenarioError("scenario", f"the attribute is not JSON ({exc})", source) from None
     if not isinstance(out, dict):

@@ -188,10 +188,12 @@ def network_conditions(
     loss = f"loss {lo.mean(1.0 / rate):.3g} per message" + (" (bursts)" if lo.bursty else "")
     delay = f"delay {de.base:g} s" if de.bound == de.base else f"delay {de.base:g}..{de.bound:g} s"
     cost = "" if phi is None else f", {message_bytes(phi) * rate:g} B/s per drone at most"
+    cuts = sum(d.to is not None for d in net.dropouts)
+    drops = f", {len(net.dropouts)} dropout(s)" + (f" ({cuts} of one link)" if cuts else "")
     detail = (
         f"{loss}, {delay}, send rate {rate:g} Hz{cost}, hold {net.hold!r}, seed {net.seed}"
         f"{f', {len(net.links)} link override(s)' if net.links else ''}"
-        f"{f', {len(net.dropouts)} dropout(s)' if net.dropouts else ''}"
+        f"{drops if net.dropouts else ''}"
         f"{', event-triggered' if net.trigger else ''}"
     )
     out.append(Condition("info", "network", True, detail))

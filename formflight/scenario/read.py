@@ -130,16 +130,24 @@ def check_stored(text: Any, source: str) -> None:
             f"the stored scenario is {len(text):,} bytes; at most {MAX_STORED_BYTES:,}",
             source,
         )
-    raw = np.frombuffer(text.encode("utf-8"), dtype=np.uint8)
-    brackets = raw[np.isin(raw, _BRACKETS)]  # only they nest: a few per cent of the text
-    step = np.where(np.isin(brackets, _OPENERS), 1, -1).astype(np.int32)
-    if step.size and int(np.cumsum(step).max()) > MAX_DEPTH:
+    if nesting(text) > MAX_DEPTH:
         raise ScenarioError("scenario", f"the stored scenario is nested more than {MAX_DEPTH} "
                             "levels deep", source)  # fmt: skip
 
 
-_OPENERS = np.frombuffer(b"[{", dtype=np.uint8)
-_BRACKETS = np.frombuffer(b"[{]}", dtype=np.uint8)
+#: each byte's step in depth: +1 for ``[`` and ``{``, -1 for ``]`` and ``}``, else 0
+_STEPS = np.zeros(256, dtype=np.int8)
+_STEPS[np.frombuffer(b"[{", dtype=np.uint8)] = 1
+_STEPS[np.frombuffer(b"]}", dtype=np.uint8)] = -1
+
+
+def nesting(text: str) -> int:
+    """The deepest the brackets of ``text`` nest (0: none), strings' brackets counted too:
+    a bound on what a JSON parser recurses into. One table look-up per byte (``np.isin``
+    of the brackets took 0.7 s for the 61 MB stored scenario of 100,000 drones)."""
+    step = _STEPS[np.frombuffer(text.encode("utf-8"), dtype=np.uint8)]
+    step = step[step != 0].astype(np.int32)  # only brackets nest: a few per cent of the text
+    return int(np.cumsum(step).max()) if step.size else 0
 
 
 def file_format(path: Path, field: str = "file", source: str | None = None) -> str:

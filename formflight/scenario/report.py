@@ -94,7 +94,7 @@ def format_report(report: CheckReport, max_rows: int = 60) -> str:
             if c.grade == grade:
                 mark = _mark(c.ok) if grade != "info" else ("    " if c.ok else "note")
                 lines.append(f"  [{mark}] {c.name}")
-                lines.append(f"         {c.detail}")
+                lines += [f"         {part}" for part in c.detail.split("\n")]
     lines += [
         "",
         "Per drone: max Re eig of the closed loop at alpha_0 with the nominal and the true",

@@ -17,6 +17,7 @@ from .spec import ScenarioSpec
 FILTER_SLOTS = "formation slots apart by twice the safety radius (safety filter)"
 FILTER_SENSING = "braking distance within the sensing radius (safety filter)"
 FILTER_SPEED = "the leader slower than max_speed (safety filter)"
+FILTER_BOUND = "the drones' speeds bounded by a speed barrier (safety filter)"
 #: Times at which the leader's speed is sampled over the run.
 SPEED_SAMPLES = 400
 
@@ -78,6 +79,7 @@ def filter_conditions(spec: ScenarioSpec) -> list[Line]:
         + f'; max_speed = "auto" would be {prm.speed:.3g} m/s'
     )
     out.append(("sufficient", FILTER_SENSING, ok, detail, []))
+    out.append(speed_bound(prm))
     if np.isfinite(prm.speed_limit):
         ok = bool(top < prm.speed_limit)
         detail = (
@@ -91,3 +93,28 @@ def filter_conditions(spec: ScenarioSpec) -> list[Line]:
         )
         out.append(("sufficient", FILTER_SPEED, ok, detail, []))
     return out
+
+
+def speed_bound(prm: BarrierParams) -> Line:
+    """The line for the guarantee's premise that no pair is first sensed inside its
+    barrier: only a speed barrier bounds the drones' speeds (the law's transient is not
+    bounded by the leader's speed), so without ``max_speed`` a pair may meet faster than
+    braking stops it within the sensing radius (measured: examples/grid-50.toml's
+    unlimited law, its messages over lossy links, flies drones at 90 m/s into a 5 m sensing
+    radius, and the fallback lets a pair to 0.78 m of a 1 m radius). Without one the line
+    says so (information, not a failure: the flight may never be that fast); a
+    ``max_speed`` above ``"auto"`` fails it."""
+    if np.isfinite(prm.speed_limit):
+        ok = bool(prm.speed_limit <= prm.speed * (1 + 1e-9))
+        detail = (
+            f"max_speed {prm.speed_limit:.3g} m/s against the {prm.speed:.3g} m/s at which a "
+            "pair first sensed head on still stops apart"
+            + ("" if ok else ' (lower it, or set max_speed = "auto")')
+        )
+        return ("sufficient", FILTER_BOUND, ok, detail, [])
+    detail = (
+        "no safety.max_speed: nothing keeps the drones below the "
+        f"{prm.speed:.3g} m/s at which a pair first sensed head on still stops apart; a pair "
+        'met faster is not covered by the filter\'s guarantee (max_speed = "auto" covers it)'
+    )
+    return ("info", FILTER_BOUND, True, detail, [])

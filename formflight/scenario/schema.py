@@ -468,11 +468,17 @@ class LinkOverrideModel(_Model):
 
 
 class DropoutModel(_Model):
-    """A node silent from ``start`` to ``end``."""
+    """A node silent from ``start`` to ``end``; with ``to``, only its link to that drone."""
 
     node: int = Field(ge=0, description="the drone (1..N), or 0: the leader's broadcast")
     start: float = Field(ge=0, description="s (>= 0)")
     end: float = Field(description="s (> start)")
+    to: int | None = Field(
+        None,
+        ge=1,
+        description="the receiver: only the link node -> to (an edge of the graph or of a "
+        "switching graph) is silent (default: every link of node)",
+    )
 
 
 class TriggerModel(_Model):
@@ -521,7 +527,7 @@ class NetworkFileModel(_Model):
         None, max_length=MAX_LINKS, description="per-link loss and delay"
     )
     dropouts: list[DropoutModel] | None = Field(
-        None, max_length=MAX_LINKS, description="nodes silent for a while"
+        None, max_length=MAX_LINKS, description="nodes, or single links, silent for a while"
     )
     trigger: TriggerModel | None = Field(None, description="event-triggered sending")
     switching: SwitchingModel | None = Field(None, description="the graph over time")

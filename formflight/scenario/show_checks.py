@@ -9,7 +9,8 @@ from typing import Any
 import numpy as np
 
 from ..core.separation import closest_pairs
-from ..shows.capt import capt_condition, path_separation
+from ..plants.command_limit import vehicle_reach
+from ..shows.capt import CaptCondition, PathSeparation, capt_condition, path_separation
 from ..shows.plan import ShowPlan
 from ..shows.schedule import PEAK_ACCEL, PEAK_SPEED
 from .safety_checks import Line
@@ -20,13 +21,17 @@ SHOW_ACCEL = "show: slot accelerations of the transitions within u_max"
 SHOW_SPEED = "show: slot speeds of the transitions"
 SHOW_END = "show: every schedule entry starts within the flight"
 SHOW_CAPT = "show: CAPT separation of the straight moves (Turpin, Michael & Kumar 2014)"
+SHOW_ENTRIES = "show: each schedule entry"
+#: the entries the per-entry line lists at most (the worst of all are the lines above)
+MAX_ENTRIES = 20
 
 
 def show_conditions(spec: ScenarioSpec) -> list[Line]:
     """The show's report lines (none without a schedule): a shape whose closest slots are
     nearer than ``2 R`` is refused with the filter on (it would hold the drones short of
     them) and warned of without it; a transition asking a drone's slot for more
-    acceleration than its ``u_max`` warns; the speeds are stated; the CAPT line says
+    acceleration than its ``u_max`` (a vehicle's: what its command limit lets through
+    in every direction) warns; the speeds are stated; the CAPT line says
     whether every move's starts and goals are spaced as Turpin, Michael & Kumar's theorem
     asks for its straight paths to keep the radius (``sqrt 2`` radii: the radius is
     between centres, ``2 R`` of the theorem's balls), and how close the drones' slots
@@ -39,11 +44,67 @@ def show_conditions(spec: ScenarioSpec) -> list[Line]:
     radius = float(spec.safety.radius)
     if radius > 0.0:
         out.append(_spacing(slots, radius, spec.safety.filter is not None))
-    out += _profile(plan, spec.actuation.u_max)
+    reach = vehicle_reach(spec.vehicle)
+    out += _profile(plan, spec.actuation.u_max, reach)
     out.append(_within(plan, spec.settings.duration))
-    if radius > 0.0:
-        out.append(_capt(slots, radius))
+    moves = _moves(slots, radius) if radius > 0.0 else []
+    if moves:
+        out.append(_capt(moves, radius))
+    out.append(_entries(plan, moves, _limit(spec.actuation.u_max, reach, slots.shape[1])))
     return out
+
+
+Move = tuple[CaptCondition, PathSeparation]
+
+
+def _moves(slots: np.ndarray, radius: float) -> list[Move]:
+    """Per schedule entry: CAPT's premise and the separation of its straight moves, with
+    the theorem's ball radius ``radius / 2`` (:mod:`shows.capt`)."""
+    return [
+        (
+            capt_condition(slots[k - 1], slots[k], radius / 2.0),
+            path_separation(slots[k - 1], slots[k], radius / 2.0),
+        )
+        for k in range(1, slots.shape[0])
+    ]
+
+
+def _limit(u_max: Any, reach: float | None, n: int) -> np.ndarray | None:
+    """(N,) m/s^2: each drone's acceleration limit, ``u_max`` or else a vehicle's reach;
+    None without either."""
+    if u_max is not None and np.isfinite(np.asarray(u_max, dtype=float)).any():
+        return np.broadcast_to(np.asarray(u_max, dtype=float), (n,))
+    return None if reach is None else np.full(n, reach)
+
+
+def _entries(plan: ShowPlan, moves: list[Move], limit: np.ndarray | None) -> Line:
+    """One row per schedule entry (the first ``MAX_ENTRIES``): its shape's closest slots,
+    the largest slot speed and acceleration of its transition (and its share of the
+    limit), CAPT's premise and how close its moves come, with the pair."""
+    dist, pair = closest_pairs(plan.slots)
+    move = np.linalg.norm(np.diff(plan.slots, axis=0), axis=-1)  # (K, N) m
+    T = plan.transitions[:, None]
+    speed, accel = PEAK_SPEED * move / T, PEAK_ACCEL * move / (T * T)
+    rows = []
+    for k in range(min(plan.n_entries, MAX_ENTRIES)):
+        i, j = (int(x) + 1 for x in pair[k + 1])
+        row = (
+            f"{_name(k + 1)}: slots {dist[k + 1]:.3g} m apart (drones {i}, {j}), "
+            f"{speed[k].max():.3g} m/s, {accel[k].max():.3g} m/s^2"
+        )
+        if limit is not None:
+            row += f" ({float(np.max(accel[k] / limit)):.0%} of the limit)"
+        if moves:
+            premise, sep = moves[k]
+            a, b = (int(x) + 1 for x in sep.pair)
+            row += (
+                f", CAPT {'met' if premise.met else 'not met'}, moves {sep.min_separation:.3g} "
+                f"m apart at closest (drones {a}, {b})"
+            )
+        rows.append(row)
+    if plan.n_entries > MAX_ENTRIES:
+        rows.append(f"... {plan.n_entries - MAX_ENTRIES} more entries")
+    return ("info", SHOW_ENTRIES, True, "\n".join(rows), [])
 
 
 def _within(plan: ShowPlan, duration: float) -> Line:
@@ -76,8 +137,10 @@ def _spacing(slots: np.ndarray, radius: float, filtered: bool) -> Line:
     return ("standing" if filtered else "sufficient", SHOW_SLOTS, ok, detail, [] if ok else [i, j])
 
 
-def _profile(plan: ShowPlan, u_max: Any) -> list[Line]:
-    """The transitions' peaks per drone: ``PEAK_SPEED D_i / T``, ``PEAK_ACCEL D_i / T^2``."""
+def _profile(plan: ShowPlan, u_max: Any, reach: float | None = None) -> list[Line]:
+    """The transitions' peaks per drone: ``PEAK_SPEED D_i / T``, ``PEAK_ACCEL D_i / T^2``,
+    the accelerations against ``u_max`` (N,) or else a vehicle's ``reach`` (m/s^2,
+    :func:`plants.command_limit.vehicle_reach`; None: no limit)."""
     move = np.linalg.norm(np.diff(plan.slots, axis=0), axis=-1)  # (K, N) m
     T = plan.transitions[:, None]
     speed, accel = PEAK_SPEED * move / T, PEAK_ACCEL * move / (T * T)
@@ -94,15 +157,17 @@ def _profile(plan: ShowPlan, u_max: Any) -> list[Line]:
     ]
     ka, ia = np.unravel_index(int(np.argmax(accel)), accel.shape)
     top = f"{accel[ka, ia]:.3g} m/s^2, drone {ia + 1} in {_name(int(ka) + 1)}"
-    if u_max is None or not np.isfinite(np.asarray(u_max, dtype=float)).any():
+    unlimited = u_max is None or not np.isfinite(np.asarray(u_max, dtype=float)).any()
+    if unlimited and reach is None:
         lines.append(("info", SHOW_ACCEL, True, f"largest: {top} (no u_max set)", []))
         return lines
-    limit = np.broadcast_to(np.asarray(u_max, dtype=float), accel.shape[1:])
+    whose = "its u_max" if not unlimited else "the vehicle's command limit in every direction"
+    limit = np.broadcast_to(np.asarray(reach if unlimited else u_max, dtype=float), accel.shape[1:])
     over = accel > limit[None]
     bad = sorted({int(x) + 1 for x in np.flatnonzero(over.any(axis=0))})
     ok = not bad
     share = float(np.max(accel / limit[None]))
-    detail = f"largest: {top}, {share:.0%} of its u_max" + (
+    detail = f"largest: {top}, {share:.0%} of {whose}" + (
         ""
         if ok
         else f"; {len(bad)} drone(s) beyond: lengthen those transitions (the law needs "
@@ -112,17 +177,12 @@ def _profile(plan: ShowPlan, u_max: Any) -> list[Line]:
     return lines
 
 
-def _capt(slots: np.ndarray, radius: float) -> Line:
-    """Every move's CAPT premise and the separation its slots keep (:mod:`shows.capt`,
-    with the theorem's ball radius ``radius / 2``), the worst move named."""
-    met_all, worst, where = True, None, 0
-    for k in range(1, slots.shape[0]):
-        premise = capt_condition(slots[k - 1], slots[k], radius / 2.0)
-        met_all &= bool(premise.met)
-        sep = path_separation(slots[k - 1], slots[k], radius / 2.0)
-        if worst is None or sep.min_separation < worst.min_separation:
-            worst, where = sep, k
-    assert worst is not None
+def _capt(moves: list[Move], radius: float) -> Line:
+    """Every move's CAPT premise and the separation its slots keep (:func:`_moves`), the
+    worst move named."""
+    met_all = all(premise.met for premise, _ in moves)
+    where = 1 + int(np.argmin([sep.min_separation for _, sep in moves]))
+    worst = moves[where - 1][1]
     i, j = (int(x) + 1 for x in worst.pair)
     keeps = bool(worst.met)
     detail = (

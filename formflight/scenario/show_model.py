@@ -1,7 +1,7 @@
 """What a :class:`~formflight.scenario.model.Scenario` requires of its show's plan
 (:class:`formflight.shows.plan.ShowPlan`): shapes of its drones, a permutation of each
 shape's points, a timing that :func:`formflight.shows.schedule.schedule_error` passes,
-the starting formation its first shape's slots, and engines that can fly it."""
+and the starting formation its first shape's slots (both engines fly every plan)."""
 
 from __future__ import annotations
 
@@ -14,9 +14,8 @@ from ..shows.plan import FEEDFORWARDS, ShowPlan
 from ..shows.schedule import schedule_error
 
 
-def show_error(plan: ShowPlan, formation: np.ndarray, settings: Any, limited: bool) -> None:
-    """Raise the first reason ``plan`` cannot be flown with ``formation`` (N, 3) under
-    ``settings`` (``SimulationSettings``); ``limited``: some drone has a finite ``u_max``."""
+def show_error(plan: ShowPlan, formation: np.ndarray) -> None:
+    """Raise the first reason ``plan`` cannot be flown with ``formation`` (N, 3)."""
     n = formation.shape[0]
     k1 = plan.times.shape[0] + 1
     if plan.shapes.shape != (k1, n, 3) or not np.isfinite(plan.shapes).all():
@@ -43,12 +42,6 @@ def show_error(plan: ShowPlan, formation: np.ndarray, settings: Any, limited: bo
     if not np.array_equal(plan.slots[0], formation):
         raise ScenarioError(
             "formation.offsets", "differs from the show's first shape as assigned to the drones"
-        )
-    if plan.moving and limited and settings.mode != "sampled" and plan.feedforward != "none":
-        raise ScenarioError(
-            "formation.feedforward",
-            "a moving formation's feedforward with actuator limits (drones.u_max) flies in "
-            'simulation.mode = "sampled" only; use it, or feedforward = "none"',
         )
 
 
