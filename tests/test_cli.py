@@ -56,8 +56,17 @@ def test_help_lists_each_command_with_its_whole_summary():
 
 def test_paper_end_to_end_and_overwrite_protection(tmp_path):
     out_dir = tmp_path / "res"
-    run = ff("paper", "--gain-set", "2", "--duration", "2", "--out", str(out_dir), "--no-progress")
+    args = ["paper", "--gain-set", "2", "--duration", "2", "--out", str(out_dir), "--no-progress"]
+    run = subprocess.run(  # the imports listed: xarray imported none of dask (0.45 s; its
+        # tries at "dask" itself are listed, refused at once)
+        [sys.executable, "-X", "importtime", "-m", "formflight", *args],
+        capture_output=True,
+        text=True,
+        timeout=300,
+    )
     assert run.returncode == 0, run.stderr
+    imported = [line.rsplit("|", 1)[-1].strip() for line in run.stderr.splitlines()]
+    assert "xarray" in imported and not [m for m in imported if m.startswith("dask.")]
     names = {p.name for p in out_dir.iterdir()}
     for name in (
         "gain-set-2.nc",

@@ -13,10 +13,12 @@ import time
 from dataclasses import replace
 from pathlib import Path
 
+import numpy as np
+
 from formflight.cli import waits
 from formflight.cli.logs import command_logging
 from formflight.results.dataset import SETTINGS_JSON_MAX, _stored_length
-from formflight.scenario.model import paper_scenario
+from formflight.scenario.model import Scenario, paper_scenario
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -36,6 +38,24 @@ def test_stored_length_bounds_the_json_of_every_settings():
         other = replace(sc, simulation=replace(sc.simulation, **change))
         assert _stored_length(other) == first >= len(other.to_json())
     assert _stored_length(sc.with_settings(duration=3.0)) >= len(sc.to_json())
+
+
+def test_to_json_is_json_dumps_of_to_dict_whatever_its_cache_holds():
+    """``Scenario.to_json`` (the swarm's entries serialised once for scenarios of the same
+    parts) is byte for byte ``json.dumps(to_dict())``: for new settings over the same
+    parts, for parts equal in value but not in sign (``-0.0``), for other parts, and for
+    scenarios read back from their own JSON."""
+    sc = paper_scenario(2)
+    seen = [sc, sc.with_settings(duration=7.0, mode="sampled")]
+    flipped = sc.p_init.copy()
+    flipped[0, 0] = -0.0  # drone 1's x: 0.0 in the paper; the same value, another JSON
+    seen.append(replace(sc, p_init=flipped))
+    seen.append(sc.relabelled(np.array([4, 3, 2, 1, 0])))
+    seen.append(Scenario.from_dict(json.loads(seen[2].to_json())))
+    seen.append(paper_scenario(1))
+    for s in seen + seen[::-1]:
+        assert s.to_json() == json.dumps(s.to_dict())
+    assert '"p_init": [[-0.0, ' in seen[2].to_json() and '"p_init": [[0.0, ' in sc.to_json()
 
 
 def test_check_ends_at_once_with_its_status_and_its_output(tmp_path):

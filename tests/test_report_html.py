@@ -71,7 +71,7 @@ def test_the_header_and_sections_follow_the_file(pages):
     assert "Saturation" in sections["saturated"] and "actuator saturation" in pages["saturated"][1]
     assert "Skipped ticks" in sections["swarm"]
     assert not sections["continuous"] & {"Links", "Saturation", "Skipped ticks"}
-    assert "swarm over zenoh" in pages["swarm"][1].lower()
+    assert "swarm over udp" in pages["swarm"][1].lower()  # one machine: UDP by default
     for found in sections.values():
         assert {"Paths", "Tracking errors", "Observer convergence", "Separation"} <= found
 

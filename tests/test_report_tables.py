@@ -3,7 +3,7 @@
 import numpy as np
 
 from formflight.runtime.linkstats import Budget, LinkStats, format_budgets, format_links
-from formflight.runtime.report import lateness_table
+from formflight.runtime.summary import lateness_table
 
 NAN = float("nan")
 

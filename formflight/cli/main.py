@@ -63,6 +63,11 @@ COMMANDS: dict[str, tuple[str, str, str]] = {
         "swarm",
         "Fly FILE truly distributed: the leader, a plant and one OS process per drone.",
     ),
+    "swarm-merge": (
+        "swarm",
+        "swarm_merge",
+        "Merge the node logs a launcher kept into the swarm results that lack them.",
+    ),
     "router": (
         "router",
         "router_cmd",
@@ -88,6 +93,17 @@ COMMANDS: dict[str, tuple[str, str, str]] = {
 #: at load 9; ``benchmarks/phases.py``'s ``exit``). Commands that own other processes or
 #: connections (``swarm``, ``sweep``, ``router``) end as Python does.
 QUICK_EXIT = frozenset({"paper", "run", "check"})
+#: The commands that never hold a dask array. In their own process (the command line, not
+#: a command called from Python) dask is made unimportable before they start: xarray
+#: imports dask.array (0.45 s of CPU on the 2-core development machine) the first time it
+#: wraps a numpy array, only to check that the array is not a dask one. Only before xarray
+#: is imported (it remembers whether dask is installed); ``sweep`` runs on Dask and keeps it.
+WITHOUT_DASK = frozenset({"paper", "run", "check"})
+
+
+def _unloaded(*modules: str) -> bool:
+    """Whether none of ``modules`` is imported yet (xarray caches what it found of dask)."""
+    return not any(name in sys.modules for name in modules)
 
 
 def _status(code: object) -> int:
@@ -106,11 +122,14 @@ class _Commands(click.Group):
 
     #: the command this process runs (None before its name is read)
     ran: str | None = None
+    #: whether the command line owns this process (``main()`` read ``sys.argv``)
+    own_process = False
 
     def main(self, args: Any = None, *more: Any, **kwargs: Any) -> Any:
         """The command line (``args`` None: ``sys.argv``); a command of :data:`QUICK_EXIT`
         then ends the process at once. Called with ``args`` (a test's runner, a script),
         it returns or raises as any click command does."""
+        self.own_process = args is None
         if args is not None:
             return super().main(args, *more, **kwargs)
         try:
@@ -133,6 +152,8 @@ class _Commands(click.Group):
         if cmd_name not in COMMANDS:
             return None
         self.ran = cmd_name
+        if self.own_process and cmd_name in WITHOUT_DASK and _unloaded("dask", "xarray"):
+            sys.modules["dask"] = None  # type: ignore[assignment]  # import dask: ImportError
         module, name, _ = COMMANDS[cmd_name]
         loaded = starting(cmd_name, lambda: importlib.import_module(f"{__package__}.{module}"))
         command = getattr(loaded, name)

@@ -87,6 +87,8 @@ FILTER_FLAGS: dict[str, tuple[str, Any, str]] = {
     "vertical_stretch": ("vertical_stretch", float, "Barrier: the keep-out ellipsoid's height "
                          "in radii (>= 1, for downwash) [default: the scenario's [safety] "
                          "vertical_stretch, else 1]."),
+    "accel_margin": ("accel_margin", float, "Barrier: the model error it is kept against, "
+                     "m/s^2 [default: the scenario's [safety] accel_margin, else 0]."),
     "max_speed": ("max_speed", str, "Barrier: a speed barrier in m/s, or auto (the largest "
                   "speed at which drones first sensed head on still stop apart) [default: "
                   "the scenario's [safety] max_speed, else none]."),

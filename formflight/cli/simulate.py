@@ -63,36 +63,18 @@ def _simulate_into(
     outdir: OutputDir, scenarios: Sequence[Any], stems: Sequence[str], progress: bool
 ) -> tuple[str, list[str], list[str]]:
     """Run the scenarios, stage their files in ``outdir``'s transaction; the summary table,
-    the safety warnings and the convergence warnings."""
-    from ..engines import prepare, simulate
-    from ..engines.sampled import simulate_sampled
+    the safety warnings and the convergence warnings. With several cores the runs and the
+    figures share them (:mod:`formflight.cli.runs`)."""
+    from ..engines import prepare
+    from ..engines.threads import thread_count
     from ..results.metrics import convergence_warning, format_table, summarize
-    from ..results.plotting import plot_errors, plot_paths
     from ..results.separation import safety_warning
+    from .runs import fly_and_draw
 
     doing("compiling the kernels")
     with Wait(count=progress) as wait:  # said and counted only when the cache is cold
         prepare(scenarios, wait)  # compiled (or loaded) first: the wall times are the runs'
-    results = []
-    for sc, stem in zip(scenarios, stems):
-        doing(f"simulating {sc.name}")
-        if progress:
-            log.info("simulating %s ...", sc.name)
-        if sc.simulation.mode == "sampled":  # stream samples to disk as they come
-            target = outdir.stream_target(f"{stem}.nc")
-            ds = simulate_sampled(sc, progress=progress, stream_to=target)
-            outdir.register(f"{stem}.nc")
-        else:
-            ds = simulate(sc, progress=progress)
-            outdir.write_dataset(f"{stem}.nc", ds)
-        results.append(ds)
-    doing("drawing the figures")
-    with Wait(count=progress) as wait:
-        if progress:  # as "simulating ...": not with --no-progress
-            wait("drawing the figures (errors and paths, PNG and PDF)")
-        for stem, fig in (("errors", plot_errors(results)), ("paths", plot_paths(results))):
-            for ext in ("png", "pdf"):
-                outdir.write_figure(f"{stem}.{ext}", fig)
+    results = fly_and_draw(outdir, scenarios, stems, progress, thread_count())
     doing("summarising the runs")
     table = format_table([summarize(ds) for ds in results])
     outdir.write_text("summary.txt", table + "\n")

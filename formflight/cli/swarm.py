@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import logging
 from pathlib import Path
-from typing import Any
+from typing import Any, cast
 
 import click
 
@@ -123,10 +123,21 @@ def _zero_after(zero_after: float | None, old_hold: float | None) -> float:
     "replaced).",
 )
 @click.option(
-    "--fork-server",
-    is_flag=True,
+    "--fork-server/--no-fork-server",
+    default=True,
+    show_default=True,
     help="Fork the node processes from one warm interpreter (imports and kernels loaded "
-    "once) instead of starting each: every node ready in milliseconds.",
+    "once: every node ready in milliseconds); --no-fork-server starts each one (a Python "
+    "interpreter with its imports per node, seconds each).",
+)
+@click.option(
+    "--transport",
+    type=click.Choice(["auto", "udp", "zenoh"]),
+    default="auto",
+    show_default=True,
+    help="How the nodes' messages travel: UDP datagrams on loopback (no transport threads: "
+    "the lean drone process; one machine only) or Eclipse Zenoh (peers on loopback, or "
+    "clients of routers across machines); auto: UDP on one machine, Zenoh across machines.",
 )
 @click.option("--force", is_flag=True, help=FORCE_HELP)
 @click.option("--no-progress", is_flag=True, help="Hide the progress bar.")
@@ -151,6 +162,7 @@ def swarm(
     safety_radius: float | None,
     keep_logs: bool,
     fork_server: bool,
+    transport: str,
     force: bool,
     no_progress: bool,
     **filter_flags: Any,
@@ -158,9 +170,10 @@ def swarm(
     """Fly FILE truly distributed: the leader, a plant and one OS process per drone.
 
     FILE is a scenario file or the built-in preset 'paper' / 'paper:N' (gain set N).
-    Every node runs at the controller rate against the wall clock and talks over Eclipse
-    Zenoh on loopback (peer mode, explicit 127.0.0.1 endpoints; each drone subscribes only
-    to its in-neighbours); every message carries an HMAC-SHA256 tag under the swarm key.
+    Every node runs at the controller rate against the wall clock and talks over UDP
+    datagrams on loopback (each drone hears only its in-neighbours' keys), or with
+    --transport zenoh over Eclipse Zenoh (peer mode, explicit 127.0.0.1 endpoints); every
+    message carries an HMAC-SHA256 tag under the swarm key.
     The plant process integrates the drones' true dynamics. With the safety filter
     ([safety] filter = "barrier" or --safety-filter barrier) the plant also sends each
     drone the states of the drones within its sensing radius, and each drone filters its
@@ -203,7 +216,9 @@ def swarm(
         keep_logs=keep_logs,
         hosts=plan,
         fork_server=fork_server,
+        transport=cast(Any, transport),
     )
+    ln.node_transport(transport, plan is not None)  # udp across machines: refused now
     if restart_after is not None and not (restart_after >= 0):
         raise ScenarioError("--restart-after", "must be >= 0 s")
     if restart_after is not None and not kills:
@@ -215,3 +230,31 @@ def swarm(
         sc, key, key_source, opts, out or Path("results/swarm"), force, compare, replay
     )
     exit_if_unsafe(warnings, diverged)
+
+
+@click.command()
+@click.argument("results", metavar="RESULTS", type=click.Path(path_type=Path))
+@click.argument("kept", metavar="KEPT...", nargs=-1, required=True, type=click.Path(path_type=Path))
+@click.option("--compare", is_flag=True, help="Also run the sampled-data engine and compare.")
+@click.option("--replay", is_flag=True, help="Also replay the run in lockstep and compare.")
+@click.option("--no-progress", is_flag=True, help="Hide the progress notices.")
+@stoppable
+@friendly
+def swarm_merge(
+    results: Path, kept: tuple[Path, ...], compare: bool, replay: bool, no_progress: bool
+) -> None:
+    """Merge the node logs a launcher kept into the swarm results that lack them.
+
+    RESULTS is the --out folder of the launcher that ran the plant; when some launcher's
+    logs never reached it, it kept its own in RESULTS/logs. Each KEPT folder is a
+    launcher's formflight-swarm-logs-HOST-SESSION (named in its error). The results
+    (swarm.nc, figures, links.csv, summary.txt) are written again from all the logs, as
+    if they had arrived in time; the flight's faults stay in the summary.
+    """
+    from ..runtime.merge import merge_logs
+    from ..runtime.report import SwarmError
+
+    try:
+        merge_logs(results, list(kept), compare, replay, not no_progress)
+    except SwarmError as exc:
+        raise ScenarioError("swarm-merge", str(exc)) from None

@@ -263,6 +263,12 @@ _BLOCK_BYTES = 32 * 2**20
 #: streams reserving at least this much disk drop their written blocks from the page cache
 UNCACHED_FROM = 256 * 2**20
 
+#: the variables a stream also keeps in memory, whole, for the figures and the summary,
+#: which read them whole (from the file: every block decompressed again, 1-1.5 s of CPU
+#: each for 10,000 drones x 100 s); at most :data:`KEPT_BYTES` of them
+KEPT = ("p", "e")
+KEPT_BYTES = 1 << 30
+
 
 class _PageCache:
     """Drops a large stream's written blocks from the kernel's page cache (Linux).
@@ -541,6 +547,8 @@ class NetCDFStream:
             {k: np.empty((self._block, *shape)) for k, shape in shapes.items()} for _ in range(2)
         )
         self._start, self._count = 0, 0
+        kept = 8 * t.size * sum(int(np.prod(shapes[k])) for k in KEPT)
+        self._kept = {k: np.empty((t.size, *shapes[k])) for k in KEPT} if kept <= KEPT_BYTES else {}
         for name, (dims, _, _) in variables.items():
             chunks = (self._block, *shapes[name])
             var = self._file.create_variable(name, dims, dtype="f8", chunks=chunks, **packing)
@@ -565,6 +573,8 @@ class NetCDFStream:
             self._start = k
         for name, value in arrays.items():
             self._buf[name][self._count] = value
+        for name, whole in self._kept.items():
+            whole[k] = self._buf[name][self._count]
         self._count += 1
 
     def flush(self) -> None:
@@ -636,6 +646,14 @@ class NetCDFStream:
             return self._atomic.commit()
         except OSError as exc:
             raise OutputError(self.path.parent, reason(exc)) from None
+
+    def dataset(self, path: Path) -> xr.Dataset:
+        """The closed stream's file ``path`` (:meth:`close`), opened lazily, with the
+        variables it kept (:data:`KEPT`) in memory: the same numbers as the file's."""
+        ds = xr.open_dataset(path, engine="h5netcdf", decode_times=False)
+        for name, whole in self._kept.items():
+            ds[name] = ds[name].copy(data=whole)
+        return ds
 
     def abort(self) -> None:
         """Remove the file (a stream whose write failed is not closed: see ``_guard``)."""

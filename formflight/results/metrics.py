@@ -43,9 +43,37 @@ class Summary:
     filter_infeasible: float = float("nan")
 
 
+#: numbers the per-sample metrics work on at a time: their temporaries stay small enough
+#: to be reused, where whole-run temporaries of a large swarm are fresh memory each time
+#: (10,000 drones x 1,001 samples: 240 MB a temporary, its pages faulted in again)
+BLOCK = 1 << 16
+
+
+def lengths(v: np.ndarray) -> np.ndarray:
+    """``|v|`` over the last axis of ``v`` (..., 3): ``np.linalg.norm(v, axis=-1)`` bit for
+    bit (the same squares summed in the same order, then the root), :data:`BLOCK` rows of
+    ``v`` at a time, without its strided reduction."""
+    v = np.asarray(v, dtype=float)
+    out = np.empty(v.shape[:-1])
+    rows, flat = v.reshape(-1, 3), out.reshape(-1)
+    for lo in range(0, flat.size, BLOCK):
+        x, y, z = (rows[lo : lo + BLOCK, a] for a in range(3))
+        r = flat[lo : lo + BLOCK]
+        np.multiply(x, x, out=r)
+        r += y * y
+        r += z * z
+        np.sqrt(r, out=r)
+    return out
+
+
 def error_norm(ds: xr.Dataset) -> np.ndarray:
     """``max_i |e_i(t)|``, shape (time,)."""
-    return np.asarray(np.linalg.norm(ds["e"].values, axis=-1).max(axis=1))
+    e = ds["e"].values
+    en = np.empty(e.shape[0])
+    step = max(1, BLOCK // max(1, e.shape[1]))
+    for lo in range(0, e.shape[0], step):
+        en[lo : lo + step] = lengths(e[lo : lo + step]).max(axis=1)
+    return en
 
 
 def settling_time(ds: xr.Dataset, band: float = 0.1) -> float:
@@ -68,10 +96,15 @@ def swings(ds: xr.Dataset) -> np.ndarray:
     """
     e = ds["e"].values
     flat = e.reshape(e.shape[0], -1)  # (T, N*3)
-    s = np.sign(flat)
-    crossed = np.cumsum(np.abs(np.diff(s, axis=0)) > 1, axis=0) > 0  # after a sign flip
-    after = np.where(crossed, np.abs(flat[1:]), 0.0)
-    return np.asarray(after.max(axis=0, initial=0.0)).reshape(e.shape[1], e.shape[2])
+    out = np.zeros(flat.shape[1])
+    step = max(1, BLOCK // max(1, flat.shape[0]))
+    for lo in range(0, flat.shape[1], step):  # a block of components at a time
+        f = flat[:, lo : lo + step]
+        s = np.sign(f)
+        crossed = np.logical_or.accumulate(np.abs(np.diff(s, axis=0)) > 1, axis=0)  # flipped
+        after = np.where(crossed, np.abs(f[1:]), 0.0)
+        out[lo : lo + step] = after.max(axis=0, initial=0.0)
+    return out.reshape(e.shape[1], e.shape[2])
 
 
 def tail_error(ds: xr.Dataset, fraction: float = 0.2) -> float:
@@ -119,11 +152,12 @@ def convergence_warning(ds: xr.Dataset, band: float = 0.1) -> str | None:
         held = held_apart(ds, band)
         if held.size == 0:
             return None
+        its, their = ("its slot", "its command") if held.size == 1 else ("their slots", "theirs")
         return (
-            f"warning: {name}: the safety filter held {_drones(ds, held)} short of their "
-            f"slots over the last fifth of the run (deadlock: |e_i| stayed above {band:g} m "
-            "and did not shrink while the filter changed their commands); the results were "
-            "written"
+            f"warning: {name}: the safety filter held {_drones(ds, held)} short of {its} "
+            f"over the last fifth of the run (a deadlock, or a swing at the filter's bounds: "
+            f"|e_i| stayed above {band:g} m and did not shrink while the filter changed "
+            f"{their}); the results were written"
         )
     return (
         f"warning: {name}: the tracking error did not converge: max_i |e_i| is {tail:.4g} m "
@@ -165,18 +199,21 @@ HELD_ACTIVE, HELD_SHRINK = 0.5, 0.9
 def held_apart(ds: xr.Dataset, band: float = 0.1, fraction: float = 0.2) -> np.ndarray:
     """Indices (0-based) of the drones the safety filter holds short of their slots at the
     end of a filtered run (none without the filter): over the last ``fraction`` of the
-    samples each one's ``|e_i|`` stays above ``band`` m and ends above :data:`HELD_SHRINK`
-    times where it began, while the filter changed its command on at least
-    :data:`HELD_ACTIVE` of the ticks."""
+    samples each one's ``|e_i|`` stays above ``band`` m and its RMS over the second half
+    of them is above :data:`HELD_SHRINK` times that over the first (held still, or
+    swinging at the filter's bounds without closing in), while the filter changed its
+    command on at least :data:`HELD_ACTIVE` of the ticks."""
     if "filter_active" not in ds:
         return np.zeros(0, dtype=np.int64)
-    en = np.linalg.norm(ds["e"].values, axis=-1)  # (time, drone)
+    en = lengths(ds["e"].values)  # (time, drone)
     k = max(2, round(fraction * en.shape[0]))
     if en.shape[0] < k:
         return np.zeros(0, dtype=np.int64)
     last = en[-k:]
     active = np.asarray(ds["filter_active"].values)[-k:].mean(axis=0)
-    held = (last.min(axis=0) > band) & (last[-1] >= HELD_SHRINK * last[0])
+    half = k // 2  # RMS of the window's halves: a drone swinging at the filter's bounds
+    early, late = (np.sqrt(np.mean(x**2, axis=0)) for x in (last[:half], last[half:]))
+    held = (last.min(axis=0) > band) & (late >= HELD_SHRINK * early)
     return np.flatnonzero(held & (active >= HELD_ACTIVE))
 
 

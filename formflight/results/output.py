@@ -2,7 +2,9 @@
 
 Every file formflight writes appears in one rename: a reader sees the old file or the whole
 new one, never a torn one. :class:`AtomicFile` does it for one file (a temporary name
-beside the target, ``fsync``, rename, ``fsync`` of the folder).
+beside the target, ``fsync``, rename, ``fsync`` of the folder; :mod:`results.atomic`, with
+the files staged from memory, the partial files' clean-up and the signals held while files
+move).
 
 The files of one run go through an :class:`OutputDir` :meth:`~OutputDir.transaction`:
 each is written (from memory, by plain ``os.write``; HDF5 never writes to the folder
@@ -33,19 +35,27 @@ import io
 import json
 import os
 import shutil
-import signal
-import socket
 import tempfile
 import threading
-from collections.abc import Callable, Iterator, Sequence
+from collections.abc import Sequence
 from concurrent.futures import Future, ThreadPoolExecutor
-from contextlib import contextmanager
 from pathlib import Path
-from types import FrameType, TracebackType
+from types import TracebackType
 from typing import TYPE_CHECKING
 
 from ..errors import OutputError, OutputExistsError
 from . import cf
+from .atomic import PART_SUFFIX as PART_SUFFIX
+from .atomic import PART_TAG as PART_TAG
+from .atomic import AtomicFile as AtomicFile
+from .atomic import _fsync, _host, _stale
+from .atomic import default_mode as default_mode
+from .atomic import deferred_signals as deferred_signals
+from .atomic import free_bytes as free_bytes
+from .atomic import megabytes as megabytes
+from .atomic import reason as reason
+from .atomic import remove_stale_parts as remove_stale_parts
+from .atomic import write_bytes as write_bytes
 
 if TYPE_CHECKING:
     import xarray as xr
@@ -54,175 +64,8 @@ if TYPE_CHECKING:
 MANIFEST = ".formflight-manifest.json"
 #: hidden folder in which a transaction stages its files: ``{prefix}{host}-{pid}-{random}``
 STAGING_PREFIX = ".formflight-staging-"
-#: the temporary file of an :class:`AtomicFile`: ``.{name}{PART_TAG}{host}-{pid}-{random}.part``
-PART_TAG, PART_SUFFIX = ".formflight-", ".part"
 # inside the staging folder: the two manifests a commit moves and the old files' links
 _NEXT, _FINAL, _PREVIOUS = ".formflight-next", ".formflight-final", ".formflight-previous"
-_HELD_SIGNALS = tuple(
-    getattr(signal, name) for name in ("SIGINT", "SIGTERM", "SIGHUP") if hasattr(signal, name)
-)
-
-
-def default_mode() -> int:
-    """Permissions of a new file under the current umask (mkstemp alone gives 0600)."""
-    umask = os.umask(0)
-    os.umask(umask)
-    return 0o666 & ~umask
-
-
-def _fsync(path: Path) -> None:
-    fd = os.open(path, os.O_RDONLY)
-    try:
-        os.fsync(fd)
-    finally:
-        os.close(fd)
-
-
-def reason(exc: OSError) -> str:
-    """The cause of an OS error in words (``strerror``), for a one-line message."""
-    return exc.strerror or str(exc) or type(exc).__name__
-
-
-def write_bytes(path: str | os.PathLike[str], data: bytes | memoryview) -> None:
-    """Create ``path`` (it must not exist) holding ``data``, flushed to disk.
-
-    Plain ``os.write`` calls: a full disk or any other failure is an ``OSError`` here and
-    nothing else (a half-written file is left for the caller to remove).
-    """
-    fd = os.open(path, os.O_WRONLY | os.O_CREAT | os.O_EXCL | os.O_CLOEXEC, 0o666)
-    try:
-        view = memoryview(data).cast("B")
-        while view:
-            view = view[os.write(fd, view[: 1 << 24]) :]
-        os.fsync(fd)
-    finally:
-        os.close(fd)
-
-
-def free_bytes(path: str | os.PathLike[str]) -> int:
-    """Bytes that this process may still write on the file system holding ``path``."""
-    st = os.statvfs(path)
-    blocks = st.f_bfree if os.geteuid() == 0 else st.f_bavail  # root may use reserved blocks
-    return int(blocks * st.f_frsize)
-
-
-def megabytes(n: int) -> str:
-    return f"{n / 1e6:.3g} MB" if n >= 10**5 else f"{n / 1e3:.3g} kB"
-
-
-@contextmanager
-def deferred_signals() -> Iterator[None]:
-    """Hold SIGINT, SIGTERM and SIGHUP until the block ends, then deliver them.
-
-    A commit or a clean-up is never cut half way by ctrl-c. Only in the main thread (where
-    Python runs signal handlers); a signal ignored or handled outside Python is left alone.
-    """
-    if threading.current_thread() is not threading.main_thread():
-        yield
-        return
-    pending: list[int] = []
-
-    def hold(signum: int, frame: FrameType | None) -> None:
-        pending.append(signum)
-
-    old: dict[int, Callable[[int, FrameType | None], object] | int] = {}
-    try:
-        for s in _HELD_SIGNALS:
-            prev = signal.getsignal(s)
-            if prev is not None and prev != signal.SIG_IGN:
-                old[s] = prev
-                signal.signal(s, hold)
-        yield
-    finally:
-        for s, handler in old.items():
-            signal.signal(s, handler)
-        for s in dict.fromkeys(pending):
-            signal.raise_signal(s)
-
-
-class AtomicFile:
-    """A temporary path beside ``target`` that becomes ``target`` in one rename.
-
-    ``with AtomicFile(target) as tmp:`` write ``tmp``; on leaving the block without an
-    error the file is flushed to disk (``fsync``), given the permissions of a new file
-    (:func:`default_mode`) and renamed over ``target``, and the folder's entry is flushed
-    too; on an error the temporary file is removed. A writer that spans several calls
-    uses :attr:`tmp`, :meth:`commit` and :meth:`discard` directly.
-    """
-
-    def __init__(self, target: str | os.PathLike[str]) -> None:
-        self.target = Path(target)
-        remove_stale_parts(self.target)
-        fd, tmp = tempfile.mkstemp(
-            prefix=f".{self.target.name}{PART_TAG}{_host()}-{os.getpid()}-",
-            suffix=PART_SUFFIX,
-            dir=self.target.parent,
-        )
-        os.close(fd)
-        self.tmp = Path(tmp)
-
-    def commit(self) -> Path:
-        """Move the written temporary file into place; returns the target."""
-        try:
-            _fsync(self.tmp)
-            os.chmod(self.tmp, default_mode())
-            os.replace(self.tmp, self.target)
-        except BaseException:
-            self.discard()
-            raise
-        _fsync(self.target.parent)
-        return self.target
-
-    def discard(self) -> None:
-        """Remove the temporary file (the target is left as it was)."""
-        self.tmp.unlink(missing_ok=True)
-
-    def __enter__(self) -> Path:
-        return self.tmp
-
-    def __exit__(
-        self,
-        exc_type: type[BaseException] | None,
-        exc: BaseException | None,
-        tb: TracebackType | None,
-    ) -> None:
-        if exc_type is None:
-            self.commit()
-        else:
-            self.discard()
-
-
-def _host() -> str:
-    """This host's name as staging and partial file names carry it (no ``-``)."""
-    return socket.gethostname().replace("-", "_")[:40]
-
-
-def _stale(tag: str) -> bool:
-    """``tag`` is ``HOST-PID-RANDOM`` of this host and that process is gone."""
-    parts = tag.split("-")
-    if len(parts) != 3 or parts[0] != _host() or not parts[1].isdigit():
-        return False
-    return not _pid_alive(int(parts[1]))
-
-
-def remove_stale_parts(target: str | os.PathLike[str]) -> list[Path]:
-    """Remove the partial files of ``target`` (:class:`AtomicFile` temporaries) that a
-    formflight process of this host left when it died; returns them. Only formflight's
-    own names (``.NAME.formflight-HOST-PID-XXXX.part``) of processes no longer running."""
-    target = Path(target)
-    head = f".{target.name}{PART_TAG}"
-    removed = []
-    try:
-        entries = list(target.parent.iterdir())
-    except OSError:
-        return []
-    for entry in entries:
-        name = entry.name
-        if name.startswith(head) and name.endswith(PART_SUFFIX):
-            if _stale(name[len(head) : -len(PART_SUFFIX)]) and entry.is_file():
-                entry.unlink(missing_ok=True)
-                removed.append(entry)
-    return removed
 
 
 def _sha256(path: Path) -> str:
@@ -245,16 +88,6 @@ def _hasher() -> ThreadPoolExecutor:
         if not _hashers:
             _hashers.append(ThreadPoolExecutor(1, thread_name_prefix="formflight-hash"))
         return _hashers[0]
-
-
-def _pid_alive(pid: int) -> bool:
-    try:
-        os.kill(pid, 0)
-    except ProcessLookupError:
-        return False
-    except PermissionError:
-        return True
-    return True
 
 
 #: errors of a file system that cannot take the files (as opposed to a bug)
@@ -522,6 +355,18 @@ class OutputDir:
         v = self._manifest.get(name)
         return set() if v is None else {v} if isinstance(v, str) else set(v)
 
+    def changed(self, names: Sequence[str]) -> list[str]:
+        """The ``names`` that exist here and are not formflight's own unchanged files (the
+        ones this folder's manifest lists with their present content)."""
+        out = []
+        for name in names:
+            target = self.path / name
+            if target.exists() or target.is_symlink():
+                known = self._known(name)
+                if not (target.is_file() and bool(known) and _sha256(target) in known):
+                    out.append(name)
+        return out
+
     def check(self, names: list[str]) -> None:
         """Raise :class:`OutputExistsError` before any work if a name would replace a file
         (the module's policy: never without ``force``)."""
@@ -529,14 +374,12 @@ class OutputDir:
             raise OutputExistsError(f"{self.path} exists and is not a folder; choose another --out")
         if self.force:
             return
-        ours: list[str] = []
-        foreign: list[str] = []
-        for name in names:
-            target = self.path / name
-            if target.exists() or target.is_symlink():
-                known = self._known(name)
-                mine = target.is_file() and bool(known) and _sha256(target) in known
-                (ours if mine else foreign).append(name)
+        foreign = self.changed(names)
+        ours = [
+            n
+            for n in names
+            if n not in foreign and ((p := self.path / n).exists() or p.is_symlink())
+        ]
         if not (ours or foreign):
             return
         what = []
@@ -622,14 +465,25 @@ class OutputDir:
         that writing it in a second format renders it once more instead of laying it out
         again (the positions stay those of the first write).
         """
-        buf = io.BytesIO()
-        fig.savefig(buf, format=Path(name).suffix.lstrip("."), dpi=150)
-        if fig.get_layout_engine() is not None:
-            fig.set_layout_engine("none")  # keep the positions just computed
-        return self._put(name, buf.getbuffer())
+        return self._put(name, figure_bytes(fig, Path(name).suffix.lstrip(".")))
 
     def write_text(self, name: str, text: str) -> Path:
         return self._put(name, text.encode("utf-8"))
+
+    def write_bytes(self, name: str, data: bytes | memoryview) -> Path:
+        """Stage ``data`` as ``name``: a file made elsewhere, e.g. by :func:`dataset_bytes`
+        or :func:`figure_bytes` in another process."""
+        return self._put(name, data)
+
+
+def figure_bytes(fig: Figure, fmt: str) -> bytes:
+    """``fig`` rendered as ``fmt`` (``"png"`` at 150 dpi, ``"pdf"``): the bytes
+    :meth:`OutputDir.write_figure` stages, its layout kept for a second format."""
+    buf = io.BytesIO()
+    fig.savefig(buf, format=fmt, dpi=150)
+    if fig.get_layout_engine() is not None:
+        fig.set_layout_engine("none")  # keep the positions just computed
+    return buf.getvalue()
 
 
 def dataset_bytes(ds: xr.Dataset) -> bytes:

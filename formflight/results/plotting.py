@@ -16,12 +16,13 @@ colours from here.
 
 from __future__ import annotations
 
-import json
 from collections.abc import Sequence
 from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
+from .describe import formation_offsets
+from .metrics import lengths
 from .separation import Closest
 
 if TYPE_CHECKING:
@@ -150,13 +151,16 @@ def plot_errors(datasets: Sequence[xr.Dataset], max_legend: int = MAX_LEGEND) ->
     margins = {"left": 0.85, "right": 1.15, "bottom": 0.55, "top": 0.7}
     fig = _figure(3.4 * ncol + 1.9, 9.0, margins, wspace=0.06, hspace=0.1)
     axes = fig.subplots(4, ncol, sharex="col", sharey="row", squeeze=False)
-    norms = [np.linalg.norm(ds["e"].isel(drone=_drawn(ds.sizes["drone"])).values, axis=-1)
-             for ds in datasets]  # fmt: skip
+    # each run's e read once, whole (each block of a streamed result holds every drone: a
+    # subset costs the whole read), then kept by the dataset for the summary after
+    e_all = [np.asarray(ds["e"].values) for ds in datasets]
+    keeps = [_drawn(ds.sizes["drone"]) for ds in datasets]
+    norms = [np.linalg.norm(e[:, keep], axis=-1) for e, keep in zip(e_all, keeps)]
     floor = _log_floor(norms)
     for c, ds in enumerate(datasets):
         t = ds["time"].values
-        keep = _drawn(ds.sizes["drone"])
-        e = ds["e"].isel(drone=keep).values
+        keep = keeps[c]
+        e = e_all[c][:, keep]
         n = e.shape[1]
         ids = ds["drone"].values[keep]
         colours = drone_colours(ids)
@@ -170,7 +174,7 @@ def plot_errors(datasets: Sequence[xr.Dataset], max_legend: int = MAX_LEGEND) ->
         for i in range(n):
             ax.plot(t, np.maximum(norms[c][:, i], floor), color=colours[i], lw=1.0)
         if ds.sizes["drone"] > n:  # the drones not drawn: the whole swarm's envelope
-            _envelope(ax, t, np.linalg.norm(ds["e"].values, axis=-1), floor)
+            _envelope(ax, t, lengths(e_all[c]), floor)
         ax.set_yscale("log")
         ax.set_ylim(bottom=floor)
         axes[0, c].set_title(_title(ds), fontsize=10)
@@ -208,10 +212,19 @@ def _limits(datasets: Sequence[xr.Dataset]) -> np.ndarray:
     """(3, 2) axis limits holding every drone and the leader of every dataset, padded."""
     lo, hi = np.full(3, np.inf), np.full(3, -np.inf)
     for ds in datasets:
-        pts = np.concatenate([ds["p"].values.reshape(-1, 3), ds["p0"].values])
-        pts = pts[np.isfinite(pts).all(axis=1)]
-        if pts.size:
-            lo, hi = np.minimum(lo, pts.min(axis=0)), np.maximum(hi, pts.max(axis=0))
+        p, p0 = ds["p"].values, ds["p0"].values
+        if np.isfinite(p).all() and np.isfinite(p0).all():
+            # min and max are exact, so over time first (contiguous rows of every drone's
+            # position: fast), then over the drones, they are those of every point at once
+            parts = [x.reshape(x.shape[0], -1, 3) for x in (p, p0) if x.size]
+            mins = [x.min(axis=0).min(axis=0) for x in parts]
+            maxs = [x.max(axis=0).max(axis=0) for x in parts]
+        else:  # the points with a NaN or inf left out
+            pts = np.concatenate([p.reshape(-1, 3), p0])
+            pts = pts[np.isfinite(pts).all(axis=1)]
+            mins, maxs = ([pts.min(axis=0)], [pts.max(axis=0)]) if pts.size else ([], [])
+        for a, b in zip(mins, maxs):
+            lo, hi = np.minimum(lo, a), np.maximum(hi, b)
     lo, hi = np.where(np.isfinite(lo), lo, -1.0), np.where(np.isfinite(hi), hi, 1.0)
     pad = 0.04 * np.maximum(hi - lo, 1e-9) + 1e-9 * (hi == lo)
     return np.stack([lo - pad, hi + pad], axis=1)
@@ -258,7 +271,7 @@ def plot_paths(datasets: Sequence[xr.Dataset], snapshots: int = 5) -> Figure:
                 handles.setdefault(f"drone {int(ids[i])}", line)
         (lead,) = ax.plot(p0[:, 0], p0[:, 1], p0[:, 2], color=LEADER_COLOUR, lw=1.8, ls="--")
         handles.setdefault("leader $p_0$", lead)
-        offsets = np.array(json.loads(ds.attrs["scenario"])["formation"])[keep]
+        offsets = formation_offsets(ds)[keep]  # (the stored JSON: 2.4 s at 100,000 drones)
         links = formation_links(offsets)
         for k in np.unique(np.linspace(0, p.shape[0] - 1, snapshots).round().astype(int)):
             for a, b in links:
