@@ -29,7 +29,8 @@ then the CPU seconds of each part of the same runs.
 ``--big`` adds N = 100,000 (a scenario file holds at most ``scenario.schema.MAX_DRONES``
 = 10,000 drones: the 100,000 are written into a result file of one tick by
 ``engines.simulate_sampled`` first, and ``formflight run RESULT.nc`` flies them again,
-its ``read`` being that file's stored scenario). A table row is one run: the ratio's
+its ``read`` being that file's stored scenario, its samples every ``--sample-interval``
+s as the files' runs). A table row is one run: the ratio's
 two terms come from the same process.
 """
 
@@ -172,8 +173,9 @@ def big_result(n: int, folder: Path, rate: float, sample_interval: float) -> Pat
     return path
 
 
-def child(file: str, out: str, duration: float, started: float) -> None:
-    """One ``formflight run`` in this process, its parts' seconds as JSON on stdout."""
+def child(file: str, out: str, duration: float, started: float, more: list[str]) -> None:
+    """One ``formflight run`` in this process (``more``: its further options), its parts'
+    seconds as JSON on stdout."""
     import formflight.cli.exits as exits
     import formflight.cli.simulate as simulate
     import formflight.engines
@@ -224,7 +226,7 @@ def child(file: str, out: str, duration: float, started: float) -> None:
     sampled.SampledSwarm.__init__ = timed("setup", sampled.SampledSwarm.__init__)
     dataset.NetCDFStream.__init__ = timed("stream", dataset.NetCDFStream.__init__)
     dataset.NetCDFStream.close = timed("stream", dataset.NetCDFStream.close)
-    sys.argv = ["formflight", "run", file, "--out", out, "--duration", str(duration)]
+    sys.argv = ["formflight", "run", file, "--out", out, "--duration", str(duration), *more]
     t_run = time.time()
     times["import"] = t_run - started  # the interpreter, the modules above, the hooks
     cpu["import"] = time.process_time()
@@ -276,9 +278,11 @@ def one(n: int, args: argparse.Namespace, folder: Path) -> dict[str, float]:
     out = folder / f"out-{n}"
     started = time.time()
     cmd = [sys.executable, __file__, "--child", str(file), str(out), str(args.duration)]
+    # the result file's stored run samples every tick: the same samples as the files' runs
+    more = [] if n <= 10_000 else ["--sample-interval", str(args.sample_interval)]
     with tempfile.TemporaryFile("w+") as err:
         proc = subprocess.Popen(
-            [*cmd, repr(started)], env=env, stdout=subprocess.PIPE, stderr=err, text=True
+            [*cmd, repr(started), *more], env=env, stdout=subprocess.PIPE, stderr=err, text=True
         )
         assert proc.stdout is not None
         stdout = proc.stdout.read()
@@ -327,7 +331,7 @@ def cpu_table(rows: list[tuple[int, dict[str, float]]]) -> str:
 def main() -> None:
     if len(sys.argv) > 1 and sys.argv[1] == "--child":
         file, out, duration, started = sys.argv[2:6]
-        child(file, out, float(duration), float(started))
+        child(file, out, float(duration), float(started), sys.argv[6:])
         return
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--n", type=int, nargs="+", default=[5, 1000, 10_000])

@@ -13,11 +13,16 @@ drone below the speed at which drones first sensed head on still stop apart
 (``max_speed = "auto"``). Prints per N: both wall times, their ratio, the filtered run's
 closest approach, the samples closer than the radius, its infeasible drone-ticks, the
 final formation errors of both runs and the time the filter acted (s).
+
+``python benchmarks/safety.py --examples [options]`` prints instead the table of every
+example flown with the filter (``benchmarks/safety_examples.py``, its options).
 """
 
 from __future__ import annotations
 
 import argparse
+import runpy
+import sys
 import time
 from collections.abc import Callable
 from dataclasses import replace
@@ -127,6 +132,10 @@ def crazyflies_from_a_box(n: int = 20, duration: float = 20.0, seed: int = 5,
 
 
 def main() -> None:
+    if sys.argv[1:2] == ["--examples"]:  # the examples' table: its own options follow
+        sys.argv.pop(1)
+        runpy.run_path(str(Path(__file__).with_name("safety_examples.py")), run_name="__main__")
+        return
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--n", type=int, nargs="+", default=[1000])
     ap.add_argument("--duration", type=float, default=10.0)

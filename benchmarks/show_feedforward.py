@@ -14,58 +14,17 @@ the largest ``|e|`` after the first transition starts.
 from __future__ import annotations
 
 import argparse
+import sys
 from dataclasses import replace
+from pathlib import Path
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 import numpy as np
 
+from benchmarks._shows import ring_then_line, small_show
 from formflight.core.plant import Plant
 from formflight.engines import simulate
-from formflight.scenario.build import loads_scenario
-
-TEXT = """
-name = "feedforward"
-[simulation]
-duration = 24.0
-mode = "sampled"
-rate_hz = 50.0
-sample_interval = 0.04
-model_start = "slot"
-rtol = 1e-9
-atol = 1e-11
-[leader]
-[leader.polynomial]
-x = [0.0]
-y = [0.0]
-z = [0.0]
-[graph]
-generator = {{ kind = "knn", k = 3 }}
-leader_to = [1, 2, 3]
-[formation]
-shape = "grid"
-spacing = 3.0
-[[formation.schedule]]
-t = 4.0
-transition = {T}
-shape = "ring"
-radius = {radius}
-[[formation.schedule]]
-t = {t2}
-transition = {T}
-shape = "line"
-spacing = 2.0
-[drones]
-count = {n}
-E_nom = -1.0
-Gamma_nom = 1.0
-dE = 0.2
-dGamma = 0.3
-p_init = {{ shape = "grid", spacing = 3.0, centre = [0, 0, 0] }}
-v_init = [0.0, 0.0, 0.0]
-[gains]
-mu_alpha = 1.0
-mu_zeta = 3.0
-kappa = 1.0
-"""
 
 
 def main() -> None:
@@ -74,9 +33,10 @@ def main() -> None:
     ap.add_argument("--transition", type=float, default=4.0)
     a = ap.parse_args()
     T = a.transition
-    sc = loads_scenario(
-        TEXT.format(n=a.drones, T=T, t2=4.0 + T + 6.0, radius=1.5 * a.drones / np.pi)
-    )
+    sc = small_show(
+        ring_then_line(T, 1.5 * a.drones / np.pi), n=a.drones, knn=3, leaders=3,
+        duration=24.0, sample_interval=0.04, height=0.0, dE=0.2, dGamma=0.3,
+    ).with_settings(rtol=1e-9, atol=1e-11)  # fmt: skip
     assert sc.show is not None
     d = float(np.linalg.norm(np.diff(sc.show.slots, axis=0), axis=-1).max())
     print(f"{a.drones} drones, transitions of {T} s, longest slot move {d:.2f} m")
