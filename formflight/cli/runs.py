@@ -15,8 +15,9 @@ already loaded:
 
 Each child computes what the command would, so every file is the serial path's, bit for
 bit (``tests/test_forked.py``); a child that fails is replaced by the command doing its
-part itself. Sampled runs stream their samples to a file as they fly and keep the serial
-path (one run at a time, then the figures).
+part itself. Sampled runs stream their samples to a file as they fly: they are flown one
+at a time, then their figures are drawn side by side as above (errors by a child, paths by
+the command), from their variables loaded into memory first.
 """
 
 from __future__ import annotations
@@ -65,7 +66,7 @@ def fly_and_draw(
     if not side:
         results = [_fly_one(outdir, sc, stem, progress) for sc, stem in zip(scenarios, stems)]
         with _drawing(progress):
-            _stage(outdir, [*_render(_plot("errors"), results), *_render(_plot("paths"), results)])
+            _stage(outdir, _draw(results, cores))
         return results
     last = len(scenarios) - 1
     groups = _groups(last, cores - 1)
@@ -97,6 +98,35 @@ def fly_and_draw(
         drawn = errors.result() or _render(_plot("errors"), results)
     _stage(outdir, [*((f"{stem}.nc", data) for stem, data in zip(stems, files)), *drawn, *paths])
     return results
+
+
+def _draw(results: Sequence[xr.Dataset], cores: int) -> list[tuple[str, bytes]]:
+    """The errors and paths figures of ``results``, each as PNG and PDF: with more than
+    one core, the errors figure by a forked child while the command draws the paths.
+
+    A streamed (sampled) result is a file opened lazily: the child, a copy of this
+    process, shares its descriptor, so every variable the figures read
+    (:data:`FIGURE_VARIABLES`) is loaded here first and the child reads no file."""
+    if cores < 2 or not can_fork():
+        return [*_render(_plot("errors"), results), *_render(_plot("paths"), results)]
+    for name in FIGURE_MODULES:  # imported once, here, for both processes
+        importlib.import_module(name)
+    views = [_in_memory(ds) for ds in results]
+    with Forked(partial(_render, _plot("errors"), views)) as errors:
+        paths = _render(_plot("paths"), views)
+        drawn = errors.result() or _render(_plot("errors"), views)
+    return [*drawn, *paths]
+
+
+#: the result variables the errors and paths figures read (with the dataset's attributes)
+FIGURE_VARIABLES = ("e", "p", "p0", "formation_offset", "min_separation", "closest_pair")
+
+
+def _in_memory(ds: xr.Dataset) -> xr.Dataset:
+    """The variables of ``ds`` the figures read, with its coordinates and attributes, all
+    in memory (those a stream kept there are not read again)."""
+    view = ds[[name for name in FIGURE_VARIABLES if name in ds.variables]]
+    return view.load()
 
 
 @contextmanager

@@ -90,7 +90,11 @@ def say(line: str) -> None:
     print(line, file=sys.stderr, flush=True)
 
 
-def warm_up(modes: Sequence[str] = MODES, notice: Callable[[str], None] | None = say) -> None:
+def warm_up(
+    modes: Sequence[str] = MODES,
+    notice: Callable[[str], None] | None = say,
+    separation: bool = True,
+) -> None:
     """Compile every kernel of ``modes`` (of :data:`MODES`, and ``"implicit"``: the
     Jacobian of the implicit integrators) or load it from numba's cache, on a tiny problem.
 
@@ -98,7 +102,9 @@ def warm_up(modes: Sequence[str] = MODES, notice: Callable[[str], None] | None =
     numba's cache is cold, ``notice`` (default: a line on standard error; None: silent)
     gets one line first: ``compiling the kernels once (about N s ...); later runs load
     them from the cache`` (:func:`compile_seconds`). Processes started afterwards (one
-    per drone) find them cached.
+    per drone) find them cached. ``separation``: the closest-pairs grid of result datasets
+    too (loading it from the cache alone takes ~0.3 s; :func:`prepare` asks for it only for
+    runs that use it, or when it is not cached yet).
     """
     todo = [m for m in modes if not _in_memory(m)]
     if not todo:
@@ -117,7 +123,8 @@ def warm_up(modes: Sequence[str] = MODES, notice: Callable[[str], None] | None =
 
     sc = paper_scenario(1).with_settings(duration=0.05, sample_interval=0.05)
     with single_threaded():
-        closest_pairs_grid(np.zeros((1, 2, 3)))  # the paper's six drones do not need it
+        if separation:  # the paper's six drones do not need it (results.separation)
+            closest_pairs_grid(np.zeros((1, 2, 3)))
         for mode in todo:
             if mode == "continuous":
                 simulate_continuous(sc)
@@ -150,9 +157,14 @@ def _fly_a_quadrotor() -> None:
 def prepare(scenarios: Iterable[Any], notice: Callable[[str], None] | None = say) -> None:
     """:func:`warm_up` the modes that the compiled (``riccati = "fast"``) ones of
     ``scenarios`` run, in the order first needed, and the ``"implicit"`` kernels for a
-    continuous run with an implicit integrator."""
+    continuous run with an implicit integrator; the separation's grid when a run has
+    :data:`~formflight.results.separation.GRID_FROM` drones or more (or numba's cache
+    does not hold it: a first run compiles every kernel)."""
+    from ..kernels.separation import closest_pairs_grid
+    from ..results.separation import GRID_FROM
     from .jacobian import IMPLICIT_METHODS
 
+    scenarios = list(scenarios)
     modes = []
     for sc in scenarios:
         s = sc.simulation
@@ -164,4 +176,5 @@ def prepare(scenarios: Iterable[Any], notice: Callable[[str], None] | None = say
                 modes.append("safety")
             if sc.vehicle is not None and sc.vehicle.batched(sc.n_drones):
                 modes.append("quadrotor")
-    warm_up(list(dict.fromkeys(modes)), notice)
+    grid = any(sc.n_drones >= GRID_FROM for sc in scenarios) or not _cached(closest_pairs_grid)
+    warm_up(list(dict.fromkeys(modes)), notice, separation=grid)
