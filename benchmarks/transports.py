@@ -14,7 +14,10 @@ process, ``getrusage``) per period, for
 * ``zmq``: ZeroMQ PUB/SUB over tcp on loopback (``pyzmq``, if installed: it is not a
   dependency of formflight), the state waited for with ``poll``;
 * ``udp``: one UDP socket a process (``runtime.datagram``: what a node process does), the
-  state waited for with ``poll`` on it.
+  state waited for with ``poll`` on it;
+* ``c``: the udp loop written in C (``udp_floor.c``, compiled here with ``cc`` if there is
+  one): what waking, three datagrams in and two out cost this machine without Python, the
+  floor under every row above.
 """
 
 from __future__ import annotations
@@ -24,15 +27,18 @@ import json
 import os
 import platform
 import resource
+import shutil
 import subprocess
 import sys
+import tempfile
 import threading
 import time
 from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
-sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
+HERE = Path(__file__).resolve().parent
+sys.path.insert(0, str(HERE.parent))
 
 MSG = bytes(120)
 IN_KEYS = ("b/0", "b/1", "b/state")
@@ -187,6 +193,22 @@ def _udp(args: argparse.Namespace) -> dict[str, float] | None:
 
 
 SIDES = {"zenoh": _zenoh, "zmq": _zmq, "udp": _udp}
+#: the rows, in order: the Python sides, then the C floor
+KINDS = (*SIDES, "c")
+
+
+def _c_program(folder: str) -> str | None:
+    """``udp_floor.c`` compiled into ``folder``; None (said) without a C compiler."""
+    cc = shutil.which("cc") or shutil.which("gcc") or shutil.which("clang")
+    if cc is None:
+        print("# c: no C compiler (cc, gcc, clang) here, skipped", flush=True)
+        return None
+    exe = os.path.join(folder, "udp_floor")
+    done = subprocess.run([cc, "-O2", "-o", exe, str(HERE / "udp_floor.c")], capture_output=True)
+    if done.returncode != 0:
+        print(f"# c: {cc} failed: {done.stderr.decode()[-300:]}", flush=True)
+        return None
+    return exe
 
 
 def _ports(udp: bool) -> tuple[int, int]:
@@ -200,7 +222,7 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--duration", type=float, default=8.0)
     ap.add_argument("--rate", type=float, default=100.0)
-    ap.add_argument("--transports", nargs="+", default=list(SIDES), choices=list(SIDES))
+    ap.add_argument("--transports", nargs="+", default=list(KINDS), choices=KINDS)
     ap.add_argument("--role", choices=["A", "B"], default=None, help=argparse.SUPPRESS)
     ap.add_argument("--kind", default=None, help=argparse.SUPPRESS)
     ap.add_argument("--port-a", type=int, default=0, help=argparse.SUPPRESS)
@@ -218,6 +240,7 @@ def main() -> None:
         flush=True,
     )
     rows = []
+    scratch = tempfile.TemporaryDirectory(prefix="formflight-transports-")
     for kind in args.transports:
         if kind == "zmq":
             try:
@@ -225,15 +248,21 @@ def main() -> None:
             except ImportError:
                 print("# zmq: pyzmq is not installed (pip install pyzmq), skipped", flush=True)
                 continue
-        pa, pb = _ports(kind == "udp")
-        common = [sys.executable, __file__, "--kind", kind, "--port-a", str(pa)]
-        common += ["--port-b", str(pb), "--duration", str(args.duration)]
-        common += ["--rate", str(args.rate)]
-        feeder = subprocess.Popen([*common, "--role", "B"])
+        pa, pb = _ports(kind in ("udp", "c"))
+        if kind == "c":
+            exe = _c_program(scratch.name)
+            if exe is None:
+                continue
+            both = [str(pa), str(pb), str(args.duration), str(args.rate)]
+            sides = {role: [exe, role, *both] for role in ("A", "B")}
+        else:
+            common = [sys.executable, __file__, "--kind", kind, "--port-a", str(pa)]
+            common += ["--port-b", str(pb), "--duration", str(args.duration)]
+            common += ["--rate", str(args.rate)]
+            sides = {role: [*common, "--role", role] for role in ("A", "B")}
+        feeder = subprocess.Popen(sides["B"])
         try:
-            done = subprocess.run(
-                [*common, "--role", "A"], capture_output=True, text=True, timeout=120
-            )
+            done = subprocess.run(sides["A"], capture_output=True, text=True, timeout=120)
         finally:
             feeder.wait(timeout=30)
         if done.returncode != 0:
@@ -250,6 +279,7 @@ def main() -> None:
         for kind, r in rows:
             if kind != "udp":
                 print(f"# {kind} / udp: {r['us'] / base['us']:.2f}x")
+    scratch.cleanup()
     print(f"# load after {Path('/proc/loadavg').read_text().split()[0]}")
 
 
