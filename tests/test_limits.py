@@ -18,12 +18,8 @@ from click.testing import CliRunner
 from formflight.cli import main
 from formflight.errors import MAX_MESSAGE, ScenarioError, quoted, shorten
 from formflight.scenario import load_spec, paper_scenario, parse_text
-from formflight.scenario.model import (
-    MAX_RESULT_BYTES,
-    MAX_TICKS,
-    STORED_PER_DRONE,
-    result_bytes,
-)
+from formflight.scenario.bounds import MAX_RESULT_BYTES, STORED_PER_DRONE, result_bytes
+from formflight.scenario.model import MAX_TICKS
 from formflight.scenario.read import MAX_DEPTH, MAX_FILE_BYTES, MAX_VALUES
 from formflight.scenario.schema import MAX_Q
 from tests.malformed import write_doc

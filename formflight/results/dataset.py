@@ -22,7 +22,7 @@ import numpy as np
 import xarray as xr
 
 from ..errors import OutputError
-from ..scenario.model import sample_bytes
+from ..scenario.bounds import sample_bytes
 from ..version import __version__
 from . import cf
 from .output import AtomicFile, megabytes, reason

@@ -14,7 +14,7 @@ from typing import Any
 
 import numpy as np
 
-from ..scenario.model import stored_dict
+from ..scenario.serial import stored_dict
 
 
 def scenario_dict(ds: Any) -> dict[str, Any]:

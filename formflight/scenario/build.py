@@ -25,13 +25,14 @@ import numpy as np
 from ..core.leader import checked_minimal_polynomial
 from ..errors import ScenarioError
 from . import generators as gen
+from .bounds import result_size_error
 from .build_graph import build_graph
 from .build_leader import LeaderParts, build_leader
 from .build_network import build_network
 from .build_plant import build_actuation, build_plant, nominal_matrices
 from .build_show import build_show
 from .messages import join, validate_model
-from .model import Safety, Scenario, SimulationSettings, result_size_error, stored_scenario
+from .model import Safety, Scenario, SimulationSettings, stored_scenario
 from .read import RESULT_SUFFIX, check_plain_data, parse_text, read_document, read_result_attrs
 from .schema import MAX_Q, FormationModel, ScenarioFile, ShapeModel, ShapeParams, SwarmModel
 from .shape_schema import SHOW_KEYS

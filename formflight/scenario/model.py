@@ -7,12 +7,9 @@ paper's Section 5.
 
 from __future__ import annotations
 
-import contextlib
 import functools
-import gc
 import json
 import typing
-from collections.abc import Iterator
 from dataclasses import dataclass, field, fields, replace
 from typing import Any, Literal
 
@@ -23,10 +20,18 @@ from ..core.graph import Graph, paper_graph
 from ..core.leader import Leader, paper_leader
 from ..core.plant import Plant
 from ..errors import ScenarioError, control_character, quoted
-from ..network import NetworkModel, switch_tick
+from ..network import NetworkModel
 from ..plants import Actuation, VehicleSpec
 from ..safety import BarrierFilter
 from ..shows.plan import ShowPlan
+from .bounds import (
+    network_error,
+    per_drone_actuation,
+    result_size_error,
+    safety_error,
+    vehicle_error,
+)
+from .serial import gc_paused, stored_dict, stored_graph, swarm_json
 from .show_model import show_dict, show_error, show_from_dict
 
 IntegratorMethod = Literal["DOP853", "RK45", "Radau", "BDF", "LSODA"]
@@ -37,22 +42,16 @@ ModelStart = Literal["zero", "slot"]
 Mode = Literal["continuous", "sampled"]
 #: scipy ``solve_ivp`` integrators a scenario may name.
 INTEGRATORS: tuple[str, ...] = typing.get_args(IntegratorMethod)
-#: Bounds on the work one run may ask for, checked before it starts: the horizon (s), the
-#: controller ticks of a sampled run, and the size of its results (bytes).
+#: Bounds on the work one run may ask for, checked before it starts: the horizon (s) and
+#: the controller ticks of a sampled run (the size of its results: ``bounds``).
 MAX_DURATION = 1e6
 MAX_TICKS = 10_000_000
-MAX_RESULT_BYTES = 4 * 2**30
 #: Longest name of a run or a leader, in characters (plots and tables show it).
 MAX_NAME = 200
 #: The integrator's tightest tolerances: scipy raises any rtol below 100 eps (2.2e-14) to
 #: it, and with an atol of 1e-300 no step size meets the tolerance where a state crosses 0.
 MIN_RTOL = 1e-13
 MIN_ATOL = 1e-20
-#: The most graph switches a random ``[network.switching]`` may make over a flight.
-MAX_SWITCHES = 1_000_000
-#: Numbers a result stores per drone and sample besides ``alpha`` (phi more): p, v, e, u,
-#: p_hat, three each (the dataset's layout; tests/test_limits.py ties the two together).
-STORED_PER_DRONE = 15
 
 
 @dataclass(frozen=True)
@@ -350,160 +349,6 @@ class Safety:
         return cls(float(d.get("radius", 0.0)), BarrierFilter.from_dict(d))
 
 
-def safety_error(
-    safety: Safety, settings: SimulationSettings, linked: bool = False, limited: bool = False
-) -> None:
-    """Raise the error for a safety filter these settings cannot run (``linked``: a
-    ``[network]`` table; ``limited``: ``drones.u_max`` is set for every drone)."""
-    if safety.filter is not None and settings.mode != "sampled":
-        raise ScenarioError(
-            "safety.filter",
-            f"the safety filter acts on each drone's command at its controller ticks: it "
-            f"needs the sampled-data mode, not {settings.mode!r}: set simulation.mode = "
-            '"sampled" (or --mode sampled), or safety.filter = "none"',
-        )
-    if safety.filter is None or safety.filter.neighbours != "links":
-        return
-    if not linked:
-        raise ScenarioError(
-            "safety.neighbours",
-            '"links" receives the neighbours\' states over the [network] links: add a '
-            '[network] table, or set safety.neighbours = "sensed"',
-        )
-    if not limited and safety.filter.neighbour_accel is None:
-        raise ScenarioError(
-            "safety.neighbour_accel",
-            "over the links each drone receives the others' states late and keeps away from "
-            "where they can have got to since: it needs a bound on their acceleration: set "
-            "drones.u_max or safety.neighbour_accel (m/s^2)",
-        )
-
-
-def sample_bytes(n_drones: int, phi: int) -> int:
-    """Bytes of one saved sample: float64 p, v, e, u, p_hat, alpha of every drone, and p0."""
-    return 8 * (n_drones * (STORED_PER_DRONE + phi) + 3)
-
-
-def internal_bytes(n_drones: int, phi: int) -> int:
-    """Bytes of one sample of the internal states (``simulation.save_internal``): float64
-    zeta (phi, 3) and z (3, phi + 1) of every drone."""
-    return 8 * n_drones * (3 * phi + 3 * (phi + 1))
-
-
-def result_bytes(settings: SimulationSettings, n_drones: int, phi: int) -> int:
-    """Size in bytes of a run's samples (the data of its dataset, without headers)."""
-    extra = internal_bytes(n_drones, phi) if settings.save_internal else 0
-    return settings.n_samples * (sample_bytes(n_drones, phi) + extra)
-
-
-def result_size_error(
-    settings: SimulationSettings, n_drones: int, phi: int
-) -> ScenarioError | None:
-    """The error for a run whose results would exceed :data:`MAX_RESULT_BYTES`, else None."""
-    size = result_bytes(settings, n_drones, phi)
-    if size <= MAX_RESULT_BYTES:
-        return None
-    return ScenarioError(
-        "simulation.sample_interval",
-        f"{settings.sample_interval:g} s over {settings.duration:g} s gives "
-        f"{settings.n_samples:,} samples of {n_drones} drones, about {size / 2**30:.3g} GiB of "
-        f"results; a run may store at most {MAX_RESULT_BYTES / 2**30:g} GiB: save fewer "
-        "samples (a longer sample_interval) or fly a shorter duration",
-    )
-
-
-def network_error(network: NetworkModel, settings: SimulationSettings) -> None:
-    """Raise the error for a ``[network]`` table these settings cannot run."""
-    if settings.mode != "sampled":
-        raise ScenarioError(
-            "network",
-            f"unreliable links need the sampled-data mode, not {settings.mode!r}: set "
-            'simulation.mode = "sampled" (or --mode sampled), or remove the [network] table',
-        )
-    switching_error(network, settings)
-    rate = network.rate_hz
-    if rate is None:
-        return
-    ratio = settings.rate_hz / rate
-    if ratio < 1 - 1e-9 or abs(ratio - round(ratio)) > 1e-9 * ratio:
-        raise ScenarioError(
-            "network.rate_hz",
-            f"{rate:g} Hz must be the controller rate {settings.rate_hz:g} Hz divided by a "
-            "whole number (drones send at most once a tick)",
-        )
-
-
-def switching_error(network: NetworkModel, settings: SimulationSettings) -> None:
-    """Raise the error for a random ``[network.switching]`` that would switch faster than
-    the controller ticks or more than :data:`MAX_SWITCHES` times (bounded before any graph
-    sequence is made)."""
-    sw = network.switching
-    if sw is not None and sw.kind == "schedule":
-        ticks = [switch_tick(t, settings.rate_hz) for t in sw.times]
-        for k in range(len(ticks) - 1):
-            if ticks[k] == ticks[k + 1] and sw.times[k] <= settings.duration:
-                raise ScenarioError(
-                    "network.switching.times",
-                    f"times[{k}] = {sw.times[k]:g} s and times[{k + 1}] = {sw.times[k + 1]:g} "
-                    f"s fall on one controller tick (tick {ticks[k]} at {settings.rate_hz:g} "
-                    "Hz: a graph holds from the first tick at or after its time), so the "
-                    "first would never fly; space them at least one period "
-                    f"({1.0 / settings.rate_hz:g} s) apart",
-                )
-    if sw is not None and sw.kind == "random":
-        period = 1.0 / settings.rate_hz
-        if sw.dwell < period * (1 - 1e-9):
-            raise ScenarioError(
-                "network.switching.dwell",
-                f"{sw.dwell:g} s is shorter than one controller period ({period:g} s): the "
-                "graph can change at most once a tick; give at least that",
-            )
-        switches = settings.duration / sw.dwell + 1
-        if switches > MAX_SWITCHES:
-            raise ScenarioError(
-                "network.switching.dwell",
-                f"{sw.dwell:g} s over {settings.duration:g} s makes {switches:,.0f} switches; at "
-                f"most {MAX_SWITCHES:,} (a longer dwell or a shorter flight)",
-            )
-
-
-def _actuation(actuation: Actuation, n: int) -> Actuation:
-    """``actuation`` with one limit per drone (a single limit applies to every drone)."""
-    u = actuation.u_max
-    if u is None or u.shape == (n,):
-        return actuation
-    if u.shape != (1,):
-        raise ScenarioError("drones.u_max", f"needs one value or one per drone ({n}), got {u.size}")
-    return replace(actuation, u_max=np.full(n, u[0]))
-
-
-def vehicle_error(vehicle: VehicleSpec, scenario: Scenario) -> None:
-    """Raise the error for RotorPy vehicles this scenario cannot fly."""
-    s = scenario.simulation
-    if s.mode != "sampled":
-        raise ScenarioError(
-            "plant.model",
-            f"RotorPy vehicles need the sampled-data mode, not {s.mode!r}: set "
-            'simulation.mode = "sampled" (or --mode sampled); the law then runs at rate_hz '
-            "and RotorPy at plant.physics_step",
-        )
-    vehicle.substeps(1.0 / s.rate_hz)
-    if scenario.actuation.u_max is not None:
-        raise ScenarioError(
-            "drones.u_max",
-            "RotorPy vehicles are limited by their own motors (rotor_speed_max); drones.u_max "
-            "applies to the double integrator: remove it",
-        )
-    for name in ("dE", "dGamma"):
-        if np.any(getattr(scenario.plant, name) != 0):
-            raise ScenarioError(
-                f"drones.{name}",
-                "the true dynamics of a RotorPy vehicle are RotorPy's; an uncertainty of the "
-                "double integrator does not apply: remove it (E_nom and Gamma_nom are what "
-                "the law is told)",
-            )
-
-
 def _per_drone(name: str, value: Any, n: int) -> np.ndarray:
     """(n,) positive gains from one number for every drone or one per drone."""
     arr = finite_array(name, [value] * n if np.ndim(value) == 0 else value, (n,))
@@ -591,7 +436,7 @@ class Scenario:
         u_max = self.actuation.u_max
         limited = u_max is not None and bool(np.isfinite(np.asarray(u_max, dtype=float)).all())
         safety_error(self.safety, self.simulation, self.network is not None, limited)
-        object.__setattr__(self, "actuation", _actuation(self.actuation, n))
+        object.__setattr__(self, "actuation", per_drone_actuation(self.actuation, n))
         if self.vehicle is not None:
             vehicle_error(self.vehicle, self)
         if self.show is not None:
@@ -652,7 +497,7 @@ class Scenario:
 
     def to_dict(self) -> dict[str, Any]:
         """Plain-data description (lists of numbers), stored with every result."""
-        with _gc_paused():
+        with gc_paused():
             return self._described(self._swarm_dict())
 
     def _swarm_dict(self) -> dict[str, Any]:
@@ -699,7 +544,7 @@ class Scenario:
         """``json.dumps(self.to_dict())``, the swarm's entries serialised once for the
         scenarios that share them (a command's, the engine's copy, the stream's: they differ
         in their settings alone; one serialisation of 100,000 drones took 3 s)."""
-        swarm = _swarm_json(self)
+        swarm = swarm_json(self)
         items = self._described(swarm).items()
         return (
             "{"
@@ -718,7 +563,7 @@ class Scenario:
         plant = d.get("plant", {"model": "double-integrator"})
         return cls(
             leader=Leader.from_dict(d["leader"]),
-            graph=_stored_graph(n, d["graph"]["edges"]),
+            graph=stored_graph(n, d["graph"]["edges"]),
             formation=np.array(d["formation"], dtype=float),
             plant=Plant(*(np.array(drones[k], dtype=float) for k in _PLANT_KEYS)),
             p_init=np.array(drones["p_init"], dtype=float),
@@ -742,57 +587,6 @@ class Scenario:
         return stored_scenario(ds.attrs)
 
 
-#: the swarm's entries of :meth:`Scenario.to_json` as JSON, for the last few scenarios' parts
-_SWARM_JSON: list[tuple[tuple[object, ...], dict[str, str]]] = []
-
-
-def _swarm_json(s: Scenario) -> dict[str, str]:
-    """:meth:`Scenario._swarm_dict` as JSON, entry by entry, made once for scenarios of the
-    same parts (the same objects; arrays of the same bytes: a scenario keeps its own copies
-    of the offsets and initial states)."""
-    parts = (s.graph, s.plant, s.gains, s.actuation, s.formation, s.p_init, s.v_init)
-    for known, texts in _SWARM_JSON:
-        if all(map(_same_part, known, parts)):
-            return texts
-    with _gc_paused():
-        texts = {k: json.dumps(v) for k, v in s._swarm_dict().items()}
-    _SWARM_JSON[:] = [*_SWARM_JSON[-3:], (parts, texts)]
-    return texts
-
-
-def _stored_graph(n: int, edges: list[Any]) -> Graph:
-    """The graph of :meth:`Scenario.to_dict`'s ``(from, to, weight)`` edges: as arrays
-    (0.7 s for the 400,000 edges of 100,000 drones, tuple by tuple); other forms edge by
-    edge as :meth:`Graph.from_edges` takes them."""
-    arr = np.array(edges, dtype=float) if edges and len(edges[0]) == 3 else None
-    if arr is None or arr.ndim != 2 or arr.shape[1] != 3:
-        return Graph.from_edges(n, [tuple(e) for e in edges])
-    return Graph.from_arrays(n, arr[:, 0], arr[:, 1], arr[:, 2])
-
-
-@contextlib.contextmanager
-def _gc_paused() -> Iterator[None]:
-    """The cyclic garbage collector paused while plain data (numbers in lists: no cycles)
-    is built, serialised or parsed: its collections, one per 700 new lists, took most of
-    the time at 100,000 drones (``json.loads`` of the stored scenario 1.5 s, 0.6 s paused;
-    ``to_dict``'s lists 1.3 s, 0.3 s paused)."""
-    was = gc.isenabled()
-    gc.disable()
-    try:
-        yield
-    finally:
-        if was:
-            gc.enable()
-
-
-def _same_part(a: object, b: object) -> bool:
-    if a is b:
-        return True
-    if not (isinstance(a, np.ndarray) and isinstance(b, np.ndarray)):
-        return False
-    return a.shape == b.shape and a.dtype == b.dtype and a.tobytes() == b.tobytes()
-
-
 _PLANT_KEYS = ("E_nom", "Gamma_nom", "dE", "dGamma")
 _GAIN_KEYS = ("mu_alpha", "mu_zeta", "kappa")
 
@@ -807,7 +601,7 @@ def stored_scenario(attrs: Any, source: str | None = None, max_q: int | None = N
             "leader.S0", f"the stored leader has q = {len(s0)}; at most {max_q}", source
         )
     try:
-        with _gc_paused():
+        with gc_paused():
             return Scenario.from_dict(d)
     except ScenarioError as exc:
         raise ScenarioError(exc.field, exc.message, source) from None
@@ -818,26 +612,6 @@ def stored_scenario(attrs: Any, source: str | None = None, max_q: int | None = N
             "written by another version of formflight?",
             source,
         ) from None
-
-
-def stored_dict(attrs: Any, source: str | None = None) -> dict[str, Any]:
-    """The scenario (:meth:`Scenario.to_dict`) stored in a result's global attributes
-    ``attrs`` (its ``scenario`` attribute, JSON); ``source`` names the file in errors."""
-    text = attrs.get("scenario")
-    if isinstance(text, bytes):
-        text = text.decode("utf-8")
-    if not isinstance(text, str):
-        raise ScenarioError(
-            "scenario", "the dataset has no 'scenario' attribute: not a formflight result", source
-        )
-    try:
-        with _gc_paused():
-            out = json.loads(text)
-    except ValueError as exc:
-        raise ScenarioError("scenario", f"the attribute is not JSON ({exc})", source) from None
-    if not isinstance(out, dict):
-        raise ScenarioError("scenario", "the attribute is not a JSON object", source)
-    return out
 
 
 #: The paper's three gain sets ``(mu_alpha, mu_zeta, kappa)`` of its Section 5.

@@ -10,6 +10,7 @@ import numpy as np
 
 from ..errors import FormflightError, ScenarioError
 from ..network import NetworkModel, graph_sequence, joint_reachability, message_bytes
+from .bounds import network_error, switching_error
 from .check_data import Condition, drones_text
 from .delay_margin import (
     DENSE_MAX,
@@ -20,7 +21,6 @@ from .delay_margin import (
     tick_stable,
     transient_peak,
 )
-from .model import network_error, switching_error
 from .spec import ScenarioSpec
 
 

@@ -1,0 +1,89 @@
+"""A scenario as stored plain data: the swarm's entries serialised once for the scenarios
+that share them, the stored graph read as arrays, and the stored JSON parsed, all with the
+garbage collector paused (plain numbers in lists make no cycles)."""
+
+from __future__ import annotations
+
+import contextlib
+import gc
+import json
+from collections.abc import Iterator
+from typing import TYPE_CHECKING, Any
+
+import numpy as np
+
+from ..core.graph import Graph
+from ..errors import ScenarioError
+
+if TYPE_CHECKING:
+    from .model import Scenario
+
+#: the swarm's entries of :meth:`Scenario.to_json` as JSON, for the last few scenarios' parts
+_SWARM_JSON: list[tuple[tuple[object, ...], dict[str, str]]] = []
+
+
+def swarm_json(s: Scenario) -> dict[str, str]:
+    """:meth:`Scenario._swarm_dict` as JSON, entry by entry, made once for scenarios of the
+    same parts (the same objects; arrays of the same bytes: a scenario keeps its own copies
+    of the offsets and initial states)."""
+    parts = (s.graph, s.plant, s.gains, s.actuation, s.formation, s.p_init, s.v_init)
+    for known, texts in _SWARM_JSON:
+        if all(map(same_part, known, parts)):
+            return texts
+    with gc_paused():
+        texts = {k: json.dumps(v) for k, v in s._swarm_dict().items()}
+    _SWARM_JSON[:] = [*_SWARM_JSON[-3:], (parts, texts)]
+    return texts
+
+
+def stored_graph(n: int, edges: list[Any]) -> Graph:
+    """The graph of :meth:`Scenario.to_dict`'s ``(from, to, weight)`` edges: as arrays
+    (0.7 s for the 400,000 edges of 100,000 drones, tuple by tuple); other forms edge by
+    edge as :meth:`Graph.from_edges` takes them."""
+    arr = np.array(edges, dtype=float) if edges and len(edges[0]) == 3 else None
+    if arr is None or arr.ndim != 2 or arr.shape[1] != 3:
+        return Graph.from_edges(n, [tuple(e) for e in edges])
+    return Graph.from_arrays(n, arr[:, 0], arr[:, 1], arr[:, 2])
+
+
+@contextlib.contextmanager
+def gc_paused() -> Iterator[None]:
+    """The cyclic garbage collector paused while plain data (numbers in lists: no cycles)
+    is built, serialised or parsed: its collections, one per 700 new lists, took most of
+    the time at 100,000 drones (``json.loads`` of the stored scenario 1.5 s, 0.6 s paused;
+    ``to_dict``'s lists 1.3 s, 0.3 s paused)."""
+    was = gc.isenabled()
+    gc.disable()
+    try:
+        yield
+    finally:
+        if was:
+            gc.enable()
+
+
+def same_part(a: object, b: object) -> bool:
+    if a is b:
+        return True
+    if not (isinstance(a, np.ndarray) and isinstance(b, np.ndarray)):
+        return False
+    return a.shape == b.shape and a.dtype == b.dtype and a.tobytes() == b.tobytes()
+
+
+def stored_dict(attrs: Any, source: str | None = None) -> dict[str, Any]:
+    """The scenario (:meth:`Scenario.to_dict`) stored in a result's global attributes
+    ``attrs`` (its ``scenario`` attribute, JSON); ``source`` names the file in errors."""
+    text = attrs.get("scenario")
+    if isinstance(text, bytes):
+        text = text.decode("utf-8")
+    if not isinstance(text, str):
+        raise ScenarioError(
+            "scenario", "the dataset has no 'scenario' attribute: not a formflight result", source
+        )
+    try:
+        with gc_paused():
+            out = json.loads(text)
+    except ValueError as exc:
+        raise ScenarioError("scenario", f"the attribute is not JSON ({exc})", source) from None
+    if not isinstance(out, dict):
+        raise ScenarioError("scenario", "the attribute is not a JSON object", source)
+    return out
