@@ -49,7 +49,8 @@ from formflight.engines.continuous import (
     layout,
 )
 from formflight.engines.threads import compute_threads
-from formflight.scenario.model import INTEGRATORS, Scenario
+from formflight.scenario.model import Scenario
+from formflight.scenario.settings import INTEGRATORS
 
 #: |h lambda| at which DOP853's stability region ends on the negative real axis
 DOP853_REAL_BOUNDARY = 6.39

@@ -19,9 +19,9 @@ from formflight.cli import main
 from formflight.errors import MAX_MESSAGE, ScenarioError, quoted, shorten
 from formflight.scenario import load_spec, paper_scenario, parse_text
 from formflight.scenario.bounds import MAX_RESULT_BYTES, STORED_PER_DRONE, result_bytes
-from formflight.scenario.model import MAX_TICKS
 from formflight.scenario.read import MAX_DEPTH, MAX_FILE_BYTES, MAX_VALUES
 from formflight.scenario.schema import MAX_Q
+from formflight.scenario.settings import MAX_TICKS
 from tests.malformed import write_doc
 
 ROOT = Path(__file__).resolve().parents[1]

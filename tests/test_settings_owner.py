@@ -9,8 +9,8 @@ import pytest
 from formflight.cli import main
 from formflight.errors import ScenarioError
 from formflight.scenario import INTEGRATORS, SimulationSettings
-from formflight.scenario.model import IntegratorMethod, setting_fields
 from formflight.scenario.schema import SimulationModel
+from formflight.scenario.settings import IntegratorMethod, setting_fields
 
 EXAMPLES = Path(__file__).resolve().parents[1] / "examples"
 

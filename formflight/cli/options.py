@@ -1,5 +1,5 @@
 """The simulation options of ``formflight paper`` and ``run``, derived from
-:class:`~formflight.scenario.model.SimulationSettings` (names, help texts, choices)."""
+:class:`~formflight.scenario.settings.SimulationSettings` (names, help texts, choices)."""
 
 from __future__ import annotations
 
@@ -9,7 +9,8 @@ from typing import Any
 import click
 
 from ..errors import ScenarioError
-from ..scenario.model import SAFETY_RADIUS_HELP, Safety, setting_fields
+from ..scenario.model import SAFETY_RADIUS_HELP, Safety
+from ..scenario.settings import setting_fields
 from .exits import F
 
 #: What ``--force`` does, in every command that writes files.

@@ -1,6 +1,7 @@
 """Scenarios: the :class:`Scenario` of one flight, and scenario files (TOML or YAML).
 
-Modules: ``model`` (Scenario, SimulationSettings, Gains, the paper's scenario), ``schema``
+Modules: ``model`` (Scenario, Safety, Gains, the paper's scenario), ``settings``
+(SimulationSettings), ``bounds`` (checks across tables), ``serial`` (stored), ``schema``
 (the file schema), ``read`` (file syntax), ``messages`` (errors in the file's words),
 ``values``, ``build_leader``, ``build_graph``, ``build`` (a document into a
 ``ScenarioSpec``), ``spec``, ``generators`` (named graphs and shapes), ``checks`` and
@@ -23,10 +24,8 @@ if TYPE_CHECKING:
     from .build import load_swarm_key as load_swarm_key
     from .build import loads_scenario as loads_scenario
     from .build import parse_document as parse_document
-    from .model import INTEGRATORS as INTEGRATORS
     from .model import Gains as Gains
     from .model import Scenario as Scenario
-    from .model import SimulationSettings as SimulationSettings
     from .model import paper_scenario as paper_scenario
     from .read import FORMATS as FORMATS
     from .read import file_format as file_format
@@ -35,6 +34,8 @@ if TYPE_CHECKING:
     from .schema import ScenarioFile as ScenarioFile
     from .schema import json_schema as json_schema
     from .schema import json_schema_text as json_schema_text
+    from .settings import INTEGRATORS as INTEGRATORS
+    from .settings import SimulationSettings as SimulationSettings
     from .spec import ScenarioSpec as ScenarioSpec
     from .spec import SwarmKey as SwarmKey
 
@@ -44,10 +45,10 @@ _LAZY = {
     "load_swarm_key": ".build",
     "loads_scenario": ".build",
     "parse_document": ".build",
-    "INTEGRATORS": ".model",
+    "INTEGRATORS": ".settings",
     "Gains": ".model",
     "Scenario": ".model",
-    "SimulationSettings": ".model",
+    "SimulationSettings": ".settings",
     "paper_scenario": ".model",
     "FORMATS": ".read",
     "file_format": ".read",

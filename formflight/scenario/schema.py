@@ -3,7 +3,7 @@
 The models check what a schema can (unknown and missing keys, types, finite numbers,
 ranges, choices); the fields marked ``SkipValidation`` take several forms whose sizes
 depend on ``drones.count`` and are checked by :mod:`formflight.scenario.values`. The
-``[simulation]`` table is derived from :class:`~formflight.scenario.model.SimulationSettings`.
+``[simulation]`` table is derived from :class:`~formflight.scenario.settings.SimulationSettings`.
 """
 
 from __future__ import annotations
@@ -15,7 +15,8 @@ from pydantic import AfterValidator, BaseModel, ConfigDict, Field, SkipValidatio
 from pydantic.json_schema import GenerateJsonSchema
 
 from ..errors import control_character
-from .model import MAX_NAME, SAFETY_RADIUS_DOC, setting_fields
+from .model import MAX_NAME, SAFETY_RADIUS_DOC
+from .settings import setting_fields
 from .shape_schema import FormationModel as FormationModel  # (re-exported: shapes)
 from .shape_schema import ShapeModel as ShapeModel
 from .shape_schema import ShapeName as ShapeName

@@ -7,7 +7,7 @@ scenario in YAML. Both load to exactly :func:`formflight.paper_scenario` ``(1)``
 
 from pathlib import PurePath
 
-from .model import setting_fields
+from .settings import setting_fields
 
 _TOML = """\
 # formflight scenario: the paper's Section 5 (Gao, Li & Cai, Drones 2022), gain set 1.
