@@ -145,7 +145,7 @@ def test_a_large_stream_drops_its_written_blocks_from_the_page_cache(tmp_path, m
     """A block of a stream reserving UNCACHED_FROM or more is dropped once written (small
     streams stay cached), and the results are the same either way."""
     from formflight.engines.sampled import simulate_sampled
-    from formflight.results import dataset
+    from formflight.results import hdf5_io
 
     advice: list[int] = []
     real = os.posix_fadvise
@@ -154,7 +154,7 @@ def test_a_large_stream_drops_its_written_blocks_from_the_page_cache(tmp_path, m
         advice.append(what)
         real(fd, offset, length, what)
 
-    monkeypatch.setattr(dataset, "UNCACHED_FROM", 0 if large else 2**62)
+    monkeypatch.setattr(hdf5_io, "UNCACHED_FROM", 0 if large else 2**62)
     monkeypatch.setattr(os, "posix_fadvise", spy)
     sc = random_scenario(5, n=3, duration=0.5, mode="sampled", rate_hz=40.0)
     mem = simulate_sampled(sc)
@@ -174,13 +174,13 @@ def test_the_stream_writer_thread_runs_below_the_simulation():
     import os
     import threading
 
-    from formflight.results.dataset import WRITER_NICE, _writer
+    from formflight.results.hdf5_io import WRITER_NICE, writer
 
     def niceness() -> int:
         return os.getpriority(os.PRIO_PROCESS, threading.get_native_id())
 
     here = niceness()
-    assert _writer().submit(niceness).result() == min(19, here + WRITER_NICE)
+    assert writer().submit(niceness).result() == min(19, here + WRITER_NICE)
     assert niceness() == here  # the calling thread keeps its own
 
 

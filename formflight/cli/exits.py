@@ -85,9 +85,9 @@ def _say(line: str) -> None:
 
 def _exit(status: int) -> None:
     """``sys.exit``; but ``os._exit`` once HDF5 failed a write (its clean-up at interpreter
-    exit could crash: :func:`formflight.results.dataset.hdf5_failed`)."""
-    dataset = sys.modules.get("formflight.results.dataset")
-    if dataset is not None and dataset.hdf5_failed():
+    exit could crash: :func:`formflight.results.hdf5_io.hdf5_failed`)."""
+    hdf5_io = sys.modules.get("formflight.results.hdf5_io")
+    if hdf5_io is not None and hdf5_io.hdf5_failed():
         for stream in (sys.stdout, sys.stderr):
             try:
                 stream.flush()
