@@ -11,7 +11,8 @@ import scipy.sparse
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from formflight.core.graph import _BOUND_GAP, DENSE_SPECTRUM_MAX, Graph
+from formflight.core.graph import Graph
+from formflight.core.spectrum import _BOUND_GAP, DENSE_SPECTRUM_MAX
 from formflight.errors import ScenarioError
 
 
@@ -151,10 +152,10 @@ def test_slow_products_hand_over_to_shift_invert(monkeypatch) -> None:
     """A grid of drones hearing their 4 nearest (a Perron gap that shrinks with N, slow
     for products alone): past the restarts allowed, shift-invert about 0 gives the dense
     solver's eigenvalue, as a certified lower bound."""
-    from formflight.core import graph
+    from formflight.core import spectrum
     from formflight.scenario import generators as gen
 
-    monkeypatch.setattr(graph, "_ARNOLDI_RESTARTS", 1)
+    monkeypatch.setattr(spectrum, "_ARNOLDI_RESTARTS", 1)
     n = DENSE_SPECTRUM_MAX + 100
     side = 25
     xy = np.stack(np.meshgrid(np.arange(side), np.arange(side)), -1).reshape(-1, 2)[:n]
@@ -178,7 +179,7 @@ def test_sparse_spectra_are_certified_lower_bounds_within_the_gap(kind, extra, s
     with one step of it allowed, ARPACK on ``H^-1``) on giant components of random
     weights: a lower bound of the dense eigenvalue of smallest real part, within the
     accepted gap of it (Collatz-Wielandt: ``lo <= lambda <= hi``, ``hi - lo <= gap hi``)."""
-    from formflight.core import graph
+    from formflight.core import spectrum
     from formflight.scenario import generators as gen
 
     n = DENSE_SPECTRUM_MAX + extra
@@ -204,6 +205,6 @@ def test_sparse_spectra_are_certified_lower_bounds_within_the_gap(kind, extra, s
     g = Graph.from_arrays(n, src, dst, rng.uniform(0.5, 2.0, src.size))
     want = float(np.linalg.eigvals(g.H.toarray()).real.min())
     with pytest.MonkeyPatch.context() as m:
-        m.setattr(graph, "_INVERSE_STEPS", steps)
+        m.setattr(spectrum, "_INVERSE_STEPS", steps)
         got = g.min_re_eig_H
     assert want * (1 - _BOUND_GAP) - 1e-12 * want <= got <= want * (1 + 1e-9)
