@@ -1,6 +1,6 @@
 """The ``[network]`` table into a :class:`~formflight.network.NetworkModel`.
 
-The schema (:class:`~formflight.scenario.schema.NetworkFileModel`) checks the keys and the
+The schema (:class:`~formflight.scenario.network_schema.NetworkFileModel`) checks the keys and the
 plain numbers; this module the forms that depend on one another or on ``drones.count``:
 loss and delay (a number or a table), node numbers, switching graphs and times, the link a
 dropout of one link names. The send
@@ -16,7 +16,13 @@ from ..core.graph import Graph
 from ..network import Delay, Dropout, Loss, NetworkModel, Switching, Trigger
 from .build_graph import _edge
 from .messages import join, shown, validate_model
-from .schema import MAX_DELAY, MAX_GRAPHS, DelayTableModel, GilbertElliottModel, NetworkFileModel
+from .network_schema import (
+    MAX_DELAY,
+    MAX_GRAPHS,
+    DelayTableModel,
+    GilbertElliottModel,
+    NetworkFileModel,
+)
 from .values import Ctx, is_number
 
 

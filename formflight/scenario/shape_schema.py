@@ -19,14 +19,20 @@ MAX_SCHEDULE = 1000
 SHOW_KEYS = ("schedule", "assign", "feedforward")
 
 
-class _Model(BaseModel):
-    model_config = ConfigDict(strict=True, extra="forbid", allow_inf_nan=False)
+#: every table of a scenario file: strict types, no unknown keys, finite numbers
+STRICT = ConfigDict(strict=True, extra="forbid", allow_inf_nan=False)
+
+
+class StrictModel(BaseModel):
+    """A table of a scenario file (:data:`STRICT`)."""
+
+    model_config = STRICT
 
 
 ShapeName = Literal["wedge", "v", "line", "ring", "grid"]
 
 
-class ShapeParams(_Model):
+class ShapeParams(StrictModel):
     spacing: float = Field(5.0, gt=0, description="distance between neighbours in m (> 0)")
     drop: float | None = Field(None, description="wedge: height lost per rank in m (default 0)")
     radius: float | None = Field(
