@@ -31,6 +31,7 @@ from formflight.cli.main import main
 from formflight.engines.sampled import simulate_sampled
 from formflight.errors import ScenarioError
 from formflight.results.output import load_dataset
+from formflight.runtime.helper import Helper
 from formflight.runtime.hosts import (
     NodeSet,
     check_partition,
@@ -40,7 +41,6 @@ from formflight.runtime.hosts import (
 )
 from formflight.runtime.options import swarm_settings
 from formflight.runtime.rendezvous import (
-    Helper,
     Recorder,
     Routes,
     bundle,

@@ -14,12 +14,13 @@ from typing import Any
 
 from ..scenario import Scenario
 from .agent import swarm_plant_error
+from .helper import Helper
 from .kept import SCENARIO_JSON, KeptMeta, keep_meta
 from .launcher import Launcher
 from .lockstep import warm_up_nodes
 from .options import SwarmOptions
 from .readback import gather
-from .rendezvous import Helper, Recorder, Rendezvous, format_routes
+from .rendezvous import Recorder, Rendezvous, format_routes
 from .report import SwarmError, SwarmRun, swarm_run
 from .sensing import swarm_filter_error
 from .spec import node_names
