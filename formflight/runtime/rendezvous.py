@@ -4,8 +4,8 @@ One launcher runs the plant: the **recorder**. It picks the run's session id, we
 every other launcher (a *helper*: :mod:`~formflight.runtime.helper`), starts the flight
 once every node of the swarm is up, collects the helpers' logs afterwards and writes the
 results. Each launcher talks to the others through its own Zenoh client session (the node
-processes have their own) on two keys under ``formflight/<rendezvous>/launch`` (``<rendezvous>``: derived from the swarm
-key, so swarms with different keys never meet):
+processes have their own) on two keys under ``formflight/<rendezvous>/launch``
+(``<rendezvous>``: derived from the swarm key, so swarms with different keys never meet):
 
 ===========  =============================  ==============================================
 message      from -> to                     bound to (against replays)
