@@ -212,7 +212,7 @@ def _c_program(folder: str) -> str | None:
 
 
 def _ports(udp: bool) -> tuple[int, int]:
-    from formflight.runtime.launcher import free_ports
+    from formflight.runtime.inputs import free_ports
 
     a, b = free_ports(2, udp)
     return a, b

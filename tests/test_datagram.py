@@ -23,7 +23,7 @@ import pytest
 from formflight.engines.sampled import simulate_sampled
 from formflight.runtime.datagram import DatagramTransport, routes_for
 from formflight.runtime.flight import run_swarm
-from formflight.runtime.launcher import free_ports
+from formflight.runtime.inputs import free_ports
 from formflight.runtime.messages import Codec, drone_message
 from formflight.runtime.options import SwarmOptions, swarm_settings
 from formflight.runtime.report import SwarmRun, compare_positions, replay_dataset

@@ -8,7 +8,7 @@ import yaml
 
 from formflight.errors import ScenarioError
 from formflight.runtime import KEY_ENV
-from formflight.runtime.launcher import resolve_key
+from formflight.runtime.inputs import resolve_key
 from formflight.scenario import SwarmKey, load_spec, load_swarm_key
 
 EXAMPLES = Path(__file__).resolve().parents[1] / "examples"

@@ -18,10 +18,10 @@ from ..lazy import lazy_attributes
 if TYPE_CHECKING:
     from .hosts import plan_hosts as plan_hosts
     from .hosts import scenario_source as scenario_source
-    from .launcher import free_ports as free_ports
-    from .launcher import load_swarm_table as load_swarm_table
-    from .launcher import resolve_key as resolve_key
-    from .launcher import resolve_scenario as resolve_scenario
+    from .inputs import free_ports as free_ports
+    from .inputs import load_swarm_table as load_swarm_table
+    from .inputs import resolve_key as resolve_key
+    from .inputs import resolve_scenario as resolve_scenario
     from .lockstep import Incarnation as Incarnation
     from .lockstep import Timing as Timing
     from .lockstep import run_lockstep as run_lockstep
@@ -37,10 +37,10 @@ if TYPE_CHECKING:
 _LAZY = {
     "plan_hosts": ".hosts",
     "scenario_source": ".hosts",
-    "free_ports": ".launcher",
-    "load_swarm_table": ".launcher",
-    "resolve_key": ".launcher",
-    "resolve_scenario": ".launcher",
+    "free_ports": ".inputs",
+    "load_swarm_table": ".inputs",
+    "resolve_key": ".inputs",
+    "resolve_scenario": ".inputs",
     "write_swarm_outputs": ".outputs",
     "Incarnation": ".lockstep",
     "Timing": ".lockstep",
