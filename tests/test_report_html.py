@@ -94,7 +94,7 @@ def test_slider_frames_are_bounded_and_follow_the_drones(pages):
 def test_a_switching_graph_in_the_header_and_the_slider(tmp_path_factory):
     from result_files import CHAIN
 
-    from formflight.results.interactive import report_html
+    from formflight.results.report_page import report_html
 
     ds = load_dataset(result_file("switching", tmp_path_factory))
     assert "1 switch, at 1 s" in report_html(ds)

@@ -286,7 +286,7 @@ def test_the_report_has_a_safety_filter_section():
     from dataclasses import replace
 
     from formflight.engines import simulate
-    from formflight.results.interactive import report_html
+    from formflight.results.report_page import report_html
     from formflight.safety import BarrierFilter
     from formflight.scenario.model import Safety, paper_scenario
 

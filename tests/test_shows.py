@@ -267,7 +267,7 @@ def test_each_drone_process_flies_its_own_schedule_as_the_engine() -> None:
 
 
 def test_the_report_draws_the_shapes() -> None:
-    from formflight.results.interactive import report_html
+    from formflight.results.report_page import report_html
     from formflight.results.show_figure import shapes_figure
 
     sc = small_show().with_settings(duration=4.0)

@@ -166,8 +166,8 @@ def report(result: Path, out: Path | None, force: bool) -> None:
     offline: the summary, 3-D paths with a time slider, the tracking errors, the observers'
     convergence, the separation, and link statistics and saturation when the run has them.
     """
-    from ..results.interactive import report_html
     from ..results.output import write_bytes
+    from ..results.report_page import report_html
 
     ds = open_result(result)
     target = output_path(result, out, (".html", ".htm"))
