@@ -50,8 +50,8 @@ from formflight.kernels.drone import (
     _companion_at,
     _innovations,
     _observer_system,
-    _zoh_into,
 )
+from formflight.kernels.drone_zoh import _zoh_into
 from formflight.kernels.separation import closest_pairs_grid
 from tests.random_scenarios import (
     random_graph,

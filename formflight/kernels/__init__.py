@@ -26,8 +26,8 @@ from .care import slow_ratio as slow_ratio
 from .drone import CONTROLLER_FAILED as CONTROLLER_FAILED
 from .drone import OBSERVER_FAILED as OBSERVER_FAILED
 from .drone import drone_gains as drone_gains
-from .drone import drone_model as drone_model
 from .drone import drone_tick as drone_tick
+from .drone_zoh import drone_model as drone_model
 from .jacobian import jacobian_starts as jacobian_starts
 from .jacobian import swarm_jacobian as swarm_jacobian
 from .separation import closest_pairs_grid as closest_pairs_grid

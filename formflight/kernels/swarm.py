@@ -31,10 +31,10 @@ from .drone import (
     _innovations,
     control_row,
     drone_gains_in,
-    drone_model_in,
     gain_work,
     tick_row,
 )
+from .drone_zoh import drone_model_in
 
 _jit = nb.njit(cache=True, nogil=True)
 #: helpers that take a whole argument record: inlined, so that the record is not passed
