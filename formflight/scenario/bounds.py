@@ -15,7 +15,9 @@ from ..network import NetworkModel, switch_tick
 from ..plants import Actuation, VehicleSpec
 
 if TYPE_CHECKING:
-    from .model import Safety, Scenario, SimulationSettings
+    from ..core.plant import Plant
+    from ..safety import BarrierFilter
+    from .settings import SimulationSettings
 
 #: The most a run may store, in bytes (checked before it starts).
 MAX_RESULT_BYTES = 4 * 2**30
@@ -27,18 +29,22 @@ STORED_PER_DRONE = 15
 
 
 def safety_error(
-    safety: Safety, settings: SimulationSettings, linked: bool = False, limited: bool = False
+    flt: BarrierFilter | None,
+    settings: SimulationSettings,
+    linked: bool = False,
+    limited: bool = False,
 ) -> None:
-    """Raise the error for a safety filter these settings cannot run (``linked``: a
-    ``[network]`` table; ``limited``: ``drones.u_max`` is set for every drone)."""
-    if safety.filter is not None and settings.mode != "sampled":
+    """Raise the error for a safety filter ``flt`` (``[safety] filter``; None: off) these
+    settings cannot run (``linked``: a ``[network]`` table; ``limited``: ``drones.u_max``
+    is set for every drone)."""
+    if flt is not None and settings.mode != "sampled":
         raise ScenarioError(
             "safety.filter",
             f"the safety filter acts on each drone's command at its controller ticks: it "
             f"needs the sampled-data mode, not {settings.mode!r}: set simulation.mode = "
             '"sampled" (or --mode sampled), or safety.filter = "none"',
         )
-    if safety.filter is None or safety.filter.neighbours != "links":
+    if flt is None or flt.neighbours != "links":
         return
     if not linked:
         raise ScenarioError(
@@ -46,7 +52,7 @@ def safety_error(
             '"links" receives the neighbours\' states over the [network] links: add a '
             '[network] table, or set safety.neighbours = "sensed"',
         )
-    if not limited and safety.filter.neighbour_accel is None:
+    if not limited and flt.neighbour_accel is None:
         raise ScenarioError(
             "safety.neighbour_accel",
             "over the links each drone receives the others' states late and keeps away from "
@@ -153,9 +159,11 @@ def per_drone_actuation(actuation: Actuation, n: int) -> Actuation:
     return replace(actuation, u_max=np.full(n, u[0]))
 
 
-def vehicle_error(vehicle: VehicleSpec, scenario: Scenario) -> None:
-    """Raise the error for RotorPy vehicles this scenario cannot fly."""
-    s = scenario.simulation
+def vehicle_error(
+    vehicle: VehicleSpec, s: SimulationSettings, actuation: Actuation, plant: Plant
+) -> None:
+    """Raise the error for RotorPy vehicles a scenario of these settings, actuator limits
+    and (double-integrator) plant cannot fly."""
     if s.mode != "sampled":
         raise ScenarioError(
             "plant.model",
@@ -164,14 +172,14 @@ def vehicle_error(vehicle: VehicleSpec, scenario: Scenario) -> None:
             "and RotorPy at plant.physics_step",
         )
     vehicle.substeps(1.0 / s.rate_hz)
-    if scenario.actuation.u_max is not None:
+    if actuation.u_max is not None:
         raise ScenarioError(
             "drones.u_max",
             "RotorPy vehicles are limited by their own motors (rotor_speed_max); drones.u_max "
             "applies to the double integrator: remove it",
         )
     for name in ("dE", "dGamma"):
-        if np.any(getattr(scenario.plant, name) != 0):
+        if np.any(getattr(plant, name) != 0):
             raise ScenarioError(
                 f"drones.{name}",
                 "the true dynamics of a RotorPy vehicle are RotorPy's; an uncertainty of the "

@@ -167,10 +167,10 @@ class Scenario:
                 raise ScenarioError(f"network.dropouts[{cut[0]}].to", cut[1])
         u_max = self.actuation.u_max
         limited = u_max is not None and bool(np.isfinite(np.asarray(u_max, dtype=float)).all())
-        safety_error(self.safety, self.simulation, self.network is not None, limited)
+        safety_error(self.safety.filter, self.simulation, self.network is not None, limited)
         object.__setattr__(self, "actuation", per_drone_actuation(self.actuation, n))
         if self.vehicle is not None:
-            vehicle_error(self.vehicle, self)
+            vehicle_error(self.vehicle, self.simulation, self.actuation, self.plant)
         if self.show is not None:
             show_error(self.show, self.formation)
 
@@ -276,7 +276,8 @@ class Scenario:
         """``json.dumps(self.to_dict())``, the swarm's entries serialised once for the
         scenarios that share them (a command's, the engine's copy, the stream's: they differ
         in their settings alone; one serialisation of 100,000 drones took 3 s)."""
-        swarm = swarm_json(self)
+        parts = (self.graph, self.plant, self.gains, self.actuation)
+        swarm = swarm_json((*parts, self.formation, self.p_init, self.v_init), self._swarm_dict)
         items = self._described(swarm).items()
         return (
             "{"

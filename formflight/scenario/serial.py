@@ -7,31 +7,30 @@ from __future__ import annotations
 import contextlib
 import gc
 import json
-from collections.abc import Iterator
-from typing import TYPE_CHECKING, Any
+from collections.abc import Callable, Iterator
+from typing import Any
 
 import numpy as np
 
 from ..core.graph import Graph
 from ..errors import ScenarioError
 
-if TYPE_CHECKING:
-    from .model import Scenario
-
 #: the swarm's entries of :meth:`Scenario.to_json` as JSON, for the last few scenarios' parts
 _SWARM_JSON: list[tuple[tuple[object, ...], dict[str, str]]] = []
 
 
-def swarm_json(s: Scenario) -> dict[str, str]:
-    """:meth:`Scenario._swarm_dict` as JSON, entry by entry, made once for scenarios of the
-    same parts (the same objects; arrays of the same bytes: a scenario keeps its own copies
-    of the offsets and initial states)."""
-    parts = (s.graph, s.plant, s.gains, s.actuation, s.formation, s.p_init, s.v_init)
+def swarm_json(
+    parts: tuple[object, ...], swarm_dict: Callable[[], dict[str, Any]]
+) -> dict[str, str]:
+    """A scenario's swarm entries (``swarm_dict()``: :meth:`~.model.Scenario._swarm_dict`)
+    as JSON, entry by entry, made once for scenarios of the same ``parts`` (the same
+    objects; arrays of the same bytes: a scenario keeps its own copies of the offsets and
+    initial states)."""
     for known, texts in _SWARM_JSON:
         if all(map(same_part, known, parts)):
             return texts
     with gc_paused():
-        texts = {k: json.dumps(v) for k, v in s._swarm_dict().items()}
+        texts = {k: json.dumps(v) for k, v in swarm_dict().items()}
     _SWARM_JSON[:] = [*_SWARM_JSON[-3:], (parts, texts)]
     return texts
 
