@@ -10,8 +10,10 @@ measures that bound beside the benchmark's runs.
 from __future__ import annotations
 
 import os
+import platform
 import subprocess
 import sys
+from pathlib import Path
 
 #: a pure-Python loop that prints its own wall time (the interpreter's start-up excluded)
 _LOOP = (
@@ -47,3 +49,16 @@ def ceiling(cores: int, n: int = 5_000_000) -> float:
     os.sync()
     alone = min(_loops(1, n)[0], _loops(1, n)[0])
     return sum(alone / t for t in _loops(cores, n))
+
+
+def load() -> str:
+    """The 1-minute load average as ``/proc/loadavg`` writes it."""
+    return Path("/proc/loadavg").read_text().split()[0]
+
+
+def header(duration: float, rate: float) -> str:
+    """The first line of a swarm benchmark: the machine, the flight and the load before."""
+    return (
+        f"# {platform.node()}: {os.cpu_count()} CPUs, Python {platform.python_version()}, "
+        f"{duration:g} s at {rate:g} Hz, load before {load()}"
+    )

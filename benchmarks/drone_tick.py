@@ -28,7 +28,6 @@ from __future__ import annotations
 import argparse
 import json
 import os
-import platform
 import subprocess
 import sys
 import tempfile
@@ -42,6 +41,8 @@ import numpy as np
 HERE = Path(__file__).resolve().parent
 sys.path.insert(0, str(HERE.parent))
 sys.path.insert(0, str(HERE))
+
+from _machine import header, load  # noqa: E402
 
 TICK = os.sysconf("SC_CLK_TCK")
 ZENOH_THREADS = ("app-", "rx-", "tx-", "net-", "acc-")
@@ -427,17 +428,12 @@ def main() -> None:
         return
     if args.drone is None:
         args.drone = _pick(_scenario(args.n, args.duration, args.rate))
-    load = Path("/proc/loadavg").read_text().split()[0]
-    print(
-        f"# {platform.node()}: {os.cpu_count()} CPUs, Python {platform.python_version()}, "
-        f"{args.duration:g} s at {args.rate:g} Hz, load before {load}",
-        flush=True,
-    )
+    print(header(args.duration, args.rate), flush=True)
     results = []
     for tr in ["zenoh", "udp"] if args.transport == "both" else [args.transport]:
         r = fly(argparse.Namespace(**{**vars(args), "transport": tr}))
         r["transport"] = tr
-        r["load_after"] = Path("/proc/loadavg").read_text().split()[0]
+        r["load_after"] = load()
         results.append(r)
     print(report(results))
     print(f"# load after {results[-1]['load_after']}")

@@ -25,7 +25,6 @@ from __future__ import annotations
 import argparse
 import json
 import os
-import platform
 import resource
 import shutil
 import subprocess
@@ -39,6 +38,9 @@ from typing import Any
 
 HERE = Path(__file__).resolve().parent
 sys.path.insert(0, str(HERE.parent))
+sys.path.insert(0, str(HERE))
+
+from _machine import header, load  # noqa: E402
 
 MSG = bytes(120)
 IN_KEYS = ("b/0", "b/1", "b/state")
@@ -233,12 +235,7 @@ def main() -> None:
         if out is not None:
             print(json.dumps(out), flush=True)
         return
-    load = Path("/proc/loadavg").read_text().split()[0]
-    print(
-        f"# {platform.node()}: {os.cpu_count()} CPUs, Python {platform.python_version()}, "
-        f"{args.duration:g} s at {args.rate:g} Hz, load before {load}",
-        flush=True,
-    )
+    print(header(args.duration, args.rate), flush=True)
     rows = []
     scratch = tempfile.TemporaryDirectory(prefix="formflight-transports-")
     for kind in args.transports:
@@ -280,7 +277,7 @@ def main() -> None:
             if kind != "udp":
                 print(f"# {kind} / udp: {r['us'] / base['us']:.2f}x")
     scratch.cleanup()
-    print(f"# load after {Path('/proc/loadavg').read_text().split()[0]}")
+    print(f"# load after {load()}")
 
 
 if __name__ == "__main__":
