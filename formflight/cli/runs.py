@@ -27,7 +27,7 @@ import logging
 from collections.abc import Callable, Iterator, Sequence
 from contextlib import ExitStack, contextmanager
 from functools import partial
-from typing import TYPE_CHECKING, Any
+from typing import TYPE_CHECKING, Any, TypeVar
 
 from .exits import doing
 from .forked import Forked, can_fork
@@ -39,6 +39,7 @@ if TYPE_CHECKING:
     from ..results.output import OutputDir
 
 log = logging.getLogger(__name__)
+T = TypeVar("T")
 
 #: the figures a run writes, by stem: (errors, paths), each as PNG and PDF
 FIGURE_FORMATS = ("png", "pdf")
@@ -88,15 +89,14 @@ def fly_and_draw(
             doing(f"simulating {', '.join(sc.name for sc in scenarios[lo:hi])}")
             made += child.result() or _fly(scenarios[lo:hi], False)
     results = [*(ds for ds, _ in made), own]
-    with _drawing(progress), Forked(partial(_render, _plot("errors"), results)) as errors:
-        from ..results.output import dataset_bytes
+    from ..results.output import dataset_bytes
 
-        # the command's own file is serialised here, beside the child's figure: the
-        # runs' part is then as long in the command as in the children
-        files = [*(data for _, data in made), dataset_bytes(own)]
-        paths = _render(_plot("paths"), results)
-        drawn = errors.result() or _render(_plot("errors"), results)
-    _stage(outdir, [*((f"{stem}.nc", data) for stem, data in zip(stems, files)), *drawn, *paths])
+    with _drawing(progress):
+        # the command's own file is serialised beside the child's figure: the runs' part
+        # is then as long in the command as in the children
+        figures, own_file = _errors_beside(results, partial(dataset_bytes, own))
+    files = [*(data for _, data in made), own_file]
+    _stage(outdir, [*((f"{stem}.nc", data) for stem, data in zip(stems, files)), *figures])
     return results
 
 
@@ -111,11 +111,21 @@ def _draw(results: Sequence[xr.Dataset], cores: int) -> list[tuple[str, bytes]]:
         return [*_render(_plot("errors"), results), *_render(_plot("paths"), results)]
     for name in FIGURE_MODULES:  # imported once, here, for both processes
         importlib.import_module(name)
-    views = [_in_memory(ds) for ds in results]
-    with Forked(partial(_render, _plot("errors"), views)) as errors:
-        paths = _render(_plot("paths"), views)
-        drawn = errors.result() or _render(_plot("errors"), views)
-    return [*drawn, *paths]
+    figures, _ = _errors_beside([_in_memory(ds) for ds in results], lambda: None)
+    return figures
+
+
+def _errors_beside(
+    results: Sequence[xr.Dataset], meanwhile: Callable[[], T]
+) -> tuple[list[tuple[str, bytes]], T]:
+    """The errors figure of ``results`` rendered by a forked child while the command calls
+    ``meanwhile`` and renders the paths figure (the command renders the errors figure too
+    if the child fails): the files, errors then paths, and ``meanwhile``'s value."""
+    with Forked(partial(_render, _plot("errors"), results)) as errors:
+        value = meanwhile()
+        paths = _render(_plot("paths"), results)
+        drawn = errors.result() or _render(_plot("errors"), results)
+    return [*drawn, *paths], value
 
 
 #: the result variables the errors and paths figures read (with the dataset's attributes)
