@@ -16,6 +16,7 @@ import xarray as xr
 
 from ..errors import OutputError
 from ..scenario.bounds import sample_bytes
+from ..scenario.serial import same_part
 from ..version import __version__
 from . import cf
 from .hdf5_io import (
@@ -292,19 +293,11 @@ def _stored_length(scenario: Scenario) -> int:
     plus :data:`SETTINGS_JSON_MAX`."""
     parts = tuple(getattr(scenario, f.name) for f in fields(scenario) if f.name != "simulation")
     for known, length in _STORED:
-        if len(known) == len(parts) and all(map(_same, known, parts)):
+        if len(known) == len(parts) and all(map(same_part, known, parts)):
             return length
     length = len(scenario.to_json()) + SETTINGS_JSON_MAX
     _STORED[:] = [*_STORED[-3:], (parts, length)]
     return length
-
-
-def _same(a: object, b: object) -> bool:
-    """One part of two scenarios alike: the same object, or equal arrays (a scenario keeps
-    its own copies of the offsets and initial states)."""
-    if a is b:
-        return True
-    return isinstance(a, np.ndarray) and isinstance(b, np.ndarray) and np.array_equal(a, b)
 
 
 def make_dataset(

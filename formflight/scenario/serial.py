@@ -61,6 +61,9 @@ def gc_paused() -> Iterator[None]:
 
 
 def same_part(a: object, b: object) -> bool:
+    """One part of two scenarios alike: the same object, or arrays of the same shape, dtype
+    and bytes (a scenario keeps its own copies of the offsets and initial states; equal
+    bytes give equal JSON, where ``-0.0 == 0.0`` would not)."""
     if a is b:
         return True
     if not (isinstance(a, np.ndarray) and isinstance(b, np.ndarray)):
