@@ -58,10 +58,11 @@ LEGACY_TIME_UNITS = "seconds since 1970-01-01 00:00:00"
 #: zlib level of every data variable (with the shuffle filter).
 COMPLEVEL = 4
 #: Largest dataset (its variables' bytes before compression) stored compressed. Larger
-#: ones are stored plain: many drones' float64 trajectories shrink by only 15-20 % while
-#: deflate runs at about 45 MB/s, which was a third of a 1,000-drone sampled run's time;
-#: small datasets compress well (the paper's: 1.02 MB against 1.65 MB) and cheaply.
-COMPRESS_MAX_BYTES = 64 * 2**20
+#: ones are stored plain: many drones' float64 trajectories shrink by only 10-20 % while
+#: deflate runs at about 45 MB/s (a third of a 1,000-drone sampled run's time; 0.3 s of a
+#: 10,000-drone 1 s run's 17 MB, at its close, for 12 %); small datasets compress well
+#: (the paper's: 1.02 MB against 1.65 MB) and cheaply (at most ~0.1 s).
+COMPRESS_MAX_BYTES = 4 * 2**20
 
 
 def compressed(data_bytes: int) -> bool:

@@ -138,6 +138,24 @@ def _envelope(ax: Any, t: np.ndarray, norms: np.ndarray, floor: float) -> None:
     ax.legend(loc="upper right", fontsize=7, frameon=False)
 
 
+def _lines(
+    ax: Any, t: np.ndarray, y: np.ndarray, colours: list[str], ids: np.ndarray | None
+) -> None:
+    """Drone ``i``'s ``y[:, i]`` against ``t`` (T,) on ``ax``, in ``colours[i]``: one
+    labelled line each when ``ids`` names them (the legend's), else one collection for
+    them all (a :data:`MAX_DRAWN`-line panel drawn as one artist: a fraction of the time)."""
+    if ids is not None or y.shape[1] <= 1:
+        for i in range(y.shape[1]):
+            label = f"drone {int(ids[i])}" if ids is not None else None
+            ax.plot(t, y[:, i], color=colours[i], lw=1.0, label=label)
+        return
+    from matplotlib.collections import LineCollection
+
+    ax.add_collection(LineCollection(list(np.stack(np.broadcast_arrays(t[:, None], y), axis=-1)
+                      .transpose(1, 0, 2)), colors=colours, linewidths=1.0))  # fmt: skip
+    ax.autoscale_view()
+
+
 def plot_errors(datasets: Sequence[xr.Dataset], max_legend: int = MAX_LEGEND) -> Figure:
     """Tracking errors of every drone against time; one column per dataset.
 
@@ -166,13 +184,10 @@ def plot_errors(datasets: Sequence[xr.Dataset], max_legend: int = MAX_LEGEND) ->
         colours = drone_colours(ids)
         for a in range(3):
             ax = axes[a, c]
-            for i in range(n):
-                label = f"drone {int(ids[i])}" if n <= max_legend else None
-                ax.plot(t, e[:, i, a], color=colours[i], lw=1.0, label=label)
+            _lines(ax, t, e[:, :, a], colours, ids if n <= max_legend else None)
             ax.axhline(0.0, color="0.6", lw=0.6, zorder=0)
         ax = axes[3, c]
-        for i in range(n):
-            ax.plot(t, np.maximum(norms[c][:, i], floor), color=colours[i], lw=1.0)
+        _lines(ax, t, np.maximum(norms[c], floor), colours, None)
         if ds.sizes["drone"] > n:  # the drones not drawn: the whole swarm's envelope
             _envelope(ax, t, lengths(e_all[c]), floor)
         ax.set_yscale("log")
@@ -244,6 +259,7 @@ def plot_paths(datasets: Sequence[xr.Dataset], snapshots: int = 5) -> Figure:
     its time beside the leader, and the closest approach of two drones marked."""
     from matplotlib.lines import Line2D
     from matplotlib.ticker import MaxNLocator
+    from mpl_toolkits.mplot3d.art3d import Line3DCollection
 
     ncol = max(1, len(datasets))
     width = 4.4 * ncol + 0.6
@@ -265,17 +281,24 @@ def plot_paths(datasets: Sequence[xr.Dataset], snapshots: int = 5) -> Figure:
         n = p.shape[1]
         ids = ds["drone"].values[keep]
         colours = drone_colours(ids)
-        for i in range(n):
-            (line,) = ax.plot(p[:, i, 0], p[:, i, 1], p[:, i, 2], color=colours[i], lw=0.9)
-            if n <= MAX_LEGEND:
+        if n <= MAX_LEGEND:
+            for i in range(n):
+                (line,) = ax.plot(p[:, i, 0], p[:, i, 1], p[:, i, 2], color=colours[i], lw=0.9)
                 handles.setdefault(f"drone {int(ids[i])}", line)
+        else:  # one artist for the drawn drones' paths: a fraction of the drawing time
+            ax.add_collection3d(Line3DCollection(list(p.transpose(1, 0, 2)), colors=colours,
+                                                 linewidths=0.9), autolim=False)  # fmt: skip
         (lead,) = ax.plot(p0[:, 0], p0[:, 1], p0[:, 2], color=LEADER_COLOUR, lw=1.8, ls="--")
         handles.setdefault("leader $p_0$", lead)
         offsets = formation_offsets(ds)[keep]  # (the stored JSON: 2.4 s at 100,000 drones)
         links = formation_links(offsets)
-        for k in np.unique(np.linspace(0, p.shape[0] - 1, snapshots).round().astype(int)):
-            for a, b in links:
-                ax.plot(*(p[k, [a, b], :].T), color=LINK_COLOUR, lw=0.9)
+        instants = np.unique(np.linspace(0, p.shape[0] - 1, snapshots).round().astype(int))
+        if links:  # every link at every instant, one artist
+            pairs = np.array(links)
+            segments = p[instants][:, pairs, :].reshape(-1, 2, 3)
+            ax.add_collection3d(Line3DCollection(list(segments), colors=LINK_COLOUR,
+                                                 linewidths=0.9), autolim=False)  # fmt: skip
+        for k in instants:
             ax.scatter(p[k, :, 0], p[k, :, 1], p[k, :, 2], color=colours, s=14,
                        depthshade=False, edgecolors="none")  # fmt: skip
             ax.scatter(*p0[k], color=LEADER_COLOUR, s=10, marker="s", depthshade=False)
