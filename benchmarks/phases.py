@@ -22,9 +22,12 @@ wall time the result file stores), ``engine`` (the rest of the engine's call), `
 (drawn and saved), ``summary``, ``commit`` (the files moved into place, the summary
 printed), ``exit`` (the process's end after the command), ``rest`` (whatever the whole
 has beyond these), ``whole``, ``-flight`` (whole minus flight) and ``ratio`` (whole /
-flight), ``cpu`` (the process's user and system CPU seconds, all threads: steadier than
-the wall on a shared machine) and the machine's 1-minute load average when the row ended;
-then the CPU seconds of each part of the same runs.
+flight), ``cpu`` (the user and system CPU seconds of the process, all threads, and of
+the children it reaped: steadier than the wall on a shared machine) and the machine's
+1-minute load average when the row ended; then the CPU seconds of each part of the same
+runs in the command's own process (with two cores or more, the figures of a streamed run
+are drawn by the child ``formflight run`` forks at its start, ``cli.runs.figures_primed``:
+their CPU is in ``cpu`` only).
 
 ``--big`` adds N = 100,000 (a scenario file holds at most ``scenario.schema.MAX_DRONES``
 = 10,000 drones: the 100,000 are written into a result file of one tick by

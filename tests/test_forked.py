@@ -4,6 +4,7 @@ import os
 import re
 import signal
 import time
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -119,3 +120,100 @@ def test_streamed_runs_are_drawn_side_by_side_from_memory(tmp_path, monkeypatch)
         "paths.png",
         "paths.pdf",
     ]
+
+
+def test_a_primed_part_primes_before_it_is_asked_and_then_works(tmp_path):
+    """``prime`` runs in the child at once; ``work`` waits for the argument sent."""
+    mark = tmp_path / "primed"
+    part = forked.Primed(lambda: mark.write_text(str(os.getpid())), lambda a: (os.getpid(), a * 2))
+    deadline = time.monotonic() + 30
+    while not mark.exists() and time.monotonic() < deadline:  # primed before any send
+        time.sleep(0.01)
+    assert mark.exists()
+    big = np.arange(300_000.0)  # more than a pipe holds at once, both ways
+    part.send(big)
+    pid, value = part.result()
+    assert str(pid) == mark.read_text() and pid != os.getpid()
+    assert np.array_equal(value, big * 2)
+    with pytest.raises(RuntimeError):
+        part.send(big)  # once
+
+
+def test_a_primed_part_never_asked_leaves_and_a_later_child_does_not_hold_it():
+    """A primed child never sent its argument ends (None); one sent it answers while a
+    process forked after it, which shares its pipe, still runs."""
+    unasked = forked.Primed(lambda: None, lambda a: a)
+    unasked._close()  # the command's end of the pipe closed, nothing sent
+    start = time.monotonic()
+    assert unasked.result() is None and time.monotonic() - start < 30
+    asked = forked.Primed(lambda: None, lambda a: a + 1)
+    with Forked(lambda: time.sleep(60)) as later:  # holds a copy of the primed pipe
+        start = time.monotonic()
+        asked.send(41)
+        assert asked.result() == 42
+        assert time.monotonic() - start < 30
+        later.cancel()
+    killed = forked.Primed(lambda: time.sleep(60), lambda a: a)
+    pid = killed._forked._pid
+    killed.cancel()
+    with pytest.raises(ChildProcessError):
+        os.waitpid(pid, os.WNOHANG)  # killed and reaped
+
+
+@pytest.mark.parametrize("mode", ["sampled", "continuous"])
+def test_runs_are_drawn_by_the_primed_child_the_serial_bytes(mode, tmp_path, monkeypatch):
+    """The primed child (forked before the flights) draws both figures, of streamed runs
+    from their closed files, of runs in memory from the variables sent: the serial path's
+    bytes; the command draws none of them."""
+    prepare([paper_scenario(1).with_settings(mode=mode)])
+    made_by = tmp_path / "pids"
+    made_by.mkdir()
+    _, serial = _paper_files(tmp_path / "serial", 1, monkeypatch, made_by, mode)
+    for p in made_by.iterdir():
+        p.unlink()
+    render = runs._render
+
+    def recorded(*args):
+        (made_by / f"_render-{os.getpid()}").touch()
+        return render(*args)
+
+    monkeypatch.setattr(runs, "_render", recorded)  # before the fork: the child's too
+    monkeypatch.setenv("FORMFLIGHT_THREADS", "2")
+    with runs.figures_primed():
+        results, primed = _paper_files(tmp_path / "primed", 2, monkeypatch, made_by, mode)
+        assert not runs._PRIMED  # taken by the drawing
+    drawers = {p.name.split("-")[1] for p in made_by.glob("_render-*")}
+    assert drawers and str(os.getpid()) not in drawers
+    _same_figures(serial, primed)
+    for ds in results:
+        ds.close()
+
+
+@pytest.mark.parametrize("mode", ["sampled", "continuous"])
+def test_run_primes_a_child_that_draws_the_figures(mode, tmp_path, monkeypatch):
+    """``formflight run`` forks the primed child first; it is waiting when the run flies,
+    and asked, answers and is reaped by the command's end (a streamed run: sent its file;
+    one in memory: sent its figure variables)."""
+    from click.testing import CliRunner
+
+    from formflight.cli.main import main
+
+    monkeypatch.setenv("FORMFLIGHT_THREADS", "2")
+    waiting = []
+    real = runs.fly_and_draw
+
+    def flying(*args):
+        waiting.append([child._forked._pid for child in runs._PRIMED])
+        return real(*args)
+
+    monkeypatch.setattr(runs, "fly_and_draw", flying)
+    paper = Path(__file__).resolve().parents[1] / "examples" / "paper.toml"
+    args = ["-q", "run", str(paper), "--mode", mode, "--duration", "1", "--out", str(tmp_path)]
+    result = CliRunner().invoke(main, [*args, "--force"])
+    assert result.exit_code == 0, result.output
+    assert (tmp_path / "paths.png").exists() and not runs._PRIMED
+    (pids,) = waiting
+    assert len(pids) == 1 and all(pids)
+    for pid in pids:  # asked, answered and reaped
+        with pytest.raises(ChildProcessError):
+            os.waitpid(pid, os.WNOHANG)

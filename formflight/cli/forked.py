@@ -26,9 +26,10 @@ import sys
 from collections.abc import Callable
 from os import _exit  # bound here: a caller that wraps os._exit (a benchmark) never runs in a child
 from types import TracebackType
-from typing import Generic, TypeVar
+from typing import Any, Generic, TypeVar
 
 T = TypeVar("T")
+A = TypeVar("A")
 
 log = logging.getLogger(__name__)
 
@@ -120,3 +121,88 @@ class Forked(Generic[T]):
         tb: TracebackType | None,
     ) -> None:
         self.cancel()
+
+
+class Primed(Generic[A, T]):
+    """``work(arg)`` computed in a child forked early, which runs ``prime()`` (imports, say)
+    on another core while the command goes on, then waits for ``arg`` (:meth:`send`).
+
+    :meth:`result` is :class:`Forked`'s: the value, or None when the child failed (the
+    caller then does the work). A child that is never sent its argument (the command
+    stopped, or :meth:`cancel`) reads the end of its pipe and leaves."""
+
+    def __init__(self, prime: Callable[[], Any], work: Callable[[A], T]) -> None:
+        read, write = os.pipe()
+
+        parent = os.getpid()
+
+        def child() -> T:
+            os.close(write)
+            _die_with(parent)
+            prime()
+            arg: A = pickle.loads(_read_exactly(read, int.from_bytes(_read_exactly(read, 8))))
+            os.close(read)
+            return work(arg)
+
+        self._forked: Forked[T] = Forked(child)
+        os.close(read)
+        self._write: int | None = write
+
+    def send(self, arg: A) -> None:
+        """Give the child its argument (once)."""
+        if self._write is None:
+            raise RuntimeError("a primed part is sent its argument once")
+        data = pickle.dumps(arg, protocol=pickle.HIGHEST_PROTOCOL)
+        # its length first: a process forked later shares the pipe, so its end is no sign
+        payload = memoryview(len(data).to_bytes(8) + data)
+        try:
+            while payload:
+                payload = payload[os.write(self._write, payload[:_CHUNK]) :]
+        except BrokenPipeError:  # the child is gone: result() says None
+            pass
+        finally:
+            self._close()
+
+    def result(self) -> T | None:
+        """The child's value, or None when it failed (the caller then does the work)."""
+        self._close()
+        return self._forked.result()
+
+    def cancel(self) -> None:
+        """Kill the child (when not yet reaped) and reap it."""
+        self._close()
+        self._forked.cancel()
+
+    def _close(self) -> None:
+        if self._write is not None:
+            os.close(self._write)
+            self._write = None
+
+
+def _die_with(parent: int) -> None:
+    """This child killed when ``parent`` ends (Linux's ``PR_SET_PDEATHSIG``), so that a
+    primed child whose command stopped (an error, ``--help``) does not prime on alone."""
+    import ctypes
+
+    try:
+        ctypes.CDLL(None, use_errno=True).prctl(_PR_SET_PDEATHSIG, int(signal.SIGKILL))
+    except (OSError, AttributeError):  # not Linux's libc: the pipe's end still ends it
+        return
+    if os.getppid() != parent:  # it ended before the call
+        _exit(1)
+
+
+#: prctl's option for the signal a process gets when its parent ends (linux/prctl.h)
+_PR_SET_PDEATHSIG = 1
+
+
+def _read_exactly(fd: int, size: int) -> bytes:
+    """``size`` bytes from ``fd``; the pipe's end before them leaves the child (never asked)."""
+    chunks, left = [], size
+    while left:
+        chunk = os.read(fd, min(left, _CHUNK))
+        if not chunk:
+            raise SystemExit(1)
+        chunks.append(chunk)
+        left -= len(chunk)
+    return b"".join(chunks)

@@ -101,6 +101,11 @@ QUICK_EXIT = frozenset({"paper", "run", "check"})
 WITHOUT_DASK = frozenset({"paper", "run", "check"})
 
 
+#: commands whose figures' child is forked before the command is imported
+#: (:func:`formflight.cli.runs.prime_figures`)
+FIGURES_PRIMED = frozenset({"paper", "run"})
+
+
 def _unloaded(*modules: str) -> bool:
     """Whether none of ``modules`` is imported yet (xarray caches what it found of dask)."""
     return not any(name in sys.modules for name in modules)
@@ -154,6 +159,10 @@ class _Commands(click.Group):
         self.ran = cmd_name
         if self.own_process and cmd_name in WITHOUT_DASK and _unloaded("dask", "xarray"):
             sys.modules["dask"] = None  # type: ignore[assignment]  # import dask: ImportError
+        if self.own_process and cmd_name in FIGURES_PRIMED:
+            from .runs import prime_figures
+
+            prime_figures()
         module, name, _ = COMMANDS[cmd_name]
         loaded = starting(cmd_name, lambda: importlib.import_module(f"{__package__}.{module}"))
         command = getattr(loaded, name)

@@ -18,6 +18,14 @@ bit (``tests/test_forked.py``); a child that fails is replaced by the command do
 part itself. Sampled runs stream their samples to a file as they fly: they are flown one
 at a time, then their figures are drawn side by side as above (errors by a child, paths by
 the command), from their variables loaded into memory first.
+
+``formflight paper`` and ``run`` start the drawing before anything else
+(:func:`figures_primed`): a child forked then imports matplotlib and draws both figures of
+a made-up run once (fonts and PDF writer set up) on the other core while the command
+reads, checks and flies. It is then sent the streamed runs' closed files (paths), or the
+figure variables of runs in memory (up to :data:`SEND_MAX_BYTES`), and draws as above (the
+paths itself, the errors by a child of its own) while the command serialises its own
+run's file; the command imports no matplotlib. The figures are the same bytes.
 """
 
 from __future__ import annotations
@@ -29,8 +37,9 @@ from contextlib import ExitStack, contextmanager
 from functools import partial
 from typing import TYPE_CHECKING, Any, TypeVar
 
+from ..cores import thread_count
 from .exits import doing
-from .forked import Forked, can_fork
+from .forked import Forked, Primed, can_fork
 from .waits import Wait
 
 if TYPE_CHECKING:
@@ -82,8 +91,9 @@ def fly_and_draw(
         if progress:
             log.info("simulating %s ...", scenarios[last].name)
         own = simulate_one(scenarios[last], progress)
-        for name in FIGURE_MODULES:  # while the children finish
-            importlib.import_module(name)
+        if not _PRIMED:
+            for name in FIGURE_MODULES:  # while the children finish
+                importlib.import_module(name)
         made: list[tuple[xr.Dataset, bytes]] = []
         for (lo, hi), child in zip(groups, forked):
             doing(f"simulating {', '.join(sc.name for sc in scenarios[lo:hi])}")
@@ -92,26 +102,130 @@ def fly_and_draw(
     from ..results.output import dataset_bytes
 
     with _drawing(progress):
-        # the command's own file is serialised beside the child's figure: the runs' part
-        # is then as long in the command as in the children
-        figures, own_file = _errors_beside(results, partial(dataset_bytes, own))
+        # the command's own file is serialised beside the figures: the runs' part is then
+        # as long in the command as in the children
+        primed = _ask_primed([_in_memory(ds) for ds in results])
+        figures = None
+        if primed is not None:
+            own_file = dataset_bytes(own)
+            figures = primed.result()
+        if figures is None:
+            figures, own_file = _errors_beside(results, partial(dataset_bytes, own))
     files = [*(data for _, data in made), own_file]
     _stage(outdir, [*((f"{stem}.nc", data) for stem, data in zip(stems, files)), *figures])
     return results
 
 
+#: the child drawing the figures, forked at the command's start (:func:`figures_primed`),
+#: until :func:`_ask_primed` takes it
+_PRIMED: list[Primed[list[Any], list[tuple[str, bytes]]]] = []
+#: the most bytes of figure variables sent to the primed child (larger runs, in memory,
+#: are drawn by a child forked then, which shares them)
+SEND_MAX_BYTES = 64 * 2**20
+
+
+def _prime() -> None:
+    """In the primed child before it is asked: what the figures need imported, and both
+    figures drawn once, in both formats, of a made-up run of three drones (matplotlib's
+    fonts, text layouts and PDF writer are set up on first use: 0.3 s of a first drawing)."""
+    for name in (*FIGURE_MODULES, "xarray", "h5netcdf"):
+        importlib.import_module(name)
+    import numpy as np
+    import xarray as xr
+
+    from ..results import cf, output, plotting  # noqa: F401  (forked before the command's imports)
+
+    t = np.linspace(0.0, 1.0, 3)
+    p = np.arange(27.0).reshape(3, 3, 3)
+    tiny = xr.Dataset(
+        {
+            "e": (("time", "drone", "axis"), np.exp(-p)),
+            "p": (("time", "drone", "axis"), p),
+            "p0": (("time", "axis"), p[:, 0]),
+            "formation_offset": (("drone", "axis"), p[0]),
+            "min_separation": ("time", np.ones(3)),
+            "closest_pair": (("time", "pair"), np.array([[1, 2]] * 3)),
+        },
+        coords={"time": t, "drone": np.arange(1, 4)},
+        attrs={"scenario_name": "warm-up"},
+    )
+    for stem in ("errors", "paths"):
+        _render(_plot(stem), [tiny])
+
+
+def _draw_these(items: list[Any]) -> list[tuple[str, bytes]]:
+    """The figures (:func:`_errors_beside`) of ``items``: closed result files' paths (their
+    figure variables read, as :func:`formflight.results.output.load_dataset` opens a file)
+    or datasets of those variables."""
+    import xarray as xr
+
+    from ..results import cf
+
+    results = []
+    for item in items:
+        if isinstance(item, str):
+            with xr.open_dataset(item, engine="h5netcdf", decode_times=False) as ds:
+                item = cf.elapsed_time(_in_memory(ds))
+        results.append(item)
+    return _errors_beside(results, lambda: None)[0]
+
+
+def _ask_primed(
+    items: list[Any],
+) -> Primed[list[Any], list[tuple[str, bytes]]] | None:
+    """The primed child (:func:`figures_primed`), sent ``items`` (:func:`_draw_these`); None
+    when there is none, or when datasets in ``items`` hold more than
+    :data:`SEND_MAX_BYTES`."""
+    sent = sum(item.nbytes for item in items if not isinstance(item, str))
+    if not _PRIMED or sent > SEND_MAX_BYTES:
+        return None
+    child = _PRIMED.pop()
+    child.send(items)
+    return child
+
+
+def prime_figures() -> None:
+    """Fork the figures' primed child now, with more than one core
+    (:func:`formflight.cores.thread_count`), unless there is one: the command line does
+    so for ``paper`` and ``run`` before it imports the command (and the engines), so that
+    the child primes itself while the command imports and reads; before any thread."""
+    if not _PRIMED and thread_count() > 1 and can_fork():
+        _PRIMED.append(Primed(_prime, _draw_these))
+
+
+@contextmanager
+def figures_primed() -> Iterator[None]:
+    """Within the block, with more than one core, the primed child (:func:`prime_figures`,
+    forked now if not yet) draws the figures (see the module's docstring); it is killed
+    at the block's end unless it was asked. Entered before any thread of the command's."""
+    prime_figures()
+    try:
+        yield
+    finally:
+        while _PRIMED:
+            _PRIMED.pop().cancel()
+
+
 def _draw(results: Sequence[xr.Dataset], cores: int) -> list[tuple[str, bytes]]:
     """The errors and paths figures of ``results``, each as PNG and PDF: with more than
-    one core, the errors figure by a forked child while the command draws the paths.
+    one core, by the primed child (:func:`figures_primed`: from the closed files of
+    streamed results, else sent their figure variables), else the errors figure by a
+    forked child while the command draws the paths.
 
     A streamed (sampled) result is a file opened lazily: the child, a copy of this
     process, shares its descriptor, so every variable the figures read
     (:data:`FIGURE_VARIABLES`) is loaded here first and the child reads no file."""
     if cores < 2 or not can_fork():
         return [*_render(_plot("errors"), results), *_render(_plot("paths"), results)]
+    views = [_in_memory(ds) for ds in results]
+    sources = [ds.encoding.get("source") for ds in results]
+    primed = _ask_primed(sources if all(isinstance(p, str) for p in sources) else views)
+    drawn = primed.result() if primed is not None else None
+    if drawn is not None:
+        return drawn
     for name in FIGURE_MODULES:  # imported once, here, for both processes
         importlib.import_module(name)
-    figures, _ = _errors_beside([_in_memory(ds) for ds in results], lambda: None)
+    figures, _ = _errors_beside(views, lambda: None)
     return figures
 
 

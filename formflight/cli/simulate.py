@@ -126,16 +126,18 @@ def paper(
     results/paper; a folder holding earlier results is refused unless --force.
     """
     from ..scenario.model import paper_scenario
+    from .runs import figures_primed
 
-    sets = [1, 2, 3] if gain_set == "all" else [int(gain_set)]
-    scenarios = [_settings(paper_scenario(g), kw, safety_radius) for g in sets]
-    _run_and_save(
-        scenarios,
-        [f"gain-set-{g}" for g in sets],
-        out or Path("results/paper"),
-        force,
-        not no_progress,
-    )
+    with figures_primed():  # before any thread of the command's
+        sets = [1, 2, 3] if gain_set == "all" else [int(gain_set)]
+        scenarios = [_settings(paper_scenario(g), kw, safety_radius) for g in sets]
+        _run_and_save(
+            scenarios,
+            [f"gain-set-{g}" for g in sets],
+            out or Path("results/paper"),
+            force,
+            not no_progress,
+        )
 
 
 log = logging.getLogger(__name__)
@@ -167,6 +169,21 @@ def run(
     the run's mode does not use (--rate in continuous mode, --rtol in sampled mode, ...)
     is refused.
     """
+    from .runs import figures_primed
+
+    with figures_primed():  # before any thread of the command's
+        _run_file(file, out, force, no_progress, safety_radius, kw)
+
+
+def _run_file(
+    file: Path,
+    out: Path | None,
+    force: bool,
+    no_progress: bool,
+    safety_radius: float | None,
+    kw: dict[str, Any],
+) -> None:
+    """:func:`run`'s work."""
     import numpy as np
 
     from ..engines.threads import thread_count

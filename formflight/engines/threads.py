@@ -10,8 +10,9 @@ the threads take one after another as they finish (:func:`over_ranges`): a threa
 shares its core with something else (the results writer, another process) does less of
 the work instead of holding the others up.
 
-The thread count is :func:`thread_count`: ``FORMFLIGHT_THREADS`` when set, else the CPUs
-this process may run on; :func:`compute_threads` sets it for a block (1: the serial path).
+The thread count is :func:`formflight.cores.thread_count`: ``FORMFLIGHT_THREADS`` when
+set, else the CPUs this process may run on; :func:`formflight.cores.compute_threads` sets
+it for a block (1: the serial path). Both are also importable from here.
 """
 
 from __future__ import annotations
@@ -20,10 +21,12 @@ import _thread
 import itertools
 import os
 import threading
-from collections.abc import Callable, Iterator
-from contextlib import contextmanager
-from contextvars import ContextVar
+from collections.abc import Callable
 from typing import Any
+
+from ..cores import THREADS_ENV as THREADS_ENV
+from ..cores import compute_threads as compute_threads
+from ..cores import thread_count as thread_count
 
 #: the smallest swarm whose ticks are cut into ranges for threads
 PARALLEL_MIN_DRONES = 512
@@ -31,51 +34,8 @@ PARALLEL_MIN_DRONES = 512
 CHUNKS_PER_THREAD = 4
 #: ... of at least this many drones' ticks (about 0.3 us each) or refreshes (about 10 us)
 CHUNK_DRONES, CHUNK_REFRESHES = 1024, 32
-#: environment variable of the default thread count
-THREADS_ENV = "FORMFLIGHT_THREADS"
-
-_threads: ContextVar[int | None] = ContextVar("formflight_threads", default=None)
-
 #: one piece of per-drone work for :func:`over_tasks`: ``work(lo, hi)``
 Task = tuple[Callable[[int, int], Any], int, int]
-
-
-def _cpus() -> int:
-    try:
-        return len(os.sched_getaffinity(0))
-    except AttributeError:  # not on Linux
-        return os.cpu_count() or 1
-
-
-def thread_count() -> int:
-    """Threads for the per-drone work: :func:`compute_threads`'s, else ``FORMFLIGHT_THREADS``,
-    else the CPUs this process may use."""
-    own = _threads.get()
-    if own is not None:
-        return own
-    text = os.environ.get(THREADS_ENV, "").strip()
-    if text:
-        try:
-            return max(1, int(text))
-        except ValueError:
-            raise ValueError(
-                f"{THREADS_ENV}={text!r} is not a whole number of threads; unset it or give "
-                "e.g. 1 or 2"
-            ) from None
-    return _cpus()
-
-
-@contextmanager
-def compute_threads(n: int | None) -> Iterator[None]:
-    """The thread count inside the ``with`` block (None: the default); results do not
-    depend on it."""
-    if n is not None and n < 1:
-        raise ValueError(f"threads = {n}: must be >= 1")
-    token = _threads.set(n)
-    try:
-        yield
-    finally:
-        _threads.reset(token)
 
 
 def ranges(n: int, threads: int) -> list[tuple[int, int]]:
