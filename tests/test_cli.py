@@ -149,3 +149,22 @@ def test_sampled_mode_from_the_cli(tmp_path):
     assert run.returncode == 0, run.stderr
     ds = load_dataset(tmp_path / "gain-set-3.nc")
     assert ds.attrs["mode"] == "sampled" and ds.attrs["rate_hz"] == 40.0
+
+
+@pytest.mark.parametrize(
+    "command", [["paper"], ["run", "examples/paper.toml"], ["check", "x.toml"]]
+)
+def test_a_bad_thread_count_in_the_environment_is_one_line_and_status_2(command, tmp_path):
+    """FORMFLIGHT_THREADS that is not a whole number: refused before any work, naming the
+    variable and the fix, for every command (no traceback, no figures' child left)."""
+    import os
+
+    env = {**os.environ, "FORMFLIGHT_THREADS": "two"}
+    root = Path(__file__).resolve().parents[1]
+    res = subprocess.run(
+        [sys.executable, "-m", "formflight", "-q", *command],
+        capture_output=True, text=True, env=env, cwd=root, timeout=120,
+    )  # fmt: skip
+    assert res.returncode == 2, res.stderr
+    assert "FORMFLIGHT_THREADS='two'" in res.stderr and "unset it" in res.stderr
+    assert "Traceback" not in res.stderr

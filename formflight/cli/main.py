@@ -15,6 +15,7 @@ from typing import Any
 
 import click
 
+from ..cores import thread_count
 from .exits import starting
 from .logs import command_logging, level_for
 
@@ -159,6 +160,10 @@ class _Commands(click.Group):
         self.ran = cmd_name
         if self.own_process and cmd_name in WITHOUT_DASK and _unloaded("dask", "xarray"):
             sys.modules["dask"] = None  # type: ignore[assignment]  # import dask: ImportError
+        try:  # the environment's thread count, read by most commands: refused here, once
+            thread_count()
+        except ValueError as exc:
+            raise click.UsageError(str(exc)) from None
         if self.own_process and cmd_name in FIGURES_PRIMED:
             from .runs import prime_figures
 
