@@ -10,6 +10,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from formflight.core.assumptions import unreachable
+from formflight.core.graph import Graph
 from formflight.errors import ScenarioError
 from formflight.scenario import generators as gen
 from formflight.scenario import parse_document
@@ -233,3 +234,46 @@ def test_random_generator_in_a_file_is_reproducible():
     np.testing.assert_array_equal(a, b)
     assert unreachable(a) == []
     assert a[2, 0] == 1.0 and a[1:, 0].sum() == 1.0  # only drone 2 hears the leader
+
+
+@pytest.mark.parametrize(
+    ("graph", "field", "said"),
+    [
+        (  # a generator's edge that an explicit edge made first
+            {"edges": [[2, 1]], "generator": {"kind": "knn", "k": 2}, "leader_to": [1]},
+            "graph.generator",
+            "duplicate edge 2 -> 1 (already made by graph.edges[0])",
+        ),
+        (  # two generators making one edge
+            {"generator": [{"kind": "knn", "k": 1}, {"kind": "chain"}], "leader_to": [1]},
+            "graph.generator[1]",
+            "(already made by graph.generator[0])",
+        ),
+        (  # the leader's edge made again by leader_to
+            {"edges": [[0, 1]], "generator": {"kind": "knn", "k": 2}, "leader_to": [1]},
+            "graph.leader_to[0]",
+            "duplicate edge 0 -> 1 (already made by graph.edges[0])",
+        ),
+    ],
+)
+def test_a_duplicate_edge_names_the_field_that_made_it_first(graph, field, said):
+    """Edges of a generator (gathered as arrays) and single ones share one check: the
+    first duplicate, in the order the fields are read, names both fields."""
+    doc = _doc()
+    doc["graph"] = graph
+    with pytest.raises(ScenarioError) as err:
+        parse_document(doc)
+    assert field in str(err.value) and said in str(err.value)
+
+
+def test_a_knn_generator_in_a_file_gives_the_edges_of_gen_knn():
+    """The file's knn generator (arrays) makes exactly :func:`gen.knn`'s edges, both ways
+    too, and the leader's."""
+    for both in (False, True):
+        doc = _doc()
+        doc["graph"] = {"generator": {"kind": "knn", "k": 2, "bidirectional": both},
+                        "leader_to": [1]}  # fmt: skip
+        spec = parse_document(doc)
+        n = spec.n_drones
+        want = [*gen.knn(range(1, n + 1), spec.formation, 2, 1.0, both), (0, 1, 1.0)]
+        assert spec.scenario().graph.edges == Graph.from_edges(n, want).edges

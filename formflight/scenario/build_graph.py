@@ -93,7 +93,9 @@ def _generated(
     points: np.ndarray,
     roots: Sequence[int],
     made: int = 0,
-) -> list[tuple[int, int, float]]:
+) -> list[tuple[int, int, float]] | tuple[np.ndarray, np.ndarray]:
+    """The edges the generator table ``m`` makes: a list, or (knn) arrays ``(from, to)``
+    of weight ``m.weight``."""
     given = m.model_fields_set
     for key, kinds in _GEN_ONLY.items():
         if key in given and m.kind not in kinds:
@@ -127,7 +129,7 @@ def _generated(
                 join(path, "k"),
                 f"must be <= {len(nodes) - 1} (the other drones of the generator), got {m.k}",
             )
-        return gen.knn(nodes, points, m.k, w, both)
+        return gen.knn_arrays(nodes, points, m.k, both)
     for key in ("p", "seed"):
         if key not in given:
             raise ctx.error(join(path, key), "is required for kind 'random'")
@@ -144,28 +146,66 @@ def _generated(
 
 
 class _Edges:
-    """The edges being gathered, with the field that made each edge."""
+    """The edges being gathered in order, with the field that made each edge: one at a
+    time (:meth:`add`) or a generator's all at once (:meth:`add_block`)."""
 
     def __init__(self, ctx: Ctx, n: int) -> None:
         self.ctx = ctx
         self.n = n
-        self.weights: list[float] = []
-        self.origin: dict[tuple[int, int], str] = {}
+        #: (from, to, weight, field) in order: single edges, or a generator's arrays
+        self._parts: list[tuple[Any, Any, Any, str]] = []
+        self._keys: set[int] = set()  # from * (n + 1) + to of every edge so far
+        self.from_leader = False
+
+    def __len__(self) -> int:
+        return len(self._keys)
 
     def add(self, src: int, dst: int, w: float, path: str) -> None:
-        if (src, dst) in self.origin:
-            first = self.origin[(src, dst)]
-            also = "" if first == path else f" (already made by {first})"
-            raise self.ctx.error(path, f"duplicate edge {src} -> {dst}{also}; give each edge once")
-        self.origin[(src, dst)] = path
-        self.weights.append(w)
+        key = src * (self.n + 1) + dst
+        if key in self._keys:
+            self._duplicate([(src, dst)], path)
+        self._keys.add(key)
+        self._parts.append((src, dst, w, path))
+        self.from_leader |= src == 0
+
+    def add_block(self, src: np.ndarray, dst: np.ndarray, w: float, path: str) -> None:
+        """The edges ``src[k] -> dst[k]`` (E,) of weight ``w``, made by the field ``path``."""
+        keys = (src * (self.n + 1) + dst).tolist()
+        fresh = set(keys)
+        if len(fresh) != len(keys) or not self._keys.isdisjoint(fresh):
+            self._duplicate(list(zip(src.tolist(), dst.tolist())), path)
+        self._keys |= fresh
+        self._parts.append((src, dst, np.full(src.size, float(w)), path))
+        self.from_leader |= bool((src == 0).any())
+
+    def _duplicate(self, pairs: list[tuple[int, int]], path: str) -> None:
+        """Raise for the first of ``pairs`` (made by ``path``) that is an edge already,
+        naming the field that made it first."""
+        made: dict[tuple[int, int], str] = {}
+        for src, dst, _, field in self._parts:
+            for pair in zip(np.atleast_1d(src).tolist(), np.atleast_1d(dst).tolist()):
+                made.setdefault(pair, field)
+        for pair in pairs:
+            if pair in made:
+                first = made[pair]
+                also = "" if first == path else f" (already made by {first})"
+                edge = f"{pair[0]} -> {pair[1]}"
+                raise self.ctx.error(path, f"duplicate edge {edge}{also}; give each edge once")
+            made[pair] = path
+        raise AssertionError("no duplicate edge found")  # pragma: no cover
 
     def graph(self) -> Graph:
         """The edges as a :class:`Graph` (Assumption 1 is checked by the caller)."""
-        pairs = np.array(list(self.origin), dtype=np.int64).reshape(-1, 2)
-        return Graph.from_arrays(
-            self.n, pairs[:, 0], pairs[:, 1], np.array(self.weights), require_reachable=False
+        src, dst, w = (
+            np.concatenate([np.atleast_1d(np.asarray(p[k])) for p in self._parts])
+            if self._parts
+            else np.empty(0)
+            for k in range(3)
         )
+        return Graph.from_arrays(
+            self.n, src.astype(np.int64), dst.astype(np.int64), w.astype(float),
+            require_reachable=False,
+        )  # fmt: skip
 
 
 def _generator_tables(ctx: Ctx, g: Any) -> list[tuple[Any, str]]:
@@ -215,10 +255,13 @@ def build_graph(ctx: Ctx, m: GraphModel, n: int, points: np.ndarray) -> tuple[Gr
     if m.generator is not None:
         for data, path in _generator_tables(ctx, m.generator):
             gm = validate_model(GeneratorModel, data, path, ctx.source)
-            made = len(edges.origin)
-            for src, dst, w in _generated(ctx, gm, path, n, points, leader_to, made):
-                edges.add(src, dst, w, path)
-        if not leader_to and not any(s == 0 for s, _ in edges.origin):
+            made = _generated(ctx, gm, path, n, points, leader_to, len(edges))
+            if isinstance(made, tuple):  # knn: arrays
+                edges.add_block(*made, gm.weight, path)
+            else:
+                for src, dst, w in made:
+                    edges.add(src, dst, w, path)
+        if not leader_to and not edges.from_leader:
             raise ctx.error(
                 "graph.leader_to",
                 "is required with a generator: list the drones "

@@ -69,16 +69,27 @@ def knn(
     the work is ``O(N log N)`` for points in general position (``O(N^2)`` only where
     hundreds of points tie in distance around one).
     """
+    src, dst = knn_arrays(nodes, points, k, bidirectional)
+    return [(a, b, weight) for a, b in zip(src.tolist(), dst.tolist())]
+
+
+def knn_arrays(
+    nodes: Sequence[int], points: np.ndarray, k: int, bidirectional: bool = False
+) -> tuple[np.ndarray, np.ndarray]:
+    """:func:`knn`'s edges as arrays ``(from, to)`` (E,) int64, in its order (a file's
+    generator of 10,000 drones made its 40,000 edges as tuples in 0.1 s)."""
     idx = np.array([int(i) for i in nodes], dtype=np.int64)
     P = np.asarray(points, float)[idx - 1]
     k = min(k, idx.size - 1)
     if k <= 0:
-        return []
+        return np.empty(0, np.int64), np.empty(0, np.int64)
     order = _knn_order(P, idx, k)  # (M, k) positions into idx, nearest first
-    edges = [
-        (int(j), int(i), weight) for i, row in zip(idx.tolist(), idx[order]) for j in row.tolist()
-    ]
-    return _both_ways(edges) if bidirectional else edges
+    src, dst = idx[order].ravel(), np.repeat(idx, k)
+    if bidirectional:  # each reverse not already an edge, in the edges' order (as _both_ways)
+        top = int(idx.max()) + 1
+        back = ~np.isin(dst * top + src, src * top + dst)
+        src, dst = np.concatenate([src, dst[back]]), np.concatenate([dst, src[back]])
+    return src, dst
 
 
 #: how far apart a k-d tree's distance and ``np.linalg.norm``'s may be, relative (a few
