@@ -1,9 +1,9 @@
 """How many threads formflight's per-drone work uses (:mod:`formflight.engines.threads`
 spreads it): ``FORMFLIGHT_THREADS`` when set, else the CPUs this process may run on.
 
-On the lowest floor, importing nothing of formflight's: ``formflight paper`` and ``run``
-read it before they import the engines, to fork their figures' child first
-(:func:`formflight.cli.runs.figures_primed`)."""
+On the lowest floor, importing nothing of formflight's: the command line reads it before
+``formflight run`` (or ``paper``) imports the engines, to fork the figures' child first
+(:func:`formflight.cli.runs.prime_figures`)."""
 
 from __future__ import annotations
 

@@ -179,7 +179,7 @@ def test_runs_are_drawn_by_the_primed_child_the_serial_bytes(mode, tmp_path, mon
 
     monkeypatch.setattr(runs, "_render", recorded)  # before the fork: the child's too
     monkeypatch.setenv("FORMFLIGHT_THREADS", "2")
-    with runs.figures_primed():
+    with runs.figures_primed("run"):
         results, primed = _paper_files(tmp_path / "primed", 2, monkeypatch, made_by, mode)
         assert not runs._PRIMED  # taken by the drawing
     drawers = {p.name.split("-")[1] for p in made_by.glob("_render-*")}
@@ -189,16 +189,29 @@ def test_runs_are_drawn_by_the_primed_child_the_serial_bytes(mode, tmp_path, mon
         ds.close()
 
 
-@pytest.mark.parametrize("mode", ["sampled", "continuous"])
-def test_run_primes_a_child_that_draws_the_figures(mode, tmp_path, monkeypatch):
-    """``formflight run`` forks the primed child first; it is waiting when the run flies,
-    and asked, answers and is reaped by the command's end (a streamed run: sent its file;
-    one in memory: sent its figure variables)."""
+@pytest.mark.parametrize(
+    ("args", "threads", "primed"),
+    [
+        (["run", "examples/paper.toml", "--mode", "sampled"], 2, 1),
+        (["run", "examples/paper.toml", "--mode", "continuous"], 2, 1),
+        (["paper", "--gain-set", "1"], 2, 0),  # its runs' children have the cores
+        (["paper", "--gain-set", "1"], 4, 1),
+        (["run", "examples/paper.toml"], 1, 0),
+    ],
+)
+def test_a_primed_child_draws_the_figures_given_the_cores(
+    args, threads, primed, tmp_path, monkeypatch
+):
+    """``formflight run`` forks the primed child first (``paper`` from
+    ``PRIME_FROM_CORES["paper"]`` cores); it is waiting when the runs fly, and is asked,
+    answers and is reaped by the command's end (a streamed run: sent its file; one in
+    memory: sent its figure variables)."""
     from click.testing import CliRunner
 
     from formflight.cli.main import main
 
-    monkeypatch.setenv("FORMFLIGHT_THREADS", "2")
+    monkeypatch.setenv("FORMFLIGHT_THREADS", str(threads))
+    monkeypatch.chdir(Path(__file__).resolve().parents[1])
     waiting = []
     real = runs.fly_and_draw
 
@@ -207,13 +220,12 @@ def test_run_primes_a_child_that_draws_the_figures(mode, tmp_path, monkeypatch):
         return real(*args)
 
     monkeypatch.setattr(runs, "fly_and_draw", flying)
-    paper = Path(__file__).resolve().parents[1] / "examples" / "paper.toml"
-    args = ["-q", "run", str(paper), "--mode", mode, "--duration", "1", "--out", str(tmp_path)]
-    result = CliRunner().invoke(main, [*args, "--force"])
+    more = ["--duration", "1", "--out", str(tmp_path), "--force"]
+    result = CliRunner().invoke(main, ["-q", *args, *more])
     assert result.exit_code == 0, result.output
     assert (tmp_path / "paths.png").exists() and not runs._PRIMED
     (pids,) = waiting
-    assert len(pids) == 1 and all(pids)
+    assert len(pids) == primed and all(pids)
     for pid in pids:  # asked, answered and reaped
         with pytest.raises(ChildProcessError):
             os.waitpid(pid, os.WNOHANG)

@@ -102,7 +102,7 @@ QUICK_EXIT = frozenset({"paper", "run", "check"})
 WITHOUT_DASK = frozenset({"paper", "run", "check"})
 
 
-#: commands whose figures' child is forked before the command is imported
+#: commands whose figures' child may be forked before the command is imported
 #: (:func:`formflight.cli.runs.prime_figures`)
 FIGURES_PRIMED = frozenset({"paper", "run"})
 
@@ -167,7 +167,7 @@ class _Commands(click.Group):
         if self.own_process and cmd_name in FIGURES_PRIMED:
             from .runs import prime_figures
 
-            prime_figures()
+            prime_figures(cmd_name)
         module, name, _ = COMMANDS[cmd_name]
         loaded = starting(cmd_name, lambda: importlib.import_module(f"{__package__}.{module}"))
         command = getattr(loaded, name)

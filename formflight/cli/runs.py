@@ -19,8 +19,9 @@ part itself. Sampled runs stream their samples to a file as they fly: they are f
 at a time, then their figures are drawn side by side as above (errors by a child, paths by
 the command), from their variables loaded into memory first.
 
-``formflight paper`` and ``run`` start the drawing before anything else
-(:func:`figures_primed`): a child forked then imports matplotlib and draws both figures of
+``formflight run`` (and ``paper`` from 4 cores, :data:`PRIME_FROM_CORES`) starts the
+drawing before anything else (:func:`figures_primed`): a child forked then imports
+matplotlib and draws both figures of
 a made-up run once (fonts and PDF writer set up) on the other core while the command
 reads, checks and flies. It is then sent the streamed runs' closed files (paths), or the
 figure variables of runs in memory (up to :data:`SEND_MAX_BYTES`), and draws as above (the
@@ -184,21 +185,30 @@ def _ask_primed(
     return child
 
 
-def prime_figures() -> None:
-    """Fork the figures' primed child now, with more than one core
-    (:func:`formflight.cores.thread_count`), unless there is one: the command line does
-    so for ``paper`` and ``run`` before it imports the command (and the engines), so that
-    the child primes itself while the command imports and reads; before any thread."""
-    if not _PRIMED and thread_count() > 1 and can_fork():
+#: the fewest cores (:func:`formflight.cores.thread_count`) with which a command's
+#: figures are drawn by a primed child: ``run`` flies one run, on the other core while
+#: the child primes itself; ``paper``'s three runs share the cores with their forked
+#: children, whose flights the child's priming slowed as much as it saved on 2 cores
+#: (``farm-bench``: 4.61 s against 4.59 s without)
+PRIME_FROM_CORES = {"run": 2, "paper": 4}
+
+
+def prime_figures(command: str) -> None:
+    """Fork the figures' primed child for ``command`` now, with at least
+    :data:`PRIME_FROM_CORES` cores, unless there is one: the command line does so before
+    it imports the command (and the engines), so that the child primes itself while the
+    command imports and reads; before any thread."""
+    if not _PRIMED and thread_count() >= PRIME_FROM_CORES[command] and can_fork():
         _PRIMED.append(Primed(_prime, _draw_these))
 
 
 @contextmanager
-def figures_primed() -> Iterator[None]:
-    """Within the block, with more than one core, the primed child (:func:`prime_figures`,
-    forked now if not yet) draws the figures (see the module's docstring); it is killed
-    at the block's end unless it was asked. Entered before any thread of the command's."""
-    prime_figures()
+def figures_primed(command: str) -> Iterator[None]:
+    """Within the block, the primed child of ``command`` (:func:`prime_figures`, forked
+    now if not yet and there are the cores) draws the figures (see the module's
+    docstring); it is killed at the block's end unless it was asked. Entered before any
+    thread of the command's."""
+    prime_figures(command)
     try:
         yield
     finally:

@@ -128,7 +128,7 @@ def paper(
     from ..scenario.model import paper_scenario
     from .runs import figures_primed
 
-    with figures_primed():  # before any thread of the command's
+    with figures_primed("paper"):  # before any thread of the command's
         sets = [1, 2, 3] if gain_set == "all" else [int(gain_set)]
         scenarios = [_settings(paper_scenario(g), kw, safety_radius) for g in sets]
         _run_and_save(
@@ -171,7 +171,7 @@ def run(
     """
     from .runs import figures_primed
 
-    with figures_primed():  # before any thread of the command's
+    with figures_primed("run"):  # before any thread of the command's
         _run_file(file, out, force, no_progress, safety_radius, kw)
 
 
