@@ -227,15 +227,16 @@ def _draw(results: Sequence[xr.Dataset], cores: int) -> list[tuple[str, bytes]]:
     (:data:`FIGURE_VARIABLES`) is loaded here first and the child reads no file."""
     if cores < 2 or not can_fork():
         return [*_render(_plot("errors"), results), *_render(_plot("paths"), results)]
-    views = [_in_memory(ds) for ds in results]
     sources = [ds.encoding.get("source") for ds in results]
-    primed = _ask_primed(sources if all(isinstance(p, str) for p in sources) else views)
+    closed = all(isinstance(p, str) for p in sources)
+    views = None if closed else [_in_memory(ds) for ds in results]  # (the child reads files)
+    primed = _ask_primed(sources if views is None else views)
     drawn = primed.result() if primed is not None else None
     if drawn is not None:
         return drawn
     for name in FIGURE_MODULES:  # imported once, here, for both processes
         importlib.import_module(name)
-    figures, _ = _errors_beside(views, lambda: None)
+    figures, _ = _errors_beside(views or [_in_memory(ds) for ds in results], lambda: None)
     return figures
 
 
