@@ -229,3 +229,24 @@ def test_a_primed_child_draws_the_figures_given_the_cores(
     for pid in pids:  # asked, answered and reaped
         with pytest.raises(ChildProcessError):
             os.waitpid(pid, os.WNOHANG)
+
+
+def test_runs_larger_than_the_primed_child_takes_are_drawn_as_without_it(tmp_path, monkeypatch):
+    """Figure variables over ``SEND_MAX_BYTES``: the command draws (paths) beside a child
+    forked then (errors), sharing them, the serial bytes; the primed child is not asked."""
+    prepare([paper_scenario(1).with_settings(mode="sampled")])
+    made_by = tmp_path / "pids"
+    made_by.mkdir()
+    _, serial = _paper_files(tmp_path / "serial", 1, monkeypatch, made_by, "sampled")
+    for p in made_by.iterdir():
+        p.unlink()
+    monkeypatch.setenv("FORMFLIGHT_THREADS", "2")
+    with runs.figures_primed("run"):
+        primed = list(runs._PRIMED)
+        monkeypatch.setattr(runs, "SEND_MAX_BYTES", 0)
+        results, drawn = _paper_files(tmp_path / "big", 2, monkeypatch, made_by, "sampled")
+        assert runs._PRIMED == primed  # not taken
+    assert f"_render-{os.getpid()}" in {p.name for p in made_by.glob("_render-*")}
+    _same_figures(serial, drawn)
+    for ds in results:
+        ds.close()

@@ -21,12 +21,12 @@ the command), from their variables loaded into memory first.
 
 ``formflight run`` (and ``paper`` from 4 cores, :data:`PRIME_FROM_CORES`) starts the
 drawing before anything else (:func:`figures_primed`): a child forked then imports
-matplotlib and draws both figures of
-a made-up run once (fonts and PDF writer set up) on the other core while the command
-reads, checks and flies. It is then sent the streamed runs' closed files (paths), or the
-figure variables of runs in memory (up to :data:`SEND_MAX_BYTES`), and draws as above (the
-paths itself, the errors by a child of its own) while the command serialises its own
-run's file; the command imports no matplotlib. The figures are the same bytes.
+matplotlib and draws both figures of a made-up run once (fonts and PDF writer set up) on
+the other core while the command reads, checks and flies. It is then sent the streamed
+runs' closed files (paths), or the figure variables of runs in memory (either up to
+:data:`SEND_MAX_BYTES` of them), and draws as above (the paths itself, the errors by a
+child of its own) while the command serialises its own run's file; the command imports
+no matplotlib. The figures are the same bytes.
 """
 
 from __future__ import annotations
@@ -105,7 +105,7 @@ def fly_and_draw(
     with _drawing(progress):
         # the command's own file is serialised beside the figures: the runs' part is then
         # as long in the command as in the children
-        primed = _ask_primed([_in_memory(ds) for ds in results])
+        primed = _ask_primed([_in_memory(ds) for ds in results], results)
         figures = None
         if primed is not None:
             own_file = dataset_bytes(own)
@@ -120,8 +120,9 @@ def fly_and_draw(
 #: the child drawing the figures, forked at the command's start (:func:`figures_primed`),
 #: until :func:`_ask_primed` takes it
 _PRIMED: list[Primed[list[Any], list[tuple[str, bytes]]]] = []
-#: the most bytes of figure variables sent to the primed child (larger runs, in memory,
-#: are drawn by a child forked then, which shares them)
+#: the most bytes of figure variables the primed child is sent or reads from files:
+#: larger runs are drawn as without it, by a child forked then, which shares them (10,000
+#: drones x 100 s: 0.5 GB of ``p`` and ``e``, read again from the file in 0.7 s more)
 SEND_MAX_BYTES = 64 * 2**20
 
 
@@ -172,13 +173,14 @@ def _draw_these(items: list[Any]) -> list[tuple[str, bytes]]:
 
 
 def _ask_primed(
-    items: list[Any],
+    items: list[Any], results: Sequence[xr.Dataset]
 ) -> Primed[list[Any], list[tuple[str, bytes]]] | None:
-    """The primed child (:func:`figures_primed`), sent ``items`` (:func:`_draw_these`); None
-    when there is none, or when datasets in ``items`` hold more than
-    :data:`SEND_MAX_BYTES`."""
-    sent = sum(item.nbytes for item in items if not isinstance(item, str))
-    if not _PRIMED or sent > SEND_MAX_BYTES:
+    """The primed child (:func:`figures_primed`), sent ``items`` (:func:`_draw_these`) for
+    ``results``; None when there is none, or when the figure variables of ``results``
+    hold more than :data:`SEND_MAX_BYTES`."""
+    names = FIGURE_VARIABLES
+    size = sum(ds[v].nbytes for ds in results for v in names if v in ds.variables)
+    if not _PRIMED or size > SEND_MAX_BYTES:
         return None
     child = _PRIMED.pop()
     child.send(items)
@@ -230,7 +232,7 @@ def _draw(results: Sequence[xr.Dataset], cores: int) -> list[tuple[str, bytes]]:
     sources = [ds.encoding.get("source") for ds in results]
     closed = all(isinstance(p, str) for p in sources)
     views = None if closed else [_in_memory(ds) for ds in results]  # (the child reads files)
-    primed = _ask_primed(sources if views is None else views)
+    primed = _ask_primed(sources if views is None else views, results)
     drawn = primed.result() if primed is not None else None
     if drawn is not None:
         return drawn
