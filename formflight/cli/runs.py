@@ -105,7 +105,7 @@ def fly_and_draw(
     with _drawing(progress):
         # the command's own file is serialised beside the figures: the runs' part is then
         # as long in the command as in the children
-        primed = _ask_primed([_in_memory(ds) for ds in results], results)
+        primed = _ask_primed(results)
         figures = None
         if primed is not None:
             own_file = dataset_bytes(own)
@@ -157,33 +157,28 @@ def _prime() -> None:
 
 def _draw_these(items: list[Any]) -> list[tuple[str, bytes]]:
     """The figures (:func:`_errors_beside`) of ``items``: closed result files' paths (their
-    figure variables read, as :func:`formflight.results.output.load_dataset` opens a file)
-    or datasets of those variables."""
-    import xarray as xr
+    figure variables read) or datasets of those variables."""
+    from ..results.output import load_dataset
 
-    from ..results import cf
-
-    results = []
-    for item in items:
-        if isinstance(item, str):
-            with xr.open_dataset(item, engine="h5netcdf", decode_times=False) as ds:
-                item = cf.elapsed_time(_in_memory(ds))
-        results.append(item)
+    results = [load_dataset(x, FIGURE_VARIABLES) if isinstance(x, str) else x for x in items]
     return _errors_beside(results, lambda: None)[0]
 
 
 def _ask_primed(
-    items: list[Any], results: Sequence[xr.Dataset]
+    results: Sequence[xr.Dataset],
 ) -> Primed[list[Any], list[tuple[str, bytes]]] | None:
-    """The primed child (:func:`figures_primed`), sent ``items`` (:func:`_draw_these`) for
-    ``results``; None when there is none, or when the figure variables of ``results``
-    hold more than :data:`SEND_MAX_BYTES`."""
+    """The primed child (:func:`figures_primed`), sent ``results`` (:func:`_draw_these`):
+    their closed files' paths when every one is a closed file (a stream's), else their
+    figure variables; None when there is none, or when those variables hold more than
+    :data:`SEND_MAX_BYTES`."""
     names = FIGURE_VARIABLES
     size = sum(ds[v].nbytes for ds in results for v in names if v in ds.variables)
     if not _PRIMED or size > SEND_MAX_BYTES:
         return None
+    sources = [ds.encoding.get("source") for ds in results]
+    closed = all(isinstance(p, str) for p in sources)
     child = _PRIMED.pop()
-    child.send(items)
+    child.send(sources if closed else [_in_memory(ds) for ds in results])
     return child
 
 
@@ -229,16 +224,13 @@ def _draw(results: Sequence[xr.Dataset], cores: int) -> list[tuple[str, bytes]]:
     (:data:`FIGURE_VARIABLES`) is loaded here first and the child reads no file."""
     if cores < 2 or not can_fork():
         return [*_render(_plot("errors"), results), *_render(_plot("paths"), results)]
-    sources = [ds.encoding.get("source") for ds in results]
-    closed = all(isinstance(p, str) for p in sources)
-    views = None if closed else [_in_memory(ds) for ds in results]  # (the child reads files)
-    primed = _ask_primed(sources if views is None else views, results)
+    primed = _ask_primed(results)
     drawn = primed.result() if primed is not None else None
     if drawn is not None:
         return drawn
     for name in FIGURE_MODULES:  # imported once, here, for both processes
         importlib.import_module(name)
-    figures, _ = _errors_beside(views or [_in_memory(ds) for ds in results], lambda: None)
+    figures, _ = _errors_beside([_in_memory(ds) for ds in results], lambda: None)
     return figures
 
 

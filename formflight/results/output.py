@@ -496,10 +496,14 @@ def dataset_bytes(ds: xr.Dataset) -> bytes:
     return bytes(data)
 
 
-def load_dataset(path: str | os.PathLike[str]) -> xr.Dataset:
-    """Read a result file written by formflight (fully into memory; times in s from the
-    start of the flight, older files' placeholder dates too: :func:`cf.elapsed_time`)."""
+def load_dataset(
+    path: str | os.PathLike[str], variables: Sequence[str] | None = None
+) -> xr.Dataset:
+    """Read a result file written by formflight into memory: every variable, or those of
+    ``variables`` it has (with the coordinates); times in s from the start of the flight,
+    older files' placeholder dates too (:func:`cf.elapsed_time`)."""
     import xarray as xr
 
     with xr.open_dataset(path, engine="h5netcdf", decode_times=False) as ds:
-        return cf.elapsed_time(ds.load())
+        kept = ds if variables is None else ds[[v for v in variables if v in ds.variables]]
+        return cf.elapsed_time(kept.load())
