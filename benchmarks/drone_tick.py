@@ -28,6 +28,7 @@ from __future__ import annotations
 import argparse
 import json
 import os
+import resource
 import subprocess
 import sys
 import tempfile
@@ -211,6 +212,7 @@ def fly(args: argparse.Namespace) -> dict[str, Any]:
     from formflight.blas import single_threaded
     from formflight.runtime.child import _drone, _RejectionLog, _Wiring
     from formflight.runtime.datagram import DatagramTransport
+    from formflight.runtime.lean import lean_drone, lean_reason
     from formflight.runtime.loops import StopFlag, drone_loop
     from formflight.runtime.messages import Codec
     from formflight.runtime.spec import connections, node_keys
@@ -219,12 +221,13 @@ def fly(args: argparse.Namespace) -> dict[str, Any]:
     sc = _scenario(args.n, args.duration, args.rate)
     i = args.drone
     key = os.urandom(32)
-    udp = args.transport == "udp"
+    lean = args.transport == "lean"
+    udp = args.transport in ("udp", "lean")
     feed_port, own_port = _ports(udp)
     feeder = subprocess.Popen(
         [
             *(sys.executable, __file__, "--feed", "--port", str(feed_port)),
-            *("--transport", args.transport, "--drone-port", str(own_port)),
+            *("--transport", "udp" if udp else "zenoh", "--drone-port", str(own_port)),
             *("--n", str(args.n), "--drone", str(i), "--duration", str(args.duration)),
             *("--rate", str(args.rate)),
         ],
@@ -293,10 +296,25 @@ def fly(args: argparse.Namespace) -> dict[str, Any]:
         feeder.stdin.write(f"START {epoch!r}\n")
         feeder.stdin.flush()
         time.sleep(max(0.0, epoch - time.time() - 0.05))
+        compiled = lean_drone(node) if lean else None
+        if lean and compiled is None:
+            raise SystemExit(f"drone {i} cannot fly the lean period: {lean_reason(node)}")
+        if compiled is not None:
+            parts.wrap(compiled, "_run", "compiled periods")
+            parts.wrap(compiled, "_settle", "rare work (refresh, links, refusals)")
+            parts.wrap(compiled, "drain_receipts", "receipts log")
         parts.on = True
         before = _threads()
-        drone_loop(node, epoch, n_ticks, 0, StopFlag())
+        waits = resource.getrusage(resource.RUSAGE_SELF)
+        if compiled is not None:  # one compiled call a period: the parts are inside it
+            compiled.fly(epoch, n_ticks, 0, StopFlag())
+            from formflight.kernels.lean import WAITS
+
+            print(f"# lean: {compiled.w.counts[WAITS]} waits for the state", flush=True)
+        else:
+            drone_loop(node, epoch, n_ticks, 0, StopFlag())
         after = _threads()
+        waited = resource.getrusage(resource.RUSAGE_SELF)
         parts.on = False
     result = json.loads(feeder.stdout.readline())
     feeder.wait()
@@ -325,6 +343,8 @@ def fly(args: argparse.Namespace) -> dict[str, Any]:
         "session_s": session_s,
         "node_s": node_s,
         "rss_mib": _rss_mib(),
+        "wakeups": (waited.ru_nvcsw - waits.ru_nvcsw) / (n_ticks + 1),
+        "preempted": (waited.ru_nivcsw - waits.ru_nivcsw) / (n_ticks + 1),
         "dial": dial,
         "heard_by": heard_by,
     }
@@ -354,6 +374,8 @@ ROWS = [
     ("tick log", 2),
     ("encode", 2),
     ("put", 2),
+    ("compiled periods", 1),
+    ("rare work (refresh, links, refusals)", 1),
 ]
 ZENOH_ROWS = [("deliver", 1), ("decode", 2), ("gate", 2)]
 
@@ -362,6 +384,7 @@ def _column(r: dict[str, Any]) -> list[float]:
     """One result's figures, in the order of :func:`report`'s rows."""
     th, pu = r["threads_us"], r["parts_us"]
     loop = th["main"] - pu["state wait"] - pu["tick"]
+    loop -= pu.get("compiled periods", 0.0) + pu.get("rare work (refresh, links, refusals)", 0.0)
     col = [sum(th.values()), th["main"]]
     col += [pu.get(name, 0.0) for name, _ in ROWS]
     col += [loop, th["zenoh"]]
@@ -384,18 +407,20 @@ def report(results: list[dict[str, Any]]) -> str:
             f"{r['refreshes']} gain refreshes, {r['late_states']} with an older state; the "
             f"feeder got {r['received_by_feeder']}; RSS {r['rss_mib']:.0f} MiB; transport "
             f"opened in {r['session_s'] * 1e3:.0f} ms CPU, node built in "
-            f"{r['node_s'] * 1e3:.0f} ms CPU",
+            f"{r['node_s'] * 1e3:.0f} ms CPU; per tick {r['wakeups']:.2f} waits (voluntary "
+            f"context switches), {r['preempted']:.3f} preemptions",
         ]
     cols = [_column(r) for r in results]
     out.append("| part, us CPU per tick | " + " | ".join(r["transport"] for r in results) + " |")
     out.append("|---|" + "---:|" * len(results))
     for i, label in enumerate(labels):
         out.append(f"| {label} | " + " | ".join(f"{c[i]:.1f}" for c in cols) + " |")
-    if len(cols) == 2 and cols[1][0] > 0:
-        out.append(
-            f"# whole process, {results[0]['transport']} / {results[1]['transport']}: "
-            f"{cols[0][0] / cols[1][0]:.2f}x"
-        )
+    for r, c in zip(results[:-1], cols[:-1], strict=True):
+        if cols[-1][0] > 0:
+            out.append(
+                f"# whole process, {r['transport']} / {results[-1]['transport']}: "
+                f"{c[0] / cols[-1][0]:.2f}x"
+            )
     return "\n".join(out)
 
 
@@ -415,10 +440,11 @@ def main() -> None:
     )
     ap.add_argument(
         "--transport",
-        choices=["zenoh", "udp", "both"],
-        default="both",
-        help="the node's transport (runtime.transport's Zenoh, runtime.datagram's UDP); "
-        "both: one after the other, side by side",
+        choices=["zenoh", "udp", "lean", "all"],
+        default="all",
+        help="the node's transport and loop: runtime.transport's Zenoh, runtime.datagram's "
+        "UDP (both with the Python node's loop), lean: UDP with the compiled period "
+        "(runtime.lean, a node process's default over UDP); all: one after the other",
     )
     ap.add_argument("--drone-port", type=int, default=0, help=argparse.SUPPRESS)
     ap.add_argument("--json", type=Path, default=None, help="also write the figures here")
@@ -430,7 +456,7 @@ def main() -> None:
         args.drone = _pick(_scenario(args.n, args.duration, args.rate))
     print(header(args.duration, args.rate), flush=True)
     results = []
-    for tr in ["zenoh", "udp"] if args.transport == "both" else [args.transport]:
+    for tr in ["zenoh", "udp", "lean"] if args.transport == "all" else [args.transport]:
         r = fly(argparse.Namespace(**{**vars(args), "transport": tr}))
         r["transport"] = tr
         r["load_after"] = load()

@@ -41,6 +41,7 @@ import numpy as np
 from ..blas import numerics, numerics_differ, single_threaded
 from ..results.output import AtomicFile
 from ..scenario.model import Scenario
+from .lean import LeanDrone, lean_drone
 from .loops import StopFlag, drone_loop, leader_loop, plant_loop
 from .messages import Codec, Rejection
 from .node_transport import NodeTransport, open_transport
@@ -176,6 +177,8 @@ class _Wiring:
     stem: str  # path of this incarnation's logs without the suffix
     tick_clock: Callable[[], float | None]
     log: _RejectionLog
+    #: a drone's compiled period (:mod:`.lean`), None: the Python loop flies it
+    lean: LeanDrone | None = None
 
     def sink(self, suffix: str, dtype: np.dtype) -> FileSink:
         return FileSink(Path(f"{self.stem}.{suffix}"), dtype)
@@ -221,6 +224,7 @@ def _drone(w: _Wiring, index: int, floor: int) -> tuple[DroneNode, list[FileSink
     )
     node.on_stale = _say_links
     node.prepare()
+    w.lean = lean_drone(node)
     return node, [ticks, recv]
 
 
@@ -293,19 +297,24 @@ def _connect(
 
 def _fly(
     node: Node,
-    spec: RunSpec,
+    w: _Wiring,
     epoch: float,
     incarnation: int,
     stop: StopFlag,
     meta: dict[str, Any],
 ) -> None:
     """The node's loop from ``epoch``; a restarted drone rejoins two periods from now."""
+    spec = w.spec
     if isinstance(node, DroneNode):
         first = 0
         if incarnation > 0:
             first = max(0, math.ceil((time.time() - epoch) / spec.dt) + 2)
         meta["first_tick"] = first
-        drone_loop(node, epoch, spec.n_ticks, first, stop)
+        meta["loop"] = "python" if w.lean is None else "lean"
+        if w.lean is not None:
+            w.lean.fly(epoch, spec.n_ticks, first, stop)
+        else:
+            drone_loop(node, epoch, spec.n_ticks, first, stop)
     elif isinstance(node, LeaderNode):
         leader_loop(node, epoch, spec.n_ticks, stop)
     else:
@@ -387,7 +396,7 @@ def _run(
     completed = False
     try:
         if life.epoch is not None and not stop.is_set():
-            _fly(node, spec, life.epoch, args.incarnation, stop, meta)
+            _fly(node, w, life.epoch, args.incarnation, stop, meta)
             completed = not stop.is_set()
     finally:
         meta["completed"] = completed

@@ -123,6 +123,10 @@ class DatagramTransport:
             return False
         return bool(self._poll.poll(max(0, int(timeout * 1000.0 + 0.999))))
 
+    def addresses(self, key: str) -> tuple[tuple[str, int], ...]:
+        """Where a message of ``key`` is sent: its subscribers' ``(host, port)``."""
+        return self._routes.get(key, ())
+
     def peers(self) -> int:
         """Nodes this one sends to (there are no links to count)."""
         return len({a for addrs in self._routes.values() for a in addrs})

@@ -53,6 +53,10 @@ def _warm(spec_path: Path) -> None:
     with single_threaded():
         DroneAgent(sc, 1).prepare(spec.dt)
         SwarmPlant(sc, spec.dt)
+        if spec.transport == "udp":  # the lean period (kernels.lean) loaded for drone 1
+            from .lean import warm_lean
+
+            warm_lean(sc)
     import zenoh  # noqa: F401  (its runtime starts with a session, in the child)
 
 

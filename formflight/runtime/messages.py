@@ -232,6 +232,8 @@ class Codec:
         if not 0 <= session <= MAX_SEQ:
             raise ValueError("session must fit in 64 bits")
         self._key = bytes(key)
+        #: the swarm key (a compiled node signs and checks with it: ``runtime.lean``)
+        self.key = self._key
         #: the keyed HMAC-SHA256 state, copied per message: the key's pads are hashed once,
         #: not per message (the same tag as ``hmac.digest(key, body, "sha256")``)
         self._mac = hmac.new(self._key, digestmod="sha256")
@@ -420,20 +422,42 @@ class Gate:
 
     def check(self, msg: Message) -> None:
         src = (msg.kind, msg.sender, msg.subject)
-        if src not in self.sources:
-            raise MessageError(
-                "not-neighbour",
-                f"{msg.kind.name} message from {msg.sender} about {msg.subject} is not one "
-                "this node listens to",
-            )
-        last = self.last.get(src)
-        if last is not None and msg.seq <= last:
-            raise MessageError("replay", f"seq {msg.seq} from {msg.sender}, last was {last}")
-        if msg.seq < self.floor:
-            raise MessageError("too-old", f"seq {msg.seq} below this node's floor {self.floor}")
-        if self.clock is not None:
-            now = self.clock()
-            if msg.seq < now - self.max_age:
-                raise MessageError("too-old", f"seq {msg.seq} at tick {now:.1f}")
-            if msg.seq > now + self.max_ahead:
-                raise MessageError("future", f"seq {msg.seq} at tick {now:.1f}")
+        now = None if self.clock is None else self.clock()
+        refusal = gate_refusal(
+            msg, src in self.sources, self.last.get(src), self.floor, now, self.max_age,
+            self.max_ahead,
+        )  # fmt: skip
+        if refusal is not None:
+            raise refusal
+
+
+def gate_refusal(
+    msg: Message,
+    known: bool,
+    last: int | None,
+    floor: int,
+    now: float | None,
+    max_age: float,
+    max_ahead: float,
+) -> MessageError | None:
+    """Why a receiver refuses a valid ``msg`` (None: it accepts it), in the gate's order:
+    not one of its sources (``known``), not newer than the ``last`` seq accepted from it,
+    below its ``floor``, older than ``max_age`` or more than ``max_ahead`` ticks ahead of
+    its clock ``now`` (in ticks; None: no clock). :class:`Gate`'s rule, and the compiled
+    gate's (``runtime.lean``) words."""
+    if not known:
+        return MessageError(
+            "not-neighbour",
+            f"{msg.kind.name} message from {msg.sender} about {msg.subject} is not one "
+            "this node listens to",
+        )
+    if last is not None and msg.seq <= last:
+        return MessageError("replay", f"seq {msg.seq} from {msg.sender}, last was {last}")
+    if msg.seq < floor:
+        return MessageError("too-old", f"seq {msg.seq} below this node's floor {floor}")
+    if now is not None:
+        if msg.seq < now - max_age:
+            return MessageError("too-old", f"seq {msg.seq} at tick {now:.1f}")
+        if msg.seq > now + max_ahead:
+            return MessageError("future", f"seq {msg.seq} at tick {now:.1f}")
+    return None

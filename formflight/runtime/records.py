@@ -144,6 +144,10 @@ class FileSink:
     def write(self, rec: np.ndarray) -> None:
         os.write(self._fd, rec.tobytes())
 
+    def fileno(self) -> int:
+        """The file's descriptor (a compiled node writes its records itself)."""
+        return self._fd
+
     def close(self) -> None:
         os.close(self._fd)
 
