@@ -140,8 +140,12 @@ def test_killed_drone_is_survived_reported_and_rejoins(killed_run):
     assert re.search(r"drone-2 restarted \(incarnation 1", summary)
     assert re.search(r"drone-2 \(restart 1\) rejoined", summary)
     assert "UNEXPECTED" not in summary
+    # every incarnation (5 drones, drone 2 twice) flew the compiled period (runtime.lean)
+    loops = "6 compiled (runtime.lean), 0 Python (runtime.loops)"
+    assert f"drone processes' loops: {loops}" in summary
     ds = load_dataset(out / "swarm.nc")
     assert ds.attrs["mode"] == "distributed"
+    assert ds.attrs["drone_loops"] == loops
     t = ds["time"].values
     alpha = ds["alpha"].values
     others = [0, 2, 3, 4]  # drones 1, 3, 4, 5 were never down

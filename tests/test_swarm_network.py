@@ -122,6 +122,11 @@ def test_swarm_with_network_matches_engine(tmp_path):
             assert int(r["delivered"]) == delivered
     assert int(rows["plant->1"]["sent"]) > 0 and rows["plant->1"]["model_lost"] == ""
     ds = load_dataset(out / "swarm.nc")
+    # the [network] model is the Python loop's (runtime.lean flies drones without it)
+    assert (
+        ds.attrs["drone_loops"]
+        == f"0 compiled (runtime.lean), {sc.n_drones} Python (runtime.loops)"
+    )
     # the rates of what was sent: the engine's, less what senders that skipped ticks on a
     # loaded box did not send
     skipped = any(int(r["net_sent"]) < s for r, s in _sent_by_link(rows, eng))

@@ -15,6 +15,7 @@ import json
 import re
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import xarray as xr
@@ -180,6 +181,14 @@ def lockstep_dataset(sc: Scenario, res: LockstepResult, timing: Timing | None = 
     return swarm_dataset(sc, arrays, p0, attrs, flog)
 
 
+def drone_loops(meta: dict[str, dict[str, Any]]) -> str:
+    """How the drone processes flew (their metadata's ``loop``): how many the compiled
+    period (:mod:`.lean`), how many the Python loop (:mod:`.loops`)."""
+    loops = [m.get("loop") for k, m in meta.items() if k.startswith("drone-")]
+    lean, python = loops.count("lean"), loops.count("python")
+    return f"{lean} compiled (runtime.lean), {python} Python (runtime.loops)"
+
+
 def swarm_run(
     sc: Scenario,
     spec: RunSpec,
@@ -228,6 +237,7 @@ def swarm_run(
         ),
         session=f"{spec.session:016x}",
         processes=f"leader, plant, {sc.n_drones} drones",
+        drone_loops=drone_loops(logs.meta),
         stale_after_ticks=spec.stale_after,
         hold_ticks=spec.hold,
         events=json.dumps([[round(e.t, 4), e.what, e.fault] for e in events]),

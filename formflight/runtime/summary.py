@@ -139,8 +139,10 @@ def swarm_report(
     parts = [
         f"{sc.name}: {sc.n_drones} drone processes + leader + plant, {s.rate_hz:g} Hz, "
         f"{s.duration:g} s of flight; swarm key {run.key_source}",
-        "",
     ]
+    if "drone_loops" in ds.attrs:  # the drone processes' loops, by incarnation
+        parts.append(f"drone processes' loops: {ds.attrs['drone_loops']}")
+    parts += [""]
     sums = [replace(summarize(ds), name=f"distributed ({run.transport})")]
     if engine is not None:
         sums.append(replace(summarize(engine), name="sampled-data engine"))
