@@ -308,9 +308,6 @@ def fly(args: argparse.Namespace) -> dict[str, Any]:
         waits = resource.getrusage(resource.RUSAGE_SELF)
         if compiled is not None:  # one compiled call a period: the parts are inside it
             compiled.fly(epoch, n_ticks, 0, StopFlag())
-            from formflight.kernels.lean import WAITS
-
-            print(f"# lean: {compiled.w.counts[WAITS]} waits for the state", flush=True)
         else:
             drone_loop(node, epoch, n_ticks, 0, StopFlag())
         after = _threads()
@@ -343,11 +340,21 @@ def fly(args: argparse.Namespace) -> dict[str, Any]:
         "session_s": session_s,
         "node_s": node_s,
         "rss_mib": _rss_mib(),
+        "state_waits": _state_waits(compiled),
         "wakeups": (waited.ru_nvcsw - waits.ru_nvcsw) / (n_ticks + 1),
         "preempted": (waited.ru_nivcsw - waits.ru_nivcsw) / (n_ticks + 1),
         "dial": dial,
         "heard_by": heard_by,
     }
+
+
+def _state_waits(compiled: Any) -> str:
+    """How often the compiled period waited on its socket for the state (``ppoll``)."""
+    if compiled is None:
+        return ""
+    from formflight.kernels.lean import WAITS
+
+    return f", {int(compiled.w.counts[WAITS])} waits for the state"
 
 
 def _spec_stub(sc: Any) -> Any:
@@ -408,7 +415,7 @@ def report(results: list[dict[str, Any]]) -> str:
             f"feeder got {r['received_by_feeder']}; RSS {r['rss_mib']:.0f} MiB; transport "
             f"opened in {r['session_s'] * 1e3:.0f} ms CPU, node built in "
             f"{r['node_s'] * 1e3:.0f} ms CPU; per tick {r['wakeups']:.2f} waits (voluntary "
-            f"context switches), {r['preempted']:.3f} preemptions",
+            f"context switches), {r['preempted']:.3f} preemptions{r['state_waits']}",
         ]
     cols = [_column(r) for r in results]
     out.append("| part, us CPU per tick | " + " | ".join(r["transport"] for r in results) + " |")

@@ -193,3 +193,20 @@ def test_the_lean_period_is_the_python_nodes(tmp_path) -> None:  # type: ignore[
 
     assert words(ga) == words(gb)
     assert py.transport.foreign == lean_node.transport.foreign > 0
+
+
+@pytest.mark.parametrize(
+    ("change", "why"),
+    [
+        (lambda sc: sc.with_settings(riccati="reference"), "riccati"),
+        (lambda sc: sc.with_safety(radius=1.0, filter="barrier"), "safety filter"),
+    ],
+)
+def test_what_flies_the_python_loop(tmp_path, change, why) -> None:  # type: ignore[no-untyped-def]
+    """A drone the compiled period does not cover says why (and flies the Python loop)."""
+    sc = swarm_settings(paper_scenario(1), 1.0, RATE)
+    sink, out = _port()
+    node, _ = _node(change(sc), 2, tmp_path, "x", out, [0.0], [])
+    assert why in (lean_reason(node) or "")
+    node.transport.close()
+    sink.close()

@@ -22,8 +22,12 @@ MODES = ("continuous", "sampled")
 #: 2-core development machine, 2026-12-24: continuous 25-43 s, sampled 37 s, both 36-57 s,
 #: the longer ones with the other core busy; the middle is quoted); ``"implicit"``: the
 #: Jacobian of continuous runs with Radau or BDF (18 s measured on the shared machine);
-#: ``"quadrotor"``: the batched RotorPy fleet (plants.BatchedFleet; 7.3 s measured).
-COMPILE_S = {"continuous": 35, "sampled": 32, "implicit": 20, "safety": 20, "quadrotor": 8}
+#: ``"quadrotor"``: the batched RotorPy fleet (plants.BatchedFleet; 7.3 s measured);
+#: ``"lean"``: a swarm drone process's compiled period (``kernels.lean``; 40 s measured,
+#: compiled by ``runtime.lean.warm_lean``, not by :func:`warm_up`).
+COMPILE_S = {
+    "continuous": 35, "sampled": 32, "implicit": 20, "safety": 20, "quadrotor": 8, "lean": 40,
+}  # fmt: skip
 #: Seconds of :data:`COMPILE_S` that the continuous and sampled modes share (the gains,
 #: the separation): compiled once when a run needs both.
 SHARED_S = 20
@@ -44,6 +48,10 @@ def _kernels(mode: str) -> list[Any]:
         return [kernels.swarm_rhs, closest_pairs_grid]
     if mode == "implicit":
         return [kernels.swarm_jacobian]
+    if mode == "lean":  # a swarm drone process's period (runtime.lean)
+        from ..kernels.lean import period, run
+
+        return [period, run]
     if mode == "quadrotor":  # the batched RotorPy fleet (plants.BatchedFleet)
         from ..kernels.quadrotor import fleet_advance
 

@@ -59,7 +59,8 @@ FLAGS = ("NO_STATE", "INTERRUPTED", "NEED_MODEL", "STALE_CHANGED", "ACTED", "REJ
 #: ``mode`` of :func:`period`.
 FRESH, RESUME, ACT = 0, 1, 2
 
-#: ``counts`` slots.
+#: ``counts`` slots: receipts and refusals held, refusals beyond them, datagrams of keys
+#: not subscribed, failed sends, the errno of a failed log write, waits for the state.
 RECEIPTS, REJECTIONS, LOST, FOREIGN, SEND_ERRORS, LOG_ERRNO, WAITS = range(7)
 #: ``conf`` slots (int64): the socket, the swarm, the drone, its gate, its log; then
 #: :func:`run`'s schedule: the next tick, the last one flown (-1: none), the tick now
@@ -293,7 +294,9 @@ def _wait_state(w: Wire, k: int) -> bool:
         r = _PPOLL(w.pfd.ctypes.data, 1, w.ts.ctypes.data, 0)
         w.counts[WAITS] += 1
         if r < 0:
-            return False
+            if _ERRNO()[0] == _EINTR:
+                return False
+            break  # the socket cannot be waited on: tick with what is in
         if r > 0:
             pump(w)
     return True
@@ -426,12 +429,9 @@ def period(
     if mode == FRESH:
         w.clock[START] = -1.0  # not started: a signal in the sleep means FRESH again
         _set_ts(w.ts, w.clock[TARGET])
-        while True:
-            rc = _CLOCK_NANOSLEEP(_CLOCK_REALTIME, _TIMER_ABSTIME, w.ts.ctypes.data, 0)
-            if rc == 0:
-                break
-            if rc == _EINTR:
-                return INTERRUPTED
+        rc = _CLOCK_NANOSLEEP(_CLOCK_REALTIME, _TIMER_ABSTIME, w.ts.ctypes.data, 0)
+        if rc == _EINTR:
+            return INTERRUPTED  # (any other error: a target it cannot sleep to, now)
         w.clock[START] = now(w.ts)
     flags = 0
     if mode != ACT:

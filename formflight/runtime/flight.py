@@ -17,8 +17,9 @@ from .agent import swarm_plant_error
 from .helper import Helper
 from .kept import SCENARIO_JSON, KeptMeta, keep_meta
 from .launcher import Launcher
+from .lean import warm_lean
 from .lockstep import warm_up_nodes
-from .options import SwarmOptions
+from .options import SwarmOptions, node_transport
 from .readback import gather
 from .rendezvous import Recorder, Rendezvous, format_routes
 from .report import SwarmError, SwarmRun, swarm_run
@@ -65,6 +66,8 @@ def run_swarm(sc: Scenario, key: bytes, key_source: str, opts: SwarmOptions) -> 
     warm_up()  # the drone processes then load the compiled law from the cache
     warm_up_nodes(sc)  # and the nodes' own kernels (with this scenario's types)
     plan = opts.hosts
+    if node_transport(opts.transport, plan is not None) == "udp":
+        warm_lean(sc)  # and their compiled period (kernels.lean), for every spawned node
     rv: Rendezvous | None = None
     if plan is not None:
         rv = Recorder(sc, key, plan) if plan.recorder else Helper(sc, key, plan, opts.ready_timeout)

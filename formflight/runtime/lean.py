@@ -356,6 +356,13 @@ def warm_lean(sc: Scenario) -> None:
     """Load drone 1's lean period of ``sc`` (numba's cache), if it can have one, so that
     the node processes forked afterwards (:mod:`.forkserver`) find it loaded: the compiled
     code depends on the arrays' types only, the same for every drone of every swarm."""
+    from ..engines.compile import cache_is_cold, compile_seconds, say
+
+    if wire.load() is None and cache_is_cold(["lean"]):
+        say(
+            f"compiling the drone processes' period once (about {compile_seconds(['lean'])} s "
+            "on 2 cores); later runs load it from the cache"
+        )
     tr = DatagramTransport(0, {})
     sinks = [FileSink(Path(os.devnull), scenario_drone_dtype(sc, 1)) for _ in range(2)]
     try:
