@@ -173,3 +173,39 @@ def test_the_closed_loop_is_abar_plus_bbar_k(u, seed, shared) -> None:  # type: 
     want = Abar + Bbar @ K
     bound = 3 * np.finfo(float).eps * (np.abs(Bbar) @ np.abs(K))
     assert got.shape == want.shape and np.all(np.abs(got - want) <= bound)
+
+
+@settings(max_examples=60, deadline=None)
+@given(
+    st.integers(0, 2**32 - 1),
+    st.sampled_from(["coupled", "per-axis", "isotropic"]),
+    st.integers(1, 4),
+)
+def test_per_axis_loops_have_the_whole_loops_eigenvalues(seed: int, kind: str, phi: int) -> None:
+    """``top_real_eig`` against one eigenvalue problem per whole loop, on loops coupled,
+    split axis by axis and isotropic, mixed in one batch. The per-axis problems are the
+    whole one's eigenvalues exactly (a permutation of a block-diagonal matrix); a backward
+    stable solver answers each for a matrix within ``n eps |M|``, so by Bauer-Fike the two
+    differ by at most ``cond(V) 2 n eps |M|_2`` (``V`` the whole loop's eigenvectors)."""
+    rng = np.random.default_rng(seed)
+    n = 6 + 3 * (phi + 1)
+    m = n // 3
+    order = loop_checks.axis_order(n)
+    assert order is not None and sorted(order) == list(range(n))
+    back = np.argsort(order)
+    c = 6
+    own = rng.normal(size=(c, 3, m, m))
+    if kind == "isotropic":
+        own[:, 1:] = own[:, :1]
+    split = np.zeros((c, n, n))
+    for a in range(3):
+        split[:, a * m : (a + 1) * m, a * m : (a + 1) * m] = own[:, a]
+    M = split[:, back][:, :, back]
+    if kind == "coupled":
+        M[::2, 0, 1] += rng.normal(size=M[::2].shape[0])  # x's position fed by y's
+    got = loop_checks.top_real_eig(M)
+    lam, V = np.linalg.eig(M)
+    want = lam.real.max(axis=-1)
+    norm = np.linalg.norm(M, 2, axis=(-2, -1))
+    bound = np.linalg.cond(V) * 2 * n * EPS * norm
+    assert (np.abs(got - want) <= bound + 1e-300).all(), (got - want, bound)

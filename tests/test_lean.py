@@ -8,7 +8,9 @@ the same receipts and refuse the same messages with the same words."""
 from __future__ import annotations
 
 import hmac
+import signal
 import socket
+import threading
 import time
 
 import numpy as np
@@ -16,7 +18,7 @@ import pytest
 
 from formflight.kernels import wire
 from formflight.runtime.datagram import DatagramTransport
-from formflight.runtime.lean import LeanDrone, lean_reason
+from formflight.runtime.lean import CHUNK, LeanDrone, lean_reason
 from formflight.runtime.loops import StopFlag
 from formflight.runtime.messages import (
     Codec,
@@ -26,7 +28,7 @@ from formflight.runtime.messages import (
     leader_message,
     state_message,
 )
-from formflight.runtime.netlayer import in_neighbours
+from formflight.runtime.netlayer import hears_leader, in_neighbours
 from formflight.runtime.nodes import DroneNode
 from formflight.runtime.options import swarm_settings
 from formflight.runtime.records import (
@@ -83,12 +85,90 @@ def _sent(sock: socket.socket, codec: Codec) -> list[tuple[int, int, int, tuple[
         out.append((int(m.kind), m.sender, m.seq, tuple(m.values.tolist())))
 
 
-def test_the_lean_period_is_the_python_nodes(tmp_path) -> None:  # type: ignore[no-untyped-def]
+class Feed:
+    """The datagrams drone ``index`` hears at tick ``k``: its in-neighbours' and (if it
+    hears it) the leader's messages of seq ``k``, its state; with ``forge``, now and then
+    replays, forged tags, strangers, far-future numbers, another session's messages and
+    garbage signed with the key."""
+
+    def __init__(self, sc, index: int, seed: int) -> None:  # type: ignore[no-untyped-def]
+        self.sc, self.index = sc, index
+        self.codec = Codec(KEY, SESSION, sc.n_drones, sc.phi)
+        self.rng = np.random.default_rng(seed)
+        self.sources = [(drone_key(SWARM, j), j) for j in in_neighbours(sc, index)]
+        if hears_leader(sc, index):
+            self.sources.append((leader_key(SWARM), 0))
+        self.first: dict[int, bytes] = {}
+
+    def message(self, who: int, k: int, p0: np.ndarray) -> bytes:
+        sc, codec = self.sc, self.codec
+        if who == 0:
+            return codec.encode(leader_message(k, np.full(sc.phi, 0.3), p0, time.time()))
+        alpha = 0.3 * (1 - np.exp(-0.05 * k)) * np.ones(sc.phi)
+        near = p0 + sc.formation[who - 1] + 0.01 * self.rng.normal(size=3)
+        return codec.encode(drone_message(who, k, alpha, near, time.time()))
+
+    def datagrams(self, k: int, silent: set[int], forge: bool) -> list[tuple[str, bytes]]:
+        sc, codec, index = self.sc, self.codec, self.index
+        p0 = np.array([np.cos(0.1 * k), np.sin(0.1 * k), 0.2])
+        out = []
+        for n, (key, who) in enumerate(self.sources):
+            if n == 0 and k in silent:
+                continue
+            data = self.message(who, k, p0)
+            if n == 0:
+                self.first[k] = data
+            out.append((key, data))
+        if not hears_leader(sc, index):  # a key the drone does not hear
+            out.append((leader_key(SWARM), codec.encode(leader_message(k, np.zeros(sc.phi), p0))))
+        if k % 17 != 3:  # now and then no state for the tick: an older one is used
+            x = self.rng.normal(size=6)
+            out.append(
+                (state_key(SWARM, index), codec.encode(state_message(index, k, x[:3], x[3:])))
+            )
+        if not forge:
+            return out
+        key, who = self.sources[0]
+        ctl = codec.encode(Message(Kind.CONTROL, index, index, k, np.zeros(3)))
+        out.append((control_key(SWARM, index), ctl))  # a key no drone hears
+        if k % 9 == 4 and k - 2 in self.first:  # a replay
+            out.append((key, self.first[k - 2]))
+        if k % 11 == 5:  # a forged tag, then a stranger's message on a source's key
+            bad = bytearray(self.message(who, k, p0))
+            bad[-1] ^= 1
+            out.append((key, bytes(bad)))
+            stranger = 1 + index % sc.n_drones
+            if stranger not in in_neighbours(sc, index):
+                other = Message(Kind.DRONE, stranger, stranger, k, np.zeros(sc.phi + 3))
+                out.append((key, codec.encode(other)))
+        if k % 13 == 6:  # far ahead, from another session, garbage signed with the key
+            out.append((key, self.message(who, k + 40, p0)))
+            lead = leader_message(k, np.zeros(sc.phi), p0)
+            out.append((key, Codec(KEY, SESSION + 1, sc.n_drones, sc.phi).encode(lead)))
+            body = b"FFLY\x01\x03" + bytes(30) + bytes(48)
+            out.append((state_key(SWARM, index), body + hmac.digest(KEY, body, "sha256")))
+        return out
+
+
+def _send(sock: socket.socket, ports: list[int], grams: list[tuple[str, bytes]]) -> None:
+    for key, data in grams:
+        head = bytes([len(key)]) + key.encode()
+        for port in ports:
+            sock.sendto(head + data, ("127.0.0.1", port))
+
+
+def _same_records(dtype: np.dtype, a: np.ndarray, b: np.ndarray) -> None:
+    for name in dtype.names or ():
+        if name not in CLOCKS:
+            np.testing.assert_array_equal(a[name], b[name], err_msg=name)
+
+
+@pytest.mark.parametrize("index", [1, 2])  # drone 1 hears the leader, drone 2 two drones
+def test_the_lean_period_is_the_python_nodes(tmp_path, index) -> None:  # type: ignore[no-untyped-def]
     sc = swarm_settings(paper_scenario(1), 4.0, RATE)
-    index = 2  # a drone with in-neighbours that does not hear the leader
-    nbs = in_neighbours(sc, index)
-    assert nbs
-    codec = Codec(KEY, SESSION, sc.n_drones, sc.phi)
+    feed = Feed(sc, index, seed=5)
+    assert feed.sources
+    codec = feed.codec
     sink_a, out_a = _port()
     sink_b, out_b = _port()
     epoch = [0.0]  # set once both are built (the lean period compiles on a cold cache)
@@ -101,61 +181,15 @@ def test_the_lean_period_is_the_python_nodes(tmp_path) -> None:  # type: ignore[
     lean.bind()
     epoch[0] = time.time() + 0.05
     lean.start(epoch[0])
-    feed, _ = _port()
-    rng = np.random.default_rng(5)
+    sock, _ = _port()
     dt = 1.0 / RATE
-    sent_before: dict[int, bytes] = {}
     stop = StopFlag()
-
-    def send(key: str, data: bytes) -> None:
-        head = bytes([len(key)]) + key.encode()
-        for port in (port_a, port_b):
-            feed.sendto(head + data, ("127.0.0.1", port))
-
-    silent = set(range(40, 70))  # neighbour nbs[0] silent: stale, then heard again
+    silent = set(range(40, 70))  # the first source silent: stale, then heard again
     ticks = [k for k in range(120) if k != 55]  # tick 55 skipped: a period of 2 dt
     for k in ticks:
         while time.time() < epoch[0] + (k + 0.3) * dt:
             time.sleep(0.0005)
-        p0 = np.array([np.cos(0.1 * k), np.sin(0.1 * k), 0.2])
-        lead = leader_message(k, np.full(sc.phi, 0.3), p0, time.time())
-        for j in nbs:
-            if j == nbs[0] and k in silent:
-                continue
-            alpha = 0.3 * (1 - np.exp(-0.05 * k)) * np.ones(sc.phi)
-            msg = drone_message(j, k, alpha, p0 + sc.formation[j - 1] + 0.01 * rng.normal(size=3))
-            data = codec.encode(msg)
-            sent_before.setdefault(k, data)
-            send(drone_key(SWARM, j), data)
-        send(leader_key(SWARM), codec.encode(lead))  # a key the drone does not hear
-        if k % 17 != 3:  # now and then no state for the tick: an older one is used
-            x = rng.normal(size=6)
-            send(state_key(SWARM, index), codec.encode(state_message(index, k, x[:3], x[3:])))
-        if k % 9 == 4 and k - 2 in sent_before:  # a replay
-            send(drone_key(SWARM, nbs[0]), sent_before[k - 2])
-        if k % 11 == 5:  # a forged tag, then a stranger's message on a neighbour's key
-            bad = bytearray(codec.encode(drone_message(nbs[0], k, np.zeros(sc.phi), p0)))
-            bad[-1] ^= 1
-            send(drone_key(SWARM, nbs[0]), bytes(bad))
-            other = Message(
-                Kind.DRONE,
-                1 + index % sc.n_drones,
-                1 + index % sc.n_drones,
-                k,
-                np.zeros(sc.phi + 3),
-            )
-            if other.sender not in nbs:
-                send(drone_key(SWARM, nbs[0]), codec.encode(other))
-        if k % 13 == 6:  # far ahead, from another session, resigned garbage
-            send(
-                drone_key(SWARM, nbs[-1]),
-                codec.encode(drone_message(nbs[-1], k + 40, np.zeros(sc.phi), p0)),
-            )
-            send(
-                drone_key(SWARM, nbs[-1]), Codec(KEY, SESSION + 1, sc.n_drones, sc.phi).encode(lead)
-            )
-            body = b"FFLY\x01\x03" + bytes(30) + bytes(48)
-            send(state_key(SWARM, index), body + hmac.digest(KEY, body, "sha256"))
+        _send(sock, [port_a, port_b], feed.datagrams(k, silent, forge=True))
         time.sleep(0.002)  # the datagrams are in both sockets
         deadline = time.time() + 0.003
         state = py.state(k, deadline=deadline)
@@ -171,12 +205,12 @@ def test_the_lean_period_is_the_python_nodes(tmp_path) -> None:  # type: ignore[
     a = read_records(tmp_path / "py.ticks", dtype)
     b = read_records(tmp_path / "lean.ticks", dtype)
     assert len(a) == len(b) == len(ticks)
-    for name in dtype.names or ():
-        if name not in CLOCKS:
-            np.testing.assert_array_equal(a[name], b[name], err_msg=name)
+    _same_records(dtype, a, b)
     assert a["refreshed"].sum() > 2 and (a["elapsed"] == 2).sum() == 1
     assert (a["state_seq"] < a["tick"]).sum() >= 5
     assert a["stale"][:, 0].any() and not a["stale"][-1, 0]
+    if index == 1:
+        assert (a["leader_seq"] == a["tick"]).sum() > 60
     ra = read_records(tmp_path / "py.recv", RECEIPT_DTYPE)
     rb = read_records(tmp_path / "lean.recv", RECEIPT_DTYPE)
     for name in ("kind", "sender", "subject", "seq", "stamp"):
@@ -193,6 +227,100 @@ def test_the_lean_period_is_the_python_nodes(tmp_path) -> None:  # type: ignore[
 
     assert words(ga) == words(gb)
     assert py.transport.foreign == lean_node.transport.foreign > 0
+
+
+def test_the_compiled_schedule_is_the_python_loops(tmp_path) -> None:  # type: ignore[no-untyped-def]
+    """``LeanDrone.fly`` (the compiled ``run``: its phase, waits, skipped ticks, chunks)
+    against the wall clock, fed by a thread at the plant's phase, with a signal every 23 ms
+    (its handler runs, the interrupted tick is done): until the first tick at which an input
+    came late (what a loaded machine may cause; none on an idle one), its records and link
+    events are those of the Python node fed the same datagrams in time, tick by tick."""
+    sc = swarm_settings(paper_scenario(1), 2.0, RATE)
+    index, n_ticks = 3, 90
+    feed = Feed(sc, index, seed=9)
+    silent = set(range(20, 45))  # stale after 20 ticks of silence: twice in mid-chunk
+    _sink, out = _port()
+    ev_lean: list = []
+    ev_py: list = []
+    epoch = [0.0]
+    lean_node, port = _node(sc, index, tmp_path, "lean", out, epoch, ev_lean)
+    lean = LeanDrone(lean_node)
+    lean.bind()
+    grams = {}
+    sock, _ = _port()
+    epoch[0] = time.time() + 0.2
+    dt = 1.0 / RATE
+
+    def feeder() -> None:
+        for k in range(n_ticks + 1):
+            while time.time() < epoch[0] + (k + 0.1) * dt:
+                time.sleep(0.0005)
+            grams[k] = feed.datagrams(k, silent, forge=False)
+            _send(sock, [port], grams[k])
+
+    caught = []
+    old = signal.signal(signal.SIGALRM, lambda *a: caught.append(1))
+    signal.setitimer(signal.ITIMER_REAL, 0.023, 0.023)
+    thread = threading.Thread(target=feeder)
+    thread.start()
+    try:
+        lean.fly(epoch[0], n_ticks, 0, StopFlag())
+    finally:
+        signal.setitimer(signal.ITIMER_REAL, 0, 0)
+        signal.signal(signal.SIGALRM, old)
+        thread.join()
+    assert len(caught) > 20
+    lean_node.ticks.close()
+    dtype = scenario_drone_dtype(sc, index)
+    b = read_records(tmp_path / "lean.ticks", dtype)
+    assert b["tick"][-1] == n_ticks
+
+    py, port_py = _node(sc, index, tmp_path, "py", out, epoch, ev_py)
+    epoch[0] = time.time() + 0.05
+    for k in range(n_ticks + 1):
+        while time.time() < epoch[0] + (k + 0.3) * dt:
+            time.sleep(0.0005)
+        _send(sock, [port_py], grams[k])
+        time.sleep(0.002)
+        state = py.state(k, deadline=time.time() + 0.003)
+        py.tick(k, state, wall=time.time())
+    py.ticks.close()
+    a = read_records(tmp_path / "py.ticks", dtype)
+    # a tick of the flight whose inputs were not all the tick's own (a late datagram)
+    heard = np.ones(b.size, dtype=bool)
+    for n, (_, who) in enumerate(feed.sources):
+        got = b["leader_seq"] if who == 0 else b["nb_seq"][:, n]
+        heard &= (
+            (got == b["tick"]) | np.isin(b["tick"], list(silent)) if n == 0 else got == b["tick"]
+        )
+    want_state = ~np.isin(b["tick"], [k for k in range(n_ticks + 1) if k % 17 == 3])
+    heard &= (b["state_seq"] == b["tick"]) | ~want_state
+    heard &= b["elapsed"] == 1
+    first_late = int(np.argmin(heard)) if not heard.all() else b.size
+    assert first_late > 0
+    b = b[:first_late]
+    _same_records(dtype, a[: b.size], b)
+    upto = int(b["tick"][-1])
+    assert [e for e in ev_lean if e[0] <= upto] == [e for e in ev_py if e[0] <= upto]
+    if first_late == a.size:
+        assert len(ev_lean) == 2
+
+
+def test_a_stop_from_another_thread_ends_the_flight(tmp_path) -> None:  # type: ignore[no-untyped-def]
+    """The stop flag set while the compiled schedule flies (the launcher gone: the
+    lifeline thread) ends it within a chunk of ticks."""
+    sc = swarm_settings(paper_scenario(1), 4.0, RATE)
+    _sink, out = _port()
+    node, _ = _node(sc, 2, tmp_path, "lean", out, [0.0], [])
+    lean = LeanDrone(node)
+    lean.bind()
+    stop = StopFlag()
+    threading.Timer(0.3, stop.set, args=("launcher gone",)).start()
+    t = time.time()
+    lean.fly(t, round(4.0 * RATE), 0, stop)
+    took = time.time() - t
+    assert 0.3 <= took < 0.3 + CHUNK / RATE + 0.5, took
+    assert not stop.cells
 
 
 @pytest.mark.parametrize(

@@ -54,14 +54,18 @@ ACTED = 16  # the tick was logged and its messages sent
 REJECTED = 32  # refused messages wait in ``rejections`` (``counts[REJECTIONS]`` of them)
 RECEIPTS_FULL = 64  # the receipts buffer is half full: drain it
 LOG_FAILED = 128  # the tick record could not be written (``counts[LOG_ERRNO]``)
-FLAGS = ("NO_STATE", "INTERRUPTED", "NEED_MODEL", "STALE_CHANGED", "ACTED", "REJECTED")
+FLAGS = (
+    "NO_STATE", "INTERRUPTED", "NEED_MODEL", "STALE_CHANGED", "ACTED", "REJECTED",
+    "RECEIPTS_FULL", "LOG_FAILED",
+)  # fmt: skip
 
 #: ``mode`` of :func:`period`.
 FRESH, RESUME, ACT = 0, 1, 2
 
 #: ``counts`` slots: receipts and refusals held, refusals beyond them, datagrams of keys
-#: not subscribed, failed sends, the errno of a failed log write, waits for the state.
-RECEIPTS, REJECTIONS, LOST, FOREIGN, SEND_ERRORS, LOG_ERRNO, WAITS = range(7)
+#: not subscribed, failed sends, the errno of a failed log write, waits for the state,
+#: receipts beyond ``rcpt_i``'s rows (their link statistics lost).
+RECEIPTS, REJECTIONS, LOST, FOREIGN, SEND_ERRORS, LOG_ERRNO, WAITS, RECEIPTS_LOST = range(8)
 #: ``conf`` slots (int64): the socket, the swarm, the drone, its gate, its log; then
 #: :func:`run`'s schedule: the next tick, the last one flown (-1: none), the tick now
 #: being flown and its periods since the last; the HMAC context (``wire.mac_new``).
@@ -125,6 +129,7 @@ class Wire(NamedTuple):
     head: Arr  # (6,) int64
     values: Arr  # (7000,) float64 a decoded message's values; msg (phi + 3,) one out
     msg: Arr
+    stop: Arr  # (1,) int64 set to 1 to stop (``runtime.loops.StopFlag.cells``): :func:`run`
     f8: Arr  # (1,) float64 scratch; ts (2,) int64 a timespec; pfd (2,) int32 a pollfd
     ts: Arr
     pfd: Arr
@@ -237,7 +242,9 @@ def _deliver(w: Wire, start: int, n: int) -> None:
     w.ring_val[s, slot, : h[3]] = w.values[: h[3]]
     w.ring_head[s] = (slot + 1) % w.ring_seq.shape[1]
     r = w.counts[RECEIPTS]
-    if r < w.rcpt_i.shape[0]:
+    if r >= w.rcpt_i.shape[0]:
+        w.counts[RECEIPTS_LOST] += 1
+    else:
         w.rcpt_i[r, 0], w.rcpt_i[r, 1], w.rcpt_i[r, 2], w.rcpt_i[r, 3] = h[0], h[1], h[2], seq
         w.rcpt_f[r, 0], w.rcpt_f[r, 1] = stamp_of(data, w.f8), at
         w.counts[RECEIPTS] = r + 1
@@ -392,7 +399,7 @@ def _act(w: Wire, L: Law, k: int, elapsed: int, dt: float, refreshed: bool) -> i
     _put(w, 3, 0, now(w.ts) - start)
     flags = ACTED
     # log first: a tick that was logged may not have been sent
-    if _WRITE(cf[LOG_FD], w.rec.ctypes.data, w.rec.size) != w.rec.size:
+    if not _write_all(cf[LOG_FD], w.rec):
         w.counts[LOG_ERRNO] = _ERRNO()[0]
         return flags | LOG_FAILED
     t = now(w.ts)
@@ -401,6 +408,21 @@ def _act(w: Wire, L: Law, k: int, elapsed: int, dt: float, refreshed: bool) -> i
     w.msg[phi:] = rows.zeta[0, 0]
     _send(w, w.drone_head, w.drone_to, 1, k + 1, t, w.msg)
     return flags
+
+
+@_jit
+def _write_all(fd: int, rec: Arr) -> bool:
+    """``rec`` (uint8) appended to ``fd`` whole (a short write goes on from where it
+    stopped, a signal's ``EINTR`` is retried); False on an error (``errno`` says which)."""
+    done = 0
+    while done < rec.size:
+        n = _WRITE(fd, rec[done:].ctypes.data, rec.size - done)
+        if n < 0:
+            if _ERRNO()[0] == _EINTR:
+                continue
+            return False
+        done += n
+    return True
 
 
 @_jit
@@ -438,11 +460,19 @@ def period(
         if not _wait_state(w, k):
             return INTERRUPTED
         if _latest(w, w.src.shape[0] - 1, k) < 0:
-            return NO_STATE
+            return NO_STATE | _held(w)
         flags = _take(w, L, k)
         if flags & NEED_MODEL or not model_ok:
-            return flags | NEED_MODEL
+            return flags | NEED_MODEL | _held(w)
     flags |= _act(w, L, k, elapsed, dt, refreshed)
+    return flags | _held(w)
+
+
+@_jit
+def _held(w: Wire) -> int:
+    """``REJECTED`` if refusals wait to be logged, ``RECEIPTS_FULL`` if the receipts
+    buffer is half full."""
+    flags = 0
     if w.counts[REJECTIONS] > 0 or w.counts[LOST] > 0:
         flags |= REJECTED
     if 2 * w.counts[RECEIPTS] >= w.rcpt_i.shape[0]:
@@ -457,12 +487,13 @@ def run(w: Wire, L: Law, n_ticks: int, chunk: int) -> int:
     tick, the next tick then spans the periods skipped). Returns the flags of the last
     period when the Python side is needed: a signal (``INTERRUPTED``, tick
     ``conf[CURRENT]`` not done), a gain refresh (``NEED_MODEL``: tick ``conf[CURRENT]``
-    read, not acted), a link's silence, a full receipts buffer, a failed log; else after
-    ``chunk`` ticks or the last. ``conf[NEXT]`` is then the tick to fly next."""
+    read, not acted), a link's silence, refusals to log, a full receipts buffer, a failed
+    log; else after ``chunk`` ticks, the last, or once ``stop[0]`` is set (by another
+    thread: the call holds no lock). ``conf[NEXT]`` is then the tick to fly next."""
     cf, tm, clock = w.conf, w.timing, w.clock
     k, done, flags = int(cf[NEXT]), 0, 0
     dt, epoch, phase = tm[DT], tm[EPOCH], tm[PHASE]
-    while k <= n_ticks and done < chunk:
+    while k <= n_ticks and done < chunk and w.stop[0] == 0:
         late = int(np.floor((now(w.ts) - epoch) / dt - phase))
         k = max(k, min(late, n_ticks))
         clock[TARGET] = epoch + (k + phase) * dt
@@ -476,13 +507,16 @@ def run(w: Wire, L: Law, n_ticks: int, chunk: int) -> int:
         done += 1
         if flags & NO_STATE:
             k += 1
+            if flags & (RECEIPTS_FULL | REJECTED):
+                cf[NEXT] = k
+                return flags
             continue
         cf[LAST_TICK] = k
         if flags & NEED_MODEL:
             return flags
         k += 1
         cf[NEXT] = k
-        if flags & (STALE_CHANGED | RECEIPTS_FULL | LOG_FAILED):
+        if flags & (STALE_CHANGED | RECEIPTS_FULL | LOG_FAILED | REJECTED):
             return flags
     cf[NEXT] = k
     return flags

@@ -20,6 +20,7 @@ from __future__ import annotations
 import logging
 import os
 import socket
+import time
 import weakref
 from collections.abc import Callable
 from pathlib import Path
@@ -69,7 +70,27 @@ def lean_reason(node: DroneNode) -> str | None:
         return "conditional integration"
     if node.inbox.history != HISTORY:
         return f"an inbox {node.inbox.history} deep"
+    if node.gate.clock is None:
+        return "a gate without a clock"
+    if node.clock is not time.time or node.inbox.clock is not time.time:
+        return "a clock other than the wall clock"
+    if node.last_tick is not None or node.gate.last or node.inbox.receipts:
+        return "a node that has heard or ticked already"
     return wire.load()
+
+
+def scenario_reason(sc: Scenario) -> str | None:
+    """Why no drone of ``sc`` can fly the lean period, whatever its node (None: some may;
+    :func:`lean_reason` decides per node)."""
+    if sc.simulation.riccati != "fast":
+        return 'riccati = "reference" (the law in numpy)'
+    if sc.network is not None:
+        return "the [network] model"
+    if sc.safety.filter is not None:
+        return "the safety filter"
+    if sc.show is not None and sc.show.moving:
+        return "a show's moving slots"
+    return None
 
 
 def _address(port: int) -> np.ndarray:
@@ -97,7 +118,9 @@ class LeanDrone:
     is prepared (:meth:`DroneNode.prepare`); :meth:`fly` flies it from an epoch."""
 
     def __init__(self, node: DroneNode) -> None:
-        assert lean_reason(node) is None, lean_reason(node)
+        why = lean_reason(node)
+        if why is not None:
+            raise ValueError(f"drone {node.index} cannot fly the compiled period: {why}")
         self.node = node
         ag, gate, tr = node.agent, node.gate, node.transport
         assert isinstance(tr, DatagramTransport) and isinstance(node.ticks, FileSink)
@@ -163,11 +186,12 @@ class LeanDrone:
             self._record.view(np.uint8),
             np.array([dtype.fields[f][1] for f in kl.RECORD_FIELDS], dtype=np.int64),  # type: ignore[index]
             np.zeros(1 << 16, np.uint8),
-            np.zeros(2048, np.uint8),
+            np.zeros(256 + 68 + 8 * (phi + 3), np.uint8),
             np.zeros(32, np.uint8),
             np.zeros(6, np.int64),
-            np.zeros(7 * 1000),
+            np.zeros(max(7 * 1000, phi + 3)),
             np.zeros(phi + 3),
+            np.zeros(1, np.int64),
             f8,
             np.zeros(2, np.int64),
             np.zeros(2, np.int32),
@@ -202,17 +226,16 @@ class LeanDrone:
         self.w.model_alpha[0] = model.alpha
         self.w.timing[kl.MODEL_DT] = ag._dt
 
-    def _interruptible(self, mode: int, k: int, elapsed: int, stop: StopFlag) -> int | None:
-        """Tick ``k``'s period from ``mode``, again after each signal; None once one has
-        set ``stop``."""
+    def _interruptible(self, mode: int, k: int, elapsed: int) -> int:
+        """Tick ``k``'s period from ``mode``, resumed after each signal (whose handler ran
+        when the call returned): as ``time.sleep`` and ``poll`` resume in the Python loop,
+        which reads its stop flag once the tick is done."""
         w, step = self.w, elapsed * self.node.dt
         while True:
             model_ok = step == w.timing[kl.MODEL_DT]
             flags = self._period(w, self.law, mode, k, elapsed, step, model_ok, False)
             if not flags & kl.INTERRUPTED:
                 return flags
-            if stop.is_set():  # the signal's handler ran when the call returned
-                return None
             mode = kl.FRESH if w.clock[kl.START] < 0 else kl.RESUME
 
     def _settle(self, flags: int, k: int, elapsed: int) -> int:
@@ -220,6 +243,10 @@ class LeanDrone:
         refresh and the rest of the tick (``NEED_MODEL``), the links' silences, the refused
         messages, a full receipts buffer, a failed log."""
         node, ag, w = self.node, self.node.agent, self.w
+        if flags & kl.REJECTED:
+            self._refusals()
+        if flags & kl.RECEIPTS_FULL:
+            self.drain_receipts()
         if flags & kl.NO_STATE:
             return flags
         w.conf[kl.LAST_TICK] = k
@@ -237,10 +264,8 @@ class LeanDrone:
             if node.on_stale is not None:
                 node.on_stale(k, node._sources, node._stale, now)
             node._stale = now
-        if flags & kl.REJECTED:
+        if flags & kl.REJECTED:  # (refused while acting, after a refresh)
             self._refusals()
-        if flags & kl.RECEIPTS_FULL:
-            self.drain_receipts()
         if flags & kl.LOG_FAILED:
             raise OSError(int(w.counts[kl.LOG_ERRNO]), f"cannot write {node.ticks.path}")  # type: ignore[attr-defined]
         node.last_tick = k
@@ -256,9 +281,7 @@ class LeanDrone:
         last = int(w.conf[kl.LAST_TICK])
         elapsed = 1 if last < 0 else k - last
         w.clock[kl.TARGET], w.clock[kl.DEADLINE] = target, deadline
-        flags = self._interruptible(kl.FRESH, k, elapsed, stop)
-        if flags is None:
-            return False
+        flags = self._interruptible(kl.FRESH, k, elapsed)
         return not self._settle(flags, k, elapsed) & kl.NO_STATE
 
     def drain_receipts(self) -> None:
@@ -320,26 +343,23 @@ class LeanDrone:
         self.w.timing[kl.EPOCH] = epoch
 
     def fly(self, epoch: float, n_ticks: int, first: int, stop: StopFlag) -> None:
-        """:func:`.loops.drone_loop`'s schedule from ``epoch`` (compiled: :func:`kernels.lean.run`,
-        :data:`CHUNK` ticks a call): tick ``first, first + 1, ...``; a drone a whole period
-        behind skips to the current tick."""
+        """:func:`.loops.drone_loop`'s schedule from ``epoch`` (compiled:
+        :func:`kernels.lean.run`, up to :data:`CHUNK` ticks a call, each reading ``stop``'s
+        cell): tick ``first, first + 1, ...``; a drone a whole period behind skips to the
+        current tick. A signal's handler runs once the call returns: at once if it came in
+        a sleep or a wait (nearly all of a period), else within :data:`CHUNK` ticks."""
         w, cf = self.w, self.w.conf
         self.start(epoch)
         cf[kl.NEXT] = first
+        w.stop[0] = int(stop.is_set())
+        stop.cells.append(w.stop)
         try:
-            while cf[kl.NEXT] <= n_ticks:
-                if stop.is_set():
-                    return
+            while cf[kl.NEXT] <= n_ticks and not stop.is_set():
                 flags = self._run(w, self.law, n_ticks, CHUNK)
                 k, elapsed = int(cf[kl.CURRENT]), int(cf[kl.ELAPSED])
-                if flags & kl.INTERRUPTED:
-                    if stop.is_set():
-                        return
+                if flags & kl.INTERRUPTED:  # tick k, cut short: done as the Python loop
                     mode = kl.FRESH if w.clock[kl.START] < 0 else kl.RESUME
-                    got = self._interruptible(mode, k, elapsed, stop)
-                    if got is None:
-                        return
-                    flags = got
+                    flags = self._interruptible(mode, k, elapsed)
                     cf[kl.NEXT] = k + 1
                 elif flags & kl.NEED_MODEL:
                     cf[kl.NEXT] = k + 1
@@ -347,27 +367,41 @@ class LeanDrone:
                 if int(cf[kl.NEXT]) % RECEIPT_BLOCK < CHUNK:
                     self.drain_receipts()
         finally:
+            stop.cells.remove(w.stop)
             self.drain_receipts()
             if w.counts[kl.REJECTIONS] or w.counts[kl.LOST]:
                 self._refusals()
 
 
 def warm_lean(sc: Scenario) -> None:
-    """Load drone 1's lean period of ``sc`` (numba's cache), if it can have one, so that
-    the node processes forked afterwards (:mod:`.forkserver`) find it loaded: the compiled
-    code depends on the arrays' types only, the same for every drone of every swarm."""
+    """Load a drone's lean period of ``sc`` (numba's cache; compiled, said in a line, when
+    the cache is cold), if any drone can fly it, so that the node processes started or
+    forked afterwards (:mod:`.forkserver`) find it: the compiled code depends on the
+    arrays' types only, the same for every drone of every swarm."""
     from ..engines.compile import cache_is_cold, compile_seconds, say
 
-    if wire.load() is None and cache_is_cold(["lean"]):
+    if scenario_reason(sc) is not None or wire.load() is not None:
+        return
+    act = sc.actuation
+    free = np.ones(sc.n_drones, dtype=bool)  # conditional integration is a drone's own limit
+    if act.anti_windup == "conditional" and act.u_max is not None and sc.vehicle is None:
+        free = ~np.isfinite(np.asarray(act.u_max, dtype=float))
+    if not free.any():
+        return
+    index = 1 + int(np.argmax(free))
+    if cache_is_cold(["lean"]):
         say(
             f"compiling the drone processes' period once (about {compile_seconds(['lean'])} s "
             "on 2 cores); later runs load it from the cache"
         )
     tr = DatagramTransport(0, {})
-    sinks = [FileSink(Path(os.devnull), scenario_drone_dtype(sc, 1)) for _ in range(2)]
+    sinks = [FileSink(Path(os.devnull), scenario_drone_dtype(sc, index)) for _ in range(2)]
     try:
         codec = Codec(bytes(16), 0, sc.n_drones, sc.phi)
-        node = DroneNode(sc, 1, codec, tr, "warm", stale_after=1, ticks=sinks[0], receipts=sinks[1])
+        node = DroneNode(
+            sc, index, codec, tr, "warm", stale_after=1, ticks=sinks[0], receipts=sinks[1],
+            tick_clock=lambda: 0.0,
+        )  # fmt: skip
         node.prepare()
         lean_drone(node)
     finally:

@@ -7,6 +7,7 @@ from __future__ import annotations
 import math
 import time
 from collections.abc import Callable
+from typing import Any
 
 from .nodes import DroneNode, LeaderNode, PlantNode
 
@@ -33,11 +34,16 @@ class StopFlag:
         self._flag = False
         self.reason: str | None = None
         self.signum: int | None = None
+        #: cells set to 1 with the flag (a compiled loop reads one each tick, any thread
+        #: may set it: ``runtime.lean``)
+        self.cells: list[Any] = []
 
     def set(self, reason: str | None = None, signum: int | None = None) -> None:
         if self.reason is None and reason is not None:
             self.reason, self.signum = reason, signum
         self._flag = True
+        for cell in self.cells:
+            cell[0] = 1
 
     def is_set(self) -> bool:
         return self._flag

@@ -197,11 +197,52 @@ def _max_re(
         for c in _chunks(hi - lo, 8 * n * n):
             s = slice(lo + c.start, lo + c.stop)
             M = form(s)
-            top[s] = np.linalg.eigvals(M).real.max(axis=-1)
+            top[s] = top_real_eig(M)
             hurwitz[s] = top[s] < -HURWITZ_TOL * np.maximum(1.0, np.abs(M).max(axis=(-2, -1)))
 
     over_parts(part, count, threads)
     return top, hurwitz
+
+
+def axis_order(n: int) -> np.ndarray | None:
+    """The closed loop's states (``n = 6 + 3 (phi + 1)``: ``p``, ``v``, then ``z`` axis by
+    axis) reordered axis by axis: ``p_a, v_a, z_a`` for ``a = x, y, z``; None when ``n`` is
+    not of that form."""
+    m, rest = divmod(n, 3)
+    if rest or m < 3:
+        return None
+    z = m - 2  # phi + 1
+    return np.array([i for a in range(3) for i in (a, 3 + a, *range(6 + a * z, 6 + (a + 1) * z))])
+
+
+def top_real_eig(M: np.ndarray) -> np.ndarray:
+    """The largest real part of an eigenvalue of each closed loop ``M`` (c, n, n). A loop
+    that couples no axis with another -- every entry between two axes' states exactly zero,
+    as for plants with diagonal ``E, Gamma`` and gains formed axis by axis -- has the
+    eigenvalues of its three per-axis loops (n / 3 states each), and of one of them when
+    the three are equal (an isotropic drone); the others are solved whole. The same
+    eigenvalues either way, within LAPACK's rounding (``tests/test_check_batched.py``)."""
+    c, n = M.shape[0], M.shape[-1]
+    order = axis_order(n)
+    if order is None or c == 0:
+        return np.linalg.eigvals(M).real.max(axis=-1)
+    m = n // 3
+    flat = (order[:, None] * n + order[None, :]).ravel()
+    blocks = M.reshape(c, n * n)[:, flat].reshape(c, 3, m, 3, m).transpose(0, 1, 3, 2, 4)
+    across = ~np.eye(3, dtype=bool)
+    split = ~blocks[:, across].any(axis=(1, 2, 3))
+    top = np.empty(c)
+    if not split.all():
+        top[~split] = np.linalg.eigvals(M[~split]).real.max(axis=-1)
+    if split.any():
+        own = blocks[split][:, [0, 1, 2], [0, 1, 2]]  # (c', 3, m, m): the per-axis loops
+        same = (own[:, 1:] == own[:, :1]).all(axis=(1, 2, 3))
+        at = np.flatnonzero(split)
+        if same.any():
+            top[at[same]] = np.linalg.eigvals(own[same, 0]).real.max(axis=-1)
+        if not same.all():
+            top[at[~same]] = np.linalg.eigvals(own[~same]).real.max(axis=(-2, -1))
+    return top
 
 
 def _loop_numbers(
