@@ -313,6 +313,7 @@ def fly(args: argparse.Namespace) -> dict[str, Any]:
         after = _threads()
         waited = resource.getrusage(resource.RUSAGE_SELF)
         parts.on = False
+        hot = {} if compiled is None else lean_parts(compiled, tmp)
     result = json.loads(feeder.stdout.readline())
     feeder.wait()
     for s in sinks:
@@ -341,11 +342,92 @@ def fly(args: argparse.Namespace) -> dict[str, Any]:
         "node_s": node_s,
         "rss_mib": _rss_mib(),
         "state_waits": _state_waits(compiled),
+        "lean_parts": hot,
         "wakeups": (waited.ru_nvcsw - waits.ru_nvcsw) / (n_ticks + 1),
         "preempted": (waited.ru_nivcsw - waits.ru_nivcsw) / (n_ticks + 1),
         "dial": dial,
         "heard_by": heard_by,
     }
+
+
+def lean_parts(compiled: Any, folder: Path, calls: int = 3000) -> dict[str, float]:
+    """The compiled period's parts, each timed alone in a tight loop after the flight (us
+    of CPU a call; hot caches, so less than in flight, where a process that wakes 100
+    times a second finds them cold): the law, a message encoded and tagged, one checked
+    and verified, the tick record written, three datagrams taken in through the gate."""
+    import socket
+
+    from formflight.kernels import bind, wire
+    from formflight.kernels import lean as kl
+    from formflight.kernels.drone import drone_step
+    from formflight.runtime.messages import Codec, drone_message
+    from formflight.runtime.transport import drone_key
+
+    w, L = compiled.w, compiled.law
+    law_args = (
+        L.Phi,
+        L.Gam,
+        L.K,
+        L.rows,
+        L.graph,
+        L.alpha0,
+        L.p0,
+        L.law,
+        0.01,
+        L.u,
+        L.ia,
+        L.ip,
+        L.scratch,
+    )
+    law = bind(drone_step, *law_args)
+    mac, session = int(w.conf[kl.MAC]), w.session[0]
+    values = np.zeros(int(w.conf[kl.PHI]) + 3)
+    encode = bind(wire.encode, w.out, mac, 1, 1, 1, session, 1, 0.0, values, w.f8)
+    n = encode(w.out, mac, 1, 1, 1, session, 1, 0.0, values, w.f8)
+    message = w.out[:n].copy()
+    dec_args = (message, n, mac, session, 5, 4, w.mac, w.head, w.values, w.f8)
+    decode = bind(wire.decode, *dec_args)
+    pump = bind(kl.pump, w)
+    fd = os.open(folder / "parts.ticks", os.O_WRONLY | os.O_CREAT | os.O_APPEND, 0o600)
+    rec = bytes(w.rec)
+
+    def timed(f: Callable[[], Any], count: int = calls) -> float:
+        t = time.thread_time()
+        for _ in range(count):
+            f()
+        return 1e6 * (time.thread_time() - t) / count
+
+    out = {
+        "the law (kernels.drone_step)": timed(lambda: law(*law_args)),
+        "a message encoded and tagged": timed(
+            lambda: encode(w.out, mac, 1, 1, 1, session, 1, 0.0, values, w.f8)
+        ),
+        "a message checked and verified": timed(lambda: decode(*dec_args)),
+        "the tick record written (write)": timed(lambda: os.write(fd, rec)),
+    }
+    os.close(fd)
+    # three datagrams of a key the drone hears, taken in (recv, checks, gate: refused as
+    # replays after the first, the same work but the ring)
+    key = drone_key(SWARM, int(w.src[0, 1])) if w.src[0, 0] == 1 else None
+    if key is not None:
+        codec = Codec(bytes(compiled.node.codec.key), compiled.node.codec.session, 25, 4)
+        j = int(w.src[0, 1])
+        head = bytes([len(key)]) + key.encode()
+        data = head + codec.encode(drone_message(j, 10**9, np.zeros(4), np.zeros(3)))
+        sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        port = compiled.node.transport.port
+        total = 0.0
+        for _ in range(calls // 10):
+            for _ in range(3):
+                sock.sendto(data, ("127.0.0.1", port))
+            time.sleep(0.0002)
+            total += timed(lambda: pump(w), 1)
+            w.counts[kl.REJECTIONS] = w.counts[kl.LOST] = 0
+            w.lost_by[:] = 0
+        sock.close()
+        out["three datagrams taken in (recv, checks, gate)"] = total / (calls // 10)
+    out["the socket drained when empty (recv)"] = timed(lambda: pump(w))
+    return out
 
 
 def _state_waits(compiled: Any) -> str:
@@ -422,6 +504,10 @@ def report(results: list[dict[str, Any]]) -> str:
     out.append("|---|" + "---:|" * len(results))
     for i, label in enumerate(labels):
         out.append(f"| {label} | " + " | ".join(f"{c[i]:.1f}" for c in cols) + " |")
+    for r in results:
+        if r.get("lean_parts"):
+            out.append(f"# {r['transport']}: the compiled period's parts alone, hot, us a call:")
+            out += [f"#   {name}: {us:.1f}" for name, us in r["lean_parts"].items()]
     for r, c in zip(results[:-1], cols[:-1], strict=True):
         if cols[-1][0] > 0:
             out.append(
