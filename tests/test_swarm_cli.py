@@ -140,8 +140,11 @@ def test_killed_drone_is_survived_reported_and_rejoins(killed_run):
     assert re.search(r"drone-2 restarted \(incarnation 1", summary)
     assert re.search(r"drone-2 \(restart 1\) rejoined", summary)
     assert "UNEXPECTED" not in summary
-    # every incarnation (5 drones, drone 2 twice) flew the compiled period (runtime.lean)
-    loops = "6 compiled (runtime.lean), 0 Python (runtime.loops)"
+    # every incarnation flew the compiled period (runtime.lean); the killed one wrote no
+    # metadata to say so
+    loops = (
+        "5 compiled (runtime.lean), 0 Python (runtime.loops), 1 not known (killed before its end)"
+    )
     assert f"drone processes' loops: {loops}" in summary
     ds = load_dataset(out / "swarm.nc")
     assert ds.attrs["mode"] == "distributed"

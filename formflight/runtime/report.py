@@ -182,11 +182,16 @@ def lockstep_dataset(sc: Scenario, res: LockstepResult, timing: Timing | None = 
 
 
 def drone_loops(meta: dict[str, dict[str, Any]]) -> str:
-    """How the drone processes flew (their metadata's ``loop``): how many the compiled
-    period (:mod:`.lean`), how many the Python loop (:mod:`.loops`)."""
+    """How the drone processes flew (their metadata's ``loop``): how many incarnations the
+    compiled period (:mod:`.lean`), how many the Python loop (:mod:`.loops`), how many
+    left no metadata (killed)."""
     loops = [m.get("loop") for k, m in meta.items() if k.startswith("drone-")]
     lean, python = loops.count("lean"), loops.count("python")
-    return f"{lean} compiled (runtime.lean), {python} Python (runtime.loops)"
+    text = f"{lean} compiled (runtime.lean), {python} Python (runtime.loops)"
+    unknown = len(loops) - lean - python
+    if unknown:  # its metadata is written at its end: a killed process leaves none
+        text += f", {unknown} not known (killed before its end)"
+    return text
 
 
 def swarm_run(
