@@ -7,6 +7,7 @@ from __future__ import annotations
 import io
 import json
 import logging
+import struct
 import subprocess
 import sys
 import time
@@ -18,6 +19,7 @@ import numpy as np
 from formflight.cli import waits
 from formflight.cli.logs import command_logging
 from formflight.results.dataset import SETTINGS_JSON_MAX, _stored_length
+from formflight.scenario import serial
 from formflight.scenario.model import Scenario, paper_scenario
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -40,22 +42,43 @@ def test_stored_length_bounds_the_json_of_every_settings():
     assert _stored_length(sc.with_settings(duration=3.0)) >= len(sc.to_json())
 
 
-def test_to_json_is_json_dumps_of_to_dict_whatever_its_cache_holds():
+def _same_bits(a: object, b: object) -> bool:
+    """Plain data equal, every float to the bit (``-0.0`` is not ``0.0``; ints as floats
+    of the same value: the stored edges)."""
+    if isinstance(a, dict) and isinstance(b, dict):
+        return a.keys() == b.keys() and all(_same_bits(a[k], b[k]) for k in a)
+    if isinstance(a, list) and isinstance(b, list):
+        return len(a) == len(b) and all(map(_same_bits, a, b))
+    if isinstance(a, float | int) and isinstance(b, float | int) and not isinstance(a, bool):
+        return struct.pack("<d", a) == struct.pack("<d", b)
+    return a == b
+
+
+def test_to_json_reads_back_as_to_dict_whatever_its_cache_holds():
     """``Scenario.to_json`` (the swarm's entries serialised once for scenarios of the same
-    parts) is byte for byte ``json.dumps(to_dict())``: for new settings over the same
-    parts, for parts equal in value but not in sign (``-0.0``), for other parts, and for
-    scenarios read back from their own JSON."""
+    parts, by orjson) reads back as ``to_dict()``, every number to the bit: for new
+    settings over the same parts, for parts equal in value but not in sign (``-0.0``), for
+    other parts, for scenarios read back from their own JSON; numbers JSON has no text
+    for by the standard library's words."""
     sc = paper_scenario(2)
     seen = [sc, sc.with_settings(duration=7.0, mode="sampled")]
     flipped = sc.p_init.copy()
     flipped[0, 0] = -0.0  # drone 1's x: 0.0 in the paper; the same value, another JSON
+    flipped[1, 1] = 1.2345678901234567e-300
     seen.append(replace(sc, p_init=flipped))
     seen.append(sc.relabelled(np.array([4, 3, 2, 1, 0])))
     seen.append(Scenario.from_dict(json.loads(seen[2].to_json())))
     seen.append(paper_scenario(1))
     for s in seen + seen[::-1]:
-        assert s.to_json() == json.dumps(s.to_dict())
-    assert '"p_init": [[-0.0, ' in seen[2].to_json() and '"p_init": [[0.0, ' in sc.to_json()
+        assert _same_bits(json.loads(s.to_json()), s.to_dict())
+    assert '"p_init":[[-0.0,' in seen[2].to_json() and '"p_init":[[0.0,' in sc.to_json()
+    assert Scenario.from_dict(json.loads(seen[2].to_json())).p_init[1, 1] == 1.2345678901234567e-300
+    # what JSON has no number for goes through the standard library (orjson: null)
+    odd = {"a": np.array([[1.0, np.inf]]), "b": [np.nan]}
+    assert serial.dumps(odd) == json.dumps({"a": [[1.0, np.inf]], "b": [np.nan]})
+    wide = np.broadcast_to(np.eye(3), (2, 3, 3))  # not C-contiguous
+    assert json.loads(serial.dumps({"E": wide})) == {"E": wide.tolist()}
+    assert serial.loads("[NaN, 1e-07]")[1] == 1e-07 and serial.loads("[1e-7]") == [1e-07]
 
 
 def test_check_ends_at_once_with_its_status_and_its_output(tmp_path):

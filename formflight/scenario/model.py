@@ -29,7 +29,7 @@ from .bounds import (
     safety_error,
     vehicle_error,
 )
-from .serial import gc_paused, stored_dict, stored_graph, swarm_json
+from .serial import Finite, gc_paused, stored_dict, stored_graph, swarm_json
 from .settings import Setting, SimulationSettings, bounded, setting_fields
 from .show_model import show_dict, show_error, show_from_dict
 
@@ -253,6 +253,27 @@ class Scenario:
             },
         }
 
+    def _swarm_arrays(self) -> dict[str, Any]:
+        """:meth:`_swarm_dict` with its arrays as arrays (for :func:`.serial.dumps`)."""
+        return {
+            "graph": Finite({"edges": self.graph.edges}),  # (from, to, weight) tuples
+            "formation": self.formation,
+            "drones": {
+                "E_nom": self.plant.E_nom,
+                "Gamma_nom": self.plant.Gamma_nom,
+                "dE": self.plant.dE,
+                "dGamma": self.plant.dGamma,
+                "p_init": self.p_init,
+                "v_init": self.v_init,
+                **self.actuation.to_dict(),
+            },
+            "gains": {
+                "mu_alpha": self.gains.mu_alpha,
+                "mu_zeta": self.gains.mu_zeta,
+                "kappa": self.gains.kappa,
+            },
+        }
+
     def _described(self, swarm: dict[str, Any]) -> dict[str, Any]:
         """:meth:`to_dict` around the swarm's entries ``swarm`` (:meth:`_swarm_dict`)."""
         return {
@@ -273,11 +294,13 @@ class Scenario:
         }
 
     def to_json(self) -> str:
-        """``json.dumps(self.to_dict())``, the swarm's entries serialised once for the
-        scenarios that share them (a command's, the engine's copy, the stream's: they differ
-        in their settings alone; one serialisation of 100,000 drones took 3 s)."""
+        """:meth:`to_dict` as JSON (its values read back to the same bits; the swarm's
+        arrays written by orjson, :func:`.serial.dumps`), the swarm's
+        entries serialised once for the scenarios that share them (a command's, the
+        engine's copy, the stream's: they differ in their settings alone; one
+        serialisation of 100,000 drones took 4 s with ``json``, 0.6 s with orjson)."""
         parts = (self.graph, self.plant, self.gains, self.actuation)
-        swarm = swarm_json((*parts, self.formation, self.p_init, self.v_init), self._swarm_dict)
+        swarm = swarm_json((*parts, self.formation, self.p_init, self.v_init), self._swarm_arrays)
         items = self._described(swarm).items()
         return (
             "{"

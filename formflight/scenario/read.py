@@ -135,18 +135,21 @@ def check_stored(text: Any, source: str) -> None:
                             "levels deep", source)  # fmt: skip
 
 
-#: each byte's step in depth: +1 for ``[`` and ``{``, -1 for ``]`` and ``}``, else 0
+#: each bracket's step in depth: +1 for ``[`` and ``{``, -1 for ``]`` and ``}``
 _STEPS = np.zeros(256, dtype=np.int8)
 _STEPS[np.frombuffer(b"[{", dtype=np.uint8)] = 1
 _STEPS[np.frombuffer(b"]}", dtype=np.uint8)] = -1
+#: every byte but the brackets (deleted before the brackets are counted)
+_NOT_BRACKETS = bytes(b for b in range(256) if b not in b"[]{}")
 
 
 def nesting(text: str) -> int:
     """The deepest the brackets of ``text`` nest (0: none), strings' brackets counted too:
-    a bound on what a JSON parser recurses into. One table look-up per byte (``np.isin``
-    of the brackets took 0.7 s for the 61 MB stored scenario of 100,000 drones)."""
-    step = _STEPS[np.frombuffer(text.encode("utf-8"), dtype=np.uint8)]
-    step = step[step != 0].astype(np.int32)  # only brackets nest: a few per cent of the text
+    a bound on what a JSON parser recurses into. The brackets alone are kept first
+    (``bytes.translate``: a few per cent of the text), then counted (a table look-up per
+    byte of the whole text took 0.5 s for the 61 MB stored scenario of 100,000 drones)."""
+    brackets = text.encode("utf-8").translate(None, _NOT_BRACKETS)
+    step = _STEPS[np.frombuffer(brackets, dtype=np.uint8)].astype(np.int32)
     return int(np.cumsum(step).max()) if step.size else 0
 
 
