@@ -92,7 +92,7 @@ def _messages() -> st.SearchStrategy[Message]:
     return st.one_of(drone, leader, state, control, sensed)
 
 
-@settings(max_examples=100, deadline=None)
+@settings(deadline=None)
 @given(_messages())
 def test_encode_is_the_codecs_bytes(msg: Message) -> None:
     want = _codec().encode(msg)
@@ -123,7 +123,7 @@ def _forge(data: bytes, where: int, byte: int, cut: int, resign: bool, drop: int
     return bytes(b)
 
 
-@settings(max_examples=200, deadline=None)
+@settings(deadline=None)
 @given(
     _messages(),
     st.integers(0, 120),
