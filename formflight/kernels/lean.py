@@ -4,10 +4,11 @@ its datagrams (the message layer's checks and gate), read what it heard, run the
 ``runtime.nodes.DroneNode`` and ``runtime.loops.drone_loop`` do in Python, here in one
 call a period with no allocation and no Python object.
 
-The system calls (``clock_nanosleep``, ``ppoll``, ``recv``, ``sendto``, ``write``) are the C
-library's, linked by name; the HMAC is OpenSSL's (:mod:`.wire`). What a period returns is
-a set of :data:`FLAGS` bits; the Python side handles the rare ones (a gain refresh, a
-refused message to log, a link that fell silent, a signal) and calls again.
+The system calls (``clock_nanosleep``, ``ppoll``, ``recv``, ``sendto``, ``write``) are the
+C library's, linked by name (:mod:`.lean_io`); the HMAC is OpenSSL's (:mod:`.wire`). What a
+period returns is a set of :data:`FLAGS` bits; the Python side handles the rare ones (a
+gain refresh, a refused message to log, a link that fell silent, a signal) and calls
+again.
 """
 
 from __future__ import annotations
@@ -16,10 +17,25 @@ from typing import Any, NamedTuple
 
 import numba as nb
 import numpy as np
-from numba import types
 
 from ._args import DroneRows, LawRows, Neighbours
 from .drone import drone_step
+from .lean_io import (
+    _CLOCK_NANOSLEEP,
+    _CLOCK_REALTIME,
+    _EAGAIN,
+    _EINTR,
+    _ERRNO,
+    _MSG_DONTWAIT,
+    _POLLIN,
+    _PPOLL,
+    _RECV,
+    _SENDTO,
+    _TIMER_ABSTIME,
+    _set_ts,
+    _write_all,
+    now,
+)
 from .swarm import _moved
 from .wire import (
     FUTURE,
@@ -34,16 +50,6 @@ from .wire import (
 Arr = Any
 _jit = nb.njit(cache=True, nogil=True)
 
-_i32, _ip, _vp, _up = types.int32, types.intp, types.voidptr, types.uintp
-_RECV: Any = types.ExternalFunction("recv", _ip(_i32, _vp, _up, _i32))
-_SENDTO: Any = types.ExternalFunction("sendto", _ip(_i32, _vp, _up, _i32, _vp, _i32))
-_PPOLL: Any = types.ExternalFunction("ppoll", _i32(_vp, _up, _vp, _vp))
-_CLOCK_GETTIME: Any = types.ExternalFunction("clock_gettime", _i32(_i32, _vp))
-_CLOCK_NANOSLEEP: Any = types.ExternalFunction("clock_nanosleep", _i32(_i32, _i32, _vp, _vp))
-_WRITE: Any = types.ExternalFunction("write", _ip(_i32, _vp, _up))
-_ERRNO: Any = types.ExternalFunction("__errno_location", types.CPointer(_i32)())
-_CLOCK_REALTIME, _TIMER_ABSTIME, _MSG_DONTWAIT, _POLLIN = 0, 1, 0x40, 1
-_EAGAIN, _EINTR = 11, 4
 
 #: Bits of what :func:`period` did or needs.
 NO_STATE = 1  # no state message at all: nothing was done (the Python node's tick too)
@@ -150,20 +156,6 @@ class Law(NamedTuple):
     ia: Arr
     ip: Arr
     scratch: Arr
-
-
-@_jit
-def now(ts: Arr) -> float:
-    """``time.time()``: the wall clock (s)."""
-    _CLOCK_GETTIME(_CLOCK_REALTIME, ts.ctypes.data)
-    return ts[0] + ts[1] * 1e-9
-
-
-@_jit
-def _set_ts(ts: Arr, s: float) -> None:
-    whole = np.floor(s)
-    ts[0] = np.int64(whole)
-    ts[1] = min(np.int64((s - whole) * 1e9), 999_999_999)
 
 
 @_jit
@@ -408,21 +400,6 @@ def _act(w: Wire, L: Law, k: int, elapsed: int, dt: float, refreshed: bool) -> i
     w.msg[phi:] = rows.zeta[0, 0]
     _send(w, w.drone_head, w.drone_to, 1, k + 1, t, w.msg)
     return flags
-
-
-@_jit
-def _write_all(fd: int, rec: Arr) -> bool:
-    """``rec`` (uint8) appended to ``fd`` whole (a short write goes on from where it
-    stopped, a signal's ``EINTR`` is retried); False on an error (``errno`` says which)."""
-    done = 0
-    while done < rec.size:
-        n = _WRITE(fd, rec[done:].ctypes.data, rec.size - done)
-        if n < 0:
-            if _ERRNO()[0] == _EINTR:
-                continue
-            return False
-        done += n
-    return True
 
 
 @_jit
