@@ -75,6 +75,11 @@ class CompiledTick:
         self.graph.w[:] = weights
         self.law.degree[0] = degree
 
+    def use(self, model: ControllerModel) -> None:
+        """``model``'s gains and discretisation into the one-row stacks the kernel reads."""
+        self.Phi[0], self.Gam[0], self.K[0] = model.Phi, model.Gam, model.K
+        self._model = model
+
     def load(self, alpha: np.ndarray, zeta: np.ndarray, z: np.ndarray) -> None:
         """Set the controller state (row 0) to ``alpha`` (phi,), ``zeta`` (phi, 3), ``z``."""
         self.alpha[:], self.zeta[:], self.z[:] = alpha, zeta, z
@@ -95,8 +100,7 @@ class CompiledTick:
         Returns the command ``u`` (3,) (a view, overwritten by the next tick).
         """
         if model is not self._model:  # a refresh (or a new period): the one-row stacks
-            self.Phi[0], self.Gam[0], self.K[0] = model.Phi, model.Gam, model.K
-            self._model = model
+            self.use(model)
         rows = self.rows
         rows.p[0], rows.v[0] = p, v
         alpha, phat = rows.alpha, rows.zeta

@@ -53,19 +53,16 @@ CHUNK = 10
 
 def lean_reason(node: DroneNode) -> str | None:
     """Why ``node`` cannot fly the lean period (None: it can)."""
-    sc, ag = node.scenario, node.agent
+    ag = node.agent
+    why = scenario_reason(node.scenario)
+    if why is not None:
+        return why
     if not isinstance(node.transport, DatagramTransport):
         return "its transport is not UDP"
     if not isinstance(node.ticks, FileSink):
         return "its tick log is not a file"
-    if ag._compiled is None:
+    if ag._compiled is None:  # (scenario_reason's riccati: the agent's own solver)
         return 'riccati = "reference" (the law in numpy)'
-    if sc.network is not None:
-        return "the [network] model"
-    if node.safety is not None:
-        return "the safety filter"
-    if ag.slots is not None:
-        return "a show's moving slots"
     if ag.actuation is not None:
         return "conditional integration"
     if node.inbox.history != HISTORY:
@@ -219,10 +216,8 @@ class LeanDrone:
         """The gains of ``model`` into the law's arrays, its ``alpha`` for the moved test,
         the period it is discretised for."""
         ag = self.node.agent
-        ct = ag._compiled
-        assert ct is not None and ag._dt is not None
-        ct.Phi[0], ct.Gam[0], ct.K[0] = model.Phi, model.Gam, model.K
-        ct._model = model
+        assert ag._compiled is not None and ag._dt is not None
+        ag._compiled.use(model)
         self.w.model_alpha[0] = model.alpha
         self.w.timing[kl.MODEL_DT] = ag._dt
 
@@ -252,11 +247,11 @@ class LeanDrone:
         w.conf[kl.LAST_TICK] = k
         if flags & kl.NEED_MODEL:
             before, model = ag.refreshes, ag.model
-            ag._refresh(elapsed * node.dt)
+            step = elapsed * node.dt
+            ag._refresh(step)
             if ag.model is not model:
                 self._use(ag.model)
             refreshed = ag.refreshes != before
-            step = elapsed * node.dt
             took = flags & kl.STALE_CHANGED
             flags = took | self._period(w, self.law, kl.ACT, k, elapsed, step, True, refreshed)
         if flags & kl.STALE_CHANGED:
@@ -273,8 +268,9 @@ class LeanDrone:
 
     def tick(self, k: int, target: float, deadline: float, stop: StopFlag) -> bool:
         """Tick ``k`` at ``target`` (wall clock, s), waiting for the state until
-        ``deadline`` (the schedule is the caller's); False if there was no state at all
-        (nothing done) or a signal set ``stop`` on the way."""
+        ``deadline`` (the schedule is the caller's; a signal on the way does not cut it
+        short, ``stop`` is the caller's to read after); False if there was no state at all
+        (nothing done)."""
         w = self.w
         if k % RECEIPT_BLOCK == 0:
             self.drain_receipts()

@@ -72,26 +72,28 @@ def _finite(value: Any) -> bool:
 
 
 def _contiguous(value: Any) -> Any:
-    if isinstance(value, Finite):
-        return value.value
-    if isinstance(value, np.ndarray):
-        return np.ascontiguousarray(value)
-    if isinstance(value, dict):
-        return {k: _contiguous(v) for k, v in value.items()}
-    if isinstance(value, list | tuple):
-        return [_contiguous(v) for v in value]
-    return value
+    """For orjson: arrays C-contiguous; :class:`Finite` data given as it is."""
+    return _arrays_mapped(value, np.ascontiguousarray, lambda v: v)
 
 
 def _plain(value: Any) -> Any:
+    """For ``json``: arrays as lists, :class:`Finite` data's too."""
+    return _arrays_mapped(value, np.ndarray.tolist, _plain)
+
+
+def _arrays_mapped(
+    value: Any, array: Callable[[np.ndarray], Any], finite: Callable[[Any], Any]
+) -> Any:
+    """``value`` (plain data holding arrays) with ``array`` applied to each of its arrays
+    and ``finite`` to the data of each :class:`Finite` in it."""
     if isinstance(value, Finite):
-        return _plain(value.value)
+        return finite(value.value)
     if isinstance(value, np.ndarray):
-        return value.tolist()
+        return array(value)
     if isinstance(value, dict):
-        return {k: _plain(v) for k, v in value.items()}
+        return {k: _arrays_mapped(v, array, finite) for k, v in value.items()}
     if isinstance(value, list | tuple):
-        return [_plain(v) for v in value]
+        return [_arrays_mapped(v, array, finite) for v in value]
     return value
 
 
