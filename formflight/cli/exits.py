@@ -119,6 +119,11 @@ def doing(what: str) -> None:
     _doing[:] = [what]
 
 
+def now_doing() -> str | None:
+    """What :func:`doing` last said (None before it)."""
+    return _doing[0] if _doing else None
+
+
 def friendly(func: F) -> F:
     """Turn formflight errors into one clear line and an exit status, never a traceback;
     the command runs with one BLAS thread (:func:`formflight.blas.single_threaded`)."""

@@ -68,17 +68,28 @@ def side_by_side(scenarios: Sequence[Any], cores: int) -> bool:
 
 
 def fly_and_draw(
-    outdir: OutputDir, scenarios: Sequence[Any], stems: Sequence[str], progress: bool, cores: int
+    outdir: OutputDir,
+    scenarios: Sequence[Any],
+    stems: Sequence[str],
+    progress: bool,
+    cores: int,
+    ready: Callable[[], None] | None = None,
 ) -> list[xr.Dataset]:
     """Each scenario's result dataset; its file ``{stem}.nc`` and the figures
     errors.{png,pdf} and paths.{png,pdf} staged in ``outdir``'s transaction, in that order
-    (the order of the "wrote" lines)."""
+    (the order of the "wrote" lines). ``ready``: called before the first run's first tick
+    (a sampled run's once its swarm is set up); what it raises ends the command."""
     side = side_by_side(scenarios, cores)
     if not side:
-        results = [_fly_one(outdir, sc, stem, progress) for sc, stem in zip(scenarios, stems)]
+        results = []
+        for sc, stem in zip(scenarios, stems):
+            results.append(_fly_one(outdir, sc, stem, progress, ready))
+            ready = None
         with _drawing(progress):
             _stage(outdir, _draw(results, cores))
         return results
+    if ready is not None:
+        ready()
     last = len(scenarios) - 1
     groups = _groups(last, cores - 1)
     with ExitStack() as children:
@@ -287,8 +298,11 @@ def simulate_one(sc: Any, progress: bool) -> xr.Dataset:
     return simulate(sc, progress=progress)
 
 
-def _fly_one(outdir: OutputDir, sc: Any, stem: str, progress: bool) -> xr.Dataset:
-    """The serial path: one run, its file staged (streamed there by a sampled run)."""
+def _fly_one(
+    outdir: OutputDir, sc: Any, stem: str, progress: bool, ready: Callable[[], None] | None
+) -> xr.Dataset:
+    """The serial path: one run, its file staged (streamed there by a sampled run);
+    ``ready`` called before its first tick."""
     from ..engines.sampled import simulate_sampled
 
     doing(f"simulating {sc.name}")
@@ -296,9 +310,11 @@ def _fly_one(outdir: OutputDir, sc: Any, stem: str, progress: bool) -> xr.Datase
         log.info("simulating %s ...", sc.name)
     if sc.simulation.mode == "sampled":  # stream samples to disk as they come
         target = outdir.stream_target(f"{stem}.nc")
-        ds = simulate_sampled(sc, progress=progress, stream_to=target)
+        ds = simulate_sampled(sc, progress=progress, stream_to=target, ready=ready)
         outdir.register(f"{stem}.nc")
         return ds
+    if ready is not None:
+        ready()
     ds = simulate_one(sc, progress)
     outdir.write_dataset(f"{stem}.nc", ds)
     return ds

@@ -21,15 +21,23 @@ from .waits import AFTER_S, Wait
 
 if TYPE_CHECKING:
     from ..results.output import OutputDir
+    from .beside import CheckBeside
 
 
 def _run_and_save(
-    scenarios: Sequence[Any], stems: Sequence[str], out: Path, force: bool, progress: bool
+    scenarios: Sequence[Any],
+    stems: Sequence[str],
+    out: Path,
+    force: bool,
+    progress: bool,
+    checking: CheckBeside | None = None,
 ) -> None:
     """Simulate each scenario, save ``{stem}.nc``, the figures and the summary, print it.
 
-    The folder is checked first (:class:`~formflight.results.output.OutputDir`: it must
-    not hold files the run would replace, unless ``force``). Then, if a run did not
+    ``checking``: the check of the one scenario, running beside the set-up; the run waits
+    for it before its first tick (:mod:`formflight.cli.beside`). The folder is checked
+    first (:class:`~formflight.results.output.OutputDir`: it must not hold files the run
+    would replace, unless ``force``). Then, if a run did not
     converge or two drones of a run came closer than its safety radius, one warning line
     per such run and exit status :data:`~formflight.cli.exits.NOT_CONVERGED` or
     :data:`~formflight.cli.exits.SAFETY_VIOLATED` (the files are written)."""
@@ -46,7 +54,7 @@ def _run_and_save(
     tx = outdir.transaction(names, need_bytes=sum(result_bytes(sc) for sc in scenarios))
     try:  # the commit (the files synced and moved into place) said when it takes seconds
         with Wait(count=progress, after=AFTER_S) as wait, tx:
-            table, warnings, diverged = _simulate_into(outdir, scenarios, stems, progress)
+            table, warnings, diverged = _simulate_into(outdir, scenarios, stems, progress, checking)
             wait("moving the files into place")
     except KeyboardInterrupt as exc:
         if tx.committed:  # the signal came after the commit
@@ -60,21 +68,31 @@ def _run_and_save(
 
 
 def _simulate_into(
-    outdir: OutputDir, scenarios: Sequence[Any], stems: Sequence[str], progress: bool
+    outdir: OutputDir,
+    scenarios: Sequence[Any],
+    stems: Sequence[str],
+    progress: bool,
+    checking: CheckBeside | None = None,
 ) -> tuple[str, list[str], list[str]]:
     """Run the scenarios, stage their files in ``outdir``'s transaction; the summary table,
     the safety warnings and the convergence warnings. With several cores the runs and the
-    figures share them (:mod:`formflight.cli.runs`)."""
+    figures share them (:mod:`formflight.cli.runs`). ``checking``: as for
+    :func:`_run_and_save`."""
     from ..engines import prepare
     from ..engines.threads import thread_count
     from ..results.metrics import convergence_warning, format_table, summarize
     from ..results.separation import safety_warning
     from .runs import fly_and_draw
 
+    if checking is not None:
+        checking.poll()  # a refusal found while the folder opened: no kernels loaded
     doing("compiling the kernels")
     with Wait(count=progress) as wait:  # said and counted only when the cache is cold
         prepare(scenarios, wait)  # compiled (or loaded) first: the wall times are the runs'
-    results = fly_and_draw(outdir, scenarios, stems, progress, thread_count())
+    if checking is not None:
+        checking.poll()
+    ready = None if checking is None else checking.settle
+    results = fly_and_draw(outdir, scenarios, stems, progress, thread_count(), ready)
     doing("summarising the runs")
     table = format_table([summarize(ds) for ds in results])
     outdir.write_text("summary.txt", table + "\n")
@@ -188,28 +206,23 @@ def _run_file(
 
     from ..engines.threads import thread_count
     from ..scenario import load_spec
-    from ..scenario.checks import check
+    from .beside import CheckBeside
 
     doing(f"reading {file}")
     with Wait(count=not no_progress, after=AFTER_S) as wait:  # said when it takes seconds
         wait(f"reading {file}")
         spec = load_spec(file)
         scenario = spec.scenario()
-    doing(f"checking {file}")
-    with Wait(count=not no_progress, after=AFTER_S) as wait:
-        wait(f"checking {file} (the paper's conditions for {spec.n_drones} drones)")
-        report = check(spec, margins=False, threads=thread_count())
-    if report.status == 1:
-        for c in report.failures("sufficient"):
-            log.warning("%s: %s: %s", file, c.name, c.detail)
-        log.warning(
-            "the paper's sufficient conditions do not all hold, so convergence is "
-            "not guaranteed; running anyway (see `formflight check`)"
-        )
     scenario = _settings(scenario, kw, safety_radius)
+    checking = CheckBeside(spec, file, thread_count(), not no_progress)
     try:
         _run_and_save(
-            [scenario], [file.stem], out or Path("results") / file.stem, force, not no_progress
+            [scenario],
+            [file.stem],
+            out or Path("results") / file.stem,
+            force,
+            not no_progress,
+            checking,
         )
     except (np.linalg.LinAlgError, ArithmeticError) as exc:  # extreme but valid numbers
         raise SimulationError(f"numerical failure ({type(exc).__name__}: {exc})") from None

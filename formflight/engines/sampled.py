@@ -18,6 +18,7 @@ reference backend, ``riccati = "reference"``, the numpy composition over all dro
 from __future__ import annotations
 
 import time as _time
+from collections.abc import Callable
 from dataclasses import replace
 from pathlib import Path
 
@@ -219,11 +220,15 @@ def simulate_sampled(
     settings: SimulationSettings | None = None,
     progress: bool = False,
     stream_to: str | Path | None = None,
+    ready: Callable[[], None] | None = None,
 ) -> xr.Dataset:
     """Run the sampled-data swarm; results as in :func:`engines.simulate`.
 
     ``stream_to``: write samples to that netCDF file as they are produced (the returned
-    dataset is then opened lazily from it) instead of holding them in memory.
+    dataset is then opened lazily from it) instead of holding them in memory. ``ready``:
+    called once the swarm and its stream are set up, before the first tick (the command
+    line's check, run beside the set-up, refuses there); what it raises ends the run, the
+    stream removed.
     """
     settings = replace(settings or scenario.simulation, mode="sampled")
     scenario = replace(scenario, simulation=settings)
@@ -234,6 +239,13 @@ def simulate_sampled(
     sample_ticks = np.minimum(np.round(t * settings.rate_hz).astype(int), n_ticks)
     stream = NetCDFStream(stream_to, scenario, t) if stream_to is not None else None
     arrays: dict[str, np.ndarray] = {}
+    if ready is not None:
+        try:
+            ready()
+        except BaseException:
+            if stream is not None:
+                stream.abort()
+            raise
 
     def record(k: int) -> None:
         out = swarm.outputs()
