@@ -113,9 +113,9 @@ def test_streamed_runs_are_drawn_side_by_side_from_memory(tmp_path, monkeypatch)
     assert {p.name for p in made_by.glob("_fly-*")} == set()
     assert {p.name for p in made_by.glob("_render-*")} - {f"_render-{os.getpid()}"}
     _same_figures(serial, side)
-    views = [runs._in_memory(ds) for ds in results]
+    views = runs._reduced(results)
     for ds in results:
-        ds.close()  # the figures' variables no longer read from the files
+        ds.close()  # what the figures draw no longer read from the files
     assert [name for name, _ in runs._render(runs._plot("paths"), views)] == [
         "paths.png",
         "paths.pdf",
@@ -215,9 +215,9 @@ def test_a_primed_child_draws_the_figures_given_the_cores(
     waiting = []
     real = runs.fly_and_draw
 
-    def flying(*args):
+    def flying(*args, **kwargs):
         waiting.append([child._forked._pid for child in runs._PRIMED])
-        return real(*args)
+        return real(*args, **kwargs)
 
     monkeypatch.setattr(runs, "fly_and_draw", flying)
     more = ["--duration", "1", "--out", str(tmp_path), "--force"]
@@ -231,22 +231,32 @@ def test_a_primed_child_draws_the_figures_given_the_cores(
             os.waitpid(pid, os.WNOHANG)
 
 
-def test_runs_larger_than_the_primed_child_takes_are_drawn_as_without_it(tmp_path, monkeypatch):
-    """Figure variables over ``SEND_MAX_BYTES``: the command draws (paths) beside a child
-    forked then (errors), sharing them, the serial bytes; the primed child is not asked."""
-    prepare([paper_scenario(1).with_settings(mode="sampled")])
-    made_by = tmp_path / "pids"
-    made_by.mkdir()
-    _, serial = _paper_files(tmp_path / "serial", 1, monkeypatch, made_by, "sampled")
-    for p in made_by.iterdir():
-        p.unlink()
+def test_a_large_run_is_sent_to_the_primed_child_as_its_small_reduction(monkeypatch):
+    """Whatever a run's size, the primed child is sent what its figures draw (MAX_DRAWN
+    drones, the swarm's envelope and limits): 2,000 drones x 101 samples (10 MB of ``p``
+    and ``e``) pickle to a tenth of that; the figures are those of the whole dataset."""
+    import pickle
+
+    import xarray as xr
+
+    from formflight.engines import simulate
+    from formflight.results.figure_data import MAX_DRAWN
+
+    sc = paper_scenario(1).with_settings(mode="sampled", duration=10.0, sample_interval=0.1)
+    ds = simulate(sc)
+    n = 2000
+    big = ds.isel(drone=np.arange(n) % ds.sizes["drone"]).assign_coords(drone=np.arange(1, n + 1))
+    big["e"] = big["e"] * xr.DataArray(np.random.default_rng(3).uniform(0.5, 2.0, n), dims="drone")
+    big["formation_offset"] = (("drone", "axis"), np.random.default_rng(4).normal(size=(n, 3)))
+    sent = []
+    real = forked.Primed.send
+    monkeypatch.setattr(forked.Primed, "send", lambda self, x: (sent.append(x), real(self, x)))
     monkeypatch.setenv("FORMFLIGHT_THREADS", "2")
     with runs.figures_primed("run"):
-        primed = list(runs._PRIMED)
-        monkeypatch.setattr(runs, "SEND_MAX_BYTES", 0)
-        results, drawn = _paper_files(tmp_path / "big", 2, monkeypatch, made_by, "sampled")
-        assert runs._PRIMED == primed  # not taken
-    assert f"_render-{os.getpid()}" in {p.name for p in made_by.glob("_render-*")}
-    _same_figures(serial, drawn)
-    for ds in results:
-        ds.close()
+        drawn = runs._draw([big], 2, lambda: None)
+    (runs_sent,) = sent
+    assert [r.ids.size for r in runs_sent] == [MAX_DRAWN]
+    whole = big["p"].nbytes + big["e"].nbytes
+    assert len(pickle.dumps(runs_sent)) < whole / 10
+    alone = [*runs._render(runs._plot("errors"), [big]), *runs._render(runs._plot("paths"), [big])]
+    _same_figures(dict(alone), dict(drawn))

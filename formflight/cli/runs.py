@@ -17,16 +17,17 @@ Each child computes what the command would, so every file is the serial path's, 
 bit (``tests/test_forked.py``); a child that fails is replaced by the command doing its
 part itself. Sampled runs stream their samples to a file as they fly: they are flown one
 at a time, then their figures are drawn side by side as above (errors by a child, paths by
-the command), from their variables loaded into memory first.
+the command), from their reductions (:func:`formflight.results.figure_data.figure_run`:
+the drawn drones, the swarm's envelope and limits, at most a few MB at any size).
 
 ``formflight run`` (and ``paper`` from 4 cores, :data:`PRIME_FROM_CORES`) starts the
 drawing before anything else (:func:`figures_primed`): a child forked then imports
 matplotlib and draws both figures of a made-up run once (fonts and PDF writer set up) on
-the other core while the command reads, checks and flies. It is then sent the streamed
-runs' closed files (paths), or the figure variables of runs in memory (either up to
-:data:`SEND_MAX_BYTES` of them), and draws as above (the paths itself, the errors by a
-child of its own) while the command serialises its own run's file; the command imports
-no matplotlib. The figures are the same bytes.
+the other core while the command reads, checks and flies. It is then sent the runs'
+reductions, computed by the command from the runs in its memory, and draws as above (the
+paths itself, the errors by a child of its own) while the command serialises its own
+run's file or summarises the runs; the command imports no matplotlib. The figures are the
+same bytes.
 """
 
 from __future__ import annotations
@@ -46,6 +47,7 @@ from .waits import Wait
 if TYPE_CHECKING:
     import xarray as xr
 
+    from ..results.figure_data import Drawable, FigureRun
     from ..results.output import OutputDir
 
 log = logging.getLogger(__name__)
@@ -74,11 +76,14 @@ def fly_and_draw(
     progress: bool,
     cores: int,
     ready: Callable[[], None] | None = None,
+    meanwhile: Callable[[Sequence[xr.Dataset]], None] = lambda results: None,
 ) -> list[xr.Dataset]:
     """Each scenario's result dataset; its file ``{stem}.nc`` and the figures
     errors.{png,pdf} and paths.{png,pdf} staged in ``outdir``'s transaction, in that order
     (the order of the "wrote" lines). ``ready``: called before the first run's first tick
-    (a sampled run's once its swarm is set up); what it raises ends the command."""
+    (a sampled run's once its swarm is set up); what it raises ends the command.
+    ``meanwhile``: called with the results while a child draws their figures (the
+    summary), or after them."""
     side = side_by_side(scenarios, cores)
     if not side:
         results = []
@@ -86,7 +91,7 @@ def fly_and_draw(
             results.append(_fly_one(outdir, sc, stem, progress, ready))
             ready = None
         with _drawing(progress):
-            _stage(outdir, _draw(results, cores))
+            _stage(outdir, _draw(results, cores, partial(meanwhile, results)))
         return results
     if ready is not None:
         ready()
@@ -125,28 +130,25 @@ def fly_and_draw(
             figures, own_file = _errors_beside(results, partial(dataset_bytes, own))
     files = [*(data for _, data in made), own_file]
     _stage(outdir, [*((f"{stem}.nc", data) for stem, data in zip(stems, files)), *figures])
+    meanwhile(results)
     return results
 
 
 #: the child drawing the figures, forked at the command's start (:func:`figures_primed`),
 #: until :func:`_ask_primed` takes it
-_PRIMED: list[Primed[list[Any], list[tuple[str, bytes]]]] = []
-#: the most bytes of figure variables the primed child is sent or reads from files:
-#: larger runs are drawn as without it, by a child forked then, which shares them (10,000
-#: drones x 100 s: 0.5 GB of ``p`` and ``e``, read again from the file in 0.7 s more)
-SEND_MAX_BYTES = 64 * 2**20
+_PRIMED: list[Primed[list[FigureRun], list[tuple[str, bytes]]]] = []
 
 
 def _prime() -> None:
     """In the primed child before it is asked: what the figures need imported, and both
     figures drawn once, in both formats, of a made-up run of three drones (matplotlib's
     fonts, text layouts and PDF writer are set up on first use: 0.3 s of a first drawing)."""
-    for name in (*FIGURE_MODULES, "xarray", "h5netcdf"):
+    for name in (*FIGURE_MODULES, "xarray"):
         importlib.import_module(name)
     import numpy as np
     import xarray as xr
 
-    from ..results import cf, output, plotting  # noqa: F401  (forked before the command's imports)
+    from ..results import output, plotting  # noqa: F401  (forked before the command's imports)
 
     t = np.linspace(0.0, 1.0, 3)
     p = np.arange(27.0).reshape(3, 3, 3)
@@ -166,31 +168,28 @@ def _prime() -> None:
         _render(_plot(stem), [tiny])
 
 
-def _draw_these(items: list[Any]) -> list[tuple[str, bytes]]:
-    """The figures (:func:`_errors_beside`) of ``items``: closed result files' paths (their
-    figure variables read) or datasets of those variables."""
-    from ..results.output import load_dataset
-
-    results = [load_dataset(x, FIGURE_VARIABLES) if isinstance(x, str) else x for x in items]
-    return _errors_beside(results, lambda: None)[0]
+def _draw_these(runs: list[FigureRun]) -> list[tuple[str, bytes]]:
+    """The figures (:func:`_errors_beside`) of the runs' reductions."""
+    return _errors_beside(runs, _nothing)[0]
 
 
 def _ask_primed(
     results: Sequence[xr.Dataset],
-) -> Primed[list[Any], list[tuple[str, bytes]]] | None:
-    """The primed child (:func:`figures_primed`), sent ``results`` (:func:`_draw_these`):
-    their closed files' paths when every one is a closed file (a stream's), else their
-    figure variables; None when there is none, or when those variables hold more than
-    :data:`SEND_MAX_BYTES`."""
-    names = FIGURE_VARIABLES
-    size = sum(ds[v].nbytes for ds in results for v in names if v in ds.variables)
-    if not _PRIMED or size > SEND_MAX_BYTES:
+) -> Primed[list[FigureRun], list[tuple[str, bytes]]] | None:
+    """The primed child (:func:`figures_primed`), sent the reductions of ``results``
+    (:func:`_draw_these`); None when there is none."""
+    if not _PRIMED:
         return None
-    sources = [ds.encoding.get("source") for ds in results]
-    closed = all(isinstance(p, str) for p in sources)
     child = _PRIMED.pop()
-    child.send(sources if closed else [_in_memory(ds) for ds in results])
+    child.send(_reduced(results))
     return child
+
+
+def _reduced(results: Sequence[xr.Dataset]) -> list[FigureRun]:
+    """What the figures draw of each result (its variables read once)."""
+    from ..results.figure_data import figure_run
+
+    return [figure_run(ds) for ds in results]
 
 
 #: the fewest cores (:func:`formflight.cores.thread_count`) with which a command's
@@ -224,29 +223,41 @@ def figures_primed(command: str) -> Iterator[None]:
             _PRIMED.pop().cancel()
 
 
-def _draw(results: Sequence[xr.Dataset], cores: int) -> list[tuple[str, bytes]]:
+def _draw(
+    results: Sequence[xr.Dataset], cores: int, meanwhile: Callable[[], None]
+) -> list[tuple[str, bytes]]:
     """The errors and paths figures of ``results``, each as PNG and PDF: with more than
     one core, by the primed child (:func:`figures_primed`: from the closed files of
     streamed results, else sent their figure variables), else the errors figure by a
-    forked child while the command draws the paths.
+    forked child while the command draws the paths; ``meanwhile`` called while a child
+    draws (on one core: after the figures).
 
     A streamed (sampled) result is a file opened lazily: the child, a copy of this
-    process, shares its descriptor, so every variable the figures read
-    (:data:`FIGURE_VARIABLES`) is loaded here first and the child reads no file."""
+    process, shares its descriptor, so what the figures draw is read here first
+    (:func:`_reduced`) and the child reads no file."""
     if cores < 2 or not can_fork():
-        return [*_render(_plot("errors"), results), *_render(_plot("paths"), results)]
+        figures = [*_render(_plot("errors"), results), *_render(_plot("paths"), results)]
+        meanwhile()
+        return figures
     primed = _ask_primed(results)
-    drawn = primed.result() if primed is not None else None
-    if drawn is not None:
-        return drawn
+    if primed is not None:
+        meanwhile()
+        drawn = primed.result()
+        if drawn is not None:
+            return drawn
+        meanwhile = _nothing  # done
     for name in FIGURE_MODULES:  # imported once, here, for both processes
         importlib.import_module(name)
-    figures, _ = _errors_beside([_in_memory(ds) for ds in results], lambda: None)
+    figures, _ = _errors_beside(_reduced(results), meanwhile)
     return figures
 
 
+def _nothing() -> None:
+    pass
+
+
 def _errors_beside(
-    results: Sequence[xr.Dataset], meanwhile: Callable[[], T]
+    results: Sequence[Drawable], meanwhile: Callable[[], T]
 ) -> tuple[list[tuple[str, bytes]], T]:
     """The errors figure of ``results`` rendered by a forked child while the command calls
     ``meanwhile`` and renders the paths figure (the command renders the errors figure too
@@ -256,17 +267,6 @@ def _errors_beside(
         paths = _render(_plot("paths"), results)
         drawn = errors.result() or _render(_plot("errors"), results)
     return [*drawn, *paths], value
-
-
-#: the result variables the errors and paths figures read (with the dataset's attributes)
-FIGURE_VARIABLES = ("e", "p", "p0", "formation_offset", "min_separation", "closest_pair")
-
-
-def _in_memory(ds: xr.Dataset) -> xr.Dataset:
-    """The variables of ``ds`` the figures read, with its coordinates and attributes, all
-    in memory (those a stream kept there are not read again)."""
-    view = ds[[name for name in FIGURE_VARIABLES if name in ds.variables]]
-    return view.load()
 
 
 @contextmanager
@@ -284,10 +284,10 @@ def _stage(outdir: OutputDir, files: Sequence[tuple[str, bytes]]) -> None:
         outdir.write_bytes(name, data)
 
 
-def _plot(stem: str) -> Callable[[Sequence[xr.Dataset]], Any]:
+def _plot(stem: str) -> Callable[[Sequence[Drawable]], Any]:
     from ..results import plotting
 
-    plot: Callable[[Sequence[xr.Dataset]], Any] = getattr(plotting, f"plot_{stem}")
+    plot: Callable[[Sequence[Drawable]], Any] = getattr(plotting, f"plot_{stem}")
     return plot
 
 
@@ -340,7 +340,7 @@ def _groups(n: int, parts: int) -> list[tuple[int, int]]:
 
 
 def _render(
-    plot: Callable[[Sequence[xr.Dataset]], Any], results: Sequence[xr.Dataset]
+    plot: Callable[[Sequence[Drawable]], Any], results: Sequence[Drawable]
 ) -> list[tuple[str, bytes]]:
     """The figure ``plot`` draws of ``results`` in each of :data:`FIGURE_FORMATS`, named
     after it (``plot_errors``: ``errors.png``, ``errors.pdf``)."""

@@ -15,7 +15,7 @@ from typing import TYPE_CHECKING, Any
 import click
 
 from ..errors import OutputExistsError, ScenarioError, SimulationError
-from .exits import doing, exit_if_unsafe, friendly, stoppable
+from .exits import doing, exit_if_unsafe, friendly, now_doing, stoppable
 from .options import FORCE_HELP, filter_overrides, overrides, refuse_inapplicable, settings_options
 from .waits import AFTER_S, Wait
 
@@ -92,9 +92,19 @@ def _simulate_into(
     if checking is not None:
         checking.poll()
     ready = None if checking is None else checking.settle
-    results = fly_and_draw(outdir, scenarios, stems, progress, thread_count(), ready)
-    doing("summarising the runs")
-    table = format_table([summarize(ds) for ds in results])
+    rows: list[Any] = []
+
+    def summarise(results: Sequence[Any]) -> None:  # while a child draws the figures
+        resume = now_doing()
+        doing("summarising the runs")
+        rows.extend(summarize(ds) for ds in results)
+        if resume is not None:
+            doing(resume)
+
+    results = fly_and_draw(
+        outdir, scenarios, stems, progress, thread_count(), ready, meanwhile=summarise
+    )
+    table = format_table(rows)
     outdir.write_text("summary.txt", table + "\n")
     doing("moving the files into place")
     warnings = [safety_warning(ds, sc.safety.radius) for ds, sc in zip(results, scenarios)]

@@ -76,9 +76,10 @@ def error_norm(ds: xr.Dataset) -> np.ndarray:
     return en
 
 
-def settling_time(ds: xr.Dataset, band: float = 0.1) -> float:
-    """First sample time after which ``max_i |e_i|`` stays below ``band`` (m); nan if never."""
-    en = error_norm(ds)
+def settling_time(ds: xr.Dataset, band: float = 0.1, en: np.ndarray | None = None) -> float:
+    """First sample time after which ``max_i |e_i|`` stays below ``band`` (m); nan if never.
+    ``en``: :func:`error_norm` of ``ds`` when it is known."""
+    en = error_norm(ds) if en is None else en
     outside = np.flatnonzero(en >= band)
     t = ds["time"].values
     if outside.size == 0:
@@ -235,7 +236,7 @@ def summarize(ds: xr.Dataset, band: float = 0.1) -> Summary:
         name=str(ds.attrs.get("scenario_name", "")),
         peak_error=float(en.max()),
         final_error=float(en[-1]),
-        settling_time=settling_time(ds, band),
+        settling_time=settling_time(ds, band, en),
         swing_max=float(sw.max(initial=0.0)),
         swing_mean=float(sw.mean()),
         work=int(ds.attrs.get("gain_refreshes", ds.attrs.get("nfev", 0))),

@@ -21,22 +21,23 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
-from .describe import formation_offsets
-from .metrics import lengths
-from .separation import Closest
+from .figure_data import (
+    ENVELOPE_PERCENTILES,
+    MAX_DRAWN,
+    Drawable,
+    FigureRun,
+    figure_run,
+    point_bounds,
+)
 
 if TYPE_CHECKING:
-    import xarray as xr
     from matplotlib.figure import Figure
 
+__all__ = ["ENVELOPE_PERCENTILES", "MAX_DRAWN", "plot_errors", "plot_paths"]
+
 AXES = ("x", "y", "z")
-#: Figures of larger swarms draw this many drones, evenly spread over the numbering.
-MAX_DRAWN = 60
 #: Swarms of at most this many drones get a legend entry per drone.
 MAX_LEGEND = 12
-#: Above MAX_DRAWN drones the log panel also shows the whole swarm's |e_i|: its maximum
-#: and the band between these percentiles over the drones.
-ENVELOPE_PERCENTILES = (50.0, 90.0)
 #: Width of one column of the paths figure's legend, inches (its longest entry at 8 pt).
 LEGEND_COLUMN_IN = 1.75
 
@@ -86,16 +87,6 @@ def drone_colours(drones: Sequence[int] | np.ndarray | int) -> list[str]:
     return [drone_colour(int(i)) for i in ids]
 
 
-def _drawn(n: int) -> np.ndarray:
-    return np.unique(np.linspace(0, n - 1, min(n, MAX_DRAWN)).round().astype(int))
-
-
-def _title(ds: xr.Dataset) -> str:
-    n = ds.sizes["drone"]
-    shown = "" if n <= MAX_DRAWN else f"\n({MAX_DRAWN} of {n} drones drawn)"
-    return str(ds.attrs.get("scenario_name", "")) + shown
-
-
 def _figure(width: float, height: float, margins: dict[str, float], **space: float) -> Figure:
     """A figure of ``width`` x ``height`` inches whose subplots leave ``margins`` (inches:
     left, right, bottom, top) free. A fixed layout, not matplotlib's constrained one: the
@@ -125,15 +116,15 @@ def _log_floor(norms: list[np.ndarray]) -> float:
     return max(low, top * 1e-10)
 
 
-def _envelope(ax: Any, t: np.ndarray, norms: np.ndarray, floor: float) -> None:
-    """On a log panel: every drone's ``|e_i|`` (T, N) m as its maximum over the drones
-    (a black line) and the band from the median to the 90th percentile (grey), labelled;
-    drawn once for the swarm whatever its size."""
-    lo, hi = np.percentile(norms, ENVELOPE_PERCENTILES, axis=1)
-    n = norms.shape[1]
+def _envelope(ax: Any, t: np.ndarray, envelope: np.ndarray, n: int, floor: float) -> None:
+    """On a log panel: the ``|e_i|`` of all ``n`` drones (``FigureRun.envelope``: median,
+    90th percentile and maximum (3, T) m) as its maximum (a black line) and the band from
+    the median to the 90th percentile (grey), labelled; drawn once for the swarm whatever
+    its size."""
+    lo, hi, top = envelope
     ax.fill_between(t, np.maximum(lo, floor), np.maximum(hi, floor), color="0.75", alpha=0.6,
                     lw=0, zorder=0, label=f"median..90 % of {n} drones")  # fmt: skip
-    ax.plot(t, np.maximum(norms.max(axis=1), floor), color=LEADER_COLOUR, lw=1.2, ls="-",
+    ax.plot(t, np.maximum(top, floor), color=LEADER_COLOUR, lw=1.2, ls="-",
             label=f"max of {n} drones")  # fmt: skip
     ax.legend(loc="upper right", fontsize=7, frameon=False)
 
@@ -156,31 +147,26 @@ def _lines(
     ax.autoscale_view()
 
 
-def plot_errors(datasets: Sequence[xr.Dataset], max_legend: int = MAX_LEGEND) -> Figure:
+def plot_errors(datasets: Sequence[Drawable], max_legend: int = MAX_LEGEND) -> Figure:
     """Tracking errors of every drone against time; one column per dataset.
 
     Rows 1-3: the components ``e_{i,x}, e_{i,y}, e_{i,z}`` (m); row 4: ``|e_i|`` on a log
     scale, where the runs' tails differ. Above :data:`MAX_DRAWN` drones a labelled,
     evenly spread subset is drawn, and row 4 adds the whole swarm's envelope (its maximum
     and the median to 90th percentile band over all drones). Every row shares its y axis
-    across the columns, so gain sets compare at a glance.
+    across the columns, so gain sets compare at a glance. ``datasets``: result datasets or
+    their reductions (:func:`~formflight.results.figure_data.figure_run`).
     """
-    ncol = max(1, len(datasets))
+    runs = [figure_run(ds) for ds in datasets]
+    ncol = max(1, len(runs))
     margins = {"left": 0.85, "right": 1.15, "bottom": 0.55, "top": 0.7}
     fig = _figure(3.4 * ncol + 1.9, 9.0, margins, wspace=0.06, hspace=0.1)
     axes = fig.subplots(4, ncol, sharex="col", sharey="row", squeeze=False)
-    # each run's e read once, whole (each block of a streamed result holds every drone: a
-    # subset costs the whole read), then kept by the dataset for the summary after
-    e_all = [np.asarray(ds["e"].values) for ds in datasets]
-    keeps = [_drawn(ds.sizes["drone"]) for ds in datasets]
-    norms = [np.linalg.norm(e[:, keep], axis=-1) for e, keep in zip(e_all, keeps)]
+    norms = [np.linalg.norm(run.e, axis=-1) for run in runs]
     floor = _log_floor(norms)
-    for c, ds in enumerate(datasets):
-        t = ds["time"].values
-        keep = keeps[c]
-        e = e_all[c][:, keep]
+    for c, run in enumerate(runs):
+        t, e, ids = run.t, run.e, run.ids
         n = e.shape[1]
-        ids = ds["drone"].values[keep]
         colours = drone_colours(ids)
         for a in range(3):
             ax = axes[a, c]
@@ -188,17 +174,17 @@ def plot_errors(datasets: Sequence[xr.Dataset], max_legend: int = MAX_LEGEND) ->
             ax.axhline(0.0, color="0.6", lw=0.6, zorder=0)
         ax = axes[3, c]
         _lines(ax, t, np.maximum(norms[c], floor), colours, None)
-        if ds.sizes["drone"] > n:  # the drones not drawn: the whole swarm's envelope
-            _envelope(ax, t, lengths(e_all[c]), floor)
+        if run.envelope is not None:  # the drones not drawn: the whole swarm's envelope
+            _envelope(ax, t, run.envelope, run.n_drones, floor)
         ax.set_yscale("log")
         ax.set_ylim(bottom=floor)
-        axes[0, c].set_title(_title(ds), fontsize=10)
+        axes[0, c].set_title(run.title, fontsize=10)
         axes[3, c].set_xlabel("time (s)")
     for a in range(4):
         axes[a, 0].set_ylabel("$|e_i|$ (m), log" if a == 3 else f"$e_{{i,{AXES[a]}}}$ (m)")
         for ax in axes[a]:
             ax.grid(alpha=0.3, which="major")
-    if datasets and min(ds.sizes["drone"] for ds in datasets) <= max_legend:
+    if runs and min(run.n_drones for run in runs) <= max_legend:
         fig.legend(*axes[0, 0].get_legend_handles_labels(), loc="upper right",
                    bbox_to_anchor=(1.0, 1.0 - margins["top"] / 9.0), fontsize=8,
                    frameon=False)  # fmt: skip
@@ -223,63 +209,53 @@ def formation_links(offsets: np.ndarray) -> list[tuple[int, int]]:
     return [(int(a), int(b)) for a, b in zip(i, j)]
 
 
-def _limits(datasets: Sequence[xr.Dataset]) -> np.ndarray:
-    """(3, 2) axis limits holding every drone and the leader of every dataset, padded."""
+def _limits(datasets: Sequence[Drawable]) -> np.ndarray:
+    """(3, 2) axis limits holding every drone and the leader of every run, padded."""
     lo, hi = np.full(3, np.inf), np.full(3, -np.inf)
     for ds in datasets:
-        p, p0 = ds["p"].values, ds["p0"].values
-        if np.isfinite(p).all() and np.isfinite(p0).all():
-            # min and max are exact, so over time first (contiguous rows of every drone's
-            # position: fast), then over the drones, they are those of every point at once
-            parts = [x.reshape(x.shape[0], -1, 3) for x in (p, p0) if x.size]
-            mins = [x.min(axis=0).min(axis=0) for x in parts]
-            maxs = [x.max(axis=0).max(axis=0) for x in parts]
-        else:  # the points with a NaN or inf left out
-            pts = np.concatenate([p.reshape(-1, 3), p0])
-            pts = pts[np.isfinite(pts).all(axis=1)]
-            mins, maxs = ([pts.min(axis=0)], [pts.max(axis=0)]) if pts.size else ([], [])
-        for a, b in zip(mins, maxs):
-            lo, hi = np.minimum(lo, a), np.maximum(hi, b)
+        if isinstance(ds, FigureRun):
+            bounds = ds.bounds
+        else:  # (positions alone are enough)
+            bounds = point_bounds(np.asarray(ds["p"].values), np.asarray(ds["p0"].values))
+        if bounds is not None:
+            lo, hi = np.minimum(lo, bounds[0]), np.maximum(hi, bounds[1])
     lo, hi = np.where(np.isfinite(lo), lo, -1.0), np.where(np.isfinite(hi), hi, 1.0)
     pad = 0.04 * np.maximum(hi - lo, 1e-9) + 1e-9 * (hi == lo)
     return np.stack([lo - pad, hi + pad], axis=1)
 
 
-def _legend_entries(datasets: Sequence[xr.Dataset]) -> int:
+def _legend_entries(runs: Sequence[FigureRun]) -> int:
     """How many entries the paths figure's legend has: each labelled drone, the leader,
     the formation and the closest approach."""
-    drones = {int(d) for ds in datasets if ds.sizes["drone"] <= MAX_LEGEND
-              for d in ds["drone"].values}  # fmt: skip
+    drones = {int(d) for run in runs if run.n_drones <= MAX_LEGEND for d in run.ids}
     return len(drones) + 3
 
 
-def plot_paths(datasets: Sequence[xr.Dataset], snapshots: int = 5) -> Figure:
+def plot_paths(datasets: Sequence[Drawable], snapshots: int = 5) -> Figure:
     """3-D paths of the drones and the leader, one column per dataset, on the same axis
     ranges; the formation drawn (grey links) at ``snapshots`` instants, each labelled with
-    its time beside the leader, and the closest approach of two drones marked."""
+    its time beside the leader, and the closest approach of two drones marked.
+    ``datasets``: result datasets or their reductions (:func:`figure_run`)."""
     from matplotlib.lines import Line2D
     from matplotlib.ticker import MaxNLocator
     from mpl_toolkits.mplot3d.art3d import Line3DCollection
 
-    ncol = max(1, len(datasets))
+    runs = [figure_run(ds) for ds in datasets]
+    ncol = max(1, len(runs))
     width = 4.4 * ncol + 0.6
-    entries = _legend_entries(datasets)
+    entries = _legend_entries(runs)
     rows = -(-entries // max(1, min(entries, int(width // LEGEND_COLUMN_IN))))
     columns = -(-entries // rows)  # the rows as full as each other
     legend_in = 0.2 * rows
     fig = _figure(width, 4.7 + legend_in, {"left": 0.0, "right": 0.3, "bottom": 0.25 + legend_in,
                   "top": 0.7}, wspace=0.0)  # fmt: skip
-    lim = _limits(datasets)
+    lim = _limits(runs)
     span = lim[:, 1] - lim[:, 0]
     handles: dict[str, Any] = {}
-    for c, ds in enumerate(datasets):
+    for c, run in enumerate(runs):
         ax = fig.add_subplot(1, ncol, c + 1, projection="3d")
-        keep = _drawn(ds.sizes["drone"])
-        p = ds["p"].isel(drone=keep).values
-        p0 = ds["p0"].values
-        t = ds["time"].values
+        p, p0, t, ids = run.p, run.p0, run.t, run.ids
         n = p.shape[1]
-        ids = ds["drone"].values[keep]
         colours = drone_colours(ids)
         if n <= MAX_LEGEND:
             for i in range(n):
@@ -290,8 +266,7 @@ def plot_paths(datasets: Sequence[xr.Dataset], snapshots: int = 5) -> Figure:
                                                  linewidths=0.9), autolim=False)  # fmt: skip
         (lead,) = ax.plot(p0[:, 0], p0[:, 1], p0[:, 2], color=LEADER_COLOUR, lw=1.8, ls="--")
         handles.setdefault("leader $p_0$", lead)
-        offsets = formation_offsets(ds)[keep]  # (the stored JSON: 2.4 s at 100,000 drones)
-        links = formation_links(offsets)
+        links = formation_links(run.offsets)
         instants = np.unique(np.linspace(0, p.shape[0] - 1, snapshots).round().astype(int))
         if links:  # every link at every instant, one artist
             pairs = np.array(links)
@@ -305,7 +280,7 @@ def plot_paths(datasets: Sequence[xr.Dataset], snapshots: int = 5) -> Figure:
             at = p0[k] + np.array([0.0, 0.0, 0.1]) * span
             ax.text(*at, f"{t[k]:.0f} s", fontsize=7, ha="center", va="bottom")
         handles.setdefault("formation (at the times shown)", Line2D([], [], color=LINK_COLOUR))
-        closest = _mark_closest(ax, ds, span)
+        closest = _mark_closest(ax, run)
         if closest is not None:
             handles.setdefault("closest approach", closest)
         ax.set(xlim=lim[0], ylim=lim[1], zlim=lim[2])
@@ -315,23 +290,20 @@ def plot_paths(datasets: Sequence[xr.Dataset], snapshots: int = 5) -> Figure:
             axis.set_major_locator(MaxNLocator(4))
             axis.set_label_text(f"{name} (m)")
         ax.tick_params(labelsize=7, pad=0)
-        ax.set_title(_title(ds), fontsize=10)
+        ax.set_title(run.title, fontsize=10)
     fig.legend(list(handles.values()), list(handles), loc="lower center", fontsize=8,
                frameon=False, ncols=columns, bbox_to_anchor=(0.5, 0.02))  # fmt: skip
     fig.suptitle(f"Swarm paths, the formation at {snapshots} times")
     return fig
 
 
-def _mark_closest(ax: Any, ds: xr.Dataset, span: np.ndarray) -> Any:
-    """The closest approach of ``ds``: its two drones' positions joined (drawn whether
+def _mark_closest(ax: Any, run: FigureRun) -> Any:
+    """The closest approach of ``run``: its two drones' positions joined (drawn whether
     or not the figure draws those drones), the distance, the pair and the time written
     under the title; its line, or None when there is none."""
-    c = Closest.from_dataset(ds)
-    if np.isnan(c.distance):
+    if run.closest is None:
         return None
-    k = int(np.abs(ds["time"].values - c.time).argmin())
-    drones = list(ds["drone"].values)
-    q = ds["p"].isel(time=k, drone=[drones.index(c.pair[0]), drones.index(c.pair[1])]).values
+    c, q = run.closest
     (line,) = ax.plot(*q.T, color=CLOSEST_COLOUR, lw=2.0, marker="o", ms=5)
     label = (
         f"closest approach {c.distance:.4g} m: drones {c.pair[0]}-{c.pair[1]}, t = {c.time:.2f} s"
