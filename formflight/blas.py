@@ -13,6 +13,26 @@ from collections.abc import Iterator
 from contextlib import contextmanager
 from pathlib import Path
 
+#: Prefixes of the environment variables that select numerics: the BLAS and LAPACK
+#: libraries' kernels, cache sizes and threads (OpenBLAS, GotoBLAS, BLIS, MKL, OpenMP),
+#: NumPy's CPU dispatch, numba's cache and code generation. Two processes whose variables
+#: of these prefixes are equal compute the same numbers the same way (the node processes
+#: of a swarm inherit them; the warm server serves only a command whose variables are its).
+NUMERICS_ENV_PREFIXES = (
+    "NUMBA_",
+    "OPENBLAS_",
+    "GOTO",
+    "BLIS_",
+    "MKL_",
+    "OMP_",
+    "GOMP_",
+    "KMP_",
+    "FLEXIBLAS",
+    "NPY_",
+    "VECLIB_",
+    "NVPL_",
+)
+
 
 @contextmanager
 def single_threaded() -> Iterator[None]:

@@ -1,3 +1,4 @@
+import os
 import time
 
 import pytest
@@ -13,6 +14,10 @@ settings.register_profile(
     derandomize=True,
 )
 settings.load_profile("formflight")
+
+# The suite's commands run in their own processes: a warm server the developer keeps
+# (`formflight serve`) would serve them otherwise (tests/test_server.py starts its own).
+os.environ["FORMFLIGHT_SERVER"] = "0"
 
 
 def pytest_collection_finish(session):

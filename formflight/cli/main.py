@@ -84,6 +84,11 @@ COMMANDS: dict[str, tuple[str, str, str]] = {
         "schema",
         "Print the JSON Schema of scenario files (docs/scenario.schema.json).",
     ),
+    "serve": (
+        "server",
+        "serve_cmd",
+        "Keep a warm formflight process that runs paper, run and check at once.",
+    ),
 }  # fmt: skip
 
 
@@ -122,6 +127,15 @@ def _status(code: object) -> int:
     return 1
 
 
+def _flushed() -> None:
+    """Standard output and error flushed, before the process ends at once."""
+    for stream in (sys.stdout, sys.stderr):
+        try:
+            stream.flush()
+        except (OSError, ValueError):  # a closed pipe: nothing more can be said
+            pass
+
+
 class _Commands(click.Group):
     """The command group of :data:`COMMANDS`: each command imported on first use, and
     ``--help`` listing the whole summaries, wrapped (not cut at "...")."""
@@ -138,17 +152,19 @@ class _Commands(click.Group):
         self.own_process = args is None
         if args is not None:
             return super().main(args, *more, **kwargs)
+        from .client import delegate
+
+        served = delegate(sys.argv[1:])  # a warm server runs it, when there is one
+        if served is not None:
+            _flushed()
+            os._exit(served)
         try:
             return super().main(args, *more, **kwargs)
         except SystemExit as exc:
             if self.ran not in QUICK_EXIT:
                 raise
             status = _status(exc.code)
-        for stream in (sys.stdout, sys.stderr):
-            try:
-                stream.flush()
-            except (OSError, ValueError):  # a closed pipe: nothing more can be said
-                pass
+        _flushed()
         os._exit(status)
 
     def list_commands(self, ctx: click.Context) -> list[str]:

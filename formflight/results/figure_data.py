@@ -17,7 +17,7 @@ from typing import TYPE_CHECKING, Union
 import numpy as np
 
 from .describe import formation_offsets
-from .metrics import lengths
+from .metrics import BLOCK, lengths
 from .separation import Closest
 
 if TYPE_CHECKING:
@@ -82,11 +82,7 @@ def figure_run(ds: Drawable) -> FigureRun:
     keep = drawn(n)
     e_all = np.asarray(ds["e"].values)
     p_all, p0 = np.asarray(ds["p"].values), np.asarray(ds["p0"].values)
-    envelope = None
-    if n > keep.size:
-        norms = lengths(e_all)
-        lo, hi = np.percentile(norms, ENVELOPE_PERCENTILES, axis=1)
-        envelope = np.stack([lo, hi, norms.max(axis=1)])
+    envelope = None if n <= keep.size else _envelope(e_all)
     ids = np.asarray(ds["drone"].values)
     return FigureRun(
         name=str(ds.attrs.get("scenario_name", "")),
@@ -101,6 +97,19 @@ def figure_run(ds: Drawable) -> FigureRun:
         bounds=point_bounds(p_all, p0),
         closest=_closest(ds, t, ids, p_all),
     )
+
+
+def _envelope(e: np.ndarray) -> np.ndarray:
+    """The median, 90th percentile and maximum over the drones of ``|e_i|`` (3, T) of
+    ``e`` (T, N, 3), a block of samples at a time (each sample's numbers its own: no
+    whole-run temporary)."""
+    out = np.empty((3, e.shape[0]))
+    step = max(1, BLOCK // max(1, e.shape[1]))
+    for lo in range(0, e.shape[0], step):
+        norms = lengths(e[lo : lo + step])
+        out[:2, lo : lo + step] = np.percentile(norms, ENVELOPE_PERCENTILES, axis=1)
+        out[2, lo : lo + step] = norms.max(axis=1)
+    return out
 
 
 def point_bounds(p: np.ndarray, p0: np.ndarray) -> np.ndarray | None:

@@ -20,6 +20,7 @@ from pathlib import Path
 
 import numpy as np
 
+from ..blas import NUMERICS_ENV_PREFIXES
 from ..scenario.model import Scenario
 from .netlayer import hears_leader, in_neighbours, union_adjacency
 from .transport import control_key, drone_key, leader_key, sensed_key, state_key
@@ -106,21 +107,7 @@ CHILD_ENV_NAMES = frozenset(
 #: MKL, OpenMP; NumPy's CPU dispatch; numba's cache and code generation), so that every
 #: process of a run computes the same numbers the same way (:func:`formflight.blas.numerics`
 #: is checked by each node against the launcher's).
-CHILD_ENV_PREFIXES = (
-    "LC_",
-    "NUMBA_",
-    "OPENBLAS_",
-    "GOTO",
-    "BLIS_",
-    "MKL_",
-    "OMP_",
-    "GOMP_",
-    "KMP_",
-    "FLEXIBLAS",
-    "NPY_",
-    "VECLIB_",
-    "NVPL_",
-)
+CHILD_ENV_PREFIXES = ("LC_", *NUMERICS_ENV_PREFIXES)
 #: Variables the launcher sets itself in every node process.
 CHILD_ENV_SET = frozenset({"PYTHONPATH", "PYTHONUNBUFFERED", SPAWNED_ENV})
 
