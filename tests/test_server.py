@@ -185,3 +185,44 @@ def test_one_server_per_identity_and_an_idle_one_ends(served, tmp_path):
     refused = ff(_env(shared), "serve", "--idle", "1")
     assert refused.returncode == 2 and "only you may enter" in refused.stderr
     assert socket_path.exists()  # the first one untouched
+
+
+def test_a_malformed_request_is_refused_and_leaks_nothing(served):
+    """Garbage on the socket (not an object, too long, no descriptors): the server logs
+    it, closes what came with it and goes on serving."""
+    import socket as _socket
+
+    from formflight.cli import client
+
+    env, log, socket_path = served
+    pid = int(re.search(r"formflight server (\d+) ", log.read_text()).group(1))
+    before = len(os.listdir(f"/proc/{pid}/fd"))
+    for body in (b"[]", b"{", b"\xff" * 8):
+        with _socket.socket(_socket.AF_UNIX, _socket.SOCK_STREAM) as s:
+            s.connect(str(socket_path))
+            r, w = os.pipe()
+            framed = len(body).to_bytes(4, "big") + body
+            _socket.send_fds(s, [framed], [r, w, w])
+            os.close(r)
+            os.close(w)
+            s.settimeout(30)
+            assert client.receive(s)[0] in (None, {"refused": "an incomplete request"})
+    time.sleep(0.5)
+    assert len(os.listdir(f"/proc/{pid}/fd")) == before
+    assert ff(env, "check", PAPER).returncode == 0  # still serving
+    assert _served_lines(log)[-1][0] == f"check {PAPER}"
+
+
+def test_a_file_name_of_any_bytes_is_the_command_s(served, tmp_path):
+    env, _, _ = served
+    odd = os.fsdecode(os.fsencode(str(tmp_path)) + b"/p\xff.toml")
+    Path(odd).write_bytes(Path(PAPER).read_bytes())
+
+    def raw(env, *args):
+        cmd = [sys.executable, "-m", "formflight", *args]
+        done = subprocess.run(cmd, env=env, capture_output=True, timeout=300)
+        return done.returncode, done.stdout, done.stderr
+
+    for args in (["check", odd], ["check", odd + "-missing"]):
+        mine, alone = raw(env, *args), raw({**env, "FORMFLIGHT_SERVER": "0"}, *args)
+        assert mine == alone and mine[0] in (0, 2)

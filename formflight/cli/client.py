@@ -37,12 +37,15 @@ SERVED = frozenset({"paper", "run", "check"})
 SERVER_ENV = "FORMFLIGHT_SERVER"
 #: variables beside the numerics' that a server must share: they change what is imported
 #: or how matplotlib is set up when it is imported
-SHARED_ENV = ("PYTHONPATH", "PYTHONHASHSEED", "MPLCONFIGDIR", "MATPLOTLIBRC")
+SHARED_ENV = ("PYTHONPATH", "PYTHONHASHSEED", "PYTHONUTF8", "PYTHONWARNINGS", "LANG", "LC_ALL",
+              "LC_CTYPE", "MPLCONFIGDIR", "MATPLOTLIBRC")  # fmt: skip
 #: numerics variables a library sets in every formflight process as it is imported
 #: (threadpoolctl: ``KMP_DUPLICATE_LIB_OK``), so a server has them and its callers not yet
 SET_ON_IMPORT = frozenset({"KMP_DUPLICATE_LIB_OK"})
 #: the signals a caller passes on to the command's process (unless it ignores them)
 FORWARDED = (signal.SIGINT, signal.SIGTERM, signal.SIGHUP, signal.SIGQUIT)
+#: seconds the caller waits for the server to take its command (it forks at once)
+ANSWER_S = 30.0
 #: the most bytes of one request or answer
 MAX_MESSAGE = 1 << 20
 #: the options of the command group before the command's name
@@ -62,6 +65,9 @@ def identity(environ: Mapping[str, str]) -> str:
     h = hashlib.sha256()
     for part in (os.path.realpath(sys.executable), sys.version, sys.prefix):
         h.update(part.encode() + b"\0")
+    for folder in sorted({p for p in sys.path if p.endswith("-packages")}):  # installs
+        with contextlib.suppress(OSError):
+            h.update(f"{folder}:{os.stat(folder).st_mtime_ns}\0".encode())
     root = Path(__file__).resolve().parents[1]
     found = []
     for folder, dirs, files in os.walk(root):
@@ -121,28 +127,93 @@ def send(sock: socket.socket, message: dict[str, object], fds: Sequence[int] = (
 
 
 def receive(sock: socket.socket, fds: int = 0) -> tuple[dict[str, Any] | None, list[int]]:
-    """One message of :func:`send` and the descriptors that came with it; None at the end
-    of the stream."""
+    """One message of :func:`send` (a JSON object) and the descriptors that came with it;
+    None at the end of the stream. A message too long or not an object is a ValueError,
+    the descriptors closed."""
     head, got, _, _ = socket.recv_fds(sock, 4, fds) if fds else (sock.recv(4), [], 0, None)
-    while head and len(head) < 4:
-        more = sock.recv(4 - len(head))
-        if not more:
-            break
-        head += more
-    if len(head) < 4:
-        for fd in got:
-            os.close(fd)
+    try:
+        while head and len(head) < 4:
+            more = sock.recv(4 - len(head))
+            if not more:
+                break
+            head += more
+        size = int.from_bytes(head, "big") if len(head) == 4 else -1
+        if size > MAX_MESSAGE:
+            raise ValueError(f"a message of {size} bytes (at most {MAX_MESSAGE})")
+        body = b""
+        while 0 <= size and len(body) < size:
+            chunk = sock.recv(size - len(body))
+            if not chunk:
+                break
+            body += chunk
+        if size < 0 or len(body) < size:
+            raise EOFError
+        message = json.loads(body)
+        if not isinstance(message, dict):
+            raise ValueError("a message that is not a JSON object")
+    except EOFError:
+        _close(got)
         return None, []
-    size = int.from_bytes(head, "big")
-    if size > MAX_MESSAGE:
-        raise ValueError(f"a message of {size} bytes (at most {MAX_MESSAGE})")
-    body = b""
-    while len(body) < size:
-        chunk = sock.recv(size - len(body))
-        if not chunk:
-            return None, got
-        body += chunk
-    return json.loads(body), got
+    except BaseException:
+        _close(got)
+        raise
+    return message, got
+
+
+def _close(fds: Sequence[int]) -> None:
+    for fd in fds:
+        with contextlib.suppress(OSError):
+            os.close(fd)
+
+
+def _stream(stream: Any) -> dict[str, Any]:
+    """How a standard stream of this process encodes text (a fresh process's own choice:
+    the locale, ``PYTHONIOENCODING``, ``PYTHONUNBUFFERED``), for the server's copy."""
+    return {
+        "encoding": getattr(stream, "encoding", None) or "utf-8",
+        "errors": getattr(stream, "errors", None) or "strict",
+        "line_buffering": bool(getattr(stream, "line_buffering", False)),
+        "write_through": bool(getattr(stream, "write_through", False)),
+    }
+
+
+class _Forwarder:
+    """Signals this process gets, passed on to the command's process once it is known
+    (held until then): Ctrl-C, SIGQUIT and SIGHUP to its process group, as a terminal sends
+    them to its foreground group; SIGTERM to it alone. A signal this process ignores
+    (``nohup``'s SIGHUP) is not caught, and its copy ignores it too."""
+
+    def __init__(self) -> None:
+        self.pid: int | None = None
+        self.pending: list[int] = []
+        self.ignored = [int(sig) for sig in FORWARDED if signal.getsignal(sig) == signal.SIG_IGN]
+        self.old = {sig: signal.getsignal(sig) for sig in FORWARDED if int(sig) not in self.ignored}
+        for sig in self.old:
+            signal.signal(sig, self._caught)
+
+    def _caught(self, signum: int, _frame: object) -> None:
+        if self.pid is None:
+            self.pending.append(signum)
+        else:
+            self._send(signum)
+
+    def _send(self, signum: int) -> None:
+        assert self.pid is not None
+        with contextlib.suppress(ProcessLookupError, PermissionError):
+            if signum == signal.SIGTERM:
+                os.kill(self.pid, signum)
+            else:
+                os.killpg(self.pid, signum)  # (its own session and group: setsid)
+
+    def started(self, pid: int) -> None:
+        self.pid = pid
+        for signum in self.pending:
+            self._send(signum)
+        self.pending.clear()
+
+    def restore(self) -> None:
+        for sig, handler in self.old.items():
+            signal.signal(sig, handler)
 
 
 def delegate(argv: Sequence[str]) -> int | None:
@@ -155,46 +226,47 @@ def delegate(argv: Sequence[str]) -> int | None:
         return None
     ident = identity(os.environ)
     sock = socket.socket(socket.AF_UNIX, socket.SOCK_STREAM)
+    forwarder = _Forwarder()
     try:
+        sock.settimeout(ANSWER_S)
         sock.connect(str(socket_path(ident)))
         mask = os.umask(0o077)
         os.umask(mask)
-        ignored = [int(sig) for sig in FORWARDED if signal.getsignal(sig) == signal.SIG_IGN]
-        request = {"argv": list(argv), "cwd": os.getcwd(), "env": dict(os.environ),
-                   "umask": mask, "ignored": ignored}  # fmt: skip
+        request = {
+            "argv": list(argv), "cwd": os.getcwd(), "env": dict(os.environ), "umask": mask,
+            "ignored": forwarder.ignored, "cpus": sorted(os.sched_getaffinity(0)),
+            "streams": [_stream(s) for s in (sys.stdin, sys.stdout, sys.stderr)],
+        }  # fmt: skip
         send(sock, {**request, "identity": ident}, [0, 1, 2])
         answer, _ = receive(sock)
-    except (OSError, ValueError):  # no server (or a stale socket): the command runs here
+        if answer is None or not isinstance(answer.get("pid"), int):
+            raise ValueError("refused")  # (said in the server's log): run here
+    except (OSError, ValueError):  # no server (or a stale socket, or a refusal): run here
         sock.close()
+        forwarder.restore()
+        for signum in forwarder.pending:  # what came meanwhile is this process's own
+            signal.raise_signal(signum)
         return None
-    if answer is None or "pid" not in answer:
-        sock.close()
-        return None  # refused (said in the server's log): run here
+    forwarder.started(int(answer["pid"]))
+    sock.settimeout(None)
     return _wait(sock, int(answer["pid"]))
 
 
 def _wait(sock: socket.socket, pid: int) -> int:
-    """The exit status the server reports for its copy ``pid``, signals passed on."""
-
-    def forward(signum: int, _frame: object) -> None:
-        with contextlib.suppress(ProcessLookupError):
-            os.kill(pid, signum)
-
-    for sig in FORWARDED:
-        if signal.getsignal(sig) != signal.SIG_IGN:  # (nohup's SIGHUP stays ignored)
-            signal.signal(sig, forward)
+    """The exit status the server reports for its copy ``pid``."""
     try:
         while True:
             try:
                 answer, _ = receive(sock)
-            except InterruptedError:
-                continue
             except (OSError, ValueError):
                 answer = None
             if answer is None:
+                with contextlib.suppress(ProcessLookupError, PermissionError):
+                    os.kill(pid, signal.SIGTERM)  # no one would hear of its end
                 print(
-                    f"error: the formflight server ended before its process {pid} did: "
-                    "the command's end is unknown (FORMFLIGHT_SERVER=0 runs it here)",
+                    f"error: the formflight server ended before its process {pid} did "
+                    "(sent SIGTERM): the command's end is unknown (FORMFLIGHT_SERVER=0 runs "
+                    "commands in their own process)",
                     file=sys.stderr,
                 )
                 return 1

@@ -21,8 +21,10 @@ its socket. A command keeps the limits (``ulimit``) and the priority of the serv
 from __future__ import annotations
 
 import contextlib
+import ctypes
 import gc
 import importlib
+import io
 import os
 import select
 import signal
@@ -41,6 +43,12 @@ from .exits import friendly
 IDLE_S = 1800.0
 #: The server's own thread pools (see :func:`serve_cmd`).
 ONE_THREAD = {"OPENBLAS_NUM_THREADS": "1", "OMP_NUM_THREADS": "1", "MKL_NUM_THREADS": "1"}
+#: The signals that stop the server (its commands sent SIGTERM; SIGKILL at a second one).
+STOPPING = (signal.SIGTERM, signal.SIGINT, signal.SIGHUP)
+#: Blocked across a fork: the copy resets them before any can be handled.
+BLOCKED = {*STOPPING, signal.SIGCHLD, signal.SIGQUIT}
+#: prctl(2): the signal a process gets when its parent ends.
+PR_SET_PDEATHSIG = 1
 #: The longest path of a Unix socket (Linux: 108 bytes with the final NUL).
 MAX_SOCKET_PATH = 107
 #: Seconds a caller has to send its whole request once connected.
@@ -103,13 +111,18 @@ class Server:
         self.ident = client.identity(os.environ)
         self.live: dict[int, socket.socket | None] = {}
         self.argv: dict[int, list[str]] = {}
-        self.stopping = False
+        self.stopping = 0  # the stopping signals received
         self.wake_r, self.wake_w = os.pipe()
         os.set_blocking(self.wake_w, False)
-        self.listener = socket.socket(socket.AF_UNIX, socket.SOCK_STREAM)
+        self.listener: socket.socket | None = socket.socket(socket.AF_UNIX, socket.SOCK_STREAM)
         old = os.umask(0o177)
         try:
             self.listener.bind(str(path))
+        except OSError as exc:  # another server bound it meanwhile
+            self.listener.close()
+            raise click.UsageError(
+                f"{path}: {exc.strerror}: a server already serves there"
+            ) from None
         finally:
             os.umask(old)
         self.inode = os.stat(path).st_ino
@@ -119,108 +132,134 @@ class Server:
         """Serve until idle, stopped or interrupted; 0."""
         signal.set_wakeup_fd(self.wake_w)
         signal.signal(signal.SIGCHLD, lambda *_: None)  # wakes select (the wake-up fd)
-        for sig in (signal.SIGTERM, signal.SIGINT):
+        for sig in STOPPING:
             signal.signal(sig, self._stop)
         last = time.monotonic()
         try:
             while True:
                 self._reap()
+                if self.stopping:
+                    self.close()
                 if self.live:
                     last = time.monotonic()
                 elif self.stopping or time.monotonic() - last > self.idle:
                     return 0
                 waiting: list[Any] = [c for c in self.live.values() if c is not None]
                 timeout = max(0.05, self.idle - (time.monotonic() - last))
-                watched: list[Any] = [self.listener, self.wake_r, *waiting]
+                watched: list[Any] = [self.wake_r, *waiting]
+                if self.listener is not None:
+                    watched.append(self.listener)
                 ready, _, _ = select.select(watched, [], [], min(timeout, 1.0))
                 if self.wake_r in ready:
                     with contextlib.suppress(BlockingIOError):
                         os.read(self.wake_r, 4096)
                 for conn in [c for c in waiting if c in ready]:
                     self._hung_up(conn)
-                if self.listener in ready and not self.stopping:
+                if self.listener is not None and self.listener in ready:
                     self._accept()
                     last = time.monotonic()
         finally:
             self.close()
 
     def _stop(self, signum: int, _frame: object) -> None:
-        if not self.stopping:
-            self.stopping = True
-            for pid in self.live:
-                with contextlib.suppress(ProcessLookupError):
-                    os.kill(pid, signal.SIGTERM)
+        """Take no more commands (the socket removed as the loop wakes); SIGTERM to the
+        commands running, SIGKILL at a second signal."""
+        self.stopping += 1  # (the loop closes the socket: select may be watching it now)
+        for pid in self.live:
+            with contextlib.suppress(ProcessLookupError):
+                os.kill(pid, signal.SIGTERM if self.stopping == 1 else signal.SIGKILL)
 
     def _accept(self) -> None:
+        assert self.listener is not None
         conn, _ = self.listener.accept()
         conn.settimeout(REQUEST_S)
         fds: list[int] = []
-        msg: dict[str, Any] | None
         try:
             msg, fds = client.receive(conn, 3)
             why = self._refusal(msg, fds)
             if why is not None:
                 _log(f"refused a command: {why}")
-                client.send(conn, {"refused": why})
+                with contextlib.suppress(OSError):
+                    client.send(conn, {"refused": why})
                 conn.close()
                 return
             assert msg is not None
-            pid = os.fork()
-            if pid == 0:
-                self._become(conn, msg, fds)
-            client.send(conn, {"pid": pid})
-            conn.settimeout(None)
-            self.live[pid] = conn
-            self.argv[pid] = list(msg["argv"])
+            # no handler of the server's may run in the copy before it has its own
+            blocked = signal.pthread_sigmask(signal.SIG_BLOCK, BLOCKED)
+            try:
+                pid = os.fork()
+                if pid == 0:
+                    self._become(conn, msg, fds, blocked)
+                self.live[pid] = conn
+                self.argv[pid] = list(msg["argv"])
+            finally:
+                signal.pthread_sigmask(signal.SIG_SETMASK, blocked)
             _log(f"process {pid}: formflight {' '.join(msg['argv'])}")
-        except (OSError, ValueError) as exc:  # a caller that went away or sent garbage
-            _log(f"a caller's request failed: {exc}")
+            try:
+                client.send(conn, {"pid": pid})
+                conn.settimeout(None)
+            except OSError:
+                self._hung_up(conn)  # the caller went away: its command is sent SIGHUP
+        except Exception as exc:  # a caller that went away or sent garbage: not the server
+            _log(f"a caller's request failed: {type(exc).__name__}: {exc}")
             conn.close()
         finally:
-            for fd in fds:
-                with contextlib.suppress(OSError):
-                    os.close(fd)
+            client._close(fds)
 
     def _refusal(self, msg: dict[str, Any] | None, fds: list[int]) -> str | None:
         if msg is None or len(fds) != 3:
             return "an incomplete request"
         if msg.get("identity") != self.ident:
             return "another Python, other formflight files or other numerics variables"
-        if client.command_of(msg.get("argv", [])) not in client.SERVED:
+        argv, env, streams = msg.get("argv"), msg.get("env"), msg.get("streams")
+        if not (isinstance(argv, list) and all(isinstance(a, str) for a in argv)):
+            return "arguments that are not a list of texts"
+        if not (isinstance(env, dict) and all(isinstance(v, str) for v in env.values())):
+            return "an environment that is not a table of texts"
+        if not (
+            isinstance(streams, list)
+            and len(streams) == 3
+            and isinstance(msg.get("cwd"), str)
+            and isinstance(msg.get("umask"), int)
+            and isinstance(msg.get("cpus"), list)
+        ):
+            return "an incomplete request"  # fmt: skip
+        if client.command_of(argv) not in client.SERVED:
             return f"not a served command ({', '.join(sorted(client.SERVED))})"
         if _threads() != 1:
             return f"{_threads()} threads in the server: it forks only with one"
         return None
 
-    def _become(self, conn: socket.socket, msg: dict[str, Any], fds: list[int]) -> None:
-        """In the forked copy: the caller's descriptors, folder, environment and arguments,
-        then the command line; never returns."""
+    def _become(self, conn: socket.socket, msg: dict[str, Any], fds: list[int], mask: Any) -> None:
+        """In the forked copy: the caller's descriptors, folder, environment, CPUs and
+        arguments, then the command line; never returns."""
         rc = 70
         try:
             signal.set_wakeup_fd(-1)
-            for sig in (signal.SIGTERM, signal.SIGCHLD, signal.SIGHUP):
+            for sig in (*STOPPING, *client.FORWARDED, signal.SIGCHLD):
                 signal.signal(sig, signal.SIG_DFL)
             signal.signal(signal.SIGINT, signal.default_int_handler)
             for sig in msg.get("ignored", []):  # as the caller had them (nohup)
                 signal.signal(int(sig), signal.SIG_IGN)
-            self.listener.close()
-            conn.close()
-            for conn_other in self.live.values():
-                if conn_other is not None:
-                    conn_other.close()
+            signal.pthread_sigmask(signal.SIG_SETMASK, mask)
+            with contextlib.suppress(OSError, AttributeError):  # ends with the server
+                ctypes.CDLL(None).prctl(PR_SET_PDEATHSIG, signal.SIGTERM)
+            for sock in (self.listener, conn, *self.live.values()):
+                if sock is not None:
+                    sock.close()
             os.close(self.wake_r)
             os.close(self.wake_w)
             os.setsid()
             for fd, target in zip(fds, (0, 1, 2)):
                 os.dup2(fd, target)
                 os.close(fd)
-            encoding = sys.stdout.encoding
-            sys.stdin = open(0, closefd=False, encoding=encoding)
-            sys.stdout = open(1, "w", buffering=1 if os.isatty(1) else -1,
-                              closefd=False, encoding=encoding)  # fmt: skip
-            sys.stderr = open(2, "w", buffering=1, closefd=False, encoding=encoding)
+            sys.stdin, sys.stdout, sys.stderr = (
+                _text(fd, mode, how) for fd, mode, how in zip((0, 1, 2), "rww", msg["streams"])
+            )
             os.chdir(msg["cwd"])
             os.umask(int(msg["umask"]))
+            with contextlib.suppress(OSError, ValueError):
+                os.sched_setaffinity(0, [int(c) for c in msg["cpus"]])
             os.environ.clear()
             os.environ.update(msg["env"])
             client.in_server = True
@@ -236,9 +275,7 @@ class Server:
 
             traceback.print_exc()
         finally:
-            with contextlib.suppress(Exception):
-                sys.stdout.flush()
-                sys.stderr.flush()
+            _flush()
             os._exit(rc)
 
     def _hung_up(self, conn: socket.socket) -> None:
@@ -273,16 +310,33 @@ class Server:
                 conn.close()
 
     def close(self) -> None:
-        """The socket removed (if it is still this server's) and closed."""
+        """The socket removed (if it is still this server's) and closed; once."""
+        if self.listener is None:
+            return
         with contextlib.suppress(OSError):
             if os.stat(self.path).st_ino == self.inode:
                 os.unlink(self.path)
         self.listener.close()
+        self.listener = None
+
+
+def _text(fd: int, mode: str, how: dict[str, Any]) -> io.TextIOWrapper:
+    """Standard stream ``fd`` (``mode`` ``"r"`` or ``"w"``) as the caller's own was: its
+    encoding, errors and buffering."""
+    raw = io.FileIO(fd, mode, closefd=False)
+    buffered = io.BufferedReader(raw) if mode == "r" else io.BufferedWriter(raw)
+    return io.TextIOWrapper(
+        buffered,
+        encoding=str(how.get("encoding") or "utf-8"),
+        errors=str(how.get("errors") or "strict"),
+        line_buffering=bool(how.get("line_buffering")),
+        write_through=bool(how.get("write_through")),
+    )
 
 
 def _flush() -> None:
     for stream in (sys.stdout, sys.stderr):
-        with contextlib.suppress(OSError, ValueError):
+        with contextlib.suppress(OSError, ValueError, AttributeError):
             stream.flush()
 
 
