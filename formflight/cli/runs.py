@@ -139,10 +139,18 @@ def fly_and_draw(
 _PRIMED: list[Primed[list[FigureRun], list[tuple[str, bytes]]]] = []
 
 
+#: whether this process has drawn :func:`_prime`'s figures (a warm server, before it forks)
+_drawn_once: list[bool] = []
+
+
 def _prime() -> None:
     """In the primed child before it is asked: what the figures need imported, and both
     figures drawn once, in both formats, of a made-up run of three drones (matplotlib's
-    fonts, text layouts and PDF writer are set up on first use: 0.3 s of a first drawing)."""
+    fonts, text layouts and PDF writer are set up on first use: 0.3 s of a first drawing);
+    nothing in a copy of a process that has done so (a warm server's)."""
+    if _drawn_once:
+        return
+    _drawn_once.append(True)
     for name in (*FIGURE_MODULES, "xarray"):
         importlib.import_module(name)
     import numpy as np
