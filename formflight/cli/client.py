@@ -57,8 +57,9 @@ in_server = False
 
 def identity(environ: Mapping[str, str]) -> str:
     """What a server and a command must share to compute the same numbers the same way:
-    the interpreter and its environment (``sys.prefix``), every file of formflight (name,
-    size, time of last change) and the variables of :data:`NUMERICS_ENV_PREFIXES` and
+    the interpreter and its environment (``sys.prefix``, and when its site-packages
+    folders last changed: a package installed or upgraded), every file of formflight
+    (name, size, time of last change) and the variables of :data:`NUMERICS_ENV_PREFIXES` and
     :data:`SHARED_ENV` but the thread pools' sizes (``*_NUM_THREADS``: every BLAS call of
     formflight's runs on one thread, :func:`formflight.blas.single_threaded`); a hex
     digest."""
