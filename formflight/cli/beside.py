@@ -20,7 +20,7 @@ from pathlib import Path
 from typing import TYPE_CHECKING
 
 from ..errors import ScenarioError
-from .exits import doing, now_doing
+from .exits import doing_meanwhile
 from .waits import AFTER_S, Wait
 
 if TYPE_CHECKING:
@@ -66,13 +66,10 @@ class CheckBeside:
         if self._settled:
             return
         if self._thread.is_alive():
-            resume = now_doing()
-            doing(f"checking {self.file}")
-            with Wait(count=self.progress, after=AFTER_S) as wait:
-                wait(f"checking {self.file} (the paper's conditions for {self.n_drones} drones)")
+            said = f"checking {self.file} (the paper's conditions for {self.n_drones} drones)"
+            with doing_meanwhile(f"checking {self.file}"), Wait(self.progress, after=AFTER_S) as w:
+                w(said)
                 self._thread.join()
-            if resume is not None:
-                doing(resume)
         self._settled = True
         if self._error is not None:
             raise self._error

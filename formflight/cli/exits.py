@@ -34,7 +34,8 @@ import os
 import signal
 import sys
 import threading
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Iterator, Sequence
+from contextlib import contextmanager
 from functools import wraps
 from types import FrameType
 from typing import Any, TypeVar
@@ -88,13 +89,19 @@ def _exit(status: int) -> None:
     exit could crash: :func:`formflight.results.hdf5_io.hdf5_failed`)."""
     hdf5_io = sys.modules.get("formflight.results.hdf5_io")
     if hdf5_io is not None and hdf5_io.hdf5_failed():
-        for stream in (sys.stdout, sys.stderr):
-            try:
-                stream.flush()
-            except (OSError, ValueError):
-                pass
+        flush_streams()
         os._exit(status)
     sys.exit(status)
+
+
+def flush_streams() -> None:
+    """Standard output and error flushed, each as far as it can be, before the process
+    ends at once (``os._exit``)."""
+    for stream in (sys.stdout, sys.stderr):
+        try:
+            stream.flush()
+        except (OSError, ValueError, AttributeError):  # a closed pipe, or no stream at all
+            pass
 
 
 def exit_if_unsafe(warnings: list[str], diverged: Sequence[str] = ()) -> None:
@@ -119,9 +126,16 @@ def doing(what: str) -> None:
     _doing[:] = [what]
 
 
-def now_doing() -> str | None:
-    """What :func:`doing` last said (None before it)."""
-    return _doing[0] if _doing else None
+@contextmanager
+def doing_meanwhile(what: str) -> Iterator[None]:
+    """Say ``what`` (:func:`doing`) within the block, then again what was said before it."""
+    before = list(_doing)
+    doing(what)
+    try:
+        yield
+    finally:
+        if before:
+            doing(before[0])
 
 
 def friendly(func: F) -> F:

@@ -16,7 +16,7 @@ from typing import Any
 import click
 
 from ..cores import thread_count
-from .exits import starting
+from .exits import flush_streams, starting
 from .logs import command_logging, level_for
 
 #: name -> (module of formflight.cli, the command in it, its summary): in the order of a
@@ -127,15 +127,6 @@ def _status(code: object) -> int:
     return 1
 
 
-def _flushed() -> None:
-    """Standard output and error flushed, before the process ends at once."""
-    for stream in (sys.stdout, sys.stderr):
-        try:
-            stream.flush()
-        except (OSError, ValueError):  # a closed pipe: nothing more can be said
-            pass
-
-
 class _Commands(click.Group):
     """The command group of :data:`COMMANDS`: each command imported on first use, and
     ``--help`` listing the whole summaries, wrapped (not cut at "...")."""
@@ -156,7 +147,7 @@ class _Commands(click.Group):
 
         served = delegate(sys.argv[1:])  # a warm server runs it, when there is one
         if served is not None:
-            _flushed()
+            flush_streams()
             os._exit(served)
         try:
             return super().main(args, *more, **kwargs)
@@ -164,7 +155,7 @@ class _Commands(click.Group):
             if self.ran not in QUICK_EXIT:
                 raise
             status = _status(exc.code)
-        _flushed()
+        flush_streams()
         os._exit(status)
 
     def list_commands(self, ctx: click.Context) -> list[str]:

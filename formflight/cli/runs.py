@@ -235,10 +235,9 @@ def _draw(
     results: Sequence[xr.Dataset], cores: int, meanwhile: Callable[[], None]
 ) -> list[tuple[str, bytes]]:
     """The errors and paths figures of ``results``, each as PNG and PDF: with more than
-    one core, by the primed child (:func:`figures_primed`: from the closed files of
-    streamed results, else sent their figure variables), else the errors figure by a
-    forked child while the command draws the paths; ``meanwhile`` called while a child
-    draws (on one core: after the figures).
+    one core, by the primed child (:func:`figures_primed`, sent the results' reductions),
+    else the errors figure by a forked child while the command draws the paths;
+    ``meanwhile`` called while a child draws (on one core: after the figures).
 
     A streamed (sampled) result is a file opened lazily: the child, a copy of this
     process, shares its descriptor, so what the figures draw is read here first

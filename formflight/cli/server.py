@@ -37,7 +37,7 @@ from typing import Any
 import click
 
 from . import client
-from .exits import friendly
+from .exits import flush_streams, friendly
 
 #: Seconds a server waits with no command before it ends (``--idle``).
 IDLE_S = 1800.0
@@ -102,13 +102,13 @@ def warm(say: Any = print) -> None:
 
 
 class Server:
-    """The listening socket at ``path`` and the copies running (pid -> the caller's
-    connection, None once the caller has gone)."""
+    """The listening socket at ``path`` for commands of identity ``ident`` and the copies
+    running (pid -> the caller's connection, None once the caller has gone)."""
 
-    def __init__(self, path: Path, idle: float) -> None:
+    def __init__(self, path: Path, idle: float, ident: str) -> None:
         self.path = path
         self.idle = idle
-        self.ident = client.identity(os.environ)
+        self.ident = ident
         self.live: dict[int, socket.socket | None] = {}
         self.argv: dict[int, list[str]] = {}
         self.stopping = 0  # the stopping signals received
@@ -275,7 +275,7 @@ class Server:
 
             traceback.print_exc()
         finally:
-            _flush()
+            flush_streams()
             os._exit(rc)
 
     def _hung_up(self, conn: socket.socket) -> None:
@@ -334,12 +334,6 @@ def _text(fd: int, mode: str, how: dict[str, Any]) -> io.TextIOWrapper:
     )
 
 
-def _flush() -> None:
-    for stream in (sys.stdout, sys.stderr):
-        with contextlib.suppress(OSError, ValueError, AttributeError):
-            stream.flush()
-
-
 def _log(line: str) -> None:
     print(f"formflight server {os.getpid()} {time.strftime('%H:%M:%S')}: {line}",
           file=sys.stderr, flush=True)  # fmt: skip
@@ -379,10 +373,11 @@ def serve_cmd(idle: float) -> None:
         # cannot fork safely, so it starts again with pools of one (formflight's calls
         # run on one thread either way: the numbers are the same)
         os.environ.update(ONE_THREAD)
-        _flush()
+        flush_streams()
         os.execv(sys.executable, [sys.executable, "-m", "formflight", "serve", "--idle", str(idle)])
     _folder()
-    path = client.socket_path(client.identity(os.environ))
+    ident = client.identity(os.environ)
+    path = client.socket_path(ident)
     if len(os.fsencode(path)) > MAX_SOCKET_PATH:
         raise click.UsageError(
             f"{path}: longer than a Unix socket's path may be ({MAX_SOCKET_PATH} bytes); "
@@ -400,7 +395,7 @@ def serve_cmd(idle: float) -> None:
     _log("warming up: the commands' modules, the kernels, the figures ...")
     started = time.monotonic()
     warm(say=_log)
-    server = Server(path, idle)
+    server = Server(path, idle, ident)
     _log(
         f"ready in {time.monotonic() - started:.1f} s, serving formflight paper, run and check "
         f"on {path} (ends after {idle:g} s without a command, or on Ctrl-C)"

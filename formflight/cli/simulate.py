@@ -15,7 +15,7 @@ from typing import TYPE_CHECKING, Any
 import click
 
 from ..errors import OutputExistsError, ScenarioError, SimulationError
-from .exits import doing, exit_if_unsafe, friendly, now_doing, stoppable
+from .exits import doing, doing_meanwhile, exit_if_unsafe, friendly, stoppable
 from .options import FORCE_HELP, filter_overrides, overrides, refuse_inapplicable, settings_options
 from .waits import AFTER_S, Wait
 
@@ -95,11 +95,8 @@ def _simulate_into(
     rows: list[Any] = []
 
     def summarise(results: Sequence[Any]) -> None:  # while a child draws the figures
-        resume = now_doing()
-        doing("summarising the runs")
-        rows.extend(summarize(ds) for ds in results)
-        if resume is not None:
-            doing(resume)
+        with doing_meanwhile("summarising the runs"):
+            rows.extend(summarize(ds) for ds in results)
 
     results = fly_and_draw(
         outdir, scenarios, stems, progress, thread_count(), ready, meanwhile=summarise
