@@ -132,21 +132,20 @@ def test_bad_options_name_the_field(tmp_path, args, field):
 
 
 def test_sampled_mode_from_the_cli(tmp_path):
-    run = ff(
-        "paper",
-        "--gain-set",
-        "3",
-        "--mode",
-        "sampled",
-        "--rate",
-        "40",
-        "--duration",
-        "2",
-        "--out",
-        str(tmp_path),
-        "--no-progress",
+    """A sampled run without a safety filter or a show imports neither scipy's integrators
+    nor its optimisers (0.3 s of a fresh process's imports: the continuous engine's and
+    the filters', shows' and checks' that only some runs need), and flies."""
+    args = ["paper", "--gain-set", "3", "--mode", "sampled", "--rate", "40", "--duration", "2"]
+    run = subprocess.run(
+        [sys.executable, "-X", "importtime", "-m", "formflight", *args, "--out", str(tmp_path)],
+        capture_output=True,
+        text=True,
+        timeout=300,
     )
     assert run.returncode == 0, run.stderr
+    imported = {line.rsplit("|", 1)[-1].strip() for line in run.stderr.splitlines()}
+    assert "scipy.linalg" in imported and "xarray" in imported  # the list is the imports'
+    assert not {"scipy.integrate", "scipy.optimize"} & imported
     ds = load_dataset(tmp_path / "gain-set-3.nc")
     assert ds.attrs["mode"] == "sampled" and ds.attrs["rate_hz"] == 40.0
 

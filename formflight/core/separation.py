@@ -25,8 +25,6 @@ from __future__ import annotations
 from typing import Literal
 
 import numpy as np
-import scipy.spatial
-import scipy.spatial.distance
 
 Method = Literal["auto", "dense", "pairs", "kdtree"]
 #: From this many drones on, ``"auto"`` computes each sample apart with ``pdist`` ...
@@ -96,6 +94,8 @@ def _pairs(q: np.ndarray, t: int, dist: np.ndarray, pair: np.ndarray) -> None:
     m = idx.size
     if m < 2:
         return
+    import scipy.spatial.distance  # 0.2 s of imports, not for the dense method's swarms
+
     d = scipy.spatial.distance.pdist(q[idx])
     k = int(d.argmin())  # condensed index: row i starts at i m - i (i + 1) / 2
     rows = np.arange(m - 1)
@@ -114,6 +114,8 @@ def _kdtree(q: np.ndarray, t: int, dist: np.ndarray, pair: np.ndarray) -> None:
     idx = np.flatnonzero(np.isfinite(q).all(axis=1))
     if idx.size < 2:
         return
+    import scipy.spatial
+
     pts = q[idx]
     tree = scipy.spatial.cKDTree(pts, balanced_tree=False, compact_nodes=False)
     probes = np.unique(np.linspace(0, idx.size - 1, min(PROBES, idx.size)).astype(np.int64))

@@ -126,8 +126,10 @@ def warm_up(
 
     from ..kernels.separation import closest_pairs_grid
     from ..scenario.model import paper_scenario
-    from .continuous import simulate_continuous
     from .sampled import simulate_sampled
+
+    if "continuous" in todo or "implicit" in todo:  # scipy.integrate: 0.1 s of imports
+        from .continuous import simulate_continuous
 
     sc = paper_scenario(1).with_settings(duration=0.05, sample_interval=0.05)
     with single_threaded():

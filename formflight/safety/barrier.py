@@ -41,7 +41,6 @@ from dataclasses import dataclass, replace
 from typing import NamedTuple
 
 import numpy as np
-from scipy.spatial import cKDTree
 
 from .ldp import FEASIBLE_TOL, relaxed, solve_drone, within
 from .ldp import INFEASIBLE_TOL as INFEASIBLE_TOL
@@ -170,6 +169,8 @@ class Outcome(NamedTuple):
 
 def sensed_pairs(p: np.ndarray, sensing: float) -> np.ndarray:
     """(P, 2) every pair ``i < j`` of drones within ``sensing`` m of each other."""
+    from scipy.spatial import cKDTree
+
     pairs = cKDTree(p).query_pairs(sensing, output_type="ndarray")
     return np.asarray(pairs, dtype=np.int64).reshape(-1, 2)
 

@@ -7,7 +7,6 @@ of its ball) and the relaxed fallback where none does. The reference
 from __future__ import annotations
 
 import numpy as np
-from scipy.optimize import nnls
 
 #: At most so many tangent cuts of the norm limit's ball per drone and tick; a point still
 #: beyond the ball after them is scaled onto it (by a fraction that the cuts make small).
@@ -34,6 +33,8 @@ def least_distance(u0: np.ndarray, a: np.ndarray, r: np.ndarray) -> np.ndarray |
         return u0.copy()
     E = np.vstack([-a.T, h[None, :]])
     f = np.array([0.0, 0.0, 0.0, 1.0])
+    from scipy.optimize import nnls  # 0.2 s of imports: only for a filtered run
+
     lam, _ = nnls(E, f, maxiter=50 * (a.shape[0] + 4))
     res = E @ lam - f
     if -res[3] < INFEASIBLE_TOL:

@@ -15,7 +15,6 @@ import math
 from collections.abc import Sequence
 
 import numpy as np
-import scipy.spatial
 
 from ..errors import ScenarioError
 
@@ -103,6 +102,8 @@ _MAX_CANDIDATES = 256
 def _knn_order(P: np.ndarray, idx: np.ndarray, k: int) -> np.ndarray:
     """(M, k): for each of the M points ``P`` (M, d), the positions of its ``k`` nearest
     others, by distance and then by number ``idx``, as :func:`_knn_rows` gives them."""
+    import scipy.spatial
+
     M = P.shape[0]
     out = np.empty((M, k), dtype=np.int64)
     tree = scipy.spatial.cKDTree(P)

@@ -32,8 +32,6 @@ from dataclasses import dataclass
 from typing import Literal
 
 import numpy as np
-import scipy.optimize
-import scipy.spatial.distance
 
 from formflight.errors import ScenarioError
 
@@ -156,6 +154,9 @@ def solve_assignment(
     :class:`~formflight.errors.ScenarioError` (a ``ValueError``) for mismatched shapes,
     NaN, no drones, repeated slots or an unknown method, before any work.
     """
+    import scipy.optimize
+    import scipy.spatial.distance
+
     if method not in METHODS:
         raise ScenarioError("assign", f"unknown method {method!r}; choose one of {METHODS}")
     if solver not in SOLVERS:

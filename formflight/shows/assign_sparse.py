@@ -32,8 +32,6 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
-import scipy.spatial
-import scipy.spatial.distance
 
 from formflight.kernels.assign import (
     NO_MATCHING,
@@ -108,6 +106,8 @@ def initial_candidates(a: np.ndarray, b: np.ndarray, k: int = NEAREST) -> np.nda
     takes it and each slot's ``k`` nearest drones so mapped; the slot each drone gets by
     ranks along each principal axis, and that slot's :data:`AROUND` nearest slots; every
     index pair ``(i, i)``."""
+    import scipy.spatial
+
     n = len(a)
     k = min(k, n)
     an = _gaussian_map(a, b)

@@ -30,7 +30,6 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
-import scipy.spatial
 
 from formflight.errors import ScenarioError
 
@@ -101,6 +100,8 @@ def _pair_of(name_a: str, starts: object, goals: object) -> tuple[np.ndarray, np
 def closest_pair(points: np.ndarray) -> tuple[float, tuple[int, int]]:
     """The least distance in m between two of ``points`` (N, 3) m and the pair ``(i,
     j)``, ``i < j``, by a k-d tree (``O(N log N)``); ``(inf, (-1, -1))`` for N < 2."""
+    import scipy.spatial
+
     n = len(points)
     if n < 2:
         return math.inf, (-1, -1)
@@ -155,6 +156,8 @@ def path_separation(starts: np.ndarray, goals: np.ndarray, radius: float) -> Pat
     midpoints closer than ``D + |d|_max / K``: a k-d tree of the midpoints gives those
     pairs, and :func:`closest_approach` measures each.
     """
+    import scipy.spatial
+
     r = _radius(radius)
     x, g = _pair_of("starts", starts, goals)
     need = 2.0 * r
