@@ -194,16 +194,17 @@ def test_runs_are_drawn_by_the_primed_child_the_serial_bytes(mode, tmp_path, mon
     [
         (["run", "examples/paper.toml", "--mode", "sampled"], 2, 1),
         (["run", "examples/paper.toml", "--mode", "continuous"], 2, 1),
-        (["paper", "--gain-set", "1"], 2, 0),  # its runs' children have the cores
+        (["paper", "--gain-set", "1"], 2, 1),
         (["paper", "--gain-set", "1"], 4, 1),
         (["run", "examples/paper.toml"], 1, 0),
+        (["paper", "--gain-set", "1"], 1, 0),
     ],
 )
 def test_a_primed_child_draws_the_figures_given_the_cores(
     args, threads, primed, tmp_path, monkeypatch
 ):
-    """``formflight run`` forks the primed child first (``paper`` from
-    ``PRIME_FROM_CORES["paper"]`` cores); it is waiting when the runs fly, and is asked,
+    """``formflight run`` and ``paper`` fork the primed child first, from
+    ``PRIME_FROM_CORES`` cores (none on one); it is waiting when the runs fly, and is asked,
     answers and is reaped by the command's end (a streamed run: sent its file; one in
     memory: sent its figure variables)."""
     from click.testing import CliRunner

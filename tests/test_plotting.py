@@ -10,6 +10,8 @@ import matplotlib.colors as mcolors
 import numpy as np
 import pytest
 import xarray as xr
+from hypothesis import assume, given, settings
+from hypothesis import strategies as st
 
 from formflight.engines import simulate
 from formflight.results import animate
@@ -149,3 +151,58 @@ def test_a_large_swarm_draws_a_subset_and_the_whole_swarm_s_envelope():
     assert ys.max() <= np.maximum(hi, floor).max() * (1 + 1e-9)
     assert len([ln for ln in log.get_lines() if ln.get_label().startswith("_")]) <= MAX_DRAWN
     assert dt < 30.0
+
+
+def _links_by_scipy(offsets: np.ndarray) -> tuple[tuple[int, int], ...]:
+    """The formation's links as scipy's pdist and minimum spanning tree give them."""
+    import scipy.sparse.csgraph
+    import scipy.spatial.distance
+
+    d = scipy.spatial.distance.squareform(scipy.spatial.distance.pdist(offsets))
+    mst = scipy.sparse.csgraph.minimum_spanning_tree(d + 1e-12 * (d == 0) * (1 - np.eye(len(d))))
+    i, j = mst.nonzero()
+    return tuple((int(a), int(b)) for a, b in zip(i, j))
+
+
+@settings(max_examples=60, deadline=None)
+@given(
+    st.integers(2, 40).flatmap(
+        lambda n: st.tuples(
+            st.just(n),
+            st.integers(0, 2**32 - 1),
+            st.sampled_from([1e-3, 1.0, 3.0, 1e4]),
+            st.booleans(),
+        )
+    )
+)
+def test_formation_links_are_scipys_minimum_spanning_tree(case):
+    """The links a figure draws (computed with the reduction, without scipy's distances)
+    are the tree scipy's pdist gives, ties included: random offsets, and offsets on a
+    grid of equal spacings (a wedge, a grid: many equal distances)."""
+    from formflight.results.figure_data import formation_links
+
+    n, seed, scale, on_grid = case
+    rng = np.random.default_rng(seed)
+    offsets = rng.integers(-3, 4, (n, 3)).astype(float) if on_grid else rng.normal(size=(n, 3))
+    offsets = np.unique(offsets * scale, axis=0)
+    assume(len(offsets) >= 2)
+    links = formation_links(offsets)
+    assert links == _links_by_scipy(offsets)
+    assert len(links) == len(offsets) - 1
+
+
+def test_the_figures_child_primes_itself_without_xarray_or_scipy():
+    """The primed child of ``cli.runs`` (forked before the command imports anything) draws
+    both figures once importing matplotlib alone of the heavy libraries: xarray and scipy
+    are 0.8 s of CPU on the other core while the command starts."""
+    code = (
+        "import sys\n"
+        "import formflight.cli.runs as runs\n"
+        "runs._prime()\n"
+        "print(sorted(m for m in ('xarray', 'scipy', 'pandas', 'numba') if m in sys.modules))\n"
+        "print('matplotlib.figure' in sys.modules)\n"
+    )
+    r = subprocess.run([sys.executable, "-c", code], cwd=ROOT, capture_output=True, text=True,
+                       timeout=300)  # fmt: skip
+    assert r.returncode == 0, r.stderr
+    assert r.stdout.split("\n")[:2] == ["[]", "True"]

@@ -6,10 +6,12 @@ With more than one core (:func:`formflight.engines.threads.thread_count`: the CP
 of the process (:class:`formflight.cli.forked.Forked`), which start with the kernels
 already loaded:
 
-- the runs: every run but the last is flown by a child (its dataset and its file's bytes
-  sent back), the last by the command itself, which then imports matplotlib while the
-  children finish (``formflight paper``: gain sets 1 and 2 beside gain set 3, the one with
-  the most right-hand-side evaluations);
+- the runs: every run but the last is flown by a child, as many children as cores (its
+  dataset and its file's bytes sent back), the last by the command itself
+  (``formflight paper`` on 2 cores: gain sets 1 and 2 each in a child beside gain set 3,
+  the one with the most right-hand-side evaluations: three processes on two cores end
+  together, where one child flying sets 1 and 2 ended 0.4 s after the command); without
+  a primed child (below) the command then imports matplotlib while the children finish;
 - the figures: a child renders the errors figure (PNG and PDF) while the command
   serialises its own run's file and renders the paths figure.
 
@@ -20,10 +22,11 @@ at a time, then their figures are drawn side by side as above (errors by a child
 the command), from their reductions (:func:`formflight.results.figure_data.figure_run`:
 the drawn drones, the swarm's envelope and limits, at most a few MB at any size).
 
-``formflight run`` (and ``paper`` from 4 cores, :data:`PRIME_FROM_CORES`) starts the
+``formflight run`` and ``paper`` (from 2 cores, :data:`PRIME_FROM_CORES`) start the
 drawing before anything else (:func:`figures_primed`): a child forked then imports
-matplotlib and draws both figures of a made-up run once (fonts and PDF writer set up) on
-the other core while the command reads, checks and flies. It is then sent the runs'
+matplotlib (not xarray, not scipy) and draws both figures of a made-up run once (fonts,
+mathtext and PDF writer set up) on the other core while the command imports, reads,
+checks and flies. It is then sent the runs'
 reductions, computed by the command from the runs in its memory, and draws as above (the
 paths itself, the errors by a child of its own) while the command serialises its own
 run's file or summarises the runs; the command imports no matplotlib. The figures are the
@@ -96,7 +99,7 @@ def fly_and_draw(
     if ready is not None:
         ready()
     last = len(scenarios) - 1
-    groups = _groups(last, cores - 1)
+    groups = _groups(last, cores)
     with ExitStack() as children:
         forked = []
         for lo, hi in groups:
@@ -146,31 +149,35 @@ _drawn_once: list[bool] = []
 def _prime() -> None:
     """In the primed child before it is asked: what the figures need imported, and both
     figures drawn once, in both formats, of a made-up run of three drones (matplotlib's
-    fonts, text layouts and PDF writer are set up on first use: 0.3 s of a first drawing);
-    nothing in a copy of a process that has done so (a warm server's)."""
+    fonts, text layouts, mathtext parser and PDF writer are set up on first use: 1 s of a
+    first drawing); nothing in a copy of a process that has done so (a warm server's).
+    The child is sent reductions (:class:`FigureRun`): it imports neither xarray nor
+    scipy."""
     if _drawn_once:
         return
     _drawn_once.append(True)
-    for name in (*FIGURE_MODULES, "xarray"):
+    for name in FIGURE_MODULES:
         importlib.import_module(name)
     import numpy as np
-    import xarray as xr
 
-    from ..results import output, plotting  # noqa: F401  (forked before the command's imports)
+    from ..results.figure_data import FigureRun, point_bounds
+    from ..results.separation import Closest
 
     t = np.linspace(0.0, 1.0, 3)
     p = np.arange(27.0).reshape(3, 3, 3)
-    tiny = xr.Dataset(
-        {
-            "e": (("time", "drone", "axis"), np.exp(-p)),
-            "p": (("time", "drone", "axis"), p),
-            "p0": (("time", "axis"), p[:, 0]),
-            "formation_offset": (("drone", "axis"), p[0]),
-            "min_separation": ("time", np.ones(3)),
-            "closest_pair": (("time", "pair"), np.array([[1, 2]] * 3)),
-        },
-        coords={"time": t, "drone": np.arange(1, 4)},
-        attrs={"scenario_name": "warm-up"},
+    tiny = FigureRun(
+        name="warm-up",
+        n_drones=3,
+        t=t,
+        ids=np.arange(1, 4),
+        e=np.exp(-p),
+        p=p,
+        p0=p[:, 0],
+        offsets=p[0],
+        links=((0, 1), (1, 2)),
+        envelope=None,
+        bounds=point_bounds(p, p[:, 0]),
+        closest=(Closest(1.0, (1, 2), 0.0), p[0, :2]),
     )
     for stem in ("errors", "paths"):
         _render(_plot(stem), [tiny])
@@ -201,11 +208,11 @@ def _reduced(results: Sequence[xr.Dataset]) -> list[FigureRun]:
 
 
 #: the fewest cores (:func:`formflight.cores.thread_count`) with which a command's
-#: figures are drawn by a primed child: ``run`` flies one run, on the other core while
-#: the child primes itself; ``paper``'s three runs share the cores with their forked
-#: children, whose flights the child's priming slowed as much as it saved on 2 cores
-#: (``farm-bench``: 4.61 s against 4.59 s without)
-PRIME_FROM_CORES = {"run": 2, "paper": 4}
+#: figures are drawn by a primed child: it primes itself on the other core while the
+#: command imports, reads and loads the kernels (1.4 s of CPU since it imports no xarray
+#: nor scipy: it drew too when it took 2.2 s, and slowed ``paper``'s forked runs as much
+#: as it saved; ``farm-bench`` on 2 cores, ``paper``: 4.13 s against 4.40 s without)
+PRIME_FROM_CORES = {"run": 2, "paper": 2}
 
 
 def prime_figures(command: str) -> None:

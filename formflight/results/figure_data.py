@@ -41,11 +41,12 @@ class FigureRun:
 
     ``t`` (T,) s; ``ids`` (M,) the drawn drones' numbers; ``e``, ``p`` (T, M, 3) m, their
     errors and positions; ``p0`` (T, 3) m; ``offsets`` (M, 3) m, their formation offsets;
-    ``envelope``: the median, 90th percentile and maximum over all N drones of ``|e_i|``
-    (3, T) m, when ``N > M``; ``bounds``: the smallest and largest coordinate (2, 3) m of
-    every finite point of ``p`` and ``p0`` (None: none is finite); ``closest``: the
-    closest approach and its two drones' positions (2, 3) m then (None: fewer than two
-    drones)."""
+    ``links``: the pairs of drawn drones (as indices into the M) that the formation's
+    links join (:func:`formation_links`); ``envelope``: the median, 90th percentile and
+    maximum over all N drones of ``|e_i|`` (3, T) m, when ``N > M``; ``bounds``: the
+    smallest and largest coordinate (2, 3) m of every finite point of ``p`` and ``p0``
+    (None: none is finite); ``closest``: the closest approach and its two drones'
+    positions (2, 3) m then (None: fewer than two drones)."""
 
     name: str
     n_drones: int
@@ -55,6 +56,7 @@ class FigureRun:
     p: np.ndarray
     p0: np.ndarray
     offsets: np.ndarray
+    links: tuple[tuple[int, int], ...]
     envelope: np.ndarray | None
     bounds: np.ndarray | None
     closest: tuple[Closest, np.ndarray] | None
@@ -84,6 +86,7 @@ def figure_run(ds: Drawable) -> FigureRun:
     p_all, p0 = np.asarray(ds["p"].values), np.asarray(ds["p0"].values)
     envelope = None if n <= keep.size else _envelope(e_all)
     ids = np.asarray(ds["drone"].values)
+    offsets = formation_offsets(ds)[keep]
     return FigureRun(
         name=str(ds.attrs.get("scenario_name", "")),
         n_drones=n,
@@ -92,11 +95,30 @@ def figure_run(ds: Drawable) -> FigureRun:
         e=e_all[:, keep],
         p=p_all[:, keep],
         p0=p0,
-        offsets=formation_offsets(ds)[keep],
+        offsets=offsets,
+        links=formation_links(offsets),
         envelope=envelope,
         bounds=point_bounds(p_all, p0),
         closest=_closest(ds, t, ids, p_all),
     )
+
+
+def formation_links(offsets: np.ndarray) -> tuple[tuple[int, int], ...]:
+    """Edges of the Euclidean minimum spanning tree of the formation offsets (M, 3) m.
+
+    Drawn between drones at a few instants it shows the formation's shape (a V for the
+    paper's wedge). Computed with the reduction, in the command: the child that draws
+    then imports no scipy (0.45 s of its start).
+    """
+    if offsets.shape[0] < 2:
+        return ()
+    import scipy.sparse.csgraph
+
+    diff = offsets[:, None, :] - offsets[None, :, :]
+    d = np.sqrt((diff * diff).sum(axis=-1))  # as scipy's pdist: (u - v)^2 summed in order
+    mst = scipy.sparse.csgraph.minimum_spanning_tree(d + 1e-12 * (d == 0) * (1 - np.eye(len(d))))
+    i, j = mst.nonzero()
+    return tuple((int(a), int(b)) for a, b in zip(i, j))
 
 
 def _envelope(e: np.ndarray) -> np.ndarray:

@@ -192,23 +192,6 @@ def plot_errors(datasets: Sequence[Drawable], max_legend: int = MAX_LEGEND) -> F
     return fig
 
 
-def formation_links(offsets: np.ndarray) -> list[tuple[int, int]]:
-    """Edges of the Euclidean minimum spanning tree of the formation offsets (N, 3).
-
-    Drawn between drones at a few instants it shows the formation's shape (a V for the
-    paper's wedge).
-    """
-    if offsets.shape[0] < 2:
-        return []
-    import scipy.sparse.csgraph
-    import scipy.spatial.distance
-
-    d = scipy.spatial.distance.squareform(scipy.spatial.distance.pdist(offsets))
-    mst = scipy.sparse.csgraph.minimum_spanning_tree(d + 1e-12 * (d == 0) * (1 - np.eye(len(d))))
-    i, j = mst.nonzero()
-    return [(int(a), int(b)) for a, b in zip(i, j)]
-
-
 def _limits(datasets: Sequence[Drawable]) -> np.ndarray:
     """(3, 2) axis limits holding every drone and the leader of every run, padded."""
     lo, hi = np.full(3, np.inf), np.full(3, -np.inf)
@@ -266,7 +249,7 @@ def plot_paths(datasets: Sequence[Drawable], snapshots: int = 5) -> Figure:
                                                  linewidths=0.9), autolim=False)  # fmt: skip
         (lead,) = ax.plot(p0[:, 0], p0[:, 1], p0[:, 2], color=LEADER_COLOUR, lw=1.8, ls="--")
         handles.setdefault("leader $p_0$", lead)
-        links = formation_links(run.offsets)
+        links = run.links
         instants = np.unique(np.linspace(0, p.shape[0] - 1, snapshots).round().astype(int))
         if links:  # every link at every instant, one artist
             pairs = np.array(links)

@@ -20,11 +20,14 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
 import numpy as np
-import xarray as xr
 
 from ..core.separation import closest_pairs
+
+if TYPE_CHECKING:  # (the figures' child draws a reduction without importing xarray)
+    import xarray as xr
 
 #: name -> (dims, attributes) of the separation variables of a result dataset
 SEPARATION_VARIABLES: dict[str, tuple[tuple[str, ...], dict[str, str]]] = {
