@@ -83,6 +83,27 @@ def test_a_standing_assumption_that_fails_refuses_the_run_and_nothing_is_written
     assert not out.exists()
 
 
+def test_the_check_sees_the_command_line_s_settings(tmp_path):
+    """The slots 0.4 m apart are fine for the file (no filter) and for ``check``; ``run``
+    given a barrier filter of radius 0.3 m on its command line is refused as the file
+    with those settings would be; a file's filter turned off there flies."""
+    file = scenario(tmp_path, spacing=0.4)
+    assert ff("check", str(file)).returncode in (0, 1)
+    out = tmp_path / "out"
+    ran = ff("run", str(file), "--out", str(out), "--no-progress", "--safety-filter", "barrier",
+             "--safety-radius", "0.3")  # fmt: skip
+    assert ran.returncode == 2, ran.stderr
+    assert "formation slots apart by twice the safety radius" in ran.stderr
+    assert not out.exists()
+    filtered = scenario(
+        tmp_path, spacing=0.4, more='\n[safety]\nradius = 0.3\nfilter = "barrier"\n'
+    )
+    assert ff("check", str(filtered)).returncode == 2
+    off = ff("run", str(filtered), "--out", str(out), "--no-progress", "--safety-filter", "none")
+    assert off.returncode in (0, 4), off.stderr  # flown (0.2 s need not converge)
+    assert (out / "six.nc").exists()
+
+
 def test_a_sufficient_condition_that_fails_is_a_warning_before_the_files(tmp_path):
     file = scenario(tmp_path, mu_zeta=0.01)  # Lemma 1: mu_zeta > 1 / min Re eig(H) fails
     out = tmp_path / "out"

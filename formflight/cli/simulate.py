@@ -209,6 +209,8 @@ def _run_file(
     kw: dict[str, Any],
 ) -> None:
     """:func:`run`'s work."""
+    from dataclasses import replace
+
     import numpy as np
 
     from ..engines.threads import thread_count
@@ -221,7 +223,11 @@ def _run_file(
         spec = load_spec(file)
         scenario = spec.scenario()
     scenario = _settings(scenario, kw, safety_radius)
-    checking = CheckBeside(spec, file, thread_count(), not no_progress)
+    # the check sees the command line's settings too (a filter or radius given there)
+    flown = replace(
+        spec, settings=scenario.simulation, safety=scenario.safety, actuation=scenario.actuation
+    )
+    checking = CheckBeside(flown, file, thread_count(), not no_progress)
     try:
         _run_and_save(
             [scenario],
