@@ -80,6 +80,7 @@ def test_a_standing_assumption_that_fails_refuses_the_run_and_nothing_is_written
     assert "formation slots apart by twice the safety radius" in ran.stderr
     assert "move the slots apart or lower the radius" in ran.stderr  # the fix
     assert "nothing was run" in ran.stderr and "Traceback" not in ran.stderr
+    assert "command line" not in ran.stderr  # the file's own settings: check says the same
     assert not out.exists()
 
 
@@ -94,6 +95,7 @@ def test_the_check_sees_the_command_line_s_settings(tmp_path):
              "--safety-radius", "0.3")  # fmt: skip
     assert ran.returncode == 2, ran.stderr
     assert "formation slots apart by twice the safety radius" in ran.stderr
+    assert "checked with the command line's settings" in ran.stderr  # not the file's alone
     assert not out.exists()
     filtered = scenario(
         tmp_path, spacing=0.4, more='\n[safety]\nradius = 0.3\nfilter = "barrier"\n'

@@ -34,8 +34,17 @@ class CheckBeside:
     """The check of ``spec`` (read from ``file``), started now in a daemon thread (an
     interrupted command does not wait for it) over ``threads`` threads of its own."""
 
-    def __init__(self, spec: ScenarioSpec, file: Path, threads: int, progress: bool) -> None:
+    def __init__(
+        self,
+        spec: ScenarioSpec,
+        file: Path,
+        threads: int,
+        progress: bool,
+        overridden: bool = False,
+    ) -> None:
         self.file = file
+        #: whether ``spec`` has settings of the command line's (``check FILE`` sees none)
+        self.overridden = overridden
         self.n_drones = spec.n_drones
         self.progress = progress
         self._report: CheckReport | None = None
@@ -80,7 +89,7 @@ class CheckBeside:
             raise ScenarioError(
                 "; ".join(c.name for c in failed),
                 f"a standing assumption fails ({'; '.join(c.detail for c in failed)}): "
-                f"nothing was run (`formflight check {self.file}` reports every condition)",
+                f"nothing was run ({self._see()})",
                 str(self.file),
             )
         if report.status == 1:
@@ -88,5 +97,13 @@ class CheckBeside:
                 log.warning("%s: %s: %s", self.file, c.name, c.detail)
             log.warning(
                 "the paper's sufficient conditions do not all hold, so convergence is "
-                "not guaranteed; running anyway (see `formflight check`)"
+                "not guaranteed; running anyway (%s)",
+                self._see(),
             )
+
+    def _see(self) -> str:
+        """Where the user reads every condition."""
+        report = f"`formflight check {self.file}` reports every condition"
+        if self.overridden:
+            return f"checked with the command line's settings; {report} of the file's own"
+        return report

@@ -6,7 +6,7 @@ With more than one core (:func:`formflight.engines.threads.thread_count`: the CP
 of the process (:class:`formflight.cli.forked.Forked`), which start with the kernels
 already loaded:
 
-- the runs: every run but the last is flown by a child, as many children as cores (its
+- the runs: every run but the last is flown by a child, at most one per core (its
   dataset and its file's bytes sent back), the last by the command itself
   (``formflight paper`` on 2 cores: gain sets 1 and 2 each in a child beside gain set 3,
   the one with the most right-hand-side evaluations: three processes on two cores end

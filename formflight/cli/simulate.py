@@ -227,7 +227,8 @@ def _run_file(
     flown = replace(
         spec, settings=scenario.simulation, safety=scenario.safety, actuation=scenario.actuation
     )
-    checking = CheckBeside(flown, file, thread_count(), not no_progress)
+    given = safety_radius is not None or any(v is not None for v in kw.values())
+    checking = CheckBeside(flown, file, thread_count(), not no_progress, given)
     try:
         _run_and_save(
             [scenario],
