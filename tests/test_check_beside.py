@@ -171,3 +171,20 @@ def test_an_error_in_the_check_is_the_command_s(tmp_path, monkeypatch, one_threa
     assert res.exit_code == 2
     assert "graph: the check could not be made" in res.output
     assert not out.exists() or not any(out.iterdir())
+
+
+def test_paper_given_settings_that_break_a_standing_assumption_is_refused(tmp_path):
+    """``formflight paper`` checks its built-in scenarios when the command line gives them
+    settings: a barrier radius of 4 m on the wedge's slots 7.14 m apart is refused before
+    any work (exit 2, the condition and its fix named, nothing written); 3 m flies."""
+    out = tmp_path / "out"
+    base = ["paper", "--gain-set", "1", "--mode", "sampled", "--duration", "0.5", "--no-progress"]
+    refused = ff(*base, "--safety-filter", "barrier", "--safety-radius", "4", "--out", str(out))
+    assert refused.returncode == 2, refused.stderr
+    assert "paper, gain set 1: formation slots apart by twice the safety radius" in refused.stderr
+    assert "7.141 m against 2 x 4 m" in refused.stderr and "lower the radius" in refused.stderr
+    assert "checked with the command line's settings" in refused.stderr
+    assert "Traceback" not in refused.stderr and not out.exists()
+    flown = ff(*base, "--safety-filter", "barrier", "--safety-radius", "3", "--out", str(out))
+    assert flown.returncode in (0, 4), flown.stderr  # 0.5 s need not converge
+    assert (out / "gain-set-1.nc").exists()

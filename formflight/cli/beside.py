@@ -31,13 +31,14 @@ log = logging.getLogger(__name__)
 
 
 class CheckBeside:
-    """The check of ``spec`` (read from ``file``), started now in a daemon thread (an
-    interrupted command does not wait for it) over ``threads`` threads of its own."""
+    """The check of ``spec`` (read from ``file``; a built-in scenario: its name), started
+    now in a daemon thread (an interrupted command does not wait for it) over ``threads``
+    threads of its own."""
 
     def __init__(
         self,
         spec: ScenarioSpec,
-        file: Path,
+        file: Path | str,
         threads: int,
         progress: bool,
         overridden: bool = False,
@@ -103,6 +104,8 @@ class CheckBeside:
 
     def _see(self) -> str:
         """Where the user reads every condition."""
+        if not isinstance(self.file, Path):  # a built-in scenario with the command's settings
+            return "checked with the command line's settings"
         report = f"`formflight check {self.file}` reports every condition"
         if self.overridden:
             return f"checked with the command line's settings; {report} of the file's own"

@@ -109,6 +109,17 @@ def _simulate_into(
     return table, [w for w in warnings if w], [w for w in diverged if w]
 
 
+def _check_settings(scenarios: Sequence[Any], progress: bool) -> None:
+    """``formflight check``'s pass over built-in ``scenarios`` given the command line's
+    settings, before any work: a standing assumption that fails refuses the command (exit
+    2), a sufficient one is a warning (as ``run``'s check, :mod:`.beside`)."""
+    from ..scenario.spec import ScenarioSpec
+    from .beside import CheckBeside
+
+    for sc in scenarios:
+        CheckBeside(ScenarioSpec.of(sc), sc.name, 1, progress, overridden=True).settle()
+
+
 def _settings(scenario: Any, kw: dict[str, Any], safety_radius: float | None) -> Any:
     """``scenario`` with the command line's settings; an option its mode would ignore is
     refused (exit status 2)."""
@@ -156,6 +167,8 @@ def paper(
     with figures_primed("paper"):  # before any thread of the command's
         sets = [1, 2, 3] if gain_set == "all" else [int(gain_set)]
         scenarios = [_settings(paper_scenario(g), kw, safety_radius) for g in sets]
+        if safety_radius is not None or any(v is not None for v in kw.values()):
+            _check_settings(scenarios, not no_progress)  # the paper's own all hold
         _run_and_save(
             scenarios,
             [f"gain-set-{g}" for g in sets],
