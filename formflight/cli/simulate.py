@@ -120,6 +120,12 @@ def _check_settings(scenarios: Sequence[Any], progress: bool) -> None:
         CheckBeside(ScenarioSpec.of(sc), sc.name, 1, progress, overridden=True).settle()
 
 
+def _has_settings(kw: dict[str, Any], safety_radius: float | None) -> bool:
+    """Whether the command line gave any setting (``kw``: the options of
+    :func:`.options.settings_options`)."""
+    return safety_radius is not None or any(v is not None for v in kw.values())
+
+
 def _settings(scenario: Any, kw: dict[str, Any], safety_radius: float | None) -> Any:
     """``scenario`` with the command line's settings; an option its mode would ignore is
     refused (exit status 2)."""
@@ -167,7 +173,7 @@ def paper(
     with figures_primed("paper"):  # before any thread of the command's
         sets = [1, 2, 3] if gain_set == "all" else [int(gain_set)]
         scenarios = [_settings(paper_scenario(g), kw, safety_radius) for g in sets]
-        if safety_radius is not None or any(v is not None for v in kw.values()):
+        if _has_settings(kw, safety_radius):
             _check_settings(scenarios, not no_progress)  # the paper's own all hold
         _run_and_save(
             scenarios,
@@ -240,8 +246,9 @@ def _run_file(
     flown = replace(
         spec, settings=scenario.simulation, safety=scenario.safety, actuation=scenario.actuation
     )
-    given = safety_radius is not None or any(v is not None for v in kw.values())
-    checking = CheckBeside(flown, file, thread_count(), not no_progress, given)
+    checking = CheckBeside(
+        flown, file, thread_count(), not no_progress, _has_settings(kw, safety_radius)
+    )
     try:
         _run_and_save(
             [scenario],
